@@ -1,0 +1,118 @@
+"""The hand's energy (paper eq. 1-3, DESIGN §2) — the one implementation.
+
+    E = E_f + E_p + E_barre + E_palm
+
+* E_f: alpha along each finger, beta between neighbouring fingers, gamma to a⁰
+  (paper eq. 1);
+* E_p = sum_i eta_i |p_i - P_i|^2 over pressing fingers (eq. 2), mm;
+* E_barre: a barring finger's PIP and DIP on the fret line (x and z), eta-weighted;
+* E_palm: quadratic palm-placement prior around a chord-dependent mean.
+
+Every term is a weighted sum of squares, so the energy is written once as
+(weight, difference) pairs; :func:`energy` sums w d^2 and :func:`residuals`
+returns sqrt(w) d for Gauss-Newton solvers. The unknowns are one flat vector
+``y`` of 26 values (:func:`pack`): the 20 normalised angles then the palm pose.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from ._jax import jax, jnp
+from .chords import ChordTargets
+from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
+from .params import ALPHA_MASK, BETA_MASK, EnergyParams
+
+N_ANGLES = 20
+N_PALM = 6
+N_UNKNOWNS = N_ANGLES + N_PALM
+_TIPS = jnp.asarray(TIP_LANDMARKS)
+_PIP_DIP = jnp.asarray([[2, 3], [6, 7], [10, 11], [14, 15], [18, 19]])
+
+
+class Args(NamedTuple):
+    """Everything the energy depends on besides the unknowns."""
+
+    params: EnergyParams
+    targets: ChordTargets
+    hand: HandGeometry
+
+
+class EnergyTerms(NamedTuple):
+    finger: jax.Array  # E_f
+    tip: jax.Array     # E_p
+    barre: jax.Array   # E_barre
+    palm: jax.Array    # E_palm
+
+    @property
+    def total(self):
+        return self.finger + self.tip + self.barre + self.palm
+
+
+def pack(a: jax.Array, palm: jax.Array) -> jax.Array:
+    """(5, 4) angles and (6,) palm pose -> flat (26,) unknowns."""
+    return jnp.concatenate([jnp.reshape(a, (N_ANGLES,)), palm])
+
+
+def unpack(y: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Inverse of :func:`pack`."""
+    return jnp.reshape(y[:N_ANGLES], (5, 4)), y[N_ANGLES:]
+
+
+def palm_prior_mean(params: EnergyParams, targets: ChordTargets) -> jax.Array:
+    """Prior mean (6,) of the palm pose for a chord."""
+    return params.palm_offset.at[0].add(targets.anchor_x_mm)
+
+
+def _finger_pairs(a, params):
+    da = a[:, 1:] - a[:, :-1]               # a_ij - a_i,j-1 for j = 1..3
+    db = a[1:, :] - a[:-1, :]               # a_ij - a_i-1,j for i = 1..4
+    return [
+        ((params.alpha * ALPHA_MASK)[:, 1:], da),
+        ((params.beta * BETA_MASK)[1:, :], db),
+        (params.gamma, a - params.a0),
+    ]
+
+
+def _pairs(y, args: Args):
+    a, palm = unpack(y)
+    p, t, hand = args.params, args.targets, args.hand
+    lm = forward_kinematics(a, palm, hand)
+    tips = lm[_TIPS]                                             # (5, 3)
+    w_tip = (p.eta * t.press)[:, None] * jnp.ones((1, 3))
+    pd = lm[_PIP_DIP]                                            # (5, 2, 3)
+    d_barre = jnp.stack([pd[..., 0] - t.barre_x_mm[:, None],
+                         pd[..., 2] - t.tip_mm[:, 2:3]], axis=-1)  # (5, 2, 2)
+    w_barre = (p.eta * t.barre)[:, None, None] * jnp.ones((1, 2, 2))
+    return {
+        "finger": _finger_pairs(a, p),
+        "tip": [(w_tip, tips - t.tip_mm)],
+        "barre": [(w_barre, d_barre)],
+        "palm": [(p.palm_kappa, palm - palm_prior_mean(p, t))],
+    }
+
+
+def energy_terms(y: jax.Array, args: Args) -> EnergyTerms:
+    """Each term of the energy at unknowns ``y`` (26,)."""
+    groups = _pairs(y, args)
+    return EnergyTerms(**{k: sum(jnp.sum(w * d * d) for w, d in v) for k, v in groups.items()})
+
+
+def energy(y: jax.Array, args: Args) -> jax.Array:
+    """Total energy E(y; args), a scalar. Pure: ``fn(y, args)``."""
+    return energy_terms(y, args).total
+
+
+def residuals(y: jax.Array, args: Args) -> jax.Array:
+    """Residual vector r with |r|^2 = :func:`energy` (for Gauss-Newton / LM)."""
+    groups = _pairs(y, args)
+    return jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for v in groups.values() for w, d in v])
+
+
+def energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
+    """The finger energy E_f(a) of paper eq. 1 alone; ``a`` is (5, 4)."""
+    return sum(jnp.sum(w * d * d) for w, d in _finger_pairs(a, params))
+
+
+def grad_energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
+    """dE_f/da (5, 4) by autodiff — what the motion model's velocities use."""
+    return jax.grad(energy_f)(a, params)

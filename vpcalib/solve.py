@@ -1,0 +1,208 @@
+"""The energy minimum (paper eq. 3): a* = argmin E over the box, batched.
+
+The energy is a sum of squares of ~100 residuals in 26 unknowns, so a
+Levenberg-Marquardt solver with exact Jacobians (``jax.jacfwd``) converges in
+a handful of steps where a quasi-Newton method needs hundreds. The box
+[0, 1] on the 20 normalised angles is handled by a projected step with an
+active set: an angle on a bound whose gradient pushes outwards is held fixed
+for that step (its row of the Gauss-Newton system is frozen), the others take
+the damped step, and the result is clipped into the box. The palm pose is
+unbounded.
+
+Use :func:`minimize` for one chord and :func:`minimize_batch` for many in
+one compiled call (``vmap`` over chords, optionally over parameters too).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+from ._jax import jax, jnp
+from .chords import ChordTargets
+from .energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_terms, pack, residuals, unpack
+from .energy import palm_prior_mean
+from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
+from .params import EnergyParams
+
+
+@dataclass(frozen=True)
+class LevenbergMarquardt:
+    """Box-projected Levenberg-Marquardt; hyperparameters only (hashable).
+
+    Attributes
+    ----------
+    max_steps : int
+        Iteration cap; a run that hits it reports ``converged=False``.
+    rtol : float
+        Converged when an accepted step lowers E by less than ``rtol * E``
+        (and at least one step has been accepted) ...
+    gtol : float
+        ... or when the projected gradient's largest entry is below ``gtol``.
+    lambda_init : float
+        Initial damping (relative to the Gauss-Newton diagonal).
+    """
+
+    max_steps: int = 100
+    rtol: float = 1e-13
+    gtol: float = 1e-9
+    lambda_init: float = 1e-3
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Solution:
+    """A minimum of the energy, for one chord (a batch adds a leading axis).
+
+    Attributes
+    ----------
+    y : (26,) array            flat unknowns (see :func:`vpcalib.energy.pack`)
+    a : (5, 4) array           normalised angles in [0, 1]
+    palm : (6,) array          wrist position (mm) and rotation vector (rad)
+    landmarks_mm : (21, 3)     the 21 landmarks in the neck frame
+    terms : EnergyTerms        E_f, E_p, E_barre, E_palm at the minimum
+    energy : ()                total energy
+    tip_error_mm : (5,)        |p_i - P_i| per finger (0 for non-pressing)
+    converged : () bool        the stopping test passed before ``max_steps``
+    n_steps : () int           iterations taken
+    grad_norm : ()             largest entry of the projected gradient
+    """
+
+    y: jax.Array
+    a: jax.Array
+    palm: jax.Array
+    landmarks_mm: jax.Array
+    terms: EnergyTerms
+    energy: jax.Array
+    tip_error_mm: jax.Array
+    converged: jax.Array
+    n_steps: jax.Array
+    grad_norm: jax.Array
+
+
+def _box():
+    lo = jnp.concatenate([jnp.zeros(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, -jnp.inf)])
+    hi = jnp.concatenate([jnp.ones(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, jnp.inf)])
+    return lo, hi
+
+
+def projected_gradient(y, g):
+    """y - clip(y - g): zero exactly at a box-constrained stationary point."""
+    lo, hi = _box()
+    return y - jnp.clip(y - g, lo, hi)
+
+
+def initial_guess(params: EnergyParams, targets: ChordTargets) -> jax.Array:
+    """Start at the relaxed hand and the palm prior's mean."""
+    return pack(jnp.clip(params.a0, 0.0, 1.0), palm_prior_mean(params, targets))
+
+
+def _lm(y0, args: Args, solver: LevenbergMarquardt):
+    lo, hi = _box()
+
+    def cost(y):
+        return energy(y, args)
+
+    def lin(y):
+        r = residuals(y, args)
+        return r, r
+
+    def body(state):
+        y, e, lam, k, _, n_acc, _ = state
+        jac, r = jax.jacfwd(lin, has_aux=True)(y)
+        g = jac.T @ r      # half the gradient of E = |r|^2
+        h = jac.T @ jac    # Gauss-Newton: half the Hessian less second-order terms
+        at_lo, at_hi = y <= lo, y >= hi
+        d = jnp.abs(jnp.diag(h))
+        damp = lam * jnp.maximum(d, 1e-9 * (1.0 + jnp.max(d)))
+
+        def damped_step(active):
+            free = ~active
+            ff = free[:, None] & free[None, :]
+            a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, damp, 1.0))
+            chol = jnp.linalg.cholesky(a_mat)  # positive definite: damp > 0
+            b = -jnp.where(free, g, 0.0)
+            return jax.scipy.linalg.cho_solve((chol, True), b)
+
+        # Active set: bounds the gradient pushes against, then also those the
+        # step itself would cross (a gradient test alone makes the set flip
+        # between steps and stalls the iteration); re-solve after each pass.
+        active = (at_lo & (g > 0)) | (at_hi & (g < 0))
+        step = damped_step(active)
+        for _ in range(2):
+            active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
+            step = damped_step(active)
+        y_t = jnp.clip(y + step, lo, hi)
+        e_t = cost(y_t)
+        accept = jnp.isfinite(e_t) & (e_t < e)
+        y_new = jnp.where(accept, y_t, y)
+        e_new = jnp.where(accept, e_t, e)
+        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
+        small_gain = accept & (e - e_t <= solver.rtol * jnp.maximum(e, 1e-300))
+        pg = jnp.max(jnp.abs(projected_gradient(y, g)))
+        done = small_gain | (pg < solver.gtol) | (lam_new > 1e12)
+        return y_new, e_new, lam_new, k + 1, done, n_acc + accept, pg
+
+    def cond(state):
+        return (~state[4]) & (state[3] < solver.max_steps)
+
+    e0 = cost(y0)
+    init = (y0, e0, jnp.asarray(solver.lambda_init), jnp.asarray(0), jnp.asarray(False),
+            jnp.asarray(0), jnp.asarray(jnp.inf))
+    y, e, lam, k, done, n_acc, pg = jax.lax.while_loop(cond, body, init)
+    return y, k, done
+
+
+def _finish(y, k, done, args: Args) -> Solution:
+    a, palm = unpack(y)
+    lm = forward_kinematics(a, palm, args.hand)
+    tips = lm[jnp.asarray(TIP_LANDMARKS)]
+    err = jnp.linalg.norm(tips - args.targets.tip_mm, axis=-1) * args.targets.press
+    terms = energy_terms(y, args)
+    g = jax.grad(lambda yy: energy_terms(yy, args).total)(y)
+    pg = jnp.max(jnp.abs(projected_gradient(y, g)))
+    return Solution(y=y, a=a, palm=palm, landmarks_mm=lm, terms=terms, energy=terms.total,
+                    tip_error_mm=err, converged=done, n_steps=k, grad_norm=pg)
+
+
+def solve_y(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+            solver: LevenbergMarquardt = LevenbergMarquardt(), y0=None) -> jax.Array:
+    """Only the minimiser y* (26,) for one chord; traceable, not jitted."""
+    args = Args(params, targets, hand)
+    y0 = initial_guess(params, targets) if y0 is None else y0
+    return _lm(y0, args, solver)[0]
+
+
+@partial(jax.jit, static_argnames=("solver",))
+def minimize(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+             solver: LevenbergMarquardt = LevenbergMarquardt(), y0=None) -> Solution:
+    """Minimise the energy for one chord.
+
+    Parameters
+    ----------
+    params : EnergyParams
+    targets : ChordTargets
+        One chord (no batch axis), from :func:`vpcalib.chords.analyse`.
+    hand : HandGeometry
+    solver : LevenbergMarquardt
+    y0 : (26,) array, optional
+        Starting point; default :func:`initial_guess`.
+    """
+    args = Args(params, targets, hand)
+    y0 = initial_guess(params, targets) if y0 is None else y0
+    y, k, done = _lm(y0, args, solver)
+    return _finish(y, k, done, args)
+
+
+@partial(jax.jit, static_argnames=("solver", "params_batched"))
+def minimize_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+                   solver: LevenbergMarquardt = LevenbergMarquardt(),
+                   params_batched: bool = False) -> Solution:
+    """Minimise for a batch of chords in one compiled call.
+
+    ``targets`` has a leading chord axis (:func:`vpcalib.chords.stack_targets`);
+    ``params`` is shared unless ``params_batched`` (then it has the same
+    leading axis, e.g. one parameter draw per chord).
+    """
+    p_axis = 0 if params_batched else None
+    return jax.vmap(lambda p, t: minimize.__wrapped__(p, t, hand, solver), in_axes=(p_axis, 0))(
+        params, targets)
