@@ -36,13 +36,26 @@ def load_schema(name: str) -> dict:
 
 
 @lru_cache(maxsize=None)
+def _registry():
+    # Every schema in data_schema/, by its $id, so that schemas can $ref each
+    # other ("params.schema.json#/$defs/params") without any network access.
+    from referencing import Registry, Resource
+
+    resources = []
+    for p in sorted(SCHEMA_DIR.glob("*.schema.json")):
+        doc = json.loads(p.read_text())
+        resources.append((doc["$id"], Resource.from_contents(doc)))
+    return Registry().with_resources(resources)
+
+
+@lru_cache(maxsize=None)
 def _validator(name: str):
     import jsonschema  # imported here: only validation needs it
 
     schema = load_schema(name)
     cls = jsonschema.validators.validator_for(schema)
     cls.check_schema(schema)
-    return cls(schema)
+    return cls(schema, registry=_registry())
 
 
 def _json_path(error) -> str:
