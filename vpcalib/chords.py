@@ -9,7 +9,8 @@ A library file has the layout of the widely used open chord databases
 
 ``frets`` and ``fingers`` run from the 6th string to the 1st; frets are -1
 (muted), 0 (open) or relative to ``baseFret`` (absolute = fret + baseFret - 1);
-``fingers`` are 0 (none) or 1..4 (index..little); ``barres`` are relative frets.
+``fingers`` are 0 (none) or 1..4 (index..little; -1, which published files
+use on a few muted strings, reads as none); ``barres`` are relative frets.
 
 :func:`analyse` checks that a position is physically sensible and turns it
 into :class:`ChordTargets` for the energy; a position that is not sensible gets
@@ -97,7 +98,7 @@ def load_library(source: str | os.PathLike = "builtin") -> list[ChordPosition]:
                 frets = tuple(f if f <= 0 else f + base - 1 for f in pos["frets"])
                 barres = tuple(b + base - 1 for b in pos.get("barres", []))
                 out.append(ChordPosition(
-                    name=name, index=pi, frets=frets, fingers=tuple(pos["fingers"]),
+                    name=name, index=pi, frets=frets, fingers=tuple(max(f, 0) for f in pos["fingers"]),
                     barres=barres, base_fret=base, capo=bool(pos.get("capo", False)),
                     field=f"$.chords.{key}[{ci}].positions[{pi}]"))
     return out

@@ -198,11 +198,16 @@ def rotation_matrix(rotvec: jax.Array) -> jax.Array:
 
 
 #: Nominal palm orientation on the neck (columns u, v, p in the neck frame):
-#: fingers reach up over the treble edge (u mostly +z, tilted towards -y),
-#: the thumb side (v) towards the nut (-x), the palm facing the fretboard.
-_TILT = np.radians(30.0)
-_U = np.array([0.0, -np.sin(_TILT), np.cos(_TILT)])
-_V = np.array([-1.0, 0.0, 0.0])
+#: the fingers reach up over the treble edge and across the strings, slanted
+#: towards the nut (u); the thumb side (v) points to the nut and behind the
+#: neck; the palm (p) faces the fretboard's treble edge. These directions are
+#: the mean palm orientation of the built-in chord library's minima (paper
+#: preset), rounded, so the palm prior's rotation is centred at zero.
+_U = np.array([-0.36, -0.37, 0.86])
+_U = _U / np.linalg.norm(_U)
+_V = np.array([-0.87, -0.20, -0.45])
+_V = _V - _V.dot(_U) * _U
+_V = _V / np.linalg.norm(_V)
 R_NOMINAL = np.stack([_U, _V, np.cross(_U, _V)], axis=1)
 
 

@@ -122,9 +122,11 @@ def paper() -> EnergyParams:
     in mm). vpcalib's choices: a⁰ = :data:`RELAXED_DEG`; the abduction DOF
     (column 0, not in the paper) has gamma = 100 like the MCP it sits on and
     no beta coupling; the thumb is not beta-coupled to the index (its joints
-    are not the index's); palm prior 0.01 /mm^2 on position and 10 /rad^2 on
-    rotation, centred 10 mm towards the body from the chord's mean fingertip
-    target, 50 mm beyond the treble edge and 55 mm behind the strings.
+    are not the index's); palm prior 0.05 /mm^2 on position and 20 /rad^2 on
+    rotation, the wrist centred 20 mm towards the body from the chord's mean
+    fingertip target, 95 mm across (beyond the treble edge) and 90 mm behind
+    the strings, with the palm at :data:`vpcalib.hand.R_NOMINAL` (both the
+    mean placement of the built-in library's minima).
     """
     beta = np.zeros((5, 4))
     beta[2:, 1:] = 10.0
@@ -135,13 +137,13 @@ def paper() -> EnergyParams:
         beta=jnp.asarray(beta),
         gamma=jnp.asarray(gamma),
         eta=jnp.asarray(np.full(5, 10.0)),
-        palm_kappa=jnp.asarray([0.01, 0.01, 0.01, 10.0, 10.0, 10.0]),
+        palm_kappa=jnp.asarray([0.05, 0.05, 0.05, 20.0, 20.0, 20.0]),
         palm_offset=jnp.asarray(PALM_OFFSET_DEFAULT),
     )
 
 
 #: Default palm prior mean (see :func:`paper`).
-PALM_OFFSET_DEFAULT = np.array([10.0, 75.0, -55.0, 0.0, 0.0, 0.0])
+PALM_OFFSET_DEFAULT = np.array([20.0, 95.0, -90.0, 0.0, 0.0, 0.0])
 
 PRESETS = {"paper": paper}
 

@@ -23,6 +23,7 @@ from .energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_term
 from .energy import palm_prior_mean
 from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
 from .params import EnergyParams
+from . import ik
 
 
 @dataclass(frozen=True)
@@ -42,8 +43,8 @@ class LevenbergMarquardt:
         Initial damping (relative to the Gauss-Newton diagonal).
     """
 
-    max_steps: int = 100
-    rtol: float = 1e-13
+    max_steps: int = 60
+    rtol: float = 1e-10
     gtol: float = 1e-9
     lambda_init: float = 1e-3
 
@@ -91,9 +92,9 @@ def projected_gradient(y, g):
     return y - jnp.clip(y - g, lo, hi)
 
 
-def initial_guess(params: EnergyParams, targets: ChordTargets) -> jax.Array:
-    """Start at the relaxed hand and the palm prior's mean."""
-    return pack(jnp.clip(params.a0, 0.0, 1.0), palm_prior_mean(params, targets))
+def initial_guess(params: EnergyParams, targets: ChordTargets, hand: HandGeometry) -> jax.Array:
+    """Default start: palm at its prior mean, pressing fingers aimed by IK."""
+    return ik.initial_guess(params, targets, hand)
 
 
 def _lm(y0, args: Args, solver: LevenbergMarquardt):
@@ -168,7 +169,7 @@ def solve_y(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
             solver: LevenbergMarquardt = LevenbergMarquardt(), y0=None) -> jax.Array:
     """Only the minimiser y* (26,) for one chord; traceable, not jitted."""
     args = Args(params, targets, hand)
-    y0 = initial_guess(params, targets) if y0 is None else y0
+    y0 = initial_guess(params, targets, hand) if y0 is None else y0
     return _lm(y0, args, solver)[0]
 
 
@@ -188,7 +189,7 @@ def minimize(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
         Starting point; default :func:`initial_guess`.
     """
     args = Args(params, targets, hand)
-    y0 = initial_guess(params, targets) if y0 is None else y0
+    y0 = initial_guess(params, targets, hand) if y0 is None else y0
     y, k, done = _lm(y0, args, solver)
     return _finish(y, k, done, args)
 

@@ -1,0 +1,803 @@
+"""Per-photo fit: joint angles and palm pose from 2D landmarks (DESIGN §5).
+
+For one photo, the unknowns are ``y = pack(a, palm)`` (26,): the 20 normalised
+angles (box [0, 1]) and the core palm pose. The model landmarks are the core's
+:func:`vpcalib.hand.forward_kinematics` in the *neck* frame, moved to the
+camera by the photo's known neck->camera pose (``X_cam = R X_neck + t``) and
+projected through an OpenCV pinhole with distortion. Where no neck is in view,
+pass the identity pose: the "neck frame" is then the camera frame and the palm
+pose is in camera coordinates.
+
+Cost (per photo), with ``e_k`` the pixel error of landmark k divided by
+``sigma_px`` and ``c = robust_scale_px / sigma_px``::
+
+    C(y) = sum_k vis_k c^2 log(1 + |e_k|^2 / c^2)      (Cauchy: robust to a wrong landmark)
+         + |(a - 0.5) / prior_sigma|^2                  (weak; keeps unseen DOFs finite)
+         + sum_i press_i ((z_tip,i - z_board) / contact_sigma_mm)^2   (hand fit only)
+
+minimised by a box-projected Levenberg-Marquardt with iteratively re-weighted
+Gauss-Newton steps (weights ``1 / (1 + |e_k|^2 / c^2)``), the same active-set
+scheme as :mod:`vpcalib.solve` (whose solver is specific to the energy, so a
+reprojection version lives here). Batched over photos and starting points with
+``vmap``: one compiled call.
+
+Segment lengths: one reprojection cannot tell a big hand far away from a small
+one near; the pressed fingertips touching the string plane give the scale.
+:func:`fit_hand` fits ``h = (log s, log f_0..f_4)`` (global scale of the hand
+and a factor per finger on its three segments) jointly with every photo's
+pose, by LM on the block-arrow normal equations (Schur complement onto ``h``).
+
+Pixel coordinates are OpenCV (x, y): x to the right, y down, origin at the
+centre of the top-left pixel.
+
+Covariance: ``cov(y) = s^2 H^-1`` with ``H`` the Gauss-Newton matrix at the
+optimum (robust weights included, prior included) and ``s^2 = max(1,
+chi^2 / dof)`` so that a fit worse than ``sigma_px`` widens its own errors.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+
+from ._jax import jax, jnp
+from .energy import N_ANGLES, N_UNKNOWNS, pack, unpack
+from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics, landmarks_palm, R_NOMINAL
+
+N_LANDMARKS = 21
+N_HAND = 6
+#: Landmarks fixed in the palm frame (wrist and the four finger MCPs are
+#: coplanar, p = 0): the pose initialisation uses them.
+PALM_PLANE_LANDMARKS = (0, 5, 9, 13, 17)
+_TIPS = jnp.asarray(TIP_LANDMARKS)
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Hyperparameters of the reprojection fit (hashable, static under jit).
+
+    Attributes
+    ----------
+    sigma_px : float
+        Assumed landmark noise (px, 1 sigma): the unit of the residuals and
+        the floor of the reported uncertainty.
+    robust_scale_px : float
+        Cauchy scale c (px): a landmark off by much more than this counts
+        little (weight 1 / (1 + (err / c)^2)).
+    prior_sigma : float
+        Weak Gaussian prior on each normalised angle around 0.5 (normalised
+        units); it only matters for DOFs the photo does not show.
+    contact_sigma_mm : float
+        How closely a pressing fingertip lies on the string plane (mm), used
+        by :func:`fit_hand` to fix the scale of the hand.
+    finger_factor_sigma : float
+        Prior sigma of log per-finger length factors in :func:`fit_hand`.
+    max_steps : int
+        LM iteration cap per photo.
+    max_steps_hand : int
+        LM iteration cap of the joint hand fit.
+    rtol, gtol, lambda_init : float
+        Stopping tests and initial damping, as in :class:`vpcalib.solve.LevenbergMarquardt`.
+    """
+
+    sigma_px: float = 1.0
+    robust_scale_px: float = 4.0
+    prior_sigma: float = 1.0
+    contact_sigma_mm: float = 1.5
+    finger_factor_sigma: float = 0.1
+    max_steps: int = 80
+    max_steps_hand: int = 60
+    rtol: float = 1e-10
+    gtol: float = 1e-8
+    lambda_init: float = 1e-3
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class CameraModel:
+    """OpenCV pinhole intrinsics as arrays (a pytree).
+
+    Attributes
+    ----------
+    k_matrix : (3, 3) array  camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]], px
+    dist : (8,) array        (k1, k2, p1, p2, k3, k4, k5, k6), OpenCV order; zeros pad
+    """
+
+    k_matrix: jax.Array
+    dist: jax.Array
+
+    @classmethod
+    def from_arrays(cls, k_matrix, dist=None) -> "CameraModel":
+        """From a (3, 3) camera matrix and 0..8 OpenCV distortion coefficients.
+
+        Raises ValueError for more than 8 coefficients (thin-prism and tilt
+        models are not supported) or a malformed matrix.
+        """
+        k = np.asarray(k_matrix, dtype=float)
+        if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise ValueError(f"camera matrix must be a finite (3, 3) with fx, fy > 0, got {k.tolist()}")
+        d = np.zeros(8)
+        if dist is not None:
+            dd = np.ravel(np.asarray(dist, dtype=float))
+            if dd.size > 8 and np.any(dd[8:] != 0):
+                raise ValueError(f"{dd.size} distortion coefficients: only OpenCV's first 8 "
+                                 "(k1 k2 p1 p2 k3 k4 k5 k6) are supported")
+            d[:min(dd.size, 8)] = dd[:8]
+        return cls(k_matrix=jnp.asarray(k), dist=jnp.asarray(d))
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PhotoObs:
+    """What one photo says (a pytree; a batch adds a leading axis).
+
+    Attributes
+    ----------
+    observed_px : (21, 2) array   landmark positions, OpenCV (x, y) px (anything where not visible)
+    visible : (21,) array         1.0 where the landmark was seen/marked, else 0.0
+    r_nc : (3, 3) array           neck->camera rotation (identity when no neck)
+    t_nc_mm : (3,) array          neck->camera translation, mm: X_cam = r_nc X_neck + t_nc
+    press : (5,) array            1.0 for fingers the labelled chord presses with (hand fit only)
+    board_z_mm : () array         z of the string plane in the neck frame, mm
+    """
+
+    observed_px: jax.Array
+    visible: jax.Array
+    r_nc: jax.Array
+    t_nc_mm: jax.Array
+    press: jax.Array
+    board_z_mm: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PhotoFit:
+    """Result of the fit of one photo (a batch adds a leading axis).
+
+    Attributes
+    ----------
+    y : (26,) array                 pack(a, palm)
+    a : (5, 4) array                normalised angles
+    palm : (6,) array               palm pose (neck frame, or camera frame without neck)
+    landmarks_mm : (21, 3) array    fitted landmarks in the neck (or camera) frame, mm
+    landmarks_cam_mm : (21, 3)      the same in the camera frame, mm
+    landmarks_px : (21, 2)          their projections, OpenCV (x, y) px
+    residuals_px : (21,)            |projection - observed| per landmark, px (0 where not visible)
+    weights : (21,)                 final robust weight per landmark (0 where not visible)
+    reproj_rms_px : ()              RMS of residuals over visible landmarks, px
+    cov : (26, 26)                  covariance of y (normalised angles, mm, rad)
+    cost : ()                       final robust cost
+    converged : () bool
+    n_steps : () int
+    """
+
+    y: jax.Array
+    a: jax.Array
+    palm: jax.Array
+    landmarks_mm: jax.Array
+    landmarks_cam_mm: jax.Array
+    landmarks_px: jax.Array
+    residuals_px: jax.Array
+    weights: jax.Array
+    reproj_rms_px: jax.Array
+    cov: jax.Array
+    cost: jax.Array
+    converged: jax.Array
+    n_steps: jax.Array
+
+    @property
+    def a_cov(self):
+        """(20, 20) covariance of a.ravel() (normalised units)."""
+        return self.cov[..., :N_ANGLES, :N_ANGLES]
+
+    @property
+    def palm_cov(self):
+        """(6, 6) covariance of the palm pose (mm, rad)."""
+        return self.cov[..., N_ANGLES:, N_ANGLES:]
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class HandFit:
+    """Result of :func:`fit_hand`.
+
+    Attributes
+    ----------
+    hand : HandGeometry        the fitted hand
+    log_scale : ()             log of the global scale against the starting hand
+    log_finger : (5,)          log per-finger segment factors (thumb..little)
+    y : (N, 26)                every photo's unknowns at the joint optimum
+    cost : ()                  final total cost
+    n_steps : () int
+    converged : () bool
+    """
+
+    hand: HandGeometry
+    log_scale: jax.Array
+    log_finger: jax.Array
+    y: jax.Array
+    cost: jax.Array
+    n_steps: jax.Array
+    converged: jax.Array
+
+
+# --------------------------------------------------------------------------- model
+
+def project_px(points_cam_mm: jax.Array, camera: CameraModel) -> jax.Array:
+    """Project camera-frame points through the OpenCV pinhole + distortion model.
+
+    Parameters
+    ----------
+    points_cam_mm : (..., 3) array
+        Points in the camera frame (x right, y down, z forward), mm.
+    camera : CameraModel
+
+    Returns
+    -------
+    (..., 2) array
+        OpenCV (x, y) pixel coordinates. Points at or behind the camera are
+        clamped to z = 1e-3 mm (they then land far off and count little).
+
+    Notes
+    -----
+    Same formula as ``cv2.projectPoints`` with the rational model (k4..k6
+    zero gives the 5-coefficient model); kept here in JAX so the fit can be
+    differentiated and batched.
+    """
+    z = jnp.maximum(points_cam_mm[..., 2], 1e-3)
+    x = points_cam_mm[..., 0] / z
+    y = points_cam_mm[..., 1] / z
+    k1, k2, p1, p2, k3, k4, k5, k6 = [camera.dist[i] for i in range(8)]
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    k = camera.k_matrix
+    u = k[0, 0] * xd + k[0, 1] * yd + k[0, 2]
+    v = k[1, 1] * yd + k[1, 2]
+    return jnp.stack([u, v], axis=-1)
+
+
+def landmarks_camera(y: jax.Array, hand: HandGeometry, obs: PhotoObs) -> tuple[jax.Array, jax.Array]:
+    """Model landmarks (21, 3) in the neck frame and in the camera frame, mm."""
+    a, palm = unpack(y)
+    lm = forward_kinematics(a, palm, hand)
+    return lm, lm @ obs.r_nc.T + obs.t_nc_mm
+
+
+def scaled_hand(hand0: HandGeometry, h: jax.Array) -> HandGeometry:
+    """The hand ``hand0`` with global scale exp(h[0]) and per-finger segment factors exp(h[1:6])."""
+    s = jnp.exp(h[0])
+    f = jnp.exp(h[1:6])
+    return HandGeometry(segments_mm=hand0.segments_mm * s * f[:, None], bases_mm=hand0.bases_mm * s,
+                        rom_rad=hand0.rom_rad)
+
+
+def _pixel_errors(y, hand, obs, camera, opts: FitOptions):
+    """Pixel error / sigma (21, 2) of every landmark (garbage where not visible)."""
+    _, cam = landmarks_camera(y, hand, obs)
+    return (project_px(cam, camera) - obs.observed_px) / opts.sigma_px
+
+
+def _prior_res(y, opts: FitOptions):
+    return (y[:N_ANGLES] - 0.5) / opts.prior_sigma
+
+
+def _contact_res(y, hand, obs, opts: FitOptions):
+    a, palm = unpack(y)
+    tips = forward_kinematics(a, palm, hand)[_TIPS]
+    return obs.press * (tips[:, 2] - obs.board_z_mm) / opts.contact_sigma_mm
+
+
+def _robust(e, vis, opts: FitOptions):
+    """Cauchy cost per landmark and IRLS weight, from errors e (21, 2) in sigma units."""
+    c2 = (opts.robust_scale_px / opts.sigma_px) ** 2
+    s = jnp.sum(jnp.where(vis[:, None] > 0, e, 0.0) ** 2, axis=-1)
+    rho = vis * c2 * jnp.log1p(s / c2)
+    w = vis / (1.0 + s / c2)
+    return rho, w, s
+
+
+def _cost(y, hand, obs, camera, opts, contact: bool):
+    e = _pixel_errors(y, hand, obs, camera, opts)
+    rho, _, _ = _robust(e, obs.visible, opts)
+    c = jnp.sum(rho) + jnp.sum(_prior_res(y, opts) ** 2)
+    if contact:
+        c = c + jnp.sum(_contact_res(y, hand, obs, opts) ** 2)
+    return c
+
+
+def _weighted_residuals(y, hand, obs, camera, opts, w, contact: bool):
+    """IRLS residual vector at fixed weights w (21,): its squared norm approximates the cost."""
+    e = _pixel_errors(y, hand, obs, camera, opts)
+    e = jnp.where(obs.visible[:, None] > 0, e, 0.0)
+    parts = [jnp.ravel(jnp.sqrt(w)[:, None] * e), _prior_res(y, opts)]
+    if contact:
+        parts.append(_contact_res(y, hand, obs, opts))
+    return jnp.concatenate(parts)
+
+
+def _box():
+    lo = jnp.concatenate([jnp.zeros(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, -jnp.inf)])
+    hi = jnp.concatenate([jnp.ones(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, jnp.inf)])
+    return lo, hi
+
+
+def _active_solve(h, g, y, lo, hi, damp):
+    """Box-projected damped Gauss-Newton step (active set as in vpcalib.solve)."""
+    at_lo, at_hi = y <= lo, y >= hi
+
+    def solve(active):
+        free = ~active
+        ff = free[:, None] & free[None, :]
+        a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, damp, 1.0))
+        chol = jnp.linalg.cholesky(a_mat)
+        return jax.scipy.linalg.cho_solve((chol, True), -jnp.where(free, g, 0.0))
+
+    active = (at_lo & (g > 0)) | (at_hi & (g < 0))
+    step = solve(active)
+    for _ in range(2):
+        active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
+        step = solve(active)
+    return step
+
+
+# --------------------------------------------------------------------------- one photo
+
+def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool):
+    lo, hi = _box()
+
+    def linearise(y):
+        e = _pixel_errors(y, hand, obs, camera, opts)
+        _, w, _ = _robust(e, obs.visible, opts)
+        w = jax.lax.stop_gradient(w)
+        jac = jax.jacfwd(lambda yy: _weighted_residuals(yy, hand, obs, camera, opts, w, contact))(y)
+        r = _weighted_residuals(y, hand, obs, camera, opts, w, contact)
+        return jac.T @ r, jac.T @ jac
+
+    def body(state):
+        y, c, lam, k, _ = state
+        g, h = linearise(y)
+        d = jnp.abs(jnp.diag(h))
+        damp = lam * jnp.maximum(d, 1e-9 * (1.0 + jnp.max(d)))
+        step = _active_solve(h, g, y, lo, hi, damp)
+        y_t = jnp.clip(y + step, lo, hi)
+        c_t = _cost(y_t, hand, obs, camera, opts, contact)
+        accept = jnp.isfinite(c_t) & (c_t < c)
+        small = accept & (c - c_t <= opts.rtol * jnp.maximum(c, 1e-300))
+        pg = jnp.max(jnp.abs(y - jnp.clip(y - g, lo, hi)))
+        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
+        done = small | (pg < opts.gtol) | (lam_new > 1e12)
+        return (jnp.where(accept, y_t, y), jnp.where(accept, c_t, c), lam_new, k + 1, done)
+
+    def cond(state):
+        return (~state[4]) & (state[3] < opts.max_steps)
+
+    c0 = _cost(y0, hand, obs, camera, opts, contact)
+    init = (y0, c0, jnp.asarray(opts.lambda_init), jnp.asarray(0), jnp.asarray(False))
+    y, c, _, k, done = jax.lax.while_loop(cond, body, init)
+    return y, c, k, done
+
+
+def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions) -> PhotoFit:
+    lm, cam = landmarks_camera(y, hand, obs)
+    px = project_px(cam, camera)
+    vis = obs.visible
+    err = jnp.linalg.norm(px - obs.observed_px, axis=-1) * (vis > 0)
+    n_vis = jnp.sum(vis > 0)
+    rms = jnp.sqrt(jnp.sum(err ** 2) / jnp.maximum(n_vis, 1))
+    e = _pixel_errors(y, hand, obs, camera, opts)
+    _, w, s = _robust(e, vis, opts)
+    jac = jax.jacfwd(lambda yy: _weighted_residuals(yy, hand, obs, camera, opts, w, False))(y)
+    h = jac.T @ jac
+    chi2 = jnp.sum(w * s)
+    dof = 2.0 * jnp.sum(w) - N_UNKNOWNS
+    scale = jnp.where(dof > 0, jnp.maximum(1.0, chi2 / jnp.maximum(dof, 1.0)), 1.0)
+    cov = scale * jnp.linalg.inv(h)
+    cov = 0.5 * (cov + cov.T)
+    a, palm = unpack(y)
+    return PhotoFit(y=y, a=a, palm=palm, landmarks_mm=lm, landmarks_cam_mm=cam, landmarks_px=px,
+                    residuals_px=err, weights=w, reproj_rms_px=rms, cov=cov, cost=c,
+                    converged=done, n_steps=k)
+
+
+@partial(jax.jit, static_argnames=("opts", "contact"))
+def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
+               opts: FitOptions = FitOptions(), contact: bool = False) -> PhotoFit:
+    """Fit a batch of photos (one compiled call).
+
+    Parameters
+    ----------
+    y0 : (N, 26) array
+        Starting points (e.g. from :func:`initial_guesses`); N may hold several
+        starts per photo (then repeat the photo's ``obs`` rows).
+    obs : PhotoObs
+        With a leading axis N.
+    hand : HandGeometry
+        Shared segment lengths.
+    camera : CameraModel
+    opts : FitOptions
+    contact : bool
+        Also pull pressing fingertips onto the string plane (default off: the
+        measured fingertip positions then come from the image alone).
+
+    Returns
+    -------
+    PhotoFit with a leading axis N.
+    """
+    def one(y_init, o):
+        y, c, k, done = _lm_photo(y_init, hand, o, camera, opts, contact)
+        return _finish(y, c, k, done, hand, o, camera, opts)
+
+    return jax.vmap(one)(y0, obs)
+
+
+# --------------------------------------------------------------------------- hand fit
+
+def _hand_prior(h, opts: FitOptions):
+    return h[1:] / opts.finger_factor_sigma
+
+
+def _lin_joint(y, h, hand0, obs, camera, opts):
+    """Per-photo pieces of the joint normal equations at (y, h)."""
+    hand = scaled_hand(hand0, h)
+    e = _pixel_errors(y, hand, obs, camera, opts)
+    _, w, _ = _robust(e, obs.visible, opts)
+    w = jax.lax.stop_gradient(w)
+
+    def res(yy, hh):
+        return _weighted_residuals(yy, scaled_hand(hand0, hh), obs, camera, opts, w, True)
+
+    r = res(y, h)
+    jy, jh = jax.jacfwd(res, argnums=(0, 1))(y, h)
+    return jy.T @ r, jh.T @ r, jy.T @ jy, jy.T @ jh, jh.T @ jh
+
+
+@partial(jax.jit, static_argnames=("opts",))
+def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraModel,
+             opts: FitOptions = FitOptions(), h0=None) -> HandFit:
+    """Fit the segment lengths jointly with every photo's angles and palm pose.
+
+    Parameters
+    ----------
+    y0 : (N, 26) array
+        Per-photo starting points (the per-photo fits with ``hand0``).
+    obs : PhotoObs
+        Leading axis N; ``press`` and ``board_z_mm`` must be set (the scale
+        of the hand comes from pressed fingertips lying on the string plane,
+        so at least one photo needs a pressing finger and a known neck).
+    hand0 : HandGeometry
+        Starting hand; the result is ``scaled_hand(hand0, h)``.
+    camera : CameraModel
+    opts : FitOptions
+    h0 : (6,) array, optional
+        Starting (log scale, log finger factors); default zeros.
+
+    Returns
+    -------
+    HandFit
+    """
+    lo, hi = _box()
+    h0 = jnp.zeros(N_HAND) if h0 is None else jnp.asarray(h0)
+
+    def total_cost(y, h):
+        hand = scaled_hand(hand0, h)
+        per = jax.vmap(lambda yy, o: _cost(yy, hand, o, camera, opts, True))(y, obs)
+        return jnp.sum(per) + jnp.sum(_hand_prior(h, opts) ** 2)
+
+    def body(state):
+        y, h, c, lam, k, _ = state
+        gy, gh, hyy, hyh, hhh = jax.vmap(lambda yy, o: _lin_joint(yy, h, hand0, o, camera, opts))(y, obs)
+        jp = jax.jacfwd(lambda hh: _hand_prior(hh, opts))(h)
+        gh_t = jnp.sum(gh, axis=0) + jp.T @ _hand_prior(h, opts)
+        hhh_t = jnp.sum(hhh, axis=0) + jp.T @ jp
+        dy_diag = jnp.abs(jnp.diagonal(hyy, axis1=1, axis2=2))
+        damp_y = lam * jnp.maximum(dy_diag, 1e-9 * (1.0 + jnp.max(dy_diag, axis=1, keepdims=True)))
+        dh_diag = jnp.abs(jnp.diag(hhh_t))
+        damp_h = lam * jnp.maximum(dh_diag, 1e-9 * (1.0 + jnp.max(dh_diag)))
+        at_lo, at_hi = y <= lo, y >= hi
+
+        def schur(active):
+            free = ~active                                           # (N, 26)
+            ff = free[:, :, None] & free[:, None, :]
+            eye = jnp.eye(N_UNKNOWNS)
+            a_mat = jnp.where(ff, hyy, 0.0) + eye * jnp.where(free, damp_y, 1.0)[:, None, :]
+            b_mat = jnp.where(free[:, :, None], hyh, 0.0)           # (N, 26, 6)
+            g_y = jnp.where(free, gy, 0.0)
+            chol = jnp.linalg.cholesky(a_mat)
+            solve = jax.vmap(lambda L, b: jax.scipy.linalg.cho_solve((L, True), b))
+            ainv_b = solve(chol, b_mat)
+            ainv_g = solve(chol, g_y)
+            s_mat = hhh_t + jnp.diag(damp_h) - jnp.einsum("nij,nik->jk", b_mat, ainv_b)
+            rhs = -gh_t + jnp.einsum("nij,ni->j", b_mat, ainv_g)
+            dh = jnp.linalg.solve(s_mat, rhs)
+            dy = -ainv_g - jnp.einsum("nij,j->ni", ainv_b, dh)
+            return dy, dh
+
+        active = (at_lo & (gy > 0)) | (at_hi & (gy < 0))
+        dy, dh = schur(active)
+        for _ in range(2):
+            active = active | (at_lo & (dy < 0)) | (at_hi & (dy > 0))
+            dy, dh = schur(active)
+        y_t = jnp.clip(y + dy, lo, hi)
+        h_t = h + dh
+        c_t = total_cost(y_t, h_t)
+        accept = jnp.isfinite(c_t) & (c_t < c)
+        small = accept & (c - c_t <= opts.rtol * jnp.maximum(c, 1e-300))
+        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
+        done = small | (lam_new > 1e12)
+        return (jnp.where(accept, y_t, y), jnp.where(accept, h_t, h), jnp.where(accept, c_t, c),
+                lam_new, k + 1, done)
+
+    def cond(state):
+        return (~state[5]) & (state[4] < opts.max_steps_hand)
+
+    c0 = total_cost(y0, h0)
+    init = (y0, h0, c0, jnp.asarray(opts.lambda_init), jnp.asarray(0), jnp.asarray(False))
+    y, h, c, _, k, done = jax.lax.while_loop(cond, body, init)
+    return HandFit(hand=scaled_hand(hand0, h), log_scale=h[0], log_finger=h[1:], y=y, cost=c,
+                   n_steps=k, converged=done)
+
+
+# --------------------------------------------------------------------------- starting points
+
+#: Starting angles: a moderately flexed and a nearly straight hand (the
+#: flexion sign is what a single view leaves most ambiguous).
+START_ANGLES = (0.5, 0.2)
+
+
+def palm_pose_from_camera(r_cp: np.ndarray, t_cp_mm: np.ndarray, r_nc: np.ndarray,
+                          t_nc_mm: np.ndarray) -> np.ndarray:
+    """Core palm pose (6,) in the neck frame from a palm->camera pose.
+
+    ``X_cam = r_cp X_palm + t_cp``; ``X_cam = r_nc X_neck + t_nc``.
+    """
+    import cv2
+
+    r_np = r_nc.T @ r_cp
+    t_np = r_nc.T @ (np.ravel(t_cp_mm) - np.ravel(t_nc_mm))
+    rv, _ = cv2.Rodrigues(r_np @ R_NOMINAL.T)
+    return np.concatenate([t_np, np.ravel(rv)])
+
+
+def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraModel,
+                    r_nc=None, t_nc_mm=None, start_angles=START_ANGLES) -> list[np.ndarray]:
+    """Starting points y (26,) for one photo: palm pose by PnP on the palm landmarks.
+
+    The wrist and the four finger MCPs are rigid and coplanar in the palm
+    frame, so ``cv2.solvePnPGeneric`` (IPPE) gives the palm pose and its
+    mirror ambiguity; each pose is combined with each of ``start_angles``.
+
+    Parameters
+    ----------
+    observed_px : (21, 2) array   OpenCV (x, y) px
+    visible : (21,) array         1 where seen
+    hand : HandGeometry
+    camera : CameraModel
+    r_nc, t_nc_mm : neck->camera pose; None for the identity (no neck)
+    start_angles : tuple of float
+
+    Returns
+    -------
+    list of (26,) arrays (possibly empty when fewer than 4 palm landmarks are seen).
+    """
+    import cv2
+
+    r_nc = np.eye(3) if r_nc is None else np.asarray(r_nc, float)
+    t_nc_mm = np.zeros(3) if t_nc_mm is None else np.asarray(t_nc_mm, float)
+    idx = [i for i in PALM_PLANE_LANDMARKS if visible[i] > 0]
+    if len(idx) < 4:
+        return []
+    obj = np.asarray(landmarks_palm(jnp.full((5, 4), 0.5), hand))[idx]
+    img = np.asarray(observed_px, float)[idx]
+    k = np.asarray(camera.k_matrix)
+    d = np.asarray(camera.dist)
+    try:
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj.astype(np.float64), img.astype(np.float64), k, d,
+                                                 flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        n, rvecs, tvecs = 0, [], []
+    out = []
+    for rv, tv in zip(rvecs[:n], tvecs[:n]):
+        if not np.all(np.isfinite(rv)) or tv.ravel()[2] <= 0:
+            continue
+        r_cp, _ = cv2.Rodrigues(rv)
+        palm = palm_pose_from_camera(r_cp, tv, r_nc, t_nc_mm)
+        for s in start_angles:
+            a = np.full((5, 4), s)
+            a[1:, 0] = 0.5   # abduction: start at the neutral splay
+            a[0, :2] = 0.5
+            out.append(np.asarray(pack(jnp.asarray(a), jnp.asarray(palm))))
+    return out
+
+
+# --------------------------------------------------------------------------- many photos
+
+#: Fewest landmarks a photo needs (the palm pose alone takes 4 palm points).
+MIN_LANDMARKS = 6
+#: Batches are padded to a multiple of this, so that a few more or fewer
+#: photos reuse the compiled fit.
+BATCH_QUANTUM = 8
+
+
+@dataclass(frozen=True)
+class PhotoInput:
+    """One photo's data for :func:`fit_many` (numpy; pixel coordinates OpenCV (x, y)).
+
+    Attributes
+    ----------
+    observed_px : (21, 2) ndarray   landmark positions, px (NaN where missing)
+    weight : (21,) ndarray          fit weight per landmark, 0 where missing
+    r_nc : (3, 3) ndarray or None   neck->camera rotation; None when no neck is known
+    t_nc_mm : (3,) ndarray or None  neck->camera translation, mm
+    press : (5,) ndarray            fingers the labelled chord presses with (1.0), for the hand fit
+    board_z_mm : float              string-plane height in the neck frame, mm
+    """
+
+    observed_px: np.ndarray
+    weight: np.ndarray
+    r_nc: np.ndarray | None = None
+    t_nc_mm: np.ndarray | None = None
+    press: np.ndarray = None
+    board_z_mm: float = 0.0
+
+    @property
+    def neck_known(self) -> bool:
+        return self.r_nc is not None
+
+    def obs(self) -> PhotoObs:
+        w = np.asarray(self.weight, float)
+        xy = np.where(w[:, None] > 0, np.nan_to_num(np.asarray(self.observed_px, float)), 0.0)
+        return PhotoObs(observed_px=jnp.asarray(xy), visible=jnp.asarray(w),
+                        r_nc=jnp.asarray(np.eye(3) if self.r_nc is None else self.r_nc, dtype=float),
+                        t_nc_mm=jnp.asarray(np.zeros(3) if self.t_nc_mm is None else self.t_nc_mm,
+                                            dtype=float),
+                        press=jnp.asarray(np.zeros(5) if self.press is None else self.press, dtype=float),
+                        board_z_mm=jnp.asarray(float(self.board_z_mm)))
+
+
+def check_input(p: PhotoInput) -> str:
+    """Why a photo cannot be fitted ('' when it can)."""
+    w = np.asarray(p.weight)
+    n = int(np.sum(w > 0))
+    n_palm = int(np.sum(w[list(PALM_PLANE_LANDMARKS)] > 0))
+    if n == 0:
+        return "no hand landmarks found (no hand in the photo, or no markers on it)"
+    if n < MIN_LANDMARKS:
+        return f"only {n} hand landmarks found (need at least {MIN_LANDMARKS})"
+    if n_palm < 4:
+        return (f"only {n_palm} of the 5 palm landmarks (wrist and the four finger MCPs) found; "
+                "need 4 to place the palm")
+    return ""
+
+
+def _stack(items):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
+
+
+def _pad(n: int) -> int:
+    return max(BATCH_QUANTUM, -(-n // BATCH_QUANTUM) * BATCH_QUANTUM)
+
+
+def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
+             y_start: list | None = None, n_starts: int = 4) -> list:
+    """Fit photos in one batched call, several starts each; keep each photo's best.
+
+    Parameters
+    ----------
+    inputs : list of PhotoInput
+    hand : HandGeometry
+    camera : CameraModel
+    opts : FitOptions
+    y_start : list of (26,) arrays or None, optional
+        Per photo, a warm start tried first, before the PnP starts (None
+        entries: PnP starts only).
+    n_starts : int
+        Starts per photo (PnP poses x :data:`START_ANGLES`, repeated to fill).
+
+    Returns
+    -------
+    list
+        Per photo, a :class:`PhotoFit` of numpy arrays, or a str saying why
+        the photo could not be fitted.
+    """
+    rows, ys, owner, out = [], [], [], [None] * len(inputs)
+    for k, p in enumerate(inputs):
+        why = check_input(p)
+        if why:
+            out[k] = why
+            continue
+        starts = initial_guesses(p.observed_px, p.weight, hand, camera, p.r_nc, p.t_nc_mm)
+        if y_start is not None and y_start[k] is not None:
+            starts = [np.asarray(y_start[k], float)] + starts[:n_starts - 1]
+        if not starts:
+            out[k] = "the palm landmarks admit no pose in front of the camera (PnP failed)"
+            continue
+        starts = (starts * n_starts)[:n_starts]
+        o = p.obs()
+        for y in starts:
+            rows.append(o)
+            ys.append(y)
+            owner.append(k)
+    if not rows:
+        return out
+    n = len(rows)
+    pad = _pad(n) - n
+    rows += [rows[-1]] * pad
+    ys += [ys[-1]] * pad
+    res = fit_photos(jnp.asarray(np.stack(ys)), _stack(rows), hand, camera, opts)
+    res = jax.tree_util.tree_map(np.asarray, res)
+    cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
+    owner = np.asarray(owner)
+    for k in set(owner.tolist()):
+        idx = np.flatnonzero(owner == k)
+        b = idx[np.argmin(cost[idx])]
+        out[k] = jax.tree_util.tree_map(lambda x: x[b], res)
+    return out
+
+
+@dataclass(frozen=True)
+class PlayerFit:
+    """Result of :func:`fit_player`.
+
+    Attributes
+    ----------
+    hand : HandGeometry
+        The hand used for the final fits (fitted, or the given one).
+    fits : list
+        Per photo, a PhotoFit (numpy) or a str (why it failed).
+    hand_fit : HandFit or None
+        The joint segment-length fit, when one was made.
+    message : str
+        Why the segment lengths were not fitted, if they were not.
+    """
+
+    hand: HandGeometry
+    fits: list
+    hand_fit: HandFit | None
+    message: str = ""
+
+
+def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
+               fit_segments: bool = True) -> PlayerFit:
+    """All photos of one player: segment lengths jointly, then each photo.
+
+    1. every photo is fitted with ``hand0`` (multi-start);
+    2. if ``fit_segments``, :func:`fit_hand` refines the hand on the photos
+       whose neck is known and whose chord presses a string (their fingertips
+       on the string plane give the scale), jointly with their poses;
+    3. every photo is refitted with that hand (no contact term: fingertip
+       positions, and so strings and frets, come from the image alone).
+    """
+    first = fit_many(inputs, hand0, camera, opts)
+    use = [k for k, (p, f) in enumerate(zip(inputs, first))
+           if not isinstance(f, str) and p.neck_known and p.press is not None and np.sum(p.press) > 0]
+    if not fit_segments:
+        return PlayerFit(hand0, first, None, "segment lengths not fitted (given hand used)")
+    if not use:
+        return PlayerFit(hand0, first, None,
+                         "segment lengths not fitted: no photo with a known neck and a pressing finger")
+    n = len(use)
+    pad = _pad(n) - n
+    idx = use + [use[-1]] * pad
+    obs = _stack([inputs[k].obs() for k in idx])
+    y0 = jnp.asarray(np.stack([first[k].y for k in idx]))
+    # Padding repeats a photo: that would count it twice; give copies zero weight.
+    if pad:
+        vis = np.asarray(obs.visible).copy()
+        prs = np.asarray(obs.press).copy()
+        vis[n:] = 0.0
+        prs[n:] = 0.0
+        obs = PhotoObs(obs.observed_px, jnp.asarray(vis), obs.r_nc, obs.t_nc_mm, jnp.asarray(prs),
+                       obs.board_z_mm)
+    hf = fit_hand(y0, obs, hand0, camera, opts)
+    hf = jax.tree_util.tree_map(np.asarray, hf)
+    hand = HandGeometry(segments_mm=jnp.asarray(hf.hand.segments_mm), bases_mm=jnp.asarray(hf.hand.bases_mm),
+                        rom_rad=jnp.asarray(hf.hand.rom_rad))
+    warm = [None] * len(inputs)
+    for j, k in enumerate(use):
+        warm[k] = hf.y[j]
+    # The joint optimum is a warm start; PnP starts with the new hand compete.
+    final = fit_many(inputs, hand, camera, opts, y_start=warm)
+    return PlayerFit(hand, final, hf, "")
