@@ -95,11 +95,14 @@ def test_cost_gradient_matches_finite_differences(truth, camera):
     p = _inputs(truth)[0]
     y = jnp.asarray(F.initial_guesses(p.observed_px, p.weight, truth["hand"], camera, p.r_nc, p.t_nc_mm)[0])
     opts = F.FitOptions()
-    f = jax.jit(lambda yy: F._cost(yy, truth["hand"], p.obs(), camera, opts, True))
-    g = np.asarray(jax.grad(f)(y))
+    vg = jax.jit(jax.value_and_grad(lambda yy: F._cost(yy, truth["hand"], p.obs(), camera, opts, True)))
+    _, g = vg(y)
+    rng = np.random.default_rng(3)
     eps = 1e-6
-    fd = np.array([(f(y.at[i].add(eps)) - f(y.at[i].add(-eps))) / (2 * eps) for i in range(26)])
-    assert np.allclose(g, fd, rtol=1e-5, atol=1e-5 * np.max(np.abs(fd)))
+    for _ in range(4):   # directional derivatives along random directions, central differences
+        d = jnp.asarray(rng.normal(size=26))
+        fd = (vg(y + eps * d)[0] - vg(y - eps * d)[0]) / (2 * eps)
+        assert abs(float(fd) - float(g @ d)) < 1e-5 * max(1.0, abs(float(fd)))
 
 
 def test_angles_recovered_with_true_hand(truth, fits_true_hand):

@@ -1,12 +1,24 @@
-"""JAX set-up shared by every module that computes: float64 on, one place.
+"""JAX set-up shared by every module that computes: float64 and the compile cache.
 
 The energy minimum is compared with scipy to 1e-6 relative and gradients with
 finite differences, which float32 cannot support, so every vpcalib computation
 runs in float64.
+
+Compiled programs are kept in a persistent cache (``$VPCALIB_JAX_CACHE``,
+default ``~/.cache/vpcalib/jax``; set it empty to disable) so that the CLI's
+second start does not compile again: compilation is most of what a user waits
+for on a cold start.
 """
+import os
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+_cache = os.environ.get("VPCALIB_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "vpcalib", "jax"))
+if _cache:
+    jax.config.update("jax_compilation_cache_dir", _cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 import jax.numpy as jnp  # noqa: E402
 

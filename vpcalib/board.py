@@ -116,7 +116,8 @@ def parse_board(arg) -> BoardSpec:
         try:
             return BoardSpec(**d)
         except InputError as e:
-            raise InputError(e.message, path=s, field=f"$.{e.field}" if e.field else None, fix=e.fix) from None
+            raise InputError(e.message, path=s, field=f"$.{e.field}" if e.field else None,
+                             fix=e.fix) from None
     parts = s.split(":")
     try:
         sx, sy = (int(v) for v in parts[0].lower().split("x"))

@@ -41,20 +41,20 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from ._jax import jax, jnp
 from .chords import ChordTargets, analyse, load_library, stack_targets
-from .energy import N_ANGLES, N_UNKNOWNS, pack, unpack as unpack_y
+from .energy import N_ANGLES, N_UNKNOWNS
 from .errors import InputError
 from .hand import DOF_NAMES, FINGER_NAMES, HandGeometry, hand_from_length
 from .neck import NeckGeometry
 from .params import ALPHA_MASK, BETA_MASK, PALM_NAMES, EnergyParams, load_params
-from .solve import LevenbergMarquardt, initial_guess, minimize_batch
+from .solve import LevenbergMarquardt, initial_guess
 
 WEIGHT_FIELDS = ("alpha", "beta", "gamma", "eta", "palm_kappa")
 #: (field, index) of the weight whose group is held fixed (the gauge).
@@ -189,13 +189,18 @@ def _layout(ref: EnergyParams, sharing: dict):
 
 @dataclass(frozen=True)
 class ProblemInfo:
-    """Hashable, non-array facts about a problem (static under jit)."""
+    """Non-array facts about a problem (static under jit).
 
-    theta_names: tuple
-    chord_ids: tuple
-    images: tuple
-    config_json: str
-    solver: LevenbergMarquardt
+    Only ``solver`` changes the computation (array shapes carry the rest), so
+    only it takes part in equality: problems on other chords, configs or
+    priors of the same sizes reuse compiled code.
+    """
+
+    theta_names: tuple = field(compare=False)
+    chord_ids: tuple = field(compare=False)
+    images: tuple = field(compare=False)
+    config_json: str = field(compare=False)
+    solver: LevenbergMarquardt = LevenbergMarquardt()
 
 
 @dataclass(frozen=True)
@@ -520,35 +525,68 @@ def log_posterior(theta, problem: CalibrationProblem) -> jax.Array:
     return jnp.where(jnp.isfinite(out), out, -jnp.inf)
 
 
+@jax.tree_util.register_static
+@dataclass(frozen=True)
+class _Static:
+    solver: LevenbergMarquardt
+
+
 @jax.jit
-def _res_jac(theta, y0, problem: CalibrationProblem):
-    """R, dR/dθ and y* in one compiled call (Jacobian by implicit diff, per photo)."""
-    from .implicit import make_argmin
+def _solve_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeometry, y0, static: _Static):
+    # The one compiled solve program (per batch size): calibration, prediction
+    # and the synthetic generator all go through it.
+    from .implicit import argmin_batch
 
-    f = make_argmin(problem.info.solver)
+    return argmin_batch(y0, params, targets, hand, static.solver)
 
-    def y_of(th, y0c, tc):
-        return f(y0c, unpack_theta(th, problem), tc, problem.hand)
 
-    def one(y0c, tc):
-        y, vjp = jax.vjp(lambda th: y_of(th, y0c, tc), theta)
-        jac = jax.vmap(vjp)(jnp.eye(N_UNKNOWNS))[0]          # (26, P)
-        return y, jac
+@jax.jit
+def _initial_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeometry):
+    return jax.vmap(initial_guess, in_axes=(None, 0, None))(params, targets, hand)
 
-    y, dy = jax.vmap(one)(y0, problem.targets)               # (N, 26), (N, 26, P)
+
+def solve_minima(theta, problem: CalibrationProblem, y0=None) -> jax.Array:
+    """y* (N, 26) of the problem's photos at θ, warm-started at ``y0``
+    (default ``problem.y_warm``); one compiled call."""
+    y0 = problem.y_warm if y0 is None else y0
+    return _solve_batch(unpack_theta(jnp.asarray(theta), problem), problem.targets, problem.hand, y0,
+                        _Static(problem.info.solver))
+
+
+@jax.jit
+def _residuals_at(theta, y, problem: CalibrationProblem):
     ra, rp, rprior = _split_residuals(theta, y, problem)
+    return jnp.concatenate([ra.ravel(), rp.ravel(), rprior])
+
+
+@jax.jit
+def _jacobian_at(theta, y, problem: CalibrationProblem):
+    """dR/dθ (N*26 + P, P) at the minima ``y`` (N, 26) of θ, by implicit diff.
+
+    No solver runs here: :func:`vpcalib.implicit.make_at_solution` returns y
+    and differentiates the fixed-point condition at it.
+    """
+    from .implicit import make_at_solution
+
+    at = make_at_solution()
+
+    def one(yc, tc):
+        _, vjp = jax.vjp(lambda th: at(yc, unpack_theta(th, problem), tc, problem.hand), theta)
+        return jax.vmap(vjp)(jnp.eye(N_UNKNOWNS))[0]          # (26, P)
+
+    dy = jax.vmap(one)(y, problem.targets)                     # (N, 26, P)
     ja = jnp.einsum("nij,njp->nip", problem.w_a, dy[:, :N_ANGLES])
     jp = jnp.einsum("nij,njp->nip", problem.w_palm, dy[:, N_ANGLES:])
     jprior = jnp.sqrt(problem.prior_scale) * jnp.diag(1.0 / problem.prior_sd)
     P = theta.shape[0]
-    r = jnp.concatenate([ra.ravel(), rp.ravel(), rprior])
-    j = jnp.concatenate([ja.reshape(-1, P), jp.reshape(-1, P), jprior])
-    return r, j, y
+    return jnp.concatenate([ja.reshape(-1, P), jp.reshape(-1, P), jprior])
 
 
-@jax.jit
-def _res_only(theta, y0, problem: CalibrationProblem):
-    return outer_residuals(theta, problem, y0)
+def residuals_and_minima(theta, problem: CalibrationProblem, y0=None):
+    """(R (N*26 + P,), y* (N, 26)) at θ: solve, then whitened residuals."""
+    theta = jnp.asarray(theta, dtype=float)
+    y = solve_minima(theta, problem, y0)
+    return _residuals_at(theta, y, problem), y
 
 
 # --------------------------------------------------------------------------- fit
@@ -608,9 +646,8 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
     t0 = time.perf_counter()
     lo, hi = np.asarray(problem.lower), np.asarray(problem.upper)
     theta = np.clip(np.asarray(problem.theta_hat if theta0 is None else theta0, float), lo, hi)
-    y = problem.y_warm
-    r, j, y = _res_jac(jnp.asarray(theta), y, problem)
-    r, j = np.asarray(r), np.asarray(j)
+    r, y = residuals_and_minima(theta, problem)
+    r, j = np.asarray(r), np.asarray(_jacobian_at(jnp.asarray(theta), y, problem))
     loss = loss0 = float(r @ r)
     lam, n_evals, converged, message = 1e-2, 1, False, "max_iter reached"
     history = [(0, loss, lam)]
@@ -628,7 +665,7 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
         if pred <= tol * loss + 1e-24:
             converged, message = True, "predicted decrease below tol"
             break
-        r_t, j_t, y_t = _res_jac(jnp.asarray(theta_t), y, problem)
+        r_t, y_t = residuals_and_minima(theta_t, problem, y)
         r_t = np.asarray(r_t)
         n_evals += 1
         loss_t = float(r_t @ r_t)
@@ -636,7 +673,8 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
         if accepted:
             rel = (loss - loss_t) / max(loss, 1e-300)
             small_step = np.max(np.abs(theta_t - theta)) <= tol * (1.0 + np.max(np.abs(theta)))
-            theta, r, j, y, loss = theta_t, r_t, np.asarray(j_t), y_t, loss_t
+            theta, r, y, loss = theta_t, r_t, y_t, loss_t
+            j = np.asarray(_jacobian_at(jnp.asarray(theta), y, problem))
             lam = max(lam / 5.0, 1e-9)
             n_rejected = 0
         else:
@@ -707,10 +745,26 @@ def determined_mask(result: FitResult, max_ratio: float = 0.5) -> np.ndarray:
 
 # --------------------------------------------------------------------------- predict / evaluate
 
+def minima(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+           solver: LevenbergMarquardt = LevenbergMarquardt()) -> jax.Array:
+    """y* (N, 26) of a batch of chords under ``params``: the core minimiser from
+    its default start, polished to an exact fixed point (as in the fit)."""
+    return _solve_batch(params, targets, hand, _initial_batch(params, targets, hand), _Static(solver))
+
+
+class Prediction(NamedTuple):
+    """Energy minima of a batch: ``a`` (N, 5, 4) normalised, ``palm`` (N, 6), ``y`` (N, 26)."""
+
+    a: np.ndarray
+    palm: np.ndarray
+    y: np.ndarray
+
+
 def predict(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-            solver: LevenbergMarquardt = LevenbergMarquardt()):
-    """The energy minima (Solution, batched) of chords under ``params``."""
-    return minimize_batch(params, targets, hand, solver)
+            solver: LevenbergMarquardt = LevenbergMarquardt()) -> Prediction:
+    """The energy minima of chords under ``params`` (see :func:`minima`)."""
+    y = np.asarray(minima(params, targets, hand, solver))
+    return Prediction(a=y[:, :N_ANGLES].reshape(-1, 5, 4), palm=y[:, N_ANGLES:], y=y)
 
 
 def angle_errors_deg(a_pred, a_ref, hand: HandGeometry) -> np.ndarray:
@@ -752,16 +806,12 @@ def evaluate_holdout(measurements: dict, indices, params: EnergyParams, referenc
     warns: list = []
     hand, neck, lib_by_id = _context(measurements, path, warns)
     keep = set(indices)
-    usable = _usable_photos(measurements, lib_by_id, neck, path, (), warns)
-    sel = [k for k, x in enumerate(usable) if x[0] in keep]
-    if not sel:
+    photos = [x for x in _usable_photos(measurements, lib_by_id, neck, path, (), warns) if x[0] in keep]
+    if not photos:
         return {"photos": [], "summary": {}}
-    # Solve every usable photo (one compiled shape shared with the synthetic
-    # generator and with other calls on the same document), keep the held-out.
-    targets = stack_targets([t for _, _, t in usable])
-    a_fit = np.asarray(predict(params, targets, hand, solver).a)[sel]
-    a_ref = np.asarray(predict(reference, targets, hand, solver).a)[sel]
-    photos = [usable[k] for k in sel]
+    targets = stack_targets([t for _, _, t in photos])
+    a_fit = predict(params, targets, hand, solver).a
+    a_ref = predict(reference, targets, hand, solver).a
     rows, e_fit_m, e_ref_m, e_fit_t, e_ref_t = [], [], [], [], []
     for k, (idx, p, _) in enumerate(photos):
         a_meas = np.asarray(p["a"], float)
@@ -813,8 +863,8 @@ def holdout_indices(measurements: dict, holdout, seed: int = 0) -> list[int]:
 # --------------------------------------------------------------------------- synthetic data
 
 def synthetic_measurements(player, positions, noise_deg: float = 1.5, seed: int = 0, *,
-                           cov_deg: float | None = None, palm_noise_mm: float = 2.0,
-                           palm_noise_rad: float = 0.02, neck: NeckGeometry | None = None,
+                           cov_deg: float | None = None, palm_noise_mm: float | None = None,
+                           palm_noise_rad: float | None = None, neck: NeckGeometry | None = None,
                            chords_source: str = "builtin",
                            solver: LevenbergMarquardt | None = None) -> dict:
     """A measurements document of a synthetic player (true minima + Gaussian noise).
@@ -831,8 +881,10 @@ def synthetic_measurements(player, positions, noise_deg: float = 1.5, seed: int 
     cov_deg : float, optional
         The per-DOF standard deviation written into ``a_cov`` (degrees);
         default ``noise_deg``, or 1.5 when noise_deg is 0.
-    palm_noise_mm, palm_noise_rad : float
-        Palm pose noise (position, rotation vector), also written to palm_cov.
+    palm_noise_mm, palm_noise_rad : float, optional
+        Palm pose noise (position, rotation vector); default 2 mm and 0.02 rad,
+        or 0 when ``noise_deg`` is 0. palm_cov always says 2 mm / 0.02 rad (or
+        the noise given, if larger).
 
     Returns
     -------
@@ -847,13 +899,16 @@ def synthetic_measurements(player, positions, noise_deg: float = 1.5, seed: int 
     bad = [a for a in ans if a.status != "ok"]
     if bad:
         raise ValueError(f"position {bad[0].position.id} is invalid: {bad[0].message}")
-    sol = minimize_batch(player.params, stack_targets([a.targets for a in ans]), player.hand, solver)
+    sol = predict(player.params, stack_targets([a.targets for a in ans]), player.hand, solver)
     rng_deg = np.degrees(np.asarray(player.hand.rom_rad[..., 1] - player.hand.rom_rad[..., 0])).ravel()
     cov_deg = (noise_deg if noise_deg > 0 else 1.5) if cov_deg is None else cov_deg
     sd_a = noise_deg / rng_deg
     cov_a = np.diag((cov_deg / rng_deg) ** 2)
+    quiet = noise_deg == 0
+    palm_noise_mm = (0.0 if quiet else 2.0) if palm_noise_mm is None else palm_noise_mm
+    palm_noise_rad = (0.0 if quiet else 0.02) if palm_noise_rad is None else palm_noise_rad
     sd_p = np.array([palm_noise_mm] * 3 + [palm_noise_rad] * 3)
-    cov_p = np.diag(np.maximum(sd_p, 1e-3) ** 2)
+    cov_p = np.diag(np.maximum(sd_p, [2.0] * 3 + [0.02] * 3) ** 2)
     photos = []
     for k, an in enumerate(ans):
         a_true = np.asarray(sol.a[k]).ravel()
@@ -864,8 +919,7 @@ def synthetic_measurements(player, positions, noise_deg: float = 1.5, seed: int 
                        "status": "ok", "a": a_m.reshape(5, 4).tolist(), "a_cov": cov_a.tolist(),
                        "palm": p_m.tolist(), "palm_cov": cov_p.tolist(), "neck_known": True,
                        "diagnostics": {"synthetic_truth": {"a": a_true.reshape(5, 4).tolist(),
-                                                           "palm": p_true.tolist(),
-                                                           "converged": bool(sol.converged[k])}}})
+                                                           "palm": p_true.tolist()}}})
     return {"format": "vpcalib.measurements", "version": 1, "chords_source": chords_source,
             "hand": player.hand.to_json(), "neck": neck.to_json(), "photos": photos}
 
@@ -938,7 +992,7 @@ def load_problem(calibration_json_path: str | os.PathLike) -> CalibrationProblem
         raise InputError("θ names in the file do not match its config", path=path, field="$.theta.names",
                          fix="re-run `vpcalib calibrate`")
     theta = jnp.asarray(doc["theta"]["values"], dtype=float)
-    _, y = _res_only(theta, prob.y_warm, prob)
+    y = solve_minima(theta, prob)
     return prob.replace(theta_hat=theta, y_warm=y)
 
 

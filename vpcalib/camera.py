@@ -235,11 +235,13 @@ class Calibration:
     camera: Camera | None
     rms_px: float | None
     views: tuple            # ViewResult per photo, in input order
-    messages: tuple         # one line per dropped photo
+    messages: tuple         # one line per dropped (or suspicious) photo
 
 
 #: Fewer ChArUco corners than this in a view and it is dropped.
 MIN_CORNERS = 8
+#: A view reprojecting worse than this (px) gets a warning.
+HIGH_VIEW_RMS_PX = 2.0
 #: Image file endings read as photos.
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
@@ -345,4 +347,8 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool = True, min_corners: int = MI
             "dropped": [{"image": Path(v.image).name, "reason": v.reason} for v in views if not v.ok],
             "board": spec.to_json()}
     cam = Camera(K, dist, size, info)
+    for v in views:
+        if v.ok and v.rms_px > HIGH_VIEW_RMS_PX:
+            msgs.append(f"{v.image}: reprojection RMS {v.rms_px:.2f} px is high: blurred photo, or the "
+                        f"board spec ({spec.describe()}) does not match it; kept")
     return Calibration(cam, float(rms), tuple(views), tuple(msgs))

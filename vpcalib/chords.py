@@ -236,6 +236,30 @@ def analyse(pos: ChordPosition, neck: NeckGeometry) -> Analysis:
     return Analysis(pos, targets, "ok", "", tuple(pressed))
 
 
+def random_positions(n: int, seed: int = 0) -> list[ChordPosition]:
+    """Random playable-looking positions, for tests and benchmarks.
+
+    Each has 1-4 pressing fingers on distinct strings, frets within two of a
+    base fret in 1..9, fingers in fret order (index lowest); unfretted
+    strings open or muted at random. Deterministic for ``seed``.
+    """
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        base = int(rng.integers(1, 10))
+        fingers = sorted(rng.choice([1, 2, 3, 4], size=int(rng.integers(1, 5)), replace=False))
+        strings = rng.choice(N_STRINGS, size=len(fingers), replace=False)
+        frets = sorted(int(base + rng.integers(0, 3)) for _ in fingers)
+        fr, fg = [-1] * N_STRINGS, [0] * N_STRINGS
+        for f, s, k in zip(fingers, strings, frets):
+            fr[s], fg[s] = k, int(f)
+        for s in range(N_STRINGS):
+            if fr[s] < 0 and rng.uniform() < 0.6:
+                fr[s] = 0
+        out.append(ChordPosition(name=f"random{len(out)}", index=0, frets=tuple(fr), fingers=tuple(fg)))
+    return out
+
+
 def stack_targets(targets: list[ChordTargets]) -> ChordTargets:
     """Stack chords into one batch (leading axis = chord)."""
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *targets)

@@ -9,14 +9,17 @@ pass the identity pose: the "neck frame" is then the camera frame and the palm
 pose is in camera coordinates.
 
 Cost (per photo), with ``e_k`` the pixel error of landmark k divided by
-``sigma_px`` and ``c = robust_scale_px / sigma_px``::
+``sigma_px``, ``s_k = |e_k|^2`` and ``c = robust_scale_px / sigma_px``::
 
-    C(y) = sum_k vis_k c^2 log(1 + |e_k|^2 / c^2)      (Cauchy: robust to a wrong landmark)
+    C(y) = sum_k vis_k c^2 s_k / (c^2 + s_k)           (Geman-McClure: a wrong landmark
+                                                         costs at most c^2, so it is dropped)
          + |(a - 0.5) / prior_sigma|^2                  (weak; keeps unseen DOFs finite)
+         + sum_i ((a_i3 - a_i2) / coupling_sigma)^2     (distal joint follows, soft)
          + sum_i press_i ((z_tip,i - z_board) / contact_sigma_mm)^2   (hand fit only)
 
 minimised by a box-projected Levenberg-Marquardt with iteratively re-weighted
-Gauss-Newton steps (weights ``1 / (1 + |e_k|^2 / c^2)``), the same active-set
+Gauss-Newton steps (weights ``rho'(s_k)``), after a warm-up with the convex-ish
+Cauchy loss ``c^2 log(1 + s/c^2)`` at a wider scale; the same active-set
 scheme as :mod:`vpcalib.solve` (whose solver is specific to the energy, so a
 reprojection version lives here). Batched over photos and starting points with
 ``vmap``: one compiled call.
@@ -36,7 +39,7 @@ chi^2 / dof)`` so that a fit worse than ``sigma_px`` widens its own errors.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import numpy as np
@@ -62,12 +65,24 @@ class FitOptions:
     sigma_px : float
         Assumed landmark noise (px, 1 sigma): the unit of the residuals and
         the floor of the reported uncertainty.
+    loss : str
+        ``"geman_mcclure"`` (default: rho = c^2 s / (c^2 + s), bounded, so a
+        wrong landmark is dropped rather than bent towards) or ``"cauchy"``.
     robust_scale_px : float
-        Cauchy scale c (px): a landmark off by much more than this counts
-        little (weight 1 / (1 + (err / c)^2)).
+        Scale c (px) of the loss: a landmark off by much more than this
+        counts little.
+    warmup_scale_px : float
+        Each photo is first fitted with a Cauchy loss of this scale (convex
+        enough to pull in from the PnP start), then with ``loss``.
     prior_sigma : float
         Weak Gaussian prior on each normalised angle around 0.5 (normalised
         units); it only matters for DOFs the photo does not show.
+    coupling_sigma : float
+        Sigma of the soft coupling of each finger's distal flexion to the one
+        before it (a_i3 - a_i2, normalised): anatomically DIP follows PIP
+        (thumb IP follows MCP). Negligible when the fingertip is seen (a
+        tip pins a_i3 to ~0.02); it keeps a_i3 sensible when the tip is
+        hidden or rejected, and the covariance then says so.
     contact_sigma_mm : float
         How closely a pressing fingertip lies on the string plane (mm), used
         by :func:`fit_hand` to fix the scale of the hand.
@@ -82,8 +97,11 @@ class FitOptions:
     """
 
     sigma_px: float = 1.0
-    robust_scale_px: float = 4.0
+    loss: str = "geman_mcclure"
+    robust_scale_px: float = 2.5
+    warmup_scale_px: float = 8.0
     prior_sigma: float = 1.0
+    coupling_sigma: float = 0.25
     contact_sigma_mm: float = 1.5
     finger_factor_sigma: float = 0.1
     max_steps: int = 80
@@ -281,7 +299,11 @@ def _pixel_errors(y, hand, obs, camera, opts: FitOptions):
 
 
 def _prior_res(y, opts: FitOptions):
-    return (y[:N_ANGLES] - 0.5) / opts.prior_sigma
+    a = jnp.reshape(y[:N_ANGLES], (5, 4))
+    weak = (y[:N_ANGLES] - 0.5) / opts.prior_sigma
+    # distal joint bends with its neighbour (fingers DIP~PIP, thumb IP~MCP)
+    couple = (a[:, 3] - a[:, 2]) / opts.coupling_sigma
+    return jnp.concatenate([weak, couple])
 
 
 def _contact_res(y, hand, obs, opts: FitOptions):
@@ -290,18 +312,27 @@ def _contact_res(y, hand, obs, opts: FitOptions):
     return obs.press * (tips[:, 2] - obs.board_z_mm) / opts.contact_sigma_mm
 
 
-def _robust(e, vis, opts: FitOptions):
-    """Cauchy cost per landmark and IRLS weight, from errors e (21, 2) in sigma units."""
-    c2 = (opts.robust_scale_px / opts.sigma_px) ** 2
+def _loss_of(opts: FitOptions, warmup: bool = False):
+    """(c^2 in sigma units, 1.0 for Cauchy / 0.0 for Geman-McClure) as arrays (traced, so
+    both fit stages share one compiled loop)."""
+    scale = opts.warmup_scale_px if warmup else opts.robust_scale_px
+    cauchy = 1.0 if (warmup or opts.loss == "cauchy") else 0.0
+    return jnp.asarray((scale / opts.sigma_px) ** 2), jnp.asarray(cauchy)
+
+
+def _robust(e, vis, opts: FitOptions, loss=None):
+    """Robust cost per landmark and IRLS weight, from errors e (21, 2) in sigma units."""
+    c2, cauchy = _loss_of(opts) if loss is None else loss
     s = jnp.sum(jnp.where(vis[:, None] > 0, e, 0.0) ** 2, axis=-1)
-    rho = vis * c2 * jnp.log1p(s / c2)
-    w = vis / (1.0 + s / c2)
+    # Geman-McClure: bounded, so dropping a wrong landmark costs at most c^2
+    rho = vis * jnp.where(cauchy > 0, c2 * jnp.log1p(s / c2), c2 * s / (c2 + s))
+    w = vis * jnp.where(cauchy > 0, 1.0 / (1.0 + s / c2), (c2 / (c2 + s)) ** 2)
     return rho, w, s
 
 
-def _cost(y, hand, obs, camera, opts, contact: bool):
+def _cost(y, hand, obs, camera, opts, contact: bool, loss=None):
     e = _pixel_errors(y, hand, obs, camera, opts)
-    rho, _, _ = _robust(e, obs.visible, opts)
+    rho, _, _ = _robust(e, obs.visible, opts, loss)
     c = jnp.sum(rho) + jnp.sum(_prior_res(y, opts) ** 2)
     if contact:
         c = c + jnp.sum(_contact_res(y, hand, obs, opts) ** 2)
@@ -345,12 +376,13 @@ def _active_solve(h, g, y, lo, hi, damp):
 
 # --------------------------------------------------------------------------- one photo
 
-def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool):
+def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None):
     lo, hi = _box()
+    loss = _loss_of(opts) if loss is None else loss
 
     def linearise(y):
         e = _pixel_errors(y, hand, obs, camera, opts)
-        _, w, _ = _robust(e, obs.visible, opts)
+        _, w, _ = _robust(e, obs.visible, opts, loss)
         w = jax.lax.stop_gradient(w)
         jac = jax.jacfwd(lambda yy: _weighted_residuals(yy, hand, obs, camera, opts, w, contact))(y)
         r = _weighted_residuals(y, hand, obs, camera, opts, w, contact)
@@ -363,7 +395,7 @@ def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool):
         damp = lam * jnp.maximum(d, 1e-9 * (1.0 + jnp.max(d)))
         step = _active_solve(h, g, y, lo, hi, damp)
         y_t = jnp.clip(y + step, lo, hi)
-        c_t = _cost(y_t, hand, obs, camera, opts, contact)
+        c_t = _cost(y_t, hand, obs, camera, opts, contact, loss)
         accept = jnp.isfinite(c_t) & (c_t < c)
         small = accept & (c - c_t <= opts.rtol * jnp.maximum(c, 1e-300))
         pg = jnp.max(jnp.abs(y - jnp.clip(y - g, lo, hi)))
@@ -374,7 +406,7 @@ def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool):
     def cond(state):
         return (~state[4]) & (state[3] < opts.max_steps)
 
-    c0 = _cost(y0, hand, obs, camera, opts, contact)
+    c0 = _cost(y0, hand, obs, camera, opts, contact, loss)
     init = (y0, c0, jnp.asarray(opts.lambda_init), jnp.asarray(0), jnp.asarray(False))
     y, c, _, k, done = jax.lax.while_loop(cond, body, init)
     return y, c, k, done
@@ -404,7 +436,8 @@ def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions) -> PhotoFit:
 
 @partial(jax.jit, static_argnames=("opts", "contact"))
 def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
-               opts: FitOptions = FitOptions(), contact: bool = False) -> PhotoFit:
+               opts: FitOptions = FitOptions(), contact: bool = False,
+               warmup_visible=None) -> PhotoFit:
     """Fit a batch of photos (one compiled call).
 
     Parameters
@@ -421,16 +454,32 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
     contact : bool
         Also pull pressing fingertips onto the string plane (default off: the
         measured fingertip positions then come from the image alone).
+    warmup_visible : (N, 21) array, optional
+        Landmark weights for the warm-up stage only (default ``obs.visible``):
+        leaving a suspect landmark out of the warm-up lets the final robust
+        stage drop it instead of bending the finger towards it.
 
     Returns
     -------
     PhotoFit with a leading axis N.
     """
-    def one(y_init, o):
-        y, c, k, done = _lm_photo(y_init, hand, o, camera, opts, contact)
-        return _finish(y, c, k, done, hand, o, camera, opts)
+    (c2w, cw), (c2f, cf) = _loss_of(opts, warmup=True), _loss_of(opts)
+    stages = (jnp.stack([c2w, c2f]), jnp.stack([cw, cf]))
 
-    return jax.vmap(one)(y0, obs)
+    def one(y_init, o, vis1):
+        def stage(carry, x):
+            y, k = carry
+            c2, cauchy, vis = x
+            y, c, kk, done = _lm_photo(y, hand, replace(o, visible=vis), camera, opts, contact,
+                                       (c2, cauchy))
+            return (y, k + kk), (c, done)
+
+        (y, k), (c, done) = jax.lax.scan(stage, (y_init, jnp.asarray(0)),
+                                         (stages[0], stages[1], jnp.stack([vis1, o.visible])))
+        return _finish(y, c[-1], k, done[-1], hand, o, camera, opts)
+
+    vis1 = obs.visible if warmup_visible is None else warmup_visible
+    return jax.vmap(one)(y0, obs, vis1)
 
 
 # --------------------------------------------------------------------------- hand fit
@@ -616,8 +665,8 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
 
 #: Fewest landmarks a photo needs (the palm pose alone takes 4 palm points).
 MIN_LANDMARKS = 6
-#: Batches are padded to a multiple of this, so that a few more or fewer
-#: photos reuse the compiled fit.
+#: Batches are padded to this times a power of two, so that a few more or
+#: fewer photos reuse the compiled fit.
 BATCH_QUANTUM = 8
 
 
@@ -677,11 +726,15 @@ def _stack(items):
 
 
 def _pad(n: int) -> int:
-    return max(BATCH_QUANTUM, -(-n // BATCH_QUANTUM) * BATCH_QUANTUM)
+    # powers of two from BATCH_QUANTUM: few distinct shapes, few compilations
+    m = BATCH_QUANTUM
+    while m < n:
+        m *= 2
+    return m
 
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
-             y_start: list | None = None, n_starts: int = 4) -> list:
+             y_start: list | None = None, n_starts: int = 4, recheck: bool = True) -> list:
     """Fit photos in one batched call, several starts each; keep each photo's best.
 
     Parameters
@@ -695,6 +748,10 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         entries: PnP starts only).
     n_starts : int
         Starts per photo (PnP poses x :data:`START_ANGLES`, repeated to fill).
+    recheck : bool
+        Second round against a wrong landmark that the finger bent towards:
+        refit from the best fit with each moving landmark of the worst
+        finger left out of the warm-up (3 more fits a photo).
 
     Returns
     -------
@@ -722,19 +779,53 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
             owner.append(k)
     if not rows:
         return out
+    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, camera, opts)
+    if recheck:
+        # A wrong landmark on a finger can be absorbed by bending the finger.
+        # Second round: from the best fit, warm up again without each moving
+        # landmark of the worst-fitting finger in turn; keep what costs less.
+        rows2, ys2, vis2, owner2 = [], [], [], []
+        for k in sorted(set(owner)):
+            f = out[k]
+            o = inputs[k].obs()
+            chain_err = [np.sum(f.residuals_px[list(_CHAIN[i])] ** 2)
+                         for i in range(5)]
+            worst = int(np.argmax(chain_err))
+            for lm in _CHAIN[worst]:
+                if f.weights[lm] > 0:
+                    v = np.asarray(o.visible).copy()
+                    v[lm] = 0.0
+                    rows2.append(o)
+                    ys2.append(f.y)
+                    vis2.append(v)
+                    owner2.append(k)
+        if rows2:
+            _best_of(rows2, ys2, vis2, owner2, out, hand, camera, opts)
+    return out
+
+
+#: The landmarks each finger's angles move (thumb MCP..tip; finger PIP..tip).
+_CHAIN = ((2, 3, 4), (6, 7, 8), (10, 11, 12), (14, 15, 16), (18, 19, 20))
+
+
+def _best_of(rows, ys, vis1, owner, out, hand, camera, opts):
+    """Run the batch; per photo keep the lowest cost (also against ``out``)."""
     n = len(rows)
     pad = _pad(n) - n
-    rows += [rows[-1]] * pad
-    ys += [ys[-1]] * pad
-    res = fit_photos(jnp.asarray(np.stack(ys)), _stack(rows), hand, camera, opts)
+    rows = rows + [rows[-1]] * pad
+    ys = ys + [ys[-1]] * pad
+    vis1 = vis1 + [vis1[-1]] * pad
+    res = fit_photos(jnp.asarray(np.stack(ys)), _stack(rows), hand, camera, opts,
+                     warmup_visible=jnp.asarray(np.stack(vis1)))
     res = jax.tree_util.tree_map(np.asarray, res)
     cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
     owner = np.asarray(owner)
     for k in set(owner.tolist()):
         idx = np.flatnonzero(owner == k)
         b = idx[np.argmin(cost[idx])]
+        if isinstance(out[k], PhotoFit) and not cost[b] < out[k].cost:
+            continue
         out[k] = jax.tree_util.tree_map(lambda x: x[b], res)
-    return out
 
 
 @dataclass(frozen=True)

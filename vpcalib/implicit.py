@@ -47,13 +47,47 @@ def fixed_point_map(y: jax.Array, params: EnergyParams, targets: ChordTargets,
     return y - projected_gradient(y, step * g)
 
 
+def polish(y: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+           n_steps: int = 4) -> jax.Array:
+    """A few safeguarded projected-Newton steps on y (26,) from the core minimiser.
+
+    The implicit derivative is exact only at an exact fixed point of T; a
+    Gauss-Newton solver that stops on a stall leaves a small projected
+    gradient, which becomes noise in the outer loss and its gradient. Newton
+    steps with the exact Hessian of the core energy (active set: bounds the
+    gradient pushes against) converge quadratically from there. A step is
+    kept unless it raises the energy beyond rounding.
+    """
+    args = Args(params, targets, hand)
+    lo = jnp.concatenate([jnp.zeros(20), jnp.full(6, -jnp.inf)])
+    hi = jnp.concatenate([jnp.ones(20), jnp.full(6, jnp.inf)])
+    e_fn = lambda yy: energy(yy, args)  # noqa: E731
+    g_fn = jax.grad(e_fn)
+
+    def step(y, _):
+        e, g = e_fn(y), g_fn(y)
+        h = jax.jacfwd(g_fn)(y)
+        free = ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
+        ff = free[:, None] & free[None, :]
+        scale = jnp.max(jnp.abs(jnp.diag(h)))
+        a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
+        d = jnp.linalg.solve(a_mat, -jnp.where(free, g, 0.0))
+        y_t = jnp.clip(y + d, lo, hi)
+        e_t = e_fn(y_t)
+        ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
+        return jnp.where(ok, y_t, y), None
+
+    return jax.lax.scan(step, y, None, length=n_steps)[0]
+
+
 def _dense_solve(matvec, b):
     # 26 unknowns: materialise the matrix and LU-solve it; exact and cheap.
     return jaxopt.linear_solve.solve_lu(matvec, b)
 
 
 @lru_cache(maxsize=None)
-def make_argmin(solver: LevenbergMarquardt = LevenbergMarquardt(), step: float = FIXED_POINT_STEP):
+def make_argmin(solver: LevenbergMarquardt = LevenbergMarquardt(), step: float = FIXED_POINT_STEP,
+                polish_steps: int = 4):
     """A differentiable ``argmin(y0, params, targets, hand) -> y* (26,)``.
 
     Forward: the core minimiser :func:`vpcalib.solve.solve_y` started at
@@ -67,15 +101,39 @@ def make_argmin(solver: LevenbergMarquardt = LevenbergMarquardt(), step: float =
         Inner solver hyperparameters (hashable; the result is cached per solver).
     step : float
         Step s of :func:`fixed_point_map`.
+    polish_steps : int
+        Projected-Newton steps (:func:`polish`) after the core solver, so that
+        y* is a fixed point to rounding (0: none).
     """
     def T(y, params, targets, hand):
         return fixed_point_map(y, params, targets, hand, step)
 
     @jaxopt.implicit_diff.custom_fixed_point(T, solve=_dense_solve)
     def argmin(y0, params, targets, hand):
-        return solve_y(params, targets, hand, solver, jax.lax.stop_gradient(y0))
+        y = solve_y(params, targets, hand, solver, jax.lax.stop_gradient(y0))
+        return polish(y, params, targets, hand, polish_steps) if polish_steps else y
 
     return argmin
+
+
+@lru_cache(maxsize=None)
+def make_at_solution(step: float = FIXED_POINT_STEP):
+    """``at_solution(y_star, params, targets, hand) -> y_star`` with the implicit VJP.
+
+    The forward pass returns ``y_star`` unchanged (it must already be the
+    minimum, e.g. from :func:`make_argmin`); the reverse pass is the same
+    implicit derivative as :func:`make_argmin`'s. Splitting the solve from
+    the derivative keeps the solver loop out of gradient code (much smaller
+    compiled programs) and reuses one solve for many derivatives.
+    """
+    def T(y, params, targets, hand):
+        return fixed_point_map(y, params, targets, hand, step)
+
+    @jaxopt.implicit_diff.custom_fixed_point(T, solve=_dense_solve)
+    def at_solution(y_star, params, targets, hand):
+        return jax.lax.stop_gradient(y_star)
+
+    return at_solution
 
 
 def argmin_batch(y0: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,

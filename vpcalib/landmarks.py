@@ -316,6 +316,39 @@ class DetectorOptions:
     open_px: int = 3
 
 
+def _hue_lut() -> np.ndarray:
+    """uint8 table hue (0..255) -> colour class of :mod:`vpcalib.markers` (255: none)."""
+    from . import markers as mk
+
+    h = np.arange(256)
+    out = np.full(256, 255, np.uint8)
+    for k, hue in enumerate(mk.HUE_CV):
+        d = np.abs(h - hue)
+        d = np.minimum(d, 180 - d)
+        out[(d <= mk.HUE_TOLERANCE_CV) & (h < 180)] = k
+    return out
+
+
+def _classes(hsv: np.ndarray, lut: np.ndarray) -> np.ndarray:
+    """Colour class per pixel (255: none) — :func:`vpcalib.markers.classify_hsv` via a LUT."""
+    import cv2
+
+    from . import markers as mk
+
+    cls = cv2.LUT(np.ascontiguousarray(hsv[..., 0]), lut)
+    ok = cv2.inRange(hsv, (0, mk.SAT_MIN, mk.VALUE_MIN), (180, 255, 255))
+    cls[ok == 0] = 255
+    return cls
+
+
+def _marker_box(hsv_small: np.ndarray, lut: np.ndarray):
+    """Bounding box (x, y, w, h) of marker-coloured pixels, or None."""
+    import cv2
+
+    pts = cv2.findNonZero((_classes(hsv_small, lut) != 255).astype(np.uint8))
+    return None if pts is None else cv2.boundingRect(pts)
+
+
 def detect_markers(image_bgr: np.ndarray, options: DetectorOptions = DetectorOptions()) -> Landmarks2D:
     """Find the 21 landmark markers (:mod:`vpcalib.markers`) in a photo.
 
@@ -349,32 +382,50 @@ def detect_markers(image_bgr: np.ndarray, options: DetectorOptions = DetectorOpt
     img = np.asarray(image_bgr)
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"expected a BGR image (H, W, 3), got shape {img.shape}")
-    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    cls = mk.classify_hsv(hsv)
+    lut = _hue_lut()
+    xy = np.full((N_LANDMARKS, 2), np.nan)
+    # Find where the markers are on a 4x smaller copy (cheap), then classify
+    # only that box, with a margin for markers too small to show there.
+    small = cv2.resize(img, (max(img.shape[1] // 4, 1), max(img.shape[0] // 4, 1)),
+                       interpolation=cv2.INTER_AREA)
+    box = _marker_box(cv2.cvtColor(small, cv2.COLOR_BGR2HSV), lut)
+    if box is None:
+        return Landmarks2D(xy, np.zeros(N_LANDMARKS), np.zeros(N_LANDMARKS), "markers")
+    margin = 40
+    x0, y0 = max(4 * box[0] - margin, 0), max(4 * box[1] - margin, 0)
+    x1 = min(4 * (box[0] + box[2]) + margin, img.shape[1])
+    y1 = min(4 * (box[1] + box[3]) + margin, img.shape[0])
+    hsv = cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_BGR2HSV)
+    cls = _classes(hsv, lut)
     light = hsv[..., 2] >= mk.TONE_SPLIT_V
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (options.open_px, options.open_px))
-    blobs: dict = {}  # (class, tone) -> list of (area, cx, cy, roundness)
-    for k in range(len(mk.CLASS_NAMES)):
-        cmask = cls == k
-        if not cmask.any():
-            continue
-        for tone, tmask in (("light", light), ("deep", ~light)):
-            m = (cmask & tmask).astype(np.uint8)
-            if options.open_px > 1:
-                m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel)
-            n, lab, stats, cent = cv2.connectedComponentsWithStats(m, connectivity=8)
-            found = []
-            for j in range(1, n):
-                area = int(stats[j, cv2.CC_STAT_AREA])
-                if area < options.min_area_px:
-                    continue
-                bw, bh = stats[j, cv2.CC_STAT_WIDTH], stats[j, cv2.CC_STAT_HEIGHT]
-                # area of a disc filling its bounding box: pi/4; lower for crescents
-                roundness = min(1.0, area / (0.785 * bw * bh)) * min(bw, bh) / max(bw, bh)
-                found.append((area, float(cent[j, 0]), float(cent[j, 1]), float(roundness)))
-            found.sort(reverse=True)
-            blobs[(k, tone)] = found
-    xy = np.full((N_LANDMARKS, 2), np.nan)
+    # code = 2 * class + tone (light = 1); each (class, tone) is cut out by
+    # the bounding box of its pixels, so the blob search runs on small crops.
+    code = np.where(cls == 255, 255, 2 * cls.astype(np.int16) + light).astype(np.int16)
+    ry, rx = np.nonzero(code != 255)
+    rc = code[ry, rx]
+    pad = options.open_px + 1
+    blobs: dict = {}  # (class, tone) -> list of (area, cx, cy, roundness), largest first
+    for v in np.unique(rc):
+        sel = rc == v
+        ya, yb = max(int(ry[sel].min()) - pad, 0), int(ry[sel].max()) + pad + 1
+        xa, xb = max(int(rx[sel].min()) - pad, 0), int(rx[sel].max()) + pad + 1
+        m = (code[ya:yb, xa:xb] == v).astype(np.uint8)
+        if options.open_px > 1:
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel)
+        n, _, stats, cent = cv2.connectedComponentsWithStats(m, connectivity=8)
+        found = []
+        for j in range(1, n):
+            area = int(stats[j, cv2.CC_STAT_AREA])
+            if area < options.min_area_px:
+                continue
+            cw, ch = stats[j, cv2.CC_STAT_WIDTH], stats[j, cv2.CC_STAT_HEIGHT]
+            # a disc fills pi/4 of its bounding box; crescents (partly hidden) less
+            roundness = min(1.0, area / (0.785 * cw * ch)) * min(cw, ch) / max(cw, ch)
+            found.append((area, float(cent[j, 0]) + x0 + xa, float(cent[j, 1]) + y0 + ya,
+                          float(roundness)))
+        found.sort(reverse=True)
+        blobs[(int(v) // 2, "light" if v % 2 else "deep")] = found
     conf = np.zeros(N_LANDMARKS)
     areas = [b[0] for v in blobs.values() for b in v[:2]]
     if not areas:

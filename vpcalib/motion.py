@@ -36,7 +36,7 @@ Progressions. A progression is a list of (chord, duration in seconds); each
 chord is first held and, during the last ``change_s`` seconds of its slot,
 the hand moves to the next chord, which it reaches exactly when that chord's
 slot begins (the hand arrives on the beat). The last chord is held to the end.
-Frames are computed as one batch (``jax.vmap`` over time, jitted).
+Frames are computed as one batch over time (jitted; :func:`poses_at`).
 """
 from __future__ import annotations
 
@@ -44,6 +44,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, fields
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -342,8 +343,9 @@ class TablePoses(NamedTuple):
 def poses_from_table(table: dict, chords, path: str = "<table>") -> TablePoses:
     """Look up each chord id in a pose table (the core's output).
 
-    Raises InputError naming the first chord that is missing or has no pose
-    (status ``invalid``).
+    Positions marked ``unreachable`` are used as solved (their shape is the
+    energy minimum even if a fingertip misses). Raises InputError naming the
+    first chord that is missing or has no pose (status ``invalid``).
     """
     by_id = {e["id"]: e for e in table.get("positions", [])}
     a, palm = [], []
@@ -458,6 +460,7 @@ class Frames(NamedTuple):
 
 
 def _frame(plan: MotionPlan, t):
+    """One frame at time ``t`` (scalar): the reference form, vmapped for unsorted times."""
     k = jnp.clip(jnp.searchsorted(plan.slot_start_s, t, side="right") - 1, 0, plan.slot_start_s.shape[0] - 1)
     u = jnp.clip((t - plan.change_start_s[k]) / plan.change_s[k], 0.0, 1.0)
     b = _basis(u)
@@ -470,10 +473,40 @@ def _frame(plan: MotionPlan, t):
     return a, palm, k, k + changing.astype(k.dtype), changing, u
 
 
-@jax.jit
-def poses_at(plan: MotionPlan, t_s: jax.Array):
-    """(a, palm, slot, chord, changing, u) at times ``t_s`` (n,): one vmapped call."""
-    return jax.vmap(_frame, in_axes=(None, 0))(plan, t_s)
+def _slots_sorted(plan: MotionPlan, t):
+    # Slot of each of the ascending times t (n,): scatter a 1 at the first
+    # frame of every slot and take the running sum -- O(n + K log n), much
+    # cheaper than a binary search per frame.
+    pos = jnp.searchsorted(t, plan.slot_start_s, side="left")
+    k = jnp.cumsum(jnp.zeros(t.shape[0], jnp.int32).at[pos].add(1, mode="drop")) - 1
+    return jnp.clip(k, 0, plan.slot_start_s.shape[0] - 1)
+
+
+def _horner(c, u):
+    uu = u.reshape(u.shape + (1,) * (c.ndim - 2))
+    return ((c[:, 0] * uu + c[:, 1]) * uu + c[:, 2]) * uu + c[:, 3]
+
+
+@partial(jax.jit, static_argnames=("sorted_times",))
+def poses_at(plan: MotionPlan, t_s: jax.Array, sorted_times: bool = True):
+    """(a, palm, slot, chord, changing, u) at times ``t_s`` (n,), one batched call.
+
+    With ``sorted_times`` (ascending ``t_s``, as frames are) slots are found
+    for all frames at once and the cubic is evaluated by Horner's rule on the
+    gathered coefficients (angles and palm gathered separately, which keeps
+    XLA's fusions memory-friendly); otherwise :func:`_frame` is vmapped over
+    time. Both give the same numbers (tested).
+    """
+    if not sorted_times:
+        return jax.vmap(_frame, in_axes=(None, 0))(plan, t_s)
+    k = _slots_sorted(plan, t_s)
+    cs = plan.change_start_s[k]
+    u = jnp.clip((t_s - cs) / plan.change_s[k], 0.0, 1.0)
+    n_slots = plan.coef_a.shape[0]
+    a = jnp.clip(_horner(plan.coef_a.reshape(n_slots, 4, -1)[k], u), 0.0, 1.0)  # rounding guard, see _frame
+    palm = _horner(plan.coef_palm[k], u)
+    changing = t_s >= cs
+    return a.reshape(-1, 5, 4), palm, k, k + changing.astype(k.dtype), changing, u
 
 
 @jax.jit

@@ -220,39 +220,64 @@ def detect_neck_markers(image, layout: NeckMarkerLayout) -> dict:
     return out
 
 
-def pose_from_correspondences(obj_mm, img_px, camera: Camera, *, ransac: bool = False,
-                              ransac_px: float = 4.0) -> tuple:
-    """Planar PnP (IPPE or RANSAC) + LM refinement.
+def pose_from_correspondences(obj_mm, img_px, camera: Camera) -> tuple:
+    """Planar PnP (IPPE, falling back to SQPnP) + Levenberg-Marquardt refinement.
+
+    Parameters
+    ----------
+    obj_mm : array_like, shape (N, 3)
+        Object points (neck frame, mm), N >= 4.
+    img_px : array_like, shape (N, 2)
+        Their pixels, OpenCV (x, y), distorted.
+    camera : Camera
 
     Returns
     -------
-    (Pose, rms_px float, inlier mask (N,) bool)
+    (Pose, rms_px float)
     """
     import cv2
 
     obj = np.asarray(obj_mm, float).reshape(-1, 3)
     img = np.asarray(img_px, float).reshape(-1, 2)
-    inl = np.ones(len(obj), bool)
-    if ransac:
-        ok, r, t, idx = cv2.solvePnPRansac(obj, img, camera.K, camera.dist, reprojectionError=ransac_px,
-                                           iterationsCount=200, flags=cv2.SOLVEPNP_IPPE)
-        if not ok or idx is None or len(idx) < 4:
-            ransac = False
-        else:
-            inl[:] = False
-            inl[idx.ravel()] = True
-    if not ransac:
-        ok, r, t = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
-        if not ok:
-            ok, r, t = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_SQPNP)
-    r, t = cv2.solvePnPRefineLM(obj[inl], img[inl], camera.K, camera.dist, r, t)
+    ok, r, t = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        ok, r, t = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_SQPNP)
+    r, t = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, r, t)
     pose = Pose(r.ravel(), t.ravel())
-    e = camera.project(obj[inl], pose) - img[inl]
-    return pose, float(np.sqrt(np.mean(np.sum(e * e, 1)))), inl
+    e = camera.project(obj, pose) - img
+    return pose, float(np.sqrt(np.mean(np.sum(e * e, 1))))
+
+
+def _marker_ransac(objs: list, imgs: list, camera: Camera, thr_px: float) -> np.ndarray:
+    """Inlier markers by exhaustive marker-pair hypotheses (OpenCV's point RANSAC
+    picks near-degenerate samples on long thin strips; markers are few)."""
+    import itertools
+
+    import cv2
+
+    n = len(objs)
+    obj_all = np.concatenate(objs)
+    img_all = np.concatenate(imgs)
+    best, best_score = np.ones(n, bool), -1.0
+    for i, j in itertools.combinations(range(n), 2):
+        ok, r, t = cv2.solvePnP(np.concatenate([objs[i], objs[j]]), np.concatenate([imgs[i], imgs[j]]),
+                                camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            continue
+        proj = cv2.projectPoints(obj_all, r, t, camera.K, camera.dist)[0].reshape(-1, 2)
+        err = np.linalg.norm(proj - img_all, axis=1).reshape(n, 4).max(axis=1)
+        inl = err < thr_px
+        score = inl.sum() - 1e-3 * np.mean(np.minimum(err, thr_px))
+        if score > best_score:
+            best, best_score = inl, score
+            if inl.all():
+                break   # every marker agrees: no outlier to find
+    return best
 
 
 def neck_pose_from_markers(image, camera: Camera, layout: NeckMarkerLayout | None = None, *,
-                           min_markers: int = 2, ransac_from: int = 6) -> NeckPoseResult:
+                           min_markers: int = 2, ransac_from: int = 6,
+                           ransac_px: float = 3.0) -> NeckPoseResult:
     """Neck pose from the ArUco neck markers of one photo.
 
     Parameters
@@ -264,7 +289,10 @@ def neck_pose_from_markers(image, camera: Camera, layout: NeckMarkerLayout | Non
         Fewer markers found and the photo fails (one marker's 4 corners
         leave the pose badly conditioned).
     ransac_from : int
-        Use RANSAC when at least this many markers are found.
+        Reject outlier markers (RANSAC over marker pairs) when at least this
+        many are found.
+    ransac_px : float
+        A marker is an inlier when all its corners reproject within this, px.
     """
     layout = layout or NeckMarkerLayout.default()
     found = detect_neck_markers(image, layout)
@@ -274,10 +302,16 @@ def neck_pose_from_markers(image, camera: Camera, layout: NeckMarkerLayout | Non
                                       f"strip in view, or not {layout.dictionary}")
     known = layout.by_id()
     ids = sorted(found)
-    obj = np.concatenate([known[i].corners_mm for i in ids])
-    img = np.concatenate([found[i] for i in ids])
-    pose, rms, inl = pose_from_correspondences(obj, img, camera, ransac=len(ids) >= ransac_from)
-    used = tuple(i for k, i in enumerate(ids) if inl[4 * k:4 * k + 4].all())
+    objs = [known[i].corners_mm for i in ids]
+    imgs = [found[i] for i in ids]
+    inl = np.ones(len(ids), bool)
+    if len(ids) >= ransac_from:
+        inl = _marker_ransac(objs, imgs, camera, ransac_px)
+        if inl.sum() < min_markers:
+            inl[:] = True
+    used = tuple(i for i, k in zip(ids, inl) if k)
+    pose, rms = pose_from_correspondences(np.concatenate([o for o, k in zip(objs, inl) if k]),
+                                          np.concatenate([m for m, k in zip(imgs, inl) if k]), camera)
     msg = "" if len(used) == len(ids) else f"markers {sorted(set(ids) - set(used))} rejected as outliers"
     return NeckPoseResult(True, pose, rms, used, "markers", msg)
 
@@ -291,6 +325,11 @@ def neck_poses_for_photos(paths, camera: Camera, layout: NeckMarkerLayout | None
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if img is None:
             out.append(NeckPoseResult(False, None, None, message="unreadable image", image=str(p)))
+            continue
+        if (img.shape[1], img.shape[0]) != tuple(camera.image_size):
+            out.append(NeckPoseResult(False, None, None, image=str(p), message=(
+                f"photo is {img.shape[1]}x{img.shape[0]} px but the camera was calibrated at "
+                f"{camera.image_size[0]}x{camera.image_size[1]}")))
             continue
         r = neck_pose_from_markers(img, camera, layout)
         out.append(NeckPoseResult(r.ok, r.pose, r.rms_px, r.marker_ids, r.method, r.message, str(p)))
@@ -347,7 +386,7 @@ class Registration:
 
 
 def register_points(points: list, neck: NeckGeometry, camera: Camera | None = None, *,
-                    where: str = "$.points") -> Registration:
+                    image_size=None, where: str = "$.points") -> Registration:
     """Register a photo from marked fret and string points.
 
     Parameters
@@ -357,6 +396,14 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
     neck : NeckGeometry
     camera : Camera, optional
         Known camera: undistort, and solve the neck pose too.
+    image_size : (width, height), optional
+        For an unknown camera: the photo's size. The camera is then modelled
+        as a pinhole with square pixels, the principal point at the image
+        centre, no distortion and unknown focal length, fitted with the pose
+        (``cv2.calibrateCamera`` on the one view). This constrains the
+        fretboard-plane mapping far better than a free homography when the
+        points lie on two lines (one edge, the nut). Without it, a free
+        homography is fitted.
 
     Raises
     ------
@@ -375,18 +422,49 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
     if sv[1] < 1e-3 * sv[0]:
         raise InputError("all marked points lie on one line of the fretboard", field=where,
                          fix="mark fret wires along one edge AND the strings at the nut")
+    extra = {"plane_z_mm": 0.0}
+    if camera is None and image_size is not None:
+        camera = _estimate_camera(P, uv, image_size)
+        extra["camera_estimated"] = True
+        extra["f_px"] = camera.fx
     uv_i = camera.undistort_px(uv) if camera is not None else uv
-    H, _ = cv2.findHomography(uv_i, P[:, :2], 0)
-    if H is None:
-        raise InputError("could not fit a homography to the marked points", field=where)
     pose, rms = None, None
     if camera is not None:
-        pose, rms, _ = pose_from_correspondences(P, uv, camera)
+        pose, rms = pose_from_correspondences(P, uv, camera)
+        R, t = pose.R, np.asarray(pose.tvec_mm, float)
+        H = np.linalg.inv(camera.K @ np.column_stack([R[:, 0], R[:, 1], t]))   # ideal px -> plane
+        H /= H[2, 2]
     else:
-        Hinv = np.linalg.inv(H)
-        pr = cv2.perspectiveTransform(P[:, :2].reshape(-1, 1, 2), Hinv).reshape(-1, 2)
+        H, _ = cv2.findHomography(uv_i, P[:, :2], 0)
+        if H is None:
+            raise InputError("could not fit a homography to the marked points", field=where)
+        pr = cv2.perspectiveTransform(P[:, :2].reshape(-1, 1, 2), np.linalg.inv(H)).reshape(-1, 2)
         rms = float(np.sqrt(np.mean(np.sum((pr - uv) ** 2, 1))))
-    return Registration(H, camera, pose, float(rms), len(points))
+    return Registration(H, camera, pose, float(rms), len(points), extra)
+
+
+def _estimate_camera(P, uv, image_size) -> Camera:
+    """Focal length (square pixels, centred principal point, no distortion) and pose
+    from one planar view; the best of a few starting focal lengths."""
+    import cv2
+
+    W, H = int(image_size[0]), int(image_size[1])
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
+             | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
+    best = None
+    for f0 in (0.6, 1.0, 1.6):
+        K0 = np.array([[f0 * W, 0, (W - 1) / 2], [0, f0 * W, (H - 1) / 2], [0, 0, 1.0]])
+        try:
+            rms, K, _, _, _ = cv2.calibrateCamera([P.astype(np.float32)], [uv.astype(np.float32)], (W, H),
+                                                  K0, np.zeros(5), flags=flags)
+        except cv2.error:
+            continue
+        if np.isfinite(rms) and K[0, 0] > 0 and (best is None or rms < best[0]):
+            best = (rms, K)
+    if best is None:
+        raise InputError("could not fit a camera to the marked points", field="$.points",
+                         fix="mark more points (both fretboard edges help)")
+    return Camera(best[1], np.zeros(5), (W, H), {"estimated": True})
 
 
 def image_to_neck_mm(uv, reg: Registration) -> np.ndarray:

@@ -167,6 +167,43 @@ def angles_vs_time(frames, progression, hand: HandGeometry, show_energy: bool = 
     return MotionFigure(fig, title, caption)
 
 
+def energy_along_change(table: dict, chord0: str, chord1: str, motion=None, n: int = 201) -> MotionFigure:
+    """E_f against t for one chord change: the animator's path (given preset,
+    default the paper's), the same with phi0 = 0, and the straight line."""
+    from dataclasses import replace
+
+    from ._jax import jax, jnp
+    from .energy import energy_f
+    from .motion import evaluate, paper_motion, poses_from_table, straight_line, transition
+
+    motion = paper_motion() if motion is None else motion
+    p = poses_from_table(table, [chord0, chord1])
+    u = np.linspace(0.0, 1.0, n)
+    ef = jax.vmap(energy_f, in_axes=(0, None))
+    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    curves = {}
+    for label, m in ((f"Hermite, phi0 = {motion.phi0:g}", motion),
+                     ("Hermite, phi0 = 0", replace(motion, phi0=0.0, phi1=0.0))):
+        tr = transition(p.a[0], p.a[1], p.palm[0], p.palm[1], p.params, m)
+        curves[label] = np.asarray(ef(evaluate(tr.coef_a, u), p.params))
+    curves["straight line"] = np.asarray(ef(straight_line(jnp.asarray(u), p.a[0], p.a[1]), p.params))
+    for (label, y), ls in zip(curves.items(), ("-", "--", ":")):
+        ax.plot(u, y, ls, lw=1.6, label=label)
+    ax.set_xlabel("t (fraction of the change)")
+    ax.set_ylabel("E_f (dimensionless)")
+    ax.legend(fontsize=8)
+    title = f"Finger energy along the change {chord0} -> {chord1}"
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    lo = {k: float(v.min()) for k, v in curves.items()}
+    first = next(iter(lo))
+    caption = (f"E_f (paper eq. 1) along the change {chord0} -> {chord1}: with the -phi0 grad E_f term the hand "
+               f"passes through shapes of E_f down to {lo[first]:.2f}, below the straight-line minimum "
+               f"{lo['straight line']:.2f} (the hand relaxes and opens on the way, paper fig. 4); without it "
+               f"(phi0 = 0) the path is the straight segment, re-timed, minimum {lo['Hermite, phi0 = 0']:.2f}.")
+    return MotionFigure(fig, title, caption)
+
+
 def _animation_figure(lm_all, neck, elev, azim):
     fig = plt.figure(figsize=(5.6, 4.6))
     ax = fig.add_subplot(projection="3d")
@@ -192,6 +229,7 @@ def save_animation(frames, progression, path: str | os.PathLike, neck: NeckGeome
     ext = path.suffix.lower()
     if ext not in (".gif", ".mp4"):
         raise ValueError(f"animation must be .gif or .mp4, got {path.name!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
     lm_all = np.asarray(frames.landmarks_mm)[::stride]
     t = np.asarray(frames.t_s)[::stride]
     names = progression.chords
@@ -212,7 +250,7 @@ def save_animation(frames, progression, path: str | os.PathLike, neck: NeckGeome
             from matplotlib.animation import FuncAnimation, PillowWriter
 
             anim = FuncAnimation(fig, update, frames=len(lm_all))
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".gif", dir=path.parent or ".")
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".gif", dir=path.parent)
             os.close(fd)
             try:
                 anim.save(tmp, writer=PillowWriter(fps=fps_out))
@@ -238,4 +276,4 @@ def save_animation(frames, progression, path: str | os.PathLike, neck: NeckGeome
     return path
 
 
-__all__ = ["MotionFigure", "chord_still_3d", "angles_vs_time", "save_animation"]
+__all__ = ["MotionFigure", "chord_still_3d", "angles_vs_time", "energy_along_change", "save_animation"]

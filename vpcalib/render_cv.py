@@ -1,9 +1,13 @@
 """Headless OpenCV preview: a cylinder hand on a fretboard (paper §4's display).
 
-The hand is drawn as the paper drew it, as cylinders (one per bone between
-landmarks, ``n_sides`` around and ``n_rings`` along, with end caps; about 800
-polygons with the defaults, like the paper's), flat-shaded (ambient + Lambert
-from a light fixed to the camera), back faces culled, and painted far to near.
+The hand is drawn as the paper drew it, as cylinders: one per bone between
+landmarks (23 bones, ``n_sides`` = 16 faces around, ``n_rings`` along), a
+palm plate of 4 triangles, and a disc ("ball") at each of the 21 joints so
+that segments join smoothly; 376 polygons by default, 740 with
+``n_rings=2`` (the paper's hand had about 800). Flat-shaded (ambient +
+Lambert from a light fixed to the camera), back faces culled, painted far to
+near; geometry, culling, shading and sorting are numpy-vectorised over a
+chunk of frames, only the painting loops.
 
 Depth order against the neck. The fretboard is a plane (neck frame
 z = ``board_z_mm``); painting is split by that plane like a one-node BSP tree:
@@ -136,7 +140,18 @@ def default_camera(landmarks_mm, neck: NeckGeometry | None = None, width_px: int
     d /= np.linalg.norm(d)
     fov_v = 2 * np.arctan(np.tan(np.radians(fov_deg) / 2) * height_px / width_px)
     dist = 1.05 * radius / np.sin(min(np.radians(fov_deg), fov_v) / 2)
-    return look_at(target + dist * d, target, fov_deg=fov_deg, width_px=width_px, height_px=height_px)
+    cam = look_at(target + dist * d, target, fov_deg=fov_deg, width_px=width_px, height_px=height_px)
+    # Tighten: centre the projected bounding box and scale it to ~90 % of the image.
+    for _ in range(2):
+        uv, z = cam.project(pts)
+        lo_px, hi_px = uv.min(0), uv.max(0)
+        mid = 0.5 * (lo_px + hi_px) - cam.K[:2, 2]
+        depth = float(np.median(z))
+        target = target + cam.R.T @ np.array([mid[0] / cam.K[0, 0] * depth, mid[1] / cam.K[1, 1] * depth, 0.0])
+        fill = max((hi_px[0] - lo_px[0]) / width_px, (hi_px[1] - lo_px[1]) / height_px) / 0.9
+        dist *= fill
+        cam = look_at(target + dist * d, target, fov_deg=fov_deg, width_px=width_px, height_px=height_px)
+    return cam
 
 
 @dataclass(frozen=True)
@@ -144,7 +159,9 @@ class Style:
     """Look of the preview (colours BGR, 0..255)."""
 
     n_sides: int = 16
-    n_rings: int = 2
+    #: 1 ring: 372 polygons + 21 joint discs (fast); 2 rings: 740, like the
+    #: paper's ~800 (the same picture, finer depth sorting, ~1.5x slower).
+    n_rings: int = 1
     skin_bgr: tuple = (120, 160, 225)
     background_bgr: tuple = (40, 40, 40)
     board_bgr: tuple = (30, 55, 90)
@@ -177,17 +194,19 @@ LANDMARK_RADII_MM = _landmark_radii()
 
 @dataclass
 class HandMesh:
-    """Polygons of one hand pose (neck frame, mm), from :func:`hand_mesh`.
+    """Polygons of hand poses (neck frame, mm), from :func:`hand_mesh`.
+
+    Leading axes ``...`` are those of the landmarks given (one pose or a batch).
 
     Attributes
     ----------
-    verts : (B, n_rings + 1, n_sides, 3) cylinder ring vertices per bone.
-    quads : (Q, 4) int, indices into ``verts.reshape(-1, 3)`` of each side quad.
-    quad_normals : (Q, 3) outward normals.
+    verts : (..., B, n_rings + 1, n_sides, 3) cylinder ring vertices per bone.
+    quads : (Q, 4) int, indices into ``verts.reshape(..., -1, 3)`` of each side quad.
+    quad_normals : (..., Q, 3) outward normals.
     quad_bone : (Q,) bone index of each quad.
-    tris : (T, 3, 3) palm-plate triangles.
-    balls : (21, 3) joint-ball centres (the landmarks); ``ball_radii_mm`` (21,).
-    bone_mid : (B, 3) bone axis midpoints.
+    tris : (..., T, 3, 3) palm-plate triangles.
+    balls : (..., 21, 3) joint-ball centres (the landmarks); ``ball_radii_mm`` (21,).
+    bone_mid : (..., B, 3) bone axis midpoints.
     """
 
     verts: np.ndarray
@@ -201,8 +220,8 @@ class HandMesh:
 
     @property
     def n_polygons(self) -> int:
-        """Polygons of the mesh (side quads + palm triangles; balls not counted)."""
-        return len(self.quads) + len(self.tris)
+        """Polygons of one pose (side quads + palm triangles; joint discs not counted)."""
+        return len(self.quads) + self.tris.shape[-3]
 
 
 def _quad_index(nb: int, G: int, S: int) -> np.ndarray:
@@ -217,46 +236,59 @@ def _quad_index(nb: int, G: int, S: int) -> np.ndarray:
 
 
 def hand_mesh(landmarks_mm, style: Style = Style(), hand_scale: float = 1.0) -> HandMesh:
-    """Cylinder polygons for the 21 landmarks (21, 3) (neck frame, mm)."""
+    """Cylinder polygons for landmarks (..., 21, 3) (neck frame, mm), vectorised."""
     lm = np.asarray(landmarks_mm, dtype=float)
     b = np.asarray(BONES)
-    p0, p1 = lm[b[:, 0]], lm[b[:, 1]]
+    p0, p1 = lm[..., b[:, 0], :], lm[..., b[:, 1], :]                 # (..., B, 3)
     scale = hand_scale * style.radius_scale
     r = BONE_RADII_MM * scale                                        # (B, 2)
     d = _unit(p1 - p0)
-    ref = np.where(np.abs(d[:, 2:3]) < 0.9, np.array([0, 0, 1.0]), np.array([1.0, 0, 0]))
+    ref = np.where(np.abs(d[..., 2:3]) < 0.9, np.array([0, 0, 1.0]), np.array([1.0, 0, 0]))
     e1 = _unit(np.cross(d, ref))
     e2 = np.cross(d, e1)
     S, G = style.n_sides, style.n_rings
     th = np.arange(S) * (2 * np.pi / S)
-    ring = np.cos(th)[None, :, None] * e1[:, None] + np.sin(th)[None, :, None] * e2[:, None]  # (B,S,3)
+    ring = np.cos(th)[:, None] * e1[..., None, :] + np.sin(th)[:, None] * e2[..., None, :]  # (...,B,S,3)
     f = np.linspace(0.0, 1.0, G + 1)
-    centres = p0[:, None] + f[None, :, None] * (p1 - p0)[:, None]    # (B,G+1,3)
-    radii = r[:, :1] + f[None, :] * (r[:, 1:] - r[:, :1])             # (B,G+1)
-    verts = centres[:, :, None] + radii[:, :, None, None] * ring[:, None]  # (B,G+1,S,3)
+    centres = p0[..., None, :] + f[:, None] * (p1 - p0)[..., None, :]  # (...,B,G+1,3)
+    radii = r[:, :1] + f[None, :] * (r[:, 1:] - r[:, :1])               # (B,G+1)
+    verts = centres[..., None, :] + radii[..., None, None] * ring[..., None, :, :]  # (...,B,G+1,S,3)
     nb = len(b)
     thm = th + np.pi / S
-    n = np.cos(thm)[None, :, None] * e1[:, None] + np.sin(thm)[None, :, None] * e2[:, None]
-    return HandMesh(verts=verts, quads=_quad_index(nb, G, S),
-                    quad_normals=np.broadcast_to(n[:, None], (nb, G, S, 3)).reshape(-1, 3),
-                    quad_bone=np.repeat(np.arange(nb), G * S), tris=lm[np.asarray(PALM_TRIANGLES)],
+    n = np.cos(thm)[:, None] * e1[..., None, :] + np.sin(thm)[:, None] * e2[..., None, :]  # (...,B,S,3)
+    lead = lm.shape[:-2]
+    qn = np.broadcast_to(n[..., None, :, :], lead + (nb, G, S, 3)).reshape(lead + (-1, 3))
+    return HandMesh(verts=verts, quads=_quad_index(nb, G, S), quad_normals=qn,
+                    quad_bone=np.repeat(np.arange(nb), G * S), tris=lm[..., np.asarray(PALM_TRIANGLES), :],
                     balls=lm, ball_radii_mm=LANDMARK_RADII_MM * scale, bone_mid=0.5 * (p0 + p1))
 
 
 class DrawList(NamedTuple):
-    """What :meth:`Renderer.draw_list` paints, in painting order.
+    """What is painted for a batch of poses (arrays over frames F).
+
+    Items of a frame are its side quads (``Q``), palm triangles (``T``) and
+    joint balls (21), in that index order; ``order[f]`` lists them in
+    painting order, the first ``n_visible[f]`` visible, the first
+    ``n_back[f]`` of those beyond the board plane.
 
     Attributes
     ----------
-    items : list of (kind, data, bgr): kind 0 a polygon (k, 2) int32 in
-        fixed-point pixels (shift 4), kind 1 a ball ((u, v), radius) also
-        fixed-point.
-    n_back : int
-        Items painted before the board (the far side of the board plane).
+    quads_px : (F, Q, 4, 2) int32 fixed-point pixels (shift 4).
+    tris_px : (F, T, 3, 2) int32.
+    balls_px : (F, 21, 2) int32; ``balls_r`` (F, 21) int radii (shift 4).
+    colours : (F, Q + T + 21, 3) int BGR.
+    order : (F, Q + T + 21) int.
+    n_visible, n_back : (F,) int.
     """
 
-    items: list
-    n_back: int
+    quads_px: np.ndarray
+    tris_px: np.ndarray
+    balls_px: np.ndarray
+    balls_r: np.ndarray
+    colours: np.ndarray
+    order: np.ndarray
+    n_visible: np.ndarray
+    n_back: np.ndarray
 
 
 @dataclass
@@ -332,79 +364,102 @@ class Renderer:
     def _shade(self, normals):
         lam = np.clip(normals @ self._light, 0.0, 1.0)
         k = self.style.ambient + (1.0 - self.style.ambient) * lam
-        return k[:, None] * self._skin
+        return k[..., None] * self._skin
 
     def draw_list(self, landmarks_mm) -> DrawList:
-        """Visible polygons and joint balls of a pose (21, 3), in painting order."""
-        mesh = hand_mesh(landmarks_mm, self.style, self.hand_scale)
+        """Painting order, pixels and colours for poses (F, 21, 3), vectorised over frames."""
+        lm = np.asarray(landmarks_mm, dtype=float)
+        mesh = hand_mesh(lm, self.style, self.hand_scale)
         cam, c, zb = self.camera, self._centre, self.style.board_z_mm
-        V = mesh.verts.reshape(-1, 3)
-        uv, _ = cam.project(V)
-        Vpx = np.round(uv * 16).astype(np.int32)
-        # Side quads: back faces culled, depth of the centroid.
-        qc = V[mesh.quads].mean(1)
-        vis = np.einsum("ij,ij->i", mesh.quad_normals, c - qc) > 0
-        q_idx, qc = mesh.quads[vis], qc[vis]
-        q_col = self._shade(mesh.quad_normals[vis])
-        q_dep = cam.to_camera(qc)[:, 2]
-        front_bone = (mesh.bone_mid[:, 2] > zb) == self._cam_above
-        q_front = front_bone[mesh.quad_bone[vis]]
+        F = lm.shape[0]
+        V = mesh.verts.reshape(F, -1, 3)
+        Vc = cam.to_camera(V)
+        f_px = np.array([cam.K[0, 0], cam.K[1, 1]]) * 16
+        c_px = cam.K[:2, 2] * 16
+        Vpx = np.round(Vc[..., :2] / Vc[..., 2:] * f_px + c_px).astype(np.int32)
+        quads_px = np.ascontiguousarray(Vpx[:, mesh.quads])              # (F,Q,4,2)
+        # Side quads: back faces culled; depth of the centroid. Normals, and
+        # so culling and shading, are per (bone, side), shared along the rings.
+        vr = mesh.verts                                                  # (F,B,G+1,S,3)
+        mid = 0.5 * (vr[:, :, :-1] + vr[:, :, 1:])
+        qc = 0.5 * (mid + np.roll(mid, -1, axis=3))                      # (F,B,G,S,3)
+        F_, B, G, S = qc.shape[:4]
+        n_bs = mesh.quad_normals.reshape(F, B, G, S, 3)[:, :, 0]         # (F,B,S,3)
+        vis_q = np.broadcast_to((np.sum(n_bs[:, :, None] * (c - qc), axis=-1) > 0), (F, B, G, S))
+        vis_q = vis_q.reshape(F, -1)
+        col_q = np.broadcast_to(self._shade(n_bs)[:, :, None], (F, B, G, S, 3)).reshape(F, -1, 3)
+        dep_q = (qc @ cam.R[2] + cam.t[2]).reshape(F, -1)
+        front_bone = (mesh.bone_mid[..., 2] > zb) == self._cam_above     # (F,B)
+        front_q = np.broadcast_to(front_bone[:, :, None], (F, B, G * S)).reshape(F, -1)
         # Palm plate: double-sided (normal turned to the camera).
         T = mesh.tris
-        tc = T.mean(1)
-        tn = _unit(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]))
-        tn = tn * np.sign(np.einsum("ij,ij->i", tn, c - tc))[:, None]
-        t_col = 0.92 * self._shade(tn)
-        t_dep = cam.to_camera(tc)[:, 2]
-        t_front = (tc[:, 2] > zb) == self._cam_above
-        t_px = np.round(cam.project(T)[0] * 16).astype(np.int32)
-        # Joint balls: flat discs facing the camera, lit as a normal towards it.
-        bc = cam.to_camera(mesh.balls)
-        b_dep = bc[:, 2]
-        b_px = np.round(cam.project(mesh.balls)[0] * 16).astype(np.int32)
-        b_rad = np.round(16 * cam.K[0, 0] * mesh.ball_radii_mm / b_dep).astype(int)
-        b_col = self._shade(_unit(c - mesh.balls))
-        b_front = (mesh.balls[:, 2] > zb) == self._cam_above
-        # Balls sort as their nearest point so that they sit on their bones.
-        dep = np.concatenate([q_dep, t_dep, b_dep - mesh.ball_radii_mm])
-        front = np.concatenate([q_front, t_front, b_front])
-        cols = np.concatenate([q_col, t_col, b_col]).astype(int).tolist()
-        nq, nt = len(q_idx), len(T)
-        order = np.lexsort((-dep, front))
-        items = []
-        for k in order.tolist():
+        tc = T.mean(2)
+        tn = _unit(np.cross(T[:, :, 1] - T[:, :, 0], T[:, :, 2] - T[:, :, 0]))
+        tn = tn * np.sign(np.einsum("fti,fti->ft", tn, c - tc))[..., None]
+        col_t = 0.92 * self._shade(tn)
+        Tc = cam.to_camera(T)
+        tris_px = np.ascontiguousarray(np.round(Tc[..., :2] / Tc[..., 2:] * f_px + c_px).astype(np.int32))
+        dep_t = Tc[..., 2].mean(2)
+        front_t = (tc[..., 2] > zb) == self._cam_above
+        # Joint balls: flat discs facing the camera, lit as a normal towards it;
+        # sorted by their nearest point so that they sit on their bones.
+        Bc = cam.to_camera(mesh.balls)
+        balls_px = np.round(Bc[..., :2] / Bc[..., 2:] * f_px + c_px).astype(np.int32)
+        balls_r = np.round(16 * cam.K[0, 0] * mesh.ball_radii_mm / Bc[..., 2]).astype(int)
+        col_b = self._shade(_unit(c - mesh.balls))
+        dep_b = Bc[..., 2] - mesh.ball_radii_mm
+        front_b = (mesh.balls[..., 2] > zb) == self._cam_above
+        dep = np.concatenate([dep_q, dep_t, dep_b], axis=1)
+        front = np.concatenate([front_q, front_t, front_b], axis=1)
+        vis = np.concatenate([vis_q, np.ones(front_t.shape, bool), np.ones(front_b.shape, bool)], axis=1)
+        # Visible first; among them the far side of the board first; each far to near.
+        order = np.lexsort((-dep, front, ~vis), axis=-1)
+        colours = np.concatenate([col_q, col_t, col_b], axis=1).astype(int)
+        return DrawList(quads_px=quads_px, tris_px=tris_px, balls_px=balls_px, balls_r=balls_r,
+                        colours=colours, order=order, n_visible=vis.sum(1), n_back=(vis & ~front).sum(1))
+
+    def _paint(self, img, dl: DrawList, f: int):
+        nq, nt = dl.quads_px.shape[1], dl.tris_px.shape[1]
+        quads, tris = dl.quads_px[f], dl.tris_px[f]
+        balls, radii = dl.balls_px[f].tolist(), dl.balls_r[f].tolist()
+        cols = dl.colours[f].tolist()
+        n_back = int(dl.n_back[f])
+        np.copyto(img, self._bg if n_back else self._bg_board)
+        fill, circle, line8 = cv2.fillConvexPoly, cv2.circle, cv2.LINE_8
+        for i, k in enumerate(dl.order[f, :int(dl.n_visible[f])].tolist()):
+            if i == n_back and n_back:
+                # The board occludes what lies beyond its plane.
+                cv2.copyTo(self._bg_board, self._board_mask, img)
             if k < nq:
-                items.append((0, Vpx[q_idx[k]], cols[k]))
+                fill(img, quads[k], cols[k], line8, 4)
             elif k < nq + nt:
-                items.append((0, t_px[k - nq], cols[k]))
+                fill(img, tris[k - nq], cols[k], line8, 4)
             else:
                 j = k - nq - nt
-                items.append((1, ((int(b_px[j, 0]), int(b_px[j, 1])), int(b_rad[j])), cols[k]))
-        return DrawList(items=items, n_back=int(np.sum(~front)))
+                circle(img, balls[j], radii[j], cols[k], -1, line8, 4)
+        if n_back and n_back == int(dl.n_visible[f]):
+            cv2.copyTo(self._bg_board, self._board_mask, img)
+        return img
 
     def render(self, landmarks_mm, out: np.ndarray | None = None) -> np.ndarray:
         """One frame (height, width, 3) uint8 BGR of the pose ``landmarks_mm`` (21, 3)."""
         img = np.empty_like(self._bg) if out is None else out
-        dl = self.draw_list(landmarks_mm)
-        items, n_back = dl.items, dl.n_back
-        np.copyto(img, self._bg if n_back else self._bg_board)
-        fill, circle = cv2.fillConvexPoly, cv2.circle
-        for k, (kind, data, col) in enumerate(items):
-            if k == n_back and n_back:
-                # The board occludes what lies beyond its plane.
-                cv2.copyTo(self._bg_board, self._board_mask, img)
-            if kind == 0:
-                fill(img, data, col, cv2.LINE_8, 4)
-            else:
-                circle(img, data[0], data[1], col, -1, cv2.LINE_8, 4)
-        if n_back == len(items) and n_back:
-            cv2.copyTo(self._bg_board, self._board_mask, img)
-        return img
+        return self._paint(img, self.draw_list(np.asarray(landmarks_mm)[None]), 0)
 
-    def render_all(self, landmarks_mm):
-        """Yield one frame per pose of ``landmarks_mm`` (n, 21, 3)."""
-        for lm in np.asarray(landmarks_mm):
-            yield self.render(lm)
+    def render_all(self, landmarks_mm, chunk: int = 64, reuse_buffer: bool = False):
+        """Yield one frame per pose of ``landmarks_mm`` (n, 21, 3).
+
+        Geometry, culling, shading and sorting are computed ``chunk`` frames
+        at a time (numpy, vectorised); only the painting loops per frame.
+        With ``reuse_buffer`` every frame is painted into the same array
+        (consume it before the next one), which saves an allocation.
+        """
+        lm = np.asarray(landmarks_mm, dtype=float)
+        buf = np.empty_like(self._bg)
+        for start in range(0, lm.shape[0], chunk):
+            dl = self.draw_list(lm[start:start + chunk])
+            for f in range(dl.order.shape[0]):
+                yield self._paint(buf if reuse_buffer else np.empty_like(self._bg), dl, f)
 
 
 def renderer_for(landmarks_mm, neck: NeckGeometry | None = None, width_px: int = 640,

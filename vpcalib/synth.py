@@ -47,6 +47,9 @@ _BODY_BGR = (120, 170, 210)
 _FRET_BGR = (175, 178, 180)
 _STRING_BGR = (200, 205, 200)
 _LABEL_OTHER = 255
+#: Below this neck-frame z (mm) a thing is behind the fretboard (a pressing
+#: fingertip sits at z = 0, on the board, not behind it).
+_BEHIND_Z_MM = -3.0
 
 
 def default_camera(image_size=IMAGE_SIZE) -> Camera:
@@ -296,16 +299,23 @@ def render_chord_photo(landmarks_mm, pose: Pose, camera: Camera, neck=None, layo
     # Items behind the fretboard plane first (palm, thumb), then the neck, then the rest.
     items = []  # (group, depth, kind, data)
     palm_idx = [0, 1, 5, 9, 13, 17]
-    items.append((0 if L[palm_idx, 2].mean() < 0 else 1, Lc[palm_idx, 2].mean() + 5, "poly", palm_idx))
+    palm_group = 0 if L[palm_idx, 2].mean() < _BEHIND_Z_MM else 1
+    items.append((palm_group, Lc[palm_idx, 2].mean() + 5, "poly", palm_idx))
     chains = [[0, 1, 2, 3, 4]] + [[5 + 4 * f, 6 + 4 * f, 7 + 4 * f, 8 + 4 * f] for f in range(4)]
     for f, ch in enumerate(chains):
         for a, b in zip(ch, ch[1:]):
             w = FINGER_WIDTH_MM[f] * (1.3 if (f == 0 and a == 0) else 1.0)
             zmid = (L[a, 2] + L[b, 2]) / 2
-            items.append((0 if zmid < 0 else 1, (Lc[a, 2] + Lc[b, 2]) / 2, "seg", (a, b, w)))
+            items.append((0 if zmid < _BEHIND_Z_MM else 1, (Lc[a, 2] + Lc[b, 2]) / 2, "seg", (a, b, w)))
+    seg_depth = {}
+    for it in items:
+        for j in (it[3][:2] if it[2] == "seg" else it[3]):
+            seg_depth[j] = min(seg_depth.get(j, np.inf), it[1])
     for k in range(21):
-        # the sticker sits on the skin, a few mm nearer the camera than the joint centre
-        items.append((0 if L[k, 2] < 0 else 1, Lc[k, 2] - 9.0, "marker", k))
+        # The sticker sits on the skin facing the camera, a few mm nearer than the
+        # joint centre, and always on top of its own finger's adjacent segments.
+        depth = min(Lc[k, 2] - 9.0, seg_depth.get(k, np.inf) - 1e-3)
+        items.append((0 if L[k, 2] < _BEHIND_Z_MM else 1, depth, "marker", k))
     hw = neck.half_width
 
     def draw_item(it):
@@ -344,11 +354,11 @@ def render_chord_photo(landmarks_mm, pose: Pose, camera: Camera, neck=None, layo
         ms = [m for m in layout.markers if m.side == side]
         if not ms:
             continue
-        # one card per run of markers (a gap of over 3 marker sizes starts a new card)
+        # one card per run of markers (a gap over 100 mm starts a new card)
         xs = sorted(m.center_mm[0] for m in ms)
         runs, cur = [], [xs[0]]
         for x in xs[1:]:
-            if x - cur[-1] > 3 * layout.marker_mm + 12:
+            if x - cur[-1] > 100.0:
                 runs.append(cur)
                 cur = []
             cur.append(x)
@@ -384,7 +394,8 @@ def render_chord_photo(landmarks_mm, pose: Pose, camera: Camera, neck=None, layo
         q = cv.px(P(m.corners_mm))
         x0, y0 = np.floor(q.min(0)).astype(int)
         x1, y1 = np.ceil(q.max(0)).astype(int)
-        area = 0.5 * abs(np.cross(q[2] - q[0], q[3] - q[1]))
+        d1, d2 = q[2] - q[0], q[3] - q[1]
+        area = 0.5 * abs(d1[0] * d2[1] - d1[1] * d2[0])
         if np.count_nonzero(cv.lab[max(y0, 0):y1, max(x0, 0):x1] == 100 + m.id) >= 0.98 * area:
             vis_markers.append(m.id)
     img = _finish(cv, camera, settings, rng)
@@ -457,7 +468,7 @@ def solve_true_poses(player, positions, neck=None, solver=None):
 def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: Camera | None = None,
                          neck=None, layout=None, board=None, n_board_views: int = 12,
                          settings: RenderSettings = RenderSettings(), solver=None,
-                         chords_source: str = "builtin", progress=None) -> SynthSet:
+                         chords_source: str = "builtin", poses=None, progress=None) -> SynthSet:
     """Render chord photos and ChArUco board photos with ground truth.
 
     Parameters
@@ -474,6 +485,10 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
         Default :func:`default_camera`.
     n_board_views : int
         Board photos (0 for none).
+    poses : list of (a (5, 4), palm (6,)), optional
+        Hand poses to render instead of the energy minima (one per position;
+        the truth then records ``pose_source: "given"``). For tests of later
+        stages that need photos but not the minimiser.
 
     Returns
     -------
@@ -493,12 +508,23 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
     layout = layout or NeckMarkerLayout.default(neck)
     board = board or BoardSpec()
     rng = np.random.default_rng(seed)
-    valid, sol, skipped = solve_true_poses(player, positions, neck, solver)
+    if poses is None:
+        valid, sol, skipped = solve_true_poses(player, positions, neck, solver)
+        true = [(np.asarray(sol.a[k], float), np.asarray(sol.palm[k], float),
+                 np.asarray(sol.landmarks_mm[k], float), bool(np.asarray(sol.converged[k])),
+                 np.asarray(sol.tip_error_mm[k], float)) for k in range(len(valid))]
+    else:
+        from .hand import forward_kinematics
+
+        if len(poses) != len(positions):
+            raise ValueError(f"poses has {len(poses)} entries for {len(positions)} positions")
+        valid, skipped, true = list(positions), [], []
+        for a, palm in poses:
+            lm = np.asarray(forward_kinematics(np.asarray(a, float), np.asarray(palm, float), player.hand))
+            true.append((np.asarray(a, float), np.asarray(palm, float), lm, False, np.zeros(5)))
     photos, chord_paths = [], []
     for k, pos in enumerate(valid):
-        a = np.asarray(sol.a[k], float)
-        palm = np.asarray(sol.palm[k], float)
-        lm = np.asarray(sol.landmarks_mm[k], float)
+        a, palm, lm, converged, tip_err = true[k]
         pose = chord_camera_pose(rng, float(np.mean(lm[[8, 12, 16], 0])), settings)
         ph = render_chord_photo(lm, pose, camera, neck, layout, settings, rng)
         name = f"chord_{k:03d}_{_safe(pos.id)}.png"
@@ -512,8 +538,7 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
             "landmarks_px": ph.landmarks_px.tolist(), "visible": [bool(v) for v in ph.visible],
             "visible_fraction": [float(v) for v in ph.visible_fraction],
             "neck_markers_visible": [int(i) for i in ph.neck_markers_visible],
-            "converged": bool(np.asarray(sol.converged[k])),
-            "tip_error_mm": np.asarray(sol.tip_error_mm[k], float).tolist()})
+            "converged": converged, "tip_error_mm": tip_err.tolist()})
         if progress:
             progress(k + 1, len(valid) + n_board_views)
     boards, board_paths = [], []
@@ -532,6 +557,7 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
              "player": player.to_json(), "camera": camera.to_json(), "neck": neck.to_json(),
              "neck_markers": layout.to_json(), "board": board.to_json(),
              "chords_source": str(chords_source),
+             "pose_source": "energy_minimum" if poses is None else "given",
              "render": {"noise_sigma": settings.noise_sigma, "blur_sigma_px": settings.blur_sigma_px,
                         "gain_range": list(settings.gain_range), "supersample": settings.supersample,
                         "marker_radius_mm": MARKER_RADIUS_MM},

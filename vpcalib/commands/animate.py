@@ -72,6 +72,9 @@ def run(args) -> int:
         if ext not in (".mp4", ".gif") or (ext == ".gif" and args.backend == "opencv"):
             raise InputError(f"cannot write {out.name!r} with the {args.backend} backend", field="--out",
                              fix="use .mp4 (opencv, matplotlib) or .gif (matplotlib)")
+    if args.png_dir and args.backend != "opencv":
+        raise InputError("PNG frames come from the opencv backend", field="--png-dir",
+                         fix="drop --png-dir or use --backend opencv")
     size = _size(args.size)
     view = _view(args.view)
     table = load_table(args.table)
@@ -99,7 +102,8 @@ def run(args) -> int:
         hand_len = _hand_length(table)
         kw = {} if view is None else {"view": view}
         r = renderer_for(np.asarray(frames.landmarks_mm), neck, size[0], size[1], hand_len, **kw)
-        n_written = write_video(out, r.render_all(frames.landmarks_mm), args.fps, png_dir=args.png_dir)
+        n_written = write_video(out, r.render_all(frames.landmarks_mm, reuse_buffer=True), args.fps,
+                                png_dir=args.png_dir)
     else:
         from ..plots_motion import save_animation
 

@@ -1,0 +1,106 @@
+"""The minimiser: same minimum as scipy, built-in chords on target, free fingers as E_f dictates."""
+import numpy as np
+import pytest
+from scipy.optimize import minimize as scipy_minimize
+
+from vpcalib._jax import jax, jnp
+from vpcalib.chords import analyse, random_positions, stack_targets
+from vpcalib.energy import Args, energy
+from vpcalib.params import ALPHA_MASK, BETA_MASK
+from vpcalib.solve import LevenbergMarquardt, initial_guess, minimize_batch, projected_gradient
+
+TIGHT = LevenbergMarquardt(max_steps=400, rtol=1e-14, gtol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def random_solved(neck, paper_params, hand):
+    ans = [analyse(p, neck) for p in random_positions(10, seed=3)]
+    ts = [a.targets for a in ans if a.targets is not None]
+    sol = minimize_batch(paper_params, stack_targets(ts), hand, TIGHT)
+    return ts, sol
+
+
+def test_same_minimum_as_scipy_on_random_chords(random_solved, paper_params, hand):
+    ts, sol = random_solved
+    bounds = [(0.0, 1.0)] * 20 + [(None, None)] * 6
+    worse_than_scipy = 0
+    for k, t in enumerate(ts):
+        args = Args(paper_params, t, hand)
+        f = jax.jit(lambda y: energy(y, args))
+        g = jax.jit(jax.grad(lambda y: energy(y, args)))
+        fun = lambda y: float(f(jnp.asarray(y)))  # noqa: E731
+        jac = lambda y: np.asarray(g(jnp.asarray(y)))  # noqa: E731
+        ours = float(sol.energy[k])
+        # scipy polishing our minimum cannot lower it: it is a local minimum.
+        pol = scipy_minimize(fun, np.asarray(sol.y[k]), jac=jac, method="L-BFGS-B", bounds=bounds,
+                             options=dict(maxiter=5000, ftol=1e-16, gtol=1e-12))
+        assert pol.fun >= ours * (1 - 1e-6), (k, pol.fun, ours)
+        # from the same start, scipy finds the same minimum or a worse one.
+        y0 = np.asarray(initial_guess(paper_params, t, hand))
+        ref = scipy_minimize(fun, y0, jac=jac, method="L-BFGS-B", bounds=bounds,
+                             options=dict(maxiter=20000, ftol=1e-16, gtol=1e-12))
+        assert ours <= ref.fun * (1 + 1e-6), (k, ours, ref.fun)
+        worse_than_scipy += abs(ours - ref.fun) > 1e-6 * ref.fun
+    assert bool(np.all(np.asarray(sol.converged)))
+    assert worse_than_scipy <= len(ts)  # counted for the report; the asserts above are the test
+
+
+def test_projected_gradient_vanishes_at_solution(random_solved, paper_params, hand):
+    ts, sol = random_solved
+    for k, t in enumerate(ts):
+        g = jax.grad(lambda y: energy(y, Args(paper_params, t, hand)))(sol.y[k])
+        pg = projected_gradient(sol.y[k], g)
+        assert float(jnp.max(jnp.abs(pg))) < 1e-5 * (1 + float(sol.energy[k]))
+
+
+@pytest.fixture(scope="module")
+def builtin_solved(builtin_library, neck, paper_params, hand):
+    ans = [analyse(p, neck) for p in builtin_library]
+    assert all(a.status == "ok" for a in ans), [(a.position.id, a.message) for a in ans if a.status != "ok"]
+    sol = minimize_batch(paper_params, stack_targets([a.targets for a in ans]), hand, TIGHT)
+    return ans, sol
+
+
+def test_every_builtin_position_within_1mm(builtin_solved):
+    ans, sol = builtin_solved
+    assert len(ans) >= 40
+    err = np.asarray(sol.tip_error_mm)
+    assert err.max() < 1.0, [(a.position.id, float(e.max())) for a, e in zip(ans, err) if e.max() >= 1.0]
+    assert np.all(np.isfinite(np.asarray(sol.y)))
+
+
+def _free_finger_optimum(a, i, p):
+    """Closed-form minimiser of E_f over finger i's row with all other rows fixed."""
+    alpha = np.asarray(p.alpha) * ALPHA_MASK
+    beta = np.asarray(p.beta) * BETA_MASK
+    gamma, a0 = np.asarray(p.gamma), np.asarray(p.a0)
+    h = np.zeros((4, 4))
+    b = np.zeros(4)
+    for j in range(4):
+        h[j, j] += gamma[i, j]
+        b[j] += gamma[i, j] * a0[i, j]
+        if j >= 1 and alpha[i, j] > 0:
+            w = alpha[i, j]
+            h[j, j] += w; h[j - 1, j - 1] += w; h[j, j - 1] -= w; h[j - 1, j] -= w  # noqa: E702
+        if i >= 1 and beta[i, j] > 0:
+            h[j, j] += beta[i, j]
+            b[j] += beta[i, j] * a[i - 1, j]
+        if i <= 3 and beta[i + 1, j] > 0:
+            h[j, j] += beta[i + 1, j]
+            b[j] += beta[i + 1, j] * a[i + 1, j]
+    return np.linalg.solve(h, b)
+
+
+def test_fingers_that_press_nothing_follow_E_f(builtin_solved, paper_params):
+    ans, sol = builtin_solved
+    checked = 0
+    for k, an in enumerate(ans):
+        a = np.asarray(sol.a[k])
+        for i in range(5):
+            if an.targets.press[i] > 0:
+                continue
+            want = _free_finger_optimum(a, i, paper_params)
+            if np.all((want > 1e-6) & (want < 1 - 1e-6)):
+                np.testing.assert_allclose(a[i], want, atol=2e-5, err_msg=f"{an.position.id} finger {i}")
+                checked += 1
+    assert checked >= 40  # the thumb of every chord at least

@@ -1,0 +1,57 @@
+"""``vpcalib sample``: emcee posterior of a calibration, persisted to HDF5."""
+from __future__ import annotations
+
+
+def add_parser(sub):
+    p = sub.add_parser("sample", help="sample the posterior of a calibration (emcee, HDF5 chain)",
+                       description="Run emcee on the calibration's log-posterior (same misfit, priors "
+                                   "and gauge as `vpcalib calibrate`), walkers started around the "
+                                   "optimum by its Laplace covariance. Stops when the chain is >= "
+                                   "--tau-factor autocorrelation times long or after --steps steps "
+                                   "(the total, counting resumed steps). Ctrl-C stops cleanly after "
+                                   "the current step; --resume continues a stopped or killed run.")
+    p.add_argument("calibration", help="calibration.json written by `vpcalib calibrate`")
+    p.add_argument("--out", default="posterior.h5", help="chain file (HDF5)")
+    p.add_argument("--steps", type=int, default=5000, help="total step budget (default 5000)")
+    p.add_argument("--walkers", type=int, default=None, help="walkers (even, >= 2 x parameters; "
+                                                             "default 2 x parameters + 2)")
+    p.add_argument("--resume", action="store_true", help="continue the chain in --out")
+    p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
+    p.add_argument("--check-every", type=int, default=100, help="steps between convergence checks")
+    p.add_argument("--tau-factor", type=float, default=50.0,
+                   help="converged when the chain is this many autocorrelation times long")
+    p.add_argument("--init-scale", type=float, default=1.0,
+                   help="spread of the starting walkers in Laplace standard deviations")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from ..errors import InputError
+    from ..posterior import load_calibration, sample_posterior
+    from ..sampler import SamplerSettings
+
+    for name in ("steps", "check_every"):
+        if getattr(args, name) < 1:
+            raise InputError("must be >= 1", field="--" + name.replace("_", "-"))
+    if not args.tau_factor > 0 or not args.init_scale > 0:
+        raise InputError("must be > 0", field="--tau-factor/--init-scale")
+    calib = load_calibration(args.calibration)
+    settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
+                               tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
+    rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
+                           init_scale=args.init_scale)
+    print(f"{rep.n_steps} steps x {rep.n_walkers} walkers ({rep.steps_this_run} this run, "
+          f"{rep.wall_s:.1f} s, {rep.n_logprob_evals / max(rep.wall_s, 1e-9):.0f} log-prob evals/s); "
+          f"acceptance {rep.acceptance:.2f}")
+    if rep.extra.get("nan_log_prob"):
+        print(f"warning: {rep.extra['nan_log_prob']} log-probability evaluations were NaN (counted as -inf)")
+    print(f"  {'parameter':32s} {'tau (steps)':>11s}")
+    for n, t in zip(rep.names, rep.tau):
+        print(f"  {n:32s} {t:11.1f}" if np.isfinite(t) else f"  {n:32s} {'-':>11s}")
+    print(rep.message)
+    print(f"wrote {args.out}")
+    return 130 if rep.stopped_by == "interrupted" else 0

@@ -1,0 +1,375 @@
+"""The posterior of a calibration: log-probability wiring, sampling, summaries.
+
+DESIGN §6. The log-posterior is the calibration's own
+(:func:`vpcalib.calibrate.log_posterior`: the same whitened misfit as
+``vpcalib calibrate``, the same weakly informative priors on a⁰ and
+log-weights, the same gauge), jitted once and vmapped over walkers
+(:func:`batched_log_posterior`); emcee runs it through
+:func:`vpcalib.sampler.run_chain` (``vectorize=True``, HDF5 backend,
+autocorrelation stopping, resume).
+
+A chain file remembers the calibration it was sampled from (path and
+:func:`calibration_fingerprint`); resuming, summarising or tabulating with
+another calibration is refused with a clear error.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ._jax import jax, jnp
+from .errors import InputError
+from .sampler import (ChainReport, SamplerSettings, autocorr_time, convergence, flat_draws,
+                      read_chain, read_metadata, run_chain)
+
+SUMMARY_FORMAT = "vpcalib.posterior_summary"
+#: Draws kept in a summary file for posterior-predictive tables.
+SUMMARY_DRAWS = 200
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A calibration.json, read for sampling.
+
+    Attributes
+    ----------
+    path : str
+    problem : vpcalib.calibrate.CalibrationProblem
+        With ``theta_hat`` = θ̂ and the inner warm start at θ̂.
+    names : tuple of str            θ names (P,)
+    theta_hat : (P,) ndarray        the calibration optimum
+    cov : (P, P) ndarray            its Laplace covariance
+    std_errors : (P,) ndarray       Laplace standard errors (nan if undetermined)
+    lower, upper : (P,) ndarray     the prior support
+    determined : (P,) bool          the calibration's "determined" parameters
+    fingerprint : str               see :func:`calibration_fingerprint`
+    neck : dict or None             the measurements' neck (JSON)
+    """
+
+    path: str
+    problem: object
+    names: tuple
+    theta_hat: np.ndarray
+    cov: np.ndarray
+    std_errors: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    determined: np.ndarray
+    fingerprint: str
+    neck: dict | None = None
+
+
+def calibration_fingerprint(doc: dict) -> str:
+    """sha256 (first 16 hex) of what defines a calibration's posterior:
+    θ names and values, covariance, config, hand and the embedded measurements.
+    Formatting and timing fields do not enter."""
+    keys = ("theta", "covariance", "config", "hand", "reference")
+    core = {k: doc.get(k) for k in keys}
+    meas = doc.get("measurements") or {}
+    core["measurements"] = meas.get("document", meas.get("sha256"))
+    blob = json.dumps(core, sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def load_calibration(path) -> Calibration:
+    """Read a calibration.json and rebuild its problem (InputError if unusable)."""
+    from .calibrate import load_problem
+    from .io import read_json
+
+    path = str(path)
+    doc = read_json(path, "calibration")
+    problem = load_problem(path)
+    names = tuple(doc["theta"]["names"])
+    theta = np.asarray(doc["theta"]["values"], float)
+    P = len(names)
+    se = np.array([np.nan if v is None else float(v) for v in doc["theta"]["std_errors"]])
+    cov = np.asarray(doc.get("covariance") or np.diag(np.nan_to_num(se, nan=0.0) ** 2), float)
+    if cov.shape != (P, P):
+        raise InputError(f"covariance has shape {cov.shape}, expected ({P}, {P})", path=path,
+                         field="$.covariance", fix="re-run `vpcalib calibrate`")
+    det = np.array([d.get("status") == "determined" for d in doc.get("determinability", [])]
+                   or [True] * P)
+    meas = (doc.get("measurements") or {}).get("document") or {}
+    return Calibration(path=path, problem=problem, names=names, theta_hat=theta, cov=cov,
+                       std_errors=se, lower=np.asarray(problem.lower), upper=np.asarray(problem.upper),
+                       determined=det, fingerprint=calibration_fingerprint(doc), neck=meas.get("neck"))
+
+
+# ------------------------------------------------------------ log-probability
+
+@jax.jit
+def _log_post_batch(theta, problem):
+    from .calibrate import log_posterior
+
+    return jax.vmap(log_posterior, in_axes=(0, None))(theta, problem)
+
+
+@jax.jit
+def _log_post_one(theta, problem):
+    from .calibrate import log_posterior
+
+    return log_posterior(theta, problem)
+
+
+def batched_log_posterior(problem):
+    """``theta (k, P) ndarray -> (k,) ndarray``: the calibration's log-posterior
+    for k walkers in one compiled call (jitted, vmapped; compiled once per k
+    and problem layout)."""
+    def f(theta):
+        return np.asarray(_log_post_batch(jnp.asarray(theta, dtype=float), problem))
+
+    return f
+
+
+def single_log_posterior(problem):
+    """``theta (P,) -> float``: the same, one walker per call (the benchmark's
+    baseline, emcee's ``vectorize=False`` way)."""
+    def f(theta):
+        return float(_log_post_one(jnp.asarray(theta, dtype=float), problem))
+
+    return f
+
+
+# ------------------------------------------------------------------ walkers
+
+def initial_walkers(theta_hat, cov, lower, upper, n_walkers: int, seed: int = 0,
+                    scale: float = 1.0, std_errors=None) -> np.ndarray:
+    """Walkers (W, P) around θ̂, spread by its Laplace covariance, all strictly
+    inside the prior support ``lower < θ < upper``.
+
+    ``scale`` multiplies the spread (1: a draw from the Laplace approximation,
+    so burn-in is short). Where the covariance is not positive definite its
+    diagonal (or ``std_errors``, or 1e-3 of the support width) is used.
+    Draws outside the support are redrawn; after 100 tries the remaining ones
+    are pulled inside (1e-3 of the width from the bound).
+    """
+    theta_hat = np.asarray(theta_hat, float)
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    P = theta_hat.shape[0]
+    cov = np.asarray(cov, float)
+    width = upper - lower
+    try:
+        if not np.all(np.isfinite(cov)):
+            raise np.linalg.LinAlgError
+        chol = np.linalg.cholesky(0.5 * (cov + cov.T))
+    except np.linalg.LinAlgError:
+        sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(np.diag(cov))) else np.zeros(P)
+        if std_errors is not None:
+            se = np.asarray(std_errors, float)
+            sd = np.where(np.isfinite(se) & (se > 0), se, sd)
+        sd = np.where(sd > 0, sd, 1e-3 * width)
+        chol = np.diag(sd)
+    rng = np.random.default_rng(seed)
+    margin = 1e-3 * width
+    centre = np.clip(theta_hat, lower + margin, upper - margin)
+    out = centre + scale * rng.standard_normal((n_walkers, P)) @ chol.T
+    for _ in range(100):
+        bad = np.any((out <= lower) | (out >= upper), axis=1)
+        if not bad.any():
+            break
+        out[bad] = centre + scale * rng.standard_normal((int(bad.sum()), P)) @ chol.T
+    return np.clip(out, lower + margin, upper - margin)
+
+
+def default_walkers(n_params: int) -> int:
+    """2 P + 2, rounded up to even (emcee needs at least 2 P)."""
+    w = 2 * n_params + 2
+    return w + (w % 2)
+
+
+# ----------------------------------------------------------------- sampling
+
+def check_same_calibration(meta: dict, calib: Calibration, chain_path) -> None:
+    """InputError unless a chain's metadata names this calibration."""
+    fp = (meta.get("calibration") or {}).get("fingerprint")
+    if fp != calib.fingerprint:
+        was = (meta.get("calibration") or {}).get("path", "?")
+        raise InputError(f"this chain was sampled from another calibration ({was}, fingerprint {fp}; "
+                         f"{calib.path} has {calib.fingerprint})", path=str(chain_path),
+                         field="/vpcalib@json.calibration",
+                         fix="use the calibration that made the chain, or sample again without --resume")
+
+
+def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_walkers: int | None = None,
+                     resume: bool = False, init_scale: float = 1.0, on_step=None) -> ChainReport:
+    """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5)."""
+    P = len(calib.names)
+    W = n_walkers or default_walkers(P)
+    if W % 2 or W < 2 * P:
+        raise InputError(f"{W} walkers for {P} parameters", field="--walkers",
+                         fix=f"use an even number >= {2 * P}")
+    p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
+                         init_scale, calib.std_errors)
+    meta = {"calibration": {"path": os.path.abspath(calib.path), "fingerprint": calib.fingerprint},
+            "theta_hat": calib.theta_hat.tolist(),
+            "laplace_std": [None if not np.isfinite(v) else float(v) for v in calib.std_errors],
+            "determined": calib.determined.tolist(), "init_scale": init_scale}
+    return run_chain(batched_log_posterior(calib.problem), p0, out, settings, names=calib.names,
+                     resume=resume, metadata=meta,
+                     check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step)
+
+
+# ---------------------------------------------------------------- summaries
+
+def _num(x):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def summarize_chain(path, *, discard: int | None = None, thin: int | None = None,
+                    n_draws: int = SUMMARY_DRAWS, seed: int = 0) -> dict:
+    """The posterior summary document of a chain file (posterior_summary schema).
+
+    Per parameter: median, mean, sd, 5/95, 16/84 (68 %) and 2.5/97.5 (95 %)
+    quantiles, τ; convergence state and message; up to ``n_draws`` thinned
+    draws (chosen evenly with ``seed``) for predictive tables.
+    """
+    from . import __version__
+
+    meta = read_metadata(path)
+    chain, _ = read_chain(path)
+    names = list(meta["names"])
+    if chain.shape[0] < 2:
+        raise InputError(f"the chain holds {chain.shape[0]} step(s); nothing to summarise",
+                         path=str(path), field="/mcmc/chain", fix="run `vpcalib sample` (longer)")
+    st = meta.get("settings", {})
+    tau_factor = float(st.get("tau_factor", 50.0))
+    ce = int(st.get("check_every", 100))
+    prev = autocorr_time(chain[:chain.shape[0] - ce]) if chain.shape[0] > ce + 4 else None
+    ok, tau, msg = convergence(chain, tau_factor, prev)
+    draws, discard, thin = flat_draws(chain, tau if np.all(np.isfinite(tau)) else None,
+                                      discard=discard, thin=thin)
+    if draws.shape[0] < 2:
+        raise InputError(f"after discarding {discard} and thinning by {thin}, {draws.shape[0]} draw(s) remain",
+                         path=str(path), fix="use a longer chain or smaller --discard/--thin")
+    from .sampler import acceptance_from_chain
+
+    acc = float(np.mean(acceptance_from_chain(chain)))
+    q = np.quantile(draws, [0.025, 0.05, 0.16, 0.5, 0.84, 0.95, 0.975], axis=0)
+    hat = meta.get("theta_hat") or [None] * len(names)
+    lstd = meta.get("laplace_std") or [None] * len(names)
+    params = []
+    for k, n in enumerate(names):
+        e = {"name": n, "median": float(q[3, k]), "mean": float(draws[:, k].mean()),
+             "std": float(draws[:, k].std(ddof=1)), "q025": float(q[0, k]), "q05": float(q[1, k]),
+             "q16": float(q[2, k]), "q84": float(q[4, k]), "q95": float(q[5, k]), "q975": float(q[6, k]),
+             "tau": _num(tau[k])}
+        if hat[k] is not None:
+            e["theta_hat"] = float(hat[k])
+        e["laplace_std"] = _num(lstd[k])
+        params.append(e)
+    rng = np.random.default_rng(seed)
+    pick = np.sort(rng.choice(draws.shape[0], size=min(n_draws, draws.shape[0]), replace=False))
+    corr = np.corrcoef(draws.T) if len(names) > 1 else np.ones((1, 1))
+    tau_max = _num(np.max(tau)) if np.all(np.isfinite(tau)) else None
+    return {
+        "format": SUMMARY_FORMAT, "version": 1, "vpcalib_version": __version__,
+        "chain": {"path": os.path.abspath(str(path)), "n_steps": int(chain.shape[0]),
+                  "n_walkers": int(chain.shape[1]), "discard": int(discard), "thin": int(thin),
+                  "n_draws": int(draws.shape[0])},
+        "calibration": dict(meta.get("calibration") or {"path": "", "fingerprint": ""}),
+        "names": names,
+        "convergence": {"converged": bool(ok), "message": msg, "tau_factor": tau_factor,
+                        "tau_max": tau_max,
+                        "length_in_tau": None if tau_max is None else float(chain.shape[0] / tau_max),
+                        "acceptance": _num(acc)},
+        "parameters": params,
+        "correlation": np.nan_to_num(corr).round(6).tolist(),
+        "draws": draws[pick].tolist(),
+    }
+
+
+def format_summary(doc: dict, max_lines: int = 40) -> str:
+    """Readable lines: convergence statement, then one line per parameter."""
+    c = doc["convergence"]
+    lines = [c["message"],
+             f"{doc['chain']['n_steps']} steps x {doc['chain']['n_walkers']} walkers, acceptance "
+             f"{c['acceptance']:.2f}; burn-in {doc['chain']['discard']}, thin {doc['chain']['thin']}, "
+             f"{doc['chain']['n_draws']} draws",
+             f"  {'parameter':32s} {'median':>9s} {'68% interval':>21s} {'95% interval':>21s} {'tau':>6s}"]
+    for e in doc["parameters"][:max_lines]:
+        tau = "-" if e["tau"] is None else f"{e['tau']:.0f}"
+        lines.append(f"  {e['name']:32s} {e['median']:9.4g} [{e['q16']:9.4g},{e['q84']:9.4g}] "
+                     f"[{e['q025']:9.4g},{e['q975']:9.4g}] {tau:>6s}")
+    if len(doc["parameters"]) > max_lines:
+        lines.append(f"  ... {len(doc['parameters']) - max_lines} more in the file")
+    return "\n".join(lines)
+
+
+# -------------------------------------------------------------------- draws
+
+@dataclass(frozen=True)
+class PosteriorDraws:
+    """θ draws with the calibration that interprets them.
+
+    Attributes
+    ----------
+    theta : (M, P) ndarray
+    median : (P,) ndarray      per-parameter posterior median
+    calib : Calibration
+    source : str               the .h5 or summary file
+    converged : bool
+    message : str
+    """
+
+    theta: np.ndarray
+    median: np.ndarray
+    calib: Calibration
+    source: str
+    converged: bool
+    message: str
+
+
+def _calibration_for(meta_cal: dict, source: str) -> Calibration:
+    path = (meta_cal or {}).get("path", "")
+    if not path or not Path(path).exists():
+        raise InputError(f"the calibration this posterior was sampled from ({path or 'unknown'}) is not there",
+                         path=source, field="calibration.path",
+                         fix="put the calibration.json back at that path (or sample again)")
+    calib = load_calibration(path)
+    if calib.fingerprint != meta_cal.get("fingerprint"):
+        raise InputError(f"{path} is not the calibration this posterior was sampled from "
+                         f"(fingerprint {calib.fingerprint}, posterior expects {meta_cal.get('fingerprint')})",
+                         path=source, field="calibration.fingerprint",
+                         fix="restore that calibration, or run `vpcalib sample` again for this one")
+    return calib
+
+
+def load_draws(source, n_draws: int = SUMMARY_DRAWS, seed: int = 0) -> PosteriorDraws:
+    """Posterior draws from a chain (.h5) or a summary (.json), checked against
+    the calibration they came from."""
+    source = str(source)
+    if source.endswith(".json"):
+        from .io import read_json
+
+        doc = read_json(source, "posterior_summary")
+    else:
+        doc = summarize_chain(source, n_draws=n_draws, seed=seed)
+    calib = _calibration_for(doc["calibration"], source)
+    if list(doc["names"]) != list(calib.names):
+        raise InputError("posterior parameters differ from the calibration's θ names", path=source,
+                         field="$.names", fix="sample again from this calibration")
+    theta = np.asarray(doc["draws"], float)
+    if theta.ndim != 2 or theta.shape[1] != len(calib.names):
+        raise InputError(f"draws have shape {theta.shape}, expected (M, {len(calib.names)})", path=source,
+                         field="$.draws", fix="re-run `vpcalib summarize`")
+    med = np.array([e["median"] for e in doc["parameters"]])
+    return PosteriorDraws(theta=theta[:n_draws], median=med, calib=calib, source=source,
+                          converged=bool(doc["convergence"]["converged"]),
+                          message=doc["convergence"]["message"])
+
+
+def interval_coverage(lo, hi, truth) -> np.ndarray:
+    """Boolean (…) array: truth inside [lo, hi] (elementwise)."""
+    truth = np.asarray(truth)
+    return (np.asarray(lo) <= truth) & (truth <= np.asarray(hi))
+
+
+def chain_length_needed(tau, tau_factor: float = 50.0) -> int:
+    """Steps needed for a chain to be ``tau_factor`` τ long (max over parameters)."""
+    return int(math.ceil(tau_factor * float(np.nanmax(tau))))
