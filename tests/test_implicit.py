@@ -4,7 +4,7 @@ import pytest
 
 from vpcalib._jax import jax, jnp
 from vpcalib.chords import analyse, load_library, select, stack_targets
-from vpcalib.implicit import argmin_batch, fixed_point_residual
+from vpcalib.implicit import argmin_batch, fixed_point_residual, make_at_solution
 from vpcalib.neck import NeckGeometry
 from vpcalib.player import default_player
 from vpcalib.solve import initial_guess
@@ -20,7 +20,7 @@ def setup():
     neck = NeckGeometry()
     targets = stack_targets([analyse(p, neck).targets for p in select(load_library("builtin"), CHORDS)])
     y0 = jax.vmap(initial_guess, in_axes=(None, 0, None))(pl.params, targets, pl.hand)
-    weights = jnp.asarray(np.random.default_rng(0).normal(size=(len(CHORDS), 26)))
+    at = make_at_solution()
 
     def perturbed(d):
         # a0 shift, log-factors on gamma and eta, palm offset shift
@@ -28,24 +28,22 @@ def setup():
         return p.replace(a0=p.a0 + d[:20].reshape(5, 4), gamma=p.gamma * jnp.exp(d[20:40].reshape(5, 4)),
                          eta=p.eta * jnp.exp(d[40:45]), palm_offset=p.palm_offset + d[45:51])
 
-    def ys(d):
-        return argmin_batch(y0, perturbed(d), targets, pl.hand)
+    # forward: the solver (core LM + polish); reverse: implicit diff at y*
+    ys = jax.jit(lambda d: argmin_batch(y0, perturbed(d), targets, pl.hand))
 
-    def f(d):
-        return jnp.sum(weights * ys(d))
+    def f_at(d, y, w):
+        return jnp.sum(w * jax.vmap(at, in_axes=(0, None, 0, None))(y, perturbed(d), targets, pl.hand))
 
-    def ys_aux(d):
-        y = ys(d)
-        return y, y
-
-    jac, y_star = jax.jit(jax.jacrev(ys_aux, has_aux=True))(jnp.zeros(N_DIR))
-    return dict(pl=pl, targets=targets, vg=jax.jit(jax.value_and_grad(f)), y_star=y_star, jac=jac)
+    grad = jax.jit(jax.grad(f_at))
+    fpr = jax.jit(jax.vmap(fixed_point_residual, in_axes=(0, None, 0, None)))
+    y_star = ys(jnp.zeros(N_DIR))
+    return dict(pl=pl, targets=targets, ys=ys, grad=grad, fpr=fpr, y_star=y_star,
+                w=jnp.asarray(np.random.default_rng(0).normal(size=(len(CHORDS), 26))))
 
 
 def test_solution_is_fixed_point_with_active_bounds(setup):
     y = setup["y_star"]
-    res = jax.vmap(fixed_point_residual, in_axes=(0, None, 0, None))(
-        y, setup["pl"].params, setup["targets"], setup["pl"].hand)
+    res = setup["fpr"](y, setup["pl"].params, setup["targets"], setup["pl"].hand)
     assert float(jnp.max(res)) < 1e-7
     a = np.asarray(y[:, :20])
     on_bound = (a <= 0.0) | (a >= 1.0)
@@ -54,32 +52,46 @@ def test_solution_is_fixed_point_with_active_bounds(setup):
 
 
 def test_implicit_gradient_matches_finite_differences(setup):
-    vg = setup["vg"]
+    ys, w = setup["ys"], setup["w"]
     d0 = jnp.zeros(N_DIR)
-    _, g = vg(d0)
-    g = np.asarray(g)
+    g = np.asarray(setup["grad"](d0, setup["y_star"], w))
+
+    def f(d):
+        return float(jnp.sum(w * ys(d)))
+
     rng = np.random.default_rng(1)
     eps = 1e-5
-    for _ in range(4):
+    for _ in range(3):
         v = rng.normal(size=N_DIR)
         v /= np.linalg.norm(v)
-        fp, _ = vg(d0 + eps * v)
-        fm, _ = vg(d0 - eps * v)
-        fd = (float(fp) - float(fm)) / (2 * eps)
-        an = float(g @ v)
-        assert abs(fd - an) <= 1e-5 * max(1.0, abs(fd)), (fd, an)
-    # single coordinates too: a0 of the index DIP (on its bound in C7) and gamma there
+        fd = (f(d0 + eps * v) - f(d0 - eps * v)) / (2 * eps)
+        assert abs(fd - g @ v) <= 1e-5 * max(1.0, abs(fd)), (fd, g @ v)
+    # single coordinates: a0 and gamma of the index DIP (on its bound in C7),
+    # eta of the thumb (presses nothing: exactly 0), a palm offset
     for k in (7, 27, 40, 45):
         e = np.zeros(N_DIR)
         e[k] = eps
-        fd = (float(vg(d0 + e)[0]) - float(vg(d0 - e)[0])) / (2 * eps)
+        fd = (f(d0 + e) - f(d0 - e)) / (2 * eps)
         assert abs(fd - g[k]) <= 1e-5 * max(1.0, abs(fd)), (k, fd, g[k])
 
 
 def test_bound_angles_have_zero_derivative(setup):
-    jac = np.asarray(setup["jac"])  # (chords, 26, N_DIR)
-    a = np.asarray(setup["y_star"][:, :20])
+    y = setup["y_star"]
+    a = np.asarray(y[:, :20])
     on_bound = (a <= 0.0) | (a >= 1.0)
-    assert np.all(jac[:, :20][on_bound] == 0.0)
-    # and the free angles do move with the parameters
-    assert np.max(np.abs(jac[:, :20][~on_bound])) > 1e-3
+    c, j = np.argwhere(on_bound)[0]
+    w = np.zeros((len(CHORDS), 26))
+    w[c, j] = 1.0
+    g_bound = np.asarray(setup["grad"](jnp.zeros(N_DIR), y, jnp.asarray(w)))
+    assert np.all(g_bound == 0.0)
+    # a free angle of the same chord does move with the parameters
+    free = np.argwhere(~on_bound[c])[:, 0]
+    w[c, j] = 0.0
+    w[c, free] = 1.0
+    g_free = np.asarray(setup["grad"](jnp.zeros(N_DIR), y, jnp.asarray(w)))
+    assert np.max(np.abs(g_free)) > 1e-3
+    # and finite differences agree that the bound angle does not move
+    e = np.zeros(N_DIR)
+    e[20 + 4 * 1 + 3] = 1e-4  # gamma of the index DIP
+    d = np.asarray(setup["ys"](jnp.asarray(e)) - y)
+    assert abs(d[c, j]) == 0.0

@@ -7,7 +7,7 @@ import pytest
 from vpcalib._jax import jax, jnp
 from vpcalib.energy import energy_f
 from vpcalib.errors import InputError
-from vpcalib.motion import (HERMITE_M, MotionParams, animate_progression, end_velocities, evaluate,
+from vpcalib.motion import (HERMITE_M, MotionParams, animate_progression, cubic_range, end_velocities, evaluate,
                             evaluate_derivative, frame_times, frames_to_json, generate_frames, hermite,
                             hermite_coefficients, load_progression, paper_motion, parse_progression,
                             plan_progression, poses_at, poses_from_table, straight_line, transition)
@@ -77,11 +77,11 @@ def test_end_velocities_use_the_core_gradient(poses):
     a0, _ = _pose(poses, "C")
     a1, _ = _pose(poses, "G")
     m = MotionParams(phi0=0.02, phi1=0.05, psi0=3.0, psi1=0.5)
-    v0, v1 = end_velocities(jnp.asarray(a0), jnp.asarray(a1), poses.params, m)
+    v0, v1 = jax.jit(end_velocities)(jnp.asarray(a0), jnp.asarray(a1), poses.params, m)
     # Central-difference gradient of the core's E_f, all 20 DOFs in one batch.
     def fd_grad(a):
         steps = 1e-6 * np.eye(20).reshape(20, 5, 4)
-        ef = jax.vmap(energy_f, in_axes=(0, None))
+        ef = jax.jit(jax.vmap(energy_f, in_axes=(0, None)))
         return np.asarray(ef(jnp.asarray(a + steps), poses.params) - ef(jnp.asarray(a - steps), poses.params)
                           ).reshape(5, 4) / 2e-6
     np.testing.assert_allclose(v0, -0.02 * fd_grad(a0) + 3.0 * (a1 - a0), atol=1e-6)
@@ -91,7 +91,7 @@ def test_end_velocities_use_the_core_gradient(poses):
 def test_transition_meets_table_shapes_and_velocities(poses):
     for c0, c1 in CHANGES[:3]:
         (a0, p0), (a1, p1) = _pose(poses, c0), _pose(poses, c1)
-        tr = transition(a0, a1, p0, p1, poses.params, paper_motion())
+        tr = transition_jit(a0, a1, p0, p1, poses.params, paper_motion(), True)
         np.testing.assert_allclose(evaluate(tr.coef_a, 0.0), a0, atol=1e-9, rtol=0)
         np.testing.assert_allclose(evaluate(tr.coef_a, 1.0), a1, atol=1e-9, rtol=0)
         np.testing.assert_allclose(evaluate_derivative(tr.coef_a, 0.0), tr.v0, atol=1e-9, rtol=0)
@@ -146,9 +146,9 @@ def test_no_dip_without_the_gradient_term(poses, ef_batch):
 # ----------------------------------------------------------------------- in the box
 
 def test_paths_stay_in_the_unit_box_where_v0_points_out(poses):
-    """Velocity limiting (Bézier convex hull) keeps every path in [0, 1]; the
-    raw eqs. 5-6 leave the box on some of these changes, so the limiter is
-    what does it. Stronger phi0 makes V0 point out on many components."""
+    """Velocity limiting keeps every path in [0, 1]. With phi0 = 0.1 or
+    psi0 = 5 the raw eqs. 5-6 leave the box on many of these changes (V0
+    points out on many components), so the limiter is what does it."""
     n_out_raw = n_v0_out = 0
     for motion in (paper_motion(), MotionParams(phi0=0.1, psi0=3.0), MotionParams(phi0=0.02, psi0=5.0)):
         for c0 in CHORDS:
@@ -166,14 +166,34 @@ def test_paths_stay_in_the_unit_box_where_v0_points_out(poses):
     assert n_v0_out > 0 and n_out_raw > 0
 
 
-def test_limiter_leaves_inward_velocities_alone(poses):
-    (a0, p0), (a1, p1) = _pose(poses, "C"), _pose(poses, "G")
-    raw = transition(a0, a1, p0, p1, poses.params, paper_motion(), bounded=False)
-    lim = transition(a0, a1, p0, p1, poses.params, paper_motion())
-    b1 = a0 + np.asarray(raw.v0) / 3.0
-    inside = (b1 >= 0) & (b1 <= 1)
-    assert inside.any()
-    np.testing.assert_array_equal(np.asarray(lim.v0)[inside], np.asarray(raw.v0)[inside])
+def test_limiter_keeps_the_paper_velocities_where_the_path_stays_inside(poses):
+    """Components whose raw cubic stays in [0, 1] keep eqs. 5-6 exactly; with
+    the paper preset on these chords that is every component of every change."""
+    n_kept = 0
+    for motion in (paper_motion(), MotionParams(phi0=0.1, psi0=3.0)):
+        for c0, c1 in CHANGES:
+            (a0, p0), (a1, p1) = _pose(poses, c0), _pose(poses, c1)
+            raw = transition_jit(a0, a1, p0, p1, poses.params, motion, False)
+            lim = transition_jit(a0, a1, p0, p1, poses.params, motion, True)
+            path = np.asarray(evaluate(raw.coef_a, U))
+            inside = (path.min(0) >= 0) & (path.max(0) <= 1)           # on a fine t-grid
+            np.testing.assert_array_equal(np.asarray(lim.v0)[inside], np.asarray(raw.v0)[inside])
+            n_kept += int(inside.sum())
+            if motion == paper_motion():
+                assert inside.all()
+    assert n_kept > 0
+
+
+def test_cubic_range_is_exact():
+    rng = np.random.default_rng(3)
+    p0, p1 = rng.uniform(size=(2, 200))
+    v0, v1 = rng.normal(scale=3.0, size=(2, 200))
+    lo, hi = cubic_range(p0, p1, v0, v1)
+    path = np.asarray(hermite(np.linspace(0, 1, 5001), p0, p1, v0, v1))
+    # The grid can only miss an extreme by ~ |A''| dt^2 / 8 < 1e-6.
+    np.testing.assert_allclose(lo, path.min(0), atol=1e-6)
+    np.testing.assert_allclose(hi, path.max(0), atol=1e-6)
+    assert np.all(lo <= path.min(0) + 1e-12) and np.all(hi >= path.max(0) - 1e-12)
 
 
 # ---------------------------------------------------------------------- progressions
@@ -242,7 +262,7 @@ def test_batched_frames_match_single_transitions(table, poses):
     plan = plan_progression(prog, p)
     t = jnp.asarray([0.1, 0.75, 0.8, 0.95, 1.2, 1.49])
     a, palm, *_ = poses_at(plan, t)
-    tr = transition(p.a[0], p.a[1], p.palm[0], p.palm[1], p.params, paper_motion())
+    tr = transition_jit(p.a[0], p.a[1], p.palm[0], p.palm[1], p.params, paper_motion(), True)
     for k, tk in enumerate(np.asarray(t)):
         u = np.clip((tk - 0.75) / 0.25, 0, 1) if tk < 1.0 else 0.0
         want_a = evaluate(tr.coef_a, u) if tk < 1.0 else p.a[1]

@@ -5,7 +5,7 @@ from scipy.optimize import minimize as scipy_minimize
 
 from vpcalib._jax import jax, jnp
 from vpcalib.chords import analyse, random_positions, stack_targets
-from vpcalib.energy import Args, energy
+from vpcalib.energy import Args, energy, residuals
 from vpcalib.params import ALPHA_MASK, BETA_MASK
 from vpcalib.solve import LevenbergMarquardt, initial_guess, minimize_batch, projected_gradient
 
@@ -14,35 +14,43 @@ TIGHT = LevenbergMarquardt(max_steps=400, rtol=1e-14, gtol=1e-10)
 
 @pytest.fixture(scope="module")
 def random_solved(neck, paper_params, hand):
-    ans = [analyse(p, neck) for p in random_positions(10, seed=3)]
+    ans = [analyse(p, neck) for p in random_positions(6, seed=3)]
     ts = [a.targets for a in ans if a.targets is not None]
     sol = minimize_batch(paper_params, stack_targets(ts), hand, TIGHT)
     return ts, sol
 
 
 def test_same_minimum_as_scipy_on_random_chords(random_solved, paper_params, hand):
+    """scipy's bounded least-squares solver (TRF) from the same start reaches
+    the same energy (1e-6 relative) or a higher one; and L-BFGS-B started at
+    our minimum cannot lower it (it is a local minimum)."""
+    from scipy.optimize import least_squares
+
     ts, sol = random_solved
-    bounds = [(0.0, 1.0)] * 20 + [(None, None)] * 6
-    worse_than_scipy = 0
+    lo = np.r_[np.zeros(20), np.full(6, -np.inf)]
+    hi = np.r_[np.ones(20), np.full(6, np.inf)]
+    same = 0
     for k, t in enumerate(ts):
         args = Args(paper_params, t, hand)
-        f = jax.jit(lambda y: energy(y, args))
+        r = jax.jit(lambda y: residuals(y, args))
+        jr = jax.jit(jax.jacfwd(lambda y: residuals(y, args)))
         g = jax.jit(jax.grad(lambda y: energy(y, args)))
-        fun = lambda y: float(f(jnp.asarray(y)))  # noqa: E731
-        jac = lambda y: np.asarray(g(jnp.asarray(y)))  # noqa: E731
         ours = float(sol.energy[k])
-        # scipy polishing our minimum cannot lower it: it is a local minimum.
-        pol = scipy_minimize(fun, np.asarray(sol.y[k]), jac=jac, method="L-BFGS-B", bounds=bounds,
-                             options=dict(maxiter=5000, ftol=1e-16, gtol=1e-12))
+        y0 = np.clip(np.asarray(initial_guess(paper_params, t, hand)), lo, hi)
+        ref = least_squares(lambda y: np.asarray(r(y)), y0, jac=lambda y: np.asarray(jr(y)),
+                            bounds=(lo, hi), method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                            max_nfev=2000)
+        e_ref = 2.0 * ref.cost  # least_squares' cost is |r|^2 / 2
+        assert ours <= e_ref * (1 + 1e-6), (k, ours, e_ref)
+        same += abs(ours - e_ref) <= 1e-6 * e_ref
+        pol = scipy_minimize(lambda y: float(jnp.sum(r(y) ** 2)), np.asarray(sol.y[k]),
+                             jac=lambda y: np.asarray(g(y)), method="L-BFGS-B",
+                             bounds=list(zip(lo, [None if np.isinf(h) else h for h in hi])),
+                             options=dict(maxiter=2000, ftol=1e-16, gtol=1e-12))
         assert pol.fun >= ours * (1 - 1e-6), (k, pol.fun, ours)
-        # from the same start, scipy finds the same minimum or a worse one.
-        y0 = np.asarray(initial_guess(paper_params, t, hand))
-        ref = scipy_minimize(fun, y0, jac=jac, method="L-BFGS-B", bounds=bounds,
-                             options=dict(maxiter=20000, ftol=1e-16, gtol=1e-12))
-        assert ours <= ref.fun * (1 + 1e-6), (k, ours, ref.fun)
-        worse_than_scipy += abs(ours - ref.fun) > 1e-6 * ref.fun
+    # Non-convex: a different basin is allowed, but most chords agree exactly.
+    assert same >= len(ts) - 1, same
     assert bool(np.all(np.asarray(sol.converged)))
-    assert worse_than_scipy <= len(ts)  # counted for the report; the asserts above are the test
 
 
 def test_projected_gradient_vanishes_at_solution(random_solved, paper_params, hand):

@@ -369,7 +369,7 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
         For a chord not in the library, a non-finite or malformed measurement,
         a chord the library marks invalid, or fewer than 2 distinct chords.
     """
-    cfg = make_config(config) if config is None or "sharing" not in config else make_config(config)
+    cfg = make_config(config)
     warnings = [] if warnings is None else warnings
     solver = solver or LevenbergMarquardt()
     hand, neck, lib_by_id = _context(measurements, path, warnings)
@@ -464,10 +464,10 @@ def _usable_photos(measurements, lib_by_id, neck, path, exclude, warnings):
 # --------------------------------------------------------------------------- loss
 
 def _inner(theta, y0, problem: CalibrationProblem):
-    from .implicit import argmin_batch
-
-    return argmin_batch(y0, unpack_theta(theta, problem), problem.targets, problem.hand,
-                        problem.info.solver)
+    # through the shared jitted program: eager callers reuse its compilation,
+    # traced callers inline it (it stays differentiable: implicit VJP)
+    return _solve_batch(unpack_theta(theta, problem), problem.targets, problem.hand, y0,
+                        _Static(problem.info.solver))
 
 
 def _split_residuals(theta, y, problem: CalibrationProblem):
@@ -730,15 +730,15 @@ def laplace(jac: np.ndarray, problem: CalibrationProblem):
     ratio = sd_rep * np.sqrt(max(scale, 1.0)) / sd_prior
     det = []
     for k, n in enumerate(problem.theta_names):
-        status = "determined" if ratio[k] < 0.5 else ("weak" if ratio[k] < 0.9 else "prior")
+        status = "determined" if ratio[k] < 0.25 else ("weak" if ratio[k] < 0.75 else "prior")
         det.append({"name": n, "posterior_sd": float(sd_rep[k]), "prior_sd": float(sd_prior[k]),
                     "ratio": float(ratio[k]), "status": status})
     if scale == 0:
-        se = np.where(ratio < 0.9, se, np.nan)
+        se = np.where(ratio < 0.75, se, np.nan)
     return cov, se, det
 
 
-def determined_mask(result: FitResult, max_ratio: float = 0.5) -> np.ndarray:
+def determined_mask(result: FitResult, max_ratio: float = 0.25) -> np.ndarray:
     """(P,) bool: θ entries the data determine (posterior/prior sd below ``max_ratio``)."""
     return np.array([d["ratio"] < max_ratio for d in result.determinability])
 

@@ -46,10 +46,13 @@ import numpy as np
 
 from ._jax import jax, jnp
 from .energy import N_ANGLES, N_UNKNOWNS, pack, unpack
-from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics, landmarks_palm, R_NOMINAL
+from .hand import (N_LANDMARKS, R_NOMINAL, TIP_LANDMARKS, HandGeometry, forward_kinematics,
+                   landmarks_palm)
 
-N_LANDMARKS = 21
+#: Hand-shape unknowns of :func:`fit_hand`: log global scale, log factor per finger.
 N_HAND = 6
+#: Fewest landmarks a photo needs.
+MIN_LANDMARKS = 6
 #: Landmarks fixed in the palm frame (wrist and the four finger MCPs are
 #: coplanar, p = 0): the pose initialisation uses them.
 PALM_PLANE_LANDMARKS = (0, 5, 9, 13, 17)
@@ -89,7 +92,9 @@ class FitOptions:
     finger_factor_sigma : float
         Prior sigma of log per-finger length factors in :func:`fit_hand`.
     max_steps : int
-        LM iteration cap per photo.
+        LM iteration cap per photo and stage (warm-up, final); a vmapped
+        batch runs until its slowest start stops, so a poor start is cut
+        off here rather than holding up the batch.
     max_steps_hand : int
         LM iteration cap of the joint hand fit.
     rtol, gtol, lambda_init : float
@@ -104,9 +109,9 @@ class FitOptions:
     coupling_sigma: float = 0.25
     contact_sigma_mm: float = 1.5
     finger_factor_sigma: float = 0.1
-    max_steps: int = 80
+    max_steps: int = 40
     max_steps_hand: int = 60
-    rtol: float = 1e-10
+    rtol: float = 1e-9
     gtol: float = 1e-8
     lambda_init: float = 1e-3
 
@@ -591,9 +596,11 @@ def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraMo
 
 # --------------------------------------------------------------------------- starting points
 
-#: Starting angles: a moderately flexed and a nearly straight hand (the
-#: flexion sign is what a single view leaves most ambiguous).
-START_ANGLES = (0.5, 0.2)
+#: Starting angles (normalised) of the multi-start: each PnP palm pose (IPPE
+#: gives two, mirror images) is combined with each. One moderately flexed
+#: hand was enough on the synthetic sets; add e.g. 0.2 (nearly straight) for
+#: hands far from fretting shapes.
+START_ANGLES = (0.5,)
 
 
 def palm_pose_from_camera(r_cp: np.ndarray, t_cp_mm: np.ndarray, r_nc: np.ndarray,
@@ -629,42 +636,59 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
 
     Returns
     -------
-    list of (26,) arrays (possibly empty when fewer than 4 palm landmarks are seen).
+    list of (26,) arrays (empty when no pose in front of the camera is found).
+    With fewer than 4 palm landmarks, ``cv2.solvePnP`` (SQPNP) on every
+    landmark seen, the hand in each starting shape, gives the pose.
     """
     import cv2
 
     r_nc = np.eye(3) if r_nc is None else np.asarray(r_nc, float)
     t_nc_mm = np.zeros(3) if t_nc_mm is None else np.asarray(t_nc_mm, float)
-    idx = [i for i in PALM_PLANE_LANDMARKS if visible[i] > 0]
-    if len(idx) < 4:
-        return []
-    obj = np.asarray(landmarks_palm(jnp.full((5, 4), 0.5), hand))[idx]
-    img = np.asarray(observed_px, float)[idx]
+    def start_a(s):
+        a = np.full((5, 4), s)
+        a[1:, 0] = 0.5   # abduction: start at the neutral splay
+        a[0, :2] = 0.5
+        return a
+
     k = np.asarray(camera.k_matrix)
     d = np.asarray(camera.dist)
-    try:
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj.astype(np.float64), img.astype(np.float64), k, d,
-                                                 flags=cv2.SOLVEPNP_IPPE)
-    except cv2.error:
-        n, rvecs, tvecs = 0, [], []
+    idx = [i for i in PALM_PLANE_LANDMARKS if visible[i] > 0]
+    poses = []
+    if len(idx) >= 4:
+        obj = np.asarray(landmarks_palm(jnp.full((5, 4), 0.5), hand))[idx]
+        img = np.asarray(observed_px, float)[idx]
+        try:
+            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, k, d, flags=cv2.SOLVEPNP_IPPE)
+            poses = list(zip(rvecs[:n], tvecs[:n]))
+        except cv2.error:
+            poses = []
+    else:
+        # Too few palm points: a rough pose from every landmark seen, on the
+        # hand in its starting shape (the fit then corrects shape and pose).
+        vis = [i for i in range(N_LANDMARKS) if visible[i] > 0]
+        if len(vis) >= MIN_LANDMARKS:
+            img = np.asarray(observed_px, float)[vis]
+            for s in start_angles:
+                obj = np.asarray(landmarks_palm(jnp.asarray(start_a(s)), hand))[vis]
+                try:
+                    ok, rv, tv = cv2.solvePnP(obj, img, k, d, flags=cv2.SOLVEPNP_SQPNP)
+                except cv2.error:
+                    ok = False
+                if ok:
+                    poses.append((rv, tv))
     out = []
-    for rv, tv in zip(rvecs[:n], tvecs[:n]):
+    for rv, tv in poses:
         if not np.all(np.isfinite(rv)) or tv.ravel()[2] <= 0:
             continue
         r_cp, _ = cv2.Rodrigues(rv)
         palm = palm_pose_from_camera(r_cp, tv, r_nc, t_nc_mm)
         for s in start_angles:
-            a = np.full((5, 4), s)
-            a[1:, 0] = 0.5   # abduction: start at the neutral splay
-            a[0, :2] = 0.5
-            out.append(np.asarray(pack(jnp.asarray(a), jnp.asarray(palm))))
+            out.append(np.asarray(pack(jnp.asarray(start_a(s)), jnp.asarray(palm))))
     return out
 
 
 # --------------------------------------------------------------------------- many photos
 
-#: Fewest landmarks a photo needs (the palm pose alone takes 4 palm points).
-MIN_LANDMARKS = 6
 #: Batches are padded to this times a power of two, so that a few more or
 #: fewer photos reuse the compiled fit.
 BATCH_QUANTUM = 8
@@ -710,14 +734,10 @@ def check_input(p: PhotoInput) -> str:
     """Why a photo cannot be fitted ('' when it can)."""
     w = np.asarray(p.weight)
     n = int(np.sum(w > 0))
-    n_palm = int(np.sum(w[list(PALM_PLANE_LANDMARKS)] > 0))
     if n == 0:
         return "no hand landmarks found (no hand in the photo, or no markers on it)"
     if n < MIN_LANDMARKS:
         return f"only {n} hand landmarks found (need at least {MIN_LANDMARKS})"
-    if n_palm < 4:
-        return (f"only {n_palm} of the 5 palm landmarks (wrist and the four finger MCPs) found; "
-                "need 4 to place the palm")
     return ""
 
 
@@ -734,7 +754,7 @@ def _pad(n: int) -> int:
 
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
-             y_start: list | None = None, n_starts: int = 4, recheck: bool = True) -> list:
+             y_start: list | None = None, n_starts: int = 2, recheck: bool = True) -> list:
     """Fit photos in one batched call, several starts each; keep each photo's best.
 
     Parameters
@@ -743,15 +763,16 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
     hand : HandGeometry
     camera : CameraModel
     opts : FitOptions
-    y_start : list of (26,) arrays or None, optional
-        Per photo, a warm start tried first, before the PnP starts (None
-        entries: PnP starts only).
+    y_start : list of (26,) or (n, 26) arrays or None, optional
+        Per photo, warm starts used instead of the PnP starts (None
+        entries: PnP starts).
     n_starts : int
-        Starts per photo (PnP poses x :data:`START_ANGLES`, repeated to fill).
+        At most this many PnP starts per photo (PnP poses x :data:`START_ANGLES`).
     recheck : bool
         Second round against a wrong landmark that the finger bent towards:
         refit from the best fit with each moving landmark of the worst
-        finger left out of the warm-up (3 more fits a photo).
+        finger left out of the warm-up (3 more fits for a photo where that
+        finger has a residual above ``opts.robust_scale_px``).
 
     Returns
     -------
@@ -765,13 +786,14 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         if why:
             out[k] = why
             continue
-        starts = initial_guesses(p.observed_px, p.weight, hand, camera, p.r_nc, p.t_nc_mm)
         if y_start is not None and y_start[k] is not None:
-            starts = [np.asarray(y_start[k], float)] + starts[:n_starts - 1]
+            starts = [np.asarray(y, float) for y in np.reshape(y_start[k], (-1, N_UNKNOWNS))]
+        else:
+            starts = initial_guesses(p.observed_px, p.weight, hand, camera, p.r_nc, p.t_nc_mm)
+            starts = starts[:n_starts]
         if not starts:
             out[k] = "the palm landmarks admit no pose in front of the camera (PnP failed)"
             continue
-        starts = (starts * n_starts)[:n_starts]
         o = p.obs()
         for y in starts:
             rows.append(o)
@@ -791,6 +813,8 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
             chain_err = [np.sum(f.residuals_px[list(_CHAIN[i])] ** 2)
                          for i in range(5)]
             worst = int(np.argmax(chain_err))
+            if np.max(f.residuals_px[list(_CHAIN[worst])]) < opts.robust_scale_px:
+                continue     # nothing suspicious on any finger
             for lm in _CHAIN[worst]:
                 if f.weights[lm] > 0:
                     v = np.asarray(o.visible).copy()
@@ -828,6 +852,39 @@ def _best_of(rows, ys, vis1, owner, out, hand, camera, opts):
         out[k] = jax.tree_util.tree_map(lambda x: x[b], res)
 
 
+#: A photo whose fit is worse than this many robust scales (RMS) tries the
+#: other photos' poses as starts.
+POOR_FIT = 3.0
+#: How many of the other photos' poses such a photo tries.
+N_BORROWED = 4
+
+
+def _borrow_starts(inputs, fits, hand, camera, opts: FitOptions) -> None:
+    """Refit failed or poor photos from the poses of the well-fitted ones (in place).
+
+    Neck-frame palm poses of one player's photos are alike (the hand sits on
+    the same neck), so where PnP had too little to go on (palm hidden) the
+    others' fits are good starts. Only photos with a known neck take part.
+    """
+    good = [k for k, f in enumerate(fits) if isinstance(f, PhotoFit) and inputs[k].neck_known
+            and f.reproj_rms_px < POOR_FIT * opts.robust_scale_px]
+    if not good:
+        return
+    good.sort(key=lambda k: float(fits[k].reproj_rms_px))
+    redo = [k for k, (p, f) in enumerate(zip(inputs, fits)) if p.neck_known and not check_input(p)
+            and (not isinstance(f, PhotoFit) or f.reproj_rms_px >= POOR_FIT * opts.robust_scale_px)]
+    if not redo:
+        return
+    starts = [None] * len(inputs)
+    for k in redo:
+        starts[k] = np.stack([fits[j].y for j in good if j != k][:N_BORROWED])
+    sub = [inputs[k] for k in redo]
+    again = fit_many(sub, hand, camera, opts, y_start=[starts[k] for k in redo])
+    for k, f in zip(redo, again):
+        if isinstance(f, PhotoFit) and (not isinstance(fits[k], PhotoFit) or f.cost < fits[k].cost):
+            fits[k] = f
+
+
 @dataclass(frozen=True)
 class PlayerFit:
     """Result of :func:`fit_player`.
@@ -854,7 +911,8 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
                fit_segments: bool = True) -> PlayerFit:
     """All photos of one player: segment lengths jointly, then each photo.
 
-    1. every photo is fitted with ``hand0`` (multi-start);
+    1. every photo is fitted with ``hand0`` (multi-start); a photo that
+       failed to start or fits poorly tries the good photos' poses;
     2. if ``fit_segments``, :func:`fit_hand` refines the hand on the photos
        whose neck is known and whose chord presses a string (their fingertips
        on the string plane give the scale), jointly with their poses;
@@ -862,6 +920,7 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
        positions, and so strings and frets, come from the image alone).
     """
     first = fit_many(inputs, hand0, camera, opts)
+    _borrow_starts(inputs, first, hand0, camera, opts)
     use = [k for k, (p, f) in enumerate(zip(inputs, first))
            if not isinstance(f, str) and p.neck_known and p.press is not None and np.sum(p.press) > 0]
     if not fit_segments:
@@ -889,6 +948,7 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     warm = [None] * len(inputs)
     for j, k in enumerate(use):
         warm[k] = hf.y[j]
-    # The joint optimum is a warm start; PnP starts with the new hand compete.
+    # The joint optimum is the start of the photos in the hand fit (the
+    # others start again from PnP with the new hand).
     final = fit_many(inputs, hand, camera, opts, y_start=warm)
     return PlayerFit(hand, final, hf, "")

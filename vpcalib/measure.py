@@ -32,9 +32,10 @@ import numpy as np
 from .errors import InputError
 from .hand import FINGER_NAMES, LANDMARK_NAMES, TIP_LANDMARKS, HandGeometry, hand_from_length
 
-#: A fingertip this close to the string plane (mm, landmark = pad centre)
-#: counts as pressing.
-TOUCH_MM = 6.0
+#: A fitted fingertip this close to the string plane (mm) counts as pressing.
+#: Generous: a single view places a tip well across the image but less well
+#: in depth; a lifted finger is usually 15+ mm up.
+TOUCH_MM = 12.0
 #: Landmarks whose final robust weight is below this are reported as outliers.
 OUTLIER_WEIGHT = 0.1
 LABEL_FILES = ("labels.csv", "labels.json")
@@ -312,10 +313,18 @@ def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
 
     tips, warns = [], []
     expected = ph.analysis.pressed if ph.analysis is not None else (None,) * 5
+    r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
+    centre = -r.T @ t                                   # camera centre, neck frame
+    z0 = float(neck.string_height_mm)
     for i, lm in enumerate(TIP_LANDMARKS):
-        x, y, z = (float(v) for v in f.landmarks_mm[lm])
+        p = np.asarray(f.landmarks_mm[lm], float)
+        height = float(p[2]) - z0
+        # Where the tip's line of sight meets the string plane: the image
+        # pins that down better than the tip's depth.
+        d = p - centre
+        hit = centre + d * ((z0 - centre[2]) / d[2]) if abs(d[2]) > 1e-9 else p
+        x, y = float(hit[0]), float(hit[1])
         sf = neck_to_string_fret(x, y, neck)
-        height = z - float(neck.string_height_mm)
         pressing = bool(abs(height) < TOUCH_MM and sf.on_board)
         exp = expected[i] if i < len(expected) else None
         e_str = None if exp is None else int(6 - exp[0])
@@ -344,7 +353,9 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
     res = [None if not lm.weight[i] > 0 else float(f.residuals_px[i]) for i in range(21)]
     span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
     sd_deg = np.sqrt(np.clip(np.diag(f.a_cov), 0, None)).reshape(5, 4) * span
-    outliers = [LANDMARK_NAMES[i] for i in range(21) if lm.weight[i] > 0 and f.weights[i] < OUTLIER_WEIGHT]
+    # robust weight relative to the input weight: the fit's own verdict
+    outliers = [LANDMARK_NAMES[i] for i in range(21)
+                if lm.weight[i] > 0 and f.weights[i] < OUTLIER_WEIGHT * lm.weight[i]]
     warnings = list(ph.warnings)
     if outliers:
         warnings.append(f"landmark(s) {', '.join(outliers)} disagree with the fitted hand and were "

@@ -14,16 +14,17 @@ that A(0) = A₀, A(1) = A₁, A′(0) = V₀, A′(1) = V₁. ∇E_f is the cor
 autodiff gradient (:func:`vpcalib.energy.grad_energy_f`).
 
 Staying in the box. −φ₀ ∇E_f(A₀) can point out of [0, 1]ⁿ, and then the
-cubic leaves the range of motion. vpcalib limits the end velocities per
-degree of freedom with the Bézier convex-hull rule (:func:`limit_velocities`):
-a cubic Hermite segment equals the Bézier curve with control points
-b₀ = A₀, b₁ = A₀ + V₀/3, b₂ = A₁ − V₁/3, b₃ = A₁, and a Bézier curve lies in
-the convex hull of its control points, so clipping V₀ and V₁ such that b₁, b₂
-lie in [0, 1] keeps the whole path in [0, 1] — exactly, for every t, with
-the path still one C¹ cubic meeting its (limited) end velocities. It only
-touches components whose velocity points out of the box (like a projected
-gradient at an active bound); the rule is sufficient, not necessary, so it
-may trim a little more than strictly needed.
+cubic may leave the range of motion. vpcalib limits the end velocities per
+degree of freedom (:func:`limit_velocities`): a component whose cubic stays
+in [0, 1] (checked exactly from the roots of A′) keeps the paper's
+velocities; a component whose cubic would leave gets them clipped by the
+Bézier convex-hull rule: a cubic Hermite segment equals the Bézier curve
+with control points b₀ = A₀, b₁ = A₀ + V₀/3, b₂ = A₁ − V₁/3, b₃ = A₁, and a
+Bézier curve lies in the convex hull of its control points, so clipping V₀
+and V₁ such that b₁, b₂ lie in [0, 1] keeps that component's whole path in
+[0, 1] — for every t, still one C¹ cubic meeting its (limited) end
+velocities. Only velocity components pointing out of the box are clipped
+(like a projected gradient at an active bound).
 
 The palm pose moves with the same spline family: Hermite with
 V₀ = ψ₀ (P₁ − P₀), V₁ = ψ₁ (P₁ − P₀) (no E_f term: the palm has no finger
@@ -151,15 +152,50 @@ def end_velocities(a0: jax.Array, a1: jax.Array, params: EnergyParams,
     return v0, v1
 
 
-def limit_velocities(p0, p1, v0, v1, lo=0.0, hi=1.0) -> tuple[jax.Array, jax.Array]:
-    """Clip end velocities so that the Hermite path from p0 to p1 stays in [lo, hi].
+def cubic_range(p0, p1, v0, v1) -> tuple[jax.Array, jax.Array]:
+    """Exact (min, max) over t in [0, 1] of the Hermite cubic, element-wise.
 
-    Bézier convex-hull rule (module doc): b₁ = p0 + v0/3 and b₂ = p1 − v1/3
-    must lie in [lo, hi]; p0, p1 must already be in [lo, hi]. Element-wise.
+    Extremes are at t = 0, 1 or where A'(t) = 0 (roots of a quadratic).
     """
-    v0 = jnp.clip(v0, 3.0 * (lo - p0), 3.0 * (hi - p0))
-    v1 = jnp.clip(v1, 3.0 * (p1 - hi), 3.0 * (p1 - lo))
-    return v0, v1
+    c3, c2, c1, _ = hermite_coefficients(p0, p1, v0, v1)
+    qa, qb, qc = 3.0 * c3, 2.0 * c2, c1
+    disc = qb * qb - 4.0 * qa * qc
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    lin = jnp.abs(qa) < 1e-14
+    safe_a = jnp.where(lin, 1.0, qa)
+    safe_b = jnp.where(jnp.abs(qb) < 1e-300, 1.0, qb)
+    r1 = jnp.where(lin, -qc / safe_b, (-qb - sq) / (2.0 * safe_a))
+    r2 = jnp.where(lin, -qc / safe_b, (-qb + sq) / (2.0 * safe_a))
+    ok = (disc >= 0) | lin
+
+    def at(t):
+        return ((c3 * t + c2) * t + c1) * t + p0
+
+    vals = [jnp.asarray(p0, dtype=float), jnp.asarray(p1, dtype=float)]
+    lo = jnp.minimum(vals[0], vals[1])
+    hi = jnp.maximum(vals[0], vals[1])
+    for r in (r1, r2):
+        inside = ok & (r > 0) & (r < 1)
+        v = at(jnp.clip(r, 0.0, 1.0))
+        lo = jnp.where(inside, jnp.minimum(lo, v), lo)
+        hi = jnp.where(inside, jnp.maximum(hi, v), hi)
+    return lo, hi
+
+
+def limit_velocities(p0, p1, v0, v1, lo=0.0, hi=1.0) -> tuple[jax.Array, jax.Array]:
+    """End velocities for which the Hermite path from p0 to p1 stays in [lo, hi].
+
+    Element-wise: where the path with (v0, v1) already stays in the box
+    (checked exactly, :func:`cubic_range`) the velocities are returned
+    unchanged; elsewhere they are clipped by the Bézier convex-hull rule
+    (module doc), b₁ = p0 + v0/3 and b₂ = p1 − v1/3 in [lo, hi], which
+    guarantees the box. p0, p1 must be in [lo, hi].
+    """
+    rmin, rmax = cubic_range(p0, p1, v0, v1)
+    inside = (rmin >= lo) & (rmax <= hi)
+    c0 = jnp.clip(v0, 3.0 * (lo - p0), 3.0 * (hi - p0))
+    c1 = jnp.clip(v1, 3.0 * (p1 - hi), 3.0 * (p1 - lo))
+    return jnp.where(inside, v0, c0), jnp.where(inside, v1, c1)
 
 
 class Transition(NamedTuple):
@@ -583,7 +619,7 @@ def load_table(path: str | os.PathLike) -> dict:
 
 
 __all__ = ["HERMITE_M", "DEFAULT_CHANGE_S", "MotionParams", "paper_motion", "hermite_coefficients",
-           "evaluate", "evaluate_derivative", "hermite", "end_velocities", "limit_velocities",
+           "evaluate", "evaluate_derivative", "hermite", "end_velocities", "cubic_range", "limit_velocities",
            "Transition", "transition", "straight_line", "ProgressionItem", "Progression",
            "parse_progression", "progression_from_json", "load_progression", "TablePoses",
            "poses_from_table", "MotionPlan", "plan_progression", "Frames", "poses_at", "frame_times",

@@ -179,12 +179,13 @@ def energy_along_change(table: dict, chord0: str, chord1: str, motion=None, n: i
     motion = paper_motion() if motion is None else motion
     p = poses_from_table(table, [chord0, chord1])
     u = np.linspace(0.0, 1.0, n)
-    ef = jax.vmap(energy_f, in_axes=(0, None))
+    ef = jax.jit(jax.vmap(energy_f, in_axes=(0, None)))
+    tr_jit = jax.jit(transition, static_argnums=(6,))
     fig, ax = plt.subplots(figsize=(6.0, 3.6))
     curves = {}
     for label, m in ((f"Hermite, phi0 = {motion.phi0:g}", motion),
                      ("Hermite, phi0 = 0", replace(motion, phi0=0.0, phi1=0.0))):
-        tr = transition(p.a[0], p.a[1], p.palm[0], p.palm[1], p.params, m)
+        tr = tr_jit(p.a[0], p.a[1], p.palm[0], p.palm[1], p.params, m, True)
         curves[label] = np.asarray(ef(evaluate(tr.coef_a, u), p.params))
     curves["straight line"] = np.asarray(ef(straight_line(jnp.asarray(u), p.a[0], p.a[1]), p.params))
     for (label, y), ls in zip(curves.items(), ("-", "--", ":")):

@@ -33,7 +33,8 @@ def _plt():
 def _save(fig, out, caption: str) -> Figure:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.text(0.5, 0.005, caption, ha="center", va="bottom", fontsize=8, wrap=True)
+    # below everything (bbox_inches="tight" grows the canvas to include it)
+    fig.text(0.5, -0.01, caption, ha="center", va="top", fontsize=8, wrap=True)
     fig.savefig(out, dpi=110, bbox_inches="tight")
     _plt().close(fig)
     return Figure(str(out), caption)
@@ -100,6 +101,10 @@ def tau_plot(lengths: np.ndarray, tau: np.ndarray, names, out, *, tau_factor: fl
     for i in range(tau.shape[1]):
         ax.loglog(lengths, tau[:, i], lw=0.8, alpha=0.6)
     ax.loglog(lengths, lengths / tau_factor, "k--", lw=1.2, label=f"N / {tau_factor:g}")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("chain length N (steps)")
     ax.set_ylabel("integrated autocorrelation time τ (steps)")
     ax.legend(fontsize=8)

@@ -117,12 +117,27 @@ def _log_post_one(theta, problem):
     return log_posterior(theta, problem)
 
 
-def batched_log_posterior(problem):
+def batched_log_posterior(problem, chunk: int | None = None):
     """``theta (k, P) ndarray -> (k,) ndarray``: the calibration's log-posterior
-    for k walkers in one compiled call (jitted, vmapped; compiled once per k
-    and problem layout)."""
+    for k walkers in one compiled call (jitted, vmapped over walkers, each
+    walker's chords in the same call).
+
+    With ``chunk``, calls are made in blocks of exactly ``chunk`` walkers (the
+    last padded), so emcee's two batch sizes (W at the start, W/2 per
+    half-step) share one compiled program.
+    """
     def f(theta):
-        return np.asarray(_log_post_batch(jnp.asarray(theta, dtype=float), problem))
+        theta = np.asarray(theta, dtype=float)
+        if chunk is None:
+            return np.asarray(_log_post_batch(jnp.asarray(theta), problem))
+        out = []
+        for s in range(0, theta.shape[0], chunk):
+            block = theta[s:s + chunk]
+            k = block.shape[0]
+            if k < chunk:
+                block = np.concatenate([block, np.repeat(block[-1:], chunk - k, axis=0)])
+            out.append(np.asarray(_log_post_batch(jnp.asarray(block), problem))[:k])
+        return np.concatenate(out)
 
     return f
 
@@ -204,13 +219,21 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
     if W % 2 or W < 2 * P:
         raise InputError(f"{W} walkers for {P} parameters", field="--walkers",
                          fix=f"use an even number >= {2 * P}")
+    if resume and Path(out).exists():
+        # check the file before compiling anything: a wrong or damaged file fails fast
+        check_same_calibration(read_metadata(out), calib, out)
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)
+    log_prob = batched_log_posterior(calib.problem, chunk=W // 2)
+    lp0 = log_prob(p0)  # compiles here, outside the sampler's timing
+    if not np.any(np.isfinite(lp0)):
+        raise InputError("the log-posterior is -inf at every starting walker", path=calib.path,
+                         field="$.theta.values", fix="check the calibration converged (re-run calibrate)")
     meta = {"calibration": {"path": os.path.abspath(calib.path), "fingerprint": calib.fingerprint},
             "theta_hat": calib.theta_hat.tolist(),
             "laplace_std": [None if not np.isfinite(v) else float(v) for v in calib.std_errors],
             "determined": calib.determined.tolist(), "init_scale": init_scale}
-    return run_chain(batched_log_posterior(calib.problem), p0, out, settings, names=calib.names,
+    return run_chain(log_prob, p0, out, settings, names=calib.names,
                      resume=resume, metadata=meta,
                      check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step)
 
@@ -373,3 +396,59 @@ def interval_coverage(lo, hi, truth) -> np.ndarray:
 def chain_length_needed(tau, tau_factor: float = 50.0) -> int:
     """Steps needed for a chain to be ``tau_factor`` τ long (max over parameters)."""
     return int(math.ceil(tau_factor * float(np.nanmax(tau))))
+
+
+# ------------------------------------------------------- synthetic players
+
+#: A small sharing pattern (3 parameters: log-factors of alpha, beta and the
+#: palm prior, one each for the hand) for tests and demonstrations.
+SMALL_SHARING = {"a0": "fixed", "alpha": "hand", "beta": "hand", "gamma": "fixed", "eta": "fixed",
+                 "palm_kappa": "hand", "palm_offset": "fixed"}
+
+
+@dataclass(frozen=True)
+class SyntheticCalibration:
+    """A synthetic player calibrated by :func:`vpcalib.calibrate.fit`.
+
+    Attributes
+    ----------
+    fit : vpcalib.calibrate.FitResult      θ̂, Laplace covariance, problem at θ̂
+    theta_true : (P,) ndarray              the player's θ in the problem's layout
+    measurements : dict                    the synthetic measurements document
+    holdout : list of int                  photo indices not fitted
+    """
+
+    fit: object
+    theta_true: np.ndarray
+    measurements: dict
+    holdout: list
+
+
+def synthetic_calibration(player, fit_ids, holdout_ids=(), *, sharing=None, noise_deg: float = 1.5,
+                          seed: int = 0, chords="builtin") -> SyntheticCalibration:
+    """Measure a synthetic player on chords ``fit_ids`` + ``holdout_ids`` and calibrate.
+
+    The player's parameters are first projected on the problem's layout
+    (θ_true = pack(params), params_true = unpack(θ_true)), so the truth lies
+    inside the model (sharing and gauge) and coverage can be checked against it.
+    Measurements come from the calibration stage's generator
+    (:func:`vpcalib.calibrate.synthetic_measurements`).
+    """
+    from . import calibrate as cal
+    from .chords import load_library, select
+    from .player import Player
+
+    lib = load_library(chords)
+    ids = list(fit_ids) + list(holdout_ids)
+    pos = select(lib, ids)
+    cfg = cal.make_config({"sharing": dict(sharing or SMALL_SHARING)})
+    hold = list(range(len(fit_ids), len(ids)))
+    # the layout (θ names, selection) comes from a problem of the same chords
+    meas0 = cal.synthetic_measurements(player, pos, noise_deg=noise_deg, seed=seed)
+    prob0 = cal.build_problem(meas0, cfg, exclude=hold)
+    theta_true = np.clip(cal.pack_theta(player.params, prob0), np.asarray(prob0.lower), np.asarray(prob0.upper))
+    truth = Player(player.name, player.hand_length_mm, player.hand,
+                   prob0.unpack(jnp.asarray(theta_true)))
+    meas = cal.synthetic_measurements(truth, pos, noise_deg=noise_deg, seed=seed)
+    prob = cal.build_problem(meas, cfg, exclude=hold)
+    return SyntheticCalibration(fit=cal.fit(prob), theta_true=theta_true, measurements=meas, holdout=hold)

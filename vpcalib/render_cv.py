@@ -3,7 +3,7 @@
 The hand is drawn as the paper drew it, as cylinders: one per bone between
 landmarks (23 bones, ``n_sides`` = 16 faces around, ``n_rings`` along), a
 palm plate of 4 triangles, and a disc ("ball") at each of the 21 joints so
-that segments join smoothly; 376 polygons by default, 740 with
+that segments join smoothly; 372 polygons by default, 740 with
 ``n_rings=2`` (the paper's hand had about 800). Flat-shaded (ambient +
 Lambert from a light fixed to the camera), back faces culled, painted far to
 near; geometry, culling, shading and sorting are numpy-vectorised over a

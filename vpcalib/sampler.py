@@ -70,6 +70,8 @@ class SamplerSettings:
         continues the stored generator state).
     progress : bool
         Show a progress bar (tqdm) on stderr.
+    max_wall_s : float, optional
+        Also stop (as a budget stop) after this many seconds of sampling.
     """
 
     max_steps: int = 5000
@@ -79,6 +81,7 @@ class SamplerSettings:
     min_steps: int = 0
     seed: int = 0
     progress: bool = True
+    max_wall_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -480,6 +483,8 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
                     if flag["sig"] is not None:
                         stopped = "interrupted"
                         break
+                    if settings.max_wall_s is not None and time.perf_counter() - t0 > settings.max_wall_s:
+                        break
     finally:
         bar.close()
     wall = time.perf_counter() - t0
@@ -492,7 +497,8 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
         if stopped == "interrupted":
             msg = (f"interrupted after {n_done} steps; continue with --resume. " + msg)
         elif not ok:
-            msg = f"step budget ({settings.max_steps}) used up. " + msg
+            msg = (f"step budget ({settings.max_steps}) used up. " if n_done >= settings.max_steps
+                   else f"time budget ({settings.max_wall_s:g} s) used up after {n_done} steps. ") + msg
         else:
             stopped = "converged"
     accf = acceptance_from_chain(chain)

@@ -86,7 +86,7 @@ def run(args) -> int:
     frames, poses, _ = animate_progression(table, progression, args.fps, motion, table_path=str(args.table))
     n = int(frames.t_s.shape[0])
     print(f"{n} frames ({progression.duration_s:g} s at {args.fps:g} fps) of "
-          f"{' '.join(progression.chords)} in {time.perf_counter() - t0:.2f} s; "
+          f"{' '.join(progression.chords)} in {time.perf_counter() - t0:.2f} s (incl. compilation); "
           f"a in [{float(np.min(frames.a)):.3f}, {float(np.max(frames.a)):.3f}]")
     if args.frames_out:
         write_json(args.frames_out, frames_to_json(frames, progression, args.fps, motion, str(args.table)),

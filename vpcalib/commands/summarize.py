@@ -46,11 +46,13 @@ def posterior_figures(chain_path, doc, folder):
     import numpy as np
 
     from ..plots_posterior import corner_plot, tau_plot, trace_plot
-    from ..sampler import read_chain, tau_history
+    from ..sampler import flat_draws, read_chain, tau_history
 
     folder = Path(folder)
     chain, _ = read_chain(chain_path)
-    draws = np.asarray(doc["draws"])
+    # all kept draws (not only the summary's subset) make smoother densities
+    draws, _, _ = flat_draws(chain, discard=doc["chain"]["discard"], thin=doc["chain"]["thin"])
+    draws = np.asarray(draws)
     names = doc["names"]
     lengths, taus = tau_history(chain)
     figs = [corner_plot(draws, names, folder / "posterior_corner.png"),

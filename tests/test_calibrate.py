@@ -1,0 +1,224 @@
+"""Calibration on synthetic ground truth: recovery, held-out prediction, files, bad input."""
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from vpcalib import calibrate as cal
+from vpcalib._jax import jnp
+from vpcalib.chords import load_library, select
+from vpcalib.errors import InputError
+from vpcalib.params import load_params, paper
+from vpcalib.player import default_player
+
+TRAIN = ["C", "G", "D", "Am", "Em", "E", "A", "Dm", "F", "Bm", "C7", "G7"]
+HOLD = ["A7", "D7", "E7", "Fmaj7"]
+NOISE_DEG = 1.5
+
+
+def _measurements(player, noise_deg, seed):
+    # train and held-out chords generated separately: two batch sizes, each
+    # shared with the fit (12) and the held-out prediction (4), so each
+    # solver program compiles once for the whole file.
+    lib = load_library("builtin")
+    m1 = cal.synthetic_measurements(player, select(lib, TRAIN), noise_deg, seed)
+    m2 = cal.synthetic_measurements(player, select(lib, HOLD), noise_deg, seed + 1)
+    return dict(m1, photos=m1["photos"] + m2["photos"])
+
+
+@pytest.fixture(scope="module")
+def player():
+    return default_player()
+
+
+@pytest.fixture(scope="module")
+def noisy(player):
+    meas = _measurements(player, NOISE_DEG, 0)
+    hold = cal.holdout_indices(meas, HOLD)
+    prob = cal.build_problem(meas, None, exclude=hold)
+    res = cal.fit(prob)
+    return dict(meas=meas, hold=hold, prob=prob, res=res)
+
+
+def test_player_differs_clearly_from_paper(player, noisy):
+    # the premise: other a0, weights off by factors 3-5 (alpha 0.3, beta 3, distal gamma 5)
+    tt = noisy["prob"].pack(player.params)
+    names = noisy["prob"].theta_names
+    logw = {n: v for n, v in zip(names, tt) if n.startswith("log_")}
+    assert abs(logw["log_alpha[hand]"]) > np.log(3) - 1e-9 and abs(logw["log_beta[hand]"]) > np.log(3) - 1e-9
+    assert np.max(np.abs(np.asarray(player.params.a0) - np.asarray(paper().a0))) >= 0.1
+
+
+def test_noisy_recovery_of_a0_on_determined_dofs(player, noisy):
+    res, prob = noisy["res"], noisy["prob"]
+    assert res.converged
+    tt = prob.pack(player.params)
+    a0 = [k for k, n in enumerate(prob.theta_names) if n.startswith("a0[")]
+    # determined: Laplace sd <= 0.025 (normalised), so 0.05 is >= 2 sd
+    det = [k for k in a0 if res.std_errors[k] <= 0.025]
+    assert len(det) >= 10
+    err = np.abs(res.theta[det] - tt[det])
+    assert np.max(err) < 0.05, dict(zip([prob.theta_names[k] for k in det], err))
+    # the Laplace errors are honest: standardised errors of all a0 are O(1)
+    z = (res.theta[a0] - tt[a0]) / res.std_errors[a0]
+    assert np.sqrt(np.mean(z ** 2)) < 2.0
+    # weights: the clearly determined log-factors within 3 sd of the truth
+    for k, n in enumerate(prob.theta_names):
+        if n.startswith("log_") and res.determinability[k]["status"] == "determined":
+            assert abs(res.theta[k] - tt[k]) < 3.0 * res.std_errors[k] + 1e-6, n
+
+
+def test_heldout_chords_predicted_within_3deg_and_better_than_paper(noisy):
+    ho = cal.evaluate_holdout(noisy["meas"], noisy["hold"], noisy["res"].params, paper())
+    s = ho["summary"]
+    assert s["n"] == len(HOLD)
+    assert s["rms_deg_vs_truth"] < 3.0
+    # the paper preset is clearly worse on the same chords
+    assert s["rms_deg_vs_truth_reference"] > 3.0 * s["rms_deg_vs_truth"]
+    assert s["rms_deg_vs_truth_reference"] > 3.0
+
+
+def test_determinability_report_flags_weak_parameters(noisy):
+    det = noisy["res"].determinability
+    status = {d["name"]: d["status"] for d in det}
+    assert set(status.values()) <= {"determined", "weak", "prior"}
+    # a fingertip weight hardly changes the angles once tips are pinned
+    assert status["log_eta[hand]"] != "determined"
+    assert status["a0[thumb.cmc_abd]"] == "determined"
+    # a weak parameter stays near its prior instead of drifting
+    prob, res = noisy["prob"], noisy["res"]
+    for k, d in enumerate(det):
+        if d["status"] == "prior":
+            assert abs(res.theta[k] - float(prob.prior_mean[k])) < 2.0 * d["prior_sd"]
+
+
+def test_noise_free_recovers_truth_to_machine_precision(player):
+    meas = _measurements(player, 0.0, 3)
+    hold = cal.holdout_indices(meas, HOLD)
+    prob = cal.build_problem(meas, {"prior": {"scale": 0.0}}, exclude=hold)
+    res = cal.fit(prob)
+    tt = prob.pack(player.params)
+    assert res.loss < 1e-14
+    det = np.array([d["ratio"] < 0.75 for d in res.determinability])
+    assert det.sum() >= 25
+    assert np.max(np.abs(res.theta[det] - tt[det])) < 1e-7
+
+
+def test_log_posterior_matches_outer_loss(noisy):
+    res = noisy["res"]
+    prob = res.problem
+    theta = jnp.asarray(res.theta)
+    lp = float(cal.log_posterior(theta, prob))
+    assert lp == pytest.approx(-0.5 * res.loss, rel=1e-9)
+    assert float(cal.log_posterior(theta.at[0].set(1.5), prob)) == -np.inf  # a0 outside [0, 1]
+    params = prob.unpack(theta)
+    assert np.allclose(np.asarray(params.a0), np.asarray(res.params.a0))
+    assert len(prob.theta_names) == theta.shape[0]
+
+
+def test_gauge_is_fixed_and_invariance_holds(noisy):
+    prob = noisy["prob"]
+    # the gauge weight gamma[index MCP flexion] never moves
+    assert not any(n == "log_gamma[j1]" for n in prob.theta_names)
+    assert float(noisy["res"].params.gamma[1, 1]) == float(prob.ref.gamma[1, 1])
+    # and scaling all weights leaves the minimiser unchanged (why the gauge is needed)
+    p = noisy["res"].params
+    q = p.replace(alpha=p.alpha * 7, beta=p.beta * 7, gamma=p.gamma * 7, eta=p.eta * 7,
+                  palm_kappa=p.palm_kappa * 7)
+    t = prob.targets
+    ya = cal.predict(p, t, prob.hand).y
+    yb = cal.predict(q, t, prob.hand).y
+    assert np.max(np.abs(ya - yb)) < 1e-7
+
+
+def test_cli_writes_valid_calibration_and_table_reads_it(noisy, tmp_path):
+    from vpcalib.cli import main
+    from vpcalib.commands.table import _hand_from_params_file
+    from vpcalib.io import read_json, write_json
+
+    mpath = tmp_path / "measurements.json"
+    write_json(mpath, noisy["meas"], "measurements")
+    before = mpath.read_bytes()
+    out = tmp_path / "calibration.json"
+    rc = main(["calibrate", str(mpath), "--out", str(out), "--holdout", ",".join(HOLD), "--quiet"])
+    assert rc == 0
+    assert mpath.read_bytes() == before
+    doc = read_json(out, "calibration")
+    assert doc["convergence"]["converged"]
+    assert len(doc["residuals"]) == len(TRAIN)
+    assert doc["holdout"]["summary"]["rms_deg_vs_truth"] < 3.0
+    assert doc["measurements"]["sha256"]
+    params = load_params(str(out))
+    assert np.allclose(np.asarray(params.a0), np.asarray(noisy["res"].params.a0), atol=1e-9)
+    hand = _hand_from_params_file(str(out), None)
+    assert hand is not None and np.allclose(np.asarray(hand.segments_mm),
+                                            np.asarray(noisy["prob"].hand.segments_mm))
+    prob2 = cal.load_problem(out)
+    assert prob2.theta_names == noisy["res"].problem.theta_names
+    assert float(cal.log_posterior(prob2.theta_hat, prob2)) == pytest.approx(-0.5 * noisy["res"].loss,
+                                                                            rel=1e-6)
+
+
+def test_config_sharing_changes_the_layout(noisy):
+    cfg = {"sharing": {"alpha": "finger", "eta": "fixed", "gamma": "joint"}}
+    prob = cal.build_problem(noisy["meas"], cfg, exclude=noisy["hold"])
+    names = prob.theta_names
+    assert "log_alpha[index]" in names and "log_alpha[hand]" not in names
+    assert not any(n.startswith("log_eta") for n in names)
+    assert "log_gamma[index.mcp_flex]" not in names  # the gauge
+    assert "log_gamma[index.pip_flex]" in names
+    with pytest.raises(InputError, match="sharing"):
+        cal.make_config({"sharing": {"alpha": "galaxy"}})
+
+
+# ---------------------------------------------------------------- bad input
+
+def _bad(noisy, fn):
+    m = copy.deepcopy(noisy["meas"])
+    fn(m)
+    return m
+
+
+def test_one_chord_is_a_clear_error(noisy):
+    m = _bad(noisy, lambda m: m.update(photos=[p for p in m["photos"] if p["chord"] == "C"]))
+    with pytest.raises(InputError, match="at least 2"):
+        cal.build_problem(m)
+
+
+def test_unknown_chord_is_a_clear_error(noisy):
+    m = _bad(noisy, lambda m: m["photos"][3].update(chord="Xsus13"))
+    with pytest.raises(InputError, match=r"not in the chord library") as e:
+        cal.build_problem(m, path="m.json")
+    assert "$.photos[3].chord" in str(e.value)
+
+
+def test_nan_in_measurement_is_a_clear_error(noisy, tmp_path):
+    from vpcalib.cli import main
+
+    def poke(m):
+        m["photos"][2]["a"][1][2] = float("nan")
+
+    m = _bad(noisy, poke)
+    with pytest.raises(InputError, match="NaN") as e:
+        cal.build_problem(m)
+    assert "$.photos[2].a" in str(e.value)
+    # through the CLI: exit 2, no output written
+    p = tmp_path / "nan.json"
+    p.write_text(json.dumps(m))  # json writes NaN as a bare token
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(p), "--out", str(out), "--quiet"]) == 2
+    assert not out.exists()
+
+
+def test_failed_photos_are_skipped_with_a_warning(noisy):
+    k = noisy["hold"][0]
+
+    def fail(m):
+        m["photos"][k] = {"image": "x.png", "chord": "A7", "status": "failed", "message": "no hand"}
+
+    warns = []
+    prob = cal.build_problem(_bad(noisy, fail), exclude=noisy["hold"][1:], warnings=warns)
+    assert prob.n_photos == len(TRAIN)
+    assert "A7" not in prob.info.chord_ids
+    assert any("skipped" in w and "no hand" in w for w in warns)

@@ -1,0 +1,157 @@
+"""The report: figures titled with units and captions; HTML self-contained; PDF page per figure.
+
+The full report of a real pipeline run is checked in tests/test_demo.py; here
+the figure functions get small hand-made documents and the report is built
+from a pose table alone (the motion stage's figures, the others listed as
+not available).
+"""
+import base64
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vpcalib import report as R
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _axes_have_units(fig):
+    for ax in fig.axes:
+        if ax.name == "3d" or not ax.get_visible() or not ax.axison:
+            continue
+        for lab in (ax.get_xlabel(), ax.get_ylabel()):
+            assert lab and "(" in lab and ")" in lab, f"axis label without units: {lab!r}"
+
+
+def _fake_measurements(hand, n=4, seed=0):
+    from vpcalib.hand import forward_kinematics
+
+    rng = np.random.default_rng(seed)
+    photos = []
+    for k in range(n):
+        lm = np.asarray(forward_kinematics(np.full((5, 4), 0.4), np.array([60.0 + 10 * k, 0, 40, 0, 0, 0]), hand))
+        px = 400 + 3 * lm[:, :2]
+        obs = px + rng.normal(0, 1.0, px.shape)
+        res = np.linalg.norm(obs - px, axis=1)
+        photos.append({"image": f"p{k}.png", "chord": ["C", "G", "Am", "D"][k % 4], "status": "ok",
+                       "a": rng.uniform(0.2, 0.8, (5, 4)).tolist(), "landmarks_px": px.tolist(),
+                       "observed_px": [None if i == 4 else obs[i].tolist() for i in range(21)],
+                       "residuals_px": [None if i == 4 else float(res[i]) for i in range(21)],
+                       "reproj_rms_px": float(np.sqrt(np.mean(res ** 2)))})
+    return {"format": "vpcalib.measurements", "version": 1, "hand": hand.to_json(), "photos": photos}
+
+
+def test_measurement_figures(hand):
+    meas = _fake_measurements(hand, n=7)
+    figs = R.photo_overlays(meas, photos_dir=None)
+    assert len(figs) == 2                          # 6 photos a figure
+    for fig, title, cap in figs:
+        assert title and cap and "\n" not in cap
+        _axes_have_units(fig)
+        R._plt().close(fig)
+    fig, title, cap = R.reprojection_residuals(meas)
+    _axes_have_units(fig)
+    assert "median" in cap
+    R._plt().close(fig)
+
+
+def test_angle_and_recovery_figures(hand):
+    meas = _fake_measurements(hand, n=4)
+    ph = meas["photos"]
+    rng = np.random.default_rng(1)
+    pred = lambda p: (np.asarray(p["a"]) + rng.normal(0, 0.02, (5, 4))).tolist()  # noqa: E731
+    cal = {"hand": hand.to_json(), "measurements": {"document": meas},
+           "residuals": [{"image": p["image"], "chord": p["chord"], "a_pred": pred(p)} for p in ph[:3]],
+           "holdout": {"photos": [{"image": ph[3]["image"], "chord": ph[3]["chord"], "a_pred": pred(ph[3])}]}}
+    fig, title, cap = R.angles_measured_vs_predicted(cal)
+    _axes_have_units(fig)
+    assert "held out" in " ".join(t.get_text() for t in fig.axes[0].get_legend().get_texts())
+    R._plt().close(fig)
+    P = 6
+    rec = {"names": [f"a0[index.j{k}]" for k in range(P)], "theta": np.linspace(0, 1, P),
+           "se": np.full(P, 0.05), "truth": np.linspace(0, 1, P) + 0.01, "determined": np.arange(P) < 4,
+           "within_2se": 1.0, "a0_rms_deg": 0.9, "q025": np.linspace(0, 1, P) - 0.1,
+           "q975": np.linspace(0, 1, P) + 0.1}
+    fig, title, cap = R.parameter_recovery_figure(rec)
+    _axes_have_units(fig)
+    assert "100 %" in cap
+    R._plt().close(fig)
+
+
+def test_compress_png_keeps_image():
+    from PIL import Image
+    import io
+
+    plt = R._plt()
+    fig, ax = plt.subplots()
+    ax.imshow(np.random.default_rng(0).random((60, 80)))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    small = R.compress_png(buf.getvalue())
+    assert len(small) <= len(buf.getvalue())
+    a = Image.open(io.BytesIO(buf.getvalue()))
+    b = Image.open(io.BytesIO(small))
+    assert a.size == b.size
+
+
+@pytest.fixture(scope="module")
+def table_report(tmp_path_factory, builtin_library, hand, neck):
+    from vpcalib.chords import select
+    from vpcalib.io import write_json
+    from vpcalib.params import paper
+    from vpcalib.table import build_table
+
+    d = tmp_path_factory.mktemp("rep")
+    tab = build_table(select(builtin_library, ["C", "G"]), paper(), hand, neck)
+    write_json(d / "table.json", tab, "pose_table")
+    return R.build_report(d / "out", table=d / "table.json", progression="C:0.5 G:0.5")
+
+
+def test_report_from_table_only(table_report):
+    res = table_report
+    sections = {f.section for f in res.figures}
+    assert any("gallery" in s for s in sections) and any("Transitions" in s for s in sections)
+    text = res.html.read_text()
+    # Sections without input are said to be missing, visibly.
+    assert text.count("stage not available") == len(res.skipped) >= 3
+    assert "measurements" in text
+    # Self-contained: every image is an embedded PNG that decodes, one per figure.
+    srcs = re.findall(r"<img src='([^']+)'", text)
+    assert len(srcs) == len(res.figures)
+    for s in srcs:
+        assert s.startswith("data:image/png;base64,")
+        assert base64.b64decode(s.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    for f in res.figures:
+        assert f.title and f.caption and html_escape(f.title) in text
+    # PDF: a title page and one page per figure.
+    pdf = res.pdf.read_bytes()
+    assert pdf.startswith(b"%PDF")
+    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == len(res.figures) + 1
+
+
+def html_escape(s):
+    import html
+
+    return html.escape(s)
+
+
+def test_report_renders_in_chromium(table_report):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from check_report_browser import check_html, find_chromium
+
+    if find_chromium() is None:
+        pytest.fail("chromium is not installed: apt-get install -y chromium (scripts/check_report_browser.py)")
+    res = check_html(table_report.html)
+    assert res.ok, res.missing
+    assert res.n_images == len(table_report.figures)
+
+
+def test_cli_report_needs_input(tmp_path, capsys):
+    from vpcalib.cli import main
+
+    assert main(["report", "--out", str(tmp_path / "r")]) == 2
+    assert "--measurements" in capsys.readouterr().err
