@@ -55,10 +55,10 @@ def test_same_minimum_as_scipy_on_random_chords(random_solved, paper_params, han
 
 def test_projected_gradient_vanishes_at_solution(random_solved, paper_params, hand):
     ts, sol = random_solved
-    for k, t in enumerate(ts):
-        g = jax.grad(lambda y: energy(y, Args(paper_params, t, hand)))(sol.y[k])
-        pg = projected_gradient(sol.y[k], g)
-        assert float(jnp.max(jnp.abs(pg))) < 1e-5 * (1 + float(sol.energy[k]))
+    grad = jax.jit(jax.vmap(jax.grad(lambda y, t: energy(y, Args(paper_params, t, hand)))))
+    pg = projected_gradient(sol.y, grad(sol.y, stack_targets(ts)))
+    scale = 1 + np.asarray(sol.energy)[:, None]
+    assert np.all(np.abs(np.asarray(pg)) < 1e-5 * scale)
 
 
 @pytest.fixture(scope="module")

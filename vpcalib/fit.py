@@ -899,20 +899,47 @@ class PlayerFit:
         The joint segment-length fit, when one was made.
     message : str
         Why the segment lengths were not fitted, if they were not.
+    chosen : list
+        Per photo, the index of the alternative input used (-1: the input itself).
     """
 
     hand: HandGeometry
     fits: list
     hand_fit: HandFit | None
     message: str = ""
+    chosen: list = None
+
+
+def _choose_alternatives(inputs, fits, alternatives, hand, camera, opts) -> list:
+    """Per photo, which alternative landmark set (or -1 for none) fits with the lowest cost."""
+    chosen = [-1] * len(inputs)
+    if not alternatives:
+        return chosen
+    rows, starts, owner = [], [], []
+    for k, alts in enumerate(alternatives):
+        if alts and isinstance(fits[k], PhotoFit):
+            for j, alt in enumerate(alts):
+                rows.append(alt)
+                starts.append(fits[k].y)      # same pose: only a finger's labels differ
+                owner.append((k, j))
+    if not rows:
+        return chosen
+    res = fit_many(rows, hand, camera, opts, y_start=starts)
+    for (k, j), f in zip(owner, res):
+        if isinstance(f, PhotoFit) and f.cost < fits[k].cost:
+            fits[k], chosen[k] = f, j
+    return chosen
 
 
 def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
-               fit_segments: bool = True) -> PlayerFit:
+               fit_segments: bool = True, alternatives: list | None = None) -> PlayerFit:
     """All photos of one player: segment lengths jointly, then each photo.
 
     1. every photo is fitted with ``hand0`` (multi-start); a photo that
-       failed to start or fits poorly tries the good photos' poses;
+       failed to start or fits poorly tries the good photos' poses; where
+       ``alternatives[k]`` lists other landmark sets for photo k (e.g. a
+       marker whose joint level is ambiguous), the one with the lowest cost
+       replaces the input (``PlayerFit.chosen``);
     2. if ``fit_segments``, :func:`fit_hand` refines the hand on the photos
        whose neck is known and whose chord presses a string (their fingertips
        on the string plane give the scale), jointly with their poses;
@@ -921,13 +948,15 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     """
     first = fit_many(inputs, hand0, camera, opts)
     _borrow_starts(inputs, first, hand0, camera, opts)
+    chosen = _choose_alternatives(inputs, first, alternatives, hand0, camera, opts)
+    inputs = [p if c < 0 else alternatives[k][c] for k, (p, c) in enumerate(zip(inputs, chosen))]
     use = [k for k, (p, f) in enumerate(zip(inputs, first))
            if not isinstance(f, str) and p.neck_known and p.press is not None and np.sum(p.press) > 0]
     if not fit_segments:
-        return PlayerFit(hand0, first, None, "segment lengths not fitted (given hand used)")
+        return PlayerFit(hand0, first, None, "segment lengths not fitted (given hand used)", chosen)
     if not use:
         return PlayerFit(hand0, first, None,
-                         "segment lengths not fitted: no photo with a known neck and a pressing finger")
+                         "segment lengths not fitted: no photo with a known neck and a pressing finger", chosen)
     n = len(use)
     pad = _pad(n) - n
     idx = use + [use[-1]] * pad
@@ -951,4 +980,4 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     # The joint optimum is the start of the photos in the hand fit (the
     # others start again from PnP with the new hand).
     final = fit_many(inputs, hand, camera, opts, y_start=warm)
-    return PlayerFit(hand, final, hf, "")
+    return PlayerFit(hand, final, hf, "", chosen)

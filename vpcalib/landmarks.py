@@ -63,6 +63,19 @@ class Landmarks2D:
     confidence: np.ndarray
     source: str
     warnings: tuple = field(default=())
+    #: (landmark, alternative landmark) pairs: a lone marker of one tone on a
+    #: finger could be either joint level of that tone (e.g. PIP or tip); the
+    #: chain rule chose the first; the fit may try the other.
+    ambiguous: tuple = field(default=())
+
+    def swapped(self, pairs) -> "Landmarks2D":
+        """A copy with each (landmark, alternative) point moved to the alternative."""
+        xy, wt, conf = self.xy_px.copy(), self.weight.copy(), self.confidence.copy()
+        for i, j in pairs:
+            xy[[i, j]] = xy[[j, i]]
+            wt[[i, j]] = wt[[j, i]]
+            conf[[i, j]] = conf[[j, i]]
+        return Landmarks2D(xy, wt, conf, self.source, self.warnings, ())
 
     @property
     def missing(self) -> list[int]:
@@ -92,7 +105,8 @@ class Landmarks2D:
                     xy[i] = np.nan
                     wt[i] = 0.0
                     conf[i] = 0.0
-        return Landmarks2D(xy, wt, conf, self.source, tuple(warns))
+        amb = tuple(p for p in self.ambiguous if wt[p[0]] > 0)
+        return Landmarks2D(xy, wt, conf, self.source, tuple(warns), amb)
 
 
 def _from_points(xy, vis, source: str) -> Landmarks2D:
@@ -439,6 +453,7 @@ def detect_markers(image_bgr: np.ndarray, options: DetectorOptions = DetectorOpt
     if wrist:
         xy[0] = wrist[0][1:3]
         conf[0] = score(wrist[0])
+    ambiguous: list = []
     all_pts = np.array([b[1:3] for v in blobs.values() for b in v[:2]])
     origin = xy[0] if wrist else all_pts.mean(axis=0)
     for k in range(1, len(mk.CLASS_NAMES)):
@@ -452,8 +467,14 @@ def detect_markers(image_bgr: np.ndarray, options: DetectorOptions = DetectorOpt
             i = mk.landmark_of(k, level)
             xy[i] = p
             conf[i] = score(by_xy[tuple(p)])
+        for blobs_of_tone, pair in ((deep, (1, 3)), (lite, (2, 4))):
+            if len(blobs_of_tone) == 1:
+                got = [lv for lv in pair if lv in levels]
+                if got:
+                    other = pair[1] if got[0] == pair[0] else pair[0]
+                    ambiguous.append((mk.landmark_of(k, got[0]), mk.landmark_of(k, other)))
     # A clean disc scores ~1 and a farther (smaller) one a little less; only
     # clearly clipped or odd-shaped blobs (partly hidden) lose fit weight.
     weight = np.where(np.isfinite(xy[:, 0]), np.clip(conf / 0.6, 0.05, 1.0), 0.0)
     conf = np.where(weight > 0, conf, 0.0)
-    return Landmarks2D(xy, weight, conf, "markers")
+    return Landmarks2D(xy, weight, conf, "markers", (), tuple(ambiguous))

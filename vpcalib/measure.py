@@ -269,10 +269,28 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if ph.analysis is not None and ph.neck is not None:
             press = np.asarray(ph.analysis.targets.press, float)
         inputs.append(F.PhotoInput(lm.xy_px, lm.weight, r, t, press, float(neck.string_height_mm)))
+    # Alternative landmark sets where a lone marker's joint level is ambiguous:
+    # every combination of swaps over the ambiguous fingers (at most 3 fingers).
+    import itertools
+
+    alternatives, alt_lms = [], []
+    for ph, inp in zip(todo, inputs):
+        amb = list(ph.landmarks.ambiguous)[:3]
+        lms = [ph.landmarks.swapped(c) for r in range(1, len(amb) + 1) for c in itertools.combinations(amb, r)]
+        alt_lms.append(lms)
+        alternatives.append([F.PhotoInput(l.xy_px, l.weight, inp.r_nc, inp.t_nc_mm, inp.press, inp.board_z_mm)
+                             for l in lms])
     hand0 = hand_from_length(options.hand_length_mm)
     t0 = time.perf_counter()
-    pf = F.fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments) if inputs else \
-        F.PlayerFit(hand0, [], None, "no photo to fit")
+    pf = F.fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
+                      alternatives=alternatives) if inputs else F.PlayerFit(hand0, [], None, "no photo to fit")
+    for ph, lms, c in zip(todo, alt_lms, pf.chosen or []):
+        if c >= 0:
+            moved = [f"{LANDMARK_NAMES[i]} -> {LANDMARK_NAMES[j]}" for i, j in ph.landmarks.ambiguous
+                     if not np.array_equal(lms[c].xy_px[j], ph.landmarks.xy_px[j], equal_nan=True)]
+            ph.landmarks = lms[c]
+            ph.warnings.append("marker joint level re-assigned by the fit (lone marker of its tone): "
+                               + ", ".join(moved))
     fit_s = time.perf_counter() - t0
     out_photos = []
     k = 0

@@ -1,0 +1,112 @@
+"""`vpcalib table`: output schema, summary, the chords-db file, and bad input."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from vpcalib.chords import analyse, load_library
+from vpcalib.cli import main
+from vpcalib.io import read_json
+
+
+def _run(args, capsys):
+    code = main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_table_subset_writes_valid_table(tmp_path, capsys):
+    out = tmp_path / "t.json"
+    code, stdout, _ = _run(["table", "--select", "C,F,G@1", "--out", str(out), "--quiet"], capsys)
+    assert code == 0
+    table = read_json(out, "pose_table")  # validates
+    assert [p["id"] for p in table["positions"]] == ["C", "F", "G@1"]
+    assert "3 positions: 3 ok" in stdout
+    for p in table["positions"]:
+        assert p["status"] == "ok" and max(p["tip_error_mm"].values()) < 1.0
+        assert np.asarray(p["landmarks_mm"]).shape == (21, 3)
+    assert table["params"]["alpha"][1][2] == 10.0
+
+
+def _write(tmp_path, name, obj):
+    p = tmp_path / name
+    p.write_text(obj if isinstance(obj, str) else json.dumps(obj))
+    return str(p)
+
+
+GOOD_POS = {"frets": [-1, 3, 2, 0, 1, 0], "fingers": [0, 3, 2, 0, 1, 0], "baseFret": 1, "barres": []}
+
+
+@pytest.mark.parametrize("case, content, field", [
+    ("malformed", "{not json", "not valid JSON"),
+    ("schema", {"chords": {"C": [{"key": "C", "positions": [GOOD_POS]}]}}, "$.chords.C[0]"),
+    ("negative fret", {"chords": {"C": [{"key": "C", "suffix": "major", "positions": [
+        dict(GOOD_POS, frets=[-2, 3, 2, 0, 1, 0])]}]}}, "$.chords.C[0].positions[0].frets[0]"),
+])
+def test_bad_chord_files(tmp_path, capsys, case, content, field):
+    path = _write(tmp_path, "lib.json", content)
+    code, _, err = _run(["table", "--chords", path, "--out", str(tmp_path / "o.json")], capsys)
+    assert code == 2
+    assert path in err and field in err and len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_unknown_chord_name(tmp_path, capsys):
+    code, _, err = _run(["table", "--select", "C,Hm7", "--out", str(tmp_path / "o.json")], capsys)
+    assert code == 2 and "unknown chord 'Hm7'" in err and len(err.strip().splitlines()) == 1
+
+
+def test_params_file_missing_weight(tmp_path, capsys):
+    from vpcalib.params import paper
+    d = paper().to_json()
+    del d["beta"]
+    path = _write(tmp_path, "params.json", {"params": d})
+    code, _, err = _run(["table", "--params", path, "--select", "C", "--out", str(tmp_path / "o.json")],
+                        capsys)
+    assert code == 2 and path in err and "$.params.beta" in err and "missing weight 'beta'" in err
+
+
+def test_cli_error_has_no_traceback_in_subprocess(tmp_path):
+    path = _write(tmp_path, "lib.json", "[1, 2")
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "table", "--chords", path],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and path in r.stderr
+
+
+def test_invalid_positions_get_reasons(neck):
+    from vpcalib.chords import ChordPosition
+    cases = {
+        "finger on open": ((0, 2, 2, 0, 0, 0), (1, 2, 3, 0, 0, 0), "open string 6"),
+        "finger on muted": ((-1, 3, 2, 0, 1, 0), (1, 3, 2, 0, 1, 0), "muted string 6"),
+        "no finger": ((-1, 3, 2, 0, 1, 0), (0, 3, 0, 0, 1, 0), "has no finger"),
+        "two frets": ((-1, 3, 2, 0, 1, 0), (0, 1, 2, 0, 1, 0), "two frets"),
+        "span": ((1, -1, -1, -1, -1, 8), (1, 0, 0, 0, 0, 4), "span of 7 frets"),
+    }
+    for name, (frets, fingers, msg) in cases.items():
+        an = analyse(ChordPosition(name, 0, frets, fingers), neck)
+        assert an.status == "invalid" and msg in an.message, (name, an.message)
+
+
+def test_chords_db_all_positions_analysed_and_a_sample_solves(shared_dir, neck, tmp_path, capsys):
+    """The published chord database reads as is; every position gets a verdict;
+    a deterministic sample of it solves to finite values (the full run is
+    `vpcalib table --chords ../shared/data/chords-db/guitar.json`)."""
+    path = shared_dir / "data" / "chords-db" / "guitar.json"
+    lib = load_library(path)
+    assert len(lib) == 3283
+    verdicts = [analyse(p, neck) for p in lib]
+    invalid = [v for v in verdicts if v.status == "invalid"]
+    assert 0 < len(invalid) < 100 and all(v.message for v in invalid)
+    ids = ",".join(p.id for p in lib[::103])
+    out = tmp_path / "db.json"
+    code, stdout, _ = _run(["table", "--chords", str(path), "--select", ids, "--out", str(out),
+                            "--quiet"], capsys)
+    assert code == 0
+    table = read_json(out, "pose_table")
+    solved = [p for p in table["positions"] if p["status"] != "invalid"]
+    assert len(solved) >= 25
+    assert all(np.all(np.isfinite(p["a"])) and np.isfinite(p["energy"]) for p in solved)
+    assert sum(p["status"] == "ok" for p in solved) >= 0.8 * len(solved)
