@@ -4,13 +4,13 @@ import pytest
 
 from vpcalib._jax import jax, jnp
 from vpcalib.chords import analyse, load_library, select, stack_targets
-from vpcalib.implicit import argmin_batch, fixed_point_residual, make_at_solution
+from vpcalib.calibrate import minima
+from vpcalib.implicit import fixed_point_residual, make_at_solution
 from vpcalib.neck import NeckGeometry
 from vpcalib.player import default_player
-from vpcalib.solve import initial_guess
 
 # C7 holds the index DIP on its bound, A two abductions (default player).
-CHORDS = ["C7", "A", "G"]
+CHORDS = ["C7", "A", "G", "Em"]
 N_DIR = 20 + 20 + 5 + 6
 
 
@@ -19,7 +19,6 @@ def setup():
     pl = default_player()
     neck = NeckGeometry()
     targets = stack_targets([analyse(p, neck).targets for p in select(load_library("builtin"), CHORDS)])
-    y0 = jax.vmap(initial_guess, in_axes=(None, 0, None))(pl.params, targets, pl.hand)
     at = make_at_solution()
 
     def perturbed(d):
@@ -28,8 +27,10 @@ def setup():
         return p.replace(a0=p.a0 + d[:20].reshape(5, 4), gamma=p.gamma * jnp.exp(d[20:40].reshape(5, 4)),
                          eta=p.eta * jnp.exp(d[40:45]), palm_offset=p.palm_offset + d[45:51])
 
-    # forward: the solver (core LM + polish); reverse: implicit diff at y*
-    ys = jax.jit(lambda d: argmin_batch(y0, perturbed(d), targets, pl.hand))
+    # forward: the solver (core LM + polish, via the calibration's compiled
+    # program, shared with its 4-chord predictions); reverse: implicit diff at y*
+    def ys(d):
+        return minima(perturbed(d), targets, pl.hand)
 
     def f_at(d, y, w):
         return jnp.sum(w * jax.vmap(at, in_axes=(0, None, 0, None))(y, perturbed(d), targets, pl.hand))

@@ -920,7 +920,9 @@ def _choose_alternatives(inputs, fits, alternatives, hand, camera, opts) -> list
         if alts and isinstance(fits[k], PhotoFit):
             for j, alt in enumerate(alts):
                 rows.append(alt)
-                starts.append(fits[k].y)      # same pose: only a finger's labels differ
+                # the current fit (same pose, only a finger's labels differ) and fresh PnP starts
+                pnp = initial_guesses(alt.observed_px, alt.weight, hand, camera, alt.r_nc, alt.t_nc_mm)
+                starts.append(np.stack([fits[k].y] + pnp[:2]))
                 owner.append((k, j))
     if not rows:
         return chosen

@@ -41,12 +41,16 @@ class LevenbergMarquardt:
         ... or when the projected gradient's largest entry is below ``gtol``.
     lambda_init : float
         Initial damping (relative to the Gauss-Newton diagonal).
+    active_passes : int
+        Re-solves after adding the bounds the step would cross to the
+        active set.
     """
 
     max_steps: int = 60
     rtol: float = 1e-10
     gtol: float = 1e-9
     lambda_init: float = 1e-3
+    active_passes: int = 1
 
 
 @jax.tree_util.register_dataclass
@@ -65,7 +69,8 @@ class Solution:
     tip_error_mm : (5,)        |p_i - P_i| per finger (0 for non-pressing)
     converged : () bool        the stopping test passed before ``max_steps``
     n_steps : () int           iterations taken
-    grad_norm : ()             largest entry of the projected gradient
+    grad_norm : ()             largest entry of the projected half-gradient J^T r
+                               at the last linearisation point
     """
 
     y: jax.Array
@@ -129,7 +134,7 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
         # between steps and stalls the iteration); re-solve after each pass.
         active = (at_lo & (g > 0)) | (at_hi & (g < 0))
         step = damped_step(active)
-        for _ in range(2):
+        for _ in range(solver.active_passes):
             active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
             step = damped_step(active)
         y_t = jnp.clip(y + step, lo, hi)
@@ -150,17 +155,15 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
     init = (y0, e0, jnp.asarray(solver.lambda_init), jnp.asarray(0), jnp.asarray(False),
             jnp.asarray(0), jnp.asarray(jnp.inf))
     y, e, lam, k, done, n_acc, pg = jax.lax.while_loop(cond, body, init)
-    return y, k, done
+    return y, k, done, pg
 
 
-def _finish(y, k, done, args: Args) -> Solution:
+def _finish(y, k, done, pg, args: Args) -> Solution:
     a, palm = unpack(y)
     lm = forward_kinematics(a, palm, args.hand)
     tips = lm[jnp.asarray(TIP_LANDMARKS)]
     err = jnp.linalg.norm(tips - args.targets.tip_mm, axis=-1) * args.targets.press
     terms = energy_terms(y, args)
-    g = jax.grad(lambda yy: energy_terms(yy, args).total)(y)
-    pg = jnp.max(jnp.abs(projected_gradient(y, g)))
     return Solution(y=y, a=a, palm=palm, landmarks_mm=lm, terms=terms, energy=terms.total,
                     tip_error_mm=err, converged=done, n_steps=k, grad_norm=pg)
 
@@ -190,8 +193,8 @@ def minimize(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
     """
     args = Args(params, targets, hand)
     y0 = initial_guess(params, targets, hand) if y0 is None else y0
-    y, k, done = _lm(y0, args, solver)
-    return _finish(y, k, done, args)
+    y, k, done, pg = _lm(y0, args, solver)
+    return _finish(y, k, done, pg, args)
 
 
 @partial(jax.jit, static_argnames=("solver", "params_batched"))
