@@ -100,7 +100,7 @@ def main():
     res_fn = jax.jit(lambda y, o: jnp.concatenate([
         jnp.ravel(jnp.where(o.visible[:, None] > 0, F._pixel_errors(y, hand, o, cm, opts), 0.0)),
         F._prior_res(y, opts)]))
-    t_base, base_err = 0.0, []
+    t_base, base_err, base_skipped = 0.0, [], 0
     for p in ph:
         q = by[p["image"]]
         lm = detect_markers(cv2.imread(str(tmp / p["image"])))
@@ -108,7 +108,11 @@ def main():
         R = np.asarray(pose["R"])
         inp = F.PhotoInput(lm.xy_px, lm.weight, R, np.asarray(pose["tvec_mm"]), None)
         o = inp.obs()
-        y0 = F.initial_guesses(lm.xy_px, lm.weight, hand, cm, R, np.asarray(pose["tvec_mm"]))[0]
+        g = F.initial_guesses(lm.xy_px, lm.weight, hand, cm, R, np.asarray(pose["tvec_mm"]))
+        if not g:          # no PnP start (palm hidden): the baseline has nothing to go on
+            base_skipped += 1
+            continue
+        y0 = g[0]
         res_fn(jnp.asarray(y0), o).block_until_ready()
         lo = np.r_[np.zeros(20), np.full(6, -np.inf)]
         hi = np.r_[np.ones(20), np.full(6, np.inf)]
@@ -117,7 +121,7 @@ def main():
                           loss="soft_l1", f_scale=2.5, method="trf")
         t_base += time.perf_counter() - t0
         base_err.append((r.x[:20].reshape(5, 4) - np.asarray(q["a"])) * span)
-    base_ms = 1e3 * t_base / n
+    base_ms = 1e3 * t_base / max(n - base_skipped, 1)
     base_err = np.asarray(base_err)
 
     print(f"photos: {n} fitted of {len(doc['photos'])}, {truth['image_size'][0]}x{truth['image_size'][1]} px, "
@@ -131,7 +135,7 @@ def main():
     print(f"accuracy: detection median {np.median(det_err):.2f} px; angle RMS over seen DOFs "
           f"{np.sqrt(np.mean(err[seen] ** 2)):.2f} deg ({seen.mean() * 100:.0f} % of DOFs), over all DOFs "
           f"{np.sqrt(np.mean(err ** 2)):.2f} deg, fingers only (no thumb) {np.sqrt(np.mean(err[:, 1:] ** 2)):.2f} deg; "
-          f"baseline all DOFs {np.sqrt(np.mean(base_err ** 2)):.2f} deg")
+          f"baseline all DOFs {np.sqrt(np.mean(base_err ** 2)):.2f} deg ({base_skipped} photos without a start)")
     print(f"segment lengths: max |error| {100 * np.max(np.abs(seg - 1)):.2f} %; fingertips string/fret right "
           f"{tips_ok}/{tips_n}")
     print(json.dumps({"det_ms": float(np.median(det_ms)), "fit_ms": fit_ms, "baseline_ms": base_ms}))

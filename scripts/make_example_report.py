@@ -27,7 +27,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", default="/tmp/vpcalib_example", help="scratch folder for the demo run")
     ap.add_argument("--out", default=str(ROOT / "reports" / "example"))
-    ap.add_argument("--reuse", action="store_true", help="only rebuild the report from an earlier --work run")
+    ap.add_argument("--reuse", action="store_true",
+                    help="only rebuild reports/example from the files of an earlier --work run")
     a = ap.parse_args(argv)
 
     from vpcalib.demo import STAGES, DemoSettings, format_result, run_demo
@@ -36,9 +37,12 @@ def main(argv=None) -> int:
 
     s = DemoSettings.small(a.seed) if a.small else DemoSettings.full(a.seed)
     t0 = time.perf_counter()
-    res = run_demo(a.work, s, stages=("report",) if a.reuse else STAGES)
-    print(format_result(res))
-    f = res.files
+    if a.reuse:
+        f = json.loads((Path(a.work) / "summary.json").read_text())["files"]
+    else:
+        res = run_demo(a.work, s, stages=STAGES)
+        print(format_result(res))
+        f = res.files
     out = Path(a.out)
     if out.exists():
         shutil.rmtree(out)
@@ -47,7 +51,7 @@ def main(argv=None) -> int:
                        table=f.get("table"), frames=f.get("frames"), photos=f.get("photos"),
                        progression=s.progression, embed=False,
                        title="vpcalib example report (demo, built-in synthetic player)")
-    summary = json.loads(Path(f["summary"]).read_text())
+    summary = json.loads((Path(a.work) / "summary.json").read_text())
     summary["files"] = {k: str(Path(v).relative_to(Path(a.work).resolve()))
                         if Path(v).resolve().is_relative_to(Path(a.work).resolve()) else v
                         for k, v in summary["files"].items()}

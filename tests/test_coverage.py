@@ -47,12 +47,13 @@ def runs(tmp_path_factory):
                         SamplerSettings(max_steps=STEPS, seed=seed, progress=False), names=prob.theta_names)
         chain, _ = read_chain(folder / f"p{seed}.h5")
         draws = chain[BURN:].reshape(-1, chain.shape[2])
-        sub = draws[np.random.default_rng(seed).choice(draws.shape[0], 60, replace=False)]
+        sub = draws[np.random.default_rng(seed).choice(draws.shape[0], 120, replace=False)]
         pred = predict_draws(prob, sub, hold_targets, prob.hand)
         truth_a = np.stack([np.asarray(syn.measurements["photos"][k]["diagnostics"]["synthetic_truth"]["a"])
                             for k in syn.holdout])
         out.append({"theta_true": syn.theta_true, "draws": draws, "pred_a": pred.a, "truth_a": truth_a,
                     "report": rep, "names": prob.theta_names,
+                    "rom_deg": np.degrees(np.asarray(prob.hand.rom_rad[..., 1] - prob.hand.rom_rad[..., 0])),
                     "determined": [d["status"] == "determined" for d in res.determinability]})
     return out
 
@@ -76,8 +77,8 @@ def test_parameter_intervals_cover_the_truth(runs):
 def test_heldout_angle_intervals_cover_the_truth(runs):
     cov90, cov68, n = [], [], 0
     for r in runs:
-        a = r["pred_a"]                              # (2 chords, 60 draws, 5, 4)
-        sd_deg = np.degrees(a.std(1) * 1.5)          # rough: ROM ~ 1.5 rad; only to pick angles
+        a = r["pred_a"]                              # (2 chords, 120 draws, 5, 4)
+        sd_deg = a.std(1) * r["rom_deg"]             # predictive sd per angle, degrees
         sel = sd_deg > 0.05
         n += int(sel.sum())
         t = r["truth_a"]

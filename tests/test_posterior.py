@@ -157,3 +157,12 @@ def test_plots_are_written_with_captions(work, tmp_path):
     for f in figs:
         data = open(f.path, "rb").read(8)
         assert data.startswith(b"\x89PNG") and len(f.caption) > 20
+
+
+def test_existing_chain_is_not_overwritten_without_resume(work, capsys):
+    d, _ = work
+    before = (d / "post.h5").read_bytes()
+    rc = main(["sample", str(d / "cal_a.json"), "--out", str(d / "post.h5"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--resume" in err
+    assert (d / "post.h5").read_bytes() == before

@@ -38,7 +38,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -92,7 +91,14 @@ def make_config(overrides: dict | None = None) -> dict:
     """DEFAULT_CONFIG updated (one level deep for dicts) with ``overrides``."""
     cfg = json.loads(json.dumps(DEFAULT_CONFIG))
     for k, v in (overrides or {}).items():
+        if k not in cfg:
+            raise InputError(f"unknown config key {k!r}", field=f"$.{k}",
+                             fix=f"use {', '.join(x for x in cfg if x not in ('format', 'version'))}")
         if isinstance(v, dict) and isinstance(cfg.get(k), dict):
+            unknown = set(v) - set(cfg[k])
+            if unknown:
+                raise InputError(f"unknown key(s) {', '.join(sorted(unknown))}", field=f"$.{k}",
+                                 fix=f"use {', '.join(cfg[k])}")
             cfg[k].update(v)
         else:
             cfg[k] = v
@@ -413,11 +419,19 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
 
 def _context(measurements: dict, path: str, warnings: list):
     if "hand" in measurements:
-        hand = HandGeometry.from_json(measurements["hand"])
+        try:
+            hand = HandGeometry.from_json(measurements["hand"])
+        except (TypeError, ValueError, KeyError) as e:
+            raise InputError(f"hand geometry not understood ({e})", path=path, field="$.hand",
+                             fix="write it with HandGeometry.to_json") from None
     else:
         hand = hand_from_length(185.0)
         warnings.append("measurements carry no fitted hand; using a 185 mm default hand")
-    neck = NeckGeometry.from_json(measurements["neck"]) if measurements.get("neck") else NeckGeometry()
+    try:
+        neck = NeckGeometry.from_json(measurements["neck"]) if measurements.get("neck") else NeckGeometry()
+    except (TypeError, ValueError) as e:
+        raise InputError(f"neck geometry not understood ({e})", path=path, field="$.neck",
+                         fix="write it with NeckGeometry.to_json or drop it for the default neck") from None
     src = measurements.get("chords_source", "builtin")
     if src != "builtin" and not os.path.isabs(src) and path not in ("", "<measurements>"):
         cand = Path(path).resolve().parent / src
@@ -601,7 +615,7 @@ class FitResult:
     theta : (P,) θ̂
     params : EnergyParams at θ̂
     std_errors : (P,) Laplace standard errors (nan where undetermined)
-    cov : (P, P) Laplace covariance (inverse Gauss-Newton Hessian of the loss / 2)
+    cov : (P, P) Laplace covariance (JᵀJ)⁻¹, J the Jacobian of the whitened residuals
     loss : final outer loss;  loss_initial : at the start
     iterations, n_evals : int;  converged : bool;  message : str
     grad_norm : max |∂loss/∂θ| at θ̂

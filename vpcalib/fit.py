@@ -373,10 +373,9 @@ def _active_solve(h, g, y, lo, hi, damp):
 
     active = (at_lo & (g > 0)) | (at_hi & (g < 0))
     step = solve(active)
-    for _ in range(2):
-        active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
-        step = solve(active)
-    return step
+    # one re-solve with the bounds the step would cross (as vpcalib.solve)
+    active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
+    return solve(active)
 
 
 # --------------------------------------------------------------------------- one photo
@@ -571,9 +570,8 @@ def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraMo
 
         active = (at_lo & (gy > 0)) | (at_hi & (gy < 0))
         dy, dh = schur(active)
-        for _ in range(2):
-            active = active | (at_lo & (dy < 0)) | (at_hi & (dy > 0))
-            dy, dh = schur(active)
+        active = active | (at_lo & (dy < 0)) | (at_hi & (dy > 0))
+        dy, dh = schur(active)
         y_t = jnp.clip(y + dy, lo, hi)
         h_t = h + dh
         c_t = total_cost(y_t, h_t)
@@ -691,7 +689,7 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
 
 #: Batches are padded to this times a power of two, so that a few more or
 #: fewer photos reuse the compiled fit.
-BATCH_QUANTUM = 8
+BATCH_QUANTUM = 16
 
 
 @dataclass(frozen=True)
@@ -911,18 +909,22 @@ class PlayerFit:
 
 
 def _choose_alternatives(inputs, fits, alternatives, hand, camera, opts) -> list:
-    """Per photo, which alternative landmark set (or -1 for none) fits with the lowest cost."""
+    """Per photo, which alternative landmark set (or -1 for none) fits with the lowest cost.
+
+    Tried only for photos with a residual above ``opts.robust_scale_px``.
+    """
     chosen = [-1] * len(inputs)
     if not alternatives:
         return chosen
     rows, starts, owner = [], [], []
     for k, alts in enumerate(alternatives):
-        if alts and isinstance(fits[k], PhotoFit):
+        # only where some landmark disagrees with the fit: a clean photo keeps its labels
+        if alts and isinstance(fits[k], PhotoFit) and np.max(fits[k].residuals_px) > opts.robust_scale_px:
             for j, alt in enumerate(alts):
                 rows.append(alt)
                 # the current fit (same pose, only a finger's labels differ) and fresh PnP starts
                 pnp = initial_guesses(alt.observed_px, alt.weight, hand, camera, alt.r_nc, alt.t_nc_mm)
-                starts.append(np.stack([fits[k].y] + pnp[:2]))
+                starts.append(np.stack([fits[k].y] + pnp[:1]))
                 owner.append((k, j))
     if not rows:
         return chosen
@@ -981,5 +983,6 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
         warm[k] = hf.y[j]
     # The joint optimum is the start of the photos in the hand fit (the
     # others start again from PnP with the new hand).
-    final = fit_many(inputs, hand, camera, opts, y_start=warm)
+    # (no re-check: round 1 did it, and the warm start carries its outcome)
+    final = fit_many(inputs, hand, camera, opts, y_start=warm, recheck=False)
     return PlayerFit(hand, final, hf, "", chosen)

@@ -275,7 +275,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
 
     alternatives, alt_lms = [], []
     for ph, inp in zip(todo, inputs):
-        amb = list(ph.landmarks.ambiguous)[:3]
+        # the thumb last: it is the finger most often hidden, its swaps help least
+        amb = sorted(ph.landmarks.ambiguous, key=lambda p: (p[0] <= 4, p[0]))[:3]
         lms = [ph.landmarks.swapped(c) for r in range(1, len(amb) + 1) for c in itertools.combinations(amb, r)]
         alt_lms.append(lms)
         alternatives.append([F.PhotoInput(l.xy_px, l.weight, inp.r_nc, inp.t_nc_mm, inp.press, inp.board_z_mm)

@@ -34,7 +34,7 @@ def _save(fig, out, caption: str) -> Figure:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     # below everything (bbox_inches="tight" grows the canvas to include it)
-    fig.text(0.5, -0.01, caption, ha="center", va="top", fontsize=8, wrap=True)
+    fig.text(0.5, -0.04, caption, ha="center", va="top", fontsize=8, wrap=True)
     fig.savefig(out, dpi=110, bbox_inches="tight")
     _plt().close(fig)
     return Figure(str(out), caption)
@@ -136,14 +136,19 @@ def predictive_bands(table: dict, out, *, ids=None, truth_a: dict | None = None,
     x = np.arange(20)
     labels = [f"{FINGER_NAMES[i][:2]}.{DOF_NAMES[i][j]}" for i in range(5) for j in range(4)]
     for ax, e in zip(axes[:, 0], entries):
-        lo = np.degrees(np.ravel(e["angles_rad_q05"]))
-        hi = np.degrees(np.ravel(e["angles_rad_q95"]))
+        # deviations from the predictive mean: the bands (~1 deg) would be
+        # invisible on the full 0-90 deg scale
         mid = np.degrees(np.ravel(e.get("angles_rad_mean", e["angles_rad"])))
-        ax.fill_between(x, lo, hi, step="mid", alpha=0.3, label="90 % band")
-        ax.plot(x, mid, "o", ms=3, label="predictive mean")
+        lo = np.degrees(np.ravel(e["angles_rad_q05"])) - mid
+        hi = np.degrees(np.ravel(e["angles_rad_q95"])) - mid
+        sd = np.degrees(np.ravel(e["angles_rad_std"])) if "angles_rad_std" in e else None
+        ax.bar(x, hi - lo, bottom=lo, width=0.7, alpha=0.35, label="90 % band")
+        if sd is not None:
+            ax.errorbar(x, np.zeros(20), yerr=sd, fmt="o", ms=2.5, lw=0.8, label="mean ± sd")
         if truth_a and e["id"] in truth_a:
-            ax.plot(x, np.degrees(np.ravel(truth_a[e["id"]])), "x", color="k", ms=4, label="true")
-        ax.set_ylabel(f"{e['id']}\nangle (deg)", fontsize=8)
+            ax.plot(x, np.degrees(np.ravel(truth_a[e["id"]])) - mid, "x", color="k", ms=4, label="true")
+        ax.axhline(0, color="k", lw=0.4)
+        ax.set_ylabel(f"{e['id']}\nangle − mean (deg)", fontsize=8)
         ax.tick_params(labelsize=7)
     axes[0, 0].legend(fontsize=7, ncol=3, loc="upper right")
     axes[-1, 0].set_xticks(x)
@@ -151,6 +156,6 @@ def predictive_bands(table: dict, out, *, ids=None, truth_a: dict | None = None,
     axes[-1, 0].set_xlabel("degree of freedom (finger.joint)")
     fig.suptitle(f"{title} ({table.get('posterior', {}).get('n_draws', '?')} posterior draws)",
                  fontsize=10)
-    cap = ("Joint angle of each degree of freedom for each chord: mean over the posterior draws "
-           "(dots) and the 5-95 % range (band), from the core minimiser at each draw.")
+    cap = ("Each chord's joint angles relative to their posterior-predictive mean: 5-95 % range over "
+           "the draws (bars) and ± 1 sd (error bars), from the core minimiser at each draw.")
     return _save(fig, out, cap)

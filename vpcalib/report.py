@@ -35,8 +35,8 @@ import numpy as np
 
 #: PNG resolution of the figures made here (dots per inch).
 DPI = 80
-#: At most this many photos are overlaid (6 a figure).
-MAX_PHOTOS = 12
+#: At most this many photos are overlaid (6 a figure), the first ones of the measurements.
+MAX_PHOTOS = 18
 #: At most this many chords in the gallery.
 MAX_GALLERY = 6
 
@@ -386,7 +386,8 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
             from .demo import measured_vs_true
 
             cmp = measured_vs_true(meas, tru)
-            numbers["measured vs true angle RMS (deg)"] = cmp["rms_deg"]
+            numbers["measured vs true angle RMS, DOFs in view (deg)"] = cmp["rms_deg_seen"]
+            numbers["measured vs true angle RMS, all DOFs (deg)"] = cmp["rms_deg"]
         ok = [p["reproj_rms_px"] for p in meas["photos"] if p.get("status") != "failed"]
         numbers["photos fitted"] = f"{len(ok)} of {len(meas['photos'])}"
         if ok:

@@ -39,6 +39,12 @@ def run(args) -> int:
             raise InputError("must be >= 1", field="--" + name.replace("_", "-"))
     if not args.tau_factor > 0 or not args.init_scale > 0:
         raise InputError("must be > 0", field="--tau-factor/--init-scale")
+    from pathlib import Path
+
+    if Path(args.out).exists() and not args.resume:
+        # hours of sampling are not overwritten by a forgotten flag
+        raise InputError("exists", path=args.out,
+                         fix="pass --resume to continue this chain, or delete it / choose another --out")
     calib = load_calibration(args.calibration)
     settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
                                tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
