@@ -95,7 +95,7 @@ def test_report_has_every_section_and_renders(demo):
 
 
 def test_synth_and_camera_are_deterministic_for_a_seed(tmp_path):
-    s = replace(DemoSettings.small(seed=3), chords=("C", "G"), board_views=4, image_size=(640, 480))
+    s = replace(DemoSettings.small(seed=3), chords=("C", "G"), board_views=3)
     digests = []
     for k in range(2):
         run_demo(tmp_path / str(k), s, say=lambda m: None, stages=("synth", "camera"))
@@ -105,7 +105,7 @@ def test_synth_and_camera_are_deterministic_for_a_seed(tmp_path):
             h.update(f.read_bytes())
         cam = json.loads((tmp_path / str(k) / "camera.json").read_text())
         digests.append((len(files), h.hexdigest(), cam["K"], cam["dist"]))
-    assert digests[0] == digests[1] and digests[0][0] == 6
+    assert digests[0] == digests[1] and digests[0][0] == 5
 
 
 def test_cli_rejects_unknown_stage(tmp_path, capsys):

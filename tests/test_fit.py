@@ -9,7 +9,7 @@ import pytest
 
 from vpcalib._jax import jax, jnp
 from vpcalib import fit as F
-from vpcalib.hand import forward_kinematics, hand_from_length
+from vpcalib.hand import hand_from_length
 
 CHORDS = ("C", "G", "Am", "D", "E", "F", "A7", "Dm")
 NOISE_PX = 1.0

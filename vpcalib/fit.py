@@ -46,6 +46,8 @@ import numpy as np
 
 from ._jax import jax, jnp
 from .energy import N_ANGLES, N_UNKNOWNS, pack, unpack
+from .lm import box_lm
+from .solve import box_bounds
 from .hand import (N_LANDMARKS, R_NOMINAL, TIP_LANDMARKS, HandGeometry, forward_kinematics,
                    landmarks_palm)
 
@@ -354,37 +356,14 @@ def _weighted_residuals(y, hand, obs, camera, opts, w, contact: bool):
     return jnp.concatenate(parts)
 
 
-def _box():
-    lo = jnp.concatenate([jnp.zeros(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, -jnp.inf)])
-    hi = jnp.concatenate([jnp.ones(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, jnp.inf)])
-    return lo, hi
-
-
-def _active_solve(h, g, y, lo, hi, damp):
-    """Box-projected damped Gauss-Newton step (active set as in vpcalib.solve)."""
-    at_lo, at_hi = y <= lo, y >= hi
-
-    def solve(active):
-        free = ~active
-        ff = free[:, None] & free[None, :]
-        a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, damp, 1.0))
-        chol = jnp.linalg.cholesky(a_mat)
-        return jax.scipy.linalg.cho_solve((chol, True), -jnp.where(free, g, 0.0))
-
-    active = (at_lo & (g > 0)) | (at_hi & (g < 0))
-    step = solve(active)
-    # one re-solve with the bounds the step would cross (as vpcalib.solve)
-    active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
-    return solve(active)
-
-
 # --------------------------------------------------------------------------- one photo
 
 def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None):
-    lo, hi = _box()
+    lo, hi = box_bounds()
     loss = _loss_of(opts) if loss is None else loss
 
     def linearise(y):
+        # IRLS: robust weights from the current errors, held fixed for the step.
         e = _pixel_errors(y, hand, obs, camera, opts)
         _, w, _ = _robust(e, obs.visible, opts, loss)
         w = jax.lax.stop_gradient(w)
@@ -392,28 +371,10 @@ def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None)
         r = _weighted_residuals(y, hand, obs, camera, opts, w, contact)
         return jac.T @ r, jac.T @ jac
 
-    def body(state):
-        y, c, lam, k, _ = state
-        g, h = linearise(y)
-        d = jnp.abs(jnp.diag(h))
-        damp = lam * jnp.maximum(d, 1e-9 * (1.0 + jnp.max(d)))
-        step = _active_solve(h, g, y, lo, hi, damp)
-        y_t = jnp.clip(y + step, lo, hi)
-        c_t = _cost(y_t, hand, obs, camera, opts, contact, loss)
-        accept = jnp.isfinite(c_t) & (c_t < c)
-        small = accept & (c - c_t <= opts.rtol * jnp.maximum(c, 1e-300))
-        pg = jnp.max(jnp.abs(y - jnp.clip(y - g, lo, hi)))
-        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
-        done = small | (pg < opts.gtol) | (lam_new > 1e12)
-        return (jnp.where(accept, y_t, y), jnp.where(accept, c_t, c), lam_new, k + 1, done)
-
-    def cond(state):
-        return (~state[4]) & (state[3] < opts.max_steps)
-
-    c0 = _cost(y0, hand, obs, camera, opts, contact, loss)
-    init = (y0, c0, jnp.asarray(opts.lambda_init), jnp.asarray(0), jnp.asarray(False))
-    y, c, _, k, done = jax.lax.while_loop(cond, body, init)
-    return y, c, k, done
+    res = box_lm(linearise, lambda y: _cost(y, hand, obs, camera, opts, contact, loss), y0, lo, hi,
+                 max_steps=opts.max_steps, rtol=opts.rtol, gtol=opts.gtol,
+                 lambda_init=opts.lambda_init)
+    return res.y, res.cost, res.n_steps, res.converged
 
 
 def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions) -> PhotoFit:
@@ -531,7 +492,7 @@ def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraMo
     -------
     HandFit
     """
-    lo, hi = _box()
+    lo, hi = box_bounds()
     h0 = jnp.zeros(N_HAND) if h0 is None else jnp.asarray(h0)
 
     def total_cost(y, h):
@@ -978,11 +939,10 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     hf = jax.tree_util.tree_map(np.asarray, hf)
     hand = HandGeometry(segments_mm=jnp.asarray(hf.hand.segments_mm), bases_mm=jnp.asarray(hf.hand.bases_mm),
                         rom_rad=jnp.asarray(hf.hand.rom_rad))
-    warm = [None] * len(inputs)
+    # warm starts: the joint optimum, or (photos not in the hand fit) round 1
+    warm = [f.y if isinstance(f, PhotoFit) else None for f in first]
     for j, k in enumerate(use):
         warm[k] = hf.y[j]
-    # The joint optimum is the start of the photos in the hand fit (the
-    # others start again from PnP with the new hand).
     # (no re-check: round 1 did it, and the warm start carries its outcome)
     final = fit_many(inputs, hand, camera, opts, y_start=warm, recheck=False)
     return PlayerFit(hand, final, hf, "", chosen)

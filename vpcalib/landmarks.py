@@ -25,7 +25,6 @@ of a visible one (its position is a guess of the annotator).
 from __future__ import annotations
 
 import csv
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path

@@ -111,14 +111,7 @@ class MarkerSpec:
     bgr: tuple
 
 
-_LANDMARK_NAMES = (
-    "wrist",
-    "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip",
-    "index_mcp", "index_pip", "index_dip", "index_tip",
-    "middle_mcp", "middle_pip", "middle_dip", "middle_tip",
-    "ring_mcp", "ring_pip", "ring_dip", "ring_tip",
-    "little_mcp", "little_pip", "little_dip", "little_tip",
-)
+from .hand import LANDMARK_NAMES as _LANDMARK_NAMES  # noqa: E402  (one list of names)
 
 
 def hsv_to_bgr(h: int, s: int, v: int) -> tuple:

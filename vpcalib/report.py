@@ -471,6 +471,8 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
         col.skip(sec, f"no pose table: {e}")
     if tab is None and table is None and cal is None:
         col.skip(sec, "no pose table (--table) and no calibration to solve one")
+    if tab is None:
+        col.skip("Transitions: angles against time, E_f along the path", "no pose table to animate")
     if tab is not None:
         def s4():
             from .plots_motion import chord_still_3d

@@ -24,6 +24,7 @@ from .energy import palm_prior_mean
 from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
 from .params import EnergyParams
 from . import ik
+from .lm import box_lm
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,8 @@ class Solution:
     grad_norm: jax.Array
 
 
-def _box():
+def box_bounds():
+    """(lo, hi) of the 26 unknowns: [0, 1] on the angles, unbounded palm."""
     lo = jnp.concatenate([jnp.zeros(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, -jnp.inf)])
     hi = jnp.concatenate([jnp.ones(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, jnp.inf)])
     return lo, hi
@@ -93,7 +95,7 @@ def _box():
 
 def projected_gradient(y, g):
     """y - clip(y - g): zero exactly at a box-constrained stationary point."""
-    lo, hi = _box()
+    lo, hi = box_bounds()
     return y - jnp.clip(y - g, lo, hi)
 
 
@@ -103,59 +105,16 @@ def initial_guess(params: EnergyParams, targets: ChordTargets, hand: HandGeometr
 
 
 def _lm(y0, args: Args, solver: LevenbergMarquardt):
-    lo, hi = _box()
+    lo, hi = box_bounds()
 
-    def cost(y):
-        return energy(y, args)
+    def linearise(y):
+        jac, r = jax.jacfwd(lambda yy: (residuals(yy, args),) * 2, has_aux=True)(y)
+        return jac.T @ r, jac.T @ jac  # half the gradient of |r|^2; Gauss-Newton matrix
 
-    def lin(y):
-        r = residuals(y, args)
-        return r, r
-
-    def body(state):
-        y, e, lam, k, _, n_acc, _ = state
-        jac, r = jax.jacfwd(lin, has_aux=True)(y)
-        g = jac.T @ r      # half the gradient of E = |r|^2
-        h = jac.T @ jac    # Gauss-Newton: half the Hessian less second-order terms
-        at_lo, at_hi = y <= lo, y >= hi
-        d = jnp.abs(jnp.diag(h))
-        damp = lam * jnp.maximum(d, 1e-9 * (1.0 + jnp.max(d)))
-
-        def damped_step(active):
-            free = ~active
-            ff = free[:, None] & free[None, :]
-            a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, damp, 1.0))
-            chol = jnp.linalg.cholesky(a_mat)  # positive definite: damp > 0
-            b = -jnp.where(free, g, 0.0)
-            return jax.scipy.linalg.cho_solve((chol, True), b)
-
-        # Active set: bounds the gradient pushes against, then also those the
-        # step itself would cross (a gradient test alone makes the set flip
-        # between steps and stalls the iteration); re-solve after each pass.
-        active = (at_lo & (g > 0)) | (at_hi & (g < 0))
-        step = damped_step(active)
-        for _ in range(solver.active_passes):
-            active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
-            step = damped_step(active)
-        y_t = jnp.clip(y + step, lo, hi)
-        e_t = cost(y_t)
-        accept = jnp.isfinite(e_t) & (e_t < e)
-        y_new = jnp.where(accept, y_t, y)
-        e_new = jnp.where(accept, e_t, e)
-        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
-        small_gain = accept & (e - e_t <= solver.rtol * jnp.maximum(e, 1e-300))
-        pg = jnp.max(jnp.abs(projected_gradient(y, g)))
-        done = small_gain | (pg < solver.gtol) | (lam_new > 1e12)
-        return y_new, e_new, lam_new, k + 1, done, n_acc + accept, pg
-
-    def cond(state):
-        return (~state[4]) & (state[3] < solver.max_steps)
-
-    e0 = cost(y0)
-    init = (y0, e0, jnp.asarray(solver.lambda_init), jnp.asarray(0), jnp.asarray(False),
-            jnp.asarray(0), jnp.asarray(jnp.inf))
-    y, e, lam, k, done, n_acc, pg = jax.lax.while_loop(cond, body, init)
-    return y, k, done, pg
+    res = box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=solver.max_steps,
+                 rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
+                 passes=solver.active_passes)
+    return res.y, res.n_steps, res.converged, res.grad_norm
 
 
 def _finish(y, k, done, pg, args: Args) -> Solution:
