@@ -50,8 +50,11 @@ def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, r
     """Minimise ``cost`` over the box by Levenberg-Marquardt (traceable; vmap it).
 
     Converged when an accepted step lowers the cost by less than
-    ``rtol * cost``, or the projected gradient's largest entry is below
-    ``gtol``, or the damping has grown past 1e12 (no descent left).
+    ``rtol * cost``, or a rejected step's predicted decrease is below that,
+    or the projected gradient's largest entry is below ``gtol``, or the
+    damping has grown past 1e10 (no descent left). ``cost`` must be |r|^2
+    for the ``(g, h)`` that ``linearise`` returns (the predicted decrease is
+    -2 g.d - d.h.d).
     """
 
     def body(state):
@@ -63,10 +66,18 @@ def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, r
         y_t = jnp.clip(y + step, lo, hi)
         c_t = cost(y_t)
         accept = jnp.isfinite(c_t) & (c_t < c)
-        small = accept & (c - c_t <= rtol * jnp.maximum(c, 1e-300))
+        tol = rtol * jnp.maximum(c, 1e-300)
+        small = accept & (c - c_t <= tol)
+        # Near the optimum a rejected step means rounding, not a bad model:
+        # stop when the model itself promises less than the tolerance, rather
+        # than raising the damping tens of times (vmap would make every chord
+        # of the batch wait for that).
+        taken = y_t - y
+        predicted = -(2.0 * jnp.dot(g, taken) + jnp.dot(taken, h @ taken))
+        stalled = (~accept) & (predicted <= tol) & (lam >= 1.0)
         pg = jnp.max(jnp.abs(y - jnp.clip(y - g, lo, hi)))
-        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
-        done = small | (pg < gtol) | (lam_new > 1e12)
+        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-9), lam * 10.0)
+        done = small | stalled | (pg < gtol) | (lam_new > 1e10)
         return (jnp.where(accept, y_t, y), jnp.where(accept, c_t, c), lam_new, k + 1, done, pg)
 
     def cond(state):
