@@ -53,7 +53,7 @@ from .errors import InputError
 from .hand import DOF_NAMES, FINGER_NAMES, HandGeometry, hand_from_length
 from .neck import NeckGeometry
 from .params import ALPHA_MASK, BETA_MASK, PALM_NAMES, EnergyParams, load_params
-from .solve import LevenbergMarquardt, initial_guess
+from .solve import POLISHED, LevenbergMarquardt, initial_guess
 
 WEIGHT_FIELDS = ("alpha", "beta", "gamma", "eta", "palm_kappa")
 #: (field, index) of the weight whose group is held fixed (the gauge).
@@ -206,7 +206,7 @@ class ProblemInfo:
     chord_ids: tuple = field(compare=False)
     images: tuple = field(compare=False)
     config_json: str = field(compare=False)
-    solver: LevenbergMarquardt = LevenbergMarquardt()
+    solver: LevenbergMarquardt = POLISHED
 
 
 @dataclass(frozen=True)
@@ -377,7 +377,7 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
     """
     cfg = make_config(config)
     warnings = [] if warnings is None else warnings
-    solver = solver or LevenbergMarquardt()
+    solver = solver or POLISHED
     hand, neck, lib_by_id = _context(measurements, path, warnings)
     ref = load_params(cfg["reference"])
     photos = _usable_photos(measurements, lib_by_id, neck, path, exclude, warnings)
@@ -760,7 +760,7 @@ def determined_mask(result: FitResult, max_ratio: float = 0.25) -> np.ndarray:
 # --------------------------------------------------------------------------- predict / evaluate
 
 def minima(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-           solver: LevenbergMarquardt = LevenbergMarquardt()) -> jax.Array:
+           solver: LevenbergMarquardt = POLISHED) -> jax.Array:
     """y* (N, 26) of a batch of chords under ``params``: the core minimiser from
     its default start, polished to an exact fixed point (as in the fit)."""
     return _solve_batch(params, targets, hand, _initial_batch(params, targets, hand), _Static(solver))
@@ -816,7 +816,7 @@ def evaluate_holdout(measurements: dict, indices, params: EnergyParams, referenc
     Errors are against the measured angles, and also against the true
     minimum when a synthetic photo carries ``diagnostics.synthetic_truth``.
     """
-    solver = solver or LevenbergMarquardt()
+    solver = solver or POLISHED
     warns: list = []
     hand, neck, lib_by_id = _context(measurements, path, warns)
     keep = set(indices)
@@ -907,7 +907,7 @@ def synthetic_measurements(player, positions, noise_deg: float = 1.5, seed: int 
     measurement stage fits within the range of motion).
     """
     neck = neck or NeckGeometry()
-    solver = solver or LevenbergMarquardt()
+    solver = solver or POLISHED
     rng = np.random.default_rng(seed)
     ans = [analyse(p, neck) for p in positions]
     bad = [a for a in ans if a.status != "ok"]

@@ -29,11 +29,14 @@ from .chords import ChordTargets
 from .energy import Args, energy
 from .hand import HandGeometry
 from .params import EnergyParams
-from .solve import LevenbergMarquardt, projected_gradient, solve_y
+from .solve import POLISHED, LevenbergMarquardt, projected_gradient, solve_y
 
 #: Step s of the fixed-point map (normalised angles, mm, rad). Any s > 0 gives
 #: the same derivative on the free set; it only decides activeness at a bound.
 FIXED_POINT_STEP = 1e-3
+#: The inner solver for differentiation: the core LM with Newton polishing
+#: (:func:`vpcalib.solve.newton_polish`), so y* is a fixed point to rounding.
+ARGMIN_SOLVER = POLISHED
 
 
 def fixed_point_map(y: jax.Array, params: EnergyParams, targets: ChordTargets,
@@ -47,47 +50,13 @@ def fixed_point_map(y: jax.Array, params: EnergyParams, targets: ChordTargets,
     return y - projected_gradient(y, step * g)
 
 
-def polish(y: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-           n_steps: int = 4) -> jax.Array:
-    """A few safeguarded projected-Newton steps on y (26,) from the core minimiser.
-
-    The implicit derivative is exact only at an exact fixed point of T; a
-    Gauss-Newton solver that stops on a stall leaves a small projected
-    gradient, which becomes noise in the outer loss and its gradient. Newton
-    steps with the exact Hessian of the core energy (active set: bounds the
-    gradient pushes against) converge quadratically from there. A step is
-    kept unless it raises the energy beyond rounding.
-    """
-    args = Args(params, targets, hand)
-    lo = jnp.concatenate([jnp.zeros(20), jnp.full(6, -jnp.inf)])
-    hi = jnp.concatenate([jnp.ones(20), jnp.full(6, jnp.inf)])
-    e_fn = lambda yy: energy(yy, args)  # noqa: E731
-    g_fn = jax.grad(e_fn)
-
-    def step(y, _):
-        e, g = e_fn(y), g_fn(y)
-        h = jax.jacfwd(g_fn)(y)
-        free = ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
-        ff = free[:, None] & free[None, :]
-        scale = jnp.max(jnp.abs(jnp.diag(h)))
-        a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
-        d = jnp.linalg.solve(a_mat, -jnp.where(free, g, 0.0))
-        y_t = jnp.clip(y + d, lo, hi)
-        e_t = e_fn(y_t)
-        ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
-        return jnp.where(ok, y_t, y), None
-
-    return jax.lax.scan(step, y, None, length=n_steps)[0]
-
-
 def _dense_solve(matvec, b):
     # 26 unknowns: materialise the matrix and LU-solve it; exact and cheap.
     return jaxopt.linear_solve.solve_lu(matvec, b)
 
 
 @lru_cache(maxsize=None)
-def make_argmin(solver: LevenbergMarquardt = LevenbergMarquardt(), step: float = FIXED_POINT_STEP,
-                polish_steps: int = 4):
+def make_argmin(solver: LevenbergMarquardt = None, step: float = FIXED_POINT_STEP):
     """A differentiable ``argmin(y0, params, targets, hand) -> y* (26,)``.
 
     Forward: the core minimiser :func:`vpcalib.solve.solve_y` started at
@@ -101,17 +70,15 @@ def make_argmin(solver: LevenbergMarquardt = LevenbergMarquardt(), step: float =
         Inner solver hyperparameters (hashable; the result is cached per solver).
     step : float
         Step s of :func:`fixed_point_map`.
-    polish_steps : int
-        Projected-Newton steps (:func:`polish`) after the core solver, so that
-        y* is a fixed point to rounding (0: none).
     """
+    solver = ARGMIN_SOLVER if solver is None else solver
+
     def T(y, params, targets, hand):
         return fixed_point_map(y, params, targets, hand, step)
 
     @jaxopt.implicit_diff.custom_fixed_point(T, solve=_dense_solve)
     def argmin(y0, params, targets, hand):
-        y = solve_y(params, targets, hand, solver, jax.lax.stop_gradient(y0))
-        return polish(y, params, targets, hand, polish_steps) if polish_steps else y
+        return solve_y(params, targets, hand, solver, jax.lax.stop_gradient(y0))
 
     return argmin
 
@@ -137,7 +104,7 @@ def make_at_solution(step: float = FIXED_POINT_STEP):
 
 
 def argmin_batch(y0: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-                 solver: LevenbergMarquardt = LevenbergMarquardt()) -> jax.Array:
+                 solver: LevenbergMarquardt = ARGMIN_SOLVER) -> jax.Array:
     """y* (N, 26) for a batch of chords (leading axis of ``y0`` and ``targets``).
 
     ``params`` and ``hand`` are shared by the batch. Differentiable (reverse

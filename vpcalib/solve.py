@@ -45,6 +45,13 @@ class LevenbergMarquardt:
     active_passes : int
         Re-solves after adding the bounds the step would cross to the
         active set.
+    newton_steps : int
+        Projected-Newton steps with the exact Hessian after the
+        Gauss-Newton iteration (:func:`newton_polish`). Gauss-Newton's tail
+        is linear where the palm placement trades against the fingers; a few
+        Newton steps make y* a fixed point to rounding, which implicit
+        differentiation needs (calibration uses 4). Each costs several
+        Gauss-Newton steps.
     """
 
     max_steps: int = 60
@@ -52,6 +59,7 @@ class LevenbergMarquardt:
     gtol: float = 1e-9
     lambda_init: float = 1e-3
     active_passes: int = 1
+    newton_steps: int = 0
 
 
 @jax.tree_util.register_dataclass
@@ -86,6 +94,11 @@ class Solution:
     grad_norm: jax.Array
 
 
+#: The solver for minima that are differentiated implicitly (calibration,
+#: sampling): Newton-polished so y* is a fixed point to rounding.
+POLISHED = LevenbergMarquardt(newton_steps=4)
+
+
 def box_bounds():
     """(lo, hi) of the 26 unknowns: [0, 1] on the angles, unbounded palm."""
     lo = jnp.concatenate([jnp.zeros(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, -jnp.inf)])
@@ -114,7 +127,34 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
     res = box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=solver.max_steps,
                  rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
                  passes=solver.active_passes)
-    return res.y, res.n_steps, res.converged, res.grad_norm
+    y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
+    return y, res.n_steps, res.converged, res.grad_norm
+
+
+def newton_polish(y: jax.Array, args: Args, n_steps: int) -> jax.Array:
+    """``n_steps`` safeguarded projected-Newton steps on y (26,) (exact Hessian).
+
+    Active set: bounds the gradient pushes against. A step is kept unless it
+    raises the energy beyond rounding, so this never makes y worse.
+    """
+    lo, hi = box_bounds()
+    e_fn = lambda yy: energy(yy, args)  # noqa: E731
+    g_fn = jax.grad(e_fn)
+
+    def step(y, _):
+        e, g = e_fn(y), g_fn(y)
+        h = jax.jacfwd(g_fn)(y)
+        free = ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
+        ff = free[:, None] & free[None, :]
+        scale = jnp.max(jnp.abs(jnp.diag(h)))
+        a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
+        d = jnp.linalg.solve(a_mat, -jnp.where(free, g, 0.0))
+        y_t = jnp.clip(y + d, lo, hi)
+        e_t = e_fn(y_t)
+        ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
+        return jnp.where(ok, y_t, y), None
+
+    return jax.lax.scan(step, y, None, length=n_steps)[0]
 
 
 def _finish(y, k, done, pg, args: Args) -> Solution:
