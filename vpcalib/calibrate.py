@@ -532,11 +532,18 @@ def log_posterior(theta, problem: CalibrationProblem) -> jax.Array:
     theta = jnp.asarray(theta)
     lp = log_prior(theta, problem)
     th = jnp.clip(theta, problem.lower, problem.upper)  # keep the solve finite outside the support
-    y = _inner(th, problem.y_warm, problem)
+    # No derivative is taken here (emcee needs none), so the plain core
+    # solver suffices: Newton polishing would cost several times more.
+    y = _solve_batch(unpack_theta(th, problem), problem.targets, problem.hand, problem.y_warm,
+                     _Static(SAMPLING_SOLVER))
     ra, rp, _ = _split_residuals(th, y, problem)
     ll = -0.5 * (jnp.sum(ra ** 2) + jnp.sum(rp ** 2))
     out = ll + lp
     return jnp.where(jnp.isfinite(out), out, -jnp.inf)
+
+
+#: Inner solver of :func:`log_posterior` (no derivatives needed there).
+SAMPLING_SOLVER = LevenbergMarquardt()
 
 
 @jax.tree_util.register_static
