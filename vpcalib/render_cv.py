@@ -32,6 +32,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from .io import publish
 from .neck import N_STRINGS, NeckGeometry
 
 #: Bones drawn as cylinders: (landmark from, landmark to), MediaPipe indices.
@@ -503,7 +504,7 @@ def write_video(path: str | os.PathLike, frames, fps: float, png_dir: str | os.P
             raise ValueError("write_video: no frames")
         writer.release()
         writer = None
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         if writer is not None:
             writer.release()
