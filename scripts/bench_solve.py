@@ -38,7 +38,7 @@ def main():
     from vpcalib.hand import hand_from_length
     from vpcalib.neck import NeckGeometry
     from vpcalib.params import paper
-    from vpcalib.solve import LevenbergMarquardt, initial_guess, minimize_batch
+    from vpcalib.solve import LevenbergMarquardt, box_bounds, initial_guess, minimize_batch
 
     neck, hand, p = NeckGeometry(), hand_from_length(), paper()
     ans = [analyse(c, neck) for c in random_positions(args.n, seed=0)]
@@ -62,8 +62,7 @@ def main():
     e_lm = np.asarray(sol.energy)
 
     # jaxopt LBFGSB under vmap: same energy, same start, same box.
-    lo = jnp.concatenate([jnp.zeros(20), jnp.full(6, -jnp.inf)])
-    hi = jnp.concatenate([jnp.ones(20), jnp.full(6, jnp.inf)])
+    lo, hi = box_bounds()
 
     def lbfgsb_one(t):
         opt = jaxopt.LBFGSB(fun=lambda y: energy(y, Args(p, t, hand)), maxiter=500, tol=1e-9)
@@ -91,7 +90,7 @@ def main():
     e_sp = np.asarray(e_sp)
 
     per = lambda t, m: 1e3 * t / m  # noqa: E731  ms per chord
-    best = np.minimum(np.minimum(e_lm, e_jo), np.inf)
+    best = np.minimum(e_lm, e_jo)
     print(f"random chords: {n} (scipy on the first {ns})")
     print(f"  vpcalib LM, batched   : {per(t_lm, n):8.3f} ms/chord")
     print(f"  jaxopt LBFGSB, vmap   : {per(t_jo, n):8.3f} ms/chord   ratio {t_jo / t_lm:7.1f}x")

@@ -134,7 +134,6 @@ def test_gauge_is_fixed_and_invariance_holds(noisy):
 
 def test_cli_writes_valid_calibration_and_table_reads_it(noisy, tmp_path):
     from vpcalib.cli import main
-    from vpcalib.commands.table import _hand_from_params_file
     from vpcalib.io import read_json, write_json
 
     mpath = tmp_path / "measurements.json"
@@ -151,9 +150,12 @@ def test_cli_writes_valid_calibration_and_table_reads_it(noisy, tmp_path):
     assert doc["measurements"]["sha256"]
     params = load_params(str(out))
     assert np.allclose(np.asarray(params.a0), np.asarray(noisy["res"].params.a0), atol=1e-9)
-    hand = _hand_from_params_file(str(out), None)
-    assert hand is not None and np.allclose(np.asarray(hand.segments_mm),
-                                            np.asarray(noisy["prob"].hand.segments_mm))
+    # `vpcalib table --params calibration.json` uses the player's hand it carries
+    tpath = tmp_path / "table.json"
+    assert main(["table", "--params", str(out), "--select", HOLD[0], "--out", str(tpath), "--quiet"]) == 0
+    table = read_json(tpath, "pose_table")
+    assert np.allclose(np.asarray(table["hand"]["segments_mm"]),
+                       np.asarray(noisy["prob"].hand.segments_mm))
     prob2 = cal.load_problem(out)
     assert prob2.theta_names == noisy["res"].problem.theta_names
     assert float(cal.log_posterior(prob2.theta_hat, prob2)) == pytest.approx(-0.5 * noisy["res"].loss,

@@ -36,7 +36,7 @@ angles radians unless a name says ``_deg``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 

@@ -158,9 +158,13 @@ def load_params(source: str | os.PathLike = "paper") -> EnergyParams:
         return PRESETS[str(source)]()
     from .io import read_json
 
-    doc = read_json(source, None)
+    return params_from_doc(read_json(source, None), str(source))
+
+
+def params_from_doc(doc, path: str) -> EnergyParams:
+    """The parameters in an already-read JSON document (see :func:`load_params`)."""
     if not isinstance(doc, dict):
-        raise InputError("expected a JSON object", path=str(source), field="$")
+        raise InputError("expected a JSON object", path=path, field="$")
     if "params" in doc:
-        return EnergyParams.from_json(doc["params"], path=str(source), where="$.params")
-    return EnergyParams.from_json(doc, path=str(source))
+        return EnergyParams.from_json(doc["params"], path=path, where="$.params")
+    return EnergyParams.from_json(doc, path=path)

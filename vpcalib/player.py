@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jax import jnp
 from .errors import InputError
 from .hand import HandGeometry, hand_from_length
 from .io import read_json, write_json

@@ -19,8 +19,7 @@ from functools import partial
 
 from ._jax import jax, jnp
 from .chords import ChordTargets
-from .energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_terms, pack, residuals, unpack
-from .energy import palm_prior_mean
+from .energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_terms, residuals, unpack
 from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
 from .params import EnergyParams
 from . import ik

@@ -26,9 +26,10 @@ def add_parser(sub):
 def run(args) -> int:
     from ..chords import load_library, select
     from ..errors import InputError
-    from ..hand import hand_from_length
-    from ..io import write_json
-    from ..params import load_params
+    from ..hand import HandGeometry, hand_from_length
+    from ..io import read_json, write_json
+    from ..params import PRESETS, params_from_doc
+    from ..solve import LevenbergMarquardt
     from ..table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
 
     lib = load_library(args.chords)
@@ -40,14 +41,22 @@ def run(args) -> int:
     if args.hand_length_mm is not None and not args.hand_length_mm > 0:
         raise InputError("must be > 0", field="--hand-length-mm")
     params_src = str(args.params)
-    hook = _posterior_hook(params_src)
-    if hook is not None:
-        return hook(args, lib)
-    params = load_params(params_src)
-    hand = hand_from_length(args.hand_length_mm or 185.0)
-    hand = _hand_from_params_file(params_src, hand) if args.hand_length_mm is None else hand
+    # The parameter file is read once: it says whether it is a posterior, and
+    # may carry the player's fitted hand beside the parameters.
+    doc = None if params_src in PRESETS or params_src.endswith(".h5") else read_json(params_src, None)
+    if params_src.endswith(".h5") or (isinstance(doc, dict)
+                                      and doc.get("format") == "vpcalib.posterior_summary"):
+        return _posterior_run()(args, lib)
+    params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
+    hand_doc = doc.get("hand") if isinstance(doc, dict) else None
+    if args.hand_length_mm is not None:
+        hand = hand_from_length(args.hand_length_mm)
+    elif isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
+        hand = HandGeometry.from_json(hand_doc)
+    else:
+        hand = hand_from_length()
     progress = None if args.quiet else progress_printer("solving")
-    table = build_table(lib, params, hand, solver=_solver(),
+    table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
                         tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
                         source=str(args.chords), params_source=params_src, progress=progress)
     write_json(args.out, table, "pose_table")
@@ -55,54 +64,12 @@ def run(args) -> int:
     return 0
 
 
-def _solver():
-    from ..solve import LevenbergMarquardt
-
-    return LevenbergMarquardt()
-
-
-def _hand_from_params_file(src: str, default):
-    """A calibration file may carry the player's fitted hand; use it if so."""
-    if src in ("paper",) or not src.endswith(".json"):
-        return default
-    import json
-
-    from ..hand import HandGeometry
-
-    try:
-        doc = json.loads(open(src).read())
-    except (OSError, ValueError):
-        return default
-    if isinstance(doc, dict) and isinstance(doc.get("hand"), dict) and "segments_mm" in doc["hand"]:
-        return HandGeometry.from_json(doc["hand"])
-    return default
-
-
-def _posterior_hook(src: str):
-    """Posterior files (.h5, or a posterior summary) make a predictive table.
-
-    Implemented by :mod:`vpcalib.posterior_table` once the uncertainty stage
-    exists; returns None for plain parameter files.
-    """
-    if not (src.endswith(".h5") or _is_posterior_json(src)):
-        return None
+def _posterior_run():
+    """``vpcalib.posterior_table.run_table``: the posterior-predictive table."""
     try:
         from ..posterior_table import run_table
     except ModuleNotFoundError:
         from ..errors import InputError
 
-        raise InputError("posterior tables need the uncertainty stage (vpcalib.posterior_table)",
-                         path=src) from None
+        raise InputError("posterior tables need the uncertainty stage (vpcalib.posterior_table)") from None
     return run_table
-
-
-def _is_posterior_json(src: str) -> bool:
-    if not src.endswith(".json"):
-        return False
-    import json
-
-    try:
-        doc = json.loads(open(src).read())
-    except (OSError, ValueError):
-        return False
-    return isinstance(doc, dict) and doc.get("format") == "vpcalib.posterior_summary"
