@@ -1,14 +1,16 @@
 """Benchmark (not a test): landmark detection + per-photo fit at 1280x960.
 
-Renders a synthetic set (default player, N chords, default camera/noise),
-runs the measure stage once to compile, then again timed; prints per-photo
-times (detection, neck pose, fit incl. multi-start, re-check and the joint
-segment-length fit, amortised over the batch), the accuracy against the
-truth, and the ratio to a baseline measured in the same run: scipy
-``least_squares`` (soft-L1 loss, 2-point numerical Jacobian, one photo at a
-time, same start and same jitted residual).
+Renders a synthetic set (default player, N chords, the default two-view rig:
+2 photos a chord, default camera/noise), runs the measure stage once to
+compile, then again timed; prints per-image and per-shot (one chord, both
+views, fitted jointly) times: detection, neck pose, and the fit with its
+stages (round 1 multi-start, re-check, alternative labels, joint hand fit,
+final refit), amortised over the batch; the accuracy against the truth; and
+the ratio to a baseline measured in the same run: scipy ``least_squares``
+(soft-L1 loss, 2-point numerical Jacobian, one shot at a time, both views,
+one start, same jitted residual).
 
-    .venv/bin/python scripts/bench_measure.py [--chords 8] [--seed 1]
+    .venv/bin/python scripts/bench_measure.py [--chords 8] [--seed 1] [--views top,side]
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--chords", type=int, default=8, help="number of chord photos (<= 16)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--views", default="top,side", help="camera rig (vpcalib synth --views)")
     args = ap.parse_args()
 
     from vpcalib._jax import jax, jnp
@@ -37,25 +40,31 @@ def main():
     from vpcalib.hand import HandGeometry
     from vpcalib.measure import MeasureOptions, measure_folder
     from vpcalib.player import default_player
-    from vpcalib.synth import render_synthetic_set
+    from vpcalib.synth import RenderSettings, render_synthetic_set
 
     ids = list(DEFAULT_CHORDS[:args.chords])
     tmp = Path(tempfile.mkdtemp(prefix="bench_measure_"))
+    views = tuple(v for v in args.views.split(",") if v)
     s = render_synthetic_set(default_player(), select(load_library("builtin"), ids), tmp, seed=args.seed,
-                             n_board_views=0)
+                             n_board_views=0, settings=RenderSettings(views=views))
     truth = s.truth
     cam = Camera.from_json(truth["camera"])
+    stages = _time_fit_stages(F)
     t0 = time.perf_counter()
     measure_folder(tmp, cam, MeasureOptions())
     t_first = time.perf_counter() - t0
+    stages.clear()
     t0 = time.perf_counter()
     doc = measure_folder(tmp, cam, MeasureOptions())
     t_run = time.perf_counter() - t0
     ph = [p for p in doc["photos"] if p["status"] != "failed"]
     n = len(ph)
-    det_ms = np.array([p["diagnostics"]["landmarks_ms"] for p in ph])
-    neck_ms = np.array([p["diagnostics"]["neck_ms"] for p in ph])
+    n_img = sum(len(p.get("views", [p["image"]])) for p in ph)
+    per_image = [d for p in ph for d in [p["diagnostics"]] + p["diagnostics"].get("views", [])]
+    det_ms = np.array([d["landmarks_ms"] for d in per_image])
+    neck_ms = np.array([d["neck_ms"] for d in per_image])
     fit_ms = doc["timing"]["fit_ms_per_photo"]
+    fit_img_ms = 1e3 * doc["timing"]["fit_s"] / n_img
 
     # accuracy
     by = {p["image"]: p for p in truth["photos"]}
@@ -65,17 +74,18 @@ def main():
     for p in ph:
         q = by[p["image"]]
         err.append((np.asarray(p["a"]) - np.asarray(q["a"])) * span)
-        vis = q["visible"]
         ob = np.zeros((5, 4), bool)
-        for i in range(5):
-            lv = [bool(vis[1 + 4 * i + k]) for k in range(4)]
-            ob[i, :2] = lv[0] and lv[1]
-            ob[i, 2] = lv[1] and lv[2]
-            ob[i, 3] = lv[2] and lv[3]
+        for v in [p] + p["diagnostics"].get("views", []):       # seen in some view
+            vis = by[v["image"]]["visible"]
+            for i in range(5):
+                lv = [bool(vis[1 + 4 * i + k]) for k in range(4)]
+                ob[i, :2] |= lv[0] and lv[1]
+                ob[i, 2] |= lv[1] and lv[2]
+                ob[i, 3] |= lv[2] and lv[3]
+            for i, o in enumerate(v["observed_px"]):
+                if o is not None and vis[i]:
+                    det_err.append(np.hypot(*(np.asarray(o) - np.asarray(by[v["image"]]["landmarks_px"][i]))))
         seen.append(ob)
-        for i, o in enumerate(p["observed_px"]):
-            if o is not None and vis[i]:
-                det_err.append(np.hypot(*(np.asarray(o) - np.asarray(q["landmarks_px"][i]))))
         for t in p["fingertips"]:
             if t["expected_string"] is not None:
                 tips_n += 1
@@ -88,27 +98,26 @@ def main():
     err, seen = np.asarray(err), np.asarray(seen)
     seg = np.asarray(HandGeometry.from_json(doc["hand"]).segments_mm) / np.asarray(th.segments_mm)
 
-    # baseline: scipy least_squares on the same detected landmarks, one photo at a time
+    # baseline: scipy least_squares on the same detected landmarks, one shot at a time
     from scipy.optimize import least_squares
-
-    from vpcalib.landmarks import detect_markers
-    import cv2
 
     hand = HandGeometry.from_json(doc["hand"])
     cm = F.CameraModel.from_arrays(cam.K, cam.dist)
     opts = F.FitOptions()
     res_fn = jax.jit(lambda y, o: jnp.concatenate([
-        jnp.ravel(jnp.where(o.visible[:, None] > 0, F._pixel_errors(y, hand, o, cm, opts), 0.0)),
+        jnp.ravel(jnp.where(o.visible[..., None] > 0, F._pixel_errors(y, hand, o, cm, opts), 0.0)),
         F._prior_res(y, opts)]))
     t_base, base_err, base_skipped = 0.0, [], 0
     for p in ph:
         q = by[p["image"]]
-        lm = detect_markers(cv2.imread(str(tmp / p["image"])))
-        pose = q["pose"]
-        R = np.asarray(pose["R"])
-        inp = F.PhotoInput(lm.xy_px, lm.weight, R, np.asarray(pose["tvec_mm"]), None)
+        vs = [p] + p["diagnostics"].get("views", [])
+        xy = np.array([[o if o is not None else (np.nan, np.nan) for o in v["observed_px"]] for v in vs])
+        w = np.isfinite(xy[..., 0]).astype(float)
+        R = np.array([by[v["image"]]["pose"]["R"] for v in vs])
+        t = np.array([by[v["image"]]["pose"]["tvec_mm"] for v in vs])
+        inp = F.PhotoInput(xy, w, R, t, None)
         o = inp.obs()
-        g = F.initial_guesses(lm.xy_px, lm.weight, hand, cm, R, np.asarray(pose["tvec_mm"]))
+        g = F.multiview_guesses(inp, hand, cm)
         if not g:          # no PnP start (palm hidden): the baseline has nothing to go on
             base_skipped += 1
             continue
@@ -124,14 +133,24 @@ def main():
     base_ms = 1e3 * t_base / max(n - base_skipped, 1)
     base_err = np.asarray(base_err)
 
-    print(f"photos: {n} fitted of {len(doc['photos'])}, {truth['image_size'][0]}x{truth['image_size'][1]} px, "
-          f"{jax.devices()[0].platform}")
+    import os
+
+    print(f"shots: {n} fitted of {len(doc['photos'])} ({n_img} images, views {','.join(views)}), "
+          f"{truth['image_size'][0]}x{truth['image_size'][1]} px, {jax.devices()[0].platform}, "
+          f"load average {os.getloadavg()[0]:.1f}")
     print(f"first run (compiles) {t_first:.1f} s; second run {t_run:.2f} s in all")
-    print(f"per photo: detection {np.median(det_ms):.1f} ms (median), fit {fit_ms:.1f} ms (batched, all rounds), "
-          f"detection + fit {np.median(det_ms) + fit_ms:.1f} ms; neck pose {np.median(neck_ms):.1f} ms extra")
-    print(f"baseline scipy least_squares (2-point Jacobian, one photo at a time, one start): {base_ms:.1f} ms "
-          f"a photo -> vpcalib fit {base_ms / fit_ms:.1f}x faster, while it does two fits a photo (PnP "
-          f"mirror starts) twice (before and after the hand fit), re-checks and the joint hand fit")
+    print(f"per image: detection {np.median(det_ms):.1f} ms (median), fit {fit_img_ms:.1f} ms (batched, all "
+          f"rounds), detection + fit {np.median(det_ms) + fit_img_ms:.1f} ms; neck pose "
+          f"{np.median(neck_ms):.1f} ms extra")
+    print(f"per shot ({n_img / n:.0f} images): detection {np.median(det_ms) * n_img / n:.1f} ms, fit {fit_ms:.1f} ms, "
+          f"detection + fit {np.median(det_ms) * n_img / n + fit_ms:.1f} ms; neck pose "
+          f"{np.median(neck_ms) * n_img / n:.1f} ms extra")
+    tot = sum(v[0] for v in stages.values())
+    print("fit stages (s, batch rows): " + "; ".join(f"{k} {v[0]:.3f} ({v[1]} rows)" for k, v in stages.items())
+          + f"; rest (PnP starts, python) {doc['timing']['fit_s'] - tot:.3f}")
+    print(f"baseline scipy least_squares (2-point Jacobian, one shot at a time, one start): {base_ms:.1f} ms "
+          f"a shot -> vpcalib fit {base_ms / fit_ms:.1f}x faster, while it does two starts a shot, re-checks, "
+          f"the joint hand fit and a refit")
     print(f"accuracy: detection median {np.median(det_err):.2f} px; angle RMS over seen DOFs "
           f"{np.sqrt(np.mean(err[seen] ** 2)):.2f} deg ({seen.mean() * 100:.0f} % of DOFs), over all DOFs "
           f"{np.sqrt(np.mean(err ** 2)):.2f} deg, fingers only (no thumb) {np.sqrt(np.mean(err[:, 1:] ** 2)):.2f} deg; "
@@ -139,6 +158,50 @@ def main():
     print(f"segment lengths: max |error| {100 * np.max(np.abs(seg - 1)):.2f} %; fingertips string/fret right "
           f"{tips_ok}/{tips_n}")
     print(json.dumps({"det_ms": float(np.median(det_ms)), "fit_ms": fit_ms, "baseline_ms": base_ms}))
+
+
+def _time_fit_stages(F) -> dict:
+    """Wrap the fit's batched calls to time them by stage: {stage: [seconds, rows]}.
+
+    fit_photos is asynchronous (JAX), so the time is taken where its results are
+    read (fit._best_of, which converts them to numpy) and around fit_hand.
+    """
+    import inspect
+
+    stages: dict = {}
+    best_of, fit_hand = F._best_of, F.fit_hand
+
+    def stage_name():
+        names = [f.function for f in inspect.stack()[2:8]]
+        if "_choose_alternatives" in names:
+            return "alternatives"
+        if "_recheck" in names:
+            return "re-check"
+        if "_borrow_starts" in names:
+            return "borrowed starts"
+        return "final refit" if any(f.frame.f_locals.get("warmup") is False for f in inspect.stack()[1:3]) \
+            else "round 1"
+
+    def timed_best_of(rows, *a, **k):
+        t0 = time.perf_counter()
+        out = best_of(rows, *a, **k)
+        e = stages.setdefault(stage_name(), [0.0, 0])
+        e[0] += time.perf_counter() - t0
+        e[1] += len(rows)
+        return out
+
+    def timed_fit_hand(*a, **k):
+        import jax
+
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fit_hand(*a, **k))
+        e = stages.setdefault("hand fit", [0.0, 0])
+        e[0] += time.perf_counter() - t0
+        e[1] += int(a[0].shape[0])
+        return out
+
+    F._best_of, F.fit_hand = timed_best_of, timed_fit_hand
+    return stages
 
 
 if __name__ == "__main__":

@@ -34,6 +34,9 @@ def main():
     ap.add_argument("--steps", type=int, default=4000, help="step budget of the convergence run")
     ap.add_argument("--budget-s", type=float, default=600.0, help="wall budget of the convergence run")
     ap.add_argument("--compare-steps", type=int, default=20, help="emcee steps per mode in part 1")
+    ap.add_argument("--walkers", type=int, default=None, help="default: vpcalib's default for P")
+    ap.add_argument("--laplace-weight", type=float, default=None,
+                    help="probability of the Laplace move in part 2 (default vpcalib's; 0: stretch only)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -41,7 +44,8 @@ def main():
 
     from vpcalib.calibrate import DEFAULT_CONFIG
     from vpcalib.player import default_player
-    from vpcalib.posterior import (SMALL_SHARING, batched_log_posterior, default_walkers, initial_walkers,
+    from vpcalib.moves import default_moves, laplace_factor
+    from vpcalib.posterior import (DEFAULT_LAPLACE_WEIGHT, SMALL_SHARING, batched_log_posterior, default_walkers, initial_walkers,
                                    single_log_posterior, synthetic_calibration)
     from vpcalib.sampler import SamplerSettings, environment_threads, run_chain
 
@@ -52,16 +56,25 @@ def main():
     res = syn.fit
     prob = res.problem
     P = len(prob.theta_names)
-    W = default_walkers(P)
+    lw = DEFAULT_LAPLACE_WEIGHT if args.laplace_weight is None else args.laplace_weight
+    W = args.walkers or default_walkers(P, lw)
     print(f"calibration: {len(ids)} chords, {P} parameters, {W} walkers; built and fitted in "
           f"{time.perf_counter() - t0:.1f} s (compilation included); {environment_threads()} CPU cores")
     p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=args.seed)
     batched = batched_log_posterior(prob, chunk=W // 2)
-    single = single_log_posterior(prob)
+    single = single_log_posterior(prob, anchor=batched.anchor)
+    plain_single = single_log_posterior(prob, method="plain")
+    plain_batched = batched_log_posterior(prob, chunk=W // 2, method="plain")
     t = time.perf_counter()
-    batched(p0)
+    for f in (batched, plain_batched):
+        f(p0)
     single(p0[0])
-    print(f"compiled both log-probabilities in {time.perf_counter() - t:.1f} s")
+    plain_single(p0[0])
+    print(f"compiled the log-probabilities in {time.perf_counter() - t:.1f} s")
+    ref = plain_batched(p0)
+    print(f"    fast vs plain density at the start: max |diff| {np.max(np.abs(batched(p0) - ref)):.1e}")
+
+    moves = default_moves(res.theta, laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower)), lw)
 
     def emcee_rate(fn, vectorize):
         calls = [0]
@@ -70,27 +83,35 @@ def main():
             calls[0] += (np.shape(x)[0] if vectorize else 1)
             return fn(x)
 
-        s = emcee.EnsembleSampler(W, P, counted, vectorize=vectorize)
+        s = emcee.EnsembleSampler(W, P, counted, vectorize=vectorize, moves=moves)
         t = time.perf_counter()
-        s.run_mcmc(p0, args.compare_steps, progress=False)
+        s.run_mcmc(p0, args.compare_steps, progress=False, skip_initial_state_check=True)
         dt = time.perf_counter() - t
         return calls[0] / dt, dt
 
-    r_b, dt_b = emcee_rate(batched, True)
-    r_s, dt_s = emcee_rate(single, False)
-    print(f"[1] log-prob evals/s over {args.compare_steps} emcee steps: batched {r_b:.1f}/s ({dt_b:.1f} s), "
-          f"one walker per call {r_s:.1f}/s ({dt_s:.1f} s); ratio batched/single = {r_b / r_s:.2f}x "
-          f"(goal >= 20x)")
+    rates = {}
+    for name, fn, vec in [("batched", batched, True), ("single", single, False),
+                          ("plain batched", plain_batched, True), ("plain single", plain_single, False)]:
+        rates[name] = emcee_rate(fn, vec)
+    print(f"[1] log-prob evals/s over {args.compare_steps} emcee steps ({W} walkers):")
+    for name, (r, dt) in rates.items():
+        print(f"    {name:14s} {r:8.1f}/s ({dt:.1f} s)")
+    rb = rates["batched"][0]
+    print(f"    batched / one walker per call (same fast density): {rb / rates['single'][0]:.2f}x (goal >= 20x)")
+    print(f"    batched / plain one walker per call (the previous path): {rb / rates['plain single'][0]:.1f}x")
+    print(f"    batched / plain batched: {rb / rates['plain batched'][0]:.1f}x; "
+          f"corrector fallbacks {100 * batched.fallback_fraction:.2f} % of chords")
 
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "bench.h5")
         rep = run_chain(batched, p0, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,
                                                            max_wall_s=args.budget_s),
-                        names=prob.theta_names)
+                        names=prob.theta_names, moves=moves)
+        print(f"[2] moves: Laplace independence {lw:.2f}, stretch {1 - lw:.2f}")
     tau_max = float(np.nanmax(rep.tau))
     per_step = rep.wall_s / max(rep.steps_this_run, 1)
     need = 50 * tau_max
-    print(f"[2] {rep.n_steps} steps in {rep.wall_s:.1f} s ({per_step * 1e3:.0f} ms/step, "
+    print(f"    {rep.n_steps} steps in {rep.wall_s:.1f} s ({per_step * 1e3:.0f} ms/step, "
           f"{rep.n_logprob_evals / rep.wall_s:.0f} evals/s), acceptance {rep.acceptance:.2f}, max τ {tau_max:.1f}")
     print(f"    {rep.message}")
     if rep.converged:

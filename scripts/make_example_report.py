@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from vpcalib.demo import STAGES, DemoSettings, format_result, run_demo
-    from vpcalib.io import atomic_write_bytes
+    from vpcalib.io import write_json
     from vpcalib.report import build_report
 
     s = DemoSettings.small(a.seed) if a.small else DemoSettings.full(a.seed)
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
                         if Path(v).resolve().is_relative_to(Path(a.work).resolve()) else v
                         for k, v in summary["files"].items()}
     summary["regenerate"] = "python scripts/make_example_report.py" + (" --small" if a.small else "")
-    atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
+    write_json(out / "summary.json", summary, "demo_summary")
     total = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     print(f"wrote {out}: {len(rep.figures)} figures, {total / 1e6:.2f} MB, "
           f"{time.perf_counter() - t0:.0f} s in all")

@@ -150,3 +150,20 @@ def test_printables_true_scale(tmp_path):
 def test_camera_rejects_bad_K():
     with pytest.raises(ValueError):
         Camera(np.eye(2), np.zeros(5), (10, 10))
+
+
+def test_board_views_at_640x480():
+    # The same field of view at half the pixels: the board is placed in frame for
+    # every view of several sets (it used to be too close, so placing it raised),
+    # and the views are the 1280x960 ones, scaled.
+    spec = BoardSpec()
+    small, big = default_camera((640, 480)), default_camera()
+    paper = np.array([[0, 0, 0], [spec.size_mm[0], 0, 0], [spec.size_mm[0], spec.size_mm[1], 0],
+                      [0, spec.size_mm[1], 0]], float)
+    for seed in range(5):
+        r_small, r_big = np.random.default_rng(seed), np.random.default_rng(seed)
+        for _ in range(12):
+            p_small, p_big = board_camera_pose(r_small, spec, small), board_camera_pose(r_big, spec, big)
+            uv = small.project(paper, p_small)
+            assert np.all((uv >= 0) & (uv < [640, 480]))
+            np.testing.assert_allclose(p_small.tvec_mm, p_big.tvec_mm, rtol=1e-9)

@@ -64,14 +64,12 @@ def test_every_file_the_demo_writes_validates(demo):
     res, _ = demo
     seen = set()
     for p in sorted(res.out_dir.rglob("*.json")):
-        if p.name == "summary.json":
-            continue
         name = _schema_of(json.loads(p.read_text()))
         assert name is not None, f"{p} names no vpcalib format"
         read_json(p, name)
         seen.add(name)
     assert {"synth_truth", "camera", "measurements", "calibration", "posterior_summary", "pose_table",
-            "frames"} <= seen
+            "frames", "demo_summary"} <= seen
     assert not list(res.out_dir.rglob(".*.tmp"))            # atomic writes left nothing behind
 
 
@@ -105,7 +103,8 @@ def test_synth_and_camera_are_deterministic_for_a_seed(tmp_path):
             h.update(f.read_bytes())
         cam = json.loads((tmp_path / str(k) / "camera.json").read_text())
         digests.append((len(files), h.hexdigest(), cam["K"], cam["dist"]))
-    assert digests[0] == digests[1] and digests[0][0] == 5
+    # two views (top, side) per chord plus the board views
+    assert digests[0] == digests[1] and digests[0][0] == 2 * len(s.chords) + s.board_views
 
 
 def test_cli_rejects_unknown_stage(tmp_path, capsys):

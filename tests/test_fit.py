@@ -9,7 +9,7 @@ import pytest
 
 from vpcalib._jax import jax, jnp
 from vpcalib import fit as F
-from vpcalib.hand import hand_from_length
+from vpcalib.hand import forward_kinematics, hand_from_length
 
 CHORDS = ("C", "G", "Am", "D", "E", "F", "A7", "Dm")
 NOISE_PX = 1.0
@@ -185,3 +185,40 @@ def test_too_few_landmarks_reported(truth, camera):
     out = F.fit_many([F.PhotoInput(p.observed_px, np.zeros(21), p.r_nc, p.t_nc_mm, p.press)],
                      truth["hand"], camera)
     assert "no hand" in out[0]
+
+
+def test_two_views_fitted_jointly(truth, camera):
+    # Each photo seen by a second camera: view 0 loses the thumb (behind the neck),
+    # view 1 the fingertips; one joint fit recovers all 20 DOFs, view 0 alone not.
+    import cv2
+
+    rng = np.random.default_rng(8)
+    hide0, hide1 = [1, 2, 3, 4], [8, 12, 16, 20]
+    joint, alone = [], []
+    for p, a_true, palm in zip(truth["photos"], truth["a"], truth["palm"]):
+        centre = p["r"].T @ (np.array([0.0, 0.0, 0.0]) - p["t"])                   # camera 0 centre, neck frame
+        target = centre + p["r"][2] * 400.0
+        r1, t1 = _lookat(target + np.array([250.0, -150.0, -250.0]) + rng.normal(0, 20, 3), target)
+        fk = np.asarray(forward_kinematics(jnp.asarray(a_true), jnp.asarray(palm), truth["hand"]))
+        px1, _ = cv2.projectPoints(fk, cv2.Rodrigues(r1)[0], t1, K, DIST)
+        xy = np.stack([p["noisy"], px1.reshape(21, 2) + rng.normal(0, NOISE_PX, (21, 2))])
+        w = np.ones((2, 21))
+        w[0, hide0] = 0.0
+        w[1, hide1] = 0.0
+        joint.append(F.PhotoInput(xy, w, np.stack([p["r"], r1]), np.stack([p["t"], t1])))
+        alone.append(F.PhotoInput(xy[0], w[0], p["r"], p["t"]))
+    fj = F.fit_many(joint, truth["hand"], camera)
+    fa = F.fit_many(alone, truth["hand"], camera)
+    ej = np.stack([_angle_err_deg(f.a, truth["a"][k], truth["hand"]) for k, f in enumerate(fj)])
+    ea = np.stack([_angle_err_deg(f.a, truth["a"][k], truth["hand"]) for k, f in enumerate(fa)])
+    def rms(e):
+        return float(np.sqrt(np.mean(e ** 2)))
+
+    print(f"two views: all-DOF RMS {rms(ej):.2f} deg (thumb {rms(ej[:, 0]):.2f}); view 0 alone {rms(ea):.2f} "
+          f"(thumb {rms(ea[:, 0]):.2f})")
+    assert rms(ej) < 3.0, rms(ej)
+    assert rms(ea[:, 0]) > 3 * max(rms(ej[:, 0]), 1.0), (rms(ea[:, 0]), rms(ej[:, 0]))
+    for f in fj:
+        assert f.residuals_px.shape == (2, 21) and np.all(f.residuals_px[0, hide0] == 0)
+        assert f.reproj_rms_px < 2.0 * NOISE_PX
+        assert np.all(np.isfinite(f.a_cov))

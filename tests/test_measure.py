@@ -1,9 +1,11 @@
 """The measure stage end to end on synthetic photos with known truth.
 
-One folder, one `vpcalib measure` run: five rendered chord photos (markers
-detected), one copy annotated by hand with a landmark outside the image, one
-copy with no hand, one copy whose annotation has the wrong keypoint count;
-one good photo carries the wrong chord label.
+One folder, one `vpcalib measure` run: five chord shots rendered by the default
+two-camera rig (``<shot>.view0.png`` from above the fretboard,
+``<shot>.view1.png`` from low on the treble side; markers detected, each shot
+fitted jointly over its views), one copy of a view annotated by hand with a
+landmark outside the image, one copy with no hand, one copy whose annotation
+has the wrong keypoint count; one shot carries the wrong chord label.
 """
 import json
 import shutil
@@ -11,10 +13,11 @@ import shutil
 import numpy as np
 import pytest
 
-from vpcalib.hand import HandGeometry
+from vpcalib.camera import Camera
+from vpcalib.hand import LANDMARK_NAMES, HandGeometry
 
 CHORDS = ("C", "G", "Am", "E", "F")
-WRONG = {"chord_002_Am.png": "Dm"}     # a photo labelled with the wrong chord
+WRONG = {"chord_002_Am.view0.png": "Dm"}     # a shot (both views) labelled with the wrong chord
 
 
 def _observed_dofs(vis):
@@ -32,7 +35,7 @@ def _observed_dofs(vis):
 def run(tmp_path_factory, builtin_library):
     import cv2
 
-    from vpcalib.camera import Camera, write_camera
+    from vpcalib.camera import write_camera
     from vpcalib.chords import select
     from vpcalib.cli import main
     from vpcalib.io import read_json
@@ -48,7 +51,8 @@ def run(tmp_path_factory, builtin_library):
     truth = s.truth
     (photos / "truth.json").unlink()          # the stage must not need the truth
     src = truth["photos"][0]
-    labels = {p["image"]: WRONG.get(p["image"], p["chord"]) for p in truth["photos"]}
+    wrong_shot = {k.split(".view")[0]: v for k, v in WRONG.items()}
+    labels = {p["image"]: wrong_shot.get(p["shot"], p["chord"]) for p in truth["photos"]}
     # a copy annotated by hand (COCO sidecar), one landmark outside the image
     shutil.copy(photos / src["image"], photos / "annotated.png")
     xy = np.asarray(src["landmarks_px"]).copy()
@@ -73,34 +77,91 @@ def run(tmp_path_factory, builtin_library):
     out = d / "measurements.json"
     rc = main(["measure", str(photos), "--camera", str(d / "camera.json"), "--out", str(out), "--quiet"])
     assert rc == 0
-    return dict(truth=truth, doc=read_json(out, "measurements"), by_image={p["image"]: p for p in truth["photos"]})
+    return {"truth": truth, "doc": read_json(out, "measurements"),
+            "by_image": {p["image"]: p for p in truth["photos"]}, "camera": Camera.from_json(truth["camera"])}
 
 
 def _good(run):
     return [p for p in run["doc"]["photos"] if p["image"] in run["by_image"]]
 
 
+def _shot_truth(run, p):
+    """Truth entries of every view of the shot of measured photo p."""
+    shot = run["by_image"][p["image"]]["shot"]
+    return [q for q in run["truth"]["photos"] if q["shot"] == shot]
+
+
+def _angle_errors_deg(run, photos):
+    truth_hand = HandGeometry.from_json(run["truth"]["player"]["hand"])
+    span = np.degrees(np.asarray(truth_hand.rom_rad[..., 1] - truth_hand.rom_rad[..., 0]))
+    return np.asarray([(np.asarray(p["a"]) - np.asarray(run["by_image"][p["image"]]["a"])) * span
+                       for p in photos])
+
+
 def test_all_good_photos_fitted(run):
     good = _good(run)
     assert len(good) == len(CHORDS) and all(p["status"] == "ok" for p in good)
     for p in good:
-        assert p["reproj_rms_px"] < 2.0
+        # each view: the landmarks the fit kept are within 2 px RMS (a partly hidden
+        # marker's off-centre blob, or a mislabelled sliver, is dropped and named)
+        for v in [p] + p["diagnostics"]["views"]:
+            kept = [r for r, name in zip(v["residuals_px"], LANDMARK_NAMES)
+                    if r is not None and name not in (v.get("outliers") or p["diagnostics"]["outliers"])]
+            assert len(kept) >= 12 and np.sqrt(np.mean(np.square(kept))) < 2.0, (p["image"], v["image"])
         assert p["diagnostics"]["landmark_source"] == "markers"
+        # both views of the shot fitted together, the second one's details alongside
+        views = [q["image"] for q in _shot_truth(run, p)]
+        assert p["views"] == views and len(views) == 2
+        assert [v["image"] for v in p["diagnostics"]["views"]] == views[1:]
+    assert not any(p["image"].endswith(".view1.png") for p in run["doc"]["photos"])   # folded into its shot
 
 
 def test_angles_recovered(run):
-    truth_hand = HandGeometry.from_json(run["truth"]["player"]["hand"])
-    span = np.degrees(np.asarray(truth_hand.rom_rad[..., 1] - truth_hand.rom_rad[..., 0]))
-    err, seen = [], []
+    err = _angle_errors_deg(run, _good(run))
+    rms_all = float(np.sqrt(np.mean(err ** 2)))
+    # diagnostic only: the DOFs whose joint and next landmark show in some view
+    seen = np.asarray([np.any([_observed_dofs(q["visible"]) for q in _shot_truth(run, p)], axis=0)
+                       for p in _good(run)])
+    print(f"angle RMS all DOFs {rms_all:.2f} deg; in view {np.sqrt(np.mean(err[seen] ** 2)):.2f} deg "
+          f"({100 * seen.mean():.0f} % of DOFs), not in view {np.sqrt(np.mean(err[~seen] ** 2)):.2f} deg")
+    assert rms_all < 3.0, rms_all          # all 20 DOFs of every photo
+
+
+def test_one_wrong_landmark_per_shot(run):
+    # The detected landmarks of each shot with one landmark moved by 30 px (in one
+    # of its two photos, the views in turn), refitted with the measured hand and
+    # the true neck poses: all-DOF RMS < 4 deg. Which landmark is moved matters (a
+    # fingertip seen in one view only carries its DIP alone), so three random
+    # draws per shot.
+    from vpcalib import fit as F
+
+    cam = F.CameraModel.from_arrays(run["camera"].K, run["camera"].dist)
+    hand = HandGeometry.from_json(run["doc"]["hand"])
+    rng = np.random.default_rng(2)
+    inputs, moved, photos = [], [], []
     for p in _good(run):
-        q = run["by_image"][p["image"]]
-        err.append((np.asarray(p["a"]) - np.asarray(q["a"])) * span)
-        seen.append(_observed_dofs(q["visible"]))
-    err, seen = np.asarray(err), np.asarray(seen)
-    # DOFs whose joint and next landmark are in view (the thumb hides behind the neck
-    # in most of these views, so its DOFs are mostly set by the weak prior)
-    assert np.sqrt(np.mean(err[seen] ** 2)) < 3.0, np.sqrt(np.mean(err[seen] ** 2))
-    assert seen.mean() > 0.6
+        views = [p] + p["diagnostics"]["views"]
+        tr = {q["image"]: q for q in _shot_truth(run, p)}
+        poses = [tr[v["image"]]["pose"] for v in views]
+        xy0 = np.array([[o if o is not None else (np.nan, np.nan) for o in v["observed_px"]] for v in views])
+        w = np.isfinite(xy0[..., 0]).astype(float)
+        for _ in range(3):
+            xy = xy0.copy()
+            v = len(moved) % len(views)                      # the views in turn
+            idx = [int(rng.choice(np.flatnonzero(w[v] > 0))) if u == v else None for u in range(len(views))]
+            xy[v, idx[v]] += (21.2, 21.2)                    # 30 px away
+            moved.append(idx)
+            photos.append(p)
+            inputs.append(F.PhotoInput(xy, w, np.array([q["R"] for q in poses]),
+                                       np.array([q["tvec_mm"] for q in poses]), None, 0.0))
+    fits = F.fit_many(inputs, hand, cam, F.FitOptions())
+    err = _angle_errors_deg(run, [{"image": p["image"], "a": f.a} for p, f in zip(photos, fits)])
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    print(f"30-px outlier in every shot: angle RMS all DOFs {rms:.2f} deg; per fit",
+          np.sqrt(np.mean(err ** 2, axis=(1, 2))).round(1))
+    assert rms < 4.0, rms
+    dropped = [f.weights[v, i] < 0.1 for idx, f in zip(moved, fits) for v, i in enumerate(idx) if i is not None]
+    assert np.mean(dropped) > 0.9, np.mean(dropped)       # the moved points are recognised and dropped
 
 
 def test_segment_lengths_within_3_percent(run):

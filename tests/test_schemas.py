@@ -16,7 +16,7 @@ from vpcalib.io import SCHEMA_DIR, read_json, validate, write_json
 SCHEMAS = sorted(SCHEMA_DIR.glob("*.schema.json"))
 #: The files that cross a boundary (issue 8): each must have a schema.
 REQUIRED = ("chord_library", "player", "synth_truth", "camera", "annotations", "measurements",
-            "calibration", "posterior_summary", "pose_table", "frames")
+            "calibration", "posterior_summary", "pose_table", "frames", "demo_summary")
 
 
 def test_every_boundary_file_has_a_schema():

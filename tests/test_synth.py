@@ -32,7 +32,19 @@ def _photo(synth, k):
 
 def test_truth_file_and_images(synth):
     truth = read_truth(synth.out_dir / "truth.json")      # schema-validated
-    assert [p["chord"] for p in truth["photos"]] == CHORDS
+    # the default rig: two views of each chord's pose, <shot>.view<N>.png
+    assert [p["chord"] for p in truth["photos"]] == [c for c in CHORDS for _ in range(2)]
+    assert [p["view"] for p in truth["photos"]] == ["top", "side"] * len(CHORDS)
+    for p in truth["photos"]:
+        assert p["image"] == f"{p['shot']}.view{['top', 'side'].index(p['view'])}.png"
+    top, side = truth["photos"][0::2], truth["photos"][1::2]
+    assert all(t["a"] == s["a"] and t["pose"] != s["pose"] for t, s in zip(top, side))
+    # the side view sees the thumb behind the neck, the top view mostly not
+    def thumb(ps):
+        return np.mean([p["visible"][1:5] for p in ps])
+
+    assert thumb(side) > 0.9 and thumb(side) > thumb(top)
+    assert all(len(p["neck_markers_visible"]) >= 4 for p in truth["photos"])
     assert truth["pose_source"] == "energy_minimum"
     for ph in truth["photos"] + truth["board_photos"]:
         img = cv2.imread(str(synth.out_dir / ph["image"]))
@@ -130,10 +142,10 @@ def test_cli_with_player_file(tmp_path, synth, capsys):
     save_player(p, tmp_path / "player.json")
     out = tmp_path / "set"
     rc = main(["synth", "--player", str(tmp_path / "player.json"), "--select", ",".join(CHORDS),
-               "--board-views", "0", "--out", str(out), "--quiet"])
+               "--board-views", "0", "--views", "top", "--out", str(out), "--quiet"])
     assert rc == 0
     truth = json.loads((out / "truth.json").read_text())
-    assert truth["player"]["hand_length_mm"] == 196.0 and len(truth["photos"]) == 3
+    assert truth["player"]["hand_length_mm"] == 196.0 and len(truth["photos"]) == 3   # --views top
     # the bigger hand's segments are longer: index proximal phalanx (MCP 5 -> PIP 6)
     seg = lambda ph: np.linalg.norm(np.subtract(ph["landmarks_mm"][6], ph["landmarks_mm"][5]))  # noqa: E731
     assert seg(truth["photos"][0]) == pytest.approx(seg(synth.truth["photos"][0]) * 196.0 / 178.0, rel=1e-6)

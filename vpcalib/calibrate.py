@@ -532,18 +532,15 @@ def log_posterior(theta, problem: CalibrationProblem) -> jax.Array:
     theta = jnp.asarray(theta)
     lp = log_prior(theta, problem)
     th = jnp.clip(theta, problem.lower, problem.upper)  # keep the solve finite outside the support
-    # No derivative is taken here (emcee needs none), so the plain core
-    # solver suffices: Newton polishing would cost several times more.
+    # Newton-polished minima: the plain solver's linear tail leaves errors
+    # of ~0.05 in the log-density. (Sampling uses the faster, equal
+    # :func:`vpcalib.logprob.log_posterior_batch`.)
     y = _solve_batch(unpack_theta(th, problem), problem.targets, problem.hand, problem.y_warm,
-                     _Static(SAMPLING_SOLVER))
+                     _Static(POLISHED))
     ra, rp, _ = _split_residuals(th, y, problem)
     ll = -0.5 * (jnp.sum(ra ** 2) + jnp.sum(rp ** 2))
     out = ll + lp
     return jnp.where(jnp.isfinite(out), out, -jnp.inf)
-
-
-#: Inner solver of :func:`log_posterior` (no derivatives needed there).
-SAMPLING_SOLVER = LevenbergMarquardt()
 
 
 @jax.tree_util.register_static
@@ -580,9 +577,9 @@ def _residuals_at(theta, y, problem: CalibrationProblem):
     return jnp.concatenate([ra.ravel(), rp.ravel(), rprior])
 
 
-@jax.jit
-def _jacobian_at(theta, y, problem: CalibrationProblem):
-    """dR/dθ (N*26 + P, P) at the minima ``y`` (N, 26) of θ, by implicit diff.
+def minima_sensitivity(theta, y, problem: CalibrationProblem) -> jax.Array:
+    """dy*/dθ (N, 26, P) at the minima ``y`` (N, 26) of θ, by implicit
+    differentiation (traceable).
 
     No solver runs here: :func:`vpcalib.implicit.make_at_solution` returns y
     and differentiates the fixed-point condition at it.
@@ -595,7 +592,13 @@ def _jacobian_at(theta, y, problem: CalibrationProblem):
         _, vjp = jax.vjp(lambda th: at(yc, unpack_theta(th, problem), tc, problem.hand), theta)
         return jax.vmap(vjp)(jnp.eye(N_UNKNOWNS))[0]          # (26, P)
 
-    dy = jax.vmap(one)(y, problem.targets)                     # (N, 26, P)
+    return jax.vmap(one)(y, problem.targets)
+
+
+@jax.jit
+def _jacobian_at(theta, y, problem: CalibrationProblem):
+    """dR/dθ (N*26 + P, P) at the minima ``y`` (N, 26) of θ."""
+    dy = minima_sensitivity(theta, y, problem)                 # (N, 26, P)
     ja = jnp.einsum("nij,njp->nip", problem.w_a, dy[:, :N_ANGLES])
     jp = jnp.einsum("nij,njp->nip", problem.w_palm, dy[:, N_ANGLES:])
     jprior = jnp.sqrt(problem.prior_scale) * jnp.diag(1.0 / problem.prior_sd)

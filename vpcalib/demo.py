@@ -63,7 +63,7 @@ class DemoSettings:
     board_views: int = 10
     image_size: tuple = (1280, 960)
     seed: int = 0
-    sample_steps: int = 30
+    sample_steps: int = 600
     tau_factor: float = 20.0
     walkers: int | None = None
     draws: int = 32
@@ -79,7 +79,7 @@ class DemoSettings:
     def small(seed: int = 0) -> "DemoSettings":
         """The reduced demo (for the test): fewer chords, photos and steps."""
         return DemoSettings(chords=SMALL_CHORDS, holdout=("A7", "E7"), board_views=6,
-                            image_size=(1280, 960), seed=seed, sample_steps=12, tau_factor=20.0,
+                            image_size=(1280, 960), seed=seed, sample_steps=60, tau_factor=20.0,
                             draws=16, progression="C:0.6 Am:0.6 G:0.6", fps=10.0, max_iter=25)
 
 
@@ -88,9 +88,10 @@ class Headline:
     """The demo's headline numbers (None where the stage did not run).
 
     camera_rms_px : ChArUco reprojection RMS of the camera calibration
-    angle_rms_deg : measured joint angles vs the true ones, RMS over the DOFs the photos show
-        (the joint's landmark and the next one out visible: the measurement stage's tolerance)
-    angle_rms_all_deg : the same over every DOF (hidden ones are set by the fit's prior)
+    angle_rms_deg : measured joint angles vs the true ones, RMS over every DOF of every shot
+        (the measurement stage's tolerance)
+    angle_rms_seen_deg : the same over the DOFs some view of the shot shows (the joint's
+        landmark and the next one out visible)
     reproj_rms_px : median per-photo landmark reprojection RMS of the measurement fits
     fit_rms_deg : calibrated minima vs measured angles on the fitted photos
     heldout_rms_deg : predicted vs measured angles on held-out chords
@@ -104,7 +105,7 @@ class Headline:
 
     camera_rms_px: float | None = None
     angle_rms_deg: float | None = None
-    angle_rms_all_deg: float | None = None
+    angle_rms_seen_deg: float | None = None
     reproj_rms_px: float | None = None
     fit_rms_deg: float | None = None
     heldout_rms_deg: float | None = None
@@ -121,7 +122,7 @@ class Headline:
 
         return [f"camera RMS            {f(self.camera_rms_px, ' px', '.3f')}",
                 f"angle RMS (measured vs true)  {f(self.angle_rms_deg, ' deg')}"
-                f" on the DOFs in view, {f(self.angle_rms_all_deg, ' deg')} on all"
+                f" on all DOFs, {f(self.angle_rms_seen_deg, ' deg')} on those in view"
                 f" (landmark reprojection {f(self.reproj_rms_px, ' px')})",
                 f"calibration fit RMS   {f(self.fit_rms_deg, ' deg')}",
                 f"held-out error        {f(self.heldout_rms_deg, ' deg')} vs measured, "
@@ -224,6 +225,12 @@ def attach_synthetic_truth(measurements: dict, truth: dict) -> None:
     error against the truth as well as against the measurement.
     """
     by_image = {Path(p["image"]).name: p for p in truth["photos"]}
+    # a shot's views share one pose: a DOF is in view if any view shows it
+    vis_of_shot = {}
+    for p in truth["photos"]:
+        key = p.get("shot", p["image"])
+        v = np.asarray(p["visible"], bool)
+        vis_of_shot[key] = vis_of_shot[key] | v if key in vis_of_shot else v
     for p in measurements["photos"]:
         t = by_image.get(Path(p["image"]).name)
         if t is not None and p.get("status") != "failed":
@@ -278,7 +285,7 @@ def stage_sample(out: Path, s: DemoSettings, say) -> dict:
     chain = out / "posterior.h5"
     if chain.exists():
         chain.unlink()          # a fresh, seeded chain: the demo is deterministic
-    settings = SamplerSettings(max_steps=s.sample_steps, check_every=max(20, s.sample_steps // 6),
+    settings = SamplerSettings(max_steps=s.sample_steps, check_every=max(20, min(50, s.sample_steps // 6)),
                                tau_factor=s.tau_factor, seed=s.seed, progress=False)
     last = [time.perf_counter()]
 
@@ -288,8 +295,10 @@ def stage_sample(out: Path, s: DemoSettings, say) -> dict:
             say(f"    step {n}/{s.sample_steps}")
 
     rep = sample_posterior(calib, chain, settings, n_walkers=s.walkers, on_step=on_step)
-    # A short chain: burn-in is its first half (τ is not reliably known yet).
-    doc = summarize_chain(chain, discard=s.sample_steps // 2, thin=1, n_draws=max(s.draws, 2), seed=s.seed)
+    # Converged: the summary's own burn-in (2 τ) and thinning; otherwise τ is
+    # not reliably known, so burn-in is the first half and nothing is thinned.
+    doc = summarize_chain(chain, discard=None if rep.converged else rep.n_steps // 2,
+                          thin=None if rep.converged else 1, n_draws=max(s.draws, 2), seed=s.seed)
     write_json(out / "posterior.json", doc, "posterior_summary")
     return {"chain": str(chain), "posterior": str(out / "posterior.json"),
             "_msg": f"{rep.n_steps} steps x {rep.n_walkers} walkers, acceptance {rep.acceptance:.2f}; "
@@ -376,8 +385,8 @@ def headline_numbers(files: dict) -> Headline:
         t = read_json(files["truth"], "synth_truth")
         cmp = measured_vs_true(m, t)
         if cmp["n"]:
-            h["angle_rms_deg"] = cmp["rms_deg_seen"]
-            h["angle_rms_all_deg"] = cmp["rms_deg"]
+            h["angle_rms_deg"] = cmp["rms_deg"]
+            h["angle_rms_seen_deg"] = cmp["rms_deg_seen"]
             h["reproj_rms_px"] = cmp["reproj_median_px"]
     if "calibration" in files:
         c = read_json(files["calibration"], "calibration")
@@ -403,7 +412,7 @@ def measured_vs_true(measurements: dict, truth: dict) -> dict:
     """Measured joint angles against the synthetic truth, per photo and overall.
 
     Returns dict: ``n`` photos compared, ``rms_deg`` over all DOFs,
-    ``rms_deg_seen`` over the DOFs in view (:func:`observed_dofs`), ``seen_fraction``,
+    ``rms_deg_seen`` over the DOFs some view of the shot shows (:func:`observed_dofs`), ``seen_fraction``,
     ``per_photo`` list of (image, chord, rms_deg), ``reproj_median_px``.
     """
     from .calibrate import angle_errors_deg, rms
@@ -411,6 +420,12 @@ def measured_vs_true(measurements: dict, truth: dict) -> dict:
 
     hand = HandGeometry.from_json(measurements["hand"])
     by_image = {Path(p["image"]).name: p for p in truth["photos"]}
+    # a shot's views share one pose: a DOF is in view if any view shows it
+    vis_of_shot = {}
+    for p in truth["photos"]:
+        key = p.get("shot", p["image"])
+        v = np.asarray(p["visible"], bool)
+        vis_of_shot[key] = vis_of_shot[key] | v if key in vis_of_shot else v
     errs, rows, rep, seen = [], [], [], []
     for p in measurements["photos"]:
         t = by_image.get(Path(p["image"]).name)
@@ -418,7 +433,7 @@ def measured_vs_true(measurements: dict, truth: dict) -> dict:
             continue
         e = angle_errors_deg(np.asarray(p["a"], float), np.asarray(t["a"], float), hand)
         errs.append(e)
-        seen.append(observed_dofs(t["visible"]))
+        seen.append(observed_dofs(vis_of_shot[t.get("shot", t["image"])]))
         rows.append((p["image"], p["chord"], rms(e)))
         rep.append(float(p["reproj_rms_px"]))
     e, v = np.asarray(errs), np.asarray(seen, bool)
@@ -604,12 +619,13 @@ def _adopt(out: Path, name: str, files: dict) -> None:
 
 
 def _write_summary(path: Path, res: DemoResult, settings: DemoSettings) -> None:
-    from .io import atomic_write_bytes
+    from .io import write_json
 
-    doc = {"settings": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(settings).items()},
+    doc = {"format": "vpcalib.demo_summary", "version": 1,
+           "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(settings).items()},
            "headline": asdict(res.headline), "files": dict(res.files), "wall_s": res.wall_s,
            "stages": [{"name": n, "status": st, "seconds": dt, "message": m} for n, st, dt, m in res.stages]}
-    atomic_write_bytes(path, (json.dumps(doc, indent=1) + "\n").encode())
+    write_json(path, doc, "demo_summary")
 
 
 def format_result(res: DemoResult) -> str:

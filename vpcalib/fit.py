@@ -6,7 +6,9 @@ angles (box [0, 1]) and the core palm pose. The model landmarks are the core's
 camera by the photo's known neck->camera pose (``X_cam = R X_neck + t``) and
 projected through an OpenCV pinhole with distortion. Where no neck is in view,
 pass the identity pose: the "neck frame" is then the camera frame and the palm
-pose is in camera coordinates.
+pose is in camera coordinates. A photo may also be several views of one hand
+pose (a camera rig), each with its own neck->camera pose: the residuals of all
+views are summed, with one ``y``.
 
 Cost (per photo), with ``e_k`` the pixel error of landmark k divided by
 ``sigma_px``, ``s_k = |e_k|^2`` and ``c = robust_scale_px / sigma_px``::
@@ -155,14 +157,16 @@ class CameraModel:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class PhotoObs:
-    """What one photo says (a pytree; a batch adds a leading axis).
+    """What one photo (one hand pose, seen in V views) says (a pytree; a batch adds a
+    leading axis).
 
     Attributes
     ----------
-    observed_px : (21, 2) array   landmark positions, OpenCV (x, y) px (anything where not visible)
-    visible : (21,) array         1.0 where the landmark was seen/marked, else 0.0
-    r_nc : (3, 3) array           neck->camera rotation (identity when no neck)
-    t_nc_mm : (3,) array          neck->camera translation, mm: X_cam = r_nc X_neck + t_nc
+    observed_px : (V, 21, 2) array  landmark positions per view, OpenCV (x, y) px (anything where
+                                    not visible)
+    visible : (V, 21) array         fit weight, > 0 where the landmark was seen/marked, else 0.0
+    r_nc : (V, 3, 3) array          neck->camera rotation per view (identity when no neck)
+    t_nc_mm : (V, 3) array          neck->camera translation, mm: X_cam = r_nc X_neck + t_nc
     press : (5,) array            1.0 for fingers the labelled chord presses with (hand fit only)
     board_z_mm : () array         z of the string plane in the neck frame, mm
     """
@@ -186,11 +190,13 @@ class PhotoFit:
     a : (5, 4) array                normalised angles
     palm : (6,) array               palm pose (neck frame, or camera frame without neck)
     landmarks_mm : (21, 3) array    fitted landmarks in the neck (or camera) frame, mm
-    landmarks_cam_mm : (21, 3)      the same in the camera frame, mm
-    landmarks_px : (21, 2)          their projections, OpenCV (x, y) px
-    residuals_px : (21,)            |projection - observed| per landmark, px (0 where not visible)
-    weights : (21,)                 final robust weight per landmark (0 where not visible)
-    reproj_rms_px : ()              RMS of residuals over visible landmarks, px
+    landmarks_cam_mm : (V, 21, 3)   the same in each view's camera frame, mm
+    landmarks_px : (V, 21, 2)       their projections, OpenCV (x, y) px
+    residuals_px : (V, 21)          |projection - observed| per landmark, px (0 where not visible)
+    weights : (V, 21)               final robust weight per landmark (0 where not visible)
+    reproj_rms_px : ()              RMS of residuals over visible landmarks of all views, px
+
+    :func:`fit_many` drops the view axis V for a single-view :class:`PhotoInput`.
     cov : (26, 26)                  covariance of y (normalised angles, mm, rad)
     cost : ()                       final robust cost
     converged : () bool
@@ -285,10 +291,10 @@ def project_px(points_cam_mm: jax.Array, camera: CameraModel) -> jax.Array:
 
 
 def landmarks_camera(y: jax.Array, hand: HandGeometry, obs: PhotoObs) -> tuple[jax.Array, jax.Array]:
-    """Model landmarks (21, 3) in the neck frame and in the camera frame, mm."""
+    """Model landmarks (21, 3) in the neck frame and (V, 21, 3) in each view's camera frame, mm."""
     a, palm = unpack(y)
     lm = forward_kinematics(a, palm, hand)
-    return lm, lm @ obs.r_nc.T + obs.t_nc_mm
+    return lm, jnp.einsum("vij,kj->vki", obs.r_nc, lm) + obs.t_nc_mm[:, None, :]
 
 
 def scaled_hand(hand0: HandGeometry, h: jax.Array) -> HandGeometry:
@@ -300,7 +306,7 @@ def scaled_hand(hand0: HandGeometry, h: jax.Array) -> HandGeometry:
 
 
 def _pixel_errors(y, hand, obs, camera, opts: FitOptions):
-    """Pixel error / sigma (21, 2) of every landmark (garbage where not visible)."""
+    """Pixel error / sigma (V, 21, 2) of every landmark (garbage where not visible)."""
     _, cam = landmarks_camera(y, hand, obs)
     return (project_px(cam, camera) - obs.observed_px) / opts.sigma_px
 
@@ -328,9 +334,9 @@ def _loss_of(opts: FitOptions, warmup: bool = False):
 
 
 def _robust(e, vis, opts: FitOptions, loss=None):
-    """Robust cost per landmark and IRLS weight, from errors e (21, 2) in sigma units."""
+    """Robust cost per landmark and IRLS weight, from errors e (V, 21, 2) in sigma units."""
     c2, cauchy = _loss_of(opts) if loss is None else loss
-    s = jnp.sum(jnp.where(vis[:, None] > 0, e, 0.0) ** 2, axis=-1)
+    s = jnp.sum(jnp.where(vis[..., None] > 0, e, 0.0) ** 2, axis=-1)
     # Geman-McClure: bounded, so dropping a wrong landmark costs at most c^2
     rho = vis * jnp.where(cauchy > 0, c2 * jnp.log1p(s / c2), c2 * s / (c2 + s))
     w = vis * jnp.where(cauchy > 0, 1.0 / (1.0 + s / c2), (c2 / (c2 + s)) ** 2)
@@ -347,10 +353,10 @@ def _cost(y, hand, obs, camera, opts, contact: bool, loss=None):
 
 
 def _weighted_residuals(y, hand, obs, camera, opts, w, contact: bool):
-    """IRLS residual vector at fixed weights w (21,): its squared norm approximates the cost."""
+    """IRLS residual vector at fixed weights w (V, 21): its squared norm approximates the cost."""
     e = _pixel_errors(y, hand, obs, camera, opts)
-    e = jnp.where(obs.visible[:, None] > 0, e, 0.0)
-    parts = [jnp.ravel(jnp.sqrt(w)[:, None] * e), _prior_res(y, opts)]
+    e = jnp.where(obs.visible[..., None] > 0, e, 0.0)
+    parts = [jnp.ravel(jnp.sqrt(w)[..., None] * e), _prior_res(y, opts)]
     if contact:
         parts.append(_contact_res(y, hand, obs, opts))
     return jnp.concatenate(parts)
@@ -399,10 +405,10 @@ def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions) -> PhotoFit:
                     converged=done, n_steps=k)
 
 
-@partial(jax.jit, static_argnames=("opts", "contact"))
+@partial(jax.jit, static_argnames=("opts", "contact", "warmup"))
 def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
                opts: FitOptions = FitOptions(), contact: bool = False,
-               warmup_visible=None) -> PhotoFit:
+               warmup_visible=None, warmup: bool = True) -> PhotoFit:
     """Fit a batch of photos (one compiled call).
 
     Parameters
@@ -419,17 +425,20 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
     contact : bool
         Also pull pressing fingertips onto the string plane (default off: the
         measured fingertip positions then come from the image alone).
-    warmup_visible : (N, 21) array, optional
+    warmup_visible : (N, V, 21) array, optional
         Landmark weights for the warm-up stage only (default ``obs.visible``):
         leaving a suspect landmark out of the warm-up lets the final robust
         stage drop it instead of bending the finger towards it.
+    warmup : bool
+        Run the warm-up stage (default). Off for warm starts already at a
+        nearby optimum (the refit after the hand fit), where it only costs time.
 
     Returns
     -------
     PhotoFit with a leading axis N.
     """
     (c2w, cw), (c2f, cf) = _loss_of(opts, warmup=True), _loss_of(opts)
-    stages = (jnp.stack([c2w, c2f]), jnp.stack([cw, cf]))
+    stages = (jnp.stack([c2w, c2f]), jnp.stack([cw, cf])) if warmup else (c2f[None], cf[None])
 
     def one(y_init, o, vis1):
         def stage(carry, x):
@@ -439,8 +448,8 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
                                        (c2, cauchy))
             return (y, k + kk), (c, done)
 
-        (y, k), (c, done) = jax.lax.scan(stage, (y_init, jnp.asarray(0)),
-                                         (stages[0], stages[1], jnp.stack([vis1, o.visible])))
+        vis = jnp.stack([vis1, o.visible]) if warmup else o.visible[None]
+        (y, k), (c, done) = jax.lax.scan(stage, (y_init, jnp.asarray(0)), (stages[0], stages[1], vis))
         return _finish(y, c[-1], k, done[-1], hand, o, camera, opts)
 
     vis1 = obs.visible if warmup_visible is None else warmup_visible
@@ -562,6 +571,10 @@ def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraMo
 START_ANGLES = (0.5,)
 
 
+#: Palm-frame landmarks of a shape (one compiled call, not a dozen eager ops per start).
+_palm_points = jax.jit(landmarks_palm)
+
+
 def palm_pose_from_camera(r_cp: np.ndarray, t_cp_mm: np.ndarray, r_nc: np.ndarray,
                           t_nc_mm: np.ndarray) -> np.ndarray:
     """Core palm pose (6,) in the neck frame from a palm->camera pose.
@@ -614,7 +627,7 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
     idx = [i for i in PALM_PLANE_LANDMARKS if visible[i] > 0]
     poses = []
     if len(idx) >= 4:
-        obj = np.asarray(landmarks_palm(jnp.full((5, 4), 0.5), hand))[idx]
+        obj = np.asarray(_palm_points(jnp.full((5, 4), 0.5), hand))[idx]
         img = np.asarray(observed_px, float)[idx]
         try:
             n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, k, d, flags=cv2.SOLVEPNP_IPPE)
@@ -628,7 +641,7 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
         if len(vis) >= MIN_LANDMARKS:
             img = np.asarray(observed_px, float)[vis]
             for s in start_angles:
-                obj = np.asarray(landmarks_palm(jnp.asarray(start_a(s)), hand))[vis]
+                obj = np.asarray(_palm_points(jnp.asarray(start_a(s)), hand))[vis]
                 try:
                     ok, rv, tv = cv2.solvePnP(obj, img, k, d, flags=cv2.SOLVEPNP_SQPNP)
                 except cv2.error:
@@ -657,12 +670,17 @@ BATCH_QUANTUM = 16
 class PhotoInput:
     """One photo's data for :func:`fit_many` (numpy; pixel coordinates OpenCV (x, y)).
 
+    One hand pose seen in one view, or in V views at once (a camera rig: each
+    view with its own neck->camera pose, all fitted with the same angles and
+    palm pose): then every array below gains a leading view axis V.
+
     Attributes
     ----------
-    observed_px : (21, 2) ndarray   landmark positions, px (NaN where missing)
-    weight : (21,) ndarray          fit weight per landmark, 0 where missing
-    r_nc : (3, 3) ndarray or None   neck->camera rotation; None when no neck is known
-    t_nc_mm : (3,) ndarray or None  neck->camera translation, mm
+    observed_px : (21, 2) or (V, 21, 2) ndarray   landmark positions, px (NaN where missing)
+    weight : (21,) or (V, 21) ndarray             fit weight per landmark, 0 where missing
+    r_nc : (3, 3) or (V, 3, 3) ndarray or None    neck->camera rotation; None when no neck is
+                                                  known (single view only)
+    t_nc_mm : (3,) or (V, 3) ndarray or None      neck->camera translation, mm
     press : (5,) ndarray            fingers the labelled chord presses with (1.0), for the hand fit
     board_z_mm : float              string-plane height in the neck frame, mm
     """
@@ -678,13 +696,37 @@ class PhotoInput:
     def neck_known(self) -> bool:
         return self.r_nc is not None
 
-    def obs(self) -> PhotoObs:
-        w = np.asarray(self.weight, float)
-        xy = np.where(w[:, None] > 0, np.nan_to_num(np.asarray(self.observed_px, float)), 0.0)
-        return PhotoObs(observed_px=jnp.asarray(xy), visible=jnp.asarray(w),
-                        r_nc=jnp.asarray(np.eye(3) if self.r_nc is None else self.r_nc, dtype=float),
-                        t_nc_mm=jnp.asarray(np.zeros(3) if self.t_nc_mm is None else self.t_nc_mm,
-                                            dtype=float),
+    @property
+    def n_views(self) -> int:
+        return 1 if np.ndim(self.weight) == 1 else int(np.shape(self.weight)[0])
+
+    def view(self, v: int) -> PhotoInput:
+        """View ``v`` alone, as a single-view input."""
+        if np.ndim(self.weight) == 1:
+            return self
+        return replace(self, observed_px=np.asarray(self.observed_px)[v], weight=np.asarray(self.weight)[v],
+                       r_nc=None if self.r_nc is None else np.asarray(self.r_nc)[v],
+                       t_nc_mm=None if self.t_nc_mm is None else np.asarray(self.t_nc_mm)[v])
+
+    def obs(self, n_views: int | None = None) -> PhotoObs:
+        """As a :class:`PhotoObs` with ``n_views`` views (default its own; extra views
+        are padding: nothing visible)."""
+        v_own = self.n_views
+        n_views = v_own if n_views is None else int(n_views)
+        w = np.zeros((n_views, N_LANDMARKS))
+        w[:v_own] = np.reshape(np.asarray(self.weight, float), (v_own, N_LANDMARKS))
+        xy = np.zeros((n_views, N_LANDMARKS, 2))
+        xy[:v_own] = np.reshape(np.nan_to_num(np.asarray(self.observed_px, float)), (v_own, N_LANDMARKS, 2))
+        xy = np.where(w[..., None] > 0, xy, 0.0)
+        r = np.broadcast_to(np.eye(3), (n_views, 3, 3)).copy()
+        t = np.broadcast_to(np.array([0.0, 0.0, 1000.0]), (n_views, 3)).copy()   # padding: in front
+        if self.r_nc is not None:
+            r[:v_own] = np.reshape(np.asarray(self.r_nc, float), (v_own, 3, 3))
+            t[:v_own] = np.reshape(np.asarray(self.t_nc_mm, float), (v_own, 3))
+        else:
+            t[:v_own] = 0.0
+        return PhotoObs(observed_px=jnp.asarray(xy), visible=jnp.asarray(w), r_nc=jnp.asarray(r),
+                        t_nc_mm=jnp.asarray(t),
                         press=jnp.asarray(np.zeros(5) if self.press is None else self.press, dtype=float),
                         board_z_mm=jnp.asarray(float(self.board_z_mm)))
 
@@ -713,7 +755,8 @@ def _pad(n: int) -> int:
 
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
-             y_start: list | None = None, n_starts: int = 2, recheck: bool = True) -> list:
+             y_start: list | None = None, n_starts: int = 2, recheck: bool = True,
+             warmup: bool = True) -> list:
     """Fit photos in one batched call, several starts each; keep each photo's best.
 
     Parameters
@@ -732,6 +775,8 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         refit from the best fit with each moving landmark of the worst
         finger left out of the warm-up (3 more fits for a photo where that
         finger has a residual above ``opts.robust_scale_px``).
+    warmup : bool
+        Warm-up stage of :func:`fit_photos` (off: warm starts near the optimum).
 
     Returns
     -------
@@ -740,6 +785,7 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         the photo could not be fitted.
     """
     rows, ys, owner, out = [], [], [], [None] * len(inputs)
+    n_views = max([p.n_views for p in inputs], default=1)
     for k, p in enumerate(inputs):
         why = check_input(p)
         if why:
@@ -748,42 +794,68 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         if y_start is not None and y_start[k] is not None:
             starts = [np.asarray(y, float) for y in np.reshape(y_start[k], (-1, N_UNKNOWNS))]
         else:
-            starts = initial_guesses(p.observed_px, p.weight, hand, camera, p.r_nc, p.t_nc_mm)
-            starts = starts[:n_starts]
+            starts = multiview_guesses(p, hand, camera)[:n_starts]
         if not starts:
             out[k] = "the palm landmarks admit no pose in front of the camera (PnP failed)"
             continue
-        o = p.obs()
+        o = p.obs(n_views)
         for y in starts:
             rows.append(o)
             ys.append(y)
             owner.append(k)
     if not rows:
         return out
-    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, camera, opts)
-    if recheck:
-        # A wrong landmark on a finger can be absorbed by bending the finger.
-        # Second round: from the best fit, warm up again without each moving
-        # landmark of the worst-fitting finger in turn; keep what costs less.
-        rows2, ys2, vis2, owner2 = [], [], [], []
-        for k in sorted(set(owner)):
-            f = out[k]
-            o = inputs[k].obs()
-            chain_err = [np.sum(f.residuals_px[list(_CHAIN[i])] ** 2)
-                         for i in range(5)]
-            worst = int(np.argmax(chain_err))
-            if np.max(f.residuals_px[list(_CHAIN[worst])]) < opts.robust_scale_px:
-                continue     # nothing suspicious on any finger
-            for lm in _CHAIN[worst]:
-                if f.weights[lm] > 0:
-                    v = np.asarray(o.visible).copy()
-                    v[lm] = 0.0
-                    rows2.append(o)
-                    ys2.append(f.y)
-                    vis2.append(v)
-                    owner2.append(k)
-        if rows2:
-            _best_of(rows2, ys2, vis2, owner2, out, hand, camera, opts)
+    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, camera, opts, warmup)
+    out = _recheck(inputs, out, owner, n_views, hand, camera, opts) if recheck else out
+    # a single-view input gets single-view results (no view axis)
+    return [_single_view(f) if isinstance(f, PhotoFit) and p.n_views == 1 and np.ndim(p.weight) == 1
+            else f for p, f in zip(inputs, out)]
+
+
+def _single_view(f: PhotoFit) -> PhotoFit:
+    return replace(f, landmarks_cam_mm=f.landmarks_cam_mm[0], landmarks_px=f.landmarks_px[0],
+                   residuals_px=f.residuals_px[0], weights=f.weights[0])
+
+
+def multiview_guesses(p: PhotoInput, hand: HandGeometry, camera: CameraModel) -> list[np.ndarray]:
+    """Starting points (26,) of a photo: :func:`initial_guesses` of its views, the view
+    with the most palm landmarks first."""
+    views = [p.view(v) for v in range(p.n_views)]
+    order = sorted(range(len(views)), key=lambda v: -int(np.sum(np.asarray(views[v].weight)[
+        list(PALM_PLANE_LANDMARKS)] > 0)))
+    out = []
+    for v in order:
+        q = views[v]
+        if np.sum(np.asarray(q.weight) > 0) >= MIN_LANDMARKS:
+            out += initial_guesses(q.observed_px, q.weight, hand, camera, q.r_nc, q.t_nc_mm)
+    return out
+
+
+def _recheck(inputs, out, owner, n_views, hand, camera, opts):
+    """Second round of :func:`fit_many` (see ``recheck`` there)."""
+    # A wrong landmark on a finger can be absorbed by bending the finger.
+    # Second round: from the best fit, warm up again without each moving
+    # landmark of the worst-fitting finger in turn (in every view); keep
+    # what costs less.
+    rows2, ys2, vis2, owner2 = [], [], [], []
+    for k in sorted(set(owner)):
+        f = out[k]
+        o = inputs[k].obs(n_views)
+        res = np.max(f.residuals_px, axis=0)            # worst view per landmark
+        chain_err = [np.sum(res[list(_CHAIN[i])] ** 2) for i in range(5)]
+        worst = int(np.argmax(chain_err))
+        if np.max(res[list(_CHAIN[worst])]) < opts.robust_scale_px:
+            continue     # nothing suspicious on any finger
+        for lm in _CHAIN[worst]:
+            if np.any(f.weights[:, lm] > 0):
+                v = np.asarray(o.visible).copy()
+                v[:, lm] = 0.0
+                rows2.append(o)
+                ys2.append(f.y)
+                vis2.append(v)
+                owner2.append(k)
+    if rows2:
+        _best_of(rows2, ys2, vis2, owner2, out, hand, camera, opts)
     return out
 
 
@@ -791,7 +863,7 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
 _CHAIN = ((2, 3, 4), (6, 7, 8), (10, 11, 12), (14, 15, 16), (18, 19, 20))
 
 
-def _best_of(rows, ys, vis1, owner, out, hand, camera, opts):
+def _best_of(rows, ys, vis1, owner, out, hand, camera, opts, warmup=True):
     """Run the batch; per photo keep the lowest cost (also against ``out``)."""
     n = len(rows)
     pad = _pad(n) - n
@@ -799,7 +871,7 @@ def _best_of(rows, ys, vis1, owner, out, hand, camera, opts):
     ys = ys + [ys[-1]] * pad
     vis1 = vis1 + [vis1[-1]] * pad
     res = fit_photos(jnp.asarray(np.stack(ys)), _stack(rows), hand, camera, opts,
-                     warmup_visible=jnp.asarray(np.stack(vis1)))
+                     warmup_visible=jnp.asarray(np.stack(vis1)), warmup=warmup)
     res = jax.tree_util.tree_map(np.asarray, res)
     cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
     owner = np.asarray(owner)
@@ -811,8 +883,16 @@ def _best_of(rows, ys, vis1, owner, out, hand, camera, opts):
         out[k] = jax.tree_util.tree_map(lambda x: x[b], res)
 
 
-#: A photo whose fit is worse than this many robust scales (RMS) tries the
-#: other photos' poses as starts.
+def inlier_rms_px(f: PhotoFit) -> float:
+    """RMS residual (px) over the landmarks the fit kept (robust weight >= 0.1 of
+    the largest): a dropped wrong landmark does not make a fit look poor."""
+    w, r = np.ravel(f.weights), np.ravel(f.residuals_px)
+    keep = w >= 0.1 * max(float(np.max(w)), 1e-12)
+    return float(np.sqrt(np.mean(r[keep] ** 2))) if np.any(keep) else np.inf
+
+
+#: A photo whose fit is worse than this many robust scales (inlier RMS) tries
+#: the other photos' poses as starts.
 POOR_FIT = 3.0
 #: How many of the other photos' poses such a photo tries.
 N_BORROWED = 4
@@ -826,12 +906,12 @@ def _borrow_starts(inputs, fits, hand, camera, opts: FitOptions) -> None:
     others' fits are good starts. Only photos with a known neck take part.
     """
     good = [k for k, f in enumerate(fits) if isinstance(f, PhotoFit) and inputs[k].neck_known
-            and f.reproj_rms_px < POOR_FIT * opts.robust_scale_px]
+            and inlier_rms_px(f) < POOR_FIT * opts.robust_scale_px]
     if not good:
         return
-    good.sort(key=lambda k: float(fits[k].reproj_rms_px))
+    good.sort(key=lambda k: inlier_rms_px(fits[k]))
     redo = [k for k, (p, f) in enumerate(zip(inputs, fits)) if p.neck_known and not check_input(p)
-            and (not isinstance(f, PhotoFit) or f.reproj_rms_px >= POOR_FIT * opts.robust_scale_px)]
+            and (not isinstance(f, PhotoFit) or inlier_rms_px(f) >= POOR_FIT * opts.robust_scale_px)]
     if not redo:
         return
     starts = [None] * len(inputs)
@@ -869,10 +949,39 @@ class PlayerFit:
     chosen: list = None
 
 
+#: An alternative landmark set must lower the cost by this many c^2 (c the
+#: robust scale in sigma units: the cost of one dropped landmark).
+ALT_MARGIN = 0.5
+#: ... and is tried only where a point it moves is this many robust scales off.
+ALT_MIN_RESIDUAL = 4.0
+
+
+def _alt_may_help(p: PhotoInput, alt: PhotoInput, f: PhotoFit, opts: FitOptions) -> bool:
+    """Whether a re-labelled landmark set can beat the fit: only if a point it moves
+    off a landmark disagrees with the fit there by :data:`ALT_MIN_RESIDUAL` robust
+    scales at least (a well-fitted point moved away would only add an outlier; a
+    wrong joint level is a segment off, tens of px, while a partly hidden
+    marker's off-centre blob is a few px off)."""
+    w0 = np.reshape(np.asarray(p.weight, float), (-1, N_LANDMARKS))
+    xy0 = np.reshape(np.asarray(p.observed_px, float), (-1, N_LANDMARKS, 2))
+    xy1 = np.reshape(np.asarray(alt.observed_px, float), (-1, N_LANDMARKS, 2))
+    res = np.reshape(np.asarray(f.residuals_px), (-1, N_LANDMARKS))
+    moved = (w0 > 0) & ~np.all(np.isclose(xy0, xy1, equal_nan=True), axis=-1)
+    return bool(np.any(res[moved] > ALT_MIN_RESIDUAL * opts.robust_scale_px))
+
+
+def _moves_palm(p: PhotoInput, alt: PhotoInput) -> bool:
+    xy0 = np.reshape(np.asarray(p.observed_px, float), (-1, N_LANDMARKS, 2))[:, list(PALM_PLANE_LANDMARKS)]
+    xy1 = np.reshape(np.asarray(alt.observed_px, float), (-1, N_LANDMARKS, 2))[:, list(PALM_PLANE_LANDMARKS)]
+    return not np.allclose(xy0, xy1, equal_nan=True)
+
+
 def _choose_alternatives(inputs, fits, alternatives, hand, camera, opts) -> list:
     """Per photo, which alternative landmark set (or -1 for none) fits with the lowest cost.
 
-    Tried only for photos with a residual above ``opts.robust_scale_px``.
+    Tried only where a landmark it moves has a residual above
+    ``opts.robust_scale_px`` (:func:`_alt_may_help`); taken only when it lowers
+    the cost by :data:`ALT_MARGIN` c^2 at least.
     """
     chosen = [-1] * len(inputs)
     if not alternatives:
@@ -882,16 +991,24 @@ def _choose_alternatives(inputs, fits, alternatives, hand, camera, opts) -> list
         # only where some landmark disagrees with the fit: a clean photo keeps its labels
         if alts and isinstance(fits[k], PhotoFit) and np.max(fits[k].residuals_px) > opts.robust_scale_px:
             for j, alt in enumerate(alts):
+                if not _alt_may_help(inputs[k], alt, fits[k], opts):
+                    continue
                 rows.append(alt)
-                # the current fit (same pose, only a finger's labels differ) and fresh PnP starts
-                pnp = initial_guesses(alt.observed_px, alt.weight, hand, camera, alt.r_nc, alt.t_nc_mm)
-                starts.append(np.stack([fits[k].y] + pnp[:1]))
+                # the current fit (same pose, only a finger's labels differ), and a fresh
+                # PnP start where the swap moves a palm landmark (an MCP)
+                pnp = multiview_guesses(alt, hand, camera)[:1] if _moves_palm(inputs[k], alt) else []
+                starts.append(np.stack([fits[k].y] + pnp))
                 owner.append((k, j))
     if not rows:
         return chosen
-    res = fit_many(rows, hand, camera, opts, y_start=starts)
+    # (no re-check: the current fit, their start, had its own)
+    res = fit_many(rows, hand, camera, opts, y_start=starts, recheck=False)
+    # A right swap turns a dropped landmark (cost ~c^2) into a fitted one; a
+    # smaller gain is the refit finding a slightly better optimum, not a reason
+    # to re-label.
+    margin = ALT_MARGIN * (opts.robust_scale_px / opts.sigma_px) ** 2
     for (k, j), f in zip(owner, res):
-        if isinstance(f, PhotoFit) and f.cost < fits[k].cost:
+        if isinstance(f, PhotoFit) and f.cost < fits[k].cost - margin:
             fits[k], chosen[k] = f, j
     return chosen
 
@@ -925,7 +1042,8 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     n = len(use)
     pad = _pad(n) - n
     idx = use + [use[-1]] * pad
-    obs = _stack([inputs[k].obs() for k in idx])
+    n_views = max(p.n_views for p in inputs)
+    obs = _stack([inputs[k].obs(n_views) for k in idx])
     y0 = jnp.asarray(np.stack([first[k].y for k in idx]))
     # Padding repeats a photo: that would count it twice; give copies zero weight.
     if pad:
@@ -943,6 +1061,7 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     warm = [f.y if isinstance(f, PhotoFit) else None for f in first]
     for j, k in enumerate(use):
         warm[k] = hf.y[j]
-    # (no re-check: round 1 did it, and the warm start carries its outcome)
-    final = fit_many(inputs, hand, camera, opts, y_start=warm, recheck=False)
+    # No re-check (round 1 did it, and the warm start carries its outcome) and no
+    # warm-up: every start is already an optimum for a hand within a few %.
+    final = fit_many(inputs, hand, camera, opts, y_start=warm, recheck=False, warmup=False)
     return PlayerFit(hand, final, hf, "", chosen)

@@ -362,6 +362,54 @@ def _marker_box(hsv_small: np.ndarray, lut: np.ndarray):
     return None if pts is None else cv2.boundingRect(pts)
 
 
+#: A lone marker of its tone moves to the other joint level of that tone when it
+#: is nearer (by this factor) to the other fingers' markers of that level.
+RELABEL_RATIO = 0.75
+
+
+def _nearest_same_level(xy, k: int, finger: int, level: int, skip) -> float:
+    """Image distance (px) from landmark k's point to the nearest marker of joint
+    ``level`` on the other fingers (index..little), leaving out those in ``skip``."""
+    d = [np.hypot(*(xy[k] - xy[4 * g + level])) for g in range(1, 5)
+         if g != finger and 4 * g + level not in skip and np.isfinite(xy[4 * g + level, 0])]
+    return min(d) if d else np.inf
+
+
+def _relabel_lone_blobs(xy, conf, ambiguous):
+    """Re-assign lone-tone finger markers by their neighbours (in place); new ambiguity list.
+
+    The chain rule (:func:`vpcalib.markers.order_finger`) gives a finger's lone
+    marker of a tone the level nearer the wrist (PIP rather than tip, MCP
+    rather than DIP) unless the finger's two markers of the other tone place
+    it along the chain. When only a fingertip shows (the rest of the finger
+    hidden behind the others), that is wrong. The same joints of neighbouring
+    fingers lie close together (the tips on the fretboard, the knuckles in a
+    row), so the level whose markers on the other fingers (index..little,
+    unambiguous ones) are nearest decides. The pair stays in the ambiguity
+    list (swapped), so the fit still tries the other reading.
+    """
+    amb_idx = {i for pair in ambiguous for i in pair}
+    out = []
+    for got, other in ambiguous:
+        f, lv_got = (got - 1) // 4, (got - 1) % 4 + 1        # finger 0 thumb .. 4 little; level 1..4
+        lv_other = (other - 1) % 4 + 1
+        # the thumb has no neighbour of its kind; both markers of the other tone
+        # seen: the chain order along the finger already settles it
+        tone2 = [4 * f + lv for lv in ((1, 3) if lv_got % 2 == 0 else (2, 4))]
+        if f == 0 or all(np.isfinite(xy[i, 0]) for i in tone2):
+            out.append((got, other))
+            continue
+
+        d_got, d_other = (_nearest_same_level(xy, got, f, lv, amb_idx) for lv in (lv_got, lv_other))
+        if np.isfinite(d_other) and d_other < RELABEL_RATIO * d_got:
+            xy[other], conf[other] = xy[got], conf[got]
+            xy[got], conf[got] = np.nan, 0.0
+            out.append((other, got))
+        else:
+            out.append((got, other))
+    return tuple(out)
+
+
 def detect_markers(image_bgr: np.ndarray, options: DetectorOptions = DetectorOptions()) -> Landmarks2D:
     """Find the 21 landmark markers (:mod:`vpcalib.markers`) in a photo.
 
@@ -472,8 +520,9 @@ def detect_markers(image_bgr: np.ndarray, options: DetectorOptions = DetectorOpt
                 if got:
                     other = pair[1] if got[0] == pair[0] else pair[0]
                     ambiguous.append((mk.landmark_of(k, got[0]), mk.landmark_of(k, other)))
+    ambiguous = _relabel_lone_blobs(xy, conf, ambiguous)
     # A clean disc scores ~1 and a farther (smaller) one a little less; only
     # clearly clipped or odd-shaped blobs (partly hidden) lose fit weight.
     weight = np.where(np.isfinite(xy[:, 0]), np.clip(conf / 0.6, 0.05, 1.0), 0.0)
     conf = np.where(weight > 0, conf, 0.0)
-    return Landmarks2D(xy, weight, conf, "markers", (), tuple(ambiguous))
+    return Landmarks2D(xy, weight, conf, "markers", (), ambiguous)

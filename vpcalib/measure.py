@@ -14,6 +14,12 @@ For each photo in a folder:
    each photo's angles, palm pose and covariance;
 5. each fingertip's string and fret, checked against the chord label.
 
+Photos named ``<shot>.view<N>.<ext>`` are views of one hand pose taken at
+once by a camera rig (``vpcalib synth``'s default): each view has its own
+landmarks and neck pose, and one fit explains them all; the shot is one
+entry of the output (the first view's name; the others under ``views`` and
+``diagnostics.views``).
+
 A photo that cannot be used (unreadable, wrong size, no hand, a bad
 annotation) gets ``status: "failed"`` and one message; the others go on.
 Pixel coordinates everywhere are OpenCV (x, y). The result is the
@@ -22,7 +28,9 @@ Pixel coordinates everywhere are OpenCV (x, y). The result is the
 from __future__ import annotations
 
 import csv
+import itertools
 import json
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -87,6 +95,50 @@ class _Photo:
     neck: object = None
     analysis: object = None
     timing: dict = field(default_factory=dict)
+    views: list = field(default_factory=list)   # the views fitted together (self first)
+
+
+#: ``<shot>.view<N>.<ext>``: photos of one hand pose taken at once by several
+#: cameras (a rig); they are fitted together (one set of angles).
+_VIEW_RE = re.compile(r"^(?P<shot>.+)\.view(?P<view>\d+)$")
+
+
+def shot_key(path: Path) -> str:
+    """The shot a photo belongs to: its stem without a ``.view<N>`` suffix."""
+    m = _VIEW_RE.match(path.stem)
+    return m.group("shot") if m else path.stem
+
+
+def _group_views(photos: list) -> list:
+    """Per shot, the primary photo (``.views`` = the usable views, neck found first);
+    photos that failed are kept as they are; other views of a shot are folded in."""
+    groups: dict = {}
+    for ph in photos:
+        groups.setdefault(shot_key(ph.path), []).append(ph)
+    out = []
+    for g in groups.values():
+        if len(g) == 1:
+            g[0].views = [g[0]]
+            out.append(g[0])
+            continue
+        out += [ph for ph in g if ph.status != "ok"]
+        ok = [ph for ph in g if ph.status == "ok"]
+        if not ok:
+            continue
+        # Every view needs its own neck pose to join the neck-frame fit.
+        use = [ph for ph in ok if ph.neck is not None] or ok[:1]
+        prim = use[0]
+        prim.views = use
+        for ph in ok:
+            if ph not in use:
+                prim.warnings.append(f"view {ph.path.name} left out of the joint fit: its neck was not found")
+        for ph in use[1:]:
+            prim.warnings += [f"view {ph.path.name}: {w}" for w in ph.warnings if w not in prim.warnings]
+            if ph.chord != prim.chord:
+                prim.warnings.append(f"view {ph.path.name} is labelled {ph.chord!r}, {prim.path.name} "
+                                     f"{prim.chord!r}: used {prim.chord!r}")
+        out.append(prim)
+    return out
 
 
 # --------------------------------------------------------------------------- inputs
@@ -258,40 +310,37 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     cam = F.CameraModel.from_arrays(camera.K, camera.dist)
     opts = F.FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
                         warmup_scale_px=8.0 * options.sigma_px)
+    n_images = sum(1 for ph in photos if ph.status == "ok")
+    photos = _group_views(photos)
     todo = [ph for ph in photos if ph.status == "ok"]
-    inputs = []
-    for ph in todo:
-        lm = ph.landmarks
-        r = t = None
-        if ph.neck is not None:
-            r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
-        press = None
-        if ph.analysis is not None and ph.neck is not None:
-            press = np.asarray(ph.analysis.targets.press, float)
-        inputs.append(F.PhotoInput(lm.xy_px, lm.weight, r, t, press, float(neck.string_height_mm)))
+    inputs = [_photo_input(F, ph, [v.landmarks for v in ph.views], neck) for ph in todo]
     # Alternative landmark sets where a lone marker's joint level is ambiguous:
-    # every combination of swaps over the ambiguous fingers (at most 3 fingers).
-    import itertools
-
+    # every combination of swaps over the ambiguous fingers (at most 3 fingers;
+    # 2 per view of a multi-view shot), one view at a time.
     alternatives, alt_lms = [], []
-    for ph, inp in zip(todo, inputs):
-        # the thumb last: it is the finger most often hidden, its swaps help least
-        amb = sorted(ph.landmarks.ambiguous, key=lambda p: (p[0] <= 4, p[0]))[:3]
-        lms = [ph.landmarks.swapped(c) for r in range(1, len(amb) + 1) for c in itertools.combinations(amb, r)]
+    for ph in todo:
+        lms = []
+        for v, view in enumerate(ph.views):
+            # the thumb last: it is the finger most often hidden, its swaps help least
+            amb = sorted(view.landmarks.ambiguous, key=lambda p: (p[0] <= 4, p[0]))[:3 if len(ph.views) == 1 else 2]
+            lms += [(v, view.landmarks.swapped(c)) for r in range(1, len(amb) + 1)
+                    for c in itertools.combinations(amb, r)]
         alt_lms.append(lms)
-        alternatives.append([F.PhotoInput(l.xy_px, l.weight, inp.r_nc, inp.t_nc_mm, inp.press, inp.board_z_mm)
-                             for l in lms])
+        alternatives.append([_photo_input(F, ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
+                                          neck) for v, l in lms])
     hand0 = hand_from_length(options.hand_length_mm)
     t0 = time.perf_counter()
     pf = F.fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
                       alternatives=alternatives) if inputs else F.PlayerFit(hand0, [], None, "no photo to fit")
     for ph, lms, c in zip(todo, alt_lms, pf.chosen or []):
         if c >= 0:
-            moved = [f"{LANDMARK_NAMES[i]} -> {LANDMARK_NAMES[j]}" for i, j in ph.landmarks.ambiguous
-                     if not np.array_equal(lms[c].xy_px[j], ph.landmarks.xy_px[j], equal_nan=True)]
-            ph.landmarks = lms[c]
-            ph.warnings.append("marker joint level re-assigned by the fit (lone marker of its tone): "
-                               + ", ".join(moved))
+            v, new = lms[c]
+            view = ph.views[v]
+            moved = [f"{LANDMARK_NAMES[i]} -> {LANDMARK_NAMES[j]}" for i, j in view.landmarks.ambiguous
+                     if not np.array_equal(new.xy_px[j], view.landmarks.xy_px[j], equal_nan=True)]
+            view.landmarks = new
+            ph.warnings.append("marker joint level re-assigned by the fit (lone marker of its tone)"
+                               + (f" in {view.path.name}" if len(ph.views) > 1 else "") + ": " + ", ".join(moved))
     fit_s = time.perf_counter() - t0
     out_photos = []
     k = 0
@@ -318,8 +367,25 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     return {"format": "vpcalib.measurements", "version": 1, "chords_source": str(options.chords),
             "labels_source": labels_src, "camera": camera.to_json(), "hand": pf.hand.to_json(),
             "hand_fit": hand_fit, "neck": neck.to_json(),
-            "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1)},
+            "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),
+                       "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
             "photos": out_photos}
+
+
+def _photo_input(F, ph: _Photo, lms: list, neck):
+    """The fit input of a shot: its views' landmarks ``lms`` and neck poses."""
+    press = None
+    if ph.analysis is not None and ph.neck is not None:
+        press = np.asarray(ph.analysis.targets.press, float)
+    z = float(neck.string_height_mm)
+    if len(ph.views) == 1:
+        r = t = None
+        if ph.neck is not None:
+            r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
+        return F.PhotoInput(lms[0].xy_px, lms[0].weight, r, t, press, z)
+    return F.PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
+                        np.stack([v.neck.pose.R for v in ph.views]),
+                        np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
 
 
 def _failed(ph: _Photo) -> dict:
@@ -365,7 +431,41 @@ def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
     return tips, warns
 
 
+def _view_fit(f, v: int):
+    """View ``v`` of a multi-view fit as a single-view one."""
+    from dataclasses import replace
+
+    return replace(f, landmarks_cam_mm=f.landmarks_cam_mm[v], landmarks_px=f.landmarks_px[v],
+                   residuals_px=f.residuals_px[v], weights=f.weights[v])
+
+
+def _view_json(view: _Photo, f) -> dict:
+    """Per-view arrays of a shot's other views (single-view fit ``f`` of that view)."""
+    lm = view.landmarks
+    vis = lm.weight > 0
+    res = f.residuals_px[vis]
+    out = {"image": view.path.name, "landmarks_cam_mm": np.asarray(f.landmarks_cam_mm).tolist(),
+           "landmarks_px": np.asarray(f.landmarks_px).tolist(),
+           "observed_px": [None if not vis[i] else [float(v) for v in lm.xy_px[i]] for i in range(21)],
+           "residuals_px": [None if not vis[i] else float(f.residuals_px[i]) for i in range(21)],
+           "reproj_rms_px": float(np.sqrt(np.mean(res ** 2))) if res.size else 0.0,
+           "landmark_source": lm.source, "missing": lm.missing_names(),
+           "outliers": [LANDMARK_NAMES[i] for i in range(21)
+                        if vis[i] and f.weights[i] < OUTLIER_WEIGHT * lm.weight[i]]}
+    if view.neck is not None:
+        out["neck"] = {"method": view.neck.method, "rms_px": float(view.neck.rms_px),
+                       "markers": [int(i) for i in view.neck.marker_ids]}
+    out.update({k: float(v) for k, v in view.timing.items()})
+    return out
+
+
 def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
+    views = ph.views or [ph]
+    extra = []
+    if np.ndim(f.residuals_px) == 2:             # a multi-view shot: view 0 at the top level
+        extra = [_view_json(view, _view_fit(f, v)) for v, view in enumerate(views) if v > 0]
+        joint_rms = float(f.reproj_rms_px)
+        f = _view_fit(f, 0)
     lm = ph.landmarks
     neck_known = ph.neck is not None
     obs = [None if not lm.weight[i] > 0 else [float(v) for v in lm.xy_px[i]] for i in range(21)]
@@ -390,9 +490,14 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
     else:
         out["palm_camera"] = np.asarray(f.palm).tolist()
         out["palm_camera_cov"] = _sym(f.palm_cov)
+    rms = float(f.reproj_rms_px)
+    if extra:
+        # this view's own RMS at the top level (the joint one is in the diagnostics)
+        r = np.asarray(f.residuals_px)[lm.weight > 0]
+        rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
     out.update({"landmarks_cam_mm": np.asarray(f.landmarks_cam_mm).tolist(),
                 "landmarks_px": np.asarray(f.landmarks_px).tolist(),
-                "observed_px": obs, "residuals_px": res, "reproj_rms_px": float(f.reproj_rms_px)})
+                "observed_px": obs, "residuals_px": res, "reproj_rms_px": rms})
     if neck_known:
         tips, warns = _fingertips(f, ph, neck)
         out["fingertips"] = tips
@@ -408,6 +513,10 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
         diag["neck"] = {"method": ph.neck.method, "rms_px": float(ph.neck.rms_px),
                         "markers": [int(i) for i in ph.neck.marker_ids]}
     diag.update({k: float(v) for k, v in ph.timing.items()})
+    if extra:
+        out["views"] = [v.path.name for v in views]
+        diag["views"] = extra
+        diag["joint_reproj_rms_px"] = joint_rms
     out["diagnostics"] = diag
     return out
 

@@ -4,7 +4,8 @@ DESIGN §6. The log-posterior is the calibration's own
 (:func:`vpcalib.calibrate.log_posterior`: the same whitened misfit as
 ``vpcalib calibrate``, the same weakly informative priors on a⁰ and
 log-weights, the same gauge), jitted once and vmapped over walkers
-(:func:`batched_log_posterior`); emcee runs it through
+(:func:`batched_log_posterior`, with the fast inner minima of
+:mod:`vpcalib.logprob`); emcee runs it through
 :func:`vpcalib.sampler.run_chain` (``vectorize=True``, HDF5 backend,
 autocorrelation stopping, resume).
 
@@ -104,51 +105,85 @@ def load_calibration(path) -> Calibration:
 # ------------------------------------------------------------ log-probability
 
 @jax.jit
-def _log_post_batch(theta, problem):
+def _log_post_plain(theta, problem):
     from .calibrate import log_posterior
 
     return jax.vmap(log_posterior, in_axes=(0, None))(theta, problem)
 
 
-@jax.jit
-def _log_post_one(theta, problem):
-    from .calibrate import log_posterior
-
-    return log_posterior(theta, problem)
-
-
-def batched_log_posterior(problem, chunk: int | None = None):
+class BatchedLogPosterior:
     """``theta (k, P) ndarray -> (k,) ndarray``: the calibration's log-posterior
-    for k walkers in one compiled call (jitted, vmapped over walkers, each
-    walker's chords in the same call).
+    for k walkers in one compiled call, for emcee's ``vectorize=True``.
+
+    The inner minima come from :func:`vpcalib.logprob.log_posterior_batch`
+    (predictor-corrector from θ̂'s anchor, core-minimiser fallback), or with
+    ``method="plain"`` from the core minimiser for every chord
+    (:func:`vpcalib.calibrate.log_posterior`; the benchmark's baseline). Both
+    give the same density to ~1e-6.
 
     With ``chunk``, calls are made in blocks of exactly ``chunk`` walkers (the
     last padded), so emcee's two batch sizes (W at the start, W/2 per
-    half-step) share one compiled program.
+    half-step) share one compiled program. ``n_evals`` and ``n_fallback``
+    count walker evaluations and chords the corrector handed to the full
+    minimiser.
     """
-    def f(theta):
-        theta = np.asarray(theta, dtype=float)
-        if chunk is None:
-            return np.asarray(_log_post_batch(jnp.asarray(theta), problem))
+
+    def __init__(self, problem, chunk: int | None = None, method: str = "near", anchor=None):
+        from .logprob import sampling_anchor
+
+        if method not in ("near", "plain"):
+            raise ValueError(f"method must be 'near' or 'plain', not {method!r}")
+        self.problem, self.chunk, self.method = problem, chunk, method
+        self.anchor = (anchor if anchor is not None else sampling_anchor(problem)) if method == "near" else None
+        self.n_evals = 0
+        self.n_fallback = 0
+
+    def _call(self, block):
+        from .logprob import log_posterior_batch
+
+        x = jnp.asarray(block)
+        if self.method == "plain":
+            return np.asarray(_log_post_plain(x, self.problem))
+        r = log_posterior_batch(x, self.problem, self.anchor)
+        self.n_fallback += int(r.n_fallback)
+        return np.asarray(r.value)
+
+    def __call__(self, theta):
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        self.n_evals += theta.shape[0]
+        if self.chunk is None:
+            return self._call(theta)
         out = []
-        for s in range(0, theta.shape[0], chunk):
-            block = theta[s:s + chunk]
+        for s in range(0, theta.shape[0], self.chunk):
+            block = theta[s:s + self.chunk]
             k = block.shape[0]
-            if k < chunk:
-                block = np.concatenate([block, np.repeat(block[-1:], chunk - k, axis=0)])
-            out.append(np.asarray(_log_post_batch(jnp.asarray(block), problem))[:k])
+            if k < self.chunk:
+                block = np.concatenate([block, np.repeat(block[-1:], self.chunk - k, axis=0)])
+            out.append(self._call(block)[:k])
         return np.concatenate(out)
 
-    return f
+    @property
+    def fallback_fraction(self) -> float:
+        """Chords re-solved by the full minimiser, per chord evaluated."""
+        n = self.n_evals * self.problem.n_photos
+        return self.n_fallback / n if n else 0.0
 
 
-def single_log_posterior(problem):
-    """``theta (P,) -> float``: the same, one walker per call (the benchmark's
-    baseline, emcee's ``vectorize=False`` way)."""
-    def f(theta):
-        return float(_log_post_one(jnp.asarray(theta, dtype=float), problem))
+def batched_log_posterior(problem, chunk: int | None = None, method: str = "near",
+                          anchor=None) -> BatchedLogPosterior:
+    """The batched log-posterior (see :class:`BatchedLogPosterior`)."""
+    return BatchedLogPosterior(problem, chunk, method, anchor)
 
-    return f
+
+def single_log_posterior(problem, method: str = "near", anchor=None):
+    """``theta (P,) -> float``: the same density, one walker per call (emcee's
+    ``vectorize=False`` way; the benchmark's baseline)."""
+    f = BatchedLogPosterior(problem, None, method, anchor)
+
+    def one(theta):
+        return float(f(np.asarray(theta, dtype=float)[None])[0])
+
+    return one
 
 
 # ------------------------------------------------------------------ walkers
@@ -164,22 +199,13 @@ def initial_walkers(theta_hat, cov, lower, upper, n_walkers: int, seed: int = 0,
     Draws outside the support are redrawn; after 100 tries the remaining ones
     are pulled inside (1e-3 of the width from the bound).
     """
+    from .moves import laplace_factor
+
     theta_hat = np.asarray(theta_hat, float)
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     P = theta_hat.shape[0]
-    cov = np.asarray(cov, float)
     width = upper - lower
-    try:
-        if not np.all(np.isfinite(cov)):
-            raise np.linalg.LinAlgError
-        chol = np.linalg.cholesky(0.5 * (cov + cov.T))
-    except np.linalg.LinAlgError:
-        sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(np.diag(cov))) else np.zeros(P)
-        if std_errors is not None:
-            se = np.asarray(std_errors, float)
-            sd = np.where(np.isfinite(se) & (se > 0), se, sd)
-        sd = np.where(sd > 0, sd, 1e-3 * width)
-        chol = np.diag(sd)
+    chol = laplace_factor(cov, std_errors, width)
     rng = np.random.default_rng(seed)
     margin = 1e-3 * width
     centre = np.clip(theta_hat, lower + margin, upper - margin)
@@ -192,8 +218,16 @@ def initial_walkers(theta_hat, cov, lower, upper, n_walkers: int, seed: int = 0,
     return np.clip(out, lower + margin, upper - margin)
 
 
-def default_walkers(n_params: int) -> int:
-    """2 P + 2, rounded up to even (emcee needs at least 2 P)."""
+#: Probability of the Laplace independence move per step (the rest: stretch).
+DEFAULT_LAPLACE_WEIGHT = 0.8
+
+
+def default_walkers(n_params: int, laplace_weight: float = 0.0) -> int:
+    """2 P + 2 when the stretch move is used (emcee needs at least 2 P);
+    16 with Laplace moves only, whose walkers are independent chains (more
+    walkers then only cost time per step; τ does not shrink)."""
+    if laplace_weight >= 1.0:
+        return 16
     w = 2 * n_params + 2
     return w + (w % 2)
 
@@ -212,13 +246,24 @@ def check_same_calibration(meta: dict, calib: Calibration, chain_path) -> None:
 
 
 def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_walkers: int | None = None,
-                     resume: bool = False, init_scale: float = 1.0, on_step=None) -> ChainReport:
-    """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5)."""
+                     resume: bool = False, init_scale: float = 1.0, on_step=None,
+                     laplace_weight: float = DEFAULT_LAPLACE_WEIGHT) -> ChainReport:
+    """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5).
+
+    Moves: :func:`vpcalib.moves.default_moves` around θ̂ and its Laplace
+    covariance (``laplace_weight`` 0: emcee's stretch move only).
+    """
+    from .moves import default_moves, laplace_factor
+
+    from .sampler import min_walkers
+
     P = len(calib.names)
-    W = n_walkers or default_walkers(P)
-    if W % 2 or W < 2 * P:
+    moves = default_moves(calib.theta_hat, laplace_factor(calib.cov, calib.std_errors,
+                                                          calib.upper - calib.lower), laplace_weight)
+    W = n_walkers or default_walkers(P, laplace_weight)
+    if W % 2 or W < min_walkers(P, moves):
         raise InputError(f"{W} walkers for {P} parameters", field="--walkers",
-                         fix=f"use an even number >= {2 * P}")
+                         fix=f"use an even number >= {min_walkers(P, moves)}")
     if resume and Path(out).exists():
         # check the file before compiling anything: a wrong or damaged file fails fast
         check_same_calibration(read_metadata(out), calib, out)
@@ -232,10 +277,12 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
     meta = {"calibration": {"path": os.path.abspath(calib.path), "fingerprint": calib.fingerprint},
             "theta_hat": calib.theta_hat.tolist(),
             "laplace_std": [None if not np.isfinite(v) else float(v) for v in calib.std_errors],
-            "determined": calib.determined.tolist(), "init_scale": init_scale}
+            "determined": calib.determined.tolist(), "init_scale": init_scale,
+            "laplace_weight": laplace_weight}
     return run_chain(log_prob, p0, out, settings, names=calib.names,
                      resume=resume, metadata=meta,
-                     check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step)
+                     check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step,
+                     moves=moves)
 
 
 # ---------------------------------------------------------------- summaries

@@ -354,10 +354,23 @@ class _Progress:
             self.bar.close()
 
 
+def min_walkers(n_params: int, moves=None) -> int:
+    """Fewest walkers the moves need: 2 P for emcee's ensemble moves (stretch,
+    DE: a walker moves within the span of the others), 2 when every move is a
+    single-walker Metropolis-Hastings move (each walker is its own chain)."""
+    from emcee.moves import MHMove
+
+    if moves is None:
+        return 2 * n_params
+    items = moves if isinstance(moves, (list, tuple)) else [moves]
+    ms = [m[0] if isinstance(m, tuple) else m for m in items]
+    return 2 if all(isinstance(m, MHMove) for m in ms) else 2 * n_params
+
+
 def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSettings = SamplerSettings(),
               *, names=None, resume: bool = False, metadata: dict | None = None,
               check_metadata: Callable[[dict], None] | None = None,
-              on_step: Callable[[int], None] | None = None) -> ChainReport:
+              on_step: Callable[[int], None] | None = None, moves=None) -> ChainReport:
     """Run (or resume) an emcee ensemble with a batched log-probability.
 
     Parameters
@@ -365,9 +378,9 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
     log_prob : callable
         ``theta (k, P) float64 -> (k,)`` log-probabilities; ``-inf`` outside
         the support. Called with k = W (initial state) and k = W/2 (each
-        half-step of the stretch move).
+        half-step of the stretch move, or W for a Metropolis-Hastings move).
     p0 : (W, P) ndarray
-        Starting walkers (ignored on resume). W even, W >= 2 P.
+        Starting walkers (ignored on resume). W even, W >= :func:`min_walkers`.
     path : path-like
         HDF5 chain file. A fresh run replaces it; ``resume=True`` continues it.
     settings : SamplerSettings
@@ -380,6 +393,9 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
         Extra JSON-able metadata stored with a fresh chain.
     on_step : callable, optional
         Called with the stored step count after every step.
+    moves : emcee moves, optional
+        Passed to :class:`emcee.EnsembleSampler` (default: the stretch move);
+        see :mod:`vpcalib.moves`.
 
     Returns
     -------
@@ -392,8 +408,11 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
     if p0.ndim != 2:
         raise ValueError(f"p0 must be (walkers, params), got shape {p0.shape}")
     n_walkers, n_params = p0.shape
-    if n_walkers % 2 or n_walkers < 2 * n_params:
-        raise ValueError(f"need an even number of walkers >= 2 x {n_params} parameters, got {n_walkers}")
+    # independent MH chains need no linearly independent ensemble (W may be < P)
+    min_w = min_walkers(n_params, moves)
+    if n_walkers % 2 or n_walkers < min_w:
+        raise ValueError(f"need an even number of walkers >= {min_w} for {n_params} parameters "
+                         f"with these moves, got {n_walkers}")
     names = tuple(names) if names is not None else tuple(f"p{i}" for i in range(n_params))
     if len(names) != n_params:
         raise ValueError(f"{len(names)} names for {n_params} parameters")
@@ -427,7 +446,7 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
         backend.reset(n_walkers, n_params)
     counter = [0, 0]
     sampler = emcee.EnsembleSampler(n_walkers, n_params, _safe_log_prob(log_prob, counter),
-                                    vectorize=True, backend=backend)
+                                    vectorize=True, backend=backend, moves=moves)
     if fresh:
         init = emcee.State(p0, random_state=np.random.RandomState(settings.seed).get_state())
     else:
@@ -459,7 +478,7 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
         with _deferred_interrupts() as flag:
             if todo and not ok:
                 for state in sampler.sample(init, iterations=todo, store=True,
-                                            skip_initial_state_check=not fresh):
+                                            skip_initial_state_check=not fresh or min_w == 2):
                     coords = np.array(state.coords)
                     chain_parts.append(coords[None])
                     n_acc_recent += np.any(coords != last, axis=-1)

@@ -74,6 +74,9 @@ class RenderSettings:
     supersample : int        Ideal image drawn at this multiple of the resolution.
     margin_px : int          Margin of the ideal image beyond the frame, px.
     distance_mm : float      Camera distance to the fretboard target point.
+    views : tuple of str     The camera rig of the chord photos: one photo per
+                             view and chord, all of the same hand pose
+                             (:data:`CHORD_VIEWS`; names of :data:`VIEW_POSES`).
     """
 
     noise_sigma: float = 2.0
@@ -82,6 +85,7 @@ class RenderSettings:
     supersample: int = 2
     margin_px: int = 90
     distance_mm: float = 560.0
+    views: tuple = ("top", "side")
 
 
 # ------------------------------------------------------------------ geometry
@@ -110,6 +114,28 @@ def chord_camera_pose(rng, anchor_x_mm: float, settings: RenderSettings) -> Pose
     return look_at(eye, tgt, down)
 
 
+def side_camera_pose(rng, anchor_x_mm: float, settings: RenderSettings) -> Pose:
+    """A camera low on the treble side, towards the body, looking up the neck at
+    the palm side of the hand, jittered.
+
+    From above the fretboard (:func:`chord_camera_pose`) the thumb is hidden
+    behind the neck; from here (22° above the string plane, 62° from the
+    treble side towards the bridge) it is seen past the treble edge, with
+    the palm, while the neck markers stay in view.
+    """
+    tgt = np.array([100.0 + 0.5 * (anchor_x_mm - 60.0) + rng.uniform(-15, 15), 20.0 + rng.uniform(-10, 10),
+                    -30.0])
+    el = np.radians(22.0 + rng.uniform(-3, 3))
+    az = np.radians(62.0 + rng.uniform(-5, 5))
+    d = np.array([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)])
+    eye = tgt + 0.93 * settings.distance_mm * rng.uniform(0.97, 1.04) * d
+    return look_at(eye, tgt, (0.0, 0.0, -1.0))
+
+
+#: Chord-photo camera poses by view name: ``f(rng, anchor_x_mm, settings) -> Pose``.
+VIEW_POSES = {"top": chord_camera_pose, "side": side_camera_pose}
+
+
 def board_camera_pose(rng, spec, camera: Camera, margin_mm: float = 10.0, tries: int = 200) -> Pose:
     """A random board pose with the whole board (paper) in view."""
     import cv2
@@ -119,20 +145,53 @@ def board_camera_pose(rng, spec, camera: Camera, margin_mm: float = 10.0, tries:
                       [w + margin_mm, h + margin_mm, 0], [-margin_mm, h + margin_mm, 0]], float)
     c = np.array([w / 2, h / 2, 0.0])
     W, H = camera.image_size
+    # The board fills the same part of the view whatever the image size: the
+    # field of view is fixed (f = 1100 px at 1280 px width), so distance and
+    # offsets are too (1280x960 as before; 640x480 sees the same views at half
+    # the pixels); only the pixel margin scales. (The distance used to scale
+    # with f, which put the board twice as large as a 640x480 frame.)
+    s = camera.image_size[0] / 1280.0
+    pad = 15.0 * s
     for _ in range(tries):
         ang = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.35, 0.35)])
         R = cv2.Rodrigues(ang)[0]
-        D = rng.uniform(330.0, 520.0) * camera.fx / 1100.0
+        D = rng.uniform(330.0, 520.0) * (camera.fx / (1100.0 * s))     # 1 for the default camera
         t = np.array([rng.uniform(-60, 60), rng.uniform(-45, 45), D]) - R @ c
         pose = Pose.from_Rt(R, t)
         uv = camera.project(paper, pose)
-        if np.all(uv[:, 0] > 15) and np.all(uv[:, 0] < W - 15) and np.all(uv[:, 1] > 15) \
-                and np.all(uv[:, 1] < H - 15) and np.all(pose.apply(paper)[:, 2] > 50):
+        if np.all(uv[:, 0] > pad) and np.all(uv[:, 0] < W - pad) and np.all(uv[:, 1] > pad) \
+                and np.all(uv[:, 1] < H - pad) and np.all(pose.apply(paper)[:, 2] > 50):
             return pose
     raise RuntimeError("could not place the board in view; is the camera's focal length sensible?")
 
 
 # ------------------------------------------------------------------ canvas
+
+#: A neck marker counts as visible in the truth when fully in the frame, at least
+#: 98 % unoccluded, and decodable: each of its 6 cells across (4 data + border)
+#: at least this many px on its shortest projected side (a far, foreshortened
+#: headstock marker in the side view is in frame but too small to read).
+NECK_MARKER_MIN_CELL_PX = 3.0
+_NECK_MARKER_CELLS = 6
+
+#: Near clipping plane of the renderer, mm (the side view sits above the guitar
+#: body, part of which is behind the camera).
+_NEAR_MM = 20.0
+
+
+def _clip_near(p_cam) -> np.ndarray:
+    """A planar polygon (n, 3), camera frame, clipped to z >= :data:`_NEAR_MM`."""
+    p = np.asarray(p_cam, float).reshape(-1, 3)
+    if np.all(p[:, 2] >= _NEAR_MM):
+        return p
+    out = []
+    for a, b in zip(p, np.roll(p, -1, axis=0)):
+        if a[2] >= _NEAR_MM:
+            out.append(a)
+        if (a[2] >= _NEAR_MM) != (b[2] >= _NEAR_MM):
+            out.append(a + (_NEAR_MM - a[2]) / (b[2] - a[2]) * (b - a))
+    return np.asarray(out).reshape(-1, 3)
+
 
 class _Canvas:
     """Supersampled ideal-pinhole image with margin, plus a label image."""
@@ -162,6 +221,9 @@ class _Canvas:
     def poly(self, p_cam, bgr, label=_LABEL_OTHER):
         import cv2
 
+        p_cam = _clip_near(p_cam)
+        if len(p_cam) < 3:
+            return
         pts = self._pts(p_cam).reshape(-1, 1, 2)
         cv2.fillPoly(self.img, [pts], bgr, cv2.LINE_8, 4)
         cv2.fillPoly(self.lab, [pts], int(label), cv2.LINE_8, 4)
@@ -169,7 +231,16 @@ class _Canvas:
     def line(self, a_cam, b_cam, width_mm, bgr, label=_LABEL_OTHER):
         import cv2
 
-        za = (np.asarray(a_cam)[2] + np.asarray(b_cam)[2]) / 2
+        a_cam, b_cam = np.asarray(a_cam, float), np.asarray(b_cam, float)
+        if min(a_cam[2], b_cam[2]) < _NEAR_MM:         # cut at the near plane
+            if max(a_cam[2], b_cam[2]) < _NEAR_MM:
+                return
+            s = (_NEAR_MM - a_cam[2]) / (b_cam[2] - a_cam[2])
+            if a_cam[2] < _NEAR_MM:
+                a_cam = a_cam + s * (b_cam - a_cam)
+            else:
+                b_cam = a_cam + s * (b_cam - a_cam)
+        za = (a_cam[2] + b_cam[2]) / 2
         th = max(1, int(round(self.K[0, 0] * width_mm / max(za, 1e-6))))
         pa, pb = self._pts(np.stack([a_cam, b_cam]))
         cv2.line(self.img, tuple(pa), tuple(pb), bgr, th, cv2.LINE_8, 4)
@@ -396,7 +467,9 @@ def render_chord_photo(landmarks_mm, pose: Pose, camera: Camera, neck=None, layo
         x1, y1 = np.ceil(q.max(0)).astype(int)
         d1, d2 = q[2] - q[0], q[3] - q[1]
         area = 0.5 * abs(d1[0] * d2[1] - d1[1] * d2[0])
-        if np.count_nonzero(cv.lab[max(y0, 0):y1, max(x0, 0):x1] == 100 + m.id) >= 0.98 * area:
+        side_px = np.min(np.linalg.norm(c_uv - np.roll(c_uv, -1, axis=0), axis=1))
+        if np.count_nonzero(cv.lab[max(y0, 0):y1, max(x0, 0):x1] == 100 + m.id) >= 0.98 * area \
+                and side_px >= _NECK_MARKER_CELLS * NECK_MARKER_MIN_CELL_PX:
             vis_markers.append(m.id)
     img = _finish(cv, camera, settings, rng)
     return ChordPhoto(img, uv, Lc, visible, frac, tuple(vis_markers))
@@ -522,25 +595,27 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
         for a, palm in poses:
             lm = np.asarray(forward_kinematics(np.asarray(a, float), np.asarray(palm, float), player.hand))
             true.append((np.asarray(a, float), np.asarray(palm, float), lm, False, np.zeros(5)))
+    views = tuple(settings.views)
+    bad = [v for v in views if v not in VIEW_POSES]
+    if not views or bad:
+        raise ValueError(f"unknown chord-photo view(s) {bad or views}: choose from {sorted(VIEW_POSES)}")
     photos, chord_paths = [], []
+    n_done, n_all = 0, len(valid) * len(views) + n_board_views
     for k, pos in enumerate(valid):
         a, palm, lm, converged, tip_err = true[k]
-        pose = chord_camera_pose(rng, float(np.mean(lm[[8, 12, 16], 0])), settings)
-        ph = render_chord_photo(lm, pose, camera, neck, layout, settings, rng)
-        name = f"chord_{k:03d}_{_safe(pos.id)}.png"
-        ok, buf = cv2.imencode(".png", ph.image)
-        atomic_write_bytes(out / name, buf.tobytes())
-        chord_paths.append(out / name)
-        photos.append({
-            "image": name, "chord": pos.id, "pose": pose.to_json(),
-            "a": a.tolist(), "palm": palm.tolist(),
-            "landmarks_mm": lm.tolist(), "landmarks_cam_mm": ph.landmarks_cam_mm.tolist(),
-            "landmarks_px": ph.landmarks_px.tolist(), "visible": [bool(v) for v in ph.visible],
-            "visible_fraction": [float(v) for v in ph.visible_fraction],
-            "neck_markers_visible": [int(i) for i in ph.neck_markers_visible],
-            "converged": converged, "tip_error_mm": tip_err.tolist()})
-        if progress:
-            progress(k + 1, len(valid) + n_board_views)
+        shot = f"chord_{k:03d}_{_safe(pos.id)}"
+        for v, view in enumerate(views):
+            pose = VIEW_POSES[view](rng, float(np.mean(lm[[8, 12, 16], 0])), settings)
+            ph = render_chord_photo(lm, pose, camera, neck, layout, settings, rng)
+            # several views of one pose: <shot>.view<N>.png, which `vpcalib measure` fits together
+            name = f"{shot}.png" if len(views) == 1 else f"{shot}.view{v}.png"
+            ok, buf = cv2.imencode(".png", ph.image)
+            atomic_write_bytes(out / name, buf.tobytes())
+            chord_paths.append(out / name)
+            photos.append(_truth_photo(name, shot, view, pos, pose, a, palm, lm, ph, converged, tip_err))
+            n_done += 1
+            if progress:
+                progress(n_done, n_all)
     boards, board_paths = [], []
     for k in range(n_board_views):
         pose = board_camera_pose(rng, board, camera)
@@ -551,7 +626,7 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
         board_paths.append(out / name)
         boards.append({"image": name, "pose": pose.to_json()})
         if progress:
-            progress(len(valid) + k + 1, len(valid) + n_board_views)
+            progress(len(valid) * len(views) + k + 1, n_all)
     truth = {"format": "vpcalib.synth_truth", "version": 1, "seed": int(seed),
              "image_size": list(camera.image_size),
              "player": player.to_json(), "camera": camera.to_json(), "neck": neck.to_json(),
@@ -560,11 +635,21 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
              "pose_source": "energy_minimum" if poses is None else "given",
              "render": {"noise_sigma": settings.noise_sigma, "blur_sigma_px": settings.blur_sigma_px,
                         "gain_range": list(settings.gain_range), "supersample": settings.supersample,
-                        "marker_radius_mm": MARKER_RADIUS_MM},
+                        "marker_radius_mm": MARKER_RADIUS_MM, "views": list(views)},
              "photos": photos, "board_photos": boards,
              "skipped": [{"chord": c, "reason": r} for c, r in skipped]}
     write_json(out / "truth.json", truth, "synth_truth")
     return SynthSet(out, truth, tuple(chord_paths), tuple(board_paths), tuple(skipped))
+
+
+def _truth_photo(name, shot, view, pos, pose, a, palm, lm, ph, converged, tip_err) -> dict:
+    return {"image": name, "shot": shot, "view": view, "chord": pos.id, "pose": pose.to_json(),
+            "a": a.tolist(), "palm": palm.tolist(),
+            "landmarks_mm": lm.tolist(), "landmarks_cam_mm": ph.landmarks_cam_mm.tolist(),
+            "landmarks_px": ph.landmarks_px.tolist(), "visible": [bool(v) for v in ph.visible],
+            "visible_fraction": [float(v) for v in ph.visible_fraction],
+            "neck_markers_visible": [int(i) for i in ph.neck_markers_visible],
+            "converged": converged, "tip_error_mm": tip_err.tolist()}
 
 
 def read_truth(path) -> dict:

@@ -6,7 +6,8 @@ def add_parser(sub):
     p = sub.add_parser("sample", help="sample the posterior of a calibration (emcee, HDF5 chain)",
                        description="Run emcee on the calibration's log-posterior (same misfit, priors "
                                    "and gauge as `vpcalib calibrate`), walkers started around the "
-                                   "optimum by its Laplace covariance. Stops when the chain is >= "
+                                   "optimum by its Laplace covariance; moves: Laplace independence "
+                                   "proposals mixed with emcee's stretch move. Stops when the chain is >= "
                                    "--tau-factor autocorrelation times long or after --steps steps "
                                    "(the total, counting resumed steps). Ctrl-C stops cleanly after "
                                    "the current step; --resume continues a stopped or killed run.")
@@ -14,7 +15,11 @@ def add_parser(sub):
     p.add_argument("--out", default="posterior.h5", help="chain file (HDF5)")
     p.add_argument("--steps", type=int, default=5000, help="total step budget (default 5000)")
     p.add_argument("--walkers", type=int, default=None, help="walkers (even, >= 2 x parameters; "
-                                                             "default 2 x parameters + 2)")
+                                                             "default 2 x parameters + 2; with "
+                                                             "--laplace-weight 1 any even number, default 16)")
+    p.add_argument("--laplace-weight", type=float, default=None,
+                   help="probability per step of the Laplace independence move (the rest: emcee's "
+                        "stretch move); default 0.8, 0: stretch only")
     p.add_argument("--resume", action="store_true", help="continue the chain in --out")
     p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
     p.add_argument("--check-every", type=int, default=100, help="steps between convergence checks")
@@ -39,6 +44,11 @@ def run(args) -> int:
             raise InputError("must be >= 1", field="--" + name.replace("_", "-"))
     if not args.tau_factor > 0 or not args.init_scale > 0:
         raise InputError("must be > 0", field="--tau-factor/--init-scale")
+    from ..posterior import DEFAULT_LAPLACE_WEIGHT
+
+    lw = DEFAULT_LAPLACE_WEIGHT if args.laplace_weight is None else args.laplace_weight
+    if not 0.0 <= lw <= 1.0:
+        raise InputError(f"{lw} is not a probability", field="--laplace-weight", fix="give a number in [0, 1]")
     from pathlib import Path
 
     if Path(args.out).exists() and not args.resume:
@@ -49,7 +59,7 @@ def run(args) -> int:
     settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
                                tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
     rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
-                           init_scale=args.init_scale)
+                           init_scale=args.init_scale, laplace_weight=lw)
     print(f"{rep.n_steps} steps x {rep.n_walkers} walkers ({rep.steps_this_run} this run, "
           f"{rep.wall_s:.1f} s, {rep.n_logprob_evals / max(rep.wall_s, 1e-9):.0f} log-prob evals/s); "
           f"acceptance {rep.acceptance:.2f}")

@@ -19,6 +19,10 @@ def add_parser(sub):
     p.add_argument("--height", type=int, default=960, help="image height px")
     p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
     p.add_argument("--blur", type=float, default=0.6, help="blur sigma, px")
+    p.add_argument("--views", default="top,side",
+                   help="camera rig of the chord photos: comma-separated views ('top': above the "
+                        "fretboard; 'side': low on the treble side, sees the thumb); several views give "
+                        "<shot>.view<N>.png, fitted together by 'vpcalib measure'")
     p.add_argument("--save-player", default=None, help="also write the player used (a template to edit)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
@@ -47,7 +51,13 @@ def run(args) -> int:
     if not lib:
         raise InputError("no chord positions to render", path=str(args.chords))
     board = parse_board(args.board)
-    settings = RenderSettings(noise_sigma=args.noise, blur_sigma_px=args.blur)
+    from ..synth import VIEW_POSES
+
+    views = tuple(v.strip() for v in args.views.split(",") if v.strip())
+    if not views or any(v not in VIEW_POSES for v in views):
+        raise InputError(f"unknown view in {args.views!r}", field="--views",
+                         fix=f"comma-separated names from {', '.join(sorted(VIEW_POSES))}")
+    settings = RenderSettings(noise_sigma=args.noise, blur_sigma_px=args.blur, views=views)
 
     def progress(k, n):
         if not args.quiet:
@@ -63,7 +73,8 @@ def run(args) -> int:
         print(f"skipped {cid}: {why}", file=sys.stderr)
     photos = res.truth["photos"]
     nvis = [sum(p["visible"]) for p in photos]
-    print(f"wrote {len(photos)} chord photos (visible landmarks {min(nvis) if nvis else 0}-"
+    print(f"wrote {len(photos)} chord photos ({len(views)} view(s) a chord; visible"
+          f" landmarks {min(nvis) if nvis else 0}-"
           f"{max(nvis) if nvis else 0} of 21), {len(res.board_images)} board photos and "
           f"{res.out_dir / 'truth.json'}")
     return 0 if photos or res.board_images else 1

@@ -1,0 +1,76 @@
+"""The fast batched log-posterior (vpcalib.logprob, vpcalib.continuation)
+equals the calibration's own log_posterior, which solves every chord with
+the core minimiser; the corrector's certificate is honest (fallbacks happen
+where it cannot converge, and the result is still exact)."""
+import numpy as np
+import pytest
+
+from vpcalib._jax import jax, jnp
+from vpcalib.calibrate import DEFAULT_CONFIG, log_posterior, unpack_theta
+from vpcalib.continuation import near_minima
+from vpcalib.logprob import hessian_coefficients, log_posterior_batch, sampling_anchor
+from vpcalib.player import default_player
+from vpcalib.posterior import BatchedLogPosterior, initial_walkers, synthetic_calibration
+
+CHORDS = ["C", "G", "Am", "E"]
+
+
+W = 8  # one batch shape for every call: one compilation
+
+
+@pytest.fixture(scope="module")
+def cal():
+    # the default sharing: a0 entries and log-weights, as the demo samples
+    res = synthetic_calibration(default_player(), CHORDS, sharing=DEFAULT_CONFIG["sharing"], seed=4).fit
+    return res, sampling_anchor(res.problem)
+
+
+_plain = jax.jit(jax.vmap(log_posterior, in_axes=(0, None)))
+
+
+def test_equals_core_minimiser_density(cal):
+    res, anchor = cal
+    prob = res.problem
+    walkers = np.concatenate([
+        initial_walkers(res.theta, res.cov, prob.lower, prob.upper, 6, seed=1, scale=1.0),
+        initial_walkers(res.theta, res.cov, prob.lower, prob.upper, 2, seed=2, scale=4.0)])
+    fast = log_posterior_batch(jnp.asarray(walkers), prob, anchor)
+    ref = np.asarray(_plain(jnp.asarray(walkers), prob))
+    assert np.all(np.isfinite(ref))
+    np.testing.assert_allclose(np.asarray(fast.value), ref, rtol=0, atol=1e-5)
+
+
+def test_corrector_is_exact_at_the_anchor_and_certifies_nearby(cal):
+    res, anchor = cal
+    prob = res.problem
+    f = jax.jit(lambda t: near_minima(t, unpack_theta(t, prob), prob.targets, prob.hand, anchor,
+                                      hessian_coefficients(t, prob, anchor)))
+    at = f(jnp.asarray(res.theta))
+    assert bool(jnp.all(at.ok))
+    np.testing.assert_allclose(np.asarray(at.y), np.asarray(anchor.y), atol=1e-9)
+    near = res.theta + 0.1 * np.sqrt(np.clip(np.diag(res.cov), 0, None))
+    assert bool(jnp.all(f(jnp.asarray(near)).ok))
+
+
+def test_far_walkers_fall_back_and_stay_exact(cal):
+    res, anchor = cal
+    prob = res.problem
+    lo, hi = np.asarray(prob.lower), np.asarray(prob.upper)
+    # half-way to the prior bounds: far outside the posterior
+    far = np.stack([res.theta + 0.5 * (hi - res.theta), res.theta + 0.5 * (lo - res.theta)] * (W // 2))
+    fast = log_posterior_batch(jnp.asarray(far), prob, anchor)
+    assert int(fast.n_fallback) > 0
+    ref = np.asarray(_plain(jnp.asarray(far), prob))
+    np.testing.assert_allclose(np.asarray(fast.value), ref, rtol=1e-9, atol=1e-5)
+
+
+def test_outside_support_is_minus_inf_and_chunking_is_transparent(cal):
+    res, anchor = cal
+    prob = res.problem
+    f = BatchedLogPosterior(prob, chunk=W, anchor=anchor)
+    x = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, 2 * W - 3, seed=3)
+    x[1] = np.asarray(prob.upper) + 1.0
+    v = f(x)   # two chunks, the last padded
+    assert v.shape == (2 * W - 3,) and v[1] == -np.inf and np.all(np.isfinite(np.delete(v, 1)))
+    np.testing.assert_allclose(v[:W], f(x[:W]), atol=0)
+    assert f.n_evals == 3 * W - 3

@@ -1,0 +1,185 @@
+"""Energy minima of nearby parameters: predictor-corrector from a solved anchor.
+
+The posterior (DESIGN §6) evaluates the inner minima y*(θ) (N chords × 26
+unknowns) at hundreds of thousands of θ, all close to the calibration optimum
+θ̂ where y*(θ̂) is already known to rounding. Re-running Levenberg-Marquardt
+from y*(θ̂) costs ~25 Gauss-Newton steps a chord (its tail is linear where
+the palm trades against the fingers). Here instead:
+
+* **predictor**: y₀ = y*(θ̂) + S (θ − θ̂), with S = dy*/dθ at θ̂ (implicit
+  differentiation, computed once);
+* **corrector**: a few chord-Newton steps y ← y − H⁻¹ ∇E(y; θ) on the free
+  set, with H the energy Hessian at the anchor's y*(θ̂) but for the new θ:
+  H(θ) = H̄ + Σ_p c_p(θ) G_p, G_p = ∂H/∂θ_p at θ̂. The energy is linear in
+  its weights, so with c_p = exp(θ_p − θ̂_p) − 1 for a log-weight this is
+  exact at y*(θ̂) (:mod:`vpcalib.logprob` supplies c). Its inverse is then
+  refined by BFGS updates, since a fixed matrix leaves a slow linear tail
+  where the palm trades against the fingers. Each step costs one gradient
+  and a 26×26 factorisation (an exact Hessian per step would cost ~60
+  gradients). A step that raises the energy is refused and the next one
+  shortened, so a poor start cannot run away.
+
+The result is *checked*, not trusted: a chord is ``ok`` only if the last
+corrector step moved it by less than ``xtol`` (free unknowns) and every
+unknown held on a bound still has its gradient pushing outwards (the active
+set did not change). Callers re-solve the chords that are not ok with the
+core minimiser (:func:`vpcalib.posterior` does), so the minima are exact
+either way; the corrector only makes the common case cheap.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+from ._jax import jax, jnp
+from .chords import ChordTargets
+from .energy import Args, energy
+from .hand import HandGeometry
+from .params import EnergyParams
+from .solve import box_bounds
+
+#: Corrector steps after the predictor (each: one gradient + a BFGS update).
+CORRECTOR_STEPS = 12
+#: A chord is converged when its last corrector step is below this (normalised
+#: angles, mm, rad): well below 1e-4 in the log-likelihood at typical weights.
+XTOL = 1e-7
+#: A bound unknown whose gradient is below this (energy per unit) counts as
+#: held whichever way the gradient points (rounding at a degenerate bound).
+GTOL = 1e-9
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Anchor:
+    """A solved point (θ̂, y*(θ̂)) and what the corrector needs there.
+
+    Attributes
+    ----------
+    theta : (P,) float64               θ̂
+    y : (N, 26) float64                y*(θ̂) per chord
+    sensitivity : (N, 26, P)           dy*/dθ at θ̂ (0 on the active bounds)
+    hessian : (N, 26, 26)              ∇²E at y*(θ̂), θ̂
+    hessian_sensitivity : (N, P, 26, 26)  ∂(∇²E)/∂θ_p at y*(θ̂), θ̂
+    """
+
+    theta: jax.Array
+    y: jax.Array
+    sensitivity: jax.Array
+    hessian: jax.Array
+    hessian_sensitivity: jax.Array
+
+
+class NearMinima(NamedTuple):
+    """Corrector output for a batch of chords."""
+
+    y: jax.Array          # (N, 26) minima
+    ok: jax.Array         # (N,) bool: converged with the anchor's active set
+    step_max: jax.Array   # (N,) size of the last corrector step (free unknowns)
+
+
+def free_set(y: jax.Array, g: jax.Array) -> jax.Array:
+    """Unknowns (26,) not held on a bound: a bound counts as active when the
+    gradient ``g`` pushes outwards through it."""
+    lo, hi = box_bounds()
+    return ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
+
+
+def _factor(h: jax.Array, free: jax.Array):
+    ff = free[:, None] & free[None, :]
+    scale = jnp.max(jnp.abs(jnp.diag(h)))
+    # a 1e-12 relative ridge keeps a flat direction from making it singular
+    a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
+    return jax.scipy.linalg.lu_factor(a_mat)
+
+
+def make_anchor(theta: jax.Array, y: jax.Array, unpack: Callable[[jax.Array], EnergyParams],
+                targets: ChordTargets, hand: HandGeometry, sensitivity: jax.Array) -> Anchor:
+    """The anchor at θ̂ (traceable; batched over the chords of ``targets``).
+
+    Parameters
+    ----------
+    theta : (P,)           θ̂
+    y : (N, 26)            the minima at θ̂ (converged: a Newton-polished solve)
+    unpack : callable      θ (P,) -> EnergyParams, shared by the chords
+    targets : ChordTargets with a leading chord axis N
+    hand : HandGeometry
+    sensitivity : (N, 26, P)  dy*/dθ at θ̂
+    """
+    theta = jnp.asarray(theta)
+
+    def one(yc, tc):
+        def hess(th):
+            return jax.hessian(energy)(yc, Args(unpack(th), tc, hand))
+
+        dh = jnp.moveaxis(jax.jacfwd(hess)(theta), -1, 0)      # (P, 26, 26)
+        return hess(theta), dh
+
+    h, dh = jax.vmap(one)(y, targets)
+    return Anchor(theta=theta, y=y, sensitivity=sensitivity, hessian=h,
+                  hessian_sensitivity=dh)
+
+
+def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+                anchor: Anchor, coef: jax.Array, n_steps: int = CORRECTOR_STEPS,
+                xtol: float = XTOL) -> NearMinima:
+    """Minima (N, 26) at θ by predictor + ``n_steps`` corrector steps (traceable).
+
+    ``params`` is θ unpacked; ``coef`` (P,) the c_p(θ) of the module doc
+    (θ − θ̂ gives the first-order Hessian); ``targets`` and ``anchor`` have
+    the chord axis N. Chords with ``ok`` False need a full solve.
+    """
+    lo, hi = box_bounds()
+    dtheta = jnp.asarray(theta) - anchor.theta
+    y0 = jnp.clip(anchor.y + jnp.einsum("nip,p->ni", anchor.sensitivity, dtheta), lo, hi)
+
+    def one(y, tc, h, dh):
+        e_g = jax.value_and_grad(lambda yy: energy(yy, Args(params, tc, hand)))
+
+        def step(carry, _):
+            y, e, g, hk, alpha, _, _ = carry
+
+            def solve(free):
+                return -jax.scipy.linalg.lu_solve(_factor(hk, free), jnp.where(free, g, 0.0))
+
+            # active set re-decided each step (joints reach or leave bounds),
+            # then, as in the core LM, bounds the step would cross are frozen
+            # and the step re-solved; otherwise a joint on a bound cycles
+            free = free_set(y, g)
+            d = solve(free)
+            free = free & ~(((y <= lo) & (d < 0)) | ((y >= hi) & (d > 0)))
+            d_full = solve(free)
+            d = alpha * d_full
+            y_new = jnp.clip(y + d, lo, hi)
+            e_new, g_new = e_g(y_new)
+            # safeguard: far from the anchor the model can be wrong; a step
+            # that raises E is refused and the next one shortened
+            accept = jnp.isfinite(e_new) & (e_new <= e + 1e-12 * jnp.abs(e))
+            # BFGS update: the anchor Hessian is close, and the update removes
+            # the slow linear tail a fixed matrix leaves
+            sv, u = y_new - y, g_new - g
+            hs = hk @ sv
+            shs, su = jnp.dot(sv, hs), jnp.dot(sv, u)
+            good = accept & (su > 1e-12 * jnp.linalg.norm(sv) * jnp.linalg.norm(u)) & (shs > 0)
+            hk = jnp.where(good, hk - jnp.outer(hs, hs) / jnp.where(good, shs, 1.0)
+                           + jnp.outer(u, u) / jnp.where(good, su, 1.0), hk)
+            y, e, g = (jnp.where(accept, y_new, y), jnp.where(accept, e_new, e),
+                       jnp.where(accept, g_new, g))
+            alpha = jnp.where(accept, jnp.minimum(1.0, 2.0 * alpha), 0.25 * alpha)
+            # convergence is judged on the full (undamped) step, accepted or not:
+            # at the optimum rounding may refuse a step of 1e-12
+            dmax = jnp.max(jnp.abs(d_full))
+            return (y, e, g, hk, alpha, dmax, free), None
+
+        h0 = h + jnp.einsum("p,pij->ij", coef, dh)
+        e0, g0 = e_g(y)
+        init = (y, e0, g0, h0, jnp.asarray(1.0), jnp.asarray(jnp.inf), jnp.ones(y.shape, bool))
+        (y, _, g, _, _, dmax, free), _ = jax.lax.scan(step, init, None, length=n_steps)
+        # certified: the last step was tiny and took the active set that the
+        # final gradient confirms (free ones are checked by the step size: a
+        # clipped step is not small)
+        held = jnp.all(free | ~free_set(y, g) | (jnp.abs(g) <= GTOL))
+        ok = jnp.isfinite(dmax) & (dmax <= xtol) & held & jnp.all(jnp.isfinite(y))
+        return y, ok, dmax
+
+    y, ok, dmax = jax.vmap(one)(y0, targets, anchor.hessian, anchor.hessian_sensitivity)
+    return NearMinima(y=y, ok=ok, step_max=dmax)
