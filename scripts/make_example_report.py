@@ -52,7 +52,7 @@ def main(argv=None) -> int:
                        progression=s.progression, embed=False,
                        title="vpcalib example report (demo, built-in synthetic player)")
     summary = json.loads((Path(a.work) / "summary.json").read_text())
-    summary["files"] = {k: str(Path(v).relative_to(Path(a.work).resolve()))
+    summary["files"] = {k: str(Path(v).resolve().relative_to(Path(a.work).resolve()))
                         if Path(v).resolve().is_relative_to(Path(a.work).resolve()) else v
                         for k, v in summary["files"].items()}
     summary["regenerate"] = "python scripts/make_example_report.py" + (" --small" if a.small else "")

@@ -166,3 +166,20 @@ def test_existing_chain_is_not_overwritten_without_resume(work, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "--resume" in err
     assert (d / "post.h5").read_bytes() == before
+
+
+def test_resumed_cli_chain_equals_uninterrupted(work):
+    # the Laplace + stretch moves draw from emcee's stored random state, so a
+    # stop-and-resume is step for step the uninterrupted chain
+    from vpcalib.sampler import read_chain
+
+    d, _ = work
+    args = ["sample", str(d / "cal_a.json"), "--out", str(d / "part.h5"), "--walkers", "6",
+            "--check-every", "20", "--quiet"]
+    assert main(args + ["--steps", "30"]) == 0
+    assert main(args + ["--steps", "60", "--resume"]) == 0
+    part, lp_part = read_chain(d / "part.h5")
+    full, lp_full = read_chain(d / "post.h5")
+    assert part.shape == full.shape == (60, 6, len(full[0, 0]))
+    np.testing.assert_array_equal(part, full)
+    np.testing.assert_array_equal(lp_part, lp_full)

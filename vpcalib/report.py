@@ -143,7 +143,17 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
     from .render_cv import BONES
 
     plt = _plt()
-    ok = [p for p in measurements["photos"] if p.get("status") != "failed" and "landmarks_px" in p]
+    ok = []
+    for p in measurements["photos"]:
+        if p.get("status") == "failed" or "landmarks_px" not in p:
+            continue
+        ok.append(p)
+        # the other views of a shot (fitted jointly with the first)
+        for v in (p.get("diagnostics") or {}).get("views") or []:
+            if "landmarks_px" in v and "observed_px" in v:
+                ok.append({"image": v["image"], "chord": p["chord"], "landmarks_px": v["landmarks_px"],
+                           "observed_px": v["observed_px"],
+                           "reproj_rms_px": v.get("reproj_rms_px", p["reproj_rms_px"])})
     ok = ok[:max_photos]
     out = []
     for start in range(0, len(ok), 6):
