@@ -2,7 +2,7 @@
 stage issues' tolerances, every file it writes validates, the report is complete
 and renders in Chromium.
 
-Tolerances (stage issues 4-6): camera RMS < 0.5 px; measured joint angles
+Tolerances (stage issues 4-6): camera RMS < 0.5 px; measured joint angles (all DOFs)
 within 3 deg RMS of the truth; held-out chords predicted within 3 deg RMS of
 their true angles.
 """
