@@ -63,8 +63,8 @@ class DemoSettings:
     board_views: int = 10
     image_size: tuple = (1280, 960)
     seed: int = 0
-    sample_steps: int = 600
-    tau_factor: float = 20.0
+    sample_steps: int = 400
+    tau_factor: float = 50.0
     walkers: int | None = None
     draws: int = 32
     progression: str = "C:1 Am:1 Dm:1 G:1"
@@ -79,7 +79,7 @@ class DemoSettings:
     def small(seed: int = 0) -> "DemoSettings":
         """The reduced demo (for the test): fewer chords, photos and steps."""
         return DemoSettings(chords=SMALL_CHORDS, holdout=("A7", "E7"), board_views=6,
-                            image_size=(1280, 960), seed=seed, sample_steps=60, tau_factor=20.0,
+                            image_size=(1280, 960), seed=seed, sample_steps=60, tau_factor=50.0,
                             draws=16, progression="C:0.6 Am:0.6 G:0.6", fps=10.0, max_iter=25)
 
 
