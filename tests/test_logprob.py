@@ -8,7 +8,7 @@ import pytest
 from vpcalib._jax import jax, jnp
 from vpcalib.calibrate import DEFAULT_CONFIG, log_posterior, unpack_theta
 from vpcalib.continuation import near_minima
-from vpcalib.logprob import hessian_coefficients, log_posterior_batch, sampling_anchor
+from vpcalib.logprob import log_posterior_batch, sampling_anchor
 from vpcalib.player import default_player
 from vpcalib.posterior import BatchedLogPosterior, initial_walkers, synthetic_calibration
 
@@ -43,8 +43,7 @@ def test_equals_core_minimiser_density(cal):
 def test_corrector_is_exact_at_the_anchor_and_certifies_nearby(cal):
     res, anchor = cal
     prob = res.problem
-    f = jax.jit(lambda t: near_minima(t, unpack_theta(t, prob), prob.targets, prob.hand, anchor,
-                                      hessian_coefficients(t, prob, anchor)))
+    f = jax.jit(lambda t: near_minima(t, unpack_theta(t, prob), prob.targets, prob.hand, anchor))
     at = f(jnp.asarray(res.theta))
     assert bool(jnp.all(at.ok))
     np.testing.assert_allclose(np.asarray(at.y), np.asarray(anchor.y), atol=1e-9)

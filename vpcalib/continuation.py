@@ -12,7 +12,7 @@ the palm trades against the fingers). Here instead:
   set, with H the energy Hessian at the anchor's y*(θ̂) but for the new θ:
   H(θ) = H̄ + Σ_p c_p(θ) G_p, G_p = ∂H/∂θ_p at θ̂. The energy is linear in
   its weights, so with c_p = exp(θ_p − θ̂_p) − 1 for a log-weight this is
-  exact at y*(θ̂) (:mod:`vpcalib.logprob` supplies c). Its inverse is then
+  exact at y*(θ̂) (the anchor records which θ are log-weights). Its inverse is then
   refined by BFGS updates, since a fixed matrix leaves a slow linear tail
   where the palm trades against the fingers. Each step costs one gradient
   and a 26×26 factorisation (an exact Hessian per step would cost ~60
@@ -23,7 +23,7 @@ The result is *checked*, not trusted: a chord is ``ok`` only if the last
 corrector step moved it by less than ``xtol`` (free unknowns) and every
 unknown held on a bound still has its gradient pushing outwards (the active
 set did not change). Callers re-solve the chords that are not ok with the
-core minimiser (:func:`vpcalib.posterior` does), so the minima are exact
+core minimiser (:func:`vpcalib.logprob.log_posterior_batch` does), so the minima are exact
 either way; the corrector only makes the common case cheap.
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ from .chords import ChordTargets
 from .energy import Args, energy
 from .hand import HandGeometry
 from .params import EnergyParams
-from .solve import box_bounds
+from .solve import box_bounds, free_block, free_set
 
 #: Corrector steps after the predictor (each: one gradient + a BFGS update).
 CORRECTOR_STEPS = 12
@@ -60,6 +60,7 @@ class Anchor:
     sensitivity : (N, 26, P)           dy*/dθ at θ̂ (0 on the active bounds)
     hessian : (N, 26, 26)              ∇²E at y*(θ̂), θ̂
     hessian_sensitivity : (N, P, 26, 26)  ∂(∇²E)/∂θ_p at y*(θ̂), θ̂
+    log_weight : (P,) bool             θ entries that scale energy weights as exp(θ_p)
     """
 
     theta: jax.Array
@@ -67,6 +68,7 @@ class Anchor:
     sensitivity: jax.Array
     hessian: jax.Array
     hessian_sensitivity: jax.Array
+    log_weight: jax.Array
 
 
 class NearMinima(NamedTuple):
@@ -77,23 +79,9 @@ class NearMinima(NamedTuple):
     step_max: jax.Array   # (N,) size of the last corrector step (free unknowns)
 
 
-def free_set(y: jax.Array, g: jax.Array) -> jax.Array:
-    """Unknowns (26,) not held on a bound: a bound counts as active when the
-    gradient ``g`` pushes outwards through it."""
-    lo, hi = box_bounds()
-    return ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
-
-
-def _factor(h: jax.Array, free: jax.Array):
-    ff = free[:, None] & free[None, :]
-    scale = jnp.max(jnp.abs(jnp.diag(h)))
-    # a 1e-12 relative ridge keeps a flat direction from making it singular
-    a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
-    return jax.scipy.linalg.lu_factor(a_mat)
-
-
 def make_anchor(theta: jax.Array, y: jax.Array, unpack: Callable[[jax.Array], EnergyParams],
-                targets: ChordTargets, hand: HandGeometry, sensitivity: jax.Array) -> Anchor:
+                targets: ChordTargets, hand: HandGeometry, sensitivity: jax.Array,
+                log_weight: jax.Array) -> Anchor:
     """The anchor at θ̂ (traceable; batched over the chords of ``targets``).
 
     Parameters
@@ -104,6 +92,7 @@ def make_anchor(theta: jax.Array, y: jax.Array, unpack: Callable[[jax.Array], En
     targets : ChordTargets with a leading chord axis N
     hand : HandGeometry
     sensitivity : (N, 26, P)  dy*/dθ at θ̂
+    log_weight : (P,) bool    θ entries that multiply energy weights as exp(θ_p)
     """
     theta = jnp.asarray(theta)
 
@@ -116,20 +105,21 @@ def make_anchor(theta: jax.Array, y: jax.Array, unpack: Callable[[jax.Array], En
 
     h, dh = jax.vmap(one)(y, targets)
     return Anchor(theta=theta, y=y, sensitivity=sensitivity, hessian=h,
-                  hessian_sensitivity=dh)
+                  hessian_sensitivity=dh, log_weight=jnp.asarray(log_weight, bool))
 
 
 def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-                anchor: Anchor, coef: jax.Array, n_steps: int = CORRECTOR_STEPS,
-                xtol: float = XTOL) -> NearMinima:
+                anchor: Anchor, n_steps: int = CORRECTOR_STEPS, xtol: float = XTOL) -> NearMinima:
     """Minima (N, 26) at θ by predictor + ``n_steps`` corrector steps (traceable).
 
-    ``params`` is θ unpacked; ``coef`` (P,) the c_p(θ) of the module doc
-    (θ − θ̂ gives the first-order Hessian); ``targets`` and ``anchor`` have
-    the chord axis N. Chords with ``ok`` False need a full solve.
+    ``params`` is θ unpacked; ``targets`` and ``anchor`` have the chord axis
+    N. Chords with ``ok`` False need a full solve.
     """
     lo, hi = box_bounds()
     dtheta = jnp.asarray(theta) - anchor.theta
+    # c_p(θ) of the module doc: exact for log-weights; first order otherwise
+    # (a⁰ and the palm offset do not enter the Hessian at all)
+    coef = jnp.where(anchor.log_weight, jnp.expm1(dtheta), dtheta)
     y0 = jnp.clip(anchor.y + jnp.einsum("nip,p->ni", anchor.sensitivity, dtheta), lo, hi)
 
     def one(y, tc, h, dh):
@@ -139,7 +129,8 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
             y, e, g, hk, alpha, _, _ = carry
 
             def solve(free):
-                return -jax.scipy.linalg.lu_solve(_factor(hk, free), jnp.where(free, g, 0.0))
+                lu_piv = jax.scipy.linalg.lu_factor(free_block(hk, free))
+                return -jax.scipy.linalg.lu_solve(lu_piv, jnp.where(free, g, 0.0))
 
             # active set re-decided each step (joints reach or leave bounds),
             # then, as in the core LM, bounds the step would cross are frozen

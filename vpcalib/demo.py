@@ -225,12 +225,6 @@ def attach_synthetic_truth(measurements: dict, truth: dict) -> None:
     error against the truth as well as against the measurement.
     """
     by_image = {Path(p["image"]).name: p for p in truth["photos"]}
-    # a shot's views share one pose: a DOF is in view if any view shows it
-    vis_of_shot = {}
-    for p in truth["photos"]:
-        key = p.get("shot", p["image"])
-        v = np.asarray(p["visible"], bool)
-        vis_of_shot[key] = vis_of_shot[key] | v if key in vis_of_shot else v
     for p in measurements["photos"]:
         t = by_image.get(Path(p["image"]).name)
         if t is not None and p.get("status") != "failed":

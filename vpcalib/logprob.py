@@ -33,32 +33,25 @@ class LogProb(NamedTuple):
 
 
 def sampling_anchor(problem) -> Anchor:
-    """The anchor at the problem's θ̂ and its minima ``y_warm`` (jitted)."""
-    return _anchor(problem.theta_hat, problem)
+    """The anchor at the problem's θ̂, from its minima ``y_warm`` re-polished
+    (the anchor must be a minimum to rounding; the polish is the calibration's
+    own compiled solve, warm-started, so it costs a few steps)."""
+    import dataclasses
+
+    from .calibrate import solve_minima
+
+    polished = problem.replace(info=dataclasses.replace(problem.info, solver=POLISHED))
+    y = solve_minima(problem.theta_hat, polished)
+    return _anchor(problem.theta_hat, y, problem)
 
 
 @jax.jit
-def _anchor(theta, problem):
-    from .calibrate import minima_sensitivity, unpack_theta
+def _anchor(theta, y, problem):
+    from .calibrate import WEIGHT_FIELDS, minima_sensitivity, unpack_theta
 
-    params = unpack_theta(theta, problem)
-    # re-polish: the anchor must be a minimum to rounding
-    y = jax.vmap(lambda y0, t: solve_y(params, t, problem.hand, POLISHED, y0))(problem.y_warm,
-                                                                                problem.targets)
+    log_weight = sum(jnp.any(problem.s[f] != 0, axis=0) for f in WEIGHT_FIELDS) > 0
     return make_anchor(theta, y, lambda th: unpack_theta(th, problem), problem.targets, problem.hand,
-                       minima_sensitivity(theta, y, problem))
-
-
-def hessian_coefficients(theta, problem, anchor: Anchor) -> jax.Array:
-    """c_p(θ) (P,) of :mod:`vpcalib.continuation`: exp(Δθ_p) − 1 for a
-    log-weight (the energy is linear in its weights, so the anchor Hessian
-    is then exact for the new weights), Δθ_p otherwise (a⁰ and the palm
-    offset do not enter the Hessian at all)."""
-    from .calibrate import WEIGHT_FIELDS
-
-    is_weight = sum(jnp.any(problem.s[f] != 0, axis=0) for f in WEIGHT_FIELDS) > 0
-    d = jnp.asarray(theta) - anchor.theta
-    return jnp.where(is_weight, jnp.expm1(d), d)
+                       minima_sensitivity(theta, y, problem), log_weight)
 
 
 def _fallback(theta, y, ok, problem, anchor: Anchor):
@@ -99,8 +92,7 @@ def log_posterior_batch(theta, problem, anchor: Anchor) -> LogProb:
     th = jnp.clip(theta, problem.lower, problem.upper)  # keep the solve finite outside the support
 
     def near(t):
-        r = near_minima(t, unpack_theta(t, problem), problem.targets, problem.hand, anchor,
-                        hessian_coefficients(t, problem, anchor))
+        r = near_minima(t, unpack_theta(t, problem), problem.targets, problem.hand, anchor)
         return r.y, r.ok
 
     y, ok = jax.vmap(near)(th)                             # (W, N, 26), (W, N)

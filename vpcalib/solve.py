@@ -111,6 +111,22 @@ def projected_gradient(y, g):
     return y - jnp.clip(y - g, lo, hi)
 
 
+def free_set(y: jax.Array, g: jax.Array) -> jax.Array:
+    """Unknowns (26,) not held on a bound: a bound counts as active when the
+    gradient ``g`` pushes outwards through it."""
+    lo, hi = box_bounds()
+    return ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
+
+
+def free_block(h: jax.Array, free: jax.Array) -> jax.Array:
+    """``h`` (26, 26) restricted to the ``free`` unknowns, identity rows and
+    columns on the others; a 1e-12 relative ridge keeps a flat direction
+    from making it singular."""
+    ff = free[:, None] & free[None, :]
+    scale = jnp.max(jnp.abs(jnp.diag(h)))
+    return jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
+
+
 def initial_guess(params: EnergyParams, targets: ChordTargets, hand: HandGeometry) -> jax.Array:
     """Default start: palm at its prior mean, pressing fingers aimed by IK."""
     return ik.initial_guess(params, targets, hand)
@@ -143,11 +159,8 @@ def newton_polish(y: jax.Array, args: Args, n_steps: int) -> jax.Array:
     def step(y, _):
         e, g = e_fn(y), g_fn(y)
         h = jax.jacfwd(g_fn)(y)
-        free = ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
-        ff = free[:, None] & free[None, :]
-        scale = jnp.max(jnp.abs(jnp.diag(h)))
-        a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
-        d = jnp.linalg.solve(a_mat, -jnp.where(free, g, 0.0))
+        free = free_set(y, g)
+        d = jnp.linalg.solve(free_block(h, free), -jnp.where(free, g, 0.0))
         y_t = jnp.clip(y + d, lo, hi)
         e_t = e_fn(y_t)
         ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
