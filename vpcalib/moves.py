@@ -56,8 +56,9 @@ class LaplaceMove(MHMove):
     chol : (P, P) array     lower Cholesky factor of the Laplace covariance
     scale : float, optional  proposal spread in Laplace standard deviations; default
                              1 + 0.5/√P (in P dimensions a wider proposal loses
-                             acceptance like scale^P: 0.10 at 1.3 against 0.22 at 1.0
-                             on the 34-parameter calibration)
+                             acceptance like scale^P: 0.08 at 1.3 (ν 5) against 0.22 at 1.0
+                             on the demo's 34-parameter calibration,
+                             scripts/diagnose_posterior.py)
     dof : float             ν of the multivariate t (np.inf: Gaussian)
     """
 
