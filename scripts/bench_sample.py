@@ -4,14 +4,16 @@
    log-posterior (``vectorize=True``, one compiled call per half-ensemble)
    against emcee calling the jitted log-posterior one walker at a time
    (``vectorize=False``), same calibration, same walkers, same run.
+   Also the rate of value-and-gradient evaluations (what the HMC move calls).
 2. Wall time to a converged posterior (chain >= 50 τ) for a 12-chord
-   calibration, or, if the step/time budget ends first, the τ reached and the
+   calibration with `vpcalib sample`'s moves (``--move hmc``, the default, or
+   ``mixed``), or, if the step/time budget ends first, the τ reached and the
    extrapolated time to 50 τ.
 
 Usage::
 
     .venv/bin/python scripts/bench_sample.py [--chords 12] [--sharing small|default]
-        [--steps 4000] [--budget-s 600] [--compare-steps 20]
+        [--move hmc|mixed] [--steps 4000] [--budget-s 600] [--compare-steps 20]
 
 Compilation is done before any timing. Prints ratios against the baseline.
 """
@@ -35,8 +37,12 @@ def main():
     ap.add_argument("--budget-s", type=float, default=600.0, help="wall budget of the convergence run")
     ap.add_argument("--compare-steps", type=int, default=20, help="emcee steps per mode in part 1")
     ap.add_argument("--walkers", type=int, default=None, help="default: vpcalib's default for P")
+    ap.add_argument("--move", choices=["hmc", "mixed"], default="hmc",
+                    help="moves of the convergence run (part 2): vpcalib's default HMC, or Laplace "
+                         "independence + stretch (--laplace-weight)")
     ap.add_argument("--laplace-weight", type=float, default=None,
-                    help="probability of the Laplace move in part 2 (default vpcalib's; 0: stretch only)")
+                    help="probability of the Laplace move with --move mixed, and in part 1 (default "
+                         "vpcalib's; 0: stretch only)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -57,7 +63,7 @@ def main():
     prob = res.problem
     P = len(prob.theta_names)
     lw = DEFAULT_LAPLACE_WEIGHT if args.laplace_weight is None else args.laplace_weight
-    W = args.walkers or default_walkers(P, lw)
+    W = args.walkers or default_walkers(P, lw, args.move)
     print(f"calibration: {len(ids)} chords, {P} parameters, {W} walkers; built and fitted in "
           f"{time.perf_counter() - t0:.1f} s (compilation included); {environment_threads()} CPU cores")
     p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=args.seed)
@@ -99,18 +105,34 @@ def main():
     rb = rates["batched"][0]
     print(f"    batched / one walker per call (same fast density): {rb / rates['single'][0]:.2f}x (goal >= 20x)")
     print(f"    batched / plain one walker per call (the previous path): {rb / rates['plain single'][0]:.1f}x")
-    print(f"    batched / plain batched: {rb / rates['plain batched'][0]:.1f}x; "
-          f"corrector fallbacks {100 * batched.fallback_fraction:.2f} % of chords")
+    print(f"    batched / plain batched: {rb / rates['plain batched'][0]:.1f}x; of the chords the corrector "
+          f"left {100 * batched.newton_fraction:.1f} % to Newton, {100 * batched.fallback_fraction:.2f} % to the "
+          f"full minimiser")
 
+    t = time.perf_counter()
+    for _ in range(3):
+        batched.value_and_grad(p0)
+    vg = 3 * W / (time.perf_counter() - t)
+    print(f"    value and gradient (HMC): {vg:.1f} walker evals/s, {rb / vg:.2f}x the cost of a value")
+    chain_lp = batched
+    if args.move == "hmc":
+        from vpcalib.moves import HMCMove
+        chain_lp = batched_log_posterior(prob, chunk=W, anchor=batched.anchor)   # as `vpcalib sample`
+        chain_lp.value_and_grad(p0)
+        moves = [(HMCMove(chain_lp.value_and_grad, res.theta,
+                          laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower))), 1.0)]
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "bench.h5")
-        rep = run_chain(batched, p0, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,
+        rep = run_chain(chain_lp, p0, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,
                                                            max_wall_s=args.budget_s),
                         names=prob.theta_names, moves=moves)
-        print(f"[2] moves: Laplace independence {lw:.2f}, stretch {1 - lw:.2f}")
+        print("[2] moves: HMC (Laplace-preconditioned)" if args.move == "hmc"
+              else f"[2] moves: Laplace independence {lw:.2f}, stretch {1 - lw:.2f}")
     tau_max = float(np.nanmax(rep.tau))
     per_step = rep.wall_s / max(rep.steps_this_run, 1)
     need = 50 * tau_max
+    print(f"    chords: {100 * chain_lp.newton_fraction:.1f} % to Newton, {100 * chain_lp.fallback_fraction:.2f} % "
+          f"to the full minimiser (whole run)")
     print(f"    {rep.n_steps} steps in {rep.wall_s:.1f} s ({per_step * 1e3:.0f} ms/step, "
           f"{rep.n_logprob_evals / rep.wall_s:.0f} evals/s), acceptance {rep.acceptance:.2f}, max τ {tau_max:.1f}")
     print(f"    {rep.message}")

@@ -3,9 +3,9 @@
 20 synthetic players (``random_player(seed)``, seeds 0..19), each measured on
 2 fitted chords (C, G) plus 2 held-out chords (Am, Em) with 1.5° angle noise, calibrated
 (3 parameters: one log-factor each for alpha, beta and the palm prior), then
-sampled as `vpcalib sample` does (fast batched log-posterior, Laplace
-independence + stretch moves) with short chains (6 walkers, 100 steps, first
-20 discarded).
+sampled as `vpcalib sample` does (fast batched log-posterior, HMC move
+preconditioned by the Laplace covariance) with short chains (6 walkers, 100
+steps, first 20 discarded).
 
 Accepted bands (seeds fixed, so the test is deterministic; the bands say
 what a correct posterior gives with high probability):
@@ -25,7 +25,7 @@ import pytest
 from vpcalib.chords import analyse, load_library, select
 from vpcalib.neck import NeckGeometry
 from vpcalib.player import random_player
-from vpcalib.moves import default_moves, laplace_factor
+from vpcalib.moves import HMCMove, laplace_factor
 from vpcalib.posterior import batched_log_posterior, initial_walkers, synthetic_calibration
 from vpcalib.posterior_table import predict_draws
 from vpcalib.sampler import SamplerSettings, read_chain, run_chain
@@ -46,8 +46,10 @@ def runs(tmp_path_factory):
         res = syn.fit
         prob = res.problem
         p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=seed)
-        moves = default_moves(res.theta, laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower)))
-        rep = run_chain(batched_log_posterior(prob, chunk=W // 2), p0, folder / f"p{seed}.h5",
+        lpf = batched_log_posterior(prob, chunk=W)
+        moves = [(HMCMove(lpf.value_and_grad, res.theta,
+                          laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower))), 1.0)]
+        rep = run_chain(lpf, p0, folder / f"p{seed}.h5",
                         SamplerSettings(max_steps=STEPS, seed=seed, progress=False), names=prob.theta_names,
                         moves=moves)
         chain, _ = read_chain(folder / f"p{seed}.h5")

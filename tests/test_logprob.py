@@ -8,7 +8,7 @@ import pytest
 from vpcalib._jax import jax, jnp
 from vpcalib.calibrate import DEFAULT_CONFIG, log_posterior, unpack_theta
 from vpcalib.continuation import near_minima
-from vpcalib.logprob import log_posterior_batch, sampling_anchor
+from vpcalib.logprob import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
 from vpcalib.player import default_player
 from vpcalib.posterior import BatchedLogPosterior, initial_walkers, synthetic_calibration
 
@@ -58,7 +58,8 @@ def test_far_walkers_fall_back_and_stay_exact(cal):
     # half-way to the prior bounds: far outside the posterior
     far = np.stack([res.theta + 0.5 * (hi - res.theta), res.theta + 0.5 * (lo - res.theta)] * (W // 2))
     fast = log_posterior_batch(jnp.asarray(far), prob, anchor)
-    assert int(fast.n_fallback) > 0
+    # the corrector fails there; the Newton stage and the core minimiser take over
+    assert int(fast.n_newton) > 0 and int(fast.n_fallback) > 0
     ref = np.asarray(_plain(jnp.asarray(far), prob))
     np.testing.assert_allclose(np.asarray(fast.value), ref, rtol=1e-9, atol=1e-5)
 
@@ -73,3 +74,36 @@ def test_outside_support_is_minus_inf_and_chunking_is_transparent(cal):
     assert v.shape == (2 * W - 3,) and v[1] == -np.inf and np.all(np.isfinite(np.delete(v, 1)))
     np.testing.assert_allclose(v[:W], f(x[:W]), atol=0)
     assert f.n_evals == 3 * W - 3
+
+
+def test_gradient_matches_finite_differences_of_the_reference_density(cal):
+    res, anchor = cal
+    prob = res.problem
+    x = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=5, scale=1.5)
+    value, grad = log_posterior_and_grad_batch(jnp.asarray(x), prob, anchor)
+    np.testing.assert_allclose(np.asarray(value.value), np.asarray(log_posterior_batch(jnp.asarray(x), prob,
+                                                                                      anchor).value), atol=1e-9)
+    # central differences of the core minimiser's density, float64, every θ entry of two walkers
+    P = x.shape[1]
+    for w in (0, 3):
+        h = 1e-5 * np.maximum(1.0, np.abs(x[w]))
+        pts = np.concatenate([x[w] + np.diag(h), x[w] - np.diag(h)])
+        for s in range(0, 2 * P, W):        # the same batch shape as the other tests
+            blk = pts[s:s + W]
+            pad = np.concatenate([blk, np.repeat(blk[-1:], W - blk.shape[0], 0)])
+            pts[s:s + W, 0] = np.asarray(_plain(jnp.asarray(pad), prob))[:blk.shape[0]]
+        fd = (pts[:P, 0] - pts[P:, 0]) / (2 * h)
+        np.testing.assert_allclose(np.asarray(grad[w]), fd, rtol=1e-5, atol=1e-4 * np.max(np.abs(fd)))
+
+
+def test_gradient_is_zero_and_value_minus_inf_outside_the_support(cal):
+    res, anchor = cal
+    prob = res.problem
+    x = np.tile(res.theta, (W, 1))
+    x[2] = np.asarray(prob.upper) + 0.5
+    value, grad = log_posterior_and_grad_batch(jnp.asarray(x), prob, anchor)
+    assert value.value[2] == -np.inf and np.all(np.asarray(grad[2]) == 0)
+    assert np.all(np.isfinite(np.asarray(value.value)[[0, 1, 3]]))
+    # at θ̂ the posterior's gradient is (close to) zero: θ̂ is its mode up to the fit tolerance
+    se = np.sqrt(np.clip(np.diag(res.cov), 1e-30, None))
+    assert np.max(np.abs(np.asarray(grad[0]) * se)) < 0.05

@@ -59,3 +59,77 @@ def test_factor_falls_back_to_standard_errors():
     cov = np.array([[1.0, 2.0], [2.0, 1.0]])          # not positive definite
     L = laplace_factor(cov, std_errors=[np.nan, 0.3], width=[10.0, 10.0])
     np.testing.assert_allclose(L, np.diag([1.0, 0.3]))
+
+
+class _Model:
+    """The part of emcee's model a move sees: its random state."""
+
+    def __init__(self, seed):
+        self.random = np.random.RandomState(seed)
+
+
+def test_hmc_samples_a_banana_the_laplace_approximation_gets_wrong():
+    # x ~ N(0, 2²), y | x ~ N(b x², 1): curved and skewed in y, with
+    # E y = 4b, var y = 1 + 32 b², cov(x, y) = 0; the move is preconditioned
+    # by a wrong, axis-aligned "Laplace" factor centred at 0
+    from emcee.state import State
+
+    from vpcalib.moves import HMCMove
+
+    b = 0.25
+
+    def value_and_grad(t):
+        x, y = t[:, 0], t[:, 1]
+        r = y - b * x ** 2
+        return -x ** 2 / 8 - r ** 2 / 2, np.stack([-x / 4 + 2 * b * x * r, -r], axis=1)
+
+    mu, var = np.array([0.0, 4 * b]), np.array([4.0, 1 + 32 * b ** 2])
+    move = HMCMove(value_and_grad, np.zeros(2), np.diag([1.5, 1.0]), step_size=0.3, n_steps=5)
+    model = _Model(0)
+    W, N, burn = 16, 3000, 300
+    st = State(np.random.default_rng(1).normal(size=(W, 2)))
+    st.log_prob = value_and_grad(st.coords)[0]
+    out = np.empty((N, W, 2))
+    acc = 0.0
+    for k in range(N):
+        st, a = move.propose(model, st)
+        out[k] = st.coords
+        acc += a.mean()
+    x = out[burn:].reshape(-1, 2)
+    tau = emcee.autocorr.integrated_time(out[burn:], quiet=True)
+    n_eff = x.shape[0] / tau
+    assert np.all(np.abs(x.mean(0) - mu) < 4 * np.sqrt(var / n_eff)), (x.mean(0), mu, tau)
+    # sd of a sample variance ≈ var √((κ - 1) / n_eff), κ ≤ 5 for y here
+    assert np.all(np.abs(x.var(0) - var) < 4 * var * np.sqrt(4 / n_eff)), (x.var(0), var, tau)
+    assert abs(np.corrcoef(x.T)[0, 1]) < 4 / np.sqrt(n_eff.min())
+    assert 0.5 < acc / N <= 1.0
+    assert move.n_evals == N * 5 * W + W     # one start evaluation, then cached gradients
+
+
+def test_hmc_in_emcee_resumes_identically():
+    # the gradient cache is only a cache: a fresh move (as after a resume) gives the same chain
+    from vpcalib.moves import HMCMove
+
+    def value_and_grad(t):
+        return -0.5 * np.sum(t ** 2, 1), -t
+
+    def run(steps, p0, state=None):
+        s = emcee.EnsembleSampler(4, 3, lambda t: value_and_grad(t)[0], vectorize=True,
+                                  moves=[(HMCMove(value_and_grad, np.zeros(3), np.eye(3)), 1.0)])
+        return s.run_mcmc(state if state is not None else p0, steps, progress=False), s
+
+    p0 = np.random.default_rng(0).normal(size=(4, 3))
+    rs = np.random.RandomState(3).get_state()
+    full, _ = run(20, None, emcee.State(p0, random_state=rs))
+    half, _ = run(10, None, emcee.State(p0, random_state=rs))
+    rest, _ = run(10, None, half)
+    np.testing.assert_array_equal(full.coords, rest.coords)
+
+
+def test_hmc_bad_arguments():
+    from vpcalib.moves import HMCMove
+
+    with pytest.raises(ValueError, match="chol"):
+        HMCMove(None, np.zeros(2), np.eye(3))
+    with pytest.raises(ValueError, match="step_size"):
+        HMCMove(None, np.zeros(2), np.eye(2), step_size=0.0)

@@ -79,6 +79,20 @@ class NearMinima(NamedTuple):
     step_max: jax.Array   # (N,) size of the last corrector step (free unknowns)
 
 
+def certified(y: jax.Array, g: jax.Array, free: jax.Array, step_max: jax.Array,
+              xtol: float = XTOL) -> jax.Array:
+    """() bool: y (26,) is a minimum, judged by the last (undamped) step.
+
+    The step's largest entry ``step_max`` must be below ``xtol``, and the
+    active set it took (``free`` False) must be the one the gradient ``g`` at
+    y confirms: every held unknown still pushes outwards, or its gradient is
+    below GTOL. Free unknowns are checked by the step size (a clipped step is
+    not small).
+    """
+    held = jnp.all(free | ~free_set(y, g) | (jnp.abs(g) <= GTOL))
+    return jnp.isfinite(step_max) & (step_max <= xtol) & held & jnp.all(jnp.isfinite(y))
+
+
 def make_anchor(theta: jax.Array, y: jax.Array, unpack: Callable[[jax.Array], EnergyParams],
                 targets: ChordTargets, hand: HandGeometry, sensitivity: jax.Array,
                 log_weight: jax.Array) -> Anchor:
@@ -126,10 +140,15 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
         e_g = jax.value_and_grad(lambda yy: energy(yy, Args(params, tc, hand)))
 
         def step(carry, _):
-            y, e, g, hk, alpha, _, _ = carry
+            y, e, g, hk, lam, _, _ = carry
 
             def solve(free):
-                lu_piv = jax.scipy.linalg.lu_factor(free_block(hk, free))
+                # Levenberg damping (lam > 0 only after a refused step): far
+                # from the anchor the model Hessian can be badly wrong, and a
+                # damped step turns towards the scaled gradient, where merely
+                # shortening the same step would stall
+                hd = hk + lam * jnp.diag(jnp.abs(jnp.diag(hk)))
+                lu_piv = jax.scipy.linalg.lu_factor(free_block(hd, free))
                 return -jax.scipy.linalg.lu_solve(lu_piv, jnp.where(free, g, 0.0))
 
             # active set re-decided each step (joints reach or leave bounds),
@@ -138,39 +157,35 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
             free = free_set(y, g)
             d = solve(free)
             free = free & ~(((y <= lo) & (d < 0)) | ((y >= hi) & (d > 0)))
-            d_full = solve(free)
-            d = alpha * d_full
+            d = solve(free)
             y_new = jnp.clip(y + d, lo, hi)
             e_new, g_new = e_g(y_new)
-            # safeguard: far from the anchor the model can be wrong; a step
-            # that raises E is refused and the next one shortened
+            # safeguard: a step that raises E is refused and the damping raised
             accept = jnp.isfinite(e_new) & (e_new <= e + 1e-12 * jnp.abs(e))
             # BFGS update: the anchor Hessian is close, and the update removes
-            # the slow linear tail a fixed matrix leaves
+            # the slow linear tail a fixed matrix leaves; a refused step's
+            # secant pair is as valid as an accepted one's, so it updates too
             sv, u = y_new - y, g_new - g
             hs = hk @ sv
             shs, su = jnp.dot(sv, hs), jnp.dot(sv, u)
-            good = accept & (su > 1e-12 * jnp.linalg.norm(sv) * jnp.linalg.norm(u)) & (shs > 0)
+            good = jnp.isfinite(e_new) & (su > 1e-12 * jnp.linalg.norm(sv) * jnp.linalg.norm(u)) & (shs > 0)
             hk = jnp.where(good, hk - jnp.outer(hs, hs) / jnp.where(good, shs, 1.0)
                            + jnp.outer(u, u) / jnp.where(good, su, 1.0), hk)
             y, e, g = (jnp.where(accept, y_new, y), jnp.where(accept, e_new, e),
                        jnp.where(accept, g_new, g))
-            alpha = jnp.where(accept, jnp.minimum(1.0, 2.0 * alpha), 0.25 * alpha)
-            # convergence is judged on the full (undamped) step, accepted or not:
-            # at the optimum rounding may refuse a step of 1e-12
-            dmax = jnp.max(jnp.abs(d_full))
-            return (y, e, g, hk, alpha, dmax, free), None
+            # damping back to exactly 0 within a few accepted steps, so the
+            # last steps are (quasi-)Newton ones
+            lam = jnp.where(accept, jnp.where(lam > 1e-3, 0.1 * lam, 0.0), jnp.maximum(10.0 * lam, 1e-2))
+            # convergence is judged on an undamped step, accepted or not: at
+            # the optimum rounding may refuse a step of 1e-12
+            dmax = jnp.where(carry[4] == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
+            return (y, e, g, hk, lam, dmax, free), None
 
         h0 = h + jnp.einsum("p,pij->ij", coef, dh)
         e0, g0 = e_g(y)
-        init = (y, e0, g0, h0, jnp.asarray(1.0), jnp.asarray(jnp.inf), jnp.ones(y.shape, bool))
+        init = (y, e0, g0, h0, jnp.asarray(0.0), jnp.asarray(jnp.inf), jnp.ones(y.shape, bool))
         (y, _, g, _, _, dmax, free), _ = jax.lax.scan(step, init, None, length=n_steps)
-        # certified: the last step was tiny and took the active set that the
-        # final gradient confirms (free ones are checked by the step size: a
-        # clipped step is not small)
-        held = jnp.all(free | ~free_set(y, g) | (jnp.abs(g) <= GTOL))
-        ok = jnp.isfinite(dmax) & (dmax <= xtol) & held & jnp.all(jnp.isfinite(y))
-        return y, ok, dmax
+        return y, certified(y, g, free, dmax, xtol), dmax
 
     y, ok, dmax = jax.vmap(one)(y0, targets, anchor.hessian, anchor.hessian_sensitivity)
     return NearMinima(y=y, ok=ok, step_max=dmax)

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 from emcee.moves import MHMove, StretchMove
+from emcee.moves.move import Move
+from emcee.state import State
 
 
 def laplace_factor(cov, std_errors=None, width=None) -> np.ndarray:
@@ -90,6 +92,80 @@ class LaplaceMove(MHMove):
         # MHMove adds ln q(x; x') - ln q(x'; x); for an independence proposal
         # that is ln q(x) - ln q(x')
         return new, self.log_density(coords) - self.log_density(new)
+
+
+class HMCMove(Move):
+    """Hamiltonian Monte Carlo for every walker at once, preconditioned by the
+    Laplace approximation.
+
+    In whitened coordinates u = L⁻¹ (θ − θ̂) the posterior is close to
+    N(0, I), where a leapfrog trajectory of length ≈ π/2 carries a walker to
+    an almost independent point and is accepted almost always, whatever the
+    dimension (the energy error grows like P ε⁴). Independence proposals
+    (:class:`LaplaceMove`) instead fail in many dimensions: their typical
+    point is √P standard deviations out, where small departures from the
+    Gaussian add up. Each walker is its own chain (the walkers do not
+    interact), so W < 2P walkers are fine.
+
+    Parameters
+    ----------
+    value_and_grad : callable
+        ``theta (W, P) -> (log p (W,), ∇ log p (W, P))``, e.g.
+        :meth:`vpcalib.posterior.BatchedLogPosterior.value_and_grad`;
+        -inf (and any gradient) outside the support.
+    mean : (P,) array    θ̂
+    chol : (P, P) array  lower Cholesky factor L of the Laplace covariance
+    step_size : float    leapfrog step in whitened units, jittered ±20 % per
+                         iteration so no trajectory length is exactly periodic
+    n_steps : int        leapfrog steps per iteration (gradient evaluations)
+    """
+
+    def __init__(self, value_and_grad, mean, chol, step_size: float = 0.4, n_steps: int = 4):
+        self.value_and_grad = value_and_grad
+        self.mean = np.asarray(mean, float)
+        self.chol = np.asarray(chol, float)
+        if self.chol.shape != (self.mean.size, self.mean.size):
+            raise ValueError(f"chol must be ({self.mean.size}, {self.mean.size}), got {self.chol.shape}")
+        if not step_size > 0 or int(n_steps) < 1:
+            raise ValueError(f"step_size must be positive and n_steps >= 1, got {step_size}, {n_steps}")
+        self.step_size, self.n_steps = float(step_size), int(n_steps)
+        self._cache = None      # (coords, log p, ∇_u log p) of the last end point
+        self.n_evals = 0        # walker evaluations (value and gradient)
+
+    def _eval(self, u):
+        self.n_evals += u.shape[0]
+        lp, g = self.value_and_grad(self.mean + u @ self.chol.T)
+        return np.asarray(lp, float), np.asarray(g, float) @ self.chol      # Lᵀ ∇θ, row-wise
+
+    def propose(self, model, state):
+        coords = np.asarray(state.coords, float)
+        W, P = coords.shape
+        u0 = np.linalg.solve(self.chol, (coords - self.mean).T).T
+        c = self._cache
+        if c is not None and c[0].shape == coords.shape and np.array_equal(c[0], coords):
+            lp0, g0 = c[1], c[2]
+        else:   # first step, or after a resume: the gradient is a pure function of θ
+            lp0, g0 = self._eval(u0)
+        g = g0
+        rnd = model.random
+        p = rnd.randn(W, P)
+        eps = self.step_size * rnd.uniform(0.8, 1.2)
+        h0 = -lp0 + 0.5 * np.sum(p * p, axis=1)
+        u = u0.copy()
+        with np.errstate(invalid="ignore", over="ignore"):
+            p = p + 0.5 * eps * g
+            for i in range(self.n_steps):
+                u = u + eps * p
+                lp, g = self._eval(u)
+                p = p + (eps if i < self.n_steps - 1 else 0.5 * eps) * g
+            h1 = -lp + 0.5 * np.sum(p * p, axis=1)
+            dh = h0 - h1
+        accepted = np.isfinite(lp) & (np.log(rnd.rand(W)) < np.where(np.isfinite(dh), dh, -np.inf))
+        new = State(self.mean + u @ self.chol.T, log_prob=lp, blobs=None)
+        state = self.update(state, new, accepted)
+        self._cache = (np.array(state.coords, copy=True), np.array(state.log_prob, copy=True),
+                       np.where(accepted[:, None], g, g0))
+        return state, accepted
 
 
 def default_moves(mean, chol, laplace_weight: float = 0.8):

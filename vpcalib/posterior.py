@@ -116,16 +116,17 @@ class BatchedLogPosterior:
     for k walkers in one compiled call, for emcee's ``vectorize=True``.
 
     The inner minima come from :func:`vpcalib.logprob.log_posterior_batch`
-    (predictor-corrector from θ̂'s anchor, core-minimiser fallback), or with
+    (predictor-corrector from θ̂'s anchor, then Newton, then the core
+    minimiser for the chords not yet certified), or with
     ``method="plain"`` from the core minimiser for every chord
     (:func:`vpcalib.calibrate.log_posterior`; the benchmark's baseline). Both
     give the same density to ~1e-6.
 
     With ``chunk``, calls are made in blocks of exactly ``chunk`` walkers (the
     last padded), so emcee's two batch sizes (W at the start, W/2 per
-    half-step) share one compiled program. ``n_evals`` and ``n_fallback``
-    count walker evaluations and chords the corrector handed to the full
-    minimiser.
+    half-step) share one compiled program. ``n_evals`` counts walker
+    evaluations, ``n_newton`` the chords the corrector handed to the Newton
+    stage and ``n_fallback`` those that then needed the full minimiser.
     """
 
     def __init__(self, problem, chunk: int | None = None, method: str = "near", anchor=None):
@@ -136,6 +137,7 @@ class BatchedLogPosterior:
         self.problem, self.chunk, self.method = problem, chunk, method
         self.anchor = (anchor if anchor is not None else sampling_anchor(problem)) if method == "near" else None
         self.n_evals = 0
+        self.n_newton = 0
         self.n_fallback = 0
 
     def _call(self, block):
@@ -145,28 +147,55 @@ class BatchedLogPosterior:
         if self.method == "plain":
             return np.asarray(_log_post_plain(x, self.problem))
         r = log_posterior_batch(x, self.problem, self.anchor)
+        self.n_newton += int(r.n_newton)
         self.n_fallback += int(r.n_fallback)
         return np.asarray(r.value)
 
-    def __call__(self, theta):
+    def _call_grad(self, block):
+        from .logprob import log_posterior_and_grad_batch
+
+        if self.method == "plain":
+            raise ValueError("gradients need method='near' (the fast density)")
+        r, g = log_posterior_and_grad_batch(jnp.asarray(block), self.problem, self.anchor)
+        self.n_newton += int(r.n_newton)
+        self.n_fallback += int(r.n_fallback)
+        return np.asarray(r.value), np.asarray(g)
+
+    def _blocks(self, fn, theta):
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         self.n_evals += theta.shape[0]
         if self.chunk is None:
-            return self._call(theta)
+            return fn(theta)
         out = []
         for s in range(0, theta.shape[0], self.chunk):
             block = theta[s:s + self.chunk]
             k = block.shape[0]
             if k < self.chunk:
                 block = np.concatenate([block, np.repeat(block[-1:], self.chunk - k, axis=0)])
-            out.append(self._call(block)[:k])
-        return np.concatenate(out)
+            out.append(jax.tree_util.tree_map(lambda a: a[:k], fn(block)))
+        return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *out)
+
+    def __call__(self, theta):
+        return self._blocks(self._call, theta)
+
+    def value_and_grad(self, theta):
+        """(log-posterior (k,), gradient (k, P)) of walkers ``theta`` (k, P):
+        the same density, and its exact gradient by implicit differentiation
+        (:func:`vpcalib.logprob.log_posterior_and_grad_batch`); 0 outside the
+        support."""
+        return self._blocks(self._call_grad, theta)
 
     @property
     def fallback_fraction(self) -> float:
         """Chords re-solved by the full minimiser, per chord evaluated."""
         n = self.n_evals * self.problem.n_photos
         return self.n_fallback / n if n else 0.0
+
+    @property
+    def newton_fraction(self) -> float:
+        """Chords the corrector left to the Newton stage, per chord evaluated."""
+        n = self.n_evals * self.problem.n_photos
+        return self.n_newton / n if n else 0.0
 
 
 def batched_log_posterior(problem, chunk: int | None = None, method: str = "near",
@@ -218,15 +247,20 @@ def initial_walkers(theta_hat, cov, lower, upper, n_walkers: int, seed: int = 0,
     return np.clip(out, lower + margin, upper - margin)
 
 
-#: Probability of the Laplace independence move per step (the rest: stretch).
+#: Probability of the Laplace independence move per step (the rest: stretch),
+#: for ``move="mixed"``.
 DEFAULT_LAPLACE_WEIGHT = 0.8
+#: The sampler's moves: "hmc" (:class:`vpcalib.moves.HMCMove`, the default)
+#: or "mixed" (:func:`vpcalib.moves.default_moves`: Laplace independence +
+#: stretch).
+MOVES = ("hmc", "mixed")
 
 
-def default_walkers(n_params: int, laplace_weight: float = 0.0) -> int:
+def default_walkers(n_params: int, laplace_weight: float = 0.0, move: str = "mixed") -> int:
     """2 P + 2 when the stretch move is used (emcee needs at least 2 P);
-    16 with Laplace moves only, whose walkers are independent chains (more
-    walkers then only cost time per step; τ does not shrink)."""
-    if laplace_weight >= 1.0:
+    16 with HMC or Laplace moves only, whose walkers are independent chains
+    (more walkers then only cost time per step; τ does not shrink)."""
+    if move == "hmc" or laplace_weight >= 1.0:
         return 16
     w = 2 * n_params + 2
     return w + (w % 2)
@@ -246,21 +280,28 @@ def check_same_calibration(meta: dict, calib: Calibration, chain_path) -> None:
 
 
 def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_walkers: int | None = None,
-                     resume: bool = False, init_scale: float = 1.0, on_step=None,
+                     resume: bool = False, init_scale: float = 1.0, on_step=None, move: str = "hmc",
                      laplace_weight: float = DEFAULT_LAPLACE_WEIGHT) -> ChainReport:
     """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5).
 
-    Moves: :func:`vpcalib.moves.default_moves` around θ̂ and its Laplace
-    covariance (``laplace_weight`` 0: emcee's stretch move only).
+    Moves (``move``): ``"hmc"``, :class:`vpcalib.moves.HMCMove` preconditioned
+    by the Laplace covariance (exact gradients by implicit differentiation);
+    ``"mixed"``, :func:`vpcalib.moves.default_moves` (Laplace independence
+    proposals with probability ``laplace_weight``, emcee's stretch move
+    otherwise; 0: stretch only).
     """
-    from .moves import default_moves, laplace_factor
+    from .moves import HMCMove, default_moves, laplace_factor
 
     from .sampler import min_walkers
 
+    if move not in MOVES:
+        raise InputError(f"unknown move {move!r}", field="--move", fix=f"use one of {', '.join(MOVES)}")
     P = len(calib.names)
-    moves = default_moves(calib.theta_hat, laplace_factor(calib.cov, calib.std_errors,
-                                                          calib.upper - calib.lower), laplace_weight)
-    W = n_walkers or default_walkers(P, laplace_weight)
+    chol = laplace_factor(calib.cov, calib.std_errors, calib.upper - calib.lower)
+    W = n_walkers or default_walkers(P, laplace_weight, move)
+    log_prob = batched_log_posterior(calib.problem, chunk=W // 2 if move == "mixed" else W)
+    moves = ([(HMCMove(log_prob.value_and_grad, calib.theta_hat, chol), 1.0)] if move == "hmc"
+             else default_moves(calib.theta_hat, chol, laplace_weight))
     if W % 2 or W < min_walkers(P, moves):
         raise InputError(f"{W} walkers for {P} parameters", field="--walkers",
                          fix=f"use an even number >= {min_walkers(P, moves)}")
@@ -269,8 +310,9 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
         check_same_calibration(read_metadata(out), calib, out)
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)
-    log_prob = batched_log_posterior(calib.problem, chunk=W // 2)
     lp0 = log_prob(p0)  # compiles here, outside the sampler's timing
+    if move == "hmc":
+        log_prob.value_and_grad(p0)
     if not np.any(np.isfinite(lp0)):
         raise InputError("the log-posterior is -inf at every starting walker", path=calib.path,
                          field="$.theta.values", fix="check the calibration converged (re-run calibrate)")
@@ -278,7 +320,7 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
             "theta_hat": calib.theta_hat.tolist(),
             "laplace_std": [None if not np.isfinite(v) else float(v) for v in calib.std_errors],
             "determined": calib.determined.tolist(), "init_scale": init_scale,
-            "laplace_weight": laplace_weight}
+            "move": move, "laplace_weight": laplace_weight}
     return run_chain(log_prob, p0, out, settings, names=calib.names,
                      resume=resume, metadata=meta,
                      check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step,

@@ -357,14 +357,16 @@ class _Progress:
 def min_walkers(n_params: int, moves=None) -> int:
     """Fewest walkers the moves need: 2 P for emcee's ensemble moves (stretch,
     DE: a walker moves within the span of the others), 2 when every move is a
-    single-walker Metropolis-Hastings move (each walker is its own chain)."""
+    single-walker move (Metropolis-Hastings, HMC: each walker is its own chain)."""
     from emcee.moves import MHMove
+
+    from .moves import HMCMove
 
     if moves is None:
         return 2 * n_params
     items = moves if isinstance(moves, (list, tuple)) else [moves]
     ms = [m[0] if isinstance(m, tuple) else m for m in items]
-    return 2 if all(isinstance(m, MHMove) for m in ms) else 2 * n_params
+    return 2 if all(isinstance(m, (MHMove, HMCMove)) for m in ms) else 2 * n_params
 
 
 def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSettings = SamplerSettings(),
@@ -445,6 +447,11 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
     if fresh:
         backend.reset(n_walkers, n_params)
     counter = [0, 0]
+    # moves that evaluate the density themselves (HMC) count their own calls
+    own = [m[0] if isinstance(m, tuple) else m for m in (moves if isinstance(moves, (list, tuple)) else [moves])
+           if moves is not None]
+    own_evals = lambda: sum(getattr(m, "n_evals", 0) for m in own)  # noqa: E731
+    own0 = own_evals()
     sampler = emcee.EnsembleSampler(n_walkers, n_params, _safe_log_prob(log_prob, counter),
                                     vectorize=True, backend=backend, moves=moves)
     if fresh:
@@ -525,7 +532,7 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
                        n_params=n_params, names=names, tau=tau,
                        acceptance=float(np.nanmean(accf)) if chain.shape[0] > 1 else float("nan"),
                        converged=bool(ok), message=msg, stopped_by=stopped, steps_this_run=steps_run,
-                       wall_s=wall, n_logprob_evals=counter[0],
+                       wall_s=wall, n_logprob_evals=counter[0] + own_evals() - own0,
                        tau_factor=settings.tau_factor, extra={"nan_log_prob": counter[1]})
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
+from typing import NamedTuple
 
 from ._jax import jax, jnp
 from .chords import ChordTargets
@@ -146,27 +147,50 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
     return y, res.n_steps, res.converged, res.grad_norm
 
 
-def newton_polish(y: jax.Array, args: Args, n_steps: int) -> jax.Array:
+class NewtonResult(NamedTuple):
+    """Projected-Newton refinement of one chord (a batch adds a leading axis)."""
+
+    y: jax.Array          # (26,) refined unknowns
+    step_max: jax.Array   # () largest entry of the last step if undamped (accepted or not), else inf
+    free: jax.Array       # (26,) bool: the free set that step took
+
+
+def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
     """``n_steps`` safeguarded projected-Newton steps on y (26,) (exact Hessian).
 
     Active set: bounds the gradient pushes against. A step is kept unless it
-    raises the energy beyond rounding, so this never makes y worse.
+    raises the energy beyond rounding, so this never makes y worse; after a
+    refused step the next is Levenberg-damped until steps are accepted. The last
+    step's size and free set let a caller certify convergence
+    (:func:`vpcalib.continuation.certified`).
     """
     lo, hi = box_bounds()
     e_fn = lambda yy: energy(yy, args)  # noqa: E731
     g_fn = jax.grad(e_fn)
 
-    def step(y, _):
+    def step(carry, _):
+        y, _, _, lam = carry
         e, g = e_fn(y), g_fn(y)
         h = jax.jacfwd(g_fn)(y)
         free = free_set(y, g)
-        d = jnp.linalg.solve(free_block(h, free), -jnp.where(free, g, 0.0))
+        # Levenberg damping only after a refused step: otherwise the same
+        # refused step would be retried from the same y for ever
+        hd = h + lam * jnp.diag(jnp.abs(jnp.diag(h)))
+        d = jnp.linalg.solve(free_block(hd, free), -jnp.where(free, g, 0.0))
         y_t = jnp.clip(y + d, lo, hi)
         e_t = e_fn(y_t)
         ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
-        return jnp.where(ok, y_t, y), None
+        dmax = jnp.where(lam == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
+        lam = jnp.where(ok, jnp.where(lam > 1e-4, 0.1 * lam, 0.0), jnp.maximum(10.0 * lam, 1e-3))
+        return (jnp.where(ok, y_t, y), dmax, free, lam), None
 
-    return jax.lax.scan(step, y, None, length=n_steps)[0]
+    init = (y, jnp.asarray(jnp.inf, y.dtype), jnp.ones(y.shape, bool), jnp.asarray(0.0, y.dtype))
+    return NewtonResult(*jax.lax.scan(step, init, None, length=n_steps)[0][:3])
+
+
+def newton_polish(y: jax.Array, args: Args, n_steps: int) -> jax.Array:
+    """Only the refined y (26,) of :func:`newton_refine`."""
+    return newton_refine(y, args, n_steps).y
 
 
 def _finish(y, k, done, pg, args: Args) -> Solution:

@@ -6,20 +6,25 @@ def add_parser(sub):
     p = sub.add_parser("sample", help="sample the posterior of a calibration (emcee, HDF5 chain)",
                        description="Run emcee on the calibration's log-posterior (same misfit, priors "
                                    "and gauge as `vpcalib calibrate`), walkers started around the "
-                                   "optimum by its Laplace covariance; moves: Laplace independence "
-                                   "proposals mixed with emcee's stretch move. Stops when the chain is >= "
+                                   "optimum by its Laplace covariance; moves: Hamiltonian Monte Carlo "
+                                   "preconditioned by the Laplace covariance (default), or Laplace "
+                                   "independence proposals mixed with emcee's stretch move. Stops when the chain is >= "
                                    "--tau-factor autocorrelation times long or after --steps steps "
                                    "(the total, counting resumed steps). Ctrl-C stops cleanly after "
                                    "the current step; --resume continues a stopped or killed run.")
     p.add_argument("calibration", help="calibration.json written by `vpcalib calibrate`")
     p.add_argument("--out", default="posterior.h5", help="chain file (HDF5)")
     p.add_argument("--steps", type=int, default=5000, help="total step budget (default 5000)")
-    p.add_argument("--walkers", type=int, default=None, help="walkers (even, >= 2 x parameters; "
-                                                             "default 2 x parameters + 2; with "
-                                                             "--laplace-weight 1 any even number, default 16)")
+    p.add_argument("--move", choices=["hmc", "mixed"], default="hmc",
+                   help="hmc: Hamiltonian Monte Carlo, each walker its own chain (default); mixed: "
+                        "Laplace independence proposals and emcee's stretch move (see --laplace-weight)")
+    p.add_argument("--walkers", type=int, default=None, help="walkers (even; default 16 with --move hmc; "
+                                                             "with --move mixed >= 2 x parameters, default "
+                                                             "2 x parameters + 2, or 16 with "
+                                                             "--laplace-weight 1)")
     p.add_argument("--laplace-weight", type=float, default=None,
-                   help="probability per step of the Laplace independence move (the rest: emcee's "
-                        "stretch move); default 0.8, 0: stretch only")
+                   help="with --move mixed: probability per step of the Laplace independence move "
+                        "(the rest: emcee's stretch move); default 0.8, 0: stretch only")
     p.add_argument("--resume", action="store_true", help="continue the chain in --out")
     p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
     p.add_argument("--check-every", type=int, default=100, help="steps between convergence checks")
@@ -59,7 +64,7 @@ def run(args) -> int:
     settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
                                tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
     rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
-                           init_scale=args.init_scale, laplace_weight=lw)
+                           init_scale=args.init_scale, move=args.move, laplace_weight=lw)
     print(f"{rep.n_steps} steps x {rep.n_walkers} walkers ({rep.steps_this_run} this run, "
           f"{rep.wall_s:.1f} s, {rep.n_logprob_evals / max(rep.wall_s, 1e-9):.0f} log-prob evals/s); "
           f"acceptance {rep.acceptance:.2f}")
