@@ -80,7 +80,10 @@ def main():
     ref = plain_batched(p0)
     print(f"    fast vs plain density at the start: max |diff| {np.max(np.abs(batched(p0) - ref)):.1e}")
 
-    moves = default_moves(res.theta, laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower)), lw)
+    # part 1 only measures evaluation rates; with fewer than 2 P walkers
+    # (HMC's default) emcee's stretch move refuses to run, so Laplace only
+    lw1 = lw if W >= 2 * P else 1.0
+    moves = default_moves(res.theta, laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower)), lw1)
 
     def emcee_rate(fn, vectorize):
         calls = [0]
@@ -109,6 +112,7 @@ def main():
           f"left {100 * batched.newton_fraction:.1f} % to Newton, {100 * batched.fallback_fraction:.2f} % to the "
           f"full minimiser")
 
+    batched.value_and_grad(p0)          # compile outside the timing
     t = time.perf_counter()
     for _ in range(3):
         batched.value_and_grad(p0)
