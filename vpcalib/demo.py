@@ -63,7 +63,7 @@ class DemoSettings:
     board_views: int = 10
     image_size: tuple = (1280, 960)
     seed: int = 0
-    sample_steps: int = 400
+    sample_steps: int = 600
     tau_factor: float = 50.0
     walkers: int | None = None
     draws: int = 32
