@@ -133,3 +133,24 @@ def test_hmc_bad_arguments():
         HMCMove(None, np.zeros(2), np.eye(3))
     with pytest.raises(ValueError, match="step_size"):
         HMCMove(None, np.zeros(2), np.eye(2), step_size=0.0)
+
+
+def test_hmc_walker_outside_the_support_moves_in_and_none_moves_out():
+    from emcee.state import State
+
+    from vpcalib.moves import HMCMove
+
+    def value_and_grad(t):       # N(0, 1) truncated to x > -1
+        inside = t[:, 0] > -1.0
+        return np.where(inside, -0.5 * t[:, 0] ** 2, -np.inf), np.where(inside[:, None], -t, 0.0)
+
+    move = HMCMove(value_and_grad, np.zeros(1), np.eye(1), step_size=0.5, n_steps=3)
+    st = State(np.array([[-1.2], [0.5], [-0.5], [1.0]]))
+    st.log_prob = value_and_grad(st.coords)[0]
+    model = _Model(0)
+    moved_in = False
+    for _ in range(50):
+        st, _ = move.propose(model, st)
+        assert np.all(np.isfinite(st.log_prob[1:]))   # walkers inside never leave the support
+        moved_in |= bool(np.isfinite(st.log_prob[0]))
+    assert moved_in

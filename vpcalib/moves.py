@@ -160,7 +160,8 @@ class HMCMove(Move):
                 p = p + (eps if i < self.n_steps - 1 else 0.5 * eps) * g
             h1 = -lp + 0.5 * np.sum(p * p, axis=1)
             dh = h0 - h1
-        accepted = np.isfinite(lp) & (np.log(rnd.rand(W)) < np.where(np.isfinite(dh), dh, -np.inf))
+        # nan (a diverged trajectory) rejects; +inf (a start outside the support) accepts
+        accepted = np.isfinite(lp) & (np.log(rnd.rand(W)) < np.where(np.isnan(dh), -np.inf, dh))
         new = State(self.mean + u @ self.chol.T, log_prob=lp, blobs=None)
         state = self.update(state, new, accepted)
         self._cache = (np.array(state.coords, copy=True), np.array(state.log_prob, copy=True),
