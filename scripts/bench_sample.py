@@ -83,7 +83,8 @@ def main():
     # part 1 only measures evaluation rates; with fewer than 2 P walkers
     # (HMC's default) emcee's stretch move refuses to run, so Laplace only
     lw1 = lw if W >= 2 * P else 1.0
-    moves = default_moves(res.theta, laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower)), lw1)
+    chol = laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower))
+    moves = default_moves(res.theta, chol, lw1)
 
     def emcee_rate(fn, vectorize):
         calls = [0]
@@ -123,8 +124,7 @@ def main():
         from vpcalib.moves import HMCMove
         chain_lp = batched_log_posterior(prob, chunk=W, anchor=batched.anchor)   # as `vpcalib sample`
         chain_lp.value_and_grad(p0)
-        moves = [(HMCMove(chain_lp.value_and_grad, res.theta,
-                          laplace_factor(res.cov, width=np.asarray(prob.upper - prob.lower))), 1.0)]
+        moves = [(HMCMove(chain_lp.value_and_grad, res.theta, chol), 1.0)]
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "bench.h5")
         rep = run_chain(chain_lp, p0, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,

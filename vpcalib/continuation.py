@@ -36,7 +36,7 @@ from .chords import ChordTargets
 from .energy import Args, energy
 from .hand import HandGeometry
 from .params import EnergyParams
-from .solve import box_bounds, free_block, free_set
+from .solve import box_bounds, damped, free_block, free_set, next_damping
 
 #: Corrector steps after the predictor (each: one gradient + a BFGS update).
 CORRECTOR_STEPS = 12
@@ -147,8 +147,7 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
                 # from the anchor the model Hessian can be badly wrong, and a
                 # damped step turns towards the scaled gradient, where merely
                 # shortening the same step would stall
-                hd = hk + lam * jnp.diag(jnp.abs(jnp.diag(hk)))
-                lu_piv = jax.scipy.linalg.lu_factor(free_block(hd, free))
+                lu_piv = jax.scipy.linalg.lu_factor(free_block(damped(hk, lam), free))
                 return -jax.scipy.linalg.lu_solve(lu_piv, jnp.where(free, g, 0.0))
 
             # active set re-decided each step (joints reach or leave bounds),
@@ -173,13 +172,10 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
                            + jnp.outer(u, u) / jnp.where(good, su, 1.0), hk)
             y, e, g = (jnp.where(accept, y_new, y), jnp.where(accept, e_new, e),
                        jnp.where(accept, g_new, g))
-            # damping back to exactly 0 within a few accepted steps, so the
-            # last steps are (quasi-)Newton ones
-            lam = jnp.where(accept, jnp.where(lam > 1e-3, 0.1 * lam, 0.0), jnp.maximum(10.0 * lam, 1e-2))
             # convergence is judged on an undamped step, accepted or not: at
             # the optimum rounding may refuse a step of 1e-12
-            dmax = jnp.where(carry[4] == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
-            return (y, e, g, hk, lam, dmax, free), None
+            dmax = jnp.where(lam == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
+            return (y, e, g, hk, next_damping(lam, accept, 1e-2), dmax, free), None
 
         h0 = h + jnp.einsum("p,pij->ij", coef, dh)
         e0, g0 = e_g(y)

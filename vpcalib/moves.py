@@ -129,7 +129,7 @@ class HMCMove(Move):
         if not step_size > 0 or int(n_steps) < 1:
             raise ValueError(f"step_size must be positive and n_steps >= 1, got {step_size}, {n_steps}")
         self.step_size, self.n_steps = float(step_size), int(n_steps)
-        self._cache = None      # (coords, log p, ∇_u log p) of the last end point
+        self._cache = None      # (coords, ∇_u log p) of the last end point
         self.n_evals = 0        # walker evaluations (value and gradient)
 
     def _eval(self, u):
@@ -141,11 +141,12 @@ class HMCMove(Move):
         coords = np.asarray(state.coords, float)
         W, P = coords.shape
         u0 = np.linalg.solve(self.chol, (coords - self.mean).T).T
+        lp0 = np.asarray(state.log_prob, float)
         c = self._cache
         if c is not None and c[0].shape == coords.shape and np.array_equal(c[0], coords):
-            lp0, g0 = c[1], c[2]
+            g0 = c[1]
         else:   # first step, or after a resume: the gradient is a pure function of θ
-            lp0, g0 = self._eval(u0)
+            g0 = self._eval(u0)[1]
         g = g0
         rnd = model.random
         p = rnd.randn(W, P)
@@ -164,8 +165,7 @@ class HMCMove(Move):
         accepted = np.isfinite(lp) & (np.log(rnd.rand(W)) < np.where(np.isnan(dh), -np.inf, dh))
         new = State(self.mean + u @ self.chol.T, log_prob=lp, blobs=None)
         state = self.update(state, new, accepted)
-        self._cache = (np.array(state.coords, copy=True), np.array(state.log_prob, copy=True),
-                       np.where(accepted[:, None], g, g0))
+        self._cache = (np.array(state.coords, copy=True), np.where(accepted[:, None], g, g0))
         return state, accepted
 
 

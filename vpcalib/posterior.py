@@ -130,15 +130,24 @@ class BatchedLogPosterior:
     """
 
     def __init__(self, problem, chunk: int | None = None, method: str = "near", anchor=None):
-        from .logprob import sampling_anchor
-
         if method not in ("near", "plain"):
             raise ValueError(f"method must be 'near' or 'plain', not {method!r}")
         self.problem, self.chunk, self.method = problem, chunk, method
-        self.anchor = (anchor if anchor is not None else sampling_anchor(problem)) if method == "near" else None
+        self._anchor = anchor
         self.n_evals = 0
         self.n_newton = 0
         self.n_fallback = 0
+
+    @property
+    def anchor(self):
+        """The corrector's anchor at θ̂ (:func:`vpcalib.logprob.sampling_anchor`),
+        built on first use: it solves and compiles, so constructing the
+        function stays cheap (a sampler can check its inputs first)."""
+        from .logprob import sampling_anchor
+
+        if self.method == "near" and self._anchor is None:
+            self._anchor = sampling_anchor(self.problem)
+        return self._anchor
 
     def _call(self, block):
         from .logprob import log_posterior_batch
@@ -306,7 +315,8 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
         raise InputError(f"{W} walkers for {P} parameters", field="--walkers",
                          fix=f"use an even number >= {min_walkers(P, moves)}")
     if resume and Path(out).exists():
-        # check the file before compiling anything: a wrong or damaged file fails fast
+        # check the file before compiling anything (the log-posterior builds
+        # its anchor on first call): a wrong or damaged file fails fast
         check_same_calibration(read_metadata(out), calib, out)
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)

@@ -362,11 +362,17 @@ def min_walkers(n_params: int, moves=None) -> int:
 
     from .moves import HMCMove
 
+    ms = _move_objects(moves)
+    return 2 if ms and all(isinstance(m, (MHMove, HMCMove)) for m in ms) else 2 * n_params
+
+
+def _move_objects(moves) -> list:
+    """The move objects of emcee's ``moves`` argument (None, a move, or a
+    list of moves or (move, weight) pairs); [] for None (the stretch move)."""
     if moves is None:
-        return 2 * n_params
+        return []
     items = moves if isinstance(moves, (list, tuple)) else [moves]
-    ms = [m[0] if isinstance(m, tuple) else m for m in items]
-    return 2 if all(isinstance(m, (MHMove, HMCMove)) for m in ms) else 2 * n_params
+    return [m[0] if isinstance(m, tuple) else m for m in items]
 
 
 def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSettings = SamplerSettings(),
@@ -448,9 +454,7 @@ def run_chain(log_prob: Callable, p0: np.ndarray, path, settings: SamplerSetting
         backend.reset(n_walkers, n_params)
     counter = [0, 0]
     # moves that evaluate the density themselves (HMC) count their own calls
-    own = [m[0] if isinstance(m, tuple) else m for m in (moves if isinstance(moves, (list, tuple)) else [moves])
-           if moves is not None]
-    own_evals = lambda: sum(getattr(m, "n_evals", 0) for m in own)  # noqa: E731
+    own_evals = lambda: sum(getattr(m, "n_evals", 0) for m in _move_objects(moves))  # noqa: E731
     own0 = own_evals()
     sampler = emcee.EnsembleSampler(n_walkers, n_params, _safe_log_prob(log_prob, counter),
                                     vectorize=True, backend=backend, moves=moves)

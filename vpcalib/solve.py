@@ -128,6 +128,18 @@ def free_block(h: jax.Array, free: jax.Array) -> jax.Array:
     return jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
 
 
+def damped(h: jax.Array, lam: jax.Array) -> jax.Array:
+    """Levenberg-damped ``h`` (26, 26): h + lam diag(|diag h|)."""
+    return h + lam * jnp.diag(jnp.abs(jnp.diag(h)))
+
+
+def next_damping(lam: jax.Array, accept: jax.Array, start: float) -> jax.Array:
+    """Damping after a step: ``start`` or 10x more after a refused step;
+    10x less after an accepted one, and exactly 0 once below start/10, so
+    the last steps of a converging run are undamped (Newton) ones."""
+    return jnp.where(accept, jnp.where(lam > 0.1 * start, 0.1 * lam, 0.0), jnp.maximum(10.0 * lam, start))
+
+
 def initial_guess(params: EnergyParams, targets: ChordTargets, hand: HandGeometry) -> jax.Array:
     """Default start: palm at its prior mean, pressing fingers aimed by IK."""
     return ik.initial_guess(params, targets, hand)
@@ -175,14 +187,12 @@ def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
         free = free_set(y, g)
         # Levenberg damping only after a refused step: otherwise the same
         # refused step would be retried from the same y for ever
-        hd = h + lam * jnp.diag(jnp.abs(jnp.diag(h)))
-        d = jnp.linalg.solve(free_block(hd, free), -jnp.where(free, g, 0.0))
+        d = jnp.linalg.solve(free_block(damped(h, lam), free), -jnp.where(free, g, 0.0))
         y_t = jnp.clip(y + d, lo, hi)
         e_t = e_fn(y_t)
         ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
         dmax = jnp.where(lam == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
-        lam = jnp.where(ok, jnp.where(lam > 1e-4, 0.1 * lam, 0.0), jnp.maximum(10.0 * lam, 1e-3))
-        return (jnp.where(ok, y_t, y), dmax, free, lam), None
+        return (jnp.where(ok, y_t, y), dmax, free, next_damping(lam, ok, 1e-3)), None
 
     init = (y, jnp.asarray(jnp.inf, y.dtype), jnp.ones(y.shape, bool), jnp.asarray(0.0, y.dtype))
     return NewtonResult(*jax.lax.scan(step, init, None, length=n_steps)[0][:3])
