@@ -6,14 +6,16 @@
    (``vectorize=False``), same calibration, same walkers, same run.
    Also the rate of value-and-gradient evaluations (what the HMC move calls).
 2. Wall time to a converged posterior (chain >= 50 τ) for a 12-chord
-   calibration with `vpcalib sample`'s moves (``--move hmc``, the default, or
-   ``mixed``), or, if the step/time budget ends first, the τ reached and the
-   extrapolated time to 50 τ.
+   calibration, run as `vpcalib sample` runs it (``--move hmc``, the default,
+   after its warm-up, or ``mixed``) from the calibration written to a file;
+   or, if the step/time budget ends first, the τ reached and the
+   extrapolated time to 50 τ. The warm-up's time counts; the anchor's solve
+   and compilation do not.
 
 Usage::
 
     .venv/bin/python scripts/bench_sample.py [--chords 12] [--sharing small|default]
-        [--move hmc|mixed] [--steps 4000] [--budget-s 600] [--compare-steps 20]
+        [--move hmc|mixed] [--warmup 80] [--steps 4000] [--budget-s 600] [--compare-steps 20]
 
 Compilation is done before any timing. Prints ratios against the baseline.
 """
@@ -43,6 +45,7 @@ def main():
     ap.add_argument("--laplace-weight", type=float, default=None,
                     help="probability of the Laplace move with --move mixed, and in part 1 (default "
                          "vpcalib's; 0: stretch only)")
+    ap.add_argument("--warmup", type=int, default=80, help="warm-up steps with --move hmc (0: none)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -53,7 +56,7 @@ def main():
     from vpcalib.moves import default_moves, laplace_factor
     from vpcalib.posterior import (DEFAULT_LAPLACE_WEIGHT, SMALL_SHARING, batched_log_posterior, default_walkers, initial_walkers,
                                    single_log_posterior, synthetic_calibration)
-    from vpcalib.sampler import SamplerSettings, environment_threads, run_chain
+    from vpcalib.sampler import SamplerSettings, environment_threads
 
     ids = CHORDS_12[:args.chords]
     sharing = SMALL_SHARING if args.sharing == "small" else DEFAULT_CONFIG["sharing"]
@@ -113,37 +116,55 @@ def main():
           f"left {100 * batched.newton_fraction:.1f} % to Newton, {100 * batched.fallback_fraction:.2f} % to the "
           f"full minimiser")
 
-    batched.value_and_grad(p0)          # compile outside the timing
-    t = time.perf_counter()
-    for _ in range(3):
-        batched.value_and_grad(p0)
-    vg = 3 * W / (time.perf_counter() - t)
-    print(f"    value and gradient (HMC): {vg:.1f} walker evals/s, {rb / vg:.2f}x the cost of a value")
-    chain_lp = batched
-    if args.move == "hmc":
-        from vpcalib.moves import HMCMove
-        chain_lp = batched_log_posterior(prob, chunk=W, anchor=batched.anchor)   # as `vpcalib sample`
-        chain_lp.value_and_grad(p0)
-        moves = [(HMCMove(chain_lp.value_and_grad, res.theta, chol), 1.0)]
+    # value against value-and-gradient at the same walkers (θ̂'s Laplace draws)
+    vfn = batched_log_posterior(prob, chunk=W, anchor=batched.anchor)
+    vfn(p0), vfn.value_and_grad(p0)     # compile outside the timing
+    rate = {}
+    for name, fn in (("value", vfn), ("value and gradient", vfn.value_and_grad)):
+        t = time.perf_counter()
+        for _ in range(5):
+            fn(p0)
+        rate[name] = 5 * W / (time.perf_counter() - t)
+    print(f"    at the start walkers, one call of {W}: value {rate['value']:.1f} walker evals/s, value and "
+          f"gradient (HMC) {rate['value and gradient']:.1f}/s: "
+          f"{rate['value'] / rate['value and gradient']:.2f}x the cost of a value")
+    # part 2 runs what `vpcalib sample` runs, from a calibration file
+    from vpcalib import calibrate as cal
+    from vpcalib.io import write_json
+    from vpcalib.posterior import load_calibration, sample_posterior
+    from vpcalib.warmup import WarmupSettings, windows_for
+
+    warmup = WarmupSettings(windows=windows_for(args.warmup)) if args.move == "hmc" else None
     with tempfile.TemporaryDirectory() as d:
+        write_json(os.path.join(d, "cal.json"), cal.result_document(res, syn.measurements), "calibration")
+        calib = load_calibration(os.path.join(d, "cal.json"))
         path = os.path.join(d, "bench.h5")
-        rep = run_chain(chain_lp, p0, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,
-                                                           max_wall_s=args.budget_s),
-                        names=prob.theta_names, moves=moves)
-        print("[2] moves: HMC (Laplace-preconditioned)" if args.move == "hmc"
-              else f"[2] moves: Laplace independence {lw:.2f}, stretch {1 - lw:.2f}")
+        t = time.perf_counter()
+        rep = sample_posterior(calib, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,
+                                                            max_wall_s=args.budget_s),
+                               n_walkers=W, move=args.move, laplace_weight=lw, warmup=warmup)
+        total = time.perf_counter() - t
+    if args.move == "hmc":
+        print(f"[2] moves: HMC after a warm-up of {rep.extra['warmup_steps']} steps "
+              f"({rep.extra['warmup_s']:.1f} s)" if rep.extra.get("warmup_steps")
+              else "[2] moves: HMC (Laplace-preconditioned, no warm-up)")
+    else:
+        print(f"[2] moves: Laplace independence {lw:.2f}, stretch {1 - lw:.2f}")
+    warm_s = rep.extra.get("warmup_s", 0.0)
     tau_max = float(np.nanmax(rep.tau))
     per_step = rep.wall_s / max(rep.steps_this_run, 1)
     need = 50 * tau_max
-    print(f"    chords: {100 * chain_lp.newton_fraction:.1f} % to Newton, {100 * chain_lp.fallback_fraction:.2f} % "
-          f"to the full minimiser (whole run)")
-    print(f"    {rep.n_steps} steps in {rep.wall_s:.1f} s ({per_step * 1e3:.0f} ms/step, "
-          f"{rep.n_logprob_evals / rep.wall_s:.0f} evals/s), acceptance {rep.acceptance:.2f}, max τ {tau_max:.1f}")
+    print(f"    chain: {rep.n_steps} steps in {rep.wall_s:.1f} s ({per_step * 1e3:.0f} ms/step, "
+          f"{rep.n_logprob_evals / rep.wall_s:.0f} evals/s), acceptance {rep.acceptance:.2f}, max τ {tau_max:.1f} "
+          f"({rep.names[int(np.nanargmax(rep.tau))]}), median τ {np.nanmedian(rep.tau):.1f}")
     print(f"    {rep.message}")
+    print(f"    set-up (anchor, compilation) {total - warm_s - rep.wall_s:.1f} s, not counted below")
     if rep.converged:
-        print(f"    wall time to a converged posterior: {rep.wall_s:.1f} s (goal <= 120 s)")
+        print(f"    wall time to a converged posterior: {warm_s + rep.wall_s:.1f} s = warm-up {warm_s:.1f} s + "
+              f"chain {rep.wall_s:.1f} s (goal <= 120 s)")
     else:
-        print(f"    extrapolated wall time to 50 τ = {need:.0f} steps: {need * per_step:.0f} s (goal <= 120 s)")
+        print(f"    extrapolated wall time to 50 τ = {need:.0f} steps: {warm_s + need * per_step:.0f} s "
+              f"(warm-up {warm_s:.0f} s included; goal <= 120 s)")
 
 
 if __name__ == "__main__":

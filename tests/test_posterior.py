@@ -29,7 +29,7 @@ def work(tmp_path_factory):
     syn_a = _write_calibration(d / "cal_a.json", 3)
     _write_calibration(d / "cal_b.json", 4)
     rc = main(["sample", str(d / "cal_a.json"), "--out", str(d / "post.h5"), "--steps", "60",
-               "--walkers", "6", "--check-every", "20", "--quiet"])
+               "--walkers", "6", "--check-every", "20", "--warmup", "0", "--quiet"])
     assert rc == 0
     return d, syn_a
 
@@ -43,7 +43,8 @@ def test_sample_summarize_writes_valid_summary(work, capsys):
     assert doc["format"] == "vpcalib.posterior_summary"
     assert doc["chain"]["n_steps"] == 60 and doc["chain"]["n_walkers"] == 6
     assert doc["names"] == list(syn.fit.problem.theta_names)
-    # 60 steps cannot be 50 τ: the summary must say so plainly
+    # 60 steps of the Laplace-metric HMC (no warm-up) cannot be 50 τ: the
+    # summary must say so plainly
     assert doc["convergence"]["converged"] is False
     assert "NOT converged" in doc["convergence"]["message"] and "NOT converged" in out
     for e, hat, se in zip(doc["parameters"], syn.fit.theta, syn.fit.std_errors):
@@ -175,7 +176,7 @@ def test_resumed_cli_chain_equals_uninterrupted(work):
 
     d, _ = work
     args = ["sample", str(d / "cal_a.json"), "--out", str(d / "part.h5"), "--walkers", "6",
-            "--check-every", "20", "--quiet"]
+            "--check-every", "20", "--warmup", "0", "--quiet"]
     assert main(args + ["--steps", "30"]) == 0
     assert main(args + ["--steps", "60", "--resume"]) == 0
     part, lp_part = read_chain(d / "part.h5")

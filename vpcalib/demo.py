@@ -50,6 +50,7 @@ class DemoSettings:
     image_size : (int, int)       photo size, px (width, height)
     seed : int                    photos, noise, hold-out and sampler seed
     sample_steps : int            emcee step budget
+    warmup_steps : int            HMC warm-up steps before the chain (0: none)
     tau_factor : float            chain "converged" at this many autocorrelation times
     walkers : int or None         emcee walkers (None: the sampler's default)
     draws : int                   posterior draws kept for the predictive table
@@ -64,6 +65,7 @@ class DemoSettings:
     image_size: tuple = (1280, 960)
     seed: int = 0
     sample_steps: int = 600
+    warmup_steps: int = 80
     tau_factor: float = 50.0
     walkers: int | None = None
     draws: int = 32
@@ -79,7 +81,8 @@ class DemoSettings:
     def small(seed: int = 0) -> "DemoSettings":
         """The reduced demo (for the test): fewer chords, photos and steps."""
         return DemoSettings(chords=SMALL_CHORDS, holdout=("A7", "E7"), board_views=6,
-                            image_size=(1280, 960), seed=seed, sample_steps=60, tau_factor=50.0,
+                            image_size=(1280, 960), seed=seed, sample_steps=60, warmup_steps=24,
+                            tau_factor=50.0,
                             draws=16, progression="C:0.6 Am:0.6 G:0.6", fps=10.0, max_iter=25)
 
 
@@ -274,6 +277,7 @@ def stage_sample(out: Path, s: DemoSettings, say) -> dict:
     from .io import write_json
     from .posterior import load_calibration, sample_posterior, summarize_chain
     from .sampler import SamplerSettings
+    from .warmup import WarmupSettings, windows_for
 
     calib = load_calibration(out / "calibration.json")
     chain = out / "posterior.h5"
@@ -288,7 +292,10 @@ def stage_sample(out: Path, s: DemoSettings, say) -> dict:
             last[0] = time.perf_counter()
             say(f"    step {n}/{s.sample_steps}")
 
-    rep = sample_posterior(calib, chain, settings, n_walkers=s.walkers, on_step=on_step)
+    rep = sample_posterior(calib, chain, settings, n_walkers=s.walkers, on_step=on_step,
+                           warmup=WarmupSettings(windows=windows_for(s.warmup_steps)))
+    if rep.extra.get("warmup_steps"):
+        say(f"    warm-up {rep.extra['warmup_steps']} steps in {rep.extra['warmup_s']:.1f} s")
     # Converged: the summary's own burn-in (2 τ) and thinning; otherwise τ is
     # not reliably known, so burn-in is the first half and nothing is thinned.
     doc = summarize_chain(chain, discard=None if rep.converged else rep.n_steps // 2,

@@ -131,6 +131,7 @@ class HMCMove(Move):
         self.step_size, self.n_steps = float(step_size), int(n_steps)
         self._cache = None      # (coords, ∇_u log p) of the last end point
         self.n_evals = 0        # walker evaluations (value and gradient)
+        self.last_accept_prob = None    # (W,) min(1, exp(-ΔH)) of the last step (for step-size tuning)
 
     def _eval(self, u):
         self.n_evals += u.shape[0]
@@ -163,6 +164,7 @@ class HMCMove(Move):
             dh = h0 - h1
         # nan (a diverged trajectory) rejects; +inf (a start outside the support) accepts
         accepted = np.isfinite(lp) & (np.log(rnd.rand(W)) < np.where(np.isnan(dh), -np.inf, dh))
+        self.last_accept_prob = np.where(np.isfinite(lp) & ~np.isnan(dh), np.exp(np.minimum(dh, 0.0)), 0.0)
         new = State(self.mean + u @ self.chol.T, log_prob=lp, blobs=None)
         state = self.update(state, new, accepted)
         self._cache = (np.array(state.coords, copy=True), np.where(accepted[:, None], g, g0))

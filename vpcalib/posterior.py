@@ -15,6 +15,7 @@ another calibration is refused with a clear error.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -290,51 +291,137 @@ def check_same_calibration(meta: dict, calib: Calibration, chain_path) -> None:
 
 def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_walkers: int | None = None,
                      resume: bool = False, init_scale: float = 1.0, on_step=None, move: str = "hmc",
-                     laplace_weight: float = DEFAULT_LAPLACE_WEIGHT) -> ChainReport:
+                     laplace_weight: float = DEFAULT_LAPLACE_WEIGHT, warmup=None,
+                     on_warmup_step=None) -> ChainReport:
     """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5).
 
-    Moves (``move``): ``"hmc"``, :class:`vpcalib.moves.HMCMove` preconditioned
-    by the Laplace covariance (exact gradients by implicit differentiation);
-    ``"mixed"``, :func:`vpcalib.moves.default_moves` (Laplace independence
-    proposals with probability ``laplace_weight``, emcee's stretch move
-    otherwise; 0: stretch only).
+    Moves (``move``): ``"hmc"``, :class:`vpcalib.moves.HMCMove`, after a
+    warm-up (:mod:`vpcalib.warmup`; ``warmup`` a
+    :class:`~vpcalib.warmup.WarmupSettings`, default its defaults, ``windows=()``
+    for none) that moves its metric and step size from the Laplace
+    approximation to the posterior; ``"mixed"``,
+    :func:`vpcalib.moves.default_moves` (Laplace independence proposals with
+    probability ``laplace_weight``, emcee's stretch move otherwise; 0:
+    stretch only; no warm-up). The warm-up's result is stored in the chain
+    file, window by window, so a resumed run uses the same move (and the
+    stored warm-up settings, whatever ``warmup`` says). ``on_step`` is called
+    with the chain's step count after every step, ``on_warmup_step`` with the
+    warm-up's.
     """
     from .moves import HMCMove, default_moves, laplace_factor
-
-    from .sampler import min_walkers
+    from .sampler import _deferred_interrupts, min_walkers, write_metadata
+    from .warmup import Adaptation, WarmupSettings, n_leapfrog_for, warm_up
 
     if move not in MOVES:
         raise InputError(f"unknown move {move!r}", field="--move", fix=f"use one of {', '.join(MOVES)}")
     P = len(calib.names)
     chol = laplace_factor(calib.cov, calib.std_errors, calib.upper - calib.lower)
     W = n_walkers or default_walkers(P, laplace_weight, move)
-    log_prob = batched_log_posterior(calib.problem, chunk=W // 2 if move == "mixed" else W)
-    moves = ([(HMCMove(log_prob.value_and_grad, calib.theta_hat, chol), 1.0)] if move == "hmc"
-             else default_moves(calib.theta_hat, chol, laplace_weight))
-    if W % 2 or W < min_walkers(P, moves):
+    need = min_walkers(P, [HMCMove(None, calib.theta_hat, chol)] if move == "hmc"
+                       else default_moves(calib.theta_hat, chol, laplace_weight))
+    if W % 2 or W < need:
         raise InputError(f"{W} walkers for {P} parameters", field="--walkers",
-                         fix=f"use an even number >= {min_walkers(P, moves)}")
+                         fix=f"use an even number >= {need}")
+    meta_in = {}
     if resume and Path(out).exists():
         # check the file before compiling anything (the log-posterior builds
         # its anchor on first call): a wrong or damaged file fails fast
-        check_same_calibration(read_metadata(out), calib, out)
-    p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
-                         init_scale, calib.std_errors)
-    lp0 = log_prob(p0)  # compiles here, outside the sampler's timing
-    if move == "hmc":
-        log_prob.value_and_grad(p0)
-    if not np.any(np.isfinite(lp0)):
-        raise InputError("the log-posterior is -inf at every starting walker", path=calib.path,
-                         field="$.theta.values", fix="check the calibration converged (re-run calibrate)")
+        meta_in = read_metadata(out)
+        check_same_calibration(meta_in, calib, out)
+        if meta_in.get("move", move) != move:
+            raise InputError(f"this chain was sampled with --move {meta_in['move']}, not {move}", path=str(out),
+                             field="/vpcalib@json.move", fix=f"resume with --move {meta_in['move']}")
+    n_stored = read_chain(out)[0].shape[0] if meta_in else 0
     meta = {"calibration": {"path": os.path.abspath(calib.path), "fingerprint": calib.fingerprint},
             "theta_hat": calib.theta_hat.tolist(),
             "laplace_std": [None if not np.isfinite(v) else float(v) for v in calib.std_errors],
             "determined": calib.determined.tolist(), "init_scale": init_scale,
             "move": move, "laplace_weight": laplace_weight}
-    return run_chain(log_prob, p0, out, settings, names=calib.names,
-                     resume=resume, metadata=meta,
-                     check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step,
-                     moves=moves)
+    p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
+                         init_scale, calib.std_errors)
+    report_extra = {}
+    file_ready = [bool(meta_in)]        # a resumed file already has its groups
+    if move == "hmc":
+        stored = meta_in.get("warmup")
+        if stored is not None:              # a resumed run keeps its own warm-up
+            wset = WarmupSettings(windows=tuple(stored["settings"]["windows"]),
+                                  **{k: v for k, v in stored["settings"].items() if k != "windows"})
+            ad = Adaptation.from_json(stored["adaptation"])
+        else:
+            wset = WarmupSettings() if warmup is None else warmup
+            if n_stored:                    # a chain from before warm-ups: the Laplace move it used
+                wset = WarmupSettings(windows=())
+            step0 = 0.4
+            ad = Adaptation(centre=np.asarray(calib.theta_hat, float), chol=chol, step_size=step0,
+                            n_leapfrog=n_leapfrog_for(step0, wset.trajectory), coords=p0)
+        wjson = {"settings": {"windows": list(wset.windows), "target_accept": wset.target_accept,
+                              "shrink": wset.shrink, "trajectory": wset.trajectory,
+                              "max_scale": wset.max_scale}}
+
+        # one log-posterior, anchored at θ̂, for the warm-up and the chain: the
+        # corrector from an anchor elsewhere can certify another local minimum
+        # of a chord's energy than the reference density's (tests showed it
+        # 1.5 Laplace sd out), so the anchor does not move
+        log_prob = batched_log_posterior(calib.problem, chunk=W)
+
+        def checkpoint(a):
+            if not file_ready[0]:
+                _empty_chain_file(out, W, P)
+                file_ready[0] = True
+            write_metadata(out, {**meta, "names": list(calib.names), "warmup": {
+                **wjson, "adaptation": a.to_json(), "complete": len(a.windows) == len(wset.windows)}})
+
+        if len(ad.windows) < len(wset.windows):
+            _refuse_dead_start(log_prob(ad.coords), calib)
+            log_prob.value_and_grad(ad.coords)      # compile outside the timings
+            checkpoint(ad)
+            with _deferred_interrupts() as flag:
+                ad, done = warm_up(log_prob, ad, chol, wset, calib.lower, calib.upper, seed=settings.seed,
+                                   on_window=checkpoint,
+                                   on_step=on_warmup_step, stop=lambda: flag["sig"] is not None,
+                                   progress=settings.progress)
+            if not done:
+                return ChainReport(path=str(out), n_steps=0, n_walkers=W, n_params=P, names=tuple(calib.names),
+                                   tau=np.full(P, np.nan), acceptance=float("nan"), converged=False,
+                                   message=(f"interrupted during the warm-up ({len(ad.windows)} of "
+                                            f"{len(wset.windows)} windows done); continue with --resume"),
+                                   stopped_by="interrupted", tau_factor=settings.tau_factor,
+                                   extra={"warmup_steps": ad.n_steps, "warmup_s": ad.wall_s})
+        report_extra = {"warmup_steps": ad.n_steps, "warmup_s": ad.wall_s}
+        meta["warmup"] = {**wjson, "adaptation": ad.to_json(), "complete": True}
+        moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog), 1.0)]
+        p0 = ad.coords
+    else:
+        log_prob = batched_log_posterior(calib.problem, chunk=W // 2)
+        moves = default_moves(calib.theta_hat, chol, laplace_weight)
+    if not n_stored:
+        _refuse_dead_start(log_prob(p0), calib)    # compiles here, outside the sampler's timing
+    if move == "hmc":
+        log_prob.value_and_grad(p0)
+    rep = run_chain(log_prob, p0, out, settings, names=calib.names,
+                    resume=resume or file_ready[0], metadata=meta,
+                    check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step,
+                    moves=moves)
+    return dataclasses.replace(rep, extra={**rep.extra, **report_extra})
+
+
+def _refuse_dead_start(lp0, calib: Calibration) -> None:
+    if not np.any(np.isfinite(lp0)):
+        raise InputError("the log-posterior is -inf at every starting walker", path=calib.path,
+                         field="$.theta.values", fix="check the calibration converged (re-run calibrate)")
+
+
+def _empty_chain_file(path, n_walkers: int, n_params: int) -> None:
+    """A chain file with no steps yet (the warm-up's checkpoints live in its metadata)."""
+    import emcee
+
+    from .sampler import MCMC_GROUP
+
+    p = Path(path)
+    if p.exists():
+        p.unlink()
+    p.parent.mkdir(parents=True, exist_ok=True)
+    emcee.backends.HDFBackend(str(p), name=MCMC_GROUP).reset(n_walkers, n_params)
 
 
 # ---------------------------------------------------------------- summaries

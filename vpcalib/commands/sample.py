@@ -25,6 +25,10 @@ def add_parser(sub):
     p.add_argument("--laplace-weight", type=float, default=None,
                    help="with --move mixed: probability per step of the Laplace independence move "
                         "(the rest: emcee's stretch move); default 0.8, 0: stretch only")
+    p.add_argument("--warmup", type=int, default=None,
+                   help="with --move hmc: warm-up steps before the chain (default 80; 0: none), in three "
+                        "windows that move the metric, step size and anchor to the posterior; not stored "
+                        "as draws. A resumed run keeps its stored warm-up")
     p.add_argument("--resume", action="store_true", help="continue the chain in --out")
     p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
     p.add_argument("--check-every", type=int, default=100, help="steps between convergence checks")
@@ -60,11 +64,22 @@ def run(args) -> int:
         # hours of sampling are not overwritten by a forgotten flag
         raise InputError("exists", path=args.out,
                          fix="pass --resume to continue this chain, or delete it / choose another --out")
+    from ..warmup import DEFAULT_WINDOWS, WarmupSettings, windows_for
+
+    if args.warmup is not None and args.move != "hmc" and args.warmup:
+        raise InputError("a warm-up is for --move hmc", field="--warmup", fix="drop --warmup or use --move hmc")
+    try:
+        warmup = WarmupSettings(windows=DEFAULT_WINDOWS if args.warmup is None else windows_for(args.warmup))
+    except ValueError as e:
+        raise InputError(str(e), field="--warmup", fix="give 0 (no warm-up) or >= 12 steps") from None
     calib = load_calibration(args.calibration)
     settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
                                tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
     rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
-                           init_scale=args.init_scale, move=args.move, laplace_weight=lw)
+                           init_scale=args.init_scale, move=args.move, laplace_weight=lw,
+                           warmup=warmup)
+    if rep.extra.get("warmup_steps"):
+        print(f"warm-up: {rep.extra['warmup_steps']} steps in {rep.extra['warmup_s']:.1f} s (not stored as draws)")
     print(f"{rep.n_steps} steps x {rep.n_walkers} walkers ({rep.steps_this_run} this run, "
           f"{rep.wall_s:.1f} s, {rep.n_logprob_evals / max(rep.wall_s, 1e-9):.0f} log-prob evals/s); "
           f"acceptance {rep.acceptance:.2f}")
