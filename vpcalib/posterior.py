@@ -340,12 +340,11 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)
     report_extra = {}
-    file_ready = [bool(meta_in)]        # a resumed file already has its groups
+    has_file = bool(meta_in)            # a resumed file already has its groups
     if move == "hmc":
         stored = meta_in.get("warmup")
         if stored is not None:              # a resumed run keeps its own warm-up
-            wset = WarmupSettings(windows=tuple(stored["settings"]["windows"]),
-                                  **{k: v for k, v in stored["settings"].items() if k != "windows"})
+            wset = WarmupSettings.from_json(stored["settings"])
             ad = Adaptation.from_json(stored["adaptation"])
         else:
             wset = WarmupSettings() if warmup is None else warmup
@@ -354,26 +353,30 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
             step0 = 0.4
             ad = Adaptation(centre=np.asarray(calib.theta_hat, float), chol=chol, step_size=step0,
                             n_leapfrog=n_leapfrog_for(step0, wset.trajectory), coords=p0)
-        wjson = {"settings": {"windows": list(wset.windows), "target_accept": wset.target_accept,
-                              "shrink": wset.shrink, "trajectory": wset.trajectory,
-                              "max_scale": wset.max_scale}}
-
+        p0 = ad.coords
         # one log-posterior, anchored at θ̂, for the warm-up and the chain: the
         # corrector from an anchor elsewhere can certify another local minimum
         # of a chord's energy than the reference density's (tests showed it
         # 1.5 Laplace sd out), so the anchor does not move
         log_prob = batched_log_posterior(calib.problem, chunk=W)
+        moves = None
+    else:
+        log_prob = batched_log_posterior(calib.problem, chunk=W // 2)
+        moves = default_moves(calib.theta_hat, chol, laplace_weight)
+    if not n_stored:
+        _refuse_dead_start(log_prob(p0), calib)    # compiles here, outside the sampler's timing
+    if move == "hmc":
+        log_prob.value_and_grad(p0)
 
         def checkpoint(a):
-            if not file_ready[0]:
-                _empty_chain_file(out, W, P)
-                file_ready[0] = True
             write_metadata(out, {**meta, "names": list(calib.names), "warmup": {
-                **wjson, "adaptation": a.to_json(), "complete": len(a.windows) == len(wset.windows)}})
+                "settings": wset.to_json(), "adaptation": a.to_json(),
+                "complete": len(a.windows) == len(wset.windows)}})
 
         if len(ad.windows) < len(wset.windows):
-            _refuse_dead_start(log_prob(ad.coords), calib)
-            log_prob.value_and_grad(ad.coords)      # compile outside the timings
+            if not has_file:
+                _empty_chain_file(out, W, P)
+                has_file = True
             checkpoint(ad)
             with _deferred_interrupts() as flag:
                 ad, done = warm_up(log_prob, ad, chol, wset, calib.lower, calib.upper, seed=settings.seed,
@@ -388,18 +391,11 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
                                    stopped_by="interrupted", tau_factor=settings.tau_factor,
                                    extra={"warmup_steps": ad.n_steps, "warmup_s": ad.wall_s})
         report_extra = {"warmup_steps": ad.n_steps, "warmup_s": ad.wall_s}
-        meta["warmup"] = {**wjson, "adaptation": ad.to_json(), "complete": True}
+        meta["warmup"] = {"settings": wset.to_json(), "adaptation": ad.to_json(), "complete": True}
         moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog), 1.0)]
         p0 = ad.coords
-    else:
-        log_prob = batched_log_posterior(calib.problem, chunk=W // 2)
-        moves = default_moves(calib.theta_hat, chol, laplace_weight)
-    if not n_stored:
-        _refuse_dead_start(log_prob(p0), calib)    # compiles here, outside the sampler's timing
-    if move == "hmc":
-        log_prob.value_and_grad(p0)
     rep = run_chain(log_prob, p0, out, settings, names=calib.names,
-                    resume=resume or file_ready[0], metadata=meta,
+                    resume=resume or has_file, metadata=meta,
                     check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step,
                     moves=moves)
     return dataclasses.replace(rep, extra={**rep.extra, **report_extra})

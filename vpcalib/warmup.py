@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import time
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
@@ -89,6 +90,13 @@ class WarmupSettings:
     @property
     def n_steps(self) -> int:
         return int(sum(self.windows))
+
+    def to_json(self) -> dict:
+        return {**dataclasses.asdict(self), "windows": list(self.windows)}
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "WarmupSettings":
+        return cls(**{**doc, "windows": tuple(doc["windows"])})
 
 
 @dataclass(frozen=True)
@@ -224,10 +232,9 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
     for k in range(len(ad.windows), len(settings.windows)):
         n = int(settings.windows[k])
         t0 = time.perf_counter()
-        f = log_posterior
-        move = HMCMove(f.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog)
+        move = HMCMove(log_posterior.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog)
         W, P = ad.coords.shape
-        sampler = emcee.EnsembleSampler(W, P, f, vectorize=True, moves=[(move, 1.0)])
+        sampler = emcee.EnsembleSampler(W, P, log_posterior, vectorize=True, moves=[(move, 1.0)])
         state = emcee.State(ad.coords, random_state=np.random.RandomState(seed + 1000 * (k + 1)).get_state())
         log_eps, probs, keep, logs = math.log(ad.step_size), [], [], []
         for i, st in enumerate(sampler.sample(state, iterations=n, store=False, skip_initial_state_check=True)):

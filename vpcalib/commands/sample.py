@@ -27,7 +27,7 @@ def add_parser(sub):
                         "(the rest: emcee's stretch move); default 0.8, 0: stretch only")
     p.add_argument("--warmup", type=int, default=None,
                    help="with --move hmc: warm-up steps before the chain (default 80; 0: none), in three "
-                        "windows that move the metric, step size and anchor to the posterior; not stored "
+                        "windows that move the metric and step size to the posterior; not stored "
                         "as draws. A resumed run keeps its stored warm-up")
     p.add_argument("--resume", action="store_true", help="continue the chain in --out")
     p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
@@ -66,7 +66,7 @@ def run(args) -> int:
                          fix="pass --resume to continue this chain, or delete it / choose another --out")
     from ..warmup import DEFAULT_WINDOWS, WarmupSettings, windows_for
 
-    if args.warmup is not None and args.move != "hmc" and args.warmup:
+    if args.warmup and args.move != "hmc":
         raise InputError("a warm-up is for --move hmc", field="--warmup", fix="drop --warmup or use --move hmc")
     try:
         warmup = WarmupSettings(windows=DEFAULT_WINDOWS if args.warmup is None else windows_for(args.warmup))
