@@ -10,12 +10,14 @@
    after its warm-up, or ``mixed``) from the calibration written to a file;
    or, if the step/time budget ends first, the τ reached and the
    extrapolated time to 50 τ. The warm-up's time counts; the anchor's solve
-   and compilation do not.
+   and compilation do not. Part 1 also times the batched density shared by
+   ``--workers`` processes (vpcalib.workers), which part 2 uses.
 
 Usage::
 
     .venv/bin/python scripts/bench_sample.py [--chords 12] [--sharing small|default]
-        [--move hmc|mixed] [--warmup 80] [--steps 4000] [--budget-s 600] [--compare-steps 20]
+        [--move hmc|mixed] [--warmup 80] [--workers auto] [--steps 4000] [--budget-s 600]
+        [--compare-steps 20]
 
 Compilation is done before any timing. Prints ratios against the baseline.
 """
@@ -46,6 +48,9 @@ def main():
                     help="probability of the Laplace move with --move mixed, and in part 1 (default "
                          "vpcalib's; 0: stretch only)")
     ap.add_argument("--warmup", type=int, default=80, help="warm-up steps with --move hmc (0: none)")
+    ap.add_argument("--workers", default="auto",
+                    help="processes sharing each evaluation in part 1's extra row and in part 2 "
+                         "(vpcalib sample --workers; default auto: one per core)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -70,12 +75,16 @@ def main():
     print(f"calibration: {len(ids)} chords, {P} parameters, {W} walkers; built and fitted in "
           f"{time.perf_counter() - t0:.1f} s (compilation included); {environment_threads()} CPU cores")
     p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=args.seed)
+    from vpcalib.workers import resolve_workers
+
+    workers = resolve_workers(args.workers if args.workers == "auto" else int(args.workers), W // 2)
     batched = batched_log_posterior(prob, chunk=W // 2)
     single = single_log_posterior(prob, anchor=batched.anchor)
+    shared = batched_log_posterior(prob, chunk=W // 2, anchor=batched.anchor, workers=workers)
     plain_single = single_log_posterior(prob, method="plain")
     plain_batched = batched_log_posterior(prob, chunk=W // 2, method="plain")
     t = time.perf_counter()
-    for f in (batched, plain_batched):
+    for f in (batched, plain_batched, shared):
         f(p0)
     single(p0[0])
     plain_single(p0[0])
@@ -103,7 +112,8 @@ def main():
         return calls[0] / dt, dt
 
     rates = {}
-    for name, fn, vec in [("batched", batched, True), ("single", single, False),
+    for name, fn, vec in [("batched", batched, True), (f"batched, {workers} proc", shared, True),
+                          ("single", single, False),
                           ("plain batched", plain_batched, True), ("plain single", plain_single, False)]:
         rates[name] = emcee_rate(fn, vec)
     print(f"[1] log-prob evals/s over {args.compare_steps} emcee steps ({W} walkers):")
@@ -111,6 +121,10 @@ def main():
         print(f"    {name:14s} {r:8.1f}/s ({dt:.1f} s)")
     rb = rates["batched"][0]
     print(f"    batched / one walker per call (same fast density): {rb / rates['single'][0]:.2f}x (goal >= 20x)")
+    rs = rates[f"batched, {workers} proc"][0]
+    print(f"    batched in {workers} processes (--workers) / one walker per call: {rs / rates['single'][0]:.2f}x; "
+          f"/ batched in one process: {rs / rb:.2f}x")
+    shared.close()
     print(f"    batched / plain one walker per call (the previous path): {rb / rates['plain single'][0]:.1f}x")
     print(f"    batched / plain batched: {rb / rates['plain batched'][0]:.1f}x; of the chords the corrector "
           f"left {100 * batched.newton_fraction:.1f} % to Newton, {100 * batched.fallback_fraction:.2f} % to the "
@@ -142,7 +156,8 @@ def main():
         t = time.perf_counter()
         rep = sample_posterior(calib, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,
                                                             max_wall_s=args.budget_s),
-                               n_walkers=W, move=args.move, laplace_weight=lw, warmup=warmup)
+                               n_walkers=W, move=args.move, laplace_weight=lw, warmup=warmup,
+                               workers=workers)
         total = time.perf_counter() - t
     if args.move == "hmc":
         print(f"[2] moves: HMC after a warm-up of {rep.extra['warmup_steps']} steps "
@@ -150,6 +165,7 @@ def main():
               else "[2] moves: HMC (Laplace-preconditioned, no warm-up)")
     else:
         print(f"[2] moves: Laplace independence {lw:.2f}, stretch {1 - lw:.2f}")
+    print(f"    each evaluation shared by {rep.extra['workers']} process(es) (--workers)")
     warm_s = rep.extra.get("warmup_s", 0.0)
     tau_max = float(np.nanmax(rep.tau))
     per_step = rep.wall_s / max(rep.steps_this_run, 1)

@@ -29,7 +29,7 @@ def work(tmp_path_factory):
     syn_a = _write_calibration(d / "cal_a.json", 3)
     _write_calibration(d / "cal_b.json", 4)
     rc = main(["sample", str(d / "cal_a.json"), "--out", str(d / "post.h5"), "--steps", "60",
-               "--walkers", "6", "--check-every", "20", "--warmup", "0", "--quiet"])
+               "--walkers", "6", "--check-every", "20", "--warmup", "0", "--workers", "2", "--quiet"])
     assert rc == 0
     return d, syn_a
 
@@ -176,7 +176,7 @@ def test_resumed_cli_chain_equals_uninterrupted(work):
 
     d, _ = work
     args = ["sample", str(d / "cal_a.json"), "--out", str(d / "part.h5"), "--walkers", "6",
-            "--check-every", "20", "--warmup", "0", "--quiet"]
+            "--check-every", "20", "--warmup", "0", "--workers", "2", "--quiet"]
     assert main(args + ["--steps", "30"]) == 0
     assert main(args + ["--steps", "60", "--resume"]) == 0
     part, lp_part = read_chain(d / "part.h5")

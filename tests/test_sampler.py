@@ -196,3 +196,17 @@ def test_resume_with_other_parameters_is_refused(tmp_path):
         run_chain(lp, np.random.default_rng(0).normal(size=(8, 2)), path, s, names=["a", "c"], resume=True)
     with pytest.raises(InputError, match="walkers"):
         run_chain(lp, np.random.default_rng(0).normal(size=(10, 2)), path, s, names=["a", "b"], resume=True)
+
+
+def test_convergence_needs_a_second_tau_estimate():
+    # i.i.d. draws: τ ≈ 1, so 200 steps are >= 50 τ; still not converged
+    # without an earlier check's τ to show the estimate is stable
+    from vpcalib.sampler import autocorr_time, convergence
+
+    chain = np.random.default_rng(0).normal(size=(200, 8, 2))
+    ok, tau, msg = convergence(chain, 50.0, None)
+    assert not ok and np.max(tau) < 2 and "second check" in msg
+    ok, _, msg = convergence(chain, 50.0, autocorr_time(chain[:180]))
+    assert ok, msg
+    ok, _, msg = convergence(chain, 50.0, 3 * tau)
+    assert not ok and "still moving" in msg

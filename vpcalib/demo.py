@@ -22,7 +22,6 @@ player's θ. No stage reads the truth otherwise.
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -53,6 +52,7 @@ class DemoSettings:
     warmup_steps : int            HMC warm-up steps before the chain (0: none)
     tau_factor : float            chain "converged" at this many autocorrelation times
     walkers : int or None         emcee walkers (None: the sampler's default)
+    workers : int or "auto"       processes sharing each log-posterior evaluation (one per core)
     draws : int                   posterior draws kept for the predictive table
     progression : str             animated progression (NAME:SECONDS ...)
     fps : float                   animation frame rate
@@ -68,6 +68,7 @@ class DemoSettings:
     warmup_steps: int = 80
     tau_factor: float = 50.0
     walkers: int | None = None
+    workers: int | str = "auto"
     draws: int = 32
     progression: str = "C:1 Am:1 Dm:1 G:1"
     fps: float = 15.0
@@ -282,7 +283,7 @@ def stage_sample(out: Path, s: DemoSettings, say) -> dict:
     calib = load_calibration(out / "calibration.json")
     chain = out / "posterior.h5"
     if chain.exists():
-        chain.unlink()          # a fresh, seeded chain: the demo is deterministic
+        chain.unlink()          # a fresh, seeded chain: the demo is deterministic (for given workers)
     settings = SamplerSettings(max_steps=s.sample_steps, check_every=max(20, min(50, s.sample_steps // 6)),
                                tau_factor=s.tau_factor, seed=s.seed, progress=False)
     last = [time.perf_counter()]
@@ -293,7 +294,7 @@ def stage_sample(out: Path, s: DemoSettings, say) -> dict:
             say(f"    step {n}/{s.sample_steps}")
 
     rep = sample_posterior(calib, chain, settings, n_walkers=s.walkers, on_step=on_step,
-                           warmup=WarmupSettings(windows=windows_for(s.warmup_steps)))
+                           warmup=WarmupSettings(windows=windows_for(s.warmup_steps)), workers=s.workers)
     if rep.extra.get("warmup_steps"):
         say(f"    warm-up {rep.extra['warmup_steps']} steps in {rep.extra['warmup_s']:.1f} s")
     # Converged: the summary's own burn-in (2 τ) and thinning; otherwise τ is

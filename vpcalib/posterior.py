@@ -128,13 +128,24 @@ class BatchedLogPosterior:
     half-step) share one compiled program. ``n_evals`` counts walker
     evaluations, ``n_newton`` the chords the corrector handed to the Newton
     stage and ``n_fallback`` those that then needed the full minimiser.
+
+    With ``workers`` k > 1, each block is split into k equal parts: one is
+    computed here, the others by k-1 helper processes
+    (:mod:`vpcalib.workers`, started on first call), so an evaluation uses k
+    cores. Call :meth:`close` (or use it as a context manager) to stop them.
     """
 
-    def __init__(self, problem, chunk: int | None = None, method: str = "near", anchor=None):
+    def __init__(self, problem, chunk: int | None = None, method: str = "near", anchor=None,
+                 workers: int = 1):
         if method not in ("near", "plain"):
             raise ValueError(f"method must be 'near' or 'plain', not {method!r}")
-        self.problem, self.chunk, self.method = problem, chunk, method
+        if not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be an int >= 1, not {workers!r}")
+        if workers > 1 and (chunk is None or chunk % workers):
+            raise ValueError(f"workers={workers} needs a chunk that it divides, not {chunk!r}")
+        self.problem, self.chunk, self.method, self.workers = problem, chunk, method, workers
         self._anchor = anchor
+        self._pool = None
         self.n_evals = 0
         self.n_newton = 0
         self.n_fallback = 0
@@ -171,7 +182,24 @@ class BatchedLogPosterior:
         self.n_fallback += int(r.n_fallback)
         return np.asarray(r.value), np.asarray(g)
 
-    def _blocks(self, fn, theta):
+    def _split(self, fn, kind: str, block):
+        """``fn(block)``, with the block's parts 1..k-1 on the helpers."""
+        if self.workers == 1:
+            return fn(block)
+        if self._pool is None:
+            from .workers import HelperPool
+
+            self._pool = HelperPool(self.workers - 1, self.problem, self.anchor, self.method)
+        parts = np.split(block, self.workers)
+        self._pool.submit(kind, parts[1:])
+        out = [fn(parts[0])]                 # computed here while the helpers compute theirs
+        for res, n_newton, n_fallback in self._pool.collect():
+            out.append(res)
+            self.n_newton += n_newton
+            self.n_fallback += n_fallback
+        return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *out)
+
+    def _blocks(self, fn, kind: str, theta):
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         self.n_evals += theta.shape[0]
         if self.chunk is None:
@@ -182,18 +210,30 @@ class BatchedLogPosterior:
             k = block.shape[0]
             if k < self.chunk:
                 block = np.concatenate([block, np.repeat(block[-1:], self.chunk - k, axis=0)])
-            out.append(jax.tree_util.tree_map(lambda a: a[:k], fn(block)))
+            out.append(jax.tree_util.tree_map(lambda a: a[:k], self._split(fn, kind, block)))
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *out)
 
     def __call__(self, theta):
-        return self._blocks(self._call, theta)
+        return self._blocks(self._call, "value", theta)
 
     def value_and_grad(self, theta):
         """(log-posterior (k,), gradient (k, P)) of walkers ``theta`` (k, P):
         the same density, and its exact gradient by implicit differentiation
         (:func:`vpcalib.logprob.log_posterior_and_grad_batch`); 0 outside the
         support."""
-        return self._blocks(self._call_grad, theta)
+        return self._blocks(self._call_grad, "grad", theta)
+
+    def close(self) -> None:
+        """Stop the helper processes, if any (a later call starts new ones)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
     @property
     def fallback_fraction(self) -> float:
@@ -209,9 +249,9 @@ class BatchedLogPosterior:
 
 
 def batched_log_posterior(problem, chunk: int | None = None, method: str = "near",
-                          anchor=None) -> BatchedLogPosterior:
+                          anchor=None, workers: int = 1) -> BatchedLogPosterior:
     """The batched log-posterior (see :class:`BatchedLogPosterior`)."""
-    return BatchedLogPosterior(problem, chunk, method, anchor)
+    return BatchedLogPosterior(problem, chunk, method, anchor, workers)
 
 
 def single_log_posterior(problem, method: str = "near", anchor=None):
@@ -292,7 +332,7 @@ def check_same_calibration(meta: dict, calib: Calibration, chain_path) -> None:
 def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_walkers: int | None = None,
                      resume: bool = False, init_scale: float = 1.0, on_step=None, move: str = "hmc",
                      laplace_weight: float = DEFAULT_LAPLACE_WEIGHT, warmup=None,
-                     on_warmup_step=None) -> ChainReport:
+                     on_warmup_step=None, workers: int | str = 1) -> ChainReport:
     """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5).
 
     Moves (``move``): ``"hmc"``, :class:`vpcalib.moves.HMCMove`, after a
@@ -306,11 +346,15 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
     file, window by window, so a resumed run uses the same move (and the
     stored warm-up settings, whatever ``warmup`` says). ``on_step`` is called
     with the chain's step count after every step, ``on_warmup_step`` with the
-    warm-up's.
+    warm-up's. ``workers`` processes share each evaluation
+    (:mod:`vpcalib.workers`; ``"auto"``: one per core); the chain depends on
+    it only through rounding (~1e-12 in log p), so resume with the same value
+    for a bit-identical continuation.
     """
     from .moves import HMCMove, default_moves, laplace_factor
-    from .sampler import _deferred_interrupts, min_walkers, write_metadata
-    from .warmup import Adaptation, WarmupSettings, n_leapfrog_for, warm_up
+    from .sampler import min_walkers
+    from .warmup import Adaptation, WarmupSettings, n_leapfrog_for
+    from .workers import resolve_workers
 
     if move not in MOVES:
         raise InputError(f"unknown move {move!r}", field="--move", fix=f"use one of {', '.join(MOVES)}")
@@ -339,8 +383,7 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
             "move": move, "laplace_weight": laplace_weight}
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)
-    report_extra = {}
-    has_file = bool(meta_in)            # a resumed file already has its groups
+    ad = wset = None
     if move == "hmc":
         stored = meta_in.get("warmup")
         if stored is not None:              # a resumed run keeps its own warm-up
@@ -354,51 +397,67 @@ def sample_posterior(calib: Calibration, out, settings: SamplerSettings, *, n_wa
             ad = Adaptation(centre=np.asarray(calib.theta_hat, float), chol=chol, step_size=step0,
                             n_leapfrog=n_leapfrog_for(step0, wset.trajectory), coords=p0)
         p0 = ad.coords
-        # one log-posterior, anchored at θ̂, for the warm-up and the chain: the
-        # corrector from an anchor elsewhere can certify another local minimum
-        # of a chord's energy than the reference density's (tests showed it
-        # 1.5 Laplace sd out), so the anchor does not move
-        log_prob = batched_log_posterior(calib.problem, chunk=W)
-        moves = None
-    else:
-        log_prob = batched_log_posterior(calib.problem, chunk=W // 2)
-        moves = default_moves(calib.theta_hat, chol, laplace_weight)
-    if not n_stored:
-        _refuse_dead_start(log_prob(p0), calib)    # compiles here, outside the sampler's timing
-    if move == "hmc":
-        log_prob.value_and_grad(p0)
-
-        def checkpoint(a):
-            write_metadata(out, {**meta, "names": list(calib.names), "warmup": {
-                "settings": wset.to_json(), "adaptation": a.to_json(),
-                "complete": len(a.windows) == len(wset.windows)}})
-
-        if len(ad.windows) < len(wset.windows):
-            if not has_file:
-                _empty_chain_file(out, W, P)
-                has_file = True
-            checkpoint(ad)
-            with _deferred_interrupts() as flag:
-                ad, done = warm_up(log_prob, ad, chol, wset, calib.lower, calib.upper, seed=settings.seed,
-                                   on_window=checkpoint,
-                                   on_step=on_warmup_step, stop=lambda: flag["sig"] is not None,
-                                   progress=settings.progress)
-            if not done:
-                return ChainReport(path=str(out), n_steps=0, n_walkers=W, n_params=P, names=tuple(calib.names),
-                                   tau=np.full(P, np.nan), acceptance=float("nan"), converged=False,
-                                   message=(f"interrupted during the warm-up ({len(ad.windows)} of "
-                                            f"{len(wset.windows)} windows done); continue with --resume"),
-                                   stopped_by="interrupted", tau_factor=settings.tau_factor,
-                                   extra={"warmup_steps": ad.n_steps, "warmup_s": ad.wall_s})
-        report_extra = {"warmup_steps": ad.n_steps, "warmup_s": ad.wall_s}
-        meta["warmup"] = {"settings": wset.to_json(), "adaptation": ad.to_json(), "complete": True}
-        moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog), 1.0)]
-        p0 = ad.coords
-    rep = run_chain(log_prob, p0, out, settings, names=calib.names,
-                    resume=resume or has_file, metadata=meta,
-                    check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step,
-                    moves=moves)
+    # HMC: one log-posterior, anchored at θ̂, for the warm-up and the chain:
+    # the corrector from an anchor elsewhere can certify another local minimum
+    # of a chord's energy than the reference density's (tests showed it 1.5
+    # Laplace sd out), so the anchor does not move
+    chunk = W if move == "hmc" else W // 2
+    n_proc = resolve_workers(workers, chunk)
+    with batched_log_posterior(calib.problem, chunk=chunk, workers=n_proc) as log_prob:
+        if not n_stored:
+            _refuse_dead_start(log_prob(p0), calib)    # compiles here, outside the sampler's timing
+        has_file = bool(meta_in)                       # a resumed file already has its groups
+        report_extra = {"workers": n_proc}
+        if move == "hmc":
+            log_prob.value_and_grad(p0)
+            if len(ad.windows) < len(wset.windows):
+                if not has_file:
+                    _empty_chain_file(out, W, P)
+                    has_file = True
+                ad, stopped = _warm_up_stage(log_prob, ad, wset, chol, calib, out, meta, settings, on_warmup_step)
+                if stopped is not None:
+                    return stopped
+            report_extra.update(warmup_steps=ad.n_steps, warmup_s=ad.wall_s)
+            meta["warmup"] = {"settings": wset.to_json(), "adaptation": ad.to_json(), "complete": True}
+            moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog), 1.0)]
+            p0 = ad.coords
+        else:
+            moves = default_moves(calib.theta_hat, chol, laplace_weight)
+        rep = run_chain(log_prob, p0, out, settings, names=calib.names,
+                        resume=resume or has_file, metadata=meta,
+                        check_metadata=lambda m: check_same_calibration(m, calib, out), on_step=on_step,
+                        moves=moves)
     return dataclasses.replace(rep, extra={**rep.extra, **report_extra})
+
+
+def _warm_up_stage(log_prob, ad, wset, chol, calib: Calibration, out, meta: dict, settings: SamplerSettings,
+                   on_step):
+    """Run the rest of the HMC warm-up, checkpointing each window into the
+    chain file's metadata. Returns (adaptation, None), or (adaptation, the
+    report of a run interrupted during the warm-up)."""
+    from .sampler import _deferred_interrupts, write_metadata
+    from .warmup import warm_up
+
+    def checkpoint(a):
+        write_metadata(out, {**meta, "names": list(calib.names), "warmup": {
+            "settings": wset.to_json(), "adaptation": a.to_json(),
+            "complete": len(a.windows) == len(wset.windows)}})
+
+    checkpoint(ad)
+    with _deferred_interrupts() as flag:
+        ad, done = warm_up(log_prob, ad, chol, wset, calib.lower, calib.upper, seed=settings.seed,
+                           on_window=checkpoint, on_step=on_step, stop=lambda: flag["sig"] is not None,
+                           progress=settings.progress)
+    if done:
+        return ad, None
+    P = len(calib.names)
+    return ad, ChainReport(path=str(out), n_steps=0, n_walkers=ad.coords.shape[0], n_params=P,
+                           names=tuple(calib.names), tau=np.full(P, np.nan), acceptance=float("nan"),
+                           converged=False,
+                           message=(f"interrupted during the warm-up ({len(ad.windows)} of "
+                                    f"{len(wset.windows)} windows done); continue with --resume"),
+                           stopped_by="interrupted", tau_factor=settings.tau_factor,
+                           extra={"warmup_steps": ad.n_steps, "warmup_s": ad.wall_s})
 
 
 def _refuse_dead_start(lp0, calib: Calibration) -> None:

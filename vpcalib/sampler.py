@@ -246,7 +246,13 @@ def tau_history(chain: np.ndarray, n_points: int = 12, min_steps: int = 20) -> t
 
 def convergence(chain: np.ndarray, tau_factor: float = 50.0, tau_prev=None,
                 tau_rtol: float = 0.1) -> tuple[bool, np.ndarray, str]:
-    """(converged, tau (P,), message) for a chain (N, W, P)."""
+    """(converged, tau (P,), message) for a chain (N, W, P).
+
+    Converged needs the chain to be ``tau_factor`` τ long *and* τ to agree
+    within ``tau_rtol`` with ``tau_prev``, the estimate from the chain at the
+    previous check: a short chain can underestimate τ and then look long
+    enough, so with no previous estimate it is not converged yet.
+    """
     n = chain.shape[0]
     tau = autocorr_time(chain)
     if not np.all(np.isfinite(tau)):
@@ -256,11 +262,13 @@ def convergence(chain: np.ndarray, tau_factor: float = 50.0, tau_prev=None,
         return False, tau, (f"NOT converged: chain is {n} steps, {n / np.max(tau):.1f} τ long; "
                             f"needs >= {tau_factor:g} τ = {need} steps (max τ {np.max(tau):.1f}); "
                             f"treat intervals as rough")
-    if tau_prev is not None and np.all(np.isfinite(tau_prev)):
-        rel = float(np.max(np.abs(tau - tau_prev) / tau))
-        if rel > tau_rtol:
-            return False, tau, (f"NOT converged: τ still moving ({100 * rel:.0f} % since last check, "
-                                f"needs < {100 * tau_rtol:.0f} %)")
+    if tau_prev is None or not np.all(np.isfinite(tau_prev)):
+        return False, tau, (f"NOT converged yet: chain is {n / np.max(tau):.0f} τ long, but τ needs a "
+                            f"second check to show it is stable")
+    rel = float(np.max(np.abs(tau - tau_prev) / tau))
+    if rel > tau_rtol:
+        return False, tau, (f"NOT converged: τ still moving ({100 * rel:.0f} % since last check, "
+                            f"needs < {100 * tau_rtol:.0f} %)")
     return True, tau, (f"converged: chain is {n} steps = {n / np.max(tau):.0f} τ "
                        f"(>= {tau_factor:g} τ, max τ {np.max(tau):.1f} steps)")
 

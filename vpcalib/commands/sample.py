@@ -29,6 +29,10 @@ def add_parser(sub):
                    help="with --move hmc: warm-up steps before the chain (default 80; 0: none), in three "
                         "windows that move the metric and step size to the posterior; not stored "
                         "as draws. A resumed run keeps its stored warm-up")
+    p.add_argument("--workers", default="auto",
+                   help="processes that share each log-posterior evaluation, one per core: 'auto' "
+                        "(default: the cores this process may use, at most 4) or a number; 1: none. "
+                        "Resume with the same value for a bit-identical continuation")
     p.add_argument("--resume", action="store_true", help="continue the chain in --out")
     p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
     p.add_argument("--check-every", type=int, default=100, help="steps between convergence checks")
@@ -72,14 +76,25 @@ def run(args) -> int:
         warmup = WarmupSettings(windows=DEFAULT_WINDOWS if args.warmup is None else windows_for(args.warmup))
     except ValueError as e:
         raise InputError(str(e), field="--warmup", fix="give 0 (no warm-up) or >= 12 steps") from None
+    workers = args.workers
+    if workers != "auto":
+        try:
+            workers = int(workers)
+        except ValueError:
+            workers = 0
+        if workers < 1:
+            raise InputError(f"{args.workers!r} is not a process count", field="--workers",
+                             fix="give 'auto' or a whole number >= 1")
     calib = load_calibration(args.calibration)
     settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
                                tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
     rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
                            init_scale=args.init_scale, move=args.move, laplace_weight=lw,
-                           warmup=warmup)
+                           warmup=warmup, workers=workers)
     if rep.extra.get("warmup_steps"):
         print(f"warm-up: {rep.extra['warmup_steps']} steps in {rep.extra['warmup_s']:.1f} s (not stored as draws)")
+    if rep.extra.get("workers", 1) > 1:
+        print(f"each evaluation shared by {rep.extra['workers']} processes (--workers)")
     print(f"{rep.n_steps} steps x {rep.n_walkers} walkers ({rep.steps_this_run} this run, "
           f"{rep.wall_s:.1f} s, {rep.n_logprob_evals / max(rep.wall_s, 1e-9):.0f} log-prob evals/s); "
           f"acceptance {rep.acceptance:.2f}")
