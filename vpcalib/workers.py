@@ -6,8 +6,9 @@ XLA's intra-op threads, and two JAX computations started from threads of one
 process share its thread pool (in tests they wedged it). So the batch is
 split instead: part 0 is computed here while parts 1..k-1 are computed by k-1
 helper processes, each holding the same problem and anchor and running the
-same compiled program. Two processes on two cores measured 1.9-2× the
-walkers per second of one (``scripts/bench_sample.py``).
+same compiled program. On the shared 2-core machine, two processes took
+the demo calibration to convergence 1.53-1.57× faster than one
+(``vpcalib sample ... --workers 2`` against ``--workers 1``, docs/uncertainty.md).
 
 A helper is started with ``spawn`` (JAX is not fork-safe), ignores SIGINT
 (a Ctrl-C is the sampler's to handle, at the end of its step) and exits when
