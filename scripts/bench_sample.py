@@ -61,7 +61,8 @@ def main():
     from vpcalib.moves import default_moves, laplace_factor
     from vpcalib.posterior import (DEFAULT_LAPLACE_WEIGHT, SMALL_SHARING, batched_log_posterior, default_walkers, initial_walkers,
                                    single_log_posterior, synthetic_calibration)
-    from vpcalib.sampler import SamplerSettings, environment_threads
+    from vpcalib.sampler import SamplerSettings
+    from vpcalib.workers import available_cores, resolve_workers
 
     ids = CHORDS_12[:args.chords]
     sharing = SMALL_SHARING if args.sharing == "small" else DEFAULT_CONFIG["sharing"]
@@ -73,10 +74,8 @@ def main():
     lw = DEFAULT_LAPLACE_WEIGHT if args.laplace_weight is None else args.laplace_weight
     W = args.walkers or default_walkers(P, lw, args.move)
     print(f"calibration: {len(ids)} chords, {P} parameters, {W} walkers; built and fitted in "
-          f"{time.perf_counter() - t0:.1f} s (compilation included); {environment_threads()} CPU cores")
+          f"{time.perf_counter() - t0:.1f} s (compilation included); {available_cores()} CPU cores")
     p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=args.seed)
-    from vpcalib.workers import resolve_workers
-
     workers = resolve_workers(args.workers if args.workers == "auto" else int(args.workers), W // 2)
     batched = batched_log_posterior(prob, chunk=W // 2)
     single = single_log_posterior(prob, anchor=batched.anchor)

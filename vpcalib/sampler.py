@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -563,8 +562,3 @@ def flat_draws(chain: np.ndarray, tau: np.ndarray | None = None, *, discard: int
         thin = max(1, int(0.5 * float(np.min(tau))))
     kept = chain[discard::thin]
     return kept.reshape(-1, chain.shape[2]), int(discard), int(thin)
-
-
-def environment_threads() -> int:
-    """CPU count visible to this process (for the benchmark's report)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
