@@ -1,10 +1,12 @@
 """Every energy term against a direct NumPy evaluation; gradients against finite differences."""
+import dataclasses
+
 import numpy as np
 import pytest
 
 from vpcalib._jax import jax, jnp
 from vpcalib.chords import analyse, select
-from vpcalib.energy import Args, energy, energy_f, energy_terms, grad_energy_f, pack, residuals
+from vpcalib.energy import Args, energy, energy_f, energy_hessian, energy_terms, grad_energy_f, pack, residuals
 from vpcalib.hand import forward_kinematics
 
 
@@ -93,3 +95,18 @@ def test_energy_f_gradient_and_params_gradient(cases):
     ga0 = np.asarray(jax.grad(lambda a0: energy_f(jnp.asarray(a), p.replace(a0=a0)))(p.a0))
     fd0 = _fd_grad(lambda a0: float(energy_f(jnp.asarray(a), p.replace(a0=a0))), np.asarray(p.a0))
     np.testing.assert_allclose(ga0, fd0, rtol=1e-7, atol=1e-7)
+
+
+def test_structured_hessian_equals_jax_hessian(cases, hand):
+    # random angles, palm poses and weights on open, barre and partial-barre
+    # chords (every term of the energy), thumb pressing or not
+    for cid, a, palm, p, t in cases:
+        for press_thumb in (0.0, 1.0):
+            tt = dataclasses.replace(t, press=jnp.asarray(t.press).at[0].set(press_thumb))
+            args = Args(p, tt, hand)
+            y = pack(jnp.asarray(a), jnp.asarray(palm))
+            ref = np.asarray(jax.hessian(energy)(y, args))
+            got = np.asarray(energy_hessian(y, args))
+            assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref)), cid
+            # the cross-finger and palm blocks are not all zero: the structure is exercised
+            assert np.any(ref[4:8, 8:12] != 0) and np.any(ref[4:20, 20:] != 0)

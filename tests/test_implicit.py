@@ -96,3 +96,28 @@ def test_bound_angles_have_zero_derivative(setup):
     e[20 + 4 * 1 + 3] = 1e-4  # gamma of the index DIP
     d = np.asarray(setup["ys"](jnp.asarray(e)) - y)
     assert abs(d[c, j]) == 0.0
+
+
+def test_vjp_equals_jaxopt_custom_fixed_point(setup):
+    # the reverse pass written out (vpcalib.implicit.fixed_point_vjp) against
+    # jaxopt's own custom_fixed_point on the same fixed-point map, with bounds active
+    from vpcalib._jaxopt import jaxopt
+    from vpcalib.implicit import fixed_point_map
+
+    pl, targets, y, w = setup["pl"], setup["targets"], setup["y_star"], setup["w"]
+
+    @jaxopt.implicit_diff.custom_fixed_point(fixed_point_map, solve=jaxopt.linear_solve.solve_lu)
+    def reference(y_star, params, targets, hand):
+        return jax.lax.stop_gradient(y_star)
+
+    at = make_at_solution()
+
+    def loss(f, params):
+        return jnp.sum(w * jax.vmap(f, in_axes=(0, None, 0, None))(y, params, targets, pl.hand))
+
+    g_ref = jax.jit(jax.grad(lambda p: loss(reference, p)))(pl.params)
+    g_got = jax.jit(jax.grad(lambda p: loss(at, p)))(pl.params)
+    for name in ("a0", "alpha", "beta", "gamma", "eta", "palm_offset", "palm_kappa"):
+        r, g = np.asarray(getattr(g_ref, name)), np.asarray(getattr(g_got, name))
+        assert np.any(r != 0), name
+        assert np.max(np.abs(g - r)) <= 1e-9 * max(1.0, np.max(np.abs(r))), name

@@ -33,7 +33,7 @@ from typing import Callable, NamedTuple
 
 from ._jax import jax, jnp
 from .chords import ChordTargets
-from .energy import Args, energy
+from .energy import Args, energy, energy_hessian
 from .hand import HandGeometry
 from .params import EnergyParams
 from .solve import box_bounds, damped, free_block, free_set, next_damping
@@ -112,7 +112,7 @@ def make_anchor(theta: jax.Array, y: jax.Array, unpack: Callable[[jax.Array], En
 
     def one(yc, tc):
         def hess(th):
-            return jax.hessian(energy)(yc, Args(unpack(th), tc, hand))
+            return energy_hessian(yc, Args(unpack(th), tc, hand))
 
         dh = jnp.moveaxis(jax.jacfwd(hess)(theta), -1, 0)      # (P, 26, 26)
         return hess(theta), dh
@@ -123,11 +123,14 @@ def make_anchor(theta: jax.Array, y: jax.Array, unpack: Callable[[jax.Array], En
 
 
 def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-                anchor: Anchor, n_steps: int = CORRECTOR_STEPS, xtol: float = XTOL) -> NearMinima:
+                anchor: Anchor, n_steps: int = CORRECTOR_STEPS, xtol: float = XTOL,
+                batch_axes: tuple[str, ...] = ()) -> NearMinima:
     """Minima (N, 26) at θ by predictor + ``n_steps`` corrector steps (traceable).
 
     ``params`` is θ unpacked; ``targets`` and ``anchor`` have the chord axis
-    N. Chords with ``ok`` False need a full solve.
+    N. Chords with ``ok`` False need a full solve. ``batch_axes`` names the
+    ``jax.vmap`` axes this call is mapped over (e.g. walkers), so that a
+    decision taken for the whole batch sees all of it.
     """
     lo, hi = box_bounds()
     dtheta = jnp.asarray(theta) - anchor.theta
@@ -155,8 +158,14 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
             # and the step re-solved; otherwise a joint on a bound cycles
             free = free_set(y, g)
             d = solve(free)
-            free = free & ~(((y <= lo) & (d < 0)) | ((y >= hi) & (d > 0)))
-            d = solve(free)
+            frozen = free & ~(((y <= lo) & (d < 0)) | ((y >= hi) & (d > 0)))
+            # re-solve only if some chord of the whole batch froze a bound
+            # (rare after the first steps); decided per chord it would be a
+            # select that always pays both solves. Where nothing froze, the
+            # re-solve would repeat the same solve: results do not depend on it
+            redo = jax.lax.pmax(jnp.any(frozen != free), ("chord",) + tuple(batch_axes))
+            free = frozen
+            d = jax.lax.cond(redo, lambda: solve(frozen), lambda: d)
             y_new = jnp.clip(y + d, lo, hi)
             e_new, g_new = e_g(y_new)
             # safeguard: a step that raises E is refused and the damping raised
@@ -183,5 +192,5 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
         (y, _, g, _, _, dmax, free), _ = jax.lax.scan(step, init, None, length=n_steps)
         return y, certified(y, g, free, dmax, xtol), dmax
 
-    y, ok, dmax = jax.vmap(one)(y0, targets, anchor.hessian, anchor.hessian_sensitivity)
+    y, ok, dmax = jax.vmap(one, axis_name="chord")(y0, targets, anchor.hessian, anchor.hessian_sensitivity)
     return NearMinima(y=y, ok=ok, step_max=dmax)

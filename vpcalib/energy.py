@@ -116,3 +116,41 @@ def energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
 def grad_energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
     """dE_f/da (5, 4) by autodiff — what the motion model's velocities use."""
     return jax.grad(energy_f)(a, params)
+
+
+# Structure of the Hessian. E_f is quadratic in the angles (the only term
+# that couples different fingers); every other term depends on one finger's
+# angles and the palm. So the Hessian of the rest is found from 10
+# Hessian-vector products instead of 26: one seed per joint index k (the
+# k-th angle of all five fingers at once, which share no row outside the
+# palm) and one per palm unknown; the palm rows of the angle columns come
+# from the palm columns by symmetry.
+_N_SEEDS = 4 + N_PALM
+_SEED_OF = jnp.asarray([j % 4 for j in range(N_ANGLES)] + [4 + p for p in range(N_PALM)])
+_SEEDS = jax.nn.one_hot(_SEED_OF, _N_SEEDS).T                  # (10, 26)
+_FINGER = jnp.asarray([j // 4 for j in range(N_ANGLES)] + [-1] * N_PALM)
+_ANGLE = jnp.arange(N_UNKNOWNS) < N_ANGLES
+_DIRECT = ~_ANGLE[None, :] | (_ANGLE[:, None] & (_FINGER[:, None] == _FINGER[None, :]))
+_MIRROR = ~_ANGLE[:, None] & _ANGLE[None, :]
+
+
+def _energy_rest(y: jax.Array, args: Args) -> jax.Array:
+    t = energy_terms(y, args)
+    return t.tip + t.barre + t.palm
+
+
+def energy_hessian(y: jax.Array, args: Args) -> jax.Array:
+    """The exact Hessian ∇²E (26, 26) at ``y`` (26,), as ``jax.hessian(energy)``.
+
+    Built from the energy's structure (see the comment above): the constant
+    Hessian of E_f plus 10 Hessian-vector products of the other terms, where
+    ``jax.hessian`` takes 26; about twice as fast. ``tests/test_energy.py``
+    checks it against ``jax.hessian`` on random points of every chord type.
+    """
+    g_rest = jax.grad(_energy_rest)
+    cols = jax.vmap(lambda s: jax.jvp(lambda yy: g_rest(yy, args), (y,), (s,))[1])(_SEEDS.astype(y.dtype))
+    comp = cols[_SEED_OF]            # comp[j] = H_rest @ seed(j), a compressed column j
+    h_rest = jnp.where(_DIRECT, comp.T, jnp.where(_MIRROR, comp, 0.0))
+    a, _ = unpack(y)
+    h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
+    return h_rest.at[:N_ANGLES, :N_ANGLES].add(h_f)

@@ -13,23 +13,29 @@ a bound by an outward gradient, clip has zero derivative, so dy*/dθ is 0
 there; for the free unknowns it gives H_ff dy_f = -∂(∇_f E)/∂θ, the usual
 implicit-function rule restricted to the free set. The step ``s`` only sets
 which side of a bound counts as active and does not change the derivative
-of a free unknown. The linear system (26 unknowns) is solved densely.
+of a free unknown.
 
-jaxopt provides the custom VJP (:func:`jaxopt.implicit_diff.custom_fixed_point`),
-so the derivative is available in reverse mode (``jax.grad``, ``jax.jacrev``,
-``jax.vjp``), under ``jit`` and ``vmap``.
+The reverse pass (:func:`fixed_point_vjp`) is jaxopt's
+(``jaxopt.implicit_diff.custom_fixed_point``) written out: solve
+(∂F/∂y)ᵀ u = -v for F(y) = T(y) - y, then pull u back through T to the
+parameters. It is written out because jaxopt's linear solve sees only
+products with that matrix, so materialising it costs 26 second-order
+passes; here the matrix is built from :func:`vpcalib.energy.energy_hessian`
+(10 passes), the 26 × 26 system solved densely. ``tests/test_implicit.py``
+checks it against jaxopt's own and against finite differences. One VJP
+serves both :func:`make_argmin` (solve, then differentiate) and
+:func:`make_at_solution` (differentiate a given minimum).
 """
 from __future__ import annotations
 
 from functools import lru_cache
 
 from ._jax import jax, jnp
-from ._jaxopt import jaxopt
 from .chords import ChordTargets
-from .energy import Args, energy
+from .energy import Args, energy, energy_hessian
 from .hand import HandGeometry
 from .params import EnergyParams
-from .solve import POLISHED, LevenbergMarquardt, projected_gradient, solve_y
+from .solve import POLISHED, LevenbergMarquardt, box_bounds, projected_gradient, solve_y
 
 #: Step s of the fixed-point map (normalised angles, mm, rad). Any s > 0 gives
 #: the same derivative on the free set; it only decides activeness at a bound.
@@ -50,9 +56,48 @@ def fixed_point_map(y: jax.Array, params: EnergyParams, targets: ChordTargets,
     return y - projected_gradient(y, step * g)
 
 
-def _dense_solve(matvec, b):
-    # 26 unknowns: materialise the matrix and LU-solve it; exact and cheap.
-    return jaxopt.linear_solve.solve_lu(matvec, b)
+def fixed_point_vjp(y: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+                    cotangent: jax.Array, step: float = FIXED_POINT_STEP):
+    """Cotangents (params, targets, hand) of y*(...) given ``cotangent`` (26,) on y*.
+
+    ``y`` (26,) must be the minimum (a fixed point of :func:`fixed_point_map`).
+    """
+    args = Args(params, targets, hand)
+    lo, hi = box_bounds()
+    x = y - step * jax.grad(energy)(y, args)
+    # the clip's derivative as JAX takes it in T: 1 inside, 0 held on a bound
+    d_clip = jax.jvp(lambda xx: jnp.clip(xx, lo, hi), (x,), (jnp.ones_like(x),))[1]
+    eye = jnp.eye(y.shape[0], dtype=y.dtype)
+    dF = d_clip[:, None] * (eye - step * energy_hessian(y, args)) - eye   # ∂F/∂y, F = T - y
+    u = jnp.linalg.solve(dF.T, -cotangent)
+    _, pull = jax.vjp(lambda p, t, h: fixed_point_map(y, p, t, h, step), params, targets, hand)
+    return pull(u)
+
+
+@lru_cache(maxsize=None)
+def make_at_solution(step: float = FIXED_POINT_STEP):
+    """``at_solution(y_star, params, targets, hand) -> y_star`` with the implicit VJP.
+
+    The forward pass returns ``y_star`` unchanged (it must already be the
+    minimum, e.g. from :func:`make_argmin`); the reverse pass is
+    :func:`fixed_point_vjp` (``y_star`` itself gets no cotangent). Splitting
+    the solve from the derivative keeps the solver loop out of gradient code
+    (much smaller compiled programs) and reuses one solve for many
+    derivatives.
+    """
+    @jax.custom_vjp
+    def at_solution(y_star, params, targets, hand):
+        return jax.lax.stop_gradient(y_star)
+
+    def fwd(y_star, params, targets, hand):
+        return jax.lax.stop_gradient(y_star), (y_star, params, targets, hand)
+
+    def bwd(res, cotangent):
+        y_star, params, targets, hand = res
+        return (jnp.zeros_like(y_star),) + tuple(fixed_point_vjp(y_star, params, targets, hand, cotangent, step))
+
+    at_solution.defvjp(fwd, bwd)
+    return at_solution
 
 
 @lru_cache(maxsize=None)
@@ -62,7 +107,8 @@ def make_argmin(solver: LevenbergMarquardt = None, step: float = FIXED_POINT_STE
     Forward: the core minimiser :func:`vpcalib.solve.solve_y` started at
     ``y0`` (a warm start; it receives no derivative). Reverse: implicit
     differentiation of the projected-gradient fixed point w.r.t. ``params``,
-    ``targets`` and ``hand``. One chord; ``jax.vmap`` it for a batch.
+    ``targets`` and ``hand`` (:func:`make_at_solution`). One chord;
+    ``jax.vmap`` it for a batch.
 
     Parameters
     ----------
@@ -72,35 +118,15 @@ def make_argmin(solver: LevenbergMarquardt = None, step: float = FIXED_POINT_STE
         Step s of :func:`fixed_point_map`.
     """
     solver = ARGMIN_SOLVER if solver is None else solver
+    at = make_at_solution(step)
 
-    def T(y, params, targets, hand):
-        return fixed_point_map(y, params, targets, hand, step)
-
-    @jaxopt.implicit_diff.custom_fixed_point(T, solve=_dense_solve)
     def argmin(y0, params, targets, hand):
-        return solve_y(params, targets, hand, solver, jax.lax.stop_gradient(y0))
+        # the solver loop is never differentiated: the derivative is at's
+        fixed = jax.lax.stop_gradient((y0, params, targets, hand))
+        y_star = solve_y(fixed[1], fixed[2], fixed[3], solver, fixed[0])
+        return at(y_star, params, targets, hand)
 
     return argmin
-
-
-@lru_cache(maxsize=None)
-def make_at_solution(step: float = FIXED_POINT_STEP):
-    """``at_solution(y_star, params, targets, hand) -> y_star`` with the implicit VJP.
-
-    The forward pass returns ``y_star`` unchanged (it must already be the
-    minimum, e.g. from :func:`make_argmin`); the reverse pass is the same
-    implicit derivative as :func:`make_argmin`'s. Splitting the solve from
-    the derivative keeps the solver loop out of gradient code (much smaller
-    compiled programs) and reuses one solve for many derivatives.
-    """
-    def T(y, params, targets, hand):
-        return fixed_point_map(y, params, targets, hand, step)
-
-    @jaxopt.implicit_diff.custom_fixed_point(T, solve=_dense_solve)
-    def at_solution(y_star, params, targets, hand):
-        return jax.lax.stop_gradient(y_star)
-
-    return at_solution
 
 
 def argmin_batch(y0: jax.Array, params: EnergyParams, targets: ChordTargets, hand: HandGeometry,

@@ -125,10 +125,11 @@ def _minima(th, problem, anchor: Anchor):
     from .calibrate import unpack_theta
 
     def near(t):
-        r = near_minima(t, unpack_theta(t, problem), problem.targets, problem.hand, anchor)
+        r = near_minima(t, unpack_theta(t, problem), problem.targets, problem.hand, anchor,
+                        batch_axes=("walker",))
         return r.y, r.ok
 
-    y, ok = jax.vmap(near)(th)                             # (W, N, 26), (W, N)
+    y, ok = jax.vmap(near, axis_name="walker")(th)                             # (W, N, 26), (W, N)
     y, n_full = _refine(th, y, ok, problem, anchor)
     return y, jnp.sum(~ok), n_full
 

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 from ._jax import jax, jnp
 from .chords import ChordTargets
-from .energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_terms, residuals, unpack
+from .energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_hessian, energy_terms, residuals, unpack
 from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
 from .params import EnergyParams
 from . import ik
@@ -183,7 +183,7 @@ def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
     def step(carry, _):
         y, _, _, lam = carry
         e, g = e_fn(y), g_fn(y)
-        h = jax.jacfwd(g_fn)(y)
+        h = energy_hessian(y, args)
         free = free_set(y, g)
         # Levenberg damping only after a refused step: otherwise the same
         # refused step would be retried from the same y for ever
