@@ -141,6 +141,17 @@ def main():
     print(f"    at the start walkers, one call of {W}: value {rate['value']:.1f} walker evals/s, value and "
           f"gradient (HMC) {rate['value and gradient']:.1f}/s: "
           f"{rate['value'] / rate['value and gradient']:.2f}x the cost of a value")
+    # HMC's own call (value and gradient, all walkers at once) against the
+    # same call one walker at a time, same density, same walkers
+    one = batched_log_posterior(prob, chunk=1, anchor=batched.anchor)
+    one.value_and_grad(p0[:1])
+    t = time.perf_counter()
+    for _ in range(5):
+        for w in range(W):
+            one.value_and_grad(p0[w:w + 1])
+    r1 = 5 * W / (time.perf_counter() - t)
+    print(f"    value and gradient one walker per call {r1:.1f}/s: batching {W} a call is "
+          f"{rate['value and gradient'] / r1:.2f}x (goal >= 20x)")
     # part 2 runs what `vpcalib sample` runs, from a calibration file
     from vpcalib import calibrate as cal
     from vpcalib.io import write_json

@@ -7,7 +7,7 @@ process share its thread pool (in tests they wedged it). So the batch is
 split instead: part 0 is computed here while parts 1..k-1 are computed by k-1
 helper processes, each holding the same problem and anchor and running the
 same compiled program. On the shared 2-core machine, two processes took
-the demo calibration to convergence 1.53-1.57× faster than one
+the demo calibration to convergence 1.4-1.6× faster than one
 (``vpcalib sample ... --workers 2`` against ``--workers 1``, docs/uncertainty.md).
 
 A helper is started with ``spawn`` (JAX is not fork-safe), ignores SIGINT
