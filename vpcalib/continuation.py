@@ -161,11 +161,14 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
             frozen = free & ~(((y <= lo) & (d < 0)) | ((y >= hi) & (d > 0)))
             # re-solve only if some chord of the whole batch froze a bound
             # (rare after the first steps); decided per chord it would be a
-            # select that always pays both solves. Where nothing froze, the
-            # re-solve would repeat the same solve: results do not depend on it
-            redo = jax.lax.pmax(jnp.any(frozen != free), ("chord",) + tuple(batch_axes))
+            # select that always pays both solves. A chord that froze nothing
+            # keeps its first solve either way, so its result does not depend
+            # on the rest of the batch, to the bit (a resumed chain re-evaluates
+            # walkers in other batches)
+            changed = jnp.any(frozen != free)
+            redo = jax.lax.pmax(changed, ("chord",) + tuple(batch_axes))
             free = frozen
-            d = jax.lax.cond(redo, lambda: solve(frozen), lambda: d)
+            d = jax.lax.cond(redo, lambda: jnp.where(changed, solve(frozen), d), lambda: d)
             y_new = jnp.clip(y + d, lo, hi)
             e_new, g_new = e_g(y_new)
             # safeguard: a step that raises E is refused and the damping raised

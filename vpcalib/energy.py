@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+
 from ._jax import jax, jnp
 from .chords import ChordTargets
 from .hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
@@ -125,11 +127,11 @@ def grad_energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
 # k-th angle of all five fingers at once, which share no row outside the
 # palm) and one per palm unknown; the palm rows of the angle columns come
 # from the palm columns by symmetry.
-_N_SEEDS = 4 + N_PALM
-_SEED_OF = jnp.asarray([j % 4 for j in range(N_ANGLES)] + [4 + p for p in range(N_PALM)])
-_SEEDS = jax.nn.one_hot(_SEED_OF, _N_SEEDS).T                  # (10, 26)
-_FINGER = jnp.asarray([j // 4 for j in range(N_ANGLES)] + [-1] * N_PALM)
-_ANGLE = jnp.arange(N_UNKNOWNS) < N_ANGLES
+# (NumPy constants: nothing is computed on the device at import.)
+_SEED_OF = np.asarray([j % 4 for j in range(N_ANGLES)] + [4 + p for p in range(N_PALM)])
+_SEEDS = np.eye(4 + N_PALM)[_SEED_OF].T                        # (10, 26)
+_FINGER = np.asarray([j // 4 for j in range(N_ANGLES)] + [-1] * N_PALM)
+_ANGLE = np.arange(N_UNKNOWNS) < N_ANGLES
 _DIRECT = ~_ANGLE[None, :] | (_ANGLE[:, None] & (_FINGER[:, None] == _FINGER[None, :]))
 _MIRROR = ~_ANGLE[:, None] & _ANGLE[None, :]
 
@@ -144,11 +146,12 @@ def energy_hessian(y: jax.Array, args: Args) -> jax.Array:
 
     Built from the energy's structure (see the comment above): the constant
     Hessian of E_f plus 10 Hessian-vector products of the other terms, where
-    ``jax.hessian`` takes 26; about twice as fast. ``tests/test_energy.py``
+    ``jax.hessian`` takes 26: 8 against 23 ms for 16 walkers × 13 chords
+    (ad-hoc timing on the 2-core machine). ``tests/test_energy.py``
     checks it against ``jax.hessian`` on random points of every chord type.
     """
     g_rest = jax.grad(_energy_rest)
-    cols = jax.vmap(lambda s: jax.jvp(lambda yy: g_rest(yy, args), (y,), (s,))[1])(_SEEDS.astype(y.dtype))
+    cols = jax.vmap(lambda s: jax.jvp(lambda yy: g_rest(yy, args), (y,), (s,))[1])(jnp.asarray(_SEEDS, y.dtype))
     comp = cols[_SEED_OF]            # comp[j] = H_rest @ seed(j), a compressed column j
     h_rest = jnp.where(_DIRECT, comp.T, jnp.where(_MIRROR, comp, 0.0))
     a, _ = unpack(y)

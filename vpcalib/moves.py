@@ -134,8 +134,11 @@ class HMCMove(Move):
         self.last_accept_prob = None    # (W,) min(1, exp(-ΔH)) of the last step (for step-size tuning)
 
     def _eval(self, u):
-        self.n_evals += u.shape[0]
-        lp, g = self.value_and_grad(self.mean + u @ self.chol.T)
+        return self._eval_at(self.mean + u @ self.chol.T)
+
+    def _eval_at(self, theta):
+        self.n_evals += theta.shape[0]
+        lp, g = self.value_and_grad(theta)
         return np.asarray(lp, float), np.asarray(g, float) @ self.chol      # Lᵀ ∇θ, row-wise
 
     def propose(self, model, state):
@@ -146,8 +149,10 @@ class HMCMove(Move):
         c = self._cache
         if c is not None and c[0].shape == coords.shape and np.array_equal(c[0], coords):
             g0 = c[1]
-        else:   # first step, or after a resume: the gradient is a pure function of θ
-            g0 = self._eval(u0)[1]
+        else:   # first step, or after a resume: the gradient is a pure function of θ,
+            # taken at the stored θ itself (as the cache's was), not at
+            # mean + u0 Lᵀ, which differs from it by rounding
+            g0 = self._eval_at(coords)[1]
         g = g0
         rnd = model.random
         p = rnd.randn(W, P)
