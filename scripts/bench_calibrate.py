@@ -3,7 +3,7 @@
 For each chord count: synthetic measurements of the default player (1.5 deg
 noise), then
 
-* the calibration fit (:func:`vpcalib.calibrate.fit`: Levenberg-Marquardt on
+* the calibration fit (:func:`vpcalib.calibration.calibrate.fit`: Levenberg-Marquardt on
   the whitened outer residuals, Jacobians by implicit differentiation), timed
   after a first call that compiles;
 * the same outer loss minimised by scipy's Powell method (derivative-free),
@@ -33,10 +33,10 @@ def main(argv=None):
 
     from scipy.optimize import minimize
 
-    from vpcalib import calibrate as cal
-    from vpcalib._jax import jax, jnp
-    from vpcalib.chords import load_library
-    from vpcalib.player import default_player
+    from vpcalib.calibration import calibrate as cal
+    from vpcalib.core._jax import jax, jnp
+    from vpcalib.core.chords import load_library
+    from vpcalib.core.player import default_player
 
     pl = default_player()
     lib = load_library("builtin")

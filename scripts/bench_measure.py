@@ -33,14 +33,14 @@ def main():
     ap.add_argument("--views", default="top,side", help="camera rig (vpcalib synth --views)")
     args = ap.parse_args()
 
-    from vpcalib._jax import jax, jnp
-    from vpcalib import fit as F
-    from vpcalib.camera import Camera
-    from vpcalib.chords import load_library, select
-    from vpcalib.hand import HandGeometry
-    from vpcalib.measure import MeasureOptions, measure_folder
-    from vpcalib.player import default_player
-    from vpcalib.synth import RenderSettings, render_synthetic_set
+    from vpcalib.core._jax import jax, jnp
+    from vpcalib.measure import fit as F
+    from vpcalib.photos.camera import Camera
+    from vpcalib.core.chords import load_library, select
+    from vpcalib.core.hand import HandGeometry
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.synth import RenderSettings, render_synthetic_set
 
     ids = list(DEFAULT_CHORDS[:args.chords])
     tmp = Path(tempfile.mkdtemp(prefix="bench_measure_"))

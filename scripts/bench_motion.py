@@ -42,13 +42,13 @@ def main(argv=None):
 
     import jax
 
-    from vpcalib._jax import jnp
-    from vpcalib.chords import load_library, select
-    from vpcalib.motion import (_landmarks_energy, frame_times, parse_progression,
+    from vpcalib.core._jax import jnp
+    from vpcalib.core.chords import load_library, select
+    from vpcalib.motion.animate import (_landmarks_energy, frame_times, parse_progression,
                                 plan_progression, poses_at, poses_from_table)
-    from vpcalib.params import paper
-    from vpcalib.render_cv import renderer_for
-    from vpcalib.table import build_table
+    from vpcalib.core.params import paper
+    from vpcalib.photos.render_cv import renderer_for
+    from vpcalib.core.table import build_table
 
     chords = ["C", "G", "Am", "F"]
     table = build_table(select(load_library("builtin"), chords), paper())
@@ -100,7 +100,7 @@ def main(argv=None):
 
     # Rendering at 640x480: the default mesh (16 sides x 2 rings, ~740
     # polygons like the paper's ~800) and a coarser one (1 ring).
-    from vpcalib.render_cv import Renderer, Style, hand_mesh
+    from vpcalib.photos.render_cv import Renderer, Style, hand_mesh
 
     lm = np.asarray(_landmarks_energy(*poses_at(plan, t[:args.render_frames])[:2], poses.hand, poses.params)[0])
     r0 = renderer_for(lm, width_px=640, height_px=480)

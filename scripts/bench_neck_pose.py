@@ -30,14 +30,14 @@ def main():
 
     import cv2
 
-    from vpcalib.camera import Pose, pose_error
-    from vpcalib.chords import analyse, load_library
-    from vpcalib.energy import unpack
-    from vpcalib.neck import NeckGeometry
-    from vpcalib.neck_pose import NeckMarkerLayout, neck_pose_from_markers
-    from vpcalib.player import default_player
-    from vpcalib.solve import initial_guess
-    from vpcalib.synth import default_camera, render_synthetic_set
+    from vpcalib.photos.camera import Pose, pose_error
+    from vpcalib.core.chords import analyse, load_library
+    from vpcalib.core.energy import unpack
+    from vpcalib.core.neck import NeckGeometry
+    from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers
+    from vpcalib.core.player import default_player
+    from vpcalib.core.solve import initial_guess
+    from vpcalib.photos.synth import default_camera, render_synthetic_set
 
     player, neck, cam = default_player(), NeckGeometry(), default_camera()
     lib = [p for p in load_library("builtin") if analyse(p, neck).status == "ok"][:args.photos]

@@ -11,7 +11,7 @@
    or, if the step/time budget ends first, the τ reached and the
    extrapolated time to 50 τ. The warm-up's time counts; the anchor's solve
    and compilation do not. Part 1 also times the batched density shared by
-   ``--workers`` processes (vpcalib.workers), which part 2 uses.
+   ``--workers`` processes (vpcalib.sampling.workers), which part 2 uses.
 
 Usage::
 
@@ -56,13 +56,13 @@ def main():
 
     import emcee
 
-    from vpcalib.calibrate import DEFAULT_CONFIG
-    from vpcalib.player import default_player
-    from vpcalib.moves import default_moves, laplace_factor
-    from vpcalib.posterior import (DEFAULT_LAPLACE_WEIGHT, SMALL_SHARING, batched_log_posterior, default_walkers, initial_walkers,
+    from vpcalib.calibration.calibrate import DEFAULT_CONFIG
+    from vpcalib.core.player import default_player
+    from vpcalib.sampling.moves import default_moves, laplace_factor
+    from vpcalib.posterior.run import (DEFAULT_LAPLACE_WEIGHT, SMALL_SHARING, batched_log_posterior, default_walkers, initial_walkers,
                                    single_log_posterior, synthetic_calibration)
-    from vpcalib.sampler import SamplerSettings
-    from vpcalib.workers import available_cores, resolve_workers
+    from vpcalib.sampling.chain import SamplerSettings
+    from vpcalib.sampling.workers import available_cores, resolve_workers
 
     ids = CHORDS_12[:args.chords]
     sharing = SMALL_SHARING if args.sharing == "small" else DEFAULT_CONFIG["sharing"]
@@ -153,10 +153,10 @@ def main():
     print(f"    value and gradient one walker per call {r1:.1f}/s: batching {W} a call is "
           f"{rate['value and gradient'] / r1:.2f}x (goal >= 20x)")
     # part 2 runs what `vpcalib sample` runs, from a calibration file
-    from vpcalib import calibrate as cal
-    from vpcalib.io import write_json
-    from vpcalib.posterior import load_calibration, sample_posterior
-    from vpcalib.warmup import WarmupSettings, windows_for
+    from vpcalib.calibration import calibrate as cal
+    from vpcalib.core.io import write_json
+    from vpcalib.posterior.run import load_calibration, sample_posterior
+    from vpcalib.sampling.warmup import WarmupSettings, windows_for
 
     warmup = WarmupSettings(windows=windows_for(args.warmup)) if args.move == "hmc" else None
     with tempfile.TemporaryDirectory() as d:

@@ -1,6 +1,6 @@
 """Benchmark the energy minimiser against scipy and jaxopt, in one run.
 
-Solves N random chords (vpcalib.chords.random_positions) and prints per-chord
+Solves N random chords (vpcalib.core.chords.random_positions) and prints per-chord
 times of: vpcalib's batched Levenberg-Marquardt; scipy.optimize L-BFGS-B with
 numerical (2-point) gradients, one chord at a time; jaxopt LBFGSB under vmap;
 the ratios; and the energies each reaches (relative to the best of the three).
@@ -31,14 +31,14 @@ def main():
 
     from scipy.optimize import minimize as scipy_minimize
 
-    from vpcalib._jax import jax, jnp
-    from vpcalib._jaxopt import jaxopt
-    from vpcalib.chords import analyse, random_positions, stack_targets
-    from vpcalib.energy import Args, energy
-    from vpcalib.hand import hand_from_length
-    from vpcalib.neck import NeckGeometry
-    from vpcalib.params import paper
-    from vpcalib.solve import LevenbergMarquardt, box_bounds, initial_guess, minimize_batch
+    from vpcalib.core._jax import jax, jnp
+    from vpcalib.core._jaxopt import jaxopt
+    from vpcalib.core.chords import analyse, random_positions, stack_targets
+    from vpcalib.core.energy import Args, energy
+    from vpcalib.core.hand import hand_from_length
+    from vpcalib.core.neck import NeckGeometry
+    from vpcalib.core.params import paper
+    from vpcalib.core.solve import LevenbergMarquardt, box_bounds, initial_guess, minimize_batch
 
     neck, hand, p = NeckGeometry(), hand_from_length(), paper()
     ans = [analyse(c, neck) for c in random_positions(args.n, seed=0)]

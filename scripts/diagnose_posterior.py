@@ -30,10 +30,10 @@ def main():
     ap.add_argument("--proposals", type=int, default=280)
     args = ap.parse_args()
 
-    from vpcalib.io import read_json
-    from vpcalib.moves import LaplaceMove, laplace_factor
-    from vpcalib.posterior import batched_log_posterior, load_calibration
-    from vpcalib.sampler import SamplerSettings, read_chain, run_chain
+    from vpcalib.core.io import read_json
+    from vpcalib.sampling.moves import LaplaceMove, laplace_factor
+    from vpcalib.posterior.run import batched_log_posterior, load_calibration
+    from vpcalib.sampling.chain import SamplerSettings, read_chain, run_chain
 
     calib = load_calibration(args.calibration)
     det = np.array([d["status"] == "determined" for d in read_json(args.calibration, "calibration")

@@ -8,28 +8,28 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="session")
 def hand():
-    from vpcalib.hand import hand_from_length
+    from vpcalib.core.hand import hand_from_length
 
     return hand_from_length()
 
 
 @pytest.fixture(scope="session")
 def neck():
-    from vpcalib.neck import NeckGeometry
+    from vpcalib.core.neck import NeckGeometry
 
     return NeckGeometry()
 
 
 @pytest.fixture(scope="session")
 def paper_params():
-    from vpcalib.params import paper
+    from vpcalib.core.params import paper
 
     return paper()
 
 
 @pytest.fixture(scope="session")
 def builtin_library():
-    from vpcalib.chords import load_library
+    from vpcalib.core.chords import load_library
 
     return load_library("builtin")
 

@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from vpcalib import calibrate as cal
-from vpcalib._jax import jnp
-from vpcalib.chords import load_library, select
-from vpcalib.errors import InputError
-from vpcalib.params import load_params, paper
-from vpcalib.player import default_player
+from vpcalib.calibration import calibrate as cal
+from vpcalib.core._jax import jnp
+from vpcalib.core.chords import load_library, select
+from vpcalib.core.errors import InputError
+from vpcalib.core.params import load_params, paper
+from vpcalib.core.player import default_player
 
 TRAIN = ["C", "G", "D", "Am", "Em", "E", "A", "Dm", "F", "Bm", "C7", "G7"]
 HOLD = ["A7", "D7", "E7", "Fmaj7"]
@@ -133,8 +133,8 @@ def test_gauge_is_fixed_and_invariance_holds(noisy):
 
 
 def test_cli_writes_valid_calibration_and_table_reads_it(noisy, tmp_path):
-    from vpcalib.cli import main
-    from vpcalib.io import read_json, write_json
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import read_json, write_json
 
     mpath = tmp_path / "measurements.json"
     write_json(mpath, noisy["meas"], "measurements")
@@ -196,7 +196,7 @@ def test_unknown_chord_is_a_clear_error(noisy):
 
 
 def test_nan_in_measurement_is_a_clear_error(noisy, tmp_path):
-    from vpcalib.cli import main
+    from vpcalib.cli.main import main
 
     def poke(m):
         m["photos"][2]["a"][1][2] = float("nan")

@@ -5,11 +5,11 @@ import cv2
 import numpy as np
 import pytest
 
-from vpcalib.board import BoardSpec, parse_board
-from vpcalib.camera import Camera, calibrate_charuco, read_camera, write_camera, write_opencv_yaml
-from vpcalib.cli import main
-from vpcalib.errors import InputError
-from vpcalib.synth import RenderSettings, board_camera_pose, default_camera, render_board_photo
+from vpcalib.photos.board import BoardSpec, parse_board
+from vpcalib.photos.camera import Camera, calibrate_charuco, read_camera, write_camera, write_opencv_yaml
+from vpcalib.cli.main import main
+from vpcalib.core.errors import InputError
+from vpcalib.photos.synth import RenderSettings, board_camera_pose, default_camera, render_board_photo
 
 N_VIEWS = 10
 
@@ -141,7 +141,7 @@ def test_printables_true_scale(tmp_path):
     g = np.asarray(strip.convert("L"))
     det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
     ids = det.detectMarkers(g)[1]
-    from vpcalib.neck_pose import NeckMarkerLayout
+    from vpcalib.photos.neck_pose import NeckMarkerLayout
 
     bass = {m.id for m in NeckMarkerLayout.default().markers if m.side == "bass"}
     assert set(ids.ravel().tolist()) == bass

@@ -22,13 +22,13 @@ what a correct posterior gives with high probability):
 import numpy as np
 import pytest
 
-from vpcalib.chords import analyse, load_library, select
-from vpcalib.neck import NeckGeometry
-from vpcalib.player import random_player
-from vpcalib.moves import HMCMove, laplace_factor
-from vpcalib.posterior import batched_log_posterior, initial_walkers, synthetic_calibration
-from vpcalib.posterior_table import predict_draws
-from vpcalib.sampler import SamplerSettings, read_chain, run_chain
+from vpcalib.core.chords import analyse, load_library, select
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.core.player import random_player
+from vpcalib.sampling.moves import HMCMove, laplace_factor
+from vpcalib.posterior.run import batched_log_posterior, initial_walkers, synthetic_calibration
+from vpcalib.posterior.predictive import predict_draws
+from vpcalib.sampling.chain import SamplerSettings, read_chain, run_chain
 
 N_PLAYERS = 20
 FIT = ["C", "G"]

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vpcalib.demo import STAGES, DemoSettings, run_demo
+from vpcalib.demo.pipeline import STAGES, DemoSettings, run_demo
 
 ROOT = Path(__file__).resolve().parent.parent
 CAMERA_RMS_PX = 0.5
@@ -59,7 +59,7 @@ def _schema_of(doc):
 
 
 def test_every_file_the_demo_writes_validates(demo):
-    from vpcalib.io import read_json
+    from vpcalib.core.io import read_json
 
     res, _ = demo
     seen = set()
@@ -108,7 +108,7 @@ def test_synth_and_camera_are_deterministic_for_a_seed(tmp_path):
 
 
 def test_cli_rejects_unknown_stage(tmp_path, capsys):
-    from vpcalib.cli import main
+    from vpcalib.cli.main import main
 
     assert main(["demo", "--out", str(tmp_path), "--stages", "synth,bogus"]) == 2
     assert "bogus" in capsys.readouterr().err

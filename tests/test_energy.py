@@ -4,10 +4,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from vpcalib._jax import jax, jnp
-from vpcalib.chords import analyse, select
-from vpcalib.energy import Args, energy, energy_f, energy_hessian, energy_terms, grad_energy_f, pack, residuals
-from vpcalib.hand import forward_kinematics
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.chords import analyse, select
+from vpcalib.core.energy import Args, energy, energy_f, energy_hessian, energy_terms, grad_energy_f, pack, residuals
+from vpcalib.core.hand import forward_kinematics
 
 
 def _numpy_terms(a, palm, p, t, hand):

@@ -7,9 +7,9 @@ neck->camera pose, projected with distortion by OpenCV, plus 1 px noise.
 import numpy as np
 import pytest
 
-from vpcalib._jax import jax, jnp
-from vpcalib import fit as F
-from vpcalib.hand import forward_kinematics, hand_from_length
+from vpcalib.core._jax import jax, jnp
+from vpcalib.measure import fit as F
+from vpcalib.core.hand import forward_kinematics, hand_from_length
 
 CHORDS = ("C", "G", "Am", "D", "E", "F", "A7", "Dm")
 NOISE_PX = 1.0
@@ -30,8 +30,8 @@ def _lookat(c, target):
 def truth(neck, paper_params, builtin_library):
     import cv2
 
-    from vpcalib.chords import analyse, select, stack_targets
-    from vpcalib.solve import minimize_batch
+    from vpcalib.core.chords import analyse, select, stack_targets
+    from vpcalib.core.solve import minimize_batch
 
     hand = hand_from_length(178.0)
     pos = select(builtin_library, CHORDS)

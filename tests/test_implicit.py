@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
-from vpcalib._jax import jax, jnp
-from vpcalib.chords import analyse, load_library, select, stack_targets
-from vpcalib.calibrate import minima
-from vpcalib.implicit import fixed_point_residual, make_at_solution
-from vpcalib.neck import NeckGeometry
-from vpcalib.player import default_player
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.chords import analyse, load_library, select, stack_targets
+from vpcalib.calibration.calibrate import minima
+from vpcalib.core.implicit import fixed_point_residual, make_at_solution
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.core.player import default_player
 
 # C7 holds the index DIP on its bound, A two abductions (default player).
 CHORDS = ["C7", "A", "G", "Em"]
@@ -99,10 +99,10 @@ def test_bound_angles_have_zero_derivative(setup):
 
 
 def test_vjp_equals_jaxopt_custom_fixed_point(setup):
-    # the reverse pass written out (vpcalib.implicit.fixed_point_vjp) against
+    # the reverse pass written out (vpcalib.core.implicit.fixed_point_vjp) against
     # jaxopt's own custom_fixed_point on the same fixed-point map, with bounds active
-    from vpcalib._jaxopt import jaxopt
-    from vpcalib.implicit import fixed_point_map
+    from vpcalib.core._jaxopt import jaxopt
+    from vpcalib.core.implicit import fixed_point_map
 
     pl, targets, y, w = setup["pl"], setup["targets"], setup["y_star"], setup["w"]
 

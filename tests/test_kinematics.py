@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from vpcalib._jax import jnp
-from vpcalib.hand import (FINGER_SPLAY_DEG, R_NOMINAL, ROM_DEG, angles_rad, forward_kinematics,
+from vpcalib.core._jax import jnp
+from vpcalib.core.hand import (FINGER_SPLAY_DEG, R_NOMINAL, ROM_DEG, angles_rad, forward_kinematics,
                           hand_from_length, landmarks_palm, normalise_angles, rotation_matrix)
-from vpcalib.neck import NeckGeometry
+from vpcalib.core.neck import NeckGeometry
 
 
 def _a_for(deg):

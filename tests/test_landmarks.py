@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from vpcalib.errors import InputError
-from vpcalib.landmarks import HIDDEN_WEIGHT, detect_markers, read_annotations, read_coco, read_csv, write_coco
+from vpcalib.core.errors import InputError
+from vpcalib.photos.landmarks import HIDDEN_WEIGHT, detect_markers, read_annotations, read_coco, read_csv, write_coco
 
 CHORDS = ("C", "G", "Am", "E")
 
@@ -14,10 +14,10 @@ CHORDS = ("C", "G", "Am", "E")
 def photos(tmp_path_factory, builtin_library, neck):
     """Synthetic photos at the default size and noise, hands in a plausible pose
     (the relaxed a0 and the palm-prior mean of each chord: no solver needed)."""
-    from vpcalib.chords import analyse, select
-    from vpcalib.energy import palm_prior_mean
-    from vpcalib.player import default_player
-    from vpcalib.synth import IMAGE_SIZE, render_synthetic_set
+    from vpcalib.core.chords import analyse, select
+    from vpcalib.core.energy import palm_prior_mean
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.synth import IMAGE_SIZE, render_synthetic_set
 
     player = default_player()
     pos = select(builtin_library, CHORDS)
@@ -56,7 +56,7 @@ def test_no_hand_gives_all_missing(photos):
     import cv2
 
     img = cv2.imread(str(photos.chord_images[0]))
-    from vpcalib.markers import SAT_MIN
+    from vpcalib.photos.markers import SAT_MIN
 
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
     img[hsv[..., 1] >= SAT_MIN - 40] = (95, 105, 112)        # paint the markers out

@@ -1,16 +1,16 @@
-"""The fast batched log-posterior (vpcalib.logprob, vpcalib.continuation)
+"""The fast batched log-posterior (vpcalib.posterior.density, vpcalib.core.continuation)
 equals the calibration's own log_posterior, which solves every chord with
 the core minimiser; the corrector's certificate is honest (fallbacks happen
 where it cannot converge, and the result is still exact)."""
 import numpy as np
 import pytest
 
-from vpcalib._jax import jax, jnp
-from vpcalib.calibrate import DEFAULT_CONFIG, log_posterior, unpack_theta
-from vpcalib.continuation import near_minima
-from vpcalib.logprob import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
-from vpcalib.player import default_player
-from vpcalib.posterior import BatchedLogPosterior, initial_walkers, synthetic_calibration
+from vpcalib.core._jax import jax, jnp
+from vpcalib.calibration.calibrate import DEFAULT_CONFIG, log_posterior, unpack_theta
+from vpcalib.core.continuation import near_minima
+from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
+from vpcalib.core.player import default_player
+from vpcalib.posterior.run import BatchedLogPosterior, initial_walkers, synthetic_calibration
 
 CHORDS = ["C", "G", "Am", "E"]
 

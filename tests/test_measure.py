@@ -13,8 +13,8 @@ import shutil
 import numpy as np
 import pytest
 
-from vpcalib.camera import Camera
-from vpcalib.hand import LANDMARK_NAMES, HandGeometry
+from vpcalib.photos.camera import Camera
+from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry
 
 CHORDS = ("C", "G", "Am", "E", "F")
 WRONG = {"chord_002_Am.view0.png": "Dm"}     # a shot (both views) labelled with the wrong chord
@@ -35,14 +35,14 @@ def _observed_dofs(vis):
 def run(tmp_path_factory, builtin_library):
     import cv2
 
-    from vpcalib.camera import write_camera
-    from vpcalib.chords import select
-    from vpcalib.cli import main
-    from vpcalib.io import read_json
-    from vpcalib.landmarks import write_coco
-    from vpcalib.markers import SAT_MIN
-    from vpcalib.player import default_player
-    from vpcalib.synth import render_synthetic_set
+    from vpcalib.photos.camera import write_camera
+    from vpcalib.core.chords import select
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import read_json
+    from vpcalib.photos.landmarks import write_coco
+    from vpcalib.photos.markers import SAT_MIN
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.synth import render_synthetic_set
 
     d = tmp_path_factory.mktemp("measure")
     s = render_synthetic_set(default_player(), select(builtin_library, CHORDS), d / "photos", seed=7,
@@ -133,7 +133,7 @@ def test_one_wrong_landmark_per_shot(run):
     # the true neck poses: all-DOF RMS < 4 deg. Which landmark is moved matters (a
     # fingertip seen in one view only carries its DIP alone), so three random
     # draws per shot.
-    from vpcalib import fit as F
+    from vpcalib.measure import fit as F
 
     cam = F.CameraModel.from_arrays(run["camera"].K, run["camera"].dist)
     hand = HandGeometry.from_json(run["doc"]["hand"])
@@ -174,7 +174,7 @@ def test_segment_lengths_within_3_percent(run):
 
 
 def test_fingertip_string_and_fret(run, builtin_library, neck):
-    from vpcalib.chords import analyse, select
+    from vpcalib.core.chords import analyse, select
 
     n = 0
     for p in _good(run):
@@ -214,14 +214,14 @@ def test_schema_fields(run):
     assert np.all(np.linalg.eigvalsh(np.asarray(p["a_cov"])) > 0)
     assert np.asarray(p["landmarks_cam_mm"]).shape == (21, 3) and p["neck_known"]
     # the fitted 3D landmarks project to the reported pixels
-    from vpcalib.camera import Camera
+    from vpcalib.photos.camera import Camera
 
     cam = Camera.from_json(run["doc"]["camera"])
     assert np.allclose(cam.project(np.asarray(p["landmarks_cam_mm"])), np.asarray(p["landmarks_px"]), atol=1e-6)
 
 
 def test_cli_bad_camera_is_one_line(tmp_path, capsys):
-    from vpcalib.cli import main
+    from vpcalib.cli.main import main
 
     (tmp_path / "p.png").write_bytes(b"")
     (tmp_path / "camera.json").write_text("{}")

@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from vpcalib._jax import jax, jnp
-from vpcalib.energy import energy_f
-from vpcalib.errors import InputError
-from vpcalib.motion import (HERMITE_M, MotionParams, animate_progression, cubic_range, end_velocities, evaluate,
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.energy import energy_f
+from vpcalib.core.errors import InputError
+from vpcalib.motion.animate import (HERMITE_M, MotionParams, animate_progression, cubic_range, end_velocities, evaluate,
                             evaluate_derivative, frame_times, frames_to_json, generate_frames, hermite,
                             hermite_coefficients, load_progression, paper_motion, parse_progression,
                             plan_progression, poses_at, poses_from_table, straight_line, transition)
@@ -22,9 +22,9 @@ transition_jit = jax.jit(transition, static_argnums=(6,))
 
 @pytest.fixture(scope="module")
 def table():
-    from vpcalib.chords import load_library, select
-    from vpcalib.params import paper
-    from vpcalib.table import build_table
+    from vpcalib.core.chords import load_library, select
+    from vpcalib.core.params import paper
+    from vpcalib.core.table import build_table
 
     return build_table(select(load_library("builtin"), CHORDS), paper())
 
@@ -272,7 +272,7 @@ def test_batched_frames_match_single_transitions(table, poses):
 
 
 def test_frames_json_validates(table, tmp_path):
-    from vpcalib.io import read_json, write_json
+    from vpcalib.core.io import read_json, write_json
 
     prog = parse_progression("C:0.5 Em:0.5")
     frames, _, _ = animate_progression(table, prog, 10)

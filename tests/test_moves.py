@@ -4,7 +4,7 @@ import emcee
 import numpy as np
 import pytest
 
-from vpcalib.moves import LaplaceMove, default_moves, laplace_factor
+from vpcalib.sampling.moves import LaplaceMove, default_moves, laplace_factor
 
 
 def test_proposal_log_ratio_is_q_old_minus_q_new():
@@ -74,7 +74,7 @@ def test_hmc_samples_a_banana_the_laplace_approximation_gets_wrong():
     # by a wrong, axis-aligned "Laplace" factor centred at 0
     from emcee.state import State
 
-    from vpcalib.moves import HMCMove
+    from vpcalib.sampling.moves import HMCMove
 
     b = 0.25
 
@@ -108,7 +108,7 @@ def test_hmc_samples_a_banana_the_laplace_approximation_gets_wrong():
 
 def test_hmc_in_emcee_resumes_identically():
     # the gradient cache is only a cache: a fresh move (as after a resume) gives the same chain
-    from vpcalib.moves import HMCMove
+    from vpcalib.sampling.moves import HMCMove
 
     def value_and_grad(t):
         return -0.5 * np.sum(t ** 2, 1), -t
@@ -127,7 +127,7 @@ def test_hmc_in_emcee_resumes_identically():
 
 
 def test_hmc_bad_arguments():
-    from vpcalib.moves import HMCMove
+    from vpcalib.sampling.moves import HMCMove
 
     with pytest.raises(ValueError, match="chol"):
         HMCMove(None, np.zeros(2), np.eye(3))
@@ -138,7 +138,7 @@ def test_hmc_bad_arguments():
 def test_hmc_walker_outside_the_support_moves_in_and_none_moves_out():
     from emcee.state import State
 
-    from vpcalib.moves import HMCMove
+    from vpcalib.sampling.moves import HMCMove
 
     def value_and_grad(t):       # N(0, 1) truncated to x > -1
         inside = t[:, 0] > -1.0

@@ -3,18 +3,18 @@ import cv2
 import numpy as np
 import pytest
 
-from vpcalib.camera import Pose, pose_error, write_camera
-from vpcalib.chords import analyse, load_library, select
-from vpcalib.cli import main
-from vpcalib.energy import unpack
-from vpcalib.errors import InputError
-from vpcalib.neck import NeckGeometry
-from vpcalib.neck_pose import (NeckMarker, NeckMarkerLayout, image_to_string_fret, neck_point_mm,
+from vpcalib.photos.camera import Pose, pose_error, write_camera
+from vpcalib.core.chords import analyse, load_library, select
+from vpcalib.cli.main import main
+from vpcalib.core.energy import unpack
+from vpcalib.core.errors import InputError
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.photos.neck_pose import (NeckMarker, NeckMarkerLayout, image_to_string_fret, neck_point_mm,
                                neck_pose_from_markers, neck_poses_for_photos, neck_to_string_fret,
                                register_points)
-from vpcalib.player import default_player
-from vpcalib.solve import initial_guess
-from vpcalib.synth import default_camera, render_synthetic_set
+from vpcalib.core.player import default_player
+from vpcalib.core.solve import initial_guess
+from vpcalib.photos.synth import default_camera, render_synthetic_set
 
 
 @pytest.fixture(scope="module")

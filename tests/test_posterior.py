@@ -4,18 +4,18 @@ import json
 import numpy as np
 import pytest
 
-from vpcalib.cli import main
-from vpcalib.io import read_json, validate
-from vpcalib.player import random_player
-from vpcalib.posterior import calibration_fingerprint, initial_walkers, synthetic_calibration
+from vpcalib.cli.main import main
+from vpcalib.core.io import read_json, validate
+from vpcalib.core.player import random_player
+from vpcalib.posterior.run import calibration_fingerprint, initial_walkers, synthetic_calibration
 
 FIT = ["C", "G"]
 HOLD = ["Am", "Em"]
 
 
 def _write_calibration(path, seed):
-    from vpcalib import calibrate as cal
-    from vpcalib.io import write_json
+    from vpcalib.calibration import calibrate as cal
+    from vpcalib.core.io import write_json
 
     syn = synthetic_calibration(random_player(seed), FIT, HOLD, seed=seed)
     doc = cal.result_document(syn.fit, syn.measurements, holdout_photos=syn.holdout)
@@ -143,8 +143,8 @@ def test_initial_walkers_follow_laplace_and_stay_inside():
 
 
 def test_plots_are_written_with_captions(work, tmp_path):
-    from vpcalib.commands.summarize import posterior_figures
-    from vpcalib.plots_posterior import predictive_bands
+    from vpcalib.cli.summarize import posterior_figures
+    from vpcalib.posterior.plots import predictive_bands
 
     d, _ = work
     if not (d / "post.json").exists():
@@ -172,7 +172,7 @@ def test_existing_chain_is_not_overwritten_without_resume(work, capsys):
 def test_resumed_cli_chain_equals_uninterrupted(work):
     # the Laplace + stretch moves draw from emcee's stored random state, so a
     # stop-and-resume is step for step the uninterrupted chain
-    from vpcalib.sampler import read_chain
+    from vpcalib.sampling.chain import read_chain
 
     d, _ = work
     args = ["sample", str(d / "cal_a.json"), "--out", str(d / "part.h5"), "--walkers", "6",

@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from vpcalib.motion import animate_progression, parse_progression
-from vpcalib.render_cv import Renderer, Style, hand_mesh, look_at, renderer_for, write_video
+from vpcalib.motion.animate import animate_progression, parse_progression
+from vpcalib.photos.render_cv import Renderer, Style, hand_mesh, look_at, renderer_for, write_video
 
 #: Same chords as test_motion, so one pytest run compiles the solver once.
 CHORDS = ["C", "G", "Am", "F", "D", "Em"]
@@ -17,16 +17,16 @@ FLAT = Style(skin_bgr=MASK_BGR, ambient=1.0)
 
 @pytest.fixture(scope="module")
 def table():
-    from vpcalib.chords import load_library, select
-    from vpcalib.params import paper
-    from vpcalib.table import build_table
+    from vpcalib.core.chords import load_library, select
+    from vpcalib.core.params import paper
+    from vpcalib.core.table import build_table
 
     return build_table(select(load_library("builtin"), CHORDS), paper())
 
 
 @pytest.fixture(scope="module")
 def table_file(table, tmp_path_factory):
-    from vpcalib.io import write_json
+    from vpcalib.core.io import write_json
 
     return str(write_json(tmp_path_factory.mktemp("tab") / "table.json", table, "pose_table"))
 
@@ -101,7 +101,7 @@ def test_board_hides_what_is_behind_it(table):
 
 
 def test_fingertips_touch_their_strings(table):
-    from vpcalib.neck import NeckGeometry
+    from vpcalib.core.neck import NeckGeometry
 
     neck = NeckGeometry()
     for chord in ("C", "G"):
@@ -132,8 +132,8 @@ def test_video_opens_with_the_right_frame_count(frames, tmp_path):
 
 
 def test_cli_animate_writes_video_and_frames(table_file, tmp_path):
-    from vpcalib.cli import main
-    from vpcalib.io import read_json
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import read_json
 
     out, fj = tmp_path / "video.mp4", tmp_path / "frames.json"
     rc = main(["animate", "--table", table_file, "--progression", "C:0.6 G:0.4 Am:0.5", "--fps", "20",
@@ -147,7 +147,7 @@ def test_cli_animate_writes_video_and_frames(table_file, tmp_path):
 
 
 def test_cli_missing_chord_is_one_line(table_file, tmp_path, capsys):
-    from vpcalib.cli import main
+    from vpcalib.cli.main import main
 
     rc = main(["animate", "--table", table_file, "--progression", "C:1 Bb13:1", "--out", str(tmp_path / "v.mp4")])
     err = capsys.readouterr().err
@@ -156,7 +156,7 @@ def test_cli_missing_chord_is_one_line(table_file, tmp_path, capsys):
 
 
 def test_cli_json_progression(table_file, tmp_path):
-    from vpcalib.cli import main
+    from vpcalib.cli.main import main
 
     p = tmp_path / "prog.json"
     p.write_text(json.dumps({"format": "vpcalib.progression", "version": 1,
@@ -171,7 +171,7 @@ def test_cli_json_progression(table_file, tmp_path):
 def test_matplotlib_still_and_angle_plot(table, frames, tmp_path):
     import matplotlib.pyplot as plt
 
-    from vpcalib.plots_motion import angles_vs_time, chord_still_3d
+    from vpcalib.motion.plots import angles_vs_time, chord_still_3d
 
     fig = chord_still_3d(table, "C")
     ax = fig.fig.axes[0]
@@ -189,7 +189,7 @@ def test_matplotlib_still_and_angle_plot(table, frames, tmp_path):
 def test_energy_along_change_plot(table, tmp_path):
     import matplotlib.pyplot as plt
 
-    from vpcalib.plots_motion import energy_along_change
+    from vpcalib.motion.plots import energy_along_change
 
     f = energy_along_change(table, "Am", "F")
     ax = f.fig.axes[0]
@@ -203,7 +203,7 @@ def test_energy_along_change_plot(table, tmp_path):
 def test_matplotlib_animation_gif(frames, tmp_path):
     from PIL import Image
 
-    from vpcalib.plots_motion import save_animation
+    from vpcalib.motion.plots import save_animation
 
     fr, prog, _ = frames
     out = save_animation(fr, prog, tmp_path / "a.gif", stride=2)

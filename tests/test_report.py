@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vpcalib import report as R
+from vpcalib.report import build as R
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -27,7 +27,7 @@ def _axes_have_units(fig):
 
 
 def _fake_measurements(hand, n=4, seed=0):
-    from vpcalib.hand import forward_kinematics
+    from vpcalib.core.hand import forward_kinematics
 
     rng = np.random.default_rng(seed)
     photos = []
@@ -100,10 +100,10 @@ def test_compress_png_keeps_image():
 
 @pytest.fixture(scope="module")
 def table_report(tmp_path_factory, builtin_library, hand, neck):
-    from vpcalib.chords import select
-    from vpcalib.io import write_json
-    from vpcalib.params import paper
-    from vpcalib.table import build_table
+    from vpcalib.core.chords import select
+    from vpcalib.core.io import write_json
+    from vpcalib.core.params import paper
+    from vpcalib.core.table import build_table
 
     d = tmp_path_factory.mktemp("rep")
     tab = build_table(select(builtin_library, ["C", "G"]), paper(), hand, neck)
@@ -151,7 +151,7 @@ def test_report_renders_in_chromium(table_report):
 
 
 def test_cli_report_needs_input(tmp_path, capsys):
-    from vpcalib.cli import main
+    from vpcalib.cli.main import main
 
     assert main(["report", "--out", str(tmp_path / "r")]) == 2
     assert "--measurements" in capsys.readouterr().err

@@ -8,8 +8,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from vpcalib.errors import InputError
-from vpcalib.sampler import (SamplerSettings, acceptance_from_chain, flat_draws, read_chain,
+from vpcalib.core.errors import InputError
+from vpcalib.sampling.chain import (SamplerSettings, acceptance_from_chain, flat_draws, read_chain,
                              read_metadata, report_from_file, run_chain)
 
 # A child process running the sampler on a small correlated Gaussian (numpy
@@ -17,7 +17,7 @@ from vpcalib.sampler import (SamplerSettings, acceptance_from_chain, flat_draws,
 CHILD = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from vpcalib.sampler import SamplerSettings, run_chain
+    from vpcalib.sampling.chain import SamplerSettings, run_chain
     prec = np.linalg.inv(np.array([[1.0, 0.6, 0.0], [0.6, 2.0, 0.3], [0.0, 0.3, 0.5]]))
     def lp(t):
         return -0.5 * np.einsum("ki,ij,kj->k", t, prec, t)
@@ -114,7 +114,7 @@ def test_resume_of_finished_chain_adds_nothing(tmp_path):
 
 def test_linear_gaussian_posterior_mean_and_covariance(tmp_path):
     """y = A θ + noise with a Gaussian prior: the posterior is known exactly."""
-    from vpcalib._jax import jax, jnp
+    from vpcalib.core._jax import jax, jnp
 
     rng = np.random.default_rng(42)
     a_mat = rng.normal(size=(8, 3))
@@ -201,7 +201,7 @@ def test_resume_with_other_parameters_is_refused(tmp_path):
 def test_convergence_needs_a_second_tau_estimate():
     # i.i.d. draws: τ ≈ 1, so 200 steps are >= 50 τ; still not converged
     # without an earlier check's τ to show the estimate is stable
-    from vpcalib.sampler import autocorr_time, convergence
+    from vpcalib.sampling.chain import autocorr_time, convergence
 
     chain = np.random.default_rng(0).normal(size=(200, 8, 2))
     ok, tau, msg = convergence(chain, 50.0, None)

@@ -10,8 +10,8 @@ import jsonschema
 import numpy as np
 import pytest
 
-from vpcalib.errors import InputError
-from vpcalib.io import SCHEMA_DIR, read_json, validate, write_json
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import SCHEMA_DIR, read_json, validate, write_json
 
 SCHEMAS = sorted(SCHEMA_DIR.glob("*.schema.json"))
 #: The files that cross a boundary (issue 8): each must have a schema.
@@ -53,19 +53,19 @@ def test_schema_refs_resolve():
 
 @pytest.fixture(scope="module")
 def table_doc(builtin_library, hand, neck):
-    from vpcalib.chords import select
-    from vpcalib.params import paper
-    from vpcalib.table import build_table
+    from vpcalib.core.chords import select
+    from vpcalib.core.params import paper
+    from vpcalib.core.table import build_table
 
     return build_table(select(builtin_library, ["C", "G"]), paper(), hand, neck)
 
 
 def test_examples_validate(tmp_path, table_doc):
-    from vpcalib.calibrate import make_config
-    from vpcalib.chords import BUILTIN_PATH
-    from vpcalib.motion import animate_progression, frames_to_json, load_progression, paper_motion
-    from vpcalib.player import default_player
-    from vpcalib.synth import default_camera
+    from vpcalib.calibration.calibrate import make_config
+    from vpcalib.core.chords import BUILTIN_PATH
+    from vpcalib.motion.animate import animate_progression, frames_to_json, load_progression, paper_motion
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.synth import default_camera
 
     examples = {
         "chord_library": json.loads(Path(BUILTIN_PATH).read_text()),

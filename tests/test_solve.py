@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize as scipy_minimize
 
-from vpcalib._jax import jax, jnp
-from vpcalib.chords import analyse, random_positions, stack_targets
-from vpcalib.energy import Args, energy, residuals
-from vpcalib.params import ALPHA_MASK, BETA_MASK
-from vpcalib.solve import LevenbergMarquardt, initial_guess, minimize_batch, projected_gradient
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.chords import analyse, random_positions, stack_targets
+from vpcalib.core.energy import Args, energy, residuals
+from vpcalib.core.params import ALPHA_MASK, BETA_MASK
+from vpcalib.core.solve import LevenbergMarquardt, initial_guess, minimize_batch, projected_gradient
 
 TIGHT = LevenbergMarquardt(max_steps=400, rtol=1e-14, gtol=1e-10)
 

@@ -5,14 +5,14 @@ import cv2
 import numpy as np
 import pytest
 
-from vpcalib.camera import Camera, Pose
-from vpcalib.chords import analyse, load_library, select
-from vpcalib.cli import main
-from vpcalib.hand import forward_kinematics
-from vpcalib.markers import MARKER_RADIUS_MM, MARKERS, TONE_SPLIT_V, classify_hsv, order_finger
-from vpcalib.neck import NeckGeometry
-from vpcalib.player import default_player, save_player
-from vpcalib.synth import read_truth, render_chord_photo, render_synthetic_set
+from vpcalib.photos.camera import Camera, Pose
+from vpcalib.core.chords import analyse, load_library, select
+from vpcalib.cli.main import main
+from vpcalib.core.hand import forward_kinematics
+from vpcalib.photos.markers import MARKER_RADIUS_MM, MARKERS, TONE_SPLIT_V, classify_hsv, order_finger
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.core.player import default_player, save_player
+from vpcalib.photos.synth import read_truth, render_chord_photo, render_synthetic_set
 
 CHORDS = ["C", "G", "Am"]
 
@@ -133,8 +133,8 @@ def test_render_deterministic(synth):
 
 
 def test_cli_with_player_file(tmp_path, synth, capsys):
-    from vpcalib.hand import hand_from_length
-    from vpcalib.player import Player
+    from vpcalib.core.hand import hand_from_length
+    from vpcalib.core.player import Player
 
     base = default_player()
     p = Player("big-hand", 196.0, hand_from_length(196.0),
@@ -149,7 +149,7 @@ def test_cli_with_player_file(tmp_path, synth, capsys):
     # the bigger hand's segments are longer: index proximal phalanx (MCP 5 -> PIP 6)
     seg = lambda ph: np.linalg.norm(np.subtract(ph["landmarks_mm"][6], ph["landmarks_mm"][5]))  # noqa: E731
     assert seg(truth["photos"][0]) == pytest.approx(seg(synth.truth["photos"][0]) * 196.0 / 178.0, rel=1e-6)
-    (tmp_path / "bad.json").write_text('{"format": "vpcalib.player", "version": 1}')
+    (tmp_path / "bad.json").write_text('{"format": "vpcalib.core.player", "version": 1}')
     rc = main(["synth", "--player", str(tmp_path / "bad.json"), "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert rc == 2 and "bad.json" in err and "Traceback" not in err
@@ -157,7 +157,7 @@ def test_cli_with_player_file(tmp_path, synth, capsys):
 
 def test_marker_colours_classify_apart_from_scene():
     """Each marker colour falls in its own class; skin, neck, frets, strips in none."""
-    from vpcalib import synth
+    from vpcalib.photos import synth
 
     cols = np.array([[m.bgr for m in MARKERS]], np.uint8)
     for gain in (0.85, 1.0, 1.1):

@@ -6,9 +6,9 @@ import sys
 import numpy as np
 import pytest
 
-from vpcalib.chords import analyse, load_library
-from vpcalib.cli import main
-from vpcalib.io import read_json
+from vpcalib.core.chords import analyse, load_library
+from vpcalib.cli.main import main
+from vpcalib.core.io import read_json
 
 
 def _run(args, capsys):
@@ -60,7 +60,7 @@ def test_unknown_chord_name(tmp_path, capsys):
 
 
 def test_params_file_missing_weight(tmp_path, capsys):
-    from vpcalib.params import paper
+    from vpcalib.core.params import paper
     d = paper().to_json()
     del d["beta"]
     path = _write(tmp_path, "params.json", {"params": d})
@@ -77,7 +77,7 @@ def test_cli_error_has_no_traceback_in_subprocess(tmp_path):
 
 
 def test_invalid_positions_get_reasons(neck):
-    from vpcalib.chords import ChordPosition
+    from vpcalib.core.chords import ChordPosition
     cases = {
         "finger on open": ((0, 2, 2, 0, 0, 0), (1, 2, 3, 0, 0, 0), "open string 6"),
         "finger on muted": ((-1, 3, 2, 0, 1, 0), (1, 3, 2, 0, 1, 0), "muted string 6"),

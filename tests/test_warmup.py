@@ -5,7 +5,7 @@ import signal
 import numpy as np
 import pytest
 
-from vpcalib.warmup import (Adaptation, WarmupSettings, metric_from_draws, n_leapfrog_for, warm_up,
+from vpcalib.sampling.warmup import (Adaptation, WarmupSettings, metric_from_draws, n_leapfrog_for, warm_up,
                             windows_for)
 
 
@@ -100,11 +100,11 @@ def test_warm_up_learns_a_metric_the_laplace_start_gets_wrong():
 def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path):
     # a Ctrl-C in the second warm-up window stops the run; --resume redoes
     # that window only, and the chain equals the uninterrupted one
-    from vpcalib import calibrate as cal
-    from vpcalib.io import write_json
-    from vpcalib.player import random_player
-    from vpcalib.posterior import load_calibration, sample_posterior, synthetic_calibration
-    from vpcalib.sampler import SamplerSettings, read_chain, read_metadata
+    from vpcalib.calibration import calibrate as cal
+    from vpcalib.core.io import write_json
+    from vpcalib.core.player import random_player
+    from vpcalib.posterior.run import load_calibration, sample_posterior, synthetic_calibration
+    from vpcalib.sampling.chain import SamplerSettings, read_chain, read_metadata
 
     syn = synthetic_calibration(random_player(5), ["C", "G"], seed=5)
     write_json(tmp_path / "cal.json", cal.result_document(syn.fit, syn.measurements), "calibration")

@@ -1,4 +1,4 @@
-"""Helper processes share a batch's evaluation (vpcalib.workers): same density
+"""Helper processes share a batch's evaluation (vpcalib.sampling.workers): same density
 and gradient as one process, counters added up, helpers that survive a Ctrl-C,
 report their errors and exit with their parent's pipe."""
 import os
@@ -7,9 +7,9 @@ import signal
 import numpy as np
 import pytest
 
-from vpcalib.player import random_player
-from vpcalib.posterior import batched_log_posterior, initial_walkers, synthetic_calibration
-from vpcalib.workers import HelperPool, available_cores, resolve_workers
+from vpcalib.core.player import random_player
+from vpcalib.posterior.run import BatchedLogPosterior, batched_log_posterior, initial_walkers, synthetic_calibration
+from vpcalib.sampling.workers import HelperPool, available_cores, resolve_workers
 
 W = 6  # the shapes the posterior and coverage tests compile: (6, P) and, in two parts, (3, P)
 
@@ -59,11 +59,11 @@ def test_two_processes_give_the_same_density_gradient_and_counts(cal):
 
 def test_helper_ignores_ctrl_c_reports_errors_and_exits_with_its_pipe(cal):
     res, one, th = cal
-    pool = HelperPool(1, res.problem, one.anchor)
+    pool = HelperPool(1, BatchedLogPosterior, (res.problem, None, "near", one.anchor))
     try:
         os.kill(pool._procs[0].pid, signal.SIGINT)  # a Ctrl-C reaches the whole process group
         pool.submit("value", [th[3:]])              # the part shape of the test above: compiled
-        ((v, _, _),) = pool.collect()
+        ((v, _),) = pool.collect()
         np.testing.assert_allclose(v, one(th)[3:], rtol=0, atol=1e-9)
         pool.submit("grad", [th[3:, :-1]])          # a wrong-shaped part
         with pytest.raises(RuntimeError, match="helper process failed"):
@@ -71,7 +71,7 @@ def test_helper_ignores_ctrl_c_reports_errors_and_exits_with_its_pipe(cal):
         assert pool._procs == []                    # a failure stops the helpers
     finally:
         pool.close()
-    pool = HelperPool(1, res.problem, one.anchor)
+    pool = HelperPool(1, BatchedLogPosterior, (res.problem, None, "near", one.anchor))
     proc = pool._procs[0]
     pool._conns[0].close()                      # the parent's end closes, as when it is killed
     proc.join(timeout=60)

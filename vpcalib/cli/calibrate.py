@@ -1,0 +1,90 @@
+"""``vpcalib calibrate``: fit a⁰ and the energy weights to measured chord poses."""
+from __future__ import annotations
+from vpcalib.calibration import calibrate as cal
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import read_json, write_json
+from vpcalib.core.params import load_params
+
+
+def add_parser(sub):
+    p = sub.add_parser("calibrate", help="fit a0 and the energy weights to measurements",
+                       description="Fit the energy parameters θ (relaxed angles a0, log-weights, palm "
+                                   "prior) so that the energy minimum of each photographed chord "
+                                   "matches its measured angles (bilevel fit, implicit gradients). "
+                                   "Writes data_schema/calibration.schema.json.")
+    p.add_argument("measurements", help="measurements.json from `vpcalib measure`")
+    p.add_argument("--out", default="calibration.json", help="output calibration file (JSON)")
+    p.add_argument("--config", default=None,
+                   help="calibration config JSON (data_schema/calibration_config.schema.json): "
+                        "parameter sharing, prior, reference preset")
+    p.add_argument("--holdout", default=None,
+                   help="held-out chords: a number K (K chords chosen at random, see --seed) or "
+                        "comma-separated chord ids; they are not fitted, only predicted")
+    p.add_argument("--seed", type=int, default=0, help="seed of the --holdout K choice")
+    p.add_argument("--max-iter", type=int, default=None, help="outer iterations (default: config, 60)")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(run=run)
+    return p
+
+
+def _holdout_arg(text):
+    if text is None:
+        return None
+    text = text.strip()
+    if text.isdigit():
+        return int(text)
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def run(args) -> int:
+    import sys
+    import time
+
+
+    meas = read_json(args.measurements, "measurements")
+    cfg = cal.load_config(args.config)
+    if args.max_iter is not None:
+        if args.max_iter < 1:
+            raise InputError("must be >= 1", field="--max-iter")
+        cfg["max_iter"] = args.max_iter
+    hold = _holdout_arg(args.holdout)
+    if hold is None and cfg.get("holdout"):
+        hold = list(cfg["holdout"])
+    try:
+        hold_idx = cal.holdout_indices(meas, hold, args.seed) if hold else []
+    except InputError as e:
+        raise InputError(e.message, path=str(args.measurements), field=e.field, fix=e.fix) from None
+    cfg["holdout"] = sorted({meas["photos"][k]["chord"] for k in hold_idx})
+    warnings: list = []
+    problem = cal.build_problem(meas, cfg, path=str(args.measurements), exclude=hold_idx,
+                                warnings=warnings)
+    quiet = args.quiet
+    say = (lambda *a: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))  # noqa: E731
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    say(f"calibrating {len(problem.theta_names)} parameters on {problem.n_photos} photos "
+        f"({len(set(problem.info.chord_ids))} chords; {len(hold_idx)} held out); first call compiles")
+    t0 = time.perf_counter()
+    result = cal.fit(problem, progress=None if quiet else cal.progress_printer())
+    say(f"{'converged' if result.converged else 'NOT converged'} ({result.message}) after "
+        f"{result.iterations} iterations, loss {result.loss_initial:.4g} -> {result.loss:.4g}, "
+        f"{time.perf_counter() - t0:.1f} s")
+    if not result.converged:
+        warnings.append(f"outer fit did not converge: {result.message}")
+    holdout = None
+    if hold_idx:
+        holdout = cal.evaluate_holdout(meas, hold_idx, result.params, load_params(cfg["reference"]),
+                                       path=str(args.measurements), solver=problem.info.solver)
+        s = holdout["summary"]
+        say(f"held-out photos: {s['n']}, angle RMS vs measured {s['rms_deg_vs_measured']:.2f} deg "
+            f"(reference preset {s['rms_deg_vs_measured_reference']:.2f} deg)")
+    weak = [d["name"] for d in result.determinability if d["status"] != "determined"]
+    if weak:
+        say(f"set mostly by the prior (weakly determined by these chords): {', '.join(weak)}")
+    doc = cal.result_document(result, meas, measurements_path=str(args.measurements), holdout=holdout,
+                              warnings=warnings, holdout_photos=hold_idx)
+    write_json(args.out, doc, "calibration")
+    res = [r["rms_deg"] for r in doc["residuals"]]
+    print(f"wrote {args.out}: {len(result.theta)} parameters, fitted-photo angle RMS "
+          f"{cal.rms(res):.2f} deg; `vpcalib table --params {args.out}` makes the pose table")
+    return 0

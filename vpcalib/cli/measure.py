@@ -1,0 +1,54 @@
+"""``vpcalib measure``: photos of a still hand -> measured joint angles per photo."""
+from __future__ import annotations
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import write_json
+from vpcalib.measure.folder import MeasureOptions, format_summary, measure_folder
+from vpcalib.photos.camera import read_camera
+
+
+def add_parser(sub):
+    p = sub.add_parser("measure", help="landmarks + per-photo fit: joint angles with uncertainties",
+                       description="For each photo in DIR: chord label, neck pose (ArUco neck markers), "
+                                   "the 21 hand landmarks (annotation file or coloured markers), and the "
+                                   "fitted joint angles, palm pose and covariance; segment lengths are "
+                                   "fitted jointly over the photos. Writes data_schema/measurements.schema.json. "
+                                   "Pixel coordinates are OpenCV (x right, y down).")
+    p.add_argument("dir", metavar="DIR", help="folder of chord photos (+ labels.csv, optional annotations)")
+    p.add_argument("--camera", required=True, help="camera.json from `vpcalib camera`")
+    p.add_argument("--out", default="measurements.json", help="output measurements (JSON)")
+    p.add_argument("--chords", default="builtin", help="'builtin' or the chord library the labels refer to")
+    p.add_argument("--labels", default=None,
+                   help="chord labels: CSV 'image,chord' or JSON {image: chord} (default DIR/labels.csv, "
+                        "DIR/labels.json, or a synthetic set's DIR/truth.json)")
+    p.add_argument("--annotations", default=None,
+                   help="landmark annotations for DIR: COCO-keypoints JSON or CSV "
+                        "(image,landmark,x,y,visibility); per-photo <stem>.json/.csv sidecars are also read")
+    p.add_argument("--no-detect", action="store_true", help="do not detect markers; annotations only")
+    p.add_argument("--hand-length-mm", type=float, default=185.0,
+                   help="starting hand length (wrist crease to middle tip), mm")
+    p.add_argument("--fixed-hand", action="store_true",
+                   help="keep the hand of --hand-length-mm (no segment-length fit)")
+    p.add_argument("--sigma-px", type=float, default=1.0,
+                   help="landmark noise the fit assumes, px (markers ~1, hand annotations ~2-3)")
+    p.add_argument("--quiet", action="store_true", help="no per-photo lines")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args) -> int:
+    import sys
+
+
+    if not args.hand_length_mm > 0:
+        raise InputError("must be > 0", field="--hand-length-mm")
+    if not args.sigma_px > 0:
+        raise InputError("must be > 0", field="--sigma-px")
+    camera = read_camera(args.camera)
+    opts = MeasureOptions(chords=args.chords, hand_length_mm=args.hand_length_mm,
+                          fit_segments=not args.fixed_hand, annotations=args.annotations,
+                          labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px)
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    doc = measure_folder(args.dir, camera, opts, progress=progress)
+    write_json(args.out, doc, "measurements")
+    print(format_summary(doc, args.out))
+    return 0 if any(p["status"] != "failed" for p in doc["photos"]) else 1

@@ -1,0 +1,46 @@
+"""``vpcalib report``: one HTML file and one PDF with every stage's figures."""
+from __future__ import annotations
+from vpcalib.core.errors import InputError
+from vpcalib.report.build import build_report
+
+
+def add_parser(sub):
+    p = sub.add_parser("report", help="HTML + PDF report of a calibration (figures with captions)",
+                       description="Gather the figures of the pipeline into DIR/report.html (self-contained, "
+                                   "images embedded) and DIR/report.pdf: photo overlays, reprojection "
+                                   "residuals, measured vs predicted angles, parameter recovery (with --truth), "
+                                   "posterior corner plot and traces, chord gallery, transition "
+                                   "trajectories. Sections whose input is missing are listed as not available.")
+    p.add_argument("--measurements", default=None, help="measurements.json (vpcalib measure)")
+    p.add_argument("--calibration", default=None, help="calibration.json (vpcalib calibrate)")
+    p.add_argument("--posterior", default=None, help="posterior summary JSON (vpcalib summarize)")
+    p.add_argument("--chain", default=None, help="posterior chain .h5 (vpcalib sample), for traces")
+    p.add_argument("--truth", default=None, help="truth.json of a synthetic set: parameter recovery")
+    p.add_argument("--table", default=None, help="pose table JSON (default: solved at the calibrated θ)")
+    p.add_argument("--frames", default=None, help="frames.json (vpcalib animate --frames-out)")
+    p.add_argument("--photos", default=None, help="folder of the photos (default: beside --truth or "
+                                                  "--measurements)")
+    p.add_argument("--progression", default=None, help="progression to plot when no --frames, e.g. 'C:1 G:1'")
+    p.add_argument("--link-images", action="store_true",
+                   help="link figures/*.png from the HTML instead of embedding them")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args) -> int:
+    import sys
+
+
+    if not (args.measurements or args.calibration):
+        raise InputError("nothing to report", field="--measurements/--calibration",
+                         fix="give at least --measurements or --calibration")
+    say = (lambda m: print(m, file=sys.stderr, flush=True))  # noqa: E731
+    res = build_report(args.out, measurements=args.measurements, calibration=args.calibration,
+                       posterior=args.posterior, chain=args.chain, truth=args.truth, table=args.table,
+                       frames=args.frames, photos=args.photos, progression=args.progression,
+                       embed=not args.link_images, progress=say)
+    for s, r in res.skipped:
+        print(f"stage not available: {s}: {r}")
+    print(f"wrote {res.html} and {res.pdf} ({len(res.figures)} figures)")
+    return 0

@@ -1,0 +1,107 @@
+"""``vpcalib sample``: emcee posterior of a calibration, persisted to HDF5."""
+from __future__ import annotations
+from vpcalib.core.errors import InputError
+from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, load_calibration, sample_posterior
+from vpcalib.sampling.chain import SamplerSettings
+from vpcalib.sampling.warmup import DEFAULT_WINDOWS, WarmupSettings, windows_for
+
+
+def add_parser(sub):
+    p = sub.add_parser("sample", help="sample the posterior of a calibration (emcee, HDF5 chain)",
+                       description="Run emcee on the calibration's log-posterior (same misfit, priors "
+                                   "and gauge as `vpcalib calibrate`), walkers started around the "
+                                   "optimum by its Laplace covariance; moves: Hamiltonian Monte Carlo "
+                                   "preconditioned by the Laplace covariance (default), or Laplace "
+                                   "independence proposals mixed with emcee's stretch move. Stops when the chain is >= "
+                                   "--tau-factor autocorrelation times long or after --steps steps "
+                                   "(the total, counting resumed steps). Ctrl-C stops cleanly after "
+                                   "the current step; --resume continues a stopped or killed run.")
+    p.add_argument("calibration", help="calibration.json written by `vpcalib calibrate`")
+    p.add_argument("--out", default="posterior.h5", help="chain file (HDF5)")
+    p.add_argument("--steps", type=int, default=5000, help="total step budget (default 5000)")
+    p.add_argument("--move", choices=["hmc", "mixed"], default="hmc",
+                   help="hmc: Hamiltonian Monte Carlo, each walker its own chain (default); mixed: "
+                        "Laplace independence proposals and emcee's stretch move (see --laplace-weight)")
+    p.add_argument("--walkers", type=int, default=None, help="walkers (even; default 16 with --move hmc; "
+                                                             "with --move mixed >= 2 x parameters, default "
+                                                             "2 x parameters + 2, or 16 with "
+                                                             "--laplace-weight 1)")
+    p.add_argument("--laplace-weight", type=float, default=None,
+                   help="with --move mixed: probability per step of the Laplace independence move "
+                        "(the rest: emcee's stretch move); default 0.8, 0: stretch only")
+    p.add_argument("--warmup", type=int, default=None,
+                   help="with --move hmc: warm-up steps before the chain (default 80; 0: none), in three "
+                        "windows that move the metric and step size to the posterior; not stored "
+                        "as draws. A resumed run keeps its stored warm-up")
+    p.add_argument("--workers", default="auto",
+                   help="processes that share each log-posterior evaluation, one per core: 'auto' "
+                        "(default: the cores this process may use, at most 4) or a number; 1: none. "
+                        "Resume with the same value for a bit-identical continuation")
+    p.add_argument("--resume", action="store_true", help="continue the chain in --out")
+    p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
+    p.add_argument("--check-every", type=int, default=100, help="steps between convergence checks")
+    p.add_argument("--tau-factor", type=float, default=50.0,
+                   help="converged when the chain is this many autocorrelation times long")
+    p.add_argument("--init-scale", type=float, default=1.0,
+                   help="spread of the starting walkers in Laplace standard deviations")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args) -> int:
+    import numpy as np
+
+
+    for name in ("steps", "check_every"):
+        if getattr(args, name) < 1:
+            raise InputError("must be >= 1", field="--" + name.replace("_", "-"))
+    if not args.tau_factor > 0 or not args.init_scale > 0:
+        raise InputError("must be > 0", field="--tau-factor/--init-scale")
+
+    lw = DEFAULT_LAPLACE_WEIGHT if args.laplace_weight is None else args.laplace_weight
+    if not 0.0 <= lw <= 1.0:
+        raise InputError(f"{lw} is not a probability", field="--laplace-weight", fix="give a number in [0, 1]")
+    from pathlib import Path
+
+    if Path(args.out).exists() and not args.resume:
+        # hours of sampling are not overwritten by a forgotten flag
+        raise InputError("exists", path=args.out,
+                         fix="pass --resume to continue this chain, or delete it / choose another --out")
+
+    if args.warmup and args.move != "hmc":
+        raise InputError("a warm-up is for --move hmc", field="--warmup", fix="drop --warmup or use --move hmc")
+    try:
+        warmup = WarmupSettings(windows=DEFAULT_WINDOWS if args.warmup is None else windows_for(args.warmup))
+    except ValueError as e:
+        raise InputError(str(e), field="--warmup", fix="give 0 (no warm-up) or >= 12 steps") from None
+    workers = args.workers
+    if workers != "auto":
+        try:
+            workers = int(workers)
+        except ValueError:
+            workers = 0
+        if workers < 1:
+            raise InputError(f"{args.workers!r} is not a process count", field="--workers",
+                             fix="give 'auto' or a whole number >= 1")
+    calib = load_calibration(args.calibration)
+    settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
+                               tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
+    rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
+                           init_scale=args.init_scale, move=args.move, laplace_weight=lw,
+                           warmup=warmup, workers=workers)
+    if rep.extra.get("warmup_steps"):
+        print(f"warm-up: {rep.extra['warmup_steps']} steps in {rep.extra['warmup_s']:.1f} s (not stored as draws)")
+    if rep.extra.get("workers", 1) > 1:
+        print(f"each evaluation shared by {rep.extra['workers']} processes (--workers)")
+    print(f"{rep.n_steps} steps x {rep.n_walkers} walkers ({rep.steps_this_run} this run, "
+          f"{rep.wall_s:.1f} s, {rep.n_logprob_evals / max(rep.wall_s, 1e-9):.0f} log-prob evals/s); "
+          f"acceptance {rep.acceptance:.2f}")
+    if rep.extra.get("nan_log_prob"):
+        print(f"warning: {rep.extra['nan_log_prob']} log-probability evaluations were NaN (counted as -inf)")
+    print(f"  {'parameter':32s} {'tau (steps)':>11s}")
+    for n, t in zip(rep.names, rep.tau):
+        print(f"  {n:32s} {t:11.1f}" if np.isfinite(t) else f"  {n:32s} {'-':>11s}")
+    print(rep.message)
+    print(f"wrote {args.out}")
+    return 130 if rep.stopped_by == "interrupted" else 0

@@ -1,0 +1,66 @@
+"""``vpcalib table``: the chord-pose table of a library under a parameter set."""
+from __future__ import annotations
+from vpcalib.core.chords import load_library, select
+from vpcalib.core.errors import InputError
+from vpcalib.core.hand import HandGeometry, hand_from_length
+from vpcalib.core.io import read_json, write_json
+from vpcalib.core.params import PRESETS, params_from_doc
+from vpcalib.core.solve import LevenbergMarquardt
+from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
+
+
+def add_parser(sub):
+    p = sub.add_parser("table", help="solve every chord position; write a pose table",
+                       description="Solve the energy minimum of every position of a chord library "
+                                   "and write a pose table (data_schema/pose_table.schema.json).")
+    p.add_argument("--chords", default="builtin",
+                   help="'builtin' or a chord-database JSON file (chords-db layout)")
+    p.add_argument("--params", default="paper",
+                   help="'paper', a params JSON, a calibration.json, or a posterior (.json/.h5)")
+    p.add_argument("--out", default="table.json", help="output pose table (JSON)")
+    p.add_argument("--select", default=None,
+                   help="comma-separated position ids to solve (e.g. 'C,G,Am,F@1')")
+    p.add_argument("--hand-length-mm", type=float, default=None,
+                   help="hand length (wrist crease to middle tip), mm; default 185, or the "
+                        "calibrated hand")
+    p.add_argument("--tolerance-mm", type=float, default=None,
+                   help="fingertip error above which a position is 'unreachable' (default 1.5)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args) -> int:
+    lib = load_library(args.chords)
+    if args.select:
+        lib = select(lib, [s.strip() for s in args.select.split(",") if s.strip()],
+                     path=str(args.chords))
+    if not lib:
+        raise InputError("the library holds no chord positions", path=str(args.chords), field="$.chords")
+    if args.hand_length_mm is not None and not args.hand_length_mm > 0:
+        raise InputError("must be > 0", field="--hand-length-mm")
+    params_src = str(args.params)
+    # The parameter file is read once: it says whether it is a posterior, and
+    # may carry the player's fitted hand beside the parameters.
+    doc = None if params_src in PRESETS or params_src.endswith(".h5") else read_json(params_src, None)
+    if params_src.endswith(".h5") or (isinstance(doc, dict)
+                                      and doc.get("format") == "vpcalib.posterior_summary"):
+        # lazy: the posterior stage loads emcee and h5py (1.5 s), which a
+        # table from a preset or a calibration never needs
+        from vpcalib.posterior.predictive import run_table  # lazy: heavy stage
+        return run_table(args, lib)
+    params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
+    hand_doc = doc.get("hand") if isinstance(doc, dict) else None
+    if args.hand_length_mm is not None:
+        hand = hand_from_length(args.hand_length_mm)
+    elif isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
+        hand = HandGeometry.from_json(hand_doc)
+    else:
+        hand = hand_from_length()
+    progress = None if args.quiet else progress_printer("solving")
+    table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
+                        tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
+                        source=str(args.chords), params_source=params_src, progress=progress)
+    write_json(args.out, table, "pose_table")
+    print(format_summary(table, args.out))
+    return 0

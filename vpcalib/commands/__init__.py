@@ -1,1 +1,0 @@
-"""One module per CLI sub-command; each defines ``add_parser(sub)`` and sets ``run``."""

@@ -1,0 +1,159 @@
+"""The hand's energy (paper eq. 1-3, DESIGN §2) — the one implementation.
+
+    E = E_f + E_p + E_barre + E_palm
+
+* E_f: alpha along each finger, beta between neighbouring fingers, gamma to a⁰
+  (paper eq. 1);
+* E_p = sum_i eta_i |p_i - P_i|^2 over pressing fingers (eq. 2), mm;
+* E_barre: a barring finger's PIP and DIP on the fret line (x and z), eta-weighted;
+* E_palm: quadratic palm-placement prior around a chord-dependent mean.
+
+Every term is a weighted sum of squares, so the energy is written once as
+(weight, difference) pairs; :func:`energy` sums w d^2 and :func:`residuals`
+returns sqrt(w) d for Gauss-Newton solvers. The unknowns are one flat vector
+``y`` of 26 values (:func:`pack`): the 20 normalised angles then the palm pose.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.chords import ChordTargets
+from vpcalib.core.hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
+from vpcalib.core.params import ALPHA_MASK, BETA_MASK, EnergyParams
+
+N_ANGLES = 20
+N_PALM = 6
+N_UNKNOWNS = N_ANGLES + N_PALM
+_TIPS = jnp.asarray(TIP_LANDMARKS)
+_PIP_DIP = jnp.asarray([[2, 3], [6, 7], [10, 11], [14, 15], [18, 19]])
+
+
+class Args(NamedTuple):
+    """Everything the energy depends on besides the unknowns."""
+
+    params: EnergyParams
+    targets: ChordTargets
+    hand: HandGeometry
+
+
+class EnergyTerms(NamedTuple):
+    finger: jax.Array  # E_f
+    tip: jax.Array     # E_p
+    barre: jax.Array   # E_barre
+    palm: jax.Array    # E_palm
+
+    @property
+    def total(self):
+        return self.finger + self.tip + self.barre + self.palm
+
+
+def pack(a: jax.Array, palm: jax.Array) -> jax.Array:
+    """(5, 4) angles and (6,) palm pose -> flat (26,) unknowns."""
+    return jnp.concatenate([jnp.reshape(a, (N_ANGLES,)), palm])
+
+
+def unpack(y: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Inverse of :func:`pack`."""
+    return jnp.reshape(y[:N_ANGLES], (5, 4)), y[N_ANGLES:]
+
+
+def palm_prior_mean(params: EnergyParams, targets: ChordTargets) -> jax.Array:
+    """Prior mean (6,) of the palm pose for a chord."""
+    return params.palm_offset.at[0].add(targets.anchor_x_mm)
+
+
+def _finger_pairs(a, params):
+    da = a[:, 1:] - a[:, :-1]               # a_ij - a_i,j-1 for j = 1..3
+    db = a[1:, :] - a[:-1, :]               # a_ij - a_i-1,j for i = 1..4
+    return [
+        ((params.alpha * ALPHA_MASK)[:, 1:], da),
+        ((params.beta * BETA_MASK)[1:, :], db),
+        (params.gamma, a - params.a0),
+    ]
+
+
+def _pairs(y, args: Args):
+    a, palm = unpack(y)
+    p, t, hand = args.params, args.targets, args.hand
+    lm = forward_kinematics(a, palm, hand)
+    tips = lm[_TIPS]                                             # (5, 3)
+    w_tip = (p.eta * t.press)[:, None] * jnp.ones((1, 3))
+    pd = lm[_PIP_DIP]                                            # (5, 2, 3)
+    d_barre = jnp.stack([pd[..., 0] - t.barre_x_mm[:, None],
+                         pd[..., 2] - t.tip_mm[:, 2:3]], axis=-1)  # (5, 2, 2)
+    w_barre = (p.eta * t.barre)[:, None, None] * jnp.ones((1, 2, 2))
+    return {
+        "finger": _finger_pairs(a, p),
+        "tip": [(w_tip, tips - t.tip_mm)],
+        "barre": [(w_barre, d_barre)],
+        "palm": [(p.palm_kappa, palm - palm_prior_mean(p, t))],
+    }
+
+
+def energy_terms(y: jax.Array, args: Args) -> EnergyTerms:
+    """Each term of the energy at unknowns ``y`` (26,)."""
+    groups = _pairs(y, args)
+    return EnergyTerms(**{k: sum(jnp.sum(w * d * d) for w, d in v) for k, v in groups.items()})
+
+
+def energy(y: jax.Array, args: Args) -> jax.Array:
+    """Total energy E(y; args), a scalar. Pure: ``fn(y, args)``."""
+    return energy_terms(y, args).total
+
+
+def residuals(y: jax.Array, args: Args) -> jax.Array:
+    """Residual vector r with |r|^2 = :func:`energy` (for Gauss-Newton / LM)."""
+    groups = _pairs(y, args)
+    return jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for v in groups.values() for w, d in v])
+
+
+def energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
+    """The finger energy E_f(a) of paper eq. 1 alone; ``a`` is (5, 4)."""
+    return sum(jnp.sum(w * d * d) for w, d in _finger_pairs(a, params))
+
+
+def grad_energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
+    """dE_f/da (5, 4) by autodiff — what the motion model's velocities use."""
+    return jax.grad(energy_f)(a, params)
+
+
+# Structure of the Hessian. E_f is quadratic in the angles (the only term
+# that couples different fingers); every other term depends on one finger's
+# angles and the palm. So the Hessian of the rest is found from 10
+# Hessian-vector products instead of 26: one seed per joint index k (the
+# k-th angle of all five fingers at once, which share no row outside the
+# palm) and one per palm unknown; the palm rows of the angle columns come
+# from the palm columns by symmetry.
+# (NumPy constants: nothing is computed on the device at import.)
+_SEED_OF = np.asarray([j % 4 for j in range(N_ANGLES)] + [4 + p for p in range(N_PALM)])
+_SEEDS = np.eye(4 + N_PALM)[_SEED_OF].T                        # (10, 26)
+_FINGER = np.asarray([j // 4 for j in range(N_ANGLES)] + [-1] * N_PALM)
+_ANGLE = np.arange(N_UNKNOWNS) < N_ANGLES
+_DIRECT = ~_ANGLE[None, :] | (_ANGLE[:, None] & (_FINGER[:, None] == _FINGER[None, :]))
+_MIRROR = ~_ANGLE[:, None] & _ANGLE[None, :]
+
+
+def _energy_rest(y: jax.Array, args: Args) -> jax.Array:
+    t = energy_terms(y, args)
+    return t.tip + t.barre + t.palm
+
+
+def energy_hessian(y: jax.Array, args: Args) -> jax.Array:
+    """The exact Hessian ∇²E (26, 26) at ``y`` (26,), as ``jax.hessian(energy)``.
+
+    Built from the energy's structure (see the comment above): the constant
+    Hessian of E_f plus 10 Hessian-vector products of the other terms, where
+    ``jax.hessian`` takes 26: 8 against 23 ms for 16 walkers × 13 chords
+    (ad-hoc timing on the 2-core machine). ``tests/test_energy.py``
+    checks it against ``jax.hessian`` on random points of every chord type.
+    """
+    g_rest = jax.grad(_energy_rest)
+    cols = jax.vmap(lambda s: jax.jvp(lambda yy: g_rest(yy, args), (y,), (s,))[1])(jnp.asarray(_SEEDS, y.dtype))
+    comp = cols[_SEED_OF]            # comp[j] = H_rest @ seed(j), a compressed column j
+    h_rest = jnp.where(_DIRECT, comp.T, jnp.where(_MIRROR, comp, 0.0))
+    a, _ = unpack(y)
+    h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
+    return h_rest.at[:N_ANGLES, :N_ANGLES].add(h_f)

@@ -1,0 +1,284 @@
+"""The hand: degrees of freedom, ranges of motion, segment lengths, kinematics.
+
+Layout of the normalised joint values ``a`` (shape ``(5, 4)``, float64, each in
+[0, 1]); row ``i`` is the finger (0 thumb, 1 index, 2 middle, 3 ring,
+4 little), column ``j`` the degree of freedom:
+
+============  ==================  ==========  ==========  ==========
+finger        j = 0               j = 1       j = 2       j = 3
+============  ==================  ==========  ==========  ==========
+thumb         CMC palmar abduct.  CMC flex.   MCP flex.   IP flex.
+index..little MCP ab/adduction    MCP flex.   PIP flex.   DIP flex.
+============  ==================  ==========  ==========  ==========
+
+Columns 1..3 are the paper's flexion joints j = 1, 2, 3 (its a_ij); column 0 is
+the abduction DOF vpcalib adds. Angle = lo + a (hi - lo) with ``(lo, hi)`` from
+:data:`ROM_DEG`.
+
+Ranges of motion follow the American Academy of Orthopaedic Surgeons table
+(Greene & Heckman, *The Clinical Measurement of Joint Motion*, AAOS 1994:
+finger MCP flexion 90°, hyperextension to 20-45°, PIP 100°, DIP 90°, MCP
+abduction about 20°; thumb palmar abduction 70°, MCP flexion 50-60°, IP 80°)
+and the functional values of Hume et al., "Functional range of motion of the
+joints of the hand", J. Hand Surg. 15A:240-243 (1990).
+
+Segment lengths are fractions of hand length (wrist crease to middle
+fingertip) from Buryanov & Kotiuk, "Proportions of Hand Segments",
+Int. J. Morphol. 28(3):755-758 (2010), table 1 (metacarpal and phalanx
+lengths of each ray as a ratio of hand length). Knuckle spacing across the
+palm is a modelling choice (hand breadth about 0.45 hand length, Pheasant,
+*Bodyspace*, 2nd ed., 1996), documented in :data:`MCP_LATERAL`.
+
+Frames and units: the palm frame has its origin at the wrist landmark, axes
+u (distal, towards the middle MCP), v (radial, towards the thumb) and
+p = u x v (palmar normal, the side the fingers flex to). Lengths are mm,
+angles radians unless a name says ``_deg``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from vpcalib.core._jax import jax, jnp
+
+N_FINGERS = 5
+N_DOF = 4
+FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
+DOF_NAMES = (
+    ("cmc_abd", "cmc_flex", "mcp_flex", "ip_flex"),
+    ("mcp_abd", "mcp_flex", "pip_flex", "dip_flex"),
+    ("mcp_abd", "mcp_flex", "pip_flex", "dip_flex"),
+    ("mcp_abd", "mcp_flex", "pip_flex", "dip_flex"),
+    ("mcp_abd", "mcp_flex", "pip_flex", "dip_flex"),
+)
+#: MediaPipe Hands / OpenPose landmark names, in their order (DESIGN §5).
+LANDMARK_NAMES = (
+    "wrist",
+    "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip",
+    "index_mcp", "index_pip", "index_dip", "index_tip",
+    "middle_mcp", "middle_pip", "middle_dip", "middle_tip",
+    "ring_mcp", "ring_pip", "ring_dip", "ring_tip",
+    "little_mcp", "little_pip", "little_dip", "little_tip",
+)
+N_LANDMARKS = 21
+#: Landmark index of each fingertip p_i (thumb..little).
+TIP_LANDMARKS = (4, 8, 12, 16, 20)
+
+#: Range of motion (lo, hi) in degrees per finger and DOF (see module doc).
+ROM_DEG = np.array([
+    [[0.0, 70.0], [0.0, 50.0], [0.0, 60.0], [-10.0, 80.0]],     # thumb
+    [[-20.0, 20.0], [-20.0, 90.0], [0.0, 100.0], [-10.0, 90.0]],  # index
+    [[-20.0, 20.0], [-20.0, 90.0], [0.0, 100.0], [-10.0, 90.0]],  # middle
+    [[-20.0, 20.0], [-20.0, 90.0], [0.0, 100.0], [-10.0, 90.0]],  # ring
+    [[-20.0, 20.0], [-20.0, 90.0], [0.0, 100.0], [-10.0, 90.0]],  # little
+])
+
+#: Buryanov & Kotiuk (2010) ratios to hand length: ray -> (metacarpal,
+#: proximal, middle, distal); the thumb has no middle phalanx.
+SEGMENT_RATIOS = np.array([
+    [0.251, 0.196, 0.000, 0.158],
+    [0.374, 0.265, 0.143, 0.097],
+    [0.373, 0.277, 0.170, 0.108],
+    [0.336, 0.259, 0.165, 0.107],
+    [0.295, 0.206, 0.117, 0.093],
+])
+#: Carpus depth, wrist crease to metacarpal bases, as a hand-length ratio:
+#: what remains of the middle ray (1 - 0.373 - 0.277 - 0.170 - 0.108).
+CARPAL_RATIO = 0.072
+#: Lateral (v) position of the index..little MCPs, as hand-length ratios.
+MCP_LATERAL = np.array([0.105, 0.0, -0.095, -0.180])
+#: Thumb CMC in the palm frame (u, v, p) as hand-length ratios.
+THUMB_CMC = np.array([0.10, 0.11, 0.03])
+#: Direction of the thumb metacarpal at zero abduction and flexion, degrees
+#: from u towards v, in the palm plane.
+THUMB_BASE_DEG = 55.0
+#: Resting splay of index..little in the palm plane, degrees towards v.
+FINGER_SPLAY_DEG = np.array([6.0, 0.0, -6.0, -12.0])
+
+DEFAULT_HAND_LENGTH_MM = 185.0  # adult mean, between male (~190) and female (~175)
+
+
+def _pytree(cls):
+    names = [f.name for f in cls.__dataclass_fields__.values() if f.metadata.get("static") is not True]
+    statics = [f.name for f in cls.__dataclass_fields__.values() if f.metadata.get("static") is True]
+    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=statics)
+
+
+@_pytree
+@dataclass(frozen=True)
+class HandGeometry:
+    """Segment lengths and palm layout of one hand (a pytree of arrays).
+
+    Attributes
+    ----------
+    segments_mm : (5, 3) array
+        Moving segment lengths per finger, proximal to distal: thumb
+        metacarpal, proximal, distal; fingers proximal, middle, distal.
+    bases_mm : (5, 3) array
+        Chain base per finger in the palm frame (u, v, p), mm: thumb CMC,
+        finger MCPs. These are landmarks 1, 5, 9, 13, 17.
+    rom_rad : (5, 4, 2) array
+        (lo, hi) range of motion per DOF, radians.
+    """
+
+    segments_mm: jax.Array
+    bases_mm: jax.Array
+    rom_rad: jax.Array
+
+    def with_scale(self, factor) -> "HandGeometry":
+        """Every length multiplied by ``factor`` (a bigger or smaller hand)."""
+        return replace(self, segments_mm=self.segments_mm * factor, bases_mm=self.bases_mm * factor)
+
+    def to_json(self) -> dict:
+        return {"segments_mm": np.asarray(self.segments_mm).tolist(),
+                "bases_mm": np.asarray(self.bases_mm).tolist(),
+                "rom_deg": np.degrees(np.asarray(self.rom_rad)).tolist()}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "HandGeometry":
+        return cls(segments_mm=jnp.asarray(d["segments_mm"], dtype=float),
+                   bases_mm=jnp.asarray(d["bases_mm"], dtype=float),
+                   rom_rad=jnp.asarray(np.radians(np.asarray(d["rom_deg"], dtype=float))))
+
+
+def hand_from_length(hand_length_mm: float = DEFAULT_HAND_LENGTH_MM) -> HandGeometry:
+    """A hand of the given length with Buryanov & Kotiuk (2010) proportions.
+
+    Parameters
+    ----------
+    hand_length_mm : float
+        Wrist crease to the tip of the middle finger, mm (must be > 0).
+    """
+    if not (hand_length_mm > 0 and np.isfinite(hand_length_mm)):
+        raise ValueError(f"hand_length_mm must be a positive number, got {hand_length_mm!r}")
+    hl = float(hand_length_mm)
+    r = SEGMENT_RATIOS
+    segments = np.stack([r[0, [0, 1, 3]]] + [r[i, 1:] for i in range(1, 5)]) * hl
+    bases = np.zeros((5, 3))
+    bases[0] = THUMB_CMC * hl
+    for k, i in enumerate(range(1, 5)):
+        v = MCP_LATERAL[k]
+        bases[i] = [CARPAL_RATIO + np.sqrt(r[i, 0] ** 2 - v ** 2), v, 0.0]
+        bases[i] *= hl
+    return HandGeometry(segments_mm=jnp.asarray(segments), bases_mm=jnp.asarray(bases),
+                        rom_rad=jnp.asarray(np.radians(ROM_DEG)))
+
+
+def angles_rad(a: jax.Array, hand: HandGeometry) -> jax.Array:
+    """Joint angles (radians) from normalised values: lo + a (hi - lo).
+
+    ``a`` has shape (..., 5, 4); the result has the same shape.
+    """
+    lo, hi = hand.rom_rad[..., 0], hand.rom_rad[..., 1]
+    return lo + a * (hi - lo)
+
+
+def normalise_angles(theta_rad: jax.Array, hand: HandGeometry) -> jax.Array:
+    """Inverse of :func:`angles_rad`."""
+    lo, hi = hand.rom_rad[..., 0], hand.rom_rad[..., 1]
+    return (theta_rad - lo) / (hi - lo)
+
+
+def rotation_matrix(rotvec: jax.Array) -> jax.Array:
+    """Rotation matrix (3, 3) of a rotation vector (axis x angle, radians).
+
+    Rodrigues' formula with a series near zero so that value and gradient are
+    finite at the identity.
+    """
+    th2 = jnp.dot(rotvec, rotvec)
+    small = th2 < 1e-12
+    th2s = jnp.where(small, 1.0, th2)
+    th = jnp.sqrt(th2s)
+    s = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    c = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / th2s)
+    x, y, z = rotvec
+    k = jnp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return jnp.eye(3) + s * k + c * (k @ k)
+
+
+#: Nominal palm orientation on the neck (columns u, v, p in the neck frame):
+#: the fingers reach up over the treble edge and across the strings, slanted
+#: towards the nut (u); the thumb side (v) points to the nut and behind the
+#: neck; the palm (p) faces the fretboard's treble edge. These directions are
+#: the mean palm orientation of the built-in chord library's minima (paper
+#: preset), rounded, so the palm prior's rotation is centred at zero.
+_U = np.array([-0.36, -0.37, 0.86])
+_U = _U / np.linalg.norm(_U)
+_V = np.array([-0.87, -0.20, -0.45])
+_V = _V - _V.dot(_U) * _U
+_V = _V / np.linalg.norm(_V)
+R_NOMINAL = np.stack([_U, _V, np.cross(_U, _V)], axis=1)
+
+
+def palm_rotation(palm: jax.Array) -> jax.Array:
+    """Palm-to-neck rotation (3, 3) for a palm pose (6,) = (t_mm(3), r_rad(3))."""
+    return rotation_matrix(palm[3:6]) @ jnp.asarray(R_NOMINAL)
+
+
+def landmarks_palm(a: jax.Array, hand: HandGeometry) -> jax.Array:
+    """The 21 landmarks (21, 3) in the palm frame (u, v, p), mm.
+
+    Parameters
+    ----------
+    a : (5, 4) array
+        Normalised joint values, see module doc.
+    hand : HandGeometry
+    """
+    th = angles_rad(a, hand)
+    seg = hand.segments_mm
+    u = jnp.array([1.0, 0.0, 0.0])
+    v = jnp.array([0.0, 1.0, 0.0])
+    p = jnp.array([0.0, 0.0, 1.0])
+    pts = [jnp.zeros(3)]
+
+    # Thumb: metacarpal direction from CMC abduction (towards p) and CMC
+    # flexion (across the palm, towards u); MCP and IP bend it further
+    # towards the palmar side.
+    psi = jnp.radians(THUMB_BASE_DEG) - th[0, 1]
+    base_dir = jnp.cos(psi) * u + jnp.sin(psi) * v
+    d_meta = jnp.cos(th[0, 0]) * base_dir + jnp.sin(th[0, 0]) * p
+    bend = p - jnp.dot(p, d_meta) * d_meta
+    bend = bend / jnp.linalg.norm(bend)
+    phi1 = th[0, 2]
+    phi2 = th[0, 2] + th[0, 3]
+    cmc = hand.bases_mm[0]
+    mcp = cmc + seg[0, 0] * d_meta
+    ip = mcp + seg[0, 1] * (jnp.cos(phi1) * d_meta + jnp.sin(phi1) * bend)
+    tip = ip + seg[0, 2] * (jnp.cos(phi2) * d_meta + jnp.sin(phi2) * bend)
+    pts += [cmc, mcp, ip, tip]
+
+    # Fingers: abduction turns the finger in the palm plane about p, then the
+    # three flexions bend it in the plane spanned by its direction and p.
+    for i in range(1, 5):
+        ang = jnp.radians(FINGER_SPLAY_DEG[i - 1]) + th[i, 0]
+        f = jnp.cos(ang) * u + jnp.sin(ang) * v
+        c1 = th[i, 1]
+        c2 = c1 + th[i, 2]
+        c3 = c2 + th[i, 3]
+        m = hand.bases_mm[i]
+        pip = m + seg[i, 0] * (jnp.cos(c1) * f + jnp.sin(c1) * p)
+        dip = pip + seg[i, 1] * (jnp.cos(c2) * f + jnp.sin(c2) * p)
+        t = dip + seg[i, 2] * (jnp.cos(c3) * f + jnp.sin(c3) * p)
+        pts += [m, pip, dip, t]
+    return jnp.stack(pts)
+
+
+def forward_kinematics(a: jax.Array, palm: jax.Array, hand: HandGeometry) -> jax.Array:
+    """The 21 landmarks (21, 3) in the neck frame, mm, MediaPipe order.
+
+    Parameters
+    ----------
+    a : (5, 4) array
+        Normalised joint values in [0, 1].
+    palm : (6,) array
+        Palm pose: wrist position in the neck frame (mm, x y z) then a
+        rotation vector (rad) applied on top of :data:`R_NOMINAL`.
+    hand : HandGeometry
+
+    Notes
+    -----
+    Batch with ``jax.vmap``. The neck frame is DESIGN §4: x along the neck
+    from the nut, y across from the 6th string to the 1st, z out of the board.
+    """
+    return palm[:3] + landmarks_palm(a, hand) @ palm_rotation(palm).T

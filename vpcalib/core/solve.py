@@ -1,0 +1,257 @@
+"""The energy minimum (paper eq. 3): a* = argmin E over the box, batched.
+
+The energy is a sum of squares of ~100 residuals in 26 unknowns, so a
+Levenberg-Marquardt solver with exact Jacobians (``jax.jacfwd``) converges in
+a handful of steps where a quasi-Newton method needs hundreds. The box
+[0, 1] on the 20 normalised angles is handled by a projected step with an
+active set: an angle on a bound whose gradient pushes outwards is held fixed
+for that step (its row of the Gauss-Newton system is frozen), the others take
+the damped step, and the result is clipped into the box. The palm pose is
+unbounded.
+
+Use :func:`minimize` for one chord and :func:`minimize_batch` for many in
+one compiled call (``vmap`` over chords, optionally over parameters too).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.chords import ChordTargets
+from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_hessian, energy_terms, residuals, unpack
+from vpcalib.core.hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
+from vpcalib.core.params import EnergyParams
+from vpcalib.core import ik
+from vpcalib.core.lm import box_lm
+
+
+@dataclass(frozen=True)
+class LevenbergMarquardt:
+    """Box-projected Levenberg-Marquardt; hyperparameters only (hashable).
+
+    Attributes
+    ----------
+    max_steps : int
+        Iteration cap; a run that hits it reports ``converged=False``.
+    rtol : float
+        Converged when an accepted step lowers E by less than ``rtol * E``
+        (and at least one step has been accepted) ...
+    gtol : float
+        ... or when the projected gradient's largest entry is below ``gtol``.
+    lambda_init : float
+        Initial damping (relative to the Gauss-Newton diagonal).
+    active_passes : int
+        Re-solves after adding the bounds the step would cross to the
+        active set.
+    newton_steps : int
+        Projected-Newton steps with the exact Hessian after the
+        Gauss-Newton iteration (:func:`newton_polish`). Gauss-Newton's tail
+        is linear where the palm placement trades against the fingers; a few
+        Newton steps make y* a fixed point to rounding, which implicit
+        differentiation needs (calibration uses 4). Each costs several
+        Gauss-Newton steps.
+    """
+
+    max_steps: int = 60
+    rtol: float = 1e-10
+    gtol: float = 1e-9
+    lambda_init: float = 1e-3
+    active_passes: int = 1
+    newton_steps: int = 0
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Solution:
+    """A minimum of the energy, for one chord (a batch adds a leading axis).
+
+    Attributes
+    ----------
+    y : (26,) array            flat unknowns (see :func:`vpcalib.core.energy.pack`)
+    a : (5, 4) array           normalised angles in [0, 1]
+    palm : (6,) array          wrist position (mm) and rotation vector (rad)
+    landmarks_mm : (21, 3)     the 21 landmarks in the neck frame
+    terms : EnergyTerms        E_f, E_p, E_barre, E_palm at the minimum
+    energy : ()                total energy
+    tip_error_mm : (5,)        |p_i - P_i| per finger (0 for non-pressing)
+    converged : () bool        the stopping test passed before ``max_steps``
+    n_steps : () int           iterations taken
+    grad_norm : ()             largest entry of the projected half-gradient J^T r
+                               at the last linearisation point
+    """
+
+    y: jax.Array
+    a: jax.Array
+    palm: jax.Array
+    landmarks_mm: jax.Array
+    terms: EnergyTerms
+    energy: jax.Array
+    tip_error_mm: jax.Array
+    converged: jax.Array
+    n_steps: jax.Array
+    grad_norm: jax.Array
+
+
+#: The solver for minima that are differentiated implicitly (calibration,
+#: sampling): Newton-polished so y* is a fixed point to rounding.
+POLISHED = LevenbergMarquardt(newton_steps=4)
+
+
+def box_bounds():
+    """(lo, hi) of the 26 unknowns: [0, 1] on the angles, unbounded palm."""
+    lo = jnp.concatenate([jnp.zeros(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, -jnp.inf)])
+    hi = jnp.concatenate([jnp.ones(N_ANGLES), jnp.full(N_UNKNOWNS - N_ANGLES, jnp.inf)])
+    return lo, hi
+
+
+def projected_gradient(y, g):
+    """y - clip(y - g): zero exactly at a box-constrained stationary point."""
+    lo, hi = box_bounds()
+    return y - jnp.clip(y - g, lo, hi)
+
+
+def free_set(y: jax.Array, g: jax.Array) -> jax.Array:
+    """Unknowns (26,) not held on a bound: a bound counts as active when the
+    gradient ``g`` pushes outwards through it."""
+    lo, hi = box_bounds()
+    return ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
+
+
+def free_block(h: jax.Array, free: jax.Array) -> jax.Array:
+    """``h`` (26, 26) restricted to the ``free`` unknowns, identity rows and
+    columns on the others; a 1e-12 relative ridge keeps a flat direction
+    from making it singular."""
+    ff = free[:, None] & free[None, :]
+    scale = jnp.max(jnp.abs(jnp.diag(h)))
+    return jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
+
+
+def damped(h: jax.Array, lam: jax.Array) -> jax.Array:
+    """Levenberg-damped ``h`` (26, 26): h + lam diag(|diag h|)."""
+    return h + lam * jnp.diag(jnp.abs(jnp.diag(h)))
+
+
+def next_damping(lam: jax.Array, accept: jax.Array, start: float) -> jax.Array:
+    """Damping after a step: ``start`` or 10x more after a refused step;
+    10x less after an accepted one, and exactly 0 once below start/10, so
+    the last steps of a converging run are undamped (Newton) ones."""
+    return jnp.where(accept, jnp.where(lam > 0.1 * start, 0.1 * lam, 0.0), jnp.maximum(10.0 * lam, start))
+
+
+def initial_guess(params: EnergyParams, targets: ChordTargets, hand: HandGeometry) -> jax.Array:
+    """Default start: palm at its prior mean, pressing fingers aimed by IK."""
+    return ik.initial_guess(params, targets, hand)
+
+
+def _lm(y0, args: Args, solver: LevenbergMarquardt):
+    lo, hi = box_bounds()
+
+    def linearise(y):
+        jac, r = jax.jacfwd(lambda yy: (residuals(yy, args),) * 2, has_aux=True)(y)
+        return jac.T @ r, jac.T @ jac  # half the gradient of |r|^2; Gauss-Newton matrix
+
+    res = box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=solver.max_steps,
+                 rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
+                 passes=solver.active_passes)
+    y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
+    return y, res.n_steps, res.converged, res.grad_norm
+
+
+class NewtonResult(NamedTuple):
+    """Projected-Newton refinement of one chord (a batch adds a leading axis)."""
+
+    y: jax.Array          # (26,) refined unknowns
+    step_max: jax.Array   # () largest entry of the last step if undamped (accepted or not), else inf
+    free: jax.Array       # (26,) bool: the free set that step took
+
+
+def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
+    """``n_steps`` safeguarded projected-Newton steps on y (26,) (exact Hessian).
+
+    Active set: bounds the gradient pushes against. A step is kept unless it
+    raises the energy beyond rounding, so this never makes y worse; after a
+    refused step the next is Levenberg-damped until steps are accepted. The last
+    step's size and free set let a caller certify convergence
+    (:func:`vpcalib.core.continuation.certified`).
+    """
+    lo, hi = box_bounds()
+    e_fn = lambda yy: energy(yy, args)  # noqa: E731
+    g_fn = jax.grad(e_fn)
+
+    def step(carry, _):
+        y, _, _, lam = carry
+        e, g = e_fn(y), g_fn(y)
+        h = energy_hessian(y, args)
+        free = free_set(y, g)
+        # Levenberg damping only after a refused step: otherwise the same
+        # refused step would be retried from the same y for ever
+        d = jnp.linalg.solve(free_block(damped(h, lam), free), -jnp.where(free, g, 0.0))
+        y_t = jnp.clip(y + d, lo, hi)
+        e_t = e_fn(y_t)
+        ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
+        dmax = jnp.where(lam == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
+        return (jnp.where(ok, y_t, y), dmax, free, next_damping(lam, ok, 1e-3)), None
+
+    init = (y, jnp.asarray(jnp.inf, y.dtype), jnp.ones(y.shape, bool), jnp.asarray(0.0, y.dtype))
+    return NewtonResult(*jax.lax.scan(step, init, None, length=n_steps)[0][:3])
+
+
+def newton_polish(y: jax.Array, args: Args, n_steps: int) -> jax.Array:
+    """Only the refined y (26,) of :func:`newton_refine`."""
+    return newton_refine(y, args, n_steps).y
+
+
+def _finish(y, k, done, pg, args: Args) -> Solution:
+    a, palm = unpack(y)
+    lm = forward_kinematics(a, palm, args.hand)
+    tips = lm[jnp.asarray(TIP_LANDMARKS)]
+    err = jnp.linalg.norm(tips - args.targets.tip_mm, axis=-1) * args.targets.press
+    terms = energy_terms(y, args)
+    return Solution(y=y, a=a, palm=palm, landmarks_mm=lm, terms=terms, energy=terms.total,
+                    tip_error_mm=err, converged=done, n_steps=k, grad_norm=pg)
+
+
+def solve_y(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+            solver: LevenbergMarquardt = LevenbergMarquardt(), y0=None) -> jax.Array:
+    """Only the minimiser y* (26,) for one chord; traceable, not jitted."""
+    args = Args(params, targets, hand)
+    y0 = initial_guess(params, targets, hand) if y0 is None else y0
+    return _lm(y0, args, solver)[0]
+
+
+@partial(jax.jit, static_argnames=("solver",))
+def minimize(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+             solver: LevenbergMarquardt = LevenbergMarquardt(), y0=None) -> Solution:
+    """Minimise the energy for one chord.
+
+    Parameters
+    ----------
+    params : EnergyParams
+    targets : ChordTargets
+        One chord (no batch axis), from :func:`vpcalib.core.chords.analyse`.
+    hand : HandGeometry
+    solver : LevenbergMarquardt
+    y0 : (26,) array, optional
+        Starting point; default :func:`initial_guess`.
+    """
+    args = Args(params, targets, hand)
+    y0 = initial_guess(params, targets, hand) if y0 is None else y0
+    y, k, done, pg = _lm(y0, args, solver)
+    return _finish(y, k, done, pg, args)
+
+
+@partial(jax.jit, static_argnames=("solver", "params_batched"))
+def minimize_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+                   solver: LevenbergMarquardt = LevenbergMarquardt(),
+                   params_batched: bool = False) -> Solution:
+    """Minimise for a batch of chords in one compiled call.
+
+    ``targets`` has a leading chord axis (:func:`vpcalib.core.chords.stack_targets`);
+    ``params`` is shared unless ``params_batched`` (then it has the same
+    leading axis, e.g. one parameter draw per chord).
+    """
+    p_axis = 0 if params_batched else None
+    return jax.vmap(lambda p, t: minimize.__wrapped__(p, t, hand, solver), in_axes=(p_axis, 0))(
+        params, targets)

@@ -1,0 +1,177 @@
+"""Chord-pose tables: the energy minimum of every position of a library.
+
+The table is what the live system reads (``data_schema/pose_table.schema.json``):
+per position its status (``ok``, ``unreachable`` or ``invalid`` with a
+message), normalised angles ``a`` (finger x DOF), joint angles in radians,
+palm pose, the 21 landmarks (neck frame, mm), each pressing fingertip's
+error, the energies, and whether the solver converged; and, once, the
+parameters and model settings that made it.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import asdict
+
+import numpy as np
+
+from vpcalib import __version__
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.chords import Analysis, ChordPosition, analyse, stack_targets
+from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, angles_rad, hand_from_length
+from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.core.params import EnergyParams
+from vpcalib.core.solve import LevenbergMarquardt, Solution, minimize_batch
+
+#: A position whose pressing fingertip misses its target by more than this
+#: (mm) is ``unreachable``.
+TIP_TOLERANCE_MM = 1.5
+#: Positions are solved in batches of this size (the last padded), so one
+#: compiled program serves a library of any length.
+BATCH = 64
+
+
+def solve_positions(analyses: list[Analysis], params: EnergyParams, hand: HandGeometry,
+                    solver: LevenbergMarquardt = LevenbergMarquardt(), progress=None) -> Solution:
+    """Solve every analysed-ok position; returns a batched Solution in order.
+
+    ``progress``, if given, is called with (done, total) after each batch.
+    """
+    ok = [a for a in analyses if a.targets is not None]
+    if not ok:
+        raise ValueError("no valid chord position to solve")
+    parts = []
+    for start in range(0, len(ok), BATCH):
+        chunk = [a.targets for a in ok[start:start + BATCH]]
+        n = len(chunk)
+        chunk = chunk + [chunk[-1]] * (min(BATCH, len(ok)) - n) if len(ok) >= BATCH else chunk
+        sol = minimize_batch(params, stack_targets(chunk), hand, solver)
+        parts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol))
+        if progress:
+            progress(min(start + BATCH, len(ok)), len(ok))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
+
+
+def _entry_common(pos: ChordPosition) -> dict:
+    return {"id": pos.id, "name": pos.name, "position": pos.index,
+            "frets": list(pos.frets), "fingers": list(pos.fingers), "barres": list(pos.barres)}
+
+
+def build_table(positions: list[ChordPosition], params: EnergyParams,
+                hand: HandGeometry | None = None, neck: NeckGeometry | None = None,
+                solver: LevenbergMarquardt = LevenbergMarquardt(), *,
+                tip_tolerance_mm: float = TIP_TOLERANCE_MM, source: str = "builtin",
+                params_source: str = "paper", progress=None) -> dict:
+    """The pose table (a JSON-ready dict) of ``positions`` under ``params``."""
+    hand = hand_from_length() if hand is None else hand
+    neck = NeckGeometry() if neck is None else neck
+    analyses = [analyse(p, neck) for p in positions]
+    ok = [a for a in analyses if a.targets is not None]
+    sol = solve_positions(ok, params, hand, solver, progress) if ok else None
+    k_of = {id(a): k for k, a in enumerate(ok)}
+    entries = []
+    for an in analyses:
+        e = _entry_common(an.position)
+        if an.targets is None:
+            e.update(status="invalid", message=an.message)
+            entries.append(e)
+            continue
+        k = k_of[id(an)]
+        a = np.asarray(sol.a[k])
+        err = np.asarray(sol.tip_error_mm[k])
+        press = np.asarray(an.targets.press) > 0
+        finite = bool(np.all(np.isfinite(sol.y[k])) and np.isfinite(sol.energy[k]))
+        worst = float(err[press].max()) if press.any() else 0.0
+        if not finite:
+            status, message = "unreachable", "solver produced non-finite values"
+        elif worst > tip_tolerance_mm:
+            f = int(np.argmax(np.where(press, err, -1)))
+            status = "unreachable"
+            message = (f"{FINGER_NAMES[f]} fingertip misses its target by {err[f]:.1f} mm "
+                       f"(tolerance {tip_tolerance_mm} mm)")
+        else:
+            status, message = "ok", ""
+        palm = np.asarray(sol.palm[k])
+        e.update(
+            status=status, message=message,
+            a=a.round(9).tolist(),
+            angles_rad=np.asarray(angles_rad(jnp.asarray(a), hand)).round(9).tolist(),
+            palm={"position_mm": palm[:3].round(6).tolist(), "rotvec_rad": palm[3:].round(9).tolist()},
+            landmarks_mm=np.asarray(sol.landmarks_mm[k]).round(6).tolist(),
+            pressed=[{"finger": FINGER_NAMES[f], "string": N_STRINGS - an.pressed[f][0],
+                      "fret": int(an.pressed[f][1]), "barre": bool(an.targets.barre[f] > 0)}
+                     for f in range(5) if an.pressed[f] is not None],
+            tip_error_mm={FINGER_NAMES[f]: float(err[f]) for f in range(5) if press[f]},
+            energy=float(sol.energy[k]),
+            energy_f=float(sol.terms.finger[k]),
+            energy_terms={"finger": float(sol.terms.finger[k]), "tip": float(sol.terms.tip[k]),
+                          "barre": float(sol.terms.barre[k]), "palm": float(sol.terms.palm[k])},
+            converged=bool(sol.converged[k]), n_steps=int(sol.n_steps[k]),
+        )
+        entries.append(e)
+    return {
+        "format": "vpcalib.pose_table", "version": 1, "vpcalib_version": __version__,
+        "chords_source": str(source), "params_source": str(params_source),
+        "layout": {"fingers": list(FINGER_NAMES), "dofs": [list(d) for d in DOF_NAMES],
+                   "palm": "wrist position (mm, neck frame) and rotation vector (rad) on top of "
+                           "vpcalib.core.hand.R_NOMINAL",
+                   "landmarks": "MediaPipe 21-point order, neck frame, mm"},
+        "params": params.to_json(), "hand": hand.to_json(), "neck": neck.to_json(),
+        "solver": asdict(solver), "tip_tolerance_mm": tip_tolerance_mm,
+        "summary": summary_counts(entries),
+        "positions": entries,
+    }
+
+
+def summary_counts(entries: list[dict]) -> dict:
+    counts = {s: sum(e["status"] == s for e in entries) for s in ("ok", "unreachable", "invalid")}
+    errs = [max(e["tip_error_mm"].values()) for e in entries
+            if e["status"] != "invalid" and e.get("tip_error_mm")]
+    conv = [e["converged"] for e in entries if e["status"] != "invalid"]
+    return {**counts, "total": len(entries),
+            "worst_tip_error_mm": float(max(errs)) if errs else 0.0,
+            "not_converged": int(sum(not c for c in conv))}
+
+
+def format_summary(table: dict, out_path: str | None = None, max_lines: int = 8) -> str:
+    """A few readable lines about a pose table."""
+    s = table["summary"]
+    lines = [f"{s['total']} positions: {s['ok']} ok, {s['unreachable']} unreachable, "
+             f"{s['invalid']} invalid; worst fingertip error {s['worst_tip_error_mm']:.2f} mm"
+             + (f"; {s['not_converged']} not converged" if s["not_converged"] else "")]
+    reasons: dict[str, list[str]] = {}
+    for e in table["positions"]:
+        if e["status"] != "ok":
+            key = e["status"] + ": " + _reason_class(e["message"])
+            reasons.setdefault(key, []).append(e["id"])
+    for key, ids in sorted(reasons.items(), key=lambda kv: -len(kv[1]))[:max_lines]:
+        more = f" (+{len(ids) - 3} more)" if len(ids) > 3 else ""
+        lines.append(f"  {len(ids):5d} {key} — e.g. {', '.join(ids[:3])}{more}")
+    oks = [e for e in table["positions"] if e["status"] == "ok"][:6]
+    if oks:
+        lines.append("  id        energy  E_f    worst tip (mm)")
+        for e in oks:
+            worst = max(e["tip_error_mm"].values()) if e["tip_error_mm"] else 0.0
+            lines.append(f"  {e['id']:8s} {e['energy']:7.2f} {e['energy_f']:6.2f} {worst:6.3f}")
+    if out_path:
+        lines.append(f"wrote {out_path}")
+    return "\n".join(lines)
+
+
+def _reason_class(msg: str) -> str:
+    # Group messages by their wording, numbers and names stripped.
+    import re
+
+    return re.sub(r"\d+(\.\d+)?", "N", re.sub(r"\b(thumb|index|middle|ring|little)\b", "FINGER", msg))
+
+
+def progress_printer(label: str, stream=None):
+    """A (done, total) callback that prints one updating line to stderr."""
+    stream = sys.stderr if stream is None else stream
+
+    def cb(done, total):
+        stream.write(f"\r{label}: {done}/{total}")
+        if done >= total:
+            stream.write("\n")
+        stream.flush()
+
+    return cb

@@ -1,0 +1,544 @@
+"""The measurement stage: a folder of photos -> per-photo joint angles (DESIGN §5).
+
+For each photo in a folder:
+
+1. the chord it is labelled with (``labels.csv`` / ``labels.json`` in the folder,
+   or the ``chord`` of each photo of a synthetic set's ``truth.json``: nothing
+   else of the truth is read);
+2. the neck pose from the ArUco neck markers (:mod:`vpcalib.photos.neck_pose`); a photo
+   without them is fitted in the camera frame (no string/fret then);
+3. the 21 landmarks: an annotation (``<photo stem>.json`` COCO keypoints or
+   ``<photo stem>.csv`` next to the photo, or a folder-wide ``annotations.json``
+   / ``annotations.csv``), else the coloured markers (:mod:`vpcalib.photos.landmarks`);
+4. the fit (:mod:`vpcalib.measure.fit`): segment lengths jointly over all photos, then
+   each photo's angles, palm pose and covariance;
+5. each fingertip's string and fret, checked against the chord label.
+
+Photos named ``<shot>.view<N>.<ext>`` are views of one hand pose taken at
+once by a camera rig (``vpcalib synth``'s default): each view has its own
+landmarks and neck pose, and one fit explains them all; the shot is one
+entry of the output (the first view's name; the others under ``views`` and
+``diagnostics.views``).
+
+A photo that cannot be used (unreadable, wrong size, no hand, a bad
+annotation) gets ``status: "failed"`` and one message; the others go on.
+Pixel coordinates everywhere are OpenCV (x, y). The result is the
+``data_schema/measurements.schema.json`` document.
+"""
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.hand import FINGER_NAMES, LANDMARK_NAMES, TIP_LANDMARKS, HandGeometry, hand_from_length
+from vpcalib.core.chords import analyse, load_library
+from vpcalib.core.io import read_json
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.measure import fit as F
+from vpcalib.photos.camera import list_images
+from vpcalib.photos.landmarks import detect_markers, read_annotations
+from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers, neck_to_string_fret
+
+#: A fitted fingertip this close to the string plane (mm) counts as pressing.
+#: Generous: a single view places a tip well across the image but less well
+#: in depth; a lifted finger is usually 15+ mm up.
+TOUCH_MM = 12.0
+#: Landmarks whose final robust weight is below this are reported as outliers.
+OUTLIER_WEIGHT = 0.1
+LABEL_FILES = ("labels.csv", "labels.json")
+ANNOTATION_FILES = ("annotations.json", "annotations.csv", "landmarks.csv")
+#: Folder files that are never a photo's sidecar annotation.
+_NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements"}
+
+
+@dataclass(frozen=True)
+class MeasureOptions:
+    """Settings of :func:`measure_folder`.
+
+    Attributes
+    ----------
+    chords : str
+        ``"builtin"`` or a chord-library path the labels refer to.
+    hand_length_mm : float
+        Starting hand (wrist crease to middle tip); fixed when ``fit_segments`` is False.
+    fit_segments : bool
+        Fit the segment lengths jointly over the photos (needs photos with a
+        known neck and pressing fingers).
+    annotations : str or None
+        An annotation file (COCO JSON / CSV) for the folder, besides sidecars.
+    labels : str or None
+        A labels file (CSV ``image,chord`` or JSON ``{image: chord}``).
+    detect : bool
+        Detect markers where a photo has no annotation.
+    sigma_px : float
+        Landmark noise assumed by the fit (px); annotations by hand: ~2-3.
+    """
+
+    chords: str = "builtin"
+    hand_length_mm: float = 185.0
+    fit_segments: bool = True
+    annotations: str | None = None
+    labels: str | None = None
+    detect: bool = True
+    sigma_px: float = 1.0
+
+
+@dataclass
+class _Photo:
+    path: Path
+    chord: str = ""
+    status: str = "ok"
+    message: str = ""
+    warnings: list = field(default_factory=list)
+    landmarks: object = None
+    neck: object = None
+    analysis: object = None
+    timing: dict = field(default_factory=dict)
+    views: list = field(default_factory=list)   # the views fitted together (self first)
+
+
+#: ``<shot>.view<N>.<ext>``: photos of one hand pose taken at once by several
+#: cameras (a rig); they are fitted together (one set of angles).
+_VIEW_RE = re.compile(r"^(?P<shot>.+)\.view(?P<view>\d+)$")
+
+
+def shot_key(path: Path) -> str:
+    """The shot a photo belongs to: its stem without a ``.view<N>`` suffix."""
+    m = _VIEW_RE.match(path.stem)
+    return m.group("shot") if m else path.stem
+
+
+def _group_views(photos: list) -> list:
+    """Per shot, the primary photo (``.views`` = the usable views, neck found first);
+    photos that failed are kept as they are; other views of a shot are folded in."""
+    groups: dict = {}
+    for ph in photos:
+        groups.setdefault(shot_key(ph.path), []).append(ph)
+    out = []
+    for g in groups.values():
+        if len(g) == 1:
+            g[0].views = [g[0]]
+            out.append(g[0])
+            continue
+        out += [ph for ph in g if ph.status != "ok"]
+        ok = [ph for ph in g if ph.status == "ok"]
+        if not ok:
+            continue
+        # Every view needs its own neck pose to join the neck-frame fit.
+        use = [ph for ph in ok if ph.neck is not None] or ok[:1]
+        prim = use[0]
+        prim.views = use
+        for ph in ok:
+            if ph not in use:
+                prim.warnings.append(f"view {ph.path.name} left out of the joint fit: its neck was not found")
+        for ph in use[1:]:
+            prim.warnings += [f"view {ph.path.name}: {w}" for w in ph.warnings if w not in prim.warnings]
+            if ph.chord != prim.chord:
+                prim.warnings.append(f"view {ph.path.name} is labelled {ph.chord!r}, {prim.path.name} "
+                                     f"{prim.chord!r}: used {prim.chord!r}")
+        out.append(prim)
+    return out
+
+
+# --------------------------------------------------------------------------- inputs
+
+def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
+    """Chord label per image file name, and where they came from."""
+    cands = [Path(labels)] if labels else [folder / n for n in LABEL_FILES]
+    for p in cands:
+        if not p.exists():
+            if labels:
+                raise InputError("labels file not found", path=str(p), fix="check the path")
+            continue
+        if p.suffix.lower() == ".json":
+            doc = read_json(p, None)
+            if not isinstance(doc, dict) or not all(isinstance(v, str) for v in doc.values()):
+                raise InputError("labels JSON must be an object {image file name: chord id}", path=str(p),
+                                 fix='e.g. {"IMG_001.jpg": "C", "IMG_002.jpg": "F@1"}')
+            return {Path(k).name: v for k, v in doc.items()}, str(p)
+        rows = list(csv.DictReader(p.read_text().splitlines()))
+        if not rows or not {"image", "chord"} <= {(k or "").strip().lower() for k in rows[0]}:
+            raise InputError("labels CSV needs a header 'image,chord'", path=str(p), field="header",
+                             fix="first line 'image,chord', then one photo per line")
+        out = {}
+        for r in rows:
+            r = {(k or "").strip().lower(): (v or "").strip() for k, v in r.items()}
+            out[Path(r["image"]).name] = r["chord"]
+        return out, str(p)
+    truth = folder / "truth.json"
+    if truth.exists():
+        try:
+            doc = json.loads(truth.read_text())
+            out = {Path(ph["image"]).name: str(ph["chord"]) for ph in doc.get("photos", [])}
+            return out, str(truth)
+        except (ValueError, KeyError, TypeError, AttributeError):
+            pass
+    return {}, ""
+
+
+def _annotation_for(path: Path, folder_sets: list):
+    """(Landmarks2D or None, error message or '') for one photo."""
+
+    for suffix in (".json", ".csv"):
+        side = path.with_suffix(suffix)
+        if side.exists() and side.stem not in _NOT_SIDECAR:
+            try:
+                s = read_annotations(side, single_image=path.name)
+            except InputError as e:
+                return None, e.one_line()
+            if path.name in s.errors:
+                return None, s.errors[path.name]
+            if path.name in s.points:
+                return s.points[path.name], ""
+            return None, f"{side}: no annotation in the file"
+    for s in folder_sets:
+        if path.name in s.errors:
+            return None, s.errors[path.name]
+        if path.name in s.points:
+            return s.points[path.name], ""
+    return None, ""
+
+
+# --------------------------------------------------------------------------- the stage
+
+def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *, neck=None,
+                   layout=None, progress=None) -> dict:
+    """Measure every photo in ``folder``; return the measurements document.
+
+    Parameters
+    ----------
+    folder : path
+        Photos (``.png``/``.jpg``/...) and optional labels and annotations.
+    camera : vpcalib.photos.camera.Camera
+    options : MeasureOptions
+    neck : NeckGeometry, optional
+    layout : NeckMarkerLayout, optional
+        Neck markers (default: the printable strips of ``vpcalib board``).
+    progress : callable(str), optional
+        Called with one line per photo.
+
+    Returns
+    -------
+    dict
+        Valid against ``data_schema/measurements.schema.json``.
+
+    Raises
+    ------
+    InputError
+        For a missing folder, a folder without photos, or a bad labels /
+        folder-wide annotation file (one line naming file, field and fix).
+    """
+    import cv2
+
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("no such folder", path=str(folder), fix="give the folder of chord photos")
+    paths = list_images(folder)
+    if not paths:
+        raise InputError("no photos (.png, .jpg, .tif, .bmp) in the folder", path=str(folder))
+    neck = neck or NeckGeometry()
+    layout = layout or NeckMarkerLayout.default(neck)
+    labels, labels_src = read_labels(folder, options.labels)
+    lib = {p.id: p for p in load_library(options.chords)}
+    sets = []
+    ann_files = [Path(options.annotations)] if options.annotations else [folder / n for n in ANNOTATION_FILES]
+    for p in ann_files:
+        if p.exists() or options.annotations:
+            sets.append(read_annotations(p))
+    image_size = tuple(camera.image_size)
+    photos: list[_Photo] = []
+    for path in paths:
+        ph = _Photo(path)
+        photos.append(ph)
+        ph.chord = labels.get(path.name, "")
+        if not ph.chord:
+            ph.warnings.append("no chord label" + (f" in {labels_src}" if labels_src else
+                                                   " (add labels.csv with 'image,chord')"))
+        elif ph.chord not in lib:
+            ph.warnings.append(f"chord label {ph.chord!r} is not in the chord library ({options.chords})")
+        else:
+            an = analyse(lib[ph.chord], neck)
+            if an.status == "ok":
+                ph.analysis = an
+            else:
+                ph.warnings.append(f"chord {ph.chord!r} cannot be played as written: {an.message}")
+        t0 = time.perf_counter()
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            ph.status, ph.message = "failed", f"{path.name}: unreadable image"
+            continue
+        if (img.shape[1], img.shape[0]) != image_size:
+            ph.status = "failed"
+            ph.message = (f"{path.name}: image is {img.shape[1]}x{img.shape[0]} px but the camera was "
+                          f"calibrated at {image_size[0]}x{image_size[1]}")
+            continue
+        ann, err = _annotation_for(path, sets)
+        if err:
+            ph.status, ph.message = "failed", err
+            continue
+        t1 = time.perf_counter()
+        if ann is None and options.detect:
+            ann = detect_markers(img)
+        elif ann is None:
+            ph.status, ph.message = "failed", f"{path.name}: no annotation (and detection is off)"
+            continue
+        ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
+        ph.warnings += list(ann.warnings)
+        ph.landmarks = ann
+        t2 = time.perf_counter()
+        res = neck_pose_from_markers(img, camera, layout)
+        ph.neck = res if res.ok else None
+        if not res.ok:
+            ph.warnings.append(f"neck not found ({res.message}): fitted in the camera frame, no string/fret")
+        ph.timing = {"read_ms": 1e3 * (t1 - t0), "landmarks_ms": 1e3 * (t2 - t1),
+                     "neck_ms": 1e3 * (time.perf_counter() - t2)}
+        if progress:
+            progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), "
+                     f"neck {'found' if ph.neck else 'not found'}")
+
+    cam = F.CameraModel.from_arrays(camera.K, camera.dist)
+    opts = F.FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
+                        warmup_scale_px=8.0 * options.sigma_px)
+    n_images = sum(1 for ph in photos if ph.status == "ok")
+    photos = _group_views(photos)
+    todo = [ph for ph in photos if ph.status == "ok"]
+    inputs = [_photo_input(F, ph, [v.landmarks for v in ph.views], neck) for ph in todo]
+    # Alternative landmark sets where a lone marker's joint level is ambiguous:
+    # every combination of swaps over the ambiguous fingers (at most 3 fingers;
+    # 2 per view of a multi-view shot), one view at a time.
+    alternatives, alt_lms = [], []
+    for ph in todo:
+        lms = []
+        for v, view in enumerate(ph.views):
+            # the thumb last: it is the finger most often hidden, its swaps help least
+            amb = sorted(view.landmarks.ambiguous, key=lambda p: (p[0] <= 4, p[0]))[:3 if len(ph.views) == 1 else 2]
+            lms += [(v, view.landmarks.swapped(c)) for r in range(1, len(amb) + 1)
+                    for c in itertools.combinations(amb, r)]
+        alt_lms.append(lms)
+        alternatives.append([_photo_input(F, ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
+                                          neck) for v, l in lms])
+    hand0 = hand_from_length(options.hand_length_mm)
+    t0 = time.perf_counter()
+    pf = F.fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
+                      alternatives=alternatives) if inputs else F.PlayerFit(hand0, [], None, "no photo to fit")
+    for ph, lms, c in zip(todo, alt_lms, pf.chosen or []):
+        if c >= 0:
+            v, new = lms[c]
+            view = ph.views[v]
+            moved = [f"{LANDMARK_NAMES[i]} -> {LANDMARK_NAMES[j]}" for i, j in view.landmarks.ambiguous
+                     if not np.array_equal(new.xy_px[j], view.landmarks.xy_px[j], equal_nan=True)]
+            view.landmarks = new
+            ph.warnings.append("marker joint level re-assigned by the fit (lone marker of its tone)"
+                               + (f" in {view.path.name}" if len(ph.views) > 1 else "") + ": " + ", ".join(moved))
+    fit_s = time.perf_counter() - t0
+    out_photos = []
+    k = 0
+    for ph in photos:
+        if ph.status != "ok":
+            out_photos.append(_failed(ph))
+            continue
+        f = pf.fits[k]
+        k += 1
+        if isinstance(f, str):
+            ph.status, ph.message = "failed", f"{ph.path.name}: {f}"
+            out_photos.append(_failed(ph))
+            continue
+        out_photos.append(_photo_json(ph, f, pf.hand, neck))
+    hf = pf.hand_fit
+    hand_fit = {"fitted": hf is not None, "message": pf.message,
+                "start_hand_length_mm": float(options.hand_length_mm)}
+    if hf is not None:
+        hand_fit.update({"scale": float(np.exp(hf.log_scale)),
+                         "finger_factors": [float(v) for v in np.exp(hf.log_finger)],
+                         "n_steps": int(hf.n_steps), "converged": bool(hf.converged),
+                         "hand_length_mm": float(options.hand_length_mm * np.exp(hf.log_scale))})
+    n_fit = sum(1 for p in out_photos if p["status"] != "failed")
+    return {"format": "vpcalib.measurements", "version": 1, "chords_source": str(options.chords),
+            "labels_source": labels_src, "camera": camera.to_json(), "hand": pf.hand.to_json(),
+            "hand_fit": hand_fit, "neck": neck.to_json(),
+            "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),
+                       "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
+            "photos": out_photos}
+
+
+def _photo_input(F, ph: _Photo, lms: list, neck):
+    """The fit input of a shot: its views' landmarks ``lms`` and neck poses."""
+    press = None
+    if ph.analysis is not None and ph.neck is not None:
+        press = np.asarray(ph.analysis.targets.press, float)
+    z = float(neck.string_height_mm)
+    if len(ph.views) == 1:
+        r = t = None
+        if ph.neck is not None:
+            r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
+        return F.PhotoInput(lms[0].xy_px, lms[0].weight, r, t, press, z)
+    return F.PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
+                        np.stack([v.neck.pose.R for v in ph.views]),
+                        np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
+
+
+def _failed(ph: _Photo) -> dict:
+    return {"image": ph.path.name, "chord": ph.chord, "status": "failed", "message": ph.message,
+            "warnings": list(ph.warnings)}
+
+
+def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
+    tips, warns = [], []
+    expected = ph.analysis.pressed if ph.analysis is not None else (None,) * 5
+    r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
+    centre = -r.T @ t                                   # camera centre, neck frame
+    z0 = float(neck.string_height_mm)
+    for i, lm in enumerate(TIP_LANDMARKS):
+        p = np.asarray(f.landmarks_mm[lm], float)
+        height = float(p[2]) - z0
+        # Where the tip's line of sight meets the string plane: the image
+        # pins that down better than the tip's depth.
+        d = p - centre
+        hit = centre + d * ((z0 - centre[2]) / d[2]) if abs(d[2]) > 1e-9 else p
+        x, y = float(hit[0]), float(hit[1])
+        sf = neck_to_string_fret(x, y, neck)
+        pressing = bool(abs(height) < TOUCH_MM and sf.on_board)
+        exp = expected[i] if i < len(expected) else None
+        e_str = None if exp is None else int(6 - exp[0])
+        e_fret = None if exp is None else int(exp[1])
+        tip = {"finger": FINGER_NAMES[i], "pressing": pressing,
+               "string": sf.string_number if pressing else None, "fret": sf.fret if pressing else None,
+               "nearest_string": sf.string_number, "nearest_fret": sf.fret,
+               "x_mm": x, "y_mm": y, "height_mm": height,
+               "expected_string": e_str, "expected_fret": e_fret}
+        tips.append(tip)
+        if exp is None:
+            continue
+        if not pressing:
+            warns.append(f"{FINGER_NAMES[i]} finger is {height:.0f} mm off the strings, but chord {ph.chord} "
+                         f"presses string {e_str} fret {e_fret} with it (is the chord label right?)")
+        elif (sf.string_number, sf.fret) != (e_str, e_fret):
+            warns.append(f"{FINGER_NAMES[i]} finger is on string {sf.string_number} fret {sf.fret}, but "
+                         f"chord {ph.chord} has it on string {e_str} fret {e_fret} (is the chord label right?)")
+    return tips, warns
+
+
+def _view_fit(f, v: int):
+    """View ``v`` of a multi-view fit as a single-view one."""
+    from dataclasses import replace
+
+    return replace(f, landmarks_cam_mm=f.landmarks_cam_mm[v], landmarks_px=f.landmarks_px[v],
+                   residuals_px=f.residuals_px[v], weights=f.weights[v])
+
+
+def _view_json(view: _Photo, f) -> dict:
+    """Per-view arrays of a shot's other views (single-view fit ``f`` of that view)."""
+    lm = view.landmarks
+    vis = lm.weight > 0
+    res = f.residuals_px[vis]
+    out = {"image": view.path.name, "landmarks_cam_mm": np.asarray(f.landmarks_cam_mm).tolist(),
+           "landmarks_px": np.asarray(f.landmarks_px).tolist(),
+           "observed_px": [None if not vis[i] else [float(v) for v in lm.xy_px[i]] for i in range(21)],
+           "residuals_px": [None if not vis[i] else float(f.residuals_px[i]) for i in range(21)],
+           "reproj_rms_px": float(np.sqrt(np.mean(res ** 2))) if res.size else 0.0,
+           "landmark_source": lm.source, "missing": lm.missing_names(),
+           "outliers": [LANDMARK_NAMES[i] for i in range(21)
+                        if vis[i] and f.weights[i] < OUTLIER_WEIGHT * lm.weight[i]]}
+    if view.neck is not None:
+        out["neck"] = {"method": view.neck.method, "rms_px": float(view.neck.rms_px),
+                       "markers": [int(i) for i in view.neck.marker_ids]}
+    out.update({k: float(v) for k, v in view.timing.items()})
+    return out
+
+
+def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
+    views = ph.views or [ph]
+    extra = []
+    if np.ndim(f.residuals_px) == 2:             # a multi-view shot: view 0 at the top level
+        extra = [_view_json(view, _view_fit(f, v)) for v, view in enumerate(views) if v > 0]
+        joint_rms = float(f.reproj_rms_px)
+        f = _view_fit(f, 0)
+    lm = ph.landmarks
+    neck_known = ph.neck is not None
+    obs = [None if not lm.weight[i] > 0 else [float(v) for v in lm.xy_px[i]] for i in range(21)]
+    res = [None if not lm.weight[i] > 0 else float(f.residuals_px[i]) for i in range(21)]
+    span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+    sd_deg = np.sqrt(np.clip(np.diag(f.a_cov), 0, None)).reshape(5, 4) * span
+    # robust weight relative to the input weight: the fit's own verdict
+    outliers = [LANDMARK_NAMES[i] for i in range(21)
+                if lm.weight[i] > 0 and f.weights[i] < OUTLIER_WEIGHT * lm.weight[i]]
+    warnings = list(ph.warnings)
+    if outliers:
+        warnings.append(f"landmark(s) {', '.join(outliers)} disagree with the fitted hand and were "
+                        "down-weighted (wrong or occluded marker?)")
+    if not bool(f.converged):
+        warnings.append(f"fit stopped at its iteration cap ({int(f.n_steps)} steps) before converging")
+    status = "ok" if ph.analysis is not None else "unlabelled"
+    out = {"image": ph.path.name, "chord": ph.chord, "status": status, "neck_known": neck_known,
+           "a": np.asarray(f.a).tolist(), "a_cov": _sym(f.a_cov)}
+    if neck_known:
+        out["palm"] = np.asarray(f.palm).tolist()
+        out["palm_cov"] = _sym(f.palm_cov)
+    else:
+        out["palm_camera"] = np.asarray(f.palm).tolist()
+        out["palm_camera_cov"] = _sym(f.palm_cov)
+    rms = float(f.reproj_rms_px)
+    if extra:
+        # this view's own RMS at the top level (the joint one is in the diagnostics)
+        r = np.asarray(f.residuals_px)[lm.weight > 0]
+        rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
+    out.update({"landmarks_cam_mm": np.asarray(f.landmarks_cam_mm).tolist(),
+                "landmarks_px": np.asarray(f.landmarks_px).tolist(),
+                "observed_px": obs, "residuals_px": res, "reproj_rms_px": rms})
+    if neck_known:
+        tips, warns = _fingertips(f, ph, neck)
+        out["fingertips"] = tips
+        warnings += warns
+    else:
+        out["fingertips"] = []
+    out["warnings"] = warnings
+    diag = {"landmark_source": lm.source, "n_landmarks": lm.n_present, "missing": lm.missing_names(),
+            "outliers": outliers, "converged": bool(f.converged), "n_steps": int(f.n_steps),
+            "cost": float(f.cost), "a_sd_deg": sd_deg.tolist(),
+            "confidence": [float(v) for v in lm.confidence]}
+    if neck_known:
+        diag["neck"] = {"method": ph.neck.method, "rms_px": float(ph.neck.rms_px),
+                        "markers": [int(i) for i in ph.neck.marker_ids]}
+    diag.update({k: float(v) for k, v in ph.timing.items()})
+    if extra:
+        out["views"] = [v.path.name for v in views]
+        diag["views"] = extra
+        diag["joint_reproj_rms_px"] = joint_rms
+    out["diagnostics"] = diag
+    return out
+
+
+def _sym(m) -> list:
+    m = np.asarray(m, float)
+    return (0.5 * (m + m.T)).tolist()
+
+
+def format_summary(doc: dict, out_path) -> str:
+    """A few lines for the terminal: photos ok/failed, RMS, warnings."""
+    ph = doc["photos"]
+    ok = [p for p in ph if p["status"] != "failed"]
+    lines = [f"wrote {out_path}: {len(ok)} of {len(ph)} photos fitted"]
+    if ok:
+        rms = np.array([p["reproj_rms_px"] for p in ok])
+        lines.append(f"  reprojection RMS median {np.median(rms):.2f} px, max {np.max(rms):.2f} px")
+    hf = doc.get("hand_fit", {})
+    if hf.get("fitted"):
+        lines.append(f"  hand: scale {hf['scale']:.3f} of {hf['start_hand_length_mm']:g} mm "
+                     f"(hand length {hf['hand_length_mm']:.1f} mm)")
+    elif hf.get("message"):
+        lines.append(f"  hand: {hf['message']}")
+    for p in ph:
+        if p["status"] == "failed":
+            lines.append(f"  FAILED {p['message']}")
+        for w in p.get("warnings", []):
+            lines.append(f"  warning {p['image']}: {w}")
+    return "\n".join(lines)

@@ -1,0 +1,354 @@
+"""Camera model (OpenCV pinhole + distortion), rigid poses, ChArUco calibration.
+
+Conventions: pixel coordinates are OpenCV (x right, y down, origin at the
+centre of the top-left pixel); a pose maps neck (or board) frame points to the
+camera frame, ``X_cam = R @ X + t`` with t in mm; distortion is OpenCV's
+``(k1, k2, p1, p2, k3)``. The camera file (``data_schema/camera.schema.json``)::
+
+    {"format": "vpcalib.photos.camera", "version": 1,
+     "image_size": [width_px, height_px],
+     "K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]],
+     "dist": [k1, k2, p1, p2, k3],
+     "rms_px": 0.21,                   # optional: calibration results
+     "views": [{"image": ..., "rms_px": ..., "n_corners": ...}],
+     "dropped": [{"image": ..., "reason": ...}],
+     "board": {...board spec...}}
+
+:func:`write_opencv_yaml` exports the same model in the layout of OpenCV's
+calibration sample (``camera_matrix``, ``distortion_coefficients``,
+``image_width``, ``image_height``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import read_json, write_json
+from vpcalib.core.io import atomic_write_bytes
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid transform: ``X_cam = R @ X_obj + t``.
+
+    Attributes
+    ----------
+    rvec_rad : ndarray, shape (3,), float64
+        Rotation vector (Rodrigues), rad.
+    tvec_mm : ndarray, shape (3,), float64
+        Translation, mm (the object origin in camera coordinates).
+    """
+
+    rvec_rad: np.ndarray
+    tvec_mm: np.ndarray
+
+    @property
+    def R(self) -> np.ndarray:
+        """Rotation matrix, (3, 3)."""
+        import cv2
+
+        return cv2.Rodrigues(np.asarray(self.rvec_rad, float).reshape(3, 1))[0]
+
+    @classmethod
+    def from_Rt(cls, R, t) -> "Pose":
+        import cv2
+
+        return cls(cv2.Rodrigues(np.asarray(R, float))[0].ravel(), np.asarray(t, float).ravel())
+
+    def apply(self, points_mm) -> np.ndarray:
+        """Object-frame points (N, 3) mm to camera frame (N, 3) mm."""
+        p = np.asarray(points_mm, float).reshape(-1, 3)
+        return p @ self.R.T + np.asarray(self.tvec_mm, float)
+
+    def to_json(self) -> dict:
+        return {"rvec_rad": [float(v) for v in np.ravel(self.rvec_rad)],
+                "tvec_mm": [float(v) for v in np.ravel(self.tvec_mm)],
+                "R": [[float(v) for v in row] for row in self.R]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Pose":
+        return cls(np.asarray(d["rvec_rad"], float), np.asarray(d["tvec_mm"], float))
+
+
+def pose_error(est: Pose, true: Pose) -> tuple:
+    """(translation error mm, rotation error deg) between two poses."""
+    import cv2
+
+    dR = est.R @ true.R.T
+    ang = float(np.linalg.norm(cv2.Rodrigues(dR)[0]))
+    return float(np.linalg.norm(np.asarray(est.tvec_mm) - np.asarray(true.tvec_mm))), float(np.degrees(ang))
+
+
+@dataclass(frozen=True)
+class Camera:
+    """An OpenCV camera.
+
+    Attributes
+    ----------
+    K : ndarray, shape (3, 3), float64
+        Intrinsic matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], px.
+    dist : ndarray, shape (5,), float64
+        Distortion (k1, k2, p1, p2, k3).
+    image_size : tuple of int
+        (width, height) px.
+    info : dict
+        Calibration results carried along (rms_px, views, dropped, board).
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    image_size: tuple
+    info: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        K = np.asarray(self.K, float)
+        if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise ValueError(f"Camera.K must be 3x3 with fx, fy > 0, got {K.tolist()}")
+        d = np.zeros(5)
+        dd = np.asarray(self.dist, float).ravel()
+        if dd.size > 5:
+            raise ValueError("Camera.dist holds at most 5 coefficients (k1, k2, p1, p2, k3)")
+        d[:dd.size] = dd
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "dist", d)
+        object.__setattr__(self, "image_size", (int(self.image_size[0]), int(self.image_size[1])))
+
+    @property
+    def fx(self) -> float:
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.K[1, 1])
+
+    @property
+    def cx(self) -> float:
+        return float(self.K[0, 2])
+
+    @property
+    def cy(self) -> float:
+        return float(self.K[1, 2])
+
+    def project(self, points_mm, pose: Pose | None = None) -> np.ndarray:
+        """Project 3D points to pixels (with distortion).
+
+        Parameters
+        ----------
+        points_mm : array_like, shape (N, 3)
+            Points in the object frame of ``pose`` (camera frame if None), mm.
+        pose : Pose, optional
+
+        Returns
+        -------
+        ndarray, shape (N, 2), float64
+            OpenCV pixel coordinates (x, y).
+        """
+        import cv2
+
+        p = np.asarray(points_mm, float).reshape(-1, 3)
+        if p.shape[0] == 0:
+            return np.zeros((0, 2))
+        r = np.zeros(3) if pose is None else np.asarray(pose.rvec_rad, float)
+        t = np.zeros(3) if pose is None else np.asarray(pose.tvec_mm, float)
+        uv, _ = cv2.projectPoints(p, r, t, self.K, self.dist)
+        return uv.reshape(-1, 2)
+
+    def undistort_px(self, uv) -> np.ndarray:
+        """Remove lens distortion from pixel points (N, 2) -> ideal pinhole pixels (N, 2)."""
+        import cv2
+
+        uv = np.asarray(uv, float).reshape(-1, 1, 2)
+        return cv2.undistortPoints(uv, self.K, self.dist, P=self.K).reshape(-1, 2)
+
+    def to_json(self) -> dict:
+        d = {"format": "vpcalib.photos.camera", "version": 1,
+             "image_size": [int(self.image_size[0]), int(self.image_size[1])],
+             "K": [[float(v) for v in row] for row in self.K],
+             "dist": [float(v) for v in self.dist]}
+        d.update(self.info)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Camera":
+        info = {k: v for k, v in d.items() if k not in ("format", "version", "image_size", "K", "dist")}
+        return cls(np.asarray(d["K"], float), np.asarray(d["dist"], float), tuple(d["image_size"]), info)
+
+
+def read_camera(path) -> Camera:
+    """Read a camera JSON file (validated against camera.schema.json)."""
+    d = read_json(path, "camera")
+    try:
+        return Camera.from_json(d)
+    except ValueError as e:
+        raise InputError(str(e), path=str(path), field="$.K") from None
+
+
+def write_camera(path, cam: Camera) -> None:
+    """Write a camera JSON file atomically (validated)."""
+    write_json(path, cam.to_json(), "camera")
+
+
+def write_opencv_yaml(path, cam: Camera) -> None:
+    """Export to OpenCV FileStorage YAML (calibration-sample layout), atomically."""
+    import os
+    import tempfile
+
+    import cv2
+
+
+    fd, tmp = tempfile.mkstemp(suffix=".yaml")
+    os.close(fd)
+    try:
+        fs = cv2.FileStorage(tmp, cv2.FILE_STORAGE_WRITE)
+        fs.write("image_width", int(cam.image_size[0]))
+        fs.write("image_height", int(cam.image_size[1]))
+        fs.write("camera_matrix", cam.K)
+        fs.write("distortion_coefficients", cam.dist.reshape(1, 5))
+        if "rms_px" in cam.info:
+            fs.write("avg_reprojection_error", float(cam.info["rms_px"]))
+        fs.release()
+        atomic_write_bytes(path, Path(tmp).read_bytes())
+    finally:
+        os.unlink(tmp)
+
+
+# ---------------------------------------------------------------- calibration
+
+@dataclass(frozen=True)
+class ViewResult:
+    """One calibration photo: corners found, or why it was dropped."""
+
+    image: str
+    n_corners: int
+    ok: bool
+    reason: str = ""
+    rms_px: float | None = None
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Result of :func:`calibrate_charuco`."""
+
+    camera: Camera | None
+    rms_px: float | None
+    views: tuple            # ViewResult per photo, in input order
+    messages: tuple         # one line per dropped (or suspicious) photo
+
+
+#: Fewer ChArUco corners than this in a view and it is dropped.
+MIN_CORNERS = 8
+#: A view reprojecting worse than this (px) gets a warning.
+HIGH_VIEW_RMS_PX = 2.0
+#: Image file endings read as photos.
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+def list_images(folder) -> list:
+    """Image files in ``folder`` (sorted), or the file itself."""
+    p = Path(folder)
+    if p.is_file():
+        return [p]
+    if not p.is_dir():
+        raise InputError("no such folder or file", path=str(p), fix="give a folder of photos")
+    return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
+
+
+def detect_charuco(gray, spec) -> tuple:
+    """ChArUco corners of one grey image.
+
+    Returns
+    -------
+    (corners (N, 2) float64 px, ids (N,) int, n_markers int)
+    """
+    import cv2
+
+    det = cv2.aruco.CharucoDetector(spec.cv_board())
+    corners, ids, mcorners, mids = det.detectBoard(gray)
+    nm = 0 if mids is None else len(mids)
+    if corners is None or ids is None or len(ids) == 0:
+        return np.zeros((0, 2)), np.zeros(0, int), nm
+    return corners.reshape(-1, 2).astype(float), ids.ravel().astype(int), nm
+
+
+def calibrate_charuco(paths, spec, *, fix_k3: bool = True, min_corners: int = MIN_CORNERS) -> Calibration:
+    """Intrinsics and distortion from ChArUco board photos.
+
+    Photos that cannot be read, show no board, show too few corners or have
+    another image size are dropped with a message; the rest are calibrated
+    with ``cv2.calibrateCamera`` on ``board.matchImagePoints`` pairs.
+
+    Parameters
+    ----------
+    paths : list of path
+    spec : vpcalib.photos.board.BoardSpec
+    fix_k3 : bool
+        Keep k3 = 0 (the default: a few board views rarely pin it down).
+    min_corners : int
+
+    Returns
+    -------
+    Calibration
+        ``camera`` is None when fewer than 3 views remain.
+    """
+    import cv2
+
+    board = spec.cv_board()
+    views, msgs, obj_pts, img_pts, used = [], [], [], [], []
+    size = None
+    for path in paths:
+        path = str(path)
+        img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            views.append(ViewResult(path, 0, False, "unreadable image"))
+            msgs.append(f"{path}: unreadable image (not a PNG/JPEG/TIFF OpenCV can read); skipped")
+            continue
+        if size is None:
+            size = (img.shape[1], img.shape[0])
+        elif (img.shape[1], img.shape[0]) != size:
+            r = f"image size {img.shape[1]}x{img.shape[0]} differs from the first photo's {size[0]}x{size[1]}"
+            views.append(ViewResult(path, 0, False, r))
+            msgs.append(f"{path}: {r}; skipped")
+            continue
+        corners, ids, nm = detect_charuco(img, spec)
+        if len(ids) < min_corners:
+            if nm == 0:
+                r = (f"no ArUco markers of {spec.dictionary} found: no board in the photo, or the "
+                     f"board spec's dictionary does not match it")
+            elif len(ids) == 0:
+                r = (f"{nm} ArUco markers but no ChArUco corners: the board spec ({spec.describe()}) "
+                     f"does not match the photo (check squares, marker ids and the legacy flag)")
+            else:
+                r = f"only {len(ids)} ChArUco corners (need {min_corners})"
+            views.append(ViewResult(path, len(ids), False, r))
+            msgs.append(f"{path}: {r}; skipped")
+            continue
+        op, ip = board.matchImagePoints(corners.reshape(-1, 1, 2).astype(np.float32),
+                                        ids.reshape(-1, 1).astype(np.int32))
+        obj_pts.append(op.reshape(-1, 3).astype(np.float32))
+        img_pts.append(ip.reshape(-1, 2).astype(np.float32))
+        used.append(len(views))
+        views.append(ViewResult(path, len(ids), True))
+    if len(obj_pts) < 3:
+        return Calibration(None, None, tuple(views), tuple(msgs))
+    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj_pts, img_pts, size, None, None, flags=flags)
+    dist = np.asarray(dist, float).ravel()[:5]
+    for k, vi in enumerate(used):
+        proj, _ = cv2.projectPoints(obj_pts[k].astype(float), rvecs[k], tvecs[k], K, dist)
+        e = proj.reshape(-1, 2) - img_pts[k]
+        v = views[vi]
+        views[vi] = ViewResult(v.image, v.n_corners, True, "", float(np.sqrt(np.mean(np.sum(e * e, 1)))))
+    info = {"rms_px": float(rms),
+            "views": [{"image": Path(v.image).name, "n_corners": v.n_corners, "rms_px": v.rms_px}
+                      for v in views if v.ok],
+            "dropped": [{"image": Path(v.image).name, "reason": v.reason} for v in views if not v.ok],
+            "board": spec.to_json()}
+    cam = Camera(K, dist, size, info)
+    for v in views:
+        if v.ok and v.rms_px > HIGH_VIEW_RMS_PX:
+            msgs.append(f"{v.image}: reprojection RMS {v.rms_px:.2f} px is high: blurred photo, or the "
+                        f"board spec ({spec.describe()}) does not match it; kept")
+    return Calibration(cam, float(rms), tuple(views), tuple(msgs))

@@ -1,0 +1,533 @@
+"""The neck's pose in a photo: from ArUco neck markers, or from marked points.
+
+Neck frame: :mod:`vpcalib.core.neck` (mm; x along the neck from the nut, y from the
+6th string to the 1st, z out of the fretboard). A pose maps neck points to the
+camera, ``X_cam = R X_neck + t`` (:class:`vpcalib.photos.camera.Pose`).
+
+**Neck markers.** Two printed strips (``vpcalib board``) are glued to stiff card
+and clamped flush with the fretboard plane (z = 0) along both fretboard edges,
+their inner edge on the edge of the fretboard and their NUT tick level with the
+nut. Each ArUco marker (DICT_4X4_50, 18 mm) then sits at a known neck-frame
+position, its centre 12 mm outside the fretboard edge. The bass strip carries
+markers from the headstock to fret 19; the treble strip only where the hand
+does not cover it (headstock, frets 11-19). :class:`NeckMarkerLayout` holds the
+3D corners (a user with another layout writes ``neck_markers.json``).
+:func:`neck_pose_from_markers` runs ``solvePnP`` (IPPE, planar; RANSAC when 6 or
+more markers are seen) then ``solvePnPRefineLM`` and reports the RMS.
+
+**Marked points** (photos without markers; ``data_schema/neck_points.schema.json``):
+the user marks fret wires where they meet one edge of the fretboard
+(``fret_edge``: fret n, edge bass|treble), the strings at the nut
+(``nut_string``: string number 6..1), and optionally a string crossing a fret
+wire (``string_fret``). :func:`register_points` fits the fretboard-plane
+homography (no camera needed) and, with a camera, the neck pose.
+:func:`image_to_string_fret` then maps any image point on the fretboard to
+(string, fret).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vpcalib.photos.camera import Camera, Pose
+from vpcalib.core.errors import InputError
+from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.core.io import read_json
+from vpcalib.photos.aruco import aruco_dictionary
+
+NECK_DICTIONARY = "DICT_4X4_50"
+NECK_MARKER_MM = 18.0
+#: Gap between the fretboard edge and a marker's inner side, mm.
+STRIP_GAP_MM = 3.0
+#: Strip width across, mm (gap + marker + outer margin).
+STRIP_WIDTH_MM = STRIP_GAP_MM + NECK_MARKER_MM + 5.0
+_BASS_X = (-40.0, 40.0, 120.0, 200.0, 280.0, 355.0, 425.0)
+_TREBLE_X = (-40.0, 280.0, 355.0, 425.0)
+
+
+@dataclass(frozen=True)
+class NeckMarker:
+    """One ArUco marker on the neck.
+
+    Attributes
+    ----------
+    id : int
+        Marker id in the layout's dictionary.
+    side : str
+        ``"bass"`` or ``"treble"`` strip.
+    along_mm : float
+        Position of its centre along the strip from the NUT tick, mm.
+    corners_mm : ndarray, shape (4, 3)
+        Neck-frame corners in ArUco order (top-left, top-right, bottom-right,
+        bottom-left of the printed marker).
+    """
+
+    id: int
+    side: str
+    along_mm: float
+    corners_mm: np.ndarray
+
+    @property
+    def center_mm(self) -> np.ndarray:
+        return np.asarray(self.corners_mm).mean(axis=0)
+
+
+@dataclass(frozen=True)
+class NeckMarkerLayout:
+    """ArUco markers fixed on the neck at known neck-frame positions."""
+
+    dictionary: str
+    marker_mm: float
+    markers: tuple
+
+    @classmethod
+    def default(cls, neck: NeckGeometry | None = None) -> "NeckMarkerLayout":
+        """The printable strips of ``vpcalib board`` on ``neck`` (default neck)."""
+        neck = neck or NeckGeometry()
+        x_end = float(neck.fret_x(neck.n_frets))
+        k = 0.5 * (neck.width_body_mm - neck.width_nut_mm) / x_end  # edge slope, per side
+        s = NECK_MARKER_MM
+        markers, mid = [], 0
+        for side, xs, sign in (("bass", _BASS_X, -1.0), ("treble", _TREBLE_X, 1.0)):
+            e = np.array([1.0, sign * k, 0.0]) / np.hypot(1.0, k)   # along the edge
+            p = np.array([-e[1], e[0], 0.0])                        # in-plane normal, ~ +y
+            for x in xs:
+                edge = np.array([x, sign * float(neck.half_width(x)), 0.0])
+                c = edge + sign * (STRIP_GAP_MM + s / 2) * p
+                corners = np.array([c - s / 2 * e + s / 2 * p, c + s / 2 * e + s / 2 * p,
+                                    c + s / 2 * e - s / 2 * p, c - s / 2 * e - s / 2 * p])
+                markers.append(NeckMarker(mid, side, float(x * np.hypot(1.0, k)), corners))
+                mid += 1
+        return cls(NECK_DICTIONARY, s, tuple(markers))
+
+    def by_id(self) -> dict:
+        return {m.id: m for m in self.markers}
+
+    def to_json(self) -> dict:
+        return {"format": "vpcalib.neck_markers", "version": 1, "dictionary": self.dictionary,
+                "marker_mm": float(self.marker_mm),
+                "markers": [{"id": int(m.id), "side": m.side, "along_mm": float(m.along_mm),
+                             "corners_mm": np.asarray(m.corners_mm, float).tolist()}
+                            for m in self.markers]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "NeckMarkerLayout":
+        return cls(d["dictionary"], float(d["marker_mm"]),
+                   tuple(NeckMarker(int(m["id"]), m.get("side", ""), float(m.get("along_mm", 0.0)),
+                                    np.asarray(m["corners_mm"], float)) for m in d["markers"]))
+
+
+def read_layout(path) -> NeckMarkerLayout:
+    """Read a ``neck_markers.json`` (as written by ``vpcalib board``)."""
+
+    return NeckMarkerLayout.from_json(read_json(path, "neck_points"))
+
+
+def strip_images(layout: NeckMarkerLayout, px_per_mm: float) -> list:
+    """Printable strip images, one per side: list of (side, uint8 image, caption)."""
+    import cv2
+
+
+    dic = aruco_dictionary(layout.dictionary)
+    out = []
+    for side in ("bass", "treble"):
+        ms = [m for m in layout.markers if m.side == side]
+        if not ms:
+            continue
+        s = layout.marker_mm
+        a0 = min(0.0, min(m.along_mm for m in ms) - s / 2) - 8.0
+        a1 = max(m.along_mm for m in ms) + s / 2 + 8.0
+        W = int(round((a1 - a0) * px_per_mm))
+        H = int(round(STRIP_WIDTH_MM * px_per_mm))
+        img = np.full((H, W), 255, np.uint8)
+        edge_row = 0 if side == "bass" else H - 1
+        cv2.line(img, (0, edge_row), (W - 1, edge_row), 0, max(1, int(0.3 * px_per_mm)))
+        nut_col = int(round((0.0 - a0) * px_per_mm))
+        cv2.line(img, (nut_col, 0), (nut_col, H - 1), 0, max(1, int(0.3 * px_per_mm)))
+        mp = int(round(s * px_per_mm))
+        for m in ms:
+            tile = cv2.aruco.generateImageMarker(dic, m.id, mp, borderBits=1)
+            c0 = int(round((m.along_mm - s / 2 - a0) * px_per_mm))
+            r_in = STRIP_GAP_MM if side == "bass" else STRIP_WIDTH_MM - STRIP_GAP_MM - s
+            r0 = int(round(r_in * px_per_mm))
+            img[r0:r0 + mp, c0:c0 + mp] = tile
+        caption = (f"Neck marker strip, {side} side: {layout.dictionary}, markers {s:g} mm, ids "
+                   f"{', '.join(str(m.id) for m in ms)}. Print at 100 %, glue to card, lay the solid edge "
+                   f"on the fretboard edge ({side} side) with the NUT tick level with the nut.")
+        out.append((side, img, caption))
+    return out
+
+
+# ------------------------------------------------------------- from markers
+
+@dataclass(frozen=True)
+class NeckPoseResult:
+    """The neck pose in one photo.
+
+    Attributes
+    ----------
+    ok : bool
+    pose : Pose or None
+        Neck -> camera.
+    rms_px : float or None
+        Reprojection RMS over the inlier corners, px.
+    marker_ids : tuple of int
+        Markers found (and used).
+    method : str
+        ``"markers"`` or ``"points"``.
+    message : str
+        Why it failed, or notes.
+    """
+
+    ok: bool
+    pose: Pose | None
+    rms_px: float | None
+    marker_ids: tuple = ()
+    method: str = "markers"
+    message: str = ""
+    image: str = ""
+
+
+def detect_neck_markers(image, layout: NeckMarkerLayout) -> dict:
+    """ArUco markers of the layout in an image.
+
+    Parameters
+    ----------
+    image : ndarray, (H, W) or (H, W, 3) uint8 (BGR)
+
+    Returns
+    -------
+    dict
+        ``{id: corners (4, 2) float64 px}`` for layout markers found.
+    """
+    import cv2
+
+
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(aruco_dictionary(layout.dictionary), params)
+    corners, ids, _ = det.detectMarkers(gray)
+    known = layout.by_id()
+    out = {}
+    if ids is None:
+        return out
+    for c, i in zip(corners, ids.ravel()):
+        if int(i) in known:
+            out[int(i)] = c.reshape(4, 2).astype(float)
+    return out
+
+
+def pose_from_correspondences(obj_mm, img_px, camera: Camera) -> tuple:
+    """Planar PnP (IPPE, falling back to SQPnP) + Levenberg-Marquardt refinement.
+
+    Parameters
+    ----------
+    obj_mm : array_like, shape (N, 3)
+        Object points (neck frame, mm), N >= 4.
+    img_px : array_like, shape (N, 2)
+        Their pixels, OpenCV (x, y), distorted.
+    camera : Camera
+
+    Returns
+    -------
+    (Pose, rms_px float)
+    """
+    import cv2
+
+    obj = np.asarray(obj_mm, float).reshape(-1, 3)
+    img = np.asarray(img_px, float).reshape(-1, 2)
+    ok, r, t = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        ok, r, t = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_SQPNP)
+    r, t = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, r, t)
+    pose = Pose(r.ravel(), t.ravel())
+    e = camera.project(obj, pose) - img
+    return pose, float(np.sqrt(np.mean(np.sum(e * e, 1))))
+
+
+def _marker_ransac(objs: list, imgs: list, camera: Camera, thr_px: float) -> np.ndarray:
+    """Inlier markers by exhaustive marker-pair hypotheses (OpenCV's point RANSAC
+    picks near-degenerate samples on long thin strips; markers are few)."""
+    import itertools
+
+    import cv2
+
+    n = len(objs)
+    obj_all = np.concatenate(objs)
+    img_all = np.concatenate(imgs)
+    best, best_score = np.ones(n, bool), -1.0
+    for i, j in itertools.combinations(range(n), 2):
+        ok, r, t = cv2.solvePnP(np.concatenate([objs[i], objs[j]]), np.concatenate([imgs[i], imgs[j]]),
+                                camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            continue
+        proj = cv2.projectPoints(obj_all, r, t, camera.K, camera.dist)[0].reshape(-1, 2)
+        err = np.linalg.norm(proj - img_all, axis=1).reshape(n, 4).max(axis=1)
+        inl = err < thr_px
+        score = inl.sum() - 1e-3 * np.mean(np.minimum(err, thr_px))
+        if score > best_score:
+            best, best_score = inl, score
+            if inl.all():
+                break   # every marker agrees: no outlier to find
+    return best
+
+
+def neck_pose_from_markers(image, camera: Camera, layout: NeckMarkerLayout | None = None, *,
+                           min_markers: int = 2, ransac_from: int = 6,
+                           ransac_px: float = 3.0) -> NeckPoseResult:
+    """Neck pose from the ArUco neck markers of one photo.
+
+    Parameters
+    ----------
+    image : ndarray, uint8 (H, W[, 3]) BGR
+    camera : Camera
+    layout : NeckMarkerLayout, optional (default layout)
+    min_markers : int
+        Fewer markers found and the photo fails (one marker's 4 corners
+        leave the pose badly conditioned).
+    ransac_from : int
+        Reject outlier markers (RANSAC over marker pairs) when at least this
+        many are found.
+    ransac_px : float
+        A marker is an inlier when all its corners reproject within this, px.
+    """
+    layout = layout or NeckMarkerLayout.default()
+    found = detect_neck_markers(image, layout)
+    if len(found) < min_markers:
+        return NeckPoseResult(False, None, None, tuple(sorted(found)),
+                              message=f"{len(found)} neck markers found (need {min_markers}): no marker "
+                                      f"strip in view, or not {layout.dictionary}")
+    known = layout.by_id()
+    ids = sorted(found)
+    objs = [known[i].corners_mm for i in ids]
+    imgs = [found[i] for i in ids]
+    inl = np.ones(len(ids), bool)
+    if len(ids) >= ransac_from:
+        inl = _marker_ransac(objs, imgs, camera, ransac_px)
+        if inl.sum() < min_markers:
+            inl[:] = True
+    used = tuple(i for i, k in zip(ids, inl) if k)
+    pose, rms = pose_from_correspondences(np.concatenate([o for o, k in zip(objs, inl) if k]),
+                                          np.concatenate([m for m, k in zip(imgs, inl) if k]), camera)
+    msg = "" if len(used) == len(ids) else f"markers {sorted(set(ids) - set(used))} rejected as outliers"
+    return NeckPoseResult(True, pose, rms, used, "markers", msg)
+
+
+def neck_poses_for_photos(paths, camera: Camera, layout: NeckMarkerLayout | None = None) -> list:
+    """:func:`neck_pose_from_markers` over photo files; a bad photo gives a failed result."""
+    import cv2
+
+    out = []
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            out.append(NeckPoseResult(False, None, None, message="unreadable image", image=str(p)))
+            continue
+        if (img.shape[1], img.shape[0]) != tuple(camera.image_size):
+            out.append(NeckPoseResult(False, None, None, image=str(p), message=(
+                f"photo is {img.shape[1]}x{img.shape[0]} px but the camera was calibrated at "
+                f"{camera.image_size[0]}x{camera.image_size[1]}")))
+            continue
+        r = neck_pose_from_markers(img, camera, layout)
+        out.append(NeckPoseResult(r.ok, r.pose, r.rms_px, r.marker_ids, r.method, r.message, str(p)))
+    return out
+
+
+# ------------------------------------------------------------- marked points
+
+POINT_KINDS = ("fret_edge", "nut_string", "string_fret")
+
+
+def neck_point_mm(point: dict, neck: NeckGeometry, *, where: str = "") -> np.ndarray:
+    """Neck-frame position (3,) mm of a marked point (see module doc)."""
+    kind = point.get("kind")
+    z = neck.string_height_mm
+    if kind == "fret_edge":
+        n = int(point["fret"])
+        x = float(neck.fret_x(n))
+        edge = point.get("edge", "treble")
+        if edge not in ("bass", "treble"):
+            raise InputError(f"edge must be 'bass' or 'treble', got {edge!r}", field=f"{where}.edge")
+        return np.array([x, (-1.0 if edge == "bass" else 1.0) * float(neck.half_width(x)), 0.0])
+    if kind in ("nut_string", "string_fret"):
+        num = int(point["string"])
+        if not 1 <= num <= N_STRINGS:
+            raise InputError(f"string must be 1..6 (6 = low E), got {num}", field=f"{where}.string")
+        x = 0.0 if kind == "nut_string" else float(neck.fret_x(int(point["fret"])))
+        return np.array([x, float(neck.string_y(N_STRINGS - num, x)), z])
+    raise InputError(f"unknown point kind {kind!r}", field=f"{where}.kind", fix=f"use one of {POINT_KINDS}")
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A photo registered to the fretboard plane.
+
+    Attributes
+    ----------
+    H_img_to_neck : ndarray, shape (3, 3)
+        Homography from image pixels (undistorted ideal pixels when ``camera``
+        is given, raw pixels otherwise) to fretboard-plane (x, y) mm.
+    camera : Camera or None
+    pose : Pose or None
+        Neck -> camera, when the camera is known.
+    rms_px : float
+        Reprojection RMS of the marked points, px.
+    """
+
+    H_img_to_neck: np.ndarray
+    camera: Camera | None
+    pose: Pose | None
+    rms_px: float
+    n_points: int = 0
+    extra: dict = field(default_factory=dict, compare=False)
+
+
+def register_points(points: list, neck: NeckGeometry, camera: Camera | None = None, *,
+                    image_size=None, where: str = "$.points") -> Registration:
+    """Register a photo from marked fret and string points.
+
+    Parameters
+    ----------
+    points : list of dict
+        ``{"kind", "fret"?, "edge"?, "string"?, "xy_px": [x, y]}`` (module doc).
+    neck : NeckGeometry
+    camera : Camera, optional
+        Known camera: undistort, and solve the neck pose too.
+    image_size : (width, height), optional
+        For an unknown camera: the photo's size. The camera is then modelled
+        as a pinhole with square pixels, the principal point at the image
+        centre, no distortion and unknown focal length, fitted with the pose
+        (``cv2.calibrateCamera`` on the one view). This constrains the
+        fretboard-plane mapping far better than a free homography when the
+        points lie on two lines (one edge, the nut). Without it, a free
+        homography is fitted.
+
+    Raises
+    ------
+    InputError
+        Fewer than 4 points, or all on one line.
+    """
+    import cv2
+
+    if len(points) < 4:
+        raise InputError(f"{len(points)} points marked; need at least 4", field=where,
+                         fix="mark fret wires along one fretboard edge and the strings at the nut")
+    P = np.array([neck_point_mm(p, neck, where=f"{where}[{k}]") for k, p in enumerate(points)])
+    uv = np.array([p["xy_px"] for p in points], float).reshape(-1, 2)
+    q = P[:, :2] - P[:, :2].mean(0)
+    sv = np.linalg.svd(q, compute_uv=False)
+    if sv[1] < 1e-3 * sv[0]:
+        raise InputError("all marked points lie on one line of the fretboard", field=where,
+                         fix="mark fret wires along one edge AND the strings at the nut")
+    extra = {"plane_z_mm": 0.0}
+    if camera is None and image_size is not None:
+        camera = _estimate_camera(P, uv, image_size)
+        extra["camera_estimated"] = True
+        extra["f_px"] = camera.fx
+    uv_i = camera.undistort_px(uv) if camera is not None else uv
+    pose, rms = None, None
+    if camera is not None:
+        pose, rms = pose_from_correspondences(P, uv, camera)
+        R, t = pose.R, np.asarray(pose.tvec_mm, float)
+        H = np.linalg.inv(camera.K @ np.column_stack([R[:, 0], R[:, 1], t]))   # ideal px -> plane
+        H /= H[2, 2]
+    else:
+        H, _ = cv2.findHomography(uv_i, P[:, :2], 0)
+        if H is None:
+            raise InputError("could not fit a homography to the marked points", field=where)
+        pr = cv2.perspectiveTransform(P[:, :2].reshape(-1, 1, 2), np.linalg.inv(H)).reshape(-1, 2)
+        rms = float(np.sqrt(np.mean(np.sum((pr - uv) ** 2, 1))))
+    return Registration(H, camera, pose, float(rms), len(points), extra)
+
+
+def _estimate_camera(P, uv, image_size) -> Camera:
+    """Focal length (square pixels, centred principal point, no distortion) and pose
+    from one planar view; the best of a few starting focal lengths."""
+    import cv2
+
+    W, H = int(image_size[0]), int(image_size[1])
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
+             | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
+    best = None
+    for f0 in (0.6, 1.0, 1.6):
+        K0 = np.array([[f0 * W, 0, (W - 1) / 2], [0, f0 * W, (H - 1) / 2], [0, 0, 1.0]])
+        try:
+            rms, K, _, _, _ = cv2.calibrateCamera([P.astype(np.float32)], [uv.astype(np.float32)], (W, H),
+                                                  K0, np.zeros(5), flags=flags)
+        except cv2.error:
+            continue
+        if np.isfinite(rms) and K[0, 0] > 0 and (best is None or rms < best[0]):
+            best = (rms, K)
+    if best is None:
+        raise InputError("could not fit a camera to the marked points", field="$.points",
+                         fix="mark more points (both fretboard edges help)")
+    return Camera(best[1], np.zeros(5), (W, H), {"estimated": True})
+
+
+def image_to_neck_mm(uv, reg: Registration) -> np.ndarray:
+    """Image points (N, 2) px -> fretboard-plane points (N, 2) mm (x, y)."""
+    import cv2
+
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    if reg.pose is not None:
+        # Ray through the undistorted pixel, intersected with the string plane.
+        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), reg.camera.K, reg.camera.dist).reshape(-1, 2)
+        rays = np.column_stack([n, np.ones(len(n))])
+        R, t = reg.pose.R, np.asarray(reg.pose.tvec_mm, float)
+        o = -R.T @ t                      # camera centre, neck frame
+        d = rays @ R                      # ray directions in the neck frame (R^T r)
+        z0 = float(reg.extra.get("plane_z_mm", 0.0))
+        s = (z0 - o[2]) / d[:, 2]
+        return (o[None, :] + s[:, None] * d)[:, :2]
+    uvi = reg.camera.undistort_px(uv) if reg.camera is not None else uv
+    return cv2.perspectiveTransform(uvi.reshape(-1, 1, 2), reg.H_img_to_neck).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class StringFret:
+    """Where a fretboard point lies.
+
+    Attributes
+    ----------
+    string_index : int
+        0 = 6th (low E) .. 5 = 1st, as in chord files.
+    string_number : int
+        6..1, as players count.
+    fret : int
+        n for a point between fret wire n-1 and n (1 = first fret space);
+        0 behind the nut.
+    x_mm, y_mm : float
+        Neck-frame position.
+    on_board : bool
+        Inside the fretboard outline (between nut and last fret, within its width).
+    """
+
+    string_index: int
+    string_number: int
+    fret: int
+    x_mm: float
+    y_mm: float
+    on_board: bool
+
+
+def neck_to_string_fret(x_mm: float, y_mm: float, neck: NeckGeometry) -> StringFret:
+    """(string, fret) of a fretboard-plane point."""
+    x, y = float(x_mm), float(y_mm)
+    L = neck.scale_length_mm
+    if x <= 0:
+        fret = 0
+    elif x >= L:
+        fret = neck.n_frets + 1
+    else:
+        fret = int(np.ceil(-12.0 * np.log2(1.0 - x / L) - 1e-9))
+    spacing = neck.nut_spacing_mm + max(x, 0.0) / L * (neck.saddle_spacing_mm - neck.nut_spacing_mm)
+    s = int(np.clip(np.rint((y / spacing + 0.5) * (N_STRINGS - 1)), 0, N_STRINGS - 1))
+    on = 0 < x <= float(neck.fret_x(neck.n_frets)) and abs(y) <= float(neck.half_width(max(x, 0.0)))
+    return StringFret(s, N_STRINGS - s, fret, x, y, bool(on))
+
+
+def image_to_string_fret(uv, reg: Registration, neck: NeckGeometry) -> list:
+    """Image points (N, 2) px -> list of :class:`StringFret`."""
+    return [neck_to_string_fret(x, y, neck) for x, y in image_to_neck_mm(uv, reg)]
