@@ -149,7 +149,7 @@ def test_cli_with_player_file(tmp_path, synth, capsys):
     # the bigger hand's segments are longer: index proximal phalanx (MCP 5 -> PIP 6)
     seg = lambda ph: np.linalg.norm(np.subtract(ph["landmarks_mm"][6], ph["landmarks_mm"][5]))  # noqa: E731
     assert seg(truth["photos"][0]) == pytest.approx(seg(synth.truth["photos"][0]) * 196.0 / 178.0, rel=1e-6)
-    (tmp_path / "bad.json").write_text('{"format": "vpcalib.core.player", "version": 1}')
+    (tmp_path / "bad.json").write_text('{"format": "vpcalib.player", "version": 1}')
     rc = main(["synth", "--player", str(tmp_path / "bad.json"), "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert rc == 2 and "bad.json" in err and "Traceback" not in err

@@ -4,7 +4,7 @@ A synthetic player is the ground truth of every end-to-end test: its chords'
 true poses are the core's energy minima under its θ. The player file
 (``data_schema/player.schema.json``) lets a user make other players::
 
-    {"format": "vpcalib.core.player", "version": 1, "name": "...",
+    {"format": "vpcalib.player", "version": 1, "name": "...",
      "hand_length_mm": 185.0,
      "hand": {...optional HandGeometry: segments_mm, bases_mm, rom_deg...},
      "params": {...EnergyParams fields...}}
@@ -33,7 +33,7 @@ class Player:
     params: EnergyParams
 
     def to_json(self) -> dict:
-        return {"format": "vpcalib.core.player", "version": 1, "name": self.name,
+        return {"format": "vpcalib.player", "version": 1, "name": self.name,
                 "hand_length_mm": float(self.hand_length_mm), "hand": self.hand.to_json(),
                 "params": self.params.to_json()}
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from vpcalib import __version__
 from vpcalib.core._jax import jax, jnp
+from vpcalib.core.batch import bucket_size, chunk_starts, pad_rows
 from vpcalib.core.chords import Analysis, ChordPosition, analyse, stack_targets
 from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, angles_rad, hand_from_length
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
@@ -25,9 +26,11 @@ from vpcalib.core.solve import LevenbergMarquardt, Solution, minimize_batch
 #: A position whose pressing fingertip misses its target by more than this
 #: (mm) is ``unreachable``.
 TIP_TOLERANCE_MM = 1.5
-#: Positions are solved in batches of this size (the last padded), so one
-#: compiled program serves a library of any length.
+#: Positions are solved in batches of at most this size, each padded to
+#: BUCKET_QUANTUM times a power of two (:mod:`vpcalib.core.batch`), so a few
+#: compiled programs serve libraries and selections of any length.
 BATCH = 64
+BUCKET_QUANTUM = 8
 
 
 def solve_positions(analyses: list[Analysis], params: EnergyParams, hand: HandGeometry,
@@ -40,14 +43,14 @@ def solve_positions(analyses: list[Analysis], params: EnergyParams, hand: HandGe
     if not ok:
         raise ValueError("no valid chord position to solve")
     parts = []
-    for start in range(0, len(ok), BATCH):
-        chunk = [a.targets for a in ok[start:start + BATCH]]
+    size = bucket_size(len(ok), BUCKET_QUANTUM, BATCH)
+    for start in chunk_starts(len(ok), size):
+        chunk = [a.targets for a in ok[start:start + size]]
         n = len(chunk)
-        chunk = chunk + [chunk[-1]] * (min(BATCH, len(ok)) - n) if len(ok) >= BATCH else chunk
-        sol = minimize_batch(params, stack_targets(chunk), hand, solver)
+        sol = minimize_batch(params, stack_targets(pad_rows(chunk, size)), hand, solver)
         parts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol))
         if progress:
-            progress(min(start + BATCH, len(ok)), len(ok))
+            progress(min(start + size, len(ok)), len(ok))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
 
 

@@ -47,6 +47,7 @@ from functools import partial
 import numpy as np
 
 from vpcalib.core._jax import jax, jnp
+from vpcalib.core.batch import bucket_size, pad_rows
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, pack, unpack
 from vpcalib.core.lm import box_lm
 from vpcalib.core.solve import box_bounds
@@ -746,11 +747,7 @@ def _stack(items):
 
 
 def _pad(n: int) -> int:
-    # powers of two from BATCH_QUANTUM: few distinct shapes, few compilations
-    m = BATCH_QUANTUM
-    while m < n:
-        m *= 2
-    return m
+    return bucket_size(n, BATCH_QUANTUM)
 
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
@@ -865,10 +862,7 @@ _CHAIN = ((2, 3, 4), (6, 7, 8), (10, 11, 12), (14, 15, 16), (18, 19, 20))
 def _best_of(rows, ys, vis1, owner, out, hand, camera, opts, warmup=True):
     """Run the batch; per photo keep the lowest cost (also against ``out``)."""
     n = len(rows)
-    pad = _pad(n) - n
-    rows = rows + [rows[-1]] * pad
-    ys = ys + [ys[-1]] * pad
-    vis1 = vis1 + [vis1[-1]] * pad
+    rows, ys, vis1 = (pad_rows(x, _pad(n)) for x in (rows, ys, vis1))
     res = fit_photos(jnp.asarray(np.stack(ys)), _stack(rows), hand, camera, opts,
                      warmup_visible=jnp.asarray(np.stack(vis1)), warmup=warmup)
     res = jax.tree_util.tree_map(np.asarray, res)
@@ -1040,7 +1034,7 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
                          "segment lengths not fitted: no photo with a known neck and a pressing finger", chosen)
     n = len(use)
     pad = _pad(n) - n
-    idx = use + [use[-1]] * pad
+    idx = pad_rows(use, n + pad)
     n_views = max(p.n_views for p in inputs)
     obs = _stack([inputs[k].obs(n_views) for k in idx])
     y0 = jnp.asarray(np.stack([first[k].y for k in idx]))

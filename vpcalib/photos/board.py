@@ -2,7 +2,7 @@
 
 A board spec (``data_schema/board.schema.json``) is a small JSON file::
 
-    {"format": "vpcalib.photos.board", "version": 1,        # both optional
+    {"format": "vpcalib.board", "version": 1,        # both optional
      "squares_x": 9, "squares_y": 6, "square_mm": 25.0, "marker_mm": 18.0,
      "dictionary": "DICT_5X5_100", "legacy": false}
 
@@ -82,7 +82,7 @@ class BoardSpec:
                 f"{self.marker_mm:g} mm, {self.dictionary}{', legacy' if self.legacy else ''}")
 
     def to_json(self) -> dict:
-        return {"format": "vpcalib.photos.board", "version": 1, **asdict(self)}
+        return {"format": "vpcalib.board", "version": 1, **asdict(self)}
 
 
 def parse_board(arg) -> BoardSpec:

@@ -5,7 +5,7 @@ centre of the top-left pixel); a pose maps neck (or board) frame points to the
 camera frame, ``X_cam = R @ X + t`` with t in mm; distortion is OpenCV's
 ``(k1, k2, p1, p2, k3)``. The camera file (``data_schema/camera.schema.json``)::
 
-    {"format": "vpcalib.photos.camera", "version": 1,
+    {"format": "vpcalib.camera", "version": 1,
      "image_size": [width_px, height_px],
      "K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]],
      "dist": [k1, k2, p1, p2, k3],
@@ -164,7 +164,7 @@ class Camera:
         return cv2.undistortPoints(uv, self.K, self.dist, P=self.K).reshape(-1, 2)
 
     def to_json(self) -> dict:
-        d = {"format": "vpcalib.photos.camera", "version": 1,
+        d = {"format": "vpcalib.camera", "version": 1,
              "image_size": [int(self.image_size[0]), int(self.image_size[1])],
              "K": [[float(v) for v in row] for row in self.K],
              "dist": [float(v) for v in self.dist]}

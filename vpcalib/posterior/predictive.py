@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vpcalib.core._jax import jax, jnp
+from vpcalib.core.batch import bucket_size, chunk_starts, pad_array
 from vpcalib.core.chords import analyse, stack_targets
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import angles_rad
@@ -29,8 +30,10 @@ from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
 from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
 from vpcalib.posterior.run import load_draws
 
-#: Problems per compiled call (the last padded): one program for any size.
+#: Problems per compiled call, at most; a call is padded to BUCKET_QUANTUM
+#: times a power of two (:mod:`vpcalib.core.batch`): few programs for any size.
 CHUNK = 256
+BUCKET_QUANTUM = 16
 
 
 @dataclass(frozen=True)
@@ -72,14 +75,12 @@ def predict_draws(problem, theta: np.ndarray, targets_list, hand, solver=None) -
     c_idx = np.repeat(np.arange(C), M)
     m_idx = np.tile(np.arange(M), C)
     n = C * M
-    size = min(CHUNK, n)
+    size = bucket_size(n, BUCKET_QUANTUM, CHUNK)
     out_a, out_palm, out_conv = [], [], []
-    for s in range(0, n, size):
+    for s in chunk_starts(n, size):
         ci, mi = c_idx[s:s + size], m_idx[s:s + size]
         k = len(ci)
-        if k < size:  # pad to the compiled size
-            ci = np.concatenate([ci, np.full(size - k, ci[-1])])
-            mi = np.concatenate([mi, np.full(size - k, mi[-1])])
+        ci, mi = pad_array(ci, size), pad_array(mi, size)
         p = jax.tree_util.tree_map(lambda x: x[mi], params)
         t = jax.tree_util.tree_map(lambda x: x[ci], tg)
         sol = minimize_batch(p, t, hand, solver, params_batched=True)

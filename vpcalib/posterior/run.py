@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.core._jax import jax, jnp
+from vpcalib.core.batch import chunk_starts, pad_array
 from vpcalib.core.errors import InputError
 from vpcalib.sampling.chain import (ChainReport, SamplerSettings, autocorr_time, convergence, flat_draws, read_chain, read_metadata, run_chain)
 from vpcalib import __version__
@@ -205,11 +206,10 @@ class BatchedLogPosterior:
         if self.chunk is None:
             return fn(theta)
         out = []
-        for s in range(0, theta.shape[0], self.chunk):
+        for s in chunk_starts(theta.shape[0], self.chunk):
             block = theta[s:s + self.chunk]
             k = block.shape[0]
-            if k < self.chunk:
-                block = np.concatenate([block, np.repeat(block[-1:], self.chunk - k, axis=0)])
+            block = pad_array(block, self.chunk)
             out.append(jax.tree_util.tree_map(lambda a: a[:k], self._split(fn, kind, block)))
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *out)
 
