@@ -34,12 +34,12 @@ def main():
     args = ap.parse_args()
 
     from vpcalib.core._jax import jax, jnp
-    from vpcalib.measure import fit as F
-    from vpcalib.photos.camera import Camera
     from vpcalib.core.chords import load_library, select
     from vpcalib.core.hand import HandGeometry
-    from vpcalib.measure.folder import MeasureOptions, measure_folder
     from vpcalib.core.player import default_player
+    from vpcalib.measure import fit as F
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.photos.camera import Camera
     from vpcalib.photos.synth import RenderSettings, render_synthetic_set
 
     ids = list(DEFAULT_CHORDS[:args.chords])

@@ -44,11 +44,17 @@ def main(argv=None):
 
     from vpcalib.core._jax import jnp
     from vpcalib.core.chords import load_library, select
-    from vpcalib.motion.animate import (_landmarks_energy, frame_times, parse_progression,
-                                plan_progression, poses_at, poses_from_table)
     from vpcalib.core.params import paper
-    from vpcalib.photos.render_cv import renderer_for
     from vpcalib.core.table import build_table
+    from vpcalib.motion.animate import (
+        _landmarks_energy,
+        frame_times,
+        parse_progression,
+        plan_progression,
+        poses_at,
+        poses_from_table,
+    )
+    from vpcalib.photos.render_cv import renderer_for
 
     chords = ["C", "G", "Am", "F"]
     table = build_table(select(load_library("builtin"), chords), paper())

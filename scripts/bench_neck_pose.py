@@ -30,13 +30,13 @@ def main():
 
     import cv2
 
-    from vpcalib.photos.camera import Pose, pose_error
     from vpcalib.core.chords import analyse, load_library
     from vpcalib.core.energy import unpack
     from vpcalib.core.neck import NeckGeometry
-    from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers
     from vpcalib.core.player import default_player
     from vpcalib.core.solve import initial_guess
+    from vpcalib.photos.camera import Pose, pose_error
+    from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers
     from vpcalib.photos.synth import default_camera, render_synthetic_set
 
     player, neck, cam = default_player(), NeckGeometry(), default_camera()

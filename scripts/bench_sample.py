@@ -58,10 +58,17 @@ def main():
 
     from vpcalib.calibration.calibrate import DEFAULT_CONFIG
     from vpcalib.core.player import default_player
-    from vpcalib.sampling.moves import default_moves, laplace_factor
-    from vpcalib.posterior.run import (DEFAULT_LAPLACE_WEIGHT, SMALL_SHARING, batched_log_posterior, default_walkers, initial_walkers,
-                                   single_log_posterior, synthetic_calibration)
+    from vpcalib.posterior.run import (
+        DEFAULT_LAPLACE_WEIGHT,
+        SMALL_SHARING,
+        batched_log_posterior,
+        default_walkers,
+        initial_walkers,
+        single_log_posterior,
+        synthetic_calibration,
+    )
     from vpcalib.sampling.chain import SamplerSettings
+    from vpcalib.sampling.moves import default_moves, laplace_factor
     from vpcalib.sampling.workers import available_cores, resolve_workers
 
     ids = CHORDS_12[:args.chords]

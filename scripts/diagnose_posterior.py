@@ -31,9 +31,9 @@ def main():
     args = ap.parse_args()
 
     from vpcalib.core.io import read_json
-    from vpcalib.sampling.moves import LaplaceMove, laplace_factor
     from vpcalib.posterior.run import batched_log_posterior, load_calibration
     from vpcalib.sampling.chain import SamplerSettings, read_chain, run_chain
+    from vpcalib.sampling.moves import LaplaceMove, laplace_factor
 
     calib = load_calibration(args.calibration)
     det = np.array([d["status"] == "determined" for d in read_json(args.calibration, "calibration")

@@ -31,8 +31,8 @@ def main(argv=None) -> int:
                     help="only rebuild reports/example from the files of an earlier --work run")
     a = ap.parse_args(argv)
 
-    from vpcalib.demo.pipeline import STAGES, DemoSettings, format_result, run_demo
     from vpcalib.core.io import write_json
+    from vpcalib.demo.pipeline import STAGES, DemoSettings, format_result, run_demo
     from vpcalib.report.build import build_report
 
     s = DemoSettings.small(a.seed) if a.small else DemoSettings.full(a.seed)

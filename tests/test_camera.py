@@ -5,10 +5,10 @@ import cv2
 import numpy as np
 import pytest
 
-from vpcalib.photos.board import BoardSpec, parse_board
-from vpcalib.photos.camera import Camera, calibrate_charuco, read_camera, write_camera, write_opencv_yaml
 from vpcalib.cli.main import main
 from vpcalib.core.errors import InputError
+from vpcalib.photos.board import BoardSpec, parse_board
+from vpcalib.photos.camera import Camera, calibrate_charuco, read_camera, write_camera, write_opencv_yaml
 from vpcalib.photos.synth import RenderSettings, board_camera_pose, default_camera, render_board_photo
 
 N_VIEWS = 10

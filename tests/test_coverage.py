@@ -25,10 +25,13 @@ import pytest
 from vpcalib.core.chords import analyse, load_library, select
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.player import random_player
-from vpcalib.sampling.moves import HMCMove, laplace_factor
-from vpcalib.posterior.run import batched_log_posterior, initial_walkers, synthetic_calibration
 from vpcalib.posterior.predictive import predict_draws
+from vpcalib.posterior.run import batched_log_posterior, initial_walkers, synthetic_calibration
 from vpcalib.sampling.chain import SamplerSettings, read_chain, run_chain
+from vpcalib.sampling.moves import HMCMove, laplace_factor
+
+#: The end-to-end tier: `bash scripts/test.sh -m 'not slow'` skips it; CI runs it.
+pytestmark = pytest.mark.slow
 
 N_PLAYERS = 20
 FIT = ["C", "G"]

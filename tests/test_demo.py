@@ -18,6 +18,9 @@ import pytest
 
 from vpcalib.demo.pipeline import STAGES, DemoSettings, run_demo
 
+#: The end-to-end tier: `bash scripts/test.sh -m 'not slow'` skips it; CI runs it.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 CAMERA_RMS_PX = 0.5
 ANGLE_RMS_DEG = 3.0

@@ -6,7 +6,16 @@ import pytest
 
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import analyse, select
-from vpcalib.core.energy import Args, energy, energy_f, energy_hessian, energy_terms, grad_energy_f, pack, residuals
+from vpcalib.core.energy import (
+    Args,
+    energy,
+    energy_f,
+    energy_hessian,
+    energy_terms,
+    grad_energy_f,
+    pack,
+    residuals,
+)
 from vpcalib.core.hand import forward_kinematics
 
 

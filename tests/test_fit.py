@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from vpcalib.core._jax import jax, jnp
-from vpcalib.measure import fit as F
 from vpcalib.core.hand import forward_kinematics, hand_from_length
+from vpcalib.measure import fit as F
 
 CHORDS = ("C", "G", "Am", "D", "E", "F", "A7", "Dm")
 NOISE_PX = 1.0

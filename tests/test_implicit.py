@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
+from vpcalib.calibration.calibrate import minima
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import analyse, load_library, select, stack_targets
-from vpcalib.calibration.calibrate import minima
 from vpcalib.core.implicit import fixed_point_residual, make_at_solution
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.player import default_player

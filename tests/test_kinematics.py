@@ -3,8 +3,17 @@ import numpy as np
 import pytest
 
 from vpcalib.core._jax import jnp
-from vpcalib.core.hand import (FINGER_SPLAY_DEG, R_NOMINAL, ROM_DEG, angles_rad, forward_kinematics,
-                          hand_from_length, landmarks_palm, normalise_angles, rotation_matrix)
+from vpcalib.core.hand import (
+    FINGER_SPLAY_DEG,
+    R_NOMINAL,
+    ROM_DEG,
+    angles_rad,
+    forward_kinematics,
+    hand_from_length,
+    landmarks_palm,
+    normalise_angles,
+    rotation_matrix,
+)
 from vpcalib.core.neck import NeckGeometry
 
 

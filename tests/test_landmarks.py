@@ -5,7 +5,14 @@ import numpy as np
 import pytest
 
 from vpcalib.core.errors import InputError
-from vpcalib.photos.landmarks import HIDDEN_WEIGHT, detect_markers, read_annotations, read_coco, read_csv, write_coco
+from vpcalib.photos.landmarks import (
+    HIDDEN_WEIGHT,
+    detect_markers,
+    read_annotations,
+    read_coco,
+    read_csv,
+    write_coco,
+)
 
 CHORDS = ("C", "G", "Am", "E")
 

@@ -5,11 +5,11 @@ where it cannot converge, and the result is still exact)."""
 import numpy as np
 import pytest
 
-from vpcalib.core._jax import jax, jnp
 from vpcalib.calibration.calibrate import DEFAULT_CONFIG, log_posterior, unpack_theta
+from vpcalib.core._jax import jax, jnp
 from vpcalib.core.continuation import near_minima
-from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
 from vpcalib.core.player import default_player
+from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
 from vpcalib.posterior.run import BatchedLogPosterior, initial_walkers, synthetic_calibration
 
 CHORDS = ["C", "G", "Am", "E"]

@@ -13,8 +13,8 @@ import shutil
 import numpy as np
 import pytest
 
-from vpcalib.photos.camera import Camera
 from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry
+from vpcalib.photos.camera import Camera
 
 CHORDS = ("C", "G", "Am", "E", "F")
 WRONG = {"chord_002_Am.view0.png": "Dm"}     # a shot (both views) labelled with the wrong chord
@@ -35,13 +35,13 @@ def _observed_dofs(vis):
 def run(tmp_path_factory, builtin_library):
     import cv2
 
-    from vpcalib.photos.camera import write_camera
-    from vpcalib.core.chords import select
     from vpcalib.cli.main import main
+    from vpcalib.core.chords import select
     from vpcalib.core.io import read_json
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.camera import write_camera
     from vpcalib.photos.landmarks import write_coco
     from vpcalib.photos.markers import SAT_MIN
-    from vpcalib.core.player import default_player
     from vpcalib.photos.synth import render_synthetic_set
 
     d = tmp_path_factory.mktemp("measure")

@@ -7,10 +7,28 @@ import pytest
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.energy import energy_f
 from vpcalib.core.errors import InputError
-from vpcalib.motion.animate import (HERMITE_M, MotionParams, animate_progression, cubic_range, end_velocities, evaluate,
-                            evaluate_derivative, frame_times, frames_to_json, generate_frames, hermite,
-                            hermite_coefficients, load_progression, paper_motion, parse_progression,
-                            plan_progression, poses_at, poses_from_table, straight_line, transition)
+from vpcalib.motion.animate import (
+    HERMITE_M,
+    MotionParams,
+    animate_progression,
+    cubic_range,
+    end_velocities,
+    evaluate,
+    evaluate_derivative,
+    frame_times,
+    frames_to_json,
+    generate_frames,
+    hermite,
+    hermite_coefficients,
+    load_progression,
+    paper_motion,
+    parse_progression,
+    plan_progression,
+    poses_at,
+    poses_from_table,
+    straight_line,
+    transition,
+)
 
 CHORDS = ["C", "G", "Am", "F", "D", "Em"]
 #: Chord changes of the E_f-dip test (open chords and the F barre, both ways).

@@ -3,17 +3,24 @@ import cv2
 import numpy as np
 import pytest
 
-from vpcalib.photos.camera import Pose, pose_error, write_camera
-from vpcalib.core.chords import analyse, load_library, select
 from vpcalib.cli.main import main
+from vpcalib.core.chords import analyse, load_library, select
 from vpcalib.core.energy import unpack
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.photos.neck_pose import (NeckMarker, NeckMarkerLayout, image_to_string_fret, neck_point_mm,
-                               neck_pose_from_markers, neck_poses_for_photos, neck_to_string_fret,
-                               register_points)
 from vpcalib.core.player import default_player
 from vpcalib.core.solve import initial_guess
+from vpcalib.photos.camera import Pose, pose_error, write_camera
+from vpcalib.photos.neck_pose import (
+    NeckMarker,
+    NeckMarkerLayout,
+    image_to_string_fret,
+    neck_point_mm,
+    neck_pose_from_markers,
+    neck_poses_for_photos,
+    neck_to_string_fret,
+    register_points,
+)
 from vpcalib.photos.synth import default_camera, render_synthetic_set
 
 

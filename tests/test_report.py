@@ -82,8 +82,9 @@ def test_angle_and_recovery_figures(hand):
 
 
 def test_compress_png_keeps_image():
-    from PIL import Image
     import io
+
+    from PIL import Image
 
     plt = R._plt()
     fig, ax = plt.subplots()

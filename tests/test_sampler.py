@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from vpcalib.core.errors import InputError
-from vpcalib.sampling.chain import (SamplerSettings, acceptance_from_chain, flat_draws, read_chain,
-                             read_metadata, report_from_file, run_chain)
+from vpcalib.sampling.chain import (
+    SamplerSettings,
+    acceptance_from_chain,
+    flat_draws,
+    read_chain,
+    read_metadata,
+    report_from_file,
+    run_chain,
+)
 
 # A child process running the sampler on a small correlated Gaussian (numpy
 # log-probability: quick to start, deterministic), printing each stored step.

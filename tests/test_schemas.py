@@ -63,8 +63,8 @@ def table_doc(builtin_library, hand, neck):
 def test_examples_validate(tmp_path, table_doc):
     from vpcalib.calibration.calibrate import make_config
     from vpcalib.core.chords import BUILTIN_PATH
-    from vpcalib.motion.animate import animate_progression, frames_to_json, load_progression, paper_motion
     from vpcalib.core.player import default_player
+    from vpcalib.motion.animate import animate_progression, frames_to_json, load_progression, paper_motion
     from vpcalib.photos.synth import default_camera
 
     examples = {

@@ -5,13 +5,13 @@ import cv2
 import numpy as np
 import pytest
 
-from vpcalib.photos.camera import Camera, Pose
-from vpcalib.core.chords import analyse, load_library, select
 from vpcalib.cli.main import main
+from vpcalib.core.chords import analyse, load_library, select
 from vpcalib.core.hand import forward_kinematics
-from vpcalib.photos.markers import MARKER_RADIUS_MM, MARKERS, TONE_SPLIT_V, classify_hsv, order_finger
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.player import default_player, save_player
+from vpcalib.photos.camera import Camera, Pose
+from vpcalib.photos.markers import MARKER_RADIUS_MM, MARKERS, TONE_SPLIT_V, classify_hsv, order_finger
 from vpcalib.photos.synth import read_truth, render_chord_photo, render_synthetic_set
 
 CHORDS = ["C", "G", "Am"]

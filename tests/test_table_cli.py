@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from vpcalib.core.chords import analyse, load_library
 from vpcalib.cli.main import main
+from vpcalib.core.chords import analyse, load_library
 from vpcalib.core.io import read_json
 
 

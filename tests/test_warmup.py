@@ -5,8 +5,14 @@ import signal
 import numpy as np
 import pytest
 
-from vpcalib.sampling.warmup import (Adaptation, WarmupSettings, metric_from_draws, n_leapfrog_for, warm_up,
-                            windows_for)
+from vpcalib.sampling.warmup import (
+    Adaptation,
+    WarmupSettings,
+    metric_from_draws,
+    n_leapfrog_for,
+    warm_up,
+    windows_for,
+)
 
 
 def test_metric_from_gaussian_draws():

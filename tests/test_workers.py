@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from vpcalib.core.player import random_player
-from vpcalib.posterior.run import BatchedLogPosterior, batched_log_posterior, initial_walkers, synthetic_calibration
+from vpcalib.posterior.run import (
+    BatchedLogPosterior,
+    batched_log_posterior,
+    initial_walkers,
+    synthetic_calibration,
+)
 from vpcalib.sampling.workers import HelperPool, available_cores, resolve_workers
 
 W = 6  # the shapes the posterior and coverage tests compile: (6, P) and, in two parts, (3, P)

@@ -51,11 +51,11 @@ from vpcalib.core.chords import ChordTargets, analyse, load_library, stack_targe
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, hand_from_length
+from vpcalib.core.implicit import argmin_batch, make_at_solution
+from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.params import ALPHA_MASK, BETA_MASK, PALM_NAMES, EnergyParams, load_params
 from vpcalib.core.solve import POLISHED, LevenbergMarquardt, initial_guess
-from vpcalib.core.implicit import argmin_batch, make_at_solution
-from vpcalib.core.io import read_json
 
 WEIGHT_FIELDS = ("alpha", "beta", "gamma", "eta", "palm_kappa")
 #: (field, index) of the weight whose group is held fixed (the gauge).

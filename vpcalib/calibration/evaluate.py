@@ -5,7 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from vpcalib.calibration.calibrate import (COL_NAMES, GAUGE_ENTRY, angle_errors_deg, build_problem, pack_theta, rms)
+
+from vpcalib.calibration.calibrate import (
+    COL_NAMES,
+    GAUGE_ENTRY,
+    angle_errors_deg,
+    build_problem,
+    pack_theta,
+    rms,
+)
 from vpcalib.core.hand import FINGER_NAMES, HandGeometry
 from vpcalib.core.params import EnergyParams
 

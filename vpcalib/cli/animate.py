@@ -1,10 +1,18 @@
 """``vpcalib animate``: a chord progression as frames and a preview video."""
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import SEGMENT_RATIOS
 from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.motion.animate import (MotionParams, animate_progression, frames_to_json, load_progression, load_table, paper_motion)
+from vpcalib.motion.animate import (
+    MotionParams,
+    animate_progression,
+    frames_to_json,
+    load_progression,
+    load_table,
+    paper_motion,
+)
 from vpcalib.motion.plots import save_animation
 from vpcalib.photos.render_cv import renderer_for, write_video
 

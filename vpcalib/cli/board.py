@@ -1,5 +1,6 @@
 """``vpcalib board``: printable ChArUco board and neck-marker strips at true scale."""
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
 from vpcalib.photos.board import parse_board, write_printables
 

@@ -1,5 +1,6 @@
 """``vpcalib calibrate``: fit a⁰ and the energy weights to measured chord poses."""
 from __future__ import annotations
+
 from vpcalib.calibration import calibrate as cal
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json, write_json

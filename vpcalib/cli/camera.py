@@ -10,6 +10,7 @@ A photo that cannot be used gets one line on stderr and the rest are still
 processed; the exit status is non-zero only when nothing usable remains.
 """
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.neck import NeckGeometry

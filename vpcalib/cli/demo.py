@@ -1,7 +1,8 @@
 """``vpcalib demo``: the whole pipeline on a built-in synthetic player."""
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
-from vpcalib.demo.pipeline import DemoSettings, STAGES, format_result, run_demo
+from vpcalib.demo.pipeline import STAGES, DemoSettings, format_result, run_demo
 
 
 def add_parser(sub):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
 from vpcalib.core.errors import InputError
 
 #: Sub-commands, in pipeline order, and the module that implements each.

@@ -1,5 +1,6 @@
 """``vpcalib measure``: photos of a still hand -> measured joint angles per photo."""
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.measure.folder import MeasureOptions, format_summary, measure_folder

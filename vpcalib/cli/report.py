@@ -1,5 +1,6 @@
 """``vpcalib report``: one HTML file and one PDF with every stage's figures."""
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
 from vpcalib.report.build import build_report
 

@@ -1,5 +1,6 @@
 """``vpcalib sample``: emcee posterior of a calibration, persisted to HDF5."""
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, load_calibration, sample_posterior
 from vpcalib.sampling.chain import SamplerSettings

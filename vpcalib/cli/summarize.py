@@ -1,5 +1,6 @@
 """``vpcalib summarize``: a posterior chain -> posterior.json (medians, intervals, τ)."""
 from __future__ import annotations
+
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.posterior.plots import corner_plot, tau_plot, trace_plot

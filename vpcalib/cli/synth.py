@@ -1,10 +1,11 @@
 """``vpcalib synth``: synthetic chord photos and ChArUco board photos with ground truth."""
 from __future__ import annotations
+
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.player import load_player, save_player
 from vpcalib.photos.board import parse_board
-from vpcalib.photos.synth import RenderSettings, VIEW_POSES, default_camera, render_synthetic_set
+from vpcalib.photos.synth import VIEW_POSES, RenderSettings, default_camera, render_synthetic_set
 
 
 def add_parser(sub):

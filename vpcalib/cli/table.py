@@ -1,5 +1,6 @@
 """``vpcalib table``: the chord-pose table of a library under a parameter set."""
 from __future__ import annotations
+
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry, hand_from_length

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets
+from vpcalib.core.energy import pack, palm_prior_mean
 from vpcalib.core.hand import FINGER_SPLAY_DEG, HandGeometry, palm_rotation
 from vpcalib.core.params import EnergyParams
-from vpcalib.core.energy import pack, palm_prior_mean
 
 DIP_PIP_RATIO = 2.0 / 3.0
 _BISECT_STEPS = 30

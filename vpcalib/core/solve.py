@@ -18,13 +18,23 @@ from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
 
+from vpcalib.core import ik
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets
-from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, Args, EnergyTerms, energy, energy_hessian, energy_terms, residuals, unpack
+from vpcalib.core.energy import (
+    N_ANGLES,
+    N_UNKNOWNS,
+    Args,
+    EnergyTerms,
+    energy,
+    energy_hessian,
+    energy_terms,
+    residuals,
+    unpack,
+)
 from vpcalib.core.hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
-from vpcalib.core.params import EnergyParams
-from vpcalib.core import ik
 from vpcalib.core.lm import box_lm
+from vpcalib.core.params import EnergyParams
 
 
 @dataclass(frozen=True)

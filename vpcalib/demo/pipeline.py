@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
 from vpcalib.calibration import calibrate as cal
 from vpcalib.calibration.calibrate import load_problem
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
@@ -39,7 +40,13 @@ from vpcalib.core.params import load_params
 from vpcalib.core.player import default_player
 from vpcalib.core.table import build_table
 from vpcalib.measure.folder import MeasureOptions, measure_folder
-from vpcalib.motion.animate import (animate_progression, frames_to_json, load_progression, load_table, paper_motion)
+from vpcalib.motion.animate import (
+    animate_progression,
+    frames_to_json,
+    load_progression,
+    load_table,
+    paper_motion,
+)
 from vpcalib.photos.board import BoardSpec
 from vpcalib.photos.camera import calibrate_charuco, list_images, read_camera, write_camera
 from vpcalib.photos.render_cv import renderer_for, write_video

@@ -49,9 +49,16 @@ import numpy as np
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import bucket_size, pad_rows
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, pack, unpack
+from vpcalib.core.hand import (
+    N_LANDMARKS,
+    R_NOMINAL,
+    TIP_LANDMARKS,
+    HandGeometry,
+    forward_kinematics,
+    landmarks_palm,
+)
 from vpcalib.core.lm import box_lm
 from vpcalib.core.solve import box_bounds
-from vpcalib.core.hand import (N_LANDMARKS, R_NOMINAL, TIP_LANDMARKS, HandGeometry, forward_kinematics, landmarks_palm)
 
 #: Hand-shape unknowns of :func:`fit_hand`: log global scale, log factor per finger.
 N_HAND = 6

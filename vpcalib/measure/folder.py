@@ -37,9 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vpcalib.core.chords import analyse, load_library
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import FINGER_NAMES, LANDMARK_NAMES, TIP_LANDMARKS, HandGeometry, hand_from_length
-from vpcalib.core.chords import analyse, load_library
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure import fit as F

@@ -54,8 +54,8 @@ from vpcalib.core._jax import jax, jnp
 from vpcalib.core.energy import energy_f, grad_energy_f
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry, forward_kinematics
-from vpcalib.core.params import EnergyParams
 from vpcalib.core.io import read_json, validate
+from vpcalib.core.params import EnergyParams
 
 #: Cubic Hermite basis, rows multiplying [t³, t², t, 1], columns [A₀, A₁, V₀, V₁].
 #: Third row corrected from the seed's misprinted "0 0 1 1" (see module doc).

@@ -19,14 +19,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, angles_rad  # noqa: E402
-from vpcalib.core.neck import N_STRINGS, NeckGeometry  # noqa: E402
-from vpcalib.photos.render_cv import BONES  # noqa: E402
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.energy import energy_f
+from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, angles_rad  # noqa: E402
 from vpcalib.core.io import atomic_write_bytes
+from vpcalib.core.neck import N_STRINGS, NeckGeometry  # noqa: E402
 from vpcalib.motion.animate import evaluate, paper_motion, poses_from_table, straight_line, transition
-from vpcalib.photos.render_cv import write_video
+from vpcalib.photos.render_cv import (
+    BONES,  # noqa: E402
+    write_video,
+)
 
 FINGER_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple")
 

@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.core.errors import InputError
-from vpcalib.core.io import validate
+from vpcalib.core.io import atomic_write_bytes, validate, write_json
 from vpcalib.photos.aruco import aruco_dictionary
-from vpcalib.core.io import atomic_write_bytes, write_json
 from vpcalib.photos.neck_pose import NeckMarkerLayout, strip_images
 
 

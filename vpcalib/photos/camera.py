@@ -26,8 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.core.errors import InputError
-from vpcalib.core.io import read_json, write_json
-from vpcalib.core.io import atomic_write_bytes
+from vpcalib.core.io import atomic_write_bytes, read_json, write_json
 
 
 @dataclass(frozen=True)

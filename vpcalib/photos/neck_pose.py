@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vpcalib.photos.camera import Camera, Pose
 from vpcalib.core.errors import InputError
-from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.core.io import read_json
+from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.aruco import aruco_dictionary
+from vpcalib.photos.camera import Camera, Pose
 
 NECK_DICTIONARY = "DICT_4X4_50"
 NECK_MARKER_MM = 18.0

@@ -32,8 +32,6 @@ from pathlib import Path
 
 import numpy as np
 
-from vpcalib.photos.camera import Camera, Pose
-from vpcalib.photos.markers import MARKER_RADIUS_MM, MARKERS
 from vpcalib.core.chords import analyse, stack_targets
 from vpcalib.core.hand import forward_kinematics
 from vpcalib.core.io import atomic_write_bytes, read_json, write_json
@@ -41,7 +39,9 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
 from vpcalib.photos.aruco import aruco_dictionary
 from vpcalib.photos.board import BoardSpec, board_image
-from vpcalib.photos.neck_pose import NeckMarkerLayout, STRIP_WIDTH_MM
+from vpcalib.photos.camera import Camera, Pose
+from vpcalib.photos.markers import MARKER_RADIUS_MM, MARKERS
+from vpcalib.photos.neck_pose import STRIP_WIDTH_MM, NeckMarkerLayout
 
 #: Default image size (width, height) px.
 IMAGE_SIZE = (1280, 960)

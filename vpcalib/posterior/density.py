@@ -22,12 +22,19 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from vpcalib.calibration.calibrate import (
+    WEIGHT_FIELDS,
+    _split_residuals,
+    log_prior,
+    minima_sensitivity,
+    solve_minima,
+    unpack_theta,
+)
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.continuation import Anchor, certified, make_anchor, near_minima
 from vpcalib.core.energy import Args, energy
-from vpcalib.core.solve import POLISHED, newton_refine, solve_y
-from vpcalib.calibration.calibrate import (WEIGHT_FIELDS, _split_residuals, log_prior, minima_sensitivity, solve_minima, unpack_theta)
 from vpcalib.core.implicit import make_at_solution
+from vpcalib.core.solve import POLISHED, newton_refine, solve_y
 
 #: Exact Newton steps for a chord the corrector could not certify.
 NEWTON_STEPS = 6

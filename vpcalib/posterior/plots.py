@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES
 
 

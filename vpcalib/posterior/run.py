@@ -25,18 +25,31 @@ from pathlib import Path
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
-from vpcalib.core.batch import chunk_starts, pad_array
-from vpcalib.core.errors import InputError
-from vpcalib.sampling.chain import (ChainReport, SamplerSettings, autocorr_time, convergence, flat_draws, read_chain, read_metadata, run_chain)
 from vpcalib import __version__
 from vpcalib.calibration import calibrate as cal
 from vpcalib.calibration.calibrate import load_problem, log_posterior
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.batch import chunk_starts, pad_array
 from vpcalib.core.chords import load_library, select
+from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.player import Player
 from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
-from vpcalib.sampling.chain import (MCMC_GROUP, _deferred_interrupts, acceptance_from_chain, min_walkers, write_metadata)
+from vpcalib.sampling.chain import (
+    MCMC_GROUP,
+    ChainReport,
+    SamplerSettings,
+    _deferred_interrupts,
+    acceptance_from_chain,
+    autocorr_time,
+    convergence,
+    flat_draws,
+    min_walkers,
+    read_chain,
+    read_metadata,
+    run_chain,
+    write_metadata,
+)
 from vpcalib.sampling.moves import HMCMove, default_moves, laplace_factor
 from vpcalib.sampling.warmup import Adaptation, WarmupSettings, n_leapfrog_for, warm_up
 from vpcalib.sampling.workers import HelperPool, resolve_workers

@@ -32,13 +32,20 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
 from vpcalib.calibration.calibrate import load_problem
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
 from vpcalib.core.chords import load_library, select
-from vpcalib.core.hand import HandGeometry, LANDMARK_NAMES, angles_rad
+from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry, angles_rad
 from vpcalib.core.io import atomic_write_bytes, read_json, write_json
 from vpcalib.core.table import build_table
-from vpcalib.motion.animate import (MotionParams, animate_progression, load_progression, paper_motion, progression_from_json)
+from vpcalib.motion.animate import (
+    MotionParams,
+    animate_progression,
+    load_progression,
+    paper_motion,
+    progression_from_json,
+)
 from vpcalib.motion.plots import angles_vs_time, chord_still_3d, energy_along_change
 from vpcalib.photos.render_cv import BONES
 from vpcalib.posterior.plots import corner_plot, predictive_bands, tau_plot, trace_plot

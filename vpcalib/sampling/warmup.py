@@ -36,13 +36,14 @@ own seed, so a resumed warm-up equals an uninterrupted one.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+
 from vpcalib.sampling.moves import HMCMove
 
 #: Default warm-up window lengths (steps): a short window finds the
