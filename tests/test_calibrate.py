@@ -224,3 +224,19 @@ def test_failed_photos_are_skipped_with_a_warning(noisy):
     assert prob.n_photos == len(TRAIN)
     assert "A7" not in prob.info.chord_ids
     assert any("skipped" in w and "no hand" in w for w in warns)
+
+
+def test_jaxopt_adjoint_gives_the_same_jacobian_and_fit(noisy):
+    # jaxopt's custom_fixed_point stays a working path (`vpcalib calibrate
+    # --adjoint jaxopt`): the same outer Jacobian as the structured VJP
+    prob = noisy["prob"]
+    res = noisy["res"]
+    prob_j = cal.build_problem(noisy["meas"], None, exclude=noisy["hold"], adjoint="jaxopt")
+    assert prob_j.info != prob.info                     # a different compiled program
+    y = cal.solve_minima(res.theta, prob)
+    j_s = np.asarray(cal._jacobian_at(jnp.asarray(res.theta), y, prob))
+    j_j = np.asarray(cal._jacobian_at(jnp.asarray(res.theta), y, prob_j))
+    assert np.any(j_s != 0)
+    np.testing.assert_allclose(j_j, j_s, rtol=0, atol=1e-8 * np.max(np.abs(j_s)))
+    with pytest.raises(InputError, match="adjoint"):
+        cal.build_problem(noisy["meas"], None, exclude=noisy["hold"], adjoint="unrolled")

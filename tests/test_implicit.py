@@ -100,24 +100,30 @@ def test_bound_angles_have_zero_derivative(setup):
 
 def test_vjp_equals_jaxopt_custom_fixed_point(setup):
     # the reverse pass written out (vpcalib.core.implicit.fixed_point_vjp) against
-    # jaxopt's own custom_fixed_point on the same fixed-point map, with bounds active
+    # jaxopt's own custom_fixed_point on the same fixed-point map, with bounds
+    # active; the jaxopt path is the one `vpcalib calibrate --adjoint jaxopt` runs
     from vpcalib.core._jaxopt import jaxopt
     from vpcalib.core.implicit import fixed_point_map
 
     pl, targets, y, w = setup["pl"], setup["targets"], setup["y_star"], setup["w"]
 
     @jaxopt.implicit_diff.custom_fixed_point(fixed_point_map, solve=jaxopt.linear_solve.solve_lu)
-    def reference(y_star, params, targets, hand):
+    def independent(y_star, params, targets, hand):
         return jax.lax.stop_gradient(y_star)
 
+    reference = make_at_solution(adjoint="jaxopt")
     at = make_at_solution()
 
     def loss(f, params):
         return jnp.sum(w * jax.vmap(f, in_axes=(0, None, 0, None))(y, params, targets, pl.hand))
 
+    g_ind = jax.jit(jax.grad(lambda p: loss(independent, p)))(pl.params)
     g_ref = jax.jit(jax.grad(lambda p: loss(reference, p)))(pl.params)
     g_got = jax.jit(jax.grad(lambda p: loss(at, p)))(pl.params)
     for name in ("a0", "alpha", "beta", "gamma", "eta", "palm_offset", "palm_kappa"):
         r, g = np.asarray(getattr(g_ref, name)), np.asarray(getattr(g_got, name))
         assert np.any(r != 0), name
         assert np.max(np.abs(g - r)) <= 1e-9 * max(1.0, np.max(np.abs(r))), name
+        np.testing.assert_array_equal(np.asarray(getattr(g_ind, name)), r)
+    with pytest.raises(ValueError, match="adjoint"):
+        make_at_solution(adjoint="unrolled")

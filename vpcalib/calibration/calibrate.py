@@ -51,7 +51,7 @@ from vpcalib.core.chords import ChordTargets, analyse, load_library, stack_targe
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, hand_from_length
-from vpcalib.core.implicit import argmin_batch, make_at_solution
+from vpcalib.core.implicit import ADJOINTS, argmin_batch, make_at_solution
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.params import ALPHA_MASK, BETA_MASK, PALM_NAMES, EnergyParams, load_params
@@ -198,9 +198,10 @@ def _layout(ref: EnergyParams, sharing: dict):
 class ProblemInfo:
     """Non-array facts about a problem (static under jit).
 
-    Only ``solver`` changes the computation (array shapes carry the rest), so
-    only it takes part in equality: problems on other chords, configs or
-    priors of the same sizes reuse compiled code.
+    Only ``solver`` and ``adjoint`` change the computation (array shapes carry
+    the rest), so only they take part in equality: problems on other chords,
+    configs or priors of the same sizes reuse compiled code. ``adjoint`` is
+    the implicit derivative's reverse pass (:data:`vpcalib.core.implicit.ADJOINTS`).
     """
 
     theta_names: tuple = field(compare=False)
@@ -208,6 +209,7 @@ class ProblemInfo:
     images: tuple = field(compare=False)
     config_json: str = field(compare=False)
     solver: LevenbergMarquardt = POLISHED
+    adjoint: str = "structured"
 
 
 @dataclass(frozen=True)
@@ -354,7 +356,7 @@ def _check_finite(arr, name, path, where):
 
 def build_problem(measurements: dict, config: dict | None = None, *, path: str = "<measurements>",
                   exclude: tuple | list = (), solver: LevenbergMarquardt | None = None,
-                  warnings: list | None = None) -> CalibrationProblem:
+                  warnings: list | None = None, adjoint: str = "structured") -> CalibrationProblem:
     """The calibration problem of a measurements document (training photos only).
 
     Parameters
@@ -369,6 +371,10 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
         Photo indices to leave out (held-out photos).
     warnings : list, optional
         Receives one string per photo skipped (status 'failed').
+    adjoint : {"structured", "jaxopt"}
+        Reverse pass of the inner minimum's implicit derivative: the
+        structured VJP (default, faster) or jaxopt's ``custom_fixed_point``
+        (:func:`vpcalib.core.implicit.make_at_solution`); same derivatives.
 
     Raises
     ------
@@ -379,6 +385,9 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
     cfg = make_config(config)
     warnings = [] if warnings is None else warnings
     solver = solver or POLISHED
+    if adjoint not in ADJOINTS:
+        raise InputError(f"unknown adjoint {adjoint!r}", field="--adjoint",
+                         fix=f"use one of {', '.join(ADJOINTS)}")
     hand, neck, lib_by_id = _context(measurements, path, warnings)
     ref = load_params(cfg["reference"])
     photos = _usable_photos(measurements, lib_by_id, neck, path, exclude, warnings)
@@ -408,7 +417,8 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
     tj = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
     info = ProblemInfo(theta_names=names, chord_ids=tuple(ids),
                        images=tuple(str(p.get("image", "")) for _, p, _ in photos),
-                       config_json=json.dumps(cfg, sort_keys=True), solver=solver)
+                       config_json=json.dumps(cfg, sort_keys=True), solver=solver,
+                       adjoint=adjoint)
     prob = CalibrationProblem(
         targets=targets, hand=hand, a_hat=tj(a_hat), palm_hat=tj(np.stack(palm_hat)), w_a=tj(w_a),
         w_palm=tj(np.stack(w_palm)), ref=ref, s={k: tj(v) for k, v in s.items()},
@@ -584,8 +594,7 @@ def minima_sensitivity(theta, y, problem: CalibrationProblem) -> jax.Array:
     No solver runs here: :func:`vpcalib.core.implicit.make_at_solution` returns y
     and differentiates the fixed-point condition at it.
     """
-
-    at = make_at_solution()
+    at = make_at_solution(adjoint=problem.info.adjoint)
 
     def one(yc, tc):
         _, vjp = jax.vjp(lambda th: at(yc, unpack_theta(th, problem), tc, problem.hand), theta)

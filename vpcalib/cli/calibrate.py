@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from vpcalib.calibration import calibrate as cal
 from vpcalib.core.errors import InputError
+from vpcalib.core.implicit import ADJOINTS
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.params import load_params
 
@@ -23,6 +24,10 @@ def add_parser(sub):
                         "comma-separated chord ids; they are not fitted, only predicted")
     p.add_argument("--seed", type=int, default=0, help="seed of the --holdout K choice")
     p.add_argument("--max-iter", type=int, default=None, help="outer iterations (default: config, 60)")
+    p.add_argument("--adjoint", choices=ADJOINTS, default="structured",
+                   help="reverse pass of the implicit gradient through each chord's minimum: "
+                        "'structured' (default; exact Hessian from the energy's structure) or "
+                        "'jaxopt' (jaxopt's custom_fixed_point; same gradients, slower)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(run=run)
     return p
@@ -41,7 +46,6 @@ def run(args) -> int:
     import sys
     import time
 
-
     meas = read_json(args.measurements, "measurements")
     cfg = cal.load_config(args.config)
     if args.max_iter is not None:
@@ -58,7 +62,7 @@ def run(args) -> int:
     cfg["holdout"] = sorted({meas["photos"][k]["chord"] for k in hold_idx})
     warnings: list = []
     problem = cal.build_problem(meas, cfg, path=str(args.measurements), exclude=hold_idx,
-                                warnings=warnings)
+                                warnings=warnings, adjoint=args.adjoint)
     quiet = args.quiet
     say = (lambda *a: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))  # noqa: E731
     for w in warnings:

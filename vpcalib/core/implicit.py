@@ -25,12 +25,19 @@ passes; here the matrix is built from :func:`vpcalib.core.energy.energy_hessian`
 checks it against jaxopt's own and against finite differences. One VJP
 serves both :func:`make_argmin` (solve, then differentiate) and
 :func:`make_at_solution` (differentiate a given minimum).
+
+jaxopt's own path stays selectable (``adjoint="jaxopt"``: its
+``custom_fixed_point`` with a dense LU solve on the same map), so the written
+-out pass can always be checked against the library it replaces; it gives
+the same derivatives to ~1e-10 and is the slower one (26 second-order passes
+against 10), so ``"structured"`` is the default.
 """
 from __future__ import annotations
 
 from functools import lru_cache
 
 from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jaxopt import jaxopt
 from vpcalib.core.chords import ChordTargets
 from vpcalib.core.energy import Args, energy, energy_hessian
 from vpcalib.core.hand import HandGeometry
@@ -40,6 +47,8 @@ from vpcalib.core.solve import POLISHED, LevenbergMarquardt, box_bounds, project
 #: Step s of the fixed-point map (normalised angles, mm, rad). Any s > 0 gives
 #: the same derivative on the free set; it only decides activeness at a bound.
 FIXED_POINT_STEP = 1e-3
+#: Reverse passes of the fixed point: the structured VJP written here, or jaxopt's.
+ADJOINTS = ("structured", "jaxopt")
 #: The inner solver for differentiation: the core LM with Newton polishing
 #: (:func:`vpcalib.core.solve.newton_polish`), so y* is a fixed point to rounding.
 ARGMIN_SOLVER = POLISHED
@@ -75,7 +84,7 @@ def fixed_point_vjp(y: jax.Array, params: EnergyParams, targets: ChordTargets, h
 
 
 @lru_cache(maxsize=None)
-def make_at_solution(step: float = FIXED_POINT_STEP):
+def make_at_solution(step: float = FIXED_POINT_STEP, adjoint: str = "structured"):
     """``at_solution(y_star, params, targets, hand) -> y_star`` with the implicit VJP.
 
     The forward pass returns ``y_star`` unchanged (it must already be the
@@ -84,7 +93,27 @@ def make_at_solution(step: float = FIXED_POINT_STEP):
     the solve from the derivative keeps the solver loop out of gradient code
     (much smaller compiled programs) and reuses one solve for many
     derivatives.
+
+    Parameters
+    ----------
+    step : float
+        Step s of :func:`fixed_point_map`.
+    adjoint : {"structured", "jaxopt"}
+        ``"structured"``: :func:`fixed_point_vjp`. ``"jaxopt"``:
+        ``jaxopt.implicit_diff.custom_fixed_point`` on the same map with a
+        dense LU solve (the reference; same derivatives, slower).
     """
+    if adjoint not in ADJOINTS:
+        raise ValueError(f"adjoint must be one of {ADJOINTS}, not {adjoint!r}")
+    if adjoint == "jaxopt":
+        @jaxopt.implicit_diff.custom_fixed_point(
+            lambda y, params, targets, hand: fixed_point_map(y, params, targets, hand, step),
+            solve=jaxopt.linear_solve.solve_lu)
+        def at_solution_jaxopt(y_star, params, targets, hand):
+            return jax.lax.stop_gradient(y_star)
+
+        return at_solution_jaxopt
+
     @jax.custom_vjp
     def at_solution(y_star, params, targets, hand):
         return jax.lax.stop_gradient(y_star)
