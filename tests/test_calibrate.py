@@ -240,3 +240,29 @@ def test_jaxopt_adjoint_gives_the_same_jacobian_and_fit(noisy):
     np.testing.assert_allclose(j_j, j_s, rtol=0, atol=1e-8 * np.max(np.abs(j_s)))
     with pytest.raises(InputError, match="adjoint"):
         cal.build_problem(noisy["meas"], None, exclude=noisy["hold"], adjoint="unrolled")
+
+
+def test_theta_layout_packs_unpacks_and_round_trips_through_json(noisy, player, tmp_path):
+    from vpcalib.calibration.layout import ThetaLayout
+
+    prob, res = noisy["prob"], noisy["res"]
+    lay = prob.layout
+    assert lay.names == prob.theta_names and lay.size == len(res.theta)
+    assert set(lay.kinds) == {"a0", "log_weight", "palm_offset"}
+    assert [n.startswith("log_") for n in lay.names] == list(lay.log_mask)
+    # unpack then pack is the identity on θ
+    np.testing.assert_allclose(lay.pack(lay.unpack(res.theta)), res.theta, rtol=0, atol=1e-12)
+    # the stored layout reads back to the same map, and recovery uses it without solving
+    doc = cal.result_document(res, noisy["meas"], holdout_photos=noisy["hold"])
+    back = ThetaLayout.from_json(json.loads(json.dumps(doc["theta"]["layout"])), prob.ref)
+    assert back.names == lay.names and back.kinds == lay.kinds
+    for f in ("a0", "alpha", "beta", "gamma", "eta", "palm_kappa", "palm_offset"):
+        np.testing.assert_array_equal(np.asarray(getattr(back.unpack(res.theta), f)),
+                                      np.asarray(getattr(res.params, f)))
+    old = copy.deepcopy(doc)
+    del old["theta"]["layout"]                        # a file from before the layout was stored
+    assert cal.layout_of_document(old).names == lay.names
+    bad = copy.deepcopy(doc)
+    bad["theta"]["names"] = bad["theta"]["names"][::-1]
+    with pytest.raises(InputError, match="layout"):
+        cal.layout_of_document(bad)

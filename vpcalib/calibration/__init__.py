@@ -2,11 +2,14 @@
 
 * ``calibrate``  configuration, θ layout, the bilevel problem, its fit, Laplace
   errors, hold-out evaluation and the calibration document
+* ``layout``     θ's layout (:class:`ThetaLayout`): pack, unpack, kinds, JSON
 * ``evaluate``   measurements and calibrations against synthetic truth
 """
 from vpcalib.core._lazy import attach as _attach
 
 _EXPORTS = {
+    "ThetaLayout": "layout",
+    "build_layout": "layout",
     "CalibrationProblem": "calibrate",
     "FitResult": "calibrate",
     "Prediction": "calibrate",

@@ -10,8 +10,9 @@ Bilevel problem (DESIGN §6):
   each photo (W Σ Wᵀ = I), solved by Levenberg–Marquardt on these whitened
   residuals with exact Jacobians from implicit differentiation.
 
-Parameterisation θ (:class:`CalibrationProblem.theta_names`), relative to a
-reference parameter set (``"paper"`` by default, which is also the prior mean):
+Parameterisation θ (:class:`vpcalib.calibration.layout.ThetaLayout`, the
+problem's ``layout``), relative to a reference parameter set (``"paper"`` by
+default, which is also the prior mean):
 
 * ``a0[finger.dof]``: relaxed normalised angles, absolute values;
 * ``log_<w>[group]`` for w in alpha, beta, gamma, eta, palm_kappa: the log of a
@@ -46,21 +47,22 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from vpcalib.calibration.layout import (
+    GAUGE_ENTRY,
+    ThetaLayout,
+    build_layout,
+    entry_name,
+)
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets, analyse, load_library, stack_targets
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS
 from vpcalib.core.errors import InputError
-from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, hand_from_length
+from vpcalib.core.hand import HandGeometry, hand_from_length
 from vpcalib.core.implicit import ADJOINTS, argmin_batch, make_at_solution
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.core.params import ALPHA_MASK, BETA_MASK, PALM_NAMES, EnergyParams, load_params
+from vpcalib.core.params import EnergyParams, load_params
 from vpcalib.core.solve import POLISHED, LevenbergMarquardt, initial_guess
-
-WEIGHT_FIELDS = ("alpha", "beta", "gamma", "eta", "palm_kappa")
-#: (field, index) of the weight whose group is held fixed (the gauge).
-GAUGE_ENTRY = ("gamma", (1, 1))
-COL_NAMES = ("abd", "j1", "j2", "j3")
 
 #: Sharing choices per field, and the default (what 12+ chords determine).
 SHARING_CHOICES = {
@@ -126,72 +128,6 @@ def load_config(path: str | os.PathLike | None) -> dict:
         raise InputError(e.message, path=str(path), field=e.field, fix=e.fix) from None
 
 
-# --------------------------------------------------------------------------- θ layout
-
-def _entry_name(field: str, idx: tuple) -> str:
-    if field in ("palm_kappa", "palm_offset"):
-        return PALM_NAMES[idx[0]]
-    if field == "eta":
-        return FINGER_NAMES[idx[0]]
-    i, j = idx
-    return f"{FINGER_NAMES[i]}.{DOF_NAMES[i][j]}"
-
-
-def _group_label(field: str, idx: tuple, sharing: str) -> str:
-    if sharing == "hand":
-        return "hand"
-    if field in ("palm_kappa", "palm_offset"):
-        if sharing == "dof":
-            return "position" if idx[0] < 3 else "rotation"
-        return PALM_NAMES[idx[0]]
-    if sharing == "finger":
-        return FINGER_NAMES[idx[0]]
-    if sharing == "dof":
-        return COL_NAMES[idx[1]]
-    return _entry_name(field, idx)
-
-
-def _layout(ref: EnergyParams, sharing: dict):
-    """θ names and selection matrices S_field (n_entries, P) for each field."""
-    names: list[str] = []
-    rows: dict[str, list] = {}
-    groups: dict[tuple, int] = {}
-    gauge_group = None
-    if sharing["gamma"] != "fixed":
-        gauge_group = ("gamma", _group_label("gamma", GAUGE_ENTRY[1], sharing["gamma"]))
-    used = {"alpha": ALPHA_MASK, "beta": BETA_MASK}
-    for field in ("a0",) + WEIGHT_FIELDS + ("palm_offset",):
-        base = np.asarray(getattr(ref, field))
-        rows[field] = []
-        s = sharing[field]
-        for idx in np.ndindex(base.shape):
-            col = None
-            # Couplings that are 0 in the reference (or outside the model's
-            # masks) stay 0: a log-factor cannot switch them on.
-            if field in used:
-                structural_zero = base[idx] == 0 or used[field][idx] == 0
-            else:
-                structural_zero = field in WEIGHT_FIELDS and base[idx] == 0
-            if s != "fixed" and not structural_zero:
-                key = (field, _group_label(field, idx, s))
-                if key != gauge_group:
-                    if key not in groups:
-                        groups[key] = len(names)
-                        prefix = field if field in ("a0", "palm_offset") else f"log_{field}"
-                        names.append(f"{prefix}[{key[1]}]")
-                    col = groups[key]
-            rows[field].append(col)
-    P = len(names)
-    S = {}
-    for field, cols in rows.items():
-        m = np.zeros((len(cols), P))
-        for r, c in enumerate(cols):
-            if c is not None:
-                m[r, c] = 1.0
-        S[field] = m
-    return tuple(names), S
-
-
 # --------------------------------------------------------------------------- problem
 
 @dataclass(frozen=True)
@@ -204,7 +140,6 @@ class ProblemInfo:
     the implicit derivative's reverse pass (:data:`vpcalib.core.implicit.ADJOINTS`).
     """
 
-    theta_names: tuple = field(compare=False)
     chord_ids: tuple = field(compare=False)
     images: tuple = field(compare=False)
     config_json: str = field(compare=False)
@@ -229,8 +164,8 @@ class CalibrationProblem:
     palm_hat : (N, 6) measured palm pose
     w_a : (N, 20, 20) whitening of a_cov (w Σ wᵀ = I)
     w_palm : (N, 6, 6) whitening of palm_cov, times sqrt(use_palm)
-    ref : EnergyParams, the reference parameters (prior mean, fixed entries)
-    s : dict field -> (n_entries, P) selection matrices of θ into each field
+    layout : ThetaLayout, θ's layout over the reference parameters
+      (:mod:`vpcalib.calibration.layout`; ``ref`` and ``s`` read through it)
     prior_mean, prior_sd : (P,) Gaussian prior per θ entry
     prior_scale : () prior precision multiplier (0: no prior)
     lower, upper : (P,) prior support (log_posterior is -inf outside)
@@ -245,8 +180,7 @@ class CalibrationProblem:
     palm_hat: jax.Array
     w_a: jax.Array
     w_palm: jax.Array
-    ref: EnergyParams
-    s: dict
+    layout: ThetaLayout
     prior_mean: jax.Array
     prior_sd: jax.Array
     prior_scale: jax.Array
@@ -259,7 +193,17 @@ class CalibrationProblem:
     @property
     def theta_names(self) -> tuple:
         """Names of the P entries of θ, in order."""
-        return self.info.theta_names
+        return self.layout.names
+
+    @property
+    def ref(self) -> EnergyParams:
+        """The reference parameters (prior mean, entries θ does not move)."""
+        return self.layout.ref
+
+    @property
+    def s(self) -> dict:
+        """Selection matrices of θ into each parameter field (see ThetaLayout)."""
+        return self.layout.s
 
     @property
     def n_photos(self) -> int:
@@ -271,12 +215,12 @@ class CalibrationProblem:
 
     def unpack(self, theta) -> EnergyParams:
         """θ (P,) -> EnergyParams (traceable)."""
-        return unpack_theta(theta, self)
+        return self.layout.unpack(theta)
 
     def pack(self, params: EnergyParams) -> np.ndarray:
         """EnergyParams -> θ (P,) (least squares on the layout; exact when the
         parameters follow the sharing pattern and gauge)."""
-        return pack_theta(params, self)
+        return self.layout.pack(params)
 
     def replace(self, **kw) -> "CalibrationProblem":
         return dataclasses.replace(self, **kw)
@@ -284,41 +228,19 @@ class CalibrationProblem:
 
 jax.tree_util.register_dataclass(
     CalibrationProblem,
-    data_fields=["targets", "hand", "a_hat", "palm_hat", "w_a", "w_palm", "ref", "s", "prior_mean",
+    data_fields=["targets", "hand", "a_hat", "palm_hat", "w_a", "w_palm", "layout", "prior_mean",
                  "prior_sd", "prior_scale", "lower", "upper", "y_warm", "theta_hat"],
     meta_fields=["info"])
 
 
 def unpack_theta(theta, problem: CalibrationProblem) -> EnergyParams:
     """θ (P,) -> EnergyParams: fitted entries from θ, the rest from the reference."""
-    theta = jnp.asarray(theta)
-    ref, s = problem.ref, problem.s
-    out = {}
-    for field in ("a0", "palm_offset"):
-        base = jnp.asarray(getattr(ref, field))
-        free = jnp.reshape(jnp.sum(s[field], axis=1) > 0, base.shape)
-        out[field] = jnp.where(free, jnp.reshape(s[field] @ theta, base.shape), base)
-    for field in WEIGHT_FIELDS:
-        base = jnp.asarray(getattr(ref, field))
-        out[field] = base * jnp.exp(jnp.reshape(s[field] @ theta, base.shape))
-    return EnergyParams(**out)
+    return problem.layout.unpack(theta)
 
 
 def pack_theta(params: EnergyParams, problem: CalibrationProblem) -> np.ndarray:
     """EnergyParams -> θ (P,), by least squares over each group's entries."""
-    ref = problem.ref
-    P = len(problem.theta_names)
-    num, den = np.zeros(P), np.zeros(P)
-    for field in ("a0", "palm_offset") + WEIGHT_FIELDS:
-        sm = np.asarray(problem.s[field])
-        v = np.ravel(np.asarray(getattr(params, field), dtype=float))
-        if field in WEIGHT_FIELDS:
-            b = np.ravel(np.asarray(getattr(ref, field)))
-            ok = (b > 0) & (v > 0)
-            v = np.where(ok, np.log(np.where(ok, v, 1.0) / np.where(ok, b, 1.0)), 0.0)
-        num += sm.T @ v
-        den += sm.sum(axis=0)
-    return num / np.maximum(den, 1.0)
+    return problem.layout.pack(params)
 
 
 def _whitening(cov: np.ndarray, floor: float) -> np.ndarray:
@@ -329,18 +251,17 @@ def _whitening(cov: np.ndarray, floor: float) -> np.ndarray:
     return (v / np.sqrt(lam)).T
 
 
-def _prior(names, ref: EnergyParams, cfg: dict, s: dict):
+def _prior(layout: ThetaLayout, cfg: dict):
     pr = cfg["prior"]
-    P = len(names)
+    P = layout.size
     mean, sd, lo, hi = np.zeros(P), np.ones(P), np.zeros(P), np.zeros(P)
-    a0 = np.ravel(np.asarray(ref.a0))
-    off = np.asarray(ref.palm_offset)
-    for k, n in enumerate(names):
-        if n.startswith("a0["):
-            r = int(np.argmax(np.asarray(s["a0"])[:, k]))
+    a0 = np.ravel(np.asarray(layout.ref.a0))
+    off = np.asarray(layout.ref.palm_offset)
+    for k, kind in enumerate(layout.kinds):
+        r = int(layout.rows_of(k)[0])
+        if kind == "a0":
             mean[k], sd[k], lo[k], hi[k] = a0[r], pr["a0_sd"], 0.0, 1.0
-        elif n.startswith("palm_offset["):
-            r = int(np.argmax(np.asarray(s["palm_offset"])[:, k]))
+        elif kind == "palm_offset":
             sd[k] = pr["palm_offset_sd_mm"] if r < 3 else pr["palm_offset_sd_rad"]
             mean[k], lo[k], hi[k] = off[r], off[r] - 5 * sd[k], off[r] + 5 * sd[k]
         else:
@@ -412,16 +333,16 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
         else:
             palm_hat.append(np.zeros(6))
             w_palm.append(np.zeros((6, 6)))
-    names, s = _layout(ref, cfg["sharing"])
-    mean, sd, lo, hi = _prior(names, ref, cfg, s)
+    layout = build_layout(ref, cfg["sharing"])
+    mean, sd, lo, hi = _prior(layout, cfg)
     tj = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
-    info = ProblemInfo(theta_names=names, chord_ids=tuple(ids),
+    info = ProblemInfo(chord_ids=tuple(ids),
                        images=tuple(str(p.get("image", "")) for _, p, _ in photos),
                        config_json=json.dumps(cfg, sort_keys=True), solver=solver,
                        adjoint=adjoint)
     prob = CalibrationProblem(
         targets=targets, hand=hand, a_hat=tj(a_hat), palm_hat=tj(np.stack(palm_hat)), w_a=tj(w_a),
-        w_palm=tj(np.stack(w_palm)), ref=ref, s={k: tj(v) for k, v in s.items()},
+        w_palm=tj(np.stack(w_palm)), layout=layout,
         prior_mean=tj(mean), prior_sd=tj(sd), prior_scale=tj(cfg["prior"]["scale"]), lower=tj(lo),
         upper=tj(hi), y_warm=jnp.zeros((len(ids), N_UNKNOWNS)), theta_hat=tj(mean), info=info)
     y0 = jax.vmap(initial_guess, in_axes=(None, 0, None))(ref, targets, hand)
@@ -975,14 +896,15 @@ def result_document(result: FitResult, measurements: dict, *, measurements_path:
     theta = {"names": list(prob.theta_names), "values": [float(v) for v in result.theta],
              "std_errors": [f(v) for v in result.std_errors],
              "prior_mean": np.asarray(prob.prior_mean).tolist(), "prior_sd": np.asarray(prob.prior_sd).tolist(),
-             "lower": np.asarray(prob.lower).tolist(), "upper": np.asarray(prob.upper).tolist()}
+             "lower": np.asarray(prob.lower).tolist(), "upper": np.asarray(prob.upper).tolist(),
+             "layout": prob.layout.to_json()}
     cov = np.where(np.isfinite(result.cov), result.cov, 0.0)
     doc = {
         "format": "vpcalib.calibration", "version": 1,
         "params": result.params.to_json(),
         "hand": prob.hand.to_json(),
         "reference": cfg["reference"],
-        "gauge": {"fixed": f"{GAUGE_ENTRY[0]}[{_entry_name(*GAUGE_ENTRY)}]",
+        "gauge": {"fixed": f"{GAUGE_ENTRY[0]}[{entry_name(*GAUGE_ENTRY)}]",
                   "description": "the gamma group holding the index MCP flexion keeps its reference "
                                  "value; all fitted weights are relative to it"},
         "config": cfg,
@@ -1004,6 +926,20 @@ def result_document(result: FitResult, measurements: dict, *, measurements_path:
                          "document": measurements},
     }
     return doc
+
+
+def layout_of_document(doc: dict) -> ThetaLayout:
+    """θ's layout of a calibration document: ``$.theta.layout`` over the
+    config's reference, or (files written before the layout was stored) the
+    layout the config's sharing gives."""
+    cfg = make_config(doc["config"])
+    ref = load_params(cfg["reference"])
+    stored = doc["theta"].get("layout")
+    layout = ThetaLayout.from_json(stored, ref) if stored else build_layout(ref, cfg["sharing"])
+    if list(layout.names) != list(doc["theta"]["names"]):
+        raise InputError("θ names do not match the stored layout", field="$.theta.layout",
+                         fix="re-run `vpcalib calibrate`")
+    return layout
 
 
 def load_problem(calibration_json_path: str | os.PathLike) -> CalibrationProblem:

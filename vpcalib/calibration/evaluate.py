@@ -7,14 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.calibration.calibrate import (
-    COL_NAMES,
-    GAUGE_ENTRY,
     angle_errors_deg,
-    build_problem,
-    pack_theta,
+    layout_of_document,
     rms,
 )
-from vpcalib.core.hand import FINGER_NAMES, HandGeometry
+from vpcalib.calibration.layout import GAUGE_ENTRY, WEIGHT_FIELDS
+from vpcalib.core.hand import HandGeometry
 from vpcalib.core.params import EnergyParams
 
 __all__ = ["measured_vs_true", "observed_dofs", "true_theta", "parameter_recovery"]
@@ -70,25 +68,18 @@ def observed_dofs(visible) -> np.ndarray:
 
 
 def true_theta(calibration: dict, player: dict) -> np.ndarray:
-    """The synthetic player's θ in the calibration's parameterisation.
+    """The synthetic player's θ in the calibration's layout.
 
     The energy is invariant to a common scale of the weights, so the player's
     weights are first scaled to the calibration's gauge (the fixed γ entry
-    keeps its reference value).
+    keeps its reference value). Reads the layout only: nothing is solved.
     """
-
-    prob = _problem_of(calibration)
+    layout = layout_of_document(calibration)
     p_true = EnergyParams.from_json(player["params"])
     f, idx = GAUGE_ENTRY
-    scale = float(np.asarray(getattr(prob.ref, f))[idx]) / float(np.asarray(getattr(p_true, f))[idx])
-    p_true = p_true.replace(**{w: np.asarray(getattr(p_true, w)) * scale
-                               for w in ("alpha", "beta", "gamma", "eta", "palm_kappa")})
-    return pack_theta(p_true, prob)
-
-
-def _problem_of(calibration: dict):
-    meas = calibration["measurements"]["document"]
-    return build_problem(meas, calibration["config"], exclude=calibration.get("holdout_photos", []))
+    scale = float(np.asarray(getattr(layout.ref, f))[idx]) / float(np.asarray(getattr(p_true, f))[idx])
+    p_true = p_true.replace(**{w: np.asarray(getattr(p_true, w)) * scale for w in WEIGHT_FIELDS})
+    return layout.pack(p_true)
 
 
 def parameter_recovery(calibration: dict, player: dict, posterior: dict | None = None) -> dict:
@@ -109,10 +100,9 @@ def parameter_recovery(calibration: dict, player: dict, posterior: dict | None =
                    or [True] * len(names))
     hand = HandGeometry.from_json(calibration["hand"])
     span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0])).ravel()
-    a0_err = []
-    for k, n in enumerate(names):
-        if n.startswith("a0[") and det[k]:
-            a0_err.append((theta[k] - truth[k]) * _a0_span(n, span))
+    layout = layout_of_document(calibration)
+    a0_err = [(theta[k] - truth[k]) * float(np.mean(span[layout.rows_of(k)]))
+              for k, kind in enumerate(layout.kinds) if kind == "a0" and det[k]]
     ok = det & np.isfinite(se)
     out = {"names": names, "theta": theta, "se": se, "truth": truth, "determined": det,
            "a0_rms_deg": float(np.sqrt(np.mean(np.square(a0_err)))) if a0_err else None,
@@ -122,16 +112,3 @@ def parameter_recovery(calibration: dict, player: dict, posterior: dict | None =
         hi = np.array([e["q975"] for e in posterior["parameters"]])
         out.update(q025=lo, q975=hi, coverage_95=float(np.mean((lo <= truth) & (truth <= hi))))
     return out
-
-
-def _a0_span(name: str, span_flat: np.ndarray) -> float:
-    """Range of motion (deg) of the DOF an ``a0[finger.dof]`` name refers to."""
-
-    inner = name[name.index("[") + 1:name.rindex("]")]
-    fing, _, dof = inner.partition(".")
-    try:
-        i = list(FINGER_NAMES).index(fing)
-        j = list(COL_NAMES).index(dof)
-    except ValueError:
-        return float(np.mean(span_flat))
-    return float(span_flat[4 * i + j])

@@ -23,7 +23,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from vpcalib.calibration.calibrate import (
-    WEIGHT_FIELDS,
     _split_residuals,
     log_prior,
     minima_sensitivity,
@@ -57,7 +56,6 @@ def sampling_anchor(problem) -> Anchor:
     own compiled solve, warm-started, so it costs a few steps)."""
     import dataclasses
 
-
     polished = problem.replace(info=dataclasses.replace(problem.info, solver=POLISHED))
     y = solve_minima(problem.theta_hat, polished)
     return _anchor(problem.theta_hat, y, problem)
@@ -65,7 +63,7 @@ def sampling_anchor(problem) -> Anchor:
 
 @jax.jit
 def _anchor(theta, y, problem):
-    log_weight = sum(jnp.any(problem.s[f] != 0, axis=0) for f in WEIGHT_FIELDS) > 0
+    log_weight = jnp.asarray(problem.layout.log_mask)
     return make_anchor(theta, y, lambda th: unpack_theta(th, problem), problem.targets, problem.hand,
                        minima_sensitivity(theta, y, problem), log_weight)
 
