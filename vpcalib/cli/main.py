@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from vpcalib.core.errors import InputError
+from vpcalib.core.jit_memory import MapLimitError
 
 #: Sub-commands, in pipeline order, and the module that implements each.
 COMMANDS = {
@@ -23,6 +24,7 @@ COMMANDS = {
     "sample": "sample",
     "summarize": "summarize",
     "table": "table",
+    "voicing": "voicing",
     "animate": "animate",
     "report": "report",
     "demo": "demo",
@@ -58,19 +60,25 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     only = argv[0] if argv and argv[0] in COMMANDS else None
-    parser = build_parser(only)
-    args = parser.parse_args(argv)
-    if not getattr(args, "run", None):
-        parser.print_help()
-        return 0 if args.command is None else 2
-
+    name = only or "vpcalib"
     try:
+        # importing a stage may already compile (module-level constants)
+        parser = build_parser(only)
+        args = parser.parse_args(argv)
+        if not getattr(args, "run", None):
+            parser.print_help()
+            return 0 if args.command is None else 2
+        name = args.command
         return int(args.run(args) or 0)
     except InputError as e:
-        print(f"vpcalib {args.command}: error: {e.one_line()}", file=sys.stderr)
+        print(f"vpcalib {name}: error: {e.one_line()}", file=sys.stderr)
         return 2
+    except MapLimitError as e:
+        # not bad input: the machine's limit (vpcalib.core.jit_memory)
+        print(f"vpcalib {name}: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
-        print(f"vpcalib {args.command}: interrupted", file=sys.stderr)
+        print(f"vpcalib {name}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -8,6 +8,10 @@ Compiled programs are kept in a persistent cache (``$VPCALIB_JAX_CACHE``,
 default ``~/.cache/vpcalib/jax``; set it empty to disable) so that the CLI's
 second start does not compile again: compilation is most of what a user waits
 for on a cold start.
+
+Every compiled program holds memory mappings until JAX drops it, and XLA:CPU
+crashes at the kernel's per-process limit; :mod:`vpcalib.core.jit_memory`
+keeps the process below it (installed here, so every stage has it).
 """
 import os
 
@@ -21,5 +25,9 @@ if _cache:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 import jax.numpy as jnp  # noqa: E402
+
+from vpcalib.core import jit_memory  # noqa: E402
+
+jit_memory.install()
 
 __all__ = ["jax", "jnp"]
