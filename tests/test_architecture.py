@@ -24,10 +24,11 @@ ALLOWED = {
     "sampling": {"core"},
     "posterior": {"core", "calibration", "sampling"},
     "motion": {"core", "photos"},
+    "voicing": {"core", "photos", "motion"},
     "report": {"core", "photos", "calibration", "sampling", "posterior", "motion"},
     "demo": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report"},
     "cli": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report",
-            "demo"},
+            "demo", "voicing"},
 }
 
 

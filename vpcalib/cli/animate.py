@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import SEGMENT_RATIOS
-from vpcalib.core.io import write_json
+from vpcalib.core.io import read_json, write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.motion.animate import (
     MotionParams,
@@ -15,6 +15,7 @@ from vpcalib.motion.animate import (
 )
 from vpcalib.motion.plots import save_animation
 from vpcalib.photos.render_cv import renderer_for, write_video
+from vpcalib.voicing.plan import progression_from_plan
 
 
 def add_parser(sub):
@@ -24,8 +25,11 @@ def add_parser(sub):
                     "eqs. 4-6, corrected Hermite basis) and write a preview video; optionally the frames "
                     "as JSON (data_schema/frames.schema.json).")
     p.add_argument("--table", required=True, help="pose table JSON (vpcalib table)")
-    p.add_argument("--progression", required=True,
-                   help="'C:1 G:1 Am:1 F:2' (NAME:SECONDS[:CHANGE_SECONDS]) or a progression JSON file")
+    p.add_argument("--progression", default=None,
+                   help="'C:1 G:1 Am:1 F:2' (NAME:SECONDS[:CHANGE_SECONDS]) or a progression JSON file "
+                        "(optional with --plan: then it only sets the timing)")
+    p.add_argument("--plan", default=None,
+                   help="voicing plan JSON (vpcalib voicing): play its chosen position of each chord")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     p.add_argument("--out", default="video.mp4",
                    help="preview video: .mp4 (opencv or matplotlib) or .gif (matplotlib)")
@@ -71,7 +75,6 @@ def run(args) -> int:
 
     import numpy as np
 
-
     out = Path(args.out)
     if not args.no_video:
         ext = out.suffix.lower()
@@ -84,7 +87,13 @@ def run(args) -> int:
     size = _size(args.size)
     view = _view(args.view)
     table = load_table(args.table)
-    progression = load_progression(args.progression)
+    if args.plan is None and args.progression is None:
+        raise InputError("no chords to play", field="--progression",
+                         fix="give --progression 'C:1 G:1', or --plan plan.json from vpcalib voicing")
+    progression = None if args.progression is None else load_progression(args.progression)
+    if args.plan is not None:
+        progression = progression_from_plan(read_json(args.plan, "voicing_plan"), progression,
+                                            path=str(args.plan))
     base = paper_motion().to_json()
     base.update({k: getattr(args, k) for k in base if getattr(args, k) is not None})
     motion = MotionParams.from_json(base, path="<command line>")
@@ -120,7 +129,6 @@ def _hand_length(table) -> float:
     # Hand length from the middle finger's phalanges (their Buryanov & Kotiuk
     # ratios); only the cylinder radii use it.
     import numpy as np
-
 
     seg = np.asarray(table["hand"]["segments_mm"], dtype=float)
     return float(seg[2].sum() / SEGMENT_RATIOS[2, 1:].sum())

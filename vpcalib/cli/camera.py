@@ -61,7 +61,6 @@ def run(args) -> int:
 def _run_calibrate(args) -> int:
     from pathlib import Path
 
-
     spec = parse_board(args.board)
     paths = list_images(args.photos)
     if not paths:

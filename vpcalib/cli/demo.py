@@ -26,7 +26,6 @@ def add_parser(sub):
 def run(args) -> int:
     from dataclasses import replace
 
-
     s = DemoSettings.small(args.seed) if args.small else DemoSettings.full(args.seed)
     if args.steps is not None:
         if args.steps < 2:

@@ -39,7 +39,6 @@ def add_parser(sub):
 def run(args) -> int:
     import sys
 
-
     if not args.hand_length_mm > 0:
         raise InputError("must be > 0", field="--hand-length-mm")
     if not args.sigma_px > 0:

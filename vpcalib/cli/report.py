@@ -32,7 +32,6 @@ def add_parser(sub):
 def run(args) -> int:
     import sys
 
-
     if not (args.measurements or args.calibration):
         raise InputError("nothing to report", field="--measurements/--calibration",
                          fix="give at least --measurements or --calibration")

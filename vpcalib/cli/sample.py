@@ -53,7 +53,6 @@ def add_parser(sub):
 def run(args) -> int:
     import numpy as np
 
-
     for name in ("steps", "check_every"):
         if getattr(args, name) < 1:
             raise InputError("must be >= 1", field="--" + name.replace("_", "-"))

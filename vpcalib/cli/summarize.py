@@ -47,7 +47,6 @@ def posterior_figures(chain_path, doc, folder):
 
     import numpy as np
 
-
     folder = Path(folder)
     chain, _ = read_chain(chain_path)
     # all kept draws (not only the summary's subset) make smoother densities

@@ -38,7 +38,6 @@ def add_parser(sub):
 def run(args) -> int:
     import sys
 
-
     if args.width < 160 or args.height < 120:
         raise InputError("image too small (min 160x120)", field="--width/--height")
     if args.board_views < 0:

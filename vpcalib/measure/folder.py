@@ -238,7 +238,6 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     """
     import cv2
 
-
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("no such folder", path=str(folder), fix="give the folder of chord photos")

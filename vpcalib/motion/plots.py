@@ -177,7 +177,6 @@ def energy_along_change(table: dict, chord0: str, chord1: str, motion=None, n: i
     default the paper's), the same with phi0 = 0, and the straight line."""
     from dataclasses import replace
 
-
     motion = paper_motion() if motion is None else motion
     p = poses_from_table(table, [chord0, chord1])
     u = np.linspace(0.0, 1.0, n)

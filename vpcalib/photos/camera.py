@@ -197,7 +197,6 @@ def write_opencv_yaml(path, cam: Camera) -> None:
 
     import cv2
 
-
     fd, tmp = tempfile.mkstemp(suffix=".yaml")
     os.close(fd)
     try:

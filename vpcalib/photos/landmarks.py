@@ -345,7 +345,6 @@ def _classes(hsv: np.ndarray, lut: np.ndarray) -> np.ndarray:
     """Colour class per pixel (255: none) — :func:`vpcalib.photos.markers.classify_hsv` via a LUT."""
     import cv2
 
-
     cls = cv2.LUT(np.ascontiguousarray(hsv[..., 0]), lut)
     ok = cv2.inRange(hsv, (0, mk.SAT_MIN, mk.VALUE_MIN), (180, 255, 255))
     cls[ok == 0] = 255
@@ -435,7 +434,6 @@ def detect_markers(image_bgr: np.ndarray, options: DetectorOptions = DetectorOpt
     assigns levels by chain length from the wrist.
     """
     import cv2
-
 
     img = np.asarray(image_bgr)
     if img.ndim != 3 or img.shape[2] != 3:

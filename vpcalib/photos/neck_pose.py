@@ -128,7 +128,6 @@ def strip_images(layout: NeckMarkerLayout, px_per_mm: float) -> list:
     """Printable strip images, one per side: list of (side, uint8 image, caption)."""
     import cv2
 
-
     dic = aruco_dictionary(layout.dictionary)
     out = []
     for side in ("bass", "treble"):
@@ -202,7 +201,6 @@ def detect_neck_markers(image, layout: NeckMarkerLayout) -> dict:
         ``{id: corners (4, 2) float64 px}`` for layout markers found.
     """
     import cv2
-
 
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     params = cv2.aruco.DetectorParameters()

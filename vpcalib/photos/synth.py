@@ -362,7 +362,6 @@ def render_chord_photo(landmarks_mm, pose: Pose, camera: Camera, neck=None, layo
     """
     import cv2
 
-
     neck = neck or NeckGeometry()
     layout = layout or NeckMarkerLayout.default(neck)
     rng = np.random.default_rng(0) if rng is None else rng
@@ -569,7 +568,6 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
     SynthSet
     """
     import cv2
-
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

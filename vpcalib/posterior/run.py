@@ -480,7 +480,6 @@ def _empty_chain_file(path, n_walkers: int, n_params: int) -> None:
     """A chain file with no steps yet (the warm-up's checkpoints live in its metadata)."""
     import emcee
 
-
     p = Path(path)
     if p.exists():
         p.unlink()

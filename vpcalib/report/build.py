@@ -154,7 +154,6 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
     """
     import cv2
 
-
     plt = _plt()
     ok = []
     for p in measurements["photos"]:
@@ -521,7 +520,6 @@ def _table(table, cal):
 
 def _load_problem_doc(cal: dict):
     import tempfile
-
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "calibration.json"

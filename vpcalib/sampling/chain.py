@@ -368,7 +368,6 @@ def min_walkers(n_params: int, moves=None) -> int:
     single-walker move (Metropolis-Hastings, HMC: each walker is its own chain)."""
     from emcee.moves import MHMove
 
-
     ms = _move_objects(moves)
     return 2 if ms and all(isinstance(m, (MHMove, HMCMove)) for m in ms) else 2 * n_params
 

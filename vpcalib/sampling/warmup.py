@@ -226,7 +226,6 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
 
     import emcee
 
-
     stream = sys.stderr if stream is None else stream
     ad = start
     base = ad.n_steps

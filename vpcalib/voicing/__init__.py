@@ -1,0 +1,40 @@
+"""Voicings for a song: which position of each chord a player should use.
+
+* ``cost``  the cost config (weights, path samples, motion), the shape cost of a
+  candidate at its energy minimum, the batched Hermite change features and the
+  transition cost, pivot and guide fingers
+* ``plan``  candidates per chord, dynamic programming over the progression
+  (Viterbi; brute force for tests), the plan document and the progression
+  ``vpcalib animate --plan`` follows
+"""
+from vpcalib.core._lazy import attach as _attach
+
+_EXPORTS = {
+    "DEFAULT_SAMPLES": "cost",
+    "DEFAULT_WEIGHTS": "cost",
+    "FingerChange": "cost",
+    "SHAPE_TERMS": "cost",
+    "TRANSITION_QUANTUM": "cost",
+    "TransitionFeatures": "cost",
+    "VoicingConfig": "cost",
+    "change_cost": "cost",
+    "finger_change": "cost",
+    "finger_places": "cost",
+    "load_config": "cost",
+    "pair_table": "cost",
+    "pose_of": "cost",
+    "shape_cost": "cost",
+    "shape_terms": "cost",
+    "transition_features": "cost",
+    "ViterbiResult": "plan",
+    "VoicingResult": "plan",
+    "brute_force": "plan",
+    "candidates": "plan",
+    "format_plan": "plan",
+    "plan_cost": "plan",
+    "plan_document": "plan",
+    "plan_voicings": "plan",
+    "progression_from_plan": "plan",
+    "viterbi": "plan",
+}
+__getattr__, __dir__, __all__ = _attach(__name__, _EXPORTS)
