@@ -3,7 +3,7 @@
 For each chord count: synthetic measurements of the default player (1.5 deg
 noise), then
 
-* the calibration fit (:func:`vpcalib.calibration.calibrate.fit`: Levenberg-Marquardt on
+* the calibration fit (:func:`vpcalib.calibration.outer.fit`: Levenberg-Marquardt on
   the whitened outer residuals, Jacobians by implicit differentiation), timed
   after a first call that compiles;
 * the same outer loss minimised by scipy's Powell method (derivative-free),
@@ -33,7 +33,7 @@ def main(argv=None):
 
     from scipy.optimize import minimize
 
-    from vpcalib.calibration import calibrate as cal
+    import vpcalib.calibration as cal
     from vpcalib.core._jax import jax, jnp
     from vpcalib.core.chords import load_library
     from vpcalib.core.player import default_player

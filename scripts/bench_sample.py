@@ -56,7 +56,7 @@ def main():
 
     import emcee
 
-    from vpcalib.calibration.calibrate import DEFAULT_CONFIG
+    from vpcalib.calibration.config import DEFAULT_CONFIG
     from vpcalib.core.player import default_player
     from vpcalib.posterior.run import (
         DEFAULT_LAPLACE_WEIGHT,
@@ -160,7 +160,7 @@ def main():
     print(f"    value and gradient one walker per call {r1:.1f}/s: batching {W} a call is "
           f"{rate['value and gradient'] / r1:.2f}x (goal >= 20x)")
     # part 2 runs what `vpcalib sample` runs, from a calibration file
-    from vpcalib.calibration import calibrate as cal
+    import vpcalib.calibration as cal
     from vpcalib.core.io import write_json
     from vpcalib.posterior.run import load_calibration, sample_posterior
     from vpcalib.sampling.warmup import WarmupSettings, windows_for

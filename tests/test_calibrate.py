@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from vpcalib.calibration import calibrate as cal
+import vpcalib.calibration as cal
 from vpcalib.core._jax import jnp
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
@@ -234,8 +234,8 @@ def test_jaxopt_adjoint_gives_the_same_jacobian_and_fit(noisy):
     prob_j = cal.build_problem(noisy["meas"], None, exclude=noisy["hold"], adjoint="jaxopt")
     assert prob_j.info != prob.info                     # a different compiled program
     y = cal.solve_minima(res.theta, prob)
-    j_s = np.asarray(cal._jacobian_at(jnp.asarray(res.theta), y, prob))
-    j_j = np.asarray(cal._jacobian_at(jnp.asarray(res.theta), y, prob_j))
+    j_s = np.asarray(cal.jacobian_at(jnp.asarray(res.theta), y, prob))
+    j_j = np.asarray(cal.jacobian_at(jnp.asarray(res.theta), y, prob_j))
     assert np.any(j_s != 0)
     np.testing.assert_allclose(j_j, j_s, rtol=0, atol=1e-8 * np.max(np.abs(j_s)))
     with pytest.raises(InputError, match="adjoint"):

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from vpcalib.calibration.calibrate import minima
+from vpcalib.calibration.evaluate import minima
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import analyse, load_library, select, stack_targets
 from vpcalib.core.implicit import fixed_point_residual, make_at_solution

@@ -5,7 +5,9 @@ where it cannot converge, and the result is still exact)."""
 import numpy as np
 import pytest
 
-from vpcalib.calibration.calibrate import DEFAULT_CONFIG, log_posterior, unpack_theta
+from vpcalib.calibration.config import DEFAULT_CONFIG
+from vpcalib.calibration.objective import log_posterior
+from vpcalib.calibration.problem import unpack_theta
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.continuation import near_minima
 from vpcalib.core.player import default_player

@@ -14,7 +14,7 @@ HOLD = ["Am", "Em"]
 
 
 def _write_calibration(path, seed):
-    from vpcalib.calibration import calibrate as cal
+    import vpcalib.calibration as cal
     from vpcalib.core.io import write_json
 
     syn = synthetic_calibration(random_player(seed), FIT, HOLD, seed=seed)

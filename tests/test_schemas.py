@@ -61,7 +61,7 @@ def table_doc(builtin_library, hand, neck):
 
 
 def test_examples_validate(tmp_path, table_doc):
-    from vpcalib.calibration.calibrate import make_config
+    from vpcalib.calibration.config import make_config
     from vpcalib.core.chords import BUILTIN_PATH
     from vpcalib.core.player import default_player
     from vpcalib.motion.animate import animate_progression, frames_to_json, load_progression, paper_motion

@@ -106,7 +106,7 @@ def test_warm_up_learns_a_metric_the_laplace_start_gets_wrong():
 def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path):
     # a Ctrl-C in the second warm-up window stops the run; --resume redoes
     # that window only, and the chain equals the uninterrupted one
-    from vpcalib.calibration import calibrate as cal
+    import vpcalib.calibration as cal
     from vpcalib.core.io import write_json
     from vpcalib.core.player import random_player
     from vpcalib.posterior.run import load_calibration, sample_posterior, synthetic_calibration

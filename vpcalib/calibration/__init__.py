@@ -1,49 +1,70 @@
 """The calibration stage: a⁰ and the energy weights fitted to measurements.
 
-* ``calibrate``  configuration, θ layout, the bilevel problem, its fit, Laplace
-  errors, hold-out evaluation and the calibration document
+* ``config``     parameter sharing, prior, reference preset (:func:`make_config`)
 * ``layout``     θ's layout (:class:`ThetaLayout`): pack, unpack, kinds, JSON
-* ``evaluate``   measurements and calibrations against synthetic truth
+* ``problem``    the bilevel problem as a pytree (:func:`build_problem`; the maths)
+* ``objective``  inner minima, whitened residuals, log-posterior, exact Jacobian
+* ``outer``      the outer Levenberg-Marquardt fit and Laplace errors (:func:`fit`)
+* ``evaluate``   predictions, hold-out evaluation, comparison with synthetic truth
+* ``synthetic``  synthetic measurements of a player
+* ``document``   calibration.json: :func:`result_document`, :func:`load_problem`
+
+``import vpcalib.calibration as cal`` then ``cal.fit(cal.build_problem(...))``:
+every public name is here, loaded on first use.
 """
 from vpcalib.core._lazy import attach as _attach
 
 _EXPORTS = {
-    "ThetaLayout": "layout",
-    "build_layout": "layout",
-    "CalibrationProblem": "calibrate",
-    "FitResult": "calibrate",
-    "Prediction": "calibrate",
-    "ProblemInfo": "calibrate",
-    "angle_errors_deg": "calibrate",
-    "build_problem": "calibrate",
-    "determined_mask": "calibrate",
-    "evaluate_holdout": "calibrate",
-    "fit": "calibrate",
-    "holdout_indices": "calibrate",
-    "laplace": "calibrate",
-    "load_config": "calibrate",
-    "load_problem": "calibrate",
-    "log_posterior": "calibrate",
-    "log_prior": "calibrate",
-    "make_config": "calibrate",
-    "minima": "calibrate",
-    "minima_sensitivity": "calibrate",
-    "outer_loss": "calibrate",
-    "outer_residuals": "calibrate",
-    "pack_theta": "calibrate",
-    "photo_residuals": "calibrate",
-    "predict": "calibrate",
-    "progress_printer": "calibrate",
-    "residuals_and_minima": "calibrate",
-    "result_document": "calibrate",
-    "rms": "calibrate",
-    "sha256_of": "calibrate",
-    "solve_minima": "calibrate",
-    "synthetic_measurements": "calibrate",
-    "unpack_theta": "calibrate",
+    "DEFAULT_CONFIG": "config",
+    "SHARING_CHOICES": "config",
+    "load_config": "config",
+    "make_config": "config",
+    "load_problem": "document",
+    "result_document": "document",
+    "sha256_of": "document",
+    "Prediction": "evaluate",
+    "angle_errors_deg": "evaluate",
+    "evaluate_holdout": "evaluate",
+    "holdout_indices": "evaluate",
     "measured_vs_true": "evaluate",
+    "minima": "evaluate",
     "observed_dofs": "evaluate",
     "parameter_recovery": "evaluate",
+    "photo_residuals": "evaluate",
+    "predict": "evaluate",
+    "rms": "evaluate",
     "true_theta": "evaluate",
+    "COL_NAMES": "layout",
+    "GAUGE_ENTRY": "layout",
+    "KINDS": "layout",
+    "ThetaLayout": "layout",
+    "WEIGHT_FIELDS": "layout",
+    "build_layout": "layout",
+    "entry_name": "layout",
+    "SolverStatic": "objective",
+    "initial_batch": "objective",
+    "jacobian_at": "objective",
+    "log_posterior": "objective",
+    "log_prior": "objective",
+    "minima_sensitivity": "objective",
+    "outer_residuals": "objective",
+    "residuals_and_minima": "objective",
+    "residuals_at": "objective",
+    "solve_batch": "objective",
+    "solve_minima": "objective",
+    "split_residuals": "objective",
+    "FitResult": "outer",
+    "fit": "outer",
+    "laplace": "outer",
+    "progress_printer": "outer",
+    "CalibrationProblem": "problem",
+    "ProblemInfo": "problem",
+    "build_problem": "problem",
+    "layout_of_document": "problem",
+    "measurement_context": "problem",
+    "pack_theta": "problem",
+    "unpack_theta": "problem",
+    "usable_photos": "problem",
+    "synthetic_measurements": "synthetic",
 }
 __getattr__, __dir__, __all__ = _attach(__name__, _EXPORTS)

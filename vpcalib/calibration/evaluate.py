@@ -1,21 +1,27 @@
-"""Measurements and calibrations against synthetic ground truth: measured angles
-against the true ones, calibrated θ against the player's true θ."""
+"""Evaluation: predictions at calibrated parameters, the hold-out check, per-photo
+residuals, and (for synthetic players) measured angles against the true ones and
+the calibrated θ against the player's true θ."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from vpcalib.calibration.calibrate import (
-    angle_errors_deg,
-    layout_of_document,
-    rms,
-)
 from vpcalib.calibration.layout import GAUGE_ENTRY, WEIGHT_FIELDS
+from vpcalib.calibration.objective import SolverStatic, initial_batch, solve_batch, split_residuals
+from vpcalib.calibration.outer import FitResult
+from vpcalib.calibration.problem import layout_of_document, measurement_context, usable_photos
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.chords import ChordTargets, stack_targets
+from vpcalib.core.energy import N_ANGLES
+from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry
 from vpcalib.core.params import EnergyParams
+from vpcalib.core.solve import POLISHED, LevenbergMarquardt
 
-__all__ = ["measured_vs_true", "observed_dofs", "true_theta", "parameter_recovery"]
+__all__ = ["measured_vs_true", "observed_dofs", "true_theta", "parameter_recovery", "minima", "Prediction",
+           "predict", "angle_errors_deg", "rms", "photo_residuals", "evaluate_holdout", "holdout_indices"]
 
 
 def measured_vs_true(measurements: dict, truth: dict) -> dict:
@@ -112,3 +118,118 @@ def parameter_recovery(calibration: dict, player: dict, posterior: dict | None =
         hi = np.array([e["q975"] for e in posterior["parameters"]])
         out.update(q025=lo, q975=hi, coverage_95=float(np.mean((lo <= truth) & (truth <= hi))))
     return out
+
+
+def minima(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+           solver: LevenbergMarquardt = POLISHED) -> jax.Array:
+    """y* (N, 26) of a batch of chords under ``params``: the core minimiser from
+    its default start, polished to an exact fixed point (as in the fit)."""
+    return solve_batch(params, targets, hand, initial_batch(params, targets, hand), SolverStatic(solver))
+
+
+class Prediction(NamedTuple):
+    """Energy minima of a batch: ``a`` (N, 5, 4) normalised, ``palm`` (N, 6), ``y`` (N, 26)."""
+
+    a: np.ndarray
+    palm: np.ndarray
+    y: np.ndarray
+
+
+def predict(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
+            solver: LevenbergMarquardt = LevenbergMarquardt()) -> Prediction:
+    """The energy minima of chords under ``params`` (see :func:`minima`)."""
+    y = np.asarray(minima(params, targets, hand, solver))
+    return Prediction(a=y[:, :N_ANGLES].reshape(-1, 5, 4), palm=y[:, N_ANGLES:], y=y)
+
+
+def angle_errors_deg(a_pred, a_ref, hand: HandGeometry) -> np.ndarray:
+    """Per-DOF angle differences in degrees, shape (N, 5, 4), from normalised (N, 5, 4)."""
+    rng = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+    return (np.asarray(a_pred) - np.asarray(a_ref)) * rng
+
+
+def rms(x) -> float:
+    x = np.asarray(x, float)
+    return float(np.sqrt(np.mean(x ** 2)))
+
+
+def photo_residuals(result: FitResult) -> list[dict]:
+    """Per photo: chord, angle residual RMS/max (deg), chi² of angles and palm."""
+    prob = result.problem
+    y = np.asarray(prob.y_warm)
+    ra, rp, _ = split_residuals(jnp.asarray(result.theta), jnp.asarray(y), prob)
+    err = angle_errors_deg(y[:, :N_ANGLES].reshape(-1, 5, 4), np.asarray(prob.a_hat).reshape(-1, 5, 4),
+                           prob.hand)
+    out = []
+    for k, cid in enumerate(prob.info.chord_ids):
+        out.append({"image": prob.info.images[k], "chord": cid, "rms_deg": rms(err[k]),
+                    "max_abs_deg": float(np.max(np.abs(err[k]))),
+                    "chi2_angles": float(np.sum(np.asarray(ra[k]) ** 2)),
+                    "chi2_palm": float(np.sum(np.asarray(rp[k]) ** 2)),
+                    "a_pred": y[k, :N_ANGLES].reshape(5, 4).tolist()})
+    return out
+
+
+def evaluate_holdout(measurements: dict, indices, params: EnergyParams, reference: EnergyParams,
+                     *, path: str = "<measurements>", solver: LevenbergMarquardt | None = None) -> dict:
+    """Predicted angles of held-out photos under θ̂ and under the reference preset.
+
+    Errors are against the measured angles, and also against the true
+    minimum when a synthetic photo carries ``diagnostics.synthetic_truth``.
+    """
+    solver = solver or POLISHED
+    warns: list = []
+    hand, neck, lib_by_id = measurement_context(measurements, path, warns)
+    keep = set(indices)
+    photos = [x for x in usable_photos(measurements, lib_by_id, neck, path, (), warns) if x[0] in keep]
+    if not photos:
+        return {"photos": [], "summary": {}}
+    targets = stack_targets([t for _, _, t in photos])
+    a_fit = predict(params, targets, hand, solver).a
+    a_ref = predict(reference, targets, hand, solver).a
+    rows, e_fit_m, e_ref_m, e_fit_t, e_ref_t = [], [], [], [], []
+    for k, (idx, p, _) in enumerate(photos):
+        a_meas = np.asarray(p["a"], float)
+        row = {"index": idx, "image": p.get("image", ""), "chord": p["chord"],
+               "rms_deg_vs_measured": rms(angle_errors_deg(a_fit[k], a_meas, hand)),
+               "rms_deg_vs_measured_reference": rms(angle_errors_deg(a_ref[k], a_meas, hand)),
+               "a_pred": a_fit[k].tolist()}
+        e_fit_m.append(angle_errors_deg(a_fit[k], a_meas, hand))
+        e_ref_m.append(angle_errors_deg(a_ref[k], a_meas, hand))
+        truth = (p.get("diagnostics") or {}).get("synthetic_truth")
+        if truth:
+            a_true = np.asarray(truth["a"], float)
+            row["rms_deg_vs_truth"] = rms(angle_errors_deg(a_fit[k], a_true, hand))
+            row["rms_deg_vs_truth_reference"] = rms(angle_errors_deg(a_ref[k], a_true, hand))
+            e_fit_t.append(angle_errors_deg(a_fit[k], a_true, hand))
+            e_ref_t.append(angle_errors_deg(a_ref[k], a_true, hand))
+        rows.append(row)
+    summary = {"n": len(rows), "rms_deg_vs_measured": rms(e_fit_m),
+               "rms_deg_vs_measured_reference": rms(e_ref_m)}
+    if e_fit_t:
+        summary["rms_deg_vs_truth"] = rms(e_fit_t)
+        summary["rms_deg_vs_truth_reference"] = rms(e_ref_t)
+    return {"photos": rows, "summary": summary}
+
+
+def holdout_indices(measurements: dict, holdout, seed: int = 0) -> list[int]:
+    """Photo indices to hold out: ``holdout`` is an int K (K distinct chords, chosen
+    with ``seed``, all their photos) or a list of chord ids."""
+    photos = measurements.get("photos", [])
+    ok = [(k, p["chord"]) for k, p in enumerate(photos) if p.get("status") == "ok"]
+    chords = sorted({c for _, c in ok})
+    if isinstance(holdout, int):
+        if holdout <= 0:
+            return []
+        if holdout > len(chords) - 2:
+            raise InputError(f"cannot hold out {holdout} of {len(chords)} chords", field="--holdout",
+                             fix="leave at least 2 chords for fitting")
+        rng = np.random.default_rng(seed)
+        names = set(rng.choice(chords, size=holdout, replace=False).tolist())
+    else:
+        names = set(holdout)
+        missing = names - set(chords)
+        if missing:
+            raise InputError(f"held-out chord(s) {', '.join(sorted(missing))} have no usable photo",
+                             field="--holdout", fix=f"choose among {', '.join(chords)}")
+    return [k for k, c in ok if c in names]

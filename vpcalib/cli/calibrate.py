@@ -1,7 +1,7 @@
 """``vpcalib calibrate``: fit a⁰ and the energy weights to measured chord poses."""
 from __future__ import annotations
 
-from vpcalib.calibration import calibrate as cal
+import vpcalib.calibration as cal
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
 from vpcalib.core.io import read_json, write_json

@@ -30,8 +30,8 @@ from typing import Callable
 
 import numpy as np
 
-from vpcalib.calibration import calibrate as cal
-from vpcalib.calibration.calibrate import load_problem
+import vpcalib.calibration as cal
+from vpcalib.calibration.document import load_problem
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.io import read_json, write_json

@@ -1,6 +1,6 @@
 """The calibration's log-posterior for a batch of walkers, fast and exact.
 
-Same density as :func:`vpcalib.calibration.calibrate.log_posterior` (same whitened
+Same density as :func:`vpcalib.calibration.objective.log_posterior` (same whitened
 misfit, priors and gauge); only the way the inner minima are found differs.
 For W walkers × N chords at once:
 
@@ -22,13 +22,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from vpcalib.calibration.calibrate import (
-    _split_residuals,
-    log_prior,
-    minima_sensitivity,
-    solve_minima,
-    unpack_theta,
-)
+from vpcalib.calibration.objective import log_prior, minima_sensitivity, solve_minima, split_residuals
+from vpcalib.calibration.problem import unpack_theta
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.continuation import Anchor, certified, make_anchor, near_minima
 from vpcalib.core.energy import Args, energy
@@ -137,7 +132,7 @@ def _minima(th, problem, anchor: Anchor):
 
 
 def _loglik(t, yw, problem):
-    ra, rp, _ = _split_residuals(t, yw, problem)
+    ra, rp, _ = split_residuals(t, yw, problem)
     return -0.5 * (jnp.sum(ra ** 2) + jnp.sum(rp ** 2))
 
 

@@ -1,7 +1,7 @@
 """The posterior of a calibration: log-probability wiring, sampling, summaries.
 
 DESIGN §6. The log-posterior is the calibration's own
-(:func:`vpcalib.calibration.calibrate.log_posterior`: the same whitened misfit as
+(:func:`vpcalib.calibration.objective.log_posterior`: the same whitened misfit as
 ``vpcalib calibrate``, the same weakly informative priors on a⁰ and
 log-weights, the same gauge), jitted once and vmapped over walkers
 (:func:`batched_log_posterior`, with the fast inner minima of
@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+import vpcalib.calibration as cal
 from vpcalib import __version__
-from vpcalib.calibration import calibrate as cal
-from vpcalib.calibration.calibrate import load_problem, log_posterior
+from vpcalib.calibration.document import load_problem
+from vpcalib.calibration.objective import log_posterior
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import chunk_starts, pad_array
 from vpcalib.core.chords import load_library, select
@@ -66,7 +67,7 @@ class Calibration:
     Attributes
     ----------
     path : str
-    problem : vpcalib.calibration.calibrate.CalibrationProblem
+    problem : vpcalib.calibration.problem.CalibrationProblem
         With ``theta_hat`` = θ̂ and the inner warm start at θ̂.
     names : tuple of str            θ names (P,)
     theta_hat : (P,) ndarray        the calibration optimum
@@ -140,7 +141,7 @@ class BatchedLogPosterior:
     (predictor-corrector from θ̂'s anchor, then Newton, then the core
     minimiser for the chords not yet certified), or with
     ``method="plain"`` from the core minimiser for every chord
-    (:func:`vpcalib.calibration.calibrate.log_posterior`; the benchmark's baseline). Both
+    (:func:`vpcalib.calibration.objective.log_posterior`; the benchmark's baseline). Both
     give the same density to ~1e-6.
 
     With ``chunk``, calls are made in blocks of exactly ``chunk`` walkers (the
@@ -653,11 +654,11 @@ SMALL_SHARING = {"a0": "fixed", "alpha": "hand", "beta": "hand", "gamma": "fixed
 
 @dataclass(frozen=True)
 class SyntheticCalibration:
-    """A synthetic player calibrated by :func:`vpcalib.calibration.calibrate.fit`.
+    """A synthetic player calibrated by :func:`vpcalib.calibration.outer.fit`.
 
     Attributes
     ----------
-    fit : vpcalib.calibration.calibrate.FitResult      θ̂, Laplace covariance, problem at θ̂
+    fit : vpcalib.calibration.outer.FitResult      θ̂, Laplace covariance, problem at θ̂
     theta_true : (P,) ndarray              the player's θ in the problem's layout
     measurements : dict                    the synthetic measurements document
     holdout : list of int                  photo indices not fitted
@@ -677,7 +678,7 @@ def synthetic_calibration(player, fit_ids, holdout_ids=(), *, sharing=None, nois
     (θ_true = pack(params), params_true = unpack(θ_true)), so the truth lies
     inside the model (sharing and gauge) and coverage can be checked against it.
     Measurements come from the calibration stage's generator
-    (:func:`vpcalib.calibration.calibrate.synthetic_measurements`).
+    (:func:`vpcalib.calibration.synthetic.synthetic_measurements`).
     """
 
     lib = load_library(chords)

@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from vpcalib.calibration.calibrate import load_problem
+from vpcalib.calibration.document import load_problem
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry, angles_rad
