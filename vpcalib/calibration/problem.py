@@ -53,7 +53,7 @@ from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets, analyse, load_library, stack_targets
 from vpcalib.core.energy import N_UNKNOWNS
 from vpcalib.core.errors import InputError
-from vpcalib.core.hand import HandGeometry, hand_from_length
+from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM, HandGeometry, hand_from_length
 from vpcalib.core.implicit import ADJOINTS
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.params import EnergyParams, load_params
@@ -287,8 +287,8 @@ def measurement_context(measurements: dict, path: str, warnings: list):
             raise InputError(f"hand geometry not understood ({e})", path=path, field="$.hand",
                              fix="write it with HandGeometry.to_json") from None
     else:
-        hand = hand_from_length(185.0)
-        warnings.append("measurements carry no fitted hand; using a 185 mm default hand")
+        hand = hand_from_length(DEFAULT_HAND_LENGTH_MM)
+        warnings.append(f"measurements carry no fitted hand; using a {DEFAULT_HAND_LENGTH_MM:g} mm default hand")
     try:
         neck = NeckGeometry.from_json(measurements["neck"]) if measurements.get("neck") else NeckGeometry()
     except (TypeError, ValueError) as e:

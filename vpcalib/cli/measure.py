@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from vpcalib.core.errors import InputError
+from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import write_json
 from vpcalib.measure.folder import MeasureOptions, format_summary, measure_folder
 from vpcalib.photos.camera import read_camera
@@ -25,7 +26,7 @@ def add_parser(sub):
                    help="landmark annotations for DIR: COCO-keypoints JSON or CSV "
                         "(image,landmark,x,y,visibility); per-photo <stem>.json/.csv sidecars are also read")
     p.add_argument("--no-detect", action="store_true", help="do not detect markers; annotations only")
-    p.add_argument("--hand-length-mm", type=float, default=185.0,
+    p.add_argument("--hand-length-mm", type=float, default=DEFAULT_HAND_LENGTH_MM,
                    help="starting hand length (wrist crease to middle tip), mm")
     p.add_argument("--fixed-hand", action="store_true",
                    help="keep the hand of --hand-length-mm (no segment-length fit)")

@@ -34,6 +34,7 @@ import vpcalib.calibration as cal
 from vpcalib.calibration.document import load_problem
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
 from vpcalib.core.chords import load_library, select
+from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.params import load_params
@@ -179,10 +180,6 @@ class DemoResult:
     @property
     def report_html(self):
         return self.files.get("report_html")
-
-
-class _Skip(Exception):
-    """A stage cannot run; its message is shown as 'stage not available: ...'."""
 
 
 def _printer(stream=None) -> Callable[[str], None]:
@@ -350,7 +347,7 @@ def stage_animate(out: Path, s: DemoSettings, say) -> dict:
     files = {"frames": str(out / "frames.json")}
     try:
         neck = NeckGeometry.from_json(table["neck"])
-        r = renderer_for(np.asarray(frames.landmarks_mm), neck, 480, 360, 185.0)
+        r = renderer_for(np.asarray(frames.landmarks_mm), neck, 480, 360, DEFAULT_HAND_LENGTH_MM)
         write_video(out / "animation.mp4", r.render_all(frames.landmarks_mm, reuse_buffer=True), s.fps)
         files["video"] = str(out / "animation.mp4")
     except Exception as e:  # the preview is optional; frames.json is the product

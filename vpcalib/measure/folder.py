@@ -39,7 +39,14 @@ import numpy as np
 
 from vpcalib.core.chords import analyse, load_library
 from vpcalib.core.errors import InputError
-from vpcalib.core.hand import FINGER_NAMES, LANDMARK_NAMES, TIP_LANDMARKS, HandGeometry, hand_from_length
+from vpcalib.core.hand import (
+    DEFAULT_HAND_LENGTH_MM,
+    FINGER_NAMES,
+    LANDMARK_NAMES,
+    TIP_LANDMARKS,
+    HandGeometry,
+    hand_from_length,
+)
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure import fit as F
@@ -83,7 +90,7 @@ class MeasureOptions:
     """
 
     chords: str = "builtin"
-    hand_length_mm: float = 185.0
+    hand_length_mm: float = DEFAULT_HAND_LENGTH_MM
     fit_segments: bool = True
     annotations: str | None = None
     labels: str | None = None
