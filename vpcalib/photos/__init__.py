@@ -61,7 +61,7 @@ _EXPORTS = {
     "Style": "render_cv",
     "default_camera": "render_cv",
     "hand_mesh": "render_cv",
-    "look_at": "render_cv",
+    "look_at": "camera",
     "renderer_for": "render_cv",
     "write_video": "render_cv",
     "ChordPhoto": "synth",

@@ -72,6 +72,36 @@ class Pose:
         return cls(np.asarray(d["rvec_rad"], float), np.asarray(d["tvec_mm"], float))
 
 
+def look_at(eye_mm, target_mm, down) -> Pose:
+    """Pose (object -> camera) of a camera at ``eye_mm`` looking at ``target_mm``.
+
+    Parameters
+    ----------
+    eye_mm, target_mm : (3,) array_like
+        Camera centre and the point it looks at, object frame, mm.
+    down : (3,) array_like
+        The object-frame direction that points down the image (made
+        orthogonal to the viewing direction).
+
+    Returns
+    -------
+    Pose
+        Rows of R: camera x (right), y (down), z (forward); t = -R eye.
+    """
+    eye = np.asarray(eye_mm, dtype=float)
+    fwd = np.asarray(target_mm, dtype=float) - eye
+    if np.linalg.norm(fwd) == 0:
+        raise ValueError("look_at: eye and target coincide")
+    fwd /= np.linalg.norm(fwd)
+    dn = np.asarray(down, dtype=float)
+    dn = dn - fwd * (dn @ fwd)
+    if np.linalg.norm(dn) < 1e-9:
+        raise ValueError("look_at: 'down' is parallel to the viewing direction")
+    dn /= np.linalg.norm(dn)
+    R = np.stack([np.cross(dn, fwd), dn, fwd])
+    return Pose.from_Rt(R, -R @ eye)
+
+
 def pose_error(est: Pose, true: Pose) -> tuple:
     """(translation error mm, rotation error deg) between two poses."""
     import cv2

@@ -34,6 +34,7 @@ import numpy as np
 
 from vpcalib.core.io import publish
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.photos.camera import look_at as camera_look_at
 
 #: Bones drawn as cylinders: (landmark from, landmark to), MediaPipe indices.
 BONES = (
@@ -103,21 +104,10 @@ def look_at(eye_mm, target_mm, up=(0.0, -1.0, 0.0), fov_deg: float = 40.0,
     6th string at the top, as the audience sees a right-handed player);
     ``fov_deg`` the horizontal field of view.
     """
-    eye = np.asarray(eye_mm, dtype=float)
-    fwd = np.asarray(target_mm, dtype=float) - eye
-    if np.linalg.norm(fwd) == 0:
-        raise ValueError("look_at: eye and target coincide")
-    fwd /= np.linalg.norm(fwd)
-    down = -np.asarray(up, dtype=float)
-    down = down - fwd * (down @ fwd)
-    if np.linalg.norm(down) < 1e-9:
-        raise ValueError("look_at: 'up' is parallel to the viewing direction")
-    down /= np.linalg.norm(down)
-    right = np.cross(down, fwd)
-    R = np.stack([right, down, fwd])
+    pose = camera_look_at(eye_mm, target_mm, down=-np.asarray(up, dtype=float))
     f = 0.5 * width_px / np.tan(np.radians(fov_deg) / 2)
     K = np.array([[f, 0, (width_px - 1) / 2], [0, f, (height_px - 1) / 2], [0, 0, 1.0]])
-    return Camera(K=K, R=R, t=-R @ eye, width_px=int(width_px), height_px=int(height_px))
+    return Camera(K=K, R=pose.R, t=np.asarray(pose.tvec_mm), width_px=int(width_px), height_px=int(height_px))
 
 
 #: Default viewing direction (neck frame, from the target towards the eye):

@@ -39,7 +39,7 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
 from vpcalib.photos.aruco import aruco_dictionary
 from vpcalib.photos.board import BoardSpec, board_image
-from vpcalib.photos.camera import Camera, Pose
+from vpcalib.photos.camera import Camera, Pose, look_at
 from vpcalib.photos.markers import MARKER_RADIUS_MM, MARKERS
 from vpcalib.photos.neck_pose import STRIP_WIDTH_MM, NeckMarkerLayout
 
@@ -97,19 +97,6 @@ class RenderSettings:
 
 
 # ------------------------------------------------------------------ geometry
-
-def look_at(eye_mm, target_mm, down=(0.0, -1.0, 0.0)) -> Pose:
-    """Pose (object -> camera) of a camera at ``eye`` looking at ``target``;
-    ``down`` is the object-frame direction that should point down the image."""
-    eye, tgt = np.asarray(eye_mm, float), np.asarray(target_mm, float)
-    z = tgt - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(np.asarray(down, float), z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return Pose.from_Rt(R, -R @ eye)
-
 
 def chord_camera_pose(rng, anchor_x_mm: float, settings: RenderSettings) -> Pose:
     """A camera above the fretboard, a little towards the treble side, jittered."""
