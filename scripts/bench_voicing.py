@@ -12,6 +12,12 @@ programming. Start-up (imports, reading the library, one planning run that
 compiles the programs) is timed apart; then ``--repeat`` progressions with
 other seeds (same vocabulary) are planned and timed, with a breakdown of one
 run into solving, change costs and the DP. Goal: <= 2 s a plan after start-up.
+
+With ``--draws M`` (e.g. 32) it also times planning with a posterior
+(:func:`vpcalib.voicing.expected.plan_voicings_posterior`) on ``--posterior-progression``
+(default ``C G Am F``), with M hand-made draws (the paper's gamma and alpha
+scaled by log-normal factors, sd 0.3): the first run (compiles), then
+``--repeat`` runs.
 """
 from __future__ import annotations
 
@@ -35,6 +41,8 @@ def main(argv=None):
     ap.add_argument("--chords", default=str(ROOT.parent / "shared" / "data" / "chords-db" / "guitar.json"))
     ap.add_argument("--length", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--draws", type=int, default=0, help="also time a posterior plan with this many draws")
+    ap.add_argument("--posterior-progression", default="C:1 G:1 Am:1 F:2")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -93,6 +101,34 @@ def main(argv=None):
     best, med = min(times), float(np.median(times))
     print(f"{args.length}-chord plan after start-up: best {best:.3f} s, median {med:.3f} s "
           f"(goal <= 2 s: {'met' if med <= 2.0 else 'NOT met'})")
+    if args.draws > 0:
+        bench_posterior(lib, args)
+
+
+def bench_posterior(lib, args):
+    import numpy as np
+
+    from vpcalib.core.params import paper
+    from vpcalib.motion.animate import parse_progression
+    from vpcalib.voicing.expected import plan_voicings_posterior, stack_params
+
+    p = paper()
+    rng = np.random.default_rng(0)
+    draws = stack_params([p.replace(gamma=np.asarray(p.gamma) * np.exp(rng.normal(0, 0.3, np.shape(p.gamma))),
+                                    alpha=np.asarray(p.alpha) * np.exp(rng.normal(0, 0.3, np.shape(p.alpha))))
+                          for _ in range(args.draws)])
+    prog = parse_progression(args.posterior_progression)
+    times = []
+    for k in range(args.repeat + 1):
+        t0 = time.perf_counter()
+        r = plan_voicings_posterior(prog, lib, draws, p, chords_source=args.chords)
+        times.append(time.perf_counter() - t0)
+    n_c = len({c for s in r.steps for c in s})
+    post = r.doc["posterior"]
+    print(f"posterior plan, {args.draws} draws, {len(prog.items)} chords ({n_c} candidates, "
+          f"{n_c * args.draws} solves): first {times[0]:.2f} s (compiles), then median "
+          f"{float(np.median(times[1:])):.3f} s; {' '.join(r.doc['positions'])}, best in "
+          f"{100 * post['plan_win_fraction']:.0f} % of draws")
 
 
 if __name__ == "__main__":

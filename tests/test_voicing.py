@@ -4,7 +4,10 @@
 * a player with a weak little finger gets a plan that uses the little finger less;
 * a chord the library lacks, or whose positions are all unreachable/invalid, is a
   clear error naming it; unreachable positions are excluded with their reason;
-* ``vpcalib animate --plan`` plays the planned positions.
+* ``vpcalib animate --plan`` plays the planned positions;
+* with posterior draws the plan is the Viterbi plan of the mean cost tables (the
+  least expected cost), and each step says how often each candidate wins;
+* ``vpcalib table --score`` ranks each chord's positions by their shape cost.
 """
 import itertools
 import json
@@ -12,13 +15,16 @@ import json
 import numpy as np
 import pytest
 
+from vpcalib.calibration import result_document
 from vpcalib.cli.main import main
 from vpcalib.core.chords import load_library
 from vpcalib.core.energy import energy_f
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.params import paper
+from vpcalib.core.player import random_player
 from vpcalib.motion.animate import evaluate, paper_motion, parse_progression, transition
+from vpcalib.posterior.run import synthetic_calibration
 from vpcalib.voicing.cost import (
     DEFAULT_WEIGHTS,
     VoicingConfig,
@@ -27,8 +33,10 @@ from vpcalib.voicing.cost import (
     load_config,
     pair_table,
     pose_of,
+    shape_cost,
     transition_features,
 )
+from vpcalib.voicing.expected import plan_voicings_posterior, stack_params
 from vpcalib.voicing.plan import brute_force, plan_cost, plan_voicings, progression_from_plan, viterbi
 
 #: Every chord here has two positions in the built-in library: 2^5 = 32 plans.
@@ -254,13 +262,19 @@ def test_chord_with_only_invalid_positions_is_named(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
-def test_posterior_is_refused_clearly(tmp_path, capsys):
+def test_bad_posterior_is_one_line(tmp_path, capsys):
     p = tmp_path / "posterior.json"
     p.write_text(json.dumps({"format": "vpcalib.posterior_summary", "version": 1}))
     code, _, err = _run(["voicing", "--progression", "C:1", "--params", str(p),
                          "--out", str(tmp_path / "p.json")], capsys)
-    assert code == 2 and "posterior" in err and "not supported yet" in err
-    assert len(err.strip().splitlines()) == 1
+    assert code == 2 and "posterior.json" in err and len(err.strip().splitlines()) == 1
+    code, _, err = _run(["voicing", "--progression", "C:1", "--params", str(p), "--hand-length-mm", "180",
+                         "--out", str(tmp_path / "p.json")], capsys)
+    assert code == 2 and "calibrated hand" in err and len(err.strip().splitlines()) == 1
+    code, _, err = _run(["voicing", "--progression", "C:1", "--params", str(p), "--draws", "0",
+                         "--out", str(tmp_path / "p.json")], capsys)
+    assert code == 2 and "--draws" in err
+    assert not (tmp_path / "p.json").exists()
 
 
 # --------------------------------------------------------------------------- animate --plan
@@ -296,3 +310,170 @@ def test_animate_follows_the_plan(tmp_path, capsys, little_plans):
         progression_from_plan(doc, parse_progression("A:2 G:1 A:1 B7:3"))
     code, _, err = _run(["animate", "--table", str(table), "--no-video"], capsys)
     assert code == 2 and "--plan" in err
+
+
+# --------------------------------------------------------------------------- with a posterior
+#
+# A real posterior needs a calibration (about 70 s here) and a sampling run
+# (about 200 s with compilation): the tests below use hand-made draws through
+# the Python API (the CLI path, with a real posterior, is the slow test at the end).
+
+#: Hand-made "posterior": the paper parameters with gamma and alpha scaled by
+#: log-normal factors (sd 0.3), so that the little-finger barre A@1 and the open
+#: A trade places from draw to draw.
+N_DRAWS = 12
+
+
+def scattered_draws(n=N_DRAWS, seed=0):
+    p = paper()
+    rng = np.random.default_rng(seed)
+    return [p.replace(gamma=np.asarray(p.gamma) * np.exp(rng.normal(0, 0.3, np.shape(p.gamma))),
+                      alpha=np.asarray(p.alpha) * np.exp(rng.normal(0, 0.3, np.shape(p.alpha))))
+            for _ in range(n)]
+
+
+@pytest.fixture(scope="module")
+def post_plan(lib):
+    draws = scattered_draws()
+    return draws, plan_voicings_posterior(parse_progression(LITTLE), lib, stack_params(draws), paper())
+
+
+def test_posterior_plan_is_the_viterbi_plan_of_the_mean_costs(post_plan, tmp_path):
+    draws, r = post_plan
+    m = len(draws)
+    assert [u.shape for u in r.unary_draws] == [(2, m)] * 4
+    for u, ud in zip(r.unary, r.unary_draws):
+        np.testing.assert_allclose(u, ud.mean(-1), rtol=1e-12)
+    for p, pd in zip(r.pairwise, r.pairwise_draws):
+        np.testing.assert_allclose(p, pd.mean(-1), rtol=1e-12)
+    mean_vit = viterbi([u.mean(-1) for u in r.unary_draws], [p.mean(-1) for p in r.pairwise_draws])
+    assert r.viterbi.path == mean_vit.path
+    # the expected cost of a plan is its cost under the mean tables: brute force over E_m[C(x)]
+    plans = list(itertools.product(*(range(len(s)) for s in r.steps)))
+    expected = [np.mean([plan_cost(x, [u[:, k] for u in r.unary_draws], [p[:, :, k] for p in r.pairwise_draws])
+                         for k in range(m)]) for x in plans]
+    assert plans[int(np.argmin(expected))] == r.viterbi.path
+    assert r.doc["total_cost"] == pytest.approx(min(expected), rel=1e-10)
+    assert r.doc["posterior"]["expected_total_cost"] == pytest.approx(min(expected), rel=1e-10)
+    assert r.doc["positions"] == [r.steps[k][i] for k, i in enumerate(r.viterbi.path)]
+    # win fractions: per step they sum to 1 and count the per-draw Viterbi winners
+    for k, st in enumerate(r.doc["steps"]):
+        cands = st["posterior"]["candidates"]
+        assert [c["position"] for c in cands] == r.steps[k]
+        assert sum(c["win_fraction"] for c in cands) == pytest.approx(1.0, abs=1e-12)
+        for i, c in enumerate(cands):
+            wins = sum(viterbi([u[:, d] for u in r.unary_draws],
+                               [p[:, :, d] for p in r.pairwise_draws]).path[k] == i for d in range(m))
+            assert c["win_fraction"] == pytest.approx(wins / m, abs=1e-12)
+            assert c["expected_shape_cost"] == pytest.approx(r.unary[k][i], rel=1e-12)
+    # the draws disagree somewhere (else the test would show little)
+    assert any(0 < c["win_fraction"] < 1 for st in r.doc["steps"] for c in st["posterior"]["candidates"])
+    assert r.doc["posterior"]["n_draws"] == r.doc["posterior"]["n_draws_used"] == m
+    write_json(tmp_path / "plan.json", r.doc, "voicing_plan")       # validates
+
+
+def test_posterior_costs_per_draw_equal_the_plain_plan_at_that_draw(lib, post_plan):
+    # the batched (draws x candidates, draws x pairs) costs are the unbatched ones of each draw
+    draws, r = post_plan
+    one = plan_voicings(parse_progression(LITTLE), lib, draws[3])
+    assert one.steps == r.steps
+    for u, ud in zip(one.unary, r.unary_draws):
+        np.testing.assert_allclose(ud[:, 3], u, rtol=1e-6, atol=1e-6)
+    for p, pd in zip(one.pairwise, r.pairwise_draws):
+        np.testing.assert_allclose(pd[:, :, 3], p, rtol=1e-5, atol=1e-5)
+
+
+def test_posterior_with_every_draw_at_theta_hat_is_the_theta_hat_plan(lib, little_plans):
+    p = paper()
+    r = plan_voicings_posterior(parse_progression(LITTLE), lib, stack_params([p] * N_DRAWS), p)
+    base = little_plans[0]
+    assert r.doc["positions"] == base.doc["positions"]
+    assert r.doc["total_cost"] == pytest.approx(base.doc["total_cost"], rel=1e-6)
+    for u, ub in zip(r.unary, base.unary):
+        np.testing.assert_allclose(u, ub, rtol=1e-9)
+    assert r.doc["posterior"]["plan_win_fraction"] == 1.0
+    for st in r.doc["steps"]:
+        win = {c["position"]: c["win_fraction"] for c in st["posterior"]["candidates"]}
+        assert win[st["position"]] == 1.0 and sum(win.values()) == 1.0
+        assert st["posterior"]["shape_cost_sd"] == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.mark.slow
+def test_cli_plans_with_a_real_posterior(tmp_path, capsys):
+    syn = synthetic_calibration(random_player(3), ["C", "G"], ["Am", "Em"], seed=3)
+    write_json(tmp_path / "cal.json", result_document(syn.fit, syn.measurements, holdout_photos=syn.holdout),
+               "calibration")
+    assert main(["sample", str(tmp_path / "cal.json"), "--out", str(tmp_path / "post.h5"), "--steps", "60",
+                 "--walkers", "6", "--warmup", "0", "--workers", "1", "--quiet"]) == 0
+    assert main(["summarize", str(tmp_path / "post.h5"), "--out", str(tmp_path / "post.json")]) == 0
+    capsys.readouterr()
+    code, out, err = _run(["voicing", "--progression", "C:1 G:1 Am:1 F:2", "--params", str(tmp_path / "post.json"),
+                           "--draws", "8", "--out", str(tmp_path / "plan.json"), "--quiet"], capsys)
+    assert code == 0, err
+    doc = read_json(tmp_path / "plan.json", "voicing_plan")
+    assert doc["posterior"]["n_draws"] == 8 and "of draws" in out
+    for st in doc["steps"]:
+        assert sum(c["win_fraction"] for c in st["posterior"]["candidates"]) == pytest.approx(1.0)
+
+
+# --------------------------------------------------------------------------- vpcalib table --score
+
+def test_table_score_ranks_positions_by_their_shape_cost(tmp_path, capsys):
+    out = tmp_path / "t.json"
+    code, text, err = _run(["table", "--select", "A,A@1,Am,Am@1,G7,G7@1,B7,B7@1,F", "--out", str(out),
+                            "--score", "--quiet"], capsys)
+    assert code == 0, err
+    table = read_json(out, "pose_table")
+    by_name = {}
+    for e in table["positions"]:
+        assert e["status"] == "ok"
+        s = e["score"]
+        assert s["shape_cost"] == pytest.approx(shape_cost(e, DEFAULT_WEIGHTS), rel=1e-12)
+        assert sum(s["weighted"].values()) == pytest.approx(s["shape_cost"], rel=1e-12)
+        by_name.setdefault(e["name"], []).append(e)
+    for ents in by_name.values():
+        ranked = sorted(ents, key=lambda e: e["score"]["rank_in_chord"])
+        assert [e["score"]["rank_in_chord"] for e in ranked] == list(range(1, len(ents) + 1))
+        costs = [e["score"]["shape_cost"] for e in ranked]
+        assert costs == sorted(costs) and all(e["score"]["n_in_chord"] == len(ents) for e in ents)
+    # G7@1 (E-shape barre at 3) is easier than the open G7 for the paper player; printed so
+    assert by_name["G7"][0]["id"] == "G7" and by_name["G7"][0]["score"]["rank_in_chord"] == 2
+    assert "G7       easiest: G7@1" in text and "hardest: G7 " in text
+    assert table["score_config"]["weights"]["energy_f"] == 1.0
+
+
+def test_table_without_score_has_no_scores(tmp_path, capsys):
+    out = tmp_path / "t.json"
+    code, text, err = _run(["table", "--select", "A,A@1", "--out", str(out), "--quiet"], capsys)
+    assert code == 0, err
+    table = read_json(out, "pose_table")
+    assert "score_config" not in table and all("score" not in e for e in table["positions"])
+    assert "easiest" not in text
+    code, _, err = _run(["table", "--select", "A", "--out", str(out), "--score-config", "x.json"], capsys)
+    assert code == 2 and "--score" in err
+
+
+def test_table_score_little_finger_position_ranks_harder_for_a_weak_little_finger(tmp_path, capsys):
+    # one chord name "Q" with three voicings: the open A (no little finger), the
+    # Am barre at 5 (little finger on the D string) and the B7 barre at 2 (little finger)
+    lib = {"chords": {"Q": [{"key": "Q", "suffix": "major", "positions": [
+        {"frets": [-1, 0, 2, 2, 2, 0], "fingers": [0, 0, 1, 2, 3, 0], "baseFret": 1, "barres": []},
+        {"frets": [1, 3, 3, 1, 1, 1], "fingers": [1, 3, 4, 1, 1, 1], "baseFret": 5, "barres": [1], "capo": True},
+        {"frets": [-1, 1, 3, 1, 3, 1], "fingers": [0, 1, 3, 1, 4, 1], "baseFret": 2, "barres": [1],
+         "capo": True}]}]}}
+    (tmp_path / "lib.json").write_text(json.dumps(lib))
+    (tmp_path / "weak.json").write_text(json.dumps(weak_little_finger().to_json()))
+    rank = {}
+    for who, params in (("normal", "paper"), ("weak", str(tmp_path / "weak.json"))):
+        out = tmp_path / f"{who}.json"
+        code, _, err = _run(["table", "--chords", str(tmp_path / "lib.json"), "--params", params,
+                             "--out", str(out), "--score", "--quiet"], capsys)
+        assert code == 0, err
+        rank[who] = {e["id"]: e["score"] for e in read_json(out, "pose_table")["positions"]}
+    # Q@1, the Am-shape barre: easier than the open shape for the paper player, harder for the weak one
+    assert rank["normal"]["Q@1"]["rank_in_chord"] < rank["normal"]["Q"]["rank_in_chord"]
+    assert rank["weak"]["Q@1"]["rank_in_chord"] > rank["weak"]["Q"]["rank_in_chord"]
+    # the open shape barely changes; the little-finger shapes' E_f rises
+    assert abs(rank["weak"]["Q"]["shape_cost"] - rank["normal"]["Q"]["shape_cost"]) < 1.0
+    for q in ("Q@1", "Q@2"):
+        assert rank["weak"][q]["weighted"]["energy_f"] - rank["normal"][q]["weighted"]["energy_f"] > 10.0

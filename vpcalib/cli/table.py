@@ -8,6 +8,7 @@ from vpcalib.core.io import read_json, write_json
 from vpcalib.core.params import PRESETS, params_from_doc
 from vpcalib.core.solve import LevenbergMarquardt
 from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
+from vpcalib.voicing.cost import format_scores, load_config, score_table
 
 
 def add_parser(sub):
@@ -26,6 +27,13 @@ def add_parser(sub):
                         "calibrated hand")
     p.add_argument("--tolerance-mm", type=float, default=None,
                    help="fingertip error above which a position is 'unreachable' (default 1.5)")
+    p.add_argument("--score", action="store_true",
+                   help="also give each solved position its shape difficulty (the shape cost of "
+                        "'vpcalib voicing', per term; field 'score') and print the easiest and hardest "
+                        "positions of each chord")
+    p.add_argument("--score-config", default=None,
+                   help="with --score: cost weights JSON (data_schema/voicing_config.schema.json; only the "
+                        "shape weights energy_f, press, barre, palm_prior matter)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run)
     return p
@@ -40,6 +48,9 @@ def run(args) -> int:
         raise InputError("the library holds no chord positions", path=str(args.chords), field="$.chords")
     if args.hand_length_mm is not None and not args.hand_length_mm > 0:
         raise InputError("must be > 0", field="--hand-length-mm")
+    if args.score_config is not None and not args.score:
+        raise InputError("--score-config needs --score", field="--score-config", fix="add --score")
+    config = load_config(args.score_config) if args.score else None
     params_src = str(args.params)
     # The parameter file is read once: it says whether it is a posterior, and
     # may carry the player's fitted hand beside the parameters.
@@ -49,7 +60,13 @@ def run(args) -> int:
         # lazy: the posterior stage loads emcee and h5py (1.5 s), which a
         # table from a preset or a calibration never needs
         from vpcalib.posterior.predictive import run_table  # lazy: heavy stage
-        return run_table(args, lib)
+        rc = run_table(args, lib)
+        if args.score:
+            # scores of the table's central entries (at the posterior median)
+            table = read_json(args.out, "pose_table")
+            print(format_scores(score_table(table, config.weights)))
+            write_json(args.out, table, "pose_table")
+        return rc
     params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
     hand_doc = doc.get("hand") if isinstance(doc, dict) else None
     if args.hand_length_mm is not None:
@@ -62,6 +79,9 @@ def run(args) -> int:
     table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
                         tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
                         source=str(args.chords), params_source=params_src, progress=progress)
+    scores = score_table(table, config.weights) if args.score else None
     write_json(args.out, table, "pose_table")
     print(format_summary(table, args.out))
+    if scores is not None:
+        print(format_scores(scores))
     return 0

@@ -5,11 +5,13 @@ from vpcalib.core.chords import load_library
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry, hand_from_length
 from vpcalib.core.io import read_json, write_json
+from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.params import PRESETS, params_from_doc
 from vpcalib.core.solve import LevenbergMarquardt
 from vpcalib.core.table import TIP_TOLERANCE_MM, progress_printer
 from vpcalib.motion.animate import load_progression
 from vpcalib.voicing.cost import load_config
+from vpcalib.voicing.expected import DEFAULT_DRAWS, format_posterior, params_at, plan_voicings_posterior
 from vpcalib.voicing.plan import format_plan, plan_voicings
 
 
@@ -27,7 +29,11 @@ def add_parser(sub):
     p.add_argument("--chords", default="builtin",
                    help="'builtin' or a chord-database JSON file (chords-db layout)")
     p.add_argument("--params", default="paper",
-                   help="'paper', a params JSON or a calibration.json (posteriors: not supported yet)")
+                   help="'paper', a params JSON, a calibration.json, or a posterior (posterior.json from "
+                        "'vpcalib summarize', or posterior.h5): then the plan of least expected cost over "
+                        "--draws draws, with how often each position wins")
+    p.add_argument("--draws", type=int, default=DEFAULT_DRAWS,
+                   help=f"with a posterior: how many of its draws to cost the plan at (default {DEFAULT_DRAWS})")
     p.add_argument("--config", default=None,
                    help="cost weights JSON (data_schema/voicing_config.schema.json); default docs/voicing.md")
     p.add_argument("--out", default="plan.json", help="output plan (JSON)")
@@ -50,14 +56,12 @@ def run(args) -> int:
     progression = load_progression(args.progression)
     config = load_config(args.config)
     params_src = str(args.params)
-    if params_src.endswith(".h5"):
-        raise InputError("planning with a posterior is not supported yet", path=params_src, field="--params",
-                         fix="use the calibration.json it was sampled from, or 'paper'")
+    if args.draws < 1:
+        raise InputError(f"must be >= 1, got {args.draws}", field="--draws")
     # As in vpcalib table: the file is read once, and may carry the hand.
-    doc = None if params_src in PRESETS else read_json(params_src, None)
-    if isinstance(doc, dict) and doc.get("format") == "vpcalib.posterior_summary":
-        raise InputError("planning with a posterior is not supported yet", path=params_src, field="--params",
-                         fix="use the calibration.json it was sampled from, or 'paper'")
+    doc = None if params_src in PRESETS or params_src.endswith(".h5") else read_json(params_src, None)
+    if params_src.endswith(".h5") or (isinstance(doc, dict) and doc.get("format") == "vpcalib.posterior_summary"):
+        return _run_posterior(args, progression, config)
     params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
     hand_doc = doc.get("hand") if isinstance(doc, dict) else None
     if args.hand_length_mm is not None:
@@ -75,4 +79,37 @@ def run(args) -> int:
     if args.table_out:
         write_json(args.table_out, result.table, "pose_table")
     print(format_plan(result.doc, args.out) + (f"\nwrote {args.table_out}" if args.table_out else ""))
+    return 0
+
+
+def _run_posterior(args, progression, config) -> int:
+    """``--params posterior.(json|h5)``: the plan of least expected cost over the draws."""
+    # lazy: the posterior stage loads emcee and h5py (1.5 s), which planning
+    # from a preset or a calibration never needs
+    from vpcalib.posterior.run import load_draws  # lazy: heavy stage
+    if args.hand_length_mm is not None:
+        raise InputError("a posterior plan uses the calibrated hand", field="--hand-length-mm",
+                         fix="drop --hand-length-mm with a posterior --params")
+    draws = load_draws(args.params, n_draws=args.draws)
+    calib = draws.calib
+    problem = calib.problem
+    neck = NeckGeometry.from_json(calib.neck) if calib.neck else NeckGeometry()
+    info = {"source": str(args.params), "calibration": {"path": calib.path, "fingerprint": calib.fingerprint},
+            "converged": bool(draws.converged), "convergence_message": draws.message}
+    library = load_library(args.chords)
+    result = plan_voicings_posterior(
+        progression, library, params_at(problem.unpack, draws.theta), problem.unpack(draws.median), problem.hand,
+        neck, config, solver=LevenbergMarquardt(),
+        tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM, chords_source=str(args.chords),
+        params_source=str(args.params), posterior_info=info,
+        progress=None if args.quiet else progress_printer("solving (posterior median)"))
+    write_json(args.out, result.doc, "voicing_plan")
+    if args.table_out:
+        write_json(args.table_out, result.table, "pose_table")
+    print(format_plan(result.doc, args.out) + (f"\nwrote {args.table_out}" if args.table_out else ""))
+    print(format_posterior(result.doc))
+    if draws.theta.shape[0] < args.draws:
+        print(f"note: the posterior holds {draws.theta.shape[0]} draws; all were used")
+    if not draws.converged:
+        print(f"warning: the posterior did not converge ({draws.message})")
     return 0

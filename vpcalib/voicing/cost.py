@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numpy as np
 
 from vpcalib.core._jax import jax, jnp
-from vpcalib.core.batch import bucket_size, pad_array
+from vpcalib.core.batch import bucket_size, chunk_starts, pad_array
 from vpcalib.core.energy import energy_f
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
@@ -69,6 +69,8 @@ DEFAULT_WEIGHTS = {
 DEFAULT_SAMPLES = 33
 #: Pairs are computed in batches padded to TRANSITION_QUANTUM * 2**k.
 TRANSITION_QUANTUM = 64
+#: With one parameter set per pair (posterior draws), at most this many pairs a call.
+TRANSITION_CHUNK = 4096
 
 
 @dataclass(frozen=True)
@@ -138,6 +140,70 @@ def shape_terms(entry: dict) -> dict:
 def shape_cost(entry: dict, weights: dict) -> float:
     """Weighted energy of a candidate at its minimum (module doc)."""
     return float(sum(weights[w] * v for w, v in shape_terms(entry).items()))
+
+
+def shape_breakdown(entry: dict, weights: dict) -> dict:
+    """Weighted shape-cost terms of a solved entry (they sum to :func:`shape_cost`)."""
+    return {w: float(weights[w] * v) for w, v in shape_terms(entry).items()}
+
+
+def score_table(table: dict, weights: dict | None = None) -> dict:
+    """Give every ``ok`` position of a pose table its shape difficulty, in place.
+
+    Each such entry gets ``score``: ``shape_cost`` (as the voicing costs the
+    shape), ``shape`` (E_f, E_p, E_barre, E_palm at the minimum), ``weighted``
+    (the weighted terms, which sum to ``shape_cost``), and ``rank_in_chord``
+    (1 = easiest of the positions of its chord name that are ``ok``) of
+    ``n_in_chord``. The weights (default :data:`DEFAULT_WEIGHTS`) are recorded
+    in ``table["score_config"]``. Returns chord name -> entries, easiest first.
+    """
+    weights = dict(DEFAULT_WEIGHTS) if weights is None else weights
+    by_name: dict = {}
+    for e in table["positions"]:
+        if e.get("status") != "ok":
+            e.pop("score", None)
+            continue
+        e["score"] = {"shape_cost": shape_cost(e, weights), "shape": shape_terms(e),
+                      "weighted": shape_breakdown(e, weights)}
+        by_name.setdefault(e["name"], []).append(e)
+    for ents in by_name.values():
+        ents.sort(key=lambda e: (e["score"]["shape_cost"], e["position"]))
+        for r, e in enumerate(ents):
+            e["score"].update(rank_in_chord=r + 1, n_in_chord=len(ents))
+    table["score_config"] = {"weights": {k: float(weights[k]) for k in SHAPE_TERMS},
+                             "shape_cost": "sum of weights[t] * term t at the energy minimum (docs/voicing.md)"}
+    return by_name
+
+
+def format_scores(ranked: dict, few: int = 2, max_chords: int = 12) -> str:
+    """Per chord name its easiest and hardest ``few`` positions (from :func:`score_table`).
+
+    At most ``max_chords`` chords, those with several positions first; then the
+    easiest and hardest overall.
+    """
+    if not ranked:
+        return "no position is ok: nothing to score"
+    lines = [(f"shape difficulty (docs/voicing.md) of {sum(map(len, ranked.values()))} positions "
+              f"of {len(ranked)} chords:")]
+
+    def one(e):
+        s = e["score"]
+        main = max(s["weighted"], key=s["weighted"].get)
+        return f"{e['id']} {s['shape_cost']:.1f} ({main} {s['weighted'][main]:.1f})"
+
+    # chords with a choice first (stable: library order within each group)
+    shown = sorted(ranked.items(), key=lambda kv: len(kv[1]) < 2)[:max_chords]
+    for name, ents in shown:
+        easy = ents[:min(few, (len(ents) + 1) // 2)]
+        hard = [e for e in ents[::-1][:few] if e not in easy]
+        lines.append(f"  {name:8s} easiest: {', '.join(one(e) for e in easy)}"
+                     + (f"; hardest: {', '.join(one(e) for e in hard)}" if hard else ""))
+    if len(ranked) > max_chords:
+        allp = sorted((e for ents in ranked.values() for e in ents), key=lambda e: e["score"]["shape_cost"])
+        lines.append(f"  (+{len(ranked) - max_chords} more chords; every score is in the table)")
+        lines.append(f"  easiest overall: {', '.join(one(e) for e in allp[:few + 1])}")
+        lines.append(f"  hardest overall: {', '.join(one(e) for e in allp[::-1][:few + 1])}")
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- fingers
@@ -220,14 +286,18 @@ def _pair_features(a0, a1, palm0, palm1, params: EnergyParams, motion: MotionPar
 
 
 _features_batch = jax.jit(jax.vmap(_pair_features, in_axes=(0, 0, 0, 0, None, None, None)))
+_features_batch_params = jax.jit(jax.vmap(_pair_features, in_axes=(0, 0, 0, 0, 0, None, None)))
 
 
 def transition_features(a0, a1, palm0, palm1, params: EnergyParams, motion: MotionParams,
-                        samples: int = DEFAULT_SAMPLES) -> TransitionFeatures:
+                        samples: int = DEFAULT_SAMPLES, *, params_batched: bool = False) -> TransitionFeatures:
     """Features of the changes a0[p] -> a1[p] (p pairs; a (p, 5, 4), palm (p, 6)), one batched call.
 
     The batch is padded to :data:`TRANSITION_QUANTUM` times a power of two so
-    that progressions of any length reuse a few compiled programs.
+    that progressions of any length reuse a few compiled programs. With
+    ``params_batched`` every leaf of ``params`` has the same leading axis p
+    (one parameter set per pair, e.g. a posterior draw; :mod:`vpcalib.voicing.expected`);
+    such batches are cut into chunks of at most :data:`TRANSITION_CHUNK`.
     """
     a0, a1 = np.asarray(a0, dtype=float), np.asarray(a1, dtype=float)
     palm0, palm1 = np.asarray(palm0, dtype=float), np.asarray(palm1, dtype=float)
@@ -235,11 +305,20 @@ def transition_features(a0, a1, palm0, palm1, params: EnergyParams, motion: Moti
     if n == 0:
         z = np.zeros(0)
         return TransitionFeatures(z, z, z, z, z)
-    size = bucket_size(n, TRANSITION_QUANTUM)
     t = jnp.linspace(0.0, 1.0, int(samples))
-    out = _features_batch(*(jnp.asarray(pad_array(x, size)) for x in (a0, a1, palm0, palm1)),
-                          params, motion, t)
-    return TransitionFeatures(*(np.asarray(v)[:n] for v in out))
+    if not params_batched:
+        size = bucket_size(n, TRANSITION_QUANTUM)
+        out = _features_batch(*(jnp.asarray(pad_array(x, size)) for x in (a0, a1, palm0, palm1)),
+                              params, motion, t)
+        return TransitionFeatures(*(np.asarray(v)[:n] for v in out))
+    size = bucket_size(n, TRANSITION_QUANTUM, TRANSITION_CHUNK)
+    parts = []
+    for s in chunk_starts(n, size):
+        idx = pad_array(np.arange(s, min(s + size, n)), size)
+        p = jax.tree_util.tree_map(lambda x, idx=idx: jnp.asarray(x)[idx], params)
+        out = _features_batch_params(*(jnp.asarray(x[idx]) for x in (a0, a1, palm0, palm1)), p, motion, t)
+        parts.append([np.asarray(v)[:min(size, n - s)] for v in out])
+    return TransitionFeatures(*(np.concatenate(v) for v in zip(*parts)))
 
 
 def change_cost(feat: dict, change_s: float, weights: dict) -> float:
@@ -291,6 +370,7 @@ __all__ = [
     "DEFAULT_SAMPLES",
     "DEFAULT_WEIGHTS",
     "SHAPE_TERMS",
+    "TRANSITION_CHUNK",
     "TRANSITION_QUANTUM",
     "FingerChange",
     "TransitionFeatures",
@@ -298,9 +378,12 @@ __all__ = [
     "change_cost",
     "finger_change",
     "finger_places",
+    "format_scores",
     "load_config",
     "pair_table",
     "pose_of",
+    "score_table",
+    "shape_breakdown",
     "shape_cost",
     "shape_terms",
     "transition_features",

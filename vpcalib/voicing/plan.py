@@ -176,18 +176,19 @@ class VoicingResult(NamedTuple):
     viterbi: ViterbiResult
 
 
-def plan_voicings(progression: Progression, library: list[ChordPosition], params: EnergyParams,
-                  hand: HandGeometry | None = None, neck: NeckGeometry | None = None,
-                  config: VoicingConfig | None = None, *, solver: LevenbergMarquardt = LevenbergMarquardt(),
-                  tip_tolerance_mm: float = TIP_TOLERANCE_MM, chords_source: str = "builtin",
-                  params_source: str = "paper", progress=None) -> VoicingResult:
-    """The cheapest voicing of ``progression`` for a player (module doc).
+def reachable_steps(progression: Progression, library: list[ChordPosition], params: EnergyParams,
+                    hand: HandGeometry | None = None, neck: NeckGeometry | None = None, *,
+                    solver: LevenbergMarquardt | None = None,
+                    tip_tolerance_mm: float = TIP_TOLERANCE_MM, chords_source: str = "builtin",
+                    params_source: str = "paper", progress=None) -> tuple[dict, dict, list]:
+    """(candidates per token, pose table of them all, reachable candidate ids per step).
 
-    Raises InputError naming a chord the library lacks, or one whose every
-    position is unreachable or invalid for this player (with the reasons).
+    The table is solved at ``params`` (one batched call); a step's candidates
+    are its token's positions with status ``ok``. Raises InputError naming a
+    chord the library lacks, or one whose every position is unreachable or
+    invalid (with the reasons).
     """
-    config = VoicingConfig() if config is None else config
-    w = config.weights
+    solver = LevenbergMarquardt() if solver is None else solver
     cand = candidates(progression, library, chords_source)
     positions = list({p.id: p for ps in cand.values() for p in ps}.values())
     table = build_table(positions, params, hand, neck, solver, tip_tolerance_mm=tip_tolerance_mm,
@@ -206,7 +207,25 @@ def plan_voicings(progression: Progression, library: list[ChordPosition], params
                              path=chords_source, field=f"--progression chord {k + 1}",
                              fix="pick another chord or position, or raise --tolerance-mm")
         ok_of[tok] = ok
-    steps = [ok_of[i.chord] for i in progression.items]
+    return cand, table, [ok_of[i.chord] for i in progression.items]
+
+
+def plan_voicings(progression: Progression, library: list[ChordPosition], params: EnergyParams,
+                  hand: HandGeometry | None = None, neck: NeckGeometry | None = None,
+                  config: VoicingConfig | None = None, *, solver: LevenbergMarquardt | None = None,
+                  tip_tolerance_mm: float = TIP_TOLERANCE_MM, chords_source: str = "builtin",
+                  params_source: str = "paper", progress=None) -> VoicingResult:
+    """The cheapest voicing of ``progression`` for a player (module doc).
+
+    Raises InputError naming a chord the library lacks, or one whose every
+    position is unreachable or invalid for this player (with the reasons).
+    """
+    config = VoicingConfig() if config is None else config
+    w = config.weights
+    cand, table, steps = reachable_steps(progression, library, params, hand, neck, solver=solver,
+                                         tip_tolerance_mm=tip_tolerance_mm, chords_source=chords_source,
+                                         params_source=params_source, progress=progress)
+    entries = {e["id"]: e for e in table["positions"]}
     unary = [np.array([shape_cost(entries[c], w) for c in s]) for s in steps]
     pairs = [(i, j) for a, b in itertools.pairwise(steps) for i in a for j in b]
     feats = pair_table(pairs, entries, params, config)
@@ -317,5 +336,6 @@ __all__ = [
     "plan_document",
     "plan_voicings",
     "progression_from_plan",
+    "reachable_steps",
     "viterbi",
 ]
