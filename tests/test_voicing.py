@@ -477,3 +477,36 @@ def test_table_score_little_finger_position_ranks_harder_for_a_weak_little_finge
     assert abs(rank["weak"]["Q"]["shape_cost"] - rank["normal"]["Q"]["shape_cost"]) < 1.0
     for q in ("Q@1", "Q@2"):
         assert rank["weak"][q]["weighted"]["energy_f"] - rank["normal"][q]["weighted"]["energy_f"] > 10.0
+
+
+# --------------------------------------------------------------------------- report --plan
+
+def test_report_draws_the_plan_with_every_candidates_cost(tmp_path, capsys, little_plans):
+    from matplotlib.colors import to_rgba
+
+    from vpcalib.report import build as R
+
+    plan, table, out = tmp_path / "plan.json", tmp_path / "t.json", tmp_path / "rep"
+    code, _, err = _run(["voicing", "--progression", LITTLE, "--out", str(plan), "--table-out", str(table),
+                         "--quiet"], capsys)
+    assert code == 0, err
+    doc = read_json(plan, "voicing_plan")
+    fig, title, caption = R.voicing_plan_figure(doc)
+    top, bottom = fig.axes[:len(doc["steps"])], fig.axes[len(doc["steps"]):]
+    for st, ax, bx in zip(doc["steps"], top, bottom):
+        assert st["position"] in ax.get_title()
+        ok = [c for c in next(c for c in doc["chords"] if c["chord"] == st["chord"])["candidates"]
+              if c["status"] == "ok"]
+        bars = bx.patches
+        assert len(bars) == len(ok) >= 1
+        chosen = [b for b, c in zip(bars, ok) if c["id"] == st["position"]]
+        assert len(chosen) == 1 and chosen[0].get_facecolor() == to_rgba("C0")
+        assert chosen[0].get_height() == pytest.approx(st["shape_cost"])
+        # one dot per fretted string
+        assert sum(len(c.get_offsets()) for c in ax.collections) == sum(f > 0 for f in st["frets"])
+    assert f"{doc['total_cost']:.1f}" in caption
+    code, _, err = _run(["report", "--table", str(table), "--plan", str(plan), "--progression", "A:0.5 G7:0.5",
+                         "--out", str(out)], capsys)
+    assert code == 0, err
+    html = (out / "report.html").read_text()
+    assert "<h2>Voicing plan" in html and title in html

@@ -22,6 +22,9 @@ def add_parser(sub):
     p.add_argument("--photos", default=None, help="folder of the photos (default: beside --truth or "
                                                   "--measurements)")
     p.add_argument("--progression", default=None, help="progression to plot when no --frames, e.g. 'C:1 G:1'")
+    p.add_argument("--plan", default=None,
+                   help="voicing plan JSON (vpcalib voicing): the chosen shapes as fretboard diagrams "
+                        "and every candidate's cost")
     p.add_argument("--link-images", action="store_true",
                    help="link figures/*.png from the HTML instead of embedding them")
     p.add_argument("--out", required=True, help="output folder")
@@ -32,14 +35,14 @@ def add_parser(sub):
 def run(args) -> int:
     import sys
 
-    if not (args.measurements or args.calibration):
-        raise InputError("nothing to report", field="--measurements/--calibration",
-                         fix="give at least --measurements or --calibration")
+    if not (args.measurements or args.calibration or args.table or args.plan):
+        raise InputError("nothing to report", field="--measurements/--calibration/--table/--plan",
+                         fix="give at least one of --measurements, --calibration, --table, --plan")
     say = (lambda m: print(m, file=sys.stderr, flush=True))  # noqa: E731
     res = build_report(args.out, measurements=args.measurements, calibration=args.calibration,
                        posterior=args.posterior, chain=args.chain, truth=args.truth, table=args.table,
                        frames=args.frames, photos=args.photos, progression=args.progression,
-                       embed=not args.link_images, progress=say)
+                       embed=not args.link_images, progress=say, plan=args.plan)
     for s, r in res.skipped:
         print(f"stage not available: {s}: {r}")
     print(f"wrote {res.html} and {res.pdf} ({len(res.figures)} figures)")

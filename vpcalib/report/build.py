@@ -57,6 +57,8 @@ DPI = 80
 MAX_PHOTOS = 18
 #: At most this many chords in the gallery.
 MAX_GALLERY = 6
+#: Chords of a voicing plan drawn in the report.
+MAX_PLAN_STEPS = 12
 
 
 @dataclass(frozen=True)
@@ -303,6 +305,71 @@ def angles_measured_vs_predicted(calibration: dict):
     return fig, title, cap
 
 
+def voicing_plan_figure(plan: dict):
+    """The progression's chosen positions as fretboard diagrams, over the cost of
+    every candidate of each chord (chosen one filled).
+
+    Parameters
+    ----------
+    plan : dict
+        A voicing plan (data_schema/voicing_plan.schema.json, ``vpcalib voicing``).
+
+    Returns
+    -------
+    (fig, title, caption)
+    """
+    plt = _plt()
+    steps = plan["steps"][:MAX_PLAN_STEPS]
+    cands = {c["chord"]: [k for k in c["candidates"] if k.get("status") == "ok"] for c in plan["chords"]}
+    n = len(steps)
+    fig, axes = plt.subplots(2, n, figsize=(max(4.0, 1.6 * n), 4.6), squeeze=False,
+                             gridspec_kw={"height_ratios": [2.2, 1.0]})
+    for j, st in enumerate(steps):
+        ax = axes[0, j]
+        frets = [f for f in st["frets"] if f > 0]
+        # from the nut unless the shape sits higher up the neck
+        lo = 1 if not frets or max(frets) <= 4 else min(frets)
+        n_rows = max(4, (max(frets) - lo + 1) if frets else 4)
+        for s in range(6):
+            ax.plot([s, s], [0, n_rows], color="0.35", lw=0.8)
+        for r in range(n_rows + 1):
+            ax.plot([0, 5], [r, r], color="0.35", lw=2.0 if (r == 0 and lo == 1) else 0.8)
+        for s, (f, fg) in enumerate(zip(st["frets"], st["fingers"])):
+            if f > 0:
+                y = f - lo + 0.5
+                ax.scatter([s], [y], s=150, color="C0", zorder=3)
+                if fg:
+                    ax.text(s, y, str(fg), ha="center", va="center", color="white", fontsize=7, zorder=4)
+            else:
+                ax.text(s, -0.45, "x" if f < 0 else "o", ha="center", va="center", fontsize=8)
+        ax.set_xlim(-0.7, 5.7)
+        ax.set_ylim(n_rows + 0.2, -0.9)
+        ax.axis("off")
+        ax.set_title(f"{st['chord']}\n{st['position']}" + (f" (fret {lo})" if lo > 1 else ""), fontsize=8)
+        bx = axes[1, j]
+        cs = cands.get(st["chord"], [])
+        ids = [c["id"] for c in cs]
+        costs = [float(c["shape_cost"]) for c in cs]
+        colors = ["C0" if i == st["position"] else "0.75" for i in ids]
+        bx.bar(range(len(ids)), costs, color=colors)
+        bx.set_xticks(range(len(ids)))
+        bx.set_xticklabels(ids, rotation=90, fontsize=6)
+        bx.tick_params(axis="y", labelsize=6)
+        if j == 0:
+            bx.set_ylabel("shape cost", fontsize=7)
+    fig.tight_layout()
+    title = "Voicing plan: the chosen position of each chord"
+    cap = (f"Top: the position the plan chooses for each chord of the progression "
+           f"({len(plan['steps'])} chords, total cost {float(plan['total_cost']):.1f}: shape "
+           f"{float(plan['shape_cost']):.1f} + change {float(plan['change_cost']):.1f}); dots are the "
+           f"fretted strings with the finger number, x a muted and o an open string. Bottom: the shape "
+           f"cost of every reachable candidate of that chord (chosen in blue); the plan also weighs the "
+           f"changes between consecutive shapes (docs/voicing.md).")
+    if len(plan["steps"]) > MAX_PLAN_STEPS:
+        cap += f" First {MAX_PLAN_STEPS} chords shown."
+    return fig, title, cap
+
+
 def parameter_recovery_figure(rec: dict):
     """(fig, title, caption): calibrated θ minus true θ, with 2 SE and posterior 95 % bars."""
     plt = _plt()
@@ -354,7 +421,8 @@ def _try(col: _Collector, section: str, fn: Callable[[], None]) -> None:
 
 def build_report(out_dir, *, measurements=None, calibration=None, posterior=None, chain=None, truth=None,
                  table=None, frames=None, photos=None, progression: str | None = None, embed: bool = True,
-                 title: str = "vpcalib report", progress: Callable | None = None) -> ReportResult:
+                 title: str = "vpcalib report", progress: Callable | None = None,
+                 plan=None) -> ReportResult:
     """Write report.html, report.pdf and figures/ into ``out_dir``.
 
     Parameters
@@ -371,6 +439,7 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
                                      or the truth file's folder)
     progression : str, optional      when no frames are given (default: the first chords of the table)
     embed : bool                     base64 images in the HTML (else links to figures/)
+    plan : path, optional            a voicing plan (``vpcalib voicing``): its section is added
     """
 
     say = progress or (lambda m: None)
@@ -501,6 +570,10 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
         _try(col, sec, s4)
         sec = "Transitions: angles against time, E_f along the path"
         _try(col, sec, lambda: _motion_section(col, sec, tab, frames, progression))
+    if plan is not None:
+        plan_doc = read_json(plan, "voicing_plan")
+        sec = "Voicing plan"
+        _try(col, sec, lambda: col.add_fig(sec, *voicing_plan_figure(plan_doc), "voicing_plan"))
     html_path, pdf_path = write_documents(out, title, col.figures, col.skipped, numbers, embed=embed)
     return ReportResult(html_path, pdf_path, col.figures, col.skipped, numbers)
 
@@ -636,4 +709,4 @@ def _pdf_bytes(title: str, figures: list, skipped: list, numbers: dict) -> bytes
 
 
 __all__ = ["ReportFigure", "ReportResult", "build_report", "photo_overlays", "reprojection_residuals",
-           "angles_measured_vs_predicted", "parameter_recovery_figure", "write_documents", "compress_png"]
+           "angles_measured_vs_predicted", "parameter_recovery_figure", "voicing_plan_figure", "write_documents", "compress_png"]
