@@ -67,14 +67,7 @@ def run(args) -> int:
             print(format_scores(score_table(table, config.weights)))
             write_json(args.out, table, "pose_table")
         return rc
-    params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
-    hand_doc = doc.get("hand") if isinstance(doc, dict) else None
-    if args.hand_length_mm is not None:
-        hand = hand_from_length(args.hand_length_mm)
-    elif isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
-        hand = HandGeometry.from_json(hand_doc)
-    else:
-        hand = hand_from_length()
+    params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
     progress = None if args.quiet else progress_printer("solving")
     table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
                         tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
@@ -85,3 +78,18 @@ def run(args) -> int:
     if scores is not None:
         print(format_scores(scores))
     return 0
+
+
+def params_and_hand(params_src: str, doc, hand_length_mm=None):
+    """(EnergyParams, HandGeometry) of a --params source: a preset (``doc`` None)
+    or a parsed params/calibration document, whose fitted hand is used unless
+    ``hand_length_mm`` is given."""
+    params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
+    hand_doc = doc.get("hand") if isinstance(doc, dict) else None
+    if hand_length_mm is not None:
+        hand = hand_from_length(hand_length_mm)
+    elif isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
+        hand = HandGeometry.from_json(hand_doc)
+    else:
+        hand = hand_from_length()
+    return params, hand

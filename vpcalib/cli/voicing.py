@@ -1,12 +1,12 @@
 """``vpcalib voicing``: which position of each chord of a progression this player should use."""
 from __future__ import annotations
 
+from vpcalib.cli.table import params_and_hand
 from vpcalib.core.chords import load_library
 from vpcalib.core.errors import InputError
-from vpcalib.core.hand import HandGeometry, hand_from_length
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.core.params import PRESETS, params_from_doc
+from vpcalib.core.params import PRESETS
 from vpcalib.core.solve import LevenbergMarquardt
 from vpcalib.core.table import TIP_TOLERANCE_MM, progress_printer
 from vpcalib.motion.animate import load_progression
@@ -62,14 +62,7 @@ def run(args) -> int:
     doc = None if params_src in PRESETS or params_src.endswith(".h5") else read_json(params_src, None)
     if params_src.endswith(".h5") or (isinstance(doc, dict) and doc.get("format") == "vpcalib.posterior_summary"):
         return _run_posterior(args, progression, config)
-    params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
-    hand_doc = doc.get("hand") if isinstance(doc, dict) else None
-    if args.hand_length_mm is not None:
-        hand = hand_from_length(args.hand_length_mm)
-    elif isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
-        hand = HandGeometry.from_json(hand_doc)
-    else:
-        hand = hand_from_length()
+    params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
     library = load_library(args.chords)
     result = plan_voicings(progression, library, params, hand, config=config, solver=LevenbergMarquardt(),
                            tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
