@@ -58,15 +58,9 @@ def main():
 
     from vpcalib.calibration.config import DEFAULT_CONFIG
     from vpcalib.core.player import default_player
-    from vpcalib.posterior.run import (
-        DEFAULT_LAPLACE_WEIGHT,
-        SMALL_SHARING,
-        batched_log_posterior,
-        default_walkers,
-        initial_walkers,
-        single_log_posterior,
-        synthetic_calibration,
-    )
+    from vpcalib.posterior.batched import batched_log_posterior, single_log_posterior
+    from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, default_walkers, initial_walkers
+    from vpcalib.posterior.synthetic import SMALL_SHARING, synthetic_calibration
     from vpcalib.sampling.chain import SamplerSettings
     from vpcalib.sampling.moves import default_moves, laplace_factor
     from vpcalib.sampling.workers import available_cores, resolve_workers
@@ -161,8 +155,9 @@ def main():
           f"{rate['value and gradient'] / r1:.2f}x (goal >= 20x)")
     # part 2 runs what `vpcalib sample` runs, from a calibration file
     import vpcalib.calibration as cal
+    from vpcalib.calibration.document import load_calibration
     from vpcalib.core.io import write_json
-    from vpcalib.posterior.run import load_calibration, sample_posterior
+    from vpcalib.posterior.run import sample_posterior
     from vpcalib.sampling.warmup import WarmupSettings, windows_for
 
     warmup = WarmupSettings(windows=windows_for(args.warmup)) if args.move == "hmc" else None

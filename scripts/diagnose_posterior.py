@@ -30,8 +30,9 @@ def main():
     ap.add_argument("--proposals", type=int, default=280)
     args = ap.parse_args()
 
+    from vpcalib.calibration.document import calibration_problem, load_calibration
     from vpcalib.core.io import read_json
-    from vpcalib.posterior.run import batched_log_posterior, load_calibration
+    from vpcalib.posterior.batched import batched_log_posterior
     from vpcalib.sampling.chain import SamplerSettings, read_chain, run_chain
     from vpcalib.sampling.moves import LaplaceMove, laplace_factor
 
@@ -47,14 +48,15 @@ def main():
           f"(median {np.median(ratio):.2f}); {int(det.sum())} determined, {int((~det).sum())} weak or prior")
 
     W = chain.shape[1]
-    lpf = batched_log_posterior(calib.problem, chunk=W // 2)
+    problem = calibration_problem(calib)
+    lpf = batched_log_posterior(problem, chunk=W // 2)
     rs = np.random.RandomState(0)
     n = args.proposals
     q_all = LaplaceMove(mu, laplace_factor(cov, width=width), scale=1.0, dof=np.inf)
     xa, _ = q_all.get_proposal(np.zeros((n, len(mu))), rs)
     f0 = lpf.n_fallback
     lw = lpf(xa) - q_all.log_density(xa)
-    fb_all = (lpf.n_fallback - f0) / (n * calib.problem.n_photos)
+    fb_all = (lpf.n_fallback - f0) / (n * problem.n_photos)
     s_dd = (cov[np.ix_(det, det)]
             - cov[np.ix_(det, ~det)] @ np.linalg.solve(cov[np.ix_(~det, ~det)], cov[np.ix_(~det, det)]))
     q_det = LaplaceMove(mu[det], np.linalg.cholesky(s_dd), scale=1.0, dof=np.inf)
@@ -63,7 +65,7 @@ def main():
     xb[:, det] = xd
     f0 = lpf.n_fallback
     lw_d = lpf(xb) - q_det.log_density(xd)
-    fb_det = (lpf.n_fallback - f0) / (n * calib.problem.n_photos)
+    fb_det = (lpf.n_fallback - f0) / (n * problem.n_photos)
     print(f"[2] sd of log(p/q): joint Laplace {np.std(lw[np.isfinite(lw)]):.2f} (fallbacks {100 * fb_all:.1f} %); "
           f"determined block, weak at θ̂ {np.std(lw_d[np.isfinite(lw_d)]):.2f} (fallbacks {100 * fb_det:.1f} %)")
 

@@ -39,3 +39,24 @@ def shared_dir():
     from pathlib import Path
 
     return Path(__file__).resolve().parent.parent.parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def calibrated_player():
+    """``calibrated_player(seed, fit=("C", "G"), hold=("Am", "Em"))``: the
+    synthetic player ``random_player(seed)`` measured and calibrated
+    (:func:`vpcalib.posterior.synthetic.synthetic_calibration`), built once per
+    session and shared by every test that asks for the same one (results are
+    frozen, so sharing cannot leak state between tests)."""
+    from vpcalib.core.player import random_player
+    from vpcalib.posterior.synthetic import synthetic_calibration
+
+    cache = {}
+
+    def get(seed: int, fit=("C", "G"), hold=("Am", "Em")):
+        key = (seed, tuple(fit), tuple(hold))
+        if key not in cache:
+            cache[key] = synthetic_calibration(random_player(seed), list(fit), list(hold), seed=seed)
+        return cache[key]
+
+    return get

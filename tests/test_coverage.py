@@ -24,9 +24,9 @@ import pytest
 
 from vpcalib.core.chords import analyse, load_library, select
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.core.player import random_player
+from vpcalib.posterior.batched import batched_log_posterior
 from vpcalib.posterior.predictive import predict_draws
-from vpcalib.posterior.run import batched_log_posterior, initial_walkers, synthetic_calibration
+from vpcalib.posterior.run import initial_walkers
 from vpcalib.sampling.chain import SamplerSettings, read_chain, run_chain
 from vpcalib.sampling.moves import HMCMove, laplace_factor
 
@@ -40,12 +40,12 @@ W, STEPS, BURN = 6, 100, 20
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, calibrated_player):
     folder = tmp_path_factory.mktemp("coverage")
     hold_targets = [analyse(p, NeckGeometry()).targets for p in select(load_library("builtin"), HOLD)]
     out = []
     for seed in range(N_PLAYERS):
-        syn = synthetic_calibration(random_player(seed), FIT, HOLD, seed=seed)
+        syn = calibrated_player(seed, FIT, HOLD)
         res = syn.fit
         prob = res.problem
         p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=seed)

@@ -11,8 +11,10 @@ from vpcalib.calibration.problem import unpack_theta
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.continuation import near_minima
 from vpcalib.core.player import default_player
+from vpcalib.posterior.batched import BatchedLogPosterior
 from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
-from vpcalib.posterior.run import BatchedLogPosterior, initial_walkers, synthetic_calibration
+from vpcalib.posterior.run import initial_walkers
+from vpcalib.posterior.synthetic import synthetic_calibration
 
 CHORDS = ["C", "G", "Am", "E"]
 

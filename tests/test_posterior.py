@@ -4,30 +4,29 @@ import json
 import numpy as np
 import pytest
 
+from vpcalib.calibration.document import calibration_fingerprint
 from vpcalib.cli.main import main
 from vpcalib.core.io import read_json, validate
-from vpcalib.core.player import random_player
-from vpcalib.posterior.run import calibration_fingerprint, initial_walkers, synthetic_calibration
+from vpcalib.posterior.run import initial_walkers
 
 FIT = ["C", "G"]
 HOLD = ["Am", "Em"]
 
 
-def _write_calibration(path, seed):
+def _write_calibration(path, syn):
     import vpcalib.calibration as cal
     from vpcalib.core.io import write_json
 
-    syn = synthetic_calibration(random_player(seed), FIT, HOLD, seed=seed)
     doc = cal.result_document(syn.fit, syn.measurements, holdout_photos=syn.holdout)
     write_json(path, doc, "calibration")
     return syn
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory):
+def work(tmp_path_factory, calibrated_player):
     d = tmp_path_factory.mktemp("post")
-    syn_a = _write_calibration(d / "cal_a.json", 3)
-    _write_calibration(d / "cal_b.json", 4)
+    syn_a = _write_calibration(d / "cal_a.json", calibrated_player(3, FIT, HOLD))
+    _write_calibration(d / "cal_b.json", calibrated_player(4, FIT, HOLD))
     rc = main(["sample", str(d / "cal_a.json"), "--out", str(d / "post.h5"), "--steps", "60",
                "--walkers", "6", "--check-every", "20", "--warmup", "0", "--workers", "2", "--quiet"])
     assert rc == 0

@@ -22,9 +22,7 @@ from vpcalib.core.energy import energy_f
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.params import paper
-from vpcalib.core.player import random_player
 from vpcalib.motion.animate import evaluate, paper_motion, parse_progression, transition
-from vpcalib.posterior.run import synthetic_calibration
 from vpcalib.voicing.cost import (
     DEFAULT_WEIGHTS,
     VoicingConfig,
@@ -399,8 +397,8 @@ def test_posterior_with_every_draw_at_theta_hat_is_the_theta_hat_plan(lib, littl
 
 
 @pytest.mark.slow
-def test_cli_plans_with_a_real_posterior(tmp_path, capsys):
-    syn = synthetic_calibration(random_player(3), ["C", "G"], ["Am", "Em"], seed=3)
+def test_cli_plans_with_a_real_posterior(tmp_path, capsys, calibrated_player):
+    syn = calibrated_player(3, ["C", "G"], ["Am", "Em"])
     write_json(tmp_path / "cal.json", result_document(syn.fit, syn.measurements, holdout_photos=syn.holdout),
                "calibration")
     assert main(["sample", str(tmp_path / "cal.json"), "--out", str(tmp_path / "post.h5"), "--steps", "60",

@@ -107,9 +107,11 @@ def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path):
     # a Ctrl-C in the second warm-up window stops the run; --resume redoes
     # that window only, and the chain equals the uninterrupted one
     import vpcalib.calibration as cal
+    from vpcalib.calibration.document import load_calibration
     from vpcalib.core.io import write_json
     from vpcalib.core.player import random_player
-    from vpcalib.posterior.run import load_calibration, sample_posterior, synthetic_calibration
+    from vpcalib.posterior.run import sample_posterior
+    from vpcalib.posterior.synthetic import synthetic_calibration
     from vpcalib.sampling.chain import SamplerSettings, read_chain, read_metadata
 
     syn = synthetic_calibration(random_player(5), ["C", "G"], seed=5)

@@ -7,21 +7,16 @@ import signal
 import numpy as np
 import pytest
 
-from vpcalib.core.player import random_player
-from vpcalib.posterior.run import (
-    BatchedLogPosterior,
-    batched_log_posterior,
-    initial_walkers,
-    synthetic_calibration,
-)
+from vpcalib.posterior.batched import BatchedLogPosterior, batched_log_posterior
+from vpcalib.posterior.run import initial_walkers
 from vpcalib.sampling.workers import HelperPool, available_cores, resolve_workers
 
 W = 6  # the shapes the posterior and coverage tests compile: (6, P) and, in two parts, (3, P)
 
 
 @pytest.fixture(scope="module")
-def cal():
-    res = synthetic_calibration(random_player(3), ["C", "G"], seed=3).fit
+def cal(calibrated_player):
+    res = calibrated_player(3, ["C", "G"], ()).fit
     one = batched_log_posterior(res.problem, chunk=W)
     # walkers near θ̂ and far out (the far ones take the Newton / full stages)
     th = np.concatenate([

@@ -7,7 +7,7 @@
 * ``outer``      the outer Levenberg-Marquardt fit and Laplace errors (:func:`fit`)
 * ``evaluate``   predictions, hold-out evaluation, comparison with synthetic truth
 * ``synthetic``  synthetic measurements of a player
-* ``document``   calibration.json: :func:`result_document`, :func:`load_problem`
+* ``document``   calibration.json: :func:`result_document`, :func:`load_calibration` (reads, solves nothing), :func:`calibration_problem`
 
 ``import vpcalib.calibration as cal`` then ``cal.fit(cal.build_problem(...))``:
 every public name is here, loaded on first use.
@@ -19,6 +19,11 @@ _EXPORTS = {
     "SHARING_CHOICES": "config",
     "load_config": "config",
     "make_config": "config",
+    "CalibrationFile": "document",
+    "calibration_fingerprint": "document",
+    "calibration_from_document": "document",
+    "calibration_problem": "document",
+    "load_calibration": "document",
     "load_problem": "document",
     "result_document": "document",
     "sha256_of": "document",
@@ -61,6 +66,7 @@ _EXPORTS = {
     "ProblemInfo": "problem",
     "build_problem": "problem",
     "layout_of_document": "problem",
+    "prior_of": "problem",
     "measurement_context": "problem",
     "pack_theta": "problem",
     "unpack_theta": "problem",

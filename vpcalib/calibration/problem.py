@@ -181,7 +181,8 @@ def _whitening(cov: np.ndarray, floor: float) -> np.ndarray:
     return (v / np.sqrt(lam)).T
 
 
-def _prior(layout: ThetaLayout, cfg: dict):
+def prior_of(layout: ThetaLayout, cfg: dict):
+    """Prior (mean, sd, lower, upper), each (P,), of θ in ``layout`` under config ``cfg``."""
     pr = cfg["prior"]
     P = layout.size
     mean, sd, lo, hi = np.zeros(P), np.ones(P), np.zeros(P), np.zeros(P)
@@ -264,7 +265,7 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
             palm_hat.append(np.zeros(6))
             w_palm.append(np.zeros((6, 6)))
     layout = build_layout(ref, cfg["sharing"])
-    mean, sd, lo, hi = _prior(layout, cfg)
+    mean, sd, lo, hi = prior_of(layout, cfg)
     tj = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
     info = ProblemInfo(chord_ids=tuple(ids),
                        images=tuple(str(p.get("image", "")) for _, p, _ in photos),

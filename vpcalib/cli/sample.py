@@ -1,8 +1,9 @@
 """``vpcalib sample``: emcee posterior of a calibration, persisted to HDF5."""
 from __future__ import annotations
 
+from vpcalib.calibration.document import load_calibration
 from vpcalib.core.errors import InputError
-from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, load_calibration, sample_posterior
+from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, sample_posterior
 from vpcalib.sampling.chain import SamplerSettings
 from vpcalib.sampling.warmup import DEFAULT_WINDOWS, WarmupSettings, windows_for
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.posterior.plots import corner_plot, tau_plot, trace_plot
-from vpcalib.posterior.run import format_summary, summarize_chain
+from vpcalib.posterior.summary import format_summary, summarize_chain
 from vpcalib.sampling.chain import flat_draws, read_chain, tau_history
 
 

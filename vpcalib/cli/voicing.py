@@ -79,19 +79,18 @@ def _run_posterior(args, progression, config) -> int:
     """``--params posterior.(json|h5)``: the plan of least expected cost over the draws."""
     # lazy: the posterior stage loads emcee and h5py (1.5 s), which planning
     # from a preset or a calibration never needs
-    from vpcalib.posterior.run import load_draws  # lazy: heavy stage
+    from vpcalib.posterior.summary import load_draws  # lazy: heavy stage
     if args.hand_length_mm is not None:
         raise InputError("a posterior plan uses the calibrated hand", field="--hand-length-mm",
                          fix="drop --hand-length-mm with a posterior --params")
     draws = load_draws(args.params, n_draws=args.draws)
     calib = draws.calib
-    problem = calib.problem
     neck = NeckGeometry.from_json(calib.neck) if calib.neck else NeckGeometry()
     info = {"source": str(args.params), "calibration": {"path": calib.path, "fingerprint": calib.fingerprint},
             "converged": bool(draws.converged), "convergence_message": draws.message}
     library = load_library(args.chords)
     result = plan_voicings_posterior(
-        progression, library, params_at(problem.unpack, draws.theta), problem.unpack(draws.median), problem.hand,
+        progression, library, params_at(calib.unpack, draws.theta), calib.unpack(draws.median), calib.hand,
         neck, config, solver=LevenbergMarquardt(),
         tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM, chords_source=str(args.chords),
         params_source=str(args.params), posterior_info=info,

@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 import vpcalib.calibration as cal
-from vpcalib.calibration.document import load_problem
+from vpcalib.calibration.document import load_calibration
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
@@ -53,7 +53,8 @@ from vpcalib.photos.camera import calibrate_charuco, list_images, read_camera, w
 from vpcalib.photos.render_cv import renderer_for, write_video
 from vpcalib.photos.synth import default_camera, render_synthetic_set
 from vpcalib.posterior.predictive import build_posterior_table
-from vpcalib.posterior.run import load_calibration, load_draws, sample_posterior, summarize_chain
+from vpcalib.posterior.run import sample_posterior
+from vpcalib.posterior.summary import load_draws, summarize_chain
 from vpcalib.report.build import build_report
 from vpcalib.sampling.chain import SamplerSettings
 from vpcalib.sampling.warmup import WarmupSettings, windows_for
@@ -326,9 +327,9 @@ def stage_table(out: Path, s: DemoSettings, say, files: dict) -> dict:
         table = build_posterior_table(lib, draws)
         kind = f"posterior-predictive ({draws.theta.shape[0]} draws)"
     else:
-        prob = load_problem(out / "calibration.json")
-        params = prob.unpack(prob.theta_hat)
-        table = build_table(lib, params, prob.hand, source="builtin", params_source=str(out / "calibration.json"))
+        calib = load_calibration(out / "calibration.json")
+        table = build_table(lib, calib.params, calib.hand, source="builtin",
+                            params_source=str(out / "calibration.json"))
         kind = "at the calibrated θ"
     write_json(out / "table.json", table, "pose_table")
     n_ok = sum(e["status"] == "ok" for e in table["positions"])

@@ -1,7 +1,10 @@
 """The posterior of a calibration: its density, sampling run, summaries, predictions.
 
 * ``density``     the calibration's log-posterior for a batch of walkers
-* ``run``         loading a calibration, sampling it, summarising the chain
+* ``batched``     the log-posterior in blocks of walkers (one compiled size; helper processes)
+* ``run``         sampling: initial walkers, warm-up, the resumable chain
+* ``summary``     a chain's summary and posterior draws checked against their calibration
+* ``synthetic``   synthetic calibrated players for tests and benchmarks
 * ``predictive``  posterior-predictive pose tables
 * ``plots``       posterior figures
 """
@@ -21,23 +24,20 @@ _EXPORTS = {
     "build_posterior_table": "predictive",
     "predict_draws": "predictive",
     "run_table": "predictive",
-    "BatchedLogPosterior": "run",
-    "Calibration": "run",
-    "PosteriorDraws": "run",
-    "SyntheticCalibration": "run",
-    "batched_log_posterior": "run",
-    "calibration_fingerprint": "run",
-    "chain_length_needed": "run",
+    "BatchedLogPosterior": "batched",
+    "batched_log_posterior": "batched",
+    "single_log_posterior": "batched",
     "check_same_calibration": "run",
     "default_walkers": "run",
-    "format_summary": "run",
     "initial_walkers": "run",
-    "interval_coverage": "run",
-    "load_calibration": "run",
-    "load_draws": "run",
     "sample_posterior": "run",
-    "single_log_posterior": "run",
-    "summarize_chain": "run",
-    "synthetic_calibration": "run",
+    "PosteriorDraws": "summary",
+    "format_summary": "summary",
+    "load_draws": "summary",
+    "summarize_chain": "summary",
+    "SyntheticCalibration": "synthetic",
+    "chain_length_needed": "synthetic",
+    "interval_coverage": "synthetic",
+    "synthetic_calibration": "synthetic",
 }
 __getattr__, __dir__, __all__ = _attach(__name__, _EXPORTS)

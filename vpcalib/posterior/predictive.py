@@ -28,7 +28,7 @@ from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
 from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
-from vpcalib.posterior.run import load_draws
+from vpcalib.posterior.summary import load_draws
 
 #: Problems per compiled call, at most; a call is padded to BUCKET_QUANTUM
 #: times a power of two (:mod:`vpcalib.core.batch`): few programs for any size.
@@ -53,13 +53,17 @@ class Predictive:
 
 
 @jax.jit
-def _unpack_many(theta, problem):
+def _unpack_many(theta, layout):
     """EnergyParams pytree with a leading draw axis (M,) from θ draws (M, P)."""
-    return jax.vmap(problem.unpack)(theta)
+    return jax.vmap(layout.unpack)(theta)
 
 
-def predict_draws(problem, theta: np.ndarray, targets_list, hand, solver=None) -> Predictive:
+def predict_draws(layout, theta: np.ndarray, targets_list, hand, solver=None) -> Predictive:
     """Solve every chord (list of ChordTargets) at every draw θ (M, P).
+
+    ``layout`` unpacks θ: a :class:`~vpcalib.calibration.layout.ThetaLayout`
+    (or a :class:`~vpcalib.calibration.problem.CalibrationProblem`, which
+    holds one).
 
     All C x M solves go through :func:`vpcalib.core.solve.minimize_batch` in
     chunks of :data:`CHUNK` (params batched over the flattened chord x draw
@@ -69,7 +73,7 @@ def predict_draws(problem, theta: np.ndarray, targets_list, hand, solver=None) -
     solver = solver or LevenbergMarquardt()
     theta = np.asarray(theta, float)
     M, C = theta.shape[0], len(targets_list)
-    params = _unpack_many(jnp.asarray(theta), problem)                  # leading M
+    params = _unpack_many(jnp.asarray(theta), layout)                  # leading M
     tg = stack_targets(list(targets_list))                               # leading C
     # flattened index k = c * M + m
     c_idx = np.repeat(np.arange(C), M)
@@ -114,18 +118,17 @@ def build_posterior_table(positions, draws, *, neck=None, solver=None, tip_toler
 
     solver = solver or LevenbergMarquardt()
     calib = draws.calib
-    problem = calib.problem
-    hand = problem.hand if hand is None else hand
+    hand = calib.hand if hand is None else hand
     if neck is None:
         neck = NeckGeometry.from_json(calib.neck) if calib.neck else NeckGeometry()
-    central = problem.unpack(jnp.asarray(draws.median))
+    central = calib.unpack(jnp.asarray(draws.median))
     table = build_table(positions, central, hand, neck, solver,
                         tip_tolerance_mm=tip_tolerance_mm or TIP_TOLERANCE_MM, source=source,
                         params_source=draws.source, progress=progress)
     ans = [analyse(p, neck) for p in positions]
     ok = [k for k, a in enumerate(ans) if a.targets is not None]
     if ok:
-        pred = predict_draws(problem, draws.theta, [ans[k].targets for k in ok], hand, solver)
+        pred = predict_draws(calib.layout, draws.theta, [ans[k].targets for k in ok], hand, solver)
         for j, k in enumerate(ok):
             e = table["positions"][k]
             a = pred.a[j]

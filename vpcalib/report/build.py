@@ -33,11 +33,11 @@ from typing import Callable
 
 import numpy as np
 
-from vpcalib.calibration.document import load_problem
+from vpcalib.calibration.document import calibration_from_document
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry, angles_rad
-from vpcalib.core.io import atomic_write_bytes, read_json, write_json
+from vpcalib.core.io import atomic_write_bytes, read_json
 from vpcalib.core.table import build_table
 from vpcalib.motion.animate import (
     MotionParams,
@@ -587,17 +587,8 @@ def _table(table, cal):
     chords = list(dict.fromkeys(r["chord"] for r in cal["residuals"]))
     src = cal["measurements"]["document"].get("chords_source", "builtin")
     lib = select(load_library(src), chords)
-    prob = _load_problem_doc(cal)
-    return build_table(lib, prob.unpack(prob.theta_hat), prob.hand, source=src, params_source="calibration")
-
-
-def _load_problem_doc(cal: dict):
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "calibration.json"
-        write_json(p, cal, "calibration")
-        return load_problem(p)
+    calib = calibration_from_document(cal)
+    return build_table(lib, calib.params, calib.hand, source=src, params_source="calibration")
 
 
 def _motion_section(col: _Collector, sec: str, tab: dict, frames, progression) -> None:
