@@ -104,7 +104,8 @@ def run(args) -> int:
           f"{' '.join(progression.chords)} in {time.perf_counter() - t0:.2f} s (incl. compilation); "
           f"a in [{float(np.min(frames.a)):.3f}, {float(np.max(frames.a)):.3f}]")
     if args.frames_out:
-        write_json(args.frames_out, frames_to_json(frames, progression, args.fps, motion, str(args.table)),
+        write_json(args.frames_out, frames_to_json(frames, progression, args.fps, motion, str(args.table),
+                                                    hand=poses.hand),
                    "frames")
         print(f"wrote {args.frames_out}")
     if args.no_video:

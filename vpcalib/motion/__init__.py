@@ -1,6 +1,7 @@
 """Motion between chords: the paper's Hermite animator and its previews.
 
 * ``animate``  progressions, the Hermite motion (eqs. 4-6), frames
+* ``rig``      named bones, rest pose, one local rotation per joint (VMC, glTF, BVH)
 * ``plots``    matplotlib previews of chord shapes and motion
 """
 from vpcalib.core._lazy import attach as _attach
@@ -36,6 +37,11 @@ _EXPORTS = {
     "progression_from_json": "animate",
     "straight_line": "animate",
     "transition": "animate",
+    "transition_from_state": "animate",
+    "BONES": "rig",
+    "JOINT_BONES": "rig",
+    "local_rotations": "rig",
+    "rest_translations": "rig",
     "MotionFigure": "plots",
     "angles_vs_time": "plots",
     "chord_still_3d": "plots",

@@ -237,6 +237,33 @@ def transition(a0, a1, palm0, palm1, params: EnergyParams, motion: MotionParams,
                       v0=v0, v1=v1)
 
 
+def transition_from_state(a0, a1, palm0, palm1, v0, palm_v0, params: EnergyParams,
+                          motion: MotionParams, bounded: bool = True) -> Transition:
+    """A change that starts in motion: from (a0, palm0) moving with (v0, palm_v0) to (a1, palm1).
+
+    The live system retargets a change that is still under way (a new chord
+    arrives mid-transition): the new segment starts from the current pose
+    *and velocity*, so the path stays C¹ across the switch. ``v0`` (5, 4)
+    and ``palm_v0`` (6,) are per unit of the *new* segment's t (velocity per
+    second times the new duration). The end velocity is paper eq. 6 as in
+    :func:`transition`; with ``bounded`` both are passed through
+    :func:`limit_velocities`, which leaves a component unchanged unless its
+    path would leave [0, 1] (then the start velocity is clipped, the one
+    case where velocity is not continuous).
+    """
+    a0, a1 = jnp.asarray(a0, dtype=float), jnp.asarray(a1, dtype=float)
+    palm0, palm1 = jnp.asarray(palm0, dtype=float), jnp.asarray(palm1, dtype=float)
+    v0 = jnp.asarray(v0, dtype=float)
+    _, v1 = end_velocities(a0, a1, params, motion)
+    if bounded:
+        v0, v1 = limit_velocities(a0, a1, v0, v1)
+    dp = palm1 - palm0
+    return Transition(coef_a=hermite_coefficients(a0, a1, v0, v1),
+                      coef_palm=hermite_coefficients(palm0, palm1, jnp.asarray(palm_v0, dtype=float),
+                                                     motion.psi1 * dp),
+                      v0=v0, v1=v1)
+
+
 def straight_line(t, a0, a1) -> jax.Array:
     """(1 − t) a0 + t a1, for comparison with the spline; t scalar or (n,)."""
     t = jnp.asarray(t, dtype=float)[..., None, None]
@@ -581,8 +608,12 @@ def animate_progression(table: dict, progression: Progression, fps: float,
 
 
 def frames_to_json(frames: Frames, progression: Progression, fps: float,
-                   motion: MotionParams, table_source: str = "") -> dict:
-    """The frames file (data_schema/frames.schema.json) as a JSON-ready dict."""
+                   motion: MotionParams, table_source: str = "", hand: HandGeometry | None = None) -> dict:
+    """The frames file (data_schema/frames.schema.json) as a JSON-ready dict.
+
+    ``hand`` (the table's) is written as ``"hand"`` so that exporters can
+    turn ``a`` into joint angles and bone lengths without the table.
+    """
     names = progression.chords
     a = np.asarray(frames.a).round(9)
     palm = np.asarray(frames.palm)
@@ -606,6 +637,7 @@ def frames_to_json(frames: Frames, progression: Progression, fps: float,
             "progression": progression.to_json()["chords"],
             "layout": {"a": "finger x DOF as in the pose table", "landmarks": "MediaPipe 21-point order, "
                        "neck frame, mm", "chord": "current chord while holding, target chord while changing"},
+            **({} if hand is None else {"hand": hand.to_json()}),
             "frames": out}
 
 
@@ -617,7 +649,7 @@ def load_table(path: str | os.PathLike) -> dict:
 
 __all__ = ["HERMITE_M", "DEFAULT_CHANGE_S", "MotionParams", "paper_motion", "hermite_coefficients",
            "evaluate", "evaluate_derivative", "hermite", "end_velocities", "cubic_range", "limit_velocities",
-           "Transition", "transition", "straight_line", "ProgressionItem", "Progression",
+           "Transition", "transition", "transition_from_state", "straight_line", "ProgressionItem", "Progression",
            "parse_progression", "progression_from_json", "load_progression", "TablePoses",
            "poses_from_table", "MotionPlan", "plan_progression", "Frames", "poses_at", "frame_times",
            "generate_frames", "animate_progression", "frames_to_json", "load_table"]
