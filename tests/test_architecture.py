@@ -25,10 +25,12 @@ ALLOWED = {
     "posterior": {"core", "calibration", "sampling"},
     "motion": {"core", "photos"},
     "voicing": {"core", "photos", "motion"},
+    "live": {"core", "photos", "motion"},
+    "export": {"core", "photos", "motion"},
     "report": {"core", "photos", "calibration", "sampling", "posterior", "motion"},
     "demo": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report"},
     "cli": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report",
-            "demo", "voicing"},
+            "demo", "voicing", "live", "export"},
 }
 
 

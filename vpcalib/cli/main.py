@@ -26,6 +26,9 @@ COMMANDS = {
     "table": "table",
     "voicing": "voicing",
     "animate": "animate",
+    "live": "live",
+    "view": "view",
+    "export": "export",
     "report": "report",
     "demo": "demo",
 }

@@ -1,0 +1,47 @@
+"""``vpcalib view``: the 3D viewer in the browser, for a frames file or a running ``vpcalib live``."""
+from __future__ import annotations
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import read_json
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.live.web import WebServer
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "view", help="3D viewer (three.js) of a frames file in the browser, on 127.0.0.1",
+        description="Serve the viewer page on 127.0.0.1 for a frames file (vpcalib animate --frames-out): "
+                    "hand and fretboard in 3D, play/pause/scrub, chord name. For the live feed open the page "
+                    "that vpcalib live prints instead.")
+    p.add_argument("frames", help="frames JSON (vpcalib animate --frames-out)")
+    p.add_argument("--table", default=None, help="pose table for the neck geometry (default: the standard neck)")
+    p.add_argument("--port", type=int, default=8766, help="port on 127.0.0.1 (default 8766; 0: any free port)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args) -> int:
+    import time
+
+    read_json(args.frames, "frames")  # validate before serving
+    neck = NeckGeometry()
+    if args.table:
+        table = read_json(args.table, "pose_table")
+        neck = NeckGeometry.from_json(table["neck"]) if "neck" in table else neck
+    try:
+        srv = WebServer("127.0.0.1", args.port, config={"frames": "/frames.json", "neck": neck.to_json()},
+                        frames_path=args.frames).start()
+    except OSError as e:
+        raise InputError(str(e), field="--port", fix="pick another port, or 0 for any free one") from None
+    print(f"viewer: http://127.0.0.1:{srv.port}/  (Ctrl-C stops)", flush=True)
+    try:
+        if args.duration is not None:
+            time.sleep(max(0.0, args.duration))
+        else:
+            while True:
+                time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    srv.close()
+    return 0
