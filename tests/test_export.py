@@ -173,3 +173,9 @@ def test_export_refuses_unknown_format_and_missing_hand(frames_file, tmp_path, c
     assert main(["export", str(p), "--out", str(tmp_path / "hand.bvh")]) == 2
     assert "hand" in capsys.readouterr().err
     assert not (tmp_path / "hand.bvh").exists()
+    doc = json.loads(Path(frames_file).read_text())
+    doc["frames"][3]["a"] = [[0.5] * 4] * 4  # 4 fingers
+    p.write_text(json.dumps(doc))
+    assert main(["export", str(p), "--out", str(tmp_path / "hand.glb")]) == 2
+    assert "frames[3]" in capsys.readouterr().err
+    assert not (tmp_path / "hand.glb").exists()

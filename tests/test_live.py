@@ -151,6 +151,40 @@ def test_midi_recognizer_held_notes(table):
     assert bad[-1][0] is None and "match no chord" in bad[-1][1]
 
 
+def test_vmc_encoder_is_byte_identical_to_python_osc(table):
+    from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+    from pythonosc.osc_message_builder import OscMessageBuilder
+
+    from vpcalib.live.vmc import VmcEncoder, bone_offsets_m
+
+    m = LiveMotion(table, "C")
+    off = bone_offsets_m(m.hand)
+    enc = VmcEncoder(off)
+    rng = np.random.default_rng(1)
+    for k in range(3):
+        q = rng.normal(size=(len(BONES), 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        got = enc.encode(q, seq=k, t_s=0.5 + k, chord="Am", u=0.25, kind="tick")
+        b = OscBundleBuilder(IMMEDIATELY)
+
+        def msg(addr, *args):
+            mb = OscMessageBuilder(addr)
+            for v in args:
+                mb.add_arg(*v) if isinstance(v, tuple) else mb.add_arg(v)
+            return mb.build()
+
+        b.add_content(msg("/VMC/Ext/OK", 1))
+        b.add_content(msg("/VMC/Ext/T", 0.5 + k))
+        b.add_content(msg("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+        for j, name in enumerate(BONES):
+            b.add_content(msg("/VMC/Ext/Bone/Pos", name, *map(float, off[j]), *map(float, q[j])))
+        b.add_content(msg("/vpcalib/frame", k, (0.5 + k, "d"), "Am", 0.25, "tick"))
+        assert got == b.build().dgram
+        back = parse_bundle(got)
+        assert back["seq"] == k and back["chord"] == "Am" and set(back["quats"]) == set(BONES)
+        np.testing.assert_allclose(back["quats"]["LeftIndexDistal"], q[BONES.index("LeftIndexDistal")], atol=1e-6)
+
+
 # ------------------------------------------------------------------------------ the bridge
 
 def test_osc_time_tag_to_vmc_reaches_the_chord_on_time(table):

@@ -13,7 +13,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry, normalise_angles
-from vpcalib.core.io import read_json
+from vpcalib.core.io import read_json, validate
 from vpcalib.motion.rig import local_rotations, palm_matrices
 
 
@@ -64,15 +64,38 @@ def frames_from_json(doc: dict, hand: HandGeometry | None = None, path: str = "<
                              field="$.hand", fix="write it again with this vpcalib's animate --frames-out")
         hand = HandGeometry.from_json(doc["hand"])
     fr = doc["frames"]
-    return FrameData(fps=float(doc["fps"]), t_s=np.array([f["t"] for f in fr], dtype=float),
-                     a=np.array([f["a"] for f in fr], dtype=float),
-                     palm=np.array([f["palm"]["position_mm"] + f["palm"]["rotvec_rad"] for f in fr], dtype=float),
-                     chords=tuple(f["chord"] for f in fr), hand=hand)
+    k = 0
+    try:
+        t, a, palm, chords = [], [], [], []
+        for k, f in enumerate(fr):
+            t.append(float(f["t"]))
+            a.append(np.asarray(f["a"], dtype=float).reshape(5, 4))
+            palm.append(np.asarray(f["palm"]["position_mm"] + f["palm"]["rotvec_rad"], dtype=float).reshape(6))
+            chords.append(str(f["chord"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"frame {k} is not a frame ({type(e).__name__}: {e})", path=path,
+                         field=f"$.frames[{k}]", fix="write it with vpcalib animate --frames-out") from None
+    t_s, a, palm = np.array(t), np.stack(a), np.stack(palm)
+    if not (np.isfinite(t_s).all() and np.isfinite(a).all() and np.isfinite(palm).all()):
+        raise InputError("a frame holds a non-finite number", path=path, field="$.frames")
+    if t_s.size > 1 and not (np.diff(t_s) > 0).all():
+        raise InputError("frame times do not increase", path=path, field="$.frames[*].t")
+    return FrameData(fps=float(doc["fps"]), t_s=t_s, a=a, palm=palm, chords=tuple(chords), hand=hand)
 
 
 def load_frames(path: str | os.PathLike, hand: HandGeometry | None = None) -> FrameData:
-    """Read and validate a frames file (data_schema/frames.schema.json)."""
-    return frames_from_json(read_json(path, "frames"), hand, path=str(path))
+    """Read a frames file (data_schema/frames.schema.json).
+
+    The schema is checked on the file with its first frame (jsonschema over
+    thousands of frames of landmarks takes seconds); every frame's fields
+    that the exporters use are then checked for shape and finiteness.
+    """
+    doc = read_json(path, None)
+    if not isinstance(doc, dict) or not isinstance(doc.get("frames"), list) or not doc["frames"]:
+        raise InputError("not a frames file (no frames)", path=str(path), field="$.frames",
+                         fix="write it with vpcalib animate --frames-out")
+    validate({**doc, "frames": doc["frames"][:1]}, "frames", path=path)
+    return frames_from_json(doc, hand, path=str(path))
 
 
 __all__ = ["FrameData", "frames_from_json", "load_frames"]

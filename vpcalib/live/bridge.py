@@ -36,7 +36,7 @@ import numpy as np
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.live.midi import ChordRecognizer, open_input, table_chord_sets
 from vpcalib.live.schedule import LiveMotion, UnknownChord
-from vpcalib.live.vmc import VMC_PORT, bone_offsets_m, bone_quaternions, build_bundle
+from vpcalib.live.vmc import VMC_PORT, VmcEncoder, bone_offsets_m, bone_quaternions
 from vpcalib.live.web import WebServer
 from vpcalib.motion.animate import MotionParams
 from vpcalib.motion.rig import chain_landmarks, local_rotations, palm_matrices
@@ -110,7 +110,7 @@ class Bridge:
         self.motion = LiveMotion(table, config.start_chord, motion, min_change_s=1.0 / config.fps)
         self.hand = self.motion.hand
         self.neck = NeckGeometry.from_json(table["neck"]) if "neck" in table else NeckGeometry()
-        self.offsets = bone_offsets_m(self.hand)
+        self.encoder = VmcEncoder(bone_offsets_m(self.hand))
         self.recognizer = ChordRecognizer(table_chord_sets(table) if chord_sets is None else chord_sets)
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
@@ -141,7 +141,7 @@ class Bridge:
         st = self.motion.state(t)
         rot = local_rotations(st.a, self.hand)
         quats = bone_quaternions(st.a, st.palm, self.hand, rot=rot)
-        dgram = build_bundle(quats, self.offsets, seq=self.seq, t_s=t, chord=st.chord, u=st.u, kind=kind)
+        dgram = self.encoder.encode(quats, seq=self.seq, t_s=t, chord=st.chord, u=st.u, kind=kind)
         try:
             self._out.sendto(dgram, self.vmc_addr)
         except OSError as e:  # e.g. no route; the clock goes on

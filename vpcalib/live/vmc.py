@@ -25,6 +25,8 @@ bone (VMC bone positions are rest offsets).
 """
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 
 from vpcalib.core.hand import R_NOMINAL, HandGeometry
@@ -74,31 +76,56 @@ def bone_offsets_m(hand: HandGeometry) -> np.ndarray:
     return out
 
 
-def build_bundle(quats: np.ndarray, offsets_m: np.ndarray, *, seq: int, t_s: float, chord: str, u: float,
-                 kind: str = "tick") -> bytes:
-    """One VMC bundle (bytes) for quaternions (16, 4) and offsets (16, 3)."""
-    from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+def _message(addr, *args) -> bytes:
     from pythonosc.osc_message_builder import OscMessageBuilder
 
-    def msg(addr, *args):
-        m = OscMessageBuilder(address=addr)
-        for v in args:
-            if isinstance(v, tuple):
-                m.add_arg(v[0], v[1])
-            else:
-                m.add_arg(v)
-        return m.build()
+    m = OscMessageBuilder(address=addr)
+    for v in args:
+        if isinstance(v, tuple):
+            m.add_arg(v[0], v[1])
+        else:
+            m.add_arg(v)
+    return m.build().dgram
 
-    b = OscBundleBuilder(IMMEDIATELY)
-    b.add_content(msg("/VMC/Ext/OK", 1))
-    b.add_content(msg("/VMC/Ext/T", float(t_s)))
-    b.add_content(msg("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
-    q = np.asarray(quats, dtype=float)
-    o = np.asarray(offsets_m, dtype=float)
-    for k, name in enumerate(BONES):
-        b.add_content(msg("/VMC/Ext/Bone/Pos", name, *map(float, o[k]), *map(float, q[k])))
-    b.add_content(msg("/vpcalib/frame", int(seq), (float(t_s), "d"), str(chord), float(u), str(kind)))
-    return b.build().dgram
+
+class VmcEncoder:
+    """Builds VMC bundles fast: python-osc encodes every message once as a template; per frame only
+    the float32 fields that change (time, quaternions) are overwritten in place, and the frame's
+    ``/vpcalib/frame`` message is encoded afresh. Bundle framing is OSC 1.0's: ``#bundle``, the
+    time tag "immediately", then (size, message) pairs.
+
+    Parameters
+    ----------
+    offsets_m : (16, 3) bone offsets (:func:`bone_offsets_m`).
+    """
+
+    def __init__(self, offsets_m: np.ndarray):
+        from pythonosc.parsing.ntp import IMMEDIATELY
+
+        self._head = b"#bundle\x00" + IMMEDIATELY
+        o = np.asarray(offsets_m, dtype=float)
+        self._ok = _message("/VMC/Ext/OK", 1)
+        self._t = bytearray(_message("/VMC/Ext/T", 0.0))
+        self._root = _message("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+        self._bones = [bytearray(_message("/VMC/Ext/Bone/Pos", name, *map(float, o[k]), 0.0, 0.0, 0.0, 1.0))
+                       for k, name in enumerate(BONES)]
+
+    def encode(self, quats: np.ndarray, *, seq: int, t_s: float, chord: str, u: float, kind: str = "tick") -> bytes:
+        """One bundle (bytes) for quaternions (16, 4) (x, y, z, w)."""
+        struct.pack_into(">f", self._t, len(self._t) - 4, float(t_s))
+        q = np.asarray(quats, dtype=">f4")
+        msgs = [self._ok, bytes(self._t), self._root]
+        for k, m in enumerate(self._bones):
+            m[-16:] = q[k].tobytes()  # the last four float32 arguments: qx qy qz qw
+            msgs.append(bytes(m))
+        msgs.append(_message("/vpcalib/frame", int(seq), (float(t_s), "d"), str(chord), float(u), str(kind)))
+        return self._head + b"".join(struct.pack(">i", len(m)) + m for m in msgs)
+
+
+def build_bundle(quats: np.ndarray, offsets_m: np.ndarray, *, seq: int, t_s: float, chord: str, u: float,
+                 kind: str = "tick") -> bytes:
+    """One VMC bundle (bytes) for quaternions (16, 4) and offsets (16, 3) (see :class:`VmcEncoder`)."""
+    return VmcEncoder(offsets_m).encode(quats, seq=seq, t_s=t_s, chord=chord, u=u, kind=kind)
 
 
 def parse_bundle(dgram: bytes) -> dict:
@@ -122,5 +149,6 @@ def parse_bundle(dgram: bytes) -> dict:
     return out
 
 
-__all__ = ["VMC_PORT", "PALM_TO_UNITY", "bone_quaternions", "bone_offsets_m", "build_bundle", "parse_bundle",
+__all__ = ["VMC_PORT", "PALM_TO_UNITY", "bone_quaternions", "bone_offsets_m", "VmcEncoder", "build_bundle",
+           "parse_bundle",
            "ROOT_BONE"]

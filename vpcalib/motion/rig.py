@@ -83,17 +83,20 @@ def local_rotations(a, hand: HandGeometry) -> np.ndarray:
     hand : HandGeometry
         For the ranges of motion (a -> radians).
     """
-    th = np.asarray(angles_rad(np.asarray(a, dtype=float), hand))
-    out = []
-    base = np.radians(THUMB_BASE_DEG)
-    out.append(_rot_p(base - th[..., 0, 1]) @ _rot_mv(th[..., 0, 0]))
-    out.append(_rot_mv(th[..., 0, 2]))
-    out.append(_rot_mv(th[..., 0, 3]))
+    # numpy ranges: the JAX arrays of HandGeometry would dispatch per operation (ms per frame, live)
+    lo_hi = HandGeometry(segments_mm=hand.segments_mm, bases_mm=hand.bases_mm, rom_rad=np.asarray(hand.rom_rad))
+    th = np.asarray(angles_rad(np.asarray(a, dtype=float), lo_hi))
+    # every bone is R_p(P) · R_-v(V), batched over the 15 bones (one pass, no per-bone arrays)
+    p_ang = np.zeros(th.shape[:-2] + (15,))
+    v_ang = np.empty(th.shape[:-2] + (15,))
+    p_ang[..., 0] = np.radians(THUMB_BASE_DEG) - th[..., 0, 1]
+    v_ang[..., 0] = th[..., 0, 0]
+    v_ang[..., 1] = th[..., 0, 2]
+    v_ang[..., 2] = th[..., 0, 3]
     for i in range(1, 5):
-        out.append(_rot_p(np.radians(FINGER_SPLAY_DEG[i - 1]) + th[..., i, 0]) @ _rot_mv(th[..., i, 1]))
-        out.append(_rot_mv(th[..., i, 2]))
-        out.append(_rot_mv(th[..., i, 3]))
-    return np.stack(out, axis=-3)
+        p_ang[..., 3 * i] = np.radians(FINGER_SPLAY_DEG[i - 1]) + th[..., i, 0]
+        v_ang[..., 3 * i:3 * i + 3] = th[..., i, 1:4]
+    return _rot_p(p_ang) @ _rot_mv(v_ang)
 
 
 def rest_translations(hand: HandGeometry) -> dict:
