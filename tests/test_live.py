@@ -335,6 +335,44 @@ def test_cli_live_runs_and_writes_stats(table, tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- the viewer
 
+def test_view_server_serves_its_folder_and_the_frames_only(tmp_path):
+    import http.client
+    import json
+
+    from vpcalib.live.web import WebServer
+
+    frames = tmp_path / "frames.json"
+    frames.write_text(json.dumps({"frames": []}))
+    srv = WebServer("127.0.0.1", 0, config={"frames": "/frames.json"}, frames_path=frames).start()
+    try:
+        def get(path):
+            c = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=30)
+            c.request("GET", path)
+            r = c.getresponse()
+            body = r.read()
+            c.close()
+            return r.status, body
+
+        assert get("/")[0] == 200 and b"viewer.js" in get("/")[1]
+        assert get("/static/viewer.js")[0] == 200
+        status, lic = get("/static/vendor/three/LICENSE")
+        assert status == 200 and b"MIT" in lic
+        assert json.loads(get("/config.json")[1]) == {"frames": "/frames.json"}
+        assert json.loads(get("/frames.json")[1]) == {"frames": []}
+        for bad in ("/static/../web.py", "/static/%2e%2e/web.py", "/../../etc/passwd", "/static/", "/web.py"):
+            assert get(bad)[0] == 404, bad
+        # a second server on the same port is refused with OSError (the CLI turns it into one line)
+        with pytest.raises(OSError):
+            WebServer("127.0.0.1", srv.port).start()
+    finally:
+        srv.close()
+    from vpcalib.cli.main import main
+
+    assert main(["view"]) == 2
+    assert main(["view", str(frames), "--live", "127.0.0.1:8765"]) == 2
+    assert main(["view", "--live", "nohost"]) == 2
+
+
 def _chrome():
     import tempfile
 

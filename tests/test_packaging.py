@@ -37,6 +37,9 @@ def test_wheel_holds_schemas_data_and_every_package(wheel):
     for p in (ROOT / "vpcalib" / "data" / "schema").glob("*.schema.json"):
         assert f"vpcalib/data/schema/{p.name}" in names
     assert "vpcalib/data/chords_builtin.json" in names
+    for f in ("index.html", "viewer.js", "vendor/three/three.module.js", "vendor/three/three.core.js",
+              "vendor/three/LICENSE"):
+        assert f"vpcalib/live/static/{f}" in names
     for init in (ROOT / "vpcalib").rglob("__init__.py"):
         assert init.relative_to(ROOT).as_posix() in names
     assert not any(n.startswith(("tests/", "data_schema/", "scripts/")) for n in names)

@@ -137,7 +137,7 @@ async function main() {
     el('status').textContent = `${doc.frames.length} frames, ${doc.fps} fps`;
   } else if (cfg.ws) {
     state.live = true;
-    const ws = new WebSocket(`ws://${location.host}${cfg.ws}`);
+    const ws = new WebSocket(cfg.ws.startsWith('ws') ? cfg.ws : `ws://${location.host}${cfg.ws}`);
     ws.onopen = () => { state.connected = true; el('status').textContent = 'live: connected'; };
     ws.onclose = () => { state.connected = false; el('status').textContent = 'live: disconnected'; };
     ws.onmessage = (ev) => {
