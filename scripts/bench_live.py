@@ -3,7 +3,8 @@
     python scripts/bench_live.py [--table table.json] [--events 200] [--fps 60]
 
 * event -> first frame latency and frame-clock jitter, as the bridge measures
-  them (its stats), for OSC events sent over UDP on 127.0.0.1 every 50-150 ms
+  them (its ``--stats``; ``vpcalib live`` runs in its own process), for OSC
+  events sent over UDP on 127.0.0.1 every 50-150 ms
   (about half of them arriving mid-transition); targets of issue 22:
   latency <= 5 ms median and <= 10 ms p99, jitter <= 2 ms at 60 Hz;
 * export of a 1-minute animation (60 fps, 3600 frames) to .glb and .bvh
@@ -25,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from vpcalib.core.io import read_json, write_json  # noqa: E402
-from vpcalib.live.bridge import Bridge, BridgeConfig, format_stats  # noqa: E402
+from vpcalib.live.bridge import format_stats  # noqa: E402
 
 
 def _table(path):
@@ -38,7 +39,19 @@ def _table(path):
     return build_table(select(load_library("builtin"), ["C", "G", "Am", "D"]), paper())
 
 
-def bench_bridge(table, n_events: int, fps: float) -> dict:
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def bench_bridge(table_path: str, chords: list, n_events: int, fps: float) -> dict:
+    """``vpcalib live`` in its own process (as in use); this process sends OSC and drains VMC."""
+    import json
+    import subprocess
+
     from pythonosc.osc_message_builder import OscMessageBuilder
 
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -57,19 +70,29 @@ def bench_bridge(table, n_events: int, fps: float) -> dict:
 
     th = threading.Thread(target=drain, daemon=True)
     th.start()
-    b = Bridge(table, BridgeConfig(fps=fps, vmc_port=rx.getsockname()[1], osc_port=0, ws_port=None)).start()
-    chords = [e["id"] for e in table["positions"] if e.get("status") != "invalid"]
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rng = np.random.default_rng(0)
-    time.sleep(1.0)
-    for k in range(n_events):
-        m = OscMessageBuilder("/vpcalib/chord")
-        m.add_arg(chords[k % len(chords)])
-        m.add_arg(float(rng.uniform(0.1, 0.3)))
-        tx.sendto(m.build().dgram, ("127.0.0.1", b.osc_port))
-        time.sleep(float(rng.uniform(0.05, 0.15)))
-    time.sleep(0.5)
-    st = b.stop()
+    osc_port = _free_udp_port()
+    duration = 3.0 + n_events * 0.1 + 2.0
+    with tempfile.TemporaryDirectory() as d:
+        stats = os.path.join(d, "stats.json")
+        env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+        proc = subprocess.Popen([sys.executable, "-m", "vpcalib", "live", "--table", table_path, "--fps", str(fps),
+                                 "--osc-port", str(osc_port), "--ws-port", "-1",
+                                 "--vmc", f"127.0.0.1:{rx.getsockname()[1]}", "--duration", str(duration),
+                                 "--stats", stats], stdout=subprocess.PIPE, text=True, env=env)
+        line = proc.stdout.readline()  # "streaming ..." once it runs
+        if "streaming" not in line:
+            raise RuntimeError(f"vpcalib live did not start: {line!r}")
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rng = np.random.default_rng(0)
+        time.sleep(1.0)
+        for k in range(n_events):
+            m = OscMessageBuilder("/vpcalib/chord")
+            m.add_arg(chords[k % len(chords)])
+            m.add_arg(float(rng.uniform(0.1, 0.3)))
+            tx.sendto(m.build().dgram, ("127.0.0.1", osc_port))
+            time.sleep(float(rng.uniform(0.05, 0.15)))
+        proc.communicate(timeout=duration + 120)
+        st = json.loads(Path(stats).read_text())
     stop.set()
     th.join(2)
     st["received_frames"] = got[0]
@@ -109,8 +132,12 @@ def main(argv=None) -> int:
     ap.add_argument("--fps", type=float, default=60.0)
     a = ap.parse_args(argv)
     table = _table(a.table)
+    chords = [e["id"] for e in table["positions"] if e.get("status") != "invalid"]
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    st = bench_bridge(table, a.events, a.fps)
+    with tempfile.TemporaryDirectory() as d:
+        tp = os.path.join(d, "table.json")
+        write_json(tp, table, "pose_table")
+        st = bench_bridge(tp, chords, a.events, a.fps)
     print(format_stats(st))
     print(f"tick lateness vs grid: median {st['tick_lateness_ms']['median']:.2f} ms, "
           f"p99 {st['tick_lateness_ms']['p99']:.2f} ms; frames received {st['received_frames']}")
