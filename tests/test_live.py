@@ -230,6 +230,37 @@ def test_osc_time_tag_to_vmc_reaches_the_chord_on_time(table):
     assert stats["latency_ms"]["n"] == 1 and stats["event_frames"] == 1
 
 
+def test_change_mid_transition_has_no_jump_in_the_vmc_stream(table):
+    rx = Receiver()
+    b = _bridge(table, rx, osc_port=None)
+    try:
+        assert rx.wait_for(lambda f: len(f) > 10)
+        b.submit("G", b.now_s() + 0.4)
+        t_g = b.events[-1][0]
+        assert rx.wait_for(lambda f: f[-1]["t_s"] > t_g + 0.15)
+        b.submit("Am", b.now_s() + 0.4)  # mid-transition
+        t_am, _, arrive_am, _ = b.events[-1]
+        assert rx.wait_for(lambda f: f[-1]["t_s"] > arrive_am + 0.1)
+    finally:
+        b.stop()
+        rx.close()
+    assert b.motion.segment.retargeted
+    frames = sorted(rx.frames, key=lambda f: f["seq"])
+    t = np.array([f["t_s"] for f in frames])
+    q = np.array([[f["quats"][n] for n in BONES] for f in frames])   # (n, 16, 4)
+    step = _qangle_deg(q[1:], q[:-1])                                 # (n - 1, 16) degrees per step
+    rate = step / np.diff(t)[:, None]                                 # degrees per second
+    k = int(np.flatnonzero((t >= t_am) & np.array([f["kind"] == "event" for f in frames]))[0])
+    window = (t[1:] > t_g + 0.02) & (t[1:] < arrive_am) & (np.abs(np.arange(1, len(t)) - k) > 1)
+    normal = rate[window].max(axis=0)                                 # per bone, over the change
+    for j in (k - 1, k):  # the steps into and out of the event frame
+        assert (rate[j] <= 1.25 * normal + 1.0).all(), (BONES, rate[j], normal)
+    # a restart from G's table pose would have jumped: that step is far above normal
+    g = bone_quaternions(*b.motion.shape("G"), b.hand)
+    jump_rate = _qangle_deg(q[k - 1], g) / (t[k] - t[k - 1])
+    assert (jump_rate > 1.25 * normal + 1.0).any()
+
+
 def test_midi_notes_of_c_then_g_give_c_g_and_following_poses(table, record_property):
     import mido
 
