@@ -33,9 +33,16 @@ def table():
 
 
 def _qangle_deg(q1, q2):
-    # angle between unit quaternions (x, y, z, w), robust near 0
-    d = np.abs(np.sum(np.asarray(q1) * np.asarray(q2), axis=-1)).clip(0, 1)
-    return np.degrees(2 * np.arctan2(np.sqrt(np.maximum(0.0, 1 - d * d)), d))
+    """Angle (deg) between rotations given as quaternions (x, y, z, w), (..., 4).
+
+    From the relative rotation's vector part (scipy), not from the dot
+    product, whose arccos turns float32 rounding into ~0.03° of noise.
+    """
+    from scipy.spatial.transform import Rotation
+
+    q1, q2 = np.broadcast_arrays(np.asarray(q1, dtype=float), np.asarray(q2, dtype=float))
+    r = Rotation.from_quat(q1.reshape(-1, 4)).inv() * Rotation.from_quat(q2.reshape(-1, 4))
+    return np.degrees(r.magnitude()).reshape(q1.shape[:-1])
 
 
 class Receiver:
