@@ -1,0 +1,232 @@
+"""The learned hand detector (vpcalib.photos.detector) on real photos, its retries and back-mapping,
+the fretting-hand choice, and the detector path of `vpcalib measure` on a skin-only synthetic set.
+
+Real photos are read from ``../shared/data/real/`` (never copied into the repo).
+"""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vpcalib.photos.detector import (
+    FINGER_TIPS,
+    Detection,
+    HandDetector,
+    MediaPipeDetector,
+    choose_fretting_hand,
+    crop_variant,
+    default_detectors,
+    detect_fretting_hand,
+    make_detection,
+    retry_variants,
+    rotation_variant,
+)
+
+
+def _real(shared_dir) -> Path:
+    return shared_dir / "data" / "real"
+
+
+def _xy_csv(path: Path) -> np.ndarray:
+    rows = [r.split(",") for r in path.read_text().split() if r.strip()]
+    xy = np.array([[float(a), float(b)] for a, b in rows], float).reshape(-1, 2)
+    xy[np.all(xy == -1, axis=1)] = np.nan
+    return xy
+
+
+def _half_fret_px(tip, frets) -> float:
+    f = frets[np.all(np.isfinite(frets), axis=1)]
+    k = int(np.argmin(np.linalg.norm(f - tip, axis=1)))
+    gaps = [np.linalg.norm(f[j] - f[k]) for j in (k - 1, k + 1) if 0 <= j < len(f)]
+    gaps = [g for g in gaps if g > 1.0]          # some annotations repeat a point
+    return 0.5 * float(min(gaps)) if gaps else np.nan
+
+
+# ------------------------------------------------------------------ real hands, 21 annotated points
+
+def _iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+def test_hand_photos_landmark_error_and_handedness(shared_dir):
+    """Detector points vs the 21 annotated keypoints of 8 real hands, as % of the annotated box
+    diagonal. Two Panoptic crops show both hands: the detection compared is the one over the
+    annotated box (the accuracy of the points, not of a choice the photo does not ask for)."""
+    import cv2
+
+    from vpcalib.photos.landmarks import read_coco
+
+    pct, hand_ok = {}, []
+    for sub in ("onehand10k", "panoptic"):
+        folder = _real(shared_dir) / "hand-photos" / sub
+        ann = next(folder.glob("test_*.json"))
+        doc = json.loads(ann.read_text())
+        names = {im["id"]: im["file_name"] for im in doc["images"]}
+        boxes = {names[a["image_id"]]: a["bbox"] for a in doc["annotations"]}
+        points = read_coco(ann).points
+        for name, lm in sorted(points.items()):
+            img = cv2.imread(str(folder / name))
+            x, y, w, h = boxes[name]
+            box = (x, y, x + w, y + h)
+            # the cascade on the original, in its order: the first detector that sees a hand
+            # over the annotated box
+            over = []
+            for det in default_detectors():
+                over = [d for d in det.detect(img) if _iou(d.box_px, box) > 0.3]
+                if over:
+                    break
+            assert over, f"{sub}/{name}: no detected hand over the annotated box"
+            d = max(over, key=lambda d: _iou(d.box_px, box))
+            vis = lm.weight > 0
+            err = np.linalg.norm(d.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
+            pct[f"{sub}/{name}"] = 100 * float(np.mean(err)) / float(np.hypot(w, h))
+            side = Path(name).stem.rsplit("_", 1)[-1]
+            if sub == "panoptic":                    # the crops are named by hand: *_l, *_r
+                hand_ok.append(d.handedness == {"l": "left", "r": "right"}[side])
+            print(f"{sub}/{name}: mean {np.mean(err):.1f} px = {pct[f'{sub}/{name}']:.1f} % of the box "
+                  f"diagonal, {d.handedness} hand, score {d.score:.2f}")
+    v = np.array(list(pct.values()))
+    print(f"median {np.median(v):.1f} %, max {np.max(v):.1f} %")
+    assert len(v) == 8
+    # measured: median 5.4 %, max 17.0 % (a 65 px hand in a 1280x720 Panoptic frame)
+    assert np.median(v) <= 7.0 and np.max(v) <= 20.0
+    assert len(hand_ok) == 4 and all(hand_ok), "handedness must be the person's hand (file name *_l/*_r)"
+
+
+# ------------------------------------------------------------------ real guitar photos
+
+@pytest.mark.slow
+def test_guitar_photos_fretting_hand_found(shared_dir):
+    """The fretting hand on 60 real guitar photos: found in >= 85 % (issue 17), and the detected
+    fingertips vs the annotated ones (imageN_fingers.csv) within half a fret spacing."""
+    import time
+
+    import cv2
+
+    folder = _real(shared_dir) / "guitar-photos"
+    paths = sorted(folder.glob("image*.jpg"))
+    assert len(paths) == 60
+    first = MediaPipeDetector()
+    n_first = n_found = 0
+    within, ms = [], []
+    for p in paths:
+        img = cv2.imread(str(p))
+        n_first += bool(first.detect(img))
+        t0 = time.perf_counter()
+        d = detect_fretting_hand(img)
+        ms.append(1e3 * (time.perf_counter() - t0))
+        if d is None:
+            print(f"{p.name}: no hand")
+            continue
+        n_found += 1
+        assert d.landmarks.source == "detector:mediapipe"
+        tips = _xy_csv(p.with_name(p.stem + "_fingers.csv"))
+        frets = _xy_csv(p.with_name(p.stem + "_frets.csv"))
+        for k, lm in enumerate(FINGER_TIPS):
+            if np.all(np.isfinite(tips[k])):
+                e = float(np.linalg.norm(d.landmarks.xy_px[lm] - tips[k]))
+                within.append(e <= _half_fret_px(tips[k], frets))
+    print(f"first pass {n_first}/60, with retries {n_found}/60; tips within half a fret "
+          f"{100 * np.mean(within):.0f} % of {len(within)}; ms a photo median {np.median(ms):.0f}")
+    assert n_first < n_found                       # the retries add photos
+    assert n_found >= 0.85 * 60
+    assert np.mean(within) >= 0.75
+
+
+def test_blank_and_noise_images_have_no_hand():
+    rng = np.random.default_rng(0)
+    blank = np.full((480, 640, 3), 128, np.uint8)
+    noise = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    assert detect_fretting_hand(blank) is None
+    assert detect_fretting_hand(noise) is None
+
+
+# ------------------------------------------------------------------ retries: exact back-mapping
+
+def test_variants_map_back_exactly():
+    rng = np.random.default_rng(1)
+    size = (900, 600)
+    pts = rng.uniform([0, 0], [899, 599], (50, 2))
+    for v in retry_variants(size) + retry_variants((300, 200)) + [rotation_variant(size, 17.0, 1.7)]:
+        assert np.allclose(v.back(v.forward(pts)), pts, atol=1e-9), v.name
+    for v in retry_variants(size):
+        if v.name.startswith("rot"):             # the whole turned image lies in the copy
+            q = v.forward(np.array([[-0.5, -0.5], [899.5, -0.5], [-0.5, 599.5], [899.5, 599.5]]))
+            assert q.min() >= -0.5 - 1e-6 and (q.max(0) <= np.array(v.size) - 0.5 + 1e-6).all(), v.name
+    # a crop: its top-left pixel is the copy's top-left pixel
+    c = crop_variant(size, (100, 50, 400, 250), 300, "crop")
+    assert np.allclose(c.forward([[100.0, 50.0]]), [[0.0, 0.0]])
+
+
+def test_pixels_land_where_forward_says():
+    """cv2.warpAffine and Variant.forward agree: a lone bright pixel of the original lands on the
+    copy's pixel forward() names (quarter turns and a half turn move pixels exactly)."""
+    img = np.zeros((600, 900, 3), np.uint8)
+    img[123, 456] = 255
+    for a in (90, -90, 180):
+        v = rotation_variant((900, 600), a)
+        out = v.apply(img)
+        yx = np.argwhere(out[..., 0] == 255)
+        assert len(yx) == 1
+        assert np.allclose(v.forward([[456.0, 123.0]])[0], yx[0][::-1], atol=1e-9), a
+
+
+class _DotsDetector:
+    """A stand-in detector: the 21 brightest single pixels, found only in a portrait image
+    (so only a quarter-turn retry of a landscape photo finds the hand)."""
+
+    name = "dots"
+
+    def detect(self, image_bgr):
+        h, w = image_bgr.shape[:2]
+        if h <= w:
+            return []
+        yx = np.argwhere(image_bgr[..., 0] == 255)
+        if len(yx) != 21:
+            return []
+        order = np.argsort(image_bgr[yx[:, 0], yx[:, 1], 1])   # green channel = landmark index
+        return [make_detection(yx[order][:, ::-1].astype(float), "left", 0.9, "detector:dots")]
+
+
+def test_retry_finds_hand_and_maps_points_back():
+    img = np.zeros((600, 900, 3), np.uint8)
+    rng = np.random.default_rng(2)
+    xy = np.stack([rng.choice(900, 21, replace=False), rng.choice(600, 21, replace=False)], 1)
+    for k, (x, y) in enumerate(xy):
+        img[y, x] = (255, k, 0)
+    d = detect_fretting_hand(img, _DotsDetector())
+    assert d is not None and d.variant.startswith("rot 90")
+    assert np.allclose(d.landmarks.xy_px, xy, atol=1e-9)
+    assert np.allclose(d.box_px, (xy[:, 0].min(), xy[:, 1].min(), xy[:, 0].max(), xy[:, 1].max()))
+    assert detect_fretting_hand(img, _DotsDetector(), retries=False) is None
+
+
+# ------------------------------------------------------------------ which hand frets
+
+def _hand_at(x0, y0, handedness, score) -> Detection:
+    xy = np.column_stack([x0 + np.arange(21) * 2.0, y0 + np.arange(21) * 1.0])
+    return make_detection(xy, handedness, score)
+
+
+def test_choose_fretting_hand():
+    strum = _hand_at(500, 400, "right", 0.99)
+    fret = _hand_at(100, 100, "left", 0.7)
+    assert choose_fretting_hand([]) is None
+    assert choose_fretting_hand([strum, fret]) is strum                       # nothing known: the score
+    assert choose_fretting_hand([strum, fret], hand="left") is fret           # the player's fretting hand
+    assert choose_fretting_hand([strum, fret], neck_box_px=(90, 90, 200, 150)) is fret  # tips on the neck
+    assert choose_fretting_hand([strum, fret], neck_box_px=(90, 90, 200, 150), hand="right") is fret
+    with pytest.raises(ValueError):
+        detect_fretting_hand(np.zeros((10, 10, 3), np.uint8), _DotsDetector(), hand="both")
+    with pytest.raises(ValueError):
+        make_detection(np.zeros((21, 2)), "Left", 1.0)
+    assert isinstance(MediaPipeDetector(), HandDetector) and isinstance(_DotsDetector(), HandDetector)
+
+
+def test_mediapipe_detector_rejects_bad_images():
+    with pytest.raises(ValueError):
+        MediaPipeDetector().detect(np.zeros((10, 10), np.uint8))
