@@ -18,6 +18,7 @@ from vpcalib.photos.detector import (
     crop_variant,
     default_detectors,
     detect_fretting_hand,
+    first_variant,
     make_detection,
     retry_variants,
     rotation_variant,
@@ -151,7 +152,10 @@ def test_variants_map_back_exactly():
     rng = np.random.default_rng(1)
     size = (900, 600)
     pts = rng.uniform([0, 0], [899, 599], (50, 2))
-    for v in retry_variants(size) + retry_variants((300, 200)) + [rotation_variant(size, 17.0, 1.7)]:
+    assert first_variant(size) is None
+    big = [first_variant((4000, 3000))] + retry_variants((4000, 3000))
+    assert all(max(v.size) <= 1.5 * 1280 for v in big)          # a 12-Mpx photo is detected smaller
+    for v in retry_variants(size) + retry_variants((300, 200)) + big + [rotation_variant(size, 17.0, 1.7)]:
         assert np.allclose(v.back(v.forward(pts)), pts, atol=1e-9), v.name
     for v in retry_variants(size):
         if v.name.startswith("rot"):             # the whole turned image lies in the copy
@@ -230,3 +234,52 @@ def test_choose_fretting_hand():
 def test_mediapipe_detector_rejects_bad_images():
     with pytest.raises(ValueError):
         MediaPipeDetector().detect(np.zeros((10, 10), np.uint8))
+
+
+# ------------------------------------------------------------------ vpcalib measure, detector path
+
+@pytest.mark.slow
+def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library):
+    """A synthetic set with no markers at all (the hand in skin only) through
+    `vpcalib measure --landmarks detector` into measurements.json."""
+    import cv2
+
+    from vpcalib.cli.main import main
+    from vpcalib.core.chords import select
+    from vpcalib.core.io import read_json
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.camera import Camera, write_camera
+    from vpcalib.photos.landmarks import detect_markers
+    from vpcalib.photos.synth import RenderSettings, default_camera, render_synthetic_set
+
+    photos = tmp_path / "photos"
+    s = render_synthetic_set(default_player(), select(builtin_library, ("C", "G")), photos, seed=0,
+                             camera=default_camera((640, 480)), n_board_views=0,
+                             settings=RenderSettings(markers=False, views=("top", "side")))
+    assert s.truth["render"]["markers"] is False
+    for p in s.chord_images:                     # skin only: not one marker to find
+        assert detect_markers(cv2.imread(str(p))).n_present == 0
+    write_camera(tmp_path / "camera.json", Camera.from_json(s.truth["camera"]))
+    out = tmp_path / "measurements.json"
+    args = ["measure", str(photos), "--camera", str(tmp_path / "camera.json"), "--out", str(out), "--quiet"]
+    assert main(args + ["--landmarks", "detector"]) == 0
+    doc = read_json(out, "measurements")
+    truth = {p["image"]: p for p in s.truth["photos"]}
+    ok = [p for p in doc["photos"] if p["status"] != "failed"]
+    failed = [p for p in doc["photos"] if p["status"] == "failed"]
+    assert ok, "the detector found no hand in any skin-only photo"
+    for p in ok:
+        assert p["landmark_source"] == "detector:mediapipe" == p["diagnostics"]["landmark_source"]
+        assert p["handedness"] in ("left", "right") and p["neck_known"]
+        assert len(p["fingertips"]) == 5
+        uv = np.asarray(truth[p["image"]]["landmarks_px"])
+        obs = np.asarray([q if q is not None else [np.nan, np.nan] for q in p["observed_px"]], float)
+        err = np.nanmedian(np.linalg.norm(obs - uv, axis=1)) / np.hypot(*(uv.max(0) - uv.min(0)))
+        print(f"{p['image']}: {p['diagnostics']['detector']['variant']}, median landmark error "
+              f"{100 * err:.0f} % of the hand's box diagonal")
+    for p in failed:
+        assert "\n" not in p["message"] and "no hand found by the hand detector" in p["message"]
+    # the same photos by markers alone: no hand anywhere, each photo a one-line failure
+    assert main(args + ["--landmarks", "markers"]) == 1
+    doc = read_json(out, "measurements")
+    assert all(p["status"] == "failed" and "\n" not in p["message"] for p in doc["photos"])

@@ -4,14 +4,15 @@ from __future__ import annotations
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import write_json
-from vpcalib.measure.folder import MeasureOptions, format_summary, measure_folder
+from vpcalib.measure.folder import LANDMARK_SOURCES, MeasureOptions, format_summary, measure_folder
 from vpcalib.photos.camera import read_camera
 
 
 def add_parser(sub):
     p = sub.add_parser("measure", help="landmarks + per-photo fit: joint angles with uncertainties",
                        description="For each photo in DIR: chord label, neck pose (ArUco neck markers), "
-                                   "the 21 hand landmarks (annotation file or coloured markers), and the "
+                                   "the 21 hand landmarks (annotation file, coloured markers or the learned hand "
+                                   "detector), and the "
                                    "fitted joint angles, palm pose and covariance; segment lengths are "
                                    "fitted jointly over the photos. Writes data_schema/measurements.schema.json. "
                                    "Pixel coordinates are OpenCV (x right, y down).")
@@ -25,7 +26,11 @@ def add_parser(sub):
     p.add_argument("--annotations", default=None,
                    help="landmark annotations for DIR: COCO-keypoints JSON or CSV "
                         "(image,landmark,x,y,visibility); per-photo <stem>.json/.csv sidecars are also read")
-    p.add_argument("--no-detect", action="store_true", help="do not detect markers; annotations only")
+    p.add_argument("--landmarks", choices=LANDMARK_SOURCES, default="auto",
+                   help="where the 21 landmarks come from: auto (an annotation where a file has the photo, "
+                        "else coloured markers where found, else the learned hand detector), detector, "
+                        "markers or annotations (docs/measure.md)")
+    p.add_argument("--no-detect", action="store_true", help="same as --landmarks annotations")
     p.add_argument("--hand-length-mm", type=float, default=DEFAULT_HAND_LENGTH_MM,
                    help="starting hand length (wrist crease to middle tip), mm")
     p.add_argument("--fixed-hand", action="store_true",
@@ -47,7 +52,8 @@ def run(args) -> int:
     camera = read_camera(args.camera)
     opts = MeasureOptions(chords=args.chords, hand_length_mm=args.hand_length_mm,
                           fit_segments=not args.fixed_hand, annotations=args.annotations,
-                          labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px)
+                          labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px,
+                          landmarks=args.landmarks)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     write_json(args.out, doc, "measurements")

@@ -7,9 +7,14 @@ For each photo in a folder:
    else of the truth is read);
 2. the neck pose from the ArUco neck markers (:mod:`vpcalib.photos.neck_pose`); a photo
    without them is fitted in the camera frame (no string/fret then);
-3. the 21 landmarks: an annotation (``<photo stem>.json`` COCO keypoints or
-   ``<photo stem>.csv`` next to the photo, or a folder-wide ``annotations.json``
-   / ``annotations.csv``), else the coloured markers (:mod:`vpcalib.photos.landmarks`);
+3. the 21 landmarks, from the source :attr:`MeasureOptions.landmarks` names:
+   an annotation (``<photo stem>.json`` COCO keypoints or ``<photo stem>.csv``
+   next to the photo, or a folder-wide ``annotations.json`` / ``annotations.csv``),
+   the coloured markers (:mod:`vpcalib.photos.landmarks`), or the learned hand
+   detector (:mod:`vpcalib.photos.detector`: the fretting hand, the one whose
+   fingertips lie over the neck where the neck was found); ``auto`` takes the
+   first of these a photo has (markers count when at least
+   :data:`MIN_MARKER_LANDMARKS` are found);
 4. the fit (:mod:`vpcalib.measure.fit`): segment lengths jointly over all photos, then
    each photo's angles, palm pose and covariance;
 5. each fingertip's string and fret, checked against the chord label.
@@ -51,6 +56,7 @@ from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure import fit as F
 from vpcalib.photos.camera import list_images
+from vpcalib.photos.detector import detect_fretting_hand
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers, neck_to_string_fret
 
@@ -62,6 +68,11 @@ TOUCH_MM = 12.0
 OUTLIER_WEIGHT = 0.1
 LABEL_FILES = ("labels.csv", "labels.json")
 ANNOTATION_FILES = ("annotations.json", "annotations.csv", "landmarks.csv")
+#: Where the landmarks of a photo come from (``MeasureOptions.landmarks``).
+LANDMARK_SOURCES = ("auto", "detector", "markers", "annotations")
+#: ``auto`` takes the markers of a photo when at least this many are found
+#: (what the fit needs), else the detector.
+MIN_MARKER_LANDMARKS = F.MIN_LANDMARKS
 #: Folder files that are never a photo's sidecar annotation.
 _NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements"}
 
@@ -84,9 +95,15 @@ class MeasureOptions:
     labels : str or None
         A labels file (CSV ``image,chord`` or JSON ``{image: chord}``).
     detect : bool
-        Detect markers where a photo has no annotation.
+        Find landmarks in the image (markers, detector) where a photo has no
+        annotation; False is ``landmarks="annotations"``.
     sigma_px : float
         Landmark noise assumed by the fit (px); annotations by hand: ~2-3.
+    landmarks : str
+        ``"auto"`` (an annotation where a file has the photo, else markers where
+        found, else the detector), ``"detector"``, ``"markers"`` or ``"annotations"``.
+    detector : HandDetector or sequence of them, optional
+        The learned detector (default :func:`vpcalib.photos.detector.default_detectors`).
     """
 
     chords: str = "builtin"
@@ -96,6 +113,8 @@ class MeasureOptions:
     labels: str | None = None
     detect: bool = True
     sigma_px: float = 1.0
+    landmarks: str = "auto"
+    detector: object = None
 
 
 @dataclass
@@ -110,6 +129,7 @@ class _Photo:
     analysis: object = None
     timing: dict = field(default_factory=dict)
     views: list = field(default_factory=list)   # the views fitted together (self first)
+    detection: object = None                     # the detector's Detection, where it gave the landmarks
 
 
 #: ``<shot>.view<N>.<ext>``: photos of one hand pose taken at once by several
@@ -214,6 +234,39 @@ def _annotation_for(path: Path, folder_sets: list):
     return None, ""
 
 
+def _neck_box_px(neck_res, camera, neck) -> tuple | None:
+    """``(x0, y0, x1, y1)`` px of the fingerboard (15 mm margin) where the neck pose is known."""
+    if neck_res is None:
+        return None
+    x_end = float(neck.fret_x(neck.n_frets))
+    corners = [[x, s * (float(neck.half_width(x)) + 15.0), 0.0] for x in (-15.0, x_end + 15.0) for s in (-1, 1)]
+    uv = np.asarray(camera.project(np.array(corners), neck_res.pose), float)
+    if not np.all(np.isfinite(uv)):
+        return None
+    return (*uv.min(0), *uv.max(0))
+
+
+def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_box_px):
+    """(Landmarks2D or None, one-line error or '', Detection or None) of one photo,
+    from the source ``options.landmarks`` names (module docstring, step 3)."""
+    mode = options.landmarks if options.detect else "annotations"
+    if mode in ("auto", "annotations"):
+        ann, err = _annotation_for(path, sets)
+        if err or ann is not None:
+            return ann, err, None
+        if mode == "annotations":
+            return None, f"{path.name}: no annotation" + ("" if options.detect else " (and detection is off)"), None
+    if mode in ("auto", "markers"):
+        found = detect_markers(img)
+        if mode == "markers" or found.n_present >= MIN_MARKER_LANDMARKS:
+            return found, "", None
+    det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px)
+    if det is None:
+        why = "no hand found by the hand detector" + (" (and no markers)" if mode == "auto" else "")
+        return None, f"{path.name}: {why}", None
+    return det.landmarks, "", det
+
+
 # --------------------------------------------------------------------------- the stage
 
 def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *, neck=None,
@@ -246,6 +299,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     import cv2
 
     folder = Path(folder)
+    if options.landmarks not in LANDMARK_SOURCES:
+        raise InputError(f"unknown landmark source {options.landmarks!r}", field="--landmarks",
+                         fix="one of " + ", ".join(LANDMARK_SOURCES))
     if not folder.is_dir():
         raise InputError("no such folder", path=str(folder), fix="give the folder of chord photos")
     paths = list_images(folder)
@@ -287,26 +343,22 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             ph.message = (f"{path.name}: image is {img.shape[1]}x{img.shape[0]} px but the camera was "
                           f"calibrated at {image_size[0]}x{image_size[1]}")
             continue
-        ann, err = _annotation_for(path, sets)
+        t1 = time.perf_counter()
+        # the neck first: the detector takes the hand on the neck
+        res = neck_pose_from_markers(img, camera, layout)
+        ph.neck = res if res.ok else None
+        t2 = time.perf_counter()
+        ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, camera, neck))
         if err:
             ph.status, ph.message = "failed", err
-            continue
-        t1 = time.perf_counter()
-        if ann is None and options.detect:
-            ann = detect_markers(img)
-        elif ann is None:
-            ph.status, ph.message = "failed", f"{path.name}: no annotation (and detection is off)"
             continue
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
-        t2 = time.perf_counter()
-        res = neck_pose_from_markers(img, camera, layout)
-        ph.neck = res if res.ok else None
         if not res.ok:
             ph.warnings.append(f"neck not found ({res.message}): fitted in the camera frame, no string/fret")
-        ph.timing = {"read_ms": 1e3 * (t1 - t0), "landmarks_ms": 1e3 * (t2 - t1),
-                     "neck_ms": 1e3 * (time.perf_counter() - t2)}
+        ph.timing = {"read_ms": 1e3 * (t1 - t0), "landmarks_ms": 1e3 * (time.perf_counter() - t2),
+                     "neck_ms": 1e3 * (t2 - t1)}
         if progress:
             progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), "
                      f"neck {'found' if ph.neck else 'not found'}")
@@ -485,7 +537,9 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
         warnings.append(f"fit stopped at its iteration cap ({int(f.n_steps)} steps) before converging")
     status = "ok" if ph.analysis is not None else "unlabelled"
     out = {"image": ph.path.name, "chord": ph.chord, "status": status, "neck_known": neck_known,
-           "a": np.asarray(f.a).tolist(), "a_cov": _sym(f.a_cov)}
+           "landmark_source": lm.source, "a": np.asarray(f.a).tolist(), "a_cov": _sym(f.a_cov)}
+    if ph.detection is not None:
+        out["handedness"] = ph.detection.handedness
     if neck_known:
         out["palm"] = np.asarray(f.palm).tolist()
         out["palm_cov"] = _sym(f.palm_cov)
@@ -514,6 +568,10 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
     if neck_known:
         diag["neck"] = {"method": ph.neck.method, "rms_px": float(ph.neck.rms_px),
                         "markers": [int(i) for i in ph.neck.marker_ids]}
+    if ph.detection is not None:
+        d = ph.detection
+        diag["detector"] = {"handedness": d.handedness, "score": float(d.score), "variant": d.variant,
+                            "box_px": [float(v) for v in d.box_px]}
     diag.update({k: float(v) for k, v in ph.timing.items()})
     if extra:
         out["views"] = [v.path.name for v in views]

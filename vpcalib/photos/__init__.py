@@ -3,6 +3,7 @@
 * ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
+* ``detector``   the learned 21-landmark hand detector (MediaPipe) and the fretting hand
 * ``neck_pose``  the neck's pose from ArUco strips or marked points
 * ``synth``      synthetic photos with ground truth; ``render_cv`` previews
 """
@@ -26,6 +27,12 @@ _EXPORTS = {
     "read_camera": "camera",
     "write_camera": "camera",
     "write_opencv_yaml": "camera",
+    "Detection": "detector",
+    "HandDetector": "detector",
+    "MediaPipeDetector": "detector",
+    "choose_fretting_hand": "detector",
+    "default_detectors": "detector",
+    "detect_fretting_hand": "detector",
     "AnnotationSet": "landmarks",
     "DetectorOptions": "landmarks",
     "Landmarks2D": "landmarks",

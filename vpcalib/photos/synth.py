@@ -85,6 +85,10 @@ class RenderSettings:
     views : tuple of str     The camera rig of the chord photos: one photo per
                              view and chord, all of the same hand pose
                              (:data:`CHORD_VIEWS`; names of :data:`VIEW_POSES`).
+    markers : bool           Draw the coloured landmark markers; False: the hand in
+                             skin only (for the learned hand detector; the truth's
+                             visibility is still that of the marker discs, drawn
+                             into the label image alone).
     """
 
     noise_sigma: float = 2.0
@@ -94,6 +98,7 @@ class RenderSettings:
     margin_px: int = 90
     distance_mm: float = 560.0
     views: tuple = ("top", "side")
+    markers: bool = True
 
 
 # ------------------------------------------------------------------ geometry
@@ -241,12 +246,13 @@ class _Canvas:
         cv2.line(self.img, tuple(pa), tuple(pb), bgr, th, cv2.LINE_8, 4)
         cv2.line(self.lab, tuple(pa), tuple(pb), int(label), th, cv2.LINE_8, 4)
 
-    def disc(self, c_cam, radius_mm, bgr, label):
+    def disc(self, c_cam, radius_mm, bgr, label, draw: bool = True):
         import cv2
 
         c = self._pts(c_cam)[0]
         r = self.K[0, 0] * radius_mm / max(float(np.asarray(c_cam)[2]), 1e-6)
-        cv2.circle(self.img, tuple(c), int(round(r * 16)), bgr, -1, cv2.LINE_8, 4)
+        if draw:                              # else in the label image only
+            cv2.circle(self.img, tuple(c), int(round(r * 16)), bgr, -1, cv2.LINE_8, 4)
         cv2.circle(self.lab, tuple(c), int(round(r * 16)), int(label), -1, cv2.LINE_8, 4)
         return r
 
@@ -389,7 +395,7 @@ def render_chord_photo(landmarks_mm, pose: Pose, camera: Camera, neck=None, layo
             cv.line(Lc[a], Lc[b], w, SKIN_BGR)
         else:
             m = MARKERS[d]
-            cv.disc(Lc[d], MARKER_RADIUS_MM, m.bgr, d + 1)
+            cv.disc(Lc[d], MARKER_RADIUS_MM, m.bgr, d + 1, draw=settings.markers)
 
     behind = sorted([it for it in items if it[0] == 0], key=lambda it: -it[1])
     front = sorted([it for it in items if it[0] == 1], key=lambda it: -it[1])
@@ -615,7 +621,8 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
              "pose_source": "energy_minimum" if poses is None else "given",
              "render": {"noise_sigma": settings.noise_sigma, "blur_sigma_px": settings.blur_sigma_px,
                         "gain_range": list(settings.gain_range), "supersample": settings.supersample,
-                        "marker_radius_mm": MARKER_RADIUS_MM, "views": list(views)},
+                        "marker_radius_mm": MARKER_RADIUS_MM, "views": list(views),
+                        "markers": bool(settings.markers)},
              "photos": photos, "board_photos": boards,
              "skipped": [{"chord": c, "reason": r} for c, r in skipped]}
     write_json(out / "truth.json", truth, "synth_truth")
