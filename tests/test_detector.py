@@ -279,6 +279,9 @@ def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library)
               f"{100 * err:.0f} % of the hand's box diagonal")
     for p in failed:
         assert "\n" not in p["message"] and "no hand found by the hand detector" in p["message"]
+    print(f"{len(ok)} of {len(doc['photos'])} entries fitted from the detector; landmarks ms "
+          f"{[round(p['diagnostics']['landmarks_ms']) for p in ok]}, fit "
+          f"{doc['timing']['fit_ms_per_image']:.0f} ms an image")
     # the same photos by markers alone: no hand anywhere, each photo a one-line failure
     assert main(args + ["--landmarks", "markers"]) == 1
     doc = read_json(out, "measurements")

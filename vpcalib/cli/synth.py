@@ -29,6 +29,9 @@ def add_parser(sub):
                    help="camera rig of the chord photos: comma-separated views ('top': above the "
                         "fretboard; 'side': low on the treble side, sees the thumb); several views give "
                         "<shot>.view<N>.png, fitted together by 'vpcalib measure'")
+    p.add_argument("--no-markers", action="store_true",
+                   help="render the hand in skin only, without the coloured landmark markers "
+                        "(photos for `vpcalib measure --landmarks detector`)")
     p.add_argument("--save-player", default=None, help="also write the player used (a template to edit)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
@@ -56,7 +59,8 @@ def run(args) -> int:
     if not views or any(v not in VIEW_POSES for v in views):
         raise InputError(f"unknown view in {args.views!r}", field="--views",
                          fix=f"comma-separated names from {', '.join(sorted(VIEW_POSES))}")
-    settings = RenderSettings(noise_sigma=args.noise, blur_sigma_px=args.blur, views=views)
+    settings = RenderSettings(noise_sigma=args.noise, blur_sigma_px=args.blur, views=views,
+                              markers=not args.no_markers)
 
     def progress(k, n):
         if not args.quiet:
