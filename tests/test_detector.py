@@ -93,8 +93,8 @@ def test_hand_photos_landmark_error_and_handedness(shared_dir):
     v = np.array(list(pct.values()))
     print(f"median {np.median(v):.1f} %, max {np.max(v):.1f} %")
     assert len(v) == 8
-    # measured: median 5.4 %, max 17.0 % (a 65 px hand in a 1280x720 Panoptic frame)
-    assert np.median(v) <= 7.0 and np.max(v) <= 20.0
+    # measured: median 4.6 %, max 17.8 % (a 67-px box in a 1280x720 Panoptic frame)
+    assert np.median(v) <= 6.0 and np.max(v) <= 20.0
     assert len(hand_ok) == 4 and all(hand_ok), "handedness must be the person's hand (file name *_l/*_r)"
 
 
@@ -138,12 +138,18 @@ def test_guitar_photos_fretting_hand_found(shared_dir):
     assert np.mean(within) >= 0.75
 
 
-def test_blank_and_noise_images_have_no_hand():
+def test_blank_noise_and_board_images_have_no_hand():
+    """No hand where there is none, after every retry of the cascade (relaxed thresholds included)."""
+    import cv2
+
+    from vpcalib.photos.board import BoardSpec, board_image
+
     rng = np.random.default_rng(0)
     blank = np.full((480, 640, 3), 128, np.uint8)
     noise = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    assert detect_fretting_hand(blank) is None
-    assert detect_fretting_hand(noise) is None
+    board = cv2.cvtColor(board_image(BoardSpec(), 3.0), cv2.COLOR_GRAY2BGR)
+    for img in (blank, noise, board):
+        assert detect_fretting_hand(img) is None
 
 
 # ------------------------------------------------------------------ retries: exact back-mapping

@@ -325,7 +325,12 @@ def choose_fretting_hand(dets: list, *, neck_box_px=None, hand: str | None = Non
     Ranked by, in turn: how many of the four fingertips lie in the neck's box
     (``neck_box_px = (x0, y0, x1, y1)``, when known); the person's hand
     ``hand`` (``"left"``/``"right"``, when given; a right-handed player frets
-    with the left hand); the detector's score.
+    with the left hand); the detector's score. No guess beyond these: on the
+    60 real guitar photos the detector never returned two hands (the strumming
+    hand is out of frame or not found), so they justify no position rule, and
+    the handedness label is unreliable on hands seen from the player's side
+    (9 of the 55 hands found came back as right hands; the three looked at by
+    eye are left hands).
     """
     if not dets:
         return None
@@ -344,9 +349,9 @@ def default_detectors() -> tuple:
 
     MediaPipe's full landmark model at its usual threshold (0.5), then, for
     photos where that finds nothing on any copy, at 0.3 with the full and the
-    lite model (on the guitar photos the relaxed passes find the fretting
-    hand in several more photos with tips that agree with the annotation;
-    on blank, noise and board images they find nothing: scripts/bench_real.py,
+    lite model. On the 60 real guitar photos the first detector with its
+    retries finds a hand in 51, the relaxed ones in 4 more (55); on blank,
+    noise and ChArUco-board images none finds anything (scripts/bench_real.py,
     tests/test_detector.py).
     """
     return (MediaPipeDetector(), MediaPipeDetector(min_confidence=0.3),
