@@ -29,7 +29,11 @@ def add_parser(sub):
                    help="board spec: 'default', a JSON file, or 'SXxSY:SQUARE_MM:MARKER_MM:DICT[:legacy]'")
     p.add_argument("--out", required=True, help="camera.json (calibration) or neck.json (--neck/--points)")
     p.add_argument("--yaml", default=None, help="also export the camera as OpenCV YAML")
-    p.add_argument("--free-k3", action="store_true", help="fit k3 too (default: k3 = 0)")
+    p.add_argument("--model", choices=("auto", "k3=0", "k3"), default="auto",
+                   help="distortion model: auto (default: chosen by leave-one-view-out error), k3=0, or k3")
+    p.add_argument("--free-k3", action="store_true", help="same as --model k3")
+    p.add_argument("--accept-unpinned", action="store_true",
+                   help="write the camera even when the views do not pin the focal length (with a warning)")
     p.add_argument("--neck", action="store_true", help="neck poses from the ArUco neck markers")
     p.add_argument("--camera", default=None, help="camera JSON for --neck / --points")
     p.add_argument("--markers", default=None, help="neck-marker layout JSON (default: vpcalib board's)")
@@ -65,13 +69,18 @@ def _run_calibrate(args) -> int:
     paths = list_images(args.photos)
     if not paths:
         raise InputError("no images (.png/.jpg/.tif/.bmp) in the folder", path=args.photos)
-    res = calibrate_charuco(paths, spec, fix_k3=not args.free_k3)
+    res = calibrate_charuco(paths, spec, model="k3" if args.free_k3 else args.model)
     for m in res.messages:
         _say(m)
     if res.camera is None:
         n_ok = sum(v.ok for v in res.views)
         raise InputError(f"only {n_ok} usable board views of {len(paths)} (need 3)", path=args.photos,
                          fix=f"photograph the board ({spec.describe()}) from 8-12 angles, or fix --board")
+    if res.refused and not args.accept_unpinned:
+        raise InputError(res.refused, path=args.photos,
+                         fix="or --accept-unpinned to write it anyway (marked pinned: false)")
+    if res.refused:
+        _say(f"WARNING: {res.refused}; written anyway (--accept-unpinned), marked pinned: false")
     write_camera(args.out, res.camera)
     if args.yaml:
         write_opencv_yaml(args.yaml, res.camera)
@@ -79,9 +88,11 @@ def _run_calibrate(args) -> int:
         for v in res.views:
             if v.ok:
                 print(f"  {Path(v.image).name}: {v.n_corners} corners, RMS {v.rms_px:.3f} px")
-    K = res.camera.K
-    print(f"calibrated from {sum(v.ok for v in res.views)} of {len(paths)} photos: fx {K[0, 0]:.2f} "
-          f"fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, RMS {res.rms_px:.3f} px -> {args.out}")
+    K, sd = res.camera.K, res.camera.info["std"]
+    print(f"calibrated from {sum(v.ok for v in res.views)} of {len(paths)} photos "
+          f"(model {res.camera.info['model']}): fx {K[0, 0]:.2f}+-{sd['fx']:.2f} fy {K[1, 1]:.2f}+-{sd['fy']:.2f} "
+          f"cx {K[0, 2]:.2f}+-{sd['cx']:.2f} cy {K[1, 2]:.2f}+-{sd['cy']:.2f} px, RMS {res.rms_px:.3f} px "
+          f"-> {args.out}")
     return 0
 
 

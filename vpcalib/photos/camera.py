@@ -27,6 +27,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, write_json
+from vpcalib.photos.intrinsics import MODELS, advice, choose_model, fit_models, pinning
 
 
 @dataclass(frozen=True)
@@ -264,6 +265,7 @@ class Calibration:
     rms_px: float | None
     views: tuple            # ViewResult per photo, in input order
     messages: tuple         # one line per dropped (or suspicious) photo
+    refused: str = ""       # why the intrinsics are not pinned (and what views would pin them); "" = pinned
 
 
 #: Fewer ChArUco corners than this in a view and it is dropped.
@@ -301,19 +303,28 @@ def detect_charuco(gray, spec) -> tuple:
     return corners.reshape(-1, 2).astype(float), ids.ravel().astype(int), nm
 
 
-def calibrate_charuco(paths, spec, *, fix_k3: bool = True, min_corners: int = MIN_CORNERS) -> Calibration:
+def calibrate_charuco(paths, spec, *, fix_k3: bool | None = None, model: str | None = None,
+                      min_corners: int = MIN_CORNERS) -> Calibration:
     """Intrinsics and distortion from ChArUco board photos.
 
     Photos that cannot be read, show no board, show too few corners or have
     another image size are dropped with a message; the rest are calibrated
-    with ``cv2.calibrateCamera`` on ``board.matchImagePoints`` pairs.
+    with ``cv2.calibrateCameraExtended`` on ``board.matchImagePoints`` pairs.
+    The distortion model is chosen from the data (leave-one-view-out RMS,
+    :mod:`vpcalib.photos.intrinsics`) unless one is asked for; each
+    intrinsic's standard deviation goes into ``camera.info["std"]``. When the
+    focal length or principal point is not pinned (fx to about 1 %),
+    ``refused`` says why and which views would pin it: callers must not use
+    the camera as good (``vpcalib camera`` exits 2).
 
     Parameters
     ----------
     paths : list of path
     spec : vpcalib.photos.board.BoardSpec
-    fix_k3 : bool
-        Keep k3 = 0 (the default: a few board views rarely pin it down).
+    fix_k3 : bool, optional
+        Old switch: True = model ``"k3=0"``, False = ``"k3"``.
+    model : {"auto", "k3=0", "k3"}, optional
+        Distortion model (default ``"auto"``: chosen from the data).
     min_corners : int
 
     Returns
@@ -361,22 +372,34 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool = True, min_corners: int = MI
         views.append(ViewResult(path, len(ids), True))
     if len(obj_pts) < 3:
         return Calibration(None, None, tuple(views), tuple(msgs))
-    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
-    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj_pts, img_pts, size, None, None, flags=flags)
-    dist = np.asarray(dist, float).ravel()[:5]
+    if model is None:
+        model = "auto" if fix_k3 is None else ("k3=0" if fix_k3 else "k3")
+    names = MODELS if model == "auto" else (model,)
+    fits = fit_models(obj_pts, img_pts, size, names)
+    fit, why_model = choose_model(fits) if model == "auto" else (fits[0], f"model {model} asked for")
+    K, dist, rms = fit.K, fit.dist, fit.rms_px
     for k, vi in enumerate(used):
-        proj, _ = cv2.projectPoints(obj_pts[k].astype(float), rvecs[k], tvecs[k], K, dist)
-        e = proj.reshape(-1, 2) - img_pts[k]
         v = views[vi]
-        views[vi] = ViewResult(v.image, v.n_corners, True, "", float(np.sqrt(np.mean(np.sum(e * e, 1)))))
+        views[vi] = ViewResult(v.image, v.n_corners, True, "", fit.view_rms_px[k])
+    unpinned = pinning(fit, fits, size)
+    refused = ""
+    if unpinned:
+        refused = (f"camera not pinned by {len(obj_pts)} views: {'; '.join(unpinned)}; "
+                   f"{advice(fit, img_pts, size)}")
     info = {"rms_px": float(rms),
             "views": [{"image": Path(v.image).name, "n_corners": v.n_corners, "rms_px": v.rms_px}
                       for v in views if v.ok],
             "dropped": [{"image": Path(v.image).name, "reason": v.reason} for v in views if not v.ok],
-            "board": spec.to_json()}
+            "board": spec.to_json(),
+            "std": {k: float(v) for k, v in fit.std.items()},
+            "model": fit.name,
+            "model_choice": {"reason": why_model, "models": {f.name: f.summary() for f in fits}},
+            "pinned": not unpinned}
+    if refused:
+        info["warning"] = refused
     cam = Camera(K, dist, size, info)
     for v in views:
         if v.ok and v.rms_px > HIGH_VIEW_RMS_PX:
             msgs.append(f"{v.image}: reprojection RMS {v.rms_px:.2f} px is high: blurred photo, or the "
                         f"board spec ({spec.describe()}) does not match it; kept")
-    return Calibration(cam, float(rms), tuple(views), tuple(msgs))
+    return Calibration(cam, float(rms), tuple(views), tuple(msgs), refused)
