@@ -16,6 +16,7 @@ from vpcalib.core.io import read_json, write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.photos.board import parse_board
 from vpcalib.photos.camera import calibrate_charuco, list_images, read_camera, write_camera, write_opencv_yaml
+from vpcalib.photos.neck_csv import is_csv_folder, read_csv_folder
 from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_poses_for_photos, read_layout, register_points
 
 
@@ -37,7 +38,12 @@ def add_parser(sub):
     p.add_argument("--neck", action="store_true", help="neck poses from the ArUco neck markers")
     p.add_argument("--camera", default=None, help="camera JSON for --neck / --points")
     p.add_argument("--markers", default=None, help="neck-marker layout JSON (default: vpcalib board's)")
-    p.add_argument("--points", default=None, help="marked neck points JSON (neck_points schema)")
+    p.add_argument("--points", default=None,
+                   help="marked neck points: a JSON file (neck_points schema) or a folder in the CSV layout "
+                        "(imageN_frets.csv, imageN_strings.csv beside imageN.jpg)")
+    p.add_argument("--points-model", choices=("auto", "homography", "focal"), default="auto",
+                   help="without --camera: free homography, fitted-focal pinhole, or auto (default: the "
+                        "pinhole only where it fits as well as the homography)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
     return p
@@ -100,7 +106,8 @@ def _neck_doc(results, camera, neck) -> dict:
     photos = []
     for r in results:
         d = {"image": r["image"], "status": "ok" if r["ok"] else "failed", "method": r["method"]}
-        for k in ("pose", "rms_px", "marker_ids", "homography_img_to_neck", "points", "camera_estimated"):
+        for k in ("pose", "rms_px", "marker_ids", "homography_img_to_neck", "points", "camera_estimated",
+                  "model", "image_size"):
             if r.get(k) is not None:
                 d[k] = r[k]
         if r.get("message"):
@@ -158,31 +165,51 @@ def _image_size(photo: dict, points_path: str):
     return (img.shape[1], img.shape[0])
 
 
-def _run_points(args) -> int:
-    doc = read_json(args.points, "neck_points")
+def _read_points(path: str) -> tuple:
+    """(neck_points document, folder the images are relative to) from a JSON file or a CSV folder."""
+    from pathlib import Path
+
+    if Path(path).is_dir():
+        if not is_csv_folder(path):
+            raise InputError("folder has no *_frets.csv (CSV layout) files", path=path,
+                             fix="give a neck_points JSON file or a folder with imageN_frets.csv files")
+        doc = read_csv_folder(path)
+        return {k: v for k, v in doc.items() if not k.startswith("_")}, Path(path)
+    doc = read_json(path, "neck_points")
     if doc["format"] != "vpcalib.neck_points":
-        raise InputError("not a marked-points file", path=args.points, field="$.format",
+        raise InputError("not a marked-points file", path=path, field="$.format",
                          fix="format must be 'vpcalib.neck_points'")
+    return doc, Path(path).parent
+
+
+def _run_points(args) -> int:
+    doc, base = _read_points(args.points)
     neck = NeckGeometry.from_json(doc["neck"]) if "neck" in doc else NeckGeometry()
     cam = read_camera(args.camera) if args.camera else None
     rows, n_ok = [], 0
     for k, ph in enumerate(doc["photos"]):
         pts = ph.get("points", [])
-        size = _image_size(ph, args.points) if cam is None else None
+        size = _image_size(ph, str(base / "x")) if cam is None else None
         try:
-            reg = register_points(pts, neck, cam, image_size=size, where=f"$.photos[{k}].points")
+            reg = register_points(pts, neck, cam, image_size=size, model=args.points_model,
+                                  where=f"$.photos[{k}].points")
         except InputError as e:
-            _say(f"{args.points}: {ph['image']}: {e.one_line()}; skipped")
+            if len(doc["photos"]) == 1:
+                raise
+            _say(f"{ph['image']}: refused: {e.message}; skipped")
             rows.append({"image": ph["image"], "ok": False, "method": "points", "message": e.message,
                          "points": pts})
             continue
         n_ok += 1
+        note = "; ".join(m for m in (ph.get("message", ""), reg.extra.get("note", "")) if m)
         rows.append({"image": ph["image"], "ok": True, "method": "points", "points": pts,
                      "pose": reg.pose.to_json() if reg.pose else None, "rms_px": reg.rms_px,
-                     "homography_img_to_neck": reg.H_img_to_neck.tolist(),
+                     "homography_img_to_neck": reg.H_img_to_neck.tolist(), "message": note,
+                     "model": reg.extra["model"], "image_size": list(size) if size else None,
                      "camera_estimated": bool(reg.extra.get("camera_estimated", False))})
         if not args.quiet:
-            print(f"  {ph['image']}: {reg.n_points} points, RMS {reg.rms_px:.3f} px")
+            print(f"  {ph['image']}: {reg.n_points} points, {reg.extra['model']}, RMS {reg.rms_px:.2f} px"
+                  + (f" ({note})" if note else ""))
     if n_ok == 0:
         raise InputError("no photo could be registered", path=args.points,
                          fix="mark >= 4 points per photo: fret wires on one edge and the strings at the nut")

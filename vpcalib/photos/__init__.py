@@ -1,6 +1,8 @@
 """Photos: cameras, boards, markers, landmarks, neck poses, synthetic renders.
 
 * ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration
+* ``intrinsics`` calibration uncertainty, distortion-model choice, refusal
+* ``neck_csv``   marked frets/strings/fingertips from the common CSV layout
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
 * ``neck_pose``  the neck's pose from ArUco strips or marked points
@@ -34,6 +36,15 @@ _EXPORTS = {
     "read_coco": "landmarks",
     "read_csv": "landmarks",
     "write_coco": "landmarks",
+    "ModelFit": "intrinsics",
+    "choose_model": "intrinsics",
+    "fit_models": "intrinsics",
+    "held_out_rms": "intrinsics",
+    "pinning": "intrinsics",
+    "csv_fingertips": "neck_csv",
+    "csv_photo_points": "neck_csv",
+    "is_csv_folder": "neck_csv",
+    "read_csv_folder": "neck_csv",
     "MarkerSpec": "markers",
     "classify_hsv": "markers",
     "hsv_to_bgr": "markers",

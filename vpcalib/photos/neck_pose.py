@@ -382,8 +382,90 @@ class Registration:
     extra: dict = field(default_factory=dict, compare=False)
 
 
+#: A registration is refused when its RMS exceeds this many px ...
+MIN_REFUSE_PX = 3.0
+#: ... or this fraction of the image diagonal (marked points' noise is ~0.2 % of it on real photos).
+REFUSE_DIAG_FRAC = 0.006
+#: A renumbering of the fret marks (a wire hidden under a finger, or the first marked wire is not
+#: wire 1) must lower the homography RMS by this factor per changed assumption.
+RENUMBER_GAIN = 1.5
+#: "auto" keeps the fitted-focal camera only if its RMS is at most this factor (+0.5 px) of the
+#: free homography's: a cropped web photo's principal point is not at its centre.
+FOCAL_MAX_RATIO = 1.5
+
+
+def _cv_error_line(e) -> str:
+    """The one informative line of a cv2.error."""
+    s = str(e).strip().splitlines()
+    return (s[-1] if s else "cv2.error").strip()[:160]
+
+
+def _free_homography(P2, uv) -> tuple:
+    """Homography fretboard plane (N, 2) mm -> image (N, 2) px and its image RMS (inf on failure)."""
+    import cv2
+
+    try:
+        H, _ = cv2.findHomography(np.asarray(P2, float), np.asarray(uv, float), 0)
+    except cv2.error:
+        return None, float("inf")
+    if H is None or not np.all(np.isfinite(H)):
+        return None, float("inf")
+    pr = cv2.perspectiveTransform(np.asarray(P2, float).reshape(-1, 1, 2), H).reshape(-1, 2)
+    return H, float(np.sqrt(np.mean(np.sum((pr - uv) ** 2, 1))))
+
+
+def _fret_hypotheses(points: list, max_changes: int = 2):
+    """(n_changes, {point index: fret}) renumberings of the largest same-edge run of
+    fret_edge marks: the first mark one wire off, and/or up to ``max_changes`` gaps
+    between consecutive marks flipped between 1 wire (none hidden) and 2 (one hidden)."""
+    import itertools
+
+    groups = {}
+    for k, p in enumerate(points):
+        if p.get("kind") == "fret_edge":
+            groups.setdefault(p.get("edge", "treble"), []).append(k)
+    if not groups:
+        return
+    idx = max(groups.values(), key=len)
+    if len(idx) < 3:
+        return
+    idx = sorted(idx, key=lambda k: int(points[k]["fret"]))
+    base = [int(points[k]["fret"]) for k in idx]
+    gaps = [b - a for a, b in zip(base, base[1:])]
+    for d0 in (0, 1, -1):
+        if base[0] + d0 < 1:
+            continue
+        for nc in range(max_changes + 1 - abs(d0)):
+            for ch in itertools.combinations(range(len(gaps)), nc):
+                if d0 == 0 and nc == 0:
+                    continue
+                g = [(1 if x != 1 else 2) if j in ch else x for j, x in enumerate(gaps)]
+                new = list(np.cumsum([base[0] + d0] + g).astype(int))
+                yield abs(d0) + nc, dict(zip(idx, (int(v) for v in new)))
+
+
+def _renumber(points, neck, uv_i, where) -> tuple:
+    """Points with the fret numbering that fits best (see :data:`RENUMBER_GAIN`); note or ''."""
+    P = np.array([neck_point_mm(p, neck, where=f"{where}[{k}]") for k, p in enumerate(points)])
+    _, rms0 = _free_homography(P[:, :2], uv_i)
+    best = (rms0, 0, None)
+    for n_changes, frets in _fret_hypotheses(points):
+        cand = [dict(p, fret=frets[k]) if k in frets else p for k, p in enumerate(points)]
+        Pc = np.array([neck_point_mm(p, neck) for p in cand])
+        _, rms = _free_homography(Pc[:, :2], uv_i)
+        if rms * RENUMBER_GAIN ** n_changes < best[0] * RENUMBER_GAIN ** best[1]:
+            best = (rms, n_changes, cand)
+    if best[2] is None:
+        return points, ""
+    old = [int(p["fret"]) for p in points if p.get("kind") == "fret_edge"]
+    new = [int(p["fret"]) for p in best[2] if p.get("kind") == "fret_edge"]
+    return best[2], (f"fret marks renumbered {old} -> {new} (RMS {rms0:.1f} -> {best[0]:.1f} px): "
+                     f"a wire hidden or the first marked wire is not wire 1")
+
+
 def register_points(points: list, neck: NeckGeometry, camera: Camera | None = None, *,
-                    image_size=None, where: str = "$.points") -> Registration:
+                    image_size=None, model: str = "auto", renumber: bool = True,
+                    where: str = "$.points") -> Registration:
     """Register a photo from marked fret and string points.
 
     Parameters
@@ -394,49 +476,110 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
     camera : Camera, optional
         Known camera: undistort, and solve the neck pose too.
     image_size : (width, height), optional
-        For an unknown camera: the photo's size. The camera is then modelled
-        as a pinhole with square pixels, the principal point at the image
-        centre, no distortion and unknown focal length, fitted with the pose
-        (``cv2.calibrateCamera`` on the one view). This constrains the
-        fretboard-plane mapping far better than a free homography when the
-        points lie on two lines (one edge, the nut). Without it, a free
-        homography is fitted.
+        The photo's size: sets the refusal threshold, and for an unknown
+        camera allows a fitted-focal pinhole (square pixels, principal point
+        at the image centre, no distortion, ``cv2.calibrateCamera`` on the one
+        view).
+    model : {"auto", "homography", "focal"}
+        Unknown camera only: a free homography, the fitted-focal pinhole, or
+        (``"auto"``) the pinhole when it fits about as well as the homography
+        (:data:`FOCAL_MAX_RATIO`; it constrains points off the two marked
+        lines better) and the homography otherwise (cropped or distorted
+        photos).
+    renumber : bool
+        Try renumbering the fret marks of one edge (a wire skipped under a
+        finger, or the first mark not on wire 1); kept when the RMS falls by
+        :data:`RENUMBER_GAIN` per change, and reported in ``extra["note"]``.
+
+    Returns
+    -------
+    Registration
+        ``extra`` holds ``model`` ("pose", "focal" or "homography"),
+        ``refuse_px`` and any ``note``.
 
     Raises
     ------
     InputError
-        Fewer than 4 points, or all on one line.
+        Fewer than 4 points, all on one line, OpenCV cannot fit them, or the
+        fit's RMS is far above the marks' noise (above
+        max(:data:`MIN_REFUSE_PX`, :data:`REFUSE_DIAG_FRAC` x image diagonal)).
     """
     import cv2
 
+    if model not in ("auto", "homography", "focal"):
+        raise ValueError(f"model must be auto, homography or focal, got {model!r}")
     if len(points) < 4:
         raise InputError(f"{len(points)} points marked; need at least 4", field=where,
                          fix="mark fret wires along one fretboard edge and the strings at the nut")
+    try:
+        uv = np.array([p["xy_px"] for p in points], float).reshape(len(points), 2)
+    except (KeyError, ValueError, TypeError):
+        raise InputError("each point needs xy_px = [x, y]", field=where) from None
+    if not np.all(np.isfinite(uv)):
+        raise InputError("a marked point is not finite", field=where)
     P = np.array([neck_point_mm(p, neck, where=f"{where}[{k}]") for k, p in enumerate(points)])
-    uv = np.array([p["xy_px"] for p in points], float).reshape(-1, 2)
     q = P[:, :2] - P[:, :2].mean(0)
     sv = np.linalg.svd(q, compute_uv=False)
     if sv[1] < 1e-3 * sv[0]:
         raise InputError("all marked points lie on one line of the fretboard", field=where,
                          fix="mark fret wires along one edge AND the strings at the nut")
-    extra = {"plane_z_mm": 0.0}
-    if camera is None and image_size is not None:
-        camera = _estimate_camera(P, uv, image_size)
-        extra["camera_estimated"] = True
-        extra["f_px"] = camera.fx
-    uv_i = camera.undistort_px(uv) if camera is not None else uv
+    quv = uv - uv.mean(0)
+    suv = np.linalg.svd(quv, compute_uv=False)
+    if suv[1] < 1e-3 * max(suv[0], 1e-9):
+        raise InputError("the marked points lie on one line of the image (or on one pixel)", field=where,
+                         fix="mark fret wires along one edge AND the strings at the nut")
+    size = tuple(camera.image_size) if camera is not None else image_size
+    diag = float(np.hypot(*size)) if size is not None else float(np.hypot(*np.ptp(uv, axis=0)))
+    refuse_px = max(MIN_REFUSE_PX, REFUSE_DIAG_FRAC * diag)
+    extra = {"plane_z_mm": 0.0, "refuse_px": refuse_px}
+    try:
+        uv_i = camera.undistort_px(uv) if camera is not None else uv
+    except cv2.error as e:
+        raise InputError(f"OpenCV could not undistort the points: {_cv_error_line(e)}", field=where) from None
+    if renumber:
+        points, note = _renumber(points, neck, uv_i, where)
+        if note:
+            extra["note"] = note
+            P = np.array([neck_point_mm(p, neck) for p in points])
+    Hf, rms_h = _free_homography(P[:, :2], uv_i)
     pose, rms = None, None
-    if camera is not None:
-        pose, rms = pose_from_correspondences(P, uv, camera)
+    try:
+        if camera is None and image_size is not None and model in ("auto", "focal"):
+            try:
+                cam_f = _estimate_camera(P, uv, image_size)
+                pose_f, rms_f = pose_from_correspondences(P, uv, cam_f)
+            except (cv2.error, InputError):
+                if model == "focal":
+                    raise
+                cam_f, rms_f = None, float("inf")
+            if cam_f is not None and (model == "focal" or rms_f <= FOCAL_MAX_RATIO * rms_h + 0.5):
+                camera, pose, rms = cam_f, pose_f, rms_f
+                extra.update(camera_estimated=True, f_px=cam_f.fx)
+            else:
+                extra["focal_rejected"] = (f"fitted-focal pinhole RMS {rms_f:.1f} px vs free homography "
+                                           f"{rms_h:.1f} px: cropped or distorted photo")
+        elif camera is not None:
+            pose, rms = pose_from_correspondences(P, uv, camera)
+    except cv2.error as e:
+        raise InputError(f"OpenCV could not fit the neck pose: {_cv_error_line(e)}", field=where,
+                         fix="check the points' fret and string numbers") from None
+    if pose is not None:
         R, t = pose.R, np.asarray(pose.tvec_mm, float)
         H = np.linalg.inv(camera.K @ np.column_stack([R[:, 0], R[:, 1], t]))   # ideal px -> plane
         H /= H[2, 2]
+        extra["model"] = "focal" if extra.get("camera_estimated") else "pose"
     else:
-        H, _ = cv2.findHomography(uv_i, P[:, :2], 0)
-        if H is None:
+        if Hf is None:
             raise InputError("could not fit a homography to the marked points", field=where)
-        pr = cv2.perspectiveTransform(P[:, :2].reshape(-1, 1, 2), np.linalg.inv(H)).reshape(-1, 2)
-        rms = float(np.sqrt(np.mean(np.sum((pr - uv) ** 2, 1))))
+        H = np.linalg.inv(Hf)
+        H /= H[2, 2]
+        rms = rms_h
+        extra["model"] = "homography"
+    if not rms <= refuse_px:
+        raise InputError(f"marked points fit the neck geometry only to {rms:.1f} px RMS (refused above "
+                         f"{refuse_px:.1f} px)", field=where,
+                         fix="check fret numbers (wire 1 is the first after the nut), string numbers "
+                             "(6 = low E) and the edge")
     return Registration(H, camera, pose, float(rms), len(points), extra)
 
 

@@ -1,0 +1,115 @@
+"""Neck registration from marked frets and strings on real photos
+(../shared/data/real/guitar-photos, CSV layout), and its bad-input errors."""
+import json
+
+import numpy as np
+import pytest
+
+from vpcalib.cli.main import main
+from vpcalib.core.errors import InputError
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.photos.neck_csv import read_csv_folder
+from vpcalib.photos.neck_pose import image_to_string_fret, register_points
+
+
+@pytest.fixture(scope="module")
+def real(shared_dir):
+    d = shared_dir / "data" / "real" / "guitar-photos"
+    if not d.is_dir():
+        pytest.skip("../shared/data/real/guitar-photos not present")
+    return d, read_csv_folder(d)
+
+
+def annotated_fret(tip, points):
+    """The fret interval of an image point from the annotation alone: the wires are
+    taken as lines through their marks parallel to the nut (the strings' marks);
+    n = between wire n-1 and n (0 = nut). None beyond the last marked wire."""
+    nut = np.array([p["xy_px"] for p in points if p["kind"] == "nut_string"])
+    marks = [np.array(p["xy_px"]) for p in points if p["kind"] == "fret_edge"]
+    c = nut.mean(0)
+    d = np.linalg.svd(nut - c)[2][0]
+    nrm = np.array([-d[1], d[0]])
+    nrm = nrm if np.dot(marks[0] - c, nrm) > 0 else -nrm
+    along = [0.0] + [float(np.dot(m - c, nrm)) for m in marks]
+    t = float(np.dot(np.asarray(tip) - c, nrm))
+    if t < 0:
+        return 0
+    return next((k for k in range(1, len(along)) if t <= along[k]), None)
+
+
+def test_every_real_photo_registered_or_refused_in_one_line(real, tmp_path, capsys):
+    d, doc = real
+    rc = main(["camera", "--points", str(d), "--out", str(tmp_path / "neck.json"), "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0 and "Traceback" not in cap.err
+    out = json.loads((tmp_path / "neck.json").read_text())
+    photos = out["photos"]
+    assert len(photos) == len(doc["photos"]) == 60
+    refused = [p for p in photos if p["status"] != "ok"]
+    err = [ln for ln in cap.err.splitlines() if ln.strip()]
+    assert len(err) == len(refused)                      # one line per refused photo
+    for p in refused:
+        assert sum(ln.startswith(p["image"] + ":") for ln in err) == 1 and p["message"]
+    ok = [p for p in photos if p["status"] == "ok"]
+    assert len(ok) >= 55, f"only {len(ok)} of 60 registered"
+    for p in ok:
+        W, H = p["image_size"]
+        assert p["rms_px"] <= max(3.0, 0.006 * np.hypot(W, H))
+    print(f"registered {len(ok)} of {len(photos)}; refused: {[(p['image'], p['message']) for p in refused]}")
+
+
+def test_fingertip_fret_agreement_with_annotated_frets(real):
+    """The fingertip's fret from the registration equals the fret interval of the
+    annotated fret marks on >= 95 % of tips, on photos whose fret marks are complete
+    (no wire renumbered, no repeated mark) and reach past the tip."""
+    _, doc = real
+    neck = NeckGeometry()
+    agree = n = 0
+    for ph in doc["photos"]:
+        try:
+            reg = register_points(ph["points"], neck, image_size=ph["image_size"])
+        except InputError:
+            continue
+        if reg.extra.get("note") or ph.get("message"):
+            continue
+        for tip in doc["_fingertips"][ph["image"]]:
+            if not np.isfinite(tip[0]):
+                continue
+            want = annotated_fret(tip, ph["points"])
+            if want is None:
+                continue
+            n += 1
+            agree += image_to_string_fret(tip[None], reg, neck)[0].fret == want
+    print(f"fret agreement {agree}/{n} = {agree / n:.1%}")
+    assert n >= 100 and agree / n >= 0.95
+
+
+def test_bad_points_input_clean_errors(real, tmp_path, capsys):
+    d, doc = real
+    neck = NeckGeometry()
+    # a CSV of the wrong shape
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "image1.jpg").write_bytes((d / "image3.jpg").read_bytes())
+    (bad / "image1_frets.csv").write_text("1,2,3\n4,5,6\n")
+    (bad / "image1_strings.csv").write_text("1,2\n" * 6)
+    rc = main(["camera", "--points", str(bad), "--out", str(tmp_path / "n.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "2 columns" in err[0]
+    # collinear points
+    pts = [{"kind": "fret_edge", "fret": n, "edge": "bass", "xy_px": [10.0 * n, 5.0]} for n in range(1, 7)]
+    with pytest.raises(InputError, match="one line"):
+        register_points(pts, neck)
+    # a photo with 2 marks, through the CLI: one line, exit 2
+    two = {"format": "vpcalib.neck_points", "version": 1,
+           "photos": [{"image": "x.jpg", "image_size": [640, 480], "points": doc["photos"][0]["points"][:2]}]}
+    (tmp_path / "two.json").write_text(json.dumps(two))
+    rc = main(["camera", "--points", str(tmp_path / "two.json"), "--out", str(tmp_path / "n.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "need at least 4" in err[0]
+    # marks that cannot fit the neck (strings numbered the wrong way round, frets jumbled): refused
+    ph = doc["photos"][1]
+    jumbled = [dict(p, fret=[5, 1, 4, 2, 3, 6, 7, 8, 9, 10, 11, 12][k]) if p["kind"] == "fret_edge" else p
+               for k, p in enumerate(ph["points"])]
+    with pytest.raises(InputError, match="px RMS"):
+        register_points(jumbled, neck, image_size=ph["image_size"], renumber=False)
