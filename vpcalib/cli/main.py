@@ -20,6 +20,7 @@ COMMANDS = {
     "board": "board",
     "camera": "camera",
     "measure": "measure",
+    "locate": "locate",
     "calibrate": "calibrate",
     "sample": "sample",
     "summarize": "summarize",

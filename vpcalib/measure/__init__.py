@@ -2,6 +2,7 @@
 
 * ``fit``     the per-photo kinematic fit (landmarks -> angles and palm pose)
 * ``folder``  a folder of photos -> ``measurements.json`` (``measure_folder``)
+* ``locate``  fingertips -> (string, fret) with a confidence (``locate_folder``)
 """
 from vpcalib.core._lazy import attach as _attach
 
@@ -25,6 +26,13 @@ _EXPORTS = {
     "palm_pose_from_camera": "fit",
     "project_px": "fit",
     "scaled_hand": "fit",
+    "TipLocation": "locate",
+    "locate_folder": "locate",
+    "locate_tips": "locate",
+    "match_chord": "locate",
+    "pad_point_mm": "locate",
+    "position_tips": "locate",
+    "press_points_mm": "locate",
     "MeasureOptions": "folder",
     "format_summary": "folder",
     "measure_folder": "folder",

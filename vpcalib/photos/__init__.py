@@ -65,6 +65,7 @@ _EXPORTS = {
     "pose_from_correspondences": "neck_pose",
     "read_layout": "neck_pose",
     "register_points": "neck_pose",
+    "registration_from_json": "neck_pose",
     "strip_images": "neck_pose",
     "DrawList": "render_cv",
     "HandMesh": "render_cv",

@@ -672,3 +672,39 @@ def neck_to_string_fret(x_mm: float, y_mm: float, neck: NeckGeometry) -> StringF
 def image_to_string_fret(uv, reg: Registration, neck: NeckGeometry) -> list:
     """Image points (N, 2) px -> list of :class:`StringFret`."""
     return [neck_to_string_fret(x, y, neck) for x, y in image_to_neck_mm(uv, reg)]
+
+
+def registration_from_json(photo: dict, camera: Camera | None = None) -> Registration:
+    """A photo entry of a ``neck.json`` (``vpcalib camera --neck`` / ``--points``) back
+    as a :class:`Registration`.
+
+    Parameters
+    ----------
+    photo : dict
+        One ``photos[*]`` entry with status ``ok``: ``pose`` (needs ``camera``)
+        and/or ``homography_img_to_neck``.
+    camera : Camera, optional
+        The document's camera; a pose without it is ignored for the homography.
+
+    Raises
+    ------
+    InputError
+        A failed entry, or one with neither a pose nor a homography.
+    """
+    if photo.get("status", "ok") != "ok":
+        raise InputError(f"not registered: {photo.get('message', 'failed')}", field="$.photos[*].status")
+    rms = float(photo.get("rms_px", 0.0))
+    pose = Pose.from_json(photo["pose"]) if photo.get("pose") and camera is not None \
+        and not photo.get("camera_estimated") else None
+    if pose is not None:
+        R, t = pose.R, np.asarray(pose.tvec_mm, float)
+        H = np.linalg.inv(camera.K @ np.column_stack([R[:, 0], R[:, 1], t]))
+        return Registration(H / H[2, 2], camera, pose, rms, len(photo.get("points", [])),
+                            {"plane_z_mm": 0.0, "model": "pose"})
+    if photo.get("homography_img_to_neck") is None:
+        raise InputError("entry has neither a pose with a camera nor a homography",
+                         field="$.photos[*].homography_img_to_neck")
+    H = np.asarray(photo["homography_img_to_neck"], float)
+    # a fitted-focal camera has no distortion: its homography maps raw pixels
+    return Registration(H, None, None, rms, len(photo.get("points", [])),
+                        {"plane_z_mm": 0.0, "model": photo.get("model", "homography")})

@@ -1,0 +1,62 @@
+"""``vpcalib locate``: each fingertip's (string, fret) per photo, with a confidence.
+
+::
+
+    vpcalib locate PHOTOS [--neck neck.json] [--landmarks ANNOTATIONS] [--chords guitar.json] --out locate.json
+
+The neck registration comes from ``neck.json`` (``vpcalib camera --neck`` or
+``--points``) or, without it, from the folder's marked frets and strings (CSV
+layout); the fingertips from a 21-point annotation file or the folder's
+``*_fingers.csv``. A photo that cannot be used gets one line on stderr.
+"""
+from __future__ import annotations
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import write_json
+
+
+def add_parser(sub):
+    p = sub.add_parser("locate", help="fingertips -> (string, fret) per photo",
+                       description="Map each fingertip to the string and fret it presses (the pad, not the "
+                                   "tip end), from the neck registration and the landmarks.")
+    p.add_argument("photos", help="folder of photos (CSV layout: imageN_frets/strings/fingers.csv)")
+    p.add_argument("--neck", default=None, help="neck.json from 'vpcalib camera --neck/--points'")
+    p.add_argument("--landmarks", default=None, help="21-point annotations (COCO .json or .csv)")
+    p.add_argument("--chords", default=None, help="chord library (chords-db layout) to match labels against")
+    p.add_argument("--labels", default=None, help="chord labels (default: the folder's labels.csv/json)")
+    p.add_argument("--points-model", choices=("auto", "homography", "focal"), default="auto",
+                   help="registration of CSV marks without a camera (see vpcalib camera --points-model)")
+    p.add_argument("--out", required=True, help="locate.json")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args) -> int:
+    import sys
+
+    from vpcalib.measure.locate import locate_folder  # lazy: imports the measure stage (JAX)
+
+    doc = locate_folder(args.photos, neck_path=args.neck, annotations=args.landmarks, chords=args.chords,
+                        labels=args.labels, model=args.points_model)
+    for ph in doc["photos"]:
+        if ph["status"] != "ok":
+            print(f"{ph['image']}: {ph['message']}; skipped", file=sys.stderr)
+        elif not args.quiet:
+            tips = ", ".join(f"{t['finger']} s{t['string']} f{t['fret']} ({t['confidence']:.2f})"
+                             for t in ph["fingertips"] if t["visible"])
+            m = ph.get("chord_match", "")
+            print(f"  {ph['image']}: {tips}" + (f"  [{ph.get('chord')}: "
+                                                f"{'matches ' + m['id'] if m else 'no position matches'}]"
+                                                if "chord_match" in ph else ""))
+    s = doc["summary"]
+    if s["n_located"] == 0:
+        raise InputError(f"no fingertip located in any of {s['n_photos']} photos", path=args.photos,
+                         fix="the photos need a neck registration and fingertip landmarks")
+    write_json(args.out, doc, "locate")
+    msg = f"located {s['n_located']} of {s['n_photos']} photos"
+    if s["n_labelled"]:
+        msg += (f"; chord matches a labelled position on {s['n_chord_match']} of {s['n_labelled']} "
+                f"({100 * s['n_chord_match'] / s['n_labelled']:.0f} %)")
+    print(f"{msg} -> {args.out}")
+    return 0

@@ -1,0 +1,331 @@
+"""Where each fingertip presses: photos + neck registration + landmarks -> (string, fret).
+
+**Tip is not press point.** A fingertip landmark (annotated or detected) marks
+the END of the fingertip as seen in the photo; the string is pressed by the
+pad of the distal segment, about a fingertip radius back along the finger.
+:func:`press_points_mm` models that on the string plane (neck frame, mm): the
+press point is the tip's string-plane point moved :data:`PAD_BACK_MM` back
+along the finger, the direction being
+
+* from the tip towards the DIP joint (landmark ``*_dip``) where the DIP is
+  known (a 21-point annotation or a fitted hand: ``vpcalib measure`` applies
+  the same offset to the fitted distal segment, see :func:`pad_point_mm`);
+* otherwise +y, towards the 1st string: a fretting hand's fingers reach over
+  the fretboard from the treble side (the palm is below the neck), so their
+  ends point towards the 6th string.
+
+:data:`PAD_BACK_MM` is measured, not guessed: on the 59 registered real photos
+of ``../shared/data/real/guitar-photos`` (homography from the marked frets and
+strings), the annotated tip mapped to the string plane lies a median 0.42
+string spacings (about 3 mm at frets 1-3; index 0.41, middle 0.46, ring 0.47,
+little 0.25) towards the 6th string from the string the labelled chord's best
+matching chords-db position puts it on. The spread is large (interquartile
+range about 0.5 spacings), so a single offset leaves many tips near a cell
+border: see the confidence.
+
+**Confidence** of a (string, fret): the probability mass of the press point's
+uncertainty (Gaussian, :data:`PAD_SD_MM` for the offset model combined with the
+registration's RMS mapped to mm at that point) inside the (string, fret) cell
+(half-way to the neighbouring strings; between the fret wires).
+
+The locate document (``data_schema/locate.schema.json``)::
+
+    {"format": "vpcalib.locate", "version": 1, "neck": {...},
+     "photos": [{"image", "status": "ok"|"failed", "message"?, "chord"?,
+                 "registration": {"method", "model", "rms_px"},
+                 "fingertips": [{"finger", "visible", "string", "fret", "confidence",
+                                 "x_mm", "y_mm", "on_board", "press": "pad_model"}],
+                 "chord_match": {"position": k, "id"} or null}],
+     "summary": {"n_photos", "n_located", "n_labelled", "n_chord_match"}}
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vpcalib.core.chords import ChordPosition, load_library
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import read_json
+from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.measure.folder import read_labels
+from vpcalib.photos.camera import Camera
+from vpcalib.photos.landmarks import read_annotations
+from vpcalib.photos.neck_csv import csv_fingertips, is_csv_folder, read_csv_folder
+from vpcalib.photos.neck_pose import (
+    Registration,
+    image_to_neck_mm,
+    neck_to_string_fret,
+    register_points,
+    registration_from_json,
+)
+
+#: Tip end -> pad contact, along the distal segment, mm: measured (module doc).
+PAD_BACK_MM = 3.0
+#: Uncertainty of the pad offset model on the string plane, mm (1 sigma: the measured
+#: interquartile range of 0.5 string spacings, about 3.5 mm, / 1.35).
+PAD_SD_MM = 2.6
+#: Fingers in the order of the CSV layout and of chord files' finger numbers 1..4.
+LOCATE_FINGERS = ("index", "middle", "ring", "little")
+#: Landmark indices (21-point order) of the tips and DIPs of index..little.
+TIP_IDX = (8, 12, 16, 20)
+DIP_IDX = (7, 11, 15, 19)
+
+
+def pad_point_mm(tip_mm, dip_mm, back_mm: float = PAD_BACK_MM) -> np.ndarray:
+    """The pad of a distal segment: ``back_mm`` from the tip towards the DIP.
+
+    Parameters
+    ----------
+    tip_mm, dip_mm : (..., 3) or (..., 2) array_like, mm
+    """
+    tip = np.asarray(tip_mm, float)
+    d = np.asarray(dip_mm, float) - tip
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    return tip + back_mm * d / np.where(n > 1e-9, n, 1.0)
+
+
+def press_points_mm(tips_px, reg: Registration, dips_px=None, *, back_mm: float = PAD_BACK_MM) -> np.ndarray:
+    """String-plane press points (F, 2) mm (x, y) of fingertip ends (F, 2) px (NaN rows stay NaN).
+
+    ``dips_px`` (F, 2), optional: the DIP joints; where given, the pad lies
+    back along tip -> DIP (both mapped to the plane); else along +y.
+    """
+    tips = np.asarray(tips_px, float).reshape(-1, 2)
+    out = np.full((len(tips), 2), np.nan)
+    vis = np.all(np.isfinite(tips), axis=1)
+    if not vis.any():
+        return out
+    t_mm = image_to_neck_mm(tips[vis], reg)
+    direction = np.tile([0.0, 1.0], (len(t_mm), 1))
+    if dips_px is not None:
+        dips = np.asarray(dips_px, float).reshape(-1, 2)[vis]
+        ok = np.all(np.isfinite(dips), axis=1)
+        if ok.any():
+            d = image_to_neck_mm(dips[ok], reg) - t_mm[ok]
+            n = np.linalg.norm(d, axis=1, keepdims=True)
+            direction[ok] = np.where(n > 1e-6, d / np.where(n > 1e-6, n, 1.0), direction[ok])
+    out[vis] = t_mm + back_mm * direction
+    return out
+
+
+def _mm_per_px(uv, reg: Registration) -> float:
+    """Local scale of the image -> plane mapping at ``uv`` (sqrt |det J|), mm/px."""
+    p = np.array([uv, uv + [1.0, 0.0], uv + [0.0, 1.0]], float)
+    q = image_to_neck_mm(p, reg)
+    J = np.column_stack([q[1] - q[0], q[2] - q[0]])
+    return float(math.sqrt(abs(np.linalg.det(J))))
+
+
+def _mass(lo: float, hi: float, mu: float, sd: float) -> float:
+    """Gaussian probability of [lo, hi]."""
+    c = lambda v: 0.5 * (1.0 + math.erf((v - mu) / (sd * math.sqrt(2.0))))  # noqa: E731
+    return max(0.0, c(hi) - c(lo))
+
+
+def cell_confidence(x_mm: float, y_mm: float, sd_mm: float, neck: NeckGeometry) -> tuple:
+    """((string index, fret), probability) of the cell holding the point, under a
+    Gaussian of ``sd_mm`` on both axes."""
+    sf = neck_to_string_fret(x_mm, y_mm, neck)
+    x = max(float(x_mm), 0.0)
+    spacing = (neck.nut_spacing_mm + x / neck.scale_length_mm * (neck.saddle_spacing_mm - neck.nut_spacing_mm)) \
+        / (N_STRINGS - 1)
+    y_c = float(neck.string_y(sf.string_index, x))
+    lo_y = -np.inf if sf.string_index == 0 else y_c - spacing / 2
+    hi_y = np.inf if sf.string_index == N_STRINGS - 1 else y_c + spacing / 2
+    if sf.fret == 0:
+        lo_x, hi_x = -np.inf, 0.0
+    elif sf.fret > neck.n_frets:
+        lo_x, hi_x = float(neck.fret_x(neck.n_frets)), np.inf
+    else:
+        lo_x, hi_x = float(neck.fret_x(sf.fret - 1)), float(neck.fret_x(sf.fret))
+    p = _mass(lo_y, hi_y, float(y_mm), sd_mm) * _mass(lo_x, hi_x, float(x_mm), sd_mm)
+    return sf, float(p)
+
+
+@dataclass(frozen=True)
+class TipLocation:
+    """One fingertip's press point and its (string, fret)."""
+
+    finger: str
+    visible: bool
+    string_number: int | None = None
+    fret: int | None = None
+    confidence: float | None = None
+    x_mm: float | None = None
+    y_mm: float | None = None
+    on_board: bool = False
+    press: str = "pad_model"
+
+    def to_json(self) -> dict:
+        d = {"finger": self.finger, "visible": self.visible}
+        if self.visible:
+            d.update(string=self.string_number, fret=self.fret, confidence=self.confidence, x_mm=self.x_mm,
+                     y_mm=self.y_mm, on_board=self.on_board, press=self.press)
+        return d
+
+
+def locate_tips(tips_px, reg: Registration, neck: NeckGeometry, dips_px=None, *,
+                back_mm: float = PAD_BACK_MM, fingers=LOCATE_FINGERS) -> list:
+    """:class:`TipLocation` of each fingertip end (F, 2) px (NaN = not visible)."""
+    tips = np.asarray(tips_px, float).reshape(-1, 2)
+    press = press_points_mm(tips, reg, dips_px, back_mm=back_mm)
+    out = []
+    for k, name in enumerate(fingers):
+        if not np.all(np.isfinite(press[k])):
+            out.append(TipLocation(name, False))
+            continue
+        sd = math.hypot(PAD_SD_MM, reg.rms_px * _mm_per_px(tips[k], reg))
+        sf, p = cell_confidence(press[k, 0], press[k, 1], sd, neck)
+        out.append(TipLocation(name, True, sf.string_number, sf.fret, round(p, 4), float(press[k, 0]),
+                               float(press[k, 1]), sf.on_board))
+    return out
+
+
+def position_tips(pos: ChordPosition) -> dict:
+    """Finger number (1..4) -> (string number, fret) where that finger's END lies in a
+    position: its string nearest the 6th (a barre's tip is at its bass end)."""
+    out = {}
+    for s in range(N_STRINGS):               # index 0 = 6th string first
+        f = int(pos.fingers[s])
+        if f >= 1 and pos.frets[s] > 0 and f not in out:
+            out[f] = (N_STRINGS - s, int(pos.frets[s]))
+    return out
+
+
+def match_chord(located: list, positions: list) -> ChordPosition | None:
+    """The first position whose pressed (string, fret) set equals the located one.
+
+    Compared over the visible fingers (index..little, in ``located`` order):
+    every visible finger must press where the position puts its tip (a
+    visible finger the position does not use is a mismatch); fingers the
+    photo does not show are not compared. None when nothing matches or no
+    finger is visible.
+    """
+    seen = {k + 1: (t.string_number, t.fret) for k, t in enumerate(located) if t.visible}
+    if not seen:
+        return None
+    for pos in positions:
+        want = position_tips(pos)
+        if all(f in want and want[f] == sf for f, sf in seen.items()):
+            return pos
+    return None
+
+
+def _registrations(folder: Path, neck_path, model: str) -> tuple:
+    """({image: Registration or error str}, NeckGeometry, {image: method}) from a
+    neck.json or, without one, from the folder's CSV marks."""
+    regs, methods = {}, {}
+    if neck_path is not None:
+        doc = read_json(neck_path, "neck_points")
+        if doc.get("format") != "vpcalib.neck_points":
+            raise InputError("not a neck registration file", path=str(neck_path), field="$.format",
+                             fix="give the neck.json of 'vpcalib camera --neck' or '--points'")
+        neck = NeckGeometry.from_json(doc["neck"]) if "neck" in doc else NeckGeometry()
+        cam = Camera.from_json(doc["camera"]) if "camera" in doc else None
+        for ph in doc.get("photos", []):
+            name = Path(ph["image"]).name
+            methods[name] = ph.get("method", "points")
+            try:
+                regs[name] = registration_from_json(ph, cam)
+            except InputError as e:
+                regs[name] = e.message
+        return regs, neck, methods
+    if not is_csv_folder(folder):
+        raise InputError("no neck registration: give --neck neck.json, or a folder with the marked "
+                         "imageN_frets.csv / imageN_strings.csv", path=str(folder),
+                         fix="run 'vpcalib camera --neck' (ArUco strips) or 'vpcalib camera --points'")
+    neck = NeckGeometry()
+    for k, ph in enumerate(read_csv_folder(folder)["photos"]):
+        methods[ph["image"]] = "points"
+        try:
+            regs[ph["image"]] = register_points(ph["points"], neck, image_size=ph.get("image_size"), model=model,
+                                                where=f"{ph['image']}: points")
+        except InputError as e:
+            regs[ph["image"]] = e.message
+    return regs, neck, methods
+
+
+def _landmarks(folder: Path, annotations, images) -> dict:
+    """{image: (tips (4, 2), dips (4, 2) or None)} from an annotation file (21 points)
+    or the folder's ``*_fingers.csv``."""
+    out = {}
+    if annotations is not None:
+        ann = read_annotations(annotations)
+        for name, lm in ann.points.items():
+            xy = np.where((lm.weight > 0)[:, None], lm.xy_px, np.nan)
+            out[Path(name).name] = (xy[list(TIP_IDX)], xy[list(DIP_IDX)])
+        return out
+    for name in images:
+        t = csv_fingertips(folder / name)
+        if t is not None:
+            out[name] = (t, None)
+    return out
+
+
+def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labels=None,
+                  model: str = "auto") -> dict:
+    """Per photo, each fingertip's (string, fret) with a confidence: the locate document.
+
+    Parameters
+    ----------
+    folder : path
+        The photos' folder (the CSV layout: marks, fingertips, labels.json).
+    neck_path : path, optional
+        ``neck.json`` from ``vpcalib camera --neck`` / ``--points``; default: register the
+        folder's CSV marks.
+    annotations : path, optional
+        21-point landmarks (COCO .json or .csv); default: the folder's ``*_fingers.csv``.
+    chords : path, optional
+        A chord library (chords-db layout) to match the labelled chord against.
+    labels : path, optional
+        Chord labels (default: the folder's labels.csv / labels.json).
+    model : str
+        Unknown camera: the registration model (:func:`register_points`).
+    """
+    folder = Path(folder)
+    t0 = time.perf_counter()
+    regs, neck, methods = _registrations(folder, neck_path, model)
+    t_reg = time.perf_counter() - t0
+    lms = _landmarks(folder, annotations, list(regs))
+    lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists()
+                                                           for n in ("labels.csv", "labels.json"))) else {}
+    library = load_library(chords) if chords else None
+    photos, n_loc, n_lab, n_match = [], 0, 0, 0
+    t1 = time.perf_counter()
+    for name in sorted(regs, key=lambda n: (len(n), n)):
+        reg = regs[name]
+        entry = {"image": name}
+        if name in lab:
+            entry["chord"] = lab[name]
+        if isinstance(reg, str):
+            photos.append(dict(entry, status="failed", message=reg))
+            continue
+        entry["registration"] = {"method": methods.get(name, "points"), "model": reg.extra.get("model", ""),
+                                 "rms_px": float(reg.rms_px)}
+        if name not in lms:
+            photos.append(dict(entry, status="failed", message="no landmarks for this photo"))
+            continue
+        tips, dips = lms[name]
+        loc = locate_tips(tips, reg, neck, dips)
+        n_loc += 1
+        entry.update(status="ok", fingertips=[t.to_json() for t in loc])
+        if library is not None and name in lab:
+            pos = [p for p in library if p.name == lab[name] or p.id == lab[name]]
+            if pos:
+                n_lab += 1
+                m = match_chord(loc, pos)
+                n_match += m is not None
+                entry["chord_match"] = None if m is None else {"position": int(m.index), "id": m.id}
+            else:
+                entry["message"] = f"chord {lab[name]!r} not in the chord library"
+        photos.append(entry)
+    t_loc = time.perf_counter() - t1
+    return {"format": "vpcalib.locate", "version": 1, "neck": neck.to_json(), "pad_back_mm": PAD_BACK_MM,
+            "photos": photos,
+            "summary": {"n_photos": len(photos), "n_located": n_loc, "n_labelled": n_lab,
+                        "n_chord_match": n_match,
+                        "ms_per_photo": 1000.0 * (t_reg + t_loc) / max(len(photos), 1)}}
