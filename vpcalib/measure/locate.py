@@ -52,6 +52,7 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure.folder import read_labels
+from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.landmarks import read_annotations
 from vpcalib.photos.neck_csv import csv_fingertips, is_csv_folder, read_csv_folder
@@ -63,29 +64,11 @@ from vpcalib.photos.neck_pose import (
     registration_from_json,
 )
 
-#: Tip end -> pad contact, along the distal segment, mm: measured (module doc).
-PAD_BACK_MM = 3.0
-#: Uncertainty of the pad offset model on the string plane, mm (1 sigma: the measured
-#: interquartile range of 0.5 string spacings, about 3.5 mm, / 1.35).
-PAD_SD_MM = 2.6
 #: Fingers in the order of the CSV layout and of chord files' finger numbers 1..4.
 LOCATE_FINGERS = ("index", "middle", "ring", "little")
 #: Landmark indices (21-point order) of the tips and DIPs of index..little.
 TIP_IDX = (8, 12, 16, 20)
 DIP_IDX = (7, 11, 15, 19)
-
-
-def pad_point_mm(tip_mm, dip_mm, back_mm: float = PAD_BACK_MM) -> np.ndarray:
-    """The pad of a distal segment: ``back_mm`` from the tip towards the DIP.
-
-    Parameters
-    ----------
-    tip_mm, dip_mm : (..., 3) or (..., 2) array_like, mm
-    """
-    tip = np.asarray(tip_mm, float)
-    d = np.asarray(dip_mm, float) - tip
-    n = np.linalg.norm(d, axis=-1, keepdims=True)
-    return tip + back_mm * d / np.where(n > 1e-9, n, 1.0)
 
 
 def press_points_mm(tips_px, reg: Registration, dips_px=None, *, back_mm: float = PAD_BACK_MM) -> np.ndarray:

@@ -389,6 +389,9 @@ REFUSE_DIAG_FRAC = 0.006
 #: A renumbering of the fret marks (a wire hidden under a finger, or the first marked wire is not
 #: wire 1) must lower the homography RMS by this factor per changed assumption.
 RENUMBER_GAIN = 1.5
+#: Renumberings are searched only when the given numbering's RMS exceeds this fraction of
+#: the refusal threshold (a right numbering fits at the marks' noise).
+RENUMBER_GATE_FRAC = 0.4
 #: "auto" keeps the fitted-focal camera only if its RMS is at most this factor (+0.5 px) of the
 #: free homography's: a cropped web photo's principal point is not at its centre.
 FOCAL_MAX_RATIO = 1.5
@@ -412,6 +415,34 @@ def _free_homography(P2, uv) -> tuple:
         return None, float("inf")
     pr = cv2.perspectiveTransform(np.asarray(P2, float).reshape(-1, 1, 2), H).reshape(-1, 2)
     return H, float(np.sqrt(np.mean(np.sum((pr - uv) ** 2, 1))))
+
+
+def _dlt_rms(P2, uv) -> float:
+    """Image RMS (px) of the least-squares (normalised DLT) homography plane -> image:
+    a fast score for ranking fret numberings (the kept fit is OpenCV's)."""
+    P2 = np.asarray(P2, float)
+    uv = np.asarray(uv, float)
+
+    def norm(a):
+        c = a.mean(0)
+        s = np.sqrt(2.0) / max(np.sqrt(np.mean(np.sum((a - c) ** 2, 1))), 1e-12)
+        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+    Ta, Tb = norm(P2), norm(uv)
+    a = P2 @ Ta[:2, :2].T + Ta[:2, 2]
+    b = uv @ Tb[:2, :2].T + Tb[:2, 2]
+    n = len(a)
+    A = np.zeros((2 * n, 9))
+    A[0::2, 0:2], A[0::2, 2] = a, 1.0
+    A[0::2, 6:8], A[0::2, 8] = -b[:, :1] * a, -b[:, 0]
+    A[1::2, 3:5], A[1::2, 5] = a, 1.0
+    A[1::2, 6:8], A[1::2, 8] = -b[:, 1:] * a, -b[:, 1]
+    H = np.linalg.inv(Tb) @ np.linalg.svd(A)[2][-1].reshape(3, 3) @ Ta
+    q = np.column_stack([P2, np.ones(n)]) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pr = q[:, :2] / q[:, 2:]
+    e = np.sum((pr - uv) ** 2, 1)
+    return float(np.sqrt(np.mean(e))) if np.all(np.isfinite(e)) else float("inf")
 
 
 def _fret_hypotheses(points: list, max_changes: int = 2):
@@ -444,23 +475,29 @@ def _fret_hypotheses(points: list, max_changes: int = 2):
                 yield abs(d0) + nc, dict(zip(idx, (int(v) for v in new)))
 
 
-def _renumber(points, neck, uv_i, where) -> tuple:
-    """Points with the fret numbering that fits best (see :data:`RENUMBER_GAIN`); note or ''."""
+def _renumber(points, neck, uv_i, where, gate_px: float) -> tuple:
+    """Points with the fret numbering that fits best (see :data:`RENUMBER_GAIN`); note or ''.
+
+    Only searched when the given numbering fits worse than ``gate_px``."""
     P = np.array([neck_point_mm(p, neck, where=f"{where}[{k}]") for k, p in enumerate(points)])
-    _, rms0 = _free_homography(P[:, :2], uv_i)
+    rms0 = _dlt_rms(P[:, :2], uv_i)
+    if rms0 <= gate_px:
+        return points, ""
     best = (rms0, 0, None)
     for n_changes, frets in _fret_hypotheses(points):
-        cand = [dict(p, fret=frets[k]) if k in frets else p for k, p in enumerate(points)]
-        Pc = np.array([neck_point_mm(p, neck) for p in cand])
-        _, rms = _free_homography(Pc[:, :2], uv_i)
+        Pc = P.copy()
+        for k, n in frets.items():
+            Pc[k] = neck_point_mm(dict(points[k], fret=n), neck)
+        rms = _dlt_rms(Pc[:, :2], uv_i)
         if rms * RENUMBER_GAIN ** n_changes < best[0] * RENUMBER_GAIN ** best[1]:
-            best = (rms, n_changes, cand)
+            best = (rms, n_changes, frets)
     if best[2] is None:
         return points, ""
+    new = [dict(p, fret=best[2][k]) if k in best[2] else p for k, p in enumerate(points)]
     old = [int(p["fret"]) for p in points if p.get("kind") == "fret_edge"]
-    new = [int(p["fret"]) for p in best[2] if p.get("kind") == "fret_edge"]
-    return best[2], (f"fret marks renumbered {old} -> {new} (RMS {rms0:.1f} -> {best[0]:.1f} px): "
-                     f"a wire hidden or the first marked wire is not wire 1")
+    nw = [int(p["fret"]) for p in new if p.get("kind") == "fret_edge"]
+    return new, (f"fret marks renumbered {old} -> {nw} (RMS {rms0:.1f} -> {best[0]:.1f} px): "
+                 f"a wire hidden or the first marked wire is not wire 1")
 
 
 def register_points(points: list, neck: NeckGeometry, camera: Camera | None = None, *,
@@ -537,7 +574,7 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
     except cv2.error as e:
         raise InputError(f"OpenCV could not undistort the points: {_cv_error_line(e)}", field=where) from None
     if renumber:
-        points, note = _renumber(points, neck, uv_i, where)
+        points, note = _renumber(points, neck, uv_i, where, RENUMBER_GATE_FRAC * refuse_px)
         if note:
             extra["note"] = note
             P = np.array([neck_point_mm(p, neck) for p in points])
@@ -583,17 +620,45 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
     return Registration(H, camera, pose, float(rms), len(points), extra)
 
 
+def _focal_from_homography(P2, uv, cx: float, cy: float) -> float | None:
+    """Closed-form focal length (px; square pixels, principal point (cx, cy)) of the
+    plane -> image homography (Zhang's two constraints, averaged); None if degenerate."""
+    import cv2
+
+    try:
+        H, _ = cv2.findHomography(np.asarray(P2, float), np.asarray(uv, float), 0)
+    except cv2.error:
+        return None
+    if H is None:
+        return None
+    H = np.array([[1, 0, -cx], [0, 1, -cy], [0, 0, 1.0]]) @ H
+    h = H / np.linalg.norm(H[:, 0])
+    f2 = []
+    den = h[2, 0] * h[2, 1]
+    if abs(den) > 1e-12:
+        f2.append(-(h[0, 0] * h[0, 1] + h[1, 0] * h[1, 1]) / den)
+    den = h[2, 0] ** 2 - h[2, 1] ** 2
+    if abs(den) > 1e-12:
+        f2.append(-(h[0, 0] ** 2 + h[1, 0] ** 2 - h[0, 1] ** 2 - h[1, 1] ** 2) / den)
+    f2 = [v for v in f2 if np.isfinite(v) and v > 0]
+    return float(np.sqrt(np.mean(f2))) if f2 else None
+
+
 def _estimate_camera(P, uv, image_size) -> Camera:
     """Focal length (square pixels, centred principal point, no distortion) and pose
-    from one planar view; the best of a few starting focal lengths."""
+    from one planar view: ``cv2.calibrateCamera`` started from the closed-form focal
+    length of the homography, else the best of a few starting focal lengths."""
     import cv2
 
     W, H = int(image_size[0]), int(image_size[1])
     flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
              | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
+    cx, cy = (W - 1) / 2, (H - 1) / 2
+    f_cf = _focal_from_homography(P[:, :2], uv, cx, cy)
+    starts = [f_cf] if f_cf is not None and 0.2 * W < f_cf < 10 * W else [0.6 * W, 1.0 * W, 1.6 * W]
     best = None
-    for f0 in (0.6, 1.0, 1.6):
-        K0 = np.array([[f0 * W, 0, (W - 1) / 2], [0, f0 * W, (H - 1) / 2], [0, 0, 1.0]])
+    for f0 in starts:
+        K0 = np.array([[f0, 0, cx], [0, f0, cy], [0, 0, 1.0]])
         try:
             rms, K, _, _, _ = cv2.calibrateCamera([P.astype(np.float32)], [uv.astype(np.float32)], (W, H),
                                                   K0, np.zeros(5), flags=flags)
