@@ -25,6 +25,9 @@ def add_parser(sub):
     p.add_argument("--annotations", default=None,
                    help="landmark annotations for DIR: COCO-keypoints JSON or CSV "
                         "(image,landmark,x,y,visibility); per-photo <stem>.json/.csv sidecars are also read")
+    p.add_argument("--neck-file", default=None,
+                   help="neck.json from `vpcalib camera --neck/--points` (default: each photo's ArUco strips, "
+                        "else its marked imageN_frets.csv/_strings.csv)")
     p.add_argument("--no-detect", action="store_true", help="do not detect markers; annotations only")
     p.add_argument("--hand-length-mm", type=float, default=DEFAULT_HAND_LENGTH_MM,
                    help="starting hand length (wrist crease to middle tip), mm")
@@ -47,7 +50,8 @@ def run(args) -> int:
     camera = read_camera(args.camera)
     opts = MeasureOptions(chords=args.chords, hand_length_mm=args.hand_length_mm,
                           fit_segments=not args.fixed_hand, annotations=args.annotations,
-                          labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px)
+                          labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px,
+                          neck_file=args.neck_file)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     write_json(args.out, doc, "measurements")

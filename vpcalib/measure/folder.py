@@ -50,9 +50,18 @@ from vpcalib.core.hand import (
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure import fit as F
+from vpcalib.measure.press import pad_point_mm
 from vpcalib.photos.camera import list_images
 from vpcalib.photos.landmarks import detect_markers, read_annotations
-from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers, neck_to_string_fret
+from vpcalib.photos.neck_csv import csv_photo_points
+from vpcalib.photos.neck_pose import (
+    NeckMarkerLayout,
+    NeckPoseResult,
+    neck_pose_from_markers,
+    neck_to_string_fret,
+    register_points,
+    registration_from_json,
+)
 
 #: A fitted fingertip this close to the string plane (mm) counts as pressing.
 #: Generous: a single view places a tip well across the image but less well
@@ -87,6 +96,10 @@ class MeasureOptions:
         Detect markers where a photo has no annotation.
     sigma_px : float
         Landmark noise assumed by the fit (px); annotations by hand: ~2-3.
+    neck_file : str or None
+        A ``neck.json`` (``vpcalib camera --neck`` / ``--points``): its poses are used
+        for the photos it registers. Otherwise each photo uses its ArUco neck strips,
+        else its marked frets and strings (``<stem>_frets.csv`` / ``_strings.csv``).
     """
 
     chords: str = "builtin"
@@ -96,6 +109,7 @@ class MeasureOptions:
     labels: str | None = None
     detect: bool = True
     sigma_px: float = 1.0
+    neck_file: str | None = None
 
 
 @dataclass
@@ -261,6 +275,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if p.exists() or options.annotations:
             sets.append(read_annotations(p))
     image_size = tuple(camera.image_size)
+    given = _read_neck_file(options.neck_file, camera)
     photos: list[_Photo] = []
     for path in paths:
         ph = _Photo(path)
@@ -301,7 +316,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
         t2 = time.perf_counter()
-        res = neck_pose_from_markers(img, camera, layout)
+        res = _neck_for(path, img, camera, layout, neck, given)
         ph.neck = res if res.ok else None
         if not res.ok:
             ph.warnings.append(f"neck not found ({res.message}): fitted in the camera frame, no string/fret")
@@ -392,6 +407,39 @@ def _photo_input(F, ph: _Photo, lms: list, neck):
                         np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
 
 
+def _read_neck_file(path, camera) -> dict:
+    """{image name: NeckPoseResult} of the posed photos of a neck.json (none without one)."""
+    if not path:
+        return {}
+    doc = read_json(path, "neck_points")
+    out = {}
+    for ph in doc.get("photos", []):
+        name = Path(ph["image"]).name
+        if ph.get("status", "ok") != "ok" or not ph.get("pose") or ph.get("camera_estimated"):
+            out[name] = NeckPoseResult(False, None, None, message=ph.get("message", "no neck pose in " + str(path)))
+            continue
+        reg = registration_from_json(ph, camera)
+        out[name] = NeckPoseResult(True, reg.pose, reg.rms_px, tuple(ph.get("marker_ids", ())),
+                                   ph.get("method", "points"), image=name)
+    return out
+
+
+def _neck_for(path: Path, img, camera, layout, neck, given: dict):
+    """The photo's neck pose: a neck.json entry, else its ArUco strips, else its marked
+    frets and strings (CSV layout) registered with the camera."""
+    if path.name in given:
+        return given[path.name]
+    res = neck_pose_from_markers(img, camera, layout)
+    if res.ok or not Path(f"{path.with_suffix('')}_frets.csv").exists():
+        return res
+    try:
+        pts, _ = csv_photo_points(path)
+        reg = register_points(pts, neck, camera, where=f"{path.name}: marked points")
+    except InputError as e:
+        return NeckPoseResult(False, None, None, message=f"{res.message}; marked points refused: {e.message}")
+    return NeckPoseResult(True, reg.pose, reg.rms_px, (), "points", reg.extra.get("note", ""), str(path))
+
+
 def _failed(ph: _Photo) -> dict:
     return {"image": ph.path.name, "chord": ph.chord, "status": "failed", "message": ph.message,
             "warnings": list(ph.warnings)}
@@ -404,10 +452,11 @@ def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
     centre = -r.T @ t                                   # camera centre, neck frame
     z0 = float(neck.string_height_mm)
     for i, lm in enumerate(TIP_LANDMARKS):
-        p = np.asarray(f.landmarks_mm[lm], float)
+        # The string is pressed by the pad of the distal segment, not the tip's end.
+        p = pad_point_mm(np.asarray(f.landmarks_mm[lm], float), np.asarray(f.landmarks_mm[lm - 1], float))
         height = float(p[2]) - z0
-        # Where the tip's line of sight meets the string plane: the image
-        # pins that down better than the tip's depth.
+        # Where the pad's line of sight meets the string plane: the image
+        # pins that down better than the pad's depth.
         d = p - centre
         hit = centre + d * ((z0 - centre[2]) / d[2]) if abs(d[2]) > 1e-9 else p
         x, y = float(hit[0]), float(hit[1])
