@@ -5,6 +5,7 @@ fingertips), times per photo, the photo already read:
 
 * ``register_points`` with the default model (auto: fitted-focal pinhole only where
   it fits as well as the free homography) and with ``model="homography"``;
+* ``refine_with_strings`` (refit to the strings seen in the photo) on the result;
 * ``locate_tips`` (press points, (string, fret), confidence) on the result;
 
 and prints ms/photo (median, mean), the registered count and the chord-set
@@ -29,11 +30,14 @@ def main():
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parent.parent.parent / "shared"))
     args = ap.parse_args()
 
+    import cv2
+
     from vpcalib.core.chords import load_library
     from vpcalib.core.errors import InputError
     from vpcalib.core.neck import NeckGeometry
     from vpcalib.measure.locate import locate_tips, match_chord
     from vpcalib.photos.neck_csv import is_csv_folder, read_csv_folder
+    from vpcalib.photos.neck_lines import refine_with_strings
     from vpcalib.photos.neck_pose import register_points
 
     real = Path(args.shared) / "data" / "real"
@@ -41,7 +45,8 @@ def main():
     lib = load_library(Path(args.shared) / "data" / "chords-db" / "guitar.json")
     g = real / "guitar-photos"
     doc = read_csv_folder(g)
-    for model in ("auto", "homography"):
+    images = {ph["image"]: cv2.imread(str(g / ph["image"]), cv2.IMREAD_GRAYSCALE) for ph in doc["photos"]}
+    for model, refine in (("auto", True), ("auto", False), ("homography", True), ("homography", False)):
         ms_reg, ms_loc, n_ok, n_match, n_lab = [], [], 0, 0, 0
         for ph in doc["photos"]:
             best_r = best_l = np.inf
@@ -49,6 +54,8 @@ def main():
                 t0 = time.perf_counter()
                 try:
                     reg = register_points(ph["points"], neck, image_size=ph["image_size"], model=model)
+                    if refine:
+                        reg = refine_with_strings(images[ph["image"]], reg, neck, reg.extra["points"])
                 except InputError:
                     reg = None
                 t1 = time.perf_counter()
@@ -65,7 +72,7 @@ def main():
                 n_lab += 1
                 n_match += match_chord(loc, pos) is not None
         tot = np.array(ms_reg[:len(ms_loc)]) + np.array(ms_loc) if ms_loc else np.array([0.0])
-        print(f"guitar-photos, marks, model {model}: registered {n_ok}/{len(doc['photos'])}; "
+        print(f"guitar-photos, marks, model {model}{'+strings' if refine else ''}: registered {n_ok}/{len(doc['photos'])}; "
               f"register {np.median(ms_reg):.1f} ms median ({np.mean(ms_reg):.1f} mean), "
               f"locate {np.median(ms_loc):.2f} ms median; register+locate {np.median(tot):.1f} ms median, "
               f"{tot.max():.1f} max; chord-set agreement {n_match}/{n_lab} = {100 * n_match / max(n_lab, 1):.0f} %")

@@ -58,8 +58,8 @@ def test_cell_confidence_peaks_in_the_middle():
 
 def test_locate_real_photos_chord_agreement(real, tmp_path, capsys):
     """Annotated tips through the pad model: the chord's pressed (string, fret) set
-    equals one of the labelled chord's chords-db positions. Goal 70 %; measured 53 %
-    (31 of 59) with the homography from one edge + the nut: the floor guards it."""
+    equals one of the labelled chord's chords-db positions. Goal 70 %; measured 61 %
+    (36 of 59; 53 % without the string refit): the floor guards it."""
     d, chords = real
     rc = main(["locate", str(d), "--chords", str(chords), "--out", str(tmp_path / "loc.json"), "--quiet"])
     cap = capsys.readouterr()
@@ -71,7 +71,9 @@ def test_locate_real_photos_chord_agreement(real, tmp_path, capsys):
     assert len([ln for ln in cap.err.splitlines() if ln.strip()]) == len(failed)
     rate = s["n_chord_match"] / s["n_labelled"]
     print(f"chord-set agreement {s['n_chord_match']}/{s['n_labelled']} = {rate:.0%}")
-    assert rate >= 0.50
+    assert rate >= 0.57
+    models = [p["registration"]["model"] for p in doc["photos"] if p["status"] == "ok"]
+    assert sum(m.endswith("+strings") for m in models) >= 30       # the string refit mostly applies
     # the confidence means something: tips of matching photos are more confident
     conf = {True: [], False: []}
     for p in doc["photos"]:

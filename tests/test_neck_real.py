@@ -9,6 +9,7 @@ from vpcalib.cli.main import main
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.photos.neck_csv import read_csv_folder
+from vpcalib.photos.neck_lines import refine_with_strings
 from vpcalib.photos.neck_pose import image_to_string_fret, register_points
 
 
@@ -58,11 +59,15 @@ def test_every_real_photo_registered_or_refused_in_one_line(real, tmp_path, caps
     print(f"registered {len(ok)} of {len(photos)}; refused: {[(p['image'], p['message']) for p in refused]}")
 
 
-def test_fingertip_fret_agreement_with_annotated_frets(real):
-    """The fingertip's fret from the registration equals the fret interval of the
-    annotated fret marks on >= 95 % of tips, on photos whose fret marks are complete
-    (no wire renumbered, no repeated mark) and reach past the tip."""
-    _, doc = real
+@pytest.mark.parametrize("refine", [False, True])
+def test_fingertip_fret_agreement_with_annotated_frets(real, refine):
+    """The fingertip's fret from the registration (marks alone, or refitted to the
+    strings seen in the photo) equals the fret interval of the annotated fret marks
+    on >= 95 % of tips, on photos whose fret marks are complete (no wire renumbered,
+    no repeated mark) and reach past the tip."""
+    import cv2
+
+    d, doc = real
     neck = NeckGeometry()
     agree = n = 0
     for ph in doc["photos"]:
@@ -70,6 +75,9 @@ def test_fingertip_fret_agreement_with_annotated_frets(real):
             reg = register_points(ph["points"], neck, image_size=ph["image_size"])
         except InputError:
             continue
+        if refine:
+            reg = refine_with_strings(cv2.imread(str(d / ph["image"])), reg, neck, reg.extra["points"])
+            assert reg.rms_px <= reg.extra["refuse_px"]
         if reg.extra.get("note") or ph.get("message"):
             continue
         for tip in doc["_fingertips"][ph["image"]]:
@@ -80,7 +88,7 @@ def test_fingertip_fret_agreement_with_annotated_frets(real):
                 continue
             n += 1
             agree += image_to_string_fret(tip[None], reg, neck)[0].fret == want
-    print(f"fret agreement {agree}/{n} = {agree / n:.1%}")
+    print(f"fret agreement (refine={refine}) {agree}/{n} = {agree / n:.1%}")
     assert n >= 100 and agree / n >= 0.95
 
 

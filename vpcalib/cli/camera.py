@@ -17,6 +17,7 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.photos.board import parse_board
 from vpcalib.photos.camera import calibrate_charuco, list_images, read_camera, write_camera, write_opencv_yaml
 from vpcalib.photos.neck_csv import is_csv_folder, read_csv_folder
+from vpcalib.photos.neck_lines import refine_with_strings
 from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_poses_for_photos, read_layout, register_points
 
 
@@ -44,6 +45,8 @@ def add_parser(sub):
     p.add_argument("--points-model", choices=("auto", "homography", "focal"), default="auto",
                    help="without --camera: free homography, fitted-focal pinhole, or auto (default: the "
                         "pinhole only where it fits as well as the homography)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="--points without --camera: do not refit to the strings seen in the photo")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
     return p
@@ -149,6 +152,17 @@ def _run_neck(args) -> int:
     return 0
 
 
+def _read_gray(photo: dict, base):
+    """The photo as a grey image, or None when it cannot be read."""
+    from pathlib import Path
+
+    import cv2
+
+    p = Path(photo["image"])
+    p = p if p.is_absolute() else Path(base) / p
+    return cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.exists() else None
+
+
 def _image_size(photo: dict, points_path: str):
     """The photo's (width, height): from its entry, or read from the image file."""
     if "image_size" in photo:
@@ -200,6 +214,10 @@ def _run_points(args) -> int:
             rows.append({"image": ph["image"], "ok": False, "method": "points", "message": e.message,
                          "points": pts})
             continue
+        if not args.no_refine and cam is None:
+            img = _read_gray(ph, base)
+            if img is not None:
+                reg = refine_with_strings(img, reg, neck, reg.extra["points"])
         n_ok += 1
         note = "; ".join(m for m in (ph.get("message", ""), reg.extra.get("note", "")) if m)
         rows.append({"image": ph["image"], "ok": True, "method": "points", "points": pts,

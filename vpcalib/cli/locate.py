@@ -26,6 +26,8 @@ def add_parser(sub):
     p.add_argument("--labels", default=None, help="chord labels (default: the folder's labels.csv/json)")
     p.add_argument("--points-model", choices=("auto", "homography", "focal"), default="auto",
                    help="registration of CSV marks without a camera (see vpcalib camera --points-model)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="do not refit CSV-mark registrations to the strings seen in the photo")
     p.add_argument("--out", required=True, help="locate.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
@@ -38,7 +40,7 @@ def run(args) -> int:
     from vpcalib.measure.locate import locate_folder  # lazy: imports the measure stage (JAX)
 
     doc = locate_folder(args.photos, neck_path=args.neck, annotations=args.landmarks, chords=args.chords,
-                        labels=args.labels, model=args.points_model)
+                        labels=args.labels, model=args.points_model, refine=not args.no_refine)
     for ph in doc["photos"]:
         if ph["status"] != "ok":
             print(f"{ph['image']}: {ph['message']}; skipped", file=sys.stderr)

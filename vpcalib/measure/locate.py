@@ -56,6 +56,7 @@ from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: 
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.landmarks import read_annotations
 from vpcalib.photos.neck_csv import csv_fingertips, is_csv_folder, read_csv_folder
+from vpcalib.photos.neck_lines import refine_with_strings
 from vpcalib.photos.neck_pose import (
     Registration,
     image_to_neck_mm,
@@ -198,9 +199,12 @@ def match_chord(located: list, positions: list) -> ChordPosition | None:
     return None
 
 
-def _registrations(folder: Path, neck_path, model: str) -> tuple:
+def _registrations(folder: Path, neck_path, model: str, refine: bool = True) -> tuple:
     """({image: Registration or error str}, NeckGeometry, {image: method}) from a
-    neck.json or, without one, from the folder's CSV marks."""
+    neck.json or, without one, from the folder's CSV marks (refined with the strings
+    seen in each photo unless ``refine`` is False)."""
+    import cv2
+
     regs, methods = {}, {}
     if neck_path is not None:
         doc = read_json(neck_path, "neck_points")
@@ -225,10 +229,13 @@ def _registrations(folder: Path, neck_path, model: str) -> tuple:
     for k, ph in enumerate(read_csv_folder(folder)["photos"]):
         methods[ph["image"]] = "points"
         try:
-            regs[ph["image"]] = register_points(ph["points"], neck, image_size=ph.get("image_size"), model=model,
-                                                where=f"{ph['image']}: points")
+            reg = register_points(ph["points"], neck, image_size=ph.get("image_size"), model=model,
+                                  where=f"{ph['image']}: points")
         except InputError as e:
             regs[ph["image"]] = e.message
+            continue
+        img = cv2.imread(str(folder / ph["image"]), cv2.IMREAD_GRAYSCALE) if refine else None
+        regs[ph["image"]] = reg if img is None else refine_with_strings(img, reg, neck, reg.extra["points"])
     return regs, neck, methods
 
 
@@ -250,7 +257,7 @@ def _landmarks(folder: Path, annotations, images) -> dict:
 
 
 def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labels=None,
-                  model: str = "auto") -> dict:
+                  model: str = "auto", refine: bool = True) -> dict:
     """Per photo, each fingertip's (string, fret) with a confidence: the locate document.
 
     Parameters
@@ -268,10 +275,13 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
         Chord labels (default: the folder's labels.csv / labels.json).
     model : str
         Unknown camera: the registration model (:func:`register_points`).
+    refine : bool
+        Refit CSV-mark registrations to the strings seen in the photo
+        (:func:`vpcalib.photos.neck_lines.refine_with_strings`).
     """
     folder = Path(folder)
     t0 = time.perf_counter()
-    regs, neck, methods = _registrations(folder, neck_path, model)
+    regs, neck, methods = _registrations(folder, neck_path, model, refine)
     t_reg = time.perf_counter() - t0
     lms = _landmarks(folder, annotations, list(regs))
     lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists()

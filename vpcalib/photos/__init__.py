@@ -3,6 +3,7 @@
 * ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration
 * ``intrinsics`` calibration uncertainty, distortion-model choice, refusal
 * ``neck_csv``   marked frets/strings/fingertips from the common CSV layout
+* ``neck_lines`` refit a marked-points registration to the strings seen in the photo
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
 * ``neck_pose``  the neck's pose from ArUco strips or marked points
@@ -41,6 +42,8 @@ _EXPORTS = {
     "fit_models": "intrinsics",
     "held_out_rms": "intrinsics",
     "pinning": "intrinsics",
+    "refine_with_strings": "neck_lines",
+    "string_points": "neck_lines",
     "csv_fingertips": "neck_csv",
     "csv_photo_points": "neck_csv",
     "is_csv_folder": "neck_csv",

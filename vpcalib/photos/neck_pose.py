@@ -617,6 +617,7 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
                          f"{refuse_px:.1f} px)", field=where,
                          fix="check fret numbers (wire 1 is the first after the nut), string numbers "
                              "(6 = low E) and the edge")
+    extra["points"] = points          # as renumbered
     return Registration(H, camera, pose, float(rms), len(points), extra)
 
 
