@@ -221,6 +221,8 @@ def stage_camera(out: Path, s: DemoSettings, say) -> dict:
         say(f"    {m}")
     if res.camera is None:
         raise RuntimeError("camera calibration failed: too few board views")
+    if res.refused:
+        say(f"    WARNING: {res.refused} (camera.json marked pinned: false)")
     write_camera(out / "camera.json", res.camera)
     return {"camera": str(out / "camera.json"), "_msg": f"RMS {res.rms_px:.3f} px over {sum(v.ok for v in res.views)} views"}
 
