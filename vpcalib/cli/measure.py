@@ -31,6 +31,9 @@ def add_parser(sub):
                         "else coloured markers where found, else the learned hand detector), detector, "
                         "markers or annotations (docs/measure.md)")
     p.add_argument("--no-detect", action="store_true", help="same as --landmarks annotations")
+    p.add_argument("--neck-file", default=None,
+                   help="neck.json from `vpcalib camera --neck/--points` (default: each photo's ArUco strips, "
+                        "else its marked imageN_frets.csv/_strings.csv)")
     p.add_argument("--hand-length-mm", type=float, default=DEFAULT_HAND_LENGTH_MM,
                    help="starting hand length (wrist crease to middle tip), mm")
     p.add_argument("--fixed-hand", action="store_true",
@@ -53,7 +56,7 @@ def run(args) -> int:
     opts = MeasureOptions(chords=args.chords, hand_length_mm=args.hand_length_mm,
                           fit_segments=not args.fixed_hand, annotations=args.annotations,
                           labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px,
-                          landmarks=args.landmarks)
+                          landmarks=args.landmarks, neck_file=args.neck_file)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     write_json(args.out, doc, "measurements")

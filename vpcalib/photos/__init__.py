@@ -1,6 +1,9 @@
 """Photos: cameras, boards, markers, landmarks, neck poses, synthetic renders.
 
 * ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration
+* ``intrinsics`` calibration uncertainty, distortion-model choice, refusal
+* ``neck_csv``   marked frets/strings/fingertips from the common CSV layout
+* ``neck_lines`` refit a marked-points registration to the strings seen in the photo
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
 * ``detector``   the learned 21-landmark hand detector (MediaPipe) and the fretting hand
@@ -41,6 +44,17 @@ _EXPORTS = {
     "read_coco": "landmarks",
     "read_csv": "landmarks",
     "write_coco": "landmarks",
+    "ModelFit": "intrinsics",
+    "choose_model": "intrinsics",
+    "fit_models": "intrinsics",
+    "held_out_rms": "intrinsics",
+    "pinning": "intrinsics",
+    "refine_with_strings": "neck_lines",
+    "string_points": "neck_lines",
+    "csv_fingertips": "neck_csv",
+    "csv_photo_points": "neck_csv",
+    "is_csv_folder": "neck_csv",
+    "read_csv_folder": "neck_csv",
     "MarkerSpec": "markers",
     "classify_hsv": "markers",
     "hsv_to_bgr": "markers",
@@ -61,6 +75,7 @@ _EXPORTS = {
     "pose_from_correspondences": "neck_pose",
     "read_layout": "neck_pose",
     "register_points": "neck_pose",
+    "registration_from_json": "neck_pose",
     "strip_images": "neck_pose",
     "DrawList": "render_cv",
     "HandMesh": "render_cv",
