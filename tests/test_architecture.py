@@ -20,6 +20,7 @@ ALLOWED = {
     "core": set(),
     "photos": {"core"},
     "measure": {"core", "photos"},
+    "annotate": {"core", "photos", "measure"},
     "calibration": {"core"},
     "sampling": {"core"},
     "posterior": {"core", "calibration", "sampling"},
@@ -27,7 +28,7 @@ ALLOWED = {
     "voicing": {"core", "photos", "motion"},
     "report": {"core", "photos", "calibration", "sampling", "posterior", "motion"},
     "demo": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report"},
-    "cli": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report",
+    "cli": {"core", "photos", "measure", "annotate", "calibration", "sampling", "posterior", "motion", "report",
             "demo", "voicing"},
 }
 

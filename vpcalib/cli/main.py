@@ -19,6 +19,7 @@ COMMANDS = {
     "synth": "synth",
     "board": "board",
     "camera": "camera",
+    "annotate": "annotate",
     "measure": "measure",
     "calibrate": "calibrate",
     "sample": "sample",

@@ -1,0 +1,429 @@
+"""`vpcalib annotate` driven in a real headless Chromium (Selenium + Debian's chromium-driver).
+
+A synthetic chord photo (known truth) whose saved annotation has one landmark
+displaced: the page drags it back (a non-zoomed and a zoomed view), sets the
+chord label and saves; the files validate, the point is where it was dropped
+and `vpcalib measure` on the folder recovers the photo's angles. A real photo
+(../shared/data/real/guitar-photos/) is screenshotted with its skeleton drawn.
+Bad input: a folder without photos, an unreadable image, a corrupt
+annotations file, two saves at once, requests for paths outside the folder.
+"""
+import http.client
+import json
+import shutil
+import socket
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vpcalib.core.errors import InputError
+
+pytestmark = pytest.mark.slow
+DISPLACED = 10                     # middle_pip
+SHIFT_PX = np.array([26.0, -19.0])
+CHROMEDRIVER = "/usr/bin/chromedriver"
+CHROMIUM = "/usr/bin/chromium"
+
+
+# --------------------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory, builtin_library):
+    from vpcalib.core.chords import select
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.camera import Camera, write_camera
+    from vpcalib.photos.landmarks import write_coco
+    from vpcalib.photos.synth import RenderSettings, render_synthetic_set
+
+    d = tmp_path_factory.mktemp("annotate")
+    s = render_synthetic_set(default_player(), select(builtin_library, ("C",)), d / "photos", seed=3,
+                             n_board_views=0, settings=RenderSettings(views=("top",)))
+    (d / "photos" / "truth.json").rename(d / "truth.json")      # the stages must not see the truth
+    write_camera(d / "camera.json", Camera.from_json(s.truth["camera"]))
+    ph = s.truth["photos"][0]
+    xy = np.asarray(ph["landmarks_px"], float)
+    vis = np.where(ph["visible"], 2, 0)
+    assert vis[DISPLACED] == 2
+    moved = xy.copy()
+    moved[DISPLACED] += SHIFT_PX
+    write_coco(d / "photos" / "annotations.json", {ph["image"]: (moved, vis)})
+    return {"dir": d, "truth": s.truth, "photo": ph, "xy": xy, "vis": vis}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Server:
+    def __init__(self, folder, camera=None):
+        from vpcalib.annotate import LiveFit, Session, make_app, make_server
+
+        self.session = Session(folder)
+        self.live = LiveFit(self.session, camera)
+        self.live.warm_up()
+        self.port = _free_port()
+        self.server = make_server(make_app(self.session, self.live), self.port)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        t0 = time.monotonic()
+        while not self.server.started:
+            assert time.monotonic() - t0 < 60, "server did not start"
+            time.sleep(0.05)
+        self.url = f"http://127.0.0.1:{self.port}/"
+
+    def stop(self):
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def start_server():
+    servers = []
+
+    def start(folder, camera=None):
+        s = _Server(folder, camera)
+        servers.append(s)
+        return s
+    yield start
+    for s in servers:
+        s.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    if not Path(CHROMIUM).exists() or not Path(CHROMEDRIVER).exists():
+        pytest.fail("chromium / chromedriver missing: apt-get install -y chromium chromium-driver")
+    import tempfile
+
+    profile = tempfile.mkdtemp(prefix="vpcalib-annotate-chrome-")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run", "--disable-dev-shm-usage",
+                 "--window-size=1600,1000", "--force-device-scale-factor=1", f"--user-data-dir={profile}"):
+        opts.add_argument(flag)
+    drv = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+    drv.set_script_timeout(120)
+    yield drv
+    drv.quit()
+    shutil.rmtree(profile, ignore_errors=True)
+
+
+def _wait(drv, js, timeout=120.0):
+    """Wait until the JS expression is truthy (explicit page state, not sleeps)."""
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    return WebDriverWait(drv, timeout, poll_frequency=0.05).until(lambda d: d.execute_script("return " + js))
+
+
+def _open(drv, server):
+    drv.get(server.url)
+    _wait(drv, "window.vp && vp.ready && vp.fitPending === 0 && (vp.session.photos[vp.index].error !== '' || "
+               "(vp.images[vp.index] && vp.images[vp.index].complete))")
+
+
+def _fit_settled(drv):
+    _wait(drv, "vp.fitPending === 0 && vp.fitDone === vp.fitSeq")
+
+
+def _drag_landmark(drv, i, target_xy):
+    """Drag landmark i onto image point target_xy; return (where the page put it, where the
+    mouse dropped it in image px)."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    canvas = drv.find_element("id", "canvas")
+    w, h = drv.execute_script("var c = document.getElementById('canvas'); return [c.clientWidth, c.clientHeight];")
+    p0 = drv.execute_script(f"return vp.session.photos[vp.index].xy_px[{i}];")
+    s0 = drv.execute_script("return vp.toScreen(arguments[0], arguments[1]);", *p0)
+    s1 = drv.execute_script("return vp.toScreen(arguments[0], arguments[1]);", *target_xy)
+    scale = drv.execute_script("return vp.view.s;")
+    g = [round(s0[0]), round(s0[1])]                      # grab (whole CSS px) near the point
+    d = [round(s1[0] - s0[0]), round(s1[1] - s0[1])]      # the drop, as close as whole px allow
+    seq = drv.execute_script("return vp.fitSeq;")
+    chain = ActionChains(drv, duration=20)
+    chain.move_to_element_with_offset(canvas, g[0] - w // 2, g[1] - h // 2).click_and_hold()
+    chain.move_by_offset(d[0] // 2, d[1] // 2).move_by_offset(d[0] - d[0] // 2, d[1] - d[1] // 2).release()
+    chain.perform()
+    _wait(drv, f"vp.fitSeq > {seq}")
+    _fit_settled(drv)
+    got = drv.execute_script(f"return vp.session.photos[vp.index].xy_px[{i}];")
+    dropped = [p0[0] + d[0] / scale, p0[1] + d[1] / scale]
+    return np.asarray(got), np.asarray(dropped)
+
+
+# --------------------------------------------------------------------------- the main story
+
+def test_drag_label_save_measure(synth, start_server, browser):
+    from vpcalib.cli.main import main
+    from vpcalib.core.hand import HandGeometry
+    from vpcalib.core.io import read_json
+    from vpcalib.photos.camera import read_camera
+
+    photos = synth["dir"] / "photos"
+    srv = start_server(photos, read_camera(synth["dir"] / "camera.json"))
+    drv = browser
+    _open(drv, srv)
+    truth = synth["xy"][DISPLACED]
+    fit = drv.execute_script("return vp.fits[vp.session.photos[vp.index].name];")
+    # the displaced point stands out in the live fit
+    assert fit["ok"], fit
+    assert fit["residuals_px"][DISPLACED] > 10.0, fit["residuals_px"]
+    worst = int(np.nanargmax([r if r is not None else np.nan for r in fit["residuals_px"]]))
+    assert worst == DISPLACED
+    # non-zoomed view: drag it back
+    assert drv.execute_script("return vp.view.s;") < 1.0
+    got, dropped = _drag_landmark(drv, DISPLACED, truth)
+    assert np.all(np.abs(got - dropped) <= 1.0), (got, dropped)
+    assert np.all(np.abs(got - truth) <= 1.0), (got, truth)
+    # zoomed view (x4, centred on the point): drag it onto the truth again
+    drv.execute_script("vp.zoomAt(4.0); vp.centreOn(arguments[0], arguments[1]);", *truth)
+    assert drv.execute_script("return vp.view.s;") > 2.5
+    got, dropped = _drag_landmark(drv, DISPLACED, truth)
+    assert np.all(np.abs(got - dropped) <= 1.0) and np.all(np.abs(got - truth) <= 1.0), (got, dropped, truth)
+    fit = drv.execute_script("return vp.fits[vp.session.photos[vp.index].name];")
+    assert fit["residuals_px"][DISPLACED] < 5.0, fit["residuals_px"]
+    # the chord label, from the library (autocomplete list), then save
+    assert drv.execute_script("return document.querySelectorAll('#chord-list option').length;") > 10
+    box = drv.find_element("id", "chord")
+    box.clear()
+    box.send_keys("C\n")
+    _wait(drv, "vp.session.photos[vp.index].chord === 'C'")
+    _fit_settled(drv)
+    tips = drv.execute_script("return vp.fits[vp.session.photos[vp.index].name].fingertips;")
+    assert len(tips) == 5 and not any(t["warning"] for t in tips), tips     # labelled C, fitted C
+    drv.find_element("id", "save").click()
+    _wait(drv, "document.getElementById('status').dataset.state === 'saved'")
+
+    name = synth["photo"]["image"]
+    ann = read_json(photos / "annotations.json", "annotations")           # validates
+    kp = np.asarray(ann["annotations"][0]["keypoints"], float).reshape(21, 3)
+    assert ann["images"][0]["file_name"] == name
+    assert np.all(np.abs(kp[DISPLACED, :2] - got) < 1e-6) and np.all(np.abs(kp[DISPLACED, :2] - truth) <= 1.0)
+    assert (photos / "annotations.json.bak").exists()                      # the previous version
+    bak = json.loads((photos / "annotations.json.bak").read_text())
+    assert np.allclose(np.reshape(bak["annotations"][0]["keypoints"], (21, 3))[DISPLACED, :2],
+                       truth + SHIFT_PX)
+    assert (photos / "labels.csv").read_text() == f"image,chord\n{name},C\n"
+    # reopening continues where the user left off
+    _open(drv, srv)
+    again = drv.execute_script("return vp.session.photos[0];")
+    assert again["chord"] == "C" and np.allclose(again["xy_px"][DISPLACED], got)
+
+    out = synth["dir"] / "measurements.json"
+    rc = main(["measure", str(photos), "--camera", str(synth["dir"] / "camera.json"), "--out", str(out),
+               "--quiet"])
+    assert rc == 0
+    doc = read_json(out, "measurements")
+    p = next(q for q in doc["photos"] if q["image"] == name)
+    assert p["status"] == "ok" and p["chord"] == "C" and p["diagnostics"]["landmark_source"].endswith(
+        "annotations.json")
+    hand = HandGeometry.from_json(synth["truth"]["player"]["hand"])
+    span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+    err = (np.asarray(p["a"]) - np.asarray(synth["photo"]["a"])) * span
+    seen = _observed_dofs(synth["vis"])
+    rms_seen = float(np.sqrt(np.mean(err[seen] ** 2)))
+    print(f"angles after the drag: RMS {rms_seen:.2f} deg over the {int(seen.sum())} DOFs the photo shows; "
+          f"{np.sqrt(np.mean(err ** 2)):.2f} deg over all 20 (one view, no thumb tip)")
+    assert seen.sum() >= 12 and rms_seen < 3.0, err
+
+
+def _observed_dofs(vis):
+    """DOFs the photo shows: the joint's landmark and the next one out are visible (as in test_measure)."""
+    ob = np.zeros((5, 4), bool)
+    for i in range(5):
+        lv = [bool(vis[1 + 4 * i + k]) for k in range(4)]
+        ob[i, 0] = ob[i, 1] = lv[0] and lv[1]
+        ob[i, 2] = lv[1] and lv[2]
+        ob[i, 3] = lv[2] and lv[3]
+    return ob
+
+
+# --------------------------------------------------------------------------- a real photo
+
+def test_real_photo_skeleton_drawn(shared_dir, tmp_path, start_server, browser):
+    import cv2
+
+    src = shared_dir / "data" / "real" / "guitar-photos"
+    d = tmp_path / "real"
+    d.mkdir()
+    shutil.copy(src / "image102.jpg", d / "image102.jpg")     # a copy in tmp, never in the repo
+    (d / "broken.jpg").write_bytes(b"not a jpeg at all")
+    from vpcalib.photos.landmarks import write_coco
+
+    tips = np.loadtxt(src / "image102_fingers.csv", delimiter=",")
+    xy = np.full((21, 2), np.nan)
+    vis = np.zeros(21, int)
+    for k, lm in enumerate((8, 12, 16, 20)):
+        if tips[k, 0] >= 0:
+            xy[lm], vis[lm] = tips[k], 2
+    write_coco(d / "annotations.json", {"image102.jpg": (xy, vis)})
+    srv = start_server(d)
+    drv = browser
+    drv.execute_script("try { localStorage.clear(); } catch (e) {}")
+    _open(drv, srv)
+    if drv.execute_script("return vp.session.photos[vp.index].name;") != "image102.jpg":
+        drv.find_element("tag name", "body").send_keys("n")
+        _wait(drv, "vp.session.photos[vp.index].name === 'image102.jpg' && vp.images[vp.index].complete")
+    canvas = drv.find_element("id", "canvas")
+    seq = drv.execute_script("return vp.fitSeq;")
+    canvas.send_keys("t")                                     # place the missing landmarks
+    _wait(drv, f"vp.fitSeq > {seq} && vp.session.photos[vp.index].vis.every(v => v === 2)")
+    _fit_settled(drv)
+    shot = tmp_path / "annotate_real.png"
+    canvas.screenshot(str(shot))
+    on = cv2.imread(str(shot))
+    canvas.send_keys("h")                                     # the overlay off: the bare photo
+    _wait(drv, "vp.overlay === false")
+    off = cv2.imdecode(np.frombuffer(canvas.screenshot_as_png, np.uint8), cv2.IMREAD_COLOR)
+    assert on.shape == off.shape
+    pts = drv.execute_script("var p = vp.session.photos[vp.index]; return p.xy_px.map(q => vp.toScreen(q[0], q[1]));")
+    drawn = 0
+    for x, y in np.rint(pts).astype(int):
+        a = on[y - 1:y + 2, x - 1:x + 2].astype(int)
+        b = off[y - 1:y + 2, x - 1:x + 2].astype(int)
+        drawn += int(np.max(np.abs(a - b)) > 40)
+    assert drawn == 21, drawn
+    # the unreadable image: the page says so
+    canvas.send_keys("h")
+    canvas.send_keys("n")
+    _wait(drv, "vp.session.photos[vp.index].name === 'broken.jpg'")
+    msg = drv.find_element("id", "photo-error")
+    assert msg.is_displayed() and "unreadable image" in msg.text
+
+
+# --------------------------------------------------------------------------- bad input
+
+def test_folder_without_photos(tmp_path, capsys):
+    from vpcalib.annotate import Session
+    from vpcalib.cli.main import main
+
+    (tmp_path / "notes.txt").write_text("no photos here")
+    with pytest.raises(InputError, match="no photos"):
+        Session(tmp_path)
+    assert main(["annotate", str(tmp_path), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "no photos" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_corrupt_annotations_start_fresh(synth, tmp_path, start_server, browser):
+    d = tmp_path / "corrupt"
+    d.mkdir()
+    shutil.copy(synth["dir"] / "photos" / synth["photo"]["image"], d)
+    bad = '{"images": [ this is not JSON'
+    (d / "annotations.json").write_text(bad)
+    srv = start_server(d)
+    drv = browser
+    _open(drv, srv)
+    banner = drv.find_element("id", "banner")
+    assert banner.is_displayed() and "annotations.json" in banner.text
+    # saving is refused while the corrupt file is there (it is not overwritten)
+    drv.execute_script("vp.save();")
+    _wait(drv, "document.getElementById('status').dataset.state === 'error'")
+    assert (d / "annotations.json").read_text() == bad
+    drv.find_element("id", "fresh").click()
+    _wait(drv, "document.getElementById('banner').hidden === true && vp.session.load_error === ''")
+    kept = list(d.glob("annotations.json.corrupt-*"))
+    assert len(kept) == 1 and kept[0].read_text() == bad
+    _wait(drv, "vp.session.photos[vp.index].source === 'markers'")
+    drv.execute_script("vp.save();")
+    _wait(drv, "document.getElementById('status').dataset.state === 'saved'")
+    from vpcalib.core.io import read_json
+
+    read_json(d / "annotations.json", "annotations")
+
+
+def _post(url, doc):
+    req = urllib.request.Request(url, data=json.dumps(doc).encode(), headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=120) as r:
+        return json.loads(r.read())
+
+
+def test_two_tabs_save_at_once(synth, tmp_path, start_server):
+    from vpcalib.core.io import read_json
+
+    d = tmp_path / "two"
+    d.mkdir()
+    img = synth["dir"] / "photos" / synth["photo"]["image"]
+    shutil.copy(img, d / "a.png")
+    shutil.copy(img, d / "b.png")
+    srv = start_server(d)
+    state = {p["name"]: p for p in json.loads(urllib.request.urlopen(srv.url + "api/session").read())["photos"]}
+    errors, reads = [], [0]
+    stop = threading.Event()
+
+    def tab(name, chord, n):
+        try:
+            for k in range(n):
+                xy = [list(p) if p else None for p in state[name]["xy_px"]]
+                xy[0] = [100.0 + k, 200.0 + k]
+                _post(srv.url + "api/save", {"edits": {name: {"xy_px": xy, "vis": [2 if p else 0 for p in xy],
+                                                              "chord": chord}}})
+        except Exception as e:          # noqa: BLE001  (reported below)
+            errors.append(repr(e))
+
+    def reader():
+        while not stop.is_set():
+            for f in ("annotations.json", "labels.csv"):
+                p = d / f
+                if p.exists():
+                    text = p.read_text()
+                    if f.endswith(".json"):
+                        json.loads(text)                   # never half-written
+                    else:
+                        assert text.startswith("image,chord\n") and text.endswith("\n")
+                    reads[0] += 1
+
+    r = threading.Thread(target=reader)
+    r.start()
+    tabs = [threading.Thread(target=tab, args=("a.png", "C", 15)), threading.Thread(target=tab, args=("b.png", "G", 15))]
+    for t in tabs:
+        t.start()
+    for t in tabs:
+        t.join()
+    stop.set()
+    r.join()
+    assert not errors, errors
+    assert reads[0] > 0
+    doc = read_json(d / "annotations.json", "annotations")
+    kp = {im["file_name"]: np.reshape(a["keypoints"], (21, 3)) for im, a in zip(doc["images"], doc["annotations"])}
+    assert set(kp) == {"a.png", "b.png"}                  # neither tab's photo lost
+    assert np.allclose(kp["a.png"][0, :2], [114, 214]) and np.allclose(kp["b.png"][0, :2], [114, 214])
+    assert (d / "labels.csv").read_text() == "image,chord\na.png,C\nb.png,G\n"
+    assert not [p for p in d.iterdir() if p.suffix == ".tmp"]
+
+
+def test_server_refuses_paths_outside(synth, tmp_path, start_server):
+    d = tmp_path / "paths"
+    d.mkdir()
+    shutil.copy(synth["dir"] / "photos" / synth["photo"]["image"], d / "x.png")
+    (tmp_path / "secret.txt").write_text("SECRET")
+    srv = start_server(d)
+    ok = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=30)
+    for path in ("/static/../session.py", "/static/%2e%2e/session.py", "/static/..%2f..%2fcore%2fio.py",
+                 "/static/%2e%2e%2f%2e%2e%2f..%2fsecret.txt", "/api/image/1", "/api/image/-1",
+                 "/api/image/..%2fsecret.txt", "/api/image/x.png", "/../secret.txt", "/secret.txt",
+                 "/x.png", "/etc/passwd"):
+        ok.request("GET", path)
+        r = ok.getresponse()
+        body = r.read()
+        assert r.status in (400, 404), (path, r.status)
+        assert b"SECRET" not in body and b"import" not in body, path
+    ok.request("GET", "/api/image/0")
+    r = ok.getresponse()
+    assert r.status == 200 and r.read() == (d / "x.png").read_bytes()
+    ok.request("GET", "/static/app.js")
+    r = ok.getresponse()
+    assert r.status == 200 and b"vpcalib annotate" in r.read()
+    # the page loads nothing from outside
+    for f in Path(__import__("vpcalib.annotate.server", fromlist=["x"]).STATIC_DIR).iterdir():
+        text = f.read_text()
+        assert "http://" not in text and "https://" not in text, f.name
