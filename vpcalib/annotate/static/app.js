@@ -212,7 +212,7 @@
       .finally(() => {
         vp.fitPending--; vp.fitDone = Math.max(vp.fitDone, seq);
         draw(); renderPanels();
-        requestAnimationFrame(() => { vp.lastFitScreenMs = performance.now() - t0; });
+        requestAnimationFrame(() => requestAnimationFrame(() => { vp.lastFitScreenMs = performance.now() - t0; vp.lastFitSeq = seq; }));
       });
   }
 
