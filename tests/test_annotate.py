@@ -427,3 +427,91 @@ def test_server_refuses_paths_outside(synth, tmp_path, start_server):
     for f in Path(__import__("vpcalib.annotate.server", fromlist=["x"]).STATIC_DIR).iterdir():
         text = f.read_text()
         assert "http://" not in text and "https://" not in text, f.name
+
+
+# --------------------------------------------------------------------------- neck points
+
+def test_neck_points_marked_on_the_page_reach_measure(synth, tmp_path, start_server, browser):
+    """A photo whose neck markers are painted over: the fret wires clicked on the page
+    register the neck (grid drawn), are saved to neck_points.json, and `vpcalib measure`
+    uses them (neck known, string/fret, angles)."""
+    import cv2
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import read_json
+    from vpcalib.core.neck import NeckGeometry
+    from vpcalib.photos.camera import Pose, read_camera
+    from vpcalib.photos.landmarks import write_coco
+    from vpcalib.photos.neck_pose import (
+        NeckMarkerLayout,
+        detect_neck_markers,
+        neck_point_mm,
+        neck_pose_from_markers,
+    )
+
+    cam = read_camera(synth["dir"] / "camera.json")
+    d = tmp_path / "neck"
+    d.mkdir()
+    name = synth["photo"]["image"]
+    img = cv2.imread(str(synth["dir"] / "photos" / name))
+    for c in detect_neck_markers(img, NeckMarkerLayout.default()).values():
+        centre = c.mean(0)
+        cv2.fillConvexPoly(img, np.rint(centre + 1.4 * (c - centre)).astype(np.int32), (120, 110, 100))
+    assert not neck_pose_from_markers(img, cam).ok
+    cv2.imwrite(str(d / name), img)
+    write_coco(d / "annotations.json", {name: (synth["xy"], synth["vis"])})
+    pose = Pose.from_json(synth["photo"]["pose"])
+    neck = NeckGeometry()
+    want = [{"kind": "fret_edge", "fret": n, "edge": e} for e in ("bass", "treble") for n in range(1, 9)]
+    uv = cam.project(np.array([neck_point_mm(p, neck) for p in want]), pose)
+    w_img, h_img = cam.image_size
+    inside = [(p, q) for p, q in zip(want, uv) if 5 <= q[0] <= w_img - 5 and 5 <= q[1] <= h_img - 5]
+    assert len(inside) >= 6 and {p["edge"] for p, _ in inside} == {"bass", "treble"}
+
+    srv = start_server(d, cam)
+    drv = browser
+    _open(drv, srv)
+    drv.execute_script("document.getElementById('mode').value = 'neck'; vp.mode = 'neck';")
+    canvas = drv.find_element("id", "canvas")
+    w, h = drv.execute_script("var c = document.getElementById('canvas'); return [c.clientWidth, c.clientHeight];")
+    for p, q in inside:
+        drv.execute_script("document.getElementById('neck-kind').value = arguments[0];"
+                           "document.getElementById('neck-num').value = arguments[1];", f"fret_edge:{p['edge']}", p["fret"])
+        sx, sy = drv.execute_script("return vp.toScreen(arguments[0], arguments[1]);", float(q[0]), float(q[1]))
+        ActionChains(drv, duration=10).move_to_element_with_offset(canvas, round(sx) - w // 2,
+                                                                   round(sy) - h // 2).click().perform()
+    _wait(drv, f"vp.session.photos[vp.index].neck_points.length === {len(inside)}")
+    _fit_settled(drv)
+    fit = drv.execute_script("return vp.fits[vp.session.photos[vp.index].name];")
+    assert fit["neck"]["method"] == "points" and fit["neck"]["grid"] is not None, fit["neck"]
+    assert len(fit["neck"]["grid"]["frets"]) == neck.n_frets + 1 and len(fit["neck"]["grid"]["strings"]) == 6
+    drv.find_element("id", "mode").send_keys("hand")          # back to landmarks; label, save
+    box = drv.find_element("id", "chord")
+    box.clear()
+    box.send_keys("C\n")
+    _wait(drv, "vp.session.photos[vp.index].chord === 'C'")
+    drv.find_element("id", "save").click()
+    _wait(drv, "document.getElementById('status').dataset.state === 'saved'")
+    doc = read_json(d / "neck_points.json", "neck_points")
+    pts = doc["photos"][0]["points"]
+    assert doc["photos"][0]["image"] == name and len(pts) == len(inside)
+    for got, (p, q) in zip(pts, inside):
+        assert got["kind"] == "fret_edge" and got["fret"] == p["fret"] and got["edge"] == p["edge"]
+        assert np.all(np.abs(np.asarray(got["xy_px"]) - q) <= 1.0), (got, q)
+
+    out = d.parent / "neck_measurements.json"
+    assert main(["measure", str(d), "--camera", str(synth["dir"] / "camera.json"), "--out", str(out),
+                 "--quiet"]) == 0
+    m = read_json(out, "measurements")["photos"][0]
+    assert m["neck_known"] and m["diagnostics"]["neck"]["method"] == "points"
+    assert len(m["fingertips"]) == 5
+    from vpcalib.core.hand import HandGeometry
+
+    hand = HandGeometry.from_json(synth["truth"]["player"]["hand"])
+    span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+    err = (np.asarray(m["a"]) - np.asarray(synth["photo"]["a"])) * span
+    seen = _observed_dofs(synth["vis"])
+    rms_seen = float(np.sqrt(np.mean(err[seen] ** 2)))
+    print(f"neck from {len(inside)} clicked points: angles RMS {rms_seen:.2f} deg over the DOFs in view")
+    assert rms_seen < 3.0, err

@@ -5,8 +5,10 @@ For each photo in a folder:
 1. the chord it is labelled with (``labels.csv`` / ``labels.json`` in the folder,
    or the ``chord`` of each photo of a synthetic set's ``truth.json``: nothing
    else of the truth is read);
-2. the neck pose from the ArUco neck markers (:mod:`vpcalib.photos.neck_pose`); a photo
-   without them is fitted in the camera frame (no string/fret then);
+2. the neck pose from the ArUco neck markers (:mod:`vpcalib.photos.neck_pose`), else from
+   the photo's marked neck points in the folder's ``neck_points.json`` (written by
+   ``vpcalib annotate``); a photo with neither is fitted in the camera frame (no
+   string/fret then);
 3. the 21 landmarks: an annotation (``<photo stem>.json`` COCO keypoints or
    ``<photo stem>.csv`` next to the photo, or a folder-wide ``annotations.json``
    / ``annotations.csv``), else the coloured markers (:mod:`vpcalib.photos.landmarks`);
@@ -52,7 +54,13 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure import fit as F
 from vpcalib.photos.camera import list_images
 from vpcalib.photos.landmarks import detect_markers, read_annotations
-from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers, neck_to_string_fret
+from vpcalib.photos.neck_pose import (
+    NeckMarkerLayout,
+    NeckPoseResult,
+    neck_pose_from_markers,
+    neck_to_string_fret,
+    register_points,
+)
 
 #: A fitted fingertip this close to the string plane (mm) counts as pressing.
 #: Generous: a single view places a tip well across the image but less well
@@ -61,9 +69,11 @@ TOUCH_MM = 12.0
 #: Landmarks whose final robust weight is below this are reported as outliers.
 OUTLIER_WEIGHT = 0.1
 LABEL_FILES = ("labels.csv", "labels.json")
+#: Marked neck points per photo (``data_schema/neck_points.schema.json``, ``vpcalib.neck_points``).
+NECK_POINTS_FILE = "neck_points.json"
 ANNOTATION_FILES = ("annotations.json", "annotations.csv", "landmarks.csv")
 #: Folder files that are never a photo's sidecar annotation.
-_NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements"}
+_NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements", "neck_points"}
 
 
 @dataclass(frozen=True)
@@ -191,6 +201,35 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
     return {}, ""
 
 
+def read_neck_points(folder: Path) -> dict:
+    """Marked neck points per image file name from ``folder/neck_points.json`` ({} when absent).
+
+    Raises
+    ------
+    InputError
+        For a file that is not the ``vpcalib.neck_points`` format.
+    """
+    path = folder / NECK_POINTS_FILE
+    if not path.exists():
+        return {}
+    doc = read_json(path, "neck_points")
+    if doc.get("format") != "vpcalib.neck_points":
+        raise InputError("not a file of marked neck points", path=str(path), field="format",
+                         fix="format must be 'vpcalib.neck_points' (vpcalib annotate writes it)")
+    return {Path(p["image"]).name: list(p.get("points", [])) for p in doc.get("photos", [])}
+
+
+def _neck_from_points(points: list, neck, camera, markers_res, name: str):
+    """The neck pose from marked points (a NeckPoseResult, ``ok`` False with the reason)."""
+    try:
+        reg = register_points(points, neck, camera, where=f"{NECK_POINTS_FILE}: {name}")
+    except InputError as e:
+        return NeckPoseResult(False, None, None, method="points",
+                              message=f"{markers_res.message}; marked points: {e.one_line()}")
+    return NeckPoseResult(True, reg.pose, float(reg.rms_px), (), "points",
+                          f"{reg.n_points} marked neck points", name)
+
+
 def _annotation_for(path: Path, folder_sets: list):
     """(Landmarks2D or None, error message or '') for one photo."""
 
@@ -261,6 +300,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if p.exists() or options.annotations:
             sets.append(read_annotations(p))
     image_size = tuple(camera.image_size)
+    marked = read_neck_points(folder)
     photos: list[_Photo] = []
     for path in paths:
         ph = _Photo(path)
@@ -302,6 +342,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         ph.landmarks = ann
         t2 = time.perf_counter()
         res = neck_pose_from_markers(img, camera, layout)
+        if not res.ok and len(marked.get(path.name, [])) >= 4:
+            res = _neck_from_points(marked[path.name], neck, camera, res, path.name)
         ph.neck = res if res.ok else None
         if not res.ok:
             ph.warnings.append(f"neck not found ({res.message}): fitted in the camera frame, no string/fret")
