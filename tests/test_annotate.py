@@ -22,7 +22,6 @@ import pytest
 
 from vpcalib.core.errors import InputError
 
-pytestmark = pytest.mark.slow
 DISPLACED = 10                     # middle_pip
 SHIFT_PX = np.array([26.0, -19.0])
 CHROMEDRIVER = "/usr/bin/chromedriver"
@@ -162,6 +161,7 @@ def _drag_landmark(drv, i, target_xy):
 
 # --------------------------------------------------------------------------- the main story
 
+@pytest.mark.slow
 def test_drag_label_save_measure(synth, start_server, browser):
     from vpcalib.cli.main import main
     from vpcalib.core.hand import HandGeometry
@@ -249,6 +249,7 @@ def _observed_dofs(vis):
 
 # --------------------------------------------------------------------------- a real photo
 
+@pytest.mark.slow
 def test_real_photo_skeleton_drawn(shared_dir, tmp_path, start_server, browser):
     import cv2
 
@@ -292,8 +293,16 @@ def test_real_photo_skeleton_drawn(shared_dir, tmp_path, start_server, browser):
         b = off[y - 1:y + 2, x - 1:x + 2].astype(int)
         drawn += int(np.max(np.abs(a - b)) > 40)
     assert drawn == 21, drawn
-    # the unreadable image: the page says so
+    # keyboard: next landmark, then visible -> hidden (re-fitted)
     canvas.send_keys("h")
+    sel = drv.execute_script("return vp.selected;")
+    canvas.send_keys("l")
+    _wait(drv, f"vp.selected === {(sel + 1) % 21}")
+    seq = drv.execute_script("return vp.fitSeq;")
+    canvas.send_keys("v")
+    _wait(drv, f"vp.session.photos[vp.index].vis[{(sel + 1) % 21}] === 1 && vp.fitSeq > {seq}")
+    _fit_settled(drv)
+    # the unreadable image: the page says so
     canvas.send_keys("n")
     _wait(drv, "vp.session.photos[vp.index].name === 'broken.jpg'")
     msg = drv.find_element("id", "photo-error")
@@ -314,6 +323,7 @@ def test_folder_without_photos(tmp_path, capsys):
     assert "no photos" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_corrupt_annotations_start_fresh(synth, tmp_path, start_server, browser):
     d = tmp_path / "corrupt"
     d.mkdir()
@@ -341,12 +351,40 @@ def test_corrupt_annotations_start_fresh(synth, tmp_path, start_server, browser)
     read_json(d / "annotations.json", "annotations")
 
 
+def test_bad_photo_annotation_falls_back_and_is_replaced(shared_dir, tmp_path):
+    """One photo's bad annotation (20 keypoints): a warning, the next source (none here)
+    fills in; saving replaces the entry and keeps the old file as .bak."""
+    from vpcalib.annotate import Session
+    from vpcalib.core.io import read_json
+
+    src = shared_dir / "data" / "real" / "guitar-photos" / "image102.jpg"
+    shutil.copy(src, tmp_path / "a.jpg")
+    bad = {"images": [{"id": 1, "file_name": "a.jpg"}],
+           "annotations": [{"image_id": 1, "keypoints": [10.0, 10.0, 2] * 20}]}
+    (tmp_path / "annotations.json").write_text(json.dumps(bad))
+    s = Session(tmp_path)
+    ph = s.photos[0]
+    assert ph.error == "" and "63" in ph.warning and ph.source in ("none", "markers")   # the next source
+    xy = [None] * 21
+    xy[0] = [50.0, 60.0]
+    s.save({"a.jpg": {"xy_px": xy, "vis": [2] + [0] * 20, "chord": "Am"}})
+    doc = read_json(tmp_path / "annotations.json", "annotations")
+    assert doc["annotations"][0]["keypoints"][:3] == [50.0, 60.0, 2]
+    assert json.loads((tmp_path / "annotations.json.bak").read_text()) == bad
+    assert (tmp_path / "labels.csv").read_text() == "image,chord\na.jpg,Am\n"
+    with pytest.raises(InputError, match="visibility"):
+        s.update("a.jpg", {"xy_px": xy, "vis": [3] + [0] * 20})
+    with pytest.raises(InputError, match="no photo"):
+        s.update("../a.jpg", {"chord": "C"})
+
+
 def _post(url, doc):
     req = urllib.request.Request(url, data=json.dumps(doc).encode(), headers={"Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=120) as r:
         return json.loads(r.read())
 
 
+@pytest.mark.slow
 def test_two_tabs_save_at_once(synth, tmp_path, start_server):
     from vpcalib.core.io import read_json
 
@@ -401,6 +439,7 @@ def test_two_tabs_save_at_once(synth, tmp_path, start_server):
     assert not [p for p in d.iterdir() if p.suffix == ".tmp"]
 
 
+@pytest.mark.slow
 def test_server_refuses_paths_outside(synth, tmp_path, start_server):
     d = tmp_path / "paths"
     d.mkdir()
@@ -431,6 +470,7 @@ def test_server_refuses_paths_outside(synth, tmp_path, start_server):
 
 # --------------------------------------------------------------------------- neck points
 
+@pytest.mark.slow
 def test_neck_points_marked_on_the_page_reach_measure(synth, tmp_path, start_server, browser):
     """A photo whose neck markers are painted over: the fret wires clicked on the page
     register the neck (grid drawn), are saved to neck_points.json, and `vpcalib measure`

@@ -64,6 +64,9 @@ class PhotoState:
         Marked neck points (neck_points schema ``point``).
     error : str
         Why the photo cannot be annotated ('' when it can).
+    warning : str
+        A pre-fill source that failed for this photo (e.g. a bad annotation): the next
+        source filled it in, and saving replaces the bad entry (the old file kept as .bak).
     """
 
     name: str
@@ -74,12 +77,13 @@ class PhotoState:
     chord: str = ""
     neck_points: list = field(default_factory=list)
     error: str = ""
+    warning: str = ""
     edited: bool = False
 
     def to_json(self) -> dict:
         return {"name": self.name, "size": list(self.size) if self.size else None, "xy_px": self.xy_px,
                 "vis": self.vis, "source": self.source, "chord": self.chord,
-                "neck_points": self.neck_points, "error": self.error}
+                "neck_points": self.neck_points, "error": self.error, "warning": self.warning}
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(xy_px (21, 2) float64 with NaN where missing, fit weight (21,) float64)."""
@@ -99,7 +103,7 @@ def annotations_source(folder: Path):
         if sets is None:
             return None
         if name in sets.errors:
-            raise InputError(sets.errors[name], path=str(path))
+            raise InputError(sets.errors[name])        # the message names the file already
         return sets.points.get(name)
     source.label = ANNOTATIONS
     return source
@@ -194,8 +198,8 @@ class Session:
                 try:
                     lm = s(ph.name, self._images[ph.name])
                 except InputError as e:
-                    ph.error = e.one_line()
-                    break
+                    ph.warning = e.one_line()
+                    continue
                 if lm is None:
                     continue
                 xy = np.asarray(lm.xy_px, float)
@@ -277,12 +281,14 @@ class Session:
                     raise InputError("a visible or hidden landmark needs a finite [x, y]", field="xy_px")
                 out_xy.append([float(p[0]), float(p[1])] if v else None)
                 out_v.append(v)
-            ph.xy_px, ph.vis, ph.edited = out_xy, out_v, True
-            ph.source = "edited"
+            if (out_xy, out_v) != (ph.xy_px, ph.vis):
+                ph.xy_px, ph.vis, ph.edited = out_xy, out_v, True
+                ph.source = "edited"
         if "chord" in edit:
             c = str(edit["chord"] or "").strip()
             if "," in c or "\n" in c:
                 raise InputError(f"chord label {c!r} has a comma or a line break", field="chord")
+            ph.edited = ph.edited or c != ph.chord
             ph.chord = c
         if "neck_points" in edit:
             pts = list(edit["neck_points"] or [])

@@ -153,6 +153,7 @@
       (ph.xy_px[sel] ? " at (" + ph.xy_px[sel][0].toFixed(1) + ", " + ph.xy_px[sel][1].toFixed(1) + ") px" : "") +
       "  [source " + ph.source + "]";
     $("landmark").appendChild(d);
+    if (ph.warning) { const wd = document.createElement("div"); wd.className = "bad"; wd.textContent = ph.warning; $("landmark").appendChild(wd); }
     const fit = vp.fits[ph.name];
     const info = $("fit-info"), tips = $("tips"), warns = $("warnings"), res = $("residuals");
     tips.innerHTML = ""; warns.innerHTML = ""; res.innerHTML = "";
