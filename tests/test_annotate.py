@@ -112,6 +112,7 @@ def browser():
         opts.add_argument(flag)
     drv = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
     drv.set_script_timeout(120)
+    drv.command_executor.client_config.timeout = 180     # a hung browser fails the test, not blocks it
     yield drv
     drv.quit()
     shutil.rmtree(profile, ignore_errors=True)
@@ -378,6 +379,27 @@ def test_bad_photo_annotation_falls_back_and_is_replaced(shared_dir, tmp_path):
         s.update("../a.jpg", {"chord": "C"})
 
 
+def test_prefill_sources_best_first(shared_dir, tmp_path):
+    """A detector source in front of the markers fills a photo; the saved annotation
+    comes before both on reopening."""
+    from types import SimpleNamespace
+
+    from vpcalib.annotate import DEFAULT_SOURCES, Session, detection_source
+    from vpcalib.photos.landmarks import Landmarks2D
+
+    shutil.copy(shared_dir / "data" / "real" / "guitar-photos" / "image102.jpg", tmp_path / "a.jpg")
+    xy = np.tile([[100.0, 120.0]], (21, 1)) + np.arange(21)[:, None]
+    fake = Landmarks2D(xy, np.ones(21), np.ones(21), "fake")
+    srcs = (DEFAULT_SOURCES[0], detection_source(lambda img: SimpleNamespace(landmarks=fake), "fake"),
+            DEFAULT_SOURCES[1])
+    s = Session(tmp_path, sources=srcs)
+    assert s.photos[0].source == "fake" and np.allclose(s.photos[0].xy_px, xy)
+    s.save({"a.jpg": {"chord": "C"}})
+    again = Session(tmp_path, sources=srcs)
+    assert again.photos[0].source == "annotations.json" and np.allclose(again.photos[0].xy_px, xy)
+    assert again.photos[0].chord == "C"
+
+
 def _post(url, doc):
     req = urllib.request.Request(url, data=json.dumps(doc).encode(), headers={"Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=120) as r:
@@ -394,7 +416,7 @@ def test_two_tabs_save_at_once(synth, tmp_path, start_server):
     shutil.copy(img, d / "a.png")
     shutil.copy(img, d / "b.png")
     srv = start_server(d)
-    state = {p["name"]: p for p in json.loads(urllib.request.urlopen(srv.url + "api/session").read())["photos"]}
+    state = {p["name"]: p for p in json.loads(urllib.request.urlopen(srv.url + "api/session", timeout=60).read())["photos"]}
     errors, reads = [], [0]
     stop = threading.Event()
 
@@ -526,7 +548,9 @@ def test_neck_points_marked_on_the_page_reach_measure(synth, tmp_path, start_ser
     fit = drv.execute_script("return vp.fits[vp.session.photos[vp.index].name];")
     assert fit["neck"]["method"] == "points" and fit["neck"]["grid"] is not None, fit["neck"]
     assert len(fit["neck"]["grid"]["frets"]) == neck.n_frets + 1 and len(fit["neck"]["grid"]["strings"]) == 6
-    drv.find_element("id", "mode").send_keys("hand")          # back to landmarks; label, save
+    drv.execute_script("var m = document.getElementById('mode'); m.value = 'hand';"      # back to landmarks
+                       "m.dispatchEvent(new Event('change'));")
+    _wait(drv, "vp.mode === 'hand'")
     box = drv.find_element("id", "chord")
     box.clear()
     box.send_keys("C\n")

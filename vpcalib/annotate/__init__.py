@@ -11,6 +11,7 @@ _EXPORTS = {
     "PhotoState": "session",
     "Session": "session",
     "annotations_source": "session",
+    "detection_source": "session",
     "markers_source": "session",
     "LiveFit": "fit",
     "guessed_camera": "fit",

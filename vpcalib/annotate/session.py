@@ -119,6 +119,24 @@ def markers_source(folder: Path):
     return source
 
 
+def detection_source(detect, label: str = "detector"):
+    """A pre-fill source factory over a hand detector.
+
+    ``detect(image_bgr)`` returns an object with ``.landmarks``
+    (:class:`vpcalib.photos.landmarks.Landmarks2D`) or None, e.g.
+    ``functools.partial(vpcalib.photos.detector.detect_fretting_hand, detector=...)``;
+    put it in ``sources`` before :func:`markers_source`.
+    """
+
+    def factory(folder: Path):
+        def source(name: str, image_bgr):
+            found = detect(image_bgr)
+            return None if found is None else found.landmarks
+        source.label = label
+        return source
+    return factory
+
+
 #: Pre-fill sources, best first: factories ``folder -> source(name, image_bgr)``
 #: returning a :class:`vpcalib.photos.landmarks.Landmarks2D` or None.
 DEFAULT_SOURCES = (annotations_source, markers_source)
