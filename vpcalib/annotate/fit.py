@@ -148,6 +148,10 @@ class LiveFit:
                                                        "grid": nk["grid"]},
                    "camera_guessed": self.camera is None, "fingertips": [], "warnings": []}
             pose = nk["pose"]
+            if self.camera is not None and tuple(self.camera.image_size) != tuple(ph.size):
+                out["warnings"].append(f"the camera was calibrated at {self.camera.image_size[0]}x"
+                                       f"{self.camera.image_size[1]} px but this photo is {ph.size[0]}x"
+                                       f"{ph.size[1]}: vpcalib measure will refuse it")
             an = self._analysis(chord, out["warnings"])
             press = np.asarray(an.targets.press, float) if an is not None and pose is not None else None
             inp = PhotoInput(np.asarray(xy_px, float), np.asarray(weight, float),
