@@ -19,6 +19,7 @@ COMMANDS = {
     "synth": "synth",
     "board": "board",
     "camera": "camera",
+    "annotate": "annotate",
     "measure": "measure",
     "locate": "locate",
     "calibrate": "calibrate",

@@ -5,8 +5,10 @@ For each photo in a folder:
 1. the chord it is labelled with (``labels.csv`` / ``labels.json`` in the folder,
    or the ``chord`` of each photo of a synthetic set's ``truth.json``: nothing
    else of the truth is read);
-2. the neck pose from the ArUco neck markers (:mod:`vpcalib.photos.neck_pose`); a photo
-   without them is fitted in the camera frame (no string/fret then);
+2. the neck pose: a ``--neck-file`` neck.json entry, else the ArUco neck markers
+   (:mod:`vpcalib.photos.neck_pose`), else the photo's marked neck points (the folder's
+   ``neck_points.json``, written by ``vpcalib annotate``, or ``<stem>_frets.csv`` /
+   ``_strings.csv``); a photo with none is fitted in the camera frame (no string/fret then);
 3. the 21 landmarks, from the source :attr:`MeasureOptions.landmarks` names:
    an annotation (``<photo stem>.json`` COCO keypoints or ``<photo stem>.csv``
    next to the photo, or a folder-wide ``annotations.json`` / ``annotations.csv``),
@@ -76,6 +78,8 @@ TOUCH_MM = 12.0
 #: Landmarks whose final robust weight is below this are reported as outliers.
 OUTLIER_WEIGHT = 0.1
 LABEL_FILES = ("labels.csv", "labels.json")
+#: Marked neck points per photo (``data_schema/neck_points.schema.json``, ``vpcalib.neck_points``).
+NECK_POINTS_FILE = "neck_points.json"
 ANNOTATION_FILES = ("annotations.json", "annotations.csv", "landmarks.csv")
 #: Where the landmarks of a photo come from (``MeasureOptions.landmarks``).
 LANDMARK_SOURCES = ("auto", "detector", "markers", "annotations")
@@ -83,7 +87,7 @@ LANDMARK_SOURCES = ("auto", "detector", "markers", "annotations")
 #: (what the fit needs), else the detector.
 MIN_MARKER_LANDMARKS = F.MIN_LANDMARKS
 #: Folder files that are never a photo's sidecar annotation.
-_NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements"}
+_NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements", "neck_points"}
 
 
 @dataclass(frozen=True)
@@ -225,6 +229,35 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
     return {}, ""
 
 
+def read_neck_points(folder: Path) -> dict:
+    """Marked neck points per image file name from ``folder/neck_points.json`` ({} when absent).
+
+    Raises
+    ------
+    InputError
+        For a file that is not the ``vpcalib.neck_points`` format.
+    """
+    path = folder / NECK_POINTS_FILE
+    if not path.exists():
+        return {}
+    doc = read_json(path, "neck_points")
+    if doc.get("format") != "vpcalib.neck_points":
+        raise InputError("not a file of marked neck points", path=str(path), field="format",
+                         fix="format must be 'vpcalib.neck_points' (vpcalib annotate writes it)")
+    return {Path(p["image"]).name: list(p.get("points", [])) for p in doc.get("photos", [])}
+
+
+def _neck_from_points(points: list, neck, camera, markers_res, name: str):
+    """The neck pose from marked points (a NeckPoseResult, ``ok`` False with the reason)."""
+    try:
+        reg = register_points(points, neck, camera, where=f"{NECK_POINTS_FILE}: {name}")
+    except InputError as e:
+        return NeckPoseResult(False, None, None, method="points",
+                              message=f"{markers_res.message}; marked points: {e.one_line()}")
+    return NeckPoseResult(True, reg.pose, float(reg.rms_px), (), "points",
+                          f"{reg.n_points} marked neck points", name)
+
+
 def _annotation_for(path: Path, folder_sets: list):
     """(Landmarks2D or None, error message or '') for one photo."""
 
@@ -332,6 +365,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             sets.append(read_annotations(p))
     image_size = tuple(camera.image_size)
     given = _read_neck_file(options.neck_file, camera)
+    marked = read_neck_points(folder)
     photos: list[_Photo] = []
     for path in paths:
         ph = _Photo(path)
@@ -360,7 +394,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         t1 = time.perf_counter()
         # the neck first: the detector takes the hand on the neck
-        res = _neck_for(path, img, camera, layout, neck, given)
+        res = _neck_for(path, img, camera, layout, neck, given, marked)
         ph.neck = res if res.ok else None
         t2 = time.perf_counter()
         ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, camera, neck))
@@ -476,12 +510,15 @@ def _read_neck_file(path, camera) -> dict:
     return out
 
 
-def _neck_for(path: Path, img, camera, layout, neck, given: dict):
+def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict):
     """The photo's neck pose: a neck.json entry, else its ArUco strips, else its marked
-    frets and strings (CSV layout) registered with the camera."""
+    points (``neck_points.json``, then the frets and strings CSV layout) registered
+    with the camera."""
     if path.name in given:
         return given[path.name]
     res = neck_pose_from_markers(img, camera, layout)
+    if not res.ok and len(marked.get(path.name, [])) >= 4:
+        return _neck_from_points(marked[path.name], neck, camera, res, path.name)
     if res.ok or not Path(f"{path.with_suffix('')}_frets.csv").exists():
         return res
     try:
