@@ -37,9 +37,13 @@ def main():
     from vpcalib.core.chords import load_library, select
     from vpcalib.core.hand import HandGeometry
     from vpcalib.core.player import default_player
-    from vpcalib.measure import fit as F
     from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.inputs import PhotoInput
+    from vpcalib.measure.options import FitOptions
+    from vpcalib.measure.residuals import pixel_errors, prior_residuals
+    from vpcalib.measure.starts import multiview_guesses
     from vpcalib.photos.camera import Camera
+    from vpcalib.photos.camera_model import CameraModel
     from vpcalib.photos.synth import RenderSettings, render_synthetic_set
 
     ids = list(DEFAULT_CHORDS[:args.chords])
@@ -49,7 +53,7 @@ def main():
                              n_board_views=0, settings=RenderSettings(views=views))
     truth = s.truth
     cam = Camera.from_json(truth["camera"])
-    stages = _time_fit_stages(F)
+    stages = _time_fit_stages()
     t0 = time.perf_counter()
     measure_folder(tmp, cam, MeasureOptions())
     t_first = time.perf_counter() - t0
@@ -102,11 +106,11 @@ def main():
     from scipy.optimize import least_squares
 
     hand = HandGeometry.from_json(doc["hand"])
-    cm = F.CameraModel.from_arrays(cam.K, cam.dist)
-    opts = F.FitOptions()
+    cm = CameraModel.from_camera(cam)
+    opts = FitOptions()
     res_fn = jax.jit(lambda y, o: jnp.concatenate([
-        jnp.ravel(jnp.where(o.visible[..., None] > 0, F._pixel_errors(y, hand, o, cm, opts), 0.0)),
-        F._prior_res(y, opts)]))
+        jnp.ravel(jnp.where(o.visible[..., None] > 0, pixel_errors(y, hand, o, cm, opts), 0.0)),
+        prior_residuals(y, opts)]))
     t_base, base_err, base_skipped = 0.0, [], 0
     for p in ph:
         q = by[p["image"]]
@@ -115,9 +119,9 @@ def main():
         w = np.isfinite(xy[..., 0]).astype(float)
         R = np.array([by[v["image"]]["pose"]["R"] for v in vs])
         t = np.array([by[v["image"]]["pose"]["tvec_mm"] for v in vs])
-        inp = F.PhotoInput(xy, w, R, t, None)
+        inp = PhotoInput(xy, w, R, t, None)
         o = inp.obs()
-        g = F.multiview_guesses(inp, hand, cm)
+        g = multiview_guesses(inp, hand, cm)
         if not g:          # no PnP start (palm hidden): the baseline has nothing to go on
             base_skipped += 1
             continue
@@ -160,16 +164,18 @@ def main():
     print(json.dumps({"det_ms": float(np.median(det_ms)), "fit_ms": fit_ms, "baseline_ms": base_ms}))
 
 
-def _time_fit_stages(F) -> dict:
+def _time_fit_stages() -> dict:
     """Wrap the fit's batched calls to time them by stage: {stage: [seconds, rows]}.
 
     fit_photos is asynchronous (JAX), so the time is taken where its results are
-    read (fit._best_of, which converts them to numpy) and around fit_hand.
+    read (photo_fit._best_of, which converts them to numpy) and around fit_hand.
     """
     import inspect
 
+    from vpcalib.measure import photo_fit, player
+
     stages: dict = {}
-    best_of, fit_hand = F._best_of, F.fit_hand
+    best_of, fit_hand = photo_fit._best_of, player.fit_hand
 
     def stage_name():
         names = [f.function for f in inspect.stack()[2:8]]
@@ -200,7 +206,7 @@ def _time_fit_stages(F) -> dict:
         e[1] += int(a[0].shape[0])
         return out
 
-    F._best_of, F.fit_hand = timed_best_of, timed_fit_hand
+    photo_fit._best_of, player.fit_hand = timed_best_of, timed_fit_hand
     return stages
 
 

@@ -167,3 +167,23 @@ def test_board_views_at_640x480():
             uv = small.project(paper, p_small)
             assert np.all((uv >= 0) & (uv < [640, 480]))
             np.testing.assert_allclose(p_small.tvec_mm, p_big.tvec_mm, rtol=1e-9)
+
+
+def test_scaled_to_same_aspect_and_refuses_other():
+    # Halving the resolution of a calibrated camera: a point projects to the
+    # same place of the resized image (pixel centres: (u + 0.5) s - 0.5).
+    cam = Camera(np.array([[800.0, 0, 319.5], [0, 810.0, 239.5], [0, 0, 1]]), np.array([-0.1, 0.02, 0, 0, 0]),
+                 (640, 480))
+    half = cam.scaled_to(320, 240)
+    assert half.image_size == (320, 240) and half.fx == pytest.approx(400.0) and half.fy == pytest.approx(405.0)
+    pts = np.array([[10.0, -20.0, 400.0], [-50.0, 30.0, 600.0]])
+    np.testing.assert_allclose(half.project(pts), (cam.project(pts) + 0.5) * 0.5 - 0.5, atol=1e-9)
+    assert cam.scaled_to(640, 480) is cam
+    with pytest.raises(InputError, match="aspect"):
+        cam.scaled_to(640, 640)
+    # the JAX form projects like OpenCV
+    from vpcalib.core._jax import jnp
+    from vpcalib.photos.camera_model import CameraModel, project_px
+
+    np.testing.assert_allclose(np.asarray(project_px(jnp.asarray(pts), CameraModel.from_camera(half))),
+                               half.project(pts), atol=1e-6)

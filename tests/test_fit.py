@@ -7,9 +7,11 @@ neck->camera pose, projected with distortion by OpenCV, plus 1 px noise.
 import numpy as np
 import pytest
 
+from vpcalib import measure as F
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.hand import forward_kinematics, hand_from_length
-from vpcalib.measure import fit as F
+from vpcalib.measure.residuals import robust_cost
+from vpcalib.photos.camera_model import CameraModel, project_px
 
 CHORDS = ("C", "G", "Am", "D", "E", "F", "A7", "Dm")
 NOISE_PX = 1.0
@@ -53,7 +55,7 @@ def truth(neck, paper_params, builtin_library):
 
 @pytest.fixture(scope="module")
 def camera():
-    return F.CameraModel.from_arrays(K, DIST)
+    return CameraModel.from_arrays(K, DIST)
 
 
 def _inputs(truth, neck=True, moved=None):
@@ -83,11 +85,11 @@ def test_projection_matches_opencv(camera):
     rng = np.random.default_rng(0)
     pts = rng.normal(0, 80, (50, 3)) + np.array([0, 0, 500.0])
     ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, DIST)
-    got = np.asarray(F.project_px(jnp.asarray(pts), camera))
+    got = np.asarray(project_px(jnp.asarray(pts), camera))
     assert np.max(np.abs(got - ref.reshape(-1, 2))) < 1e-6
     rational = np.array([0.1, -0.05, 0.001, 0.002, 0.01, 0.05, -0.01, 0.002])
     ref2, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, rational)
-    got2 = np.asarray(F.project_px(jnp.asarray(pts), F.CameraModel.from_arrays(K, rational)))
+    got2 = np.asarray(project_px(jnp.asarray(pts), CameraModel.from_arrays(K, rational)))
     assert np.max(np.abs(got2 - ref2.reshape(-1, 2))) < 1e-6
 
 
@@ -95,7 +97,7 @@ def test_cost_gradient_matches_finite_differences(truth, camera):
     p = _inputs(truth)[0]
     y = jnp.asarray(F.initial_guesses(p.observed_px, p.weight, truth["hand"], camera, p.r_nc, p.t_nc_mm)[0])
     opts = F.FitOptions()
-    vg = jax.jit(jax.value_and_grad(lambda yy: F._cost(yy, truth["hand"], p.obs(), camera, opts, True)))
+    vg = jax.jit(jax.value_and_grad(lambda yy: robust_cost(yy, truth["hand"], p.obs(), camera, opts, True)))
     _, g = vg(y)
     rng = np.random.default_rng(3)
     eps = 1e-6

@@ -133,9 +133,10 @@ def test_one_wrong_landmark_per_shot(run):
     # the true neck poses: all-DOF RMS < 4 deg. Which landmark is moved matters (a
     # fingertip seen in one view only carries its DIP alone), so three random
     # draws per shot.
-    from vpcalib.measure import fit as F
+    from vpcalib import measure as F
+    from vpcalib.photos.camera_model import CameraModel
 
-    cam = F.CameraModel.from_arrays(run["camera"].K, run["camera"].dist)
+    cam = CameraModel.from_camera(run["camera"])
     hand = HandGeometry.from_json(run["doc"]["hand"])
     rng = np.random.default_rng(2)
     inputs, moved, photos = [], [], []

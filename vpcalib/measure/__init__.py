@@ -1,30 +1,34 @@
 """The measurement stage: photos -> per-photo joint angles.
 
-* ``fit``     the per-photo kinematic fit (landmarks -> angles and palm pose)
-* ``folder``  a folder of photos -> ``measurements.json`` (``measure_folder``)
+* ``options``    the fit's hyperparameters (``FitOptions``)
+* ``inputs``     one photo's landmarks and neck pose (``PhotoInput``, ``PhotoObs``)
+* ``residuals``  model landmarks, pixel errors, robust loss, priors
+* ``starts``     starting points (PnP palm poses)
+* ``photo_fit``  the per-photo kinematic fit (``fit_photos``, ``fit_many``)
+* ``hand_fit``   segment lengths jointly over photos (``fit_hand``)
+* ``player``     all photos of one player (``fit_player``)
+* ``folder``     a folder of photos -> ``measurements.json`` (``measure_folder``)
 """
 from vpcalib.core._lazy import attach as _attach
 
 _EXPORTS = {
-    "CameraModel": "fit",
-    "FitOptions": "fit",
-    "HandFit": "fit",
-    "PhotoFit": "fit",
-    "PhotoInput": "fit",
-    "PhotoObs": "fit",
-    "PlayerFit": "fit",
-    "check_input": "fit",
-    "fit_hand": "fit",
-    "fit_many": "fit",
-    "fit_photos": "fit",
-    "fit_player": "fit",
-    "initial_guesses": "fit",
-    "inlier_rms_px": "fit",
-    "landmarks_camera": "fit",
-    "multiview_guesses": "fit",
-    "palm_pose_from_camera": "fit",
-    "project_px": "fit",
-    "scaled_hand": "fit",
+    "FitOptions": "options",
+    "PhotoInput": "inputs",
+    "PhotoObs": "inputs",
+    "check_input": "inputs",
+    "landmarks_camera": "residuals",
+    "scaled_hand": "residuals",
+    "initial_guesses": "starts",
+    "multiview_guesses": "starts",
+    "palm_pose_from_camera": "starts",
+    "PhotoFit": "photo_fit",
+    "fit_many": "photo_fit",
+    "fit_photos": "photo_fit",
+    "inlier_rms_px": "photo_fit",
+    "HandFit": "hand_fit",
+    "fit_hand": "hand_fit",
+    "PlayerFit": "player",
+    "fit_player": "player",
     "MeasureOptions": "folder",
     "format_summary": "folder",
     "measure_folder": "folder",

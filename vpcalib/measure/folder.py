@@ -10,7 +10,7 @@ For each photo in a folder:
 3. the 21 landmarks: an annotation (``<photo stem>.json`` COCO keypoints or
    ``<photo stem>.csv`` next to the photo, or a folder-wide ``annotations.json``
    / ``annotations.csv``), else the coloured markers (:mod:`vpcalib.photos.landmarks`);
-4. the fit (:mod:`vpcalib.measure.fit`): segment lengths jointly over all photos, then
+4. the fit (:mod:`vpcalib.measure.player`): segment lengths jointly over all photos, then
    each photo's angles, palm pose and covariance;
 5. each fingertip's string and fret, checked against the chord label.
 
@@ -49,8 +49,11 @@ from vpcalib.core.hand import (
 )
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.measure import fit as F
+from vpcalib.measure.inputs import PhotoInput
+from vpcalib.measure.options import FitOptions
+from vpcalib.measure.player import PlayerFit, fit_player
 from vpcalib.photos.camera import list_images
+from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_pose_from_markers, neck_to_string_fret
 
@@ -311,13 +314,13 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), "
                      f"neck {'found' if ph.neck else 'not found'}")
 
-    cam = F.CameraModel.from_arrays(camera.K, camera.dist)
-    opts = F.FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
-                        warmup_scale_px=8.0 * options.sigma_px)
+    cam = CameraModel.from_camera(camera)
+    opts = FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
+                      warmup_scale_px=8.0 * options.sigma_px)
     n_images = sum(1 for ph in photos if ph.status == "ok")
     photos = _group_views(photos)
     todo = [ph for ph in photos if ph.status == "ok"]
-    inputs = [_photo_input(F, ph, [v.landmarks for v in ph.views], neck) for ph in todo]
+    inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo]
     # Alternative landmark sets where a lone marker's joint level is ambiguous:
     # every combination of swaps over the ambiguous fingers (at most 3 fingers;
     # 2 per view of a multi-view shot), one view at a time.
@@ -330,12 +333,12 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             lms += [(v, view.landmarks.swapped(c)) for r in range(1, len(amb) + 1)
                     for c in itertools.combinations(amb, r)]
         alt_lms.append(lms)
-        alternatives.append([_photo_input(F, ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
+        alternatives.append([_photo_input(ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
                                           neck) for v, l in lms])
     hand0 = hand_from_length(options.hand_length_mm)
     t0 = time.perf_counter()
-    pf = F.fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
-                      alternatives=alternatives) if inputs else F.PlayerFit(hand0, [], None, "no photo to fit")
+    pf = fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
+                    alternatives=alternatives) if inputs else PlayerFit(hand0, [], None, "no photo to fit")
     for ph, lms, c in zip(todo, alt_lms, pf.chosen or []):
         if c >= 0:
             v, new = lms[c]
@@ -376,7 +379,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             "photos": out_photos}
 
 
-def _photo_input(F, ph: _Photo, lms: list, neck):
+def _photo_input(ph: _Photo, lms: list, neck):
     """The fit input of a shot: its views' landmarks ``lms`` and neck poses."""
     press = None
     if ph.analysis is not None and ph.neck is not None:
@@ -386,10 +389,10 @@ def _photo_input(F, ph: _Photo, lms: list, neck):
         r = t = None
         if ph.neck is not None:
             r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
-        return F.PhotoInput(lms[0].xy_px, lms[0].weight, r, t, press, z)
-    return F.PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
-                        np.stack([v.neck.pose.R for v in ph.views]),
-                        np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
+        return PhotoInput(lms[0].xy_px, lms[0].weight, r, t, press, z)
+    return PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
+                      np.stack([v.neck.pose.R for v in ph.views]),
+                      np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
 
 
 def _failed(ph: _Photo) -> dict:

@@ -1,6 +1,7 @@
 """Photos: cameras, boards, markers, landmarks, neck poses, synthetic renders.
 
-* ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration
+* ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration;
+                 ``camera_model`` its JAX form for the fit
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
 * ``neck_pose``  the neck's pose from ArUco strips or marked points
@@ -17,6 +18,9 @@ _EXPORTS = {
     "write_printables": "board",
     "Calibration": "camera",
     "Camera": "camera",
+    "PosedCamera": "camera",
+    "CameraModel": "camera_model",
+    "project_px": "camera_model",
     "Pose": "camera",
     "ViewResult": "camera",
     "calibrate_charuco": "camera",

@@ -1,5 +1,11 @@
 """Camera model (OpenCV pinhole + distortion), rigid poses, ChArUco calibration.
 
+The one camera model of the project: :class:`Camera` (intrinsics, distortion,
+image size; camera.json I/O; :meth:`Camera.scaled_to` another resolution),
+:class:`PosedCamera` (a camera with a neck->camera pose: the renderer's view)
+and, for the fit, its JAX form :class:`vpcalib.photos.camera_model.CameraModel`
+(``CameraModel.from_camera``).
+
 Conventions: pixel coordinates are OpenCV (x right, y down, origin at the
 centre of the top-left pixel); a pose maps neck (or board) frame points to the
 camera frame, ``X_cam = R @ X + t`` with t in mm; distortion is OpenCV's
@@ -161,6 +167,45 @@ class Camera:
     def cy(self) -> float:
         return float(self.K[1, 2])
 
+    def scaled_to(self, width_px: int, height_px: int) -> "Camera":
+        """The same camera at another resolution (fx, fy, cx, cy scaled; distortion kept).
+
+        A photo taken at another resolution of the same sensor (a phone's
+        smaller image setting, a video frame) is the calibrated image resized:
+        intrinsics scale by ``width_px / image_size[0]``. Pixel centres are
+        OpenCV's (origin at the centre of the top-left pixel), so ``c' =
+        (c + 0.5) s - 0.5``.
+
+        Raises
+        ------
+        InputError
+            When the aspect ratio differs (a crop or another camera: the
+            calibration does not carry over).
+        """
+        w0, h0 = self.image_size
+        w, h = int(width_px), int(height_px)
+        if w <= 0 or h <= 0:
+            raise InputError(f"image size {w}x{h} px is not positive", field="image_size")
+        if (w, h) == (w0, h0):
+            return self
+        sx, sy = w / w0, h / h0
+        # one pixel of rounding on either side is the same aspect
+        if abs(sx - sy) > 1.0 / min(w0, h0) + 1.0 / min(w, h):
+            raise InputError(f"photo is {w}x{h} px (aspect {w / h:.4f}) but the camera was calibrated at "
+                             f"{w0}x{h0} px (aspect {w0 / h0:.4f}): a different aspect ratio is a crop or "
+                             f"another camera, its calibration does not carry over",
+                             field="image_size", fix="calibrate this camera at this resolution "
+                             "(vpcalib camera), or measure without --camera")
+        K = self.K.copy()
+        K[0, 0] *= sx
+        K[0, 1] *= sx
+        K[1, 1] *= sy
+        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+        info = dict(self.info)
+        info["scaled_from"] = [int(w0), int(h0)]
+        return Camera(K, self.dist, (w, h), info)
+
     def project(self, points_mm, pose: Pose | None = None) -> np.ndarray:
         """Project 3D points to pixels (with distortion).
 
@@ -204,6 +249,67 @@ class Camera:
     def from_json(cls, d: dict) -> "Camera":
         info = {k: v for k, v in d.items() if k not in ("format", "version", "image_size", "K", "dist")}
         return cls(np.asarray(d["K"], float), np.asarray(d["dist"], float), tuple(d["image_size"]), info)
+
+
+@dataclass(frozen=True)
+class PosedCamera:
+    """A :class:`Camera` placed in the neck frame: ``x_cam = R x_neck + t`` (the renderer's view).
+
+    Attributes
+    ----------
+    camera : Camera
+        Intrinsics and image size (the renderer ignores distortion; its
+        cameras have none).
+    R : (3, 3) ndarray
+        Neck-to-camera rotation (rows: camera x right, y down, z forward).
+    t : (3,) ndarray
+        Neck-to-camera translation, mm.
+    """
+
+    camera: Camera
+    R: np.ndarray
+    t: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "R", np.asarray(self.R, float).reshape(3, 3))
+        object.__setattr__(self, "t", np.asarray(self.t, float).reshape(3))
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.camera.K
+
+    @property
+    def width_px(self) -> int:
+        return int(self.camera.image_size[0])
+
+    @property
+    def height_px(self) -> int:
+        return int(self.camera.image_size[1])
+
+    @property
+    def pose(self) -> Pose:
+        return Pose.from_Rt(self.R, self.t)
+
+    @property
+    def centre_mm(self) -> np.ndarray:
+        """Camera centre in the neck frame, mm."""
+        return -self.R.T @ self.t
+
+    def to_camera(self, points_mm) -> np.ndarray:
+        """Neck-frame points (..., 3) -> camera-frame points (..., 3), mm."""
+        return np.asarray(points_mm, dtype=float) @ self.R.T + self.t
+
+    def project(self, points_mm) -> tuple[np.ndarray, np.ndarray]:
+        """Pinhole pixel coordinates (..., 2) (OpenCV x right, y down) and depth (...,) mm
+        of neck-frame points (no distortion: vectorised numpy for the renderer)."""
+        pc = self.to_camera(points_mm)
+        z = pc[..., 2]
+        uv = pc[..., :2] / z[..., None] * np.array([self.K[0, 0], self.K[1, 1]]) + self.K[:2, 2]
+        return uv, z
+
+    def to_json(self) -> dict:
+        return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(),
+                "width_px": self.width_px, "height_px": self.height_px}
 
 
 def read_camera(path) -> Camera:

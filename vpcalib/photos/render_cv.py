@@ -17,8 +17,8 @@ sorted far to near. A bone belongs to the side its axis midpoint is on; so
 the palm and a thumb behind the neck are hidden by the board, fingers over it
 are not.
 
-Camera: OpenCV pinhole (x right, y down, z forward), no distortion, in the
-neck frame (mm). :func:`look_at` builds one; :func:`default_camera` frames the
+Camera: a :class:`vpcalib.photos.camera.PosedCamera` (OpenCV pinhole, x right,
+y down, z forward, no distortion, in the neck frame, mm). :func:`look_at` builds one; :func:`default_camera` frames the
 hand and the frets it plays from an audience-like view (6th string at the top).
 """
 from __future__ import annotations
@@ -34,6 +34,7 @@ import numpy as np
 
 from vpcalib.core.io import publish
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.photos.camera import Camera, PosedCamera
 from vpcalib.photos.camera import look_at as camera_look_at
 
 #: Bones drawn as cylinders: (landmark from, landmark to), MediaPipe indices.
@@ -54,50 +55,8 @@ BONE_RADII_MM = np.array(
 PALM_TRIANGLES = ((0, 1, 5), (0, 5, 9), (0, 9, 13), (0, 13, 17))
 
 
-@dataclass(frozen=True)
-class Camera:
-    """A pinhole camera in the neck frame.
-
-    Attributes
-    ----------
-    K : (3, 3) array
-        Intrinsics, pixels.
-    R : (3, 3) array
-        Neck-to-camera rotation (rows: camera x right, y down, z forward).
-    t : (3,) array
-        Neck-to-camera translation, mm: x_cam = R x_neck + t.
-    width_px, height_px : int
-    """
-
-    K: np.ndarray
-    R: np.ndarray
-    t: np.ndarray
-    width_px: int = 640
-    height_px: int = 480
-
-    @property
-    def centre_mm(self) -> np.ndarray:
-        """Camera centre in the neck frame, mm."""
-        return -self.R.T @ self.t
-
-    def to_camera(self, points_mm) -> np.ndarray:
-        """Neck-frame points (..., 3) -> camera-frame points (..., 3), mm."""
-        return np.asarray(points_mm, dtype=float) @ self.R.T + self.t
-
-    def project(self, points_mm) -> tuple[np.ndarray, np.ndarray]:
-        """Pixel coordinates (..., 2) (u right, v down) and depth (...,) in mm."""
-        pc = self.to_camera(points_mm)
-        z = pc[..., 2]
-        uv = pc[..., :2] / z[..., None] * np.array([self.K[0, 0], self.K[1, 1]]) + self.K[:2, 2]
-        return uv, z
-
-    def to_json(self) -> dict:
-        return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(),
-                "width_px": self.width_px, "height_px": self.height_px}
-
-
 def look_at(eye_mm, target_mm, up=(0.0, -1.0, 0.0), fov_deg: float = 40.0,
-            width_px: int = 640, height_px: int = 480) -> Camera:
+            width_px: int = 640, height_px: int = 480) -> PosedCamera:
     """A camera at ``eye_mm`` looking at ``target_mm`` (neck frame, mm).
 
     ``up`` is the neck-frame direction that appears upwards (default −y: the
@@ -107,7 +66,7 @@ def look_at(eye_mm, target_mm, up=(0.0, -1.0, 0.0), fov_deg: float = 40.0,
     pose = camera_look_at(eye_mm, target_mm, down=-np.asarray(up, dtype=float))
     f = 0.5 * width_px / np.tan(np.radians(fov_deg) / 2)
     K = np.array([[f, 0, (width_px - 1) / 2], [0, f, (height_px - 1) / 2], [0, 0, 1.0]])
-    return Camera(K=K, R=pose.R, t=np.asarray(pose.tvec_mm), width_px=int(width_px), height_px=int(height_px))
+    return PosedCamera(Camera(K, np.zeros(5), (int(width_px), int(height_px))), pose.R, np.asarray(pose.tvec_mm))
 
 
 #: Default viewing direction (neck frame, from the target towards the eye):
@@ -116,7 +75,7 @@ DEFAULT_VIEW = (-0.1, 0.3, 1.0)
 
 
 def default_camera(landmarks_mm, neck: NeckGeometry | None = None, width_px: int = 640,
-                   height_px: int = 480, view=DEFAULT_VIEW, fov_deg: float = 40.0) -> Camera:
+                   height_px: int = 480, view=DEFAULT_VIEW, fov_deg: float = 40.0) -> PosedCamera:
     """A camera that frames every landmark of ``landmarks_mm`` (..., 21, 3) and
     the board under them, viewed from direction ``view`` (neck frame)."""
     neck = NeckGeometry() if neck is None else neck
@@ -288,7 +247,7 @@ class Renderer:
 
     Parameters
     ----------
-    camera : Camera
+    camera : vpcalib.photos.camera.PosedCamera
     neck : NeckGeometry
     style : Style
     hand_scale : float
@@ -297,7 +256,7 @@ class Renderer:
         Frets drawn (the board extends a little beyond the last one).
     """
 
-    camera: Camera
+    camera: PosedCamera
     neck: NeckGeometry = field(default_factory=NeckGeometry)
     style: Style = field(default_factory=Style)
     hand_scale: float = 1.0

@@ -1,0 +1,157 @@
+"""Segment lengths: the hand fitted jointly with every photo's pose (:func:`fit_hand`).
+
+One reprojection cannot tell a big hand far away from a small one near; the
+pressed fingertips touching the string plane give the scale. :func:`fit_hand`
+fits ``h = (log s, log f_0..f_4)`` (global scale of the hand and a factor per
+finger on its three segments) jointly with every photo's pose, by LM on the
+block-arrow normal equations (Schur complement onto ``h``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.energy import N_UNKNOWNS
+from vpcalib.core.hand import HandGeometry
+from vpcalib.core.solve import box_bounds
+from vpcalib.measure.inputs import PhotoObs
+from vpcalib.measure.options import FitOptions
+from vpcalib.measure.residuals import pixel_errors as _pixel_errors
+from vpcalib.measure.residuals import robust_cost as _cost
+from vpcalib.measure.residuals import robust_loss as _robust
+from vpcalib.measure.residuals import scaled_hand
+from vpcalib.measure.residuals import weighted_residuals as _weighted_residuals
+from vpcalib.photos.camera_model import CameraModel
+
+#: Hand-shape unknowns of :func:`fit_hand`: log global scale, log factor per finger.
+N_HAND = 6
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class HandFit:
+    """Result of :func:`fit_hand`.
+
+    Attributes
+    ----------
+    hand : HandGeometry        the fitted hand
+    log_scale : ()             log of the global scale against the starting hand
+    log_finger : (5,)          log per-finger segment factors (thumb..little)
+    y : (N, 26)                every photo's unknowns at the joint optimum
+    cost : ()                  final total cost
+    n_steps : () int
+    converged : () bool
+    """
+
+    hand: HandGeometry
+    log_scale: jax.Array
+    log_finger: jax.Array
+    y: jax.Array
+    cost: jax.Array
+    n_steps: jax.Array
+    converged: jax.Array
+
+
+def _hand_prior(h, opts: FitOptions):
+    return h[1:] / opts.finger_factor_sigma
+
+
+def _lin_joint(y, h, hand0, obs, camera, opts):
+    """Per-photo pieces of the joint normal equations at (y, h)."""
+    hand = scaled_hand(hand0, h)
+    e = _pixel_errors(y, hand, obs, camera, opts)
+    _, w, _ = _robust(e, obs.visible, opts)
+    w = jax.lax.stop_gradient(w)
+
+    def res(yy, hh):
+        return _weighted_residuals(yy, scaled_hand(hand0, hh), obs, camera, opts, w, True)
+
+    r = res(y, h)
+    jy, jh = jax.jacfwd(res, argnums=(0, 1))(y, h)
+    return jy.T @ r, jh.T @ r, jy.T @ jy, jy.T @ jh, jh.T @ jh
+
+
+@partial(jax.jit, static_argnames=("opts",))
+def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraModel,
+             opts: FitOptions = FitOptions(), h0=None) -> HandFit:
+    """Fit the segment lengths jointly with every photo's angles and palm pose.
+
+    Parameters
+    ----------
+    y0 : (N, 26) array
+        Per-photo starting points (the per-photo fits with ``hand0``).
+    obs : PhotoObs
+        Leading axis N; ``press`` and ``board_z_mm`` must be set (the scale
+        of the hand comes from pressed fingertips lying on the string plane,
+        so at least one photo needs a pressing finger and a known neck).
+    hand0 : HandGeometry
+        Starting hand; the result is ``scaled_hand(hand0, h)``.
+    camera : CameraModel
+    opts : FitOptions
+    h0 : (6,) array, optional
+        Starting (log scale, log finger factors); default zeros.
+
+    Returns
+    -------
+    HandFit
+    """
+    lo, hi = box_bounds()
+    h0 = jnp.zeros(N_HAND) if h0 is None else jnp.asarray(h0)
+
+    def total_cost(y, h):
+        hand = scaled_hand(hand0, h)
+        per = jax.vmap(lambda yy, o: _cost(yy, hand, o, camera, opts, True))(y, obs)
+        return jnp.sum(per) + jnp.sum(_hand_prior(h, opts) ** 2)
+
+    def body(state):
+        y, h, c, lam, k, _ = state
+        gy, gh, hyy, hyh, hhh = jax.vmap(lambda yy, o: _lin_joint(yy, h, hand0, o, camera, opts))(y, obs)
+        jp = jax.jacfwd(lambda hh: _hand_prior(hh, opts))(h)
+        gh_t = jnp.sum(gh, axis=0) + jp.T @ _hand_prior(h, opts)
+        hhh_t = jnp.sum(hhh, axis=0) + jp.T @ jp
+        dy_diag = jnp.abs(jnp.diagonal(hyy, axis1=1, axis2=2))
+        damp_y = lam * jnp.maximum(dy_diag, 1e-9 * (1.0 + jnp.max(dy_diag, axis=1, keepdims=True)))
+        dh_diag = jnp.abs(jnp.diag(hhh_t))
+        damp_h = lam * jnp.maximum(dh_diag, 1e-9 * (1.0 + jnp.max(dh_diag)))
+        at_lo, at_hi = y <= lo, y >= hi
+
+        def schur(active):
+            free = ~active                                           # (N, 26)
+            ff = free[:, :, None] & free[:, None, :]
+            eye = jnp.eye(N_UNKNOWNS)
+            a_mat = jnp.where(ff, hyy, 0.0) + eye * jnp.where(free, damp_y, 1.0)[:, None, :]
+            b_mat = jnp.where(free[:, :, None], hyh, 0.0)           # (N, 26, 6)
+            g_y = jnp.where(free, gy, 0.0)
+            chol = jnp.linalg.cholesky(a_mat)
+            solve = jax.vmap(lambda L, b: jax.scipy.linalg.cho_solve((L, True), b))
+            ainv_b = solve(chol, b_mat)
+            ainv_g = solve(chol, g_y)
+            s_mat = hhh_t + jnp.diag(damp_h) - jnp.einsum("nij,nik->jk", b_mat, ainv_b)
+            rhs = -gh_t + jnp.einsum("nij,ni->j", b_mat, ainv_g)
+            dh = jnp.linalg.solve(s_mat, rhs)
+            dy = -ainv_g - jnp.einsum("nij,j->ni", ainv_b, dh)
+            return dy, dh
+
+        active = (at_lo & (gy > 0)) | (at_hi & (gy < 0))
+        dy, dh = schur(active)
+        active = active | (at_lo & (dy < 0)) | (at_hi & (dy > 0))
+        dy, dh = schur(active)
+        y_t = jnp.clip(y + dy, lo, hi)
+        h_t = h + dh
+        c_t = total_cost(y_t, h_t)
+        accept = jnp.isfinite(c_t) & (c_t < c)
+        small = accept & (c - c_t <= opts.rtol * jnp.maximum(c, 1e-300))
+        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
+        done = small | (lam_new > 1e12)
+        return (jnp.where(accept, y_t, y), jnp.where(accept, h_t, h), jnp.where(accept, c_t, c),
+                lam_new, k + 1, done)
+
+    def cond(state):
+        return (~state[5]) & (state[4] < opts.max_steps_hand)
+
+    c0 = total_cost(y0, h0)
+    init = (y0, h0, c0, jnp.asarray(opts.lambda_init), jnp.asarray(0), jnp.asarray(False))
+    y, h, c, _, k, done = jax.lax.while_loop(cond, body, init)
+    return HandFit(hand=scaled_hand(hand0, h), log_scale=h[0], log_finger=h[1:], y=y, cost=c,
+                   n_steps=k, converged=done)

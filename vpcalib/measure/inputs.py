@@ -1,0 +1,120 @@
+"""What the fit is given: one photo's landmarks and neck pose (:class:`PhotoInput`,
+numpy) and its array form under jit (:class:`PhotoObs`, a pytree)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.hand import N_LANDMARKS
+
+#: Fewest landmarks a photo needs.
+MIN_LANDMARKS = 6
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PhotoObs:
+    """What one photo (one hand pose, seen in V views) says (a pytree; a batch adds a
+    leading axis).
+
+    Attributes
+    ----------
+    observed_px : (V, 21, 2) array  landmark positions per view, OpenCV (x, y) px (anything where
+                                    not visible)
+    visible : (V, 21) array         fit weight, > 0 where the landmark was seen/marked, else 0.0
+    r_nc : (V, 3, 3) array          neck->camera rotation per view (identity when no neck)
+    t_nc_mm : (V, 3) array          neck->camera translation, mm: X_cam = r_nc X_neck + t_nc
+    press : (5,) array            1.0 for fingers the labelled chord presses with (hand fit only)
+    board_z_mm : () array         z of the string plane in the neck frame, mm
+    """
+
+    observed_px: jax.Array
+    visible: jax.Array
+    r_nc: jax.Array
+    t_nc_mm: jax.Array
+    press: jax.Array
+    board_z_mm: jax.Array
+
+
+@dataclass(frozen=True)
+class PhotoInput:
+    """One photo's data for :func:`fit_many` (numpy; pixel coordinates OpenCV (x, y)).
+
+    One hand pose seen in one view, or in V views at once (a camera rig: each
+    view with its own neck->camera pose, all fitted with the same angles and
+    palm pose): then every array below gains a leading view axis V.
+
+    Attributes
+    ----------
+    observed_px : (21, 2) or (V, 21, 2) ndarray   landmark positions, px (NaN where missing)
+    weight : (21,) or (V, 21) ndarray             fit weight per landmark, 0 where missing
+    r_nc : (3, 3) or (V, 3, 3) ndarray or None    neck->camera rotation; None when no neck is
+                                                  known (single view only)
+    t_nc_mm : (3,) or (V, 3) ndarray or None      neck->camera translation, mm
+    press : (5,) ndarray            fingers the labelled chord presses with (1.0), for the hand fit
+    board_z_mm : float              string-plane height in the neck frame, mm
+    """
+
+    observed_px: np.ndarray
+    weight: np.ndarray
+    r_nc: np.ndarray | None = None
+    t_nc_mm: np.ndarray | None = None
+    press: np.ndarray = None
+    board_z_mm: float = 0.0
+
+    @property
+    def neck_known(self) -> bool:
+        return self.r_nc is not None
+
+    @property
+    def n_views(self) -> int:
+        return 1 if np.ndim(self.weight) == 1 else int(np.shape(self.weight)[0])
+
+    def view(self, v: int) -> PhotoInput:
+        """View ``v`` alone, as a single-view input."""
+        if np.ndim(self.weight) == 1:
+            return self
+        return replace(self, observed_px=np.asarray(self.observed_px)[v], weight=np.asarray(self.weight)[v],
+                       r_nc=None if self.r_nc is None else np.asarray(self.r_nc)[v],
+                       t_nc_mm=None if self.t_nc_mm is None else np.asarray(self.t_nc_mm)[v])
+
+    def obs(self, n_views: int | None = None) -> PhotoObs:
+        """As a :class:`PhotoObs` with ``n_views`` views (default its own; extra views
+        are padding: nothing visible)."""
+        v_own = self.n_views
+        n_views = v_own if n_views is None else int(n_views)
+        w = np.zeros((n_views, N_LANDMARKS))
+        w[:v_own] = np.reshape(np.asarray(self.weight, float), (v_own, N_LANDMARKS))
+        xy = np.zeros((n_views, N_LANDMARKS, 2))
+        xy[:v_own] = np.reshape(np.nan_to_num(np.asarray(self.observed_px, float)), (v_own, N_LANDMARKS, 2))
+        xy = np.where(w[..., None] > 0, xy, 0.0)
+        r = np.broadcast_to(np.eye(3), (n_views, 3, 3)).copy()
+        t = np.broadcast_to(np.array([0.0, 0.0, 1000.0]), (n_views, 3)).copy()   # padding: in front
+        if self.r_nc is not None:
+            r[:v_own] = np.reshape(np.asarray(self.r_nc, float), (v_own, 3, 3))
+            t[:v_own] = np.reshape(np.asarray(self.t_nc_mm, float), (v_own, 3))
+        else:
+            t[:v_own] = 0.0
+        return PhotoObs(observed_px=jnp.asarray(xy), visible=jnp.asarray(w), r_nc=jnp.asarray(r),
+                        t_nc_mm=jnp.asarray(t),
+                        press=jnp.asarray(np.zeros(5) if self.press is None else self.press, dtype=float),
+                        board_z_mm=jnp.asarray(float(self.board_z_mm)))
+
+
+def check_input(p: PhotoInput) -> str:
+    """Why a photo cannot be fitted ('' when it can)."""
+    w = np.asarray(p.weight)
+    n = int(np.sum(w > 0))
+    if n == 0:
+        return "no hand landmarks found (no hand in the photo, or no markers on it)"
+    if n < MIN_LANDMARKS:
+        return f"only {n} hand landmarks found (need at least {MIN_LANDMARKS})"
+    return ""
+
+
+def stack_obs(items):
+    """Stack pytrees (PhotoObs, PhotoFit) along a new leading axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
+

@@ -1,0 +1,61 @@
+"""Hyperparameters of the per-photo reprojection fit (:class:`FitOptions`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Hyperparameters of the reprojection fit (hashable, static under jit).
+
+    Attributes
+    ----------
+    sigma_px : float
+        Assumed landmark noise (px, 1 sigma): the unit of the residuals and
+        the floor of the reported uncertainty.
+    loss : str
+        ``"geman_mcclure"`` (default: rho = c^2 s / (c^2 + s), bounded, so a
+        wrong landmark is dropped rather than bent towards) or ``"cauchy"``.
+    robust_scale_px : float
+        Scale c (px) of the loss: a landmark off by much more than this
+        counts little.
+    warmup_scale_px : float
+        Each photo is first fitted with a Cauchy loss of this scale (convex
+        enough to pull in from the PnP start), then with ``loss``.
+    prior_sigma : float
+        Weak Gaussian prior on each normalised angle around 0.5 (normalised
+        units); it only matters for DOFs the photo does not show.
+    coupling_sigma : float
+        Sigma of the soft coupling of each finger's distal flexion to the one
+        before it (a_i3 - a_i2, normalised): anatomically DIP follows PIP
+        (thumb IP follows MCP). Negligible when the fingertip is seen (a
+        tip pins a_i3 to ~0.02); it keeps a_i3 sensible when the tip is
+        hidden or rejected, and the covariance then says so.
+    contact_sigma_mm : float
+        How closely a pressing fingertip lies on the string plane (mm), used
+        by :func:`fit_hand` to fix the scale of the hand.
+    finger_factor_sigma : float
+        Prior sigma of log per-finger length factors in :func:`fit_hand`.
+    max_steps : int
+        LM iteration cap per photo and stage (warm-up, final); a vmapped
+        batch runs until its slowest start stops, so a poor start is cut
+        off here rather than holding up the batch.
+    max_steps_hand : int
+        LM iteration cap of the joint hand fit.
+    rtol, gtol, lambda_init : float
+        Stopping tests and initial damping, as in :class:`vpcalib.core.solve.LevenbergMarquardt`.
+    """
+
+    sigma_px: float = 1.0
+    loss: str = "geman_mcclure"
+    robust_scale_px: float = 2.5
+    warmup_scale_px: float = 8.0
+    prior_sigma: float = 1.0
+    coupling_sigma: float = 0.25
+    contact_sigma_mm: float = 1.5
+    finger_factor_sigma: float = 0.1
+    max_steps: int = 40
+    max_steps_hand: int = 60
+    rtol: float = 1e-9
+    gtol: float = 1e-8
+    lambda_init: float = 1e-3

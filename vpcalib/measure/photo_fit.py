@@ -1,0 +1,316 @@
+"""Per-photo fit: joint angles and palm pose from 2D landmarks (DESIGN §5).
+
+For one photo, the unknowns are ``y = pack(a, palm)`` (26,): the 20 normalised
+angles (box [0, 1]) and the core palm pose. The model landmarks are the core's
+:func:`vpcalib.core.hand.forward_kinematics` in the *neck* frame, moved to the
+camera by the photo's known neck->camera pose (``X_cam = R X_neck + t``) and
+projected through an OpenCV pinhole with distortion. Where no neck is in view,
+pass the identity pose: the "neck frame" is then the camera frame and the palm
+pose is in camera coordinates. A photo may also be several views of one hand
+pose (a camera rig), each with its own neck->camera pose: the residuals of all
+views are summed, with one ``y``.
+
+The cost is :mod:`vpcalib.measure.residuals`'s, minimised by a box-projected Levenberg-Marquardt with iteratively re-weighted
+Gauss-Newton steps (weights ``rho'(s_k)``), after a warm-up with the convex-ish
+Cauchy loss ``c^2 log(1 + s/c^2)`` at a wider scale; the same active-set
+scheme as :mod:`vpcalib.core.solve` (whose solver is specific to the energy, so a
+reprojection version lives here). Batched over photos and starting points with
+``vmap``: one compiled call.
+
+Segment lengths: :mod:`vpcalib.measure.hand_fit`; starting points:
+:mod:`vpcalib.measure.starts`; a player's photos: :mod:`vpcalib.measure.player`.
+
+Pixel coordinates are OpenCV (x, y): x to the right, y down, origin at the
+centre of the top-left pixel.
+
+Covariance: ``cov(y) = s^2 H^-1`` with ``H`` the Gauss-Newton matrix at the
+optimum (robust weights included, prior included) and ``s^2 = max(1,
+chi^2 / dof)`` so that a fit worse than ``sigma_px`` widens its own errors.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from functools import partial
+
+import numpy as np
+
+from vpcalib.core._jax import jax, jnp
+from vpcalib.core.batch import bucket_size, pad_rows
+from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, unpack
+from vpcalib.core.hand import HandGeometry
+from vpcalib.core.lm import box_lm
+from vpcalib.core.solve import box_bounds
+from vpcalib.measure.inputs import PhotoObs, check_input, stack_obs
+from vpcalib.measure.options import FitOptions
+from vpcalib.measure.residuals import (
+    landmarks_camera,
+    loss_params,
+    pixel_errors,
+    robust_cost,
+    robust_loss,
+    weighted_residuals,
+)
+from vpcalib.measure.starts import multiview_guesses
+from vpcalib.photos.camera_model import CameraModel, project_px
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PhotoFit:
+    """Result of the fit of one photo (a batch adds a leading axis).
+
+    Attributes
+    ----------
+    y : (26,) array                 pack(a, palm)
+    a : (5, 4) array                normalised angles
+    palm : (6,) array               palm pose (neck frame, or camera frame without neck)
+    landmarks_mm : (21, 3) array    fitted landmarks in the neck (or camera) frame, mm
+    landmarks_cam_mm : (V, 21, 3)   the same in each view's camera frame, mm
+    landmarks_px : (V, 21, 2)       their projections, OpenCV (x, y) px
+    residuals_px : (V, 21)          |projection - observed| per landmark, px (0 where not visible)
+    weights : (V, 21)               final robust weight per landmark (0 where not visible)
+    reproj_rms_px : ()              RMS of residuals over visible landmarks of all views, px
+
+    :func:`fit_many` drops the view axis V for a single-view :class:`PhotoInput`.
+    cov : (26, 26)                  covariance of y (normalised angles, mm, rad)
+    cost : ()                       final robust cost
+    converged : () bool
+    n_steps : () int
+    """
+
+    y: jax.Array
+    a: jax.Array
+    palm: jax.Array
+    landmarks_mm: jax.Array
+    landmarks_cam_mm: jax.Array
+    landmarks_px: jax.Array
+    residuals_px: jax.Array
+    weights: jax.Array
+    reproj_rms_px: jax.Array
+    cov: jax.Array
+    cost: jax.Array
+    converged: jax.Array
+    n_steps: jax.Array
+
+    @property
+    def a_cov(self):
+        """(20, 20) covariance of a.ravel() (normalised units)."""
+        return self.cov[..., :N_ANGLES, :N_ANGLES]
+
+    @property
+    def palm_cov(self):
+        """(6, 6) covariance of the palm pose (mm, rad)."""
+        return self.cov[..., N_ANGLES:, N_ANGLES:]
+
+
+def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None):
+    lo, hi = box_bounds()
+    loss = loss_params(opts) if loss is None else loss
+
+    def linearise(y):
+        # IRLS: robust weights from the current errors, held fixed for the step.
+        e = pixel_errors(y, hand, obs, camera, opts)
+        _, w, _ = robust_loss(e, obs.visible, opts, loss)
+        w = jax.lax.stop_gradient(w)
+        jac = jax.jacfwd(lambda yy: weighted_residuals(yy, hand, obs, camera, opts, w, contact))(y)
+        r = weighted_residuals(y, hand, obs, camera, opts, w, contact)
+        return jac.T @ r, jac.T @ jac
+
+    res = box_lm(linearise, lambda y: robust_cost(y, hand, obs, camera, opts, contact, loss), y0, lo, hi,
+                 max_steps=opts.max_steps, rtol=opts.rtol, gtol=opts.gtol,
+                 lambda_init=opts.lambda_init)
+    return res.y, res.cost, res.n_steps, res.converged
+
+
+def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions) -> PhotoFit:
+    lm, cam = landmarks_camera(y, hand, obs)
+    px = project_px(cam, camera)
+    vis = obs.visible
+    err = jnp.linalg.norm(px - obs.observed_px, axis=-1) * (vis > 0)
+    n_vis = jnp.sum(vis > 0)
+    rms = jnp.sqrt(jnp.sum(err ** 2) / jnp.maximum(n_vis, 1))
+    e = pixel_errors(y, hand, obs, camera, opts)
+    _, w, s = robust_loss(e, vis, opts)
+    jac = jax.jacfwd(lambda yy: weighted_residuals(yy, hand, obs, camera, opts, w, False))(y)
+    h = jac.T @ jac
+    chi2 = jnp.sum(w * s)
+    dof = 2.0 * jnp.sum(w) - N_UNKNOWNS
+    scale = jnp.where(dof > 0, jnp.maximum(1.0, chi2 / jnp.maximum(dof, 1.0)), 1.0)
+    cov = scale * jnp.linalg.inv(h)
+    cov = 0.5 * (cov + cov.T)
+    a, palm = unpack(y)
+    return PhotoFit(y=y, a=a, palm=palm, landmarks_mm=lm, landmarks_cam_mm=cam, landmarks_px=px,
+                    residuals_px=err, weights=w, reproj_rms_px=rms, cov=cov, cost=c,
+                    converged=done, n_steps=k)
+
+
+@partial(jax.jit, static_argnames=("opts", "contact", "warmup"))
+def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
+               opts: FitOptions = FitOptions(), contact: bool = False,
+               warmup_visible=None, warmup: bool = True) -> PhotoFit:
+    """Fit a batch of photos (one compiled call).
+
+    Parameters
+    ----------
+    y0 : (N, 26) array
+        Starting points (e.g. from :func:`initial_guesses`); N may hold several
+        starts per photo (then repeat the photo's ``obs`` rows).
+    obs : PhotoObs
+        With a leading axis N.
+    hand : HandGeometry
+        Shared segment lengths.
+    camera : CameraModel
+    opts : FitOptions
+    contact : bool
+        Also pull pressing fingertips onto the string plane (default off: the
+        measured fingertip positions then come from the image alone).
+    warmup_visible : (N, V, 21) array, optional
+        Landmark weights for the warm-up stage only (default ``obs.visible``):
+        leaving a suspect landmark out of the warm-up lets the final robust
+        stage drop it instead of bending the finger towards it.
+    warmup : bool
+        Run the warm-up stage (default). Off for warm starts already at a
+        nearby optimum (the refit after the hand fit), where it only costs time.
+
+    Returns
+    -------
+    PhotoFit with a leading axis N.
+    """
+    (c2w, cw), (c2f, cf) = loss_params(opts, warmup=True), loss_params(opts)
+    stages = (jnp.stack([c2w, c2f]), jnp.stack([cw, cf])) if warmup else (c2f[None], cf[None])
+
+    def one(y_init, o, vis1):
+        def stage(carry, x):
+            y, k = carry
+            c2, cauchy, vis = x
+            y, c, kk, done = _lm_photo(y, hand, replace(o, visible=vis), camera, opts, contact,
+                                       (c2, cauchy))
+            return (y, k + kk), (c, done)
+
+        vis = jnp.stack([vis1, o.visible]) if warmup else o.visible[None]
+        (y, k), (c, done) = jax.lax.scan(stage, (y_init, jnp.asarray(0)), (stages[0], stages[1], vis))
+        return _finish(y, c[-1], k, done[-1], hand, o, camera, opts)
+
+    vis1 = obs.visible if warmup_visible is None else warmup_visible
+    return jax.vmap(one)(y0, obs, vis1)
+
+
+def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
+             y_start: list | None = None, n_starts: int = 2, recheck: bool = True,
+             warmup: bool = True) -> list:
+    """Fit photos in one batched call, several starts each; keep each photo's best.
+
+    Parameters
+    ----------
+    inputs : list of PhotoInput
+    hand : HandGeometry
+    camera : CameraModel
+    opts : FitOptions
+    y_start : list of (26,) or (n, 26) arrays or None, optional
+        Per photo, warm starts used instead of the PnP starts (None
+        entries: PnP starts).
+    n_starts : int
+        At most this many PnP starts per photo (PnP poses x :data:`START_ANGLES`).
+    recheck : bool
+        Second round against a wrong landmark that the finger bent towards:
+        refit from the best fit with each moving landmark of the worst
+        finger left out of the warm-up (3 more fits for a photo where that
+        finger has a residual above ``opts.robust_scale_px``).
+    warmup : bool
+        Warm-up stage of :func:`fit_photos` (off: warm starts near the optimum).
+
+    Returns
+    -------
+    list
+        Per photo, a :class:`PhotoFit` of numpy arrays, or a str saying why
+        the photo could not be fitted.
+    """
+    rows, ys, owner, out = [], [], [], [None] * len(inputs)
+    n_views = max([p.n_views for p in inputs], default=1)
+    for k, p in enumerate(inputs):
+        why = check_input(p)
+        if why:
+            out[k] = why
+            continue
+        if y_start is not None and y_start[k] is not None:
+            starts = [np.asarray(y, float) for y in np.reshape(y_start[k], (-1, N_UNKNOWNS))]
+        else:
+            starts = multiview_guesses(p, hand, camera)[:n_starts]
+        if not starts:
+            out[k] = "the palm landmarks admit no pose in front of the camera (PnP failed)"
+            continue
+        o = p.obs(n_views)
+        for y in starts:
+            rows.append(o)
+            ys.append(y)
+            owner.append(k)
+    if not rows:
+        return out
+    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, camera, opts, warmup)
+    out = _recheck(inputs, out, owner, n_views, hand, camera, opts) if recheck else out
+    # a single-view input gets single-view results (no view axis)
+    return [_single_view(f) if isinstance(f, PhotoFit) and p.n_views == 1 and np.ndim(p.weight) == 1
+            else f for p, f in zip(inputs, out)]
+
+
+def _single_view(f: PhotoFit) -> PhotoFit:
+    return replace(f, landmarks_cam_mm=f.landmarks_cam_mm[0], landmarks_px=f.landmarks_px[0],
+                   residuals_px=f.residuals_px[0], weights=f.weights[0])
+
+
+def _recheck(inputs, out, owner, n_views, hand, camera, opts):
+    """Second round of :func:`fit_many` (see ``recheck`` there)."""
+    # A wrong landmark on a finger can be absorbed by bending the finger.
+    # Second round: from the best fit, warm up again without each moving
+    # landmark of the worst-fitting finger in turn (in every view); keep
+    # what costs less.
+    rows2, ys2, vis2, owner2 = [], [], [], []
+    for k in sorted(set(owner)):
+        f = out[k]
+        o = inputs[k].obs(n_views)
+        res = np.max(f.residuals_px, axis=0)            # worst view per landmark
+        chain_err = [np.sum(res[list(_CHAIN[i])] ** 2) for i in range(5)]
+        worst = int(np.argmax(chain_err))
+        if np.max(res[list(_CHAIN[worst])]) < opts.robust_scale_px:
+            continue     # nothing suspicious on any finger
+        for lm in _CHAIN[worst]:
+            if np.any(f.weights[:, lm] > 0):
+                v = np.asarray(o.visible).copy()
+                v[:, lm] = 0.0
+                rows2.append(o)
+                ys2.append(f.y)
+                vis2.append(v)
+                owner2.append(k)
+    if rows2:
+        _best_of(rows2, ys2, vis2, owner2, out, hand, camera, opts)
+    return out
+
+
+#: The landmarks each finger's angles move (thumb MCP..tip; finger PIP..tip).
+_CHAIN = ((2, 3, 4), (6, 7, 8), (10, 11, 12), (14, 15, 16), (18, 19, 20))
+
+
+def _best_of(rows, ys, vis1, owner, out, hand, camera, opts, warmup=True):
+    """Run the batch; per photo keep the lowest cost (also against ``out``)."""
+    n = len(rows)
+    rows, ys, vis1 = (pad_rows(x, bucket_size(n)) for x in (rows, ys, vis1))
+    res = fit_photos(jnp.asarray(np.stack(ys)), stack_obs(rows), hand, camera, opts,
+                     warmup_visible=jnp.asarray(np.stack(vis1)), warmup=warmup)
+    res = jax.tree_util.tree_map(np.asarray, res)
+    cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
+    owner = np.asarray(owner)
+    for k in set(owner.tolist()):
+        idx = np.flatnonzero(owner == k)
+        b = idx[np.argmin(cost[idx])]
+        if isinstance(out[k], PhotoFit) and not cost[b] < out[k].cost:
+            continue
+        out[k] = jax.tree_util.tree_map(lambda x: x[b], res)
+
+
+def inlier_rms_px(f: PhotoFit) -> float:
+    """RMS residual (px) over the landmarks the fit kept (robust weight >= 0.1 of
+    the largest): a dropped wrong landmark does not make a fit look poor."""
+    w, r = np.ravel(f.weights), np.ravel(f.residuals_px)
+    keep = w >= 0.1 * max(float(np.max(w)), 1e-12)
+    return float(np.sqrt(np.mean(r[keep] ** 2))) if np.any(keep) else np.inf
+
