@@ -16,7 +16,9 @@ def add_parser(sub):
                                    "fitted jointly over the photos. Writes data_schema/measurements.schema.json. "
                                    "Pixel coordinates are OpenCV (x right, y down).")
     p.add_argument("dir", metavar="DIR", help="folder of chord photos (+ labels.csv, optional annotations)")
-    p.add_argument("--camera", required=True, help="camera.json from `vpcalib camera`")
+    p.add_argument("--camera", default=None,
+                   help="camera.json from `vpcalib camera` (scaled to each photo's resolution; default: "
+                        "EXIF focal length, else a focal length fitted per photo)")
     p.add_argument("--out", default="measurements.json", help="output measurements (JSON)")
     p.add_argument("--chords", default="builtin", help="'builtin' or the chord library the labels refer to")
     p.add_argument("--labels", default=None,
@@ -32,6 +34,10 @@ def add_parser(sub):
                    help="keep the hand of --hand-length-mm (no segment-length fit)")
     p.add_argument("--sigma-px", type=float, default=1.0,
                    help="landmark noise the fit assumes, px (markers ~1, hand annotations ~2-3)")
+    p.add_argument("--hand", choices=("auto", "left", "right"), default="auto",
+                   help="which hand the photos show (the model is a left hand, a guitarist's fretting "
+                        "hand; a right hand is mirrored and fitted as a left one); auto: the landmark "
+                        "detector's handedness, else left with a warning")
     p.add_argument("--quiet", action="store_true", help="no per-photo lines")
     p.set_defaults(run=run)
     return p
@@ -44,10 +50,11 @@ def run(args) -> int:
         raise InputError("must be > 0", field="--hand-length-mm")
     if not args.sigma_px > 0:
         raise InputError("must be > 0", field="--sigma-px")
-    camera = read_camera(args.camera)
+    camera = read_camera(args.camera) if args.camera else None
     opts = MeasureOptions(chords=args.chords, hand_length_mm=args.hand_length_mm,
                           fit_segments=not args.fixed_hand, annotations=args.annotations,
-                          labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px)
+                          labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px,
+                          hand=args.hand)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     write_json(args.out, doc, "measurements")

@@ -7,6 +7,8 @@
 * ``photo_fit``  the per-photo kinematic fit (``fit_photos``, ``fit_many``)
 * ``hand_fit``   segment lengths jointly over photos (``fit_hand``)
 * ``player``     all photos of one player (``fit_player``)
+* ``intrinsics``  each photo's camera: calibration scaled, EXIF, or a fitted focal length
+* ``quality``    whether a fit is plausible (``implausible``)
 * ``folder``     a folder of photos -> ``measurements.json`` (``measure_folder``)
 """
 from vpcalib.core._lazy import attach as _attach
@@ -16,6 +18,11 @@ _EXPORTS = {
     "PhotoInput": "inputs",
     "PhotoObs": "inputs",
     "check_input": "inputs",
+    "check_pixel_coordinates": "inputs",
+    "mirrored_input": "inputs",
+    "choose_cameras": "intrinsics",
+    "photo_cameras": "intrinsics",
+    "implausible": "quality",
     "landmarks_camera": "residuals",
     "scaled_hand": "residuals",
     "initial_guesses": "starts",

@@ -32,7 +32,7 @@ import itertools
 import json
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,9 +49,11 @@ from vpcalib.core.hand import (
 )
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.measure.inputs import PhotoInput
+from vpcalib.measure.inputs import PhotoInput, check_pixel_coordinates, mirrored_input
+from vpcalib.measure.intrinsics import choose_cameras, photo_cameras
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.player import PlayerFit, fit_player
+from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera import list_images
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.landmarks import detect_markers, read_annotations
@@ -90,6 +92,10 @@ class MeasureOptions:
         Detect markers where a photo has no annotation.
     sigma_px : float
         Landmark noise assumed by the fit (px); annotations by hand: ~2-3.
+    hand : str
+        ``"left"``, ``"right"`` (mirrored and fitted as the model's left hand;
+        only without a neck) or ``"auto"`` (the landmarks' ``handedness``
+        where the detector gives one, else left with a warning).
     """
 
     chords: str = "builtin"
@@ -99,6 +105,7 @@ class MeasureOptions:
     labels: str | None = None
     detect: bool = True
     sigma_px: float = 1.0
+    hand: str = "auto"
 
 
 @dataclass
@@ -113,6 +120,9 @@ class _Photo:
     analysis: object = None
     timing: dict = field(default_factory=dict)
     views: list = field(default_factory=list)   # the views fitted together (self first)
+    cameras: list = field(default_factory=list)  # candidate cameras (Camera), the chosen first
+    intrinsics: str = ""                          # where they come from (measure.intrinsics)
+    mirrored: bool = False                        # a right hand, fitted mirrored
 
 
 #: ``<shot>.view<N>.<ext>``: photos of one hand pose taken at once by several
@@ -227,7 +237,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     ----------
     folder : path
         Photos (``.png``/``.jpg``/...) and optional labels and annotations.
-    camera : vpcalib.photos.camera.Camera
+    camera : vpcalib.photos.camera.Camera or None
+        A calibration, scaled to each photo's resolution; None: each photo's
+        EXIF focal length, else a fitted one (:mod:`vpcalib.measure.intrinsics`).
     options : MeasureOptions
     neck : NeckGeometry, optional
     layout : NeckMarkerLayout, optional
@@ -263,7 +275,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     for p in ann_files:
         if p.exists() or options.annotations:
             sets.append(read_annotations(p))
-    image_size = tuple(camera.image_size)
+    if options.hand not in ("auto", "left", "right"):
+        raise InputError(f"hand {options.hand!r} is not 'auto', 'left' or 'right'", field="--hand")
     photos: list[_Photo] = []
     for path in paths:
         ph = _Photo(path)
@@ -285,10 +298,11 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if img is None:
             ph.status, ph.message = "failed", f"{path.name}: unreadable image"
             continue
-        if (img.shape[1], img.shape[0]) != image_size:
-            ph.status = "failed"
-            ph.message = (f"{path.name}: image is {img.shape[1]}x{img.shape[0]} px but the camera was "
-                          f"calibrated at {image_size[0]}x{image_size[1]}")
+        image_size = (img.shape[1], img.shape[0])
+        try:
+            ph.cameras, ph.intrinsics = photo_cameras(path, image_size, camera)
+        except InputError as e:
+            ph.status, ph.message = "failed", f"{path.name}: {e.message}"
             continue
         ann, err = _annotation_for(path, sets)
         if err:
@@ -300,11 +314,12 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         elif ann is None:
             ph.status, ph.message = "failed", f"{path.name}: no annotation (and detection is off)"
             continue
+        check_pixel_coordinates(ann.xy_px, ann.weight, image_size, where=f"{path.name} ({ann.source})")
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
         t2 = time.perf_counter()
-        res = neck_pose_from_markers(img, camera, layout)
+        res = neck_pose_from_markers(img, ph.cameras[0], layout)
         ph.neck = res if res.ok else None
         if not res.ok:
             ph.warnings.append(f"neck not found ({res.message}): fitted in the camera frame, no string/fret")
@@ -314,12 +329,20 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), "
                      f"neck {'found' if ph.neck else 'not found'}")
 
-    cam = CameraModel.from_camera(camera)
     opts = FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
                       warmup_scale_px=8.0 * options.sigma_px)
     n_images = sum(1 for ph in photos if ph.status == "ok")
     photos = _group_views(photos)
     todo = [ph for ph in photos if ph.status == "ok"]
+    for ph in todo:
+        _set_hand(ph, options.hand)
+    todo = [ph for ph in todo if ph.status == "ok"]
+    hand0 = hand_from_length(options.hand_length_mm)
+    # intrinsics "fitted": the candidate focal length whose fit costs least
+    chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo],
+                            [[_camera_model(ph, c) for c in ph.cameras] for ph in todo], hand0, opts)
+    for ph, j in zip(todo, chosen):
+        ph.cameras = [ph.cameras[j]]
     inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo]
     # Alternative landmark sets where a lone marker's joint level is ambiguous:
     # every combination of swaps over the ambiguous fingers (at most 3 fingers;
@@ -335,7 +358,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         alt_lms.append(lms)
         alternatives.append([_photo_input(ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
                                           neck) for v, l in lms])
-    hand0 = hand_from_length(options.hand_length_mm)
+    cam = inputs[0].camera if inputs else None
     t0 = time.perf_counter()
     pf = fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
                     alternatives=alternatives) if inputs else PlayerFit(hand0, [], None, "no photo to fit")
@@ -361,7 +384,15 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             ph.status, ph.message = "failed", f"{ph.path.name}: {f}"
             out_photos.append(_failed(ph))
             continue
+        why = implausible(f, inputs[k - 1], opts)
+        if ph.mirrored:
+            f = _unmirrored(f, float(ph.cameras[0].cx))
         out_photos.append(_photo_json(ph, f, pf.hand, neck))
+        out_photos[-1].update(mirrored=ph.mirrored, intrinsics=ph.intrinsics,
+                              focal_px=[ph.cameras[0].fx, ph.cameras[0].fy])
+        if why:
+            # the fit is kept for diagnosis, its verdict is "failed"
+            out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
     hf = pf.hand_fit
     hand_fit = {"fitted": hf is not None, "message": pf.message,
                 "start_hand_length_mm": float(options.hand_length_mm)}
@@ -372,15 +403,56 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                          "hand_length_mm": float(options.hand_length_mm * np.exp(hf.log_scale))})
     n_fit = sum(1 for p in out_photos if p["status"] != "failed")
     return {"format": "vpcalib.measurements", "version": 1, "chords_source": str(options.chords),
-            "labels_source": labels_src, "camera": camera.to_json(), "hand": pf.hand.to_json(),
+            "labels_source": labels_src, **({"camera": camera.to_json()} if camera is not None else {}),
+            "hand": pf.hand.to_json(),
             "hand_fit": hand_fit, "neck": neck.to_json(),
             "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),
                        "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
             "photos": out_photos}
 
 
+def _set_hand(ph: _Photo, hand: str) -> None:
+    """Which hand the shot shows (``ph.mirrored``), or why it cannot be fitted."""
+    given = getattr(ph.landmarks, "handedness", None) if hand == "auto" else hand
+    on_neck = any(v.neck is not None for v in ph.views)
+    if given is None:
+        # on a neck, the fretting hand of the modelled (right-handed) guitar is a left hand
+        if not on_neck:
+            ph.warnings.append("handedness unknown: fitted as a left hand (the model's); give --hand right "
+                               "for a right hand")
+        given = "left"
+    if given == "right":
+        if on_neck:
+            ph.status = "failed"
+            ph.message = (f"{ph.path.name}: a right fretting hand on a neck (a left-handed guitar) is not "
+                          f"modelled")
+        ph.mirrored = True
+
+
+def _unmirrored(f, cx: float):
+    """A mirrored photo's fit back in the photo's own pixels and camera frame (x flipped);
+    its angles and palm pose stay those of the mirrored (left) hand."""
+    px = np.array(f.landmarks_px, float)
+    px[..., 0] = 2 * cx - px[..., 0]
+    cam = np.array(f.landmarks_cam_mm, float)
+    cam[..., 0] = -cam[..., 0]
+    return replace(f, landmarks_px=px, landmarks_cam_mm=cam)
+
+
+def _camera_model(ph: _Photo, camera) -> CameraModel:
+    return CameraModel.from_camera(camera)
+
+
 def _photo_input(ph: _Photo, lms: list, neck):
-    """The fit input of a shot: its views' landmarks ``lms`` and neck poses."""
+    """The fit input of a shot: its views' landmarks ``lms`` and neck poses, in its camera
+    (mirrored for a right hand)."""
+    p = _neck_input(ph, lms, neck)
+    cam = _camera_model(ph, ph.cameras[0])
+    p = replace(p, camera=cam)
+    return mirrored_input(p, cam) if ph.mirrored else p
+
+
+def _neck_input(ph: _Photo, lms: list, neck):
     press = None
     if ph.analysis is not None and ph.neck is not None:
         press = np.asarray(ph.analysis.targets.press, float)

@@ -7,7 +7,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from vpcalib.core._jax import jax, jnp
+from vpcalib.core.errors import InputError
 from vpcalib.core.hand import N_LANDMARKS
+from vpcalib.photos.camera_model import CameraModel
 
 #: Fewest landmarks a photo needs.
 MIN_LANDMARKS = 6
@@ -28,6 +30,12 @@ class PhotoObs:
     t_nc_mm : (V, 3) array          neck->camera translation, mm: X_cam = r_nc X_neck + t_nc
     press : (5,) array            1.0 for fingers the labelled chord presses with (hand fit only)
     board_z_mm : () array         z of the string plane in the neck frame, mm
+    noise_px : () array           this photo's landmark noise as a multiple of ``FitOptions.sigma_px``
+                                  (data, not a static option: a new noise level does not recompile)
+    robust_px : () array          this photo's robust (and warm-up) scale as a multiple of
+                                  ``FitOptions.robust_scale_px``: at least the hand model's own
+                                  misfit (``FitOptions.model_error_frac``), so that landmarks of a
+                                  real hand the model cannot fit exactly are not dropped
     """
 
     observed_px: jax.Array
@@ -36,6 +44,8 @@ class PhotoObs:
     t_nc_mm: jax.Array
     press: jax.Array
     board_z_mm: jax.Array
+    noise_px: jax.Array = 1.0
+    robust_px: jax.Array = 1.0
 
 
 @dataclass(frozen=True)
@@ -55,6 +65,10 @@ class PhotoInput:
     t_nc_mm : (3,) or (V, 3) ndarray or None      neck->camera translation, mm
     press : (5,) ndarray            fingers the labelled chord presses with (1.0), for the hand fit
     board_z_mm : float              string-plane height in the neck frame, mm
+    camera : CameraModel or None    this photo's camera (another image size, mirrored); None: the
+                                    camera given to :func:`fit_many`
+    mirrored : bool                 the image x axis was mirrored (a right hand fitted as the
+                                    model's left one, :func:`mirrored_input`)
     """
 
     observed_px: np.ndarray
@@ -63,6 +77,8 @@ class PhotoInput:
     t_nc_mm: np.ndarray | None = None
     press: np.ndarray = None
     board_z_mm: float = 0.0
+    camera: CameraModel | None = None
+    mirrored: bool = False
 
     @property
     def neck_known(self) -> bool:
@@ -80,7 +96,7 @@ class PhotoInput:
                        r_nc=None if self.r_nc is None else np.asarray(self.r_nc)[v],
                        t_nc_mm=None if self.t_nc_mm is None else np.asarray(self.t_nc_mm)[v])
 
-    def obs(self, n_views: int | None = None) -> PhotoObs:
+    def obs(self, n_views: int | None = None, noise_px: float = 1.0, robust_px: float = 1.0) -> PhotoObs:
         """As a :class:`PhotoObs` with ``n_views`` views (default its own; extra views
         are padding: nothing visible)."""
         v_own = self.n_views
@@ -100,7 +116,8 @@ class PhotoInput:
         return PhotoObs(observed_px=jnp.asarray(xy), visible=jnp.asarray(w), r_nc=jnp.asarray(r),
                         t_nc_mm=jnp.asarray(t),
                         press=jnp.asarray(np.zeros(5) if self.press is None else self.press, dtype=float),
-                        board_z_mm=jnp.asarray(float(self.board_z_mm)))
+                        board_z_mm=jnp.asarray(float(self.board_z_mm)), noise_px=jnp.asarray(float(noise_px)),
+                        robust_px=jnp.asarray(float(robust_px)))
 
 
 def check_input(p: PhotoInput) -> str:
@@ -118,3 +135,71 @@ def stack_obs(items):
     """Stack pytrees (PhotoObs, PhotoFit) along a new leading axis."""
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
 
+
+
+def box_diagonal_px(p: PhotoInput) -> float:
+    """Diagonal (px) of the box around the landmarks seen (all views): the hand's size in the image."""
+    w = np.reshape(np.asarray(p.weight, float), (-1, N_LANDMARKS))
+    xy = np.reshape(np.asarray(p.observed_px, float), (-1, N_LANDMARKS, 2))
+    pts = xy[(w > 0) & np.all(np.isfinite(xy), axis=-1)]
+    return float(np.linalg.norm(pts.max(0) - pts.min(0))) if len(pts) >= 2 else 0.0
+
+
+#: All landmarks within this of the origin, on an image this many times larger: normalised
+#: coordinates (MediaPipe's [0, 1] output) mistaken for pixels.
+NORMALISED_MAX = 1.5
+NORMALISED_IMAGE_MIN_PX = 16
+
+
+def check_pixel_coordinates(xy_px, weight, image_size, where: str = "") -> None:
+    """Refuse landmarks in normalised [0, 1] coordinates instead of pixels.
+
+    Raises
+    ------
+    InputError
+        When every landmark seen lies within [0, 1.5] px while the image is
+        at least 16 px a side: fitted as pixels, such a hand would sit tens
+        of metres away.
+    """
+    w = np.asarray(weight, float).reshape(-1)
+    xy = np.asarray(xy_px, float).reshape(-1, 2)[w > 0]
+    xy = xy[np.all(np.isfinite(xy), axis=1)]
+    if len(xy) and min(image_size) >= NORMALISED_IMAGE_MIN_PX and np.all(np.abs(xy) <= NORMALISED_MAX):
+        raise InputError(f"{where + ': ' if where else ''}all {len(xy)} landmarks lie within "
+                         f"[0, {NORMALISED_MAX:g}] on a {int(image_size[0])}x{int(image_size[1])} px image: "
+                         "normalised coordinates, not pixels",
+                         fix="multiply x by the image width and y by its height (OpenCV pixel coordinates)")
+
+
+def mirror_camera(camera: CameraModel) -> CameraModel:
+    """The camera of the x-mirrored image ``u' = 2 cx - u``: skew and tangential p2 change sign
+    (the rest of OpenCV's model is even in x)."""
+    k = np.asarray(camera.k_matrix, float).copy()
+    d = np.asarray(camera.dist, float).copy()
+    k[0, 1] = -k[0, 1]
+    d[3] = -d[3]
+    return CameraModel(k_matrix=jnp.asarray(k), dist=jnp.asarray(d))
+
+
+def mirrored_input(p: PhotoInput, camera: CameraModel) -> PhotoInput:
+    """A right hand as the model's left one: image x mirrored about the principal point.
+
+    The mirror image of a right hand is a left hand; it is fitted in the
+    mirrored camera (:func:`mirror_camera`) and its angles are the right
+    hand's. Only without a neck (the palm pose is then in the mirrored camera
+    frame, x negated): a mirrored neck would be a left-handed guitar, which
+    the neck model does not describe.
+
+    Raises
+    ------
+    ValueError
+        For an input with a known neck pose.
+    """
+    if p.neck_known:
+        raise ValueError("a right hand can be mirrored only without a neck pose (left-handed guitars "
+                         "are not modelled)")
+    cam = p.camera if p.camera is not None else camera
+    cx = float(np.asarray(cam.k_matrix)[0, 2])
+    xy = np.asarray(p.observed_px, float).copy()
+    xy[..., 0] = 2 * cx - xy[..., 0]
+    return replace(p, observed_px=xy, camera=mirror_camera(cam), mirrored=not p.mirrored)

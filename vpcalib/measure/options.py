@@ -1,4 +1,10 @@
-"""Hyperparameters of the per-photo reprojection fit (:class:`FitOptions`)."""
+"""Hyperparameters of the per-photo reprojection fit (:class:`FitOptions`).
+
+:func:`vpcalib.measure.photo_fit.fit_many` passes the noise and robust scales
+to the compiled fit as data (:class:`vpcalib.measure.inputs.PhotoObs`
+``noise_px``, ``robust_px``) and the rest of the options as static: a new
+``sigma_px`` does not recompile the per-photo fit.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -36,6 +42,10 @@ class FitOptions:
         by :func:`fit_hand` to fix the scale of the hand.
     finger_factor_sigma : float
         Prior sigma of log per-finger length factors in :func:`fit_hand`.
+    model_error_frac : float
+        Optional floor of each photo's robust scale, as a fraction of the
+        landmarks' box diagonal (default 0: the final stage's scale adapts to
+        the residuals instead, see ``photo_fit.ADAPTIVE_SCALE``).
     max_steps : int
         LM iteration cap per photo and stage (warm-up, final); a vmapped
         batch runs until its slowest start stops, so a poor start is cut
@@ -54,6 +64,7 @@ class FitOptions:
     coupling_sigma: float = 0.25
     contact_sigma_mm: float = 1.5
     finger_factor_sigma: float = 0.1
+    model_error_frac: float = 0.0
     max_steps: int = 40
     max_steps_hand: int = 60
     rtol: float = 1e-9

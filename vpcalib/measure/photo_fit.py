@@ -40,7 +40,7 @@ from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, unpack
 from vpcalib.core.hand import HandGeometry
 from vpcalib.core.lm import box_lm
 from vpcalib.core.solve import box_bounds
-from vpcalib.measure.inputs import PhotoObs, check_input, stack_obs
+from vpcalib.measure.inputs import PhotoInput, PhotoObs, box_diagonal_px, check_input, stack_obs
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.residuals import (
     landmarks_camera,
@@ -103,6 +103,15 @@ class PhotoFit:
         return self.cov[..., N_ANGLES:, N_ANGLES:]
 
 
+#: The final stage's robust scale is at least this times the median landmark
+#: residual at its start: 4 sigma with sigma estimated robustly (the median of
+#: a 2D Gaussian residual's norm is 1.1774 sigma). 4, not 2.5: a real hand's
+#: misfit to the model is heavy-tailed (a thumb CMC annotated elsewhere), and
+#: a fitted photo's residuals are smaller than its noise (26 unknowns), so on
+#: exact synthetic landmarks the scale stays at 2.5 sigma.
+ADAPTIVE_SCALE = 4.0 / 1.1774
+
+
 def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None):
     lo, hi = box_bounds()
     loss = loss_params(opts) if loss is None else loss
@@ -122,7 +131,7 @@ def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None)
     return res.y, res.cost, res.n_steps, res.converged
 
 
-def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions) -> PhotoFit:
+def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions, loss=None) -> PhotoFit:
     lm, cam = landmarks_camera(y, hand, obs)
     px = project_px(cam, camera)
     vis = obs.visible
@@ -130,7 +139,7 @@ def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions) -> PhotoFit:
     n_vis = jnp.sum(vis > 0)
     rms = jnp.sqrt(jnp.sum(err ** 2) / jnp.maximum(n_vis, 1))
     e = pixel_errors(y, hand, obs, camera, opts)
-    _, w, s = robust_loss(e, vis, opts)
+    _, w, s = robust_loss(e, vis, opts, loss)
     jac = jax.jacfwd(lambda yy: weighted_residuals(yy, hand, obs, camera, opts, w, False))(y)
     h = jac.T @ jac
     chi2 = jnp.sum(w * s)
@@ -160,7 +169,10 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
     hand : HandGeometry
         Shared segment lengths.
     camera : CameraModel
+        Shared, or with a leading axis N (one per row).
     opts : FitOptions
+        Static (hashed); each row's noise and robust scale are ``obs.noise_px``
+        and ``obs.robust_px`` times ``opts.sigma_px`` and ``opts.robust_scale_px``.
     contact : bool
         Also pull pressing fingertips onto the string plane (default off: the
         measured fingertip positions then come from the image alone).
@@ -177,22 +189,34 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
     PhotoFit with a leading axis N.
     """
     (c2w, cw), (c2f, cf) = loss_params(opts, warmup=True), loss_params(opts)
-    stages = (jnp.stack([c2w, c2f]), jnp.stack([cw, cf])) if warmup else (c2f[None], cf[None])
+    # per stage: c^2, Cauchy flag, whether the scale adapts to the residuals
+    stages = ((jnp.stack([c2w, c2f]), jnp.stack([cw, cf]), jnp.asarray([0.0, 1.0])) if warmup
+              else (c2f[None], cf[None], jnp.asarray([1.0])))
 
-    def one(y_init, o, vis1):
+    def one(y_init, o, vis1, cam):
         def stage(carry, x):
             y, k = carry
-            c2, cauchy, vis = x
-            y, c, kk, done = _lm_photo(y, hand, replace(o, visible=vis), camera, opts, contact,
-                                       (c2, cauchy))
-            return (y, k + kk), (c, done)
+            c2, cauchy, adapt, vis = x
+            ov = replace(o, visible=vis)
+            # the photo's own robust scale (data: a new scale does not recompile), and in
+            # the final stage at least ADAPTIVE_SCALE x the median residual at its start:
+            # a hand the model fits only to a few px keeps its landmarks, while a lone
+            # wrong landmark does not move the median
+            r = jnp.linalg.norm(pixel_errors(y, hand, ov, cam, opts), axis=-1)
+            med = jnp.nanmedian(jnp.where(vis > 0, r, jnp.nan))
+            c2 = c2 * o.robust_px ** 2
+            c2 = jnp.where((adapt > 0) & jnp.isfinite(med), jnp.maximum(c2, (ADAPTIVE_SCALE * med) ** 2), c2)
+            y, c, kk, done = _lm_photo(y, hand, ov, cam, opts, contact, (c2, cauchy))
+            return (y, k + kk), (c, done, c2)
 
         vis = jnp.stack([vis1, o.visible]) if warmup else o.visible[None]
-        (y, k), (c, done) = jax.lax.scan(stage, (y_init, jnp.asarray(0)), (stages[0], stages[1], vis))
-        return _finish(y, c[-1], k, done[-1], hand, o, camera, opts)
+        (y, k), (c, done, c2) = jax.lax.scan(stage, (y_init, jnp.asarray(0)), (*stages, vis))
+        return _finish(y, c[-1], k, done[-1], hand, o, cam, opts, (c2[-1], cf))
 
     vis1 = obs.visible if warmup_visible is None else warmup_visible
-    return jax.vmap(one)(y0, obs, vis1)
+    # one camera for the batch, or one per row (photos of other sizes, mirrored ones)
+    cam_axis = 0 if jnp.ndim(camera.k_matrix) == 3 else None
+    return jax.vmap(one, in_axes=(0, 0, 0, cam_axis))(y0, obs, vis1, camera)
 
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
@@ -225,32 +249,63 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         Per photo, a :class:`PhotoFit` of numpy arrays, or a str saying why
         the photo could not be fitted.
     """
-    rows, ys, owner, out = [], [], [], [None] * len(inputs)
+    rows, ys, cams, owner, out = [], [], [], [], [None] * len(inputs)
     n_views = max([p.n_views for p in inputs], default=1)
     for k, p in enumerate(inputs):
         why = check_input(p)
         if why:
             out[k] = why
             continue
+        cam = camera_of(p, camera)
         if y_start is not None and y_start[k] is not None:
             starts = [np.asarray(y, float) for y in np.reshape(y_start[k], (-1, N_UNKNOWNS))]
         else:
-            starts = multiview_guesses(p, hand, camera)[:n_starts]
+            starts = multiview_guesses(p, hand, cam)[:n_starts]
         if not starts:
             out[k] = "the palm landmarks admit no pose in front of the camera (PnP failed)"
             continue
-        o = p.obs(n_views)
+        o = row_obs(p, n_views, opts)
         for y in starts:
             rows.append(o)
             ys.append(y)
+            cams.append(cam)
             owner.append(k)
     if not rows:
         return out
-    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, camera, opts, warmup)
+    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, cams, opts, warmup)
+    for k in set(owner):
+        if out[k] is None:
+            out[k] = ("every start ended with the hand behind the camera or mirrored (palm seen from "
+                      "the wrong side): right hand fitted as a left one, or landmarks in the wrong order?")
     out = _recheck(inputs, out, owner, n_views, hand, camera, opts) if recheck else out
     # a single-view input gets single-view results (no view axis)
     return [_single_view(f) if isinstance(f, PhotoFit) and p.n_views == 1 and np.ndim(p.weight) == 1
             else f for p, f in zip(inputs, out)]
+
+
+def camera_of(p: PhotoInput, camera: CameraModel) -> CameraModel:
+    """The photo's own camera, else the shared one."""
+    return camera if p.camera is None else p.camera
+
+
+def robust_scale_px_of(p: PhotoInput, opts: FitOptions) -> float:
+    """The photo's robust scale (px): ``opts.robust_scale_px``, or the hand model's own misfit
+    (``opts.model_error_frac`` of the landmarks' box diagonal) where larger."""
+    return max(float(opts.robust_scale_px), float(opts.model_error_frac) * box_diagonal_px(p))
+
+
+def row_obs(p: PhotoInput, n_views: int, opts: FitOptions) -> PhotoObs:
+    """The photo as a :class:`PhotoObs` for :func:`fit_photos` called with :func:`static_options`
+    (its noise and robust scale as data)."""
+    return p.obs(n_views, noise_px=opts.sigma_px,
+                 robust_px=robust_scale_px_of(p, opts) / opts.robust_scale_px)
+
+
+def static_options(opts: FitOptions) -> FitOptions:
+    """``opts`` with the noise scale 1 (robust and warm-up scales in sigma units): the static part
+    of the compiled fit, the same for every ``sigma_px``."""
+    return replace(opts, sigma_px=1.0, robust_scale_px=opts.robust_scale_px / opts.sigma_px,
+                   warmup_scale_px=opts.warmup_scale_px / opts.sigma_px)
 
 
 def _single_view(f: PhotoFit) -> PhotoFit:
@@ -264,14 +319,16 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts):
     # Second round: from the best fit, warm up again without each moving
     # landmark of the worst-fitting finger in turn (in every view); keep
     # what costs less.
-    rows2, ys2, vis2, owner2 = [], [], [], []
+    rows2, ys2, vis2, cams2, owner2 = [], [], [], [], []
     for k in sorted(set(owner)):
         f = out[k]
-        o = inputs[k].obs(n_views)
+        if not isinstance(f, PhotoFit):
+            continue
+        o = row_obs(inputs[k], n_views, opts)
         res = np.max(f.residuals_px, axis=0)            # worst view per landmark
         chain_err = [np.sum(res[list(_CHAIN[i])] ** 2) for i in range(5)]
         worst = int(np.argmax(chain_err))
-        if np.max(res[list(_CHAIN[worst])]) < opts.robust_scale_px:
+        if np.max(res[list(_CHAIN[worst])]) < robust_scale_px_of(inputs[k], opts):
             continue     # nothing suspicious on any finger
         for lm in _CHAIN[worst]:
             if np.any(f.weights[:, lm] > 0):
@@ -280,9 +337,10 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts):
                 rows2.append(o)
                 ys2.append(f.y)
                 vis2.append(v)
+                cams2.append(camera_of(inputs[k], camera))
                 owner2.append(k)
     if rows2:
-        _best_of(rows2, ys2, vis2, owner2, out, hand, camera, opts)
+        _best_of(rows2, ys2, vis2, owner2, out, hand, cams2, opts)
     return out
 
 
@@ -290,21 +348,54 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts):
 _CHAIN = ((2, 3, 4), (6, 7, 8), (10, 11, 12), (14, 15, 16), (18, 19, 20))
 
 
-def _best_of(rows, ys, vis1, owner, out, hand, camera, opts, warmup=True):
-    """Run the batch; per photo keep the lowest cost (also against ``out``)."""
+def _best_of(rows, ys, vis1, owner, out, hand, cams, opts, warmup=True):
+    """Run the batch (``cams``: each row's camera); per photo keep the lowest cost of the
+    starts that ended in front of the camera and not mirrored (also against ``out``)."""
     n = len(rows)
-    rows, ys, vis1 = (pad_rows(x, bucket_size(n)) for x in (rows, ys, vis1))
-    res = fit_photos(jnp.asarray(np.stack(ys)), stack_obs(rows), hand, camera, opts,
+    size = bucket_size(n)
+    rows, ys, vis1, cams = (pad_rows(x, size) for x in (rows, ys, vis1, cams))
+    # always one camera per row: one compiled program whether the photos share a camera or not
+    camera = stack_obs(cams)
+    res = fit_photos(jnp.asarray(np.stack(ys)), stack_obs(rows), hand, camera, static_options(opts),
                      warmup_visible=jnp.asarray(np.stack(vis1)), warmup=warmup)
     res = jax.tree_util.tree_map(np.asarray, res)
     cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
+    obs_xy = np.stack([np.asarray(o.observed_px) for o in rows])
+    vis = np.stack([np.asarray(o.visible) for o in rows])
+    cost = np.where(_bad_end(res.landmarks_cam_mm, res.landmarks_px, obs_xy, vis), np.inf, cost)
     owner = np.asarray(owner)
     for k in set(owner.tolist()):
         idx = np.flatnonzero(owner == k)
         b = idx[np.argmin(cost[idx])]
-        if isinstance(out[k], PhotoFit) and not cost[b] < out[k].cost:
+        if not np.isfinite(cost[b]) or (isinstance(out[k], PhotoFit) and not cost[b] < out[k].cost):
             continue
         out[k] = jax.tree_util.tree_map(lambda x: x[b], res)
+
+
+#: Palm triangle (wrist, index MCP, little MCP) whose winding in the image tells a hand
+#: from its mirror image.
+_PALM_TRIANGLE = (0, 5, 17)
+
+
+def _bad_end(cam_mm, px, obs_px, vis) -> np.ndarray:
+    """(N,) bool: fits with a landmark at or behind the camera (z <= 1 mm) in a view that
+    sees the hand, or whose palm triangle winds the other way round than the observed one
+    (a mirrored solution: the palm seen from the wrong side)."""
+    seen = np.any(vis > 0, axis=-1)                                   # (N, V)
+    behind = np.any(seen & (np.min(cam_mm[..., 2], axis=-1) <= 1.0), axis=-1)
+    i, j, m = _PALM_TRIANGLE
+
+    def winding(p):
+        a, b = p[..., j, :] - p[..., i, :], p[..., m, :] - p[..., i, :]
+        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+    w_obs, w_fit = winding(obs_px), winding(px)
+    tri = np.all(vis[..., list(_PALM_TRIANGLE)] > 0, axis=-1)
+    # only a clearly open triangle counts (a palm seen edge-on winds either way)
+    span = np.max(np.linalg.norm(obs_px[..., list(_PALM_TRIANGLE), :] - obs_px[..., :1, :], axis=-1), axis=-1)
+    clear = tri & (np.abs(w_obs) > 0.1 * span ** 2)
+    mirrored = np.any(clear & (np.sign(w_obs) != np.sign(w_fit)), axis=-1)
+    return behind | mirrored
 
 
 def inlier_rms_px(f: PhotoFit) -> float:

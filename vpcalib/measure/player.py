@@ -2,7 +2,7 @@
 alternative landmark sets, the joint segment-length fit and the final refit."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -10,9 +10,9 @@ from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import bucket_size, pad_rows
 from vpcalib.core.hand import N_LANDMARKS, HandGeometry
 from vpcalib.measure.hand_fit import HandFit, fit_hand
-from vpcalib.measure.inputs import PhotoInput, PhotoObs, check_input, stack_obs
+from vpcalib.measure.inputs import PhotoInput, check_input, stack_obs
 from vpcalib.measure.options import FitOptions
-from vpcalib.measure.photo_fit import PhotoFit, fit_many, inlier_rms_px
+from vpcalib.measure.photo_fit import PhotoFit, camera_of, fit_many, inlier_rms_px
 from vpcalib.measure.starts import PALM_PLANE_LANDMARKS, multiview_guesses
 from vpcalib.photos.camera_model import CameraModel
 
@@ -121,7 +121,7 @@ def _choose_alternatives(inputs, fits, alternatives, hand, camera, opts) -> list
                 rows.append(alt)
                 # the current fit (same pose, only a finger's labels differ), and a fresh
                 # PnP start where the swap moves a palm landmark (an MCP)
-                pnp = multiview_guesses(alt, hand, camera)[:1] if _moves_palm(inputs[k], alt) else []
+                pnp = multiview_guesses(alt, hand, camera_of(alt, camera))[:1] if _moves_palm(inputs[k], alt) else []
                 starts.append(np.stack([fits[k].y] + pnp))
                 owner.append((k, j))
     if not rows:
@@ -136,6 +136,11 @@ def _choose_alternatives(inputs, fits, alternatives, hand, camera, opts) -> list
         if isinstance(f, PhotoFit) and f.cost < fits[k].cost - margin:
             fits[k], chosen[k] = f, j
     return chosen
+
+
+def _same_camera(a: CameraModel, b: CameraModel) -> bool:
+    return bool(np.array_equal(np.asarray(a.k_matrix), np.asarray(b.k_matrix))
+                and np.array_equal(np.asarray(a.dist), np.asarray(b.dist)))
 
 
 def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
@@ -163,7 +168,11 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
         return PlayerFit(hand0, first, None, "segment lengths not fitted (given hand used)", chosen)
     if not use:
         return PlayerFit(hand0, first, None,
-                         "segment lengths not fitted: no photo with a known neck and a pressing finger", chosen)
+                         "segment lengths not fitted: no photo with a known neck and a pressing finger (a "
+                         "single view cannot tell a big hand far away from a small one near)", chosen)
+    # the joint fit has one camera: the photos in the first such photo's camera
+    camera = camera_of(inputs[use[0]], camera)
+    use = [k for k in use if _same_camera(camera_of(inputs[k], camera), camera)]
     n = len(use)
     pad = bucket_size(n) - n
     idx = pad_rows(use, n + pad)
@@ -176,8 +185,7 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
         prs = np.asarray(obs.press).copy()
         vis[n:] = 0.0
         prs[n:] = 0.0
-        obs = PhotoObs(obs.observed_px, jnp.asarray(vis), obs.r_nc, obs.t_nc_mm, jnp.asarray(prs),
-                       obs.board_z_mm)
+        obs = replace(obs, visible=jnp.asarray(vis), press=jnp.asarray(prs))
     hf = fit_hand(y0, obs, hand0, camera, opts)
     hf = jax.tree_util.tree_map(np.asarray, hf)
     hand = HandGeometry(segments_mm=jnp.asarray(hf.hand.segments_mm), bases_mm=jnp.asarray(hf.hand.bases_mm),

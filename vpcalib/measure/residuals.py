@@ -42,7 +42,7 @@ def scaled_hand(hand0: HandGeometry, h: jax.Array) -> HandGeometry:
 def pixel_errors(y, hand, obs, camera, opts: FitOptions):
     """Pixel error / sigma (V, 21, 2) of every landmark (garbage where not visible)."""
     _, cam = landmarks_camera(y, hand, obs)
-    return (project_px(cam, camera) - obs.observed_px) / opts.sigma_px
+    return (project_px(cam, camera) - obs.observed_px) / (opts.sigma_px * obs.noise_px)
 
 
 def prior_residuals(y, opts: FitOptions):

@@ -37,6 +37,10 @@ def palm_pose_from_camera(r_cp: np.ndarray, t_cp_mm: np.ndarray, r_nc: np.ndarra
     return np.concatenate([t_np, np.ravel(rv)])
 
 
+def _in_front(rv, tv) -> bool:
+    return bool(np.all(np.isfinite(rv)) and np.all(np.isfinite(tv)) and np.ravel(tv)[2] > 0)
+
+
 def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraModel,
                     r_nc=None, t_nc_mm=None, start_angles=START_ANGLES) -> list[np.ndarray]:
     """Starting points y (26,) for one photo: palm pose by PnP on the palm landmarks.
@@ -57,8 +61,9 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
     Returns
     -------
     list of (26,) arrays (empty when no pose in front of the camera is found).
-    With fewer than 4 palm landmarks, ``cv2.solvePnP`` (SQPNP) on every
-    landmark seen, the hand in each starting shape, gives the pose.
+    With fewer than 4 palm landmarks, or fewer than two IPPE poses in front of
+    the camera (a pose behind it is rejected), ``cv2.solvePnP`` (SQPNP) on
+    every landmark seen, the hand in each starting shape, adds a pose.
     """
     import cv2
 
@@ -79,12 +84,13 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
         img = np.asarray(observed_px, float)[idx]
         try:
             n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, k, d, flags=cv2.SOLVEPNP_IPPE)
-            poses = list(zip(rvecs[:n], tvecs[:n]))
+            poses = [(rv, tv) for rv, tv in zip(rvecs[:n], tvecs[:n]) if _in_front(rv, tv)]
         except cv2.error:
             poses = []
-    else:
-        # Too few palm points: a rough pose from every landmark seen, on the
-        # hand in its starting shape (the fit then corrects shape and pose).
+    if len(poses) < 2:
+        # Too few palm points, or a palm pose behind the camera (a near-degenerate
+        # palm, a hand of other proportions): a rough pose from every landmark seen,
+        # on the hand in its starting shape (the fit then corrects shape and pose).
         vis = [i for i in range(N_LANDMARKS) if visible[i] > 0]
         if len(vis) >= MIN_LANDMARKS:
             img = np.asarray(observed_px, float)[vis]
@@ -94,12 +100,10 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
                     ok, rv, tv = cv2.solvePnP(obj, img, k, d, flags=cv2.SOLVEPNP_SQPNP)
                 except cv2.error:
                     ok = False
-                if ok:
+                if ok and _in_front(rv, tv):
                     poses.append((rv, tv))
     out = []
     for rv, tv in poses:
-        if not np.all(np.isfinite(rv)) or tv.ravel()[2] <= 0:
-            continue
         r_cp, _ = cv2.Rodrigues(rv)
         palm = palm_pose_from_camera(r_cp, tv, r_nc, t_nc_mm)
         for s in start_angles:

@@ -1,0 +1,214 @@
+"""Issue 17, the fit side: real hands, handedness, bad inputs, noise as data.
+
+Real photos: ``../shared/data/real/hand-photos`` (8 hands with 21 annotated
+COCO keypoints, no camera: intrinsics fitted). Synthetic hands: the core
+model posed in front of a pinhole camera, projected exactly plus 1 px noise.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.hand import forward_kinematics, hand_from_length
+
+W, H = 1280, 960
+K = np.array([[1100.0, 0.0, (W - 1) / 2], [0.0, 1100.0, (H - 1) / 2], [0.0, 0.0, 1.0]])
+#: Reprojection RMS (% of the landmarks' box diagonal) bound for the real photos
+#: that are not failed; the synthetic hands (1 px noise) fit at ~0.3 %.
+REAL_MEDIAN_PCT = 5.0
+#: ... and per photo (measured: 1.4-9.5 %, median 4.4 %).
+REAL_MAX_PCT = 10.0
+#: Landmarks down-weighted as outliers per real photo (measured 0-3 of 21).
+REAL_MAX_OUTLIERS = 4
+
+
+def _pct(p: dict) -> float:
+    obs = np.array([o for o in p["observed_px"] if o is not None])
+    r = np.array([x for x in p["residuals_px"] if x is not None])
+    return 100 * float(np.sqrt(np.mean(r ** 2))) / float(np.linalg.norm(obs.max(0) - obs.min(0)))
+
+
+@pytest.fixture(scope="module")
+def synth():
+    """Three left hands in the camera frame: true angles, landmarks px (noisy)."""
+    from vpcalib.core._jax import jnp
+
+    hand = hand_from_length()
+    rng = np.random.default_rng(3)
+    out = []
+    for k in range(3):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), 450 + 40 * k,
+                         *rng.normal(0, 0.3, 3)])
+        lm = np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand))
+        px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
+        out.append(dict(a=a, px=px + rng.normal(0, 1.0, px.shape)))
+    return hand, out
+
+
+def test_mirrored_hand_same_angles(synth):
+    # A left hand, and its mirror image (a right hand) fitted as a right hand
+    # (mirrored back): the same angles, both near the truth.
+    from vpcalib.measure.inputs import PhotoInput, mirrored_input
+    from vpcalib.measure.photo_fit import fit_many
+    from vpcalib.photos.camera_model import CameraModel
+
+    hand, hands = synth
+    cam = CameraModel.from_arrays(K)
+    left = [PhotoInput(h["px"], np.ones(21)) for h in hands]
+    right_img = [PhotoInput(np.column_stack([2 * K[0, 2] - h["px"][:, 0], h["px"][:, 1]]), np.ones(21))
+                 for h in hands]
+    right = [mirrored_input(p, cam) for p in right_img]
+    assert all(p.mirrored for p in right)
+    fits = fit_many(left + right, hand, cam)
+    span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+    for k, h in enumerate(hands):
+        fl, fr = fits[k], fits[k + len(hands)]
+        d_lr = np.sqrt(np.mean(((fl.a - fr.a) * span) ** 2))
+        d_true = np.sqrt(np.mean(((fl.a - h["a"]) * span) ** 2))
+        box = np.linalg.norm(h["px"].max(0) - h["px"].min(0))
+        print(f"hand {k}: left vs mirrored {d_lr:.3f} deg, vs truth {d_true:.2f} deg, "
+              f"reprojection {100 * fl.reproj_rms_px / box:.2f} % of the box diagonal")
+        assert d_lr < 0.5
+        assert d_true < 12.0           # one view: depth-ambiguous DOFs (measured 5-10 deg)
+        assert fl.reproj_rms_px / box < 0.01          # the synthetic bound: 1 % (measured ~0.3 %)
+    # a mirrored input refuses a neck pose (left-handed guitars are not modelled)
+    with pytest.raises(ValueError, match="neck"):
+        mirrored_input(PhotoInput(hands[0]["px"], np.ones(21), np.eye(3), np.zeros(3)), cam)
+
+
+def test_sigma_px_is_data_not_a_recompile(synth):
+    from vpcalib.measure.inputs import PhotoInput
+    from vpcalib.measure.options import FitOptions
+    from vpcalib.measure.photo_fit import fit_many, fit_photos
+    from vpcalib.photos.camera_model import CameraModel
+
+    hand, hands = synth
+    cam = CameraModel.from_arrays(K)
+    inputs = [PhotoInput(h["px"], np.ones(21)) for h in hands]
+    f1 = fit_many(inputs, hand, cam, FitOptions(sigma_px=1.0), recheck=False)
+    n = fit_photos._cache_size()
+    f3 = fit_many(inputs, hand, cam, FitOptions(sigma_px=3.0, robust_scale_px=7.5, warmup_scale_px=24.0),
+                  recheck=False)
+    assert fit_photos._cache_size() == n          # no new compiled program
+    # the data say the same: as good a reprojection; the noise is 3x, so the
+    # covariance of the DOFs the landmarks pin is wider (up to 9x; the prior caps it)
+    for a, b in zip(f1, f3):
+        assert b.reproj_rms_px < 1.2 * a.reproj_rms_px + 0.1
+        assert np.median(np.diag(b.cov) / np.diag(a.cov)) > 2.0
+
+
+def test_bad_ends_rejected():
+    # a start that ended behind the camera, and one whose palm triangle winds the
+    # other way round (the mirror solution), are rejected
+    from vpcalib.measure.photo_fit import _bad_end
+
+    obs = np.zeros((1, 21, 2))
+    obs[0, [0, 5, 17]] = [[0, 0], [100, 0], [0, 100]]
+    vis = np.ones((1, 21))
+    good_px = obs.copy()
+    mirror_px = obs.copy()
+    mirror_px[0, [5, 17]] = [[0, 100], [100, 0]]
+    cam = np.full((1, 21, 3), 400.0)
+    behind = cam.copy()
+    behind[0, 3, 2] = -5.0
+    got = _bad_end(np.stack([cam, behind, cam]), np.stack([good_px, good_px, mirror_px]),
+                   np.stack([obs] * 3), np.stack([vis] * 3))
+    assert got.tolist() == [False, True, True]
+
+
+def test_normalised_coordinates_refused(tmp_path, capsys):
+    import cv2
+
+    from vpcalib.cli.main import main
+    from vpcalib.measure.inputs import check_pixel_coordinates
+
+    xy = np.random.default_rng(0).uniform(0.2, 0.8, (21, 2))
+    with pytest.raises(InputError, match="normalised"):
+        check_pixel_coordinates(xy, np.ones(21), (640, 480))
+    check_pixel_coordinates(xy * 400, np.ones(21), (640, 480))         # pixels: fine
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((480, 640, 3), np.uint8))
+    kp = [v for x, y in xy for v in (float(x), float(y), 2)]
+    (tmp_path / "annotations.json").write_text(json.dumps({
+        "images": [{"id": 1, "file_name": "a.png"}],
+        "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "keypoints": kp}]}))
+    rc = main(["measure", str(tmp_path), "--no-detect", "--out", str(tmp_path / "m.json"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "normalised coordinates" in err and "Traceback" not in err
+    assert len([ln for ln in err.splitlines() if ln.strip()]) == 1
+
+
+def _write_photo(folder, name, px, size):
+    import cv2
+
+    cv2.imwrite(str(folder / name), np.full((size[1], size[0], 3), 60, np.uint8))
+    return {name: (px, np.full(21, 2))}
+
+
+def test_mixed_sizes_and_unknown_camera(tmp_path, synth):
+    # One camera at two resolutions (same aspect): with camera.json, each photo is
+    # fitted in the camera scaled to it; without, the focal length is fitted.
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.photos.camera import Camera
+    from vpcalib.photos.landmarks import write_coco
+
+    hand, hands = synth
+    pts = {}
+    pts.update(_write_photo(tmp_path, "big.png", hands[0]["px"], (W, H)))
+    half = (hands[1]["px"] + 0.5) * 0.5 - 0.5
+    pts.update(_write_photo(tmp_path, "small.png", half, (W // 2, H // 2)))
+    write_coco(tmp_path / "annotations.json", pts)
+    cam = Camera(K, np.zeros(5), (W, H))
+    opts = MeasureOptions(detect=False, hand="left", fit_segments=False)
+    doc = measure_folder(tmp_path, cam, opts)
+    by = {p["image"]: p for p in doc["photos"]}
+    assert {p["status"] for p in by.values()} == {"unlabelled"}, [p.get("message") for p in by.values()]
+    assert by["small.png"]["focal_px"][0] == pytest.approx(550.0)
+    assert all(p["intrinsics"] == "camera.json" and not p["mirrored"] for p in by.values())
+    for name, h in (("big.png", hands[0]), ("small.png", hands[1])):
+        span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+        err = np.sqrt(np.mean(((np.asarray(by[name]["a"]) - h["a"]) * span) ** 2))
+        print(f"{name}: angle RMS {err:.2f} deg, reprojection {_pct(by[name]):.2f} %")
+        assert err < 6.0
+    # another aspect ratio is refused for that photo, with the reason
+    pts.update(_write_photo(tmp_path, "square.png", hands[2]["px"] * 0.3, (480, 480)))
+    write_coco(tmp_path / "annotations.json", pts)
+    doc = measure_folder(tmp_path, cam, opts)
+    sq = next(p for p in doc["photos"] if p["image"] == "square.png")
+    assert sq["status"] == "failed" and "aspect" in sq["message"]
+
+
+REAL = ("onehand10k", "panoptic")
+
+
+@pytest.mark.slow
+def test_real_hand_photos(shared_dir):
+    # Every real photo is fitted or failed with a reason; none fitted with an
+    # absurd fit; the reprojection against the annotations, as % of the hand's
+    # box diagonal, has a median within REAL_MEDIAN_PCT.
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    root = shared_dir / "data" / "real" / "hand-photos"
+    pct, n_failed = [], 0
+    for sub in REAL:
+        ann = next((root / sub).glob("test_*.json"))
+        doc = measure_folder(root / sub, None, MeasureOptions(annotations=str(ann), detect=False))
+        assert len(doc["photos"]) == 4
+        for p in doc["photos"]:
+            if p["status"] == "failed":
+                n_failed += 1
+                assert p["message"]
+                print(f"{p['image']}: failed: {p['message']}")
+                continue
+            assert p["intrinsics"] == "fitted"
+            assert any("handedness unknown" in w for w in p["warnings"])
+            pct.append(_pct(p))
+            print(f"{p['image']}: reprojection {pct[-1]:.2f} % of the box diagonal, focal "
+                  f"{p['focal_px'][0]:.0f} px, outliers {p['diagnostics']['outliers']}")
+            assert pct[-1] <= REAL_MAX_PCT
+            # perfect annotations are not dropped en masse (7 of 21 were, at a 2.5 px robust scale)
+            assert len(p["diagnostics"]["outliers"]) <= REAL_MAX_OUTLIERS
+    print(f"median reprojection {np.median(pct):.2f} % of the box diagonal over {len(pct)} fitted, "
+          f"{n_failed} failed")
+    assert len(pct) >= 6
+    assert np.median(pct) <= REAL_MEDIAN_PCT

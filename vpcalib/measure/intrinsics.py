@@ -1,0 +1,124 @@
+"""Each photo's camera: a calibration scaled to its size, its EXIF focal length, or a fitted one.
+
+In order:
+
+1. ``camera.json`` (``vpcalib camera``): scaled to the photo's resolution
+   (:meth:`vpcalib.photos.camera.Camera.scaled_to`; another aspect ratio is
+   refused);
+2. EXIF ``FocalLengthIn35mmFilm`` (read with Pillow; OpenCV does not read
+   EXIF): ``f_px = f_35 * diagonal_px / 43.27`` (43.27 mm: the diagonal of a
+   36 x 24 mm frame), principal point at the image centre, no distortion;
+3. otherwise ``"fitted"``: :data:`FOCAL_CANDIDATES_35MM` focal lengths are all
+   tried as starts of the fit, and the one with the lowest cost is kept. The
+   focal length is weakly pinned by one hand (the known hand size gives the
+   scale, the perspective of the hand the focal length), so it is reported,
+   not trusted: it does not move the angles much, which are what is measured.
+
+Source names: ``"camera.json"``, ``"exif"``, ``"fitted"`` (the photo's
+``"intrinsics"`` in ``measurements.json``).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from vpcalib.measure.photo_fit import PhotoFit, fit_many
+from vpcalib.photos.camera import Camera
+
+#: Diagonal of the 35 mm film frame (36 x 24 mm), mm.
+FILM_DIAGONAL_MM = 43.27
+#: 35 mm-equivalent focal lengths tried where nothing is known (wide phone camera
+#: to short tele).
+FOCAL_CANDIDATES_35MM = (20.0, 28.0, 50.0)
+#: EXIF tags: the Exif IFD pointer and FocalLengthIn35mmFilm.
+_EXIF_IFD, _FOCAL_35MM = 0x8769, 0xA405
+
+
+def exif_focal_35mm(path) -> float | None:
+    """The photo's EXIF FocalLengthIn35mmFilm (mm), or None (no EXIF, not a JPEG/TIFF...)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            v = im.getexif().get_ifd(_EXIF_IFD).get(_FOCAL_35MM)
+    except (OSError, ValueError, SyntaxError):
+        return None
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return None
+    return v if v > 0 else None
+
+
+def camera_from_focal_35mm(focal_35mm: float, image_size) -> Camera:
+    """A distortion-free camera of 35 mm-equivalent focal length, principal point at the centre."""
+    w, h = int(image_size[0]), int(image_size[1])
+    f = float(focal_35mm) * np.hypot(w, h) / FILM_DIAGONAL_MM
+    k = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    return Camera(k, np.zeros(5), (w, h), {"focal_35mm": float(focal_35mm)})
+
+
+def photo_cameras(path, image_size, camera: Camera | None = None) -> tuple[list, str]:
+    """The candidate cameras of one photo and where they come from.
+
+    Parameters
+    ----------
+    path : path
+        The photo (for its EXIF).
+    image_size : (width_px, height_px)
+    camera : Camera, optional
+        A calibration (``--camera``).
+
+    Returns
+    -------
+    (list of Camera, str)
+        One camera for ``"camera.json"`` and ``"exif"``; the
+        :data:`FOCAL_CANDIDATES_35MM` cameras for ``"fitted"``.
+
+    Raises
+    ------
+    InputError
+        When ``camera`` has another aspect ratio than the photo.
+    """
+    if camera is not None:
+        return [camera.scaled_to(*image_size)], "camera.json"
+    f35 = exif_focal_35mm(Path(path))
+    if f35 is not None:
+        return [camera_from_focal_35mm(f35, image_size)], "exif"
+    return [camera_from_focal_35mm(f, image_size) for f in FOCAL_CANDIDATES_35MM], "fitted"
+
+
+def choose_cameras(inputs: list, candidates: list, hand, opts) -> list:
+    """Per photo, the index of the candidate camera whose fit costs least ("fitted" intrinsics).
+
+    Parameters
+    ----------
+    inputs : list of PhotoInput
+    candidates : list of list of CameraModel
+        Per photo, its candidate cameras (one: nothing to choose).
+    hand : HandGeometry
+    opts : FitOptions
+
+    Returns
+    -------
+    list of int
+        Per photo, the chosen index (0 where nothing fitted or only one candidate).
+    """
+    rows, owner = [], []
+    for k, (p, cams) in enumerate(zip(inputs, candidates)):
+        if len(cams) > 1:
+            for j, c in enumerate(cams):
+                rows.append(replace(p, camera=c))
+                owner.append((k, j))
+    chosen = [0] * len(inputs)
+    if not rows:
+        return chosen
+    best = {}
+    for (k, j), f in zip(owner, fit_many(rows, hand, rows[0].camera, opts, recheck=False)):
+        if isinstance(f, PhotoFit) and (k not in best or f.cost < best[k][0]):
+            best[k] = (float(f.cost), j)
+    for k, (_, j) in best.items():
+        chosen[k] = j
+    return chosen

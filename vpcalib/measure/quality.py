@@ -1,0 +1,76 @@
+"""Whether a per-photo fit is plausible: a fit the data cannot support is ``failed``, never ``ok``.
+
+The fit always returns a minimum; on a photo the hand model cannot explain
+(landmarks of another hand, a mirrored hand, points in the wrong order,
+wrong coordinates) that minimum is a hand pose the photo does not show. Three
+checks, each with the reason it gives:
+
+* reprojection RMS far above both the photo's robust scale (the landmark
+  noise, :func:`vpcalib.measure.photo_fit.robust_scale_px_of`) and the hand
+  model's own misfit to a real hand (a few % of the hand's size in the image:
+  real proportions differ from the model's);
+* many joint angles pinned to their limits (the fit pushing against the
+  anatomy to reach points it cannot reach);
+* an absurd hand distance from the camera (a 185 mm hand seen as a few px,
+  or filling a metre-wide image from a few cm: wrong intrinsics or coordinates).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from vpcalib.core.hand import N_LANDMARKS
+from vpcalib.measure.inputs import PhotoInput, box_diagonal_px
+from vpcalib.measure.options import FitOptions
+from vpcalib.measure.photo_fit import PhotoFit, robust_scale_px_of
+
+#: Reprojection RMS over the landmarks seen above this many robust scales ...
+MAX_RMS_ROBUST = 3.0
+#: ... and above this fraction of the landmarks' box diagonal: failed (the 8 real
+#: hands of ../shared/data/real/hand-photos fit at 1.4-6.4 %, synthetic ones at ~0.3 %).
+MAX_RMS_FRAC = 0.10
+#: Normalised angles within this of 0 or 1 count as pinned to a limit ...
+PIN_TOL = 0.005
+#: ... and more than this many pinned DOFs (of 20) fail the photo. An open hand
+#: legitimately has its PIP flexions at 0 (4 DOFs) and its abductions anywhere.
+MAX_PINNED = 10
+#: Median landmark depth (mm) outside this range: absurd hand distance.
+DEPTH_RANGE_MM = (50.0, 5000.0)
+
+
+def implausible(f: PhotoFit, p: PhotoInput, opts: FitOptions = FitOptions()) -> str:
+    """Why the fit ``f`` of photo ``p`` cannot be trusted ('' when it can).
+
+    Parameters
+    ----------
+    f : PhotoFit
+        Numpy arrays, single- or multi-view (as :func:`fit_many` returns it).
+    p : PhotoInput
+    opts : FitOptions
+        The options the photo was fitted with.
+
+    Returns
+    -------
+    str
+        One sentence naming the check that failed and its numbers.
+    """
+    w = np.reshape(np.asarray(p.weight, float), (-1, N_LANDMARKS))
+    res = np.reshape(np.asarray(f.residuals_px, float), (-1, N_LANDMARKS))[w > 0]
+    rms = float(np.sqrt(np.mean(res ** 2))) if res.size else 0.0
+    scale = robust_scale_px_of(p, opts)
+    diag = box_diagonal_px(p)
+    if rms > max(MAX_RMS_ROBUST * scale, MAX_RMS_FRAC * diag):
+        return (f"implausible fit: reprojection RMS {rms:.1f} px is {100 * rms / max(diag, 1e-9):.0f} % of the "
+                f"hand's size in the image ({diag:.0f} px) and {rms / scale:.1f} times the landmark noise "
+                f"scale {scale:.1f} px (landmarks of another hand, or points in the wrong order?)")
+    a = np.asarray(f.a, float)
+    pinned = int(np.sum((a < PIN_TOL) | (a > 1 - PIN_TOL)))
+    if pinned > MAX_PINNED:
+        return (f"implausible fit: {pinned} of 20 joint angles pinned to their range-of-motion limits "
+                f"(the hand model cannot reach the landmarks)")
+    z = np.reshape(np.asarray(f.landmarks_cam_mm, float), (-1, N_LANDMARKS, 3))[..., 2][w > 0]
+    depth = float(np.median(z)) if z.size else 0.0
+    if not DEPTH_RANGE_MM[0] <= depth <= DEPTH_RANGE_MM[1]:
+        return (f"implausible fit: the hand is {depth / 1000:.2f} m from the camera (outside "
+                f"{DEPTH_RANGE_MM[0] / 1000:g}-{DEPTH_RANGE_MM[1] / 1000:g} m): wrong camera intrinsics, "
+                f"or landmarks not in pixels?")
+    return ""
