@@ -23,8 +23,9 @@ from vpcalib.core.chords import analyse, load_library
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import FINGER_NAMES, LANDMARK_NAMES, TIP_LANDMARKS, hand_from_length
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
-from vpcalib.measure import CameraModel, FitOptions, PhotoFit, PhotoInput, fit_many
+from vpcalib.measure import FitOptions, PhotoFit, PhotoInput, fit_many
 from vpcalib.photos.camera import Camera, Pose
+from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.neck_pose import neck_pose_from_markers, neck_to_string_fret, register_points
 
 #: Guessed focal length without a camera, x the image's larger side.

@@ -17,7 +17,7 @@ For each photo in a folder:
    fingertips lie over the neck where the neck was found); ``auto`` takes the
    first of these a photo has (markers count when at least
    :data:`MIN_MARKER_LANDMARKS` are found);
-4. the fit (:mod:`vpcalib.measure.fit`): segment lengths jointly over all photos, then
+4. the fit (:mod:`vpcalib.measure.player`): segment lengths jointly over all photos, then
    each photo's angles, palm pose and covariance;
 5. each fingertip's string and fret, checked against the chord label.
 
@@ -39,7 +39,7 @@ import itertools
 import json
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -56,9 +56,14 @@ from vpcalib.core.hand import (
 )
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.measure import fit as F
+from vpcalib.measure.inputs import MIN_LANDMARKS, PhotoInput, check_pixel_coordinates, mirrored_input
+from vpcalib.measure.intrinsics import choose_cameras, photo_cameras
+from vpcalib.measure.options import FitOptions
+from vpcalib.measure.player import PlayerFit, fit_player
 from vpcalib.measure.press import pad_point_mm
+from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera import list_images
+from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import detect_fretting_hand
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
@@ -85,7 +90,7 @@ ANNOTATION_FILES = ("annotations.json", "annotations.csv", "landmarks.csv")
 LANDMARK_SOURCES = ("auto", "detector", "markers", "annotations")
 #: ``auto`` takes the markers of a photo when at least this many are found
 #: (what the fit needs), else the detector.
-MIN_MARKER_LANDMARKS = F.MIN_LANDMARKS
+MIN_MARKER_LANDMARKS = MIN_LANDMARKS
 #: Folder files that are never a photo's sidecar annotation.
 _NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements", "neck_points"}
 
@@ -121,6 +126,10 @@ class MeasureOptions:
         A ``neck.json`` (``vpcalib camera --neck`` / ``--points``): its poses are used
         for the photos it registers. Otherwise each photo uses its ArUco neck strips,
         else its marked frets and strings (``<stem>_frets.csv`` / ``_strings.csv``).
+    hand : str
+        ``"left"``, ``"right"`` (mirrored and fitted as the model's left hand;
+        only without a neck) or ``"auto"`` (the landmarks' ``handedness``
+        where the detector gives one, else left with a warning).
     """
 
     chords: str = "builtin"
@@ -133,6 +142,7 @@ class MeasureOptions:
     landmarks: str = "auto"
     detector: object = None
     neck_file: str | None = None
+    hand: str = "auto"
 
 
 @dataclass
@@ -148,6 +158,9 @@ class _Photo:
     timing: dict = field(default_factory=dict)
     views: list = field(default_factory=list)   # the views fitted together (self first)
     detection: object = None                     # the detector's Detection, where it gave the landmarks
+    cameras: list = field(default_factory=list)  # candidate cameras (Camera), the chosen first
+    intrinsics: str = ""                          # where they come from (measure.intrinsics)
+    mirrored: bool = False                        # a right hand, fitted mirrored
 
 
 #: ``<shot>.view<N>.<ext>``: photos of one hand pose taken at once by several
@@ -324,7 +337,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     ----------
     folder : path
         Photos (``.png``/``.jpg``/...) and optional labels and annotations.
-    camera : vpcalib.photos.camera.Camera
+    camera : vpcalib.photos.camera.Camera or None
+        A calibration, scaled to each photo's resolution; None: each photo's
+        EXIF focal length, else a fitted one (:mod:`vpcalib.measure.intrinsics`).
     options : MeasureOptions
     neck : NeckGeometry, optional
     layout : NeckMarkerLayout, optional
@@ -363,7 +378,11 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     for p in ann_files:
         if p.exists() or options.annotations:
             sets.append(read_annotations(p))
-    image_size = tuple(camera.image_size)
+    if options.hand not in ("auto", "left", "right"):
+        raise InputError(f"hand {options.hand!r} is not 'auto', 'left' or 'right'", field="--hand")
+    if options.neck_file and camera is None:
+        raise InputError("a neck.json holds poses for a known camera", path=str(options.neck_file),
+                         field="--neck-file", fix="give the camera it was registered with (--camera)")
     given = _read_neck_file(options.neck_file, camera)
     marked = read_neck_points(folder)
     photos: list[_Photo] = []
@@ -387,20 +406,22 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if img is None:
             ph.status, ph.message = "failed", f"{path.name}: unreadable image"
             continue
-        if (img.shape[1], img.shape[0]) != image_size:
-            ph.status = "failed"
-            ph.message = (f"{path.name}: image is {img.shape[1]}x{img.shape[0]} px but the camera was "
-                          f"calibrated at {image_size[0]}x{image_size[1]}")
+        image_size = (img.shape[1], img.shape[0])
+        try:
+            ph.cameras, ph.intrinsics = photo_cameras(path, image_size, camera)
+        except InputError as e:
+            ph.status, ph.message = "failed", f"{path.name}: {e.message}"
             continue
         t1 = time.perf_counter()
         # the neck first: the detector takes the hand on the neck
-        res = _neck_for(path, img, camera, layout, neck, given, marked)
+        res = _neck_for(path, img, ph.cameras[0], layout, neck, given, marked)
         ph.neck = res if res.ok else None
         t2 = time.perf_counter()
-        ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, camera, neck))
+        ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck))
         if err:
             ph.status, ph.message = "failed", err
             continue
+        check_pixel_coordinates(ann.xy_px, ann.weight, image_size, where=f"{path.name} ({ann.source})")
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
@@ -412,13 +433,21 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), "
                      f"neck {'found' if ph.neck else 'not found'}")
 
-    cam = F.CameraModel.from_arrays(camera.K, camera.dist)
-    opts = F.FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
-                        warmup_scale_px=8.0 * options.sigma_px)
+    opts = FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
+                      warmup_scale_px=8.0 * options.sigma_px)
     n_images = sum(1 for ph in photos if ph.status == "ok")
     photos = _group_views(photos)
     todo = [ph for ph in photos if ph.status == "ok"]
-    inputs = [_photo_input(F, ph, [v.landmarks for v in ph.views], neck) for ph in todo]
+    for ph in todo:
+        _set_hand(ph, options.hand)
+    todo = [ph for ph in todo if ph.status == "ok"]
+    hand0 = hand_from_length(options.hand_length_mm)
+    # intrinsics "fitted": the candidate focal length whose fit costs least
+    chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo],
+                            [[_camera_model(ph, c) for c in ph.cameras] for ph in todo], hand0, opts)
+    for ph, j in zip(todo, chosen):
+        ph.cameras = [ph.cameras[j]]
+    inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo]
     # Alternative landmark sets where a lone marker's joint level is ambiguous:
     # every combination of swaps over the ambiguous fingers (at most 3 fingers;
     # 2 per view of a multi-view shot), one view at a time.
@@ -431,12 +460,12 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             lms += [(v, view.landmarks.swapped(c)) for r in range(1, len(amb) + 1)
                     for c in itertools.combinations(amb, r)]
         alt_lms.append(lms)
-        alternatives.append([_photo_input(F, ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
+        alternatives.append([_photo_input(ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
                                           neck) for v, l in lms])
-    hand0 = hand_from_length(options.hand_length_mm)
+    cam = inputs[0].camera if inputs else None
     t0 = time.perf_counter()
-    pf = F.fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
-                      alternatives=alternatives) if inputs else F.PlayerFit(hand0, [], None, "no photo to fit")
+    pf = fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
+                    alternatives=alternatives) if inputs else PlayerFit(hand0, [], None, "no photo to fit")
     for ph, lms, c in zip(todo, alt_lms, pf.chosen or []):
         if c >= 0:
             v, new = lms[c]
@@ -459,7 +488,15 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             ph.status, ph.message = "failed", f"{ph.path.name}: {f}"
             out_photos.append(_failed(ph))
             continue
+        why = implausible(f, inputs[k - 1], opts)
+        if ph.mirrored:
+            f = _unmirrored(f, float(ph.cameras[0].cx))
         out_photos.append(_photo_json(ph, f, pf.hand, neck))
+        out_photos[-1].update(mirrored=ph.mirrored, intrinsics=ph.intrinsics,
+                              focal_px=[ph.cameras[0].fx, ph.cameras[0].fy])
+        if why:
+            # the fit is kept for diagnosis, its verdict is "failed"
+            out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
     hf = pf.hand_fit
     hand_fit = {"fitted": hf is not None, "message": pf.message,
                 "start_hand_length_mm": float(options.hand_length_mm)}
@@ -470,15 +507,63 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                          "hand_length_mm": float(options.hand_length_mm * np.exp(hf.log_scale))})
     n_fit = sum(1 for p in out_photos if p["status"] != "failed")
     return {"format": "vpcalib.measurements", "version": 1, "chords_source": str(options.chords),
-            "labels_source": labels_src, "camera": camera.to_json(), "hand": pf.hand.to_json(),
+            "labels_source": labels_src, **({"camera": camera.to_json()} if camera is not None else {}),
+            "hand": pf.hand.to_json(),
             "hand_fit": hand_fit, "neck": neck.to_json(),
             "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),
                        "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
             "photos": out_photos}
 
 
-def _photo_input(F, ph: _Photo, lms: list, neck):
-    """The fit input of a shot: its views' landmarks ``lms`` and neck poses."""
+def _set_hand(ph: _Photo, hand: str) -> None:
+    """Which hand the shot shows (``ph.mirrored``), or why it cannot be fitted."""
+    detected = getattr(ph.detection, "handedness", None)
+    given = detected if hand == "auto" else hand
+    on_neck = any(v.neck is not None for v in ph.views)
+    if hand == "auto" and detected == "right" and on_neck:
+        # MediaPipe's handedness is unreliable on a fretting hand seen from the
+        # player's side (docs/measure.md); the neck says which hand frets
+        ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar the "
+                           "fretting hand is the left: fitted as left (give --hand right to insist)")
+        given = "left"
+    if given is None:
+        # on a neck, the fretting hand of the modelled (right-handed) guitar is a left hand
+        if not on_neck:
+            ph.warnings.append("handedness unknown: fitted as a left hand (the model's); give --hand right "
+                               "for a right hand")
+        given = "left"
+    if given == "right":
+        if on_neck:
+            ph.status = "failed"
+            ph.message = (f"{ph.path.name}: a right fretting hand on a neck (a left-handed guitar) is not "
+                          f"modelled")
+        ph.mirrored = True
+
+
+def _unmirrored(f, cx: float):
+    """A mirrored photo's fit back in the photo's own pixels and camera frame (x flipped);
+    its angles and palm pose stay those of the mirrored (left) hand."""
+    px = np.array(f.landmarks_px, float)
+    px[..., 0] = 2 * cx - px[..., 0]
+    cam = np.array(f.landmarks_cam_mm, float)
+    cam[..., 0] = -cam[..., 0]
+    return replace(f, landmarks_px=px, landmarks_cam_mm=cam)
+
+
+def _camera_model(ph: _Photo, camera) -> CameraModel:
+    return CameraModel.from_camera(camera)
+
+
+def _photo_input(ph: _Photo, lms: list, neck):
+    """The fit input of a shot: its views' landmarks ``lms`` and neck poses, in its camera
+    (mirrored for a right hand)."""
+    p = _neck_input(ph, lms, neck)
+    cam = _camera_model(ph, ph.cameras[0])
+    p = replace(p, camera=cam)
+    return mirrored_input(p, cam) if ph.mirrored else p
+
+
+def _neck_input(ph: _Photo, lms: list, neck):
     press = None
     if ph.analysis is not None and ph.neck is not None:
         press = np.asarray(ph.analysis.targets.press, float)
@@ -487,10 +572,10 @@ def _photo_input(F, ph: _Photo, lms: list, neck):
         r = t = None
         if ph.neck is not None:
             r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
-        return F.PhotoInput(lms[0].xy_px, lms[0].weight, r, t, press, z)
-    return F.PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
-                        np.stack([v.neck.pose.R for v in ph.views]),
-                        np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
+        return PhotoInput(lms[0].xy_px, lms[0].weight, r, t, press, z)
+    return PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
+                      np.stack([v.neck.pose.R for v in ph.views]),
+                      np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
 
 
 def _read_neck_file(path, camera) -> dict:

@@ -1,6 +1,7 @@
 """Photos: cameras, boards, markers, landmarks, neck poses, synthetic renders.
 
-* ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration
+* ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration;
+                 ``camera_model`` its JAX form for the fit
 * ``intrinsics`` calibration uncertainty, distortion-model choice, refusal
 * ``neck_csv``   marked frets/strings/fingertips from the common CSV layout
 * ``neck_lines`` refit a marked-points registration to the strings seen in the photo
@@ -21,6 +22,9 @@ _EXPORTS = {
     "write_printables": "board",
     "Calibration": "camera",
     "Camera": "camera",
+    "PosedCamera": "camera",
+    "CameraModel": "camera_model",
+    "project_px": "camera_model",
     "Pose": "camera",
     "ViewResult": "camera",
     "calibrate_charuco": "camera",
