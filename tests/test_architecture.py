@@ -27,8 +27,10 @@ ALLOWED = {
     "voicing": {"core", "photos", "motion"},
     "report": {"core", "photos", "calibration", "sampling", "posterior", "motion"},
     "demo": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report"},
+    "study": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report",
+              "demo", "voicing"},
     "cli": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report",
-            "demo", "voicing"},
+            "demo", "voicing", "study"},
 }
 
 

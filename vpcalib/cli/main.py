@@ -28,6 +28,7 @@ COMMANDS = {
     "animate": "animate",
     "report": "report",
     "demo": "demo",
+    "study": "study",
 }
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from vpcalib.core.errors import InputError
 from vpcalib.report.build import build_report
+from vpcalib.report.study import build_study_report
 
 
 def add_parser(sub):
@@ -25,6 +26,9 @@ def add_parser(sub):
     p.add_argument("--plan", default=None,
                    help="voicing plan JSON (vpcalib voicing): the chosen shapes as fretboard diagrams "
                         "and every candidate's cost")
+    p.add_argument("--study", default=None,
+                   help="study_summary.json of `vpcalib study`: per-player numbers and the population of "
+                        "calibrated parameters (a0, weights) with their intervals (alone: not with the others)")
     p.add_argument("--link-images", action="store_true",
                    help="link figures/*.png from the HTML instead of embedding them")
     p.add_argument("--out", required=True, help="output folder")
@@ -35,9 +39,20 @@ def add_parser(sub):
 def run(args) -> int:
     import sys
 
+    if args.study:
+        others = [k for k in ("measurements", "calibration", "posterior", "chain", "truth", "table", "frames",
+                              "plan") if getattr(args, k)]
+        if others:
+            raise InputError("--study makes a report of its own", field="--" + others[0],
+                             fix="drop the other inputs, or make two reports")
+        res = build_study_report(args.study, args.out, embed=not args.link_images)
+        for s, r in res.skipped:
+            print(f"stage not available: {s}: {r}")
+        print(f"wrote {res.html} and {res.pdf} ({len(res.figures)} figures)")
+        return 0
     if not (args.measurements or args.calibration or args.table or args.plan):
         raise InputError("nothing to report", field="--measurements/--calibration/--table/--plan",
-                         fix="give at least one of --measurements, --calibration, --table, --plan")
+                         fix="give at least one of --measurements, --calibration, --table, --plan (or --study)")
     say = (lambda m: print(m, file=sys.stderr, flush=True))  # noqa: E731
     res = build_report(args.out, measurements=args.measurements, calibration=args.calibration,
                        posterior=args.posterior, chain=args.chain, truth=args.truth, table=args.table,

@@ -1,0 +1,246 @@
+"""vpcalib study: 4 synthetic players on a LocalCluster of 2 workers.
+
+One slow test walks the issue's list on one set of compiled programs (the
+workers share the compile cache of a serial reference run, same flags):
+all finished and equal to each player run alone; a worker killed mid-study
+changes nothing; a rerun skips finished stages (stamps and outputs keep their
+mtimes) and reruns a stage whose input changed. Cheap tests: a bad study
+file is refused before anything starts.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.io import read_json
+from vpcalib.study.spec import load_study
+
+ROOT = Path(__file__).resolve().parent.parent
+CHORDS = ["C", "G"]
+N_PLAYERS = 4
+SHARING = {"a0": "fixed", "alpha": "hand", "beta": "hand", "gamma": "fixed", "eta": "fixed",
+           "palm_kappa": "hand", "palm_offset": "fixed"}
+SETTINGS = {"calibrate": {"config": {"sharing": SHARING}, "max_iter": 4},
+            "sample": {"steps": 12, "walkers": 8, "warmup": 0, "move": "mixed", "check_every": 6,
+                       "tau_factor": 1e6, "summary_draws": 8},
+            "table": {"select": CHORDS, "draws": 4}}
+
+
+def _measurements(k: int, noise_deg: float = 1.5) -> dict:
+    import vpcalib.calibration as cal
+    from vpcalib.core.chords import load_library, select
+    from vpcalib.core.player import random_player
+
+    return cal.synthetic_measurements(random_player(10 + k), select(load_library("builtin"), CHORDS),
+                                      noise_deg, k)
+
+
+def _study_file(folder: Path, n: int = N_PLAYERS) -> Path:
+    from vpcalib.core.io import write_json
+
+    folder.mkdir(parents=True, exist_ok=True)
+    players = []
+    for k in range(n):
+        write_json(folder / f"m{k}.json", _measurements(k), "measurements")
+        players.append({"name": f"p{k}", "measurements": f"m{k}.json"})
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate", "sample", "table"],
+           "settings": SETTINGS, "players": players}
+    (folder / "study.json").write_text(json.dumps(doc, indent=1))
+    return folder / "study.json"
+
+
+# ------------------------------------------------------------------ refused up front
+
+def test_missing_folder_and_unknown_stage_refused_before_anything(tmp_path):
+    base = {"format": "vpcalib.study", "version": 1, "stages": ["measure", "calibrate"],
+            "players": [{"name": "a", "photos": "nowhere", "camera": "cam.json"}]}
+    (tmp_path / "cam.json").write_text("{}")
+    (tmp_path / "s.json").write_text(json.dumps(base))
+    with pytest.raises(InputError, match=r"photo folder .*nowhere not found") as e:
+        load_study(tmp_path / "s.json")
+    assert e.value.field == "$.players[0].photos"
+    (tmp_path / "s.json").write_text(json.dumps(dict(base, stages=["measure", "calibrat"])))
+    with pytest.raises(InputError, match="unknown stage.*calibrat") as e:
+        load_study(tmp_path / "s.json")
+    assert e.value.field == "$.stages"
+    (tmp_path / "s.json").write_text(json.dumps(dict(base, stages=["sample"])))
+    with pytest.raises(InputError, match="'sample' needs 'calibrate'"):
+        load_study(tmp_path / "s.json")
+
+
+def test_cli_prints_one_line_and_starts_no_cluster(tmp_path):
+    (tmp_path / "s.json").write_text(json.dumps({"format": "vpcalib.study", "version": 1, "stages": ["table2"],
+                                                  "players": [{"name": "a", "measurements": "m.json"}]}))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "study", str(tmp_path / "s.json"), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and "unknown stage(s) table2" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
+
+
+def test_settings_and_players_checked(tmp_path):
+    (tmp_path / "m.json").write_text("{}")
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate"],
+           "players": [{"name": "a", "measurements": "m.json"}, {"name": "a", "measurements": "m.json"}]}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="used twice"):
+        load_study(tmp_path / "s.json")
+    doc["players"] = doc["players"][:1]
+    doc["settings"] = {"sample": {"stepz": 3}}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="unknown setting.*stepz"):
+        load_study(tmp_path / "s.json")
+    doc["settings"] = {}
+    doc["players"] = [{"name": "a", "measurements": "missing.json"}]
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="measurements file .*missing.json not found"):
+        load_study(tmp_path / "s.json")
+
+
+# ------------------------------------------------------------------ the study itself
+
+def _serial_reference(study_path: Path, out: Path) -> None:
+    """Each player alone, one after the other, in a fresh process with the workers' environment
+    (same XLA flags, hence the same compiled programs and cache entries)."""
+    from vpcalib.study.cluster import worker_env
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **worker_env())
+    code = ("import sys; from vpcalib.study.spec import load_study; from vpcalib.study.run import "
+            "run_study_serial; run_study_serial(load_study(sys.argv[1]), sys.argv[2])")
+    subprocess.run([sys.executable, "-c", code, str(study_path), str(out)], check=True, env=env, timeout=3000)
+
+
+def _numbers(d: Path) -> dict:
+    """The numeric content of a player's outputs (paths and wall times left out)."""
+    from vpcalib.sampling.chain import read_chain
+
+    cal = read_json(d / "calibration.json", "calibration")
+    chain, lp = read_chain(d / "posterior.h5")
+    post = read_json(d / "posterior.json", "posterior_summary")
+    table = read_json(d / "table.json", "pose_table")
+    return {"theta": np.array(cal["theta"]["values"]), "cov": np.array(cal["covariance"]),
+            "resid": np.array([r["a_pred"] for r in cal["residuals"]]), "chain": chain, "lp": lp,
+            "draws": np.array(post["draws"]),
+            "table_a": np.array([e["a"] for e in table["positions"]]),
+            "table_q05": np.array([e["a_q05"] for e in table["positions"]])}
+
+
+def _assert_same(a: dict, b: dict, who: str) -> None:
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=f"{who}: {k}")
+
+
+def _mtimes(out: Path) -> dict:
+    return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in sorted(out.rglob("*"))
+            if p.is_file() and p.name != "study_summary.json"}
+
+
+def _kill_first_sampler(out: Path, killed: list, stop: threading.Event) -> None:
+    # a worker process is killed (SIGKILL) while it runs a player's sampler
+    while not stop.is_set():
+        for st in sorted(out.glob("p*/stamps/sample.started.json")):
+            try:
+                pid = json.loads(st.read_text())["pid"]
+            except (OSError, ValueError, KeyError):
+                continue
+            time.sleep(1.0)
+            try:
+                os.kill(pid, signal.SIGKILL)
+                killed.append((st.parent.parent.name, pid))
+            except ProcessLookupError:
+                continue
+            return
+        time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_study_on_two_workers_equals_players_alone_survives_a_kill_and_resumes(tmp_path):
+    from vpcalib.core.io import validate, write_json
+    from vpcalib.study.cluster import start_client
+    from vpcalib.study.run import run_study
+
+    study_path = _study_file(tmp_path / "in")
+    study = load_study(study_path)
+    ref = tmp_path / "alone"
+    _serial_reference(study_path, ref)
+
+    out = tmp_path / "out"
+    client, cluster = start_client("local", 2)
+    try:
+        killed, stop = [], threading.Event()
+        th = threading.Thread(target=_kill_first_sampler, args=(out, killed, stop), daemon=True)
+        th.start()
+        res = run_study(study, out, client)
+        stop.set()
+        th.join()
+
+        # every player finished, each stage once, equal to the player alone
+        assert killed, "no worker was killed"
+        s = read_json(out / "study_summary.json", "study_summary")
+        assert s["n_finished"] == N_PLAYERS and [p["name"] for p in s["players"]] == [f"p{k}" for k in range(4)]
+        assert len(res.results) == N_PLAYERS * 3
+        assert all(r.status == "ran" for r in res.results.values()), res.results
+        victim = killed[0][0]
+        for k in range(N_PLAYERS):
+            _assert_same(_numbers(ref / f"p{k}"), _numbers(out / f"p{k}"), f"p{k}")
+        # no corrupt or stray file: every JSON output validates, no temporary left
+        for d in sorted(out.glob("p*")):
+            for name, schema in (("calibration.json", "calibration"), ("posterior.json", "posterior_summary"),
+                                 ("table.json", "pose_table")):
+                validate(json.loads((d / name).read_text()), schema, path=d / name)
+            assert not list(d.rglob("*.tmp")) and not list(d.rglob("*.error.json"))
+            assert sorted(p.name for p in d.glob("stamps/*.json")) == \
+                ["calibrate.json", "sample.json", "sample.started.json", "table.json"]
+        # the population view has every parameter of every player
+        pop = s["population"]
+        assert pop and all(e["n_players"] == N_PLAYERS for e in pop)
+        assert all(r["interval"] == "posterior 90%" for e in pop for r in e["players"])
+        assert victim in {p["name"] for p in s["players"]}
+
+        # rerun: nothing recomputed, no file touched
+        before = _mtimes(out)
+        res2 = run_study(study, out, client)
+        assert {r.status for r in res2.results.values()} == {"up-to-date"}
+        assert _mtimes(out) == before
+
+        # a player's input changed: its stages run again, the others are kept
+        write_json(study_path.parent / "m2.json", _measurements(2, noise_deg=2.5), "measurements")
+        res3 = run_study(study, out, client)
+        st = {(p, s_): r.status for (p, s_), r in res3.results.items()}
+        assert all(st[("p2", x)] == "ran" for x in ("calibrate", "sample", "table"))
+        assert all(v == "up-to-date" for (p, _), v in st.items() if p != "p2")
+        after = _mtimes(out)
+        assert {k for k in after if after[k] != before.get(k)} >= {"p2/calibration.json", "p2/table.json"}
+        assert all(after[k] == before[k] for k in before if not k.startswith("p2/"))
+        assert not np.allclose(_numbers(out / "p2")["theta"], _numbers(ref / "p2")["theta"], atol=1e-9)
+    finally:
+        client.close()
+        cluster.close()
+
+
+@pytest.mark.slow
+def test_failed_player_recorded_and_the_rest_goes_on(tmp_path):
+    # runs in-process (no cluster): the failure path of run_stage itself
+    from vpcalib.study.run import run_study_serial
+
+    study_path = _study_file(tmp_path / "in", n=1)
+    doc = json.loads(study_path.read_text())
+    (study_path.parent / "bad.json").write_text(json.dumps({"format": "vpcalib.measurements"}))
+    doc["players"].append({"name": "bad", "measurements": "bad.json"})
+    doc["stages"] = ["calibrate"]
+    study_path.write_text(json.dumps(doc))
+    res = run_study_serial(load_study(study_path), tmp_path / "out")
+    s = res.summary
+    assert [p["status"] for p in s["players"]] == ["finished", "failed"]
+    bad = s["players"][1]["stages"][0]
+    assert bad["status"] == "failed" and "bad.json" in bad["message"]
+    assert (tmp_path / "out" / "bad" / "stamps" / "calibrate.error.json").exists()
