@@ -244,3 +244,35 @@ def test_failed_player_recorded_and_the_rest_goes_on(tmp_path):
     bad = s["players"][1]["stages"][0]
     assert bad["status"] == "failed" and "bad.json" in bad["message"]
     assert (tmp_path / "out" / "bad" / "stamps" / "calibrate.error.json").exists()
+
+
+def test_report_study_draws_the_population(tmp_path):
+    # a hand-made summary (the report takes the JSON, not the study stage)
+    from vpcalib.core.io import write_json
+
+    rows = lambda off: [{"player": f"p{k}", "value": off + 0.1 * k, "std_error": 0.05, "median": off + 0.1 * k,  # noqa: E731
+                         "lo": off + 0.1 * k - 0.08, "hi": off + 0.1 * k + 0.08, "interval": "posterior 90%"}
+                        for k in range(3)]
+    pop = [{"name": n, "n_players": 3, "mean": off + 0.1, "sd": 0.1, "min": off, "max": off + 0.2,
+            "players": rows(off)} for n, off in (("log_alpha[hand]", -1.0), ("log_beta[hand]", 1.0))]
+    players = [{"name": f"p{k}", "status": "finished" if k < 2 else "failed", "dir": str(tmp_path / f"p{k}"),
+                "stages": [{"name": "calibrate", "status": "ran", "seconds": 3.0, "message": ""}],
+                "headline": {"fit_rms_deg": 1.2, "heldout_rms_deg": None}, "files": {}} for k in range(3)]
+    doc = {"format": "vpcalib.study_summary", "version": 1, "study": "s.json", "out_dir": str(tmp_path),
+           "stages": ["calibrate"], "scheduler": "local", "n_workers": 2, "wall_s": 9.0, "n_players": 3,
+           "n_finished": 2, "players": players, "population": pop}
+    write_json(tmp_path / "summary.json", doc, "study_summary")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "report", "--study", str(tmp_path / "summary.json"),
+                        "--out", str(tmp_path / "rep")], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    figs = sorted(p.name for p in (tmp_path / "rep" / "figures").glob("*.png"))
+    assert len(figs) == 2 and "population" in figs[1], figs
+    html = (tmp_path / "rep" / "report.html").read_text()
+    assert "Population" in html and "<th>finished</th><td>2</td>" in html
+    assert (tmp_path / "rep" / "report.pdf").stat().st_size > 1000
+    # --study is a report of its own
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "report", "--study", str(tmp_path / "summary.json"),
+                        "--table", "t.json", "--out", str(tmp_path / "rep2")], capture_output=True, text=True,
+                       env=env, timeout=300)
+    assert r.returncode == 2 and "--study makes a report of its own" in r.stderr

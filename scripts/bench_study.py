@@ -1,0 +1,120 @@
+"""Benchmark (not a test): study throughput, LocalCluster vs the same players one after the other.
+
+Makes N synthetic players (measurements of :func:`vpcalib.core.player.random_player`
+on the given chords), writes a study file (calibrate -> sample -> table), then,
+in the same run:
+
+* **serial**: every player one after the other in one process
+  (:func:`vpcalib.study.run.run_study_serial`, the workers' environment: one
+  thread), after a warm-up player that compiles;
+* **cluster**: the same players on a LocalCluster of W single-threaded workers
+  (:func:`vpcalib.study.run.run_study`), after a warm-up round (one player per
+  worker) that loads the compiled programs into each worker.
+
+Prints players per hour of each, the measured per-player cost (CPU-seconds
+of a worker per player) and from it the estimate of what 1000 players need on
+a cluster of C cores. Both use the persistent compile cache; on a shared
+machine the numbers move with the load (``uptime`` is printed). Usage::
+
+    .venv/bin/python scripts/bench_study.py --players 8 --workers 2 --steps 200
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def make_study(folder: Path, n: int, chords: list, steps: int, walkers: int, first: int = 0) -> Path:
+    import vpcalib.calibration as cal
+    from vpcalib.core.chords import load_library, select
+    from vpcalib.core.io import write_json
+    from vpcalib.core.player import random_player
+
+    folder.mkdir(parents=True, exist_ok=True)
+    lib = select(load_library("builtin"), chords)
+    players = []
+    for k in range(first, first + n):
+        write_json(folder / f"m{k}.json", cal.synthetic_measurements(random_player(100 + k), lib, 1.5, k),
+                   "measurements")
+        players.append({"name": f"p{k:04d}", "measurements": f"m{k}.json"})
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate", "sample", "table"],
+           "settings": {"calibrate": {"max_iter": 30},
+                        "sample": {"steps": steps, "walkers": walkers, "warmup": 0, "move": "mixed",
+                                   "check_every": max(10, steps // 4), "summary_draws": 16},
+                        "table": {"select": chords, "draws": 8}},
+           "players": players}
+    (folder / "study.json").write_text(json.dumps(doc, indent=1))
+    return folder / "study.json"
+
+
+def serial(study: Path, warm: Path, out: Path) -> float:
+    """Wall seconds of the serial run (in a fresh process with the workers' environment)."""
+    from vpcalib.study.cluster import worker_env
+
+    code = ("import sys, time; from vpcalib.study.spec import load_study; from vpcalib.study.run import "
+            "run_study_serial as r; r(load_study(sys.argv[1]), sys.argv[3]); t = time.perf_counter(); "
+            "r(load_study(sys.argv[2]), sys.argv[4]); print(time.perf_counter() - t)")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **worker_env())
+    p = subprocess.run([sys.executable, "-c", code, str(warm), str(study), str(out / "warm"), str(out / "run")],
+                       check=True, env=env, capture_output=True, text=True)
+    return float(p.stdout.strip().splitlines()[-1])
+
+
+def cluster(study: Path, warm: Path, out: Path, workers: int) -> tuple[float, float]:
+    """(wall seconds, summed stage seconds) of the LocalCluster run."""
+    from vpcalib.study.cluster import start_client
+    from vpcalib.study.run import run_study
+    from vpcalib.study.spec import load_study
+
+    client, cl = start_client("local", workers)
+    try:
+        run_study(load_study(warm), out / "warm", client)
+        t = time.perf_counter()
+        res = run_study(load_study(study), out / "run", client)
+        wall = time.perf_counter() - t
+    finally:
+        client.close()
+        cl.close()
+    return wall, sum(r.seconds for r in res.results.values())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--players", type=int, default=8)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--chords", default="C,G,D,Am,Em,E")
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--walkers", type=int, default=16)
+    ap.add_argument("--cluster-cores", type=int, default=256, help="cores of the cluster of the estimate")
+    args = ap.parse_args(argv)
+    chords = args.chords.split(",")
+    with tempfile.TemporaryDirectory(prefix="bench_study_") as tmp:
+        tmp = Path(tmp)
+        study = make_study(tmp / "in", args.players, chords, args.steps, args.walkers)
+        warm = make_study(tmp / "warm", args.workers, chords, args.steps, args.walkers, first=args.players)
+        print(f"load average before: {os.getloadavg()}", flush=True)
+        t_ser = serial(study, warm, tmp / "serial")
+        print(f"serial, one process: {args.players} players in {t_ser:.1f} s = "
+              f"{3600 * args.players / t_ser:.1f} players/hour ({t_ser / args.players:.1f} s per player)", flush=True)
+        t_cl, busy = cluster(study, warm, tmp / "cluster", args.workers)
+        print(f"LocalCluster, {args.workers} workers: {args.players} players in {t_cl:.1f} s = "
+              f"{3600 * args.players / t_cl:.1f} players/hour; speed-up {t_ser / t_cl:.2f}x; "
+              f"worker busy {busy:.1f} s ({busy / args.players:.1f} s per player)", flush=True)
+        print(f"load average after: {os.getloadavg()}")
+        per_player = busy / args.players
+        core_h = 1000 * per_player / 3600
+        print(f"estimate, 1000 players: {core_h:.1f} core-hours of stages; on {args.cluster_cores} cores "
+              f"{core_h / args.cluster_cores * 60:.1f} min + one compile per worker (from the shared cache: "
+              f"seconds; cold: minutes)")
+
+
+if __name__ == "__main__":
+    main()
