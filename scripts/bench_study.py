@@ -17,6 +17,8 @@ a cluster of C cores. Both use the persistent compile cache; on a shared
 machine the numbers move with the load (``uptime`` is printed). Usage::
 
     .venv/bin/python scripts/bench_study.py --players 8 --workers 2 --steps 200
+    .venv/bin/python scripts/bench_study.py --players 4 --chords C,G --steps 12 --walkers 8 --max-iter 4 \\
+        --sharing small            # the tests' tiny players (their compiled programs are cached)
 """
 from __future__ import annotations
 
@@ -32,7 +34,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def make_study(folder: Path, n: int, chords: list, steps: int, walkers: int, first: int = 0) -> Path:
+#: --sharing small: the few-parameter layout of the tests (vpcalib.posterior.run.SMALL_SHARING)
+SMALL = {"a0": "fixed", "alpha": "hand", "beta": "hand", "gamma": "fixed", "eta": "fixed", "palm_kappa": "hand",
+         "palm_offset": "fixed"}
+
+
+def make_study(folder: Path, n: int, chords: list, steps: int, walkers: int, first: int = 0, *,
+               max_iter: int = 30, sharing: str = "default") -> Path:
     import vpcalib.calibration as cal
     from vpcalib.core.chords import load_library, select
     from vpcalib.core.io import write_json
@@ -46,10 +54,11 @@ def make_study(folder: Path, n: int, chords: list, steps: int, walkers: int, fir
                    "measurements")
         players.append({"name": f"p{k:04d}", "measurements": f"m{k}.json"})
     doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate", "sample", "table"],
-           "settings": {"calibrate": {"max_iter": 30},
+           "settings": {"calibrate": {"max_iter": max_iter,
+                                      "config": {"sharing": SMALL} if sharing == "small" else {}},
                         "sample": {"steps": steps, "walkers": walkers, "warmup": 0, "move": "mixed",
-                                   "check_every": max(10, steps // 4), "summary_draws": 16},
-                        "table": {"select": chords, "draws": 8}},
+                                   "check_every": max(6, steps // 2), "summary_draws": 8},
+                        "table": {"select": chords, "draws": 4}},
            "players": players}
     (folder / "study.json").write_text(json.dumps(doc, indent=1))
     return folder / "study.json"
@@ -93,13 +102,17 @@ def main(argv=None):
     ap.add_argument("--chords", default="C,G,D,Am,Em,E")
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--walkers", type=int, default=16)
+    ap.add_argument("--max-iter", type=int, default=30, help="outer calibration iterations")
+    ap.add_argument("--sharing", choices=["default", "small"], default="default",
+                    help="calibration layout: the default config, or the tests' few-parameter one")
     ap.add_argument("--cluster-cores", type=int, default=256, help="cores of the cluster of the estimate")
     args = ap.parse_args(argv)
     chords = args.chords.split(",")
     with tempfile.TemporaryDirectory(prefix="bench_study_") as tmp:
         tmp = Path(tmp)
-        study = make_study(tmp / "in", args.players, chords, args.steps, args.walkers)
-        warm = make_study(tmp / "warm", args.workers, chords, args.steps, args.walkers, first=args.players)
+        kw = dict(max_iter=args.max_iter, sharing=args.sharing)
+        study = make_study(tmp / "in", args.players, chords, args.steps, args.walkers, **kw)
+        warm = make_study(tmp / "warm", args.workers, chords, args.steps, args.walkers, first=args.players, **kw)
         print(f"load average before: {os.getloadavg()}", flush=True)
         t_ser = serial(study, warm, tmp / "serial")
         print(f"serial, one process: {args.players} players in {t_ser:.1f} s = "

@@ -228,22 +228,29 @@ def test_study_on_two_workers_equals_players_alone_survives_a_kill_and_resumes(t
 
 
 @pytest.mark.slow
-def test_failed_player_recorded_and_the_rest_goes_on(tmp_path):
-    # runs in-process (no cluster): the failure path of run_stage itself
-    from vpcalib.study.run import run_study_serial
-
+def test_cli_records_a_failed_player_and_the_rest_goes_on(tmp_path):
+    # the command end to end on a LocalCluster of one worker (the workers' flags: the
+    # compiled programs of the test above are in the cache)
     study_path = _study_file(tmp_path / "in", n=1)
     doc = json.loads(study_path.read_text())
     (study_path.parent / "bad.json").write_text(json.dumps({"format": "vpcalib.measurements"}))
-    doc["players"].append({"name": "bad", "measurements": "bad.json"})
-    doc["stages"] = ["calibrate"]
+    doc["players"].insert(0, {"name": "bad", "measurements": "bad.json"})
+    doc["stages"] = ["calibrate", "table"]
     study_path.write_text(json.dumps(doc))
-    res = run_study_serial(load_study(study_path), tmp_path / "out")
-    s = res.summary
-    assert [p["status"] for p in s["players"]] == ["finished", "failed"]
-    bad = s["players"][1]["stages"][0]
-    assert bad["status"] == "failed" and "bad.json" in bad["message"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "study", str(study_path), "--out", str(tmp_path / "out"),
+                        "--workers", "1", "--quiet"], capture_output=True, text=True, env=env, timeout=2400)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "dask dashboard" in r.stderr and "1 of 2 players finished" in r.stdout, r.stdout + r.stderr
+    assert "player bad: calibrate failed:" in r.stdout and "bad.json" in r.stdout
+    s = read_json(tmp_path / "out" / "study_summary.json", "study_summary")
+    assert [p["status"] for p in s["players"]] == ["failed", "finished"]
+    assert [st["status"] for st in s["players"][0]["stages"]] == ["failed", "blocked"]
+    assert "bad.json" in s["players"][0]["stages"][0]["message"]
     assert (tmp_path / "out" / "bad" / "stamps" / "calibrate.error.json").exists()
+    assert (tmp_path / "out" / "p0" / "table.json").exists()
+    assert s["population"] and all(e["players"][0]["interval"] == "laplace 90%" or e["players"][0]["lo"] is None
+                                   for e in s["population"])
 
 
 def test_report_study_draws_the_population(tmp_path):
