@@ -145,21 +145,22 @@ def _mtimes(out: Path) -> dict:
 
 
 def _kill_first_sampler(out: Path, killed: list, stop: threading.Event) -> None:
-    # a worker process is killed (SIGKILL) while it runs a player's sampler
+    # a worker process is killed (SIGKILL) while it runs a player's sampler: as soon
+    # as its chain file appears (mid-chain if the race is won), else soon after it started
+    seen = {}
     while not stop.is_set():
         for st in sorted(out.glob("p*/stamps/sample.started.json")):
+            seen.setdefault(st, time.monotonic())
+            if not (st.parent.parent / "posterior.h5").exists() and time.monotonic() - seen[st] < 30:
+                continue
             try:
                 pid = json.loads(st.read_text())["pid"]
+                os.kill(pid, signal.SIGKILL)
             except (OSError, ValueError, KeyError):
                 continue
-            time.sleep(1.0)
-            try:
-                os.kill(pid, signal.SIGKILL)
-                killed.append((st.parent.parent.name, pid))
-            except ProcessLookupError:
-                continue
+            killed.append((st.parent.parent.name, pid))
             return
-        time.sleep(0.2)
+        time.sleep(0.05)
 
 
 @pytest.mark.slow
@@ -211,6 +212,15 @@ def test_study_on_two_workers_equals_players_alone_survives_a_kill_and_resumes(t
         res2 = run_study(study, out, client)
         assert {r.status for r in res2.results.values()} == {"up-to-date"}
         assert _mtimes(out) == before
+
+        # a sampler stopped before its summary (no stamp): the rerun resumes the stored chain
+        (out / "p1" / "stamps" / "sample.json").unlink()
+        (out / "p1" / "posterior.json").unlink()
+        res_r = run_study(study, out, client)
+        assert res_r.results[("p1", "sample")].status == "ran" and res_r.results[("p1", "sample")].resumed
+        assert res_r.results[("p1", "table")].status == "up-to-date"     # same posterior.json again
+        _assert_same(_numbers(ref / "p1"), _numbers(out / "p1"), "p1 resumed")
+        before = _mtimes(out)
 
         # a player's input changed: its stages run again, the others are kept
         write_json(study_path.parent / "m2.json", _measurements(2, noise_deg=2.5), "measurements")
