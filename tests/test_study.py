@@ -293,3 +293,28 @@ def test_report_study_draws_the_population(tmp_path):
                         "--table", "t.json", "--out", str(tmp_path / "rep2")], capture_output=True, text=True,
                        env=env, timeout=300)
     assert r.returncode == 2 and "--study makes a report of its own" in r.stderr
+
+
+def test_stamp_matches_only_the_same_inputs_settings_and_outputs(tmp_path):
+    # the skip rule on its own (no computation): a stamp holds for exactly what made the outputs
+    from vpcalib.study.stages import _write_stamp, input_hashes, is_up_to_date, sha256_json
+
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "photos" / "a.png").write_bytes(b"1")
+    (tmp_path / "cam.json").write_text("{}")
+    d = tmp_path / "p"
+    d.mkdir()
+    (d / "measurements.json").write_text('{"x": 1}')
+    ins = {"photos": str(tmp_path / "photos"), "camera": str(tmp_path / "cam.json")}
+    h, st = input_hashes(ins), sha256_json({"sigma_px": 1.0})
+    _write_stamp(d, "measure", h, st, 1.0)
+    assert is_up_to_date(d, "measure", input_hashes(ins), st)
+    assert not is_up_to_date(d, "measure", input_hashes(ins), sha256_json({"sigma_px": 2.0}))
+    (tmp_path / "photos" / "b.png").write_bytes(b"2")          # a photo added to the folder
+    assert not is_up_to_date(d, "measure", input_hashes(ins), st)
+    (tmp_path / "photos" / "b.png").unlink()
+    assert is_up_to_date(d, "measure", input_hashes(ins), st)
+    (d / "measurements.json").write_text('{"x": 2}')            # an output edited by hand
+    assert not is_up_to_date(d, "measure", input_hashes(ins), st)
+    with pytest.raises(InputError, match="camera not found"):
+        input_hashes({"camera": str(tmp_path / "nope.json")})
