@@ -30,8 +30,10 @@ ALLOWED = {
     "export": {"core", "photos", "motion"},
     "report": {"core", "photos", "calibration", "sampling", "posterior", "motion"},
     "demo": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report"},
+    "study": {"core", "photos", "measure", "calibration", "sampling", "posterior", "motion", "report",
+              "demo", "voicing"},
     "cli": {"core", "photos", "measure", "annotate", "calibration", "sampling", "posterior", "motion",
-            "report", "demo", "voicing", "live", "export"},
+            "report", "demo", "voicing", "live", "export", "study"},
 }
 
 

@@ -33,6 +33,7 @@ COMMANDS = {
     "export": "export",
     "report": "report",
     "demo": "demo",
+    "study": "study",
 }
 
 
