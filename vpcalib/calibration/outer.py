@@ -11,6 +11,7 @@ import numpy as np
 from vpcalib.calibration.objective import jacobian_at, residuals_and_minima
 from vpcalib.calibration.problem import CalibrationProblem, unpack_theta
 from vpcalib.core._jax import jnp
+from vpcalib.core.lm import OUTER, accept, damped, marquardt_diag, next_damping, predicted_decrease
 from vpcalib.core.params import EnergyParams
 
 
@@ -78,13 +79,14 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
     for it in range(1, max_iter + 1):
         g = j.T @ r
         h = j.T @ j
-        d = np.maximum(np.diag(h), 1e-12 * max(1.0, np.max(np.diag(h))))
-        step = np.linalg.solve(h + lam * np.diag(d), -g)
+        # the kernel's rules (vpcalib.core.lm, OUTER) on host arrays; the box
+        # is handled by clipping (the few bounded θ are rarely reached)
+        step = np.linalg.solve(np.asarray(damped(h, marquardt_diag(np.diag(h), lam, OUTER))), -g)
         theta_t = np.clip(theta + step, lo, hi)
         dt = theta_t - theta
         # Decrease the Gauss-Newton model predicts for this step: when it is at
         # the level of the inner solver's noise, no step can do better.
-        pred = -(2.0 * g @ dt + dt @ h @ dt)
+        pred = float(predicted_decrease(g, h, dt))
         if pred <= tol * loss + 1e-24:
             converged, message = True, "predicted decrease below tol"
             break
@@ -92,17 +94,16 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
         r_t = np.asarray(r_t)
         n_evals += 1
         loss_t = float(r_t @ r_t)
-        accepted = bool(np.isfinite(loss_t) and loss_t < loss)
+        accepted = bool(accept(loss_t, loss))
         if accepted:
             rel = (loss - loss_t) / max(loss, 1e-300)
             small_step = np.max(np.abs(theta_t - theta)) <= tol * (1.0 + np.max(np.abs(theta)))
             theta, r, y, loss = theta_t, r_t, y_t, loss_t
             j = np.asarray(jacobian_at(jnp.asarray(theta), y, problem))
-            lam = max(lam / 5.0, 1e-9)
             n_rejected = 0
         else:
-            lam *= 8.0
             n_rejected += 1
+        lam = float(next_damping(lam, accepted, OUTER))
         history.append((it, loss, lam))
         if progress is not None:
             progress(it, loss, lam, accepted)
@@ -112,7 +113,7 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
         if not accepted and np.max(np.abs(g)) < 1e-10 * max(1.0, loss):
             converged, message = True, "gradient below tolerance"
             break
-        if lam > 1e10 or n_rejected >= 8:
+        if lam > OUTER.lam_max or n_rejected >= 8:
             converged, message = True, "no further decrease possible (steps rejected)"
             break
     g = 2.0 * (j.T @ r)

@@ -35,8 +35,18 @@ from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets
 from vpcalib.core.energy import Args, energy, energy_hessian
 from vpcalib.core.hand import HandGeometry
+from vpcalib.core.lm import (
+    CORRECTOR,
+    accept,
+    dense_solver,
+    free_set,
+    freeze_crossing,
+    marquardt_diag,
+    next_damping,
+    ridge,
+)
 from vpcalib.core.params import EnergyParams
-from vpcalib.core.solve import box_bounds, damped, free_block, free_set, next_damping
+from vpcalib.core.solve import box_bounds
 
 #: Corrector steps after the predictor (each: one gradient + a BFGS update).
 CORRECTOR_STEPS = 12
@@ -89,7 +99,7 @@ def certified(y: jax.Array, g: jax.Array, free: jax.Array, step_max: jax.Array,
     below GTOL. Free unknowns are checked by the step size (a clipped step is
     not small).
     """
-    held = jnp.all(free | ~free_set(y, g) | (jnp.abs(g) <= GTOL))
+    held = jnp.all(free | ~free_set(y, g, *box_bounds()) | (jnp.abs(g) <= GTOL))
     return jnp.isfinite(step_max) & (step_max <= xtol) & held & jnp.all(jnp.isfinite(y))
 
 
@@ -145,20 +155,17 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
         def step(carry, _):
             y, e, g, hk, lam, _, _ = carry
 
-            def solve(free):
-                # Levenberg damping (lam > 0 only after a refused step): far
-                # from the anchor the model Hessian can be badly wrong, and a
-                # damped step turns towards the scaled gradient, where merely
-                # shortening the same step would stall
-                lu_piv = jax.scipy.linalg.lu_factor(free_block(damped(hk, lam), free))
-                return -jax.scipy.linalg.lu_solve(lu_piv, jnp.where(free, g, 0.0))
-
+            # Levenberg damping (lam > 0 only after a refused step): far
+            # from the anchor the model Hessian can be badly wrong, and a
+            # damped step turns towards the scaled gradient, where merely
+            # shortening the same step would stall
+            solve = dense_solver(hk, g, marquardt_diag(jnp.diag(hk), lam, CORRECTOR) + ridge(hk), "lu")
             # active set re-decided each step (joints reach or leave bounds),
             # then, as in the core LM, bounds the step would cross are frozen
             # and the step re-solved; otherwise a joint on a bound cycles
-            free = free_set(y, g)
+            free = free_set(y, g, lo, hi)
             d = solve(free)
-            frozen = free & ~(((y <= lo) & (d < 0)) | ((y >= hi) & (d > 0)))
+            frozen = freeze_crossing(free, y, d, lo, hi)
             # re-solve only if some chord of the whole batch froze a bound
             # (rare after the first steps); decided per chord it would be a
             # select that always pays both solves. A chord that froze nothing
@@ -172,7 +179,7 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
             y_new = jnp.clip(y + d, lo, hi)
             e_new, g_new = e_g(y_new)
             # safeguard: a step that raises E is refused and the damping raised
-            accept = jnp.isfinite(e_new) & (e_new <= e + 1e-12 * jnp.abs(e))
+            ok = accept(e_new, e, slack=1e-12)
             # BFGS update: the anchor Hessian is close, and the update removes
             # the slow linear tail a fixed matrix leaves; a refused step's
             # secant pair is as valid as an accepted one's, so it updates too
@@ -182,12 +189,11 @@ def near_minima(theta: jax.Array, params: EnergyParams, targets: ChordTargets, h
             good = jnp.isfinite(e_new) & (su > 1e-12 * jnp.linalg.norm(sv) * jnp.linalg.norm(u)) & (shs > 0)
             hk = jnp.where(good, hk - jnp.outer(hs, hs) / jnp.where(good, shs, 1.0)
                            + jnp.outer(u, u) / jnp.where(good, su, 1.0), hk)
-            y, e, g = (jnp.where(accept, y_new, y), jnp.where(accept, e_new, e),
-                       jnp.where(accept, g_new, g))
+            y, e, g = jnp.where(ok, y_new, y), jnp.where(ok, e_new, e), jnp.where(ok, g_new, g)
             # convergence is judged on an undamped step, accepted or not: at
             # the optimum rounding may refuse a step of 1e-12
             dmax = jnp.where(lam == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
-            return (y, e, g, hk, next_damping(lam, accept, 1e-2), dmax, free), None
+            return (y, e, g, hk, next_damping(lam, ok, CORRECTOR), dmax, free), None
 
         h0 = h + jnp.einsum("p,pij->ij", coef, dh)
         e0, g0 = e_g(y)

@@ -1,21 +1,92 @@
-"""Box-projected Levenberg-Marquardt: the one implementation.
+"""Box-projected Levenberg-Marquardt: the one kernel.
 
-Used by the energy minimiser (:mod:`vpcalib.core.solve`) and the per-photo fit
-(:mod:`vpcalib.measure.fit`). The problem supplies ``linearise(y) -> (g, h)``, the
-half-gradient J^T r and the Gauss-Newton matrix J^T J, and ``cost(y)``; the
-box is ``lo <= y <= hi`` (infinite entries for unbounded unknowns).
+Every damped-Newton loop of vpcalib is built from the small pure primitives
+here: the energy minimiser (:func:`box_lm` through :mod:`vpcalib.core.solve`),
+its Newton polish (:func:`vpcalib.core.solve.newton_refine`), the
+posterior's corrector (:func:`vpcalib.core.continuation.near_minima`), the
+per-photo fit and the joint hand fit (:mod:`vpcalib.measure.fit`, the latter
+through the block solve :func:`schur_solver`) and the outer calibration
+(:func:`vpcalib.calibration.outer.fit`, on host arrays). All are traceable
+(jit, vmap) and work on NumPy arrays too.
 
-Bounds are handled with an active set: a variable on a bound whose gradient
-pushes outwards is frozen for the step (its row of the damped system is
-replaced by the identity); then also those the step itself would cross (a
-gradient test alone makes the set flip between steps and stalls the
-iteration), with a re-solve; the trial point is clipped into the box.
+Conventions: the cost is ``c(y) = |r(y)|^2``; ``g`` is the *half* gradient
+J^T r and ``h`` the Gauss-Newton matrix J^T J (or half the exact Hessian);
+the box is ``lo <= y <= hi`` (infinite entries for unbounded unknowns).
+
+Bounds are handled with an active set (:func:`projected_step`): a variable
+on a bound whose gradient pushes outwards is frozen for the step
+(:func:`free_set`; its row of the damped system is replaced by the
+identity); then also those the step itself would cross
+(:func:`freeze_crossing`; a gradient test alone makes the set flip between
+steps and stalls the iteration), with a re-solve; the trial point is
+clipped into the box.
+
+Damping is Marquardt's, relative to the diagonal of ``h``
+(:func:`marquardt_diag`); how it moves after a step is a :class:`Damping`
+rule, one per kind of problem (:data:`GAUSS_NEWTON`, :data:`JOINT`,
+:data:`OUTER`, :data:`NEWTON`, :data:`CORRECTOR`).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
 from vpcalib.core._jax import jax, jnp
+
+
+@dataclass(frozen=True)
+class Damping:
+    """How the Levenberg-Marquardt damping ``lam`` moves after a step (hashable).
+
+    Attributes
+    ----------
+    down : float
+        An accepted step divides ``lam`` by this ...
+    lam_min : float
+        ... but not below ``lam_min``: a result below it becomes ``lam_min``,
+        or exactly 0 when ``undamped`` (so the last steps of a converging run
+        are pure Newton steps, which certify convergence by their size).
+    up : float
+        A refused step multiplies ``lam`` by this ...
+    restart : float
+        ... and raises it to at least ``restart`` (the damping after the first
+        refused step of an undamped run).
+    lam_max : float
+        Damping beyond this means no descent is left: the loop stops.
+    diag_floor : float
+        Floor of the damping diagonal, relative to ``1 + max|diag h|``
+        (:func:`marquardt_diag`): a direction that ``h`` does not see still gets
+        some damping.
+    undamped : bool
+        See ``lam_min``.
+    """
+
+    down: float = 3.0
+    up: float = 10.0
+    lam_min: float = 1e-9
+    restart: float = 0.0
+    lam_max: float = 1e10
+    diag_floor: float = 1e-9
+    undamped: bool = False
+
+
+#: Gauss-Newton on small residual problems (the energy minimiser, the per-photo fit).
+GAUSS_NEWTON = Damping()
+#: The joint hand fit (all photos and 6 hand unknowns): gentler moves, a
+#: thousand-times larger damping range (a poorly scaled Schur system).
+JOINT = Damping(down=3.0, up=4.0, lam_min=1e-12, lam_max=1e12)
+#: The outer calibration: every trial costs a full inner solve, so damping is
+#: lowered faster after success and raised less after failure than in
+#: :data:`GAUSS_NEWTON`; a nearly-zero diagonal floor.
+OUTER = Damping(down=5.0, up=8.0, lam_min=1e-9, lam_max=1e10, diag_floor=1e-12)
+#: Newton with the exact Hessian (the polish): undamped until a step is refused,
+#: then damped from 1e-3 and back to 0 after two accepted steps.
+NEWTON = Damping(down=10.0, up=10.0, lam_min=1e-5, restart=1e-3, lam_max=float("inf"), diag_floor=0.0,
+                 undamped=True)
+#: Newton with a model (BFGS-updated) Hessian (the posterior's corrector): as
+#: :data:`NEWTON`, from a larger damping as the model can be badly wrong.
+CORRECTOR = Damping(down=10.0, up=10.0, lam_min=1e-4, restart=1e-2, lam_max=float("inf"), diag_floor=0.0,
+                    undamped=True)
 
 
 class LMResult(NamedTuple):
@@ -26,59 +97,189 @@ class LMResult(NamedTuple):
     grad_norm: jax.Array  # () largest projected half-gradient entry, last linearisation
 
 
-def projected_step(h, g, y, lo, hi, damp, passes: int = 1):
-    """Damped Gauss-Newton step with the active set of the module doc."""
-    at_lo, at_hi = y <= lo, y >= hi
+# --------------------------------------------------------------------------- active set
 
-    def solve(active):
-        free = ~active
-        ff = free[:, None] & free[None, :]
-        a_mat = jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, damp, 1.0))
-        chol = jnp.linalg.cholesky(a_mat)  # positive definite: damp > 0
-        return jax.scipy.linalg.cho_solve((chol, True), -jnp.where(free, g, 0.0))
+def free_set(y, g, lo, hi):
+    """Unknowns (same shape as y) not held on a bound: a bound counts as
+    active when the gradient ``g`` pushes outwards through it."""
+    return ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
 
-    active = (at_lo & (g > 0)) | (at_hi & (g < 0))
-    step = solve(active)
+
+def freeze_crossing(free, y, step, lo, hi):
+    """``free`` less the unknowns on a bound that ``step`` would cross."""
+    return free & ~(((y <= lo) & (step < 0)) | ((y >= hi) & (step > 0)))
+
+
+def projected_gradient(y, g, lo, hi):
+    """y - clip(y - g): zero exactly at a box-constrained stationary point."""
+    return y - jnp.clip(y - g, lo, hi)
+
+
+def projected_step(solve: Callable, y, g, lo, hi, passes: int = 1, box_part: Callable | None = None):
+    """The damped step with the active set of the module doc.
+
+    Parameters
+    ----------
+    solve : callable(free) -> step
+        Solves the damped system with the unknowns outside ``free`` (bool,
+        shape of y) held (their step 0); dense (:func:`dense_solver`) or by
+        blocks (:func:`schur_solver`).
+    y, g : arrays
+        The box-constrained unknowns and their (half) gradient.
+    lo, hi : arrays broadcasting to y
+    passes : int
+        Re-solves after freezing the bounds the step would cross.
+    box_part : callable(step) -> array of y's shape, optional
+        The part of a step that moves ``y`` (a step may carry unbounded
+        extras, e.g. the hand unknowns of the joint fit); default the step.
+
+    Returns
+    -------
+    step, free : the step and the free set it took.
+    """
+    part = (lambda s: s) if box_part is None else box_part
+    free = free_set(y, g, lo, hi)
+    step = solve(free)
     for _ in range(passes):
-        active = active | (at_lo & (step < 0)) | (at_hi & (step > 0))
-        step = solve(active)
-    return step
+        free = freeze_crossing(free, y, part(step), lo, hi)
+        step = solve(free)
+    return step, free
 
+
+# --------------------------------------------------------------------------- the damped system
+
+def marquardt_diag(h_diag, lam, rule: Damping = GAUSS_NEWTON):
+    """Damping diagonal ``lam * max(|diag h|, floor (1 + max|diag h|))``.
+
+    ``h_diag`` (..., n): the diagonal of h; the max is over the last axis.
+    """
+    d = jnp.abs(h_diag)
+    return lam * jnp.maximum(d, rule.diag_floor * (1.0 + jnp.max(d, axis=-1, keepdims=True)))
+
+
+def damped(h, damp):
+    """``h`` (..., n, n) plus the damping diagonal ``damp`` (..., n)."""
+    return h + damp[..., :, None] * jnp.eye(h.shape[-1], dtype=h.dtype)
+
+
+def masked(h, free, diag):
+    """``h`` (..., n, n) on the ``free`` unknowns, ``diag`` added on their
+    diagonal; identity rows and columns on the others (their step is 0)."""
+    ff = free[..., :, None] & free[..., None, :]
+    eye = jnp.eye(h.shape[-1], dtype=h.dtype)
+    return jnp.where(ff, h, 0.0) + eye * jnp.where(free, diag, 1.0)[..., None, :]
+
+
+def ridge(h, rel: float = 1e-12):
+    """A ``rel`` ridge relative to max|diag h| (keeps a flat direction of an
+    exact Hessian from making the system singular)."""
+    return rel * jnp.max(jnp.abs(jnp.diagonal(h, axis1=-2, axis2=-1)), axis=-1, keepdims=True)
+
+
+def dense_solver(h, g, diag, method: str = "cholesky") -> Callable:
+    """``solve(free) -> step`` for :func:`projected_step`: ``masked(h, free,
+    diag) step = -g`` on the free unknowns.
+
+    ``method``: ``"cholesky"`` for a positive definite damped system
+    (Gauss-Newton, diag > 0), ``"lu"`` for an indefinite one (exact Hessian).
+    """
+
+    def solve(free):
+        a_mat = masked(h, free, diag)
+        rhs = -jnp.where(free, g, 0.0)
+        if method == "cholesky":
+            return jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(a_mat), True), rhs)
+        if method == "lu":
+            return jax.scipy.linalg.lu_solve(jax.scipy.linalg.lu_factor(a_mat), rhs)
+        raise ValueError(f"method must be 'cholesky' or 'lu', got {method!r}")
+
+    return solve
+
+
+def schur_solver(hyy, hyh, hhh, gy, gh, damp_y, damp_h) -> Callable:
+    """``solve(free) -> (dy, dh)``: the damped normal equations of N blocks
+    of unknowns y (N, n) coupled only through m shared unknowns (unbounded),
+    solved by the Schur complement on the shared ones.
+
+    The system is ``[[A, B], [B^T, C]] [dy; dh] = -[gy; gh]`` with A block
+    diagonal: ``hyy`` (N, n, n), ``hyh`` (N, n, m), ``hhh`` (m, m) (the
+    shared block, already summed over the blocks), ``gy`` (N, n), ``gh`` (m,),
+    damping diagonals ``damp_y`` (N, n) and ``damp_h`` (m,). ``free`` (N, n)
+    holds y unknowns as in :func:`masked`. Equal to the dense solve of the
+    full (N n + m) system at O(N n^3 + m^3) cost.
+    """
+
+    def solve(free):
+        a_mat = masked(hyy, free, damp_y)
+        b_mat = jnp.where(free[..., :, None], hyh, 0.0)
+        g_y = jnp.where(free, gy, 0.0)
+        chol = jnp.linalg.cholesky(a_mat)
+        cho = jax.vmap(lambda lc, b: jax.scipy.linalg.cho_solve((lc, True), b))
+        ainv_b, ainv_g = cho(chol, b_mat), cho(chol, g_y)
+        s_mat = hhh + jnp.diag(damp_h) - jnp.einsum("nij,nik->jk", b_mat, ainv_b)
+        dh = jnp.linalg.solve(s_mat, -gh + jnp.einsum("nij,ni->j", b_mat, ainv_g))
+        return -ainv_g - jnp.einsum("nij,j->ni", ainv_b, dh), dh
+
+    return solve
+
+
+# --------------------------------------------------------------------------- acceptance, damping
+
+def accept(c_new, c_old, slack: float = 0.0):
+    """A trial cost is accepted when finite and below ``c_old`` (strictly),
+    or with ``slack > 0`` not above ``c_old + slack |c_old|`` (rounding: a
+    Newton step at the optimum may raise the cost by 1e-16 relative)."""
+    if slack > 0:
+        return jnp.isfinite(c_new) & (c_new <= c_old + slack * jnp.abs(c_old))
+    return jnp.isfinite(c_new) & (c_new < c_old)
+
+
+def predicted_decrease(g, h, step):
+    """Decrease of ``|r|^2`` the quadratic model predicts for ``step``:
+    -(2 g.d + d.h.d) with g = J^T r, h = J^T J (batched over leading axes)."""
+    return -(2.0 * jnp.sum(g * step, axis=-1) + jnp.einsum("...i,...ij,...j->...", step, h, step))
+
+
+def next_damping(lam, accepted, rule: Damping = GAUSS_NEWTON):
+    """The damping after a step, by ``rule`` (:class:`Damping`)."""
+    down = lam / rule.down
+    down = jnp.where(down > rule.lam_min, down, 0.0 if rule.undamped else rule.lam_min)
+    return jnp.where(accepted, down, jnp.maximum(rule.up * lam, rule.restart))
+
+
+# --------------------------------------------------------------------------- the loop
 
 def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, rtol: float,
-           gtol: float, lambda_init: float, passes: int = 1) -> LMResult:
+           gtol: float, lambda_init: float, passes: int = 1,
+           rule: Damping = GAUSS_NEWTON) -> LMResult:
     """Minimise ``cost`` over the box by Levenberg-Marquardt (traceable; vmap it).
 
     Converged when an accepted step lowers the cost by less than
     ``rtol * cost``, or a rejected step's predicted decrease is below that,
     or the projected gradient's largest entry is below ``gtol``, or the
-    damping has grown past 1e10 (no descent left). ``cost`` must be |r|^2
-    for the ``(g, h)`` that ``linearise`` returns (the predicted decrease is
-    -2 g.d - d.h.d).
+    damping has grown past ``rule.lam_max`` (no descent left). ``cost`` must
+    be |r|^2 for the ``(g, h)`` that ``linearise`` returns.
     """
 
     def body(state):
         y, c, lam, k, _, _ = state
         g, h = linearise(y)
-        d = jnp.abs(jnp.diag(h))
-        damp = lam * jnp.maximum(d, 1e-9 * (1.0 + jnp.max(d)))
-        step = projected_step(h, g, y, lo, hi, damp, passes)
+        solve = dense_solver(h, g, marquardt_diag(jnp.diag(h), lam, rule))
+        step, _ = projected_step(solve, y, g, lo, hi, passes)
         y_t = jnp.clip(y + step, lo, hi)
         c_t = cost(y_t)
-        accept = jnp.isfinite(c_t) & (c_t < c)
+        ok = accept(c_t, c)
         tol = rtol * jnp.maximum(c, 1e-300)
-        small = accept & (c - c_t <= tol)
+        small = ok & (c - c_t <= tol)
         # Near the optimum a rejected step means rounding, not a bad model:
         # stop when the model itself promises less than the tolerance, rather
         # than raising the damping tens of times (vmap would make every chord
         # of the batch wait for that).
-        taken = y_t - y
-        predicted = -(2.0 * jnp.dot(g, taken) + jnp.dot(taken, h @ taken))
-        stalled = (~accept) & (predicted <= tol) & (lam >= 1.0)
-        pg = jnp.max(jnp.abs(y - jnp.clip(y - g, lo, hi)))
-        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-9), lam * 10.0)
-        done = small | stalled | (pg < gtol) | (lam_new > 1e10)
-        return (jnp.where(accept, y_t, y), jnp.where(accept, c_t, c), lam_new, k + 1, done, pg)
+        stalled = (~ok) & (predicted_decrease(g, h, y_t - y) <= tol) & (lam >= 1.0)
+        pg = jnp.max(jnp.abs(projected_gradient(y, g, lo, hi)))
+        lam_new = next_damping(lam, ok, rule)
+        done = small | stalled | (pg < gtol) | (lam_new > rule.lam_max)
+        return (jnp.where(ok, y_t, y), jnp.where(ok, c_t, c), lam_new, k + 1, done, pg)
 
     def cond(state):
         return (~state[4]) & (state[3] < max_steps)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
 
-from vpcalib.core import ik
+from vpcalib.core import ik, lm
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets
 from vpcalib.core.energy import (
@@ -33,7 +33,6 @@ from vpcalib.core.energy import (
     unpack,
 )
 from vpcalib.core.hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
-from vpcalib.core.lm import box_lm
 from vpcalib.core.params import EnergyParams
 
 
@@ -117,37 +116,8 @@ def box_bounds():
 
 
 def projected_gradient(y, g):
-    """y - clip(y - g): zero exactly at a box-constrained stationary point."""
-    lo, hi = box_bounds()
-    return y - jnp.clip(y - g, lo, hi)
-
-
-def free_set(y: jax.Array, g: jax.Array) -> jax.Array:
-    """Unknowns (26,) not held on a bound: a bound counts as active when the
-    gradient ``g`` pushes outwards through it."""
-    lo, hi = box_bounds()
-    return ~(((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0)))
-
-
-def free_block(h: jax.Array, free: jax.Array) -> jax.Array:
-    """``h`` (26, 26) restricted to the ``free`` unknowns, identity rows and
-    columns on the others; a 1e-12 relative ridge keeps a flat direction
-    from making it singular."""
-    ff = free[:, None] & free[None, :]
-    scale = jnp.max(jnp.abs(jnp.diag(h)))
-    return jnp.where(ff, h, 0.0) + jnp.diag(jnp.where(free, 1e-12 * scale, 1.0))
-
-
-def damped(h: jax.Array, lam: jax.Array) -> jax.Array:
-    """Levenberg-damped ``h`` (26, 26): h + lam diag(|diag h|)."""
-    return h + lam * jnp.diag(jnp.abs(jnp.diag(h)))
-
-
-def next_damping(lam: jax.Array, accept: jax.Array, start: float) -> jax.Array:
-    """Damping after a step: ``start`` or 10x more after a refused step;
-    10x less after an accepted one, and exactly 0 once below start/10, so
-    the last steps of a converging run are undamped (Newton) ones."""
-    return jnp.where(accept, jnp.where(lam > 0.1 * start, 0.1 * lam, 0.0), jnp.maximum(10.0 * lam, start))
+    """y - clip(y - g) (26,): zero exactly at a box-constrained stationary point."""
+    return lm.projected_gradient(y, g, *box_bounds())
 
 
 def initial_guess(params: EnergyParams, targets: ChordTargets, hand: HandGeometry) -> jax.Array:
@@ -162,7 +132,7 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
         jac, r = jax.jacfwd(lambda yy: (residuals(yy, args),) * 2, has_aux=True)(y)
         return jac.T @ r, jac.T @ jac  # half the gradient of |r|^2; Gauss-Newton matrix
 
-    res = box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=solver.max_steps,
+    res = lm.box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=solver.max_steps,
                  rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
                  passes=solver.active_passes)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
@@ -194,15 +164,14 @@ def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
         y, _, _, lam = carry
         e, g = e_fn(y), g_fn(y)
         h = energy_hessian(y, args)
-        free = free_set(y, g)
-        # Levenberg damping only after a refused step: otherwise the same
-        # refused step would be retried from the same y for ever
-        d = jnp.linalg.solve(free_block(damped(h, lam), free), -jnp.where(free, g, 0.0))
+        # Levenberg damping only after a refused step (lm.NEWTON): otherwise
+        # the same refused step would be retried from the same y for ever
+        diag = lm.marquardt_diag(jnp.diag(h), lam, lm.NEWTON) + lm.ridge(h)
+        d, free = lm.projected_step(lm.dense_solver(h, g, diag, "lu"), y, g, lo, hi, passes=0)
         y_t = jnp.clip(y + d, lo, hi)
-        e_t = e_fn(y_t)
-        ok = jnp.all(jnp.isfinite(y_t)) & jnp.isfinite(e_t) & (e_t <= e + 1e-12 * jnp.abs(e))
+        ok = lm.accept(e_fn(y_t), e, slack=1e-12) & jnp.all(jnp.isfinite(y_t))
         dmax = jnp.where(lam == 0.0, jnp.max(jnp.abs(d)), jnp.inf)
-        return (jnp.where(ok, y_t, y), dmax, free, next_damping(lam, ok, 1e-3)), None
+        return (jnp.where(ok, y_t, y), dmax, free, lm.next_damping(lam, ok, lm.NEWTON)), None
 
     init = (y, jnp.asarray(jnp.inf, y.dtype), jnp.ones(y.shape, bool), jnp.asarray(0.0, y.dtype))
     return NewtonResult(*jax.lax.scan(step, init, None, length=n_steps)[0][:3])
@@ -215,11 +184,11 @@ def newton_polish(y: jax.Array, args: Args, n_steps: int) -> jax.Array:
 
 def _finish(y, k, done, pg, args: Args) -> Solution:
     a, palm = unpack(y)
-    lm = forward_kinematics(a, palm, args.hand)
-    tips = lm[jnp.asarray(TIP_LANDMARKS)]
+    marks = forward_kinematics(a, palm, args.hand)
+    tips = marks[jnp.asarray(TIP_LANDMARKS)]
     err = jnp.linalg.norm(tips - args.targets.tip_mm, axis=-1) * args.targets.press
     terms = energy_terms(y, args)
-    return Solution(y=y, a=a, palm=palm, landmarks_mm=lm, terms=terms, energy=terms.total,
+    return Solution(y=y, a=a, palm=palm, landmarks_mm=marks, terms=terms, energy=terms.total,
                     tip_error_mm=err, converged=done, n_steps=k, grad_norm=pg)
 
 

@@ -57,7 +57,15 @@ from vpcalib.core.hand import (
     forward_kinematics,
     landmarks_palm,
 )
-from vpcalib.core.lm import box_lm
+from vpcalib.core.lm import (
+    JOINT,
+    accept,
+    box_lm,
+    marquardt_diag,
+    next_damping,
+    projected_step,
+    schur_solver,
+)
 from vpcalib.core.solve import box_bounds
 
 #: Hand-shape unknowns of :func:`fit_hand`: log global scale, log factor per finger.
@@ -522,41 +530,21 @@ def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraMo
         jp = jax.jacfwd(lambda hh: _hand_prior(hh, opts))(h)
         gh_t = jnp.sum(gh, axis=0) + jp.T @ _hand_prior(h, opts)
         hhh_t = jnp.sum(hhh, axis=0) + jp.T @ jp
-        dy_diag = jnp.abs(jnp.diagonal(hyy, axis1=1, axis2=2))
-        damp_y = lam * jnp.maximum(dy_diag, 1e-9 * (1.0 + jnp.max(dy_diag, axis=1, keepdims=True)))
-        dh_diag = jnp.abs(jnp.diag(hhh_t))
-        damp_h = lam * jnp.maximum(dh_diag, 1e-9 * (1.0 + jnp.max(dh_diag)))
-        at_lo, at_hi = y <= lo, y >= hi
-
-        def schur(active):
-            free = ~active                                           # (N, 26)
-            ff = free[:, :, None] & free[:, None, :]
-            eye = jnp.eye(N_UNKNOWNS)
-            a_mat = jnp.where(ff, hyy, 0.0) + eye * jnp.where(free, damp_y, 1.0)[:, None, :]
-            b_mat = jnp.where(free[:, :, None], hyh, 0.0)           # (N, 26, 6)
-            g_y = jnp.where(free, gy, 0.0)
-            chol = jnp.linalg.cholesky(a_mat)
-            solve = jax.vmap(lambda L, b: jax.scipy.linalg.cho_solve((L, True), b))
-            ainv_b = solve(chol, b_mat)
-            ainv_g = solve(chol, g_y)
-            s_mat = hhh_t + jnp.diag(damp_h) - jnp.einsum("nij,nik->jk", b_mat, ainv_b)
-            rhs = -gh_t + jnp.einsum("nij,ni->j", b_mat, ainv_g)
-            dh = jnp.linalg.solve(s_mat, rhs)
-            dy = -ainv_g - jnp.einsum("nij,j->ni", ainv_b, dh)
-            return dy, dh
-
-        active = (at_lo & (gy > 0)) | (at_hi & (gy < 0))
-        dy, dh = schur(active)
-        active = active | (at_lo & (dy < 0)) | (at_hi & (dy > 0))
-        dy, dh = schur(active)
+        # the kernel (vpcalib.core.lm): the damped step by blocks (Schur
+        # complement on the 6 hand unknowns), the active set on the photos'
+        # unknowns, the JOINT damping rule
+        damp_y = marquardt_diag(jnp.diagonal(hyy, axis1=1, axis2=2), lam, JOINT)
+        damp_h = marquardt_diag(jnp.diag(hhh_t), lam, JOINT)
+        solve = schur_solver(hyy, hyh, hhh_t, gy, gh_t, damp_y, damp_h)
+        (dy, dh), _ = projected_step(solve, y, gy, lo, hi, passes=1, box_part=lambda s: s[0])
         y_t = jnp.clip(y + dy, lo, hi)
         h_t = h + dh
         c_t = total_cost(y_t, h_t)
-        accept = jnp.isfinite(c_t) & (c_t < c)
-        small = accept & (c - c_t <= opts.rtol * jnp.maximum(c, 1e-300))
-        lam_new = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
-        done = small | (lam_new > 1e12)
-        return (jnp.where(accept, y_t, y), jnp.where(accept, h_t, h), jnp.where(accept, c_t, c),
+        ok = accept(c_t, c)
+        small = ok & (c - c_t <= opts.rtol * jnp.maximum(c, 1e-300))
+        lam_new = next_damping(lam, ok, JOINT)
+        done = small | (lam_new > JOINT.lam_max)
+        return (jnp.where(ok, y_t, y), jnp.where(ok, h_t, h), jnp.where(ok, c_t, c),
                 lam_new, k + 1, done)
 
     def cond(state):

@@ -1,0 +1,141 @@
+"""The LM kernel's primitives (vpcalib.core.lm) on small problems with known answers."""
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from vpcalib.core import lm
+from vpcalib.core._jax import jax, jnp
+
+INF = np.inf
+
+
+def _run(res_fn, y0, lo, hi, **kw):
+    lo, hi = jnp.asarray(lo, float), jnp.asarray(hi, float)
+
+    def linearise(y):
+        jac = jax.jacfwd(res_fn)(y)
+        return jac.T @ res_fn(y), jac.T @ jac
+
+    opts = dict(max_steps=200, rtol=1e-15, gtol=1e-12, lambda_init=1e-3) | kw
+    f = jax.jit(lambda y: lm.box_lm(linearise, lambda yy: jnp.sum(res_fn(yy) ** 2), y, lo, hi, **opts))
+    return f(jnp.asarray(y0, float))
+
+
+def test_box_quadratic_solution_on_a_bound():
+    """Bounded linear least squares: the same minimum as scipy's lsq_linear,
+    with the bound it sits on held exactly."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(8, 3))
+    b = a @ np.array([1.6, -0.4, 0.3]) + 0.01 * rng.normal(size=8)  # unconstrained optimum outside
+    lo, hi = np.array([0.0, 0.0, -INF]), np.array([1.0, 1.0, INF])
+    ref = lsq_linear(a, b, bounds=(lo, hi), tol=1e-14, method="bvls")
+    res = _run(lambda y: jnp.asarray(a) @ y - jnp.asarray(b), [0.5, 0.5, 0.0], lo, hi)
+    assert bool(res.converged)
+    np.testing.assert_allclose(np.asarray(res.y), ref.x, atol=1e-9)
+    on_bound = (ref.x <= lo + 1e-12) | (ref.x >= hi - 1e-12)
+    assert on_bound.any()
+    y = np.asarray(res.y)
+    assert np.all((y[on_bound] == lo[on_bound]) | (y[on_bound] == hi[on_bound]))
+
+
+def _rosenbrock(y):
+    return jnp.stack([10.0 * (y[1] - y[0] ** 2), 1.0 - y[0]])
+
+
+def test_rosenbrock_unconstrained_and_on_a_bound():
+    """From the classic start (-1.2, 1): the minimum (1, 1); with y0 <= 0.5 the
+    constrained minimum (0.5, 0.25) (y1 = y0^2 makes the first residual vanish)."""
+    free = _run(_rosenbrock, [-1.2, 1.0], [-INF, -INF], [INF, INF])
+    assert bool(free.converged)
+    np.testing.assert_allclose(np.asarray(free.y), [1.0, 1.0], atol=1e-8)
+    boxed = _run(_rosenbrock, [-1.2, 1.0], [-INF, -INF], [0.5, INF])
+    assert bool(boxed.converged)
+    np.testing.assert_allclose(np.asarray(boxed.y), [0.5, 0.25], atol=1e-8)
+    assert float(boxed.y[0]) == 0.5
+
+
+def test_schur_solve_equals_dense_solve():
+    """Three blocks of 4 unknowns coupled through 2 shared ones, some block
+    unknowns held: the block (Schur) solve equals the dense masked solve."""
+    rng = np.random.default_rng(1)
+    nb, n, m, nr = 3, 4, 2, 7
+    jy = rng.normal(size=(nb, nr, n))
+    jh = rng.normal(size=(nb, nr, m))
+    r = rng.normal(size=(nb, nr))
+    hyy = np.einsum("bri,brj->bij", jy, jy)
+    hyh = np.einsum("bri,brj->bij", jy, jh)
+    hhh = np.einsum("bri,brj->ij", jh, jh)
+    gy, gh = np.einsum("bri,br->bi", jy, r), np.einsum("bri,br->i", jh, r)
+    damp_y = np.asarray(lm.marquardt_diag(np.diagonal(hyy, axis1=1, axis2=2), 0.1))
+    damp_h = np.asarray(lm.marquardt_diag(np.diag(hhh), 0.1))
+    free = np.ones((nb, n), bool)
+    free[0, 1] = free[2, 3] = False
+    dy, dh = lm.schur_solver(hyy, hyh, hhh, gy, gh, damp_y, damp_h)(jnp.asarray(free))
+
+    full = np.zeros((nb * n + m, nb * n + m))
+    for k in range(nb):
+        s = slice(k * n, (k + 1) * n)
+        full[s, s] = hyy[k]
+        full[s, nb * n:] = hyh[k]
+        full[nb * n:, s] = hyh[k].T
+    full[nb * n:, nb * n:] = hhh
+    g = np.r_[gy.ravel(), gh]
+    diag = np.r_[damp_y.ravel(), damp_h]
+    ref = lm.dense_solver(full, g, diag)(jnp.asarray(np.r_[free.ravel(), np.ones(m, bool)]))
+    np.testing.assert_allclose(np.asarray(dy).ravel(), np.asarray(ref)[:nb * n], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(dh), np.asarray(ref)[nb * n:], rtol=1e-10, atol=1e-12)
+    assert np.all(np.asarray(dy)[~free] == 0.0)
+
+
+def test_projected_step_freezes_a_bound_the_step_would_cross():
+    """y0 on its lower bound with the gradient pointing inwards stays free by
+    the gradient test, but the coupled step would push it out: it is frozen
+    and the other unknown takes the 1-D Newton step."""
+    h = jnp.array([[1.0, 0.9], [0.9, 1.0]])
+    g = jnp.array([-0.1, -1.0])
+    y = jnp.zeros(2)
+    lo, hi = jnp.array([0.0, -INF]), jnp.array([1.0, INF])
+    solve = lm.dense_solver(h, g, jnp.zeros(2), "lu")
+    assert float(solve(lm.free_set(y, g, lo, hi))[0]) < 0  # the unfrozen step crosses
+    step, free = lm.projected_step(solve, y, g, lo, hi, passes=1)
+    assert list(np.asarray(free)) == [False, True]
+    np.testing.assert_allclose(np.asarray(step), [0.0, 1.0], atol=1e-14)
+
+
+def test_free_set_holds_bounds_pushed_outwards():
+    y = jnp.array([0.0, 0.0, 1.0, 1.0, 0.5])
+    g = jnp.array([1.0, -1.0, -1.0, 1.0, 3.0])
+    free = lm.free_set(y, g, 0.0, 1.0)
+    assert list(np.asarray(free)) == [False, True, False, True, True]
+
+
+def test_predicted_decrease_is_exact_for_linear_residuals():
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(size=(6, 3)), rng.normal(size=6)
+    y, d = rng.normal(size=3), rng.normal(size=3)
+    r = a @ y - b
+    pred = float(lm.predicted_decrease(a.T @ r, a.T @ a, d))
+    np.testing.assert_allclose(pred, r @ r - np.sum((a @ (y + d) - b) ** 2), rtol=1e-12)
+
+
+def test_accept_rules():
+    assert bool(lm.accept(1.0, 2.0)) and not bool(lm.accept(2.0, 2.0))
+    assert not bool(lm.accept(jnp.nan, 2.0)) and not bool(lm.accept(jnp.inf, 2.0))
+    assert bool(lm.accept(2.0 * (1 + 1e-13), 2.0, slack=1e-12))
+    assert not bool(lm.accept(2.0 * (1 + 1e-11), 2.0, slack=1e-12))
+
+
+@pytest.mark.parametrize("rule, accepted, lam, want", [
+    (lm.GAUSS_NEWTON, True, 3e-3, 1e-3),
+    (lm.GAUSS_NEWTON, True, 1e-9, 1e-9),       # floor
+    (lm.GAUSS_NEWTON, False, 1e-3, 1e-2),
+    (lm.JOINT, False, 1e-3, 4e-3),
+    (lm.OUTER, True, 1e-2, 2e-3),
+    (lm.OUTER, False, 1e-2, 8e-2),
+    (lm.NEWTON, False, 0.0, 1e-3),             # first refusal: restart
+    (lm.NEWTON, True, 1e-3, 1e-4),
+    (lm.NEWTON, True, 1e-4, 0.0),              # then undamped
+    (lm.CORRECTOR, False, 0.0, 1e-2),
+])
+def test_damping_rules(rule, accepted, lam, want):
+    np.testing.assert_allclose(float(lm.next_damping(lam, accepted, rule)), want, rtol=1e-12)
