@@ -60,6 +60,10 @@ def main():
 
     sol, t_lm = timed(lambda: minimize_batch(p, T, hand, solver))
     e_lm = np.asarray(sol.energy)
+    # the exact-Hessian Newton tail (issue 20), same chords, same run
+    newton = LevenbergMarquardt(hessian="exact", max_steps=40)
+    sol_nt, t_nt = timed(lambda: minimize_batch(p, T, hand, newton))
+    e_nt = np.asarray(sol_nt.energy)
 
     # jaxopt LBFGSB under vmap: same energy, same start, same box.
     lo, hi = box_bounds()
@@ -93,6 +97,8 @@ def main():
     best = np.minimum(e_lm, e_jo)
     print(f"random chords: {n} (scipy on the first {ns})")
     print(f"  vpcalib LM, batched   : {per(t_lm, n):8.3f} ms/chord")
+    print(f"  vpcalib exact Newton  : {per(t_nt, n):8.3f} ms/chord   ratio {t_nt / t_lm:7.2f}x"
+          f"   (hessian='exact', max_steps=40)")
     print(f"  jaxopt LBFGSB, vmap   : {per(t_jo, n):8.3f} ms/chord   ratio {t_jo / t_lm:7.1f}x")
     print(f"  scipy L-BFGS-B, num.g : {per(t_sp, ns):8.3f} ms/chord   ratio {per(t_sp, ns) / per(t_lm, n):7.1f}x")
     rel = lambda e, b: (e - b) / np.abs(b)  # noqa: E731
@@ -104,6 +110,11 @@ def main():
     print(f"  scipy       : {np.median(rel(e_sp, b_s)):9.2e} / {np.max(rel(e_sp, b_s)):9.2e}")
     print(f"  LM converged: {np.mean(np.asarray(sol.converged)):.2f}, median steps "
           f"{np.median(np.asarray(sol.n_steps)):.0f}")
+    b_nt = np.minimum(e_lm, e_nt)
+    print(f"  exact Newton: converged {np.mean(np.asarray(sol_nt.converged)):.2f}, median steps "
+          f"{np.median(np.asarray(sol_nt.n_steps)):.0f} (max {np.max(np.asarray(sol_nt.n_steps))}); "
+          f"energy vs default LM, relative to the lower of the two, max: Newton "
+          f"{np.max(rel(e_nt, b_nt)):9.2e}, default {np.max(rel(e_lm, b_nt)):9.2e}")
 
     if args.no_cli:
         return

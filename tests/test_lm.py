@@ -54,6 +54,26 @@ def test_rosenbrock_unconstrained_and_on_a_bound():
     assert float(boxed.y[0]) == 0.5
 
 
+def test_box_newton_on_rosenbrock_free_and_boxed():
+    """The exact-Hessian loop: the same two minima as Gauss-Newton above,
+    from (0, 1) where the Hessian is indefinite (a plain Newton step heads
+    for the wrong place there)."""
+    cost = lambda y: jnp.sum(_rosenbrock(y) ** 2)  # noqa: E731
+    start = jnp.array([0.0, 1.0])
+    assert np.linalg.eigvalsh(np.asarray(jax.hessian(cost)(start)))[0] < 0
+
+    def run(hi):
+        f = jax.jit(lambda y: lm.box_newton(jax.value_and_grad(cost), jax.hessian(cost), y,
+                                            jnp.full(2, -INF), jnp.asarray(hi, float), max_steps=200,
+                                            xtol=1e-12, rtol=1e-15, gtol=1e-12))
+        return f(start)
+
+    free, boxed = run([INF, INF]), run([0.5, INF])
+    assert bool(free.converged) and bool(boxed.converged)
+    np.testing.assert_allclose(np.asarray(free.y), [1.0, 1.0], atol=1e-8)
+    np.testing.assert_allclose(np.asarray(boxed.y), [0.5, 0.25], atol=1e-8)
+
+
 def test_schur_solve_equals_dense_solve():
     """Three blocks of 4 unknowns coupled through 2 shared ones, some block
     unknowns held: the block (Schur) solve equals the dense masked solve."""

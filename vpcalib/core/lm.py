@@ -288,3 +288,64 @@ def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, r
             jnp.asarray(jnp.inf))
     y, c, _, k, done, pg = jax.lax.while_loop(cond, body, init)
     return LMResult(y, c, k, done, pg)
+
+
+#: Newton-LM with the exact Hessian to convergence (:func:`box_newton`):
+#: undamped until a step is refused, then damped from 1e-3, x10 per refusal,
+#: /3 per accepted step (/10 as in :data:`NEWTON` oscillated between two
+#: levels on hard chords: 20+ steps instead of ~10), 0 below 1e-5.
+NEWTON_LM = Damping(down=3.0, up=10.0, lam_min=1e-5, restart=1e-3, lam_max=1e10, diag_floor=1e-9,
+                    undamped=True)
+
+
+def box_newton(value_and_grad: Callable, hessian: Callable, y0, lo, hi, *, max_steps: int,
+               xtol: float, rtol: float, gtol: float, passes: int = 1,
+               rule: Damping = NEWTON_LM) -> LMResult:
+    """Minimise a cost over the box by projected Newton steps with the exact
+    Hessian, Levenberg-damped after a refused step (traceable; vmap it).
+
+    ``value_and_grad(y) -> (c, grad)`` and ``hessian(y) -> (n, n)`` are the
+    cost's (full, not half) gradient and Hessian, which may be indefinite far
+    from a minimum (a step is refused, and the damping raised, where the
+    damped Hessian is not positive definite or the step does not lower the
+    cost beyond rounding).
+    Converged when an undamped step's largest entry is below ``xtol``, or an
+    undamped accepted step lowers the cost by less than ``rtol * cost``, or
+    a refused step's predicted decrease is below that, or the projected
+    gradient's largest entry is below ``gtol``; not converged when the
+    damping passes ``rule.lam_max`` (no descent found) or after ``max_steps``.
+    """
+
+    def body(state):
+        y, c, g, lam, k, _, _, _ = state
+        h = hessian(y)
+        diag = marquardt_diag(jnp.diag(h), lam, rule) + ridge(h)
+        # Cholesky: where the damped Hessian is not positive definite the step
+        # is NaN and refused, so the damping grows until the model is convex
+        # (a Newton step along negative curvature heads for a saddle)
+        step, _ = projected_step(dense_solver(h, g, diag), y, g, lo, hi, passes)
+        y_t = jnp.clip(y + step, lo, hi)
+        c_t, g_t = value_and_grad(y_t)
+        ok = accept(c_t, c, slack=1e-12) & jnp.all(jnp.isfinite(y_t))
+        tol = rtol * jnp.maximum(jnp.abs(c), 1e-300)
+        newton = lam == 0.0
+        small = newton & ((jnp.max(jnp.abs(y_t - y)) <= xtol) | (ok & (c - c_t <= tol)))
+        # as in box_lm; the model may be indefinite, so a negative prediction
+        # says nothing
+        pred = predicted_decrease(0.5 * g, 0.5 * h, y_t - y)
+        stalled = (~ok) & (pred >= 0.0) & (pred <= tol) & (lam >= 1.0)
+        pg = jnp.max(jnp.abs(projected_gradient(y, g, lo, hi)))
+        lam_new = next_damping(lam, ok, rule)
+        conv = small | stalled | (pg < gtol)
+        done = conv | (lam_new > rule.lam_max)
+        return (jnp.where(ok, y_t, y), jnp.where(ok, c_t, c), jnp.where(ok, g_t, g), lam_new, k + 1,
+                done, conv, pg)
+
+    def cond(state):
+        return (~state[5]) & (state[4] < max_steps)
+
+    c0, g0 = value_and_grad(y0)
+    init = (y0, c0, g0, jnp.asarray(0.0, dtype=c0.dtype), jnp.asarray(0), jnp.asarray(False),
+            jnp.asarray(False), jnp.asarray(jnp.inf))
+    y, c, _, _, k, _, conv, pg = jax.lax.while_loop(cond, body, init)
+    return LMResult(y, c, k, conv, pg)

@@ -61,6 +61,20 @@ class LevenbergMarquardt:
         Newton steps make y* a fixed point to rounding, which implicit
         differentiation needs (calibration uses 4). Each costs several
         Gauss-Newton steps.
+    hessian : str
+        ``"gauss-newton"`` (default): the iteration above. ``"exact"``: at
+        most ``gn_steps`` Gauss-Newton steps from the start (robust far from
+        the minimum), then projected Newton steps with the exact structured
+        Hessian (:func:`vpcalib.core.energy.energy_hessian`), Levenberg-damped
+        after a refused step (:func:`vpcalib.core.lm.box_newton`), up to
+        ``max_steps`` in all; converged when an undamped step is below
+        ``xtol``. Quadratic convergence where Gauss-Newton's tail is linear.
+    gn_steps : int
+        See ``hessian``.
+    xtol : float
+        See ``hessian``.
+    newton_damping : Damping
+        The damping rule of the Newton phase.
     """
 
     max_steps: int = 60
@@ -69,6 +83,10 @@ class LevenbergMarquardt:
     lambda_init: float = 1e-3
     active_passes: int = 1
     newton_steps: int = 0
+    hessian: str = "gauss-newton"
+    gn_steps: int = 6
+    xtol: float = 1e-9
+    newton_damping: lm.Damping = lm.NEWTON_LM
 
 
 @jax.tree_util.register_dataclass
@@ -132,9 +150,20 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
         jac, r = jax.jacfwd(lambda yy: (residuals(yy, args),) * 2, has_aux=True)(y)
         return jac.T @ r, jac.T @ jac  # half the gradient of |r|^2; Gauss-Newton matrix
 
-    res = lm.box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=solver.max_steps,
-                 rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
-                 passes=solver.active_passes)
+    if solver.hessian not in ("gauss-newton", "exact"):
+        raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {solver.hessian!r}")
+    exact = solver.hessian == "exact"
+    res = lm.box_lm(linearise, lambda y: energy(y, args), y0, lo, hi,
+                    max_steps=solver.gn_steps if exact else solver.max_steps,
+                    rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
+                    passes=solver.active_passes)
+    if exact:
+        nt = lm.box_newton(jax.value_and_grad(lambda y: energy(y, args)),
+                           lambda y: energy_hessian(y, args), res.y, lo, hi,
+                           max_steps=max(solver.max_steps - solver.gn_steps, 1), xtol=solver.xtol,
+                           rtol=solver.rtol, gtol=solver.gtol, passes=solver.active_passes,
+                           rule=solver.newton_damping)
+        res = lm.LMResult(nt.y, nt.cost, res.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
     return y, res.n_steps, res.converged, res.grad_norm
 
