@@ -6,7 +6,8 @@ its Newton polish (:func:`vpcalib.core.solve.newton_refine`), the
 posterior's corrector (:func:`vpcalib.core.continuation.near_minima`), the
 per-photo fit and the joint hand fit (:mod:`vpcalib.measure.fit`, the latter
 through the block solve :func:`schur_solver`) and the outer calibration
-(:func:`vpcalib.calibration.outer.fit`, on host arrays). All are traceable
+(:func:`vpcalib.calibration.outer.fit`, on host arrays), and the opt-in
+exact-Hessian minimiser (:func:`box_newton`). All are traceable
 (jit, vmap) and work on NumPy arrays too.
 
 Conventions: the cost is ``c(y) = |r(y)|^2``; ``g`` is the *half* gradient
@@ -24,7 +25,7 @@ clipped into the box.
 Damping is Marquardt's, relative to the diagonal of ``h``
 (:func:`marquardt_diag`); how it moves after a step is a :class:`Damping`
 rule, one per kind of problem (:data:`GAUSS_NEWTON`, :data:`JOINT`,
-:data:`OUTER`, :data:`NEWTON`, :data:`CORRECTOR`).
+:data:`OUTER`, :data:`NEWTON`, :data:`CORRECTOR`, :data:`NEWTON_LM`).
 """
 from __future__ import annotations
 
