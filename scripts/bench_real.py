@@ -7,7 +7,7 @@ photos, 4 annotated fingertips and the fret wires): the fretting hand found
 (MediaPipe's first pass alone, then with :func:`detect_fretting_hand`'s
 retries), fingertip agreement in px and as % of the hand's size, the share of
 tips within half a fret spacing, and ms a photo (after start-up): detection,
-and the fit of the detected landmarks (``vpcalib.measure.fit.fit_many``, one
+and the fit of the detected landmarks (``vpcalib.measure.photo_fit.fit_many``, one
 photo a call, in the camera frame). These photos come without intrinsics:
 the fit uses f = the longer image side, the principal point at the centre,
 no distortion; the fit time does not depend on it, its angles would.

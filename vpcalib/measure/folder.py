@@ -595,13 +595,14 @@ def _read_neck_file(path, camera) -> dict:
     return out
 
 
-def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict):
+def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None):
     """The photo's neck pose: a neck.json entry, else its ArUco strips, else its marked
     points (``neck_points.json``, then the frets and strings CSV layout) registered
     with the camera."""
     if path.name in given:
         return given[path.name]
     res = neck_pose_from_markers(img, camera, layout)
+    marked = marked or {}
     if not res.ok and len(marked.get(path.name, [])) >= 4:
         return _neck_from_points(marked[path.name], neck, camera, res, path.name)
     if res.ok or not Path(f"{path.with_suffix('')}_frets.csv").exists():
