@@ -7,9 +7,10 @@ import cv2
 import numpy as np
 
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.measure.folder import _neck_for, _read_neck_file
+from vpcalib.measure.folder import _neck_for
 from vpcalib.measure.press import pad_point_mm
 from vpcalib.photos.camera import look_at, pose_error
+from vpcalib.photos.neck_file import read_neck_file
 from vpcalib.photos.neck_pose import NeckMarkerLayout, Registration, image_to_string_fret, neck_point_mm
 from vpcalib.photos.synth import default_camera
 
@@ -51,7 +52,7 @@ def test_measure_reads_neck_json(tmp_path):
                        "rms_px": 0.4},
                       {"image": "other.png", "status": "failed", "method": "points", "message": "refused"}]}
     (tmp_path / "neck.json").write_text(json.dumps(doc))
-    given = _read_neck_file(str(tmp_path / "neck.json"), cam)
+    given = read_neck_file(str(tmp_path / "neck.json"), cam)
     assert given["shot.png"].ok and not given["other.png"].ok
     res = _neck_for(tmp_path / "shot.png", img, cam, NeckMarkerLayout.default(neck), neck, given)
     assert pose_error(res.pose, pose)[0] < 1e-6

@@ -12,13 +12,12 @@ processed; the exit status is non-zero only when nothing usable remains.
 from __future__ import annotations
 
 from vpcalib.core.errors import InputError
-from vpcalib.core.io import read_json, write_json
+from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.photos.board import parse_board
 from vpcalib.photos.camera import calibrate_charuco, list_images, read_camera, write_camera, write_opencv_yaml
-from vpcalib.photos.neck_csv import is_csv_folder, read_csv_folder
-from vpcalib.photos.neck_lines import refine_with_strings
-from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_poses_for_photos, read_layout, register_points
+from vpcalib.photos.neck_file import neck_document, read_points_source, register_marked_photos
+from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_poses_for_photos, read_layout
 
 
 def add_parser(sub):
@@ -105,23 +104,6 @@ def _run_calibrate(args) -> int:
     return 0
 
 
-def _neck_doc(results, camera, neck) -> dict:
-    photos = []
-    for r in results:
-        d = {"image": r["image"], "status": "ok" if r["ok"] else "failed", "method": r["method"]}
-        for k in ("pose", "rms_px", "marker_ids", "homography_img_to_neck", "points", "camera_estimated",
-                  "model", "image_size"):
-            if r.get(k) is not None:
-                d[k] = r[k]
-        if r.get("message"):
-            d["message"] = r["message"]
-        photos.append(d)
-    doc = {"format": "vpcalib.neck_points", "version": 1, "neck": neck.to_json(), "photos": photos}
-    if camera is not None:
-        doc["camera"] = camera.to_json()
-    return doc
-
-
 def _run_neck(args) -> int:
     if args.camera is None:
         raise InputError("--neck needs the camera", field="--camera", fix="give camera.json from "
@@ -147,90 +129,29 @@ def _run_neck(args) -> int:
     if n_ok == 0:
         raise InputError(f"no neck pose found in any of {len(paths)} photos", path=args.photos,
                          fix="the photos must show the neck-marker strips (vpcalib board)")
-    write_json(args.out, _neck_doc(rows, cam, NeckGeometry()), "neck_points")
+    write_json(args.out, neck_document(rows, cam, NeckGeometry()), "neck_points")
     print(f"neck pose in {n_ok} of {len(paths)} photos -> {args.out}")
     return 0
 
 
-def _read_gray(photo: dict, base):
-    """The photo as a grey image, or None when it cannot be read."""
-    from pathlib import Path
-
-    import cv2
-
-    p = Path(photo["image"])
-    p = p if p.is_absolute() else Path(base) / p
-    return cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.exists() else None
-
-
-def _image_size(photo: dict, points_path: str):
-    """The photo's (width, height): from its entry, or read from the image file."""
-    if "image_size" in photo:
-        return tuple(photo["image_size"])
-    from pathlib import Path
-
-    import cv2
-
-    p = Path(photo["image"])
-    p = p if p.is_absolute() else Path(points_path).parent / p
-    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.exists() else None
-    if img is None:
-        return None  # no size known: a free homography
-    return (img.shape[1], img.shape[0])
-
-
-def _read_points(path: str) -> tuple:
-    """(neck_points document, folder the images are relative to) from a JSON file or a CSV folder."""
-    from pathlib import Path
-
-    if Path(path).is_dir():
-        if not is_csv_folder(path):
-            raise InputError("folder has no *_frets.csv (CSV layout) files", path=path,
-                             fix="give a neck_points JSON file or a folder with imageN_frets.csv files")
-        doc = read_csv_folder(path)
-        return {k: v for k, v in doc.items() if not k.startswith("_")}, Path(path)
-    doc = read_json(path, "neck_points")
-    if doc["format"] != "vpcalib.neck_points":
-        raise InputError("not a marked-points file", path=path, field="$.format",
-                         fix="format must be 'vpcalib.neck_points'")
-    return doc, Path(path).parent
-
-
 def _run_points(args) -> int:
-    doc, base = _read_points(args.points)
+    doc, base = read_points_source(args.points)
     neck = NeckGeometry.from_json(doc["neck"]) if "neck" in doc else NeckGeometry()
     cam = read_camera(args.camera) if args.camera else None
-    rows, n_ok = [], 0
-    for k, ph in enumerate(doc["photos"]):
-        pts = ph.get("points", [])
-        size = _image_size(ph, str(base / "x")) if cam is None else None
-        try:
-            reg = register_points(pts, neck, cam, image_size=size, model=args.points_model,
-                                  where=f"$.photos[{k}].points")
-        except InputError as e:
-            if len(doc["photos"]) == 1:
-                raise
-            _say(f"{ph['image']}: refused: {e.message}; skipped")
-            rows.append({"image": ph["image"], "ok": False, "method": "points", "message": e.message,
-                         "points": pts})
-            continue
-        if not args.no_refine and cam is None:
-            img = _read_gray(ph, base)
-            if img is not None:
-                reg = refine_with_strings(img, reg, neck, reg.extra["points"])
-        n_ok += 1
-        note = "; ".join(m for m in (ph.get("message", ""), reg.extra.get("note", "")) if m)
-        rows.append({"image": ph["image"], "ok": True, "method": "points", "points": pts,
-                     "pose": reg.pose.to_json() if reg.pose else None, "rms_px": reg.rms_px,
-                     "homography_img_to_neck": reg.H_img_to_neck.tolist(), "message": note,
-                     "model": reg.extra["model"], "image_size": list(size) if size else None,
-                     "camera_estimated": bool(reg.extra.get("camera_estimated", False))})
-        if not args.quiet:
-            print(f"  {ph['image']}: {reg.n_points} points, {reg.extra['model']}, RMS {reg.rms_px:.2f} px"
+
+    def say(image, reg, note):
+        if reg is None:
+            _say(f"{image}: refused: {note}; skipped")
+        elif not args.quiet:
+            print(f"  {image}: {reg.n_points} points, {reg.extra['model']}, RMS {reg.rms_px:.2f} px"
                   + (f" ({note})" if note else ""))
+
+    rows = register_marked_photos(doc, base, neck, cam, model=args.points_model, refine=not args.no_refine,
+                                  on_photo=say)
+    n_ok = sum(r["ok"] for r in rows)
     if n_ok == 0:
         raise InputError("no photo could be registered", path=args.points,
                          fix="mark >= 4 points per photo: fret wires on one edge and the strings at the nut")
-    write_json(args.out, _neck_doc(rows, cam, neck), "neck_points")
+    write_json(args.out, neck_document(rows, cam, neck), "neck_points")
     print(f"registered {n_ok} of {len(doc['photos'])} photos -> {args.out}")
     return 0

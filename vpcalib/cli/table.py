@@ -59,22 +59,29 @@ def run(args) -> int:
                                       and doc.get("format") == "vpcalib.posterior_summary"):
         # lazy: the posterior stage loads emcee and h5py (1.5 s), which a
         # table from a preset or a calibration never needs
-        from vpcalib.posterior.predictive import run_table  # lazy: heavy stage
-        rc = run_table(args, lib)
-        if args.score:
-            # scores of the table's central entries (at the posterior median)
-            table = read_json(args.out, "pose_table")
-            print(format_scores(score_table(table, config.weights)))
-            write_json(args.out, table, "pose_table")
-        return rc
-    params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
-    progress = None if args.quiet else progress_printer("solving")
-    table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
-                        tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
-                        source=str(args.chords), params_source=params_src, progress=progress)
+        from vpcalib.posterior import predictive  # lazy: heavy stage
+        from vpcalib.posterior.summary import load_draws  # lazy: heavy stage
+        if args.hand_length_mm is not None:
+            raise InputError("a posterior table uses the calibrated hand", field="--hand-length-mm",
+                             fix="drop --hand-length-mm with a posterior --params")
+        draws = load_draws(params_src)
+        progress = None if args.quiet else progress_printer("solving (posterior median)")
+        table = predictive.build_posterior_table(lib, draws, tip_tolerance_mm=args.tolerance_mm,
+                                                 source=str(args.chords), progress=progress)
+        extra = predictive.format_posterior_table(table)
+    else:
+        params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
+        progress = None if args.quiet else progress_printer("solving")
+        table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
+                            tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
+                            source=str(args.chords), params_source=params_src, progress=progress)
+        extra = ""
+    # a posterior table's scores are those of its central entries (the posterior median)
     scores = score_table(table, config.weights) if args.score else None
     write_json(args.out, table, "pose_table")
     print(format_summary(table, args.out))
+    if extra:
+        print(extra)
     if scores is not None:
         print(format_scores(scores))
     return 0

@@ -67,13 +67,13 @@ from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import detect_fretting_hand
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
+from vpcalib.photos.neck_file import read_neck_file
 from vpcalib.photos.neck_pose import (
     NeckMarkerLayout,
     NeckPoseResult,
     neck_pose_from_markers,
     neck_to_string_fret,
     register_points,
-    registration_from_json,
 )
 
 #: A fitted fingertip this close to the string plane (mm) counts as pressing.
@@ -383,7 +383,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     if options.neck_file and camera is None:
         raise InputError("a neck.json holds poses for a known camera", path=str(options.neck_file),
                          field="--neck-file", fix="give the camera it was registered with (--camera)")
-    given = _read_neck_file(options.neck_file, camera)
+    given = read_neck_file(options.neck_file, camera)
     marked = read_neck_points(folder)
     photos: list[_Photo] = []
     for path in paths:
@@ -576,23 +576,6 @@ def _neck_input(ph: _Photo, lms: list, neck):
     return PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
                       np.stack([v.neck.pose.R for v in ph.views]),
                       np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
-
-
-def _read_neck_file(path, camera) -> dict:
-    """{image name: NeckPoseResult} of the posed photos of a neck.json (none without one)."""
-    if not path:
-        return {}
-    doc = read_json(path, "neck_points")
-    out = {}
-    for ph in doc.get("photos", []):
-        name = Path(ph["image"]).name
-        if ph.get("status", "ok") != "ok" or not ph.get("pose") or ph.get("camera_estimated"):
-            out[name] = NeckPoseResult(False, None, None, message=ph.get("message", "no neck pose in " + str(path)))
-            continue
-        reg = registration_from_json(ph, camera)
-        out[name] = NeckPoseResult(True, reg.pose, reg.rms_px, tuple(ph.get("marker_ids", ())),
-                                   ph.get("method", "points"), image=name)
-    return out
 
 
 def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None):

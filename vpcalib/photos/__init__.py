@@ -5,6 +5,7 @@
 * ``intrinsics`` calibration uncertainty, distortion-model choice, refusal
 * ``neck_csv``   marked frets/strings/fingertips from the common CSV layout
 * ``neck_lines`` refit a marked-points registration to the strings seen in the photo
+* ``neck_file``  neck.json: per-photo registrations written and read back
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
 * ``detector``   the learned 21-landmark hand detector (MediaPipe) and the fretting hand
@@ -54,6 +55,10 @@ _EXPORTS = {
     "held_out_rms": "intrinsics",
     "pinning": "intrinsics",
     "refine_with_strings": "neck_lines",
+    "neck_document": "neck_file",
+    "read_neck_file": "neck_file",
+    "read_points_source": "neck_file",
+    "register_marked_photos": "neck_file",
     "string_points": "neck_lines",
     "csv_fingertips": "neck_csv",
     "csv_photo_points": "neck_csv",

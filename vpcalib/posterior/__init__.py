@@ -23,7 +23,7 @@ _EXPORTS = {
     "Predictive": "predictive",
     "build_posterior_table": "predictive",
     "predict_draws": "predictive",
-    "run_table": "predictive",
+    "format_posterior_table": "predictive",
     "BatchedLogPosterior": "batched",
     "batched_log_posterior": "batched",
     "single_log_posterior": "batched",

@@ -22,13 +22,10 @@ import numpy as np
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import bucket_size, chunk_starts, pad_array
 from vpcalib.core.chords import analyse, stack_targets
-from vpcalib.core.errors import InputError
 from vpcalib.core.hand import angles_rad
-from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
-from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
-from vpcalib.posterior.summary import load_draws
+from vpcalib.core.table import TIP_TOLERANCE_MM, build_table
 
 #: Problems per compiled call, at most; a call is padded to BUCKET_QUANTUM
 #: times a power of two (:mod:`vpcalib.core.batch`): few programs for any size.
@@ -148,23 +145,15 @@ def build_posterior_table(positions, draws, *, neck=None, solver=None, tip_toler
     return table
 
 
-def run_table(args, lib) -> int:
-    """``vpcalib table --params posterior.(h5|json)``: the hook of commands/table.py."""
-
-    if args.hand_length_mm is not None:
-        raise InputError("a posterior table uses the calibrated hand", field="--hand-length-mm",
-                         fix="drop --hand-length-mm with a posterior --params")
-    draws = load_draws(args.params)
-    progress = None if args.quiet else progress_printer("solving (posterior median)")
-    table = build_posterior_table(lib, draws, tip_tolerance_mm=args.tolerance_mm,
-                                  source=str(args.chords), progress=progress)
-    write_json(args.out, table, "pose_table")
-    print(format_summary(table, None))
-    if not draws.converged:
-        print(f"warning: the posterior did not converge ({draws.message})")
+def format_posterior_table(table: dict) -> str:
+    """The lines a posterior-predictive table adds to its summary: convergence
+    and the spread of the joint angles over the draws."""
+    post = table["posterior"]
+    lines = []
+    if not post["converged"]:
+        lines.append(f"warning: the posterior did not converge ({post['convergence_message']})")
     sd = [np.degrees(np.max(e["angles_rad_std"])) for e in table["positions"] if "angles_rad_std" in e]
     if sd:
-        print(f"posterior predictive over {table['posterior']['n_draws']} draws: largest joint-angle sd "
-              f"{max(sd):.2f} deg, median over chords {np.median(sd):.2f} deg")
-    print(f"wrote {args.out}")
-    return 0
+        lines.append(f"posterior predictive over {post['n_draws']} draws: largest joint-angle sd "
+                     f"{max(sd):.2f} deg, median over chords {np.median(sd):.2f} deg")
+    return "\n".join(lines)
