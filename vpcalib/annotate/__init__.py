@@ -12,6 +12,7 @@ _EXPORTS = {
     "Session": "session",
     "annotations_source": "session",
     "detection_source": "session",
+    "marker_set_source": "session",
     "markers_source": "session",
     "LiveFit": "fit",
     "guessed_camera": "fit",

@@ -32,6 +32,7 @@ import numpy as np
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, validate, write_json
 from vpcalib.measure import read_labels
+from vpcalib.measure.folder import CLEAR_MARKER_LANDMARKS
 from vpcalib.photos.camera import list_images
 from vpcalib.photos.landmarks import HIDDEN_WEIGHT, N_LANDMARKS, detect_markers, read_annotations, write_coco
 
@@ -109,14 +110,22 @@ def annotations_source(folder: Path):
     return source
 
 
-def markers_source(folder: Path):
-    """A pre-fill source: the coloured landmark markers (None where no marker is seen)."""
+def markers_source(folder: Path, min_present: int = 1):
+    """A pre-fill source: the coloured landmark markers (None where fewer than
+    ``min_present`` markers are seen)."""
 
     def source(name: str, image_bgr):
         lm = detect_markers(image_bgr)
-        return lm if lm.n_present > 0 else None
+        return lm if lm.n_present >= max(min_present, 1) else None
     source.label = "markers"
     return source
+
+
+def marker_set_source(folder: Path):
+    """:func:`markers_source` that counts only a clearly marked hand (as ``vpcalib
+    measure``'s ``auto`` does: :data:`vpcalib.measure.folder.CLEAR_MARKER_LANDMARKS`),
+    so that stray blobs of marker colours on a real photo leave it to the next source."""
+    return markers_source(folder, CLEAR_MARKER_LANDMARKS)
 
 
 def detection_source(detect, label: str = "detector"):

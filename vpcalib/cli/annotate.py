@@ -3,9 +3,16 @@ from __future__ import annotations
 
 from vpcalib.annotate.fit import LiveFit
 from vpcalib.annotate.server import HOST, make_app, make_server
-from vpcalib.annotate.session import Session
+from vpcalib.annotate.session import (
+    Session,
+    annotations_source,
+    detection_source,
+    marker_set_source,
+    markers_source,
+)
 from vpcalib.core.errors import InputError
 from vpcalib.photos.camera import read_camera
+from vpcalib.photos.detector import detect_fretting_hand
 
 
 def add_parser(sub):
@@ -20,8 +27,17 @@ def add_parser(sub):
     p.add_argument("--chords", default="builtin", help="'builtin' or the chord library the labels refer to")
     p.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (0: any free port)")
     p.add_argument("--sigma-px", type=float, default=2.0, help="landmark noise the live fit assumes, px")
+    p.add_argument("--no-detector", action="store_true",
+                   help="pre-fill only from annotations and markers, not from the learned hand detector")
     p.set_defaults(run=run)
     return p
+
+
+def prefill_sources(detector: bool = True) -> tuple:
+    """Pre-fill sources of the page, best first: the saved annotations, a marked
+    hand, the learned hand detector (real photos), any markers at all."""
+    found = (detection_source(detect_fretting_hand, "detector:mediapipe"),) if detector else ()
+    return (annotations_source, marker_set_source, *found, markers_source)
 
 
 def run(args) -> int:
@@ -30,7 +46,7 @@ def run(args) -> int:
     if not 0 <= args.port <= 65535:
         raise InputError("must be 0..65535", field="--port")
     camera = read_camera(args.camera) if args.camera else None
-    session = Session(args.dir)
+    session = Session(args.dir, sources=prefill_sources(detector=not args.no_detector))
     live = LiveFit(session, camera, args.chords, sigma_px=args.sigma_px)
     print("compiling the fit (first run only)…", file=sys.stderr, flush=True)
     t = live.warm_up()

@@ -15,8 +15,9 @@ For each photo in a folder:
    the coloured markers (:mod:`vpcalib.photos.landmarks`), or the learned hand
    detector (:mod:`vpcalib.photos.detector`: the fretting hand, the one whose
    fingertips lie over the neck where the neck was found); ``auto`` takes the
-   first of these a photo has (markers count when at least
-   :data:`MIN_MARKER_LANDMARKS` are found);
+   first of these a photo has (markers count outright when at least
+   :data:`CLEAR_MARKER_LANDMARKS` are found, and when at least
+   :data:`MIN_MARKER_LANDMARKS` are found and the detector finds no hand);
 4. the fit (:mod:`vpcalib.measure.player`): segment lengths jointly over all photos, then
    each photo's angles, palm pose and covariance;
 5. each fingertip's string and fret, checked against the chord label.
@@ -91,6 +92,12 @@ LANDMARK_SOURCES = ("auto", "detector", "markers", "annotations")
 #: ``auto`` takes the markers of a photo when at least this many are found
 #: (what the fit needs), else the detector.
 MIN_MARKER_LANDMARKS = MIN_LANDMARKS
+#: Markers that make a photo a marked hand in ``auto`` without asking the
+#: detector. A marked hand in view shows most of its 21 markers (12-20 on the
+#: synthetic sets); a photo of a bare hand can show a few stray blobs of marker
+#: colours (up to 10 on the 60 real guitar photos), so with fewer than this the
+#: learned detector is asked first and the markers are used only if it finds no hand.
+CLEAR_MARKER_LANDMARKS = 12
 #: Folder files that are never a photo's sidecar annotation.
 _NOT_SIDECAR = {"truth", "labels", "annotations", "landmarks", "camera", "measurements", "neck_points"}
 
@@ -316,11 +323,14 @@ def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_bo
             return ann, err, None
         if mode == "annotations":
             return None, f"{path.name}: no annotation" + ("" if options.detect else " (and detection is off)"), None
+    found = None
     if mode in ("auto", "markers"):
         found = detect_markers(img)
-        if mode == "markers" or found.n_present >= MIN_MARKER_LANDMARKS:
+        if mode == "markers" or found.n_present >= CLEAR_MARKER_LANDMARKS:
             return found, "", None
     det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px)
+    if det is None and found is not None and found.n_present >= MIN_MARKER_LANDMARKS:
+        return found, "", None          # a marked hand seen in part, and no hand the detector knows
     if det is None:
         why = "no hand found by the hand detector" + (" (and no markers)" if mode == "auto" else "")
         return None, f"{path.name}: {why}", None
