@@ -73,6 +73,10 @@ def ws(tmp_path_factory):
     (w / "adir.json").mkdir()
     (w / "adir.h5").mkdir()
     (w / "photos").mkdir()
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(w / "photos" / "blank.png"), np.full((48, 64, 3), 128, np.uint8))  # no hand, no markers
     (w / "afile.txt").write_text("a plain file\n")
     (w / "bin.csv").write_bytes(bytes(range(256)) * 4)
     (w / "bin.json").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
@@ -276,6 +280,7 @@ CASES = [
     C("garbage-file", "report --measurements {w}/meas.json --table {w}/trunc.json --out {w}/out/r", "trunc.json"),
     C("garbage-file", "report --measurements {w}/meas.json --frames {w}/afile.txt --out {w}/out/r", "afile.txt"),
     C("garbage-file", "report --measurements {w}/meas.json --plan {w}/bin.json --out {w}/out/r", "bin.json"),
+    C("garbage-file", "measure {w}/photos --camera {w}/camera.json --quiet --out {w}/out/m.json", "photos"),
     # a failing run over older outputs: the older ones stay as they were
     C("data-loss", "report --measurements {w}/meas.json --chain {w}/garbage.h5 --out {w}/old_report",
       "garbage.h5"),
@@ -285,6 +290,8 @@ CASES = [
     C("hang", "sample {w}/calib_inf.json --out {w}/out/p.h5", "$.theta[1]"),
     C("hang", "animate --table {w}/table.json --progression " + "~".join(["C:0.1", "G:0.1"] * 5000)
       + " --no-video", "--progression"),
+    C("hang", "voicing --progression " + "~".join(["C:0.1", "G:0.1"] * 5000) + " --out {w}/out/p.json",
+      "--progression"),
 ]
 
 

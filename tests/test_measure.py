@@ -76,7 +76,7 @@ def run(tmp_path_factory, builtin_library):
     write_camera(d / "camera.json", Camera.from_json(truth["camera"]))
     out = d / "measurements.json"
     rc = main(["measure", str(photos), "--camera", str(d / "camera.json"), "--out", str(out), "--quiet"])
-    assert rc == 0
+    assert rc == 3                                  # partial: nohand.png and badann.png fail
     return {"truth": truth, "doc": read_json(out, "measurements"),
             "by_image": {p["image"]: p for p in truth["photos"]}, "camera": Camera.from_json(truth["camera"])}
 

@@ -45,8 +45,11 @@ def test_few_draws_still_give_a_positive_definite_metric():
 def test_settings_and_windows():
     assert windows_for(0) == ()
     assert windows_for(80) == (20, 40, 20) and sum(windows_for(101)) == 101
-    with pytest.raises(ValueError, match=">= 12"):
+    with pytest.raises(ValueError, match=">= 16"):
         windows_for(10)
+    with pytest.raises(ValueError, match=">= 16"):       # 12 would make windows of 3
+        windows_for(12)
+    assert min(windows_for(16)) == 4
     with pytest.raises(ValueError, match="target_accept"):
         WarmupSettings(target_accept=1.5)
     with pytest.raises(ValueError, match="windows"):

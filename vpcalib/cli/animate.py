@@ -1,6 +1,9 @@
 """``vpcalib animate``: a chord progression as frames and a preview video."""
 from __future__ import annotations
 
+import math
+
+from vpcalib.cli.args import checked, finite_float, input_file, output_dir, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import SEGMENT_RATIOS
 from vpcalib.core.io import read_json, write_json
@@ -17,6 +20,9 @@ from vpcalib.motion.plots import save_animation
 from vpcalib.photos.render_cv import renderer_for, write_video
 from vpcalib.voicing.plan import progression_from_plan
 
+#: Highest frame rate accepted, frames per second (a preview; beyond it only allocations grow).
+MAX_FPS = 240.0
+
 
 def add_parser(sub):
     p = sub.add_parser(
@@ -24,23 +30,24 @@ def add_parser(sub):
         description="Generate the hand's motion for a chord progression from a pose table (paper "
                     "eqs. 4-6, corrected Hermite basis) and write a preview video; optionally the frames "
                     "as JSON (data_schema/frames.schema.json).")
-    p.add_argument("--table", required=True, help="pose table JSON (vpcalib table)")
+    p.add_argument("--table", required=True, type=input_file(), help="pose table JSON (vpcalib table)")
     p.add_argument("--progression", default=None,
                    help="'C:1 G:1 Am:1 F:2' (NAME:SECONDS[:CHANGE_SECONDS]) or a progression JSON file "
                         "(optional with --plan: then it only sets the timing)")
-    p.add_argument("--plan", default=None,
+    p.add_argument("--plan", default=None, type=input_file(),
                    help="voicing plan JSON (vpcalib voicing): play its chosen position of each chord")
-    p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
-    p.add_argument("--out", default="video.mp4",
+    p.add_argument("--fps", type=finite_float(1, MAX_FPS), default=30.0,
+                   help=f"frames per second (default 30; 1..{MAX_FPS:g})")
+    p.add_argument("--out", default="video.mp4", type=output_file(),
                    help="preview video: .mp4 (opencv or matplotlib) or .gif (matplotlib)")
-    p.add_argument("--frames-out", default=None, help="write the frames as JSON here")
-    p.add_argument("--png-dir", default=None, help="opencv backend: also write each frame as PNG here")
+    p.add_argument("--frames-out", default=None, type=output_file(), help="write the frames as JSON here")
+    p.add_argument("--png-dir", default=None, type=output_dir(), help="opencv backend: also write each frame as PNG here")
     p.add_argument("--backend", choices=("opencv", "matplotlib"), default="opencv")
-    p.add_argument("--size", default="640x480", help="opencv frame size WIDTHxHEIGHT (default 640x480)")
-    p.add_argument("--view", default=None,
+    p.add_argument("--size", default="640x480", type=checked(_size, "size"), help="opencv frame size WIDTHxHEIGHT (default 640x480)")
+    p.add_argument("--view", default=None, type=checked(_view, "view"),
                    help="opencv viewing direction 'X,Y,Z' in the neck frame (default -0.1,0.3,1)")
     for name, dflt in (("phi0", 0.02), ("phi1", 0.0), ("psi0", 3.0), ("psi1", 0.0)):
-        p.add_argument(f"--{name}", type=float, default=None,
+        p.add_argument(f"--{name}", type=finite_float(0, 1e6), default=None,
                        help=f"velocity weight {name} of paper eqs. 5-6 (paper preset {dflt:g})")
     p.add_argument("--no-video", action="store_true", help="only compute (and write --frames-out)")
     p.set_defaults(run=run)
@@ -64,8 +71,9 @@ def _view(text):
         v = tuple(float(x) for x in text.split(","))
     except ValueError:
         v = ()
-    if len(v) != 3 or sum(x * x for x in v) == 0:
-        raise InputError(f"cannot read {text!r}", field="--view", fix="write three numbers X,Y,Z, not all 0")
+    if len(v) != 3 or not all(math.isfinite(x) for x in v) or sum(x * x for x in v) == 0:
+        raise InputError(f"cannot read {text!r}", field="--view",
+                         fix="write three finite numbers X,Y,Z, not all 0")
     return v
 
 
@@ -84,8 +92,8 @@ def run(args) -> int:
     if args.png_dir and args.backend != "opencv":
         raise InputError("PNG frames come from the opencv backend", field="--png-dir",
                          fix="drop --png-dir or use --backend opencv")
-    size = _size(args.size)
-    view = _view(args.view)
+    size = _size(args.size) if isinstance(args.size, str) else args.size
+    view = args.view
     table = load_table(args.table)
     if args.plan is None and args.progression is None:
         raise InputError("no chords to play", field="--progression",

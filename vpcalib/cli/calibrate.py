@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import vpcalib.calibration as cal
+from vpcalib.cli.args import SEED, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
 from vpcalib.core.io import read_json, write_json
@@ -14,16 +15,16 @@ def add_parser(sub):
                                    "prior) so that the energy minimum of each photographed chord "
                                    "matches its measured angles (bilevel fit, implicit gradients). "
                                    "Writes data_schema/calibration.schema.json.")
-    p.add_argument("measurements", help="measurements.json from `vpcalib measure`")
-    p.add_argument("--out", default="calibration.json", help="output calibration file (JSON)")
-    p.add_argument("--config", default=None,
+    p.add_argument("measurements", type=input_file(), help="measurements.json from `vpcalib measure`")
+    p.add_argument("--out", default="calibration.json", type=output_file(), help="output calibration file (JSON)")
+    p.add_argument("--config", default=None, type=input_file(),
                    help="calibration config JSON (data_schema/calibration_config.schema.json): "
                         "parameter sharing, prior, reference preset")
     p.add_argument("--holdout", default=None,
                    help="held-out chords: a number K (K chords chosen at random, see --seed) or "
                         "comma-separated chord ids; they are not fitted, only predicted")
-    p.add_argument("--seed", type=int, default=0, help="seed of the --holdout K choice")
-    p.add_argument("--max-iter", type=int, default=None, help="outer iterations (default: config, 60)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the --holdout K choice")
+    p.add_argument("--max-iter", type=int_range(1, 100_000), default=None, help="outer iterations (default: config, 60)")
     p.add_argument("--adjoint", choices=ADJOINTS, default="structured",
                    help="reverse pass of the implicit gradient through each chord's minimum: "
                         "'structured' (default; exact Hessian from the energy's structure) or "
@@ -49,8 +50,6 @@ def run(args) -> int:
     meas = read_json(args.measurements, "measurements")
     cfg = cal.load_config(args.config)
     if args.max_iter is not None:
-        if args.max_iter < 1:
-            raise InputError("must be >= 1", field="--max-iter")
         cfg["max_iter"] = args.max_iter
     hold = _holdout_arg(args.holdout)
     if hold is None and cfg.get("holdout"):

@@ -11,6 +11,7 @@ processed; the exit status is non-zero only when nothing usable remains.
 """
 from __future__ import annotations
 
+from vpcalib.cli.args import checked, input_file, input_path, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.neck import NeckGeometry
@@ -24,16 +25,16 @@ def add_parser(sub):
                        description="Calibrate intrinsics and distortion from ChArUco board photos, or "
                                    "find the neck's pose in each photo from its ArUco neck markers "
                                    "(--neck) or from fret and string points marked on it (--points).")
-    p.add_argument("photos", nargs="?", default=None, help="folder of photos (or one photo)")
-    p.add_argument("--board", default=None,
+    p.add_argument("photos", nargs="?", default=None, type=input_path(), help="folder of photos (or one photo)")
+    p.add_argument("--board", default=None, type=checked(parse_board, "board spec"),
                    help="board spec: 'default', a JSON file, or 'SXxSY:SQUARE_MM:MARKER_MM:DICT[:legacy]'")
-    p.add_argument("--out", required=True, help="camera.json (calibration) or neck.json (--neck/--points)")
-    p.add_argument("--yaml", default=None, help="also export the camera as OpenCV YAML")
+    p.add_argument("--out", required=True, type=output_file(), help="camera.json (calibration) or neck.json (--neck/--points)")
+    p.add_argument("--yaml", default=None, type=output_file(), help="also export the camera as OpenCV YAML")
     p.add_argument("--free-k3", action="store_true", help="fit k3 too (default: k3 = 0)")
     p.add_argument("--neck", action="store_true", help="neck poses from the ArUco neck markers")
-    p.add_argument("--camera", default=None, help="camera JSON for --neck / --points")
-    p.add_argument("--markers", default=None, help="neck-marker layout JSON (default: vpcalib board's)")
-    p.add_argument("--points", default=None, help="marked neck points JSON (neck_points schema)")
+    p.add_argument("--camera", default=None, type=input_file(), help="camera JSON for --neck / --points")
+    p.add_argument("--markers", default=None, type=input_file(), help="neck-marker layout JSON (default: vpcalib board's)")
+    p.add_argument("--points", default=None, type=input_file(), help="marked neck points JSON (neck_points schema)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
     return p
@@ -61,7 +62,7 @@ def run(args) -> int:
 def _run_calibrate(args) -> int:
     from pathlib import Path
 
-    spec = parse_board(args.board)
+    spec = args.board
     paths = list_images(args.photos)
     if not paths:
         raise InputError("no images (.png/.jpg/.tif/.bmp) in the folder", path=args.photos)

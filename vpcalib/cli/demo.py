@@ -1,6 +1,7 @@
 """``vpcalib demo``: the whole pipeline on a built-in synthetic player."""
 from __future__ import annotations
 
+from vpcalib.cli.args import SEED, int_range, output_dir
 from vpcalib.core.errors import InputError
 from vpcalib.demo.pipeline import STAGES, DemoSettings, format_result, run_demo
 
@@ -11,11 +12,11 @@ def add_parser(sub):
                                    "calibration -> posterior (short chain) -> pose table -> animation -> "
                                    "report, on the built-in default player. Deterministic for --seed. Ends "
                                    "with where the report is and the headline numbers.")
-    p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
-    p.add_argument("--seed", type=int, default=0, help="photos, noise, hold-out and sampler seed")
+    p.add_argument("--out", default="demo_out", type=output_dir(), help="output folder (default demo_out)")
+    p.add_argument("--seed", type=SEED, default=0, help="photos, noise, hold-out and sampler seed")
     p.add_argument("--small", "--reduced", dest="small", action="store_true",
                    help="reduced size (10 chords, 6 board views, 60 sampler steps), for tests and a quick look")
-    p.add_argument("--steps", type=int, default=None, help="emcee step budget (default 400, --small 60)")
+    p.add_argument("--steps", type=int_range(2, 100_000), default=None, help="emcee step budget (default 400, --small 60)")
     p.add_argument("--stages", default=None,
                    help="comma-separated subset of synth,camera,measure,calibrate,sample,table,animate,report "
                         "(the others reuse what an earlier run left in --out)")
@@ -28,8 +29,6 @@ def run(args) -> int:
 
     s = DemoSettings.small(args.seed) if args.small else DemoSettings.full(args.seed)
     if args.steps is not None:
-        if args.steps < 2:
-            raise InputError("must be >= 2", field="--steps")
         s = replace(s, sample_steps=args.steps)
     stages = STAGES
     if args.stages:

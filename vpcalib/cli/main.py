@@ -1,16 +1,27 @@
 """The ``vpcalib`` command line: one sub-command per pipeline stage.
 
 Each stage lives in ``vpcalib/cli/<name>.py`` with ``add_parser(sub)``
-and ``run(args) -> int``; this file only dispatches, and turns an
-:class:`~vpcalib.core.errors.InputError` (or any ``ValueError`` from a boundary)
-into one line on stderr and exit status 2, without a traceback.
+and ``run(args) -> int``; this file only dispatches and owns the error
+boundary: bad arguments (argparse's own errors and the checked types of
+:mod:`vpcalib.cli.args`), an :class:`~vpcalib.core.errors.InputError`, and
+what a library still raises on bad input (a ``ValueError`` from a boundary,
+``OSError``, ``MemoryError``, OpenCV's and XLA's errors, an undecodable file)
+become one line on stderr and exit status 2, without a traceback;
+``--debug`` (anywhere on the line) or ``VPCALIB_DEBUG=1`` re-raises instead.
+
+Exit status: 0 success, 1 the machine's limit (:class:`MapLimitError`),
+2 bad input, 3 partial (some photos failed; the output says which),
+130 interrupted.
 """
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
+import os
 import sys
 
+from vpcalib.cli.args import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_LIMIT
 from vpcalib.core.errors import InputError
 from vpcalib.core.jit_memory import MapLimitError
 
@@ -40,10 +51,29 @@ def _load(name: str):
         raise
 
 
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are an InputError (one line, exit 2), not usage + exit."""
+
+    def error(self, message):
+        head, sep, rest = message.partition(": ")
+        if head.startswith("argument ") and sep:
+            field = head[len("argument "):].split("/")[0]
+            raise InputError(rest, field=field)
+        raise InputError(message, fix=f"see '{self.prog} --help'")
+
+    def _get_values(self, action, arg_strings):
+        # argparse drops a '--' value ('--dpi=--') and hands the option an empty list
+        if action.option_strings and action.nargs is None and arg_strings == ["--"]:
+            raise InputError("expected one value, got '--'", field=action.option_strings[0])
+        return super()._get_values(action, arg_strings)
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="vpcalib",
         description="Calibrate the Virtual Performer hand model from photos; make pose tables and animations.")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an error (also VPCALIB_DEBUG=1; allowed after the command)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         # Only the chosen command's module is imported: heavy stages
@@ -57,8 +87,41 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+_OS_FIX = {errno.ENOENT: "check the path", errno.EISDIR: "give a file, not a folder",
+           errno.ENOTDIR: "a part of the path is a file, not a folder", errno.EACCES: "check the permissions",
+           errno.EPERM: "check the permissions", errno.EROFS: "choose a writable place",
+           errno.ENOSPC: "free disk space or choose another place", errno.ENAMETOOLONG: "use a shorter path"}
+
+
+def error_line(e: BaseException) -> str | None:
+    """The one line for an error a command may raise on bad input; None for anything else (a bug)."""
+    if isinstance(e, InputError):
+        return e.one_line()
+    if isinstance(e, UnicodeDecodeError):
+        return InputError(f"not a text file ({e.reason} at byte {e.start})",
+                          fix="give the text (UTF-8) file the option expects").one_line()
+    if isinstance(e, OSError):
+        where = e.filename if e.filename is not None else None
+        text = e.strerror or str(e)
+        return InputError(text, path=where, fix=_OS_FIX.get(e.errno, "check the file")).one_line()
+    if isinstance(e, MemoryError):
+        return InputError("out of memory", fix="use smaller sizes, fewer frames, chords or steps").one_line()
+    mod = type(e).__module__ or ""
+    first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+    if mod.startswith("cv2"):
+        return InputError(f"OpenCV refused the input: {first}", fix="check the images and sizes").one_line()
+    if "RESOURCE_EXHAUSTED" in first or "Out of memory" in first:
+        return InputError("out of memory in a compiled program",
+                          fix="use fewer chords, photos, frames or walkers").one_line()
+    if isinstance(e, ValueError):
+        return InputError(first, fix="rerun with --debug for the traceback").one_line()
+    return None
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or os.environ.get("VPCALIB_DEBUG", "") not in ("", "0")
+    argv = [a for a in argv if a != "--debug"]
     only = argv[0] if argv and argv[0] in COMMANDS else None
     name = only or "vpcalib"
     try:
@@ -67,19 +130,26 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
         if not getattr(args, "run", None):
             parser.print_help()
-            return 0 if args.command is None else 2
+            return 0 if args.command is None else EXIT_BAD_INPUT
         name = args.command
         return int(args.run(args) or 0)
-    except InputError as e:
-        print(f"vpcalib {name}: error: {e.one_line()}", file=sys.stderr)
-        return 2
     except MapLimitError as e:
+        if debug:
+            raise
         # not bad input: the machine's limit (vpcalib.core.jit_memory)
         print(f"vpcalib {name}: error: {e}", file=sys.stderr)
-        return 1
+        return EXIT_LIMIT
     except KeyboardInterrupt:
+        if debug:
+            raise
         print(f"vpcalib {name}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except Exception as e:
+        line = None if debug else error_line(e)
+        if line is None:
+            raise
+        print(f"vpcalib {name}: error: {line}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

@@ -1,6 +1,15 @@
 """``vpcalib measure``: photos of a still hand -> measured joint angles per photo."""
 from __future__ import annotations
 
+from vpcalib.cli.args import (
+    EXIT_PARTIAL,
+    HAND_MAX_MM,
+    HAND_MIN_MM,
+    finite_float,
+    input_dir,
+    input_file,
+    output_file,
+)
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import write_json
@@ -15,22 +24,22 @@ def add_parser(sub):
                                    "fitted joint angles, palm pose and covariance; segment lengths are "
                                    "fitted jointly over the photos. Writes data_schema/measurements.schema.json. "
                                    "Pixel coordinates are OpenCV (x right, y down).")
-    p.add_argument("dir", metavar="DIR", help="folder of chord photos (+ labels.csv, optional annotations)")
-    p.add_argument("--camera", required=True, help="camera.json from `vpcalib camera`")
-    p.add_argument("--out", default="measurements.json", help="output measurements (JSON)")
-    p.add_argument("--chords", default="builtin", help="'builtin' or the chord library the labels refer to")
-    p.add_argument("--labels", default=None,
+    p.add_argument("dir", metavar="DIR", type=input_dir(), help="folder of chord photos (+ labels.csv, optional annotations)")
+    p.add_argument("--camera", required=True, type=input_file(), help="camera.json from `vpcalib camera`")
+    p.add_argument("--out", default="measurements.json", type=output_file(), help="output measurements (JSON)")
+    p.add_argument("--chords", default="builtin", type=input_file(presets=("builtin",)), help="'builtin' or the chord library the labels refer to")
+    p.add_argument("--labels", default=None, type=input_file(),
                    help="chord labels: CSV 'image,chord' or JSON {image: chord} (default DIR/labels.csv, "
                         "DIR/labels.json, or a synthetic set's DIR/truth.json)")
-    p.add_argument("--annotations", default=None,
+    p.add_argument("--annotations", default=None, type=input_file(),
                    help="landmark annotations for DIR: COCO-keypoints JSON or CSV "
                         "(image,landmark,x,y,visibility); per-photo <stem>.json/.csv sidecars are also read")
     p.add_argument("--no-detect", action="store_true", help="do not detect markers; annotations only")
-    p.add_argument("--hand-length-mm", type=float, default=DEFAULT_HAND_LENGTH_MM,
+    p.add_argument("--hand-length-mm", type=finite_float(HAND_MIN_MM, HAND_MAX_MM), default=DEFAULT_HAND_LENGTH_MM,
                    help="starting hand length (wrist crease to middle tip), mm")
     p.add_argument("--fixed-hand", action="store_true",
                    help="keep the hand of --hand-length-mm (no segment-length fit)")
-    p.add_argument("--sigma-px", type=float, default=1.0,
+    p.add_argument("--sigma-px", type=finite_float(0, 100, lo_open=True), default=1.0,
                    help="landmark noise the fit assumes, px (markers ~1, hand annotations ~2-3)")
     p.add_argument("--quiet", action="store_true", help="no per-photo lines")
     p.set_defaults(run=run)
@@ -50,6 +59,12 @@ def run(args) -> int:
                           labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     doc = measure_folder(args.dir, camera, opts, progress=progress)
+    failed = [p for p in doc["photos"] if p["status"] == "failed"]
+    if len(failed) == len(doc["photos"]):
+        # nothing usable: no measurements file (exit 2), rather than one of 0 photos
+        first = failed[0].get("message", "") if failed else "no photos"
+        raise InputError(f"none of the {len(doc['photos'])} photos could be measured (first: {first})",
+                         path=args.dir, fix="check the labels, the markers or annotations, and --camera")
     write_json(args.out, doc, "measurements")
     print(format_summary(doc, args.out))
-    return 0 if any(p["status"] != "failed" for p in doc["photos"]) else 1
+    return EXIT_PARTIAL if failed else 0  # partial: the summary lists each failed photo

@@ -1,6 +1,7 @@
 """``vpcalib report``: one HTML file and one PDF with every stage's figures."""
 from __future__ import annotations
 
+from vpcalib.cli.args import input_dir, input_file, output_dir
 from vpcalib.core.errors import InputError
 from vpcalib.report.build import build_report
 
@@ -12,22 +13,22 @@ def add_parser(sub):
                                    "residuals, measured vs predicted angles, parameter recovery (with --truth), "
                                    "posterior corner plot and traces, chord gallery, transition "
                                    "trajectories. Sections whose input is missing are listed as not available.")
-    p.add_argument("--measurements", default=None, help="measurements.json (vpcalib measure)")
-    p.add_argument("--calibration", default=None, help="calibration.json (vpcalib calibrate)")
-    p.add_argument("--posterior", default=None, help="posterior summary JSON (vpcalib summarize)")
-    p.add_argument("--chain", default=None, help="posterior chain .h5 (vpcalib sample), for traces")
-    p.add_argument("--truth", default=None, help="truth.json of a synthetic set: parameter recovery")
-    p.add_argument("--table", default=None, help="pose table JSON (default: solved at the calibrated θ)")
-    p.add_argument("--frames", default=None, help="frames.json (vpcalib animate --frames-out)")
-    p.add_argument("--photos", default=None, help="folder of the photos (default: beside --truth or "
+    p.add_argument("--measurements", default=None, type=input_file(), help="measurements.json (vpcalib measure)")
+    p.add_argument("--calibration", default=None, type=input_file(), help="calibration.json (vpcalib calibrate)")
+    p.add_argument("--posterior", default=None, type=input_file(), help="posterior summary JSON (vpcalib summarize)")
+    p.add_argument("--chain", default=None, type=input_file(), help="posterior chain .h5 (vpcalib sample), for traces")
+    p.add_argument("--truth", default=None, type=input_file(), help="truth.json of a synthetic set: parameter recovery")
+    p.add_argument("--table", default=None, type=input_file(), help="pose table JSON (default: solved at the calibrated θ)")
+    p.add_argument("--frames", default=None, type=input_file(), help="frames.json (vpcalib animate --frames-out)")
+    p.add_argument("--photos", default=None, type=input_dir(), help="folder of the photos (default: beside --truth or "
                                                   "--measurements)")
     p.add_argument("--progression", default=None, help="progression to plot when no --frames, e.g. 'C:1 G:1'")
-    p.add_argument("--plan", default=None,
+    p.add_argument("--plan", default=None, type=input_file(),
                    help="voicing plan JSON (vpcalib voicing): the chosen shapes as fretboard diagrams "
                         "and every candidate's cost")
     p.add_argument("--link-images", action="store_true",
                    help="link figures/*.png from the HTML instead of embedding them")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, type=output_dir(), help="output folder")
     p.set_defaults(run=run)
     return p
 

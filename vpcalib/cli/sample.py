@@ -1,10 +1,15 @@
 """``vpcalib sample``: emcee posterior of a calibration, persisted to HDF5."""
 from __future__ import annotations
 
+from vpcalib.cli.args import SEED, finite_float, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, load_calibration, sample_posterior
 from vpcalib.sampling.chain import SamplerSettings
-from vpcalib.sampling.warmup import DEFAULT_WINDOWS, WarmupSettings, windows_for
+from vpcalib.sampling.warmup import DEFAULT_WINDOWS, MIN_WARMUP_STEPS, WarmupSettings, windows_for
+
+#: Step and walker budgets beyond any run this machine could finish (refused, not allocated).
+MAX_STEPS = 10_000_000
+MAX_WALKERS = 10_000
 
 
 def add_parser(sub):
@@ -17,20 +22,20 @@ def add_parser(sub):
                                    "--tau-factor autocorrelation times long or after --steps steps "
                                    "(the total, counting resumed steps). Ctrl-C stops cleanly after "
                                    "the current step; --resume continues a stopped or killed run.")
-    p.add_argument("calibration", help="calibration.json written by `vpcalib calibrate`")
-    p.add_argument("--out", default="posterior.h5", help="chain file (HDF5)")
-    p.add_argument("--steps", type=int, default=5000, help="total step budget (default 5000)")
+    p.add_argument("calibration", type=input_file(), help="calibration.json written by `vpcalib calibrate`")
+    p.add_argument("--out", default="posterior.h5", type=output_file(), help="chain file (HDF5)")
+    p.add_argument("--steps", type=int_range(1, MAX_STEPS), default=5000, help="total step budget (default 5000)")
     p.add_argument("--move", choices=["hmc", "mixed"], default="hmc",
                    help="hmc: Hamiltonian Monte Carlo, each walker its own chain (default); mixed: "
                         "Laplace independence proposals and emcee's stretch move (see --laplace-weight)")
-    p.add_argument("--walkers", type=int, default=None, help="walkers (even; default 16 with --move hmc; "
+    p.add_argument("--walkers", type=int_range(2, MAX_WALKERS), default=None, help="walkers (even; default 16 with --move hmc; "
                                                              "with --move mixed >= 2 x parameters, default "
                                                              "2 x parameters + 2, or 16 with "
                                                              "--laplace-weight 1)")
-    p.add_argument("--laplace-weight", type=float, default=None,
+    p.add_argument("--laplace-weight", type=finite_float(0, 1), default=None,
                    help="with --move mixed: probability per step of the Laplace independence move "
                         "(the rest: emcee's stretch move); default 0.8, 0: stretch only")
-    p.add_argument("--warmup", type=int, default=None,
+    p.add_argument("--warmup", type=int_range(0, MAX_STEPS), default=None,
                    help="with --move hmc: warm-up steps before the chain (default 80; 0: none), in three "
                         "windows that move the metric and step size to the posterior; not stored "
                         "as draws. A resumed run keeps its stored warm-up")
@@ -39,11 +44,11 @@ def add_parser(sub):
                         "(default: the cores this process may use, at most 4) or a number; 1: none. "
                         "Resume with the same value for a bit-identical continuation")
     p.add_argument("--resume", action="store_true", help="continue the chain in --out")
-    p.add_argument("--seed", type=int, default=0, help="random seed of a fresh run")
-    p.add_argument("--check-every", type=int, default=100, help="steps between convergence checks")
-    p.add_argument("--tau-factor", type=float, default=50.0,
+    p.add_argument("--seed", type=SEED, default=0, help="random seed of a fresh run")
+    p.add_argument("--check-every", type=int_range(1, MAX_STEPS), default=100, help="steps between convergence checks")
+    p.add_argument("--tau-factor", type=finite_float(0, 1e6, lo_open=True), default=50.0,
                    help="converged when the chain is this many autocorrelation times long")
-    p.add_argument("--init-scale", type=float, default=1.0,
+    p.add_argument("--init-scale", type=finite_float(0, 100, lo_open=True), default=1.0,
                    help="spread of the starting walkers in Laplace standard deviations")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -74,7 +79,7 @@ def run(args) -> int:
     try:
         warmup = WarmupSettings(windows=DEFAULT_WINDOWS if args.warmup is None else windows_for(args.warmup))
     except ValueError as e:
-        raise InputError(str(e), field="--warmup", fix="give 0 (no warm-up) or >= 12 steps") from None
+        raise InputError(str(e), field="--warmup", fix=f"give 0 (no warm-up) or >= {MIN_WARMUP_STEPS} steps") from None
     workers = args.workers
     if workers != "auto":
         try:

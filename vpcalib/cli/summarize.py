@@ -1,6 +1,7 @@
 """``vpcalib summarize``: a posterior chain -> posterior.json (medians, intervals, τ)."""
 from __future__ import annotations
 
+from vpcalib.cli.args import input_file, int_range, output_dir, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.posterior.plots import corner_plot, tau_plot, trace_plot
@@ -14,12 +15,12 @@ def add_parser(sub):
                                    "summary (data_schema/posterior_summary.schema.json): per parameter "
                                    "median, 68 %% and 95 %% intervals, autocorrelation time, the "
                                    "convergence state, and thinned draws for `vpcalib table --params`.")
-    p.add_argument("chain", help="posterior.h5 written by `vpcalib sample`")
-    p.add_argument("--out", default="posterior.json", help="summary file (JSON)")
-    p.add_argument("--discard", type=int, default=None, help="burn-in steps (default 2 max tau)")
-    p.add_argument("--thin", type=int, default=None, help="thinning (default min tau / 2)")
-    p.add_argument("--draws", type=int, default=200, help="draws kept for predictive tables")
-    p.add_argument("--plots", default=None, help="folder for corner, trace and tau plots (PNG)")
+    p.add_argument("chain", type=input_file(), help="posterior.h5 written by `vpcalib sample`")
+    p.add_argument("--out", default="posterior.json", type=output_file(), help="summary file (JSON)")
+    p.add_argument("--discard", type=int_range(0, 10_000_000), default=None, help="burn-in steps (default 2 max tau)")
+    p.add_argument("--thin", type=int_range(1, 10_000_000), default=None, help="thinning (default min tau / 2)")
+    p.add_argument("--draws", type=int_range(1, 100_000), default=200, help="draws kept for predictive tables")
+    p.add_argument("--plots", default=None, type=output_dir(), help="folder for corner, trace and tau plots (PNG)")
     p.set_defaults(run=run)
     return p
 

@@ -1,6 +1,7 @@
 """``vpcalib synth``: synthetic chord photos and ChArUco board photos with ground truth."""
 from __future__ import annotations
 
+from vpcalib.cli.args import SEED, checked, finite_float, input_file, int_range, output_dir, output_file
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.player import load_player, save_player
@@ -14,22 +15,22 @@ def add_parser(sub):
                                    "energy minimum under the player's parameters) with coloured landmark "
                                    "markers and ArUco neck markers, plus ChArUco board photos; write "
                                    "truth.json (data_schema/synth_truth.schema.json) beside the images.")
-    p.add_argument("--player", default="default", help="'default' or a player JSON (docs/photos.md)")
-    p.add_argument("--chords", default="builtin", help="'builtin' or a chord-database JSON file")
+    p.add_argument("--player", default="default", type=input_file(presets=("default",)), help="'default' or a player JSON (docs/photos.md)")
+    p.add_argument("--chords", default="builtin", type=input_file(presets=("builtin",)), help="'builtin' or a chord-database JSON file")
     p.add_argument("--select", default=None, help="comma-separated position ids (e.g. 'C,G,Am')")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="camera poses, lighting and noise seed")
-    p.add_argument("--board-views", type=int, default=12, help="ChArUco board photos (0: none)")
-    p.add_argument("--board", default="default", help="board spec for the board photos")
-    p.add_argument("--width", type=int, default=1280, help="image width px (intrinsics scale with it)")
-    p.add_argument("--height", type=int, default=960, help="image height px")
-    p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
-    p.add_argument("--blur", type=float, default=0.6, help="blur sigma, px")
+    p.add_argument("--out", required=True, type=output_dir(), help="output folder")
+    p.add_argument("--seed", type=SEED, default=0, help="camera poses, lighting and noise seed")
+    p.add_argument("--board-views", type=int_range(0, 200), default=12, help="ChArUco board photos (0: none)")
+    p.add_argument("--board", default="default", type=checked(parse_board, "board spec"), help="board spec for the board photos")
+    p.add_argument("--width", type=int_range(160, 8192), default=1280, help="image width px (intrinsics scale with it)")
+    p.add_argument("--height", type=int_range(120, 8192), default=960, help="image height px")
+    p.add_argument("--noise", type=finite_float(0, 255), default=2.0, help="image noise sigma, grey levels")
+    p.add_argument("--blur", type=finite_float(0, 20), default=0.6, help="blur sigma, px")
     p.add_argument("--views", default="top,side",
                    help="camera rig of the chord photos: comma-separated views ('top': above the "
                         "fretboard; 'side': low on the treble side, sees the thumb); several views give "
                         "<shot>.view<N>.png, fitted together by 'vpcalib measure'")
-    p.add_argument("--save-player", default=None, help="also write the player used (a template to edit)")
+    p.add_argument("--save-player", default=None, type=output_file(), help="also write the player used (a template to edit)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
     return p
@@ -50,7 +51,7 @@ def run(args) -> int:
         lib = select(lib, [s.strip() for s in args.select.split(",") if s.strip()], path=str(args.chords))
     if not lib:
         raise InputError("no chord positions to render", path=str(args.chords))
-    board = parse_board(args.board)
+    board = args.board
 
     views = tuple(v.strip() for v in args.views.split(",") if v.strip())
     if not views or any(v not in VIEW_POSES for v in views):

@@ -1,6 +1,7 @@
 """``vpcalib table``: the chord-pose table of a library under a parameter set."""
 from __future__ import annotations
 
+from vpcalib.cli.args import HAND_MAX_MM, HAND_MIN_MM, finite_float, input_file, output_file
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry, hand_from_length
@@ -15,23 +16,23 @@ def add_parser(sub):
     p = sub.add_parser("table", help="solve every chord position; write a pose table",
                        description="Solve the energy minimum of every position of a chord library "
                                    "and write a pose table (data_schema/pose_table.schema.json).")
-    p.add_argument("--chords", default="builtin",
+    p.add_argument("--chords", default="builtin", type=input_file(presets=("builtin",)),
                    help="'builtin' or a chord-database JSON file (chords-db layout)")
-    p.add_argument("--params", default="paper",
+    p.add_argument("--params", default="paper", type=input_file(presets=tuple(PRESETS)),
                    help="'paper', a params JSON, a calibration.json, or a posterior (.json/.h5)")
-    p.add_argument("--out", default="table.json", help="output pose table (JSON)")
+    p.add_argument("--out", default="table.json", type=output_file(), help="output pose table (JSON)")
     p.add_argument("--select", default=None,
                    help="comma-separated position ids to solve (e.g. 'C,G,Am,F@1')")
-    p.add_argument("--hand-length-mm", type=float, default=None,
+    p.add_argument("--hand-length-mm", type=finite_float(HAND_MIN_MM, HAND_MAX_MM, unit="mm"), default=None,
                    help="hand length (wrist crease to middle tip), mm; default 185, or the "
                         "calibrated hand")
-    p.add_argument("--tolerance-mm", type=float, default=None,
+    p.add_argument("--tolerance-mm", type=finite_float(0, 100, lo_open=True, unit="mm"), default=None,
                    help="fingertip error above which a position is 'unreachable' (default 1.5)")
     p.add_argument("--score", action="store_true",
                    help="also give each solved position its shape difficulty (the shape cost of "
                         "'vpcalib voicing', per term; field 'score') and print the easiest and hardest "
                         "positions of each chord")
-    p.add_argument("--score-config", default=None,
+    p.add_argument("--score-config", default=None, type=input_file(),
                    help="with --score: cost weights JSON (data_schema/voicing_config.schema.json; only the "
                         "shape weights energy_f, press, barre, palm_prior matter)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -70,7 +71,7 @@ def run(args) -> int:
     params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
     progress = None if args.quiet else progress_printer("solving")
     table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
-                        tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
+                        tip_tolerance_mm=TIP_TOLERANCE_MM if args.tolerance_mm is None else args.tolerance_mm,
                         source=str(args.chords), params_source=params_src, progress=progress)
     scores = score_table(table, config.weights) if args.score else None
     write_json(args.out, table, "pose_table")

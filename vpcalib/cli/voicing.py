@@ -1,6 +1,7 @@
 """``vpcalib voicing``: which position of each chord of a progression this player should use."""
 from __future__ import annotations
 
+from vpcalib.cli.args import HAND_MAX_MM, HAND_MIN_MM, finite_float, input_file, int_range, output_file
 from vpcalib.cli.table import params_and_hand
 from vpcalib.core.chords import load_library
 from vpcalib.core.errors import InputError
@@ -26,22 +27,22 @@ def add_parser(sub):
     p.add_argument("--progression", required=True,
                    help="'C:1 G:1 Am:1 F:2' (NAME:SECONDS[:CHANGE_SECONDS]; NAME@K fixes position K) "
                         "or a progression JSON file")
-    p.add_argument("--chords", default="builtin",
+    p.add_argument("--chords", default="builtin", type=input_file(presets=("builtin",)),
                    help="'builtin' or a chord-database JSON file (chords-db layout)")
-    p.add_argument("--params", default="paper",
+    p.add_argument("--params", default="paper", type=input_file(presets=tuple(PRESETS)),
                    help="'paper', a params JSON, a calibration.json, or a posterior (posterior.json from "
                         "'vpcalib summarize', or posterior.h5): then the plan of least expected cost over "
                         "--draws draws, with how often each position wins")
-    p.add_argument("--draws", type=int, default=DEFAULT_DRAWS,
+    p.add_argument("--draws", type=int_range(1, 100_000), default=DEFAULT_DRAWS,
                    help=f"with a posterior: how many of its draws to cost the plan at (default {DEFAULT_DRAWS})")
-    p.add_argument("--config", default=None,
+    p.add_argument("--config", default=None, type=input_file(),
                    help="cost weights JSON (data_schema/voicing_config.schema.json); default docs/voicing.md")
-    p.add_argument("--out", default="plan.json", help="output plan (JSON)")
-    p.add_argument("--table-out", default=None,
+    p.add_argument("--out", default="plan.json", type=output_file(), help="output plan (JSON)")
+    p.add_argument("--table-out", default=None, type=output_file(),
                    help="also write the pose table of every position considered (for vpcalib animate --table)")
-    p.add_argument("--hand-length-mm", type=float, default=None,
+    p.add_argument("--hand-length-mm", type=finite_float(HAND_MIN_MM, HAND_MAX_MM, unit="mm"), default=None,
                    help="hand length (wrist crease to middle tip), mm; default 185, or the calibrated hand")
-    p.add_argument("--tolerance-mm", type=float, default=None,
+    p.add_argument("--tolerance-mm", type=finite_float(0, 100, lo_open=True, unit="mm"), default=None,
                    help="fingertip error above which a position is unreachable (default 1.5)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run)
@@ -65,7 +66,7 @@ def run(args) -> int:
     params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
     library = load_library(args.chords)
     result = plan_voicings(progression, library, params, hand, config=config, solver=LevenbergMarquardt(),
-                           tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM,
+                           tip_tolerance_mm=_tolerance(args),
                            chords_source=str(args.chords), params_source=params_src,
                            progress=None if args.quiet else progress_printer("solving"))
     write_json(args.out, result.doc, "voicing_plan")
@@ -73,6 +74,10 @@ def run(args) -> int:
         write_json(args.table_out, result.table, "pose_table")
     print(format_plan(result.doc, args.out) + (f"\nwrote {args.table_out}" if args.table_out else ""))
     return 0
+
+
+def _tolerance(args) -> float:
+    return TIP_TOLERANCE_MM if args.tolerance_mm is None else args.tolerance_mm
 
 
 def _run_posterior(args, progression, config) -> int:
@@ -93,7 +98,7 @@ def _run_posterior(args, progression, config) -> int:
     result = plan_voicings_posterior(
         progression, library, params_at(problem.unpack, draws.theta), problem.unpack(draws.median), problem.hand,
         neck, config, solver=LevenbergMarquardt(),
-        tip_tolerance_mm=args.tolerance_mm or TIP_TOLERANCE_MM, chords_source=str(args.chords),
+        tip_tolerance_mm=_tolerance(args), chords_source=str(args.chords),
         params_source=str(args.params), posterior_info=info,
         progress=None if args.quiet else progress_printer("solving (posterior median)"))
     write_json(args.out, result.doc, "voicing_plan")

@@ -101,6 +101,13 @@ def load_library(source: str | os.PathLike = "builtin") -> list[ChordPosition]:
                     name=name, index=pi, frets=frets, fingers=tuple(max(f, 0) for f in pos["fingers"]),
                     barres=barres, base_fret=base, capo=bool(pos.get("capo", False)),
                     field=f"$.chords.{key}[{ci}].positions[{pi}]"))
+    seen: dict = {}
+    for p in out:
+        if p.id in seen:
+            # one id would silently stand for two shapes (select, tables, plans look ids up)
+            raise InputError(f"chord id {p.id!r} is given twice ({seen[p.id]} and {p.field})", path=str(path),
+                             field=p.field, fix="list each key/suffix once, its shapes as its positions")
+        seen[p.id] = p.field
     return out
 
 

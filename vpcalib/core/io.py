@@ -102,11 +102,61 @@ def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> None:
     os.replace(tmp, path)
 
 
+#: A temporary file without a process id in its name (older vpcalib) is stale after this long, s.
+STALE_TEMP_S = 3600.0
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (on this machine)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike) -> list:
+    """Remove the temporary files ``.NAME.PID-*.tmp`` a killed writer of ``path`` left (process gone).
+
+    Temporaries of a live process (a concurrent writer) are kept.
+    """
+    import time
+
+    path = Path(path)
+    gone = []
+    if not path.parent.is_dir():
+        return gone
+    head = f".{path.name}."
+    for p in path.parent.glob(f".{path.name}.*.tmp"):
+        tag = p.name[len(head):].split("-")[0]
+        if tag.isdigit():
+            stale = int(tag) != os.getpid() and not pid_alive(int(tag))
+        else:
+            try:
+                stale = time.time() - p.stat().st_mtime > STALE_TEMP_S
+            except OSError:
+                continue
+        if stale and p.is_file():
+            try:
+                p.unlink()
+                gone.append(p)
+            except OSError:
+                pass
+    return gone
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder + rename)."""
+    """Write ``data`` to ``path`` atomically (temp file in the same folder + rename).
+
+    The temporary file is ``.NAME.PID-XXXX.tmp``; those of killed writers are
+    removed first (:func:`remove_stale_temporaries`).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -119,6 +169,54 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
+def staging_dir(out: str | os.PathLike, tag: str = "tmp") -> Path:
+    """A new empty temporary folder beside ``out`` (``.NAME.stage-PID-XXXX.TAG``) to build an output
+    folder in; published by :func:`publish_tree` or a rename, removed by the caller on failure."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_staging(out)
+    return Path(tempfile.mkdtemp(prefix=f".{out.name}.stage-{os.getpid()}-", suffix=f".{tag}", dir=out.parent))
+
+
+def remove_stale_staging(out: str | os.PathLike) -> list:
+    """Remove the staging folders of ``out`` whose process is gone (a killed run's leftovers)."""
+    import shutil
+
+    out = Path(out)
+    head = f".{out.name}.stage-"
+    gone = []
+    if not out.parent.is_dir():
+        return gone
+    for p in out.parent.glob(head + "*"):
+        tag = p.name[len(head):].split("-")[0]
+        if tag.isdigit() and int(tag) != os.getpid() and not pid_alive(int(tag)) and p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+            gone.append(p)
+    return gone
+
+
+def publish_tree(tmp: str | os.PathLike, out: str | os.PathLike, last: tuple = ()) -> None:
+    """Move every file of the finished folder ``tmp`` into ``out`` (each by an atomic rename;
+    ``last``, e.g. the index file that names the others, after the rest), then remove ``tmp``.
+
+    A missing ``out`` is the rename of ``tmp`` as a whole. Files of ``out``
+    that ``tmp`` does not hold are kept.
+    """
+    import shutil
+
+    tmp, out = Path(tmp), Path(out)
+    if not out.exists():
+        os.rename(tmp, out)
+        return
+    files = sorted(p for p in tmp.rglob("*") if p.is_file())
+    files = [p for p in files if p.name not in last] + [p for p in files if p.name in last]
+    for p in files:
+        dst = out / p.relative_to(tmp)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(p, dst)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
 def write_json(path: str | os.PathLike, obj: Any, schema: str | None) -> Path:
     """Validate ``obj`` against ``schema`` (unless None) and write it atomically."""
     _finite(obj)
@@ -128,16 +226,84 @@ def write_json(path: str | os.PathLike, obj: Any, schema: str | None) -> Path:
     return Path(path)
 
 
-def read_json(path: str | os.PathLike, schema: str | None) -> Any:
-    """Read a JSON file and validate it against ``schema`` (unless None)."""
+class _NonFinite:
+    """Stands, while parsing, for a NaN / Infinity / overflowing number (found after by its path)."""
+
+    __slots__ = ("text",)
+
+    def __init__(self, text: str):
+        self.text = text
+
+
+def _find_non_finite(obj: Any, where: str = "$"):
+    if isinstance(obj, _NonFinite):
+        return where, obj.text
+    if isinstance(obj, dict):
+        items = ((f"{where}.{k}", v) for k, v in obj.items())
+    elif isinstance(obj, list):
+        items = ((f"{where}[{i}]", v) for i, v in enumerate(obj))
+    else:
+        return None
+    for w, v in items:
+        hit = _find_non_finite(v, w)
+        if hit:
+            return hit
+    return None
+
+
+def parse_json_text(text: str, path: str) -> Any:
+    """Parse JSON text strictly: NaN, Infinity and overflowing numbers (1e999)
+    are refused with an InputError naming their JSON path (Python's json
+    would read them; JSON has no such numbers)."""
+    seen = []
+
+    def constant(name):
+        seen.append(name)
+        return _NonFinite(name)
+
+    def number(t):
+        v = float(t)
+        if math.isfinite(v):
+            return v
+        seen.append(t)
+        return _NonFinite(t)
+
+    try:
+        obj = json.loads(text, parse_constant=constant, parse_float=number)
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise InputError(f"not valid JSON ({e})", path=path,
+                         fix="the file must be a JSON document") from None
+    if seen:
+        where, tok = _find_non_finite(obj) or ("$", seen[0])
+        raise InputError(f"non-finite number {tok}", path=path, field=where,
+                         fix="JSON numbers must be finite; write a finite value")
+    return obj
+
+
+def read_text(path: str | os.PathLike, what: str = "file") -> str:
+    """The text of a UTF-8 file; InputError (not a traceback) for a folder, a binary or unreadable file."""
     p = Path(path)
     if not p.exists():
-        raise InputError("file not found", path=str(p), fix="check the path")
+        raise InputError(f"{what} not found", path=str(p), fix="check the path")
+    if p.is_dir():
+        raise InputError("is a folder, not a file", path=str(p), fix=f"give the {what} itself")
     try:
-        obj = json.loads(p.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"not valid JSON ({e})", path=str(p),
-                         fix="the file must be a JSON document") from None
+        return p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"not a text file (not UTF-8 at byte {e.start})", path=str(p),
+                         fix=f"give the {what} as UTF-8 text") from None
+    except OSError as e:
+        raise InputError(e.strerror or str(e), path=str(p), fix="check the file and its permissions") from None
+
+
+def read_json(path: str | os.PathLike, schema: str | None) -> Any:
+    """Read a JSON file and validate it against ``schema`` (unless None).
+
+    Strict: a folder, a binary file, invalid JSON and non-finite numbers
+    (NaN, Infinity, 1e999) are refused with an InputError naming the file.
+    """
+    p = Path(path)
+    obj = parse_json_text(read_text(p, "JSON file"), str(p))
     if schema is not None:
         validate(obj, schema, path=p)
     return obj

@@ -76,6 +76,9 @@ class EnergyParams:
             if f.name not in d:
                 raise InputError(f"missing weight {f.name!r}", path=path, field=f"{where}.{f.name}",
                                  fix=f"give all of {', '.join(x.name for x in fields(cls))}")
+            if not _all_numbers(d[f.name]):
+                raise InputError(f"{f.name} must hold numbers only", path=path, field=f"{where}.{f.name}",
+                                 fix="write numbers, not strings or true/false (data_schema/params.schema.json)")
             arr = np.asarray(d[f.name], dtype=float)
             want = SHAPES[f.name]
             if arr.shape != want:
@@ -91,6 +94,13 @@ class EnergyParams:
 
     def replace(self, **kw) -> "EnergyParams":
         return replace(self, **{k: jnp.asarray(v, dtype=float) for k, v in kw.items()})
+
+
+def _all_numbers(v) -> bool:
+    # np.asarray(..., dtype=float) would read the string "0.5" (and True) as a number
+    if isinstance(v, (list, tuple)):
+        return all(_all_numbers(x) for x in v)
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 SHAPES = {"a0": (5, 4), "alpha": (5, 4), "beta": (5, 4), "gamma": (5, 4), "eta": (5,),

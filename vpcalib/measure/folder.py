@@ -47,7 +47,7 @@ from vpcalib.core.hand import (
     HandGeometry,
     hand_from_length,
 )
-from vpcalib.core.io import read_json
+from vpcalib.core.io import read_json, read_text
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure import fit as F
 from vpcalib.photos.camera import list_images
@@ -171,7 +171,7 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
                 raise InputError("labels JSON must be an object {image file name: chord id}", path=str(p),
                                  fix='e.g. {"IMG_001.jpg": "C", "IMG_002.jpg": "F@1"}')
             return {Path(k).name: v for k, v in doc.items()}, str(p)
-        rows = list(csv.DictReader(p.read_text().splitlines()))
+        rows = list(csv.DictReader(read_text(p, "labels file").splitlines()))
         if not rows or not {"image", "chord"} <= {(k or "").strip().lower() for k in rows[0]}:
             raise InputError("labels CSV needs a header 'image,chord'", path=str(p), field="header",
                              fix="first line 'image,chord', then one photo per line")

@@ -96,8 +96,9 @@ class MotionParams:
         out = {}
         for f in fields(cls):
             v = d.get(f.name, f.default)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError(f"{f.name} must be a finite number, got {v!r}", path=path,
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                # a negative weight reverses the ease or the relaxation: not the paper's motion
+                raise InputError(f"{f.name} must be a finite number >= 0, got {v!r}", path=path,
                                  field=f"{where}.{f.name}")
             out[f.name] = float(v)
         return cls(**out)
@@ -289,6 +290,26 @@ class Progression:
                            for i in self.items]}
 
 
+#: Limits of a progression, so that a typo cannot ask for days of motion or
+#: allocate without end (issue 21): chords in it, seconds one chord lasts,
+#: seconds in all, and frames of an animation.
+MAX_CHORDS = 1000
+MAX_CHORD_S = 60.0
+MAX_PROGRESSION_S = 600.0
+MAX_FRAMES = 150_000
+
+
+def _checked_progression(items: list, field: str, path) -> Progression:
+    if len(items) > MAX_CHORDS:
+        raise InputError(f"{len(items)} chords; at most {MAX_CHORDS} are animated or planned at once",
+                         path=path, field=field, fix="split the progression into parts")
+    total = sum(i.duration_s for i in items)
+    if total > MAX_PROGRESSION_S:
+        raise InputError(f"lasts {total:g} s; at most {MAX_PROGRESSION_S:g} s", path=path, field=field,
+                         fix="split the progression into parts")
+    return Progression(items=tuple(items))
+
+
 def _item(chord: str, duration_s, change_s, default_change_s: float, where: str, path) -> ProgressionItem:
     if not chord:
         raise InputError("empty chord name", path=path, field=where, fix="write NAME:SECONDS, e.g. C:1")
@@ -297,8 +318,9 @@ def _item(chord: str, duration_s, change_s, default_change_s: float, where: str,
     except (TypeError, ValueError):
         raise InputError(f"duration of {chord!r} is not a number: {duration_s!r}", path=path, field=where,
                          fix="write NAME:SECONDS, e.g. C:1") from None
-    if not (math.isfinite(d) and d > 0):
-        raise InputError(f"duration of {chord!r} must be > 0 s, got {duration_s!r}", path=path, field=where)
+    if not (math.isfinite(d) and 0 < d <= MAX_CHORD_S):
+        raise InputError(f"duration of {chord!r} must be > 0 s and <= {MAX_CHORD_S:g} s, got {duration_s!r}",
+                         path=path, field=where)
     if change_s is None:
         c = min(default_change_s, 0.5 * d)
     else:
@@ -332,7 +354,7 @@ def parse_progression(text: str, default_change_s: float = DEFAULT_CHANGE_S) -> 
                              fix='write NAME:SECONDS or NAME:SECONDS:CHANGE, e.g. "C:1 G:1:0.3"')
         items.append(_item(m.group(1), m.group(2), m.group(3), default_change_s,
                            f"--progression token {k + 1}", None))
-    return Progression(items=tuple(items))
+    return _checked_progression(items, "--progression", None)
 
 
 def progression_from_json(doc: dict, path: str = "<progression>") -> Progression:
@@ -342,7 +364,7 @@ def progression_from_json(doc: dict, path: str = "<progression>") -> Progression
     dflt = float(doc.get("default_change_s", DEFAULT_CHANGE_S))
     items = [_item(c["chord"], c["duration_s"], c.get("change_s"), dflt, f"$.chords[{k}]", path)
              for k, c in enumerate(doc["chords"])]
-    return Progression(items=tuple(items))
+    return _checked_progression(items, "$.chords", path)
 
 
 def load_progression(source: str | os.PathLike) -> Progression:
@@ -574,7 +596,17 @@ def generate_frames(plan: MotionPlan, fps: float, poses: TablePoses | None = Non
 
 def animate_progression(table: dict, progression: Progression, fps: float,
                         motion: MotionParams | None = None, table_path: str = "<table>") -> tuple:
-    """Pose table + progression -> (Frames with landmarks and E_f, TablePoses, MotionPlan)."""
+    """Pose table + progression -> (Frames with landmarks and E_f, TablePoses, MotionPlan).
+
+    Raises InputError for a frame rate that is not finite and > 0, or more
+    than :data:`MAX_FRAMES` frames.
+    """
+    if not (math.isfinite(fps) and fps > 0):
+        raise InputError(f"frame rate {fps!r} must be finite and > 0", field="fps")
+    n = progression.duration_s * fps
+    if n > MAX_FRAMES:
+        raise InputError(f"{progression.duration_s:g} s at {fps:g} fps is {n:.3g} frames; at most {MAX_FRAMES}",
+                         field="fps", fix="a lower frame rate or a shorter progression")
     poses = poses_from_table(table, progression.chords, path=table_path)
     plan = plan_progression(progression, poses, motion)
     return generate_frames(plan, fps, poses), poses, plan
@@ -620,4 +652,5 @@ __all__ = ["HERMITE_M", "DEFAULT_CHANGE_S", "MotionParams", "paper_motion", "her
            "Transition", "transition", "straight_line", "ProgressionItem", "Progression",
            "parse_progression", "progression_from_json", "load_progression", "TablePoses",
            "poses_from_table", "MotionPlan", "plan_progression", "Frames", "poses_at", "frame_times",
-           "generate_frames", "animate_progression", "frames_to_json", "load_table"]
+           "generate_frames", "animate_progression", "frames_to_json", "load_table", "MAX_CHORDS", "MAX_CHORD_S",
+           "MAX_PROGRESSION_S", "MAX_FRAMES"]

@@ -14,16 +14,22 @@ are the printed sizes in mm (measure them on your print).
 """
 from __future__ import annotations
 
-import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from vpcalib.core.errors import InputError
-from vpcalib.core.io import atomic_write_bytes, validate, write_json
+from vpcalib.core.io import atomic_write_bytes, read_json, write_json
 from vpcalib.photos.aruco import aruco_dictionary
 from vpcalib.photos.neck_pose import NeckMarkerLayout, strip_images
+
+#: Largest board accepted: squares a side, and square side (mm).
+MAX_SQUARES = 40
+MAX_SQUARE_MM = 200.0
+#: Largest printable image a side, pixels (a 1 m board at 500 dpi).
+MAX_PRINT_PX = 20_000
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,14 @@ class BoardSpec:
     def __post_init__(self):
         if self.squares_x < 2 or self.squares_y < 2:
             raise InputError("a ChArUco board needs at least 2x2 squares", field="squares_x/squares_y")
+        if self.squares_x > MAX_SQUARES or self.squares_y > MAX_SQUARES:
+            raise InputError(f"{self.squares_x}x{self.squares_y} squares; at most {MAX_SQUARES} a side",
+                             field="squares_x/squares_y", fix="a board of e.g. 9x6 squares")
+        if not all(math.isfinite(v) for v in (self.square_mm, self.marker_mm)):
+            raise InputError("square_mm and marker_mm must be finite numbers", field="square_mm/marker_mm")
+        if not self.square_mm <= MAX_SQUARE_MM:
+            raise InputError(f"square_mm {self.square_mm:g} is larger than {MAX_SQUARE_MM:g} mm",
+                             field="square_mm", fix="give the printed square side in mm, e.g. 25")
         if not 0 < self.marker_mm < self.square_mm:
             raise InputError(f"marker_mm ({self.marker_mm}) must be > 0 and < square_mm ({self.square_mm})",
                              field="marker_mm")
@@ -93,11 +107,7 @@ def parse_board(arg) -> BoardSpec:
         p = Path(s)
         if not p.exists():
             raise InputError("board spec file not found", path=s, fix="give a board JSON or 'default'")
-        try:
-            d = json.loads(p.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise InputError(f"not valid JSON ({e})", path=s) from None
-        validate(d, "board", path=s)
+        d = read_json(s, "board")
         d = {k: v for k, v in d.items() if k not in ("format", "version")}
         try:
             return BoardSpec(**d)
@@ -181,10 +191,14 @@ def write_printables(out_dir, spec: BoardSpec | None = None, layout=None, *, dpi
     if fmt not in ("pdf", "png"):
         raise InputError(f"unknown format {fmt!r}", field="--format", fix="use pdf or png")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     spec = spec or BoardSpec()
     layout = layout or NeckMarkerLayout.default()
     ppmm = dpi / 25.4
+    side_px = (max(spec.size_mm) + 20.0) * ppmm
+    if not math.isfinite(side_px) or side_px > MAX_PRINT_PX:
+        raise InputError(f"the board would be {side_px:.0f} px a side at {dpi:g} dpi; at most {MAX_PRINT_PX}",
+                         field="--dpi", fix="a lower --dpi or a smaller board")
+    out.mkdir(parents=True, exist_ok=True)
     files = [_save_true_scale(out / f"charuco_board.{fmt}", board_image(spec, ppmm), dpi,
                               f"ChArUco board: {spec.describe()}. Print at 100 % and check one square "
                               f"measures {spec.square_mm:g} mm.")]

@@ -26,6 +26,7 @@ included), OpenCV (x, y) px.
 from __future__ import annotations
 
 import re
+import shutil
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -34,7 +35,7 @@ import numpy as np
 
 from vpcalib.core.chords import analyse, stack_targets
 from vpcalib.core.hand import forward_kinematics
-from vpcalib.core.io import atomic_write_bytes, read_json, write_json
+from vpcalib.core.io import atomic_write_bytes, publish_tree, read_json, staging_dir, write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
 from vpcalib.photos.aruco import aruco_dictionary
@@ -554,10 +555,24 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
     -------
     SynthSet
     """
+    final = Path(out_dir)
+    # rendered into a staging folder beside out_dir and published at the end
+    # (truth.json last): a failed or killed run leaves no photos without truth
+    out = staging_dir(final, "synth")
+    try:
+        res = _render_set(player, positions, out, final, seed, camera, neck, layout, board, n_board_views,
+                          settings, chords_source, progress, solver, poses)
+        publish_tree(out, final, last=("truth.json",))
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    return res
+
+
+def _render_set(player, positions, out, final, seed, camera, neck, layout, board, n_board_views, settings,
+                chords_source, progress, solver, poses) -> SynthSet:
     import cv2
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     camera = camera or default_camera()
     neck = neck or NeckGeometry()
     layout = layout or NeckMarkerLayout.default(neck)
@@ -591,7 +606,7 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
             name = f"{shot}.png" if len(views) == 1 else f"{shot}.view{v}.png"
             ok, buf = cv2.imencode(".png", ph.image)
             atomic_write_bytes(out / name, buf.tobytes())
-            chord_paths.append(out / name)
+            chord_paths.append(final / name)
             photos.append(_truth_photo(name, shot, view, pos, pose, a, palm, lm, ph, converged, tip_err))
             n_done += 1
             if progress:
@@ -603,7 +618,7 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
         name = f"board/board_{k:02d}.png"
         ok, buf = cv2.imencode(".png", img)
         atomic_write_bytes(out / name, buf.tobytes())
-        board_paths.append(out / name)
+        board_paths.append(final / name)
         boards.append({"image": name, "pose": pose.to_json()})
         if progress:
             progress(len(valid) * len(views) + k + 1, n_all)
@@ -619,7 +634,7 @@ def render_synthetic_set(player, positions, out_dir, seed: int = 0, *, camera: C
              "photos": photos, "board_photos": boards,
              "skipped": [{"chord": c, "reason": r} for c, r in skipped]}
     write_json(out / "truth.json", truth, "synth_truth")
-    return SynthSet(out, truth, tuple(chord_paths), tuple(board_paths), tuple(skipped))
+    return SynthSet(final, truth, tuple(chord_paths), tuple(board_paths), tuple(skipped))
 
 
 def _truth_photo(name, shot, view, pos, pose, a, palm, lm, ph, converged, tip_err) -> dict:

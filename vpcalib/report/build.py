@@ -27,7 +27,8 @@ import base64
 import html
 import io
 import os
-from dataclasses import dataclass, field
+import shutil
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -36,8 +37,9 @@ import numpy as np
 from vpcalib.calibration.document import load_problem
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
 from vpcalib.core.chords import load_library, select
+from vpcalib.core.errors import InputError
 from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry, angles_rad
-from vpcalib.core.io import atomic_write_bytes, read_json, write_json
+from vpcalib.core.io import atomic_write_bytes, read_json, staging_dir, write_json
 from vpcalib.core.table import build_table
 from vpcalib.motion.animate import (
     MotionParams,
@@ -444,15 +446,81 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
 
     say = progress or (lambda m: None)
     out = Path(out_dir)
-    col = _Collector(out / "figures", say)
-    for old in col.folder.glob("*.png"):
-        old.unlink()
+    # Every input given is read (and refused if bad) before anything is
+    # drawn or written: a bad one is an InputError, never a section marked
+    # 'not available' in a report that looks complete.
     meas = read_json(measurements, "measurements") if measurements else None
     cal = read_json(calibration, "calibration") if calibration else None
     if meas is None and cal is not None:
         meas = cal["measurements"]["document"]
     post = read_json(posterior, "posterior_summary") if posterior else None
     tru = read_json(truth, "synth_truth") if truth else None
+    table_doc = read_json(table, "pose_table") if table else None
+    if frames:
+        read_json(frames, "frames")
+    plan_doc = read_json(plan, "voicing_plan") if plan is not None else None
+    chain_data = read_chain(chain) if chain else None
+    if photos is not None and not Path(photos).is_dir():
+        raise InputError("not a folder of photos", path=str(photos), fix="give the folder that holds the photos")
+    # Built in a temporary sibling folder and published by rename at the end:
+    # an older report stays whole until the new one is complete.
+    tmp = staging_dir(out, "report")
+    try:
+        res = _build(tmp, say, meas=meas, cal=cal, post=post, tru=tru, table_doc=table_doc,
+                     chain_data=chain_data, frames=frames, photos=photos, measurements=measurements, truth=truth,
+                     progression=progression, embed=embed, title=title, plan_doc=plan_doc)
+        publish_folder(tmp, out, REPORT_ENTRIES)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return _moved(res, tmp, out)
+
+
+#: What a report folder holds; a folder holding only these is replaced as a whole.
+REPORT_ENTRIES = ("report.html", "report.pdf", "figures")
+
+
+def publish_folder(tmp: Path, out: Path, entries: tuple) -> None:
+    """Publish the finished folder ``tmp`` as ``out`` by renames.
+
+    A missing ``out``, or one that holds only ``entries``, is replaced as a
+    whole (rename aside, rename in, remove the old one). A folder that also
+    holds other files keeps them: each entry is swapped in by rename.
+    """
+    if not out.exists():
+        os.rename(tmp, out)
+        return
+    if not out.is_dir():
+        raise InputError("is a file, not a folder", path=str(out), fix="give a folder for the report")
+    old = staging_dir(out, "old")
+    os.rmdir(old)
+    if {p.name for p in out.iterdir()} <= set(entries):
+        os.rename(out, old)
+        os.rename(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+        return
+    old.mkdir()
+    for name in entries:
+        src, dst = tmp / name, out / name
+        if dst.is_dir():
+            os.rename(dst, old / name)
+        if src.exists():
+            os.replace(src, dst)
+    shutil.rmtree(old, ignore_errors=True)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _moved(res: "ReportResult", tmp: Path, out: Path) -> "ReportResult":
+    def mv(p):
+        return str(out / Path(p).relative_to(tmp))
+
+    figs = [replace(f, png=mv(f.png)) for f in res.figures]
+    return ReportResult(out / res.html.name, out / res.pdf.name, figs, res.skipped, res.numbers)
+
+
+def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frames, photos, measurements, truth,
+           progression, embed, title, plan_doc) -> "ReportResult":
+    col = _Collector(out / "figures", say)
     if photos is None:
         photos = Path(truth).parent if truth else (Path(measurements).parent if measurements else None)
     numbers: dict = {}
@@ -528,8 +596,8 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
             finally:
                 logging.root.setLevel(prev)
             col.add_png(sec, f.path, "Posterior corner plot", f.caption)
-            if chain and Path(chain).exists():
-                ch, _ = read_chain(chain)
+            if chain_data is not None:
+                ch, _ = chain_data
                 f = trace_plot(ch, post["names"], col.folder / "traces.png", discard=post["chain"]["discard"])
                 col.add_png(sec, f.path, "Walker traces", f.caption)
                 lengths, taus = tau_history(ch)
@@ -547,10 +615,10 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
     sec = "Chord gallery: each chord's hand shape (3D)"
     tab = None
     try:
-        tab = _table(table, cal)
+        tab = table_doc if table_doc is not None else _table(None, cal)
     except (ValueError, KeyError, ImportError) as e:
         col.skip(sec, f"no pose table: {e}")
-    if tab is None and table is None and cal is None:
+    if tab is None and table_doc is None and cal is None:
         col.skip(sec, "no pose table (--table) and no calibration to solve one")
     if tab is None:
         col.skip("Transitions: angles against time, E_f along the path", "no pose table to animate")
@@ -570,8 +638,7 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
         _try(col, sec, s4)
         sec = "Transitions: angles against time, E_f along the path"
         _try(col, sec, lambda: _motion_section(col, sec, tab, frames, progression))
-    if plan is not None:
-        plan_doc = read_json(plan, "voicing_plan")
+    if plan_doc is not None:
         sec = "Voicing plan"
         _try(col, sec, lambda: col.add_fig(sec, *voicing_plan_figure(plan_doc), "voicing_plan"))
     html_path, pdf_path = write_documents(out, title, col.figures, col.skipped, numbers, embed=embed)

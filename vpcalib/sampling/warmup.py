@@ -142,14 +142,19 @@ class Adaptation:
                    coords=np.asarray(doc["coords"], float), windows=tuple(doc["windows"]))
 
 
+#: The shortest warm-up :func:`windows_for` splits: windows n//4, n - 2(n//4), n//4, each >= 4.
+MIN_WARMUP_STEPS = 16
+
+
 def windows_for(n_steps: int) -> tuple:
     """Window lengths for a warm-up of ``n_steps`` steps in all: a quarter,
     a half, a quarter (as :data:`DEFAULT_WINDOWS`); () for 0."""
     n = int(n_steps)
     if n == 0:
         return ()
-    if n < 12:
-        raise ValueError(f"a warm-up needs >= 12 steps (3 windows of >= 4), got {n}")
+    if n < MIN_WARMUP_STEPS:
+        # the first and last windows get n // 4 steps each, and need >= 4
+        raise ValueError(f"a warm-up needs >= {MIN_WARMUP_STEPS} steps (3 windows of >= 4), got {n}")
     a = n // 4
     return (a, n - 2 * a, a)
 

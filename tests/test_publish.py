@@ -1,0 +1,112 @@
+"""Outputs appear only on success: staged report folder, stale temporaries (issue 21)."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from vpcalib.core.io import publish_tree, remove_stale_staging, staging_dir, write_json
+from vpcalib.report import build as R
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def _measurements(n=3, seed=0):
+    rng = np.random.default_rng(seed)
+    photos = []
+    for k in range(n):
+        px = 300 + 40 * rng.random((21, 2))
+        obs = px + rng.normal(0, 1.0, px.shape)
+        res = np.linalg.norm(obs - px, axis=1)
+        photos.append({"image": f"p{k}.png", "chord": ["C", "G", "Am"][k % 3], "status": "ok",
+                       "a": rng.uniform(0.2, 0.8, (5, 4)).tolist(), "a_cov": np.eye(20).tolist(),
+                       "landmarks_px": px.tolist(), "observed_px": obs.tolist(),
+                       "residuals_px": res.tolist(), "reproj_rms_px": float(np.sqrt(np.mean(res ** 2)))})
+    return {"format": "vpcalib.measurements", "version": 1, "photos": photos}
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None) for p in sorted(root.rglob("*"))}
+
+
+@pytest.fixture()
+def meas(tmp_path):
+    p = tmp_path / "measurements.json"
+    write_json(p, _measurements(), "measurements")
+    return p
+
+
+def test_report_is_published_whole_and_a_failing_run_keeps_the_old_one(tmp_path, meas, monkeypatch):
+    out = tmp_path / "report"
+    res = R.build_report(out, measurements=meas, embed=False)
+    assert res.html == out / "report.html" and res.figures
+    assert all(os.path.exists(f.png) and str(out) in f.png for f in res.figures)
+    before = _tree(out)
+    assert any(k.startswith("figures/") for k in before)
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt        # killed (Ctrl-C) in the middle of the figures
+
+    monkeypatch.setattr(R, "reprojection_residuals", boom)
+    with pytest.raises(KeyboardInterrupt):
+        R.build_report(out, measurements=meas, embed=False)
+    assert _tree(out) == before                     # the older report, every figure, intact
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".report.")]   # no staging left
+
+
+def test_report_with_a_bad_input_changes_nothing(tmp_path, meas):
+    out = tmp_path / "report"
+    R.build_report(out, measurements=meas)
+    before = _tree(out)
+    (tmp_path / "bad.h5").write_text("not HDF5")
+    with pytest.raises(ValueError):
+        R.build_report(out, measurements=meas, chain=tmp_path / "bad.h5")
+    assert _tree(out) == before
+
+
+def test_report_beside_other_files_keeps_them(tmp_path, meas):
+    out = tmp_path / "mixed"
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "99_stale.png").write_bytes(b"old")
+    (out / "notes.txt").write_text("mine")
+    R.build_report(out, measurements=meas)
+    assert (out / "notes.txt").read_text() == "mine"
+    assert not (out / "figures" / "99_stale.png").exists()      # figures/ is the new run's, whole
+    assert (out / "report.html").exists() and (out / "report.pdf").exists()
+
+
+def test_stale_staging_and_temporaries_of_dead_processes_are_removed(tmp_path):
+    dead = _dead_pid()
+    out = tmp_path / "set"
+    stale = tmp_path / f".set.stage-{dead}-abc.synth"
+    stale.mkdir()
+    (stale / "chord_000.png").write_bytes(b"half")
+    live = tmp_path / f".set.stage-{os.getppid()}-abc.synth"       # a live process: kept
+    live.mkdir()
+    assert remove_stale_staging(out) == [stale] and live.exists() and not stale.exists()
+
+    t = tmp_path / "t.json"
+    dead_tmp = tmp_path / f".t.json.{dead}-x1.tmp"
+    live_tmp = tmp_path / f".t.json.{os.getppid()}-x2.tmp"        # a concurrent writer's
+    dead_tmp.write_text("{")
+    live_tmp.write_text("{")
+    write_json(t, {"a": 1}, None)
+    assert not dead_tmp.exists() and live_tmp.exists() and t.read_text().strip().startswith("{")
+
+
+def test_publish_tree_moves_files_index_last_and_keeps_others(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("k")
+    tmp = staging_dir(out, "x")
+    (tmp / "sub").mkdir()
+    (tmp / "sub" / "a.png").write_bytes(b"a")
+    (tmp / "truth.json").write_text("{}")
+    publish_tree(tmp, out, last=("truth.json",))
+    assert (out / "keep.txt").exists() and (out / "sub" / "a.png").exists() and (out / "truth.json").exists()
+    assert not tmp.exists()
