@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     debug = "--debug" in argv or os.environ.get("VPCALIB_DEBUG", "") not in ("", "0")
     argv = [a for a in argv if a != "--debug"]
     only = argv[0] if argv and argv[0] in COMMANDS else None
-    name = only or "vpcalib"
+    name = only or ""
     try:
         # importing a stage may already compile (module-level constants)
         parser = build_parser(only)
@@ -137,19 +137,25 @@ def main(argv=None) -> int:
         if debug:
             raise
         # not bad input: the machine's limit (vpcalib.core.jit_memory)
-        print(f"vpcalib {name}: error: {e}", file=sys.stderr)
+        print(f"{_prog(name)}: error: {e}", file=sys.stderr)
         return EXIT_LIMIT
     except KeyboardInterrupt:
         if debug:
             raise
-        print(f"vpcalib {name}: interrupted", file=sys.stderr)
+        print(f"{_prog(name)}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as e:
         line = None if debug else error_line(e)
         if line is None:
             raise
-        print(f"vpcalib {name}: error: {line}", file=sys.stderr)
+        if only and line.endswith("(fix: see 'vpcalib --help')"):
+            line = line.replace("'vpcalib --help'", f"'vpcalib {only} --help'")
+        print(f"{_prog(name)}: error: {line}", file=sys.stderr)
         return EXIT_BAD_INPUT
+
+
+def _prog(name: str) -> str:
+    return f"vpcalib {name}" if name else "vpcalib"
 
 
 if __name__ == "__main__":
