@@ -11,6 +11,7 @@ processed; the exit status is non-zero only when nothing usable remains.
 """
 from __future__ import annotations
 
+from vpcalib.cli.args import checked, input_file, input_path, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
@@ -25,20 +26,20 @@ def add_parser(sub):
                        description="Calibrate intrinsics and distortion from ChArUco board photos, or "
                                    "find the neck's pose in each photo from its ArUco neck markers "
                                    "(--neck) or from fret and string points marked on it (--points).")
-    p.add_argument("photos", nargs="?", default=None, help="folder of photos (or one photo)")
-    p.add_argument("--board", default=None,
+    p.add_argument("photos", nargs="?", default=None, type=input_path(), help="folder of photos (or one photo)")
+    p.add_argument("--board", default=None, type=checked(parse_board, "board spec"),
                    help="board spec: 'default', a JSON file, or 'SXxSY:SQUARE_MM:MARKER_MM:DICT[:legacy]'")
-    p.add_argument("--out", required=True, help="camera.json (calibration) or neck.json (--neck/--points)")
-    p.add_argument("--yaml", default=None, help="also export the camera as OpenCV YAML")
+    p.add_argument("--out", required=True, type=output_file(), help="camera.json (calibration) or neck.json (--neck/--points)")
+    p.add_argument("--yaml", default=None, type=output_file(), help="also export the camera as OpenCV YAML")
     p.add_argument("--model", choices=("auto", "k3=0", "k3"), default="auto",
                    help="distortion model: auto (default: chosen by leave-one-view-out error), k3=0, or k3")
     p.add_argument("--free-k3", action="store_true", help="same as --model k3")
     p.add_argument("--accept-unpinned", action="store_true",
                    help="write the camera even when the views do not pin the focal length (with a warning)")
     p.add_argument("--neck", action="store_true", help="neck poses from the ArUco neck markers")
-    p.add_argument("--camera", default=None, help="camera JSON for --neck / --points")
-    p.add_argument("--markers", default=None, help="neck-marker layout JSON (default: vpcalib board's)")
-    p.add_argument("--points", default=None,
+    p.add_argument("--camera", default=None, type=input_file(), help="camera JSON for --neck / --points")
+    p.add_argument("--markers", default=None, type=input_file(), help="neck-marker layout JSON (default: vpcalib board's)")
+    p.add_argument("--points", default=None, type=input_path(),
                    help="marked neck points: a JSON file (neck_points schema) or a folder in the CSV layout "
                         "(imageN_frets.csv, imageN_strings.csv beside imageN.jpg)")
     p.add_argument("--points-model", choices=("auto", "homography", "focal"), default="auto",
@@ -73,7 +74,7 @@ def run(args) -> int:
 def _run_calibrate(args) -> int:
     from pathlib import Path
 
-    spec = parse_board(args.board)
+    spec = args.board
     paths = list_images(args.photos)
     if not paths:
         raise InputError("no images (.png/.jpg/.tif/.bmp) in the folder", path=args.photos)
