@@ -29,14 +29,7 @@ from vpcalib.core.hand import hand_from_length
 from vpcalib.measure import fit as F
 from vpcalib.photos.detector import FINGER_TIPS, MediaPipeDetector, default_detectors, detect_fretting_hand
 from vpcalib.photos.landmarks import read_coco
-
-
-def read_xy_csv(path: Path) -> np.ndarray:
-    """Rows ``x,y`` (no header) -> (N, 2); ``-1,-1`` -> NaN."""
-    rows = [r.split(",") for r in path.read_text().split() if r.strip()]
-    xy = np.array([[float(a), float(b)] for a, b in rows], float).reshape(-1, 2)
-    xy[np.all(xy == -1, axis=1)] = np.nan
-    return xy
+from vpcalib.photos.neck_csv import read_xy_csv
 
 
 def half_fret_px(tip, frets) -> float:

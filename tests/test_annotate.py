@@ -585,10 +585,9 @@ def test_real_photo_prefilled_by_the_hand_detector(shared_dir, tmp_path):
     """`vpcalib annotate`'s own sources on a real guitar photo (no markers, no
     annotation): the learned detector fills the 21 points, inside the image and
     near the photo's annotated fingertips."""
-    import csv
-
     from vpcalib.annotate import Session
     from vpcalib.cli.annotate import prefill_sources
+    from vpcalib.photos.neck_csv import read_xy_csv
 
     real = shared_dir / "data" / "real" / "guitar-photos"
     shutil.copy(real / "image102.jpg", tmp_path / "image102.jpg")
@@ -598,10 +597,9 @@ def test_real_photo_prefilled_by_the_hand_detector(shared_dir, tmp_path):
     xy = np.asarray(ph.xy_px, float)
     w, h = ph.size
     assert xy.shape == (21, 2) and np.all((xy >= -0.5) & (xy <= [w - 0.5, h - 0.5]))
-    with open(real / "image102_fingers.csv") as f:
-        tips = [tuple(map(float, r)) for r in csv.reader(f) if r and r[0].strip() not in ("x", "")]
+    tips = read_xy_csv(real / "image102_fingers.csv")
     # index, middle, ring, little tips (landmarks 8, 12, 16, 20) against the marks
     box = np.linalg.norm(xy.max(0) - xy.min(0))
-    errs = [np.linalg.norm(xy[lm] - t) for lm, t in zip((8, 12, 16, 20), tips) if t[0] >= 0]
+    errs = [np.linalg.norm(xy[lm] - t) for lm, t in zip((8, 12, 16, 20), tips) if np.isfinite(t[0])]
     assert errs and np.median(errs) < 0.25 * box, (errs, box)
     assert Session(tmp_path, sources=prefill_sources(detector=False)).photos[0].source != "detector:mediapipe"

@@ -23,17 +23,11 @@ from vpcalib.photos.detector import (
     retry_variants,
     rotation_variant,
 )
+from vpcalib.photos.neck_csv import read_xy_csv
 
 
 def _real(shared_dir) -> Path:
     return shared_dir / "data" / "real"
-
-
-def _xy_csv(path: Path) -> np.ndarray:
-    rows = [r.split(",") for r in path.read_text().split() if r.strip()]
-    xy = np.array([[float(a), float(b)] for a, b in rows], float).reshape(-1, 2)
-    xy[np.all(xy == -1, axis=1)] = np.nan
-    return xy
 
 
 def _half_fret_px(tip, frets) -> float:
@@ -125,8 +119,8 @@ def test_guitar_photos_fretting_hand_found(shared_dir):
             continue
         n_found += 1
         assert d.landmarks.source == "detector:mediapipe"
-        tips = _xy_csv(p.with_name(p.stem + "_fingers.csv"))
-        frets = _xy_csv(p.with_name(p.stem + "_frets.csv"))
+        tips = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
+        frets = read_xy_csv(p.with_name(p.stem + "_frets.csv"))
         for k, lm in enumerate(FINGER_TIPS):
             if np.all(np.isfinite(tips[k])):
                 e = float(np.linalg.norm(d.landmarks.xy_px[lm] - tips[k]))

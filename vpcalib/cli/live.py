@@ -1,6 +1,7 @@
 """``vpcalib live``: the real-time bridge (chord events in, hand poses out)."""
 from __future__ import annotations
 
+from vpcalib.cli.serving import wait_until_stopped
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.live.bridge import OSC_PORT, WS_PORT, Bridge, BridgeConfig, format_stats
@@ -46,7 +47,6 @@ def _hostport(text: str):
 
 def run(args) -> int:
     import logging
-    import time
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="vpcalib live: %(message)s")
@@ -68,14 +68,7 @@ def run(args) -> int:
     print(f"streaming VMC to {host}:{port} at {args.fps:g} Hz"
           + (f"; OSC in on 127.0.0.1:{bridge.osc_port}" if bridge.osc_port else "")
           + (f"; viewer http://127.0.0.1:{bridge.ws.port}/" if bridge.ws else "") + "; Ctrl-C stops", flush=True)
-    try:
-        if args.duration is not None:
-            time.sleep(max(0.0, args.duration))
-        else:
-            while True:
-                time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
+    wait_until_stopped(args.duration)
     stats = bridge.stop()
     print(format_stats(stats))
     if args.stats:

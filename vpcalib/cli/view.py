@@ -1,6 +1,7 @@
 """``vpcalib view``: the 3D viewer in the browser, for a frames file or a running ``vpcalib live``."""
 from __future__ import annotations
 
+from vpcalib.cli.serving import wait_until_stopped
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
@@ -24,7 +25,6 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    import time
 
     if (args.frames is None) == (args.live is None):
         raise InputError("give a frames file or --live HOST:PORT (one of them)", field="frames",
@@ -47,13 +47,6 @@ def run(args) -> int:
     except OSError as e:
         raise InputError(str(e), field="--port", fix="pick another port, or 0 for any free one") from None
     print(f"viewer: http://127.0.0.1:{srv.port}/  (Ctrl-C stops)", flush=True)
-    try:
-        if args.duration is not None:
-            time.sleep(max(0.0, args.duration))
-        else:
-            while True:
-                time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
+    wait_until_stopped(args.duration)
     srv.close()
     return 0

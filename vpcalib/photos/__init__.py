@@ -56,6 +56,7 @@ _EXPORTS = {
     "pinning": "intrinsics",
     "refine_with_strings": "neck_lines",
     "neck_document": "neck_file",
+    "read_xy_csv": "neck_csv",
     "read_neck_file": "neck_file",
     "read_points_source": "neck_file",
     "register_marked_photos": "neck_file",

@@ -29,7 +29,7 @@ REPEAT_PX = 1.0
 FINGER_NAMES = ("index", "middle", "ring", "little")
 
 
-def _read_xy(path: Path, rows: int | None = None) -> np.ndarray:
+def read_xy_csv(path: Path, rows: int | None = None) -> np.ndarray:
     """(N, 2) float64 rows of a CSV of ``x,y``; NaN for ``-1,-1``."""
     try:
         a = np.loadtxt(path, delimiter=",", ndmin=2, dtype=float)
@@ -56,8 +56,8 @@ def csv_photo_points(image: Path) -> tuple:
     (points list of dict, notes list of str)
     """
     stem = image.with_suffix("")
-    frets = _read_xy(Path(f"{stem}_frets.csv"))
-    strings = _read_xy(Path(f"{stem}_strings.csv"), 6)
+    frets = read_xy_csv(Path(f"{stem}_frets.csv"))
+    strings = read_xy_csv(Path(f"{stem}_strings.csv"), 6)
     pts, notes, prev = [], [], None
     for k, (x, y) in enumerate(frets):
         if not np.isfinite(x):
@@ -76,7 +76,7 @@ def csv_photo_points(image: Path) -> tuple:
 def csv_fingertips(image: Path) -> np.ndarray | None:
     """(4, 2) fingertip ends (index..little, NaN where not visible), or None without a file."""
     p = Path(f"{image.with_suffix('')}_fingers.csv")
-    return _read_xy(p, 4) if p.exists() else None
+    return read_xy_csv(p, 4) if p.exists() else None
 
 
 def is_csv_folder(folder) -> bool:
