@@ -286,6 +286,23 @@ CASES = [
       "garbage.h5"),
     C("data-loss", "report --measurements {w}/bin.json --out {w}/old_report", "bin.json"),
     C("data-loss", "table --select C --tolerance-mm 0 --out {w}/old_table.json", "--tolerance-mm"),
+    # the commands added after the matrix was first written (live, view, export,
+    # locate, annotate, study) declare their inputs the same way
+    C("dir-input", "live --table {w}/adir.json --duration 0", "adir.json"),
+    C("absurd-size", "live --table {w}/table.json --fps 1e9 --duration 0", "--fps"),
+    C("domain", "live --table {w}/table.json --osc-port 70000 --duration 0", "--osc-port"),
+    C("missing-input", "view {w}/nope.json --duration 0", "nope.json"),
+    C("domain", "view {w}/table.json --port -1 --duration 0", "--port"),
+    C("dir-input", "export {w}/adir.json --out {w}/out/h.glb", "adir.json"),
+    C("bad-output", "export {w}/table.json --out {w}/out/h.txt", "h.txt"),
+    C("garbage-file", "export {w}/bin.json --out {w}/out/h.glb", "bin.json"),
+    C("missing-input", "locate {w}/nodir --out {w}/out/l.json", "nodir"),
+    C("bad-output", "locate {w}/photos --out {w}/adir", "adir"),
+    C("missing-input", "annotate {w}/nodir", "nodir"),
+    C("non-finite", "annotate {w}/photos --sigma-px nan", "--sigma-px"),
+    C("dir-input", "study {w}/adir.json --out {w}/out/st", "adir.json"),
+    C("bad-output", "study {w}/meas.json --out {w}/afile.txt", "afile.txt"),
+    C("garbage-file", "study {w}/bin.json --out {w}/out/st", "bin.json"),
     # the two hangs of the issue, refused before any work
     C("hang", "sample {w}/calib_inf.json --out {w}/out/p.h5", "$.theta[1]"),
     C("hang", "animate --table {w}/table.json --progression " + "~".join(["C:0.1", "G:0.1"] * 5000)
@@ -348,7 +365,10 @@ _BASE = {"synth": "--out {w}/out/s", "board": "--out {w}/out/b", "camera": "--po
          "summarize": "{w}/garbage.h5 --out {w}/out/s.json", "table": "--select C --out {w}/out/t.json",
          "voicing": "--progression C:1 --out {w}/out/p.json",
          "animate": "--table {w}/table.json --progression C:1 --no-video",
-         "report": "--measurements {w}/meas.json --out {w}/out/r", "demo": "--out {w}/out/d"}
+         "report": "--measurements {w}/meas.json --out {w}/out/r", "demo": "--out {w}/out/d",
+         "live": "--table {w}/table.json --duration 0", "view": "{w}/table.json --duration 0",
+         "export": "{w}/table.json --out {w}/out/h.glb", "locate": "{w}/photos --out {w}/out/l.json",
+         "annotate": "{w}/photos", "study": "{w}/meas.json --out {w}/out/st"}
 
 
 def test_numeric_options_are_found():

@@ -10,6 +10,7 @@ from vpcalib.annotate.session import (
     marker_set_source,
     markers_source,
 )
+from vpcalib.cli.args import finite_float, input_dir, input_file, int_range
 from vpcalib.core.errors import InputError
 from vpcalib.photos.camera import read_camera
 from vpcalib.photos.detector import detect_fretting_hand
@@ -22,11 +23,11 @@ def add_parser(sub):
                                    "model fitted live, neck points and the chord label. Save writes "
                                    "DIR/annotations.json, DIR/labels.csv and DIR/neck_points.json (previous "
                                    "versions kept as .bak), which `vpcalib measure DIR` reads.")
-    p.add_argument("dir", metavar="DIR", help="folder of chord photos")
-    p.add_argument("--camera", default=None, help="camera.json from `vpcalib camera` (else a guessed camera)")
-    p.add_argument("--chords", default="builtin", help="'builtin' or the chord library the labels refer to")
-    p.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (0: any free port)")
-    p.add_argument("--sigma-px", type=float, default=2.0, help="landmark noise the live fit assumes, px")
+    p.add_argument("dir", metavar="DIR", type=input_dir(), help="folder of chord photos")
+    p.add_argument("--camera", default=None, type=input_file(), help="camera.json from `vpcalib camera` (else a guessed camera)")
+    p.add_argument("--chords", default="builtin", type=input_file(presets=("builtin",)), help="'builtin' or the chord library the labels refer to")
+    p.add_argument("--port", type=int_range(0, 65535), default=8765, help="port on 127.0.0.1 (0: any free port)")
+    p.add_argument("--sigma-px", type=finite_float(0, 100, lo_open=True), default=2.0, help="landmark noise the live fit assumes, px")
     p.add_argument("--no-detector", action="store_true",
                    help="pre-fill only from annotations and markers, not from the learned hand detector")
     p.set_defaults(run=run)

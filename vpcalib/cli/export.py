@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from vpcalib.cli.args import input_file, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry
 from vpcalib.export.bvh import write_bvh
@@ -17,9 +18,9 @@ def add_parser(sub):
         description="Write the animation of a frames file (vpcalib animate --frames-out) as a binary glTF 2.0 "
                     "(joints, skinned mesh, one rotation per joint per frame) or as BVH; bone names and the rest "
                     "pose are in docs/live.md.")
-    p.add_argument("frames", help="frames JSON (vpcalib animate --frames-out)")
-    p.add_argument("--out", required=True, help="hand.glb or hand.bvh")
-    p.add_argument("--table", default=None,
+    p.add_argument("frames", type=input_file(), help="frames JSON (vpcalib animate --frames-out)")
+    p.add_argument("--out", required=True, type=output_file((".glb", ".bvh")), help="hand.glb or hand.bvh")
+    p.add_argument("--table", default=None, type=input_file(),
                    help="pose table to take the hand from (only for frames files written without one)")
     p.set_defaults(run=run)
     return p

@@ -1,6 +1,7 @@
 """``vpcalib live``: the real-time bridge (chord events in, hand poses out)."""
 from __future__ import annotations
 
+from vpcalib.cli.args import finite_float, input_file, int_range, output_file
 from vpcalib.cli.serving import wait_until_stopped
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
@@ -17,18 +18,18 @@ def add_parser(sub):
                     "a virtual port) and move the hand with the paper's Hermite motion, arriving on time; "
                     "stream poses at a fixed rate as VMC OSC bundles and over a WebSocket for vpcalib's viewer "
                     "(docs/live.md). Ctrl-C stops and prints the latency and frame-clock stats.")
-    p.add_argument("--table", required=True, help="pose table JSON (vpcalib table)")
-    p.add_argument("--fps", type=float, default=60.0, help="output frame rate, Hz (default 60)")
+    p.add_argument("--table", required=True, type=input_file(), help="pose table JSON (vpcalib table)")
+    p.add_argument("--fps", type=finite_float(1, 240), default=60.0, help="output frame rate, Hz (default 60)")
     p.add_argument("--start", default=None, help="chord held at the start (default: the table's first)")
-    p.add_argument("--osc-port", type=int, default=OSC_PORT, help=f"OSC input port on 127.0.0.1 (default {OSC_PORT}; "
+    p.add_argument("--osc-port", type=int_range(0, 65535), default=OSC_PORT, help=f"OSC input port on 127.0.0.1 (default {OSC_PORT}; "
                    "-1: off)")
     p.add_argument("--vmc", default=f"127.0.0.1:{VMC_PORT}", help=f"VMC receiver HOST:PORT (default 127.0.0.1:{VMC_PORT})")
-    p.add_argument("--ws-port", type=int, default=WS_PORT, help=f"viewer and WebSocket port on 127.0.0.1 (default "
+    p.add_argument("--ws-port", type=int_range(0, 65535), default=WS_PORT, help=f"viewer and WebSocket port on 127.0.0.1 (default "
                    f"{WS_PORT}; -1: off)")
     p.add_argument("--midi", default=None, help="open a virtual MIDI input port with this name (needs ALSA)")
-    p.add_argument("--midi-map", default=None, help="note-to-chord map JSON (data_schema/midi_map.schema.json)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
-    p.add_argument("--stats", default=None, help="write the stats JSON here on exit")
+    p.add_argument("--midi-map", default=None, type=input_file(), help="note-to-chord map JSON (data_schema/midi_map.schema.json)")
+    p.add_argument("--duration", type=finite_float(0, 86400), default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.add_argument("--stats", default=None, type=output_file(), help="write the stats JSON here on exit")
     p.add_argument("--verbose", action="store_true", help="log every event")
     p.set_defaults(run=run)
     return p

@@ -11,6 +11,7 @@ layout); the fingertips from a 21-point annotation file or the folder's
 """
 from __future__ import annotations
 
+from vpcalib.cli.args import input_dir, input_file, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 
@@ -19,16 +20,16 @@ def add_parser(sub):
     p = sub.add_parser("locate", help="fingertips -> (string, fret) per photo",
                        description="Map each fingertip to the string and fret it presses (the pad, not the "
                                    "tip end), from the neck registration and the landmarks.")
-    p.add_argument("photos", help="folder of photos (CSV layout: imageN_frets/strings/fingers.csv)")
-    p.add_argument("--neck", default=None, help="neck.json from 'vpcalib camera --neck/--points'")
-    p.add_argument("--landmarks", default=None, help="21-point annotations (COCO .json or .csv)")
-    p.add_argument("--chords", default=None, help="chord library (chords-db layout) to match labels against")
-    p.add_argument("--labels", default=None, help="chord labels (default: the folder's labels.csv/json)")
+    p.add_argument("photos", type=input_dir(), help="folder of photos (CSV layout: imageN_frets/strings/fingers.csv)")
+    p.add_argument("--neck", default=None, type=input_file(), help="neck.json from 'vpcalib camera --neck/--points'")
+    p.add_argument("--landmarks", default=None, type=input_file(), help="21-point annotations (COCO .json or .csv)")
+    p.add_argument("--chords", default=None, type=input_file(presets=("builtin",)), help="chord library (chords-db layout) to match labels against")
+    p.add_argument("--labels", default=None, type=input_file(), help="chord labels (default: the folder's labels.csv/json)")
     p.add_argument("--points-model", choices=("auto", "homography", "focal"), default="auto",
                    help="registration of CSV marks without a camera (see vpcalib camera --points-model)")
     p.add_argument("--no-refine", action="store_true",
                    help="do not refit CSV-mark registrations to the strings seen in the photo")
-    p.add_argument("--out", required=True, help="locate.json")
+    p.add_argument("--out", required=True, type=output_file(), help="locate.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
     return p

@@ -1,6 +1,7 @@
 """``vpcalib study``: many players' measure -> calibrate -> sample -> table on a Dask cluster."""
 from __future__ import annotations
 
+from vpcalib.cli.args import input_file, int_range, output_dir
 from vpcalib.core.errors import InputError
 from vpcalib.study.spec import load_study
 
@@ -14,12 +15,12 @@ def add_parser(sub):
                                    "inputs and settings did not change and resumes interrupted samplers. "
                                    "Writes DIR/<player>/... and DIR/study_summary.json "
                                    "(data_schema/study_summary.schema.json; `vpcalib report --study` draws it).")
-    p.add_argument("study", metavar="STUDY.json", help="the study file")
-    p.add_argument("--out", required=True, help="output folder (on a disk every worker sees)")
+    p.add_argument("study", metavar="STUDY.json", type=input_file(), help="the study file")
+    p.add_argument("--out", required=True, type=output_dir(), help="output folder (on a disk every worker sees)")
     p.add_argument("--scheduler", default="local",
                    help="'local' (a LocalCluster on this machine, default) or tcp://HOST:PORT of a running "
                         "Dask scheduler")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=int_range(1, 1024), default=None,
                    help="with --scheduler local: worker processes (default: one per core)")
     p.add_argument("--jax-cache", default=None,
                    help="compile cache: local, the folder (default $VPCALIB_JAX_CACHE); remote, a folder all "

@@ -1,6 +1,7 @@
 """``vpcalib view``: the 3D viewer in the browser, for a frames file or a running ``vpcalib live``."""
 from __future__ import annotations
 
+from vpcalib.cli.args import finite_float, input_file, int_range
 from vpcalib.cli.serving import wait_until_stopped
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
@@ -14,12 +15,12 @@ def add_parser(sub):
         description="Serve the viewer page on 127.0.0.1 for a frames file (vpcalib animate --frames-out) or "
                     "for a running vpcalib live (--live): hand and fretboard in 3D, play/pause/scrub, chord name. "
                     "(vpcalib live also serves the same page itself.)")
-    p.add_argument("frames", nargs="?", default=None, help="frames JSON (vpcalib animate --frames-out)")
+    p.add_argument("frames", nargs="?", default=None, type=input_file(), help="frames JSON (vpcalib animate --frames-out)")
     p.add_argument("--live", default=None, metavar="HOST:PORT",
                    help="show the WebSocket feed of a vpcalib live at HOST:PORT (e.g. 127.0.0.1:8765) instead")
-    p.add_argument("--table", default=None, help="pose table for the neck geometry (default: the standard neck)")
-    p.add_argument("--port", type=int, default=8766, help="port on 127.0.0.1 (default 8766; 0: any free port)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.add_argument("--table", default=None, type=input_file(), help="pose table for the neck geometry (default: the standard neck)")
+    p.add_argument("--port", type=int_range(0, 65535), default=8766, help="port on 127.0.0.1 (default 8766; 0: any free port)")
+    p.add_argument("--duration", type=finite_float(0, 86400), default=None, help="stop after this many seconds (default: Ctrl-C)")
     p.set_defaults(run=run)
     return p
 
