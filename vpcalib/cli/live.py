@@ -21,10 +21,10 @@ def add_parser(sub):
     p.add_argument("--table", required=True, type=input_file(), help="pose table JSON (vpcalib table)")
     p.add_argument("--fps", type=finite_float(1, 240), default=60.0, help="output frame rate, Hz (default 60)")
     p.add_argument("--start", default=None, help="chord held at the start (default: the table's first)")
-    p.add_argument("--osc-port", type=int_range(0, 65535), default=OSC_PORT, help=f"OSC input port on 127.0.0.1 (default {OSC_PORT}; "
+    p.add_argument("--osc-port", type=int_range(-1, 65535), default=OSC_PORT, help=f"OSC input port on 127.0.0.1 (default {OSC_PORT}; "
                    "-1: off)")
     p.add_argument("--vmc", default=f"127.0.0.1:{VMC_PORT}", help=f"VMC receiver HOST:PORT (default 127.0.0.1:{VMC_PORT})")
-    p.add_argument("--ws-port", type=int_range(0, 65535), default=WS_PORT, help=f"viewer and WebSocket port on 127.0.0.1 (default "
+    p.add_argument("--ws-port", type=int_range(-1, 65535), default=WS_PORT, help=f"viewer and WebSocket port on 127.0.0.1 (default "
                    f"{WS_PORT}; -1: off)")
     p.add_argument("--midi", default=None, help="open a virtual MIDI input port with this name (needs ALSA)")
     p.add_argument("--midi-map", default=None, type=input_file(), help="note-to-chord map JSON (data_schema/midi_map.schema.json)")
