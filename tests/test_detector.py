@@ -262,7 +262,7 @@ def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library)
     write_camera(tmp_path / "camera.json", Camera.from_json(s.truth["camera"]))
     out = tmp_path / "measurements.json"
     args = ["measure", str(photos), "--camera", str(tmp_path / "camera.json"), "--out", str(out), "--quiet"]
-    assert main(args + ["--landmarks", "detector"]) == 0
+    rc = main(args + ["--landmarks", "detector"])
     doc = read_json(out, "measurements")
     truth = {p["image"]: p for p in s.truth["photos"]}
     ok = [p for p in doc["photos"] if p["status"] != "failed"]
@@ -279,10 +279,12 @@ def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library)
               f"{100 * err:.0f} % of the hand's box diagonal")
     for p in failed:
         assert "\n" not in p["message"] and "no hand found by the hand detector" in p["message"]
+    assert rc == (3 if failed else 0)               # 3: partial, the output says which photos failed
     print(f"{len(ok)} of {len(doc['photos'])} entries fitted from the detector; landmarks ms "
           f"{[round(p['diagnostics']['landmarks_ms']) for p in ok]}, fit "
           f"{doc['timing']['fit_ms_per_image']:.0f} ms an image")
-    # the same photos by markers alone: no hand anywhere, each photo a one-line failure
-    assert main(args + ["--landmarks", "markers"]) == 1
-    doc = read_json(out, "measurements")
-    assert all(p["status"] == "failed" and "\n" not in p["message"] for p in doc["photos"])
+    # the same photos by markers alone: no hand anywhere, so no usable photo: exit 2,
+    # one line, and the older measurements stay as they were
+    before = out.read_bytes()
+    assert main(args + ["--landmarks", "markers"]) == 2
+    assert out.read_bytes() == before
