@@ -288,9 +288,11 @@ def test_report_study_draws_the_population(tmp_path):
     html = (tmp_path / "rep" / "report.html").read_text()
     assert "Population" in html and "<th>finished</th><td>2</td>" in html
     assert (tmp_path / "rep" / "report.pdf").stat().st_size > 1000
-    # --study is a report of its own
+    # --study is a report of its own (the table exists: the refusal is for combining them)
+    (tmp_path / "t.json").write_text("{}")
     r = subprocess.run([sys.executable, "-m", "vpcalib", "report", "--study", str(tmp_path / "summary.json"),
-                        "--table", "t.json", "--out", str(tmp_path / "rep2")], capture_output=True, text=True,
+                        "--table", str(tmp_path / "t.json"), "--out", str(tmp_path / "rep2")],
+                       capture_output=True, text=True,
                        env=env, timeout=300)
     assert r.returncode == 2 and "--study makes a report of its own" in r.stderr
 
