@@ -15,4 +15,11 @@ if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null
   fi
 fi
 export MPLBACKEND=Agg
-exec .venv/bin/python -m pytest -p no:cacheprovider "$@"
+# One pytest worker per core (at most 4: each holds its own JAX programs, a few
+# GiB), a test file per worker (--dist loadfile) so a file's fixtures and
+# compiled programs are built once. Workers share the persistent compile cache,
+# which is safe for concurrent writers (issue 25). VPCALIB_TEST_WORKERS=0 runs
+# in one process; extra arguments go to pytest (e.g. -m "not slow").
+workers=${VPCALIB_TEST_WORKERS:-$(nproc 2>/dev/null || echo 2)}
+[ "$workers" -gt 4 ] && workers=4
+exec .venv/bin/python -m pytest -p no:cacheprovider -n "$workers" --dist loadfile --durations=15 "$@"
