@@ -29,6 +29,9 @@ def add_parser(sub):
                    help="registration of CSV marks without a camera (see vpcalib camera --points-model)")
     p.add_argument("--no-refine", action="store_true",
                    help="do not refit CSV-mark registrations to the strings seen in the photo")
+    p.add_argument("--no-decode", action="store_true",
+                   help="snap each finger to its nearest cell alone (default with --chords: decode the hand's "
+                        "pressed set jointly over the whole chord library)")
     p.add_argument("--out", required=True, type=output_file(), help="locate.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
@@ -41,13 +44,16 @@ def run(args) -> int:
     from vpcalib.measure.locate import locate_folder  # lazy: imports the measure stage (JAX)
 
     doc = locate_folder(args.photos, neck_path=args.neck, annotations=args.landmarks, chords=args.chords,
-                        labels=args.labels, model=args.points_model, refine=not args.no_refine)
+                        labels=args.labels, model=args.points_model, refine=not args.no_refine,
+                        decode=not args.no_decode)
     for ph in doc["photos"]:
         if ph["status"] != "ok":
             print(f"{ph['image']}: {ph['message']}; skipped", file=sys.stderr)
         elif not args.quiet:
             tips = ", ".join(f"{t['finger']} s{t['string']} f{t['fret']} ({t['confidence']:.2f})"
+                             if t.get("pressing", True) else f"{t['finger']} free"
                              for t in ph["fingertips"] if t["visible"])
+            tips = f"[{ph['registration']['method']}] {tips}"
             m = ph.get("chord_match", "")
             print(f"  {ph['image']}: {tips}" + (f"  [{ph.get('chord')}: "
                                                 f"{'matches ' + m['id'] if m else 'no position matches'}]"

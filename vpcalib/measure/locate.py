@@ -40,6 +40,7 @@ The locate document (``data_schema/locate.schema.json``)::
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -51,6 +52,7 @@ from vpcalib.core.chords import ChordPosition, load_library
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.measure.chord_decode import decode_positions, position_table
 from vpcalib.measure.folder import read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
 from vpcalib.photos.camera import Camera
@@ -143,17 +145,21 @@ class TipLocation:
     y_mm: float | None = None
     on_board: bool = False
     press: str = "pad_model"
+    sd_mm: float | None = None
+    pressing: bool = True
+    snap: str = "cell"
 
     def to_json(self) -> dict:
         d = {"finger": self.finger, "visible": self.visible}
         if self.visible:
             d.update(string=self.string_number, fret=self.fret, confidence=self.confidence, x_mm=self.x_mm,
-                     y_mm=self.y_mm, on_board=self.on_board, press=self.press)
+                     y_mm=self.y_mm, on_board=self.on_board, press=self.press, pressing=self.pressing,
+                     snap=self.snap)
         return d
 
 
 def locate_tips(tips_px, reg: Registration, neck: NeckGeometry, dips_px=None, *,
-                back_mm: float = PAD_BACK_MM, fingers=LOCATE_FINGERS) -> list:
+                back_mm: float = PAD_BACK_MM, pad_sd_mm: float = PAD_SD_MM, fingers=LOCATE_FINGERS) -> list:
     """:class:`TipLocation` of each fingertip end (F, 2) px (NaN = not visible)."""
     tips = np.asarray(tips_px, float).reshape(-1, 2)
     press = press_points_mm(tips, reg, dips_px, back_mm=back_mm)
@@ -162,11 +168,36 @@ def locate_tips(tips_px, reg: Registration, neck: NeckGeometry, dips_px=None, *,
         if not np.all(np.isfinite(press[k])):
             out.append(TipLocation(name, False))
             continue
-        sd = math.hypot(PAD_SD_MM, reg.rms_px * _mm_per_px(tips[k], reg))
+        sd = math.hypot(pad_sd_mm, reg.rms_px * _mm_per_px(tips[k], reg))
         sf, p = cell_confidence(press[k, 0], press[k, 1], sd, neck)
         out.append(TipLocation(name, True, sf.string_number, sf.fret, round(p, 4), float(press[k, 0]),
-                               float(press[k, 1]), sf.on_board))
+                               float(press[k, 1]), sf.on_board, sd_mm=float(sd)))
     return out
+
+
+def decode_tips(located: list, neck: NeckGeometry, positions: list, table=None, **kw) -> tuple:
+    """``located`` with each visible finger's (string, fret) decoded jointly over a chord
+    library (:func:`vpcalib.measure.chord_decode.decode_positions`): a finger the best
+    position leaves free gets ``pressing=False``; ``kw``: ``free_logp``, ``max_loss_nats``. Returns (tips, decode info dict); the
+    tips are unchanged (``snap="cell"``) where the decode is refused."""
+    table = position_table(positions, position_tips) if table is None else table
+    press = np.array([[t.x_mm, t.y_mm] if t.visible else [np.nan, np.nan] for t in located], float)
+    sd = np.array([t.sd_mm if t.visible else 1.0 for t in located], float)
+    d = decode_positions(press, sd, neck, table, **kw)
+    info = {"share": round(d["share"], 4), "loss_nats": None if d["loss_nats"] is None else round(d["loss_nats"], 3),
+            "id": None if d["best"] is None else positions[d["best"]].id}
+    if d["best"] is None:
+        return located, info
+    out = []
+    for k, t in enumerate(located):
+        if not t.visible:
+            out.append(t)
+        elif d["cells"][k] is None:
+            out.append(dataclasses.replace(t, pressing=False, snap="library"))
+        else:
+            sn, n = d["cells"][k]
+            out.append(dataclasses.replace(t, string_number=sn, fret=n, pressing=True, snap="library"))
+    return out, info
 
 
 def position_tips(pos: ChordPosition) -> dict:
@@ -189,12 +220,13 @@ def match_chord(located: list, positions: list) -> ChordPosition | None:
     photo does not show are not compared. None when nothing matches or no
     finger is visible.
     """
-    seen = {k + 1: (t.string_number, t.fret) for k, t in enumerate(located) if t.visible}
+    seen = {k + 1: (t.string_number, t.fret) for k, t in enumerate(located) if t.visible and t.pressing}
+    free = {k + 1 for k, t in enumerate(located) if t.visible and not t.pressing}
     if not seen:
         return None
     for pos in positions:
         want = position_tips(pos)
-        if all(f in want and want[f] == sf for f, sf in seen.items()):
+        if all(f in want and want[f] == sf for f, sf in seen.items()) and not free & set(want):
             return pos
     return None
 
@@ -257,7 +289,7 @@ def _landmarks(folder: Path, annotations, images) -> dict:
 
 
 def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labels=None,
-                  model: str = "auto", refine: bool = True) -> dict:
+                  model: str = "auto", refine: bool = True, decode: bool = True) -> dict:
     """Per photo, each fingertip's (string, fret) with a confidence: the locate document.
 
     Parameters
@@ -278,6 +310,9 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     refine : bool
         Refit CSV-mark registrations to the strings seen in the photo
         (:func:`vpcalib.photos.neck_lines.refine_with_strings`).
+    decode : bool
+        With ``chords``: decode each photo's pressed set jointly over the WHOLE library
+        (:func:`decode_tips`; the label is used only to score the result).
     """
     folder = Path(folder)
     t0 = time.perf_counter()
@@ -287,6 +322,7 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists()
                                                            for n in ("labels.csv", "labels.json"))) else {}
     library = load_library(chords) if chords else None
+    table = position_table(library, position_tips) if (library and decode) else None
     photos, n_loc, n_lab, n_match = [], 0, 0, 0
     t1 = time.perf_counter()
     for name in sorted(regs, key=lambda n: (len(n), n)):
@@ -304,6 +340,8 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
             continue
         tips, dips = lms[name]
         loc = locate_tips(tips, reg, neck, dips)
+        if table is not None:
+            loc, entry["decode"] = decode_tips(loc, neck, library, table)
         n_loc += 1
         entry.update(status="ok", fingertips=[t.to_json() for t in loc])
         if library is not None and name in lab:

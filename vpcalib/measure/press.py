@@ -10,9 +10,11 @@ import numpy as np
 #: Tip end -> pad contact, along the distal segment, mm: measured on the real
 #: annotated photos (docs/neck.md, :mod:`vpcalib.measure.locate`).
 PAD_BACK_MM = 3.0
-#: Uncertainty of the pad offset model on the string plane, mm (1 sigma: the measured
-#: interquartile range of 0.5 string spacings, about 3.5 mm, / 1.35).
-PAD_SD_MM = 2.6
+#: Uncertainty of the pad offset model on the string plane, mm (1 sigma). The measured
+#: interquartile range (0.5 string spacings, about 3.5 mm, / 1.35 = 2.6 mm) misses the
+#: tails (barres, slanted fingers); 3.5 mm was chosen among 2.0 / 2.6 / 3.5 on the
+#: even-numbered real photos for the joint chord decode (scripts/diagnose_chords.py).
+PAD_SD_MM = 3.5
 
 
 def pad_point_mm(tip_mm, dip_mm, back_mm: float = PAD_BACK_MM) -> np.ndarray:

@@ -1,0 +1,77 @@
+"""Why does a located chord not match its label? Per photo of
+../shared/data/real/guitar-photos: the predicted (string, fret) per finger, the
+nearest chords-db position of the labelled chord, and what differs.
+
+    python scripts/diagnose_chords.py [--folder DIR] [--chords FILE]
+
+Each photo's pressed set is decoded jointly over the whole library
+(:mod:`vpcalib.measure.chord_decode`); ``--no-decode`` shows the independent
+per-finger snap. Prints one line per photo and a tally of the kinds of difference (string off
+towards 6 / towards 1, fret off, finger pressing that the position leaves free,
+barre, ...).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+from pathlib import Path
+
+from vpcalib.core.chords import load_library
+from vpcalib.measure.locate import locate_folder, position_tips
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def diff(seen: dict, want: dict) -> list:
+    """Kinds of difference between located {finger: (string, fret)} and a position's tips."""
+    out = []
+    for f, (s, n) in seen.items():
+        if f not in want:
+            out.append(f"f{f}:not-in-position")
+            continue
+        ws, wn = want[f]
+        if s != ws:
+            out.append(f"f{f}:string{'+' if s > ws else '-'}{abs(s - ws)}")   # + = towards string 6
+        if n != wn:
+            out.append(f"f{f}:fret{'+' if n > wn else '-'}{abs(n - wn)}")
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--folder", default=str(ROOT / ".." / "shared" / "data" / "real" / "guitar-photos"))
+    ap.add_argument("--chords", default=str(ROOT / ".." / "shared" / "data" / "chords-db" / "guitar.json"))
+    ap.add_argument("--no-decode", action="store_true")
+    a = ap.parse_args()
+    doc = locate_folder(a.folder, chords=a.chords, decode=not a.no_decode)
+    lib = load_library(a.chords)
+    tally = collections.Counter()
+    half = {0: [0, 0], 1: [0, 0]}
+    for p in doc["photos"]:
+        if p["status"] != "ok" or "chord" not in p:
+            continue
+        seen = {k + 1: (t["string"], t["fret"]) for k, t in enumerate(p["fingertips"])
+                if t["visible"] and t.get("pressing", True)}
+        pos = [q for q in lib if q.name == p["chord"]]
+        best = min(pos, key=lambda q: len(diff(seen, position_tips(q))))
+        d = diff(seen, position_tips(best))
+        conf = " ".join(f"{t['confidence']:.2f}" for t in p["fingertips"] if t["visible"])
+        mark = "OK " if p.get("chord_match") else "BAD"
+        bar = "barre" if best.barres else ""
+        dec = p.get("decode", {})
+        print(f"{mark} {p['image']:12s} dec {dec.get('id')} {dec.get('share', 0):.2f} {dec.get('loss_nats')} {p['chord']:3s} seen {seen} best {best.id} {position_tips(best)} "
+              f"{bar} diff {d} conf {conf}")
+        h = int(p["image"][5:-4]) % 2 if p["image"][5:-4].isdigit() else 0
+        half[h][0] += bool(p.get("chord_match"))
+        half[h][1] += 1
+        if not p.get("chord_match"):
+            tally.update(x.split(":")[1] for x in d)
+            tally["barre_photos" if best.barres else "open_photos"] += 1
+    print(doc["summary"])
+    print(dict(tally))
+    print("chord-set agreement: even photos %d/%d, odd photos %d/%d" % (*half[0], *half[1]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
