@@ -6,7 +6,9 @@
 
 The neck registration comes from ``neck.json`` (``vpcalib camera --neck`` or
 ``--points``) or, without it, from the folder's marked frets and strings (CSV
-layout); the fingertips from a 21-point annotation file or the folder's
+layout), or, where nothing is marked, from the fret wires and strings found in
+each photo (line detection; ``--registration lines`` forces it); each photo's
+line says which (``[points]``, ``[lines]``, ...); the fingertips from a 21-point annotation file or the folder's
 ``*_fingers.csv``. A photo that cannot be used gets one line on stderr.
 """
 from __future__ import annotations
@@ -29,6 +31,9 @@ def add_parser(sub):
                    help="registration of CSV marks without a camera (see vpcalib camera --points-model)")
     p.add_argument("--no-refine", action="store_true",
                    help="do not refit CSV-mark registrations to the strings seen in the photo")
+    p.add_argument("--registration", choices=("auto", "points", "lines"), default="auto",
+                   help="neck registration: auto (neck.json, else the marked frets/strings, else line "
+                        "detection of the fret wires and strings); lines: line detection even where marked")
     p.add_argument("--no-decode", action="store_true",
                    help="snap each finger to its nearest cell alone (default with --chords: decode the hand's "
                         "pressed set jointly over the whole chord library)")
@@ -45,7 +50,7 @@ def run(args) -> int:
 
     doc = locate_folder(args.photos, neck_path=args.neck, annotations=args.landmarks, chords=args.chords,
                         labels=args.labels, model=args.points_model, refine=not args.no_refine,
-                        decode=not args.no_decode)
+                        decode=not args.no_decode, registration=args.registration)
     for ph in doc["photos"]:
         if ph["status"] != "ok":
             print(f"{ph['image']}: {ph['message']}; skipped", file=sys.stderr)

@@ -8,7 +8,9 @@ For each photo in a folder:
 2. the neck pose: a ``--neck-file`` neck.json entry, else the ArUco neck markers
    (:mod:`vpcalib.photos.neck_pose`), else the photo's marked neck points (the folder's
    ``neck_points.json``, written by ``vpcalib annotate``, or ``<stem>_frets.csv`` /
-   ``_strings.csv``); a photo with none is fitted in the camera frame (no string/fret then);
+   ``_strings.csv``), else the fret wires and strings found in the photo by line detection
+   (:mod:`vpcalib.photos.neck_detect`); a photo with none is fitted in the camera frame
+   (no string/fret then);
 3. the 21 landmarks, from the source :attr:`MeasureOptions.landmarks` names:
    an annotation (``<photo stem>.json`` COCO keypoints or ``<photo stem>.csv``
    next to the photo, or a folder-wide ``annotations.json`` / ``annotations.csv``),
@@ -68,6 +70,7 @@ from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import detect_fretting_hand
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
+from vpcalib.photos.neck_detect import neck_pose_from_lines
 from vpcalib.photos.neck_file import read_neck_file
 from vpcalib.photos.neck_pose import (
     NeckMarkerLayout,
@@ -598,8 +601,12 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
     marked = marked or {}
     if not res.ok and len(marked.get(path.name, [])) >= 4:
         return _neck_from_points(marked[path.name], neck, camera, res, path.name)
-    if res.ok or not Path(f"{path.with_suffix('')}_frets.csv").exists():
+    if res.ok:
         return res
+    if not Path(f"{path.with_suffix('')}_frets.csv").exists():
+        # nothing marked: the fret wires and strings found in the photo (issue 18)
+        lines = neck_pose_from_lines(img, neck, camera, where=path.name)
+        return lines if lines.ok else replace(res, message=f"{res.message}; {lines.message}")
     try:
         pts, _ = csv_photo_points(path)
         reg = register_points(pts, neck, camera, where=f"{path.name}: marked points")

@@ -55,9 +55,10 @@ from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure.chord_decode import decode_positions, position_table
 from vpcalib.measure.folder import read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
-from vpcalib.photos.camera import Camera
+from vpcalib.photos.camera import Camera, list_images
 from vpcalib.photos.landmarks import read_annotations
 from vpcalib.photos.neck_csv import csv_fingertips, is_csv_folder, read_csv_folder
+from vpcalib.photos.neck_detect import register_lines
 from vpcalib.photos.neck_lines import refine_with_strings
 from vpcalib.photos.neck_pose import (
     Registration,
@@ -231,14 +232,36 @@ def match_chord(located: list, positions: list) -> ChordPosition | None:
     return None
 
 
-def _registrations(folder: Path, neck_path, model: str, refine: bool = True) -> tuple:
-    """({image: Registration or error str}, NeckGeometry, {image: method}) from a
-    neck.json or, without one, from the folder's CSV marks (refined with the strings
-    seen in each photo unless ``refine`` is False)."""
+def _line_registrations(folder: Path, neck: NeckGeometry) -> tuple:
+    """({image: Registration or error str}, {image: "lines"}) by line detection
+    (:func:`vpcalib.photos.neck_detect.register_lines`) for every photo of ``folder``."""
     import cv2
 
     regs, methods = {}, {}
-    if neck_path is not None:
+    for path in list_images(folder):
+        methods[path.name] = "lines"
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            regs[path.name] = "unreadable image"
+            continue
+        try:
+            regs[path.name] = register_lines(img, neck)
+        except InputError as e:
+            regs[path.name] = f"line detection refused: {e.message}"
+    return regs, methods
+
+
+def _registrations(folder: Path, neck_path, model: str, refine: bool = True, registration: str = "auto") -> tuple:
+    """({image: Registration or error str}, NeckGeometry, {image: method}) from a
+    neck.json or, without one, from the folder's CSV marks (refined with the strings
+    seen in each photo unless ``refine`` is False), or, without marks (or with
+    ``registration="lines"``), by line detection."""
+    import cv2
+
+    if registration not in ("auto", "points", "lines"):
+        raise ValueError(f"registration must be auto, points or lines, got {registration!r}")
+    regs, methods = {}, {}
+    if neck_path is not None and registration != "lines":
         doc = read_json(neck_path, "neck_points")
         if doc.get("format") != "vpcalib.neck_points":
             raise InputError("not a neck registration file", path=str(neck_path), field="$.format",
@@ -253,11 +276,18 @@ def _registrations(folder: Path, neck_path, model: str, refine: bool = True) -> 
             except InputError as e:
                 regs[name] = e.message
         return regs, neck, methods
+    neck = NeckGeometry()
+    if registration == "lines" or (registration == "auto" and not is_csv_folder(folder)):
+        regs, methods = _line_registrations(folder, neck)
+        if not regs:
+            raise InputError("no neck registration: no photos in the folder, no --neck neck.json and no "
+                             "marked imageN_frets.csv / imageN_strings.csv", path=str(folder),
+                             fix="run 'vpcalib camera --neck' (ArUco strips) or 'vpcalib camera --points'")
+        return regs, neck, methods
     if not is_csv_folder(folder):
         raise InputError("no neck registration: give --neck neck.json, or a folder with the marked "
                          "imageN_frets.csv / imageN_strings.csv", path=str(folder),
                          fix="run 'vpcalib camera --neck' (ArUco strips) or 'vpcalib camera --points'")
-    neck = NeckGeometry()
     for k, ph in enumerate(read_csv_folder(folder)["photos"]):
         methods[ph["image"]] = "points"
         try:
@@ -289,7 +319,8 @@ def _landmarks(folder: Path, annotations, images) -> dict:
 
 
 def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labels=None,
-                  model: str = "auto", refine: bool = True, decode: bool = True) -> dict:
+                  model: str = "auto", refine: bool = True, decode: bool = True,
+                  registration: str = "auto") -> dict:
     """Per photo, each fingertip's (string, fret) with a confidence: the locate document.
 
     Parameters
@@ -310,13 +341,17 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     refine : bool
         Refit CSV-mark registrations to the strings seen in the photo
         (:func:`vpcalib.photos.neck_lines.refine_with_strings`).
+    registration : {"auto", "points", "lines"}
+        ``auto``: ``neck_path``, else the folder's marks, else line detection
+        (:mod:`vpcalib.photos.neck_detect`) for photos with no marks; ``lines``: line
+        detection for every photo, marks ignored (to evaluate it against them).
     decode : bool
         With ``chords``: decode each photo's pressed set jointly over the WHOLE library
         (:func:`decode_tips`; the label is used only to score the result).
     """
     folder = Path(folder)
     t0 = time.perf_counter()
-    regs, neck, methods = _registrations(folder, neck_path, model, refine)
+    regs, neck, methods = _registrations(folder, neck_path, model, refine, registration)
     t_reg = time.perf_counter() - t0
     lms = _landmarks(folder, annotations, list(regs))
     lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists()

@@ -1,0 +1,143 @@
+"""Neck registration with no marks (line detection, vpcalib.photos.neck_detect) on the
+real photos of ../shared/data/real/guitar-photos, scored against their marked frets."""
+import json
+
+import numpy as np
+import pytest
+
+from vpcalib.cli.main import main
+from vpcalib.core.errors import InputError
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.measure.folder import _neck_for
+from vpcalib.photos.camera import Camera
+from vpcalib.photos.neck_csv import read_csv_folder
+from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
+from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
+
+
+@pytest.fixture(scope="module")
+def real(shared_dir):
+    d = shared_dir / "data" / "real" / "guitar-photos"
+    if not d.is_dir():
+        pytest.skip("../shared/data/real/guitar-photos not present")
+    return d, read_csv_folder(d)
+
+
+@pytest.fixture(scope="module")
+def line_regs(real):
+    import cv2
+
+    d, doc = real
+    neck = NeckGeometry()
+    out = {}
+    for ph in doc["photos"]:
+        try:
+            out[ph["image"]] = register_lines(cv2.imread(str(d / ph["image"])), neck)
+        except InputError as e:                 # any other exception fails the test
+            assert e.message and "\n" not in e.message
+            out[ph["image"]] = e.message
+    return out
+
+
+def _fret_errors(reg, ph, neck):
+    """Each marked wire's position along the neck (mapped by ``reg``) minus where its
+    number puts it, in local fret spacings (the marks as renumbered by register_points)."""
+    try:
+        pts = register_points(ph["points"], neck, image_size=ph["image_size"]).extra["points"]
+    except InputError:
+        pts = ph["points"]
+    err = []
+    for p in pts:
+        if p["kind"] == "fret_edge":
+            n = int(p["fret"])
+            x = image_to_neck_mm(np.array([p["xy_px"]], float), reg)[0, 0]
+            err.append((x - float(neck.fret_x(n))) / float(neck.fret_x(n) - neck.fret_x(n - 1)))
+    return np.array(err)
+
+
+def test_line_registration_against_the_marked_frets(real, line_regs):
+    """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
+    marks within a quarter fret spacing. Measured: 9 of 60 registered (15 %), 38 of 43
+    marks (88 %) within a quarter spacing; 8 of the 9 photos right on every mark, one
+    (image135) read backwards. The floors below guard what is reached."""
+    d, doc = real
+    neck = NeckGeometry()
+    ok = {k: r for k, r in line_regs.items() if not isinstance(r, str)}
+    good = tot = wrong = 0
+    for ph in doc["photos"]:
+        if ph["image"] not in ok:
+            continue
+        err = _fret_errors(ok[ph["image"]], ph, neck)
+        good += int(np.sum(np.abs(err) < 0.25))
+        tot += len(err)
+        wrong += bool(np.max(np.abs(err)) > 1.0)
+        # the bass side: the marked 6th string at the nut maps to the 6th-string half
+        s6 = [p for p in ph["points"] if p["kind"] == "nut_string" and p["string"] == 6]
+        if s6:
+            assert image_to_neck_mm(np.array([s6[0]["xy_px"]], float), ok[ph["image"]])[0, 1] < 0
+    print(f"line detection: registered {len(ok)} of {len(line_regs)}; marks within 1/4 spacing "
+          f"{good}/{tot}; photos wrong by more than a fret: {wrong}")
+    assert len(line_regs) == 60
+    assert len(ok) >= 8
+    assert good / tot >= 0.85
+    assert wrong <= 1
+
+
+def test_line_refusals_are_one_line_reasons(line_regs):
+    reasons = [r for r in line_regs.values() if isinstance(r, str)]
+    assert reasons and all(len(r) < 200 for r in reasons)
+    assert any("ambiguous" in r for r in reasons)       # the numbering refusal is used
+
+
+def test_blank_photo_is_refused():
+    with pytest.raises(InputError, match="segments|string-like"):
+        register_lines(np.full((240, 320, 3), 128, np.uint8), NeckGeometry())
+
+
+def test_pose_from_lines_with_a_known_camera(real, line_regs):
+    """vpcalib measure's path: the line registration's wire points posed with a camera."""
+    import cv2
+
+    d, _ = real
+    name = next(k for k, r in line_regs.items() if not isinstance(r, str))
+    img = cv2.imread(str(d / name))
+    h, w = img.shape[:2]
+    f = float(np.hypot(w, h))
+    cam = Camera(np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]]), np.zeros(5), (w, h))
+    res = neck_pose_from_lines(img, NeckGeometry(), cam, where=name)
+    assert res.method == "lines"
+    assert res.ok or "refused" in res.message
+    bad = neck_pose_from_lines(np.zeros((200, 300, 3), np.uint8), NeckGeometry(), cam)
+    assert not bad.ok and bad.message.startswith("line detection refused")
+
+
+def test_locate_uses_line_detection_and_says_so(real, tmp_path, capsys):
+    d, _ = real
+    rc = main(["locate", str(d), "--registration", "lines", "--out", str(tmp_path / "l.json"), "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0 and "Traceback" not in cap.err
+    doc = json.loads((tmp_path / "l.json").read_text())
+    ok = [p for p in doc["photos"] if p["status"] == "ok"]
+    assert ok and all(p["registration"]["method"] == "lines" for p in ok)
+    assert len([ln for ln in cap.err.splitlines() if ln.strip()]) == len(doc["photos"]) - len(ok)
+
+
+def test_measure_neck_source_falls_back_to_line_detection(real, line_regs, tmp_path):
+    """vpcalib measure (measure/folder.py _neck_for): no neck.json, no ArUco strips, no
+    marks -> the photo's lines; a blank photo: not found, the reason says line detection."""
+    import cv2
+
+    d, _ = real
+    neck = NeckGeometry()
+    name = next(k for k, r in line_regs.items() if not isinstance(r, str))
+    (tmp_path / name).write_bytes((d / name).read_bytes())        # the photo alone, no marks
+    img = cv2.imread(str(tmp_path / name))
+    h, w = img.shape[:2]
+    f = float(np.hypot(w, h))
+    cam = Camera(np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]]), np.zeros(5), (w, h))
+    res = _neck_for(tmp_path / name, img, cam, NeckMarkerLayout.default(neck), neck, {})
+    assert res.method == "lines" and res.ok, res.message
+    blank = np.full((240, 320, 3), 128, np.uint8)
+    cv2.imwrite(str(tmp_path / "blank.png"), blank)
+    res = _neck_for(tmp_path / "blank.png", blank, cam, NeckMarkerLayout.default(neck), neck, {})
+    assert not res.ok and "line detection refused" in res.message
