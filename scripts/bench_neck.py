@@ -6,11 +6,15 @@ fingertips), times per photo, the photo already read:
 * ``register_points`` with the default model (auto: fitted-focal pinhole only where
   it fits as well as the free homography) and with ``model="homography"``;
 * ``refine_with_strings`` (refit to the strings seen in the photo) on the result;
-* ``locate_tips`` (press points, (string, fret), confidence) on the result;
+* ``locate_tips`` (press points, (string, fret), confidence) and the joint decode over
+  the whole chord library (``decode_tips``) on the result;
+* with **no marks**: ``register_lines`` (line detection, :mod:`vpcalib.photos.neck_detect`)
+  + locate, on both real folders (``hand-photos`` has no guitar necks: every photo
+  should be refused), scored on ``guitar-photos`` against the marked frets (registered
+  %, marks within a quarter fret spacing, photos wrong by more than a fret);
 
 and prints ms/photo (median, mean), the registered count and the chord-set
-agreement. ``../shared/data/real/hand-photos`` has no neck marks: each photo is
-counted as refused (nothing to register), which the script reports too.
+agreement (with the decode; per-finger snap in brackets).
 Usage::
 
     .venv/bin/python scripts/bench_neck.py [--repeat 3]
@@ -26,7 +30,7 @@ import numpy as np
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parent.parent.parent / "shared"))
     args = ap.parse_args()
 
@@ -35,19 +39,22 @@ def main():
     from vpcalib.core.chords import load_library
     from vpcalib.core.errors import InputError
     from vpcalib.core.neck import NeckGeometry
-    from vpcalib.measure.locate import locate_tips, match_chord
-    from vpcalib.photos.neck_csv import is_csv_folder, read_csv_folder
+    from vpcalib.measure.chord_decode import position_table
+    from vpcalib.measure.locate import decode_tips, locate_tips, match_chord, position_tips
+    from vpcalib.photos.neck_csv import read_csv_folder
+    from vpcalib.photos.neck_detect import register_lines
     from vpcalib.photos.neck_lines import refine_with_strings
-    from vpcalib.photos.neck_pose import register_points
+    from vpcalib.photos.neck_pose import image_to_neck_mm, register_points
 
     real = Path(args.shared) / "data" / "real"
     neck = NeckGeometry()
     lib = load_library(Path(args.shared) / "data" / "chords-db" / "guitar.json")
     g = real / "guitar-photos"
     doc = read_csv_folder(g)
+    table = position_table(lib, position_tips)
     images = {ph["image"]: cv2.imread(str(g / ph["image"]), cv2.IMREAD_GRAYSCALE) for ph in doc["photos"]}
     for model, refine in (("auto", True), ("auto", False), ("homography", True), ("homography", False)):
-        ms_reg, ms_loc, n_ok, n_match, n_lab = [], [], 0, 0, 0
+        ms_reg, ms_loc, n_ok, n_match, n_lab, n_snap = [], [], 0, 0, 0, 0
         for ph in doc["photos"]:
             best_r = best_l = np.inf
             for _ in range(args.repeat):
@@ -59,7 +66,8 @@ def main():
                 except InputError:
                     reg = None
                 t1 = time.perf_counter()
-                loc = locate_tips(doc["_fingertips"][ph["image"]], reg, neck) if reg is not None else None
+                snap = locate_tips(doc["_fingertips"][ph["image"]], reg, neck) if reg is not None else None
+                loc = decode_tips(snap, neck, lib, table)[0] if reg is not None else None
                 t2 = time.perf_counter()
                 best_r, best_l = min(best_r, t1 - t0), min(best_l, t2 - t1)
             ms_reg.append(1e3 * best_r)
@@ -71,17 +79,64 @@ def main():
             if pos:
                 n_lab += 1
                 n_match += match_chord(loc, pos) is not None
+                n_snap += match_chord(snap, pos) is not None
         tot = np.array(ms_reg[:len(ms_loc)]) + np.array(ms_loc) if ms_loc else np.array([0.0])
         print(f"guitar-photos, marks, model {model}{'+strings' if refine else ''}: registered {n_ok}/{len(doc['photos'])}; "
               f"register {np.median(ms_reg):.1f} ms median ({np.mean(ms_reg):.1f} mean), "
               f"locate {np.median(ms_loc):.2f} ms median; register+locate {np.median(tot):.1f} ms median, "
-              f"{tot.max():.1f} max; chord-set agreement {n_match}/{n_lab} = {100 * n_match / max(n_lab, 1):.0f} %")
+              f"{tot.max():.1f} max; chord-set agreement {n_match}/{n_lab} = {100 * n_match / max(n_lab, 1):.0f} % "
+              f"(snap {100 * n_snap / max(n_lab, 1):.0f} %)")
+    # no marks: line detection (+ locate with the annotated fingertips)
+    colour = {ph["image"]: cv2.imread(str(g / ph["image"])) for ph in doc["photos"]}
+    ms, n_ok, good, tot_m, wrong, n_match, n_lab = [], 0, 0, 0, 0, 0, 0
+    for ph in doc["photos"]:
+        best = np.inf
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            try:
+                reg = register_lines(colour[ph["image"]], neck)
+                loc = decode_tips(locate_tips(doc["_fingertips"][ph["image"]], reg, neck), neck, lib, table)[0]
+            except InputError:
+                reg = None
+            best = min(best, time.perf_counter() - t0)
+        ms.append(1e3 * best)
+        if reg is None:
+            continue
+        n_ok += 1
+        try:
+            pts = register_points(ph["points"], neck, image_size=ph["image_size"]).extra["points"]
+        except InputError:
+            pts = ph["points"]
+        err = np.array([(image_to_neck_mm(np.array([p["xy_px"]], float), reg)[0, 0] - neck.fret_x(p["fret"]))
+                        / (neck.fret_x(p["fret"]) - neck.fret_x(p["fret"] - 1))
+                        for p in pts if p["kind"] == "fret_edge"])
+        good += int(np.sum(np.abs(err) < 0.25))
+        tot_m += len(err)
+        wrong += bool(np.max(np.abs(err)) > 1.0)
+        pos = [p for p in lib if p.name == doc["_labels"].get(ph["image"])]
+        if pos:
+            n_lab += 1
+            n_match += match_chord(loc, pos) is not None
+    print(f"guitar-photos, NO marks (line detection) + locate: registered {n_ok}/{len(doc['photos'])} "
+          f"({100 * n_ok / len(doc['photos']):.0f} %); marks within 1/4 fret spacing {good}/{tot_m} "
+          f"({100 * good / max(tot_m, 1):.0f} %); photos wrong by > 1 fret: {wrong}; "
+          f"{np.median(ms):.0f} ms median, {np.max(ms):.0f} max; chord-set agreement {n_match}/{n_lab}")
     h = real / "hand-photos"
     for sub in sorted(p for p in h.iterdir() if p.is_dir()):
-        n = len(list(sub.glob("*.jpg")))
-        print(f"hand-photos/{sub.name}: {n} photos, "
-              f"{'marks found' if is_csv_folder(sub) else 'no neck marks: every photo refused (nothing to register)'}")
-
+        paths = sorted(sub.glob("*.jpg")) + sorted(sub.glob("*.png"))
+        ms, n_ok = [], 0
+        for path in paths:
+            img = cv2.imread(str(path))
+            t0 = time.perf_counter()
+            try:
+                register_lines(img, neck)
+                n_ok += 1
+            except InputError:
+                pass
+            ms.append(1e3 * (time.perf_counter() - t0))
+        print(f"hand-photos/{sub.name}: {len(paths)} photos, no neck marks; line detection registered "
+              f"{n_ok} (no guitar in these photos: 0 expected), {np.median(ms):.0f} ms median, "
+              f"{np.max(ms):.0f} max")
 
 if __name__ == "__main__":
     main()
