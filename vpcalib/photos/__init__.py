@@ -5,6 +5,7 @@
 * ``intrinsics`` calibration uncertainty, distortion-model choice, refusal
 * ``neck_csv``   marked frets/strings/fingertips from the common CSV layout
 * ``neck_lines`` refit a marked-points registration to the strings seen in the photo
+* ``neck_detect`` registration with no marks: fret wires and strings by line detection
 * ``neck_file``  neck.json: per-photo registrations written and read back
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
@@ -55,6 +56,8 @@ _EXPORTS = {
     "held_out_rms": "intrinsics",
     "pinning": "intrinsics",
     "refine_with_strings": "neck_lines",
+    "neck_pose_from_lines": "neck_detect",
+    "register_lines": "neck_detect",
     "neck_document": "neck_file",
     "read_xy_csv": "neck_csv",
     "read_neck_file": "neck_file",
