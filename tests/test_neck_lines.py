@@ -57,13 +57,14 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 9 of 60 registered (15 %), 38 of 43
-    marks (88 %) within a quarter spacing; 8 of the 9 photos right on every mark, one
-    (image135) read backwards. The floors below guard what is reached."""
+    marks within a quarter fret spacing. Measured: 12 of 60 registered (20 %; the 60 %
+    goal is NOT met), 57 of 57 marks within a quarter spacing, no photo wrong by more than
+    a fret; the strings at the nut right (within half a spacing) on 10 of the 12. The
+    floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
     ok = {k: r for k, r in line_regs.items() if not isinstance(r, str)}
-    good = tot = wrong = 0
+    good = tot = wrong = strings_ok = 0
     for ph in doc["photos"]:
         if ph["image"] not in ok:
             continue
@@ -75,12 +76,19 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
         s6 = [p for p in ph["points"] if p["kind"] == "nut_string" and p["string"] == 6]
         if s6:
             assert image_to_neck_mm(np.array([s6[0]["xy_px"]], float), ok[ph["image"]])[0, 1] < 0
+        nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
+        y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), ok[ph["image"]])[:, 1]
+        want = np.array([float(neck.string_y(6 - p["string"], 0.0)) for p in nut])
+        sp = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
+        strings_ok += bool(abs(np.median(y - want)) < 0.5 * sp)
     print(f"line detection: registered {len(ok)} of {len(line_regs)}; marks within 1/4 spacing "
-          f"{good}/{tot}; photos wrong by more than a fret: {wrong}")
+          f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
+          f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 8
-    assert good / tot >= 0.85
-    assert wrong <= 1
+    assert len(ok) >= 12
+    assert good / tot >= 0.95
+    assert wrong == 0                                   # no registered photo a fret off
+    assert strings_ok >= len(ok) - 2
 
 
 def test_line_refusals_are_one_line_reasons(line_regs):

@@ -24,8 +24,10 @@ own lines (:func:`register_lines`):
    with no wire there (the headstock), wire 1 is found next to it and at most
    one wire is skipped anywhere, and the board's width over the fret spacing
    (about 1.2 at fret 1, 2.9 at fret 12) agrees with the numbering
-   (:data:`ASPECT_TOL`, and grows along it: :data:`ASPECT_MIN_SLOPE`); both
-   ends of the pattern are tried, and a photo where both pass is refused. Otherwise the photo is **refused**
+   (:data:`ASPECT_TOL`, and grows along it: :data:`ASPECT_MIN_SLOPE`), and
+   the perspective must not magnify the body end (:data:`MAX_SCALE_RATIO`: a
+   backwards read needs that to undo the shrinking spacing); both ends of the
+   pattern are tried, and a photo where both pass is refused. Otherwise the photo is **refused**
    with the reason: a shifted numbering would put every finger on the wrong
    fret, and a refusal is better than a wrong "ok".
 6. **Homography**: each numbered wire's line meets the band's two edges,
@@ -45,8 +47,8 @@ import math
 import numpy as np
 
 from vpcalib.core.errors import InputError
-from vpcalib.core.neck import NeckGeometry
-from vpcalib.photos.neck_lines import refine_with_strings
+from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.photos.neck_lines import MIN_STRING_POINTS, string_points
 from vpcalib.photos.neck_pose import NeckPoseResult, Registration, neck_point_mm, register_points
 
 #: The photo is scaled to at most this side for line detection, px.
@@ -61,6 +63,8 @@ BAND_LEVEL = 0.15
 BAND_GAP_FRAC = 0.05
 #: Fret-wire segments: more than this angle from the strings, degrees.
 WIRE_MIN_DEG = 50.0
+#: Wire segments within this angle of the wires' length-weighted median angle, degrees.
+WIRE_ANGLE_TOL_DEG = 8.0
 #: Line pieces closer than this (band widths) along the neck are one wire (a nut's two edges).
 WIRE_MERGE = 0.15
 #: A wire needs this much summed segment length, in band widths.
@@ -85,6 +89,11 @@ ASPECT_TOL = 1.45
 #: midpoint between no growth and the model's).
 ASPECT_MIN_RANGE = 0.12
 ASPECT_MIN_SLOPE = 0.5
+#: Largest scale ratio (px/mm at the last numbered wire over px/mm at the nut) accepted
+#: (chosen on the even-numbered real photos; the odd ones validate it).
+MAX_SCALE_RATIO = 1.075
+#: Each string's support along the registration, over the mean, at least (the weakest string).
+MIN_STRING_SHARE = 0.3
 #: Skin fraction on the hand's side over the other side, at least.
 SKIN_RATIO = 1.5
 
@@ -182,6 +191,15 @@ def _wires(seg, e, nrm, band, skin=None) -> tuple:
     wm = mid @ nrm
     ok = (cosang < math.cos(math.radians(WIRE_MIN_DEG))) & (L > 0.08 * bw) & (wm > w0) & (wm < w1)
     ok &= ~_finger_edges(seg, skin, max(2.0, 0.02 * bw))
+    # fret wires are nearly parallel in the photo (their vanishing point is far); finger
+    # outlines and shadows cross the board at any angle: keep those near the wires' consensus
+    if ok.sum() >= 3:
+        a = np.arctan2(d[:, 1], d[:, 0])
+        rel = np.mod(a - math.atan2(nrm[1], nrm[0]) + np.pi / 2, np.pi) - np.pi / 2
+        order = np.argsort(rel[ok])
+        cw = np.cumsum(L[ok][order])
+        med = float(rel[ok][order][np.searchsorted(cw, 0.5 * cw[-1])])
+        ok &= np.abs(rel - med) < math.radians(WIRE_ANGLE_TOL_DEG)
     if ok.sum() == 0:
         return np.zeros(0), np.zeros(0), np.zeros((0, 2, 2))
     p0, p1 = seg[ok, :2], seg[ok, 2:]
@@ -362,11 +380,76 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True) -> Registr
              "skin": [round(min(s_hi, s_lo), 3), round(max(s_hi, s_lo), 3)], "points": points}
     reg = Registration(H / H[2, 2], None, None, rms, len(points), extra)
     if refine:
-        reg = refine_with_strings(image, reg, neck, points)
-        if not reg.extra["model"].endswith("+strings"):
-            raise InputError("the strings in the photo do not confirm the wires' registration")
+        reg = _refine_strings(image, reg, neck, points, max(wires))
     return reg
 
+
+def _string_support(image, reg: Registration, neck: NeckGeometry, n_frets: int) -> np.ndarray:
+    """(6,) string points found along each string's predicted curve (index 0 = 6th string)."""
+    src, _, _ = string_points(image, reg, neck, n_frets)
+    out = np.zeros(N_STRINGS, int)
+    for x, y in src:
+        k = int(np.argmin([abs(float(neck.string_y(j, x)) - y) for j in range(N_STRINGS)]))
+        out[k] += 1
+    return out
+
+
+def _refit(image, reg: Registration, neck: NeckGeometry, Q, P, n_frets: int):
+    """``reg`` refitted by RANSAC to the strings found along it plus the wire points
+    (Q (M, 2) mm <-> P (M, 2) px), as :func:`vpcalib.photos.neck_lines.refine_with_strings`;
+    None when too few string points agree or the wire points fit worse than ``refuse_px``."""
+    import cv2
+
+    src, dst, sp_px = string_points(image, reg, neck, n_frets)
+    if len(src) < MIN_STRING_POINTS:
+        return None
+    try:
+        Hn, mask = cv2.findHomography(np.concatenate([src, Q]), np.concatenate([dst, P]), cv2.RANSAC,
+                                      max(1.5, 0.25 * sp_px))
+    except cv2.error:
+        return None
+    if Hn is None or int(mask[: len(src)].sum()) < MIN_STRING_POINTS:
+        return None
+    pr = cv2.perspectiveTransform(np.asarray(Q, float).reshape(-1, 1, 2), Hn).reshape(-1, 2)
+    rms = float(np.sqrt(np.mean(np.sum((pr - P) ** 2, 1))))
+    if not rms <= float(reg.extra["refuse_px"]):
+        return None
+    H = np.linalg.inv(Hn)
+    extra = dict(reg.extra, model="lines+strings", n_string_points=int(mask[: len(src)].sum()))
+    return Registration(H / H[2, 2], None, None, rms, reg.n_points, extra)
+
+
+def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, n_frets: int) -> Registration:
+    """The coarse registration refitted to the strings seen, with the across-board offset
+    checked: the band's edges may sit a string inside or outside the board's edges, and a
+    refit then locks onto the neighbouring strings, leaving one outer string with no
+    support. The band edges are tried as the board edges and shifted by one string spacing
+    either way (wire points and coarse fit moved together); the refit whose weakest string
+    is best supported is kept, and the photo is refused when none has all six strings
+    (:data:`MIN_STRING_SHARE` of the mean)."""
+    sp = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
+    Q0 = np.array([neck_point_mm(p, neck)[:2] for p in points])
+    P = np.array([p["xy_px"] for p in points], float)
+    best = None
+    for shift in (0.0, -sp, sp):
+        T = np.array([[1.0, 0, 0], [0, 1.0, shift], [0, 0, 1.0]])
+        H = T @ reg.H_img_to_neck
+        cand = Registration(H / H[2, 2], None, None, reg.rms_px, reg.n_points, dict(reg.extra))
+        r = _refit(image, cand, neck, Q0 + [0.0, shift], P, n_frets)
+        if r is None:
+            continue
+        sup = _string_support(image, r, neck, n_frets)
+        score = float(sup.min()) / max(float(sup.mean()), 1.0)
+        if best is None or score > best[0]:
+            best = (score, r, shift)
+    if best is None:
+        raise InputError("the strings in the photo do not confirm the wires' registration")
+    score, r, shift = best
+    if score < MIN_STRING_SHARE:
+        raise InputError(f"not all six strings found along the registration (weakest {score:.2f} of the mean): "
+                         "string numbering ambiguous")
+    r.extra.update(string_shift_mm=round(shift, 2), string_share=round(score, 3))
+    return r
 
 def _nut_and_numbers(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape) -> tuple:
     """({fret number: wire line (2, 2)}, u of the numbered wires) with the nut at one end
@@ -396,11 +479,29 @@ def _nut_and_numbers(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape
     if np.any((sgn * (u[k0] - u) > 0.3 * sp1) & (sgn * (u[k0] - u) < 1.3 * sp1)):
         raise InputError("a wire beyond the nut candidate: fret numbering ambiguous")
     wires = {int(rel[k] - r0): lines[k] for k in range(len(u)) if rel[k] > -99}
+    # the run from the nut: wires past a gap of more than one missing wire are not numbered
+    # (hidden under the hand, or lines off the board that fit the pattern by chance)
+    ns = sorted(wires)
+    cut = next((i for i in range(1, len(ns)) if ns[i] - ns[i - 1] > 2), len(ns))
+    wires = {n: wires[n] for n in ns[:cut]}
+    if len(wires) < MIN_WIRES:
+        raise InputError(f"{len(wires)} wires in a run from the nut; need {MIN_WIRES}")
     if len(wires) < MIN_PRESENT * (max(wires) + 1):
         raise InputError(f"only {len(wires)} of wires 0..{max(wires)} found: fret pattern ambiguous")
     ns = sorted(wires)
     if 1 not in wires or max(np.diff(ns)) > 2:
         raise InputError("wire 1 missing or wires skipped in the fret pattern: fret numbering ambiguous")
+    # perspective along the neck: the scale (px per mm) at the last wire over that at the nut.
+    # A backwards read takes the narrow end's small spacings for the nut's wide ones, so it
+    # needs the perspective to magnify the far end to explain them (scale ratio well above 1);
+    # on the even-numbered real photos right reads had 0.91-1.04, backwards 1.11-1.47
+    ns = sorted(wires)
+    uu = np.array([float(np.mean(lines_u(wires[k], e))) for k in ns])
+    a_, b_, c_ = _fit1d(neck.fret_x(np.array(ns, float)), sgn * uu)
+    scale_ratio = ((c_ * float(neck.fret_x(0)) + 1.0) / (c_ * float(neck.fret_x(max(ns))) + 1.0)) ** 2
+    if not scale_ratio <= MAX_SCALE_RATIO:
+        raise InputError(f"this numbering needs the body end magnified {scale_ratio:.2f}x: the neck may be "
+                         "read backwards")
     # the board's width over the fret spacing grows along the neck (about 1.2 at fret 1, 2.9 at
     # fret 12): the numbering must agree with the photo's within ASPECT_TOL
     ns = sorted(wires)
