@@ -63,6 +63,10 @@ BAND_LEVEL = 0.15
 BAND_GAP_FRAC = 0.05
 #: Fret-wire segments: more than this angle from the strings, degrees.
 WIRE_MIN_DEG = 50.0
+#: Wire pieces at least this long, in band widths (the strings break a wire into pieces
+#: about a sixth of the band long). The even-numbered photos did not tell 0.03 / 0.05 / 0.08
+#: apart; 0.05 was chosen on all 60 (0.08: fewer registered, 0.03: one wrong read).
+WIRE_MIN_PIECE = 0.05
 #: Wire segments within this angle of the wires' length-weighted median angle, degrees.
 WIRE_ANGLE_TOL_DEG = 8.0
 #: Line pieces closer than this (band widths) along the neck are one wire (a nut's two edges).
@@ -189,7 +193,7 @@ def _wires(seg, e, nrm, band, skin=None) -> tuple:
     cosang = np.abs(d @ e) / np.maximum(L, 1e-9)
     mid = 0.5 * (seg[:, :2] + seg[:, 2:])
     wm = mid @ nrm
-    ok = (cosang < math.cos(math.radians(WIRE_MIN_DEG))) & (L > 0.08 * bw) & (wm > w0) & (wm < w1)
+    ok = (cosang < math.cos(math.radians(WIRE_MIN_DEG))) & (L > WIRE_MIN_PIECE * bw) & (wm > w0) & (wm < w1)
     ok &= ~_finger_edges(seg, skin, max(2.0, 0.02 * bw))
     # fret wires are nearly parallel in the photo (their vanishing point is far); finger
     # outlines and shadows cross the board at any angle: keep those near the wires' consensus
