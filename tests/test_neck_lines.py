@@ -97,9 +97,19 @@ def test_line_refusals_are_one_line_reasons(line_regs):
     assert any("ambiguous" in r for r in reasons)       # the numbering refusal is used
 
 
-def test_blank_photo_is_refused():
+def test_blank_odd_or_gray_photos_are_refused_in_one_line(real, line_regs):
+    import cv2
+
+    neck = NeckGeometry()
     with pytest.raises(InputError, match="segments|string-like"):
-        register_lines(np.full((240, 320, 3), 128, np.uint8), NeckGeometry())
+        register_lines(np.full((240, 320, 3), 128, np.uint8), neck)
+    with pytest.raises(InputError, match="8-bit"):
+        register_lines(np.zeros((240, 320, 3), np.float32), neck)
+    d, _ = real
+    name = next(k for k, r in line_regs.items() if not isinstance(r, str))
+    gray = cv2.imread(str(d / name), cv2.IMREAD_GRAYSCALE)
+    with pytest.raises(InputError, match="gray photo"):
+        register_lines(gray, neck)
 
 
 def test_pose_from_lines_with_a_known_camera(real, line_regs):

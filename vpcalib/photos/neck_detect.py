@@ -329,6 +329,20 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True) -> Registr
     """
     import cv2
 
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
+        raise InputError(f"a photo must be 8-bit gray or BGR, got {image.dtype} of shape {image.shape}")
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    try:
+        return _register_lines(image, neck, refine)
+    except cv2.error as e:
+        raise InputError(f"OpenCV failed on the photo: {str(e).strip().splitlines()[-1][:100]}") from None
+
+
+def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
+    import cv2
+
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
     seg, _ = _segments(gray)
     if len(seg) < 10:
@@ -351,6 +365,9 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True) -> Registr
     wires, U = done[0]
     # the bass side: away from the hand
     umin, umax = float(min(U)), float(max(U))
+    if image.ndim != 3:
+        raise InputError("a gray photo: the fretting hand's skin colour is needed to tell the 6th string "
+                         "from the 1st")
     s_hi = _skin_fraction(image, e, nrm, band, +1, umin, umax)
     s_lo = _skin_fraction(image, e, nrm, band, -1, umin, umax)
     if not (max(s_hi, s_lo) >= SKIN_RATIO * min(s_hi, s_lo) and max(s_hi, s_lo) > 0.05):
