@@ -7,6 +7,7 @@ changes nothing; a rerun skips finished stages (stamps and outputs keep their
 mtimes) and reruns a stage whose input changed. Cheap tests: a bad study
 file is refused before anything starts.
 """
+import contextlib
 import json
 import os
 import signal
@@ -320,3 +321,292 @@ def test_stamp_matches_only_the_same_inputs_settings_and_outputs(tmp_path):
     assert not is_up_to_date(d, "measure", input_hashes(ins), st)
     with pytest.raises(InputError, match="camera not found"):
         input_hashes({"camera": str(tmp_path / "nope.json")})
+
+
+# ------------------------------------------------------------------ photo folders, a remote scheduler
+
+PHOTO_CHORDS = ("C", "G")
+PHOTO_STAGES = ["measure", "calibrate", "table"]
+PHOTO_SETTINGS = {k: v for k, v in SETTINGS.items() if k != "sample"}
+
+
+def test_photo_player_camera_optional_and_checked(tmp_path):
+    # a photo folder needs no camera (as `vpcalib measure`); what belongs to photos is refused elsewhere
+    from vpcalib.measure.folder import LANDMARK_SOURCES
+    from vpcalib.study.spec import LANDMARK_SOURCES as STUDY_SOURCES
+
+    assert STUDY_SOURCES == LANDMARK_SOURCES
+    (tmp_path / "ph").mkdir()
+    (tmp_path / "m.json").write_text("{}")
+    (tmp_path / "cam.json").write_text("{}")
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["measure", "calibrate"],
+           "players": [{"name": "a", "photos": "ph"}]}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    st = load_study(tmp_path / "s.json")
+    assert st.players[0].camera is None and st.player_stages(st.players[0]) == ("measure", "calibrate")
+    for player, match, where in (({"name": "a", "measurements": "m.json", "camera": "cam.json"},
+                                  "camera belong.*photo folder", "$.players[0].camera"),
+                                 ({"name": "a", "photos": "ph", "neck_file": "cam.json"},
+                                  "neck_file holds poses for a known camera", "$.players[0].neck_file")):
+        (tmp_path / "s.json").write_text(json.dumps(dict(doc, players=[player])))
+        with pytest.raises(InputError, match=match) as e:
+            load_study(tmp_path / "s.json")
+        assert e.value.field == where
+    for bad, match in (({"landmarks": "marker"}, "unknown landmark source 'marker'"),
+                       ({"hand": "both"}, "unknown hand 'both'"), ({"sigma_px": 0}, "sigma_px 0")):
+        (tmp_path / "s.json").write_text(json.dumps(dict(doc, settings={"measure": bad})))
+        with pytest.raises(InputError, match=match):
+            load_study(tmp_path / "s.json")
+
+
+def test_worker_plugin_sets_the_jax_environment(monkeypatch, tmp_path):
+    # a worker started by someone else: the plugin sets the single-thread flags (keeping what is set)
+    # and, with a shared cache folder, its sub-folder for this CPU type
+    from vpcalib.study.cluster import SINGLE_THREAD_ENV, JaxWorkerSetup, cpu_type
+
+    for k in SINGLE_THREAD_ENV:
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    monkeypatch.setenv("VPCALIB_JAX_CACHE", "/elsewhere")
+
+    class W:
+        name = "w"
+        nthreads = 1
+
+    JaxWorkerSetup(str(tmp_path)).setup(W())
+    assert os.environ["XLA_FLAGS"] == SINGLE_THREAD_ENV["XLA_FLAGS"] and os.environ["OMP_NUM_THREADS"] == "3"
+    assert os.environ["VPCALIB_JAX_CACHE"] == str(tmp_path / cpu_type())
+    monkeypatch.setenv("VPCALIB_JAX_CACHE", "/elsewhere")
+    JaxWorkerSetup(None).setup(W())
+    assert os.environ["VPCALIB_JAX_CACHE"] == "/elsewhere"
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_scheduler_is_one_line_exit_2(tmp_path):
+    study_path = _study_file(tmp_path / "in", n=1)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "study", str(study_path), "--out", str(tmp_path / "o"),
+                        "--scheduler", f"tcp://127.0.0.1:{_free_port()}", "--quiet"],
+                       capture_output=True, text=True, env=env, timeout=120)
+    print(f"unreachable scheduler refused after {time.monotonic() - t0:.1f} s")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.count("\n") == 1 and "no Dask scheduler answered at tcp://127.0.0.1:" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def _env_alone() -> dict:
+    from vpcalib.study.cluster import worker_env
+
+    return dict(os.environ, PYTHONPATH=str(ROOT), **worker_env())
+
+
+def _render_photos(folder: Path) -> None:
+    from vpcalib.core.chords import load_library, select
+    from vpcalib.core.player import default_player
+    from vpcalib.photos.camera import Camera, write_camera
+    from vpcalib.photos.synth import RenderSettings, default_camera, render_synthetic_set
+
+    s = render_synthetic_set(default_player(), select(load_library("builtin"), PHOTO_CHORDS), folder / "photos",
+                             seed=5, camera=default_camera((640, 480)), n_board_views=0,
+                             settings=RenderSettings(views=("top", "side")))
+    write_camera(folder / "camera.json", Camera.from_json(s.truth["camera"]))
+
+
+def _assert_same_doc(a, b, where="$"):
+    """Two JSON documents equal: numbers to 1e-12, everything else exactly; wall times
+    (``timing``, ``*_ms``) left out."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and sorted(a) == sorted(b), where
+        for k in a:
+            if k != "timing" and not k.endswith("_ms"):
+                _assert_same_doc(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b)):
+            _assert_same_doc(x, y, f"{where}[{k}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert a == pytest.approx(b, rel=0, abs=1e-12) or (a != a and b != b), where
+    else:
+        assert a == b, where
+
+
+@pytest.fixture(scope="module")
+def photo_study(tmp_path_factory):
+    """A study of a photo folder (rendered by `vpcalib synth`'s renderer) beside 2 measurements.json
+    players, run on a LocalCluster of 2 workers; and `vpcalib measure` run alone on the same folder."""
+    from vpcalib.core.io import write_json
+    from vpcalib.study.cluster import start_client
+    from vpcalib.study.run import run_study
+
+    base = tmp_path_factory.mktemp("photo_study")
+    inp = base / "in"
+    _render_photos(inp)
+    players = [{"name": "ph", "photos": "photos", "camera": "camera.json"}]
+    for k in range(2):
+        write_json(inp / f"m{k}.json", _measurements(k), "measurements")
+        players.append({"name": f"p{k}", "measurements": f"m{k}.json"})
+    doc = {"format": "vpcalib.study", "version": 1, "stages": PHOTO_STAGES, "settings": PHOTO_SETTINGS,
+           "players": players}
+    (inp / "study.json").write_text(json.dumps(doc, indent=1))
+    alone = base / "alone.json"
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "measure", str(inp / "photos"), "--camera",
+                        str(inp / "camera.json"), "--out", str(alone), "--quiet"], capture_output=True, text=True,
+                       env=_env_alone(), timeout=1800)
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = base / "local"
+    client, cluster = start_client("local", 2)
+    try:
+        res = run_study(load_study(inp / "study.json"), out, client)
+    finally:
+        client.close()
+        cluster.close()
+    return {"base": base, "in": inp, "out": out, "alone": alone, "res": res}
+
+
+def _player_numbers(d: Path) -> dict:
+    cal = read_json(d / "calibration.json", "calibration")
+    table = read_json(d / "table.json", "pose_table")
+    return {"theta": np.array(cal["theta"]["values"]), "cov": np.array(cal["covariance"]),
+            "resid": np.array([r["a_pred"] for r in cal["residuals"]]),
+            "table_a": np.array([e["a"] for e in table["positions"]])}
+
+
+@pytest.mark.slow
+def test_photo_player_equals_measure_alone_rerun_skips_changed_photo_reruns(photo_study, tmp_path):
+    import shutil
+
+    import cv2
+
+    res = photo_study["res"]
+    assert {r.status for r in res.results.values()} == {"ran"}, res.results
+    assert len(res.results) == 3 * 3 and res.n_finished == 3
+    ph = photo_study["out"] / "ph"
+    _assert_same_doc(read_json(photo_study["alone"], None), read_json(ph / "measurements.json", "measurements"))
+
+    # the same inputs elsewhere (hashes are of content): a rerun skips every stage, touches no file
+    inp, out = tmp_path / "in", tmp_path / "out"
+    shutil.copytree(photo_study["in"], inp)
+    shutil.copytree(photo_study["out"], out)
+    study = load_study(inp / "study.json")
+    from vpcalib.study.run import run_study_serial
+
+    before = _mtimes(out)
+    res2 = run_study_serial(study, out)
+    assert {r.status for r in res2.results.values()} == {"up-to-date"}
+    assert _mtimes(out) == before
+
+    # one photo changed (a few pixels): only that player's measure runs again
+    name = sorted((inp / "photos").glob("*.png"))[0]
+    img = cv2.imread(str(name))
+    img[:8, :8] = 255 - img[:8, :8]
+    cv2.imwrite(str(name), img)
+    res3 = run_study_serial(study, out)
+    st = {k: r.status for k, r in res3.results.items()}
+    assert st[("ph", "measure")] == "ran", st
+    assert all(v == "up-to-date" for (p, _), v in st.items() if p != "ph"), st
+    after = _mtimes(out)
+    assert after["ph/stamps/measure.json"] != before["ph/stamps/measure.json"]
+    assert all(after[k] == before[k] for k in before if not k.startswith("ph/"))
+
+
+def _start(args, env, log: Path):
+    return subprocess.Popen([sys.executable, "-m", *args], env=env, stdout=log.open("w"), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+@pytest.mark.slow
+def test_remote_scheduler_with_workers_started_elsewhere_equals_local_cluster(photo_study, tmp_path):
+    # `dask scheduler` + 2 `dask worker`s on 127.0.0.1 as subprocesses: w0 with the study's worker
+    # environment, w1 started by "someone else" (no single-thread flags: the client's plugin sets them)
+    from distributed import Client
+
+    from vpcalib.study.cluster import SINGLE_THREAD_ENV
+
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    plain = {k: v for k, v in os.environ.items() if k not in SINGLE_THREAD_ENV}
+    plain["PYTHONPATH"] = str(ROOT)
+    procs = []
+    try:
+        procs.append(_start(["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+                             "--no-dashboard"], plain, tmp_path / "scheduler.log"))
+        for k, env in enumerate((_env_alone(), plain)):
+            procs.append(_start(["distributed.cli.dask_worker", addr, "--nthreads", "1", "--nworkers", "1",
+                                 "--name", f"w{k}", "--no-dashboard", "--memory-limit", "0"], env,
+                                tmp_path / f"worker{k}.log"))
+        with Client(addr, timeout="60s") as c:
+            c.wait_for_workers(2, timeout=120)
+        out = tmp_path / "remote"
+        r = subprocess.run([sys.executable, "-m", "vpcalib", "study", str(photo_study["in"] / "study.json"),
+                            "--out", str(out), "--scheduler", addr, "--quiet"], capture_output=True, text=True,
+                           env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=1800)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert f"on 2 workers ({addr})" in r.stderr and "dask dashboard" in r.stderr, r.stderr
+        s = read_json(out / "study_summary.json", "study_summary")
+        assert s["n_finished"] == 3 and s["scheduler"] == addr
+        _assert_same_doc(read_json(photo_study["out"] / "ph" / "measurements.json", None),
+                         read_json(out / "ph" / "measurements.json", None))
+        for name in ("ph", "p0", "p1"):
+            _assert_same(_player_numbers(photo_study["out"] / name), _player_numbers(out / name), name)
+
+        def settings():
+            import jax
+
+            return {"XLA_FLAGS": os.environ.get("XLA_FLAGS"), "jax": "jax" in sys.modules,
+                    "cache": jax.config.jax_compilation_cache_dir}
+
+        with Client(addr, timeout="60s") as c:
+            got = c.run(settings)
+        assert len(got) == 2
+        for w in got.values():       # both workers ran tasks with the flags in force when JAX started
+            assert w["XLA_FLAGS"] == SINGLE_THREAD_ENV["XLA_FLAGS"] and w["cache"], got
+        pids = {st["pid"] for st in (json.loads(p.read_text()) for p in out.glob("*/stamps/*.json"))}
+        print(f"stages ran in {len(pids)} worker processes")
+    finally:
+        for p in procs[::-1]:        # each in its own session: the nanny's worker process too
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs[::-1]:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def test_serial_run_records_an_unexpected_error_and_goes_on(tmp_path, monkeypatch):
+    # a stage that raises something else than bad data (here a KeyError): failed with its message in
+    # the summary and stamps/<stage>.error.json, its later stages blocked, the next player still runs
+    import vpcalib.study.run as run_mod
+    from vpcalib.study.stages import StageResult
+
+    (tmp_path / "m.json").write_text("{}")
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate", "table"],
+           "players": [{"name": "a", "measurements": "m.json"}, {"name": "b", "measurements": "m.json"}]}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    calls = []
+
+    def fake(study, player, stage, out):
+        calls.append((player.name, stage))
+        if player.name == "a":
+            raise KeyError("no such thing")
+        return StageResult(player=player.name, stage=stage, status="ran")
+
+    monkeypatch.setattr(run_mod, "run_stage", fake)
+    res = run_mod.run_study_serial(load_study(tmp_path / "s.json"), tmp_path / "out")
+    assert calls == [("a", "calibrate"), ("b", "calibrate"), ("b", "table")]
+    s = read_json(tmp_path / "out" / "study_summary.json", "study_summary")
+    assert [p["status"] for p in s["players"]] == ["failed", "finished"]
+    assert [st["status"] for st in s["players"][0]["stages"]] == ["failed", "blocked"]
+    assert "KeyError" in res.results[("a", "calibrate")].message
+    err = json.loads((tmp_path / "out" / "a" / "stamps" / "calibrate.error.json").read_text())
+    assert "no such thing" in err["error"] and "KeyError" in err["traceback"]

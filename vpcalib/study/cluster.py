@@ -27,10 +27,13 @@ import logging
 import os
 import platform
 import re
+import sys
 from pathlib import Path
 
 # the study's one heavy dependency, loaded only by `vpcalib study` (the package's exports are lazy)
 from distributed.diagnostics.plugin import WorkerPlugin
+
+from vpcalib.core.errors import InputError
 
 #: Environment that keeps one worker process on one core.
 SINGLE_THREAD_ENV = {
@@ -104,10 +107,21 @@ class JaxWorkerSetup(WorkerPlugin):
         self.pin = pin
 
     def setup(self, worker):
+        if "jax" in sys.modules:
+            # too late for XLA's flags and the cache folder (read when JAX starts): say so in the worker's log
+            logging.getLogger("vpcalib.study").warning(
+                "JAX was imported before the vpcalib worker set-up; XLA_FLAGS=%r VPCALIB_JAX_CACHE=%r hold only "
+                "if they were set when the worker started", os.environ.get("XLA_FLAGS"),
+                os.environ.get("VPCALIB_JAX_CACHE"))
         for k, v in SINGLE_THREAD_ENV.items():
             os.environ.setdefault(k, v)
         if self.jax_cache is not None:
             os.environ["VPCALIB_JAX_CACHE"] = jax_cache_for_cpu(self.jax_cache)
+        nthreads = getattr(getattr(worker, "state", None), "nthreads", None) or getattr(worker, "nthreads", 1)
+        if nthreads and nthreads > 1:
+            logging.getLogger("vpcalib.study").warning(
+                "worker %s runs %d threads: start it with --nthreads 1 (one JAX task per process)",
+                getattr(worker, "name", "?"), nthreads)
         if self.pin and hasattr(os, "sched_setaffinity"):
             cores = sorted(os.sched_getaffinity(0))
             try:
@@ -125,8 +139,14 @@ class JaxWorkerSetup(WorkerPlugin):
         pass
 
 
+#: Seconds to wait for a remote scheduler to answer, and for it to have a worker.
+CONNECT_TIMEOUT_S = 5.0
+WORKERS_TIMEOUT_S = 60.0
+
+
 def start_client(scheduler: str = "local", workers: int | None = None, *, jax_cache: str | None = None,
-                 pin: bool = True, memory_limit="auto"):
+                 pin: bool = True, memory_limit="auto", connect_timeout_s: float = CONNECT_TIMEOUT_S,
+                 workers_timeout_s: float = WORKERS_TIMEOUT_S):
     """A :class:`distributed.Client` for a study, and the cluster it started (None for a remote one).
 
     Parameters
@@ -138,6 +158,13 @@ def start_client(scheduler: str = "local", workers: int | None = None, *, jax_ca
         Local: the compile cache (default this process's); remote: a folder all
         workers see, one sub-folder per CPU type (default: each worker's own).
     pin : bool            bind each local worker to one core
+    connect_timeout_s, workers_timeout_s : float
+        Remote: how long the scheduler may take to answer, and to have one worker.
+
+    Raises
+    ------
+    InputError
+        A remote scheduler that does not answer, or has no worker, in time.
     """
     import dask
     from distributed import Client, LocalCluster
@@ -156,7 +183,20 @@ def start_client(scheduler: str = "local", workers: int | None = None, *, jax_ca
             client = Client(cluster)
     else:
         cluster = None
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=f"{connect_timeout_s}s")
+        except (OSError, TimeoutError) as e:
+            raise InputError(f"no Dask scheduler answered at {scheduler} within {connect_timeout_s:g} s "
+                             f"({type(e).__name__})", field="--scheduler",
+                             fix="start one (`dask scheduler`, docs/study.md) or check HOST:PORT") from None
+        try:
+            client.wait_for_workers(1, timeout=workers_timeout_s)
+        except (OSError, TimeoutError) as e:
+            client.close()
+            raise InputError(f"the scheduler at {scheduler} has no worker after {workers_timeout_s:g} s "
+                             f"({type(e).__name__})", field="--scheduler",
+                             fix="start workers: dask worker " + scheduler + " --nthreads 1") from None
+    # every worker, also one that joins later, runs it before its first task
     client.register_plugin(plugin, name=JaxWorkerSetup.name)
     return client, cluster
 
@@ -171,4 +211,5 @@ def dashboard_line(client) -> str:
 
 
 __all__ = ["SINGLE_THREAD_ENV", "available_cores", "cpu_type", "default_jax_cache", "jax_cache_for_cpu",
-           "worker_env", "JaxWorkerSetup", "start_client", "dashboard_line"]
+           "worker_env", "JaxWorkerSetup", "start_client", "dashboard_line", "CONNECT_TIMEOUT_S",
+           "WORKERS_TIMEOUT_S"]

@@ -19,6 +19,7 @@ Fault tolerance, in three layers:
 from __future__ import annotations
 
 import time
+import traceback
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ from typing import Callable
 
 from vpcalib.core.io import write_json
 from vpcalib.study.spec import Study
-from vpcalib.study.stages import StageResult, blocked, run_stage
+from vpcalib.study.stages import StageResult, blocked, record_error, run_stage
 from vpcalib.study.summary import build_summary
 
 SUMMARY_NAME = "study_summary.json"
@@ -52,9 +53,16 @@ class StudyRun:
         return sum(p["status"] == "finished" for p in self.summary.get("players", []))
 
 
-def _error_result(player, stage: str, exc: BaseException) -> StageResult:
-    return StageResult(player=player.name, stage=stage, status="failed",
-                       message=f"{type(exc).__name__}: {exc}".splitlines()[0][:500])
+def _error_result(out, player, stage: str, exc: BaseException) -> StageResult:
+    """A stage whose task raised (retries spent, or its worker died too often): recorded like a
+    stage that failed on its data, in the summary and in ``stamps/<stage>.error.json``."""
+    msg = (f"{type(exc).__name__}: {exc}".splitlines() or [type(exc).__name__])[0][:500]
+    tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__, limit=-3))
+    try:
+        record_error(out, player, stage, msg, tb)
+    except OSError:         # the message stays in the summary
+        pass
+    return StageResult(player=player.name, stage=stage, status="failed", message=msg)
 
 
 def run_study(study: Study, out_dir, client, *, on_update: Callable | None = None,
@@ -97,7 +105,7 @@ def run_study(study: Study, out_dir, client, *, on_update: Callable | None = Non
         try:
             res = fut.result()
         except Exception as e:      # retries spent, or the task's worker died too often
-            res = _error_result(player, stages[k], e)
+            res = _error_result(out, player, stages[k], e)
         record(res)
         fut.release()
         if res.status in ("ran", "up-to-date"):
@@ -128,7 +136,10 @@ def run_study_serial(study: Study, out_dir, *, on_update: Callable | None = None
             if prev is not None and prev.status not in ("ran", "up-to-date"):
                 res = blocked(player, stage, f"{prev.stage} failed")
             else:
-                res = run_stage(study, player, stage, out)
+                try:
+                    res = run_stage(study, player, stage, out)
+                except Exception as e:      # as run_study records a task that raised: the rest goes on
+                    res = _error_result(out, player, stage, e)
             run.results[(res.player, res.stage)] = res
             if on_update is not None:
                 on_update(res)

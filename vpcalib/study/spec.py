@@ -1,8 +1,8 @@
 """The study file: players, stages and their settings, checked before anything runs.
 
 A study file (``data_schema/study.schema.json``) lists players, each either a
-photo folder with its camera (and optional labels / annotations) or a ready
-``measurements.json``, the stages to run for every player, in pipeline order,
+photo folder (with optional camera, labels / annotations, as ``vpcalib
+measure``) or a ready ``measurements.json``, the stages to run for every player, in pipeline order,
 and per-stage settings. Relative paths are relative to the study file's
 folder. :func:`load_study` checks everything it can without computing: the
 schema, unknown stages, the stage chain, missing folders and files, duplicate
@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vpcalib.core.errors import InputError
+from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import read_json, validate
 
 #: The stages of a player, in pipeline order.
@@ -25,13 +26,17 @@ NEEDS = {"measure": None, "calibrate": "measure", "sample": "calibrate", "table"
 
 #: Settings of each stage and their defaults (see docs/study.md).
 DEFAULT_SETTINGS = {
-    "measure": {"chords": "builtin", "hand_length_mm": 185.0, "fit_segments": True, "detect": True,
-                "sigma_px": 1.0},
+    "measure": {"chords": "builtin", "hand_length_mm": DEFAULT_HAND_LENGTH_MM, "fit_segments": True,
+                "detect": True, "sigma_px": 1.0, "landmarks": "auto", "hand": "auto"},
     "calibrate": {"config": {}, "holdout": [], "seed": 0, "max_iter": None},
     "sample": {"steps": 600, "walkers": None, "warmup": 80, "move": "hmc", "seed": 0, "check_every": 100,
                "tau_factor": 50.0, "init_scale": 1.0, "summary_draws": 200},
     "table": {"chords": "builtin", "select": None, "draws": 32, "seed": 0},
 }
+
+#: ``vpcalib measure --landmarks`` choices (its LANDMARK_SOURCES; kept here so that checking a
+#: study file loads no JAX; tests/test_study.py asserts they agree).
+LANDMARK_SOURCES = ("auto", "detector", "markers", "annotations")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 
@@ -43,9 +48,10 @@ class PlayerSpec:
     Attributes
     ----------
     name : str                    folder name of the player's outputs
-    photos : str or None          photo folder (with ``camera``), or None
-    camera : str or None          camera.json of the photos
-    labels, annotations : str or None   optional inputs of ``vpcalib measure``
+    photos : str or None          photo folder, or None
+    camera : str or None          camera.json of the photos; None: as ``vpcalib measure`` without
+                                  ``--camera`` (EXIF focal length, else one fitted per photo)
+    labels, annotations, neck_file : str or None   optional inputs of ``vpcalib measure``
     measurements : str or None    a ready measurements.json (instead of photos)
     """
 
@@ -55,6 +61,7 @@ class PlayerSpec:
     labels: str | None = None
     annotations: str | None = None
     measurements: str | None = None
+    neck_file: str | None = None
 
 
 @dataclass(frozen=True)
@@ -108,6 +115,16 @@ def _settings(doc: dict, path: str) -> dict:
     if s["warmup"] and s["move"] != "hmc":
         raise InputError("a warm-up is for move 'hmc'", path=path, field="$.settings.sample.warmup",
                          fix="set warmup 0 or move 'hmc'")
+    m = out["measure"]
+    if m["landmarks"] not in LANDMARK_SOURCES:
+        raise InputError(f"unknown landmark source {m['landmarks']!r}", path=path, field="$.settings.measure.landmarks",
+                         fix=f"use {', '.join(LANDMARK_SOURCES)}")
+    if m["hand"] not in ("auto", "left", "right"):
+        raise InputError(f"unknown hand {m['hand']!r}", path=path, field="$.settings.measure.hand",
+                         fix="use 'auto', 'left' or 'right'")
+    if not (isinstance(m["sigma_px"], (int, float)) and m["sigma_px"] > 0):
+        raise InputError(f"sigma_px {m['sigma_px']!r}", path=path, field="$.settings.measure.sigma_px",
+                         fix="give a landmark noise > 0 px")
     if s["warmup"] and s["warmup"] < 12:
         raise InputError(f"warm-up of {s['warmup']} steps", path=path, field="$.settings.sample.warmup",
                          fix="give 0 (none) or >= 12 steps")
@@ -122,17 +139,23 @@ def _player(base: Path, k: int, p: dict, path: str) -> PlayerSpec:
                          fix="use letters, digits, '.', '_' or '-' (at most 64)")
     spec = PlayerSpec(name=name, photos=_resolve(base, p.get("photos")), camera=_resolve(base, p.get("camera")),
                       labels=_resolve(base, p.get("labels")), annotations=_resolve(base, p.get("annotations")),
-                      measurements=_resolve(base, p.get("measurements")))
+                      measurements=_resolve(base, p.get("measurements")), neck_file=_resolve(base, p.get("neck_file")))
     if (spec.photos is None) == (spec.measurements is None):
-        raise InputError("give either 'photos' (with 'camera') or 'measurements'", path=path, field=where)
+        raise InputError("give either 'photos' or 'measurements'", path=path, field=where)
+    if spec.measurements is not None:
+        extra = [k for k in ("camera", "labels", "annotations", "neck_file") if getattr(spec, k) is not None]
+        if extra:
+            raise InputError(f"{', '.join(extra)} belong(s) to a photo folder, not to 'measurements'", path=path,
+                             field=f"{where}.{extra[0]}", fix="drop it, or give 'photos' instead")
     if spec.photos is not None:
         if not Path(spec.photos).is_dir():
             raise InputError(f"photo folder {spec.photos} not found", path=path, field=f"{where}.photos",
                              fix="check the path (relative paths are relative to the study file)")
-        if spec.camera is None:
-            raise InputError("a photo folder needs its 'camera'", path=path, field=f"{where}.camera",
-                             fix="give the camera.json of `vpcalib camera`")
-    for key in ("camera", "labels", "annotations", "measurements"):
+        if spec.neck_file is not None and spec.camera is None:
+            # as `vpcalib measure --neck-file`: its poses hold for a known camera
+            raise InputError("a neck_file holds poses for a known camera", path=path, field=f"{where}.neck_file",
+                             fix="give the player's 'camera' too, or drop 'neck_file'")
+    for key in ("camera", "labels", "annotations", "neck_file", "measurements"):
         v = getattr(spec, key)
         if v is not None and not Path(v).is_file():
             raise InputError(f"{key} file {v} not found", path=path, field=f"{where}.{key}",

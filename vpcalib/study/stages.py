@@ -129,7 +129,7 @@ def stage_inputs(study: Study, player: PlayerSpec, stage: str, out_dir) -> dict:
     d = player_dir(out_dir, player)
     if stage == "measure":
         got = {"photos": player.photos, "camera": player.camera, "labels": player.labels,
-               "annotations": player.annotations}
+               "annotations": player.annotations, "neck_file": player.neck_file}
         return {k: v for k, v in got.items() if v is not None}
     if stage == "calibrate":
         return {"measurements": str(measurements_path(out_dir, player))}
@@ -190,18 +190,27 @@ def _write_stamp(d: Path, stage: str, in_hashes: dict, settings_sha: str, second
 
 # ------------------------------------------------------------------ the stages
 
-def do_measure(player: PlayerSpec, d: Path, s: dict) -> str:
-    """Photos -> measurements.json (as ``vpcalib measure``)."""
-    camera = read_camera(player.camera)
-    opts = MeasureOptions(chords=s["chords"], hand_length_mm=float(s["hand_length_mm"]),
+def measure_options(player: PlayerSpec, s: dict) -> MeasureOptions:
+    """The :class:`MeasureOptions` of ``vpcalib measure`` with the study's measure settings ``s``."""
+    return MeasureOptions(chords=s["chords"], hand_length_mm=float(s["hand_length_mm"]),
                           fit_segments=bool(s["fit_segments"]), annotations=player.annotations,
-                          labels=player.labels, detect=bool(s["detect"]), sigma_px=float(s["sigma_px"]))
-    doc = measure_folder(player.photos, camera, opts)
-    n_ok = sum(p["status"] != "failed" for p in doc["photos"])
+                          labels=player.labels, detect=bool(s["detect"]), sigma_px=float(s["sigma_px"]),
+                          landmarks=s["landmarks"], neck_file=player.neck_file, hand=s["hand"])
+
+
+def do_measure(player: PlayerSpec, d: Path, s: dict) -> str:
+    """Photos -> measurements.json (as ``vpcalib measure``; no camera: EXIF or fitted intrinsics)."""
+    camera = read_camera(player.camera) if player.camera else None
+    doc = measure_folder(player.photos, camera, measure_options(player, s))
+    failed = [p for p in doc["photos"] if p["status"] == "failed"]
+    n_ok = len(doc["photos"]) - len(failed)
     if not n_ok:
-        raise InputError("no photo could be fitted", path=player.photos, fix="check the photos and labels")
+        # as `vpcalib measure`: no measurements file of 0 photos
+        first = failed[0].get("message", "") if failed else "no photos"
+        raise InputError(f"none of the {len(doc['photos'])} photos could be measured (first: {first})",
+                         path=player.photos, fix="check the labels, the markers or annotations, and the camera")
     write_json(d / "measurements.json", doc, "measurements")
-    return f"{n_ok} of {len(doc['photos'])} photos fitted"
+    return f"{n_ok} of {len(doc['photos'])} photos measured"
 
 
 def do_calibrate(meas_path: Path, d: Path, s: dict) -> str:
@@ -332,10 +341,15 @@ def run_stage(study: Study, player: PlayerSpec, stage: str, out_dir) -> StageRes
     except (ValueError, RuntimeError) as e:
         # bad data: recorded, and the study goes on with the other players
         msg = e.one_line() if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
-        tb = traceback.format_exc(limit=-3)
-        write_json(d / STAMP_DIR / f"{stage}.error.json",
-                   {"stage": stage, "error": msg, "traceback": tb, "unix": time.time()}, None)
+        record_error(out_dir, player, stage, msg, traceback.format_exc(limit=-3))
         return StageResult(status="failed", seconds=time.perf_counter() - t0, message=msg, **base)
+
+
+def record_error(out_dir, player: PlayerSpec, stage: str, message: str, tb: str = "") -> Path:
+    """Write ``OUT/<player>/stamps/<stage>.error.json`` (message, traceback, time); return its path."""
+    p = player_dir(out_dir, player) / STAMP_DIR / f"{stage}.error.json"
+    write_json(p, {"stage": stage, "error": message, "traceback": tb, "unix": time.time()}, None)
+    return p
 
 
 def blocked(player: PlayerSpec, stage: str, why: str) -> StageResult:
@@ -343,6 +357,6 @@ def blocked(player: PlayerSpec, stage: str, why: str) -> StageResult:
     return StageResult(player=player.name, stage=stage, status="blocked", message=why)
 
 
-__all__ = ["OUTPUTS", "StageResult", "run_stage", "blocked", "player_dir", "measurements_path",
+__all__ = ["OUTPUTS", "StageResult", "run_stage", "measure_options", "record_error", "blocked", "player_dir", "measurements_path",
            "stage_inputs", "input_hashes", "is_up_to_date", "read_stamp", "sha256_file", "sha256_tree",
            "sha256_json"]
