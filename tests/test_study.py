@@ -487,20 +487,18 @@ def test_photo_player_equals_measure_alone_rerun_skips_changed_photo_reruns(phot
 
     res = photo_study["res"]
     assert {r.status for r in res.results.values()} == {"ran"}, res.results
-    assert len(res.results) == 3 * 3 and res.n_finished == 3
+    assert len(res.results) == 3 + 2 * 2 and res.n_finished == 3
     ph = photo_study["out"] / "ph"
     _assert_same_doc(read_json(photo_study["alone"], None), read_json(ph / "measurements.json", "measurements"))
 
     # the same inputs elsewhere (hashes are of content): a rerun skips every stage, touches no file
+    # (one after the other, in a process with the workers' flags: the compiled programs are cached)
     inp, out = tmp_path / "in", tmp_path / "out"
     shutil.copytree(photo_study["in"], inp)
     shutil.copytree(photo_study["out"], out)
-    study = load_study(inp / "study.json")
-    from vpcalib.study.run import run_study_serial
-
     before = _mtimes(out)
-    res2 = run_study_serial(study, out)
-    assert {r.status for r in res2.results.values()} == {"up-to-date"}
+    _serial_reference(inp / "study.json", out)
+    assert set(_statuses(out).values()) == {"up-to-date"}
     assert _mtimes(out) == before
 
     # one photo changed (a few pixels): only that player's measure runs again
@@ -508,13 +506,18 @@ def test_photo_player_equals_measure_alone_rerun_skips_changed_photo_reruns(phot
     img = cv2.imread(str(name))
     img[:8, :8] = 255 - img[:8, :8]
     cv2.imwrite(str(name), img)
-    res3 = run_study_serial(study, out)
-    st = {k: r.status for k, r in res3.results.items()}
+    _serial_reference(inp / "study.json", out)
+    st = _statuses(out)
     assert st[("ph", "measure")] == "ran", st
     assert all(v == "up-to-date" for (p, _), v in st.items() if p != "ph"), st
     after = _mtimes(out)
     assert after["ph/stamps/measure.json"] != before["ph/stamps/measure.json"]
     assert all(after[k] == before[k] for k in before if not k.startswith("ph/"))
+
+
+def _statuses(out: Path) -> dict:
+    s = read_json(out / "study_summary.json", "study_summary")
+    return {(p["name"], st["name"]): st["status"] for p in s["players"] for st in p["stages"]}
 
 
 def _start(args, env, log: Path):
@@ -610,3 +613,60 @@ def test_serial_run_records_an_unexpected_error_and_goes_on(tmp_path, monkeypatc
     assert "KeyError" in res.results[("a", "calibrate")].message
     err = json.loads((tmp_path / "out" / "a" / "stamps" / "calibrate.error.json").read_text())
     assert "no such thing" in err["error"] and "KeyError" in err["traceback"]
+
+
+REAL_PHOTOS = ("image102.jpg", "image105.jpg", "image108.jpg")
+
+
+@pytest.mark.slow
+def test_real_photos_without_camera_as_a_study_player(shared_dir, tmp_path):
+    # 3 real guitar photos (web photos: no camera, no EXIF focal length), measured as a study player
+    # without 'camera': intrinsics fitted per photo, as `vpcalib measure` without --camera
+    src = shared_dir / "data" / "real" / "guitar-photos"
+    if not src.is_dir():
+        pytest.skip("../shared/data/real/guitar-photos not present")
+    photos = tmp_path / "in" / "real"
+    photos.mkdir(parents=True)
+    labels = json.loads((src / "labels.json").read_text())
+    for name in REAL_PHOTOS:        # the photo and its marked frets/strings, read where they lie
+        for f in src.glob(Path(name).stem + "*"):
+            os.symlink(f, photos / f.name)
+    (photos / "labels.json").write_text(json.dumps({k: labels[k] for k in REAL_PHOTOS}))
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["measure"],
+           "players": [{"name": "real", "photos": "real"}]}
+    (tmp_path / "in" / "study.json").write_text(json.dumps(doc))
+    _serial_reference(tmp_path / "in" / "study.json", tmp_path / "out")
+    st = read_json(tmp_path / "out" / "study_summary.json", "study_summary")["players"][0]["stages"][0]
+    assert st["status"] == "ran", st
+    m = read_json(tmp_path / "out" / "real" / "measurements.json", "measurements")
+    assert [p["image"] for p in m["photos"]] == list(REAL_PHOTOS)
+    ok = [p for p in m["photos"] if p["status"] != "failed"]
+    assert ok, [p.get("message") for p in m["photos"]]
+    # no camera given: none claimed, each photo says where its focal length came from
+    assert m["camera"] is None and all(p["intrinsics"] in ("exif", "fitted") for p in ok), m["photos"]
+    s = read_json(tmp_path / "out" / "study_summary.json", "study_summary")
+    assert s["n_finished"] == 1
+
+
+def test_progress_table_updates_per_player_and_stage(tmp_path):
+    import io
+
+    from vpcalib.study.progress import ProgressTable
+    from vpcalib.study.stages import StageResult
+
+    (tmp_path / "m.json").write_text("{}")
+    (tmp_path / "ph").mkdir()
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["measure", "calibrate", "table"],
+           "players": [{"name": "a", "measurements": "m.json"}, {"name": "b", "photos": "ph"}]}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    buf = io.StringIO()
+    t = ProgressTable(load_study(tmp_path / "s.json"), stream=buf)
+    assert t.lines() == ["a: calibrate:waiting  table:waiting",
+                         "b: measure:waiting  calibrate:waiting  table:waiting"]
+    t.update(StageResult(player="b", stage="measure", status="ran"))
+    t.update(StageResult(player="a", stage="calibrate", status="failed"))
+    t.update(StageResult(player="a", stage="table", status="blocked"))
+    assert t.lines() == ["a: calibrate:FAILED  table:blocked", "b: measure:done  calibrate:waiting  table:waiting"]
+    t.close()
+    drawn = buf.getvalue()
+    assert "measure:done" in drawn and "calibrate:FAILED" in drawn and "2/2" in drawn and "1/3" in drawn
