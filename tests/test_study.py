@@ -643,7 +643,7 @@ def test_real_photos_without_camera_as_a_study_player(shared_dir, tmp_path):
     ok = [p for p in m["photos"] if p["status"] != "failed"]
     assert ok, [p.get("message") for p in m["photos"]]
     # no camera given: none claimed, each photo says where its focal length came from
-    assert m["camera"] is None and all(p["intrinsics"] in ("exif", "fitted") for p in ok), m["photos"]
+    assert m.get("camera") is None and all(p["intrinsics"] in ("exif", "fitted") for p in ok), m["photos"]
     s = read_json(tmp_path / "out" / "study_summary.json", "study_summary")
     assert s["n_finished"] == 1
 
