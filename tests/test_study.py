@@ -332,10 +332,19 @@ PHOTO_SETTINGS = {k: v for k, v in SETTINGS.items() if k != "sample"}
 
 def test_photo_player_camera_optional_and_checked(tmp_path):
     # a photo folder needs no camera (as `vpcalib measure`); what belongs to photos is refused elsewhere
-    from vpcalib.measure.folder import LANDMARK_SOURCES
+    from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
+    from vpcalib.measure.folder import LANDMARK_SOURCES, MeasureOptions
+    from vpcalib.study.spec import DEFAULT_SETTINGS
     from vpcalib.study.spec import LANDMARK_SOURCES as STUDY_SOURCES
 
+    # the spec's literals are the command's defaults
     assert STUDY_SOURCES == LANDMARK_SOURCES
+    m, o = DEFAULT_SETTINGS["measure"], MeasureOptions()
+    assert m["hand_length_mm"] == DEFAULT_HAND_LENGTH_MM == o.hand_length_mm
+    assert (m["landmarks"], m["hand"], m["sigma_px"], m["chords"]) == (o.landmarks, o.hand, o.sigma_px, o.chords)
+    r = subprocess.run([sys.executable, "-c", "import sys, vpcalib.study.spec; print('jax' in sys.modules)"],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=60)
+    assert r.stdout.strip() == "False", r.stdout + r.stderr       # checking a study file loads no JAX
     (tmp_path / "ph").mkdir()
     (tmp_path / "m.json").write_text("{}")
     (tmp_path / "cam.json").write_text("{}")

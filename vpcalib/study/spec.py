@@ -2,8 +2,8 @@
 
 A study file (``data_schema/study.schema.json``) lists players, each either a
 photo folder (with optional camera, labels / annotations, as ``vpcalib
-measure``) or a ready ``measurements.json``, the stages to run for every player, in pipeline order,
-and per-stage settings. Relative paths are relative to the study file's
+measure``) or a ready ``measurements.json``, the stages to run for every
+player, in pipeline order, and per-stage settings. Relative paths are relative to the study file's
 folder. :func:`load_study` checks everything it can without computing: the
 schema, unknown stages, the stage chain, missing folders and files, duplicate
 player names. An error is one :class:`~vpcalib.core.errors.InputError` raised
@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vpcalib.core.errors import InputError
-from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import read_json, validate
 
 #: The stages of a player, in pipeline order.
@@ -24,9 +23,10 @@ STAGES = ("measure", "calibrate", "sample", "table")
 #: The stage each stage reads the output of.
 NEEDS = {"measure": None, "calibrate": "measure", "sample": "calibrate", "table": "calibrate"}
 
-#: Settings of each stage and their defaults (see docs/study.md).
+#: Settings of each stage and their defaults (see docs/study.md); literals, so that checking a study
+#: file loads no JAX (tests/test_study.py asserts they are the commands' defaults).
 DEFAULT_SETTINGS = {
-    "measure": {"chords": "builtin", "hand_length_mm": DEFAULT_HAND_LENGTH_MM, "fit_segments": True,
+    "measure": {"chords": "builtin", "hand_length_mm": 185.0, "fit_segments": True,
                 "detect": True, "sigma_px": 1.0, "landmarks": "auto", "hand": "auto"},
     "calibrate": {"config": {}, "holdout": [], "seed": 0, "max_iter": None},
     "sample": {"steps": 600, "walkers": None, "warmup": 80, "move": "hmc", "seed": 0, "check_every": 100,
@@ -34,8 +34,7 @@ DEFAULT_SETTINGS = {
     "table": {"chords": "builtin", "select": None, "draws": 32, "seed": 0},
 }
 
-#: ``vpcalib measure --landmarks`` choices (its LANDMARK_SOURCES; kept here so that checking a
-#: study file loads no JAX; tests/test_study.py asserts they agree).
+#: ``vpcalib measure --landmarks`` choices (its LANDMARK_SOURCES, as a literal: see above).
 LANDMARK_SOURCES = ("auto", "detector", "markers", "annotations")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -117,8 +116,8 @@ def _settings(doc: dict, path: str) -> dict:
                          fix="set warmup 0 or move 'hmc'")
     m = out["measure"]
     if m["landmarks"] not in LANDMARK_SOURCES:
-        raise InputError(f"unknown landmark source {m['landmarks']!r}", path=path, field="$.settings.measure.landmarks",
-                         fix=f"use {', '.join(LANDMARK_SOURCES)}")
+        raise InputError(f"unknown landmark source {m['landmarks']!r}", path=path,
+                         field="$.settings.measure.landmarks", fix=f"use {', '.join(LANDMARK_SOURCES)}")
     if m["hand"] not in ("auto", "left", "right"):
         raise InputError(f"unknown hand {m['hand']!r}", path=path, field="$.settings.measure.hand",
                          fix="use 'auto', 'left' or 'right'")
@@ -139,7 +138,8 @@ def _player(base: Path, k: int, p: dict, path: str) -> PlayerSpec:
                          fix="use letters, digits, '.', '_' or '-' (at most 64)")
     spec = PlayerSpec(name=name, photos=_resolve(base, p.get("photos")), camera=_resolve(base, p.get("camera")),
                       labels=_resolve(base, p.get("labels")), annotations=_resolve(base, p.get("annotations")),
-                      measurements=_resolve(base, p.get("measurements")), neck_file=_resolve(base, p.get("neck_file")))
+                      measurements=_resolve(base, p.get("measurements")),
+                      neck_file=_resolve(base, p.get("neck_file")))
     if (spec.photos is None) == (spec.measurements is None):
         raise InputError("give either 'photos' or 'measurements'", path=path, field=where)
     if spec.measurements is not None:
