@@ -104,11 +104,15 @@ def serial(study: Path, warm: Path, out: Path) -> float:
 
     code = ("import sys, time; from vpcalib.study.spec import load_study; from vpcalib.study.run import "
             "run_study_serial as r; r(load_study(sys.argv[1]), sys.argv[3]); t = time.perf_counter(); "
-            "r(load_study(sys.argv[2]), sys.argv[4]); print(time.perf_counter() - t)")
+            "res = r(load_study(sys.argv[2]), sys.argv[4]); dt = time.perf_counter() - t; "
+            "print([k for k, v in res.results.items() if v.status not in ('ran', 'up-to-date')]); print(dt)")
     env = dict(os.environ, PYTHONPATH=str(ROOT), **worker_env())
     p = subprocess.run([sys.executable, "-c", code, str(warm), str(study), str(out / "warm"), str(out / "run")],
                        check=True, env=env, capture_output=True, text=True)
-    return float(p.stdout.strip().splitlines()[-1])
+    failed, dt = p.stdout.strip().splitlines()[-2:]
+    if failed != "[]":
+        print(f"  not finished (serial): {failed}", flush=True)
+    return float(dt)
 
 
 def cluster(study: Path, warm: Path, out: Path, workers: int) -> tuple[float, dict]:
