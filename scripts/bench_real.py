@@ -25,29 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from vpcalib import measure as F
 from vpcalib.core.hand import hand_from_length
-from vpcalib.measure import fit as F
-from vpcalib.photos.detector import FINGER_TIPS, MediaPipeDetector, default_detectors, detect_fretting_hand
+from vpcalib.measure.tip_agreement import tip_agreement
+from vpcalib.photos.camera_model import CameraModel
+from vpcalib.photos.detector import FINGER_TIPS, MediaPipeDetector, detect_fretting_hand, detect_over_box
 from vpcalib.photos.landmarks import read_coco
 from vpcalib.photos.neck_csv import read_xy_csv
-
-
-def half_fret_px(tip, frets) -> float:
-    """Half the spacing of the two fret wires nearest ``tip`` (px), on the 6th-string edge."""
-    f = frets[np.all(np.isfinite(frets), axis=1)]
-    d = np.linalg.norm(f - tip, axis=1)
-    k = int(np.argmin(d))
-    nb = [j for j in (k - 1, k + 1) if 0 <= j < len(f)]
-    gaps = [np.linalg.norm(f[j] - f[k]) for j in nb]
-    gaps = [g for g in gaps if g > 1.0]          # repeated points in the annotation
-    return 0.5 * float(min(gaps)) if gaps else np.nan
-
-
-def _iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
 def hand_photos(root: Path, det, verbose: bool):
@@ -67,16 +51,11 @@ def hand_photos(root: Path, det, verbose: bool):
             box = (x, y, x + w, y + h)
             # the cascade on the original, in order: the first detector with a hand over the
             # annotated box (two Panoptic crops show both hands; one is annotated)
-            over = []
-            for dd in default_detectors():
-                over = [c for c in dd.detect(img) if _iou(c.box_px, box) > 0.3]
-                if over:
-                    break
-            if not over:
+            d = detect_over_box(img, box)
+            if d is None:
                 print(f"  {sub.name}/{name}: no hand over the annotated box")
                 errs.append(np.inf)
                 continue
-            d = max(over, key=lambda c: _iou(c.box_px, box))
             vis = lm.weight > 0
             e = np.linalg.norm(d.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
             diag = float(np.hypot(w, h))
@@ -94,13 +73,29 @@ def hand_photos(root: Path, det, verbose: bool):
           f"max {np.max(errs):.1f} %; handedness right {sum(hand_ok)}/{len(hand_ok)}")
 
 
-def guitar_photos(root: Path, det, verbose: bool):
+def _number(p: Path) -> int:
+    return int("".join(c for c in p.stem if c.isdigit()) or 0)
+
+
+def _shares(within: dict) -> str:
+    """'even x %, odd y %, all z % (n tips)' of per-photo lists of booleans keyed by photo number."""
+    ev = [w for n, ws in within.items() if n % 2 == 0 for w in ws]
+    od = [w for n, ws in within.items() if n % 2 for w in ws]
+    al = ev + od
+    return (f"even {100 * np.mean(ev):.0f} %, odd {100 * np.mean(od):.0f} %, all {100 * np.mean(al):.0f} % "
+            f"of {len(al)} annotated tips")
+
+
+def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     import cv2
 
-    paths = sorted(root.glob("*.jpg"), key=lambda p: int("".join(c for c in p.stem if c.isdigit()) or 0))
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+
+    paths = sorted(root.glob("*.jpg"), key=_number)
     first = found = two = 0
-    tip_px, tip_pct, tip_half, ms, hands = [], [], [], [], {"left": 0, "right": 0}
+    tip_px, tip_pct, ms, ms0, hands = [], [], [], [], {"left": 0, "right": 0}
     fit_ms, hand0 = [], hand_from_length()
+    within = {"first pass + retries": {}, "+ upright second pass": {}}
     opts = F.FitOptions(sigma_px=4.0, robust_scale_px=10.0, warmup_scale_px=32.0)
     for p in paths:
         img = cv2.imread(str(p))
@@ -109,10 +104,16 @@ def guitar_photos(root: Path, det, verbose: bool):
         first += bool(d0)
         two += len(d0) >= 2
         t1 = time.perf_counter()
+        dr = detect_fretting_hand(img, refine=False)
+        t2 = time.perf_counter()
         d = detect_fretting_hand(img)
-        ms.append(1e3 * (time.perf_counter() - t1))
+        ms0.append(1e3 * (t2 - t1))
+        ms.append(1e3 * (time.perf_counter() - t2))
         tips = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
         frets = read_xy_csv(p.with_name(p.stem + "_frets.csv"))
+        for key, dd in zip(within, (dr, d)):
+            ag = tip_agreement(None if dd is None else dd.landmarks.xy_px[list(FINGER_TIPS)], tips, frets)
+            within[key][_number(p)] = list(ag.within)
         if d is None:
             if verbose:
                 print(f"  {p.name}: no hand")
@@ -120,26 +121,18 @@ def guitar_photos(root: Path, det, verbose: bool):
         found += 1
         hands[d.handedness] += 1
         h, w = img.shape[:2]
-        cam = F.CameraModel.from_arrays(np.array([[max(w, h), 0, (w - 1) / 2], [0, max(w, h), (h - 1) / 2],
+        cam = CameraModel.from_arrays(np.array([[max(w, h), 0, (w - 1) / 2], [0, max(w, h), (h - 1) / 2],
                                                   [0, 0, 1.0]]))
         lm = d.landmarks.clipped_to((w, h))
-        t2 = time.perf_counter()
+        t3 = time.perf_counter()
         F.fit_many([F.PhotoInput(lm.xy_px, lm.weight)], hand0, cam, opts)
-        fit_ms.append(1e3 * (time.perf_counter() - t2))
-        got = d.landmarks.xy_px[list(FINGER_TIPS)]
-        line = []
-        for k in range(4):
-            if not np.all(np.isfinite(tips[k])):
-                continue
-            e = float(np.linalg.norm(got[k] - tips[k]))
-            tip_px.append(e)
-            tip_pct.append(100 * e / d.diagonal_px)
-            half = half_fret_px(tips[k], frets)
-            tip_half.append(e <= half if np.isfinite(half) else False)
-            line.append(f"{e:.0f}")
+        fit_ms.append(1e3 * (time.perf_counter() - t3))
+        ag = tip_agreement(d.landmarks.xy_px[list(FINGER_TIPS)], tips, frets)
+        tip_px += list(ag.error_px)
+        tip_pct += list(100 * ag.error_px / d.diagonal_px)
         if verbose:
             print(f"  {p.name}: {d.handedness} via {d.variant} ({1e3 * (t1 - t0):.0f} ms first pass), "
-                  f"tip errors px {' '.join(line)}")
+                  f"tip errors px {' '.join(f'{e:.0f}' for e in ag.error_px)}")
     n = len(paths)
     tip_px, tip_pct = np.array(tip_px), np.array(tip_pct)
     print(f"guitar-photos ({n}):")
@@ -147,21 +140,41 @@ def guitar_photos(root: Path, det, verbose: bool):
           f"(two hands in {two})")
     print(f"  detect_fretting_hand (with retries) finds one in {found}/{n} = {100 * found / n:.0f} % "
           f"({hands['left']} left, {hands['right']} right hands)")
-    print(f"  fingertips vs imageN_fingers.csv ({len(tip_px)} annotated tips on found hands): median "
-          f"{np.median(tip_px):.1f} px = {np.median(tip_pct):.1f} % of the hand box diagonal; "
-          f"within half a fret spacing {100 * np.mean(tip_half):.0f} %")
-    print(f"  ms a photo (detect_fretting_hand, after start-up): median {np.median(ms):.0f}, "
-          f"mean {np.mean(ms):.0f}, max {np.max(ms):.0f}")
+    print(f"  detected fingertips vs imageN_fingers.csv ({len(tip_px)} annotated tips on found hands): median "
+          f"{np.median(tip_px):.1f} px = {np.median(tip_pct):.1f} % of the hand box diagonal")
+    for key, wd in within.items():
+        print(f"  detected tips within half a fret spacing, {key}: {_shares(wd)} (a photo without a hand: "
+              f"its tips miss)")
+    print(f"  ms a photo (detect_fretting_hand, after start-up): without the second pass median "
+          f"{np.median(ms0):.0f}; with it median {np.median(ms):.0f}, mean {np.mean(ms):.0f}, max {np.max(ms):.0f}")
     fit_ms = np.array(fit_ms[1:])                   # the first call compiles
-    print(f"  ms a photo, fit of the detected landmarks (after the first, compiling, call): median "
-          f"{np.median(fit_ms):.0f}, max {np.max(fit_ms):.0f}; detection + fit, median "
+    print(f"  ms a photo, fit of the detected landmarks, one photo a call (after the first, compiling, "
+          f"call): median {np.median(fit_ms):.0f}, max {np.max(fit_ms):.0f}; detection + fit, median "
           f"{np.median(ms) + np.median(fit_ms):.0f}")
+    # End to end, as a user runs it: `vpcalib measure DIR --landmarks detector` (neck from the
+    # marked frets and strings, focal length fitted), its FITTED (reprojected) fingertips.
+    t0 = time.perf_counter()
+    doc = measure_folder(root, None, MeasureOptions(landmarks="detector", sigma_px=sigma_px))
+    wall = time.perf_counter() - t0
+    by = {ph["image"]: ph for ph in doc["photos"]}
+    fitted, st = {}, {}
+    for p in paths:
+        ph = by.get(p.name, {})
+        st[ph.get("status", "missing")] = st.get(ph.get("status", "missing"), 0) + 1
+        xy = np.array(ph["landmarks_px"])[list(FINGER_TIPS)] if "landmarks_px" in ph else None
+        fitted[_number(p)] = list(tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
+                                                read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
+    print(f"  vpcalib measure --landmarks detector --sigma-px {sigma_px:g}: {st}; {wall:.1f} s wall "
+          f"({1e3 * wall / n:.0f} ms a photo, compilation included; fit {doc['timing']['fit_ms_per_photo']:.0f} "
+          f"ms a fitted photo)")
+    print(f"  FITTED fingertips within half a fret spacing (goal >= 90 %): {_shares(fitted)}")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[2] / "shared"))
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--sigma-px", type=float, default=4.0, help="measure's --sigma-px for the end-to-end fit")
     args = ap.parse_args()
     real = Path(args.shared) / "data" / "real"
     det = MediaPipeDetector()
@@ -171,7 +184,7 @@ def main() -> int:
     det.detect(np.zeros((64, 64, 3), np.uint8))
     print(f"start-up (model load + first call): {time.perf_counter() - t0:.2f} s; cv2 {cv2.__version__}")
     hand_photos(real / "hand-photos", det, args.verbose)
-    guitar_photos(real / "guitar-photos", det, args.verbose)
+    guitar_photos(real / "guitar-photos", det, args.verbose, args.sigma_px)
     return 0
 
 

@@ -9,19 +9,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vpcalib.measure.tip_agreement import half_fret_px, tip_agreement
 from vpcalib.photos.detector import (
     FINGER_TIPS,
     Detection,
     HandDetector,
     MediaPipeDetector,
+    box_iou,
     choose_fretting_hand,
     crop_variant,
-    default_detectors,
     detect_fretting_hand,
+    detect_over_box,
     first_variant,
     make_detection,
     retry_variants,
     rotation_variant,
+    upright_crop_variant,
 )
 from vpcalib.photos.neck_csv import read_xy_csv
 
@@ -30,21 +33,18 @@ def _real(shared_dir) -> Path:
     return shared_dir / "data" / "real"
 
 
-def _half_fret_px(tip, frets) -> float:
-    f = frets[np.all(np.isfinite(frets), axis=1)]
-    k = int(np.argmin(np.linalg.norm(f - tip, axis=1)))
-    gaps = [np.linalg.norm(f[j] - f[k]) for j in (k - 1, k + 1) if 0 <= j < len(f)]
-    gaps = [g for g in gaps if g > 1.0]          # some annotations repeat a point
-    return 0.5 * float(min(gaps)) if gaps else np.nan
-
-
 # ------------------------------------------------------------------ real hands, 21 annotated points
 
-def _iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+def test_box_iou_and_half_fret():
+    assert box_iou((0, 0, 2, 2), (1, 1, 3, 3)) == pytest.approx(1 / 7)
+    assert box_iou((0, 0, 1, 1), (2, 2, 3, 3)) == 0.0
+    frets = np.array([[0.0, 0], [40, 0], [40.5, 0], [76, 0], [np.nan, np.nan]])
+    assert half_fret_px([2.0, 5.0], frets) == pytest.approx(20.0)
+    assert half_fret_px([41.0, 0.0], frets) == pytest.approx(17.75)   # the repeated mark is skipped
+    assert np.isnan(half_fret_px([0.0, 0.0], frets[:1]))
+    ag = tip_agreement([[1.0, 0], [50, 0], [0, 0], [0, 0]], [[0.0, 0], [70, 0], [np.nan, np.nan], [1, 1]], frets)
+    assert list(ag.finger) == [0, 1, 3] and list(ag.within) == [True, False, True]
+    assert not tip_agreement(None, [[0.0, 0]] * 4, frets).within.any()
 
 
 def test_hand_photos_landmark_error_and_handedness(shared_dir):
@@ -69,13 +69,8 @@ def test_hand_photos_landmark_error_and_handedness(shared_dir):
             box = (x, y, x + w, y + h)
             # the cascade on the original, in its order: the first detector that sees a hand
             # over the annotated box
-            over = []
-            for det in default_detectors():
-                over = [d for d in det.detect(img) if _iou(d.box_px, box) > 0.3]
-                if over:
-                    break
-            assert over, f"{sub}/{name}: no detected hand over the annotated box"
-            d = max(over, key=lambda d: _iou(d.box_px, box))
+            d = detect_over_box(img, box)
+            assert d is not None, f"{sub}/{name}: no detected hand over the annotated box"
             vis = lm.weight > 0
             err = np.linalg.norm(d.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
             pct[f"{sub}/{name}"] = 100 * float(np.mean(err)) / float(np.hypot(w, h))
@@ -121,15 +116,28 @@ def test_guitar_photos_fretting_hand_found(shared_dir):
         assert d.landmarks.source == "detector:mediapipe"
         tips = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
         frets = read_xy_csv(p.with_name(p.stem + "_frets.csv"))
-        for k, lm in enumerate(FINGER_TIPS):
-            if np.all(np.isfinite(tips[k])):
-                e = float(np.linalg.norm(d.landmarks.xy_px[lm] - tips[k]))
-                within.append(e <= _half_fret_px(tips[k], frets))
+        within += list(tip_agreement(d.landmarks.xy_px[list(FINGER_TIPS)], tips, frets).within)
     print(f"first pass {n_first}/60, with retries {n_found}/60; tips within half a fret "
           f"{100 * np.mean(within):.0f} % of {len(within)}; ms a photo median {np.median(ms):.0f}")
     assert n_first < n_found                       # the retries add photos
     assert n_found >= 0.85 * 60
     assert np.mean(within) >= 0.75
+
+
+def test_upright_crop_turns_the_hand_up():
+    """The second pass's crop: wrist straight below the middle knuckle, the hand centred."""
+    rng = np.random.default_rng(4)
+    for ang in (0.0, 1.0, 2.5, -2.0):
+        xy = rng.uniform(200, 400, (21, 2))
+        xy[0] = (300, 300)
+        xy[9] = (300 + 80 * np.cos(ang), 300 + 80 * np.sin(ang))
+        v = upright_crop_variant(xy, margin=2.0, out_px=256)
+        q = v.forward(xy)
+        d = q[9] - q[0]
+        assert abs(d[0]) < 1e-9 and d[1] < 0                      # knuckle straight above the wrist
+        assert np.allclose(0.5 * (q.min(0) + q.max(0)), 127.5)    # centred
+        assert np.ptp(q, axis=0).max() == pytest.approx(128.0)    # half the side: margin 2
+        assert np.allclose(v.back(q), xy)
 
 
 def test_blank_noise_and_board_images_have_no_hand():

@@ -212,3 +212,49 @@ def test_real_hand_photos(shared_dir):
           f"{n_failed} failed")
     assert len(pct) >= 6
     assert np.median(pct) <= REAL_MEDIAN_PCT
+
+
+def test_hand_proportions_without_a_neck():
+    """Issue 17: no neck, 2D landmarks only. A hand 10 % bigger than the start and with its own
+    finger proportions: the proportions (per-finger factors) are recovered, the size cannot be
+    and is flagged as assumed (the start's length kept), and the angles stay right (a scaled hand
+    at a scaled distance projects the same)."""
+    from vpcalib.core._jax import jnp
+    from vpcalib.measure import PhotoInput, fit_player
+    from vpcalib.measure.residuals import scaled_hand
+    from vpcalib.photos.camera_model import CameraModel
+
+    hand0 = hand_from_length()
+    factors = np.array([1.0, 1.07, 0.94, 1.05, 0.93])           # thumb..little, vs the start
+    true = scaled_hand(hand0, jnp.asarray(np.log(np.r_[1.10, factors])))
+    rng = np.random.default_rng(8)
+    inputs, a_true = [], []
+    for k in range(8):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), 480 + 25 * k, *rng.normal(0, 0.3, 3)])
+        lm = np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), true))
+        px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
+        inputs.append(PhotoInput(px + rng.normal(0, 1.0, px.shape), np.ones(21)))
+        a_true.append(a)
+    pf = fit_player(inputs, hand0, CameraModel.from_arrays(K))
+    assert pf.scale_source == "assumed" and pf.n_hand_photos == 8
+    assert "assumed, not measured" in pf.message
+    assert abs(float(pf.hand_fit.log_scale)) < 1e-3                 # the size: kept, not invented
+    got = np.exp(np.asarray(pf.hand_fit.log_finger))
+    got_rel = got / got[2]                                          # proportions: relative to the middle
+    print("finger factors fitted", np.round(got, 3), "true", factors / 1.0)
+    # tolerance: 3 % on each finger's length relative to the middle finger's (the scale is pinned,
+    # so the absolute factors absorb the unobservable 10 % together with the palm)
+    assert np.all(np.abs(got_rel / (factors / factors[2]) - 1) < 0.03), got_rel
+    span = np.degrees(np.asarray(hand0.rom_rad[..., 1] - hand0.rom_rad[..., 0]))
+
+    def rms_deg(fits):
+        err = np.stack([(np.asarray(f.a) - a) * span for f, a in zip(fits, a_true)])
+        return float(np.sqrt(np.mean(err ** 2)))
+
+    from vpcalib.measure import fit_many
+    cam = CameraModel.from_arrays(K)
+    rms_fit, rms_start, rms_true = rms_deg(pf.fits), rms_deg(fit_many(inputs, hand0, cam)), rms_deg(
+        fit_many(inputs, true, cam))
+    print(f"angle RMS {rms_fit:.2f} deg (start hand kept: {rms_start:.2f}, true hand: {rms_true:.2f})")
+    assert rms_fit < rms_start

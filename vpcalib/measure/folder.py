@@ -509,7 +509,10 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
     hf = pf.hand_fit
     hand_fit = {"fitted": hf is not None, "message": pf.message,
-                "start_hand_length_mm": float(options.hand_length_mm)}
+                "start_hand_length_mm": float(options.hand_length_mm),
+                # "neck": the size measured from pressed tips on a known neck; "assumed": the
+                # --hand-length-mm kept (2D landmarks alone show proportions, not size)
+                "scale_source": pf.scale_source, "n_photos": int(pf.n_hand_photos)}
     if hf is not None:
         hand_fit.update({"scale": float(np.exp(hf.log_scale)),
                          "finger_factors": [float(v) for v in np.exp(hf.log_finger)],
@@ -760,7 +763,10 @@ def format_summary(doc: dict, out_path) -> str:
         rms = np.array([p["reproj_rms_px"] for p in ok])
         lines.append(f"  reprojection RMS median {np.median(rms):.2f} px, max {np.max(rms):.2f} px")
     hf = doc.get("hand_fit", {})
-    if hf.get("fitted"):
+    if hf.get("fitted") and hf.get("scale_source") == "assumed":
+        lines.append(f"  hand: finger proportions fitted on {hf.get('n_photos', 0)} photo(s); size ASSUMED "
+                     f"{hf['hand_length_mm']:.1f} mm (--hand-length-mm), not measured: no neck contact")
+    elif hf.get("fitted"):
         lines.append(f"  hand: scale {hf['scale']:.3f} of {hf['start_hand_length_mm']:g} mm "
                      f"(hand length {hf['hand_length_mm']:.1f} mm)")
     elif hf.get("message"):

@@ -5,6 +5,12 @@ pressed fingertips touching the string plane give the scale. :func:`fit_hand`
 fits ``h = (log s, log f_0..f_4)`` (global scale of the hand and a factor per
 finger on its three segments) jointly with every photo's pose, by LM on the
 block-arrow normal equations (Schur complement onto ``h``).
+
+Without a neck (or without a pressing finger) the scale is not observable
+from 2D landmarks, the proportions are: ``scale_weight`` > 0 pins ``log s``
+to its start (the hand length the user gives, *assumed*), while the finger
+factors are still fitted from the landmarks alone, regularised towards the
+Buryanov-Kotiuk proportions of the starting hand by their prior.
 """
 from __future__ import annotations
 
@@ -53,8 +59,13 @@ class HandFit:
     converged: jax.Array
 
 
-def _hand_prior(h, opts: FitOptions):
-    return h[1:] / opts.finger_factor_sigma
+#: ``scale_weight`` that pins the global scale (log s off by 1e-4 costs 1): no neck contact.
+PIN_SCALE = 1e4
+
+
+def _hand_prior(h, opts: FitOptions, scale_weight=0.0):
+    # the finger factors' prior (towards the starting hand's proportions), and the optional pin of log s
+    return jnp.concatenate([jnp.reshape(scale_weight * h[0], (1,)), h[1:] / opts.finger_factor_sigma])
 
 
 def _lin_joint(y, h, hand0, obs, camera, opts):
@@ -74,7 +85,7 @@ def _lin_joint(y, h, hand0, obs, camera, opts):
 
 @partial(jax.jit, static_argnames=("opts",))
 def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraModel,
-             opts: FitOptions = FitOptions(), h0=None) -> HandFit:
+             opts: FitOptions = FitOptions(), h0=None, scale_weight=0.0) -> HandFit:
     """Fit the segment lengths jointly with every photo's angles and palm pose.
 
     Parameters
@@ -91,6 +102,10 @@ def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraMo
     opts : FitOptions
     h0 : (6,) array, optional
         Starting (log scale, log finger factors); default zeros.
+    scale_weight : float
+        Weight of a prior pinning log s to ``h0[0]`` (data, not a shape: no recompile);
+        :data:`PIN_SCALE` where nothing gives the scale (no pressed fingertip on a known
+        neck), 0 (default) where the contacts do.
 
     Returns
     -------
@@ -98,17 +113,21 @@ def fit_hand(y0: jax.Array, obs: PhotoObs, hand0: HandGeometry, camera: CameraMo
     """
     lo, hi = box_bounds()
     h0 = jnp.zeros(N_HAND) if h0 is None else jnp.asarray(h0)
+    hs = h0[0]
+
+    def prior(h):
+        return _hand_prior(h - jnp.zeros(N_HAND).at[0].set(hs), opts, scale_weight)
 
     def total_cost(y, h):
         hand = scaled_hand(hand0, h)
         per = jax.vmap(lambda yy, o: _cost(yy, hand, o, camera, opts, True))(y, obs)
-        return jnp.sum(per) + jnp.sum(_hand_prior(h, opts) ** 2)
+        return jnp.sum(per) + jnp.sum(prior(h) ** 2)
 
     def body(state):
         y, h, c, lam, k, _ = state
         gy, gh, hyy, hyh, hhh = jax.vmap(lambda yy, o: _lin_joint(yy, h, hand0, o, camera, opts))(y, obs)
-        jp = jax.jacfwd(lambda hh: _hand_prior(hh, opts))(h)
-        gh_t = jnp.sum(gh, axis=0) + jp.T @ _hand_prior(h, opts)
+        jp = jax.jacfwd(prior)(h)
+        gh_t = jnp.sum(gh, axis=0) + jp.T @ prior(h)
         hhh_t = jnp.sum(hhh, axis=0) + jp.T @ jp
         # the kernel (vpcalib.core.lm): the damped step by blocks (Schur
         # complement on the 6 hand unknowns), the active set on the photos'

@@ -9,7 +9,7 @@ import numpy as np
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import bucket_size, pad_rows
 from vpcalib.core.hand import N_LANDMARKS, HandGeometry
-from vpcalib.measure.hand_fit import HandFit, fit_hand
+from vpcalib.measure.hand_fit import PIN_SCALE, HandFit, fit_hand
 from vpcalib.measure.inputs import PhotoInput, check_input, stack_obs
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.photo_fit import PhotoFit, camera_of, fit_many, inlier_rms_px
@@ -65,6 +65,13 @@ class PlayerFit:
         Why the segment lengths were not fitted, if they were not.
     chosen : list
         Per photo, the index of the alternative input used (-1: the input itself).
+    scale_source : str
+        Where the hand's absolute size comes from: ``"neck"`` (pressed fingertips on a
+        known neck), ``"assumed"`` (the starting hand's length, kept: 2D landmarks alone
+        cannot tell a big hand far away from a small one near; only the proportions
+        were fitted) or ``"given"`` (nothing fitted).
+    n_hand_photos : int
+        Photos the segment-length fit used.
     """
 
     hand: HandGeometry
@@ -72,6 +79,8 @@ class PlayerFit:
     hand_fit: HandFit | None
     message: str = ""
     chosen: list = None
+    scale_source: str = "given"
+    n_hand_photos: int = 0
 
 
 #: An alternative landmark set must lower the cost by this many c^2 (c the
@@ -154,7 +163,9 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
        replaces the input (``PlayerFit.chosen``);
     2. if ``fit_segments``, :func:`fit_hand` refines the hand on the photos
        whose neck is known and whose chord presses a string (their fingertips
-       on the string plane give the scale), jointly with their poses;
+       on the string plane give the scale), jointly with their poses; where
+       there is none, on all fitted photos with the scale pinned to ``hand0``'s
+       (``scale_source = "assumed"``: only the finger proportions are fitted);
     3. every photo is refitted with that hand (no contact term: fingertip
        positions, and so strings and frets, come from the image alone).
     """
@@ -166,10 +177,14 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
            if not isinstance(f, str) and p.neck_known and p.press is not None and np.sum(p.press) > 0]
     if not fit_segments:
         return PlayerFit(hand0, first, None, "segment lengths not fitted (given hand used)", chosen)
+    scale_weight, source = 0.0, "neck"
     if not use:
-        return PlayerFit(hand0, first, None,
-                         "segment lengths not fitted: no photo with a known neck and a pressing finger (a "
-                         "single view cannot tell a big hand far away from a small one near)", chosen)
+        # No contact gives the size: fit the proportions from the landmarks alone, the
+        # size pinned to the starting hand (assumed, and said so).
+        use = [k for k, f in enumerate(first) if not isinstance(f, str)]
+        scale_weight, source = PIN_SCALE, "assumed"
+        if not use:
+            return PlayerFit(hand0, first, None, "segment lengths not fitted: no photo fitted", chosen)
     # the joint fit has one camera: the photos in the first such photo's camera
     camera = camera_of(inputs[use[0]], camera)
     use = [k for k in use if _same_camera(camera_of(inputs[k], camera), camera)]
@@ -186,7 +201,7 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
         vis[n:] = 0.0
         prs[n:] = 0.0
         obs = replace(obs, visible=jnp.asarray(vis), press=jnp.asarray(prs))
-    hf = fit_hand(y0, obs, hand0, camera, opts)
+    hf = fit_hand(y0, obs, hand0, camera, opts, scale_weight=scale_weight)
     hf = jax.tree_util.tree_map(np.asarray, hf)
     hand = HandGeometry(segments_mm=jnp.asarray(hf.hand.segments_mm), bases_mm=jnp.asarray(hf.hand.bases_mm),
                         rom_rad=jnp.asarray(hf.hand.rom_rad))
@@ -197,4 +212,8 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     # No re-check (round 1 did it, and the warm start carries its outcome) and no
     # warm-up: every start is already an optimum for a hand within a few %.
     final = fit_many(inputs, hand, camera, opts, y_start=warm, recheck=False, warmup=False)
-    return PlayerFit(hand, final, hf, "", chosen)
+    msg = "" if source == "neck" else (
+        "hand size assumed, not measured: no photo with a known neck and a pressing finger (a single view "
+        "cannot tell a big hand far away from a small one near); the finger proportions were fitted from "
+        f"{n} photo(s), the size is the starting hand length")
+    return PlayerFit(hand, final, hf, msg, chosen, source, n)

@@ -41,6 +41,8 @@ _EXPORTS = {
     "choose_fretting_hand": "detector",
     "default_detectors": "detector",
     "detect_fretting_hand": "detector",
+    "detect_over_box": "detector",
+    "refine_detection": "detector",
     "AnnotationSet": "landmarks",
     "DetectorOptions": "landmarks",
     "Landmarks2D": "landmarks",

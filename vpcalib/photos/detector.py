@@ -66,6 +66,15 @@ UPSCALE_TO_PX = 1280
 #: down to :data:`UPSCALE_TO_PX` (the models see 192-224 px inputs; colour
 #: conversion and resizing of a 12-Mpx photo alone cost ~0.3 s).
 DOWNSCALE_ABOVE_PX = 1600
+#: The second pass (:func:`refine_detection`) runs on a square crop around the
+#: first hand, turned upright (wrist below the middle finger's knuckle), this
+#: many times the hand's extent a side, scaled to :data:`REFINE_PX`. Chosen on
+#: the even-numbered real guitar photos among 1.5, 2.0, 2.5 and 3.0 (the palm
+#: detector needs context around the hand: at 1.5 it finds the hand in 24 of
+#: 55 crops, at 2.0 in 44); scripts/bench_real.py reports odd and all.
+REFINE_MARGIN = 2.0
+#: Side of the second pass's crop, px (chosen with :data:`REFINE_MARGIN` among 192-512).
+REFINE_PX = 256
 
 
 @dataclass(frozen=True)
@@ -312,6 +321,72 @@ def map_detection_back(det: Detection, variant: Variant) -> Detection:
     return Detection(lm, det.handedness, det.score, box, variant.name)
 
 
+def upright_crop_variant(xy_px, margin: float = REFINE_MARGIN, out_px: int = REFINE_PX) -> Variant:
+    """A square copy around the hand ``xy_px`` (21 points), turned so the wrist (0) lies straight
+    below the middle finger's knuckle (9), ``margin`` times the hand's extent a side, ``out_px`` px."""
+    xy = np.asarray(xy_px, float)
+    c = 0.5 * (xy.min(0) + xy.max(0))
+    v = xy[9] - xy[0]
+    th = -0.5 * np.pi - np.arctan2(v[1], v[0])      # turn wrist->knuckle onto -y (up on screen)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    q = (xy - c) @ rot.T
+    side = margin * max(float(np.ptp(q[:, 0])), float(np.ptp(q[:, 1])), 1.0)
+    a = (out_px / side) * rot
+    # centred on the turned hand's box
+    t = np.full(2, 0.5 * out_px - 0.5) - a @ c - (out_px / side) * 0.5 * (q.min(0) + q.max(0))
+    return Variant(f"upright x{out_px / side:.2f}", np.hstack([a, t[:, None]]), (int(out_px), int(out_px)))
+
+
+def refine_detection(image_bgr: np.ndarray, det: Detection, detector=None) -> Detection:
+    """A second pass on a tight, upright, upscaled crop around ``det`` (:func:`upright_crop_variant`).
+
+    Meant to let MediaPipe place the points on a hand that fills its input upright.
+    Measured on the 60 real guitar photos (scripts/bench_real.py): fingertips within
+    half a fret of the annotation 74 % -> 75 % only (a first trial on the even photos
+    gave 77 -> 83 %, within the spread of such trials), for ~2x the detection time; so
+    :func:`detect_fretting_hand` does not use it unless asked (``refine=True``).
+    Returns the crop's hand nearest to ``det`` mapped back (``variant`` gains
+    ``" + upright"``), or ``det`` itself where the crop shows no hand.
+    """
+    dets_in = default_detectors()[:2] if detector is None else (
+        tuple(detector) if isinstance(detector, (list, tuple)) else (detector,))
+    v = upright_crop_variant(det.landmarks.xy_px)
+    crop = v.apply(image_bgr)
+    c0 = det.landmarks.xy_px.mean(0)
+    for d in dets_in:
+        found = [map_detection_back(f, v) for f in d.detect(crop)]
+        if found:
+            best = min(found, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0)))
+            return replace(best, variant=f"{det.variant} + upright")
+    return det
+
+
+def box_iou(a, b) -> float:
+    """Intersection over union of two boxes ``(x0, y0, x1, y1)`` px."""
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def detect_over_box(image_bgr: np.ndarray, box_px, detector=None, min_iou: float = 0.3) -> Detection | None:
+    """The hand over a known box (an annotated hand), or None.
+
+    The cascade (``detector``, default :func:`default_detectors`) on the image as it is, in order:
+    the first detector that returns a hand with IoU > ``min_iou`` against ``box_px =
+    (x0, y0, x1, y1)`` gives it, the best-overlapping one. For comparing points with an
+    annotation (a photo showing both hands has one annotated).
+    """
+    dets_in = default_detectors() if detector is None else (
+        tuple(detector) if isinstance(detector, (list, tuple)) else (detector,))
+    for d in dets_in:
+        over = [c for c in d.detect(image_bgr) if box_iou(c.box_px, box_px) > min_iou]
+        if over:
+            return max(over, key=lambda c: box_iou(c.box_px, box_px))
+    return None
+
+
 # --------------------------------------------------------------------------- the fretting hand
 
 def _inside(xy, box) -> np.ndarray:
@@ -365,7 +440,7 @@ def _label(detector) -> str:
 
 
 def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=None,
-                         hand: str | None = None, retries: bool = True) -> Detection | None:
+                         hand: str | None = None, retries: bool = True, refine: bool = False) -> Detection | None:
     """The fretting hand of a guitar photo, or None where no hand is found.
 
     Parameters
@@ -382,6 +457,11 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     retries : bool
         Where the original finds no hand, try the copies of :func:`retry_variants`
         in turn and keep the first that finds one (points mapped back).
+    refine : bool
+        Follow the hand found with :func:`refine_detection` (a second pass on an upright crop).
+        Off by default: on the 60 real guitar photos it moved the share of detected
+        fingertips within half a fret from 74 % to 75 % (even 77 -> 78 %, odd 71 -> 72 %) for
+        about twice the detection time (scripts/bench_real.py).
 
     Returns
     -------
@@ -407,5 +487,6 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
             best = choose_fretting_hand(found, neck_box_px=neck_box_px, hand=hand)
             if best is not None:
                 where = "original" if v is None else v.name
-                return replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
+                best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
+                return refine_detection(image_bgr, best, None if detector is None else dets_in) if refine else best
     return None
