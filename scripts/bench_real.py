@@ -153,21 +153,39 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
           f"{np.median(ms) + np.median(fit_ms):.0f}")
     # End to end, as a user runs it: `vpcalib measure DIR --landmarks detector` (neck from the
     # marked frets and strings, focal length fitted), its FITTED (reprojected) fingertips.
+    mopts = MeasureOptions(landmarks="detector", sigma_px=sigma_px)
     t0 = time.perf_counter()
-    doc = measure_folder(root, None, MeasureOptions(landmarks="detector", sigma_px=sigma_px))
+    doc = measure_folder(root, None, mopts)
+    wall0 = time.perf_counter() - t0
+    # again, after start-up (compiled, models loaded): where the time of a photo goes
+    t0 = time.perf_counter()
+    doc = measure_folder(root, None, mopts)
     wall = time.perf_counter() - t0
+    diag = [ph["diagnostics"] for ph in doc["photos"] if "diagnostics" in ph]
+    tm = doc["timing"]
+    print(f"  vpcalib measure, second run (after start-up), ms a photo over {n} photos: total "
+          f"{1e3 * wall / n:.0f} (first run, compiling: {1e3 * wall0 / n:.0f}); per fitted photo, median: read "
+          f"{np.median([d['read_ms'] for d in diag]):.0f}, neck {np.median([d['neck_ms'] for d in diag]):.0f}, "
+          f"detection {np.median([d['landmarks_ms'] for d in diag]):.0f}; focal-length grid "
+          f"{1e3 * tm['intrinsics_s'] / n:.0f} and fit {1e3 * tm['fit_s'] / n:.0f} a photo (batched over the folder)")
     by = {ph["image"]: ph for ph in doc["photos"]}
-    fitted, st = {}, {}
+    fitted, st, err_frets = {}, {}, []
     for p in paths:
         ph = by.get(p.name, {})
         st[ph.get("status", "missing")] = st.get(ph.get("status", "missing"), 0) + 1
         xy = np.array(ph["landmarks_px"])[list(FINGER_TIPS)] if "landmarks_px" in ph else None
-        fitted[_number(p)] = list(tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
-                                                read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
-    print(f"  vpcalib measure --landmarks detector --sigma-px {sigma_px:g}: {st}; {wall:.1f} s wall "
-          f"({1e3 * wall / n:.0f} ms a photo, compilation included; fit {doc['timing']['fit_ms_per_photo']:.0f} "
-          f"ms a fitted photo)")
+        ag = tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
+                           read_xy_csv(p.with_name(p.stem + "_frets.csv")))
+        fitted[_number(p)] = list(ag.within)
+        err_frets += list(ag.error_frets)
+    print(f"  vpcalib measure --landmarks detector --sigma-px {sigma_px:g}: {st}")
     print(f"  FITTED fingertips within half a fret spacing (goal >= 90 %): {_shares(fitted)}")
+    e = np.array(err_frets)
+    edges = [0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, np.inf]
+    hist = np.histogram(e[np.isfinite(e)], bins=edges)[0]
+    print("  their errors in fret spacings: " + ", ".join(f"[{a:g}, {b:g}) {c}" for a, b, c in
+                                                        zip(edges[:-1], edges[1:], hist))
+          + f"; no fitted hand: {int(np.sum(~np.isfinite(e)))} tips")
 
 
 def main() -> int:

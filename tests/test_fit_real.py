@@ -258,3 +258,39 @@ def test_hand_proportions_without_a_neck():
         fit_many(inputs, true, cam))
     print(f"angle RMS {rms_fit:.2f} deg (start hand kept: {rms_start:.2f}, true hand: {rms_true:.2f})")
     assert rms_fit < rms_start
+
+
+def test_annotation_handedness_carried(tmp_path, synth):
+    """Handedness travels in Landmarks2D from any source: a COCO annotation's optional
+    "handedness" makes --hand auto mirror a right hand (same angles as the left one); a bad
+    value is refused naming the field."""
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.photos.camera import Camera
+    from vpcalib.photos.landmarks import read_coco, write_coco
+
+    hand, hands = synth
+    pts = {}
+    pts.update(_write_photo(tmp_path, "left.png", hands[0]["px"], (W, H)))
+    mirrored = np.column_stack([2 * K[0, 2] - hands[0]["px"][:, 0], hands[0]["px"][:, 1]])
+    pts.update(_write_photo(tmp_path, "right.png", mirrored, (W, H)))
+    write_coco(tmp_path / "annotations.json", pts)
+    doc = json.loads((tmp_path / "annotations.json").read_text())
+    ids = {im["file_name"]: im["id"] for im in doc["images"]}
+    for a in doc["annotations"]:
+        a["handedness"] = {ids["left.png"]: "left", ids["right.png"]: "right"}[a["image_id"]]
+    (tmp_path / "annotations.json").write_text(json.dumps(doc))
+    s = read_coco(tmp_path / "annotations.json")
+    assert s.points["right.png"].handedness == "right" and s.points["left.png"].handedness == "left"
+    assert s.points["right.png"].clipped_to((W, H)).handedness == "right"
+    opts = MeasureOptions(detect=False, fit_segments=False)
+    out = {p["image"]: p for p in measure_folder(tmp_path, Camera(K, np.zeros(5), (W, H)), opts)["photos"]}
+    assert out["right.png"]["mirrored"] and not out["left.png"]["mirrored"]
+    assert out["right.png"]["handedness"] == "right"
+    assert not any("handedness unknown" in w for w in out["right.png"]["warnings"])
+    span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+    d = np.sqrt(np.mean(((np.array(out["right.png"]["a"]) - np.array(out["left.png"]["a"])) * span) ** 2))
+    assert d < 0.5
+    doc["annotations"][0]["handedness"] = "Right"
+    (tmp_path / "annotations.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="handedness"):
+        read_coco(tmp_path / "annotations.json")

@@ -453,10 +453,12 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     todo = [ph for ph in todo if ph.status == "ok"]
     hand0 = hand_from_length(options.hand_length_mm)
     # intrinsics "fitted": the candidate focal length whose fit costs least
+    t_cam = time.perf_counter()
     chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo],
                             [[_camera_model(ph, c) for c in ph.cameras] for ph in todo], hand0, opts)
     for ph, j in zip(todo, chosen):
         ph.cameras = [ph.cameras[j]]
+    intrinsics_s = time.perf_counter() - t_cam
     inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo]
     # Alternative landmark sets where a lone marker's joint level is ambiguous:
     # every combination of swaps over the ambiguous fingers (at most 3 fingers;
@@ -524,16 +526,19 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             "hand": pf.hand.to_json(),
             "hand_fit": hand_fit, "neck": neck.to_json(),
             "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),
+                       "intrinsics_s": intrinsics_s,
                        "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
             "photos": out_photos}
 
 
 def _set_hand(ph: _Photo, hand: str) -> None:
     """Which hand the shot shows (``ph.mirrored``), or why it cannot be fitted."""
-    detected = getattr(ph.detection, "handedness", None)
+    # the landmark source's word (the detector, an annotation's "handedness"), where it has one
+    detected = ph.landmarks.handedness if ph.landmarks is not None else None
     given = detected if hand == "auto" else hand
     on_neck = any(v.neck is not None for v in ph.views)
-    if hand == "auto" and detected == "right" and on_neck:
+    from_detector = ph.landmarks is not None and ph.landmarks.source.startswith("detector")
+    if hand == "auto" and detected == "right" and on_neck and from_detector:
         # MediaPipe's handedness is unreliable on a fretting hand seen from the
         # player's side (docs/measure.md); the neck says which hand frets
         ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar the "
@@ -706,8 +711,8 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
     status = "ok" if ph.analysis is not None else "unlabelled"
     out = {"image": ph.path.name, "chord": ph.chord, "status": status, "neck_known": neck_known,
            "landmark_source": lm.source, "a": np.asarray(f.a).tolist(), "a_cov": _sym(f.a_cov)}
-    if ph.detection is not None:
-        out["handedness"] = ph.detection.handedness
+    if lm.handedness is not None:
+        out["handedness"] = lm.handedness
     if neck_known:
         out["palm"] = np.asarray(f.palm).tolist()
         out["palm_cov"] = _sym(f.palm_cov)

@@ -83,6 +83,11 @@ class PlayerFit:
     n_hand_photos: int = 0
 
 
+#: Without a neck, the finger proportions are fitted only from this many photos in one
+#: camera at least: one view confounds a finger's length with its pose (and, on a real
+#: hand, with the model's own misfit: one real hand photo fitted alone came back with 8 of
+#: 21 landmarks dropped against 1 with the starting hand).
+MIN_PROPORTION_PHOTOS = 3
 #: An alternative landmark set must lower the cost by this many c^2 (c the
 #: robust scale in sigma units: the cost of one dropped landmark).
 ALT_MARGIN = 0.5
@@ -189,6 +194,11 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     camera = camera_of(inputs[use[0]], camera)
     use = [k for k in use if _same_camera(camera_of(inputs[k], camera), camera)]
     n = len(use)
+    if source == "assumed" and n < MIN_PROPORTION_PHOTOS:
+        return PlayerFit(hand0, first, None,
+                         f"segment lengths not fitted: no photo with a known neck and a pressing finger gives the "
+                         f"size, and the proportions need {MIN_PROPORTION_PHOTOS} photos in one camera (found {n}); "
+                         "the hand of --hand-length-mm is used (assumed)", chosen)
     pad = bucket_size(n) - n
     idx = pad_rows(use, n + pad)
     n_views = max(p.n_views for p in inputs)

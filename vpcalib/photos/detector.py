@@ -139,7 +139,7 @@ def make_detection(xy_px, handedness: str, score: float, source: str = SOURCE,
         raise ValueError(f"handedness must be 'left' or 'right', not {handedness!r}")
     xy = np.asarray(xy_px, float).reshape(N_LANDMARKS, 2).copy()
     conf = np.full(N_LANDMARKS, float(score))
-    lm = Landmarks2D(xy, np.ones(N_LANDMARKS), conf, source)
+    lm = Landmarks2D(xy, np.ones(N_LANDMARKS), conf, source, handedness=handedness)
     box = (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max()))
     return Detection(lm, handedness, float(score), box, variant)
 

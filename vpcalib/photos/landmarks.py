@@ -57,6 +57,9 @@ class Landmarks2D:
         ``"markers"`` or the annotation file the points came from.
     warnings : tuple of str
         Problems found that did not stop the photo (a point outside the image...).
+    handedness : {"left", "right"} or None
+        The person's hand, where the source says (the learned detector; a COCO
+        annotation's optional ``"handedness"``); None: unknown (markers, CSV).
     """
 
     xy_px: np.ndarray
@@ -68,6 +71,11 @@ class Landmarks2D:
     #: finger could be either joint level of that tone (e.g. PIP or tip); the
     #: chain rule chose the first; the fit may try the other.
     ambiguous: tuple = field(default=())
+    handedness: str | None = None
+
+    def __post_init__(self):
+        if self.handedness not in (None, "left", "right"):
+            raise ValueError(f"handedness must be 'left', 'right' or None, not {self.handedness!r}")
 
     def swapped(self, pairs) -> "Landmarks2D":
         """A copy with each (landmark, alternative) point moved to the alternative."""
@@ -76,7 +84,7 @@ class Landmarks2D:
             xy[[i, j]] = xy[[j, i]]
             wt[[i, j]] = wt[[j, i]]
             conf[[i, j]] = conf[[j, i]]
-        return Landmarks2D(xy, wt, conf, self.source, self.warnings, ())
+        return Landmarks2D(xy, wt, conf, self.source, self.warnings, (), self.handedness)
 
     @property
     def missing(self) -> list[int]:
@@ -107,16 +115,16 @@ class Landmarks2D:
                     wt[i] = 0.0
                     conf[i] = 0.0
         amb = tuple(p for p in self.ambiguous if wt[p[0]] > 0)
-        return Landmarks2D(xy, wt, conf, self.source, tuple(warns), amb)
+        return Landmarks2D(xy, wt, conf, self.source, tuple(warns), amb, self.handedness)
 
 
-def _from_points(xy, vis, source: str) -> Landmarks2D:
+def _from_points(xy, vis, source: str, handedness: str | None = None) -> Landmarks2D:
     xy = np.asarray(xy, float).reshape(N_LANDMARKS, 2).copy()
     vis = np.asarray(vis, float).reshape(N_LANDMARKS)
     weight = np.where(vis >= 2, 1.0, np.where(vis >= 1, HIDDEN_WEIGHT, 0.0))
     weight = np.where(np.all(np.isfinite(xy), axis=1), weight, 0.0)
     xy[weight == 0] = np.nan
-    return Landmarks2D(xy, weight, weight.copy(), source)
+    return Landmarks2D(xy, weight, weight.copy(), source, handedness=handedness)
 
 
 # --------------------------------------------------------------------------- COCO
@@ -203,7 +211,8 @@ def read_coco(path: str | os.PathLike, *, single_image: str | None = None) -> An
                 path=path, field=f"{where}.keypoints[{3 * bad_v[0] + 2}]",
                 fix="use COCO visibility flags: 0 not labelled, 1 hidden, 2 visible").one_line()
             continue
-        points[img] = _from_points(arr[:, :2], arr[:, 2], path)
+        # "handedness" (optional): the schema admits only "left" / "right"
+        points[img] = _from_points(arr[:, :2], arr[:, 2], path, ann.get("handedness"))
     return AnnotationSet(points, errors, path)
 
 
