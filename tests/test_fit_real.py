@@ -294,3 +294,41 @@ def test_annotation_handedness_carried(tmp_path, synth):
     (tmp_path / "annotations.json").write_text(json.dumps(doc))
     with pytest.raises(InputError, match="handedness"):
         read_coco(tmp_path / "annotations.json")
+
+
+#: Share of the annotated fingertips of the 60 real guitar photos whose FITTED tip lies
+#: within half a fret spacing (measured 74 %: even 76 %, odd 72 %; a photo without a hand
+#: counts its tips as misses). The issue's goal is 90 %: NOT met (docs/measure.md says why).
+FITTED_TIPS_REACHED = 0.70
+
+
+@pytest.mark.slow
+def test_guitar_photos_fitted_tips(shared_dir):
+    """End to end as a user runs it (`vpcalib measure DIR --landmarks detector --sigma-px 4`; neck
+    from the marked frets and strings, focal length fitted): the fit's reprojected fingertips
+    against imageN_fingers.csv, in units of the local fret spacing (imageN_frets.csv)."""
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.tip_agreement import tip_agreement
+    from vpcalib.photos.neck_csv import read_xy_csv
+
+    folder = shared_dir / "data" / "real" / "guitar-photos"
+    doc = measure_folder(folder, None, MeasureOptions(landmarks="detector", sigma_px=4.0))
+    by = {p["image"]: p for p in doc["photos"]}
+    paths = sorted(folder.glob("image*.jpg"))
+    assert len(paths) == 60 and set(by) == {p.name for p in paths}
+    within, n_fitted = [], 0
+    for p in paths:
+        ph = by[p.name]
+        assert ph["status"] in ("ok", "failed") and (ph["status"] == "ok" or ph["message"])
+        xy = None
+        if ph["status"] == "ok":
+            n_fitted += 1
+            xy = np.array(ph["landmarks_px"])[[8, 12, 16, 20]]
+        within += list(tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
+                                     read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
+    share = float(np.mean(within))
+    print(f"{n_fitted}/60 fitted; fitted tips within half a fret spacing: {100 * share:.0f} % of "
+          f"{len(within)} annotated tips (goal 90 %)")
+    assert len(within) == 190
+    assert n_fitted >= 0.85 * 60
+    assert share >= FITTED_TIPS_REACHED
