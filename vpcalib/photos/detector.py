@@ -71,7 +71,7 @@ DOWNSCALE_ABOVE_PX = 1600
 #: many times the hand's extent a side, scaled to :data:`REFINE_PX`. Chosen on
 #: the even-numbered real guitar photos among 1.5, 2.0, 2.5 and 3.0 (the palm
 #: detector needs context around the hand: at 1.5 it finds the hand in 24 of
-#: 55 crops, at 2.0 in 44); scripts/bench_real.py reports odd and all.
+#: 55 crops, at 2.0 in 44); scripts/bench_real.py reports even, odd and all.
 REFINE_MARGIN = 2.0
 #: Side of the second pass's crop, px (chosen with :data:`REFINE_MARGIN` among 192-512).
 REFINE_PX = 256
@@ -342,8 +342,9 @@ def refine_detection(image_bgr: np.ndarray, det: Detection, detector=None) -> De
 
     Meant to let MediaPipe place the points on a hand that fills its input upright.
     Measured on the 60 real guitar photos (scripts/bench_real.py): fingertips within
-    half a fret of the annotation 74 % -> 75 % only (a first trial on the even photos
-    gave 77 -> 83 %, within the spread of such trials), for ~2x the detection time; so
+    half a fret of the annotation 74 % without it, 66 % with it (even 77 -> 67 %, odd
+    71 -> 66 %; trials of margins 1.5-3 and sizes 192-512 px on the even photos spread
+    over 70-83 %, none a clear gain), for ~2x the detection time; so
     :func:`detect_fretting_hand` does not use it unless asked (``refine=True``).
     Returns the crop's hand nearest to ``det`` mapped back (``variant`` gains
     ``" + upright"``), or ``det`` itself where the crop shows no hand.
@@ -459,9 +460,10 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         in turn and keep the first that finds one (points mapped back).
     refine : bool
         Follow the hand found with :func:`refine_detection` (a second pass on an upright crop).
-        Off by default: on the 60 real guitar photos it moved the share of detected
-        fingertips within half a fret from 74 % to 75 % (even 77 -> 78 %, odd 71 -> 72 %) for
-        about twice the detection time (scripts/bench_real.py).
+        Off by default: on the 60 real guitar photos it did not raise the share of detected
+        fingertips within half a fret (74 % without; 66 % with the crop centred on the turned
+        hand, 75 % with a first, off-centre version) and doubles the detection time
+        (scripts/bench_real.py).
 
     Returns
     -------
