@@ -12,6 +12,7 @@
 * ``locate``     fingertips -> (string, fret) with a confidence (``locate_folder``)
 * ``press``      the press point: the pad of the distal segment
 * ``folder``     a folder of photos -> ``measurements.json`` (``measure_folder``)
+* ``tip_agreement``  fingertips vs annotated ones, in local fret spacings (``TipAgreement``)
 """
 from vpcalib.core._lazy import attach as _attach
 
@@ -50,5 +51,7 @@ _EXPORTS = {
     "measure_folder": "folder",
     "read_labels": "folder",
     "shot_key": "folder",
+    "TipAgreement": "tip_agreement",
+    "half_fret_px": "tip_agreement",
 }
 __getattr__, __dir__, __all__ = _attach(__name__, _EXPORTS)
