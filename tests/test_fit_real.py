@@ -327,8 +327,15 @@ def test_guitar_photos_fitted_tips(shared_dir):
         within += list(tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
                                      read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
     share = float(np.mean(within))
+    # the fingertips' string and fret (in the neck frame) against the chord label's: needs the neck
+    # pose registered in the camera the photo was fitted in (measured 59 of 141; 41 when the neck
+    # kept the pose found with the first candidate focal length)
+    tips = [t for ph in doc["photos"] for t in ph.get("fingertips", []) if t["expected_string"] is not None]
+    match = sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"], t["expected_fret"])
+                for t in tips)
     print(f"{n_fitted}/60 fitted; fitted tips within half a fret spacing: {100 * share:.0f} % of "
-          f"{len(within)} annotated tips (goal 90 %)")
+          f"{len(within)} annotated tips (goal 90 %); string and fret as labelled: {match} of {len(tips)}")
+    assert match >= 50
     assert len(within) == 190
     assert n_fitted >= 0.85 * 60
     assert share >= FITTED_TIPS_REACHED

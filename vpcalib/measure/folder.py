@@ -457,6 +457,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo],
                             [[_camera_model(ph, c) for c in ph.cameras] for ph in todo], hand0, opts)
     for ph, j in zip(todo, chosen):
+        if j != 0:
+            _reregister_necks(ph, ph.cameras[j], layout, neck, given, marked)
         ph.cameras = [ph.cameras[j]]
     intrinsics_s = time.perf_counter() - t_cam
     inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo]
@@ -529,6 +531,24 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                        "intrinsics_s": intrinsics_s,
                        "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
             "photos": out_photos}
+
+
+def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dict) -> None:
+    """The neck poses of a shot's views again, in the camera chosen for it: they were found with
+    its first candidate camera (the per-photo fit does not mind, its palm pose absorbs a rigid
+    neck pose; the fingertips' strings and frets and the contacts of the hand fit do)."""
+    import cv2
+
+    for v in ph.views:
+        if v.neck is None:
+            continue
+        img = cv2.imread(str(v.path), cv2.IMREAD_COLOR)
+        res = _neck_for(v.path, img, camera, layout, neck, given, marked) if img is not None else None
+        if res is not None and res.ok:
+            v.neck = res
+        else:
+            ph.warnings.append(f"neck of {v.path.name} not found again in the fitted camera: its pose is the "
+                               f"one found with a {float(v.cameras[0].fx):.0f} px focal length")
 
 
 def _set_hand(ph: _Photo, hand: str) -> None:
