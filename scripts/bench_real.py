@@ -160,6 +160,21 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     t0 = time.perf_counter()
     doc = measure_folder(root, None, mopts)
     wall0 = time.perf_counter() - t0
+    # the former focal-length grid (every candidate fitted from scratch), after start-up, for
+    # the before/after of the grid in the same run
+    import functools
+
+    from vpcalib.measure import folder as measure_folder_module
+    from vpcalib.measure.intrinsics import choose_cameras
+
+    measure_folder_module.choose_cameras = functools.partial(choose_cameras, full_grid=True)
+    try:
+        measure_folder(root, None, mopts)                 # compiles what the full grid needs
+        t0 = time.perf_counter()
+        doc_full = measure_folder(root, None, mopts)
+        wall_full = time.perf_counter() - t0
+    finally:
+        measure_folder_module.choose_cameras = choose_cameras
     # again, after start-up (compiled, models loaded): where the time of a photo goes
     t0 = time.perf_counter()
     doc = measure_folder(root, None, mopts)
@@ -171,6 +186,13 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
           f"{np.median([d['read_ms'] for d in diag]):.0f}, neck {np.median([d['neck_ms'] for d in diag]):.0f}, "
           f"detection {np.median([d['landmarks_ms'] for d in diag]):.0f}; focal-length grid "
           f"{1e3 * tm['intrinsics_s'] / n:.0f} and fit {1e3 * tm['fit_s'] / n:.0f} a photo (batched over the folder)")
+    tf = doc_full["timing"]
+    same = sum(a.get("focal_px") == b.get("focal_px") for a, b in zip(doc["photos"], doc_full["photos"])
+               if "focal_px" in a)
+    print(f"  focal-length grid, ms a photo: {1e3 * tf['intrinsics_s'] / n:.0f} before (every candidate "
+          f"from scratch; total {1e3 * wall_full / n:.0f} ms a photo), {1e3 * tm['intrinsics_s'] / n:.0f} now "
+          f"(from the middle one's optimum); the same focal length chosen for {same} of "
+          f"{sum('focal_px' in a for a in doc['photos'])} photos")
     by = {ph["image"]: ph for ph in doc["photos"]}
     fitted, st, err_frets = {}, {}, []
     for p in paths:

@@ -9,7 +9,8 @@ In order:
    EXIF): ``f_px = f_35 * diagonal_px / 43.27`` (43.27 mm: the diagonal of a
    36 x 24 mm frame), principal point at the image centre, no distortion;
 3. otherwise ``"fitted"``: :data:`FOCAL_CANDIDATES_35MM` focal lengths are all
-   tried as starts of the fit, and the one with the lowest cost is kept. The
+   fitted (the middle one from scratch, the others from its optimum, see
+   :func:`choose_cameras`), and the one with the lowest cost is kept. The
    focal length is weakly pinned by one hand (the known hand size gives the
    scale, the perspective of the hand the focal length), so it is reported,
    not trusted: it does not move the angles much, which are what is measured.
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vpcalib.core.energy import N_ANGLES
 from vpcalib.measure.photo_fit import PhotoFit, fit_many
 from vpcalib.photos.camera import Camera
 
@@ -90,8 +92,26 @@ def photo_cameras(path, image_size, camera: Camera | None = None) -> tuple[list,
     return [camera_from_focal_35mm(f, image_size) for f in FOCAL_CANDIDATES_35MM], "fitted"
 
 
-def choose_cameras(inputs: list, candidates: list, hand, opts) -> list:
+def _depth_scaled(y: np.ndarray, p, ratio: float) -> np.ndarray:
+    """Unknowns ``y`` (26,) with the wrist's depth along the (first) camera's axis times ``ratio``:
+    with the focal length times ``ratio`` the hand then projects about the same."""
+    y = np.array(y, float)
+    r = np.eye(3) if p.r_nc is None else np.reshape(np.asarray(p.r_nc, float), (-1, 3, 3))[0]
+    t = np.zeros(3) if p.t_nc_mm is None else np.reshape(np.asarray(p.t_nc_mm, float), (-1, 3))[0]
+    cam = r @ y[N_ANGLES:N_ANGLES + 3] + t
+    cam[2] *= ratio
+    y[N_ANGLES:N_ANGLES + 3] = r.T @ (cam - t)
+    return y
+
+
+def choose_cameras(inputs: list, candidates: list, hand, opts, full_grid: bool = False) -> list:
     """Per photo, the index of the candidate camera whose fit costs least ("fitted" intrinsics).
+
+    The middle candidate is fitted in full (PnP starts, warm-up); every other candidate
+    starts from that optimum with the wrist's depth scaled by the ratio of the focal
+    lengths (the hand then projects about the same) and is fitted without the warm-up:
+    about half the work of fitting every candidate from scratch (scripts/bench_real.py).
+    A photo whose middle fit fails has its other candidates fitted from scratch.
 
     Parameters
     ----------
@@ -100,23 +120,53 @@ def choose_cameras(inputs: list, candidates: list, hand, opts) -> list:
         Per photo, its candidate cameras (one: nothing to choose).
     hand : HandGeometry
     opts : FitOptions
+    full_grid : bool
+        Fit every candidate from scratch (the former way; scripts/bench_real.py times both).
 
     Returns
     -------
     list of int
         Per photo, the chosen index (0 where nothing fitted or only one candidate).
     """
-    rows, owner = [], []
-    for k, (p, cams) in enumerate(zip(inputs, candidates)):
-        if len(cams) > 1:
-            for j, c in enumerate(cams):
-                rows.append(replace(p, camera=c))
-                owner.append((k, j))
     chosen = [0] * len(inputs)
-    if not rows:
+    todo = [k for k, cams in enumerate(candidates) if len(cams) > 1]
+    if not todo:
         return chosen
+    if full_grid:
+        rows = [replace(inputs[k], camera=c) for k in todo for c in candidates[k]]
+        owner = [(k, j) for k in todo for j in range(len(candidates[k]))]
+        best = {}
+        for (k, j), f in zip(owner, fit_many(rows, hand, rows[0].camera, opts, recheck=False)):
+            if isinstance(f, PhotoFit) and (k not in best or f.cost < best[k][0]):
+                best[k] = (float(f.cost), j)
+        for k, (_, j) in best.items():
+            chosen[k] = j
+        return chosen
+    mid = {k: len(candidates[k]) // 2 for k in todo}
+    rows = [replace(inputs[k], camera=candidates[k][mid[k]]) for k in todo]
     best = {}
-    for (k, j), f in zip(owner, fit_many(rows, hand, rows[0].camera, opts, recheck=False)):
+    warm_rows, warm_starts, warm_owner, cold_rows, cold_owner = [], [], [], [], []
+    for k, f in zip(todo, fit_many(rows, hand, rows[0].camera, opts, recheck=False)):
+        others = [j for j in range(len(candidates[k])) if j != mid[k]]
+        if isinstance(f, PhotoFit):
+            best[k] = (float(f.cost), mid[k])
+            fm = float(np.asarray(candidates[k][mid[k]].k_matrix)[0, 0])
+            for j in others:
+                ratio = float(np.asarray(candidates[k][j].k_matrix)[0, 0]) / fm
+                warm_rows.append(replace(inputs[k], camera=candidates[k][j]))
+                warm_starts.append(_depth_scaled(f.y, inputs[k], ratio))
+                warm_owner.append((k, j))
+        else:
+            for j in others:
+                cold_rows.append(replace(inputs[k], camera=candidates[k][j]))
+                cold_owner.append((k, j))
+    done = []
+    if warm_rows:
+        done += zip(warm_owner, fit_many(warm_rows, hand, warm_rows[0].camera, opts, y_start=warm_starts,
+                                         recheck=False, warmup=False))
+    if cold_rows:
+        done += zip(cold_owner, fit_many(cold_rows, hand, cold_rows[0].camera, opts, recheck=False))
+    for (k, j), f in done:
         if isinstance(f, PhotoFit) and (k not in best or f.cost < best[k][0]):
             best[k] = (float(f.cost), j)
     for k, (_, j) in best.items():
