@@ -212,3 +212,130 @@ def test_real_hand_photos(shared_dir):
           f"{n_failed} failed")
     assert len(pct) >= 6
     assert np.median(pct) <= REAL_MEDIAN_PCT
+
+
+def test_hand_proportions_without_a_neck():
+    """Issue 17: no neck, 2D landmarks only. A hand 10 % bigger than the start and with its own
+    finger proportions: the proportions (per-finger factors) are recovered, the size cannot be
+    and is flagged as assumed (the start's length kept), and the angles stay right (a scaled hand
+    at a scaled distance projects the same)."""
+    from vpcalib.core._jax import jnp
+    from vpcalib.measure import PhotoInput, fit_player
+    from vpcalib.measure.residuals import scaled_hand
+    from vpcalib.photos.camera_model import CameraModel
+
+    hand0 = hand_from_length()
+    factors = np.array([1.0, 1.07, 0.94, 1.05, 0.93])           # thumb..little, vs the start
+    true = scaled_hand(hand0, jnp.asarray(np.log(np.r_[1.10, factors])))
+    rng = np.random.default_rng(8)
+    inputs, a_true = [], []
+    for k in range(8):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), 480 + 25 * k, *rng.normal(0, 0.3, 3)])
+        lm = np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), true))
+        px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
+        inputs.append(PhotoInput(px + rng.normal(0, 1.0, px.shape), np.ones(21)))
+        a_true.append(a)
+    pf = fit_player(inputs, hand0, CameraModel.from_arrays(K))
+    assert pf.scale_source == "assumed" and pf.n_hand_photos == 8
+    assert "assumed, not measured" in pf.message
+    assert abs(float(pf.hand_fit.log_scale)) < 1e-3                 # the size: kept, not invented
+    got = np.exp(np.asarray(pf.hand_fit.log_finger))
+    got_rel = got / got[2]                                          # proportions: relative to the middle
+    print("finger factors fitted", np.round(got, 3), "true", factors / 1.0)
+    # tolerance: 3 % on each finger's length relative to the middle finger's (the scale is pinned,
+    # so the absolute factors absorb the unobservable 10 % together with the palm)
+    assert np.all(np.abs(got_rel / (factors / factors[2]) - 1) < 0.03), got_rel
+    span = np.degrees(np.asarray(hand0.rom_rad[..., 1] - hand0.rom_rad[..., 0]))
+
+    def rms_deg(fits):
+        err = np.stack([(np.asarray(f.a) - a) * span for f, a in zip(fits, a_true)])
+        return float(np.sqrt(np.mean(err ** 2)))
+
+    from vpcalib.measure import fit_many
+    cam = CameraModel.from_arrays(K)
+    rms_fit, rms_start, rms_true = rms_deg(pf.fits), rms_deg(fit_many(inputs, hand0, cam)), rms_deg(
+        fit_many(inputs, true, cam))
+    print(f"angle RMS {rms_fit:.2f} deg (start hand kept: {rms_start:.2f}, true hand: {rms_true:.2f})")
+    assert rms_fit < rms_start
+
+
+def test_annotation_handedness_carried(tmp_path, synth):
+    """Handedness travels in Landmarks2D from any source: a COCO annotation's optional
+    "handedness" makes --hand auto mirror a right hand (same angles as the left one); a bad
+    value is refused naming the field."""
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.photos.camera import Camera
+    from vpcalib.photos.landmarks import read_coco, write_coco
+
+    hand, hands = synth
+    pts = {}
+    pts.update(_write_photo(tmp_path, "left.png", hands[0]["px"], (W, H)))
+    mirrored = np.column_stack([2 * K[0, 2] - hands[0]["px"][:, 0], hands[0]["px"][:, 1]])
+    pts.update(_write_photo(tmp_path, "right.png", mirrored, (W, H)))
+    write_coco(tmp_path / "annotations.json", pts)
+    doc = json.loads((tmp_path / "annotations.json").read_text())
+    ids = {im["file_name"]: im["id"] for im in doc["images"]}
+    for a in doc["annotations"]:
+        a["handedness"] = {ids["left.png"]: "left", ids["right.png"]: "right"}[a["image_id"]]
+    (tmp_path / "annotations.json").write_text(json.dumps(doc))
+    s = read_coco(tmp_path / "annotations.json")
+    assert s.points["right.png"].handedness == "right" and s.points["left.png"].handedness == "left"
+    assert s.points["right.png"].clipped_to((W, H)).handedness == "right"
+    opts = MeasureOptions(detect=False, fit_segments=False)
+    out = {p["image"]: p for p in measure_folder(tmp_path, Camera(K, np.zeros(5), (W, H)), opts)["photos"]}
+    assert out["right.png"]["mirrored"] and not out["left.png"]["mirrored"]
+    assert out["right.png"]["handedness"] == "right"
+    assert not any("handedness unknown" in w for w in out["right.png"]["warnings"])
+    span = np.degrees(np.asarray(hand.rom_rad[..., 1] - hand.rom_rad[..., 0]))
+    d = np.sqrt(np.mean(((np.array(out["right.png"]["a"]) - np.array(out["left.png"]["a"])) * span) ** 2))
+    assert d < 0.5
+    doc["annotations"][0]["handedness"] = "Right"
+    (tmp_path / "annotations.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="handedness"):
+        read_coco(tmp_path / "annotations.json")
+
+
+#: Share of the annotated fingertips of the 60 real guitar photos whose FITTED tip lies
+#: within half a fret spacing (measured 74 %: even 76 %, odd 72 %; a photo without a hand
+#: counts its tips as misses). The issue's goal is 90 %: NOT met (docs/measure.md says why).
+FITTED_TIPS_REACHED = 0.70
+
+
+@pytest.mark.slow
+def test_guitar_photos_fitted_tips(shared_dir):
+    """End to end as a user runs it (`vpcalib measure DIR --landmarks detector --sigma-px 4`; neck
+    from the marked frets and strings, focal length fitted): the fit's reprojected fingertips
+    against imageN_fingers.csv, in units of the local fret spacing (imageN_frets.csv)."""
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.tip_agreement import tip_agreement
+    from vpcalib.photos.neck_csv import read_xy_csv
+
+    folder = shared_dir / "data" / "real" / "guitar-photos"
+    doc = measure_folder(folder, None, MeasureOptions(landmarks="detector", sigma_px=4.0))
+    by = {p["image"]: p for p in doc["photos"]}
+    paths = sorted(folder.glob("image*.jpg"))
+    assert len(paths) == 60 and set(by) == {p.name for p in paths}
+    within, n_fitted = [], 0
+    for p in paths:
+        ph = by[p.name]
+        assert ph["status"] in ("ok", "failed") and (ph["status"] == "ok" or ph["message"])
+        xy = None
+        if ph["status"] == "ok":
+            n_fitted += 1
+            xy = np.array(ph["landmarks_px"])[[8, 12, 16, 20]]
+        within += list(tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
+                                     read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
+    share = float(np.mean(within))
+    # the fingertips' string and fret (in the neck frame) against the chord label's: needs the neck
+    # pose registered in the camera the photo was fitted in (measured 59 of 141; 41 when the neck
+    # kept the pose found with the first candidate focal length)
+    tips = [t for ph in doc["photos"] for t in ph.get("fingertips", []) if t["expected_string"] is not None]
+    match = sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"], t["expected_fret"])
+                for t in tips)
+    print(f"{n_fitted}/60 fitted; fitted tips within half a fret spacing: {100 * share:.0f} % of "
+          f"{len(within)} annotated tips (goal 90 %); string and fret as labelled: {match} of {len(tips)}")
+    assert match >= 50
+    assert len(within) == 190
+    assert n_fitted >= 0.85 * 60
+    assert share >= FITTED_TIPS_REACHED

@@ -456,10 +456,14 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     todo = [ph for ph in todo if ph.status == "ok"]
     hand0 = hand_from_length(options.hand_length_mm)
     # intrinsics "fitted": the candidate focal length whose fit costs least
+    t_cam = time.perf_counter()
     chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo],
                             [[_camera_model(ph, c) for c in ph.cameras] for ph in todo], hand0, opts)
     for ph, j in zip(todo, chosen):
+        if j != 0:
+            _reregister_necks(ph, ph.cameras[j], layout, neck, given, marked)
         ph.cameras = [ph.cameras[j]]
+    intrinsics_s = time.perf_counter() - t_cam
     inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo]
     # Alternative landmark sets where a lone marker's joint level is ambiguous:
     # every combination of swaps over the ambiguous fingers (at most 3 fingers;
@@ -512,7 +516,10 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
     hf = pf.hand_fit
     hand_fit = {"fitted": hf is not None, "message": pf.message,
-                "start_hand_length_mm": float(options.hand_length_mm)}
+                "start_hand_length_mm": float(options.hand_length_mm),
+                # "neck": the size measured from pressed tips on a known neck; "assumed": the
+                # --hand-length-mm kept (2D landmarks alone show proportions, not size)
+                "scale_source": pf.scale_source, "n_photos": int(pf.n_hand_photos)}
     if hf is not None:
         hand_fit.update({"scale": float(np.exp(hf.log_scale)),
                          "finger_factors": [float(v) for v in np.exp(hf.log_finger)],
@@ -524,16 +531,37 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             "hand": pf.hand.to_json(),
             "hand_fit": hand_fit, "neck": neck.to_json(),
             "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),
+                       "intrinsics_s": intrinsics_s,
                        "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
             "photos": out_photos}
 
 
+def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dict) -> None:
+    """The neck poses of a shot's views again, in the camera chosen for it: they were found with
+    its first candidate camera (the per-photo fit does not mind, its palm pose absorbs a rigid
+    neck pose; the fingertips' strings and frets and the contacts of the hand fit do)."""
+    import cv2
+
+    for v in ph.views:
+        if v.neck is None:
+            continue
+        img = cv2.imread(str(v.path), cv2.IMREAD_COLOR)
+        res = _neck_for(v.path, img, camera, layout, neck, given, marked) if img is not None else None
+        if res is not None and res.ok:
+            v.neck = res
+        else:
+            ph.warnings.append(f"neck of {v.path.name} not found again in the fitted camera: its pose is the "
+                               f"one found with a {float(v.cameras[0].fx):.0f} px focal length")
+
+
 def _set_hand(ph: _Photo, hand: str) -> None:
     """Which hand the shot shows (``ph.mirrored``), or why it cannot be fitted."""
-    detected = getattr(ph.detection, "handedness", None)
+    # the landmark source's word (the detector, an annotation's "handedness"), where it has one
+    detected = ph.landmarks.handedness if ph.landmarks is not None else None
     given = detected if hand == "auto" else hand
     on_neck = any(v.neck is not None for v in ph.views)
-    if hand == "auto" and detected == "right" and on_neck:
+    from_detector = ph.landmarks is not None and ph.landmarks.source.startswith("detector")
+    if hand == "auto" and detected == "right" and on_neck and from_detector:
         # MediaPipe's handedness is unreliable on a fretting hand seen from the
         # player's side (docs/measure.md); the neck says which hand frets
         ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar the "
@@ -710,8 +738,8 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
     status = "ok" if ph.analysis is not None else "unlabelled"
     out = {"image": ph.path.name, "chord": ph.chord, "status": status, "neck_known": neck_known,
            "landmark_source": lm.source, "a": np.asarray(f.a).tolist(), "a_cov": _sym(f.a_cov)}
-    if ph.detection is not None:
-        out["handedness"] = ph.detection.handedness
+    if lm.handedness is not None:
+        out["handedness"] = lm.handedness
     if neck_known:
         out["palm"] = np.asarray(f.palm).tolist()
         out["palm_cov"] = _sym(f.palm_cov)
@@ -767,7 +795,10 @@ def format_summary(doc: dict, out_path) -> str:
         rms = np.array([p["reproj_rms_px"] for p in ok])
         lines.append(f"  reprojection RMS median {np.median(rms):.2f} px, max {np.max(rms):.2f} px")
     hf = doc.get("hand_fit", {})
-    if hf.get("fitted"):
+    if hf.get("fitted") and hf.get("scale_source") == "assumed":
+        lines.append(f"  hand: finger proportions fitted on {hf.get('n_photos', 0)} photo(s); size ASSUMED "
+                     f"{hf['hand_length_mm']:.1f} mm (--hand-length-mm), not measured: no neck contact")
+    elif hf.get("fitted"):
         lines.append(f"  hand: scale {hf['scale']:.3f} of {hf['start_hand_length_mm']:g} mm "
                      f"(hand length {hf['hand_length_mm']:.1f} mm)")
     elif hf.get("message"):
