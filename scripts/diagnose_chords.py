@@ -6,7 +6,8 @@ nearest chords-db position of the labelled chord, and what differs.
 
 Each photo's pressed set is decoded jointly over the whole library
 (:mod:`vpcalib.measure.chord_decode`); ``--no-decode`` shows the independent
-per-finger snap. Prints one line per photo and a tally of the kinds of difference (string off
+per-finger snap; ``--press fitted`` takes the press points from the fitted hand
+(:mod:`vpcalib.measure.fitted_press`) instead of the pad model. Prints one line per photo and a tally of the kinds of difference (string off
 towards 6 / towards 1, fret off, finger pressing that the position leaves free,
 barre, ...).
 """
@@ -42,8 +43,10 @@ def main() -> int:
     ap.add_argument("--folder", default=str(ROOT / ".." / "shared" / "data" / "real" / "guitar-photos"))
     ap.add_argument("--chords", default=str(ROOT / ".." / "shared" / "data" / "chords-db" / "guitar.json"))
     ap.add_argument("--no-decode", action="store_true")
+    ap.add_argument("--press", choices=("pad", "fitted"), default="pad",
+                    help="press point: the pad model on the tip landmarks, or the fitted hand's pads")
     a = ap.parse_args()
-    doc = locate_folder(a.folder, chords=a.chords, decode=not a.no_decode)
+    doc = locate_folder(a.folder, chords=a.chords, decode=not a.no_decode, press=a.press)
     lib = load_library(a.chords)
     tally = collections.Counter()
     half = {0: [0, 0], 1: [0, 0]}
@@ -68,6 +71,11 @@ def main() -> int:
             tally.update(x.split(":")[1] for x in d)
             tally["barre_photos" if best.barres else "open_photos"] += 1
     print(doc["summary"])
+    if a.press == "fitted":
+        hf = [p.get("hand_fit", {}) for p in doc["photos"]]
+        print("hand fitted on %d of %d photos; fallbacks: %s" % (
+            sum(h.get("status") == "ok" for h in hf), len(hf),
+            dict(collections.Counter(h.get("message") for h in hf if h.get("status") == "failed"))))
     print(dict(tally))
     print("chord-set agreement: even photos %d/%d, odd photos %d/%d" % (*half[0], *half[1]))
     return 0

@@ -133,3 +133,98 @@ def test_locate_without_registration_is_one_line(tmp_path, capsys):
     rc = main(["locate", str(tmp_path / "p"), "--out", str(tmp_path / "x.json")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "no neck registration" in err[0]
+
+
+def test_plane_pose_recovers_the_camera_pose_from_a_homography():
+    """The fitted-hand path poses the registered plane from its homography (IPPE): on a
+    synthetic camera the known neck -> camera pose comes back, and a point's image maps
+    back to its plane position through the registration."""
+    import cv2
+
+    from vpcalib.measure.fitted_press import neck_box_px, plane_pose
+    from vpcalib.photos.camera import Camera
+
+    neck = NeckGeometry()
+    cam = Camera(np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]]), np.zeros(5), (1280, 720), {})
+    R = cv2.Rodrigues(np.array([2.6, 0.3, -0.2]))[0]
+    t = np.array([-40.0, 10.0, 400.0])
+    assert (-R.T @ t)[2] > 0                                     # the camera sees the string side
+    mm = np.array([[x, y] for x in (0.0, 40.0, 90.0, 140.0) for y in (-20.0, 0.0, 20.0)])
+    uv = (mm @ R[:, :2].T + t) @ cam.K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    H = cv2.findHomography(uv, mm)[0]
+    reg = Registration(H, None, None, 0.1, len(mm), {"plane_z_mm": 0.0, "model": "homography"})
+    R2, t2 = plane_pose(reg, neck, cam)
+    np.testing.assert_allclose(R2, R, atol=1e-6)
+    np.testing.assert_allclose(t2, t, atol=1e-3)
+    x0, y0, x1, y1 = neck_box_px(reg, neck)
+    assert x0 < uv[:, 0].min() and x1 > uv[:, 0].max() and y0 < uv[:, 1].min() and y1 > uv[:, 1].max()
+    # a camera under the board (the plane seen from behind) gives no pose
+    flip = np.diag([1.0, -1.0, -1.0])
+    uvb = (np.column_stack([mm, np.zeros(len(mm))]) @ (R @ flip).T + t) @ cam.K.T
+    Hb = cv2.findHomography(uvb[:, :2] / uvb[:, 2:], mm)[0]
+    assert plane_pose(Registration(Hb, None, None, 0.1, len(mm), {}), neck, cam) is None
+
+
+def test_fitted_press_points_replace_the_pad_model_where_given():
+    neck = NeckGeometry()
+    x, y, _ = neck.target(2, 3)
+    tips = np.array([[x * 10, (y + 17.5) * 10], [x * 10, (y + 17.5) * 10]])
+    fitted = np.array([[x, y + 7.0], [np.nan, np.nan]])             # second finger: no fit
+    loc = locate_tips(tips, _identity_reg(), neck, fingers=("index", "middle"), fitted_mm=fitted)
+    assert [t.press for t in loc] == ["fitted_hand", "pad_model"]
+    assert loc[0].y_mm == pytest.approx(y + 7.0) and loc[1].y_mm == pytest.approx(y + PAD_BACK_MM)
+    assert loc[0].string_number == 6 - 3                           # a spacing across: the next string
+
+
+def _agreement(doc):
+    """(matches, located) over all, even- and odd-numbered photos."""
+    ok = [p for p in doc["photos"] if p["status"] == "ok"]
+    out = {}
+    for half, keep in (("all", lambda n: True), ("even", lambda n: n % 2 == 0), ("odd", lambda n: n % 2 == 1)):
+        ps = [p for p in ok if keep(int(p["image"][5:-4]))]
+        out[half] = (sum(p.get("chord_match") is not None for p in ps), len(ps))
+    return out
+
+
+@pytest.fixture(scope="module")
+def fitted_hands(real):
+    """The hand fits of the 60 real photos, once (MediaPipe landmarks + annotated tips, the
+    measure stage's batched fit: one compiled program)."""
+    from vpcalib.measure.locate import locate_folder
+
+    d, chords = real
+    cache = {}
+    doc = locate_folder(d, chords=chords, press="fitted", fitted=cache)
+    return doc, cache
+
+
+def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
+    """--press fitted: each press point from the hand fitted to the photo (the pad of the
+    fitted distal segment), the pad model where no hand is fitted. Measured: hand fitted on
+    43/60 photos (5 no hand found, 10 implausible fits, 1 no plane pose); chord-set agreement
+    with the decode 39/59 = 66 % (even 22/29, odd 17/30 = 57 %), per-finger snap 31/59
+    (even 15/29, odd 16/30): WORSE than the pad model (42/59, odd 18/30; snap 36/59), so the
+    fitted path stays opt-in (docs/neck.md)."""
+    from vpcalib.core.io import write_json
+    from vpcalib.measure.locate import locate_folder
+
+    d, chords = real
+    doc, cache = fitted_hands
+    write_json(tmp_path / "loc.json", doc, "locate")                  # valid against the schema
+    ok = [p for p in doc["photos"] if p["status"] == "ok"]
+    fitted = [p for p in ok if p["hand_fit"]["status"] == "ok"]
+    assert len(fitted) >= 40
+    for p in ok:
+        kinds = {t["press"] for t in p["fingertips"] if t["visible"]}
+        assert kinds <= ({"fitted_hand"} if p["hand_fit"]["status"] == "ok" else {"pad_model"})
+        if p["hand_fit"]["status"] != "ok":
+            assert p["hand_fit"]["message"]                                # says why it fell back
+    on = _agreement(doc)
+    off = _agreement(locate_folder(d, chords=chords, press="fitted", decode=False, fitted=cache))
+    pad = _agreement(locate_folder(d, chords=chords))
+    print("fitted decode", on, "fitted snap", off, "pad decode", pad)
+    assert on["all"][0] / on["all"][1] >= 0.63 and on["odd"][0] / on["odd"][1] >= 0.53
+    assert off["all"][0] / off["all"][1] >= 0.50
+    assert on["all"][0] > off["all"][0]                                   # the decode helps here too
+    assert pad["all"][0] / pad["all"][1] >= 0.70                          # the default is unchanged

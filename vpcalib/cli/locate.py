@@ -9,7 +9,8 @@ The neck registration comes from ``neck.json`` (``vpcalib camera --neck`` or
 layout), or, where nothing is marked, from the fret wires and strings found in
 each photo (line detection; ``--registration lines`` forces it); each photo's
 line says which (``[points]``, ``[lines]``, ...); the fingertips from a 21-point annotation file or the folder's
-``*_fingers.csv``. A photo that cannot be used gets one line on stderr.
+``*_fingers.csv``; ``--press fitted`` takes each press point from the hand fitted to the
+photo (detector landmarks, the given tips) instead of the pad model. A photo that cannot be used gets one line on stderr.
 """
 from __future__ import annotations
 
@@ -37,6 +38,10 @@ def add_parser(sub):
     p.add_argument("--no-decode", action="store_true",
                    help="snap each finger to its nearest cell alone (default with --chords: decode the hand's "
                         "pressed set jointly over the whole chord library)")
+    p.add_argument("--press", choices=("pad", "fitted"), default="pad",
+                   help="press point: pad (the tip landmark moved back along the finger, default) or fitted "
+                        "(the pad of the fitted hand's distal segment: detector landmarks + the given tips, "
+                        "the measure stage's fit; the pad model where no hand can be fitted)")
     p.add_argument("--out", required=True, type=output_file(), help="locate.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
@@ -50,7 +55,8 @@ def run(args) -> int:
 
     doc = locate_folder(args.photos, neck_path=args.neck, annotations=args.landmarks, chords=args.chords,
                         labels=args.labels, model=args.points_model, refine=not args.no_refine,
-                        decode=not args.no_decode, registration=args.registration)
+                        decode=not args.no_decode, registration=args.registration,
+                        press=args.press)
     for ph in doc["photos"]:
         if ph["status"] != "ok":
             print(f"{ph['image']}: {ph['message']}; skipped", file=sys.stderr)

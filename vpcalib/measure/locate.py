@@ -53,6 +53,7 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure.chord_decode import decode_positions, position_table
+from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
 from vpcalib.measure.folder import read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
 from vpcalib.photos.camera import Camera, list_images
@@ -160,10 +161,22 @@ class TipLocation:
 
 
 def locate_tips(tips_px, reg: Registration, neck: NeckGeometry, dips_px=None, *,
-                back_mm: float = PAD_BACK_MM, pad_sd_mm: float = PAD_SD_MM, fingers=LOCATE_FINGERS) -> list:
-    """:class:`TipLocation` of each fingertip end (F, 2) px (NaN = not visible)."""
+                back_mm: float = PAD_BACK_MM, pad_sd_mm: float = PAD_SD_MM, fingers=LOCATE_FINGERS,
+                fitted_mm=None) -> list:
+    """:class:`TipLocation` of each fingertip end (F, 2) px (NaN = not visible).
+
+    ``fitted_mm`` (F, 2) mm, optional: the fitted hand's press points
+    (:mod:`vpcalib.measure.fitted_press`); used (``press="fitted_hand"``) for the visible
+    fingers where finite, the pad model elsewhere.
+    """
     tips = np.asarray(tips_px, float).reshape(-1, 2)
     press = press_points_mm(tips, reg, dips_px, back_mm=back_mm)
+    how = ["pad_model"] * len(tips)
+    if fitted_mm is not None:
+        fm = np.asarray(fitted_mm, float).reshape(-1, 2)
+        for k in range(len(tips)):
+            if np.all(np.isfinite(press[k])) and np.all(np.isfinite(fm[k])):
+                press[k], how[k] = fm[k], "fitted_hand"
     out = []
     for k, name in enumerate(fingers):
         if not np.all(np.isfinite(press[k])):
@@ -172,7 +185,7 @@ def locate_tips(tips_px, reg: Registration, neck: NeckGeometry, dips_px=None, *,
         sd = math.hypot(pad_sd_mm, reg.rms_px * _mm_per_px(tips[k], reg))
         sf, p = cell_confidence(press[k, 0], press[k, 1], sd, neck)
         out.append(TipLocation(name, True, sf.string_number, sf.fret, round(p, 4), float(press[k, 0]),
-                               float(press[k, 1]), sf.on_board, sd_mm=float(sd)))
+                               float(press[k, 1]), sf.on_board, press=how[k], sd_mm=float(sd)))
     return out
 
 
@@ -320,7 +333,7 @@ def _landmarks(folder: Path, annotations, images) -> dict:
 
 def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labels=None,
                   model: str = "auto", refine: bool = True, decode: bool = True,
-                  registration: str = "auto") -> dict:
+                  registration: str = "auto", press: str = "pad", detector=None, fitted: dict | None = None) -> dict:
     """Per photo, each fingertip's (string, fret) with a confidence: the locate document.
 
     Parameters
@@ -348,7 +361,19 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     decode : bool
         With ``chords``: decode each photo's pressed set jointly over the WHOLE library
         (:func:`decode_tips`; the label is used only to score the result).
+    press : {"pad", "fitted"}
+        ``pad``: the pad model on the tip landmarks (:func:`press_points_mm`);
+        ``fitted``: the pads of the fitted hand where one can be fitted
+        (:func:`vpcalib.measure.fitted_press.fitted_press_points`: detector landmarks,
+        annotated tips, the measure stage's fit), the pad model elsewhere.
+    detector : HandDetector, optional
+        For ``press="fitted"`` (default: the MediaPipe cascade).
+    fitted : dict, optional
+        For ``press="fitted"``: a cache of the hand fits (image name -> FittedPress or why
+        not); filled on first use when empty, reused as it is when filled (the same folder).
     """
+    if press not in ("pad", "fitted"):
+        raise ValueError(f"press must be 'pad' or 'fitted', got {press!r}")
     folder = Path(folder)
     t0 = time.perf_counter()
     regs, neck, methods = _registrations(folder, neck_path, model, refine, registration)
@@ -356,6 +381,9 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     lms = _landmarks(folder, annotations, list(regs))
     lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists()
                                                            for n in ("labels.csv", "labels.json"))) else {}
+    fitted = {} if fitted is None else fitted
+    if press == "fitted" and not fitted:
+        fitted.update(fitted_press_points(folder, regs, {n: lms[n][0] for n in lms}, neck, detector=detector))
     library = load_library(chords) if chords else None
     table = position_table(library, position_tips) if (library and decode) else None
     photos, n_loc, n_lab, n_match = [], 0, 0, 0
@@ -374,7 +402,12 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
             photos.append(dict(entry, status="failed", message="no landmarks for this photo"))
             continue
         tips, dips = lms[name]
-        loc = locate_tips(tips, reg, neck, dips)
+        fp = fitted.get(name) if press == "fitted" else None
+        loc = locate_tips(tips, reg, neck, dips, fitted_mm=fp.pads_mm() if isinstance(fp, FittedPress) else None)
+        if press == "fitted":
+            entry["hand_fit"] = ({"status": "ok", "reproj_rms_px": fp.reproj_rms_px, "focal_px": fp.focal_px,
+                                  "pad_height_mm": [float(h) for h in fp.pad_height_mm()]}
+                                 if isinstance(fp, FittedPress) else {"status": "failed", "message": str(fp)})
         if table is not None:
             loc, entry["decode"] = decode_tips(loc, neck, library, table)
         n_loc += 1
@@ -391,6 +424,7 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
         photos.append(entry)
     t_loc = time.perf_counter() - t1
     return {"format": "vpcalib.locate", "version": 1, "neck": neck.to_json(), "pad_back_mm": PAD_BACK_MM,
+            "press": press,
             "photos": photos,
             "summary": {"n_photos": len(photos), "n_located": n_loc, "n_labelled": n_lab,
                         "n_chord_match": n_match,
