@@ -228,3 +228,25 @@ def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     assert off["all"][0] / off["all"][1] >= 0.50
     assert on["all"][0] > off["all"][0]                                   # the decode helps here too
     assert pad["all"][0] / pad["all"][1] >= 0.70                          # the default is unchanged
+
+
+def test_locate_cli_press_fitted(real, tmp_path, capsys):
+    """The CLI's --press fitted on a copy of three real photos: each line says whether the
+    hand was fitted; the file validates and marks each tip's press point."""
+    import shutil
+
+    d, _ = real
+    sub = tmp_path / "p"
+    sub.mkdir()
+    for stem in ("image102", "image105", "image108"):
+        for f in d.glob(f"{stem}*"):
+            shutil.copy(f, sub / f.name)
+    assert main(["locate", str(sub), "--press", "fitted", "--out", str(tmp_path / "l.json")]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads((tmp_path / "l.json").read_text())
+    assert doc["press"] == "fitted" and len(doc["photos"]) == 3
+    for p in doc["photos"]:
+        assert p["image"] in out
+        want = "fitted_hand" if p["hand_fit"]["status"] == "ok" else "pad_model"
+        assert all(t["press"] == want for t in p["fingertips"] if t["visible"])
+    assert "fitted hand" in out

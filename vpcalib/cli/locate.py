@@ -64,7 +64,9 @@ def run(args) -> int:
             tips = ", ".join(f"{t['finger']} s{t['string']} f{t['fret']} ({t['confidence']:.2f})"
                              if t.get("pressing", True) else f"{t['finger']} free"
                              for t in ph["fingertips"] if t["visible"])
-            tips = f"[{ph['registration']['method']}] {tips}"
+            hf = ph.get("hand_fit")
+            how = "" if hf is None else (", fitted hand" if hf["status"] == "ok" else ", pad model: " + hf["message"])
+            tips = f"[{ph['registration']['method']}{how}] {tips}"
             m = ph.get("chord_match", "")
             print(f"  {ph['image']}: {tips}" + (f"  [{ph.get('chord')}: "
                                                 f"{'matches ' + m['id'] if m else 'no position matches'}]"
