@@ -201,11 +201,13 @@ def fitted_hands(real):
 
 def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     """--press fitted: each press point from the hand fitted to the photo (the pad of the
-    fitted distal segment), the pad model where no hand is fitted. Measured: hand fitted on
-    43/60 photos (5 no hand found, 10 implausible fits, 1 no plane pose); chord-set agreement
-    with the decode 39/59 = 66 % (even 22/29, odd 17/30 = 57 %), per-finger snap 31/59
-    (even 15/29, odd 16/30): WORSE than the pad model (42/59, odd 18/30; snap 36/59), so the
-    fitted path stays opt-in (docs/neck.md)."""
+    fitted distal segment), the pad model where no hand is fitted or the fit is refused.
+    Measured: 43/60 photos fitted (5 no hand found, 10 implausible fits, 1 no plane pose), of
+    which 31 are refused because their pads lie > 20 mm off the string plane (the depth of a
+    monocular fit with an unknown focal length is not pinned): 12 photos use the fitted hand.
+    Chord-set agreement with the decode 41/59 = 69 % (even 24/29, odd 17/30 = 57 %),
+    per-finger snap 37/59 (even 21/29, odd 16/30): not better than the pad model (42/59, odd
+    18/30; snap 36/59), so the fitted path stays opt-in (docs/neck.md)."""
     from vpcalib.core.io import write_json
     from vpcalib.measure.locate import locate_folder
 
@@ -214,7 +216,9 @@ def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     write_json(tmp_path / "loc.json", doc, "locate")                  # valid against the schema
     ok = [p for p in doc["photos"] if p["status"] == "ok"]
     fitted = [p for p in ok if p["hand_fit"]["status"] == "ok"]
-    assert len(fitted) >= 40
+    assert len(fitted) >= 10
+    refused = [p for p in ok if "off the string plane" in p["hand_fit"].get("message", "")]
+    assert len(refused) >= 20                                          # most fits: depth not pinned
     for p in ok:
         kinds = {t["press"] for t in p["fingertips"] if t["visible"]}
         assert kinds <= ({"fitted_hand"} if p["hand_fit"]["status"] == "ok" else {"pad_model"})
@@ -224,21 +228,21 @@ def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     off = _agreement(locate_folder(d, chords=chords, press="fitted", decode=False, fitted=cache))
     pad = _agreement(locate_folder(d, chords=chords))
     print("fitted decode", on, "fitted snap", off, "pad decode", pad)
-    assert on["all"][0] / on["all"][1] >= 0.63 and on["odd"][0] / on["odd"][1] >= 0.53
-    assert off["all"][0] / off["all"][1] >= 0.50
+    assert on["all"][0] / on["all"][1] >= 0.66 and on["odd"][0] / on["odd"][1] >= 0.53
+    assert off["all"][0] / off["all"][1] >= 0.58
     assert on["all"][0] > off["all"][0]                                   # the decode helps here too
     assert pad["all"][0] / pad["all"][1] >= 0.70                          # the default is unchanged
 
 
 def test_locate_cli_press_fitted(real, tmp_path, capsys):
     """The CLI's --press fitted on a copy of three real photos: each line says whether the
-    hand was fitted; the file validates and marks each tip's press point."""
+    hand was fitted (or why the pad model was used); each tip says which press point."""
     import shutil
 
     d, _ = real
     sub = tmp_path / "p"
     sub.mkdir()
-    for stem in ("image102", "image105", "image108"):
+    for stem in ("image60", "image69", "image102"):              # two fitted, one refused (measured)
         for f in d.glob(f"{stem}*"):
             shutil.copy(f, sub / f.name)
     assert main(["locate", str(sub), "--press", "fitted", "--out", str(tmp_path / "l.json")]) == 0
@@ -249,4 +253,4 @@ def test_locate_cli_press_fitted(real, tmp_path, capsys):
         assert p["image"] in out
         want = "fitted_hand" if p["hand_fit"]["status"] == "ok" else "pad_model"
         assert all(t["press"] == want for t in p["fingertips"] if t["visible"])
-    assert "fitted hand" in out
+    assert ", fitted hand]" in out and ", pad model: " in out

@@ -48,6 +48,12 @@ ANNOTATED_TIP_WEIGHT = 4.0
 #: 21-point indices of the tips and DIPs of index..little.
 TIP_IDX = (8, 12, 16, 20)
 DIP_IDX = (7, 11, 15, 19)
+#: A fit whose pads lie (median over index..little) further than this off the registered
+#: plane is refused: the hand went through the board or floats above it, its depth (unknown
+#: focal length, default hand size) is not pinned and its distal segments cannot be trusted.
+#: On the 60 real photos the unrefused fits put the pads -200..+110 mm off the plane; 20 mm
+#: was chosen among 20 / 30 / 50 / none on the even-numbered photos (docs/neck.md).
+MAX_PAD_HEIGHT_MM = 20.0
 #: How a fitted hand's press point is taken (:meth:`FittedPress.pads_mm`): ``along`` was chosen
 #: over ``sight`` on the even-numbered real photos (22/29 vs 20/29 chord sets with the decode;
 #: back offsets 2/3/5/7/9 mm tried, 3 mm best for both; docs/neck.md).
@@ -179,7 +185,7 @@ def _landmarks(img, reg, neck, tips_px, detector):
 
 
 def fitted_press_points(folder, regs: dict, tips: dict, neck: NeckGeometry, *, detector=None,
-                        opts: FitOptions = FIT_OPTIONS) -> dict:
+                        opts: FitOptions = FIT_OPTIONS, max_height_mm: float = MAX_PAD_HEIGHT_MM) -> dict:
     """Per photo, its :class:`FittedPress` or a str saying why no hand could be fitted.
 
     Parameters
@@ -194,6 +200,8 @@ def fitted_press_points(folder, regs: dict, tips: dict, neck: NeckGeometry, *, d
     detector : HandDetector, optional
         Default :func:`vpcalib.photos.detector.default_detectors`.
     opts : FitOptions
+    max_height_mm : float
+        Refuse a fit whose pads lie (median) further off the plane (:data:`MAX_PAD_HEIGHT_MM`).
 
     Returns
     -------
@@ -243,5 +251,8 @@ def fitted_press_points(folder, regs: dict, tips: dict, neck: NeckGeometry, *, d
             out[name] = "no plausible hand fit"
             continue
         f, cam, (R, t) = best[name]
-        out[name] = FittedPress(np.asarray(f.landmarks_mm, float), R, t, cam, reg, float(f.reproj_rms_px))
+        fp = FittedPress(np.asarray(f.landmarks_mm, float), R, t, cam, reg, float(f.reproj_rms_px))
+        h = float(np.median(fp.pad_height_mm()))
+        out[name] = fp if abs(h) <= max_height_mm else (
+            f"the fitted hand's pads lie {h:+.0f} mm off the string plane (its depth is not pinned)")
     return out
