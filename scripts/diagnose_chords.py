@@ -75,7 +75,7 @@ def main() -> int:
         hf = [p.get("hand_fit", {}) for p in doc["photos"]]
         print("hand fitted on %d of %d photos; fallbacks: %s" % (
             sum(h.get("status") == "ok" for h in hf), len(hf),
-            dict(collections.Counter(h.get("message") for h in hf if h.get("status") == "failed"))))
+            dict(collections.Counter(h["message"].split(" lie ")[0] for h in hf if h.get("status") == "failed"))))
     print(dict(tally))
     print("chord-set agreement: even photos %d/%d, odd photos %d/%d" % (*half[0], *half[1]))
     return 0

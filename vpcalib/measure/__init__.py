@@ -11,6 +11,7 @@
 * ``quality``    whether a fit is plausible (``implausible``)
 * ``locate``     fingertips -> (string, fret) with a confidence (``locate_folder``)
 * ``press``      the press point: the pad of the distal segment
+* ``fitted_press`` the press point from the hand fitted to a photo (``fitted_press_points``)
 * ``folder``     a folder of photos -> ``measurements.json`` (``measure_folder``)
 """
 from vpcalib.core._lazy import attach as _attach
@@ -38,6 +39,8 @@ _EXPORTS = {
     "fit_hand": "hand_fit",
     "PlayerFit": "player",
     "fit_player": "player",
+    "FittedPress": "fitted_press",
+    "fitted_press_points": "fitted_press",
     "TipLocation": "locate",
     "locate_folder": "locate",
     "locate_tips": "locate",

@@ -23,6 +23,12 @@ matching chords-db position puts it on. The spread is large (interquartile
 range about 0.5 spacings), so a single offset leaves many tips near a cell
 border: see the confidence.
 
+**From the fitted hand** (``press="fitted"``, ``vpcalib locate --press fitted``): where the
+photo's hand can be fitted (:mod:`vpcalib.measure.fitted_press`), the press point is the pad
+of the fitted distal segment on the string plane (``press: "fitted_hand"``); the pad model
+above elsewhere (``press: "pad_model"``, the photo's ``hand_fit`` says why). Opt-in: on the
+real photos it is not better than the pad model (docs/neck.md).
+
 **Confidence** of a (string, fret): the probability mass of the press point's
 uncertainty (Gaussian, :data:`PAD_SD_MM` for the offset model combined with the
 registration's RMS mapped to mm at that point) inside the (string, fret) cell
