@@ -42,6 +42,18 @@ def shared_dir():
 
 
 @pytest.fixture(scope="session")
+def guitar_photos(shared_dir):
+    """``(folder, neck_points document)``: the 60 real guitar photos of ``../shared/data/real``
+    with their marked fingertips, frets and strings (read once a session)."""
+    from vpcalib.photos.neck_csv import read_csv_folder
+
+    d = shared_dir / "data" / "real" / "guitar-photos"
+    if not d.is_dir():
+        pytest.skip("../shared/data/real/guitar-photos not present")
+    return d, read_csv_folder(d)
+
+
+@pytest.fixture(scope="session")
 def calibrated_player():
     """``calibrated_player(seed, fit=("C", "G"), hold=("Am", "Em"))``: the
     synthetic player ``random_player(seed)`` measured and calibrated

@@ -10,17 +10,13 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure.folder import _neck_for
 from vpcalib.photos.camera import Camera
-from vpcalib.photos.neck_csv import read_csv_folder
 from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
 
 
 @pytest.fixture(scope="module")
-def real(shared_dir):
-    d = shared_dir / "data" / "real" / "guitar-photos"
-    if not d.is_dir():
-        pytest.skip("../shared/data/real/guitar-photos not present")
-    return d, read_csv_folder(d)
+def real(guitar_photos):
+    return guitar_photos
 
 
 @pytest.fixture(scope="module")

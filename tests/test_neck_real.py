@@ -8,17 +8,13 @@ import pytest
 from vpcalib.cli.main import main
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.photos.neck_csv import read_csv_folder
 from vpcalib.photos.neck_lines import refine_with_strings
 from vpcalib.photos.neck_pose import image_to_string_fret, register_points
 
 
 @pytest.fixture(scope="module")
-def real(shared_dir):
-    d = shared_dir / "data" / "real" / "guitar-photos"
-    if not d.is_dir():
-        pytest.skip("../shared/data/real/guitar-photos not present")
-    return d, read_csv_folder(d)
+def real(guitar_photos):
+    return guitar_photos
 
 
 def annotated_fret(tip, points):
