@@ -249,19 +249,25 @@ def landmarks_palm(a: jax.Array, hand: HandGeometry) -> jax.Array:
     pts += [cmc, mcp, ip, tip]
 
     # Fingers: abduction turns the finger in the palm plane about p, then the
-    # three flexions bend it in the plane spanned by its direction and p.
-    for i in range(1, 5):
-        ang = jnp.radians(FINGER_SPLAY_DEG[i - 1]) + th[i, 0]
-        f = jnp.cos(ang) * u + jnp.sin(ang) * v
-        c1 = th[i, 1]
-        c2 = c1 + th[i, 2]
-        c3 = c2 + th[i, 3]
-        m = hand.bases_mm[i]
-        pip = m + seg[i, 0] * (jnp.cos(c1) * f + jnp.sin(c1) * p)
-        dip = pip + seg[i, 1] * (jnp.cos(c2) * f + jnp.sin(c2) * p)
-        t = dip + seg[i, 2] * (jnp.cos(c3) * f + jnp.sin(c3) * p)
-        pts += [m, pip, dip, t]
-    return jnp.stack(pts)
+    # three flexions bend it in the plane spanned by its direction and p. The
+    # four fingers share this chain, so it is written once on (4,) arrays:
+    # unrolled per finger it was most of the solver's compiled program
+    # (docs/speed.md).
+    ang = jnp.radians(jnp.asarray(FINGER_SPLAY_DEG)) + th[1:, 0]             # (4,)
+    c1 = th[1:, 1]
+    c2 = c1 + th[1:, 2]
+    c3 = c2 + th[1:, 3]
+    c = jnp.stack([c1, c2, c3], axis=1)                                       # (4, 3)
+    cos_c = jnp.cos(c)
+    # cos(c) f + sin(c) p with f = cos(ang) u + sin(ang) v
+    dirs = jnp.stack([cos_c * jnp.cos(ang)[:, None], cos_c * jnp.sin(ang)[:, None], jnp.sin(c)],
+                     axis=-1)                                                 # (4, 3 segments, 3)
+    m = hand.bases_mm[1:]                                                     # (4, 3)
+    pip = m + seg[1:, 0, None] * dirs[:, 0]
+    dip = pip + seg[1:, 1, None] * dirs[:, 1]
+    t = dip + seg[1:, 2, None] * dirs[:, 2]
+    fingers = jnp.stack([m, pip, dip, t], axis=1).reshape(16, 3)
+    return jnp.concatenate([jnp.stack(pts), fingers])
 
 
 def forward_kinematics(a: jax.Array, palm: jax.Array, hand: HandGeometry) -> jax.Array:
