@@ -27,8 +27,10 @@ from vpcalib.core.params import ALPHA_MASK, BETA_MASK, EnergyParams
 N_ANGLES = 20
 N_PALM = 6
 N_UNKNOWNS = N_ANGLES + N_PALM
-_TIPS = jnp.asarray(TIP_LANDMARKS)
-_PIP_DIP = jnp.asarray([[2, 3], [6, 7], [10, 11], [14, 15], [18, 19]])
+# NumPy index constants: a jnp constant here would start the XLA backend at
+# import (a third of a second before any command can print its first line)
+_TIPS = np.asarray(TIP_LANDMARKS)
+_PIP_DIP = np.asarray([[2, 3], [6, 7], [10, 11], [14, 15], [18, 19]])
 
 
 class Args(NamedTuple):
@@ -75,10 +77,10 @@ def _finger_pairs(a, params):
     ]
 
 
-def _pairs(y, args: Args):
+def _pairs(y, args: Args, landmarks_mm=None):
     a, palm = unpack(y)
     p, t, hand = args.params, args.targets, args.hand
-    lm = forward_kinematics(a, palm, hand)
+    lm = forward_kinematics(a, palm, hand) if landmarks_mm is None else landmarks_mm
     tips = lm[_TIPS]                                             # (5, 3)
     w_tip = (p.eta * t.press)[:, None] * jnp.ones((1, 3))
     pd = lm[_PIP_DIP]                                            # (5, 2, 3)
@@ -93,9 +95,13 @@ def _pairs(y, args: Args):
     }
 
 
-def energy_terms(y: jax.Array, args: Args) -> EnergyTerms:
-    """Each term of the energy at unknowns ``y`` (26,)."""
-    groups = _pairs(y, args)
+def energy_terms(y: jax.Array, args: Args, landmarks_mm: jax.Array | None = None) -> EnergyTerms:
+    """Each term of the energy at unknowns ``y`` (26,).
+
+    ``landmarks_mm`` (21, 3): ``forward_kinematics`` at ``y`` when the caller
+    has it already (saves computing, and compiling, the kinematics twice).
+    """
+    groups = _pairs(y, args, landmarks_mm)
     return EnergyTerms(**{k: sum(jnp.sum(w * d * d) for w, d in v) for k, v in groups.items()})
 
 
@@ -141,6 +147,16 @@ def _energy_rest(y: jax.Array, args: Args) -> jax.Array:
     return t.tip + t.barre + t.palm
 
 
+def _energy_rest_aux(y: jax.Array, args: Args):
+    t = energy_terms(y, args)
+    return t.tip + t.barre + t.palm, t
+
+
+def _compressed_hessian(cols: jax.Array) -> jax.Array:
+    comp = cols[_SEED_OF]            # comp[j] = H_rest @ seed(j), a compressed column j
+    return jnp.where(_DIRECT, comp.T, jnp.where(_MIRROR, comp, 0.0))
+
+
 def energy_hessian(y: jax.Array, args: Args) -> jax.Array:
     """The exact Hessian ∇²E (26, 26) at ``y`` (26,), as ``jax.hessian(energy)``.
 
@@ -152,8 +168,33 @@ def energy_hessian(y: jax.Array, args: Args) -> jax.Array:
     """
     g_rest = jax.grad(_energy_rest)
     cols = jax.vmap(lambda s: jax.jvp(lambda yy: g_rest(yy, args), (y,), (s,))[1])(jnp.asarray(_SEEDS, y.dtype))
-    comp = cols[_SEED_OF]            # comp[j] = H_rest @ seed(j), a compressed column j
-    h_rest = jnp.where(_DIRECT, comp.T, jnp.where(_MIRROR, comp, 0.0))
+    h_rest = _compressed_hessian(cols)
     a, _ = unpack(y)
     h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
     return h_rest.at[:N_ANGLES, :N_ANGLES].add(h_f)
+
+
+def energy_value_grad_hessian(y: jax.Array, args: Args):
+    """(E, ∇E (26,), ∇²E (26, 26)) at ``y`` (26,) from one differentiation pass.
+
+    The Hessian-vector products of :func:`energy_hessian` carry the energy and
+    its gradient as their primal part, so a Newton step that needs all three
+    traces (and compiles) the kinematics once instead of three times
+    (docs/speed.md). Equal to ``energy``, ``jax.grad(energy)`` and
+    :func:`energy_hessian` to rounding (the gradient is summed in another
+    order).
+    """
+    vg_rest = jax.value_and_grad(_energy_rest_aux, has_aux=True)
+
+    def hvp(s):
+        ((_, t), g), (_, dg) = jax.jvp(lambda yy: vg_rest(yy, args), (y,), (s,))
+        return t, g, dg
+
+    terms, g_rest, cols = jax.vmap(hvp, out_axes=(None, None, 0))(jnp.asarray(_SEEDS, y.dtype))
+    a, _ = unpack(y)
+    e_f = energy_f(a, args.params)
+    g_f = jax.grad(energy_f)(a, args.params).reshape(N_ANGLES)
+    h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
+    e = EnergyTerms(e_f, terms.tip, terms.barre, terms.palm).total
+    g = g_rest.at[:N_ANGLES].add(g_f)
+    return e, g, _compressed_hessian(cols).at[:N_ANGLES, :N_ANGLES].add(h_f)

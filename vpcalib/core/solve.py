@@ -29,6 +29,7 @@ from vpcalib.core.energy import (
     energy,
     energy_hessian,
     energy_terms,
+    energy_value_grad_hessian,
     residuals,
     unpack,
 )
@@ -162,7 +163,8 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
                            lambda y: energy_hessian(y, args), res.y, lo, hi,
                            max_steps=max(solver.max_steps - solver.gn_steps, 1), xtol=solver.xtol,
                            rtol=solver.rtol, gtol=solver.gtol, passes=solver.active_passes,
-                           rule=solver.newton_damping)
+                           rule=solver.newton_damping,
+                           value_grad_hessian=lambda y: energy_value_grad_hessian(y, args))
         res = lm.LMResult(nt.y, nt.cost, res.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
     return y, res.n_steps, res.converged, res.grad_norm
@@ -187,12 +189,10 @@ def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
     """
     lo, hi = box_bounds()
     e_fn = lambda yy: energy(yy, args)  # noqa: E731
-    g_fn = jax.grad(e_fn)
 
     def step(carry, _):
         y, _, _, lam = carry
-        e, g = e_fn(y), g_fn(y)
-        h = energy_hessian(y, args)
+        e, g, h = energy_value_grad_hessian(y, args)  # one pass: a third of the program
         # Levenberg damping only after a refused step (lm.NEWTON): otherwise
         # the same refused step would be retried from the same y for ever
         diag = lm.marquardt_diag(jnp.diag(h), lam, lm.NEWTON) + lm.ridge(h)
@@ -216,7 +216,7 @@ def _finish(y, k, done, pg, args: Args) -> Solution:
     marks = forward_kinematics(a, palm, args.hand)
     tips = marks[jnp.asarray(TIP_LANDMARKS)]
     err = jnp.linalg.norm(tips - args.targets.tip_mm, axis=-1) * args.targets.press
-    terms = energy_terms(y, args)
+    terms = energy_terms(y, args, marks)
     return Solution(y=y, a=a, palm=palm, landmarks_mm=marks, terms=terms, energy=terms.total,
                     tip_error_mm=err, converged=done, n_steps=k, grad_norm=pg)
 
