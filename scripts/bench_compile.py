@@ -8,6 +8,13 @@ compile time; the process's wall time is measured around it.
 
     python scripts/bench_compile.py                    # all workloads
     python scripts/bench_compile.py --only table --top 5
+    python scripts/bench_compile.py --programs --ref 9b39baf   # per program, this tree vs a commit
+
+``--programs`` measures the core's big programs one by one instead (size of
+the traced program in equations, counting sub-programs; StableHLO lines;
+lowering and XLA compile seconds with the cache off), each in a fresh
+process; with ``--ref`` the same for the ``vpcalib`` package of a git commit
+(extracted to a temporary folder), interleaved, so both see the same load.
 
 Numbers depend on the machine and on what else runs on it: compare runs
 made one after the other on the same machine, and read the ratios.
@@ -44,6 +51,93 @@ WORKLOADS = {
         "f = batched_log_posterior(p, chunk=8)\n"
         "f(th); f.value_and_grad(th)\n"),
 }
+
+#: Programs of ``--programs``: name -> code that defines ``fn`` and ``args``
+#: (a jitted function and its arguments); shapes as the stages use them.
+_SETUP = (
+    "from vpcalib.core.chords import analyse, load_library, stack_targets\n"
+    "from vpcalib.core.neck import NeckGeometry\n"
+    "from vpcalib.core.params import paper\n"
+    "from vpcalib.core.hand import hand_from_length\n"
+    "from vpcalib.core.batch import pad_rows\n"
+    "from vpcalib.core import solve\n"
+    "ok = [a.targets for a in (analyse(p, NeckGeometry()) for p in load_library('builtin')) if a.targets is not None]\n"
+    "hand = hand_from_length()\n")
+PROGRAMS = {
+    # `vpcalib table` builtin: 49 positions, one bucket of 64
+    "solve, table (64 chords)": _SETUP + (
+        "fn = lambda p, t, h: solve.minimize_batch(p, t, h, solve.LevenbergMarquardt())\n"
+        "args = (paper(), stack_targets(pad_rows(ok, 64)), hand)\n"),
+    # calibration and the sampler's fallback: Newton-polished
+    "solve, polished (16 chords)": _SETUP + (
+        "fn = lambda p, t, h: solve.minimize_batch(p, t, h, solve.POLISHED)\n"
+        "args = (paper(), stack_targets(pad_rows(ok[:16], 16)), hand)\n"),
+    # the opt-in exact-Hessian Newton
+    "solve, exact Hessian (16 chords)": _SETUP + (
+        "fn = lambda p, t, h: solve.minimize_batch(p, t, h, solve.LevenbergMarquardt(hessian='exact'))\n"
+        "args = (paper(), stack_targets(pad_rows(ok[:16], 16)), hand)\n"),
+}
+
+_MEASURE = """
+import json, time, collections
+import jax
+{setup}
+def count(jaxpr):
+    n = 0
+    for e in jaxpr.eqns:
+        n += 1
+        for p in e.params.values():
+            for sub in (p if isinstance(p, (list, tuple)) else [p]):
+                if hasattr(sub, "jaxpr") and hasattr(sub, "consts"):
+                    n += count(sub.jaxpr)
+                elif hasattr(sub, "eqns"):
+                    n += count(sub)
+    return n
+eqns = count(jax.make_jaxpr(fn)(*args).jaxpr)
+t0 = time.perf_counter(); low = jax.jit(fn).lower(*args); t_low = time.perf_counter() - t0
+lines = len(low.as_text().splitlines())
+t0 = time.perf_counter(); low.compile(); t_xla = time.perf_counter() - t0
+print("RESULT", json.dumps(dict(eqns=eqns, hlo_lines=lines, lower_s=t_low, compile_s=t_xla)))
+"""
+
+
+def measure_program(code: str, pythonpath: str) -> dict | None:
+    """Size and cold compile time of one program in a fresh process (cache off)."""
+    import json
+
+    env = dict(os.environ, VPCALIB_JAX_CACHE="", PYTHONPATH=pythonpath, MPLBACKEND="Agg")
+    r = subprocess.run([sys.executable, "-c", _MEASURE.format(setup=code)], env=env, capture_output=True,
+                       text=True, cwd=pythonpath)
+    for line in r.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    sys.stderr.write(r.stderr[-2000:])
+    return None
+
+
+def programs(ref: str | None) -> int:
+    """Print each program's size and compile time (this tree, and ``ref``)."""
+    trees = [("this tree", str(ROOT))]
+    with tempfile.TemporaryDirectory() as old:
+        if ref:
+            # the package alone, as committed at ref (git archive | tar)
+            arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "vpcalib"], capture_output=True,
+                                  check=True).stdout
+            subprocess.run(["tar", "-x", "-C", old], input=arch, check=True)
+            trees.insert(0, (ref, old))
+        print(f"load average {os.getloadavg()[0]:.1f} at start (2 cores: above ~1 means shared)")
+        print(f"   {'program':34s} {'tree':10s} {'eqns':>6s} {'HLO lines':>9s} {'lower s':>7s} {'XLA s':>6s}")
+        for name, code in PROGRAMS.items():
+            for label, path in trees:
+                m = measure_program(code, path)
+                if m is None:
+                    print(f"   {name:34s} {label[:10]:10s} failed")
+                    continue
+                print(f"   {name:34s} {label[:10]:10s} {m['eqns']:6d} {m['hlo_lines']:9d} "
+                      f"{m['lower_s']:7.2f} {m['compile_s']:6.2f}", flush=True)
+        print(f"load average {os.getloadavg()[0]:.1f} at end")
+    return 0
+
 
 #: JAX's compile log lines (jax/_src/pjit.py, interpreters/pxla.py)
 _LINES = (("tracing", re.compile(r"Finished tracing (?P<name>.+?) for jit in (?P<s>[0-9.eE+-]+) sec")),
@@ -83,7 +177,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=sorted(WORKLOADS), action="append", help="run only these workloads")
     ap.add_argument("--top", type=int, default=8, help="programs listed per workload (slowest first)")
+    ap.add_argument("--programs", action="store_true",
+                    help="per program: size and cold compile time (see the module doc)")
+    ap.add_argument("--ref", default=None, help="with --programs: also measure this git commit's vpcalib")
     args = ap.parse_args()
+    if args.programs:
+        return programs(args.ref)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores")
     for name in args.only or list(WORKLOADS):
         with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
