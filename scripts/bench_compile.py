@@ -63,6 +63,14 @@ _SETUP = (
     "from vpcalib.core import solve\n"
     "ok = [a.targets for a in (analyse(p, NeckGeometry()) for p in load_library('builtin')) if a.targets is not None]\n"
     "hand = hand_from_length()\n")
+_CAL = (
+    "import vpcalib.calibration as cal\n"
+    "from vpcalib.core.chords import load_library, select\n"
+    "from vpcalib.core.player import default_player\n"
+    "from vpcalib.posterior.synthetic import SMALL_SHARING\n"
+    "pos = select(load_library('builtin'), ['C', 'G', 'Am', 'E'])\n"
+    "meas = cal.synthetic_measurements(default_player(), pos, noise_deg=1.5, seed=1)\n"
+    "prob = cal.build_problem(meas, cal.make_config({'sharing': dict(SMALL_SHARING)}))\n")
 PROGRAMS = {
     # `vpcalib table` builtin: 49 positions, one bucket of 64
     "solve, table (64 chords)": _SETUP + (
@@ -76,6 +84,18 @@ PROGRAMS = {
     "solve, exact Hessian (16 chords)": _SETUP + (
         "fn = lambda p, t, h: solve.minimize_batch(p, t, h, solve.LevenbergMarquardt(hessian='exact'))\n"
         "args = (paper(), stack_targets(pad_rows(ok[:16], 16)), hand)\n"),
+    # `vpcalib calibrate`: the outer Jacobian through the implicit derivative
+    "calibration Jacobian (4 chords)": _CAL + (
+        "from vpcalib.calibration.objective import jacobian_at\n"
+        "fn = jacobian_at\n"
+        "args = (prob.theta_hat, prob.y_warm, prob)\n"),
+    # `vpcalib sample`: the density and its gradient for a block of walkers
+    "sampler log-posterior+grad (8x4)": _CAL + (
+        "from vpcalib.posterior import density\n"
+        "th = jax.numpy.tile(prob.theta_hat, (8, 1))\n"
+        "anchor = jax.eval_shape(density._anchor, prob.theta_hat, prob.y_warm, prob)\n"
+        "fn = density.log_posterior_and_grad_batch\n"
+        "args = (th, prob, anchor)\n"),
 }
 
 _MEASURE = """
@@ -115,7 +135,7 @@ def measure_program(code: str, pythonpath: str) -> dict | None:
     return None
 
 
-def programs(ref: str | None) -> int:
+def programs(ref: str | None, only: list | None = None) -> int:
     """Print each program's size and compile time (this tree, and ``ref``)."""
     trees = [("this tree", str(ROOT))]
     with tempfile.TemporaryDirectory() as old:
@@ -128,6 +148,8 @@ def programs(ref: str | None) -> int:
         print(f"load average {os.getloadavg()[0]:.1f} at start (2 cores: above ~1 means shared)")
         print(f"   {'program':34s} {'tree':10s} {'eqns':>6s} {'HLO lines':>9s} {'lower s':>7s} {'XLA s':>6s}")
         for name, code in PROGRAMS.items():
+            if only and name not in only:
+                continue
             for label, path in trees:
                 m = measure_program(code, path)
                 if m is None:
@@ -180,9 +202,11 @@ def main() -> int:
     ap.add_argument("--programs", action="store_true",
                     help="per program: size and cold compile time (see the module doc)")
     ap.add_argument("--ref", default=None, help="with --programs: also measure this git commit's vpcalib")
+    ap.add_argument("--program", action="append", choices=sorted(PROGRAMS),
+                    help="with --programs: only these programs")
     args = ap.parse_args()
     if args.programs:
-        return programs(args.ref)
+        return programs(args.ref, args.program)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores")
     for name in args.only or list(WORKLOADS):
         with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
