@@ -11,6 +11,7 @@ import numpy as np
 from vpcalib.calibration.objective import jacobian_at, residuals_and_minima
 from vpcalib.calibration.problem import CalibrationProblem, unpack_theta
 from vpcalib.core._jax import jnp
+from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.lm import OUTER, accept, damped, marquardt_diag, next_damping, predicted_decrease
 from vpcalib.core.params import EnergyParams
 
@@ -70,8 +71,11 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
     t0 = time.perf_counter()
     lo, hi = np.asarray(problem.lower), np.asarray(problem.upper)
     theta = np.clip(np.asarray(problem.theta_hat if theta0 is None else theta0, float), lo, hi)
+    noted = (compile_notice("calibration", f"{problem.targets.tip_mm.shape} {theta.shape} {problem.info.solver!r} "
+                                           f"{problem.info.adjoint} {problem.info.config_json}") if progress is not None else lambda: None)
     r, y = residuals_and_minima(theta, problem)
     r, j = np.asarray(r), np.asarray(jacobian_at(jnp.asarray(theta), y, problem))
+    noted()
     loss = loss0 = float(r @ r)
     lam, n_evals, converged, message = 1e-2, 1, False, "max_iter reached"
     history = [(0, loss, lam)]

@@ -18,6 +18,7 @@ from vpcalib import __version__
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import bucket_size, chunk_starts, pad_rows
 from vpcalib.core.chords import Analysis, ChordPosition, analyse, stack_targets
+from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, angles_rad, hand_from_length
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.core.params import EnergyParams
@@ -37,18 +38,22 @@ def solve_positions(analyses: list[Analysis], params: EnergyParams, hand: HandGe
                     solver: LevenbergMarquardt = LevenbergMarquardt(), progress=None) -> Solution:
     """Solve every analysed-ok position; returns a batched Solution in order.
 
-    ``progress``, if given, is called with (done, total) after each batch.
+    ``progress``, if given, is called with (done, total) after each batch;
+    then a line also says when the solver compiles (:mod:`vpcalib.core.compile_note`).
     """
     ok = [a for a in analyses if a.targets is not None]
     if not ok:
         raise ValueError("no valid chord position to solve")
     parts = []
     size = bucket_size(len(ok), BUCKET_QUANTUM, BATCH)
+    noted = compile_notice("solver", f"minimize_batch {size} {solver!r}") if progress else None
     for start in chunk_starts(len(ok), size):
         chunk = [a.targets for a in ok[start:start + size]]
         n = len(chunk)
         sol = minimize_batch(params, stack_targets(pad_rows(chunk, size)), hand, solver)
         parts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol))
+        if noted:
+            noted = noted()
         if progress:
             progress(min(start + size, len(ok)), len(ok))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.calibration.document import CalibrationFile, calibration_problem
+from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.batched import batched_log_posterior
 from vpcalib.sampling.chain import (
@@ -171,6 +172,9 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
     # Laplace sd out), so the anchor does not move
     chunk = W if move == "hmc" else W // 2
     n_proc = resolve_workers(workers, chunk)
+    # the program's shapes follow from the calibration (its chords) and these
+    noted = (compile_notice("sampler", f"{move} chunk={chunk} workers={n_proc} {calib.fingerprint}")
+             if settings.progress else lambda: None)
     # the bilevel problem at θ̂ (the one solve; compiling happens here too)
     problem = calibration_problem(calib)
     with batched_log_posterior(problem, chunk=chunk, workers=n_proc) as log_prob:
@@ -180,6 +184,7 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
         report_extra = {"workers": n_proc}
         if move == "hmc":
             log_prob.value_and_grad(p0)
+            noted()
             if len(ad.windows) < len(wset.windows):
                 if not has_file:
                     _empty_chain_file(out, W, P)
@@ -192,6 +197,7 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
             moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog), 1.0)]
             p0 = ad.coords
         else:
+            noted()
             moves = default_moves(calib.theta_hat, chol, laplace_weight)
         rep = run_chain(log_prob, p0, out, settings, names=calib.names,
                         resume=resume or has_file, metadata=meta,
