@@ -73,16 +73,6 @@ def test_box_newton_on_rosenbrock_free_and_boxed():
     np.testing.assert_allclose(np.asarray(free.y), [1.0, 1.0], atol=1e-8)
     np.testing.assert_allclose(np.asarray(boxed.y), [0.5, 0.25], atol=1e-8)
 
-    # the fused evaluation (value, gradient and Hessian at each trial, the
-    # Hessian carried) takes the same steps to the same points
-    vgh = lambda y: (*jax.value_and_grad(cost)(y), jax.hessian(cost)(y))  # noqa: E731
-    for hi, plain in (([INF, INF], free), ([0.5, INF], boxed)):
-        fused = jax.jit(lambda y: lm.box_newton(None, None, y, jnp.full(2, -INF), jnp.asarray(hi, float),
-                                                max_steps=200, xtol=1e-12, rtol=1e-15, gtol=1e-12,
-                                                value_grad_hessian=vgh))(start)
-        assert bool(fused.converged) and int(fused.n_steps) == int(plain.n_steps)
-        np.testing.assert_allclose(np.asarray(fused.y), np.asarray(plain.y), rtol=0, atol=1e-14)
-
 
 def test_schur_solve_equals_dense_solve():
     """Three blocks of 4 unknowns coupled through 2 shared ones, some block

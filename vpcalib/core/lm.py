@@ -301,7 +301,7 @@ NEWTON_LM = Damping(down=3.0, up=10.0, lam_min=1e-5, restart=1e-3, lam_max=1e10,
 
 def box_newton(value_and_grad: Callable, hessian: Callable, y0, lo, hi, *, max_steps: int,
                xtol: float, rtol: float, gtol: float, passes: int = 1,
-               rule: Damping = NEWTON_LM, value_grad_hessian: Callable | None = None) -> LMResult:
+               rule: Damping = NEWTON_LM) -> LMResult:
     """Minimise a cost over the box by projected Newton steps with the exact
     Hessian, Levenberg-damped after a refused step (traceable; vmap it).
 
@@ -309,32 +309,24 @@ def box_newton(value_and_grad: Callable, hessian: Callable, y0, lo, hi, *, max_s
     cost's (full, not half) gradient and Hessian, which may be indefinite far
     from a minimum (a step is refused, and the damping raised, where the
     damped Hessian is not positive definite or the step does not lower the
-    cost beyond rounding). With ``value_grad_hessian(y) -> (c, grad, h)``
-    (all three from one pass), each trial point is evaluated by it instead and
-    its Hessian kept for the next step: a smaller program (one
-    differentiation of the cost instead of two), the same iterates.
+    cost beyond rounding).
     Converged when an undamped step's largest entry is below ``xtol``, or an
     undamped accepted step lowers the cost by less than ``rtol * cost``, or
     a refused step's predicted decrease is below that, or the projected
     gradient's largest entry is below ``gtol``; not converged when the
     damping passes ``rule.lam_max`` (no descent found) or after ``max_steps``.
     """
-    fused = value_grad_hessian is not None
 
     def body(state):
-        y, c, g, h, lam, k, _, _, _ = state
-        if not fused:
-            h = hessian(y)
+        y, c, g, lam, k, _, _, _ = state
+        h = hessian(y)
         diag = marquardt_diag(jnp.diag(h), lam, rule) + ridge(h)
         # Cholesky: where the damped Hessian is not positive definite the step
         # is NaN and refused, so the damping grows until the model is convex
         # (a Newton step along negative curvature heads for a saddle)
         step, _ = projected_step(dense_solver(h, g, diag), y, g, lo, hi, passes)
         y_t = jnp.clip(y + step, lo, hi)
-        if fused:
-            c_t, g_t, h_t = value_grad_hessian(y_t)
-        else:
-            (c_t, g_t), h_t = value_and_grad(y_t), h
+        c_t, g_t = value_and_grad(y_t)
         ok = accept(c_t, c, slack=1e-12) & jnp.all(jnp.isfinite(y_t))
         tol = rtol * jnp.maximum(jnp.abs(c), 1e-300)
         newton = lam == 0.0
@@ -347,17 +339,14 @@ def box_newton(value_and_grad: Callable, hessian: Callable, y0, lo, hi, *, max_s
         lam_new = next_damping(lam, ok, rule)
         conv = small | stalled | (pg < gtol)
         done = conv | (lam_new > rule.lam_max)
-        return (jnp.where(ok, y_t, y), jnp.where(ok, c_t, c), jnp.where(ok, g_t, g), jnp.where(ok, h_t, h),
-                lam_new, k + 1, done, conv, pg)
+        return (jnp.where(ok, y_t, y), jnp.where(ok, c_t, c), jnp.where(ok, g_t, g), lam_new, k + 1,
+                done, conv, pg)
 
     def cond(state):
-        return (~state[6]) & (state[5] < max_steps)
+        return (~state[5]) & (state[4] < max_steps)
 
-    if fused:
-        c0, g0, h0 = value_grad_hessian(y0)
-    else:
-        (c0, g0), h0 = value_and_grad(y0), jnp.zeros(y0.shape + y0.shape[-1:], y0.dtype)
-    init = (y0, c0, g0, h0, jnp.asarray(0.0, dtype=c0.dtype), jnp.asarray(0), jnp.asarray(False),
+    c0, g0 = value_and_grad(y0)
+    init = (y0, c0, g0, jnp.asarray(0.0, dtype=c0.dtype), jnp.asarray(0), jnp.asarray(False),
             jnp.asarray(False), jnp.asarray(jnp.inf))
-    y, c, _, _, _, k, _, conv, pg = jax.lax.while_loop(cond, body, init)
+    y, c, _, _, k, _, conv, pg = jax.lax.while_loop(cond, body, init)
     return LMResult(y, c, k, conv, pg)

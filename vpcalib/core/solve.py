@@ -163,8 +163,7 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
                            lambda y: energy_hessian(y, args), res.y, lo, hi,
                            max_steps=max(solver.max_steps - solver.gn_steps, 1), xtol=solver.xtol,
                            rtol=solver.rtol, gtol=solver.gtol, passes=solver.active_passes,
-                           rule=solver.newton_damping,
-                           value_grad_hessian=lambda y: energy_value_grad_hessian(y, args))
+                           rule=solver.newton_damping)
         res = lm.LMResult(nt.y, nt.cost, res.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
     return y, res.n_steps, res.converged, res.grad_norm
