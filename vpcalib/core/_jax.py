@@ -25,9 +25,22 @@ if _cache:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 from vpcalib.core import jit_memory  # noqa: E402
 
 jit_memory.install()
 
-__all__ = ["jax", "jnp"]
+
+def host_array(x, dtype=None) -> jax.Array:
+    """``jnp.asarray(x, dtype)`` for host data (NumPy arrays, lists, numbers).
+
+    ``jnp.asarray`` of a NumPy array compiles a small program per shape and
+    dtype (JAX's ``jit(stage)``, 30-150 ms each and too small for the
+    persistent cache, so paid on every start); ``jax.device_put`` of the NumPy
+    array makes the same array without compiling. Not for tracers.
+    """
+    return jax.device_put(np.asarray(x, dtype=dtype))
+
+
+__all__ = ["jax", "jnp", "host_array"]

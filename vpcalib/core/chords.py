@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
@@ -237,9 +237,9 @@ def analyse(pos: ChordPosition, neck: NeckGeometry) -> Analysis:
             barre[f] = 1.0
             barre_x[f] = neck.press_x(barre_fingers[f])
     anchor = float(np.mean(xs)) if xs else float(neck.press_x(2))
-    targets = ChordTargets(tip_mm=jnp.asarray(tip), press=jnp.asarray(press),
-                           barre=jnp.asarray(barre), barre_x_mm=jnp.asarray(barre_x),
-                           anchor_x_mm=jnp.asarray(anchor))
+    targets = ChordTargets(tip_mm=host_array(tip), press=host_array(press),
+                           barre=host_array(barre), barre_x_mm=host_array(barre_x),
+                           anchor_x_mm=host_array(anchor))
     return Analysis(pos, targets, "ok", "", tuple(pressed))
 
 
@@ -269,4 +269,10 @@ def random_positions(n: int, seed: int = 0) -> list[ChordPosition]:
 
 def stack_targets(targets: list[ChordTargets]) -> ChordTargets:
     """Stack chords into one batch (leading axis = chord)."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *targets)
+    def stack(*xs):
+        # host data is stacked on the host: jnp.stack compiles a program per shape
+        if any(isinstance(x, jax.core.Tracer) for x in xs):
+            return jnp.stack(xs)
+        return host_array(np.stack([np.asarray(x) for x in xs]))
+
+    return jax.tree_util.tree_map(stack, *targets)

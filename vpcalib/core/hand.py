@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 
 N_FINGERS = 5
 N_DOF = 4
@@ -137,9 +137,9 @@ class HandGeometry:
 
     @classmethod
     def from_json(cls, d: dict) -> "HandGeometry":
-        return cls(segments_mm=jnp.asarray(d["segments_mm"], dtype=float),
-                   bases_mm=jnp.asarray(d["bases_mm"], dtype=float),
-                   rom_rad=jnp.asarray(np.radians(np.asarray(d["rom_deg"], dtype=float))))
+        return cls(segments_mm=host_array(d["segments_mm"], dtype=float),
+                   bases_mm=host_array(d["bases_mm"], dtype=float),
+                   rom_rad=host_array(np.radians(np.asarray(d["rom_deg"], dtype=float))))
 
 
 def hand_from_length(hand_length_mm: float = DEFAULT_HAND_LENGTH_MM) -> HandGeometry:
@@ -161,8 +161,8 @@ def hand_from_length(hand_length_mm: float = DEFAULT_HAND_LENGTH_MM) -> HandGeom
         v = MCP_LATERAL[k]
         bases[i] = [CARPAL_RATIO + np.sqrt(r[i, 0] ** 2 - v ** 2), v, 0.0]
         bases[i] *= hl
-    return HandGeometry(segments_mm=jnp.asarray(segments), bases_mm=jnp.asarray(bases),
-                        rom_rad=jnp.asarray(np.radians(ROM_DEG)))
+    return HandGeometry(segments_mm=host_array(segments), bases_mm=host_array(bases),
+                        rom_rad=host_array(np.radians(ROM_DEG)))
 
 
 def angles_rad(a: jax.Array, hand: HandGeometry) -> jax.Array:

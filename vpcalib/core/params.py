@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import ROM_DEG
 from vpcalib.core.io import read_json
@@ -143,13 +143,13 @@ def paper() -> EnergyParams:
     beta[2:, 1:] = 10.0
     gamma = np.tile([100.0, 100.0, 1.0, 1.0], (5, 1))
     return EnergyParams(
-        a0=jnp.asarray(_norm(RELAXED_DEG)),
-        alpha=jnp.asarray(10.0 * ALPHA_MASK),
-        beta=jnp.asarray(beta),
-        gamma=jnp.asarray(gamma),
-        eta=jnp.asarray(np.full(5, 10.0)),
-        palm_kappa=jnp.asarray([0.05, 0.05, 0.05, 20.0, 20.0, 20.0]),
-        palm_offset=jnp.asarray(PALM_OFFSET_DEFAULT),
+        a0=host_array(_norm(RELAXED_DEG)),
+        alpha=host_array(10.0 * ALPHA_MASK),
+        beta=host_array(beta),
+        gamma=host_array(gamma),
+        eta=host_array(np.full(5, 10.0)),
+        palm_kappa=host_array([0.05, 0.05, 0.05, 20.0, 20.0, 20.0]),
+        palm_offset=host_array(PALM_OFFSET_DEFAULT),
     )
 
 

@@ -15,11 +15,11 @@ from dataclasses import asdict
 import numpy as np
 
 from vpcalib import __version__
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import jax
 from vpcalib.core.batch import bucket_size, chunk_starts, pad_rows
 from vpcalib.core.chords import Analysis, ChordPosition, analyse, stack_targets
 from vpcalib.core.compile_note import compile_notice
-from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, angles_rad, hand_from_length
+from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, hand_from_length
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.core.params import EnergyParams
 from vpcalib.core.solve import LevenbergMarquardt, Solution, minimize_batch
@@ -76,6 +76,7 @@ def build_table(positions: list[ChordPosition], params: EnergyParams,
     ok = [a for a in analyses if a.targets is not None]
     sol = solve_positions(ok, params, hand, solver, progress) if ok else None
     k_of = {id(a): k for k, a in enumerate(ok)}
+    rom = np.asarray(hand.rom_rad)
     entries = []
     for an in analyses:
         e = _entry_common(an.position)
@@ -87,6 +88,7 @@ def build_table(positions: list[ChordPosition], params: EnergyParams,
         a = np.asarray(sol.a[k])
         err = np.asarray(sol.tip_error_mm[k])
         press = np.asarray(an.targets.press) > 0
+        barre = np.asarray(an.targets.barre)   # host arrays: indexing a jax array compiles
         finite = bool(np.all(np.isfinite(sol.y[k])) and np.isfinite(sol.energy[k]))
         worst = float(err[press].max()) if press.any() else 0.0
         if not finite:
@@ -102,11 +104,11 @@ def build_table(positions: list[ChordPosition], params: EnergyParams,
         e.update(
             status=status, message=message,
             a=a.round(9).tolist(),
-            angles_rad=np.asarray(angles_rad(jnp.asarray(a), hand)).round(9).tolist(),
+            angles_rad=(rom[..., 0] + a * (rom[..., 1] - rom[..., 0])).round(9).tolist(),  # angles_rad, on the host
             palm={"position_mm": palm[:3].round(6).tolist(), "rotvec_rad": palm[3:].round(9).tolist()},
             landmarks_mm=np.asarray(sol.landmarks_mm[k]).round(6).tolist(),
             pressed=[{"finger": FINGER_NAMES[f], "string": N_STRINGS - an.pressed[f][0],
-                      "fret": int(an.pressed[f][1]), "barre": bool(an.targets.barre[f] > 0)}
+                      "fret": int(an.pressed[f][1]), "barre": bool(barre[f] > 0)}
                      for f in range(5) if an.pressed[f] is not None],
             tip_error_mm={FINGER_NAMES[f]: float(err[f]) for f in range(5) if press[f]},
             energy=float(sol.energy[k]),
