@@ -7,7 +7,7 @@ filled (warm: a user's second start). JAX's own compile log
 compile time; the process's wall time is measured around it.
 
     python scripts/bench_compile.py                    # all workloads
-    python scripts/bench_compile.py --only table --top 5
+    python scripts/bench_compile.py --only table --top 5 --ref 9b39baf   # a commit, then this tree
     python scripts/bench_compile.py --programs --ref 9b39baf   # per program, this tree vs a commit
 
 ``--programs`` measures the core's big programs one by one instead (size of
@@ -140,10 +140,7 @@ def programs(ref: str | None, only: list | None = None) -> int:
     trees = [("this tree", str(ROOT))]
     with tempfile.TemporaryDirectory() as old:
         if ref:
-            # the package alone, as committed at ref (git archive | tar)
-            arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "vpcalib"], capture_output=True,
-                                  check=True).stdout
-            subprocess.run(["tar", "-x", "-C", old], input=arch, check=True)
+            extract(ref, old)
             trees.insert(0, (ref, old))
         print(f"load average {os.getloadavg()[0]:.1f} at start (2 cores: above ~1 means shared)")
         print(f"   {'program':34s} {'tree':10s} {'eqns':>6s} {'HLO lines':>9s} {'lower s':>7s} {'XLA s':>6s}")
@@ -167,13 +164,13 @@ _LINES = (("tracing", re.compile(r"Finished tracing (?P<name>.+?) for jit in (?P
           ("XLA", re.compile(r"Finished XLA compilation of (?P<name>.+?) in (?P<s>[0-9.eE+-]+) sec")))
 
 
-def run_once(code: str, cache: str, tmp: str) -> tuple[float, list, int]:
-    """(wall s, [(stage, program, s)], exit code) of one fresh process."""
-    env = dict(os.environ, VPCALIB_JAX_CACHE=cache, JAX_LOG_COMPILES="1", PYTHONPATH=str(ROOT),
+def run_once(code: str, cache: str, tmp: str, tree: str = str(ROOT)) -> tuple[float, list, int]:
+    """(wall s, [(stage, program, s)], exit code) of one fresh process on the package in ``tree``."""
+    env = dict(os.environ, VPCALIB_JAX_CACHE=cache, JAX_LOG_COMPILES="1", PYTHONPATH=tree,
                MPLBACKEND="Agg")
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", code.replace("{tmp}", tmp)], env=env, capture_output=True,
-                       text=True)
+                       text=True, cwd=tree)
     wall = time.perf_counter() - t0
     events = []
     for line in (r.stderr + r.stdout).splitlines():
@@ -195,34 +192,56 @@ def summarise(events: list) -> dict:
     return by
 
 
+def extract(ref: str, dest: str) -> None:
+    """The ``vpcalib`` package as committed at ``ref``, into ``dest`` (git archive | tar)."""
+    arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "vpcalib"], capture_output=True,
+                          check=True).stdout
+    subprocess.run(["tar", "-x", "-C", dest], input=arch, check=True)
+
+
+def workload(name: str, label: str, tree: str, top: int) -> None:
+    """Run one workload cold then warm on ``tree`` and print its compile report."""
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
+        cold, ev, rc = run_once(WORKLOADS[name], cache, tmp, tree)
+        warm, ev_w, rc_w = run_once(WORKLOADS[name], cache, tmp, tree)
+    by = summarise(ev)
+    xla = sum(d["XLA"] for d in by.values())
+    lower = sum(d["tracing"] + d["jaxpr"] for d in by.values())
+    xla_w = sum(s for st, _, s in ev_w if st == "XLA")
+    n_w = sum(st == "XLA" for st, _, _ in ev_w)
+    print(f"\n== {name} [{label}]: exit {rc}/{rc_w}; whole process cold {cold:.1f} s, warm {warm:.1f} s "
+          f"(warm/cold {warm / cold:.2f}); load average {load:.1f} before, {os.getloadavg()[0]:.1f} after")
+    print(f"   cold: {sum(d['n'] for d in by.values())} XLA compilations, {xla:.1f} s XLA + "
+          f"{lower:.1f} s tracing/lowering; warm: {n_w} compilations, {xla_w:.1f} s XLA "
+          "(cache hits are not logged)")
+    print(f"   {'program':60s} {'XLA s':>7s} {'trace+lower s':>13s} {'n':>3s}")
+    for prog, d in sorted(by.items(), key=lambda kv: -kv[1]["XLA"])[:top]:
+        if d["n"]:
+            print(f"   {prog[:60]:60s} {d['XLA']:7.2f} {d['tracing'] + d['jaxpr']:13.2f} {d['n']:3d}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=sorted(WORKLOADS), action="append", help="run only these workloads")
     ap.add_argument("--top", type=int, default=8, help="programs listed per workload (slowest first)")
     ap.add_argument("--programs", action="store_true",
                     help="per program: size and cold compile time (see the module doc)")
-    ap.add_argument("--ref", default=None, help="with --programs: also measure this git commit's vpcalib")
+    ap.add_argument("--ref", default=None, help="also measure this git commit's vpcalib (before this tree's)")
     ap.add_argument("--program", action="append", choices=sorted(PROGRAMS),
                     help="with --programs: only these programs")
     args = ap.parse_args()
     if args.programs:
         return programs(args.ref, args.program)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores")
-    for name in args.only or list(WORKLOADS):
-        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
-            cold, ev, rc = run_once(WORKLOADS[name], cache, tmp)
-            warm, ev_w, rc_w = run_once(WORKLOADS[name], cache, tmp)
-        by = summarise(ev)
-        xla = sum(d["XLA"] for d in by.values())
-        lower = sum(d["tracing"] + d["jaxpr"] for d in by.values())
-        xla_w = sum(s for st, _, s in ev_w if st == "XLA")
-        print(f"\n== {name}: exit {rc}/{rc_w}; whole process cold {cold:.1f} s, warm {warm:.1f} s "
-              f"(warm/cold {warm / cold:.2f})")
-        print(f"   cold: {sum(d['n'] for d in by.values())} XLA compilations, {xla:.1f} s XLA + "
-              f"{lower:.1f} s tracing/lowering; warm: {xla_w:.1f} s XLA (cache hits are not logged)")
-        print(f"   {'program':60s} {'XLA s':>7s} {'trace+lower s':>13s} {'n':>3s}")
-        for prog, d in sorted(by.items(), key=lambda kv: -kv[1]["XLA"])[:args.top]:
-            print(f"   {prog[:60]:60s} {d['XLA']:7.2f} {d['tracing'] + d['jaxpr']:13.2f} {d['n']:3d}")
+    with tempfile.TemporaryDirectory() as old:
+        trees = [("this tree", str(ROOT))]
+        if args.ref:
+            extract(args.ref, old)
+            trees.insert(0, (args.ref, old))
+        for name in args.only or list(WORKLOADS):
+            for label, tree in trees:
+                workload(name, label, tree, args.top)
     return 0
 
 
