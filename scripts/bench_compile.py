@@ -12,8 +12,9 @@ compile time; the process's wall time is measured around it.
 
 ``--programs`` measures the core's big programs one by one instead (size of
 the traced program in equations, counting sub-programs; StableHLO lines;
-lowering and XLA compile seconds with the cache off), each in a fresh
-process; with ``--ref`` the same for the ``vpcalib`` package of a git commit
+lowering and XLA compile seconds with the cache off: wall time, and the
+process's CPU time, which other jobs on the machine disturb much less), each
+in a fresh process; with ``--ref`` the same for the ``vpcalib`` package of a git commit
 (extracted to a temporary folder), interleaved, so both see the same load.
 
 Numbers depend on the machine and on what else runs on it: compare runs
@@ -116,8 +117,9 @@ def count(jaxpr):
 eqns = count(jax.make_jaxpr(fn)(*args).jaxpr)
 t0 = time.perf_counter(); low = jax.jit(fn).lower(*args); t_low = time.perf_counter() - t0
 lines = len(low.as_text().splitlines())
-t0 = time.perf_counter(); low.compile(); t_xla = time.perf_counter() - t0
-print("RESULT", json.dumps(dict(eqns=eqns, hlo_lines=lines, lower_s=t_low, compile_s=t_xla)))
+t0, c0 = time.perf_counter(), time.process_time(); low.compile()
+t_xla, c_xla = time.perf_counter() - t0, time.process_time() - c0
+print("RESULT", json.dumps(dict(eqns=eqns, hlo_lines=lines, lower_s=t_low, compile_s=t_xla, compile_cpu_s=c_xla)))
 """
 
 
@@ -143,7 +145,8 @@ def programs(ref: str | None, only: list | None = None) -> int:
             extract(ref, old)
             trees.insert(0, (ref, old))
         print(f"load average {os.getloadavg()[0]:.1f} at start (2 cores: above ~1 means shared)")
-        print(f"   {'program':34s} {'tree':10s} {'eqns':>6s} {'HLO lines':>9s} {'lower s':>7s} {'XLA s':>6s}")
+        print(f"   {'program':34s} {'tree':10s} {'eqns':>6s} {'HLO lines':>9s} {'lower s':>7s} {'XLA s':>6s} "
+              f"{'XLA CPU s':>9s}")
         for name, code in PROGRAMS.items():
             if only and name not in only:
                 continue
@@ -153,7 +156,7 @@ def programs(ref: str | None, only: list | None = None) -> int:
                     print(f"   {name:34s} {label[:10]:10s} failed")
                     continue
                 print(f"   {name:34s} {label[:10]:10s} {m['eqns']:6d} {m['hlo_lines']:9d} "
-                      f"{m['lower_s']:7.2f} {m['compile_s']:6.2f}", flush=True)
+                      f"{m['lower_s']:7.2f} {m['compile_s']:6.2f} {m['compile_cpu_s']:9.2f}", flush=True)
         print(f"load average {os.getloadavg()[0]:.1f} at end")
     return 0
 
