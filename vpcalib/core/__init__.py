@@ -14,6 +14,7 @@ Every stage calls these; none re-implements them.
 * ``implicit``     implicit differentiation of the minimum
 * ``table``        chord-pose tables
 * ``io``, ``errors``  schema-checked atomic JSON, boundary errors
+* ``compile_note`` the "compiling the … (first run only)" line of long stages
 """
 from vpcalib.core._lazy import attach as _attach
 
