@@ -180,6 +180,13 @@ def normalise_angles(theta_rad: jax.Array, hand: HandGeometry) -> jax.Array:
     return (theta_rad - lo) / (hi - lo)
 
 
+#: -ε_ijk (Levi-Civita): K_ij = _CROSS_ijk r_k is the cross-product matrix of r.
+_CROSS = np.zeros((3, 3, 3))
+_CROSS[0, 1, 2], _CROSS[0, 2, 1] = -1.0, 1.0
+_CROSS[1, 0, 2], _CROSS[1, 2, 0] = 1.0, -1.0
+_CROSS[2, 0, 1], _CROSS[2, 1, 0] = -1.0, 1.0
+
+
 def rotation_matrix(rotvec: jax.Array) -> jax.Array:
     """Rotation matrix (3, 3) of a rotation vector (axis x angle, radians).
 
@@ -192,8 +199,9 @@ def rotation_matrix(rotvec: jax.Array) -> jax.Array:
     th = jnp.sqrt(th2s)
     s = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
     c = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / th2s)
-    x, y, z = rotvec
-    k = jnp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    # the cross-product matrix [[0, -z, y], [z, 0, -x], [-y, x, 0]] as one
+    # contraction (element by element it was a fifth of the kinematics' program)
+    k = jnp.einsum("ijk,k->ij", _CROSS, rotvec)
     return jnp.eye(3) + s * k + c * (k @ k)
 
 
