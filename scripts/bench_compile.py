@@ -7,7 +7,15 @@ filled (warm: a user's second start). JAX's own compile log
 compile time; the process's wall time is measured around it.
 
     python scripts/bench_compile.py                    # all workloads
-    python scripts/bench_compile.py --only table --top 5
+    python scripts/bench_compile.py --only table --top 5 --ref 9b39baf   # a commit, then this tree
+    python scripts/bench_compile.py --programs --ref 9b39baf   # per program, this tree vs a commit
+
+``--programs`` measures the core's big programs one by one instead (size of
+the traced program in equations, counting sub-programs; StableHLO lines;
+lowering and XLA compile seconds with the cache off: wall time, and the
+process's CPU time, which other jobs on the machine disturb much less), each
+in a fresh process; with ``--ref`` the same for the ``vpcalib`` package of a git commit
+(extracted to a temporary folder), interleaved, so both see the same load.
 
 Numbers depend on the machine and on what else runs on it: compare runs
 made one after the other on the same machine, and read the ratios.
@@ -45,19 +53,127 @@ WORKLOADS = {
         "f(th); f.value_and_grad(th)\n"),
 }
 
+#: Programs of ``--programs``: name -> code that defines ``fn`` and ``args``
+#: (a jitted function and its arguments); shapes as the stages use them.
+_SETUP = (
+    "from vpcalib.core.chords import analyse, load_library, stack_targets\n"
+    "from vpcalib.core.neck import NeckGeometry\n"
+    "from vpcalib.core.params import paper\n"
+    "from vpcalib.core.hand import hand_from_length\n"
+    "from vpcalib.core.batch import pad_rows\n"
+    "from vpcalib.core import solve\n"
+    "ok = [a.targets for a in (analyse(p, NeckGeometry()) for p in load_library('builtin')) if a.targets is not None]\n"
+    "hand = hand_from_length()\n")
+_CAL = (
+    "import vpcalib.calibration as cal\n"
+    "from vpcalib.core.chords import load_library, select\n"
+    "from vpcalib.core.player import default_player\n"
+    "from vpcalib.posterior.synthetic import SMALL_SHARING\n"
+    "pos = select(load_library('builtin'), ['C', 'G', 'Am', 'E'])\n"
+    "meas = cal.synthetic_measurements(default_player(), pos, noise_deg=1.5, seed=1)\n"
+    "prob = cal.build_problem(meas, cal.make_config({'sharing': dict(SMALL_SHARING)}))\n")
+PROGRAMS = {
+    # `vpcalib table` builtin: 49 positions, one bucket of 64
+    "solve, table (64 chords)": _SETUP + (
+        "fn = lambda p, t, h: solve.minimize_batch(p, t, h, solve.LevenbergMarquardt())\n"
+        "args = (paper(), stack_targets(pad_rows(ok, 64)), hand)\n"),
+    # calibration and the sampler's fallback: Newton-polished
+    "solve, polished (16 chords)": _SETUP + (
+        "fn = lambda p, t, h: solve.minimize_batch(p, t, h, solve.POLISHED)\n"
+        "args = (paper(), stack_targets(pad_rows(ok[:16], 16)), hand)\n"),
+    # the opt-in exact-Hessian Newton
+    "solve, exact Hessian (16 chords)": _SETUP + (
+        "fn = lambda p, t, h: solve.minimize_batch(p, t, h, solve.LevenbergMarquardt(hessian='exact'))\n"
+        "args = (paper(), stack_targets(pad_rows(ok[:16], 16)), hand)\n"),
+    # `vpcalib calibrate`: the outer Jacobian through the implicit derivative
+    "calibration Jacobian (4 chords)": _CAL + (
+        "from vpcalib.calibration.objective import jacobian_at\n"
+        "fn = jacobian_at\n"
+        "args = (prob.theta_hat, prob.y_warm, prob)\n"),
+    # `vpcalib sample`: the density and its gradient for a block of walkers
+    "sampler log-posterior+grad (8x4)": _CAL + (
+        "from vpcalib.posterior import density\n"
+        "th = jax.numpy.tile(prob.theta_hat, (8, 1))\n"
+        "anchor = jax.eval_shape(density._anchor, prob.theta_hat, prob.y_warm, prob)\n"
+        "fn = density.log_posterior_and_grad_batch\n"
+        "args = (th, prob, anchor)\n"),
+}
+
+_MEASURE = """
+import json, time, collections
+import jax
+{setup}
+def count(jaxpr):
+    n = 0
+    for e in jaxpr.eqns:
+        n += 1
+        for p in e.params.values():
+            for sub in (p if isinstance(p, (list, tuple)) else [p]):
+                if hasattr(sub, "jaxpr") and hasattr(sub, "consts"):
+                    n += count(sub.jaxpr)
+                elif hasattr(sub, "eqns"):
+                    n += count(sub)
+    return n
+eqns = count(jax.make_jaxpr(fn)(*args).jaxpr)
+t0 = time.perf_counter(); low = jax.jit(fn).lower(*args); t_low = time.perf_counter() - t0
+lines = len(low.as_text().splitlines())
+t0, c0 = time.perf_counter(), time.process_time(); low.compile()
+t_xla, c_xla = time.perf_counter() - t0, time.process_time() - c0
+print("RESULT", json.dumps(dict(eqns=eqns, hlo_lines=lines, lower_s=t_low, compile_s=t_xla, compile_cpu_s=c_xla)))
+"""
+
+
+def measure_program(code: str, pythonpath: str) -> dict | None:
+    """Size and cold compile time of one program in a fresh process (cache off)."""
+    import json
+
+    env = dict(os.environ, VPCALIB_JAX_CACHE="", PYTHONPATH=pythonpath, MPLBACKEND="Agg")
+    r = subprocess.run([sys.executable, "-c", _MEASURE.format(setup=code)], env=env, capture_output=True,
+                       text=True, cwd=pythonpath)
+    for line in r.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    sys.stderr.write(r.stderr[-2000:])
+    return None
+
+
+def programs(ref: str | None, only: list | None = None) -> int:
+    """Print each program's size and compile time (this tree, and ``ref``)."""
+    trees = [("this tree", str(ROOT))]
+    with tempfile.TemporaryDirectory() as old:
+        if ref:
+            extract(ref, old)
+            trees.insert(0, (ref, old))
+        print(f"load average {os.getloadavg()[0]:.1f} at start (2 cores: above ~1 means shared)")
+        print(f"   {'program':34s} {'tree':10s} {'eqns':>6s} {'HLO lines':>9s} {'lower s':>7s} {'XLA s':>6s} "
+              f"{'XLA CPU s':>9s}")
+        for name, code in PROGRAMS.items():
+            if only and name not in only:
+                continue
+            for label, path in trees:
+                m = measure_program(code, path)
+                if m is None:
+                    print(f"   {name:34s} {label[:10]:10s} failed")
+                    continue
+                print(f"   {name:34s} {label[:10]:10s} {m['eqns']:6d} {m['hlo_lines']:9d} "
+                      f"{m['lower_s']:7.2f} {m['compile_s']:6.2f} {m['compile_cpu_s']:9.2f}", flush=True)
+        print(f"load average {os.getloadavg()[0]:.1f} at end")
+    return 0
+
+
 #: JAX's compile log lines (jax/_src/pjit.py, interpreters/pxla.py)
 _LINES = (("tracing", re.compile(r"Finished tracing (?P<name>.+?) for jit in (?P<s>[0-9.eE+-]+) sec")),
           ("jaxpr", re.compile(r"Finished jaxpr to MLIR module conversion (?P<name>.+?) in (?P<s>[0-9.eE+-]+) sec")),
           ("XLA", re.compile(r"Finished XLA compilation of (?P<name>.+?) in (?P<s>[0-9.eE+-]+) sec")))
 
 
-def run_once(code: str, cache: str, tmp: str) -> tuple[float, list, int]:
-    """(wall s, [(stage, program, s)], exit code) of one fresh process."""
-    env = dict(os.environ, VPCALIB_JAX_CACHE=cache, JAX_LOG_COMPILES="1", PYTHONPATH=str(ROOT),
+def run_once(code: str, cache: str, tmp: str, tree: str = str(ROOT)) -> tuple[float, list, int]:
+    """(wall s, [(stage, program, s)], exit code) of one fresh process on the package in ``tree``."""
+    env = dict(os.environ, VPCALIB_JAX_CACHE=cache, JAX_LOG_COMPILES="1", PYTHONPATH=tree,
                MPLBACKEND="Agg")
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", code.replace("{tmp}", tmp)], env=env, capture_output=True,
-                       text=True)
+                       text=True, cwd=tree)
     wall = time.perf_counter() - t0
     events = []
     for line in (r.stderr + r.stdout).splitlines():
@@ -79,27 +195,56 @@ def summarise(events: list) -> dict:
     return by
 
 
+def extract(ref: str, dest: str) -> None:
+    """The ``vpcalib`` package as committed at ``ref``, into ``dest`` (git archive | tar)."""
+    arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "vpcalib"], capture_output=True,
+                          check=True).stdout
+    subprocess.run(["tar", "-x", "-C", dest], input=arch, check=True)
+
+
+def workload(name: str, label: str, tree: str, top: int) -> None:
+    """Run one workload cold then warm on ``tree`` and print its compile report."""
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
+        cold, ev, rc = run_once(WORKLOADS[name], cache, tmp, tree)
+        warm, ev_w, rc_w = run_once(WORKLOADS[name], cache, tmp, tree)
+    by = summarise(ev)
+    xla = sum(d["XLA"] for d in by.values())
+    lower = sum(d["tracing"] + d["jaxpr"] for d in by.values())
+    xla_w = sum(s for st, _, s in ev_w if st == "XLA")
+    n_w = sum(st == "XLA" for st, _, _ in ev_w)
+    print(f"\n== {name} [{label}]: exit {rc}/{rc_w}; whole process cold {cold:.1f} s, warm {warm:.1f} s "
+          f"(warm/cold {warm / cold:.2f}); load average {load:.1f} before, {os.getloadavg()[0]:.1f} after")
+    print(f"   cold: {sum(d['n'] for d in by.values())} XLA compilations, {xla:.1f} s XLA + "
+          f"{lower:.1f} s tracing/lowering; warm: {n_w} compilations, {xla_w:.1f} s XLA "
+          "(cache hits are not logged)")
+    print(f"   {'program':60s} {'XLA s':>7s} {'trace+lower s':>13s} {'n':>3s}")
+    for prog, d in sorted(by.items(), key=lambda kv: -kv[1]["XLA"])[:top]:
+        if d["n"]:
+            print(f"   {prog[:60]:60s} {d['XLA']:7.2f} {d['tracing'] + d['jaxpr']:13.2f} {d['n']:3d}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=sorted(WORKLOADS), action="append", help="run only these workloads")
     ap.add_argument("--top", type=int, default=8, help="programs listed per workload (slowest first)")
+    ap.add_argument("--programs", action="store_true",
+                    help="per program: size and cold compile time (see the module doc)")
+    ap.add_argument("--ref", default=None, help="also measure this git commit's vpcalib (before this tree's)")
+    ap.add_argument("--program", action="append", choices=sorted(PROGRAMS),
+                    help="with --programs: only these programs")
     args = ap.parse_args()
+    if args.programs:
+        return programs(args.ref, args.program)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores")
-    for name in args.only or list(WORKLOADS):
-        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
-            cold, ev, rc = run_once(WORKLOADS[name], cache, tmp)
-            warm, ev_w, rc_w = run_once(WORKLOADS[name], cache, tmp)
-        by = summarise(ev)
-        xla = sum(d["XLA"] for d in by.values())
-        lower = sum(d["tracing"] + d["jaxpr"] for d in by.values())
-        xla_w = sum(s for st, _, s in ev_w if st == "XLA")
-        print(f"\n== {name}: exit {rc}/{rc_w}; whole process cold {cold:.1f} s, warm {warm:.1f} s "
-              f"(warm/cold {warm / cold:.2f})")
-        print(f"   cold: {sum(d['n'] for d in by.values())} XLA compilations, {xla:.1f} s XLA + "
-              f"{lower:.1f} s tracing/lowering; warm: {xla_w:.1f} s XLA (cache hits are not logged)")
-        print(f"   {'program':60s} {'XLA s':>7s} {'trace+lower s':>13s} {'n':>3s}")
-        for prog, d in sorted(by.items(), key=lambda kv: -kv[1]["XLA"])[:args.top]:
-            print(f"   {prog[:60]:60s} {d['XLA']:7.2f} {d['tracing'] + d['jaxpr']:13.2f} {d['n']:3d}")
+    with tempfile.TemporaryDirectory() as old:
+        trees = [("this tree", str(ROOT))]
+        if args.ref:
+            extract(args.ref, old)
+            trees.insert(0, (args.ref, old))
+        for name in args.only or list(WORKLOADS):
+            for label, tree in trees:
+                workload(name, label, tree, args.top)
     return 0
 
 

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 
 N_FINGERS = 5
 N_DOF = 4
@@ -137,9 +137,9 @@ class HandGeometry:
 
     @classmethod
     def from_json(cls, d: dict) -> "HandGeometry":
-        return cls(segments_mm=jnp.asarray(d["segments_mm"], dtype=float),
-                   bases_mm=jnp.asarray(d["bases_mm"], dtype=float),
-                   rom_rad=jnp.asarray(np.radians(np.asarray(d["rom_deg"], dtype=float))))
+        return cls(segments_mm=host_array(d["segments_mm"], dtype=float),
+                   bases_mm=host_array(d["bases_mm"], dtype=float),
+                   rom_rad=host_array(np.radians(np.asarray(d["rom_deg"], dtype=float))))
 
 
 def hand_from_length(hand_length_mm: float = DEFAULT_HAND_LENGTH_MM) -> HandGeometry:
@@ -161,8 +161,8 @@ def hand_from_length(hand_length_mm: float = DEFAULT_HAND_LENGTH_MM) -> HandGeom
         v = MCP_LATERAL[k]
         bases[i] = [CARPAL_RATIO + np.sqrt(r[i, 0] ** 2 - v ** 2), v, 0.0]
         bases[i] *= hl
-    return HandGeometry(segments_mm=jnp.asarray(segments), bases_mm=jnp.asarray(bases),
-                        rom_rad=jnp.asarray(np.radians(ROM_DEG)))
+    return HandGeometry(segments_mm=host_array(segments), bases_mm=host_array(bases),
+                        rom_rad=host_array(np.radians(ROM_DEG)))
 
 
 def angles_rad(a: jax.Array, hand: HandGeometry) -> jax.Array:
@@ -180,6 +180,13 @@ def normalise_angles(theta_rad: jax.Array, hand: HandGeometry) -> jax.Array:
     return (theta_rad - lo) / (hi - lo)
 
 
+#: -ε_ijk (Levi-Civita): K_ij = _CROSS_ijk r_k is the cross-product matrix of r.
+_CROSS = np.zeros((3, 3, 3))
+_CROSS[0, 1, 2], _CROSS[0, 2, 1] = -1.0, 1.0
+_CROSS[1, 0, 2], _CROSS[1, 2, 0] = 1.0, -1.0
+_CROSS[2, 0, 1], _CROSS[2, 1, 0] = -1.0, 1.0
+
+
 def rotation_matrix(rotvec: jax.Array) -> jax.Array:
     """Rotation matrix (3, 3) of a rotation vector (axis x angle, radians).
 
@@ -192,8 +199,9 @@ def rotation_matrix(rotvec: jax.Array) -> jax.Array:
     th = jnp.sqrt(th2s)
     s = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
     c = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / th2s)
-    x, y, z = rotvec
-    k = jnp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    # the cross-product matrix [[0, -z, y], [z, 0, -x], [-y, x, 0]] as one
+    # contraction (element by element it was a fifth of the kinematics' program)
+    k = jnp.einsum("ijk,k->ij", _CROSS, rotvec)
     return jnp.eye(3) + s * k + c * (k @ k)
 
 
@@ -249,19 +257,25 @@ def landmarks_palm(a: jax.Array, hand: HandGeometry) -> jax.Array:
     pts += [cmc, mcp, ip, tip]
 
     # Fingers: abduction turns the finger in the palm plane about p, then the
-    # three flexions bend it in the plane spanned by its direction and p.
-    for i in range(1, 5):
-        ang = jnp.radians(FINGER_SPLAY_DEG[i - 1]) + th[i, 0]
-        f = jnp.cos(ang) * u + jnp.sin(ang) * v
-        c1 = th[i, 1]
-        c2 = c1 + th[i, 2]
-        c3 = c2 + th[i, 3]
-        m = hand.bases_mm[i]
-        pip = m + seg[i, 0] * (jnp.cos(c1) * f + jnp.sin(c1) * p)
-        dip = pip + seg[i, 1] * (jnp.cos(c2) * f + jnp.sin(c2) * p)
-        t = dip + seg[i, 2] * (jnp.cos(c3) * f + jnp.sin(c3) * p)
-        pts += [m, pip, dip, t]
-    return jnp.stack(pts)
+    # three flexions bend it in the plane spanned by its direction and p. The
+    # four fingers share this chain, so it is written once on (4,) arrays:
+    # unrolled per finger it was most of the solver's compiled program
+    # (docs/speed.md).
+    ang = jnp.radians(jnp.asarray(FINGER_SPLAY_DEG)) + th[1:, 0]             # (4,)
+    c1 = th[1:, 1]
+    c2 = c1 + th[1:, 2]
+    c3 = c2 + th[1:, 3]
+    c = jnp.stack([c1, c2, c3], axis=1)                                       # (4, 3)
+    cos_c = jnp.cos(c)
+    # cos(c) f + sin(c) p with f = cos(ang) u + sin(ang) v
+    dirs = jnp.stack([cos_c * jnp.cos(ang)[:, None], cos_c * jnp.sin(ang)[:, None], jnp.sin(c)],
+                     axis=-1)                                                 # (4, 3 segments, 3)
+    m = hand.bases_mm[1:]                                                     # (4, 3)
+    pip = m + seg[1:, 0, None] * dirs[:, 0]
+    dip = pip + seg[1:, 1, None] * dirs[:, 1]
+    t = dip + seg[1:, 2, None] * dirs[:, 2]
+    fingers = jnp.stack([m, pip, dip, t], axis=1).reshape(16, 3)
+    return jnp.concatenate([jnp.stack(pts), fingers])
 
 
 def forward_kinematics(a: jax.Array, palm: jax.Array, hand: HandGeometry) -> jax.Array:

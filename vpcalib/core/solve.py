@@ -29,6 +29,7 @@ from vpcalib.core.energy import (
     energy,
     energy_hessian,
     energy_terms,
+    energy_value_grad_hessian,
     residuals,
     unpack,
 )
@@ -187,12 +188,10 @@ def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
     """
     lo, hi = box_bounds()
     e_fn = lambda yy: energy(yy, args)  # noqa: E731
-    g_fn = jax.grad(e_fn)
 
     def step(carry, _):
         y, _, _, lam = carry
-        e, g = e_fn(y), g_fn(y)
-        h = energy_hessian(y, args)
+        e, g, h = energy_value_grad_hessian(y, args)  # one pass: a third of the program
         # Levenberg damping only after a refused step (lm.NEWTON): otherwise
         # the same refused step would be retried from the same y for ever
         diag = lm.marquardt_diag(jnp.diag(h), lam, lm.NEWTON) + lm.ridge(h)
@@ -216,7 +215,7 @@ def _finish(y, k, done, pg, args: Args) -> Solution:
     marks = forward_kinematics(a, palm, args.hand)
     tips = marks[jnp.asarray(TIP_LANDMARKS)]
     err = jnp.linalg.norm(tips - args.targets.tip_mm, axis=-1) * args.targets.press
-    terms = energy_terms(y, args)
+    terms = energy_terms(y, args, marks)
     return Solution(y=y, a=a, palm=palm, landmarks_mm=marks, terms=terms, energy=terms.total,
                     tip_error_mm=err, converged=done, n_steps=k, grad_norm=pg)
 
