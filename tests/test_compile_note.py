@@ -27,13 +27,12 @@ def test_without_a_persistent_cache_always_shown_and_not_first_run_only(tmp_path
         assert out.getvalue() == "compiling the sampler …\n"
 
 
-def test_read_only_cache_loses_only_the_note(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
+def test_unwritable_cache_loses_only_the_note(tmp_path):
+    # a cache path below a plain file cannot be created by anyone (root included,
+    # unlike a chmod-ed folder), so done() must swallow the error
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("")
+    for _ in range(2):
         out = io.StringIO()
-        compile_notice("solver", "k", stream=out, cache_dir=str(ro))()   # no exception
-        assert "compiling the solver" in out.getvalue()
-    finally:
-        ro.chmod(0o700)
+        compile_notice("solver", "k", stream=out, cache_dir=str(blocker / "cache"))()   # no exception
+        assert out.getvalue() == "compiling the solver (first run only) …\n"   # no marker was written
