@@ -54,9 +54,10 @@ def _fret_errors(reg, ph, neck):
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
     marks within a quarter fret spacing. Measured: 14 of 60 registered (23 %; the 60 %
-    goal is NOT met), 74 of 74 marks within a quarter spacing, no photo wrong by more than
-    a fret; the strings at the nut right (within half a spacing) on 11 of the 14. The
-    floors below guard what is reached."""
+    goal is NOT met), 69 of 69 marks within a quarter spacing, no photo wrong by more than
+    a fret, and the strings at the nut right (within half a spacing) on all 13 (before the
+    ridge wires and the string-shift margin: 14 registered, 3 of them a string or two off).
+    The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
     ok = {k: r for k, r in line_regs.items() if not isinstance(r, str)}
@@ -84,7 +85,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
     assert len(ok) >= 13
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
-    assert strings_ok >= len(ok) - 3
+    assert strings_ok == len(ok)                        # none a string off either
 
 
 def test_line_refusals_are_one_line_reasons(line_regs):

@@ -12,7 +12,11 @@ own lines (:func:`register_lines`):
 4. **Fret wires**: segments crossing the strings (more than
    :data:`WIRE_MIN_DEG` from them) inside the band, pooled by where their line
    meets the band's centre line; a wire needs support (summed segment length)
-   of :data:`WIRE_SUPPORT` band widths (fingers hide parts of wires).
+   of :data:`WIRE_SUPPORT` band widths (fingers hide parts of wires). Wires LSD
+   misses (broken by strings and fingers into pieces too short for it) are added
+   from a ridge profile of the band resampled along the wires
+   (:func:`_ridge_wires`: a column bright against both neighbours on
+   :data:`RIDGE_SHARE` of the band).
 5. **Numbering** (the hard part: fret positions x_n = L (1 - 2^(-n/12)) seen
    through a 1-D projective map fix the wires' spacing *pattern* but not which
    wire is fret 1, the pattern being self-similar): RANSAC over triples of
@@ -53,6 +57,8 @@ from vpcalib.photos.neck_pose import NeckPoseResult, Registration, neck_point_mm
 
 #: The photo is scaled to at most this side for line detection, px.
 MAX_SIDE_PX = 800
+#: ... and a smaller photo scaled up to this side (LSD finds more of the thin wires), px.
+MIN_SIDE_PX = 0
 #: String segments: within this angle of the neck direction, degrees ...
 STRING_MAX_DEG = 4.0
 #: ... and at least this fraction of the image's longer side.
@@ -98,6 +104,19 @@ ASPECT_MIN_SLOPE = 0.5
 MAX_SCALE_RATIO = 1.075
 #: Each string's support along the registration, over the mean, at least (the weakest string).
 MIN_STRING_SHARE = 0.3
+#: The best string shift's weakest-string share must beat the runner-up's by this much: on
+#: the even-numbered photos the reads with the strings one or two off won by 0.06 and 0.10,
+#: the right ones by 0.16 or more; the odd ones validate it.
+STRING_MARGIN = 0.13
+#: Ridge wires (:func:`_ridge_wires`): neighbours this many band widths away ...
+#: Chosen on the even-numbered photos (6/30 registered, none wrong, at 0.05 / 6 / 0.45; the
+#: neighbours 0.04-0.06 / 6-8 / 0.4-0.45 register 4-6 and none wrong; a share of 0.3 lets
+#: in wrong reads, so it is kept well above that); the odd ones validate it.
+RIDGE_OFF = 0.05
+#: ... darker by this much, gray levels ...
+RIDGE_MIN_GRAY = 6.0
+#: ... on at least this share of the band (1: ridge wires off).
+RIDGE_SHARE = 0.45
 #: Skin fraction on the hand's side over the other side, at least.
 SKIN_RATIO = 1.5
 
@@ -107,7 +126,10 @@ def _segments(gray) -> tuple:
     import cv2
 
     s = min(1.0, MAX_SIDE_PX / max(gray.shape))
-    g = cv2.resize(gray, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else gray
+    if max(gray.shape) < MIN_SIDE_PX:
+        s = MIN_SIDE_PX / max(gray.shape)
+    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC
+    g = cv2.resize(gray, None, fx=s, fy=s, interpolation=interp) if s != 1 else gray
     seg = cv2.createLineSegmentDetector().detect(g)[0]
     return (np.zeros((0, 4)) if seg is None else seg.reshape(-1, 4) / s), s
 
@@ -197,6 +219,7 @@ def _wires(seg, e, nrm, band, skin=None) -> tuple:
     ok &= ~_finger_edges(seg, skin, max(2.0, 0.02 * bw))
     # fret wires are nearly parallel in the photo (their vanishing point is far); finger
     # outlines and shadows cross the board at any angle: keep those near the wires' consensus
+    med = 0.0
     if ok.sum() >= 3:
         a = np.arctan2(d[:, 1], d[:, 0])
         rel = np.mod(a - math.atan2(nrm[1], nrm[0]) + np.pi / 2, np.pi) - np.pi / 2
@@ -205,7 +228,7 @@ def _wires(seg, e, nrm, band, skin=None) -> tuple:
         med = float(rel[ok][order][np.searchsorted(cw, 0.5 * cw[-1])])
         ok &= np.abs(rel - med) < math.radians(WIRE_ANGLE_TOL_DEG)
     if ok.sum() == 0:
-        return np.zeros(0), np.zeros(0), np.zeros((0, 2, 2))
+        return np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), med
     p0, p1 = seg[ok, :2], seg[ok, 2:]
     a0, a1 = p0 @ nrm, p1 @ nrm
     den = np.where(np.abs(a1 - a0) > 1e-9, a1 - a0, 1e-9)
@@ -237,7 +260,56 @@ def _wires(seg, e, nrm, band, skin=None) -> tuple:
         us.append(float(np.average(uc[g], weights=Ls[g])))
         sup.append(s)
         lines.append(ends)
+    return np.asarray(us), np.asarray(sup), np.asarray(lines, float).reshape(-1, 2, 2), med
+
+
+def _ridge_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
+    """Wires found as thin bright ridges across the band (LSD misses wires broken into
+    pieces shorter than it resolves): the band resampled along the wires' tilt, each
+    sample a ridge when brighter than both neighbours :data:`RIDGE_OFF` band widths away
+    by :data:`RIDGE_MIN_GRAY`; a wire is a column where at least :data:`RIDGE_SHARE` of the
+    band is ridge (fingers hide the rest), a local maximum. Same outputs as :func:`_wires`
+    (support = that share x band width)."""
+    import cv2
+
+    w0, w1 = band
+    bw = w1 - w0
+    wc = 0.5 * (w0 + w1)
+    h, w = gray.shape
+    corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], float)
+    cu = corners @ e
+    uu = np.arange(cu.min(), cu.max(), 1.0)
+    ww = np.linspace(w0 + 0.05 * bw, w1 - 0.05 * bw, 40)
+    t = math.tan(tilt_rad)
+    U = uu[None, :] + (ww[:, None] - wc) * t
+    X = U[..., None] * e + ww[:, None, None] * nrm                  # (40, Nu, 2)
+    R = cv2.remap(gray.astype(np.float32), X[..., 0].astype(np.float32), X[..., 1].astype(np.float32),
+                  cv2.INTER_LINEAR, borderValue=-1e4)
+    k = max(2, int(round(RIDGE_OFF * bw)))
+    inside = (R > -1e3)
+    left, right = np.roll(R, k, 1), np.roll(R, -k, 1)
+    ridge = (R - left > RIDGE_MIN_GRAY) & (R - right > RIDGE_MIN_GRAY) & inside & (left > -1e3) & (right > -1e3)
+    f = ridge.mean(0)
+    f = np.maximum(f, np.maximum(np.roll(f, 1), np.roll(f, -1)))    # a wire a pixel off its column
+    peaks = [i for i in range(len(f)) if f[i] >= RIDGE_SHARE and f[i] == f[max(0, i - k):i + k + 1].max()]
+    us, sup, lines = [], [], []
+    for i in peaks:
+        if us and uu[i] - us[-1] < WIRE_MERGE * bw:
+            continue
+        us.append(float(uu[i]))
+        sup.append(float(f[i]) * bw)
+        lines.append([(uu[i] + (wv - wc) * t) * e + wv * nrm for wv in (w0, w1)])
     return np.asarray(us), np.asarray(sup), np.asarray(lines, float).reshape(-1, 2, 2)
+
+
+def _merge_wires(a: tuple, b: tuple, bw: float) -> tuple:
+    """The LSD wires ``a`` plus the ridge wires ``b`` not within :data:`WIRE_MERGE` of one."""
+    ua, sa, la = a
+    ub, sb, lb = b
+    keep = [i for i in range(len(ub)) if not len(ua) or np.min(np.abs(ua - ub[i])) >= WIRE_MERGE * bw]
+    u = np.concatenate([ua, ub[keep]])
+    o = np.argsort(u)
+    return u[o], np.concatenate([sa, sb[keep]])[o], np.concatenate([la, lb[keep]])[o]
 
 
 def _fit1d(X, U):
@@ -349,7 +421,9 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         raise InputError(f"only {len(seg)} line segments in the photo")
     e, nrm, band = _axes(seg, gray.shape)
     bw = band[1] - band[0]
-    u, sup, lines = _wires(seg, e, nrm, band, _skin_mask(image))
+    u, sup, lines, tilt = _wires(seg, e, nrm, band, _skin_mask(image))
+    if RIDGE_SHARE < 1:
+        u, sup, lines = _merge_wires((u, sup, lines), _ridge_wires(gray, e, nrm, band, tilt), bw)
     if len(u) < MIN_WIRES:
         raise InputError(f"{len(u)} fret wires found across the strings; need {MIN_WIRES}")
     done, why = [], []
@@ -447,11 +521,12 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     support. The band edges are tried as the board edges and shifted by one string spacing
     either way (wire points and coarse fit moved together); the refit whose weakest string
     is best supported is kept, and the photo is refused when none has all six strings
-    (:data:`MIN_STRING_SHARE` of the mean)."""
+    (:data:`MIN_STRING_SHARE` of the mean) or when the runner-up is within
+    :data:`STRING_MARGIN` of it (a string-shifted fit puts every finger on the wrong string)."""
     sp = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     Q0 = np.array([neck_point_mm(p, neck)[:2] for p in points])
     P = np.array([p["xy_px"] for p in points], float)
-    best = None
+    best, scores = None, []
     for shift in (0.0, -sp, sp):
         T = np.array([[1.0, 0, 0], [0, 1.0, shift], [0, 0, 1.0]])
         H = T @ reg.H_img_to_neck
@@ -461,6 +536,7 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
             continue
         sup = _string_support(image, r, neck, n_frets)
         score = float(sup.min()) / max(float(sup.mean()), 1.0)
+        scores.append(score)
         if best is None or score > best[0]:
             best = (score, r, shift)
     if best is None:
@@ -469,6 +545,10 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     if score < MIN_STRING_SHARE:
         raise InputError(f"not all six strings found along the registration (weakest {score:.2f} of the mean): "
                          "string numbering ambiguous")
+    second = sorted(scores)[-2] if len(scores) > 1 else 0.0
+    if score - second < STRING_MARGIN:
+        raise InputError(f"the strings fit about as well one string over (weakest string {score:.2f} against "
+                         f"{second:.2f} of the mean): string numbering ambiguous")
     r.extra.update(string_shift_mm=round(shift, 2), string_share=round(score, 3))
     return r
 
