@@ -11,7 +11,8 @@ fingertips), times per photo, the photo already read:
 * with **no marks**: ``register_lines`` (line detection, :mod:`vpcalib.photos.neck_detect`)
   + locate, on both real folders (``hand-photos`` has no guitar necks: every photo
   should be refused), scored on ``guitar-photos`` against the marked frets (registered
-  %, marks within a quarter fret spacing, photos wrong by more than a fret);
+  %, marks within a quarter fret spacing, photos wrong by more than a fret, strings
+  right at the nut, even/odd-numbered photos, and the refusals counted by reason);
 
 and prints ms/photo (median, mean), the registered count and the chord-set
 agreement (with the decode; per-finger snap in brackets).
@@ -22,7 +23,9 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import re
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +92,8 @@ def main():
     # no marks: line detection (+ locate with the annotated fingertips)
     colour = {ph["image"]: cv2.imread(str(g / ph["image"])) for ph in doc["photos"]}
     ms, n_ok, good, tot_m, wrong, n_match, n_lab = [], 0, 0, 0, 0, 0, 0
+    reasons, parity, strings_ok = Counter(), Counter(), 0
+    sp_str = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     for ph in doc["photos"]:
         best = np.inf
         for _ in range(args.repeat):
@@ -96,13 +101,21 @@ def main():
             try:
                 reg = register_lines(colour[ph["image"]], neck)
                 loc = decode_tips(locate_tips(doc["_fingertips"][ph["image"]], reg, neck), neck, lib, table)[0]
-            except InputError:
-                reg = None
+            except InputError as ex:
+                reg, why = None, ex.message
             best = min(best, time.perf_counter() - t0)
         ms.append(1e3 * best)
+        par = "even" if int(re.findall(r"\d+", ph["image"])[0]) % 2 == 0 else "odd"
+        parity[par, "n"] += 1
         if reg is None:
+            reasons[re.sub(r"-?\d+(\.\d+)?", "#", why)[:80]] += 1
             continue
         n_ok += 1
+        parity[par, "ok"] += 1
+        nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
+        y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), reg)[:, 1]
+        want = np.array([float(neck.string_y(6 - p["string"], 0.0)) for p in nut])
+        strings_ok += bool(abs(np.median(y - want)) < 0.5 * sp_str)
         try:
             pts = register_points(ph["points"], neck, image_size=ph["image_size"]).extra["points"]
         except InputError:
@@ -120,7 +133,12 @@ def main():
     print(f"guitar-photos, NO marks (line detection) + locate: registered {n_ok}/{len(doc['photos'])} "
           f"({100 * n_ok / len(doc['photos']):.0f} %); marks within 1/4 fret spacing {good}/{tot_m} "
           f"({100 * good / max(tot_m, 1):.0f} %); photos wrong by > 1 fret: {wrong}; "
-          f"{np.median(ms):.0f} ms median, {np.max(ms):.0f} max; chord-set agreement {n_match}/{n_lab}")
+          f"{np.median(ms):.0f} ms median, {np.max(ms):.0f} max; chord-set agreement {n_match}/{n_lab}; "
+          f"strings right at the nut {strings_ok}/{n_ok}; even-numbered photos {parity['even', 'ok']}/"
+          f"{parity['even', 'n']}, odd {parity['odd', 'ok']}/{parity['odd', 'n']}")
+    print("  refused, by reason:")
+    for why, n in reasons.most_common():
+        print(f"  {n:3d}  {why}")
     h = real / "hand-photos"
     for sub in sorted(p for p in h.iterdir() if p.is_dir()):
         paths = sorted(sub.glob("*.jpg")) + sorted(sub.glob("*.png"))

@@ -53,7 +53,7 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 14 of 60 registered (23 %; the 60 %
+    marks within a quarter fret spacing. Measured: 13 of 60 registered (22 %; even-numbered 4/30, odd 9/30; the 60 %
     goal is NOT met), 69 of 69 marks within a quarter spacing, no photo wrong by more than
     a fret, and the strings at the nut right (within half a spacing) on all 13 (before the
     ridge wires and the string-shift margin: 14 registered, 3 of them a string or two off).
