@@ -53,10 +53,11 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 13 of 60 registered (22 %; even-numbered 4/30, odd 9/30; the 60 %
-    goal is NOT met), 69 of 69 marks within a quarter spacing, no photo wrong by more than
-    a fret, and the strings at the nut right (within half a spacing) on all 13 (before the
-    ridge wires and the string-shift margin: 14 registered, 3 of them a string or two off).
+    marks within a quarter fret spacing. Measured: 14 of 60 registered (23 %; even-numbered 5/30, odd 9/30; the 60 %
+    goal is NOT met), 73 of 73 marks within a quarter spacing, no photo wrong by more than
+    a fret, and the strings at the nut right (within half a spacing) on all 14 (before the
+    ridge wires, the string-shift margin and one wire per fret number: 14 registered, 3 of
+    them a string or two off).
     The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
@@ -82,7 +83,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 13
+    assert len(ok) >= 14
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either

@@ -346,6 +346,12 @@ def _number(u, neck: NeckGeometry, flip: bool) -> tuple:
                             dist = np.abs(uu[:, None] - P[None, :])
                             jm = np.argmin(dist, 1)
                             ok = dist[np.arange(n), jm] < WIRE_TOL * sp[jm]
+                            # one wire per fret number: of two taking the same, the nearer
+                            dm = dist[np.arange(n), jm]
+                            for q in np.nonzero(ok)[0]:
+                                same = ok & (jm == jm[q])
+                                if same.sum() > 1 and dm[q] > dm[same].min():
+                                    ok[q] = False
                             score = int(ok.sum()) - 1e-3 * float(np.sum(dist[np.arange(n), jm][ok] / sp[jm][ok]))
                             if best is None or score > best[0]:
                                 best = (score, flip, jm, ok)
