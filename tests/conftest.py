@@ -72,3 +72,16 @@ def calibrated_player():
         return cache[key]
 
     return get
+
+
+#: Test files that take minutes, longest first (measured: `--durations` of a cold
+#: run). Run first, so that the pytest-xdist workers of scripts/test.sh (a file
+#: per worker) do not end with one long file running alone.
+LONG_FILES = ("test_workers.py", "test_study.py", "test_demo.py", "test_coverage.py", "test_posterior.py",
+              "test_voicing.py", "test_logprob.py", "test_warmup.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONG_FILES)}
+    # stable: within a file, and among the other files, collection order is kept
+    items.sort(key=lambda it: rank.get(it.path.name, len(LONG_FILES)))

@@ -104,10 +104,11 @@ def release_if_crowded(fraction: float | None = None) -> bool:
 def _on_event(event: str, duration_secs: float, **kwargs) -> None:
     if event not in _EVENTS:
         return
-    # Counting reads /proc/self/maps (5-25 ms); far below the threshold one
-    # compilation adds at most a few thousand mappings, so every 8th will do.
+    # Counting reads /proc/self/maps (5-25 ms); below half the release
+    # threshold one compilation adds at most a few thousand mappings, so every
+    # 8th will do (relative to the threshold: a low one is checked every time).
     _stats["events"] += 1
-    if _stats["last"] < 0.25 * (_LIMIT or 0) and _stats["events"] % 8 != 1:
+    if _stats["last"] < 0.5 * RELEASE_FRACTION * (_LIMIT or 0) and _stats["events"] % 8 != 1:
         return
     release_if_crowded()
 
