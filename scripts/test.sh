@@ -19,7 +19,20 @@ export MPLBACKEND=Agg
 # GiB), a test file per worker (--dist loadfile) so a file's fixtures and
 # compiled programs are built once. Workers share the persistent compile cache,
 # which is safe for concurrent writers (issue 25). VPCALIB_TEST_WORKERS=0 runs
-# in one process; extra arguments go to pytest (e.g. -m "not slow").
+# in one process.
 workers=${VPCALIB_TEST_WORKERS:-$(nproc 2>/dev/null || echo 2)}
 [ "$workers" -gt 4 ] && workers=4
-exec .venv/bin/python -m pytest -p no:cacheprovider -n "$workers" --dist loadfile --durations=15 "$@"
+run() { .venv/bin/python -m pytest -p no:cacheprovider -n "$workers" --dist loadfile --durations=10 "$@"; }
+if [ "$#" -gt 0 ]; then
+  run "$@"          # your selection, e.g. -m "not slow" (the default tier) or a file
+  exit
+fi
+# Everything, in two tiers: the default tier, then the end-to-end tier
+# (@pytest.mark.slow: the demo, the sampler through the CLI, studies on Dask,
+# browsers, all real photos), each timed.
+t0=$SECONDS
+run -m "not slow"
+t1=$SECONDS
+run -m slow
+t2=$SECONDS
+echo "default tier $((t1 - t0)) s, slow tier $((t2 - t1)) s, all $((t2 - t0)) s"

@@ -13,6 +13,9 @@ FIT = ["C", "G"]
 HOLD = ["Am", "Em"]
 
 
+# The sampler end to end through the CLI on a calibrated player (minutes): the slow tier.
+pytestmark = pytest.mark.slow
+
 def _write_calibration(path, syn):
     import vpcalib.calibration as cal
     from vpcalib.core.io import write_json

@@ -106,6 +106,7 @@ def test_warm_up_learns_a_metric_the_laplace_start_gets_wrong():
     np.testing.assert_array_equal(ad2.coords, ad.coords)
 
 
+@pytest.mark.slow
 def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path):
     # a Ctrl-C in the second warm-up window stops the run; --resume redoes
     # that window only, and the chain equals the uninterrupted one

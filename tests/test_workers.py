@@ -38,6 +38,7 @@ def test_resolve_workers_divides_the_batch():
         batched_log_posterior(None, chunk=7, workers=2)
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_same_density_gradient_and_counts(cal):
     res, one, th = cal
     v1, g1 = one.value_and_grad(th)
@@ -57,6 +58,7 @@ def test_two_processes_give_the_same_density_gradient_and_counts(cal):
     np.testing.assert_allclose(lp2, v1[:5], rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_helper_ignores_ctrl_c_reports_errors_and_exits_with_its_pipe(cal):
     res, one, th = cal
     pool = HelperPool(1, BatchedLogPosterior, (res.problem, None, "near", one.anchor))
