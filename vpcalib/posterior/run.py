@@ -174,7 +174,7 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
     n_proc = resolve_workers(workers, chunk)
     # the program's shapes follow from the calibration (its chords) and these
     noted = (compile_notice("sampler", f"{move} chunk={chunk} workers={n_proc} {calib.fingerprint}")
-             if settings.progress else lambda: None)
+             if settings.progress or on_step is not None else lambda: None)   # a caller's step display too
     # the bilevel problem at θ̂ (the one solve; compiling happens here too)
     problem = calibration_problem(calib)
     with batched_log_posterior(problem, chunk=chunk, workers=n_proc) as log_prob:
