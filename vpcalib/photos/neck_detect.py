@@ -646,7 +646,7 @@ def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "") 
     try:
         reg = register_lines(image, neck)
         reg = register_points(reg.extra["points"], neck, camera, renumber=False,
-                              where=f"{where}: line detection")
+                              where=f"{where}: line detection", what="the wires and strings found")
     except InputError as e:
         return NeckPoseResult(False, None, None, (), "lines", f"line detection refused: {e.message}")
     return NeckPoseResult(True, reg.pose, reg.rms_px, (), "lines", "", where)

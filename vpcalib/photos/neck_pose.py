@@ -502,7 +502,7 @@ def _renumber(points, neck, uv_i, where, gate_px: float) -> tuple:
 
 def register_points(points: list, neck: NeckGeometry, camera: Camera | None = None, *,
                     image_size=None, model: str = "auto", renumber: bool = True,
-                    where: str = "$.points") -> Registration:
+                    where: str = "$.points", what: str = "marked points") -> Registration:
     """Register a photo from marked fret and string points.
 
     Parameters
@@ -527,6 +527,11 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
         Try renumbering the fret marks of one edge (a wire skipped under a
         finger, or the first mark not on wire 1); kept when the RMS falls by
         :data:`RENUMBER_GAIN` per change, and reported in ``extra["note"]``.
+    where : str
+        Where the points came from, for error messages (a JSON path or a photo).
+    what : str
+        What the points are, for error messages ("marked points", or the
+        wires and strings line detection found).
 
     Returns
     -------
@@ -607,13 +612,13 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
         extra["model"] = "focal" if extra.get("camera_estimated") else "pose"
     else:
         if Hf is None:
-            raise InputError("could not fit a homography to the marked points", field=where)
+            raise InputError(f"could not fit a homography to the {what}", field=where)
         H = np.linalg.inv(Hf)
         H /= H[2, 2]
         rms = rms_h
         extra["model"] = "homography"
     if not rms <= refuse_px:
-        raise InputError(f"marked points fit the neck geometry only to {rms:.1f} px RMS (refused above "
+        raise InputError(f"{what} fit the neck geometry only to {rms:.1f} px RMS (refused above "
                          f"{refuse_px:.1f} px)", field=where,
                          fix="check fret numbers (wire 1 is the first after the nut), string numbers "
                              "(6 = low E) and the edge")
