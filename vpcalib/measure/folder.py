@@ -731,8 +731,9 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
                 if lm.weight[i] > 0 and f.weights[i] < OUTLIER_WEIGHT * lm.weight[i]]
     warnings = list(ph.warnings)
     if outliers:
+        why = "wrong or occluded marker?" if lm.source == "markers" else "mislocated or occluded point?"
         warnings.append(f"landmark(s) {', '.join(outliers)} disagree with the fitted hand and were "
-                        "down-weighted (wrong or occluded marker?)")
+                        f"down-weighted ({why})")
     if not bool(f.converged):
         warnings.append(f"fit stopped at its iteration cap ({int(f.n_steps)} steps) before converging")
     status = "ok" if ph.analysis is not None else "unlabelled"
