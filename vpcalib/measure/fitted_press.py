@@ -40,7 +40,7 @@ from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import detect_fretting_hand
-from vpcalib.photos.neck_pose import Registration, image_to_neck_mm
+from vpcalib.photos.neck_pose import Registration, image_to_neck_mm, neck_mm_to_image_px
 
 #: Fit weight of an annotated fingertip end (the detector's points have weight <= 1): the
 #: hand is bent to the annotated tips, the rest of it comes from the detector.

@@ -82,6 +82,7 @@ _EXPORTS = {
     "StringFret": "neck_pose",
     "detect_neck_markers": "neck_pose",
     "image_to_neck_mm": "neck_pose",
+    "neck_mm_to_image_px": "neck_pose",
     "image_to_string_fret": "neck_pose",
     "neck_point_mm": "neck_pose",
     "neck_pose_from_markers": "neck_pose",

@@ -697,6 +697,21 @@ def image_to_neck_mm(uv, reg: Registration) -> np.ndarray:
     return cv2.perspectiveTransform(uvi.reshape(-1, 1, 2), reg.H_img_to_neck).reshape(-1, 2)
 
 
+def neck_mm_to_image_px(mm, reg: Registration) -> np.ndarray:
+    """Fretboard-plane points (N, 2) mm (x, y) -> raw image points (N, 2) px: the inverse
+    of :func:`image_to_neck_mm`, through the inverse homography (and the registration's
+    camera distortion, where it has one)."""
+    import cv2
+
+    H = np.linalg.inv(reg.H_img_to_neck)
+    uv = cv2.perspectiveTransform(np.asarray(mm, float).reshape(-1, 1, 2), H).reshape(-1, 2)
+    if reg.camera is not None and np.any(reg.camera.dist):
+        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), reg.camera.K, None).reshape(-1, 2)
+        pts = np.column_stack([n, np.ones(len(n))])
+        uv = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), reg.camera.K, reg.camera.dist)[0].reshape(-1, 2)
+    return uv
+
+
 @dataclass(frozen=True)
 class StringFret:
     """Where a fretboard point lies.
