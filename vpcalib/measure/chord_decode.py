@@ -33,8 +33,9 @@ MAX_LOSS_NATS = 6.0
 _FLOOR = 1e-6
 
 
-def _phi(z):
-    return 0.5 * (1.0 + np.vectorize(math.erf)(z / math.sqrt(2.0)))
+def normal_cdf(z):
+    """Standard normal CDF of ``z`` (scalar or array; ±inf give 0 and 1)."""
+    return 0.5 * (1.0 + np.vectorize(math.erf)(np.asarray(z, float) / math.sqrt(2.0)))
 
 
 def cell_log_mass(x_mm: float, y_mm: float, sd_mm: float, neck: NeckGeometry, max_fret: int) -> np.ndarray:
@@ -45,9 +46,9 @@ def cell_log_mass(x_mm: float, y_mm: float, sd_mm: float, neck: NeckGeometry, ma
     mid = 0.5 * (ys[1:] + ys[:-1])
     lo_y = np.concatenate([[-np.inf], mid])
     hi_y = np.concatenate([mid, [np.inf]])
-    py = _phi((hi_y - y_mm) / sd_mm) - _phi((lo_y - y_mm) / sd_mm)
+    py = normal_cdf((hi_y - y_mm) / sd_mm) - normal_cdf((lo_y - y_mm) / sd_mm)
     edges = np.concatenate([[-np.inf], [float(neck.fret_x(n)) for n in range(0, max_fret)], [np.inf]])
-    px = _phi((edges[1:] - x_mm) / sd_mm) - _phi((edges[:-1] - x_mm) / sd_mm)
+    px = normal_cdf((edges[1:] - x_mm) / sd_mm) - normal_cdf((edges[:-1] - x_mm) / sd_mm)
     return np.log(np.maximum(py, _FLOOR))[:, None] + np.log(np.maximum(px, _FLOOR))[None, :]
 
 

@@ -124,24 +124,10 @@ def neck_box_px(reg: Registration, neck: NeckGeometry, n_frets: int = 12) -> tup
     through the registration (raw pixels; None where it does not map)."""
     x_end = float(neck.fret_x(n_frets))
     mm = np.array([[x, s * (float(neck.half_width(x)) + 15.0)] for x in (-15.0, x_end) for s in (-1, 1)])
-    uv = _neck_to_image_px(mm, reg)
+    uv = neck_mm_to_image_px(mm, reg)
     if not np.all(np.isfinite(uv)):
         return None
     return (*uv.min(0), *uv.max(0))
-
-
-def _neck_to_image_px(mm, reg: Registration) -> np.ndarray:
-    """Plane points (N, 2) mm -> raw image px through the inverse homography (and the
-    registration's camera distortion, where it has one)."""
-    import cv2
-
-    H = np.linalg.inv(reg.H_img_to_neck)
-    uv = cv2.perspectiveTransform(np.asarray(mm, float).reshape(-1, 1, 2), H).reshape(-1, 2)
-    if reg.camera is not None and np.any(reg.camera.dist):
-        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), reg.camera.K, None).reshape(-1, 2)
-        pts = np.column_stack([n, np.ones(len(n))])
-        uv = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), reg.camera.K, reg.camera.dist)[0].reshape(-1, 2)
-    return uv
 
 
 def plane_pose(reg: Registration, neck: NeckGeometry, camera: Camera):
@@ -154,7 +140,7 @@ def plane_pose(reg: Registration, neck: NeckGeometry, camera: Camera):
         return reg.pose.R, np.asarray(reg.pose.tvec_mm, float)
     xs = [float(neck.fret_x(n)) for n in range(0, 8)]
     mm = np.array([[x, s * float(neck.half_width(x))] for x in xs for s in (-1.0, -0.3, 0.3, 1.0)])
-    uv = _neck_to_image_px(mm, reg)
+    uv = neck_mm_to_image_px(mm, reg)
     obj = np.column_stack([mm, np.zeros(len(mm))])
     try:
         ok, rv, tv = cv2.solvePnP(obj, uv, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)

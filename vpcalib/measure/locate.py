@@ -58,7 +58,7 @@ from vpcalib.core.chords import ChordPosition, load_library
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
-from vpcalib.measure.chord_decode import decode_positions, position_table
+from vpcalib.measure.chord_decode import decode_positions, normal_cdf, position_table
 from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
 from vpcalib.measure.folder import read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
@@ -116,8 +116,7 @@ def _mm_per_px(uv, reg: Registration) -> float:
 
 def _mass(lo: float, hi: float, mu: float, sd: float) -> float:
     """Gaussian probability of [lo, hi]."""
-    c = lambda v: 0.5 * (1.0 + math.erf((v - mu) / (sd * math.sqrt(2.0))))  # noqa: E731
-    return max(0.0, c(hi) - c(lo))
+    return max(0.0, float(normal_cdf((hi - mu) / sd) - normal_cdf((lo - mu) / sd)))
 
 
 def cell_confidence(x_mm: float, y_mm: float, sd_mm: float, neck: NeckGeometry) -> tuple:
