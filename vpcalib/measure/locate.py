@@ -58,7 +58,7 @@ from vpcalib.core.chords import ChordPosition, load_library
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
-from vpcalib.measure.chord_decode import decode_positions, normal_cdf, position_table
+from vpcalib.measure.chord_decode import cell_log_mass, decode_positions, position_table
 from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
 from vpcalib.measure.folder import read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
@@ -114,29 +114,14 @@ def _mm_per_px(uv, reg: Registration) -> float:
     return float(math.sqrt(abs(np.linalg.det(J))))
 
 
-def _mass(lo: float, hi: float, mu: float, sd: float) -> float:
-    """Gaussian probability of [lo, hi]."""
-    return max(0.0, float(normal_cdf((hi - mu) / sd) - normal_cdf((lo - mu) / sd)))
-
-
 def cell_confidence(x_mm: float, y_mm: float, sd_mm: float, neck: NeckGeometry) -> tuple:
     """((string index, fret), probability) of the cell holding the point, under a
-    Gaussian of ``sd_mm`` on both axes."""
+    Gaussian of ``sd_mm`` on both axes (the cell of :func:`cell_log_mass`, which
+    defines the cell boundaries for the decode too)."""
     sf = neck_to_string_fret(x_mm, y_mm, neck)
-    x = max(float(x_mm), 0.0)
-    spacing = (neck.nut_spacing_mm + x / neck.scale_length_mm * (neck.saddle_spacing_mm - neck.nut_spacing_mm)) \
-        / (N_STRINGS - 1)
-    y_c = float(neck.string_y(sf.string_index, x))
-    lo_y = -np.inf if sf.string_index == 0 else y_c - spacing / 2
-    hi_y = np.inf if sf.string_index == N_STRINGS - 1 else y_c + spacing / 2
-    if sf.fret == 0:
-        lo_x, hi_x = -np.inf, 0.0
-    elif sf.fret > neck.n_frets:
-        lo_x, hi_x = float(neck.fret_x(neck.n_frets)), np.inf
-    else:
-        lo_x, hi_x = float(neck.fret_x(sf.fret - 1)), float(neck.fret_x(sf.fret))
-    p = _mass(lo_y, hi_y, float(y_mm), sd_mm) * _mass(lo_x, hi_x, float(x_mm), sd_mm)
-    return sf, float(p)
+    log_mass = cell_log_mass(float(x_mm), float(y_mm), sd_mm, neck, neck.n_frets + 1)
+    # every fret past the last wire is the one open-ended cell beyond it
+    return sf, float(np.exp(log_mass[sf.string_index, min(sf.fret, neck.n_frets + 1)]))
 
 
 @dataclass(frozen=True)
