@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
-from vpcalib.photos.neck_pose import Registration, neck_point_mm
+from vpcalib.photos.neck_pose import Registration, neck_mm_to_image_px, neck_point_mm
 
 #: Fewest RANSAC-inlier string points for a refit to be kept.
 MIN_STRING_POINTS = 8
@@ -44,10 +44,9 @@ def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int) ->
     import cv2
 
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    Hinv = np.linalg.inv(reg.H_img_to_neck)
 
-    def proj(P):
-        return cv2.perspectiveTransform(np.asarray(P, float).reshape(-1, 1, 2), Hinv).reshape(-1, 2)
+    def proj(P):    # plane -> raw image, with the registration's lens distortion where it has one
+        return neck_mm_to_image_px(np.asarray(P, float).reshape(-1, 2), reg)
 
     a = proj([[0.0, float(neck.string_y(0, 0.0))], [0.0, float(neck.string_y(N_STRINGS - 1, 0.0))]])
     sp_px = float(np.linalg.norm(a[1] - a[0])) / (N_STRINGS - 1)
