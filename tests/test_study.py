@@ -624,6 +624,54 @@ def test_serial_run_records_an_unexpected_error_and_goes_on(tmp_path, monkeypatc
     assert "no such thing" in err["error"] and "KeyError" in err["traceback"]
 
 
+def test_workers_say_when_a_stage_starts(tmp_path, monkeypatch):
+    # the progress display's "running": each stage's start reaches the client through the scheduler's
+    # event log, once, for this study only (an in-process cluster, so the stand-in stage is seen)
+    from distributed import Client, LocalCluster
+
+    import vpcalib.study.run as run_mod
+    from vpcalib.study.stages import StageResult
+
+    (tmp_path / "m.json").write_text("{}")
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate", "table"],
+           "players": [{"name": "a", "measurements": "m.json"}, {"name": "b", "measurements": "m.json"}]}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+
+    def fake(study, player, stage, out):
+        time.sleep(0.2)
+        return StageResult(player=player.name, stage=stage, status="ran")
+
+    monkeypatch.setattr(run_mod, "run_stage", fake)
+    seen, serial = [], []
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        client.log_event(run_mod.STARTED_TOPIC, {"token": "another study", "player": "a", "stage": "table"})
+        run_mod.run_study(load_study(tmp_path / "s.json"), tmp_path / "out", client,
+                          on_start=lambda p, st: seen.append((p, st)))
+    run_mod.run_study_serial(load_study(tmp_path / "s.json"), tmp_path / "out2",
+                             on_start=lambda p, st: serial.append((p, st)))
+    want = [("a", "calibrate"), ("a", "table"), ("b", "calibrate"), ("b", "table")]
+    # events are asynchronous: every stage once, in any order across players
+    assert sorted(seen) == want and serial == want
+
+
+def test_dashboard_line_says_when_nothing_answers(monkeypatch):
+    import socket
+    import types
+
+    from vpcalib.study.cluster import dashboard_line
+
+    monkeypatch.setitem(sys.modules, "bokeh", types.ModuleType("bokeh"))
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen()
+        port = srv.getsockname()[1]
+        live = dashboard_line(types.SimpleNamespace(dashboard_link=f"http://127.0.0.1:{port}/status"))
+    dead = dashboard_line(types.SimpleNamespace(dashboard_link=f"http://127.0.0.1:{port}/status"))
+    assert live == f"dask dashboard: http://127.0.0.1:{port}/status"
+    assert dead.startswith("dask dashboard: none answers at") and "--no-dashboard" in dead
+
+
 REAL_PHOTOS = ("image102.jpg", "image105.jpg", "image108.jpg")
 
 
@@ -672,7 +720,10 @@ def test_progress_table_updates_per_player_and_stage(tmp_path):
     t = ProgressTable(load_study(tmp_path / "s.json"), stream=buf)
     assert t.lines() == ["a: calibrate:waiting  table:waiting",
                          "b: measure:waiting  calibrate:waiting  table:waiting"]
+    t.started("b", "measure")
+    assert t.lines()[1] == "b: measure:running  calibrate:waiting  table:waiting"
     t.update(StageResult(player="b", stage="measure", status="ran"))
+    t.started("b", "measure")           # a late start event does not hide the result
     t.update(StageResult(player="a", stage="calibrate", status="failed"))
     t.update(StageResult(player="a", stage="table", status="blocked"))
     assert t.lines() == ["a: calibrate:FAILED  table:blocked", "b: measure:done  calibrate:waiting  table:waiting"]

@@ -55,7 +55,8 @@ def run(args) -> int:
         print(dashboard_line(client), file=sys.stderr)
         table = ProgressTable(study, enabled=not args.quiet)
         try:
-            res = run_study(study, args.out, client, on_update=table.update, scheduler=args.scheduler)
+            res = run_study(study, args.out, client, on_update=table.update, on_start=table.started,
+                            scheduler=args.scheduler)
         finally:
             table.close()
     finally:

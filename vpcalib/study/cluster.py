@@ -202,12 +202,26 @@ def start_client(scheduler: str = "local", workers: int | None = None, *, jax_ca
 
 
 def dashboard_line(client) -> str:
-    """One line: where Dask's dashboard is (or why there is none)."""
+    """One line: where Dask's dashboard is (or why there is none).
+
+    The scheduler reports a dashboard address even when it was started with
+    ``--no-dashboard``, so the address is tried (1 s) before it is printed.
+    """
+    import socket
+    from urllib.parse import urlsplit
+
     try:
         import bokeh  # noqa: F401
     except ImportError:
         return f"dask dashboard: install bokeh>=3.1 to serve it (would be {client.dashboard_link})"
-    return f"dask dashboard: {client.dashboard_link}"
+    link = client.dashboard_link
+    url = urlsplit(link)
+    try:
+        with socket.create_connection((url.hostname, url.port or 80), timeout=1.0):
+            pass
+    except (OSError, ValueError):
+        return f"dask dashboard: none answers at {link} (a scheduler started with --no-dashboard?)"
+    return f"dask dashboard: {link}"
 
 
 __all__ = ["SINGLE_THREAD_ENV", "available_cores", "cpu_type", "default_jax_cache", "jax_cache_for_cpu",

@@ -1,4 +1,5 @@
-"""The progress display of a study: one line per player, one cell per stage, updated as stages end.
+"""The progress display of a study: one line per player, one cell per stage, updated as stages start
+and end.
 
 Drawn with tqdm (one bar per player: stages done of stages to run, the cells
 in its postfix), so it updates in place on a terminal and degrades to
@@ -7,13 +8,15 @@ printed lines elsewhere.
 from __future__ import annotations
 
 import sys
+import threading
 
 #: One character per stage status.
 MARKS = {"ran": "done", "up-to-date": "kept", "failed": "FAILED", "blocked": "blocked"}
 
 
 class ProgressTable:
-    """Per-player, per-stage progress (``update(StageResult)`` as each stage ends).
+    """Per-player, per-stage progress: ``started(player, stage)`` as a worker starts a stage
+    ("running"), ``update(StageResult)`` as it ends.
 
     Parameters
     ----------
@@ -26,6 +29,7 @@ class ProgressTable:
         self.study = study
         self.cells = {p.name: {s: "waiting" for s in study.player_stages(p)} for p in study.players}
         self.bars = {}
+        self._lock = threading.Lock()      # started() comes from the Dask client's event thread
         if enabled:
             from tqdm import tqdm
 
@@ -42,15 +46,23 @@ class ProgressTable:
     def _draw(self, name: str) -> None:
         bar = self.bars.get(name)
         if bar is not None:
-            bar.n = sum(v != "waiting" for v in self.cells[name].values())
+            bar.n = sum(v not in ("waiting", "running") for v in self.cells[name].values())
             bar.set_postfix_str(self._text(name), refresh=True)
+
+    def started(self, player: str, stage: str) -> None:
+        with self._lock:
+            cells = self.cells.get(player, {})
+            if cells.get(stage) == "waiting":      # a late event never hides a result
+                cells[stage] = "running"
+                self._draw(player)
 
     def update(self, res) -> None:
         cell = MARKS.get(res.status, res.status)
         if res.status == "ran" and getattr(res, "resumed", False):
             cell = "resumed"
-        self.cells[res.player][res.stage] = cell
-        self._draw(res.player)
+        with self._lock:
+            self.cells[res.player][res.stage] = cell
+            self._draw(res.player)
 
     def lines(self) -> list:
         return [f"{name}: {self._text(name)}" for name in self.cells]

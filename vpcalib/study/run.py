@@ -31,6 +31,20 @@ from vpcalib.study.stages import StageResult, blocked, record_error, run_stage
 from vpcalib.study.summary import build_summary
 
 SUMMARY_NAME = "study_summary.json"
+#: Dask event topic on which a worker says that it starts a stage (the progress display's "running").
+STARTED_TOPIC = "vpcalib-study-started"
+
+
+def run_stage_task(study: Study, player, stage: str, out: str, token: str) -> StageResult:
+    """:func:`~vpcalib.study.stages.run_stage` as a Dask task: it first tells the client, through
+    the scheduler's event log, that it runs now (a submitted task may wait for a free worker)."""
+    from distributed import get_worker
+
+    try:
+        get_worker().log_event(STARTED_TOPIC, {"token": token, "player": player.name, "stage": stage})
+    except ValueError:      # not on a worker (a synchronous client): nobody to tell
+        pass
+    return run_stage(study, player, stage, out)
 
 
 @dataclass
@@ -66,7 +80,7 @@ def _error_result(out, player, stage: str, exc: BaseException) -> StageResult:
 
 
 def run_study(study: Study, out_dir, client, *, on_update: Callable | None = None,
-              scheduler: str = "local") -> StudyRun:
+              on_start: Callable | None = None, scheduler: str = "local") -> StudyRun:
     """Run ``study`` into ``out_dir`` on a Dask ``client``; write the study summary.
 
     Parameters
@@ -75,6 +89,8 @@ def run_study(study: Study, out_dir, client, *, on_update: Callable | None = Non
     out_dir : path                    per player ``out_dir/<name>/``; a shared disk for a cluster
     client : distributed.Client       see :func:`vpcalib.study.cluster.start_client`
     on_update : callable(StageResult), optional   called as each stage ends (progress display)
+    on_start : callable(player name, stage), optional
+        called when a worker starts a stage, from the client's event thread
     """
     from distributed import as_completed
 
@@ -87,8 +103,8 @@ def run_study(study: Study, out_dir, client, *, on_update: Callable | None = Non
 
     def submit(player, k):
         stage = study.player_stages(player)[k]
-        fut = client.submit(run_stage, study, player, stage, str(out), key=f"{stage}-{player.name}-{token}",
-                            pure=False, retries=study.retries, priority=k)
+        fut = client.submit(run_stage_task, study, player, stage, str(out), token,
+                            key=f"{stage}-{player.name}-{token}", pure=False, retries=study.retries, priority=k)
         pending[fut] = (player, k)
         return fut
 
@@ -97,23 +113,34 @@ def run_study(study: Study, out_dir, client, *, on_update: Callable | None = Non
         if on_update is not None:
             on_update(res)
 
-    firsts = [submit(p, 0) for p in study.players if study.player_stages(p)]
-    queue = as_completed(firsts)
-    for fut in queue:
-        player, k = pending.pop(fut)
-        stages = study.player_stages(player)
-        try:
-            res = fut.result()
-        except Exception as e:      # retries spent, or the task's worker died too often
-            res = _error_result(out, player, stages[k], e)
-        record(res)
-        fut.release()
-        if res.status in ("ran", "up-to-date"):
-            if k + 1 < len(stages):
-                queue.add(submit(player, k + 1))
-        else:
-            for later in stages[k + 1:]:
-                record(blocked(player, later, f"{stages[k]} failed"))
+    def started(event):
+        msg = event[1]
+        if isinstance(msg, dict) and msg.get("token") == token:     # not another study on this scheduler
+            on_start(msg["player"], msg["stage"])
+
+    if on_start is not None:
+        client.subscribe_topic(STARTED_TOPIC, started)
+    try:
+        firsts = [submit(p, 0) for p in study.players if study.player_stages(p)]
+        queue = as_completed(firsts)
+        for fut in queue:
+            player, k = pending.pop(fut)
+            stages = study.player_stages(player)
+            try:
+                res = fut.result()
+            except Exception as e:      # retries spent, or the task's worker died too often
+                res = _error_result(out, player, stages[k], e)
+            record(res)
+            fut.release()
+            if res.status in ("ran", "up-to-date"):
+                if k + 1 < len(stages):
+                    queue.add(submit(player, k + 1))
+            else:
+                for later in stages[k + 1:]:
+                    record(blocked(player, later, f"{stages[k]} failed"))
+    finally:
+        if on_start is not None:
+            client.unsubscribe_topic(STARTED_TOPIC)
     run.wall_s = time.perf_counter() - t0
     n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {})) if hasattr(client, "scheduler_info") \
         else None
@@ -123,7 +150,8 @@ def run_study(study: Study, out_dir, client, *, on_update: Callable | None = Non
     return run
 
 
-def run_study_serial(study: Study, out_dir, *, on_update: Callable | None = None) -> StudyRun:
+def run_study_serial(study: Study, out_dir, *, on_update: Callable | None = None,
+                     on_start: Callable | None = None) -> StudyRun:
     """The same study, every player one after the other in this process (no Dask): the baseline
     of the throughput benchmark, and what "running each player alone" means in the tests."""
     out = Path(out_dir).resolve()
@@ -136,6 +164,8 @@ def run_study_serial(study: Study, out_dir, *, on_update: Callable | None = None
             if prev is not None and prev.status not in ("ran", "up-to-date"):
                 res = blocked(player, stage, f"{prev.stage} failed")
             else:
+                if on_start is not None:
+                    on_start(player.name, stage)
                 try:
                     res = run_stage(study, player, stage, out)
                 except Exception as e:      # as run_study records a task that raised: the rest goes on
@@ -150,4 +180,4 @@ def run_study_serial(study: Study, out_dir, *, on_update: Callable | None = None
     return run
 
 
-__all__ = ["StudyRun", "run_study", "run_study_serial", "SUMMARY_NAME"]
+__all__ = ["StudyRun", "run_study", "run_study_serial", "run_stage_task", "SUMMARY_NAME", "STARTED_TOPIC"]
