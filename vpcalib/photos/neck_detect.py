@@ -55,6 +55,12 @@ from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.neck_lines import MIN_STRING_POINTS, string_points
 from vpcalib.photos.neck_pose import NeckPoseResult, Registration, neck_point_mm, register_points
 
+#: Everything runs on the photo scaled to at most this side, px (the registration is
+#: returned in the full photo's pixels): the 4000 px photos took 1.4 s, and the ridge
+#: profile and string search cost with the area. 1200 keeps every registration of the
+#: 60 real photos as it was (1000 turned one 1280 px photo into a wrong read: refused
+#: before, registered a fret off; the margins there are thin).
+WORK_SIDE_PX = 1200
 #: The photo is scaled to at most this side for line detection, px.
 MAX_SIDE_PX = 800
 #: ... and a smaller photo scaled up to this side (LSD finds more of the thin wires), px.
@@ -413,9 +419,25 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True) -> Registr
     if image.ndim == 3 and image.shape[2] == 4:
         image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
     try:
-        return _register_lines(image, neck, refine)
+        # a bounded working resolution: the photos run from 226 px to 4000 px wide, and the
+        # thresholds (in band widths) need not care, but the time does
+        s = min(1.0, WORK_SIDE_PX / max(image.shape[:2]))
+        small = cv2.resize(image, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else image
+        return _to_full_px(_register_lines(small, neck, refine), s)
     except cv2.error as e:
         raise InputError(f"OpenCV failed on the photo: {str(e).strip().splitlines()[-1][:100]}") from None
+
+
+def _to_full_px(reg: Registration, s: float) -> Registration:
+    """``reg`` found on the photo scaled by ``s``, in the full photo's pixels."""
+    if s == 1:
+        return reg
+    S = np.diag([s, s, 1.0])
+    H = reg.H_img_to_neck @ S
+    extra = dict(reg.extra, refuse_px=float(reg.extra["refuse_px"]) / s,
+                 points=[dict(p, xy_px=[float(p["xy_px"][0]) / s, float(p["xy_px"][1]) / s])
+                         for p in reg.extra["points"]])
+    return Registration(H / H[2, 2], None, None, reg.rms_px / s, reg.n_points, extra)
 
 
 def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
