@@ -123,6 +123,11 @@ RIDGE_OFF = 0.05
 RIDGE_MIN_GRAY = 6.0
 #: ... on at least this share of the band (1: ridge wires off).
 RIDGE_SHARE = 0.45
+#: Tilts of the wires (from square across the strings) tried by the ridge profile, degrees.
+RIDGE_TILTS_DEG = tuple(range(-15, 16, 3))
+#: The nut's ridge profile: neighbours this many band widths away (a nut is a wide bar;
+#: 0: the nut from LSD only); a nut needs :data:`NUT_SUPPORT` of the band there.
+NUT_RIDGE_OFF = 0.12
 #: Skin fraction on the hand's side over the other side, at least.
 SKIN_RATIO = 1.5
 
@@ -286,18 +291,30 @@ def _ridge_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
     cu = corners @ e
     uu = np.arange(cu.min(), cu.max(), 1.0)
     ww = np.linspace(w0 + 0.05 * bw, w1 - 0.05 * bw, 40)
-    t = math.tan(tilt_rad)
-    U = uu[None, :] + (ww[:, None] - wc) * t
-    X = U[..., None] * e + ww[:, None, None] * nrm                  # (40, Nu, 2)
-    R = cv2.remap(gray.astype(np.float32), X[..., 0].astype(np.float32), X[..., 1].astype(np.float32),
-                  cv2.INTER_LINEAR, borderValue=-1e4)
     k = max(2, int(round(RIDGE_OFF * bw)))
-    inside = (R > -1e3)
-    left, right = np.roll(R, k, 1), np.roll(R, -k, 1)
-    ridge = (R - left > RIDGE_MIN_GRAY) & (R - right > RIDGE_MIN_GRAY) & inside & (left > -1e3) & (right > -1e3)
-    f = ridge.mean(0)
-    f = np.maximum(f, np.maximum(np.roll(f, 1), np.roll(f, -1)))    # a wire a pixel off its column
-    peaks = [i for i in range(len(f)) if f[i] >= RIDGE_SHARE and f[i] == f[max(0, i - k):i + k + 1].max()]
+    g32 = gray.astype(np.float32)
+
+    def profile(tilt, k=k, share=RIDGE_SHARE):
+        t = math.tan(tilt)
+        U = uu[None, :] + (ww[:, None] - wc) * t
+        X = U[..., None] * e + ww[:, None, None] * nrm                  # (40, Nu, 2)
+        R = cv2.remap(g32, X[..., 0].astype(np.float32), X[..., 1].astype(np.float32),
+                      cv2.INTER_LINEAR, borderValue=-1e4)
+        inside = (R > -1e3)
+        left, right = np.roll(R, k, 1), np.roll(R, -k, 1)
+        ridge = (R - left > RIDGE_MIN_GRAY) & (R - right > RIDGE_MIN_GRAY) & inside & (left > -1e3) & (right > -1e3)
+        f = ridge.mean(0)
+        f = np.maximum(f, np.maximum(np.roll(f, 1), np.roll(f, -1)))    # a wire a pixel off its column
+        peaks = [i for i in range(len(f)) if f[i] >= share and f[i] == f[max(0, i - k):i + k + 1].max()]
+        return (len(peaks), float(f[peaks].sum()) if peaks else 0.0), f, peaks, t
+
+    # the wires' tilt: LSD's consensus when it has one, else (a finger's outline can take
+    # it) the tilt whose profile shows the most wires
+    cands = [tilt_rad] + [math.radians(a) for a in RIDGE_TILTS_DEG]
+    profs = [profile(a) for a in cands]
+    best = max(profs, key=lambda r: r[0])
+    _, f, peaks, t = profs[0] if profs[0][0][0] >= best[0][0] else best
+    tilt = math.atan(t)
     us, sup, lines = [], [], []
     for i in peaks:
         if us and uu[i] - us[-1] < WIRE_MERGE * bw:
@@ -305,6 +322,20 @@ def _ridge_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
         us.append(float(uu[i]))
         sup.append(float(f[i]) * bw)
         lines.append([(uu[i] + (wv - wc) * t) * e + wv * nrm for wv in (w0, w1)])
+    if NUT_RIDGE_OFF > 0:
+        # the nut: a bar several times a wire's width (its neighbours further off), full width
+        kn = max(3, int(round(NUT_RIDGE_OFF * bw)))
+        _, fn, pn, _ = profile(tilt, kn, NUT_SUPPORT)
+        for i in pn:
+            near = [j for j in range(len(us)) if abs(us[j] - uu[i]) < WIRE_MERGE * bw]
+            if near:
+                sup[near[0]] = max(sup[near[0]], float(fn[i]) * bw)
+                continue
+            us.append(float(uu[i]))
+            sup.append(float(fn[i]) * bw)
+            lines.append([(uu[i] + (wv - wc) * t) * e + wv * nrm for wv in (w0, w1)])
+        o = np.argsort(us)
+        us, sup, lines = [us[j] for j in o], [sup[j] for j in o], [lines[j] for j in o]
     return np.asarray(us), np.asarray(sup), np.asarray(lines, float).reshape(-1, 2, 2)
 
 
@@ -313,6 +344,11 @@ def _merge_wires(a: tuple, b: tuple, bw: float) -> tuple:
     ua, sa, la = a
     ub, sb, lb = b
     keep = [i for i in range(len(ub)) if not len(ua) or np.min(np.abs(ua - ub[i])) >= WIRE_MERGE * bw]
+    sa = np.array(sa, float)
+    for i in range(len(ub)):            # a wire both found: the larger support (a nut LSD breaks up)
+        if len(ua) and np.min(np.abs(ua - ub[i])) < WIRE_MERGE * bw:
+            j = int(np.argmin(np.abs(ua - ub[i])))
+            sa[j] = max(sa[j], sb[i])
     u = np.concatenate([ua, ub[keep]])
     o = np.argsort(u)
     return u[o], np.concatenate([sa, sb[keep]])[o], np.concatenate([la, lb[keep]])[o]
