@@ -89,6 +89,12 @@ WIRE_SUPPORT = 0.45
 NUT_SUPPORT = 0.7
 #: The photo must show this many fret-1 spacings beyond the nut (the headstock).
 NUT_MARGIN = 0.1
+#: Numbered wires at most this many frets apart (2: one wire skipped) ...
+MAX_GAP = 2
+#: ... and wire 1 must be found next to the nut (False: wire 1 may be hidden under a finger
+#: like any other wire; :data:`MIN_SCALE_RATIO` catches the numbering one fret off that
+#: allows: on the even-numbered photos 2 more registered, 1 wrong without it, none with it).
+WIRE1_REQUIRED = False
 #: Largest misfit of a wire to the fitted 1-D map, in local fret spacings.
 WIRE_TOL = 0.18
 #: Fewest numbered wires (nut included) for a registration.
@@ -108,6 +114,11 @@ ASPECT_MIN_SLOPE = 0.5
 #: Largest scale ratio (px/mm at the last numbered wire over px/mm at the nut) accepted
 #: (chosen on the even-numbered real photos; the odd ones validate it).
 MAX_SCALE_RATIO = 1.075
+#: Smallest scale ratio accepted: a numbering a fret too high (wire 1 hidden, a finger's edge
+#: taken for it) needs the perspective to shrink the body end to explain the spacing. On
+#: the even-numbered photos right reads had 0.75-1.04, the one such wrong read 0.58; the
+#: odd ones validate it (right reads 0.70-1.04).
+MIN_SCALE_RATIO = 0.65
 #: Each string's support along the registration, over the mean, at least (the weakest string).
 MIN_STRING_SHARE = 0.3
 #: The best string shift's weakest-string share must beat the runner-up's by this much: on
@@ -500,7 +511,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         raise InputError("a nut-like line at both ends of the fret pattern: fret numbering ambiguous")
     if not done:
         raise InputError(min(why, key=len) if why else "no fret pattern")
-    wires, U = done[0]
+    wires, U, checks = done[0]
     # the bass side: away from the hand
     umin, umax = float(min(U)), float(max(U))
     if image.ndim != 3:
@@ -536,7 +547,8 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
                          f"{refuse_px:.1f} px)")
     H = np.linalg.inv(Hn)
     extra = {"plane_z_mm": 0.0, "model": "lines", "refuse_px": refuse_px, "wires": sorted(wires),
-             "skin": [round(min(s_hi, s_lo), 3), round(max(s_hi, s_lo), 3)], "points": points}
+             "skin": [round(min(s_hi, s_lo), 3), round(max(s_hi, s_lo), 3)], "points": points,
+             "checks": checks}
     reg = Registration(H / H[2, 2], None, None, rms, len(points), extra)
     if refine:
         reg = _refine_strings(image, reg, neck, points, max(wires))
@@ -647,14 +659,14 @@ def _nut_and_numbers(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape
     # the run from the nut: wires past a gap of more than one missing wire are not numbered
     # (hidden under the hand, or lines off the board that fit the pattern by chance)
     ns = sorted(wires)
-    cut = next((i for i in range(1, len(ns)) if ns[i] - ns[i - 1] > 2), len(ns))
+    cut = next((i for i in range(1, len(ns)) if ns[i] - ns[i - 1] > MAX_GAP), len(ns))
     wires = {n: wires[n] for n in ns[:cut]}
     if len(wires) < MIN_WIRES:
         raise InputError(f"{len(wires)} wires in a run from the nut; need {MIN_WIRES}")
     if len(wires) < MIN_PRESENT * (max(wires) + 1):
         raise InputError(f"only {len(wires)} of wires 0..{max(wires)} found: fret pattern ambiguous")
     ns = sorted(wires)
-    if 1 not in wires or max(np.diff(ns)) > 2:
+    if (WIRE1_REQUIRED and 1 not in wires) or min(ns[1:]) > MAX_GAP or max(np.diff(ns)) > MAX_GAP:
         raise InputError("wire 1 missing or wires skipped in the fret pattern: fret numbering ambiguous")
     # perspective along the neck: the scale (px per mm) at the last wire over that at the nut.
     # A backwards read takes the narrow end's small spacings for the nut's wide ones, so it
@@ -664,6 +676,9 @@ def _nut_and_numbers(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape
     uu = np.array([float(np.mean(lines_u(wires[k], e))) for k in ns])
     a_, b_, c_ = _fit1d(neck.fret_x(np.array(ns, float)), sgn * uu)
     scale_ratio = ((c_ * float(neck.fret_x(0)) + 1.0) / (c_ * float(neck.fret_x(max(ns))) + 1.0)) ** 2
+    if scale_ratio < MIN_SCALE_RATIO:
+        raise InputError(f"this numbering needs the body end shrunk to {scale_ratio:.2f}x: the wires may be "
+                         "numbered a fret off")
     if not scale_ratio <= MAX_SCALE_RATIO:
         raise InputError(f"this numbering needs the body end magnified {scale_ratio:.2f}x: the neck may be "
                          "read backwards")
@@ -688,7 +703,9 @@ def _nut_and_numbers(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape
     if ratio and not (1.0 / ASPECT_TOL <= float(np.median(ratio)) <= ASPECT_TOL):
         raise InputError(f"the board's width over the fret spacing is {np.median(ratio):.2f} x that of this "
                          "numbering: fret numbering ambiguous")
-    return wires, U
+    checks = {"scale_ratio": round(float(scale_ratio), 3),
+              "aspect": round(float(np.median(ratio)), 3) if ratio else None}
+    return wires, U, checks
 
 
 def lines_u(line, e) -> np.ndarray:
