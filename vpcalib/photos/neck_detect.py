@@ -73,6 +73,7 @@ STRING_MIN_FRAC = 0.04
 BAND_LEVEL = 0.15
 #: Gaps in it up to this fraction of the image's longer side are bridged (between strings).
 BAND_GAP_FRAC = 0.05
+DEBUG = False
 #: Fret-wire segments: more than this angle from the strings, degrees.
 WIRE_MIN_DEG = 50.0
 #: Wire pieces at least this long, in band widths (the strings break a wire into pieces
@@ -139,8 +140,15 @@ RIDGE_TILTS_DEG = tuple(range(-15, 16, 3))
 #: The nut's ridge profile: neighbours this many band widths away (a nut is a wide bar;
 #: 0: the nut from LSD only); a nut needs :data:`NUT_SUPPORT` of the band there.
 NUT_RIDGE_OFF = 0.12
-#: Skin fraction on the hand's side over the other side, at least.
+#: Skin fraction on the hand's side over the other side, at least ...
 SKIN_RATIO = 1.5
+#: ... or at least this, with the wound strings (6th-4th) on the other side at least
+#: :data:`BASS_HEAVIER` times as bright (summed across each string) as the plain ones: on
+#: the 25 photos registered either way the wound strings came out 1.75-5.4x on 16, but
+#: below 1 on 6, so it only confirms. Chosen on the even-numbered photos (skin 1.14 and
+#: 1.23: 2.53 right, 0.92 refused); the odd ones validate it.
+SKIN_RATIO_WEAK = 1.1
+BASS_HEAVIER = 1.5
 
 
 def _segments(gray) -> tuple:
@@ -510,7 +518,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
     if len(done) == 2:
         raise InputError("a nut-like line at both ends of the fret pattern: fret numbering ambiguous")
     if not done:
-        raise InputError(min(why, key=len) if why else "no fret pattern")
+        raise InputError(min(why, key=len) if why else "no fret pattern") if not DEBUG else InputError(" // ".join(why))
     wires, U, checks = done[0]
     # the bass side: away from the hand
     umin, umax = float(min(U)), float(max(U))
@@ -519,7 +527,8 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
                          "from the 1st")
     s_hi = _skin_fraction(image, e, nrm, band, +1, umin, umax)
     s_lo = _skin_fraction(image, e, nrm, band, -1, umin, umax)
-    if not (max(s_hi, s_lo) >= SKIN_RATIO * min(s_hi, s_lo) and max(s_hi, s_lo) > 0.05):
+    weak_side = max(s_hi, s_lo) < SKIN_RATIO * min(s_hi, s_lo)
+    if not (max(s_hi, s_lo) >= SKIN_RATIO_WEAK * min(s_hi, s_lo) and max(s_hi, s_lo) > 0.05):
         raise InputError(f"the fretting hand's side is unclear (skin {s_lo:.2f} / {s_hi:.2f} beside the "
                          "neck): cannot tell the 6th string from the 1st")
     treble_is_w1 = s_hi > s_lo
@@ -552,7 +561,36 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
     reg = Registration(H / H[2, 2], None, None, rms, len(points), extra)
     if refine:
         reg = _refine_strings(image, reg, neck, points, max(wires))
+    if weak_side:
+        # skin on both sides (the thumb over the bass edge): the wound strings must confirm it
+        heavy = _bass_over_treble(image, reg, neck, max(wires))
+        reg.extra["bass_over_treble"] = round(heavy, 3)
+        if not heavy >= BASS_HEAVIER:
+            raise InputError(f"the fretting hand's side is unclear (skin {s_lo:.2f} / {s_hi:.2f} beside the "
+                             f"neck, strings' brightness {heavy:.2f}): cannot tell the 6th string from the 1st")
     return reg
+
+
+def _bass_over_treble(image, reg: Registration, neck: NeckGeometry, n_frets: int) -> float:
+    """The wound strings' (6th-4th) summed brightness above the board over the plain ones'
+    (3rd-1st), along the registration from the nut to wire ``n_frets`` (the median over 30
+    cross-sections of each string's profile): the wound strings are about twice as thick."""
+    import cv2
+
+    gray = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image).astype(np.float32)
+    Hinv = np.linalg.inv(reg.H_img_to_neck)
+    xs = np.linspace(0.1 * float(neck.fret_x(1)), float(neck.fret_x(max(n_frets, 1))), 30)
+    offs = np.linspace(-0.5, 0.5, 21)                   # string spacings across each string
+    X, O = np.meshgrid(xs, offs, indexing="ij")
+    sp = neck.string_y(1, X) - neck.string_y(0, X)
+    out = []
+    for j in range(N_STRINGS):
+        P = np.stack([X, neck.string_y(j, X) + O * sp], -1).reshape(-1, 1, 2)
+        Q = cv2.perspectiveTransform(P.astype(float), Hinv).reshape(-1, 2).astype(np.float32)
+        v = cv2.remap(gray, Q[:, :1], Q[:, 1:], cv2.INTER_LINEAR).reshape(X.shape)
+        base = np.minimum(v[:, :4].mean(1), v[:, -4:].mean(1))
+        out.append(float(np.median(np.clip(v[:, 6:15] - base[:, None], 0, None).sum(1))))
+    return sum(out[:3]) / max(sum(out[3:]), 1e-9)
 
 
 def _string_support(image, reg: Registration, neck: NeckGeometry, n_frets: int) -> np.ndarray:
@@ -639,8 +677,8 @@ def _nut_and_numbers(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape
     r0 = int(rel[on].min())
     k0 = int(np.nonzero(rel == r0)[0][0])
     if sup[k0] < NUT_SUPPORT * bw:
-        raise InputError("the nut is not seen (no full-width line at the wide end of the fret pattern): "
-                         "fret numbering ambiguous")
+        raise InputError(f"the nut is not seen (the line at the wide end of the fret pattern spans "
+                         f"{sup[k0] / bw:.2f} of the board, a nut {NUT_SUPPORT}): fret numbering ambiguous")
     U = u[on]
     R = rel[on].astype(float) - r0
     sgn = -1.0 if flip else 1.0
