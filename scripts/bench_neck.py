@@ -115,7 +115,7 @@ def main():
         nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
         y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), reg)[:, 1]
         want = np.array([float(neck.string_y(6 - p["string"], 0.0)) for p in nut])
-        strings_ok += bool(abs(np.median(y - want)) < 0.5 * sp_str)
+        strings_ok += bool(np.median(np.abs(y - want)) < 0.5 * sp_str)
         try:
             pts = register_points(ph["points"], neck, image_size=ph["image_size"]).extra["points"]
         except InputError:

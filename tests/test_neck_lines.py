@@ -53,11 +53,11 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 14 of 60 registered (23 %; even-numbered 5/30, odd 9/30; the 60 %
-    goal is NOT met), 73 of 73 marks within a quarter spacing, no photo wrong by more than
-    a fret, and the strings at the nut right (within half a spacing) on all 14 (before the
-    ridge wires, the string-shift margin and one wire per fret number: 14 registered, 3 of
-    them a string or two off).
+    marks within a quarter fret spacing. Measured: 18 of 60 registered (30 %; even-numbered
+    7/30, odd 11/30; the 60 % goal is NOT met; 14 before the ridge wires at the best tilt,
+    the nut's wide-bar profile and wire 1 allowed hidden), 102 of 102 marks within a
+    quarter spacing, no photo wrong by more than a fret, and the strings at the nut right
+    (each marked string within half a spacing, median) on all 18.
     The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
@@ -78,12 +78,12 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
         y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), ok[ph["image"]])[:, 1]
         want = np.array([float(neck.string_y(6 - p["string"], 0.0)) for p in nut])
         sp = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
-        strings_ok += bool(abs(np.median(y - want)) < 0.5 * sp)
+        strings_ok += bool(np.median(np.abs(y - want)) < 0.5 * sp)     # a mirrored read fails
     print(f"line detection: registered {len(ok)} of {len(line_regs)}; marks within 1/4 spacing "
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 14
+    assert len(ok) >= 18
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either

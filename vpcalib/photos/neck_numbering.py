@@ -1,0 +1,192 @@
+"""Fret numbers for the wires found (:mod:`vpcalib.photos.neck_wires`), or a refusal.
+
+The hard part of registering a neck with no marks: fret positions
+x_n = L (1 - 2^(-n/12)) seen through a 1-D projective map fix the wires' spacing
+*pattern* but not which wire is fret 1, the pattern being self-similar.
+:func:`relative_numbers` runs RANSAC over triples of wires for the 1-D projective map
+from relative fret numbers; :func:`number_wires` then needs the **nut**: the wire at
+the wide end counts as the nut only when it spans the band (:data:`NUT_SUPPORT`; a nut
+is not hidden under fingers), the photo shows :data:`NUT_MARGIN` of a fret spacing
+beyond it with no wire there (the headstock), at most one wire is skipped anywhere
+(:data:`MAX_GAP`; wire 1 may be the one), the board's width over the fret spacing (about
+1.2 at fret 1, 2.9 at fret 12) agrees with the numbering (:data:`ASPECT_TOL`, and grows
+along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
+end (:data:`MAX_SCALE_RATIO`: a backwards read needs that to undo the shrinking
+spacing) nor shrink it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs
+that). Otherwise :class:`InputError` with the reason: a shifted numbering would put
+every finger on the wrong fret, and a refusal is better than a wrong "ok".
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.photos.neck_wires import NUT_SUPPORT
+
+#: The photo must show this many fret-1 spacings beyond the nut (the headstock).
+NUT_MARGIN = 0.1
+#: Numbered wires at most this many frets apart (2: one wire skipped) ...
+MAX_GAP = 2
+#: ... and wire 1 must be found next to the nut (False: wire 1 may be hidden under a finger
+#: like any other wire; :data:`MIN_SCALE_RATIO` catches the numbering one fret off that
+#: allows: on the even-numbered photos 2 more registered, 1 wrong without it, none with it).
+WIRE1_REQUIRED = False
+#: Largest misfit of a wire to the fitted 1-D map, in local fret spacings.
+WIRE_TOL = 0.18
+#: Fewest numbered wires (nut included) for a registration.
+MIN_WIRES = 4
+#: At least this fraction of the wires from the nut to the last one numbered must be found.
+MIN_PRESENT = 0.6
+#: The photo's board width / fret spacing must be within this factor of the numbering's.
+ASPECT_TOL = 1.45
+#: ... and, where the numbered wires span this much of its log, grow with it at least
+#: this slope (log measured vs log model; 1 = exactly, -1 = the neck read backwards; 0.5 the
+#: midpoint between no growth and the model's).
+ASPECT_MIN_RANGE = 0.12
+ASPECT_MIN_SLOPE = 0.5
+#: Largest scale ratio (px/mm at the last numbered wire over px/mm at the nut) accepted
+#: (chosen on the even-numbered real photos; the odd ones validate it).
+MAX_SCALE_RATIO = 1.075
+#: Smallest scale ratio accepted: a numbering a fret too high (wire 1 hidden, a finger's edge
+#: taken for it) needs the perspective to shrink the body end to explain the spacing. On
+#: the even-numbered photos right reads had 0.75-1.04, the one such wrong read 0.58; the
+#: odd ones validate it (right reads 0.70-1.04).
+MIN_SCALE_RATIO = 0.65
+
+
+def fit_1d(X, U):
+    """u = (a X + b) / (c X + 1), least squares; (a, b, c)."""
+    A = np.column_stack([X, np.ones_like(X), -U * X])
+    return np.linalg.lstsq(A, U, rcond=None)[0]
+
+
+def pred_1d(sol, X):
+    a, b, c = sol
+    return (a * X + b) / (c * X + 1.0)
+
+
+def relative_numbers(u, neck: NeckGeometry, flip: bool) -> tuple:
+    """Relative fret numbers of the wires at ``u`` (sorted ascending), the nut taken at the
+    low-u end (``flip`` False) or the high-u end: (rel (K,) int, -99 = not on the map; flip),
+    or None."""
+    n = len(u)
+    best = None
+    rng = np.arange(-2, 23)
+    for flip in (flip,):
+        uu = -u[::-1] if flip else u           # after the flip, u grows towards the body
+        for i in range(n - 2):
+            for j in range(i + 1, min(i + 4, n - 1)):
+                for k in range(j + 1, min(j + 4, n)):
+                    for g1 in (1, 2, 3):
+                        for g2 in (1, 2, 3):
+                            X = np.array(neck.fret_x(np.array([5, 5 + g1, 5 + g1 + g2], float)))
+                            sol = fit_1d(X, uu[[i, j, k]])
+                            P = pred_1d(sol, neck.fret_x(rng + 5.0))
+                            if not np.all(np.diff(P) > 0):
+                                continue
+                            sp = np.gradient(P)
+                            dist = np.abs(uu[:, None] - P[None, :])
+                            jm = np.argmin(dist, 1)
+                            ok = dist[np.arange(n), jm] < WIRE_TOL * sp[jm]
+                            # one wire per fret number: of two taking the same, the nearer
+                            dm = dist[np.arange(n), jm]
+                            for q in np.nonzero(ok)[0]:
+                                same = ok & (jm == jm[q])
+                                if same.sum() > 1 and dm[q] > dm[same].min():
+                                    ok[q] = False
+                            score = int(ok.sum()) - 1e-3 * float(np.sum(dist[np.arange(n), jm][ok] / sp[jm][ok]))
+                            if best is None or score > best[0]:
+                                best = (score, flip, jm, ok)
+    if best is None:
+        return None
+    _, flip, jm, ok = best
+    rel = np.where(ok, rng[jm], -99)
+    if flip:
+        rel = rel[::-1]
+    return rel, flip
+
+
+def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape) -> tuple:
+    """({fret number: wire line (2, 2)}, u of the numbered wires) with the nut at one end
+    (``flip``), or raise InputError (module doc, step 5)."""
+    num = relative_numbers(u, neck, flip)
+    if num is None or int((num[0] > -99).sum()) < MIN_WIRES:
+        raise InputError("the wires found do not follow the fret spacing of the neck")
+    rel, _ = num
+    on = rel > -99
+    r0 = int(rel[on].min())
+    k0 = int(np.nonzero(rel == r0)[0][0])
+    if sup[k0] < NUT_SUPPORT * bw:
+        raise InputError(f"the nut is not seen (the line at the wide end of the fret pattern spans "
+                         f"{sup[k0] / bw:.2f} of the board, a nut {NUT_SUPPORT}): fret numbering ambiguous")
+    U = u[on]
+    R = rel[on].astype(float) - r0
+    sgn = -1.0 if flip else 1.0
+    sol = fit_1d(neck.fret_x(R), sgn * U)
+    u_at = lambda x: sgn * float(pred_1d(sol, np.array([x], float))[0])  # noqa: E731
+    sp1 = abs(u_at(-float(neck.fret_x(1))) - u[k0])        # a fret-1 spacing behind the nut, px
+    corners = np.array([[0, 0], [shape[1], 0], [0, shape[0]], [shape[1], shape[0]]], float)
+    cu = corners @ e
+    beyond = u[k0] - sgn * NUT_MARGIN * sp1
+    if not (cu.min() < beyond < cu.max()):
+        raise InputError("the nut candidate is at the photo's edge (the headstock is not in view): fret "
+                         "numbering ambiguous")
+    if np.any((sgn * (u[k0] - u) > 0.3 * sp1) & (sgn * (u[k0] - u) < 1.3 * sp1)):
+        raise InputError("a wire beyond the nut candidate: fret numbering ambiguous")
+    wires = {int(rel[k] - r0): lines[k] for k in range(len(u)) if rel[k] > -99}
+    # the run from the nut: wires past a gap of more than one missing wire are not numbered
+    # (hidden under the hand, or lines off the board that fit the pattern by chance)
+    ns = sorted(wires)
+    cut = next((i for i in range(1, len(ns)) if ns[i] - ns[i - 1] > MAX_GAP), len(ns))
+    wires = {n: wires[n] for n in ns[:cut]}
+    if len(wires) < MIN_WIRES:
+        raise InputError(f"{len(wires)} wires in a run from the nut; need {MIN_WIRES}")
+    if len(wires) < MIN_PRESENT * (max(wires) + 1):
+        raise InputError(f"only {len(wires)} of wires 0..{max(wires)} found: fret pattern ambiguous")
+    ns = sorted(wires)
+    if (WIRE1_REQUIRED and 1 not in wires) or min(ns[1:]) > MAX_GAP or max(np.diff(ns)) > MAX_GAP:
+        raise InputError("wire 1 missing or wires skipped in the fret pattern: fret numbering ambiguous")
+    # perspective along the neck: the scale (px per mm) at the last wire over that at the nut.
+    # A backwards read takes the narrow end's small spacings for the nut's wide ones, so it
+    # needs the perspective to magnify the far end to explain them (scale ratio well above 1);
+    # on the even-numbered real photos right reads had 0.91-1.04, backwards 1.11-1.47
+    ns = sorted(wires)
+    uu = np.array([float(np.mean(lines_u(wires[k], e))) for k in ns])
+    a_, b_, c_ = fit_1d(neck.fret_x(np.array(ns, float)), sgn * uu)
+    scale_ratio = ((c_ * float(neck.fret_x(0)) + 1.0) / (c_ * float(neck.fret_x(max(ns))) + 1.0)) ** 2
+    if scale_ratio < MIN_SCALE_RATIO:
+        raise InputError(f"this numbering needs the body end shrunk to {scale_ratio:.2f}x: the wires may be "
+                         "numbered a fret off")
+    if not scale_ratio <= MAX_SCALE_RATIO:
+        raise InputError(f"this numbering needs the body end magnified {scale_ratio:.2f}x: the neck may be "
+                         "read backwards")
+    # the board's width over the fret spacing grows along the neck (about 1.2 at fret 1, 2.9 at
+    # fret 12): the numbering must agree with the photo's within ASPECT_TOL
+    ns = sorted(wires)
+    ratio, models = [], []
+    for a, b in zip(ns[:-1], ns[1:]):
+        sp_px = abs(float(np.mean(lines_u(wires[b], e))) - float(np.mean(lines_u(wires[a], e))))
+        if sp_px <= 0:
+            continue
+        xm = 0.5 * float(neck.fret_x(a) + neck.fret_x(b))
+        model = 2.0 * float(neck.half_width(xm)) / float(neck.fret_x(b) - neck.fret_x(a))
+        ratio.append((bw / sp_px) / model)
+        models.append(model)
+    lm = np.log(models)
+    if len(lm) >= 3 and np.ptp(lm) > ASPECT_MIN_RANGE:
+        slope = float(np.polyfit(lm, np.log(np.array(ratio) * np.array(models)), 1)[0])
+        if slope < ASPECT_MIN_SLOPE:
+            raise InputError(f"the board's width over the fret spacing changes along the neck against this "
+                             f"numbering (slope {slope:.2f}): fret numbering ambiguous")
+    if ratio and not (1.0 / ASPECT_TOL <= float(np.median(ratio)) <= ASPECT_TOL):
+        raise InputError(f"the board's width over the fret spacing is {np.median(ratio):.2f} x that of this "
+                         "numbering: fret numbering ambiguous")
+    checks = {"scale_ratio": round(float(scale_ratio), 3),
+              "aspect": round(float(np.median(ratio)), 3) if ratio else None}
+    return wires, U, checks
+
+
+def lines_u(line, e) -> np.ndarray:
+    """u (along the neck) of a wire line's two end points."""
+    return np.asarray(line) @ e
