@@ -157,3 +157,71 @@ def test_measure_neck_source_falls_back_to_line_detection(real, line_regs, tmp_p
     cv2.imwrite(str(tmp_path / "blank.png"), blank)
     res = _neck_for(tmp_path / "blank.png", blank, cam, NeckMarkerLayout.default(neck), neck, {})
     assert not res.ok and "line detection refused" in res.message
+
+
+def _synthetic_wires(ns, c=0.0, px_mm=3.0):
+    """Wires of frets ``ns`` along u (e = x axis), u = 150 + px_mm x / (1 + c x): c > 0
+    shrinks the body end (the perspective of a neck going away), c < 0 magnifies it."""
+    neck = NeckGeometry()
+    x = np.array([float(neck.fret_x(n)) for n in ns])
+    u = 150.0 + px_mm * x / (1.0 + c * x)
+    bw = px_mm * 2 * float(neck.half_width(float(neck.fret_x(3))))
+    lines = np.array([[[v, 100.0], [v, 100.0 + bw]] for v in u])
+    return u, np.full(len(u), bw), lines, bw
+
+
+def test_numbering_synthetic_wires():
+    """neck_numbering on exact wire positions: the right end numbered (wire 1 may be
+    missing), the reversed reading refused as backwards, and a perspective that would
+    need the body end magnified (> MAX_SCALE_RATIO) or much shrunk (< MIN_SCALE_RATIO)
+    refused."""
+    from vpcalib.photos.neck_numbering import number_wires
+
+    neck, e, shape = NeckGeometry(), np.array([1.0, 0.0]), (600, 2400)
+    for ns in (list(range(8)), [0, 2, 3, 4, 5, 6]):
+        u, sup, lines, bw = _synthetic_wires(ns, c=4e-4)
+        wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape)
+        assert sorted(wires) == ns and 0.65 <= checks["scale_ratio"] <= 1.075
+        with pytest.raises(InputError, match="backwards"):
+            number_wires(u, sup, lines, bw, neck, True, e, shape)
+    with pytest.raises(InputError, match="backwards"):
+        number_wires(*_synthetic_wires(range(6), c=-4e-4), neck, False, e, shape)
+    with pytest.raises(InputError, match="a fret off"):
+        number_wires(*_synthetic_wires(range(6), c=2e-3), neck, False, e, shape)
+
+
+def test_large_photo_registered_in_its_own_pixels(real, line_regs, monkeypatch):
+    """A photo over the working resolution (WORK_SIDE_PX) is registered on a scaled copy
+    and returned in its own pixels: with WORK_SIDE_PX at half a photo's side, its
+    registration maps its marks exactly where the half-size photo's registration maps
+    the halved marks."""
+    import cv2
+
+    from vpcalib.photos import neck_detect
+
+    d, doc = real
+    neck = NeckGeometry()
+    done = 0
+    for ph in doc["photos"]:
+        if isinstance(line_regs[ph["image"]], str) or max(ph["image_size"]) % 2:
+            continue
+        img = cv2.imread(str(d / ph["image"]))
+        half = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        try:
+            reg_half = register_lines(half, neck)
+        except InputError:
+            continue
+        monkeypatch.setattr(neck_detect, "WORK_SIDE_PX", max(img.shape[:2]) // 2)
+        reg = register_lines(img, neck)
+        monkeypatch.undo()
+        marks = np.array([p["xy_px"] for p in ph["points"] if p["kind"] == "fret_edge"], float)
+        np.testing.assert_allclose(image_to_neck_mm(marks, reg), image_to_neck_mm(0.5 * marks, reg_half),
+                                   atol=1e-6)
+        pts = np.array([p["xy_px"] for p in reg.extra["points"]])
+        half_pts = np.array([p["xy_px"] for p in reg_half.extra["points"]])
+        np.testing.assert_allclose(pts, 2 * half_pts, atol=1e-6)
+        assert reg.rms_px == pytest.approx(2 * reg_half.rms_px)
+        done += 1
+        if done == 2:
+            break
+    assert done == 2

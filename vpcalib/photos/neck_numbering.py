@@ -69,39 +69,48 @@ def pred_1d(sol, X):
 def relative_numbers(u, neck: NeckGeometry, flip: bool) -> tuple:
     """Relative fret numbers of the wires at ``u`` (sorted ascending), the nut taken at the
     low-u end (``flip`` False) or the high-u end: (rel (K,) int, -99 = not on the map; flip),
-    or None."""
+    or None.
+
+    RANSAC, exhaustively: every triple of wires (i < j < k, at most 3 apart in the sorted
+    list) taken as frets (5, 5 + g1, 5 + g1 + g2), g1, g2 in 1..3, fixes a 1-D projective
+    map; a wire is on it within :data:`WIRE_TOL` of a local fret spacing, one wire per fret
+    number (the nearer); the map with the most wires on it wins (ties: the smaller summed
+    misfit, then the first). All hypotheses are solved at once (3x3 systems)."""
     n = len(u)
-    best = None
     rng = np.arange(-2, 23)
-    for flip in (flip,):
-        uu = -u[::-1] if flip else u           # after the flip, u grows towards the body
-        for i in range(n - 2):
-            for j in range(i + 1, min(i + 4, n - 1)):
-                for k in range(j + 1, min(j + 4, n)):
-                    for g1 in (1, 2, 3):
-                        for g2 in (1, 2, 3):
-                            X = np.array(neck.fret_x(np.array([5, 5 + g1, 5 + g1 + g2], float)))
-                            sol = fit_1d(X, uu[[i, j, k]])
-                            P = pred_1d(sol, neck.fret_x(rng + 5.0))
-                            if not np.all(np.diff(P) > 0):
-                                continue
-                            sp = np.gradient(P)
-                            dist = np.abs(uu[:, None] - P[None, :])
-                            jm = np.argmin(dist, 1)
-                            ok = dist[np.arange(n), jm] < WIRE_TOL * sp[jm]
-                            # one wire per fret number: of two taking the same, the nearer
-                            dm = dist[np.arange(n), jm]
-                            for q in np.nonzero(ok)[0]:
-                                same = ok & (jm == jm[q])
-                                if same.sum() > 1 and dm[q] > dm[same].min():
-                                    ok[q] = False
-                            score = int(ok.sum()) - 1e-3 * float(np.sum(dist[np.arange(n), jm][ok] / sp[jm][ok]))
-                            if best is None or score > best[0]:
-                                best = (score, flip, jm, ok)
-    if best is None:
+    uu = -u[::-1] if flip else u           # after the flip, u grows towards the body
+    hyp = [(i, j, k, g1, g2) for i in range(n - 2) for j in range(i + 1, min(i + 4, n - 1))
+           for k in range(j + 1, min(j + 4, n)) for g1 in (1, 2, 3) for g2 in (1, 2, 3)]
+    if not hyp:
         return None
-    _, flip, jm, ok = best
-    rel = np.where(ok, rng[jm], -99)
+    H = np.array(hyp)
+    X = neck.fret_x(np.stack([np.full(len(H), 5.0), 5.0 + H[:, 3], 5.0 + H[:, 3] + H[:, 4]], 1))
+    Ut = uu[H[:, :3]]                                               # (M, 3)
+    # u = (a X + b) / (c X + 1)  <=>  a X + b - c U X = U
+    A = np.stack([X, np.ones_like(X), -Ut * X], -1)                 # (M, 3, 3)
+    good = np.abs(np.linalg.det(A)) > 1e-12
+    sol = np.zeros((len(H), 3))
+    sol[good] = np.linalg.solve(A[good], Ut[good][..., None])[..., 0]
+    xf = np.asarray(neck.fret_x(rng + 5.0), float)
+    P = (sol[:, :1] * xf + sol[:, 1:2]) / (sol[:, 2:3] * xf + 1.0)   # (M, 25)
+    good &= np.all(np.diff(P, axis=1) > 0, axis=1)
+    if not good.any():
+        return None
+    P = P[good]
+    sp = np.gradient(P, axis=1)
+    dist = np.abs(uu[None, :, None] - P[:, None, :])                # (M, n, 25)
+    jm = np.argmin(dist, 2)                                         # (M, n)
+    m = np.arange(len(P))[:, None]
+    dm = np.take_along_axis(dist, jm[..., None], 2)[..., 0]
+    spj = sp[m, jm]
+    ok = dm < WIRE_TOL * spj
+    # one wire per fret number: of two taking the same, the nearer
+    near = np.full(P.shape, np.inf)
+    np.minimum.at(near, (np.broadcast_to(m, jm.shape), jm), np.where(ok, dm, np.inf))
+    ok &= dm <= near[m, jm]
+    score = ok.sum(1) - 1e-3 * np.where(ok, dm / spj, 0.0).sum(1)
+    b = int(np.argmax(score))
+    rel = np.where(ok[b], rng[jm[b]], -99)
     if flip:
         rel = rel[::-1]
     return rel, flip

@@ -242,7 +242,9 @@ def ridge_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
         ridge = (R - left > RIDGE_MIN_GRAY) & (R - right > RIDGE_MIN_GRAY) & inside & (left > -1e3) & (right > -1e3)
         f = ridge.mean(0)
         f = np.maximum(f, np.maximum(np.roll(f, 1), np.roll(f, -1)))    # a wire a pixel off its column
-        peaks = [i for i in range(len(f)) if f[i] >= share and f[i] == f[max(0, i - k):i + k + 1].max()]
+        # local maxima over +-k columns (the window clipped at the ends)
+        fmax = np.lib.stride_tricks.sliding_window_view(np.pad(f, k, constant_values=-1.0), 2 * k + 1).max(1)
+        peaks = [int(i) for i in np.nonzero((f >= share) & (f == fmax))[0]]
         return (len(peaks), float(f[peaks].sum()) if peaks else 0.0), f, peaks, t
 
     # the wires' tilt: LSD's consensus when it has one, else (a finger's outline can take
