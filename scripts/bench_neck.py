@@ -8,7 +8,8 @@ fingertips), times per photo, the photo already read:
 * ``refine_with_strings`` (refit to the strings seen in the photo) on the result;
 * ``locate_tips`` (press points, (string, fret), confidence) and the joint decode over
   the whole chord library (``decode_tips``) on the result;
-* with **no marks**: ``register_lines`` (line detection, :mod:`vpcalib.photos.neck_detect`)
+* with **no marks**: ``register_lines`` (line detection, :mod:`vpcalib.photos.neck_detect`,
+  at a working resolution of at most ``WORK_SIDE_PX``)
   + locate, on both real folders (``hand-photos`` has no guitar necks: every photo
   should be refused), scored on ``guitar-photos`` against the marked frets (registered
   %, marks within a quarter fret spacing, photos wrong by more than a fret, strings

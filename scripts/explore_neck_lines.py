@@ -1,5 +1,6 @@
-"""Exploration, not used by vpcalib (superseded by vpcalib/photos/neck_detect.py, see
-docs/neck.md): neck registration WITHOUT marks, from detected lines.
+"""Exploration, not used by vpcalib (superseded by vpcalib/photos/neck_detect.py with
+neck_wires.py and neck_numbering.py, see docs/neck.md): neck registration WITHOUT marks,
+from detected lines.
 
 LSD segments -> the dominant (string) direction -> the fretboard band -> fret-wire lines
 across it -> their positions along the neck numbered by a RANSAC 1D projective fit to
