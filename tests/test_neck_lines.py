@@ -9,8 +9,10 @@ from vpcalib.cli.main import main
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure.folder import _neck_for
+from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
+from vpcalib.photos.neck_numbering import number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
 
 
@@ -175,8 +177,6 @@ def test_numbering_synthetic_wires():
     missing), the reversed reading refused as backwards, and a perspective that would
     need the body end magnified (> MAX_SCALE_RATIO) or much shrunk (< MIN_SCALE_RATIO)
     refused."""
-    from vpcalib.photos.neck_numbering import number_wires
-
     neck, e, shape = NeckGeometry(), np.array([1.0, 0.0]), (600, 2400)
     for ns in (list(range(8)), [0, 2, 3, 4, 5, 6]):
         u, sup, lines, bw = _synthetic_wires(ns, c=4e-4)
@@ -196,8 +196,6 @@ def test_large_photo_registered_in_its_own_pixels(real, line_regs, monkeypatch):
     registration maps its marks exactly where the half-size photo's registration maps
     the halved marks."""
     import cv2
-
-    from vpcalib.photos import neck_detect
 
     d, doc = real
     neck = NeckGeometry()
