@@ -155,7 +155,12 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
     if len(done) == 2:
         raise InputError("a nut-like line at both ends of the fret pattern: fret numbering ambiguous")
     if not done:
-        raise InputError(min(why, key=len) if why else "no fret pattern")
+        # the reason of the reading whose nut end has the wider spacing (the likelier one: on
+        # the real photos with 4+ wires and a marked nut, the right end on 39 of 48)
+        gaps = np.diff(np.sort(u))
+        k = max(1, len(gaps) // 2)
+        nut_high = float(np.median(gaps[-k:])) > float(np.median(gaps[:k]))
+        raise InputError(why[int(nut_high)])
     wires, U, checks = done[0]
     # the bass side: away from the hand
     umin, umax = float(min(U)), float(max(U))
