@@ -8,7 +8,8 @@ fingertips), times per photo, the photo already read:
 * ``refine_with_strings`` (refit to the strings seen in the photo) on the result;
 * ``locate_tips`` (press points, (string, fret), confidence) and the joint decode over
   the whole chord library (``decode_tips``) on the result;
-* with **no marks**: ``register_lines`` (line detection, :mod:`vpcalib.photos.neck_detect`)
+* with **no marks**: ``register_lines`` (line detection, :mod:`vpcalib.photos.neck_detect`,
+  at a working resolution of at most ``WORK_SIDE_PX``)
   + locate, on both real folders (``hand-photos`` has no guitar necks: every photo
   should be refused), scored on ``guitar-photos`` against the marked frets (registered
   %, marks within a quarter fret spacing, photos wrong by more than a fret, strings
@@ -115,7 +116,7 @@ def main():
         nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
         y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), reg)[:, 1]
         want = np.array([float(neck.string_y(6 - p["string"], 0.0)) for p in nut])
-        strings_ok += bool(abs(np.median(y - want)) < 0.5 * sp_str)
+        strings_ok += bool(np.median(np.abs(y - want)) < 0.5 * sp_str)
         try:
             pts = register_points(ph["points"], neck, image_size=ph["image_size"]).extra["points"]
         except InputError:
