@@ -12,10 +12,17 @@ for on a cold start.
 Every compiled program holds memory mappings until JAX drops it, and XLA:CPU
 crashes at the kernel's per-process limit; :mod:`vpcalib.core.jit_memory`
 keeps the process below it (installed here, so every stage has it).
+
+XLA's options (:mod:`vpcalib.core.compile_options`) are put into
+``XLA_FLAGS`` here, before JAX starts its backend.
 """
 import os
 
-import jax
+from vpcalib.core import compile_options
+
+compile_options.apply()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
