@@ -15,6 +15,8 @@ Every stage calls these; none re-implements them.
 * ``table``        chord-pose tables
 * ``io``, ``errors``  schema-checked atomic JSON, boundary errors
 * ``compile_note`` the "compiling the … (first run only)" line of long stages
+* ``compile_options`` XLA's options for every program (set in ``_jax``)
+* ``aot``          traced programs kept on disk: a warm start neither traces nor lowers
 """
 from vpcalib.core._lazy import attach as _attach
 
