@@ -9,6 +9,8 @@ compile time; the process's wall time is measured around it.
     python scripts/bench_compile.py                    # all workloads
     python scripts/bench_compile.py --only table --top 5 --ref 9b39baf   # a commit, then this tree
     python scripts/bench_compile.py --programs --ref 9b39baf   # per program, this tree vs a commit
+    python scripts/bench_compile.py --options                  # per program, under each XLA option set
+    python scripts/bench_compile.py --only demo --cold-only --ref 69db8dd   # the reduced demo, cold
 
 ``--programs`` measures the core's big programs one by one instead (size of
 the traced program in equations, counting sub-programs; StableHLO lines;
@@ -51,6 +53,10 @@ WORKLOADS = {
         "th = initial_walkers(res.theta, res.cov, p.lower, p.upper, 8, seed=0)\n"
         "f = batched_log_posterior(p, chunk=8)\n"
         "f(th); f.value_and_grad(th)\n"),
+    # the whole reduced demo (photos -> measure -> calibrate -> sample -> table -> animate -> report),
+    # a few sampler steps: compilation is what it waits for
+    "demo": "import sys; from vpcalib.cli.main import main; "
+            "sys.exit(main(['demo', '--small', '--steps', '4', '--out', '{tmp}/demo']))",
 }
 
 #: Programs of ``--programs``: name -> code that defines ``fn`` and ``args``
@@ -100,7 +106,7 @@ PROGRAMS = {
 }
 
 _MEASURE = """
-import json, time, collections
+import json, os, time, collections
 import jax
 {setup}
 def count(jaxpr):
@@ -117,17 +123,27 @@ def count(jaxpr):
 eqns = count(jax.make_jaxpr(fn)(*args).jaxpr)
 t0 = time.perf_counter(); low = jax.jit(fn).lower(*args); t_low = time.perf_counter() - t0
 lines = len(low.as_text().splitlines())
-t0, c0 = time.perf_counter(), time.process_time(); low.compile()
+t0, c0 = time.perf_counter(), time.process_time(); comp = low.compile()
 t_xla, c_xla = time.perf_counter() - t0, time.process_time() - c0
-print("RESULT", json.dumps(dict(eqns=eqns, hlo_lines=lines, lower_s=t_low, compile_s=t_xla, compile_cpu_s=c_xla)))
+run_ms = None
+if not any(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree_util.tree_leaves(args)):
+    jax.block_until_ready(comp(*args)); ts = []
+    for _ in range(3):
+        t0 = time.perf_counter(); jax.block_until_ready(comp(*args)); ts.append(time.perf_counter() - t0)
+    run_ms = 1e3 * min(ts)
+    import numpy as np
+    np.savez(os.environ["BENCH_OUT"], *[np.asarray(x) for x in jax.tree_util.tree_leaves(comp(*args))]) \
+        if os.environ.get("BENCH_OUT") else None
+print("RESULT", json.dumps(dict(eqns=eqns, hlo_lines=lines, lower_s=t_low, compile_s=t_xla, compile_cpu_s=c_xla,
+                                run_ms=run_ms)))
 """
 
 
-def measure_program(code: str, pythonpath: str) -> dict | None:
+def measure_program(code: str, pythonpath: str, **env_extra) -> dict | None:
     """Size and cold compile time of one program in a fresh process (cache off)."""
     import json
 
-    env = dict(os.environ, VPCALIB_JAX_CACHE="", PYTHONPATH=pythonpath, MPLBACKEND="Agg")
+    env = dict(os.environ, VPCALIB_JAX_CACHE="", PYTHONPATH=pythonpath, MPLBACKEND="Agg", **env_extra)
     r = subprocess.run([sys.executable, "-c", _MEASURE.format(setup=code)], env=env, capture_output=True,
                        text=True, cwd=pythonpath)
     for line in r.stdout.splitlines():
@@ -161,20 +177,69 @@ def programs(ref: str | None, only: list | None = None) -> int:
     return 0
 
 
+#: ``--options``: XLA_FLAGS variants (vpcalib's own defaults off, so each is explicit)
+OPTIONS = {
+    "XLA default": "",
+    "fusion emitters off": "--xla_cpu_use_fusion_emitters=false",
+    "opt level 0": "--xla_backend_optimization_level=0",
+    "no expensive LLVM passes": "--xla_llvm_disable_expensive_passes=true",
+}
+
+
+def options(only: list | None = None) -> int:
+    """Per program and XLA option set: compile CPU s, run ms, largest difference from XLA's default."""
+    import numpy as np
+
+    print(f"load average {os.getloadavg()[0]:.1f} at start (2 cores: above ~1 means shared)")
+    print(f"   {'program':34s} {'options':26s} {'XLA CPU s':>9s} {'run ms':>8s} {'max |diff|':>10s} "
+          f"{'max rel diff':>12s}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, code in PROGRAMS.items():
+            if only and name not in only:
+                continue
+            ref = None
+            for k, (label, flags) in enumerate(OPTIONS.items()):
+                out = os.path.join(tmp, f"{k}.npz")
+                m = measure_program(code, str(ROOT), VPCALIB_XLA_DEFAULTS="0", XLA_FLAGS=flags, BENCH_OUT=out)
+                if m is None:
+                    print(f"   {name:34s} {label:26s} failed")
+                    continue
+                diff = rel = float("nan")
+                if os.path.exists(out):
+                    with np.load(out) as z:
+                        leaves = [z[f] for f in z.files]
+                    if ref is None:
+                        ref = leaves
+                    pairs = [(a.astype(float), b.astype(float)) for a, b in zip(ref, leaves) if a.size]
+                    diff = max(float(np.max(np.abs(a - b))) for a, b in pairs)
+                    rel = max(float(np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-300))) if
+                              np.any(a != b) else 0.0 for a, b in pairs)
+                run = f"{m['run_ms']:8.1f}" if m.get("run_ms") is not None else f"{'-':>8s}"
+                print(f"   {name:34s} {label:26s} {m['compile_cpu_s']:9.2f} {run} {diff:10.1e} {rel:12.1e}",
+                      flush=True)
+    print(f"load average {os.getloadavg()[0]:.1f} at end")
+    return 0
+
+
 #: JAX's compile log lines (jax/_src/pjit.py, interpreters/pxla.py)
 _LINES = (("tracing", re.compile(r"Finished tracing (?P<name>.+?) for jit in (?P<s>[0-9.eE+-]+) sec")),
           ("jaxpr", re.compile(r"Finished jaxpr to MLIR module conversion (?P<name>.+?) in (?P<s>[0-9.eE+-]+) sec")),
           ("XLA", re.compile(r"Finished XLA compilation of (?P<name>.+?) in (?P<s>[0-9.eE+-]+) sec")))
 
 
-def run_once(code: str, cache: str, tmp: str, tree: str = str(ROOT)) -> tuple[float, list, int]:
-    """(wall s, [(stage, program, s)], exit code) of one fresh process on the package in ``tree``."""
+def run_once(code: str, cache: str, tmp: str, tree: str = str(ROOT)) -> tuple[float, list, int, float]:
+    """(wall s, [(stage, program, s)], exit code, CPU s) of one fresh process on the package in ``tree``."""
+    import resource
+
     env = dict(os.environ, VPCALIB_JAX_CACHE=cache, JAX_LOG_COMPILES="1", PYTHONPATH=tree,
                MPLBACKEND="Agg")
     t0 = time.perf_counter()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     r = subprocess.run([sys.executable, "-c", code.replace("{tmp}", tmp)], env=env, capture_output=True,
                        text=True, cwd=tree)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     events = []
     for line in (r.stderr + r.stdout).splitlines():
         for stage, pat in _LINES:
@@ -183,7 +248,7 @@ def run_once(code: str, cache: str, tmp: str, tree: str = str(ROOT)) -> tuple[fl
                 events.append((stage, m.group("name"), float(m.group("s"))))
     if r.returncode != 0:
         sys.stderr.write(r.stderr[-2000:])
-    return wall, events, r.returncode
+    return wall, events, r.returncode, cpu
 
 
 def summarise(events: list) -> dict:
@@ -202,19 +267,21 @@ def extract(ref: str, dest: str) -> None:
     subprocess.run(["tar", "-x", "-C", dest], input=arch, check=True)
 
 
-def workload(name: str, label: str, tree: str, top: int) -> None:
+def workload(name: str, label: str, tree: str, top: int, cold_only: bool = False) -> None:
     """Run one workload cold then warm on ``tree`` and print its compile report."""
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
-        cold, ev, rc = run_once(WORKLOADS[name], cache, tmp, tree)
-        warm, ev_w, rc_w = run_once(WORKLOADS[name], cache, tmp, tree)
+        cold, ev, rc, cpu = run_once(WORKLOADS[name], cache, tmp, tree)
+        warm, ev_w, rc_w, cpu_w = (run_once(WORKLOADS[name], cache, tmp, tree) if not cold_only
+                                   else (float("nan"), [], 0, float("nan")))
     by = summarise(ev)
     xla = sum(d["XLA"] for d in by.values())
     lower = sum(d["tracing"] + d["jaxpr"] for d in by.values())
     xla_w = sum(s for st, _, s in ev_w if st == "XLA")
     n_w = sum(st == "XLA" for st, _, _ in ev_w)
     print(f"\n== {name} [{label}]: exit {rc}/{rc_w}; whole process cold {cold:.1f} s, warm {warm:.1f} s "
-          f"(warm/cold {warm / cold:.2f}); load average {load:.1f} before, {os.getloadavg()[0]:.1f} after")
+          f"(warm/cold {warm / cold:.2f}); CPU cold {cpu:.1f} s, warm {cpu_w:.1f} s; "
+          f"load average {load:.1f} before, {os.getloadavg()[0]:.1f} after")
     print(f"   cold: {sum(d['n'] for d in by.values())} XLA compilations, {xla:.1f} s XLA + "
           f"{lower:.1f} s tracing/lowering; warm: {n_w} compilations, {xla_w:.1f} s XLA "
           "(cache hits are not logged)")
@@ -230,12 +297,17 @@ def main() -> int:
     ap.add_argument("--top", type=int, default=8, help="programs listed per workload (slowest first)")
     ap.add_argument("--programs", action="store_true",
                     help="per program: size and cold compile time (see the module doc)")
+    ap.add_argument("--options", action="store_true",
+                    help="per program: compile CPU s and run ms under each XLA option set of OPTIONS")
+    ap.add_argument("--cold-only", action="store_true", help="workloads: skip the warm run")
     ap.add_argument("--ref", default=None, help="also measure this git commit's vpcalib (before this tree's)")
     ap.add_argument("--program", action="append", choices=sorted(PROGRAMS),
                     help="with --programs: only these programs")
     args = ap.parse_args()
     if args.programs:
         return programs(args.ref, args.program)
+    if args.options:
+        return options(args.program)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory() as old:
         trees = [("this tree", str(ROOT))]
@@ -244,7 +316,7 @@ def main() -> int:
             trees.insert(0, (args.ref, old))
         for name in args.only or list(WORKLOADS):
             for label, tree in trees:
-                workload(name, label, tree, args.top)
+                workload(name, label, tree, args.top, args.cold_only)
     return 0
 
 
