@@ -9,7 +9,6 @@ from vpcalib.core.io import read_json, write_json
 from vpcalib.core.params import PRESETS, params_from_doc
 from vpcalib.core.solve import LevenbergMarquardt
 from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
-from vpcalib.voicing.cost import format_scores, load_config, score_table
 
 
 def add_parser(sub):
@@ -51,6 +50,9 @@ def run(args) -> int:
         raise InputError("must be > 0", field="--hand-length-mm")
     if args.score_config is not None and not args.score:
         raise InputError("--score-config needs --score", field="--score-config", fix="add --score")
+    if args.score:
+        # lazy: the voicing stage (and the motion stage under it) only for --score
+        from vpcalib.voicing.cost import format_scores, load_config, score_table  # lazy: --score only
     config = load_config(args.score_config) if args.score else None
     params_src = str(args.params)
     # The parameter file is read once: it says whether it is a posterior, and
