@@ -579,7 +579,8 @@ def test_remote_scheduler_with_workers_started_elsewhere_equals_local_cluster(ph
             got = c.run(settings)
         assert len(got) == 2
         for w in got.values():       # both workers ran tasks with the flags in force when JAX started
-            assert w["XLA_FLAGS"] == SINGLE_THREAD_ENV["XLA_FLAGS"] and w["cache"], got
+            # (vpcalib's own compile options, core.compile_options, are added to them)
+            assert set(SINGLE_THREAD_ENV["XLA_FLAGS"].split()) <= set(w["XLA_FLAGS"].split()) and w["cache"], got
         pids = {st["pid"] for st in (json.loads(p.read_text()) for p in out.glob("*/stamps/*.json"))}
         print(f"stages ran in {len(pids)} worker processes")
     finally:
