@@ -67,7 +67,7 @@ from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera import list_images
 from vpcalib.photos.camera_model import CameraModel
-from vpcalib.photos.detector import detect_fretting_hand
+from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
 from vpcalib.photos.neck_detect import neck_pose_from_lines
@@ -140,6 +140,10 @@ class MeasureOptions:
         ``"left"``, ``"right"`` (mirrored and fitted as the model's left hand;
         only without a neck) or ``"auto"`` (the landmarks' ``handedness``
         where the detector gives one, else left with a warning).
+    tta_passes : int
+        Detector passes of test-time augmentation after the fretting hand is found
+        (mirrored photo, mirrored crops; :func:`vpcalib.photos.detector.tta_detection`);
+        0: the first pass alone. Default :data:`vpcalib.photos.detector.DEFAULT_TTA`.
     """
 
     chords: str = "builtin"
@@ -153,6 +157,7 @@ class MeasureOptions:
     detector: object = None
     neck_file: str | None = None
     hand: str = "auto"
+    tta_passes: int = DEFAULT_TTA
 
 
 @dataclass
@@ -331,7 +336,7 @@ def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_bo
         found = detect_markers(img)
         if mode == "markers" or found.n_present >= CLEAR_MARKER_LANDMARKS:
             return found, "", None
-    det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px)
+    det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px, tta=options.tta_passes)
     if det is None and found is not None and found.n_present >= MIN_MARKER_LANDMARKS:
         return found, "", None          # a marked hand seen in part, and no hand the detector knows
     if det is None:
@@ -343,7 +348,7 @@ def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_bo
 # --------------------------------------------------------------------------- the stage
 
 def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *, neck=None,
-                   layout=None, progress=None) -> dict:
+                   layout=None, progress=None, only=None) -> dict:
     """Measure every photo in ``folder``; return the measurements document.
 
     Parameters
@@ -359,6 +364,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         Neck markers (default: the printable strips of ``vpcalib board``).
     progress : callable(str), optional
         Called with one line per photo.
+    only : set of str, optional
+        Measure only the photos of these file names.
 
     Returns
     -------
@@ -379,7 +386,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                          fix="one of " + ", ".join(LANDMARK_SOURCES))
     if not folder.is_dir():
         raise InputError("no such folder", path=str(folder), fix="give the folder of chord photos")
-    paths = list_images(folder)
+    paths = [p for p in list_images(folder) if only is None or p.name in only]
     if not paths:
         raise InputError("no photos (.png, .jpg, .tif, .bmp) in the folder", path=str(folder))
     neck = neck or NeckGeometry()
@@ -514,6 +521,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if why:
             # the fit is kept for diagnosis, its verdict is "failed"
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
+    if options.tta_passes > 0 and options.detector is None:
+        length = options.hand_length_mm * (float(np.exp(pf.hand_fit.log_scale)) if pf.hand_fit is not None else 1.0)
+        _single_pass_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     hf = pf.hand_fit
     hand_fit = {"fitted": hf is not None, "message": pf.message,
                 "start_hand_length_mm": float(options.hand_length_mm),
@@ -534,6 +544,36 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                        "intrinsics_s": intrinsics_s,
                        "fit_ms_per_image": 1e3 * fit_s / max(n_images, 1)},
             "photos": out_photos}
+
+
+def _single_pass_fallback(out_photos: list, photos: list, folder: Path, camera, options: MeasureOptions,
+                          neck, layout, hand_length_mm: float) -> None:
+    """Photos whose test-time-augmented landmarks failed the fit, fitted again from the first
+    detector pass alone (in place in ``out_photos``), where that fit is plausible.
+
+    The fused points of the mirrored passes can disagree with the first pass about which
+    side of the palm faces the camera (the thumb placed on the other side): a hand no start
+    fits. On the 60 real guitar photos that is 3-5 photos; fitted from the first pass, 2 of
+    them have every tip within half a fret. The refit keeps the hand size of the folder's fit
+    (its length; not its per-finger factors) and says so in a warning.
+    """
+    by = {ph.path.name: ph for ph in photos}
+    redo = {o["image"]: o for o in out_photos
+            if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and ph.detection is not None
+            and " + tta " in ph.detection.variant and not ph.views[1:]}
+    if not redo:
+        return
+    again = measure_folder(folder, camera, replace(options, tta_passes=0, fit_segments=False,
+                                                   hand_length_mm=hand_length_mm),
+                           neck=neck, layout=layout, only=set(redo))
+    for o in again["photos"]:
+        if o["status"] == "failed":
+            continue
+        k = next(i for i, p in enumerate(out_photos) if p["image"] == o["image"])
+        o["warnings"] = list(o.get("warnings", [])) + [
+            f"the test-time-augmented landmarks failed the fit ({redo[o['image']]['message'].split(': ', 1)[-1]}); "
+            "fitted from the first detector pass alone, with the folder's hand length"]
+        out_photos[k] = o
 
 
 def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dict) -> None:

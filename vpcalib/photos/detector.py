@@ -75,6 +75,28 @@ DOWNSCALE_ABOVE_PX = 1600
 REFINE_MARGIN = 2.0
 #: Side of the second pass's crop, px (chosen with :data:`REFINE_MARGIN` among 192-512).
 REFINE_PX = 256
+#: The last retry puts the photo on a canvas this much larger on each side (a fraction of its longer side) ...
+PAD_FRAC = 0.25
+#: ... of at most this many px a side.
+PAD_MAX_PX = 1600
+#: Test-time augmentation (:func:`tta_detection`): the passes, in order, as
+#: ``(margin, turn_deg)``: ``margin`` None is the whole photo, else a square crop
+#: around the first hand ``margin`` times its extent a side, turned by ``turn_deg``;
+#: every pass is MIRRORED (left-right). Chosen on the even-numbered real guitar
+#: photos (scripts/bench_real.py; detected tips within half a fret): the first
+#: pass alone 77 %, the mirrored photo 78 %, the median of the mirrored photo
+#: and the mirrored 2x crop 84 % (odd photos 71 -> 79 %); more passes (mirrored
+#: 3x crops, +-15 degree turns, unmirrored crops) stay within 82-87 % on the even
+#: photos, 76-81 % on the odd ones, for a detector pass each; the unmirrored first
+#: pass in the median lowers it (81 %). Mirroring turns the fretting (left) hand
+#: of the photos into a right one; whether the model is better on right hands or
+#: a mirrored view is simply a second opinion these 60 photos cannot tell apart.
+TTA_PASSES = ((None, 0.0), (2.0, 0.0), (3.0, 0.0), (2.0, 15.0), (2.0, -15.0), (3.0, 15.0), (3.0, -15.0))
+#: Passes :func:`detect_fretting_hand` runs by default (``tta=``): detection time
+#: grows by about one first pass each.
+DEFAULT_TTA = 2
+#: Side of a TTA crop, px.
+TTA_CROP_PX = 256
 
 
 @dataclass(frozen=True)
@@ -242,6 +264,19 @@ def _scale(s: float) -> np.ndarray:
     return np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5]])
 
 
+def padded_variant(size, pad: float, angle_deg: float = 0.0, scale: float = 1.0) -> Variant:
+    """The image in the middle of a black canvas ``1 + 2 pad`` times its longer side a side, turned
+    by ``angle_deg`` (counter-clockwise on screen) and scaled by ``scale``."""
+    w, h = size
+    side = (1.0 + 2.0 * pad) * max(w, h)
+    out = int(round(side * scale))
+    t = np.radians(angle_deg)
+    lin = scale * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+    b = np.full(2, 0.5 * out - 0.5) - lin @ np.array([(w - 1) / 2, (h - 1) / 2])
+    return Variant(f"pad {pad:g}" + (f" rot {angle_deg:g}" if angle_deg else ""), np.hstack([lin, b[:, None]]),
+                   (out, out))
+
+
 def rotation_variant(size, angle_deg: float, scale: float = 1.0) -> Variant:
     """The image rotated by ``angle_deg`` (counter-clockwise on screen) and scaled, on a canvas
     that holds all of it.
@@ -296,7 +331,8 @@ def retry_variants(size) -> list[Variant]:
     :data:`UPSCALE_TO_PX` for all copies), rotations by 90, -90 and 180 degrees and
     by +-30 degrees (the palm detector is trained on upright-ish hands; a
     fretting hand on a horizontal neck often points sideways), then
-    overlapping half-size tiles (a hand small in a wide photo) upscaled.
+    overlapping half-size tiles (a hand small in a wide photo) upscaled, then the
+    photo on a larger canvas (:func:`padded_variant`, :data:`PAD_FRAC`).
     """
     w, h = size
     up = _work_scale(size)
@@ -310,6 +346,11 @@ def retry_variants(size) -> list[Variant]:
     boxes.append(((w - tw) // 2, (h - th) // 2, (w - tw) // 2 + tw, (h - th) // 2 + th))
     for k, b in enumerate(boxes):
         out.append(crop_variant(size, b, UPSCALE_TO_PX, f"tile {k + 1}/{len(boxes)}"))
+    # last, the photo on a larger black canvas: a hand cut off by the photo's edge (fingers on the
+    # neck, the palm out of frame) is found by the palm detector more often with room around it
+    # (on the real guitar photos: 1 of the 5 photos where nothing else found a hand, 3 tips right;
+    # one more found with its tips wrong; turned copies of the canvas added nothing right)
+    out.append(padded_variant(size, PAD_FRAC, 0.0, min(up, PAD_MAX_PX / ((1 + 2 * PAD_FRAC) * max(w, h)))))
     return out
 
 
@@ -360,6 +401,94 @@ def refine_detection(image_bgr: np.ndarray, det: Detection, detector=None) -> De
             best = min(found, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0)))
             return replace(best, variant=f"{det.variant} + upright")
     return det
+
+
+def mirror_variant(size, scale: float = 1.0) -> Variant:
+    """The whole image mirrored left-right (and scaled by ``scale``)."""
+    w, h = size
+    m = _scale(scale)
+    m[0] = [-scale, 0.0, (w - 0.5) * scale - 0.5]        # x' = (w - 1 - x) s, pixel centres
+    return Variant("mirror" + (f" x{scale:.2f}" if scale != 1 else ""), m,
+                   (int(round(w * scale)), int(round(h * scale))))
+
+
+def hand_crop_variant(xy_px, margin: float, turn_deg: float = 0.0, mirrored: bool = False,
+                      out_px: int = TTA_CROP_PX) -> Variant:
+    """A square copy centred on the box of the hand ``xy_px`` (21 points), ``margin`` times the
+    hand's longer extent a side, turned by ``turn_deg`` (counter-clockwise on screen), mirrored
+    left-right where asked, ``out_px`` px a side."""
+    xy = np.asarray(xy_px, float)
+    c = 0.5 * (xy.min(0) + xy.max(0))
+    side = margin * max(float(np.ptp(xy[:, 0])), float(np.ptp(xy[:, 1])), 1.0)
+    t = np.radians(turn_deg)
+    a = (out_px / side) * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+    if mirrored:
+        a = np.diag([-1.0, 1.0]) @ a
+    b = np.full(2, 0.5 * out_px - 0.5) - a @ c
+    name = f"crop x{margin:g}" + (f" rot {turn_deg:g}" if turn_deg else "") + (" mirror" if mirrored else "")
+    return Variant(name, np.hstack([a, b[:, None]]), (int(out_px), int(out_px)))
+
+
+def tta_variants(size, xy_px, n_passes: int) -> list[Variant]:
+    """The first ``n_passes`` copies of :data:`TTA_PASSES` for a hand at ``xy_px`` in an image of
+    ``size = (width, height)`` px."""
+    if n_passes < 0 or n_passes > len(TTA_PASSES):
+        raise ValueError(f"tta passes must be 0..{len(TTA_PASSES)}, not {n_passes}")
+    s = 1.0 if max(size) <= DOWNSCALE_ABOVE_PX else _work_scale(size)
+    return [mirror_variant(size, s) if m is None else hand_crop_variant(xy_px, m, turn, mirrored=True)
+            for m, turn in TTA_PASSES[:n_passes]]
+
+
+def fuse_passes(xy_passes, score_passes) -> tuple[np.ndarray, np.ndarray]:
+    """Per landmark, the median of the passes' points and their spread.
+
+    Parameters
+    ----------
+    xy_passes : array_like, shape (P, 21, 2)
+        OpenCV (x, y) px of the same hand in P passes (mapped back to the original image).
+    score_passes : array_like, shape (P,)
+        Each pass's hand score (unused by the median; kept for the confidence).
+
+    Returns
+    -------
+    xy : (21, 2) float
+        Median point (for P = 2: the mean of the two).
+    spread_px : (21,) float
+        Median distance of the passes' points from ``xy`` (0 for one pass).
+    """
+    p = np.asarray(xy_passes, float)
+    xy = np.median(p, axis=0)
+    spread = np.median(np.linalg.norm(p - xy, axis=2), axis=0)
+    return xy, spread
+
+
+def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int = DEFAULT_TTA) -> Detection:
+    """Test-time augmentation around a hand found: ``n_passes`` more detector passes (:func:`tta_variants`:
+    the mirrored photo, mirrored crops around the hand), the points fused per landmark by the median
+    (:func:`fuse_passes`).
+
+    The first detection only locates the hand; the passes that find a hand within half the hand's
+    size of it give the points. Each point's ``confidence`` is the mean pass score times
+    ``1 / (1 + (spread / (0.05 diagonal))^2)``: passes that disagree about a point lower it (the fit's
+    weight stays 1: on these photos down-weighting disputed tips did not move the fitted ones closer).
+    Where no pass finds the hand, ``det`` itself is returned. ``variant`` gains ``" + tta k/n"``.
+    """
+    if n_passes <= 0:
+        return det
+    h, w = image_bgr.shape[:2]
+    c0, found = det.landmarks.xy_px.mean(0), []
+    for v in tta_variants((w, h), det.landmarks.xy_px, n_passes):
+        cand = [map_detection_back(f, v) for f in detector.detect(v.apply(image_bgr))]
+        cand = [f for f in cand if np.linalg.norm(f.landmarks.xy_px.mean(0) - c0) < 0.5 * det.diagonal_px]
+        if cand:
+            found.append(min(cand, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0))))
+    if not found:
+        return det
+    xy, spread = fuse_passes([f.landmarks.xy_px for f in found], [f.score for f in found])
+    score = float(np.mean([f.score for f in found]))
+    conf = score / (1.0 + (spread / (0.05 * max(det.diagonal_px, 1.0))) ** 2)
+    out = make_detection(xy, det.handedness, score, det.landmarks.source, f"{det.variant} + tta {len(found)}/{n_passes}")
+    return replace(out, landmarks=replace(out.landmarks, confidence=conf))
 
 
 def box_iou(a, b) -> float:
@@ -441,7 +570,8 @@ def _label(detector) -> str:
 
 
 def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=None,
-                         hand: str | None = None, retries: bool = True, refine: bool = False) -> Detection | None:
+                         hand: str | None = None, retries: bool = True, refine: bool = False,
+                         tta: int = DEFAULT_TTA) -> Detection | None:
     """The fretting hand of a guitar photo, or None where no hand is found.
 
     Parameters
@@ -464,6 +594,9 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         fingertips within half a fret (74 % without; 66 % with the crop centred on the turned
         hand, 75 % with a first, off-centre version) and doubles the detection time
         (scripts/bench_real.py).
+    tta : int
+        Test-time augmentation passes after the hand is found (:func:`tta_detection`, with the
+        detector that found it; 0: off). Default :data:`DEFAULT_TTA`.
 
     Returns
     -------
@@ -490,5 +623,7 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
             if best is not None:
                 where = "original" if v is None else v.name
                 best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
-                return refine_detection(image_bgr, best, None if detector is None else dets_in) if refine else best
+                if refine:
+                    best = refine_detection(image_bgr, best, None if detector is None else dets_in)
+                return tta_detection(image_bgr, best, det, tta)
     return None
