@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,13 @@ from vpcalib import measure as F
 from vpcalib.core.hand import hand_from_length
 from vpcalib.measure.tip_agreement import tip_agreement
 from vpcalib.photos.camera_model import CameraModel
-from vpcalib.photos.detector import FINGER_TIPS, MediaPipeDetector, detect_fretting_hand, detect_over_box
+from vpcalib.photos.detector import (
+    DEFAULT_TTA,
+    FINGER_TIPS,
+    MediaPipeDetector,
+    detect_fretting_hand,
+    detect_over_box,
+)
 from vpcalib.photos.landmarks import read_coco
 from vpcalib.photos.neck_csv import read_xy_csv
 
@@ -98,7 +105,9 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     first = found = two = 0
     tip_px, tip_pct, ms, ms0, hands = [], [], [], [], {"left": 0, "right": 0}
     fit_ms, hand0 = [], hand_from_length()
-    within = {"first pass + retries": {}, "+ upright second pass": {}}
+    within = {"first pass + retries (no TTA)": {}, f"+ TTA, {DEFAULT_TTA} mirrored passes (default)": {},
+              "+ upright second pass (no TTA)": {}}
+    ms_tta = []
     opts = F.FitOptions(sigma_px=4.0, robust_scale_px=10.0, warmup_scale_px=32.0)
     for p in paths:
         img = cv2.imread(str(p))
@@ -107,14 +116,17 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
         first += bool(d0)
         two += len(d0) >= 2
         t1 = time.perf_counter()
-        d = detect_fretting_hand(img)                     # as measure runs it (no second pass)
+        d1 = detect_fretting_hand(img, tta=0)             # the first pass (and its retries) alone
         t2 = time.perf_counter()
-        dr = detect_fretting_hand(img, refine=True)       # with the upright second pass
+        dr = detect_fretting_hand(img, refine=True, tta=0)   # with the upright second pass
+        t3 = time.perf_counter()
+        d = detect_fretting_hand(img)                     # as measure runs it (TTA passes)
         ms.append(1e3 * (t2 - t1))
-        ms0.append(1e3 * (time.perf_counter() - t2))
+        ms0.append(1e3 * (t3 - t2))
+        ms_tta.append(1e3 * (time.perf_counter() - t3))
         tips = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
         frets = read_xy_csv(p.with_name(p.stem + "_frets.csv"))
-        for key, dd in zip(within, (d, dr)):
+        for key, dd in zip(within, (d1, d, dr)):
             ag = tip_agreement(None if dd is None else dd.landmarks.xy_px[list(FINGER_TIPS)], tips, frets)
             within[key][_number(p)] = list(ag.within)
         if d is None:
@@ -148,8 +160,11 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     for key, wd in within.items():
         print(f"  detected tips within half a fret spacing, {key}: {_shares(wd)} (a photo without a hand: "
               f"its tips miss)")
-    print(f"  ms a photo (detect_fretting_hand, after start-up): median {np.median(ms):.0f}, mean "
-          f"{np.mean(ms):.0f}, max {np.max(ms):.0f}; with the second pass median {np.median(ms0):.0f}")
+    print(f"  ms a photo (detect_fretting_hand, after start-up): no TTA median {np.median(ms):.0f}, mean "
+          f"{np.mean(ms):.0f}, max {np.max(ms):.0f}; with TTA ({DEFAULT_TTA} passes, default) median "
+          f"{np.median(ms_tta):.0f}, mean {np.mean(ms_tta):.0f}; with the upright second pass median "
+          f"{np.median(ms0):.0f}")
+    ms = ms_tta                                   # detection as measure runs it, for the sum below
     fit_ms = np.array(fit_ms[1:])                   # the first call compiles
     print(f"  ms a photo, fit of the detected landmarks, one photo a call (after the first, compiling, "
           f"call): median {np.median(fit_ms):.0f}, max {np.max(fit_ms):.0f}; detection + fit, median "
@@ -193,17 +208,27 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
           f"from scratch; total {1e3 * wall_full / n:.0f} ms a photo), {1e3 * tm['intrinsics_s'] / n:.0f} now "
           f"(from the middle one's optimum); the same focal length chosen for {same} of "
           f"{sum('focal_px' in a for a in doc['photos'])} photos")
+    # before/after of the test-time augmentation, end to end, in the same run
+    doc0 = measure_folder(root, None, replace(mopts, tta_passes=0))
+    _fitted_tips(doc0, paths, f"--tta-passes 0 (the first pass alone), --sigma-px {sigma_px:g}")
+    _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), --sigma-px {sigma_px:g}")
+
+
+def _fitted_tips(doc: dict, paths: list, label: str) -> None:
+    """Print the share of FITTED fingertips (photos with status ok, as the test counts them)
+    within half a fret of the annotated ones, and the histogram of their errors."""
     by = {ph["image"]: ph for ph in doc["photos"]}
     fitted, st, err_frets = {}, {}, []
     for p in paths:
         ph = by.get(p.name, {})
         st[ph.get("status", "missing")] = st.get(ph.get("status", "missing"), 0) + 1
-        xy = np.array(ph["landmarks_px"])[list(FINGER_TIPS)] if "landmarks_px" in ph else None
+        xy = np.array(ph["landmarks_px"])[list(FINGER_TIPS)] if ph.get("status") == "ok" else None
         ag = tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
                            read_xy_csv(p.with_name(p.stem + "_frets.csv")))
         fitted[_number(p)] = list(ag.within)
         err_frets += list(ag.error_frets)
-    print(f"  vpcalib measure --landmarks detector --sigma-px {sigma_px:g}: {st}")
+    fb = sum(any("first detector pass alone" in w for w in ph.get("warnings", [])) for ph in doc["photos"])
+    print(f"  vpcalib measure --landmarks detector {label}: {st}; {fb} refitted from the first pass")
     print(f"  FITTED fingertips within half a fret spacing (goal >= 90 %): {_shares(fitted)}")
     e = np.array(err_frets)
     edges = [0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, np.inf]

@@ -4,6 +4,7 @@ the fretting-hand choice, and the detector path of `vpcalib measure` on a skin-o
 Real photos are read from ``../shared/data/real/`` (never copied into the repo).
 """
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +22,15 @@ from vpcalib.photos.detector import (
     detect_fretting_hand,
     detect_over_box,
     first_variant,
+    fuse_passes,
+    hand_crop_variant,
     make_detection,
+    mirror_variant,
+    padded_variant,
     retry_variants,
     rotation_variant,
+    tta_detection,
+    tta_variants,
     upright_crop_variant,
 )
 from vpcalib.photos.neck_csv import read_xy_csv
@@ -296,3 +303,89 @@ def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library)
     before = out.read_bytes()
     assert main(args + ["--landmarks", "markers"]) == 2
     assert out.read_bytes() == before
+
+
+# ------------------------------------------------------------------ test-time augmentation
+
+def test_tta_copies_map_back_and_land_where_forward_says():
+    """The mirrored photo, the mirrored crops and the padded canvas: exact inverse maps, and a lone
+    bright pixel lands where forward() says (mirror: cv2.flip's pixel)."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    pts = rng.uniform([0, 0], [899, 599], (50, 2))
+    hand = rng.uniform([300, 200], [500, 400], (21, 2))
+    vs = tta_variants((900, 600), hand, 7) + [padded_variant((900, 600), 0.25, a, 0.8) for a in (0, 90, 30)]
+    assert [v.name for v in vs[:3]] == ["mirror", "crop x2 mirror", "crop x3 mirror"]
+    for v in vs + [mirror_variant((900, 600), 1.7), hand_crop_variant(hand, 2.0, 15.0)]:
+        assert np.allclose(v.back(v.forward(pts)), pts, atol=1e-9), v.name
+    img = np.zeros((600, 900, 3), np.uint8)
+    img[123, 456] = 255
+    m = mirror_variant((900, 600))
+    assert np.array_equal(m.apply(img), cv2.flip(img, 1))
+    assert np.allclose(m.forward([[456.0, 123.0]]), [[900 - 1 - 456, 123]])
+    pad = padded_variant((900, 600), 0.25)
+    yx = np.argwhere(pad.apply(img)[..., 0] == 255)
+    assert pad.size == (1350, 1350) and len(yx) == 1
+    assert np.allclose(pad.forward([[456.0, 123.0]])[0], yx[0][::-1])
+    c = hand_crop_variant(hand, 2.0)            # centred on the hand's box, twice its extent a side
+    q = c.forward(hand)
+    assert np.allclose(0.5 * (q.min(0) + q.max(0)), 127.5) and np.ptp(q, axis=0).max() == pytest.approx(128.0)
+    with pytest.raises(ValueError):
+        tta_variants((900, 600), hand, 8)
+
+
+def test_fuse_passes_median_and_spread():
+    a = np.zeros((21, 2))
+    xy, spread = fuse_passes([a, a + [3.0, 4.0], a + 100.0], [0.9, 0.8, 0.7])
+    assert np.allclose(xy, [3.0, 4.0]) and np.allclose(spread, 5.0)      # the outlier pass is outvoted
+    xy, spread = fuse_passes([a], [1.0])
+    assert np.allclose(xy, a) and np.allclose(spread, 0.0)
+
+
+class _BlobsDetector:
+    """A stand-in detector for any copy: 21 bright squares, the landmark index in the green
+    channel (10 k), each point the centroid of its square (copies resample the squares)."""
+
+    name = "blobs"
+
+    def detect(self, image_bgr):
+        import cv2
+
+        b, g = image_bgr[..., 0], image_bgr[..., 1]
+        n, lab, _, cent = cv2.connectedComponentsWithStats((b > 127).astype(np.uint8))
+        if n - 1 != 21:
+            return []
+        idx = [int(round(np.median(g[(lab == i) & (b >= 250)]) / 10)) for i in range(1, n)]
+        if sorted(idx) != list(range(21)):
+            return []
+        xy = np.zeros((21, 2))
+        xy[idx] = cent[1:]
+        return [make_detection(xy, "left", 0.9, "detector:blobs")]
+
+
+def _blob_image(rng):
+    img = np.zeros((600, 900, 3), np.uint8)
+    grid = np.array([(x, y) for y in range(3) for x in range(7)], float)
+    xy = np.array([350.0, 250.0]) + 24.0 * grid + rng.uniform(-3, 3, (21, 2))
+    xy = np.round(xy)
+    for k, (x, y) in enumerate(xy.astype(int)):
+        img[y - 3:y + 4, x - 3:x + 4] = (255, 10 * k, 0)
+    return img, xy
+
+
+def test_tta_detection_fuses_the_passes():
+    """With a detector right on every copy, the fused points are the hand's own, the first
+    detection's handedness is kept, and tta=0 gives the first pass unchanged."""
+    img, xy = _blob_image(np.random.default_rng(6))
+    det = _BlobsDetector()
+    first = detect_fretting_hand(img, det, tta=0)
+    assert first.variant == "original" and np.allclose(first.landmarks.xy_px, xy)
+    d = detect_fretting_hand(img, det, tta=3)
+    assert d.variant == "original + tta 3/3" and d.handedness == "left"
+    assert np.max(np.linalg.norm(d.landmarks.xy_px - xy, axis=1)) < 0.5    # resampled squares' centroids
+    assert np.all(d.landmarks.weight == 1.0) and np.all(d.landmarks.confidence <= 0.9)
+    assert tta_detection(img, first, det, 0) is first
+    # a stand-in that sees the hand only as it is: no pass finds it, the first pass stays
+    only = _DotsDetector()
+    assert tta_detection(img, replace(first, variant="x"), only, 2).variant == "x"

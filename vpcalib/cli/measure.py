@@ -15,6 +15,7 @@ from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import write_json
 from vpcalib.measure.folder import LANDMARK_SOURCES, MeasureOptions, format_summary, measure_folder
 from vpcalib.photos.camera import read_camera
+from vpcalib.photos.detector import DEFAULT_TTA, TTA_PASSES
 
 
 def add_parser(sub):
@@ -57,6 +58,10 @@ def add_parser(sub):
                    help="which hand the photos show (the model is a left hand, a guitarist's fretting "
                         "hand; a right hand is mirrored and fitted as a left one); auto: the landmark "
                         "detector's handedness, else left with a warning")
+    p.add_argument("--tta-passes", type=int, choices=range(len(TTA_PASSES) + 1), default=DEFAULT_TTA,
+                   metavar=f"0..{len(TTA_PASSES)}",
+                   help="extra detector passes once the hand is found (the mirrored photo, mirrored crops), "
+                        f"fused per point by the median; 0: the first pass alone (default {DEFAULT_TTA})")
     p.add_argument("--quiet", action="store_true", help="no per-photo lines")
     p.set_defaults(run=run)
     return p
@@ -73,7 +78,8 @@ def run(args) -> int:
     opts = MeasureOptions(chords=args.chords, hand_length_mm=args.hand_length_mm,
                           fit_segments=not args.fixed_hand, annotations=args.annotations,
                           labels=args.labels, detect=not args.no_detect, sigma_px=args.sigma_px,
-                          landmarks=args.landmarks, neck_file=args.neck_file, hand=args.hand)
+                          landmarks=args.landmarks, neck_file=args.neck_file, hand=args.hand,
+                          tta_passes=args.tta_passes)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     failed = [p for p in doc["photos"] if p["status"] == "failed"]
