@@ -114,6 +114,7 @@ def main() -> int:
     print(f"measure: {time.perf_counter() - t0:.0f} s")
     by = {ph["image"]: ph for ph in doc["photos"]}
     counts = {"even": Counter(), "odd": Counter()}
+    moved = []          # |fitted - detected| tip, fret spacings
     for p in sorted(root.glob("*.jpg"), key=_number):
         ph = by[p.name]
         ann = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
@@ -123,6 +124,10 @@ def main() -> int:
             det = np.array([ph["observed_px"][k] or (np.nan, np.nan) for k in FINGER_TIPS], float)
             fit = np.array(ph["landmarks_px"])[list(FINGER_TIPS)]
         rows = classify(det, fit, ann, frets)
+        if fit is not None:
+            for i, r in zip(np.flatnonzero(np.all(np.isfinite(ann), axis=1)), rows):
+                if np.all(np.isfinite(det[i])) and np.isfinite(r["half_px"]):
+                    moved.append(float(np.linalg.norm(fit[i] - det[i])) / (2 * r["half_px"]))
         half = "odd" if _number(p) % 2 else "even"
         for r in rows:
             counts[half][r["cause"]] += 1
@@ -136,6 +141,9 @@ def main() -> int:
         n = sum(c.values())
         print(f"{half}: {n} tips; " + ", ".join(f"{k} {v}" for k, v in c.most_common())
               + f"; fitted within {100 * (c['ok'] + c['fit fixed']) / n:.0f} %")
+    moved = np.array(moved)
+    print(f"fitted tip within 0.1 fret spacing of the detected one: {int(np.sum(moved <= 0.1))} of {len(moved)} "
+          f"annotated tips on fitted photos (median {np.median(moved):.3f}, max {np.max(moved):.2f})")
     c = counts["even"] + counts["odd"]
     n = sum(c.values())
     print(f"all: {n} tips; " + ", ".join(f"{k} {v}" for k, v in c.most_common())

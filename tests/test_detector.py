@@ -128,7 +128,7 @@ def test_guitar_photos_fretting_hand_found(shared_dir):
           f"{100 * np.mean(within):.0f} % of {len(within)}; ms a photo median {np.median(ms):.0f}")
     assert n_first < n_found                       # the retries add photos
     assert n_found >= 0.85 * 60
-    assert np.mean(within) >= 0.75
+    assert np.mean(within) >= 0.85        # of the tips on found hands: 88 % of 181 with TTA (81 % of 175 without)
 
 
 def test_upright_crop_turns_the_hand_up():
