@@ -8,6 +8,7 @@ from vpcalib.cli.args import (
     finite_float,
     input_dir,
     input_file,
+    int_range,
     output_file,
 )
 from vpcalib.core.errors import InputError
@@ -58,8 +59,7 @@ def add_parser(sub):
                    help="which hand the photos show (the model is a left hand, a guitarist's fretting "
                         "hand; a right hand is mirrored and fitted as a left one); auto: the landmark "
                         "detector's handedness, else left with a warning")
-    p.add_argument("--tta-passes", type=int, choices=range(len(TTA_PASSES) + 1), default=DEFAULT_TTA,
-                   metavar=f"0..{len(TTA_PASSES)}",
+    p.add_argument("--tta-passes", type=int_range(0, len(TTA_PASSES)), default=DEFAULT_TTA,
                    help="extra detector passes once the hand is found (the mirrored photo, mirrored crops), "
                         f"fused per point by the median; 0: the first pass alone (default {DEFAULT_TTA})")
     p.add_argument("--quiet", action="store_true", help="no per-photo lines")
