@@ -284,6 +284,18 @@ def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
              if not isinstance(f, str)]
         print(f"  noise {pct:g} % of the box diagonal (sigma ~{med_sigma:.1f} px): PA-MPJPE median "
               f"{np.median(e):.1f} mm, mean {np.mean(e):.1f} mm ({len(e)}/{n_hands} fitted)")
+    # What limits it, at the detector's noise (the same noisy inputs): the bounded loss at
+    # 2.5 sigma drops the ~4 % of Gaussian points beyond it; the weak angle prior leaves
+    # the flexions one view cannot see to the data. Not measure's defaults: real detector
+    # errors are heavy-tailed (the bounded loss is for them), and a tighter prior around 0.5
+    # favours these synthetic hands (angles drawn from 0.15-0.6).
+    for label, extra in (("Cauchy loss", {"loss": "cauchy"}),
+                         ("robust scale 4 sigma", {"robust_scale_px": 4 * med_sigma}),
+                         ("angle prior sigma 0.5", {"prior_sigma": 0.5})):
+        fits = F.fit_many(inputs, hand, cam, replace(opts, **extra))
+        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
+             if not isinstance(f, str)]
+        print(f"  noise {pct:g} %, {label} instead: PA-MPJPE median {np.median(e):.1f} mm, mean {np.mean(e):.1f} mm")
 
 
 def main() -> int:

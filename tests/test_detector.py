@@ -384,7 +384,7 @@ def test_tta_detection_fuses_the_passes():
     d = detect_fretting_hand(img, det, tta=3)
     assert d.variant == "original + tta 3/3" and d.handedness == "left"
     assert np.max(np.linalg.norm(d.landmarks.xy_px - xy, axis=1)) < 0.5    # resampled squares' centroids
-    assert np.all(d.landmarks.weight == 1.0) and np.all(d.landmarks.confidence <= 0.9)
+    assert np.all(d.landmarks.weight > 0.9) and np.allclose(d.landmarks.confidence, 0.9 * d.landmarks.weight)
     assert tta_detection(img, first, det, 0) is first
     # a stand-in that sees the hand only as it is: no pass finds it, the first pass stays
     only = _DotsDetector()

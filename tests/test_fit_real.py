@@ -297,10 +297,10 @@ def test_annotation_handedness_carried(tmp_path, synth):
 
 
 #: Share of the annotated fingertips of the 60 real guitar photos whose FITTED tip lies
-#: within half a fret spacing (measured 82 %: even 84 %, odd 80 %, with the detector's
-#: test-time augmentation; 74 % without; a photo without a hand counts its tips as misses).
+#: within half a fret spacing (measured 84 %: even 85 %, odd 82 %, with the detector's
+#: test-time augmentation; 74 % before it; a photo without a hand counts its tips as misses).
 #: The issue's goal is 90 %: NOT met (docs/measure.md says why).
-FITTED_TIPS_REACHED = 0.80
+FITTED_TIPS_REACHED = 0.82
 
 
 @pytest.mark.slow

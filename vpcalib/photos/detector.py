@@ -13,7 +13,8 @@
   guitar photo: both hands may be in view (the fretting hand is the one on
   the neck); where the first pass finds nothing it retries on upscaled,
   rotated and cropped copies and maps the points back to the original
-  image exactly (:class:`Variant`).
+  image exactly (:class:`Variant`); once found, the hand is detected again on
+  mirrored copies and the points fused by the median (:func:`tta_detection`).
 
 Coordinates
 -----------
@@ -97,6 +98,12 @@ TTA_PASSES = ((None, 0.0), (2.0, 0.0), (3.0, 0.0), (2.0, 15.0), (2.0, -15.0), (3
 DEFAULT_TTA = 2
 #: Side of a TTA crop, px.
 TTA_CROP_PX = 256
+#: A point's fit weight (and confidence factor) after TTA is ``1 / (1 + (spread / (f d))^2)``,
+#: ``spread`` the passes' disagreement about it, ``d`` the hand's box diagonal and ``f`` this.
+#: Chosen on the even-numbered real guitar photos (fitted tips within half a fret, even / odd):
+#: no down-weighting 84 / 80 %, f = 0.05 84 / 80, 0.03 83 / 80, 0.02 85 / 82, 0.01 82 / 82 %
+#: (a tip or two either way: the fit mostly follows the points it is given).
+TTA_SPREAD_FRAC = 0.02
 
 
 @dataclass(frozen=True)
@@ -468,10 +475,10 @@ def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int
     (:func:`fuse_passes`).
 
     The first detection only locates the hand; the passes that find a hand within half the hand's
-    size of it give the points. Each point's ``confidence`` is the mean pass score times
-    ``1 / (1 + (spread / (0.05 diagonal))^2)``: passes that disagree about a point lower it (the fit's
-    weight stays 1: on these photos down-weighting disputed tips did not move the fitted ones closer).
-    Where no pass finds the hand, ``det`` itself is returned. ``variant`` gains ``" + tta k/n"``.
+    size of it give the points. Passes that disagree about a point lower its fit ``weight``,
+    ``1 / (1 + (spread / (TTA_SPREAD_FRAC diagonal))^2)``, and its ``confidence`` (the mean pass score
+    times that weight). Where no pass finds the hand, ``det`` itself is returned. ``variant`` gains
+    ``" + tta k/n"``.
     """
     if n_passes <= 0:
         return det
@@ -486,9 +493,9 @@ def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int
         return det
     xy, spread = fuse_passes([f.landmarks.xy_px for f in found], [f.score for f in found])
     score = float(np.mean([f.score for f in found]))
-    conf = score / (1.0 + (spread / (0.05 * max(det.diagonal_px, 1.0))) ** 2)
+    weight = 1.0 / (1.0 + (spread / (TTA_SPREAD_FRAC * max(det.diagonal_px, 1.0))) ** 2)
     out = make_detection(xy, det.handedness, score, det.landmarks.source, f"{det.variant} + tta {len(found)}/{n_passes}")
-    return replace(out, landmarks=replace(out.landmarks, confidence=conf))
+    return replace(out, landmarks=replace(out.landmarks, weight=weight, confidence=score * weight))
 
 
 def box_iou(a, b) -> float:
