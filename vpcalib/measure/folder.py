@@ -521,7 +521,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if why:
             # the fit is kept for diagnosis, its verdict is "failed"
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
-    if options.tta_passes > 0 and options.detector is None:
+    if options.tta_passes > 0:
         length = options.hand_length_mm * (float(np.exp(pf.hand_fit.log_scale)) if pf.hand_fit is not None else 1.0)
         _single_pass_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     hf = pf.hand_fit
