@@ -1,17 +1,23 @@
 """Benchmark the energy minimiser against scipy and jaxopt, in one run.
 
-Solves N random chords (vpcalib.core.chords.random_positions) and prints per-chord
-times of: vpcalib's batched Levenberg-Marquardt; scipy.optimize L-BFGS-B with
-numerical (2-point) gradients, one chord at a time; jaxopt LBFGSB under vmap;
-the ratios; and the energies each reaches (relative to the best of the three).
-Then the whole-process wall time of `vpcalib table` on the built-in library,
-cold (no compilation cache) and with the persistent compilation cache warm.
+Solves N random chords (vpcalib.core.chords.random_positions) and prints, for
+vpcalib's default batched Levenberg-Marquardt (Gauss-Newton) and the
+exact-Hessian Newton solver (``solve.EXACT_NEWTON``), side by side: ms a
+chord (wall, best of 3; and process CPU), % converged, median and max steps,
+and the energy each reaches relative to the default's, chord by chord. With
+``--ref COMMIT`` also the default solver of that commit's vpcalib (in a
+subprocess, same chords, same machine, run between this tree's timings).
+Then scipy.optimize L-BFGS-B with numerical (2-point) gradients, one chord at
+a time, and jaxopt LBFGSB under vmap, the ratios and their energies; then
+the whole-process wall time of `vpcalib table` on the built-in library, cold
+(no compilation cache) and with the persistent compilation cache warm.
 
-    python scripts/bench_solve.py [--n 256] [--n-scipy 8]
+    python scripts/bench_solve.py [--n 256] [--n-scipy 8] [--ref 69db8dd] [--no-cli] [--solvers-only]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
@@ -27,6 +33,8 @@ def main():
     ap.add_argument("--n", type=int, default=256, help="chords for the batched solvers")
     ap.add_argument("--n-scipy", type=int, default=8, help="chords for scipy (it is slow)")
     ap.add_argument("--no-cli", action="store_true", help="skip the CLI wall-time part")
+    ap.add_argument("--solvers-only", action="store_true", help="skip jaxopt, scipy and the CLI")
+    ap.add_argument("--ref", default=None, help="also time this git commit's default solver")
     args = ap.parse_args()
 
     from scipy.optimize import minimize as scipy_minimize
@@ -38,32 +46,48 @@ def main():
     from vpcalib.core.hand import hand_from_length
     from vpcalib.core.neck import NeckGeometry
     from vpcalib.core.params import paper
-    from vpcalib.core.solve import LevenbergMarquardt, box_bounds, initial_guess, minimize_batch
+    from vpcalib.core.solve import EXACT_NEWTON, LevenbergMarquardt, box_bounds, initial_guess, minimize_batch
 
     neck, hand, p = NeckGeometry(), hand_from_length(), paper()
     ans = [analyse(c, neck) for c in random_positions(args.n, seed=0)]
     ts = [a.targets for a in ans if a.targets is not None]
     T = stack_targets(ts)
     n = len(ts)
-    solver = LevenbergMarquardt()
-
     def timed(f, reps=3):
         out = f()
         jax.block_until_ready(out)  # compile
-        best = np.inf
+        best, best_cpu = np.inf, np.inf
         for _ in range(reps):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = f()
             jax.block_until_ready(out)
-            best = min(best, time.perf_counter() - t0)
-        return out, best
+            best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+        return out, best, best_cpu
 
-    sol, t_lm = timed(lambda: minimize_batch(p, T, hand, solver))
+    solvers = {"default LM (Gauss-Newton)": LevenbergMarquardt(), "EXACT_NEWTON": EXACT_NEWTON}
+    sols, walls, cpus = {}, {}, {}
+    for name, solver in solvers.items():
+        sols[name], walls[name], cpus[name] = timed(lambda s=solver: minimize_batch(p, T, hand, s))
+    ref = _ref_default(args.ref, args.n) if args.ref else None
+    sol, t_lm = sols["default LM (Gauss-Newton)"], walls["default LM (Gauss-Newton)"]
     e_lm = np.asarray(sol.energy)
-    # the exact-Hessian Newton tail (issue 20), same chords, same run
-    newton = LevenbergMarquardt(hessian="exact", max_steps=40)
-    sol_nt, t_nt = timed(lambda: minimize_batch(p, T, hand, newton))
-    e_nt = np.asarray(sol_nt.energy)
+    per = lambda t, m: 1e3 * t / m  # noqa: E731  ms per chord
+    rel = lambda e, b: (e - b) / np.abs(b)  # noqa: E731
+    print(f"random chords: {n}")
+    print("  solver                      ms/chord  CPU ms/chord  converged  steps med/max   "
+          "energy vs default LM per chord, relative: median / max")
+    rows = [(k, walls[k], cpus[k], np.asarray(v.converged), np.asarray(v.n_steps), np.asarray(v.energy))
+            for k, v in sols.items()]
+    if ref:
+        rows.insert(0, (f"default LM at {args.ref}", ref["wall"], ref["cpu"], np.asarray(ref["converged"]),
+                        np.asarray(ref["n_steps"]), np.asarray(ref["energy"])))
+    for k, w, c, conv, steps, e in rows:
+        r = rel(e, e_lm)
+        print(f"  {k:26s} {per(w, n):9.3f} {per(c, n):12.3f} {100 * np.mean(conv):9.1f} % "
+              f"{np.median(steps):6.0f} / {np.max(steps):3d}   {np.median(r):10.2e} / {np.max(r):9.2e}"
+              f"  (lower on {np.sum(r < -1e-9)}, higher on {np.sum(r > 1e-9)})", flush=True)
+    if args.solvers_only:
+        return
 
     # jaxopt LBFGSB under vmap: same energy, same start, same box.
     lo, hi = box_bounds()
@@ -73,7 +97,7 @@ def main():
         return opt.run(initial_guess(p, t, hand), bounds=(lo, hi)).params
 
     lbfgsb = jax.jit(jax.vmap(lbfgsb_one))
-    y_jo, t_jo = timed(lambda: lbfgsb(T), reps=1)
+    y_jo, t_jo, _ = timed(lambda: lbfgsb(T), reps=1)
     efun = jax.jit(jax.vmap(lambda y, t: energy(y, Args(p, t, hand))))
     e_jo = np.asarray(efun(y_jo, T))
 
@@ -93,29 +117,16 @@ def main():
         e_sp.append(r.fun)
     e_sp = np.asarray(e_sp)
 
-    per = lambda t, m: 1e3 * t / m  # noqa: E731  ms per chord
     best = np.minimum(e_lm, e_jo)
-    print(f"random chords: {n} (scipy on the first {ns})")
-    print(f"  vpcalib LM, batched   : {per(t_lm, n):8.3f} ms/chord")
-    print(f"  vpcalib exact Newton  : {per(t_nt, n):8.3f} ms/chord   ratio {t_nt / t_lm:7.2f}x"
-          f"   (hessian='exact', max_steps=40)")
+    print(f"scipy on the first {ns} chords")
     print(f"  jaxopt LBFGSB, vmap   : {per(t_jo, n):8.3f} ms/chord   ratio {t_jo / t_lm:7.1f}x")
     print(f"  scipy L-BFGS-B, num.g : {per(t_sp, ns):8.3f} ms/chord   ratio {per(t_sp, ns) / per(t_lm, n):7.1f}x")
-    rel = lambda e, b: (e - b) / np.abs(b)  # noqa: E731
     b_s = np.minimum(np.minimum(e_lm[:ns], e_jo[:ns]), e_sp)
     print("energy reached, relative to the best of the three (median / max):")
     print(f"  vpcalib LM  : {np.median(rel(e_lm[:ns], b_s)):9.2e} / {np.max(rel(e_lm[:ns], b_s)):9.2e}"
           f"   (all {n}: vs jaxopt median {np.median(rel(e_lm, best)):9.2e})")
     print(f"  jaxopt      : {np.median(rel(e_jo[:ns], b_s)):9.2e} / {np.max(rel(e_jo[:ns], b_s)):9.2e}")
     print(f"  scipy       : {np.median(rel(e_sp, b_s)):9.2e} / {np.max(rel(e_sp, b_s)):9.2e}")
-    print(f"  LM converged: {np.mean(np.asarray(sol.converged)):.2f}, median steps "
-          f"{np.median(np.asarray(sol.n_steps)):.0f}")
-    b_nt = np.minimum(e_lm, e_nt)
-    print(f"  exact Newton: converged {np.mean(np.asarray(sol_nt.converged)):.2f}, median steps "
-          f"{np.median(np.asarray(sol_nt.n_steps)):.0f} (max {np.max(np.asarray(sol_nt.n_steps))}); "
-          f"energy vs default LM, relative to the lower of the two, max: Newton "
-          f"{np.max(rel(e_nt, b_nt)):9.2e}, default {np.max(rel(e_lm, b_nt)):9.2e}")
-
     if args.no_cli:
         return
     exe = os.path.join(os.path.dirname(sys.executable), "vpcalib")
@@ -131,6 +142,44 @@ def main():
     for label, w in walls:
         print(f"`vpcalib table` built-in library, {label}: {w:.2f} s wall")
     shutil.rmtree(out, ignore_errors=True)
+
+
+_REF = """
+import json, time, numpy as np
+from vpcalib.core._jax import jax
+from vpcalib.core.chords import analyse, random_positions, stack_targets
+from vpcalib.core.hand import hand_from_length
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.core.params import paper
+from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
+neck, hand, p = NeckGeometry(), hand_from_length(), paper()
+ts = [a.targets for a in (analyse(c, neck) for c in random_positions({n}, seed=0)) if a.targets is not None]
+T = stack_targets(ts)
+sol = jax.block_until_ready(minimize_batch(p, T, hand, LevenbergMarquardt()))
+wall, cpu = np.inf, np.inf
+for _ in range(3):
+    t0, c0 = time.perf_counter(), time.process_time()
+    jax.block_until_ready(minimize_batch(p, T, hand, LevenbergMarquardt()))
+    wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+print("RESULT", json.dumps(dict(wall=wall, cpu=cpu, energy=np.asarray(sol.energy).tolist(),
+      converged=np.asarray(sol.converged).tolist(), n_steps=np.asarray(sol.n_steps).tolist())))
+"""
+
+
+def _ref_default(ref: str, n: int) -> dict:
+    """The default solver of vpcalib at git commit ``ref`` on the same chords (a subprocess)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with tempfile.TemporaryDirectory() as tree:
+        arch = subprocess.run(["git", "-C", root, "archive", ref, "vpcalib"], capture_output=True,
+                              check=True).stdout
+        subprocess.run(["tar", "-x", "-C", tree], input=arch, check=True)
+        env = dict(os.environ, PYTHONPATH=tree, VPCALIB_JAX_CACHE="")
+        r = subprocess.run([sys.executable, "-c", _REF.format(n=n)], env=env, cwd=tree, capture_output=True,
+                           text=True)
+    for line in r.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise SystemExit(f"--ref {ref} failed:\n{r.stderr[-2000:]}")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from vpcalib.core.energy import (
     grad_energy_f,
     pack,
     residuals,
+    residuals_jacobian,
 )
 from vpcalib.core.hand import forward_kinematics
 
@@ -132,3 +133,19 @@ def test_value_grad_hessian_from_one_pass_equals_the_three(cases, hand):
         assert abs(float(e1 - e)) <= 1e-14 * abs(float(e)), cid
         np.testing.assert_allclose(np.asarray(g1), np.asarray(g), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(g))))
         np.testing.assert_allclose(np.asarray(h1), np.asarray(h), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(h))))
+
+
+def test_structured_residual_jacobian_equals_jacfwd(cases, hand):
+    # the Gauss-Newton linearisation from 10 forward passes (docs/speed.md),
+    # on every chord type, thumb pressing or not
+    f = jax.jit(lambda y, args: (residuals(y, args), jax.jacfwd(residuals)(y, args), residuals_jacobian(y, args)))
+    for cid, a, palm, p, t in cases:
+        for press_thumb in (0.0, 1.0):
+            tt = dataclasses.replace(t, press=jnp.asarray(t.press).at[0].set(press_thumb))
+            r, j, (r1, j1) = f(pack(jnp.asarray(a), jnp.asarray(palm)), Args(p, tt, hand))
+            np.testing.assert_allclose(np.asarray(r1), np.asarray(r), rtol=1e-14, atol=1e-14)
+            np.testing.assert_allclose(np.asarray(j1), np.asarray(j), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(j))))
+            # a pressing thumb's tip rows (51:54) have entries in its own columns
+            # and the palm's: the structure is exercised
+            if press_thumb:
+                assert np.any(np.asarray(j)[51:54, 0:4] != 0) and np.any(np.asarray(j)[51:54, 20:] != 0), cid

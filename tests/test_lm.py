@@ -74,6 +74,41 @@ def test_box_newton_on_rosenbrock_free_and_boxed():
     np.testing.assert_allclose(np.asarray(boxed.y), [0.5, 0.25], atol=1e-8)
 
 
+def test_box_newton_refuses_a_failed_factorisation_instead_of_stopping():
+    """c = y^4 - y^2 from 0.1, where the Hessian is negative: the undamped
+    Cholesky fails (NaN step). That must count as a refused step (damping up),
+    not as a zero step that looks converged; the minimum is 1/sqrt(2)."""
+    cost = lambda y: jnp.sum(y ** 4 - y ** 2)  # noqa: E731
+    f = jax.jit(lambda y: lm.box_newton(jax.value_and_grad(cost), jax.hessian(cost), y, jnp.full(1, -INF),
+                                        jnp.full(1, INF), max_steps=100, xtol=1e-12, rtol=1e-15, gtol=1e-12))
+    res = f(jnp.asarray([0.1]))
+    assert bool(res.converged) and int(res.n_steps) > 1
+    np.testing.assert_allclose(np.asarray(res.y), [2 ** -0.5], atol=1e-8)
+
+
+def test_box_newton_batch_equals_each_problem_alone():
+    """The compacted batch loop (the running problems gathered into smaller
+    batches) gives each problem the steps it takes alone: scaled Rosenbrock
+    problems from starts that need very different step counts."""
+    n = 40
+    starts = jnp.stack([jnp.linspace(-1.5, 1.5, n), jnp.linspace(1.5, -0.5, n)], axis=1)
+    scales = jnp.linspace(1.0, 10.0, n)
+    lo, hi = jnp.full(2, -INF), jnp.asarray([INF, INF])
+    cost = lambda y, a: jnp.sum((_rosenbrock(y) * jnp.asarray([a, 1.0])) ** 2)  # noqa: E731
+    vgh = lambda y, a: (cost(y, a), jax.grad(cost)(y, a), jax.hessian(cost)(y, a))  # noqa: E731
+    opts = dict(max_steps=200, xtol=1e-12, rtol=1e-15, gtol=1e-12)
+    batch = jax.jit(lambda y0, a: lm.box_newton_batch(vgh, y0, a, lo, hi, shrink=(4, 16), **opts))(starts, scales)
+    alone = jax.jit(jax.vmap(lambda y0, a: lm.box_newton(None, None, y0, lo, hi, value_grad_hessian=lambda y: vgh(y, a),
+                                                         **opts)))(starts, scales)
+    k = np.asarray(batch.k)
+    # problems still running after the switch to the gathered levels (N/4, then N/16)
+    assert np.sort(k)[-2] > np.sort(k)[-n // 4] and k.max() > np.sort(k)[-n // 16]
+    np.testing.assert_array_equal(k, np.asarray(alone.n_steps))
+    np.testing.assert_allclose(np.asarray(batch.y), np.asarray(alone.y), rtol=0, atol=1e-12)
+    assert bool(np.all(np.asarray(batch.conv)))
+    np.testing.assert_allclose(np.asarray(batch.y), 1.0, atol=1e-8)
+
+
 def test_schur_solve_equals_dense_solve():
     """Three blocks of 4 unknowns coupled through 2 shared ones, some block
     unknowns held: the block (Schur) solve equals the dense masked solve."""

@@ -116,6 +116,32 @@ def residuals(y: jax.Array, args: Args) -> jax.Array:
     return jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for v in groups.values() for w, d in v])
 
 
+def residuals_jacobian(y: jax.Array, args: Args) -> tuple[jax.Array, jax.Array]:
+    """:func:`residuals` r (m,) and their exact Jacobian dr/dy (m, 26) at ``y`` (26,).
+
+    As ``jax.jacfwd(residuals)`` with 10 forward passes instead of 26 (the
+    structure of :func:`energy_hessian`: a residual other than E_f's depends
+    on one finger's angles and the palm; E_f's are linear in the angles and
+    cheap), for the Gauss-Newton linearisation. Equal to ``jax.jacfwd``
+    to rounding (``tests/test_energy.py``).
+    """
+    a, _ = unpack(y)
+    fin = lambda aa: jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for w, d in _finger_pairs(aa, args.params)])  # noqa: E731
+    j_f, r_f = jax.jacfwd(lambda aa: (fin(aa),) * 2, has_aux=True)(a)
+    rest = lambda yy: _rest_residuals(yy, args)  # noqa: E731
+    r_rest, comp = jax.vmap(lambda s: jax.jvp(rest, (y,), (s,)), out_axes=(None, 1))(
+        jnp.asarray(_SEEDS, y.dtype))
+    j_rest = jnp.where(_REST_DIRECT, comp[:, _SEED_OF], 0.0)
+    j_f = jnp.concatenate([jnp.reshape(j_f, (r_f.shape[0], N_ANGLES)),
+                           jnp.zeros((r_f.shape[0], N_PALM), y.dtype)], axis=1)
+    return jnp.concatenate([r_f, r_rest]), jnp.concatenate([j_f, j_rest])
+
+
+def _rest_residuals(y: jax.Array, args: Args) -> jax.Array:
+    groups = _pairs(y, args)
+    return jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for k in _REST for w, d in groups[k]])
+
+
 def energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
     """The finger energy E_f(a) of paper eq. 1 alone; ``a`` is (5, 4)."""
     return sum(jnp.sum(w * d * d) for w, d in _finger_pairs(a, params))
@@ -140,6 +166,11 @@ _FINGER = np.asarray([j // 4 for j in range(N_ANGLES)] + [-1] * N_PALM)
 _ANGLE = np.arange(N_UNKNOWNS) < N_ANGLES
 _DIRECT = ~_ANGLE[None, :] | (_ANGLE[:, None] & (_FINGER[:, None] == _FINGER[None, :]))
 _MIRROR = ~_ANGLE[:, None] & _ANGLE[None, :]
+# rows of the residuals other than E_f's (tips (5, 3), barre (5, 2, 2),
+# palm 6, in :func:`residuals`' order) and the finger each belongs to
+_REST = ("tip", "barre", "palm")
+_ROW_FINGER = np.concatenate([np.repeat(np.arange(5), 3), np.repeat(np.arange(5), 4), np.full(N_PALM, -2)])
+_REST_DIRECT = ~_ANGLE[None, :] | (_ROW_FINGER[:, None] == _FINGER[None, :])
 
 
 def _energy_rest(y: jax.Array, args: Args) -> jax.Array:

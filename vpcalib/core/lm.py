@@ -30,6 +30,7 @@ rule, one per kind of problem (:data:`GAUSS_NEWTON`, :data:`JOINT`,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable, NamedTuple
 
 from vpcalib.core._jax import jax, jnp
@@ -299,54 +300,146 @@ NEWTON_LM = Damping(down=3.0, up=10.0, lam_min=1e-5, restart=1e-3, lam_max=1e10,
                     undamped=True)
 
 
-def box_newton(value_and_grad: Callable, hessian: Callable, y0, lo, hi, *, max_steps: int,
+class NewtonState(NamedTuple):
+    """The state of :func:`box_newton` for one problem (a batch adds a leading axis)."""
+
+    y: jax.Array          # (n,) iterate
+    c: jax.Array          # () cost at y (inf before the first evaluation)
+    g: jax.Array          # (n,) gradient at y
+    h: jax.Array          # (n, n) Hessian at y
+    lam: jax.Array        # () damping
+    k: jax.Array          # () steps taken
+    done: jax.Array       # () bool: stopped (converged, no descent left, or max_steps)
+    conv: jax.Array       # () bool: converged
+    pg: jax.Array         # () largest projected gradient entry at the last linearisation
+
+
+def newton_start(y0) -> NewtonState:
+    """The state before any evaluation: cost inf, so the first
+    :func:`newton_step` evaluates (c, g, h) at ``y0`` with a zero step
+    (one evaluation site in the program, not two)."""
+    n = y0.shape[-1]
+    return NewtonState(y0, jnp.asarray(jnp.inf, y0.dtype), jnp.zeros_like(y0), jnp.eye(n, dtype=y0.dtype),
+                       jnp.asarray(0.0, y0.dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(False),
+                       jnp.asarray(jnp.inf, y0.dtype))
+
+
+def newton_step(value_grad_hessian: Callable, s: NewtonState, lo, hi, *, max_steps: int, xtol: float,
+                rtol: float, gtol: float, passes: int = 1, rule: Damping = None) -> NewtonState:
+    """One step of :func:`box_newton` on one problem; a stopped state is returned unchanged.
+
+    ``value_grad_hessian(y) -> (c, grad, hess)`` is evaluated once, at the
+    trial point, and its gradient and Hessian are kept when the step is accepted.
+    """
+    rule = NEWTON_LM if rule is None else rule
+    started = jnp.isfinite(s.c)
+    diag = marquardt_diag(jnp.diag(s.h), s.lam, rule) + ridge(s.h)
+    # Cholesky: where the damped Hessian is not positive definite the step
+    # is NaN and refused, so the damping grows until the model is convex
+    # (a Newton step along negative curvature heads for a saddle)
+    step, _ = projected_step(dense_solver(s.h, s.g, diag), s.y, s.g, lo, hi, passes)
+    # test the step before clipping: XLA's clip and max may turn NaN into a
+    # bound (a failed factorisation would look like a converged zero step)
+    fin = jnp.all(jnp.isfinite(step))
+    y_t = jnp.clip(s.y + jnp.where(started & fin, step, 0.0), lo, hi)
+    c_t, g_t, h_t = value_grad_hessian(y_t)
+    ok = accept(c_t, s.c, slack=1e-12) & (fin | ~started) & jnp.isfinite(c_t)
+    tol = rtol * jnp.maximum(jnp.abs(s.c), 1e-300)
+    newton = started & fin & (s.lam == 0.0)
+    small = newton & ((jnp.max(jnp.abs(y_t - s.y)) <= xtol) | (ok & (s.c - c_t <= tol)))
+    # as in box_lm; the model may be indefinite, so a negative prediction
+    # says nothing
+    pred = predicted_decrease(0.5 * s.g, 0.5 * s.h, y_t - s.y)
+    stalled = started & fin & (~ok) & (pred >= 0.0) & (pred <= tol) & (s.lam >= 1.0)
+    pg = jnp.where(started, jnp.max(jnp.abs(projected_gradient(s.y, s.g, lo, hi))), jnp.inf)
+    lam_new = jnp.where(started, next_damping(s.lam, ok, rule), s.lam)
+    conv = small | stalled | (pg < gtol)
+    k = s.k + started
+    new = NewtonState(jnp.where(ok, y_t, s.y), jnp.where(ok, c_t, s.c), jnp.where(ok, g_t, s.g),
+                      jnp.where(ok, h_t, s.h), lam_new, k,
+                      conv | (lam_new > rule.lam_max) | (k >= max_steps), conv, pg)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, a, b), s, new)
+
+
+def box_newton(value_and_grad: Callable, hessian: Callable | None, y0, lo, hi, *, max_steps: int,
                xtol: float, rtol: float, gtol: float, passes: int = 1,
-               rule: Damping = NEWTON_LM) -> LMResult:
+               rule: Damping = None, value_grad_hessian: Callable | None = None) -> LMResult:
     """Minimise a cost over the box by projected Newton steps with the exact
-    Hessian, Levenberg-damped after a refused step (traceable; vmap it).
+    Hessian, Levenberg-damped after a refused step (traceable; vmap it, or
+    :func:`box_newton_batch` for a batch).
 
     ``value_and_grad(y) -> (c, grad)`` and ``hessian(y) -> (n, n)`` are the
     cost's (full, not half) gradient and Hessian, which may be indefinite far
     from a minimum (a step is refused, and the damping raised, where the
     damped Hessian is not positive definite or the step does not lower the
-    cost beyond rounding).
+    cost beyond rounding); or ``value_grad_hessian(y) -> (c, grad, hess)``
+    all three from one pass (then the other two may be None).
     Converged when an undamped step's largest entry is below ``xtol``, or an
     undamped accepted step lowers the cost by less than ``rtol * cost``, or
     a refused step's predicted decrease is below that, or the projected
     gradient's largest entry is below ``gtol``; not converged when the
     damping passes ``rule.lam_max`` (no descent found) or after ``max_steps``.
     """
+    vgh = _fused(value_and_grad, hessian, value_grad_hessian)
+    step = partial(newton_step, vgh, lo=lo, hi=hi, max_steps=max_steps, xtol=xtol, rtol=rtol, gtol=gtol,
+                   passes=passes, rule=rule)
+    # max_steps + 1: the first pass only evaluates the start
+    s = jax.lax.while_loop(lambda s: ~s.done, step, newton_start(jnp.asarray(y0)))
+    return LMResult(s.y, s.c, s.k, s.conv, s.pg)
 
-    def body(state):
-        y, c, g, lam, k, _, _, _ = state
-        h = hessian(y)
-        diag = marquardt_diag(jnp.diag(h), lam, rule) + ridge(h)
-        # Cholesky: where the damped Hessian is not positive definite the step
-        # is NaN and refused, so the damping grows until the model is convex
-        # (a Newton step along negative curvature heads for a saddle)
-        step, _ = projected_step(dense_solver(h, g, diag), y, g, lo, hi, passes)
-        y_t = jnp.clip(y + step, lo, hi)
-        c_t, g_t = value_and_grad(y_t)
-        ok = accept(c_t, c, slack=1e-12) & jnp.all(jnp.isfinite(y_t))
-        tol = rtol * jnp.maximum(jnp.abs(c), 1e-300)
-        newton = lam == 0.0
-        small = newton & ((jnp.max(jnp.abs(y_t - y)) <= xtol) | (ok & (c - c_t <= tol)))
-        # as in box_lm; the model may be indefinite, so a negative prediction
-        # says nothing
-        pred = predicted_decrease(0.5 * g, 0.5 * h, y_t - y)
-        stalled = (~ok) & (pred >= 0.0) & (pred <= tol) & (lam >= 1.0)
-        pg = jnp.max(jnp.abs(projected_gradient(y, g, lo, hi)))
-        lam_new = next_damping(lam, ok, rule)
-        conv = small | stalled | (pg < gtol)
-        done = conv | (lam_new > rule.lam_max)
-        return (jnp.where(ok, y_t, y), jnp.where(ok, c_t, c), jnp.where(ok, g_t, g), lam_new, k + 1,
-                done, conv, pg)
 
-    def cond(state):
-        return (~state[5]) & (state[4] < max_steps)
+def _fused(value_and_grad, hessian, value_grad_hessian):
+    if value_grad_hessian is not None:
+        return value_grad_hessian
+    return lambda y: (*value_and_grad(y), hessian(y))
 
-    c0, g0 = value_and_grad(y0)
-    init = (y0, c0, g0, jnp.asarray(0.0, dtype=c0.dtype), jnp.asarray(0), jnp.asarray(False),
-            jnp.asarray(False), jnp.asarray(jnp.inf))
-    y, c, _, _, k, _, conv, pg = jax.lax.while_loop(cond, body, init)
-    return LMResult(y, c, k, conv, pg)
+
+def box_newton_batch(value_grad_hessian: Callable, y0, aux, lo, hi, *, max_steps: int, xtol: float,
+                     rtol: float, gtol: float, passes: int = 1, rule: Damping = None,
+                     shrink: tuple[int, ...] = (4, 32)) -> NewtonState:
+    """:func:`box_newton` on a batch of N problems, each until it stops.
+
+    A ``vmap`` of :func:`box_newton` steps every problem until the slowest
+    has stopped (a ``while_loop`` under ``vmap`` runs all lanes). Here the
+    whole batch steps only while more than N / ``shrink[0]`` problems run;
+    then the running ones are gathered into a batch of that size, stepped and
+    scattered back, while more than N / ``shrink[1]`` run, and so on, so the
+    slow tail costs a fraction of a batch step. Each level is one more copy
+    of the step in the compiled program. Each problem takes exactly the steps
+    it would take alone (no batch-wide decision), so its result does not
+    depend on its batch.
+
+    Parameters
+    ----------
+    value_grad_hessian : callable(y (n,), aux_i) -> (c, grad (n,), hess (n, n))
+    y0 : (N, n) array
+    aux : pytree of arrays with leading axis N
+        Per-problem data passed to ``value_grad_hessian``.
+    shrink : tuple of int
+        Batch divisors of the levels (increasing).
+
+    Returns
+    -------
+    NewtonState with leading axis N.
+    """
+    n_b = y0.shape[0]
+    sizes = sorted({n_b // d for d in shrink if 1 <= n_b // d < n_b}, reverse=True)
+    one = partial(newton_step, lo=lo, hi=hi, max_steps=max_steps, xtol=xtol, rtol=rtol, gtol=gtol,
+                  passes=passes, rule=rule)
+    step = jax.vmap(lambda s, a: one(lambda y: value_grad_hessian(y, a), s))
+    running = lambda s: jnp.sum(~s.done)  # noqa: E731
+    s = jax.vmap(newton_start)(y0)
+    s = jax.lax.while_loop(lambda s: running(s) > (sizes[0] if sizes else 0), lambda s: step(s, aux), s)
+    for i, m in enumerate(sizes):
+        below = sizes[i + 1] if i + 1 < len(sizes) else 0
+
+        def gathered(s, m=m):
+            # the running problems first; indices past N pad the batch (their
+            # lanes repeat the last problem and are dropped when scattering back)
+            idx = jnp.nonzero(~s.done, size=m, fill_value=n_b)[0]
+            take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
+            sub = step(jax.tree_util.tree_map(take, s), jax.tree_util.tree_map(take, aux))
+            return jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b, mode="drop"), s, sub)
+
+        s = jax.lax.while_loop(lambda s, below=below: running(s) > below, gathered, s)
+    return s

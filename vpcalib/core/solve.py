@@ -27,10 +27,9 @@ from vpcalib.core.energy import (
     Args,
     EnergyTerms,
     energy,
-    energy_hessian,
     energy_terms,
     energy_value_grad_hessian,
-    residuals,
+    residuals_jacobian,
     unpack,
 )
 from vpcalib.core.hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
@@ -76,6 +75,11 @@ class LevenbergMarquardt:
         See ``hessian``.
     newton_damping : Damping
         The damping rule of the Newton phase.
+    shrink : tuple of int
+        :func:`minimize_batch` with ``hessian="exact"``: the batch divisors
+        of :func:`vpcalib.core.lm.box_newton_batch` (the chords still running
+        are gathered into batches of N/4, then N/32, so the slowest chord
+        does not hold the whole batch; no effect on any chord's result).
     """
 
     max_steps: int = 60
@@ -88,6 +92,7 @@ class LevenbergMarquardt:
     gn_steps: int = 6
     xtol: float = 1e-9
     newton_damping: lm.Damping = lm.NEWTON_LM
+    shrink: tuple = (4, 32)
 
 
 @jax.tree_util.register_dataclass
@@ -122,6 +127,11 @@ class Solution:
     grad_norm: jax.Array
 
 
+#: Gauss-Newton start, then Newton on the exact Hessian (issue 20, opt-in):
+#: every one of 256 random chords converged, none at a higher energy than the
+#: default, at about half its time (docs/speed.md).
+EXACT_NEWTON = LevenbergMarquardt(hessian="exact")
+
 #: The solver for minima that are differentiated implicitly (calibration,
 #: sampling): Newton-polished so y* is a fixed point to rounding.
 POLISHED = LevenbergMarquardt(newton_steps=4)
@@ -144,26 +154,35 @@ def initial_guess(params: EnergyParams, targets: ChordTargets, hand: HandGeometr
     return ik.initial_guess(params, targets, hand)
 
 
-def _lm(y0, args: Args, solver: LevenbergMarquardt):
+def _check(solver: LevenbergMarquardt) -> bool:
+    if solver.hessian not in ("gauss-newton", "exact"):
+        raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {solver.hessian!r}")
+    return solver.hessian == "exact"
+
+
+def _gauss_newton(y0, args: Args, solver: LevenbergMarquardt, max_steps: int) -> lm.LMResult:
     lo, hi = box_bounds()
 
     def linearise(y):
-        jac, r = jax.jacfwd(lambda yy: (residuals(yy, args),) * 2, has_aux=True)(y)
+        r, jac = residuals_jacobian(y, args)
         return jac.T @ r, jac.T @ jac  # half the gradient of |r|^2; Gauss-Newton matrix
 
-    if solver.hessian not in ("gauss-newton", "exact"):
-        raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {solver.hessian!r}")
-    exact = solver.hessian == "exact"
-    res = lm.box_lm(linearise, lambda y: energy(y, args), y0, lo, hi,
-                    max_steps=solver.gn_steps if exact else solver.max_steps,
-                    rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
-                    passes=solver.active_passes)
+    return lm.box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=max_steps,
+                     rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
+                     passes=solver.active_passes)
+
+
+def _newton_settings(solver: LevenbergMarquardt) -> dict:
+    return dict(max_steps=max(solver.max_steps - solver.gn_steps, 1), xtol=solver.xtol, rtol=solver.rtol,
+                gtol=solver.gtol, passes=solver.active_passes, rule=solver.newton_damping)
+
+
+def _lm(y0, args: Args, solver: LevenbergMarquardt):
+    exact = _check(solver)
+    res = _gauss_newton(y0, args, solver, solver.gn_steps if exact else solver.max_steps)
     if exact:
-        nt = lm.box_newton(jax.value_and_grad(lambda y: energy(y, args)),
-                           lambda y: energy_hessian(y, args), res.y, lo, hi,
-                           max_steps=max(solver.max_steps - solver.gn_steps, 1), xtol=solver.xtol,
-                           rtol=solver.rtol, gtol=solver.gtol, passes=solver.active_passes,
-                           rule=solver.newton_damping)
+        nt = lm.box_newton(None, None, res.y, *box_bounds(), **_newton_settings(solver),
+                           value_grad_hessian=lambda y: energy_value_grad_hessian(y, args))
         res = lm.LMResult(nt.y, nt.cost, res.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
     return y, res.n_steps, res.converged, res.grad_norm
@@ -260,5 +279,20 @@ def minimize_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeomet
     leading axis, e.g. one parameter draw per chord).
     """
     p_axis = 0 if params_batched else None
-    return jax.vmap(lambda p, t: minimize.__wrapped__(p, t, hand, solver), in_axes=(p_axis, 0))(
-        params, targets)
+    if not _check(solver):
+        return jax.vmap(lambda p, t: minimize.__wrapped__(p, t, hand, solver), in_axes=(p_axis, 0))(
+            params, targets)
+    # exact: the Gauss-Newton start chord by chord, then the Newton phase on
+    # the batch (lm.box_newton_batch: the slow tail does not hold the batch)
+    args = jax.vmap(lambda p, t: Args(p, t, hand), in_axes=(p_axis, 0))(params, targets)
+    one = lambda a: _gauss_newton(initial_guess(a.params, a.targets, hand), a, solver,  # noqa: E731
+                                  solver.gn_steps)
+    gn = jax.vmap(one)(args)
+    nt = lm.box_newton_batch(energy_value_grad_hessian, gn.y, args, *box_bounds(), **_newton_settings(solver),
+                             shrink=solver.shrink)
+
+    def finish(y, k, done, pg, a):
+        y = newton_polish(y, a, solver.newton_steps) if solver.newton_steps else y
+        return _finish(y, k, done, pg, a)
+
+    return jax.vmap(finish)(nt.y, gn.n_steps + nt.k, nt.conv, nt.pg, args)

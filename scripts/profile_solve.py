@@ -1,0 +1,94 @@
+"""Where the batched solve's time goes: the cost of each piece of one step.
+
+Times, per chord, each piece of a solver step on N random chords at their IK
+start, each as its own jitted vmap (best of 5): the energy, its gradient, the
+Gauss-Newton linearisation (``jax.jacfwd`` of the residuals, and the
+structured ``energy.residuals_jacobian``), the exact Hessian
+(``energy.energy_hessian``, and E, ∇E, ∇²E from one pass), the masked damped
+solves (Cholesky once and with one re-solve, LU), the start and the finish,
+and the dispatch of an empty jitted call. docs/speed.md multiplies them by
+the step counts.
+
+    python scripts/profile_solve.py [--n 256]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=256)
+    n_arg = ap.parse_args().n
+
+    from vpcalib.core import lm
+    from vpcalib.core._jax import jax, jnp
+    from vpcalib.core.chords import analyse, random_positions, stack_targets
+    from vpcalib.core.energy import (
+        Args,
+        energy,
+        energy_hessian,
+        energy_value_grad_hessian,
+        residuals,
+        residuals_jacobian,
+    )
+    from vpcalib.core.hand import hand_from_length
+    from vpcalib.core.neck import NeckGeometry
+    from vpcalib.core.params import paper
+    from vpcalib.core.solve import _finish, box_bounds, initial_guess
+
+    neck, hand, p = NeckGeometry(), hand_from_length(), paper()
+    ts = [a.targets for a in (analyse(c, neck) for c in random_positions(n_arg, seed=0)) if a.targets is not None]
+    T = stack_targets(ts)
+    n = len(ts)
+    Y = jax.jit(jax.vmap(lambda t: initial_guess(p, t, hand)))(T)
+    lo, hi = box_bounds()
+    A = lambda t: Args(p, t, hand)  # noqa: E731
+
+    def jacfwd_lin(y, t):
+        jac, r = jax.jacfwd(lambda yy: (residuals(yy, A(t)),) * 2, has_aux=True)(y)
+        return jac.T @ r, jac.T @ jac
+
+    G, H = jax.jit(jax.vmap(jacfwd_lin))(Y, T)
+
+    def solve(method, passes):
+        def f(y, g, h):
+            s = lm.dense_solver(h, g, lm.marquardt_diag(jnp.diag(h), 1e-3), method)
+            return lm.projected_step(s, y, g, lo, hi, passes)[0]
+        return f
+
+    pieces = {
+        "energy E": (lambda y, t: energy(y, A(t)), (Y, T)),
+        "E and gradient": (lambda y, t: jax.value_and_grad(energy)(y, A(t)), (Y, T)),
+        "Gauss-Newton J: jacfwd": (jacfwd_lin, (Y, T)),
+        "Gauss-Newton J: structured": (lambda y, t: residuals_jacobian(y, A(t)), (Y, T)),
+        "exact Hessian (energy_hessian)": (lambda y, t: energy_hessian(y, A(t)), (Y, T)),
+        "E, grad, Hessian (one pass)": (lambda y, t: energy_value_grad_hessian(y, A(t)), (Y, T)),
+        "Cholesky solve": (solve("cholesky", 0), (Y, G, H)),
+        "Cholesky solve + re-solve": (solve("cholesky", 1), (Y, G, H)),
+        "LU solve": (solve("lu", 0), (Y, G, H)),
+        "initial guess (IK)": (lambda t: initial_guess(p, t, hand), (T,)),
+        "finish (landmarks, terms)": (lambda y, t: _finish(y, 0, True, 0.0, A(t)), (Y, T)),
+    }
+    print(f"{n} chords, µs per chord (best of 5, each piece its own jitted vmap)")
+    for name, (f, a) in pieces.items():
+        jf = jax.jit(jax.vmap(f))
+        jax.block_until_ready(jf(*a))
+        best = min(_once(jf, a) for _ in range(5))
+        print(f"  {name:32s} {1e6 * best / n:8.2f}")
+    empty = jax.jit(lambda y: y)
+    jax.block_until_ready(empty(Y))
+    print(f"  {'dispatch of a jitted call':32s} {1e6 * min(_once(empty, (Y,)) for _ in range(20)):8.2f} µs per call")
+
+
+def _once(f, a):
+    from vpcalib.core._jax import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*a))
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    main()
