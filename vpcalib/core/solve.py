@@ -1,8 +1,9 @@
 """The energy minimum (paper eq. 3): a* = argmin E over the box, batched.
 
 The energy is a sum of squares of ~100 residuals in 26 unknowns, so a
-Levenberg-Marquardt solver with exact Jacobians (``jax.jacfwd``) converges in
-a handful of steps where a quasi-Newton method needs hundreds. The box
+Levenberg-Marquardt solver with exact Jacobians
+(:func:`vpcalib.core.energy.residuals_jacobian`) converges in a handful of
+steps where a quasi-Newton method needs hundreds. The box
 [0, 1] on the 20 normalised angles is handled by a projected step with an
 active set: an angle on a bound whose gradient pushes outwards is held fixed
 for that step (its row of the Gauss-Newton system is frozen), the others take
