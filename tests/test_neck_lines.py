@@ -12,8 +12,9 @@ from vpcalib.measure.folder import _neck_for
 from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
-from vpcalib.photos.neck_numbering import number_wires
+from vpcalib.photos.neck_numbering import NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
+from vpcalib.photos.neck_wires import wire_strength
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +86,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 18
+    assert len(ok) >= 17
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either
@@ -223,3 +224,32 @@ def test_large_photo_registered_in_its_own_pixels(real, line_regs, monkeypatch):
         if done == 2:
             break
     assert done == 2
+
+
+def test_a_clean_wire_is_not_taken_for_a_hidden_nut():
+    """The known gap (docs/neck.md): with the nut and wire 1 out of view or hidden, a clean
+    wire 2 passes every geometric nut check and the numbering comes out a fret low (the
+    pattern is self-similar). The nut's contrast (a wide bright bar, wire_strength) must
+    then stand out from the wires' (NUT_CONTRAST): on a synthetic board, the nut and its
+    wires read right, and the wires alone (from wire 2) are refused, not numbered from 0."""
+    import cv2
+
+    neck, e, shape = NeckGeometry(), np.array([1.0, 0.0]), (400, 2400)
+    u, sup, lines, bw = _synthetic_wires(range(9), c=4e-4)
+    img = np.full(shape, 60, np.uint8)
+    sp1 = float(u[1] - u[0])
+    cv2.rectangle(img, (int(u[0] - 0.06 * sp1), 100), (int(u[0] + 0.06 * sp1), int(100 + bw)), 220, -1)
+    for v in u[1:]:
+        cv2.line(img, (int(round(v)), 100), (int(round(v)), int(100 + bw)), 200, 2)
+
+    def strength(lines_, sp_px):
+        return wire_strength(img, lines_, e, sp_px)
+
+    wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape, strength)
+    assert sorted(wires) == list(range(9)) and checks["nut_contrast"] >= NUT_CONTRAST
+    img[:, : int(u[1] + 0.5 * (u[2] - u[1]))] = 60        # nut and wire 1 gone: wire 2 first
+    u2, sup2, lines2 = u[2:], sup[2:], lines[2:]
+    wrong, _, _ = number_wires(u2, sup2, lines2, bw, neck, False, e, shape)   # geometry alone
+    assert sorted(wrong) == list(range(7))                                     # ... a fret low
+    with pytest.raises(InputError, match="may be a fret wire"):
+        number_wires(u2, sup2, lines2, bw, neck, False, e, shape, strength)

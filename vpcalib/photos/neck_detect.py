@@ -39,6 +39,7 @@ from vpcalib.photos.neck_wires import (
     neck_axes,
     ridge_wires,
     skin_mask,
+    wire_strength,
 )
 
 #: Everything runs on the photo scaled to at most this side, px (the registration is
@@ -147,9 +148,12 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
     if len(u) < MIN_WIRES:
         raise InputError(f"{len(u)} fret wires found across the strings; need {MIN_WIRES}")
     done, why = [], []
+    def strength(lines_, sp_px):
+        return wire_strength(gray, lines_, e, sp_px)
+
     for flip in (False, True):
         try:
-            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape))
+            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength))
         except InputError as ex:
             why.append(ex.message)
     if len(done) == 2:

@@ -53,6 +53,13 @@ MAX_SCALE_RATIO = 1.075
 #: the even-numbered photos right reads had 0.75-1.04, the one such wrong read 0.58; the
 #: odd ones validate it (right reads 0.70-1.04).
 MIN_SCALE_RATIO = 0.65
+#: The nut candidate's contrast (:func:`vpcalib.photos.neck_wires.wire_strength`) over the
+#: median of the other numbered wires', at least: a nut is a wide bright bar, and with the
+#: nut and wire 1 out of view or hidden a clean wire 2 is otherwise taken for it (every fret
+#: one low). On the even-numbered photos the right reads' nuts had 1.29-14 (odd: 1.41-8.5);
+#: the wires that become the nut candidate when the nut (and wire 1) are dropped from the
+#: wires found had 0.26-1.74 (7 of the 10 such wrong reads are refused).
+NUT_CONTRAST = 1.25
 
 
 def fit_1d(X, U):
@@ -116,9 +123,12 @@ def relative_numbers(u, neck: NeckGeometry, flip: bool) -> tuple:
     return rel, flip
 
 
-def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape) -> tuple:
+def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, strength=None) -> tuple:
     """({fret number: wire line (2, 2)}, u of the numbered wires) with the nut at one end
-    (``flip``), or raise InputError (module doc, step 5)."""
+    (``flip``), or raise InputError (module doc, step 5). ``strength``: a function
+    (lines (M, 2, 2), local fret spacings (M,) px) -> (M,) contrast
+    (:func:`vpcalib.photos.neck_wires.wire_strength` on the photo); the nut candidate's must
+    be :data:`NUT_CONTRAST` x the other numbered wires' median (None: not checked)."""
     num = relative_numbers(u, neck, flip)
     if num is None or int((num[0] > -99).sum()) < MIN_WIRES:
         raise InputError("the wires found do not follow the fret spacing of the neck")
@@ -191,8 +201,20 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape) ->
     if ratio and not (1.0 / ASPECT_TOL <= float(np.median(ratio)) <= ASPECT_TOL):
         raise InputError(f"the board's width over the fret spacing is {np.median(ratio):.2f} x that of this "
                          "numbering: fret numbering ambiguous")
+    nut_contrast = None
+    if strength is not None:
+        # each wire's local spacing: to the next numbered wire (the last: to the one before)
+        um = np.array([float(np.mean(lines_u(wires[n], e))) for n in ns])
+        j = np.minimum(np.arange(len(ns)) + 1, len(ns) - 1)
+        sp_n = np.abs(um[j] - um[j - 1]) / (np.array(ns)[j] - np.array(ns)[j - 1])
+        st = strength(np.array([wires[n] for n in ns]), np.array(sp_n))
+        nut_contrast = float(st[0]) / max(float(np.median(st[1:])), 1e-6)
+        if nut_contrast < NUT_CONTRAST:
+            raise InputError(f"the nut candidate stands out {nut_contrast:.2f}x the wires' contrast (a nut "
+                             f"{NUT_CONTRAST}x): it may be a fret wire, fret numbering ambiguous")
     checks = {"scale_ratio": round(float(scale_ratio), 3),
-              "aspect": round(float(np.median(ratio)), 3) if ratio else None}
+              "aspect": round(float(np.median(ratio)), 3) if ratio else None,
+              "nut_contrast": None if nut_contrast is None else round(nut_contrast, 2)}
     return wires, U, checks
 
 

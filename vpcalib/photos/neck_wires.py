@@ -67,6 +67,10 @@ RIDGE_TILTS_DEG = tuple(range(-15, 16, 3))
 #: The nut's ridge profile: neighbours this many band widths away (a nut is a wide bar;
 #: 0: the nut from LSD only); a nut needs :data:`NUT_SUPPORT` of the band there.
 NUT_RIDGE_OFF = 0.12
+#: Wire contrast (:func:`wire_strength`): the bump summed within this many local fret
+#: spacings of the line, above the median gray within :data:`STRENGTH_BG` spacings.
+STRENGTH_HALF = 0.15
+STRENGTH_BG = 0.5
 
 
 def find_segments(gray) -> tuple:
@@ -291,3 +295,30 @@ def merge_wires(a: tuple, b: tuple, bw: float) -> tuple:
     u = np.concatenate([ua, ub[keep]])
     o = np.argsort(u)
     return u[o], np.concatenate([sa, sb[keep]])[o], np.concatenate([la, lb[keep]])[o]
+
+
+def wire_strength(gray, lines, e, spacing_px) -> np.ndarray:
+    """(K,) each wire line's contrast: the gray profile along the neck (median over 30
+    points across the band, sampled along the line itself), its bright bump within
+    :data:`STRENGTH_HALF` of the local fret spacing ``spacing_px`` (K,) summed above the
+    profile's median within :data:`STRENGTH_BG` spacings, gray levels x spacings. A nut is
+    a wide bright bar: its bump is several times a fret wire's (the cue that tells a real
+    nut from a wire taken for it)."""
+    import cv2
+
+    lines = np.asarray(lines, float).reshape(-1, 2, 2)
+    if not len(lines):
+        return np.zeros(0)
+    sp = np.asarray(spacing_px, float).reshape(-1)
+    t = np.linspace(0.05, 0.95, 30)
+    off = np.linspace(-STRENGTH_BG, STRENGTH_BG, 81)
+    a, b = lines[:, 0], lines[:, 1]
+    P = a[:, None] + t[None, :, None] * (b - a)[:, None]                             # (K, 30, 2)
+    X = P[:, :, None, :] + (off[None, :] * sp[:, None])[:, None, :, None] * e        # (K, 30, 81, 2)
+    X = X.reshape(-1, len(off), 2).astype(np.float32)
+    R = cv2.remap(gray.astype(np.float32), X[..., 0], X[..., 1], cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE)
+    p = np.median(R.reshape(len(lines), len(t), len(off)), 1)                        # (K, 81)
+    bg = np.median(p, 1, keepdims=True)
+    m = np.abs(off) <= STRENGTH_HALF
+    return np.clip(p[:, m] - bg, 0, None).sum(1) * float(off[1] - off[0])
