@@ -14,7 +14,7 @@ from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_numbering import NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
-from vpcalib.photos.neck_wires import wire_strength
+from vpcalib.photos.neck_wires import profile_wires, ridge_wires, wire_strength
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 17
+    assert len(ok) >= 18
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either
@@ -253,3 +253,23 @@ def test_a_clean_wire_is_not_taken_for_a_hidden_nut():
     assert sorted(wrong) == list(range(7))                                     # ... a fret low
     with pytest.raises(InputError, match="may be a fret wire"):
         number_wires(u2, sup2, lines2, bw, neck, False, e, shape, strength)
+
+
+def test_profile_wires_find_wires_broken_by_fingers():
+    """profile_wires (the fallback where the wires found do not register): wires seen on
+    only a third of the band each (fingers over the rest) are too broken for the ridge
+    share (RIDGE_SHARE of the band) but stand out in the profile summed across the
+    strings; a flat board gives none."""
+    import math
+
+    u, _, _, bw = _synthetic_wires(range(8), c=4e-4)
+    img = np.full((400, 2400), 60, np.uint8)
+    e, nrm, band = np.array([1.0, 0.0]), np.array([0.0, 1.0]), (100.0, 100.0 + bw)
+    assert profile_wires(img, e, nrm, band, 0.0)[0].size == 0
+    for i, v in enumerate(u):
+        y0 = 100 + (i % 3) * bw / 3                      # a different third of each wire
+        img[int(y0): int(y0 + bw / 3), int(round(v)) - 1: int(round(v)) + 1] = 200
+    assert ridge_wires(img, e, nrm, band, 0.0)[0].size == 0
+    found = profile_wires(img, e, nrm, band, math.radians(0.0))[0]
+    assert len(found) == len(u)
+    np.testing.assert_allclose(found, u, atol=2.0)

@@ -32,11 +32,13 @@ from vpcalib.photos.neck_lines import MIN_STRING_POINTS, string_points
 from vpcalib.photos.neck_numbering import MIN_WIRES, number_wires
 from vpcalib.photos.neck_pose import NeckPoseResult, Registration, neck_point_mm, register_points
 from vpcalib.photos.neck_wires import (
+    PROFILE_Z,
     RIDGE_SHARE,
     find_segments,
     lsd_wires,
     merge_wires,
     neck_axes,
+    profile_wires,
     ridge_wires,
     skin_mask,
     wire_strength,
@@ -133,24 +135,16 @@ def _to_full_px(reg: Registration, s: float) -> Registration:
     return Registration(H / H[2, 2], None, None, reg.rms_px / s, reg.n_points, extra)
 
 
-def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
-    import cv2
-
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    seg, _ = find_segments(gray)
-    if len(seg) < 10:
-        raise InputError(f"only {len(seg)} line segments in the photo")
-    e, nrm, band = neck_axes(seg, gray.shape)
-    bw = band[1] - band[0]
-    u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin_mask(image))
-    if RIDGE_SHARE < 1:
-        u, sup, lines = merge_wires((u, sup, lines), ridge_wires(gray, e, nrm, band, tilt), bw)
+def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e) -> tuple:
+    """:func:`number_wires` at both ends of the pattern: the one that passes, else raise
+    (both pass: ambiguous)."""
     if len(u) < MIN_WIRES:
         raise InputError(f"{len(u)} fret wires found across the strings; need {MIN_WIRES}")
-    done, why = [], []
+
     def strength(lines_, sp_px):
         return wire_strength(gray, lines_, e, sp_px)
 
+    done, why = [], []
     for flip in (False, True):
         try:
             done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength))
@@ -165,7 +159,40 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         k = max(1, len(gaps) // 2)
         nut_high = float(np.median(gaps[-k:])) > float(np.median(gaps[:k]))
         raise InputError(why[int(nut_high)])
-    wires, U, checks = done[0]
+    return done[0]
+
+
+def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
+    import cv2
+
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    seg, _ = find_segments(gray)
+    if len(seg) < 10:
+        raise InputError(f"only {len(seg)} line segments in the photo")
+    e, nrm, band = neck_axes(seg, gray.shape)
+    bw = band[1] - band[0]
+    u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin_mask(image))
+    if RIDGE_SHARE < 1:
+        u, sup, lines = merge_wires((u, sup, lines), ridge_wires(gray, e, nrm, band, tilt), bw)
+    try:
+        wires, U, checks = _number(gray, u, sup, lines, bw, neck, e)
+    except InputError as first:
+        # where the wires found do not register: the profile along the strings summed
+        # across them (fingers break wires into pieces too short for LSD and the ridge share)
+        if PROFILE_Z <= 0:
+            raise
+        pu, ps, pl = profile_wires(gray, e, nrm, band, tilt)
+        # only between the wires already found: the gaps filled, the pattern's ends (the
+        # nut's evidence among them) left to the first pass
+        inner = (len(u) >= 2) & (pu > (u.min() if len(u) else 0.0)) & (pu < (u.max() if len(u) else 0.0))
+        more = merge_wires((u, sup, lines), (pu[inner], ps[inner], pl[inner]), bw)
+        if len(more[0]) == len(u):
+            raise
+        try:
+            wires, U, checks = _number(gray, *more, bw, neck, e)
+        except InputError:
+            raise first from None
+        checks = dict(checks, profile_wires=True)
     # the bass side: away from the hand
     umin, umax = float(min(U)), float(max(U))
     if image.ndim != 3:

@@ -71,6 +71,9 @@ NUT_RIDGE_OFF = 0.12
 #: spacings of the line, above the median gray within :data:`STRENGTH_BG` spacings.
 STRENGTH_HALF = 0.15
 STRENGTH_BG = 0.5
+#: Profile wires (:func:`profile_wires`, tried where the wires above do not register):
+#: a peak of the summed profile at least this many times its median (0: off).
+PROFILE_Z = 4.0
 
 
 def find_segments(gray) -> tuple:
@@ -322,3 +325,49 @@ def wire_strength(gray, lines, e, spacing_px) -> np.ndarray:
     bg = np.median(p, 1, keepdims=True)
     m = np.abs(off) <= STRENGTH_HALF
     return np.clip(p[:, m] - bg, 0, None).sum(1) * float(off[1] - off[0])
+
+
+def profile_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
+    """Wires from the profile along the strings summed across them (fingers break a wire
+    into pieces too short for LSD and for :func:`ridge_wires`' share of the band): the
+    band resampled along the wires' tilt in 40 rows, each row's bright excess over the
+    brighter of its neighbours :data:`RIDGE_OFF` band widths away (clipped at 0), averaged
+    across the rows; a wire is a local maximum over +-that offset at least
+    :data:`PROFILE_Z` x the profile's median. Same outputs as :func:`lsd_wires` (support:
+    the share of rows where the excess is over :data:`RIDGE_MIN_GRAY`, x band width, so
+    the nut's full-width check is unchanged)."""
+    import cv2
+
+    w0, w1 = band
+    bw = w1 - w0
+    wc = 0.5 * (w0 + w1)
+    h, w = gray.shape
+    corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], float)
+    cu = corners @ e
+    uu = np.arange(cu.min(), cu.max(), 1.0)
+    ww = np.linspace(w0 + 0.05 * bw, w1 - 0.05 * bw, 40)
+    k = max(2, int(round(RIDGE_OFF * bw)))
+    t = math.tan(tilt_rad)
+    U = uu[None, :] + (ww[:, None] - wc) * t
+    X = U[..., None] * e + ww[:, None, None] * nrm
+    R = cv2.remap(gray.astype(np.float32), X[..., 0].astype(np.float32), X[..., 1].astype(np.float32),
+                  cv2.INTER_LINEAR, borderValue=-1e4)
+    left, right = np.roll(R, k, 1), np.roll(R, -k, 1)
+    ok = (R > -1e3) & (left > -1e3) & (right > -1e3)
+    ex = np.where(ok, R - np.maximum(left, right), 0.0)
+    f = np.clip(ex, 0, None).mean(0)
+    share = ((ex > RIDGE_MIN_GRAY) & ok).mean(0)
+    inside = ok.any(0)
+    if not inside.any():
+        return np.zeros(0), np.zeros(0), np.zeros((0, 2, 2))
+    level = PROFILE_Z * max(float(np.median(f[inside])), 0.25)
+    fmax = np.lib.stride_tricks.sliding_window_view(np.pad(f, k, constant_values=-1.0), 2 * k + 1).max(1)
+    peaks = np.nonzero((f >= level) & (f == fmax) & inside)[0]
+    us, sup, lines = [], [], []
+    for i in peaks:
+        if us and uu[i] - us[-1] < WIRE_MERGE * bw:
+            continue
+        us.append(float(uu[i]))
+        sup.append(float(share[max(0, i - 1): i + 2].max()) * bw)
+        lines.append([(uu[i] + (wv - wc) * t) * e + wv * nrm for wv in (w0, w1)])
+    return np.asarray(us), np.asarray(sup), np.asarray(lines, float).reshape(-1, 2, 2)
