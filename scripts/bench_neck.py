@@ -35,6 +35,9 @@ import numpy as np
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--gap", action="store_true",
+                    help="also the known-gap simulation: each numbering that passes, renumbered with its "
+                         "nut (and wire 1) dropped, with and without the nut-contrast check")
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parent.parent.parent / "shared"))
     args = ap.parse_args()
 
@@ -92,7 +95,7 @@ def main():
               f"(snap {100 * n_snap / max(n_lab, 1):.0f} %)")
     # no marks: line detection (+ locate with the annotated fingertips)
     colour = {ph["image"]: cv2.imread(str(g / ph["image"])) for ph in doc["photos"]}
-    ms, n_ok, good, tot_m, wrong, n_match, n_lab = [], 0, 0, 0, 0, 0, 0
+    ms, n_ok, good, tot_m, wrong, n_match, n_lab, n_prof = [], 0, 0, 0, 0, 0, 0, 0
     reasons, parity, strings_ok = Counter(), Counter(), 0
     sp_str = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     for ph in doc["photos"]:
@@ -112,6 +115,7 @@ def main():
             reasons[re.sub(r"-?\d+(\.\d+)?", "#", why)[:80]] += 1
             continue
         n_ok += 1
+        n_prof += bool(reg.extra["checks"].get("profile_wires"))
         parity[par, "ok"] += 1
         nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
         y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), reg)[:, 1]
@@ -136,10 +140,13 @@ def main():
           f"({100 * good / max(tot_m, 1):.0f} %); photos wrong by > 1 fret: {wrong}; "
           f"{np.median(ms):.0f} ms median, {np.max(ms):.0f} max; chord-set agreement {n_match}/{n_lab}; "
           f"strings right at the nut {strings_ok}/{n_ok}; even-numbered photos {parity['even', 'ok']}/"
-          f"{parity['even', 'n']}, odd {parity['odd', 'ok']}/{parity['odd', 'n']}")
+          f"{parity['even', 'n']}, odd {parity['odd', 'ok']}/{parity['odd', 'n']}; {n_prof} of them with "
+          f"profile wires")
     print("  refused, by reason:")
     for why, n in reasons.most_common():
         print(f"  {n:3d}  {why}")
+    if args.gap:
+        gap_simulation(colour, neck)
     h = real / "hand-photos"
     for sub in sorted(p for p in h.iterdir() if p.is_dir()):
         paths = sorted(sub.glob("*.jpg")) + sorted(sub.glob("*.png"))
@@ -156,6 +163,47 @@ def main():
         print(f"hand-photos/{sub.name}: {len(paths)} photos, no neck marks; line detection registered "
               f"{n_ok} (no guitar in these photos: 0 expected), {np.median(ms):.0f} ms median, "
               f"{np.max(ms):.0f} max")
+
+def gap_simulation(colour: dict, neck) -> None:
+    """The known gap on the real photos: every numbering that passes is tried again with its
+    nut, and its nut and wire 1, dropped from the wires found (the nut and wire 1 out of view
+    or hidden): any numbering that then passes is a fret or two low. Counted with the
+    nut-contrast check (NUT_CONTRAST) and without it."""
+    from vpcalib.core.errors import InputError
+    from vpcalib.photos import neck_detect
+
+    orig = neck_detect.number_wires
+    tried, wrong = Counter(), Counter()
+
+    def hook(u, sup, lines, bw, neck_, flip, e, shape, strength=None, **kw):
+        res = orig(u, sup, lines, bw, neck_, flip, e, shape, strength, **kw)
+        wu = [float(np.mean(res[0][n] @ e)) for n in sorted(res[0])]
+        for n_drop in (1, 2):
+            keep = [i for i in range(len(u)) if min(abs(float(np.mean(lines[i] @ e)) - x) for x in wu[:n_drop]) > 1]
+            for st, key in ((None, "geometry only"), (strength, "with the nut contrast")):
+                tried[key] += 1
+                for fl in (False, True):
+                    try:
+                        orig(u[keep], sup[keep], lines[keep], bw, neck_, fl, e, shape, st)
+                        wrong[key] += 1
+                        break
+                    except InputError:
+                        pass
+        return res
+
+    neck_detect.number_wires = hook
+    try:
+        for img in colour.values():
+            try:
+                neck_detect.register_lines(img, neck)
+            except InputError:
+                pass
+    finally:
+        neck_detect.number_wires = orig
+    for key in ("geometry only", "with the nut contrast"):
+        print(f"known gap (nut, or nut and wire 1, dropped from the wires found), {key}: "
+              f"{wrong[key]} of {tried[key]} renumbered (each a wrong read), the rest refused")
+
 
 if __name__ == "__main__":
     main()

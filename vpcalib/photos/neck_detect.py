@@ -6,7 +6,9 @@ own lines (:func:`register_lines`), on the photo scaled to at most
 
 1. **Lines** (:mod:`vpcalib.photos.neck_wires`): LSD segments, the strings'
    direction, the fretboard band, the fret wires across it (LSD and a ridge
-   profile), the nut.
+   profile), the nut; where their numbering fails, the wires from the profile
+   along the strings summed across them added between those found, and the
+   numbering tried again (the first pass's reason kept when it fails too).
 2. **Numbering** (:mod:`vpcalib.photos.neck_numbering`): the wires' fret
    numbers from the fret spacing through a 1-D projective map, the nut seen,
    and the checks that refuse a numbering that could be a fret off or

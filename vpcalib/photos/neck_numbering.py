@@ -13,7 +13,9 @@ beyond it with no wire there (the headstock), at most one wire is skipped anywhe
 along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
 end (:data:`MAX_SCALE_RATIO`: a backwards read needs that to undo the shrinking
 spacing) nor shrink it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs
-that). Otherwise :class:`InputError` with the reason: a shifted numbering would put
+that), and the nut candidate must stand out from the wires (:data:`NUT_CONTRAST`: with
+the nut and wire 1 hidden, a clean wire 2 passes every geometric check). Otherwise
+:class:`InputError` with the reason: a shifted numbering would put
 every finger on the wrong fret, and a refusal is better than a wrong "ok".
 """
 from __future__ import annotations
@@ -56,9 +58,10 @@ MIN_SCALE_RATIO = 0.65
 #: The nut candidate's contrast (:func:`vpcalib.photos.neck_wires.wire_strength`) over the
 #: median of the other numbered wires', at least: a nut is a wide bright bar, and with the
 #: nut and wire 1 out of view or hidden a clean wire 2 is otherwise taken for it (every fret
-#: one low). On the even-numbered photos the right reads' nuts had 1.29-14 (odd: 1.41-8.5);
-#: the wires that become the nut candidate when the nut (and wire 1) are dropped from the
-#: wires found had 0.26-1.74 (7 of the 10 such wrong reads are refused).
+#: one low). Chosen just below the even-numbered photos' right reads (1.29-21); on the odd
+#: ones right reads had 1.42-7.2 and one 0.77 (image99, refused). With the nut (or the nut and
+#: wire 1) dropped from the wires found, 13 of 52 such tries read wrong from the geometry
+#: alone, 5 with this check (scripts/bench_neck.py --gap).
 NUT_CONTRAST = 1.25
 
 

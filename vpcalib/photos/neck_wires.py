@@ -16,6 +16,12 @@ across it (the line-finding half of :func:`vpcalib.photos.neck_detect.register_l
    against both neighbours on :data:`RIDGE_SHARE` of the band, at the tilt of the wires
    that shows the most of them), and the nut from the same profile at a wider scale
    (:data:`NUT_RIDGE_OFF`: a nut is a bar several wires wide).
+5. **Wire contrast** (:func:`wire_strength`): the bright bump of each line's profile along
+   the neck; the nut must stand out from the wires (a clean wire taken for a hidden nut
+   would number every fret one low).
+6. **Profile wires** (:func:`profile_wires`): where those wires do not register, the
+   profile along the strings summed across them; its peaks fill the gaps between the
+   wires found (fingers break a wire into pieces too short for LSD and the ridge share).
 
 Positions: ``u`` along the strings (unit vector ``e``), ``w`` across them (``n``), image px.
 """
