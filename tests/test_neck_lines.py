@@ -56,12 +56,12 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 18 of 60 registered (30 %; even-numbered
-    8/30, odd 10/30; the 60 % goal is NOT met; round 5: image90 gained by the profile
-    wires, image99 lost to the nut-contrast check; 14 before the ridge wires at the best
-    tilt, the nut's wide-bar profile and wire 1 allowed hidden), 101 of 101 marks within a
+    marks within a quarter fret spacing. Measured: 19 of 60 registered (32 %; even-numbered
+    8/30, odd 11/30; the 60 % goal is NOT met; round 5: image90 and image15 gained by the
+    profile wires, image99 lost to the nut-contrast check; 14 before the ridge wires at the best
+    tilt, the nut's wide-bar profile and wire 1 allowed hidden), 104 of 104 marks within a
     quarter spacing, no photo wrong by more than a fret, and the strings at the nut right
-    (each marked string within half a spacing, median) on all 18.
+    (each marked string within half a spacing, median) on all 19.
     The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
@@ -87,7 +87,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 18
+    assert len(ok) >= 19
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either

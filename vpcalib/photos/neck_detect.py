@@ -175,7 +175,11 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
     bw = band[1] - band[0]
     u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin_mask(image))
     if RIDGE_SHARE < 1:
-        u, sup, lines = merge_wires((u, sup, lines), ridge_wires(gray, e, nrm, band, tilt), bw)
+        rw = ridge_wires(gray, e, nrm, band, tilt)
+        u, sup, lines = merge_wires((u, sup, lines), rw, bw)
+        if len(rw[0]):          # the ridge wires' tilt (the one showing the most) for the profile
+            d = rw[2][0, 1] - rw[2][0, 0]
+            tilt = float(np.arctan2(d @ e, d @ nrm))
     try:
         wires, U, checks = _number(gray, u, sup, lines, bw, neck, e)
     except InputError as first:
