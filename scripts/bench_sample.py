@@ -16,8 +16,8 @@
 Usage::
 
     .venv/bin/python scripts/bench_sample.py [--chords 12] [--sharing small|default]
-        [--move hmc|mixed] [--warmup 80] [--workers auto] [--steps 4000] [--budget-s 600]
-        [--compare-steps 20]
+        [--move hmc|mixed] [--warmup 80] [--reparam funnel|none] [--workers auto] [--steps 4000]
+        [--budget-s 600] [--compare-steps 20] [--skip-rates]
 
 Compilation is done before any timing. Prints ratios against the baseline.
 """
@@ -48,21 +48,20 @@ def main():
                     help="probability of the Laplace move with --move mixed, and in part 1 (default "
                          "vpcalib's; 0: stretch only)")
     ap.add_argument("--warmup", type=int, default=80, help="warm-up steps with --move hmc (0: none)")
+    ap.add_argument("--reparam", choices=["funnel", "none"], default="funnel",
+                    help="HMC coordinates of part 2 (vpcalib sample --reparam): the funnel's non-centred "
+                         "a⁰ (default) or θ itself (the previous sampler)")
+    ap.add_argument("--skip-rates", action="store_true", help="part 2 only")
     ap.add_argument("--workers", default="auto",
                     help="processes sharing each evaluation in part 1's extra row and in part 2 "
                          "(vpcalib sample --workers; default auto: one per core)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    import emcee
-
     from vpcalib.calibration.config import DEFAULT_CONFIG
     from vpcalib.core.player import default_player
-    from vpcalib.posterior.batched import batched_log_posterior, single_log_posterior
     from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, default_walkers, initial_walkers
     from vpcalib.posterior.synthetic import SMALL_SHARING, synthetic_calibration
-    from vpcalib.sampling.chain import SamplerSettings
-    from vpcalib.sampling.moves import default_moves, laplace_factor
     from vpcalib.sampling.workers import available_cores, resolve_workers
 
     ids = CHORDS_12[:args.chords]
@@ -78,6 +77,17 @@ def main():
           f"{time.perf_counter() - t0:.1f} s (compilation included); {available_cores()} CPU cores")
     p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=args.seed)
     workers = resolve_workers(args.workers if args.workers == "auto" else int(args.workers), W // 2)
+    if not args.skip_rates:
+        rates_part(args, prob, res, p0, W, P, lw, workers)
+    convergence_part(args, res, syn, W, lw, workers)
+
+
+def rates_part(args, prob, res, p0, W, P, lw, workers):
+    import emcee
+
+    from vpcalib.posterior.batched import batched_log_posterior, single_log_posterior
+    from vpcalib.sampling.moves import default_moves, laplace_factor
+
     batched = batched_log_posterior(prob, chunk=W // 2)
     single = single_log_posterior(prob, anchor=batched.anchor)
     shared = batched_log_posterior(prob, chunk=W // 2, anchor=batched.anchor, workers=workers)
@@ -153,11 +163,15 @@ def main():
     r1 = 5 * W / (time.perf_counter() - t)
     print(f"    value and gradient one walker per call {r1:.1f}/s: batching {W} a call is "
           f"{rate['value and gradient'] / r1:.2f}x (goal >= 20x)")
+
+
+def convergence_part(args, res, syn, W, lw, workers):
     # part 2 runs what `vpcalib sample` runs, from a calibration file
     import vpcalib.calibration as cal
     from vpcalib.calibration.document import load_calibration
     from vpcalib.core.io import write_json
     from vpcalib.posterior.run import sample_posterior
+    from vpcalib.sampling.chain import SamplerSettings
     from vpcalib.sampling.warmup import WarmupSettings, windows_for
 
     warmup = WarmupSettings(windows=windows_for(args.warmup)) if args.move == "hmc" else None
@@ -169,12 +183,12 @@ def main():
         rep = sample_posterior(calib, path, SamplerSettings(max_steps=args.steps, seed=args.seed, progress=False,
                                                             max_wall_s=args.budget_s),
                                n_walkers=W, move=args.move, laplace_weight=lw, warmup=warmup,
-                               workers=workers)
+                               workers=workers, reparam=args.reparam)
         total = time.perf_counter() - t
     if args.move == "hmc":
-        print(f"[2] moves: HMC after a warm-up of {rep.extra['warmup_steps']} steps "
-              f"({rep.extra['warmup_s']:.1f} s)" if rep.extra.get("warmup_steps")
-              else "[2] moves: HMC (Laplace-preconditioned, no warm-up)")
+        print((f"[2] moves: HMC after a warm-up of {rep.extra['warmup_steps']} steps "
+               f"({rep.extra['warmup_s']:.1f} s)" if rep.extra.get("warmup_steps")
+               else "[2] moves: HMC (Laplace-preconditioned, no warm-up)") + f", coordinates: {args.reparam}")
     else:
         print(f"[2] moves: Laplace independence {lw:.2f}, stretch {1 - lw:.2f}")
     print(f"    each evaluation shared by {rep.extra['workers']} process(es) (--workers)")

@@ -9,7 +9,15 @@ Given a calibration.json and a chain sampled from it (``vpcalib sample``), print
    with the share of chords the fast log-posterior had to re-solve;
 3. the acceptance of Laplace-move-only chains (``--steps`` steps from the
    chain's last state) for several proposals: the default, scale 1.3 / ν 5,
-   Gaussian scale 1.0, and one centred on the chain's own mean and covariance.
+   Gaussian scale 1.0, and one centred on the chain's own mean and covariance
+   (skipped with ``--steps 0``);
+4. the slow directions (no evaluations, from the chain alone): per slowest
+   parameter its τ, chain sd against the Laplace sd and the HMC metric's sd
+   (the warm-up's, stored in the chain file), skewness and 1-99 % range; the
+   eigenvalues of the chain's covariance in the metric's whitened
+   coordinates (1 everywhere for a perfect linear metric) and the τ of those
+   eigen-directions; and a funnel check: the spread of the other parameters
+   (metric-whitened) in quartiles of the slowest one.
 
     .venv/bin/python scripts/diagnose_posterior.py demo_out/calibration.json demo_out/posterior.h5 [--steps 80]
 """
@@ -28,6 +36,7 @@ def main():
     ap.add_argument("chain")
     ap.add_argument("--steps", type=int, default=80)
     ap.add_argument("--proposals", type=int, default=280)
+    ap.add_argument("--only-slow", action="store_true", help="part 4 only (no density evaluations)")
     args = ap.parse_args()
 
     from vpcalib.calibration.document import calibration_problem, load_calibration
@@ -37,6 +46,9 @@ def main():
     from vpcalib.sampling.moves import LaplaceMove, laplace_factor
 
     calib = load_calibration(args.calibration)
+    slow_directions(calib, args.chain)
+    if args.only_slow:
+        return
     det = np.array([d["status"] == "determined" for d in read_json(args.calibration, "calibration")
                     ["determinability"]])
     chain, _ = read_chain(args.chain)
@@ -69,7 +81,7 @@ def main():
     print(f"[2] sd of log(p/q): joint Laplace {np.std(lw[np.isfinite(lw)]):.2f} (fallbacks {100 * fb_all:.1f} %); "
           f"determined block, weak at θ̂ {np.std(lw_d[np.isfinite(lw_d)]):.2f} (fallbacks {100 * fb_det:.1f} %)")
 
-    variants = [("default (1 + 0.5/√P, ν 10)", mu, cov, None, 10.0), ("scale 1.3, ν 5", mu, cov, 1.3, 5.0),
+    variants = [] if args.steps == 0 else [("default (1 + 0.5/√P, ν 10)", mu, cov, None, 10.0), ("scale 1.3, ν 5", mu, cov, 1.3, 5.0),
                 ("Gaussian, scale 1.0", mu, cov, 1.0, np.inf),
                 ("pilot: chain mean and covariance", x.mean(0), np.cov(x.T), None, 10.0)]
     for name, m, c, s, nu in variants:
@@ -79,6 +91,55 @@ def main():
                             SamplerSettings(max_steps=args.steps, check_every=10 ** 6, progress=False),
                             names=calib.names, moves=[(move, 1.0)])
         print(f"[3] Laplace move only, {name}: acceptance {rep.acceptance:.3f} over {args.steps} steps")
+
+
+def slow_directions(calib, chain_path, burn: float = 0.2, n_show: int = 5) -> None:
+    """Part 4: why the slowest parameters are slow (chain statistics only)."""
+    from vpcalib.sampling.chain import autocorr_time, read_chain, read_metadata
+    from vpcalib.sampling.reparam import Funnel
+
+    chain, lp = read_chain(chain_path)
+    N, W, P = chain.shape
+    names = list(calib.names)
+    wu = read_metadata(chain_path).get("warmup") or {}
+    ad = wu.get("adaptation")
+    M = np.asarray(ad["chol"], float) if ad else np.linalg.cholesky(calib.cov)
+    centre = np.asarray(ad["centre"], float) if ad else np.asarray(calib.theta_hat, float)
+    tau = autocorr_time(chain)
+    order = np.argsort(-tau)
+    x = chain[int(burn * N):].reshape(-1, P)
+    sd, lap_sd, met_sd = x.std(0), np.sqrt(np.diag(calib.cov)), np.sqrt(np.sum(M * M, axis=1))
+    fun = Funnel.from_json(wu["reparam"]) if wu.get("reparam") else None
+    print(f"[4] {N} steps x {W} walkers; median τ {np.median(tau):.1f}; metric: "
+          f"{'the warm-up' if ad else 'Laplace'}'s" + (f", in funnel coordinates ({fun.dep.size} a⁰ non-centred; "
+                                                       "metric sd below are of those coordinates)" if fun else ""))
+    if fun is not None:         # the metric is the HMC coordinates' (θ for the others)
+        chain = fun.from_theta(chain.reshape(-1, P)).reshape(N, W, P)
+        x = fun.from_theta(x)
+    for i in order[:n_show]:
+        xi = x[:, i]
+        skew = float(np.mean((xi - xi.mean()) ** 3) / xi.std() ** 3)
+        print(f"    {names[i]:26s} τ {tau[i]:5.1f}  sd {sd[i]:.3f} (Laplace {lap_sd[i]:.3f}, metric {met_sd[i]:.3f}) "
+              f"skew {skew:+.2f}  1-99 % {np.quantile(xi, .01):.2f}..{np.quantile(xi, .99):.2f} (θ̂ "
+              f"{calib.theta_hat[i]:.2f})")
+    z = np.linalg.solve(M, (x - centre).T).T
+    ev, V = np.linalg.eigh(np.cov(z.T))
+    proj = np.linalg.solve(M, (chain.reshape(-1, P) - centre).T).T.reshape(N, W, P) @ V
+    tp = autocorr_time(proj)
+    for k in (-1, -2):
+        d = M @ V[:, k]
+        load = ", ".join(f"{names[i]} {d[i] / lap_sd[i]:+.1f}" for i in np.argsort(-np.abs(d / lap_sd))[:3])
+        print(f"    covariance in metric-whitened coordinates: eigenvalue {ev[k]:.1f} (τ {tp[k]:.1f}), "
+              f"along {load} (Laplace sd)")
+    print(f"    eigenvalues: smallest {ev[0]:.2f}, median {np.median(ev):.2f}; a perfect linear metric gives 1")
+    j = order[0]
+    qs = np.quantile(x[:, j], [0, .25, .5, .75, 1])
+    lpx = lp[int(burn * N):].reshape(-1)
+    for a, b in zip(qs[:-1], qs[1:]):
+        m = (x[:, j] >= a) & (x[:, j] <= b)
+        s_o = np.delete(z[m].std(0), j)
+        print(f"    {names[j]} in {a:6.2f}..{b:6.2f}: other parameters' sd (metric-whitened) mean {s_o.mean():.2f}, "
+              f"max {s_o.max():.2f}; mean log p {lpx[m].mean():.1f}")
 
 
 if __name__ == "__main__":

@@ -40,6 +40,11 @@ def add_parser(sub):
                    help="with --move hmc: warm-up steps before the chain (default 80; 0: none), in three "
                         "windows that move the metric and step size to the posterior; not stored "
                         "as draws. A resumed run keeps its stored warm-up")
+    p.add_argument("--reparam", choices=["funnel", "none"], default="funnel",
+                   help="with --move hmc: the coordinates HMC runs in; funnel (default): each a⁰ that a "
+                        "fitted γ group pulls is sampled relative to its spread given that log γ "
+                        "(non-centred, with its Jacobian: the same posterior); none: θ itself. A "
+                        "resumed run keeps its stored choice")
     p.add_argument("--workers", default="auto",
                    help="processes that share each log-posterior evaluation, one per core: 'auto' "
                         "(default: the cores this process may use, at most 4) or a number; 1: none. "
@@ -95,7 +100,7 @@ def run(args) -> int:
                                tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
     rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
                            init_scale=args.init_scale, move=args.move, laplace_weight=lw,
-                           warmup=warmup, workers=workers)
+                           warmup=warmup, workers=workers, reparam=args.reparam)
     if rep.extra.get("warmup_steps"):
         print(f"warm-up: {rep.extra['warmup_steps']} steps in {rep.extra['warmup_s']:.1f} s (not stored as draws)")
     if rep.extra.get("workers", 1) > 1:

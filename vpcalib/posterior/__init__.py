@@ -31,6 +31,7 @@ _EXPORTS = {
     "default_walkers": "run",
     "initial_walkers": "run",
     "sample_posterior": "run",
+    "funnel_of": "run",
     "PosteriorDraws": "summary",
     "format_summary": "summary",
     "load_draws": "summary",

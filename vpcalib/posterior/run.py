@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vpcalib.calibration.config import make_config
 from vpcalib.calibration.document import CalibrationFile, calibration_problem
+from vpcalib.calibration.problem import prior_of
 from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.batched import batched_log_posterior
@@ -37,6 +39,7 @@ from vpcalib.sampling.chain import (
     write_metadata,
 )
 from vpcalib.sampling.moves import HMCMove, default_moves, laplace_factor
+from vpcalib.sampling.reparam import Funnel, funnel_at
 from vpcalib.sampling.warmup import Adaptation, WarmupSettings, n_leapfrog_for, warm_up
 from vpcalib.sampling.workers import resolve_workers
 
@@ -89,6 +92,55 @@ def default_walkers(n_params: int, laplace_weight: float = 0.0, move: str = "mix
     return w + (w % 2)
 
 
+#: HMC coordinates (``reparam``): "funnel" (:func:`funnel_of`: each a⁰ that a
+#: fitted γ group pulls, non-centred by that group's log γ) or "none" (θ).
+REPARAMS = ("funnel", "none")
+
+
+def funnel_of(calib: CalibrationFile) -> Funnel | None:
+    """Non-centred coordinates (:class:`vpcalib.sampling.reparam.Funnel`) for the
+    calibration's funnels: a relaxed angle a⁰ is pinned by the photos only as
+    strongly as its γ weight pulls the joint towards it, so each a⁰ entry
+    whose γ group is fitted is sampled relative to its conditional spread
+    given that log γ (the benchmark's log γ[j2] sets a⁰[thumb.mcp_flex]'s sd
+    from 0.026 to 0.24, scripts/diagnose_posterior.py). The model is fitted to
+    the Laplace approximation at θ̂; None where it is unusable (covariance
+    not positive definite) or no a⁰ is pulled by a fitted γ."""
+    lay = calib.layout
+    kinds, fields = lay.kinds, lay.fields
+    sel = np.asarray(lay.s["gamma"])
+    dep, scale = [], []
+    for k, kind in enumerate(kinds):
+        if kind != "a0":
+            continue
+        g = np.flatnonzero(sel[lay.rows_of(k)[0]])
+        if g.size == 1 and fields[int(g[0])] == "gamma":
+            dep.append(k)
+            scale.append(int(g[0]))
+    if not dep:
+        return None
+    try:
+        cov = np.asarray(calib.cov, float)
+        np.linalg.cholesky(0.5 * (cov + cov.T))
+        precision = np.linalg.inv(cov)
+    except np.linalg.LinAlgError:
+        return None
+    mean, sd, _, _ = prior_of(lay, make_config(calib.doc["config"]))
+    dep, scale = np.array(dep), np.array(scale)
+    f = funnel_at(calib.theta_hat, precision, dep, scale, mean[dep], sd[dep])
+    return f if f.dep.size else None
+
+
+def _laplace_in(reparam: Funnel | None, centre, chol):
+    """The Laplace factor (P, P) in the coordinates of ``reparam`` at θ-centre ``centre``:
+    the θ covariance mapped through the inverse Jacobian there."""
+    if reparam is None:
+        return chol
+    v = reparam.from_theta(centre[None])[0]
+    Lv = np.linalg.solve(reparam.jacobian(v), chol)
+    return np.linalg.cholesky(Lv @ Lv.T)
+
+
 # ----------------------------------------------------------------- sampling
 
 def check_same_calibration(meta: dict, calib: CalibrationFile, chain_path) -> None:
@@ -105,7 +157,7 @@ def check_same_calibration(meta: dict, calib: CalibrationFile, chain_path) -> No
 def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, n_walkers: int | None = None,
                      resume: bool = False, init_scale: float = 1.0, on_step=None, move: str = "hmc",
                      laplace_weight: float = DEFAULT_LAPLACE_WEIGHT, warmup=None,
-                     on_warmup_step=None, workers: int | str = 1) -> ChainReport:
+                     on_warmup_step=None, workers: int | str = 1, reparam: str = "funnel") -> ChainReport:
     """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5).
 
     Moves (``move``): ``"hmc"``, :class:`vpcalib.sampling.moves.HMCMove`, after a
@@ -122,7 +174,10 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
     warm-up's. ``workers`` processes share each evaluation
     (:mod:`vpcalib.sampling.workers`; ``"auto"``: one per core); the chain depends on
     it only through rounding (~1e-12 in log p), so resume with the same value
-    for a bit-identical continuation.
+    for a bit-identical continuation. ``reparam`` (:data:`REPARAMS`, HMC
+    only): the coordinates the HMC trajectories run in, "funnel" (default,
+    :func:`funnel_of`) or "none"; the same posterior either way, stored in
+    the chain file for a resume (a chain from before has none).
     """
 
     if move not in MOVES:
@@ -152,19 +207,27 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
             "move": move, "laplace_weight": laplace_weight}
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)
-    ad = wset = None
+    ad = wset = fun = None
+    if reparam not in REPARAMS:
+        raise InputError(f"unknown reparametrisation {reparam!r}", field="--reparam",
+                         fix=f"use one of {', '.join(REPARAMS)}")
     if move == "hmc":
         stored = meta_in.get("warmup")
-        if stored is not None:              # a resumed run keeps its own warm-up
+        if stored is not None:              # a resumed run keeps its own warm-up and coordinates
             wset = WarmupSettings.from_json(stored["settings"])
             ad = Adaptation.from_json(stored["adaptation"])
+            fun = Funnel.from_json(stored["reparam"]) if stored.get("reparam") else None
         else:
             wset = WarmupSettings() if warmup is None else warmup
             if n_stored:                    # a chain from before warm-ups: the Laplace move it used
                 wset = WarmupSettings(windows=())
+            fun = funnel_of(calib) if reparam == "funnel" and not n_stored else None
             step0 = 0.4
-            ad = Adaptation(centre=np.asarray(calib.theta_hat, float), chol=chol, step_size=step0,
+            centre = np.asarray(calib.theta_hat, float)
+            ad = Adaptation(centre=centre if fun is None else fun.from_theta(centre[None])[0],
+                            chol=_laplace_in(fun, centre, chol), step_size=step0,
                             n_leapfrog=n_leapfrog_for(step0, wset.trajectory), coords=p0)
+        meta["reparam"] = None if fun is None else "funnel"
         p0 = ad.coords
     # HMC: one log-posterior, anchored at θ̂, for the warm-up and the chain:
     # the corrector from an anchor elsewhere can certify another local minimum
@@ -189,12 +252,15 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
                 if not has_file:
                     _empty_chain_file(out, W, P)
                     has_file = True
-                ad, stopped = _warm_up_stage(log_prob, ad, wset, chol, calib, out, meta, settings, on_warmup_step)
+                ad, stopped = _warm_up_stage(log_prob, ad, wset, chol, calib, out, meta, settings, on_warmup_step,
+                                             fun)
                 if stopped is not None:
                     return stopped
             report_extra.update(warmup_steps=ad.n_steps, warmup_s=ad.wall_s)
-            meta["warmup"] = {"settings": wset.to_json(), "adaptation": ad.to_json(), "complete": True}
-            moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog), 1.0)]
+            meta["warmup"] = {"settings": wset.to_json(), "adaptation": ad.to_json(), "complete": True,
+                              "reparam": None if fun is None else fun.to_json()}
+            moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog,
+                              reparam=fun), 1.0)]
             p0 = ad.coords
         else:
             noted()
@@ -207,7 +273,7 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
 
 
 def _warm_up_stage(log_prob, ad, wset, chol, calib: CalibrationFile, out, meta: dict, settings: SamplerSettings,
-                   on_step):
+                   on_step, fun: Funnel | None = None):
     """Run the rest of the HMC warm-up, checkpointing each window into the
     chain file's metadata. Returns (adaptation, None), or (adaptation, the
     report of a run interrupted during the warm-up)."""
@@ -215,13 +281,18 @@ def _warm_up_stage(log_prob, ad, wset, chol, calib: CalibrationFile, out, meta: 
     def checkpoint(a):
         write_metadata(out, {**meta, "names": list(calib.names), "warmup": {
             "settings": wset.to_json(), "adaptation": a.to_json(),
-            "complete": len(a.windows) == len(wset.windows)}})
+            "complete": len(a.windows) == len(wset.windows),
+            "reparam": None if fun is None else fun.to_json()}})
 
+    lower, upper = np.array(calib.lower, float), np.array(calib.upper, float)
+    if fun is not None:             # the non-centred coordinates are unbounded
+        lower[fun.dep], upper[fun.dep] = -np.inf, np.inf
     checkpoint(ad)
     with _deferred_interrupts() as flag:
-        ad, done = warm_up(log_prob, ad, chol, wset, calib.lower, calib.upper, seed=settings.seed,
+        ad, done = warm_up(log_prob, ad, _laplace_in(fun, np.asarray(calib.theta_hat, float), chol), wset,
+                           lower, upper, seed=settings.seed,
                            on_window=checkpoint, on_step=on_step, stop=lambda: flag["sig"] is not None,
-                           progress=settings.progress)
+                           progress=settings.progress, reparam=fun)
     if done:
         return ad, None
     P = len(calib.names)

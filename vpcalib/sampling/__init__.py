@@ -3,6 +3,7 @@
 * ``chain``    a resumable emcee run with an HDF5 chain, convergence checks
 * ``moves``    Laplace-proposal and HMC moves
 * ``warmup``   HMC warm-up of the metric and step size
+* ``reparam``  non-centred coordinates for funnels (HMC)
 * ``workers``  helper processes that evaluate parts of a batch
 """
 from vpcalib.core._lazy import attach as _attach
@@ -26,6 +27,8 @@ _EXPORTS = {
     "LaplaceMove": "moves",
     "default_moves": "moves",
     "laplace_factor": "moves",
+    "Funnel": "reparam",
+    "funnel_at": "reparam",
     "Adaptation": "warmup",
     "WarmupSettings": "warmup",
     "metric_from_draws": "warmup",

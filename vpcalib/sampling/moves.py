@@ -118,10 +118,17 @@ class HMCMove(Move):
     step_size : float    leapfrog step in whitened units, jittered ±20 % per
                          iteration so no trajectory length is exactly periodic
     n_steps : int        leapfrog steps per iteration (gradient evaluations)
+    reparam : :class:`vpcalib.sampling.reparam.Funnel`, optional
+        Nonlinear coordinates v = reparam.from_theta(θ) the trajectories run
+        in (``mean`` and ``chol`` are then v's): the leapfrog integrates
+        log p(θ(v)) + log |det ∂θ/∂v|, so the chain still targets p(θ); the
+        walkers' positions and log-probabilities stay θ's.
     """
 
-    def __init__(self, value_and_grad, mean, chol, step_size: float = 0.4, n_steps: int = 4):
+    def __init__(self, value_and_grad, mean, chol, step_size: float = 0.4, n_steps: int = 4,
+                 reparam=None):
         self.value_and_grad = value_and_grad
+        self.reparam = reparam
         self.mean = np.asarray(mean, float)
         self.chol = np.asarray(chol, float)
         if self.chol.shape != (self.mean.size, self.mean.size):
@@ -134,25 +141,41 @@ class HMCMove(Move):
         self.last_accept_prob = None    # (W,) min(1, exp(-ΔH)) of the last step (for step-size tuning)
 
     def _eval(self, u):
-        return self._eval_at(self.mean + u @ self.chol.T)
+        """(log p(θ) (W,), log p̃(v) (W,), Lᵀ ∇_v log p̃ (W, P), θ (W, P)) at whitened ``u``."""
+        v = self.mean + u @ self.chol.T
+        if self.reparam is None:
+            return self._eval_at(v, v)
+        theta, logdet = self.reparam.to_theta(v)
+        return self._eval_at(theta, v, logdet)
 
-    def _eval_at(self, theta):
+    def _eval_at(self, theta, v, logdet=None):
         self.n_evals += theta.shape[0]
         lp, g = self.value_and_grad(theta)
-        return np.asarray(lp, float), np.asarray(g, float) @ self.chol      # Lᵀ ∇θ, row-wise
+        lp, g = np.asarray(lp, float), np.asarray(g, float)
+        if self.reparam is None:
+            return lp, lp, g @ self.chol, theta      # Lᵀ ∇θ, row-wise
+        with np.errstate(invalid="ignore", over="ignore"):
+            return lp, lp + logdet, self.reparam.pull_grad(v, g) @ self.chol, theta
+
+    def _to_v(self, theta):
+        if self.reparam is None:
+            return theta, np.zeros(theta.shape[0])
+        v = self.reparam.from_theta(theta)
+        return v, self.reparam.to_theta(v)[1]
 
     def propose(self, model, state):
         coords = np.asarray(state.coords, float)
         W, P = coords.shape
-        u0 = np.linalg.solve(self.chol, (coords - self.mean).T).T
-        lp0 = np.asarray(state.log_prob, float)
+        v0, logdet0 = self._to_v(coords)
+        u0 = np.linalg.solve(self.chol, (v0 - self.mean).T).T
+        lp0 = np.asarray(state.log_prob, float) + logdet0
         c = self._cache
         if c is not None and c[0].shape == coords.shape and np.array_equal(c[0], coords):
             g0 = c[1]
         else:   # first step, or after a resume: the gradient is a pure function of θ,
             # taken at the stored θ itself (as the cache's was), not at
             # mean + u0 Lᵀ, which differs from it by rounding
-            g0 = self._eval_at(coords)[1]
+            g0 = self._eval_at(coords, v0, logdet0)[2]
         g = g0
         rnd = model.random
         p = rnd.randn(W, P)
@@ -163,14 +186,14 @@ class HMCMove(Move):
             p = p + 0.5 * eps * g
             for i in range(self.n_steps):
                 u = u + eps * p
-                lp, g = self._eval(u)
+                lp_theta, lp, g, theta = self._eval(u)
                 p = p + (eps if i < self.n_steps - 1 else 0.5 * eps) * g
             h1 = -lp + 0.5 * np.sum(p * p, axis=1)
             dh = h0 - h1
         # nan (a diverged trajectory) rejects; +inf (a start outside the support) accepts
         accepted = np.isfinite(lp) & (np.log(rnd.rand(W)) < np.where(np.isnan(dh), -np.inf, dh))
         self.last_accept_prob = np.where(np.isfinite(lp) & ~np.isnan(dh), np.exp(np.minimum(dh, 0.0)), 0.0)
-        new = State(self.mean + u @ self.chol.T, log_prob=lp, blobs=None)
+        new = State(theta, log_prob=lp_theta, blobs=None)
         state = self.update(state, new, accepted)
         self._cache = (np.array(state.coords, copy=True), np.where(accepted[:, None], g, g0))
         return state, accepted

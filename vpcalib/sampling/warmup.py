@@ -179,7 +179,8 @@ def metric_from_draws(draws: np.ndarray, laplace_chol: np.ndarray, lower, upper,
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     if x.ndim != 2 or x.shape[1] != L.shape[0] or x.shape[0] < 2:
         raise ValueError(f"draws must be (M >= 2, {L.shape[0]}), got {x.shape}")
-    margin = 1e-3 * (upper - lower)
+    width = upper - lower
+    margin = np.where(np.isfinite(width), 1e-3 * width, 0.0)     # ±inf: an unbounded coordinate
     centre = np.clip(x.mean(axis=0), lower + margin, upper - margin)
     cov = np.cov(x.T).reshape(L.shape)
     lap_sd = np.sqrt(np.sum(L * L, axis=1))
@@ -196,7 +197,7 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
             settings: WarmupSettings, lower, upper, *, seed: int = 0,
             on_window: Callable[[Adaptation], None] | None = None,
             on_step: Callable[[int], None] | None = None, stop: Callable[[], bool] | None = None,
-            progress: bool = True, stream=None) -> tuple[Adaptation, bool]:
+            progress: bool = True, stream=None, reparam=None) -> tuple[Adaptation, bool]:
     """Run the warm-up windows not yet in ``start.windows``.
 
     Parameters
@@ -221,6 +222,10 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
     stop : callable, optional
         Polled after every step; True ends the warm-up early (interrupted),
         at the last completed window.
+    reparam : :class:`vpcalib.sampling.reparam.Funnel`, optional
+        Coordinates the HMC move runs in (:class:`HMCMove`); the centre,
+        metric, ``laplace_chol`` and ``lower``/``upper`` are then in those
+        coordinates (±inf where unbounded), the walkers' ``coords`` in θ.
 
     Returns
     -------
@@ -237,7 +242,8 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
     for k in range(len(ad.windows), len(settings.windows)):
         n = int(settings.windows[k])
         t0 = time.perf_counter()
-        move = HMCMove(log_posterior.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog)
+        move = HMCMove(log_posterior.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog,
+                       reparam=reparam)
         W, P = ad.coords.shape
         sampler = emcee.EnsembleSampler(W, P, log_posterior, vectorize=True, moves=[(move, 1.0)])
         state = emcee.State(ad.coords, random_state=np.random.RandomState(seed + 1000 * (k + 1)).get_state())
@@ -251,7 +257,7 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
             move.step_size = math.exp(log_eps)
             move.n_steps = n_leapfrog_for(move.step_size, settings.trajectory)
             if i >= n // 2:
-                keep.append(np.array(st.coords))
+                keep.append(np.array(st.coords) if reparam is None else reparam.from_theta(st.coords))
                 logs.append(log_eps)
             if on_step is not None:
                 on_step(base + i + 1)
