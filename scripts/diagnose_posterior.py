@@ -128,9 +128,9 @@ def slow_directions(calib, chain_path, burn: float = 0.2, n_show: int = 5) -> No
     tp = autocorr_time(proj)
     for k in (-1, -2):
         d = M @ V[:, k]
-        load = ", ".join(f"{names[i]} {d[i] / lap_sd[i]:+.1f}" for i in np.argsort(-np.abs(d / lap_sd))[:3])
+        load = ", ".join(f"{names[i]} {d[i] / met_sd[i]:+.2f}" for i in np.argsort(-np.abs(d / met_sd))[:3])
         print(f"    covariance in metric-whitened coordinates: eigenvalue {ev[k]:.1f} (τ {tp[k]:.1f}), "
-              f"along {load} (Laplace sd)")
+              f"along {load} (in the metric's sd)")
     print(f"    eigenvalues: smallest {ev[0]:.2f}, median {np.median(ev):.2f}; a perfect linear metric gives 1")
     j = order[0]
     qs = np.quantile(x[:, j], [0, .25, .5, .75, 1])

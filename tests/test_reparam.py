@@ -106,3 +106,25 @@ def test_hmc_in_funnel_coordinates_samples_a_funnel_exactly():
     assert abs(x[:, 0].var() - 2.25) < 4 * 2.25 * np.sqrt(2 / n_eff[0]), (x[:, 0].var(), tau)
     assert np.all(np.abs(x[:, 1:].var(0) - var_y) < 4 * var_y * np.sqrt(10 / n_eff[1:])), (x.var(0), var_y)
     assert 0.5 < acc / N <= 1.0
+
+
+def test_hmc_in_funnel_coordinates_resumes_identically():
+    # a fresh move (as after a resume) recomputes the gradient at the stored θ: the same chain
+    from vpcalib.sampling.moves import HMCMove
+
+    f = Funnel(dep=[1], scale=[0], prior_mean=[0.0], prior_sd=[0.5], data_value=[0.1], x_ref=[0.3])
+
+    def value_and_grad(t):
+        return -0.5 * np.sum(t ** 2, 1), -t
+
+    def run(steps, state):
+        s = emcee.EnsembleSampler(4, 3, lambda t: value_and_grad(t)[0], vectorize=True,
+                                  moves=[(HMCMove(value_and_grad, np.zeros(3), np.eye(3), reparam=f), 1.0)])
+        return s.run_mcmc(state, steps, progress=False)
+
+    p0 = np.random.default_rng(0).normal(size=(4, 3))
+    rs = np.random.RandomState(3).get_state()
+    full = run(20, emcee.State(p0, random_state=rs))
+    rest = run(10, run(10, emcee.State(p0, random_state=rs)))
+    np.testing.assert_array_equal(full.coords, rest.coords)
+    np.testing.assert_allclose(full.log_prob, value_and_grad(full.coords)[0])

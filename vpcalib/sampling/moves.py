@@ -141,41 +141,46 @@ class HMCMove(Move):
         self.last_accept_prob = None    # (W,) min(1, exp(-ΔH)) of the last step (for step-size tuning)
 
     def _eval(self, u):
-        """(log p(θ) (W,), log p̃(v) (W,), Lᵀ ∇_v log p̃ (W, P), θ (W, P)) at whitened ``u``."""
+        """(log p(θ) (W,), log p̃(v) (W,), Lᵀ ∇_v log p̃ (W, P), ∇θ log p (W, P), θ (W, P)) at whitened ``u``."""
         v = self.mean + u @ self.chol.T
         if self.reparam is None:
-            return self._eval_at(v, v)
+            lp, g = self._value_and_grad(v)
+            return lp, lp, g @ self.chol, g, v      # Lᵀ ∇θ, row-wise
         theta, logdet = self.reparam.to_theta(v)
-        return self._eval_at(theta, v, logdet)
+        lp, g = self._value_and_grad(theta)
+        return lp, lp + logdet, self._pulled(v, g), g, theta
 
-    def _eval_at(self, theta, v, logdet=None):
+    def _value_and_grad(self, theta):
         self.n_evals += theta.shape[0]
         lp, g = self.value_and_grad(theta)
-        lp, g = np.asarray(lp, float), np.asarray(g, float)
-        if self.reparam is None:
-            return lp, lp, g @ self.chol, theta      # Lᵀ ∇θ, row-wise
-        with np.errstate(invalid="ignore", over="ignore"):
-            return lp, lp + logdet, self.reparam.pull_grad(v, g) @ self.chol, theta
+        return np.asarray(lp, float), np.asarray(g, float)
 
-    def _to_v(self, theta):
+    def _pulled(self, v, g_theta):
+        """Lᵀ ∇_v log p̃ from ∇θ log p (W, P)."""
         if self.reparam is None:
-            return theta, np.zeros(theta.shape[0])
-        v = self.reparam.from_theta(theta)
-        return v, self.reparam.to_theta(v)[1]
+            return g_theta @ self.chol
+        with np.errstate(invalid="ignore", over="ignore"):
+            return self.reparam.pull_grad(v, g_theta) @ self.chol
 
     def propose(self, model, state):
         coords = np.asarray(state.coords, float)
         W, P = coords.shape
-        v0, logdet0 = self._to_v(coords)
+        if self.reparam is None:
+            v0, logdet0 = coords, 0.0
+        else:
+            v0 = self.reparam.from_theta(coords)
+            logdet0 = self.reparam.to_theta(v0)[1]
         u0 = np.linalg.solve(self.chol, (v0 - self.mean).T).T
         lp0 = np.asarray(state.log_prob, float) + logdet0
         c = self._cache
         if c is not None and c[0].shape == coords.shape and np.array_equal(c[0], coords):
-            g0 = c[1]
+            gt0 = c[1]
         else:   # first step, or after a resume: the gradient is a pure function of θ,
             # taken at the stored θ itself (as the cache's was), not at
             # mean + u0 Lᵀ, which differs from it by rounding
-            g0 = self._eval_at(coords, v0, logdet0)[2]
+            gt0 = self._value_and_grad(coords)[1]
+        # the cache holds ∇θ; pulled back at v0 (a function of the stored θ) either way
+        g0 = self._pulled(v0, gt0)
         g = g0
         rnd = model.random
         p = rnd.randn(W, P)
@@ -186,7 +191,7 @@ class HMCMove(Move):
             p = p + 0.5 * eps * g
             for i in range(self.n_steps):
                 u = u + eps * p
-                lp_theta, lp, g, theta = self._eval(u)
+                lp_theta, lp, g, gt, theta = self._eval(u)
                 p = p + (eps if i < self.n_steps - 1 else 0.5 * eps) * g
             h1 = -lp + 0.5 * np.sum(p * p, axis=1)
             dh = h0 - h1
@@ -195,7 +200,7 @@ class HMCMove(Move):
         self.last_accept_prob = np.where(np.isfinite(lp) & ~np.isnan(dh), np.exp(np.minimum(dh, 0.0)), 0.0)
         new = State(theta, log_prob=lp_theta, blobs=None)
         state = self.update(state, new, accepted)
-        self._cache = (np.array(state.coords, copy=True), np.where(accepted[:, None], g, g0))
+        self._cache = (np.array(state.coords, copy=True), np.where(accepted[:, None], gt, gt0))
         return state, accepted
 
 
