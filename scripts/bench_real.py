@@ -180,6 +180,7 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     import functools
 
     from vpcalib.measure import folder as measure_folder_module
+    from vpcalib.measure.folder import _reregister_necks
     from vpcalib.measure.intrinsics import choose_cameras
 
     measure_folder_module.choose_cameras = functools.partial(choose_cameras, full_grid=True)
@@ -190,10 +191,26 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
         wall_full = time.perf_counter() - t0
     finally:
         measure_folder_module.choose_cameras = choose_cameras
+    # the former re-registration of the necks in the chosen camera (every photo read again and
+    # searched for ArUco strips, also where its neck came from marked points), for the before/after
+    measure_folder_module._reregister_necks = _former_reregister_necks
+    try:
+        t0 = time.perf_counter()
+        doc_reread = measure_folder(root, None, mopts)
+        wall_reread = time.perf_counter() - t0
+    finally:
+        measure_folder_module._reregister_necks = _reregister_necks
     # again, after start-up (compiled, models loaded): where the time of a photo goes
     t0 = time.perf_counter()
     doc = measure_folder(root, None, mopts)
     wall = time.perf_counter() - t0
+    tr = doc_reread["timing"]
+    same_fit = sum(a.get("landmarks_px") == b.get("landmarks_px") for a, b in zip(doc["photos"], doc_reread["photos"]))
+    print(f"  necks re-registered in the chosen camera, focal-length choice (grid + re-registration) ms a photo: "
+          f"{1e3 * tr['intrinsics_s'] / n:.0f} before (every photo read again, searched for markers; total "
+          f"{1e3 * wall_reread / n:.0f} ms a photo), {1e3 * doc['timing']['intrinsics_s'] / n:.0f} now (marked necks "
+          f"registered again from their points; total {1e3 * wall / n:.0f}); the same fitted landmarks for "
+          f"{same_fit} of {n} photos")
     diag = [ph["diagnostics"] for ph in doc["photos"] if "diagnostics" in ph]
     tm = doc["timing"]
     print(f"  vpcalib measure, second run (after start-up), ms a photo over {n} photos: total "
@@ -212,6 +229,24 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     doc0 = measure_folder(root, None, replace(mopts, tta_passes=0))
     _fitted_tips(doc0, paths, f"--tta-passes 0 (the first pass alone), --sigma-px {sigma_px:g}")
     _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), --sigma-px {sigma_px:g}")
+
+
+def _former_reregister_necks(ph, camera, layout, neck, given: dict, marked: dict) -> None:
+    """``vpcalib.measure.folder._reregister_necks`` before it skipped the photo for marked necks:
+    every view's photo read again and searched for markers (for the before/after timing)."""
+    import cv2
+
+    from vpcalib.measure.folder import _neck_for
+
+    for v in ph.views:
+        if v.neck is None:
+            continue
+        img = cv2.imread(str(v.path), cv2.IMREAD_COLOR)
+        res = _neck_for(v.path, img, camera, layout, neck, given, marked) if img is not None else None
+        if res is not None and res.ok:
+            v.neck = res
+        else:
+            ph.warnings.append(f"neck of {v.path.name} not found again in the fitted camera")
 
 
 def _fitted_tips(doc: dict, paths: list, label: str) -> None:

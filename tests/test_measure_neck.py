@@ -45,6 +45,18 @@ def test_measure_falls_back_to_marked_points(tmp_path):
             assert (sf.string_index, sf.fret) == (s, fret)
 
 
+
+def test_marked_points_registered_again_without_the_photo(tmp_path):
+    # measure registers a marked neck again in the focal length it chose without reading the
+    # photo or searching it for markers (they were not found before): the same pose as with it
+    cam, neck, pose, img = _scene(tmp_path)
+    layout = NeckMarkerLayout.default(neck)
+    with_img = _neck_for(tmp_path / "shot.png", img, cam, layout, neck, {})
+    without = _neck_for(tmp_path / "shot.png", None, cam, layout, neck, {}, markers=False)
+    assert without.ok and without.method == "points", without.message
+    np.testing.assert_allclose(without.pose.tvec_mm, with_img.pose.tvec_mm, atol=1e-9)
+    np.testing.assert_allclose(without.pose.R, with_img.pose.R, atol=1e-12)
+
 def test_measure_reads_neck_json(tmp_path):
     cam, neck, pose, img = _scene(tmp_path)
     doc = {"format": "vpcalib.neck_points", "version": 1,

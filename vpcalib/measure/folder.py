@@ -585,8 +585,13 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
     for v in ph.views:
         if v.neck is None:
             continue
-        img = cv2.imread(str(v.path), cv2.IMREAD_COLOR)
-        res = _neck_for(v.path, img, camera, layout, neck, given, marked) if img is not None else None
+        if v.neck.method == "points":
+            # marked points (the markers were not found: they do not depend on the camera):
+            # registered again without reading the photo (~50 ms a photo: reading, ArUco search)
+            res = _neck_for(v.path, None, camera, layout, neck, given, marked, markers=False)
+        else:
+            img = cv2.imread(str(v.path), cv2.IMREAD_COLOR)
+            res = _neck_for(v.path, img, camera, layout, neck, given, marked) if img is not None else None
         if res is not None and res.ok:
             v.neck = res
         else:
@@ -659,13 +664,16 @@ def _neck_input(ph: _Photo, lms: list, neck):
                       np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
 
 
-def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None):
+def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None,
+              markers: bool = True):
     """The photo's neck pose: a neck.json entry, else its ArUco strips, else its marked
     points (``neck_points.json``, then the frets and strings CSV layout) registered
-    with the camera."""
+    with the camera. ``markers`` False: the strips are not looked for (a photo where they
+    were not found before; ``img`` may then be None for marked points)."""
     if path.name in given:
         return given[path.name]
-    res = neck_pose_from_markers(img, camera, layout)
+    res = (neck_pose_from_markers(img, camera, layout) if markers else
+           NeckPoseResult(False, None, None, message="no neck markers found before"))
     marked = marked or {}
     if not res.ok and len(marked.get(path.name, [])) >= 4:
         return _neck_from_points(marked[path.name], neck, camera, res, path.name)
