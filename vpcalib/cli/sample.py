@@ -5,6 +5,7 @@ from vpcalib.calibration.document import load_calibration
 from vpcalib.cli.args import SEED, finite_float, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, sample_posterior
+from vpcalib.posterior.summary import summarize_chain
 from vpcalib.sampling.chain import SamplerSettings
 from vpcalib.sampling.warmup import DEFAULT_WINDOWS, MIN_WARMUP_STEPS, WarmupSettings, windows_for
 
@@ -114,5 +115,11 @@ def run(args) -> int:
     for n, t in zip(rep.names, rep.tau):
         print(f"  {n:32s} {t:11.1f}" if np.isfinite(t) else f"  {n:32s} {'-':>11s}")
     print(rep.message)
+    try:
+        warnings = summarize_chain(args.out)["warnings"] if rep.n_steps >= 2 else []
+    except InputError:
+        warnings = []  # too few draws after burn-in to judge: the message above says it is not converged
+    for w in warnings:
+        print(f"warning: the posterior disagrees with calibrate: {w}")
     print(f"wrote {args.out}")
     return 130 if rep.stopped_by == "interrupted" else 0

@@ -4,6 +4,7 @@
 * ``batched``     the log-posterior in blocks of walkers (one compiled size; helper processes)
 * ``run``         sampling: initial walkers, warm-up, the resumable chain
 * ``summary``     a chain's summary and posterior draws checked against their calibration
+* ``verdict``     the chain's own verdict on each parameter against calibrate's Laplace report
 * ``synthetic``   synthetic calibrated players for tests and benchmarks
 * ``predictive``  posterior-predictive pose tables
 * ``plots``       posterior figures
@@ -36,6 +37,9 @@ _EXPORTS = {
     "format_summary": "summary",
     "load_draws": "summary",
     "summarize_chain": "summary",
+    "laplace_reference": "verdict",
+    "posterior_verdict": "verdict",
+    "verdict_warnings": "verdict",
     "SyntheticCalibration": "synthetic",
     "chain_length_needed": "synthetic",
     "interval_coverage": "synthetic",

@@ -27,6 +27,7 @@ from vpcalib.calibration.problem import prior_of
 from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.batched import batched_log_posterior
+from vpcalib.posterior.verdict import laplace_reference
 from vpcalib.sampling.chain import (
     MCMC_GROUP,
     ChainReport,
@@ -203,7 +204,7 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
     meta = {"calibration": {"path": os.path.abspath(calib.path), "fingerprint": calib.fingerprint},
             "theta_hat": calib.theta_hat.tolist(),
             "laplace_std": [None if not np.isfinite(v) else float(v) for v in calib.std_errors],
-            "determined": calib.determined.tolist(), "init_scale": init_scale,
+            "determined": calib.determined.tolist(), **laplace_reference(calib), "init_scale": init_scale,
             "move": move, "laplace_weight": laplace_weight}
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)

@@ -11,6 +11,7 @@ from vpcalib import __version__
 from vpcalib.calibration.document import CalibrationFile, load_calibration
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
+from vpcalib.posterior.verdict import laplace_reference, posterior_verdict, verdict_warnings
 from vpcalib.sampling.chain import (
     acceptance_from_chain,
     autocorr_time,
@@ -29,12 +30,29 @@ def _num(x):
     return None if x is None or not np.isfinite(x) else float(x)
 
 
+def _verdict(meta: dict, draws, names, lstd):
+    """The posterior's verdict (:func:`posterior_verdict`), or None where the
+    chain's metadata and its calibration file lack calibrate's report."""
+    ref = {k: meta[k] for k in ("laplace_status", "prior_sd") if k in meta}
+    if len(ref) < 2:
+        # a chain from before the reference was stored: its calibration, if still there
+        try:
+            ref = laplace_reference(_calibration_for(meta.get("calibration") or {}, ""))
+        except InputError:
+            return None
+    if not ref or len(ref["laplace_status"]) != len(names):
+        return None
+    return posterior_verdict(draws, names, lstd, ref["prior_sd"], ref["laplace_status"])
+
+
 def summarize_chain(path, *, discard: int | None = None, thin: int | None = None,
                     n_draws: int = SUMMARY_DRAWS, seed: int = 0) -> dict:
     """The posterior summary document of a chain file (posterior_summary schema).
 
     Per parameter: median, mean, sd, 5/95, 16/84 (68 %) and 2.5/97.5 (95 %)
-    quantiles, τ; convergence state and message; up to ``n_draws`` thinned
+    quantiles, τ, and the posterior's verdict against calibrate's Laplace
+    report (:mod:`vpcalib.posterior.verdict`; ``warnings`` lists each
+    disagreement); convergence state and message; up to ``n_draws`` thinned
     draws (chosen evenly with ``seed``) for predictive tables.
     """
 
@@ -69,6 +87,10 @@ def summarize_chain(path, *, discard: int | None = None, thin: int | None = None
             e["theta_hat"] = float(hat[k])
         e["laplace_std"] = _num(lstd[k])
         params.append(e)
+    verdict = _verdict(meta, draws, names, lstd)
+    for e, v in zip(params, verdict or []):
+        e["verdict"] = {k: v[k] for k in ("status", "laplace_status", "prior_ratio", "laplace_ratio", "flag",
+                                          "reason")}
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.choice(draws.shape[0], size=min(n_draws, draws.shape[0]), replace=False))
     corr = np.corrcoef(draws.T) if len(names) > 1 else np.ones((1, 1))
@@ -85,6 +107,7 @@ def summarize_chain(path, *, discard: int | None = None, thin: int | None = None
                         "length_in_tau": None if tau_max is None else float(chain.shape[0] / tau_max),
                         "acceptance": _num(acc)},
         "parameters": params,
+        "warnings": verdict_warnings(verdict) if verdict else [],
         "correlation": np.nan_to_num(corr).round(6).tolist(),
         "draws": draws[pick].tolist(),
     }
@@ -104,6 +127,7 @@ def format_summary(doc: dict, max_lines: int = 40) -> str:
                      f"[{e['q025']:9.4g},{e['q975']:9.4g}] {tau:>6s}")
     if len(doc["parameters"]) > max_lines:
         lines.append(f"  ... {len(doc['parameters']) - max_lines} more in the file")
+    lines += [f"warning: {w}" for w in doc.get("warnings", [])]
     return "\n".join(lines)
 
 

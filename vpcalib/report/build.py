@@ -610,6 +610,9 @@ def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frame
         _try(col, sec, s3)
         c = post["convergence"]
         numbers["posterior"] = c["message"]
+        if post.get("warnings"):
+            # the chain disagrees with calibrate's Laplace report: say where, on top
+            numbers["posterior disagrees with calibrate"] = " | ".join(post["warnings"])
 
     # 4. pose table, gallery, motion
     sec = "Chord gallery: each chord's hand shape (3D)"
