@@ -98,3 +98,13 @@ def test_summary_without_a_reference_has_no_verdict(tmp_path):
     doc = summarize_chain(path)
     validate(doc, "posterior_summary")
     assert doc["warnings"] == [] and all("verdict" not in e for e in doc["parameters"])
+
+
+def test_status_across_a_threshold_with_matching_sds_is_not_flagged():
+    # the demo's a⁰[index.dip_flex]: Laplace 0.24 of the prior's ("determined"), chain 0.26 ("weak"),
+    # the two sds within 8 %: reported, not flagged
+    v = posterior_verdict(_draws([0.26]), NAMES[:1], [0.24], [1.0], ["determined"])
+    assert v[0]["status"] == "weak" and v[0]["laplace_status"] == "determined" and not v[0]["flag"]
+    # the same flip with the chain 1.5x the Laplace sd is flagged
+    v = posterior_verdict(_draws([0.36]), NAMES[:1], [0.24], [1.0], ["determined"])
+    assert v[0]["flag"] and "calibrate calls it determined" in v[0]["reason"]

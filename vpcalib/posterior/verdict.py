@@ -7,7 +7,9 @@ is far too sharp: the chain's spread shows it. Here the chain's sd is put
 against the same two yardsticks, with calibrate's thresholds, and every
 parameter where the chain says "less determined" than calibrate, or where its
 sd is more than :data:`LAPLACE_RATIO_MAX` × the Laplace sd, is flagged with a
-one-line reason: never silently wrong.
+one-line reason: never silently wrong. A status that differs only because
+the two sds sit either side of a threshold (within :data:`STATUS_RATIO_MIN`)
+is reported, not flagged.
 """
 from __future__ import annotations
 
@@ -19,6 +21,11 @@ DETERMINED_MAX = 0.25
 WEAK_MAX = 0.75
 #: The chain's sd may exceed the Laplace sd by this factor before it is flagged.
 LAPLACE_RATIO_MAX = 2.0
+#: A status that differs from calibrate's is flagged only where the chain's sd is also
+#: this much wider than the Laplace sd: a ratio of 0.24 against 0.26 on either side of a
+#: threshold, with the two sds within a few %, is the threshold's noise (the demo's
+#: a⁰[index.dip_flex]: chain sd 1.08 x Laplace's), not a calibration that is wrong.
+STATUS_RATIO_MIN = 1.25
 _RANK = {"determined": 0, "weak": 1, "prior": 2}
 
 
@@ -73,7 +80,7 @@ def posterior_verdict(draws, names, laplace_std, prior_sd, laplace_status) -> li
         st, lst = status_of(pr), str(laplace_status[k])
         lr = float(sd[k] / lstd[k]) if np.isfinite(lstd[k]) and lstd[k] > 0 else None
         reasons = []
-        if _RANK.get(st, 0) > _RANK.get(lst, 2):
+        if _RANK.get(st, 0) > _RANK.get(lst, 2) and (lr is None or lr > STATUS_RATIO_MIN):
             reasons.append(f"calibrate calls it {lst}, but the chain's sd is {pr:.2f} of the prior's ({st})")
         if lr is not None and lr > LAPLACE_RATIO_MAX:
             reasons.append(f"the chain's sd {sd[k]:.3g} is {lr:.1f}x the Laplace sd {lstd[k]:.3g}")

@@ -14,6 +14,7 @@ _EXPORTS = {
     "acceptance_from_chain": "chain",
     "autocorr_time": "chain",
     "convergence": "chain",
+    "tau_moved": "chain",
     "flat_draws": "chain",
     "min_walkers": "chain",
     "open_chain": "chain",

@@ -14,8 +14,8 @@ vmapped JAX function, called once per half-ensemble: emcee's
 * Convergence is checked every ``check_every`` steps (at absolute step
   counts, so a resumed run checks at the same points) with the integrated
   autocorrelation time τ: converged when the chain is at least
-  ``tau_factor`` τ long for every parameter and τ changed by less than
-  ``tau_rtol`` since the previous check.
+  ``tau_factor`` τ long for every parameter and every parameter's τ changed
+  by less than ``tau_rtol`` × the largest τ since the previous check.
 * SIGINT (Ctrl-C) and SIGTERM are deferred to the end of the current step, so
   an interrupt never tears a step; SIGKILL loses at most the step being taken
   (emcee writes the step count last).
@@ -62,7 +62,8 @@ class SamplerSettings:
     tau_factor : float
         Converged when the chain is at least ``tau_factor`` x τ long.
     tau_rtol : float
-        ... and τ moved by less than this fraction since the previous check.
+        ... and every τ moved by less than this fraction of the largest τ
+        since the previous check.
     min_steps : int
         Never stop for convergence before this many steps.
     seed : int
@@ -244,14 +245,36 @@ def tau_history(chain: np.ndarray, n_points: int = 12, min_steps: int = 20) -> t
     return lengths, np.stack([autocorr_time(chain[:k]) for k in lengths])
 
 
+def tau_moved(tau, tau_prev) -> float:
+    """How far τ moved since the previous check, as a fraction of the largest τ.
+
+    Parameters
+    ----------
+    tau, tau_prev : (P,) float   τ now and at the previous check (steps), finite, > 0
+
+    Returns
+    -------
+    float: max_k |τ_k − τ_prev,k| / max_k τ_k (the rule of :func:`convergence`).
+    """
+    tau, tau_prev = np.asarray(tau, float), np.asarray(tau_prev, float)
+    if tau.shape != tau_prev.shape or tau.ndim != 1 or tau.size == 0:
+        raise ValueError(f"tau and tau_prev must be (P,) alike, got {tau.shape} and {tau_prev.shape}")
+    return float(np.max(np.abs(tau - tau_prev)) / np.max(tau))
+
+
 def convergence(chain: np.ndarray, tau_factor: float = 50.0, tau_prev=None,
                 tau_rtol: float = 0.1) -> tuple[bool, np.ndarray, str]:
     """(converged, tau (P,), message) for a chain (N, W, P).
 
     Converged needs the chain to be ``tau_factor`` τ long *and* τ to agree
-    within ``tau_rtol`` with ``tau_prev``, the estimate from the chain at the
-    previous check: a short chain can underestimate τ and then look long
-    enough, so with no previous estimate it is not converged yet.
+    with ``tau_prev``, the estimate from the chain at the previous check: a
+    short chain can underestimate τ and then look long enough, so with no
+    previous estimate it is not converged yet. τ agrees when every
+    parameter's τ moved by less than ``tau_rtol`` × the *largest* τ (steps):
+    the largest τ sets the length the chain needs, and a parameter whose τ
+    moves by less than that cannot move it by more than ``tau_rtol``; judged
+    relative to its own τ instead, a parameter of τ ≈ 1.5 trips the rule on
+    noise (0.15 steps).
     """
     n = chain.shape[0]
     tau = autocorr_time(chain)
@@ -265,10 +288,10 @@ def convergence(chain: np.ndarray, tau_factor: float = 50.0, tau_prev=None,
     if tau_prev is None or not np.all(np.isfinite(tau_prev)):
         return False, tau, (f"NOT converged yet: chain is {n / np.max(tau):.0f} τ long, but τ needs a "
                             f"second check to show it is stable")
-    rel = float(np.max(np.abs(tau - tau_prev) / tau))
+    rel = tau_moved(tau, tau_prev)
     if rel > tau_rtol:
-        return False, tau, (f"NOT converged: τ still moving ({100 * rel:.0f} % since last check, "
-                            f"needs < {100 * tau_rtol:.0f} %)")
+        return False, tau, (f"NOT converged: τ still moving ({100 * rel:.0f} % of the largest τ since "
+                            f"last check, needs < {100 * tau_rtol:.0f} %)")
     return True, tau, (f"converged: chain is {n} steps = {n / np.max(tau):.0f} τ "
                        f"(>= {tau_factor:g} τ, max τ {np.max(tau):.1f} steps)")
 
