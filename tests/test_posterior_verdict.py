@@ -83,6 +83,14 @@ def test_summary_of_a_chain_carries_the_verdict_and_validates(tmp_path):
     assert not v[1]["flag"]
     assert len(doc["warnings"]) == 1 and doc["warnings"][0].startswith("log_gamma[j2]")
     assert "warning: log_gamma[j2]" in format_summary(doc)
+    # the report shows the disagreement on top, with the reason
+    from vpcalib.core.io import write_json
+    from vpcalib.report.build import build_report
+
+    write_json(tmp_path / "post.json", doc, "posterior_summary")
+    res = build_report(tmp_path / "rep", posterior=tmp_path / "post.json")
+    assert res.numbers["posterior disagrees with calibrate"].startswith("log_gamma[j2]: calibrate calls it")
+    assert "posterior disagrees with calibrate" in res.html.read_text()
 
 
 def test_summary_without_a_reference_has_no_verdict(tmp_path):
