@@ -57,7 +57,14 @@ WORKLOADS = {
     # a few sampler steps: compilation is what it waits for
     "demo": "import sys; from vpcalib.cli.main import main; "
             "sys.exit(main(['demo', '--small', '--steps', '4', '--out', '{tmp}/demo']))",
+    # the full demo as scripts/demo.sh runs it (`vpcalib demo --out demo_out`)
+    "demo-full": "import sys; from vpcalib.cli.main import main; "
+                 "sys.exit(main(['demo', '--out', '{tmp}/demo']))",
 }
+
+#: A demo stage's start line (vpcalib/demo/pipeline.py prints it to stderr,
+#: where JAX's compile log goes too, so the order attributes each compilation).
+_STAGE = re.compile(r"^\[\d+/\d+\] (?P<stage>\w+) \.\.\.$")
 
 #: Programs of ``--programs``: name -> code that defines ``fn`` and ``args``
 #: (a jitted function and its arguments); shapes as the stages use them.
@@ -241,19 +248,25 @@ def run_once(code: str, cache: str, tmp: str, tree: str = str(ROOT)) -> tuple[fl
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     events = []
+    where = "start"
     for line in (r.stderr + r.stdout).splitlines():
+        m = _STAGE.match(line.strip())
+        if m:
+            where = m.group("stage")
         for stage, pat in _LINES:
             m = pat.search(line)
             if m:
-                events.append((stage, m.group("name"), float(m.group("s"))))
+                events.append((stage, m.group("name"), float(m.group("s")), where))
     if r.returncode != 0:
         sys.stderr.write(r.stderr[-2000:])
+    if os.environ.get("BENCH_COMPILE_LOG"):   # the child's whole log, to read the small programs
+        Path(os.environ["BENCH_COMPILE_LOG"]).write_text(r.stderr)
     return wall, events, r.returncode, cpu
 
 
 def summarise(events: list) -> dict:
     by = {}
-    for stage, name, s in events:
+    for stage, name, s, _ in events:
         d = by.setdefault(name, {"tracing": 0.0, "jaxpr": 0.0, "XLA": 0.0, "n": 0})
         d[stage] += s
         d["n"] += stage == "XLA"
@@ -277,14 +290,31 @@ def workload(name: str, label: str, tree: str, top: int, cold_only: bool = False
     by = summarise(ev)
     xla = sum(d["XLA"] for d in by.values())
     lower = sum(d["tracing"] + d["jaxpr"] for d in by.values())
-    xla_w = sum(s for st, _, s in ev_w if st == "XLA")
-    n_w = sum(st == "XLA" for st, _, _ in ev_w)
+    xla_w = sum(s for st, _, s, _ in ev_w if st == "XLA")
+    n_w = sum(st == "XLA" for st, _, _, _ in ev_w)
     print(f"\n== {name} [{label}]: exit {rc}/{rc_w}; whole process cold {cold:.1f} s, warm {warm:.1f} s "
           f"(warm/cold {warm / cold:.2f}); CPU cold {cpu:.1f} s, warm {cpu_w:.1f} s; "
           f"load average {load:.1f} before, {os.getloadavg()[0]:.1f} after")
     print(f"   cold: {sum(d['n'] for d in by.values())} XLA compilations, {xla:.1f} s XLA + "
           f"{lower:.1f} s tracing/lowering; warm: {n_w} compilations, {xla_w:.1f} s XLA "
           "(cache hits are not logged)")
+    stages = {}
+    for st, _, sec, where in ev:
+        d = stages.setdefault(where, {"XLA": 0.0, "n": 0, "small": 0, "small_s": 0.0, "lower": 0.0})
+        if st == "XLA":
+            d["XLA"] += sec
+            d["n"] += 1
+            # below the persistent cache's threshold (0.2 s): compiled again on every start
+            d["small"] += sec < 0.2
+            d["small_s"] += sec * (sec < 0.2)
+        else:
+            d["lower"] += sec
+    if len(stages) > 1:
+        print(f"   {'stage':12s} {'XLA s':>7s} {'n':>4s} {'of which < 0.2 s: n':>20s} {'s':>6s} "
+              f"{'trace+lower s':>13s}")
+        for where, d in stages.items():
+            print(f"   {where:12s} {d['XLA']:7.1f} {d['n']:4d} {d['small']:20d} {d['small_s']:6.1f} "
+                  f"{d['lower']:13.1f}")
     print(f"   {'program':60s} {'XLA s':>7s} {'trace+lower s':>13s} {'n':>3s}")
     for prog, d in sorted(by.items(), key=lambda kv: -kv[1]["XLA"])[:top]:
         if d["n"]:
