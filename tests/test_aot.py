@@ -176,3 +176,13 @@ def test_only_the_newest_programs_are_kept(tmp_path):
         os.utime(folder / f"{k}.jaxexport", (1000 + k, 1000 + k))
     aot._prune(str(folder), keep=2)
     assert sorted(p.name for p in folder.iterdir()) == ["3.jaxexport", "4.jaxexport"]
+
+
+def test_inside_another_trace_it_is_the_plain_call(tmp_path):
+    # a program called from inside a jitted function is part of that program:
+    # nothing is exported for it (its leaves are tracers, not arrays)
+    aot.clear()
+    outer = jax.jit(lambda p, s: aot.call(_f, p, s, cache_dir=str(tmp_path), power=2)["y"] + 1.0)
+    got = outer(*_args())
+    assert not list(tmp_path.rglob("*.jaxexport"))
+    assert np.array_equal(np.asarray(got), np.asarray(_f(*_args(), power=2)["y"] + 1.0))

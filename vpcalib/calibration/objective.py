@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from vpcalib.calibration.problem import CalibrationProblem, unpack_theta
+from vpcalib.core import aot
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS
@@ -98,8 +99,9 @@ def solve_minima(theta, problem: CalibrationProblem, y0=None) -> jax.Array:
     """y* (N, 26) of the problem's photos at θ, warm-started at ``y0``
     (default ``problem.y_warm``); one compiled call."""
     y0 = problem.y_warm if y0 is None else y0
-    return solve_batch(unpack_theta(jnp.asarray(theta), problem), problem.targets, problem.hand, y0,
-                        SolverStatic(problem.info.solver))
+    # aot: a warm start reads the traced solver (inside another trace: the plain call)
+    return aot.call(solve_batch, unpack_theta(jnp.asarray(theta), problem), problem.targets, problem.hand, y0,
+                    SolverStatic(problem.info.solver))
 
 
 @jax.jit

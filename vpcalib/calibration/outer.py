@@ -10,6 +10,7 @@ import numpy as np
 
 from vpcalib.calibration.objective import jacobian_at, residuals_and_minima
 from vpcalib.calibration.problem import CalibrationProblem, unpack_theta
+from vpcalib.core import aot
 from vpcalib.core._jax import jnp
 from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.lm import OUTER, accept, damped, marquardt_diag, next_damping, predicted_decrease
@@ -74,7 +75,7 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
     noted = (compile_notice("calibration", f"{problem.targets.tip_mm.shape} {theta.shape} {problem.info.solver!r} "
                                            f"{problem.info.adjoint} {problem.info.config_json}") if progress is not None else lambda: None)
     r, y = residuals_and_minima(theta, problem)
-    r, j = np.asarray(r), np.asarray(jacobian_at(jnp.asarray(theta), y, problem))
+    r, j = np.asarray(r), np.asarray(aot.call(jacobian_at, jnp.asarray(theta), y, problem))
     noted()
     loss = loss0 = float(r @ r)
     lam, n_evals, converged, message = 1e-2, 1, False, "max_iter reached"
@@ -103,7 +104,7 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
             rel = (loss - loss_t) / max(loss, 1e-300)
             small_step = np.max(np.abs(theta_t - theta)) <= tol * (1.0 + np.max(np.abs(theta)))
             theta, r, y, loss = theta_t, r_t, y_t, loss_t
-            j = np.asarray(jacobian_at(jnp.asarray(theta), y, problem))
+            j = np.asarray(aot.call(jacobian_at, jnp.asarray(theta), y, problem))
             n_rejected = 0
         else:
             n_rejected += 1

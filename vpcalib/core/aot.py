@@ -157,6 +157,8 @@ def call(fn, *args, cache_dir: str | None = None, **static):
     if folder is None:
         return fn(*args, **static)
     leaves, in_tree = jax.tree_util.tree_flatten(args)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return fn(*args, **static)  # called inside another trace: part of that program
     key = _key(fn, leaves, in_tree, static)
     entry = _memo.get(key)
     if entry is _PLAIN:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from vpcalib.calibration.objective import log_posterior
+from vpcalib.core import aot
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import chunk_starts, pad_array
 from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
@@ -69,7 +70,8 @@ class BatchedLogPosterior:
         x = jnp.asarray(block)
         if self.method == "plain":
             return np.asarray(_log_post_plain(x, self.problem))
-        r = log_posterior_batch(x, self.problem, self.anchor)
+        # aot: a warm start (and each helper) reads the traced program instead of tracing it
+        r = aot.call(log_posterior_batch, x, self.problem, self.anchor)
         self.n_newton += int(r.n_newton)
         self.n_fallback += int(r.n_fallback)
         return np.asarray(r.value)
@@ -77,7 +79,7 @@ class BatchedLogPosterior:
     def _call_grad(self, block):
         if self.method == "plain":
             raise ValueError("gradients need method='near' (the fast density)")
-        r, g = log_posterior_and_grad_batch(jnp.asarray(block), self.problem, self.anchor)
+        r, g = aot.call(log_posterior_and_grad_batch, jnp.asarray(block), self.problem, self.anchor)
         self.n_newton += int(r.n_newton)
         self.n_fallback += int(r.n_fallback)
         return np.asarray(r.value), np.asarray(g)
