@@ -78,3 +78,44 @@ def test_helper_ignores_ctrl_c_reports_errors_and_exits_with_its_pipe(cal):
     pool._conns[0].close()                      # the parent's end closes, as when it is killed
     proc.join(timeout=60)
     assert proc.exitcode == 0
+
+
+class _Pool:
+    """A stand-in for HelperPool that records when parts are submitted."""
+
+    def __init__(self, log):
+        self.log = log
+
+    def submit(self, kind, parts):
+        self.log.append(("submit", kind))
+        self._parts = parts
+
+    def collect(self):
+        return [(np.asarray(p)[:, 0] * 10.0, (0, 0)) for p in self._parts]
+
+    def close(self):
+        pass
+
+
+def test_first_call_of_a_program_compiles_here_before_the_helpers_run():
+    # the helpers then read the compiled program from the persistent cache
+    # instead of compiling the same program at the same time (the demo's
+    # sampler compiled its two big programs once per process, concurrently)
+    log = []
+    f = BatchedLogPosterior(None, chunk=4, workers=2)
+    f._pool = _Pool(log)
+
+    def here(kind):
+        def fn(block):
+            log.append(("here", kind))
+            return np.asarray(block)[:, 0] * 10.0
+        return fn
+
+    th = np.arange(8.0).reshape(4, 2)
+    got = f._blocks(here("value"), "value", th)
+    np.testing.assert_array_equal(got, th[:, 0] * 10.0)
+    f._blocks(here("value"), "value", th)
+    f._blocks(here("grad"), "grad", th)
+    assert log == [("here", "value"), ("submit", "value"),      # first: compiled here first
+                   ("submit", "value"), ("here", "value"),      # then in parallel, as before
+                   ("here", "grad"), ("submit", "grad")]        # another program: first again

@@ -51,6 +51,7 @@ class BatchedLogPosterior:
         self.problem, self.chunk, self.method, self.workers = problem, chunk, method, workers
         self._anchor = anchor
         self._pool = None
+        self._compiled = set()               # kinds ("value", "grad") compiled here (and cached)
         self.n_evals = 0
         self.n_newton = 0
         self.n_fallback = 0
@@ -91,8 +92,16 @@ class BatchedLogPosterior:
             self._pool = HelperPool(self.workers - 1, BatchedLogPosterior,
                                     (self.problem, None, self.method, self.anchor))
         parts = np.split(block, self.workers)
-        self._pool.submit(kind, parts[1:])
-        out = [fn(parts[0])]                 # computed here while the helpers compute theirs
+        if kind in self._compiled:
+            self._pool.submit(kind, parts[1:])
+            out = [fn(parts[0])]             # computed here while the helpers compute theirs
+        else:
+            # first call of this program: compile it here alone (the helpers
+            # start meanwhile), so they read it from the persistent compile
+            # cache instead of compiling the same program at the same time
+            out = [fn(parts[0])]
+            self._compiled.add(kind)
+            self._pool.submit(kind, parts[1:])
         for res, (n_newton, n_fallback) in self._pool.collect():
             out.append(res)
             self.n_newton += n_newton
