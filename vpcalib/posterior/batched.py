@@ -12,6 +12,11 @@ from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterio
 from vpcalib.sampling.workers import HelperPool
 
 
+def _committed(tree):
+    """``tree`` with every array leaf a device array committed to the first device."""
+    return None if tree is None else jax.device_put(tree, jax.devices()[0])
+
+
 @jax.jit
 def _log_post_plain(theta, problem):
     return jax.vmap(log_posterior, in_axes=(0, None))(theta, problem)
@@ -48,8 +53,10 @@ class BatchedLogPosterior:
             raise ValueError(f"workers must be an int >= 1, not {workers!r}")
         if workers > 1 and (chunk is None or chunk % workers):
             raise ValueError(f"workers={workers} needs a chunk that it divides, not {chunk!r}")
-        self.problem, self.chunk, self.method, self.workers = problem, chunk, method, workers
-        self._anchor = anchor
+        # committed device arrays in every process (a helper gets NumPy): the
+        # argument shardings are part of a compiled program's cache key
+        self.problem, self.chunk, self.method, self.workers = _committed(problem), chunk, method, workers
+        self._anchor = _committed(anchor)
         self._pool = None
         self._compiled = set()               # kinds ("value", "grad") compiled here (and cached)
         self.n_evals = 0
@@ -63,7 +70,7 @@ class BatchedLogPosterior:
         function stays cheap (a sampler can check its inputs first)."""
 
         if self.method == "near" and self._anchor is None:
-            self._anchor = sampling_anchor(self.problem)
+            self._anchor = _committed(sampling_anchor(self.problem))
         return self._anchor
 
     def _call(self, block):
