@@ -5,10 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 from vpcalib.calibration.objective import log_posterior
+from vpcalib.core import aot
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.batch import chunk_starts, pad_array
 from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
 from vpcalib.sampling.workers import HelperPool
+
+
+def _committed(tree):
+    """``tree`` with every array leaf a device array committed to the first device."""
+    return None if tree is None else jax.device_put(tree, jax.devices()[0])
 
 
 @jax.jit
@@ -47,9 +53,12 @@ class BatchedLogPosterior:
             raise ValueError(f"workers must be an int >= 1, not {workers!r}")
         if workers > 1 and (chunk is None or chunk % workers):
             raise ValueError(f"workers={workers} needs a chunk that it divides, not {chunk!r}")
-        self.problem, self.chunk, self.method, self.workers = problem, chunk, method, workers
-        self._anchor = anchor
+        # committed device arrays in every process (a helper gets NumPy): the
+        # argument shardings are part of a compiled program's cache key
+        self.problem, self.chunk, self.method, self.workers = _committed(problem), chunk, method, workers
+        self._anchor = _committed(anchor)
         self._pool = None
+        self._compiled = set()               # kinds ("value", "grad") compiled here (and cached)
         self.n_evals = 0
         self.n_newton = 0
         self.n_fallback = 0
@@ -61,14 +70,15 @@ class BatchedLogPosterior:
         function stays cheap (a sampler can check its inputs first)."""
 
         if self.method == "near" and self._anchor is None:
-            self._anchor = sampling_anchor(self.problem)
+            self._anchor = _committed(sampling_anchor(self.problem))
         return self._anchor
 
     def _call(self, block):
         x = jnp.asarray(block)
         if self.method == "plain":
             return np.asarray(_log_post_plain(x, self.problem))
-        r = log_posterior_batch(x, self.problem, self.anchor)
+        # aot: a warm start (and each helper) reads the traced program instead of tracing it
+        r = aot.call(log_posterior_batch, x, self.problem, self.anchor)
         self.n_newton += int(r.n_newton)
         self.n_fallback += int(r.n_fallback)
         return np.asarray(r.value)
@@ -76,7 +86,7 @@ class BatchedLogPosterior:
     def _call_grad(self, block):
         if self.method == "plain":
             raise ValueError("gradients need method='near' (the fast density)")
-        r, g = log_posterior_and_grad_batch(jnp.asarray(block), self.problem, self.anchor)
+        r, g = aot.call(log_posterior_and_grad_batch, jnp.asarray(block), self.problem, self.anchor)
         self.n_newton += int(r.n_newton)
         self.n_fallback += int(r.n_fallback)
         return np.asarray(r.value), np.asarray(g)
@@ -89,8 +99,16 @@ class BatchedLogPosterior:
             self._pool = HelperPool(self.workers - 1, BatchedLogPosterior,
                                     (self.problem, None, self.method, self.anchor))
         parts = np.split(block, self.workers)
-        self._pool.submit(kind, parts[1:])
-        out = [fn(parts[0])]                 # computed here while the helpers compute theirs
+        if kind in self._compiled:
+            self._pool.submit(kind, parts[1:])
+            out = [fn(parts[0])]             # computed here while the helpers compute theirs
+        else:
+            # first call of this program: compile it here alone (the helpers
+            # start meanwhile), so they read it from the persistent compile
+            # cache instead of compiling the same program at the same time
+            out = [fn(parts[0])]
+            self._compiled.add(kind)
+            self._pool.submit(kind, parts[1:])
         for res, (n_newton, n_fallback) in self._pool.collect():
             out.append(res)
             self.n_newton += n_newton
