@@ -224,13 +224,12 @@ def lsd_wires(seg, e, nrm, band, skin=None) -> tuple:
     return np.asarray(us), np.asarray(sup), np.asarray(lines, float).reshape(-1, 2, 2), med
 
 
-def ridge_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
-    """Wires found as thin bright ridges across the band (LSD misses wires broken into
-    pieces shorter than it resolves): the band resampled along the wires' tilt, each
-    sample a ridge when brighter than both neighbours :data:`RIDGE_OFF` band widths away
-    by :data:`RIDGE_MIN_GRAY`; a wire is a column where at least :data:`RIDGE_SHARE` of the
-    band is ridge (fingers hide the rest), a local maximum. Same outputs as :func:`lsd_wires`
-    (support = that share x band width)."""
+def _band_samples(gray, e, nrm, band):
+    """The band resampled across the wires, for :func:`ridge_wires` and :func:`profile_wires`:
+    returns ``(uu, bw, k, sample)``: the positions along the neck (px, 1 apart, the whole
+    photo), the band width, the neighbour offset (:data:`RIDGE_OFF` band widths, px) and
+    ``sample(tilt_rad) -> (40, len(uu)) float32``, 40 rows across the band along that tilt
+    (-1e4 outside the photo)."""
     import cv2
 
     w0, w1 = band
@@ -244,12 +243,29 @@ def ridge_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
     k = max(2, int(round(RIDGE_OFF * bw)))
     g32 = gray.astype(np.float32)
 
+    def sample(tilt):
+        U = uu[None, :] + (ww[:, None] - wc) * math.tan(tilt)
+        X = U[..., None] * e + ww[:, None, None] * nrm                  # (40, Nu, 2)
+        return cv2.remap(g32, X[..., 0].astype(np.float32), X[..., 1].astype(np.float32),
+                         cv2.INTER_LINEAR, borderValue=-1e4)
+
+    return uu, bw, k, sample
+
+
+def ridge_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
+    """Wires found as thin bright ridges across the band (LSD misses wires broken into
+    pieces shorter than it resolves): the band resampled along the wires' tilt, each
+    sample a ridge when brighter than both neighbours :data:`RIDGE_OFF` band widths away
+    by :data:`RIDGE_MIN_GRAY`; a wire is a column where at least :data:`RIDGE_SHARE` of the
+    band is ridge (fingers hide the rest), a local maximum. Same outputs as :func:`lsd_wires`
+    (support = that share x band width)."""
+    uu, bw, k, sample = _band_samples(gray, e, nrm, band)
+    w0, w1 = band
+    wc = 0.5 * (w0 + w1)
+
     def profile(tilt, k=k, share=RIDGE_SHARE):
         t = math.tan(tilt)
-        U = uu[None, :] + (ww[:, None] - wc) * t
-        X = U[..., None] * e + ww[:, None, None] * nrm                  # (40, Nu, 2)
-        R = cv2.remap(g32, X[..., 0].astype(np.float32), X[..., 1].astype(np.float32),
-                      cv2.INTER_LINEAR, borderValue=-1e4)
+        R = sample(tilt)
         inside = (R > -1e3)
         left, right = np.roll(R, k, 1), np.roll(R, -k, 1)
         ridge = (R - left > RIDGE_MIN_GRAY) & (R - right > RIDGE_MIN_GRAY) & inside & (left > -1e3) & (right > -1e3)
@@ -342,22 +358,11 @@ def profile_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
     :data:`PROFILE_Z` x the profile's median. Same outputs as :func:`lsd_wires` (support:
     the share of rows where the excess is over :data:`RIDGE_MIN_GRAY`, x band width, so
     the nut's full-width check is unchanged)."""
-    import cv2
-
+    uu, bw, k, sample = _band_samples(gray, e, nrm, band)
     w0, w1 = band
-    bw = w1 - w0
     wc = 0.5 * (w0 + w1)
-    h, w = gray.shape
-    corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], float)
-    cu = corners @ e
-    uu = np.arange(cu.min(), cu.max(), 1.0)
-    ww = np.linspace(w0 + 0.05 * bw, w1 - 0.05 * bw, 40)
-    k = max(2, int(round(RIDGE_OFF * bw)))
     t = math.tan(tilt_rad)
-    U = uu[None, :] + (ww[:, None] - wc) * t
-    X = U[..., None] * e + ww[:, None, None] * nrm
-    R = cv2.remap(gray.astype(np.float32), X[..., 0].astype(np.float32), X[..., 1].astype(np.float32),
-                  cv2.INTER_LINEAR, borderValue=-1e4)
+    R = sample(tilt_rad)
     left, right = np.roll(R, k, 1), np.roll(R, -k, 1)
     ok = (R > -1e3) & (left > -1e3) & (right > -1e3)
     ex = np.where(ok, R - np.maximum(left, right), 0.0)
