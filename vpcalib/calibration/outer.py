@@ -131,6 +131,30 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
                      wall_s=time.perf_counter() - t0)
 
 
+#: Determinability thresholds on a posterior sd over the prior sd: below
+#: DETERMINED_MAX "determined", below WEAK_MAX "weak", else "prior" (also the
+#: posterior's own verdict, :mod:`vpcalib.posterior.verdict`, uses them).
+DETERMINED_MAX = 0.25
+WEAK_MAX = 0.75
+
+
+def determinability_status(ratio: float) -> str:
+    """"determined" / "weak" / "prior" for an sd over prior-sd ratio."""
+    return "determined" if ratio < DETERMINED_MAX else ("weak" if ratio < WEAK_MAX else "prior")
+
+
+def effective_prior_sd(prior_sd, prior_scale: float) -> np.ndarray:
+    """The prior sd the determinability report compares with: ``prior_sd / sqrt(max(scale, 1))``
+    (with the prior switched off, scale 0, a unit-scale prior).
+
+    Parameters
+    ----------
+    prior_sd : (P,) float   the calibration's prior sd, θ units
+    prior_scale : float     the prior precision multiplier
+    """
+    return np.asarray(prior_sd, float) / np.sqrt(max(float(prior_scale), 1.0))
+
+
 def laplace(jac: np.ndarray, problem: CalibrationProblem):
     """Laplace covariance, standard errors and the determinability report.
 
@@ -138,7 +162,8 @@ def laplace(jac: np.ndarray, problem: CalibrationProblem):
     posterior is JᵀJ and cov = (JᵀJ)⁻¹. For each θ entry the report gives
     its posterior sd, its prior sd and their ratio: near 1 the data say
     nothing and the prior holds the parameter (``"prior"``), below 0.5 the
-    data determine it (``"determined"``), between: ``"weak"``. With the prior
+    data determine it (``"determined"``), between: ``"weak"``
+    (:func:`determinability_status`). With the prior
     switched off the report uses a unit-scale prior so that undetermined
     directions still show.
     """
@@ -159,7 +184,7 @@ def laplace(jac: np.ndarray, problem: CalibrationProblem):
     ratio = sd_rep * np.sqrt(max(scale, 1.0)) / sd_prior
     det = []
     for k, n in enumerate(problem.theta_names):
-        status = "determined" if ratio[k] < 0.25 else ("weak" if ratio[k] < 0.75 else "prior")
+        status = determinability_status(ratio[k])
         det.append({"name": n, "posterior_sd": float(sd_rep[k]), "prior_sd": float(sd_prior[k]),
                     "ratio": float(ratio[k]), "status": status})
     if scale == 0:

@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Chain sd over prior sd below this: "determined"; below :data:`WEAK_MAX`: "weak"; else "prior"
-#: (the thresholds of calibrate's Laplace report).
-DETERMINED_MAX = 0.25
-WEAK_MAX = 0.75
+from vpcalib.calibration.outer import (  # noqa: F401 (re-exported)
+    DETERMINED_MAX,
+    WEAK_MAX,
+    determinability_status,
+    effective_prior_sd,
+)
+
 #: The chain's sd may exceed the Laplace sd by this factor before it is flagged.
 LAPLACE_RATIO_MAX = 2.0
 #: A status that differs from calibrate's is flagged only where the chain's sd is also
@@ -29,20 +32,8 @@ STATUS_RATIO_MIN = 1.25
 _RANK = {"determined": 0, "weak": 1, "prior": 2}
 
 
-def status_of(ratio: float) -> str:
-    """"determined" / "weak" / "prior" for an sd over prior-sd ratio (calibrate's thresholds)."""
-    return "determined" if ratio < DETERMINED_MAX else ("weak" if ratio < WEAK_MAX else "prior")
-
-
-def effective_prior_sd(prior_sd, prior_scale: float) -> np.ndarray:
-    """The prior sd calibrate's report compares with: ``prior_sd / sqrt(max(scale, 1))``.
-
-    Parameters
-    ----------
-    prior_sd : (P,) float   the calibration's prior sd, θ units
-    prior_scale : float     the prior precision multiplier (0: no prior; the report then uses 1)
-    """
-    return np.asarray(prior_sd, float) / np.sqrt(max(float(prior_scale), 1.0))
+#: "determined" / "weak" / "prior" for an sd over prior-sd ratio (calibrate's thresholds).
+status_of = determinability_status
 
 
 def posterior_verdict(draws, names, laplace_std, prior_sd, laplace_status) -> list[dict]:
