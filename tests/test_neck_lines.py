@@ -14,7 +14,7 @@ from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_numbering import NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
-from vpcalib.photos.neck_wires import profile_wires, ridge_wires, wire_strength
+from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
 
 
 @pytest.fixture(scope="module")
@@ -56,12 +56,13 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 19 of 60 registered (32 %; even-numbered
-    8/30, odd 11/30; the 60 % goal is NOT met; round 5: image90 and image15 gained by the
+    marks within a quarter fret spacing. Measured: 20 of 60 registered (33 %; even-numbered
+    9/30, odd 11/30; the 60 % goal is NOT met; round 6: image168 gained by the board's edges
+    from the wires' extent; round 5: image90 and image15 gained by the
     profile wires, image99 lost to the nut-contrast check; 14 before the ridge wires at the best
     tilt, the nut's wide-bar profile and wire 1 allowed hidden), 104 of 104 marks within a
     quarter spacing, no photo wrong by more than a fret, and the strings at the nut right
-    (each marked string within half a spacing, median) on all 19.
+    (each marked string within half a spacing, median) on all 20.
     The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
@@ -87,7 +88,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 19
+    assert len(ok) >= 20
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either
@@ -274,3 +275,32 @@ def test_profile_wires_find_wires_broken_by_fingers():
     found = profile_wires(img, e, nrm, band, math.radians(0.0))[0]
     assert len(found) == len(u)
     np.testing.assert_allclose(found, u, atol=2.0)
+
+
+def test_board_band_from_the_wires_extent():
+    """board_band (the fallback where the band from the strings does not register): a band
+    that takes in a hand above the board (here a flat bright strip as wide as the board)
+    makes the nut span only half of it, and the numbering refuses the nut; the wires'
+    extent gives the board's edges back, and on them the nut spans the board and the wires
+    are numbered from it."""
+    import cv2
+
+    neck, e, nrm = NeckGeometry(), np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    u, _, _, bw = _synthetic_wires(range(9), c=4e-4)
+    shape = (500, 2400)
+    img = np.full(shape, 60, np.uint8)
+    top = 150.0
+    img[int(top - bw): int(top)] = 170                         # the hand above the board
+    sp1 = float(u[1] - u[0])
+    cv2.rectangle(img, (int(u[0] - 0.06 * sp1), int(top)), (int(u[0] + 0.06 * sp1), int(top + bw)), 220, -1)
+    for v in u[1:]:
+        cv2.line(img, (int(round(v)), int(top)), (int(round(v)), int(top + bw)), 200, 2)
+    wide = (top - bw, top + bw)
+    uw, sw, lw = ridge_wires(img, e, nrm, wide, 0.0)
+    with pytest.raises(InputError, match="nut is not seen"):
+        number_wires(uw, sw, lw, wide[1] - wide[0], neck, False, e, shape)
+    b0, b1 = board_band(img, e, nrm, wide, uw, 0.0)
+    assert abs(b0 - top) < 0.05 * bw and abs(b1 - (top + bw)) < 0.05 * bw
+    ub, sb, lb = ridge_wires(img, e, nrm, (b0, b1), 0.0)
+    wires, _, _ = number_wires(ub, sb, lb, b1 - b0, neck, False, e, shape)
+    assert sorted(wires) == list(range(9))

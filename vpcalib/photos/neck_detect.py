@@ -30,12 +30,15 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.photos.neck_inlays import DOT_SPACES, IGNORED_SPACES, dot_shifts, space_dots
 from vpcalib.photos.neck_lines import MIN_STRING_POINTS, string_points
-from vpcalib.photos.neck_numbering import MIN_WIRES, number_wires
+from vpcalib.photos.neck_numbering import MIN_WIRES, fit_1d, number_wires, pred_1d, relative_numbers
 from vpcalib.photos.neck_pose import NeckPoseResult, Registration, neck_point_mm, register_points
 from vpcalib.photos.neck_wires import (
+    BOARD_MIN_WIRES,
     PROFILE_Z,
     RIDGE_SHARE,
+    board_band,
     find_segments,
     lsd_wires,
     merge_wires,
@@ -65,6 +68,11 @@ STRING_MARGIN = 0.13
 #: confirmed by the wound strings' brightness was tried: on the even-numbered photos it
 #: confirmed a wrong side and refused a right one: the strings' brightness says nothing.)
 SKIN_RATIO = 1.5
+#: The board's edges from the wires (:func:`vpcalib.photos.neck_wires.board_band`) are tried
+#: where the band from the strings does not register, when an edge moves by this many band widths.
+BOARD_MIN_MOVE = 0.05
+#: Number the wires by the inlay dots where the nut cannot (False: off).
+DOTS = False
 
 
 def _skin_fraction(image, e, nrm, band, side: int, umin: float, umax: float) -> float:
@@ -137,19 +145,24 @@ def _to_full_px(reg: Registration, s: float) -> Registration:
     return Registration(H / H[2, 2], None, None, reg.rms_px / s, reg.n_points, extra)
 
 
-def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e) -> tuple:
+def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None, tilt=0.0) -> tuple:
     """:func:`number_wires` at both ends of the pattern: the one that passes, else raise
-    (both pass: ambiguous)."""
+    (both pass: ambiguous). Where neither passes, the inlay dots (:func:`_number_by_dots`,
+    given ``nrm``, ``band``, ``tilt``) may number the wires without the nut."""
     if len(u) < MIN_WIRES:
         raise InputError(f"{len(u)} fret wires found across the strings; need {MIN_WIRES}")
 
     def strength(lines_, sp_px):
         return wire_strength(gray, lines_, e, sp_px)
 
+    def dots(wires):
+        return _dots_on(gray, wires, neck, e, nrm, band, tilt)
+
     done, why = [], []
     for flip in (False, True):
         try:
-            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength))
+            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength,
+                                     dots=dots if DOTS and band is not None else None))
         except InputError as ex:
             why.append(ex.message)
     if len(done) == 2:
@@ -160,8 +173,68 @@ def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e) -> tuple:
         gaps = np.diff(np.sort(u))
         k = max(1, len(gaps) // 2)
         nut_high = float(np.median(gaps[-k:])) > float(np.median(gaps[:k]))
+        if DOTS and band is not None:
+            by_dots = _number_by_dots(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
+            if by_dots is not None:
+                return by_dots
         raise InputError(why[int(nut_high)])
     return done[0]
+
+
+def _dots_on(gray, wires: dict, neck: NeckGeometry, e, nrm, band, tilt) -> tuple:
+    """(dots on dot spaces, dots elsewhere) in the fret spaces 1..(last wire + 1) of the
+    numbering ``wires`` ({fret number: line}), of the polarity (light or dark) with more
+    dots (:func:`vpcalib.photos.neck_inlays.space_dots`; 12 and 24 not counted)."""
+    ns = sorted(wires)
+    uw = np.array([float(np.mean(np.asarray(wires[n]) @ e)) for n in ns])
+    sol = fit_1d(neck.fret_x(np.array(ns, float)), uw)
+    m = np.arange(0, ns[-1] + 2)
+    d, seen = space_dots(gray, e, nrm, band, tilt, pred_1d(sol, neck.fret_x(m.astype(float))))
+    lab = m[1:]
+    on = np.isin(lab, DOT_SPACES)
+    off = ~on & ~np.isin(lab, IGNORED_SPACES)
+    best = (0, 0)
+    for pol in (1, -1):
+        k = seen & (d == pol)
+        r = (int((k & on).sum()), int((k & off).sum()))
+        if r[0] - r[1] > best[0] - best[1] or (r[0] - r[1] == best[0] - best[1] and r[0] > best[0]):
+            best = r
+    return best
+
+
+def _number_by_dots(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, tilt):
+    """The wires numbered by the inlay dots (:mod:`vpcalib.photos.neck_inlays`) where the nut
+    cannot: at each end of the pattern, the fret spaces from two before the first wire on
+    the map to one past the last measured (:func:`space_dots`), the shifts the dots
+    allow (:func:`dot_shifts`, the first wire at fret 0..12), each checked by
+    :func:`number_wires` from that wire; the numbering when exactly one (end, shift) passes,
+    else None."""
+    passed = {}
+    for flip in (False, True):
+        num = relative_numbers(u, neck, flip)
+        if num is None or int((num[0] > -99).sum()) < MIN_WIRES:
+            continue
+        rel = num[0]
+        on = rel > -99
+        r0 = int(rel[on].min())
+        R = rel[on] - r0
+        sgn = -1.0 if flip else 1.0
+        # the map is the same for every shift (the pattern is self-similar): fit it with the
+        # first wire at fret 12, so that the spaces before it stay on the neck
+        sol = fit_1d(neck.fret_x(R + 12.0), sgn * u[on])
+        m = np.arange(-2, int(R.max()) + 2)
+        edges = sgn * pred_1d(sol, neck.fret_x(m + 12.0))
+        c, seen = space_dots(gray, e, nrm, band, tilt, edges)
+        for sh in sorted({d[0] for d in dot_shifts(c, seen, -1, range(0, 13))}):
+            try:
+                res = number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, first=sh)
+            except InputError:
+                continue
+            passed[flip, sh] = res
+    if len(passed) != 1:
+        return None
+    (flip, sh), (wires, U, checks) = next(iter(passed.items()))
+    return wires, U, dict(checks, inlay_dots=True)
 
 
 def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
@@ -172,8 +245,42 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
     if len(seg) < 10:
         raise InputError(f"only {len(seg)} line segments in the photo")
     e, nrm, band = neck_axes(seg, gray.shape)
+    skin = skin_mask(image)
+    try:
+        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine)
+    except InputError as first:
+        if BOARD_MIN_WIRES <= 0:
+            raise
+        # where the band from the strings does not register: the band narrowed (or
+        # widened) to the board's edges, where the wires end, and everything tried again
+        # (the nut's full-width check, the board's aspect and the strings' offset all
+        # measure against the band)
+        u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin)
+        rw = ridge_wires(gray, e, nrm, band, tilt)
+        if len(rw[0]):
+            d = rw[2][0, 1] - rw[2][0, 0]
+            tilt = float(np.arctan2(d @ e, d @ nrm))
+        nb = board_band(gray, e, nrm, band, merge_wires((u, sup, lines), rw, band[1] - band[0])[0], tilt)
+        if max(abs(nb[0] - band[0]), abs(nb[1] - band[1])) < BOARD_MIN_MOVE * (band[1] - band[0]):
+            raise
+        try:
+            reg = _register_band(image, gray, seg, e, nrm, nb, skin, neck, refine)
+        except InputError:
+            raise first from None
+        if reg.extra.get("string_shift_mm", 0.0) != 0.0:
+            # the board's edges are where the wires end: strings a string over them
+            # contradict the band (on the even photos: image30, a string off)
+            raise first from None
+        reg.extra["checks"]["board_band"] = True
+        return reg
+
+
+def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, refine: bool) -> Registration:
+    """:func:`_register_lines` with the fretboard band given."""
+    import cv2
+
     bw = band[1] - band[0]
-    u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin_mask(image))
+    u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin)
     if RIDGE_SHARE < 1:
         rw = ridge_wires(gray, e, nrm, band, tilt)
         u, sup, lines = merge_wires((u, sup, lines), rw, bw)
@@ -181,7 +288,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
             d = rw[2][0, 1] - rw[2][0, 0]
             tilt = float(np.arctan2(d @ e, d @ nrm))
     try:
-        wires, U, checks = _number(gray, u, sup, lines, bw, neck, e)
+        wires, U, checks = _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
     except InputError as first:
         # where the wires found do not register: the profile along the strings summed
         # across them (fingers break wires into pieces too short for LSD and the ridge share)
@@ -195,7 +302,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         if len(more[0]) == len(u):
             raise
         try:
-            wires, U, checks = _number(gray, *more, bw, neck, e)
+            wires, U, checks = _number(gray, *more, bw, neck, e, nrm, band, tilt)
         except InputError:
             raise first from None
         checks = dict(checks, profile_wires=True)

@@ -50,6 +50,11 @@ ASPECT_MIN_SLOPE = 0.5
 #: Largest scale ratio (px/mm at the last numbered wire over px/mm at the nut) accepted
 #: (chosen on the even-numbered real photos; the odd ones validate it).
 MAX_SCALE_RATIO = 1.075
+#: ... where the inlay dots number the wires (the nut out of view): the photos whose nut
+#: is not seen are often those of a neck coming towards the camera, its body end magnified.
+DOTS_MAX_SCALE_RATIO = 2.0
+#: ... kept where this many inlay dots sit on dot spaces and none elsewhere.
+DOTS_CONFIRM = 1
 #: Smallest scale ratio accepted: a numbering a fret too high (wire 1 hidden, a finger's edge
 #: taken for it) needs the perspective to shrink the body end to explain the spacing. On
 #: the even-numbered photos right reads had 0.75-1.04, the one such wrong read 0.58; the
@@ -126,12 +131,21 @@ def relative_numbers(u, neck: NeckGeometry, flip: bool) -> tuple:
     return rel, flip
 
 
-def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, strength=None) -> tuple:
+def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, strength=None,
+                 first: int | None = None, dots=None) -> tuple:
+    max_ratio = MAX_SCALE_RATIO if dots is None else DOTS_MAX_SCALE_RATIO
     """({fret number: wire line (2, 2)}, u of the numbered wires) with the nut at one end
     (``flip``), or raise InputError (module doc, step 5). ``strength``: a function
     (lines (M, 2, 2), local fret spacings (M,) px) -> (M,) contrast
     (:func:`vpcalib.photos.neck_wires.wire_strength` on the photo); the nut candidate's must
-    be :data:`NUT_CONTRAST` x the other numbered wires' median (None: not checked)."""
+    be :data:`NUT_CONTRAST` x the other numbered wires' median (None: not checked).
+    ``first``: the fret number of the wire at the wide end, where the inlay dots tell it
+    (:mod:`vpcalib.photos.neck_inlays`): the nut's checks are then skipped, and the gaps,
+    the wires present, the scale ratio and the board's aspect checked from that wire.
+    ``dots``: a function ({fret number: line}) -> (dots on dot spaces, dots elsewhere)
+    (:func:`vpcalib.photos.neck_inlays.space_dots` on the photo): a numbering whose body end
+    is magnified beyond :data:`MAX_SCALE_RATIO` (up to :data:`DOTS_MAX_SCALE_RATIO`) is then
+    kept where the dots confirm it (:data:`DOTS_CONFIRM` on dot spaces, none elsewhere)."""
     num = relative_numbers(u, neck, flip)
     if num is None or int((num[0] > -99).sum()) < MIN_WIRES:
         raise InputError("the wires found do not follow the fret spacing of the neck")
@@ -139,6 +153,9 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     on = rel > -99
     r0 = int(rel[on].min())
     k0 = int(np.nonzero(rel == r0)[0][0])
+    if first is not None:
+        return _number_from(u, rel, lines, bw, neck, flip, e, r0 - int(first), DOTS_MAX_SCALE_RATIO)
+
     if sup[k0] < NUT_SUPPORT * bw:
         raise InputError(f"the nut is not seen (the line at the wide end of the fret pattern spans "
                          f"{sup[k0] / bw:.2f} of the board, a nut {NUT_SUPPORT}): fret numbering ambiguous")
@@ -156,6 +173,37 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
                          "numbering ambiguous")
     if np.any((sgn * (u[k0] - u) > 0.3 * sp1) & (sgn * (u[k0] - u) < 1.3 * sp1)):
         raise InputError("a wire beyond the nut candidate: fret numbering ambiguous")
+    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0, max_ratio)
+    ns = sorted(wires)
+    if checks["scale_ratio"] > MAX_SCALE_RATIO:
+        hits, bad = dots(wires)
+        if hits < DOTS_CONFIRM or bad:
+            raise InputError(f"this numbering needs the body end magnified {checks['scale_ratio']:.2f}x: the neck "
+                             f"may be read backwards (inlay dots: {hits} on dot spaces, {bad} elsewhere)")
+        checks["dots_confirm"] = int(hits)
+    nut_contrast = None
+    if strength is not None:
+        # each wire's local spacing: to the next numbered wire (the last: to the one before)
+        um = np.array([float(np.mean(lines_u(wires[n], e))) for n in ns])
+        j = np.minimum(np.arange(len(ns)) + 1, len(ns) - 1)
+        sp_n = np.abs(um[j] - um[j - 1]) / (np.array(ns)[j] - np.array(ns)[j - 1])
+        st = strength(np.array([wires[n] for n in ns]), np.array(sp_n))
+        nut_contrast = float(st[0]) / max(float(np.median(st[1:])), 1e-6)
+        if nut_contrast < NUT_CONTRAST:
+            raise InputError(f"the nut candidate stands out {nut_contrast:.2f}x the wires' contrast (a nut "
+                             f"{NUT_CONTRAST}x): it may be a fret wire, fret numbering ambiguous")
+    checks["nut_contrast"] = None if nut_contrast is None else round(nut_contrast, 2)
+    return wires, U, checks
+
+
+def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
+                 max_scale_ratio: float = MAX_SCALE_RATIO) -> tuple:
+    """The checks of :func:`number_wires` that do not need the nut, the wires numbered
+    ``rel - r0``: the run of wires, the wires present, the gaps, the scale ratio and the
+    board's aspect; (wires, U, checks) or raise InputError."""
+    on = rel > -99
+    U = u[on]
+    sgn = -1.0 if flip else 1.0
     wires = {int(rel[k] - r0): lines[k] for k in range(len(u)) if rel[k] > -99}
     # the run from the nut: wires past a gap of more than one missing wire are not numbered
     # (hidden under the hand, or lines off the board that fit the pattern by chance)
@@ -164,10 +212,10 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     wires = {n: wires[n] for n in ns[:cut]}
     if len(wires) < MIN_WIRES:
         raise InputError(f"{len(wires)} wires in a run from the nut; need {MIN_WIRES}")
-    if len(wires) < MIN_PRESENT * (max(wires) + 1):
-        raise InputError(f"only {len(wires)} of wires 0..{max(wires)} found: fret pattern ambiguous")
+    if len(wires) < MIN_PRESENT * (max(wires) - min(wires) + 1):
+        raise InputError(f"only {len(wires)} of wires {min(wires)}..{max(wires)} found: fret pattern ambiguous")
     ns = sorted(wires)
-    if (WIRE1_REQUIRED and 1 not in wires) or min(ns[1:]) > MAX_GAP or max(np.diff(ns)) > MAX_GAP:
+    if (WIRE1_REQUIRED and 1 not in wires) or min(ns[1:]) - ns[0] > MAX_GAP or max(np.diff(ns)) > MAX_GAP:
         raise InputError("wire 1 missing or wires skipped in the fret pattern: fret numbering ambiguous")
     # perspective along the neck: the scale (px per mm) at the last wire over that at the nut.
     # A backwards read takes the narrow end's small spacings for the nut's wide ones, so it
@@ -176,11 +224,13 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     ns = sorted(wires)
     uu = np.array([float(np.mean(lines_u(wires[k], e))) for k in ns])
     a_, b_, c_ = fit_1d(neck.fret_x(np.array(ns, float)), sgn * uu)
-    scale_ratio = ((c_ * float(neck.fret_x(0)) + 1.0) / (c_ * float(neck.fret_x(max(ns))) + 1.0)) ** 2
+    # (from the first wire numbered: the nut's, or where the dots number the wires, the
+    # first wire's; the map extrapolated to a nut out of view is ill-conditioned)
+    scale_ratio = ((c_ * float(neck.fret_x(ns[0])) + 1.0) / (c_ * float(neck.fret_x(max(ns))) + 1.0)) ** 2
     if scale_ratio < MIN_SCALE_RATIO:
         raise InputError(f"this numbering needs the body end shrunk to {scale_ratio:.2f}x: the wires may be "
                          "numbered a fret off")
-    if not scale_ratio <= MAX_SCALE_RATIO:
+    if not scale_ratio <= max_scale_ratio:
         raise InputError(f"this numbering needs the body end magnified {scale_ratio:.2f}x: the neck may be "
                          "read backwards")
     # the board's width over the fret spacing grows along the neck (about 1.2 at fret 1, 2.9 at
@@ -204,20 +254,8 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     if ratio and not (1.0 / ASPECT_TOL <= float(np.median(ratio)) <= ASPECT_TOL):
         raise InputError(f"the board's width over the fret spacing is {np.median(ratio):.2f} x that of this "
                          "numbering: fret numbering ambiguous")
-    nut_contrast = None
-    if strength is not None:
-        # each wire's local spacing: to the next numbered wire (the last: to the one before)
-        um = np.array([float(np.mean(lines_u(wires[n], e))) for n in ns])
-        j = np.minimum(np.arange(len(ns)) + 1, len(ns) - 1)
-        sp_n = np.abs(um[j] - um[j - 1]) / (np.array(ns)[j] - np.array(ns)[j - 1])
-        st = strength(np.array([wires[n] for n in ns]), np.array(sp_n))
-        nut_contrast = float(st[0]) / max(float(np.median(st[1:])), 1e-6)
-        if nut_contrast < NUT_CONTRAST:
-            raise InputError(f"the nut candidate stands out {nut_contrast:.2f}x the wires' contrast (a nut "
-                             f"{NUT_CONTRAST}x): it may be a fret wire, fret numbering ambiguous")
     checks = {"scale_ratio": round(float(scale_ratio), 3),
-              "aspect": round(float(np.median(ratio)), 3) if ratio else None,
-              "nut_contrast": None if nut_contrast is None else round(nut_contrast, 2)}
+              "aspect": round(float(np.median(ratio)), 3) if ratio else None}
     return wires, U, checks
 
 

@@ -80,6 +80,12 @@ STRENGTH_BG = 0.5
 #: Profile wires (:func:`profile_wires`, tried where the wires above do not register):
 #: a peak of the summed profile at least this many times its median (0: off).
 PROFILE_Z = 4.0
+#: The board's edges from the wires' extent (:func:`board_band`): searched this many band
+#: widths beyond the band's edges, the rows where this share of the wires shows, from at
+#: least this many wires (0: the band from the strings kept).
+BOARD_SEARCH = 0.4
+BOARD_LEVEL = 0.35
+BOARD_MIN_WIRES = 3
 
 
 def find_segments(gray) -> tuple:
@@ -382,3 +388,49 @@ def profile_wires(gray, e, nrm, band, tilt_rad: float) -> tuple:
         sup.append(float(share[max(0, i - 1): i + 2].max()) * bw)
         lines.append([(uu[i] + (wv - wc) * t) * e + wv * nrm for wv in (w0, w1)])
     return np.asarray(us), np.asarray(sup), np.asarray(lines, float).reshape(-1, 2, 2)
+
+
+def board_band(gray, e, nrm, band, u_wires, tilt_rad: float) -> tuple:
+    """The fretboard's edges across the strings, (w0, w1) px, from the fret wires' extent:
+    the band from the strings (:func:`neck_axes`) can take in a hand above the neck or a
+    binding beside it, and its width is the board's in the nut's full-width check and the
+    board's aspect. Along each wire ``u_wires`` (K,) (at the band's centre line, along
+    ``tilt_rad``), from :data:`BOARD_SEARCH` band widths beyond either edge, a sample is
+    wire where it is brighter than both neighbours :data:`RIDGE_OFF` band widths away along
+    the neck by :data:`RIDGE_MIN_GRAY`; the board is the run of rows around the band's
+    centre where at least :data:`BOARD_LEVEL` of the wires are (fingers hide the rest).
+    Fewer than :data:`BOARD_MIN_WIRES` wires, or a run under half the band: ``band``
+    unchanged."""
+    import cv2
+
+    u_wires = np.asarray(u_wires, float)
+    w0, w1 = band
+    bw = w1 - w0
+    if len(u_wires) < BOARD_MIN_WIRES:
+        return band
+    wc = 0.5 * (w0 + w1)
+    t = math.tan(tilt_rad)
+    ww = np.linspace(w0 - BOARD_SEARCH * bw, w1 + BOARD_SEARCH * bw, 121)
+    k = max(2, int(round(RIDGE_OFF * bw)))
+    du = np.array([-1.0, 0.0, 1.0, -k, k])
+    U = u_wires[:, None, None] + (ww[None, :, None] - wc) * t + du[None, None, :]   # (K, 121, 5)
+    X = U[..., None] * e + ww[None, :, None, None] * nrm
+    X = X.reshape(-1, len(du), 2).astype(np.float32)
+    R = cv2.remap(gray.astype(np.float32), X[..., 0], X[..., 1], cv2.INTER_LINEAR,
+                  borderValue=-1e4).reshape(len(u_wires), len(ww), len(du))
+    v = R[..., :3].max(-1)
+    ridge = (v - R[..., 3] > RIDGE_MIN_GRAY) & (v - R[..., 4] > RIDGE_MIN_GRAY) & (R.min(-1) > -1e3)
+    f = np.convolve(ridge.mean(0), np.ones(5) / 5, mode="same")
+    on = f >= BOARD_LEVEL
+    c = int(np.argmin(np.abs(ww - wc)))
+    if not on[c]:
+        return band
+    lo = hi = c
+    while lo > 0 and on[lo - 1]:
+        lo -= 1
+    while hi < len(ww) - 1 and on[hi + 1]:
+        hi += 1
+    b0, b1 = float(ww[lo]), float(ww[hi])
+    if b1 - b0 < 0.5 * bw:
+        return band
+    return b0, b1
