@@ -304,3 +304,45 @@ def test_board_band_from_the_wires_extent():
     ub, sb, lb = ridge_wires(img, e, nrm, (b0, b1), 0.0)
     wires, _, _ = number_wires(ub, sb, lb, b1 - b0, neck, False, e, shape)
     assert sorted(wires) == list(range(9))
+
+
+def test_inlay_dots_number_the_wires_without_the_nut(monkeypatch):
+    """The inlay-dot cue (neck_inlays; off by default, DOTS: on the real photos it numbers
+    none more, docs/neck.md): on a synthetic board whose nut and wire 1 are out of the
+    photo, the wires' spacing alone cannot be numbered (wire 2 is refused as a nut: it
+    does not stand out), and the dots found in spaces 3 5 7 9 (SimpleBlobDetector on each
+    space resampled) number them from wire 2; without the dots the photo is refused."""
+    import cv2
+
+    from vpcalib.photos.neck_inlays import dot_shifts, space_dots
+
+    neck, e, nrm = NeckGeometry(), np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    x = np.array([float(neck.fret_x(n)) for n in range(0, 11)])
+    u_all = -260.0 + 5.0 * x / (1.0 + 4e-4 * x)        # the nut and wire 1 left of the photo
+    bw = 5.0 * 2 * float(neck.half_width(float(neck.fret_x(3))))
+    shape = (int(bw + 200), 2400)
+    top = 100.0
+    img = np.full(shape, 60, np.uint8)
+    for j in range(6):                                 # the strings
+        y = int(round(top + (j + 0.5) * bw / 6))
+        img[y, :] = 150
+    for v in u_all[2:]:
+        cv2.line(img, (int(round(v)), int(top)), (int(round(v)), int(top + bw)), 200, 2)
+    for n in (3, 5, 7, 9):
+        c = 0.5 * (u_all[n - 1] + u_all[n])
+        cv2.circle(img, (int(round(c)), int(round(top + bw / 2))), int(0.1 * (u_all[n] - u_all[n - 1])), 230, -1)
+    assert u_all[1] < 0 < u_all[2]
+    u = u_all[2:]
+    lines = np.array([[[v, top], [v, top + bw]] for v in u])
+    sup = np.full(len(u), bw)
+    band = (top, top + bw)
+    # the dots, measured in the spaces between the wires found
+    dots, seen = space_dots(img, e, nrm, band, 0.0, u)
+    np.testing.assert_array_equal(dots, [1 if n in (3, 5, 7, 9) else 0 for n in range(3, 11)])
+    assert (2, 1, 4) in dot_shifts(dots, seen, 1, range(0, 13))     # first space labelled 1 + shift 2
+    monkeypatch.setattr(neck_detect, "DOTS", False)
+    with pytest.raises(InputError):
+        neck_detect._number(img, u, sup, lines, bw, neck, e, nrm, band, 0.0)
+    monkeypatch.setattr(neck_detect, "DOTS", True)
+    wires, _, checks = neck_detect._number(img, u, sup, lines, bw, neck, e, nrm, band, 0.0)
+    assert sorted(wires) == list(range(2, 11)) and checks["inlay_dots"]

@@ -30,7 +30,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
-from vpcalib.photos.neck_inlays import DOT_SPACES, IGNORED_SPACES, dot_shifts, space_dots
+from vpcalib.photos.neck_inlays import dot_shifts, space_dots
 from vpcalib.photos.neck_lines import MIN_STRING_POINTS, string_points
 from vpcalib.photos.neck_numbering import MIN_WIRES, fit_1d, number_wires, pred_1d, relative_numbers
 from vpcalib.photos.neck_pose import NeckPoseResult, Registration, neck_point_mm, register_points
@@ -155,14 +155,10 @@ def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None,
     def strength(lines_, sp_px):
         return wire_strength(gray, lines_, e, sp_px)
 
-    def dots(wires):
-        return _dots_on(gray, wires, neck, e, nrm, band, tilt)
-
     done, why = [], []
     for flip in (False, True):
         try:
-            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength,
-                                     dots=dots if DOTS and band is not None else None))
+            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength))
         except InputError as ex:
             why.append(ex.message)
     if len(done) == 2:
@@ -179,27 +175,6 @@ def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None,
                 return by_dots
         raise InputError(why[int(nut_high)])
     return done[0]
-
-
-def _dots_on(gray, wires: dict, neck: NeckGeometry, e, nrm, band, tilt) -> tuple:
-    """(dots on dot spaces, dots elsewhere) in the fret spaces 1..(last wire + 1) of the
-    numbering ``wires`` ({fret number: line}), of the polarity (light or dark) with more
-    dots (:func:`vpcalib.photos.neck_inlays.space_dots`; 12 and 24 not counted)."""
-    ns = sorted(wires)
-    uw = np.array([float(np.mean(np.asarray(wires[n]) @ e)) for n in ns])
-    sol = fit_1d(neck.fret_x(np.array(ns, float)), uw)
-    m = np.arange(0, ns[-1] + 2)
-    d, seen = space_dots(gray, e, nrm, band, tilt, pred_1d(sol, neck.fret_x(m.astype(float))))
-    lab = m[1:]
-    on = np.isin(lab, DOT_SPACES)
-    off = ~on & ~np.isin(lab, IGNORED_SPACES)
-    best = (0, 0)
-    for pol in (1, -1):
-        k = seen & (d == pol)
-        r = (int((k & on).sum()), int((k & off).sum()))
-        if r[0] - r[1] > best[0] - best[1] or (r[0] - r[1] == best[0] - best[1] and r[0] > best[0]):
-            best = r
-    return best
 
 
 def _number_by_dots(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, tilt):

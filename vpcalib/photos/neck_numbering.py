@@ -50,11 +50,6 @@ ASPECT_MIN_SLOPE = 0.5
 #: Largest scale ratio (px/mm at the last numbered wire over px/mm at the nut) accepted
 #: (chosen on the even-numbered real photos; the odd ones validate it).
 MAX_SCALE_RATIO = 1.075
-#: ... where the inlay dots number the wires (the nut out of view): the photos whose nut
-#: is not seen are often those of a neck coming towards the camera, its body end magnified.
-DOTS_MAX_SCALE_RATIO = 2.0
-#: ... kept where this many inlay dots sit on dot spaces and none elsewhere.
-DOTS_CONFIRM = 1
 #: Smallest scale ratio accepted: a numbering a fret too high (wire 1 hidden, a finger's edge
 #: taken for it) needs the perspective to shrink the body end to explain the spacing. On
 #: the even-numbered photos right reads had 0.75-1.04, the one such wrong read 0.58; the
@@ -132,8 +127,7 @@ def relative_numbers(u, neck: NeckGeometry, flip: bool) -> tuple:
 
 
 def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, strength=None,
-                 first: int | None = None, dots=None) -> tuple:
-    max_ratio = MAX_SCALE_RATIO if dots is None else DOTS_MAX_SCALE_RATIO
+                 first: int | None = None) -> tuple:
     """({fret number: wire line (2, 2)}, u of the numbered wires) with the nut at one end
     (``flip``), or raise InputError (module doc, step 5). ``strength``: a function
     (lines (M, 2, 2), local fret spacings (M,) px) -> (M,) contrast
@@ -141,11 +135,7 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     be :data:`NUT_CONTRAST` x the other numbered wires' median (None: not checked).
     ``first``: the fret number of the wire at the wide end, where the inlay dots tell it
     (:mod:`vpcalib.photos.neck_inlays`): the nut's checks are then skipped, and the gaps,
-    the wires present, the scale ratio and the board's aspect checked from that wire.
-    ``dots``: a function ({fret number: line}) -> (dots on dot spaces, dots elsewhere)
-    (:func:`vpcalib.photos.neck_inlays.space_dots` on the photo): a numbering whose body end
-    is magnified beyond :data:`MAX_SCALE_RATIO` (up to :data:`DOTS_MAX_SCALE_RATIO`) is then
-    kept where the dots confirm it (:data:`DOTS_CONFIRM` on dot spaces, none elsewhere)."""
+    the wires present, the scale ratio and the board's aspect checked from that wire."""
     num = relative_numbers(u, neck, flip)
     if num is None or int((num[0] > -99).sum()) < MIN_WIRES:
         raise InputError("the wires found do not follow the fret spacing of the neck")
@@ -154,7 +144,7 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     r0 = int(rel[on].min())
     k0 = int(np.nonzero(rel == r0)[0][0])
     if first is not None:
-        return _number_from(u, rel, lines, bw, neck, flip, e, r0 - int(first), DOTS_MAX_SCALE_RATIO)
+        return _number_from(u, rel, lines, bw, neck, flip, e, r0 - int(first))
 
     if sup[k0] < NUT_SUPPORT * bw:
         raise InputError(f"the nut is not seen (the line at the wide end of the fret pattern spans "
@@ -173,14 +163,8 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
                          "numbering ambiguous")
     if np.any((sgn * (u[k0] - u) > 0.3 * sp1) & (sgn * (u[k0] - u) < 1.3 * sp1)):
         raise InputError("a wire beyond the nut candidate: fret numbering ambiguous")
-    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0, max_ratio)
+    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0)
     ns = sorted(wires)
-    if checks["scale_ratio"] > MAX_SCALE_RATIO:
-        hits, bad = dots(wires)
-        if hits < DOTS_CONFIRM or bad:
-            raise InputError(f"this numbering needs the body end magnified {checks['scale_ratio']:.2f}x: the neck "
-                             f"may be read backwards (inlay dots: {hits} on dot spaces, {bad} elsewhere)")
-        checks["dots_confirm"] = int(hits)
     nut_contrast = None
     if strength is not None:
         # each wire's local spacing: to the next numbered wire (the last: to the one before)
@@ -196,8 +180,7 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     return wires, U, checks
 
 
-def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
-                 max_scale_ratio: float = MAX_SCALE_RATIO) -> tuple:
+def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int) -> tuple:
     """The checks of :func:`number_wires` that do not need the nut, the wires numbered
     ``rel - r0``: the run of wires, the wires present, the gaps, the scale ratio and the
     board's aspect; (wires, U, checks) or raise InputError."""
@@ -230,7 +213,7 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     if scale_ratio < MIN_SCALE_RATIO:
         raise InputError(f"this numbering needs the body end shrunk to {scale_ratio:.2f}x: the wires may be "
                          "numbered a fret off")
-    if not scale_ratio <= max_scale_ratio:
+    if not scale_ratio <= MAX_SCALE_RATIO:
         raise InputError(f"this numbering needs the body end magnified {scale_ratio:.2f}x: the neck may be "
                          "read backwards")
     # the board's width over the fret spacing grows along the neck (about 1.2 at fret 1, 2.9 at
