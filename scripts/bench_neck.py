@@ -9,7 +9,8 @@ fingertips), times per photo, the photo already read:
 * ``locate_tips`` (press points, (string, fret), confidence) and the joint decode over
   the whole chord library (``decode_tips``) on the result;
 * with **no marks**: ``register_lines`` (line detection, :mod:`vpcalib.photos.neck_detect`,
-  at a working resolution of at most ``WORK_SIDE_PX``)
+  at a working resolution of at most ``WORK_SIDE_PX``; ``--dots`` turns the inlay-dot
+  numbering on, ``neck_detect.DOTS``)
   + locate, on both real folders (``hand-photos`` has no guitar necks: every photo
   should be refused), scored on ``guitar-photos`` against the marked frets (registered
   %, marks within a quarter fret spacing, photos wrong by more than a fret, strings
@@ -38,6 +39,8 @@ def main():
     ap.add_argument("--gap", action="store_true",
                     help="also the known-gap simulation: each numbering that passes, renumbered with its "
                          "nut (and wire 1) dropped, with and without the nut-contrast check")
+    ap.add_argument("--dots", action="store_true",
+                    help="number by the inlay dots where the nut cannot (neck_detect.DOTS, off by default)")
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parent.parent.parent / "shared"))
     args = ap.parse_args()
 
@@ -48,11 +51,13 @@ def main():
     from vpcalib.core.neck import NeckGeometry
     from vpcalib.measure.chord_decode import position_table
     from vpcalib.measure.locate import decode_tips, locate_tips, match_chord, position_tips
+    from vpcalib.photos import neck_detect
     from vpcalib.photos.neck_csv import read_csv_folder
     from vpcalib.photos.neck_detect import register_lines
     from vpcalib.photos.neck_lines import refine_with_strings
     from vpcalib.photos.neck_pose import image_to_neck_mm, register_points
 
+    neck_detect.DOTS = args.dots
     real = Path(args.shared) / "data" / "real"
     neck = NeckGeometry()
     lib = load_library(Path(args.shared) / "data" / "chords-db" / "guitar.json")
@@ -95,7 +100,7 @@ def main():
               f"(snap {100 * n_snap / max(n_lab, 1):.0f} %)")
     # no marks: line detection (+ locate with the annotated fingertips)
     colour = {ph["image"]: cv2.imread(str(g / ph["image"])) for ph in doc["photos"]}
-    ms, n_ok, good, tot_m, wrong, n_match, n_lab, n_prof = [], 0, 0, 0, 0, 0, 0, 0
+    ms, n_ok, good, tot_m, wrong, n_match, n_lab, n_prof, n_board = [], 0, 0, 0, 0, 0, 0, 0, 0
     reasons, parity, strings_ok = Counter(), Counter(), 0
     sp_str = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     for ph in doc["photos"]:
@@ -116,6 +121,7 @@ def main():
             continue
         n_ok += 1
         n_prof += bool(reg.extra["checks"].get("profile_wires"))
+        n_board += bool(reg.extra["checks"].get("board_band"))
         parity[par, "ok"] += 1
         nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
         y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), reg)[:, 1]
@@ -141,7 +147,7 @@ def main():
           f"{np.median(ms):.0f} ms median, {np.max(ms):.0f} max; chord-set agreement {n_match}/{n_lab}; "
           f"strings right at the nut {strings_ok}/{n_ok}; even-numbered photos {parity['even', 'ok']}/"
           f"{parity['even', 'n']}, odd {parity['odd', 'ok']}/{parity['odd', 'n']}; {n_prof} of them with "
-          f"profile wires")
+          f"profile wires, {n_board} on the board's edges from the wires")
     print("  refused, by reason:")
     for why, n in reasons.most_common():
         print(f"  {n:3d}  {why}")

@@ -221,8 +221,9 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         raise InputError(f"only {len(seg)} line segments in the photo")
     e, nrm, band = neck_axes(seg, gray.shape)
     skin = skin_mask(image)
+    found = {}              # the first pass's wires and tilt, for the board's edges
     try:
-        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine)
+        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, found)
     except InputError as first:
         if BOARD_MIN_WIRES <= 0:
             raise
@@ -230,12 +231,9 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         # widened) to the board's edges, where the wires end, and everything tried again
         # (the nut's full-width check, the board's aspect and the strings' offset all
         # measure against the band)
-        u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin)
-        rw = ridge_wires(gray, e, nrm, band, tilt)
-        if len(rw[0]):
-            d = rw[2][0, 1] - rw[2][0, 0]
-            tilt = float(np.arctan2(d @ e, d @ nrm))
-        nb = board_band(gray, e, nrm, band, merge_wires((u, sup, lines), rw, band[1] - band[0])[0], tilt)
+        if "u" not in found:
+            raise
+        nb = board_band(gray, e, nrm, band, found["u"], found["tilt"])
         if max(abs(nb[0] - band[0]), abs(nb[1] - band[1])) < BOARD_MIN_MOVE * (band[1] - band[0]):
             raise
         try:
@@ -250,8 +248,10 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         return reg
 
 
-def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, refine: bool) -> Registration:
-    """:func:`_register_lines` with the fretboard band given."""
+def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, refine: bool,
+                   found: dict | None = None) -> Registration:
+    """:func:`_register_lines` with the fretboard band given; ``found`` (a dict) gets the
+    wires found (``u``) and their tilt (``tilt``) before the numbering."""
     import cv2
 
     bw = band[1] - band[0]
@@ -262,6 +262,8 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
         if len(rw[0]):          # the ridge wires' tilt (the one showing the most) for the profile
             d = rw[2][0, 1] - rw[2][0, 0]
             tilt = float(np.arctan2(d @ e, d @ nrm))
+    if found is not None:
+        found.update(u=u, tilt=tilt)
     try:
         wires, U, checks = _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
     except InputError as first:
