@@ -8,12 +8,16 @@ own lines (:func:`register_lines`), on the photo scaled to at most
    direction, the fretboard band, the fret wires across it (LSD and a ridge
    profile), the nut; where their numbering fails, the wires from the profile
    along the strings summed across them added between those found, and the
-   numbering tried again (the first pass's reason kept when it fails too).
+   numbering tried again (the first pass's reason kept when it fails too); where the
+   photo still does not register, everything from the wires on tried again on the
+   board's edges from the wires' extent (:func:`~vpcalib.photos.neck_wires.board_band`;
+   refused there where the strings come out a string over).
 2. **Numbering** (:mod:`vpcalib.photos.neck_numbering`): the wires' fret
    numbers from the fret spacing through a 1-D projective map, the nut seen,
    and the checks that refuse a numbering that could be a fret off or
    backwards; both ends of the pattern are tried, and a photo where both pass
-   is refused.
+   is refused. (With :data:`DOTS` on, where neither end numbers from the nut, the
+   inlay dots may: :func:`_number_by_dots`.)
 3. **Homography** (here): each numbered wire's line meets the band's two
    edges, taken as the fretboard edges (:meth:`NeckGeometry.half_width`); then
    refitted to the strings seen in the photo, the band's offset across the

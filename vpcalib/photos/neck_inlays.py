@@ -1,15 +1,16 @@
 """Position-marker inlays (dots at frets 3 5 7 9, two at 12) between the fret wires: a
-cue that numbers the wires without the nut (:func:`dot_shift`).
+cue that numbers the wires without the nut (used by
+:func:`vpcalib.photos.neck_detect._number_by_dots` where ``neck_detect.DOTS`` is on; off
+by default: on the 60 real photos it numbers none more, docs/neck.md).
 
 The wires' spacing pattern is self-similar: it fixes the fret numbers only up to a
 shift, and without a seen nut the shift is unknown. The inlays are not self-similar:
 in the fret spaces 1..11 (space n between wire n-1 and wire n) dots sit in spaces 3, 5,
-7 and 9 only. :func:`space_contrast` measures, in each fret space, a blob in the middle
-of the board against the same rows further along the space (the strings run along the
-rows, so they cancel), light or dark, and marks the spaces a finger covers (skin);
-:func:`dot_shift` then asks which shift of the relative numbers puts the dots found on
-3 5 7 9 and no dot elsewhere, and answers only when one shift does and every other
-shift is contradicted by the spaces seen.
+7 and 9 only. :func:`space_dots` finds the dots: each fret space resampled to a patch
+(:func:`space_patches`: the strings horizontal, a round dot stays round) and OpenCV's
+``SimpleBlobDetector`` (round, convex, sized to the space, centred in it; light or dark);
+:func:`dot_shifts` then scores each shift of the relative numbers by the dots that land on
+dot spaces less those that do not.
 
 Positions: ``u`` along the strings (unit vector ``e``), ``w`` across them (``n``), image px.
 """

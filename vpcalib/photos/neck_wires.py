@@ -22,6 +22,9 @@ across it (the line-finding half of :func:`vpcalib.photos.neck_detect.register_l
 6. **Profile wires** (:func:`profile_wires`): where those wires do not register, the
    profile along the strings summed across them; its peaks fill the gaps between the
    wires found (fingers break a wire into pieces too short for LSD and the ridge share).
+7. **Board edges** (:func:`board_band`): where the band does not register, the board's
+   edges from where the wires end (the band from the strings can take in a hand above the
+   neck).
 
 Positions: ``u`` along the strings (unit vector ``e``), ``w`` across them (``n``), image px.
 """
