@@ -166,6 +166,72 @@ def test_plane_pose_recovers_the_camera_pose_from_a_homography():
     assert plane_pose(Registration(Hb, None, None, 0.1, len(mm), {}), neck, cam) is None
 
 
+def test_contact_term_pins_the_depth_and_the_hand_size(neck, paper_params, builtin_library):
+    """Synthetic photo of an energy-minimum C chord (true hand 178 mm; index, middle, ring press),
+    fitted with the contact term given all four seen fingertips (the fit is not told which press).
+
+    * Depth along the lines of sight (only the palm and the tips seen): a 200 mm hand fits the
+      points exactly with its pads ~40 mm through the string plane; with the contact term the
+      pressing pads come onto the plane, the free little finger stays where it is.
+    * Hand size (all 21 points): without contact, 178 and 200 mm hands fit at the SAME cost (the
+      monocular scale ambiguity); with it, the true size costs least among 165 / 178 / 200 mm.
+    """
+    import cv2
+
+    from vpcalib.core._jax import jax
+    from vpcalib.core.chords import analyse, select, stack_targets
+    from vpcalib.core.hand import hand_from_length
+    from vpcalib.core.solve import minimize_batch
+    from vpcalib.measure import FitOptions, PhotoInput, fit_many
+    from vpcalib.measure.contact import DIP_IDX, TIP_IDX, PadContact
+    from vpcalib.photos.camera_model import CameraModel
+
+    tg = stack_targets([analyse(p, neck).targets for p in select(builtin_library, ("C",))])
+    lm = np.asarray(jax.tree_util.tree_map(np.asarray, minimize_batch(paper_params, tg, hand_from_length(178.0)))
+                    .landmarks_mm[0])
+    pressing = np.asarray(tg.press[0])[1:] > 0                        # C: index, middle, ring
+    z0 = neck.string_height_mm
+
+    def pad_h(pts):
+        pts = np.asarray(pts)
+        return pad_point_mm(pts[list(TIP_IDX)], pts[list(DIP_IDX)])[:, 2] - z0
+
+    K = np.array([[1150.0, 0, 640], [0, 1150.0, 480], [0, 0, 1]])
+    c = lm.mean(0) + np.array([0.0, 120.0, 400.0])                    # camera above the board
+    zc = (lm.mean(0) - c) / np.linalg.norm(lm.mean(0) - c)
+    xc = np.cross([1.0, 0, 0], zc)
+    xc /= np.linalg.norm(xc)
+    R = np.stack([xc, np.cross(zc, xc), zc])
+    t = -R @ c
+    px = cv2.projectPoints(lm, cv2.Rodrigues(R)[0], t, K, np.zeros(5))[0].reshape(21, 2)
+    press = np.array([0.0, 1, 1, 1, 1])                               # every seen fingertip
+    full = PhotoInput(px, np.ones(21), R, t, press, z0)
+    w = np.zeros(21)
+    w[[0, 1, 5, 9, 13, 17, *TIP_IDX, 4]] = 1.0                        # palm and tips only
+    sparse = PhotoInput(px, w, R, t, press, z0)
+    cam = CameraModel.from_arrays(K, np.zeros(5))
+
+    def fit(inputs, length, con):
+        return fit_many(inputs, hand_from_length(length), cam, FitOptions(), recheck=False, contact_pads=con)
+
+    con = PadContact()
+    off_full, off_sparse = fit([full, sparse], 200.0, None)
+    on_full, on_sparse = fit([full, sparse], 200.0, con)
+    true_h = pad_h(lm)
+    assert np.all(np.abs(pad_h(off_sparse.landmarks_mm)[pressing]) > 20.0)  # depth not pinned
+    h = pad_h(on_sparse.landmarks_mm)
+    np.testing.assert_allclose(h[pressing], true_h[pressing], atol=3.0)
+    assert abs(h[~pressing][0] - true_h[~pressing][0]) < 3.0          # the free little finger stays below
+    assert float(on_sparse.reproj_rms_px) < 1.0
+    # the hand's size: the same cost without contact, the true size wins with it
+    off_true = fit([full], 178.0, None)[0]
+    assert abs(float(off_true.cost) - float(off_full.cost)) < 0.01 * float(off_true.cost)
+    on = {178.0: fit([full], 178.0, con)[0], 165.0: fit([full], 165.0, con)[0], 200.0: on_full}
+    assert min(on, key=lambda k: float(on[k].cost)) == 178.0
+    assert float(on[200.0].cost) > 2 * float(on[178.0].cost) and float(on[165.0].cost) > 2 * float(on[178.0].cost)
+    np.testing.assert_allclose(pad_h(on[178.0].landmarks_mm)[pressing], true_h[pressing], atol=1.5)
+
+
 def test_fitted_press_points_replace_the_pad_model_where_given():
     neck = NeckGeometry()
     x, y, _ = neck.target(2, 3)

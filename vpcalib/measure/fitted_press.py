@@ -31,6 +31,7 @@ import numpy as np
 
 from vpcalib.core.hand import hand_from_length
 from vpcalib.core.neck import NeckGeometry
+from vpcalib.measure.contact import DIP_IDX, TIP_IDX, PadContact
 from vpcalib.measure.inputs import PhotoInput
 from vpcalib.measure.intrinsics import photo_cameras
 from vpcalib.measure.options import FitOptions
@@ -45,9 +46,6 @@ from vpcalib.photos.neck_pose import Registration, image_to_neck_mm, neck_mm_to_
 #: Fit weight of an annotated fingertip end (the detector's points have weight <= 1): the
 #: hand is bent to the annotated tips, the rest of it comes from the detector.
 ANNOTATED_TIP_WEIGHT = 4.0
-#: 21-point indices of the tips and DIPs of index..little.
-TIP_IDX = (8, 12, 16, 20)
-DIP_IDX = (7, 11, 15, 19)
 #: A fit whose pads lie (median over index..little) further than this off the registered
 #: plane is refused: the hand went through the board or floats above it, its depth (unknown
 #: focal length, default hand size) is not pinned and its distal segments cannot be trusted.
@@ -58,6 +56,11 @@ MAX_PAD_HEIGHT_MM = 20.0
 #: over ``sight`` on the even-numbered real photos (22/29 vs 20/29 chord sets with the decode;
 #: back offsets 2/3/5/7/9 mm tried, 3 mm best for both; docs/neck.md).
 FITTED_MODE = "along"
+#: The contact term of the fit (:mod:`vpcalib.measure.contact`): every seen fingertip's pad pulled
+#: onto the registered string plane, robustly (a lifted finger floats).
+CONTACT = PadContact()
+#: Candidate hand lengths (wrist crease to middle tip, mm) of :func:`fit_hands`.
+HAND_LENGTHS_MM = (185.0,)
 #: The same fit settings as ``vpcalib measure`` (sigma 1 px).
 FIT_OPTIONS = FitOptions(sigma_px=1.0, robust_scale_px=2.5, warmup_scale_px=8.0)
 
@@ -170,8 +173,86 @@ def _landmarks(img, reg, neck, tips_px, detector):
     return xy, w
 
 
+def hand_inputs(folder, regs: dict, tips: dict, neck: NeckGeometry, *, detector=None) -> tuple:
+    """The fit's inputs of each registered photo with tips: the detector's landmarks (annotated tips
+    replacing the detected ones) on each candidate camera's pose of the registered plane.
+
+    Returns
+    -------
+    (why, rows, owner)
+        ``why``: image name -> str for the photos that give no input; ``rows``: list of
+        :class:`PhotoInput` (``press`` 1.0 for each finger index..little whose tip is given,
+        the contact term's fingers; plane at z = 0); ``owner``: per row (name, camera, (R, t)).
+    """
+    import cv2
+
+    folder = Path(folder)
+    out, rows, owner = {}, [], []
+    for name, reg in regs.items():
+        if not isinstance(reg, Registration) or name not in tips:
+            continue
+        img = cv2.imread(str(folder / name), cv2.IMREAD_COLOR)
+        if img is None:
+            out[name] = "unreadable image"
+            continue
+        lm = _landmarks(img, reg, neck, tips[name], detector)
+        if lm is None:
+            out[name] = "no hand found by the hand detector"
+            continue
+        press = np.concatenate([[0.0], (lm[1][list(TIP_IDX)] > 0).astype(float)])
+        size = (img.shape[1], img.shape[0])
+        cams = [reg.camera] if reg.camera is not None else photo_cameras(folder / name, size)[0]
+        n0 = len(rows)
+        for cam in cams:
+            pose = plane_pose(reg, neck, cam)
+            if pose is None:
+                continue
+            rows.append(PhotoInput(lm[0], lm[1], pose[0], pose[1], press, 0.0, CameraModel.from_camera(cam)))
+            owner.append((name, cam, pose))
+        if len(rows) == n0:
+            out[name] = "no camera pose of the registered plane"
+    return out, rows, owner
+
+
+def fit_hands(why: dict, rows: list, owner: list, regs: dict, *, opts: FitOptions = FIT_OPTIONS,
+              contact: PadContact | None = CONTACT, max_height_mm: float = MAX_PAD_HEIGHT_MM,
+              hand_lengths_mm=HAND_LENGTHS_MM) -> dict:
+    """Fit :func:`hand_inputs`' rows in one batched call; per photo its :class:`FittedPress` or why not.
+
+    The lowest cost over a photo's candidate cameras is kept (with ``contact``, that cost
+    includes the pads' distance to each camera's plane, so it also picks the camera whose
+    plane the hand touches); a fit whose pads (median) still lie further than
+    ``max_height_mm`` off the plane is refused with the height.
+    """
+    out = dict(why)
+    best = {}
+    for length in (hand_lengths_mm if rows else ()):
+        # the hand's size is the one scale the photo cannot give: each candidate is one more
+        # batched call of the same compiled fit (the hand is data), the contact picks among them
+        fits = fit_many(rows, hand_from_length(length), rows[0].camera, opts, n_starts=2, recheck=False,
+                        contact_pads=contact)
+        for p, f, (name, cam, pose) in zip(rows, fits, owner):
+            if not isinstance(f, PhotoFit) or implausible(f, p, opts):
+                continue
+            if name not in best or float(f.cost) < float(best[name][0].cost):
+                best[name] = (f, cam, pose)
+    for name in {o[0] for o in owner}:
+        if name in out:
+            continue
+        if name not in best:
+            out[name] = "no plausible hand fit"
+            continue
+        f, cam, (R, t) = best[name]
+        fp = FittedPress(np.asarray(f.landmarks_mm, float), R, t, cam, regs[name], float(f.reproj_rms_px))
+        h = float(np.median(fp.pad_height_mm()))
+        out[name] = fp if abs(h) <= max_height_mm else (
+            f"the fitted hand's pads lie {h:+.0f} mm off the string plane (its depth is not pinned)")
+    return out
+
+
 def fitted_press_points(folder, regs: dict, tips: dict, neck: NeckGeometry, *, detector=None,
-                        opts: FitOptions = FIT_OPTIONS, max_height_mm: float = MAX_PAD_HEIGHT_MM) -> dict:
+                        opts: FitOptions = FIT_OPTIONS, max_height_mm: float = MAX_PAD_HEIGHT_MM,
+                        contact: PadContact | None = CONTACT) -> dict:
     """Per photo, its :class:`FittedPress` or a str saying why no hand could be fitted.
 
     Parameters
@@ -188,57 +269,14 @@ def fitted_press_points(folder, regs: dict, tips: dict, neck: NeckGeometry, *, d
     opts : FitOptions
     max_height_mm : float
         Refuse a fit whose pads lie (median) further off the plane (:data:`MAX_PAD_HEIGHT_MM`).
+    contact : PadContact or None
+        The contact term (:mod:`vpcalib.measure.contact`, default :data:`CONTACT`); None: the
+        fit without it (reprojection only).
 
     Returns
     -------
     dict
         Image name -> FittedPress or str.
     """
-    import cv2
-
-    folder = Path(folder)
-    hand = hand_from_length()
-    out, rows, owner = {}, [], []
-    for name, reg in regs.items():
-        if not isinstance(reg, Registration) or name not in tips:
-            continue
-        img = cv2.imread(str(folder / name), cv2.IMREAD_COLOR)
-        if img is None:
-            out[name] = "unreadable image"
-            continue
-        lm = _landmarks(img, reg, neck, tips[name], detector)
-        if lm is None:
-            out[name] = "no hand found by the hand detector"
-            continue
-        size = (img.shape[1], img.shape[0])
-        cams = [reg.camera] if reg.camera is not None else photo_cameras(folder / name, size)[0]
-        n0 = len(rows)
-        for cam in cams:
-            pose = plane_pose(reg, neck, cam)
-            if pose is None:
-                continue
-            rows.append(PhotoInput(lm[0], lm[1], pose[0], pose[1], None, 0.0, CameraModel.from_camera(cam)))
-            owner.append((name, cam, pose))
-        if len(rows) == n0:
-            out[name] = "no camera pose of the registered plane"
-    if not rows:
-        return out
-    fits = fit_many(rows, hand, rows[0].camera, opts, n_starts=2, recheck=False)
-    best = {}
-    for p, f, (name, cam, pose) in zip(rows, fits, owner):
-        if not isinstance(f, PhotoFit) or implausible(f, p, opts):
-            continue
-        if name not in best or float(f.cost) < float(best[name][0].cost):
-            best[name] = (f, cam, pose)
-    for name, reg in regs.items():
-        if name in out or not isinstance(reg, Registration) or name not in tips:
-            continue
-        if name not in best:
-            out[name] = "no plausible hand fit"
-            continue
-        f, cam, (R, t) = best[name]
-        fp = FittedPress(np.asarray(f.landmarks_mm, float), R, t, cam, reg, float(f.reproj_rms_px))
-        h = float(np.median(fp.pad_height_mm()))
-        out[name] = fp if abs(h) <= max_height_mm else (
-            f"the fitted hand's pads lie {h:+.0f} mm off the string plane (its depth is not pinned)")
-    return out
+    why, rows, owner = hand_inputs(folder, regs, tips, neck, detector=detector)
+    return fit_hands(why, rows, owner, regs, opts=opts, contact=contact, max_height_mm=max_height_mm)

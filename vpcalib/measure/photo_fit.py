@@ -40,6 +40,7 @@ from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, unpack
 from vpcalib.core.hand import HandGeometry
 from vpcalib.core.lm import box_lm
 from vpcalib.core.solve import box_bounds
+from vpcalib.measure.contact import PadContact, contact_residuals
 from vpcalib.measure.inputs import PhotoInput, PhotoObs, box_diagonal_px, check_input, stack_obs
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.residuals import (
@@ -112,20 +113,29 @@ class PhotoFit:
 ADAPTIVE_SCALE = 4.0 / 1.1774
 
 
-def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None):
+def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None,
+              pads: PadContact | None = None):
     lo, hi = box_bounds()
     loss = loss_params(opts) if loss is None else loss
+
+    def resid(yy, w):
+        r = weighted_residuals(yy, hand, obs, camera, opts, w, contact)
+        return r if pads is None else jnp.concatenate([r, contact_residuals(yy, hand, obs, pads)])
+
+    def cost(yy):
+        c = robust_cost(yy, hand, obs, camera, opts, contact, loss)
+        return c if pads is None else c + jnp.sum(contact_residuals(yy, hand, obs, pads) ** 2)
 
     def linearise(y):
         # IRLS: robust weights from the current errors, held fixed for the step.
         e = pixel_errors(y, hand, obs, camera, opts)
         _, w, _ = robust_loss(e, obs.visible, opts, loss)
         w = jax.lax.stop_gradient(w)
-        jac = jax.jacfwd(lambda yy: weighted_residuals(yy, hand, obs, camera, opts, w, contact))(y)
-        r = weighted_residuals(y, hand, obs, camera, opts, w, contact)
+        jac = jax.jacfwd(lambda yy: resid(yy, w))(y)
+        r = resid(y, w)
         return jac.T @ r, jac.T @ jac
 
-    res = box_lm(linearise, lambda y: robust_cost(y, hand, obs, camera, opts, contact, loss), y0, lo, hi,
+    res = box_lm(linearise, cost, y0, lo, hi,
                  max_steps=opts.max_steps, rtol=opts.rtol, gtol=opts.gtol,
                  lambda_init=opts.lambda_init)
     return res.y, res.cost, res.n_steps, res.converged
@@ -153,10 +163,10 @@ def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions, loss=None) -> Ph
                     converged=done, n_steps=k)
 
 
-@partial(jax.jit, static_argnames=("opts", "contact", "warmup"))
+@partial(jax.jit, static_argnames=("opts", "contact", "warmup", "contact_pads"))
 def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
                opts: FitOptions = FitOptions(), contact: bool = False,
-               warmup_visible=None, warmup: bool = True) -> PhotoFit:
+               warmup_visible=None, warmup: bool = True, contact_pads: PadContact | None = None) -> PhotoFit:
     """Fit a batch of photos (one compiled call).
 
     Parameters
@@ -183,6 +193,9 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
     warmup : bool
         Run the warm-up stage (default). Off for warm starts already at a
         nearby optimum (the refit after the hand fit), where it only costs time.
+    contact_pads : PadContact, optional
+        Also pull the pads of the fingers ``obs.press[1:]`` onto the string plane
+        ``obs.board_z_mm`` (:mod:`vpcalib.measure.contact`; default off).
 
     Returns
     -------
@@ -206,7 +219,7 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
             med = jnp.nanmedian(jnp.where(vis > 0, r, jnp.nan))
             c2 = c2 * o.robust_px ** 2
             c2 = jnp.where((adapt > 0) & jnp.isfinite(med), jnp.maximum(c2, (ADAPTIVE_SCALE * med) ** 2), c2)
-            y, c, kk, done = _lm_photo(y, hand, ov, cam, opts, contact, (c2, cauchy))
+            y, c, kk, done = _lm_photo(y, hand, ov, cam, opts, contact, (c2, cauchy), contact_pads)
             return (y, k + kk), (c, done, c2)
 
         vis = jnp.stack([vis1, o.visible]) if warmup else o.visible[None]
@@ -221,7 +234,7 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
              y_start: list | None = None, n_starts: int = 2, recheck: bool = True,
-             warmup: bool = True) -> list:
+             warmup: bool = True, contact_pads: PadContact | None = None) -> list:
     """Fit photos in one batched call, several starts each; keep each photo's best.
 
     Parameters
@@ -242,6 +255,9 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         finger has a residual above ``opts.robust_scale_px``).
     warmup : bool
         Warm-up stage of :func:`fit_photos` (off: warm starts near the optimum).
+    contact_pads : PadContact, optional
+        The contact term of :mod:`vpcalib.measure.contact` (the pads of the fingers
+        ``PhotoInput.press[1:]`` on the plane ``board_z_mm``); default None: off.
 
     Returns
     -------
@@ -272,12 +288,12 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
             owner.append(k)
     if not rows:
         return out
-    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, cams, opts, warmup)
+    _best_of(rows, ys, [np.asarray(o.visible) for o in rows], owner, out, hand, cams, opts, warmup, contact_pads)
     for k in set(owner):
         if out[k] is None:
             out[k] = ("every start ended with the hand behind the camera or mirrored (palm seen from "
                       "the wrong side): right hand fitted as a left one, or landmarks in the wrong order?")
-    out = _recheck(inputs, out, owner, n_views, hand, camera, opts) if recheck else out
+    out = _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads) if recheck else out
     # a single-view input gets single-view results (no view axis)
     return [_single_view(f) if isinstance(f, PhotoFit) and p.n_views == 1 and np.ndim(p.weight) == 1
             else f for p, f in zip(inputs, out)]
@@ -313,7 +329,7 @@ def _single_view(f: PhotoFit) -> PhotoFit:
                    residuals_px=f.residuals_px[0], weights=f.weights[0])
 
 
-def _recheck(inputs, out, owner, n_views, hand, camera, opts):
+def _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads=None):
     """Second round of :func:`fit_many` (see ``recheck`` there)."""
     # A wrong landmark on a finger can be absorbed by bending the finger.
     # Second round: from the best fit, warm up again without each moving
@@ -340,7 +356,7 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts):
                 cams2.append(camera_of(inputs[k], camera))
                 owner2.append(k)
     if rows2:
-        _best_of(rows2, ys2, vis2, owner2, out, hand, cams2, opts)
+        _best_of(rows2, ys2, vis2, owner2, out, hand, cams2, opts, contact_pads=contact_pads)
     return out
 
 
@@ -348,7 +364,7 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts):
 _CHAIN = ((2, 3, 4), (6, 7, 8), (10, 11, 12), (14, 15, 16), (18, 19, 20))
 
 
-def _best_of(rows, ys, vis1, owner, out, hand, cams, opts, warmup=True):
+def _best_of(rows, ys, vis1, owner, out, hand, cams, opts, warmup=True, contact_pads=None):
     """Run the batch (``cams``: each row's camera); per photo keep the lowest cost of the
     starts that ended in front of the camera and not mirrored (also against ``out``)."""
     n = len(rows)
@@ -357,7 +373,7 @@ def _best_of(rows, ys, vis1, owner, out, hand, cams, opts, warmup=True):
     # always one camera per row: one compiled program whether the photos share a camera or not
     camera = stack_obs(cams)
     res = fit_photos(jnp.asarray(np.stack(ys)), stack_obs(rows), hand, camera, static_options(opts),
-                     warmup_visible=jnp.asarray(np.stack(vis1)), warmup=warmup)
+                     warmup_visible=jnp.asarray(np.stack(vis1)), warmup=warmup, contact_pads=contact_pads)
     res = jax.tree_util.tree_map(np.asarray, res)
     cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
     obs_xy = np.stack([np.asarray(o.observed_px) for o in rows])
