@@ -268,15 +268,16 @@ def fitted_hands(real):
 def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     """--press fitted: each press point from the hand fitted to the photo (the pad of the
     fitted distal segment), the pad model where no hand is fitted or the fit is refused.
-    Measured: 43/60 photos fitted (5 no hand found, 10 implausible fits, 1 no plane pose), of
-    which 31 are refused because their pads lie > 20 mm off the string plane (the depth of a
-    monocular fit with an unknown focal length is not pinned): 12 photos use the fitted hand.
-    Chord-set agreement with the decode 41/59 = 69 % (even 24/29, odd 17/30 = 57 %),
-    per-finger snap 37/59 (even 21/29, odd 16/30): not better than the pad model (42/59, odd
-    18/30; snap 36/59), so the fitted path stays opt-in (docs/neck.md). With the detector's
-    extra passes (measure's default ``tta_passes=2``) the decode reads 42/59 (even 24/29, odd
-    18/30) and the per-finger snap 34/59 (even 18/29, odd 16/30)."""
+    With the contact term (seen pads pulled onto the string plane, sd 2 mm) and three
+    candidate hand sizes, measured: 44/60 photos fitted (3 no hand found, 11 implausible fits,
+    1 no plane pose), of which 25 are refused because their pads still lie > 10 mm off the
+    plane: 19 photos use the fitted hand (12 before the contact term, at a 20 mm gate).
+    Chord-set agreement with the decode 42/59 = 71 % (even 24/29, odd 18/30 = 60 %), per-finger
+    snap 36/59 (even 21/29, odd 15/30): the pad model's decode (42/59, odd 18/30) and snap
+    (36/59) but a worse held-out snap (pad 16/30), so the fitted path stays opt-in
+    (docs/neck.md)."""
     from vpcalib.core.io import write_json
+    from vpcalib.measure.fitted_press import MAX_PAD_HEIGHT_MM
     from vpcalib.measure.locate import locate_folder
 
     d, chords = real
@@ -284,9 +285,14 @@ def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     write_json(tmp_path / "loc.json", doc, "locate")                  # valid against the schema
     ok = [p for p in doc["photos"] if p["status"] == "ok"]
     fitted = [p for p in ok if p["hand_fit"]["status"] == "ok"]
-    assert len(fitted) >= 10
+    assert len(fitted) >= 17                            # measured 19; 12 without the contact term
+    for p in fitted:                                                   # used: its pads on the plane
+        assert abs(np.median(p["hand_fit"]["pad_height_mm"])) <= MAX_PAD_HEIGHT_MM
     refused = [p for p in ok if "off the string plane" in p["hand_fit"].get("message", "")]
-    assert len(refused) >= 20                                          # most fits: depth not pinned
+    assert len(refused) >= 1                                           # refused with the height, not used
+    for p in refused:
+        h = float(p["hand_fit"]["message"].split(" lie ")[1].split(" mm")[0])
+        assert abs(h) > MAX_PAD_HEIGHT_MM
     for p in ok:
         kinds = {t["press"] for t in p["fingertips"] if t["visible"]}
         assert kinds <= ({"fitted_hand"} if p["hand_fit"]["status"] == "ok" else {"pad_model"})
@@ -296,8 +302,8 @@ def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     off = _agreement(locate_folder(d, chords=chords, press="fitted", decode=False, fitted=cache))
     pad = _agreement(locate_folder(d, chords=chords))
     print("fitted decode", on, "fitted snap", off, "pad decode", pad)
-    assert on["all"][0] / on["all"][1] >= 0.66 and on["odd"][0] / on["odd"][1] >= 0.53
-    assert off["all"][0] / off["all"][1] >= 0.57       # 34/59 with the extra detector passes (37 without)
+    assert on["all"][0] / on["all"][1] >= 0.69 and on["odd"][0] / on["odd"][1] >= 0.56
+    assert off["all"][0] / off["all"][1] >= 0.59                          # 36/59 (34/59 without contact)
     assert on["all"][0] > off["all"][0]                                   # the decode helps here too
     assert pad["all"][0] / pad["all"][1] >= 0.70                          # the default is unchanged
 
@@ -310,7 +316,7 @@ def test_locate_cli_press_fitted(real, tmp_path, capsys):
     d, _ = real
     sub = tmp_path / "p"
     sub.mkdir()
-    for stem in ("image60", "image69", "image102"):              # two fitted, one refused (measured)
+    for stem in ("image69", "image102", "image42"):              # two fitted, one refused (measured)
         for f in d.glob(f"{stem}*"):
             shutil.copy(f, sub / f.name)
     assert main(["locate", str(sub), "--press", "fitted", "--out", str(tmp_path / "l.json")]) == 0

@@ -10,7 +10,9 @@ layout), or, where nothing is marked, from the fret wires and strings found in
 each photo (line detection; ``--registration lines`` forces it); each photo's
 line says which (``[points]``, ``[lines]``, ...); the fingertips from a 21-point annotation file or the folder's
 ``*_fingers.csv``; ``--press fitted`` takes each press point from the hand fitted to the
-photo (detector landmarks, the given tips) instead of the pad model. A photo that cannot be used gets one line on stderr.
+photo (detector landmarks, the given tips, the seen pads pulled onto the string plane)
+instead of the pad model (opt-in: it does not beat the pad model on the real photos,
+docs/neck.md). A photo that cannot be used gets one line on stderr.
 """
 from __future__ import annotations
 
@@ -41,7 +43,9 @@ def add_parser(sub):
     p.add_argument("--press", choices=("pad", "fitted"), default="pad",
                    help="press point: pad (the tip landmark moved back along the finger, default) or fitted "
                         "(the pad of the fitted hand's distal segment: detector landmarks + the given tips, "
-                        "the measure stage's fit; the pad model where no hand can be fitted)")
+                        "the measure stage's fit with the pads pulled onto the string plane; the pad model "
+                        "where no hand can be fitted or its pads stay > 10 mm off the plane; opt-in: it ties "
+                        "the pad model on the real photos, docs/neck.md)")
     p.add_argument("--out", required=True, type=output_file(), help="locate.json")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)

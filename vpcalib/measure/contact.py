@@ -44,7 +44,8 @@ class PadContact:
     Attributes
     ----------
     sd_mm : float
-        How closely a pressing pad lies on the string plane, mm (1 sigma).
+        How closely a pressing pad lies on the string plane, mm (1 sigma): 2 mm chosen among
+        1 / 2 / 3 / 5 mm on the even-numbered real photos (docs/neck.md).
     cauchy_scale : float
         Cauchy scale c of the term, in units of ``sd_mm``: a pad ``c * sd_mm`` off
         the plane pulls half as hard as a quadratic term would.
@@ -53,7 +54,7 @@ class PadContact:
         (:data:`vpcalib.measure.press.PAD_BACK_MM`).
     """
 
-    sd_mm: float = 3.0
+    sd_mm: float = 2.0
     cauchy_scale: float = 2.0
     back_mm: float = 3.0
 

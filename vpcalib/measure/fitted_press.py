@@ -12,8 +12,13 @@ For each registered photo:
    :func:`vpcalib.measure.intrinsics.photo_cameras`, with the pose of the registered
    plane from its homography by IPPE);
 3. the measure stage's per-photo fit (:func:`vpcalib.measure.photo_fit.fit_many`,
-   one batched call over all photos and candidates; the lowest cost per photo kept;
-   a fit :func:`vpcalib.measure.quality.implausible` finds implausible is dropped);
+   one batched call over all photos and candidates per candidate hand size,
+   :data:`HAND_LENGTHS_MM`), with the contact term (:mod:`vpcalib.measure.contact`:
+   each seen fingertip's pad pulled robustly onto the registered string plane, which
+   pins the depth a single view leaves free and, through the cost, picks the hand size
+   and camera whose plane the hand touches); the lowest cost per photo kept; a fit
+   :func:`vpcalib.measure.quality.implausible` finds implausible is dropped, one whose
+   pads still lie (median) more than :data:`MAX_PAD_HEIGHT_MM` off the plane refused;
 4. each finger's press point: the pad of the fitted distal segment
    (:func:`vpcalib.measure.press.pad_point_mm` on the fitted 3D tip and DIP, neck
    frame), seen from the camera and mapped onto the string plane through the
@@ -47,11 +52,12 @@ from vpcalib.photos.neck_pose import Registration, image_to_neck_mm, neck_mm_to_
 #: hand is bent to the annotated tips, the rest of it comes from the detector.
 ANNOTATED_TIP_WEIGHT = 4.0
 #: A fit whose pads lie (median over index..little) further than this off the registered
-#: plane is refused: the hand went through the board or floats above it, its depth (unknown
-#: focal length, default hand size) is not pinned and its distal segments cannot be trusted.
-#: On the 60 real photos the unrefused fits put the pads -200..+110 mm off the plane; 20 mm
-#: was chosen among 20 / 30 / 50 / none on the even-numbered photos (docs/neck.md).
-MAX_PAD_HEIGHT_MM = 20.0
+#: plane is refused: even with the contact term the hand went through the board or floats
+#: above it, its depth is not pinned and its distal segments cannot be trusted. Without the
+#: contact term the fits of the 60 real photos put the pads -110..+86 mm off the plane (20 mm
+#: was then chosen); with it 10 mm was chosen among 5 / 10 / 20 / none on the even-numbered
+#: photos (the same decode agreement as 5 mm, with twice the photos; docs/neck.md).
+MAX_PAD_HEIGHT_MM = 10.0
 #: How a fitted hand's press point is taken (:meth:`FittedPress.pads_mm`): ``along`` was chosen
 #: over ``sight`` on the even-numbered real photos (22/29 vs 20/29 chord sets with the decode;
 #: back offsets 2/3/5/7/9 mm tried, 3 mm best for both; docs/neck.md).
@@ -59,8 +65,10 @@ FITTED_MODE = "along"
 #: The contact term of the fit (:mod:`vpcalib.measure.contact`): every seen fingertip's pad pulled
 #: onto the registered string plane, robustly (a lifted finger floats).
 CONTACT = PadContact()
-#: Candidate hand lengths (wrist crease to middle tip, mm) of :func:`fit_hands`.
-HAND_LENGTHS_MM = (185.0,)
+#: Candidate hand lengths (wrist crease to middle tip, mm) of :func:`fit_hands`: the one scale a
+#: single view cannot give; with the contact term the cost tells them apart (docs/neck.md: 20
+#: of the 60 real photos pass the 10 mm gate with these three, 16 with 185 mm alone).
+HAND_LENGTHS_MM = (165.0, 185.0, 205.0)
 #: The same fit settings as ``vpcalib measure`` (sigma 1 px).
 FIT_OPTIONS = FitOptions(sigma_px=1.0, robust_scale_px=2.5, warmup_scale_px=8.0)
 
@@ -246,7 +254,8 @@ def fit_hands(why: dict, rows: list, owner: list, regs: dict, *, opts: FitOption
         fp = FittedPress(np.asarray(f.landmarks_mm, float), R, t, cam, regs[name], float(f.reproj_rms_px))
         h = float(np.median(fp.pad_height_mm()))
         out[name] = fp if abs(h) <= max_height_mm else (
-            f"the fitted hand's pads lie {h:+.0f} mm off the string plane (its depth is not pinned)")
+            f"the fitted hand's pads lie {h:+.1f} mm off the string plane (more than {max_height_mm:g} mm "
+            "with the contact term: its depth is not pinned)")
     return out
 
 
