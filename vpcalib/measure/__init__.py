@@ -11,6 +11,7 @@
 * ``quality``    whether a fit is plausible (``implausible``)
 * ``locate``     fingertips -> (string, fret) with a confidence (``locate_folder``)
 * ``press``      the press point: the pad of the distal segment
+* ``contact``    pads on the string plane: the fit's contact term (``PadContact``)
 * ``fitted_press`` the press point from the hand fitted to a photo (``fitted_press_points``)
 * ``folder``     a folder of photos -> ``measurements.json`` (``measure_folder``)
 * ``tip_agreement``  fingertips vs annotated ones, in local fret spacings (``TipAgreement``)
@@ -40,6 +41,7 @@ _EXPORTS = {
     "fit_hand": "hand_fit",
     "PlayerFit": "player",
     "fit_player": "player",
+    "PadContact": "contact",
     "FittedPress": "fitted_press",
     "fitted_press_points": "fitted_press",
     "TipLocation": "locate",
