@@ -195,7 +195,8 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
         nearby optimum (the refit after the hand fit), where it only costs time.
     contact_pads : PadContact, optional
         Also pull the pads of the fingers ``obs.press[1:]`` onto the string plane
-        ``obs.board_z_mm`` (:mod:`vpcalib.measure.contact`; default off).
+        ``obs.board_z_mm`` (:mod:`vpcalib.measure.contact`; default off). It is in the
+        returned cost; the covariance leaves it out (landmarks and priors only).
 
     Returns
     -------
