@@ -166,6 +166,72 @@ def test_plane_pose_recovers_the_camera_pose_from_a_homography():
     assert plane_pose(Registration(Hb, None, None, 0.1, len(mm), {}), neck, cam) is None
 
 
+def test_contact_term_pins_the_depth_and_the_hand_size(neck, paper_params, builtin_library):
+    """Synthetic photo of an energy-minimum C chord (true hand 178 mm; index, middle, ring press),
+    fitted with the contact term given all four seen fingertips (the fit is not told which press).
+
+    * Depth along the lines of sight (only the palm and the tips seen): a 200 mm hand fits the
+      points exactly with its pads ~40 mm through the string plane; with the contact term the
+      pressing pads come onto the plane, the free little finger stays where it is.
+    * Hand size (all 21 points): without contact, 178 and 200 mm hands fit at the SAME cost (the
+      monocular scale ambiguity); with it, the true size costs least among 165 / 178 / 200 mm.
+    """
+    import cv2
+
+    from vpcalib.core._jax import jax
+    from vpcalib.core.chords import analyse, select, stack_targets
+    from vpcalib.core.hand import hand_from_length
+    from vpcalib.core.solve import minimize_batch
+    from vpcalib.measure import FitOptions, PhotoInput, fit_many
+    from vpcalib.measure.contact import DIP_IDX, TIP_IDX, PadContact
+    from vpcalib.photos.camera_model import CameraModel
+
+    tg = stack_targets([analyse(p, neck).targets for p in select(builtin_library, ("C",))])
+    lm = np.asarray(jax.tree_util.tree_map(np.asarray, minimize_batch(paper_params, tg, hand_from_length(178.0)))
+                    .landmarks_mm[0])
+    pressing = np.asarray(tg.press[0])[1:] > 0                        # C: index, middle, ring
+    z0 = neck.string_height_mm
+
+    def pad_h(pts):
+        pts = np.asarray(pts)
+        return pad_point_mm(pts[list(TIP_IDX)], pts[list(DIP_IDX)])[:, 2] - z0
+
+    K = np.array([[1150.0, 0, 640], [0, 1150.0, 480], [0, 0, 1]])
+    c = lm.mean(0) + np.array([0.0, 120.0, 400.0])                    # camera above the board
+    zc = (lm.mean(0) - c) / np.linalg.norm(lm.mean(0) - c)
+    xc = np.cross([1.0, 0, 0], zc)
+    xc /= np.linalg.norm(xc)
+    R = np.stack([xc, np.cross(zc, xc), zc])
+    t = -R @ c
+    px = cv2.projectPoints(lm, cv2.Rodrigues(R)[0], t, K, np.zeros(5))[0].reshape(21, 2)
+    press = np.array([0.0, 1, 1, 1, 1])                               # every seen fingertip
+    full = PhotoInput(px, np.ones(21), R, t, press, z0)
+    w = np.zeros(21)
+    w[[0, 1, 5, 9, 13, 17, *TIP_IDX, 4]] = 1.0                        # palm and tips only
+    sparse = PhotoInput(px, w, R, t, press, z0)
+    cam = CameraModel.from_arrays(K, np.zeros(5))
+
+    def fit(inputs, length, con):
+        return fit_many(inputs, hand_from_length(length), cam, FitOptions(), recheck=False, contact_pads=con)
+
+    con = PadContact()
+    off_full, off_sparse = fit([full, sparse], 200.0, None)
+    on_full, on_sparse = fit([full, sparse], 200.0, con)
+    true_h = pad_h(lm)
+    assert np.all(np.abs(pad_h(off_sparse.landmarks_mm)[pressing]) > 20.0)  # depth not pinned
+    h = pad_h(on_sparse.landmarks_mm)
+    np.testing.assert_allclose(h[pressing], true_h[pressing], atol=3.0)
+    assert abs(h[~pressing][0] - true_h[~pressing][0]) < 3.0          # the free little finger stays below
+    assert float(on_sparse.reproj_rms_px) < 1.0
+    # the hand's size: the same cost without contact, the true size wins with it
+    off_true = fit([full], 178.0, None)[0]
+    assert abs(float(off_true.cost) - float(off_full.cost)) < 0.01 * float(off_true.cost)
+    on = {178.0: fit([full], 178.0, con)[0], 165.0: fit([full], 165.0, con)[0], 200.0: on_full}
+    assert min(on, key=lambda k: float(on[k].cost)) == 178.0
+    assert float(on[200.0].cost) > 2 * float(on[178.0].cost) and float(on[165.0].cost) > 2 * float(on[178.0].cost)
+    np.testing.assert_allclose(pad_h(on[178.0].landmarks_mm)[pressing], true_h[pressing], atol=1.5)
+
+
 def test_fitted_press_points_replace_the_pad_model_where_given():
     neck = NeckGeometry()
     x, y, _ = neck.target(2, 3)
@@ -202,15 +268,16 @@ def fitted_hands(real):
 def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     """--press fitted: each press point from the hand fitted to the photo (the pad of the
     fitted distal segment), the pad model where no hand is fitted or the fit is refused.
-    Measured: 43/60 photos fitted (5 no hand found, 10 implausible fits, 1 no plane pose), of
-    which 31 are refused because their pads lie > 20 mm off the string plane (the depth of a
-    monocular fit with an unknown focal length is not pinned): 12 photos use the fitted hand.
-    Chord-set agreement with the decode 41/59 = 69 % (even 24/29, odd 17/30 = 57 %),
-    per-finger snap 37/59 (even 21/29, odd 16/30): not better than the pad model (42/59, odd
-    18/30; snap 36/59), so the fitted path stays opt-in (docs/neck.md). With the detector's
-    extra passes (measure's default ``tta_passes=2``) the decode reads 42/59 (even 24/29, odd
-    18/30) and the per-finger snap 34/59 (even 18/29, odd 16/30)."""
+    With the contact term (seen pads pulled onto the string plane, sd 2 mm) and three
+    candidate hand sizes, measured: 44/60 photos fitted (3 no hand found, 11 implausible fits,
+    1 no plane pose), of which 25 are refused because their pads still lie > 10 mm off the
+    plane: 19 photos use the fitted hand (12 before the contact term, at a 20 mm gate).
+    Chord-set agreement with the decode 42/59 = 71 % (even 24/29, odd 18/30 = 60 %), per-finger
+    snap 36/59 (even 21/29, odd 15/30): the pad model's decode (42/59, odd 18/30) and snap
+    (36/59) but a worse held-out snap (pad 16/30), so the fitted path stays opt-in
+    (docs/neck.md)."""
     from vpcalib.core.io import write_json
+    from vpcalib.measure.fitted_press import MAX_PAD_HEIGHT_MM
     from vpcalib.measure.locate import locate_folder
 
     d, chords = real
@@ -218,9 +285,14 @@ def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     write_json(tmp_path / "loc.json", doc, "locate")                  # valid against the schema
     ok = [p for p in doc["photos"] if p["status"] == "ok"]
     fitted = [p for p in ok if p["hand_fit"]["status"] == "ok"]
-    assert len(fitted) >= 10
+    assert len(fitted) >= 17                            # measured 19; 12 without the contact term
+    for p in fitted:                                                   # used: its pads on the plane
+        assert abs(np.median(p["hand_fit"]["pad_height_mm"])) <= MAX_PAD_HEIGHT_MM
     refused = [p for p in ok if "off the string plane" in p["hand_fit"].get("message", "")]
-    assert len(refused) >= 20                                          # most fits: depth not pinned
+    assert len(refused) >= 1                                           # refused with the height, not used
+    for p in refused:
+        h = float(p["hand_fit"]["message"].split(" lie ")[1].split(" mm")[0])
+        assert abs(h) > MAX_PAD_HEIGHT_MM
     for p in ok:
         kinds = {t["press"] for t in p["fingertips"] if t["visible"]}
         assert kinds <= ({"fitted_hand"} if p["hand_fit"]["status"] == "ok" else {"pad_model"})
@@ -230,8 +302,8 @@ def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     off = _agreement(locate_folder(d, chords=chords, press="fitted", decode=False, fitted=cache))
     pad = _agreement(locate_folder(d, chords=chords))
     print("fitted decode", on, "fitted snap", off, "pad decode", pad)
-    assert on["all"][0] / on["all"][1] >= 0.66 and on["odd"][0] / on["odd"][1] >= 0.53
-    assert off["all"][0] / off["all"][1] >= 0.57       # 34/59 with the extra detector passes (37 without)
+    assert on["all"][0] / on["all"][1] >= 0.69 and on["odd"][0] / on["odd"][1] >= 0.56
+    assert off["all"][0] / off["all"][1] >= 0.59                          # 36/59 (34/59 without contact)
     assert on["all"][0] > off["all"][0]                                   # the decode helps here too
     assert pad["all"][0] / pad["all"][1] >= 0.70                          # the default is unchanged
 
@@ -244,7 +316,7 @@ def test_locate_cli_press_fitted(real, tmp_path, capsys):
     d, _ = real
     sub = tmp_path / "p"
     sub.mkdir()
-    for stem in ("image60", "image69", "image102"):              # two fitted, one refused (measured)
+    for stem in ("image69", "image102", "image42"):              # two fitted, one refused (measured)
         for f in d.glob(f"{stem}*"):
             shutil.copy(f, sub / f.name)
     assert main(["locate", str(sub), "--press", "fitted", "--out", str(tmp_path / "l.json")]) == 0
