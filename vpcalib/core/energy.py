@@ -21,16 +21,23 @@ import numpy as np
 
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets
-from vpcalib.core.hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
+from vpcalib.core.hand import HandGeometry, forward_kinematics, landmarks_palm, palm_rotation
 from vpcalib.core.params import ALPHA_MASK, BETA_MASK, EnergyParams
 
 N_ANGLES = 20
 N_PALM = 6
 N_UNKNOWNS = N_ANGLES + N_PALM
-# NumPy index constants: a jnp constant here would start the XLA backend at
-# import (a third of a second before any command can print its first line)
-_TIPS = np.asarray(TIP_LANDMARKS)
-_PIP_DIP = np.asarray([[2, 3], [6, 7], [10, 11], [14, 15], [18, 19]])
+
+
+def _finger_rows(lm: jax.Array) -> jax.Array:
+    """The 20 finger landmarks (21, 3) -> (5 fingers, 4, 3): MCP (thumb CMC), PIP, DIP, tip.
+
+    Static slices (tips: rows 4, 8, ... = ``TIP_LANDMARKS``), not an index
+    gather such as ``lm[TIP_LANDMARKS]``: a gather's
+    derivative is a scatter, which XLA's CPU backend runs as a loop over the
+    indices (docs/speed.md).
+    """
+    return jnp.reshape(lm[1:], (5, 4, 3))
 
 
 class Args(NamedTuple):
@@ -81,9 +88,10 @@ def _pairs(y, args: Args, landmarks_mm=None):
     a, palm = unpack(y)
     p, t, hand = args.params, args.targets, args.hand
     lm = forward_kinematics(a, palm, hand) if landmarks_mm is None else landmarks_mm
-    tips = lm[_TIPS]                                             # (5, 3)
+    rows = _finger_rows(lm)
+    tips = rows[:, 3]                                            # (5, 3): the tips
     w_tip = (p.eta * t.press)[:, None] * jnp.ones((1, 3))
-    pd = lm[_PIP_DIP]                                            # (5, 2, 3)
+    pd = rows[:, 1:3]                                            # (5, 2, 3): PIP, DIP
     d_barre = jnp.stack([pd[..., 0] - t.barre_x_mm[:, None],
                          pd[..., 2] - t.tip_mm[:, 2:3]], axis=-1)  # (5, 2, 2)
     w_barre = (p.eta * t.barre)[:, None, None] * jnp.ones((1, 2, 2))
@@ -229,3 +237,83 @@ def energy_value_grad_hessian(y: jax.Array, args: Args):
     e = EnergyTerms(e_f, terms.tip, terms.barre, terms.palm).total
     g = g_rest.at[:N_ANGLES].add(g_f)
     return e, g, _compressed_hessian(cols).at[:N_ANGLES, :N_ANGLES].add(h_f)
+
+
+# The Hessian through the kinematic chain (issue 20). The landmarks are
+# x_l = t + R(omega) q_l(a), q_l of one finger's four angles only; only each
+# finger's PIP, DIP and tip enter the energy, through the tip and barre terms
+# w (x_lc - target)^2: diagonal and quadratic in x, with no other dependence
+# on y. So, with g_x = dE/dx and D = d2E/dx2 (diagonal), per finger f and its
+# 10 unknowns u = (a_f, t, omega):
+#   grad E = F_y + sum_f J_f^T g_x,
+#   hess E = F_yy + sum_f J_f^T D J_f + sum_lc g_x,lc hess x_lc,
+# where F_y, F_yy are E_f's and E_palm's own (quadratic) parts; hess x_lc is
+# zero in t, <d2R, g q^T> in omega-omega, g^T dR dq in omega-a, and R^T g . d2q
+# (the finger's 4 x 4 block) in a-a. q and dq come from one forward pass
+# through the palm-frame chain with the 4 seeds "joint k of every finger",
+# the a-a blocks from 4 Hessian-vector products of it, R's derivatives from
+# a 3-unknown function: no pass through the whole energy, and 5 dense 10 x 10
+# blocks instead of one 26 x 26 product.
+_JOINT_SEEDS = np.repeat(np.eye(4)[:, None, :], 5, axis=1)              # (4 seeds, 5, 4)
+
+
+def _palm_terms(y: jax.Array, args: Args) -> jax.Array:
+    return sum(jnp.sum(w * d * d) for w, d in _pairs(y, args, jnp.zeros((21, 3), y.dtype))["palm"])
+
+
+def energy_value_grad_hessian_chain(y: jax.Array, args: Args):
+    """(E, ∇E (26,), ∇²E (26, 26)) at ``y`` (26,) through the kinematic chain.
+
+    Equal to :func:`energy_value_grad_hessian` to rounding
+    (``tests/test_solve_hessian.py``; the comment above gives the structure
+    it relies on: only the PIP, DIP and tip landmarks enter, through diagonal
+    quadratics, and no other term sees the landmarks) at a fraction of its
+    cost: the Newton steps of :data:`vpcalib.core.solve.EXACT_NEWTON`.
+    Not for differentiating further (use :func:`energy_value_grad_hessian`).
+    """
+    a, palm = unpack(y)
+    hand, dt = args.hand, y.dtype
+    seeds = jnp.asarray(_JOINT_SEEDS, dt)
+    # PIP, DIP, tip of each finger (5, 3, 3): [f, landmark, c]
+    q_fn = lambda aa: _finger_rows(landmarks_palm(aa, hand))[:, 1:]  # noqa: E731
+    q, dq = jax.vmap(lambda s: jax.jvp(q_fn, (a,), (s,)), out_axes=(None, 0))(seeds)  # dq [k, f, j, c]
+    w = palm[3:]
+    rot = lambda ww: palm_rotation(jnp.concatenate([palm[:3], ww]))  # noqa: E731
+    r_mat = rot(w)
+    d_r = jax.jacfwd(rot)(w)                                          # (3, 3, 3): [i, c, omega]
+    x = palm[:3] + q @ r_mat.T
+    # the 21 landmarks with zeros where the energy does not look (wrist, MCPs)
+    x_all = jnp.concatenate([jnp.zeros((1, 3), dt),
+                             jnp.concatenate([jnp.zeros((5, 1, 3), dt), x], axis=1).reshape(20, 3)])
+    sel = lambda xx: _finger_rows(xx)[:, 1:]  # noqa: E731
+    lm_part = lambda xx: (lambda t: t.tip + t.barre)(energy_terms(y, args, xx))  # noqa: E731
+    e_x, g_all = jax.value_and_grad(lm_part)(x_all)
+    g_x = sel(g_all)                                                  # (5, 3, 3)
+    d_x = sel(jax.jvp(jax.grad(lm_part), (x_all,), (jnp.ones_like(x_all),))[1])  # diagonal of d2E/dx2
+    # J_f (5, 3, 3, 10): d x_{f,j,i} / d (a_f (4), t (3), omega (3))
+    j_a = jnp.einsum("ic,kfjc->fjik", r_mat, dq)
+    j_t = jnp.broadcast_to(jnp.eye(3, dtype=dt), (5, 3, 3, 3))
+    j_w = jnp.einsum("icw,fjc->fjiw", d_r, q)
+    jac = jnp.concatenate([j_a, j_t, j_w], axis=-1)
+    h_loc = jnp.einsum("fjiu,fji,fjiv->fuv", jac, d_x, jac)          # (5, 10, 10)
+    g_loc = jnp.einsum("fjiu,fji->fu", jac, g_x)                       # (5, 10)
+    # second-order part: a-a by Hessian-vector products of sum nu . q(a)
+    nu = g_x @ r_mat                                                  # R^T g per landmark
+    grad_psi = jax.grad(lambda aa: jnp.sum(nu * q_fn(aa)))
+    cols = jax.vmap(lambda s: jax.jvp(grad_psi, (a,), (s,))[1])(seeds)   # (4, 5, 4): [k, f, m]
+    h_aa = h_loc[:, :4, :4] + jnp.transpose(cols, (1, 2, 0))           # (5, 4, 4) finger blocks
+    h_wa = jnp.einsum("fji,icw,kfjc->fkw", g_x, d_r, dq)               # (5, 4, 3)
+    h_ap = h_loc[:, :4, 4:].at[:, :, 3:].add(h_wa)                     # (5, 4, 6)
+    m_mat = jnp.einsum("fji,fjc->ic", g_x, q)                          # sum_l g_l q_l^T
+    h_ww = jax.hessian(lambda ww: jnp.sum(rot(ww) * m_mat))(w)
+    e_f = energy_f(a, args.params)
+    g_f = jax.grad(energy_f)(a, args.params).reshape(N_ANGLES)
+    h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
+    e_p, g_p = jax.value_and_grad(lambda pp: _palm_terms(pack(a, pp), args))(palm)
+    h_p = jax.hessian(lambda pp: _palm_terms(pack(a, pp), args))(palm)
+    h_pp = jnp.sum(h_loc[:, 4:, 4:], axis=0).at[3:, 3:].add(h_ww) + h_p
+    blocks = jnp.einsum("fmk,fg->fmgk", h_aa, jnp.eye(5, dtype=dt)).reshape(N_ANGLES, N_ANGLES) + h_f
+    b = h_ap.reshape(N_ANGLES, N_PALM)
+    h = jnp.concatenate([jnp.concatenate([blocks, b], axis=1), jnp.concatenate([b.T, h_pp], axis=1)])
+    g = jnp.concatenate([g_loc[:, :4].reshape(N_ANGLES) + g_f, jnp.sum(g_loc[:, 4:], axis=0) + g_p])
+    return e_x + e_f + e_p, g, h

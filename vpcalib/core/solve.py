@@ -30,6 +30,7 @@ from vpcalib.core.energy import (
     energy,
     energy_terms,
     energy_value_grad_hessian,
+    energy_value_grad_hessian_chain,
     residuals_jacobian,
     unpack,
 )
@@ -183,7 +184,7 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
     res = _gauss_newton(y0, args, solver, solver.gn_steps if exact else solver.max_steps)
     if exact:
         nt = lm.box_newton(None, None, res.y, *box_bounds(), **_newton_settings(solver),
-                           value_grad_hessian=lambda y: energy_value_grad_hessian(y, args))
+                           value_grad_hessian=lambda y: energy_value_grad_hessian_chain(y, args))
         res = lm.LMResult(nt.y, nt.cost, res.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
     return y, res.n_steps, res.converged, res.grad_norm
@@ -289,7 +290,7 @@ def minimize_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeomet
     one = lambda a: _gauss_newton(initial_guess(a.params, a.targets, hand), a, solver,  # noqa: E731
                                   solver.gn_steps)
     gn = jax.vmap(one)(args)
-    nt = lm.box_newton_batch(energy_value_grad_hessian, gn.y, args, *box_bounds(), **_newton_settings(solver),
+    nt = lm.box_newton_batch(energy_value_grad_hessian_chain, gn.y, args, *box_bounds(), **_newton_settings(solver),
                              shrink=solver.shrink)
 
     def finish(y, k, done, pg, a):
