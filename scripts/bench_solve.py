@@ -5,14 +5,17 @@ vpcalib's default batched Levenberg-Marquardt (Gauss-Newton) and the
 exact-Hessian Newton solver (``solve.EXACT_NEWTON``), side by side: ms a
 chord (wall, best of 3; and process CPU), % converged, median and max steps,
 and the energy each reaches relative to the default's, chord by chord. With
-``--ref COMMIT`` also the default solver of that commit's vpcalib (in a
-subprocess, same chords, same machine, run between this tree's timings).
+``--ref COMMIT`` also the default solver and EXACT_NEWTON of that commit's
+vpcalib (in a subprocess, same chords, same machine, run between this tree's
+timings).
 Then scipy.optimize L-BFGS-B with numerical (2-point) gradients, one chord at
 a time, and jaxopt LBFGSB under vmap, the ratios and their energies; then
 the whole-process wall time of `vpcalib table` on the built-in library, cold
-(no compilation cache) and with the persistent compilation cache warm.
+(no compilation cache) and with the persistent compilation cache warm. The
+solvers' table is printed for the built-in library's chords too; with
+``--compile`` also each solver's compile time (cold: the persistent cache off).
 
-    python scripts/bench_solve.py [--n 256] [--n-scipy 8] [--ref 69db8dd] [--no-cli] [--solvers-only]
+    python scripts/bench_solve.py [--n 256] [--n-scipy 8] [--ref 69db8dd] [--no-cli] [--solvers-only] [--compile]
 """
 from __future__ import annotations
 
@@ -35,13 +38,14 @@ def main():
     ap.add_argument("--no-cli", action="store_true", help="skip the CLI wall-time part")
     ap.add_argument("--solvers-only", action="store_true", help="skip jaxopt, scipy and the CLI")
     ap.add_argument("--ref", default=None, help="also time this git commit's default solver")
+    ap.add_argument("--compile", action="store_true", help="also time each solver's compilation, cold")
     args = ap.parse_args()
 
     from scipy.optimize import minimize as scipy_minimize
 
     from vpcalib.core._jax import jax, jnp
     from vpcalib.core._jaxopt import jaxopt
-    from vpcalib.core.chords import analyse, random_positions, stack_targets
+    from vpcalib.core.chords import analyse, load_library, random_positions, stack_targets
     from vpcalib.core.energy import Args, energy
     from vpcalib.core.hand import hand_from_length
     from vpcalib.core.neck import NeckGeometry
@@ -64,28 +68,53 @@ def main():
             best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
         return out, best, best_cpu
 
+    def compile_time(targets, solver):
+        """Wall and process-CPU seconds to compile the solver's program cold
+        (the persistent compilation cache off for this compile)."""
+        jax.config.update("jax_enable_compilation_cache", False)
+        try:
+            t0, c0 = time.perf_counter(), time.process_time()
+            minimize_batch.lower(p, targets, hand, solver).compile()
+            return time.perf_counter() - t0, time.process_time() - c0
+        finally:
+            jax.config.update("jax_enable_compilation_cache", True)
+
     solvers = {"default LM (Gauss-Newton)": LevenbergMarquardt(), "EXACT_NEWTON": EXACT_NEWTON}
-    sols, walls, cpus = {}, {}, {}
-    for name, solver in solvers.items():
-        sols[name], walls[name], cpus[name] = timed(lambda s=solver: minimize_batch(p, T, hand, s))
-    ref = _ref_default(args.ref, args.n) if args.ref else None
-    sol, t_lm = sols["default LM (Gauss-Newton)"], walls["default LM (Gauss-Newton)"]
-    e_lm = np.asarray(sol.energy)
+    builtin = stack_targets([a.targets for a in (analyse(c, neck) for c in load_library("builtin"))
+                             if a.targets is not None])
     per = lambda t, m: 1e3 * t / m  # noqa: E731  ms per chord
     rel = lambda e, b: (e - b) / np.abs(b)  # noqa: E731
-    print(f"random chords: {n}")
-    print("  solver                      ms/chord  CPU ms/chord  converged  steps med/max   "
-          "energy vs default LM per chord, relative: median / max")
-    rows = [(k, walls[k], cpus[k], np.asarray(v.converged), np.asarray(v.n_steps), np.asarray(v.energy))
-            for k, v in sols.items()]
-    if ref:
-        rows.insert(0, (f"default LM at {args.ref}", ref["wall"], ref["cpu"], np.asarray(ref["converged"]),
-                        np.asarray(ref["n_steps"]), np.asarray(ref["energy"])))
-    for k, w, c, conv, steps, e in rows:
-        r = rel(e, e_lm)
-        print(f"  {k:26s} {per(w, n):9.3f} {per(c, n):12.3f} {100 * np.mean(conv):9.1f} % "
-              f"{np.median(steps):6.0f} / {np.max(steps):3d}   {np.median(r):10.2e} / {np.max(r):9.2e}"
-              f"  (lower on {np.sum(r < -1e-9)}, higher on {np.sum(r > 1e-9)})", flush=True)
+    for label, targets in ((f"random chords: {n}", T),
+                           (f"built-in library: {builtin.press.shape[0]} chords", builtin)):
+        m = targets.press.shape[0]
+        sols, walls, cpus = {}, {}, {}
+        for name, solver in solvers.items():
+            sols[name], walls[name], cpus[name] = timed(lambda s=solver, t=targets: minimize_batch(p, t, hand, s))
+        ref = _ref_default(args.ref, args.n) if args.ref and targets is T else None
+        e_lm = np.asarray(sols["default LM (Gauss-Newton)"].energy)
+        if targets is T:
+            random_sol, random_wall = sols["default LM (Gauss-Newton)"], walls["default LM (Gauss-Newton)"]
+        print(label)
+        print("  solver                      ms/chord  CPU ms/chord  converged  steps med/max   "
+              "energy vs default LM per chord, relative: median / max")
+        rows = [(k, walls[k], cpus[k], np.asarray(v.converged), np.asarray(v.n_steps), np.asarray(v.energy))
+                for k, v in sols.items()]
+        for name, r in (ref or {}).items():
+            label_r = "default LM" if name == "LevenbergMarquardt" else name
+            rows.append((f"{label_r} at {args.ref}", r["wall"], r["cpu"], np.asarray(r["converged"]),
+                         np.asarray(r["n_steps"]), np.asarray(r["energy"])))
+        for k, w, c, conv, steps, e in rows:
+            r = rel(e, e_lm)
+            print(f"  {k:26s} {per(w, m):9.3f} {per(c, m):12.3f} {100 * np.mean(conv):9.1f} % "
+                  f"{np.median(steps):6.0f} / {np.max(steps):3d}   {np.median(r):10.2e} / {np.max(r):9.2e}"
+                  f"  (lower on {np.sum(r < -1e-9)}, higher on {np.sum(r > 1e-9)})", flush=True)
+    if args.compile:
+        print(f"compile, cold (no persistent cache), {n} random chords: wall s / process CPU s")
+        for name, solver in solvers.items():
+            w, c = compile_time(T, solver)
+            print(f"  {name:26s} {w:7.2f} / {c:7.2f}", flush=True)
+    sol, t_lm = random_sol, random_wall
+    e_lm = np.asarray(sol.energy)
     if args.solvers_only:
         return
 
@@ -147,27 +176,35 @@ def main():
 _REF = """
 import json, time, numpy as np
 from vpcalib.core._jax import jax
+from vpcalib.core import solve
 from vpcalib.core.chords import analyse, random_positions, stack_targets
 from vpcalib.core.hand import hand_from_length
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.params import paper
-from vpcalib.core.solve import LevenbergMarquardt, minimize_batch
 neck, hand, p = NeckGeometry(), hand_from_length(), paper()
 ts = [a.targets for a in (analyse(c, neck) for c in random_positions({n}, seed=0)) if a.targets is not None]
 T = stack_targets(ts)
-sol = jax.block_until_ready(minimize_batch(p, T, hand, LevenbergMarquardt()))
-wall, cpu = np.inf, np.inf
-for _ in range(3):
-    t0, c0 = time.perf_counter(), time.process_time()
-    jax.block_until_ready(minimize_batch(p, T, hand, LevenbergMarquardt()))
-    wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
-print("RESULT", json.dumps(dict(wall=wall, cpu=cpu, energy=np.asarray(sol.energy).tolist(),
-      converged=np.asarray(sol.converged).tolist(), n_steps=np.asarray(sol.n_steps).tolist())))
+out = {{}}
+for name in ("LevenbergMarquardt", "EXACT_NEWTON"):
+    if not hasattr(solve, name):
+        continue
+    s = getattr(solve, name)
+    s = s() if callable(s) else s
+    sol = jax.block_until_ready(solve.minimize_batch(p, T, hand, s))
+    wall, cpu = np.inf, np.inf
+    for _ in range(3):
+        t0, c0 = time.perf_counter(), time.process_time()
+        jax.block_until_ready(solve.minimize_batch(p, T, hand, s))
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    out[name] = dict(wall=wall, cpu=cpu, energy=np.asarray(sol.energy).tolist(),
+                     converged=np.asarray(sol.converged).tolist(), n_steps=np.asarray(sol.n_steps).tolist())
+print("RESULT", json.dumps(out))
 """
 
 
 def _ref_default(ref: str, n: int) -> dict:
-    """The default solver of vpcalib at git commit ``ref`` on the same chords (a subprocess)."""
+    """The default solver and EXACT_NEWTON (where it exists) of vpcalib at git
+    commit ``ref`` on the same chords (a subprocess): {name: results}."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     with tempfile.TemporaryDirectory() as tree:
         arch = subprocess.run(["git", "-C", root, "archive", ref, "vpcalib"], capture_output=True,

@@ -89,7 +89,8 @@ def test_box_newton_refuses_a_failed_factorisation_instead_of_stopping():
 def test_box_newton_batch_equals_each_problem_alone():
     """The compacted batch loop (the running problems gathered into smaller
     batches) gives each problem the steps it takes alone: scaled Rosenbrock
-    problems from starts that need very different step counts."""
+    problems from starts that need very different step counts; levels of
+    N/4 then N/16 from the start, and the whole batch first (divisor 1)."""
     n = 40
     starts = jnp.stack([jnp.linspace(-1.5, 1.5, n), jnp.linspace(1.5, -0.5, n)], axis=1)
     scales = jnp.linspace(1.0, 10.0, n)
@@ -97,16 +98,18 @@ def test_box_newton_batch_equals_each_problem_alone():
     cost = lambda y, a: jnp.sum((_rosenbrock(y) * jnp.asarray([a, 1.0])) ** 2)  # noqa: E731
     vgh = lambda y, a: (cost(y, a), jax.grad(cost)(y, a), jax.hessian(cost)(y, a))  # noqa: E731
     opts = dict(max_steps=200, xtol=1e-12, rtol=1e-15, gtol=1e-12)
-    batch = jax.jit(lambda y0, a: lm.box_newton_batch(vgh, y0, a, lo, hi, shrink=(4, 16), **opts))(starts, scales)
     alone = jax.jit(jax.vmap(lambda y0, a: lm.box_newton(None, None, y0, lo, hi, value_grad_hessian=lambda y: vgh(y, a),
                                                          **opts)))(starts, scales)
-    k = np.asarray(batch.k)
-    # problems still running after the switch to the gathered levels (N/4, then N/16)
-    assert np.sort(k)[-2] > np.sort(k)[-n // 4] and k.max() > np.sort(k)[-n // 16]
-    np.testing.assert_array_equal(k, np.asarray(alone.n_steps))
-    np.testing.assert_allclose(np.asarray(batch.y), np.asarray(alone.y), rtol=0, atol=1e-12)
-    assert bool(np.all(np.asarray(batch.conv)))
-    np.testing.assert_allclose(np.asarray(batch.y), 1.0, atol=1e-8)
+    k_alone = np.asarray(alone.n_steps)
+    # problems still running at the level switches (N/4, then N/16)
+    assert np.sort(k_alone)[-2] > np.sort(k_alone)[-n // 4] and k_alone.max() > np.sort(k_alone)[-n // 16]
+    for shrink in ((4, 16), (1, 4, 16)):
+        batch = jax.jit(lambda y0, a, shrink=shrink: lm.box_newton_batch(vgh, y0, a, lo, hi, shrink=shrink,
+                                                                         min_size=2, **opts))(starts, scales)
+        np.testing.assert_array_equal(np.asarray(batch.k), k_alone)
+        np.testing.assert_allclose(np.asarray(batch.y), np.asarray(alone.y), rtol=0, atol=1e-12)
+        assert bool(np.all(np.asarray(batch.conv)))
+        np.testing.assert_allclose(np.asarray(batch.y), 1.0, atol=1e-8)
 
 
 def test_schur_solve_equals_dense_solve():

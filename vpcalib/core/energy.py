@@ -291,20 +291,25 @@ def energy_value_grad_hessian_chain(y: jax.Array, args: Args):
     g_x = sel(g_all)                                                  # (5, 3, 3)
     d_x = sel(jax.jvp(jax.grad(lm_part), (x_all,), (jnp.ones_like(x_all),))[1])  # diagonal of d2E/dx2
     # J_f (5, 3, 3, 10): d x_{f,j,i} / d (a_f (4), t (3), omega (3))
-    j_a = jnp.einsum("ic,kfjc->fjik", r_mat, dq)
+    # (products and sums by broadcasting: XLA's CPU backend fuses them, where
+    # these small batched einsums become transposes and copies, twice the
+    # memory traffic)
+    dq_t = jnp.moveaxis(dq, 0, -1)                                    # [f, j, c, k]
+    j_a = jnp.sum(r_mat[None, None, :, :, None] * dq_t[:, :, None], axis=3)   # [f, j, i, k]
     j_t = jnp.broadcast_to(jnp.eye(3, dtype=dt), (5, 3, 3, 3))
-    j_w = jnp.einsum("icw,fjc->fjiw", d_r, q)
+    j_w = jnp.sum(d_r[None, None] * q[:, :, None, :, None], axis=3)  # [f, j, i, omega]
     jac = jnp.concatenate([j_a, j_t, j_w], axis=-1)
-    h_loc = jnp.einsum("fjiu,fji,fjiv->fuv", jac, d_x, jac)          # (5, 10, 10)
-    g_loc = jnp.einsum("fjiu,fji->fu", jac, g_x)                       # (5, 10)
+    h_loc = jnp.sum(jac[..., :, None] * (d_x[..., None, None] * jac[..., None, :]), axis=(1, 2))  # (5, 10, 10)
+    g_loc = jnp.sum(jac * g_x[..., None], axis=(1, 2))                # (5, 10)
     # second-order part: a-a by Hessian-vector products of sum nu . q(a)
     nu = g_x @ r_mat                                                  # R^T g per landmark
     grad_psi = jax.grad(lambda aa: jnp.sum(nu * q_fn(aa)))
     cols = jax.vmap(lambda s: jax.jvp(grad_psi, (a,), (s,))[1])(seeds)   # (4, 5, 4): [k, f, m]
     h_aa = h_loc[:, :4, :4] + jnp.transpose(cols, (1, 2, 0))           # (5, 4, 4) finger blocks
-    h_wa = jnp.einsum("fji,icw,kfjc->fkw", g_x, d_r, dq)               # (5, 4, 3)
+    g_dr = jnp.sum(g_x[..., None, None] * d_r, axis=2)                # [f, j, c, omega]
+    h_wa = jnp.sum(g_dr[:, :, :, None, :] * dq_t[..., None], axis=(1, 2))   # (5, 4, 3)
     h_ap = h_loc[:, :4, 4:].at[:, :, 3:].add(h_wa)                     # (5, 4, 6)
-    m_mat = jnp.einsum("fji,fjc->ic", g_x, q)                          # sum_l g_l q_l^T
+    m_mat = jnp.sum(g_x[..., :, None] * q[..., None, :], axis=(0, 1))  # sum_l g_l q_l^T
     h_ww = jax.hessian(lambda ww: jnp.sum(rot(ww) * m_mat))(w)
     e_f = energy_f(a, args.params)
     g_f = jax.grad(energy_f)(a, args.params).reshape(N_ANGLES)

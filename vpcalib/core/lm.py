@@ -396,18 +396,20 @@ def _fused(value_and_grad, hessian, value_grad_hessian):
 
 def box_newton_batch(value_grad_hessian: Callable, y0, aux, lo, hi, *, max_steps: int, xtol: float,
                      rtol: float, gtol: float, passes: int = 1, rule: Damping = None,
-                     shrink: tuple[int, ...] = (4, 32)) -> NewtonState:
+                     shrink: tuple[int, ...] = (4, 32), min_size: int = 4) -> NewtonState:
     """:func:`box_newton` on a batch of N problems, each until it stops.
 
     A ``vmap`` of :func:`box_newton` steps every problem until the slowest
-    has stopped (a ``while_loop`` under ``vmap`` runs all lanes). Here the
-    whole batch steps only while more than N / ``shrink[0]`` problems run;
-    then the running ones are gathered into a batch of that size, stepped and
-    scattered back, while more than N / ``shrink[1]`` run, and so on, so the
-    slow tail costs a fraction of a batch step. Each level is one more copy
-    of the step in the compiled program. Each problem takes exactly the steps
-    it would take alone (no batch-wide decision), so its result does not
-    depend on its batch.
+    has stopped (a ``while_loop`` under ``vmap`` runs all lanes). Here each
+    iteration steps only a batch of M = N / ``shrink[0]`` problems: the first
+    M still running, gathered, stepped and scattered back (the others wait
+    their turn), so the work is about the problems' total steps over M
+    iterations of an M-batch, not the slowest problem's steps of an N-batch;
+    once no more than N / ``shrink[1]`` run, batches of that size, and so on
+    (levels below ``min_size`` lanes are dropped; a divisor 1 steps the whole
+    batch). Each level is one more copy of the step in the compiled program.
+    Each problem takes exactly the steps it would take alone (no batch-wide
+    decision), so its result does not depend on its batch.
 
     Parameters
     ----------
@@ -417,25 +419,30 @@ def box_newton_batch(value_grad_hessian: Callable, y0, aux, lo, hi, *, max_steps
         Per-problem data passed to ``value_grad_hessian``.
     shrink : tuple of int
         Batch divisors of the levels (increasing).
+    min_size : int
+        Smallest level batch kept (a batch of N when none is left).
 
     Returns
     -------
     NewtonState with leading axis N.
     """
     n_b = y0.shape[0]
-    sizes = sorted({n_b // d for d in shrink if 1 <= n_b // d < n_b}, reverse=True)
+    sizes = sorted({n_b // d for d in shrink if n_b // d >= min_size}, reverse=True) or [n_b]
     one = partial(newton_step, lo=lo, hi=hi, max_steps=max_steps, xtol=xtol, rtol=rtol, gtol=gtol,
                   passes=passes, rule=rule)
     step = jax.vmap(lambda s, a: one(lambda y: value_grad_hessian(y, a), s))
     running = lambda s: jnp.sum(~s.done)  # noqa: E731
     s = jax.vmap(newton_start)(y0)
-    s = jax.lax.while_loop(lambda s: running(s) > (sizes[0] if sizes else 0), lambda s: step(s, aux), s)
     for i, m in enumerate(sizes):
         below = sizes[i + 1] if i + 1 < len(sizes) else 0
+        if m == n_b:
+            s = jax.lax.while_loop(lambda s, below=below: running(s) > below, lambda s: step(s, aux), s)
+            continue
 
         def gathered(s, m=m):
-            # the running problems first; indices past N pad the batch (their
-            # lanes repeat the last problem and are dropped when scattering back)
+            # the first m running problems (all of them once at most m run);
+            # indices past N pad the batch (their lanes repeat the last
+            # problem and are dropped when scattering back)
             idx = jnp.nonzero(~s.done, size=m, fill_value=n_b)[0]
             take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
             sub = step(jax.tree_util.tree_map(take, s), jax.tree_util.tree_map(take, aux))

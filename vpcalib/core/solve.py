@@ -79,9 +79,10 @@ class LevenbergMarquardt:
         The damping rule of the Newton phase.
     shrink : tuple of int
         :func:`minimize_batch` with ``hessian="exact"``: the batch divisors
-        of :func:`vpcalib.core.lm.box_newton_batch` (the chords still running
-        are gathered into batches of N/4, then N/32, so the slowest chord
-        does not hold the whole batch; no effect on any chord's result).
+        of :func:`vpcalib.core.lm.box_newton_batch` (each iteration steps the
+        first N/4 chords still running, gathered; once at most N/32 run, a
+        batch of N/32; so the slowest chord does not hold the whole batch; no
+        effect on any chord's result).
     """
 
     max_steps: int = 60
