@@ -82,6 +82,11 @@ def main():
     solvers = {"default LM (Gauss-Newton)": LevenbergMarquardt(), "EXACT_NEWTON": EXACT_NEWTON}
     builtin = stack_targets([a.targets for a in (analyse(c, neck) for c in load_library("builtin"))
                              if a.targets is not None])
+    if args.compile:  # first: a program compiled once is reused from memory
+        print(f"compile, cold (no persistent cache), {n} random chords: wall s / process CPU s")
+        for name, solver in solvers.items():
+            w, c = compile_time(T, solver)
+            print(f"  {name:26s} {w:7.2f} / {c:7.2f}", flush=True)
     per = lambda t, m: 1e3 * t / m  # noqa: E731  ms per chord
     rel = lambda e, b: (e - b) / np.abs(b)  # noqa: E731
     for label, targets in ((f"random chords: {n}", T),
@@ -108,11 +113,6 @@ def main():
             print(f"  {k:26s} {per(w, m):9.3f} {per(c, m):12.3f} {100 * np.mean(conv):9.1f} % "
                   f"{np.median(steps):6.0f} / {np.max(steps):3d}   {np.median(r):10.2e} / {np.max(r):9.2e}"
                   f"  (lower on {np.sum(r < -1e-9)}, higher on {np.sum(r > 1e-9)})", flush=True)
-    if args.compile:
-        print(f"compile, cold (no persistent cache), {n} random chords: wall s / process CPU s")
-        for name, solver in solvers.items():
-            w, c = compile_time(T, solver)
-            print(f"  {name:26s} {w:7.2f} / {c:7.2f}", flush=True)
     sol, t_lm = random_sol, random_wall
     e_lm = np.asarray(sol.energy)
     if args.solvers_only:

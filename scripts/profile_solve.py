@@ -4,7 +4,8 @@ Times, per chord, each piece of a solver step on N random chords at their IK
 start, each as its own jitted vmap (best of 5): the energy, its gradient, the
 Gauss-Newton linearisation (``jax.jacfwd`` of the residuals, and the
 structured ``energy.residuals_jacobian``), the exact Hessian
-(``energy.energy_hessian``, and E, ∇E, ∇²E from one pass), the masked damped
+(``energy.energy_hessian``, and E, ∇E, ∇²E from one pass and through the
+kinematic chain), the masked damped
 solves (Cholesky once and with one re-solve, LU), the start and the finish,
 and the dispatch of an empty jitted call. docs/speed.md multiplies them by
 the step counts.
@@ -30,6 +31,7 @@ def main():
         energy,
         energy_hessian,
         energy_value_grad_hessian,
+        energy_value_grad_hessian_chain,
         residuals,
         residuals_jacobian,
     )
@@ -65,6 +67,7 @@ def main():
         "Gauss-Newton J: structured": (lambda y, t: residuals_jacobian(y, A(t)), (Y, T)),
         "exact Hessian (energy_hessian)": (lambda y, t: energy_hessian(y, A(t)), (Y, T)),
         "E, grad, Hessian (one pass)": (lambda y, t: energy_value_grad_hessian(y, A(t)), (Y, T)),
+        "E, grad, Hessian (chain)": (lambda y, t: energy_value_grad_hessian_chain(y, A(t)), (Y, T)),
         "Cholesky solve": (solve("cholesky", 0), (Y, G, H)),
         "Cholesky solve + re-solve": (solve("cholesky", 1), (Y, G, H)),
         "LU solve": (solve("lu", 0), (Y, G, H)),

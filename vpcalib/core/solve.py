@@ -132,8 +132,9 @@ class Solution:
 
 #: Gauss-Newton start, then Newton on the exact Hessian (issue 20, opt-in):
 #: every one of 256 random chords converged, none at a higher energy than the
-#: default, at about half its time (docs/speed.md).
-EXACT_NEWTON = LevenbergMarquardt(hessian="exact")
+#: default, at about 40 % of its time (docs/speed.md). 8 Gauss-Newton steps:
+#: 7 % less time than 6 (fewer Newton steps, each dearer), 4 or 10 more.
+EXACT_NEWTON = LevenbergMarquardt(hessian="exact", gn_steps=8)
 
 #: The solver for minima that are differentiated implicitly (calibration,
 #: sampling): Newton-polished so y* is a fixed point to rounding.
