@@ -30,6 +30,7 @@ from vpcalib.core.energy import (
     energy,
     energy_terms,
     energy_value_grad_hessian,
+    energy_value_grad_hessian_chain,
     residuals_jacobian,
     unpack,
 )
@@ -78,9 +79,10 @@ class LevenbergMarquardt:
         The damping rule of the Newton phase.
     shrink : tuple of int
         :func:`minimize_batch` with ``hessian="exact"``: the batch divisors
-        of :func:`vpcalib.core.lm.box_newton_batch` (the chords still running
-        are gathered into batches of N/4, then N/32, so the slowest chord
-        does not hold the whole batch; no effect on any chord's result).
+        of :func:`vpcalib.core.lm.box_newton_batch` (each iteration steps the
+        first N/4 chords still running, gathered; once at most N/32 run, a
+        batch of N/32; so the slowest chord does not hold the whole batch; no
+        effect on any chord's result).
     """
 
     max_steps: int = 60
@@ -130,8 +132,9 @@ class Solution:
 
 #: Gauss-Newton start, then Newton on the exact Hessian (issue 20, opt-in):
 #: every one of 256 random chords converged, none at a higher energy than the
-#: default, at about half its time (docs/speed.md).
-EXACT_NEWTON = LevenbergMarquardt(hessian="exact")
+#: default, at about 40 % of its time (docs/speed.md). 8 Gauss-Newton steps:
+#: 7 % less time than 6 (fewer Newton steps, each dearer), 4 or 10 more.
+EXACT_NEWTON = LevenbergMarquardt(hessian="exact", gn_steps=8)
 
 #: The solver for minima that are differentiated implicitly (calibration,
 #: sampling): Newton-polished so y* is a fixed point to rounding.
@@ -183,7 +186,7 @@ def _lm(y0, args: Args, solver: LevenbergMarquardt):
     res = _gauss_newton(y0, args, solver, solver.gn_steps if exact else solver.max_steps)
     if exact:
         nt = lm.box_newton(None, None, res.y, *box_bounds(), **_newton_settings(solver),
-                           value_grad_hessian=lambda y: energy_value_grad_hessian(y, args))
+                           value_grad_hessian=lambda y: energy_value_grad_hessian_chain(y, args))
         res = lm.LMResult(nt.y, nt.cost, res.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
     return y, res.n_steps, res.converged, res.grad_norm
@@ -289,7 +292,7 @@ def minimize_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeomet
     one = lambda a: _gauss_newton(initial_guess(a.params, a.targets, hand), a, solver,  # noqa: E731
                                   solver.gn_steps)
     gn = jax.vmap(one)(args)
-    nt = lm.box_newton_batch(energy_value_grad_hessian, gn.y, args, *box_bounds(), **_newton_settings(solver),
+    nt = lm.box_newton_batch(energy_value_grad_hessian_chain, gn.y, args, *box_bounds(), **_newton_settings(solver),
                              shrink=solver.shrink)
 
     def finish(y, k, done, pg, a):
