@@ -48,7 +48,7 @@ def main():
                     help="probability of the Laplace move with --move mixed, and in part 1 (default "
                          "vpcalib's; 0: stretch only)")
     ap.add_argument("--warmup", type=int, default=80, help="warm-up steps with --move hmc (0: none)")
-    ap.add_argument("--reparam", choices=["funnel", "none"], default="funnel",
+    ap.add_argument("--reparam", choices=["funnel", "marginal", "none"], default="funnel",
                     help="HMC coordinates of part 2 (vpcalib sample --reparam): the funnel's non-centred "
                          "a⁰ (default) or θ itself (the previous sampler)")
     ap.add_argument("--skip-rates", action="store_true", help="part 2 only")

@@ -96,7 +96,7 @@ def main():
 def slow_directions(calib, chain_path, burn: float = 0.2, n_show: int = 5) -> None:
     """Part 4: why the slowest parameters are slow (chain statistics only)."""
     from vpcalib.sampling.chain import autocorr_time, read_chain, read_metadata
-    from vpcalib.sampling.reparam import Funnel
+    from vpcalib.sampling.reparam import reparam_from_json
 
     chain, lp = read_chain(chain_path)
     N, W, P = chain.shape
@@ -109,10 +109,11 @@ def slow_directions(calib, chain_path, burn: float = 0.2, n_show: int = 5) -> No
     order = np.argsort(-tau)
     x = chain[int(burn * N):].reshape(-1, P)
     sd, lap_sd, met_sd = x.std(0), np.sqrt(np.diag(calib.cov)), np.sqrt(np.sum(M * M, axis=1))
-    fun = Funnel.from_json(wu["reparam"]) if wu.get("reparam") else None
+    # the chain's coordinates: the warm-up's refitted map (--reparam marginal), else the funnel
+    fun = reparam_from_json((ad or {}).get("reparam") or wu.get("reparam"))
     print(f"[4] {N} steps x {W} walkers; median τ {np.median(tau):.1f}; metric: "
-          f"{'the warm-up' if ad else 'Laplace'}'s" + (f", in funnel coordinates ({fun.dep.size} a⁰ non-centred; "
-                                                       "metric sd below are of those coordinates)" if fun else ""))
+          f"{'the warm-up' if ad else 'Laplace'}'s" + (f", in {type(fun).__name__} coordinates "
+                                                       "(metric sd below are of those coordinates)" if fun else ""))
     if fun is not None:         # the metric is the HMC coordinates' (θ for the others)
         chain = fun.from_theta(chain.reshape(-1, P)).reshape(N, W, P)
         x = fun.from_theta(x)

@@ -1,9 +1,19 @@
 """Non-centred funnel coordinates (vpcalib.sampling.reparam) and HMC in them."""
+import json
+
 import emcee
 import numpy as np
 import pytest
 
-from vpcalib.sampling.reparam import Funnel, funnel_at
+from vpcalib.sampling.reparam import (
+    Composed,
+    Funnel,
+    SinhArcsinh,
+    fit_sinh_arcsinh,
+    funnel_at,
+    reparam_from_json,
+    sinh_arcsinh_of,
+)
 
 
 def _funnel():
@@ -128,3 +138,167 @@ def test_hmc_in_funnel_coordinates_resumes_identically():
     rest = run(10, run(10, emcee.State(p0, random_state=rs)))
     np.testing.assert_array_equal(full.coords, rest.coords)
     np.testing.assert_allclose(full.log_prob, value_and_grad(full.coords)[0])
+
+
+# ----------------------------------------------- sinh-arcsinh marginal maps
+
+def _sas():
+    return SinhArcsinh(idx=[0, 3], loc=[0.5, -1.0], scale=[1.2, 0.4], skew=[-0.7, 0.3], tail=[1.6, 0.7])
+
+
+@pytest.mark.parametrize("which", ["sinh_arcsinh", "composed"])
+def test_sinh_arcsinh_and_composed_maps_inverse_jacobian_gradient_json(which):
+    # the sinh-arcsinh map alone, and composed with a funnel whose log-scale
+    # (coordinate 0) it maps: θ = funnel(sas(z))
+    m = _sas() if which == "sinh_arcsinh" else Composed((_sas(), _funnel()))
+    v = np.random.default_rng(0).normal(size=(4, 5)) * 2
+    theta, logdet = m.to_theta(v)
+    np.testing.assert_allclose(m.from_theta(theta), v, atol=1e-12)
+    e = 1e-6
+    for i in range(4):
+        J = m.jacobian(v[i])
+        np.testing.assert_allclose(np.log(abs(np.linalg.det(J))), logdet[i], atol=1e-12)
+        num = np.stack([(m.to_theta(v[i] + e * d)[0][0] - m.to_theta(v[i] - e * d)[0][0]) / (2 * e)
+                        for d in np.eye(5)], axis=1)
+        np.testing.assert_allclose(J, num, atol=1e-7)
+    c = np.arange(1.0, 6.0)
+
+    def total(v):
+        t, ld = m.to_theta(v)
+        return -0.5 * np.sum(c * t ** 2, axis=1) + ld
+
+    g = m.pull_grad(v, -c * m.to_theta(v)[0])
+    num = np.stack([(total(v + e * d) - total(v - e * d)) / (2 * e) for d in np.eye(5)], axis=1)
+    np.testing.assert_allclose(g, num, atol=1e-6)
+    back = reparam_from_json(json.loads(json.dumps(m.to_json())))
+    assert type(back) is type(m)
+    np.testing.assert_array_equal(back.to_theta(v)[0], theta)
+    # a funnel stored before maps had a kind still reads back as a funnel
+    assert isinstance(reparam_from_json(_funnel().to_json()), Funnel) and reparam_from_json(None) is None
+
+
+def _wall_logpdf(x):
+    # a prior-like Gaussian tail (sd 1.5) to the left and a wall at 1.7 (width 0.08):
+    # the benchmark's log γ[j2] in shape (skew < 0, light right tail)
+    return -x ** 2 / 4.5 - np.logaddexp(0.0, (x - 1.7) / 0.08)
+
+
+def test_pushforward_density_with_its_jacobian_is_the_same_distribution():
+    # sampling z with log p(x(z)) + log |dx/dz| is sampling x: its z-density
+    # integrates to x's normaliser, and x's moments computed in z equal x's
+    m = SinhArcsinh(idx=[0], loc=[1.0], scale=[0.9], skew=[-0.8], tail=[1.7])
+    xs = np.linspace(-15, 6, 400001)
+    px = np.exp(_wall_logpdf(xs))
+    Zx = np.trapezoid(px, xs)
+    zs = np.linspace(-200, 200, 800001)     # x from −23 to 4.8
+    xz, ld = m.to_theta(zs[:, None])
+    pz = np.exp(_wall_logpdf(xz[:, 0]) + ld)
+    Zz = np.trapezoid(pz, zs)
+    np.testing.assert_allclose(Zz, Zx, rtol=1e-6)
+    for k in (1, 2, 3):
+        np.testing.assert_allclose(np.trapezoid(pz * xz[:, 0] ** k, zs) / Zz,
+                                   np.trapezoid(px * xs ** k, xs) / Zx, rtol=1e-5, atol=1e-8)
+
+
+def test_fit_makes_a_skewed_walled_marginal_close_to_gaussian():
+    # draws of the walled density (rejection from its Gaussian envelope): skew ≈ −0.5;
+    # through the fitted map z = x⁻¹(x) they are near N(0, 1), skew and kurtosis near 0
+    rng = np.random.default_rng(2)
+    x = rng.normal(0.0, 1.5, 200000)
+    x = x[np.log(rng.random(x.size)) < -np.logaddexp(0.0, (x - 1.7) / 0.08)][:4000]
+    skew = lambda a: float(np.mean((a - a.mean()) ** 3) / a.std() ** 3)     # noqa: E731
+    assert skew(x) < -0.4
+    m = sinh_arcsinh_of(x[:, None], [0])
+    z = m.from_theta(x[:, None])[:, 0]
+    assert abs(z.mean()) < 0.05 and abs(z.std() - 1.0) < 0.05 and abs(skew(z)) < 0.1, (m, skew(z))
+    assert m.tail[0] > 1.0 and m.skew[0] < 0.0       # lighter tails than a Gaussian's, skewed left
+    # a Gaussian sample is fitted by (nearly) the identity shape
+    g = sinh_arcsinh_of(rng.normal(2.0, 0.5, (4000, 1)), [0])
+    assert abs(g.skew[0]) < 0.15 and abs(g.tail[0] - 1.0) < 0.1
+    with pytest.raises(ValueError):
+        fit_sinh_arcsinh(np.ones(20))
+
+
+def test_hmc_in_sinh_arcsinh_coordinates_samples_the_walled_density_exactly():
+    # x: the walled density, y | x ~ N(0.3 x, 0.5²); the move runs in z = the
+    # map's inverse of x with a deliberately rough map (not the fit), so only
+    # its Jacobian makes the sampled distribution right (quadrature moments)
+    from emcee.state import State
+
+    from vpcalib.sampling.moves import HMCMove
+
+    def value_and_grad(t):
+        x, y = t[:, 0], t[:, 1]
+        r = y - 0.3 * x
+        s = 1.0 / (1.0 + np.exp(-(x - 1.7) / 0.08))
+        lp = _wall_logpdf(x) - 0.5 * r ** 2 / 0.25
+        dx = -x / 2.25 - s / 0.08 + 0.3 * r / 0.25
+        return lp, np.column_stack([dx, -r / 0.25])
+
+    xs = np.linspace(-15, 6, 200001)
+    px = np.exp(_wall_logpdf(xs))
+    ex = np.trapezoid(px * xs, xs) / np.trapezoid(px, xs)
+    vx = np.trapezoid(px * (xs - ex) ** 2, xs) / np.trapezoid(px, xs)
+    m = SinhArcsinh(idx=[0], loc=[0.6], scale=[1.3], skew=[-0.5], tail=[1.4])
+    move = HMCMove(value_and_grad, np.zeros(2), np.eye(2), step_size=0.35, n_steps=5, reparam=m)
+    model = _Model(0)
+    W, N, burn = 16, 1500, 100
+    st = State(np.column_stack([np.random.default_rng(1).normal(0, 0.5, W), np.zeros(W)]))
+    st.log_prob = value_and_grad(st.coords)[0]
+    out = np.empty((N, W, 2))
+    for k in range(N):
+        st, _ = move.propose(model, st)
+        out[k] = st.coords
+    np.testing.assert_allclose(st.log_prob, value_and_grad(st.coords)[0])
+    x = out[burn:].reshape(-1, 2)
+    tau = emcee.autocorr.integrated_time(out[burn:], quiet=True)
+    n_eff = x.shape[0] / tau
+    mu, var = np.array([ex, 0.3 * ex]), np.array([vx, 0.09 * vx + 0.25])
+    assert np.all(np.abs(x.mean(0) - mu) < 4 * np.sqrt(var / n_eff)), (x.mean(0), mu, tau)
+    assert np.all(np.abs(x.var(0) - var) < 4 * var * np.sqrt(3 / n_eff)), (x.var(0), var, tau)
+
+
+def test_warm_up_refits_the_coordinates_and_resumes_identically():
+    # warm_up(refit=...) fits the map after each window but the last, records
+    # it in the adaptation (JSON), and a resume from a refitted window's
+    # checkpoint equals the uninterrupted warm-up
+    from vpcalib.sampling.warmup import Adaptation, WarmupSettings, warm_up
+
+    class Walled:
+        def __call__(self, t):
+            return self.value_and_grad(t)[0]
+
+        def value_and_grad(self, t):
+            t = np.atleast_2d(t)
+            x, y = t[:, 0], t[:, 1]
+            s = 1.0 / (1.0 + np.exp(-(x - 1.7) / 0.08))
+            return _wall_logpdf(x) - 2.0 * y ** 2, np.column_stack([-x / 2.25 - s / 0.08, -4.0 * y])
+
+    fits = []
+
+    def refit(draws):
+        fits.append(draws.shape)
+        return sinh_arcsinh_of(draws, [0])
+
+    def laplace_in(rp):
+        v = rp.from_theta(np.zeros((1, 2)))[0]
+        return np.diag(1.0 / np.diag(rp.jacobian(v))) @ np.diag([1.0, 0.5])
+
+    lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
+    p0 = np.random.default_rng(0).normal(0, 0.3, (8, 2))
+    start = Adaptation(np.zeros(2), np.diag([1.0, 0.5]), 0.4, 4, p0)
+    ws = WarmupSettings(windows=(20, 40, 20))
+    cps = []
+    ad, done = warm_up(Walled(), start, np.diag([1.0, 0.5]), ws, lo, hi, seed=1, on_window=cps.append,
+                       progress=False, refit=refit, laplace_in=laplace_in)
+    assert done and len(fits) == 2 and fits[0] == (8 * 10, 2)
+    assert cps[1].reparam is not None and ad.reparam == cps[1].reparam   # the last window keeps the map
+    rp = reparam_from_json(ad.reparam)
+    assert isinstance(rp, SinhArcsinh) and rp.skew[0] < 0.0
+    back = Adaptation.from_json(json.loads(json.dumps(cps[0].to_json())))
+    ad2, _ = warm_up(Walled(), back, np.diag([1.0, 0.5]), ws, lo, hi, seed=1, progress=False,
+                     refit=refit, laplace_in=laplace_in)
+    np.testing.assert_array_equal(ad2.coords, ad.coords)
+    assert ad2.reparam == ad.reparam and ad2.step_size == ad.step_size
+    with pytest.raises(ValueError, match="laplace_in"):
+        warm_up(Walled(), start, np.eye(2), ws, lo, hi, progress=False, refit=refit)

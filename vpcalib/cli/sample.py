@@ -41,11 +41,12 @@ def add_parser(sub):
                    help="with --move hmc: warm-up steps before the chain (default 80; 0: none), in three "
                         "windows that move the metric and step size to the posterior; not stored "
                         "as draws. A resumed run keeps its stored warm-up")
-    p.add_argument("--reparam", choices=["funnel", "none"], default="funnel",
+    p.add_argument("--reparam", choices=["funnel", "marginal", "none"], default="funnel",
                    help="with --move hmc: the coordinates HMC runs in; funnel (default): each a⁰ that a "
                         "fitted γ group pulls is sampled relative to its spread given that log γ "
-                        "(non-centred, with its Jacobian: the same posterior); none: θ itself. A "
-                        "resumed run keeps its stored choice")
+                        "(non-centred, with its Jacobian: the same posterior); marginal: the funnel, and "
+                        "each log-weight through a sinh-arcsinh map fitted to its warm-up draws (for a "
+                        "skewed weight with a wall); none: θ itself. A resumed run keeps its stored choice")
     p.add_argument("--workers", default="auto",
                    help="processes that share each log-posterior evaluation, one per core: 'auto' "
                         "(default: the cores this process may use, at most 4) or a number; 1: none. "

@@ -40,7 +40,7 @@ from vpcalib.sampling.chain import (
     write_metadata,
 )
 from vpcalib.sampling.moves import HMCMove, default_moves, laplace_factor
-from vpcalib.sampling.reparam import Funnel, funnel_at
+from vpcalib.sampling.reparam import Composed, Funnel, funnel_at, reparam_from_json, sinh_arcsinh_of
 from vpcalib.sampling.warmup import Adaptation, WarmupSettings, n_leapfrog_for, warm_up
 from vpcalib.sampling.workers import resolve_workers
 
@@ -94,8 +94,10 @@ def default_walkers(n_params: int, laplace_weight: float = 0.0, move: str = "mix
 
 
 #: HMC coordinates (``reparam``): "funnel" (:func:`funnel_of`: each a⁰ that a
-#: fitted γ group pulls, non-centred by that group's log γ) or "none" (θ).
-REPARAMS = ("funnel", "none")
+#: fitted γ group pulls, non-centred by that group's log γ), "marginal" (the
+#: funnel, and each log-weight through a sinh-arcsinh map fitted to the
+#: warm-up's draws of it: :func:`marginal_refit`) or "none" (θ).
+REPARAMS = ("funnel", "marginal", "none")
 
 
 def funnel_of(calib: CalibrationFile) -> Funnel | None:
@@ -132,7 +134,24 @@ def funnel_of(calib: CalibrationFile) -> Funnel | None:
     return f if f.dep.size else None
 
 
-def _laplace_in(reparam: Funnel | None, centre, chol):
+def marginal_refit(calib: CalibrationFile, fun: Funnel | None):
+    """``refit(draws θ (M, P)) -> map`` for the warm-up
+    (:func:`vpcalib.sampling.warmup.warm_up`): a
+    :class:`~vpcalib.sampling.reparam.SinhArcsinh` of every log-weight fitted to
+    its marginal in the draws, composed with the funnel ``fun`` (which reads
+    the log-weights it maps to). The benchmark's log γ[j2] has a flat tail
+    and a wall; in the fitted z it is close to N(0, 1), so one step size
+    serves both."""
+    idx = np.flatnonzero(calib.layout.log_mask)
+
+    def refit(draws):
+        sas = sinh_arcsinh_of(draws, idx)
+        return sas if fun is None else Composed((sas, fun))
+
+    return refit if idx.size else None
+
+
+def _laplace_in(reparam, centre, chol):
     """The Laplace factor (P, P) in the coordinates of ``reparam`` at θ-centre ``centre``:
     the θ covariance mapped through the inverse Jacobian there."""
     if reparam is None:
@@ -208,7 +227,7 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
             "move": move, "laplace_weight": laplace_weight}
     p0 = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, settings.seed,
                          init_scale, calib.std_errors)
-    ad = wset = fun = None
+    ad = wset = fun = refit = None
     if reparam not in REPARAMS:
         raise InputError(f"unknown reparametrisation {reparam!r}", field="--reparam",
                          fix=f"use one of {', '.join(REPARAMS)}")
@@ -217,18 +236,21 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
         if stored is not None:              # a resumed run keeps its own warm-up and coordinates
             wset = WarmupSettings.from_json(stored["settings"])
             ad = Adaptation.from_json(stored["adaptation"])
-            fun = Funnel.from_json(stored["reparam"]) if stored.get("reparam") else None
+            fun = reparam_from_json(stored.get("reparam"))
+            reparam = meta_in.get("reparam") or "none"
         else:
             wset = WarmupSettings() if warmup is None else warmup
             if n_stored:                    # a chain from before warm-ups: the Laplace move it used
                 wset = WarmupSettings(windows=())
-            fun = funnel_of(calib) if reparam == "funnel" and not n_stored else None
+            fun = funnel_of(calib) if reparam in ("funnel", "marginal") and not n_stored else None
             step0 = 0.4
             centre = np.asarray(calib.theta_hat, float)
             ad = Adaptation(centre=centre if fun is None else fun.from_theta(centre[None])[0],
                             chol=_laplace_in(fun, centre, chol), step_size=step0,
                             n_leapfrog=n_leapfrog_for(step0, wset.trajectory), coords=p0)
-        meta["reparam"] = None if fun is None else "funnel"
+        if reparam == "marginal" and not n_stored:
+            refit = marginal_refit(calib, fun)
+        meta["reparam"] = (None if fun is None and refit is None else reparam)
         p0 = ad.coords
     # HMC: one log-posterior, anchored at θ̂, for the warm-up and the chain:
     # the corrector from an anchor elsewhere can certify another local minimum
@@ -254,14 +276,16 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
                     _empty_chain_file(out, W, P)
                     has_file = True
                 ad, stopped = _warm_up_stage(log_prob, ad, wset, chol, calib, out, meta, settings, on_warmup_step,
-                                             fun)
+                                             fun, refit)
                 if stopped is not None:
                     return stopped
             report_extra.update(warmup_steps=ad.n_steps, warmup_s=ad.wall_s)
             meta["warmup"] = {"settings": wset.to_json(), "adaptation": ad.to_json(), "complete": True,
                               "reparam": None if fun is None else fun.to_json()}
+            # the chain runs in the coordinates the warm-up ended in
+            chain_map = fun if ad.reparam is None else reparam_from_json(ad.reparam)
             moves = [(HMCMove(log_prob.value_and_grad, ad.centre, ad.chol, ad.step_size, ad.n_leapfrog,
-                              reparam=fun), 1.0)]
+                              reparam=chain_map), 1.0)]
             p0 = ad.coords
         else:
             noted()
@@ -274,7 +298,7 @@ def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, 
 
 
 def _warm_up_stage(log_prob, ad, wset, chol, calib: CalibrationFile, out, meta: dict, settings: SamplerSettings,
-                   on_step, fun: Funnel | None = None):
+                   on_step, fun: Funnel | None = None, refit=None):
     """Run the rest of the HMC warm-up, checkpointing each window into the
     chain file's metadata. Returns (adaptation, None), or (adaptation, the
     report of a run interrupted during the warm-up)."""
@@ -288,12 +312,17 @@ def _warm_up_stage(log_prob, ad, wset, chol, calib: CalibrationFile, out, meta: 
     lower, upper = np.array(calib.lower, float), np.array(calib.upper, float)
     if fun is not None:             # the non-centred coordinates are unbounded
         lower[fun.dep], upper[fun.dep] = -np.inf, np.inf
+    if refit is not None:           # so are the sinh-arcsinh ones
+        lm = calib.layout.log_mask
+        lower[lm], upper[lm] = -np.inf, np.inf
+    centre = np.asarray(calib.theta_hat, float)
     checkpoint(ad)
     with _deferred_interrupts() as flag:
-        ad, done = warm_up(log_prob, ad, _laplace_in(fun, np.asarray(calib.theta_hat, float), chol), wset,
+        ad, done = warm_up(log_prob, ad, _laplace_in(fun, centre, chol), wset,
                            lower, upper, seed=settings.seed,
                            on_window=checkpoint, on_step=on_step, stop=lambda: flag["sig"] is not None,
-                           progress=settings.progress, reparam=fun)
+                           progress=settings.progress, reparam=fun, refit=refit,
+                           laplace_in=lambda rp: _laplace_in(rp, centre, chol))
     if done:
         return ad, None
     P = len(calib.names)

@@ -21,6 +21,16 @@ v → θ (v: θ with y_k replaced by u_k) is a bijection with Jacobian
 determinant ∏ s_k(x) (triangular: x itself is not changed), so sampling
 p̃(v) = p(θ(v)) ∏ s_k(x) and mapping back samples p(θ) exactly; the model
 only decides how well conditioned v is, not what is sampled.
+
+:class:`SinhArcsinh` is a monotone 1-D map of some coordinates, fitted to
+their marginals (:func:`fit_sinh_arcsinh`): a skewed marginal with a flat
+tail on one side and a wall on the other (the benchmark's log γ[j2]) has
+no single good HMC step (the wall wants a small one, the tail a large one);
+sampled in z with x = ξ + η sinh((asinh z + ε) / δ), it is close to N(0, 1)
+when x is close to the fitted sinh-arcsinh distribution. :class:`Composed`
+chains such maps (z → x → θ), and :func:`reparam_from_json` reads any of them
+back from a chain file. Every map has the same interface: ``to_theta``
+(with log |det|), ``from_theta``, ``pull_grad``, ``jacobian``, ``to_json``.
 """
 from __future__ import annotations
 
@@ -142,3 +152,205 @@ def funnel_at(theta_hat, precision, dep, scale, prior_mean, prior_sd) -> Funnel:
     prec = 1.0 / sd ** 2 + d
     b = (theta_hat[dep] * prec - mu / sd ** 2) / d
     return Funnel(dep[keep], scale[keep], mu[keep], sd[keep], b[keep], x_ref[keep])
+
+
+# ------------------------------------------------------- marginal 1-D maps
+
+@dataclass(frozen=True)
+class SinhArcsinh:
+    """A monotone sinh-arcsinh map of coordinates ``idx`` (the others unchanged).
+
+    x_i = ξ_i + η_i sinh((asinh z_i + ε_i) / δ_i): if z_i ~ N(0, 1), x_i has
+    Jones & Pewsey's (2009) sinh-arcsinh distribution (ε skew, δ tail weight:
+    δ > 1 lighter tails than a Gaussian's). Bijective ℝ → ℝ, so no mass is
+    cut off whatever the fit; log |dx/dz| = log η + log cosh a − log δ −
+    ½ log(1 + z²), a = (asinh z + ε) / δ.
+
+    Attributes
+    ----------
+    idx : (K,) int     indices of the mapped coordinates (distinct)
+    loc, scale, skew, tail : (K,) float   ξ, η > 0, ε, δ > 0
+    """
+
+    idx: np.ndarray
+    loc: np.ndarray
+    scale: np.ndarray
+    skew: np.ndarray
+    tail: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "idx", np.asarray(self.idx, int).reshape(-1))
+        for name in ("loc", "scale", "skew", "tail"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), float).reshape(-1))
+        K = self.idx.size
+        if any(getattr(self, n).size != K for n in ("loc", "scale", "skew", "tail")):
+            raise ValueError("idx, loc, scale, skew and tail must have one entry each")
+        if np.unique(self.idx).size != K:
+            raise ValueError("idx must be distinct")
+        if not (np.all(self.scale > 0) and np.all(self.tail > 0) and np.all(np.isfinite(self.loc))
+                and np.all(np.isfinite(self.skew))):
+            raise ValueError("scale and tail must be > 0, loc and skew finite")
+
+    def _a(self, z):
+        return (np.arcsinh(z) + self.skew) / self.tail
+
+    def to_theta(self, v) -> tuple[np.ndarray, np.ndarray]:
+        """x (W, P) and log |det ∂x/∂z| (W,) of coordinates ``v`` (W, P)."""
+        v = np.atleast_2d(np.asarray(v, float))
+        z = v[:, self.idx]
+        a = self._a(z)
+        out = v.copy()
+        out[:, self.idx] = self.loc + self.scale * np.sinh(a)
+        log_cosh = np.logaddexp(a, -a) - np.log(2.0)
+        ld = np.log(self.scale) + log_cosh - np.log(self.tail) - 0.5 * np.log1p(z * z)
+        return out, np.sum(ld, axis=1)
+
+    def from_theta(self, theta) -> np.ndarray:
+        """The inverse: z = sinh(δ asinh((x − ξ) / η) − ε)."""
+        theta = np.atleast_2d(np.asarray(theta, float))
+        out = theta.copy()
+        y = (theta[:, self.idx] - self.loc) / self.scale
+        out[:, self.idx] = np.sinh(self.tail * np.arcsinh(y) - self.skew)
+        return out
+
+    def _slope(self, z):
+        return self.scale * np.cosh(self._a(z)) / (self.tail * np.sqrt(1.0 + z * z))
+
+    def pull_grad(self, v, grad_theta) -> np.ndarray:
+        """∇_z [f(x(z)) + log |det ∂x/∂z|] (W, P) from ∇_x f (W, P)."""
+        v = np.atleast_2d(np.asarray(v, float))
+        out = np.array(np.atleast_2d(grad_theta), float)
+        z = v[:, self.idx]
+        r = np.sqrt(1.0 + z * z)
+        dld = np.tanh(self._a(z)) / (self.tail * r) - z / (r * r)
+        out[:, self.idx] = out[:, self.idx] * self._slope(z) + dld
+        return out
+
+    def jacobian(self, v) -> np.ndarray:
+        """∂x/∂z (P, P) at one point ``v`` (P,): diagonal."""
+        v = np.asarray(v, float)
+        J = np.eye(v.size)
+        J[self.idx, self.idx] = self._slope(v[self.idx])
+        return J
+
+    def to_json(self) -> dict:
+        return {"kind": "sinh_arcsinh", **{k: getattr(self, k).tolist()
+                                           for k in ("idx", "loc", "scale", "skew", "tail")}}
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "SinhArcsinh":
+        return cls(**{k: v for k, v in doc.items() if k != "kind"})
+
+
+#: Bounds of the fitted tail weight δ and skew ε (:func:`fit_sinh_arcsinh`):
+#: a few hundred correlated warm-up draws cannot pin more extreme shapes.
+TAIL_BOUNDS = (1.0 / 3.0, 3.0)
+SKEW_BOUNDS = (-3.0, 3.0)
+
+
+def sinh_arcsinh_logpdf(x, loc, scale, skew, tail) -> np.ndarray:
+    """log density of the sinh-arcsinh distribution (the law of x(z), z ~ N(0, 1))."""
+    y = (np.asarray(x, float) - loc) / scale
+    b = tail * np.arcsinh(y) - skew
+    z = np.sinh(b)
+    return (np.log(tail) + np.logaddexp(b, -b) - np.log(2.0) - np.log(scale) - 0.5 * np.log1p(y * y)
+            - 0.5 * z * z - 0.5 * np.log(2.0 * np.pi))
+
+
+def fit_sinh_arcsinh(x) -> tuple[float, float, float, float]:
+    """Maximum-likelihood (ξ, η, ε, δ) of a sinh-arcsinh law for draws ``x`` (M,).
+
+    Fitted on the standardised draws with scipy's L-BFGS-B, δ and ε within
+    :data:`TAIL_BOUNDS`, :data:`SKEW_BOUNDS`; started at the Gaussian
+    (ε 0, δ 1), which it returns where the fit fails. Raises ValueError for
+    fewer than 8 finite draws or draws with no spread.
+    """
+    from scipy.optimize import minimize
+
+    x = np.asarray(x, float).reshape(-1)
+    x = x[np.isfinite(x)]
+    if x.size < 8 or not np.std(x) > 0:
+        raise ValueError(f"need >= 8 finite draws with a spread, got {x.size}")
+    m, s = float(np.mean(x)), float(np.std(x))
+    xs = (x - m) / s
+
+    def nll(p):
+        return -float(np.mean(sinh_arcsinh_logpdf(xs, p[0], np.exp(p[1]), p[2], np.exp(p[3]))))
+
+    lt = np.log(TAIL_BOUNDS)
+    r = minimize(nll, np.zeros(4), method="L-BFGS-B",
+                 bounds=[(-5.0, 5.0), (np.log(0.05), np.log(20.0)), SKEW_BOUNDS, (lt[0], lt[1])])
+    p = r.x if np.all(np.isfinite(r.x)) and np.isfinite(r.fun) and r.fun <= nll(np.zeros(4)) else np.zeros(4)
+    return m + s * float(p[0]), s * float(np.exp(p[1])), float(p[2]), float(np.exp(p[3]))
+
+
+def sinh_arcsinh_of(draws, idx) -> SinhArcsinh:
+    """:class:`SinhArcsinh` of coordinates ``idx`` fitted to ``draws`` (M, P) (x's marginals)."""
+    draws = np.atleast_2d(np.asarray(draws, float))
+    idx = np.asarray(idx, int).reshape(-1)
+    fits = np.array([fit_sinh_arcsinh(draws[:, i]) for i in idx]).reshape(-1, 4)
+    return SinhArcsinh(idx, fits[:, 0], fits[:, 1], fits[:, 2], fits[:, 3])
+
+
+@dataclass(frozen=True)
+class Composed:
+    """Maps applied in turn from the sampler's coordinates to θ: θ = maps[-1](… maps[0](z)).
+
+    log |det| adds up; gradients are pulled back through the maps in reverse.
+    """
+
+    maps: tuple
+
+    def __post_init__(self):
+        object.__setattr__(self, "maps", tuple(self.maps))
+        if not self.maps:
+            raise ValueError("Composed needs at least one map")
+
+    def _forward(self, v):
+        ys, ld = [np.atleast_2d(np.asarray(v, float))], 0.0
+        for m in self.maps:
+            y, l_ = m.to_theta(ys[-1])
+            ys.append(y)
+            ld = ld + l_
+        return ys, ld
+
+    def to_theta(self, v) -> tuple[np.ndarray, np.ndarray]:
+        ys, ld = self._forward(v)
+        return ys[-1], ld
+
+    def from_theta(self, theta) -> np.ndarray:
+        for m in reversed(self.maps):
+            theta = m.from_theta(theta)
+        return theta
+
+    def pull_grad(self, v, grad_theta) -> np.ndarray:
+        ys, _ = self._forward(v)
+        g = grad_theta
+        for m, y in zip(reversed(self.maps), reversed(ys[:-1])):
+            g = m.pull_grad(y, g)
+        return g
+
+    def jacobian(self, v) -> np.ndarray:
+        ys, _ = self._forward(np.asarray(v, float)[None])
+        J = np.eye(ys[0].shape[1])
+        for m, y in zip(self.maps, ys[:-1]):
+            J = m.jacobian(y[0]) @ J
+        return J
+
+    def to_json(self) -> dict:
+        return {"kind": "composed", "maps": [m.to_json() for m in self.maps]}
+
+
+def reparam_from_json(doc: dict | None):
+    """The map a chain file stores (None: θ itself); a document with no
+    ``kind`` is a :class:`Funnel` (chain files from before the other maps)."""
+    if doc is None:
+        return None
+    kind = doc.get("kind", "funnel")
+    if kind == "funnel":
+        return Funnel.from_json({k: v for k, v in doc.items() if k != "kind"})
+    if kind == "sinh_arcsinh":
+        return SinhArcsinh.from_json(doc)
+    if kind == "composed":
+        return Composed(tuple(reparam_from_json(d) for d in doc["maps"]))
+    raise ValueError(f"unknown coordinate map {kind!r}")

@@ -45,6 +45,7 @@ from typing import Callable
 import numpy as np
 
 from vpcalib.sampling.moves import HMCMove
+from vpcalib.sampling.reparam import reparam_from_json
 
 #: Default warm-up window lengths (steps): a short window finds the
 #: posterior's bulk, a longer one estimates its covariance, and the last one
@@ -114,6 +115,10 @@ class Adaptation:
     coords : (W, P) float64 walker positions at the end of the last window
     windows : tuple of dict one record per window done: steps, acceptance,
                             step size, wall seconds
+    reparam : dict or None  the coordinates ``centre`` and ``chol`` are in, when a
+                            window refitted them (``to_json`` of the map,
+                            :func:`vpcalib.sampling.reparam.reparam_from_json`);
+                            None: the run's own coordinates
     """
 
     centre: np.ndarray
@@ -122,6 +127,7 @@ class Adaptation:
     n_leapfrog: int
     coords: np.ndarray
     windows: tuple = ()
+    reparam: dict | None = None
 
     @property
     def n_steps(self) -> int:
@@ -133,13 +139,15 @@ class Adaptation:
 
     def to_json(self) -> dict:
         return {"centre": self.centre.tolist(), "chol": self.chol.tolist(), "step_size": self.step_size,
-                "n_leapfrog": self.n_leapfrog, "coords": self.coords.tolist(), "windows": list(self.windows)}
+                "n_leapfrog": self.n_leapfrog, "coords": self.coords.tolist(), "windows": list(self.windows),
+                "reparam": self.reparam}
 
     @classmethod
     def from_json(cls, doc: dict) -> "Adaptation":
         return cls(centre=np.asarray(doc["centre"], float), chol=np.asarray(doc["chol"], float),
                    step_size=float(doc["step_size"]), n_leapfrog=int(doc["n_leapfrog"]),
-                   coords=np.asarray(doc["coords"], float), windows=tuple(doc["windows"]))
+                   coords=np.asarray(doc["coords"], float), windows=tuple(doc["windows"]),
+                   reparam=doc.get("reparam"))
 
 
 #: The shortest warm-up :func:`windows_for` splits: windows n//4, n - 2(n//4), n//4, each >= 4.
@@ -197,7 +205,8 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
             settings: WarmupSettings, lower, upper, *, seed: int = 0,
             on_window: Callable[[Adaptation], None] | None = None,
             on_step: Callable[[int], None] | None = None, stop: Callable[[], bool] | None = None,
-            progress: bool = True, stream=None, reparam=None) -> tuple[Adaptation, bool]:
+            progress: bool = True, stream=None, reparam=None, refit: Callable | None = None,
+            laplace_in: Callable | None = None) -> tuple[Adaptation, bool]:
     """Run the warm-up windows not yet in ``start.windows``.
 
     Parameters
@@ -226,6 +235,14 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
         Coordinates the HMC move runs in (:class:`HMCMove`); the centre,
         metric, ``laplace_chol`` and ``lower``/``upper`` are then in those
         coordinates (±inf where unbounded), the walkers' ``coords`` in θ.
+    refit : callable, optional
+        ``refit(draws θ (M, P)) -> map``: after each window but the last, new
+        coordinates fitted to the second half's draws (e.g. a
+        :class:`~vpcalib.sampling.reparam.SinhArcsinh` of the log-weights
+        composed with ``reparam``); the metric is then estimated in them, the
+        next windows and the chain run in them (``Adaptation.reparam``).
+        Needs ``laplace_in(map) -> (P, P)``: the Laplace factor in a map's
+        coordinates (the metric's shrinkage target there).
 
     Returns
     -------
@@ -237,8 +254,13 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
     import emcee
 
     stream = sys.stderr if stream is None else stream
+    if refit is not None and laplace_in is None:
+        raise ValueError("refit needs laplace_in")
     ad = start
     base = ad.n_steps
+    if ad.reparam is not None:          # resumed after a refitting window
+        reparam = reparam_from_json(ad.reparam)
+        laplace_chol = laplace_in(reparam)
     for k in range(len(ad.windows), len(settings.windows)):
         n = int(settings.windows[k])
         t0 = time.perf_counter()
@@ -257,14 +279,22 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
             move.step_size = math.exp(log_eps)
             move.n_steps = n_leapfrog_for(move.step_size, settings.trajectory)
             if i >= n // 2:
-                keep.append(np.array(st.coords) if reparam is None else reparam.from_theta(st.coords))
+                keep.append(np.array(st.coords))        # θ
                 logs.append(log_eps)
             if on_step is not None:
                 on_step(base + i + 1)
             if stop is not None and stop():
                 return ad, False
+        rp_doc = ad.reparam
         if k < len(settings.windows) - 1:
-            centre, chol = metric_from_draws(np.concatenate(keep), laplace_chol, lower, upper,
+            draws = np.concatenate(keep)
+            if refit is not None:
+                reparam = refit(draws)
+                laplace_chol = laplace_in(reparam)
+                rp_doc = reparam.to_json()
+            if reparam is not None:
+                draws = reparam.from_theta(draws)
+            centre, chol = metric_from_draws(draws, laplace_chol, lower, upper,
                                              settings.shrink, settings.max_scale)
         else:
             centre, chol = ad.centre, ad.chol
@@ -275,7 +305,7 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
                "wall_s": time.perf_counter() - t0}
         ad = Adaptation(centre=centre, chol=chol, step_size=eps,
                         n_leapfrog=n_leapfrog_for(eps, settings.trajectory), coords=np.array(st.coords),
-                        windows=ad.windows + (rec,))
+                        windows=ad.windows + (rec,), reparam=rp_doc)
         base += n
         if progress:
             stream.write(f"warm-up window {k + 1}/{len(settings.windows)}: {n} steps in {rec['wall_s']:.1f} s, "
