@@ -17,7 +17,12 @@ Given a calibration.json and a chain sampled from it (``vpcalib sample``), print
    eigenvalues of the chain's covariance in the metric's whitened
    coordinates (1 everywhere for a perfect linear metric) and the τ of those
    eigen-directions; and a funnel check: the spread of the other parameters
-   (metric-whitened) in quartiles of the slowest one.
+   (metric-whitened) in quartiles of the slowest one;
+5. with ``--profile``: the cost of one HMC evaluation (value and gradient of
+   all walkers in one call, one process) at the chain's walkers against a
+   value alone and against the Laplace start draws, and the share of chords
+   the corrector left to Newton and to the full minimiser there (what a
+   step's leapfrog evaluations cost, and where).
 
     .venv/bin/python scripts/diagnose_posterior.py demo_out/calibration.json demo_out/posterior.h5 [--steps 80]
 """
@@ -37,6 +42,7 @@ def main():
     ap.add_argument("--steps", type=int, default=80)
     ap.add_argument("--proposals", type=int, default=280)
     ap.add_argument("--only-slow", action="store_true", help="part 4 only (no density evaluations)")
+    ap.add_argument("--profile", action="store_true", help="part 4 and the evaluation profile (part 5) only")
     args = ap.parse_args()
 
     from vpcalib.calibration.document import calibration_problem, load_calibration
@@ -47,7 +53,9 @@ def main():
 
     calib = load_calibration(args.calibration)
     slow_directions(calib, args.chain)
-    if args.only_slow:
+    if args.profile:
+        profile_evaluations(calib, args.chain)
+    if args.only_slow or args.profile:
         return
     det = np.array([d["status"] == "determined" for d in read_json(args.calibration, "calibration")
                     ["determinability"]])
@@ -141,6 +149,40 @@ def slow_directions(calib, chain_path, burn: float = 0.2, n_show: int = 5) -> No
         s_o = np.delete(z[m].std(0), j)
         print(f"    {names[j]} in {a:6.2f}..{b:6.2f}: other parameters' sd (metric-whitened) mean {s_o.mean():.2f}, "
               f"max {s_o.max():.2f}; mean log p {lpx[m].mean():.1f}")
+
+
+def profile_evaluations(calib, chain_path, reps: int = 5) -> None:
+    """Part 5: ms per value-and-gradient call of all walkers (what a leapfrog step costs)."""
+    import time
+
+    from vpcalib.calibration.document import calibration_problem
+    from vpcalib.posterior.batched import batched_log_posterior
+    from vpcalib.posterior.run import initial_walkers
+    from vpcalib.sampling.chain import read_chain
+
+    chain, _ = read_chain(chain_path)
+    W = chain.shape[1]
+    problem = calibration_problem(calib)
+    f = batched_log_posterior(problem, chunk=W)
+    start = initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, 0, 1.0, calib.std_errors)
+    sets = {"chain's walkers (last steps)": chain[-reps:], "Laplace start draws": np.stack(
+        [initial_walkers(calib.theta_hat, calib.cov, calib.lower, calib.upper, W, s, 1.0, calib.std_errors)
+         for s in range(reps)])}
+    f(start), f.value_and_grad(start)           # compile outside the timing
+    n_chords = W * problem.n_photos
+    for name, xs in sets.items():
+        row = []
+        for kind, fn in (("value", f), ("value and gradient", f.value_and_grad)):
+            n0, f0 = f.counts()
+            t = time.perf_counter()
+            for x in xs:
+                fn(x)
+            ms = 1e3 * (time.perf_counter() - t) / len(xs)
+            n1, f1 = f.counts()
+            row.append(f"{kind} {ms:.0f} ms")
+        print(f"[5] {name}: one call of {W} walkers x {problem.n_photos} chords: {', '.join(row)}; corrector left "
+              f"{100 * (n1 - n0) / (len(xs) * n_chords):.1f} % of chords to Newton, "
+              f"{100 * (f1 - f0) / (len(xs) * n_chords):.2f} % to the full minimiser")
 
 
 if __name__ == "__main__":

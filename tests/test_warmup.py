@@ -107,9 +107,12 @@ def test_warm_up_learns_a_metric_the_laplace_start_gets_wrong():
 
 
 @pytest.mark.slow
-def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path):
+@pytest.mark.parametrize("reparam", ["funnel", "marginal"])
+def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path, reparam):
     # a Ctrl-C in the second warm-up window stops the run; --resume redoes
-    # that window only, and the chain equals the uninterrupted one
+    # that window only, and the chain equals the uninterrupted one (with
+    # "marginal" the first window has refitted the coordinates: the resume
+    # reads them back from the checkpoint)
     import vpcalib.calibration as cal
     from vpcalib.calibration.document import load_calibration
     from vpcalib.core.io import write_json
@@ -123,19 +126,22 @@ def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path):
     calib = load_calibration(tmp_path / "cal.json")
     s = SamplerSettings(max_steps=30, check_every=10, progress=False, tau_factor=1e6)
     ws = WarmupSettings(windows=(8, 8, 8))
-    full = sample_posterior(calib, tmp_path / "a.h5", s, n_walkers=6, warmup=ws)
+    full = sample_posterior(calib, tmp_path / "a.h5", s, n_walkers=6, warmup=ws, reparam=reparam)
     assert full.n_steps == 30 and full.extra["warmup_steps"] == 24
+    ad_full = read_metadata(tmp_path / "a.h5")["warmup"]["adaptation"]
+    assert (ad_full["reparam"] is not None) == (reparam == "marginal")
 
     def ctrl_c(n):
         if n == 12:
             os.kill(os.getpid(), signal.SIGINT)
 
-    part = sample_posterior(calib, tmp_path / "b.h5", s, n_walkers=6, warmup=ws, on_warmup_step=ctrl_c)
+    part = sample_posterior(calib, tmp_path / "b.h5", s, n_walkers=6, warmup=ws, on_warmup_step=ctrl_c,
+                            reparam=reparam)
     assert part.stopped_by == "interrupted" and "warm-up (1 of 3 windows done)" in part.message
     assert read_metadata(tmp_path / "b.h5")["warmup"]["complete"] is False
     # resumed with other warm-up settings: the stored ones win
     rest = sample_posterior(calib, tmp_path / "b.h5", s, n_walkers=6, resume=True,
-                            warmup=WarmupSettings(windows=(4, 4, 4)))
+                            warmup=WarmupSettings(windows=(4, 4, 4)), reparam="none")
     assert rest.n_steps == 30 and rest.extra["warmup_steps"] == 24
     a, lpa = read_chain(tmp_path / "a.h5")
     b, lpb = read_chain(tmp_path / "b.h5")
@@ -143,6 +149,7 @@ def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path):
     np.testing.assert_array_equal(lpa, lpb)
     meta = read_metadata(tmp_path / "b.h5")["warmup"]
     assert meta["complete"] and len(meta["adaptation"]["windows"]) == 3
+    assert meta["adaptation"]["reparam"] == ad_full["reparam"]
     # and a chain resumed after the warm-up keeps the adapted move
     more = sample_posterior(calib, tmp_path / "b.h5", SamplerSettings(max_steps=40, check_every=10,
                                                                         progress=False, tau_factor=1e6),
