@@ -16,7 +16,7 @@
 Usage::
 
     .venv/bin/python scripts/bench_sample.py [--chords 12] [--sharing small|default]
-        [--move hmc|mixed] [--warmup 80] [--reparam funnel|none] [--workers auto] [--steps 4000]
+        [--move hmc|mixed] [--warmup 80] [--reparam funnel|marginal|none] [--trajectory 1.6] [--workers auto] [--steps 4000]
         [--budget-s 600] [--compare-steps 20] [--skip-rates]
 
 Compilation is done before any timing. Prints ratios against the baseline.
@@ -51,6 +51,8 @@ def main():
     ap.add_argument("--reparam", choices=["funnel", "marginal", "none"], default="funnel",
                     help="HMC coordinates of part 2 (vpcalib sample --reparam): the funnel's non-centred "
                          "a⁰ (default) or θ itself (the previous sampler)")
+    ap.add_argument("--trajectory", type=float, default=None,
+                    help="leapfrog trajectory length of part 2 (vpcalib sample --trajectory; default 1.6)")
     ap.add_argument("--skip-rates", action="store_true", help="part 2 only")
     ap.add_argument("--workers", default="auto",
                     help="processes sharing each evaluation in part 1's extra row and in part 2 "
@@ -174,7 +176,8 @@ def convergence_part(args, res, syn, W, lw, workers):
     from vpcalib.sampling.chain import SamplerSettings
     from vpcalib.sampling.warmup import WarmupSettings, windows_for
 
-    warmup = WarmupSettings(windows=windows_for(args.warmup)) if args.move == "hmc" else None
+    traj = {} if args.trajectory is None else {"trajectory": args.trajectory}
+    warmup = WarmupSettings(windows=windows_for(args.warmup), **traj) if args.move == "hmc" else None
     with tempfile.TemporaryDirectory() as d:
         write_json(os.path.join(d, "cal.json"), cal.result_document(res, syn.measurements), "calibration")
         calib = load_calibration(os.path.join(d, "cal.json"))

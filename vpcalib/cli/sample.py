@@ -47,6 +47,10 @@ def add_parser(sub):
                         "(non-centred, with its Jacobian: the same posterior); marginal: the funnel, and "
                         "each log-weight through a sinh-arcsinh map fitted to its warm-up draws (for a "
                         "skewed weight with a wall); none: θ itself. A resumed run keeps its stored choice")
+    p.add_argument("--trajectory", type=finite_float(0, 100, lo_open=True), default=None,
+                   help="with --move hmc: leapfrog trajectory length (step x steps) in the metric's "
+                        "whitened units, kept as the warm-up tunes the step (default 1.6; shorter: fewer "
+                        "gradients a step, a larger τ). A resumed run keeps its stored value")
     p.add_argument("--workers", default="auto",
                    help="processes that share each log-posterior evaluation, one per core: 'auto' "
                         "(default: the cores this process may use, at most 4) or a number; 1: none. "
@@ -85,7 +89,9 @@ def run(args) -> int:
     if args.warmup and args.move != "hmc":
         raise InputError("a warm-up is for --move hmc", field="--warmup", fix="drop --warmup or use --move hmc")
     try:
-        warmup = WarmupSettings(windows=DEFAULT_WINDOWS if args.warmup is None else windows_for(args.warmup))
+        windows = DEFAULT_WINDOWS if args.warmup is None else windows_for(args.warmup)
+        warmup = (WarmupSettings(windows=windows) if args.trajectory is None
+                  else WarmupSettings(windows=windows, trajectory=args.trajectory))
     except ValueError as e:
         raise InputError(str(e), field="--warmup", fix=f"give 0 (no warm-up) or >= {MIN_WARMUP_STEPS} steps") from None
     workers = args.workers
