@@ -58,6 +58,9 @@ def main():
                     help="processes sharing each evaluation in part 1's extra row and in part 2 "
                          "(vpcalib sample --workers; default auto: one per core)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--write-calibration", default=None, metavar="PATH",
+                    help="write the benchmark calibration (calibration.json) to PATH and stop, for "
+                         "`vpcalib sample PATH ...` pairs (docs/uncertainty.md)")
     args = ap.parse_args()
 
     from vpcalib.calibration.config import DEFAULT_CONFIG
@@ -77,6 +80,13 @@ def main():
     W = args.walkers or default_walkers(P, lw, args.move)
     print(f"calibration: {len(ids)} chords, {P} parameters, {W} walkers; built and fitted in "
           f"{time.perf_counter() - t0:.1f} s (compilation included); {available_cores()} CPU cores")
+    if args.write_calibration:
+        import vpcalib.calibration as cal
+        from vpcalib.core.io import write_json
+
+        write_json(args.write_calibration, cal.result_document(res, syn.measurements), "calibration")
+        print(f"wrote {args.write_calibration}")
+        return
     p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=args.seed)
     workers = resolve_workers(args.workers if args.workers == "auto" else int(args.workers), W // 2)
     if not args.skip_rates:
