@@ -16,7 +16,7 @@
 Usage::
 
     .venv/bin/python scripts/bench_sample.py [--chords 12] [--sharing small|default]
-        [--move hmc|mixed] [--warmup 80] [--reparam funnel|none] [--workers auto] [--steps 4000]
+        [--move hmc|mixed] [--warmup 80] [--reparam funnel|marginal|none] [--trajectory 1.6] [--workers auto] [--steps 4000]
         [--budget-s 600] [--compare-steps 20] [--skip-rates]
 
 Compilation is done before any timing. Prints ratios against the baseline.
@@ -48,14 +48,19 @@ def main():
                     help="probability of the Laplace move with --move mixed, and in part 1 (default "
                          "vpcalib's; 0: stretch only)")
     ap.add_argument("--warmup", type=int, default=80, help="warm-up steps with --move hmc (0: none)")
-    ap.add_argument("--reparam", choices=["funnel", "none"], default="funnel",
+    ap.add_argument("--reparam", choices=["funnel", "marginal", "none"], default="funnel",
                     help="HMC coordinates of part 2 (vpcalib sample --reparam): the funnel's non-centred "
                          "a⁰ (default) or θ itself (the previous sampler)")
+    ap.add_argument("--trajectory", type=float, default=None,
+                    help="leapfrog trajectory length of part 2 (vpcalib sample --trajectory; default 1.6)")
     ap.add_argument("--skip-rates", action="store_true", help="part 2 only")
     ap.add_argument("--workers", default="auto",
                     help="processes sharing each evaluation in part 1's extra row and in part 2 "
                          "(vpcalib sample --workers; default auto: one per core)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--write-calibration", default=None, metavar="PATH",
+                    help="write the benchmark calibration (calibration.json) to PATH and stop, for "
+                         "`vpcalib sample PATH ...` pairs (docs/uncertainty.md)")
     args = ap.parse_args()
 
     from vpcalib.calibration.config import DEFAULT_CONFIG
@@ -75,6 +80,13 @@ def main():
     W = args.walkers or default_walkers(P, lw, args.move)
     print(f"calibration: {len(ids)} chords, {P} parameters, {W} walkers; built and fitted in "
           f"{time.perf_counter() - t0:.1f} s (compilation included); {available_cores()} CPU cores")
+    if args.write_calibration:
+        import vpcalib.calibration as cal
+        from vpcalib.core.io import write_json
+
+        write_json(args.write_calibration, cal.result_document(res, syn.measurements), "calibration")
+        print(f"wrote {args.write_calibration}")
+        return
     p0 = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=args.seed)
     workers = resolve_workers(args.workers if args.workers == "auto" else int(args.workers), W // 2)
     if not args.skip_rates:
@@ -174,7 +186,8 @@ def convergence_part(args, res, syn, W, lw, workers):
     from vpcalib.sampling.chain import SamplerSettings
     from vpcalib.sampling.warmup import WarmupSettings, windows_for
 
-    warmup = WarmupSettings(windows=windows_for(args.warmup)) if args.move == "hmc" else None
+    traj = {} if args.trajectory is None else {"trajectory": args.trajectory}
+    warmup = WarmupSettings(windows=windows_for(args.warmup), **traj) if args.move == "hmc" else None
     with tempfile.TemporaryDirectory() as d:
         write_json(os.path.join(d, "cal.json"), cal.result_document(res, syn.measurements), "calibration")
         calib = load_calibration(os.path.join(d, "cal.json"))
