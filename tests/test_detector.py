@@ -24,6 +24,7 @@ from vpcalib.photos.detector import (
     first_variant,
     fuse_passes,
     hand_crop_variant,
+    landmark_roi_variant,
     make_detection,
     mirror_variant,
     padded_variant,
@@ -308,15 +309,15 @@ def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library)
 # ------------------------------------------------------------------ test-time augmentation
 
 def test_tta_copies_map_back_and_land_where_forward_says():
-    """The mirrored photo, the mirrored crops and the padded canvas: exact inverse maps, and a lone
-    bright pixel lands where forward() says (mirror: cv2.flip's pixel)."""
+    """The landmark model's crops, the mirrored photo, the crops and the padded canvas: exact inverse
+    maps, and a lone bright pixel lands where forward() says (mirror: cv2.flip's pixel)."""
     import cv2
 
     rng = np.random.default_rng(5)
     pts = rng.uniform([0, 0], [899, 599], (50, 2))
     hand = rng.uniform([300, 200], [500, 400], (21, 2))
     vs = tta_variants((900, 600), hand, 7) + [padded_variant((900, 600), 0.25, a, 0.8) for a in (0, 90, 30)]
-    assert [v.name for v in vs[:3]] == ["mirror", "crop x2 mirror", "crop x3 mirror"]
+    assert [v.name for v in vs[:3]] == ["roi x2.4 mirror", "roi x2", "roi x1.7 mirror"]
     for v in vs + [mirror_variant((900, 600), 1.7), hand_crop_variant(hand, 2.0, 15.0)]:
         assert np.allclose(v.back(v.forward(pts)), pts, atol=1e-9), v.name
     img = np.zeros((600, 900, 3), np.uint8)
@@ -333,6 +334,53 @@ def test_tta_copies_map_back_and_land_where_forward_says():
     assert np.allclose(0.5 * (q.min(0) + q.max(0)), 127.5) and np.ptp(q, axis=0).max() == pytest.approx(128.0)
     with pytest.raises(ValueError):
         tta_variants((900, 600), hand, 8)
+
+
+def test_landmark_roi_turns_the_hand_up_and_mirrors_it_upright():
+    """MediaPipe's tracking crop: the wrist straight below the knuckles, the box of the palm's
+    points 1/scale of the side, moved a tenth of its height towards the fingers; mirrored, the hand
+    stays upright (and the map stays exactly invertible)."""
+    rng = np.random.default_rng(7)
+    for ang in (0.3, 2.0, -2.5):
+        xy = rng.uniform(200, 400, (21, 2))
+        xy[0] = (300, 300)
+        u = np.array([np.cos(ang), np.sin(ang)])
+        xy[[5, 9, 13]] = (300, 300) + 90 * u + np.outer([-1, 0, 1], 20 * np.array([-u[1], u[0]]))
+        for mirrored in (False, True):
+            v = landmark_roi_variant(xy, 2.0, mirrored=mirrored, out_px=224)
+            q = v.forward(xy)
+            assert v.size == (224, 224)
+            assert np.allclose(q[9, 0], q[0, 0]) and q[9, 1] < q[0, 1]          # knuckle straight above the wrist
+            assert np.allclose(v.back(q), xy, atol=1e-9)
+            p = q[[0, 1, 2, 3, 5, 6, 9, 10, 13, 14, 17, 18]]
+            ext = np.ptp(p, axis=0)
+            assert ext.max() == pytest.approx(112.0)                            # half the side at scale 2
+            centre = 0.5 * (p.min(0) + p.max(0))
+            assert centre[0] == pytest.approx(111.5) and centre[1] == pytest.approx(111.5 + 0.1 * ext[1])
+        a, b = (landmark_roi_variant(xy, 2.0, mirrored=m) for m in (False, True))
+        assert np.allclose(b.forward(xy)[:, 0], 223 - a.forward(xy)[:, 0])
+
+
+def test_landmark_model_alone_on_a_real_hand(shared_dir):
+    """The landmark model without the palm detector (MediaPipeDetector.detect_crop) on the
+    tracking crop of a hand the full pass found: the same hand within a few % of its size; on a
+    blank crop: no hand."""
+    import cv2
+
+    img = cv2.imread(str(_real(shared_dir) / "guitar-photos" / "image111.jpg"))
+    det = MediaPipeDetector()
+    first = det.detect(img)
+    assert first
+    xy = first[0].landmarks.xy_px
+    for mirrored in (False, True):
+        v = landmark_roi_variant(xy, 2.0, mirrored=mirrored)
+        got = det.detect_crop(v.apply(img))
+        assert len(got) == 1
+        back = v.back(got[0].landmarks.xy_px)
+        err = np.median(np.linalg.norm(back - xy, axis=1)) / first[0].diagonal_px
+        print(f"mirrored {mirrored}: median {100 * err:.1f} % of the hand's diagonal from the full pass")
+        assert err < 0.05
+    assert det.detect_crop(np.zeros((224, 224, 3), np.uint8)) == []
 
 
 def test_fuse_passes_median_and_spread():
@@ -382,10 +430,20 @@ def test_tta_detection_fuses_the_passes():
     first = detect_fretting_hand(img, det, tta=0)
     assert first.variant == "original" and np.allclose(first.landmarks.xy_px, xy)
     d = detect_fretting_hand(img, det, tta=3)
-    assert d.variant == "original + tta 3/3" and d.handedness == "left"
+    # the first two passes agree on every fingertip: the third is not run
+    assert d.variant == "original + tta 2/2" and d.handedness == "left"
     assert np.max(np.linalg.norm(d.landmarks.xy_px - xy, axis=1)) < 0.5    # resampled squares' centroids
     assert np.all(d.landmarks.weight > 0.9) and np.allclose(d.landmarks.confidence, 0.9 * d.landmarks.weight)
     assert tta_detection(img, first, det, 0) is first
+    # a photo above DOWNSCALE_ABOVE_PX: the passes crop the copy the first pass saw; points mapped
+    # back through both maps
+    import cv2
+
+    big = cv2.resize(img, None, fx=2.5, fy=2.5, interpolation=cv2.INTER_NEAREST)
+    true_big = (xy + 0.5) * 2.5 - 0.5
+    d = detect_fretting_hand(big, det, tta=2)
+    assert d.variant.startswith("down x") and d.variant.endswith(" + tta 2/2")
+    assert np.max(np.linalg.norm(d.landmarks.xy_px - true_big, axis=1)) < 1.5
     # a stand-in that sees the hand only as it is: no pass finds it, the first pass stays
     only = _DotsDetector()
     assert tta_detection(img, replace(first, variant="x"), only, 2).variant == "x"

@@ -80,24 +80,34 @@ REFINE_PX = 256
 PAD_FRAC = 0.25
 #: ... of at most this many px a side.
 PAD_MAX_PX = 1600
-#: Test-time augmentation (:func:`tta_detection`): the passes, in order, as
-#: ``(margin, turn_deg)``: ``margin`` None is the whole photo, else a square crop
-#: around the first hand ``margin`` times its extent a side, turned by ``turn_deg``;
-#: every pass is MIRRORED (left-right). Chosen on the even-numbered real guitar
-#: photos (scripts/bench_real.py; detected tips within half a fret): the first
-#: pass alone 77 %, the mirrored photo 78 %, the median of the mirrored photo
-#: and the mirrored 2x crop 84 % (odd photos 71 -> 79 %); more passes (mirrored
-#: 3x crops, +-15 degree turns, unmirrored crops) stay within 82-87 % on the even
-#: photos, 76-81 % on the odd ones, for a detector pass each; the unmirrored first
-#: pass in the median lowers it (81 %). Mirroring turns the fretting (left) hand
-#: of the photos into a right one; whether the model is better on right hands or
-#: a mirrored view is simply a second opinion these 60 photos cannot tell apart.
-TTA_PASSES = ((None, 0.0), (2.0, 0.0), (3.0, 0.0), (2.0, 15.0), (2.0, -15.0), (3.0, 15.0), (3.0, -15.0))
-#: Passes :func:`detect_fretting_hand` runs by default (``tta=``): detection time
-#: grows by about one first pass each.
-DEFAULT_TTA = 2
-#: Side of a TTA crop, px.
+#: Test-time augmentation (:func:`tta_detection`): the passes, in order, as ``(scale, mirrored,
+#: turn_deg)`` of :func:`landmark_roi_variant`: crops around the first hand for the landmark model
+#: alone (no palm detector: about half a first pass each). Chosen on the even-numbered real guitar
+#: photos (detected tips within half a fret, of all 190 annotated; even / odd / all): the first pass
+#: alone 80 / 74 / 77 %, the former two full mirrored passes (photo, 2x crop) 85 / 83 / 84 %; of
+#: crops at scales 1.7-2.8, mirrored or not, turned +-15 degrees, in pairs and threes: the mirrored
+#: 2.4x crop and the unmirrored 2x one (MediaPipe's own tracking crop) 82 / 81 / 82 %, with the
+#: mirrored 1.7x crop as a third 87 / 81 / 84 %; the third only where the first two disagree
+#: (:data:`TTA_AGREE_FRAC`) the same 87 / 81 / 84 % for a third pass on 22 of 55 hands.
+TTA_PASSES = ((2.4, True, 0.0), (2.0, False, 0.0), (1.7, True, 0.0), (2.0, True, 0.0), (2.4, False, 0.0),
+              (2.0, True, 15.0), (2.0, True, -15.0))
+#: Passes :func:`detect_fretting_hand` runs at most by default (``tta=``).
+DEFAULT_TTA = 3
+#: After two passes, more run only where the passes so far place a fingertip (:data:`FINGER_TIPS`)
+#: more than this fraction of the hand's box diagonal apart (adaptive TTA: on the 60 guitar photos a
+#: third pass ran on 22 of 55 hands; 0.03-0.12 gave the same share of tips within half a fret).
+TTA_AGREE_FRAC = 0.08
+#: Side of a TTA crop, px (:func:`hand_crop_variant`).
 TTA_CROP_PX = 256
+#: The landmark model's input, px a side (hand_landmark_full / _lite: 224 x 224).
+LANDMARK_INPUT_PX = 224
+#: Landmarks MediaPipe's region of a tracked hand is the box of: wrist, thumb base, and the knuckles
+#: (MCP) and middle joints (PIP) of the four fingers (``HandLandmarkLandmarksToRoi``).
+ROI_LANDMARKS = (0, 1, 2, 3, 5, 6, 9, 10, 13, 14, 17, 18)
+#: That box scaled by this a side (MediaPipe: 2.0) ...
+ROI_SCALE = 2.0
+#: ... after moving it this much of its height along the wrist -> knuckles direction (MediaPipe: -0.1).
+ROI_SHIFT = -0.1
 #: A point's fit weight (and confidence factor) after TTA is ``1 / (1 + (spread / (f d))^2)``,
 #: ``spread`` the passes' disagreement about it, ``d`` the hand's box diagonal and ``f`` this.
 #: Chosen on the even-numbered real guitar photos (fitted tips within half a fret, even / odd):
@@ -189,6 +199,68 @@ def _mediapipe_hands(max_hands: int, model_complexity: int, min_confidence: floa
                                     min_detection_confidence=min_confidence)
 
 
+#: A MediaPipe graph of the hand-landmark model alone (the subgraph the legacy Hands solution runs
+#: on each hand's region, no palm detector), on a whole image given to it (a crop we make).
+_LANDMARK_GRAPH = """
+input_stream: "IMAGE:image"
+input_stream: "ROI:roi"
+input_side_packet: "MODEL_COMPLEXITY:model_complexity"
+output_stream: "LANDMARKS:landmarks"
+output_stream: "HANDEDNESS:handedness"
+node {
+  calculator: "HandLandmarkCpu"
+  input_side_packet: "MODEL_COMPLEXITY:model_complexity"
+  input_stream: "IMAGE:image"
+  input_stream: "ROI:roi"
+  output_stream: "LANDMARKS:landmarks"
+  output_stream: "HANDEDNESS:handedness"
+}
+"""
+
+
+@lru_cache(maxsize=2)
+def _landmark_graph(model_complexity: int):
+    # Started once per process and model, then fed one crop per timestamp (its outputs collected
+    # by the observers); a lock keeps one crop in flight.
+    import threading
+
+    import mediapipe as mp
+    from mediapipe.python import packet_creator, packet_getter
+
+    out: dict = {}
+    graph = mp.CalculatorGraph(graph_config=_LANDMARK_GRAPH)
+    graph.observe_output_stream("landmarks", lambda _s, p: out.__setitem__("landmarks", packet_getter.get_proto(p)))
+    graph.observe_output_stream("handedness", lambda _s, p: out.__setitem__("handedness", packet_getter.get_proto(p)))
+    graph.start_run({"model_complexity": packet_creator.create_int(model_complexity)})
+    return graph, out, [0], threading.Lock()
+
+
+def _landmarks_in_crop(rgb: np.ndarray, model_complexity: int):
+    """The hand-landmark model on all of ``rgb`` (uint8 RGB, square): ((21, 2) px, MediaPipe's
+    label, score), or None where the model sees no hand (its presence below 0.5)."""
+    import mediapipe as mp
+    from mediapipe.framework.formats import rect_pb2
+    from mediapipe.python import packet_creator
+
+    graph, out, ts, lock = _landmark_graph(model_complexity)
+    h, w = rgb.shape[:2]
+    roi = rect_pb2.NormalizedRect(x_center=0.5, y_center=0.5, width=1.0, height=1.0, rotation=0.0)
+    with lock:
+        out.clear()
+        ts[0] += 1
+        graph.add_packet_to_input_stream(
+            "image", packet_creator.create_image_frame(image_format=mp.ImageFormat.SRGB,
+                                                       data=np.ascontiguousarray(rgb)).at(ts[0]))
+        graph.add_packet_to_input_stream("roi", packet_creator.create_proto(roi).at(ts[0]))
+        graph.wait_until_idle()
+        lms, hd = out.get("landmarks"), out.get("handedness")
+    if lms is None or hd is None:
+        return None
+    xy = np.array([[p.x * w - 0.5, p.y * h - 0.5] for p in lms.landmark], float)
+    c = hd.classification[0]
+    return xy, c.label, float(c.score)
+
+
 @dataclass(frozen=True)
 class MediaPipeDetector:
     """MediaPipe Hands (palm detector + 21-point hand-landmark model), offline.
@@ -226,6 +298,21 @@ class MediaPipeDetector:
             person = "left" if c.label == "Right" else "right"
             out.append(make_detection(xy, person, float(c.score), SOURCE))
         return sorted(out, key=lambda d: -d.score)
+
+    def detect_crop(self, image_bgr: np.ndarray) -> list[Detection]:
+        """The hand-landmark model alone (no palm detector) on all of ``image_bgr``, a square crop
+        around one hand (:func:`landmark_roi_variant`): [] or one :class:`Detection`. About half
+        the cost of :meth:`detect`; what MediaPipe's video mode runs on a tracked hand."""
+        import cv2
+
+        img = np.asarray(image_bgr)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"need an 8-bit BGR image of shape (H, W, 3), got {img.dtype} {img.shape}")
+        got = _landmarks_in_crop(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), self.model_complexity)
+        if got is None:
+            return []
+        xy, label, score = got
+        return [make_detection(xy, "left" if label == "Right" else "right", score, SOURCE, "crop")]
 
 
 # --------------------------------------------------------------------------- retries
@@ -436,14 +523,41 @@ def hand_crop_variant(xy_px, margin: float, turn_deg: float = 0.0, mirrored: boo
     return Variant(name, np.hstack([a, b[:, None]]), (int(out_px), int(out_px)))
 
 
+def landmark_roi_variant(xy_px, scale: float = ROI_SCALE, mirrored: bool = False, turn_deg: float = 0.0,
+                         out_px: int = LANDMARK_INPUT_PX) -> Variant:
+    """The square crop MediaPipe's video mode gives the landmark model for a hand it tracks, from
+    that hand's 21 points ``xy_px`` (OpenCV px), turned upright, mirrored left-right where asked.
+
+    As MediaPipe's ``HandLandmarkLandmarksToRoi``: turned so that the wrist (0) lies straight below
+    the mean of the middle knuckle (9) and the mean of the index and ring knuckles (5, 13); the box
+    of :data:`ROI_LANDMARKS` in that frame, moved a tenth of its height towards the fingers, squared
+    on its longer side and scaled by ``scale`` (MediaPipe: 2); then turned by ``turn_deg`` more
+    (counter-clockwise on screen) and mirrored about the crop's vertical axis (the hand stays
+    upright). ``out_px`` px a side: the model's input size, so nothing is resampled twice.
+    """
+    xy = np.asarray(xy_px, float)
+    v = 0.5 * (0.5 * (xy[5] + xy[13]) + xy[9]) - xy[0]
+    th = -0.5 * np.pi - np.arctan2(v[1], v[0])      # turn wrist->knuckles onto -y (up on screen)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    q = xy[list(ROI_LANDMARKS)] @ rot.T
+    lo, hi = q.min(0), q.max(0)
+    ext = np.maximum(hi - lo, 1.0)
+    centre = rot.T @ (0.5 * (lo + hi) + np.array([0.0, ROI_SHIFT * ext[1]]))   # y up = towards the fingers
+    t = np.radians(turn_deg)
+    a = (out_px / (scale * float(ext.max()))) * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]]) @ rot
+    if mirrored:
+        a = np.diag([-1.0, 1.0]) @ a
+    b = np.full(2, 0.5 * out_px - 0.5) - a @ centre
+    name = f"roi x{scale:g}" + (f" rot {turn_deg:g}" if turn_deg else "") + (" mirror" if mirrored else "")
+    return Variant(name, np.hstack([a, b[:, None]]), (int(out_px), int(out_px)))
+
+
 def tta_variants(size, xy_px, n_passes: int) -> list[Variant]:
-    """The first ``n_passes`` copies of :data:`TTA_PASSES` for a hand at ``xy_px`` in an image of
-    ``size = (width, height)`` px."""
+    """The first ``n_passes`` crops of :data:`TTA_PASSES` (:func:`landmark_roi_variant`) for a hand
+    at ``xy_px`` (OpenCV px) in an image of ``size = (width, height)`` px."""
     if n_passes < 0 or n_passes > len(TTA_PASSES):
         raise ValueError(f"tta passes must be 0..{len(TTA_PASSES)}, not {n_passes}")
-    s = 1.0 if max(size) <= DOWNSCALE_ABOVE_PX else _work_scale(size)
-    return [mirror_variant(size, s) if m is None else hand_crop_variant(xy_px, m, turn, mirrored=True)
-            for m, turn in TTA_PASSES[:n_passes]]
+    return [landmark_roi_variant(xy_px, sc, mirrored=m, turn_deg=turn) for sc, m, turn in TTA_PASSES[:n_passes]]
 
 
 def fuse_passes(xy_passes, score_passes) -> tuple[np.ndarray, np.ndarray]:
@@ -469,23 +583,46 @@ def fuse_passes(xy_passes, score_passes) -> tuple[np.ndarray, np.ndarray]:
     return xy, spread
 
 
-def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int = DEFAULT_TTA) -> Detection:
-    """Test-time augmentation around a hand found: ``n_passes`` more detector passes (:func:`tta_variants`:
-    the mirrored photo, mirrored crops around the hand), the points fused per landmark by the median
-    (:func:`fuse_passes`).
+def _passes_agree(xy_passes, diagonal_px: float) -> bool:
+    """Whether every two passes place each fingertip within ``TTA_AGREE_FRAC * diagonal_px``."""
+    tips = np.asarray(xy_passes, float)[:, list(FINGER_TIPS)]
+    gap = np.linalg.norm(tips[:, None] - tips[None, :], axis=-1)
+    return bool(np.max(gap) <= TTA_AGREE_FRAC * max(diagonal_px, 1.0))
 
-    The first detection only locates the hand; the passes that find a hand within half the hand's
-    size of it give the points. Passes that disagree about a point lower its fit ``weight``,
-    ``1 / (1 + (spread / (TTA_SPREAD_FRAC diagonal))^2)``, and its ``confidence`` (the mean pass score
-    times that weight). Where no pass finds the hand, ``det`` itself is returned. ``variant`` gains
-    ``" + tta k/n"``.
+
+def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int = DEFAULT_TTA,
+                  work_copy: np.ndarray | None = None) -> Detection:
+    """Test-time augmentation around a hand found: ``n_passes`` more passes of the landmark model on
+    crops around it (:func:`tta_variants`: upright, mirrored, as MediaPipe's video mode crops a
+    tracked hand), the points fused per landmark by the median (:func:`fuse_passes`).
+
+    The passes skip the palm detector where ``detector`` can (``detect_crop``, as
+    :meth:`MediaPipeDetector.detect_crop`); another detector runs ``detect`` on the crop. A photo
+    larger than :data:`DOWNSCALE_ABOVE_PX` is cropped from the copy the first pass saw (no crop
+    resampled from 12 Mpx). The first detection only locates the hand; the passes that find a hand
+    within half the hand's size of it give the points. Passes that disagree about a point lower its
+    fit ``weight``, ``1 / (1 + (spread / (TTA_SPREAD_FRAC diagonal))^2)``, and its ``confidence``
+    (the mean pass score times that weight). Where no pass finds the hand, ``det`` itself is
+    returned. After two passes that agree (:func:`_passes_agree`) the rest are not run. ``variant``
+    gains ``" + tta k/n"`` (k passes found the hand, of n run). ``work_copy``: the photo scaled by
+    :func:`first_variant` where the caller has it (a large photo is not scaled down twice).
     """
     if n_passes <= 0:
         return det
     h, w = image_bgr.shape[:2]
-    c0, found = det.landmarks.xy_px.mean(0), []
-    for v in tta_variants((w, h), det.landmarks.xy_px, n_passes):
-        cand = [map_detection_back(f, v) for f in detector.detect(v.apply(image_bgr))]
+    down = first_variant((w, h))
+    # the caller's copy of a large photo (detect_fretting_hand's first pass), else made here
+    work = image_bgr if down is None else (down.apply(image_bgr) if work_copy is None else work_copy)
+    xy0 = det.landmarks.xy_px if down is None else down.forward(det.landmarks.xy_px)
+    run = getattr(detector, "detect_crop", None) or detector.detect
+    c0, found, n_run = det.landmarks.xy_px.mean(0), [], 0
+    for v in tta_variants((work.shape[1], work.shape[0]), xy0, n_passes):
+        if len(found) >= 2 and _passes_agree([f.landmarks.xy_px for f in found], det.diagonal_px):
+            break
+        n_run += 1
+        cand = [map_detection_back(f, v) for f in run(v.apply(work))]
+        if down is not None:
+            cand = [map_detection_back(f, down) for f in cand]
         cand = [f for f in cand if np.linalg.norm(f.landmarks.xy_px.mean(0) - c0) < 0.5 * det.diagonal_px]
         if cand:
             found.append(min(cand, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0))))
@@ -494,7 +631,7 @@ def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int
     xy, spread = fuse_passes([f.landmarks.xy_px for f in found], [f.score for f in found])
     score = float(np.mean([f.score for f in found]))
     weight = 1.0 / (1.0 + (spread / (TTA_SPREAD_FRAC * max(det.diagonal_px, 1.0))) ** 2)
-    out = make_detection(xy, det.handedness, score, det.landmarks.source, f"{det.variant} + tta {len(found)}/{n_passes}")
+    out = make_detection(xy, det.handedness, score, det.landmarks.source, f"{det.variant} + tta {len(found)}/{n_run}")
     return replace(out, landmarks=replace(out.landmarks, weight=weight, confidence=score * weight))
 
 
@@ -617,12 +754,16 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     dets_in = tuple(detector) if isinstance(detector, (list, tuple)) else (detector,)
     h, w = image_bgr.shape[:2]
     variants = [first_variant((w, h))] + (retry_variants((w, h)) if retries else [])
+    work = None
     for det in dets_in:
         for v in variants:
             if v is None:
                 found = det.detect(image_bgr)
             else:
-                found = [map_detection_back(d, v) for d in det.detect(v.apply(image_bgr))]
+                copy = v.apply(image_bgr) if v is not variants[0] or work is None else work
+                if v is variants[0]:
+                    work = copy               # the large photo scaled down once, for every detector and the TTA
+                found = [map_detection_back(d, v) for d in det.detect(copy)]
                 # a hand found in a tile or a turned copy must lie (mostly) in the image
                 found = [d for d in found
                          if _inside(d.landmarks.xy_px, (-0.5, -0.5, w - 0.5, h - 0.5)).mean() >= 0.5]
@@ -632,5 +773,5 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
                 best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
                 if refine:
                     best = refine_detection(image_bgr, best, None if detector is None else dets_in)
-                return tta_detection(image_bgr, best, det, tta)
+                return tta_detection(image_bgr, best, det, tta, work_copy=work)
     return None
