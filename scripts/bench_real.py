@@ -238,7 +238,7 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), --sigma-px {sigma_px:g}")
 
 
-def _former_tta_detection(image_bgr, det, detector, n_passes: int = 2):
+def _former_tta_detection(image_bgr, det, detector, n_passes: int = 2, work_copy=None):
     """The test-time augmentation before the landmark-model-only passes (for the before/after):
     full detector passes (palm detector + landmark model) on the mirrored photo (scaled to the
     first pass's size) and the mirrored 2x crop around the hand, fused by the median, with the
@@ -299,13 +299,14 @@ def tta_before_after(root: Path, sigma_px: float) -> None:
             within[k][_number(p)] = list(tip_agreement(None if d is None else d.landmarks.xy_px[list(FINGER_TIPS)],
                                                        tips, frets).within)
         if new is not None:
-            n_run.append(int(new.variant.rsplit("/", 1)[-1]) if " + tta " in new.variant else 0)
+            n_run.append(int(new.variant.rsplit("/", 1)[-1]) if " + tta " in new.variant else -1)
     print(f"guitar-photos, test-time augmentation before/after ({len(paths)} photos, {len(ms[next(iter(ms))])} "
           f"with a hand; ms after start-up, photos with a hand):")
     for k, v in ms.items():
         print(f"  {k}: ms median {np.median(v):.1f}, mean {np.mean(v):.1f}; detected tips within half a fret: "
               f"{_shares(within[k])}")
-    print(f"  passes run now: {dict(zip(*np.unique(n_run, return_counts=True)))} (passes: hands)")
+    runs = {int(k): int(c) for k, c in zip(*np.unique(n_run, return_counts=True))}
+    print(f"  passes run now, hands: {runs} (-1: no pass found the hand; all {DEFAULT_TTA} ran)")
     mopts = MeasureOptions(landmarks="detector", sigma_px=sigma_px)
     measure_folder(root, None, mopts)                     # compiles, loads the models
     docs, walls = {}, {}

@@ -60,8 +60,9 @@ def add_parser(sub):
                         "hand; a right hand is mirrored and fitted as a left one); auto: the landmark "
                         "detector's handedness, else left with a warning")
     p.add_argument("--tta-passes", type=int_range(0, len(TTA_PASSES)), default=DEFAULT_TTA,
-                   help="extra detector passes once the hand is found (the mirrored photo, mirrored crops), "
-                        f"fused per point by the median; 0: the first pass alone (default {DEFAULT_TTA})")
+                   help="at most this many extra passes of the landmark model once the hand is found (crops "
+                        "around it, mirrored and not; after two that agree no more), fused per point by the "
+                        f"median; 0: the first pass alone (default {DEFAULT_TTA})")
     p.add_argument("--quiet", action="store_true", help="no per-photo lines")
     p.set_defaults(run=run)
     return p

@@ -141,8 +141,9 @@ class MeasureOptions:
         only without a neck) or ``"auto"`` (the landmarks' ``handedness``
         where the detector gives one, else left with a warning).
     tta_passes : int
-        Detector passes of test-time augmentation after the fretting hand is found
-        (mirrored photo, mirrored crops; :func:`vpcalib.photos.detector.tta_detection`);
+        At most this many landmark-model passes of test-time augmentation after the fretting
+        hand is found (crops around it, mirrored and not, no palm detector; the third and later
+        only where the first two disagree; :func:`vpcalib.photos.detector.tta_detection`);
         0: the first pass alone. Default :data:`vpcalib.photos.detector.DEFAULT_TTA`.
     """
 
