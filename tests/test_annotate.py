@@ -594,12 +594,17 @@ def test_real_photo_prefilled_by_the_hand_detector(shared_dir, tmp_path):
     s = Session(tmp_path, sources=prefill_sources())
     ph = s.photos[0]
     assert ph.source == "detector:mediapipe", ph.source
-    xy = np.asarray(ph.xy_px, float)
+    # points the detector places outside the photo are left missing (here the wrist, below the
+    # photo's edge: the hand goes on out of frame)
+    xy = np.array([p if p is not None else (np.nan, np.nan) for p in ph.xy_px], float)
     w, h = ph.size
-    assert xy.shape == (21, 2) and np.all((xy >= -0.5) & (xy <= [w - 0.5, h - 0.5]))
+    seen = np.isfinite(xy).all(axis=1)
+    assert xy.shape == (21, 2) and seen.sum() >= 18 and all(seen[[8, 12, 16, 20]])
+    assert np.all((xy[seen] >= -0.5) & (xy[seen] <= [w - 0.5, h - 0.5]))
+    assert all(ph.vis[i] == 0 for i in np.flatnonzero(~seen))
     tips = read_xy_csv(real / "image102_fingers.csv")
     # index, middle, ring, little tips (landmarks 8, 12, 16, 20) against the marks
-    box = np.linalg.norm(xy.max(0) - xy.min(0))
+    box = np.linalg.norm(xy[seen].max(0) - xy[seen].min(0))
     errs = [np.linalg.norm(xy[lm] - t) for lm, t in zip((8, 12, 16, 20), tips) if np.isfinite(t[0])]
     assert errs and np.median(errs) < 0.25 * box, (errs, box)
     assert Session(tmp_path, sources=prefill_sources(detector=False)).photos[0].source != "detector:mediapipe"

@@ -134,13 +134,15 @@ def detection_source(detect, label: str = "detector"):
     ``detect(image_bgr)`` returns an object with ``.landmarks``
     (:class:`vpcalib.photos.landmarks.Landmarks2D`) or None, e.g.
     ``functools.partial(vpcalib.photos.detector.detect_fretting_hand, detector=...)``;
-    put it in ``sources`` before :func:`markers_source`.
+    put it in ``sources`` before :func:`markers_source`. A point the detector places outside
+    the photo (a wrist below its edge) is left missing, for the user to place.
     """
 
     def factory(folder: Path):
         def source(name: str, image_bgr):
             found = detect(image_bgr)
-            return None if found is None else found.landmarks
+            h, w = np.shape(image_bgr)[:2]
+            return None if found is None else found.landmarks.clipped_to((w, h))
         source.label = label
         return source
     return factory
