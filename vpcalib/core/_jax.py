@@ -15,8 +15,20 @@ keeps the process below it (installed here, so every stage has it).
 
 XLA's options (:mod:`vpcalib.core.compile_options`) are put into
 ``XLA_FLAGS`` here, before JAX starts its backend.
+
+Several processes may share one cache folder (commands run side by side, a
+study's workers, the test suite's). JAX's file cache (``jax._src.lru_cache``,
+without a size limit) writes an entry in place (``Path.write_bytes``), so a
+process that looks the same program up meanwhile reads a truncated
+executable, and a writer killed midway leaves one for good. Here its ``put``
+writes a temporary file in the same folder and renames it over the entry
+(:func:`_atomic_put`), so a reader sees no entry or a whole one; the first
+writer's entry stays (as JAX does). With a size limit
+(``jax_compilation_cache_max_size``) JAX locks the folder itself and its own
+``put`` is kept.
 """
 import os
+import tempfile
 
 from vpcalib.core import compile_options
 
@@ -31,12 +43,52 @@ if _cache:
     jax.config.update("jax_compilation_cache_dir", _cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
+
+def _atomic_put(self, key: str, value: bytes) -> None:
+    """``LRUCache.put`` publishing the entry by a rename (see the module doc)."""
+    folder = str(self.path)
+    if self.eviction_enabled or "://" in folder:
+        return _jax_put(self, key, value)  # JAX's own (locked, or not a local folder)
+    if not key:
+        raise ValueError("key cannot be empty")
+    path = os.path.join(folder, f"{key}-cache")
+    if os.path.exists(path):
+        return
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{key}.{os.getpid()}-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(value)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+try:  # JAX's private cache class (jax 0.4.3x-0.10); another JAX keeps its own put
+    from jax._src.lru_cache import LRUCache as _LRUCache
+
+    _jax_put = _LRUCache.put
+    if getattr(_jax_put, "__name__", "") == "put":
+        _LRUCache.put = _atomic_put
+except (ImportError, AttributeError):
+    pass
+
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vpcalib.core import jit_memory  # noqa: E402
 
 jit_memory.install()
+
+
+def atomic_cache_installed() -> bool:
+    """Whether JAX's file cache publishes its entries by a rename here (see the module doc)."""
+    try:
+        from jax._src.lru_cache import LRUCache
+    except ImportError:
+        return False
+    return LRUCache.put is _atomic_put
 
 
 def host_array(x, dtype=None) -> jax.Array:
@@ -50,4 +102,4 @@ def host_array(x, dtype=None) -> jax.Array:
     return jax.device_put(np.asarray(x, dtype=dtype))
 
 
-__all__ = ["jax", "jnp", "host_array"]
+__all__ = ["jax", "jnp", "host_array", "atomic_cache_installed"]

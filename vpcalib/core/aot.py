@@ -1,4 +1,4 @@
-"""Traced programs kept on disk, so a warm start neither traces nor lowers.
+"""Traced and compiled programs kept on disk, so a warm start neither traces, lowers nor compiles.
 
 JAX's persistent compile cache (:mod:`vpcalib.core._jax`) saves only the XLA
 compilation: every process still traces the Python function to a jaxpr and
@@ -19,36 +19,92 @@ backend. XLA's options are not in it: the persistent cache keys the
 compilation on them. A file that cannot be read, or a function that cannot
 be exported, falls back to the ordinary jitted call (same numbers).
 
+Beside it the compiled executable itself is kept (``*.xlaexe``,
+``jax.experimental.serialize_executable``), keyed on the program's key plus
+what selects XLA's code: ``XLA_FLAGS``, the backend's platform and version,
+the device kind and count, and the host CPU (its model and instruction-set
+flags: XLA:CPU compiles for the CPU it runs on, and a cache folder may be
+shared by several machines). A warm process loads it (~0.1 s) and calls it
+directly: no lowering of the wrapper and no lookup in JAX's cache (0.26 s of
+the table's warm start). Only an executable compiled in this process is
+written: one that JAX's cache loaded cannot be serialised again whole
+(jaxlib 0.10: it then fails at run time, "Function bitcast_concatenate_fusion
+not found"), so after a JAX-cache hit no ``.xlaexe`` is written and the
+program is served as before. Before loading, LAPACK's kernels are registered
+(``jax._src.lax.linalg.initialize_lapack``, what lowering does otherwise: an
+executable calling an unregistered kernel crashes). A file that cannot be
+read or loaded falls back to the export, then to the plain call. Loaded
+executables are dropped by ``jax.clear_caches()`` like JAX's own
+(:mod:`vpcalib.core.jit_memory` relies on that to release memory mappings).
+
 Files are written atomically (a temporary file in the same folder, then
 ``os.replace``), so processes that export the same program at once each
 publish a whole file and readers never see a partial one; the
-:data:`MAX_FILES` newest are kept. The output tree is pickled (JAX's tree
-definitions have no other serialisation): the folder is trusted like the
-compile cache it lives in.
+:data:`MAX_FILES` newest of each kind are kept. Tree definitions are pickled
+(JAX's have no other serialisation), executables are native code: the folder
+is trusted like the compile cache it lives in.
 """
 from __future__ import annotations
 
 import hashlib
 import os
 import pickle
+import platform
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from vpcalib import __version__
+from vpcalib.core import jit_memory
 from vpcalib.core._jax import jax
 
-__all__ = ["call", "program_dir", "source_digest", "clear", "stats"]
+__all__ = ["call", "program_dir", "source_digest", "executable_key", "host_cpu", "clear", "stats"]
 
 _PACKAGE = Path(__file__).resolve().parent.parent
 _FORMAT = 1
-#: Programs kept in the folder (the newest; the table solver's file is 62 kB).
+_EXE_FORMAT = 1
+#: Programs kept in the folder, of each kind (the newest; the table solver's
+#: export is 62 kB, its executable 0.6 MB).
 MAX_FILES = 64
-_memo: dict = {}
+
+
+class _Memo(dict):
+    """This process's programs; ``jax.clear_caches()`` clears it (it holds executables)."""
+
+    __hash__ = object.__hash__  # one object, weakly referenced by JAX's cache registry
+    __eq__ = object.__eq__
+
+    def cache_clear(self):
+        self.clear()
+
+    def cache_info(self):
+        return len(self)
+
+    def cache_keys(self):
+        return list(self)
+
+
+_memo = _Memo()
+try:  # so that jax.clear_caches() (jit_memory's release) drops our executables too
+    from jax._src.util import register_cache as _register_cache
+
+    _register_cache(_memo, "vpcalib.core.aot")
+except (ImportError, AttributeError):  # another JAX: cleared only by clear()
+    pass
 _PLAIN = object()  # memo entry: this program is called plainly
-_stats = {"exported": 0, "loaded": 0, "fallback": 0}
+_stats = {"exported": 0, "loaded": 0, "fallback": 0, "exe_loaded": 0, "exe_written": 0,
+          "exe_failed": 0}
 _digest: dict = {}
+_hits = [0]  # JAX persistent-cache hits so far in this process
+
+
+def _on_event(event: str, **kwargs) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        _hits[0] += 1
+
+
+jax.monitoring.register_event_listener(_on_event)
 
 
 def program_dir(cache_dir: str | None = None) -> str | None:
@@ -82,6 +138,32 @@ def _key(fn, leaves, in_tree, static: dict) -> str:
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
 
+def host_cpu() -> str:
+    """The host CPU's model and instruction-set flags (Linux ``/proc/cpuinfo``), else ``platform``'s."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            text = f.read(65536)
+        fields = {}
+        for line in text.split("\n\n")[0].splitlines():
+            k, _, v = line.partition(":")
+            fields[k.strip()] = v.strip()
+        got = " ".join(fields.get(k, "") for k in ("vendor_id", "model name", "flags", "Features"))
+        if got.strip():
+            return got
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}"
+
+
+def executable_key(key: str) -> str:
+    """The compiled executable's key: the program's ``key`` and what selects XLA's code."""
+    dev = jax.devices()[0]
+    client = dev.client
+    parts = [key, str(_EXE_FORMAT), os.environ.get("XLA_FLAGS", ""), client.platform,
+             client.platform_version, dev.device_kind, str(jax.device_count()), host_cpu()]
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
+
+
 def _export(fn, leaves, in_tree, static):
     box = {}
 
@@ -95,7 +177,11 @@ def _export(fn, leaves, in_tree, static):
 
 
 def _write(path: str, exp, out_tree) -> None:
-    data = pickle.dumps((_FORMAT, bytes(exp.serialize()), out_tree))
+    _publish(path, pickle.dumps((_FORMAT, bytes(exp.serialize()), out_tree)), ".jaxexport")
+
+
+def _publish(path: str, data: bytes, suffix: str) -> None:
+    """Write ``data`` to ``path`` atomically, then prune the folder's ``*suffix`` files."""
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp-")
@@ -106,14 +192,21 @@ def _write(path: str, exp, out_tree) -> None:
         except BaseException:
             os.unlink(tmp)
             raise
-        _prune(os.path.dirname(path))
+        _prune(os.path.dirname(path), suffix=suffix)
     except OSError:
         pass  # a read-only or full cache only loses the speed-up
 
 
-def _prune(folder: str, keep: int = MAX_FILES) -> None:
-    """Delete all but the ``keep`` newest programs (each source edit makes new ones)."""
-    files = sorted((e.stat().st_mtime, e.path) for e in os.scandir(folder) if e.name.endswith(".jaxexport"))
+def _prune(folder: str, keep: int = MAX_FILES, suffix: str = ".jaxexport") -> None:
+    """Delete all but the ``keep`` newest ``*suffix`` files (each source edit makes new ones)."""
+    files = []
+    for e in os.scandir(folder):
+        if e.name.endswith(suffix):
+            try:
+                files.append((e.stat().st_mtime, e.path))
+            except OSError:  # pruned by another process meanwhile
+                pass
+    files.sort()
     for _, p in files[:-keep]:
         try:
             os.unlink(p)  # a reader that loses it traces afresh
@@ -130,6 +223,73 @@ def _read(path: str):
         return jax.export.deserialize(bytearray(blob)), out_tree
     except Exception:  # missing, truncated, from another version: trace afresh
         return None
+
+
+def _write_exe(path: str, compiled, out_tree) -> None:
+    from jax.experimental import serialize_executable  # small; only when an executable is written
+
+    try:
+        blob, c_in, c_out = serialize_executable.serialize(compiled)
+        data = pickle.dumps((_EXE_FORMAT, blob, c_in, c_out, out_tree))
+    except Exception:  # this executable cannot be serialised: served from the export
+        _stats["exe_failed"] += 1
+        return
+    _publish(path, data, ".xlaexe")
+    _stats["exe_written"] += 1
+
+
+def _read_exe(path: str):
+    """(compiled, out_tree) of an executable file, or None (missing, damaged, from elsewhere)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError:
+        return None
+    from jax.experimental import serialize_executable  # small; only when an executable is read
+
+    try:
+        fmt, blob, c_in, c_out, out_tree = pickle.loads(data)
+        if fmt != _EXE_FORMAT:
+            return None
+        from jax._src.lax import linalg  # LAPACK kernels: registered by lowering, needed to run
+
+        linalg.initialize_lapack()
+        jit_memory.release_if_crowded()  # room for its mappings (a load sends no event)
+        return serialize_executable.deserialize_and_load(blob, c_in, c_out), out_tree
+    except Exception:
+        _stats["exe_failed"] += 1
+        return None
+
+
+def _build(fn, leaves, in_tree, static, key: str, folder: str):
+    """The memo entry of a program not in memory: (callable of the leaves, out_tree) or _PLAIN."""
+    exe_path = os.path.join(folder, executable_key(key) + ".xlaexe")
+    got = _read_exe(exe_path)
+    if got is not None:
+        _stats["exe_loaded"] += 1
+        return got
+    path = os.path.join(folder, key + ".jaxexport")
+    got = _read(path)
+    if got is not None:
+        _stats["loaded"] += 1
+    else:
+        try:
+            got = _export(fn, leaves, in_tree, static)
+        except Exception:  # e.g. a host callback cannot be exported: the ordinary call
+            _stats["fallback"] += 1
+            return _PLAIN
+        _stats["exported"] += 1
+        _write(path, *got)
+    exp, out_tree = got
+    run = jax.jit(exp.call)
+    try:
+        hits = _hits[0]
+        compiled = run.lower(*leaves).compile()
+    except Exception:  # e.g. arguments the export's signature refuses: the jitted wrapper decides
+        return run, out_tree
+    if _hits[0] == hits:  # compiled here, not loaded from JAX's cache: whole, so it may be kept
+        _write_exe(exe_path, compiled, out_tree)
+    return compiled, out_tree
 
 
 def call(fn, *args, cache_dir: str | None = None, **static):
@@ -164,21 +324,9 @@ def call(fn, *args, cache_dir: str | None = None, **static):
     if entry is _PLAIN:
         return fn(*args, **static)
     if entry is None:
-        path = os.path.join(folder, key + ".jaxexport")
-        got = _read(path)
-        if got is not None:
-            _stats["loaded"] += 1
-        else:
-            try:
-                got = _export(fn, leaves, in_tree, static)
-            except Exception:  # e.g. a host callback cannot be exported: the ordinary call
-                _stats["fallback"] += 1
-                _memo[key] = _PLAIN
-                return fn(*args, **static)
-            _stats["exported"] += 1
-            _write(path, *got)
-        exp, out_tree = got
-        entry = _memo[key] = (jax.jit(exp.call), out_tree)
+        entry = _memo[key] = _build(fn, leaves, in_tree, static, key, folder)
+        if entry is _PLAIN:
+            return fn(*args, **static)
     run, out_tree = entry
     return jax.tree_util.tree_unflatten(out_tree, run(*leaves))
 
@@ -189,5 +337,7 @@ def clear() -> None:
 
 
 def stats() -> dict:
-    """``{"exported", "loaded", "fallback"}`` counts of this process."""
+    """Counts of this process: programs ``exported``, ``loaded`` (exports read), called plainly
+    (``fallback``), executables ``exe_loaded``, ``exe_written``, ``exe_failed`` (unreadable or
+    not serialisable)."""
     return dict(_stats)
