@@ -11,6 +11,8 @@ compile time; the process's wall time is measured around it.
     python scripts/bench_compile.py --programs --ref 9b39baf   # per program, this tree vs a commit
     python scripts/bench_compile.py --options                  # per program, under each XLA option set
     python scripts/bench_compile.py --only demo --cold-only --ref 69db8dd   # the reduced demo, cold
+    python scripts/bench_compile.py --only table --repeat 5 --ref 3074c05   # medians of 5 cold + warm pairs
+    python scripts/bench_compile.py --only table --repeat 5 --path-first /tmp/mld06   # packages from there first
 
 ``--programs`` measures the core's big programs one by one instead (size of
 the traced program in equations, counting sub-programs; StableHLO lines;
@@ -234,12 +236,16 @@ _LINES = (("tracing", re.compile(r"Finished tracing (?P<name>.+?) for jit in (?P
           ("XLA", re.compile(r"Finished XLA compilation of (?P<name>.+?) in (?P<s>[0-9.eE+-]+) sec")))
 
 
+#: ``--path-first``: folders put before the tree on PYTHONPATH (e.g. another version of a package)
+PATH_FIRST: list = []
+
+
 def run_once(code: str, cache: str, tmp: str, tree: str = str(ROOT)) -> tuple[float, list, int, float]:
     """(wall s, [(stage, program, s)], exit code, CPU s) of one fresh process on the package in ``tree``."""
     import resource
 
-    env = dict(os.environ, VPCALIB_JAX_CACHE=cache, JAX_LOG_COMPILES="1", PYTHONPATH=tree,
-               MPLBACKEND="Agg")
+    env = dict(os.environ, VPCALIB_JAX_CACHE=cache, JAX_LOG_COMPILES="1",
+               PYTHONPATH=os.pathsep.join(PATH_FIRST + [tree]), MPLBACKEND="Agg")
     t0 = time.perf_counter()
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     r = subprocess.run([sys.executable, "-c", code.replace("{tmp}", tmp)], env=env, capture_output=True,
@@ -321,6 +327,33 @@ def workload(name: str, label: str, tree: str, top: int, cold_only: bool = False
             print(f"   {prog[:60]:60s} {d['XLA']:7.2f} {d['tracing'] + d['jaxpr']:13.2f} {d['n']:3d}")
 
 
+def repeated(name: str, trees: list, repeat: int) -> None:
+    """``repeat`` rounds of (cold, warm) per tree, the trees interleaved in each round; medians."""
+    import statistics
+
+    rows = {label: {"cold": [], "warm": [], "cold_cpu": [], "warm_cpu": []} for label, _ in trees}
+    loads = [os.getloadavg()[0]]
+    for _ in range(repeat):
+        for label, tree in trees:
+            with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
+                cold, _, rc, cpu = run_once(WORKLOADS[name], cache, tmp, tree)
+                warm, _, rc_w, cpu_w = run_once(WORKLOADS[name], cache, tmp, tree)
+            if rc or rc_w:
+                print(f"   {label}: exit {rc}/{rc_w}")
+            r = rows[label]
+            r["cold"].append(cold), r["warm"].append(warm), r["cold_cpu"].append(cpu), r["warm_cpu"].append(cpu_w)
+        loads.append(os.getloadavg()[0])
+    print(f"\n== {name}: {repeat} rounds (cold = empty compile cache, then warm), medians; "
+          f"load average {min(loads):.1f}-{max(loads):.1f} (2 cores: above ~1 means shared)")
+    print(f"   {'tree':12s} {'cold wall s':>11s} {'cold CPU s':>10s} {'warm wall s':>11s} {'warm CPU s':>10s}   "
+          "CPU s of each round (cold / warm)")
+    for label, r in rows.items():
+        med = {k: statistics.median(v) for k, v in r.items()}
+        each = ", ".join(f"{c:.2f}/{w:.2f}" for c, w in zip(r["cold_cpu"], r["warm_cpu"]))
+        print(f"   {label[:12]:12s} {med['cold']:11.2f} {med['cold_cpu']:10.2f} {med['warm']:11.2f} "
+              f"{med['warm_cpu']:10.2f}   {each}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=sorted(WORKLOADS), action="append", help="run only these workloads")
@@ -333,7 +366,12 @@ def main() -> int:
     ap.add_argument("--ref", default=None, help="also measure this git commit's vpcalib (before this tree's)")
     ap.add_argument("--program", action="append", choices=sorted(PROGRAMS),
                     help="with --programs: only these programs")
+    ap.add_argument("--repeat", type=int, default=0,
+                    help="workloads: this many (cold, warm) rounds per tree, interleaved; print medians")
+    ap.add_argument("--path-first", action="append", default=[],
+                    help="a folder put before the tree on the child's PYTHONPATH (repeatable)")
     args = ap.parse_args()
+    PATH_FIRST.extend(os.path.abspath(p) for p in args.path_first)
     if args.programs:
         return programs(args.ref, args.program)
     if args.options:
@@ -345,6 +383,9 @@ def main() -> int:
             extract(args.ref, old)
             trees.insert(0, (args.ref, old))
         for name in args.only or list(WORKLOADS):
+            if args.repeat:
+                repeated(name, trees, args.repeat)
+                continue
             for label, tree in trees:
                 workload(name, label, tree, args.top, args.cold_only)
     return 0

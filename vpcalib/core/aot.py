@@ -51,6 +51,7 @@ import os
 import pickle
 import platform
 import tempfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +66,7 @@ _PACKAGE = Path(__file__).resolve().parent.parent
 _FORMAT = 1
 _EXE_FORMAT = 1
 #: Programs kept in the folder, of each kind (the newest; the table solver's
-#: export is 62 kB, its executable 0.6 MB).
+#: export is 66 kB, its executable 0.21 MB compressed).
 MAX_FILES = 64
 
 
@@ -230,7 +231,8 @@ def _write_exe(path: str, compiled, out_tree) -> None:
 
     try:
         blob, c_in, c_out = serialize_executable.serialize(compiled)
-        data = pickle.dumps((_EXE_FORMAT, blob, c_in, c_out, out_tree))
+        # zlib level 1: the table solver's 0.88 MB become 0.21 MB, 3 ms to inflate
+        data = zlib.compress(pickle.dumps((_EXE_FORMAT, blob, c_in, c_out, out_tree)), 1)
     except Exception:  # this executable cannot be serialised: served from the export
         _stats["exe_failed"] += 1
         return
@@ -248,7 +250,7 @@ def _read_exe(path: str):
     from jax.experimental import serialize_executable  # small; only when an executable is read
 
     try:
-        fmt, blob, c_in, c_out, out_tree = pickle.loads(data)
+        fmt, blob, c_in, c_out, out_tree = pickle.loads(zlib.decompress(data))
         if fmt != _EXE_FORMAT:
             return None
         from jax._src.lax import linalg  # LAPACK kernels: registered by lowering, needed to run
