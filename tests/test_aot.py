@@ -167,6 +167,9 @@ def test_the_compile_cache_publishes_whole_entries(tmp_path):
     cache.put("k1", b"second")  # the first writer's entry stays, as in JAX
     assert cache.get("k1") == b"first" * 1000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["k1-cache"]  # no temporary left
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert (tmp_path / "k1-cache").stat().st_mode & 0o777 == 0o666 & ~umask  # as JAX's write_bytes
     with pytest.raises(ValueError):
         cache.put("", b"x")
 

@@ -44,6 +44,10 @@ if _cache:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
+_UMASK = os.umask(0o022)  # read once, at import (os.umask can only be read by setting it)
+os.umask(_UMASK)
+
+
 def _atomic_put(self, key: str, value: bytes) -> None:
     """``LRUCache.put`` publishing the entry by a rename (see the module doc)."""
     folder = str(self.path)
@@ -58,6 +62,7 @@ def _atomic_put(self, key: str, value: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(value)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # the mode JAX's own write gives (mkstemp's is 0600)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
