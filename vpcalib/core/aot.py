@@ -249,6 +249,7 @@ def _read_exe(path: str):
         return None
     from jax.experimental import serialize_executable  # small; only when an executable is read
 
+    jit_memory.release_if_crowded()  # room for its mappings (a load sends no event); may refuse
     try:
         fmt, blob, c_in, c_out, out_tree = pickle.loads(zlib.decompress(data))
         if fmt != _EXE_FORMAT:
@@ -256,7 +257,6 @@ def _read_exe(path: str):
         from jax._src.lax import linalg  # LAPACK kernels: registered by lowering, needed to run
 
         linalg.initialize_lapack()
-        jit_memory.release_if_crowded()  # room for its mappings (a load sends no event)
         return serialize_executable.deserialize_and_load(blob, c_in, c_out), out_tree
     except Exception:
         _stats["exe_failed"] += 1
