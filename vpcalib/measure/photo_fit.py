@@ -221,7 +221,7 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
              y_start: list | None = None, n_starts: int = 2, recheck: bool = True,
-             warmup: bool = True) -> list:
+             warmup: bool = True, restarts: bool = True) -> list:
     """Fit photos in one batched call, several starts each; keep each photo's best.
 
     Parameters
@@ -242,6 +242,11 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         finger has a residual above ``opts.robust_scale_px``).
     warmup : bool
         Warm-up stage of :func:`fit_photos` (off: warm starts near the optimum).
+    restarts : bool
+        With ``recheck``, in the same second-round batch: restarts from each
+        photo's best fit (:func:`restart_points`: the palm nearer and farther
+        along its line of sight, the fingers nearly straight); the cheapest end
+        is kept, as for every start.
 
     Returns
     -------
@@ -277,7 +282,7 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
         if out[k] is None:
             out[k] = ("every start ended with the hand behind the camera or mirrored (palm seen from "
                       "the wrong side): right hand fitted as a left one, or landmarks in the wrong order?")
-    out = _recheck(inputs, out, owner, n_views, hand, camera, opts) if recheck else out
+    out = _recheck(inputs, out, owner, n_views, hand, camera, opts, restarts) if recheck else out
     # a single-view input gets single-view results (no view axis)
     return [_single_view(f) if isinstance(f, PhotoFit) and p.n_views == 1 and np.ndim(p.weight) == 1
             else f for p, f in zip(inputs, out)]
@@ -313,8 +318,8 @@ def _single_view(f: PhotoFit) -> PhotoFit:
                    residuals_px=f.residuals_px[0], weights=f.weights[0])
 
 
-def _recheck(inputs, out, owner, n_views, hand, camera, opts):
-    """Second round of :func:`fit_many` (see ``recheck`` there)."""
+def _recheck(inputs, out, owner, n_views, hand, camera, opts, restarts: bool = True):
+    """Second round of :func:`fit_many` (see ``recheck`` and ``restarts`` there): one batch."""
     # A wrong landmark on a finger can be absorbed by bending the finger.
     # Second round: from the best fit, warm up again without each moving
     # landmark of the worst-fitting finger in turn (in every view); keep
@@ -325,6 +330,12 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts):
         if not isinstance(f, PhotoFit):
             continue
         o = row_obs(inputs[k], n_views, opts)
+        for y in (restart_points(f.y, inputs[k]) if restarts else []):
+            rows2.append(o)
+            ys2.append(y)
+            vis2.append(np.asarray(o.visible))
+            cams2.append(camera_of(inputs[k], camera))
+            owner2.append(k)
         res = np.max(f.residuals_px, axis=0)            # worst view per landmark
         chain_err = [np.sum(res[list(_CHAIN[i])] ** 2) for i in range(5)]
         worst = int(np.argmax(chain_err))
@@ -341,6 +352,39 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts):
                 owner2.append(k)
     if rows2:
         _best_of(rows2, ys2, vis2, owner2, out, hand, cams2, opts)
+    return out
+
+
+#: Restarts of the second round (:func:`restart_points`): the palm's distance from the
+#: camera times these, and every flexion (all fingers and the thumb) at this value.
+#: From one view the hand's depth is pinned only by its perspective: a fit started at
+#: the wrong depth ends there with its fingers bent to make up for it, or with one
+#: finger bent the wrong way in depth. On 96 synthetic one-view hands with the
+#: detector's noise (4.6 % of the box diagonal), 13 ended in such a costlier minimum,
+#: 6-16 mm PA-MPJPE worse than the fit started at the truth; these three restarts,
+#: the cheapest end kept, took the median PA-MPJPE from 9.0 to 8.2 mm (7.9 from the
+#: truth).
+RESTART_DEPTHS = (0.85, 1.15)
+RESTART_FLEXION = 0.2
+
+
+def restart_points(y: np.ndarray, p: PhotoInput) -> list:
+    """Restarts (26,) from a fit ``y`` of photo ``p``: the palm moved along the first view's
+    line of sight through its origin to :data:`RESTART_DEPTHS` times its distance, angles
+    kept; and the angles with every flexion at :data:`RESTART_FLEXION` (abductions and the
+    palm kept)."""
+    y = np.asarray(y, float)
+    r = np.eye(3) if p.r_nc is None else np.reshape(np.asarray(p.r_nc, float), (-1, 3, 3))[0]
+    t = np.zeros(3) if p.t_nc_mm is None else np.reshape(np.asarray(p.t_nc_mm, float), (-1, 3))[0]
+    out = []
+    for s in RESTART_DEPTHS:
+        z = y.copy()
+        # palm origin in the camera: r t_palm + t; scaled along its ray, back in the neck frame
+        z[N_ANGLES:N_ANGLES + 3] = r.T @ (s * (r @ y[N_ANGLES:N_ANGLES + 3] + t) - t)
+        out.append(z)
+    a = np.reshape(y[:N_ANGLES], (5, 4)).copy()
+    a[:, 1:] = RESTART_FLEXION
+    out.append(np.concatenate([np.ravel(a), y[N_ANGLES:]]))
     return out
 
 
