@@ -330,11 +330,12 @@ def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
     cam = CameraModel.from_arrays(k)
     hand = hand_from_length()
     rng = np.random.default_rng(seed)
-    truth = []
+    truth, y_true = [], []
     for i in range(n_hands):
         a = rng.uniform(0.15, 0.6, (5, 4))
         palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
         truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
+        y_true.append(np.concatenate([a.ravel(), palm]))
     print(f"PA-MPJPE, {n_hands} synthetic hands, one view, known camera and hand (goal <= 8 mm):")
     for pct in (1.0, 2.5, 4.6):
         inputs = []
@@ -356,6 +357,13 @@ def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
     # the flexions one view cannot see to the data. Not measure's defaults: real detector
     # errors are heavy-tailed (the bounded loss is for them), and a tighter prior around 0.5
     # favours these synthetic hands (angles drawn from 0.15-0.6).
+    # The optimisation's share: the same fit without the second round's restarts, and started
+    # at the truth (the estimator's own error at this noise: the floor of the starts).
+    for label, kw in (("without the restarts", {"restarts": False}), ("started at the truth", {"y_start": y_true})):
+        fits = F.fit_many(inputs, hand, cam, opts, **kw)
+        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
+             if not isinstance(f, str)]
+        print(f"  noise {pct:g} %, {label}: PA-MPJPE median {np.median(e):.1f} mm, mean {np.mean(e):.1f} mm")
     for label, extra in (("Cauchy loss", {"loss": "cauchy"}),
                          ("robust scale 4 sigma", {"robust_scale_px": 4 * med_sigma}),
                          ("angle prior sigma 0.5", {"prior_sigma": 0.5})):
@@ -371,10 +379,12 @@ def main() -> int:
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--sigma-px", type=float, default=4.0, help="measure's --sigma-px for the end-to-end fit")
     ap.add_argument("--only-3d", action="store_true", help="only the synthetic PA-MPJPE check")
+    ap.add_argument("--hands-3d", type=int, default=24, help="synthetic hands of the 3D check")
+    ap.add_argument("--seed-3d", type=int, default=0, help="their seed")
     ap.add_argument("--only-neck", action="store_true", help="only the neck re-registration timing")
     args = ap.parse_args()
     if args.only_3d:
-        pa_mpjpe()
+        pa_mpjpe(args.hands_3d, args.seed_3d)
         return 0
     real = Path(args.shared) / "data" / "real"
     if args.only_neck:
@@ -389,7 +399,7 @@ def main() -> int:
     hand_photos(real / "hand-photos", det, args.verbose)
     guitar_photos(real / "guitar-photos", det, args.verbose, args.sigma_px)
     neck_reregistration(real / "guitar-photos")
-    pa_mpjpe()
+    pa_mpjpe(args.hands_3d, args.seed_3d)
     return 0
 
 

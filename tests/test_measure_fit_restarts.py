@@ -1,0 +1,87 @@
+"""The second round's restarts of the per-photo fit (issue 17: PA-MPJPE from one view).
+
+From one view the hand's depth is pinned only by its perspective; a fit started at
+the wrong depth can end there with its fingers bent to make up for it.
+:func:`vpcalib.measure.photo_fit.restart_points` restarts from the palm nearer and
+farther along its line of sight and from nearly straight fingers; the cheapest end
+is kept.
+"""
+import numpy as np
+import pytest
+
+from vpcalib import measure as F
+from vpcalib.core._jax import jnp
+from vpcalib.core.hand import forward_kinematics, hand_from_length
+from vpcalib.measure.photo_fit import RESTART_DEPTHS, RESTART_FLEXION, restart_points
+from vpcalib.photos.camera_model import CameraModel
+
+K = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
+
+
+def _rot(rv):
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(rv, float))[0]
+
+
+def _pa_mpjpe_mm(pred, true) -> float:
+    """Mean per-joint error (mm) after the best similarity transform of pred onto true (Umeyama),
+    as scripts/bench_real.py computes it."""
+    p, t = pred - pred.mean(0), true - true.mean(0)
+    u, sv, vt = np.linalg.svd(t.T @ p)
+    dm = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    scale = float(np.trace(np.diag(sv) @ dm) / np.sum(p ** 2))
+    return float(np.mean(np.linalg.norm(scale * p @ (u @ dm @ vt).T - t, axis=1)))
+
+
+def test_restart_points_move_the_palm_along_its_line_of_sight():
+    rng = np.random.default_rng(3)
+    y = np.concatenate([rng.uniform(0.1, 0.9, 20), [12.0, -30.0, 40.0, 0.2, -0.1, 0.3]])
+    r, t = _rot([0.3, -0.2, 0.1]), np.array([5.0, 20.0, 450.0])
+    p = F.PhotoInput(np.zeros((21, 2)), np.ones(21), r_nc=r, t_nc_mm=t)
+    starts = restart_points(y, p)
+    assert len(starts) == len(RESTART_DEPTHS) + 1
+    origin = r @ y[20:23] + t                       # the palm's origin in the camera frame
+    for s, z in zip(RESTART_DEPTHS, starts):
+        np.testing.assert_allclose(r @ z[20:23] + t, s * origin, atol=1e-9)
+        np.testing.assert_array_equal(z[:20], y[:20])       # angles and palm rotation kept
+        np.testing.assert_array_equal(z[23:], y[23:])
+    a0, a1 = y[:20].reshape(5, 4), starts[-1][:20].reshape(5, 4)
+    np.testing.assert_array_equal(a1[:, 1:], RESTART_FLEXION)
+    np.testing.assert_array_equal(a1[:, 0], a0[:, 0])            # abductions kept
+    np.testing.assert_array_equal(starts[-1][20:], y[20:])
+    # without a neck the palm pose is in the camera frame
+    q = F.PhotoInput(np.zeros((21, 2)), np.ones(21))
+    np.testing.assert_allclose(restart_points(y, q)[0][20:23], RESTART_DEPTHS[0] * y[20:23])
+
+
+@pytest.mark.slow
+def test_restarts_lower_the_one_view_pa_mpjpe():
+    """scripts/bench_real.py's 3D check (24 synthetic hands, one view, known camera and hand,
+    2D noise of a mean 4.6 % of the box diagonal): the restarts end no costlier than the fit
+    without them, at least one much cheaper, and the mean PA-MPJPE lower (measured 9.2 -> 8.8 mm)."""
+    cam, hand = CameraModel.from_arrays(K), hand_from_length()
+    rng = np.random.default_rng(0)
+    truth = []
+    for _ in range(24):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
+        truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
+    for pct in (1.0, 2.5, 4.6):       # drawn as the bench draws them: its 4.6 % inputs
+        inputs, sigmas = [], []
+        for lm in truth:
+            px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
+            sigma = pct / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2)
+            inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21)))
+            sigmas.append(pct / 100 * float(np.linalg.norm(np.ptp(inputs[-1].observed_px, 0))) / np.sqrt(np.pi / 2))
+    s = float(np.median(sigmas))
+    opts = F.FitOptions(sigma_px=s, robust_scale_px=2.5 * s, warmup_scale_px=8.0 * s)
+    without = F.fit_many(inputs, hand, cam, opts, restarts=False)
+    with_ = F.fit_many(inputs, hand, cam, opts)
+    assert not any(isinstance(f, str) for f in without + with_)
+    c0, c1 = np.array([f.cost for f in without]), np.array([f.cost for f in with_])
+    assert np.all(c1 <= c0 + 1e-6)
+    assert np.max(c0 - c1) > 5.0            # a fit stuck in a costlier minimum, freed
+    e0 = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(without, truth)]
+    e1 = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(with_, truth)]
+    assert np.mean(e1) < np.mean(e0) - 0.2
