@@ -359,7 +359,8 @@ def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
     # favours these synthetic hands (angles drawn from 0.15-0.6).
     # The optimisation's share: the same fit without the second round's restarts, and started
     # at the truth (the estimator's own error at this noise: the floor of the starts).
-    for label, kw in (("without the restarts", {"restarts": False}), ("started at the truth", {"y_start": y_true})):
+    for label, kw in (("without the restarts", {"restarts": False}),
+                      ("started at the truth (no restarts)", {"y_start": y_true, "restarts": False})):
         fits = F.fit_many(inputs, hand, cam, opts, **kw)
         e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
              if not isinstance(f, str)]
