@@ -396,7 +396,7 @@ def _fused(value_and_grad, hessian, value_grad_hessian):
 
 def box_newton_batch(value_grad_hessian: Callable, y0, aux, lo, hi, *, max_steps: int, xtol: float,
                      rtol: float, gtol: float, passes: int = 1, rule: Damping = None,
-                     shrink: tuple[int, ...] = (4, 32), min_size: int = 4) -> NewtonState:
+                     shrink: tuple[int, ...] = (8, 64), min_size: int = 4) -> NewtonState:
     """:func:`box_newton` on a batch of N problems, each until it stops.
 
     A ``vmap`` of :func:`box_newton` steps every problem until the slowest

@@ -80,9 +80,10 @@ class LevenbergMarquardt:
     shrink : tuple of int
         :func:`minimize_batch` with ``hessian="exact"``: the batch divisors
         of :func:`vpcalib.core.lm.box_newton_batch` (each iteration steps the
-        first N/4 chords still running, gathered; once at most N/32 run, a
-        batch of N/32; so the slowest chord does not hold the whole batch; no
-        effect on any chord's result).
+        first N/8 chords still running, gathered; once at most N/64 run, a
+        batch of N/64; so the slowest chord does not hold the whole batch; no
+        effect on any chord's result). (8, 64): 12-15 % less time than
+        (4, 32) on 256 random chords (docs/speed.md).
     """
 
     max_steps: int = 60
@@ -95,7 +96,7 @@ class LevenbergMarquardt:
     gn_steps: int = 6
     xtol: float = 1e-9
     newton_damping: lm.Damping = lm.NEWTON_LM
-    shrink: tuple = (4, 32)
+    shrink: tuple = (8, 64)
 
 
 @jax.tree_util.register_dataclass
