@@ -40,8 +40,10 @@ ROOT = Path(__file__).resolve().parent.parent
 #: Workloads: a name and the Python code a fresh process runs.
 WORKLOADS = {
     # the README's light command, as a user runs it
-    "table": "import sys; from vpcalib.cli.main import main; "
-             "sys.exit(main(['table', '--chords', 'builtin', '--params', 'paper', '--out', '{tmp}/t.json']))",
+    # (through the CLI's process entry point where the tree has one: its exit is part of the cost)
+    "table": "import sys; import vpcalib.cli.main as m; "
+             "argv = ['table', '--chords', 'builtin', '--params', 'paper', '--out', '{tmp}/t.json']; "
+             "m.entry(argv) if hasattr(m, 'entry') else sys.exit(m.main(argv))",
     # a small calibration, then the sampler's log-posterior and its gradient
     # (the programs `vpcalib sample` compiles before its first step)
     "posterior": (

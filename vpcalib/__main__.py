@@ -1,5 +1,3 @@
-import sys
+from vpcalib.cli.main import entry
 
-from vpcalib.cli.main import main
-
-sys.exit(main())
+entry()

@@ -9,6 +9,12 @@ what a library still raises on bad input (a ``ValueError`` from a boundary,
 become one line on stderr and exit status 2, without a traceback;
 ``--debug`` (anywhere on the line) or ``VPCALIB_DEBUG=1`` re-raises instead.
 
+The console script and ``python -m vpcalib`` enter through :func:`entry`:
+after a command of :data:`FAST_EXIT` it flushes the standard streams and
+ends the process with ``os._exit``, skipping the interpreter's teardown
+(module and JAX object destruction, 0.2 s CPU of a ``vpcalib table``);
+other commands, and :func:`main` called in-process, end normally.
+
 Exit status: 0 success, 1 the machine's limit (:class:`MapLimitError`),
 2 bad input, 3 partial (some photos failed; the output says which),
 130 interrupted.
@@ -46,6 +52,14 @@ COMMANDS = {
     "demo": "demo",
     "study": "study",
 }
+
+#: Commands whose work is complete when ``run`` returns: no helper
+#: processes or threads, every output written and closed (atomically), JAX's
+#: cache entries and vpcalib's program files published synchronously; so
+#: :func:`entry` may end the process without the interpreter's teardown.
+FAST_EXIT = frozenset({"table"})
+
+_ran: list = [None]  # the command the last main() dispatched (for entry)
 
 
 def _load(name: str):
@@ -128,6 +142,7 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv or os.environ.get("VPCALIB_DEBUG", "") not in ("", "0")
     argv = [a for a in argv if a != "--debug"]
+    _ran[0] = None
     only = argv[0] if argv and argv[0] in COMMANDS else None
     name = only or ""
     try:
@@ -137,7 +152,7 @@ def main(argv=None) -> int:
         if not getattr(args, "run", None):
             parser.print_help()
             return 0 if args.command is None else EXIT_BAD_INPUT
-        name = args.command
+        name = _ran[0] = args.command
         return int(args.run(args) or 0)
     except MapLimitError as e:
         if debug:
@@ -160,9 +175,19 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
 
 
+def entry(argv=None) -> None:
+    """The process's entry point: :func:`main`, then exit with its status (see the module doc)."""
+    rc = main(argv)
+    if _ran[0] in FAST_EXIT:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)
+
+
 def _prog(name: str) -> str:
     return f"vpcalib {name}" if name else "vpcalib"
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -1,0 +1,57 @@
+"""The CLI's process entry point (``vpcalib.cli.main.entry``): a FAST_EXIT command
+ends the process with ``os._exit`` after flushing; its output must still be whole."""
+import importlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+cli = importlib.import_module("vpcalib.cli.main")  # the module (the package exports main, the function)
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _run(argv, cwd):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+    env.pop("VPCALIB_DEBUG", None)
+    # pipes: stdout is block-buffered, so an unflushed summary would be lost
+    return subprocess.run([sys.executable, "-m", "vpcalib"] + argv, capture_output=True, text=True,
+                          env=env, timeout=600, cwd=cwd)
+
+
+def test_fast_exit_commands_are_commands():
+    assert cli.FAST_EXIT and cli.FAST_EXIT <= set(cli.COMMANDS)
+
+
+def test_table_process_writes_and_prints_everything(tmp_path):
+    out = tmp_path / "t.json"
+    r = _run(["table", "--select", "C", "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.rstrip().endswith(f"wrote {out}"), r.stdout
+    assert "1 positions: 1 ok" in r.stdout
+    assert "solving: 1/1" in r.stderr
+    table = json.loads(out.read_text())
+    assert [e["id"] for e in table["positions"]] == ["C"]
+    assert not [p for p in tmp_path.iterdir() if p.name != "t.json"]  # no temporary left
+
+
+def test_table_process_bad_input_exit_status(tmp_path):
+    r = _run(["table", "--select", "nosuch", "--out", str(tmp_path / "t.json")], tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1].startswith("vpcalib table: error:"), r.stderr
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_main_in_process_returns_instead_of_exiting(tmp_path):
+    # main() is what tests and scripts call: it must never end the process
+    assert cli.main(["table", "--select", "nosuch", "--out", str(tmp_path / "t.json")]) == 2
+
+
+def test_entry_of_other_commands_exits_normally(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.entry([])  # no command: the help, then the ordinary exit
+    assert e.value.code == 0
+    assert "usage" in capsys.readouterr().out
