@@ -253,7 +253,7 @@ def next_damping(lam, accepted, rule: Damping = GAUSS_NEWTON):
 
 def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, rtol: float,
            gtol: float, lambda_init: float, passes: int = 1,
-           rule: Damping = GAUSS_NEWTON) -> LMResult:
+           rule: Damping = GAUSS_NEWTON, has_aux: bool = False):
     """Minimise ``cost`` over the box by Levenberg-Marquardt (traceable; vmap it).
 
     Converged when an accepted step lowers the cost by less than
@@ -261,15 +261,22 @@ def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, r
     or the projected gradient's largest entry is below ``gtol``, or the
     damping has grown past ``rule.lam_max`` (no descent left). ``cost`` must
     be |r|^2 for the ``(g, h)`` that ``linearise`` returns.
+
+    ``has_aux``: ``cost`` returns ``(c, aux)`` (a pytree computed with the
+    cost, e.g. its terms); the result is then ``(LMResult, aux at y)``, so a
+    caller that needs them at the minimum does not evaluate (and compile)
+    them once more.
     """
+    cost_aux = cost if has_aux else (lambda yy: (cost(yy), ()))
+    where = lambda ok, a, b: jax.tree_util.tree_map(lambda u, v: jnp.where(ok, u, v), a, b)  # noqa: E731
 
     def body(state):
-        y, c, lam, k, _, _ = state
+        (y, c, lam, k, _, _), aux = state
         g, h = linearise(y)
         solve = dense_solver(h, g, marquardt_diag(jnp.diag(h), lam, rule))
         step, _ = projected_step(solve, y, g, lo, hi, passes)
         y_t = jnp.clip(y + step, lo, hi)
-        c_t = cost(y_t)
+        c_t, aux_t = cost_aux(y_t)
         ok = accept(c_t, c)
         tol = rtol * jnp.maximum(c, 1e-300)
         small = ok & (c - c_t <= tol)
@@ -281,15 +288,17 @@ def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, r
         pg = jnp.max(jnp.abs(projected_gradient(y, g, lo, hi)))
         lam_new = next_damping(lam, ok, rule)
         done = small | stalled | (pg < gtol) | (lam_new > rule.lam_max)
-        return (jnp.where(ok, y_t, y), jnp.where(ok, c_t, c), lam_new, k + 1, done, pg)
+        return (jnp.where(ok, y_t, y), jnp.where(ok, c_t, c), lam_new, k + 1, done, pg), where(ok, aux_t, aux)
 
     def cond(state):
-        return (~state[4]) & (state[3] < max_steps)
+        return (~state[0][4]) & (state[0][3] < max_steps)
 
-    init = (y0, cost(y0), jnp.asarray(lambda_init, dtype=float), jnp.asarray(0), jnp.asarray(False),
-            jnp.asarray(jnp.inf))
-    y, c, _, k, done, pg = jax.lax.while_loop(cond, body, init)
-    return LMResult(y, c, k, done, pg)
+    c0, aux0 = cost_aux(y0)
+    init = (y0, c0, jnp.asarray(lambda_init, dtype=float), jnp.asarray(0), jnp.asarray(False),
+            jnp.asarray(jnp.inf)), aux0
+    (y, c, _, k, done, pg), aux = jax.lax.while_loop(cond, body, init)
+    res = LMResult(y, c, k, done, pg)
+    return (res, aux) if has_aux else res
 
 
 #: Newton-LM with the exact Hessian to convergence (:func:`box_newton`):

@@ -164,16 +164,27 @@ def _check(solver: LevenbergMarquardt) -> bool:
     return solver.hessian == "exact"
 
 
-def _gauss_newton(y0, args: Args, solver: LevenbergMarquardt, max_steps: int) -> lm.LMResult:
+def _cost_terms(y, args: Args):
+    """(E, (landmarks, terms)) at y: the loop's cost with what :func:`_finish` needs
+    (``energy`` is ``energy_terms(...).total``: the same numbers)."""
+    a, palm = unpack(y)
+    marks = forward_kinematics(a, palm, args.hand)
+    terms = energy_terms(y, args, marks)
+    return terms.total, (marks, terms)
+
+
+def _gauss_newton(y0, args: Args, solver: LevenbergMarquardt, max_steps: int, with_terms: bool = False):
+    """The Gauss-Newton loop; with ``with_terms`` also (landmarks, terms) at its y."""
     lo, hi = box_bounds()
 
     def linearise(y):
         r, jac = residuals_jacobian(y, args)
         return jac.T @ r, jac.T @ jac  # half the gradient of |r|^2; Gauss-Newton matrix
 
-    return lm.box_lm(linearise, lambda y: energy(y, args), y0, lo, hi, max_steps=max_steps,
+    cost = (lambda y: _cost_terms(y, args)) if with_terms else (lambda y: energy(y, args))
+    return lm.box_lm(linearise, cost, y0, lo, hi, max_steps=max_steps,
                      rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
-                     passes=solver.active_passes)
+                     passes=solver.active_passes, has_aux=with_terms)
 
 
 def _newton_settings(solver: LevenbergMarquardt) -> dict:
@@ -233,12 +244,12 @@ def newton_polish(y: jax.Array, args: Args, n_steps: int) -> jax.Array:
     return newton_refine(y, args, n_steps).y
 
 
-def _finish(y, k, done, pg, args: Args) -> Solution:
+def _finish(y, k, done, pg, args: Args, at_y=None) -> Solution:
+    """The Solution at y; ``at_y``: its (landmarks, terms) if the loop kept them."""
     a, palm = unpack(y)
-    marks = forward_kinematics(a, palm, args.hand)
+    marks, terms = _cost_terms(y, args)[1] if at_y is None else at_y
     tips = marks[jnp.asarray(TIP_LANDMARKS)]
     err = jnp.linalg.norm(tips - args.targets.tip_mm, axis=-1) * args.targets.press
-    terms = energy_terms(y, args, marks)
     return Solution(y=y, a=a, palm=palm, landmarks_mm=marks, terms=terms, energy=terms.total,
                     tip_error_mm=err, converged=done, n_steps=k, grad_norm=pg)
 
@@ -268,6 +279,11 @@ def minimize(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
     """
     args = Args(params, targets, hand)
     y0 = initial_guess(params, targets, hand) if y0 is None else y0
+    if not _check(solver) and not solver.newton_steps:
+        # the plain Gauss-Newton loop keeps the kinematics and terms of its
+        # iterate: the finish does not evaluate (or compile) them again
+        res, at_y = _gauss_newton(y0, args, solver, solver.max_steps, with_terms=True)
+        return _finish(res.y, res.n_steps, res.converged, res.grad_norm, args, at_y)
     y, k, done, pg = _lm(y0, args, solver)
     return _finish(y, k, done, pg, args)
 
