@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parent.parent
 WORKLOADS = {
     # the README's light command, as a user runs it
     # (through the CLI's process entry point where the tree has one: its exit is part of the cost)
-    "table": "import sys; import vpcalib.cli.main as m; "
+    "table": "import importlib, sys; m = importlib.import_module('vpcalib.cli.main'); "
              "argv = ['table', '--chords', 'builtin', '--params', 'paper', '--out', '{tmp}/t.json']; "
              "m.entry(argv) if hasattr(m, 'entry') else sys.exit(m.main(argv))",
     # a small calibration, then the sampler's log-posterior and its gradient
