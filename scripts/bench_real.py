@@ -37,15 +37,9 @@ from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import (
     DEFAULT_TTA,
     FINGER_TIPS,
-    TTA_SPREAD_FRAC,
     MediaPipeDetector,
     detect_fretting_hand,
     detect_over_box,
-    fuse_passes,
-    hand_crop_variant,
-    make_detection,
-    map_detection_back,
-    mirror_variant,
 )
 from vpcalib.photos.landmarks import read_coco
 from vpcalib.photos.neck_csv import read_xy_csv
@@ -238,38 +232,30 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), --sigma-px {sigma_px:g}")
 
 
-def _former_tta_detection(image_bgr, det, detector, n_passes: int = 2, work_copy=None):
-    """The test-time augmentation before the landmark-model-only passes (for the before/after):
-    full detector passes (palm detector + landmark model) on the mirrored photo (scaled to the
-    first pass's size) and the mirrored 2x crop around the hand, fused by the median, with the
-    weights :func:`vpcalib.photos.detector.tta_detection` gives."""
-    if n_passes <= 0:
-        return det
-    h, w = image_bgr.shape[:2]
-    scale = 1.0 if max(w, h) <= detector_module.DOWNSCALE_ABOVE_PX else detector_module.UPSCALE_TO_PX / max(w, h)
-    variants = [mirror_variant((w, h), scale), hand_crop_variant(det.landmarks.xy_px, 2.0, 0.0, mirrored=True)]
-    c0, found = det.landmarks.xy_px.mean(0), []
-    for v in variants[:n_passes]:
-        cand = [map_detection_back(f, v) for f in detector.detect(v.apply(image_bgr))]
-        cand = [f for f in cand if np.linalg.norm(f.landmarks.xy_px.mean(0) - c0) < 0.5 * det.diagonal_px]
-        if cand:
-            found.append(min(cand, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0))))
-    if not found:
-        return det
-    xy, spread = fuse_passes([f.landmarks.xy_px for f in found], [f.score for f in found])
-    score = float(np.mean([f.score for f in found]))
-    weight = 1.0 / (1.0 + (spread / (TTA_SPREAD_FRAC * max(det.diagonal_px, 1.0))) ** 2)
-    out = make_detection(xy, det.handedness, score, det.landmarks.source, f"{det.variant} + tta {len(found)}/{n_passes}")
-    return replace(out, landmarks=replace(out.landmarks, weight=weight, confidence=score * weight))
+#: TTA_PASSES before the turned crops (for the before/after of --only-tta).
+PREVIOUS_TTA_PASSES = ((2.4, True, 0.0), (2.0, False, 0.0), (1.7, True, 0.0), (2.0, True, 0.0), (2.4, False, 0.0),
+                       (2.0, True, 15.0), (2.0, True, -15.0))
+
+
+class _Previous:
+    """The detector as it was before the turned TTA crops and the search along the neck."""
+
+    def __enter__(self):
+        self.saved = detector_module.TTA_PASSES, detector_module.search_along_neck
+        detector_module.TTA_PASSES = PREVIOUS_TTA_PASSES
+        detector_module.search_along_neck = lambda *a, **k: None
+
+    def __exit__(self, *exc):
+        detector_module.TTA_PASSES, detector_module.search_along_neck = self.saved
 
 
 def tta_before_after(root: Path, sigma_px: float) -> None:
-    """Detection and fit of the 60 guitar photos with the former test-time augmentation (two full
-    mirrored detector passes) and the current one (landmark model alone on tracking crops, a third
-    pass only where two disagree), in the same run, photo by photo interleaved for the detection
-    (the load moves both alike): ms a photo (median, mean), detected tips within half a fret; then
-    `measure_folder` end to end with each (after a compiling run): hand found, FITTED tips within
-    half a fret (all / even / odd), ms a photo for detection, the focal-length choice and the fit."""
+    """Detection and fit of the 60 guitar photos with the previous detector (TTA crops not turned, no
+    search along the neck) and the current one, in the same run, photo by photo interleaved for the
+    detection (the load moves both alike; the neck box from the marked frets and strings): ms a photo
+    (median, mean), detected tips within half a fret; then `measure_folder` end to end with each
+    (after a compiling run): hand found, FITTED tips within half a fret (all / even / odd), ms a photo
+    for detection, the focal-length choice and the fit."""
     import cv2
 
     from vpcalib.measure.folder import MeasureOptions, measure_folder
@@ -278,58 +264,58 @@ def tta_before_after(root: Path, sigma_px: float) -> None:
     det = MediaPipeDetector()
     det.detect(np.zeros((64, 64, 3), np.uint8))
     det.detect_crop(np.zeros((224, 224, 3), np.uint8))
-    ms = {"first pass (+ retries)": [], "former TTA (2 full mirrored passes)": [],
-          f"TTA now (landmark model alone, up to {DEFAULT_TTA} passes)": []}
+    ms = {"first pass (+ retries), no TTA": [], "previous (TTA crops upright, no neck search)": [],
+          f"now (TTA crops turned, up to {DEFAULT_TTA} passes; neck search)": []}
     within = {k: {} for k in ms}
     n_run = []
     for p in paths:
         img = cv2.imread(str(p))
-        t0 = time.perf_counter()
-        first = detect_fretting_hand(img, tta=0)
-        t1 = time.perf_counter()
-        old = None if first is None else _former_tta_detection(img, first, det)
-        t2 = time.perf_counter()
-        new = None if first is None else detector_module.tta_detection(img, first, det, DEFAULT_TTA)
-        t3 = time.perf_counter()
         tips = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
         frets = read_xy_csv(p.with_name(p.stem + "_frets.csv"))
+        pts = np.vstack([frets, read_xy_csv(p.with_name(p.stem + "_strings.csv"))])
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        box = (*pts.min(0), *pts.max(0))
+        t0 = time.perf_counter()
+        first = detect_fretting_hand(img, neck_box_px=box, tta=0)
+        t1 = time.perf_counter()
+        with _Previous():
+            old = detect_fretting_hand(img, neck_box_px=box)
+        t2 = time.perf_counter()
+        new = detect_fretting_hand(img, neck_box_px=box)
+        t3 = time.perf_counter()
         for (k, v), d, dt in zip(ms.items(), (first, old, new), (t1 - t0, t2 - t1, t3 - t2)):
-            if first is not None:
-                v.append(1e3 * dt)
+            v.append(1e3 * dt)
             within[k][_number(p)] = list(tip_agreement(None if d is None else d.landmarks.xy_px[list(FINGER_TIPS)],
                                                        tips, frets).within)
         if new is not None:
             n_run.append(int(new.variant.rsplit("/", 1)[-1]) if " + tta " in new.variant else -1)
-    print(f"guitar-photos, test-time augmentation before/after ({len(paths)} photos, {len(ms[next(iter(ms))])} "
-          f"with a hand; ms after start-up, photos with a hand):")
+    print(f"guitar-photos, detection before/after ({len(paths)} photos; ms after start-up, all photos, each "
+          f"including the first pass and its retries):")
     for k, v in ms.items():
         print(f"  {k}: ms median {np.median(v):.1f}, mean {np.mean(v):.1f}; detected tips within half a fret: "
               f"{_shares(within[k])}")
     runs = {int(k): int(c) for k, c in zip(*np.unique(n_run, return_counts=True))}
-    print(f"  passes run now, hands: {runs} (-1: no pass found the hand; all {DEFAULT_TTA} ran)")
+    print(f"  TTA passes run now, hands: {runs} (-1: no pass found the hand; all {DEFAULT_TTA} ran)")
     mopts = MeasureOptions(landmarks="detector", sigma_px=sigma_px)
     measure_folder(root, None, mopts)                     # compiles, loads the models
     docs, walls = {}, {}
-    for label, tta in (("now", detector_module.tta_detection), ("former", _former_tta_detection)):
-        detector_module.tta_detection = tta
-        try:
-            t0 = time.perf_counter()
-            docs[label] = measure_folder(root, None, replace(mopts, tta_passes=DEFAULT_TTA if label == "now" else 2))
-            walls[label] = time.perf_counter() - t0
-        finally:
-            detector_module.tta_detection = _current_tta
+    for label in ("now", "previous"):
+        t0 = time.perf_counter()
+        if label == "previous":
+            with _Previous():
+                docs[label] = measure_folder(root, None, mopts)
+        else:
+            docs[label] = measure_folder(root, None, mopts)
+        walls[label] = time.perf_counter() - t0
     for label, doc in docs.items():
         diag = [ph["diagnostics"] for ph in doc["photos"] if "diagnostics" in ph]
         det_ms = [d["landmarks_ms"] for d in diag]
         tm, n = doc["timing"], len(paths)
-        print(f"  vpcalib measure, TTA {label}: total {1e3 * walls[label] / n:.0f} ms a photo over {n}; per fitted "
+        print(f"  vpcalib measure, {label}: total {1e3 * walls[label] / n:.0f} ms a photo over {n}; per fitted "
               f"photo detection median {np.median(det_ms):.0f}, mean {np.mean(det_ms):.0f}; focal-length choice "
               f"{1e3 * tm['intrinsics_s'] / n:.0f} and fit {1e3 * tm['fit_s'] / n:.0f} a photo (batched); detection "
               f"+ focal choice + fit ~{np.median(det_ms) + 1e3 * (tm['intrinsics_s'] + tm['fit_s']) / n:.0f}")
-        _fitted_tips(doc, paths, f"TTA {label}, --sigma-px {sigma_px:g}")
-
-
-_current_tta = detector_module.tta_detection
+        _fitted_tips(doc, paths, f"{label}, --sigma-px {sigma_px:g}")
 
 
 def _former_reregister_necks(ph, camera, layout, neck, given: dict, marked: dict) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from vpcalib.measure.tip_agreement import half_fret_px, tip_agreement
+from vpcalib.photos import detector as detector_module
 from vpcalib.photos.detector import (
     FINGER_TIPS,
     Detection,
@@ -27,6 +28,7 @@ from vpcalib.photos.detector import (
     landmark_roi_variant,
     make_detection,
     mirror_variant,
+    neck_search_variants,
     padded_variant,
     retry_variants,
     rotation_variant,
@@ -447,3 +449,83 @@ def test_tta_detection_fuses_the_passes():
     # a stand-in that sees the hand only as it is: no pass finds it, the first pass stays
     only = _DotsDetector()
     assert tta_detection(img, replace(first, variant="x"), only, 2).variant == "x"
+
+
+# ------------------------------------------------------------------ where the palm detector finds nothing
+
+def test_neck_search_crops_lie_along_the_neck():
+    """The search crops are centred on the neck box's middle line, spread along its longer side,
+    and map back exactly."""
+    box = (100.0, 200.0, 700.0, 300.0)
+    vs = neck_search_variants(box, (800, 600))
+    assert len(vs) == (len(detector_module.NECK_SEARCH_AT) * len(detector_module.NECK_SEARCH_SIDES)
+                       * len(detector_module.NECK_SEARCH_TURNS) * 2)
+    centres = np.array([v.back([[111.5, 111.5]])[0] for v in vs])
+    sides = sorted({round(224 / float(np.hypot(*v.matrix[0, :2])), 6) for v in vs})
+    assert np.allclose(sides, [600 * f for f in detector_module.NECK_SEARCH_SIDES])   # of the image's shorter side
+    assert np.allclose(centres[:, 1], 250.0)
+    assert np.isclose(centres[:, 0].min(), 100.0) and np.isclose(centres[:, 0].max(), 700.0)
+    pts = np.array([[150.0, 210.0], [640.0, 290.0]])
+    for v in vs:
+        assert np.allclose(v.back(v.forward(pts)), pts)
+    # a tall box: along y
+    c = np.array([v.back([[111.5, 111.5]])[0] for v in neck_search_variants((10.0, 0.0, 60.0, 400.0), (200, 400))])
+    assert np.allclose(c[:, 0], 35.0) and np.isclose(np.ptp(c[:, 1]), 400.0)
+
+
+def _neck_box_from_csv(root: Path, stem: str) -> tuple:
+    pts = np.vstack([read_xy_csv(root / f"{stem}_frets.csv"), read_xy_csv(root / f"{stem}_strings.csv")])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    return (*pts.min(0), *pts.max(0))
+
+
+class _NoPalmDetector:
+    """MediaPipe with its palm detector blind: ``detect`` finds nothing, ``detect_crop`` is the
+    landmark model alone (what detect_fretting_hand falls back on along the neck)."""
+
+    name = "no palm"
+
+    def __init__(self):
+        self.mp = MediaPipeDetector()
+
+    def detect(self, image_bgr):
+        return []
+
+    def detect_crop(self, image_bgr):
+        return self.mp.detect_crop(image_bgr)
+
+
+def test_search_along_the_neck_finds_the_hand_without_the_palm_detector(shared_dir):
+    """Where no copy shows the palm detector a hand, the landmark model alone on crops along the
+    (marked) neck, kept only where tracking converges, finds the fretting hand with its tips on the
+    annotated ones (image9, image180); without a neck box nothing is searched; on noise with the
+    same box nothing is kept."""
+    import cv2
+
+    root = _real(shared_dir) / "guitar-photos"
+    det = _NoPalmDetector()
+    for stem in ("image9", "image180"):
+        img = cv2.imread(str(root / f"{stem}.jpg"))
+        box = _neck_box_from_csv(root, stem)
+        assert detect_fretting_hand(img, det, tta=0) is None
+        d = detect_fretting_hand(img, det, neck_box_px=box, tta=0)
+        assert d is not None and "neck search" in d.variant and d.variant.endswith("+ tracked")
+        ag = tip_agreement(d.landmarks.xy_px[list(FINGER_TIPS)], read_xy_csv(root / f"{stem}_fingers.csv"),
+                           read_xy_csv(root / f"{stem}_frets.csv"))
+        print(stem, d.variant, ag.error_frets)
+        assert np.count_nonzero(ag.within) >= len(ag.within) - 1
+    noise = np.random.default_rng(0).integers(0, 256, img.shape, dtype=np.uint8)
+    assert detect_fretting_hand(noise, det, neck_box_px=box) is None
+
+
+def test_landmark_model_alone_first_in_a_fresh_process():
+    """detect_crop before any full pass in a process finds its model files (MediaPipe's resource
+    folder is set by the crop graph itself, not only by the Hands solution)."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np; from vpcalib.photos.detector import MediaPipeDetector; "
+            "print(MediaPipeDetector().detect_crop(np.zeros((224, 224, 3), np.uint8)))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().endswith("[]")

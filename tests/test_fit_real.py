@@ -297,11 +297,12 @@ def test_annotation_handedness_carried(tmp_path, synth):
 
 
 #: Share of the annotated fingertips of the 60 real guitar photos whose FITTED tip lies
-#: within half a fret spacing (measured 84 % = 159 of 190: even 85 %, odd 82 %, with the
-#: detector's test-time augmentation and the fit's restarts; 74 % before TTA; a photo without
-#: a hand counts its tips as misses). The issue's goal is 90 %: NOT met: 30 of the 31 misses
-#: are the detector's (docs/measure.md, scripts/diagnose_tips.py).
-FITTED_TIPS_REACHED = 0.83
+#: within half a fret spacing (measured 85 % = 161 of 190: even 89 %, odd 80 %, with the
+#: detector's test-time augmentation, its search along the neck where the palm detector finds
+#: no hand, and the fit's restarts; 159 of 190 before the search; 74 % before TTA; a photo
+#: without a hand counts its tips as misses). The issue's goal is 90 %: NOT met: nearly all
+#: misses are the detector's (docs/measure.md, scripts/diagnose_tips.py).
+FITTED_TIPS_REACHED = 0.84
 
 
 @pytest.mark.slow

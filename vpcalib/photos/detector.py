@@ -88,7 +88,12 @@ PAD_MAX_PX = 1600
 #: crops at scales 1.7-2.8, mirrored or not, turned +-15 degrees, in pairs and threes: the mirrored
 #: 2.4x crop and the unmirrored 2x one (MediaPipe's own tracking crop) 82 / 81 / 82 %, with the
 #: mirrored 1.7x crop as a third 87 / 81 / 84 %; the third only where the first two disagree
-#: (:data:`TTA_AGREE_FRAC`) the same 87 / 81 / 84 % for a third pass on 22 of 55 hands.
+#: (:data:`TTA_AGREE_FRAC`) the same 87 / 81 / 84 % for a third pass on 22 of 55 hands. The crops
+#: also turned by +-10 and +-20 degrees (40 crops, scales 1.7-2.8, mirrored or not): the best three on
+#: the even photos (mirrored 2.4x turned -10, mirrored 2x +10, mirrored 2.8x -10) 89 / 81 / 85 % of the
+#: DETECTED tips, but the FITTED tips 81 / 79 against 82 / 80 with these passes (vpcalib measure, the
+#: same code otherwise): not taken. Four or five passes, or the medoid pass or the per-point geometric
+#: median instead of the median: no better on the even photos.
 TTA_PASSES = ((2.4, True, 0.0), (2.0, False, 0.0), (1.7, True, 0.0), (2.0, True, 0.0), (2.4, False, 0.0),
               (2.0, True, 15.0), (2.0, True, -15.0))
 #: Passes :func:`detect_fretting_hand` runs at most by default (``tta=``).
@@ -114,6 +119,28 @@ ROI_SHIFT = -0.1
 #: no down-weighting 84 / 80 %, f = 0.05 84 / 80, 0.03 83 / 80, 0.02 85 / 82, 0.01 82 / 82 %
 #: (a tip or two either way: the fit mostly follows the points it is given).
 TTA_SPREAD_FRAC = 0.02
+
+
+#: Where no copy shows a hand and the neck's box is known, the landmark model alone runs on square
+#: crops along the box's longer axis (:func:`neck_search_variants`; the box clipped to the image first):
+#: centred on its middle line at these fractions of its longer side ...
+NECK_SEARCH_AT = tuple(np.linspace(0.0, 1.0, 7))
+#: ... these fractions of the image's shorter side a side (the neck box's own size is no guide: the
+#: registered one runs to the last fret, far outside the photo) ...
+NECK_SEARCH_SIDES = (0.5, 0.7, 1.0)
+#: ... turned by these (counter-clockwise on screen, degrees), plain and mirrored. The landmark model
+#: places a hand on almost any crop; a crop's hand is kept only where tracking it (:func:`track_hand`,
+#: the crop rebuilt from its own points, as MediaPipe's video mode does) keeps a hand for
+#: :data:`TRACK_STEPS` steps and its last step moves the points less than :data:`TRACK_CONVERGED_FRAC`
+#: of the hand's box diagonal (median over the 21 points). Run alone (no palm detector) on the 50 real
+#: guitar photos with a registered neck: a hand kept on 41, 109 of their 144 annotated tips within half
+#: a fret (the palm detector's first pass with its retries: 57 of 60 photos).
+NECK_SEARCH_TURNS = (0.0, 90.0, 180.0, 270.0)
+#: Steps of :func:`track_hand`.
+TRACK_STEPS = 3
+#: Median point movement in the last tracking step, as a fraction of the hand's box diagonal, below
+#: which the hand tracked is taken as found (seen: spurious crops lost or > 0.1; real hands 0.01-0.08).
+TRACK_CONVERGED_FRAC = 0.08
 
 
 @dataclass(frozen=True)
@@ -222,11 +249,16 @@ node {
 def _landmark_graph(model_complexity: int):
     # Started once per process and model, then fed one crop per timestamp (its outputs collected
     # by the observers); a lock keeps one crop in flight.
+    import os
     import threading
 
     import mediapipe as mp
     from mediapipe.python import packet_creator, packet_getter
+    from mediapipe.python._framework_bindings import resource_util
 
+    # the models are found relative to the package root (as mediapipe's SolutionBase sets it): a
+    # crop pass before any full pass in the process would otherwise not find hand_landmark_*.tflite
+    resource_util.set_resource_dir(os.path.dirname(os.path.dirname(os.path.abspath(mp.__file__))))
     out: dict = {}
     graph = mp.CalculatorGraph(graph_config=_LANDMARK_GRAPH)
     graph.observe_output_stream("landmarks", lambda _s, p: out.__setitem__("landmarks", packet_getter.get_proto(p)))
@@ -635,6 +667,82 @@ def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int
     return replace(out, landmarks=replace(out.landmarks, weight=weight, confidence=score * weight))
 
 
+def neck_search_variants(neck_box_px, size, out_px: int = LANDMARK_INPUT_PX) -> list[Variant]:
+    """Square crops along the neck's box ``(x0, y0, x1, y1)`` px for the landmark model alone:
+    centred on the box's middle line at :data:`NECK_SEARCH_AT` of its longer side,
+    :data:`NECK_SEARCH_SIDES` times the shorter side of the image (``size = (width, height)`` px) a
+    side, turned by :data:`NECK_SEARCH_TURNS`, plain and mirrored; ``out_px`` px a side."""
+    x0, y0, x1, y1 = (float(v) for v in neck_box_px)
+    short = max(float(min(size)), 1.0)
+    along_x = (x1 - x0) >= (y1 - y0)
+    out = []
+    for k in NECK_SEARCH_SIDES:
+        for f in NECK_SEARCH_AT:
+            c = (np.array([x0 + f * (x1 - x0), 0.5 * (y0 + y1)]) if along_x
+                 else np.array([0.5 * (x0 + x1), y0 + f * (y1 - y0)]))
+            for turn in NECK_SEARCH_TURNS:
+                for mirrored in (False, True):
+                    t = np.radians(turn)
+                    a = (out_px / (k * short)) * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+                    if mirrored:
+                        a = np.diag([-1.0, 1.0]) @ a
+                    b = np.full(2, 0.5 * out_px - 0.5) - a @ c
+                    out.append(Variant(f"neck search x{k:g} at {f:.2f} rot {turn:g}" + (" mirror" if mirrored else ""),
+                                       np.hstack([a, b[:, None]]), (int(out_px), int(out_px))))
+    return out
+
+
+def track_hand(image_bgr: np.ndarray, det: Detection, detector, steps: int = TRACK_STEPS):
+    """Follow ``det`` as MediaPipe's video mode follows a hand: ``steps`` times, the landmark model
+    alone (``detector.detect_crop``) on the crop :func:`landmark_roi_variant` builds from the last
+    points. Returns ``(Detection, last_move_frac)`` (the median point movement of the last step as
+    a fraction of the hand's box diagonal), or None where a step finds no hand."""
+    cur = det
+    move = np.inf
+    for _ in range(steps):
+        v = landmark_roi_variant(cur.landmarks.xy_px)
+        got = detector.detect_crop(v.apply(image_bgr))
+        if not got:
+            return None
+        nxt = map_detection_back(got[0], v)
+        move = float(np.median(np.linalg.norm(nxt.landmarks.xy_px - cur.landmarks.xy_px, axis=1))) / max(
+            nxt.diagonal_px, 1.0)
+        cur = nxt
+    return cur, move
+
+
+def search_along_neck(image_bgr: np.ndarray, neck_box_px, detector) -> Detection | None:
+    """The fretting hand where the palm detector found none: the landmark model alone on crops
+    along the neck (:func:`neck_search_variants`, the box clipped to the image), each hand it places
+    tracked (:func:`track_hand`)
+    and kept only where tracking converges (:data:`TRACK_CONVERGED_FRAC`); of those, the one with
+    the most fingertips over the neck's box, then the smallest last move. None where none is kept
+    or ``detector`` has no ``detect_crop``. ``variant`` names the crop it started from."""
+    if getattr(detector, "detect_crop", None) is None:
+        return None
+    h, w = image_bgr.shape[:2]
+    x0, y0, x1, y1 = (float(v) for v in neck_box_px)
+    # the registered box runs to the last fret, often far outside the photo: search what is in view
+    x0, x1 = max(x0, -0.5), min(x1, w - 0.5)
+    y0, y1 = max(y0, -0.5), min(y1, h - 0.5)
+    if x1 - x0 < 2.0 or y1 - y0 < 2.0:
+        return None
+    kept = []
+    for v in neck_search_variants((x0, y0, x1, y1), (w, h)):
+        got = detector.detect_crop(v.apply(image_bgr))
+        if not got:
+            continue
+        tracked = track_hand(image_bgr, map_detection_back(got[0], v), detector)
+        if tracked is None or tracked[1] > TRACK_CONVERGED_FRAC:
+            continue
+        d, move = tracked
+        on_neck = int(np.count_nonzero(_inside(d.landmarks.xy_px[list(FINGER_TIPS)], neck_box_px)))
+        kept.append((-on_neck, move, replace(d, variant=f"{v.name} + tracked")))
+    if not kept:
+        return None
+    return min(kept, key=lambda t: t[:2])[2]
+
+
 def box_iou(a, b) -> float:
     """Intersection over union of two boxes ``(x0, y0, x1, y1)`` px."""
     ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
@@ -731,7 +839,9 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         The person's fretting hand (left for a right-handed player), where known.
     retries : bool
         Where the original finds no hand, try the copies of :func:`retry_variants`
-        in turn and keep the first that finds one (points mapped back).
+        in turn and keep the first that finds one (points mapped back); where none
+        does and ``neck_box_px`` is given, :func:`search_along_neck` with the first
+        detector that has ``detect_crop``.
     refine : bool
         Follow the hand found with :func:`refine_detection` (a second pass on an upright crop).
         Off by default: on the 60 real guitar photos it did not raise the share of detected
@@ -773,5 +883,18 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
                 best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
                 if refine:
                     best = refine_detection(image_bgr, best, None if detector is None else dets_in)
+                return tta_detection(image_bgr, best, det, tta, work_copy=work)
+    if retries and neck_box_px is not None:
+        # no copy showed a hand to the palm detector: the landmark model alone along the neck
+        down = variants[0]
+        img = image_bgr if down is None else (work if work is not None else down.apply(image_bgr))
+        box = neck_box_px if down is None else (*down.forward([neck_box_px[:2]])[0], *down.forward([neck_box_px[2:]])[0])
+        # one detector's landmark model is enough (the cascade's others differ in the palm threshold)
+        for det in [d for d in dets_in if getattr(d, "detect_crop", None) is not None][:1]:
+            best = search_along_neck(img, box, det)
+            if best is not None:
+                if down is not None:
+                    best = replace(map_detection_back(best, down), variant=best.variant)
+                best = replace(best, variant=f"{_label(det)}: {best.variant}" if len(dets_in) > 1 else best.variant)
                 return tta_detection(image_bgr, best, det, tta, work_copy=work)
     return None
