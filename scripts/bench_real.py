@@ -232,13 +232,14 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), --sigma-px {sigma_px:g}")
 
 
-#: TTA_PASSES before the turned crops (for the before/after of --only-tta).
+#: TTA_PASSES of the previous detector (for the before/after of --only-tta; the same as now: the
+#: turned crops tried this round were not taken).
 PREVIOUS_TTA_PASSES = ((2.4, True, 0.0), (2.0, False, 0.0), (1.7, True, 0.0), (2.0, True, 0.0), (2.4, False, 0.0),
                        (2.0, True, 15.0), (2.0, True, -15.0))
 
 
 class _Previous:
-    """The detector as it was before the turned TTA crops and the search along the neck."""
+    """The detector as it was before the search along the neck (and with PREVIOUS_TTA_PASSES)."""
 
     def __enter__(self):
         self.saved = detector_module.TTA_PASSES, detector_module.search_along_neck
@@ -250,8 +251,8 @@ class _Previous:
 
 
 def tta_before_after(root: Path, sigma_px: float) -> None:
-    """Detection and fit of the 60 guitar photos with the previous detector (TTA crops not turned, no
-    search along the neck) and the current one, in the same run, photo by photo interleaved for the
+    """Detection and fit of the 60 guitar photos with the previous detector (no search along the
+    neck) and the current one, in the same run, photo by photo interleaved for the
     detection (the load moves both alike; the neck box from the marked frets and strings): ms a photo
     (median, mean), detected tips within half a fret; then `measure_folder` end to end with each
     (after a compiling run): hand found, FITTED tips within half a fret (all / even / odd), ms a photo
@@ -264,8 +265,8 @@ def tta_before_after(root: Path, sigma_px: float) -> None:
     det = MediaPipeDetector()
     det.detect(np.zeros((64, 64, 3), np.uint8))
     det.detect_crop(np.zeros((224, 224, 3), np.uint8))
-    ms = {"first pass (+ retries), no TTA": [], "previous (TTA crops upright, no neck search)": [],
-          f"now (TTA crops turned, up to {DEFAULT_TTA} passes; neck search)": []}
+    ms = {"first pass (+ retries), no TTA": [], f"previous (up to {DEFAULT_TTA} TTA passes, no neck search)": [],
+          f"now (up to {DEFAULT_TTA} TTA passes; neck search where no copy shows a hand)": []}
     within = {k: {} for k in ms}
     n_run = []
     for p in paths:

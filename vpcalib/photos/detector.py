@@ -91,8 +91,8 @@ PAD_MAX_PX = 1600
 #: (:data:`TTA_AGREE_FRAC`) the same 87 / 81 / 84 % for a third pass on 22 of 55 hands. The crops
 #: also turned by +-10 and +-20 degrees (40 crops, scales 1.7-2.8, mirrored or not): the best three on
 #: the even photos (mirrored 2.4x turned -10, mirrored 2x +10, mirrored 2.8x -10) 89 / 81 / 85 % of the
-#: DETECTED tips, but the FITTED tips 81 / 79 against 82 / 80 with these passes (vpcalib measure, the
-#: same code otherwise): not taken. Four or five passes, or the medoid pass or the per-point geometric
+#: DETECTED tips, but the FITTED tips 81 / 79 against 82 / 78 with these passes (vpcalib measure, the
+#: photos where :func:`search_along_neck` does not run): not taken. Four or five passes, or the medoid pass or the per-point geometric
 #: median instead of the median: no better on the even photos.
 TTA_PASSES = ((2.4, True, 0.0), (2.0, False, 0.0), (1.7, True, 0.0), (2.0, True, 0.0), (2.4, False, 0.0),
               (2.0, True, 15.0), (2.0, True, -15.0))
