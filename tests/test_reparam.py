@@ -22,28 +22,32 @@ def _funnel():
                   data_value=[0.4, 0.1, 0.5], x_ref=[-1.0, 0.5, 0.2])
 
 
-def test_map_inverse_jacobian_and_gradient():
-    f = _funnel()
-    v = np.random.default_rng(0).normal(size=(4, 5)) * 2
-    theta, logdet = f.to_theta(v)
-    np.testing.assert_allclose(f.from_theta(theta), v, atol=1e-12)
-    for i in range(4):
-        J = f.jacobian(v[i])
+def _check_map(m, v, grad_atol):
+    """``m``'s inverse, log-Jacobian and pulled-back gradient against finite differences
+    at the rows of ``v`` (n, 5); returns ``m.to_theta(v)[0]``."""
+    theta, logdet = m.to_theta(v)
+    np.testing.assert_allclose(m.from_theta(theta), v, atol=1e-12)
+    e = 1e-6
+    for i in range(len(v)):
+        J = m.jacobian(v[i])
         np.testing.assert_allclose(np.log(abs(np.linalg.det(J))), logdet[i], atol=1e-12)
-        e = 1e-6
-        num = np.stack([(f.to_theta(v[i] + e * d)[0][0] - f.to_theta(v[i] - e * d)[0][0]) / (2 * e)
+        num = np.stack([(m.to_theta(v[i] + e * d)[0][0] - m.to_theta(v[i] - e * d)[0][0]) / (2 * e)
                         for d in np.eye(5)], axis=1)
         np.testing.assert_allclose(J, num, atol=1e-7)
     c = np.arange(1.0, 6.0)
 
     def total(v):
-        t, ld = f.to_theta(v)
+        t, ld = m.to_theta(v)
         return -0.5 * np.sum(c * t ** 2, axis=1) + ld
 
-    g = f.pull_grad(v, -c * f.to_theta(v)[0])
-    e = 1e-6
+    g = m.pull_grad(v, -c * m.to_theta(v)[0])
     num = np.stack([(total(v + e * d) - total(v - e * d)) / (2 * e) for d in np.eye(5)], axis=1)
-    np.testing.assert_allclose(g, num, atol=1e-7)
+    np.testing.assert_allclose(g, num, atol=grad_atol)
+    return theta
+
+
+def test_map_inverse_jacobian_and_gradient():
+    _check_map(_funnel(), np.random.default_rng(0).normal(size=(4, 5)) * 2, grad_atol=1e-7)
 
 
 def test_fitted_at_a_laplace_point_is_centred_there():
@@ -152,24 +156,7 @@ def test_sinh_arcsinh_and_composed_maps_inverse_jacobian_gradient_json(which):
     # (coordinate 0) it maps: θ = funnel(sas(z))
     m = _sas() if which == "sinh_arcsinh" else Composed((_sas(), _funnel()))
     v = np.random.default_rng(0).normal(size=(4, 5)) * 2
-    theta, logdet = m.to_theta(v)
-    np.testing.assert_allclose(m.from_theta(theta), v, atol=1e-12)
-    e = 1e-6
-    for i in range(4):
-        J = m.jacobian(v[i])
-        np.testing.assert_allclose(np.log(abs(np.linalg.det(J))), logdet[i], atol=1e-12)
-        num = np.stack([(m.to_theta(v[i] + e * d)[0][0] - m.to_theta(v[i] - e * d)[0][0]) / (2 * e)
-                        for d in np.eye(5)], axis=1)
-        np.testing.assert_allclose(J, num, atol=1e-7)
-    c = np.arange(1.0, 6.0)
-
-    def total(v):
-        t, ld = m.to_theta(v)
-        return -0.5 * np.sum(c * t ** 2, axis=1) + ld
-
-    g = m.pull_grad(v, -c * m.to_theta(v)[0])
-    num = np.stack([(total(v + e * d) - total(v - e * d)) / (2 * e) for d in np.eye(5)], axis=1)
-    np.testing.assert_allclose(g, num, atol=1e-6)
+    theta = _check_map(m, v, grad_atol=1e-6)
     back = reparam_from_json(json.loads(json.dumps(m.to_json())))
     assert type(back) is type(m)
     np.testing.assert_array_equal(back.to_theta(v)[0], theta)
