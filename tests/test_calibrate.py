@@ -41,6 +41,20 @@ def noisy(player):
     return dict(meas=meas, hold=hold, prob=prob, res=res)
 
 
+def test_heldout_padded_to_the_training_size_gives_the_same_predictions(noisy):
+    # the demo pads the held-out batch to the fit's size so that one compiled
+    # solve serves both; each chord is solved on its own, so the minima agree
+    n_fit = noisy["prob"].n_photos
+    assert n_fit > len(HOLD)
+    a = cal.evaluate_holdout(noisy["meas"], noisy["hold"], noisy["res"].params, paper())
+    b = cal.evaluate_holdout(noisy["meas"], noisy["hold"], noisy["res"].params, paper(), batch_size=n_fit)
+    assert len(b["photos"]) == len(HOLD)
+    for ra, rb in zip(a["photos"], b["photos"]):
+        assert ra["chord"] == rb["chord"]
+        np.testing.assert_allclose(rb["a_pred"], ra["a_pred"], atol=1e-8)
+    assert b["summary"]["rms_deg_vs_truth"] == pytest.approx(a["summary"]["rms_deg_vs_truth"], abs=1e-6)
+
+
 def test_player_differs_clearly_from_paper(player, noisy):
     # the premise: other a0, weights off by factors 3-5 (alpha 0.3, beta 3, distal gamma 5)
     tt = noisy["prob"].pack(player.params)

@@ -47,7 +47,7 @@ _EXPORTS = {
     "build_layout": "layout",
     "entry_name": "layout",
     "SolverStatic": "objective",
-    "initial_batch": "objective",
+    "initial_batch": "problem",
     "jacobian_at": "objective",
     "log_posterior": "objective",
     "log_prior": "objective",

@@ -26,7 +26,7 @@ from vpcalib.calibration.layout import (
 from vpcalib.calibration.objective import solve_minima
 from vpcalib.calibration.outer import FitResult
 from vpcalib.calibration.problem import CalibrationProblem, build_problem, layout_of_document, prior_of
-from vpcalib.core._jax import jnp
+from vpcalib.core._jax import host_array
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry
 from vpcalib.core.io import read_json
@@ -135,7 +135,7 @@ class CalibrationFile:
     @property
     def params(self) -> EnergyParams:
         """The calibrated parameters, θ̂ unpacked."""
-        return self.unpack(jnp.asarray(self.theta_hat))
+        return self.unpack(host_array(self.theta_hat, dtype=float))
 
 
 def calibration_from_document(doc: dict, path: str = "<calibration>") -> CalibrationFile:
@@ -181,7 +181,7 @@ def calibration_problem(calib: CalibrationFile) -> CalibrationProblem:
     if list(prob.theta_names) != list(calib.names):
         raise InputError("θ names in the file do not match its config", path=calib.path,
                          field="$.theta.names", fix="re-run `vpcalib calibrate`")
-    theta = jnp.asarray(calib.theta_hat, dtype=float)
+    theta = host_array(calib.theta_hat, dtype=float)
     return prob.replace(theta_hat=theta, y_warm=solve_minima(theta, prob))
 
 

@@ -9,10 +9,12 @@ from typing import NamedTuple
 import numpy as np
 
 from vpcalib.calibration.layout import GAUGE_ENTRY, WEIGHT_FIELDS
-from vpcalib.calibration.objective import SolverStatic, initial_batch, solve_batch, split_residuals
+from vpcalib.calibration.objective import SolverStatic, solve_batch, split_residuals
 from vpcalib.calibration.outer import FitResult
-from vpcalib.calibration.problem import layout_of_document, measurement_context, usable_photos
-from vpcalib.core._jax import jax, jnp
+from vpcalib.calibration.problem import initial_batch, layout_of_document, measurement_context, usable_photos
+from vpcalib.core import aot
+from vpcalib.core._jax import host_array, jax
+from vpcalib.core.batch import pad_array
 from vpcalib.core.chords import ChordTargets, stack_targets
 from vpcalib.core.energy import N_ANGLES
 from vpcalib.core.errors import InputError
@@ -121,10 +123,23 @@ def parameter_recovery(calibration: dict, player: dict, posterior: dict | None =
 
 
 def minima(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-           solver: LevenbergMarquardt = POLISHED) -> jax.Array:
+           solver: LevenbergMarquardt = POLISHED, batch_size: int | None = None) -> jax.Array:
     """y* (N, 26) of a batch of chords under ``params``: the core minimiser from
-    its default start, polished to an exact fixed point (as in the fit)."""
-    return solve_batch(params, targets, hand, initial_batch(params, targets, hand), SolverStatic(solver))
+    its default start, polished to an exact fixed point (as in the fit).
+
+    ``batch_size``: solve the batch padded to this many chords (its last
+    chord repeated, the copies dropped from the result), so that a batch of
+    another size reuses a program already compiled for that size (the
+    held-out chords the calibration's; each chord is solved on its own, so
+    the padding does not change the minima).
+    """
+    n = int(targets.tip_mm.shape[0])
+    padded = batch_size is not None and int(batch_size) > n
+    if padded:
+        targets = jax.tree_util.tree_map(lambda x: host_array(pad_array(np.asarray(x), int(batch_size))), targets)
+    # aot: the same program as the calibration's solve_minima (inside a trace: the plain call)
+    y = aot.call(solve_batch, params, targets, hand, initial_batch(params, targets, hand), SolverStatic(solver))
+    return host_array(np.asarray(y)[:n]) if padded else y
 
 
 class Prediction(NamedTuple):
@@ -136,9 +151,9 @@ class Prediction(NamedTuple):
 
 
 def predict(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
-            solver: LevenbergMarquardt = LevenbergMarquardt()) -> Prediction:
+            solver: LevenbergMarquardt = LevenbergMarquardt(), batch_size: int | None = None) -> Prediction:
     """The energy minima of chords under ``params`` (see :func:`minima`)."""
-    y = np.asarray(minima(params, targets, hand, solver))
+    y = np.asarray(minima(params, targets, hand, solver, batch_size))
     return Prediction(a=y[:, :N_ANGLES].reshape(-1, 5, 4), palm=y[:, N_ANGLES:], y=y)
 
 
@@ -153,11 +168,15 @@ def rms(x) -> float:
     return float(np.sqrt(np.mean(x ** 2)))
 
 
+#: One compiled program (eagerly the einsums and the rest compile one by one).
+_split_residuals = jax.jit(split_residuals)
+
+
 def photo_residuals(result: FitResult) -> list[dict]:
     """Per photo: chord, angle residual RMS/max (deg), chi² of angles and palm."""
     prob = result.problem
     y = np.asarray(prob.y_warm)
-    ra, rp, _ = split_residuals(jnp.asarray(result.theta), jnp.asarray(y), prob)
+    ra, rp, _ = _split_residuals(host_array(result.theta), host_array(y), prob)
     err = angle_errors_deg(y[:, :N_ANGLES].reshape(-1, 5, 4), np.asarray(prob.a_hat).reshape(-1, 5, 4),
                            prob.hand)
     out = []
@@ -171,11 +190,14 @@ def photo_residuals(result: FitResult) -> list[dict]:
 
 
 def evaluate_holdout(measurements: dict, indices, params: EnergyParams, reference: EnergyParams,
-                     *, path: str = "<measurements>", solver: LevenbergMarquardt | None = None) -> dict:
+                     *, path: str = "<measurements>", solver: LevenbergMarquardt | None = None,
+                     batch_size: int | None = None) -> dict:
     """Predicted angles of held-out photos under θ̂ and under the reference preset.
 
     Errors are against the measured angles, and also against the true
     minimum when a synthetic photo carries ``diagnostics.synthetic_truth``.
+    ``batch_size``: solve padded to this many chords (pass the calibration's
+    photo count: its compiled solve then serves the held-out chords too).
     """
     solver = solver or POLISHED
     warns: list = []
@@ -185,8 +207,8 @@ def evaluate_holdout(measurements: dict, indices, params: EnergyParams, referenc
     if not photos:
         return {"photos": [], "summary": {}}
     targets = stack_targets([t for _, _, t in photos])
-    a_fit = predict(params, targets, hand, solver).a
-    a_ref = predict(reference, targets, hand, solver).a
+    a_fit = predict(params, targets, hand, solver, batch_size).a
+    a_ref = predict(reference, targets, hand, solver, batch_size).a
     rows, e_fit_m, e_ref_m, e_fit_t, e_ref_t = [], [], [], [], []
     for k, (idx, p, _) in enumerate(photos):
         a_meas = np.asarray(p["a"], float)

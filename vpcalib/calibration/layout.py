@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES
 from vpcalib.core.params import ALPHA_MASK, BETA_MASK, PALM_NAMES, EnergyParams
 
@@ -121,16 +121,10 @@ class ThetaLayout:
 
     def unpack(self, theta: jax.Array) -> EnergyParams:
         """θ (P,) -> EnergyParams: fitted entries from θ, the rest from ``ref`` (traceable)."""
-        theta = jnp.asarray(theta)
-        out = {}
-        for f in ("a0", "palm_offset"):
-            base = jnp.asarray(getattr(self.ref, f))
-            free = jnp.reshape(jnp.sum(self.s[f], axis=1) > 0, base.shape)
-            out[f] = jnp.where(free, jnp.reshape(self.s[f] @ theta, base.shape), base)
-        for f in WEIGHT_FIELDS:
-            base = jnp.asarray(getattr(self.ref, f))
-            out[f] = base * jnp.exp(jnp.reshape(self.s[f] @ theta, base.shape))
-        return EnergyParams(**out)
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((self, theta))):
+            return _unpack(self, theta)
+        # eager: one compiled program instead of ~30 small eager ones (one per op and shape)
+        return _unpack_jit(self, theta)
 
     def pack(self, params: EnergyParams) -> np.ndarray:
         """EnergyParams -> θ (P,), by least squares over each group's entries
@@ -169,11 +163,27 @@ class ThetaLayout:
             for k in range(P):
                 if fields[k] == f:
                     m[np.asarray(entries[k], int), k] = 1.0
-            s[f] = jnp.asarray(m)
+            s[f] = host_array(m)
         return cls(ref, s, _LayoutInfo(names, fields))
 
 
 jax.tree_util.register_dataclass(ThetaLayout, data_fields=["ref", "s"], meta_fields=["info"])
+
+
+def _unpack(layout: ThetaLayout, theta) -> EnergyParams:
+    theta = jnp.asarray(theta)
+    out = {}
+    for f in ("a0", "palm_offset"):
+        base = jnp.asarray(getattr(layout.ref, f))
+        free = jnp.reshape(jnp.sum(layout.s[f], axis=1) > 0, base.shape)
+        out[f] = jnp.where(free, jnp.reshape(layout.s[f] @ theta, base.shape), base)
+    for f in WEIGHT_FIELDS:
+        base = jnp.asarray(getattr(layout.ref, f))
+        out[f] = base * jnp.exp(jnp.reshape(layout.s[f] @ theta, base.shape))
+    return EnergyParams(**out)
+
+
+_unpack_jit = jax.jit(_unpack)
 
 
 def build_layout(ref: EnergyParams, sharing: dict) -> ThetaLayout:
@@ -215,5 +225,5 @@ def build_layout(ref: EnergyParams, sharing: dict) -> ThetaLayout:
         for r, c in enumerate(cols):
             if c is not None:
                 m[r, c] = 1.0
-        s[f] = jnp.asarray(m)
+        s[f] = host_array(m)
     return ThetaLayout(ref, s, _LayoutInfo(tuple(names), tuple(fields)))

@@ -6,13 +6,13 @@ from dataclasses import dataclass
 
 from vpcalib.calibration.problem import CalibrationProblem, unpack_theta
 from vpcalib.core import aot
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 from vpcalib.core.chords import ChordTargets
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS
 from vpcalib.core.hand import HandGeometry
 from vpcalib.core.implicit import argmin_batch, make_at_solution
 from vpcalib.core.params import EnergyParams
-from vpcalib.core.solve import POLISHED, LevenbergMarquardt, initial_guess
+from vpcalib.core.solve import POLISHED, LevenbergMarquardt
 
 
 def _inner(theta, y0, problem: CalibrationProblem):
@@ -90,17 +90,13 @@ def solve_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
     return argmin_batch(y0, params, targets, hand, static.solver)
 
 
-@jax.jit
-def initial_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeometry):
-    return jax.vmap(initial_guess, in_axes=(None, 0, None))(params, targets, hand)
-
-
 def solve_minima(theta, problem: CalibrationProblem, y0=None) -> jax.Array:
     """y* (N, 26) of the problem's photos at θ, warm-started at ``y0``
     (default ``problem.y_warm``); one compiled call."""
     y0 = problem.y_warm if y0 is None else y0
     # aot: a warm start reads the traced solver (inside another trace: the plain call)
-    return aot.call(solve_batch, unpack_theta(jnp.asarray(theta), problem), problem.targets, problem.hand, y0,
+    theta = theta if isinstance(theta, jax.Array) else host_array(theta)  # jax.Array: tracers too
+    return aot.call(solve_batch, unpack_theta(theta, problem), problem.targets, problem.hand, y0,
                     SolverStatic(problem.info.solver))
 
 
@@ -139,6 +135,6 @@ def jacobian_at(theta, y, problem: CalibrationProblem):
 
 def residuals_and_minima(theta, problem: CalibrationProblem, y0=None):
     """(R (N*26 + P,), y* (N, 26)) at θ: solve, then whitened residuals."""
-    theta = jnp.asarray(theta, dtype=float)
+    theta = theta if isinstance(theta, jax.Array) else host_array(theta, dtype=float)
     y = solve_minima(theta, problem, y0)
     return residuals_at(theta, y, problem), y

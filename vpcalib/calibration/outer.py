@@ -11,10 +11,17 @@ import numpy as np
 from vpcalib.calibration.objective import jacobian_at, residuals_and_minima
 from vpcalib.calibration.problem import CalibrationProblem, unpack_theta
 from vpcalib.core import aot
-from vpcalib.core._jax import jnp
+from vpcalib.core._jax import host_array, jax, jnp
 from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.lm import OUTER, accept, damped, marquardt_diag, next_damping, predicted_decrease
 from vpcalib.core.params import EnergyParams
+
+# The kernel's rules (vpcalib.core.lm, OUTER) each as one compiled program:
+# run eagerly on host arrays they compiled op by op (~40 small programs).
+_damped_outer = jax.jit(lambda h, lam: damped(h, marquardt_diag(jnp.diag(h), lam, OUTER)))
+_predicted_decrease = jax.jit(predicted_decrease)
+_accept = jax.jit(accept)
+_next_damping_outer = jax.jit(lambda lam, accepted: next_damping(lam, accepted, OUTER))
 
 
 @dataclass(frozen=True)
@@ -75,7 +82,7 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
     noted = (compile_notice("calibration", f"{problem.targets.tip_mm.shape} {theta.shape} {problem.info.solver!r} "
                                            f"{problem.info.adjoint} {problem.info.config_json}") if progress is not None else lambda: None)
     r, y = residuals_and_minima(theta, problem)
-    r, j = np.asarray(r), np.asarray(aot.call(jacobian_at, jnp.asarray(theta), y, problem))
+    r, j = np.asarray(r), np.asarray(aot.call(jacobian_at, host_array(theta), y, problem))
     noted()
     loss = loss0 = float(r @ r)
     lam, n_evals, converged, message = 1e-2, 1, False, "max_iter reached"
@@ -86,12 +93,12 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
         h = j.T @ j
         # the kernel's rules (vpcalib.core.lm, OUTER) on host arrays; the box
         # is handled by clipping (the few bounded θ are rarely reached)
-        step = np.linalg.solve(np.asarray(damped(h, marquardt_diag(np.diag(h), lam, OUTER))), -g)
+        step = np.linalg.solve(np.asarray(_damped_outer(h, lam)), -g)
         theta_t = np.clip(theta + step, lo, hi)
         dt = theta_t - theta
         # Decrease the Gauss-Newton model predicts for this step: when it is at
         # the level of the inner solver's noise, no step can do better.
-        pred = float(predicted_decrease(g, h, dt))
+        pred = float(_predicted_decrease(g, h, dt))
         if pred <= tol * loss + 1e-24:
             converged, message = True, "predicted decrease below tol"
             break
@@ -99,16 +106,16 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
         r_t = np.asarray(r_t)
         n_evals += 1
         loss_t = float(r_t @ r_t)
-        accepted = bool(accept(loss_t, loss))
+        accepted = bool(_accept(loss_t, loss))
         if accepted:
             rel = (loss - loss_t) / max(loss, 1e-300)
             small_step = np.max(np.abs(theta_t - theta)) <= tol * (1.0 + np.max(np.abs(theta)))
             theta, r, y, loss = theta_t, r_t, y_t, loss_t
-            j = np.asarray(aot.call(jacobian_at, jnp.asarray(theta), y, problem))
+            j = np.asarray(aot.call(jacobian_at, host_array(theta), y, problem))
             n_rejected = 0
         else:
             n_rejected += 1
-        lam = float(next_damping(lam, accepted, OUTER))
+        lam = float(_next_damping_outer(lam, accepted))
         history.append((it, loss, lam))
         if progress is not None:
             progress(it, loss, lam, accepted)
@@ -123,8 +130,8 @@ def fit(problem: CalibrationProblem, *, theta0=None, max_iter: int | None = None
             break
     g = 2.0 * (j.T @ r)
     cov, se, det = laplace(j, problem)
-    prob = problem.replace(theta_hat=jnp.asarray(theta), y_warm=y)
-    return FitResult(problem=prob, theta=theta, params=unpack_theta(jnp.asarray(theta), problem),
+    prob = problem.replace(theta_hat=host_array(theta), y_warm=y)
+    return FitResult(problem=prob, theta=theta, params=unpack_theta(host_array(theta), problem),
                      std_errors=se, cov=cov, loss=loss, loss_initial=loss0, iterations=it,
                      n_evals=n_evals, converged=converged, message=message,
                      grad_norm=float(np.max(np.abs(g))), history=history, determinability=det,

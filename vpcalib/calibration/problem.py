@@ -49,7 +49,7 @@ from vpcalib.calibration.layout import (
     ThetaLayout,
     build_layout,
 )
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax
 from vpcalib.core.chords import ChordTargets, analyse, load_library, stack_targets
 from vpcalib.core.energy import N_UNKNOWNS
 from vpcalib.core.errors import InputError
@@ -163,6 +163,13 @@ jax.tree_util.register_dataclass(
     meta_fields=["info"])
 
 
+@jax.jit
+def initial_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeometry):
+    """The core's default start y0 (N, 26) of each chord of a batch (one compiled program;
+    an eager vmap would run, and compile, op by op)."""
+    return jax.vmap(initial_guess, in_axes=(None, 0, None))(params, targets, hand)
+
+
 def unpack_theta(theta, problem: CalibrationProblem) -> EnergyParams:
     """θ (P,) -> EnergyParams: fitted entries from θ, the rest from the reference."""
     return problem.layout.unpack(theta)
@@ -266,7 +273,8 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
             w_palm.append(np.zeros((6, 6)))
     layout = build_layout(ref, cfg["sharing"])
     mean, sd, lo, hi = prior_of(layout, cfg)
-    tj = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
+    # host_array: jnp.asarray of NumPy compiles a small program per shape
+    tj = lambda x: host_array(x, dtype=float)  # noqa: E731
     info = ProblemInfo(chord_ids=tuple(ids),
                        images=tuple(str(p.get("image", "")) for _, p, _ in photos),
                        config_json=json.dumps(cfg, sort_keys=True), solver=solver,
@@ -275,8 +283,8 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
         targets=targets, hand=hand, a_hat=tj(a_hat), palm_hat=tj(np.stack(palm_hat)), w_a=tj(w_a),
         w_palm=tj(np.stack(w_palm)), layout=layout,
         prior_mean=tj(mean), prior_sd=tj(sd), prior_scale=tj(cfg["prior"]["scale"]), lower=tj(lo),
-        upper=tj(hi), y_warm=jnp.zeros((len(ids), N_UNKNOWNS)), theta_hat=tj(mean), info=info)
-    y0 = jax.vmap(initial_guess, in_axes=(None, 0, None))(ref, targets, hand)
+        upper=tj(hi), y_warm=host_array(np.zeros((len(ids), N_UNKNOWNS))), theta_hat=tj(mean), info=info)
+    y0 = initial_batch(ref, targets, hand)
     return prob.replace(y_warm=y0)
 
 

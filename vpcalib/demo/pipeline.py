@@ -280,7 +280,8 @@ def stage_calibrate(out: Path, s: DemoSettings, say) -> dict:
     if not result.converged:
         warnings.append(f"outer fit did not converge: {result.message}")
     holdout = cal.evaluate_holdout(meas, hold_idx, result.params, load_params(cfg["reference"]),
-                                   path=str(mpath), solver=problem.info.solver) if hold_idx else None
+                                   path=str(mpath), solver=problem.info.solver,
+                                   batch_size=problem.n_photos) if hold_idx else None
     doc = cal.result_document(result, meas, measurements_path=str(mpath), holdout=holdout,
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(out / "calibration.json", doc, "calibration")

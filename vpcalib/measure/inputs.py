@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import N_LANDMARKS
 from vpcalib.photos.camera_model import CameraModel
@@ -113,11 +113,12 @@ class PhotoInput:
             t[:v_own] = np.reshape(np.asarray(self.t_nc_mm, float), (v_own, 3))
         else:
             t[:v_own] = 0.0
-        return PhotoObs(observed_px=jnp.asarray(xy), visible=jnp.asarray(w), r_nc=jnp.asarray(r),
-                        t_nc_mm=jnp.asarray(t),
-                        press=jnp.asarray(np.zeros(5) if self.press is None else self.press, dtype=float),
-                        board_z_mm=jnp.asarray(float(self.board_z_mm)), noise_px=jnp.asarray(float(noise_px)),
-                        robust_px=jnp.asarray(float(robust_px)))
+        # host_array: jnp.asarray of NumPy compiles a small program per shape (docs/speed.md)
+        return PhotoObs(observed_px=host_array(xy), visible=host_array(w), r_nc=host_array(r),
+                        t_nc_mm=host_array(t),
+                        press=host_array(np.zeros(5) if self.press is None else self.press, dtype=float),
+                        board_z_mm=host_array(float(self.board_z_mm)), noise_px=host_array(float(noise_px)),
+                        robust_px=host_array(float(robust_px)))
 
 
 def check_input(p: PhotoInput) -> str:
@@ -133,7 +134,14 @@ def check_input(p: PhotoInput) -> str:
 
 def stack_obs(items):
     """Stack pytrees (PhotoObs, PhotoFit) along a new leading axis."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
+    def stack(*xs):
+        # host data is stacked on the host and sent once: jnp.stack compiles a
+        # program per leaf shape and batch size (24 in the full demo)
+        if any(isinstance(x, jax.core.Tracer) for x in xs):
+            return jnp.stack(xs)
+        return host_array(np.stack([np.asarray(x) for x in xs]))
+
+    return jax.tree_util.tree_map(stack, *items)
 
 
 
@@ -178,7 +186,7 @@ def mirror_camera(camera: CameraModel) -> CameraModel:
     d = np.asarray(camera.dist, float).copy()
     k[0, 1] = -k[0, 1]
     d[3] = -d[3]
-    return CameraModel(k_matrix=jnp.asarray(k), dist=jnp.asarray(d))
+    return CameraModel(k_matrix=host_array(k), dist=host_array(d))
 
 
 def mirrored_input(p: PhotoInput, camera: CameraModel) -> PhotoInput:
