@@ -138,7 +138,10 @@ def minima(params: EnergyParams, targets: ChordTargets, hand: HandGeometry,
     if padded:
         targets = jax.tree_util.tree_map(lambda x: host_array(pad_array(np.asarray(x), int(batch_size))), targets)
     # aot: the same program as the calibration's solve_minima (inside a trace: the plain call)
-    y = aot.call(solve_batch, params, targets, hand, initial_batch(params, targets, hand), SolverStatic(solver))
+    # y0 as a host array: a jit output is a committed array, and the argument
+    # shardings are part of the compiled program (the fit's y0 is not committed)
+    y0 = host_array(np.asarray(initial_batch(params, targets, hand)))
+    y = aot.call(solve_batch, params, targets, hand, y0, SolverStatic(solver))
     return host_array(np.asarray(y)[:n]) if padded else y
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from vpcalib.calibration.problem import CalibrationProblem, unpack_theta
 from vpcalib.core import aot
 from vpcalib.core._jax import host_array, jax, jnp
@@ -94,6 +96,10 @@ def solve_minima(theta, problem: CalibrationProblem, y0=None) -> jax.Array:
     """y* (N, 26) of the problem's photos at θ, warm-started at ``y0``
     (default ``problem.y_warm``); one compiled call."""
     y0 = problem.y_warm if y0 is None else y0
+    if not isinstance(y0, jax.core.Tracer):
+        # uncommitted, as the first call's: a solve's output is a committed array,
+        # and argument shardings are part of the compiled program (two programs)
+        y0 = host_array(np.asarray(y0))
     # aot: a warm start reads the traced solver (inside another trace: the plain call)
     theta = theta if isinstance(theta, jax.Array) else host_array(theta)  # jax.Array: tracers too
     return aot.call(solve_batch, unpack_theta(theta, problem), problem.targets, problem.hand, y0,
