@@ -78,7 +78,8 @@ def run(args) -> int:
     holdout = None
     if hold_idx:
         holdout = cal.evaluate_holdout(meas, hold_idx, result.params, load_params(cfg["reference"]),
-                                       path=str(args.measurements), solver=problem.info.solver)
+                                       path=str(args.measurements), solver=problem.info.solver,
+                                       batch_size=problem.n_photos)
         s = holdout["summary"]
         say(f"held-out photos: {s['n']}, angle RMS vs measured {s['rms_deg_vs_measured']:.2f} deg "
             f"(reference preset {s['rms_deg_vs_measured_reference']:.2f} deg)")

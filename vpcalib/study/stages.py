@@ -230,7 +230,8 @@ def do_calibrate(meas_path: Path, d: Path, s: dict) -> str:
     holdout = None
     if hold_idx:
         holdout = cal.evaluate_holdout(meas, hold_idx, result.params, load_params(cfg["reference"]),
-                                       path=str(meas_path), solver=problem.info.solver)
+                                       path=str(meas_path), solver=problem.info.solver,
+                                       batch_size=problem.n_photos)
     doc = cal.result_document(result, meas, measurements_path=str(meas_path), holdout=holdout,
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(d / "calibration.json", doc, "calibration")
