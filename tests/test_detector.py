@@ -387,9 +387,9 @@ def test_landmark_model_alone_on_a_real_hand(shared_dir):
 
 def test_fuse_passes_median_and_spread():
     a = np.zeros((21, 2))
-    xy, spread = fuse_passes([a, a + [3.0, 4.0], a + 100.0], [0.9, 0.8, 0.7])
+    xy, spread = fuse_passes([a, a + [3.0, 4.0], a + 100.0])
     assert np.allclose(xy, [3.0, 4.0]) and np.allclose(spread, 5.0)      # the outlier pass is outvoted
-    xy, spread = fuse_passes([a], [1.0])
+    xy, spread = fuse_passes([a])
     assert np.allclose(xy, a) and np.allclose(spread, 0.0)
 
 

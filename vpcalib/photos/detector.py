@@ -592,15 +592,13 @@ def tta_variants(size, xy_px, n_passes: int) -> list[Variant]:
     return [landmark_roi_variant(xy_px, sc, mirrored=m, turn_deg=turn) for sc, m, turn in TTA_PASSES[:n_passes]]
 
 
-def fuse_passes(xy_passes, score_passes) -> tuple[np.ndarray, np.ndarray]:
+def fuse_passes(xy_passes) -> tuple[np.ndarray, np.ndarray]:
     """Per landmark, the median of the passes' points and their spread.
 
     Parameters
     ----------
     xy_passes : array_like, shape (P, 21, 2)
         OpenCV (x, y) px of the same hand in P passes (mapped back to the original image).
-    score_passes : array_like, shape (P,)
-        Each pass's hand score (unused by the median; kept for the confidence).
 
     Returns
     -------
@@ -660,7 +658,7 @@ def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int
             found.append(min(cand, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0))))
     if not found:
         return det
-    xy, spread = fuse_passes([f.landmarks.xy_px for f in found], [f.score for f in found])
+    xy, spread = fuse_passes([f.landmarks.xy_px for f in found])
     score = float(np.mean([f.score for f in found]))
     weight = 1.0 / (1.0 + (spread / (TTA_SPREAD_FRAC * max(det.diagonal_px, 1.0))) ** 2)
     out = make_detection(xy, det.handedness, score, det.landmarks.source, f"{det.variant} + tta {len(found)}/{n_run}")
