@@ -38,7 +38,12 @@ def builtin_library():
 def shared_dir():
     from pathlib import Path
 
-    return Path(__file__).resolve().parent.parent.parent / "shared"
+    d = Path(__file__).resolve().parent.parent.parent / "shared"
+    # the real photos are the judge: a checkout without them fails the tests
+    # that need them rather than skipping them (a skip would hide a failure)
+    if not (d / "data" / "real").is_dir():
+        pytest.fail(f"{d / 'data' / 'real'} not found: the real-photo tests need ../shared next to the checkout")
+    return d
 
 
 @pytest.fixture(scope="session")
@@ -48,8 +53,6 @@ def guitar_photos(shared_dir):
     from vpcalib.photos.neck_csv import read_csv_folder
 
     d = shared_dir / "data" / "real" / "guitar-photos"
-    if not d.is_dir():
-        pytest.skip("../shared/data/real/guitar-photos not present")
     return d, read_csv_folder(d)
 
 

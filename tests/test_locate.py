@@ -23,8 +23,6 @@ from vpcalib.photos.neck_pose import Registration
 @pytest.fixture(scope="module")
 def real(shared_dir):
     d = shared_dir / "data" / "real" / "guitar-photos"
-    if not d.is_dir():
-        pytest.skip("../shared/data/real/guitar-photos not present")
     return d, shared_dir / "data" / "chords-db" / "guitar.json"
 
 

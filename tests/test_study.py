@@ -681,8 +681,6 @@ def test_real_photos_without_camera_as_a_study_player(shared_dir, tmp_path):
     # 3 real guitar photos (web photos: no camera, no EXIF focal length), measured as a study player
     # without 'camera': intrinsics fitted per photo, as `vpcalib measure` without --camera
     src = shared_dir / "data" / "real" / "guitar-photos"
-    if not src.is_dir():
-        pytest.skip("../shared/data/real/guitar-photos not present")
     photos = tmp_path / "in" / "real"
     photos.mkdir(parents=True)
     labels = json.loads((src / "labels.json").read_text())
