@@ -12,7 +12,7 @@ from vpcalib.measure.folder import _neck_for
 from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
-from vpcalib.photos.neck_numbering import NUT_CONTRAST, number_wires
+from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
 
@@ -56,13 +56,14 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 20 of 60 registered (33 %; even-numbered
-    9/30, odd 11/30; the 60 % goal is NOT met; round 6: image168 gained by the board's edges
+    marks within a quarter fret spacing. Measured: 21 of 60 registered (35 %; even-numbered
+    9/30, odd 12/30; the 60 % goal is NOT met; round 7: image129 gained by the magnified body
+    end read where the headstock shows beyond the nut; round 6: image168 gained by the board's edges
     from the wires' extent; round 5: image90 and image15 gained by the
     profile wires, image99 lost to the nut-contrast check; 14 before the ridge wires at the best
-    tilt, the nut's wide-bar profile and wire 1 allowed hidden), 104 of 104 marks within a
+    tilt, the nut's wide-bar profile and wire 1 allowed hidden), 115 of 115 marks within a
     quarter spacing, no photo wrong by more than a fret, and the strings at the nut right
-    (each marked string within half a spacing, median) on all 20.
+    (each marked string within half a spacing, median) on all 21.
     The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
@@ -88,7 +89,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 20
+    assert len(ok) >= 21
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either
@@ -179,7 +180,9 @@ def test_numbering_synthetic_wires():
     """neck_numbering on exact wire positions: the right end numbered (wire 1 may be
     missing), the reversed reading refused as backwards, and a perspective that would
     need the body end magnified (> MAX_SCALE_RATIO) or much shrunk (< MIN_SCALE_RATIO)
-    refused."""
+    refused; a magnified body end (a neck coming towards the camera) is read where the
+    headstock shows beyond the nut (HEADSTOCK_SP), refused where the nut is at the photo's
+    edge."""
     neck, e, shape = NeckGeometry(), np.array([1.0, 0.0]), (600, 2400)
     for ns in (list(range(8)), [0, 2, 3, 4, 5, 6]):
         u, sup, lines, bw = _synthetic_wires(ns, c=4e-4)
@@ -187,8 +190,14 @@ def test_numbering_synthetic_wires():
         assert sorted(wires) == ns and 0.65 <= checks["scale_ratio"] <= 1.075
         with pytest.raises(InputError, match="backwards"):
             number_wires(u, sup, lines, bw, neck, True, e, shape)
+    u, sup, lines, bw = _synthetic_wires(range(10), c=-2e-4)       # the nut 1.4 fret-1 spacings in
+    wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape)
+    assert sorted(wires) == list(range(10)) and checks["scale_ratio"] > 1.075
+    assert checks["headstock_sp"] >= HEADSTOCK_SP
     with pytest.raises(InputError, match="backwards"):
-        number_wires(*_synthetic_wires(range(6), c=-4e-4), neck, False, e, shape)
+        number_wires(u, sup, lines, bw, neck, True, e, shape)
+    with pytest.raises(InputError, match="backwards"):                 # the nut 0.46 spacings in
+        number_wires(u - 100.0, sup, lines - [100.0, 0.0], bw, neck, False, e, shape)
     with pytest.raises(InputError, match="a fret off"):
         number_wires(*_synthetic_wires(range(6), c=2e-3), neck, False, e, shape)
 

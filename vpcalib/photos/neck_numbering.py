@@ -12,7 +12,7 @@ beyond it with no wire there (the headstock), at most one wire is skipped anywhe
 1.2 at fret 1, 2.9 at fret 12) agrees with the numbering (:data:`ASPECT_TOL`, and grows
 along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
 end (:data:`MAX_SCALE_RATIO`: a backwards read needs that to undo the shrinking
-spacing) nor shrink it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs
+spacing; more where the headstock shows beyond the nut, :data:`HEADSTOCK_SP`) nor shrink it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs
 that), and the nut candidate must stand out from the wires (:data:`NUT_CONTRAST`: with
 the nut and wire 1 hidden, a clean wire 2 passes every geometric check). Otherwise
 :class:`InputError` with the reason: a shifted numbering would put
@@ -50,6 +50,11 @@ ASPECT_MIN_SLOPE = 0.5
 #: Largest scale ratio (px/mm at the last numbered wire over px/mm at the nut) accepted
 #: (chosen on the even-numbered real photos; the odd ones validate it).
 MAX_SCALE_RATIO = 1.075
+#: ... unless the photo shows this many fret-1 spacings beyond the nut with no wire there (the
+#: headstock: a backwards read's "nut" is a fret wire with the board going on beyond it); a
+#: neck coming towards the camera (the body end magnified) is then read up to
+#: 2^(n/12) over n frets (:func:`_number_from`).
+HEADSTOCK_SP = 1.0
 #: Smallest scale ratio accepted: a numbering a fret too high (wire 1 hidden, a finger's edge
 #: taken for it) needs the perspective to shrink the body end to explain the spacing. On
 #: the even-numbered photos right reads had 0.75-1.04, the one such wrong read 0.58; the
@@ -163,7 +168,12 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
                          "numbering ambiguous")
     if np.any((sgn * (u[k0] - u) > 0.3 * sp1) & (sgn * (u[k0] - u) < 1.3 * sp1)):
         raise InputError("a wire beyond the nut candidate: fret numbering ambiguous")
-    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0)
+    # the headstock in view: the photo beyond the nut, in fret-1 spacings, along the band's centre
+    c0, d = np.mean(lines[k0], axis=0), -sgn * np.asarray(e, float)
+    ts = [(lim - c0[ax]) / d[ax] for ax in (0, 1) for lim in (0.0, shape[1 - ax]) if abs(d[ax]) > 1e-9]
+    headstock = min(t for t in ts if t > 0) / sp1 if any(t > 0 for t in ts) else 0.0
+    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0, headstock >= HEADSTOCK_SP)
+    checks["headstock_sp"] = round(float(headstock), 2)
     ns = sorted(wires)
     nut_contrast = None
     if strength is not None:
@@ -180,7 +190,8 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     return wires, U, checks
 
 
-def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int) -> tuple:
+def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
+                 headstock: bool = False) -> tuple:
     """The checks of :func:`number_wires` that do not need the nut, the wires numbered
     ``rel - r0``: the run of wires, the wires present, the gaps, the scale ratio and the
     board's aspect; (wires, U, checks) or raise InputError."""
@@ -213,7 +224,11 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int) 
     if scale_ratio < MIN_SCALE_RATIO:
         raise InputError(f"this numbering needs the body end shrunk to {scale_ratio:.2f}x: the wires may be "
                          "numbered a fret off")
-    if not scale_ratio <= MAX_SCALE_RATIO:
+    # with the headstock seen beyond the nut, a neck coming towards the camera: up to the
+    # midpoint (in log) between no perspective and what a backwards read of a neck seen
+    # square on needs over the same frets, 2^(2 n / 12) (the spacing grows 2^(1/12) a fret)
+    max_ratio = max(MAX_SCALE_RATIO, 2.0 ** ((max(ns) - ns[0]) / 12.0)) if headstock else MAX_SCALE_RATIO
+    if not scale_ratio <= max_ratio:
         raise InputError(f"this numbering needs the body end magnified {scale_ratio:.2f}x: the neck may be "
                          "read backwards")
     # the board's width over the fret spacing grows along the neck (about 1.2 at fret 1, 2.9 at
