@@ -56,14 +56,14 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 21 of 60 registered (35 %; even-numbered
-    9/30, odd 12/30; the 60 % goal is NOT met; round 7: image129 gained by the magnified body
-    end read where the headstock shows beyond the nut; round 6: image168 gained by the board's edges
+    marks within a quarter fret spacing. Measured: 22 of 60 registered (37 %; even-numbered
+    10/30, odd 12/30; the 60 % goal is NOT met; round 7: image129 and image180 gained by the
+    magnified body end read where the headstock shows beyond the nut; round 6: image168 gained by the board's edges
     from the wires' extent; round 5: image90 and image15 gained by the
     profile wires, image99 lost to the nut-contrast check; 14 before the ridge wires at the best
-    tilt, the nut's wide-bar profile and wire 1 allowed hidden), 115 of 115 marks within a
+    tilt, the nut's wide-bar profile and wire 1 allowed hidden), 121 of 121 marks within a
     quarter spacing, no photo wrong by more than a fret, and the strings at the nut right
-    (each marked string within half a spacing, median) on all 21.
+    (each marked string within half a spacing, median) on all 22.
     The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
@@ -89,7 +89,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 21
+    assert len(ok) >= 22
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either
@@ -190,9 +190,9 @@ def test_numbering_synthetic_wires():
         assert sorted(wires) == ns and 0.65 <= checks["scale_ratio"] <= 1.075
         with pytest.raises(InputError, match="backwards"):
             number_wires(u, sup, lines, bw, neck, True, e, shape)
-    u, sup, lines, bw = _synthetic_wires(range(10), c=-2e-4)       # the nut 1.4 fret-1 spacings in
+    u, sup, lines, bw = _synthetic_wires(range(10), c=-4e-4)       # the nut 1.4 fret-1 spacings in
     wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape)
-    assert sorted(wires) == list(range(10)) and checks["scale_ratio"] > 1.075
+    assert sorted(wires) == list(range(10)) and checks["scale_ratio"] > 1.2
     assert checks["headstock_sp"] >= HEADSTOCK_SP
     with pytest.raises(InputError, match="backwards"):
         number_wires(u, sup, lines, bw, neck, True, e, shape)

@@ -53,7 +53,8 @@ MAX_SCALE_RATIO = 1.075
 #: ... unless the photo shows this many fret-1 spacings beyond the nut with no wire there (the
 #: headstock: a backwards read's "nut" is a fret wire with the board going on beyond it); a
 #: neck coming towards the camera (the body end magnified) is then read up to
-#: 2^(n/12) over n frets (:func:`_number_from`).
+#: 2^(n/12) over n frets, and the aspect's slope (:data:`ASPECT_MIN_SLOPE`) not checked
+#: (:func:`_number_from`).
 HEADSTOCK_SP = 1.0
 #: Smallest scale ratio accepted: a numbering a fret too high (wire 1 hidden, a finger's edge
 #: taken for it) needs the perspective to shrink the body end to explain the spacing. On
@@ -244,7 +245,9 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
         ratio.append((bw / sp_px) / model)
         models.append(model)
     lm = np.log(models)
-    if len(lm) >= 3 and np.ptp(lm) > ASPECT_MIN_RANGE:
+    # (with one band width for the whole board the slope measures the spacings' perspective,
+    # as the scale ratio does: not checked again where the headstock let a magnified body end in)
+    if len(lm) >= 3 and np.ptp(lm) > ASPECT_MIN_RANGE and scale_ratio <= MAX_SCALE_RATIO:
         slope = float(np.polyfit(lm, np.log(np.array(ratio) * np.array(models)), 1)[0])
         if slope < ASPECT_MIN_SLOPE:
             raise InputError(f"the board's width over the fret spacing changes along the neck against this "
