@@ -86,6 +86,24 @@ def test_box_newton_refuses_a_failed_factorisation_instead_of_stopping():
     np.testing.assert_allclose(np.asarray(res.y), [2 ** -0.5], atol=1e-8)
 
 
+def test_box_newton_stops_on_a_quadratic_after_one_evaluated_step():
+    """A convex quadratic: one Newton step reaches the minimum, and the next
+    step (zero) is tested before it is evaluated, so the run counts one step,
+    not two; the unknown held on its bound (the gradient pushes it out) stays there."""
+    a_mat = jnp.asarray([[4.0, 1.0, 0.0], [1.0, 3.0, 0.5], [0.0, 0.5, 2.0]])
+    b = jnp.asarray([1.0, -2.0, 3.0])
+    cost = lambda y: y @ a_mat @ y - 2.0 * b @ y  # noqa: E731
+    lo, hi = jnp.full(3, -INF), jnp.asarray([INF, INF, 0.5])
+    f = jax.jit(lambda y: lm.box_newton(jax.value_and_grad(cost), jax.hessian(cost), y, lo, hi, max_steps=50,
+                                        xtol=1e-12, rtol=1e-15, gtol=1e-14))
+    res = f(jnp.asarray([0.0, 0.0, 0.5]))
+    # the minimum with y2 on its bound 0.5: the first two rows of a y = b
+    y01 = np.linalg.solve(np.asarray(a_mat)[:2, :2], np.asarray(b)[:2] - np.asarray(a_mat)[:2, 2] * 0.5)
+    assert float(res.y[2]) == 0.5
+    np.testing.assert_allclose(np.asarray(res.y[:2]), y01, atol=1e-12)
+    assert bool(res.converged) and int(res.n_steps) == 1
+
+
 def test_box_newton_batch_equals_each_problem_alone():
     """The compacted batch loop (the running problems gathered into smaller
     batches) gives each problem the steps it takes alone: scaled Rosenbrock

@@ -320,7 +320,8 @@ class NewtonState(NamedTuple):
     k: jax.Array          # () steps taken
     done: jax.Array       # () bool: stopped (converged, no descent left, or max_steps)
     conv: jax.Array       # () bool: converged
-    pg: jax.Array         # () largest projected gradient entry at the last linearisation
+    pg: jax.Array         # () largest projected gradient entry at y (inf before the first evaluation)
+    d: jax.Array          # (n,) the next step, from (g, h, lam) at y (zero before the first evaluation)
 
 
 def newton_start(y0) -> NewtonState:
@@ -330,7 +331,7 @@ def newton_start(y0) -> NewtonState:
     n = y0.shape[-1]
     return NewtonState(y0, jnp.asarray(jnp.inf, y0.dtype), jnp.zeros_like(y0), jnp.eye(n, dtype=y0.dtype),
                        jnp.asarray(0.0, y0.dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(False),
-                       jnp.asarray(jnp.inf, y0.dtype))
+                       jnp.asarray(jnp.inf, y0.dtype), jnp.zeros_like(y0))
 
 
 def newton_step(value_grad_hessian: Callable, s: NewtonState, lo, hi, *, max_steps: int, xtol: float,
@@ -338,19 +339,19 @@ def newton_step(value_grad_hessian: Callable, s: NewtonState, lo, hi, *, max_ste
     """One step of :func:`box_newton` on one problem; a stopped state is returned unchanged.
 
     ``value_grad_hessian(y) -> (c, grad, hess)`` is evaluated once, at the
-    trial point, and its gradient and Hessian are kept when the step is accepted.
+    trial point ``y + d``, and its gradient and Hessian are kept when the
+    step is accepted; then the next step is solved for, and tested before it
+    is evaluated: an undamped step within ``xtol`` or whose model decrease is
+    below ``rtol * c`` ends the run at y (so a converging problem does not
+    pay one more evaluation to find that out; under
+    :func:`box_newton_batch` it leaves the batch one iteration earlier).
     """
     rule = NEWTON_LM if rule is None else rule
     started = jnp.isfinite(s.c)
-    diag = marquardt_diag(jnp.diag(s.h), s.lam, rule) + ridge(s.h)
-    # Cholesky: where the damped Hessian is not positive definite the step
-    # is NaN and refused, so the damping grows until the model is convex
-    # (a Newton step along negative curvature heads for a saddle)
-    step, _ = projected_step(dense_solver(s.h, s.g, diag), s.y, s.g, lo, hi, passes)
     # test the step before clipping: XLA's clip and max may turn NaN into a
     # bound (a failed factorisation would look like a converged zero step)
-    fin = jnp.all(jnp.isfinite(step))
-    y_t = jnp.clip(s.y + jnp.where(started & fin, step, 0.0), lo, hi)
+    fin = jnp.all(jnp.isfinite(s.d))
+    y_t = jnp.clip(s.y + jnp.where(started & fin, s.d, 0.0), lo, hi)
     c_t, g_t, h_t = value_grad_hessian(y_t)
     ok = accept(c_t, s.c, slack=1e-12) & (fin | ~started) & jnp.isfinite(c_t)
     tol = rtol * jnp.maximum(jnp.abs(s.c), 1e-300)
@@ -360,13 +361,23 @@ def newton_step(value_grad_hessian: Callable, s: NewtonState, lo, hi, *, max_ste
     # says nothing
     pred = predicted_decrease(0.5 * s.g, 0.5 * s.h, y_t - s.y)
     stalled = started & fin & (~ok) & (pred >= 0.0) & (pred <= tol) & (s.lam >= 1.0)
-    pg = jnp.where(started, jnp.max(jnp.abs(projected_gradient(s.y, s.g, lo, hi))), jnp.inf)
     lam_new = jnp.where(started, next_damping(s.lam, ok, rule), s.lam)
-    conv = small | stalled | (pg < gtol)
+    y, c = jnp.where(ok, y_t, s.y), jnp.where(ok, c_t, s.c)
+    g, h = jnp.where(ok, g_t, s.g), jnp.where(ok, h_t, s.h)
+    # the next step. Cholesky: where the damped Hessian is not positive
+    # definite the step is NaN and refused, so the damping grows until the
+    # model is convex (a Newton step along negative curvature heads for a saddle)
+    diag = marquardt_diag(jnp.diag(h), lam_new, rule) + ridge(h)
+    d, _ = projected_step(dense_solver(h, g, diag), y, g, lo, hi, passes)
+    d_box = jnp.clip(y + d, lo, hi) - y
+    pred_d = predicted_decrease(0.5 * g, 0.5 * h, d_box)
+    ahead = (jnp.all(jnp.isfinite(d)) & (lam_new == 0.0)
+             & ((jnp.max(jnp.abs(d_box)) <= xtol)
+                | ((pred_d >= 0.0) & (pred_d <= rtol * jnp.maximum(jnp.abs(c), 1e-300)))))
+    pg = jnp.max(jnp.abs(projected_gradient(y, g, lo, hi)))
+    conv = small | stalled | ahead | (pg < gtol)
     k = s.k + started
-    new = NewtonState(jnp.where(ok, y_t, s.y), jnp.where(ok, c_t, s.c), jnp.where(ok, g_t, s.g),
-                      jnp.where(ok, h_t, s.h), lam_new, k,
-                      conv | (lam_new > rule.lam_max) | (k >= max_steps), conv, pg)
+    new = NewtonState(y, c, g, h, lam_new, k, conv | (lam_new > rule.lam_max) | (k >= max_steps), conv, pg, d)
     return jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, a, b), s, new)
 
 
@@ -383,9 +394,10 @@ def box_newton(value_and_grad: Callable, hessian: Callable | None, y0, lo, hi, *
     damped Hessian is not positive definite or the step does not lower the
     cost beyond rounding); or ``value_grad_hessian(y) -> (c, grad, hess)``
     all three from one pass (then the other two may be None).
-    Converged when an undamped step's largest entry is below ``xtol``, or an
-    undamped accepted step lowers the cost by less than ``rtol * cost``, or
-    a refused step's predicted decrease is below that, or the projected
+    Converged when the next undamped step's largest entry is below ``xtol``
+    or its model decrease below ``rtol * cost`` (tested before the step is
+    evaluated), or an undamped accepted step lowers the cost by less than
+    ``rtol * cost``, or a refused step's predicted decrease is below that, or the projected
     gradient's largest entry is below ``gtol``; not converged when the
     damping passes ``rule.lam_max`` (no descent found) or after ``max_steps``.
     """
