@@ -4,7 +4,8 @@ One worker process per solver (its own PYTHONPATH tree, the persistent
 compilation cache off), each compiled once (cold compile time printed), then
 timed in turns, ROUNDS times (best of 3 each; the order reversed every other
 round), so that the load of a shared machine falls on all alike; prints each
-round's process CPU ms a chord and the median ratio to the first solver, and
+round's process CPU ms a chord, the median ratio to the first solver and the
+ratio of the bests (and the same of the wall time), and
 each solver's convergence, steps and energies against the first's. N random
 chords (seed 0), or the built-in library with N = 0. A tree for a commit:
 `mkdir /tmp/ref && git archive COMMIT vpcalib | tar -x -C /tmp/ref`.
@@ -79,7 +80,9 @@ for k in range(rounds):
         cpu[i].append(1e3 * d["cpu"] / m); wall[i].append(1e3 * d["wall"] / m)
 for i, sp in enumerate(specs):
     ratio = np.asarray(cpu[i]) / np.asarray(cpu[0])
-    print(f"  {sp[-60:]:60s} CPU ms/chord {' '.join(f'{c:.3f}' for c in cpu[i])}  med ratio {np.median(ratio):.3f}  (wall med {np.median(wall[i]):.3f})")
+    print(f"  {sp[-60:]:60s} CPU ms/chord {' '.join(f'{c:.3f}' for c in cpu[i])}  ratio median "
+          f"{np.median(ratio):.3f}, of the bests {min(cpu[i]) / min(cpu[0]):.3f}; wall ms/chord median "
+          f"{np.median(wall[i]):.3f}, ratio of the bests {min(wall[i]) / min(wall[0]):.3f}")
 print(f"load {os.getloadavg()[0]:.1f}")
 for p in procs:
     p.stdin.close(); p.wait()

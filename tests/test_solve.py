@@ -56,15 +56,17 @@ def test_same_minimum_as_scipy_on_random_chords(random_solved, paper_params, han
 @pytest.mark.slow  # its own compilation: ~80 s on the loaded 2-core machine
 def test_exact_hessian_newton_reaches_the_tight_minimum(random_solved, paper_params, hand):
     """hessian="exact" (6 Gauss-Newton steps, then Newton-LM with the exact
-    Hessian): every chord converged, at the energy of the tight 400-step
-    Gauss-Newton solve or lower, in far fewer steps."""
+    Hessian; and EXACT_NEWTON's 8 start steps without the re-solve): every
+    chord converged, at the energy of the tight 400-step Gauss-Newton solve
+    or lower, in far fewer steps."""
     ts, tight = random_solved
-    sol = minimize_batch(paper_params, stack_targets(ts), hand,
-                         LevenbergMarquardt(hessian="exact", max_steps=40))
-    assert bool(np.all(np.asarray(sol.converged)))
-    e, e_tight = np.asarray(sol.energy), np.asarray(tight.energy)
-    assert np.all(e <= e_tight * (1 + 1e-9))
-    assert np.max(np.asarray(sol.n_steps)) < 40
+    for solver in (LevenbergMarquardt(hessian="exact", max_steps=40),
+                   LevenbergMarquardt(hessian="exact", max_steps=40, gn_steps=8, gn_passes=0)):
+        sol = minimize_batch(paper_params, stack_targets(ts), hand, solver)
+        assert bool(np.all(np.asarray(sol.converged))), solver
+        e, e_tight = np.asarray(sol.energy), np.asarray(tight.energy)
+        assert np.all(e <= e_tight * (1 + 1e-9)), solver
+        assert np.max(np.asarray(sol.n_steps)) < 40, solver
 
 
 def test_projected_gradient_vanishes_at_solution(random_solved, paper_params, hand):

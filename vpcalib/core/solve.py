@@ -73,6 +73,8 @@ class LevenbergMarquardt:
         ``xtol``. Quadratic convergence where Gauss-Newton's tail is linear.
     gn_steps : int
         See ``hessian``.
+    gn_passes : int
+        ``active_passes`` of those Gauss-Newton start steps (``hessian="exact"``).
     xtol : float
         See ``hessian``.
     newton_damping : Damping
@@ -83,7 +85,9 @@ class LevenbergMarquardt:
         first N/8 chords still running, gathered; once at most N/64 run, a
         batch of N/64; so the slowest chord does not hold the whole batch; no
         effect on any chord's result). (8, 64): 12-15 % less time than
-        (4, 32) on 256 random chords (docs/speed.md).
+        (4, 32) on 256 random chords (docs/speed.md). Each level is a copy
+        of the Newton step in the program: one level, ``(32,)``, compiles
+        in about 2/3 of the time and runs about 5 % slower.
     """
 
     max_steps: int = 60
@@ -94,6 +98,7 @@ class LevenbergMarquardt:
     newton_steps: int = 0
     hessian: str = "gauss-newton"
     gn_steps: int = 6
+    gn_passes: int = 1
     xtol: float = 1e-9
     newton_damping: lm.Damping = lm.NEWTON_LM
     shrink: tuple = (8, 64)
@@ -134,8 +139,10 @@ class Solution:
 #: Gauss-Newton start, then Newton on the exact Hessian (issue 20, opt-in):
 #: every one of 256 random chords converged, none at a higher energy than the
 #: default, at about 40 % of its time (docs/speed.md). 8 Gauss-Newton steps:
-#: 7 % less time than 6 (fewer Newton steps, each dearer), 4 or 10 more.
-EXACT_NEWTON = LevenbergMarquardt(hessian="exact", gn_steps=8)
+#: 7 % less time than 6 (fewer Newton steps, each dearer), 4 or 10 more;
+#: without their re-solve (gn_passes=0): 4-5 % less on 256 random chords,
+#: the same on the built-in library (docs/speed.md, fourth stop).
+EXACT_NEWTON = LevenbergMarquardt(hessian="exact", gn_steps=8, gn_passes=0)
 
 #: The solver for minima that are differentiated implicitly (calibration,
 #: sampling): Newton-polished so y* is a fixed point to rounding.
@@ -174,8 +181,10 @@ def _cost_terms(y, args: Args):
     return terms.total, (marks, terms)
 
 
-def _gauss_newton(y0, args: Args, solver: LevenbergMarquardt, max_steps: int, with_terms: bool = False):
-    """The Gauss-Newton loop; with ``with_terms`` also (landmarks, terms) at its y."""
+def _gauss_newton(y0, args: Args, solver: LevenbergMarquardt, max_steps: int, with_terms: bool = False,
+                  passes: int | None = None):
+    """The Gauss-Newton loop; with ``with_terms`` also (landmarks, terms) at its y;
+    ``passes``: its active-set re-solves (default ``solver.active_passes``)."""
     lo, hi = box_bounds()
 
     def linearise(y):
@@ -185,7 +194,7 @@ def _gauss_newton(y0, args: Args, solver: LevenbergMarquardt, max_steps: int, wi
     cost = (lambda y: _cost_terms(y, args)) if with_terms else (lambda y: energy(y, args))
     return lm.box_lm(linearise, cost, y0, lo, hi, max_steps=max_steps,
                      rtol=solver.rtol, gtol=solver.gtol, lambda_init=solver.lambda_init,
-                     passes=solver.active_passes, has_aux=with_terms)
+                     passes=solver.active_passes if passes is None else passes, has_aux=with_terms)
 
 
 def _newton_settings(solver: LevenbergMarquardt) -> dict:
@@ -195,7 +204,8 @@ def _newton_settings(solver: LevenbergMarquardt) -> dict:
 
 def _lm(y0, args: Args, solver: LevenbergMarquardt):
     exact = _check(solver)
-    res = _gauss_newton(y0, args, solver, solver.gn_steps if exact else solver.max_steps)
+    res = (_gauss_newton(y0, args, solver, solver.gn_steps, passes=solver.gn_passes) if exact
+           else _gauss_newton(y0, args, solver, solver.max_steps))
     if exact:
         nt = lm.box_newton(None, None, res.y, *box_bounds(), **_newton_settings(solver),
                            value_grad_hessian=lambda y: energy_value_grad_hessian_chain(y, args))
@@ -307,7 +317,7 @@ def minimize_batch(params: EnergyParams, targets: ChordTargets, hand: HandGeomet
     # the batch (lm.box_newton_batch: the slow tail does not hold the batch)
     args = jax.vmap(lambda p, t: Args(p, t, hand), in_axes=(p_axis, 0))(params, targets)
     one = lambda a: _gauss_newton(initial_guess(a.params, a.targets, hand), a, solver,  # noqa: E731
-                                  solver.gn_steps)
+                                  solver.gn_steps, passes=solver.gn_passes)
     gn = jax.vmap(one)(args)
     nt = lm.box_newton_batch(energy_value_grad_hessian_chain, gn.y, args, *box_bounds(), **_newton_settings(solver),
                              shrink=solver.shrink)
