@@ -3,16 +3,19 @@
 From one view the hand's depth is pinned only by its perspective; a fit started at
 the wrong depth can end there with its fingers bent to make up for it.
 :func:`vpcalib.measure.photo_fit.restart_points` restarts from the palm nearer and
-farther along its line of sight and from nearly straight fingers; the cheapest end
-is kept.
+farther along its line of sight, from nearly straight fingers and from the palm's mirror
+pose (its plane tilted the other way); the cheapest end is kept.
 """
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from vpcalib import measure as F
 from vpcalib.core._jax import jnp
 from vpcalib.core.hand import forward_kinematics, hand_from_length
-from vpcalib.measure.photo_fit import RESTART_DEPTHS, RESTART_FLEXION, restart_points
+from vpcalib.measure.photo_fit import RESTART_DEPTHS, RESTART_FLEXION, mirror_palm_pose, restart_points
+from vpcalib.measure.starts import PALM_PLANE_LANDMARKS
 from vpcalib.photos.camera_model import CameraModel
 
 K = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
@@ -38,9 +41,12 @@ def test_restart_points_move_the_palm_along_its_line_of_sight():
     rng = np.random.default_rng(3)
     y = np.concatenate([rng.uniform(0.1, 0.9, 20), [12.0, -30.0, 40.0, 0.2, -0.1, 0.3]])
     r, t = _rot([0.3, -0.2, 0.1]), np.array([5.0, 20.0, 450.0])
-    p = F.PhotoInput(np.zeros((21, 2)), np.ones(21), r_nc=r, t_nc_mm=t)
-    starts = restart_points(y, p)
-    assert len(starts) == len(RESTART_DEPTHS) + 1
+    cam, hand = CameraModel.from_arrays(K), hand_from_length()
+    p = F.PhotoInput(_project(y, hand, r, t), np.ones(21), r_nc=r, t_nc_mm=t)
+    starts = restart_points(y, p, hand, cam)
+    assert len(starts) == len(RESTART_DEPTHS) + 2      # the last: the palm's mirror pose
+    np.testing.assert_array_equal(starts[-1][:20], y[:20])
+    starts = starts[:-1]
     origin = r @ y[20:23] + t                       # the palm's origin in the camera frame
     for s, z in zip(RESTART_DEPTHS, starts):
         np.testing.assert_allclose(r @ z[20:23] + t, s * origin, atol=1e-9)
@@ -51,15 +57,45 @@ def test_restart_points_move_the_palm_along_its_line_of_sight():
     np.testing.assert_array_equal(a1[:, 0], a0[:, 0])            # abductions kept
     np.testing.assert_array_equal(starts[-1][20:], y[20:])
     # without a neck the palm pose is in the camera frame
-    q = F.PhotoInput(np.zeros((21, 2)), np.ones(21))
-    np.testing.assert_allclose(restart_points(y, q)[0][20:23], RESTART_DEPTHS[0] * y[20:23])
+    q = F.PhotoInput(_project(y, hand, np.eye(3), np.zeros(3)), np.ones(21))
+    np.testing.assert_allclose(restart_points(y, q, hand, cam)[0][20:23], RESTART_DEPTHS[0] * y[20:23])
+    # fewer than 4 palm landmarks seen: no mirror pose, the other restarts stay
+    w = np.ones(21)
+    w[[5, 9]] = 0.0
+    assert len(restart_points(y, replace(p, weight=w), hand, cam)) == len(RESTART_DEPTHS) + 1
+
+
+def _project(y, hand, r, t):
+    """(21, 2) px of the hand ``y`` through the neck->camera pose ``r, t`` and ``K``."""
+    x = np.asarray(forward_kinematics(jnp.asarray(y[:20].reshape(5, 4)), jnp.asarray(y[20:]), hand)) @ r.T + t
+    return x[:, :2] / x[:, 2:] * K[0, 0] + K[:2, 2]
+
+
+def test_mirror_palm_pose_tilts_the_palm_plane_the_other_way():
+    """On exact landmarks of a tilted palm, the mirror pose puts the palm plane landmarks on
+    nearly the same pixels with another rotation, and its own mirror is the original pose."""
+    import cv2
+
+    cam, hand = CameraModel.from_arrays(K), hand_from_length()
+    y = np.concatenate([np.full(20, 0.4), [10.0, -20.0, 480.0, 0.5, 0.4, 0.1]])
+    p = F.PhotoInput(_project(y, hand, np.eye(3), np.zeros(3)), np.ones(21))
+    palm = mirror_palm_pose(y, p, hand, cam)
+    z = np.concatenate([y[:20], palm])
+    idx = list(PALM_PLANE_LANDMARKS)
+    # up to perspective: the mirror ambiguity is exact for an affine camera only
+    span = np.linalg.norm(np.ptp(p.observed_px[idx], 0))
+    err = np.linalg.norm(_project(z, hand, np.eye(3), np.zeros(3))[idx] - p.observed_px[idx], axis=1)
+    assert np.max(err) < 0.05 * span
+    r0, r1 = cv2.Rodrigues(y[23:])[0], cv2.Rodrigues(palm[3:])[0]
+    assert np.degrees(np.arccos(np.clip((np.trace(r0.T @ r1) - 1) / 2, -1, 1))) > 10.0
+    np.testing.assert_allclose(mirror_palm_pose(z, p, hand, cam), y[20:], atol=1e-3)
 
 
 @pytest.mark.slow
 def test_restarts_lower_the_one_view_pa_mpjpe():
     """scripts/bench_real.py's 3D check (24 synthetic hands, one view, known camera and hand,
     2D noise of a mean 4.6 % of the box diagonal): the restarts end no costlier than the fit
-    without them, at least one much cheaper, and the mean PA-MPJPE lower (measured 9.2 -> 8.8 mm)."""
+    without them, at least one much cheaper, and the mean PA-MPJPE lower (measured 9.2 -> 8.9 mm)."""
     cam, hand = CameraModel.from_arrays(K), hand_from_length()
     rng = np.random.default_rng(0)
     truth = []

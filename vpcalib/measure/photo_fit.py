@@ -51,7 +51,7 @@ from vpcalib.measure.residuals import (
     robust_loss,
     weighted_residuals,
 )
-from vpcalib.measure.starts import multiview_guesses
+from vpcalib.measure.starts import multiview_guesses, palm_plane_poses, palm_pose_from_camera
 from vpcalib.photos.camera_model import CameraModel, project_px
 
 
@@ -263,8 +263,8 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
     restarts : bool
         With ``recheck``, in the same second-round batch: restarts from each
         photo's best fit (:func:`restart_points`: the palm nearer and farther
-        along its line of sight, the fingers nearly straight); the cheapest end
-        is kept, as for every start.
+        along its line of sight, the fingers nearly straight, the palm in its
+        mirror pose); the cheapest end is kept, as for every start.
 
     Returns
     -------
@@ -350,7 +350,7 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads=None,
         if not isinstance(f, PhotoFit):
             continue
         o = row_obs(inputs[k], n_views, opts)
-        for y in (restart_points(f.y, inputs[k]) if restarts else []):
+        for y in (restart_points(f.y, inputs[k], hand, camera_of(inputs[k], camera)) if restarts else []):
             rows2.append(o)
             ys2.append(y)
             vis2.append(np.asarray(o.visible))
@@ -383,19 +383,26 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads=None,
 #: detector's noise (4.6 % of the box diagonal), 13 ended in such a costlier minimum,
 #: 6-16 mm PA-MPJPE worse than the fit started at the truth; these three restarts,
 #: the cheapest end kept, took the median PA-MPJPE from 9.0 to 8.2 mm (7.9 from the
-#: truth).
+#: truth). The palm's mirror pose (:func:`mirror_palm_pose`, the palm plane tilted the
+#: other way about the line of sight) frees hands whose palm ended in the wrong tilt, the
+#: fingers bent to make up for it (2D noise of a mean 4.6 % of the box diagonal,
+#: ``bench_real.py --only-3d --hands-3d 96``): seed 0 median 8.5 -> 8.3 mm, mean 9.9 -> 9.4
+#: (3 hands 22-26 mm -> 8-11); seed 1 unchanged (8.2, 9.1); the default 24 hands 8.8 -> 9.4,
+#: 8.8 -> 8.9 (one hand reaches a cheaper fit further from the truth). What is left is not the
+#: starts': a fit that also kept the end started at the truth wherever that end costs less
+#: gives seed 0 8.4 / 9.5 mm, seed 1 8.2 / 8.7 (the cheaper minimum is often the wronger one).
 RESTART_DEPTHS = (0.85, 1.15)
 RESTART_FLEXION = 0.2
 
 
-def restart_points(y: np.ndarray, p: PhotoInput) -> list:
+def restart_points(y: np.ndarray, p: PhotoInput, hand: HandGeometry, camera: CameraModel) -> list:
     """Restarts (26,) from a fit ``y`` of photo ``p``: the palm moved along the first view's
     line of sight through its origin to :data:`RESTART_DEPTHS` times its distance, angles
-    kept; and the angles with every flexion at :data:`RESTART_FLEXION` (abductions and the
-    palm kept)."""
+    kept; the angles with every flexion at :data:`RESTART_FLEXION` (abductions and the
+    palm kept); and the palm in its mirror pose (:func:`mirror_palm_pose`), angles kept,
+    where the first view sees at least 4 palm landmarks."""
     y = np.asarray(y, float)
-    r = np.eye(3) if p.r_nc is None else np.reshape(np.asarray(p.r_nc, float), (-1, 3, 3))[0]
-    t = np.zeros(3) if p.t_nc_mm is None else np.reshape(np.asarray(p.t_nc_mm, float), (-1, 3))[0]
+    r, t = _first_view_pose(p)
     out = []
     for s in RESTART_DEPTHS:
         z = y.copy()
@@ -405,7 +412,36 @@ def restart_points(y: np.ndarray, p: PhotoInput) -> list:
     a = np.reshape(y[:N_ANGLES], (5, 4)).copy()
     a[:, 1:] = RESTART_FLEXION
     out.append(np.concatenate([np.ravel(a), y[N_ANGLES:]]))
+    palm = mirror_palm_pose(y, p, hand, camera)
+    if palm is not None:
+        out.append(np.concatenate([y[:N_ANGLES], palm]))
     return out
+
+
+def _first_view_pose(p: PhotoInput):
+    """The first view's neck->camera pose ``(r (3, 3), t_mm (3,))`` (identity without a neck)."""
+    r = np.eye(3) if p.r_nc is None else np.reshape(np.asarray(p.r_nc, float), (-1, 3, 3))[0]
+    t = np.zeros(3) if p.t_nc_mm is None else np.reshape(np.asarray(p.t_nc_mm, float), (-1, 3))[0]
+    return r, t
+
+
+def mirror_palm_pose(y: np.ndarray, p: PhotoInput, hand: HandGeometry, camera: CameraModel):
+    """The palm pose (6,) of the fit ``y``'s palm plane tilted the other way about the first
+    view's line of sight: of the IPPE poses of the fitted shape's palm landmarks on the
+    observed ones (:func:`~vpcalib.measure.starts.palm_plane_poses`), the one whose rotation
+    is farther from the fit's. None where the view sees fewer than 4 palm landmarks."""
+    import cv2
+
+    y = np.asarray(y, float)
+    q = p.view(0)
+    poses = palm_plane_poses(q.observed_px, q.weight, hand, camera, np.reshape(y[:N_ANGLES], (5, 4)))
+    if not poses:
+        return None
+    r, t = _first_view_pose(p)
+    palms = [palm_pose_from_camera(cv2.Rodrigues(rv)[0], tv, r, t) for rv, tv in poses]
+    r_fit = cv2.Rodrigues(y[N_ANGLES + 3:])[0]
+    # rotation angle between the two: arccos((tr(R1^T R2) - 1) / 2), farther = smaller trace
+    return min(palms, key=lambda z: np.trace(r_fit.T @ cv2.Rodrigues(z[3:])[0]))
 
 
 #: The landmarks each finger's angles move (thumb MCP..tip; finger PIP..tip).

@@ -41,6 +41,27 @@ def _in_front(rv, tv) -> bool:
     return bool(np.all(np.isfinite(rv)) and np.all(np.isfinite(tv)) and np.ravel(tv)[2] > 0)
 
 
+def palm_plane_poses(observed_px, visible, hand: HandGeometry, camera: CameraModel,
+                     a: np.ndarray) -> list:
+    """The palm->camera poses ``(rvec, tvec)`` in front of the camera that fit the palm plane
+    landmarks of the shape ``a`` (5, 4) to ``observed_px``: ``cv2.solvePnPGeneric`` (IPPE),
+    which gives a plane's pose and its mirror ambiguity (the plane tilted the other way
+    about the line of sight), best first. Empty with fewer than 4 palm landmarks seen."""
+    import cv2
+
+    idx = [i for i in PALM_PLANE_LANDMARKS if visible[i] > 0]
+    if len(idx) < 4:
+        return []
+    obj = np.asarray(_palm_points(jnp.asarray(a, float), hand))[idx]
+    img = np.asarray(observed_px, float)[idx]
+    try:
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, np.asarray(camera.k_matrix),
+                                                 np.asarray(camera.dist), flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        return []
+    return [(rv, tv) for rv, tv in zip(rvecs[:n], tvecs[:n]) if _in_front(rv, tv)]
+
+
 def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraModel,
                     r_nc=None, t_nc_mm=None, start_angles=START_ANGLES) -> list[np.ndarray]:
     """Starting points y (26,) for one photo: palm pose by PnP on the palm landmarks.
@@ -77,16 +98,7 @@ def initial_guesses(observed_px, visible, hand: HandGeometry, camera: CameraMode
 
     k = np.asarray(camera.k_matrix)
     d = np.asarray(camera.dist)
-    idx = [i for i in PALM_PLANE_LANDMARKS if visible[i] > 0]
-    poses = []
-    if len(idx) >= 4:
-        obj = np.asarray(_palm_points(jnp.full((5, 4), 0.5), hand))[idx]
-        img = np.asarray(observed_px, float)[idx]
-        try:
-            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, k, d, flags=cv2.SOLVEPNP_IPPE)
-            poses = [(rv, tv) for rv, tv in zip(rvecs[:n], tvecs[:n]) if _in_front(rv, tv)]
-        except cv2.error:
-            poses = []
+    poses = palm_plane_poses(observed_px, visible, hand, camera, np.full((5, 4), 0.5))
     if len(poses) < 2:
         # Too few palm points, or a palm pose behind the camera (a near-degenerate
         # palm, a hand of other proportions): a rough pose from every landmark seen,
