@@ -263,6 +263,8 @@ def fitted_hands(real):
     return doc, cache
 
 
+# the end-to-end tier: it fits the hand on all 60 real photos (about a minute on 2 cores)
+@pytest.mark.slow
 def test_locate_press_from_the_fitted_hand(real, fitted_hands, tmp_path):
     """--press fitted: each press point from the hand fitted to the photo (the pad of the
     fitted distal segment), the pad model where no hand is fitted or the fit is refused.
