@@ -96,6 +96,13 @@ class PhotoInput:
                        r_nc=None if self.r_nc is None else np.asarray(self.r_nc)[v],
                        t_nc_mm=None if self.t_nc_mm is None else np.asarray(self.t_nc_mm)[v])
 
+    def first_view_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The first view's neck->camera pose ``(r (3, 3), t_mm (3,))``; identity and zero
+        without a neck (the fit is then in the camera frame)."""
+        r = np.eye(3) if self.r_nc is None else np.reshape(np.asarray(self.r_nc, float), (-1, 3, 3))[0]
+        t = np.zeros(3) if self.t_nc_mm is None else np.reshape(np.asarray(self.t_nc_mm, float), (-1, 3))[0]
+        return r, t
+
     def obs(self, n_views: int | None = None, noise_px: float = 1.0, robust_px: float = 1.0) -> PhotoObs:
         """As a :class:`PhotoObs` with ``n_views`` views (default its own; extra views
         are padding: nothing visible)."""

@@ -96,8 +96,7 @@ def _depth_scaled(y: np.ndarray, p, ratio: float) -> np.ndarray:
     """Unknowns ``y`` (26,) with the wrist's depth along the (first) camera's axis times ``ratio``:
     with the focal length times ``ratio`` the hand then projects about the same."""
     y = np.array(y, float)
-    r = np.eye(3) if p.r_nc is None else np.reshape(np.asarray(p.r_nc, float), (-1, 3, 3))[0]
-    t = np.zeros(3) if p.t_nc_mm is None else np.reshape(np.asarray(p.t_nc_mm, float), (-1, 3))[0]
+    r, t = p.first_view_pose()
     cam = r @ y[N_ANGLES:N_ANGLES + 3] + t
     cam[2] *= ratio
     y[N_ANGLES:N_ANGLES + 3] = r.T @ (cam - t)

@@ -402,7 +402,7 @@ def restart_points(y: np.ndarray, p: PhotoInput, hand: HandGeometry, camera: Cam
     palm kept); and the palm in its mirror pose (:func:`mirror_palm_pose`), angles kept,
     where the first view sees at least 4 palm landmarks."""
     y = np.asarray(y, float)
-    r, t = _first_view_pose(p)
+    r, t = p.first_view_pose()
     out = []
     for s in RESTART_DEPTHS:
         z = y.copy()
@@ -418,13 +418,6 @@ def restart_points(y: np.ndarray, p: PhotoInput, hand: HandGeometry, camera: Cam
     return out
 
 
-def _first_view_pose(p: PhotoInput):
-    """The first view's neck->camera pose ``(r (3, 3), t_mm (3,))`` (identity without a neck)."""
-    r = np.eye(3) if p.r_nc is None else np.reshape(np.asarray(p.r_nc, float), (-1, 3, 3))[0]
-    t = np.zeros(3) if p.t_nc_mm is None else np.reshape(np.asarray(p.t_nc_mm, float), (-1, 3))[0]
-    return r, t
-
-
 def mirror_palm_pose(y: np.ndarray, p: PhotoInput, hand: HandGeometry, camera: CameraModel):
     """The palm pose (6,) of the fit ``y``'s palm plane tilted the other way about the first
     view's line of sight: of the IPPE poses of the fitted shape's palm landmarks on the
@@ -437,7 +430,7 @@ def mirror_palm_pose(y: np.ndarray, p: PhotoInput, hand: HandGeometry, camera: C
     poses = palm_plane_poses(q.observed_px, q.weight, hand, camera, np.reshape(y[:N_ANGLES], (5, 4)))
     if not poses:
         return None
-    r, t = _first_view_pose(p)
+    r, t = p.first_view_pose()
     palms = [palm_pose_from_camera(cv2.Rodrigues(rv)[0], tv, r, t) for rv, tv in poses]
     r_fit = cv2.Rodrigues(y[N_ANGLES + 3:])[0]
     # rotation angle between the two: arccos((tr(R1^T R2) - 1) / 2), farther = smaller trace
