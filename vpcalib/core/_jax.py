@@ -31,6 +31,7 @@ import os
 import tempfile
 
 from vpcalib.core import compile_options
+from vpcalib.core.io import publish
 
 compile_options.apply()
 
@@ -42,10 +43,6 @@ _cache = os.environ.get("VPCALIB_JAX_CACHE", os.path.join(os.path.expanduser("~"
 if _cache:
     jax.config.update("jax_compilation_cache_dir", _cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-
-
-_UMASK = os.umask(0o022)  # read once, at import (os.umask can only be read by setting it)
-os.umask(_UMASK)
 
 
 def _atomic_put(self, key: str, value: bytes) -> None:
@@ -62,8 +59,7 @@ def _atomic_put(self, key: str, value: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(value)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # the mode JAX's own write gives (mkstemp's is 0600)
-        os.replace(tmp, path)
+        publish(tmp, path)  # the mode JAX's own write gives (mkstemp's is 0600)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -90,15 +90,19 @@ def _finite(obj: Any, where: str = "$") -> None:
             _finite(v, f"{where}[{i}]")
 
 
+# read once, at import: os.umask can only be read by setting it, and setting it
+# for a moment while other threads (JAX's compile-cache writes) create files races
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
 def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> None:
     """Move a finished temporary file onto ``path`` (atomic rename).
 
     mkstemp makes files 0600; this gives the file the mode a plain ``open()``
     would, so outputs are readable like any other file.
     """
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
+    os.chmod(tmp, 0o666 & ~_UMASK)
     os.replace(tmp, path)
 
 
