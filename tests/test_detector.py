@@ -24,10 +24,8 @@ from vpcalib.photos.detector import (
     detect_over_box,
     first_variant,
     fuse_passes,
-    hand_crop_variant,
     landmark_roi_variant,
     make_detection,
-    mirror_variant,
     neck_search_variants,
     padded_variant,
     retry_variants,
@@ -311,29 +309,21 @@ def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library)
 # ------------------------------------------------------------------ test-time augmentation
 
 def test_tta_copies_map_back_and_land_where_forward_says():
-    """The landmark model's crops, the mirrored photo, the crops and the padded canvas: exact inverse
-    maps, and a lone bright pixel lands where forward() says (mirror: cv2.flip's pixel)."""
-    import cv2
-
+    """The landmark model's crops and the padded canvas: exact inverse maps, and a lone bright
+    pixel lands where forward() says."""
     rng = np.random.default_rng(5)
     pts = rng.uniform([0, 0], [899, 599], (50, 2))
     hand = rng.uniform([300, 200], [500, 400], (21, 2))
     vs = tta_variants((900, 600), hand, 7) + [padded_variant((900, 600), 0.25, a, 0.8) for a in (0, 90, 30)]
     assert [v.name for v in vs[:3]] == ["roi x2.4 mirror", "roi x2", "roi x1.7 mirror"]
-    for v in vs + [mirror_variant((900, 600), 1.7), hand_crop_variant(hand, 2.0, 15.0)]:
+    for v in vs:
         assert np.allclose(v.back(v.forward(pts)), pts, atol=1e-9), v.name
     img = np.zeros((600, 900, 3), np.uint8)
     img[123, 456] = 255
-    m = mirror_variant((900, 600))
-    assert np.array_equal(m.apply(img), cv2.flip(img, 1))
-    assert np.allclose(m.forward([[456.0, 123.0]]), [[900 - 1 - 456, 123]])
     pad = padded_variant((900, 600), 0.25)
     yx = np.argwhere(pad.apply(img)[..., 0] == 255)
     assert pad.size == (1350, 1350) and len(yx) == 1
     assert np.allclose(pad.forward([[456.0, 123.0]])[0], yx[0][::-1])
-    c = hand_crop_variant(hand, 2.0)            # centred on the hand's box, twice its extent a side
-    q = c.forward(hand)
-    assert np.allclose(0.5 * (q.min(0) + q.max(0)), 127.5) and np.ptp(q, axis=0).max() == pytest.approx(128.0)
     with pytest.raises(ValueError):
         tta_variants((900, 600), hand, 8)
 

@@ -102,8 +102,6 @@ DEFAULT_TTA = 3
 #: more than this fraction of the hand's box diagonal apart (adaptive TTA: on the 60 guitar photos a
 #: third pass ran on 22 of 55 hands; 0.03-0.12 gave the same share of tips within half a fret).
 TTA_AGREE_FRAC = 0.08
-#: Side of a TTA crop, px (:func:`hand_crop_variant`).
-TTA_CROP_PX = 256
 #: The landmark model's input, px a side (hand_landmark_full / _lite: 224 x 224).
 LANDMARK_INPUT_PX = 224
 #: Landmarks MediaPipe's region of a tracked hand is the box of: wrist, thumb base, and the knuckles
@@ -527,32 +525,6 @@ def refine_detection(image_bgr: np.ndarray, det: Detection, detector=None) -> De
             best = min(found, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0)))
             return replace(best, variant=f"{det.variant} + upright")
     return det
-
-
-def mirror_variant(size, scale: float = 1.0) -> Variant:
-    """The whole image mirrored left-right (and scaled by ``scale``)."""
-    w, h = size
-    m = _scale(scale)
-    m[0] = [-scale, 0.0, (w - 0.5) * scale - 0.5]        # x' = (w - 1 - x) s, pixel centres
-    return Variant("mirror" + (f" x{scale:.2f}" if scale != 1 else ""), m,
-                   (int(round(w * scale)), int(round(h * scale))))
-
-
-def hand_crop_variant(xy_px, margin: float, turn_deg: float = 0.0, mirrored: bool = False,
-                      out_px: int = TTA_CROP_PX) -> Variant:
-    """A square copy centred on the box of the hand ``xy_px`` (21 points), ``margin`` times the
-    hand's longer extent a side, turned by ``turn_deg`` (counter-clockwise on screen), mirrored
-    left-right where asked, ``out_px`` px a side."""
-    xy = np.asarray(xy_px, float)
-    c = 0.5 * (xy.min(0) + xy.max(0))
-    side = margin * max(float(np.ptp(xy[:, 0])), float(np.ptp(xy[:, 1])), 1.0)
-    t = np.radians(turn_deg)
-    a = (out_px / side) * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
-    if mirrored:
-        a = np.diag([-1.0, 1.0]) @ a
-    b = np.full(2, 0.5 * out_px - 0.5) - a @ c
-    name = f"crop x{margin:g}" + (f" rot {turn_deg:g}" if turn_deg else "") + (" mirror" if mirrored else "")
-    return Variant(name, np.hstack([a, b[:, None]]), (int(out_px), int(out_px)))
 
 
 def landmark_roi_variant(xy_px, scale: float = ROI_SCALE, mirrored: bool = False, turn_deg: float = 0.0,
