@@ -547,12 +547,22 @@ def landmark_roi_variant(xy_px, scale: float = ROI_SCALE, mirrored: bool = False
     lo, hi = q.min(0), q.max(0)
     ext = np.maximum(hi - lo, 1.0)
     centre = rot.T @ (0.5 * (lo + hi) + np.array([0.0, ROI_SHIFT * ext[1]]))   # y up = towards the fingers
+    name = f"roi x{scale:g}" + (f" rot {turn_deg:g}" if turn_deg else "") + (" mirror" if mirrored else "")
+    return _square_variant(name, centre, scale * float(ext.max()), turn_deg, mirrored, out_px, pre=rot)
+
+
+def _square_variant(name: str, centre, side_px: float, turn_deg: float, mirrored: bool, out_px: int,
+                    pre=None) -> Variant:
+    """The square copy of ``side_px`` image px a side centred on ``centre`` (x, y), turned
+    into the frame ``pre`` (2, 2) first where given, then by ``turn_deg`` (counter-clockwise on
+    screen), mirrored about the crop's vertical axis where asked; ``out_px`` px a side."""
     t = np.radians(turn_deg)
-    a = (out_px / (scale * float(ext.max()))) * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]]) @ rot
+    a = (out_px / side_px) * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+    if pre is not None:
+        a = a @ pre
     if mirrored:
         a = np.diag([-1.0, 1.0]) @ a
     b = np.full(2, 0.5 * out_px - 0.5) - a @ centre
-    name = f"roi x{scale:g}" + (f" rot {turn_deg:g}" if turn_deg else "") + (" mirror" if mirrored else "")
     return Variant(name, np.hstack([a, b[:, None]]), (int(out_px), int(out_px)))
 
 
@@ -652,13 +662,8 @@ def neck_search_variants(neck_box_px, size, out_px: int = LANDMARK_INPUT_PX) -> 
                  else np.array([0.5 * (x0 + x1), y0 + f * (y1 - y0)]))
             for turn in NECK_SEARCH_TURNS:
                 for mirrored in (False, True):
-                    t = np.radians(turn)
-                    a = (out_px / (k * short)) * np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
-                    if mirrored:
-                        a = np.diag([-1.0, 1.0]) @ a
-                    b = np.full(2, 0.5 * out_px - 0.5) - a @ c
-                    out.append(Variant(f"neck search x{k:g} at {f:.2f} rot {turn:g}" + (" mirror" if mirrored else ""),
-                                       np.hstack([a, b[:, None]]), (int(out_px), int(out_px))))
+                    name = f"neck search x{k:g} at {f:.2f} rot {turn:g}" + (" mirror" if mirrored else "")
+                    out.append(_square_variant(name, c, k * short, turn, mirrored, out_px))
     return out
 
 
