@@ -839,15 +839,14 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     dets_in = tuple(detector) if isinstance(detector, (list, tuple)) else (detector,)
     h, w = image_bgr.shape[:2]
     variants = [first_variant((w, h))] + (retry_variants((w, h)) if retries else [])
-    work = None
+    # the large photo scaled down once, for every detector, the search and the TTA
+    work = None if variants[0] is None else variants[0].apply(image_bgr)
     for det in dets_in:
         for v in variants:
             if v is None:
                 found = det.detect(image_bgr)
             else:
-                copy = v.apply(image_bgr) if v is not variants[0] or work is None else work
-                if v is variants[0]:
-                    work = copy               # the large photo scaled down once, for every detector and the TTA
+                copy = work if v is variants[0] else v.apply(image_bgr)
                 found = [map_detection_back(d, v) for d in det.detect(copy)]
                 # a hand found in a tile or a turned copy must lie (mostly) in the image
                 found = [d for d in found
@@ -862,7 +861,7 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     if retries and neck_box_px is not None:
         # no copy showed a hand to the palm detector: the landmark model alone along the neck
         down = variants[0]
-        img = image_bgr if down is None else (work if work is not None else down.apply(image_bgr))
+        img = image_bgr if down is None else work
         box = neck_box_px if down is None else (*down.forward([neck_box_px[:2]])[0], *down.forward([neck_box_px[2:]])[0])
         # one detector's landmark model is enough (the cascade's others differ in the palm threshold)
         for det in [d for d in dets_in if getattr(d, "detect_crop", None) is not None][:1]:
