@@ -34,7 +34,7 @@ from functools import partial
 
 import numpy as np
 
-from vpcalib.core._jax import jax, jnp
+from vpcalib.core._jax import host_array, jax, jnp
 from vpcalib.core.batch import bucket_size, pad_rows
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, unpack
 from vpcalib.core.hand import HandGeometry
@@ -449,8 +449,8 @@ def _best_of(rows, ys, vis1, owner, out, hand, cams, opts, warmup=True, contact_
     rows, ys, vis1, cams = (pad_rows(x, size) for x in (rows, ys, vis1, cams))
     # always one camera per row: one compiled program whether the photos share a camera or not
     camera = stack_obs(cams)
-    res = fit_photos(jnp.asarray(np.stack(ys)), stack_obs(rows), hand, camera, static_options(opts),
-                     warmup_visible=jnp.asarray(np.stack(vis1)), warmup=warmup, contact_pads=contact_pads)
+    res = fit_photos(host_array(np.stack(ys)), stack_obs(rows), hand, camera, static_options(opts),
+                     warmup_visible=host_array(np.stack(vis1)), warmup=warmup, contact_pads=contact_pads)
     res = jax.tree_util.tree_map(np.asarray, res)
     cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
     obs_xy = np.stack([np.asarray(o.observed_px) for o in rows])
