@@ -31,6 +31,7 @@ from vpcalib.core._jax import jax, jnp
 from vpcalib.core.energy import unpack
 from vpcalib.core.hand import HandGeometry, forward_kinematics
 from vpcalib.measure.inputs import PhotoObs
+from vpcalib.measure.press import PAD_BACK_MM
 
 #: 21-point indices of the tips and DIPs of index..little.
 TIP_IDX = (8, 12, 16, 20)
@@ -56,7 +57,7 @@ class PadContact:
 
     sd_mm: float = 2.0
     cauchy_scale: float = 2.0
-    back_mm: float = 3.0
+    back_mm: float = PAD_BACK_MM
 
 
 def pad_heights_mm(y: jax.Array, hand: HandGeometry, obs: PhotoObs, back_mm: float) -> jax.Array:
