@@ -244,7 +244,7 @@ def fit_hands(why: dict, rows: list, owner: list, regs: dict, *, opts: FitOption
                 continue
             if name not in best or float(f.cost) < float(best[name][0].cost):
                 best[name] = (f, cam, pose)
-    for name in {o[0] for o in owner}:
+    for name in dict.fromkeys(o[0] for o in owner):   # in the photos' order (a set's is per process)
         if name in out:
             continue
         if name not in best:
