@@ -203,13 +203,13 @@ def _newton_settings(solver: LevenbergMarquardt) -> dict:
 
 
 def _lm(y0, args: Args, solver: LevenbergMarquardt):
-    exact = _check(solver)
-    res = (_gauss_newton(y0, args, solver, solver.gn_steps, passes=solver.gn_passes) if exact
-           else _gauss_newton(y0, args, solver, solver.max_steps))
-    if exact:
-        nt = lm.box_newton(None, None, res.y, *box_bounds(), **_newton_settings(solver),
+    if _check(solver):
+        gn = _gauss_newton(y0, args, solver, solver.gn_steps, passes=solver.gn_passes)
+        nt = lm.box_newton(None, None, gn.y, *box_bounds(), **_newton_settings(solver),
                            value_grad_hessian=lambda y: energy_value_grad_hessian_chain(y, args))
-        res = lm.LMResult(nt.y, nt.cost, res.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
+        res = lm.LMResult(nt.y, nt.cost, gn.n_steps + nt.n_steps, nt.converged, nt.grad_norm)
+    else:
+        res = _gauss_newton(y0, args, solver, solver.max_steps)
     y = newton_polish(res.y, args, solver.newton_steps) if solver.newton_steps else res.y
     return y, res.n_steps, res.converged, res.grad_norm
 
