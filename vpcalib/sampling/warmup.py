@@ -254,8 +254,8 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
     import emcee
 
     stream = sys.stderr if stream is None else stream
-    if refit is not None and laplace_in is None:
-        raise ValueError("refit needs laplace_in")
+    if (refit is not None or start.reparam is not None) and laplace_in is None:
+        raise ValueError("refit, and a resume after a refitting window, need laplace_in")
     ad = start
     base = ad.n_steps
     if ad.reparam is not None:          # resumed after a refitting window
