@@ -232,22 +232,15 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
     _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), --sigma-px {sigma_px:g}")
 
 
-#: TTA_PASSES of the previous detector (for the before/after of --only-tta; the same as now: the
-#: turned crops tried this round were not taken).
-PREVIOUS_TTA_PASSES = ((2.4, True, 0.0), (2.0, False, 0.0), (1.7, True, 0.0), (2.0, True, 0.0), (2.4, False, 0.0),
-                       (2.0, True, 15.0), (2.0, True, -15.0))
-
-
 class _Previous:
-    """The detector as it was before the search along the neck (and with PREVIOUS_TTA_PASSES)."""
+    """The detector as it was before the search along the neck (its TTA passes are the same)."""
 
     def __enter__(self):
-        self.saved = detector_module.TTA_PASSES, detector_module.search_along_neck
-        detector_module.TTA_PASSES = PREVIOUS_TTA_PASSES
+        self.saved = detector_module.search_along_neck
         detector_module.search_along_neck = lambda *a, **k: None
 
     def __exit__(self, *exc):
-        detector_module.TTA_PASSES, detector_module.search_along_neck = self.saved
+        detector_module.search_along_neck = self.saved
 
 
 def tta_before_after(root: Path, sigma_px: float) -> None:
