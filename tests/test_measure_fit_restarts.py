@@ -103,7 +103,9 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
         a = rng.uniform(0.15, 0.6, (5, 4))
         palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
         truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
-    for pct in (1.0, 2.5, 4.6):       # drawn as the bench draws them: its 4.6 % inputs
+    # the 1 % and 2.5 % draws only advance the generator as the bench's do, so the 4.6 % inputs
+    # that the loop leaves are the bench's own
+    for pct in (1.0, 2.5, 4.6):
         inputs, sigmas = [], []
         for lm in truth:
             px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
