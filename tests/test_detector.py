@@ -306,6 +306,35 @@ def test_skin_only_synthetic_set_through_the_detector(tmp_path, builtin_library)
     assert out.read_bytes() == before
 
 
+@pytest.mark.slow
+def test_stray_marker_colours_on_a_real_photo_fall_back_to_the_detector(tmp_path, shared_dir):
+    """``auto`` on a real photo (no markers) with 21 discs of the marker colours painted at
+    random places: enough "markers" that ``auto`` takes them without asking the detector, their
+    fit is refused as implausible, and the photo is fitted from the learned detector instead.
+    (Before, it was failed: a 5x upscale of image102 alone shows 12 stray blobs of marker colour.)"""
+    import cv2
+
+    from vpcalib.measure.folder import CLEAR_MARKER_LANDMARKS, MeasureOptions, measure_folder
+    from vpcalib.photos.landmarks import detect_markers
+    from vpcalib.photos.markers import MARKERS
+
+    img = cv2.imread(str(_real(shared_dir) / "guitar-photos" / "image111.jpg"))
+    h, w = img.shape[:2]
+    rng = np.random.default_rng(0)
+    for m in MARKERS:
+        x, y = rng.uniform(0.03, 0.97) * w, rng.uniform(0.03, 0.97) * h
+        cv2.circle(img, (int(x), int(y)), max(3, w // 120), m.bgr, -1)
+    cv2.imwrite(str(tmp_path / "painted.png"), img)
+    assert detect_markers(img).n_present >= CLEAR_MARKER_LANDMARKS
+    opts = MeasureOptions(fit_segments=False)
+    markers = measure_folder(tmp_path, None, replace(opts, landmarks="markers"))["photos"][0]
+    assert markers["status"] == "failed" and "implausible fit" in markers["message"]
+    auto = measure_folder(tmp_path, None, opts)["photos"][0]
+    assert auto["status"] != "failed", auto.get("message")
+    assert auto["landmark_source"] == "detector:mediapipe"
+    assert any("the coloured markers failed the fit" in v for v in auto["warnings"])
+
+
 # ------------------------------------------------------------------ test-time augmentation
 
 def test_tta_copies_map_back_and_land_where_forward_says():

@@ -179,6 +179,31 @@ def test_mixed_sizes_and_unknown_camera(tmp_path, synth):
     assert sq["status"] == "failed" and "aspect" in sq["message"]
 
 
+def test_hand_too_small_in_the_photo_is_failed(tmp_path, synth):
+    """A hand a few px across: its landmarks cannot pin the angles, so the photo is failed with
+    the reason (it used to come out fitted at 0.8 px RMS, every angle's sd 25-60 deg); the same
+    hand at the size of the smallest real fretting hand (82 px) is fitted."""
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.quality import MIN_HAND_DIAG_PX
+    from vpcalib.photos.camera import Camera
+    from vpcalib.photos.landmarks import write_coco
+
+    _, hands = synth
+    px = hands[0]["px"]
+    centre, diag = px.mean(0), float(np.linalg.norm(np.ptp(px, axis=0)))
+    pts = {}
+    assert 20.0 < MIN_HAND_DIAG_PX < 82.0
+    for name, size in (("tiny.png", 20.0), ("small.png", 82.0)):
+        pts.update(_write_photo(tmp_path, name, centre + (px - centre) * size / diag, (W, H)))
+    write_coco(tmp_path / "annotations.json", pts)
+    doc = measure_folder(tmp_path, Camera(K, np.zeros(5), (W, H)),
+                         MeasureOptions(detect=False, hand="left", fit_segments=False))
+    by = {p["image"]: p for p in doc["photos"]}
+    assert by["tiny.png"]["status"] == "failed" and "spans only 20 px" in by["tiny.png"]["message"]
+    assert "\n" not in by["tiny.png"]["message"]
+    assert by["small.png"]["status"] == "unlabelled", by["small.png"].get("message")
+
+
 REAL = ("onehand10k", "panoptic")
 
 

@@ -522,8 +522,10 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if why:
             # the fit is kept for diagnosis, its verdict is "failed"
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
+    length = options.hand_length_mm * (float(np.exp(pf.hand_fit.log_scale)) if pf.hand_fit is not None else 1.0)
+    if options.landmarks == "auto" and options.detect:
+        _detector_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     if options.tta_passes > 0:
-        length = options.hand_length_mm * (float(np.exp(pf.hand_fit.log_scale)) if pf.hand_fit is not None else 1.0)
         _single_pass_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     hf = pf.hand_fit
     hand_fit = {"fitted": hf is not None, "message": pf.message,
@@ -547,6 +549,43 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             "photos": out_photos}
 
 
+def _refit(out_photos: list, redo: dict, folder: Path, camera, options: MeasureOptions, neck, layout,
+           hand_length_mm: float, why: str, how: str) -> None:
+    """The failed photos ``redo`` (name -> their output) measured again with ``options``, keeping
+    the folder's hand length; a refit that is plausible replaces the failed entry (in place in
+    ``out_photos``), with a warning that says what failed (``why``, and the reason) and ``how``
+    the photo was fitted instead."""
+    if not redo:
+        return
+    again = measure_folder(folder, camera, replace(options, fit_segments=False, hand_length_mm=hand_length_mm),
+                           neck=neck, layout=layout, only=set(redo))
+    for o in again["photos"]:
+        if o["status"] == "failed":
+            continue
+        k = next(i for i, p in enumerate(out_photos) if p["image"] == o["image"])
+        o["warnings"] = list(o.get("warnings", [])) + [
+            f"{why} ({redo[o['image']]['message'].split(': ', 1)[-1]}); {how}, with the folder's hand length"]
+        out_photos[k] = o
+
+
+def _detector_fallback(out_photos: list, photos: list, folder: Path, camera, options: MeasureOptions,
+                       neck, layout, hand_length_mm: float) -> None:
+    """Photos that ``auto`` fitted from their coloured markers, whose fit failed, fitted again
+    from the learned detector's landmarks (in place in ``out_photos``), where that fit is plausible.
+
+    ``auto`` takes a photo's markers without asking the detector when it finds many
+    (:data:`CLEAR_MARKER_LANDMARKS`); on a photo with no markers, stray blobs of marker
+    colours (clothes, stickers, a large photo's speckle) can pass that count. The fit of
+    such "markers" is refused as implausible, and the hand in the photo is still there.
+    """
+    by = {ph.path.name: ph for ph in photos}
+    redo = {o["image"]: o for o in out_photos
+            if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and ph.landmarks is not None
+            and ph.landmarks.source == "markers" and ph.detection is None and not ph.views[1:]}
+    _refit(out_photos, redo, folder, camera, replace(options, landmarks="detector"), neck, layout,
+           hand_length_mm, "the coloured markers failed the fit", "fitted from the hand detector's landmarks")
+
+
 def _single_pass_fallback(out_photos: list, photos: list, folder: Path, camera, options: MeasureOptions,
                           neck, layout, hand_length_mm: float) -> None:
     """Photos whose test-time-augmented landmarks failed the fit, fitted again from the first
@@ -562,19 +601,8 @@ def _single_pass_fallback(out_photos: list, photos: list, folder: Path, camera, 
     redo = {o["image"]: o for o in out_photos
             if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and ph.detection is not None
             and " + tta " in ph.detection.variant and not ph.views[1:]}
-    if not redo:
-        return
-    again = measure_folder(folder, camera, replace(options, tta_passes=0, fit_segments=False,
-                                                   hand_length_mm=hand_length_mm),
-                           neck=neck, layout=layout, only=set(redo))
-    for o in again["photos"]:
-        if o["status"] == "failed":
-            continue
-        k = next(i for i, p in enumerate(out_photos) if p["image"] == o["image"])
-        o["warnings"] = list(o.get("warnings", [])) + [
-            f"the test-time-augmented landmarks failed the fit ({redo[o['image']]['message'].split(': ', 1)[-1]}); "
-            "fitted from the first detector pass alone, with the folder's hand length"]
-        out_photos[k] = o
+    _refit(out_photos, redo, folder, camera, replace(options, tta_passes=0), neck, layout, hand_length_mm,
+           "the test-time-augmented landmarks failed the fit", "fitted from the first detector pass alone")
 
 
 def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dict) -> None:

@@ -2,9 +2,11 @@
 
 The fit always returns a minimum; on a photo the hand model cannot explain
 (landmarks of another hand, a mirrored hand, points in the wrong order,
-wrong coordinates) that minimum is a hand pose the photo does not show. Three
+wrong coordinates) that minimum is a hand pose the photo does not show. Four
 checks, each with the reason it gives:
 
+* a hand too small in the image for its landmarks to pin the angles (a few px
+  a finger segment: the detector's noise is a segment's length);
 * reprojection RMS far above both the photo's robust scale (the landmark
   noise, :func:`vpcalib.measure.photo_fit.robust_scale_px_of`) and the hand
   model's own misfit to a real hand (a few % of the hand's size in the image:
@@ -33,6 +35,10 @@ PIN_TOL = 0.005
 #: ... and more than this many pinned DOFs (of 20) fail the photo. An open hand
 #: legitimately has its PIP flexions at 0 (4 DOFs) and its abductions anywhere.
 MAX_PINNED = 10
+#: A hand whose landmarks' box diagonal (px, in its smallest view) is under this:
+#: failed. Its finger segments are ~4 px, the size of the detector's error there.
+#: (The smallest of the 60 real guitar photos' fretting hands spans 82 px.)
+MIN_HAND_DIAG_PX = 40.0
 #: Median landmark depth (mm) outside this range: absurd hand distance.
 DEPTH_RANGE_MM = (50.0, 5000.0)
 
@@ -54,6 +60,12 @@ def implausible(f: PhotoFit, p: PhotoInput, opts: FitOptions = FitOptions()) -> 
         One sentence naming the check that failed and its numbers.
     """
     w = np.reshape(np.asarray(p.weight, float), (-1, N_LANDMARKS))
+    xy = np.reshape(np.asarray(p.observed_px, float), (-1, N_LANDMARKS, 2))
+    sizes = [float(np.linalg.norm(np.ptp(v[m], axis=0))) if m.sum() >= 2 else 0.0
+             for v, m in zip(xy, (w > 0) & np.all(np.isfinite(xy), axis=-1))]
+    if min(sizes) < MIN_HAND_DIAG_PX:
+        return (f"the hand spans only {min(sizes):.0f} px in the image (under {MIN_HAND_DIAG_PX:.0f} px its "
+                f"landmarks cannot pin the joint angles): photograph the hand larger, or at a higher resolution")
     res = np.reshape(np.asarray(f.residuals_px, float), (-1, N_LANDMARKS))[w > 0]
     rms = float(np.sqrt(np.mean(res ** 2))) if res.size else 0.0
     scale = robust_scale_px_of(p, opts)
