@@ -280,3 +280,25 @@ def test_theta_layout_packs_unpacks_and_round_trips_through_json(noisy, player, 
     bad["theta"]["names"] = bad["theta"]["names"][::-1]
     with pytest.raises(InputError, match="layout"):
         cal.layout_of_document(bad)
+
+
+def test_a_model_that_gives_up_the_fingertips_is_flagged(noisy):
+    """The synthetic calibration presses every chord it was fitted to and keeps its parameters off
+    their bounds: no warning. The same θ with the fingertip weight at its lower bound (what the 60
+    real guitar photos of sixty players drove the fit to) explains angles without pressing: flagged."""
+    from dataclasses import replace
+
+    res = noisy["res"]
+    lib = {p.id: p for p in load_library("builtin")}
+    positions = [lib[c] for c in TRAIN]
+    assert cal.usability_warnings(res, positions) == []
+    prob = res.problem
+    k = list(prob.theta_names).index("log_eta[hand]")
+    theta = np.array(res.theta, float)
+    theta[k] = float(np.asarray(prob.lower)[k])
+    bad = replace(res, theta=theta, params=prob.unpack(theta))
+    unpressed = cal.unpressed_chords(bad, positions)
+    assert len(unpressed) >= len(TRAIN) // 2 and all("misses its target" in u["message"] for u in unpressed)
+    assert cal.parameters_at_bounds(bad) == ["log_eta[hand] (lower)"]
+    w = cal.usability_warnings(bad, positions)
+    assert len(w) == 2 and "does not press" in w[0] and "log_eta[hand] (lower)" in w[1]

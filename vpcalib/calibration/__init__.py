@@ -7,6 +7,7 @@
 * ``outer``      the outer Levenberg-Marquardt fit and Laplace errors (:func:`fit`)
 * ``evaluate``   predictions, hold-out evaluation, comparison with synthetic truth
 * ``synthetic``  synthetic measurements of a player
+* ``sanity``     whether the calibrated model still presses its chords (:func:`usability_warnings`)
 * ``document``   calibration.json: :func:`result_document`, :func:`load_calibration` (reads, solves nothing), :func:`calibration_problem`
 
 ``import vpcalib.calibration as cal`` then ``cal.fit(cal.build_problem(...))``:
@@ -48,6 +49,9 @@ _EXPORTS = {
     "entry_name": "layout",
     "SolverStatic": "objective",
     "initial_batch": "problem",
+    "parameters_at_bounds": "sanity",
+    "unpressed_chords": "sanity",
+    "usability_warnings": "sanity",
     "jacobian_at": "objective",
     "log_posterior": "objective",
     "log_prior": "objective",

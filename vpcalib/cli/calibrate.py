@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import vpcalib.calibration as cal
+from vpcalib.calibration.problem import measurement_context
 from vpcalib.cli.args import SEED, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
@@ -83,6 +84,12 @@ def run(args) -> int:
         s = holdout["summary"]
         say(f"held-out photos: {s['n']}, angle RMS vs measured {s['rms_deg_vs_measured']:.2f} deg "
             f"(reference preset {s['rms_deg_vs_measured_reference']:.2f} deg)")
+    # a converged fit can still be an unusable model (vpcalib.calibration.sanity)
+    _, neck, lib_by_id = measurement_context(meas, str(args.measurements), [])
+    unusable = cal.usability_warnings(result, [lib_by_id[c] for c in dict.fromkeys(problem.info.chord_ids)], neck)
+    for w in unusable:
+        print(f"WARNING: {w}", file=sys.stderr)
+        warnings.append(w)
     weak = [d["name"] for d in result.determinability if d["status"] != "determined"]
     if weak:
         say(f"set mostly by the prior (weakly determined by these chords): {', '.join(weak)}")
@@ -91,5 +98,6 @@ def run(args) -> int:
     write_json(args.out, doc, "calibration")
     res = [r["rms_deg"] for r in doc["residuals"]]
     print(f"wrote {args.out}: {len(result.theta)} parameters, fitted-photo angle RMS "
-          f"{cal.rms(res):.2f} deg; `vpcalib table --params {args.out}` makes the pose table")
+          f"{cal.rms(res):.2f} deg; " + ("NOT a usable model: see the WARNING lines above" if unusable else
+                                         f"`vpcalib table --params {args.out}` makes the pose table"))
     return 0
