@@ -187,3 +187,29 @@ def test_scaled_to_same_aspect_and_refuses_other():
 
     np.testing.assert_allclose(np.asarray(project_px(jnp.asarray(pts), CameraModel.from_camera(half))),
                                half.project(pts), atol=1e-6)
+
+
+def test_camera_turned_a_quarter_projects_the_turned_image():
+    """A phone held the other way: the camera turned k quarter turns clockwise projects the turned
+    scene to the turned pixels, distortion included (one turn maps (u, v) to (H - 1 - v, u))."""
+    from vpcalib.photos.camera import Camera
+
+    cam = Camera(np.array([[1500.0, 0, 2010.3], [0, 1490.0, 1498.7], [0, 0, 1]]),
+                 np.array([0.1, -0.05, 0.003, -0.002, 0.01]), (4032, 3024))
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-300, 300, (50, 2)), rng.uniform(400, 900, 50)]
+    uv = cam.project(pts)
+    for k in (1, 2, 3):
+        q, u, (w, h) = pts.copy(), uv.copy(), cam.image_size
+        for _ in range(k):
+            q = np.c_[-q[:, 1], q[:, 0], q[:, 2]]
+            u = np.c_[h - 1 - u[:, 1], u[:, 0]]
+            w, h = h, w
+        turned = cam.rotated(k)
+        assert turned.image_size == (w, h) and turned.info["exif_quarter_turns"] == k
+        assert np.abs(turned.project(q) - u).max() < 1e-9
+    assert cam.rotated(4) is cam
+    assert np.allclose(cam.rotated(1).rotated(3).K, cam.K) and np.allclose(cam.rotated(2).rotated(2).dist, cam.dist)
+    skewed = Camera(np.array([[1500.0, 3.0, 2000], [0, 1500.0, 1500], [0, 0, 1]]), np.zeros(5), (4032, 3024))
+    with pytest.raises(InputError):
+        skewed.rotated(1)

@@ -207,6 +207,37 @@ class Camera:
         info["scaled_from"] = [int(w0), int(h0)]
         return Camera(K, self.dist, (w, h), info)
 
+    def rotated(self, quarter_turns: int) -> "Camera":
+        """The same camera for its image turned ``quarter_turns`` x 90 deg clockwise.
+
+        A phone held the other way round: the photo's pixels are the sensor's, turned
+        (EXIF orientation 6 is one turn, 3 two, 8 three). One clockwise turn maps pixel
+        (u, v) of a W x H image to (H - 1 - v, u) of an H x W one; the camera frame turns
+        about its axis with it (X' = -Y, Y' = X), so fx and fy swap, cx' = H - 1 - cy,
+        cy' = cx, the radial distortion is unchanged and the tangential one turns with
+        the frame (p1' = p2, p2' = -p1).
+
+        Raises
+        ------
+        InputError
+            For a skewed K (its skew would need a term K cannot hold once turned).
+        """
+        k = int(quarter_turns) % 4
+        if k == 0:
+            return self
+        if abs(self.K[0, 1]) > 1e-9 * self.fx:
+            raise InputError("a camera with a skewed K cannot be turned a quarter turn", field="K",
+                             fix="calibrate the camera from photos held this way round")
+        K, d, (w, h) = self.K.copy(), self.dist.copy(), self.image_size
+        for _ in range(k):
+            K = np.array([[K[1, 1], 0.0, h - 1 - K[1, 2]], [0.0, K[0, 0], K[0, 2]], [0.0, 0.0, 1.0]])
+            d[2], d[3] = d[3], -d[2]
+            w, h = h, w
+        info = dict(self.info)
+        # the frame it is now in, in EXIF quarter turns from the sensor
+        info["exif_quarter_turns"] = (int(self.info.get("exif_quarter_turns", 0)) + k) % 4
+        return Camera(K, d, (w, h), info)
+
     def project(self, points_mm, pose: Pose | None = None) -> np.ndarray:
         """Project 3D points to pixels (with distortion).
 
