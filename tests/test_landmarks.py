@@ -128,6 +128,12 @@ def test_csv_import(tmp_path):
     a = s.points["a.png"]
     assert a.n_present == 2 and np.allclose(a.xy_px[8], (30.5, 40.0))
     assert "b.png" in s.errors and "line 5" in s.errors["b.png"] and "'99'" in s.errors["b.png"]
+    # as a spreadsheet saves it: byte-order mark, ';' where the decimal mark is a comma, CRLF,
+    # a blank line (line numbers still count it)
+    (tmp_path / "excel.csv").write_bytes(("\ufeff" + "\r\n".join(
+        [r.replace(",", ";") for r in rows[:3]] + ["", "b.png;99;1;2;2"]) + "\r\n").encode("utf-8"))
+    s2 = read_csv(tmp_path / "excel.csv")
+    assert np.allclose(s2.points["a.png"].xy_px[8], (30.5, 40.0)) and "line 5" in s2.errors["b.png"]
     (tmp_path / "bad.csv").write_text("foo,bar\n1,2\n")
     with pytest.raises(InputError) as e:
         read_csv(tmp_path / "bad.csv")

@@ -230,3 +230,16 @@ def test_cli_bad_camera_is_one_line(tmp_path, capsys):
                str(tmp_path / "m.json")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "camera.json" in err and "\n" not in err and not (tmp_path / "m.json").exists()
+
+
+def test_labels_csv_as_a_spreadsheet_saves_it(tmp_path):
+    """A byte-order mark, ';' as the separator, CRLF, a blank line, a capitalised header, a path."""
+    from vpcalib.core.errors import InputError
+    from vpcalib.measure.folder import read_labels
+
+    (tmp_path / "labels.csv").write_bytes("\ufeffImage;Chord\r\nIMG_1.jpg;C\r\n\r\nsub/IMG_2.jpg; Am \r\n".encode())
+    labels, src = read_labels(tmp_path, None)
+    assert labels == {"IMG_1.jpg": "C", "IMG_2.jpg": "Am"} and src.endswith("labels.csv")
+    (tmp_path / "labels.csv").write_text("IMG_1.jpg,C\n")
+    with pytest.raises(InputError, match="header 'image,chord'"):
+        read_labels(tmp_path, None)

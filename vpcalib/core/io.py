@@ -284,6 +284,31 @@ def parse_json_text(text: str, path: str) -> Any:
     return obj
 
 
+#: Column separators a CSV may use: spreadsheets where the decimal mark is a comma
+#: write ';', some tools a tab.
+CSV_DELIMITERS = ",;\t"
+
+
+def read_csv_rows(path: str | os.PathLike, what: str = "CSV file") -> tuple[list[str], list[tuple[int, dict]]]:
+    """The header (stripped, lower case) and rows of a CSV file: (line number, dict of stripped strings).
+
+    The separator is the one of :data:`CSV_DELIMITERS` that the header line holds most of; a
+    byte-order mark is dropped; blank lines are skipped (line numbers count them). Missing
+    cells are ``""``.
+    """
+    import csv
+
+    lines = [(k + 1, ln) for k, ln in enumerate(read_text(path, what).splitlines()) if ln.strip()]
+    if not lines:
+        return [], []
+    delim = max(CSV_DELIMITERS, key=lines[0][1].count)
+    table = list(csv.reader([ln for _, ln in lines], delimiter=delim))
+    header = [h.strip().lower() for h in table[0]]
+    rows = [(k, {h: (row[i].strip() if i < len(row) else "") for i, h in enumerate(header)})
+            for (k, _), row in zip(lines[1:], table[1:])]
+    return header, rows
+
+
 def read_text(path: str | os.PathLike, what: str = "file") -> str:
     """The text of a UTF-8 file; InputError (not a traceback) for a folder, a binary or unreadable file."""
     p = Path(path)
@@ -292,7 +317,8 @@ def read_text(path: str | os.PathLike, what: str = "file") -> str:
     if p.is_dir():
         raise InputError("is a folder, not a file", path=str(p), fix=f"give the {what} itself")
     try:
-        return p.read_text(encoding="utf-8")
+        # utf-8-sig: the byte-order mark Excel and Notepad put first is not text
+        return p.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as e:
         raise InputError(f"not a text file (not UTF-8 at byte {e.start})", path=str(p),
                          fix=f"give the {what} as UTF-8 text") from None

@@ -37,7 +37,6 @@ Pixel coordinates everywhere are OpenCV (x, y). The result is the
 """
 from __future__ import annotations
 
-import csv
 import itertools
 import json
 import re
@@ -57,7 +56,7 @@ from vpcalib.core.hand import (
     HandGeometry,
     hand_from_length,
 )
-from vpcalib.core.io import read_json, read_text
+from vpcalib.core.io import read_csv_rows, read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure.inputs import MIN_LANDMARKS, PhotoInput, check_pixel_coordinates, mirrored_input
 from vpcalib.measure.intrinsics import choose_cameras, photo_cameras
@@ -238,15 +237,11 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
                 raise InputError("labels JSON must be an object {image file name: chord id}", path=str(p),
                                  fix='e.g. {"IMG_001.jpg": "C", "IMG_002.jpg": "F@1"}')
             return {Path(k).name: v for k, v in doc.items()}, str(p)
-        rows = list(csv.DictReader(read_text(p, "labels file").splitlines()))
-        if not rows or not {"image", "chord"} <= {(k or "").strip().lower() for k in rows[0]}:
+        header, rows = read_csv_rows(p, "labels file")
+        if not {"image", "chord"} <= set(header):
             raise InputError("labels CSV needs a header 'image,chord'", path=str(p), field="header",
                              fix="first line 'image,chord', then one photo per line")
-        out = {}
-        for r in rows:
-            r = {(k or "").strip().lower(): (v or "").strip() for k, v in r.items()}
-            out[Path(r["image"]).name] = r["chord"]
-        return out, str(p)
+        return {Path(r["image"]).name: r["chord"] for _, r in rows if r["image"]}, str(p)
     truth = folder / "truth.json"
     if truth.exists():
         try:
@@ -393,6 +388,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     neck = neck or NeckGeometry()
     layout = layout or NeckMarkerLayout.default(neck)
     labels, labels_src = read_labels(folder, options.labels)
+    labels_ci = {k.lower(): v for k, v in labels.items()}
     lib = {p.id: p for p in load_library(options.chords)}
     sets = []
     ann_files = [Path(options.annotations)] if options.annotations else [folder / n for n in ANNOTATION_FILES]
@@ -410,7 +406,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     for path in paths:
         ph = _Photo(path)
         photos.append(ph)
-        ph.chord = labels.get(path.name, "")
+        # file names compared without case too: a camera's IMG_1.JPG listed as img_1.jpg
+        ph.chord = labels.get(path.name) or labels_ci.get(path.name.lower(), "")
         if not ph.chord:
             ph.warnings.append("no chord label" + (f" in {labels_src}" if labels_src else
                                                    " (add labels.csv with 'image,chord')"))

@@ -24,7 +24,6 @@ of a visible one (its position is a guess of the annotator).
 """
 from __future__ import annotations
 
-import csv
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +32,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import LANDMARK_NAMES
-from vpcalib.core.io import read_json, write_json
+from vpcalib.core.io import read_csv_rows, read_json, write_json
 from vpcalib.photos import markers as mk
 
 N_LANDMARKS = 21
@@ -255,15 +254,7 @@ def read_csv(path: str | os.PathLike, *, single_image: str | None = None) -> Ann
         If the file is missing or its header lacks landmark/x/y.
     """
     path = str(path)
-    if not Path(path).exists():
-        raise InputError("file not found", path=path, fix="check the path")
-    try:
-        text = Path(path).read_text()
-    except UnicodeDecodeError:
-        raise InputError("not a text (CSV) file", path=path) from None
-    rows = list(csv.DictReader(text.splitlines()))
-    header = [h.strip().lower() for h in (rows[0].keys() if rows else
-                                          next(csv.reader(text.splitlines()), []))]
+    header, rows = read_csv_rows(path, "annotation CSV")
     need = {"landmark", "x", "y"}
     if not need <= set(header) or ("image" not in header and single_image is None):
         missing = sorted(need - set(header)) + (["image"] if "image" not in header and single_image is None else [])
@@ -272,10 +263,9 @@ def read_csv(path: str | os.PathLike, *, single_image: str | None = None) -> Ann
     by_name = {n: i for i, n in enumerate(LANDMARK_NAMES)}
     acc: dict = {}
     errors: dict = {}
-    for k, row in enumerate(rows):
-        row = {(key or "").strip().lower(): (v or "").strip() for key, v in row.items()}
+    for k, row in rows:
         img = single_image or Path(row.get("image", "")).name
-        line = f"line {k + 2}"
+        line = f"line {k}"
         if img in errors:
             continue
         xy, vis = acc.setdefault(img, (np.full((N_LANDMARKS, 2), np.nan), np.zeros(N_LANDMARKS)))
