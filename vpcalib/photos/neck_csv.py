@@ -32,7 +32,7 @@ FINGER_NAMES = ("index", "middle", "ring", "little")
 def read_xy_csv(path: Path, rows: int | None = None) -> np.ndarray:
     """(N, 2) float64 rows of a CSV of ``x,y``; NaN for ``-1,-1``."""
     try:
-        a = np.loadtxt(path, delimiter=",", ndmin=2, dtype=float)
+        a = np.loadtxt(path, delimiter=",", ndmin=2, dtype=float, encoding="utf-8-sig")
     except (ValueError, OSError) as e:
         raise InputError(f"not a CSV of x,y rows ({str(e).splitlines()[0][:80]})", path=str(path)) from None
     if a.size == 0:
