@@ -138,3 +138,11 @@ def test_csv_import(tmp_path):
     with pytest.raises(InputError) as e:
         read_csv(tmp_path / "bad.csv")
     assert "landmark" in str(e.value) and "header" in str(e.value)
+
+
+def test_xy_csv_with_a_byte_order_mark(tmp_path):
+    from vpcalib.photos.neck_csv import read_xy_csv
+
+    (tmp_path / "p_frets.csv").write_bytes("\ufeff12.5,34\r\n-1,-1\r\n".encode())
+    xy = read_xy_csv(tmp_path / "p_frets.csv")
+    assert xy.shape == (2, 2) and np.allclose(xy[0], (12.5, 34.0)) and np.isnan(xy[1]).all()
