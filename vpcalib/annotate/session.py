@@ -33,7 +33,7 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, validate, write_json
 from vpcalib.measure import read_labels
 from vpcalib.measure.folder import CLEAR_MARKER_LANDMARKS
-from vpcalib.photos.camera import list_images
+from vpcalib.photos.image_io import IMAGE_EXTS, list_images, try_read_image
 from vpcalib.photos.landmarks import HIDDEN_WEIGHT, N_LANDMARKS, detect_markers, read_annotations, write_coco
 
 ANNOTATIONS = "annotations.json"
@@ -176,14 +176,12 @@ class Session:
     """
 
     def __init__(self, folder, sources=DEFAULT_SOURCES):
-        import cv2
-
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise InputError("no such folder", path=str(self.folder), fix="give the folder of chord photos")
         paths = list_images(self.folder)
         if not paths:
-            raise InputError("no photos (.png, .jpg, .tif, .bmp) in the folder", path=str(self.folder),
+            raise InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(self.folder),
                              fix="give the folder that holds the chord photos")
         self._lock = threading.Lock()
         self.load_error = ""
@@ -191,9 +189,9 @@ class Session:
         self.photos = [PhotoState(p.name) for p in paths]
         self._images = {}
         for ph in self.photos:
-            img = cv2.imread(str(self.paths[ph.name]), cv2.IMREAD_COLOR)
+            img, why = try_read_image(self.paths[ph.name])
             if img is None:
-                ph.error = f"{ph.name}: unreadable image"
+                ph.error = f"{ph.name}: {why}"
                 continue
             self._images[ph.name] = img
             ph.size = (int(img.shape[1]), int(img.shape[0]))

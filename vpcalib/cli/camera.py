@@ -16,7 +16,8 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.photos.board import parse_board
-from vpcalib.photos.camera import calibrate_charuco, list_images, read_camera, write_camera, write_opencv_yaml
+from vpcalib.photos.camera import calibrate_charuco, read_camera, write_camera, write_opencv_yaml
+from vpcalib.photos.image_io import list_images
 from vpcalib.photos.neck_file import neck_document, read_points_source, register_marked_photos
 from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_poses_for_photos, read_layout
 

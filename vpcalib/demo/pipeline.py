@@ -49,7 +49,8 @@ from vpcalib.motion.animate import (
     paper_motion,
 )
 from vpcalib.photos.board import BoardSpec
-from vpcalib.photos.camera import calibrate_charuco, list_images, read_camera, write_camera
+from vpcalib.photos.camera import calibrate_charuco, read_camera, write_camera
+from vpcalib.photos.image_io import list_images
 from vpcalib.photos.render_cv import renderer_for, write_video
 from vpcalib.photos.synth import default_camera, render_synthetic_set
 from vpcalib.posterior.predictive import build_posterior_table

@@ -46,6 +46,7 @@ from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import detect_fretting_hand
+from vpcalib.photos.image_io import try_read_image
 from vpcalib.photos.neck_pose import Registration, image_to_neck_mm, neck_mm_to_image_px
 
 #: Fit weight of an annotated fingertip end (the detector's points have weight <= 1): the
@@ -192,16 +193,14 @@ def hand_inputs(folder, regs: dict, tips: dict, neck: NeckGeometry, *, detector=
         :class:`PhotoInput` (``press`` 1.0 for each finger index..little whose tip is given,
         the contact term's fingers; plane at z = 0); ``owner``: per row (name, camera, (R, t)).
     """
-    import cv2
-
     folder = Path(folder)
     out, rows, owner = {}, [], []
     for name, reg in regs.items():
         if not isinstance(reg, Registration) or name not in tips:
             continue
-        img = cv2.imread(str(folder / name), cv2.IMREAD_COLOR)
+        img, why = try_read_image(folder / name)
         if img is None:
-            out[name] = "unreadable image"
+            out[name] = why
             continue
         lm = _landmarks(img, reg, neck, tips[name], detector)
         if lm is None:

@@ -65,9 +65,9 @@ from vpcalib.measure.options import FitOptions
 from vpcalib.measure.player import PlayerFit, fit_player
 from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible
-from vpcalib.photos.camera import list_images
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
+from vpcalib.photos.image_io import IMAGE_EXTS, list_images, try_read_image
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
 from vpcalib.photos.neck_detect import neck_pose_from_lines
@@ -379,7 +379,6 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         For a missing folder, a folder without photos, or a bad labels /
         folder-wide annotation file (one line naming file, field and fix).
     """
-    import cv2
 
     folder = Path(folder)
     if options.landmarks not in LANDMARK_SOURCES:
@@ -389,7 +388,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         raise InputError("no such folder", path=str(folder), fix="give the folder of chord photos")
     paths = [p for p in list_images(folder) if only is None or p.name in only]
     if not paths:
-        raise InputError("no photos (.png, .jpg, .tif, .bmp) in the folder", path=str(folder))
+        raise InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(folder))
     neck = neck or NeckGeometry()
     layout = layout or NeckMarkerLayout.default(neck)
     labels, labels_src = read_labels(folder, options.labels)
@@ -411,6 +410,12 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         ph = _Photo(path)
         photos.append(ph)
         ph.chord = labels.get(path.name, "")
+        t0 = time.perf_counter()
+        img, why = try_read_image(path)
+        if img is None:
+            # the reason is the photo's one message: no label warnings about a photo never looked at
+            ph.status, ph.message = "failed", f"{path.name}: {why}"
+            continue
         if not ph.chord:
             ph.warnings.append("no chord label" + (f" in {labels_src}" if labels_src else
                                                    " (add labels.csv with 'image,chord')"))
@@ -422,11 +427,6 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                 ph.analysis = an
             else:
                 ph.warnings.append(f"chord {ph.chord!r} cannot be played as written: {an.message}")
-        t0 = time.perf_counter()
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            ph.status, ph.message = "failed", f"{path.name}: unreadable image"
-            continue
         image_size = (img.shape[1], img.shape[0])
         try:
             ph.cameras, ph.intrinsics = photo_cameras(path, image_size, camera)
@@ -581,7 +581,6 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
     """The neck poses of a shot's views again, in the camera chosen for it: they were found with
     its first candidate camera (the per-photo fit does not mind, its palm pose absorbs a rigid
     neck pose; the fingertips' strings and frets and the contacts of the hand fit do)."""
-    import cv2
 
     for v in ph.views:
         if v.neck is None:
@@ -591,7 +590,7 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
             # registered again without reading the photo (~50 ms a photo: reading, ArUco search)
             res = _neck_for(v.path, None, camera, layout, neck, given, marked, markers=False)
         else:
-            img = cv2.imread(str(v.path), cv2.IMREAD_COLOR)
+            img = try_read_image(v.path)[0]
             res = _neck_for(v.path, img, camera, layout, neck, given, marked) if img is not None else None
         if res is not None and res.ok:
             v.neck = res

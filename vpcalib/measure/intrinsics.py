@@ -5,9 +5,12 @@ In order:
 1. ``camera.json`` (``vpcalib camera``): scaled to the photo's resolution
    (:meth:`vpcalib.photos.camera.Camera.scaled_to`; another aspect ratio is
    refused);
-2. EXIF ``FocalLengthIn35mmFilm`` (read with Pillow; OpenCV does not read
-   EXIF): ``f_px = f_35 * diagonal_px / 43.27`` (43.27 mm: the diagonal of a
-   36 x 24 mm frame), principal point at the image centre, no distortion;
+2. EXIF ``FocalLengthIn35mmFilm`` (:func:`vpcalib.photos.image_io.image_exif`: Pillow,
+   with pillow-heif for HEIC; OpenCV does not read EXIF): ``f_px = f_35 *
+   diagonal_px / 43.27`` (43.27 mm: the diagonal of a 36 x 24 mm frame),
+   principal point at the image centre of the upright photo (the size
+   :func:`~vpcalib.photos.image_io.read_image` gives, after the EXIF
+   orientation), no distortion;
 3. otherwise ``"fitted"``: :data:`FOCAL_CANDIDATES_35MM` focal lengths are all
    fitted (the middle one from scratch, the others from its optimum, see
    :func:`choose_cameras`), and the one with the lowest cost is kept. The
@@ -28,25 +31,20 @@ import numpy as np
 from vpcalib.core.energy import N_ANGLES
 from vpcalib.measure.photo_fit import PhotoFit, fit_many
 from vpcalib.photos.camera import Camera
+from vpcalib.photos.image_io import image_exif
 
 #: Diagonal of the 35 mm film frame (36 x 24 mm), mm.
 FILM_DIAGONAL_MM = 43.27
 #: 35 mm-equivalent focal lengths tried where nothing is known (wide phone camera
 #: to short tele).
 FOCAL_CANDIDATES_35MM = (20.0, 28.0, 50.0)
-#: EXIF tags: the Exif IFD pointer and FocalLengthIn35mmFilm.
-_EXIF_IFD, _FOCAL_35MM = 0x8769, 0xA405
+#: The EXIF tag FocalLengthIn35mmFilm.
+_FOCAL_35MM = 0xA405
 
 
 def exif_focal_35mm(path) -> float | None:
-    """The photo's EXIF FocalLengthIn35mmFilm (mm), or None (no EXIF, not a JPEG/TIFF...)."""
-    from PIL import Image
-
-    try:
-        with Image.open(path) as im:
-            v = im.getexif().get_ifd(_EXIF_IFD).get(_FOCAL_35MM)
-    except (OSError, ValueError, SyntaxError):
-        return None
+    """The photo's EXIF FocalLengthIn35mmFilm (mm; JPEG, HEIC, TIFF, WebP...), or None (none there)."""
+    v = image_exif(path).get(_FOCAL_35MM)
     try:
         v = float(v)
     except (TypeError, ValueError):

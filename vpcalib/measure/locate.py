@@ -62,7 +62,8 @@ from vpcalib.measure.chord_decode import cell_log_mass, decode_positions, positi
 from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
 from vpcalib.measure.folder import read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
-from vpcalib.photos.camera import Camera, list_images
+from vpcalib.photos.camera import Camera
+from vpcalib.photos.image_io import list_images, try_read_image
 from vpcalib.photos.landmarks import read_annotations
 from vpcalib.photos.neck_csv import csv_fingertips, is_csv_folder, read_csv_folder
 from vpcalib.photos.neck_detect import register_lines
@@ -238,14 +239,12 @@ def match_chord(located: list, positions: list) -> ChordPosition | None:
 def _line_registrations(folder: Path, neck: NeckGeometry) -> tuple:
     """({image: Registration or error str}, {image: "lines"}) by line detection
     (:func:`vpcalib.photos.neck_detect.register_lines`) for every photo of ``folder``."""
-    import cv2
-
     regs, methods = {}, {}
     for path in list_images(folder):
         methods[path.name] = "lines"
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        img, why = try_read_image(path)
         if img is None:
-            regs[path.name] = "unreadable image"
+            regs[path.name] = why
             continue
         try:
             regs[path.name] = register_lines(img, neck)
@@ -259,8 +258,6 @@ def _registrations(folder: Path, neck_path, model: str, refine: bool = True, reg
     neck.json or, without one, from the folder's CSV marks (refined with the strings
     seen in each photo unless ``refine`` is False), or, without marks (or with
     ``registration="lines"``), by line detection."""
-    import cv2
-
     if registration not in ("auto", "points", "lines"):
         raise ValueError(f"registration must be auto, points or lines, got {registration!r}")
     regs, methods = {}, {}
@@ -299,7 +296,7 @@ def _registrations(folder: Path, neck_path, model: str, refine: bool = True, reg
         except InputError as e:
             regs[ph["image"]] = e.message
             continue
-        img = cv2.imread(str(folder / ph["image"]), cv2.IMREAD_GRAYSCALE) if refine else None
+        img = try_read_image(folder / ph["image"], "gray")[0] if refine else None
         regs[ph["image"]] = reg if img is None else refine_with_strings(img, reg, neck, reg.extra["points"])
     return regs, neck, methods
 

@@ -1,5 +1,7 @@
 """Photos: cameras, boards, markers, landmarks, neck poses, synthetic renders.
 
+* ``image_io``   reading photos (every stage's one reader: EXIF orientation, HEIC, the
+                 reason a file is unreadable) and which files are photos
 * ``camera``     the camera model (OpenCV pinhole + distortion), ChArUco calibration;
                  ``camera_model`` its JAX form for the fit
 * ``intrinsics`` calibration uncertainty, distortion-model choice, refusal
@@ -33,7 +35,10 @@ _EXPORTS = {
     "ViewResult": "camera",
     "calibrate_charuco": "camera",
     "detect_charuco": "camera",
-    "list_images": "camera",
+    "IMAGE_EXTS": "image_io",
+    "list_images": "image_io",
+    "read_image": "image_io",
+    "try_read_image": "image_io",
     "pose_error": "camera",
     "read_camera": "camera",
     "write_camera": "camera",

@@ -33,6 +33,9 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, write_json
+
+# IMAGE_EXTS and list_images live with the image reader; importable from here too (their former place)
+from vpcalib.photos.image_io import IMAGE_EXTS, list_images, try_read_image  # noqa: F401
 from vpcalib.photos.intrinsics import MODELS, advice, choose_model, fit_models, pinning
 
 
@@ -378,20 +381,6 @@ class Calibration:
 MIN_CORNERS = 8
 #: A view reprojecting worse than this (px) gets a warning.
 HIGH_VIEW_RMS_PX = 2.0
-#: Image file endings read as photos.
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
-
-
-def list_images(folder) -> list:
-    """Image files in ``folder`` (sorted), or the file itself."""
-    p = Path(folder)
-    if p.is_file():
-        return [p]
-    if not p.is_dir():
-        raise InputError("no such folder or file", path=str(p), fix="give a folder of photos")
-    return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
-
-
 def detect_charuco(gray, spec) -> tuple:
     """ChArUco corners of one grey image.
 
@@ -438,17 +427,15 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool | None = None, model: str | N
     Calibration
         ``camera`` is None when fewer than 3 views remain.
     """
-    import cv2
-
     board = spec.cv_board()
     views, msgs, obj_pts, img_pts, used = [], [], [], [], []
     size = None
     for path in paths:
         path = str(path)
-        img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+        img, why = try_read_image(path, "gray")
         if img is None:
-            views.append(ViewResult(path, 0, False, "unreadable image"))
-            msgs.append(f"{path}: unreadable image (not a PNG/JPEG/TIFF OpenCV can read); skipped")
+            views.append(ViewResult(path, 0, False, why))
+            msgs.append(f"{path}: {why}; skipped")
             continue
         if size is None:
             size = (img.shape[1], img.shape[0])

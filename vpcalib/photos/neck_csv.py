@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.core.errors import InputError
+from vpcalib.photos.image_io import try_read_image
 
 #: A fret mark within this distance (px) of the previous one is a repeated mark.
 REPEAT_PX = 1.0
@@ -96,8 +97,6 @@ def read_csv_folder(folder) -> dict:
         plus the keys ``"_fingertips"`` ({image: (4, 2) ndarray}) and
         ``"_labels"`` ({image: chord name}), which are not part of the file format.
     """
-    import cv2
-
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("no such folder", path=str(folder))
@@ -110,7 +109,7 @@ def read_csv_folder(folder) -> dict:
             raise InputError(f"no photo for {fr.name}", path=str(fr), fix=f"put {stem}.jpg beside it")
         pts, notes = csv_photo_points(img)
         ph = {"image": img.name, "points": pts}
-        im = cv2.imread(str(img), cv2.IMREAD_GRAYSCALE)
+        im = try_read_image(img, "gray")[0]
         if im is not None:
             ph["image_size"] = [int(im.shape[1]), int(im.shape[0])]
         if notes:

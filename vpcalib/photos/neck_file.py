@@ -13,6 +13,7 @@ from pathlib import Path
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
+from vpcalib.photos.image_io import try_read_image
 from vpcalib.photos.neck_csv import is_csv_folder, read_csv_folder
 from vpcalib.photos.neck_lines import refine_with_strings
 from vpcalib.photos.neck_pose import NeckPoseResult, register_points, registration_from_json
@@ -38,26 +39,18 @@ def neck_document(results, camera, neck) -> dict:
 
 def _read_gray(photo: dict, base):
     """The photo as a grey image, or None when it cannot be read."""
-    from pathlib import Path
-
-    import cv2
-
     p = Path(photo["image"])
     p = p if p.is_absolute() else Path(base) / p
-    return cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.exists() else None
+    return try_read_image(p, "gray")[0]
 
 
 def _image_size(photo: dict, points_path: str):
     """The photo's (width, height): from its entry, or read from the image file."""
     if "image_size" in photo:
         return tuple(photo["image_size"])
-    from pathlib import Path
-
-    import cv2
-
     p = Path(photo["image"])
     p = p if p.is_absolute() else Path(points_path).parent / p
-    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.exists() else None
+    img = try_read_image(p, "gray")[0]
     if img is None:
         return None  # no size known: a free homography
     return (img.shape[1], img.shape[0])

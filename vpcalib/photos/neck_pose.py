@@ -35,6 +35,7 @@ from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.aruco import aruco_dictionary
 from vpcalib.photos.camera import Camera, Pose
+from vpcalib.photos.image_io import try_read_image
 
 NECK_DICTIONARY = "DICT_4X4_50"
 NECK_MARKER_MM = 18.0
@@ -315,13 +316,11 @@ def neck_pose_from_markers(image, camera: Camera, layout: NeckMarkerLayout | Non
 
 def neck_poses_for_photos(paths, camera: Camera, layout: NeckMarkerLayout | None = None) -> list:
     """:func:`neck_pose_from_markers` over photo files; a bad photo gives a failed result."""
-    import cv2
-
     out = []
     for p in paths:
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        img, why = try_read_image(p)
         if img is None:
-            out.append(NeckPoseResult(False, None, None, message="unreadable image", image=str(p)))
+            out.append(NeckPoseResult(False, None, None, message=why, image=str(p)))
             continue
         if (img.shape[1], img.shape[0]) != tuple(camera.image_size):
             out.append(NeckPoseResult(False, None, None, image=str(p), message=(

@@ -49,6 +49,7 @@ from vpcalib.motion.animate import (
     progression_from_json,
 )
 from vpcalib.motion.plots import angles_vs_time, chord_still_3d, energy_along_change
+from vpcalib.photos.image_io import try_read_image
 from vpcalib.photos.render_cv import BONES
 from vpcalib.posterior.plots import corner_plot, predictive_bands, tau_plot, trace_plot
 from vpcalib.sampling.chain import read_chain, tau_history
@@ -156,8 +157,6 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
     OpenCV x right / y down): detected landmarks as open circles, the fitted
     model's reprojection as crosses joined by the hand skeleton.
     """
-    import cv2
-
     plt = _plt()
     ok = []
     for p in measurements["photos"]:
@@ -182,7 +181,8 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
         for ax, p in zip(axes.ravel(), chunk):
             fitted = np.asarray(p["landmarks_px"], float)
             obs = [o for o in p["observed_px"]]
-            img = cv2.imread(str(Path(photos_dir) / p["image"])) if photos_dir else None
+            # a photo that cannot be read: the panel without it
+            img = try_read_image(Path(photos_dir) / p["image"])[0] if photos_dir else None
             pts = np.vstack([fitted] + [np.asarray(o, float)[None] for o in obs if o is not None])
             lo, hi = pts.min(0) - 60, pts.max(0) + 60
             if img is not None:

@@ -1,0 +1,229 @@
+"""vpcalib.photos.image_io: every stage's one image reader.
+
+Phone photos: HEIC (pillow-heif), WebP, the EXIF orientation (pixels stored
+turned, Orientation = 6) and EXIF focal length; 16-bit, RGBA and grey files as
+8-bit BGR; a file that cannot be read gives one line with the reason and its fix.
+"""
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from vpcalib.core.errors import InputError
+from vpcalib.photos import image_io
+from vpcalib.photos.image_io import list_images, read_image, try_read_image
+
+#: EXIF tags: Orientation, the Exif IFD pointer, FocalLengthIn35mmFilm.
+ORIENTATION, EXIF_IFD, FOCAL_35MM = 0x0112, 0x8769, 0xA405
+#: Mean |difference| (of 255) a lossy encoding at quality 95 leaves on the smooth test image.
+LOSSY_TOL = 3.0
+
+
+def _upright_rgb(w=96, h=64) -> np.ndarray:
+    """A smooth image (lossy codecs keep it well) whose every turn and flip differs: (h, w, 3) RGB."""
+    y, x = np.mgrid[0:h, 0:w]
+    return np.stack([255 * x / (w - 1), 255 * y / (h - 1), 128 + 100 * np.sin(x / 9.0) * (y / h)],
+                    -1).astype(np.uint8)
+
+
+def _exif(orientation=None, focal_35mm=None) -> bytes:
+    ex = Image.Exif()
+    if orientation is not None:
+        ex[ORIENTATION] = orientation
+    if focal_35mm is not None:
+        ex.get_ifd(EXIF_IFD)[FOCAL_35MM] = focal_35mm
+    return ex.tobytes()
+
+
+def _mean_abs(a, b) -> float:
+    assert a.shape == b.shape, (a.shape, b.shape)
+    return float(np.mean(np.abs(a.astype(int) - b.astype(int))))
+
+
+def _gray(rgb) -> np.ndarray:
+    import cv2
+
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+@pytest.fixture
+def heif():
+    pillow_heif = pytest.importorskip("pillow_heif")
+    pillow_heif.register_heif_opener()
+    return pillow_heif
+
+
+def test_heic_read_back_equal_to_source(tmp_path, heif):
+    src = _upright_rgb()
+    p = tmp_path / "IMG_0001.HEIC"
+    Image.fromarray(src).save(p, format="HEIF", quality=95)
+    bgr = read_image(p)
+    assert bgr.dtype == np.uint8 and bgr.shape == src.shape
+    assert _mean_abs(bgr[:, :, ::-1], src) < LOSSY_TOL
+    assert _mean_abs(read_image(p, "gray"), _gray(src)) < LOSSY_TOL
+
+
+def test_heic_turned_photo_upright_and_its_focal_length_read(tmp_path, heif):
+    from vpcalib.measure.intrinsics import exif_focal_35mm, photo_cameras
+
+    src = _upright_rgb()
+    p = tmp_path / "IMG_0002.heic"
+    # an iPhone held upright: the pixels are stored turned, the file says to turn them back
+    Image.fromarray(np.rot90(src, 1).copy()).save(p, format="HEIF", quality=95,
+                                                  exif=_exif(orientation=6, focal_35mm=26))
+    bgr = read_image(p)
+    assert _mean_abs(bgr[:, :, ::-1], src) < LOSSY_TOL
+    assert exif_focal_35mm(p) == 26.0
+    (cam,), source = photo_cameras(p, (bgr.shape[1], bgr.shape[0]))
+    assert source == "exif" and tuple(cam.image_size) == (src.shape[1], src.shape[0])
+
+
+def test_heic_without_its_decoder_says_how_to_get_it(tmp_path, heif, monkeypatch):
+    p = tmp_path / "IMG_0003.heic"
+    Image.fromarray(_upright_rgb()).save(p, format="HEIF")
+    monkeypatch.setitem(sys.modules, "pillow_heif", None)     # import pillow_heif: ImportError
+    image_io._heif_opener.cache_clear()
+    try:
+        with pytest.raises(InputError) as e:
+            read_image(p)
+    finally:
+        monkeypatch.undo()
+        image_io._heif_opener.cache_clear()
+    msg = str(e.value)
+    assert "\n" not in msg and "HEIC" in msg and "pillow-heif" in msg and "pip install pillow-heif" in msg
+    assert read_image(p).shape == (64, 96, 3)                   # with it back, it reads
+
+
+@pytest.mark.parametrize("kind", ["rgba_png", "16bit_png", "16bit_gray_png", "gray_jpeg", "webp"])
+def test_formats_read_as_bgr_uint8(tmp_path, kind):
+    import cv2
+
+    src = _upright_rgb()
+    if kind == "rgba_png":
+        p = tmp_path / "a.png"
+        Image.fromarray(np.dstack([src, np.full(src.shape[:2], 40, np.uint8)]), "RGBA").save(p)
+        want, tol = src, 0.0
+    elif kind == "16bit_png":
+        p = tmp_path / "a.png"
+        cv2.imwrite(str(p), src[:, :, ::-1].astype(np.uint16) * 257)     # 8-bit values spread to 16 bits
+        want, tol = src, 0.0
+    elif kind == "16bit_gray_png":
+        p = tmp_path / "a.png"
+        Image.fromarray(_gray(src).astype(np.uint16) * 257).save(p)
+        assert Image.open(p).mode.startswith("I;16")
+        want, tol = np.repeat(_gray(src)[:, :, None], 3, axis=2), 0.0
+    elif kind == "gray_jpeg":
+        p = tmp_path / "a.jpg"
+        Image.fromarray(_gray(src), "L").save(p, quality=95)
+        want, tol = np.repeat(_gray(src)[:, :, None], 3, axis=2), LOSSY_TOL
+    else:
+        p = tmp_path / "a.webp"
+        Image.fromarray(src).save(p, quality=95)
+        want, tol = src, LOSSY_TOL
+    bgr = read_image(p)
+    assert bgr.dtype == np.uint8 and bgr.ndim == 3 and bgr.shape[2] == 3
+    assert _mean_abs(bgr[:, :, ::-1], want) <= tol
+    g = read_image(p, "gray")
+    assert g.dtype == np.uint8 and g.shape == src.shape[:2]
+
+
+@pytest.mark.parametrize("ext", ["jpg", "png", "webp", "tif"])
+def test_orientation_6_read_upright(tmp_path, ext):
+    from vpcalib.measure.intrinsics import photo_cameras
+
+    src = _upright_rgb()
+    p = tmp_path / f"turned.{ext}"
+    Image.fromarray(np.rot90(src, 1).copy()).save(p, exif=_exif(orientation=6, focal_35mm=28),
+                                                  **({"quality": 95} if ext in ("jpg", "webp") else {}))
+    with Image.open(p) as im:
+        # stored turned, the file says so: the test means something (Pillow's TIFF reader turns on opening)
+        assert im.getexif().get(ORIENTATION) == 6
+        assert ext == "tif" or im.size == (src.shape[0], src.shape[1])
+    tol = LOSSY_TOL if ext in ("jpg", "webp") else 0.0
+    bgr = read_image(p)
+    assert _mean_abs(bgr[:, :, ::-1], src) <= tol
+    assert _mean_abs(read_image(p, "gray"), _gray(src)) <= tol + 1.0     # +1: grey rounding of two decoders
+    # the camera is built for the upright pixels: its image size and centre are theirs
+    (cam,), source = photo_cameras(p, (bgr.shape[1], bgr.shape[0]))
+    w, h = src.shape[1], src.shape[0]
+    assert source == "exif" and tuple(cam.image_size) == (w, h)
+    assert np.allclose([cam.cx, cam.cy], [(w - 1) / 2, (h - 1) / 2])
+
+
+def _damaged_jpeg(p):
+    Image.fromarray(_upright_rgb()).save(p, quality=95)
+    p.write_bytes(p.read_bytes()[:150])                         # cut inside its header
+
+
+@pytest.mark.parametrize("case, reason, fix", [
+    ("empty", "empty (0 bytes)", "copy the photo"),
+    ("text", "not an image file (it holds text)", "give the photo itself, as JPEG"),
+    ("damaged", "damaged or truncated JPEG", "copy the photo"),
+    ("missing", "no such file", "check the path"),
+])
+def test_unreadable_file_one_line_reason_and_fix(tmp_path, case, reason, fix):
+    p = tmp_path / "IMG_0004.jpg"
+    if case == "empty":
+        p.write_bytes(b"")
+    elif case == "text":
+        p.write_text("<html><body>Sign in to see this photo</body></html>\n")
+    elif case == "damaged":
+        _damaged_jpeg(p)
+    with pytest.raises(InputError) as e:
+        read_image(p)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{p}: unreadable image: ") and reason in msg
+    assert f"(fix: {fix}" in msg
+    img, why = try_read_image(p, "gray")
+    assert img is None and why == msg[len(f"{p}: "):]
+
+
+def test_bad_mode_is_a_value_error(tmp_path):
+    with pytest.raises(ValueError, match="mode"):
+        read_image(tmp_path / "a.jpg", "rgb")
+
+
+def test_list_images_lists_phone_formats(tmp_path):
+    for name in ("IMG_1.HEIC", "IMG_2.heif", "c.webp", "d.JPG", "e.png", "notes.txt", "a.json", ".hidden.jpg"):
+        (tmp_path / name).write_bytes(b"")
+    assert [p.name for p in list_images(tmp_path)] == ["IMG_1.HEIC", "IMG_2.heif", "c.webp", "d.JPG", "e.png"]
+    from vpcalib.photos.camera import list_images as former_place
+
+    assert former_place is list_images
+
+
+def _folder_with_an_empty_photo(d):
+    import cv2
+
+    d.mkdir(exist_ok=True)
+    (d / "a_empty.jpg").write_bytes(b"")
+    cv2.imwrite(str(d / "b_plain.png"), np.full((240, 320, 3), 90, np.uint8))   # no annotation
+    return d
+
+
+def test_measure_unreadable_photo_gets_one_message(tmp_path):
+    from vpcalib.measure.folder import MeasureOptions, format_summary, measure_folder
+
+    d = _folder_with_an_empty_photo(tmp_path)
+    doc = measure_folder(d, None, MeasureOptions(landmarks="annotations"))
+    by = {p["image"]: p for p in doc["photos"]}
+    empty = by["a_empty.jpg"]
+    assert empty["status"] == "failed" and "empty (0 bytes)" in empty["message"]
+    assert empty["warnings"] == []                              # no "no chord label" after the reason
+    assert any("no chord label" in w for w in by["b_plain.png"]["warnings"])   # the read one still has it
+    lines = [ln for ln in format_summary(doc, "m.json").splitlines() if "a_empty.jpg" in ln]
+    assert len(lines) == 1 and "FAILED" in lines[0] and "unreadable image" in lines[0]
+
+
+def test_cli_measure_unreadable_photo_one_line_no_traceback(tmp_path, capsys):
+    from vpcalib.cli.main import main
+
+    d = _folder_with_an_empty_photo(tmp_path / "photos")
+    rc = main(["measure", str(d), "--no-detect", "--out", str(tmp_path / "m.json"), "--quiet"])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    # no photo measured: exit 2 with one line, the first failure (the empty photo) in it
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert "a_empty.jpg: unreadable image: the file is empty (0 bytes)" in lines[0]
+    assert not (tmp_path / "m.json").exists()

@@ -1,0 +1,187 @@
+"""Reading photos: the one image reader of every stage, and which files count as photos.
+
+:func:`read_image` returns 8-bit BGR (or grey) pixels the way the photo is
+shown: the EXIF orientation applied, 16-bit images scaled to 8 bits, an alpha
+channel dropped, a grey photo as three equal channels. OpenCV decodes what it
+can (JPEG, PNG, WebP, TIFF, BMP; it applies the EXIF orientation itself);
+Pillow decodes the rest (HEIC/HEIF through ``pillow-heif``, imported only for
+such a file; a TIFF that OpenCV refuses) and :func:`PIL.ImageOps.exif_transpose`
+orients it. A file that cannot be read raises :class:`InputError` with a
+one-line reason and its fix: empty, not an image, damaged, HEIC without its
+decoder. :func:`try_read_image` is the same for callers that skip such a photo.
+
+:func:`image_exif` is the photo's EXIF (HEIC included) for
+:func:`vpcalib.measure.intrinsics.exif_focal_35mm`.
+"""
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from vpcalib.core.errors import InputError
+
+#: Image file endings read as photos (``.heic``/``.heif``: iPhones' default format).
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".heic", ".heif")
+#: ``read_image`` modes.
+MODES = ("color", "gray")
+#: The major brands of an ISO-BMFF ``ftyp`` box that mark a HEIF (HEIC) still image.
+_HEIF_BRANDS = (b"heic", b"heix", b"heim", b"heis", b"hevc", b"hevx", b"hevm", b"hevs", b"mif1", b"msf1")
+#: The EXIF tag pointing to the Exif IFD (camera settings: focal length, exposure...).
+_EXIF_IFD = 0x8769
+_FIX_COPY = "copy the photo from the phone or camera again"
+_FIX_FORMAT = "give the photo itself, as JPEG, PNG or HEIC"
+
+
+def list_images(folder) -> list:
+    """Image files in ``folder`` (sorted; by :data:`IMAGE_EXTS`, hidden files left out), or the file itself."""
+    p = Path(folder)
+    if p.is_file():
+        return [p]
+    if not p.is_dir():
+        raise InputError("no such folder or file", path=str(p), fix="give a folder of photos")
+    return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
+
+
+def read_image(path, mode: str = "color") -> np.ndarray:
+    """The photo's pixels, upright.
+
+    Parameters
+    ----------
+    path : path
+    mode : {"color", "gray"}
+
+    Returns
+    -------
+    ndarray, uint8
+        (H, W, 3) BGR for ``"color"``, (H, W) for ``"gray"``; H and W those of the
+        photo as shown (after its EXIF orientation).
+
+    Raises
+    ------
+    InputError
+        When the file cannot be read; the message starts with ``unreadable image:``
+        and says why (no such file, empty, not an image, damaged, HEIC without pillow-heif).
+    """
+    import cv2
+
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    p = Path(path)
+    if not p.is_file():
+        raise _unreadable(p, "no such file" if not p.exists() else "not a file", "check the path")
+    with open(p, "rb") as f:
+        head = f.read(32)
+    if not head:
+        raise _unreadable(p, "the file is empty (0 bytes), as an interrupted copy or sync leaves it", _FIX_COPY)
+    kind = _sniff(head)
+    if kind != "HEIC":
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR if mode == "color" else cv2.IMREAD_GRAYSCALE)
+        if img is not None:
+            return img
+    elif not _heif_opener():
+        raise _unreadable(p, "a HEIC/HEIF photo, and its decoder (the pillow-heif package) is not installed",
+                          "pip install pillow-heif, or export the photo as JPEG (iPhone: Settings > "
+                          "Camera > Formats > Most Compatible)")
+    return _pil_read(p, mode, kind)
+
+
+def try_read_image(path, mode: str = "color") -> tuple:
+    """(pixels, "") as :func:`read_image`, or (None, reason) for a file it cannot read.
+
+    The reason is one line without the path (``unreadable image: ... (fix: ...)``),
+    for the callers that skip such a photo and name it themselves.
+    """
+    try:
+        return read_image(path, mode), ""
+    except InputError as e:
+        return None, e.message + (f" (fix: {e.fix})" if e.fix else "")
+
+
+def image_exif(path) -> dict:
+    """The photo's EXIF tags (JPEG, HEIC, TIFF, WebP, PNG): {tag number: value}, the main
+    IFD's and the Exif IFD's (``FocalLengthIn35mmFilm`` 0xA405...) in one; empty where it has
+    none or the file cannot be opened."""
+    from PIL import Image
+
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            if _sniff(f.read(32)) == "HEIC" and not _heif_opener():
+                return {}
+        with Image.open(p) as im:
+            exif = im.getexif()
+            # read while the file is open: Pillow reads a TIFF's Exif IFD from it on demand
+            return {**exif, **exif.get_ifd(_EXIF_IFD)}
+    except (OSError, ValueError, SyntaxError):
+        return {}
+
+
+def _sniff(head: bytes) -> str:
+    """The format its first bytes say a file holds ("" for none known)."""
+    if head.startswith(b"\xff\xd8"):
+        return "JPEG"
+    if head.startswith(b"\x89PNG"):
+        return "PNG"
+    if head.startswith(b"RIFF") and head[8:12] == b"WEBP":
+        return "WebP"
+    if head.startswith((b"II*\x00", b"MM\x00*")):
+        return "TIFF"
+    if head.startswith(b"BM"):
+        return "BMP"
+    if head.startswith(b"GIF8"):
+        return "GIF"
+    if head[4:8] == b"ftyp" and head[8:12] in _HEIF_BRANDS:
+        return "HEIC"
+    return ""
+
+
+@functools.cache
+def _heif_opener() -> bool:
+    """Pillow's HEIF opener registered (once); False without pillow-heif."""
+    try:
+        import pillow_heif
+    except ImportError:
+        return False
+    pillow_heif.register_heif_opener()
+    return True
+
+
+def _pil_read(p: Path, mode: str, kind: str) -> np.ndarray:
+    """Pillow's decoding of what OpenCV could not read, upright, as :func:`read_image` returns it."""
+    from PIL import Image, ImageOps, UnidentifiedImageError
+
+    try:
+        with Image.open(p) as im:
+            im = ImageOps.exif_transpose(im)
+            if im.mode.startswith("I"):
+                # 16-bit (or 32-bit integer) grey: its top 8 bits, as OpenCV scales 16-bit images
+                g = (np.clip(np.asarray(im, np.int64), 0, 65535) >> 8).astype(np.uint8)
+                return g if mode == "gray" else np.repeat(g[:, :, None], 3, axis=2)
+            if mode == "gray":
+                return np.ascontiguousarray(np.asarray(im.convert("L")))
+            return np.ascontiguousarray(np.asarray(im.convert("RGB"))[:, :, ::-1])
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as e:
+        if kind:
+            # Pillow's "cannot identify image file '<path>'" says no more than this line does
+            why = "" if isinstance(e, UnidentifiedImageError) or not str(e) else f" ({str(e).splitlines()[0]})"
+            raise _unreadable(p, f"a damaged or truncated {kind} file{why}", _FIX_COPY) from None
+        what = "it holds text" if _is_text(p) else "its content is none of JPEG, PNG, WebP, TIFF, BMP, HEIC"
+        raise _unreadable(p, f"not an image file ({what})", _FIX_FORMAT) from None
+
+
+def _is_text(p: Path) -> bool:
+    """Whether the file's first KiB is UTF-8 text (a note, an HTML page saved under a photo's name)."""
+    with open(p, "rb") as f:
+        head = f.read(1024)
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        # a character cut at the end of the KiB is still text
+        return e.start >= len(head) - 3 and b"\x00" not in head
+    return b"\x00" not in head
+
+
+def _unreadable(p: Path, why: str, fix: str) -> InputError:
+    return InputError(f"unreadable image: {why}", path=str(p), fix=fix)
