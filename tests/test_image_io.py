@@ -49,7 +49,9 @@ def _gray(rgb) -> np.ndarray:
 
 @pytest.fixture
 def heif():
-    pillow_heif = pytest.importorskip("pillow_heif")
+    """Pillow writes HEIC (a dependency of vpcalib: missing, these tests fail rather than skip)."""
+    import pillow_heif
+
     pillow_heif.register_heif_opener()
     return pillow_heif
 
