@@ -229,3 +229,33 @@ def test_cli_measure_unreadable_photo_one_line_no_traceback(tmp_path, capsys):
     assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
     assert "a_empty.jpg: unreadable image: the file is empty (0 bytes)" in lines[0]
     assert not (tmp_path / "m.json").exists()
+
+
+@pytest.mark.slow
+def test_cli_measure_partial_run_lists_the_unreadable_photo_once(tmp_path, capsys):
+    # One photo measured (an annotated synthetic hand), one empty: the partial exit, and the
+    # summary names the empty photo on one FAILED line, with no label warning for it.
+    import cv2
+
+    from vpcalib.cli.main import main
+    from vpcalib.core._jax import jnp
+    from vpcalib.core.hand import forward_kinematics, hand_from_length
+    from vpcalib.photos.camera import Camera, write_camera
+    from vpcalib.photos.landmarks import write_coco
+
+    w, h = 1280, 960
+    k = np.array([[1100.0, 0.0, (w - 1) / 2], [0.0, 1100.0, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    lm = np.asarray(forward_kinematics(jnp.full((5, 4), 0.3), jnp.asarray([0.0, 0.0, 450.0, 0.1, 0.2, 0.1]),
+                                       hand_from_length()))
+    px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
+    d = _folder_with_an_empty_photo(tmp_path / "photos")
+    (d / "b_plain.png").unlink()
+    cv2.imwrite(str(d / "hand.png"), np.full((h, w, 3), 60, np.uint8))
+    write_coco(d / "annotations.json", {"hand.png": (px, np.full(21, 2))})
+    write_camera(tmp_path / "camera.json", Camera(k, np.zeros(5), (w, h)))
+    rc = main(["measure", str(d), "--no-detect", "--camera", str(tmp_path / "camera.json"), "--hand", "left",
+               "--fixed-hand", "--out", str(tmp_path / "m.json"), "--quiet"])
+    out, err = capsys.readouterr()
+    assert rc == 3 and "Traceback" not in err, err                # EXIT_PARTIAL, as for any failed photo
+    lines = [ln for ln in out.splitlines() if "a_empty.jpg" in ln]
+    assert len(lines) == 1 and lines[0].strip().startswith("FAILED a_empty.jpg: unreadable image"), out
