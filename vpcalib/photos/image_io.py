@@ -111,6 +111,9 @@ def image_exif(path) -> dict:
             if _sniff(f.read(32)) == "HEIC" and not _heif_opener():
                 return {}
         with Image.open(p) as im:
+            if im.format == "PNG" and "exif" not in im.info:
+                # none before the pixels: Pillow would decode them all looking for one after
+                return {}
             exif = im.getexif()
             # read while the file is open: Pillow reads a TIFF's Exif IFD from it on demand
             return {**exif, **exif.get_ifd(_EXIF_IFD)}
