@@ -153,6 +153,24 @@ def test_orientation_6_read_upright(tmp_path, ext):
     assert np.allclose([cam.cx, cam.cy], [(w - 1) / 2, (h - 1) / 2])
 
 
+def test_turned_photo_against_a_landscape_calibration_says_so(tmp_path):
+    # The phone held upright, calibrated held sideways: the upright photo is the calibration's
+    # aspect turned; the reason says that, not "a crop or another camera".
+    from vpcalib.measure.intrinsics import photo_cameras
+    from vpcalib.photos.camera import Camera
+
+    src = _upright_rgb(64, 96)                                  # portrait as shown
+    p = tmp_path / "upright.jpg"
+    Image.fromarray(np.rot90(src, 1).copy()).save(p, exif=_exif(orientation=6), quality=95)
+    img = read_image(p)
+    cam = Camera(np.array([[2000.0, 0, 959.5], [0, 2000.0, 639.5], [0, 0, 1]]), np.zeros(5), (1920, 1280))
+    with pytest.raises(InputError) as e:
+        photo_cameras(p, (img.shape[1], img.shape[0]), cam)
+    assert "64x96" in str(e.value) and "turned" in str(e.value) and "hold the phone" in str(e.value)
+    with pytest.raises(InputError, match="a crop or another camera"):   # another aspect: as before
+        cam.scaled_to(64, 64)
+
+
 def _damaged_jpeg(p):
     Image.fromarray(_upright_rgb()).save(p, quality=95)
     p.write_bytes(p.read_bytes()[:150])                         # cut inside its header

@@ -194,7 +194,14 @@ class Camera:
             return self
         sx, sy = w / w0, h / h0
         # one pixel of rounding on either side is the same aspect
-        if abs(sx - sy) > 1.0 / min(w0, h0) + 1.0 / min(w, h):
+        tol = 1.0 / min(w0, h0) + 1.0 / min(w, h)
+        if abs(sx - sy) > tol and abs(w / h0 - h / w0) <= tol:
+            # photos are read upright (their EXIF orientation): a phone held the other way
+            raise InputError(f"photo is {w}x{h} px, the camera was calibrated at {w0}x{h0} px: the same "
+                             f"aspect turned (portrait against landscape), its calibration does not carry over",
+                             field="image_size", fix="hold the phone as for the board photos, or calibrate "
+                             "it held this way (vpcalib camera), or measure without --camera")
+        if abs(sx - sy) > tol:
             raise InputError(f"photo is {w}x{h} px (aspect {w / h:.4f}) but the camera was calibrated at "
                              f"{w0}x{h0} px (aspect {w0 / h0:.4f}): a different aspect ratio is a crop or "
                              f"another camera, its calibration does not carry over",
