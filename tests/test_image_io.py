@@ -199,6 +199,23 @@ def test_unreadable_file_one_line_reason_and_fix(tmp_path, case, reason, fix):
     assert img is None and why == msg[len(f"{p}: "):]
 
 
+def test_unopenable_file_is_an_input_error(tmp_path, monkeypatch):
+    import builtins
+
+    p = tmp_path / "locked.jpg"
+    Image.fromarray(_upright_rgb()).save(p)
+    real_open = builtins.open
+
+    def refuse(f, *a, **k):
+        if str(f) == str(p):
+            raise PermissionError(13, "Permission denied")
+        return real_open(f, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", refuse)       # root reads any file: chmod cannot show it
+    with pytest.raises(InputError, match="cannot be opened .Permission denied.*permissions"):
+        read_image(p)
+
+
 def test_bad_mode_is_a_value_error(tmp_path):
     with pytest.raises(ValueError, match="mode"):
         read_image(tmp_path / "a.jpg", "rgb")

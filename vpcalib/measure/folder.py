@@ -379,7 +379,6 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         For a missing folder, a folder without photos, or a bad labels /
         folder-wide annotation file (one line naming file, field and fix).
     """
-
     folder = Path(folder)
     if options.landmarks not in LANDMARK_SOURCES:
         raise InputError(f"unknown landmark source {options.landmarks!r}", field="--landmarks",
@@ -581,7 +580,6 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
     """The neck poses of a shot's views again, in the camera chosen for it: they were found with
     its first candidate camera (the per-photo fit does not mind, its palm pose absorbs a rigid
     neck pose; the fingertips' strings and frets and the contacts of the hand fit do)."""
-
     for v in ph.views:
         if v.neck is None:
             continue

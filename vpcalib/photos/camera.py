@@ -388,6 +388,8 @@ class Calibration:
 MIN_CORNERS = 8
 #: A view reprojecting worse than this (px) gets a warning.
 HIGH_VIEW_RMS_PX = 2.0
+
+
 def detect_charuco(gray, spec) -> tuple:
     """ChArUco corners of one grey image.
 

@@ -71,8 +71,12 @@ def read_image(path, mode: str = "color") -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise _unreadable(p, "no such file" if not p.exists() else "not a file", "check the path")
-    with open(p, "rb") as f:
-        head = f.read(32)
+    try:
+        with open(p, "rb") as f:
+            head = f.read(32)
+    except OSError as e:
+        raise _unreadable(p, f"cannot be opened ({e.strerror or type(e).__name__})",
+                          "check the file's permissions") from None
     if not head:
         raise _unreadable(p, "the file is empty (0 bytes), as an interrupted copy or sync leaves it", _FIX_COPY)
     kind = _sniff(head)
