@@ -230,6 +230,16 @@ def test_list_images_lists_phone_formats(tmp_path):
     assert former_place is list_images
 
 
+def test_folder_without_photos_names_the_endings_looked_for(tmp_path, capsys):
+    from vpcalib.cli.main import main
+
+    (tmp_path / "IMG_1.avif").write_bytes(b"")
+    (tmp_path / "notes.txt").write_text("chords")
+    rc = main(["measure", str(tmp_path), "--no-detect", "--out", str(tmp_path / "m.json")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "no photos (" in err and ".heic" in err and ".webp" in err
+
+
 def _folder_with_an_empty_photo(d):
     import cv2
 

@@ -33,7 +33,7 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, validate, write_json
 from vpcalib.measure import read_labels
 from vpcalib.measure.folder import CLEAR_MARKER_LANDMARKS
-from vpcalib.photos.image_io import IMAGE_EXTS, list_images, try_read_image
+from vpcalib.photos.image_io import list_images, no_photos, try_read_image
 from vpcalib.photos.landmarks import HIDDEN_WEIGHT, N_LANDMARKS, detect_markers, read_annotations, write_coco
 
 ANNOTATIONS = "annotations.json"
@@ -181,8 +181,7 @@ class Session:
             raise InputError("no such folder", path=str(self.folder), fix="give the folder of chord photos")
         paths = list_images(self.folder)
         if not paths:
-            raise InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(self.folder),
-                             fix="give the folder that holds the chord photos")
+            raise no_photos(self.folder, fix="give the folder that holds the chord photos")
         self._lock = threading.Lock()
         self.load_error = ""
         self.paths = {p.name: p for p in paths}

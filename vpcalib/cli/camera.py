@@ -17,7 +17,7 @@ from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.photos.board import parse_board
 from vpcalib.photos.camera import calibrate_charuco, read_camera, write_camera, write_opencv_yaml
-from vpcalib.photos.image_io import list_images
+from vpcalib.photos.image_io import list_images, no_photos
 from vpcalib.photos.neck_file import neck_document, read_points_source, register_marked_photos
 from vpcalib.photos.neck_pose import NeckMarkerLayout, neck_poses_for_photos, read_layout
 
@@ -78,7 +78,7 @@ def _run_calibrate(args) -> int:
     spec = args.board
     paths = list_images(args.photos)
     if not paths:
-        raise InputError("no images (.png/.jpg/.tif/.bmp) in the folder", path=args.photos)
+        raise no_photos(args.photos, fix="give the folder of the board photos")
     res = calibrate_charuco(paths, spec, model="k3" if args.free_k3 else args.model)
     for m in res.messages:
         _say(m)
@@ -114,7 +114,7 @@ def _run_neck(args) -> int:
     layout = read_layout(args.markers) if args.markers else NeckMarkerLayout.default()
     paths = list_images(args.photos)
     if not paths:
-        raise InputError("no images in the folder", path=args.photos)
+        raise no_photos(args.photos, fix="give the folder of the neck photos")
     results = neck_poses_for_photos(paths, cam, layout)
     rows, n_ok = [], 0
     for r in results:

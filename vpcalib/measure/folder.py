@@ -67,7 +67,7 @@ from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
-from vpcalib.photos.image_io import IMAGE_EXTS, list_images, try_read_image
+from vpcalib.photos.image_io import list_images, no_photos, try_read_image
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
 from vpcalib.photos.neck_detect import neck_pose_from_lines
@@ -387,7 +387,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         raise InputError("no such folder", path=str(folder), fix="give the folder of chord photos")
     paths = [p for p in list_images(folder) if only is None or p.name in only]
     if not paths:
-        raise InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(folder))
+        raise no_photos(folder, fix="give the folder of chord photos")
     neck = neck or NeckGeometry()
     layout = layout or NeckMarkerLayout.default(neck)
     labels, labels_src = read_labels(folder, options.labels)

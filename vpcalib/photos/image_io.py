@@ -44,6 +44,11 @@ def list_images(folder) -> list:
     return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
 
 
+def no_photos(folder, fix: str = "give the folder that holds the photos") -> InputError:
+    """The error for a folder with no photo in it, naming the endings looked for."""
+    return InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(folder), fix=fix)
+
+
 def read_image(path, mode: str = "color") -> np.ndarray:
     """The photo's pixels, upright.
 
