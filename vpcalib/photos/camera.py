@@ -33,6 +33,9 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, write_json
+
+# IMAGE_EXTS and list_images live with the image reader; importable from here too (their former place)
+from vpcalib.photos.image_io import IMAGE_EXTS, list_images, try_read_image  # noqa: F401
 from vpcalib.photos.intrinsics import MODELS, advice, choose_model, fit_models, pinning
 
 
@@ -191,7 +194,14 @@ class Camera:
             return self
         sx, sy = w / w0, h / h0
         # one pixel of rounding on either side is the same aspect
-        if abs(sx - sy) > 1.0 / min(w0, h0) + 1.0 / min(w, h):
+        tol = 1.0 / min(w0, h0) + 1.0 / min(w, h)
+        if abs(sx - sy) > tol and abs(w / h0 - h / w0) <= tol:
+            # photos are read upright (their EXIF orientation): a phone held the other way
+            raise InputError(f"photo is {w}x{h} px, the camera was calibrated at {w0}x{h0} px: the same "
+                             f"aspect turned (portrait against landscape), its calibration does not carry over",
+                             field="image_size", fix="hold the phone as for the board photos, or calibrate "
+                             "it held this way (vpcalib camera), or measure without --camera")
+        if abs(sx - sy) > tol:
             raise InputError(f"photo is {w}x{h} px (aspect {w / h:.4f}) but the camera was calibrated at "
                              f"{w0}x{h0} px (aspect {w0 / h0:.4f}): a different aspect ratio is a crop or "
                              f"another camera, its calibration does not carry over",
@@ -409,18 +419,6 @@ class Calibration:
 MIN_CORNERS = 8
 #: A view reprojecting worse than this (px) gets a warning.
 HIGH_VIEW_RMS_PX = 2.0
-#: Image file endings read as photos.
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
-
-
-def list_images(folder) -> list:
-    """Image files in ``folder`` (sorted), or the file itself."""
-    p = Path(folder)
-    if p.is_file():
-        return [p]
-    if not p.is_dir():
-        raise InputError("no such folder or file", path=str(p), fix="give a folder of photos")
-    return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
 
 
 def detect_charuco(gray, spec) -> tuple:
@@ -469,17 +467,15 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool | None = None, model: str | N
     Calibration
         ``camera`` is None when fewer than 3 views remain.
     """
-    import cv2
-
     board = spec.cv_board()
     views, msgs, obj_pts, img_pts, used = [], [], [], [], []
     size = None
     for path in paths:
         path = str(path)
-        img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+        img, why = try_read_image(path, "gray")
         if img is None:
-            views.append(ViewResult(path, 0, False, "unreadable image"))
-            msgs.append(f"{path}: unreadable image (not a PNG/JPEG/TIFF OpenCV can read); skipped")
+            views.append(ViewResult(path, 0, False, why))
+            msgs.append(f"{path}: {why}; skipped")
             continue
         if size is None:
             size = (img.shape[1], img.shape[0])
