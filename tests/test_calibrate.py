@@ -280,3 +280,76 @@ def test_theta_layout_packs_unpacks_and_round_trips_through_json(noisy, player, 
     bad["theta"]["names"] = bad["theta"]["names"][::-1]
     with pytest.raises(InputError, match="layout"):
         cal.layout_of_document(bad)
+
+
+# ---------------------------------------------------------------- goodness of fit
+
+def _refit(meas, hold):
+    res = cal.fit(cal.build_problem(meas, None, exclude=hold))
+    return cal.result_document(res, meas, holdout_photos=hold)
+
+
+def test_synthetic_calibration_fits_its_measurements(noisy):
+    from vpcalib.calibration.goodness import N_WORST
+
+    # the synthetic noise is drawn from the measurements' own covariance: χ²/dof near 1
+    doc = cal.result_document(noisy["res"], noisy["meas"], holdout_photos=noisy["hold"])
+    fq = doc["fit_quality"]
+    assert fq["verdict"] == "fits" and fq["likely_cause"] is None
+    assert 0.5 < fq["angles"]["per_dof"] < 2.0 and 0.5 < fq["palm"]["per_dof"] < 2.0
+    assert fq["angles"]["per_dof"] <= fq["angles"]["limit_per_dof"]
+    assert 0 < fq["p_eff"] <= len(noisy["res"].theta)
+    assert fq["outliers"] == [] and len(fq["worst"]) == N_WORST
+    assert cal.misfit_warning(fq) is None
+    assert not any("NOT fit" in w for w in doc["warnings"])
+
+
+def _perturbed(noisy, ks):
+    # each angle moved by 10 of its own sd: far beyond the stated noise
+    m = copy.deepcopy(noisy["meas"])
+    for k in ks:
+        p = m["photos"][k]
+        sd = np.sqrt(np.diag(np.asarray(p["a_cov"], float))).reshape(5, 4)
+        p["a"] = np.clip(np.asarray(p["a"], float) + 10 * sd, 0.0, 1.0).tolist()
+    return m
+
+
+@pytest.mark.parametrize("how", ["angles", "labels"])
+def test_misfit_photos_fail_the_check_and_are_named(noisy, how):
+    if how == "angles":
+        ks = [2, 5]
+        m = _perturbed(noisy, ks)
+    else:
+        ks = [1, 4]                                   # G <-> Em: both training chords
+        m = copy.deepcopy(noisy["meas"])
+        a, b = (m["photos"][k] for k in ks)
+        a["chord"], b["chord"] = b["chord"], a["chord"]
+    assert not set(ks) & set(noisy["hold"])
+    doc = _refit(m, noisy["hold"])
+    fq = doc["fit_quality"]
+    assert fq["verdict"] == "misfit"
+    bad = {m["photos"][k]["image"] for k in ks}
+    assert {o["image"] for o in fq["outliers"]} == bad
+    assert {w["image"] for w in fq["worst"][:2]} == bad
+    assert fq["likely_cause"]["code"] == "wrong_labels"
+    assert fq["std_errors_understated_by"] > 1.5
+    line = next(w for w in doc["warnings"] if "NOT fit" in w)
+    assert all(name in line for name in bad) and "understated" in line
+
+
+def test_cli_warns_on_a_misfit(noisy, tmp_path, capsys):
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import write_json
+
+    ks = [2, 5]
+    m = _perturbed(noisy, ks)
+    mpath = tmp_path / "measurements.json"
+    write_json(mpath, m, "measurements")
+    out = tmp_path / "calibration.json"
+    capsys.readouterr()
+    rc = main(["calibrate", str(mpath), "--out", str(out), "--holdout", ",".join(HOLD), "--quiet"])
+    assert rc == 0                                    # a misfit is told, not refused
+    cap = capsys.readouterr()
+    assert "WARNING: the calibrated model does NOT fit" in cap.err
+    assert all(m["photos"][k]["image"] in cap.err for k in ks)
+    assert "MISFIT" in cap.out and " ok" not in cap.out

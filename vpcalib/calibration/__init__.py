@@ -5,6 +5,7 @@
 * ``problem``    the bilevel problem as a pytree (:func:`build_problem`; the maths)
 * ``objective``  inner minima, whitened residuals, log-posterior, exact Jacobian
 * ``outer``      the outer Levenberg-Marquardt fit and Laplace errors (:func:`fit`)
+* ``goodness``   goodness of fit: χ² against the measurements' noise (:func:`fit_quality`)
 * ``evaluate``   predictions, hold-out evaluation, comparison with synthetic truth
 * ``synthetic``  synthetic measurements of a player
 * ``document``   calibration.json: :func:`result_document`, :func:`load_calibration` (reads, solves nothing), :func:`calibration_problem`
@@ -27,6 +28,8 @@ _EXPORTS = {
     "load_problem": "document",
     "result_document": "document",
     "sha256_of": "document",
+    "fit_quality": "goodness",
+    "misfit_warning": "goodness",
     "Prediction": "evaluate",
     "angle_errors_deg": "evaluate",
     "evaluate_holdout": "evaluate",

@@ -18,6 +18,7 @@ import numpy as np
 
 from vpcalib.calibration.config import make_config
 from vpcalib.calibration.evaluate import photo_residuals
+from vpcalib.calibration.goodness import fit_quality, misfit_warning
 from vpcalib.calibration.layout import (
     GAUGE_ENTRY,
     ThetaLayout,
@@ -40,7 +41,11 @@ def sha256_of(path) -> str:
 def result_document(result: FitResult, measurements: dict, *, measurements_path: str = "",
                     holdout: dict | None = None, warnings: list | None = None,
                     holdout_photos: list | None = None) -> dict:
-    """The calibration.json document (data_schema/calibration.schema.json)."""
+    """The calibration.json document (data_schema/calibration.schema.json).
+
+    Its ``fit_quality`` is :func:`vpcalib.calibration.goodness.fit_quality`;
+    a misfit adds its line to ``warnings`` (the fit is still written).
+    """
     prob = result.problem
     cfg = prob.config
 
@@ -53,6 +58,9 @@ def result_document(result: FitResult, measurements: dict, *, measurements_path:
              "lower": np.asarray(prob.lower).tolist(), "upper": np.asarray(prob.upper).tolist(),
              "layout": prob.layout.to_json()}
     cov = np.where(np.isfinite(result.cov), result.cov, 0.0)
+    residuals = photo_residuals(result)
+    quality = fit_quality(result, residuals)
+    misfit = misfit_warning(quality)
     doc = {
         "format": "vpcalib.calibration", "version": 1,
         "params": result.params.to_json(),
@@ -70,10 +78,11 @@ def result_document(result: FitResult, measurements: dict, *, measurements_path:
                         "loss_initial": float(result.loss_initial), "loss": float(result.loss),
                         "grad_norm": float(result.grad_norm), "wall_s": float(result.wall_s),
                         "history": [[int(i), float(lv), float(la)] for i, lv, la in result.history]},
-        "residuals": photo_residuals(result),
+        "residuals": residuals,
+        "fit_quality": quality,
         "holdout": holdout or {"photos": [], "summary": {}},
         "holdout_photos": list(holdout_photos or []),
-        "warnings": list(warnings or []),
+        "warnings": list(warnings or []) + ([misfit] if misfit else []),
         "measurements": {"path": str(measurements_path),
                          "sha256": sha256_of(measurements_path) if measurements_path and
                          os.path.exists(measurements_path) else "",

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import vpcalib.calibration as cal
+from vpcalib.calibration.goodness import fit_summary, misfit_warning, worst_photo_lines
 from vpcalib.cli.args import SEED, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
@@ -89,7 +90,15 @@ def run(args) -> int:
     doc = cal.result_document(result, meas, measurements_path=str(args.measurements), holdout=holdout,
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(args.out, doc, "calibration")
+    fq = doc["fit_quality"]
+    misfit = misfit_warning(fq)
+    if misfit:
+        # loud even with --quiet: every later number (std errors, posterior) rests on the fit
+        print(f"WARNING: {misfit}", file=sys.stderr)
+        print("worst-fitting photos:", file=sys.stderr)
+        for line in worst_photo_lines(fq):
+            print(line, file=sys.stderr)
     res = [r["rms_deg"] for r in doc["residuals"]]
     print(f"wrote {args.out}: {len(result.theta)} parameters, fitted-photo angle RMS "
-          f"{cal.rms(res):.2f} deg; `vpcalib table --params {args.out}` makes the pose table")
+          f"{cal.rms(res):.2f} deg; {fit_summary(fq)}; `vpcalib table --params {args.out}` makes the pose table")
     return 0
