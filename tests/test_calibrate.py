@@ -337,9 +337,10 @@ def test_misfit_photos_fail_the_check_and_are_named(noisy, how):
     assert all(name in line for name in bad) and "understated" in line
 
 
-def test_cli_warns_on_a_misfit(noisy, tmp_path, capsys):
+def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys):
     from vpcalib.cli.main import main
-    from vpcalib.core.io import write_json
+    from vpcalib.core.io import read_json, write_json
+    from vpcalib.report.build import goodness_numbers, write_documents
 
     ks = [2, 5]
     m = _perturbed(noisy, ks)
@@ -353,3 +354,8 @@ def test_cli_warns_on_a_misfit(noisy, tmp_path, capsys):
     assert "WARNING: the calibrated model does NOT fit" in cap.err
     assert all(m["photos"][k]["image"] in cap.err for k in ks)
     assert "MISFIT" in cap.out and " ok" not in cap.out
+    # the report's headline lines (a whole report solves and draws for ~30 s)
+    html_path, _ = write_documents(tmp_path / "rep", "r", [], [], goodness_numbers(read_json(out, "calibration")))
+    html = html_path.read_text()
+    assert "does NOT fit the measurements" in html and m["photos"][2]["image"] in html
+    assert "MISFIT" in html

@@ -11,6 +11,7 @@ _EXPORTS = {
     "angles_measured_vs_predicted": "build",
     "build_report": "build",
     "compress_png": "build",
+    "goodness_numbers": "build",
     "parameter_recovery_figure": "build",
     "photo_overlays": "build",
     "reprojection_residuals": "build",

@@ -36,6 +36,7 @@ import numpy as np
 
 from vpcalib.calibration.document import calibration_from_document
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
+from vpcalib.calibration.goodness import fit_summary, misfit_warning, worst_photo_lines
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry, angles_rad
@@ -542,10 +543,12 @@ def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frame
             cmp = measured_vs_true(meas, tru)
             numbers["measured vs true angle RMS, DOFs in view (deg)"] = cmp["rms_deg_seen"]
             numbers["measured vs true angle RMS, all DOFs (deg)"] = cmp["rms_deg"]
-        ok = [p["reproj_rms_px"] for p in meas["photos"] if p.get("status") != "failed"]
+        ok = [p for p in meas["photos"] if p.get("status") != "failed"]
         numbers["photos fitted"] = f"{len(ok)} of {len(meas['photos'])}"
-        if ok:
-            numbers["median reprojection RMS (px)"] = float(np.median(ok))
+        # measurements made without photos (cal.synthetic_measurements) have no reprojection
+        rep = [p["reproj_rms_px"] for p in ok if "reproj_rms_px" in p]
+        if rep:
+            numbers["median reprojection RMS (px)"] = float(np.median(rep))
         if meas.get("camera", {}).get("rms_px") is not None:
             numbers["camera RMS (px)"] = meas["camera"]["rms_px"]
 
@@ -556,6 +559,7 @@ def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frame
         col.skip(sec, "no calibration (--calibration)")
     else:
         _try(col, sec, lambda: col.add_fig(sec, *angles_measured_vs_predicted(cal), "angles"))
+        numbers.update(goodness_numbers(cal))
         sm = (cal.get("holdout") or {}).get("summary") or {}
         for k, lab in (("rms_deg_vs_measured", "held-out angle RMS vs measured (deg)"),
                        ("rms_deg_vs_truth", "held-out angle RMS vs true (deg)"),
@@ -646,6 +650,19 @@ def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frame
         _try(col, sec, lambda: col.add_fig(sec, *voicing_plan_figure(plan_doc), "voicing_plan"))
     html_path, pdf_path = write_documents(out, title, col.figures, col.skipped, numbers, embed=embed)
     return ReportResult(html_path, pdf_path, col.figures, col.skipped, numbers)
+
+
+def goodness_numbers(calibration: dict) -> dict:
+    """The report's headline lines on a calibration's goodness of fit: its verdict and, for a
+    misfit, the warning and the worst photos (never 'ok' about a misfit)."""
+    fq = calibration.get("fit_quality")
+    out = {"calibration goodness of fit": fit_summary(fq) if fq else
+           "not computed (file written before vpcalib stored it)"}
+    misfit = misfit_warning(fq)
+    if misfit:
+        out["WARNING: calibration"] = misfit
+        out["worst-fitting photos"] = "; ".join(ln.strip() for ln in worst_photo_lines(fq))
+    return out
 
 
 def _table(table, cal):
@@ -770,4 +787,4 @@ def _pdf_bytes(title: str, figures: list, skipped: list, numbers: dict) -> bytes
 
 
 __all__ = ["ReportFigure", "ReportResult", "build_report", "photo_overlays", "reprojection_residuals",
-           "angles_measured_vs_predicted", "parameter_recovery_figure", "voicing_plan_figure", "write_documents", "compress_png"]
+           "angles_measured_vs_predicted", "parameter_recovery_figure", "goodness_numbers", "voicing_plan_figure", "write_documents", "compress_png"]
