@@ -337,7 +337,7 @@ def test_misfit_photos_fail_the_check_and_are_named(noisy, how):
     assert all(name in line for name in bad) and "understated" in line
 
 
-def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys):
+def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys, monkeypatch):
     from vpcalib.cli.main import main
     from vpcalib.core.io import read_json, write_json
     from vpcalib.report.build import goodness_numbers, write_documents
@@ -359,3 +359,13 @@ def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys):
     html = html_path.read_text()
     assert "does NOT fit the measurements" in html and m["photos"][2]["image"] in html
     assert "MISFIT" in html
+    # `vpcalib sample` warns where it reads the calibration (the chain itself is not run here)
+    import vpcalib.cli.sample as sample_cli
+
+    def stop(*a, **k):
+        raise InputError("stopped before sampling")
+
+    monkeypatch.setattr(sample_cli, "sample_posterior", stop)
+    capsys.readouterr()
+    assert main(["sample", str(out), "--out", str(tmp_path / "post.h5"), "--quiet"]) == 2
+    assert "the posterior of this calibration is overconfident" in capsys.readouterr().out

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from vpcalib.calibration.document import load_calibration
+from vpcalib.calibration.goodness import misfit_warning
 from vpcalib.cli.args import SEED, finite_float, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, sample_posterior
@@ -104,6 +105,10 @@ def run(args) -> int:
             raise InputError(f"{args.workers!r} is not a process count", field="--workers",
                              fix="give 'auto' or a whole number >= 1")
     calib = load_calibration(args.calibration)
+    misfit = misfit_warning(calib.doc.get("fit_quality"))
+    if misfit:
+        # the chain samples the same misfit: its spread is understated as the Laplace errors are
+        print(f"warning: the posterior of this calibration is overconfident: {misfit}")
     settings = SamplerSettings(max_steps=args.steps, check_every=args.check_every,
                                tau_factor=args.tau_factor, seed=args.seed, progress=not args.quiet)
     rep = sample_posterior(calib, args.out, settings, n_walkers=args.walkers, resume=args.resume,
