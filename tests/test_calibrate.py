@@ -369,3 +369,27 @@ def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys, 
     capsys.readouterr()
     assert main(["sample", str(out), "--out", str(tmp_path / "post.h5"), "--quiet"]) == 2
     assert "the posterior of this calibration is overconfident" in capsys.readouterr().out
+
+
+def test_within_chord_scatter_is_chi2_of_its_dof():
+    # photos of one chord drawn from their own (unequal) covariances: χ²/dof has mean 1, sd √(2/dof)
+    import types
+
+    from vpcalib.calibration.goodness import _within_chord
+
+    rng = np.random.default_rng(0)
+    ids = ["A", "B", "C"] * 4
+    vals = []
+    for _ in range(100):
+        covs = [(lambda m: m @ m.T + 1e-4 * np.eye(20))(rng.normal(size=(20, 20)) * rng.uniform(0.01, 0.1))
+                for _ in ids]
+        w = np.stack([np.linalg.cholesky(np.linalg.inv(c)).T for c in covs])     # W Σ Wᵀ = I
+        mean = {c: rng.uniform(0.2, 0.8, 20) for c in "ABC"}
+        a = np.stack([rng.multivariate_normal(mean[c], cv) for c, cv in zip(ids, covs)])
+        prob = types.SimpleNamespace(info=types.SimpleNamespace(chord_ids=tuple(ids)), a_hat=a, w_a=w)
+        q = _within_chord(types.SimpleNamespace(problem=prob))
+        assert q["dof"] == 20 * 9
+        vals.append(q["per_dof"])
+    sd = np.sqrt(2 / (20 * 9))
+    assert abs(np.mean(vals) - 1) < 4 * sd / np.sqrt(len(vals))
+    assert 0.7 * sd < np.std(vals) < 1.3 * sd

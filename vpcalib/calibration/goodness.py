@@ -86,8 +86,9 @@ def _photo_excess(chi2_k: np.ndarray, dof_k: np.ndarray, n_photos: int) -> np.nd
 
 
 def _within_chord(result: FitResult) -> dict | None:
-    """χ²/dof of the measured angles of photos of one chord around their mean: model-free
-    (no θ enters), so a large value says the photos disagree among themselves."""
+    """χ²/dof of the measured angles of photos of one chord around their precision-weighted
+    mean: model-free (no θ enters), so a large value says the photos disagree among
+    themselves. For Gaussian noise of the stated covariances it is χ²(20 (m − 1)) per chord."""
     prob = result.problem
     ids = np.asarray(prob.info.chord_ids)
     a = np.asarray(prob.a_hat, float)
@@ -97,7 +98,9 @@ def _within_chord(result: FitResult) -> dict | None:
         k = np.flatnonzero(ids == c)
         if len(k) < 2:
             continue
-        r = np.einsum("kij,kj->ki", w[k], a[k] - a[k].mean(axis=0))
+        lam = np.einsum("kji,kjl->kil", w[k], w[k])             # precisions (W Σ Wᵀ = I)
+        mean = np.linalg.solve(lam.sum(axis=0), np.einsum("kij,kj->i", lam, a[k]))
+        r = np.einsum("kij,kj->ki", w[k], a[k] - mean)
         c2 += float(np.sum(r ** 2))
         dof += N_ANGLES * (len(k) - 1)
     if dof == 0:
@@ -124,7 +127,8 @@ def _likely_cause(blocks: list, outliers: list, keep: float, within: dict | None
         return {"code": "several_hands",
                 "text": f"photos of the same chord disagree with each other (χ²/dof {within['per_dof']:.3g} around "
                         "their mean, no model involved): several different hands/players or inconsistent chord "
-                        "labels; one θ describes one player, so calibrate each player's photos on their own" + also}
+                        "labels (or noise larger than stated, --sigma-px); one θ describes one player, so "
+                        "calibrate each player's photos on their own" + also}
     return {"code": "unreachable_poses",
             "text": "photos of the same chord agree with each other but the energy minima do not reach them: "
                     "poses the energy model cannot reach (or a bias of the measurement)" + also}
