@@ -302,3 +302,116 @@ def test_a_model_that_gives_up_the_fingertips_is_flagged(noisy):
     assert cal.parameters_at_bounds(bad) == ["log_eta[hand] (lower)"]
     w = cal.usability_warnings(bad, positions)
     assert len(w) == 2 and "does not press" in w[0] and "log_eta[hand] (lower)" in w[1]
+
+
+# ---------------------------------------------------------------- goodness of fit
+
+def _refit(meas, hold):
+    res = cal.fit(cal.build_problem(meas, None, exclude=hold))
+    return cal.result_document(res, meas, holdout_photos=hold)
+
+
+def test_synthetic_calibration_fits_its_measurements(noisy):
+    from vpcalib.calibration.goodness import N_WORST
+
+    # the synthetic noise is drawn from the measurements' own covariance: χ²/dof near 1
+    doc = cal.result_document(noisy["res"], noisy["meas"], holdout_photos=noisy["hold"])
+    fq = doc["fit_quality"]
+    assert fq["verdict"] == "fits" and fq["likely_cause"] is None
+    assert 0.5 < fq["angles"]["per_dof"] < 2.0 and 0.5 < fq["palm"]["per_dof"] < 2.0
+    assert fq["angles"]["per_dof"] <= fq["angles"]["limit_per_dof"]
+    assert 0 < fq["p_eff"] <= len(noisy["res"].theta)
+    assert fq["outliers"] == [] and len(fq["worst"]) == N_WORST
+    assert cal.misfit_warning(fq) is None
+    assert not any("NOT fit" in w for w in doc["warnings"])
+
+
+def _perturbed(noisy, ks):
+    # each angle moved by 10 of its own sd: far beyond the stated noise
+    m = copy.deepcopy(noisy["meas"])
+    for k in ks:
+        p = m["photos"][k]
+        sd = np.sqrt(np.diag(np.asarray(p["a_cov"], float))).reshape(5, 4)
+        p["a"] = np.clip(np.asarray(p["a"], float) + 10 * sd, 0.0, 1.0).tolist()
+    return m
+
+
+@pytest.mark.parametrize("how", ["angles", "labels"])
+def test_misfit_photos_fail_the_check_and_are_named(noisy, how):
+    if how == "angles":
+        ks = [2, 5]
+        m = _perturbed(noisy, ks)
+    else:
+        ks = [1, 4]                                   # G <-> Em: both training chords
+        m = copy.deepcopy(noisy["meas"])
+        a, b = (m["photos"][k] for k in ks)
+        a["chord"], b["chord"] = b["chord"], a["chord"]
+    assert not set(ks) & set(noisy["hold"])
+    doc = _refit(m, noisy["hold"])
+    fq = doc["fit_quality"]
+    assert fq["verdict"] == "misfit"
+    bad = {m["photos"][k]["image"] for k in ks}
+    assert {o["image"] for o in fq["outliers"]} == bad
+    assert {w["image"] for w in fq["worst"][:2]} == bad
+    assert fq["likely_cause"]["code"] == "wrong_labels"
+    assert fq["std_errors_understated_by"] > 1.5
+    line = next(w for w in doc["warnings"] if "NOT fit" in w)
+    assert all(name in line for name in bad) and "understated" in line
+
+
+def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys, monkeypatch):
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import read_json, write_json
+    from vpcalib.report.build import goodness_numbers, write_documents
+
+    ks = [2, 5]
+    m = _perturbed(noisy, ks)
+    mpath = tmp_path / "measurements.json"
+    write_json(mpath, m, "measurements")
+    out = tmp_path / "calibration.json"
+    capsys.readouterr()
+    rc = main(["calibrate", str(mpath), "--out", str(out), "--holdout", ",".join(HOLD), "--quiet"])
+    assert rc == 0                                    # a misfit is told, not refused
+    cap = capsys.readouterr()
+    assert "WARNING: the calibrated model does NOT fit" in cap.err
+    assert all(m["photos"][k]["image"] in cap.err for k in ks)
+    assert "MISFIT" in cap.out and " ok" not in cap.out
+    # the report's headline lines (a whole report solves and draws for ~30 s)
+    html_path, _ = write_documents(tmp_path / "rep", "r", [], [], goodness_numbers(read_json(out, "calibration")))
+    html = html_path.read_text()
+    assert "does NOT fit the measurements" in html and m["photos"][2]["image"] in html
+    assert "MISFIT" in html
+    # `vpcalib sample` warns where it reads the calibration (the chain itself is not run here)
+    import vpcalib.cli.sample as sample_cli
+
+    def stop(*a, **k):
+        raise InputError("stopped before sampling")
+
+    monkeypatch.setattr(sample_cli, "sample_posterior", stop)
+    capsys.readouterr()
+    assert main(["sample", str(out), "--out", str(tmp_path / "post.h5"), "--quiet"]) == 2
+    assert "the posterior of this calibration is overconfident" in capsys.readouterr().out
+
+
+def test_within_chord_scatter_is_chi2_of_its_dof():
+    # photos of one chord drawn from their own (unequal) covariances: χ²/dof has mean 1, sd √(2/dof)
+    import types
+
+    from vpcalib.calibration.goodness import _within_chord
+
+    rng = np.random.default_rng(0)
+    ids = ["A", "B", "C"] * 4
+    vals = []
+    for _ in range(100):
+        covs = [(lambda m: m @ m.T + 1e-4 * np.eye(20))(rng.normal(size=(20, 20)) * rng.uniform(0.01, 0.1))
+                for _ in ids]
+        w = np.stack([np.linalg.cholesky(np.linalg.inv(c)).T for c in covs])     # W Σ Wᵀ = I
+        mean = {c: rng.uniform(0.2, 0.8, 20) for c in "ABC"}
+        a = np.stack([rng.multivariate_normal(mean[c], cv) for c, cv in zip(ids, covs)])
+        prob = types.SimpleNamespace(info=types.SimpleNamespace(chord_ids=tuple(ids)), a_hat=a, w_a=w)
+        q = _within_chord(types.SimpleNamespace(problem=prob))
+        assert q["dof"] == 20 * 9
+        vals.append(q["per_dof"])
+    sd = np.sqrt(2 / (20 * 9))
+    assert abs(np.mean(vals) - 1) < 4 * sd / np.sqrt(len(vals))
+    assert 0.7 * sd < np.std(vals) < 1.3 * sd
