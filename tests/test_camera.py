@@ -213,3 +213,34 @@ def test_camera_turned_a_quarter_projects_the_turned_image():
     skewed = Camera(np.array([[1500.0, 3.0, 2000], [0, 1500.0, 1500], [0, 0, 1]]), np.zeros(5), (4032, 3024))
     with pytest.raises(InputError):
         skewed.rotated(1)
+
+
+def test_board_photos_held_either_way_calibrate_one_camera(tmp_path, board_photos, calibration):
+    """A phone's board photos, some held upright (stored as the sensor sees them, EXIF orientation
+    6): each is turned back into the first photo's frame, and K is the same camera. With the first
+    photo upright, K is in the upright frame, and measure turns it back for a landscape photo."""
+    from PIL import Image
+
+    from vpcalib.measure.intrinsics import photo_cameras
+
+    _, paths, _, spec = board_photos
+    ex = Image.Exif()
+    ex[0x0112] = 6
+    plain, mixed = [], []
+    for k, p in enumerate(paths):
+        rgb = Image.open(p).convert("RGB")
+        plain.append(tmp_path / f"plain_{k:02d}.jpg")
+        rgb.save(plain[-1], quality=95)
+        mixed.append(tmp_path / f"mixed_{k:02d}.jpg")
+        rgb.save(mixed[-1], quality=95, **({"exif": ex.tobytes()} if k % 2 == 0 else {}))
+    a, b = calibrate_charuco(plain, spec), calibrate_charuco(mixed, spec)
+    assert all(v.ok for v in b.views) and len(b.views) == N_VIEWS
+    w, h = a.camera.image_size
+    assert a.camera.info["exif_quarter_turns"] == 0 and b.camera.info["exif_quarter_turns"] == 1
+    assert b.camera.image_size == (h, w)
+    # the same to the corner finder's sub-pixel differences in the turned frame (0.04 px; a wrong
+    # turn moves the principal point by ~170 px)
+    back = b.camera.rotated(3)
+    assert np.allclose(back.K, a.camera.K, rtol=1e-4) and np.allclose(back.dist, a.camera.dist, atol=2e-3)
+    (cam,), _ = photo_cameras(plain[1], (w, h), b.camera)          # a landscape photo, no tag
+    assert np.allclose(cam.K, a.camera.K, rtol=1e-4)

@@ -153,9 +153,10 @@ def test_orientation_6_read_upright(tmp_path, ext):
     assert np.allclose([cam.cx, cam.cy], [(w - 1) / 2, (h - 1) / 2])
 
 
-def test_turned_photo_against_a_landscape_calibration_says_so(tmp_path):
-    # The phone held upright, calibrated held sideways: the upright photo is the calibration's
-    # aspect turned; the reason says that, not "a crop or another camera".
+def test_photo_held_the_other_way_turns_the_calibration(tmp_path):
+    # Calibrated held sideways (landscape), the chord photo held upright: its EXIF orientation 6
+    # turns K with it. Without the tag (an app that turned the pixels and dropped it) the turn's
+    # direction is unknown: refused with the reason, not "a crop or another camera".
     from vpcalib.measure.intrinsics import photo_cameras
     from vpcalib.photos.camera import Camera
 
@@ -163,9 +164,17 @@ def test_turned_photo_against_a_landscape_calibration_says_so(tmp_path):
     p = tmp_path / "upright.jpg"
     Image.fromarray(np.rot90(src, 1).copy()).save(p, exif=_exif(orientation=6), quality=95)
     img = read_image(p)
-    cam = Camera(np.array([[2000.0, 0, 959.5], [0, 2000.0, 639.5], [0, 0, 1]]), np.zeros(5), (1920, 1280))
+    cam = Camera(np.array([[2000.0, 0, 990.0], [0, 1990.0, 610.0], [0, 0, 1]]), np.zeros(5), (1920, 1280))
+    (turned,), source = photo_cameras(p, (img.shape[1], img.shape[0]), cam)
+    s = 64 / 1280
+    assert source == "camera.json" and turned.image_size == (64, 96)
+    assert np.allclose([turned.fx, turned.fy], [1990.0 * s, 2000.0 * s])
+    # one clockwise turn: cx' = H - 1 - cy, cy' = cx (then scaled with OpenCV's pixel centres)
+    assert np.allclose([turned.cx, turned.cy], [(1279 - 610.0 + 0.5) * s - 0.5, (990.0 + 0.5) * s - 0.5])
+    baked = tmp_path / "baked.jpg"
+    Image.fromarray(src).save(baked, quality=95)
     with pytest.raises(InputError) as e:
-        photo_cameras(p, (img.shape[1], img.shape[0]), cam)
+        photo_cameras(baked, (64, 96), cam)
     assert "64x96" in str(e.value) and "turned" in str(e.value) and "hold the phone" in str(e.value)
     with pytest.raises(InputError, match="a crop or another camera"):   # another aspect: as before
         cam.scaled_to(64, 64)

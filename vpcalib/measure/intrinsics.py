@@ -2,9 +2,11 @@
 
 In order:
 
-1. ``camera.json`` (``vpcalib camera``): scaled to the photo's resolution
-   (:meth:`vpcalib.photos.camera.Camera.scaled_to`; another aspect ratio is
-   refused);
+1. ``camera.json`` (``vpcalib camera``): turned by the quarter turns between the
+   photo's EXIF orientation and the board photos' (a phone held the other way,
+   :meth:`vpcalib.photos.camera.Camera.rotated`), then scaled to the photo's
+   resolution (:meth:`vpcalib.photos.camera.Camera.scaled_to`; another aspect
+   ratio is refused);
 2. EXIF ``FocalLengthIn35mmFilm`` (:func:`vpcalib.photos.image_io.image_exif`: Pillow,
    with pillow-heif for HEIC; OpenCV does not read EXIF): ``f_px = f_35 *
    diagonal_px / 43.27`` (43.27 mm: the diagonal of a 36 x 24 mm frame),
@@ -31,7 +33,7 @@ import numpy as np
 from vpcalib.core.energy import N_ANGLES
 from vpcalib.measure.photo_fit import PhotoFit, fit_many
 from vpcalib.photos.camera import Camera
-from vpcalib.photos.image_io import image_exif
+from vpcalib.photos.image_io import exif_quarter_turns, image_exif
 
 #: Diagonal of the 35 mm film frame (36 x 24 mm), mm.
 FILM_DIAGONAL_MM = 43.27
@@ -83,7 +85,9 @@ def photo_cameras(path, image_size, camera: Camera | None = None) -> tuple[list,
         When ``camera`` has another aspect ratio than the photo.
     """
     if camera is not None:
-        return [camera.scaled_to(*image_size)], "camera.json"
+        # a phone held the other way than for the board photos: K turned with the photo
+        turns = (exif_quarter_turns(path) - int(camera.info.get("exif_quarter_turns", 0))) % 4
+        return [camera.rotated(turns).scaled_to(*image_size)], "camera.json"
     f35 = exif_focal_35mm(Path(path))
     if f35 is not None:
         return [camera_from_focal_35mm(f35, image_size)], "exif"

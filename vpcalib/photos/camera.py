@@ -35,7 +35,7 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, write_json
 
 # IMAGE_EXTS and list_images live with the image reader; importable from here too (their former place)
-from vpcalib.photos.image_io import IMAGE_EXTS, list_images, try_read_image  # noqa: F401
+from vpcalib.photos.image_io import IMAGE_EXTS, exif_quarter_turns, list_images, try_read_image  # noqa: F401
 from vpcalib.photos.intrinsics import MODELS, advice, choose_model, fit_models, pinning
 
 
@@ -443,7 +443,9 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool | None = None, model: str | N
     """Intrinsics and distortion from ChArUco board photos.
 
     Photos that cannot be read, show no board, show too few corners or have
-    another image size are dropped with a message; the rest are calibrated
+    another image size are dropped with a message (a photo held the other way round
+    than the first is turned back by their EXIF orientations first, and K is in the
+    first photo's frame: ``info["exif_quarter_turns"]``); the rest are calibrated
     with ``cv2.calibrateCameraExtended`` on ``board.matchImagePoints`` pairs.
     The distortion model is chosen from the data (leave-one-view-out RMS,
     :mod:`vpcalib.photos.intrinsics`) unless one is asked for; each
@@ -477,9 +479,14 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool | None = None, model: str | N
             views.append(ViewResult(path, 0, False, why))
             msgs.append(f"{path}: {why}; skipped")
             continue
+        # every view in the first photo's frame: a phone held the other way is turned back
+        # by the two photos' EXIF orientations (the sensor is the same)
+        turns = exif_quarter_turns(path)
         if size is None:
-            size = (img.shape[1], img.shape[0])
-        elif (img.shape[1], img.shape[0]) != size:
+            size, turns0 = (img.shape[1], img.shape[0]), turns
+        elif (turns0 - turns) % 4:
+            img = np.ascontiguousarray(np.rot90(img, -((turns0 - turns) % 4)))
+        if (img.shape[1], img.shape[0]) != size:
             r = f"image size {img.shape[1]}x{img.shape[0]} differs from the first photo's {size[0]}x{size[1]}"
             views.append(ViewResult(path, 0, False, r))
             msgs.append(f"{path}: {r}; skipped")
@@ -527,7 +534,9 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool | None = None, model: str | N
             "std": {k: float(v) for k, v in fit.std.items()},
             "model": fit.name,
             "model_choice": {"reason": why_model, "models": {f.name: f.summary() for f in fits}},
-            "pinned": not unpinned}
+            "pinned": not unpinned,
+            # the frame K is in: EXIF quarter turns from the sensor's (measure turns K to each photo's)
+            "exif_quarter_turns": int(turns0)}
     if refused:
         info["warning"] = refused
     cam = Camera(K, dist, size, info)

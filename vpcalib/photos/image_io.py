@@ -11,7 +11,9 @@ one-line reason and its fix: empty, not an image, damaged, HEIC without its
 decoder. :func:`try_read_image` is the same for callers that skip such a photo.
 
 :func:`image_exif` is the photo's EXIF (HEIC included) for
-:func:`vpcalib.measure.intrinsics.exif_focal_35mm`.
+:func:`vpcalib.measure.intrinsics.exif_focal_35mm`; :func:`exif_quarter_turns` how the
+photo was turned to show it upright (a camera calibrated from photos held one way is
+turned with it: :meth:`vpcalib.photos.camera.Camera.rotated`).
 """
 from __future__ import annotations
 
@@ -30,6 +32,10 @@ MODES = ("color", "gray")
 _HEIF_BRANDS = (b"heic", b"heix", b"heim", b"heis", b"hevc", b"hevx", b"hevm", b"hevs", b"mif1", b"msf1")
 #: The EXIF tag pointing to the Exif IFD (camera settings: focal length, exposure...).
 _EXIF_IFD = 0x8769
+#: EXIF Orientation -> clockwise quarter turns from the pixels as stored (the sensor's) to the
+#: photo as shown: 1 upright, 6 one turn, 3 two, 8 three (the mirrored 2, 4, 5, 7, which
+#: cameras do not write, count as 0).
+_ORIENTATION, ORIENTATION_TURNS = 0x0112, {1: 0, 6: 1, 3: 2, 8: 3}
 _FIX_COPY = "copy the photo from the phone or camera again"
 _FIX_FORMAT = "give the photo itself, as JPEG, PNG or HEIC"
 
@@ -128,6 +134,15 @@ def image_exif(path) -> dict:
             return {**exif, **exif.get_ifd(_EXIF_IFD)}
     except (OSError, ValueError, SyntaxError):
         return {}
+
+
+def exif_quarter_turns(path) -> int:
+    """Clockwise quarter turns (0-3) from the photo's stored pixels to the photo as
+    :func:`read_image` returns it: its EXIF orientation (0 without one)."""
+    try:
+        return ORIENTATION_TURNS.get(int(image_exif(path).get(_ORIENTATION, 1)), 0)
+    except (TypeError, ValueError):
+        return 0
 
 
 def _sniff(head: bytes) -> str:
