@@ -302,6 +302,9 @@ def test_a_model_that_gives_up_the_fingertips_is_flagged(noisy):
     assert cal.parameters_at_bounds(bad) == ["log_eta[hand] (lower)"]
     w = cal.usability_warnings(bad, positions)
     assert len(w) == 2 and "does not press" in w[0] and "log_eta[hand] (lower)" in w[1]
+    from vpcalib.report.build import goodness_numbers  # the report shows what calibrate said
+
+    assert "does not press" in goodness_numbers({"warnings": w})["calibrate's warnings"]
 
 
 # ---------------------------------------------------------------- goodness of fit

@@ -654,7 +654,7 @@ def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frame
 
 def goodness_numbers(calibration: dict) -> dict:
     """The report's headline lines on a calibration's goodness of fit: its verdict and, for a
-    misfit, the warning and the worst photos (never 'ok' about a misfit)."""
+    misfit, the warning and the worst photos (never 'ok' about a misfit); and calibrate's warnings."""
     fq = calibration.get("fit_quality")
     out = {"calibration goodness of fit": fit_summary(fq) if fq else
            "not computed (file written before vpcalib stored it)"}
@@ -662,6 +662,10 @@ def goodness_numbers(calibration: dict) -> dict:
     if misfit:
         out["WARNING: calibration"] = misfit
         out["worst-fitting photos"] = "; ".join(ln.strip() for ln in worst_photo_lines(fq))
+    # calibrate's own warnings (chords the tuned model does not press, parameters at a bound,
+    # photos skipped): what it printed, kept in the file
+    if calibration.get("warnings"):
+        out["calibrate's warnings"] = " | ".join(calibration["warnings"])
     return out
 
 
