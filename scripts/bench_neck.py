@@ -55,7 +55,7 @@ def main():
     from vpcalib.photos.neck_csv import read_csv_folder
     from vpcalib.photos.neck_detect import register_lines
     from vpcalib.photos.neck_lines import refine_with_strings
-    from vpcalib.photos.neck_pose import image_to_neck_mm, register_points
+    from vpcalib.photos.neck_pose import register_points
 
     neck_detect.DOTS = args.dots
     real = Path(args.shared) / "data" / "real"
@@ -98,17 +98,57 @@ def main():
               f"locate {np.median(ms_loc):.2f} ms median; register+locate {np.median(tot):.1f} ms median, "
               f"{tot.max():.1f} max; chord-set agreement {n_match}/{n_lab} = {100 * n_match / max(n_lab, 1):.0f} % "
               f"(snap {100 * n_snap / max(n_lab, 1):.0f} %)")
-    # no marks: line detection (+ locate with the annotated fingertips)
+    # no marks: line detection (+ locate with the annotated fingertips); the treble side from the
+    # skin beside the neck alone, then (as `vpcalib measure` does) from the detected hand's knuckles
     colour = {ph["image"]: cv2.imread(str(g / ph["image"])) for ph in doc["photos"]}
+    from vpcalib.photos.detector import detect_fretting_hand
+
+    hands = {k: (d.landmarks.xy_px if (d := detect_fretting_hand(img)) is not None else None)
+             for k, img in colour.items()}
+    for with_hand in (False, True):
+        _lines_section(args, doc, colour, hands if with_hand else {}, neck, lib, table)
+    if args.gap:
+        gap_simulation(colour, neck)
+    h = real / "hand-photos"
+    for sub in sorted(p for p in h.iterdir() if p.is_dir()):
+        paths = sorted(sub.glob("*.jpg")) + sorted(sub.glob("*.png"))
+        ms, n_ok = [], 0
+        for path in paths:
+            img = cv2.imread(str(path))
+            t0 = time.perf_counter()
+            try:
+                register_lines(img, neck)
+                n_ok += 1
+            except InputError:
+                pass
+            ms.append(1e3 * (time.perf_counter() - t0))
+        print(f"hand-photos/{sub.name}: {len(paths)} photos, no neck marks; line detection registered "
+              f"{n_ok} (no guitar in these photos: 0 expected), {np.median(ms):.0f} ms median, "
+              f"{np.max(ms):.0f} max")
+
+def _lines_section(args, doc, colour, hands, neck, lib, table) -> None:
+    """The no-marks figures: line detection on every photo (``hands``: its landmarks where the
+    treble side may come from the hand; empty: from the skin alone)."""
+    from vpcalib.core.errors import InputError
+    from vpcalib.measure.locate import decode_tips, locate_tips, match_chord
+    from vpcalib.photos.neck_detect import needs_hand_side, register_lines
+    from vpcalib.photos.neck_pose import image_to_neck_mm, register_points
+
     ms, n_ok, good, tot_m, wrong, n_match, n_lab, n_prof, n_board = [], 0, 0, 0, 0, 0, 0, 0, 0
-    reasons, parity, strings_ok = Counter(), Counter(), 0
+    reasons, parity, strings_ok, n_hand = Counter(), Counter(), 0, 0
     sp_str = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     for ph in doc["photos"]:
         best = np.inf
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             try:
-                reg = register_lines(colour[ph["image"]], neck)
+                try:
+                    reg = register_lines(colour[ph["image"]], neck)
+                except InputError as ex:
+                    # as `vpcalib measure`: the hand's knuckles where the side alone was refused
+                    if not (needs_hand_side(ex.message) and hands.get(ph["image"]) is not None):
+                        raise
+                    reg = register_lines(colour[ph["image"]], neck, hand_px=hands[ph["image"]])
                 loc = decode_tips(locate_tips(doc["_fingertips"][ph["image"]], reg, neck), neck, lib, table)[0]
             except InputError as ex:
                 reg, why = None, ex.message
@@ -120,6 +160,7 @@ def main():
             reasons[re.sub(r"-?\d+(\.\d+)?", "#", why)[:80]] += 1
             continue
         n_ok += 1
+        n_hand += reg.extra.get("side_from") == "hand"
         n_prof += bool(reg.extra["checks"].get("profile_wires"))
         n_board += bool(reg.extra["checks"].get("board_band"))
         parity[par, "ok"] += 1
@@ -141,7 +182,9 @@ def main():
         if pos:
             n_lab += 1
             n_match += match_chord(loc, pos) is not None
-    print(f"guitar-photos, NO marks (line detection) + locate: registered {n_ok}/{len(doc['photos'])} "
+    side = "skin, else the hand's knuckles (as measure)" if hands else "skin only"
+    print(f"guitar-photos, NO marks (line detection, treble side from {side}; {n_hand} by the hand) + locate: "
+          f"registered {n_ok}/{len(doc['photos'])} "
           f"({100 * n_ok / len(doc['photos']):.0f} %); marks within 1/4 fret spacing {good}/{tot_m} "
           f"({100 * good / max(tot_m, 1):.0f} %); photos wrong by > 1 fret: {wrong}; "
           f"{np.median(ms):.0f} ms median, {np.max(ms):.0f} max; chord-set agreement {n_match}/{n_lab}; "
@@ -151,24 +194,7 @@ def main():
     print("  refused, by reason:")
     for why, n in reasons.most_common():
         print(f"  {n:3d}  {why}")
-    if args.gap:
-        gap_simulation(colour, neck)
-    h = real / "hand-photos"
-    for sub in sorted(p for p in h.iterdir() if p.is_dir()):
-        paths = sorted(sub.glob("*.jpg")) + sorted(sub.glob("*.png"))
-        ms, n_ok = [], 0
-        for path in paths:
-            img = cv2.imread(str(path))
-            t0 = time.perf_counter()
-            try:
-                register_lines(img, neck)
-                n_ok += 1
-            except InputError:
-                pass
-            ms.append(1e3 * (time.perf_counter() - t0))
-        print(f"hand-photos/{sub.name}: {len(paths)} photos, no neck marks; line detection registered "
-              f"{n_ok} (no guitar in these photos: 0 expected), {np.median(ms):.0f} ms median, "
-              f"{np.max(ms):.0f} max")
+
 
 def gap_simulation(colour: dict, neck) -> None:
     """The known gap on the real photos: every numbering that passes is tried again with its

@@ -11,7 +11,7 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure.folder import _neck_for
 from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
-from vpcalib.photos.neck_detect import neck_pose_from_lines, register_lines
+from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side, register_lines
 from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
@@ -26,12 +26,22 @@ def real(guitar_photos):
 def line_regs(real):
     import cv2
 
+    from vpcalib.photos.detector import detect_fretting_hand
+
     d, doc = real
     neck = NeckGeometry()
     out = {}
     for ph in doc["photos"]:
+        img = cv2.imread(str(d / ph["image"]))
         try:
-            out[ph["image"]] = register_lines(cv2.imread(str(d / ph["image"])), neck)
+            try:
+                out[ph["image"]] = register_lines(img, neck)
+            except InputError as e:
+                # as `vpcalib measure`: where the side alone was refused, the detected hand's knuckles
+                det = detect_fretting_hand(img) if needs_hand_side(e.message) else None
+                if det is None:
+                    raise
+                out[ph["image"]] = register_lines(img, neck, hand_px=det.landmarks.xy_px)
         except InputError as e:                 # any other exception fails the test
             assert e.message and "\n" not in e.message
             out[ph["image"]] = e.message
@@ -56,14 +66,16 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 22 of 60 registered (37 %; even-numbered
-    10/30, odd 12/30; the 60 % goal is NOT met; round 7: image129 and image180 gained by the
+    marks within a quarter fret spacing. Measured: 24 of 60 registered (40 %; even-numbered
+    11/30, odd 13/30; the 60 % goal is NOT met; round 8: image84 and image9 gained by the
+    treble side from the detected hand's knuckles where the skin beside the neck could not
+    tell it (on the 22 the skin registers, the knuckles give the same side); round 7: image129 and image180 gained by the
     magnified body end read where the headstock shows beyond the nut; round 6: image168 gained by the board's edges
     from the wires' extent; round 5: image90 and image15 gained by the
     profile wires, image99 lost to the nut-contrast check; 14 before the ridge wires at the best
     tilt, the nut's wide-bar profile and wire 1 allowed hidden), 121 of 121 marks within a
-    quarter spacing, no photo wrong by more than a fret, and the strings at the nut right
-    (each marked string within half a spacing, median) on all 22.
+    quarter spacing (127 of 127 with round 8), no photo wrong by more than a fret, and the
+    strings at the nut right (each marked string within half a spacing, median) on all 24.
     The floors below guard what is reached."""
     d, doc = real
     neck = NeckGeometry()
@@ -89,7 +101,8 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 22
+    assert len(ok) >= 24
+    assert sum(r.extra.get("side_from") == "hand" for r in ok.values()) >= 2
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
     assert strings_ok == len(ok)                        # none a string off either
@@ -355,3 +368,18 @@ def test_inlay_dots_number_the_wires_without_the_nut(monkeypatch):
     monkeypatch.setattr(neck_detect, "DOTS", True)
     wires, _, checks = neck_detect._number(img, u, sup, lines, bw, neck, e, nrm, band, 0.0)
     assert sorted(wires) == list(range(2, 11)) and checks["inlay_dots"]
+
+
+def test_hand_side_from_the_knuckles_beside_the_band():
+    """The knuckles' median, in band widths from the band's centre line: beside it (0.5-3) gives
+    their side, on the band or far off (another neck, another hand) gives none."""
+    from vpcalib.photos.neck_detect import HAND_SIDE_BANDS, _hand_side
+
+    nrm, band = np.array([0.0, 1.0]), (100.0, 140.0)          # a horizontal band, 40 px wide
+    hand = np.full((21, 2), np.nan)
+    for off_bands, want in ((1.2, 1), (-1.2, -1), (0.1, 0), (8.8, 0), (-HAND_SIDE_BANDS[1] - 0.1, 0)):
+        hand[[5, 9, 13, 17]] = [[x, 120.0 + 40.0 * off_bands] for x in (200, 220, 240, 260)]
+        assert _hand_side(hand, nrm, band) == want, off_bands
+    assert _hand_side(None, nrm, band) == 0
+    hand[[5, 9, 13]] = np.nan                                  # one knuckle is not enough
+    assert _hand_side(hand, nrm, band) == 0

@@ -69,7 +69,7 @@ from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
 from vpcalib.photos.image_io import list_images, no_photos, try_read_image
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
-from vpcalib.photos.neck_detect import neck_pose_from_lines
+from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side
 from vpcalib.photos.neck_file import read_neck_file
 from vpcalib.photos.neck_pose import (
     NeckMarkerLayout,
@@ -440,6 +440,11 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         check_pixel_coordinates(ann.xy_px, ann.weight, image_size, where=f"{path.name} ({ann.source})")
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
+        if not res.ok and needs_hand_side(res.message):
+            # line detection found the neck but not its treble side: the hand's knuckles tell it
+            again = _neck_for(path, img, ph.cameras[0], layout, neck, given, marked, hand_px=ann.xy_px)
+            if again.ok:
+                res, ph.neck = again, again
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
         if not res.ok:
@@ -614,7 +619,9 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
             res = _neck_for(v.path, None, camera, layout, neck, given, marked, markers=False)
         else:
             img = try_read_image(v.path)[0]
-            res = _neck_for(v.path, img, camera, layout, neck, given, marked) if img is not None else None
+            hand = v.landmarks.xy_px if v.landmarks is not None else None
+            res = (_neck_for(v.path, img, camera, layout, neck, given, marked, hand_px=hand)
+                   if img is not None else None)
         if res is not None and res.ok:
             v.neck = res
         else:
@@ -688,11 +695,13 @@ def _neck_input(ph: _Photo, lms: list, neck):
 
 
 def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None,
-              markers: bool = True):
+              markers: bool = True, hand_px=None):
     """The photo's neck pose: a neck.json entry, else its ArUco strips, else its marked
     points (``neck_points.json``, then the frets and strings CSV layout) registered
-    with the camera. ``markers`` False: the strips are not looked for (a photo where they
-    were not found before; ``img`` may then be None for marked points)."""
+    with the camera, else its fret wires and strings found by line detection (the hand's
+    landmarks ``hand_px``, where given, tell its treble side). ``markers`` False: the strips
+    are not looked for (a photo where they were not found before; ``img`` may then be None
+    for marked points)."""
     if path.name in given:
         return given[path.name]
     res = (neck_pose_from_markers(img, camera, layout) if markers else
@@ -704,7 +713,7 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
         return res
     if not Path(f"{path.with_suffix('')}_frets.csv").exists():
         # nothing marked: the fret wires and strings found in the photo (issue 18)
-        lines = neck_pose_from_lines(img, neck, camera, where=path.name)
+        lines = neck_pose_from_lines(img, neck, camera, where=path.name, hand_px=hand_px)
         return lines if lines.ok else replace(res, message=f"{res.message}; {lines.message}")
     try:
         pts, _ = csv_photo_points(path)

@@ -22,9 +22,11 @@ own lines (:func:`register_lines`), on the photo scaled to at most
    edges, taken as the fretboard edges (:meth:`NeckGeometry.half_width`); then
    refitted to the strings seen in the photo, the band's offset across the
    board checked one string either way (:data:`STRING_MARGIN`). The **bass
-   side** (6th string) is the side away from the fretting hand: skin-coloured
-   pixels (YCrCb) beside the band mark the treble side, where the palm is;
-   refused when the two sides do not differ by :data:`SKIN_RATIO`.
+   side** (6th string) is the side away from the fretting hand: where the hand's
+   landmarks are given (``hand_px``), its knuckles beside the band mark the treble
+   side (:data:`HAND_SIDE_BANDS`); else skin-coloured pixels (YCrCb) beside the
+   band do, where the palm is, refused when the two sides do not differ by
+   :data:`SKIN_RATIO`.
 
 Every step that cannot decide raises :class:`InputError` with a one-line reason.
 """
@@ -72,6 +74,14 @@ STRING_MARGIN = 0.13
 #: confirmed by the wound strings' brightness was tried: on the even-numbered photos it
 #: confirmed a wrong side and refused a right one: the strings' brightness says nothing.)
 SKIN_RATIO = 1.5
+#: A hand's knuckles (MCP landmarks) on this neck lie beside the band: their median this
+#: many band widths from its centre line, at least and at most. There the hand, not the
+#: skin beside the band, tells the treble side (the palm's side). On the 60 real guitar
+#: photos (29 with a hand found and a band): 0.96-2.4 band widths, always on the skin's
+#: side where the skin told one; one hand 8.8 band widths away, on another band.
+HAND_SIDE_BANDS = (0.5, 3.0)
+#: Landmarks of the knuckles: index, middle, ring, little MCP.
+_KNUCKLES = (5, 9, 13, 17)
 #: The board's edges from the wires (:func:`vpcalib.photos.neck_wires.board_band`) are tried
 #: where the band from the strings does not register, when an edge moves by this many band widths.
 BOARD_MIN_MOVE = 0.05
@@ -100,19 +110,46 @@ def _skin_fraction(image, e, nrm, band, side: int, umin: float, umax: float) -> 
     return float(skin.mean())
 
 
-def register_lines(image, neck: NeckGeometry, *, refine: bool = True) -> Registration:
+#: The refusals the hand's landmarks may lift (:func:`needs_hand_side`).
+_SIDE_REFUSALS = ("the fretting hand's side is unclear", "a gray photo: the fretting hand's skin colour")
+
+
+def needs_hand_side(message: str) -> bool:
+    """Whether a refusal of :func:`register_lines` (or its message inside a longer one) is
+    for the treble side alone, which the hand's landmarks (``hand_px``) may tell."""
+    return any(r in message for r in _SIDE_REFUSALS)
+
+
+def _hand_side(hand_px, nrm, band) -> int:
+    """+1 / -1: the side of the band (along ``nrm``) the hand's knuckles lie on; 0 when no
+    hand is given or its knuckles do not lie beside the band (:data:`HAND_SIDE_BANDS`)."""
+    if hand_px is None:
+        return 0
+    k = np.asarray(hand_px, float).reshape(-1, 2)[list(_KNUCKLES)]
+    k = k[np.all(np.isfinite(k), axis=1)]
+    if len(k) < 2:
+        return 0
+    m = (float(np.median(k @ nrm)) - 0.5 * (band[0] + band[1])) / (band[1] - band[0])
+    return int(np.sign(m)) if HAND_SIDE_BANDS[0] <= abs(m) <= HAND_SIDE_BANDS[1] else 0
+
+
+def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=None) -> Registration:
     """Register a photo from the fret wires and strings it shows (module doc).
 
     Parameters
     ----------
-    image : ndarray (H, W, 3) uint8 BGR (or (H, W) gray: the bass side then cannot be told)
+    image : ndarray (H, W, 3) uint8 BGR (or (H, W) gray: the bass side then needs ``hand_px``)
     neck : NeckGeometry
+    hand_px : array_like, shape (21, 2), optional
+        The fretting hand's landmarks (OpenCV px of ``image``, MediaPipe order, NaN where
+        missing): its knuckles tell the treble side where they lie beside the neck.
 
     Returns
     -------
     Registration
         ``extra``: ``model`` ("lines" or "lines+strings"), ``wires`` (the numbered
-        wires: fret numbers), ``refuse_px``, ``skin`` (treble/bass side fractions).
+        wires: fret numbers), ``refuse_px``, ``skin`` (treble/bass side fractions),
+        ``side_from`` (``"hand"`` or ``"skin"``).
 
     Raises
     ------
@@ -132,7 +169,8 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True) -> Registr
         # thresholds (in band widths) need not care, but the time does
         s = min(1.0, WORK_SIDE_PX / max(image.shape[:2]))
         small = cv2.resize(image, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else image
-        return _to_full_px(_register_lines(small, neck, refine), s)
+        hand = None if hand_px is None else np.asarray(hand_px, float) * s
+        return _to_full_px(_register_lines(small, neck, refine, hand), s)
     except cv2.error as e:
         raise InputError(f"OpenCV failed on the photo: {str(e).strip().splitlines()[-1][:100]}") from None
 
@@ -216,7 +254,7 @@ def _number_by_dots(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, t
     return wires, U, dict(checks, inlay_dots=True)
 
 
-def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
+def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None) -> Registration:
     import cv2
 
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
@@ -227,7 +265,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
     skin = skin_mask(image)
     found = {}              # the first pass's wires and tilt, for the board's edges
     try:
-        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, found)
+        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, hand_px, found)
     except InputError as first:
         if BOARD_MIN_WIRES <= 0:
             raise
@@ -241,7 +279,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
         if max(abs(nb[0] - band[0]), abs(nb[1] - band[1])) < BOARD_MIN_MOVE * (band[1] - band[0]):
             raise
         try:
-            reg = _register_band(image, gray, seg, e, nrm, nb, skin, neck, refine)
+            reg = _register_band(image, gray, seg, e, nrm, nb, skin, neck, refine, hand_px)
         except InputError:
             raise first from None
         if reg.extra.get("string_shift_mm", 0.0) != 0.0:
@@ -253,7 +291,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool) -> Registration:
 
 
 def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, refine: bool,
-                   found: dict | None = None) -> Registration:
+                   hand_px=None, found: dict | None = None) -> Registration:
     """:func:`_register_lines` with the fretboard band given; ``found`` (a dict) gets the
     wires found (``u``) and their tilt (``tilt``) before the numbering."""
     import cv2
@@ -287,17 +325,18 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
         except InputError:
             raise first from None
         checks = dict(checks, profile_wires=True)
-    # the bass side: away from the hand
+    # the bass side: away from the hand (its knuckles where given, else its skin)
     umin, umax = float(min(U)), float(max(U))
-    if image.ndim != 3:
+    side = _hand_side(hand_px, nrm, band)
+    if image.ndim != 3 and not side:
         raise InputError("a gray photo: the fretting hand's skin colour is needed to tell the 6th string "
                          "from the 1st")
-    s_hi = _skin_fraction(image, e, nrm, band, +1, umin, umax)
-    s_lo = _skin_fraction(image, e, nrm, band, -1, umin, umax)
-    if not (max(s_hi, s_lo) >= SKIN_RATIO * min(s_hi, s_lo) and max(s_hi, s_lo) > 0.05):
+    s_hi, s_lo = ((_skin_fraction(image, e, nrm, band, +1, umin, umax),
+                   _skin_fraction(image, e, nrm, band, -1, umin, umax)) if image.ndim == 3 else (0.0, 0.0))
+    if not side and not (max(s_hi, s_lo) >= SKIN_RATIO * min(s_hi, s_lo) and max(s_hi, s_lo) > 0.05):
         raise InputError(f"the fretting hand's side is unclear (skin {s_lo:.2f} / {s_hi:.2f} beside the "
                          "neck): cannot tell the 6th string from the 1st")
-    treble_is_w1 = s_hi > s_lo
+    treble_is_w1 = side > 0 if side else s_hi > s_lo
     points = []
     for n, (p_w0, p_w1) in sorted(wires.items()):
         for p, is_w1 in ((p_w0, False), (p_w1, True)):
@@ -323,6 +362,7 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
     H = np.linalg.inv(Hn)
     extra = {"plane_z_mm": 0.0, "model": "lines", "refuse_px": refuse_px, "wires": sorted(wires),
              "skin": [round(min(s_hi, s_lo), 3), round(max(s_hi, s_lo), 3)], "points": points,
+             "side_from": "hand" if side else "skin",
              "checks": checks}
     reg = Registration(H / H[2, 2], None, None, rms, len(points), extra)
     if refine:
@@ -404,13 +444,14 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     return r
 
 
-def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "") -> NeckPoseResult:
+def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", hand_px=None) -> NeckPoseResult:
     """The neck pose (known ``camera``) from the photo's lines: :func:`register_lines`'s
     numbered wire points registered with the camera
     (:func:`vpcalib.photos.neck_pose.register_points`); ``ok`` False with the reason
-    when the photo is refused."""
+    when the photo is refused. ``hand_px``: the fretting hand's landmarks, as for
+    :func:`register_lines`."""
     try:
-        reg = register_lines(image, neck)
+        reg = register_lines(image, neck, hand_px=hand_px)
         reg = register_points(reg.extra["points"], neck, camera, renumber=False,
                               where=f"{where}: line detection", what="the wires and strings found")
     except InputError as e:
