@@ -76,6 +76,7 @@ from vpcalib.photos.neck_pose import (
     NeckPoseResult,
     neck_pose_from_markers,
     neck_to_string_fret,
+    pose_misfit,
     register_points,
 )
 
@@ -431,8 +432,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         t1 = time.perf_counter()
         # the neck first: the detector takes the hand on the neck
-        res = _neck_for(path, img, ph.cameras[0], layout, neck, given, marked)
-        ph.neck = res if res.ok else None
+        res, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked)
+        ph.neck, ph.cameras = (res, ph.cameras[j:]) if res.ok else (None, ph.cameras)
         t2 = time.perf_counter()
         ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck))
         if err:
@@ -442,9 +443,10 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
         if not res.ok and needs_hand_side(res.message):
             # line detection found the neck but not its treble side: the hand's knuckles tell it
-            again = _neck_for(path, img, ph.cameras[0], layout, neck, given, marked, hand_px=ann.xy_px)
+            again, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked, hand_px=ann.xy_px)
+            res = again                 # found, or the reason it still is not (past the side)
             if again.ok:
-                res, ph.neck = again, again
+                ph.neck, ph.cameras = again, ph.cameras[j:]
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
         if not res.ok:
@@ -692,6 +694,23 @@ def _neck_input(ph: _Photo, lms: list, neck):
     return PhotoInput(np.stack([l.xy_px for l in lms]), np.stack([l.weight for l in lms]),
                       np.stack([v.neck.pose.R for v in ph.views]),
                       np.stack([np.asarray(v.neck.pose.tvec_mm, float) for v in ph.views]), press, z)
+
+
+def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, marked: dict,
+                     hand_px=None) -> tuple:
+    """(the neck pose, the index of the camera it was found in): :func:`_neck_for` in the first
+    of the photo's candidate cameras, and where its points fit no pose there (a focal length
+    guessed: "fitted" intrinsics), in the next ones. The candidates before the one returned
+    are those the neck refuses: the caller drops them, so the neck narrows the focal length."""
+    res = _neck_for(path, img, cameras[0], layout, neck, given, marked, hand_px=hand_px)
+    if res.ok or not pose_misfit(res.message):
+        return res, 0
+    for j, cam in enumerate(cameras[1:], 1):
+        # the strips were not found in the first camera: they are not looked for again
+        again = _neck_for(path, img, cam, layout, neck, given, marked, markers=False, hand_px=hand_px)
+        if again.ok:
+            return again, j
+    return res, 0
 
 
 def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None,

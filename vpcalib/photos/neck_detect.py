@@ -357,7 +357,7 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
     rms = float(np.sqrt(np.mean(np.sum((pr - P) ** 2, 1))))
     refuse_px = max(3.0, COARSE_DIAG_FRAC * float(np.hypot(*gray.shape)))
     if not rms <= refuse_px:
-        raise InputError(f"the wires found fit the neck geometry only to {rms:.1f} px RMS (refused above "
+        raise InputError(f"the wires found fit a fretboard's wires only to {rms:.1f} px RMS (refused above "
                          f"{refuse_px:.1f} px)")
     H = np.linalg.inv(Hn)
     extra = {"plane_z_mm": 0.0, "model": "lines", "refuse_px": refuse_px, "wires": sorted(wires),

@@ -617,12 +617,23 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
         rms = rms_h
         extra["model"] = "homography"
     if not rms <= refuse_px:
-        raise InputError(f"{what} fit the neck geometry only to {rms:.1f} px RMS (refused above "
+        raise InputError(f"{what} {POSE_MISFIT} {rms:.1f} px RMS (refused above "
                          f"{refuse_px:.1f} px)", field=where,
                          fix="check fret numbers (wire 1 is the first after the nut), string numbers "
                              "(6 = low E) and the edge")
     extra["points"] = points          # as renumbered
     return Registration(H, camera, pose, float(rms), len(points), extra)
+
+
+#: :func:`register_points`'s refusal of a fit far above the marks' noise: with a guessed
+#: camera, another focal length may lift it (:func:`pose_misfit`).
+POSE_MISFIT = "fit the neck geometry only to"
+
+
+def pose_misfit(message: str) -> bool:
+    """Whether a refusal (or a longer message holding it) is :func:`register_points`'s fit far
+    above the marks' noise, which another camera may lift (not a fault of the points themselves)."""
+    return POSE_MISFIT in message
 
 
 def _focal_from_homography(P2, uv, cx: float, cy: float) -> float | None:
