@@ -12,7 +12,7 @@ from PIL import Image
 
 from vpcalib.core.errors import InputError
 from vpcalib.photos import image_io
-from vpcalib.photos.image_io import list_images, read_image, try_read_image
+from vpcalib.photos.image_io import exif_quarter_turns, list_images, read_image, try_read_image
 
 #: EXIF tags: Orientation, the Exif IFD pointer, FocalLengthIn35mmFilm.
 ORIENTATION, EXIF_IFD, FOCAL_35MM = 0x0112, 0x8769, 0xA405
@@ -153,18 +153,23 @@ def test_orientation_6_read_upright(tmp_path, ext):
     assert np.allclose([cam.cx, cam.cy], [(w - 1) / 2, (h - 1) / 2])
 
 
-def test_photo_held_the_other_way_turns_the_calibration(tmp_path):
+@pytest.mark.parametrize("ext", ["jpg", "heic"])
+def test_photo_held_the_other_way_turns_the_calibration(tmp_path, ext):
     # Calibrated held sideways (landscape), the chord photo held upright: its EXIF orientation 6
-    # turns K with it. Without the tag (an app that turned the pixels and dropped it) the turn's
-    # direction is unknown: refused with the reason, not "a crop or another camera".
+    # turns K with it (HEIC too: pillow-heif turns it as it opens it and keeps the camera's value
+    # aside). Without the tag (an app that turned the pixels and dropped it) the turn's direction
+    # is unknown: refused with the reason, not "a crop or another camera". A camera.json from
+    # before vpcalib recorded its frame is not turned (it is in its upright photos' frame).
     from vpcalib.measure.intrinsics import photo_cameras
     from vpcalib.photos.camera import Camera
 
     src = _upright_rgb(64, 96)                                  # portrait as shown
-    p = tmp_path / "upright.jpg"
+    p = tmp_path / f"upright.{ext}"
     Image.fromarray(np.rot90(src, 1).copy()).save(p, exif=_exif(orientation=6), quality=95)
     img = read_image(p)
-    cam = Camera(np.array([[2000.0, 0, 990.0], [0, 1990.0, 610.0], [0, 0, 1]]), np.zeros(5), (1920, 1280))
+    assert img.shape[:2] == (96, 64) and exif_quarter_turns(p) == 1
+    K = np.array([[2000.0, 0, 990.0], [0, 1990.0, 610.0], [0, 0, 1]])
+    cam = Camera(K, np.zeros(5), (1920, 1280), {"exif_quarter_turns": 0})
     (turned,), source = photo_cameras(p, (img.shape[1], img.shape[0]), cam)
     s = 64 / 1280
     assert source == "camera.json" and turned.image_size == (64, 96)
@@ -173,9 +178,13 @@ def test_photo_held_the_other_way_turns_the_calibration(tmp_path):
     assert np.allclose([turned.cx, turned.cy], [(1279 - 610.0 + 0.5) * s - 0.5, (990.0 + 0.5) * s - 0.5])
     baked = tmp_path / "baked.jpg"
     Image.fromarray(src).save(baked, quality=95)
-    with pytest.raises(InputError) as e:
-        photo_cameras(baked, (64, 96), cam)
-    assert "64x96" in str(e.value) and "turned" in str(e.value) and "hold the phone" in str(e.value)
+    for photo, camera in ((baked, cam), (p, Camera(K, np.zeros(5), (1920, 1280)))):
+        with pytest.raises(InputError) as e:
+            photo_cameras(photo, (64, 96), camera)
+        assert "64x96" in str(e.value) and "turned" in str(e.value) and "hold the phone" in str(e.value)
+    old = Camera(K, np.zeros(5), (1280, 1920))                 # old file, portrait board photos
+    (same,), _ = photo_cameras(p, (64, 96), old)
+    assert np.allclose(same.K, old.scaled_to(64, 96).K)
     with pytest.raises(InputError, match="a crop or another camera"):   # another aspect: as before
         cam.scaled_to(64, 64)
 

@@ -246,6 +246,13 @@ class Camera:
         info = dict(self.info)
         # the frame it is now in, in EXIF quarter turns from the sensor
         info["exif_quarter_turns"] = (int(self.info.get("exif_quarter_turns", 0)) + k) % 4
+        if k % 2 and isinstance(info.get("std"), dict):
+            # the standard deviations turn with K (p1, p2 swap, signs aside)
+            std = dict(info["std"])
+            for a, b in (("fx", "fy"), ("cx", "cy"), ("p1", "p2")):
+                if a in std and b in std:
+                    std[a], std[b] = std[b], std[a]
+            info["std"] = std
         return Camera(K, d, (w, h), info)
 
     def project(self, points_mm, pose: Pose | None = None) -> np.ndarray:
@@ -486,6 +493,8 @@ def calibrate_charuco(paths, spec, *, fix_k3: bool | None = None, model: str | N
             size, turns0 = (img.shape[1], img.shape[0]), turns
         elif (turns0 - turns) % 4:
             img = np.ascontiguousarray(np.rot90(img, -((turns0 - turns) % 4)))
+            msgs.append(f"{path}: held the other way than the first photo (EXIF orientation): turned "
+                        f"{90 * ((turns0 - turns) % 4)} deg clockwise into its frame")
         if (img.shape[1], img.shape[0]) != size:
             r = f"image size {img.shape[1]}x{img.shape[0]} differs from the first photo's {size[0]}x{size[1]}"
             views.append(ViewResult(path, 0, False, r))

@@ -131,7 +131,12 @@ def image_exif(path) -> dict:
                 return {}
             exif = im.getexif()
             # read while the file is open: Pillow reads a TIFF's Exif IFD from it on demand
-            return {**exif, **exif.get_ifd(_EXIF_IFD)}
+            tags = {**exif, **exif.get_ifd(_EXIF_IFD)}
+            if im.info.get("original_orientation"):
+                # pillow-heif turns a HEIC upright as it opens it and sets Orientation to 1;
+                # the camera's own value is kept there
+                tags[_ORIENTATION] = int(im.info["original_orientation"])
+            return tags
     except (OSError, ValueError, SyntaxError):
         return {}
 
