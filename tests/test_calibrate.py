@@ -284,14 +284,19 @@ def test_theta_layout_packs_unpacks_and_round_trips_through_json(noisy, player, 
 
 def test_a_model_that_gives_up_the_fingertips_is_flagged(noisy):
     """The synthetic calibration presses every chord it was fitted to and keeps its parameters off
-    their bounds: no warning. The same θ with the fingertip weight at its lower bound (what the 60
-    real guitar photos of sixty players drove the fit to) explains angles without pressing: flagged."""
+    their bounds: usable, no warning. The same θ with the fingertip weight at its lower bound (what
+    the 60 real guitar photos of sixty players drove the fit to) explains angles without pressing:
+    not usable, in calibration.json (every calibrate stage writes it) and in the report."""
     from dataclasses import replace
 
-    res = noisy["res"]
+    from vpcalib.report.build import goodness_numbers
+
+    res, meas = noisy["res"], noisy["meas"]
     lib = {p.id: p for p in load_library("builtin")}
     positions = [lib[c] for c in TRAIN]
-    assert cal.usability_warnings(res, positions) == []
+    good = cal.result_document(res, meas)
+    assert good["usability"]["usable"] and good["usability"]["n_chords"] == len(TRAIN)
+    assert cal.usability_warnings(good["usability"]) == []
     prob = res.problem
     k = list(prob.theta_names).index("log_eta[hand]")
     theta = np.array(res.theta, float)
@@ -300,14 +305,16 @@ def test_a_model_that_gives_up_the_fingertips_is_flagged(noisy):
     unpressed = cal.unpressed_chords(bad, positions)
     assert len(unpressed) >= len(TRAIN) // 2 and all("misses its target" in u["message"] for u in unpressed)
     assert cal.parameters_at_bounds(bad) == ["log_eta[hand] (lower)"]
-    w = cal.usability_warnings(bad, positions)
+    doc = cal.result_document(bad, meas)
+    assert not doc["usability"]["usable"] and len(doc["usability"]["unpressed"]) == len(unpressed)
+    w = cal.usability_warnings(doc["usability"])
     assert len(w) == 2 and "does not press" in w[0] and "log_eta[hand] (lower)" in w[1]
-    from vpcalib.report.build import goodness_numbers  # the report shows what calibrate said
+    assert all(x in doc["warnings"] for x in w)
+    shown = goodness_numbers(doc)
+    assert "does not press" in shown["calibrate's warnings"]
+    misfit = shown.get("WARNING: calibration")            # said once in the report, not twice
+    assert misfit is None or misfit not in shown["calibrate's warnings"]
 
-    assert "does not press" in goodness_numbers({"warnings": w})["calibrate's warnings"]
-
-
-# ---------------------------------------------------------------- goodness of fit
 
 def _refit(meas, hold):
     res = cal.fit(cal.build_problem(meas, None, exclude=hold))

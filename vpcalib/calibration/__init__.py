@@ -54,6 +54,7 @@ _EXPORTS = {
     "initial_batch": "problem",
     "parameters_at_bounds": "sanity",
     "unpressed_chords": "sanity",
+    "usability": "sanity",
     "usability_warnings": "sanity",
     "jacobian_at": "objective",
     "log_posterior": "objective",

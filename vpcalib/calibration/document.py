@@ -27,6 +27,7 @@ from vpcalib.calibration.layout import (
 from vpcalib.calibration.objective import solve_minima
 from vpcalib.calibration.outer import FitResult
 from vpcalib.calibration.problem import CalibrationProblem, build_problem, layout_of_document, prior_of
+from vpcalib.calibration.sanity import usability, usability_warnings
 from vpcalib.core._jax import host_array
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry
@@ -44,7 +45,9 @@ def result_document(result: FitResult, measurements: dict, *, measurements_path:
     """The calibration.json document (data_schema/calibration.schema.json).
 
     Its ``fit_quality`` is :func:`vpcalib.calibration.goodness.fit_quality`;
-    a misfit adds its line to ``warnings`` (the fit is still written).
+    a misfit adds its line to ``warnings`` (the fit is still written), and so does a
+    model that does not press its chords or ends parameters at a bound (``usability``,
+    :func:`vpcalib.calibration.sanity.usability`).
     """
     prob = result.problem
     cfg = prob.config
@@ -61,6 +64,8 @@ def result_document(result: FitResult, measurements: dict, *, measurements_path:
     residuals = photo_residuals(result)
     quality = fit_quality(result, residuals)
     misfit = misfit_warning(quality)
+    # a converged fit can still be an unusable model: every calibrate stage writes it here
+    usable = usability(result, measurements, measurements_path or "<measurements>")
     doc = {
         "format": "vpcalib.calibration", "version": 1,
         "params": result.params.to_json(),
@@ -80,9 +85,10 @@ def result_document(result: FitResult, measurements: dict, *, measurements_path:
                         "history": [[int(i), float(lv), float(la)] for i, lv, la in result.history]},
         "residuals": residuals,
         "fit_quality": quality,
+        "usability": usable,
         "holdout": holdout or {"photos": [], "summary": {}},
         "holdout_photos": list(holdout_photos or []),
-        "warnings": list(warnings or []) + ([misfit] if misfit else []),
+        "warnings": list(warnings or []) + ([misfit] if misfit else []) + usability_warnings(usable),
         "measurements": {"path": str(measurements_path),
                          "sha256": sha256_of(measurements_path) if measurements_path and
                          os.path.exists(measurements_path) else "",

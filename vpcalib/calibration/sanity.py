@@ -17,7 +17,7 @@ from vpcalib.calibration.outer import FitResult
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.table import build_table
 
-__all__ = ["parameters_at_bounds", "unpressed_chords", "usability_warnings"]
+__all__ = ["parameters_at_bounds", "unpressed_chords", "usability", "usability_warnings"]
 
 #: A parameter within this fraction of its range from a bound is "at" it.
 AT_BOUND_FRAC = 1e-3
@@ -61,18 +61,37 @@ def unpressed_chords(result: FitResult, positions: list, neck: NeckGeometry | No
     return [{"id": e["id"], "message": e["message"]} for e in tab["positions"] if e["status"] == "unreachable"]
 
 
-def usability_warnings(result: FitResult, positions: list, neck: NeckGeometry | None = None) -> list[str]:
-    """One warning per failed check (empty when the calibrated model presses every chord it was
-    fitted to and no parameter ends at a bound)."""
-    out = []
+def usability(result: FitResult, measurements: dict, path: str = "<measurements>") -> dict:
+    """The calibration's usability report (``calibration.json``'s ``usability``).
+
+    Returns
+    -------
+    dict
+        ``usable`` (False when the model does not press some chord it was fitted to),
+        ``n_chords``, ``unpressed`` (:func:`unpressed_chords`) and ``at_bounds``
+        (:func:`parameters_at_bounds`: a warning, not a verdict: an a⁰ at a joint limit
+        can be right).
+    """
+    from vpcalib.calibration.problem import measurement_context
+
+    _, neck, lib_by_id = measurement_context(measurements, path, [])
+    positions = [lib_by_id[c] for c in dict.fromkeys(result.problem.info.chord_ids)]
     bad = unpressed_chords(result, positions, neck)
+    return {"usable": not bad, "n_chords": len(positions), "unpressed": bad,
+            "at_bounds": parameters_at_bounds(result)}
+
+
+def usability_warnings(report: dict) -> list[str]:
+    """One warning per failed check of a :func:`usability` report (empty when the model presses
+    every chord it was fitted to and no parameter ends at a bound)."""
+    out = []
+    bad, edge = report.get("unpressed", []), report.get("at_bounds", [])
     if bad:
         eg = "; ".join(f"{b['id']}: {b['message']}" for b in bad[:3])
-        out.append(f"the calibrated model does not press {len(bad)} of the {len(positions)} measured chords "
+        out.append(f"the calibrated model does not press {len(bad)} of the {report['n_chords']} measured chords "
                    f"({eg}{'; ...' if len(bad) > 3 else ''}): its pose table is not playable. The photos do not "
                    "fit the model: photos of several players' hands, wrong chord labels, or necks registered "
                    "wrong; look at the photos with the largest residuals")
-    edge = parameters_at_bounds(result)
     if edge:
         out.append(f"{len(edge)} parameter(s) ended at a bound of their range: {', '.join(edge)}; "
                    "the data push them beyond what the model allows, and their standard errors mean little")

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import vpcalib.calibration as cal
 from vpcalib.calibration.goodness import fit_summary, misfit_warning, worst_photo_lines
-from vpcalib.calibration.problem import measurement_context
 from vpcalib.cli.args import SEED, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
@@ -85,18 +84,16 @@ def run(args) -> int:
         s = holdout["summary"]
         say(f"held-out photos: {s['n']}, angle RMS vs measured {s['rms_deg_vs_measured']:.2f} deg "
             f"(reference preset {s['rms_deg_vs_measured_reference']:.2f} deg)")
-    # a converged fit can still be an unusable model (vpcalib.calibration.sanity)
-    _, neck, lib_by_id = measurement_context(meas, str(args.measurements), [])
-    unusable = cal.usability_warnings(result, [lib_by_id[c] for c in dict.fromkeys(problem.info.chord_ids)], neck)
-    for w in unusable:
-        print(f"WARNING: {w}", file=sys.stderr)
-        warnings.append(w)
     weak = [d["name"] for d in result.determinability if d["status"] != "determined"]
     if weak:
         say(f"set mostly by the prior (weakly determined by these chords): {', '.join(weak)}")
     doc = cal.result_document(result, meas, measurements_path=str(args.measurements), holdout=holdout,
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(args.out, doc, "calibration")
+    # a converged fit can still be an unusable model (vpcalib.calibration.sanity): loud even with --quiet
+    for w in cal.usability_warnings(doc["usability"]):
+        print(f"WARNING: {w}", file=sys.stderr)
+    unusable = not doc["usability"]["usable"]
     fq = doc["fit_quality"]
     misfit = misfit_warning(fq)
     if misfit:

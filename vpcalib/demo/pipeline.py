@@ -288,8 +288,8 @@ def stage_calibrate(out: Path, s: DemoSettings, say) -> dict:
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(out / "calibration.json", doc, "calibration")
     misfit = misfit_warning(doc["fit_quality"])
-    if misfit:
-        say(f"    WARNING: {misfit}")
+    for w in ([misfit] if misfit else []) + cal.usability_warnings(doc["usability"]):
+        say(f"    WARNING: {w}")
     return {"calibration": str(out / "calibration.json"),
             "_msg": f"{'converged' if result.converged else 'NOT converged'} after {result.iterations} "
                     f"iterations, loss {result.loss_initial:.4g} -> {result.loss:.4g}; "

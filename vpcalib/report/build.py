@@ -664,8 +664,9 @@ def goodness_numbers(calibration: dict) -> dict:
         out["worst-fitting photos"] = "; ".join(ln.strip() for ln in worst_photo_lines(fq))
     # calibrate's own warnings (chords the tuned model does not press, parameters at a bound,
     # photos skipped): what it printed, kept in the file
-    if calibration.get("warnings"):
-        out["calibrate's warnings"] = " | ".join(calibration["warnings"])
+    rest = [w for w in calibration.get("warnings", []) if w != misfit]      # the misfit's line is above
+    if rest:
+        out["calibrate's warnings"] = " | ".join(rest)
     return out
 
 

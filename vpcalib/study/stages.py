@@ -235,8 +235,11 @@ def do_calibrate(meas_path: Path, d: Path, s: dict) -> str:
     doc = cal.result_document(result, meas, measurements_path=str(meas_path), holdout=holdout,
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(d / "calibration.json", doc, "calibration")
+    # the study's summary line says what `vpcalib calibrate` prints: misfit, unpressed chords
+    flags = ([] if doc["fit_quality"].get("verdict") != "misfit" else ["MISFIT"]) + (
+        [] if doc["usability"]["usable"] else [f"{len(doc['usability']['unpressed'])} chords NOT pressed"])
     return (f"{'converged' if result.converged else 'NOT converged'} after {result.iterations} iterations, "
-            f"loss {result.loss_initial:.4g} -> {result.loss:.4g}")
+            f"loss {result.loss_initial:.4g} -> {result.loss:.4g}" + "".join(f"; {f}" for f in flags))
 
 
 def _sampler_settings(s: dict) -> SamplerSettings:
