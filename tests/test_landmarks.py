@@ -131,9 +131,14 @@ def test_csv_import(tmp_path):
     # as a spreadsheet saves it: byte-order mark, ';' where the decimal mark is a comma, CRLF,
     # a blank line (line numbers still count it)
     (tmp_path / "excel.csv").write_bytes(("\ufeff" + "\r\n".join(
-        [r.replace(",", ";") for r in rows[:3]] + ["", "b.png;99;1;2;2"]) + "\r\n").encode("utf-8"))
+        [r.replace(",", ";").replace("30.5", "30,5") for r in rows[:3]] + ["", "b.png;99;1;2;2"])
+        + "\r\n").encode("utf-8"))
     s2 = read_csv(tmp_path / "excel.csv")
     assert np.allclose(s2.points["a.png"].xy_px[8], (30.5, 40.0)) and "line 5" in s2.errors["b.png"]
+    # a quoted cell across two lines: the rows after it keep their own line numbers
+    (tmp_path / "notes.csv").write_text("image,landmark,x,y,visibility,note\n"
+                                        'a.png,0,10,20,2,"two\nlines"\nb.png,99,1,2,2,\n')
+    assert "line 4" in read_csv(tmp_path / "notes.csv").errors["b.png"]
     (tmp_path / "bad.csv").write_text("foo,bar\n1,2\n")
     with pytest.raises(InputError) as e:
         read_csv(tmp_path / "bad.csv")

@@ -235,11 +235,14 @@ def test_cli_bad_camera_is_one_line(tmp_path, capsys):
 def test_labels_csv_as_a_spreadsheet_saves_it(tmp_path):
     """A byte-order mark, ';' as the separator, CRLF, a blank line, a capitalised header, a path."""
     from vpcalib.core.errors import InputError
-    from vpcalib.measure.folder import read_labels
+    from vpcalib.measure.folder import label_for, read_labels
 
     (tmp_path / "labels.csv").write_bytes("\ufeffImage;Chord\r\nIMG_1.jpg;C\r\n\r\nsub/IMG_2.jpg; Am \r\n".encode())
     labels, src = read_labels(tmp_path, None)
     assert labels == {"IMG_1.jpg": "C", "IMG_2.jpg": "Am"} and src.endswith("labels.csv")
+    # the camera's IMG_1.JPG listed as img_1.jpg, for measure, annotate and locate alike
+    assert label_for(labels, "IMG_1.jpg") == "C" and label_for(labels, "img_2.JPG") == "Am"
+    assert label_for(labels, "IMG_3.jpg") == ""
     (tmp_path / "labels.csv").write_text("IMG_1.jpg,C\n")
     with pytest.raises(InputError, match="header 'image,chord'"):
         read_labels(tmp_path, None)

@@ -32,7 +32,7 @@ import numpy as np
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import atomic_write_bytes, read_json, validate, write_json
 from vpcalib.measure import read_labels
-from vpcalib.measure.folder import CLEAR_MARKER_LANDMARKS
+from vpcalib.measure.folder import CLEAR_MARKER_LANDMARKS, label_for
 from vpcalib.photos.image_io import list_images, no_photos, try_read_image
 from vpcalib.photos.landmarks import HIDDEN_WEIGHT, N_LANDMARKS, detect_markers, read_annotations, write_coco
 
@@ -200,7 +200,7 @@ class Session:
             labels = {}
             self.load_error = e.one_line()
         for ph in self.photos:
-            ph.chord = labels.get(ph.name, "")
+            ph.chord = label_for(labels, ph.name)
         self._read_neck_points()
         self._prefill(sources)
 

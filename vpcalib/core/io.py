@@ -292,20 +292,26 @@ CSV_DELIMITERS = ",;\t"
 def read_csv_rows(path: str | os.PathLike, what: str = "CSV file") -> tuple[list[str], list[tuple[int, dict]]]:
     """The header (stripped, lower case) and rows of a CSV file: (line number, dict of stripped strings).
 
-    The separator is the one of :data:`CSV_DELIMITERS` that the header line holds most of; a
-    byte-order mark is dropped; blank lines are skipped (line numbers count them). Missing
-    cells are ``""``.
+    The separator is the one of :data:`CSV_DELIMITERS` that the first line holds most of; a
+    byte-order mark is dropped; blank rows are skipped (a row's line number is that of its
+    first line, a quoted cell across lines counted). Missing cells are ``""``.
     """
     import csv
+    import io
 
-    lines = [(k + 1, ln) for k, ln in enumerate(read_text(path, what).splitlines()) if ln.strip()]
-    if not lines:
+    text = read_text(path, what)
+    first = next((ln for ln in text.splitlines() if ln.strip()), "")
+    reader = csv.reader(io.StringIO(text, newline=""), delimiter=max(CSV_DELIMITERS, key=first.count))
+    table, prev = [], 0
+    for row in reader:
+        start, prev = prev + 1, reader.line_num
+        if any(c.strip() for c in row):
+            table.append((start, row))
+    if not table:
         return [], []
-    delim = max(CSV_DELIMITERS, key=lines[0][1].count)
-    table = list(csv.reader([ln for _, ln in lines], delimiter=delim))
-    header = [h.strip().lower() for h in table[0]]
+    header = [h.strip().lower() for h in table[0][1]]
     rows = [(k, {h: (row[i].strip() if i < len(row) else "") for i, h in enumerate(header)})
-            for (k, _), row in zip(lines[1:], table[1:])]
+            for k, row in table[1:]]
     return header, rows
 
 

@@ -224,6 +224,15 @@ def _group_views(photos: list) -> list:
 
 # --------------------------------------------------------------------------- inputs
 
+def label_for(labels: dict, name: str) -> str:
+    """The chord label of the photo ``name`` ('' for none); file names also match without
+    case (a camera's ``IMG_1.JPG`` listed as ``img_1.jpg``)."""
+    if name in labels:
+        return labels[name]
+    low = name.lower()
+    return next((v for k, v in labels.items() if k.lower() == low), "")
+
+
 def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
     """Chord label per image file name, and where they came from."""
     cands = [Path(labels)] if labels else [folder / n for n in LABEL_FILES]
@@ -387,7 +396,6 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     neck = neck or NeckGeometry()
     layout = layout or NeckMarkerLayout.default(neck)
     labels, labels_src = read_labels(folder, options.labels)
-    labels_ci = {k.lower(): v for k, v in labels.items()}
     lib = {p.id: p for p in load_library(options.chords)}
     sets = []
     ann_files = [Path(options.annotations)] if options.annotations else [folder / n for n in ANNOTATION_FILES]
@@ -405,8 +413,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     for path in paths:
         ph = _Photo(path)
         photos.append(ph)
-        # file names compared without case too: a camera's IMG_1.JPG listed as img_1.jpg
-        ph.chord = labels.get(path.name) or labels_ci.get(path.name.lower(), "")
+        ph.chord = label_for(labels, path.name)
         t0 = time.perf_counter()
         img, why = try_read_image(path)
         if img is None:
@@ -580,11 +587,13 @@ def _detector_fallback(out_photos: list, photos: list, folder: Path, camera, opt
     (:data:`CLEAR_MARKER_LANDMARKS`); on a photo with no markers, stray blobs of marker
     colours (clothes, stickers, a large photo's speckle) can pass that count. The fit of
     such "markers" is refused as implausible, and the hand in the photo is still there.
+    (Markers taken with fewer were taken because the detector found no hand: not asked again.)
     """
     by = {ph.path.name: ph for ph in photos}
     redo = {o["image"]: o for o in out_photos
             if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and ph.landmarks is not None
-            and ph.landmarks.source == "markers" and ph.detection is None and not ph.views[1:]}
+            and ph.landmarks.source == "markers" and ph.landmarks.n_present >= CLEAR_MARKER_LANDMARKS
+            and not ph.views[1:]}
     _refit(out_photos, redo, folder, camera, replace(options, landmarks="detector"), neck, layout,
            hand_length_mm, "the coloured markers failed the fit", "fitted from the hand detector's landmarks")
 

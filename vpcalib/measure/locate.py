@@ -60,7 +60,7 @@ from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure.chord_decode import cell_log_mass, decode_positions, position_table
 from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
-from vpcalib.measure.folder import read_labels
+from vpcalib.measure.folder import label_for, read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.image_io import list_images, try_read_image
@@ -378,8 +378,9 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     for name in sorted(regs, key=lambda n: (len(n), n)):
         reg = regs[name]
         entry = {"image": name}
-        if name in lab:
-            entry["chord"] = lab[name]
+        chord = label_for(lab, name)
+        if chord:
+            entry["chord"] = chord
         if isinstance(reg, str):
             photos.append(dict(entry, status="failed", message=reg))
             continue
@@ -399,15 +400,15 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
             loc, entry["decode"] = decode_tips(loc, neck, library, table)
         n_loc += 1
         entry.update(status="ok", fingertips=[t.to_json() for t in loc])
-        if library is not None and name in lab:
-            pos = [p for p in library if p.name == lab[name] or p.id == lab[name]]
+        if library is not None and chord:
+            pos = [p for p in library if p.name == chord or p.id == chord]
             if pos:
                 n_lab += 1
                 m = match_chord(loc, pos)
                 n_match += m is not None
                 entry["chord_match"] = None if m is None else {"position": int(m.index), "id": m.id}
             else:
-                entry["message"] = f"chord {lab[name]!r} not in the chord library"
+                entry["message"] = f"chord {chord!r} not in the chord library"
         photos.append(entry)
     t_loc = time.perf_counter() - t1
     return {"format": "vpcalib.locate", "version": 1, "neck": neck.to_json(), "pad_back_mm": PAD_BACK_MM,

@@ -61,9 +61,10 @@ def implausible(f: PhotoFit, p: PhotoInput, opts: FitOptions = FitOptions()) -> 
     """
     w = np.reshape(np.asarray(p.weight, float), (-1, N_LANDMARKS))
     xy = np.reshape(np.asarray(p.observed_px, float), (-1, N_LANDMARKS, 2))
-    sizes = [float(np.linalg.norm(np.ptp(v[m], axis=0))) if m.sum() >= 2 else 0.0
-             for v, m in zip(xy, (w > 0) & np.all(np.isfinite(xy), axis=-1))]
-    if min(sizes) < MIN_HAND_DIAG_PX:
+    # the views that show the hand at all (a view with under 2 landmarks has no size)
+    sizes = [float(np.linalg.norm(np.ptp(v[m], axis=0)))
+             for v, m in zip(xy, (w > 0) & np.all(np.isfinite(xy), axis=-1)) if m.sum() >= 2]
+    if sizes and min(sizes) < MIN_HAND_DIAG_PX:
         return (f"the hand spans only {min(sizes):.0f} px in the image (under {MIN_HAND_DIAG_PX:.0f} px its "
                 f"landmarks cannot pin the joint angles): photograph the hand larger, or at a higher resolution")
     res = np.reshape(np.asarray(f.residuals_px, float), (-1, N_LANDMARKS))[w > 0]

@@ -282,7 +282,8 @@ def read_csv(path: str | os.PathLike, *, single_image: str | None = None) -> Ann
                                      fix="use MediaPipe indices 0..20 or names like 'index_tip'").one_line()
             continue
         try:
-            x, y = float(row["x"]), float(row["y"])
+            # a decimal comma (a spreadsheet's ';'-separated CSV) is a decimal point
+            x, y = (float(row[c].replace(",", ".")) for c in ("x", "y"))
             v = float(row.get("visibility") or 2)
         except ValueError:
             errors[img] = InputError(f"x/y/visibility not numbers ({row.get('x')!r}, {row.get('y')!r})",

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.core.errors import InputError
-from vpcalib.photos.image_io import try_read_image
+from vpcalib.photos.image_io import list_images, try_read_image
 
 #: A fret mark within this distance (px) of the previous one is a repeated mark.
 REPEAT_PX = 1.0
@@ -103,8 +103,7 @@ def read_csv_folder(folder) -> dict:
     photos, tips = [], {}
     for fr in sorted(folder.glob("*_frets.csv"), key=lambda p: (len(p.name), p.name)):
         stem = fr.name[: -len("_frets.csv")]
-        img = next((folder / f"{stem}{e}" for e in (".jpg", ".jpeg", ".png", ".JPG", ".PNG")
-                    if (folder / f"{stem}{e}").exists()), None)
+        img = next((q for q in list_images(folder) if q.stem == stem), None)
         if img is None:
             raise InputError(f"no photo for {fr.name}", path=str(fr), fix=f"put {stem}.jpg beside it")
         pts, notes = csv_photo_points(img)
