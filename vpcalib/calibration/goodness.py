@@ -51,9 +51,12 @@ def _effective_parameters(result: FitResult) -> float:
     """p_eff = tr(J_dᵀJ_d (JᵀJ)⁻¹) = P − Σ_k scale·cov_kk/prior_sd_k²: the prior's share removed
     (a linear-Gaussian identity; with the prior off every parameter counts)."""
     prob = result.problem
-    cov = np.nan_to_num(np.diag(np.asarray(result.cov, float)), nan=0.0)
+    full = np.nan_to_num(np.asarray(result.cov, float), nan=0.0)
     sd = np.asarray(prob.prior_sd, float)
-    p = len(sd) - float(prob.prior_scale) * float(np.sum(cov / sd ** 2))
+    if float(prob.prior_scale) == 0.0:
+        # no prior: the data set what they can, the rank (laplace's pseudo-inverse where deficient)
+        return float(np.linalg.matrix_rank(full))
+    p = len(sd) - float(prob.prior_scale) * float(np.sum(np.diag(full) / sd ** 2))
     return float(np.clip(p, 0.0, len(sd)))
 
 
