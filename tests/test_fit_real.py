@@ -367,3 +367,27 @@ def test_guitar_photos_fitted_tips(shared_dir):
     assert len(within) == 190
     assert n_fitted >= 0.85 * 60
     assert share >= FITTED_TIPS_REACHED
+
+
+@pytest.mark.slow
+def test_a_hand_size_no_hand_has_is_not_reported_as_measured(tmp_path, shared_dir):
+    """Real photo image120 alone, no marks (its neck from line detection, camera unknown): its
+    contacts on the neck give a hand 0.27 times the starting one (49 mm), which the folder used to
+    report as measured. A size outside HAND_SCALE_RANGE is refused with the reason, and the
+    starting hand is used (said so)."""
+    import shutil
+
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.player import HAND_SCALE_RANGE
+
+    src = shared_dir / "data" / "real" / "guitar-photos"
+    shutil.copy(src / "image120.jpg", tmp_path)
+    labels = json.loads((src / "labels.json").read_text())
+    (tmp_path / "labels.json").write_text(json.dumps({"image120.jpg": labels["image120.jpg"]}))
+    doc = measure_folder(tmp_path, None, MeasureOptions(landmarks="detector", sigma_px=4.0))
+    hf = doc["hand_fit"]
+    assert doc["photos"][0]["neck_known"]                       # the neck is there: the contacts count
+    assert not (hf["fitted"] and hf["scale_source"] == "neck"
+                and not HAND_SCALE_RANGE[0] <= hf["scale"] <= HAND_SCALE_RANGE[1]), hf
+    assert "not pinned" in hf["message"] and "times the starting one" in hf["message"]
+    assert doc["photos"][0]["status"] != "failed", doc["photos"][0].get("message")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from vpcalib.calibration.outer import FitResult
+from vpcalib.calibration.problem import measurement_context
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.table import build_table
 
@@ -72,8 +73,6 @@ def usability(result: FitResult, measurements: dict, path: str = "<measurements>
         (:func:`parameters_at_bounds`: a warning, not a verdict: an a⁰ at a joint limit
         can be right).
     """
-    from vpcalib.calibration.problem import measurement_context
-
     _, neck, lib_by_id = measurement_context(measurements, path, [])
     positions = [lib_by_id[c] for c in dict.fromkeys(result.problem.info.chord_ids)]
     bad = unpressed_chords(result, positions, neck)

@@ -906,10 +906,12 @@ def format_summary(doc: dict, out_path) -> str:
     hf = doc.get("hand_fit", {})
     if hf.get("fitted") and hf.get("scale_source") == "assumed":
         lines.append(f"  hand: finger proportions fitted on {hf.get('n_photos', 0)} photo(s); size ASSUMED "
-                     f"{hf['hand_length_mm']:.1f} mm (--hand-length-mm), not measured: no neck contact")
+                     f"{hf['hand_length_mm']:.1f} mm (--hand-length-mm), not measured: "
+                     + (hf["message"].split("; ")[0] if "not pinned" in hf.get("message", "") else "no neck contact"))
     elif hf.get("fitted"):
         lines.append(f"  hand: scale {hf['scale']:.3f} of {hf['start_hand_length_mm']:g} mm "
-                     f"(hand length {hf['hand_length_mm']:.1f} mm)")
+                     f"(hand length {hf['hand_length_mm']:.1f} mm, from {hf.get('n_photos', 0)} photo(s) on the "
+                     f"neck{'' if hf.get('n_photos', 0) > 1 else ': weakly measured'})")
     elif hf.get("message"):
         lines.append(f"  hand: {hf['message']}")
     for p in ph:

@@ -88,6 +88,11 @@ class PlayerFit:
 #: hand, with the model's own misfit: one real hand photo fitted alone came back with 8 of
 #: 21 landmarks dropped against 1 with the starting hand).
 MIN_PROPORTION_PHOTOS = 3
+#: A hand scale (against the starting 185 mm hand) the contacts on a neck may give: adult
+#: hands run about 160-215 mm wrist crease to middle tip, children's from about 130. A size
+#: outside this is not measured but a fit that did not pin the hand's depth (one real
+#: folder gave 0.27: a 49 mm hand, from one photo); the size is then assumed.
+HAND_SCALE_RANGE = (0.65, 1.35)
 #: An alternative landmark set must lower the cost by this many c^2 (c the
 #: robust scale in sigma units: the cost of one dropped landmark).
 ALT_MARGIN = 0.5
@@ -157,6 +162,27 @@ def _same_camera(a: CameraModel, b: CameraModel) -> bool:
                 and np.array_equal(np.asarray(a.dist), np.asarray(b.dist)))
 
 
+def _joint_hand_fit(inputs: list, first: list, use: list, hand0: HandGeometry, camera, opts: FitOptions,
+                    scale_weight: float) -> HandFit:
+    """:func:`fit_hand` on the photos ``use`` (padded to a bucket; the copies weigh nothing), from
+    their first-round optima; NumPy arrays."""
+    n = len(use)
+    pad = bucket_size(n) - n
+    idx = pad_rows(use, n + pad)
+    n_views = max(p.n_views for p in inputs)
+    obs = stack_obs([inputs[k].obs(n_views) for k in idx])
+    y0 = jnp.asarray(np.stack([first[k].y for k in idx]))
+    # Padding repeats a photo: that would count it twice; give copies zero weight.
+    if pad:
+        vis = np.asarray(obs.visible).copy()
+        prs = np.asarray(obs.press).copy()
+        vis[n:] = 0.0
+        prs[n:] = 0.0
+        obs = replace(obs, visible=jnp.asarray(vis), press=jnp.asarray(prs))
+    hf = fit_hand(y0, obs, hand0, camera, opts, scale_weight=scale_weight)
+    return jax.tree_util.tree_map(np.asarray, hf)
+
+
 def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
                fit_segments: bool = True, alternatives: list | None = None) -> PlayerFit:
     """All photos of one player: segment lengths jointly, then each photo.
@@ -182,37 +208,32 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
            if not isinstance(f, str) and p.neck_known and p.press is not None and np.sum(p.press) > 0]
     if not fit_segments:
         return PlayerFit(hand0, first, None, "segment lengths not fitted (given hand used)", chosen)
-    scale_weight, source = 0.0, "neck"
-    if not use:
-        # No contact gives the size: fit the proportions from the landmarks alone, the
-        # size pinned to the starting hand (assumed, and said so).
-        use = [k for k, f in enumerate(first) if not isinstance(f, str)]
-        scale_weight, source = PIN_SCALE, "assumed"
-        if not use:
-            return PlayerFit(hand0, first, None, "segment lengths not fitted: no photo fitted", chosen)
-    # the joint fit has one camera: the photos in the first such photo's camera
-    camera = camera_of(inputs[use[0]], camera)
-    use = [k for k in use if _same_camera(camera_of(inputs[k], camera), camera)]
-    n = len(use)
-    if source == "assumed" and n < MIN_PROPORTION_PHOTOS:
-        return PlayerFit(hand0, first, None,
-                         f"segment lengths not fitted: no photo with a known neck and a pressing finger gives the "
-                         f"size, and the proportions need {MIN_PROPORTION_PHOTOS} photos in one camera (found {n}); "
-                         "the hand of --hand-length-mm is used (assumed)", chosen)
-    pad = bucket_size(n) - n
-    idx = pad_rows(use, n + pad)
-    n_views = max(p.n_views for p in inputs)
-    obs = stack_obs([inputs[k].obs(n_views) for k in idx])
-    y0 = jnp.asarray(np.stack([first[k].y for k in idx]))
-    # Padding repeats a photo: that would count it twice; give copies zero weight.
-    if pad:
-        vis = np.asarray(obs.visible).copy()
-        prs = np.asarray(obs.press).copy()
-        vis[n:] = 0.0
-        prs[n:] = 0.0
-        obs = replace(obs, visible=jnp.asarray(vis), press=jnp.asarray(prs))
-    hf = fit_hand(y0, obs, hand0, camera, opts, scale_weight=scale_weight)
-    hf = jax.tree_util.tree_map(np.asarray, hf)
+    fitted = [k for k, f in enumerate(first) if not isinstance(f, str)]
+    # the size from the contacts on a known neck, else (or where that size is no human
+    # hand's) the proportions alone, the size pinned to the starting hand
+    attempts = ([("neck", use, 0.0)] if use else []) + [("assumed", fitted, PIN_SCALE)]
+    if not fitted:
+        return PlayerFit(hand0, first, None, "segment lengths not fitted: no photo fitted", chosen)
+    note, camera0 = "", camera
+    for source, use, scale_weight in attempts:
+        # the joint fit has one camera: the photos in the first such photo's camera
+        camera = camera_of(inputs[use[0]], camera0)
+        use = [k for k in use if _same_camera(camera_of(inputs[k], camera), camera)]
+        n = len(use)
+        if source == "assumed" and n < MIN_PROPORTION_PHOTOS:
+            why = "" if note else "no photo with a known neck and a pressing finger gives the size, and "
+            return PlayerFit(hand0, first, None,
+                             f"{note}segment lengths not fitted: {why}the proportions need {MIN_PROPORTION_PHOTOS} "
+                             f"photos in one camera (found {n}); the hand of --hand-length-mm is used (assumed)",
+                             chosen)
+        hf = _joint_hand_fit(inputs, first, use, hand0, camera, opts, scale_weight)
+        scale = float(np.exp(hf.log_scale))
+        if source == "neck" and not HAND_SCALE_RANGE[0] <= scale <= HAND_SCALE_RANGE[1]:
+            note = (f"the contacts on the neck gave a hand {scale:.2f} times the starting one from {n} photo(s), "
+                    f"outside {HAND_SCALE_RANGE[0]:g}-{HAND_SCALE_RANGE[1]:g} (no human hand: the hand's depth "
+                    "against the neck is not pinned by these photos), so not used; ")
+            continue
+        break
     hand = HandGeometry(segments_mm=jnp.asarray(hf.hand.segments_mm), bases_mm=jnp.asarray(hf.hand.bases_mm),
                         rom_rad=jnp.asarray(hf.hand.rom_rad))
     # warm starts: the joint optimum, or (photos not in the hand fit) round 1
@@ -222,8 +243,10 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
     # No re-check (round 1 did it, and the warm start carries its outcome) and no
     # warm-up: every start is already an optimum for a hand within a few %.
     final = fit_many(inputs, hand, camera, opts, y_start=warm, recheck=False, warmup=False)
-    msg = "" if source == "neck" else (
-        "hand size assumed, not measured: no photo with a known neck and a pressing finger (a single view "
-        "cannot tell a big hand far away from a small one near); the finger proportions were fitted from "
-        f"{n} photo(s), the size is the starting hand length")
+    if source == "neck":
+        msg = f"hand size from the contacts of only {n} photo on the neck: weakly measured" if n == 1 else ""
+    else:
+        msg = (note or "hand size assumed, not measured: no photo with a known neck and a pressing finger (a "
+               "single view cannot tell a big hand far away from a small one near); ") + (
+            f"the finger proportions were fitted from {n} photo(s), the size is the starting hand length")
     return PlayerFit(hand, final, hf, msg, chosen, source, n)
