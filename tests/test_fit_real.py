@@ -364,6 +364,15 @@ def test_guitar_photos_fitted_tips(shared_dir):
     print(f"{n_fitted}/60 fitted; fitted tips within half a fret spacing: {100 * share:.0f} % of "
           f"{len(within)} annotated tips (goal 90 %); string and fret as labelled: {match} of {len(tips)}")
     assert match >= 50
+    # a hand whose depth against the neck the photo does not pin (the chord's fingertips beyond a
+    # lifted finger's reach off the strings) says so once, and does not blame the chord label
+    from vpcalib.measure.folder import MAX_LIFT_MM
+
+    for ph in doc["photos"]:
+        pressed = [abs(t["height_mm"]) for t in ph.get("fingertips", []) if t["expected_string"] is not None]
+        depth = [w for w in ph.get("warnings", []) if "does not pin the hand's depth" in w]
+        if pressed and np.median(pressed) > MAX_LIFT_MM:
+            assert len(depth) == 1 and not any("is the chord label right" in w for w in ph["warnings"]), ph["image"]
     assert len(within) == 190
     assert n_fitted >= 0.85 * 60
     assert share >= FITTED_TIPS_REACHED

@@ -80,6 +80,9 @@ from vpcalib.photos.neck_pose import (
     register_points,
 )
 
+#: A lifted fingertip stands at most about this far off the string plane (mm); fitted tips
+#: farther off (median over the chord's fingers) are a hand whose depth the photo does not pin.
+MAX_LIFT_MM = 40.0
 #: A fitted fingertip this close to the string plane (mm) counts as pressing.
 #: Generous: a single view places a tip well across the image but less well
 #: in depth; a lifted finger is usually 15+ mm up.
@@ -757,7 +760,7 @@ def _failed(ph: _Photo) -> dict:
 
 
 def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
-    tips, warns = [], []
+    tips, warns, off, on = [], [], [], 0
     expected = ph.analysis.pressed if ph.analysis is not None else (None,) * 5
     r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
     centre = -r.T @ t                                   # camera centre, neck frame
@@ -785,11 +788,21 @@ def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
         if exp is None:
             continue
         if not pressing:
+            off.append(height)
             warns.append(f"{FINGER_NAMES[i]} finger is {height:.0f} mm off the strings, but chord {ph.chord} "
                          f"presses string {e_str} fret {e_fret} with it (is the chord label right?)")
-        elif (sf.string_number, sf.fret) != (e_str, e_fret):
-            warns.append(f"{FINGER_NAMES[i]} finger is on string {sf.string_number} fret {sf.fret}, but "
-                         f"chord {ph.chord} has it on string {e_str} fret {e_fret} (is the chord label right?)")
+        else:
+            on += 1
+            if (sf.string_number, sf.fret) != (e_str, e_fret):
+                warns.append(f"{FINGER_NAMES[i]} finger is on string {sf.string_number} fret {sf.fret}, but "
+                             f"chord {ph.chord} has it on string {e_str} fret {e_fret} (is the chord label right?)")
+    if off and (np.median(np.abs(off)) > MAX_LIFT_MM or (on == 0 and len(off) >= 2)):
+        # the chord's fingers far off the string plane (beyond a lifted finger's reach) or none on
+        # it: the hand's depth against the neck is in doubt, not the label
+        return tips, [f"the fitted fingertips the chord {ph.chord} presses lie {np.median(np.abs(off)):.0f} mm "
+                      f"(median of {len(off)}) off the string plane: this photo does not pin the hand's depth "
+                      "against the neck, so their strings and frets are not measured (a chord label cannot "
+                      "be checked)"]
     return tips, warns
 
 
