@@ -243,6 +243,11 @@ def test_labels_csv_as_a_spreadsheet_saves_it(tmp_path):
     # the camera's IMG_1.JPG listed as img_1.jpg, for measure, annotate and locate alike
     assert label_for(labels, "IMG_1.jpg") == "C" and label_for(labels, "img_2.JPG") == "Am"
     assert label_for(labels, "IMG_3.jpg") == ""
+    assert label_for({"IMG_4": "G"}, "IMG_4.HEIC") == "G"                # listed without its ending
+    (tmp_path / "labels.csv").write_text("image,chord\nIMG_1.jpg,Am\nIMG_2.jpg,C\nIMG_1.jpg,C\n")
+    with pytest.raises(InputError, match="IMG_1.jpg is labelled twice") as e:
+        read_labels(tmp_path, None)
+    assert e.value.field == "line 4"
     (tmp_path / "labels.csv").write_text("IMG_1.jpg,C\n")
     with pytest.raises(InputError, match="header 'image,chord'"):
         read_labels(tmp_path, None)

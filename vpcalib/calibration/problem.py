@@ -255,7 +255,9 @@ def build_problem(measurements: dict, config: dict | None = None, *, path: str =
         raise InputError(f"measurements cover {len(set(ids))} distinct chord(s) ({', '.join(sorted(set(ids)))})"
                          " after hold-out; calibration needs at least 2 (12+ recommended)",
                          path=path, field="$.photos",
-                         fix="photograph more chords (a⁰ of a pressing finger is not determined by one)")
+                         fix=("label the photos' chords (labels.csv 'image,chord' beside them) and measure again"
+                              if not ids and any(p.get("status") == "unlabelled" for p in measurements.get("photos", []))
+                              else "photograph more chords (a⁰ of a pressing finger is not determined by one)"))
     if len(set(ids)) < 6:
         warnings.append(f"only {len(set(ids))} distinct chords: many parameters will be set by the "
                         "prior (see the determinability report); 12+ chords recommended")

@@ -229,11 +229,12 @@ def _group_views(photos: list) -> list:
 
 def label_for(labels: dict, name: str) -> str:
     """The chord label of the photo ``name`` ('' for none); file names also match without
-    case (a camera's ``IMG_1.JPG`` listed as ``img_1.jpg``)."""
+    case (a camera's ``IMG_1.JPG`` listed as ``img_1.jpg``) and without their ending
+    (``IMG_1`` for ``IMG_1.HEIC``)."""
     if name in labels:
         return labels[name]
-    low = name.lower()
-    return next((v for k, v in labels.items() if k.lower() == low), "")
+    low, stem = name.lower(), Path(name).stem.lower()
+    return next((v for k, v in labels.items() if k.lower() in (low, stem)), "")
 
 
 def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
@@ -254,7 +255,16 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
         if not {"image", "chord"} <= set(header):
             raise InputError("labels CSV needs a header 'image,chord'", path=str(p), field="header",
                              fix="first line 'image,chord', then one photo per line")
-        return {Path(r["image"]).name: r["chord"] for _, r in rows if r["image"]}, str(p)
+        out, line_of = {}, {}
+        for k, r in rows:
+            name = Path(r["image"]).name
+            if not name:
+                continue
+            if name in out and out[name] != r["chord"]:
+                raise InputError(f"{name} is labelled twice: {out[name]!r} (line {line_of[name]}) and "
+                                 f"{r['chord']!r}", path=str(p), field=f"line {k}", fix="keep one label per photo")
+            out[name], line_of[name] = r["chord"], k
+        return out, str(p)
     truth = folder / "truth.json"
     if truth.exists():
         try:
@@ -409,7 +419,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         raise InputError(f"hand {options.hand!r} is not 'auto', 'left' or 'right'", field="--hand")
     if options.neck_file and camera is None:
         raise InputError("a neck.json holds poses for a known camera", path=str(options.neck_file),
-                         field="--neck-file", fix="give the camera it was registered with (--camera)")
+                         field="--neck-file", fix="give the camera it was registered with (--camera); without "
+                         "one, leave --neck-file out: measure registers each photo's marks or lines itself")
     given = read_neck_file(options.neck_file, camera)
     marked = read_neck_points(folder)
     photos: list[_Photo] = []
@@ -478,6 +489,10 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     hand0 = hand_from_length(options.hand_length_mm)
     # intrinsics "fitted": the candidate focal length whose fit costs least
     t_cam = time.perf_counter()
+    n_guess = sum(len(ph.cameras) > 1 for ph in todo)
+    if progress and n_guess:
+        progress(f"choosing the focal length of {n_guess} photo(s) with no camera known "
+                 f"(each fitted at up to {max(len(ph.cameras) for ph in todo)} candidates; first run compiles) …")
     chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo],
                             [[_camera_model(ph, c) for c in ph.cameras] for ph in todo], hand0, opts)
     for ph, j in zip(todo, chosen):
@@ -502,6 +517,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                                           neck) for v, l in lms])
     cam = inputs[0].camera if inputs else None
     t0 = time.perf_counter()
+    if progress and inputs:
+        progress(f"fitting {len(inputs)} photo(s): the hand's segment lengths jointly, then each photo …")
     pf = fit_player(inputs, hand0, cam, opts, fit_segments=options.fit_segments,
                     alternatives=alternatives) if inputs else PlayerFit(hand0, [], None, "no photo to fit")
     for ph, lms, c in zip(todo, alt_lms, pf.chosen or []):
@@ -908,6 +925,12 @@ def _sym(m) -> list:
     return (0.5 * (m + m.T)).tolist()
 
 
+def _box_diag_px(p: dict) -> float:
+    """The diagonal (px) of the box around a photo entry's observed landmarks."""
+    xy = np.array([o for o in p.get("observed_px", []) if o is not None], float).reshape(-1, 2)
+    return float(np.linalg.norm(np.ptp(xy, axis=0))) if len(xy) >= 2 else 0.0
+
+
 def format_summary(doc: dict, out_path) -> str:
     """A few lines for the terminal: photos ok/failed, RMS, warnings."""
     ph = doc["photos"]
@@ -915,7 +938,10 @@ def format_summary(doc: dict, out_path) -> str:
     lines = [f"wrote {out_path}: {len(ok)} of {len(ph)} photos fitted"]
     if ok:
         rms = np.array([p["reproj_rms_px"] for p in ok])
-        lines.append(f"  reprojection RMS median {np.median(rms):.2f} px, max {np.max(rms):.2f} px")
+        # and as a share of each hand's size in its photo: px mean little across resolutions
+        frac = np.array([p["reproj_rms_px"] / max(_box_diag_px(p), 1e-9) for p in ok])
+        lines.append(f"  reprojection RMS median {np.median(rms):.2f} px, max {np.max(rms):.2f} px "
+                     f"({100 * np.median(frac):.1f} % and {100 * np.max(frac):.1f} % of the hand's size)")
     hf = doc.get("hand_fit", {})
     if hf.get("fitted") and hf.get("scale_source") == "assumed":
         lines.append(f"  hand: finger proportions fitted on {hf.get('n_photos', 0)} photo(s); size ASSUMED "

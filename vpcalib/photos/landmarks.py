@@ -107,9 +107,10 @@ class Landmarks2D:
             if wt[i] > 0:
                 x, y = xy[i]
                 if not (-0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5):
+                    why = ("the detector's guess for a point out of view" if self.source.startswith("detector")
+                           else "check that coordinates are pixels, x right and y down")
                     warns.append(f"{where or self.source}: landmark {i} ({LANDMARK_NAMES[i]}) at "
-                                 f"({x:.1f}, {y:.1f}) px lies outside the {w}x{h} image; ignored "
-                                 "(check that coordinates are pixels, x right and y down)")
+                                 f"({x:.1f}, {y:.1f}) px lies outside the {w}x{h} image; ignored ({why})")
                     xy[i] = np.nan
                     wt[i] = 0.0
                     conf[i] = 0.0
