@@ -328,3 +328,33 @@ def test_locate_cli_press_fitted(real, tmp_path, capsys):
         want = "fitted_hand" if p["hand_fit"]["status"] == "ok" else "pad_model"
         assert all(t["press"] == want for t in p["fingertips"] if t["visible"])
     assert ", fitted hand]" in out and ", pad model: " in out
+
+
+def test_locate_takes_the_landmarks_of_a_measurements_file(real, tmp_path, capsys):
+    """`--landmarks measurements.json` (vpcalib measure's output): each fitted photo's landmarks_px,
+    the same answer as those points given as an annotation file; failed photos give none."""
+    from vpcalib.photos.landmarks import write_coco
+
+    d, _ = real
+    rng = np.random.default_rng(2)
+    names = sorted(p.name for p in d.glob("image*.jpg"))[:3]
+    pts = {n: rng.uniform(100, 300, (21, 2)) for n in names}
+    for n in names:                       # the tips on the annotated fingertips, where marked
+        tips = np.loadtxt(d / n.replace(".jpg", "_fingers.csv"), delimiter=",", ndmin=2)
+        for k, i in enumerate((8, 12, 16, 20)):
+            if tips[k][0] >= 0:
+                pts[n][i] = tips[k]
+    meas = {"format": "vpcalib.measurements", "version": 1,
+            "photos": [{"image": n, "status": "ok", "landmarks_px": pts[n].tolist()} for n in names]
+            + [{"image": "image999.jpg", "status": "failed", "message": "x"}]}
+    (tmp_path / "m.json").write_text(json.dumps(meas))
+    write_coco(tmp_path / "a.json", {n: (pts[n], np.full(21, 2)) for n in names})
+    for src, out in (("m.json", "lm.json"), ("a.json", "la.json")):
+        assert main(["locate", str(d), "--landmarks", str(tmp_path / src), "--out", str(tmp_path / out),
+                     "--quiet"]) in (0, 3)
+    capsys.readouterr()
+    by = [{p["image"]: p for p in json.loads((tmp_path / o).read_text())["photos"]} for o in ("lm.json", "la.json")]
+    for n in names:
+        assert by[0][n]["status"] == by[1][n]["status"] == "ok"
+        assert [(t.get("string"), t.get("fret")) for t in by[0][n]["fingertips"]] == \
+            [(t.get("string"), t.get("fret")) for t in by[1][n]["fingertips"]]

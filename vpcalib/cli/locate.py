@@ -27,7 +27,8 @@ def add_parser(sub):
                                    "tip end), from the neck registration and the landmarks.")
     p.add_argument("photos", type=input_dir(), help="folder of photos (CSV layout: imageN_frets/strings/fingers.csv)")
     p.add_argument("--neck", default=None, type=input_file(), help="neck.json from 'vpcalib camera --neck/--points'")
-    p.add_argument("--landmarks", default=None, type=input_file(), help="21-point annotations (COCO .json or .csv)")
+    p.add_argument("--landmarks", default=None, type=input_file(), help="21-point landmarks: annotations (COCO .json or .csv), or measurements.json from "
+                   "'vpcalib measure' (its fitted landmarks); default: the folder's imageN_fingers.csv")
     p.add_argument("--chords", default=None, type=input_file(presets=("builtin",)), help="chord library (chords-db layout) to match labels against")
     p.add_argument("--labels", default=None, type=input_file(), help="chord labels (default: the folder's labels.csv/json)")
     p.add_argument("--points-model", choices=("auto", "homography", "focal"), default="auto",

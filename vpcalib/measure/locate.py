@@ -59,6 +59,7 @@ from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure.chord_decode import cell_log_mass, decode_positions, position_table
+from vpcalib.measure.contact import DIP_IDX, TIP_IDX
 from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
 from vpcalib.measure.folder import label_for, read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
@@ -78,9 +79,6 @@ from vpcalib.photos.neck_pose import (
 
 #: Fingers in the order of the CSV layout and of chord files' finger numbers 1..4.
 LOCATE_FINGERS = ("index", "middle", "ring", "little")
-#: Landmark indices (21-point order) of the tips and DIPs of index..little.
-TIP_IDX = (8, 12, 16, 20)
-DIP_IDX = (7, 11, 15, 19)
 
 
 def press_points_mm(tips_px, reg: Registration, dips_px=None, *, back_mm: float = PAD_BACK_MM) -> np.ndarray:
@@ -305,6 +303,15 @@ def _landmarks(folder: Path, annotations, images) -> dict:
     """{image: (tips (4, 2), dips (4, 2) or None)} from an annotation file (21 points)
     or the folder's ``*_fingers.csv``."""
     out = {}
+    if annotations is not None and Path(annotations).suffix.lower() == ".json":
+        doc = read_json(annotations, None)
+        if isinstance(doc, dict) and doc.get("format") == "vpcalib.measurements":
+            # `vpcalib measure`'s output: each fitted photo's landmarks as the fit reprojects them
+            for ph in doc.get("photos", []):
+                if ph.get("status") != "failed" and ph.get("landmarks_px"):
+                    xy = np.asarray(ph["landmarks_px"], float).reshape(-1, 2)
+                    out[Path(ph["image"]).name] = (xy[list(TIP_IDX)], xy[list(DIP_IDX)])
+            return out
     if annotations is not None:
         ann = read_annotations(annotations)
         for name, lm in ann.points.items():
@@ -386,11 +393,12 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
             continue
         entry["registration"] = {"method": methods.get(name, "points"), "model": reg.extra.get("model", ""),
                                  "rms_px": float(reg.rms_px)}
+        fp = fitted.get(name) if press == "fitted" else None
         if name not in lms:
-            photos.append(dict(entry, status="failed", message="no landmarks for this photo"))
+            photos.append(dict(entry, status="failed", message="no landmarks for this photo (give its "
+                               "<stem>_fingers.csv, or --landmarks: annotations, or measure's measurements.json)"))
             continue
         tips, dips = lms[name]
-        fp = fitted.get(name) if press == "fitted" else None
         loc = locate_tips(tips, reg, neck, dips, fitted_mm=fp.pads_mm() if isinstance(fp, FittedPress) else None)
         if press == "fitted":
             entry["hand_fit"] = ({"status": "ok", "reproj_rms_px": fp.reproj_rms_px, "focal_px": fp.focal_px,
