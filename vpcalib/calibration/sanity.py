@@ -16,7 +16,7 @@ import numpy as np
 from vpcalib.calibration.outer import FitResult
 from vpcalib.calibration.problem import measurement_context
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.core.table import build_table
+from vpcalib.core.table import BATCH, build_table
 
 __all__ = ["parameters_at_bounds", "unpressed_chords", "usability", "usability_warnings"]
 
@@ -58,8 +58,12 @@ def unpressed_chords(result: FitResult, positions: list, neck: NeckGeometry | No
     """
     if not positions:
         return []
-    tab = build_table(positions, result.params, result.problem.hand, neck)
-    return [{"id": e["id"], "message": e["message"]} for e in tab["positions"] if e["status"] == "unreachable"]
+    # padded to the table's full batch (the last chord repeated): the program `vpcalib table`
+    # compiles for a library, not one more for this many chords (a few s cold)
+    padded = list(positions) + [positions[-1]] * max(BATCH - len(positions), 0)
+    tab = build_table(padded, result.params, result.problem.hand, neck)
+    bad = {e["id"]: e["message"] for e in tab["positions"] if e["status"] == "unreachable"}
+    return [{"id": p.id, "message": bad[p.id]} for p in positions if p.id in bad]
 
 
 def usability(result: FitResult, measurements: dict, path: str = "<measurements>") -> dict:
