@@ -19,7 +19,8 @@ from vpcalib.photos.detector import detect_fretting_hand
 def add_parser(sub):
     p = sub.add_parser("annotate", help="mark and correct landmarks, neck points and chord labels in the browser",
                        description="Starts a local web page (127.0.0.1 only) showing each photo in DIR with its 21 "
-                                   "landmarks (from DIR/annotations.json, else the coloured markers), the hand "
+                                   "landmarks (from DIR/annotations.json, else a marked hand, else the learned hand "
+                                   "detector, else any coloured markers), the hand "
                                    "model fitted live, neck points and the chord label. Save writes "
                                    "DIR/annotations.json, DIR/labels.csv and DIR/neck_points.json (previous "
                                    "versions kept as .bak), which `vpcalib measure DIR` reads.")
