@@ -1,6 +1,8 @@
 """``vpcalib table``: the chord-pose table of a library under a parameter set."""
 from __future__ import annotations
 
+import sys
+
 from vpcalib.cli.args import HAND_MAX_MM, HAND_MIN_MM, finite_float, input_file, output_file
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
@@ -83,6 +85,14 @@ def run(args) -> int:
     scores = score_table(table, config.weights) if args.score else None
     write_json(args.out, table, "pose_table")
     print(format_summary(table, args.out))
+    if isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration":
+        # what calibrate said of it, again where its table is made
+        flags = (["does not fit its measurements"] if (doc.get("fit_quality") or {}).get("verdict") == "misfit"
+                 else []) + ([] if (doc.get("usability") or {}).get("usable", True) else
+                             ["does not press the chords it was fitted to"])
+        if flags:
+            print(f"warning: this calibration {' and '.join(flags)} (vpcalib calibrate's warnings in "
+                  f"{params_src}): its table is not a player's", file=sys.stderr)
     if extra:
         print(extra)
     if scores is not None:

@@ -150,14 +150,15 @@ def format_summary(table: dict, out_path: str | None = None, max_lines: int = 8)
     lines = [f"{s['total']} positions: {s['ok']} ok, {s['unreachable']} unreachable, "
              f"{s['invalid']} invalid; worst fingertip error {s['worst_tip_error_mm']:.2f} mm"
              + (f"; {s['not_converged']} not converged" if s["not_converged"] else "")]
-    reasons: dict[str, list[str]] = {}
+    reasons: dict[str, list[dict]] = {}
     for e in table["positions"]:
         if e["status"] != "ok":
-            key = e["status"] + ": " + _reason_class(e["message"])
-            reasons.setdefault(key, []).append(e["id"])
-    for key, ids in sorted(reasons.items(), key=lambda kv: -len(kv[1]))[:max_lines]:
-        more = f" (+{len(ids) - 3} more)" if len(ids) > 3 else ""
-        lines.append(f"  {len(ids):5d} {key} — e.g. {', '.join(ids[:3])}{more}")
+            reasons.setdefault(e["status"] + ": " + _reason_class(e["message"]), []).append(e)
+    for key, es in sorted(reasons.items(), key=lambda kv: -len(kv[1]))[:max_lines]:
+        # the class's wording with the first one's own numbers, then the others' ids
+        more = f" (+{len(es) - 3} more)" if len(es) > 3 else ""
+        lines.append(f"  {len(es):5d} {es[0]['status']}: {es[0]['id']}: {es[0]['message']}"
+                     + (f"; also {', '.join(e['id'] for e in es[1:3])}{more}" if len(es) > 1 else ""))
     oks = [e for e in table["positions"] if e["status"] == "ok"][:6]
     if oks:
         lines.append("  id        energy  E_f    worst tip (mm)")
