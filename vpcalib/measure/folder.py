@@ -58,7 +58,13 @@ from vpcalib.core.hand import (
 )
 from vpcalib.core.io import read_csv_rows, read_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.measure.inputs import MIN_LANDMARKS, PhotoInput, check_pixel_coordinates, mirrored_input
+from vpcalib.measure.inputs import (
+    MIN_LANDMARKS,
+    PhotoInput,
+    check_pixel_coordinates,
+    mirrored_input,
+    points_box_diagonal_px,
+)
 from vpcalib.measure.intrinsics import choose_cameras, photo_cameras
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.player import PlayerFit, fit_player
@@ -925,12 +931,6 @@ def _sym(m) -> list:
     return (0.5 * (m + m.T)).tolist()
 
 
-def _box_diag_px(p: dict) -> float:
-    """The diagonal (px) of the box around a photo entry's observed landmarks."""
-    xy = np.array([o for o in p.get("observed_px", []) if o is not None], float).reshape(-1, 2)
-    return float(np.linalg.norm(np.ptp(xy, axis=0))) if len(xy) >= 2 else 0.0
-
-
 def format_summary(doc: dict, out_path) -> str:
     """A few lines for the terminal: photos ok/failed, RMS, warnings."""
     ph = doc["photos"]
@@ -939,7 +939,9 @@ def format_summary(doc: dict, out_path) -> str:
     if ok:
         rms = np.array([p["reproj_rms_px"] for p in ok])
         # and as a share of each hand's size in its photo: px mean little across resolutions
-        frac = np.array([p["reproj_rms_px"] / max(_box_diag_px(p), 1e-9) for p in ok])
+        seen = [[o if o is not None else (np.nan, np.nan) for o in p.get("observed_px", [])] for p in ok]
+        frac = np.array([p["reproj_rms_px"] / max(points_box_diagonal_px(xy) or 0.0, 1e-9)
+                         for p, xy in zip(ok, seen)])
         lines.append(f"  reprojection RMS median {np.median(rms):.2f} px, max {np.max(rms):.2f} px "
                      f"({100 * np.median(frac):.1f} % and {100 * np.max(frac):.1f} % of the hand's size)")
     hf = doc.get("hand_fit", {})

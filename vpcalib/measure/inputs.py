@@ -152,12 +152,21 @@ def stack_obs(items):
 
 
 
+def points_box_diagonal_px(xy_px, weight=None) -> float | None:
+    """Diagonal (px) of the box around the points seen: ``xy_px`` (..., 2), those finite and
+    (where ``weight`` is given, same leading shape) of weight > 0; None for fewer than 2."""
+    xy = np.asarray(xy_px, float).reshape(-1, 2)
+    seen = np.all(np.isfinite(xy), axis=1)
+    if weight is not None:
+        seen &= np.asarray(weight, float).ravel() > 0
+    pts = xy[seen]
+    return float(np.linalg.norm(np.ptp(pts, axis=0))) if len(pts) >= 2 else None
+
+
 def box_diagonal_px(p: PhotoInput) -> float:
     """Diagonal (px) of the box around the landmarks seen (all views): the hand's size in the image."""
-    w = np.reshape(np.asarray(p.weight, float), (-1, N_LANDMARKS))
-    xy = np.reshape(np.asarray(p.observed_px, float), (-1, N_LANDMARKS, 2))
-    pts = xy[(w > 0) & np.all(np.isfinite(xy), axis=-1)]
-    return float(np.linalg.norm(pts.max(0) - pts.min(0))) if len(pts) >= 2 else 0.0
+    d = points_box_diagonal_px(p.observed_px, p.weight)
+    return 0.0 if d is None else d
 
 
 #: All landmarks within this of the origin, on an image this many times larger: normalised

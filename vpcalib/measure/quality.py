@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from vpcalib.core.hand import N_LANDMARKS
-from vpcalib.measure.inputs import PhotoInput, box_diagonal_px
+from vpcalib.measure.inputs import PhotoInput, box_diagonal_px, points_box_diagonal_px
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.photo_fit import PhotoFit, robust_scale_px_of
 
@@ -62,8 +62,7 @@ def implausible(f: PhotoFit, p: PhotoInput, opts: FitOptions = FitOptions()) -> 
     w = np.reshape(np.asarray(p.weight, float), (-1, N_LANDMARKS))
     xy = np.reshape(np.asarray(p.observed_px, float), (-1, N_LANDMARKS, 2))
     # the views that show the hand at all (a view with under 2 landmarks has no size)
-    sizes = [float(np.linalg.norm(np.ptp(v[m], axis=0)))
-             for v, m in zip(xy, (w > 0) & np.all(np.isfinite(xy), axis=-1)) if m.sum() >= 2]
+    sizes = [d for v, wv in zip(xy, w) if (d := points_box_diagonal_px(v, wv)) is not None]
     if sizes and min(sizes) < MIN_HAND_DIAG_PX:
         return (f"the hand spans only {min(sizes):.0f} px in the image (under {MIN_HAND_DIAG_PX:.0f} px its "
                 f"landmarks cannot pin the joint angles): photograph the hand larger, or at a higher resolution")
