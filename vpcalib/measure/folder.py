@@ -470,7 +470,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
         if not res.ok and needs_hand_side(res.message):
             # line detection found the neck but not its treble side: the hand's knuckles tell it
-            again, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked, hand_px=ann.xy_px)
+            # (the strips were looked for already: not again)
+            again, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked,
+                                        hand_px=ann.xy_px, markers=False)
             res = again                 # found, or the reason it still is not (past the side)
             if again.ok:
                 ph.neck, ph.cameras = again, ph.cameras[j:]
@@ -732,12 +734,13 @@ def _neck_input(ph: _Photo, lms: list, neck):
 
 
 def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, marked: dict,
-                     hand_px=None) -> tuple:
+                     hand_px=None, markers: bool = True) -> tuple:
     """(the neck pose, the index of the camera it was found in): :func:`_neck_for` in the first
     of the photo's candidate cameras, and where its points fit no pose there (a focal length
     guessed: "fitted" intrinsics), in the next ones. The candidates before the one returned
-    are those the neck refuses: the caller drops them, so the neck narrows the focal length."""
-    res = _neck_for(path, img, cameras[0], layout, neck, given, marked, hand_px=hand_px)
+    are those the neck refuses: the caller drops them, so the neck narrows the focal length.
+    ``markers`` False: the strips are not looked for (not found before)."""
+    res = _neck_for(path, img, cameras[0], layout, neck, given, marked, markers=markers, hand_px=hand_px)
     if res.ok or not pose_misfit(res.message):
         return res, 0
     for j, cam in enumerate(cameras[1:], 1):

@@ -101,9 +101,12 @@ def read_csv_folder(folder) -> dict:
     if not folder.is_dir():
         raise InputError("no such folder", path=str(folder))
     photos, tips = [], {}
+    by_stem = {}
+    for q in list_images(folder):                 # listed once, not once per marks file
+        by_stem.setdefault(q.stem, q)
     for fr in sorted(folder.glob("*_frets.csv"), key=lambda p: (len(p.name), p.name)):
         stem = fr.name[: -len("_frets.csv")]
-        img = next((q for q in list_images(folder) if q.stem == stem), None)
+        img = by_stem.get(stem)
         if img is None:
             raise InputError(f"no photo for {fr.name}", path=str(fr), fix=f"put {stem}.jpg beside it")
         pts, notes = csv_photo_points(img)
