@@ -52,6 +52,7 @@ _EXPORTS = {
     "entry_name": "layout",
     "SolverStatic": "objective",
     "initial_batch": "problem",
+    "calibration_flags": "sanity",
     "parameters_at_bounds": "sanity",
     "unpressed_chords": "sanity",
     "usability": "sanity",

@@ -87,9 +87,9 @@ def run(args) -> int:
     print(format_summary(table, args.out))
     if isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration":
         # what calibrate said of it, again where its table is made
-        flags = (["does not fit its measurements"] if (doc.get("fit_quality") or {}).get("verdict") == "misfit"
-                 else []) + ([] if (doc.get("usability") or {}).get("usable", True) else
-                             ["does not press the chords it was fitted to"])
+        from vpcalib.calibration.sanity import calibration_flags  # lazy: only for a calibration
+
+        flags = calibration_flags(doc)
         if flags:
             print(f"warning: this calibration {' and '.join(flags)} (vpcalib calibrate's warnings in "
                   f"{params_src}): its table is not a player's", file=sys.stderr)

@@ -236,8 +236,7 @@ def do_calibrate(meas_path: Path, d: Path, s: dict) -> str:
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(d / "calibration.json", doc, "calibration")
     # the study's summary line says what `vpcalib calibrate` prints: misfit, unpressed chords
-    flags = ([] if doc["fit_quality"].get("verdict") != "misfit" else ["MISFIT"]) + (
-        [] if doc["usability"]["usable"] else [f"{len(doc['usability']['unpressed'])} chords NOT pressed"])
+    flags = cal.calibration_flags(doc)
     return (f"{'converged' if result.converged else 'NOT converged'} after {result.iterations} iterations, "
             f"loss {result.loss_initial:.4g} -> {result.loss:.4g}" + "".join(f"; {f}" for f in flags))
 
