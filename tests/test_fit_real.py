@@ -361,8 +361,10 @@ def test_guitar_photos_fitted_tips(shared_dir):
     tips = [t for ph in doc["photos"] for t in ph.get("fingertips", []) if t["expected_string"] is not None]
     match = sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"], t["expected_fret"])
                 for t in tips)
-    print(f"{n_fitted}/60 fitted; fitted tips within half a fret spacing: {100 * share:.0f} % of "
-          f"{len(within)} annotated tips (goal 90 %); string and fret as labelled: {match} of {len(tips)}")
+    n_neck = sum(bool(ph.get("neck_known")) for ph in doc["photos"])
+    print(f"{n_fitted}/60 fitted, {n_neck} with their neck; fitted tips within half a fret spacing: "
+          f"{100 * share:.0f} % of {len(within)} annotated tips (goal 90 %); string and fret as labelled: "
+          f"{match} of {len(tips)}")
     assert match >= 50
     # a hand whose depth against the neck the photo does not pin (the chord's fingertips beyond a
     # lifted finger's reach off the strings) says so once, and does not blame the chord label
