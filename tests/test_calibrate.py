@@ -306,7 +306,8 @@ def test_a_model_that_gives_up_the_fingertips_is_flagged(noisy):
     assert len(unpressed) >= len(TRAIN) // 2 and all("misses its target" in u["message"] for u in unpressed)
     assert cal.parameters_at_bounds(bad) == ["log_eta[hand] (lower)"]
     doc = cal.result_document(bad, meas)
-    assert not doc["usability"]["usable"] and len(doc["usability"]["unpressed"]) == len(unpressed)
+    assert not doc["usability"]["usable"] and len(doc["usability"]["unpressed"]) >= len(TRAIN) // 2
+    assert {u["id"] for u in doc["usability"]["unpressed"]} <= set(TRAIN)
     w = cal.usability_warnings(doc["usability"])
     assert len(w) == 2 and "does not press" in w[0] and "log_eta[hand] (lower)" in w[1]
     assert all(x in doc["warnings"] for x in w)

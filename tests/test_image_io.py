@@ -154,7 +154,7 @@ def test_orientation_6_read_upright(tmp_path, ext):
 
 
 @pytest.mark.parametrize("ext", ["jpg", "heic"])
-def test_photo_held_the_other_way_turns_the_calibration(tmp_path, ext):
+def test_photo_held_the_other_way_turns_the_calibration(tmp_path, ext, heif):
     # Calibrated held sideways (landscape), the chord photo held upright: its EXIF orientation 6
     # turns K with it (HEIC too: pillow-heif turns it as it opens it and keeps the camera's value
     # aside). Without the tag (an app that turned the pixels and dropped it) the turn's direction
@@ -184,7 +184,9 @@ def test_photo_held_the_other_way_turns_the_calibration(tmp_path, ext):
         assert "64x96" in str(e.value) and "turned" in str(e.value) and "hold the phone" in str(e.value)
     old = Camera(K, np.zeros(5), (1280, 1920))                 # old file, portrait board photos
     (same,), _ = photo_cameras(p, (64, 96), old)
-    assert np.allclose(same.K, old.scaled_to(64, 96).K)
+    # scaled by 64 / 1280 with OpenCV's pixel centres, fx and fy not swapped
+    assert np.allclose([same.fx, same.fy, same.cx, same.cy],
+                       [2000.0 * s, 1990.0 * s, (990.0 + 0.5) * s - 0.5, (610.0 + 0.5) * s - 0.5])
     with pytest.raises(InputError, match="a crop or another camera"):   # another aspect: as before
         cam.scaled_to(64, 64)
 
