@@ -44,6 +44,10 @@ disagree with a hand.
 """
 from __future__ import annotations
 
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Protocol, runtime_checkable
@@ -210,6 +214,39 @@ def make_detection(xy_px, handedness: str, score: float, source: str = SOURCE,
 
 # --------------------------------------------------------------------------- MediaPipe
 
+#: MediaPipe's and TFLite's own C++ log lines on stderr that say nothing to a user (printed on
+#: every run whatever the photo; no environment variable silences them: mediapipe issue 5737).
+NATIVE_NOISE = ("Created TensorFlow Lite XNNPACK delegate",
+                "All log messages before absl::InitializeLog()",
+                "inference_feedback_manager.cc", "landmark_projection_calculator.cc")
+
+
+@contextmanager
+def _native_stderr_filtered():
+    """Run a MediaPipe call with file descriptor 2 caught in a temporary file, then write back
+    every line but :data:`NATIVE_NOISE`: the C++ logs bypass Python's ``sys.stderr``, and any
+    other line (a real error) still reaches the user, only after the call."""
+    try:
+        fd = sys.__stderr__.fileno()
+    except (AttributeError, OSError, ValueError):          # no real stderr (embedded): leave it
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(fd)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), fd)
+        try:
+            yield
+        finally:
+            os.dup2(saved, fd)
+            os.close(saved)
+            tmp.seek(0)
+            keep = [ln for ln in tmp.read().splitlines(keepends=True)
+                    if not any(n.encode() in ln for n in NATIVE_NOISE)]
+            if keep:
+                os.write(fd, b"".join(keep))
+
+
 @lru_cache(maxsize=4)
 def _mediapipe_hands(max_hands: int, model_complexity: int, min_confidence: float):
     # One graph per process and settings: building it costs ~0.1 s, a photo ~30-60 ms.
@@ -247,7 +284,6 @@ node {
 def _landmark_graph(model_complexity: int):
     # Started once per process and model, then fed one crop per timestamp (its outputs collected
     # by the observers); a lock keeps one crop in flight.
-    import os
     import threading
 
     import mediapipe as mp
@@ -318,8 +354,9 @@ class MediaPipeDetector:
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"need an 8-bit BGR image of shape (H, W, 3), got {img.dtype} {img.shape}")
         h, w = img.shape[:2]
-        res = _mediapipe_hands(self.max_hands, self.model_complexity,
-                               self.min_confidence).process(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        with _native_stderr_filtered():
+            res = _mediapipe_hands(self.max_hands, self.model_complexity, self.min_confidence).process(rgb)
         out = []
         for lms, cls in zip(res.multi_hand_landmarks or [], res.multi_handedness or []):
             xy = np.array([[p.x * w - 0.5, p.y * h - 0.5] for p in lms.landmark], float)
@@ -338,7 +375,9 @@ class MediaPipeDetector:
         img = np.asarray(image_bgr)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"need an 8-bit BGR image of shape (H, W, 3), got {img.dtype} {img.shape}")
-        got = _landmarks_in_crop(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), self.model_complexity)
+        rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        with _native_stderr_filtered():
+            got = _landmarks_in_crop(rgb, self.model_complexity)
         if got is None:
             return []
         xy, label, score = got
