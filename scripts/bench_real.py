@@ -455,6 +455,51 @@ def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
         print(f"  noise {pct:g} %, {label} instead: PA-MPJPE median {np.median(e):.1f} mm, mean {np.mean(e):.1f} mm")
 
 
+def lines_in_cameras(root: Path) -> None:
+    """A photo with no marks and no camera known: its neck from line detection tried in each
+    candidate camera until one fits a pose (``measure.folder._neck_in_cameras``), with the line
+    registration made once (now) and made again in every camera (before), interleaved photo by
+    photo, on copies of the photos without their CSV marks."""
+    import shutil
+    import tempfile
+
+    import cv2
+
+    from vpcalib.core.neck import NeckGeometry
+    from vpcalib.measure import folder as MF
+    from vpcalib.measure.intrinsics import photo_cameras
+    from vpcalib.photos.neck_pose import NeckMarkerLayout
+
+    neck = NeckGeometry()
+    layout = NeckMarkerLayout.default(neck)
+    lines = MF.neck_pose_from_lines
+    old, new, same = [], [], 0
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = []
+        for p in sorted(root.glob("*.jpg"), key=_number):
+            paths.append(Path(shutil.copy(p, tmp)))
+        for p in paths:
+            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            cams, _ = photo_cameras(p, (img.shape[1], img.shape[0]), None)
+            t0 = time.perf_counter()
+            a, ja = MF._neck_in_cameras(p, img, cams, layout, neck, {}, {}, markers=False)
+            t1 = time.perf_counter()
+            MF.neck_pose_from_lines = lambda *x, memo=None, **k: lines(*x, **k)      # no memo: before
+            try:
+                b, jb = MF._neck_in_cameras(p, img, cams, layout, neck, {}, {}, markers=False)
+            finally:
+                MF.neck_pose_from_lines = lines
+            t2 = time.perf_counter()
+            new.append(1e3 * (t1 - t0))
+            old.append(1e3 * (t2 - t1))
+            same += a.ok == b.ok and ja == jb and (not a.ok or bool(np.allclose(a.pose.tvec_mm, b.pose.tvec_mm)))
+    print(f"  neck by line detection in the candidate cameras, ms a photo over {len(paths)} (interleaved): "
+          f"registered again in each camera (before) median {np.median(old):.0f}, mean {np.mean(old):.0f}, "
+          f"sum {sum(old) / 1e3:.1f} s; registered once (now) median {np.median(new):.0f}, mean "
+          f"{np.mean(new):.0f}, sum {sum(new) / 1e3:.1f} s (x{sum(new) / sum(old):.2f}); the same neck for "
+          f"{same} of {len(paths)}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[2] / "shared"))
@@ -463,7 +508,7 @@ def main() -> int:
     ap.add_argument("--only-3d", action="store_true", help="only the synthetic PA-MPJPE check")
     ap.add_argument("--hands-3d", type=int, default=24, help="synthetic hands of the 3D check")
     ap.add_argument("--seed-3d", type=int, default=0, help="their seed")
-    ap.add_argument("--only-neck", action="store_true", help="only the neck re-registration timing")
+    ap.add_argument("--only-neck", action="store_true", help="only the neck re-registration timings (marked points; line detection in the candidate cameras)")
     ap.add_argument("--only-tta", action="store_true",
                     help="only the test-time augmentation before/after (detection, then measure end to end)")
     args = ap.parse_args()
@@ -473,6 +518,7 @@ def main() -> int:
     real = Path(args.shared) / "data" / "real"
     if args.only_neck:
         neck_reregistration(real / "guitar-photos")
+        lines_in_cameras(real / "guitar-photos")
         return 0
     if args.only_tta:
         tta_before_after(real / "guitar-photos", args.sigma_px)

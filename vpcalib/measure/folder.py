@@ -740,25 +740,28 @@ def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, 
     guessed: "fitted" intrinsics), in the next ones. The candidates before the one returned
     are those the neck refuses: the caller drops them, so the neck narrows the focal length.
     ``markers`` False: the strips are not looked for (not found before)."""
-    res = _neck_for(path, img, cameras[0], layout, neck, given, marked, markers=markers, hand_px=hand_px)
+    memo: dict = {}                     # the line registration, made once for all the cameras
+    res = _neck_for(path, img, cameras[0], layout, neck, given, marked, markers=markers, hand_px=hand_px,
+                    memo=memo)
     if res.ok or not pose_misfit(res.message):
         return res, 0
     for j, cam in enumerate(cameras[1:], 1):
         # the strips were not found in the first camera: they are not looked for again
-        again = _neck_for(path, img, cam, layout, neck, given, marked, markers=False, hand_px=hand_px)
+        again = _neck_for(path, img, cam, layout, neck, given, marked, markers=False, hand_px=hand_px,
+                          memo=memo)
         if again.ok:
             return again, j
     return res, 0
 
 
 def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None,
-              markers: bool = True, hand_px=None):
+              markers: bool = True, hand_px=None, memo: dict | None = None):
     """The photo's neck pose: a neck.json entry, else its ArUco strips, else its marked
     points (``neck_points.json``, then the frets and strings CSV layout) registered
     with the camera, else its fret wires and strings found by line detection (the hand's
     landmarks ``hand_px``, where given, tell its treble side). ``markers`` False: the strips
     are not looked for (a photo where they were not found before; ``img`` may then be None
-    for marked points)."""
+    for marked points). ``memo``: as for :func:`neck_pose_from_lines`."""
     if path.name in given:
         return given[path.name]
     res = (neck_pose_from_markers(img, camera, layout) if markers else
@@ -770,7 +773,7 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
         return res
     if not Path(f"{path.with_suffix('')}_frets.csv").exists():
         # nothing marked: the fret wires and strings found in the photo (issue 18)
-        lines = neck_pose_from_lines(img, neck, camera, where=path.name, hand_px=hand_px)
+        lines = neck_pose_from_lines(img, neck, camera, where=path.name, hand_px=hand_px, memo=memo)
         return lines if lines.ok else replace(res, message=f"{res.message}; {lines.message}")
     try:
         pts, _ = csv_photo_points(path)

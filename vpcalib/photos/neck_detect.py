@@ -444,14 +444,22 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     return r
 
 
-def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", hand_px=None) -> NeckPoseResult:
+def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", hand_px=None,
+                         memo: dict | None = None) -> NeckPoseResult:
     """The neck pose (known ``camera``) from the photo's lines: :func:`register_lines`'s
     numbered wire points registered with the camera
     (:func:`vpcalib.photos.neck_pose.register_points`); ``ok`` False with the reason
     when the photo is refused. ``hand_px``: the fretting hand's landmarks, as for
-    :func:`register_lines`."""
+    :func:`register_lines`. ``memo``: a dict kept between calls on the same image and
+    hand in other candidate cameras; the line registration does not depend on the camera,
+    so it is made once (~0.1 s) and only the pose is fitted again."""
     try:
-        reg = register_lines(image, neck, hand_px=hand_px)
+        if memo is not None and "lines" in memo:
+            reg = memo["lines"]
+        else:
+            reg = register_lines(image, neck, hand_px=hand_px)
+            if memo is not None:
+                memo["lines"] = reg
         reg = register_points(reg.extra["points"], neck, camera, renumber=False,
                               where=f"{where}: line detection", what="the wires and strings found")
     except InputError as e:
