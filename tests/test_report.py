@@ -58,6 +58,24 @@ def test_measurement_figures(hand):
     R._plt().close(fig)
 
 
+def test_a_large_folder_shows_its_worst_fitting_photos(hand):
+    """Beyond max_photos, the overlays are the worst fits relative to the hand's size, worst
+    first, and the titles and caption say so (they used to be the first photos of the folder)."""
+    meas = _fake_measurements(hand, n=9)
+    for i, p in enumerate(meas["photos"]):
+        p["reproj_rms_px"] = [3.0, 1.0, 9.0, 2.0, 8.0, 0.5, 7.0, 4.0, 0.2][i]
+    figs = R.photo_overlays(meas, photos_dir=None, max_photos=4)
+    assert len(figs) == 1
+    fig, title, cap = figs[0]
+    shown = [ax.get_title().split()[0] for ax in fig.axes if ax.get_title()]
+    ph = meas["photos"]
+    size = [np.linalg.norm(np.ptp(np.asarray(p["landmarks_px"]), axis=0)) for p in ph]
+    worst = sorted(range(9), key=lambda i: -ph[i]["reproj_rms_px"] / size[i])[:4]
+    assert shown == [ph[i]["image"] for i in worst]
+    assert "Worst-fitting photos 1-4 of 9" in title and "the 5 others fit better" in cap
+    R._plt().close(fig)
+
+
 def test_angle_and_recovery_figures(hand):
     meas = _fake_measurements(hand, n=4)
     ph = meas["photos"]

@@ -57,7 +57,8 @@ from vpcalib.sampling.chain import read_chain, tau_history
 
 #: PNG resolution of the figures made here (dots per inch).
 DPI = 80
-#: At most this many photos are overlaid (6 a figure), the first ones of the measurements.
+#: At most this many photos are overlaid (6 a figure): all of a small folder in its order, else
+#: the worst-fitting ones (reprojection RMS over the hand's size), worst first.
 MAX_PHOTOS = 18
 #: At most this many chords in the gallery.
 MAX_GALLERY = 6
@@ -156,7 +157,10 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
 
     Each panel is the photo cropped around the hand (axes in image pixels,
     OpenCV x right / y down): detected landmarks as open circles, the fitted
-    model's reprojection as crosses joined by the hand skeleton.
+    model's reprojection as crosses joined by the hand skeleton. Where more than
+    ``max_photos`` photos (views) are fitted, the ``max_photos`` with the largest
+    reprojection RMS relative to the hand's box diagonal are shown, worst first: the
+    ones a user needs to look at.
     """
     plt = _plt()
     ok = []
@@ -170,7 +174,13 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
                 ok.append({"image": v["image"], "chord": p["chord"], "landmarks_px": v["landmarks_px"],
                            "observed_px": v["observed_px"],
                            "reproj_rms_px": v.get("reproj_rms_px", p["reproj_rms_px"])})
-    ok = ok[:max_photos]
+    n_all = len(ok)
+    if n_all > max_photos:
+        def badness(p):
+            fitted = np.asarray(p["landmarks_px"], float)
+            return p["reproj_rms_px"] / max(float(np.linalg.norm(np.ptp(fitted, axis=0))), 1e-9)
+
+        ok = sorted(ok, key=badness, reverse=True)[:max_photos]
     out = []
     for start in range(0, len(ok), 6):
         chunk = ok[start:start + 6]
@@ -204,12 +214,17 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
             ax.set_ylabel("y (px)", fontsize=7)
             ax.tick_params(labelsize=6)
         axes.ravel()[0].legend(fontsize=7, loc="upper right")
-        title = f"Photos {start + 1}-{start + len(chunk)}: detected and fitted landmarks"
+        which = (f"Photos {start + 1}-{start + len(chunk)}" if n_all <= max_photos else
+                 f"Worst-fitting photos {start + 1}-{start + len(chunk)} of {n_all}")
+        title = f"{which}: detected and fitted landmarks"
         fig.suptitle(title, fontsize=10)
         fig.tight_layout()
         cap = ("Cyan circles: landmarks detected in the photo; red crosses and yellow skeleton: the fitted "
                "hand model reprojected. Look for crosses inside the circles; a lone circle is an outlier "
                "the fit down-weighted.")
+        if n_all > max_photos:
+            cap += (f" Shown: the {len(ok)} of {n_all} fitted photos with the largest reprojection RMS "
+                    f"relative to the hand's size, worst first; the {n_all - len(ok)} others fit better.")
         out.append((fig, title, cap))
     return out
 
