@@ -85,11 +85,12 @@ def test_locate_real_photos_chord_agreement(real, tmp_path, capsys):
     d, chords = real
     rc = main(["locate", str(d), "--chords", str(chords), "--out", str(tmp_path / "loc.json"), "--quiet"])
     cap = capsys.readouterr()
-    assert rc == 0 and "Traceback" not in cap.err
+    assert "Traceback" not in cap.err
     doc = json.loads((tmp_path / "loc.json").read_text())
     s = doc["summary"]
     assert s["n_photos"] == 60 and s["n_located"] >= 55 and s["n_labelled"] == s["n_located"]
     failed = [p for p in doc["photos"] if p["status"] != "ok"]
+    assert rc == (3 if failed else 0)                               # partial where a photo is skipped
     assert len([ln for ln in cap.err.splitlines() if ln.strip()]) == len(failed)
     rate = s["n_chord_match"] / s["n_labelled"]
     odd = [p for p in doc["photos"] if p["status"] == "ok" and int(p["image"][5:-4]) % 2]
@@ -113,13 +114,15 @@ def test_locate_reads_neck_json_back(real, tmp_path, capsys):
     """camera --points writes neck.json; locate --neck reads it: the same answer as
     registering the CSV marks directly."""
     d, _ = real
-    assert main(["camera", "--points", str(d), "--out", str(tmp_path / "neck.json"), "--quiet"]) == 0
-    assert main(["locate", str(d), "--neck", str(tmp_path / "neck.json"), "--out", str(tmp_path / "a.json"),
-                 "--quiet"]) == 0
-    assert main(["locate", str(d), "--out", str(tmp_path / "b.json"), "--quiet"]) == 0
+    rcs = [main(["camera", "--points", str(d), "--out", str(tmp_path / "neck.json"), "--quiet"]),
+           main(["locate", str(d), "--neck", str(tmp_path / "neck.json"), "--out", str(tmp_path / "a.json"),
+                 "--quiet"]),
+           main(["locate", str(d), "--out", str(tmp_path / "b.json"), "--quiet"])]
     capsys.readouterr()
     a = json.loads((tmp_path / "a.json").read_text())["photos"]
     b = json.loads((tmp_path / "b.json").read_text())["photos"]
+    partial = 3 if any(p["status"] != "ok" for p in a) else 0       # image144 is refused (one mark line)
+    assert rcs == [partial] * 3
     assert [p["status"] for p in a] == [p["status"] for p in b]
     for pa, pb in zip(a, b):
         for ta, tb in zip(pa.get("fingertips", []), pb.get("fingertips", [])):

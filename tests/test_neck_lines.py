@@ -150,9 +150,10 @@ def test_locate_uses_line_detection_and_says_so(real, tmp_path, capsys):
     d, _ = real
     rc = main(["locate", str(d), "--registration", "lines", "--out", str(tmp_path / "l.json"), "--quiet"])
     cap = capsys.readouterr()
-    assert rc == 0 and "Traceback" not in cap.err
+    assert "Traceback" not in cap.err
     doc = json.loads((tmp_path / "l.json").read_text())
     ok = [p for p in doc["photos"] if p["status"] == "ok"]
+    assert rc == (3 if len(ok) < len(doc["photos"]) else 0)
     assert ok and all(p["registration"]["method"] == "lines" for p in ok)
     assert len([ln for ln in cap.err.splitlines() if ln.strip()]) == len(doc["photos"]) - len(ok)
 

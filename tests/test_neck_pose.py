@@ -141,7 +141,7 @@ def test_bad_photos_one_message_each(tmp_path, photos, capsys):
     rc = main(["camera", str(d), "--neck", "--camera", str(tmp_path / "cam.json"), "--out", str(out),
                "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 0 and out.exists() and len(err) == 2
+    assert rc == 3 and out.exists() and len(err) == 2          # partial: two skipped, one each
     (d / good.name).unlink()
     rc = main(["camera", str(d), "--neck", "--camera", str(tmp_path / "cam.json"),
                "--out", str(tmp_path / "none.json")])
@@ -161,7 +161,7 @@ def test_points_cli(tmp_path, photos, capsys):
     out = tmp_path / "reg.json"
     rc = main(["camera", "--points", str(tmp_path / "pts.json"), "--out", str(out), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 0 and len(err) == 1 and "b.png" in err[0] and "need at least 4" in err[0]
+    assert rc == 3 and len(err) == 1 and "b.png" in err[0] and "need at least 4" in err[0]   # partial
     reg = json.loads(out.read_text())
     assert [p["status"] for p in reg["photos"]] == ["ok", "failed"]
     H = np.array(reg["photos"][0]["homography_img_to_neck"])

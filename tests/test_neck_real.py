@@ -38,11 +38,12 @@ def test_every_real_photo_registered_or_refused_in_one_line(real, tmp_path, caps
     d, doc = real
     rc = main(["camera", "--points", str(d), "--out", str(tmp_path / "neck.json"), "--quiet"])
     cap = capsys.readouterr()
-    assert rc == 0 and "Traceback" not in cap.err
+    assert "Traceback" not in cap.err
     out = json.loads((tmp_path / "neck.json").read_text())
     photos = out["photos"]
     assert len(photos) == len(doc["photos"]) == 60
     refused = [p for p in photos if p["status"] != "ok"]
+    assert rc == (3 if refused else 0)                   # partial, as measure, where one is refused
     err = [ln for ln in cap.err.splitlines() if ln.strip()]
     assert len(err) == len(refused)                      # one line per refused photo
     for p in refused:

@@ -11,7 +11,7 @@ processed; the exit status is non-zero only when nothing usable remains.
 """
 from __future__ import annotations
 
-from vpcalib.cli.args import checked, input_file, input_path, output_file
+from vpcalib.cli.args import EXIT_PARTIAL, checked, input_file, input_path, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.core.neck import NeckGeometry
@@ -133,7 +133,7 @@ def _run_neck(args) -> int:
                          fix="the photos must show the neck-marker strips (vpcalib board)")
     write_json(args.out, neck_document(rows, cam, NeckGeometry()), "neck_points")
     print(f"neck pose in {n_ok} of {len(paths)} photos -> {args.out}")
-    return 0
+    return EXIT_PARTIAL if n_ok < len(paths) else 0        # partial: the skipped photos are listed
 
 
 def _run_points(args) -> int:
@@ -156,4 +156,4 @@ def _run_points(args) -> int:
                          fix="mark >= 4 points per photo: fret wires on one edge and the strings at the nut")
     write_json(args.out, neck_document(rows, cam, neck), "neck_points")
     print(f"registered {n_ok} of {len(doc['photos'])} photos -> {args.out}")
-    return 0
+    return EXIT_PARTIAL if n_ok < len(rows) else 0          # partial: the refused photos are listed

@@ -16,7 +16,7 @@ docs/neck.md). A photo that cannot be used gets one line on stderr.
 """
 from __future__ import annotations
 
-from vpcalib.cli.args import input_dir, input_file, output_file
+from vpcalib.cli.args import EXIT_PARTIAL, input_dir, input_file, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 
@@ -86,4 +86,5 @@ def run(args) -> int:
         msg += (f"; chord matches a labelled position on {s['n_chord_match']} of {s['n_labelled']} "
                 f"({100 * s['n_chord_match'] / s['n_labelled']:.0f} %)")
     print(f"{msg} -> {args.out}")
-    return 0
+    # partial, as in measure: a skipped photo is listed above and in the output
+    return EXIT_PARTIAL if any(ph["status"] != "ok" for ph in doc["photos"]) else 0
