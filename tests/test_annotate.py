@@ -608,3 +608,26 @@ def test_real_photo_prefilled_by_the_hand_detector(shared_dir, tmp_path):
     errs = [np.linalg.norm(xy[lm] - t) for lm, t in zip((8, 12, 16, 20), tips) if np.isfinite(t[0])]
     assert errs and np.median(errs) < 0.25 * box, (errs, box)
     assert Session(tmp_path, sources=prefill_sources(detector=False)).photos[0].source != "detector:mediapipe"
+
+
+def test_live_fit_scales_the_camera_to_each_photo(synth, tmp_path):
+    """The page's fit uses the calibration turned and scaled to each photo (Camera.for_photo, as
+    measure): a photo saved at 0.5x gets K halved, no warning, the neck from its markers; a photo
+    of another aspect ratio gets the guessed camera and says why."""
+    import cv2
+
+    from vpcalib.annotate import LiveFit, Session
+    from vpcalib.photos.camera import read_camera
+
+    cam = read_camera(synth["dir"] / "camera.json")
+    src = synth["dir"] / "photos" / synth["photo"]["image"]
+    img = cv2.imread(str(src))
+    h, w = img.shape[:2]
+    cv2.imwrite(str(tmp_path / "half.png"), cv2.resize(img, (w // 2, h // 2), interpolation=cv2.INTER_AREA))
+    cv2.imwrite(str(tmp_path / "wide.png"), cv2.resize(img, (w, h // 2), interpolation=cv2.INTER_AREA))
+    live = LiveFit(Session(tmp_path), cam)
+    half = live.neck_view("half.png", (w // 2, h // 2), [])
+    assert half["camera_note"] == "" and np.allclose(half["camera"].K, cam.scaled_to(w // 2, h // 2).K)
+    assert half["pose"] is not None and half["method"] == "markers"
+    wide = live.neck_view("wide.png", (w, h // 2), [])
+    assert "does not fit this photo" in wide["camera_note"] and wide["pose"] is None

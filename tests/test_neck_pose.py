@@ -124,6 +124,26 @@ def test_collinear_or_few_points_rejected():
         register_points(pts[:3], neck)
 
 
+def test_neck_photos_at_another_resolution_use_the_camera_scaled(tmp_path, photos):
+    """camera --neck's poses (neck_poses_for_photos) on a photo saved at 0.6x its size: the
+    calibration scaled to it (Camera.for_photo, as measure), the same pose as at full size; a
+    photo of another aspect is refused with the reason. (It used to refuse any other size.)"""
+    import cv2
+
+    cam = default_camera()
+    src = photos.chord_images[0]
+    img = cv2.imread(str(src))
+    h, w = img.shape[:2]
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), cv2.resize(img, (round(0.6 * w), round(0.6 * h)), interpolation=cv2.INTER_AREA))
+    squeezed = tmp_path / "squeezed.png"
+    cv2.imwrite(str(squeezed), cv2.resize(img, (w, h // 2), interpolation=cv2.INTER_AREA))
+    full, half, other = neck_poses_for_photos([src, small, squeezed], cam)
+    assert full.ok and half.ok, half.message
+    assert np.linalg.norm(np.subtract(half.pose.tvec_mm, full.pose.tvec_mm)) < 0.01 * np.linalg.norm(full.pose.tvec_mm)
+    assert not other.ok and "aspect" in other.message
+
+
 def test_bad_photos_one_message_each(tmp_path, photos, capsys):
     cam = default_camera()
     d = tmp_path / "mixed"

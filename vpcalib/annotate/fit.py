@@ -26,6 +26,7 @@ from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure import FitOptions, PhotoFit, PhotoInput, fit_many
 from vpcalib.photos.camera import Camera, Pose
 from vpcalib.photos.camera_model import CameraModel
+from vpcalib.photos.image_io import exif_quarter_turns
 from vpcalib.photos.neck_pose import neck_pose_from_markers, neck_to_string_fret, register_points
 
 #: Guessed focal length without a camera, x the image's larger side.
@@ -67,23 +68,35 @@ class LiveFit:
     def chord_ids(self) -> list[str]:
         return sorted(self.library)
 
-    def _marker_pose(self, name: str):
+    def _photo_camera(self, name: str, size) -> tuple:
+        """(the calibration turned and scaled to this photo, as measure does, or None; the reason
+        it does not carry over, or "")."""
         if self.camera is None:
+            return None, ""
+        try:
+            return self.camera.for_photo(size, exif_quarter_turns(self.session.paths[name])), ""
+        except InputError as e:
+            return None, f"the calibration does not fit this photo ({e.message}): camera guessed"
+
+    def _marker_pose(self, name: str, camera: Camera | None):
+        if camera is None:
             return None
         if name not in self._markers:
             img = self.session.image(name)
-            res = neck_pose_from_markers(img, self.camera) if img is not None else None
+            res = neck_pose_from_markers(img, camera) if img is not None else None
             self._markers[name] = res.pose if res is not None and res.ok else None
         return self._markers[name]
 
     def neck_view(self, name: str, size, neck_points: list) -> dict:
-        """The photo's camera, neck pose and fret grid: ``{camera, pose, method, message, grid}``."""
-        cam = self.camera if self.camera is not None else guessed_camera(size)
-        pose, method, message = self._marker_pose(name), "markers", ""
+        """The photo's camera, neck pose and fret grid: ``{camera, pose, method, message, grid,
+        camera_note}``."""
+        known, note = self._photo_camera(name, size)
+        cam = known if known is not None else guessed_camera(size)
+        pose, method, message = self._marker_pose(name, known), "markers", ""
         if pose is None and len(neck_points) >= 4:
             try:
-                reg = register_points(neck_points, self.neck, self.camera,
-                                      image_size=None if self.camera is not None else size)
+                reg = register_points(neck_points, self.neck, known,
+                                      image_size=None if known is not None else size)
                 pose, method = reg.pose, "points"
                 cam = reg.camera or cam
                 message = f"neck from {len(neck_points)} marked points, RMS {reg.rms_px:.1f} px"
@@ -95,7 +108,7 @@ class LiveFit:
             message = "neck from the neck markers"
         grid = self._grid(cam, pose) if pose is not None else None
         return {"camera": cam, "pose": pose, "method": method if pose is not None else "", "message": message,
-                "grid": grid}
+                "grid": grid, "camera_note": note}
 
     def _grid(self, cam: Camera, pose: Pose) -> dict:
         n = self.neck
@@ -147,12 +160,9 @@ class LiveFit:
             nk = self.neck_view(name, ph.size, list(neck_points))
             out = {"ok": False, "message": "", "neck": {"method": nk["method"], "message": nk["message"],
                                                        "grid": nk["grid"]},
-                   "camera_guessed": self.camera is None, "fingertips": [], "warnings": []}
+                   "camera_guessed": self.camera is None or bool(nk["camera_note"]), "fingertips": [],
+                   "warnings": [nk["camera_note"]] if nk["camera_note"] else []}
             pose = nk["pose"]
-            if self.camera is not None and tuple(self.camera.image_size) != tuple(ph.size):
-                out["warnings"].append(f"the camera was calibrated at {self.camera.image_size[0]}x"
-                                       f"{self.camera.image_size[1]} px but this photo is {ph.size[0]}x"
-                                       f"{ph.size[1]}: vpcalib measure will refuse it")
             an = self._analysis(chord, out["warnings"])
             press = np.asarray(an.targets.press, float) if an is not None and pose is not None else None
             inp = PhotoInput(np.asarray(xy_px, float), np.asarray(weight, float),

@@ -85,13 +85,7 @@ def photo_cameras(path, image_size, camera: Camera | None = None) -> tuple[list,
         When ``camera`` has another aspect ratio than the photo.
     """
     if camera is not None:
-        if "exif_quarter_turns" in camera.info:
-            # a phone held the other way than for the board photos: K turned with the photo
-            turns = (exif_quarter_turns(path) - int(camera.info["exif_quarter_turns"])) % 4
-            camera = camera.rotated(turns)
-        # (a camera.json from before vpcalib recorded it: K in its upright board photos' frame,
-        # as any photo read upright; not turned)
-        return [camera.scaled_to(*image_size)], "camera.json"
+        return [camera.for_photo(image_size, exif_quarter_turns(path))], "camera.json"
     f35 = exif_focal_35mm(Path(path))
     if f35 is not None:
         return [camera_from_focal_35mm(f35, image_size)], "exif"

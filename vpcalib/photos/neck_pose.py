@@ -35,7 +35,7 @@ from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.aruco import aruco_dictionary
 from vpcalib.photos.camera import Camera, Pose
-from vpcalib.photos.image_io import try_read_image
+from vpcalib.photos.image_io import exif_quarter_turns, try_read_image
 
 NECK_DICTIONARY = "DICT_4X4_50"
 NECK_MARKER_MM = 18.0
@@ -315,19 +315,21 @@ def neck_pose_from_markers(image, camera: Camera, layout: NeckMarkerLayout | Non
 
 
 def neck_poses_for_photos(paths, camera: Camera, layout: NeckMarkerLayout | None = None) -> list:
-    """:func:`neck_pose_from_markers` over photo files; a bad photo gives a failed result."""
+    """:func:`neck_pose_from_markers` over photo files, each in ``camera`` turned and scaled to
+    it (:meth:`Camera.for_photo`); a bad photo gives a failed result."""
     out = []
     for p in paths:
         img, why = try_read_image(p)
         if img is None:
             out.append(NeckPoseResult(False, None, None, message=why, image=str(p)))
             continue
-        if (img.shape[1], img.shape[0]) != tuple(camera.image_size):
-            out.append(NeckPoseResult(False, None, None, image=str(p), message=(
-                f"photo is {img.shape[1]}x{img.shape[0]} px but the camera was calibrated at "
-                f"{camera.image_size[0]}x{camera.image_size[1]}")))
+        try:
+            # the calibration turned and scaled to this photo, as measure does
+            cam = camera.for_photo((img.shape[1], img.shape[0]), exif_quarter_turns(p))
+        except InputError as e:
+            out.append(NeckPoseResult(False, None, None, image=str(p), message=e.message))
             continue
-        r = neck_pose_from_markers(img, camera, layout)
+        r = neck_pose_from_markers(img, cam, layout)
         out.append(NeckPoseResult(r.ok, r.pose, r.rms_px, r.marker_ids, r.method, r.message, str(p)))
     return out
 
