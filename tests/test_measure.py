@@ -244,6 +244,14 @@ def test_labels_csv_as_a_spreadsheet_saves_it(tmp_path):
     assert label_for(labels, "IMG_1.jpg") == "C" and label_for(labels, "img_2.JPG") == "Am"
     assert label_for(labels, "IMG_3.jpg") == ""
     assert label_for({"IMG_4": "G"}, "IMG_4.HEIC") == "G"                # listed without its ending
+    # a name made on macOS (NFD: "e" + a combining accent) and the same name typed (NFC: one "é")
+    import unicodedata
+
+    from vpcalib.photos.image_io import named
+
+    mac, typed = unicodedata.normalize("NFD", "Akkord é 1.jpg"), "Akkord é 1.jpg"
+    assert mac != typed and label_for({typed: "Em"}, mac) == "Em" and label_for({mac: "Em"}, typed) == "Em"
+    assert named({typed: 1}, mac) == 1 and named({typed: 1}, "Akkord e 1.jpg") is None
     (tmp_path / "labels.csv").write_text("image,chord\nIMG_1.jpg,Am\nIMG_2.jpg,C\nIMG_1.jpg,C\n")
     with pytest.raises(InputError, match="IMG_1.jpg is labelled twice") as e:
         read_labels(tmp_path, None)

@@ -72,7 +72,7 @@ from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
-from vpcalib.photos.image_io import list_images, no_photos, try_read_image
+from vpcalib.photos.image_io import list_images, name_key, named, no_photos, try_read_image
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
 from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side
@@ -236,11 +236,12 @@ def _group_views(photos: list) -> list:
 def label_for(labels: dict, name: str) -> str:
     """The chord label of the photo ``name`` ('' for none); file names also match without
     case (a camera's ``IMG_1.JPG`` listed as ``img_1.jpg``) and without their ending
-    (``IMG_1`` for ``IMG_1.HEIC``)."""
+    (``IMG_1`` for ``IMG_1.HEIC``), and in another Unicode normal form (:func:`name_key`:
+    a name made on macOS, typed in the labels file)."""
     if name in labels:
         return labels[name]
-    low, stem = name.lower(), Path(name).stem.lower()
-    return next((v for k, v in labels.items() if k.lower() in (low, stem)), "")
+    low, stem = name_key(name).lower(), name_key(Path(name).stem).lower()
+    return next((v for k, v in labels.items() if name_key(k).lower() in (low, stem)), "")
 
 
 def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
@@ -321,16 +322,16 @@ def _annotation_for(path: Path, folder_sets: list):
                 s = read_annotations(side, single_image=path.name)
             except InputError as e:
                 return None, e.one_line()
-            if path.name in s.errors:
-                return None, s.errors[path.name]
-            if path.name in s.points:
-                return s.points[path.name], ""
+            if named(s.errors, path.name) is not None:
+                return None, named(s.errors, path.name)
+            if named(s.points, path.name) is not None:
+                return named(s.points, path.name), ""
             return None, f"{side}: no annotation in the file"
     for s in folder_sets:
-        if path.name in s.errors:
-            return None, s.errors[path.name]
-        if path.name in s.points:
-            return s.points[path.name], ""
+        if named(s.errors, path.name) is not None:
+            return None, named(s.errors, path.name)
+        if named(s.points, path.name) is not None:
+            return named(s.points, path.name), ""
     return None, ""
 
 
@@ -762,13 +763,13 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
     landmarks ``hand_px``, where given, tell its treble side). ``markers`` False: the strips
     are not looked for (a photo where they were not found before; ``img`` may then be None
     for marked points). ``memo``: as for :func:`neck_pose_from_lines`."""
-    if path.name in given:
-        return given[path.name]
+    if named(given, path.name) is not None:
+        return named(given, path.name)
     res = (neck_pose_from_markers(img, camera, layout) if markers else
            NeckPoseResult(False, None, None, message="no neck markers found before"))
     marked = marked or {}
-    if not res.ok and len(marked.get(path.name, [])) >= 4:
-        return _neck_from_points(marked[path.name], neck, camera, res, path.name)
+    if not res.ok and len(named(marked, path.name, [])) >= 4:
+        return _neck_from_points(named(marked, path.name), neck, camera, res, path.name)
     if res.ok:
         return res
     if not Path(f"{path.with_suffix('')}_frets.csv").exists():

@@ -18,6 +18,7 @@ turned with it: :meth:`vpcalib.photos.camera.Camera.rotated`).
 from __future__ import annotations
 
 import functools
+import unicodedata
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,22 @@ def list_images(folder) -> list:
     if not p.is_dir():
         raise InputError("no such folder or file", path=str(p), fix="give a folder of photos")
     return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
+
+
+def name_key(name: str) -> str:
+    """A file name as a key to match by: Unicode NFC. A name made on macOS spells ``é`` as ``e``
+    plus a combining accent (NFD), the same name typed in a labels file as one character: they
+    look the same and must match."""
+    return unicodedata.normalize("NFC", name)
+
+
+def named(entries: dict, name: str, default=None):
+    """``entries[name]``, or the entry whose key is ``name`` in another Unicode normal form
+    (:func:`name_key`); ``default`` where none."""
+    if name in entries:
+        return entries[name]
+    key = name_key(name)
+    return next((v for k, v in entries.items() if name_key(k) == key), default)
 
 
 def no_photos(folder, fix: str = "give the folder that holds the photos") -> InputError:
