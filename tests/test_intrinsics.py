@@ -93,3 +93,25 @@ def test_cli_refuses_unpinned_camera_in_one_line(tmp_path, capsys):
     assert rc == 0 and "WARNING" in capsys.readouterr().err
     cam = read_camera(tmp_path / "c.json")
     assert cam.info["pinned"] is False and cam.info["warning"]
+
+
+def test_exif_focal_length_of_a_cropped_photo_is_not_used(tmp_path):
+    """A photo whose EXIF says the camera wrote 640x480 but which is now 800x480 (padded) or
+    300x300 (cropped): its 35 mm focal length describes another field of view, so the focal
+    length is fitted instead and measure says why; the same photo resized to 320x240 keeps it."""
+    from PIL import Image
+
+    from vpcalib.measure.intrinsics import exif_cropped, photo_cameras
+
+    ex = Image.Exif()
+    ex.get_ifd(0x8769).update({0xA405: 35, 0xA002: 640, 0xA003: 480})
+    cams = {}
+    for name, size in (("resized", (320, 240)), ("padded", (800, 480)), ("cropped", (300, 300)),
+                       ("turned", (480, 640))):
+        p = tmp_path / f"{name}.jpg"
+        Image.new("RGB", size, (90, 90, 90)).save(p, exif=ex.tobytes())
+        cams[name] = photo_cameras(p, size, None)
+    assert cams["resized"][1] == "exif" and cams["turned"][1] == "exif"
+    assert cams["padded"][1] == cams["cropped"][1] == "fitted" and len(cams["padded"][0]) > 1
+    why = exif_cropped(tmp_path / "padded.jpg", (800, 480))
+    assert "640x480" in why and "800x480" in why and exif_cropped(tmp_path / "resized.jpg", (320, 240)) == ""

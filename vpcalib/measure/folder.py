@@ -65,7 +65,7 @@ from vpcalib.measure.inputs import (
     mirrored_input,
     points_box_diagonal_px,
 )
-from vpcalib.measure.intrinsics import choose_cameras, photo_cameras
+from vpcalib.measure.intrinsics import choose_cameras, exif_cropped, exif_focal_35mm, photo_cameras
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.player import PlayerFit, fit_player
 from vpcalib.measure.press import pad_point_mm
@@ -455,6 +455,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         image_size = (img.shape[1], img.shape[0])
         try:
             ph.cameras, ph.intrinsics = photo_cameras(path, image_size, camera)
+            if ph.intrinsics == "fitted" and exif_focal_35mm(path) is not None:
+                ph.warnings.append(exif_cropped(path, image_size))
         except InputError as e:
             ph.status, ph.message = "failed", f"{path.name}: {e.message}"
             continue

@@ -44,6 +44,31 @@ FOCAL_CANDIDATES_35MM = (20.0, 28.0, 50.0)
 _FOCAL_35MM = 0xA405
 
 
+#: The EXIF tags PixelXDimension, PixelYDimension: the image the camera wrote.
+_PIXEL_X, _PIXEL_Y = 0xA002, 0xA003
+
+
+def exif_cropped(path, image_size) -> str:
+    """Why the photo's EXIF focal length no longer holds, or "": the camera wrote an image
+    (EXIF PixelX/YDimension) of another aspect ratio than the photo now has (``image_size``,
+    upright, either way round): cropped or padded since, so its field of view changed. (A
+    resize keeps the aspect and the 35 mm-equivalent focal length; a crop that keeps the
+    aspect cannot be told from one.)"""
+    tags = image_exif(path)
+    try:
+        w0, h0 = int(tags.get(_PIXEL_X)), int(tags.get(_PIXEL_Y))
+    except (TypeError, ValueError):
+        return ""
+    if w0 <= 0 or h0 <= 0:
+        return ""
+    w, h = int(image_size[0]), int(image_size[1])
+    tol = 1.0 / min(w0, h0) + 1.0 / min(w, h)      # a pixel of rounding either side
+    if min(abs(w / h - w0 / h0), abs(w / h - h0 / w0)) <= tol * max(w / h, 1.0):
+        return ""
+    return (f"EXIF focal length not used: the camera wrote {w0}x{h0} px, the photo is {w}x{h} "
+            "(cropped or padded since: another field of view); the focal length is fitted")
+
+
 def exif_focal_35mm(path) -> float | None:
     """The photo's EXIF FocalLengthIn35mmFilm (mm; JPEG, HEIC, TIFF, WebP...), or None (none there)."""
     v = image_exif(path).get(_FOCAL_35MM)
@@ -77,7 +102,8 @@ def photo_cameras(path, image_size, camera: Camera | None = None) -> tuple[list,
     -------
     (list of Camera, str)
         One camera for ``"camera.json"`` and ``"exif"``; the
-        :data:`FOCAL_CANDIDATES_35MM` cameras for ``"fitted"``.
+        :data:`FOCAL_CANDIDATES_35MM` cameras for ``"fitted"`` (also where the EXIF
+        focal length no longer holds: :func:`exif_cropped`).
 
     Raises
     ------
@@ -87,7 +113,7 @@ def photo_cameras(path, image_size, camera: Camera | None = None) -> tuple[list,
     if camera is not None:
         return [camera.for_photo(image_size, exif_quarter_turns(path))], "camera.json"
     f35 = exif_focal_35mm(Path(path))
-    if f35 is not None:
+    if f35 is not None and not exif_cropped(path, image_size):
         return [camera_from_focal_35mm(f35, image_size)], "exif"
     return [camera_from_focal_35mm(f, image_size) for f in FOCAL_CANDIDATES_35MM], "fitted"
 
