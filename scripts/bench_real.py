@@ -97,7 +97,11 @@ def _shares(within: dict) -> str:
             f"of {len(al)} annotated tips")
 
 
-def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
+def _sigma_label(sigma_px) -> str:
+    return "--sigma-px default (1.3 % of each hand)" if sigma_px is None else f"--sigma-px {sigma_px:g}"
+
+
+def guitar_photos(root: Path, det, verbose: bool, sigma_px: float | None):
     import cv2
 
     from vpcalib.measure.folder import MeasureOptions, measure_folder
@@ -228,8 +232,8 @@ def guitar_photos(root: Path, det, verbose: bool, sigma_px: float):
           f"{sum('focal_px' in a for a in doc['photos'])} photos")
     # before/after of the test-time augmentation, end to end, in the same run
     doc0 = measure_folder(root, None, replace(mopts, tta_passes=0))
-    _fitted_tips(doc0, paths, f"--tta-passes 0 (the first pass alone), --sigma-px {sigma_px:g}")
-    _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), --sigma-px {sigma_px:g}")
+    _fitted_tips(doc0, paths, f"--tta-passes 0 (the first pass alone), {_sigma_label(sigma_px)}")
+    _fitted_tips(doc, paths, f"--tta-passes {DEFAULT_TTA} (default), {_sigma_label(sigma_px)}")
 
 
 class _Previous:
@@ -243,7 +247,7 @@ class _Previous:
         detector_module.search_along_neck = self.saved
 
 
-def tta_before_after(root: Path, sigma_px: float) -> None:
+def tta_before_after(root: Path, sigma_px: float | None) -> None:
     """Detection and fit of the 60 guitar photos with the previous detector (no search along the
     neck) and the current one, in the same run, photo by photo interleaved for the
     detection (the load moves both alike; the neck box from the marked frets and strings): ms a photo
@@ -309,7 +313,7 @@ def tta_before_after(root: Path, sigma_px: float) -> None:
               f"photo detection median {np.median(det_ms):.0f}, mean {np.mean(det_ms):.0f}; focal-length choice "
               f"{1e3 * tm['intrinsics_s'] / n:.0f} and fit {1e3 * tm['fit_s'] / n:.0f} a photo (batched); detection "
               f"+ focal choice + fit ~{np.median(det_ms) + 1e3 * (tm['intrinsics_s'] + tm['fit_s']) / n:.0f}")
-        _fitted_tips(doc, paths, f"{label}, --sigma-px {sigma_px:g}")
+        _fitted_tips(doc, paths, f"{label}, {_sigma_label(sigma_px)}")
 
 
 def _former_reregister_necks(ph, camera, layout, neck, given: dict, marked: dict) -> None:
@@ -504,7 +508,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[2] / "shared"))
     ap.add_argument("--verbose", action="store_true")
-    ap.add_argument("--sigma-px", type=float, default=4.0, help="measure's --sigma-px for the end-to-end fit")
+    ap.add_argument("--sigma-px", type=float, default=None,
+                    help="measure's --sigma-px for the end-to-end fit (default: measure's, per photo)")
     ap.add_argument("--only-3d", action="store_true", help="only the synthetic PA-MPJPE check")
     ap.add_argument("--hands-3d", type=int, default=24, help="synthetic hands of the 3D check")
     ap.add_argument("--seed-3d", type=int, default=0, help="their seed")

@@ -104,7 +104,7 @@ def overlay(path: Path, out: Path, ann, det_tips, fit_tips, frets) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[2] / "shared"))
-    ap.add_argument("--sigma-px", type=float, default=4.0)
+    ap.add_argument("--sigma-px", type=float, default=None, help="default: measure's (per photo)")
     ap.add_argument("--overlays", default=None, help="folder for debug overlays (under /tmp)")
     ap.add_argument("--quiet", action="store_true", help="counts only, no per-tip table")
     args = ap.parse_args()

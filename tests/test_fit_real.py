@@ -332,7 +332,8 @@ FITTED_TIPS_REACHED = 0.84
 
 @pytest.mark.slow
 def test_guitar_photos_fitted_tips(shared_dir):
-    """End to end as a user runs it (`vpcalib measure DIR --landmarks detector --sigma-px 4`; neck
+    """End to end as a user runs it (`vpcalib measure DIR --landmarks detector`: each photo's
+    landmark noise 1.3 % of its hand's size; neck
     from the marked frets and strings, focal length fitted): the fit's reprojected fingertips
     against imageN_fingers.csv, in units of the local fret spacing (imageN_frets.csv)."""
     from vpcalib.measure.folder import MeasureOptions, measure_folder
@@ -340,7 +341,7 @@ def test_guitar_photos_fitted_tips(shared_dir):
     from vpcalib.photos.neck_csv import read_xy_csv
 
     folder = shared_dir / "data" / "real" / "guitar-photos"
-    doc = measure_folder(folder, None, MeasureOptions(landmarks="detector", sigma_px=4.0))
+    doc = measure_folder(folder, None, MeasureOptions(landmarks="detector"))
     by = {p["image"]: p for p in doc["photos"]}
     paths = sorted(folder.glob("image*.jpg"))
     assert len(paths) == 60 and set(by) == {p.name for p in paths}

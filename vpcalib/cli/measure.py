@@ -53,8 +53,10 @@ def add_parser(sub):
                    help="starting hand length (wrist crease to middle tip), mm")
     p.add_argument("--fixed-hand", action="store_true",
                    help="keep the hand of --hand-length-mm (no segment-length fit)")
-    p.add_argument("--sigma-px", type=finite_float(0, 100, lo_open=True), default=1.0,
-                   help="landmark noise the fit assumes, px (markers ~1, hand annotations ~2-3)")
+    p.add_argument("--sigma-px", type=finite_float(0, 100, lo_open=True), default=None,
+                   help="landmark noise the fit assumes, px, the same for every photo (markers ~1, hand "
+                        "annotations ~2-3); default: 1.3 %% of the hand's size in each photo for detector "
+                        "landmarks (their error grows with the resolution), 1 px for markers and annotations")
     p.add_argument("--hand", choices=("auto", "left", "right"), default="auto",
                    help="which hand the photos show (the model is a left hand, a guitarist's fretting "
                         "hand; a right hand is mirrored and fitted as a left one); auto: the landmark "
@@ -73,7 +75,7 @@ def run(args) -> int:
 
     if not args.hand_length_mm > 0:
         raise InputError("must be > 0", field="--hand-length-mm")
-    if not args.sigma_px > 0:
+    if args.sigma_px is not None and not args.sigma_px > 0:
         raise InputError("must be > 0", field="--sigma-px")
     camera = read_camera(args.camera) if args.camera else None
     opts = MeasureOptions(chords=args.chords, hand_length_mm=args.hand_length_mm,

@@ -96,6 +96,15 @@ TOUCH_MM = 12.0
 #: Landmarks whose final robust weight is below this are reported as outliers.
 OUTLIER_WEIGHT = 0.1
 LABEL_FILES = ("labels.csv", "labels.json")
+#: Without ``sigma_px``: the noise the fit assumes for a photo's detector landmarks, as a
+#: fraction of the hand's box diagonal in that photo (a learned detector's error grows with the
+#: hand's size in pixels: the same hand at 4x the resolution is 4x as far off in px). 1.3 %
+#: is the 4 px that the real guitar photos' figures were measured with, at their median hand
+#: (310 px); with a fixed 4 px, a phone photo at 4032 px moved joint angles by up to 0.32 of
+#: their range against the same photo at 1/4 the size.
+DETECTOR_SIGMA_FRAC = 0.013
+#: Without ``sigma_px``: the noise assumed for markers and annotations, px.
+DEFAULT_SIGMA_PX = 1.0
 #: Marked neck points per photo (``data_schema/neck_points.schema.json``, ``vpcalib.neck_points``).
 NECK_POINTS_FILE = "neck_points.json"
 ANNOTATION_FILES = ("annotations.json", "annotations.csv", "landmarks.csv")
@@ -134,8 +143,11 @@ class MeasureOptions:
     detect : bool
         Find landmarks in the image (markers, detector) where a photo has no
         annotation; False is ``landmarks="annotations"``.
-    sigma_px : float
-        Landmark noise assumed by the fit (px); annotations by hand: ~2-3.
+    sigma_px : float or None
+        Landmark noise assumed by the fit (px), the same for every photo; annotations by
+        hand: ~2-3. None (default): :data:`DETECTOR_SIGMA_FRAC` of the hand's box diagonal
+        for detector landmarks (per photo), :data:`DEFAULT_SIGMA_PX` for markers and
+        annotations.
     landmarks : str
         ``"auto"`` (an annotation where a file has the photo, else markers where
         found, else the detector), ``"detector"``, ``"markers"`` or ``"annotations"``.
@@ -162,7 +174,7 @@ class MeasureOptions:
     annotations: str | None = None
     labels: str | None = None
     detect: bool = True
-    sigma_px: float = 1.0
+    sigma_px: float | None = None
     landmarks: str = "auto"
     detector: object = None
     neck_file: str | None = None
@@ -489,8 +501,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), "
                      f"neck {'found' if ph.neck else 'not found'}")
 
-    opts = FitOptions(sigma_px=options.sigma_px, robust_scale_px=2.5 * options.sigma_px,
-                      warmup_scale_px=8.0 * options.sigma_px)
+    sigma = DEFAULT_SIGMA_PX if options.sigma_px is None else float(options.sigma_px)
+    opts = FitOptions(sigma_px=sigma, robust_scale_px=2.5 * sigma, warmup_scale_px=8.0 * sigma)
     n_images = sum(1 for ph in photos if ph.status == "ok")
     photos = _group_views(photos)
     todo = [ph for ph in photos if ph.status == "ok"]
@@ -504,14 +516,14 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     if progress and n_guess:
         progress(f"choosing the focal length of {n_guess} photo(s) with no camera known "
                  f"(each fitted at up to {max(len(ph.cameras) for ph in todo)} candidates; first run compiles) …")
-    chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo],
+    chosen = choose_cameras([_photo_input(ph, [v.landmarks for v in ph.views], neck, options) for ph in todo],
                             [[_camera_model(ph, c) for c in ph.cameras] for ph in todo], hand0, opts)
     for ph, j in zip(todo, chosen):
         if j != 0:
             _reregister_necks(ph, ph.cameras[j], layout, neck, given, marked)
         ph.cameras = [ph.cameras[j]]
     intrinsics_s = time.perf_counter() - t_cam
-    inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck) for ph in todo]
+    inputs = [_photo_input(ph, [v.landmarks for v in ph.views], neck, options) for ph in todo]
     # Alternative landmark sets where a lone marker's joint level is ambiguous:
     # every combination of swaps over the ambiguous fingers (at most 3 fingers;
     # 2 per view of a multi-view shot), one view at a time.
@@ -525,7 +537,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                     for c in itertools.combinations(amb, r)]
         alt_lms.append(lms)
         alternatives.append([_photo_input(ph, [l if u == v else w.landmarks for u, w in enumerate(ph.views)],
-                                          neck) for v, l in lms])
+                                          neck, options) for v, l in lms])
     cam = inputs[0].camera if inputs else None
     t0 = time.perf_counter()
     if progress and inputs:
@@ -559,7 +571,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             f = _unmirrored(f, float(ph.cameras[0].cx))
         out_photos.append(_photo_json(ph, f, pf.hand, neck))
         out_photos[-1].update(mirrored=ph.mirrored, intrinsics=ph.intrinsics,
-                              focal_px=[ph.cameras[0].fx, ph.cameras[0].fy])
+                              focal_px=[ph.cameras[0].fx, ph.cameras[0].fy],
+                              sigma_px=opts.sigma_px * float(inputs[k - 1].noise_scale))
         if why:
             # the fit is kept for diagnosis, its verdict is "failed"
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
@@ -712,13 +725,23 @@ def _camera_model(ph: _Photo, camera) -> CameraModel:
     return CameraModel.from_camera(camera)
 
 
-def _photo_input(ph: _Photo, lms: list, neck):
+def _photo_input(ph: _Photo, lms: list, neck, options: MeasureOptions):
     """The fit input of a shot: its views' landmarks ``lms`` and neck poses, in its camera
-    (mirrored for a right hand)."""
+    (mirrored for a right hand), with its noise (:func:`noise_scale`)."""
     p = _neck_input(ph, lms, neck)
     cam = _camera_model(ph, ph.cameras[0])
-    p = replace(p, camera=cam)
+    p = replace(p, camera=cam, noise_scale=noise_scale(lms, options.sigma_px))
     return mirrored_input(p, cam) if ph.mirrored else p
+
+
+def noise_scale(lms: list, sigma_px: float | None) -> float:
+    """A shot's landmark noise as a multiple of the fit's ``sigma_px``: 1 where ``sigma_px`` is
+    given or no view's landmarks come from the detector; else :data:`DETECTOR_SIGMA_FRAC` of the
+    hand's box diagonal (median over the views, px) over :data:`DEFAULT_SIGMA_PX`."""
+    if sigma_px is not None or not any(lm.source.startswith("detector") for lm in lms):
+        return 1.0
+    sizes = [d for lm in lms if (d := points_box_diagonal_px(lm.xy_px, lm.weight)) is not None]
+    return DETECTOR_SIGMA_FRAC * float(np.median(sizes)) / DEFAULT_SIGMA_PX if sizes else 1.0
 
 
 def _neck_input(ph: _Photo, lms: list, neck):

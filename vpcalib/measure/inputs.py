@@ -33,7 +33,8 @@ class PhotoObs:
     noise_px : () array           this photo's landmark noise as a multiple of ``FitOptions.sigma_px``
                                   (data, not a static option: a new noise level does not recompile)
     robust_px : () array          this photo's robust (and warm-up) scale as a multiple of
-                                  ``FitOptions.robust_scale_px``: at least the hand model's own
+                                  ``FitOptions.robust_scale_px`` times ``noise_px`` (the errors
+                                  are in units of the photo's noise): at least the hand model's own
                                   misfit (``FitOptions.model_error_frac``), so that landmarks of a
                                   real hand the model cannot fit exactly are not dropped
     """
@@ -69,6 +70,10 @@ class PhotoInput:
                                     camera given to :func:`fit_many`
     mirrored : bool                 the image x axis was mirrored (a right hand fitted as the
                                     model's left one, :func:`mirrored_input`)
+    noise_scale : float             this photo's landmark noise as a multiple of
+                                    ``FitOptions.sigma_px`` (a detector's error grows with the
+                                    hand's size in pixels: ``vpcalib measure`` without
+                                    ``--sigma-px``); its robust scale scales with it
     """
 
     observed_px: np.ndarray
@@ -79,6 +84,11 @@ class PhotoInput:
     board_z_mm: float = 0.0
     camera: CameraModel | None = None
     mirrored: bool = False
+    noise_scale: float = 1.0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.noise_scale) and self.noise_scale > 0):
+            raise ValueError(f"PhotoInput.noise_scale must be a positive number, not {self.noise_scale!r}")
 
     @property
     def neck_known(self) -> bool:

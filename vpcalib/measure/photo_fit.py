@@ -313,16 +313,20 @@ def camera_of(p: PhotoInput, camera: CameraModel) -> CameraModel:
 
 
 def robust_scale_px_of(p: PhotoInput, opts: FitOptions) -> float:
-    """The photo's robust scale (px): ``opts.robust_scale_px``, or the hand model's own misfit
-    (``opts.model_error_frac`` of the landmarks' box diagonal) where larger."""
-    return max(float(opts.robust_scale_px), float(opts.model_error_frac) * box_diagonal_px(p))
+    """The photo's robust scale (px): ``opts.robust_scale_px`` times its ``noise_scale``, or the
+    hand model's own misfit (``opts.model_error_frac`` of the landmarks' box diagonal) where
+    larger."""
+    return max(float(opts.robust_scale_px) * float(p.noise_scale),
+               float(opts.model_error_frac) * box_diagonal_px(p))
 
 
 def row_obs(p: PhotoInput, n_views: int, opts: FitOptions) -> PhotoObs:
     """The photo as a :class:`PhotoObs` for :func:`fit_photos` called with :func:`static_options`
     (its noise and robust scale as data)."""
-    return p.obs(n_views, noise_px=opts.sigma_px,
-                 robust_px=robust_scale_px_of(p, opts) / opts.robust_scale_px)
+    # the errors are in units of the photo's own noise, so is its robust scale
+    noise = float(p.noise_scale)
+    return p.obs(n_views, noise_px=opts.sigma_px * noise,
+                 robust_px=robust_scale_px_of(p, opts) / (opts.robust_scale_px * noise))
 
 
 def static_options(opts: FitOptions) -> FitOptions:

@@ -170,7 +170,7 @@ def _joint_hand_fit(inputs: list, first: list, use: list, hand0: HandGeometry, c
     pad = bucket_size(n) - n
     idx = pad_rows(use, n + pad)
     n_views = max(p.n_views for p in inputs)
-    obs = stack_obs([inputs[k].obs(n_views) for k in idx])
+    obs = stack_obs([inputs[k].obs(n_views, noise_px=inputs[k].noise_scale) for k in idx])
     y0 = jnp.asarray(np.stack([first[k].y for k in idx]))
     # Padding repeats a photo: that would count it twice; give copies zero weight.
     if pad:
