@@ -118,3 +118,68 @@ def test_bad_points_input_clean_errors(real, tmp_path, capsys):
                for k, p in enumerate(ph["points"])]
     with pytest.raises(InputError, match="px RMS"):
         register_points(jumbled, neck, image_size=ph["image_size"], renumber=False)
+
+
+def _mirror_photo(src, dst) -> None:
+    """A real photo and its marks mirrored left-right: how a left-handed player on a
+    left-handed guitar looks (the mirror image of a right-handed one)."""
+    import cv2
+
+    img = cv2.imread(str(src))
+    w = img.shape[1]
+    cv2.imwrite(str(dst / src.name), img[:, ::-1])
+    for kind in ("frets", "strings", "fingers"):
+        f = src.with_name(f"{src.stem}_{kind}.csv")
+        rows = [ln.split(",") for ln in f.read_text().split()]
+        (dst / f.name).write_text("".join(f"{w - 1 - float(x):.3f},{y}\n" if float(x) >= 0 else f"{x},{y}\n"
+                                          for x, y in rows))
+
+
+def test_a_mirrored_neck_faces_away_from_the_camera(real, tmp_path):
+    """board_facing: every real photo's marked neck registers facing the camera; the same marks
+    mirrored (a left-handed guitar) register only as the board seen from behind."""
+    from vpcalib.measure.intrinsics import camera_from_focal_35mm
+    from vpcalib.photos.neck_csv import csv_photo_points
+    import cv2
+
+    from vpcalib.photos.neck_pose import board_facing
+
+    src = real[0]
+    for n in (3, 9, 18, 27):
+        p = src / f"image{n}.jpg"
+        _mirror_photo(p, tmp_path)
+        h, w = cv2.imread(str(p)).shape[:2]
+        cam = camera_from_focal_35mm(28.0, (w, h))
+        a = register_points(csv_photo_points(p)[0], NeckGeometry(), cam)
+        b = register_points(csv_photo_points(tmp_path / p.name)[0], NeckGeometry(), cam)
+        assert board_facing(a.pose) > 0.5 and board_facing(b.pose) < -0.5, n
+
+
+@pytest.mark.slow
+def test_a_left_handed_guitar_is_measured_without_its_neck_and_says_why(real, tmp_path):
+    """vpcalib measure on mirrored real photos (a left-handed player: right fretting hand,
+    mirrored neck): the neck's pose would see the board from behind, so it is not used and the
+    photo says why; the right hand is mirrored and fitted as the model's left one (status ok).
+    The unmirrored photos keep their neck."""
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.photos.neck_pose import MIRRORED_NECK
+
+    names = ("image21.jpg", "image84.jpg")
+    labels = json.loads((real[0] / "labels.json").read_text())
+    for d, mirror in ((tmp_path / "left", True), (tmp_path / "right", False)):
+        d.mkdir()
+        for n in names:
+            if mirror:
+                _mirror_photo(real[0] / n, d)
+            else:
+                for f in real[0].glob(n[:-4] + "*"):
+                    (d / f.name).write_bytes(f.read_bytes())
+        (d / "labels.json").write_text(json.dumps({n: labels[n] for n in names}))
+    left = measure_folder(tmp_path / "left", None, MeasureOptions(landmarks="detector"))
+    right = measure_folder(tmp_path / "right", None, MeasureOptions(landmarks="detector"))
+    for ph in left["photos"]:
+        assert ph["status"] == "ok" and ph["mirrored"] and not ph["neck_known"], ph
+        assert sum(MIRRORED_NECK in w for w in ph["warnings"]) == 1
+    for ph in right["photos"]:
+        assert ph["status"] == "ok" and not ph["mirrored"] and ph["neck_known"]
+        assert not any(MIRRORED_NECK in w for w in ph["warnings"])

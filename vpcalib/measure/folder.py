@@ -78,8 +78,10 @@ from vpcalib.photos.neck_csv import csv_photo_points
 from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side
 from vpcalib.photos.neck_file import read_neck_file
 from vpcalib.photos.neck_pose import (
+    MIRRORED_NECK,
     NeckMarkerLayout,
     NeckPoseResult,
+    board_facing,
     neck_pose_from_markers,
     neck_to_string_fret,
     pose_misfit,
@@ -493,6 +495,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                 ph.neck, ph.cameras = again, ph.cameras[j:]
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
+        if res.ok and _unmirrored_neck(res) is not res:
+            # a mirrored neck: it told the detector where the neck is, the fit goes without it
+            res, ph.neck = _unmirrored_neck(res), None
         if not res.ok:
             ph.warnings.append(f"neck not found ({res.message}): fitted in the camera frame, no string/fret")
         ph.timing = {"read_ms": 1e3 * (t1 - t0), "landmarks_ms": 1e3 * (time.perf_counter() - t2),
@@ -677,7 +682,7 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
             hand = v.landmarks.xy_px if v.landmarks is not None else None
             res = (_neck_for(v.path, img, camera, layout, neck, given, marked, hand_px=hand)
                    if img is not None else None)
-        if res is not None and res.ok:
+        if res is not None and _unmirrored_neck(res).ok:
             v.neck = res
         else:
             ph.warnings.append(f"neck of {v.path.name} not found again in the fitted camera: its pose is the "
@@ -694,8 +699,8 @@ def _set_hand(ph: _Photo, hand: str) -> None:
     if hand == "auto" and detected == "right" and on_neck and from_detector:
         # MediaPipe's handedness is unreliable on a fretting hand seen from the
         # player's side (docs/measure.md); the neck says which hand frets
-        ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar the "
-                           "fretting hand is the left: fitted as left (give --hand right to insist)")
+        ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar (as this "
+                           "neck's pose shows) the fretting hand is the left: fitted as left")
         given = "left"
     if given is None:
         # on a neck, the fretting hand of the modelled (right-handed) guitar is a left hand
@@ -707,7 +712,8 @@ def _set_hand(ph: _Photo, hand: str) -> None:
         if on_neck:
             ph.status = "failed"
             ph.message = (f"{ph.path.name}: a right fretting hand on a neck (a left-handed guitar) is not "
-                          f"modelled")
+                          f"modelled: its neck's pose shows a right-handed guitar (the board faces the camera); "
+                          f"without --hand right it is fitted as the left hand the neck implies")
         ph.mirrored = True
 
 
@@ -778,6 +784,14 @@ def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, 
         if again.ok:
             return again, j
     return res, 0
+
+
+def _unmirrored_neck(res: NeckPoseResult) -> NeckPoseResult:
+    """``res``, or why a pose that sees the board from behind (a mirrored neck, which the model
+    does not have: :func:`board_facing`) is not used."""
+    if res.ok and board_facing(res.pose) < 0:
+        return NeckPoseResult(False, None, None, (), res.method, MIRRORED_NECK, res.image)
+    return res
 
 
 def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None,

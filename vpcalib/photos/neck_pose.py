@@ -638,6 +638,24 @@ def pose_misfit(message: str) -> bool:
     return POSE_MISFIT in message
 
 
+def board_facing(pose: Pose) -> float:
+    """The cosine between the fretboard's normal (the neck frame's +z, out of the board) and
+    the direction from the board to the camera: > 0 where the camera sees the board's face,
+    as in every photo of a real neck; < 0 where the pose has it seen from behind, which is how
+    a registration with the modelled (right-handed) neck explains a mirrored one: a
+    left-handed guitar, or strings numbered from the wrong side. On the 50 real guitar photos
+    whose marks register: 0.76 to 0.99; the same marks mirrored left-right: -0.99 to -0.76."""
+    n = np.asarray(pose.R, float)[:, 2]
+    t = np.asarray(pose.tvec_mm, float)
+    return float(n @ -t / max(float(np.linalg.norm(t)), 1e-12))
+
+
+#: Why a neck whose board faces away from the camera (:func:`board_facing` < 0) is not used.
+MIRRORED_NECK = ("the board faces away from the camera in the neck's pose: a left-handed guitar (the "
+                 "mirror image of the modelled right-handed one) or strings numbered from the wrong side; for a "
+                 "left-handed player, mirror the photos and their marks left-right")
+
+
 def _focal_from_homography(P2, uv, cx: float, cy: float) -> float | None:
     """Closed-form focal length (px; square pixels, principal point (cx, cy)) of the
     plane -> image homography (Zhang's two constraints, averaged); None if degenerate."""
