@@ -138,10 +138,10 @@ def _mirror_photo(src, dst) -> None:
 def test_a_mirrored_neck_faces_away_from_the_camera(real, tmp_path):
     """board_facing: every real photo's marked neck registers facing the camera; the same marks
     mirrored (a left-handed guitar) register only as the board seen from behind."""
-    from vpcalib.measure.intrinsics import camera_from_focal_35mm
-    from vpcalib.photos.neck_csv import csv_photo_points
     import cv2
 
+    from vpcalib.measure.intrinsics import camera_from_focal_35mm
+    from vpcalib.photos.neck_csv import csv_photo_points
     from vpcalib.photos.neck_pose import board_facing
 
     src = real[0]
