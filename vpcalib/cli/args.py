@@ -109,6 +109,38 @@ def _readable(p: Path) -> None:
         _fail(f"{p}: cannot be read (permission denied)", "check the file's permissions")
 
 
+class InputArg(str):
+    """A path the command reads (the value of an ``input_*`` option): :func:`clobbered` checks
+    that no output of the same command is written over it."""
+
+
+class OutputArg(str):
+    """A path the command writes (the value of an ``output_*`` option)."""
+
+
+def clobbered(args) -> str:
+    """Why the parsed ``args`` would write an output over one of their inputs or over another
+    output (``--out`` given the input's own path: the input is lost, and the command said
+    "wrote"), or ""."""
+    def paths(kind):
+        for name, v in sorted(vars(args).items()):
+            for x in (v if isinstance(v, (list, tuple)) else [v]):
+                if isinstance(x, kind):
+                    yield name, Path(x).resolve()
+
+    outs = list(paths(OutputArg))
+    ins = list(paths(InputArg))
+    for k, (name, out) in enumerate(outs):
+        opt = f"--{name.replace('_', '-')}"
+        if any(out == inp for _, inp in ins):
+            return f"{opt} {out} is also an input of this command: writing it would destroy that input"
+        for oname, other in outs[k + 1:]:
+            if out == other:
+                return (f"{opt} and --{oname.replace('_', '-')} are the same file ({out}): one output "
+                        "would be lost")
+    return ""
+
+
 def input_file(presets: tuple = ()) -> Callable[[str], str]:
     """An existing, readable file, or one of the named ``presets`` (e.g. ``"builtin"``)."""
 
@@ -122,7 +154,7 @@ def input_file(presets: tuple = ()) -> Callable[[str], str]:
         if p.is_dir():
             _fail(f"{p}: is a folder, not a file", "give the file itself")
         _readable(p)
-        return text
+        return InputArg(text)
 
     check.__name__ = "input file"
     return check
@@ -139,7 +171,7 @@ def input_dir() -> Callable[[str], str]:
             _fail(f"{p}: is a file, not a folder", "give the folder that holds the files")
         if not os.access(p, os.R_OK | os.X_OK):
             _fail(f"{p}: cannot be read (permission denied)", "check the folder's permissions")
-        return text
+        return InputArg(text)
 
     check.__name__ = "input folder"
     return check
@@ -153,7 +185,7 @@ def input_path() -> Callable[[str], str]:
         if not p.exists():
             _fail(f"{p}: not found", "check the path")
         _readable(p)
-        return text
+        return InputArg(text)
 
     check.__name__ = "input path"
     return check
@@ -183,7 +215,7 @@ def output_file(suffixes: tuple = ()) -> Callable[[str], str]:
         if p.exists() and not os.access(p, os.W_OK):
             _fail(f"{p}: cannot be replaced (permission denied)", "choose another output file")
         _writable_place(p)
-        return text
+        return OutputArg(text)
 
     check.__name__ = "output file"
     return check
@@ -199,7 +231,7 @@ def output_dir() -> Callable[[str], str]:
         if p.exists() and not os.access(p, os.W_OK | os.X_OK):
             _fail(f"{p}: cannot write in it (permission denied)", "choose a writable folder")
         _writable_place(p)
-        return text
+        return OutputArg(text)
 
     check.__name__ = "output folder"
     return check
@@ -220,5 +252,5 @@ def checked(fn: Callable[[str], object], name: str = "value") -> Callable[[str],
     return check
 
 
-__all__ = ["EXIT_OK", "EXIT_LIMIT", "EXIT_BAD_INPUT", "EXIT_PARTIAL", "EXIT_INTERRUPTED", "MAX_SEED", "SEED", "HAND_MIN_MM", "HAND_MAX_MM", "finite_float", "int_range", "input_file", "input_dir", "input_path",
+__all__ = ["InputArg", "OutputArg", "clobbered", "EXIT_OK", "EXIT_LIMIT", "EXIT_BAD_INPUT", "EXIT_PARTIAL", "EXIT_INTERRUPTED", "MAX_SEED", "SEED", "HAND_MIN_MM", "HAND_MAX_MM", "finite_float", "int_range", "input_file", "input_dir", "input_path",
            "output_file", "output_dir", "checked"]

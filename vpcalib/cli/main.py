@@ -27,7 +27,7 @@ import importlib
 import os
 import sys
 
-from vpcalib.cli.args import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_LIMIT
+from vpcalib.cli.args import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_LIMIT, clobbered
 from vpcalib.core.errors import InputError
 from vpcalib.core.jit_memory import MapLimitError
 
@@ -153,6 +153,9 @@ def main(argv=None) -> int:
             parser.print_help()
             return 0 if args.command is None else EXIT_BAD_INPUT
         name = _ran[0] = args.command
+        why = clobbered(args)
+        if why:
+            raise InputError(why, fix="give the output another path")
         return int(args.run(args) or 0)
     except MapLimitError as e:
         if debug:

@@ -27,7 +27,7 @@ NEEDS = {"measure": None, "calibrate": "measure", "sample": "calibrate", "table"
 #: file loads no JAX (tests/test_study.py asserts they are the commands' defaults).
 DEFAULT_SETTINGS = {
     "measure": {"chords": "builtin", "hand_length_mm": 185.0, "fit_segments": True,
-                "detect": True, "sigma_px": 1.0, "landmarks": "auto", "hand": "auto"},
+                "detect": True, "sigma_px": None, "landmarks": "auto", "hand": "auto"},
     "calibrate": {"config": {}, "holdout": [], "seed": 0, "max_iter": None},
     "sample": {"steps": 600, "walkers": None, "warmup": 80, "move": "hmc", "seed": 0, "check_every": 100,
                "tau_factor": 50.0, "init_scale": 1.0, "summary_draws": 200},
@@ -121,9 +121,10 @@ def _settings(doc: dict, path: str) -> dict:
     if m["hand"] not in ("auto", "left", "right"):
         raise InputError(f"unknown hand {m['hand']!r}", path=path, field="$.settings.measure.hand",
                          fix="use 'auto', 'left' or 'right'")
-    if not (isinstance(m["sigma_px"], (int, float)) and m["sigma_px"] > 0):
+    if m["sigma_px"] is not None and not (isinstance(m["sigma_px"], (int, float))
+                                          and not isinstance(m["sigma_px"], bool) and m["sigma_px"] > 0):
         raise InputError(f"sigma_px {m['sigma_px']!r}", path=path, field="$.settings.measure.sigma_px",
-                         fix="give a landmark noise > 0 px")
+                         fix="give a landmark noise > 0 px, or null for measure's default (per photo)")
     if s["warmup"] and s["warmup"] < 12:
         raise InputError(f"warm-up of {s['warmup']} steps", path=path, field="$.settings.sample.warmup",
                          fix="give 0 (none) or >= 12 steps")

@@ -194,7 +194,7 @@ def measure_options(player: PlayerSpec, s: dict) -> MeasureOptions:
     """The :class:`MeasureOptions` of ``vpcalib measure`` with the study's measure settings ``s``."""
     return MeasureOptions(chords=s["chords"], hand_length_mm=float(s["hand_length_mm"]),
                           fit_segments=bool(s["fit_segments"]), annotations=player.annotations,
-                          labels=player.labels, detect=bool(s["detect"]), sigma_px=float(s["sigma_px"]),
+                          labels=player.labels, detect=bool(s["detect"]), sigma_px=None if s["sigma_px"] is None else float(s["sigma_px"]),
                           landmarks=s["landmarks"], neck_file=player.neck_file, hand=s["hand"])
 
 

@@ -1,0 +1,33 @@
+"""An output given the path of an input (or of another output) is refused before any work:
+exit 2, one line, the input unchanged (it used to be written over, with "wrote ... " and exit 0)."""
+import pytest
+
+from vpcalib.cli.main import main
+
+CASES = [
+    ("calibrate", ["calibrate", "{d}/m.json", "--out", "{d}/m.json"], "m.json"),
+    ("table", ["table", "--chords", "builtin", "--params", "{d}/c.json", "--out", "{d}/c.json"], "c.json"),
+    ("summarize", ["summarize", "{d}/p.h5", "--out", "{d}/p.h5"], "p.h5"),
+    ("animate", ["animate", "--table", "{d}/t.json", "--progression", "C:1 G:1", "--frames-out", "{d}/t.json",
+                 "--no-video"], "t.json"),
+    ("a relative spelling", ["calibrate", "{d}/m.json", "--out", "{d}/sub/../m.json"], "m.json"),
+]
+
+
+@pytest.mark.parametrize("argv,victim", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_output_over_an_input_is_refused(tmp_path, capsys, argv, victim):
+    (tmp_path / "sub").mkdir()
+    for name in ("m.json", "c.json", "p.h5", "t.json"):
+        (tmp_path / name).write_bytes(b'{"kept": true}')
+    rc = main([a.format(d=tmp_path) for a in argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "also an input" in err[0], err
+    assert (tmp_path / victim).read_bytes() == b'{"kept": true}'
+
+
+def test_two_outputs_on_one_file_are_refused(tmp_path, capsys):
+    rc = main(["voicing", "--progression", "C G", "--out", str(tmp_path / "v.json"),
+               "--table-out", str(tmp_path / "v.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "same file" in err[0]
+    assert not (tmp_path / "v.json").exists()
