@@ -16,7 +16,7 @@ def add_parser(sub):
     p.add_argument("--seed", type=SEED, default=0, help="photos, noise, hold-out and sampler seed")
     p.add_argument("--small", "--reduced", dest="small", action="store_true",
                    help="reduced size (10 chords, 6 board views, 60 sampler steps), for tests and a quick look")
-    p.add_argument("--steps", type=int_range(2, 100_000), default=None, help="emcee step budget (default 400, --small 60)")
+    p.add_argument("--steps", type=int_range(2, 100_000), default=None, help="emcee step budget (default 600, --small 60)")
     p.add_argument("--stages", default=None,
                    help="comma-separated subset of synth,camera,measure,calibrate,sample,table,animate,report "
                         "(the others reuse what an earlier run left in --out)")

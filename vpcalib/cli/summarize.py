@@ -13,7 +13,7 @@ def add_parser(sub):
     p = sub.add_parser("summarize", help="summarise a posterior chain (medians, 68/95 %% intervals, tau)",
                        description="Read a chain written by `vpcalib sample` and write the posterior "
                                    "summary (data_schema/posterior_summary.schema.json): per parameter "
-                                   "median, 68 %% and 95 %% intervals, autocorrelation time, the "
+                                   "median, 68 % and 95 % intervals, autocorrelation time, the "
                                    "convergence state, and thinned draws for `vpcalib table --params`.")
     p.add_argument("chain", type=input_file(), help="posterior.h5 written by `vpcalib sample`")
     p.add_argument("--out", default="posterior.json", type=output_file(), help="summary file (JSON)")
