@@ -110,3 +110,17 @@ def test_publish_tree_moves_files_index_last_and_keeps_others(tmp_path):
     publish_tree(tmp, out, last=("truth.json",))
     assert (out / "keep.txt").exists() and (out / "sub" / "a.png").exists() and (out / "truth.json").exists()
     assert not tmp.exists()
+
+
+def test_a_published_folder_has_the_mode_of_a_plain_mkdir(tmp_path):
+    """A staged output folder (mkdtemp: 0700) is published with the mode mkdir gives under the
+    process's umask, as its files are (it came out private: drwx------)."""
+    out = tmp_path / "report"
+    stage = staging_dir(out, "x")
+    (stage / "a.txt").write_text("x")
+    stage.rename(out)
+    umask = os.umask(0o022)
+    os.umask(umask)
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    assert (out.stat().st_mode & 0o777) == (plain.stat().st_mode & 0o777) == 0o777 & ~umask

@@ -179,7 +179,10 @@ def staging_dir(out: str | os.PathLike, tag: str = "tmp") -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_staging(out)
-    return Path(tempfile.mkdtemp(prefix=f".{out.name}.stage-{os.getpid()}-", suffix=f".{tag}", dir=out.parent))
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.stage-{os.getpid()}-", suffix=f".{tag}", dir=out.parent))
+    # mkdtemp makes it 0700, and the published folder keeps that: the mode a plain mkdir gives
+    os.chmod(stage, 0o777 & ~_UMASK)
+    return stage
 
 
 def remove_stale_staging(out: str | os.PathLike) -> list:
