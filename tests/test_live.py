@@ -327,6 +327,11 @@ def test_bad_input_is_logged_and_the_stream_keeps_running(table, caplog):
         m = OscMessageBuilder("/vpcalib/chord")
         m.add_arg(3)
         tx.sendto(m.build().dgram, ("127.0.0.1", b.osc_port))     # wrong argument type
+        for when in (float("nan"), 1e9):                          # a time no change can keep
+            m = OscMessageBuilder("/vpcalib/chord")
+            m.add_arg("G")
+            m.add_arg(when)
+            tx.sendto(m.build().dgram, ("127.0.0.1", b.osc_port))
         port = LoopbackPort()
         b.attach_midi(port)
         for n in (60, 62, 64):                                    # C D E: no chord
@@ -336,7 +341,7 @@ def test_bad_input_is_logged_and_the_stream_keeps_running(table, caplog):
         b2 = _bridge(table, rx2, osc_port=b.osc_port, ws_port=b.ws.port)
         assert b2.osc_port is None and b2.ws is None
         seq_now = rx.frames[-1]["seq"]
-        assert rx.wait_for(lambda f: b.problems >= 5 and max(x["seq"] for x in f) > seq_now + 20)
+        assert rx.wait_for(lambda f: b.problems >= 7 and max(x["seq"] for x in f) > seq_now + 20)
         assert rx2.wait_for(lambda f: len(f) > 20)  # the second bridge streams too
         tx.close()
     finally:
@@ -352,7 +357,8 @@ def test_bad_input_is_logged_and_the_stream_keeps_running(table, caplog):
     assert "match no chord" in text
     assert "cannot listen" in text and "running without OSC input" in text
     assert "running without the WebSocket feed" in text
-    assert b.events == [] and b.problems == 5
+    assert text.count("asked to arrive") == 2
+    assert b.events == [] and b.problems == 7
     assert all(f["chord"] == "C" for f in rx.frames)
 
 

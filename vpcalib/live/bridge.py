@@ -46,6 +46,10 @@ log = logging.getLogger("vpcalib.live")
 OSC_PORT = 39540
 #: Default WebSocket / viewer port.
 WS_PORT = 8765
+#: An event asked to arrive further ahead than this (s), or at a time that is not a number
+#: (NaN, inf), is refused with a log line: a NaN time killed the clock and input threads, a
+#: 1e9 s one froze the hand mid-change.
+MAX_AHEAD_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -183,6 +187,11 @@ class Bridge:
         Sends an event frame at once. Unknown chords are logged and ignored (returns False).
         """
         t_rx = self.now_s() if t_received_s is None else t_received_s
+        if arrive_s is not None and not (math.isfinite(arrive_s) and arrive_s - t_rx <= MAX_AHEAD_S):
+            self.problems += 1
+            log.warning("%s: %r asked to arrive %s s from now; ignored (give a time within %g s)", source, chord,
+                        arrive_s - t_rx, MAX_AHEAD_S)
+            return False
         with self.lock:
             try:
                 seg = self.motion.change_to(chord, self.now_s(), arrive_s)
