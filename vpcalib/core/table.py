@@ -147,9 +147,16 @@ def summary_counts(entries: list[dict]) -> dict:
 def format_summary(table: dict, out_path: str | None = None, max_lines: int = 8) -> str:
     """A few readable lines about a pose table."""
     s = table["summary"]
+    slow = [e["id"] for e in table["positions"] if e["status"] != "invalid" and not e.get("converged", True)]
     lines = [f"{s['total']} positions: {s['ok']} ok, {s['unreachable']} unreachable, "
-             f"{s['invalid']} invalid; worst fingertip error {s['worst_tip_error_mm']:.2f} mm"
-             + (f"; {s['not_converged']} not converged" if s["not_converged"] else "")]
+             f"{s['invalid']} invalid; worst fingertip error {s['worst_tip_error_mm']:.2f} mm"]
+    if s["not_converged"]:
+        # their status stands (tip errors are checked as for any pose); only the energy's last
+        # digits may still fall with more steps
+        lines.append(f"  {s['not_converged']} not converged within the solver's step cap ("
+                     + ", ".join(slow[:4]) + (f" +{len(slow) - 4} more" if len(slow) > 4 else "")
+                     + "): 'converged': false in the table; the pose is the last step's, its tip errors "
+                     "checked as for the others")
     reasons: dict[str, list[dict]] = {}
     for e in table["positions"]:
         if e["status"] != "ok":
