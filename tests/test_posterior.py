@@ -186,3 +186,31 @@ def test_resumed_cli_chain_equals_uninterrupted(work):
     assert part.shape == full.shape == (60, 6, len(full[0, 0]))
     np.testing.assert_array_equal(part, full)
     np.testing.assert_array_equal(lp_part, lp_full)
+
+
+def test_a_project_moved_whole_finds_its_calibration_beside_the_posterior(work, tmp_path, capsys):
+    """posterior.json records the calibration's absolute path: a copied or moved project finds
+    the calibration of that name beside the posterior (same fingerprint); a different file of
+    that name there is refused as before, and none at all says where it looked."""
+    import shutil
+
+    d, _ = work
+    if not (d / "post.json").exists():
+        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 0
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    doc = json.loads((d / "post.json").read_text())
+    doc["calibration"]["path"] = str(tmp_path / "gone" / "cal_a.json")      # where it was: gone
+    (moved / "post.json").write_text(json.dumps(doc))
+    shutil.copy(d / "cal_a.json", moved / "cal_a.json")
+    capsys.readouterr()
+    assert main(["table", "--params", str(moved / "post.json"), "--select", "C", "--out",
+                 str(tmp_path / "t.json"), "--quiet"]) == 0
+    shutil.copy(d / "cal_b.json", moved / "cal_a.json")                    # same name, other content
+    rc = main(["table", "--params", str(moved / "post.json"), "--select", "C", "--out",
+               str(tmp_path / "t2.json"), "--quiet"])
+    assert rc == 2 and "not the calibration this posterior was sampled from" in capsys.readouterr().err
+    (moved / "cal_a.json").unlink()
+    rc = main(["table", "--params", str(moved / "post.json"), "--select", "C", "--out",
+               str(tmp_path / "t3.json"), "--quiet"])
+    assert rc == 2 and "nor beside the posterior" in capsys.readouterr().err

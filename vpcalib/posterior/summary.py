@@ -157,10 +157,16 @@ class PosteriorDraws:
 
 def _calibration_for(meta_cal: dict, source: str) -> CalibrationFile:
     path = (meta_cal or {}).get("path", "")
+    # where it was, else a file of its name beside the posterior (a project copied or moved
+    # as a whole); the fingerprint below decides whether it is the same calibration
+    beside = Path(source).parent / Path(path).name if path else None
+    if path and not Path(path).exists() and beside is not None and beside.exists():
+        path = str(beside)
     if not path or not Path(path).exists():
-        raise InputError(f"the calibration this posterior was sampled from ({path or 'unknown'}) is not there",
+        raise InputError(f"the calibration this posterior was sampled from ({path or 'unknown'}) is not there, "
+                         f"nor beside the posterior",
                          path=source, field="calibration.path",
-                         fix="put the calibration.json back at that path (or sample again)")
+                         fix="put that calibration.json back at its path or beside the posterior (or sample again)")
     calib = load_calibration(path)
     if calib.fingerprint != meta_cal.get("fingerprint"):
         raise InputError(f"{path} is not the calibration this posterior was sampled from "
