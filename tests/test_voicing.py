@@ -463,7 +463,7 @@ def test_table_score_little_finger_position_ranks_harder_for_a_weak_little_finge
     (tmp_path / "weak.json").write_text(json.dumps(weak_little_finger().to_json()))
     rank = {}
     for who, params in (("normal", "paper"), ("weak", str(tmp_path / "weak.json"))):
-        out = tmp_path / f"{who}.json"
+        out = tmp_path / f"{who}_table.json"      # (not weak.json: that is the input, now refused)
         code, _, err = _run(["table", "--chords", str(tmp_path / "lib.json"), "--params", params,
                              "--out", str(out), "--score", "--quiet"], capsys)
         assert code == 0, err
