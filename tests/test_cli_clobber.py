@@ -31,3 +31,16 @@ def test_two_outputs_on_one_file_are_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "same file" in err[0]
     assert not (tmp_path / "v.json").exists()
+
+
+def test_sample_wants_an_h5_chain_and_resume_wants_one_there(tmp_path, capsys):
+    """sample --out q.json wrote an HDF5 file named .json (then read back as 'not a text file');
+    --resume on a path with no chain started a new chain without a word (a typo's effect)."""
+    (tmp_path / "cal.json").write_text("{}")
+    rc = main(["sample", str(tmp_path / "cal.json"), "--out", str(tmp_path / "q.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and ".h5" in err[0]
+    rc = main(["sample", str(tmp_path / "cal.json"), "--out", str(tmp_path / "typo.h5"), "--resume"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "no chain to resume" in err[0]
+    assert not (tmp_path / "typo.h5").exists()

@@ -26,7 +26,7 @@ def add_parser(sub):
                                    "(the total, counting resumed steps). Ctrl-C stops cleanly after "
                                    "the current step; --resume continues a stopped or killed run.")
     p.add_argument("calibration", type=input_file(), help="calibration.json written by `vpcalib calibrate`")
-    p.add_argument("--out", default="posterior.h5", type=output_file(), help="chain file (HDF5)")
+    p.add_argument("--out", default="posterior.h5", type=output_file((".h5", ".hdf5")), help="chain file (HDF5)")
     p.add_argument("--steps", type=int_range(1, MAX_STEPS), default=5000, help="total step budget (default 5000)")
     p.add_argument("--move", choices=["hmc", "mixed"], default="hmc",
                    help="hmc: Hamiltonian Monte Carlo, each walker its own chain (default); mixed: "
@@ -86,6 +86,10 @@ def run(args) -> int:
         # hours of sampling are not overwritten by a forgotten flag
         raise InputError("exists", path=args.out,
                          fix="pass --resume to continue this chain, or delete it / choose another --out")
+    if args.resume and not Path(args.out).exists():
+        # a typo in the path would otherwise start a new chain without a word
+        raise InputError("no chain to resume", path=args.out,
+                         fix="check the --out path, or drop --resume to start a new chain")
 
     if args.warmup and args.move != "hmc":
         raise InputError("a warm-up is for --move hmc", field="--warmup", fix="drop --warmup or use --move hmc")
