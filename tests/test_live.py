@@ -379,6 +379,20 @@ def test_cli_live_runs_and_writes_stats(table, tmp_path, capsys):
     assert main(["live", "--table", str(tp), "--start", "Nope"]) == 2
 
 
+def test_verbose_logs_every_event(table, caplog):
+    """--verbose sets the bridge's logger to DEBUG: each accepted event gets a line (it only
+    turned the root logger to INFO, which showed JAX's backend lines and no event)."""
+    rx = Receiver()
+    b = _bridge(table, rx, ws_port=0)
+    caplog.set_level(logging.DEBUG, logger="vpcalib.live")
+    try:
+        assert b.submit("G", source="api")
+    finally:
+        b.stop()
+        rx.close()
+    assert any("'G', in place in" in r.getMessage() for r in caplog.records)
+
+
 # ----------------------------------------------------------------------------- the viewer
 
 def test_view_server_serves_its_folder_and_the_frames_only(tmp_path):

@@ -68,7 +68,8 @@ def run(args) -> int:
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     say(f"calibrating {len(problem.theta_names)} parameters on {problem.n_photos} photos "
-        f"({len(set(problem.info.chord_ids))} chords; {len(hold_idx)} held out); first call compiles")
+        f"({len(set(problem.info.chord_ids))} chords; {len(hold_idx)} held out"
+        + (f": {', '.join(cfg['holdout'])}" if hold_idx else "") + "); first call compiles")
     t0 = time.perf_counter()
     result = cal.fit(problem, progress=None if quiet else cal.progress_printer())
     say(f"{'converged' if result.converged else 'NOT converged'} ({result.message}) after "

@@ -49,9 +49,10 @@ def _hostport(text: str):
 def run(args) -> int:
     import logging
 
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="vpcalib live: %(message)s")
-    logging.getLogger("vpcalib.live").setLevel(logging.INFO)
+    # the root logger stays at WARNING (JAX's INFO lines about absent TPU backends say nothing
+    # here); the bridge's own logger: INFO, and every event with --verbose
+    logging.basicConfig(level=logging.WARNING, format="vpcalib live: %(message)s")
+    logging.getLogger("vpcalib.live").setLevel(logging.DEBUG if args.verbose else logging.INFO)
     host, port = _hostport(args.vmc)
     table = load_table(args.table)
     chord_sets = None if args.midi_map is None else load_midi_map(args.midi_map)

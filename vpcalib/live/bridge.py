@@ -204,6 +204,7 @@ class Bridge:
             self.event_frames += 1
         self.latency_s.append(t_sent - t_rx)
         self.events.append((t_rx, chord, seg.end_s, source))
+        log.debug("%s: %r, in place in %.0f ms", source, chord, 1e3 * (seg.end_s - t_rx))
         if arrive_s is not None and seg.end_s > arrive_s + 1e-9:
             log.info("%s: %r requested %.1f ms ahead; arrives after the shortest change (%.1f ms)", source, chord,
                      1e3 * (arrive_s - t_rx), 1e3 * seg.duration_s)
