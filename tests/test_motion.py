@@ -324,3 +324,16 @@ def test_sorted_fast_path_matches_vmapped_frames(table):
     ref = poses_at(plan, t, sorted_times=False)
     for x, y in zip(fast, ref):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-12, rtol=0)
+
+
+def test_a_chord_shorter_than_a_frame_is_refused(capsys, tmp_path):
+    """'C:0.01 G:0.01' at 10 fps gave one frame of C and never reached G, with exit 0."""
+    from vpcalib.cli.main import main
+
+    assert main(["table", "--chords", "builtin", "--select", "C,G", "--params", "paper",
+                 "--out", str(tmp_path / "t.json"), "--quiet"]) == 0
+    capsys.readouterr()
+    rc = main(["animate", "--table", str(tmp_path / "t.json"), "--progression", "C:1 G:0.01", "--fps", "10",
+               "--frames-out", str(tmp_path / "f.json"), "--no-video"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "'G' lasts 0.01 s" in err[0] and not (tmp_path / "f.json").exists()

@@ -625,8 +625,8 @@ def animate_progression(table: dict, progression: Progression, fps: float,
                         motion: MotionParams | None = None, table_path: str = "<table>") -> tuple:
     """Pose table + progression -> (Frames with landmarks and E_f, TablePoses, MotionPlan).
 
-    Raises InputError for a frame rate that is not finite and > 0, or more
-    than :data:`MAX_FRAMES` frames.
+    Raises InputError for a frame rate that is not finite and > 0, more than
+    :data:`MAX_FRAMES` frames, or a chord that lasts under one frame (never shown).
     """
     if not (math.isfinite(fps) and fps > 0):
         raise InputError(f"frame rate {fps!r} must be finite and > 0", field="fps")
@@ -634,6 +634,12 @@ def animate_progression(table: dict, progression: Progression, fps: float,
     if n > MAX_FRAMES:
         raise InputError(f"{progression.duration_s:g} s at {fps:g} fps is {n:.3g} frames; at most {MAX_FRAMES}",
                          field="fps", fix="a lower frame rate or a shorter progression")
+    short = next((i for i in progression.items if i.duration_s * fps < 1.0), None)
+    if short is not None:
+        # a chord shorter than a frame is never shown: the animation would skip it without a word
+        raise InputError(f"chord {short.chord!r} lasts {short.duration_s:g} s, under one frame at {fps:g} fps: "
+                         "it would never be shown", field="--progression",
+                         fix=f"give each chord at least {1.0 / fps:.3g} s, or a higher --fps")
     poses = poses_from_table(table, progression.chords, path=table_path)
     plan = plan_progression(progression, poses, motion)
     return generate_frames(plan, fps, poses), poses, plan
