@@ -174,3 +174,15 @@ def test_cli_report_needs_input(tmp_path, capsys):
 
     assert main(["report", "--out", str(tmp_path / "r")]) == 2
     assert "--measurements" in capsys.readouterr().err
+
+
+def test_a_progression_chord_not_in_the_table_is_bad_input(table_report, tmp_path, capsys):
+    """report --progression with a chord the table lacks: exit 2, one line, no report written
+    (it dropped the motion section, printed it twice and exited 0)."""
+    from vpcalib.cli.main import main
+
+    table = table_report.html.parent.parent / "table.json"
+    rc = main(["report", "--table", str(table), "--progression", "C:1 Zz:1", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "'Zz' is not in the pose table" in err[0]
+    assert not (tmp_path / "r").exists()

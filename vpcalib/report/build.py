@@ -47,6 +47,7 @@ from vpcalib.motion.animate import (
     animate_progression,
     load_progression,
     paper_motion,
+    poses_from_table,
     progression_from_json,
 )
 from vpcalib.motion.plots import angles_vs_time, chord_still_3d, energy_along_change
@@ -479,6 +480,9 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
     chain_data = read_chain(chain) if chain else None
     if photos is not None and not Path(photos).is_dir():
         raise InputError("not a folder of photos", path=str(photos), fix="give the folder that holds the photos")
+    if progression and table_doc is not None and not frames:
+        # the progression given is the one animated: a chord not in the table is bad input
+        poses_from_table(table_doc, load_progression(progression).chords, path=str(table))
     # Built in a temporary sibling folder and published by rename at the end:
     # an older report stays whole until the new one is complete.
     tmp = staging_dir(out, "report")
