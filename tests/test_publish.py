@@ -124,3 +124,29 @@ def test_a_published_folder_has_the_mode_of_a_plain_mkdir(tmp_path):
     plain = tmp_path / "plain"
     plain.mkdir()
     assert (out.stat().st_mode & 0o777) == (plain.stat().st_mode & 0o777) == 0o777 & ~umask
+
+
+def test_output_lock_refuses_a_second_writer_and_takes_over_a_dead_ones(tmp_path):
+    """Two `vpcalib sample` runs into one new chain both said "wrote" and one chain was lost:
+    the chain file's lock refuses the second; a killed run's lock is taken over."""
+    import socket
+
+    from vpcalib.core.errors import InputError
+    from vpcalib.core.io import output_lock
+
+    out = tmp_path / "post.h5"
+    lock = tmp_path / ".post.h5.lock"
+    with output_lock(out, "this chain"):
+        assert lock.read_text() == f"{os.getpid()}@{socket.gethostname()}"
+        with pytest.raises(InputError, match="another vpcalib process .* is writing this chain"):
+            with output_lock(out, "this chain"):
+                pass
+    assert not lock.exists()
+    lock.write_text(f"{_dead_pid()}@{socket.gethostname()}")          # a killed run's
+    with output_lock(out):
+        pass
+    assert not lock.exists()
+    lock.write_text("1@another-host")                                  # cannot tell: refused, says how
+    with pytest.raises(InputError, match="delete"):
+        with output_lock(out):
+            pass

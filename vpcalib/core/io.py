@@ -12,6 +12,7 @@ import json
 import math
 import os
 import tempfile
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -119,6 +120,40 @@ def pid_alive(pid: int) -> bool:
     except (PermissionError, OverflowError):
         return True
     return True
+
+
+@contextmanager
+def output_lock(path: str | os.PathLike, what: str = "this file"):
+    """Hold ``.NAME.lock`` beside ``path`` while a long run writes it in place (a chain file):
+    a second vpcalib process on the same output is refused instead of both saying "wrote" and
+    one run being lost. A lock whose process is gone (a killed run, this machine) is taken over;
+    one from another machine is reported with the file to delete if that run is over."""
+    import socket
+
+    path = Path(path)
+    lock = path.with_name(f".{path.name}.lock")
+    me = f"{os.getpid()}@{socket.gethostname()}"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666 & ~_UMASK)
+        except FileExistsError:
+            try:
+                owner = lock.read_text().strip()
+            except OSError:
+                owner = ""
+            pid, _, host = owner.partition("@")
+            if host == socket.gethostname() and pid.isdigit() and not pid_alive(int(pid)):
+                lock.unlink(missing_ok=True)          # a killed run's: take it over
+                continue
+            raise InputError(f"another vpcalib process ({owner or 'unknown'}) is writing {what}", path=str(path),
+                             fix=f"wait for it to finish, or give another --out (if that run is over, delete {lock})")
+        with os.fdopen(fd, "w") as f:
+            f.write(me)
+        break
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
 
 
 def remove_stale_temporaries(path: str | os.PathLike) -> list:

@@ -26,6 +26,7 @@ from vpcalib.calibration.document import CalibrationFile, calibration_problem
 from vpcalib.calibration.problem import prior_of
 from vpcalib.core.compile_note import compile_notice
 from vpcalib.core.errors import InputError
+from vpcalib.core.io import output_lock
 from vpcalib.posterior.batched import batched_log_posterior
 from vpcalib.posterior.verdict import laplace_reference
 from vpcalib.sampling.chain import (
@@ -174,10 +175,17 @@ def check_same_calibration(meta: dict, calib: CalibrationFile, chain_path) -> No
                          fix="use the calibration that made the chain, or sample again without --resume")
 
 
-def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, n_walkers: int | None = None,
-                     resume: bool = False, init_scale: float = 1.0, on_step=None, move: str = "hmc",
-                     laplace_weight: float = DEFAULT_LAPLACE_WEIGHT, warmup=None,
-                     on_warmup_step=None, workers: int | str = 1, reparam: str = "funnel") -> ChainReport:
+def sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, **kw) -> ChainReport:
+    """:func:`_sample_posterior` holding the chain file's lock (:func:`vpcalib.core.io.output_lock`):
+    a second process sampling into the same file is refused with one line."""
+    with output_lock(out, "this chain"):
+        return _sample_posterior(calib, out, settings, **kw)
+
+
+def _sample_posterior(calib: CalibrationFile, out, settings: SamplerSettings, *, n_walkers: int | None = None,
+                      resume: bool = False, init_scale: float = 1.0, on_step=None, move: str = "hmc",
+                      laplace_weight: float = DEFAULT_LAPLACE_WEIGHT, warmup=None,
+                      on_warmup_step=None, workers: int | str = 1, reparam: str = "funnel") -> ChainReport:
     """Run (or resume) emcee on a calibration's posterior into ``out`` (HDF5).
 
     Moves (``move``): ``"hmc"``, :class:`vpcalib.sampling.moves.HMCMove`, after a
