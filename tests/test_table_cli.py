@@ -110,3 +110,28 @@ def test_chords_db_all_positions_analysed_and_a_sample_solves(shared_dir, neck, 
     assert len(solved) >= 25
     assert all(np.all(np.isfinite(p["a"])) and np.isfinite(p["energy"]) for p in solved)
     assert sum(p["status"] == "ok" for p in solved) >= 0.8 * len(solved)
+
+
+def test_fingers_inside_the_board_are_reported_not_hidden(tmp_path, capsys):
+    """The energy has no clearance term: a free finger's minimum can sit in the wood. Each
+    position reports its deepest finger joint inside the board, and the summary counts them."""
+    import json
+
+    import numpy as np
+
+    from vpcalib.cli.main import main
+    from vpcalib.core.neck import BOARD_BELOW_STRINGS_MM, NeckGeometry
+
+    neck = NeckGeometry()
+    x = float(neck.fret_x(3))
+    depth = neck.depth_inside_board_mm([[x, 0.0, -12.0], [x, 0.0, -3.0], [x, 40.0, -12.0], [-5.0, 0.0, -12.0]])
+    assert np.allclose(depth, [12.0 - BOARD_BELOW_STRINGS_MM, 0.0, 0.0, 0.0])   # over the board only
+    assert main(["table", "--chords", "builtin", "--params", "paper", "--out", str(tmp_path / "t.json")]) == 0
+    out = capsys.readouterr().out
+    t = json.loads((tmp_path / "t.json").read_text())
+    ok = [e for e in t["positions"] if e["status"] != "invalid"]
+    for e in ok:
+        lm = np.asarray(e["landmarks_mm"])[5:]
+        assert np.isclose(e["inside_board_mm"], neck.depth_inside_board_mm(lm).max(), atol=1e-3)
+    n = sum(e["inside_board_mm"] > 0 for e in ok)
+    assert t["summary"]["inside_board"] == n > 0 and f"{n} with a finger joint inside the fretboard" in out

@@ -15,6 +15,11 @@ import numpy as np
 N_STRINGS = 6
 
 
+#: The fretboard's surface below the string plane, mm (string action plus fret height, taken
+#: generously): a finger joint deeper than this over the board is inside it.
+BOARD_BELOW_STRINGS_MM = 5.0
+
+
 @dataclass(frozen=True)
 class NeckGeometry:
     """A guitar neck.
@@ -85,6 +90,24 @@ class NeckGeometry:
         """Half the fretboard width (mm) at ``x``."""
         frac = np.asarray(x, dtype=float) / self.fret_x(self.n_frets)
         return 0.5 * (self.width_nut_mm + frac * (self.width_body_mm - self.width_nut_mm))
+
+    def depth_inside_board_mm(self, points_mm) -> np.ndarray:
+        """How deep each point lies inside the board, mm (0 where it does not): over the
+        fretboard (nut to last fret, within :meth:`half_width`) and more than
+        :data:`BOARD_BELOW_STRINGS_MM` below the string plane. A finger joint there is in the
+        wood or through the neck (the energy has no clearance term); the thumb, behind the
+        neck, is not a finger joint.
+
+        Parameters
+        ----------
+        points_mm : array_like, shape (..., 3)
+            Neck-frame points (x along the neck from the nut, y across, z out of the board), mm.
+        """
+        p = np.asarray(points_mm, float)
+        x, y, z = p[..., 0], p[..., 1], p[..., 2]
+        over = (x > 0) & (x < float(self.fret_x(self.n_frets))) & (np.abs(y) < self.half_width(x))
+        depth = (self.string_height_mm - BOARD_BELOW_STRINGS_MM) - z
+        return np.where(over & (depth > 0), depth, 0.0)
 
     def to_json(self) -> dict:
         return asdict(self)

@@ -61,6 +61,11 @@ def solve_positions(analyses: list[Analysis], params: EnergyParams, hand: HandGe
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
 
 
+#: Landmarks of the four fingers, knuckle to tip (MediaPipe order): the joints that must stay
+#: out of the board (the thumb rests behind the neck).
+FINGER_JOINTS = list(range(5, 21))
+
+
 def _entry_common(pos: ChordPosition) -> dict:
     return {"id": pos.id, "name": pos.name, "position": pos.index,
             "frets": list(pos.frets), "fingers": list(pos.fingers), "barres": list(pos.barres)}
@@ -118,6 +123,9 @@ def build_table(positions: list[ChordPosition], params: EnergyParams,
             energy_terms={"finger": float(sol.terms.finger[k]), "tip": float(sol.terms.tip[k]),
                           "barre": float(sol.terms.barre[k]), "palm": float(sol.terms.palm[k])},
             converged=bool(sol.converged[k]), n_steps=int(sol.n_steps[k]),
+            # the deepest finger joint (index..little, knuckle to tip) inside the board
+            inside_board_mm=round(float(np.max(neck.depth_inside_board_mm(
+                np.asarray(sol.landmarks_mm[k])[FINGER_JOINTS]))), 3),
         )
         entries.append(e)
     return {
@@ -139,9 +147,12 @@ def summary_counts(entries: list[dict]) -> dict:
     errs = [max(e["tip_error_mm"].values()) for e in entries
             if e["status"] != "invalid" and e.get("tip_error_mm")]
     conv = [e["converged"] for e in entries if e["status"] != "invalid"]
+    inside = [e.get("inside_board_mm", 0.0) for e in entries if e["status"] != "invalid"]
     return {**counts, "total": len(entries),
             "worst_tip_error_mm": float(max(errs)) if errs else 0.0,
-            "not_converged": int(sum(not c for c in conv))}
+            "not_converged": int(sum(not c for c in conv)),
+            "inside_board": int(sum(d > 0 for d in inside)),
+            "worst_inside_board_mm": float(max(inside, default=0.0))}
 
 
 def format_summary(table: dict, out_path: str | None = None, max_lines: int = 8) -> str:
@@ -150,6 +161,12 @@ def format_summary(table: dict, out_path: str | None = None, max_lines: int = 8)
     slow = [e["id"] for e in table["positions"] if e["status"] != "invalid" and not e.get("converged", True)]
     lines = [f"{s['total']} positions: {s['ok']} ok, {s['unreachable']} unreachable, "
              f"{s['invalid']} invalid; worst fingertip error {s['worst_tip_error_mm']:.2f} mm"]
+    if s.get("inside_board"):
+        deep = sorted((e for e in table["positions"] if e.get("inside_board_mm", 0) > 0),
+                      key=lambda e: -e["inside_board_mm"])
+        lines.append(f"  {s['inside_board']} with a finger joint inside the fretboard (the energy has no clearance "
+                     f"term: docs/motion.md), deepest {s['worst_inside_board_mm']:.1f} mm: "
+                     + ", ".join(f"{e['id']} {e['inside_board_mm']:.0f} mm" for e in deep[:4]))
     if s["not_converged"]:
         # their status stands (tip errors are checked as for any pose); only the energy's last
         # digits may still fall with more steps
