@@ -1,5 +1,7 @@
 """An output given the path of an input (or of another output) is refused before any work:
 exit 2, one line, the input unchanged (it used to be written over, with "wrote ... " and exit 0)."""
+import os
+
 import pytest
 
 from vpcalib.cli.main import main
@@ -11,6 +13,7 @@ CASES = [
     ("animate", ["animate", "--table", "{d}/t.json", "--progression", "C:1 G:1", "--frames-out", "{d}/t.json",
                  "--no-video"], "t.json"),
     ("a relative spelling", ["calibrate", "{d}/m.json", "--out", "{d}/sub/../m.json"], "m.json"),
+    ("a hard link", ["calibrate", "{d}/m.json", "--out", "{d}/link.json"], "m.json"),
 ]
 
 
@@ -19,6 +22,7 @@ def test_output_over_an_input_is_refused(tmp_path, capsys, argv, victim):
     (tmp_path / "sub").mkdir()
     for name in ("m.json", "c.json", "p.h5", "t.json"):
         (tmp_path / name).write_bytes(b'{"kept": true}')
+    os.link(tmp_path / "m.json", tmp_path / "link.json")
     rc = main([a.format(d=tmp_path) for a in argv])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "also an input" in err[0], err

@@ -69,3 +69,6 @@ def test_given_sigma_and_other_sources_keep_one_noise():
     ann = Landmarks2D(xy, np.ones(21), np.ones(21), "annotations.json")
     assert noise_scale([det], 4.0) == 1.0 and noise_scale([ann], None) == 1.0
     assert noise_scale([det], None) > 1.0
+    tiny = Landmarks2D(xy / 30, np.ones(21), np.ones(21), "detector:mediapipe")        # a 10 px hand
+    flat = Landmarks2D(np.ones((21, 2)), np.ones(21), np.ones(21), "detector:mediapipe")  # no size
+    assert noise_scale([tiny], None) == 1.0 and noise_scale([flat], None) == 1.0        # at least 1 px

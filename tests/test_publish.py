@@ -126,27 +126,30 @@ def test_a_published_folder_has_the_mode_of_a_plain_mkdir(tmp_path):
     assert (out.stat().st_mode & 0o777) == (plain.stat().st_mode & 0o777) == 0o777 & ~umask
 
 
-def test_output_lock_refuses_a_second_writer_and_takes_over_a_dead_ones(tmp_path):
+def test_output_lock_refuses_a_second_writer_and_frees_with_its_process(tmp_path):
     """Two `vpcalib sample` runs into one new chain both said "wrote" and one chain was lost:
-    the chain file's lock refuses the second; a killed run's lock is taken over."""
+    the chain file's lock refuses a second writer (another process, naming the holder) and is
+    free again when the holder ends, even killed; the output's folder may not exist yet."""
     import socket
+    import subprocess
+    import sys
 
     from vpcalib.core.errors import InputError
     from vpcalib.core.io import output_lock
 
-    out = tmp_path / "post.h5"
-    lock = tmp_path / ".post.h5.lock"
-    with output_lock(out, "this chain"):
-        assert lock.read_text() == f"{os.getpid()}@{socket.gethostname()}"
-        with pytest.raises(InputError, match="another vpcalib process .* is writing this chain"):
+    out = tmp_path / "new" / "post.h5"                      # a folder to come
+    lock = out.with_name(".post.h5.lock")
+    hold = ("import sys, time; from vpcalib.core.io import output_lock\n"
+            "with output_lock(sys.argv[1]):\n    print('locked', flush=True); time.sleep(60)")
+    p = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "locked"
+        assert lock.read_text() == f"{p.pid}@{socket.gethostname()}"
+        with pytest.raises(InputError, match=f"another vpcalib process \\({p.pid}@.*\\) is writing this chain"):
             with output_lock(out, "this chain"):
                 pass
-    assert not lock.exists()
-    lock.write_text(f"{_dead_pid()}@{socket.gethostname()}")          # a killed run's
-    with output_lock(out):
-        pass
-    assert not lock.exists()
-    lock.write_text("1@another-host")                                  # cannot tell: refused, says how
-    with pytest.raises(InputError, match="delete"):
-        with output_lock(out):
-            pass
+    finally:
+        p.kill()
+        p.wait()
+    with output_lock(out, "this chain"):                     # a killed holder's lock is free
+        assert lock.read_text() == f"{os.getpid()}@{socket.gethostname()}"

@@ -130,8 +130,13 @@ def test_fingers_inside_the_board_are_reported_not_hidden(tmp_path, capsys):
     out = capsys.readouterr().out
     t = json.loads((tmp_path / "t.json").read_text())
     ok = [e for e in t["positions"] if e["status"] != "invalid"]
+    # spelled out apart from NeckGeometry: finger joints over the board, > 5 mm under the strings
+    last = float(neck.fret_x(neck.n_frets))
     for e in ok:
-        lm = np.asarray(e["landmarks_mm"])[5:]
-        assert np.isclose(e["inside_board_mm"], neck.depth_inside_board_mm(lm).max(), atol=1e-3)
+        x, y, z = np.asarray(e["landmarks_mm"])[5:].T
+        half = 0.5 * (neck.width_nut_mm + x / last * (neck.width_body_mm - neck.width_nut_mm))
+        over = (x > 0) & (x < last) & (np.abs(y) < half)
+        want = max([0.0] + list(-5.0 - z[over & (z < -5.0)]))
+        assert np.isclose(e["inside_board_mm"], want, atol=1e-3), e["id"]
     n = sum(e["inside_board_mm"] > 0 for e in ok)
     assert t["summary"]["inside_board"] == n > 0 and f"{n} with a finger joint inside the fretboard" in out

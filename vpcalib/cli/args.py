@@ -115,7 +115,8 @@ class InputArg(str):
 
 
 class OutputArg(str):
-    """A path the command writes (the value of an ``output_*`` option)."""
+    """A file the command writes (the value of an :func:`output_file` option; output folders are
+    merged into, not written over, and are not checked)."""
 
 
 def clobbered(args) -> str:
@@ -128,14 +129,23 @@ def clobbered(args) -> str:
                 if isinstance(x, kind):
                     yield name, Path(x).resolve()
 
+    def same(a: Path, b: Path) -> bool:
+        # resolved paths, and the file itself where both exist (a hard link, a case-insensitive disk)
+        if a == b:
+            return True
+        try:
+            return a.exists() and b.exists() and os.path.samefile(a, b)
+        except OSError:
+            return False
+
     outs = list(paths(OutputArg))
     ins = list(paths(InputArg))
     for k, (name, out) in enumerate(outs):
         opt = f"--{name.replace('_', '-')}"
-        if any(out == inp for _, inp in ins):
+        if any(same(out, inp) for _, inp in ins):
             return f"{opt} {out} is also an input of this command: writing it would destroy that input"
         for oname, other in outs[k + 1:]:
-            if out == other:
+            if same(out, other):
                 return (f"{opt} and --{oname.replace('_', '-')} are the same file ({out}): one output "
                         "would be lost")
     return ""
@@ -231,7 +241,7 @@ def output_dir() -> Callable[[str], str]:
         if p.exists() and not os.access(p, os.W_OK | os.X_OK):
             _fail(f"{p}: cannot write in it (permission denied)", "choose a writable folder")
         _writable_place(p)
-        return OutputArg(text)
+        return text
 
     check.__name__ = "output folder"
     return check

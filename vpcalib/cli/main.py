@@ -142,6 +142,10 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv or os.environ.get("VPCALIB_DEBUG", "") not in ("", "0")
     argv = [a for a in argv if a != "--debug"]
+    if debug:
+        from vpcalib.photos import detector  # lazy: only --debug needs it, to show MediaPipe's own log
+
+        detector.FILTER_NATIVE_LOG = False
     _ran[0] = None
     only = argv[0] if argv and argv[0] in COMMANDS else None
     name = only or ""

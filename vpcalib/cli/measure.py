@@ -14,7 +14,14 @@ from vpcalib.cli.args import (
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import write_json
-from vpcalib.measure.folder import LANDMARK_SOURCES, MeasureOptions, format_summary, measure_folder
+from vpcalib.measure.folder import (
+    DEFAULT_SIGMA_PX,
+    DETECTOR_SIGMA_FRAC,
+    LANDMARK_SOURCES,
+    MeasureOptions,
+    format_summary,
+    measure_folder,
+)
 from vpcalib.photos.camera import read_camera
 from vpcalib.photos.detector import DEFAULT_TTA, TTA_PASSES
 
@@ -55,8 +62,9 @@ def add_parser(sub):
                    help="keep the hand of --hand-length-mm (no segment-length fit)")
     p.add_argument("--sigma-px", type=finite_float(0, 100, lo_open=True), default=None,
                    help="landmark noise the fit assumes, px, the same for every photo (markers ~1, hand "
-                        "annotations ~2-3); default: 1.3 %% of the hand's size in each photo for detector "
-                        "landmarks (their error grows with the resolution), 1 px for markers and annotations")
+                        f"annotations ~2-3); default: {100 * DETECTOR_SIGMA_FRAC:g} %% of the hand's size in each "
+                        f"photo for detector landmarks (their error grows with the resolution, at least "
+                        f"{DEFAULT_SIGMA_PX:g} px), {DEFAULT_SIGMA_PX:g} px for markers and annotations")
     p.add_argument("--hand", choices=("auto", "left", "right"), default="auto",
                    help="which hand the photos show (the model is a left hand, a guitarist's fretting "
                         "hand; a right hand is mirrored and fitted as a left one); auto: the landmark "

@@ -124,36 +124,48 @@ def pid_alive(pid: int) -> bool:
 
 @contextmanager
 def output_lock(path: str | os.PathLike, what: str = "this file"):
-    """Hold ``.NAME.lock`` beside ``path`` while a long run writes it in place (a chain file):
-    a second vpcalib process on the same output is refused instead of both saying "wrote" and
-    one run being lost. A lock whose process is gone (a killed run, this machine) is taken over;
-    one from another machine is reported with the file to delete if that run is over."""
+    """Hold an exclusive lock on ``.NAME.lock`` beside ``path`` while a long run writes it in
+    place (a chain file): a second vpcalib process on the same output is refused instead of both
+    saying "wrote" and one run being lost. ``fcntl.flock``: released by the system when the
+    holder exits or is killed, so no lock outlives its run, on this machine or another that
+    shares the folder; the lock file (naming the holder, pid@host) stays. Without ``fcntl``
+    (Windows) nothing is locked."""
     import socket
 
-    path = Path(path)
-    lock = path.with_name(f".{path.name}.lock")
-    me = f"{os.getpid()}@{socket.gethostname()}"
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666 & ~_UMASK)
-        except FileExistsError:
-            try:
-                owner = lock.read_text().strip()
-            except OSError:
-                owner = ""
-            pid, _, host = owner.partition("@")
-            if host == socket.gethostname() and pid.isdigit() and not pid_alive(int(pid)):
-                lock.unlink(missing_ok=True)          # a killed run's: take it over
-                continue
-            raise InputError(f"another vpcalib process ({owner or 'unknown'}) is writing {what}", path=str(path),
-                             fix=f"wait for it to finish, or give another --out (if that run is over, delete {lock})")
-        with os.fdopen(fd, "w") as f:
-            f.write(me)
-        break
     try:
+        import fcntl
+    except ImportError:                       # no advisory locks here: run unlocked
+        yield
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)      # the output may name a folder to come
+    lock = path.with_name(f".{path.name}.lock")
+    for _ in range(3):
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o666 & ~_UMASK)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            try:
+                owner = os.read(fd, 200).decode(errors="replace").strip()
+            finally:
+                os.close(fd)
+            raise InputError(f"another vpcalib process ({owner or 'unknown'}) is writing {what}", path=str(path),
+                             fix="wait for it to finish, or give another --out") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except OSError:
+            same = False
+        if same:
+            break
+        os.close(fd)                          # the file was replaced meanwhile: lock the new one
+    else:
+        raise InputError(f"could not lock {what}", path=str(lock), fix="check the folder, then run again")
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}@{socket.gethostname()}".encode())
         yield
     finally:
-        lock.unlink(missing_ok=True)
+        os.close(fd)                          # releases the lock
 
 
 def remove_stale_temporaries(path: str | os.PathLike) -> list:

@@ -162,7 +162,7 @@ def format_summary(table: dict, out_path: str | None = None, max_lines: int = 8)
     lines = [f"{s['total']} positions: {s['ok']} ok, {s['unreachable']} unreachable, "
              f"{s['invalid']} invalid; worst fingertip error {s['worst_tip_error_mm']:.2f} mm"]
     if s.get("inside_board"):
-        deep = sorted((e for e in table["positions"] if e.get("inside_board_mm", 0) > 0),
+        deep = sorted((e for e in table["positions"] if e["status"] != "invalid" and e.get("inside_board_mm", 0) > 0),
                       key=lambda e: -e["inside_board_mm"])
         lines.append(f"  {s['inside_board']} with a finger joint inside the fretboard (the energy has no clearance "
                      f"term: docs/motion.md), deepest {s['worst_inside_board_mm']:.1f} mm: "

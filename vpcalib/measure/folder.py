@@ -477,7 +477,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         t1 = time.perf_counter()
         # the neck first: the detector takes the hand on the neck
         res, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked)
-        ph.neck, ph.cameras = (res, ph.cameras[j:]) if res.ok else (None, ph.cameras)
+        ph.neck, ph.cameras = (res, _narrowed(ph.cameras, res, j)) if res.ok else (None, ph.cameras)
         t2 = time.perf_counter()
         ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck))
         if err:
@@ -492,7 +492,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                                         hand_px=ann.xy_px, markers=False)
             res = again                 # found, or the reason it still is not (past the side)
             if again.ok:
-                ph.neck, ph.cameras = again, ph.cameras[j:]
+                ph.neck, ph.cameras = again, _narrowed(ph.cameras, again, j)
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
         if res.ok and _unmirrored_neck(res) is not res:
@@ -684,6 +684,9 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
                    if img is not None else None)
         if res is not None and _unmirrored_neck(res).ok:
             v.neck = res
+        elif res is not None and res.ok:
+            ph.warnings.append(f"neck of {v.path.name} in the fitted camera: {MIRRORED_NECK}; its pose is the one "
+                               f"found with a {float(v.cameras[0].fx):.0f} px focal length")
         else:
             ph.warnings.append(f"neck of {v.path.name} not found again in the fitted camera: its pose is the "
                                f"one found with a {float(v.cameras[0].fx):.0f} px focal length")
@@ -743,11 +746,15 @@ def _photo_input(ph: _Photo, lms: list, neck, options: MeasureOptions):
 def noise_scale(lms: list, sigma_px: float | None) -> float:
     """A shot's landmark noise as a multiple of the fit's ``sigma_px``: 1 where ``sigma_px`` is
     given or no view's landmarks come from the detector; else :data:`DETECTOR_SIGMA_FRAC` of the
-    hand's box diagonal (median over the views, px) over :data:`DEFAULT_SIGMA_PX`."""
+    hand's box diagonal (median over the views, px) over :data:`DEFAULT_SIGMA_PX`, and never
+    below it (a detector is not more exact than a pixel). One noise for the whole shot: the
+    detector's where any of its views has detector landmarks."""
     if sigma_px is not None or not any(lm.source.startswith("detector") for lm in lms):
         return 1.0
-    sizes = [d for lm in lms if (d := points_box_diagonal_px(lm.xy_px, lm.weight)) is not None]
-    return DETECTOR_SIGMA_FRAC * float(np.median(sizes)) / DEFAULT_SIGMA_PX if sizes else 1.0
+    sizes = [d for lm in lms if (d := points_box_diagonal_px(lm.xy_px, lm.weight)) is not None and d > 0]
+    if not sizes:
+        return 1.0
+    return max(DETECTOR_SIGMA_FRAC * float(np.median(sizes)), DEFAULT_SIGMA_PX) / DEFAULT_SIGMA_PX
 
 
 def _neck_input(ph: _Photo, lms: list, neck):
@@ -784,6 +791,12 @@ def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, 
         if again.ok:
             return again, j
     return res, 0
+
+
+def _narrowed(cameras: list, res: NeckPoseResult, j: int) -> list:
+    """The candidate cameras from the one the neck was found in (``j``); all of them where the
+    neck is mirrored (not used by the fit, so it narrows nothing)."""
+    return cameras if _unmirrored_neck(res) is not res else cameras[j:]
 
 
 def _unmirrored_neck(res: NeckPoseResult) -> NeckPoseResult:

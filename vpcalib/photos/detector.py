@@ -47,6 +47,7 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -215,36 +216,52 @@ def make_detection(xy_px, handedness: str, score: float, source: str = SOURCE,
 # --------------------------------------------------------------------------- MediaPipe
 
 #: MediaPipe's and TFLite's own C++ log lines on stderr that say nothing to a user (printed on
-#: every run whatever the photo; no environment variable silences them: mediapipe issue 5737).
-NATIVE_NOISE = ("Created TensorFlow Lite XNNPACK delegate",
-                "All log messages before absl::InitializeLog()",
-                "inference_feedback_manager.cc", "landmark_projection_calculator.cc")
+#: every run whatever the photo; no environment variable silences them: mediapipe issue 5737):
+#: info and warning lines of these sources only (``I...``/``W...`` absl prefixes), and TFLite's
+#: two start-up lines. Error and fatal lines always pass.
+NATIVE_NOISE = ("inference_feedback_manager.cc", "landmark_projection_calculator.cc")
+NATIVE_NOISE_LINES = ("INFO: Created TensorFlow Lite XNNPACK delegate",
+                      "WARNING: All log messages before absl::InitializeLog()")
+#: Off (``vpcalib --debug``): MediaPipe's log reaches stderr as it is written. A native crash
+#: inside a filtered call loses the lines it wrote in that call: rerun with --debug to see them.
+FILTER_NATIVE_LOG = True
+_stderr_lock = threading.RLock()      # fd 2 is the process's: one redirect at a time
+
+
+def _is_noise(line: bytes) -> bool:
+    text = line.decode(errors="replace")
+    if any(text.startswith(n) for n in NATIVE_NOISE_LINES):
+        return True
+    return text[:1] in ("I", "W") and text[1:5].isdigit() and any(n in text for n in NATIVE_NOISE)
 
 
 @contextmanager
 def _native_stderr_filtered():
     """Run a MediaPipe call with file descriptor 2 caught in a temporary file, then write back
-    every line but :data:`NATIVE_NOISE`: the C++ logs bypass Python's ``sys.stderr``, and any
-    other line (a real error) still reaches the user, only after the call."""
+    every line but the noise (:data:`NATIVE_NOISE`, :data:`NATIVE_NOISE_LINES`): the C++ logs
+    bypass Python's ``sys.stderr``, and any other line (a real error) still reaches the user,
+    only after the call."""
     try:
         fd = sys.__stderr__.fileno()
     except (AttributeError, OSError, ValueError):          # no real stderr (embedded): leave it
+        fd = None
+    if fd is None or not FILTER_NATIVE_LOG:
         yield
         return
-    sys.stderr.flush()
-    saved = os.dup(fd)
-    with tempfile.TemporaryFile() as tmp:
-        os.dup2(tmp.fileno(), fd)
-        try:
-            yield
-        finally:
-            os.dup2(saved, fd)
-            os.close(saved)
-            tmp.seek(0)
-            keep = [ln for ln in tmp.read().splitlines(keepends=True)
-                    if not any(n.encode() in ln for n in NATIVE_NOISE)]
-            if keep:
-                os.write(fd, b"".join(keep))
+    with _stderr_lock:
+        sys.stderr.flush()
+        saved = os.dup(fd)
+        with tempfile.TemporaryFile() as tmp:
+            os.dup2(tmp.fileno(), fd)
+            try:
+                yield
+            finally:
+                os.dup2(saved, fd)
+                os.close(saved)
+                tmp.seek(0)
+                keep = [ln for ln in tmp.read().splitlines(keepends=True) if not _is_noise(ln)]
+                if keep:
+                    os.write(fd, b"".join(keep))
 
 
 @lru_cache(maxsize=4)
@@ -284,7 +301,6 @@ node {
 def _landmark_graph(model_complexity: int):
     # Started once per process and model, then fed one crop per timestamp (its outputs collected
     # by the observers); a lock keeps one crop in flight.
-    import threading
 
     import mediapipe as mp
     from mediapipe.python import packet_creator, packet_getter

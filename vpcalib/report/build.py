@@ -178,8 +178,11 @@ def photo_overlays(measurements: dict, photos_dir, max_photos: int = MAX_PHOTOS)
     n_all = len(ok)
     if n_all > max_photos:
         def badness(p):
+            # a photo with no RMS or no extent sorts first: it is the one to look at
             fitted = np.asarray(p["landmarks_px"], float)
-            return p["reproj_rms_px"] / max(float(np.linalg.norm(np.ptp(fitted, axis=0))), 1e-9)
+            size = float(np.linalg.norm(np.nanmax(fitted, axis=0) - np.nanmin(fitted, axis=0)))
+            rms = p.get("reproj_rms_px")
+            return np.inf if rms is None or not np.isfinite(size) else rms / max(size, 1e-9)
 
         ok = sorted(ok, key=badness, reverse=True)[:max_photos]
     out = []
