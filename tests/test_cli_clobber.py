@@ -48,3 +48,19 @@ def test_sample_wants_an_h5_chain_and_resume_wants_one_there(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "no chain to resume" in err[0]
     assert not (tmp_path / "typo.h5").exists()
+
+
+def test_a_file_of_another_kind_says_which_kind_it_is(tmp_path, capsys):
+    """A pose table given where measurements are wanted used to get the first schema violation
+    ("'photos' is a required property"); it now says what the file is and what writes the one
+    wanted."""
+    (tmp_path / "t.json").write_text('{"format": "vpcalib.pose_table", "version": 1}')
+    rc = main(["calibrate", str(tmp_path / "t.json"), "--out", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "is a vpcalib.pose_table file, not a measurements file" in err[0] and "vpcalib measure" in err[0]
+    # a file of the wanted kind with a bad field still names the field
+    (tmp_path / "m.json").write_text('{"format": "vpcalib.measurements", "version": 1}')
+    rc = main(["calibrate", str(tmp_path / "m.json"), "--out", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "photos" in err[0] and "not a" not in err[0]

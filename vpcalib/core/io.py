@@ -68,9 +68,25 @@ def _json_path(error) -> str:
     return out
 
 
+#: The command that writes each kind of file (for "this is a X, not a Y" errors).
+WRITTEN_BY = {"calibration": "vpcalib calibrate", "measurements": "vpcalib measure", "pose_table": "vpcalib table",
+              "posterior_summary": "vpcalib summarize", "frames": "vpcalib animate --frames-out",
+              "camera": "vpcalib camera", "locate": "vpcalib locate", "neck_points": "vpcalib camera --neck/--points",
+              "voicing_plan": "vpcalib voicing", "synth_truth": "vpcalib synth", "study_summary": "vpcalib study",
+              "live_stats": "vpcalib live --stats", "demo_summary": "vpcalib demo"}
+
+
 def validate(obj: Any, schema: str, *, path: str | os.PathLike = "<data>") -> None:
-    """Validate ``obj`` against a schema; raise InputError naming the JSON path."""
+    """Validate ``obj`` against a schema; raise InputError naming the JSON path (or, for another
+    kind of vpcalib file, saying which kind it is and which command writes the one wanted)."""
     errors = sorted(_validator(schema).iter_errors(obj), key=lambda e: list(e.absolute_path))
+    fmt = obj.get("format") if isinstance(obj, dict) else None
+    if errors and isinstance(fmt, str) and fmt.startswith("vpcalib.") and fmt != f"vpcalib.{schema}":
+        # the first schema violation ("'photos' is a required property") would not say this
+        wanted = schema.replace("_", " ")
+        by = WRITTEN_BY.get(schema)
+        raise InputError(f"is a {fmt} file, not a {wanted} file", path=str(path), field="$.format",
+                         fix=f"give the {wanted} file" + (f" that `{by}` writes" if by else ""))
     if errors:
         e = errors[0]
         msg = e.message if len(e.message) < 200 else e.message[:200] + "..."
