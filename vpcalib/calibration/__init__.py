@@ -9,6 +9,7 @@
 * ``evaluate``   predictions, hold-out evaluation, comparison with synthetic truth
 * ``synthetic``  synthetic measurements of a player
 * ``sanity``     whether the calibrated model still presses its chords (:func:`usability_warnings`)
+* ``flags``      what calibrate flagged, read back from calibration.json (:func:`calibration_flags`; imports nothing)
 * ``document``   calibration.json: :func:`result_document`, :func:`load_calibration` (reads, solves nothing), :func:`calibration_problem`
 
 ``import vpcalib.calibration as cal`` then ``cal.fit(cal.build_problem(...))``:
@@ -52,7 +53,7 @@ _EXPORTS = {
     "entry_name": "layout",
     "SolverStatic": "objective",
     "initial_batch": "problem",
-    "calibration_flags": "sanity",
+    "calibration_flags": "flags",
     "parameters_at_bounds": "sanity",
     "unpressed_chords": "sanity",
     "usability": "sanity",

@@ -18,7 +18,7 @@ from vpcalib.calibration.problem import measurement_context
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.core.table import BATCH, build_table
 
-__all__ = ["calibration_flags", "parameters_at_bounds", "unpressed_chords", "usability", "usability_warnings"]
+__all__ = ["parameters_at_bounds", "unpressed_chords", "usability", "usability_warnings"]
 
 #: A parameter within this fraction of its range from a bound is "at" it.
 AT_BOUND_FRAC = 1e-3
@@ -99,13 +99,3 @@ def usability_warnings(report: dict) -> list[str]:
         out.append(f"{len(edge)} parameter(s) ended at a bound of their range: {', '.join(edge)}; "
                    "the data push them beyond what the model allows, and their standard errors mean little")
     return out
-
-
-def calibration_flags(doc: dict) -> list[str]:
-    """What calibrate flagged in a calibration.json, as short phrases ("does not fit its
-    measurements", "does not press 14 of 14 chords"; empty for a file without the checks or
-    one that passed them), for the stages that report on it after calibrate."""
-    fq, us = doc.get("fit_quality") or {}, doc.get("usability") or {}
-    return ((["does not fit its measurements"] if fq.get("verdict") == "misfit" else [])
-            + ([] if us.get("usable", True) else
-               [f"does not press {len(us.get('unpressed', []))} of {us.get('n_chords', '?')} chords"]))
