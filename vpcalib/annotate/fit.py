@@ -26,7 +26,6 @@ from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure import FitOptions, PhotoFit, PhotoInput, fit_many
 from vpcalib.photos.camera import Camera, Pose
 from vpcalib.photos.camera_model import CameraModel
-from vpcalib.photos.image_io import exif_quarter_turns
 from vpcalib.photos.neck_pose import neck_pose_from_markers, neck_to_string_fret, register_points
 
 #: Guessed focal length without a camera, x the image's larger side.
@@ -74,7 +73,7 @@ class LiveFit:
         if self.camera is None:
             return None, ""
         try:
-            return self.camera.for_photo(size, exif_quarter_turns(self.session.paths[name])), ""
+            return self.camera.for_photo(self.session.paths[name], size), ""
         except InputError as e:
             return None, f"the calibration does not fit this photo ({e.message}): camera guessed"
 

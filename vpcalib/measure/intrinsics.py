@@ -33,7 +33,7 @@ import numpy as np
 from vpcalib.core.energy import N_ANGLES
 from vpcalib.measure.photo_fit import PhotoFit, fit_many
 from vpcalib.photos.camera import Camera
-from vpcalib.photos.image_io import exif_quarter_turns, image_exif
+from vpcalib.photos.image_io import image_exif
 
 #: Diagonal of the 35 mm film frame (36 x 24 mm), mm.
 FILM_DIAGONAL_MM = 43.27
@@ -111,7 +111,7 @@ def photo_cameras(path, image_size, camera: Camera | None = None) -> tuple[list,
         When ``camera`` has another aspect ratio than the photo.
     """
     if camera is not None:
-        return [camera.for_photo(image_size, exif_quarter_turns(path))], "camera.json"
+        return [camera.for_photo(path, image_size)], "camera.json"
     f35 = exif_focal_35mm(Path(path))
     if f35 is not None and not exif_cropped(path, image_size):
         return [camera_from_focal_35mm(f35, image_size)], "exif"

@@ -255,8 +255,8 @@ class Camera:
             info["std"] = std
         return Camera(K, d, (w, h), info)
 
-    def for_photo(self, image_size, exif_quarter_turns: int = 0) -> "Camera":
-        """This calibration in one photo read upright: turned by the photo's EXIF quarter turns
+    def for_photo(self, path, image_size) -> "Camera":
+        """This calibration in the photo ``path`` read upright: turned by its EXIF quarter turns
         against the board photos' (where the calibration recorded them, ``info
         ["exif_quarter_turns"]``: a phone held the other way), then scaled to ``image_size``
         (another resolution of the same sensor). A calibration without the record (written
@@ -264,11 +264,10 @@ class Camera:
 
         Parameters
         ----------
+        path : path
+            The photo (its EXIF orientation: :func:`vpcalib.photos.image_io.exif_quarter_turns`).
         image_size : (width_px, height_px)
             The photo as read (upright).
-        exif_quarter_turns : int
-            The photo's EXIF orientation in clockwise quarter turns
-            (:func:`vpcalib.photos.image_io.exif_quarter_turns`).
 
         Raises
         ------
@@ -277,7 +276,7 @@ class Camera:
         """
         cam = self
         if "exif_quarter_turns" in self.info:
-            cam = cam.rotated((int(exif_quarter_turns) - int(self.info["exif_quarter_turns"])) % 4)
+            cam = cam.rotated((exif_quarter_turns(path) - int(self.info["exif_quarter_turns"])) % 4)
         return cam.scaled_to(*image_size)
 
     def project(self, points_mm, pose: Pose | None = None) -> np.ndarray:

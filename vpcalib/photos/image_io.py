@@ -134,7 +134,19 @@ def try_read_image(path, mode: str = "color") -> tuple:
 def image_exif(path) -> dict:
     """The photo's EXIF tags (JPEG, HEIC, TIFF, WebP, PNG): {tag number: value}, the main
     IFD's and the Exif IFD's (``FocalLengthIn35mmFilm`` 0xA405...) in one; empty where it has
-    none or the file cannot be opened."""
+    none or the file cannot be opened. Read once per file version (path, size, modification
+    time): a photo's orientation, focal length and image size are asked for by several steps."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        return {}
+    return dict(_exif_of(str(p.resolve()), st.st_size, st.st_mtime_ns))
+
+
+@functools.lru_cache(maxsize=256)
+def _exif_of(path: str, size: int, mtime_ns: int) -> dict:
+    # size and mtime only key the cache: an edited photo is read again
     from PIL import Image
 
     p = Path(path)

@@ -35,7 +35,7 @@ from vpcalib.core.io import read_json
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.aruco import aruco_dictionary
 from vpcalib.photos.camera import Camera, Pose
-from vpcalib.photos.image_io import exif_quarter_turns, try_read_image
+from vpcalib.photos.image_io import try_read_image
 
 NECK_DICTIONARY = "DICT_4X4_50"
 NECK_MARKER_MM = 18.0
@@ -325,7 +325,7 @@ def neck_poses_for_photos(paths, camera: Camera, layout: NeckMarkerLayout | None
             continue
         try:
             # the calibration turned and scaled to this photo, as measure does
-            cam = camera.for_photo((img.shape[1], img.shape[0]), exif_quarter_turns(p))
+            cam = camera.for_photo(p, (img.shape[1], img.shape[0]))
         except InputError as e:
             out.append(NeckPoseResult(False, None, None, image=str(p), message=e.message))
             continue
