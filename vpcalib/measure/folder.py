@@ -336,17 +336,22 @@ def _annotation_for(path: Path, folder_sets: list):
                 s = read_annotations(side, single_image=path.name)
             except InputError as e:
                 return None, e.one_line()
-            if named(s.errors, path.name) is not None:
-                return None, named(s.errors, path.name)
-            if named(s.points, path.name) is not None:
-                return named(s.points, path.name), ""
-            return None, f"{side}: no annotation in the file"
+            return _annotation_in(s, path.name) or (None, f"{side}: no annotation in the file")
     for s in folder_sets:
-        if named(s.errors, path.name) is not None:
-            return None, named(s.errors, path.name)
-        if named(s.points, path.name) is not None:
-            return named(s.points, path.name), ""
+        got = _annotation_in(s, path.name)
+        if got:
+            return got
     return None, ""
+
+
+def _annotation_in(s, name: str) -> tuple | None:
+    """(points, "") or (None, error) of the photo ``name`` in an annotation set; None where the
+    set does not have it."""
+    err = named(s.errors, name)
+    if err is not None:
+        return None, err
+    pts = named(s.points, name)
+    return None if pts is None else (pts, "")
 
 
 def _neck_box_px(neck_res, camera, neck) -> tuple | None:
@@ -495,7 +500,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
                 ph.neck, ph.cameras = again, _narrowed(ph.cameras, again, j)
         ph.warnings += list(ann.warnings)
         ph.landmarks = ann
-        if res.ok and _unmirrored_neck(res) is not res:
+        if _mirrored(res):
             # a mirrored neck: it told the detector where the neck is, the fit goes without it
             res, ph.neck = _unmirrored_neck(res), None
         if not res.ok:
@@ -608,12 +613,15 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             "photos": out_photos}
 
 
-def _refit(out_photos: list, redo: dict, folder: Path, camera, options: MeasureOptions, neck, layout,
+def _refit(out_photos: list, photos: list, which, folder: Path, camera, options: MeasureOptions, neck, layout,
            hand_length_mm: float, why: str, how: str) -> None:
-    """The failed photos ``redo`` (name -> their output) measured again with ``options``, keeping
-    the folder's hand length; a refit that is plausible replaces the failed entry (in place in
-    ``out_photos``), with a warning that says what failed (``why``, and the reason) and ``how``
-    the photo was fitted instead."""
+    """The failed single-view photos for which ``which(photo)`` holds measured again with
+    ``options``, keeping the folder's hand length; a refit that is plausible replaces the failed
+    entry (in place in ``out_photos``), with a warning that says what failed (``why``, and the
+    reason) and ``how`` the photo was fitted instead."""
+    by = {ph.path.name: ph for ph in photos}
+    redo = {o["image"]: o for o in out_photos
+            if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and not ph.views[1:] and which(ph)}
     if not redo:
         return
     again = measure_folder(folder, camera, replace(options, fit_segments=False, hand_length_mm=hand_length_mm),
@@ -638,12 +646,11 @@ def _detector_fallback(out_photos: list, photos: list, folder: Path, camera, opt
     such "markers" is refused as implausible, and the hand in the photo is still there.
     (Markers taken with fewer were taken because the detector found no hand: not asked again.)
     """
-    by = {ph.path.name: ph for ph in photos}
-    redo = {o["image"]: o for o in out_photos
-            if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and ph.landmarks is not None
-            and ph.landmarks.source == "markers" and ph.landmarks.n_present >= CLEAR_MARKER_LANDMARKS
-            and not ph.views[1:]}
-    _refit(out_photos, redo, folder, camera, replace(options, landmarks="detector"), neck, layout,
+    def which(ph):
+        return (ph.landmarks is not None and ph.landmarks.source == "markers"
+                and ph.landmarks.n_present >= CLEAR_MARKER_LANDMARKS)
+
+    _refit(out_photos, photos, which, folder, camera, replace(options, landmarks="detector"), neck, layout,
            hand_length_mm, "the coloured markers failed the fit", "fitted from the hand detector's landmarks")
 
 
@@ -658,11 +665,8 @@ def _single_pass_fallback(out_photos: list, photos: list, folder: Path, camera, 
     them have every tip within half a fret. The refit keeps the hand size of the folder's fit
     (its length; not its per-finger factors) and says so in a warning.
     """
-    by = {ph.path.name: ph for ph in photos}
-    redo = {o["image"]: o for o in out_photos
-            if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and ph.detection is not None
-            and " + tta " in ph.detection.variant and not ph.views[1:]}
-    _refit(out_photos, redo, folder, camera, replace(options, tta_passes=0), neck, layout, hand_length_mm,
+    _refit(out_photos, photos, lambda ph: ph.detection is not None and " + tta " in ph.detection.variant,
+           folder, camera, replace(options, tta_passes=0), neck, layout, hand_length_mm,
            "the test-time-augmented landmarks failed the fit", "fitted from the first detector pass alone")
 
 
@@ -682,7 +686,7 @@ def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dic
             hand = v.landmarks.xy_px if v.landmarks is not None else None
             res = (_neck_for(v.path, img, camera, layout, neck, given, marked, hand_px=hand)
                    if img is not None else None)
-        if res is not None and _unmirrored_neck(res).ok:
+        if res is not None and res.ok and not _mirrored(res):
             v.neck = res
         elif res is not None and res.ok:
             ph.warnings.append(f"neck of {v.path.name} in the fitted camera: {MIRRORED_NECK}; its pose is the one "
@@ -796,15 +800,18 @@ def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, 
 def _narrowed(cameras: list, res: NeckPoseResult, j: int) -> list:
     """The candidate cameras from the one the neck was found in (``j``); all of them where the
     neck is mirrored (not used by the fit, so it narrows nothing)."""
-    return cameras if _unmirrored_neck(res) is not res else cameras[j:]
+    return cameras if _mirrored(res) else cameras[j:]
+
+
+def _mirrored(res: NeckPoseResult) -> bool:
+    """Whether a neck pose sees the board from behind (:func:`board_facing`): a mirrored neck,
+    which the model does not have."""
+    return res.ok and board_facing(res.pose) < 0
 
 
 def _unmirrored_neck(res: NeckPoseResult) -> NeckPoseResult:
-    """``res``, or why a pose that sees the board from behind (a mirrored neck, which the model
-    does not have: :func:`board_facing`) is not used."""
-    if res.ok and board_facing(res.pose) < 0:
-        return NeckPoseResult(False, None, None, (), res.method, MIRRORED_NECK, res.image)
-    return res
+    """``res``, or why a mirrored neck (:func:`_mirrored`) is not used."""
+    return NeckPoseResult(False, None, None, (), res.method, MIRRORED_NECK, res.image) if _mirrored(res) else res
 
 
 def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict | None = None,
@@ -815,13 +822,14 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
     landmarks ``hand_px``, where given, tell its treble side). ``markers`` False: the strips
     are not looked for (a photo where they were not found before; ``img`` may then be None
     for marked points). ``memo``: as for :func:`neck_pose_from_lines`."""
-    if named(given, path.name) is not None:
-        return named(given, path.name)
+    pose = named(given, path.name)
+    if pose is not None:
+        return pose
     res = (neck_pose_from_markers(img, camera, layout) if markers else
            NeckPoseResult(False, None, None, message="no neck markers found before"))
-    marked = marked or {}
-    if not res.ok and len(named(marked, path.name, [])) >= 4:
-        return _neck_from_points(named(marked, path.name), neck, camera, res, path.name)
+    points = named(marked or {}, path.name, [])
+    if not res.ok and len(points) >= 4:
+        return _neck_from_points(points, neck, camera, res, path.name)
     if res.ok:
         return res
     if not Path(f"{path.with_suffix('')}_frets.csv").exists():
