@@ -87,7 +87,7 @@ def run(args) -> int:
     print(format_summary(table, args.out))
     if isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration":
         # what calibrate said of it, again where its table is made
-        from vpcalib.calibration.sanity import calibration_flags  # lazy: only for a calibration
+        from vpcalib.calibration.flags import calibration_flags  # lazy: only for a calibration
 
         flags = calibration_flags(doc)
         if flags:
