@@ -553,24 +553,25 @@ def test_landmark_model_alone_first_in_a_fresh_process():
 def test_mediapipe_log_chatter_is_dropped_and_other_stderr_kept(shared_dir):
     """A fresh process running both MediaPipe passes on a real hand prints none of MediaPipe's and
     TFLite's start-up lines (~11 a run before; the same process without the filter, as with
-    --debug, prints them), while any other line written to file descriptor 2 during a call, an
+    --debug (VPCALIB_DEBUG=1), prints them), while any other line written to file descriptor 2 during a call, an
     error line of a filtered source included, still reaches stderr."""
+    import os
     import subprocess
     import sys
 
     from vpcalib.photos.detector import _is_noise
 
     photo = shared_dir / "data" / "real" / "guitar-photos" / "image9.jpg"     # found by one full pass
-    code = ("import os, sys, cv2; from vpcalib.photos import detector as D; "
-            "D.FILTER_NATIVE_LOG = sys.argv[1] == 'filter'; "
+    code = ("import os, cv2; from vpcalib.photos import detector as D; "
             f"img = cv2.imread({str(photo)!r}); d = D.MediaPipeDetector(); "
             "print(len(d.detect(img)), len(d.detect_crop(cv2.resize(img, (224, 224))))); "
             "cm = D._native_stderr_filtered(); cm.__enter__(); "
             "os.write(2, b'a real error line\\nE0000 00:00:1.0 1 landmark_projection_calculator.cc:9] bad ROI\\n'); "
             "cm.__exit__(None, None, None)")
     runs = {}
-    for mode in ("filter", "raw"):
-        r = subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True, timeout=300)
+    for mode, debug in (("filter", "0"), ("raw", "1")):                  # raw: as `vpcalib --debug`
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                           env={**os.environ, "VPCALIB_DEBUG": debug})
         assert r.returncode == 0, r.stderr[-2000:]
         assert r.stdout.split()[0] != "0"                 # the full pass ran and found the hand
         runs[mode] = [ln for ln in r.stderr.splitlines() if _is_noise(ln.encode())]

@@ -140,12 +140,23 @@ def error_line(e: BaseException) -> str | None:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    debug = "--debug" in argv or os.environ.get("VPCALIB_DEBUG", "") not in ("", "0")
-    argv = [a for a in argv if a != "--debug"]
-    if debug:
-        from vpcalib.photos import detector  # lazy: only --debug needs it, to show MediaPipe's own log
+    if "--debug" not in argv:
+        return _main(argv)
+    # --debug is VPCALIB_DEBUG=1 for this call: one switch for every module that reads it
+    # (MediaPipe's log unfiltered: photos.detector) without importing them here
+    old = os.environ.get("VPCALIB_DEBUG")
+    os.environ["VPCALIB_DEBUG"] = "1"
+    try:
+        return _main([a for a in argv if a != "--debug"])
+    finally:
+        if old is None:
+            os.environ.pop("VPCALIB_DEBUG", None)
+        else:
+            os.environ["VPCALIB_DEBUG"] = old
 
-        detector.FILTER_NATIVE_LOG = False
+
+def _main(argv: list) -> int:
+    debug = os.environ.get("VPCALIB_DEBUG", "") not in ("", "0")
     _ran[0] = None
     only = argv[0] if argv and argv[0] in COMMANDS else None
     name = only or ""

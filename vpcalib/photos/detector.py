@@ -222,9 +222,8 @@ def make_detection(xy_px, handedness: str, score: float, source: str = SOURCE,
 NATIVE_NOISE = ("inference_feedback_manager.cc", "landmark_projection_calculator.cc")
 NATIVE_NOISE_LINES = ("INFO: Created TensorFlow Lite XNNPACK delegate",
                       "WARNING: All log messages before absl::InitializeLog()")
-#: Off (``vpcalib --debug``): MediaPipe's log reaches stderr as it is written. A native crash
-#: inside a filtered call loses the lines it wrote in that call: rerun with --debug to see them.
-FILTER_NATIVE_LOG = True
+#: With ``vpcalib --debug`` (``VPCALIB_DEBUG=1``) MediaPipe's log reaches stderr unfiltered, as
+#: it is written: a native crash inside a filtered call loses the lines it wrote in that call.
 _stderr_lock = threading.RLock()      # fd 2 is the process's: one redirect at a time
 
 
@@ -245,7 +244,7 @@ def _native_stderr_filtered():
         fd = sys.__stderr__.fileno()
     except (AttributeError, OSError, ValueError):          # no real stderr (embedded): leave it
         fd = None
-    if fd is None or not FILTER_NATIVE_LOG:
+    if fd is None or os.environ.get("VPCALIB_DEBUG", "") not in ("", "0"):
         yield
         return
     with _stderr_lock:
