@@ -108,12 +108,13 @@ def build_table(positions: list[ChordPosition], params: EnergyParams,
         else:
             status, message = "ok", ""
         palm = np.asarray(sol.palm[k])
+        lm = np.asarray(sol.landmarks_mm[k])
         e.update(
             status=status, message=message,
             a=a.round(9).tolist(),
             angles_rad=(rom[..., 0] + a * (rom[..., 1] - rom[..., 0])).round(9).tolist(),  # angles_rad, on the host
             palm={"position_mm": palm[:3].round(6).tolist(), "rotvec_rad": palm[3:].round(9).tolist()},
-            landmarks_mm=np.asarray(sol.landmarks_mm[k]).round(6).tolist(),
+            landmarks_mm=lm.round(6).tolist(),
             pressed=[{"finger": FINGER_NAMES[f], "string": N_STRINGS - an.pressed[f][0],
                       "fret": int(an.pressed[f][1]), "barre": bool(barre[f] > 0)}
                      for f in range(5) if an.pressed[f] is not None],
@@ -124,8 +125,7 @@ def build_table(positions: list[ChordPosition], params: EnergyParams,
                           "barre": float(sol.terms.barre[k]), "palm": float(sol.terms.palm[k])},
             converged=bool(sol.converged[k]), n_steps=int(sol.n_steps[k]),
             # the deepest finger joint (index..little, knuckle to tip) inside the board
-            inside_board_mm=round(float(np.max(neck.depth_inside_board_mm(
-                np.asarray(sol.landmarks_mm[k])[FINGER_JOINTS]))), 3),
+            inside_board_mm=round(float(np.max(neck.depth_inside_board_mm(lm[FINGER_JOINTS]))), 3),
         )
         entries.append(e)
     return {

@@ -159,8 +159,7 @@ def _calibration_for(meta_cal: dict, source: str) -> CalibrationFile:
     path = (meta_cal or {}).get("path", "")
     # where it was, else a file of its name beside the posterior (a project copied or moved
     # as a whole); the fingerprint below decides whether it is the same calibration
-    beside = Path(source).parent / Path(path).name if path else None
-    if path and not Path(path).exists() and beside is not None and beside.exists():
+    if path and not Path(path).exists() and (beside := Path(source).parent / Path(path).name).exists():
         path = str(beside)
     if not path or not Path(path).exists():
         raise InputError(f"the calibration this posterior was sampled from ({path or 'unknown'}) is not there, "
