@@ -12,10 +12,13 @@ lower) whose XLA compilation comes from the persistent cache.
 
 The file is found by a key of everything that selects the traced program:
 the function's module and name, the static arguments, the argument tree
-and every leaf's shape and dtype, the SHA-256 of the vpcalib package's
-Python sources (an edited source, even a comment, traces afresh: never a
-stale program), and the vpcalib, JAX, jaxlib and NumPy versions and the
-backend. XLA's options are not in it: the persistent cache keys the
+and every leaf's shape and dtype, the SHA-256 of the Python sources the
+program can depend on (an edited source, even a comment, traces afresh:
+never a stale program), and the vpcalib, JAX, jaxlib and NumPy versions and
+the backend. A function of ``vpcalib.core`` can depend only on
+``vpcalib/core`` (core imports no stage: tests/test_architecture.py), so its
+programs are keyed on that folder's sources; any other function's on the
+whole package's. XLA's options are not in it: the persistent cache keys the
 compilation on them. A file that cannot be read, or a function that cannot
 be exported, falls back to the ordinary jitted call (same numbers).
 
@@ -36,6 +39,12 @@ executable calling an unregistered kernel crashes). A file that cannot be
 read or loaded falls back to the export, then to the plain call. Loaded
 executables are dropped by ``jax.clear_caches()`` like JAX's own
 (:mod:`vpcalib.core.jit_memory` relies on that to release memory mappings).
+
+Exports also ship inside the package (``vpcalib/data/programs``, written by
+``scripts/ship_programs.py``): a cold start whose key matches one (the same
+core sources and versions) skips tracing and lowering too (~1 s of the
+table's ~3.5 s cold start; docs/speed.md). They are read only, never written
+at run time; one whose key does not match is simply not found.
 
 Files are written atomically (a temporary file in the same folder, then
 ``os.replace``), so processes that export the same program at once each
@@ -60,9 +69,13 @@ from vpcalib import __version__
 from vpcalib.core import jit_memory
 from vpcalib.core._jax import jax
 
-__all__ = ["call", "program_dir", "source_digest", "executable_key", "host_cpu", "clear", "stats"]
+__all__ = ["call", "program_dir", "source_digest", "sources_of", "CORE", "SHIPPED", "executable_key", "host_cpu", "clear", "stats"]
 
 _PACKAGE = Path(__file__).resolve().parent.parent
+#: ``vpcalib/core``: the sources its functions can depend on.
+CORE = Path(__file__).resolve().parent
+#: Exports shipped with the package (read only; ``scripts/ship_programs.py`` writes them).
+SHIPPED = _PACKAGE / "data" / "programs"
 _FORMAT = 1
 _EXE_FORMAT = 1
 #: Programs kept in the folder, of each kind (the newest; the table solver's
@@ -94,7 +107,7 @@ try:  # so that jax.clear_caches() (jit_memory's release) drops our executables 
 except (ImportError, AttributeError):  # another JAX: cleared only by clear()
     pass
 _PLAIN = object()  # memo entry: this program is called plainly
-_stats = {"exported": 0, "loaded": 0, "fallback": 0, "exe_loaded": 0, "exe_written": 0,
+_stats = {"exported": 0, "loaded": 0, "shipped": 0, "fallback": 0, "exe_loaded": 0, "exe_written": 0,
           "exe_failed": 0}
 _digest: dict = {}
 _hits = [0]  # JAX persistent-cache hits so far in this process
@@ -127,6 +140,12 @@ def source_digest(root: str | os.PathLike = _PACKAGE) -> str:
     return _digest[root]
 
 
+def sources_of(fn) -> Path:
+    """The folder whose Python sources ``fn``'s programs can depend on (``vpcalib/core`` or the package)."""
+    module = getattr(fn, "__module__", "") or ""
+    return CORE if module.startswith("vpcalib.core.") else _PACKAGE
+
+
 def _key(fn, leaves, in_tree, static: dict) -> str:
     import jaxlib  # the installed version keys the program (import is free: jax has it loaded)
 
@@ -134,7 +153,7 @@ def _key(fn, leaves, in_tree, static: dict) -> str:
              repr(sorted(static.items())), str(in_tree),
              ";".join(f"{np.shape(x)}:{jax.numpy.result_type(x)}:{getattr(x, 'weak_type', False)}"
                       for x in leaves),
-             source_digest(), __version__, jax.__version__, jaxlib.__version__, np.__version__,
+             source_digest(sources_of(fn)), __version__, jax.__version__, jaxlib.__version__, np.__version__,
              jax.default_backend(), str(jax.config.jax_enable_x64)]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
@@ -274,6 +293,8 @@ def _build(fn, leaves, in_tree, static, key: str, folder: str):
     got = _read(path)
     if got is not None:
         _stats["loaded"] += 1
+    elif (got := _read(str(SHIPPED / (key + ".jaxexport")))) is not None:
+        _stats["shipped"] += 1
     else:
         try:
             got = _export(fn, leaves, in_tree, static)
@@ -339,7 +360,8 @@ def clear() -> None:
 
 
 def stats() -> dict:
-    """Counts of this process: programs ``exported``, ``loaded`` (exports read), called plainly
+    """Counts of this process: programs ``exported``, ``loaded`` (exports read), ``shipped`` (read
+    from the package's :data:`SHIPPED`), called plainly
     (``fallback``), executables ``exe_loaded``, ``exe_written``, ``exe_failed`` (unreadable or
     not serialisable)."""
     return dict(_stats)
