@@ -324,3 +324,48 @@ def test_cli_measure_partial_run_lists_the_unreadable_photo_once(tmp_path, capsy
     assert rc == 3 and "Traceback" not in err, err                # EXIT_PARTIAL, as for any failed photo
     lines = [ln for ln in out.splitlines() if "a_empty.jpg" in ln]
     assert len(lines) == 1 and lines[0].strip().startswith("FAILED a_empty.jpg: unreadable image"), out
+
+
+def test_truncated_jpeg_is_refused_not_half_read(tmp_path):
+    """A JPEG cut in its image data (an interrupted copy): OpenCV alone decodes the top and fills the
+    rest with grey, and the hand would be fitted to that; refused with the reason and the fix."""
+    import cv2
+
+    p = tmp_path / "IMG_0005.jpg"
+    Image.fromarray(_upright_rgb(640, 480)).save(p, quality=95)
+    whole = read_image(p)
+    data = p.read_bytes()
+    p.write_bytes(data[:len(data) // 2])
+    assert cv2.imread(str(p)) is not None                      # what a plain reader does
+    with pytest.raises(InputError, match="truncated .its end is missing.*copy the photo"):
+        read_image(p)
+    # data after the end marker (as some cameras append) is not a truncation
+    p.write_bytes(data + b"\0" * 5000 + b"trailer")
+    assert np.array_equal(read_image(p), whole)
+
+
+def test_greyscale_photo_told_apart_from_a_colour_one(shared_dir):
+    import cv2
+
+    img = read_image(shared_dir / "data" / "real" / "guitar-photos" / "image102.jpg")
+    assert not image_io.is_greyscale(img)
+    grey = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+    assert image_io.is_greyscale(grey) and image_io.is_greyscale(grey[:, :, 0])
+    ok, enc = cv2.imencode(".jpg", grey, [cv2.IMWRITE_JPEG_QUALITY, 60])    # grey saved as colour JPEG
+    assert image_io.is_greyscale(cv2.imdecode(enc, cv2.IMREAD_COLOR))
+    faded = cv2.addWeighted(img, 0.25, grey, 0.75, 0)           # a quarter of the colour is still colour
+    assert not image_io.is_greyscale(faded)
+
+
+def test_measure_warns_of_a_greyscale_photo_only(tmp_path, shared_dir):
+    import cv2
+
+    from vpcalib.measure.folder import GREYSCALE_WARNING, MeasureOptions, measure_folder
+
+    img = read_image(shared_dir / "data" / "real" / "guitar-photos" / "image102.jpg")
+    cv2.imwrite(str(tmp_path / "colour.jpg"), img)
+    cv2.imwrite(str(tmp_path / "grey.jpg"), cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    doc = measure_folder(tmp_path, None, MeasureOptions(landmarks="annotations"))
+    by = {p["image"]: p for p in doc["photos"]}
+    assert GREYSCALE_WARNING in by["grey.jpg"]["warnings"]
+    assert GREYSCALE_WARNING not in by["colour.jpg"]["warnings"]

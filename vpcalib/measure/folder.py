@@ -72,7 +72,7 @@ from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
-from vpcalib.photos.image_io import list_images, name_key, named, no_photos, try_read_image
+from vpcalib.photos.image_io import is_greyscale, list_images, name_key, named, no_photos, try_read_image
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
 from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side
@@ -88,6 +88,9 @@ from vpcalib.photos.neck_pose import (
     register_points,
 )
 
+#: A grey photo's one warning (how much it loses: docs/photos.md, scripts/greyscale_photos.py).
+GREYSCALE_WARNING = ("a greyscale photo: the hand detector finds far fewer hands without colour, and the neck's "
+                     "line detection needs skin colour (use the colour original)")
 #: A lifted fingertip stands at most about this far off the string plane (mm); fitted tips
 #: farther off (median over the chord's fingers) are a hand whose depth the photo does not pin.
 MAX_LIFT_MM = 40.0
@@ -472,6 +475,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             else:
                 ph.warnings.append(f"chord {ph.chord!r} cannot be played as written: {an.message}")
         image_size = (img.shape[1], img.shape[0])
+        if is_greyscale(img):
+            ph.warnings.append(GREYSCALE_WARNING)
         try:
             ph.cameras, ph.intrinsics = photo_cameras(path, image_size, camera)
             if ph.intrinsics == "fitted" and exif_focal_35mm(path) is not None:

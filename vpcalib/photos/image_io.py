@@ -108,6 +108,10 @@ def read_image(path, mode: str = "color") -> np.ndarray:
     if not head:
         raise _unreadable(p, "the file is empty (0 bytes), as an interrupted copy or sync leaves it", _FIX_COPY)
     kind = _sniff(head)
+    if kind == "JPEG" and _jpeg_truncated(p):
+        # OpenCV would decode the part there is and fill the rest with grey, with a line on stderr
+        raise _unreadable(p, "the JPEG file is truncated (its end is missing), as an interrupted copy or "
+                          "sync leaves it", _FIX_COPY)
     if kind != "HEIC":
         img = cv2.imread(str(p), cv2.IMREAD_COLOR if mode == "color" else cv2.IMREAD_GRAYSCALE)
         if img is not None:
@@ -230,6 +234,46 @@ def _pil_read(p: Path, mode: str, kind: str) -> np.ndarray:
             raise _unreadable(p, f"a damaged or truncated {kind} file{why}", _FIX_COPY) from None
         what = "it holds text" if _is_text(p) else "its content is none of JPEG, PNG, WebP, TIFF, BMP, HEIC"
         raise _unreadable(p, f"not an image file ({what})", _FIX_FORMAT) from None
+
+
+def _jpeg_truncated(p: Path) -> bool:
+    """Whether a JPEG file stops before its image data ends.
+
+    Its end-of-image marker is usually in the last bytes; only where it is not (some
+    cameras append data after it) does Pillow decode the file to tell.
+    """
+    with open(p, "rb") as f:
+        f.seek(max(0, p.stat().st_size - 4096))
+        if b"\xff\xd9" in f.read():
+            return False
+    from PIL import Image
+
+    try:
+        with Image.open(p) as im:
+            im.load()
+    except OSError as e:
+        return "truncated" in str(e)
+    except Exception:  # any other damage: the decoders below give the reason
+        return False
+    return False
+
+
+def is_greyscale(image: np.ndarray, tol: int = 4) -> bool:
+    """Whether a photo holds no colour: one channel, or three that agree within ``tol`` levels.
+
+    Parameters
+    ----------
+    image : ndarray, (H, W) or (H, W, 3) uint8
+    tol : int
+        The largest spread between channels still called grey, for 99.5 % of the
+        pixels (a grey photo saved as colour JPEG keeps a little chroma noise).
+    """
+    if image.ndim == 2 or image.shape[2] == 1:
+        return True
+    step = max(1, int(np.sqrt(image.shape[0] * image.shape[1] / 40000)))  # ~40k pixels suffice
+    px = image[::step, ::step, :3].astype(np.int16)
+    spread = px.max(axis=2) - px.min(axis=2)
+    return float(np.percentile(spread, 99.5)) <= tol
 
 
 def _is_text(p: Path) -> bool:
