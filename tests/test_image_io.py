@@ -253,7 +253,7 @@ def test_list_images_lists_phone_formats(tmp_path):
 def test_folder_without_photos_names_the_endings_looked_for(tmp_path, capsys):
     from vpcalib.cli.main import main
 
-    (tmp_path / "IMG_1.avif").write_bytes(b"")
+    (tmp_path / "IMG_1.jxl").write_bytes(b"")      # JPEG XL: not read
     (tmp_path / "notes.txt").write_text("chords")
     rc = main(["measure", str(tmp_path), "--no-detect", "--out", str(tmp_path / "m.json")])
     err = capsys.readouterr().err.strip()
@@ -369,3 +369,20 @@ def test_measure_warns_of_a_greyscale_photo_only(tmp_path, shared_dir):
     by = {p["image"]: p for p in doc["photos"]}
     assert GREYSCALE_WARNING in by["grey.jpg"]["warnings"]
     assert GREYSCALE_WARNING not in by["colour.jpg"]["warnings"]
+
+
+def test_raw_and_gif_files_are_named_not_skipped_silently(tmp_path, capsys):
+    from vpcalib.cli.main import main
+
+    (tmp_path / "IMG_0001.DNG").write_bytes(b"II*\x00raw")
+    (tmp_path / "IMG_0002.dng").write_bytes(b"II*\x00raw")
+    rc = main(["measure", str(tmp_path), "--out", str(tmp_path / "m.json")])
+    err = capsys.readouterr().err
+    # only RAW files: the one-line error says why there is nothing to measure, and what to do
+    assert rc == 2 and "2 RAW file(s) not read (IMG_0001.DNG, IMG_0002.dng): export them as JPEG" in err
+    Image.fromarray(_upright_rgb()).save(tmp_path / "a.avif")
+    Image.fromarray(_upright_rgb()).save(tmp_path / "b.gif")
+    assert [p.name for p in list_images(tmp_path)] == ["a.avif"]        # AVIF is read (Pillow, OpenCV)
+    assert read_image(tmp_path / "a.avif").shape == (64, 96, 3)
+    assert image_io.unread_photos(tmp_path) == ("3 GIF and RAW file(s) not read (IMG_0001.DNG, IMG_0002.dng, "
+                                                "b.gif): export them as JPEG (or PNG, HEIC) to measure them")

@@ -24,6 +24,7 @@ from vpcalib.measure.folder import (
 )
 from vpcalib.photos.camera import read_camera
 from vpcalib.photos.detector import DEFAULT_TTA, TTA_PASSES
+from vpcalib.photos.image_io import unread_photos
 
 
 def add_parser(sub):
@@ -92,6 +93,8 @@ def run(args) -> int:
                           landmarks=args.landmarks, neck_file=args.neck_file, hand=args.hand,
                           tta_passes=args.tta_passes)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    if unread := unread_photos(args.dir):
+        print(f"note {args.dir}: {unread}", file=sys.stderr)
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     failed = [p for p in doc["photos"] if p["status"] == "failed"]
     if len(failed) == len(doc["photos"]):

@@ -26,7 +26,10 @@ import numpy as np
 from vpcalib.core.errors import InputError
 
 #: Image file endings read as photos (``.heic``/``.heif``: iPhones' default format).
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".heic", ".heif")
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".heic", ".heif", ".avif")
+#: Photo files that are not read (a camera's RAW formats, GIF), so a folder can say it skipped them.
+UNREAD_EXTS = {".dng": "RAW", ".cr2": "RAW", ".cr3": "RAW", ".nef": "RAW", ".arw": "RAW", ".orf": "RAW",
+               ".rw2": "RAW", ".raf": "RAW", ".gif": "GIF"}
 #: ``read_image`` modes.
 MODES = ("color", "gray")
 #: The major brands of an ISO-BMFF ``ftyp`` box that mark a HEIF (HEIC) still image.
@@ -51,6 +54,21 @@ def list_images(folder) -> list:
     return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
 
 
+def unread_photos(folder) -> str:
+    """One line naming the photo files in ``folder`` that :func:`list_images` leaves out
+    (RAW, GIF), with what to do; "" where there are none (or ``folder`` is a file)."""
+    p = Path(folder)
+    if not p.is_dir():
+        return ""
+    left = sorted(q.name for q in p.iterdir() if q.suffix.lower() in UNREAD_EXTS and not q.name.startswith("."))
+    if not left:
+        return ""
+    kinds = sorted({UNREAD_EXTS[Path(n).suffix.lower()] for n in left})
+    names = ", ".join(left[:3]) + (f" and {len(left) - 3} more" if len(left) > 3 else "")
+    return (f"{len(left)} {' and '.join(kinds)} file(s) not read ({names}): export them as JPEG "
+            f"(or PNG, HEIC) to measure them")
+
+
 def name_key(name: str) -> str:
     """A file name as a key to match by: Unicode NFC. A name made on macOS spells ``é`` as ``e``
     plus a combining accent (NFD), the same name typed in a labels file as one character: they
@@ -69,7 +87,8 @@ def named(entries: dict, name: str, default=None):
 
 def no_photos(folder, fix: str = "give the folder that holds the photos") -> InputError:
     """The error for a folder with no photo in it, naming the endings looked for."""
-    return InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(folder), fix=fix)
+    return InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(folder),
+                      fix=unread_photos(folder) or fix)
 
 
 def read_image(path, mode: str = "color") -> np.ndarray:
@@ -199,6 +218,8 @@ def _sniff(head: bytes) -> str:
         return "GIF"
     if head[4:8] == b"ftyp" and head[8:12] in _HEIF_BRANDS:
         return "HEIC"
+    if head[4:8] == b"ftyp" and head[8:12] in (b"avif", b"avis"):
+        return "AVIF"
     return ""
 
 
