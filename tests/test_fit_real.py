@@ -346,6 +346,9 @@ def test_guitar_photos_fitted_tips(shared_dir):
     paths = sorted(folder.glob("image*.jpg"))
     assert len(paths) == 60 and set(by) == {p.name for p in paths}
     within, n_fitted = [], 0
+    # fitted photos warned of a poor fit, and not: their tips' half-fret verdicts and distances
+    # from the annotated tips in % of the hand's size
+    by_warning = {True: ([], []), False: ([], [])}
     for p in paths:
         ph = by[p.name]
         assert ph["status"] in ("ok", "failed") and (ph["status"] == "ok" or ph["message"])
@@ -353,9 +356,25 @@ def test_guitar_photos_fitted_tips(shared_dir):
         if ph["status"] == "ok":
             n_fitted += 1
             xy = np.array(ph["landmarks_px"])[[8, 12, 16, 20]]
-        within += list(tip_agreement(xy, read_xy_csv(p.with_name(p.stem + "_fingers.csv")),
-                                     read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
+        annotated = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
+        w = list(tip_agreement(xy, annotated, read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
+        within += w
+        if ph["status"] == "ok":
+            seen = np.array([o if o is not None else (np.nan, np.nan) for o in ph["observed_px"]])
+            size = np.linalg.norm(np.nanmax(seen, 0) - np.nanmin(seen, 0))
+            shown = annotated[:, 0] >= 0
+            verdicts, dist = by_warning[any(x.startswith("poor fit:") for x in ph["warnings"])]
+            verdicts += w
+            dist += list(100 * np.linalg.norm(xy[shown] - annotated[shown], axis=1) / size)
     share = float(np.mean(within))
+    # the poor-fit warning (its threshold from the annotated hand photos, not these) marks photos
+    # whose fitted tips lie further from the annotated ones (measured: median 10.4 % of the hand's
+    # size against 4.8 %; within half a fret 86 % against 90 %: along the neck half a fret is wide)
+    (v1, d1), (v0, d0) = by_warning[True], by_warning[False]
+    print(f"poor-fit warning on photos with {len(d1)} tips: median {np.median(d1):.1f} % of the hand's size "
+          f"from the annotated, {np.mean(v1):.0%} within half a fret; the other fitted photos' "
+          f"{np.median(d0):.1f} %, {np.mean(v0):.0%}")
+    assert d1 and np.median(d1) > 1.5 * np.median(d0)
     # the fingertips' string and fret (in the neck frame) against the chord label's: needs the neck
     # pose registered in the camera the photo was fitted in (measured 59 of 141; 41 when the neck
     # kept the pose found with the first candidate focal length)

@@ -69,7 +69,7 @@ from vpcalib.measure.intrinsics import choose_cameras, exif_cropped, exif_focal_
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.player import PlayerFit, fit_player
 from vpcalib.measure.press import pad_point_mm
-from vpcalib.measure.quality import implausible
+from vpcalib.measure.quality import implausible, poor_fit
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
 from vpcalib.photos.image_io import is_greyscale, list_images, name_key, named, no_photos, try_read_image
@@ -591,6 +591,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if why:
             # the fit is kept for diagnosis, its verdict is "failed"
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
+        elif poor := poor_fit(out_photos[-1]["reproj_rms_px"],
+                              points_box_diagonal_px(ph.landmarks.xy_px, ph.landmarks.weight)):
+            out_photos[-1]["warnings"].append(poor)
     length = options.hand_length_mm * (float(np.exp(pf.hand_fit.log_scale)) if pf.hand_fit is not None else 1.0)
     if options.landmarks == "auto" and options.detect:
         _detector_fallback(out_photos, photos, folder, camera, options, neck, layout, length)

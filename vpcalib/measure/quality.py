@@ -30,6 +30,11 @@ MAX_RMS_ROBUST = 3.0
 #: ... and above this fraction of the landmarks' box diagonal: failed (the 8 real
 #: hands of ../shared/data/real/hand-photos fit at 1.4-6.4 %, synthetic ones at ~0.3 %).
 MAX_RMS_FRAC = 0.10
+#: A fit kept (under MAX_RMS_FRAC) but above this fraction warns: beyond the worst of the 8
+#: annotated real hands (6.4 %). Of the 57 fitted real guitar photos 5 are above it; their
+#: fitted fingertips lie a median 10.4 % of the hand's size from the annotated ones, against
+#: 4.8 % on the others (tests/test_fit_real.py, docs/measure.md).
+POOR_RMS_FRAC = 0.065
 #: Normalised angles within this of 0 or 1 count as pinned to a limit ...
 PIN_TOL = 0.005
 #: ... and more than this many pinned DOFs (of 20) fail the photo. An open hand
@@ -41,6 +46,16 @@ MAX_PINNED = 10
 MIN_HAND_DIAG_PX = 40.0
 #: Median landmark depth (mm) outside this range: absurd hand distance.
 DEPTH_RANGE_MM = (50.0, 5000.0)
+
+
+def poor_fit(rms_px: float, diag_px: float | None) -> str:
+    """A warning for a fit kept but poor (RMS above :data:`POOR_RMS_FRAC` of the hand's box
+    diagonal ``diag_px``), or ''."""
+    if not diag_px or not rms_px > POOR_RMS_FRAC * diag_px:
+        return ""
+    return (f"poor fit: reprojection RMS {rms_px:.1f} px is {100 * rms_px / diag_px:.1f} % of the hand's size in "
+            f"the image (real hands fit within {100 * POOR_RMS_FRAC:g} %): its angles and fingertips are "
+            f"uncertain; look at its overlay in the report")
 
 
 def implausible(f: PhotoFit, p: PhotoInput, opts: FitOptions = FitOptions()) -> str:
