@@ -120,6 +120,18 @@ def test_landmark_outside_image_is_dropped_with_warning(tmp_path):
     assert len(lm.warnings) == 1 and "index_tip" in lm.warnings[0] and "outside the 1280x960" in lm.warnings[0]
 
 
+def test_from_detector_names_the_learned_detector_alone():
+    from vpcalib.photos.landmarks import Landmarks2D
+
+    xy = np.full((21, 2), 300.0)
+    xy[8] = (1500.0, 20.0)
+    det, ann = (Landmarks2D(xy, np.ones(21), np.ones(21), s) for s in ("detector:mediapipe", "annotations.json"))
+    assert det.from_detector and not ann.from_detector
+    # the out-of-view point's warning follows it
+    assert "the detector's guess" in det.clipped_to((1280, 960)).warnings[0]
+    assert "check that coordinates are pixels" in ann.clipped_to((1280, 960)).warnings[0]
+
+
 def test_csv_import(tmp_path):
     rows = ["image,landmark,x,y,visibility", "a.png,0,10,20,2", "a.png,index_tip,30.5,40,2",
             "b.png,wrist,1,2", "b.png,99,1,2,2"]

@@ -702,7 +702,7 @@ def _set_hand(ph: _Photo, hand: str) -> None:
     detected = ph.landmarks.handedness if ph.landmarks is not None else None
     given = detected if hand == "auto" else hand
     on_neck = any(v.neck is not None for v in ph.views)
-    from_detector = ph.landmarks is not None and ph.landmarks.source.startswith("detector")
+    from_detector = ph.landmarks is not None and ph.landmarks.from_detector
     if hand == "auto" and detected == "right" and on_neck and from_detector:
         # MediaPipe's handedness is unreliable on a fretting hand seen from the
         # player's side (docs/measure.md); the neck says which hand frets
@@ -753,7 +753,7 @@ def noise_scale(lms: list, sigma_px: float | None) -> float:
     hand's box diagonal (median over the views, px) over :data:`DEFAULT_SIGMA_PX`, and never
     below it (a detector is not more exact than a pixel). One noise for the whole shot: the
     detector's where any of its views has detector landmarks."""
-    if sigma_px is not None or not any(lm.source.startswith("detector") for lm in lms):
+    if sigma_px is not None or not any(lm.from_detector for lm in lms):
         return 1.0
     sizes = [d for lm in lms if (d := points_box_diagonal_px(lm.xy_px, lm.weight)) is not None and d > 0]
     if not sizes:

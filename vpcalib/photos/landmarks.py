@@ -91,6 +91,12 @@ class Landmarks2D:
         return [i for i in range(N_LANDMARKS) if not self.weight[i] > 0]
 
     @property
+    def from_detector(self) -> bool:
+        """Whether the points come from the learned hand detector (``source`` starting with "detector",
+        e.g. ``"detector:mediapipe"``), not markers or annotations."""
+        return self.source.startswith("detector")
+
+    @property
     def n_present(self) -> int:
         return N_LANDMARKS - len(self.missing)
 
@@ -107,7 +113,7 @@ class Landmarks2D:
             if wt[i] > 0:
                 x, y = xy[i]
                 if not (-0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5):
-                    why = ("the detector's guess for a point out of view" if self.source.startswith("detector")
+                    why = ("the detector's guess for a point out of view" if self.from_detector
                            else "check that coordinates are pixels, x right and y down")
                     warns.append(f"{where or self.source}: landmark {i} ({LANDMARK_NAMES[i]}) at "
                                  f"({x:.1f}, {y:.1f}) px lies outside the {w}x{h} image; ignored ({why})")
