@@ -32,7 +32,7 @@ import numpy as np
 
 from vpcalib.core.energy import N_ANGLES
 from vpcalib.measure.photo_fit import PhotoFit, fit_many
-from vpcalib.photos.camera import Camera
+from vpcalib.photos.camera import Camera, aspect_tolerance
 from vpcalib.photos.image_io import image_exif
 
 #: Diagonal of the 35 mm film frame (36 x 24 mm), mm.
@@ -62,7 +62,7 @@ def exif_cropped(path, image_size) -> str:
     if w0 <= 0 or h0 <= 0:
         return ""
     w, h = int(image_size[0]), int(image_size[1])
-    tol = 1.0 / min(w0, h0) + 1.0 / min(w, h)      # a pixel of rounding either side
+    tol = aspect_tolerance((w0, h0), (w, h))
     if min(abs(w / h - w0 / h0), abs(w / h - h0 / w0)) <= tol * max(w / h, 1.0):
         return ""
     return (f"EXIF focal length not used: the camera wrote {w0}x{h0} px, the photo is {w}x{h} "

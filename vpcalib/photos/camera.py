@@ -39,6 +39,15 @@ from vpcalib.photos.image_io import IMAGE_EXTS, exif_quarter_turns, list_images,
 from vpcalib.photos.intrinsics import MODELS, advice, choose_model, fit_models, pinning
 
 
+def aspect_tolerance(size_a, size_b) -> float:
+    """How far (as a relative scale or aspect) two image sizes ``(w, h)`` px may differ and still
+    be the same aspect ratio: one pixel of rounding on either side, ``1 / min(size_a) +
+    1 / min(size_b)``. Shared by :meth:`Camera.scaled_to` (a resized photo of the calibrated
+    camera) and :func:`vpcalib.measure.intrinsics.exif_cropped` (a photo cropped since the
+    camera wrote it)."""
+    return 1.0 / min(size_a) + 1.0 / min(size_b)
+
+
 @dataclass(frozen=True)
 class Pose:
     """A rigid transform: ``X_cam = R @ X_obj + t``.
@@ -193,8 +202,7 @@ class Camera:
         if (w, h) == (w0, h0):
             return self
         sx, sy = w / w0, h / h0
-        # one pixel of rounding on either side is the same aspect
-        tol = 1.0 / min(w0, h0) + 1.0 / min(w, h)
+        tol = aspect_tolerance((w0, h0), (w, h))
         if abs(sx - sy) > tol and abs(w / h0 - h / w0) <= tol:
             # photos are read upright (their EXIF orientation): a phone held the other way
             raise InputError(f"photo is {w}x{h} px, the camera was calibrated at {w0}x{h0} px: the same "
