@@ -163,3 +163,9 @@ def test_xy_csv_with_a_byte_order_mark(tmp_path):
     (tmp_path / "p_frets.csv").write_bytes("\ufeff12.5,34\r\n-1,-1\r\n".encode())
     xy = read_xy_csv(tmp_path / "p_frets.csv")
     assert xy.shape == (2, 2) and np.allclose(xy[0], (12.5, 34.0)) and np.isnan(xy[1]).all()
+    # read as every text file is: a binary or missing file is refused in one line
+    (tmp_path / "bin_frets.csv").write_bytes(b"\xff\xfe\x00\x01")
+    with pytest.raises(InputError, match="not a text file"):
+        read_xy_csv(tmp_path / "bin_frets.csv")
+    with pytest.raises(InputError, match="not found"):
+        read_xy_csv(tmp_path / "none_frets.csv")

@@ -17,12 +17,14 @@ A mark repeating the previous one (within :data:`REPEAT_PX`) is dropped with a n
 """
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
 import numpy as np
 
 from vpcalib.core.errors import InputError
+from vpcalib.core.io import read_text
 from vpcalib.photos.image_io import list_images, try_read_image
 
 #: A fret mark within this distance (px) of the previous one is a repeated mark.
@@ -31,9 +33,12 @@ FINGER_NAMES = ("index", "middle", "ring", "little")
 
 
 def read_xy_csv(path: Path, rows: int | None = None) -> np.ndarray:
-    """(N, 2) float64 rows of a CSV of ``x,y``; NaN for ``-1,-1``."""
+    """(N, 2) float64 rows of a CSV of ``x,y``; NaN for ``-1,-1``. The text is read as every
+    text file is (:func:`vpcalib.core.io.read_text`: a byte-order mark dropped, a missing,
+    binary or non-UTF-8 file refused with a one-line reason)."""
+    text = read_text(path, "CSV of x,y rows")
     try:
-        a = np.loadtxt(path, delimiter=",", ndmin=2, dtype=float, encoding="utf-8-sig")
+        a = np.loadtxt(io.StringIO(text), delimiter=",", ndmin=2, dtype=float)
     except (ValueError, OSError) as e:
         raise InputError(f"not a CSV of x,y rows ({str(e).splitlines()[0][:80]})", path=str(path)) from None
     if a.size == 0:
