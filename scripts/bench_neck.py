@@ -131,7 +131,7 @@ def _lines_section(args, doc, colour, hands, neck, lib, table) -> None:
     treble side may come from the hand; empty: from the skin alone)."""
     from vpcalib.core.errors import InputError
     from vpcalib.measure.locate import decode_tips, locate_tips, match_chord
-    from vpcalib.photos.neck_detect import needs_hand_side, register_lines
+    from vpcalib.photos.neck_detect import HAND_SIDE, register_lines
     from vpcalib.photos.neck_pose import image_to_neck_mm, register_points
 
     ms, n_ok, good, tot_m, wrong, n_match, n_lab, n_prof, n_board = [], 0, 0, 0, 0, 0, 0, 0, 0
@@ -146,7 +146,7 @@ def _lines_section(args, doc, colour, hands, neck, lib, table) -> None:
                     reg = register_lines(colour[ph["image"]], neck)
                 except InputError as ex:
                     # as `vpcalib measure`: the hand's knuckles where the side alone was refused
-                    if not (needs_hand_side(ex.message) and hands.get(ph["image"]) is not None):
+                    if not (ex.reason == HAND_SIDE and hands.get(ph["image"]) is not None):
                         raise
                     reg = register_lines(colour[ph["image"]], neck, hand_px=hands[ph["image"]])
                 loc = decode_tips(locate_tips(doc["_fingertips"][ph["image"]], reg, neck), neck, lib, table)[0]

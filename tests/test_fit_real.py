@@ -390,7 +390,7 @@ def test_a_hand_size_no_hand_has_is_not_reported_as_measured(tmp_path, shared_di
     import shutil
 
     from vpcalib.measure.folder import MeasureOptions, measure_folder
-    from vpcalib.measure.player import HAND_SCALE_RANGE
+    from vpcalib.measure.player import HAND_SCALE_RANGE, SCALE_NOT_PINNED
 
     src = shared_dir / "data" / "real" / "guitar-photos"
     shutil.copy(src / "image120.jpg", tmp_path)
@@ -402,4 +402,5 @@ def test_a_hand_size_no_hand_has_is_not_reported_as_measured(tmp_path, shared_di
     assert not (hf["fitted"] and hf["scale_source"] == "neck"
                 and not HAND_SCALE_RANGE[0] <= hf["scale"] <= HAND_SCALE_RANGE[1]), hf
     assert "not pinned" in hf["message"] and "times the starting one" in hf["message"]
+    assert hf["reason"] == SCALE_NOT_PINNED
     assert doc["photos"][0]["status"] != "failed", doc["photos"][0].get("message")

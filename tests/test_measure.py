@@ -259,3 +259,19 @@ def test_labels_csv_as_a_spreadsheet_saves_it(tmp_path):
     (tmp_path / "labels.csv").write_text("IMG_1.jpg,C\n")
     with pytest.raises(InputError, match="header 'image,chord'"):
         read_labels(tmp_path, None)
+
+
+def test_summary_says_why_the_size_is_assumed_by_the_reason_code():
+    """The terminal's hand line names the refused neck size where ``hand_fit.reason`` says so,
+    whatever the message's wording; without the code, 'no neck contact'."""
+    from vpcalib.measure.folder import format_summary
+    from vpcalib.measure.player import SCALE_NOT_PINNED
+
+    why = "the contacts on the neck gave a hand 0.27 times the starting one"
+    hf = {"fitted": True, "scale_source": "assumed", "hand_length_mm": 185.0, "n_photos": 3,
+          "message": f"{why}, reworded; the finger proportions were fitted", "reason": SCALE_NOT_PINNED}
+    line = [ln for ln in format_summary({"photos": [], "hand_fit": hf}, "m.json").splitlines() if "hand:" in ln]
+    assert len(line) == 1 and line[0].endswith(f"{why}, reworded") and "ASSUMED" in line[0]
+    hf = dict(hf, reason="", message="hand size assumed, not pinned by anything; the finger proportions ...")
+    line = [ln for ln in format_summary({"photos": [], "hand_fit": hf}, "m.json").splitlines() if "hand:" in ln]
+    assert line[0].endswith("no neck contact")

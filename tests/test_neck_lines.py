@@ -11,7 +11,7 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure.folder import _neck_for
 from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
-from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side, register_lines
+from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
@@ -38,7 +38,7 @@ def line_regs(real):
                 out[ph["image"]] = register_lines(img, neck)
             except InputError as e:
                 # as `vpcalib measure`: where the side alone was refused, the detected hand's knuckles
-                det = detect_fretting_hand(img) if needs_hand_side(e.message) else None
+                det = detect_fretting_hand(img) if e.reason == HAND_SIDE else None
                 if det is None:
                     raise
                 out[ph["image"]] = register_lines(img, neck, hand_px=det.landmarks.xy_px)
@@ -125,8 +125,14 @@ def test_blank_odd_or_gray_photos_are_refused_in_one_line(real, line_regs):
     d, _ = real
     name = next(k for k, r in line_regs.items() if not isinstance(r, str))
     gray = cv2.imread(str(d / name), cv2.IMREAD_GRAYSCALE)
-    with pytest.raises(InputError, match="gray photo"):
+    with pytest.raises(InputError, match="gray photo") as e:
         register_lines(gray, neck)
+    assert e.value.reason == HAND_SIDE          # the hand's knuckles may lift it: measure retries by this code
+    res = neck_pose_from_lines(gray, neck, Camera(np.eye(3), np.zeros(5), gray.shape[::-1]))
+    assert not res.ok and res.reason == HAND_SIDE and "gray photo" in res.message
+    with pytest.raises(InputError, match="segments|string-like") as e:
+        register_lines(np.full((240, 320, 3), 128, np.uint8), neck)
+    assert e.value.reason == ""
 
 
 def test_pose_from_lines_with_a_known_camera(real, line_regs):

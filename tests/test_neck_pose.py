@@ -104,6 +104,36 @@ def test_marked_points_pose_with_camera(photos):
     assert dt < 0.5 and dr < 0.1 and reg.rms_px < 0.05
 
 
+def test_a_fit_far_off_carries_the_misfit_reason_measure_retries_by():
+    """register_points's refusal of a fit far above the marks' noise carries ``reason`` MISFIT;
+    measure tries a photo's next candidate camera by that code (not by the message's
+    wording), and the other refusals carry none."""
+    from pathlib import Path
+
+    from vpcalib.measure.folder import _neck_in_cameras
+    from vpcalib.photos.camera import Camera
+    from vpcalib.photos.neck_pose import MISFIT
+
+    cam, neck = default_camera(), NeckGeometry()
+    R, _ = cv2.Rodrigues(np.array([0.3, 0.5, 0.1]))
+    pose = Pose(R, np.array([-150.0, 0.0, 450.0]))
+    pts = _marked_points(pose, cam, neck, np.random.default_rng(5), noise_px=0.0)
+    K = cam.K.copy()
+    K[:2, :2] *= 0.1
+    wrong = Camera(K, cam.dist, cam.image_size)           # a focal length 10x too short
+    with pytest.raises(InputError, match="fit the neck geometry only to") as e:
+        register_points(pts, neck, wrong)
+    assert e.value.reason == MISFIT
+    with pytest.raises(InputError, match="at least 4") as e:
+        register_points(pts[:3], neck, wrong)
+    assert e.value.reason == ""
+    layout = NeckMarkerLayout.default(neck)
+    res, j = _neck_in_cameras(Path("p.jpg"), None, [wrong, cam], layout, neck, {}, {"p.jpg": pts}, markers=False)
+    assert res.ok and j == 1 and res.reason == ""
+    res, j = _neck_in_cameras(Path("p.jpg"), None, [wrong], layout, neck, {}, {"p.jpg": pts}, markers=False)
+    assert not res.ok and j == 0 and res.reason == MISFIT and "fit the neck geometry only to" in res.message
+
+
 def test_string_fret_geometry():
     neck = NeckGeometry()
     for s in range(6):

@@ -20,14 +20,19 @@ class InputError(ValueError):
         Where in the file (a JSON path such as ``$.chords.C[0].frets``).
     fix : str, optional
         How to fix it.
+    reason : str, optional
+        A short machine-readable code of the refusal ("" for none), for a caller that
+        decides what to try next by it (e.g. :data:`vpcalib.photos.neck_pose.MISFIT`),
+        so that the wording of ``message`` is free to change. Not part of the text.
     """
 
     def __init__(self, message: str, *, path: str | None = None,
-                 field: str | None = None, fix: str | None = None):
+                 field: str | None = None, fix: str | None = None, reason: str = ""):
         self.message = message
         self.path = None if path is None else str(path)
         self.field = field
         self.fix = fix
+        self.reason = reason
         super().__init__(self.one_line())
 
     def one_line(self) -> str:

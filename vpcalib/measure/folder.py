@@ -67,7 +67,7 @@ from vpcalib.measure.inputs import (
 )
 from vpcalib.measure.intrinsics import choose_cameras, exif_cropped, exif_focal_35mm, photo_cameras
 from vpcalib.measure.options import FitOptions
-from vpcalib.measure.player import PlayerFit, fit_player
+from vpcalib.measure.player import SCALE_NOT_PINNED, PlayerFit, fit_player
 from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera_model import CameraModel
@@ -75,16 +75,16 @@ from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
 from vpcalib.photos.image_io import list_images, name_key, named, no_photos, try_read_image
 from vpcalib.photos.landmarks import detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
-from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side
+from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines
 from vpcalib.photos.neck_file import read_neck_file
 from vpcalib.photos.neck_pose import (
     MIRRORED_NECK,
+    MISFIT,
     NeckMarkerLayout,
     NeckPoseResult,
     board_facing,
     neck_pose_from_markers,
     neck_to_string_fret,
-    pose_misfit,
     register_points,
 )
 
@@ -321,7 +321,7 @@ def _neck_from_points(points: list, neck, camera, markers_res, name: str):
         reg = register_points(points, neck, camera, where=f"{NECK_POINTS_FILE}: {name}")
     except InputError as e:
         return NeckPoseResult(False, None, None, method="points",
-                              message=f"{markers_res.message}; marked points: {e.one_line()}")
+                              message=f"{markers_res.message}; marked points: {e.one_line()}", reason=e.reason)
     return NeckPoseResult(True, reg.pose, float(reg.rms_px), (), "points",
                           f"{reg.n_points} marked neck points", name)
 
@@ -490,7 +490,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         check_pixel_coordinates(ann.xy_px, ann.weight, image_size, where=f"{path.name} ({ann.source})")
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
-        if not res.ok and needs_hand_side(res.message):
+        if not res.ok and res.reason == HAND_SIDE:
             # line detection found the neck but not its treble side: the hand's knuckles tell it
             # (the strips were looked for already: not again)
             again, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked,
@@ -592,7 +592,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     if options.tta_passes > 0:
         _single_pass_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     hf = pf.hand_fit
-    hand_fit = {"fitted": hf is not None, "message": pf.message,
+    hand_fit = {"fitted": hf is not None, "message": pf.message, "reason": pf.reason,
                 "start_hand_length_mm": float(options.hand_length_mm),
                 # "neck": the size measured from pressed tips on a known neck; "assumed": the
                 # --hand-length-mm kept (2D landmarks alone show proportions, not size)
@@ -786,7 +786,7 @@ def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, 
     memo: dict = {}                     # the line registration, made once for all the cameras
     res = _neck_for(path, img, cameras[0], layout, neck, given, marked, markers=markers, hand_px=hand_px,
                     memo=memo)
-    if res.ok or not pose_misfit(res.message):
+    if res.ok or res.reason != MISFIT:
         return res, 0
     for j, cam in enumerate(cameras[1:], 1):
         # the strips were not found in the first camera: they are not looked for again
@@ -835,12 +835,13 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
     if not Path(f"{path.with_suffix('')}_frets.csv").exists():
         # nothing marked: the fret wires and strings found in the photo (issue 18)
         lines = neck_pose_from_lines(img, neck, camera, where=path.name, hand_px=hand_px, memo=memo)
-        return lines if lines.ok else replace(res, message=f"{res.message}; {lines.message}")
+        return lines if lines.ok else replace(res, message=f"{res.message}; {lines.message}", reason=lines.reason)
     try:
         pts, _ = csv_photo_points(path)
         reg = register_points(pts, neck, camera, where=f"{path.name}: marked points")
     except InputError as e:
-        return NeckPoseResult(False, None, None, message=f"{res.message}; marked points refused: {e.message}")
+        return NeckPoseResult(False, None, None, message=f"{res.message}; marked points refused: {e.message}",
+                              reason=e.reason)
     return NeckPoseResult(True, reg.pose, reg.rms_px, (), "points", reg.extra.get("note", ""), str(path))
 
 
@@ -1015,7 +1016,7 @@ def format_summary(doc: dict, out_path) -> str:
     if hf.get("fitted") and hf.get("scale_source") == "assumed":
         lines.append(f"  hand: finger proportions fitted on {hf.get('n_photos', 0)} photo(s); size ASSUMED "
                      f"{hf['hand_length_mm']:.1f} mm (--hand-length-mm), not measured: "
-                     + (hf["message"].split("; ")[0] if "not pinned" in hf.get("message", "") else "no neck contact"))
+                     + (hf["message"].split("; ")[0] if hf.get("reason") == SCALE_NOT_PINNED else "no neck contact"))
     elif hf.get("fitted"):
         lines.append(f"  hand: scale {hf['scale']:.3f} of {hf['start_hand_length_mm']:g} mm "
                      f"(hand length {hf['hand_length_mm']:.1f} mm, from {hf.get('n_photos', 0)} photo(s) on the "

@@ -72,6 +72,10 @@ class PlayerFit:
         were fitted) or ``"given"`` (nothing fitted).
     n_hand_photos : int
         Photos the segment-length fit used.
+    reason : str
+        Why the size is not the one the neck gave, as a code ("" for none):
+        :data:`SCALE_NOT_PINNED` where the contacts on the neck gave a size no human hand has
+        (the hand's depth against the neck not pinned; ``message`` starts with why).
     """
 
     hand: HandGeometry
@@ -81,8 +85,12 @@ class PlayerFit:
     chosen: list = None
     scale_source: str = "given"
     n_hand_photos: int = 0
+    reason: str = ""
 
 
+#: :attr:`PlayerFit.reason` where the size from the contacts on the neck was refused (outside
+#: :data:`HAND_SCALE_RANGE`: the hand's depth against the neck is not pinned by the photos).
+SCALE_NOT_PINNED = "scale_not_pinned"
 #: Without a neck, the finger proportions are fitted only from this many photos in one
 #: camera at least: one view confounds a finger's length with its pose (and, on a real
 #: hand, with the model's own misfit: one real hand photo fitted alone came back with 8 of
@@ -225,7 +233,7 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
             return PlayerFit(hand0, first, None,
                              f"{note}segment lengths not fitted: {why}the proportions need {MIN_PROPORTION_PHOTOS} "
                              f"photos in one camera (found {n}); the hand of --hand-length-mm is used (assumed)",
-                             chosen)
+                             chosen, reason=SCALE_NOT_PINNED if note else "")
         hf = _joint_hand_fit(inputs, first, use, hand0, camera, opts, scale_weight)
         scale = float(np.exp(hf.log_scale))
         if source == "neck" and not HAND_SCALE_RANGE[0] <= scale <= HAND_SCALE_RANGE[1]:
@@ -249,4 +257,4 @@ def fit_player(inputs: list, hand0: HandGeometry, camera: CameraModel, opts: Fit
         msg = (note or "hand size assumed, not measured: no photo with a known neck and a pressing finger (a "
                "single view cannot tell a big hand far away from a small one near); ") + (
             f"the finger proportions were fitted from {n} photo(s), the size is the starting hand length")
-    return PlayerFit(hand, final, hf, msg, chosen, source, n)
+    return PlayerFit(hand, final, hf, msg, chosen, source, n, SCALE_NOT_PINNED if note else "")

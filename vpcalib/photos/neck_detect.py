@@ -110,14 +110,10 @@ def _skin_fraction(image, e, nrm, band, side: int, umin: float, umax: float) -> 
     return float(skin.mean())
 
 
-#: The refusals the hand's landmarks may lift (:func:`needs_hand_side`).
-_SIDE_REFUSALS = ("the fretting hand's side is unclear", "a gray photo: the fretting hand's skin colour")
-
-
-def needs_hand_side(message: str) -> bool:
-    """Whether a refusal of :func:`register_lines` (or its message inside a longer one) is
-    for the treble side alone, which the hand's landmarks (``hand_px``) may tell."""
-    return any(r in message for r in _SIDE_REFUSALS)
+#: The reason code (``InputError.reason``, ``NeckPoseResult.reason``) of :func:`register_lines`'s
+#: refusals for the treble side alone (the skin beside the band unclear, or a gray photo), which
+#: the hand's landmarks (``hand_px``) may lift.
+HAND_SIDE = "hand_side"
 
 
 def _hand_side(hand_px, nrm, band) -> int:
@@ -330,12 +326,12 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
     side = _hand_side(hand_px, nrm, band)
     if image.ndim != 3 and not side:
         raise InputError("a gray photo: the fretting hand's skin colour is needed to tell the 6th string "
-                         "from the 1st")
+                         "from the 1st", reason=HAND_SIDE)
     s_hi, s_lo = ((_skin_fraction(image, e, nrm, band, +1, umin, umax),
                    _skin_fraction(image, e, nrm, band, -1, umin, umax)) if image.ndim == 3 else (0.0, 0.0))
     if not side and not (max(s_hi, s_lo) >= SKIN_RATIO * min(s_hi, s_lo) and max(s_hi, s_lo) > 0.05):
         raise InputError(f"the fretting hand's side is unclear (skin {s_lo:.2f} / {s_hi:.2f} beside the "
-                         "neck): cannot tell the 6th string from the 1st")
+                         "neck): cannot tell the 6th string from the 1st", reason=HAND_SIDE)
     treble_is_w1 = side > 0 if side else s_hi > s_lo
     points = []
     for n, (p_w0, p_w1) in sorted(wires.items()):
@@ -449,7 +445,8 @@ def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", 
     """The neck pose (known ``camera``) from the photo's lines: :func:`register_lines`'s
     numbered wire points registered with the camera
     (:func:`vpcalib.photos.neck_pose.register_points`); ``ok`` False with the reason
-    when the photo is refused. ``hand_px``: the fretting hand's landmarks, as for
+    when the photo is refused (and its ``reason`` code: :data:`HAND_SIDE`,
+    :data:`vpcalib.photos.neck_pose.MISFIT`). ``hand_px``: the fretting hand's landmarks, as for
     :func:`register_lines`. ``memo``: a dict kept between calls on the same image and
     hand in other candidate cameras; the line registration does not depend on the camera,
     so it is made once (~0.1 s) and only the pose is fitted again."""
@@ -463,5 +460,6 @@ def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", 
         reg = register_points(reg.extra["points"], neck, camera, renumber=False,
                               where=f"{where}: line detection", what="the wires and strings found")
     except InputError as e:
-        return NeckPoseResult(False, None, None, (), "lines", f"line detection refused: {e.message}")
+        return NeckPoseResult(False, None, None, (), "lines", f"line detection refused: {e.message}",
+                              reason=e.reason)
     return NeckPoseResult(True, reg.pose, reg.rms_px, (), "lines", "", where)

@@ -178,6 +178,12 @@ class NeckPoseResult:
         ``"markers"`` or ``"points"``.
     message : str
         Why it failed, or notes.
+    image : str
+    reason : str
+        Why it failed, as a code to decide by ("" for none of those below):
+        :data:`MISFIT` (the points fit no neck pose in this camera: another focal length
+        may lift it), :data:`vpcalib.photos.neck_detect.HAND_SIDE` (line detection found
+        the neck but not its treble side: the hand's landmarks may tell it).
     """
 
     ok: bool
@@ -187,6 +193,7 @@ class NeckPoseResult:
     method: str = "markers"
     message: str = ""
     image: str = ""
+    reason: str = ""
 
 
 def detect_neck_markers(image, layout: NeckMarkerLayout) -> dict:
@@ -619,23 +626,18 @@ def register_points(points: list, neck: NeckGeometry, camera: Camera | None = No
         rms = rms_h
         extra["model"] = "homography"
     if not rms <= refuse_px:
-        raise InputError(f"{what} {POSE_MISFIT} {rms:.1f} px RMS (refused above "
+        raise InputError(f"{what} fit the neck geometry only to {rms:.1f} px RMS (refused above "
                          f"{refuse_px:.1f} px)", field=where,
                          fix="check fret numbers (wire 1 is the first after the nut), string numbers "
-                             "(6 = low E) and the edge")
+                             "(6 = low E) and the edge", reason=MISFIT)
     extra["points"] = points          # as renumbered
     return Registration(H, camera, pose, float(rms), len(points), extra)
 
 
-#: :func:`register_points`'s refusal of a fit far above the marks' noise: with a guessed
-#: camera, another focal length may lift it (:func:`pose_misfit`).
-POSE_MISFIT = "fit the neck geometry only to"
-
-
-def pose_misfit(message: str) -> bool:
-    """Whether a refusal (or a longer message holding it) is :func:`register_points`'s fit far
-    above the marks' noise, which another camera may lift (not a fault of the points themselves)."""
-    return POSE_MISFIT in message
+#: The reason code (``InputError.reason``, ``NeckPoseResult.reason``) of :func:`register_points`'s
+#: refusal of a fit far above the marks' noise: with a guessed camera, another focal length may
+#: lift it (not a fault of the points themselves).
+MISFIT = "misfit"
 
 
 def board_facing(pose: Pose) -> float:
