@@ -400,6 +400,36 @@ def test_prefill_sources_best_first(shared_dir, tmp_path):
     assert again.photos[0].chord == "C"
 
 
+def test_neck_points_and_annotations_match_a_name_in_another_unicode_form(tmp_path):
+    """A photo named on macOS (NFD: "e" + a combining accent) finds its neck points and its
+    annotation written with the name typed (NFC), through measure's readers (one reader of
+    neck_points.json for annotate and measure); saving keeps them."""
+    import unicodedata
+
+    import cv2
+
+    from vpcalib.annotate import Session
+    from vpcalib.measure.folder import read_neck_points
+    from vpcalib.photos.image_io import name_key
+    from vpcalib.photos.landmarks import write_coco
+
+    mac, typed = unicodedata.normalize("NFD", "Akkord é 1.png"), "Akkord é 1.png"
+    assert mac != typed
+    cv2.imwrite(str(tmp_path / mac), np.full((120, 160, 3), 90, np.uint8))
+    pts = [{"kind": "fret_edge", "fret": n, "edge": "bass", "xy_px": [20.0 + 10 * n, 30.0]} for n in range(1, 5)]
+    (tmp_path / "neck_points.json").write_text(json.dumps(
+        {"format": "vpcalib.neck_points", "version": 1, "photos": [{"image": typed, "points": pts}]}))
+    xy = np.tile([[40.0, 50.0]], (21, 1)) + np.arange(21)[:, None]
+    write_coco(tmp_path / "annotations.json", {typed: (xy, [2] * 21)})
+    s = Session(tmp_path)
+    ph = s.photos[0]
+    assert ph.name == mac and ph.neck_points == pts and ph.error == ""
+    assert ph.source == "annotations.json" and np.allclose(ph.xy_px, xy)
+    s.save({mac: {"chord": "Em"}})
+    assert read_neck_points(tmp_path)[name_key(mac)] == pts
+    assert Session(tmp_path).photos[0].neck_points == pts
+
+
 def _post(url, doc):
     req = urllib.request.Request(url, data=json.dumps(doc).encode(), headers={"Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=120) as r:

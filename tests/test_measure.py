@@ -247,11 +247,13 @@ def test_labels_csv_as_a_spreadsheet_saves_it(tmp_path):
     # a name made on macOS (NFD: "e" + a combining accent) and the same name typed (NFC: one "é")
     import unicodedata
 
-    from vpcalib.photos.image_io import named
+    from vpcalib.photos.image_io import by_name_key, name_key
 
     mac, typed = unicodedata.normalize("NFD", "Akkord é 1.jpg"), "Akkord é 1.jpg"
     assert mac != typed and label_for({typed: "Em"}, mac) == "Em" and label_for({mac: "Em"}, typed) == "Em"
-    assert named({typed: 1}, mac) == 1 and named({typed: 1}, "Akkord e 1.jpg") is None
+    keyed = by_name_key({typed: 1})
+    assert keyed.get(name_key(mac)) == 1 and keyed.get(name_key("Akkord e 1.jpg")) is None
+    assert by_name_key({mac: 1}).get(name_key(typed)) == 1
     (tmp_path / "labels.csv").write_text("image,chord\nIMG_1.jpg,Am\nIMG_2.jpg,C\nIMG_1.jpg,C\n")
     with pytest.raises(InputError, match="IMG_1.jpg is labelled twice") as e:
         read_labels(tmp_path, None)

@@ -30,15 +30,21 @@ from pathlib import Path
 import numpy as np
 
 from vpcalib.core.errors import InputError
-from vpcalib.core.io import atomic_write_bytes, read_json, validate, write_json
+from vpcalib.core.io import atomic_write_bytes, validate, write_json
 from vpcalib.measure import read_labels
-from vpcalib.measure.folder import CLEAR_MARKER_LANDMARKS, label_for
-from vpcalib.photos.image_io import list_images, no_photos, try_read_image
-from vpcalib.photos.landmarks import HIDDEN_WEIGHT, N_LANDMARKS, detect_markers, read_annotations, write_coco
+from vpcalib.measure.folder import (
+    CLEAR_MARKER_LANDMARKS,
+    NECK_POINTS_FILE,
+    label_for,
+    read_annotation_set,
+    read_neck_points,
+)
+from vpcalib.photos.image_io import list_images, name_key, no_photos, try_read_image
+from vpcalib.photos.landmarks import HIDDEN_WEIGHT, N_LANDMARKS, detect_markers, write_coco
 
 ANNOTATIONS = "annotations.json"
 LABELS = "labels.csv"
-NECK_POINTS = "neck_points.json"
+NECK_POINTS = NECK_POINTS_FILE
 #: COCO visibility: 0 missing (not labelled), 1 labelled but hidden, 2 visible.
 MISSING, HIDDEN, VISIBLE = 0, 1, 2
 
@@ -96,16 +102,18 @@ class PhotoState:
 
 
 def annotations_source(folder: Path):
-    """A pre-fill source: the folder's ``annotations.json`` (raises InputError when corrupt)."""
+    """A pre-fill source: the folder's ``annotations.json`` (raises InputError when corrupt); a
+    photo finds its entry by :func:`~vpcalib.photos.image_io.name_key`, as in ``vpcalib measure``."""
     path = folder / ANNOTATIONS
-    sets = read_annotations(path) if path.exists() else None
+    sets = read_annotation_set(path) if path.exists() else None
 
     def source(name: str, image_bgr):
         if sets is None:
             return None
-        if name in sets.errors:
-            raise InputError(sets.errors[name])        # the message names the file already
-        return sets.points.get(name)
+        key = name_key(name)
+        if key in sets.errors:
+            raise InputError(sets.errors[key])        # the message names the file already
+        return sets.points.get(key)
     source.label = ANNOTATIONS
     return source
 
@@ -238,17 +246,15 @@ class Session:
                 break
 
     def _read_neck_points(self):
-        path = self.folder / NECK_POINTS
-        if not path.exists():
-            return
+        # measure's reader (one reader for the file): its entries keyed by name_key, so a name
+        # in another Unicode normal form (made on macOS, typed elsewhere) finds its points
         try:
-            doc = read_json(path, "neck_points")
+            by = read_neck_points(self.folder)
         except InputError as e:
             self.load_error = self.load_error or e.one_line()
             return
-        by = {p["image"]: p.get("points", []) for p in doc.get("photos", [])}
         for ph in self.photos:
-            ph.neck_points = list(by.get(ph.name, []))
+            ph.neck_points = list(by.get(name_key(ph.name), []))
 
     def start_fresh(self) -> str:
         """Move a corrupt ``annotations.json`` aside (``annotations.json.corrupt-<time>``) and

@@ -72,8 +72,8 @@ from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
-from vpcalib.photos.image_io import list_images, name_key, named, no_photos, try_read_image
-from vpcalib.photos.landmarks import detect_markers, read_annotations
+from vpcalib.photos.image_io import by_name_key, list_images, name_key, no_photos, try_read_image
+from vpcalib.photos.landmarks import AnnotationSet, detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
 from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines
 from vpcalib.photos.neck_file import read_neck_file
@@ -298,7 +298,9 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
 
 
 def read_neck_points(folder: Path) -> dict:
-    """Marked neck points per image file name from ``folder/neck_points.json`` ({} when absent).
+    """Marked neck points per image file name from ``folder/neck_points.json`` ({} when absent),
+    keyed by :func:`~vpcalib.photos.image_io.name_key` (look a photo up by ``name_key(name)``).
+    ``vpcalib annotate`` reads the folder's file with it too.
 
     Raises
     ------
@@ -312,7 +314,7 @@ def read_neck_points(folder: Path) -> dict:
     if doc.get("format") != "vpcalib.neck_points":
         raise InputError("not a file of marked neck points", path=str(path), field="format",
                          fix="format must be 'vpcalib.neck_points' (vpcalib annotate writes it)")
-    return {Path(p["image"]).name: list(p.get("points", [])) for p in doc.get("photos", [])}
+    return {name_key(Path(p["image"]).name): list(p.get("points", [])) for p in doc.get("photos", [])}
 
 
 def _neck_from_points(points: list, neck, camera, markers_res, name: str):
@@ -333,7 +335,7 @@ def _annotation_for(path: Path, folder_sets: list):
         side = path.with_suffix(suffix)
         if side.exists() and side.stem not in _NOT_SIDECAR:
             try:
-                s = read_annotations(side, single_image=path.name)
+                s = read_annotation_set(side, single_image=path.name)
             except InputError as e:
                 return None, e.one_line()
             return _annotation_in(s, path.name) or (None, f"{side}: no annotation in the file")
@@ -344,13 +346,21 @@ def _annotation_for(path: Path, folder_sets: list):
     return None, ""
 
 
-def _annotation_in(s, name: str) -> tuple | None:
-    """(points, "") or (None, error) of the photo ``name`` in an annotation set; None where the
-    set does not have it."""
-    err = named(s.errors, name)
+def read_annotation_set(path, single_image: str | None = None) -> AnnotationSet:
+    """:func:`~vpcalib.photos.landmarks.read_annotations`, its points and errors keyed by
+    :func:`~vpcalib.photos.image_io.name_key` (as :func:`_annotation_in` looks them up)."""
+    s = read_annotations(path, single_image=single_image)
+    return replace(s, points=by_name_key(s.points), errors=by_name_key(s.errors))
+
+
+def _annotation_in(s: AnnotationSet, name: str) -> tuple | None:
+    """(points, "") or (None, error) of the photo ``name`` in an annotation set read by
+    :func:`read_annotation_set`; None where the set does not have it."""
+    key = name_key(name)
+    err = s.errors.get(key)
     if err is not None:
         return None, err
-    pts = named(s.points, name)
+    pts = s.points.get(key)
     return None if pts is None else (pts, "")
 
 
@@ -440,7 +450,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     ann_files = [Path(options.annotations)] if options.annotations else [folder / n for n in ANNOTATION_FILES]
     for p in ann_files:
         if p.exists() or options.annotations:
-            sets.append(read_annotations(p))
+            sets.append(read_annotation_set(p))
     if options.hand not in ("auto", "left", "right"):
         raise InputError(f"hand {options.hand!r} is not 'auto', 'left' or 'right'", field="--hand")
     if options.neck_file and camera is None:
@@ -821,13 +831,16 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
     with the camera, else its fret wires and strings found by line detection (the hand's
     landmarks ``hand_px``, where given, tell its treble side). ``markers`` False: the strips
     are not looked for (a photo where they were not found before; ``img`` may then be None
-    for marked points). ``memo``: as for :func:`neck_pose_from_lines`."""
-    pose = named(given, path.name)
+    for marked points). ``memo``: as for :func:`neck_pose_from_lines`. ``given`` and ``marked``
+    are keyed by :func:`~vpcalib.photos.image_io.name_key` (:func:`read_neck_file`,
+    :func:`read_neck_points`)."""
+    key = name_key(path.name)
+    pose = given.get(key)
     if pose is not None:
         return pose
     res = (neck_pose_from_markers(img, camera, layout) if markers else
            NeckPoseResult(False, None, None, message="no neck markers found before"))
-    points = named(marked or {}, path.name, [])
+    points = (marked or {}).get(key, [])
     if not res.ok and len(points) >= 4:
         return _neck_from_points(points, neck, camera, res, path.name)
     if res.ok:

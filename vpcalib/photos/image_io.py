@@ -54,17 +54,16 @@ def list_images(folder) -> list:
 def name_key(name: str) -> str:
     """A file name as a key to match by: Unicode NFC. A name made on macOS spells ``é`` as ``e``
     plus a combining accent (NFD), the same name typed in a labels file as one character: they
-    look the same and must match."""
+    look the same and must match. A reader keys its entries by it once (:func:`by_name_key`),
+    a lookup asks for ``entries.get(name_key(name))``."""
     return unicodedata.normalize("NFC", name)
 
 
-def named(entries: dict, name: str, default=None):
-    """``entries[name]``, or the entry whose key is ``name`` in another Unicode normal form
-    (:func:`name_key`); ``default`` where none."""
-    if name in entries:
-        return entries[name]
-    key = name_key(name)
-    return next((v for k, v in entries.items() if name_key(k) == key), default)
+def by_name_key(entries: dict) -> dict:
+    """``entries`` (file name -> anything) keyed by :func:`name_key`: what a reader of
+    per-photo entries returns, so that a photo's name in any Unicode normal form finds its
+    entry with one lookup."""
+    return {name_key(k): v for k, v in entries.items()}
 
 
 def no_photos(folder, fix: str = "give the folder that holds the photos") -> InputError:

@@ -13,7 +13,7 @@ from pathlib import Path
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import read_json
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.photos.image_io import try_read_image
+from vpcalib.photos.image_io import name_key, try_read_image
 from vpcalib.photos.neck_csv import is_csv_folder, read_csv_folder
 from vpcalib.photos.neck_lines import refine_with_strings
 from vpcalib.photos.neck_pose import NeckPoseResult, register_points, registration_from_json
@@ -135,7 +135,8 @@ def register_marked_photos(doc: dict, base, neck: NeckGeometry, camera=None, *, 
 
 
 def read_neck_file(path, camera) -> dict:
-    """{image name: NeckPoseResult} of the posed photos of a neck.json (none without one)."""
+    """{image name: NeckPoseResult} of the posed photos of a neck.json (none without one), keyed
+    by :func:`~vpcalib.photos.image_io.name_key` (look a photo up by ``name_key(name)``)."""
     if not path:
         return {}
     doc = read_json(path, "neck_points")
@@ -143,9 +144,9 @@ def read_neck_file(path, camera) -> dict:
     for ph in doc.get("photos", []):
         name = Path(ph["image"]).name
         if ph.get("status", "ok") != "ok" or not ph.get("pose") or ph.get("camera_estimated"):
-            out[name] = NeckPoseResult(False, None, None, message=ph.get("message", "no neck pose in " + str(path)))
+            out[name_key(name)] = NeckPoseResult(False, None, None, message=ph.get("message", "no neck pose in " + str(path)))
             continue
         reg = registration_from_json(ph, camera)
-        out[name] = NeckPoseResult(True, reg.pose, reg.rms_px, tuple(ph.get("marker_ids", ())),
+        out[name_key(name)] = NeckPoseResult(True, reg.pose, reg.rms_px, tuple(ph.get("marker_ids", ())),
                                    ph.get("method", "points"), image=name)
     return out
