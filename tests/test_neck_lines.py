@@ -135,6 +135,48 @@ def test_blank_odd_or_gray_photos_are_refused_in_one_line(real, line_regs):
     assert e.value.reason == ""
 
 
+def test_the_retry_with_the_hand_keeps_the_wires_found(real, line_regs, monkeypatch):
+    """register_lines again with the hand's knuckles after a HAND_SIDE refusal, with the first
+    call's memo: the segments and wires are not found again (only the side and the fits after
+    it are redone), and the registration is the one a fresh call with the hand makes."""
+    import cv2
+
+    d, _ = real
+    neck = NeckGeometry()
+    name = next(k for k, r in line_regs.items() if not isinstance(r, str))
+    gray = cv2.imread(str(d / name), cv2.IMREAD_GRAYSCALE)       # gray: the side needs the hand
+    memo = {}
+    with pytest.raises(InputError) as e:
+        register_lines(gray, neck, memo=memo)
+    assert e.value.reason == HAND_SIDE
+    s, _ = memo["small"]
+    _, _, e_dir, nrm, band, _ = memo["axes"]
+    # knuckles 1.2 band widths beside the band's centre line, in the photo's own pixels
+    off = 0.5 * (band[0] + band[1]) + 1.2 * (band[1] - band[0])
+    hand = np.full((21, 2), np.nan)
+    hand[[5, 9, 13, 17]] = [(t * e_dir + off * nrm) / s for t in (100.0, 120.0, 140.0, 160.0)]
+    calls = []
+    for f in ("find_segments", "lsd_wires", "ridge_wires"):
+        monkeypatch.setattr(neck_detect, f, lambda *a, _f=getattr(neck_detect, f), _n=f: calls.append(_n) or _f(*a))
+
+    def outcome(**kw):
+        try:
+            reg = register_lines(gray, neck, hand_px=hand, **kw)
+        except InputError as ex:
+            return ex.message
+        return reg.H_img_to_neck, reg.extra["points"], reg.extra["side_from"]
+
+    again = outcome(memo=memo)
+    assert calls == []                                     # nothing found twice
+    fresh = outcome()
+    assert "find_segments" in calls and "lsd_wires" in calls
+    assert type(again) is type(fresh)
+    if isinstance(fresh, str):
+        assert again == fresh
+    else:
+        assert np.array_equal(again[0], fresh[0]) and again[1:] == fresh[1:] and fresh[2] == "hand"
+
+
 def test_pose_from_lines_with_a_known_camera(real, line_regs):
     """vpcalib measure's path: the line registration's wire points posed with a camera."""
     import cv2

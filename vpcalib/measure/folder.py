@@ -491,7 +491,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         t1 = time.perf_counter()
         # the neck first: the detector takes the hand on the neck
-        res, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked)
+        lines_memo: dict = {}           # line detection's findings, kept for the retry with the hand
+        res, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked, memo=lines_memo)
         ph.neck, ph.cameras = (res, _narrowed(ph.cameras, res, j)) if res.ok else (None, ph.cameras)
         t2 = time.perf_counter()
         ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck))
@@ -502,9 +503,10 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
         if not res.ok and res.reason == HAND_SIDE:
             # line detection found the neck but not its treble side: the hand's knuckles tell it
-            # (the strips were looked for already: not again)
+            # (the strips were looked for already: not again; the wires found are kept, only
+            # the side and the fits after it are redone)
             again, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked,
-                                        hand_px=ann.xy_px, markers=False)
+                                        hand_px=ann.xy_px, markers=False, memo=lines_memo)
             res = again                 # found, or the reason it still is not (past the side)
             if again.ok:
                 ph.neck, ph.cameras = again, _narrowed(ph.cameras, again, j)
@@ -787,13 +789,14 @@ def _neck_input(ph: _Photo, lms: list, neck):
 
 
 def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, marked: dict,
-                     hand_px=None, markers: bool = True) -> tuple:
+                     hand_px=None, markers: bool = True, memo: dict | None = None) -> tuple:
     """(the neck pose, the index of the camera it was found in): :func:`_neck_for` in the first
     of the photo's candidate cameras, and where its points fit no pose there (a focal length
     guessed: "fitted" intrinsics), in the next ones. The candidates before the one returned
     are those the neck refuses: the caller drops them, so the neck narrows the focal length.
-    ``markers`` False: the strips are not looked for (not found before)."""
-    memo: dict = {}                     # the line registration, made once for all the cameras
+    ``markers`` False: the strips are not looked for (not found before). ``memo``: as for
+    :func:`neck_pose_from_lines` (one per photo; a new one where not given)."""
+    memo = {} if memo is None else memo     # the line registration, made once for all the cameras
     res = _neck_for(path, img, cameras[0], layout, neck, given, marked, markers=markers, hand_px=hand_px,
                     memo=memo)
     if res.ok or res.reason != MISFIT:

@@ -129,7 +129,8 @@ def _hand_side(hand_px, nrm, band) -> int:
     return int(np.sign(m)) if HAND_SIDE_BANDS[0] <= abs(m) <= HAND_SIDE_BANDS[1] else 0
 
 
-def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=None) -> Registration:
+def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=None,
+                   memo: dict | None = None) -> Registration:
     """Register a photo from the fret wires and strings it shows (module doc).
 
     Parameters
@@ -139,6 +140,12 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=No
     hand_px : array_like, shape (21, 2), optional
         The fretting hand's landmarks (OpenCV px of ``image``, MediaPipe order, NaN where
         missing): its knuckles tell the treble side where they lie beside the neck.
+    memo : dict, optional
+        Kept between calls on the same ``image``: what does not depend on the hand (the
+        working image, the segments, the strings' direction and band, each band's wires and
+        their numbering, the board's edges) is found once and kept here, so that a call
+        again with ``hand_px`` (after a :data:`HAND_SIDE` refusal) redoes only the treble
+        side and the fits after it. The same registration as without it.
 
     Returns
     -------
@@ -163,10 +170,13 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=No
     try:
         # a bounded working resolution: the photos run from 226 px to 4000 px wide, and the
         # thresholds (in band widths) need not care, but the time does
-        s = min(1.0, WORK_SIDE_PX / max(image.shape[:2]))
-        small = cv2.resize(image, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else image
+        memo = {} if memo is None else memo
+        if "small" not in memo:
+            s = min(1.0, WORK_SIDE_PX / max(image.shape[:2]))
+            memo["small"] = (s, cv2.resize(image, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else image)
+        s, small = memo["small"]
         hand = None if hand_px is None else np.asarray(hand_px, float) * s
-        return _to_full_px(_register_lines(small, neck, refine, hand), s)
+        return _to_full_px(_register_lines(small, neck, refine, hand, memo), s)
     except cv2.error as e:
         raise InputError(f"OpenCV failed on the photo: {str(e).strip().splitlines()[-1][:100]}") from None
 
@@ -250,18 +260,21 @@ def _number_by_dots(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, t
     return wires, U, dict(checks, inlay_dots=True)
 
 
-def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None) -> Registration:
+def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None, memo: dict | None = None) -> Registration:
+    """:func:`register_lines` on the working image; ``memo`` as there (a dict)."""
     import cv2
 
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    seg, _ = find_segments(gray)
-    if len(seg) < 10:
-        raise InputError(f"only {len(seg)} line segments in the photo")
-    e, nrm, band = neck_axes(seg, gray.shape)
-    skin = skin_mask(image)
+    memo = {} if memo is None else memo
+    if "axes" not in memo:
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        seg, _ = find_segments(gray)
+        if len(seg) < 10:
+            raise InputError(f"only {len(seg)} line segments in the photo")
+        memo["axes"] = (gray, seg, *neck_axes(seg, gray.shape), skin_mask(image))
+    gray, seg, e, nrm, band, skin = memo["axes"]
     found = {}              # the first pass's wires and tilt, for the board's edges
     try:
-        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, hand_px, found)
+        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, hand_px, found, memo)
     except InputError as first:
         if BOARD_MIN_WIRES <= 0:
             raise
@@ -271,11 +284,13 @@ def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None) -> Re
         # measure against the band)
         if "u" not in found:
             raise
-        nb = board_band(gray, e, nrm, band, found["u"], found["tilt"])
+        if "board_band" not in memo:
+            memo["board_band"] = board_band(gray, e, nrm, band, found["u"], found["tilt"])
+        nb = memo["board_band"]
         if max(abs(nb[0] - band[0]), abs(nb[1] - band[1])) < BOARD_MIN_MOVE * (band[1] - band[0]):
             raise
         try:
-            reg = _register_band(image, gray, seg, e, nrm, nb, skin, neck, refine, hand_px)
+            reg = _register_band(image, gray, seg, e, nrm, nb, skin, neck, refine, hand_px, None, memo)
         except InputError:
             raise first from None
         if reg.extra.get("string_shift_mm", 0.0) != 0.0:
@@ -287,40 +302,22 @@ def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None) -> Re
 
 
 def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, refine: bool,
-                   hand_px=None, found: dict | None = None) -> Registration:
+                   hand_px=None, found: dict | None = None, memo: dict | None = None) -> Registration:
     """:func:`_register_lines` with the fretboard band given; ``found`` (a dict) gets the
-    wires found (``u``) and their tilt (``tilt``) before the numbering."""
+    wires found (``u``) and their tilt (``tilt``) before the numbering. The wires and their
+    numbering (:func:`_band_wires`, not the hand's business) are kept in ``memo`` per band."""
     import cv2
 
-    bw = band[1] - band[0]
-    u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin)
-    if RIDGE_SHARE < 1:
-        rw = ridge_wires(gray, e, nrm, band, tilt)
-        u, sup, lines = merge_wires((u, sup, lines), rw, bw)
-        if len(rw[0]):          # the ridge wires' tilt (the one showing the most) for the profile
-            d = rw[2][0, 1] - rw[2][0, 0]
-            tilt = float(np.arctan2(d @ e, d @ nrm))
+    memo = {} if memo is None else memo
+    key = ("wires", float(band[0]), float(band[1]))
+    if key not in memo:
+        memo[key] = _band_wires(gray, seg, e, nrm, band, skin, neck)
+    u, tilt, numbered = memo[key]
     if found is not None:
         found.update(u=u, tilt=tilt)
-    try:
-        wires, U, checks = _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
-    except InputError as first:
-        # where the wires found do not register: the profile along the strings summed
-        # across them (fingers break wires into pieces too short for LSD and the ridge share)
-        if PROFILE_Z <= 0:
-            raise
-        pu, ps, pl = profile_wires(gray, e, nrm, band, tilt)
-        # only between the wires already found: the gaps filled, the pattern's ends (the
-        # nut's evidence among them) left to the first pass
-        inner = (len(u) >= 2) & (pu > (u.min() if len(u) else 0.0)) & (pu < (u.max() if len(u) else 0.0))
-        more = merge_wires((u, sup, lines), (pu[inner], ps[inner], pl[inner]), bw)
-        if len(more[0]) == len(u):
-            raise
-        try:
-            wires, U, checks = _number(gray, *more, bw, neck, e, nrm, band, tilt)
-        except InputError:
-            raise first from None
-        checks = dict(checks, profile_wires=True)
+    if isinstance(numbered, InputError):
+        raise numbered
+    wires, U, checks = numbered
     # the bass side: away from the hand (its knuckles where given, else its skin)
     umin, umax = float(min(U)), float(max(U))
     side = _hand_side(hand_px, nrm, band)
@@ -359,11 +356,53 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
     extra = {"plane_z_mm": 0.0, "model": "lines", "refuse_px": refuse_px, "wires": sorted(wires),
              "skin": [round(min(s_hi, s_lo), 3), round(max(s_hi, s_lo), 3)], "points": points,
              "side_from": "hand" if side else "skin",
-             "checks": checks}
+             "checks": dict(checks)}          # its own: the numbering's is kept in the memo
     reg = Registration(H / H[2, 2], None, None, rms, len(points), extra)
     if refine:
         reg = _refine_strings(image, reg, neck, points, max(wires))
     return reg
+
+
+def _band_wires(gray, seg, e, nrm, band, skin, neck: NeckGeometry) -> tuple:
+    """``(u, tilt, numbered)`` of a band: the wires found across it (LSD, the ridge profile)
+    and their tilt, and their numbering ``(wires, U, checks)`` (:func:`_number`; where that
+    fails, with the profile's wires added between them) or the InputError that refused it.
+    Nothing here depends on the hand."""
+    bw = band[1] - band[0]
+    u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin)
+    if RIDGE_SHARE < 1:
+        rw = ridge_wires(gray, e, nrm, band, tilt)
+        u, sup, lines = merge_wires((u, sup, lines), rw, bw)
+        if len(rw[0]):          # the ridge wires' tilt (the one showing the most) for the profile
+            d = rw[2][0, 1] - rw[2][0, 0]
+            tilt = float(np.arctan2(d @ e, d @ nrm))
+    try:
+        return u, tilt, _number_or_profile(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
+    except InputError as refused:
+        return u, tilt, refused
+
+
+def _number_or_profile(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, tilt) -> tuple:
+    """:func:`_number` on the wires found, else with the profile's wires added between them."""
+    try:
+        return _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
+    except InputError as first:
+        # where the wires found do not register: the profile along the strings summed
+        # across them (fingers break wires into pieces too short for LSD and the ridge share)
+        if PROFILE_Z <= 0:
+            raise
+        pu, ps, pl = profile_wires(gray, e, nrm, band, tilt)
+        # only between the wires already found: the gaps filled, the pattern's ends (the
+        # nut's evidence among them) left to the first pass
+        inner = (len(u) >= 2) & (pu > (u.min() if len(u) else 0.0)) & (pu < (u.max() if len(u) else 0.0))
+        more = merge_wires((u, sup, lines), (pu[inner], ps[inner], pl[inner]), bw)
+        if len(more[0]) == len(u):
+            raise
+        try:
+            wires, U, checks = _number(gray, *more, bw, neck, e, nrm, band, tilt)
+        except InputError:
+            raise first from None
+        return wires, U, dict(checks, profile_wires=True)
 
 
 def _string_support(image, reg: Registration, neck: NeckGeometry, n_frets: int) -> np.ndarray:
@@ -447,16 +486,19 @@ def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", 
     (:func:`vpcalib.photos.neck_pose.register_points`); ``ok`` False with the reason
     when the photo is refused (and its ``reason`` code: :data:`HAND_SIDE`,
     :data:`vpcalib.photos.neck_pose.MISFIT`). ``hand_px``: the fretting hand's landmarks, as for
-    :func:`register_lines`. ``memo``: a dict kept between calls on the same image and
-    hand in other candidate cameras; the line registration does not depend on the camera,
-    so it is made once (~0.1 s) and only the pose is fitted again."""
+    :func:`register_lines`. ``memo``: a dict kept between calls on the same image (and the
+    same hand, where one is given) in other candidate cameras; the line registration does
+    not depend on the camera, so it is made once (~0.1 s) and only the pose is fitted again;
+    and what it found before the treble side (:func:`register_lines`'s ``memo``) is kept for
+    a call again with the hand after a :data:`HAND_SIDE` refusal."""
+    key = "lines" if hand_px is None else "lines+hand"
     try:
-        if memo is not None and "lines" in memo:
-            reg = memo["lines"]
+        if memo is not None and key in memo:
+            reg = memo[key]
         else:
-            reg = register_lines(image, neck, hand_px=hand_px)
+            reg = register_lines(image, neck, hand_px=hand_px, memo=memo)
             if memo is not None:
-                memo["lines"] = reg
+                memo[key] = reg
         reg = register_points(reg.extra["points"], neck, camera, renumber=False,
                               where=f"{where}: line detection", what="the wires and strings found")
     except InputError as e:
