@@ -361,3 +361,24 @@ def test_locate_takes_the_landmarks_of_a_measurements_file(real, tmp_path, capsy
         assert by[0][n]["status"] == by[1][n]["status"] == "ok"
         assert [(t.get("string"), t.get("fret")) for t in by[0][n]["fingertips"]] == \
             [(t.get("string"), t.get("fret")) for t in by[1][n]["fingertips"]]
+
+
+def test_locate_reads_a_coco_landmarks_file_once(tmp_path, monkeypatch):
+    """A JSON --landmarks file is parsed once, whether it is measure's output or COCO; a COCO
+    file is still checked against the annotations schema."""
+    import vpcalib.core.io as cio
+    from vpcalib.core.errors import InputError
+    from vpcalib.measure.locate import _landmarks
+    from vpcalib.photos.landmarks import write_coco
+
+    xy = np.tile([[100.0, 120.0]], (21, 1)) + np.arange(21)[:, None]
+    write_coco(tmp_path / "a.json", {"p.jpg": (xy, np.full(21, 2))})
+    (tmp_path / "bad.json").write_text(json.dumps({"images": [], "annotations": [{"keypoints": "x"}]}))
+    parsed = []
+    real_parse = cio.parse_json_text
+    monkeypatch.setattr(cio, "parse_json_text", lambda text, path: parsed.append(path) or real_parse(text, path))
+    got = _landmarks(tmp_path, tmp_path / "a.json", [])
+    assert parsed == [str(tmp_path / "a.json")]
+    assert np.allclose(got["p.jpg"][0], xy[[8, 12, 16, 20]]) and np.allclose(got["p.jpg"][1], xy[[7, 11, 15, 19]])
+    with pytest.raises(InputError, match="bad.json"):
+        _landmarks(tmp_path, tmp_path / "bad.json", [])

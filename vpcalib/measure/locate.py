@@ -65,7 +65,7 @@ from vpcalib.measure.folder import label_for, read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.image_io import list_images, try_read_image
-from vpcalib.photos.landmarks import read_annotations
+from vpcalib.photos.landmarks import read_annotations, read_coco
 from vpcalib.photos.neck_csv import csv_fingertips, is_csv_folder, read_csv_folder
 from vpcalib.photos.neck_detect import register_lines
 from vpcalib.photos.neck_lines import refine_with_strings
@@ -303,8 +303,14 @@ def _landmarks(folder: Path, annotations, images) -> dict:
     """{image: (tips (4, 2), dips (4, 2) or None)} from an annotation file (21 points)
     or the folder's ``*_fingers.csv``."""
     out = {}
-    if annotations is not None and Path(annotations).suffix.lower() == ".json":
-        doc = read_json(annotations, None)
+    if annotations is None:
+        for name in images:
+            t = csv_fingertips(folder / name)
+            if t is not None:
+                out[name] = (t, None)
+        return out
+    if Path(annotations).suffix.lower() == ".json":
+        doc = read_json(annotations, None)          # parsed once: measure's output or COCO
         if isinstance(doc, dict) and doc.get("format") == "vpcalib.measurements":
             # `vpcalib measure`'s output: each fitted photo's landmarks as the fit reprojects them
             for ph in doc.get("photos", []):
@@ -312,16 +318,12 @@ def _landmarks(folder: Path, annotations, images) -> dict:
                     xy = np.asarray(ph["landmarks_px"], float).reshape(-1, 2)
                     out[Path(ph["image"]).name] = (xy[list(TIP_IDX)], xy[list(DIP_IDX)])
             return out
-    if annotations is not None:
+        ann = read_coco(annotations, doc=doc)
+    else:
         ann = read_annotations(annotations)
-        for name, lm in ann.points.items():
-            xy = np.where((lm.weight > 0)[:, None], lm.xy_px, np.nan)
-            out[Path(name).name] = (xy[list(TIP_IDX)], xy[list(DIP_IDX)])
-        return out
-    for name in images:
-        t = csv_fingertips(folder / name)
-        if t is not None:
-            out[name] = (t, None)
+    for name, lm in ann.points.items():
+        xy = np.where((lm.weight > 0)[:, None], lm.xy_px, np.nan)
+        out[Path(name).name] = (xy[list(TIP_IDX)], xy[list(DIP_IDX)])
     return out
 
 

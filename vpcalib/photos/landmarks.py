@@ -32,7 +32,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import LANDMARK_NAMES
-from vpcalib.core.io import read_csv_rows, read_json, write_json
+from vpcalib.core.io import read_csv_rows, read_json, validate, write_json
 from vpcalib.photos import markers as mk
 
 N_LANDMARKS = 21
@@ -154,7 +154,7 @@ class AnnotationSet:
     path: str
 
 
-def read_coco(path: str | os.PathLike, *, single_image: str | None = None) -> AnnotationSet:
+def read_coco(path: str | os.PathLike, *, single_image: str | None = None, doc=None) -> AnnotationSet:
     """Read COCO-keypoints JSON (the subset in ``data_schema/annotations.schema.json``).
 
     Parameters
@@ -163,6 +163,9 @@ def read_coco(path: str | os.PathLike, *, single_image: str | None = None) -> An
     single_image : str, optional
         The photo a sidecar file (``<stem>.json``) belongs to: its annotations
         are taken for that photo whatever their ``image_id`` says.
+    doc : object, optional
+        The file's JSON already parsed (:func:`vpcalib.core.io.read_json` with no schema):
+        validated here, not read again.
 
     Returns
     -------
@@ -177,7 +180,10 @@ def read_coco(path: str | os.PathLike, *, single_image: str | None = None) -> An
         If the file is not JSON or not COCO-keypoints layout at all.
     """
 
-    doc = read_json(path, "annotations")
+    if doc is None:
+        doc = read_json(path, "annotations")
+    else:
+        validate(doc, "annotations", path=path)
     path = str(path)
     names = {}
     for k, im in enumerate(doc.get("images", [])):
