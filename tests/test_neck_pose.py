@@ -217,3 +217,26 @@ def test_points_cli(tmp_path, photos, capsys):
     H = np.array(reg["photos"][0]["homography_img_to_neck"])
     xy = cv2.perspectiveTransform(np.array([[pts[3]["xy_px"]]]), H).ravel()
     assert np.allclose(xy, neck_point_mm(pts[3], neck)[:2], atol=2.0)
+
+
+def test_marked_photos_decode_each_photo_once(photos, monkeypatch):
+    """register_marked_photos (camera --points) without a camera: a photo whose entry has no
+    image_size is decoded once, for its size and the strings' refinement alike; one with a size,
+    once for the refinement; without the refinement, only where the size is needed."""
+    from vpcalib.photos import neck_file
+
+    cam, neck = default_camera(), NeckGeometry()
+    pose = Pose.from_json(photos.truth["photos"][0]["pose"])
+    pts = _marked_points(pose, cam, neck, np.random.default_rng(1))
+    path = photos.chord_images[0]
+    decoded = []
+    real_read = neck_file.try_read_image
+    monkeypatch.setattr(neck_file, "try_read_image", lambda p, *a: decoded.append(p) or real_read(p, *a))
+    sized = {"image": path.name, "points": pts, "image_size": list(cam.image_size)}
+    for entry, refine, want in (({"image": path.name, "points": pts}, True, 1), (sized, True, 1),
+                                ({"image": path.name, "points": pts}, False, 1), (sized, False, 0)):
+        decoded.clear()
+        doc = {"format": "vpcalib.neck_points", "version": 1, "photos": [entry]}
+        rows = neck_file.register_marked_photos(doc, path.parent, neck, refine=refine)
+        assert rows[0]["ok"] and rows[0]["image_size"] == list(cam.image_size)
+        assert len(decoded) == want, (entry.keys(), refine, decoded)

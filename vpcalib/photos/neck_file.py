@@ -44,16 +44,14 @@ def _read_gray(photo: dict, base):
     return try_read_image(p, "gray")[0]
 
 
-def _image_size(photo: dict, points_path: str):
-    """The photo's (width, height): from its entry, or read from the image file."""
+def _size_and_image(photo: dict, base) -> tuple:
+    """(the photo's (width, height) or None, its grey image or None): the size from its entry,
+    else from the image file, decoded here and returned so that the refinement needs not
+    decode it again (None for both where it cannot be read: a free homography)."""
     if "image_size" in photo:
-        return tuple(photo["image_size"])
-    p = Path(photo["image"])
-    p = p if p.is_absolute() else Path(points_path).parent / p
-    img = try_read_image(p, "gray")[0]
-    if img is None:
-        return None  # no size known: a free homography
-    return (img.shape[1], img.shape[0])
+        return tuple(photo["image_size"]), None
+    img = _read_gray(photo, base)
+    return (None, None) if img is None else ((img.shape[1], img.shape[0]), img)
 
 
 def read_points_source(path: str) -> tuple:
@@ -108,7 +106,8 @@ def register_marked_photos(doc: dict, base, neck: NeckGeometry, camera=None, *, 
     rows = []
     for k, ph in enumerate(doc["photos"]):
         pts = ph.get("points", [])
-        size = _image_size(ph, str(base / "x")) if camera is None else None
+        # the photo decoded at most once, for its size (where its entry has none) and the refinement
+        size, img = _size_and_image(ph, base) if camera is None else (None, None)
         try:
             reg = register_points(pts, neck, camera, image_size=size, model=model, where=f"$.photos[{k}].points")
         except InputError as e:
@@ -120,7 +119,8 @@ def register_marked_photos(doc: dict, base, neck: NeckGeometry, camera=None, *, 
                          "points": pts})
             continue
         if refine and camera is None:
-            img = _read_gray(ph, base)
+            if img is None and "image_size" in ph:      # (else it could not be read for its size)
+                img = _read_gray(ph, base)
             if img is not None:
                 reg = refine_with_strings(img, reg, neck, reg.extra["points"])
         note = "; ".join(m for m in (ph.get("message", ""), reg.extra.get("note", "")) if m)
