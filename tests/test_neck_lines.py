@@ -11,7 +11,7 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure.folder import _neck_for
 from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
-from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side, register_lines
+from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
@@ -38,7 +38,7 @@ def line_regs(real):
                 out[ph["image"]] = register_lines(img, neck)
             except InputError as e:
                 # as `vpcalib measure`: where the side alone was refused, the detected hand's knuckles
-                det = detect_fretting_hand(img) if needs_hand_side(e.message) else None
+                det = detect_fretting_hand(img) if e.reason == HAND_SIDE else None
                 if det is None:
                     raise
                 out[ph["image"]] = register_lines(img, neck, hand_px=det.landmarks.xy_px)
@@ -125,8 +125,56 @@ def test_blank_odd_or_gray_photos_are_refused_in_one_line(real, line_regs):
     d, _ = real
     name = next(k for k, r in line_regs.items() if not isinstance(r, str))
     gray = cv2.imread(str(d / name), cv2.IMREAD_GRAYSCALE)
-    with pytest.raises(InputError, match="gray photo"):
+    with pytest.raises(InputError, match="gray photo") as e:
         register_lines(gray, neck)
+    assert e.value.reason == HAND_SIDE          # the hand's knuckles may lift it: measure retries by this code
+    res = neck_pose_from_lines(gray, neck, Camera(np.eye(3), np.zeros(5), gray.shape[::-1]))
+    assert not res.ok and res.reason == HAND_SIDE and "gray photo" in res.message
+    with pytest.raises(InputError, match="segments|string-like") as e:
+        register_lines(np.full((240, 320, 3), 128, np.uint8), neck)
+    assert e.value.reason == ""
+
+
+def test_the_retry_with_the_hand_keeps_the_wires_found(real, line_regs, monkeypatch):
+    """register_lines again with the hand's knuckles after a HAND_SIDE refusal, with the first
+    call's memo: the segments and wires are not found again (only the side and the fits after
+    it are redone), and the registration is the one a fresh call with the hand makes."""
+    import cv2
+
+    d, _ = real
+    neck = NeckGeometry()
+    name = next(k for k, r in line_regs.items() if not isinstance(r, str))
+    gray = cv2.imread(str(d / name), cv2.IMREAD_GRAYSCALE)       # gray: the side needs the hand
+    memo = {}
+    with pytest.raises(InputError) as e:
+        register_lines(gray, neck, memo=memo)
+    assert e.value.reason == HAND_SIDE
+    s, _ = memo["small"]
+    _, _, e_dir, nrm, band, _ = memo["axes"]
+    # knuckles 1.2 band widths beside the band's centre line, in the photo's own pixels
+    off = 0.5 * (band[0] + band[1]) + 1.2 * (band[1] - band[0])
+    hand = np.full((21, 2), np.nan)
+    hand[[5, 9, 13, 17]] = [(t * e_dir + off * nrm) / s for t in (100.0, 120.0, 140.0, 160.0)]
+    calls = []
+    for f in ("find_segments", "lsd_wires", "ridge_wires"):
+        monkeypatch.setattr(neck_detect, f, lambda *a, _f=getattr(neck_detect, f), _n=f: calls.append(_n) or _f(*a))
+
+    def outcome(**kw):
+        try:
+            reg = register_lines(gray, neck, hand_px=hand, **kw)
+        except InputError as ex:
+            return ex.message
+        return reg.H_img_to_neck, reg.extra["points"], reg.extra["side_from"]
+
+    again = outcome(memo=memo)
+    assert calls == []                                     # nothing found twice
+    fresh = outcome()
+    assert "find_segments" in calls and "lsd_wires" in calls
+    assert type(again) is type(fresh)
+    if isinstance(fresh, str):
+        assert again == fresh
+    else:
+        assert np.array_equal(again[0], fresh[0]) and again[1:] == fresh[1:] and fresh[2] == "hand"
 
 
 def test_pose_from_lines_with_a_known_camera(real, line_regs):

@@ -104,6 +104,36 @@ def test_marked_points_pose_with_camera(photos):
     assert dt < 0.5 and dr < 0.1 and reg.rms_px < 0.05
 
 
+def test_a_fit_far_off_carries_the_misfit_reason_measure_retries_by():
+    """register_points's refusal of a fit far above the marks' noise carries ``reason`` MISFIT;
+    measure tries a photo's next candidate camera by that code (not by the message's
+    wording), and the other refusals carry none."""
+    from pathlib import Path
+
+    from vpcalib.measure.folder import _neck_in_cameras
+    from vpcalib.photos.camera import Camera
+    from vpcalib.photos.neck_pose import MISFIT
+
+    cam, neck = default_camera(), NeckGeometry()
+    R, _ = cv2.Rodrigues(np.array([0.3, 0.5, 0.1]))
+    pose = Pose(R, np.array([-150.0, 0.0, 450.0]))
+    pts = _marked_points(pose, cam, neck, np.random.default_rng(5), noise_px=0.0)
+    K = cam.K.copy()
+    K[:2, :2] *= 0.1
+    wrong = Camera(K, cam.dist, cam.image_size)           # a focal length 10x too short
+    with pytest.raises(InputError, match="fit the neck geometry only to") as e:
+        register_points(pts, neck, wrong)
+    assert e.value.reason == MISFIT
+    with pytest.raises(InputError, match="at least 4") as e:
+        register_points(pts[:3], neck, wrong)
+    assert e.value.reason == ""
+    layout = NeckMarkerLayout.default(neck)
+    res, j = _neck_in_cameras(Path("p.jpg"), None, [wrong, cam], layout, neck, {}, {"p.jpg": pts}, markers=False)
+    assert res.ok and j == 1 and res.reason == ""
+    res, j = _neck_in_cameras(Path("p.jpg"), None, [wrong], layout, neck, {}, {"p.jpg": pts}, markers=False)
+    assert not res.ok and j == 0 and res.reason == MISFIT and "fit the neck geometry only to" in res.message
+
+
 def test_string_fret_geometry():
     neck = NeckGeometry()
     for s in range(6):
@@ -187,3 +217,26 @@ def test_points_cli(tmp_path, photos, capsys):
     H = np.array(reg["photos"][0]["homography_img_to_neck"])
     xy = cv2.perspectiveTransform(np.array([[pts[3]["xy_px"]]]), H).ravel()
     assert np.allclose(xy, neck_point_mm(pts[3], neck)[:2], atol=2.0)
+
+
+def test_marked_photos_decode_each_photo_once(photos, monkeypatch):
+    """register_marked_photos (camera --points) without a camera: a photo whose entry has no
+    image_size is decoded once, for its size and the strings' refinement alike; one with a size,
+    once for the refinement; without the refinement, only where the size is needed."""
+    from vpcalib.photos import neck_file
+
+    cam, neck = default_camera(), NeckGeometry()
+    pose = Pose.from_json(photos.truth["photos"][0]["pose"])
+    pts = _marked_points(pose, cam, neck, np.random.default_rng(1))
+    path = photos.chord_images[0]
+    decoded = []
+    real_read = neck_file.try_read_image
+    monkeypatch.setattr(neck_file, "try_read_image", lambda p, *a: decoded.append(p) or real_read(p, *a))
+    sized = {"image": path.name, "points": pts, "image_size": list(cam.image_size)}
+    for entry, refine, want in (({"image": path.name, "points": pts}, True, 1), (sized, True, 1),
+                                ({"image": path.name, "points": pts}, False, 1), (sized, False, 0)):
+        decoded.clear()
+        doc = {"format": "vpcalib.neck_points", "version": 1, "photos": [entry]}
+        rows = neck_file.register_marked_photos(doc, path.parent, neck, refine=refine)
+        assert rows[0]["ok"] and rows[0]["image_size"] == list(cam.image_size)
+        assert len(decoded) == want, (entry.keys(), refine, decoded)

@@ -67,28 +67,35 @@ from vpcalib.measure.inputs import (
 )
 from vpcalib.measure.intrinsics import choose_cameras, exif_cropped, exif_focal_35mm, photo_cameras
 from vpcalib.measure.options import FitOptions
-from vpcalib.measure.player import PlayerFit, fit_player
+from vpcalib.measure.player import SCALE_NOT_PINNED, PlayerFit, fit_player
 from vpcalib.measure.press import pad_point_mm
 from vpcalib.measure.quality import implausible, poor_fit
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
-from vpcalib.photos.image_io import is_greyscale, list_images, name_key, named, no_photos, try_read_image
-from vpcalib.photos.landmarks import detect_markers, read_annotations
+from vpcalib.photos.image_io import (
+    by_name_key,
+    is_greyscale,
+    list_images,
+    name_key,
+    no_photos,
+    try_read_image,
+)
+from vpcalib.photos.landmarks import AnnotationSet, detect_markers, read_annotations
 from vpcalib.photos.neck_csv import csv_photo_points
-from vpcalib.photos.neck_detect import neck_pose_from_lines, needs_hand_side
+from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines
 from vpcalib.photos.neck_file import read_neck_file
 from vpcalib.photos.neck_pose import (
     MIRRORED_NECK,
+    MISFIT,
     NeckMarkerLayout,
     NeckPoseResult,
     board_facing,
     neck_pose_from_markers,
     neck_to_string_fret,
-    pose_misfit,
     register_points,
 )
 
-#: A grey photo's one warning (how much it loses: docs/photos.md, scripts/greyscale_photos.py).
+#: A grey photo's one warning (how much it loses: docs/measure.md, scripts/greyscale_photos.py).
 GREYSCALE_WARNING = ("a greyscale photo: the hand detector finds far fewer hands without colour, and the neck's "
                      "line detection needs skin colour (use the colour original)")
 #: A lifted fingertip stands at most about this far off the string plane (mm); fitted tips
@@ -301,7 +308,9 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
 
 
 def read_neck_points(folder: Path) -> dict:
-    """Marked neck points per image file name from ``folder/neck_points.json`` ({} when absent).
+    """Marked neck points per image file name from ``folder/neck_points.json`` ({} when absent),
+    keyed by :func:`~vpcalib.photos.image_io.name_key` (look a photo up by ``name_key(name)``).
+    ``vpcalib annotate`` reads the folder's file with it too.
 
     Raises
     ------
@@ -315,7 +324,7 @@ def read_neck_points(folder: Path) -> dict:
     if doc.get("format") != "vpcalib.neck_points":
         raise InputError("not a file of marked neck points", path=str(path), field="format",
                          fix="format must be 'vpcalib.neck_points' (vpcalib annotate writes it)")
-    return {Path(p["image"]).name: list(p.get("points", [])) for p in doc.get("photos", [])}
+    return {name_key(Path(p["image"]).name): list(p.get("points", [])) for p in doc.get("photos", [])}
 
 
 def _neck_from_points(points: list, neck, camera, markers_res, name: str):
@@ -324,7 +333,7 @@ def _neck_from_points(points: list, neck, camera, markers_res, name: str):
         reg = register_points(points, neck, camera, where=f"{NECK_POINTS_FILE}: {name}")
     except InputError as e:
         return NeckPoseResult(False, None, None, method="points",
-                              message=f"{markers_res.message}; marked points: {e.one_line()}")
+                              message=f"{markers_res.message}; marked points: {e.one_line()}", reason=e.reason)
     return NeckPoseResult(True, reg.pose, float(reg.rms_px), (), "points",
                           f"{reg.n_points} marked neck points", name)
 
@@ -336,7 +345,7 @@ def _annotation_for(path: Path, folder_sets: list):
         side = path.with_suffix(suffix)
         if side.exists() and side.stem not in _NOT_SIDECAR:
             try:
-                s = read_annotations(side, single_image=path.name)
+                s = read_annotation_set(side, single_image=path.name)
             except InputError as e:
                 return None, e.one_line()
             return _annotation_in(s, path.name) or (None, f"{side}: no annotation in the file")
@@ -347,13 +356,21 @@ def _annotation_for(path: Path, folder_sets: list):
     return None, ""
 
 
-def _annotation_in(s, name: str) -> tuple | None:
-    """(points, "") or (None, error) of the photo ``name`` in an annotation set; None where the
-    set does not have it."""
-    err = named(s.errors, name)
+def read_annotation_set(path, single_image: str | None = None) -> AnnotationSet:
+    """:func:`~vpcalib.photos.landmarks.read_annotations`, its points and errors keyed by
+    :func:`~vpcalib.photos.image_io.name_key` (as :func:`_annotation_in` looks them up)."""
+    s = read_annotations(path, single_image=single_image)
+    return replace(s, points=by_name_key(s.points), errors=by_name_key(s.errors))
+
+
+def _annotation_in(s: AnnotationSet, name: str) -> tuple | None:
+    """(points, "") or (None, error) of the photo ``name`` in an annotation set read by
+    :func:`read_annotation_set`; None where the set does not have it."""
+    key = name_key(name)
+    err = s.errors.get(key)
     if err is not None:
         return None, err
-    pts = named(s.points, name)
+    pts = s.points.get(key)
     return None if pts is None else (pts, "")
 
 
@@ -443,7 +460,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     ann_files = [Path(options.annotations)] if options.annotations else [folder / n for n in ANNOTATION_FILES]
     for p in ann_files:
         if p.exists() or options.annotations:
-            sets.append(read_annotations(p))
+            sets.append(read_annotation_set(p))
     if options.hand not in ("auto", "left", "right"):
         raise InputError(f"hand {options.hand!r} is not 'auto', 'left' or 'right'", field="--hand")
     if options.neck_file and camera is None:
@@ -486,7 +503,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         t1 = time.perf_counter()
         # the neck first: the detector takes the hand on the neck
-        res, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked)
+        lines_memo: dict = {}           # line detection's findings, kept for the retry with the hand
+        res, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked, memo=lines_memo)
         ph.neck, ph.cameras = (res, _narrowed(ph.cameras, res, j)) if res.ok else (None, ph.cameras)
         t2 = time.perf_counter()
         ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck))
@@ -495,11 +513,12 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         check_pixel_coordinates(ann.xy_px, ann.weight, image_size, where=f"{path.name} ({ann.source})")
         ann = ann.clipped_to(image_size, where=f"{path.name} ({ann.source})")
-        if not res.ok and needs_hand_side(res.message):
+        if not res.ok and res.reason == HAND_SIDE:
             # line detection found the neck but not its treble side: the hand's knuckles tell it
-            # (the strips were looked for already: not again)
+            # (the strips were looked for already: not again; the wires found are kept, only
+            # the side and the fits after it are redone)
             again, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked,
-                                        hand_px=ann.xy_px, markers=False)
+                                        hand_px=ann.xy_px, markers=False, memo=lines_memo)
             res = again                 # found, or the reason it still is not (past the side)
             if again.ok:
                 ph.neck, ph.cameras = again, _narrowed(ph.cameras, again, j)
@@ -600,7 +619,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     if options.tta_passes > 0:
         _single_pass_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     hf = pf.hand_fit
-    hand_fit = {"fitted": hf is not None, "message": pf.message,
+    hand_fit = {"fitted": hf is not None, "message": pf.message, "reason": pf.reason,
                 "start_hand_length_mm": float(options.hand_length_mm),
                 # "neck": the size measured from pressed tips on a known neck; "assumed": the
                 # --hand-length-mm kept (2D landmarks alone show proportions, not size)
@@ -710,7 +729,7 @@ def _set_hand(ph: _Photo, hand: str) -> None:
     detected = ph.landmarks.handedness if ph.landmarks is not None else None
     given = detected if hand == "auto" else hand
     on_neck = any(v.neck is not None for v in ph.views)
-    from_detector = ph.landmarks is not None and ph.landmarks.source.startswith("detector")
+    from_detector = ph.landmarks is not None and ph.landmarks.from_detector
     if hand == "auto" and detected == "right" and on_neck and from_detector:
         # MediaPipe's handedness is unreliable on a fretting hand seen from the
         # player's side (docs/measure.md); the neck says which hand frets
@@ -761,7 +780,7 @@ def noise_scale(lms: list, sigma_px: float | None) -> float:
     hand's box diagonal (median over the views, px) over :data:`DEFAULT_SIGMA_PX`, and never
     below it (a detector is not more exact than a pixel). One noise for the whole shot: the
     detector's where any of its views has detector landmarks."""
-    if sigma_px is not None or not any(lm.source.startswith("detector") for lm in lms):
+    if sigma_px is not None or not any(lm.from_detector for lm in lms):
         return 1.0
     sizes = [d for lm in lms if (d := points_box_diagonal_px(lm.xy_px, lm.weight)) is not None and d > 0]
     if not sizes:
@@ -785,16 +804,17 @@ def _neck_input(ph: _Photo, lms: list, neck):
 
 
 def _neck_in_cameras(path: Path, img, cameras: list, layout, neck, given: dict, marked: dict,
-                     hand_px=None, markers: bool = True) -> tuple:
+                     hand_px=None, markers: bool = True, memo: dict | None = None) -> tuple:
     """(the neck pose, the index of the camera it was found in): :func:`_neck_for` in the first
     of the photo's candidate cameras, and where its points fit no pose there (a focal length
     guessed: "fitted" intrinsics), in the next ones. The candidates before the one returned
     are those the neck refuses: the caller drops them, so the neck narrows the focal length.
-    ``markers`` False: the strips are not looked for (not found before)."""
-    memo: dict = {}                     # the line registration, made once for all the cameras
+    ``markers`` False: the strips are not looked for (not found before). ``memo``: as for
+    :func:`neck_pose_from_lines` (one per photo; a new one where not given)."""
+    memo = {} if memo is None else memo     # the line registration, made once for all the cameras
     res = _neck_for(path, img, cameras[0], layout, neck, given, marked, markers=markers, hand_px=hand_px,
                     memo=memo)
-    if res.ok or not pose_misfit(res.message):
+    if res.ok or res.reason != MISFIT:
         return res, 0
     for j, cam in enumerate(cameras[1:], 1):
         # the strips were not found in the first camera: they are not looked for again
@@ -829,13 +849,16 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
     with the camera, else its fret wires and strings found by line detection (the hand's
     landmarks ``hand_px``, where given, tell its treble side). ``markers`` False: the strips
     are not looked for (a photo where they were not found before; ``img`` may then be None
-    for marked points). ``memo``: as for :func:`neck_pose_from_lines`."""
-    pose = named(given, path.name)
+    for marked points). ``memo``: as for :func:`neck_pose_from_lines`. ``given`` and ``marked``
+    are keyed by :func:`~vpcalib.photos.image_io.name_key` (:func:`read_neck_file`,
+    :func:`read_neck_points`)."""
+    key = name_key(path.name)
+    pose = given.get(key)
     if pose is not None:
         return pose
     res = (neck_pose_from_markers(img, camera, layout) if markers else
            NeckPoseResult(False, None, None, message="no neck markers found before"))
-    points = named(marked or {}, path.name, [])
+    points = (marked or {}).get(key, [])
     if not res.ok and len(points) >= 4:
         return _neck_from_points(points, neck, camera, res, path.name)
     if res.ok:
@@ -843,12 +866,13 @@ def _neck_for(path: Path, img, camera, layout, neck, given: dict, marked: dict |
     if not Path(f"{path.with_suffix('')}_frets.csv").exists():
         # nothing marked: the fret wires and strings found in the photo (issue 18)
         lines = neck_pose_from_lines(img, neck, camera, where=path.name, hand_px=hand_px, memo=memo)
-        return lines if lines.ok else replace(res, message=f"{res.message}; {lines.message}")
+        return lines if lines.ok else replace(res, message=f"{res.message}; {lines.message}", reason=lines.reason)
     try:
         pts, _ = csv_photo_points(path)
         reg = register_points(pts, neck, camera, where=f"{path.name}: marked points")
     except InputError as e:
-        return NeckPoseResult(False, None, None, message=f"{res.message}; marked points refused: {e.message}")
+        return NeckPoseResult(False, None, None, message=f"{res.message}; marked points refused: {e.message}",
+                              reason=e.reason)
     return NeckPoseResult(True, reg.pose, reg.rms_px, (), "points", reg.extra.get("note", ""), str(path))
 
 
@@ -1023,7 +1047,7 @@ def format_summary(doc: dict, out_path) -> str:
     if hf.get("fitted") and hf.get("scale_source") == "assumed":
         lines.append(f"  hand: finger proportions fitted on {hf.get('n_photos', 0)} photo(s); size ASSUMED "
                      f"{hf['hand_length_mm']:.1f} mm (--hand-length-mm), not measured: "
-                     + (hf["message"].split("; ")[0] if "not pinned" in hf.get("message", "") else "no neck contact"))
+                     + (hf["message"].split("; ")[0] if hf.get("reason") == SCALE_NOT_PINNED else "no neck contact"))
     elif hf.get("fitted"):
         lines.append(f"  hand: scale {hf['scale']:.3f} of {hf['start_hand_length_mm']:g} mm "
                      f"(hand length {hf['hand_length_mm']:.1f} mm, from {hf.get('n_photos', 0)} photo(s) on the "

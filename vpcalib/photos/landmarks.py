@@ -32,7 +32,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import LANDMARK_NAMES
-from vpcalib.core.io import read_csv_rows, read_json, write_json
+from vpcalib.core.io import read_csv_rows, read_json, validate, write_json
 from vpcalib.photos import markers as mk
 
 N_LANDMARKS = 21
@@ -91,6 +91,12 @@ class Landmarks2D:
         return [i for i in range(N_LANDMARKS) if not self.weight[i] > 0]
 
     @property
+    def from_detector(self) -> bool:
+        """Whether the points come from the learned hand detector (``source`` starting with "detector",
+        e.g. ``"detector:mediapipe"``), not markers or annotations."""
+        return self.source.startswith("detector")
+
+    @property
     def n_present(self) -> int:
         return N_LANDMARKS - len(self.missing)
 
@@ -107,7 +113,7 @@ class Landmarks2D:
             if wt[i] > 0:
                 x, y = xy[i]
                 if not (-0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5):
-                    why = ("the detector's guess for a point out of view" if self.source.startswith("detector")
+                    why = ("the detector's guess for a point out of view" if self.from_detector
                            else "check that coordinates are pixels, x right and y down")
                     warns.append(f"{where or self.source}: landmark {i} ({LANDMARK_NAMES[i]}) at "
                                  f"({x:.1f}, {y:.1f}) px lies outside the {w}x{h} image; ignored ({why})")
@@ -148,7 +154,7 @@ class AnnotationSet:
     path: str
 
 
-def read_coco(path: str | os.PathLike, *, single_image: str | None = None) -> AnnotationSet:
+def read_coco(path: str | os.PathLike, *, single_image: str | None = None, doc=None) -> AnnotationSet:
     """Read COCO-keypoints JSON (the subset in ``data_schema/annotations.schema.json``).
 
     Parameters
@@ -157,6 +163,9 @@ def read_coco(path: str | os.PathLike, *, single_image: str | None = None) -> An
     single_image : str, optional
         The photo a sidecar file (``<stem>.json``) belongs to: its annotations
         are taken for that photo whatever their ``image_id`` says.
+    doc : object, optional
+        The file's JSON already parsed (:func:`vpcalib.core.io.read_json` with no schema):
+        validated here, not read again.
 
     Returns
     -------
@@ -171,7 +180,10 @@ def read_coco(path: str | os.PathLike, *, single_image: str | None = None) -> An
         If the file is not JSON or not COCO-keypoints layout at all.
     """
 
-    doc = read_json(path, "annotations")
+    if doc is None:
+        doc = read_json(path, "annotations")
+    else:
+        validate(doc, "annotations", path=path)
     path = str(path)
     names = {}
     for k, im in enumerate(doc.get("images", [])):
