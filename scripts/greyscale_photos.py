@@ -4,7 +4,7 @@
     python scripts/greyscale_photos.py --first    # MediaPipe's first pass alone (no retries, one pass)
 
 Prints the photos with a hand found in colour and in grey, and those lost in grey
-(docs/photos.md quotes it; measure warns of a grey photo: GREYSCALE_WARNING).
+(docs/measure.md quotes it; measure warns of a grey photo: GREYSCALE_WARNING).
 """
 from __future__ import annotations
 
