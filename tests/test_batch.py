@@ -36,3 +36,34 @@ def test_table_rows_do_not_depend_on_the_batch_they_were_padded_in():
         if p["id"] in by_id:
             np.testing.assert_array_equal(p["a"], by_id[p["id"]]["a"])
     assert all(p["id"] in by_id for p in few["positions"])
+
+
+def test_a_few_chords_are_solved_in_the_tables_batch_each_analysed_once(monkeypatch):
+    """calibrate's usability check runs the solver program a library's table compiles (BATCH rows)
+    for its few chords: the padding is the solver's (min_batch), the chords are analysed and
+    reported once each (they were copied to BATCH positions, ~60 duplicate entries built)."""
+    from types import SimpleNamespace
+
+    from vpcalib.calibration import sanity
+    from vpcalib.core import aot
+    from vpcalib.core import table as tmod
+    from vpcalib.core.hand import hand_from_length
+
+    analysed, batches = [], []
+    real_analyse, real_call = tmod.analyse, aot.call
+    monkeypatch.setattr(tmod, "analyse", lambda p, neck: analysed.append(p.id) or real_analyse(p, neck))
+
+    def call(fn, params, targets, hand, **kw):
+        batches.append(np.asarray(targets.press).shape[0])
+        return real_call(fn, params, targets, hand, **kw)
+
+    monkeypatch.setattr(aot, "call", call)
+    positions = select(load_library(BUILTIN_PATH), ["C", "G", "Am"])
+    ids = [p.id for p in positions]
+    fit = SimpleNamespace(params=paper(), problem=SimpleNamespace(hand=hand_from_length()))
+    assert sanity.unpressed_chords(fit, positions) == []
+    assert analysed == ids and batches == [tmod.BATCH]
+    analysed.clear(), batches.clear()
+    tab = build_table(positions, paper(), min_batch=tmod.BATCH)
+    assert [e["id"] for e in tab["positions"]] == ids and tab["summary"]["total"] == len(ids)
+    assert analysed == ids and batches == [tmod.BATCH]

@@ -58,10 +58,9 @@ def unpressed_chords(result: FitResult, positions: list, neck: NeckGeometry | No
     """
     if not positions:
         return []
-    # padded to the table's full batch (the last chord repeated): the program `vpcalib table`
-    # compiles for a library, not one more for this many chords (a few s cold)
-    padded = list(positions) + [positions[-1]] * max(BATCH - len(positions), 0)
-    tab = build_table(padded, result.params, result.problem.hand, neck)
+    # the solver's batch padded to the table's full batch: the program `vpcalib table` compiles
+    # for a library, not one more for this many chords (a few s cold); each chord analysed once
+    tab = build_table(list(positions), result.params, result.problem.hand, neck, min_batch=BATCH)
     bad = {e["id"]: e["message"] for e in tab["positions"] if e["status"] == "unreachable"}
     return [{"id": p.id, "message": bad[p.id]} for p in positions if p.id in bad]
 

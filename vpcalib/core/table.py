@@ -36,17 +36,24 @@ BUCKET_QUANTUM = 8
 
 
 def solve_positions(analyses: list[Analysis], params: EnergyParams, hand: HandGeometry,
-                    solver: LevenbergMarquardt = LevenbergMarquardt(), progress=None) -> Solution:
+                    solver: LevenbergMarquardt = LevenbergMarquardt(), progress=None, *,
+                    min_batch: int = 1) -> Solution:
     """Solve every analysed-ok position; returns a batched Solution in order.
 
     ``progress``, if given, is called with (done, total) after each batch;
     then a line also says when the solver compiles (:mod:`vpcalib.core.compile_note`).
+    ``min_batch``: the batch is padded (:func:`vpcalib.core.batch.pad_rows`) to at least the
+    bucket of this many rows (at most :data:`BATCH`), so a caller with a few positions can run
+    the program compiled for a larger batch (``min_batch=BATCH``: the one a library's table
+    uses) instead of compiling one for its size; the padding rows are solved, never returned.
     """
     ok = [a for a in analyses if a.targets is not None]
     if not ok:
         raise ValueError("no valid chord position to solve")
+    if min_batch < 1:
+        raise ValueError(f"min_batch must be >= 1, not {min_batch}")
     parts = []
-    size = bucket_size(len(ok), BUCKET_QUANTUM, BATCH)
+    size = bucket_size(max(len(ok), min_batch), BUCKET_QUANTUM, BATCH)
     noted = compile_notice("solver", f"minimize_batch {size} {solver!r}") if progress else None
     for start in chunk_starts(len(ok), size):
         chunk = [a.targets for a in ok[start:start + size]]
@@ -75,13 +82,17 @@ def build_table(positions: list[ChordPosition], params: EnergyParams,
                 hand: HandGeometry | None = None, neck: NeckGeometry | None = None,
                 solver: LevenbergMarquardt = LevenbergMarquardt(), *,
                 tip_tolerance_mm: float = TIP_TOLERANCE_MM, source: str = "builtin",
-                params_source: str = "paper", progress=None) -> dict:
-    """The pose table (a JSON-ready dict) of ``positions`` under ``params``."""
+                params_source: str = "paper", progress=None, min_batch: int = 1) -> dict:
+    """The pose table (a JSON-ready dict) of ``positions`` under ``params``.
+
+    ``min_batch`` goes to :func:`solve_positions` (the solver's batch padding); the table has
+    one entry per position given, whatever the padding.
+    """
     hand = hand_from_length() if hand is None else hand
     neck = NeckGeometry() if neck is None else neck
     analyses = [analyse(p, neck) for p in positions]
     ok = [a for a in analyses if a.targets is not None]
-    sol = solve_positions(ok, params, hand, solver, progress) if ok else None
+    sol = solve_positions(ok, params, hand, solver, progress, min_batch=min_batch) if ok else None
     k_of = {id(a): k for k, a in enumerate(ok)}
     rom = np.asarray(hand.rom_rad)
     entries = []
