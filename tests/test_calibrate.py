@@ -387,6 +387,10 @@ def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys, 
     assert "WARNING: the calibrated model does NOT fit" in cap.err
     assert all(m["photos"][k]["image"] in cap.err for k in ks)
     assert "MISFIT" in cap.out and " ok" not in cap.out
+    # the WARNING lines are the document's own warnings, each once, the worst photos after them
+    stored = [w for w in read_json(out, "calibration")["warnings"] if "NOT fit" in w]
+    assert len(stored) == 1 and cap.err.count(f"WARNING: {stored[0]}\n") == 1
+    assert cap.err.index(stored[0]) < cap.err.index("worst-fitting photos:")
     # the report's headline lines (a whole report solves and draws for ~30 s)
     html_path, _ = write_documents(tmp_path / "rep", "r", [], [], goodness_numbers(read_json(out, "calibration")))
     html = html_path.read_text()

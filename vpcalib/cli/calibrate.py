@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import vpcalib.calibration as cal
-from vpcalib.calibration.goodness import fit_summary, misfit_warning, worst_photo_lines
+from vpcalib.calibration.goodness import fit_summary, worst_photo_lines
 from vpcalib.cli.args import SEED, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
@@ -91,15 +91,15 @@ def run(args) -> int:
     doc = cal.result_document(result, meas, measurements_path=str(args.measurements), holdout=holdout,
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(args.out, doc, "calibration")
-    # a converged fit can still be an unusable model (vpcalib.calibration.sanity): loud even with --quiet
-    for w in cal.usability_warnings(doc["usability"]):
-        print(f"WARNING: {w}", file=sys.stderr)
+    # what the document flagged beyond the fit's own warnings, as it stored them: a misfit (every
+    # later number, std errors and posterior, rests on the fit) and a converged fit that is still an
+    # unusable model (vpcalib.calibration.sanity); loud even with --quiet
+    for w in doc["warnings"]:
+        if w not in warnings:
+            print(f"WARNING: {w}", file=sys.stderr)
     unusable = not doc["usability"]["usable"]
     fq = doc["fit_quality"]
-    misfit = misfit_warning(fq)
-    if misfit:
-        # loud even with --quiet: every later number (std errors, posterior) rests on the fit
-        print(f"WARNING: {misfit}", file=sys.stderr)
+    if fq.get("verdict") == "misfit":
         print("worst-fitting photos:", file=sys.stderr)
         for line in worst_photo_lines(fq):
             print(line, file=sys.stderr)

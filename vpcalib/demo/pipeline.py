@@ -33,7 +33,7 @@ import numpy as np
 import vpcalib.calibration as cal
 from vpcalib.calibration.document import load_calibration
 from vpcalib.calibration.evaluate import measured_vs_true, parameter_recovery
-from vpcalib.calibration.goodness import fit_summary, misfit_warning
+from vpcalib.calibration.goodness import fit_summary
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.hand import DEFAULT_HAND_LENGTH_MM
 from vpcalib.core.io import read_json, write_json
@@ -287,9 +287,9 @@ def stage_calibrate(out: Path, s: DemoSettings, say) -> dict:
     doc = cal.result_document(result, meas, measurements_path=str(mpath), holdout=holdout,
                               warnings=warnings, holdout_photos=hold_idx)
     write_json(out / "calibration.json", doc, "calibration")
-    misfit = misfit_warning(doc["fit_quality"])
-    for w in ([misfit] if misfit else []) + cal.usability_warnings(doc["usability"]):
-        say(f"    WARNING: {w}")
+    for w in doc["warnings"]:
+        if w not in warnings:               # what the document flagged: a misfit, an unusable model
+            say(f"    WARNING: {w}")
     return {"calibration": str(out / "calibration.json"),
             "_msg": f"{'converged' if result.converged else 'NOT converged'} after {result.iterations} "
                     f"iterations, loss {result.loss_initial:.4g} -> {result.loss:.4g}; "
