@@ -186,3 +186,18 @@ def test_a_progression_chord_not_in_the_table_is_bad_input(table_report, tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "'Zz' is not in the pose table" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_a_progression_chord_under_a_frame_is_bad_input(table_report, tmp_path, capsys):
+    """report --progression with a chord shorter than one frame of the motion figures: refused up
+    front as `vpcalib animate` refuses it (exit 2, one line, no report), where it built the report
+    with the motion section 'not available' and exited 0."""
+    from vpcalib.cli.main import main
+    from vpcalib.report.build import MOTION_FPS
+
+    table = table_report.html.parent.parent / "table.json"
+    short = 0.5 / MOTION_FPS
+    rc = main(["report", "--table", str(table), "--progression", f"C:1 G:{short:g}", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "'G'" in err[0] and "under one frame" in err[0]
+    assert not (tmp_path / "r").exists()

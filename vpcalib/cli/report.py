@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from vpcalib.cli.args import input_dir, input_file, output_dir
 from vpcalib.core.errors import InputError
-from vpcalib.report.build import build_report
+from vpcalib.report.build import MOTION_FPS, build_report
 from vpcalib.report.study import build_study_report
 
 
@@ -23,7 +23,9 @@ def add_parser(sub):
     p.add_argument("--frames", default=None, type=input_file(), help="frames.json (vpcalib animate --frames-out)")
     p.add_argument("--photos", default=None, type=input_dir(), help="folder of the photos (default: beside --truth or "
                                                   "--measurements)")
-    p.add_argument("--progression", default=None, help="progression to plot when no --frames, e.g. 'C:1 G:1'")
+    p.add_argument("--progression", default=None,
+                   help="progression to plot when no --frames, e.g. 'C:1 G:1' (as vpcalib animate reads it; "
+                        f"each chord at least one frame of the motion figures, {MOTION_FPS:g} fps)")
     p.add_argument("--plan", default=None, type=input_file(),
                    help="voicing plan JSON (vpcalib voicing): the chosen shapes as fretboard diagrams "
                         "and every candidate's cost")

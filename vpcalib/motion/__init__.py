@@ -17,6 +17,7 @@ _EXPORTS = {
     "TablePoses": "animate",
     "Transition": "animate",
     "animate_progression": "animate",
+    "check_frames": "animate",
     "cubic_range": "animate",
     "end_velocities": "animate",
     "evaluate": "animate",

@@ -625,9 +625,20 @@ def animate_progression(table: dict, progression: Progression, fps: float,
                         motion: MotionParams | None = None, table_path: str = "<table>") -> tuple:
     """Pose table + progression -> (Frames with landmarks and E_f, TablePoses, MotionPlan).
 
-    Raises InputError for a frame rate that is not finite and > 0, more than
-    :data:`MAX_FRAMES` frames, or a chord that lasts under one frame (never shown).
+    Raises InputError for a progression :func:`check_frames` refuses at ``fps``, or a chord the
+    table does not hold (:func:`poses_from_table`).
     """
+    check_frames(progression, fps)
+    poses = poses_from_table(table, progression.chords, path=table_path)
+    plan = plan_progression(progression, poses, motion)
+    return generate_frames(plan, fps, poses), poses, plan
+
+
+def check_frames(progression: Progression, fps: float) -> None:
+    """Refuse a progression that cannot be animated at ``fps`` (InputError): a frame rate that is
+    not finite and > 0, more than :data:`MAX_FRAMES` frames, or a chord that lasts under one
+    frame (never shown). :func:`animate_progression` runs it; ``vpcalib report`` runs it on its
+    ``--progression`` before it draws anything."""
     if not (math.isfinite(fps) and fps > 0):
         raise InputError(f"frame rate {fps!r} must be finite and > 0", field="fps")
     n = progression.duration_s * fps
@@ -640,9 +651,6 @@ def animate_progression(table: dict, progression: Progression, fps: float,
         raise InputError(f"chord {short.chord!r} lasts {short.duration_s:g} s, under one frame at {fps:g} fps: "
                          "it would never be shown", field="--progression",
                          fix=f"give each chord at least {1.0 / fps:.3g} s, or a higher --fps")
-    poses = poses_from_table(table, progression.chords, path=table_path)
-    plan = plan_progression(progression, poses, motion)
-    return generate_frames(plan, fps, poses), poses, plan
 
 
 def frames_to_json(frames: Frames, progression: Progression, fps: float,
@@ -690,5 +698,5 @@ __all__ = ["HERMITE_M", "DEFAULT_CHANGE_S", "MotionParams", "paper_motion", "her
            "Transition", "transition", "transition_from_state", "straight_line", "ProgressionItem", "Progression",
            "parse_progression", "progression_from_json", "load_progression", "TablePoses",
            "poses_from_table", "MotionPlan", "plan_progression", "Frames", "poses_at", "frame_times",
-           "generate_frames", "animate_progression", "frames_to_json", "load_table", "MAX_CHORDS", "MAX_CHORD_S",
-           "MAX_PROGRESSION_S", "MAX_FRAMES"]
+           "check_frames", "generate_frames", "animate_progression", "frames_to_json", "load_table", "MAX_CHORDS",
+           "MAX_CHORD_S", "MAX_PROGRESSION_S", "MAX_FRAMES"]

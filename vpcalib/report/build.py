@@ -44,7 +44,9 @@ from vpcalib.core.io import atomic_write_bytes, read_json, staging_dir
 from vpcalib.core.table import build_table
 from vpcalib.motion.animate import (
     MotionParams,
+    Progression,
     animate_progression,
+    check_frames,
     load_progression,
     paper_motion,
     poses_from_table,
@@ -460,7 +462,9 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
     frames : path, optional          frames.json: its progression is animated again for the plots
     photos : path, optional          folder of the photos (default: beside the measurements,
                                      or the truth file's folder)
-    progression : str, optional      when no frames are given (default: the first chords of the table)
+    progression : str, optional      when no frames are given (default: the first chords of the table);
+                                     parsed and checked (a chord under one frame at MOTION_FPS, or not
+                                     in --table) before anything is drawn
     embed : bool                     base64 images in the HTML (else links to figures/)
     plan : path, optional            a voicing plan (``vpcalib voicing``): its section is added
     """
@@ -483,16 +487,21 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
     chain_data = read_chain(chain) if chain else None
     if photos is not None and not Path(photos).is_dir():
         raise InputError("not a folder of photos", path=str(photos), fix="give the folder that holds the photos")
-    if progression and table_doc is not None and not frames:
-        # the progression given is the one animated: a chord not in the table is bad input
-        poses_from_table(table_doc, load_progression(progression).chords, path=str(table))
+    prog = None
+    if progression and not frames:
+        # the progression given is the one animated, parsed once here: a chord under one frame at
+        # the report's frame rate or not in the table is bad input (as for `vpcalib animate`)
+        prog = load_progression(progression)
+        check_frames(prog, MOTION_FPS)
+        if table_doc is not None:
+            poses_from_table(table_doc, prog.chords, path=str(table))
     # Built in a temporary sibling folder and published by rename at the end:
     # an older report stays whole until the new one is complete.
     tmp = staging_dir(out, "report")
     try:
         res = _build(tmp, say, meas=meas, cal=cal, post=post, tru=tru, table_doc=table_doc,
                      chain_data=chain_data, frames=frames, photos=photos, measurements=measurements, truth=truth,
-                     progression=progression, embed=embed, title=title, plan_doc=plan_doc)
+                     progression=prog, embed=embed, title=title, plan_doc=plan_doc)
         publish_folder(tmp, out, REPORT_ENTRIES)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -706,8 +715,12 @@ def _table(table, cal):
     return build_table(lib, calib.params, calib.hand, source=src, params_source="calibration")
 
 
-def _motion_section(col: _Collector, sec: str, tab: dict, frames, progression) -> None:
-    fps = 15.0
+#: Frame rate of the report's motion figures when no --frames are given.
+MOTION_FPS = 15.0
+
+
+def _motion_section(col: _Collector, sec: str, tab: dict, frames, progression: Progression | None) -> None:
+    fps = MOTION_FPS
     motion = paper_motion()
     if frames:
         fr = read_json(frames, "frames")
@@ -719,7 +732,7 @@ def _motion_section(col: _Collector, sec: str, tab: dict, frames, progression) -
         ok = [e["id"] for e in tab["positions"] if e["status"] == "ok"]
         if len(ok) < 2:
             raise ValueError("fewer than 2 solvable chords to animate")
-        prog = load_progression(progression or " ".join(f"{c}:1" for c in ok[:3]))
+        prog = progression or load_progression(" ".join(f"{c}:1" for c in ok[:3]))
     fr_obj, _, _ = animate_progression(tab, prog, fps, motion)
     m = angles_vs_time(fr_obj, prog, HandGeometry.from_json(tab["hand"]))
     col.add_fig(sec, m.fig, m.title, m.caption, "angles_vs_time")
