@@ -88,8 +88,12 @@ def test_cli_prints_one_line_and_starts_no_cluster(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
 
 
+#: The smallest measurements file its schema accepts (the checks up front read it; calibrate refuses it).
+EMPTY_MEASUREMENTS = {"format": "vpcalib.measurements", "version": 1, "photos": []}
+
+
 def test_settings_and_players_checked(tmp_path):
-    (tmp_path / "m.json").write_text("{}")
+    (tmp_path / "m.json").write_text(json.dumps(EMPTY_MEASUREMENTS))
     doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate"],
            "players": [{"name": "a", "measurements": "m.json"}, {"name": "a", "measurements": "m.json"}]}
     (tmp_path / "s.json").write_text(json.dumps(doc))
@@ -105,6 +109,32 @@ def test_settings_and_players_checked(tmp_path):
     (tmp_path / "s.json").write_text(json.dumps(doc))
     with pytest.raises(InputError, match="measurements file .*missing.json not found"):
         load_study(tmp_path / "s.json")
+
+
+def test_a_players_file_of_the_wrong_kind_is_refused_before_anything(tmp_path):
+    """A pose table given as a player's measurements, or as a photo player's camera: one line naming
+    the file and where the study gives it, exit 2, no cluster started, nothing written (it was a
+    failed calibrate stage and exit 1, after the other players ran)."""
+    (tmp_path / "m.json").write_text(json.dumps(EMPTY_MEASUREMENTS))
+    (tmp_path / "t.json").write_text(json.dumps({"format": "vpcalib.pose_table", "version": 1}))
+    (tmp_path / "ph").mkdir()
+    doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate"],
+           "players": [{"name": "ok", "measurements": "m.json"}, {"name": "a", "measurements": "t.json"}]}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="is a vpcalib.pose_table file, not a measurements file") as e:
+        load_study(tmp_path / "s.json")
+    assert e.value.path == str(tmp_path / "t.json") and "$.players[1].measurements" in e.value.fix
+    cam = dict(doc, stages=["measure", "calibrate"], players=[{"name": "b", "photos": "ph", "camera": "t.json"}])
+    (tmp_path / "s2.json").write_text(json.dumps(cam))
+    with pytest.raises(InputError, match="not a camera file") as e:
+        load_study(tmp_path / "s2.json")
+    assert e.value.path == str(tmp_path / "t.json") and "$.players[0].camera" in e.value.fix
+    r = subprocess.run([sys.executable, "-m", "vpcalib", "study", str(tmp_path / "s.json"), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stdout + r.stderr
+    assert str(tmp_path / "t.json") in r.stderr and "not a measurements file" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
 
 
 # ------------------------------------------------------------------ the study itself
@@ -244,7 +274,8 @@ def test_cli_records_a_failed_player_and_the_rest_goes_on(tmp_path):
     # compiled programs of the test above are in the cache)
     study_path = _study_file(tmp_path / "in", n=1)
     doc = json.loads(study_path.read_text())
-    (study_path.parent / "bad.json").write_text(json.dumps({"format": "vpcalib.measurements"}))
+    # a measurements file that passes the checks up front and fails calibrate on its data (no chords)
+    (study_path.parent / "bad.json").write_text(json.dumps(EMPTY_MEASUREMENTS))
     doc["players"].insert(0, {"name": "bad", "measurements": "bad.json"})
     doc["stages"] = ["calibrate", "table"]
     study_path.write_text(json.dumps(doc))
@@ -602,7 +633,7 @@ def test_serial_run_records_an_unexpected_error_and_goes_on(tmp_path, monkeypatc
     import vpcalib.study.run as run_mod
     from vpcalib.study.stages import StageResult
 
-    (tmp_path / "m.json").write_text("{}")
+    (tmp_path / "m.json").write_text(json.dumps(EMPTY_MEASUREMENTS))
     doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate", "table"],
            "players": [{"name": "a", "measurements": "m.json"}, {"name": "b", "measurements": "m.json"}]}
     (tmp_path / "s.json").write_text(json.dumps(doc))
@@ -633,7 +664,7 @@ def test_workers_say_when_a_stage_starts(tmp_path, monkeypatch):
     import vpcalib.study.run as run_mod
     from vpcalib.study.stages import StageResult
 
-    (tmp_path / "m.json").write_text("{}")
+    (tmp_path / "m.json").write_text(json.dumps(EMPTY_MEASUREMENTS))
     doc = {"format": "vpcalib.study", "version": 1, "stages": ["calibrate", "table"],
            "players": [{"name": "a", "measurements": "m.json"}, {"name": "b", "measurements": "m.json"}]}
     (tmp_path / "s.json").write_text(json.dumps(doc))
@@ -710,7 +741,7 @@ def test_progress_table_updates_per_player_and_stage(tmp_path):
     from vpcalib.study.progress import ProgressTable
     from vpcalib.study.stages import StageResult
 
-    (tmp_path / "m.json").write_text("{}")
+    (tmp_path / "m.json").write_text(json.dumps(EMPTY_MEASUREMENTS))
     (tmp_path / "ph").mkdir()
     doc = {"format": "vpcalib.study", "version": 1, "stages": ["measure", "calibrate", "table"],
            "players": [{"name": "a", "measurements": "m.json"}, {"name": "b", "photos": "ph"}]}

@@ -5,7 +5,8 @@ photo folder (with optional camera, labels / annotations, as ``vpcalib
 measure``) or a ready ``measurements.json``, the stages to run for every
 player, in pipeline order, and per-stage settings. Relative paths are relative to the study file's
 folder. :func:`load_study` checks everything it can without computing: the
-schema, unknown stages, the stage chain, missing folders and files, duplicate
+schema, unknown stages, the stage chain, missing folders and files, the kind and
+schema of the players' vpcalib files (measurements, camera, neck points), duplicate
 player names. An error is one :class:`~vpcalib.core.errors.InputError` raised
 before any stage starts.
 """
@@ -161,7 +162,23 @@ def _player(base: Path, k: int, p: dict, path: str) -> PlayerSpec:
         if v is not None and not Path(v).is_file():
             raise InputError(f"{key} file {v} not found", path=path, field=f"{where}.{key}",
                              fix="check the path (relative paths are relative to the study file)")
+    for key, schema in _SCHEMA_OF.items():
+        # a file of another kind (a calibration given as measurements) or one that does not match
+        # its schema is bad input of the study: refused here, in one line naming the file, not a
+        # failed stage of a study that exits 1
+        v = getattr(spec, key)
+        if v is not None:
+            try:
+                read_json(v, schema)
+            except InputError as e:
+                raise InputError(e.message, path=e.path, field=e.field,
+                                 fix=(f"{e.fix}; " if e.fix else "") + f"it is {where}.{key} of {path}") from None
     return spec
+
+
+#: The player files that are vpcalib JSON files, and their schemas (labels and annotations, CSV or
+#: JSON of other tools, are read by the measure stage).
+_SCHEMA_OF = {"measurements": "measurements", "camera": "camera", "neck_file": "neck_points"}
 
 
 def load_study(path) -> Study:
