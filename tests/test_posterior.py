@@ -32,15 +32,18 @@ def work(tmp_path_factory, calibrated_player):
     _write_calibration(d / "cal_b.json", calibrated_player(4, FIT, HOLD))
     rc = main(["sample", str(d / "cal_a.json"), "--out", str(d / "post.h5"), "--steps", "60",
                "--walkers", "6", "--check-every", "20", "--warmup", "0", "--workers", "2", "--quiet"])
-    assert rc == 0
+    assert rc == 3          # written, NOT converged (60 steps cannot be 50 τ): docs/cli.md's 'done but flagged'
     return d, syn_a
 
 
 def test_sample_summarize_writes_valid_summary(work, capsys):
     d, syn = work
     rc = main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")])
-    out = capsys.readouterr().out
-    assert rc == 0
+    cap = capsys.readouterr()
+    out = cap.out
+    assert rc == 3          # written, flagged: one line says so and how to run the chain longer
+    err = cap.err.strip().splitlines()
+    assert len(err) == 1 and "NOT converged" in err[0] and "--resume --steps " in err[0], err
     doc = read_json(d / "post.json", "posterior_summary")
     assert doc["format"] == "vpcalib.posterior_summary"
     assert doc["chain"]["n_steps"] == 60 and doc["chain"]["n_walkers"] == 6
@@ -61,7 +64,7 @@ def test_sample_summarize_writes_valid_summary(work, capsys):
 def test_posterior_predictive_table(work, src):
     d, syn = work
     if src == "post.json" and not (d / "post.json").exists():
-        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 0
+        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 3
     out = d / f"table_{src}.json"
     rc = main(["table", "--params", str(d / src), "--select", "C,Am,Em", "--out", str(out), "--quiet"])
     assert rc == 0
@@ -95,7 +98,7 @@ def test_table_with_replaced_calibration_is_refused(work, tmp_path, capsys):
     # a summary pointing to a calibration whose content changed since sampling
     doc = json.loads((d / "post.json").read_text()) if (d / "post.json").exists() else None
     if doc is None:
-        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 0
+        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 3
         doc = json.loads((d / "post.json").read_text())
     doc["calibration"]["path"] = str(d / "cal_b.json")
     (tmp_path / "other.json").write_text(json.dumps(doc))
@@ -150,7 +153,7 @@ def test_plots_are_written_with_captions(work, tmp_path):
 
     d, _ = work
     if not (d / "post.json").exists():
-        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 0
+        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 3
     doc = json.loads((d / "post.json").read_text())
     figs = posterior_figures(d / "post.h5", doc, tmp_path)
     tables = sorted(d.glob("table_*.json"))
@@ -179,8 +182,8 @@ def test_resumed_cli_chain_equals_uninterrupted(work):
     d, _ = work
     args = ["sample", str(d / "cal_a.json"), "--out", str(d / "part.h5"), "--walkers", "6",
             "--check-every", "20", "--warmup", "0", "--workers", "2", "--quiet"]
-    assert main(args + ["--steps", "30"]) == 0
-    assert main(args + ["--steps", "60", "--resume"]) == 0
+    assert main(args + ["--steps", "30"]) == 3          # not converged: written, flagged
+    assert main(args + ["--steps", "60", "--resume"]) == 3
     part, lp_part = read_chain(d / "part.h5")
     full, lp_full = read_chain(d / "post.h5")
     assert part.shape == full.shape == (60, 6, len(full[0, 0]))
@@ -196,7 +199,7 @@ def test_a_project_moved_whole_finds_its_calibration_beside_the_posterior(work, 
 
     d, _ = work
     if not (d / "post.json").exists():
-        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 0
+        assert main(["summarize", str(d / "post.h5"), "--out", str(d / "post.json")]) == 3
     moved = tmp_path / "moved"
     moved.mkdir()
     doc = json.loads((d / "post.json").read_text())

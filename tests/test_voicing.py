@@ -402,8 +402,8 @@ def test_cli_plans_with_a_real_posterior(tmp_path, capsys, calibrated_player):
     write_json(tmp_path / "cal.json", result_document(syn.fit, syn.measurements, holdout_photos=syn.holdout),
                "calibration")
     assert main(["sample", str(tmp_path / "cal.json"), "--out", str(tmp_path / "post.h5"), "--steps", "60",
-                 "--walkers", "6", "--warmup", "0", "--workers", "1", "--quiet"]) == 0
-    assert main(["summarize", str(tmp_path / "post.h5"), "--out", str(tmp_path / "post.json")]) == 0
+                 "--walkers", "6", "--warmup", "0", "--workers", "1", "--quiet"]) == 3   # not converged
+    assert main(["summarize", str(tmp_path / "post.h5"), "--out", str(tmp_path / "post.json")]) == 3
     capsys.readouterr()
     code, out, err = _run(["voicing", "--progression", "C:1 G:1 Am:1 F:2", "--params", str(tmp_path / "post.json"),
                            "--draws", "8", "--out", str(tmp_path / "plan.json"), "--quiet"], capsys)

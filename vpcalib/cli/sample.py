@@ -6,7 +6,7 @@ from vpcalib.calibration.goodness import misfit_warning
 from vpcalib.cli.args import SEED, finite_float, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.posterior.run import DEFAULT_LAPLACE_WEIGHT, sample_posterior
-from vpcalib.posterior.summary import summarize_chain
+from vpcalib.posterior.summary import not_converged_fix, summarize_chain
 from vpcalib.sampling.chain import SamplerSettings
 from vpcalib.sampling.warmup import DEFAULT_WINDOWS, MIN_WARMUP_STEPS, WarmupSettings, windows_for
 
@@ -24,7 +24,9 @@ def add_parser(sub):
                                    "independence proposals mixed with emcee's stretch move. Stops when the chain is >= "
                                    "--tau-factor autocorrelation times long or after --steps steps "
                                    "(the total, counting resumed steps). Ctrl-C stops cleanly after "
-                                   "the current step; --resume continues a stopped or killed run.")
+                                   "the current step; --resume continues a stopped or killed run. Exit "
+                                   "status 3: the chain is written but NOT converged (one line says "
+                                   "how to run it longer); 130: interrupted.")
     p.add_argument("calibration", type=input_file(), help="calibration.json written by `vpcalib calibrate`")
     p.add_argument("--out", default="posterior.h5", type=output_file((".h5", ".hdf5")), help="chain file (HDF5)")
     p.add_argument("--steps", type=int_range(1, MAX_STEPS), default=5000, help="total step budget (default 5000)")
@@ -69,6 +71,8 @@ def add_parser(sub):
 
 
 def run(args) -> int:
+    import sys
+
     import numpy as np
 
     for name in ("steps", "check_every"):
@@ -138,4 +142,12 @@ def run(args) -> int:
     for w in warnings:
         print(f"warning: the posterior disagrees with calibrate: {w}")
     print(f"wrote {args.out}")
-    return 130 if rep.stopped_by == "interrupted" else 0
+    if rep.stopped_by == "interrupted":
+        return 130
+    if not rep.converged:
+        # done but flagged (docs/cli.md, status 3): the chain is written, its intervals are rough
+        tau_max = float(np.max(rep.tau)) if len(rep.tau) and np.all(np.isfinite(rep.tau)) else None
+        fix = not_converged_fix(args.calibration, args.out, rep.n_steps, tau_max, rep.tau_factor)
+        print(f"vpcalib sample: {rep.message} ({fix})", file=sys.stderr)
+        return 3
+    return 0

@@ -1,11 +1,13 @@
 """``vpcalib summarize``: a posterior chain -> posterior.json (medians, intervals, τ)."""
 from __future__ import annotations
 
+import sys
+
 from vpcalib.cli.args import input_file, int_range, output_dir, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.io import write_json
 from vpcalib.posterior.plots import corner_plot, tau_plot, trace_plot
-from vpcalib.posterior.summary import format_summary, summarize_chain
+from vpcalib.posterior.summary import format_summary, not_converged_fix, summarize_chain
 from vpcalib.sampling.chain import flat_draws, read_chain, tau_history
 
 
@@ -14,7 +16,9 @@ def add_parser(sub):
                        description="Read a chain written by `vpcalib sample` and write the posterior "
                                    "summary (data_schema/posterior_summary.schema.json): per parameter "
                                    "median, 68 % and 95 % intervals, autocorrelation time, the "
-                                   "convergence state, and thinned draws for `vpcalib table --params`.")
+                                   "convergence state, and thinned draws for `vpcalib table --params`. Exit "
+                                   "status 3: the summary is written but the chain is NOT converged (one "
+                                   "line says how to run it longer).")
     p.add_argument("chain", type=input_file(), help="posterior.h5 written by `vpcalib sample`")
     p.add_argument("--out", default="posterior.json", type=output_file(), help="summary file (JSON)")
     p.add_argument("--discard", type=int_range(0, 10_000_000), default=None, help="burn-in steps (default 2 max tau)")
@@ -39,6 +43,13 @@ def run(args) -> int:
         for fig in posterior_figures(args.chain, doc, args.plots):
             print(f"figure {fig.path}: {fig.caption}")
     print(f"wrote {args.out}")
+    c = doc["convergence"]
+    if not c["converged"]:
+        # done but flagged (docs/cli.md, status 3): the summary is written, its intervals are rough
+        fix = not_converged_fix(doc["calibration"].get("path"), args.chain, doc["chain"]["n_steps"],
+                                c["tau_max"], c["tau_factor"])
+        print(f"vpcalib summarize: {c['message']} ({fix})", file=sys.stderr)
+        return 3
     return 0
 
 

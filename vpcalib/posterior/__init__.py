@@ -36,6 +36,7 @@ _EXPORTS = {
     "PosteriorDraws": "summary",
     "format_summary": "summary",
     "load_draws": "summary",
+    "not_converged_fix": "summary",
     "summarize_chain": "summary",
     "laplace_reference": "verdict",
     "posterior_verdict": "verdict",

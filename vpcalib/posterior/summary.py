@@ -113,6 +113,18 @@ def summarize_chain(path, *, discard: int | None = None, thin: int | None = None
     }
 
 
+def not_converged_fix(calibration, chain, n_steps: int, tau_max=None, tau_factor: float = 50.0) -> str:
+    """What to do about a chain that is not converged (``vpcalib sample`` / ``summarize`` exit 3):
+    continue it, its stored steps kept, to twice its length or 1.25 x the ``tau_factor`` τ its
+    largest τ estimate asks for, whichever is longer (a short chain's τ is an underestimate)."""
+    cal = calibration or "CALIBRATION.json"
+    steps = 2 * int(n_steps)
+    if tau_max is not None and np.isfinite(tau_max):
+        steps = max(steps, int(np.ceil(1.25 * tau_factor * float(tau_max))))
+    return (f"fix: run it longer: vpcalib sample {cal} --out {chain} --resume --steps {steps} "
+            "(--steps counts the stored steps), then summarize it again")
+
+
 def format_summary(doc: dict, max_lines: int = 40) -> str:
     """Readable lines: convergence statement, then one line per parameter."""
     c = doc["convergence"]
