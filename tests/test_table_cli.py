@@ -140,3 +140,43 @@ def test_fingers_inside_the_board_are_reported_not_hidden(tmp_path, capsys):
         assert np.isclose(e["inside_board_mm"], want, atol=1e-3), e["id"]
     n = sum(e["inside_board_mm"] > 0 for e in ok)
     assert t["summary"]["inside_board"] == n > 0 and f"{n} with a finger joint inside the fretboard" in out
+
+
+def _calibration_like(tmp_path, hand_mm):
+    # what `vpcalib table --params` reads of a calibration.json: its format, params and hand
+    from vpcalib.core.hand import hand_from_length
+    from vpcalib.core.params import paper
+
+    return _write(tmp_path, "cal.json", {"format": "vpcalib.calibration", "version": 1,
+                                         "params": paper().to_json(), "hand": hand_from_length(hand_mm).to_json()})
+
+
+def test_hand_length_over_a_calibrated_hand_is_obeyed_loudly(tmp_path, capsys):
+    """--hand-length-mm with a calibration.json replaced the calibrated hand without a word: it is
+    still obeyed (an explicit flag), with one WARNING line naming both lengths, even with --quiet."""
+    cal = _calibration_like(tmp_path, 192.0)
+    out = tmp_path / "t.json"
+    code, _, err = _run(["table", "--params", cal, "--hand-length-mm", "170", "--select", "C", "--out", str(out),
+                         "--quiet"], capsys)
+    assert code == 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("WARNING: the calibrated hand of"), lines
+    assert "192.0 mm, replaced by --hand-length-mm 170" in lines[0]
+    from vpcalib.core.hand import HandGeometry, hand_length_of
+
+    assert hand_length_of(HandGeometry.from_json(read_json(out, "pose_table")["hand"])) == pytest.approx(170.0)
+    code, _, err = _run(["table", "--params", cal, "--select", "C", "--out", str(out), "--quiet"], capsys)
+    assert code == 0 and err == ""                 # the calibrated hand, nothing to say
+
+
+def test_a_pose_table_as_params_is_refused_as_a_wrong_kind(tmp_path, capsys):
+    """A pose table given as --params was read for its embedded params and hand: refused now, one
+    line in core.io.validate's wrong-kind form naming where its parameters came from."""
+    table = tmp_path / "t.json"
+    assert _run(["table", "--select", "C", "--out", str(table), "--quiet"], capsys)[0] == 0
+    out = tmp_path / "again.json"
+    code, _, err = _run(["table", "--params", str(table), "--select", "C", "--out", str(out), "--quiet"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, lines
+    assert f"{table}: $.format: is a vpcalib.pose_table file, not a params file" in lines[0]
+    assert "parameters came from paper" in lines[0] and not out.exists()

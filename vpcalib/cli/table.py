@@ -6,7 +6,7 @@ import sys
 from vpcalib.cli.args import HAND_MAX_MM, HAND_MIN_MM, finite_float, input_file, output_file
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
-from vpcalib.core.hand import HandGeometry, hand_from_length
+from vpcalib.core.hand import HandGeometry, hand_from_length, hand_length_of
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.params import PRESETS, params_from_doc
 from vpcalib.core.solve import LevenbergMarquardt
@@ -20,13 +20,15 @@ def add_parser(sub):
     p.add_argument("--chords", default="builtin", type=input_file(presets=("builtin",)),
                    help="'builtin' or a chord-database JSON file (chords-db layout)")
     p.add_argument("--params", default="paper", type=input_file(presets=tuple(PRESETS)),
-                   help="'paper', a params JSON, a calibration.json, or a posterior (.json/.h5)")
+                   help="'paper', a params JSON, a calibration.json, or a posterior (.json/.h5); another "
+                        "vpcalib file (a pose table) is refused: give the source of its parameters")
     p.add_argument("--out", default="table.json", type=output_file(), help="output pose table (JSON)")
     p.add_argument("--select", default=None,
                    help="comma-separated position ids to solve (e.g. 'C,G,Am,F@1')")
     p.add_argument("--hand-length-mm", type=finite_float(HAND_MIN_MM, HAND_MAX_MM, unit="mm"), default=None,
                    help="hand length (wrist crease to middle tip), mm; default 185, or the "
-                        "calibrated hand")
+                        "calibrated hand. With a calibration.json it replaces the calibrated hand (its "
+                        "weights on another hand: a WARNING line says so); refused with a posterior")
     p.add_argument("--tolerance-mm", type=finite_float(0, 100, lo_open=True, unit="mm"), default=None,
                    help="fingertip error above which a position is 'unreachable' (default 1.5)")
     p.add_argument("--score", action="store_true",
@@ -100,14 +102,35 @@ def run(args) -> int:
     return 0
 
 
+#: The kinds of vpcalib file ``--params`` reads its parameters from (a posterior is read apart,
+#: by its draws; a file without a format is an older params file).
+PARAMS_FORMATS = ("vpcalib.params", "vpcalib.calibration")
+
+
 def params_and_hand(params_src: str, doc, hand_length_mm=None):
     """(EnergyParams, HandGeometry) of a --params source: a preset (``doc`` None)
     or a parsed params/calibration document, whose fitted hand is used unless
-    ``hand_length_mm`` is given."""
+    ``hand_length_mm`` is given (then one WARNING line on stderr says which hand it replaced).
+
+    Another kind of vpcalib file (a pose table, which embeds the parameters it was solved with)
+    is refused as :func:`vpcalib.core.io.validate` refuses a file of the wrong kind."""
+    fmt = doc.get("format") if isinstance(doc, dict) else None
+    if isinstance(fmt, str) and fmt.startswith("vpcalib.") and fmt not in PARAMS_FORMATS:
+        src = doc.get("params_source")
+        raise InputError(f"is a {fmt} file, not a params file", path=params_src, field="$.format",
+                         fix="give 'paper', a params JSON, the calibration.json `vpcalib calibrate` writes or "
+                             "a posterior" + (f"; this file's parameters came from {src}" if src else ""))
     params = PRESETS[params_src]() if doc is None else params_from_doc(doc, params_src)
     hand_doc = doc.get("hand") if isinstance(doc, dict) else None
     if hand_length_mm is not None:
         hand = hand_from_length(hand_length_mm)
+        if isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
+            # an explicit flag is obeyed, loudly: the weights were fitted with the file's hand
+            was = hand_length_of(HandGeometry.from_json(hand_doc))
+            what = "calibrated hand" if fmt == "vpcalib.calibration" else "hand"
+            print(f"WARNING: the {what} of {params_src} is {was:.1f} mm, replaced by --hand-length-mm "
+                  f"{hand_length_mm:g}: the poses are its weights on a hand they were not fitted to "
+                  "(drop --hand-length-mm for the player's)", file=sys.stderr)
     elif isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
         hand = HandGeometry.from_json(hand_doc)
     else:

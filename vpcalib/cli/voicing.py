@@ -32,7 +32,8 @@ def add_parser(sub):
     p.add_argument("--params", default="paper", type=input_file(presets=tuple(PRESETS)),
                    help="'paper', a params JSON, a calibration.json, or a posterior (posterior.json from "
                         "'vpcalib summarize', or posterior.h5): then the plan of least expected cost over "
-                        "--draws draws, with how often each position wins")
+                        "--draws draws, with how often each position wins; another vpcalib file (a "
+                        "pose table) is refused")
     p.add_argument("--draws", type=int_range(1, 100_000), default=DEFAULT_DRAWS,
                    help=f"with a posterior: how many of its draws to cost the plan at (default {DEFAULT_DRAWS})")
     p.add_argument("--config", default=None, type=input_file(),
@@ -41,7 +42,9 @@ def add_parser(sub):
     p.add_argument("--table-out", default=None, type=output_file(),
                    help="also write the pose table of every position considered (for vpcalib animate --table)")
     p.add_argument("--hand-length-mm", type=finite_float(HAND_MIN_MM, HAND_MAX_MM, unit="mm"), default=None,
-                   help="hand length (wrist crease to middle tip), mm; default 185, or the calibrated hand")
+                   help="hand length (wrist crease to middle tip), mm; default 185, or the calibrated hand. "
+                        "With a calibration.json it replaces the calibrated hand (a WARNING line says "
+                        "so, as in vpcalib table); refused with a posterior")
     p.add_argument("--tolerance-mm", type=finite_float(0, 100, lo_open=True, unit="mm"), default=None,
                    help="fingertip error above which a position is unreachable (default 1.5)")
     p.add_argument("--quiet", action="store_true", help="no progress line")

@@ -51,6 +51,7 @@ _EXPORTS = {
     "angles_rad": "hand",
     "forward_kinematics": "hand",
     "hand_from_length": "hand",
+    "hand_length_of": "hand",
     "landmarks_palm": "hand",
     "normalise_angles": "hand",
     "palm_rotation": "hand",

@@ -165,6 +165,14 @@ def hand_from_length(hand_length_mm: float = DEFAULT_HAND_LENGTH_MM) -> HandGeom
                         rom_rad=host_array(np.radians(ROM_DEG)))
 
 
+def hand_length_of(hand: HandGeometry) -> float:
+    """The hand length (wrist crease to middle tip, mm) a hand's middle-finger phalanges imply
+    (their Buryanov & Kotiuk ratios): the length :func:`hand_from_length` was given, for a fitted
+    hand the length of the same middle finger."""
+    seg = np.asarray(hand.segments_mm, dtype=float)
+    return float(seg[2].sum() / SEGMENT_RATIOS[2, 1:].sum())
+
+
 def angles_rad(a: jax.Array, hand: HandGeometry) -> jax.Array:
     """Joint angles (radians) from normalised values: lo + a (hi - lo).
 
