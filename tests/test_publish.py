@@ -153,3 +153,17 @@ def test_output_lock_refuses_a_second_writer_and_frees_with_its_process(tmp_path
         p.wait()
     with output_lock(out, "this chain"):                     # a killed holder's lock is free
         assert lock.read_text() == f"{os.getpid()}@{socket.gethostname()}"
+    assert not lock.exists()                                 # a run that ends removes its lock file
+
+
+def test_a_lock_file_replaced_meanwhile_is_not_removed_by_the_holder(tmp_path):
+    """The holder removes the lock file it locked, not another one at that name (a second run's,
+    after the first one's was deleted by hand)."""
+    from vpcalib.core.io import output_lock
+
+    out = tmp_path / "t.json"
+    lock = out.with_name(".t.json.lock")
+    with output_lock(out):
+        lock.unlink()
+        lock.write_text("another run")
+    assert lock.read_text() == "another run"

@@ -7,7 +7,7 @@ from vpcalib.cli.args import HAND_MAX_MM, HAND_MIN_MM, finite_float, input_file,
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry, hand_from_length, hand_length_of
-from vpcalib.core.io import read_json, write_json
+from vpcalib.core.io import output_lock, read_json, write_json
 from vpcalib.core.params import PRESETS, params_from_doc
 from vpcalib.core.solve import LevenbergMarquardt
 from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, progress_printer
@@ -72,20 +72,27 @@ def run(args) -> int:
             raise InputError("a posterior table uses the calibrated hand", field="--hand-length-mm",
                              fix="drop --hand-length-mm with a posterior --params")
         draws = load_draws(params_src)
-        progress = None if args.quiet else progress_printer("solving (posterior median)")
-        table = predictive.build_posterior_table(lib, draws, tip_tolerance_mm=args.tolerance_mm,
-                                                 source=str(args.chords), progress=progress)
-        extra = predictive.format_posterior_table(table)
+
+        def solve():
+            progress = None if args.quiet else progress_printer("solving (posterior median)")
+            table = predictive.build_posterior_table(lib, draws, tip_tolerance_mm=args.tolerance_mm,
+                                                     source=str(args.chords), progress=progress)
+            return table, predictive.format_posterior_table(table)
     else:
         params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
-        progress = None if args.quiet else progress_printer("solving")
-        table = build_table(lib, params, hand, solver=LevenbergMarquardt(),
-                            tip_tolerance_mm=TIP_TOLERANCE_MM if args.tolerance_mm is None else args.tolerance_mm,
-                            source=str(args.chords), params_source=params_src, progress=progress)
-        extra = ""
-    # a posterior table's scores are those of its central entries (the posterior median)
-    scores = score_table(table, config.weights) if args.score else None
-    write_json(args.out, table, "pose_table")
+
+        def solve():
+            progress = None if args.quiet else progress_printer("solving")
+            tol = TIP_TOLERANCE_MM if args.tolerance_mm is None else args.tolerance_mm
+            return build_table(lib, params, hand, solver=LevenbergMarquardt(), tip_tolerance_mm=tol,
+                               source=str(args.chords), params_source=params_src, progress=progress), ""
+    # every input read and checked: a second `vpcalib table` into the same --out is refused now,
+    # in one line, instead of both solving and saying "wrote" (the last writer's table kept)
+    with output_lock(args.out, "this pose table"):
+        table, extra = solve()
+        # a posterior table's scores are those of its central entries (the posterior median)
+        scores = score_table(table, config.weights) if args.score else None
+        write_json(args.out, table, "pose_table")
     print(format_summary(table, args.out))
     if isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration":
         # what calibrate said of it, again where its table is made

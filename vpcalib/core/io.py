@@ -144,8 +144,9 @@ def output_lock(path: str | os.PathLike, what: str = "this file"):
     place (a chain file): a second vpcalib process on the same output is refused instead of both
     saying "wrote" and one run being lost. ``fcntl.flock``: released by the system when the
     holder exits or is killed, so no lock outlives its run, on this machine or another that
-    shares the folder; the lock file (naming the holder, pid@host) stays. Without ``fcntl``
-    (Windows) nothing is locked."""
+    shares the folder. The lock file names the holder (pid@host); a run that ends removes it
+    (a killed one leaves it, unlocked, for the next run to take). Without ``fcntl`` (Windows)
+    nothing is locked."""
     import socket
 
     try:
@@ -181,6 +182,13 @@ def output_lock(path: str | os.PathLike, what: str = "this file"):
         os.write(fd, f"{os.getpid()}@{socket.gethostname()}".encode())
         yield
     finally:
+        # removed while still locked (a process that opened it meanwhile finds, once it holds
+        # the lock, that the name is gone, and tries again); only if it is still this file
+        try:
+            if os.stat(lock).st_ino == os.fstat(fd).st_ino:
+                os.unlink(lock)
+        except OSError:
+            pass
         os.close(fd)                          # releases the lock
 
 

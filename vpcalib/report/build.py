@@ -40,7 +40,7 @@ from vpcalib.calibration.goodness import fit_summary, misfit_warning, worst_phot
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry, angles_rad
-from vpcalib.core.io import atomic_write_bytes, read_json, staging_dir
+from vpcalib.core.io import atomic_write_bytes, output_lock, read_json, staging_dir
 from vpcalib.core.table import build_table
 from vpcalib.motion.animate import (
     MotionParams,
@@ -496,16 +496,18 @@ def build_report(out_dir, *, measurements=None, calibration=None, posterior=None
         if table_doc is not None:
             poses_from_table(table_doc, prog.chords, path=str(table))
     # Built in a temporary sibling folder and published by rename at the end:
-    # an older report stays whole until the new one is complete.
-    tmp = staging_dir(out, "report")
-    try:
-        res = _build(tmp, say, meas=meas, cal=cal, post=post, tru=tru, table_doc=table_doc,
-                     chain_data=chain_data, frames=frames, photos=photos, measurements=measurements, truth=truth,
-                     progression=prog, embed=embed, title=title, plan_doc=plan_doc)
-        publish_folder(tmp, out, REPORT_ENTRIES)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    # an older report stays whole until the new one is complete. A second report into the same
+    # folder meanwhile is refused (core.io.output_lock), not built and published over this one.
+    with output_lock(out, "this report"):
+        tmp = staging_dir(out, "report")
+        try:
+            res = _build(tmp, say, meas=meas, cal=cal, post=post, tru=tru, table_doc=table_doc,
+                         chain_data=chain_data, frames=frames, photos=photos, measurements=measurements,
+                         truth=truth, progression=prog, embed=embed, title=title, plan_doc=plan_doc)
+            publish_folder(tmp, out, REPORT_ENTRIES)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
     return _moved(res, tmp, out)
 
 

@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from vpcalib.core.io import read_json
+from vpcalib.core.io import output_lock, read_json
 from vpcalib.report.build import ReportResult, _Collector, _plt, write_documents
 
 #: Parameters per population figure (panels of 4 columns).
@@ -87,6 +87,11 @@ def build_study_report(summary_path, out_dir, *, embed: bool = True,
     say = progress or (lambda m: None)
     doc = read_json(summary_path, "study_summary")
     out = Path(out_dir)
+    with output_lock(out, "this report"):   # a second report into this folder meanwhile: refused
+        return _build_study_report(doc, out, embed, say)
+
+
+def _build_study_report(doc: dict, out: Path, embed: bool, say) -> ReportResult:
     col = _Collector(out / "figures", say)
     if doc["players"]:
         col.add_fig("Players", headline_figure(doc["players"]), "Players",
