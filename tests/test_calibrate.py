@@ -382,7 +382,7 @@ def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys, 
     out = tmp_path / "calibration.json"
     capsys.readouterr()
     rc = main(["calibrate", str(mpath), "--out", str(out), "--holdout", ",".join(HOLD), "--quiet"])
-    assert rc == 0                                    # a misfit is told, not refused
+    assert rc == 3                                    # a misfit is told and flagged, not refused
     cap = capsys.readouterr()
     assert "WARNING: the calibrated model does NOT fit" in cap.err
     assert all(m["photos"][k]["image"] in cap.err for k in ks)

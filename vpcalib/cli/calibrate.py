@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import vpcalib.calibration as cal
 from vpcalib.calibration.goodness import fit_summary, worst_photo_lines
-from vpcalib.cli.args import SEED, input_file, int_range, output_file
+from vpcalib.cli.args import EXIT_PARTIAL, SEED, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
 from vpcalib.core.io import read_json, write_json
@@ -15,7 +15,9 @@ def add_parser(sub):
                        description="Fit the energy parameters θ (relaxed angles a0, log-weights, palm "
                                    "prior) so that the energy minimum of each photographed chord "
                                    "matches its measured angles (bilevel fit, implicit gradients). "
-                                   "Writes data_schema/calibration.schema.json.")
+                                   "Writes data_schema/calibration.schema.json. Exit status 3: "
+                                   "written but flagged (a misfit, not a usable model, or not "
+                                   "converged; the WARNING lines say which).")
     p.add_argument("measurements", type=input_file(), help="measurements.json from `vpcalib measure`")
     p.add_argument("--out", default="calibration.json", type=output_file(), help="output calibration file (JSON)")
     p.add_argument("--config", default=None, type=input_file(),
@@ -108,4 +110,7 @@ def run(args) -> int:
           f"{cal.rms(res):.2f} deg; {fit_summary(fq)}; " + (
               "NOT a usable model: see the WARNING lines above" if unusable else
               f"`vpcalib table --params {args.out}` makes the pose table"))
-    return 0
+    # written but flagged (a misfit, an unusable model, an outer fit not converged): a script
+    # that checks the status does not take it for a player's model
+    flagged = unusable or fq.get("verdict") == "misfit" or not result.converged
+    return EXIT_PARTIAL if flagged else 0
