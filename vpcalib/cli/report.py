@@ -61,7 +61,7 @@ def run(args) -> int:
                        posterior=args.posterior, chain=args.chain, truth=args.truth, table=args.table,
                        frames=args.frames, photos=args.photos, progression=args.progression,
                        embed=not args.link_images, progress=say, plan=args.plan)
-    for s, r in res.skipped:
-        print(f"stage not available: {s}: {r}")
-    print(f"wrote {res.html} and {res.pdf} ({len(res.figures)} figures)")
+    # each section left out was said as it happened (stderr): here only how many
+    skipped = f"; {len(res.skipped)} section(s) not available, listed above and in the report" if res.skipped else ""
+    print(f"wrote {res.html} and {res.pdf} ({len(res.figures)} figures{skipped})")
     return 0

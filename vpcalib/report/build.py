@@ -440,7 +440,9 @@ def _try(col: _Collector, section: str, fn: Callable[[], None]) -> None:
         fn()
     except (ModuleNotFoundError, ImportError) as e:
         col.skip(section, f"module missing ({e})")
-    except (ValueError, KeyError, FileNotFoundError) as e:
+    except ValueError as e:  # vpcalib's own refusals (InputError too) say what is missing
+        col.skip(section, str(e))
+    except (KeyError, FileNotFoundError) as e:
         col.skip(section, f"{type(e).__name__}: {e}")
 
 
