@@ -382,3 +382,27 @@ def test_locate_reads_a_coco_landmarks_file_once(tmp_path, monkeypatch):
     assert np.allclose(got["p.jpg"][0], xy[[8, 12, 16, 20]]) and np.allclose(got["p.jpg"][1], xy[[7, 11, 15, 19]])
     with pytest.raises(InputError, match="bad.json"):
         _landmarks(tmp_path, tmp_path / "bad.json", [])
+
+
+def test_locate_matches_a_typed_landmarks_name_to_a_macos_file_name(real, tmp_path, capsys):
+    """A photo named on macOS (NFD: "e" + a combining accent), its landmarks keyed by the name as
+    typed (NFC): found, as measure finds them (it said "no landmarks for this photo")."""
+    import shutil
+    import unicodedata
+
+    from vpcalib.photos.landmarks import write_coco
+
+    d, _ = real
+    typed = "Akkord é"
+    mac = unicodedata.normalize("NFD", typed)
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for suffix in (".jpg", "_frets.csv", "_strings.csv"):
+        shutil.copy(d / f"image102{suffix}", photos / f"{mac}{suffix}")
+    xy = np.tile([[200.0, 150.0]], (21, 1)) + np.arange(21)[:, None]
+    write_coco(tmp_path / "a.json", {f"{typed}.jpg": (xy, np.full(21, 2))})
+    main(["locate", str(photos), "--landmarks", str(tmp_path / "a.json"), "--out", str(tmp_path / "l.json"),
+          "--quiet"])
+    capsys.readouterr()
+    (ph,) = json.loads((tmp_path / "l.json").read_text())["photos"]
+    assert ph["status"] == "ok", ph.get("message")

@@ -5,7 +5,7 @@ import math
 
 from vpcalib.cli.args import checked, finite_float, input_file, output_dir, output_file
 from vpcalib.core.errors import InputError
-from vpcalib.core.hand import SEGMENT_RATIOS
+from vpcalib.core.hand import hand_length_of
 from vpcalib.core.io import read_json, write_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.motion.animate import (
@@ -121,7 +121,7 @@ def run(args) -> int:
     neck = NeckGeometry.from_json(table["neck"]) if "neck" in table else NeckGeometry()
     t0 = time.perf_counter()
     if args.backend == "opencv":
-        hand_len = _hand_length(table)
+        hand_len = hand_length_of(poses.hand)     # only the cylinder radii use it
         kw = {} if view is None else {"view": view}
         r = renderer_for(np.asarray(frames.landmarks_mm), neck, size[0], size[1], hand_len, **kw)
         n_written = write_video(out, r.render_all(frames.landmarks_mm, reuse_buffer=True), args.fps,
@@ -132,12 +132,3 @@ def run(args) -> int:
     print(f"wrote {out} ({n_written} frames, {args.backend}, {time.perf_counter() - t0:.2f} s)"
           + (f" and PNG frames in {args.png_dir}" if args.png_dir and args.backend == "opencv" else ""))
     return 0
-
-
-def _hand_length(table) -> float:
-    # Hand length from the middle finger's phalanges (their Buryanov & Kotiuk
-    # ratios); only the cylinder radii use it.
-    import numpy as np
-
-    seg = np.asarray(table["hand"]["segments_mm"], dtype=float)
-    return float(seg[2].sum() / SEGMENT_RATIOS[2, 1:].sum())

@@ -64,7 +64,7 @@ from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
 from vpcalib.measure.folder import label_for, read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
 from vpcalib.photos.camera import Camera
-from vpcalib.photos.image_io import list_images, try_read_image
+from vpcalib.photos.image_io import by_name_key, list_images, name_key, try_read_image
 from vpcalib.photos.landmarks import read_annotations, read_coco
 from vpcalib.photos.neck_csv import csv_fingertips, is_csv_folder, read_csv_folder
 from vpcalib.photos.neck_detect import register_lines
@@ -374,7 +374,9 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     t0 = time.perf_counter()
     regs, neck, methods = _registrations(folder, neck_path, model, refine, registration)
     t_reg = time.perf_counter() - t0
-    lms = _landmarks(folder, annotations, list(regs))
+    # matched by name_key: a name typed in an annotation file finds a photo named on macOS (NFD)
+    by_key = by_name_key(_landmarks(folder, annotations, list(regs)))
+    lms = {n: by_key[name_key(n)] for n in regs if name_key(n) in by_key}
     lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists()
                                                            for n in ("labels.csv", "labels.json"))) else {}
     fitted = {} if fitted is None else fitted
