@@ -88,3 +88,30 @@ def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(LONG_FILES)}
     # stable: within a file, and among the other files, collection order is kept
     items.sort(key=lambda it: rank.get(it.path.name, len(LONG_FILES)))
+
+
+@pytest.fixture
+def locked_by_another_process():
+    """``with locked_by_another_process(out) as pid:`` -- ``core.io.output_lock(out)`` held by a
+    child process (as a running `vpcalib` would), killed on leaving."""
+    import contextlib
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    hold = ("import sys, time; from vpcalib.core.io import output_lock\n"
+            "with output_lock(sys.argv[1]):\n    print('locked', flush=True); time.sleep(120)")
+
+    @contextlib.contextmanager
+    def held(out):
+        p = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONPATH=str(root)))
+        try:
+            assert p.stdout.readline().strip() == "locked"
+            yield p.pid
+        finally:
+            p.kill()
+            p.wait()
+
+    return held

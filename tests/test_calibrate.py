@@ -433,3 +433,22 @@ def test_within_chord_scatter_is_chi2_of_its_dof():
     sd = np.sqrt(2 / (20 * 9))
     assert abs(np.mean(vals) - 1) < 4 * sd / np.sqrt(len(vals))
     assert 0.7 * sd < np.std(vals) < 1.3 * sd
+
+
+def test_a_second_calibrate_into_the_same_out_is_refused(noisy, tmp_path, capsys, locked_by_another_process):
+    """Two `vpcalib calibrate` runs writing one --out both fitted and said "wrote": while one holds
+    the output's lock, another is refused in one line (exit 2), before it fits, writing nothing."""
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import write_json
+
+    mpath = tmp_path / "measurements.json"
+    write_json(mpath, noisy["meas"], "measurements")
+    out = tmp_path / "calibration.json"
+    capsys.readouterr()
+    with locked_by_another_process(out) as pid:
+        rc = main(["calibrate", str(mpath), "--out", str(out)])
+        cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert f"another vpcalib process ({pid}@" in err[0] and "is writing this calibration" in err[0]
+    assert "iter" not in cap.err and not out.exists()

@@ -6,7 +6,6 @@ from a pose table alone (the motion stage's figures, the others listed as
 not available).
 """
 import base64
-import os
 import re
 import sys
 from pathlib import Path
@@ -204,22 +203,16 @@ def test_a_progression_chord_under_a_frame_is_bad_input(table_report, tmp_path, 
     assert not (tmp_path / "r").exists()
 
 
-def test_a_second_report_into_the_same_folder_is_refused(table_report, tmp_path, capsys):
+def test_a_second_report_into_the_same_folder_is_refused(table_report, tmp_path, capsys,
+                                                        locked_by_another_process):
     """Two `vpcalib report` runs into one folder both said "wrote" (the last one published): while
     one holds the folder's lock (core.io.output_lock, as `vpcalib sample` its chain's), another is
     refused in one line (exit 2) and publishes nothing; --study reports take the same lock."""
-    import subprocess
-
     from vpcalib.cli.main import main
 
     table = table_report.html.parent.parent / "table.json"
     out = tmp_path / "r"
-    hold = ("import sys, time; from vpcalib.core.io import output_lock\n"
-            "with output_lock(sys.argv[1]):\n    print('locked', flush=True); time.sleep(120)")
-    p = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE, text=True,
-                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        assert p.stdout.readline().strip() == "locked"
+    with locked_by_another_process(out) as pid:
         for argv in (["report", "--table", str(table), "--out", str(out)],
                      ["report", "--study", str(tmp_path / "summary.json"), "--out", str(out)]):
             if "--study" in argv:
@@ -228,12 +221,9 @@ def test_a_second_report_into_the_same_folder_is_refused(table_report, tmp_path,
             cap = capsys.readouterr()
             err = cap.err.strip().splitlines()
             assert rc == 2 and len(err) == 1, err
-            assert f"another vpcalib process ({p.pid}@" in err[0] and "is writing this report" in err[0]
+            assert f"another vpcalib process ({pid}@" in err[0] and "is writing this report" in err[0]
             assert not out.exists() and "wrote" not in cap.out
             assert not [q for q in tmp_path.iterdir() if ".stage-" in q.name]
-    finally:
-        p.kill()
-        p.wait()
 
 
 def _study_summary(path):

@@ -282,7 +282,7 @@ def test_cli_records_a_failed_player_and_the_rest_goes_on(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     r = subprocess.run([sys.executable, "-m", "vpcalib", "study", str(study_path), "--out", str(tmp_path / "out"),
                         "--workers", "1", "--quiet"], capture_output=True, text=True, env=env, timeout=2400)
-    assert r.returncode == 1, r.stdout + r.stderr
+    assert r.returncode == 3, r.stdout + r.stderr          # partial: written, the failed player listed
     assert "dask dashboard" in r.stderr and "1 of 2 players finished" in r.stdout, r.stdout + r.stderr
     assert "player bad: calibrate failed:" in r.stdout and "bad.json" in r.stdout
     s = read_json(tmp_path / "out" / "study_summary.json", "study_summary")

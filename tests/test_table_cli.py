@@ -1,10 +1,7 @@
 """`vpcalib table`: output schema, summary, the chords-db file, and bad input."""
-import contextlib
 import json
-import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +9,6 @@ import pytest
 from vpcalib.cli.main import main
 from vpcalib.core.chords import analyse, load_library
 from vpcalib.core.io import read_json
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def _run(args, capsys):
@@ -187,27 +182,12 @@ def test_a_pose_table_as_params_is_refused_as_a_wrong_kind(tmp_path, capsys):
     assert "parameters came from paper" in lines[0] and not out.exists()
 
 
-@contextlib.contextmanager
-def _locked_by_another_process(out):
-    """``core.io.output_lock(out)`` held by a child process (as a running `vpcalib` would)."""
-    hold = ("import sys, time; from vpcalib.core.io import output_lock\n"
-            "with output_lock(sys.argv[1]):\n    print('locked', flush=True); time.sleep(120)")
-    p = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE, text=True,
-                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        assert p.stdout.readline().strip() == "locked"
-        yield p.pid
-    finally:
-        p.kill()
-        p.wait()
-
-
-def test_a_second_table_into_the_same_out_is_refused(tmp_path, capsys):
+def test_a_second_table_into_the_same_out_is_refused(tmp_path, capsys, locked_by_another_process):
     """Two `vpcalib table` runs writing one --out both said "wrote" (the last writer's table kept):
     while one holds the output's lock, another is refused in one line (exit 2), before it solves,
     and writes nothing; once the holder is gone it runs, and leaves no lock file behind."""
     out = tmp_path / "t.json"
-    with _locked_by_another_process(out) as pid:
+    with locked_by_another_process(out) as pid:
         code, stdout, err = _run(["table", "--select", "C", "--out", str(out)], capsys)
         lines = err.strip().splitlines()
         assert code == 2 and len(lines) == 1, lines

@@ -6,7 +6,7 @@ from vpcalib.calibration.goodness import fit_summary, worst_photo_lines
 from vpcalib.cli.args import EXIT_PARTIAL, SEED, input_file, int_range, output_file
 from vpcalib.core.errors import InputError
 from vpcalib.core.implicit import ADJOINTS
-from vpcalib.core.io import read_json, write_json
+from vpcalib.core.io import output_lock, read_json, write_json
 from vpcalib.core.params import load_params
 
 
@@ -69,30 +69,33 @@ def run(args) -> int:
     say = (lambda *a: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))  # noqa: E731
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    say(f"calibrating {len(problem.theta_names)} parameters on {problem.n_photos} photos "
-        f"({len(set(problem.info.chord_ids))} chords; {len(hold_idx)} held out"
-        + (f": {', '.join(cfg['holdout'])}" if hold_idx else "") + "); first call compiles")
-    t0 = time.perf_counter()
-    result = cal.fit(problem, progress=None if quiet else cal.progress_printer())
-    say(f"{'converged' if result.converged else 'NOT converged'} ({result.message}) after "
-        f"{result.iterations} iterations, loss {result.loss_initial:.4g} -> {result.loss:.4g}, "
-        f"{time.perf_counter() - t0:.1f} s")
-    if not result.converged:
-        warnings.append(f"outer fit did not converge: {result.message}")
-    holdout = None
-    if hold_idx:
-        holdout = cal.evaluate_holdout(meas, hold_idx, result.params, load_params(cfg["reference"]),
-                                       path=str(args.measurements), solver=problem.info.solver,
-                                       batch_size=problem.n_photos)
-        s = holdout["summary"]
-        say(f"held-out photos: {s['n']}, angle RMS vs measured {s['rms_deg_vs_measured']:.2f} deg "
-            f"(reference preset {s['rms_deg_vs_measured_reference']:.2f} deg)")
-    weak = [d["name"] for d in result.determinability if d["status"] != "determined"]
-    if weak:
-        say(f"set mostly by the prior (weakly determined by these chords): {', '.join(weak)}")
-    doc = cal.result_document(result, meas, measurements_path=str(args.measurements), holdout=holdout,
-                              warnings=warnings, holdout_photos=hold_idx)
-    write_json(args.out, doc, "calibration")
+    # inputs checked: a second `vpcalib calibrate` into the same --out meanwhile is refused in one
+    # line (core.io.output_lock), instead of both fitting and saying "wrote"
+    with output_lock(args.out, "this calibration"):
+        say(f"calibrating {len(problem.theta_names)} parameters on {problem.n_photos} photos "
+            f"({len(set(problem.info.chord_ids))} chords; {len(hold_idx)} held out"
+            + (f": {', '.join(cfg['holdout'])}" if hold_idx else "") + "); first call compiles")
+        t0 = time.perf_counter()
+        result = cal.fit(problem, progress=None if quiet else cal.progress_printer())
+        say(f"{'converged' if result.converged else 'NOT converged'} ({result.message}) after "
+            f"{result.iterations} iterations, loss {result.loss_initial:.4g} -> {result.loss:.4g}, "
+            f"{time.perf_counter() - t0:.1f} s")
+        if not result.converged:
+            warnings.append(f"outer fit did not converge: {result.message}")
+        holdout = None
+        if hold_idx:
+            holdout = cal.evaluate_holdout(meas, hold_idx, result.params, load_params(cfg["reference"]),
+                                           path=str(args.measurements), solver=problem.info.solver,
+                                           batch_size=problem.n_photos)
+            s = holdout["summary"]
+            say(f"held-out photos: {s['n']}, angle RMS vs measured {s['rms_deg_vs_measured']:.2f} deg "
+                f"(reference preset {s['rms_deg_vs_measured_reference']:.2f} deg)")
+        weak = [d["name"] for d in result.determinability if d["status"] != "determined"]
+        if weak:
+            say(f"set mostly by the prior (weakly determined by these chords): {', '.join(weak)}")
+        doc = cal.result_document(result, meas, measurements_path=str(args.measurements), holdout=holdout,
+                                  warnings=warnings, holdout_photos=hold_idx)
+        write_json(args.out, doc, "calibration")
     # what the document flagged beyond the fit's own warnings, as it stored them: a misfit (every
     # later number, std errors and posterior, rests on the fit) and a converged fit that is still an
     # unusable model (vpcalib.calibration.sanity); loud even with --quiet

@@ -1,7 +1,7 @@
 """``vpcalib study``: many players' measure -> calibrate -> sample -> table on a Dask cluster."""
 from __future__ import annotations
 
-from vpcalib.cli.args import input_file, int_range, output_dir
+from vpcalib.cli.args import EXIT_PARTIAL, input_file, int_range, output_dir
 from vpcalib.core.errors import InputError
 from vpcalib.study.spec import load_study
 
@@ -70,4 +70,5 @@ def run(args) -> int:
             print(f"player {p['name']}: {bad['name']} {bad['status']}: {bad['message']}")
     print(f"{s['n_finished']} of {s['n_players']} players finished in {s['wall_s']:.0f} s; "
           f"wrote {res.summary_path}")
-    return 0 if s["n_finished"] == s["n_players"] else 1
+    # partial (docs/cli.md): the summary is written and lists each player that did not finish
+    return 0 if s["n_finished"] == s["n_players"] else EXIT_PARTIAL
