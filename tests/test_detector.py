@@ -577,3 +577,19 @@ def test_mediapipe_log_chatter_is_dropped_and_other_stderr_kept(shared_dir):
         runs[mode] = [ln for ln in r.stderr.splitlines() if _is_noise(ln.encode())]
         assert "a real error line" in r.stderr and "bad ROI" in r.stderr
     assert runs["filter"] == [] and len(runs["raw"]) >= 3, runs
+
+
+def test_skip_passes_over_the_first_copy_that_shows_a_hand():
+    """``skip=1`` (measure's refit of a photo whose first hand failed the fit) keeps the next copy
+    that shows a hand, its points mapped back; with no other copy, None."""
+    from vpcalib.photos.detector import retry_variants
+
+    img, xy = _blob_image(np.random.default_rng(7))
+    det = _BlobsDetector()
+    first = detect_fretting_hand(img, det, tta=0)
+    nxt = detect_fretting_hand(img, det, tta=0, skip=1)
+    names = [v.name for v in retry_variants((900, 600))]
+    assert first.variant == "original" and nxt is not None and nxt.variant in names
+    assert np.max(np.linalg.norm(nxt.landmarks.xy_px - xy, axis=1)) < 3.0
+    assert detect_fretting_hand(img, det, tta=0, skip=1, retries=False) is None
+    assert detect_fretting_hand(img, det, tta=0, skip=1000) is None

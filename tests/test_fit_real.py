@@ -322,12 +322,18 @@ def test_annotation_handedness_carried(tmp_path, synth):
 
 
 #: Share of the annotated fingertips of the 60 real guitar photos whose FITTED tip lies
-#: within half a fret spacing (measured 85 % = 161 of 190: even 89 %, odd 80 %, with the
+#: within half a fret spacing (measured 87.4 % = 166 of 190: even 84/93, odd 82/97, with the
 #: detector's test-time augmentation, its search along the neck where the palm detector finds
-#: no hand, and the fit's restarts; 159 of 190 before the search; 74 % before TTA; a photo
-#: without a hand counts its tips as misses). The issue's goal is 90 %: NOT met: nearly all
-#: misses are the detector's (docs/measure.md, scripts/diagnose_tips.py).
-FITTED_TIPS_REACHED = 0.84
+#: no hand, the fit's restarts, and the next copy's hand where the first failed the fit; 161
+#: before that refit, 159 before the search; 74 % before TTA; a photo without a hand counts
+#: its tips as misses). The issue's goal is 90 %: NOT met: nearly all misses are the
+#: detector's (docs/measure.md, scripts/diagnose_tips.py).
+FITTED_TIPS_REACHED = 0.86
+
+
+def _share(within, parity, odd) -> str:
+    w = [v for v, p in zip(within, parity) if p == odd]
+    return f"{int(np.sum(w))}/{len(w)}"
 
 
 @pytest.mark.slow
@@ -345,7 +351,7 @@ def test_guitar_photos_fitted_tips(shared_dir):
     by = {p["image"]: p for p in doc["photos"]}
     paths = sorted(folder.glob("image*.jpg"))
     assert len(paths) == 60 and set(by) == {p.name for p in paths}
-    within, n_fitted = [], 0
+    within, parity, n_fitted = [], [], 0
     # fitted photos warned of a poor fit, and not: their tips' half-fret verdicts and distances
     # from the annotated tips in % of the hand's size
     by_warning = {True: ([], []), False: ([], [])}
@@ -359,6 +365,7 @@ def test_guitar_photos_fitted_tips(shared_dir):
         annotated = read_xy_csv(p.with_name(p.stem + "_fingers.csv"))
         w = list(tip_agreement(xy, annotated, read_xy_csv(p.with_name(p.stem + "_frets.csv"))).within)
         within += w
+        parity += [int(p.stem[len("image"):]) % 2] * len(w)
         if ph["status"] == "ok":
             seen = np.array([o if o is not None else (np.nan, np.nan) for o in ph["observed_px"]])
             size = np.linalg.norm(np.nanmax(seen, 0) - np.nanmin(seen, 0))
@@ -368,8 +375,8 @@ def test_guitar_photos_fitted_tips(shared_dir):
             dist += list(100 * np.linalg.norm(xy[shown] - annotated[shown], axis=1) / size)
     share = float(np.mean(within))
     # the poor-fit warning (its threshold from the annotated hand photos, not these) marks photos
-    # whose fitted tips lie further from the annotated ones (measured: median 10.4 % of the hand's
-    # size against 4.8 %; within half a fret 86 % against 90 %: along the neck half a fret is wide)
+    # whose fitted tips lie further from the annotated ones (measured: median 16.7 % of the hand's
+    # size against 4.9 %; within half a fret 76 % against 90 %)
     (v1, d1), (v0, d0) = by_warning[True], by_warning[False]
     print(f"poor-fit warning on photos with {len(d1)} tips: median {np.median(d1):.1f} % of the hand's size "
           f"from the annotated, {np.mean(v1):.0%} within half a fret; the other fitted photos' "
@@ -383,7 +390,9 @@ def test_guitar_photos_fitted_tips(shared_dir):
                 for t in tips)
     n_neck = sum(bool(ph.get("neck_known")) for ph in doc["photos"])
     print(f"{n_fitted}/60 fitted, {n_neck} with their neck; fitted tips within half a fret spacing: "
-          f"{100 * share:.0f} % of {len(within)} annotated tips (goal 90 %); string and fret as labelled: "
+          f"{int(np.sum(within))} of {len(within)} = {100 * share:.1f} % of the annotated tips (goal 90 %); "
+          f"even-numbered photos {_share(within, parity, 0)}, odd {_share(within, parity, 1)}; "
+          f"string and fret as labelled: "
           f"{match} of {len(tips)}")
     assert match >= 50
     # a hand whose depth against the neck the photo does not pin (the chord's fingertips beyond a

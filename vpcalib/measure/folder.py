@@ -178,6 +178,10 @@ class MeasureOptions:
         hand is found (crops around it, mirrored and not, no palm detector; the third and later
         only where the first two disagree; :func:`vpcalib.photos.detector.tta_detection`);
         0: the first pass alone. Default :data:`vpcalib.photos.detector.DEFAULT_TTA`.
+    detector_skip : int
+        Pass over the first this many copies of a photo in which the detector finds a hand
+        (``detect_fretting_hand(skip=)``); the refit of a photo whose first hand failed the fit
+        sets it to 1 (:func:`_next_hand_fallback`).
     """
 
     chords: str = "builtin"
@@ -192,6 +196,7 @@ class MeasureOptions:
     neck_file: str | None = None
     hand: str = "auto"
     tta_passes: int = DEFAULT_TTA
+    detector_skip: int = 0
 
 
 @dataclass
@@ -401,7 +406,8 @@ def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_bo
         found = detect_markers(img)
         if mode == "markers" or found.n_present >= CLEAR_MARKER_LANDMARKS:
             return found, "", None
-    det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px, tta=options.tta_passes)
+    det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px, tta=options.tta_passes,
+                               skip=options.detector_skip)
     if det is None and found is not None and found.n_present >= MIN_MARKER_LANDMARKS:
         return found, "", None          # a marked hand seen in part, and no hand the detector knows
     if det is None:
@@ -618,6 +624,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         _detector_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     if options.tta_passes > 0:
         _single_pass_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
+    if options.detect and options.landmarks in ("auto", "detector") and options.detector_skip == 0:
+        _next_hand_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
     hf = pf.hand_fit
     hand_fit = {"fitted": hf is not None, "message": pf.message, "reason": pf.reason,
                 "start_hand_length_mm": float(options.hand_length_mm),
@@ -695,6 +703,22 @@ def _single_pass_fallback(out_photos: list, photos: list, folder: Path, camera, 
     _refit(out_photos, photos, lambda ph: ph.detection is not None and " + tta " in ph.detection.variant,
            folder, camera, replace(options, tta_passes=0), neck, layout, hand_length_mm,
            "the test-time-augmented landmarks failed the fit", "fitted from the first detector pass alone")
+
+
+def _next_hand_fallback(out_photos: list, photos: list, folder: Path, camera, options: MeasureOptions,
+                        neck, layout, hand_length_mm: float) -> None:
+    """Photos whose detected hand still failed the fit, fitted again from the next copy of the
+    photo in which the detector finds a hand (in place in ``out_photos``), where that fit is
+    plausible.
+
+    The detector keeps the first copy (original, tiles, turns, padding) that shows a hand; a
+    hand the fit refuses (implausible: landmarks of a hand turned over, or of another hand) may
+    be the palm detector's mistake on that copy, and the next copy's hand the right one. On the
+    60 real guitar photos: image57 (fitted tips 0 -> 4 of 4) and image123 (0 -> 1 of 3).
+    """
+    _refit(out_photos, photos, lambda ph: ph.detection is not None, folder, camera,
+           replace(options, detector_skip=1), neck, layout, hand_length_mm,
+           "the hand the detector found first failed the fit", "fitted from the next copy that shows a hand")
 
 
 def _reregister_necks(ph: _Photo, camera, layout, neck, given: dict, marked: dict) -> None:

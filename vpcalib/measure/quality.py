@@ -31,9 +31,9 @@ MAX_RMS_ROBUST = 3.0
 #: hands of ../shared/data/real/hand-photos fit at 1.4-6.4 %, synthetic ones at ~0.3 %).
 MAX_RMS_FRAC = 0.10
 #: A fit kept (under MAX_RMS_FRAC) but above this fraction warns: beyond the worst of the 8
-#: annotated real hands (6.4 %). Of the 57 fitted real guitar photos 5 are above it; their
-#: fitted fingertips lie a median 10.4 % of the hand's size from the annotated ones, against
-#: 4.8 % on the others (tests/test_fit_real.py, docs/measure.md).
+#: annotated real hands (6.4 %). Of the 59 fitted real guitar photos 6 are above it; their
+#: fitted fingertips lie a median 16.7 % of the hand's size from the annotated ones, against
+#: 4.9 % on the others (tests/test_fit_real.py, docs/measure.md).
 POOR_RMS_FRAC = 0.065
 #: Normalised angles within this of 0 or 1 count as pinned to a limit ...
 PIN_TOL = 0.005

@@ -852,7 +852,7 @@ def _label(detector) -> str:
 
 def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=None,
                          hand: str | None = None, retries: bool = True, refine: bool = False,
-                         tta: int = DEFAULT_TTA) -> Detection | None:
+                         tta: int = DEFAULT_TTA, skip: int = 0) -> Detection | None:
     """The fretting hand of a guitar photo, or None where no hand is found.
 
     Parameters
@@ -880,6 +880,10 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     tta : int
         Test-time augmentation passes after the hand is found (:func:`tta_detection`, with the
         detector that found it; 0: off). Default :data:`DEFAULT_TTA`.
+    skip : int
+        Pass over the first ``skip`` copies that show a hand and keep the next (with
+        ``retries``: the retry copies and the search along the neck are then tried even where
+        the original shows one): for a caller whose fit refused the hand found first.
 
     Returns
     -------
@@ -895,6 +899,7 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     variants = [first_variant((w, h))] + (retry_variants((w, h)) if retries else [])
     # the large photo scaled down once, for every detector, the search and the TTA
     work = None if variants[0] is None else variants[0].apply(image_bgr)
+    skipped = 0
     for det in dets_in:
         for v in variants:
             if v is None:
@@ -906,6 +911,9 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
                 found = [d for d in found
                          if _inside(d.landmarks.xy_px, (-0.5, -0.5, w - 0.5, h - 0.5)).mean() >= 0.5]
             best = choose_fretting_hand(found, neck_box_px=neck_box_px, hand=hand)
+            if best is not None and skipped < skip:
+                skipped += 1
+                continue
             if best is not None:
                 where = "original" if v is None else v.name
                 best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
@@ -920,7 +928,7 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         # one detector's landmark model is enough (the cascade's others differ in the palm threshold)
         for det in [d for d in dets_in if getattr(d, "detect_crop", None) is not None][:1]:
             best = search_along_neck(img, box, det)
-            if best is not None:
+            if best is not None and skipped >= skip:
                 if down is not None:
                     best = replace(map_detection_back(best, down), variant=best.variant)
                 best = replace(best, variant=f"{_label(det)}: {best.variant}" if len(dets_in) > 1 else best.variant)
