@@ -70,7 +70,10 @@ CONTACT = PadContact()
 #: single view cannot give; with the contact term the cost tells them apart (docs/neck.md: 20
 #: of the 60 real photos pass the 10 mm gate with these three, 16 with 185 mm alone).
 HAND_LENGTHS_MM = (165.0, 185.0, 205.0)
-#: The same fit settings as ``vpcalib measure`` (sigma 1 px).
+#: Fit settings: sigma 1 px, as ``vpcalib measure`` had before its per-photo detector noise
+#: (1.3 % of the hand's size). With that noise here the opt-in fitted press got worse on the 60
+#: real photos: chord sets 42 -> 39 of 59 with the decode, fewer hands kept (under 17), so it
+#: stays at 1 px (test_locate_press_from_the_fitted_hand).
 FIT_OPTIONS = FitOptions(sigma_px=1.0, robust_scale_px=2.5, warmup_scale_px=8.0)
 
 
