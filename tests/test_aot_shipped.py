@@ -56,3 +56,21 @@ def test_a_cold_table_solve_reads_the_shipped_solver_and_gets_the_traced_numbers
     direct = minimize_batch(paper_params, stack_targets(pad_rows(ok, BATCH)), hand)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(direct)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:len(ok)])
+
+
+def test_a_stage_class_passed_to_a_core_function_keys_on_the_whole_package():
+    """A core function's program depends only on core's sources unless an argument's node type or
+    a static argument is defined outside core (then it is traced too)."""
+    from dataclasses import dataclass
+
+    from vpcalib.core.params import paper
+
+    @dataclass(frozen=True)
+    class StageStatic:                      # as if defined in a stage package
+        k: int = 1
+
+    StageStatic.__module__ = "vpcalib.measure.something"
+    _, core_tree = jax.tree_util.tree_flatten((paper(), np.zeros(3)))
+    assert aot.sources_of(minimize_batch, core_tree, {"solver": 3}) == aot.CORE
+    assert aot.sources_of(minimize_batch, core_tree, {"s": StageStatic()}) != aot.CORE
+    assert aot.sources_of(lambda x: x, core_tree, {}) != aot.CORE          # not a core function

@@ -380,9 +380,34 @@ def test_raw_and_gif_files_are_named_not_skipped_silently(tmp_path, capsys):
     err = capsys.readouterr().err
     # only RAW files: the one-line error says why there is nothing to measure, and what to do
     assert rc == 2 and "2 RAW file(s) not read (IMG_0001.DNG, IMG_0002.dng): export them as JPEG" in err
+    assert len(err.strip().splitlines()) == 1, err
     Image.fromarray(_upright_rgb()).save(tmp_path / "a.avif")
     Image.fromarray(_upright_rgb()).save(tmp_path / "b.gif")
     assert [p.name for p in list_images(tmp_path)] == ["a.avif"]        # AVIF is read (Pillow, OpenCV)
     assert read_image(tmp_path / "a.avif").shape == (64, 96, 3)
     assert image_io.unread_photos(tmp_path) == ("3 GIF and RAW file(s) not read (IMG_0001.DNG, IMG_0002.dng, "
                                                 "b.gif): export them as JPEG (or PNG, HEIC) to measure them")
+
+
+def test_truncated_jpeg_with_a_thumbnail_is_refused(tmp_path):
+    """The end marker of an EXIF thumbnail (near the file's start) is not the image's end: a copy cut
+    a little after the thumbnail is still refused."""
+    import io
+
+    big = Image.fromarray(np.repeat(np.repeat(_upright_rgb(), 8, axis=0), 8, axis=1))
+    thumb = io.BytesIO()
+    big.resize((160, 120)).save(thumb, "JPEG", quality=90)
+    exif = Image.Exif()
+    exif[0x0112] = 1
+    p = tmp_path / "IMG_0006.jpg"
+    big.save(p, quality=95, exif=exif.tobytes())
+    data = p.read_bytes()
+    # the thumbnail's bytes inside APP1 (as a camera writes it), then the cut
+    app1_end = 4 + int.from_bytes(data[4:6], "big")
+    withthumb = data[:app1_end] + b"\xff\xe2" + (len(thumb.getvalue()) + 2).to_bytes(2, "big") \
+        + thumb.getvalue() + data[app1_end:]
+    p.write_bytes(withthumb)
+    assert read_image(p).shape == (512, 768, 3)
+    p.write_bytes(withthumb[:app1_end + len(thumb.getvalue()) + 3000])
+    with pytest.raises(InputError, match="truncated .its end is missing"):
+        read_image(p)

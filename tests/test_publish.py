@@ -167,3 +167,15 @@ def test_a_lock_file_replaced_meanwhile_is_not_removed_by_the_holder(tmp_path):
         lock.unlink()
         lock.write_text("another run")
     assert lock.read_text() == "another run"
+
+
+def test_output_lock_of_the_current_folder(tmp_path, monkeypatch):
+    """`vpcalib report --out .` locks the folder by its own name (Path('.') has none)."""
+    from vpcalib.core.io import output_lock
+
+    monkeypatch.chdir(tmp_path / ".")
+    (tmp_path / "sub").mkdir()
+    for out in (".", "sub/.."):
+        with output_lock(out, "this report"):
+            assert (tmp_path.parent / f".{tmp_path.name}.lock").exists()
+    assert not (tmp_path.parent / f".{tmp_path.name}.lock").exists()

@@ -81,7 +81,9 @@ def run(args) -> int:
             f"{result.iterations} iterations, loss {result.loss_initial:.4g} -> {result.loss:.4g}, "
             f"{time.perf_counter() - t0:.1f} s")
         if not result.converged:
+            # said now, even with --quiet (the exit status is 3 for it); stored in the document
             warnings.append(f"outer fit did not converge: {result.message}")
+            print(f"WARNING: {warnings[-1]}", file=sys.stderr)
         holdout = None
         if hold_idx:
             holdout = cal.evaluate_holdout(meas, hold_idx, result.params, load_params(cfg["reference"]),

@@ -93,8 +93,6 @@ def run(args) -> int:
                           landmarks=args.landmarks, neck_file=args.neck_file, hand=args.hand,
                           tta_passes=args.tta_passes)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-    if unread := unread_photos(args.dir):
-        print(f"note {args.dir}: {unread}", file=sys.stderr)
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     failed = [p for p in doc["photos"] if p["status"] == "failed"]
     if len(failed) == len(doc["photos"]):
@@ -104,4 +102,6 @@ def run(args) -> int:
                          path=args.dir, fix="check the labels, the markers or annotations, and --camera")
     write_json(args.out, doc, "measurements")
     print(format_summary(doc, args.out))
+    if unread := unread_photos(args.dir):          # after the run: a refusal above stays one line
+        print(f"note {args.dir}: {unread}", file=sys.stderr)
     return EXIT_PARTIAL if failed else 0  # partial: the summary lists each failed photo

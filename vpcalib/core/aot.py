@@ -140,10 +140,27 @@ def source_digest(root: str | os.PathLike = _PACKAGE) -> str:
     return _digest[root]
 
 
-def sources_of(fn) -> Path:
-    """The folder whose Python sources ``fn``'s programs can depend on (``vpcalib/core`` or the package)."""
+def sources_of(fn, in_tree=None, static: dict | None = None) -> Path:
+    """The folder whose Python sources ``fn``'s programs can depend on: ``vpcalib/core`` where
+    ``fn``, every node type of the argument tree ``in_tree`` and every static argument's type are
+    core's (or Python's, NumPy's, JAX's); else the whole package (a class defined in a stage and
+    passed to a core function is traced too)."""
+    def ours(t) -> bool:
+        module = getattr(t, "__module__", "") or ""
+        return not module.startswith("vpcalib") or module.startswith("vpcalib.core.")
+
     module = getattr(fn, "__module__", "") or ""
-    return CORE if module.startswith("vpcalib.core.") else _PACKAGE
+    if not module.startswith("vpcalib.core."):
+        return _PACKAGE
+    types = [type(v) for v in (static or {}).values()]
+    todo = [in_tree] if in_tree is not None else []
+    while todo:
+        td = todo.pop()
+        node = td.node_data()
+        if node is not None:
+            types.append(node[0])
+        todo += td.children()
+    return CORE if all(ours(t) for t in types) else _PACKAGE
 
 
 def _key(fn, leaves, in_tree, static: dict) -> str:
@@ -153,7 +170,7 @@ def _key(fn, leaves, in_tree, static: dict) -> str:
              repr(sorted(static.items())), str(in_tree),
              ";".join(f"{np.shape(x)}:{jax.numpy.result_type(x)}:{getattr(x, 'weak_type', False)}"
                       for x in leaves),
-             source_digest(sources_of(fn)), __version__, jax.__version__, jaxlib.__version__, np.__version__,
+             source_digest(sources_of(fn, in_tree, static)), __version__, jax.__version__, jaxlib.__version__, np.__version__,
              jax.default_backend(), str(jax.config.jax_enable_x64)]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 

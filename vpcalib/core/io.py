@@ -154,7 +154,7 @@ def output_lock(path: str | os.PathLike, what: str = "this file"):
     except ImportError:                       # no advisory locks here: run unlocked
         yield
         return
-    path = Path(path)
+    path = Path(os.path.abspath(path))                  # `--out .` or `..` has no name of its own
     path.parent.mkdir(parents=True, exist_ok=True)      # the output may name a folder to come
     lock = path.with_name(f".{path.name}.lock")
     for _ in range(3):

@@ -715,8 +715,15 @@ def _next_hand_fallback(out_photos: list, photos: list, folder: Path, camera, op
     hand the fit refuses (implausible: landmarks of a hand turned over, or of another hand) may
     be the palm detector's mistake on that copy, and the next copy's hand the right one. On the
     60 real guitar photos: image57 (fitted tips 0 -> 4 of 4) and image123 (0 -> 1 of 3).
+
+    A hand from the search along the neck is not retried: the search runs only where no copy
+    shows a hand, so there is no next one. Each fallback flips one setting (landmarks, TTA,
+    skip) and runs only while it is unflipped, so the refits nest at most three deep.
     """
-    _refit(out_photos, photos, lambda ph: ph.detection is not None, folder, camera,
+    def which(ph):
+        return ph.detection is not None and "neck search" not in ph.detection.variant
+
+    _refit(out_photos, photos, which, folder, camera,
            replace(options, detector_skip=1), neck, layout, hand_length_mm,
            "the hand the detector found first failed the fit", "fitted from the next copy that shows a hand")
 

@@ -257,24 +257,27 @@ def _pil_read(p: Path, mode: str, kind: str) -> np.ndarray:
 
 
 def _jpeg_truncated(p: Path) -> bool:
-    """Whether a JPEG file stops before its image data ends.
-
-    Its end-of-image marker is usually in the last bytes; only where it is not (some
-    cameras append data after it) does Pillow decode the file to tell.
-    """
-    with open(p, "rb") as f:
-        f.seek(max(0, p.stat().st_size - 4096))
-        if b"\xff\xd9" in f.read():
-            return False
-    from PIL import Image
-
-    try:
-        with Image.open(p) as im:
-            im.load()
-    except OSError as e:
-        return "truncated" in str(e)
-    except Exception:  # any other damage: the decoders below give the reason
-        return False
+    """Whether a JPEG file stops inside its image data: no end-of-image marker after its first
+    scan. The marker segments before the scan are walked by their lengths, so the end marker of
+    an embedded EXIF thumbnail does not count; data after the end (a phone's motion-photo video)
+    is not a truncation. A file cut before its scan is left to the decoders ("damaged")."""
+    data = p.read_bytes()
+    i = 2                                            # after SOI
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return False                             # not a marker: the decoders say what is wrong
+        marker = data[i + 1]
+        if marker == 0xFF:                           # fill byte
+            i += 1
+        elif marker == 0xDA:                         # the first scan: the image data follow
+            # in entropy-coded data a 0xFF byte is stuffed (FF 00), so FF D9 is the real end
+            return data.find(b"\xff\xd9", i) < 0
+        elif marker == 0xD9:
+            return False                             # an end before any scan: no image to cut
+        elif marker == 0x01 or 0xD0 <= marker <= 0xD7:
+            i += 2                                   # markers without a length
+        else:
+            i += 2 + int.from_bytes(data[i + 2:i + 4], "big")
     return False
 
 
