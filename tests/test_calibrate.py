@@ -452,3 +452,26 @@ def test_a_second_calibrate_into_the_same_out_is_refused(noisy, tmp_path, capsys
     assert rc == 2 and len(err) == 1, err
     assert f"another vpcalib process ({pid}@" in err[0] and "is writing this calibration" in err[0]
     assert "iter" not in cap.err and not out.exists()
+
+
+def test_cli_says_a_non_converged_fit_even_quiet(noisy, tmp_path, capsys, monkeypatch):
+    """An outer fit stopped before converging: exit 3 and a WARNING line that says so, with
+    --quiet too (the exit status alone said nothing)."""
+    import dataclasses
+
+    import vpcalib.calibration as cal
+    from vpcalib.cli.main import main
+    from vpcalib.core.io import write_json
+
+    mpath = tmp_path / "measurements.json"
+    write_json(mpath, noisy["meas"], "measurements")
+    real_fit = cal.fit
+
+    def stopped(problem, **kw):
+        return dataclasses.replace(real_fit(problem, **kw), converged=False, message="iteration cap (3)")
+
+    monkeypatch.setattr(cal, "fit", stopped)
+    capsys.readouterr()
+    rc = main(["calibrate", str(mpath), "--out", str(tmp_path / "c.json"), "--holdout", ",".join(HOLD), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 3 and err.count("WARNING: outer fit did not converge: iteration cap (3)") == 1, err
