@@ -55,3 +55,29 @@ def test_entry_of_other_commands_exits_normally(capsys):
         cli.entry([])  # no command: the help, then the ordinary exit
     assert e.value.code == 0
     assert "usage" in capsys.readouterr().out
+
+
+def test_a_lost_ctrl_c_still_stops_the_output(tmp_path, capsys, monkeypatch):
+    """A Ctrl-C whose KeyboardInterrupt Python dropped (raised inside JAX's gc callback: "Exception
+    ignored in ...") let the run go on, write its output and exit 0. The handler also sets a flag:
+    no output is published, exit 130."""
+    import vpcalib.cli.table as cli_table
+    from vpcalib.cli.main import _on_sigint, main
+
+    real = cli_table.build_table
+
+    def swallowed(*a, **k):
+        try:
+            _on_sigint(2, None)             # what Ctrl-C runs ...
+        except KeyboardInterrupt:
+            pass                            # ... and a callback that ate its exception
+        return real(*a, **k)
+
+    monkeypatch.setattr(cli_table, "build_table", swallowed)
+    out = tmp_path / "t.json"
+    rc = main(["table", "--select", "C", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 130 and "interrupted" in err and not out.exists()
+    assert not [p for p in tmp_path.iterdir()]                      # no temporary left either
+    monkeypatch.setattr(cli_table, "build_table", real)
+    assert main(["table", "--select", "C", "--out", str(out), "--quiet"]) == 0 and out.exists()   # the next run

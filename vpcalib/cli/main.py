@@ -155,9 +155,32 @@ def main(argv=None) -> int:
             os.environ["VPCALIB_DEBUG"] = old
 
 
+def _on_sigint(signum, frame):
+    # as Python's own handler, and remembered: a KeyboardInterrupt raised inside a callback
+    # Python ignores (JAX's gc callback) is lost, the flag is not (core.io.check_interrupt)
+    from vpcalib.core.io import note_interrupt  # lazy: the handler runs only on Ctrl-C
+
+    note_interrupt()
+    raise KeyboardInterrupt
+
+
+def _catch_interrupts() -> None:
+    """Install :func:`_on_sigint` where Ctrl-C has Python's default handler (main thread only)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) in (signal.default_int_handler, _on_sigint):
+        signal.signal(signal.SIGINT, _on_sigint)
+
+
 def _main(argv: list) -> int:
     debug = os.environ.get("VPCALIB_DEBUG", "") not in ("", "0")
     _ran[0] = None
+    from vpcalib.core.io import note_interrupt  # lazy: io imports nothing heavy, but keep main light
+
+    note_interrupt(False)                   # a new run (tests call main() again in one process)
+    _catch_interrupts()
     only = argv[0] if argv and argv[0] in COMMANDS else None
     name = only or ""
     try:

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import tempfile
+import threading
 from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
@@ -113,12 +114,32 @@ _UMASK = os.umask(0o022)
 os.umask(_UMASK)
 
 
+#: Set by the CLI's Ctrl-C handler (:func:`note_interrupt`). Python drops an exception raised
+#: inside some callbacks ("Exception ignored in: <function _xla_gc_callback>"): a Ctrl-C that
+#: lands there would let the run go on and write its outputs. With the flag set, no output is
+#: published (:func:`check_interrupt`), and the run ends as interrupted.
+_INTERRUPT = threading.Event()
+
+
+def note_interrupt(on: bool = True) -> None:
+    """Record that the user interrupted the run (``on=False``: forget it, for a new run)."""
+    _INTERRUPT.set() if on else _INTERRUPT.clear()
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if the run was interrupted, even where the first one was lost."""
+    if _INTERRUPT.is_set():
+        raise KeyboardInterrupt
+
+
 def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> None:
     """Move a finished temporary file onto ``path`` (atomic rename).
 
     mkstemp makes files 0600; this gives the file the mode a plain ``open()``
-    would, so outputs are readable like any other file.
+    would, so outputs are readable like any other file. Not after a Ctrl-C
+    (:func:`check_interrupt`).
     """
+    check_interrupt()
     os.chmod(tmp, 0o666 & ~_UMASK)
     os.replace(tmp, path)
 
@@ -280,6 +301,7 @@ def publish_tree(tmp: str | os.PathLike, out: str | os.PathLike, last: tuple = (
     A missing ``out`` is the rename of ``tmp`` as a whole. Files of ``out``
     that ``tmp`` does not hold are kept.
     """
+    check_interrupt()
     import shutil
 
     tmp, out = Path(tmp), Path(out)

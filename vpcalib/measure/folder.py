@@ -56,7 +56,7 @@ from vpcalib.core.hand import (
     HandGeometry,
     hand_from_length,
 )
-from vpcalib.core.io import read_csv_rows, read_json
+from vpcalib.core.io import check_interrupt, read_csv_rows, read_json
 from vpcalib.core.neck import NeckGeometry
 from vpcalib.measure.inputs import (
     MIN_LANDMARKS,
@@ -477,6 +477,7 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     marked = read_neck_points(folder)
     photos: list[_Photo] = []
     for path in paths:
+        check_interrupt()                   # a Ctrl-C that a callback swallowed stops here too
         ph = _Photo(path)
         photos.append(ph)
         ph.chord = label_for(labels, path.name)

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.energy import energy_f
 from vpcalib.core.hand import DOF_NAMES, FINGER_NAMES, HandGeometry, angles_rad  # noqa: E402
-from vpcalib.core.io import atomic_write_bytes
+from vpcalib.core.io import atomic_write_bytes, check_interrupt
 from vpcalib.core.neck import N_STRINGS, NeckGeometry  # noqa: E402
 from vpcalib.motion.animate import evaluate, paper_motion, poses_from_table, straight_line, transition
 from vpcalib.photos.render_cv import (
@@ -256,6 +256,7 @@ def save_animation(frames, progression, path: str | os.PathLike, neck: NeckGeome
             os.close(fd)
             try:
                 anim.save(tmp, writer=PillowWriter(fps=fps_out))
+                check_interrupt()
                 os.replace(tmp, path)
             finally:
                 if os.path.exists(tmp):

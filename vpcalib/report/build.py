@@ -40,7 +40,7 @@ from vpcalib.calibration.goodness import fit_summary, misfit_warning, worst_phot
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import LANDMARK_NAMES, HandGeometry, angles_rad
-from vpcalib.core.io import atomic_write_bytes, output_lock, read_json, staging_dir
+from vpcalib.core.io import atomic_write_bytes, check_interrupt, output_lock, read_json, staging_dir
 from vpcalib.core.table import build_table
 from vpcalib.motion.animate import (
     MotionParams,
@@ -524,6 +524,7 @@ def publish_folder(tmp: Path, out: Path, entries: tuple) -> None:
     whole (rename aside, rename in, remove the old one). A folder that also
     holds other files keeps them: each entry is swapped in by rename.
     """
+    check_interrupt()
     if not out.exists():
         os.rename(tmp, out)
         return
