@@ -277,3 +277,27 @@ def test_summary_says_why_the_size_is_assumed_by_the_reason_code():
     hf = dict(hf, reason="", message="hand size assumed, not pinned by anything; the finger proportions ...")
     line = [ln for ln in format_summary({"photos": [], "hand_fit": hf}, "m.json").splitlines() if "hand:" in ln]
     assert line[0].endswith("no neck contact")
+
+
+def test_hand_option_picks_the_detectors_hand_and_says_when_it_disagrees(tmp_path, monkeypatch):
+    """--hand left/right names the fretting hand: the detector is asked for that hand (with both
+    in view it took the other one and mirrored it silently); where the landmarks are still of the
+    other hand (the only one found), off a neck, a warning says so."""
+    import vpcalib.measure.folder as F
+    from vpcalib.photos.landmarks import Landmarks2D
+
+    asked = []
+    monkeypatch.setattr(F, "detect_fretting_hand", lambda img, det, **kw: asked.append(kw.get("hand")))
+    for hand, want in (("right", "right"), ("left", "left"), ("auto", None)):
+        F._landmarks_for(np.zeros((8, 8, 3), np.uint8), tmp_path / "a.jpg", [],
+                         F.MeasureOptions(landmarks="detector", hand=hand), None)
+        assert asked[-1] == want
+    lm = Landmarks2D(np.zeros((21, 2)), np.ones(21), np.ones(21), "detector:mediapipe", handedness="left")
+    ph = F._Photo(tmp_path / "a.jpg")
+    ph.landmarks = lm
+    F._set_hand(ph, "right")
+    assert ph.mirrored and any("landmarks are of a left hand" in w and "--hand says right" in w for w in ph.warnings)
+    ph = F._Photo(tmp_path / "b.jpg")
+    ph.landmarks = lm
+    F._set_hand(ph, "left")
+    assert not ph.mirrored and not any("landmarks are of" in w for w in ph.warnings)

@@ -406,8 +406,10 @@ def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_bo
         found = detect_markers(img)
         if mode == "markers" or found.n_present >= CLEAR_MARKER_LANDMARKS:
             return found, "", None
+    # --hand left/right names the fretting hand: with both hands in view, the detector takes that one
     det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px, tta=options.tta_passes,
-                               skip=options.detector_skip)
+                               skip=options.detector_skip,
+                               hand=options.hand if options.hand in ("left", "right") else None)
     if det is None and found is not None and found.n_present >= MIN_MARKER_LANDMARKS:
         return found, "", None          # a marked hand seen in part, and no hand the detector knows
     if det is None:
@@ -768,6 +770,11 @@ def _set_hand(ph: _Photo, hand: str) -> None:
         ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar (as this "
                            "neck's pose shows) the fretting hand is the left: fitted as left")
         given = "left"
+    if hand != "auto" and detected is not None and detected != hand and not on_neck:
+        # the user's word is kept, but the landmarks may be of the other hand (the only one found);
+        # on a neck the detector's word means little (above) and the neck decides
+        ph.warnings.append(f"the landmarks are of a {detected} hand ({ph.landmarks.source}), --hand says {hand}: "
+                           f"fitted as the {hand} hand; if the photo shows a {hand} hand, this is the other one")
     if given is None:
         # on a neck, the fretting hand of the modelled (right-handed) guitar is a left hand
         if not on_neck:
