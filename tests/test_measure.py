@@ -114,6 +114,7 @@ def test_all_good_photos_fitted(run):
         assert p["views"] == views and len(views) == 2
         assert [v["image"] for v in p["diagnostics"]["views"]] == views[1:]
     assert not any(p["image"].endswith(".view1.png") for p in run["doc"]["photos"])   # folded into its shot
+    assert run["doc"]["photos_dir"] == "photos"        # from the file's folder: the report finds them
 
 
 def test_angles_recovered(run):

@@ -232,3 +232,28 @@ def _study_summary(path):
     write_json(path, {"format": "vpcalib.study_summary", "version": 1, "study": "s.json", "out_dir": str(path.parent),
                       "stages": ["calibrate"], "scheduler": "local", "n_workers": 1, "wall_s": 1.0, "n_players": 0,
                       "n_finished": 0, "players": [], "population": []}, "study_summary")
+
+
+def test_report_finds_the_photos_where_measure_recorded_them(hand, tmp_path):
+    """measurements.json names its photos' folder (photos_dir, relative to the file): the report
+    finds them without --photos (it looked beside the file only and drew empty axes), and says
+    so in one line where photos are missing."""
+    import cv2
+
+    from vpcalib.core.io import write_json
+
+    meas = _fake_measurements(hand, n=2)
+    for p in meas["photos"]:
+        p["a_cov"] = np.eye(20).tolist()                 # what the schema asks of a fitted photo
+    (tmp_path / "shots").mkdir()
+    for p in meas["photos"]:
+        cv2.imwrite(str(tmp_path / "shots" / p["image"]), np.full((800, 800, 3), 128, np.uint8))
+    (tmp_path / "out").mkdir()
+    write_json(tmp_path / "out" / "m.json", dict(meas, photos_dir="../shots"), "measurements")
+    said = []
+    R.build_report(tmp_path / "rep", measurements=tmp_path / "out" / "m.json", progress=said.append)
+    assert not [s for s in said if "not found" in s], said
+    write_json(tmp_path / "out" / "m.json", meas, "measurements")          # a file without photos_dir
+    said.clear()
+    R.build_report(tmp_path / "rep2", measurements=tmp_path / "out" / "m.json", progress=said.append)
+    assert [s for s in said if "2 of 2 photos not found" in s and "--photos DIR" in s], said

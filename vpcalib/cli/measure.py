@@ -1,6 +1,8 @@
 """``vpcalib measure``: photos of a still hand -> measured joint angles per photo."""
 from __future__ import annotations
 
+import os
+
 from vpcalib.cli.args import (
     EXIT_PARTIAL,
     HAND_MAX_MM,
@@ -100,6 +102,10 @@ def run(args) -> int:
         first = failed[0].get("message", "") if failed else "no photos"
         raise InputError(f"none of the {len(doc['photos'])} photos could be measured (first: {first})",
                          path=args.dir, fix="check the labels, the markers or annotations, and --camera")
+    # where the photos are, from the file's own folder: the report finds them without --photos
+    src = os.path.abspath(args.dir)
+    doc["photos_dir"] = os.path.relpath(src if os.path.isdir(src) else os.path.dirname(src),
+                                        os.path.dirname(os.path.abspath(args.out)))
     write_json(args.out, doc, "measurements")
     print(format_summary(doc, args.out))
     if unread := unread_photos(args.dir):          # after the run: a refusal above stays one line

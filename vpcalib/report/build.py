@@ -559,8 +559,15 @@ def _moved(res: "ReportResult", tmp: Path, out: Path) -> "ReportResult":
 def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frames, photos, measurements, truth,
            progression, embed, title, plan_doc) -> "ReportResult":
     col = _Collector(out / "figures", say)
+    if photos is None and meas is not None and measurements and meas.get("photos_dir"):
+        photos = Path(measurements).parent / meas["photos_dir"]        # as `vpcalib measure` recorded it
     if photos is None:
         photos = Path(truth).parent if truth else (Path(measurements).parent if measurements else None)
+    if meas is not None and meas.get("photos"):
+        lost = [p["image"] for p in meas["photos"] if not (photos and (Path(photos) / p["image"]).is_file())]
+        if lost:
+            say(f"    {len(lost)} of {len(meas['photos'])} photos not found in {photos or 'any folder'}: their "
+                f"overlays show the points alone (give --photos DIR)")
     numbers: dict = {}
 
     # 1. measurement
