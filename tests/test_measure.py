@@ -302,3 +302,19 @@ def test_hand_option_picks_the_detectors_hand_and_says_when_it_disagrees(tmp_pat
     ph.landmarks = lm
     F._set_hand(ph, "left")
     assert not ph.mirrored and not any("landmarks are of" in w for w in ph.warnings)
+
+
+def test_summary_counts_the_photos_on_a_registered_neck():
+    """A folder fitted mostly without its neck said only "12 of 12 photos fitted": the count on a
+    neck (where strings, frets and the hand's size come from) is on the first line."""
+    from vpcalib.measure.folder import format_summary
+
+    def ph(k, neck):
+        return {"image": f"p{k}.jpg", "status": "ok", "neck_known": neck, "reproj_rms_px": 2.0,
+                "observed_px": [[0.0, 0.0], [100.0, 100.0]] + [None] * 19, "warnings": []}
+
+    doc = {"photos": [ph(0, True)] + [ph(k, False) for k in range(1, 12)], "hand_fit": {}}
+    first = format_summary(doc, "m.json").splitlines()[0]
+    assert first.startswith("wrote m.json: 12 of 12 photos fitted, 1 of them on a registered neck")
+    doc["photos"] = [ph(k, True) for k in range(3)]
+    assert format_summary(doc, "m.json").splitlines()[0] == "wrote m.json: 3 of 3 photos fitted"

@@ -1073,7 +1073,10 @@ def format_summary(doc: dict, out_path) -> str:
     """A few lines for the terminal: photos ok/failed, RMS, warnings."""
     ph = doc["photos"]
     ok = [p for p in ph if p["status"] != "failed"]
-    lines = [f"wrote {out_path}: {len(ok)} of {len(ph)} photos fitted"]
+    on_neck = sum(bool(p.get("neck_known")) for p in ok)
+    lines = [f"wrote {out_path}: {len(ok)} of {len(ph)} photos fitted"
+             + (f", {on_neck} of them on a registered neck (fingertip strings and frets, and the hand's "
+                f"size, come from those only)" if ok and on_neck < len(ok) else "")]
     if ok:
         rms = np.array([p["reproj_rms_px"] for p in ok])
         # and as a share of each hand's size in its photo: px mean little across resolutions
