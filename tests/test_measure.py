@@ -318,3 +318,22 @@ def test_summary_counts_the_photos_on_a_registered_neck():
     assert first.startswith("wrote m.json: 12 of 12 photos fitted, 1 of them on a registered neck")
     doc["photos"] = [ph(k, True) for k in range(3)]
     assert format_summary(doc, "m.json").splitlines()[0] == "wrote m.json: 3 of 3 photos fitted"
+
+
+def test_label_mistakes_are_named(tmp_path):
+    """Label rows for files that do not exist were ignored silently, and a chord id in another
+    spelling got no hint: the rows are listed, and the library's nearest ids suggested."""
+    import cv2
+
+    from vpcalib.measure.folder import MeasureOptions, format_summary, measure_folder
+
+    for n in ("IMG_1.jpg", "IMG_2.jpg"):
+        cv2.imwrite(str(tmp_path / n), np.full((64, 64, 3), (40, 90, 160), np.uint8))
+    (tmp_path / "labels.csv").write_text("image,chord\nimg_1.JPG,c\nIMG_2.jpg,Amm\nIMG_9.jpg,G\nIMG_1.jpeg,C\n")
+    doc = measure_folder(tmp_path, None, MeasureOptions(landmarks="annotations"))
+    assert doc["labels_unmatched"] == ["IMG_1.jpeg", "IMG_9.jpg"]          # case-insensitive match kept
+    by = {p["image"]: p for p in doc["photos"]}
+    assert any("'c' is not in the chord library" in w and "did you mean 'C'?" in w for w in by["IMG_1.jpg"]["warnings"])
+    assert any("'Amm' is not" in w and "'Am'" in w for w in by["IMG_2.jpg"]["warnings"])
+    note = [ln for ln in format_summary(doc, "m.json").splitlines() if "match no photo" in ln]
+    assert len(note) == 1 and "2 label row(s)" in note[0] and "IMG_9.jpg" in note[0]

@@ -273,6 +273,20 @@ def label_for(labels: dict, name: str) -> str:
     return next((v for k, v in labels.items() if name_key(k).lower() in (low, stem)), "")
 
 
+def _chord_hint(chord: str, lib: dict) -> str:
+    """'; did you mean ...?' with the library's ids nearest ``chord`` ('' for none)."""
+    import difflib
+
+    near = [k for k in lib if k.lower() == chord.strip().lower()] or \
+        difflib.get_close_matches(chord.strip(), list(lib), n=3, cutoff=0.6)
+    return f"; did you mean {' or '.join(repr(k) for k in near)}?" if near else ""
+
+
+def unmatched_labels(labels: dict, names: list) -> list:
+    """The labelled file names that match none of the photos ``names`` (as :func:`label_for` matches)."""
+    return sorted(k for k in labels if not any(label_for({k: "x"}, n) for n in names))
+
+
 def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
     """Chord label per image file name, and where they came from."""
     cands = [Path(labels)] if labels else [folder / n for n in LABEL_FILES]
@@ -493,7 +507,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             ph.warnings.append("no chord label" + (f" in {labels_src}" if labels_src else
                                                    " (add labels.csv with 'image,chord')"))
         elif ph.chord not in lib:
-            ph.warnings.append(f"chord label {ph.chord!r} is not in the chord library ({options.chords})")
+            ph.warnings.append(f"chord label {ph.chord!r} is not in the chord library ({options.chords})"
+                               + _chord_hint(ph.chord, lib))
         else:
             an = analyse(lib[ph.chord], neck)
             if an.status == "ok":
@@ -643,6 +658,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     n_fit = sum(1 for p in out_photos if p["status"] != "failed")
     return {"format": "vpcalib.measurements", "version": 1, "chords_source": str(options.chords),
             "labels_source": labels_src, **({"camera": camera.to_json()} if camera is not None else {}),
+            **({"labels_unmatched": unmatched} if only is None and (unmatched := unmatched_labels(
+                labels, [p.name for p in list_images(folder)])) else {}),
             "hand": pf.hand.to_json(),
             "hand_fit": hand_fit, "neck": neck.to_json(),
             "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),
@@ -1096,6 +1113,10 @@ def format_summary(doc: dict, out_path) -> str:
                      f"neck{'' if hf.get('n_photos', 0) > 1 else ': weakly measured'})")
     elif hf.get("message"):
         lines.append(f"  hand: {hf['message']}")
+    if left := doc.get("labels_unmatched"):
+        lines.append(f"  note: {len(left)} label row(s) of {doc.get('labels_source') or 'the labels'} match no "
+                     f"photo ({', '.join(left[:4])}{', ...' if len(left) > 4 else ''}): a typo, or another file "
+                     f"ending?")
     for p in ph:
         if p["status"] == "failed":
             lines.append(f"  FAILED {p['message']}")
