@@ -252,7 +252,9 @@ def reprojection_residuals(measurements: dict):
     rms = [p["reproj_rms_px"] for p in ok]
     a2.bar(np.arange(len(ok)), rms, color="tab:green")
     a2.set_xticks(np.arange(len(ok)))
-    a2.set_xticklabels([p["chord"] for p in ok], rotation=90, fontsize=7)
+    # the photo's own name (several photos share a chord), then its chord
+    a2.set_xticklabels([f"{Path(p['image']).stem} ({p['chord']})" if p.get("chord") else Path(p["image"]).stem
+                        for p in ok], rotation=90, fontsize=6)
     a2.set_xlabel("photo (chord)")
     a2.set_ylabel("reprojection RMS (px)")
     a2.set_title("Per photo", fontsize=9)
@@ -268,9 +270,13 @@ def reprojection_residuals(measurements: dict):
     title = "Reprojection residuals of the per-photo fits"
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    # the noise each photo's fit assumed (measure writes it; markers ~1 px, a detector's scales
+    # with the hand's size in the photo)
+    sig = [p["sigma_px"] for p in ok if isinstance(p.get("sigma_px"), (int, float))]
+    noise = f"the landmark noise the fits assumed (median {np.median(sig):.1f} px)" if sig else "the landmark noise"
     cap = (f"Distance between detected and fitted landmarks (median {np.median(v):.2f} px, "
-           f"95th percentile {np.percentile(v, 95):.2f} px). Look for a narrow histogram near the "
-           "detection noise (~1 px) and no photo or landmark far above the rest.")
+           f"95th percentile {np.percentile(v, 95):.2f} px). Look for a narrow histogram near "
+           f"{noise} and no photo or landmark far above the rest.")
     return fig, title, cap
 
 
@@ -676,6 +682,9 @@ def _build(out: Path, say, *, meas, cal, post, tru, table_doc, chain_data, frame
     if tab is not None:
         def s4():
             ids = [e["id"] for e in tab["positions"] if e["status"] == "ok"][:MAX_GALLERY]
+            if not ids:
+                raise ValueError(f"none of the table's {len(tab['positions'])} positions is ok (each is "
+                                 f"unreachable or invalid: `vpcalib table`'s summary says why)")
             for cid in ids:
                 m = chord_still_3d(tab, cid)
                 col.add_fig(sec, m.fig, m.title, m.caption, f"chord_{cid}")
