@@ -397,7 +397,7 @@ def test_cli_warns_on_a_misfit_and_the_report_shows_it(noisy, tmp_path, capsys, 
     assert "does NOT fit the measurements" in html and m["photos"][2]["image"] in html
     assert "MISFIT" in html
     # `vpcalib table --params` says it again where the table is made
-    assert main(["table", "--params", str(out), "--select", "C", "--out", str(tmp_path / "t.json"), "--quiet"]) == 0
+    assert main(["table", "--params", str(out), "--select", "C", "--out", str(tmp_path / "t.json"), "--quiet"]) == 3
     assert "this calibration does not fit its measurements" in capsys.readouterr().err
     # `vpcalib sample` warns where it reads the calibration (the chain itself is not run here)
     import vpcalib.cli.sample as sample_cli

@@ -104,8 +104,9 @@ def test_chords_db_all_positions_analysed_and_a_sample_solves(shared_dir, neck, 
     out = tmp_path / "db.json"
     code, stdout, _ = _run(["table", "--chords", str(path), "--select", ids, "--out", str(out),
                             "--quiet"], capsys)
-    assert code == 0
     table = read_json(out, "pose_table")
+    # written but flagged where the paper's model does not press some (invalid ones are the library's)
+    assert code == (3 if any(p["status"] == "unreachable" for p in table["positions"]) else 0)
     solved = [p for p in table["positions"] if p["status"] != "invalid"]
     assert len(solved) >= 25
     assert all(np.all(np.isfinite(p["a"])) and np.isfinite(p["energy"]) for p in solved)

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from vpcalib.cli.args import HAND_MAX_MM, HAND_MIN_MM, finite_float, input_file, output_file
+from vpcalib.calibration.flags import calibration_flags
+from vpcalib.cli.args import EXIT_PARTIAL, HAND_MAX_MM, HAND_MIN_MM, finite_float, input_file, output_file
 from vpcalib.core.chords import load_library, select
 from vpcalib.core.errors import InputError
 from vpcalib.core.hand import HandGeometry, hand_from_length, hand_length_of
@@ -16,7 +17,9 @@ from vpcalib.core.table import TIP_TOLERANCE_MM, build_table, format_summary, pr
 def add_parser(sub):
     p = sub.add_parser("table", help="solve every chord position; write a pose table",
                        description="Solve the energy minimum of every position of a chord library "
-                                   "and write a pose table (data_schema/pose_table.schema.json).")
+                                   "and write a pose table (data_schema/pose_table.schema.json). Exit "
+                                   "status 3: written, but some positions are unreachable for this model "
+                                   "or the calibration is flagged (the summary says which).")
     p.add_argument("--chords", default="builtin", type=input_file(presets=("builtin",)),
                    help="'builtin' or a chord-database JSON file (chords-db layout)")
     p.add_argument("--params", default="paper", type=input_file(presets=tuple(PRESETS)),
@@ -96,8 +99,6 @@ def run(args) -> int:
     print(format_summary(table, args.out))
     if isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration":
         # what calibrate said of it, again where its table is made
-        from vpcalib.calibration.flags import calibration_flags  # lazy: only for a calibration
-
         flags = calibration_flags(doc)
         if flags:
             print(f"warning: this calibration {' and '.join(flags)} (vpcalib calibrate's warnings in "
@@ -106,7 +107,12 @@ def run(args) -> int:
         print(extra)
     if scores is not None:
         print(format_scores(scores))
-    return 0
+    # written but flagged (docs/cli.md): positions the model cannot play (the summary lists them),
+    # or a calibration its own fit flagged; "invalid" positions are the library's (a chord as
+    # written no hand plays), listed but not the model's failure
+    not_ok = any(e["status"] == "unreachable" for e in table["positions"])
+    flagged = isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration" and calibration_flags(doc)
+    return EXIT_PARTIAL if not_ok or flagged else 0
 
 
 #: The kinds of vpcalib file ``--params`` reads its parameters from (a posterior is read apart,
