@@ -156,3 +156,25 @@ def test_interrupted_warm_up_resumes_to_the_uninterrupted_chain(tmp_path, repara
                             n_walkers=6, resume=True)
     assert more.n_steps == 40 and more.extra["warmup_steps"] == 24
     assert np.array_equal(read_chain(tmp_path / "b.h5")[0][:30], a)
+
+
+class _Broken(_Gaussian):
+    """A density whose gradient is wrong (a sign and a scale): every HMC trajectory is rejected."""
+
+    def value_and_grad(self, x):
+        v, g = super().value_and_grad(x)
+        return v, -1e3 * g
+
+
+def test_a_warm_up_that_accepts_nothing_says_what_to_do():
+    import io
+
+    mu, S = np.zeros(4), np.eye(4)
+    start = Adaptation(mu, np.eye(4), 0.4, 4, 0.1 * np.random.default_rng(1).standard_normal((16, 4)))
+    ws = WarmupSettings(windows=(8, 8))
+    out = io.StringIO()
+    warm_up(_Broken(mu, S), start, np.eye(4), ws, np.full(4, -50.0), np.full(4, 50.0), seed=1, stream=out)
+    assert "WARNING: HMC accepts almost no step here" in out.getvalue() and "--move mixed" in out.getvalue()
+    out = io.StringIO()
+    warm_up(_Gaussian(mu, S), start, np.eye(4), ws, np.full(4, -50.0), np.full(4, 50.0), seed=1, stream=out)
+    assert "warm-up window 2/2" in out.getvalue() and "WARNING" not in out.getvalue()

@@ -47,6 +47,8 @@ import numpy as np
 from vpcalib.sampling.moves import HMCMove
 from vpcalib.sampling.reparam import reparam_from_json
 
+#: A warm-up window accepting under this share of its steps warns (the sampler is stuck).
+STALLED_ACCEPTANCE = 0.05
 #: Default warm-up window lengths (steps): a short window finds the
 #: posterior's bulk, a longer one estimates its covariance, and the last one
 #: tunes the step size for that metric (metric and anchor kept).
@@ -310,6 +312,12 @@ def warm_up(log_posterior: Callable, start: Adaptation, laplace_chol: np.ndarray
         if progress:
             stream.write(f"warm-up window {k + 1}/{len(settings.windows)}: {n} steps in {rec['wall_s']:.1f} s, "
                          f"acceptance {rec['acceptance']:.2f}, step {eps:.3f} x {ad.n_leapfrog}\n")
+            if rec["acceptance"] < STALLED_ACCEPTANCE:
+                # a newcomer's misfit calibration: 0.00, 215 s a window, then minutes more with no line
+                stream.write(f"WARNING: HMC accepts almost no step here (acceptance {rec['acceptance']:.2f}: a "
+                             f"posterior this badly scaled, e.g. of a calibration that does not fit its "
+                             f"measurements, takes tiny steps, {ad.n_leapfrog} gradients each); stop it (Ctrl-C) "
+                             f"and try `--move mixed`, or fix the calibration first\n")
             stream.flush()
         if on_window is not None:
             on_window(ad)
