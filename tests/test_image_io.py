@@ -411,3 +411,14 @@ def test_truncated_jpeg_with_a_thumbnail_is_refused(tmp_path):
     p.write_bytes(withthumb[:app1_end + len(thumb.getvalue()) + 3000])
     with pytest.raises(InputError, match="truncated .its end is missing"):
         read_image(p)
+
+
+def test_a_folder_whose_photos_are_in_a_subfolder_says_which(tmp_path, capsys):
+    from vpcalib.cli.main import main
+
+    (tmp_path / "session 1").mkdir()
+    for n in ("a.jpg", "b.jpg"):
+        Image.fromarray(_upright_rgb()).save(tmp_path / "session 1" / n)
+    rc = main(["measure", str(tmp_path), "--out", str(tmp_path / "m.json")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "subfolder (session 1/ holds 2 photo(s)): give that folder" in err

@@ -337,3 +337,17 @@ def test_label_mistakes_are_named(tmp_path):
     assert any("'Amm' is not" in w and "'Am'" in w for w in by["IMG_2.jpg"]["warnings"])
     note = [ln for ln in format_summary(doc, "m.json").splitlines() if "match no photo" in ln]
     assert len(note) == 1 and "2 label row(s)" in note[0] and "IMG_9.jpg" in note[0]
+
+
+def test_a_coco_file_measure_does_not_read_is_named(tmp_path, capsys):
+    import cv2
+
+    from vpcalib.cli.main import main
+
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((64, 64, 3), 90, np.uint8))
+    (tmp_path / "test_keypoints.json").write_text(json.dumps({"images": [], "annotations": []}))
+    (tmp_path / "notes.json").write_text(json.dumps({"x": 1}))
+    main(["measure", str(tmp_path), "--no-detect", "--out", str(tmp_path / "m.json"), "--quiet"])
+    err = capsys.readouterr().err
+    assert "test_keypoints.json look(s) like COCO annotations" in err and "--annotations test_keypoints.json" in err
+    assert "notes.json" not in err

@@ -23,6 +23,7 @@ from vpcalib.measure.folder import (
     MeasureOptions,
     format_summary,
     measure_folder,
+    unread_annotations,
 )
 from vpcalib.photos.camera import read_camera
 from vpcalib.photos.detector import DEFAULT_TTA, TTA_PASSES
@@ -97,17 +98,20 @@ def run(args) -> int:
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     doc = measure_folder(args.dir, camera, opts, progress=progress)
     failed = [p for p in doc["photos"] if p["status"] == "failed"]
+    # files in the folder that measure does not read (RAW photos, a COCO file by another name)
+    notes = [n for n in (unread_photos(args.dir), unread_annotations(args.dir, opts)) if n]
     if len(failed) == len(doc["photos"]):
         # nothing usable: no measurements file (exit 2), rather than one of 0 photos
         first = failed[0].get("message", "") if failed else "no photos"
         raise InputError(f"none of the {len(doc['photos'])} photos could be measured (first: {first})",
-                         path=args.dir, fix="check the labels, the markers or annotations, and --camera")
+                         path=args.dir, fix=notes[-1] if notes else
+                         "check the labels, the markers or annotations, and --camera")
     # where the photos are, from the file's own folder: the report finds them without --photos
     src = os.path.abspath(args.dir)
     doc["photos_dir"] = os.path.relpath(src if os.path.isdir(src) else os.path.dirname(src),
                                         os.path.dirname(os.path.abspath(args.out)))
     write_json(args.out, doc, "measurements")
     print(format_summary(doc, args.out))
-    if unread := unread_photos(args.dir):          # after the run: a refusal above stays one line
-        print(f"note {args.dir}: {unread}", file=sys.stderr)
+    for note in notes:                              # after the run: a refusal above stays one line
+        print(f"note {args.dir}: {note}", file=sys.stderr)
     return EXIT_PARTIAL if failed else 0  # partial: the summary lists each failed photo

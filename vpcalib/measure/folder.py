@@ -282,6 +282,31 @@ def _chord_hint(chord: str, lib: dict) -> str:
     return f"; did you mean {' or '.join(repr(k) for k in near)}?" if near else ""
 
 
+def unread_annotations(folder, options: "MeasureOptions") -> str:
+    """One line naming the COCO-looking JSON files in ``folder`` that measure does not read
+    (only ``annotations.json`` and ``<photo stem>.json`` are; '' where there are none)."""
+    p = Path(folder)
+    reads_annotations = not options.detect or options.landmarks in ("auto", "annotations")
+    if not p.is_dir() or options.annotations or not reads_annotations:
+        return ""
+    stems = {name_key(q.stem) for q in list_images(p)}
+    known = set(ANNOTATION_FILES) | set(LABEL_FILES) | {NECK_POINTS_FILE}
+    left = []
+    for q in sorted(p.glob("*.json")):
+        if q.name in known or name_key(q.stem) in stems or q.stat().st_size > 50_000_000:
+            continue
+        try:
+            doc = json.loads(q.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(doc, dict) and "annotations" in doc and "images" in doc:
+            left.append(q.name)
+    if not left:
+        return ""
+    return (f"{', '.join(left)} look(s) like COCO annotations but measure reads only annotations.json and "
+            f"<photo stem>.json: give --annotations {left[0]} to use it")
+
+
 def unmatched_labels(labels: dict, names: list) -> list:
     """The labelled file names that match none of the photos ``names`` (as :func:`label_for` matches)."""
     return sorted(k for k in labels if not any(label_for({k: "x"}, n) for n in names))

@@ -86,8 +86,23 @@ def by_name_key(entries: dict) -> dict:
 
 def no_photos(folder, fix: str = "give the folder that holds the photos") -> InputError:
     """The error for a folder with no photo in it, naming the endings looked for."""
+    sub = _photos_below(folder)
+    if sub:
+        fix = f"the photos are in a subfolder ({sub}): give that folder"
     return InputError(f"no photos ({', '.join(IMAGE_EXTS)}) in the folder", path=str(folder),
                       fix=unread_photos(folder) or fix)
+
+
+def _photos_below(folder) -> str:
+    """'NAME/ holds N photos' for the first subfolder of ``folder`` with photos ('' for none)."""
+    p = Path(folder)
+    if not p.is_dir():
+        return ""
+    for d in sorted(q for q in p.iterdir() if q.is_dir() and not q.name.startswith(".")):
+        n = sum(1 for q in d.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
+        if n:
+            return f"{d.name}/ holds {n} photo(s)"
+    return ""
 
 
 def read_image(path, mode: str = "color") -> np.ndarray:
