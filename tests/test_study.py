@@ -462,11 +462,12 @@ def _render_photos(folder: Path) -> None:
 
 def _assert_same_doc(a, b, where="$"):
     """Two JSON documents equal: numbers to 1e-12, everything else exactly; wall times
-    (``timing``, ``*_ms``) left out."""
+    (``timing``, ``*_ms``) and where the file lies (``photos_dir``: the photos from the file's
+    folder) left out."""
     if isinstance(a, dict):
         assert isinstance(b, dict) and sorted(a) == sorted(b), where
         for k in a:
-            if k != "timing" and not k.endswith("_ms"):
+            if k not in ("timing", "photos_dir") and not k.endswith("_ms"):
                 _assert_same_doc(a[k], b[k], f"{where}.{k}")
     elif isinstance(a, list):
         assert isinstance(b, list) and len(a) == len(b), where

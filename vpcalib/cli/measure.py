@@ -1,8 +1,6 @@
 """``vpcalib measure``: photos of a still hand -> measured joint angles per photo."""
 from __future__ import annotations
 
-import os
-
 from vpcalib.cli.args import (
     EXIT_PARTIAL,
     HAND_MAX_MM,
@@ -23,6 +21,7 @@ from vpcalib.measure.folder import (
     MeasureOptions,
     format_summary,
     measure_folder,
+    photos_dir_from,
     unread_annotations,
 )
 from vpcalib.photos.camera import read_camera
@@ -107,9 +106,7 @@ def run(args) -> int:
                          path=args.dir, fix=notes[-1] if notes else
                          "check the labels, the markers or annotations, and --camera")
     # where the photos are, from the file's own folder: the report finds them without --photos
-    src = os.path.abspath(args.dir)
-    doc["photos_dir"] = os.path.relpath(src if os.path.isdir(src) else os.path.dirname(src),
-                                        os.path.dirname(os.path.abspath(args.out)))
+    doc["photos_dir"] = photos_dir_from(args.dir, args.out)
     write_json(args.out, doc, "measurements")
     print(format_summary(doc, args.out))
     for note in notes:                              # after the run: a refusal above stays one line

@@ -307,6 +307,16 @@ def unread_annotations(folder, options: "MeasureOptions") -> str:
             f"<photo stem>.json: give --annotations {left[0]} to use it")
 
 
+def photos_dir_from(photos, out_path) -> str:
+    """The folder of ``photos`` (a folder, or one photo) relative to the folder of the measurements
+    file ``out_path``: the document's ``photos_dir``, where the report looks for the photos."""
+    import os
+
+    src = os.path.abspath(photos)
+    return os.path.relpath(src if os.path.isdir(src) else os.path.dirname(src),
+                           os.path.dirname(os.path.abspath(out_path)))
+
+
 def unmatched_labels(labels: dict, names: list) -> list:
     """The labelled file names that match none of the photos ``names`` (as :func:`label_for` matches)."""
     return sorted(k for k in labels if not any(label_for({k: "x"}, n) for n in names))

@@ -47,7 +47,7 @@ from vpcalib.core.io import read_json, write_json
 from vpcalib.core.params import load_params, params_from_doc
 from vpcalib.core.solve import LevenbergMarquardt
 from vpcalib.core.table import TIP_TOLERANCE_MM, build_table
-from vpcalib.measure.folder import MeasureOptions, measure_folder
+from vpcalib.measure.folder import MeasureOptions, measure_folder, photos_dir_from
 from vpcalib.photos.camera import read_camera
 from vpcalib.posterior.predictive import build_posterior_table
 from vpcalib.posterior.run import sample_posterior
@@ -209,6 +209,7 @@ def do_measure(player: PlayerSpec, d: Path, s: dict) -> str:
         first = failed[0].get("message", "") if failed else "no photos"
         raise InputError(f"none of the {len(doc['photos'])} photos could be measured (first: {first})",
                          path=player.photos, fix="check the labels, the markers or annotations, and the camera")
+    doc["photos_dir"] = photos_dir_from(player.photos, d / "measurements.json")   # as `vpcalib measure`
     write_json(d / "measurements.json", doc, "measurements")
     return f"{n_ok} of {len(doc['photos'])} photos measured"
 
