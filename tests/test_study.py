@@ -531,6 +531,9 @@ def test_photo_player_equals_measure_alone_rerun_skips_changed_photo_reruns(phot
     assert len(res.results) == 3 + 2 * 2 and res.n_finished == 3
     ph = photo_study["out"] / "ph"
     _assert_same_doc(read_json(photo_study["alone"], None), read_json(ph / "measurements.json", "measurements"))
+    for doc_path in (photo_study["alone"], ph / "measurements.json"):         # each finds the photos
+        rel = read_json(doc_path, None)["photos_dir"]
+        assert (doc_path.parent / rel).resolve() == (photo_study["in"] / "photos").resolve()
 
     # the same inputs elsewhere (hashes are of content): a rerun skips every stage, touches no file
     # (one after the other, in a process with the workers' flags: the compiled programs are cached)
