@@ -97,12 +97,11 @@ def run(args) -> int:
         scores = score_table(table, config.weights) if args.score else None
         write_json(args.out, table, "pose_table")
     print(format_summary(table, args.out))
-    if isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration":
-        # what calibrate said of it, again where its table is made
-        flags = calibration_flags(doc)
-        if flags:
-            print(f"warning: this calibration {' and '.join(flags)} (vpcalib calibrate's warnings in "
-                  f"{params_src}): its table is not a player's", file=sys.stderr)
+    # what calibrate said of a calibration, again where its table is made
+    flags = calibration_flags(doc) if isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration" else []
+    if flags:
+        print(f"warning: this calibration {' and '.join(flags)} (vpcalib calibrate's warnings in "
+              f"{params_src}): its table is not a player's", file=sys.stderr)
     if extra:
         print(extra)
     if scores is not None:
@@ -111,8 +110,7 @@ def run(args) -> int:
     # or a calibration its own fit flagged; "invalid" positions are the library's (a chord as
     # written no hand plays), listed but not the model's failure
     not_ok = any(e["status"] == "unreachable" for e in table["positions"])
-    flagged = isinstance(doc, dict) and doc.get("format") == "vpcalib.calibration" and calibration_flags(doc)
-    return EXIT_PARTIAL if not_ok or flagged else 0
+    return EXIT_PARTIAL if not_ok or flags else 0
 
 
 #: The kinds of vpcalib file ``--params`` reads its parameters from (a posterior is read apart,

@@ -693,8 +693,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
     n_fit = sum(1 for p in out_photos if p["status"] != "failed")
     return {"format": "vpcalib.measurements", "version": 1, "chords_source": str(options.chords),
             "labels_source": labels_src, **({"camera": camera.to_json()} if camera is not None else {}),
+            # against the whole folder: `paths` is all of it unless `only` selects (a refit)
             **({"labels_unmatched": unmatched} if only is None and (unmatched := unmatched_labels(
-                labels, [p.name for p in list_images(folder)])) else {}),
+                labels, [p.name for p in paths])) else {}),
             "hand": pf.hand.to_json(),
             "hand_fit": hand_fit, "neck": neck.to_json(),
             "timing": {"fit_s": fit_s, "fit_ms_per_photo": 1e3 * fit_s / max(n_fit, 1),

@@ -51,7 +51,12 @@ def list_images(folder) -> list:
         return [p]
     if not p.is_dir():
         raise InputError("no such folder or file", path=str(p), fix="give a folder of photos")
-    return sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
+    return _files_ending(p, IMAGE_EXTS)
+
+
+def _files_ending(folder: Path, exts) -> list:
+    """The files of ``folder`` whose ending (any case) is one of ``exts``, hidden ones left out, sorted."""
+    return sorted(q for q in folder.iterdir() if q.suffix.lower() in exts and not q.name.startswith("."))
 
 
 def unread_photos(folder) -> str:
@@ -60,7 +65,7 @@ def unread_photos(folder) -> str:
     p = Path(folder)
     if not p.is_dir():
         return ""
-    left = sorted(q.name for q in p.iterdir() if q.suffix.lower() in UNREAD_EXTS and not q.name.startswith("."))
+    left = [q.name for q in _files_ending(p, UNREAD_EXTS)]
     if not left:
         return ""
     kinds = sorted({UNREAD_EXTS[Path(n).suffix.lower()] for n in left})
@@ -99,7 +104,7 @@ def _photos_below(folder) -> str:
     if not p.is_dir():
         return ""
     for d in sorted(q for q in p.iterdir() if q.is_dir() and not q.name.startswith(".")):
-        n = sum(1 for q in d.iterdir() if q.suffix.lower() in IMAGE_EXTS and not q.name.startswith("."))
+        n = len(_files_ending(d, IMAGE_EXTS))
         if n:
             return f"{d.name}/ holds {n} photo(s)"
     return ""
