@@ -264,6 +264,28 @@ def test_labels_csv_as_a_spreadsheet_saves_it(tmp_path):
         read_labels(tmp_path, None)
 
 
+def test_labels_csv_and_json_that_disagree_are_refused(tmp_path):
+    """Both default label files in a folder: used where they agree (names matched as photos are),
+    refused with both named where they do not (one of them used to win without a word)."""
+    from vpcalib.core.errors import InputError
+    from vpcalib.measure.folder import read_labels
+
+    (tmp_path / "labels.csv").write_text("image,chord\nIMG_1.jpg,C\nIMG_2.jpg,Am\n")
+    (tmp_path / "labels.json").write_text('{"img_1.JPG": "C", "IMG_2": "Am"}')
+    labels, src = read_labels(tmp_path, None)
+    assert labels == {"IMG_1.jpg": "C", "IMG_2.jpg": "Am"} and src.endswith("labels.csv")
+    (tmp_path / "labels.json").write_text('{"IMG_1.jpg": "C", "IMG_2.jpg": "A"}')
+    with pytest.raises(InputError, match=r"labels.csv and labels.json label 1 photo\(s\) differently "
+                                         r"\(e.g. IMG_2.jpg: 'Am' against 'A'\)") as e:
+        read_labels(tmp_path, None)
+    assert "--labels labels.csv" in e.value.fix
+    (tmp_path / "labels.json").write_text('{"IMG_1.jpg": "C"}')            # a photo labelled in one only
+    with pytest.raises(InputError, match="IMG_2.jpg: 'Am' against 'no label'"):
+        read_labels(tmp_path, None)
+    labels, src = read_labels(tmp_path, str(tmp_path / "labels.json"))  # the user's choice stands
+    assert labels == {"IMG_1.jpg": "C"} and src.endswith("labels.json")
+
+
 def test_summary_says_why_the_size_is_assumed_by_the_reason_code():
     """The terminal's hand line names the refused neck size where ``hand_fit.reason`` says so,
     whatever the message's wording; without the code, 'no neck contact'."""

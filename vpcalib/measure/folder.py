@@ -323,33 +323,39 @@ def unmatched_labels(labels: dict, names: list) -> list:
 
 
 def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
-    """Chord label per image file name, and where they came from."""
-    cands = [Path(labels)] if labels else [folder / n for n in LABEL_FILES]
-    for p in cands:
+    """Chord label per image file name, and where they came from.
+
+    ``labels`` names the file; without it the folder's ``labels.csv`` / ``labels.json``
+    (:data:`LABEL_FILES`), or a synthetic set's ``truth.json``.
+
+    Raises
+    ------
+    InputError
+        A file that does not read as labels, or a folder holding both ``labels.csv`` and
+        ``labels.json`` that label a photo differently (which one the user meant is unknown).
+    """
+    if labels:
+        p = Path(labels)
         if not p.exists():
-            if labels:
-                raise InputError("labels file not found", path=str(p), fix="check the path")
-            continue
-        if p.suffix.lower() == ".json":
-            doc = read_json(p, None)
-            if not isinstance(doc, dict) or not all(isinstance(v, str) for v in doc.values()):
-                raise InputError("labels JSON must be an object {image file name: chord id}", path=str(p),
-                                 fix='e.g. {"IMG_001.jpg": "C", "IMG_002.jpg": "F@1"}')
-            return {Path(k).name: v for k, v in doc.items()}, str(p)
-        header, rows = read_csv_rows(p, "labels file")
-        if not {"image", "chord"} <= set(header):
-            raise InputError("labels CSV needs a header 'image,chord'", path=str(p), field="header",
-                             fix="first line 'image,chord', then one photo per line")
-        out, line_of = {}, {}
-        for k, r in rows:
-            name = Path(r["image"]).name
-            if not name:
-                continue
-            if name in out and out[name] != r["chord"]:
-                raise InputError(f"{name} is labelled twice: {out[name]!r} (line {line_of[name]}) and "
-                                 f"{r['chord']!r}", path=str(p), field=f"line {k}", fix="keep one label per photo")
-            out[name], line_of[name] = r["chord"], k
-        return out, str(p)
+            raise InputError("labels file not found", path=str(p), fix="check the path")
+        return _label_file(p), str(p)
+    found = [(p, _label_file(p)) for p in (folder / n for n in LABEL_FILES) if p.exists()]
+    if len(found) == 2:
+        (p0, a), (p1, b) = found
+
+        def other(n, labs):  # n's label in labs, names matched either way as label_for matches them
+            return label_for(labs, n) or next((v for k, v in labs.items() if label_for({n: 1}, k)), "")
+
+        # a photo labelled in one file only differs too
+        differ = sorted({n for n in a if other(n, b) != a[n]} | {n for n in b if other(n, a) != b[n]})
+        if differ:
+            n = differ[0]
+            raise InputError(f"{p0.name} and {p1.name} label {len(differ)} photo(s) differently (e.g. {n}: "
+                             f"{other(n, a) or 'no label'!r} against {other(n, b) or 'no label'!r})",
+                             path=str(folder), field=p1.name,
+                             fix=f"keep one of the two files, or choose one with --labels {p0.name}")
+    if found:
+        return found[0][1], str(found[0][0])
     truth = folder / "truth.json"
     if truth.exists():
         try:
@@ -359,6 +365,30 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
         except (ValueError, KeyError, TypeError, AttributeError):
             pass
     return {}, ""
+
+
+def _label_file(p: Path) -> dict:
+    """The labels of one CSV (``image,chord``) or JSON (``{image: chord}``) file."""
+    if p.suffix.lower() == ".json":
+        doc = read_json(p, None)
+        if not isinstance(doc, dict) or not all(isinstance(v, str) for v in doc.values()):
+            raise InputError("labels JSON must be an object {image file name: chord id}", path=str(p),
+                             fix='e.g. {"IMG_001.jpg": "C", "IMG_002.jpg": "F@1"}')
+        return {Path(k).name: v for k, v in doc.items()}
+    header, rows = read_csv_rows(p, "labels file")
+    if not {"image", "chord"} <= set(header):
+        raise InputError("labels CSV needs a header 'image,chord'", path=str(p), field="header",
+                         fix="first line 'image,chord', then one photo per line")
+    out, line_of = {}, {}
+    for k, r in rows:
+        name = Path(r["image"]).name
+        if not name:
+            continue
+        if name in out and out[name] != r["chord"]:
+            raise InputError(f"{name} is labelled twice: {out[name]!r} (line {line_of[name]}) and "
+                             f"{r['chord']!r}", path=str(p), field=f"line {k}", fix="keep one label per photo")
+        out[name], line_of[name] = r["chord"], k
+    return out
 
 
 def read_neck_points(folder: Path) -> dict:

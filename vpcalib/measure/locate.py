@@ -61,7 +61,7 @@ from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.measure.chord_decode import cell_log_mass, decode_positions, position_table
 from vpcalib.measure.contact import DIP_IDX, TIP_IDX
 from vpcalib.measure.fitted_press import FittedPress, fitted_press_points
-from vpcalib.measure.folder import label_for, read_labels
+from vpcalib.measure.folder import LABEL_FILES, label_for, read_labels
 from vpcalib.measure.press import PAD_BACK_MM, PAD_SD_MM, pad_point_mm  # noqa: F401 (re-export)
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.image_io import by_name_key, list_images, name_key, try_read_image
@@ -377,8 +377,7 @@ def locate_folder(folder, *, neck_path=None, annotations=None, chords=None, labe
     # matched by name_key: a name typed in an annotation file finds a photo named on macOS (NFD)
     by_key = by_name_key(_landmarks(folder, annotations, list(regs)))
     lms = {n: by_key[name_key(n)] for n in regs if name_key(n) in by_key}
-    lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists()
-                                                           for n in ("labels.csv", "labels.json"))) else {}
+    lab = read_labels(folder, labels)[0] if (labels or any((folder / n).exists() for n in LABEL_FILES)) else {}
     fitted = {} if fitted is None else fitted
     if press == "fitted" and not fitted:
         fitted.update(fitted_press_points(folder, regs, {n: lms[n][0] for n in lms}, neck, detector=detector))
