@@ -370,7 +370,10 @@ def test_guitar_photos_fitted_tips(shared_dir):
             seen = np.array([o if o is not None else (np.nan, np.nan) for o in ph["observed_px"]])
             size = np.linalg.norm(np.nanmax(seen, 0) - np.nanmin(seen, 0))
             shown = annotated[:, 0] >= 0
-            verdicts, dist = by_warning[any(x.startswith("poor fit:") for x in ph["warnings"])]
+            poor = any(x.startswith("poor fit:") for x in ph["warnings"])
+            # a poor fit's tips off the label's places point at the fit, not the label
+            assert not (poor and any("is the chord label right" in x for x in ph["warnings"])), ph["warnings"]
+            verdicts, dist = by_warning[poor]
             verdicts += w
             dist += list(100 * np.linalg.norm(xy[shown] - annotated[shown], axis=1) / size)
     share = float(np.mean(within))

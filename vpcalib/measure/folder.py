@@ -1003,7 +1003,9 @@ def _failed(ph: _Photo) -> dict:
             "warnings": list(ph.warnings)}
 
 
-def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
+def _fingertips(f, ph: _Photo, neck, doubt: str = "is the chord label right?") -> tuple[list, list]:
+    """The fingertips' (string, fret) on the neck, and warnings where they differ from the
+    labelled chord's (``doubt``: what the warning asks the user to suspect)."""
     tips, warns, off, on = [], [], [], 0
     expected = ph.analysis.pressed if ph.analysis is not None else (None,) * 5
     r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
@@ -1033,13 +1035,14 @@ def _fingertips(f, ph: _Photo, neck) -> tuple[list, list]:
             continue
         if not pressing:
             off.append(height)
-            warns.append(f"{FINGER_NAMES[i]} finger is {height:.0f} mm off the strings, but chord {ph.chord} "
-                         f"presses string {e_str} fret {e_fret} with it (is the chord label right?)")
+            where = "above the strings" if height > 0 else "below the strings' plane"
+            warns.append(f"{FINGER_NAMES[i]} finger is {abs(height):.0f} mm {where}, but chord {ph.chord} "
+                         f"presses string {e_str} fret {e_fret} with it ({doubt})")
         else:
             on += 1
             if (sf.string_number, sf.fret) != (e_str, e_fret):
                 warns.append(f"{FINGER_NAMES[i]} finger is on string {sf.string_number} fret {sf.fret}, but "
-                             f"chord {ph.chord} has it on string {e_str} fret {e_fret} (is the chord label right?)")
+                             f"chord {ph.chord} has it on string {e_str} fret {e_fret} ({doubt})")
     if off and (np.median(np.abs(off)) > MAX_LIFT_MM or (on == 0 and len(off) >= 2)):
         # the chord's fingers far off the string plane (beyond a lifted finger's reach) or none on
         # it: the hand's depth against the neck is in doubt, not the label
@@ -1121,7 +1124,10 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
                 "landmarks_px": np.asarray(f.landmarks_px).tolist(),
                 "observed_px": obs, "residuals_px": res, "reproj_rms_px": rms})
     if neck_known:
-        tips, warns = _fingertips(f, ph, neck)
+        # a poor fit's fingertips say little about the label: its own warning says why
+        doubt = ("the hand's fit is poor, see its warning" if poor_fit(rms, points_box_diagonal_px(lm.xy_px, lm.weight))
+                 else "is the chord label right?")
+        tips, warns = _fingertips(f, ph, neck, doubt)
         out["fingertips"] = tips
         warnings += warns
     else:
