@@ -442,7 +442,10 @@ def test_a_second_calibrate_into_the_same_out_is_refused(noisy, tmp_path, capsys
     from vpcalib.core.io import write_json
 
     mpath = tmp_path / "measurements.json"
-    write_json(mpath, noisy["meas"], "measurements")
+    # a failed photo: a warning the run would print, were it not refused
+    meas = dict(noisy["meas"], photos=noisy["meas"]["photos"] + [
+        {"image": "gone.png", "chord": "C", "status": "failed", "message": "gone.png: no hand found"}])
+    write_json(mpath, meas, "measurements")
     out = tmp_path / "calibration.json"
     capsys.readouterr()
     with locked_by_another_process(out) as pid:

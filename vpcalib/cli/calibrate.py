@@ -67,11 +67,12 @@ def run(args) -> int:
                                 warnings=warnings, adjoint=args.adjoint)
     quiet = args.quiet
     say = (lambda *a: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))  # noqa: E731
-    for w in warnings:
-        print(f"warning: {w}", file=sys.stderr)
     # inputs checked: a second `vpcalib calibrate` into the same --out meanwhile is refused in one
-    # line (core.io.output_lock), instead of both fitting and saying "wrote"
+    # line (core.io.output_lock), instead of both fitting and saying "wrote"; the inputs'
+    # warnings only once the lock is held, so that the refusal is the one line
     with output_lock(args.out, "this calibration"):
+        for w in warnings:
+            print(f"warning: {w}", file=sys.stderr)
         say(f"calibrating {len(problem.theta_names)} parameters on {problem.n_photos} photos "
             f"({len(set(problem.info.chord_ids))} chords; {len(hold_idx)} held out"
             + (f": {', '.join(cfg['holdout'])}" if hold_idx else "") + "); first call compiles")
