@@ -62,3 +62,15 @@ def test_sample_a_chain_not_converged_writes_it_and_exits_3(tmp_path, capsys, mo
     assert len(err) == 1 and err[0].startswith("vpcalib sample: ") and "NOT converged" in err[0], err
     assert "--resume --steps " in err[0] and "then summarize it again" in err[0], err
     assert int(re.search(r"--steps (\d+)", err[0]).group(1)) >= 120
+
+
+def test_the_fix_for_a_chain_that_barely_moves_asks_for_at_most_ten_times_its_length():
+    """A τ estimate of a stuck chain asked for tens of millions of steps in one line; the fix asks
+    for at most MAX_STEP_GROWTH x the stored steps and says what the τ would need."""
+    from vpcalib.posterior.summary import MAX_STEP_GROWTH, not_converged_fix
+
+    line = not_converged_fix("cal.json", "c.h5", 400, tau_max=2.0e5)
+    assert f"--resume --steps {MAX_STEP_GROWTH * 400} " in line and "asks for about 12500000 steps" in line
+    line = not_converged_fix("cal.json", "c.h5", 400, tau_max=20.0)       # 1250 steps: asked as it is
+    assert "--steps 1250 " in line and "barely moves" not in line
+    assert "--steps 800 " in not_converged_fix("cal.json", "c.h5", 400, tau_max=None)

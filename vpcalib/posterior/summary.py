@@ -113,16 +113,30 @@ def summarize_chain(path, *, discard: int | None = None, thin: int | None = None
     }
 
 
+#: ``not_converged_fix`` asks for at most this many times the chain's stored steps at once.
+MAX_STEP_GROWTH = 10
+
+
 def not_converged_fix(calibration, chain, n_steps: int, tau_max=None, tau_factor: float = 50.0) -> str:
     """What to do about a chain that is not converged (``vpcalib sample`` / ``summarize`` exit 3):
     continue it, its stored steps kept, to twice its length or 1.25 x the ``tau_factor`` τ its
-    largest τ estimate asks for, whichever is longer (a short chain's τ is an underestimate)."""
+    largest τ estimate asks for, whichever is longer (a short chain's τ is an underestimate),
+    but at most :data:`MAX_STEP_GROWTH` x its length: a τ that asks for more is a chain that
+    barely moves, which the line then says, instead of asking for millions of steps."""
     cal = calibration or "CALIBRATION.json"
-    steps = 2 * int(n_steps)
+    n = max(int(n_steps), 1)
+    steps = 2 * n
+    need = None
     if tau_max is not None and np.isfinite(tau_max):
-        steps = max(steps, int(np.ceil(1.25 * tau_factor * float(tau_max))))
-    return (f"fix: run it longer: vpcalib sample {cal} --out {chain} --resume --steps {steps} "
+        need = int(np.ceil(1.25 * tau_factor * float(tau_max)))
+        steps = min(max(steps, need), MAX_STEP_GROWTH * n)
+    line = (f"fix: run it longer: vpcalib sample {cal} --out {chain} --resume --steps {steps} "
             "(--steps counts the stored steps), then summarize it again")
+    if need is not None and need > steps:
+        line += (f"; its largest τ ({float(tau_max):.0f} steps) asks for about {need} steps: a chain that barely "
+                 "moves in some direction (vpcalib calibrate's warnings name parameters at their bounds, "
+                 "which make such directions)")
+    return line
 
 
 def format_summary(doc: dict, max_lines: int = 40) -> str:
