@@ -132,11 +132,10 @@ def _lines_section(args, doc, colour, hands, neck, lib, table) -> None:
     from vpcalib.core.errors import InputError
     from vpcalib.measure.locate import decode_tips, locate_tips, match_chord
     from vpcalib.photos.neck_detect import HAND_SIDE, register_lines
-    from vpcalib.photos.neck_pose import image_to_neck_mm, register_points
+    from vpcalib.photos.neck_score import reference_marks, score_registration
 
     ms, n_ok, good, tot_m, wrong, n_match, n_lab, n_prof, n_board = [], 0, 0, 0, 0, 0, 0, 0, 0
     reasons, parity, strings_ok, n_hand = Counter(), Counter(), 0, 0
-    sp_str = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     for ph in doc["photos"]:
         best = np.inf
         for _ in range(args.repeat):
@@ -164,20 +163,11 @@ def _lines_section(args, doc, colour, hands, neck, lib, table) -> None:
         n_prof += bool(reg.extra["checks"].get("profile_wires"))
         n_board += bool(reg.extra["checks"].get("board_band"))
         parity[par, "ok"] += 1
-        nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
-        y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), reg)[:, 1]
-        want = np.array([float(neck.string_y(6 - p["string"], 0.0)) for p in nut])
-        strings_ok += bool(np.median(np.abs(y - want)) < 0.5 * sp_str)
-        try:
-            pts = register_points(ph["points"], neck, image_size=ph["image_size"]).extra["points"]
-        except InputError:
-            pts = ph["points"]
-        err = np.array([(image_to_neck_mm(np.array([p["xy_px"]], float), reg)[0, 0] - neck.fret_x(p["fret"]))
-                        / (neck.fret_x(p["fret"]) - neck.fret_x(p["fret"] - 1))
-                        for p in pts if p["kind"] == "fret_edge"])
-        good += int(np.sum(np.abs(err) < 0.25))
-        tot_m += len(err)
-        wrong += bool(np.max(np.abs(err)) > 1.0)
+        sc = score_registration(reg, reference_marks(ph["points"], neck, ph["image_size"]), neck)
+        strings_ok += sc["strings_ok"]
+        good += sc["frets_ok"]
+        tot_m += sc["n_frets"]
+        wrong += sc["off_by_fret"]
         pos = [p for p in lib if p.name == doc["_labels"].get(ph["image"])]
         if pos:
             n_lab += 1

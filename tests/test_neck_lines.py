@@ -13,7 +13,8 @@ from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
-from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm, register_points
+from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm
+from vpcalib.photos.neck_score import fret_errors, reference_marks
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
 
 
@@ -51,17 +52,7 @@ def line_regs(real):
 def _fret_errors(reg, ph, neck):
     """Each marked wire's position along the neck (mapped by ``reg``) minus where its
     number puts it, in local fret spacings (the marks as renumbered by register_points)."""
-    try:
-        pts = register_points(ph["points"], neck, image_size=ph["image_size"]).extra["points"]
-    except InputError:
-        pts = ph["points"]
-    err = []
-    for p in pts:
-        if p["kind"] == "fret_edge":
-            n = int(p["fret"])
-            x = image_to_neck_mm(np.array([p["xy_px"]], float), reg)[0, 0]
-            err.append((x - float(neck.fret_x(n))) / float(neck.fret_x(n) - neck.fret_x(n - 1)))
-    return np.array(err)
+    return fret_errors(reg, reference_marks(ph["points"], neck, ph["image_size"]), neck)
 
 
 def test_line_registration_against_the_marked_frets(real, line_regs):

@@ -9,7 +9,8 @@
 * ``neck_lines`` refit a marked-points registration to the strings seen in the photo
 * ``neck_detect`` registration with no marks: fret wires and strings by line detection;
                  ``neck_wires`` finds the lines, ``neck_numbering`` numbers the wires,
-                 ``neck_inlays`` the inlay-dot cue (off by default: ``neck_detect.DOTS``)
+                 ``neck_inlays`` the inlay-dot cue (off by default: ``neck_detect.DOTS``);
+                 ``neck_score`` a registration scored against marked frets and strings
 * ``neck_file``  neck.json: per-photo registrations written and read back
 * ``board``      ChArUco board specs and printables; ``aruco`` the dictionaries
 * ``markers``    the coloured landmark markers; ``landmarks`` finding the 21 points
