@@ -70,6 +70,14 @@ MIN_STRING_SHARE = 0.3
 #: the even-numbered photos the reads with the strings one or two off won by 0.06 and 0.10,
 #: the right ones by 0.16 or more; the odd ones validate it.
 STRING_MARGIN = 0.13
+#: A string one spacing beyond either outer string (where the board has none) supported this
+#: much of the six strings' mean support, at least, refuses the fit: the six strings fitted are
+#: then likely a string over (the outer string left out is seen as a "seventh"). On the 60
+#: photos and their transformed copies (scripts/neck_transforms.py) the right reads' seventh
+#: string had at most 0.79 of the mean, the strings-shifted reads it catches 1.2-1.8; the
+#: even-numbered photos alone did not decide it (their wrong reads lie elsewhere): 1, "as
+#: well supported as the mean string", is the natural level, not a tuned one.
+SEVENTH_STRING = 1.0
 #: Skin fraction on the hand's side over the other side, at least. (A weaker skin cue
 #: confirmed by the wound strings' brightness was tried: on the even-numbered photos it
 #: confirmed a wrong side and refused a right one: the strings' brightness says nothing.)
@@ -448,7 +456,9 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     either way (wire points and coarse fit moved together); the refit whose weakest string
     is best supported is kept, and the photo is refused when none has all six strings
     (:data:`MIN_STRING_SHARE` of the mean) or when the runner-up is within
-    :data:`STRING_MARGIN` of it (a string-shifted fit puts every finger on the wrong string)."""
+    :data:`STRING_MARGIN` of it (a string-shifted fit puts every finger on the wrong string),
+    or when a string one spacing beyond the six is seen (:data:`SEVENTH_STRING`: the outer
+    string the fit left out)."""
     sp = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     Q0 = np.array([neck_point_mm(p, neck)[:2] for p in points])
     P = np.array([p["xy_px"] for p in points], float)
@@ -464,10 +474,10 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
         score = float(sup.min()) / max(float(sup.mean()), 1.0)
         scores.append(score)
         if best is None or score > best[0]:
-            best = (score, r, shift)
+            best = (score, r, shift, sup)
     if best is None:
         raise InputError("the strings in the photo do not confirm the wires' registration")
-    score, r, shift = best
+    score, r, shift, sup = best
     if score < MIN_STRING_SHARE:
         raise InputError(f"not all six strings found along the registration (weakest {score:.2f} of the mean): "
                          "string numbering ambiguous")
@@ -475,6 +485,12 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     if score - second < STRING_MARGIN:
         raise InputError(f"the strings fit about as well one string over (weakest string {score:.2f} against "
                          f"{second:.2f} of the mean): string numbering ambiguous")
+    # a seventh string: where the board has none, one spacing beyond either outer string
+    src, _, _ = string_points(image, r, neck, n_frets, strings=(-1, N_STRINGS))
+    seventh = max(int((src[:, 1] < 0).sum()), int((src[:, 1] > 0).sum())) / max(float(sup.mean()), 1.0)
+    if seventh >= SEVENTH_STRING:
+        raise InputError(f"a seventh string is seen beside the six fitted ({seventh:.2f} of their mean support): "
+                         "the strings may be one over, string numbering ambiguous")
     r.extra.update(string_shift_mm=round(shift, 2), string_share=round(score, 3))
     return r
 

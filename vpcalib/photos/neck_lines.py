@@ -33,9 +33,11 @@ def _tophat(gray, width_px: float):
     return cv2.morphologyEx(gray, cv2.MORPH_TOPHAT, se).astype(np.float32)
 
 
-def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int) -> tuple:
+def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int, strings=None) -> tuple:
     """String points found in the photo near their predicted curves, 4 samples per
-    fret space from the nut to wire ``n_frets`` (at least 3).
+    fret space from the nut to wire ``n_frets`` (at least 3). ``strings``: the string
+    indices searched (0 = 6th string; default all six; -1 and 6 are where a string one
+    spacing beyond the outer ones would lie).
 
     Returns
     -------
@@ -56,7 +58,8 @@ def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int) ->
     x_end_mm = float(neck.fret_x(n))
     xs = np.linspace(0.15 * x_end_mm / n, x_end_mm, 4 * n)
     # every candidate of every sample at once: (string, sample, offset) -> plane -> image
-    S, X, O = np.meshgrid(np.arange(N_STRINGS), xs, offs, indexing="ij")
+    S, X, O = np.meshgrid(np.arange(N_STRINGS) if strings is None else np.asarray(strings, float), xs, offs,
+                          indexing="ij")
     sp = (neck.string_y(1, X) - neck.string_y(0, X))
     y0 = neck.string_y(S, X)
     cand = proj(np.stack([X, y0 + O * sp], -1).reshape(-1, 2)).reshape(S.shape + (2,))
