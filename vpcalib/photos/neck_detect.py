@@ -39,7 +39,13 @@ from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.neck_inlays import dot_shifts, space_dots
 from vpcalib.photos.neck_lines import MIN_STRING_POINTS, string_points
 from vpcalib.photos.neck_numbering import MIN_WIRES, fit_1d, number_wires, pred_1d, relative_numbers
-from vpcalib.photos.neck_pose import NeckPoseResult, Registration, neck_point_mm, register_points
+from vpcalib.photos.neck_pose import (
+    NeckPoseResult,
+    Registration,
+    neck_mm_to_image_px,
+    neck_point_mm,
+    register_points,
+)
 from vpcalib.photos.neck_wires import (
     BOARD_MIN_WIRES,
     PROFILE_Z,
@@ -78,6 +84,12 @@ STRING_MARGIN = 0.13
 #: even-numbered photos alone did not decide it (their wrong reads lie elsewhere): 1, "as
 #: well supported as the mean string", is the natural level, not a tuned one.
 SEVENTH_STRING = 1.0
+#: The strings' spacing at the nut, px of the working image, at least: closer strings cannot be
+#: told apart by the string search (a top-hat of at least 3 px, candidates within 0.4 of a
+#: spacing). On the photos halved (scripts/neck_transforms.py) the even-numbered photos'
+#: reads had the strings two off at 5.5 px and right at 6.5 px and up (at full size 8.1 px and
+#: up); on the odd ones it refuses a read two strings off (5.1 px) and a right one (5.0 px).
+MIN_STRING_SPACING_PX = 6.0
 #: Skin fraction on the hand's side over the other side, at least. (A weaker skin cue
 #: confirmed by the wound strings' brightness was tried: on the even-numbered photos it
 #: confirmed a wrong side and refused a right one: the strings' brightness says nothing.)
@@ -458,7 +470,8 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     (:data:`MIN_STRING_SHARE` of the mean) or when the runner-up is within
     :data:`STRING_MARGIN` of it (a string-shifted fit puts every finger on the wrong string),
     or when a string one spacing beyond the six is seen (:data:`SEVENTH_STRING`: the outer
-    string the fit left out)."""
+    string the fit left out), or when the strings lie closer than
+    :data:`MIN_STRING_SPACING_PX` in the photo."""
     sp = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
     Q0 = np.array([neck_point_mm(p, neck)[:2] for p in points])
     P = np.array([p["xy_px"] for p in points], float)
@@ -478,6 +491,10 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     if best is None:
         raise InputError("the strings in the photo do not confirm the wires' registration")
     score, r, shift, sup = best
+    sp_px = _nut_spacing_px(r, neck)
+    if not sp_px >= MIN_STRING_SPACING_PX:
+        raise InputError(f"the strings are {sp_px:.1f} px apart at the nut (at least {MIN_STRING_SPACING_PX:.0f} "
+                         "px to tell them apart): string numbering ambiguous")
     if score < MIN_STRING_SHARE:
         raise InputError(f"not all six strings found along the registration (weakest {score:.2f} of the mean): "
                          "string numbering ambiguous")
@@ -493,6 +510,13 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
                          "the strings may be one over, string numbering ambiguous")
     r.extra.update(string_shift_mm=round(shift, 2), string_share=round(score, 3))
     return r
+
+
+def _nut_spacing_px(reg: Registration, neck: NeckGeometry) -> float:
+    """The strings' spacing at the nut in the photo, px (the outer strings' distance over 5)."""
+    a = neck_mm_to_image_px(np.array([[0.0, float(neck.string_y(0, 0.0))],
+                                      [0.0, float(neck.string_y(N_STRINGS - 1, 0.0))]]), reg)
+    return float(np.linalg.norm(a[1] - a[0])) / (N_STRINGS - 1)
 
 
 def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", hand_px=None,
