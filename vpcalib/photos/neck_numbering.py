@@ -9,8 +9,8 @@ the wide end counts as the nut only when it spans the band (:data:`NUT_SUPPORT`;
 is not hidden under fingers), the photo shows :data:`NUT_MARGIN` of a fret spacing
 beyond it with no wire there (the headstock), at most one wire is skipped anywhere
 (:data:`MAX_GAP`; wire 1 may be the one), the board's width over the fret spacing (about
-1.2 at fret 1, 2.9 at fret 12) agrees with the numbering (:data:`ASPECT_TOL`, and grows
-along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
+1.2 at fret 1, 2.9 at fret 12) agrees with the numbering (:data:`ASPECT_TOL`; the band not
+narrower than the board, :data:`ASPECT_MIN`; and grows along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
 end (:data:`MAX_SCALE_RATIO`: a backwards read needs that to undo the shrinking
 spacing; more where the headstock shows beyond the nut, :data:`HEADSTOCK_SP`) nor shrink it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs
 that), and the nut candidate must stand out from the wires (:data:`NUT_CONTRAST`: with
@@ -42,6 +42,13 @@ MIN_WIRES = 4
 MIN_PRESENT = 0.6
 #: The photo's board width / fret spacing must be within this factor of the numbering's.
 ASPECT_TOL = 1.45
+#: ... and not below this on the narrow side: a band narrower than the board the numbering
+#: implies does not span the strings, and the strings fitted to it come out a string or two
+#: off (on the photos transformed by scripts/neck_transforms.py, even-numbered photos: reads
+#: with the strings off at 0.72-0.79, right reads at 0.88 and up, chosen between; on the odd
+#: ones, held out, it refuses image3 darkened, 0.82, a string off, and no right read; the 60
+#: photos as they are: 0.96 and up).
+ASPECT_MIN = 0.85
 #: ... and, where the numbered wires span this much of its log, grow with it at least
 #: this slope (log measured vs log model; 1 = exactly, -1 = the neck read backwards; 0.5 the
 #: midpoint between no growth and the model's).
@@ -255,6 +262,9 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     if ratio and not (1.0 / ASPECT_TOL <= float(np.median(ratio)) <= ASPECT_TOL):
         raise InputError(f"the board's width over the fret spacing is {np.median(ratio):.2f} x that of this "
                          "numbering: fret numbering ambiguous")
+    if ratio and float(np.median(ratio)) < ASPECT_MIN:
+        raise InputError(f"the band is {np.median(ratio):.2f} x the board's width this numbering implies "
+                         f"(at least {ASPECT_MIN}): it does not span the strings, string numbering ambiguous")
     checks = {"scale_ratio": round(float(scale_ratio), 3),
               "aspect": round(float(np.median(ratio)), 3) if ratio else None}
     return wires, U, checks
