@@ -8,7 +8,7 @@ from relative fret numbers; :func:`number_wires` then needs the **nut**: the wir
 the wide end counts as the nut only when it spans the band (:data:`NUT_SUPPORT`; a nut
 is not hidden under fingers), the photo shows :data:`NUT_MARGIN` of a fret spacing
 beyond it with no wire there (the headstock), at most one wire is skipped anywhere
-(:data:`MAX_GAP`; wire 1 may be the one), the board's width over the fret spacing (about
+(:data:`MAX_GAP`, :data:`MAX_SKIPPED`; wire 1 may be the one), the board's width over the fret spacing (about
 1.2 at fret 1, 2.9 at fret 12) agrees with the numbering (:data:`ASPECT_TOL`; the band not
 narrower than the board, :data:`ASPECT_MIN`; and grows along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
 end (:data:`MAX_SCALE_RATIO`: a backwards read needs that to undo the shrinking
@@ -36,6 +36,11 @@ MAX_GAP = 2
 WIRE1_REQUIRED = False
 #: Largest misfit of a wire to the fitted 1-D map, in local fret spacings.
 WIRE_TOL = 0.18
+#: ... and at most this many wires skipped in all: with a skip allowed at every wire, the
+#: wires read at twice their spacing fit the pattern too (image21 turned 90 deg,
+#: scripts/neck_transforms.py: every other fret number skipped, frets 1-4 spacings off).
+#: Every right read of the 60 photos and of their transformed copies skips at most one.
+MAX_SKIPPED = 1
 #: Fewest numbered wires (nut included) for a registration.
 MIN_WIRES = 4
 #: At least this fraction of the wires from the nut to the last one numbered must be found.
@@ -219,6 +224,10 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     ns = sorted(wires)
     if (WIRE1_REQUIRED and 1 not in wires) or min(ns[1:]) - ns[0] > MAX_GAP or max(np.diff(ns)) > MAX_GAP:
         raise InputError("wire 1 missing or wires skipped in the fret pattern: fret numbering ambiguous")
+    skipped = int(ns[-1] - ns[0] + 1 - len(ns))
+    if skipped > MAX_SKIPPED:
+        raise InputError(f"{skipped} wires skipped in the fret pattern (at most {MAX_SKIPPED}): it may be read at "
+                         "twice its spacing, fret numbering ambiguous")
     # perspective along the neck: the scale (px per mm) at the last wire over that at the nut.
     # A backwards read takes the narrow end's small spacings for the nut's wide ones, so it
     # needs the perspective to magnify the far end to explain them (scale ratio well above 1);
