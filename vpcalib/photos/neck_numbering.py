@@ -8,13 +8,16 @@ from relative fret numbers; :func:`number_wires` then needs the **nut**: the wir
 the wide end counts as the nut only when it spans the band (:data:`NUT_SUPPORT`; a nut
 is not hidden under fingers), the photo shows :data:`NUT_MARGIN` of a fret spacing
 beyond it with no wire there (the headstock), at most one wire is skipped anywhere
-(:data:`MAX_GAP`, :data:`MAX_SKIPPED`; wire 1 may be the one), the board's width over the fret spacing (about
-1.2 at fret 1, 2.9 at fret 12) agrees with the numbering (:data:`ASPECT_TOL`; the band not
-narrower than the board, :data:`ASPECT_MIN`; and grows along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
+(:data:`MAX_GAP`, :data:`MAX_SKIPPED`; wire 1 may be the one), the board's width over the
+fret spacing (about 1.2 at fret 1, 2.9 at fret 12) agrees with the numbering
+(:data:`ASPECT_TOL`; the band not narrower than the board, :data:`ASPECT_MIN`; and grows
+along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
 end (:data:`MAX_SCALE_RATIO`: a backwards read needs that to undo the shrinking
-spacing; more where the headstock shows beyond the nut, :data:`HEADSTOCK_SP`) nor shrink it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs
-that), and the nut candidate must stand out from the wires (:data:`NUT_CONTRAST`: with
-the nut and wire 1 hidden, a clean wire 2 passes every geometric check). Otherwise
+spacing; more where the headstock shows beyond the nut, :data:`HEADSTOCK_SP`) nor shrink
+it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs that), and the nut
+candidate must stand out from the wires (:data:`NUT_CONTRAST`: with the nut and wire 1
+hidden, a clean wire 2 passes every geometric check) and no wire from it
+(:data:`NUT_OUTSHONE`: that wire may be the nut, the neck read backwards). Otherwise
 :class:`InputError` with the reason: a shifted numbering would put
 every finger on the wrong fret, and a refusal is better than a wrong "ok".
 """
@@ -81,6 +84,13 @@ MIN_SCALE_RATIO = 0.65
 #: wire 1) dropped from the wires found, 13 of 52 such tries read wrong from the geometry
 #: alone, 5 with this check (scripts/bench_neck.py --gap).
 NUT_CONTRAST = 1.25
+#: A numbered wire whose contrast is this many times the nut candidate's refuses the
+#: numbering: the nut is the line that stands out, so that wire is likelier the nut and the
+#: neck read backwards. On the photos transformed by scripts/neck_transforms.py,
+#: even-numbered photos: right reads at most 1.55x, the backwards reads (image162 brightened,
+#: turned 90 deg, upscaled) 2.7-4.5x, chosen between; odd ones, held out: right reads at most
+#: 1.30x.
+NUT_OUTSHONE = 2.0
 
 
 def fit_1d(X, U):
@@ -199,6 +209,10 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
         if nut_contrast < NUT_CONTRAST:
             raise InputError(f"the nut candidate stands out {nut_contrast:.2f}x the wires' contrast (a nut "
                              f"{NUT_CONTRAST}x): it may be a fret wire, fret numbering ambiguous")
+        outshone = float(np.max(st[1:])) / max(float(st[0]), 1e-6)
+        if outshone >= NUT_OUTSHONE:
+            raise InputError(f"a numbered wire stands out {outshone:.2f}x the nut candidate's contrast: it may be "
+                             "the nut (the neck read backwards), fret numbering ambiguous")
     checks["nut_contrast"] = None if nut_contrast is None else round(nut_contrast, 2)
     return wires, U, checks
 
