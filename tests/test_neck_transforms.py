@@ -1,0 +1,74 @@
+"""Line detection on transformed copies of real photos (the cases of the metamorphic
+benchmark ``scripts/neck_transforms.py``): each copy below used to register WRONG (a
+marked fret more than a quarter spacing off, or the strings at the nut more than half a
+string spacing off); it must now be refused or register right. The photos as they are
+must still register right, so the checks that refuse the copies do not refuse blindly."""
+import numpy as np
+import pytest
+
+from vpcalib.core.errors import InputError
+from vpcalib.core.neck import NeckGeometry
+from vpcalib.photos.neck_detect import register_lines
+from vpcalib.photos.neck_score import reference_marks, score_registration
+
+
+def _transform(how: str, img):
+    """``(image, map)``: the copy and the map of its marks (N, 2) px, as in scripts/neck_transforms.py."""
+    import cv2
+
+    h, w = img.shape[:2]
+    if how == "identity":
+        return img, lambda p: p
+    if how == "rot180":
+        return np.ascontiguousarray(img[::-1, ::-1]), lambda p: np.column_stack([w - 1 - p[:, 0], h - 1 - p[:, 1]])
+    if how == "rot90":
+        return cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE), lambda p: np.column_stack([h - 1 - p[:, 1], p[:, 0]])
+    if how == "down0.5":
+        out = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        sx, sy = out.shape[1] / w, out.shape[0] / h
+        return out, lambda p: np.column_stack([(p[:, 0] + 0.5) * sx - 0.5, (p[:, 1] + 0.5) * sy - 0.5])
+    if how == "dark0.5":
+        return np.round(img * 0.5).astype(np.uint8), lambda p: p
+    raise ValueError(how)
+
+
+def _outcome(real, image: str, how: str):
+    """(registration or None, reason, score or None) of ``image`` transformed by ``how``."""
+    import cv2
+
+    d, doc = real
+    neck = NeckGeometry()
+    ph = next(p for p in doc["photos"] if p["image"] == image)
+    timg, fn = _transform(how, cv2.imread(str(d / image)))
+    marks = reference_marks(ph["points"], neck, ph["image_size"])
+    P = fn(np.array([p["xy_px"] for p in marks], float))
+    marks = [dict(p, xy_px=[float(x), float(y)]) for p, (x, y) in zip(marks, P)]
+    try:
+        reg = register_lines(timg, neck)
+    except InputError as e:
+        return None, e.message, None
+    return reg, "", score_registration(reg, marks, neck)
+
+
+@pytest.mark.parametrize("image,how,was", [
+    ("image3.jpg", "rot180", "strings a string off: the fit left the 6th string out (a seventh string seen)"),
+    ("image135.jpg", "rot180", "strings off: a band 0.69 of the board wide"),
+    ("image3.jpg", "dark0.5", "strings two off: a band 0.82 of the board wide"),
+    ("image138.jpg", "down0.5", "strings two off and frets backwards: strings 5.5 px apart"),
+    ("image21.jpg", "rot90", "frets 1-4 spacings off: every other fret number skipped"),
+    ("image162.jpg", "rot90", "frets backwards: the real nut numbered as fret 3"),
+])
+def test_a_copy_that_read_wrong_is_refused_or_right(guitar_photos, image, how, was):
+    reg, why, sc = _outcome(guitar_photos, image, how)
+    if reg is None:
+        assert why and "\n" not in why
+        return
+    assert not sc["wrong"], (f"{image} {how} registered wrong again (was: {was}): fret errors "
+                             f"{np.round(sc['fret_err'], 2)} spacings, strings {sc['string_med']:.2f} off")
+
+
+@pytest.mark.parametrize("image", ["image3.jpg", "image21.jpg"])
+def test_the_photos_as_they_are_still_register_right(guitar_photos, image):
+    reg, why, sc = _outcome(guitar_photos, image, "identity")
+    assert reg is not None, why
+    assert not sc["wrong"] and sc["frets_ok"] == sc["n_frets"] > 0
