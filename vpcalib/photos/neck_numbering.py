@@ -8,13 +8,16 @@ from relative fret numbers; :func:`number_wires` then needs the **nut**: the wir
 the wide end counts as the nut only when it spans the band (:data:`NUT_SUPPORT`; a nut
 is not hidden under fingers), the photo shows :data:`NUT_MARGIN` of a fret spacing
 beyond it with no wire there (the headstock), at most one wire is skipped anywhere
-(:data:`MAX_GAP`; wire 1 may be the one), the board's width over the fret spacing (about
-1.2 at fret 1, 2.9 at fret 12) agrees with the numbering (:data:`ASPECT_TOL`, and grows
+(:data:`MAX_GAP`, :data:`MAX_SKIPPED`; wire 1 may be the one), the board's width over the
+fret spacing (about 1.2 at fret 1, 2.9 at fret 12) agrees with the numbering
+(:data:`ASPECT_TOL`; the band not narrower than the board, :data:`ASPECT_MIN`; and grows
 along it: :data:`ASPECT_MIN_SLOPE`), and the perspective must neither magnify the body
 end (:data:`MAX_SCALE_RATIO`: a backwards read needs that to undo the shrinking
-spacing; more where the headstock shows beyond the nut, :data:`HEADSTOCK_SP`) nor shrink it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs
-that), and the nut candidate must stand out from the wires (:data:`NUT_CONTRAST`: with
-the nut and wire 1 hidden, a clean wire 2 passes every geometric check). Otherwise
+spacing; more where the headstock shows beyond the nut, :data:`HEADSTOCK_SP`) nor shrink
+it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs that), and the nut
+candidate must stand out from the wires (:data:`NUT_CONTRAST`: with the nut and wire 1
+hidden, a clean wire 2 passes every geometric check) and no wire from it
+(:data:`NUT_OUTSHONE`: that wire may be the nut, the neck read backwards). Otherwise
 :class:`InputError` with the reason: a shifted numbering would put
 every finger on the wrong fret, and a refusal is better than a wrong "ok".
 """
@@ -36,12 +39,24 @@ MAX_GAP = 2
 WIRE1_REQUIRED = False
 #: Largest misfit of a wire to the fitted 1-D map, in local fret spacings.
 WIRE_TOL = 0.18
+#: ... and at most this many wires skipped in all: with a skip allowed at every wire, the
+#: wires read at twice their spacing fit the pattern too (image21 turned 90 deg,
+#: scripts/neck_transforms.py: every other fret number skipped, frets 1-4 spacings off).
+#: Every right read of the 60 photos and of their transformed copies skips at most one.
+MAX_SKIPPED = 1
 #: Fewest numbered wires (nut included) for a registration.
 MIN_WIRES = 4
 #: At least this fraction of the wires from the nut to the last one numbered must be found.
 MIN_PRESENT = 0.6
 #: The photo's board width / fret spacing must be within this factor of the numbering's.
 ASPECT_TOL = 1.45
+#: ... and not below this on the narrow side: a band narrower than the board the numbering
+#: implies does not span the strings, and the strings fitted to it come out a string or two
+#: off (on the photos transformed by scripts/neck_transforms.py, even-numbered photos: reads
+#: with the strings off at 0.72-0.79, right reads at 0.88 and up, chosen between; on the odd
+#: ones, held out, it refuses image3 darkened, 0.82, a string off, and no right read; the 60
+#: photos as they are: 0.96 and up).
+ASPECT_MIN = 0.85
 #: ... and, where the numbered wires span this much of its log, grow with it at least
 #: this slope (log measured vs log model; 1 = exactly, -1 = the neck read backwards; 0.5 the
 #: midpoint between no growth and the model's).
@@ -69,6 +84,13 @@ MIN_SCALE_RATIO = 0.65
 #: wire 1) dropped from the wires found, 13 of 52 such tries read wrong from the geometry
 #: alone, 5 with this check (scripts/bench_neck.py --gap).
 NUT_CONTRAST = 1.25
+#: A numbered wire whose contrast is this many times the nut candidate's refuses the
+#: numbering: the nut is the line that stands out, so that wire is likelier the nut and the
+#: neck read backwards. On the photos transformed by scripts/neck_transforms.py,
+#: even-numbered photos: right reads at most 1.55x, the backwards reads (image162 brightened,
+#: turned 90 deg, upscaled) 2.7-4.5x, chosen between; odd ones, held out: right reads at most
+#: 1.30x.
+NUT_OUTSHONE = 2.0
 
 
 def fit_1d(X, U):
@@ -187,6 +209,10 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
         if nut_contrast < NUT_CONTRAST:
             raise InputError(f"the nut candidate stands out {nut_contrast:.2f}x the wires' contrast (a nut "
                              f"{NUT_CONTRAST}x): it may be a fret wire, fret numbering ambiguous")
+        outshone = float(np.max(st[1:])) / max(float(st[0]), 1e-6)
+        if outshone >= NUT_OUTSHONE:
+            raise InputError(f"a numbered wire stands out {outshone:.2f}x the nut candidate's contrast: it may be "
+                             "the nut (the neck read backwards), fret numbering ambiguous")
     checks["nut_contrast"] = None if nut_contrast is None else round(nut_contrast, 2)
     return wires, U, checks
 
@@ -212,6 +238,10 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     ns = sorted(wires)
     if (WIRE1_REQUIRED and 1 not in wires) or min(ns[1:]) - ns[0] > MAX_GAP or max(np.diff(ns)) > MAX_GAP:
         raise InputError("wire 1 missing or wires skipped in the fret pattern: fret numbering ambiguous")
+    skipped = int(ns[-1] - ns[0] + 1 - len(ns))
+    if skipped > MAX_SKIPPED:
+        raise InputError(f"{skipped} wires skipped in the fret pattern (at most {MAX_SKIPPED}): it may be read at "
+                         "twice its spacing, fret numbering ambiguous")
     # perspective along the neck: the scale (px per mm) at the last wire over that at the nut.
     # A backwards read takes the narrow end's small spacings for the nut's wide ones, so it
     # needs the perspective to magnify the far end to explain them (scale ratio well above 1);
@@ -255,6 +285,9 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     if ratio and not (1.0 / ASPECT_TOL <= float(np.median(ratio)) <= ASPECT_TOL):
         raise InputError(f"the board's width over the fret spacing is {np.median(ratio):.2f} x that of this "
                          "numbering: fret numbering ambiguous")
+    if ratio and float(np.median(ratio)) < ASPECT_MIN:
+        raise InputError(f"the band is {np.median(ratio):.2f} x the board's width this numbering implies "
+                         f"(at least {ASPECT_MIN}): it does not span the strings, string numbering ambiguous")
     checks = {"scale_ratio": round(float(scale_ratio), 3),
               "aspect": round(float(np.median(ratio)), 3) if ratio else None}
     return wires, U, checks
