@@ -49,6 +49,7 @@ def main():
     from vpcalib.core.chords import load_library
     from vpcalib.core.errors import InputError
     from vpcalib.core.neck import NeckGeometry
+    from vpcalib.measure import read_labels
     from vpcalib.measure.chord_decode import position_table
     from vpcalib.measure.locate import decode_tips, locate_tips, match_chord, position_tips
     from vpcalib.photos import neck_detect
@@ -63,6 +64,7 @@ def main():
     lib = load_library(Path(args.shared) / "data" / "chords-db" / "guitar.json")
     g = real / "guitar-photos"
     doc = read_csv_folder(g)
+    labels = read_labels(g, None)[0]
     table = position_table(lib, position_tips)
     images = {ph["image"]: cv2.imread(str(g / ph["image"]), cv2.IMREAD_GRAYSCALE) for ph in doc["photos"]}
     for model, refine in (("auto", True), ("auto", False), ("homography", True), ("homography", False)):
@@ -87,7 +89,7 @@ def main():
                 continue
             n_ok += 1
             ms_loc.append(1e3 * best_l)
-            pos = [p for p in lib if p.name == doc["_labels"].get(ph["image"])]
+            pos = [p for p in lib if p.name == labels.get(ph["image"])]
             if pos:
                 n_lab += 1
                 n_match += match_chord(loc, pos) is not None
@@ -106,7 +108,7 @@ def main():
     hands = {k: (d.landmarks.xy_px if (d := detect_fretting_hand(img)) is not None else None)
              for k, img in colour.items()}
     for with_hand in (False, True):
-        _lines_section(args, doc, colour, hands if with_hand else {}, neck, lib, table)
+        _lines_section(args, doc, labels, colour, hands if with_hand else {}, neck, lib, table)
     if args.gap:
         gap_simulation(colour, neck)
     h = real / "hand-photos"
@@ -126,7 +128,8 @@ def main():
               f"{n_ok} (no guitar in these photos: 0 expected), {np.median(ms):.0f} ms median, "
               f"{np.max(ms):.0f} max")
 
-def _lines_section(args, doc, colour, hands, neck, lib, table) -> None:
+
+def _lines_section(args, doc, labels, colour, hands, neck, lib, table) -> None:
     """The no-marks figures: line detection on every photo (``hands``: its landmarks where the
     treble side may come from the hand; empty: from the skin alone)."""
     from vpcalib.core.errors import InputError
@@ -168,7 +171,7 @@ def _lines_section(args, doc, colour, hands, neck, lib, table) -> None:
         good += sc["frets_ok"]
         tot_m += sc["n_frets"]
         wrong += sc["off_by_fret"]
-        pos = [p for p in lib if p.name == doc["_labels"].get(ph["image"])]
+        pos = [p for p in lib if p.name == labels.get(ph["image"])]
         if pos:
             n_lab += 1
             n_match += match_chord(loc, pos) is not None

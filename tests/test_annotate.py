@@ -430,6 +430,38 @@ def test_neck_points_and_annotations_match_a_name_in_another_unicode_form(tmp_pa
     assert Session(tmp_path).photos[0].neck_points == pts
 
 
+def test_labels_saved_to_the_file_they_came_from_and_a_label_conflict_blocks_only_the_save(tmp_path):
+    """A folder labelled in labels.json: a save updates labels.json and adds no labels.csv (a
+    second file that measure would then refuse as disagreeing). Two label files that disagree:
+    the save is refused naming the label files, not annotations.json, whose "start fresh" would
+    have moved good annotations aside."""
+    import cv2
+
+    from vpcalib.annotate import Session
+    from vpcalib.measure.folder import read_labels
+    from vpcalib.photos.landmarks import write_coco
+
+    for n in ("a.png", "b.png"):
+        cv2.imwrite(str(tmp_path / n), np.full((120, 160, 3), 90, np.uint8))
+    (tmp_path / "labels.json").write_text('{"a.png": "C", "b.png": "G"}')
+    s = Session(tmp_path)
+    assert [ph.chord for ph in s.photos] == ["C", "G"] and s.labels_error == ""
+    s.save({"b.png": {"chord": "Em"}})
+    assert not (tmp_path / "labels.csv").exists()
+    assert read_labels(tmp_path, None) == ({"a.png": "C", "b.png": "Em"}, str(tmp_path / "labels.json"))
+    write_coco(tmp_path / "annotations.json", {"a.png": (np.full((21, 2), 50.0), [2] * 21)})
+    good = (tmp_path / "annotations.json").read_bytes()
+    (tmp_path / "labels.csv").write_text("image,chord\na.png,C\nb.png,G\n")
+    s = Session(tmp_path)
+    assert "label 1 photo(s) differently" in s.labels_error and s.load_error == ""
+    assert s.to_json()["labels_error"] == s.labels_error
+    with pytest.raises(InputError, match="not saved: .*labels.csv and labels.json") as e:
+        s.save({"a.png": {"chord": "D"}})
+    assert "label file" in e.value.fix and "start fresh" not in e.value.fix
+    assert (tmp_path / "annotations.json").read_bytes() == good
+    assert (tmp_path / "labels.csv").read_text() == "image,chord\na.png,C\nb.png,G\n"
+
+
 def _post(url, doc):
     req = urllib.request.Request(url, data=json.dumps(doc).encode(), headers={"Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=120) as r:

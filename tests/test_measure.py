@@ -278,7 +278,10 @@ def test_labels_csv_and_json_that_disagree_are_refused(tmp_path):
     with pytest.raises(InputError, match=r"labels.csv and labels.json label 1 photo\(s\) differently "
                                          r"\(e.g. IMG_2.jpg: 'Am' against 'A'\)") as e:
         read_labels(tmp_path, None)
-    assert "--labels labels.csv" in e.value.fix
+    assert f"--labels {tmp_path / 'labels.csv'}" in e.value.fix          # works from any folder
+    (tmp_path / "labels.json").write_text('{"img_1.JPG": "C", "img_2.JPG": "A"}')   # one photo, two spellings
+    with pytest.raises(InputError, match=r"label 1 photo\(s\) differently \(e.g. IMG_2.jpg: 'Am' against 'A'\)"):
+        read_labels(tmp_path, None)
     (tmp_path / "labels.json").write_text('{"IMG_1.jpg": "C"}')            # a photo labelled in one only
     with pytest.raises(InputError, match="IMG_2.jpg: 'Am' against 'no label'"):
         read_labels(tmp_path, None)

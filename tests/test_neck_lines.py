@@ -14,7 +14,7 @@ from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm
-from vpcalib.photos.neck_score import fret_errors, reference_marks
+from vpcalib.photos.neck_score import fret_errors, reference_marks, string_errors
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
 
 
@@ -83,11 +83,8 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
         s6 = [p for p in ph["points"] if p["kind"] == "nut_string" and p["string"] == 6]
         if s6:
             assert image_to_neck_mm(np.array([s6[0]["xy_px"]], float), ok[ph["image"]])[0, 1] < 0
-        nut = [p for p in ph["points"] if p["kind"] == "nut_string"]
-        y = image_to_neck_mm(np.array([p["xy_px"] for p in nut], float), ok[ph["image"]])[:, 1]
-        want = np.array([float(neck.string_y(6 - p["string"], 0.0)) for p in nut])
-        sp = float(neck.string_y(1, 0.0) - neck.string_y(0, 0.0))
-        strings_ok += bool(np.median(np.abs(y - want)) < 0.5 * sp)     # a mirrored read fails
+        # the median of their sizes: a mirrored read fails
+        strings_ok += bool(np.median(np.abs(string_errors(ok[ph["image"]], ph["points"], neck))) < 0.5)
     print(f"line detection: registered {len(ok)} of {len(line_regs)}; marks within 1/4 spacing "
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")

@@ -8,7 +8,7 @@ import pytest
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import NeckGeometry
-from vpcalib.photos.neck_detect import register_lines
+from vpcalib.photos.neck_detect import HAND_SIDE, register_lines
 from vpcalib.photos.neck_score import reference_marks, score_registration
 
 
@@ -46,6 +46,9 @@ def _outcome(real, image: str, how: str):
     try:
         reg = register_lines(timg, neck)
     except InputError as e:
+        # measure retries a refusal for the treble side with the detected hand's knuckles (the
+        # benchmark does too): such a copy would not be covered here
+        assert e.reason != HAND_SIDE, f"{image} {how}: refused for the treble side alone ({e.message})"
         return None, e.message, None
     return reg, "", score_registration(reg, marks, neck)
 

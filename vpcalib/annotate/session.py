@@ -7,7 +7,8 @@ Saving writes the folder's own formats, each atomically and with the
 previous version kept as ``<name>.bak``:
 
 * ``annotations.json``  COCO keypoints (``data_schema/annotations.schema.json``)
-* ``labels.csv``        ``image,chord``
+* ``labels.csv``        ``image,chord`` (``labels.json`` ``{image: chord}`` where the folder's
+                        labels came from that file)
 * ``neck_points.json``  marked neck points (``data_schema/neck_points.schema.json``)
 
 Nothing else in the folder is written. Pixel coordinates are OpenCV (x, y):
@@ -19,6 +20,7 @@ import csv
 import fcntl
 import hashlib
 import io
+import json
 import shutil
 import tempfile
 import threading
@@ -34,6 +36,7 @@ from vpcalib.core.io import atomic_write_bytes, validate, write_json
 from vpcalib.measure import read_labels
 from vpcalib.measure.folder import (
     CLEAR_MARKER_LANDMARKS,
+    LABEL_FILES,
     NECK_POINTS_FILE,
     label_for,
     read_annotation_set,
@@ -43,7 +46,7 @@ from vpcalib.photos.image_io import list_images, name_key, no_photos, try_read_i
 from vpcalib.photos.landmarks import HIDDEN_WEIGHT, N_LANDMARKS, detect_markers, write_coco
 
 ANNOTATIONS = "annotations.json"
-LABELS = "labels.csv"
+LABELS = LABEL_FILES[0]                # labels.csv, unless the folder's labels are in labels.json
 NECK_POINTS = NECK_POINTS_FILE
 #: COCO visibility: 0 missing (not labelled), 1 labelled but hidden, 2 visible.
 MISSING, HIDDEN, VISIBLE = 0, 1, 2
@@ -202,11 +205,19 @@ class Session:
                 continue
             self._images[ph.name] = img
             ph.size = (int(img.shape[1]), int(img.shape[0]))
+        #: the chord labels are saved to the file they were read from (labels.json where that is
+        #: the folder's only one), so that a save never adds a second, disagreeing label file
+        self.labels_file = LABELS
+        #: non-empty when the folder's labels cannot be read (two files that disagree, a photo
+        #: labelled twice): saving is refused with it, annotations.json is not in question
+        self.labels_error = ""
         try:
-            labels, _ = read_labels(self.folder, None)
+            labels, src = read_labels(self.folder, None)
+            if src and Path(src).parent == self.folder and Path(src).name in LABEL_FILES:
+                self.labels_file = Path(src).name
         except InputError as e:
             labels = {}
-            self.load_error = e.one_line()
+            self.labels_error = e.one_line()
         for ph in self.photos:
             ph.chord = label_for(labels, ph.name)
         self._read_neck_points()
@@ -283,7 +294,7 @@ class Session:
 
     def to_json(self) -> dict:
         with self._lock:
-            return {"folder": str(self.folder), "load_error": self.load_error,
+            return {"folder": str(self.folder), "load_error": self.load_error, "labels_error": self.labels_error,
                     "photos": [ph.to_json() for ph in self.photos]}
 
     # ------------------------------------------------------------------ editing and saving
@@ -349,6 +360,9 @@ class Session:
             While a corrupt ``annotations.json`` has not been moved aside, or for a bad edit.
         """
         with self._lock, self._folder_lock():
+            if self.labels_error:
+                raise InputError(f"not saved: {self.labels_error}", path=str(self.folder),
+                                 fix="repair or remove the label file it names, then open the folder again")
             if self.load_error:
                 raise InputError(f"not saved: {self.load_error}", path=str(self.folder / ANNOTATIONS),
                                  fix="start fresh (the corrupt file is kept aside) or repair the file")
@@ -366,18 +380,21 @@ class Session:
             sizes[ph.name] = ph.size
         written = []
         # each file is validated before anything is replaced
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(["image", "chord"])
-        for ph in self.photos:
-            if ph.chord:
-                w.writerow([ph.name, ph.chord])
+        chords = {ph.name: ph.chord for ph in self.photos if ph.chord}
+        if self.labels_file.endswith(".json"):
+            labels_bytes = (json.dumps(chords, indent=1, ensure_ascii=False) + "\n").encode()
+        else:
+            buf = io.StringIO()
+            w = csv.writer(buf, lineterminator="\n")
+            w.writerow(["image", "chord"])
+            w.writerows(chords.items())
+            labels_bytes = buf.getvalue().encode()
         neck_doc = {"format": "vpcalib.neck_points", "version": 1,
                     "photos": [{"image": ph.name, "points": ph.neck_points, "image_size": list(ph.size)}
                                for ph in self.photos if ph.neck_points and ph.size]}
         validate(neck_doc, "neck_points", path=NECK_POINTS)
         targets = [(ANNOTATIONS, lambda p: write_coco(p, points, sizes)),
-                   (LABELS, lambda p: atomic_write_bytes(p, buf.getvalue().encode())),
+                   (self.labels_file, lambda p: atomic_write_bytes(p, labels_bytes)),
                    (NECK_POINTS, lambda p: write_json(p, neck_doc, "neck_points"))]
         for name, write in targets:
             path = self.folder / name

@@ -346,14 +346,14 @@ def read_labels(folder: Path, labels: str | None) -> tuple[dict, str]:
         def other(n, labs):  # n's label in labs, names matched either way as label_for matches them
             return label_for(labs, n) or next((v for k, v in labs.items() if label_for({n: 1}, k)), "")
 
-        # a photo labelled in one file only differs too
-        differ = sorted({n for n in a if other(n, b) != a[n]} | {n for n in b if other(n, a) != b[n]})
+        # a photo labelled in one file only differs too; b's spelling only where a has none
+        differ = sorted({n for n in a if other(n, b) != a[n]} | {n for n in b if not other(n, a)})
         if differ:
             n = differ[0]
             raise InputError(f"{p0.name} and {p1.name} label {len(differ)} photo(s) differently (e.g. {n}: "
                              f"{other(n, a) or 'no label'!r} against {other(n, b) or 'no label'!r})",
                              path=str(folder), field=p1.name,
-                             fix=f"keep one of the two files, or choose one with --labels {p0.name}")
+                             fix=f"keep one of the two files, or choose one with --labels {p0}")
     if found:
         return found[0][1], str(found[0][0])
     truth = folder / "truth.json"

@@ -18,7 +18,6 @@ A mark repeating the previous one (within :data:`REPEAT_PX`) is dropped with a n
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 
 import numpy as np
@@ -99,8 +98,8 @@ def read_csv_folder(folder) -> dict:
     dict
         The neck_points document (``photos[*]``: image path relative to the
         folder, ``image_size``, ``points``; ``notes`` where marks were dropped),
-        plus the keys ``"_fingertips"`` ({image: (4, 2) ndarray}) and
-        ``"_labels"`` ({image: chord name}), which are not part of the file format.
+        plus the key ``"_fingertips"`` ({image: (4, 2) ndarray}), which is not part of the
+        file format. (The folder's ``labels.json``: ``vpcalib.measure.read_labels``.)
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -127,11 +126,4 @@ def read_csv_folder(folder) -> dict:
             tips[img.name] = t
     if not photos:
         raise InputError("no *_frets.csv in the folder", path=str(folder))
-    labels = {}
-    if (folder / "labels.json").exists():
-        try:
-            labels = json.loads((folder / "labels.json").read_text())
-        except json.JSONDecodeError as e:
-            raise InputError(f"labels.json is not JSON: {e}", path=str(folder / "labels.json")) from None
-    return {"format": "vpcalib.neck_points", "version": 1, "photos": photos,
-            "_fingertips": tips, "_labels": labels}
+    return {"format": "vpcalib.neck_points", "version": 1, "photos": photos, "_fingertips": tips}

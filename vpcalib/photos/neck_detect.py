@@ -78,12 +78,16 @@ MIN_STRING_SHARE = 0.3
 STRING_MARGIN = 0.13
 #: A string one spacing beyond either outer string (where the board has none) supported this
 #: much of the six strings' mean support, at least, refuses the fit: the six strings fitted are
-#: then likely a string over (the outer string left out is seen as a "seventh"). On the 60
-#: photos and their transformed copies (scripts/neck_transforms.py) the right reads' seventh
-#: string had at most 0.79 of the mean, the strings-shifted reads it catches 1.2-1.8; the
-#: even-numbered photos alone did not decide it (their wrong reads lie elsewhere): 1, "as
-#: well supported as the mean string", is the natural level, not a tuned one.
+#: then likely a string over (the outer string left out is seen as a "seventh"). Chosen on the
+#: transformed copies of the 60 photos (scripts/neck_transforms.py; in-sample: the even-numbered
+#: photos alone did not decide it, their wrong reads lie elsewhere): the strings-shifted reads
+#: it catches had 1.2-1.8, the right reads at most 0.79 but one (image45 re-saved at JPEG 70,
+#: 1.45, its strings 0.43 of a spacing off; searched 0.4 spacings wide then, now within
+#: :data:`SEVENTH_REACH`: the same reads refused). 1, "as well supported as the mean string",
+#: is the natural level, not a tuned one.
 SEVENTH_STRING = 1.0
+#: How far from one spacing beyond the outer string the seventh is looked for, string spacings.
+SEVENTH_REACH = 0.2
 #: The strings' spacing at the nut, px of the working image, at least: closer strings cannot be
 #: told apart by the string search (a top-hat of at least 3 px, candidates within 0.4 of a
 #: spacing). On the photos halved (scripts/neck_transforms.py) the even-numbered photos'
@@ -503,7 +507,9 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
         raise InputError(f"the strings fit about as well one string over (weakest string {score:.2f} against "
                          f"{second:.2f} of the mean): string numbering ambiguous")
     # a seventh string: where the board has none, one spacing beyond either outer string
-    src, _, _ = string_points(image, r, neck, n_frets, strings=(-1, N_STRINGS))
+    # (looked for within 0.2 spacings: a fit one string over puts the real string there, and the
+    # board's edge, 0.5 spacings beyond the outer string, stays out of reach)
+    src, _, _ = string_points(image, r, neck, n_frets, strings=(-1, N_STRINGS), reach=SEVENTH_REACH)
     seventh = max(int((src[:, 1] < 0).sum()), int((src[:, 1] > 0).sum())) / max(float(sup.mean()), 1.0)
     if seventh >= SEVENTH_STRING:
         raise InputError(f"a seventh string is seen beside the six fitted ({seventh:.2f} of their mean support): "

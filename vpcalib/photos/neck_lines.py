@@ -33,11 +33,13 @@ def _tophat(gray, width_px: float):
     return cv2.morphologyEx(gray, cv2.MORPH_TOPHAT, se).astype(np.float32)
 
 
-def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int, strings=None) -> tuple:
+def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int, strings=None,
+                  reach: float = 0.4) -> tuple:
     """String points found in the photo near their predicted curves, 4 samples per
     fret space from the nut to wire ``n_frets`` (at least 3). ``strings``: the string
     indices searched (0 = 6th string; default all six; -1 and 6 are where a string one
-    spacing beyond the outer ones would lie).
+    spacing beyond the outer ones would lie); ``reach``: how far from its predicted curve a
+    string is looked for, in string spacings.
 
     Returns
     -------
@@ -53,7 +55,7 @@ def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int, st
     a = proj([[0.0, float(neck.string_y(0, 0.0))], [0.0, float(neck.string_y(N_STRINGS - 1, 0.0))]])
     sp_px = float(np.linalg.norm(a[1] - a[0])) / (N_STRINGS - 1)
     h, w = gray.shape
-    offs = np.linspace(-0.4, 0.4, 17)
+    offs = np.linspace(-reach, reach, 2 * int(round(20 * reach)) + 1)   # 0.025 spacings apart
     n = max(int(n_frets), 3)
     x_end_mm = float(neck.fret_x(n))
     xs = np.linspace(0.15 * x_end_mm / n, x_end_mm, 4 * n)

@@ -47,6 +47,8 @@ MAX_SKIPPED = 1
 #: Fewest numbered wires (nut included) for a registration.
 MIN_WIRES = 4
 #: At least this fraction of the wires from the nut to the last one numbered must be found.
+#: (With :data:`MAX_SKIPPED` and :data:`MIN_WIRES` every numbering it refuses is refused
+#: anyway; it is kept for its message, "only 4 of wires 0..6 found".)
 MIN_PRESENT = 0.6
 #: The photo's board width / fret spacing must be within this factor of the numbering's.
 ASPECT_TOL = 1.45

@@ -65,7 +65,8 @@ def string_errors(reg, marks: list, neck: NeckGeometry) -> np.ndarray:
 def score_registration(reg, marks: list, neck: NeckGeometry) -> dict:
     """``reg`` against ``marks`` (:func:`reference_marks`): ``fret_err`` (K,) local fret
     spacings, ``frets_ok`` (within :data:`FRET_TOL`), ``n_frets``, ``fret_max``, ``string_med``
-    (median size, string spacings; NaN with none marked), ``strings_ok``, ``off_by_fret``
+    (median size, string spacings; NaN with none marked), ``strings_ok`` (True with none
+    marked: nothing to check), ``off_by_fret``
     (a wire more than a whole spacing off) and ``wrong`` (module doc)."""
     err = fret_errors(reg, marks, neck)
     s = string_errors(reg, marks, neck)

@@ -357,7 +357,7 @@
       const c = await api("/api/chords");
       const dl = $("chord-list"); c.chords.forEach((id) => { const o = document.createElement("option"); o.value = id; dl.appendChild(o); });
     } catch (e) { showBanner("cannot load the session: " + e.message); return; }
-    if (vp.session.load_error) showBanner(vp.session.load_error);
+    if (vp.session.load_error || vp.session.labels_error) showBanner(vp.session.labels_error || vp.session.load_error);
     let k = 0;
     try { k = parseInt(localStorage.getItem("vpcalib-annotate:" + vp.session.folder) || "0", 10) || 0; } catch (e) { k = 0; }
     show(Math.min(k, vp.session.photos.length - 1));
