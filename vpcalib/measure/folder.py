@@ -1035,8 +1035,11 @@ def _fingertips(f, ph: _Photo, neck, doubt: str = "is the chord label right?") -
             continue
         if not pressing:
             off.append(height)
-            where = "above the strings" if height > 0 else "below the strings' plane"
-            warns.append(f"{FINGER_NAMES[i]} finger is {abs(height):.0f} mm {where}, but chord {ph.chord} "
+            if abs(height) < TOUCH_MM:      # on the string plane, but beside the board
+                where = "beside the fingerboard"
+            else:
+                where = f"{abs(height):.0f} mm " + ("above the strings" if height > 0 else "below the strings' plane")
+            warns.append(f"{FINGER_NAMES[i]} finger is {where}, but chord {ph.chord} "
                          f"presses string {e_str} fret {e_fret} with it ({doubt})")
         else:
             on += 1
