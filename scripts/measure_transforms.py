@@ -36,6 +36,8 @@ PHOTOS = REPO.parent / "shared" / "data" / "real" / "guitar-photos"
 FAR_FRAC = 0.25
 #: ... as is one with none of at least this many annotated tips within half a fret.
 MIN_TIPS_FOR_NONE = 3
+#: The warnings that say a fit kept is not to be trusted (a photo far off without one is silently wrong).
+FLAGS = ("poor fit:", "uncertain hand:")
 
 
 def _write_csv(path: Path, xy: np.ndarray) -> None:
@@ -93,9 +95,10 @@ def photo_rows(doc: dict, folder: Path) -> list:
                         else float("nan"),
                         "score": det.get("score"), "variant": det.get("variant")})
             poor = any(w.startswith("poor fit:") for w in row["warnings"])
+            flagged = any(w.startswith(FLAGS) for w in row["warnings"])
             far = (row["median_err_frac"] > FAR_FRAC) or (len(ta.within) >= MIN_TIPS_FOR_NONE and not ta.within.any())
-            row["far"], row["poor"] = bool(far), bool(poor)
-            row["silent"] = bool(far and not poor)
+            row["far"], row["poor"], row["flagged"] = bool(far), bool(poor), bool(flagged)
+            row["silent"] = bool(far and not flagged)
         rows.append(row)
     return rows
 
@@ -124,17 +127,18 @@ def summary(res: dict) -> dict:
     fitted = sum(r["status"] == "ok" for r in rows)
     return {"fitted": fitted, "failed": len(rows) - fitted, "tips": _tips(rows), "even": _tips(rows, 0),
             "odd": _tips(rows, 1), "poor": sum(bool(r.get("poor")) for r in rows),
-            "far": sum(bool(r.get("far")) for r in rows), "silent": [r for r in rows if r.get("silent")]}
+            "far": sum(bool(r.get("far")) for r in rows),
+            "flagged": sum(bool(r.get("flagged", r.get("poor"))) for r in rows), "silent": [r for r in rows if r.get("silent")]}
 
 
 def table(results: list, before: dict | None = None) -> str:
     lines = [f"{'transform':<10} {'fitted':>6} {'failed':>6} {'tips within half a fret':>24} {'even':>7} "
-             f"{'odd':>7} {'far':>4} {'poor':>4} {'silent':>6} {'s':>5}" + ("   before: tips  silent" if before else "")]
+             f"{'odd':>7} {'far':>4} {'poor':>4} {'flag':>4} {'silent':>6} {'s':>5}" + ("   before: tips  silent" if before else "")]
     for res in results:
         s = summary(res)
         n, t = s["tips"]
         line = (f"{res['name']:<10} {s['fitted']:>6} {s['failed']:>6} {f'{n}/{t} = {100 * n / max(t, 1):.1f} %':>24} "
-                f"{'%d/%d' % s['even']:>7} {'%d/%d' % s['odd']:>7} {s['far']:>4} {s['poor']:>4} {len(s['silent']):>6} "
+                f"{'%d/%d' % s['even']:>7} {'%d/%d' % s['odd']:>7} {s['far']:>4} {s['poor']:>4} {s['flagged']:>4} {len(s['silent']):>6} "
                 f"{res['seconds']:>5.0f}")
         if before and res["name"] in before:
             b = summary(before[res["name"]])
@@ -179,7 +183,9 @@ def main(argv=None) -> int:
     if args.compare:
         before = {r["name"]: r for r in json.loads(Path(args.compare).read_text())}
     print(table(results, before))
-    print("silently wrong (status ok, no 'poor fit:' warning, tips far from the annotated ones):")
+    print(f"far: tips far from the annotated ones (median over {100 * FAR_FRAC:g} % of the hand's box, or none of "
+          f">= {MIN_TIPS_FOR_NONE} within half a fret); poor: a 'poor fit:' warning; flag: that or 'uncertain hand:'")
+    print("silently wrong (status ok, far, no 'poor fit:' or 'uncertain hand:' warning):")
     print(silent_list(results))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))

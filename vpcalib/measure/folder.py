@@ -69,7 +69,7 @@ from vpcalib.measure.intrinsics import choose_cameras, exif_cropped, exif_focal_
 from vpcalib.measure.options import FitOptions
 from vpcalib.measure.player import SCALE_NOT_PINNED, PlayerFit, fit_player
 from vpcalib.measure.press import pad_point_mm
-from vpcalib.measure.quality import implausible, poor_fit
+from vpcalib.measure.quality import UNCERTAIN_HAND, implausible, poor_fit, uncertain_hand
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import DEFAULT_TTA, detect_fretting_hand
 from vpcalib.photos.image_io import (
@@ -108,6 +108,8 @@ TOUCH_MM = 12.0
 #: Landmarks whose final robust weight is below this are reported as outliers.
 OUTLIER_WEIGHT = 0.1
 LABEL_FILES = ("labels.csv", "labels.json")
+#: The first words of the warning for a detector's right hand fitted as the neck's left.
+RIGHT_ON_NECK = "the hand detector saw a right hand"
 #: Without ``sigma_px``: the noise the fit assumes for a photo's detector landmarks, as a
 #: fraction of the hand's box diagonal in that photo (a learned detector's error grows with the
 #: hand's size in pixels: the same hand at 4x the resolution is 4x as far off in px). 1.3 %
@@ -215,6 +217,8 @@ class _Photo:
     cameras: list = field(default_factory=list)  # candidate cameras (Camera), the chosen first
     intrinsics: str = ""                          # where they come from (measure.intrinsics)
     mirrored: bool = False                        # a right hand, fitted mirrored
+    right_on_neck: bool = False                   # the detector's right hand fitted as the neck's left
+    uncertain: str = ""                           # quality.uncertain_hand's warning, where it has one
 
 
 #: ``<shot>.view<N>.<ext>``: photos of one hand pose taken at once by several
@@ -690,6 +694,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             out_photos.append(_failed(ph))
             continue
         why = implausible(f, inputs[k - 1], opts)
+        if ph.detection is not None:
+            ph.uncertain = uncertain_hand(ph.detection.variant, tta_asked=options.tta_passes > 0,
+                                          right_on_neck=ph.right_on_neck)
         if ph.mirrored:
             f = _unmirrored(f, float(ph.cameras[0].cx))
         out_photos.append(_photo_json(ph, f, pf.hand, neck))
@@ -699,9 +706,12 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if why:
             # the fit is kept for diagnosis, its verdict is "failed"
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
-        elif poor := poor_fit(out_photos[-1]["reproj_rms_px"],
-                              points_box_diagonal_px(ph.landmarks.xy_px, ph.landmarks.weight)):
-            out_photos[-1]["warnings"].append(poor)
+        else:
+            if poor := poor_fit(out_photos[-1]["reproj_rms_px"],
+                                points_box_diagonal_px(ph.landmarks.xy_px, ph.landmarks.weight)):
+                out_photos[-1]["warnings"].append(poor)
+            if ph.uncertain:
+                out_photos[-1]["warnings"].append(ph.uncertain)
     length = options.hand_length_mm * (float(np.exp(pf.hand_fit.log_scale)) if pf.hand_fit is not None else 1.0)
     if options.landmarks == "auto" and options.detect:
         _detector_fallback(out_photos, photos, folder, camera, options, neck, layout, length)
@@ -735,11 +745,13 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
 
 
 def _refit(out_photos: list, photos: list, which, folder: Path, camera, options: MeasureOptions, neck, layout,
-           hand_length_mm: float, why: str, how: str) -> None:
+           hand_length_mm: float, why: str, how: str, unconfirmed: bool = False) -> None:
     """The failed single-view photos for which ``which(photo)`` holds measured again with
     ``options``, keeping the folder's hand length; a refit that is plausible replaces the failed
     entry (in place in ``out_photos``), with a warning that says what failed (``why``, and the
-    reason) and ``how`` the photo was fitted instead."""
+    reason) and ``how`` the photo was fitted instead. ``unconfirmed``: the refit's landmarks are
+    ones the test-time augmentation asked for did not confirm (:func:`_single_pass_fallback`): the
+    refit warns that its hand is uncertain (:func:`vpcalib.measure.quality.uncertain_hand`)."""
     by = {ph.path.name: ph for ph in photos}
     redo = {o["image"]: o for o in out_photos
             if o["status"] == "failed" and (ph := by.get(o["image"])) is not None and not ph.views[1:] and which(ph)}
@@ -753,6 +765,10 @@ def _refit(out_photos: list, photos: list, which, folder: Path, camera, options:
         k = next(i for i, p in enumerate(out_photos) if p["image"] == o["image"])
         o["warnings"] = list(o.get("warnings", [])) + [
             f"{why} ({redo[o['image']]['message'].split(': ', 1)[-1]}); {how}, with the folder's hand length"]
+        if unconfirmed and (variant := o.get("diagnostics", {}).get("detector", {}).get("variant")):
+            right = any(w.startswith(RIGHT_ON_NECK) for w in o["warnings"])
+            o["warnings"] = [w for w in o["warnings"] if not w.startswith(UNCERTAIN_HAND)] + [
+                uncertain_hand(variant, tta_asked=True, right_on_neck=right)]
         out_photos[k] = o
 
 
@@ -788,7 +804,8 @@ def _single_pass_fallback(out_photos: list, photos: list, folder: Path, camera, 
     """
     _refit(out_photos, photos, lambda ph: ph.detection is not None and " + tta " in ph.detection.variant,
            folder, camera, replace(options, tta_passes=0), neck, layout, hand_length_mm,
-           "the test-time-augmented landmarks failed the fit", "fitted from the first detector pass alone")
+           "the test-time-augmented landmarks failed the fit", "fitted from the first detector pass alone",
+           unconfirmed=True)
 
 
 def _next_hand_fallback(out_photos: list, photos: list, folder: Path, camera, options: MeasureOptions,
@@ -850,9 +867,10 @@ def _set_hand(ph: _Photo, hand: str) -> None:
     if hand == "auto" and detected == "right" and on_neck and from_detector:
         # MediaPipe's handedness is unreliable on a fretting hand seen from the
         # player's side (docs/measure.md); the neck says which hand frets
-        ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar (as this "
+        ph.warnings.append(f"{RIGHT_ON_NECK}; on the neck of a right-handed guitar (as this "
                            "neck's pose shows) the fretting hand is the left: fitted as left")
         given = "left"
+        ph.right_on_neck = True
     if hand != "auto" and detected is not None and detected != hand and not on_neck:
         # the user's word is kept, but the landmarks may be of the other hand (the only one found);
         # on a neck the detector's word means little (above) and the neck decides
@@ -1126,6 +1144,7 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
     if neck_known:
         # a poor fit's fingertips say little about the label: its own warning says why
         doubt = ("the hand's fit is poor, see its warning" if poor_fit(rms, points_box_diagonal_px(lm.xy_px, lm.weight))
+                 else "the detector is uncertain of the hand, see its warning" if ph.uncertain
                  else "is the chord label right?")
         tips, warns = _fingertips(f, ph, neck, doubt)
         out["fingertips"] = tips
