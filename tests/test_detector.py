@@ -593,3 +593,58 @@ def test_skip_passes_over_the_first_copy_that_shows_a_hand():
     assert np.max(np.linalg.norm(nxt.landmarks.xy_px - xy, axis=1)) < 3.0
     assert detect_fretting_hand(img, det, tta=0, skip=1, retries=False) is None
     assert detect_fretting_hand(img, det, tta=0, skip=1000) is None
+
+
+class _SeenDetector:
+    """A stand-in detector that finds nothing and keeps the brightest value of each image it sees."""
+
+    name = "seen"
+
+    def __init__(self):
+        self.seen = []
+
+    def detect(self, image_bgr):
+        self.seen.append(int(np.asarray(image_bgr).max()))
+        return []
+
+
+def test_an_underexposed_photo_is_brightened_for_the_detector_and_a_normal_one_is_not():
+    """The palm detector loses hands in dark photos (the real guitar photos darkened x0.5 lost 7
+    hands of 59): a photo darker than any of the real ones reaches the detector brightened, one
+    exposed as they are reaches it unchanged (the same array)."""
+    from vpcalib.photos.detector import EXPOSURE_MIN_GAIN, exposure_gain, exposure_normalised
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 251, (300, 400, 3)).astype(np.uint8)
+    assert exposure_gain(img) == 1.0 and exposure_normalised(img) is img
+    dark = (img // 2).astype(np.uint8)
+    gain = exposure_gain(dark)
+    assert EXPOSURE_MIN_GAIN < gain < 2.1
+    # the dark photo's brightest 1 % brought up to the real photos' exposure, nothing else changed
+    assert np.max(np.abs(exposure_normalised(dark) - np.clip(dark * gain, 0, 255))) <= 1.0
+    det = _SeenDetector()
+    assert detect_fretting_hand(dark, det, retries=False, tta=0) is None
+    assert det.seen and min(det.seen) >= 240
+    det = _SeenDetector()
+    detect_fretting_hand(img, det, retries=False, tta=0)
+    assert det.seen == [int(img.max())]
+
+
+@pytest.mark.slow
+def test_guitar_photos_darkened_keep_their_hand(shared_dir):
+    """Real photos whose hand the detector lost when darkened x0.5 (image66, image93: every tip
+    within half a fret in the photo as it is): found again, their fingertips where the annotation
+    has them."""
+    import cv2
+
+    from vpcalib.measure.tip_agreement import tip_agreement
+
+    folder = _real(shared_dir) / "guitar-photos"
+    for stem in ("image66", "image93"):
+        img = cv2.imread(str(folder / f"{stem}.jpg"))
+        dark = np.round(img.astype(np.float32) * 0.5).astype(np.uint8)
+        d = detect_fretting_hand(dark)
+        assert d is not None, stem
+        ta = tip_agreement(d.landmarks.xy_px[[8, 12, 16, 20]], read_xy_csv(folder / f"{stem}_fingers.csv"),
+                           read_xy_csv(folder / f"{stem}_frets.csv"))
+        assert ta.within.mean() >= 0.75, (stem, ta.error_frets)

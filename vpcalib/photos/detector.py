@@ -144,6 +144,17 @@ TRACK_STEPS = 3
 #: Median point movement in the last tracking step, as a fraction of the hand's box diagonal, below
 #: which the hand tracked is taken as found (seen: spurious crops lost or > 0.1; real hands 0.01-0.08).
 TRACK_CONVERGED_FRAC = 0.08
+#: An underexposed photo is brightened for the detector (:func:`exposure_normalised`): the
+#: brightness below which this share (%) of its pixels lie (each pixel's brightest channel; its
+#: brightest 0.1 %: a dark scene with a few bright points is not underexposed) ...
+EXPOSURE_PERCENTILE = 99.9
+#: ... is scaled to this ...
+EXPOSURE_TARGET = 240.0
+#: ... where that takes a gain above this (the darkest of the 60 real guitar photos, at 205, needs
+#: 1.17: none of them is changed) ...
+EXPOSURE_MIN_GAIN = 1.5
+#: ... and at most this gain (darker is noise).
+EXPOSURE_MAX_GAIN = 4.0
 
 
 @dataclass(frozen=True)
@@ -397,6 +408,33 @@ class MediaPipeDetector:
             return []
         xy, label, score = got
         return [make_detection(xy, "left" if label == "Right" else "right", score, SOURCE, "crop")]
+
+
+# --------------------------------------------------------------------------- exposure
+
+def exposure_gain(image_bgr: np.ndarray) -> float:
+    """The gain :func:`exposure_normalised` applies to ``image_bgr``: 1.0 for a photo exposed as the
+    real photos are, else :data:`EXPOSURE_TARGET` over its :data:`EXPOSURE_PERCENTILE` th percentile
+    brightness (a pixel's brightest channel), at most :data:`EXPOSURE_MAX_GAIN`."""
+    img = np.asarray(image_bgr)
+    # a subsample is enough for a percentile (a 12-Mpx photo costs ~0.1 s in full)
+    step = max(1, int(np.sqrt(img.shape[0] * img.shape[1] / 250_000)))
+    bright = float(np.percentile(img[::step, ::step].max(axis=2), EXPOSURE_PERCENTILE))
+    gain = EXPOSURE_TARGET / max(bright, 1.0)
+    return 1.0 if gain <= EXPOSURE_MIN_GAIN else min(gain, EXPOSURE_MAX_GAIN)
+
+
+def exposure_normalised(image_bgr: np.ndarray) -> np.ndarray:
+    """``image_bgr`` itself, or an underexposed photo brightened by :func:`exposure_gain` (clipped).
+
+    MediaPipe's palm detector loses hands in dark photos: the 60 real guitar photos darkened
+    x0.5 (scripts/measure_transforms.py) lost 7 hands of the 59 found and 38 of the 166 fitted
+    fingertips within half a fret. The points are in the same pixels (only the values change).
+    """
+    gain = exposure_gain(image_bgr)
+    if gain == 1.0:
+        return image_bgr
+    return np.clip(np.asarray(image_bgr, np.float32) * gain + 0.5, 0, 255).astype(np.uint8)
 
 
 # --------------------------------------------------------------------------- retries
@@ -895,6 +933,8 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     if detector is None:
         detector = default_detectors()
     dets_in = tuple(detector) if isinstance(detector, (list, tuple)) else (detector,)
+    # an underexposed photo brightened (the points stay in its pixels)
+    image_bgr = exposure_normalised(image_bgr)
     h, w = image_bgr.shape[:2]
     variants = [first_variant((w, h))] + (retry_variants((w, h)) if retries else [])
     # the large photo scaled down once, for every detector, the search and the TTA
