@@ -648,3 +648,43 @@ def test_guitar_photos_darkened_keep_their_hand(shared_dir):
         ta = tip_agreement(d.landmarks.xy_px[[8, 12, 16, 20]], read_xy_csv(folder / f"{stem}_fingers.csv"),
                            read_xy_csv(folder / f"{stem}_frets.csv"))
         assert ta.within.mean() >= 0.75, (stem, ta.error_frets)
+
+
+class _ReadsByShapeDetector:
+    """A stand-in detector: the 21 dots as a hand in every copy, read as a right hand in a landscape
+    copy and as a left one in a portrait copy (``portrait=None``: always right)."""
+
+    name = "reads"
+
+    def __init__(self, portrait="left"):
+        self.portrait = portrait
+
+    def detect(self, image_bgr):
+        h, w = image_bgr.shape[:2]
+        yx = np.argwhere(image_bgr[..., 0] == 255)
+        if len(yx) != 21:
+            return []
+        order = np.argsort(image_bgr[yx[:, 0], yx[:, 1], 1])
+        hand = self.portrait if (h > w and self.portrait) else "right"
+        return [make_detection(yx[order][:, ::-1].astype(float), hand, 0.9, "detector:reads")]
+
+
+def test_a_hand_read_as_the_other_hand_than_the_neck_implies_is_looked_for_in_the_other_copies():
+    """MediaPipe reads a hand's points and its handedness together: on a right-handed guitar's neck
+    (the fretting hand a left one) a hand read as a right hand is looked for again in the retry
+    copies, and the first copy that reads it as a left hand gives it; where none does, the first
+    hand found is kept; without the expectation, the first hand found."""
+    img = np.zeros((600, 900, 3), np.uint8)
+    rng = np.random.default_rng(4)
+    xy = np.stack([rng.choice(900, 21, replace=False), rng.choice(600, 21, replace=False)], 1)
+    for k, (x, y) in enumerate(xy):
+        img[y, x] = (255, k, 0)
+    d = detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0, expected_hand="left")
+    assert d.handedness == "left" and d.variant.startswith("rot 90")
+    assert np.allclose(d.landmarks.xy_px, xy, atol=1e-9)
+    first = detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0)
+    assert first.handedness == "right" and first.variant == "original"
+    kept = detect_fretting_hand(img, _ReadsByShapeDetector(portrait=None), tta=0, expected_hand="left")
+    assert kept.handedness == "right" and kept.variant == "original"
+    assert detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0, expected_hand="left",
+                                retries=False).variant == "original"

@@ -440,17 +440,16 @@ def test_a_hand_size_no_hand_has_is_not_reported_as_measured(tmp_path, shared_di
 @pytest.mark.slow
 def test_a_detector_hand_the_detector_does_not_confirm_is_not_reported_ok_without_a_word(shared_dir):
     """Real photos whose detector hand fits plausibly with its fingertips far from the annotated
-    ones (median 33-77 % of the hand's size, none within half a fret), which measure used to report
-    ok with no word on the fit: image3 (the palm detector saw no hand: found along the neck, one of
-    three TTA passes found it again), image54 (found on a turned copy, no TTA pass found it again),
-    image15 (a right hand by the detector on the neck of a left one). Each now says its hand is
-    uncertain, and its fingertips off the chord label's places do not blame the label. image105 (3
-    of 3 tips right, two passes agree) gets no such warning."""
+    ones (median 33-77 % of the hand's size), which measure used to report ok with no word on the
+    fit: image3 and image120 (the palm detector saw no hand: found along the neck; image3's by one
+    of three TTA passes again). Each now says its hand is uncertain, and its fingertips off the
+    chord label's places do not blame the label. image105 (3 of 3 tips right, two passes agree)
+    gets no such warning."""
     from vpcalib.measure.folder import MeasureOptions, measure_folder
     from vpcalib.measure.quality import UNCERTAIN_HAND
 
     folder = shared_dir / "data" / "real" / "guitar-photos"
-    names = {"image3.jpg", "image54.jpg", "image15.jpg", "image105.jpg"}
+    names = {"image3.jpg", "image120.jpg", "image105.jpg"}
     doc = measure_folder(folder, None, MeasureOptions(landmarks="detector"), only=names)
     by = {p["image"]: p for p in doc["photos"]}
     assert set(by) == names

@@ -474,9 +474,10 @@ def _neck_box_px(neck_res, camera, neck) -> tuple | None:
     return (*uv.min(0), *uv.max(0))
 
 
-def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_box_px):
+def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_box_px, expected_hand=None):
     """(Landmarks2D or None, one-line error or '', Detection or None) of one photo,
-    from the source ``options.landmarks`` names (module docstring, step 3)."""
+    from the source ``options.landmarks`` names (module docstring, step 3). ``expected_hand``:
+    the fretting hand the neck implies (``detect_fretting_hand(expected_hand=)``)."""
     mode = options.landmarks if options.detect else "annotations"
     if mode in ("auto", "annotations"):
         ann, err = _annotation_for(path, sets)
@@ -492,7 +493,8 @@ def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_bo
     # --hand left/right names the fretting hand: with both hands in view, the detector takes that one
     det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px, tta=options.tta_passes,
                                skip=options.detector_skip,
-                               hand=options.hand if options.hand in ("left", "right") else None)
+                               hand=options.hand if options.hand in ("left", "right") else None,
+                               expected_hand=expected_hand if options.hand == "auto" else None)
     if det is None and found is not None and found.n_present >= MIN_MARKER_LANDMARKS:
         return found, "", None          # a marked hand seen in part, and no hand the detector knows
     if det is None:
@@ -600,7 +602,9 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         res, j = _neck_in_cameras(path, img, ph.cameras, layout, neck, given, marked, memo=lines_memo)
         ph.neck, ph.cameras = (res, _narrowed(ph.cameras, res, j)) if res.ok else (None, ph.cameras)
         t2 = time.perf_counter()
-        ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck))
+        # a right-handed guitar's neck (not seen mirrored): its fretting hand is the left
+        ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck),
+                                                "left" if ph.neck is not None and not _mirrored(res) else None)
         if err:
             ph.status, ph.message = "failed", err
             continue

@@ -890,7 +890,7 @@ def _label(detector) -> str:
 
 def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=None,
                          hand: str | None = None, retries: bool = True, refine: bool = False,
-                         tta: int = DEFAULT_TTA, skip: int = 0) -> Detection | None:
+                         tta: int = DEFAULT_TTA, skip: int = 0, expected_hand: str | None = None) -> Detection | None:
     """The fretting hand of a guitar photo, or None where no hand is found.
 
     Parameters
@@ -922,6 +922,17 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         Pass over the first ``skip`` copies that show a hand and keep the next (with
         ``retries``: the retry copies and the search along the neck are then tried even where
         the original shows one): for a caller whose fit refused the hand found first.
+    expected_hand : {"left", "right"}, optional
+        The hand the scene implies (a right-handed guitar's neck: the left), where the caller
+        knows it. Where the hand found reads as the other hand, the detector that found it goes on
+        through the retry copies and keeps the first hand that reads as this one, else the first
+        found. MediaPipe reads its points and its handedness together: a left hand read as a right
+        one often has its points mirrored across the hand (the real guitar photos with a grey
+        border round them: image177 and image30 came back as right hands, none of their 7
+        fingertips within half a fret; as they are, as left hands, 7 of 7). On the 60 real guitar
+        photos under the 8 transforms of scripts/measure_transforms.py: 1235 -> 1246 fitted tips
+        within half a fret of 1520 annotated (the photos as they are 166 -> 169 of 190; even
+        84 -> 87, odd 82 -> 82), 2 more photos refused as implausible.
 
     Returns
     -------
@@ -940,7 +951,16 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     # the large photo scaled down once, for every detector, the search and the TTA
     work = None if variants[0] is None else variants[0].apply(image_bgr)
     skipped = 0
+
+    def finish(det, v, best):
+        where = "original" if v is None else v.name
+        best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
+        if refine:
+            best = refine_detection(image_bgr, best, None if detector is None else dets_in)
+        return tta_detection(image_bgr, best, det, tta, work_copy=work)
+
     for det in dets_in:
+        other = None            # the first hand found, read as the other hand than expected
         for v in variants:
             if v is None:
                 found = det.detect(image_bgr)
@@ -954,12 +974,13 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
             if best is not None and skipped < skip:
                 skipped += 1
                 continue
+            if best is not None and expected_hand is not None and best.handedness != expected_hand and retries:
+                other = other or (v, best)
+                continue
             if best is not None:
-                where = "original" if v is None else v.name
-                best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
-                if refine:
-                    best = refine_detection(image_bgr, best, None if detector is None else dets_in)
-                return tta_detection(image_bgr, best, det, tta, work_copy=work)
+                return finish(det, v, best)
+        if other is not None:
+            return finish(det, *other)
     if retries and neck_box_px is not None:
         # no copy showed a hand to the palm detector: the landmark model alone along the neck
         down = variants[0]
