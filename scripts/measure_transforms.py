@@ -12,6 +12,8 @@ annotated ones (median tip error over :data:`FAR_FRAC` of the hand's box diagona
 
     PYTHONPATH=. python scripts/measure_transforms.py [--transforms identity,rot90cw] [--jobs 2]
         [--json out.json] [--photos image102,image105] [--compare before.json]
+
+All 8 transforms with --jobs 2: ~10 min on 2 cores (docs/measure.md has the table).
 """
 from __future__ import annotations
 
