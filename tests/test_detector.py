@@ -593,3 +593,98 @@ def test_skip_passes_over_the_first_copy_that_shows_a_hand():
     assert np.max(np.linalg.norm(nxt.landmarks.xy_px - xy, axis=1)) < 3.0
     assert detect_fretting_hand(img, det, tta=0, skip=1, retries=False) is None
     assert detect_fretting_hand(img, det, tta=0, skip=1000) is None
+
+
+class _SeenDetector:
+    """A stand-in detector that finds nothing and keeps the brightest value of each image it sees."""
+
+    name = "seen"
+
+    def __init__(self):
+        self.seen = []
+
+    def detect(self, image_bgr):
+        self.seen.append(int(np.asarray(image_bgr).max()))
+        return []
+
+
+def test_an_underexposed_photo_is_brightened_for_the_detector_and_a_normal_one_is_not():
+    """The palm detector loses hands in dark photos (the real guitar photos darkened x0.5 lost 7
+    hands of 59): a photo darker than any of the real ones reaches the detector brightened, one
+    exposed as they are reaches it unchanged (the same array)."""
+    from vpcalib.photos.detector import EXPOSURE_MIN_GAIN, exposure_gain, exposure_normalised
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 251, (300, 400, 3)).astype(np.uint8)
+    assert exposure_gain(img) == 1.0 and exposure_normalised(img) is img
+    dark = (img // 2).astype(np.uint8)
+    gain = exposure_gain(dark)
+    assert EXPOSURE_MIN_GAIN < gain < 2.1
+    # the dark photo's brightest 1 % brought up to the real photos' exposure, nothing else changed
+    assert np.max(np.abs(exposure_normalised(dark) - np.clip(dark * gain, 0, 255))) <= 1.0
+    det = _SeenDetector()
+    assert detect_fretting_hand(dark, det, retries=False, tta=0) is None
+    assert det.seen and min(det.seen) >= 240
+    det = _SeenDetector()
+    detect_fretting_hand(img, det, retries=False, tta=0)
+    assert det.seen == [int(img.max())]
+
+
+@pytest.mark.slow
+def test_guitar_photos_darkened_keep_their_hand(shared_dir):
+    """Real photos whose hand the detector lost when darkened x0.5 (image66, image93: every tip
+    within half a fret in the photo as it is): found again, their fingertips where the annotation
+    has them."""
+    import cv2
+
+    from vpcalib.measure.tip_agreement import tip_agreement
+
+    folder = _real(shared_dir) / "guitar-photos"
+    for stem in ("image66", "image93"):
+        img = cv2.imread(str(folder / f"{stem}.jpg"))
+        dark = np.round(img.astype(np.float32) * 0.5).astype(np.uint8)
+        d = detect_fretting_hand(dark)
+        assert d is not None, stem
+        ta = tip_agreement(d.landmarks.xy_px[[8, 12, 16, 20]], read_xy_csv(folder / f"{stem}_fingers.csv"),
+                           read_xy_csv(folder / f"{stem}_frets.csv"))
+        assert ta.within.mean() >= 0.75, (stem, ta.error_frets)
+
+
+class _ReadsByShapeDetector:
+    """A stand-in detector: the 21 dots as a hand in every copy, read as a right hand in a landscape
+    copy and as a left one in a portrait copy (``portrait=None``: always right)."""
+
+    name = "reads"
+
+    def __init__(self, portrait="left"):
+        self.portrait = portrait
+
+    def detect(self, image_bgr):
+        h, w = image_bgr.shape[:2]
+        yx = np.argwhere(image_bgr[..., 0] == 255)
+        if len(yx) != 21:
+            return []
+        order = np.argsort(image_bgr[yx[:, 0], yx[:, 1], 1])
+        hand = self.portrait if (h > w and self.portrait) else "right"
+        return [make_detection(yx[order][:, ::-1].astype(float), hand, 0.9, "detector:reads")]
+
+
+def test_a_hand_read_as_the_other_hand_than_the_neck_implies_is_looked_for_in_the_other_copies():
+    """MediaPipe reads a hand's points and its handedness together: on a right-handed guitar's neck
+    (the fretting hand a left one) a hand read as a right hand is looked for again in the retry
+    copies, and the first copy that reads it as a left hand gives it; where none does, the first
+    hand found is kept; without the expectation, the first hand found."""
+    img = np.zeros((600, 900, 3), np.uint8)
+    rng = np.random.default_rng(4)
+    xy = np.stack([rng.choice(900, 21, replace=False), rng.choice(600, 21, replace=False)], 1)
+    for k, (x, y) in enumerate(xy):
+        img[y, x] = (255, k, 0)
+    d = detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0, expected_hand="left")
+    assert d.handedness == "left" and d.variant.startswith("rot 90")
+    assert np.allclose(d.landmarks.xy_px, xy, atol=1e-9)
+    first = detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0)
+    assert first.handedness == "right" and first.variant == "original"
+    kept = detect_fretting_hand(img, _ReadsByShapeDetector(portrait=None), tta=0, expected_hand="left")
+    assert kept.handedness == "right" and kept.variant == "original"
+    assert detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0, expected_hand="left",
+                                retries=False).variant == "original"

@@ -322,9 +322,10 @@ def test_annotation_handedness_carried(tmp_path, synth):
 
 
 #: Share of the annotated fingertips of the 60 real guitar photos whose FITTED tip lies
-#: within half a fret spacing (measured 87.4 % = 166 of 190: even 84/93, odd 82/97, with the
+#: within half a fret spacing (measured 88.9 % = 169 of 190: even 87/93, odd 82/97, with the
 #: detector's test-time augmentation, its search along the neck where the palm detector finds
-#: no hand, the fit's restarts, and the next copy's hand where the first failed the fit; 161
+#: no hand, the fit's restarts, the next copy's hand where the first failed the fit, and a hand
+#: read as a right hand on the neck looked for again as a left one; 166 before that, 161
 #: before that refit, 159 before the search; 74 % before TTA; a photo without a hand counts
 #: its tips as misses). The issue's goal is 90 %: NOT met: nearly all misses are the
 #: detector's (docs/measure.md, scripts/diagnose_tips.py).
@@ -435,3 +436,27 @@ def test_a_hand_size_no_hand_has_is_not_reported_as_measured(tmp_path, shared_di
     assert "not pinned" in hf["message"] and "times the starting one" in hf["message"]
     assert hf["reason"] == SCALE_NOT_PINNED
     assert doc["photos"][0]["status"] != "failed", doc["photos"][0].get("message")
+
+
+@pytest.mark.slow
+def test_a_detector_hand_the_detector_does_not_confirm_is_not_reported_ok_without_a_word(shared_dir):
+    """Real photos whose detector hand fits plausibly with its fingertips far from the annotated
+    ones (median 33-77 % of the hand's size), which measure used to report ok with no word on the
+    fit: image3 and image120 (the palm detector saw no hand: found along the neck; image3's by one
+    of three TTA passes again). Each now says its hand is uncertain, and its fingertips off the
+    chord label's places do not blame the label. image105 (3 of 3 tips right, two passes agree)
+    gets no such warning."""
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.quality import UNCERTAIN_HAND
+
+    folder = shared_dir / "data" / "real" / "guitar-photos"
+    names = {"image3.jpg", "image120.jpg", "image105.jpg"}
+    doc = measure_folder(folder, None, MeasureOptions(landmarks="detector"), only=names)
+    by = {p["image"]: p for p in doc["photos"]}
+    assert set(by) == names
+    for name in names - {"image105.jpg"}:
+        ph = by[name]
+        assert ph["status"] == "ok", (name, ph.get("message"))
+        assert sum(w.startswith(UNCERTAIN_HAND) for w in ph["warnings"]) == 1, (name, ph["warnings"])
+        assert not any("is the chord label right" in w for w in ph["warnings"]), (name, ph["warnings"])
+    assert not any(w.startswith(UNCERTAIN_HAND) for w in by["image105.jpg"]["warnings"])

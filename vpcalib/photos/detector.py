@@ -144,6 +144,17 @@ TRACK_STEPS = 3
 #: Median point movement in the last tracking step, as a fraction of the hand's box diagonal, below
 #: which the hand tracked is taken as found (seen: spurious crops lost or > 0.1; real hands 0.01-0.08).
 TRACK_CONVERGED_FRAC = 0.08
+#: An underexposed photo is brightened for the detector (:func:`exposure_normalised`): the
+#: brightness below which this share (%) of its pixels lie (each pixel's brightest channel; its
+#: brightest 0.1 %: a dark scene with a few bright points is not underexposed) ...
+EXPOSURE_PERCENTILE = 99.9
+#: ... is scaled to this ...
+EXPOSURE_TARGET = 240.0
+#: ... where that takes a gain above this (the darkest of the 60 real guitar photos, at 205, needs
+#: 1.17: none of them is changed) ...
+EXPOSURE_MIN_GAIN = 1.5
+#: ... and at most this gain (darker is noise).
+EXPOSURE_MAX_GAIN = 4.0
 
 
 @dataclass(frozen=True)
@@ -397,6 +408,33 @@ class MediaPipeDetector:
             return []
         xy, label, score = got
         return [make_detection(xy, "left" if label == "Right" else "right", score, SOURCE, "crop")]
+
+
+# --------------------------------------------------------------------------- exposure
+
+def exposure_gain(image_bgr: np.ndarray) -> float:
+    """The gain :func:`exposure_normalised` applies to ``image_bgr``: 1.0 for a photo exposed as the
+    real photos are, else :data:`EXPOSURE_TARGET` over its :data:`EXPOSURE_PERCENTILE` th percentile
+    brightness (a pixel's brightest channel), at most :data:`EXPOSURE_MAX_GAIN`."""
+    img = np.asarray(image_bgr)
+    # a subsample is enough for a percentile (a 12-Mpx photo costs ~0.1 s in full)
+    step = max(1, int(np.sqrt(img.shape[0] * img.shape[1] / 250_000)))
+    bright = float(np.percentile(img[::step, ::step].max(axis=2), EXPOSURE_PERCENTILE))
+    gain = EXPOSURE_TARGET / max(bright, 1.0)
+    return 1.0 if gain <= EXPOSURE_MIN_GAIN else min(gain, EXPOSURE_MAX_GAIN)
+
+
+def exposure_normalised(image_bgr: np.ndarray) -> np.ndarray:
+    """``image_bgr`` itself, or an underexposed photo brightened by :func:`exposure_gain` (clipped).
+
+    MediaPipe's palm detector loses hands in dark photos: the 60 real guitar photos darkened
+    x0.5 (scripts/measure_transforms.py) lost 7 hands of the 59 found and 38 of the 166 fitted
+    fingertips within half a fret. The points are in the same pixels (only the values change).
+    """
+    gain = exposure_gain(image_bgr)
+    if gain == 1.0:
+        return image_bgr
+    return np.clip(np.asarray(image_bgr, np.float32) * gain + 0.5, 0, 255).astype(np.uint8)
 
 
 # --------------------------------------------------------------------------- retries
@@ -852,7 +890,7 @@ def _label(detector) -> str:
 
 def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=None,
                          hand: str | None = None, retries: bool = True, refine: bool = False,
-                         tta: int = DEFAULT_TTA, skip: int = 0) -> Detection | None:
+                         tta: int = DEFAULT_TTA, skip: int = 0, expected_hand: str | None = None) -> Detection | None:
     """The fretting hand of a guitar photo, or None where no hand is found.
 
     Parameters
@@ -884,6 +922,17 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         Pass over the first ``skip`` copies that show a hand and keep the next (with
         ``retries``: the retry copies and the search along the neck are then tried even where
         the original shows one): for a caller whose fit refused the hand found first.
+    expected_hand : {"left", "right"}, optional
+        The hand the scene implies (a right-handed guitar's neck: the left), where the caller
+        knows it. Where the hand found reads as the other hand, the detector that found it goes on
+        through the retry copies and keeps the first hand that reads as this one, else the first
+        found. MediaPipe reads its points and its handedness together: a left hand read as a right
+        one often has its points mirrored across the hand (the real guitar photos with a grey
+        border round them: image177 and image30 came back as right hands, none of their 7
+        fingertips within half a fret; as they are, as left hands, 7 of 7). On the 60 real guitar
+        photos under the 8 transforms of scripts/measure_transforms.py: 1235 -> 1246 fitted tips
+        within half a fret of 1520 annotated (the photos as they are 166 -> 169 of 190; even
+        84 -> 87, odd 82 -> 82), 2 more photos refused as implausible.
 
     Returns
     -------
@@ -895,12 +944,23 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     if detector is None:
         detector = default_detectors()
     dets_in = tuple(detector) if isinstance(detector, (list, tuple)) else (detector,)
+    # an underexposed photo brightened (the points stay in its pixels)
+    image_bgr = exposure_normalised(image_bgr)
     h, w = image_bgr.shape[:2]
     variants = [first_variant((w, h))] + (retry_variants((w, h)) if retries else [])
     # the large photo scaled down once, for every detector, the search and the TTA
     work = None if variants[0] is None else variants[0].apply(image_bgr)
     skipped = 0
+
+    def finish(det, v, best):
+        where = "original" if v is None else v.name
+        best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
+        if refine:
+            best = refine_detection(image_bgr, best, None if detector is None else dets_in)
+        return tta_detection(image_bgr, best, det, tta, work_copy=work)
+
     for det in dets_in:
+        other = None            # the first hand found, read as the other hand than expected
         for v in variants:
             if v is None:
                 found = det.detect(image_bgr)
@@ -914,12 +974,13 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
             if best is not None and skipped < skip:
                 skipped += 1
                 continue
+            if best is not None and expected_hand is not None and best.handedness != expected_hand and retries:
+                other = other or (v, best)
+                continue
             if best is not None:
-                where = "original" if v is None else v.name
-                best = replace(best, variant=f"{_label(det)}: {where}" if len(dets_in) > 1 else where)
-                if refine:
-                    best = refine_detection(image_bgr, best, None if detector is None else dets_in)
-                return tta_detection(image_bgr, best, det, tta, work_copy=work)
+                return finish(det, v, best)
+        if other is not None:
+            return finish(det, *other)
     if retries and neck_box_px is not None:
         # no copy showed a hand to the palm detector: the landmark model alone along the neck
         down = variants[0]
