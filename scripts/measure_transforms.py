@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from photo_transforms import TRANSFORMS, WRITE_QUALITY, transform_xy  # noqa: E402
+from photo_transforms import MEASURE_SET, TRANSFORMS, WRITE_QUALITY, transform_xy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PHOTOS = REPO.parent / "shared" / "data" / "real" / "guitar-photos"
@@ -162,7 +162,7 @@ def silent_list(results: list) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--transforms", default=",".join(TRANSFORMS), help="comma-separated, of: " + ", ".join(TRANSFORMS))
+    ap.add_argument("--transforms", default=",".join(MEASURE_SET), help="comma-separated, of: " + ", ".join(TRANSFORMS))
     ap.add_argument("--photos", default="", help="comma-separated stems (default all 60)")
     ap.add_argument("--jobs", type=int, default=1, help="transforms measured at once (processes)")
     ap.add_argument("--json", default="", help="write the per-photo results here")

@@ -11,10 +11,11 @@ transform (:mod:`vpcalib.photos.neck_score`, the scoring of ``scripts/bench_neck
 refused / registered right / registered **WRONG** (a marked wire more than a quarter of its
 local fret spacing off, or the strings at the nut more than half a string spacing off).
 
-Prints a table per transform (photos tried, registered (even / odd-numbered), wrong,
+The transforms are those of ``scripts/photo_transforms.py`` (``NECK_SET``; ``--only`` takes
+any of its names). Prints a table per transform (photos tried, registered (even / odd-numbered), wrong,
 ms/photo of ``register_lines``) and lists the wrong ones. Usage::
 
-    PYTHONPATH=. .venv/bin/python scripts/neck_transforms.py [--procs 2] [--only rot180,dark]
+    PYTHONPATH=. .venv/bin/python scripts/neck_transforms.py [--procs 2] [--only rot180,dark0.5]
         [--photos image111,image180] [--json out.json]
 """
 from __future__ import annotations
@@ -22,62 +23,16 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from photo_transforms import NECK_SET, TRANSFORMS, transform_xy  # noqa: E402
+
 SHARED = Path(__file__).resolve().parent.parent.parent / "shared"
-#: The crop: this fraction of each side cut off.
-CROP = 0.08
-#: The upscale: the long side brought to this, px.
-UP_SIDE = 4000
-
-
-def _resize(img, s: float, interp):
-    import cv2
-
-    out = cv2.resize(img, None, fx=s, fy=s, interpolation=interp)
-    sx, sy = out.shape[1] / img.shape[1], out.shape[0] / img.shape[0]
-    return out, lambda p: np.column_stack([(p[:, 0] + 0.5) * sx - 0.5, (p[:, 1] + 0.5) * sy - 0.5])
-
-
-def _gamma(img, g: float):
-    lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / g)), 0, 255).astype(np.uint8)
-    return lut[img]
-
-
-def transform(name: str, img):
-    """``(image, map)`` of ``img`` under the transform ``name``: ``map`` (N, 2) px -> (N, 2) px
-    of the transformed photo; ``None`` for a transform not defined on this photo."""
-    import cv2
-
-    h, w = img.shape[:2]
-    same = lambda p: p  # noqa: E731
-    if name == "identity":
-        return img, same
-    if name == "rot180":
-        return np.ascontiguousarray(img[::-1, ::-1]), lambda p: np.column_stack([w - 1 - p[:, 0], h - 1 - p[:, 1]])
-    if name == "rot90":         # clockwise
-        return cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE), lambda p: np.column_stack([h - 1 - p[:, 1], p[:, 0]])
-    if name == "dark0.5":
-        return np.round(img * 0.5).astype(np.uint8), same
-    if name == "gamma1.6":
-        return _gamma(img, 1.6), same
-    if name == "up4000":
-        return _resize(img, UP_SIDE / max(h, w), cv2.INTER_CUBIC)
-    if name == "down0.5":
-        return _resize(img, 0.5, cv2.INTER_AREA)
-    if name == "jpeg70":
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 70])
-        return cv2.imdecode(buf, cv2.IMREAD_COLOR), same
-    if name == "crop8":
-        x0, y0 = int(round(CROP * w)), int(round(CROP * h))
-        return img[y0:h - y0, x0:w - x0].copy(), lambda p: p - [x0, y0]
-    raise ValueError(name)
-
-
-TRANSFORMS = ("identity", "rot180", "rot90", "dark0.5", "gamma1.6", "up4000", "down0.5", "jpeg70", "crop8")
 
 
 def _mapped(marks: list, fn) -> list:
@@ -124,8 +79,9 @@ def run_photo(job) -> list:
     marks = reference_marks(ph["points"], neck, image_size=ph["image_size"])
     out = []
     for name in names:
-        timg, fn = transform(name, img)
-        tm = _mapped(marks, fn)
+        t = TRANSFORMS[name]
+        timg = t.image(img)
+        tm = _mapped(marks, lambda p, t=t: transform_xy(t, p, (img.shape[1], img.shape[0])))
         P = np.array([p["xy_px"] for p in tm])
         H, W = timg.shape[:2]
         if name == "crop8" and not np.all((P >= 0) & (P <= [W - 1, H - 1])):
@@ -159,7 +115,10 @@ def main():
 
     folder = Path(args.shared) / "data" / "real" / "guitar-photos"
     doc = read_csv_folder(folder)
-    names = tuple(t for t in TRANSFORMS if not args.only or t in args.only.split(","))
+    names = tuple(t for t in (args.only.split(",") if args.only else NECK_SET))
+    bad = [t for t in names if t not in TRANSFORMS]
+    if bad:
+        ap.error(f"unknown transform(s) {', '.join(bad)}: choose from {', '.join(TRANSFORMS)}")
     want = set(args.photos.split(",")) if args.photos else None
     photos = [ph for ph in doc["photos"] if want is None or Path(ph["image"]).stem in want]
     # the big photos first (the pool's tail is then short)

@@ -5,7 +5,8 @@ original (OpenCV (x, y) px, pixel centres at integers; NaN rows stay NaN) to the
 the copy, so annotations made on the original can be checked on the copy. The geometric ones
 follow OpenCV's pixel-centre convention exactly (``cv2.resize``: ``x' = (x + 0.5) s - 0.5``).
 
-Used by ``scripts/measure_transforms.py``; import with ``scripts/`` on ``sys.path``.
+Used by ``scripts/measure_transforms.py``, ``scripts/neck_transforms.py`` and
+``tests/test_neck_transforms.py``; import with ``scripts/`` on ``sys.path``.
 """
 from __future__ import annotations
 
@@ -21,6 +22,8 @@ WRITE_QUALITY = 95
 PHONE_LONG_PX = 4000
 #: Grey of the ``pad15`` border, and its width as a fraction of each side.
 PAD_GREY, PAD_FRAC = 128, 0.15
+#: The fraction of each side the ``crop8`` copy cuts off (its points may then lie outside).
+CROP_FRAC = 0.08
 
 
 @dataclass(frozen=True)
@@ -67,10 +70,34 @@ def _rot180_points(xy, size):
     return np.stack([w - 1 - xy[:, 0], h - 1 - xy[:, 1]], axis=1)
 
 
-def _jpeg(img, quality: int = 60):
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    assert ok
-    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+def _jpeg(quality: int):
+    def image(img):
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:
+            raise RuntimeError("cv2.imencode failed")
+        return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+    return image
+
+
+def _gamma(g: float):
+    lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / g)), 0, 255).astype(np.uint8)
+    return lambda img: lut[img]
+
+
+def _crop_px(size):
+    w, h = size
+    return int(round(CROP_FRAC * w)), int(round(CROP_FRAC * h))
+
+
+def _crop_image(img):
+    h, w = img.shape[:2]
+    x0, y0 = _crop_px((w, h))
+    return img[y0:h - y0, x0:w - x0].copy()
+
+
+def _crop_points(xy, size):
+    return np.asarray(xy, float) - np.array(_crop_px(size), float)
 
 
 def _pad_px(size):
@@ -101,10 +128,17 @@ TRANSFORMS: dict[str, PhotoTransform] = {t.name: t for t in (
     PhotoTransform("rot180", "rotated 180 degrees", lambda img: cv2.rotate(img, cv2.ROTATE_180), _rot180_points),
     PhotoTransform("dark0.5", "darkened x0.5", lambda img: (img.astype(np.float32) * 0.5).round().astype(np.uint8),
                    _same),
-    PhotoTransform("jpeg60", "re-saved as JPEG quality 60", _jpeg, _same),
+    PhotoTransform("jpeg60", "re-saved as JPEG quality 60", _jpeg(60), _same),
     PhotoTransform("pad15", f"a grey border {100 * PAD_FRAC:g} % of each side wide (the hand smaller)",
                    _pad_image, _pad_points),
+    PhotoTransform("jpeg70", "re-saved as JPEG quality 70", _jpeg(70), _same),
+    PhotoTransform("gamma1.6", "gamma 1.6 (brighter mid-tones)", _gamma(1.6), _same),
+    PhotoTransform("crop8", f"{100 * CROP_FRAC:g} % cut off each side", _crop_image, _crop_points),
 )}
+#: The transforms ``scripts/measure_transforms.py`` runs by default.
+MEASURE_SET = ("identity", "up4000", "down0.5", "rot90cw", "rot180", "dark0.5", "jpeg60", "pad15")
+#: ... and ``scripts/neck_transforms.py``.
+NECK_SET = ("identity", "rot180", "rot90cw", "dark0.5", "gamma1.6", "up4000", "down0.5", "jpeg70", "crop8")
 
 
 def transform_xy(t: PhotoTransform, xy, size) -> np.ndarray:

@@ -3,6 +3,9 @@ benchmark ``scripts/neck_transforms.py``): each copy below used to register WRON
 marked fret more than a quarter spacing off, or the strings at the nut more than half a
 string spacing off); it must now be refused or register right. The photos as they are
 must still register right, so the checks that refuse the copies do not refuse blindly."""
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -11,25 +14,9 @@ from vpcalib.core.neck import NeckGeometry
 from vpcalib.photos.neck_detect import HAND_SIDE, register_lines
 from vpcalib.photos.neck_score import reference_marks, score_registration
 
-
-def _transform(how: str, img):
-    """``(image, map)``: the copy and the map of its marks (N, 2) px, as in scripts/neck_transforms.py."""
-    import cv2
-
-    h, w = img.shape[:2]
-    if how == "identity":
-        return img, lambda p: p
-    if how == "rot180":
-        return np.ascontiguousarray(img[::-1, ::-1]), lambda p: np.column_stack([w - 1 - p[:, 0], h - 1 - p[:, 1]])
-    if how == "rot90":
-        return cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE), lambda p: np.column_stack([h - 1 - p[:, 1], p[:, 0]])
-    if how == "down0.5":
-        out = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-        sx, sy = out.shape[1] / w, out.shape[0] / h
-        return out, lambda p: np.column_stack([(p[:, 0] + 0.5) * sx - 0.5, (p[:, 1] + 0.5) * sy - 0.5])
-    if how == "dark0.5":
-        return np.round(img * 0.5).astype(np.uint8), lambda p: p
-    raise ValueError(how)
+# the benchmark's transforms, one definition (scripts/ is not a package)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from photo_transforms import TRANSFORMS, transform_xy  # noqa: E402
 
 
 def _outcome(real, image: str, how: str):
@@ -39,9 +26,10 @@ def _outcome(real, image: str, how: str):
     d, doc = real
     neck = NeckGeometry()
     ph = next(p for p in doc["photos"] if p["image"] == image)
-    timg, fn = _transform(how, cv2.imread(str(d / image)))
+    img = cv2.imread(str(d / image))
+    timg = TRANSFORMS[how].image(img)
     marks = reference_marks(ph["points"], neck, ph["image_size"])
-    P = fn(np.array([p["xy_px"] for p in marks], float))
+    P = transform_xy(TRANSFORMS[how], np.array([p["xy_px"] for p in marks], float), (img.shape[1], img.shape[0]))
     marks = [dict(p, xy_px=[float(x), float(y)]) for p, (x, y) in zip(marks, P)]
     try:
         reg = register_lines(timg, neck)
@@ -58,8 +46,8 @@ def _outcome(real, image: str, how: str):
     ("image135.jpg", "rot180", "strings off: a band 0.69 of the board wide"),
     ("image3.jpg", "dark0.5", "strings two off: a band 0.82 of the board wide"),
     ("image138.jpg", "down0.5", "strings two off and frets backwards: strings 5.5 px apart"),
-    ("image21.jpg", "rot90", "frets 1-4 spacings off: every other fret number skipped"),
-    ("image162.jpg", "rot90", "frets backwards: the real nut numbered as fret 3"),
+    ("image21.jpg", "rot90cw", "frets 1-4 spacings off: every other fret number skipped"),
+    ("image162.jpg", "rot90cw", "frets backwards: the real nut numbered as fret 3"),
 ])
 def test_a_copy_that_read_wrong_is_refused_or_right(guitar_photos, image, how, was):
     reg, why, sc = _outcome(guitar_photos, image, how)
