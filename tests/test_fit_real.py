@@ -329,7 +329,7 @@ def test_annotation_handedness_carried(tmp_path, synth):
 #: before that refit, 159 before the search; 74 % before TTA; a photo without a hand counts
 #: its tips as misses). The issue's goal is 90 %: NOT met: nearly all misses are the
 #: detector's (docs/measure.md, scripts/diagnose_tips.py).
-FITTED_TIPS_REACHED = 0.86
+FITTED_TIPS_REACHED = 0.88
 
 
 def _share(within, parity, odd) -> str:
