@@ -688,3 +688,11 @@ def test_a_hand_read_as_the_other_hand_than_the_neck_implies_is_looked_for_in_th
     assert kept.handedness == "right" and kept.variant == "original"
     assert detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0, expected_hand="left",
                                 retries=False).variant == "original"
+    # measure's refit of a photo whose hand failed the fit (skip=1) gets the next hand in that
+    # order, not the same one again (the original's right-read hand was skipped in its place,
+    # and the first left-read copy given twice)
+    nxt = detect_fretting_hand(img, _ReadsByShapeDetector(), tta=0, expected_hand="left", skip=1)
+    assert nxt.handedness == "left" and nxt.variant != d.variant
+    # with no left-read copy: the right-read ones in turn
+    second = detect_fretting_hand(img, _ReadsByShapeDetector(portrait=None), tta=0, expected_hand="left", skip=1)
+    assert second.handedness == "right" and second.variant != "original"

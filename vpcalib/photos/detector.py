@@ -919,7 +919,9 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         Test-time augmentation passes after the hand is found (:func:`tta_detection`, with the
         detector that found it; 0: off). Default :data:`DEFAULT_TTA`.
     skip : int
-        Pass over the first ``skip`` copies that show a hand and keep the next (with
+        Pass over the first ``skip`` hands this call would return, in its order of
+        preference (with ``expected_hand``: the copies' hands read as that hand, then the
+        others), and keep the next (with
         ``retries``: the retry copies and the search along the neck are then tried even where
         the original shows one): for a caller whose fit refused the hand found first.
     expected_hand : {"left", "right"}, optional
@@ -960,7 +962,10 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         return tta_detection(image_bgr, best, det, tta, work_copy=work)
 
     for det in dets_in:
-        other = None            # the first hand found, read as the other hand than expected
+        # the hands read as the other hand than expected, in the order found: kept after every
+        # hand read as expected (``skip`` passes over the hands in that order, the ones the
+        # caller was given before)
+        others = []
         for v in variants:
             if v is None:
                 found = det.detect(image_bgr)
@@ -971,16 +976,18 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
                 found = [d for d in found
                          if _inside(d.landmarks.xy_px, (-0.5, -0.5, w - 0.5, h - 0.5)).mean() >= 0.5]
             best = choose_fretting_hand(found, neck_box_px=neck_box_px, hand=hand)
-            if best is not None and skipped < skip:
+            if best is None:
+                continue
+            if expected_hand is not None and best.handedness != expected_hand and retries:
+                others.append((v, best))
+                continue
+            if skipped < skip:
                 skipped += 1
                 continue
-            if best is not None and expected_hand is not None and best.handedness != expected_hand and retries:
-                other = other or (v, best)
-                continue
-            if best is not None:
-                return finish(det, v, best)
-        if other is not None:
-            return finish(det, *other)
+            return finish(det, v, best)
+        if skip - skipped < len(others):
+            return finish(det, *others[skip - skipped])
+        skipped += len(others)
     if retries and neck_box_px is not None:
         # no copy showed a hand to the palm detector: the landmark model alone along the neck
         down = variants[0]
