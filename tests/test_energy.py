@@ -110,14 +110,15 @@ def test_energy_f_gradient_and_params_gradient(cases):
 
 def test_structured_hessian_equals_jax_hessian(cases, hand):
     # random angles, palm poses and weights on open, barre and partial-barre
-    # chords (every term of the energy), thumb pressing or not
+    # chords (every term of the energy), thumb pressing or not; jitted once (run op by op,
+    # jax.hessian of the energy took ~50 s of the suite)
+    both = jax.jit(lambda y, args: (jax.hessian(energy)(y, args), energy_hessian(y, args)))
     for cid, a, palm, p, t in cases:
         for press_thumb in (0.0, 1.0):
             tt = dataclasses.replace(t, press=jnp.asarray(t.press).at[0].set(press_thumb))
             args = Args(p, tt, hand)
             y = pack(jnp.asarray(a), jnp.asarray(palm))
-            ref = np.asarray(jax.hessian(energy)(y, args))
-            got = np.asarray(energy_hessian(y, args))
+            ref, got = (np.asarray(m) for m in both(y, args))
             assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref)), cid
             # the cross-finger and palm blocks are not all zero: the structure is exercised
             assert np.any(ref[4:8, 8:12] != 0) and np.any(ref[4:20, 20:] != 0)
