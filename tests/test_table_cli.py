@@ -194,6 +194,11 @@ def test_a_second_table_into_the_same_out_is_refused(tmp_path, capsys, locked_by
         assert code == 2 and len(lines) == 1, lines
         assert f"another vpcalib process ({pid}@" in lines[0] and "is writing this pose table" in lines[0]
         assert "solving" not in err and not out.exists() and "wrote" not in stdout
+        # the warning of an input (a hand length over a calibrated hand) waits for the lock too
+        code, _, err = _run(["table", "--params", _calibration_like(tmp_path, 192.0), "--hand-length-mm", "170",
+                             "--select", "C", "--out", str(out)], capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "WARNING" not in err, err
+        (tmp_path / "cal.json").unlink()
     code, stdout, _ = _run(["table", "--select", "C", "--out", str(out), "--quiet"], capsys)
     assert code == 0 and f"wrote {out}" in stdout
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.json"]

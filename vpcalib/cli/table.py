@@ -62,6 +62,7 @@ def run(args) -> int:
         from vpcalib.voicing.cost import format_scores, load_config, score_table  # lazy: --score only
     config = load_config(args.score_config) if args.score else None
     params_src = str(args.params)
+    warned: list = []       # printed once the output lock is held: a refused run says one line
     # The parameter file is read once: it says whether it is a posterior, and
     # may carry the player's fitted hand beside the parameters.
     doc = None if params_src in PRESETS or params_src.endswith(".h5") else read_json(params_src, None)
@@ -82,7 +83,7 @@ def run(args) -> int:
                                                      source=str(args.chords), progress=progress)
             return table, predictive.format_posterior_table(table)
     else:
-        params, hand = params_and_hand(params_src, doc, args.hand_length_mm)
+        params, hand = params_and_hand(params_src, doc, args.hand_length_mm, warnings=warned)
 
         def solve():
             progress = None if args.quiet else progress_printer("solving")
@@ -92,6 +93,8 @@ def run(args) -> int:
     # every input read and checked: a second `vpcalib table` into the same --out is refused now,
     # in one line, instead of both solving and saying "wrote" (the last writer's table kept)
     with output_lock(args.out, "this pose table"):
+        for line in warned:
+            print(line, file=sys.stderr)
         table, extra = solve()
         # a posterior table's scores are those of its central entries (the posterior median)
         scores = score_table(table, config.weights) if args.score else None
@@ -118,10 +121,12 @@ def run(args) -> int:
 PARAMS_FORMATS = ("vpcalib.params", "vpcalib.calibration")
 
 
-def params_and_hand(params_src: str, doc, hand_length_mm=None):
+def params_and_hand(params_src: str, doc, hand_length_mm=None, warnings: list | None = None):
     """(EnergyParams, HandGeometry) of a --params source: a preset (``doc`` None)
     or a parsed params/calibration document, whose fitted hand is used unless
-    ``hand_length_mm`` is given (then one WARNING line on stderr says which hand it replaced).
+    ``hand_length_mm`` is given (then one WARNING line says which hand it replaced: appended to
+    ``warnings`` where given, for the caller to print once it holds its output lock, else printed
+    on stderr).
 
     Another kind of vpcalib file (a pose table, which embeds the parameters it was solved with)
     is refused as :func:`vpcalib.core.io.validate` refuses a file of the wrong kind."""
@@ -139,9 +144,13 @@ def params_and_hand(params_src: str, doc, hand_length_mm=None):
             # an explicit flag is obeyed, loudly: the weights were fitted with the file's hand
             was = hand_length_of(HandGeometry.from_json(hand_doc))
             what = "calibrated hand" if fmt == "vpcalib.calibration" else "hand"
-            print(f"WARNING: the {what} of {params_src} is {was:.1f} mm, replaced by --hand-length-mm "
-                  f"{hand_length_mm:g}: the poses are its weights on a hand they were not fitted to "
-                  "(drop --hand-length-mm for the player's)", file=sys.stderr)
+            line = (f"WARNING: the {what} of {params_src} is {was:.1f} mm, replaced by --hand-length-mm "
+                    f"{hand_length_mm:g}: the poses are its weights on a hand they were not fitted to "
+                    "(drop --hand-length-mm for the player's)")
+            if warnings is None:
+                print(line, file=sys.stderr)
+            else:
+                warnings.append(line)
     elif isinstance(hand_doc, dict) and "segments_mm" in hand_doc:
         hand = HandGeometry.from_json(hand_doc)
     else:
