@@ -450,9 +450,11 @@ def test_tta_detection_fuses_the_passes():
     det = _BlobsDetector()
     first = detect_fretting_hand(img, det, tta=0)
     assert first.variant == "original" and np.allclose(first.landmarks.xy_px, xy)
+    assert (first.tta_found, first.tta_run) == (0, 0)
     d = detect_fretting_hand(img, det, tta=3)
     # the first two passes agree on every fingertip: the third is not run
     assert d.variant == "original + tta 2/2" and d.handedness == "left"
+    assert (d.tta_found, d.tta_run, d.neck_search) == (2, 2, False)
     assert np.max(np.linalg.norm(d.landmarks.xy_px - xy, axis=1)) < 0.5    # resampled squares' centroids
     assert np.all(d.landmarks.weight > 0.9) and np.allclose(d.landmarks.confidence, 0.9 * d.landmarks.weight)
     assert tta_detection(img, first, det, 0) is first
@@ -467,7 +469,9 @@ def test_tta_detection_fuses_the_passes():
     assert np.max(np.linalg.norm(d.landmarks.xy_px - true_big, axis=1)) < 1.5
     # a stand-in that sees the hand only as it is: no pass finds it, the first pass stays
     only = _DotsDetector()
-    assert tta_detection(img, replace(first, variant="x"), only, 2).variant == "x"
+    alone = tta_detection(img, replace(first, variant="x"), only, 2)
+    assert alone.variant == "x" and (alone.tta_found, alone.tta_run) == (0, 2)
+    assert np.array_equal(alone.landmarks.xy_px, first.landmarks.xy_px)
 
 
 # ------------------------------------------------------------------ where the palm detector finds nothing
@@ -529,6 +533,7 @@ def test_search_along_the_neck_finds_the_hand_without_the_palm_detector(shared_d
         assert detect_fretting_hand(img, det, tta=0) is None
         d = detect_fretting_hand(img, det, neck_box_px=box, tta=0)
         assert d is not None and "neck search" in d.variant and d.variant.endswith("+ tracked")
+        assert d.neck_search
         ag = tip_agreement(d.landmarks.xy_px[list(FINGER_TIPS)], read_xy_csv(root / f"{stem}_fingers.csv"),
                            read_xy_csv(root / f"{stem}_frets.csv"))
         print(stem, d.variant, ag.error_frets)

@@ -15,17 +15,16 @@ def test_uncertain_hand_flags_a_detector_hand_its_own_passes_do_not_confirm():
     from vpcalib.measure.quality import UNCERTAIN_HAND, uncertain_hand
 
     # two passes (or more) re-found the hand: no word
-    assert uncertain_hand("mediapipe c1 >=0.5: original + tta 2/2", tta_asked=True) == ""
-    assert uncertain_hand("rot 30 + tta 3/3", tta_asked=True) == ""
-    assert uncertain_hand(None, tta_asked=True, right_on_neck=True) == ""
-    # one of three passes, none (the first pass alone: no "+ tta"), the search along the neck,
+    assert uncertain_hand(2, 2, False, tta_asked=True) == ""
+    assert uncertain_hand(3, 3, False, tta_asked=True) == ""
+    # one of three passes, none (the first pass alone), the search along the neck,
     # a right hand on a neck implying the left: each is enough
-    one = uncertain_hand("mediapipe c1 >=0.5: rot 30 + tta 1/3", tta_asked=True)
+    one = uncertain_hand(1, 3, False, tta_asked=True)
     assert one.startswith(UNCERTAIN_HAND) and "only 1 of its 3" in one and "\n" not in one
-    assert "no test-time-augmented" in uncertain_hand("mediapipe c0 >=0.3: rot 90 x3.13725", tta_asked=True)
-    search = uncertain_hand("mediapipe c1 >=0.5: neck search x0.7 at 0.67 rot 0 mirror + tracked + tta 2/3",
-                            tta_asked=True)
+    assert "no test-time-augmented" in uncertain_hand(0, 0, False, tta_asked=True)
+    assert "no test-time-augmented" in uncertain_hand(0, 3, False, tta_asked=True)
+    search = uncertain_hand(2, 3, True, tta_asked=True)
     assert "landmark model alone" in search and "test-time" not in search
-    assert "right hand" in uncertain_hand("original + tta 2/2", tta_asked=True, right_on_neck=True)
+    assert "right hand" in uncertain_hand(2, 2, False, tta_asked=True, right_on_neck=True)
     # TTA turned off (--tta 0): the missing confirmation is the user's choice, not the detector's doubt
-    assert uncertain_hand("original", tta_asked=False) == ""
+    assert uncertain_hand(0, 0, False, tta_asked=False) == ""

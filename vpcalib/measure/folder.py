@@ -699,7 +699,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
             continue
         why = implausible(f, inputs[k - 1], opts)
         if ph.detection is not None:
-            ph.uncertain = uncertain_hand(ph.detection.variant, tta_asked=options.tta_passes > 0,
+            d = ph.detection
+            ph.uncertain = uncertain_hand(d.tta_found, d.tta_run, d.neck_search, tta_asked=options.tta_passes > 0,
                                           right_on_neck=ph.right_on_neck)
         if ph.mirrored:
             f = _unmirrored(f, float(ph.cameras[0].cx))
@@ -769,10 +770,11 @@ def _refit(out_photos: list, photos: list, which, folder: Path, camera, options:
         k = next(i for i, p in enumerate(out_photos) if p["image"] == o["image"])
         o["warnings"] = list(o.get("warnings", [])) + [
             f"{why} ({redo[o['image']]['message'].split(': ', 1)[-1]}); {how}, with the folder's hand length"]
-        if unconfirmed and (variant := o.get("diagnostics", {}).get("detector", {}).get("variant")):
-            right = any(w.startswith(RIGHT_ON_NECK) for w in o["warnings"])
+        if unconfirmed and (d := o.get("diagnostics", {}).get("detector")):
+            # the refit ran without test-time passes; the user asked for them
             o["warnings"] = [w for w in o["warnings"] if not w.startswith(UNCERTAIN_HAND)] + [
-                uncertain_hand(variant, tta_asked=True, right_on_neck=right)]
+                uncertain_hand(d["tta_found"], d["tta_run"], d["neck_search"], tta_asked=True,
+                               right_on_neck=d["right_on_neck"])]
         out_photos[k] = o
 
 
@@ -806,7 +808,7 @@ def _single_pass_fallback(out_photos: list, photos: list, folder: Path, camera, 
     them have every tip within half a fret. The refit keeps the hand size of the folder's fit
     (its length; not its per-finger factors) and says so in a warning.
     """
-    _refit(out_photos, photos, lambda ph: ph.detection is not None and " + tta " in ph.detection.variant,
+    _refit(out_photos, photos, lambda ph: ph.detection is not None and ph.detection.tta_found > 0,
            folder, camera, replace(options, tta_passes=0), neck, layout, hand_length_mm,
            "the test-time-augmented landmarks failed the fit", "fitted from the first detector pass alone",
            unconfirmed=True)
@@ -828,7 +830,7 @@ def _next_hand_fallback(out_photos: list, photos: list, folder: Path, camera, op
     skip) and runs only while it is unflipped, so the refits nest at most three deep.
     """
     def which(ph):
-        return ph.detection is not None and "neck search" not in ph.detection.variant
+        return ph.detection is not None and not ph.detection.neck_search
 
     _refit(out_photos, photos, which, folder, camera,
            replace(options, detector_skip=1), neck, layout, hand_length_mm,
@@ -1169,7 +1171,9 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
     if ph.detection is not None:
         d = ph.detection
         diag["detector"] = {"handedness": d.handedness, "score": float(d.score), "variant": d.variant,
-                            "box_px": [float(v) for v in d.box_px]}
+                            "box_px": [float(v) for v in d.box_px], "tta_found": d.tta_found,
+                            "tta_run": d.tta_run, "neck_search": d.neck_search,
+                            "right_on_neck": ph.right_on_neck}
     diag.update({k: float(v) for k, v in ph.timing.items()})
     if extra:
         out["views"] = [v.path.name for v in views]

@@ -18,8 +18,6 @@ checks, each with the reason it gives:
 """
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
 from vpcalib.core.hand import N_LANDMARKS
@@ -64,22 +62,22 @@ def poor_fit(rms_px: float, diag_px: float | None) -> str:
 MIN_TTA_CONFIRM = 2
 #: The first words of :func:`uncertain_hand`'s warning.
 UNCERTAIN_HAND = "uncertain hand:"
-_TTA_RE = re.compile(r" \+ tta (\d+)/(\d+)")
 
 
-def uncertain_hand(variant: str | None, *, tta_asked: bool, right_on_neck: bool = False) -> str:
+def uncertain_hand(tta_found: int, tta_run: int, neck_search: bool, *, tta_asked: bool,
+                   right_on_neck: bool = False) -> str:
     """A warning for a fit kept from detector landmarks the detector itself does not confirm, or ''.
 
     The fit cannot tell a plausible hand pose from the right one: a detector hand placed wrong
     (another part of the photo, the hand seen mirrored) often fits as well as a right one. Three
-    signs of the detector's own doubt, each of them enough (``variant``: the Detection's, e.g.
-    ``"mediapipe c1 >=0.5: rot 30 + tta 1/3"``):
+    signs of the detector's own doubt, each of them enough (the arguments are the
+    :class:`~vpcalib.photos.detector.Detection`'s fields of those names):
 
-    * fewer than :data:`MIN_TTA_CONFIRM` test-time-augmented passes re-found the hand on crops
-      around its own points (where ``tta_asked``; a variant without ``+ tta``: none did, or the
-      fit refused the fused points and the first pass alone was fitted);
-    * the hand came from the search along the neck (the landmark model alone: the palm detector
-      saw no hand in any copy of the photo);
+    * fewer than :data:`MIN_TTA_CONFIRM` of the ``tta_run`` test-time-augmented passes re-found
+      the hand on crops around its own points (where ``tta_asked``; ``tta_found`` 0: none did, or
+      the fit refused the fused points and the first pass alone was fitted);
+    * ``neck_search``: the hand came from the search along the neck (the landmark model alone: the
+      palm detector saw no hand in any copy of the photo);
     * ``right_on_neck``: the detector saw a right hand where the neck implies the left
       (MediaPipe's handedness comes from the same model as its points: a hand read mirrored).
 
@@ -90,15 +88,11 @@ def uncertain_hand(variant: str | None, *, tta_asked: bool, right_on_neck: bool 
     warning) were left unflagged. Held out, the odd photos: 51 of 154 against 549 of 587; 9 of 31
     left. (Three or more passes asked: flags most photos, the third pass runs only on doubt.)
     """
-    if variant is None:
-        return ""
     why = []
-    m = _TTA_RE.search(variant)
-    k, n = (int(m.group(1)), int(m.group(2))) if m else (0, 0)
-    if tta_asked and k < MIN_TTA_CONFIRM:
-        why.append(f"only {k} of its {n} test-time-augmented detector passes found the hand again" if m else
-                   "no test-time-augmented detector pass confirmed the hand's points")
-    if "neck search" in variant:
+    if tta_asked and tta_found < MIN_TTA_CONFIRM:
+        why.append(f"only {tta_found} of its {tta_run} test-time-augmented detector passes found the hand again"
+                   if tta_found else "no test-time-augmented detector pass confirmed the hand's points")
+    if neck_search:
         why.append("the palm detector saw no hand: found by the landmark model alone along the neck")
     if right_on_neck:
         why.append("the detector saw a right hand where the neck implies the left (points read mirrored?)")

@@ -176,7 +176,15 @@ class Detection:
         ``(x_min, y_min, x_max, y_max)`` of the 21 points, px.
     variant : str
         Which copy of the image it was found in (``"original"``, ``"up x2.0"``,
-        ``"rot 90"``, ``"tile 1/4"`` ...), for diagnostics.
+        ``"rot 90"``, ``"tile 1/4"`` ...), for diagnostics: words for a person, not
+        to be parsed (the fields below say the same for code).
+    tta_found, tta_run : int
+        Of the ``tta_run`` test-time-augmented passes run (:func:`tta_detection`),
+        how many re-found the hand; its points are their fused ones where
+        ``tta_found > 0``. 0 and 0 where none ran.
+    neck_search : bool
+        Found by the landmark model alone along the neck (:func:`search_along_neck`:
+        the palm detector saw no hand in any copy of the image).
     """
 
     landmarks: Landmarks2D
@@ -184,6 +192,9 @@ class Detection:
     score: float
     box_px: tuple
     variant: str = "original"
+    tta_found: int = 0
+    tta_run: int = 0
+    neck_search: bool = False
 
     @property
     def diagonal_px(self) -> float:
@@ -575,7 +586,7 @@ def map_detection_back(det: Detection, variant: Variant) -> Detection:
     xy = variant.back(det.landmarks.xy_px)
     lm = replace(det.landmarks, xy_px=xy)
     box = (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max()))
-    return Detection(lm, det.handedness, det.score, box, variant.name)
+    return replace(det, landmarks=lm, box_px=box, variant=variant.name)
 
 
 def upright_crop_variant(xy_px, margin: float = REFINE_MARGIN, out_px: int = REFINE_PX) -> Variant:
@@ -707,8 +718,9 @@ def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int
     within half the hand's size of it give the points. Passes that disagree about a point lower its
     fit ``weight``, ``1 / (1 + (spread / (TTA_SPREAD_FRAC diagonal))^2)``, and its ``confidence``
     (the mean pass score times that weight). Where no pass finds the hand, ``det`` itself is
-    returned. After two passes that agree (:func:`_passes_agree`) the rest are not run. ``variant``
-    gains ``" + tta k/n"`` (k passes found the hand, of n run). ``work_copy``: the photo scaled by
+    returned (its points, ``tta_found`` 0). After two passes that agree (:func:`_passes_agree`) the
+    rest are not run. ``tta_found`` and ``tta_run`` say how many passes found the hand, of how many
+    run; ``variant`` gains ``" + tta k/n"`` where k > 0. ``work_copy``: the photo scaled by
     :func:`first_variant` where the caller has it (a large photo is not scaled down twice).
     """
     if n_passes <= 0:
@@ -731,12 +743,13 @@ def tta_detection(image_bgr: np.ndarray, det: Detection, detector, n_passes: int
         if cand:
             found.append(min(cand, key=lambda f: float(np.linalg.norm(f.landmarks.xy_px.mean(0) - c0))))
     if not found:
-        return det
+        return replace(det, tta_found=0, tta_run=n_run)
     xy, spread = fuse_passes([f.landmarks.xy_px for f in found])
     score = float(np.mean([f.score for f in found]))
     weight = 1.0 / (1.0 + (spread / (TTA_SPREAD_FRAC * max(det.diagonal_px, 1.0))) ** 2)
     out = make_detection(xy, det.handedness, score, det.landmarks.source, f"{det.variant} + tta {len(found)}/{n_run}")
-    return replace(out, landmarks=replace(out.landmarks, weight=weight, confidence=score * weight))
+    return replace(out, landmarks=replace(out.landmarks, weight=weight, confidence=score * weight),
+                   tta_found=len(found), tta_run=n_run, neck_search=det.neck_search)
 
 
 def neck_search_variants(neck_box_px, size, out_px: int = LANDMARK_INPUT_PX) -> list[Variant]:
@@ -804,7 +817,7 @@ def search_along_neck(image_bgr: np.ndarray, neck_box_px, detector) -> Detection
             continue
         d, move = tracked
         on_neck = int(np.count_nonzero(_inside(d.landmarks.xy_px[list(FINGER_TIPS)], neck_box_px)))
-        kept.append((-on_neck, move, replace(d, variant=f"{v.name} + tracked")))
+        kept.append((-on_neck, move, replace(d, variant=f"{v.name} + tracked", neck_search=True)))
     if not kept:
         return None
     return min(kept, key=lambda t: t[:2])[2]
