@@ -24,10 +24,12 @@ from vpcalib.photos.detector import (
     detect_over_box,
     first_variant,
     fuse_passes,
+    heading_turns,
     landmark_roi_variant,
     make_detection,
     neck_search_variants,
     padded_variant,
+    quarter_turn_variant,
     retry_variants,
     rotation_variant,
     tta_detection,
@@ -410,6 +412,50 @@ def test_fuse_passes_median_and_spread():
     assert np.allclose(xy, [3.0, 4.0]) and np.allclose(spread, 5.0)      # the outlier pass is outvoted
     xy, spread = fuse_passes([a])
     assert np.allclose(xy, a) and np.allclose(spread, 0.0)
+
+
+def test_neck_heading_turns_the_photo_so_the_neck_points_left():
+    """With the neck's direction known, the photo is detected in the quarter turn that shows the
+    neck pointing left (as in the photos the detector's settings were chosen on), pixel for
+    pixel, and the points are mapped back exactly."""
+    img = np.zeros((600, 900, 3), np.uint8)
+    rng = np.random.default_rng(3)
+    xy = np.stack([rng.choice(900, 21, replace=False), rng.choice(600, 21, replace=False)], 1)
+    for k, (x, y) in enumerate(xy):
+        img[y, x] = (255, k, 0)
+    # the stand-in sees the hand in a portrait copy only: without retries, only the turn finds it
+    assert detect_fretting_hand(img, _DotsDetector(), retries=False, tta=0) is None
+    d = detect_fretting_hand(img, _DotsDetector(), retries=False, tta=0, neck_heading_px=(0.0, 1.0))
+    assert d is not None and d.variant == "turn 270: original"
+    assert np.array_equal(d.landmarks.xy_px, xy.astype(float))
+    assert d.box_px == (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max()))
+    # a neck already pointing left (within 45 degrees): the photo as it is
+    assert detect_fretting_hand(img, _DotsDetector(), retries=False, tta=0, neck_heading_px=(-1.0, 0.9)) is None
+    assert [heading_turns((900, 600), h) for h in ((-1, 0), (0, -1), (1, 0), (0, 1))] == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="neck_heading_px"):
+        detect_fretting_hand(img, _DotsDetector(), neck_heading_px=(0.0, 0.0))
+
+
+def test_a_real_photo_turned_is_detected_as_the_photo_itself(shared_dir):
+    """A real guitar photo turned by a quarter or half turn, with its neck's direction (from its
+    marked frets, turned the same way), gives the original's hand point for point."""
+    import cv2
+
+    root = _real(shared_dir) / "guitar-photos"
+    img = cv2.imread(str(root / "image132.jpg"))
+    frets = read_xy_csv(root / "image132_frets.csv")
+    frets = frets[np.all(frets >= 0, axis=1)]
+    heading = frets[-1] - frets[0]                  # fret 1 towards the body
+    d0 = detect_fretting_hand(img, neck_heading_px=heading)
+    assert d0 is not None and not d0.variant.startswith("turn")
+    for k in (1, 2):
+        v = quarter_turn_variant(img.shape[1::-1], k)
+        turned = np.ascontiguousarray(np.rot90(img, k))
+        hk = v.matrix[:, :2] @ heading
+        d = detect_fretting_hand(turned, neck_heading_px=hk)
+        assert d is not None and d.variant.startswith(f"turn {360 - 90 * k}")
+        assert np.allclose(v.back(d.landmarks.xy_px), d0.landmarks.xy_px, atol=1e-6)
+        assert d.handedness == d0.handedness and d.tta_found == d0.tta_found
 
 
 class _BlobsDetector:

@@ -406,3 +406,26 @@ def test_locate_matches_a_typed_landmarks_name_to_a_macos_file_name(real, tmp_pa
     capsys.readouterr()
     (ph,) = json.loads((tmp_path / "l.json").read_text())["photos"]
     assert ph["status"] == "ok", ph.get("message")
+
+
+def test_neck_heading_points_from_the_nut_to_the_body_and_turns_round_for_a_mirrored_board():
+    """The direction the detector turns the photo by (``detect_fretting_hand(neck_heading_px=)``):
+    nut towards the body through the registration; for a board seen mirrored (the strings'
+    order the other way about it) the opposite, so that a mirror photo is not turned upside down."""
+    from vpcalib.measure.fitted_press import neck_heading_px
+
+    neck = NeckGeometry()
+
+    def reg(a):      # image px = a @ (x_mm, y_mm, 1)
+        img_from_mm = np.vstack([a, [0.0, 0.0, 1.0]])
+        return Registration(np.linalg.inv(img_from_mm), None, None, 0.1, 8, {})
+
+    front = np.array([[-2.0, 0.0, 900.0], [0.0, 2.0, 300.0]])     # nut on the right, 6th string on top
+    d = np.array(neck_heading_px(reg(front), neck))
+    assert d[0] < 0 and abs(d[1]) < 1e-9 * abs(d[0])
+    turned = np.array([[0.0, 1.0], [-1.0, 0.0]]) @ front[:, :2]     # the same photo a quarter turn round
+    dt = np.array(neck_heading_px(reg(np.column_stack([turned, [300.0, 900.0]])), neck))
+    np.testing.assert_allclose(dt, np.array([[0.0, 1.0], [-1.0, 0.0]]) @ d, atol=1e-6)
+    mirror = front * np.array([[-1.0], [1.0]])                      # left for right: nut on the left
+    mirror[0, 2] = 100.0
+    np.testing.assert_allclose(neck_heading_px(reg(mirror), neck), d, atol=1e-6)

@@ -170,9 +170,26 @@ def plane_pose(reg: Registration, neck: NeckGeometry, camera: Camera):
     return R, t
 
 
+def neck_heading_px(reg: Registration, neck: NeckGeometry) -> tuple | None:
+    """The image direction ``(dx, dy)`` from the nut towards fret 12 through the registration,
+    reversed where the board is seen mirrored (the strings' order turns the other way about
+    it), for ``detect_fretting_hand(neck_heading_px=)``; None where it does not map."""
+    uv = neck_mm_to_image_px(np.array([[0.0, 0.0], [float(neck.fret_x(12)), 0.0],
+                                       [0.0, -float(neck.half_width(0.0))]]), reg)
+    if not np.all(np.isfinite(uv)):
+        return None
+    along, across = uv[1] - uv[0], uv[0] - uv[2]          # towards the body; 6th string -> 1st
+    if not np.any(along):
+        return None
+    # negative for a right-handed guitar seen from the front (the marks of the real guitar photos: 59 of 59)
+    mirrored = along[0] * across[1] - along[1] * across[0] > 0
+    return tuple(-along if mirrored else along)
+
+
 def _landmarks(img, reg, neck, tips_px, detector):
     """(xy (21, 2), weight (21,)) of the fretting hand, or None where no hand is found."""
-    det = detect_fretting_hand(img, detector, neck_box_px=neck_box_px(reg, neck))
+    det = detect_fretting_hand(img, detector, neck_box_px=neck_box_px(reg, neck),
+                               neck_heading_px=neck_heading_px(reg, neck))
     if det is None:
         return None
     xy = np.array(det.landmarks.xy_px, float)

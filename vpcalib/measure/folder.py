@@ -474,10 +474,26 @@ def _neck_box_px(neck_res, camera, neck) -> tuple | None:
     return (*uv.min(0), *uv.max(0))
 
 
-def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_box_px, expected_hand=None):
+def _neck_heading_px(neck_res, camera, neck) -> tuple | None:
+    """The image direction ``(dx, dy)`` from the nut towards fret 12 where the neck pose is
+    known, reversed for a mirrored neck (:func:`_mirrored`: a mirror photo of a right-handed
+    guitar shows it the other way), for ``detect_fretting_hand(neck_heading_px=)``."""
+    if neck_res is None:
+        return None
+    uv = np.asarray(camera.project(np.array([[0.0, 0.0, 0.0], [float(neck.fret_x(12)), 0.0, 0.0]]),
+                                   neck_res.pose), float)
+    d = uv[1] - uv[0]
+    if not np.all(np.isfinite(d)) or not np.any(d):
+        return None
+    return tuple(-d if _mirrored(neck_res) else d)
+
+
+def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_box_px, expected_hand=None,
+                   neck_heading_px=None):
     """(Landmarks2D or None, one-line error or '', Detection or None) of one photo,
-    from the source ``options.landmarks`` names (module docstring, step 3). ``expected_hand``:
-    the fretting hand the neck implies (``detect_fretting_hand(expected_hand=)``)."""
+    from the source ``options.landmarks`` names (module docstring, step 3). ``expected_hand``
+    and ``neck_heading_px``: the fretting hand the neck implies and its direction in the photo
+    (``detect_fretting_hand(expected_hand=, neck_heading_px=)``)."""
     mode = options.landmarks if options.detect else "annotations"
     if mode in ("auto", "annotations"):
         ann, err = _annotation_for(path, sets)
@@ -494,7 +510,8 @@ def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_bo
     det = detect_fretting_hand(img, options.detector, neck_box_px=neck_box_px, tta=options.tta_passes,
                                skip=options.detector_skip,
                                hand=options.hand if options.hand in ("left", "right") else None,
-                               expected_hand=expected_hand if options.hand == "auto" else None)
+                               expected_hand=expected_hand if options.hand == "auto" else None,
+                               neck_heading_px=neck_heading_px)
     if det is None and found is not None and found.n_present >= MIN_MARKER_LANDMARKS:
         return found, "", None          # a marked hand seen in part, and no hand the detector knows
     if det is None:
@@ -604,7 +621,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         t2 = time.perf_counter()
         # a right-handed guitar's neck (not seen mirrored): its fretting hand is the left
         ann, err, ph.detection = _landmarks_for(img, path, sets, options, _neck_box_px(ph.neck, ph.cameras[0], neck),
-                                                "left" if ph.neck is not None and not _mirrored(res) else None)
+                                                "left" if ph.neck is not None and not _mirrored(res) else None,
+                                                _neck_heading_px(ph.neck, ph.cameras[0], neck))
         if err:
             ph.status, ph.message = "failed", err
             continue

@@ -901,9 +901,26 @@ def _label(detector) -> str:
     return str(getattr(detector, "name", type(detector).__name__))
 
 
+def quarter_turn_variant(size, k: int) -> Variant:
+    """The image turned by ``k`` quarter turns (counter-clockwise on screen), pixel for pixel
+    (the map's entries are integers: no resampling)."""
+    v = rotation_variant(size, 90.0 * (k % 4))
+    return Variant(f"turn {90 * (k % 4)}", np.round(v.matrix), v.size)
+
+
+def heading_turns(size, heading_px) -> int:
+    """The quarter turns (0-3, :func:`quarter_turn_variant`) that bring the image direction
+    ``heading_px = (dx, dy)`` nearest to pointing left (-x)."""
+    d = np.asarray(heading_px, float)
+    if d.shape != (2,) or not np.all(np.isfinite(d)) or not np.any(d):
+        raise ValueError(f"neck_heading_px must be a finite, non-zero (dx, dy), not {heading_px!r}")
+    return int(np.argmax([-(quarter_turn_variant(size, k).matrix[:, :2] @ d)[0] for k in range(4)]))
+
+
 def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=None,
                          hand: str | None = None, retries: bool = True, refine: bool = False,
-                         tta: int = DEFAULT_TTA, skip: int = 0, expected_hand: str | None = None) -> Detection | None:
+                         tta: int = DEFAULT_TTA, skip: int = 0, expected_hand: str | None = None,
+                         neck_heading_px=None) -> Detection | None:
     """The fretting hand of a guitar photo, or None where no hand is found.
 
     Parameters
@@ -948,6 +965,14 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
         photos under the 8 transforms of scripts/measure_transforms.py: 1235 -> 1246 fitted tips
         within half a fret of 1520 annotated (the photos as they are 166 -> 169 of 190; even
         84 -> 87, odd 82 -> 82), 2 more photos refused as implausible.
+    neck_heading_px : (dx, dy), optional
+        The image direction from the nut towards the body, where the neck is known. The photo
+        is turned by the quarter turns that bring it nearest to pointing left
+        (:func:`heading_turns`) and the hand detected in that copy (points mapped back): all 60
+        real guitar photos have it within 36 degrees of left (a right-handed guitar seen from the
+        front), and the palm detector, its retries and the test-time passes were chosen on them;
+        the same photos turned 90 degrees lost 26 of their fitted tips within half a fret.
+        (Where the neck is seen mirrored, the caller passes the opposite direction.)
 
     Returns
     -------
@@ -956,6 +981,16 @@ def detect_fretting_hand(image_bgr: np.ndarray, detector=None, *, neck_box_px=No
     """
     if hand not in (None, "left", "right"):
         raise ValueError(f"hand must be 'left', 'right' or None, not {hand!r}")
+    if neck_heading_px is not None and (k := heading_turns(image_bgr.shape[1::-1], neck_heading_px)):
+        v = quarter_turn_variant(image_bgr.shape[1::-1], k)
+        box = None
+        if neck_box_px is not None:
+            x0, y0, x1, y1 = neck_box_px
+            c = v.forward([[x0, y0], [x1, y1]])
+            box = (*c.min(0), *c.max(0))
+        det = detect_fretting_hand(v.apply(image_bgr), detector, neck_box_px=box, hand=hand, retries=retries,
+                                   refine=refine, tta=tta, skip=skip, expected_hand=expected_hand)
+        return None if det is None else replace(map_detection_back(det, v), variant=f"{v.name}: {det.variant}")
     if detector is None:
         detector = default_detectors()
     dets_in = tuple(detector) if isinstance(detector, (list, tuple)) else (detector,)
