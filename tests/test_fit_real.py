@@ -5,6 +5,7 @@ COCO keypoints, no camera: intrinsics fitted). Synthetic hands: the core
 model posed in front of a pinhole camera, projected exactly plus 1 px noise.
 """
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -414,6 +415,52 @@ def test_guitar_photos_fitted_tips(shared_dir):
     assert len(within) == 190
     assert n_fitted >= 0.85 * 60
     assert share >= FITTED_TIPS_REACHED
+
+
+#: Fitted tips within half a fret on the 60 photos turned a quarter turn clockwise, saved
+#: losslessly (the photos as they are: 171/190). Measured 169/190 (scripts/measure_transforms.py's
+#: JPEG copies: 167); 153 before the detector ran on the photo turned back to its neck's
+#: direction (JPEG copies: 145).
+TURNED_TIPS_REACHED = 0.86
+
+
+@pytest.mark.slow
+def test_guitar_photos_turned_a_quarter_turn_fit_as_they_are(tmp_path, shared_dir):
+    """A photo held the other way (portrait, no EXIF tag to say so): the 60 real guitar photos
+    turned 90 degrees clockwise, their marks turned with them, fitted end to end; the neck tells
+    the detector which way the photo is turned (``detect_fretting_hand(neck_heading_px=)``)."""
+    import cv2
+
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.tip_agreement import tip_agreement
+    from vpcalib.photos.detector import quarter_turn_variant
+    from vpcalib.photos.neck_csv import read_xy_csv
+
+    src = shared_dir / "data" / "real" / "guitar-photos"
+    labels = json.loads((src / "labels.json").read_text())
+    turned = {}
+    for p in sorted(src.glob("image*.jpg")):
+        img = cv2.imread(str(p))
+        v = quarter_turn_variant(img.shape[1::-1], 3)          # three quarter turns anticlockwise
+        cv2.imwrite(str(tmp_path / f"{p.stem}.png"), v.apply(img))
+        turned[f"{p.stem}.png"] = labels[p.name]
+        for kind in ("fingers", "frets", "strings"):
+            xy = read_xy_csv(p.with_name(f"{p.stem}_{kind}.csv"))
+            out = np.where(np.all(xy >= 0, axis=1)[:, None], v.forward(xy), -1.0)
+            np.savetxt(tmp_path / f"{p.stem}_{kind}.csv", out, delimiter=",", fmt="%.3f")
+    (tmp_path / "labels.json").write_text(json.dumps(turned))
+    doc = measure_folder(tmp_path, None, MeasureOptions(landmarks="detector"))
+    within, n_turned = [], 0
+    for ph in doc["photos"]:
+        stem = Path(ph["image"]).stem
+        xy = np.array(ph["landmarks_px"])[[8, 12, 16, 20]] if ph["status"] == "ok" else None
+        within += list(tip_agreement(xy, read_xy_csv(tmp_path / f"{stem}_fingers.csv"),
+                                     read_xy_csv(tmp_path / f"{stem}_frets.csv")).within)
+        n_turned += ph.get("diagnostics", {}).get("detector", {}).get("variant", "").startswith("turn 90")
+    print(f"turned photos: fitted tips within half a fret {int(np.sum(within))} of {len(within)}; "
+          f"{n_turned} detected turned back")
+    assert len(within) == 190 and n_turned >= 45
+    assert np.mean(within) >= TURNED_TIPS_REACHED
 
 
 @pytest.mark.slow
