@@ -11,7 +11,9 @@
   model is loaded once per process and settings, and reused.
 * :func:`detect_fretting_hand` is detection tried as a user expects on a
   guitar photo: both hands may be in view (the fretting hand is the one on
-  the neck); where the first pass finds nothing it retries on upscaled,
+  the neck); a photo whose registered neck runs up, down or the wrong way is
+  turned to the orientation the settings here were chosen on (nut on the
+  right: :func:`heading_turns`); where the first pass finds nothing it retries on upscaled,
   rotated and cropped copies and maps the points back to the original
   image exactly (:class:`Variant`); once found, the hand is detected again on
   mirrored copies and the points fused by the median (:func:`tta_detection`).
