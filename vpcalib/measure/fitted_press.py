@@ -47,7 +47,7 @@ from vpcalib.photos.camera import Camera
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import detect_fretting_hand
 from vpcalib.photos.image_io import try_read_image
-from vpcalib.photos.neck_pose import Registration, image_to_neck_mm, neck_mm_to_image_px
+from vpcalib.photos.neck_pose import Registration, board_heading_px, image_to_neck_mm, neck_mm_to_image_px
 
 #: Fit weight of an annotated fingertip end (the detector's points have weight <= 1): the
 #: hand is bent to the annotated tips, the rest of it comes from the detector.
@@ -171,19 +171,11 @@ def plane_pose(reg: Registration, neck: NeckGeometry, camera: Camera):
 
 
 def neck_heading_px(reg: Registration, neck: NeckGeometry) -> tuple | None:
-    """The image direction ``(dx, dy)`` from the nut towards fret 12 through the registration,
-    reversed where the board is seen mirrored (the strings' order turns the other way about
-    it), for ``detect_fretting_hand(neck_heading_px=)``; None where it does not map."""
+    """:func:`~vpcalib.photos.neck_pose.board_heading_px` through the registration (the nut,
+    fret 12, the nut's bass end); None where it does not map."""
     uv = neck_mm_to_image_px(np.array([[0.0, 0.0], [float(neck.fret_x(12)), 0.0],
                                        [0.0, -float(neck.half_width(0.0))]]), reg)
-    if not np.all(np.isfinite(uv)):
-        return None
-    along, across = uv[1] - uv[0], uv[0] - uv[2]          # towards the body; 6th string -> 1st
-    if not np.any(along):
-        return None
-    # negative for a right-handed guitar seen from the front (the marks of the real guitar photos: 59 of 59)
-    mirrored = along[0] * across[1] - along[1] * across[0] > 0
-    return tuple(-along if mirrored else along)
+    return board_heading_px(*uv)
 
 
 def _landmarks(img, reg, neck, tips_px, detector):

@@ -90,6 +90,7 @@ from vpcalib.photos.neck_pose import (
     NeckMarkerLayout,
     NeckPoseResult,
     board_facing,
+    board_heading_px,
     neck_pose_from_markers,
     neck_to_string_fret,
     register_points,
@@ -475,17 +476,12 @@ def _neck_box_px(neck_res, camera, neck) -> tuple | None:
 
 
 def _neck_heading_px(neck_res, camera, neck) -> tuple | None:
-    """The image direction ``(dx, dy)`` from the nut towards fret 12 where the neck pose is
-    known, reversed for a mirrored neck (:func:`_mirrored`: a mirror photo of a right-handed
-    guitar shows it the other way), for ``detect_fretting_hand(neck_heading_px=)``."""
+    """:func:`~vpcalib.photos.neck_pose.board_heading_px` through the neck pose (the nut, fret
+    12, the nut's bass end) where it is known."""
     if neck_res is None:
         return None
-    uv = np.asarray(camera.project(np.array([[0.0, 0.0, 0.0], [float(neck.fret_x(12)), 0.0, 0.0]]),
-                                   neck_res.pose), float)
-    d = uv[1] - uv[0]
-    if not np.all(np.isfinite(d)) or not np.any(d):
-        return None
-    return tuple(-d if _mirrored(neck_res) else d)
+    mm = [[0.0, 0.0, 0.0], [float(neck.fret_x(12)), 0.0, 0.0], [0.0, -float(neck.half_width(0.0)), 0.0]]
+    return board_heading_px(*np.asarray(camera.project(np.array(mm), neck_res.pose), float))
 
 
 def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_box_px, expected_hand=None,

@@ -652,6 +652,22 @@ def board_facing(pose: Pose) -> float:
     return float(n @ -t / max(float(np.linalg.norm(t)), 1e-12))
 
 
+def board_heading_px(nut_px, body_px, bass_px) -> tuple | None:
+    """The image direction ``(dx, dy)`` from the nut towards the body, for the hand detector
+    (``detect_fretting_hand(neck_heading_px=)``), from three board points in the image: the
+    middle of the nut (``nut_px``), a point further along the middle line (``body_px``), and
+    the nut's bass (6th-string) end (``bass_px``). Reversed where the board is seen mirrored:
+    the turn from along the neck to across it (bass to treble) is then the other way on screen
+    (negative cross product for a right-handed guitar seen from its face: the marks of the real
+    guitar photos, 59 of 59). None where the points are not finite or the first two coincide."""
+    nut, body, bass = (np.asarray(v, float) for v in (nut_px, body_px, bass_px))
+    along, across = body - nut, nut - bass
+    if not (np.all(np.isfinite(along)) and np.all(np.isfinite(across))) or not np.any(along):
+        return None
+    mirrored = along[0] * across[1] - along[1] * across[0] > 0
+    return tuple(float(v) for v in (-along if mirrored else along))
+
+
 #: Why a neck whose board faces away from the camera (:func:`board_facing` < 0) is not used.
 MIRRORED_NECK = ("the board faces away from the camera in the neck's pose: a left-handed guitar (the "
                  "mirror image of the modelled right-handed one) or strings numbered from the wrong side; for a "
