@@ -47,7 +47,13 @@ from vpcalib.photos.camera import Camera
 from vpcalib.photos.camera_model import CameraModel
 from vpcalib.photos.detector import detect_fretting_hand
 from vpcalib.photos.image_io import try_read_image
-from vpcalib.photos.neck_pose import Registration, board_heading_px, image_to_neck_mm, neck_mm_to_image_px
+from vpcalib.photos.neck_pose import (
+    Registration,
+    board_heading_points_mm,
+    board_heading_px,
+    image_to_neck_mm,
+    neck_mm_to_image_px,
+)
 
 #: Fit weight of an annotated fingertip end (the detector's points have weight <= 1): the
 #: hand is bent to the annotated tips, the rest of it comes from the detector.
@@ -171,11 +177,9 @@ def plane_pose(reg: Registration, neck: NeckGeometry, camera: Camera):
 
 
 def neck_heading_px(reg: Registration, neck: NeckGeometry) -> tuple | None:
-    """:func:`~vpcalib.photos.neck_pose.board_heading_px` through the registration (the nut,
-    fret 12, the nut's bass end); None where it does not map."""
-    uv = neck_mm_to_image_px(np.array([[0.0, 0.0], [float(neck.fret_x(12)), 0.0],
-                                       [0.0, -float(neck.half_width(0.0))]]), reg)
-    return board_heading_px(*uv)
+    """:func:`~vpcalib.photos.neck_pose.board_heading_px` through the registration; None where
+    it does not map."""
+    return board_heading_px(*neck_mm_to_image_px(board_heading_points_mm(neck), reg))
 
 
 def _landmarks(img, reg, neck, tips_px, detector):

@@ -90,6 +90,7 @@ from vpcalib.photos.neck_pose import (
     NeckMarkerLayout,
     NeckPoseResult,
     board_facing,
+    board_heading_points_mm,
     board_heading_px,
     neck_pose_from_markers,
     neck_to_string_fret,
@@ -109,8 +110,6 @@ TOUCH_MM = 12.0
 #: Landmarks whose final robust weight is below this are reported as outliers.
 OUTLIER_WEIGHT = 0.1
 LABEL_FILES = ("labels.csv", "labels.json")
-#: The first words of the warning for a detector's right hand fitted as the neck's left.
-RIGHT_ON_NECK = "the hand detector saw a right hand"
 #: Without ``sigma_px``: the noise the fit assumes for a photo's detector landmarks, as a
 #: fraction of the hand's box diagonal in that photo (a learned detector's error grows with the
 #: hand's size in pixels: the same hand at 4x the resolution is 4x as far off in px). 1.3 %
@@ -476,12 +475,11 @@ def _neck_box_px(neck_res, camera, neck) -> tuple | None:
 
 
 def _neck_heading_px(neck_res, camera, neck) -> tuple | None:
-    """:func:`~vpcalib.photos.neck_pose.board_heading_px` through the neck pose (the nut, fret
-    12, the nut's bass end) where it is known."""
+    """:func:`~vpcalib.photos.neck_pose.board_heading_px` of the neck pose where it is known."""
     if neck_res is None:
         return None
-    mm = [[0.0, 0.0, 0.0], [float(neck.fret_x(12)), 0.0, 0.0], [0.0, -float(neck.half_width(0.0)), 0.0]]
-    return board_heading_px(*np.asarray(camera.project(np.array(mm), neck_res.pose), float))
+    mm = np.column_stack([board_heading_points_mm(neck), np.zeros(3)])
+    return board_heading_px(*np.asarray(camera.project(mm, neck_res.pose), float))
 
 
 def _landmarks_for(img, path: Path, sets: list, options: MeasureOptions, neck_box_px, expected_hand=None,
@@ -887,7 +885,7 @@ def _set_hand(ph: _Photo, hand: str) -> None:
     if hand == "auto" and detected == "right" and on_neck and from_detector:
         # MediaPipe's handedness is unreliable on a fretting hand seen from the
         # player's side (docs/measure.md); the neck says which hand frets
-        ph.warnings.append(f"{RIGHT_ON_NECK}; on the neck of a right-handed guitar (as this "
+        ph.warnings.append("the hand detector saw a right hand; on the neck of a right-handed guitar (as this "
                            "neck's pose shows) the fretting hand is the left: fitted as left")
         given = "left"
         ph.right_on_neck = True

@@ -652,11 +652,17 @@ def board_facing(pose: Pose) -> float:
     return float(n @ -t / max(float(np.linalg.norm(t)), 1e-12))
 
 
+def board_heading_points_mm(neck: NeckGeometry) -> np.ndarray:
+    """(3, 2) board-plane points (x, y) mm whose images :func:`board_heading_px` takes: the
+    middle of the nut, the middle line at fret 12, the nut's bass (6th-string) end."""
+    return np.array([[0.0, 0.0], [float(neck.fret_x(12)), 0.0], [0.0, -float(neck.half_width(0.0))]])
+
+
 def board_heading_px(nut_px, body_px, bass_px) -> tuple | None:
     """The image direction ``(dx, dy)`` from the nut towards the body, for the hand detector
-    (``detect_fretting_hand(neck_heading_px=)``), from three board points in the image: the
-    middle of the nut (``nut_px``), a point further along the middle line (``body_px``), and
-    the nut's bass (6th-string) end (``bass_px``). Reversed where the board is seen mirrored:
+    (``detect_fretting_hand(neck_heading_px=)``), from three board points in the image
+    (:func:`board_heading_points_mm`): the middle of the nut (``nut_px``), a point further along
+    the middle line (``body_px``), and the nut's bass (6th-string) end (``bass_px``). Reversed where the board is seen mirrored:
     the turn from along the neck to across it (bass to treble) is then the other way on screen
     (negative cross product for a right-handed guitar seen from its face: the marks of the real
     guitar photos, 59 of 59). None where the points are not finite or the first two coincide."""
