@@ -432,6 +432,9 @@ def test_neck_heading_turns_the_photo_so_the_neck_points_left():
     # a neck already pointing left (within 45 degrees): the photo as it is
     assert detect_fretting_hand(img, _DotsDetector(), retries=False, tta=0, neck_heading_px=(-1.0, 0.9)) is None
     assert [heading_turns((900, 600), h) for h in ((-1, 0), (0, -1), (1, 0), (0, 1))] == [0, 1, 2, 3]
+    # the turned copy is np.rot90's, pixel for pixel
+    small = rng.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    assert all(np.array_equal(quarter_turn_variant((7, 5), k).apply(small), np.rot90(small, k)) for k in range(4))
     with pytest.raises(ValueError, match="neck_heading_px"):
         detect_fretting_hand(img, _DotsDetector(), neck_heading_px=(0.0, 0.0))
 
@@ -448,13 +451,15 @@ def test_a_real_photo_turned_is_detected_as_the_photo_itself(shared_dir):
     heading = frets[-1] - frets[0]                  # fret 1 towards the body
     d0 = detect_fretting_hand(img, neck_heading_px=heading)
     assert d0 is not None and not d0.variant.startswith("turn")
-    for k in (1, 2):
-        v = quarter_turn_variant(img.shape[1::-1], k)
+    h, w = img.shape[:2]
+    # np.rot90's maps, written out (not the detector's own): a direction, and a turned point back
+    turns = {1: (lambda d: np.array([d[1], -d[0]]), lambda q: np.column_stack([w - 1 - q[:, 1], q[:, 0]])),
+             2: (lambda d: -np.asarray(d), lambda q: np.column_stack([w - 1 - q[:, 0], h - 1 - q[:, 1]]))}
+    for k, (turn_dir, back) in turns.items():
         turned = np.ascontiguousarray(np.rot90(img, k))
-        hk = v.matrix[:, :2] @ heading
-        d = detect_fretting_hand(turned, neck_heading_px=hk)
+        d = detect_fretting_hand(turned, neck_heading_px=turn_dir(heading))
         assert d is not None and d.variant.startswith(f"turn {360 - 90 * k}")
-        assert np.allclose(v.back(d.landmarks.xy_px), d0.landmarks.xy_px, atol=1e-6)
+        assert np.allclose(back(d.landmarks.xy_px), d0.landmarks.xy_px, atol=1e-6)
         assert d.handedness == d0.handedness and d.tta_found == d0.tta_found
 
 

@@ -429,25 +429,30 @@ def test_guitar_photos_turned_a_quarter_turn_fit_as_they_are(tmp_path, shared_di
     """A photo held the other way (portrait, no EXIF tag to say so): the 60 real guitar photos
     turned 90 degrees clockwise, their marks turned with them, fitted end to end; the neck tells
     the detector which way the photo is turned (``detect_fretting_hand(neck_heading_px=)``)."""
+    import sys
+
     import cv2
 
     from vpcalib.measure.folder import MeasureOptions, measure_folder
     from vpcalib.measure.tip_agreement import tip_agreement
-    from vpcalib.photos.detector import quarter_turn_variant
     from vpcalib.photos.neck_csv import read_xy_csv
 
+    # the benchmarks' own turn (cv2.rotate and its point map), not the detector's
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from photo_transforms import TRANSFORMS, transform_xy
+
+    rot = TRANSFORMS["rot90cw"]
     src = shared_dir / "data" / "real" / "guitar-photos"
     labels = json.loads((src / "labels.json").read_text())
     turned = {}
     for p in sorted(src.glob("image*.jpg")):
         img = cv2.imread(str(p))
-        v = quarter_turn_variant(img.shape[1::-1], 3)          # three quarter turns anticlockwise
-        cv2.imwrite(str(tmp_path / f"{p.stem}.png"), v.apply(img))
+        cv2.imwrite(str(tmp_path / f"{p.stem}.png"), rot.image(img))
         turned[f"{p.stem}.png"] = labels[p.name]
         for kind in ("fingers", "frets", "strings"):
-            xy = read_xy_csv(p.with_name(f"{p.stem}_{kind}.csv"))
-            out = np.where(np.all(xy >= 0, axis=1)[:, None], v.forward(xy), -1.0)
-            np.savetxt(tmp_path / f"{p.stem}_{kind}.csv", out, delimiter=",", fmt="%.3f")
+            xy = transform_xy(rot, read_xy_csv(p.with_name(f"{p.stem}_{kind}.csv")), img.shape[1::-1])
+            np.savetxt(tmp_path / f"{p.stem}_{kind}.csv", np.where(np.isfinite(xy), xy, -1.0), delimiter=",",
+                       fmt="%.3f")            # -1,-1: not visible
     (tmp_path / "labels.json").write_text(json.dumps(turned))
     doc = measure_folder(tmp_path, None, MeasureOptions(landmarks="detector"))
     within, n_turned = [], 0
