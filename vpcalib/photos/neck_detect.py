@@ -37,12 +37,11 @@ import numpy as np
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.neck_inlays import dot_shifts, space_dots
-from vpcalib.photos.neck_lines import MIN_STRING_POINTS, string_points
+from vpcalib.photos.neck_lines import MIN_STRING_POINTS, nut_spacing_px, string_points
 from vpcalib.photos.neck_numbering import MIN_WIRES, fit_1d, number_wires, pred_1d, relative_numbers
 from vpcalib.photos.neck_pose import (
     NeckPoseResult,
     Registration,
-    neck_mm_to_image_px,
     neck_point_mm,
     register_points,
 )
@@ -495,7 +494,7 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     if best is None:
         raise InputError("the strings in the photo do not confirm the wires' registration")
     score, r, shift, sup = best
-    sp_px = _nut_spacing_px(r, neck)
+    sp_px = nut_spacing_px(r, neck)
     if not sp_px >= MIN_STRING_SPACING_PX:
         raise InputError(f"the strings are {sp_px:.1f} px apart at the nut (at least {MIN_STRING_SPACING_PX:.0f} "
                          "px to tell them apart): string numbering ambiguous")
@@ -516,13 +515,6 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
                          "the strings may be one over, string numbering ambiguous")
     r.extra.update(string_shift_mm=round(shift, 2), string_share=round(score, 3))
     return r
-
-
-def _nut_spacing_px(reg: Registration, neck: NeckGeometry) -> float:
-    """The strings' spacing at the nut in the photo, px (the outer strings' distance over 5)."""
-    a = neck_mm_to_image_px(np.array([[0.0, float(neck.string_y(0, 0.0))],
-                                      [0.0, float(neck.string_y(N_STRINGS - 1, 0.0))]]), reg)
-    return float(np.linalg.norm(a[1] - a[0])) / (N_STRINGS - 1)
 
 
 def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", hand_px=None,

@@ -33,6 +33,14 @@ def _tophat(gray, width_px: float):
     return cv2.morphologyEx(gray, cv2.MORPH_TOPHAT, se).astype(np.float32)
 
 
+def nut_spacing_px(reg: Registration, neck: NeckGeometry) -> float:
+    """The strings' spacing at the nut in the photo, px (the outer strings' distance over 5),
+    through the registration (and its lens distortion, where it has one)."""
+    a = neck_mm_to_image_px(np.array([[0.0, float(neck.string_y(0, 0.0))],
+                                      [0.0, float(neck.string_y(N_STRINGS - 1, 0.0))]]), reg)
+    return float(np.linalg.norm(a[1] - a[0])) / (N_STRINGS - 1)
+
+
 def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int, strings=None,
                   reach: float = 0.4) -> tuple:
     """String points found in the photo near their predicted curves, 4 samples per
@@ -43,7 +51,7 @@ def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int, st
 
     Returns
     -------
-    (plane (M, 2) mm, image (M, 2) px, string spacing at the nut px)
+    (plane (M, 2) mm, image (M, 2) px, string spacing at the nut px: :func:`nut_spacing_px`)
     """
     import cv2
 
@@ -52,8 +60,7 @@ def string_points(image, reg: Registration, neck: NeckGeometry, n_frets: int, st
     def proj(P):    # plane -> raw image, with the registration's lens distortion where it has one
         return neck_mm_to_image_px(np.asarray(P, float).reshape(-1, 2), reg)
 
-    a = proj([[0.0, float(neck.string_y(0, 0.0))], [0.0, float(neck.string_y(N_STRINGS - 1, 0.0))]])
-    sp_px = float(np.linalg.norm(a[1] - a[0])) / (N_STRINGS - 1)
+    sp_px = nut_spacing_px(reg, neck)
     h, w = gray.shape
     offs = np.linspace(-reach, reach, 2 * int(round(20 * reach)) + 1)   # 0.025 spacings apart
     n = max(int(n_frets), 3)
