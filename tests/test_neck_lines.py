@@ -57,8 +57,10 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 24 of 60 registered (40 %; even-numbered
-    11/30, odd 13/30; the 60 % goal is NOT met; round 8: image84 and image9 gained by the
+    marks within a quarter fret spacing. Measured: 26 of 60 registered (43 %; even-numbered
+    12/30, odd 14/30; the 60 % goal is NOT met; round 10: image30 and image87 gained on their
+    copy turned half a turn (``neck_detect.TURNS``), 136 of 136 marks within a quarter spacing;
+    24 of 60 before, even 11, odd 13; round 8: image84 and image9 gained by the
     treble side from the detected hand's knuckles where the skin beside the neck could not
     tell it (on the 22 the skin registers, the knuckles give the same side); round 7: image129 and image180 gained by the
     magnified body end read where the headstock shows beyond the nut; round 6: image168 gained by the board's edges
@@ -89,7 +91,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 24
+    assert len(ok) >= 26
     assert sum(r.extra.get("side_from") == "hand" for r in ok.values()) >= 2
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off

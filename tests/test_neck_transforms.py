@@ -63,3 +63,40 @@ def test_the_photos_as_they_are_still_register_right(guitar_photos, image):
     reg, why, sc = _outcome(guitar_photos, image, "identity")
     assert reg is not None, why
     assert not sc["wrong"] and sc["frets_ok"] == sc["n_frets"] > 0
+
+
+@pytest.mark.parametrize("image", ["image21.jpg", "image15.jpg"])
+def test_a_photo_turned_a_quarter_registers_as_it_does_upright(guitar_photos, image):
+    """A photo turned 90 degrees (the strings up and down) is turned back before line detection,
+    pixel for pixel: the same registration as the photo as it is, mapped through the turn. Both
+    were refused turned before (``neck_detect.TURNS`` off: image21 "only 7 of wires 0..11 found",
+    image15 "the strings fit about as well one string over")."""
+    import cv2
+
+    d, _ = guitar_photos
+    neck = NeckGeometry()
+    img = cv2.imread(str(d / image))
+    upright = register_lines(img, neck)
+    assert upright.extra["turn_deg"] == 0
+    turned = np.ascontiguousarray(np.rot90(img, -1))       # clockwise on screen
+    reg = register_lines(turned, neck)
+    assert reg.extra["turn_deg"] == 90
+    # np.rot90(img, -1): the original pixel (x, y) lands at (h - 1 - y, x)
+    h = img.shape[0]
+    to_turned = np.array([[0.0, -1.0, h - 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    H = reg.H_img_to_neck @ to_turned
+    np.testing.assert_allclose(H / H[2, 2], upright.H_img_to_neck, rtol=1e-9, atol=1e-12)
+    P = np.array([p["xy_px"] for p in reg.extra["points"]])
+    back = np.stack([P[:, 1], h - 1.0 - P[:, 0]], 1)
+    np.testing.assert_allclose(back, [p["xy_px"] for p in upright.extra["points"]], atol=1e-9)
+
+
+@pytest.mark.parametrize("image,how", [("image15.jpg", "rot180"), ("image30.jpg", "identity")])
+def test_a_photo_refused_as_it_lies_registers_right_half_a_turn_round(guitar_photos, image, how):
+    """Where a photo does not register as it lies, it is tried turned half a turn: image15 upside
+    down and image30 as it is (both refused with ``neck_detect.TURNS`` off: "the strings fit about
+    as well one string over") register right against their marks."""
+    reg, why, sc = _outcome(guitar_photos, image, how)
+    assert reg is not None, why
+    assert reg.extra["turn_deg"] == 180
+    assert not sc["wrong"] and sc["frets_ok"] == sc["n_frets"] > 0

@@ -28,6 +28,12 @@ own lines (:func:`register_lines`), on the photo scaled to at most
    band do, where the palm is, refused when the two sides do not differ by
    :data:`SKIN_RATIO`.
 
+The steps' thresholds were chosen on photos with the strings across the frame and the
+nut on the left (a right-handed guitar seen from the front). A photo whose strings run
+up and down is turned a quarter turn first, and a photo that does not register as it
+lies is tried again turned half a turn (:data:`TURNS`), pixel for pixel, the
+registration mapped back.
+
 Every step that cannot decide raises :class:`InputError` with a one-line reason.
 """
 from __future__ import annotations
@@ -36,6 +42,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
+from vpcalib.photos.detector import Variant, quarter_turn_variant
 from vpcalib.photos.neck_inlays import dot_shifts, space_dots
 from vpcalib.photos.neck_lines import MIN_STRING_POINTS, nut_spacing_px, string_points
 from vpcalib.photos.neck_numbering import MIN_WIRES, fit_1d, number_wires, pred_1d, relative_numbers
@@ -110,6 +117,14 @@ _KNUCKLES = (5, 9, 13, 17)
 BOARD_MIN_MOVE = 0.05
 #: Number the wires by the inlay dots where the nut cannot (False: off).
 DOTS = False
+#: Turn the photo so its strings run across it, and try it turned half a turn where it does
+#: not register as it lies (False: the photo only as it is). Line detection is not
+#: turn-invariant (LSD, the profiles across the band), and its thresholds were chosen on photos
+#: with the strings across and the nut on the left. On the 60 real photos turned 90 / 180
+#: degrees (scripts/neck_transforms.py) right registrations went 16 / 14 -> 26 / 25 (as they
+#: are: 24 -> 26); over the benchmark's 9 transforms 151 -> 191 right, 8 -> 9 wrong
+#: (docs/neck.md, "Round 10"). No threshold was changed for it.
+TURNS = True
 
 
 def _skin_fraction(image, e, nrm, band, side: int, umin: float, umax: float) -> float:
@@ -175,7 +190,8 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=No
     Registration
         ``extra``: ``model`` ("lines" or "lines+strings"), ``wires`` (the numbered
         wires: fret numbers), ``refuse_px``, ``skin`` (treble/bass side fractions),
-        ``side_from`` (``"hand"`` or ``"skin"``).
+        ``side_from`` (``"hand"`` or ``"skin"``), ``turn_deg`` (the quarter turns,
+        counter-clockwise, of the copy it registered on: :data:`TURNS`).
 
     Raises
     ------
@@ -199,9 +215,54 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=No
             memo["small"] = (s, cv2.resize(image, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else image)
         s, small = memo["small"]
         hand = None if hand_px is None else np.asarray(hand_px, float) * s
-        return _to_full_px(_register_lines(small, neck, refine, hand, memo), s)
+        return _to_full_px(_register_turned(small, neck, refine, hand, memo), s)
     except cv2.error as e:
         raise InputError(f"OpenCV failed on the photo: {str(e).strip().splitlines()[-1][:100]}") from None
+
+
+def _turns(image, neck: NeckGeometry, memo: dict) -> tuple:
+    """The quarter turns (:func:`~vpcalib.photos.detector.quarter_turn_variant`) line detection
+    tries, in order: (0, 2) where the strings run across the image, else (1, 3)."""
+    if not TURNS:
+        return (0,)
+    e = _axes(image, memo)[2]
+    return (0, 2) if abs(e[0]) >= abs(e[1]) else (1, 3)
+
+
+def _register_turned(image, neck: NeckGeometry, refine: bool, hand_px, memo: dict) -> Registration:
+    """:func:`_register_lines` on ``image`` turned by each of :func:`_turns` in turn: the first
+    registration, mapped back to ``image``'s pixels (``extra["turn_deg"]``), else the first
+    turn's refusal (a :data:`HAND_SIDE` one where a turn had it and no hand was given: the
+    hand may lift it). Each turn keeps its findings in a memo of its own inside ``memo``."""
+    refused = []
+    for k in _turns(image, neck, memo):
+        if k == 0:
+            v, img, sub, hand = None, image, memo, hand_px
+        else:
+            v = quarter_turn_variant(image.shape[1::-1], k)
+            sub = memo.setdefault(("turn", k), {})
+            # np.rot90 turns counter-clockwise on screen, as the variant's map does
+            img = sub.setdefault("image", np.ascontiguousarray(np.rot90(image, k)))
+            hand = None if hand_px is None else v.forward(hand_px)
+        try:
+            reg = _register_lines(img, neck, refine, hand, sub)
+        except InputError as ex:
+            refused.append(ex)
+            continue
+        reg = reg if v is None else _turned_back(reg, v)
+        reg.extra["turn_deg"] = 90 * k
+        return reg
+    side = [ex for ex in refused if ex.reason == HAND_SIDE]
+    raise side[0] if side and hand_px is None else refused[0]
+
+
+def _turned_back(reg: Registration, v: Variant) -> Registration:
+    """``reg`` found on the copy ``v`` made, in the pixels of the image it was made from."""
+    A = np.vstack([v.matrix, [0.0, 0.0, 1.0]])
+    H = reg.H_img_to_neck @ A
+    extra = dict(reg.extra, points=[dict(p, xy_px=[float(c) for c in v.back([p["xy_px"]])[0]])
+                                    for p in reg.extra["points"]])
+    return Registration(H / H[2, 2], None, None, reg.rms_px, reg.n_points, extra)
 
 
 def _to_full_px(reg: Registration, s: float) -> Registration:
@@ -283,18 +344,25 @@ def _number_by_dots(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, t
     return wires, U, dict(checks, inlay_dots=True)
 
 
-def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None, memo: dict | None = None) -> Registration:
-    """:func:`register_lines` on the working image; ``memo`` as there (a dict)."""
+def _axes(image, memo: dict) -> tuple:
+    """``(gray, segments, e, nrm, band, skin)`` of the working image (kept in ``memo``), or raise
+    where it shows no neck."""
     import cv2
 
-    memo = {} if memo is None else memo
     if "axes" not in memo:
         gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
         seg, _ = find_segments(gray)
         if len(seg) < 10:
             raise InputError(f"only {len(seg)} line segments in the photo")
         memo["axes"] = (gray, seg, *neck_axes(seg, gray.shape), skin_mask(image))
-    gray, seg, e, nrm, band, skin = memo["axes"]
+    return memo["axes"]
+
+
+def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None, memo: dict | None = None) -> Registration:
+    """:func:`register_lines` on the working image; ``memo`` as there (a dict)."""
+
+    memo = {} if memo is None else memo
+    gray, seg, e, nrm, band, skin = _axes(image, memo)
     found = {}              # the first pass's wires and tilt, for the board's edges
     try:
         return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, hand_px, found, memo)
