@@ -11,7 +11,12 @@ annotated ones (median tip error over :data:`FAR_FRAC` of the hand's box diagona
 >= 3 annotated tips within half a fret). Not a test: a benchmark (~1 s a photo a transform).
 
     PYTHONPATH=. python scripts/measure_transforms.py [--transforms identity,rot90cw] [--jobs 2]
-        [--json out.json] [--photos image102,image105] [--compare before.json]
+        [--json out.json] [--photos image102,image105] [--compare before.json] [--no-marks]
+
+``--no-marks`` keeps the marked frets and strings out of the measured folder (the neck from line
+detection, as for a phone user's photos); they still score the tips. The "neck" column counts
+the photos whose neck was known, "str+fret" the fingertips whose (string, fret) on it is the chord
+label's (of those the label presses, on photos with a neck).
 
 All 8 transforms with --jobs 2: ~10 min on 2 cores (docs/measure.md has the table).
 """
@@ -47,8 +52,9 @@ def _write_csv(path: Path, xy: np.ndarray) -> None:
     path.write_text("\n".join(rows) + "\n")
 
 
-def make_folder(name: str, src: Path, dst: Path, stems: list | None = None) -> None:
-    """Copies of the photos of ``src`` under transform ``name`` in ``dst`` (CSV marks mapped)."""
+def make_folder(name: str, src: Path, dst: Path, stems: list | None = None, marks_dst: Path | None = None) -> None:
+    """Copies of the photos of ``src`` under transform ``name`` in ``dst`` (CSV marks mapped; into
+    ``marks_dst`` instead where given, out of measure's sight)."""
     import cv2
 
     from vpcalib.photos.neck_csv import read_xy_csv
@@ -70,7 +76,7 @@ def make_folder(name: str, src: Path, dst: Path, stems: list | None = None) -> N
         for kind in ("fingers", "frets", "strings"):
             c = p.with_name(f"{p.stem}_{kind}.csv")
             if c.exists():
-                _write_csv(dst / c.name, transform_xy(t, read_xy_csv(c), (w, h)))
+                _write_csv((marks_dst or dst) / c.name, transform_xy(t, read_xy_csv(c), (w, h)))
 
 
 def photo_rows(doc: dict, folder: Path) -> list:
@@ -105,17 +111,29 @@ def photo_rows(doc: dict, folder: Path) -> list:
     return rows
 
 
-def run_transform(name: str, stems: list | None = None) -> dict:
-    """``measure_folder`` on the photos under transform ``name``: {"name", "seconds", "photos": rows}."""
+def run_transform(name: str, stems: list | None = None, no_marks: bool = False) -> dict:
+    """``measure_folder`` on the photos under transform ``name``: {"name", "seconds", "photos": rows}.
+    ``no_marks``: the marks kept out of the measured folder (the neck from line detection)."""
     from vpcalib.measure.folder import MeasureOptions, measure_folder
 
     with tempfile.TemporaryDirectory(prefix=f"vpcalib-mt-{name}-") as tmp:
-        folder = Path(tmp)
-        make_folder(name, PHOTOS, folder, stems)
+        folder = Path(tmp) / "photos"
+        marks = Path(tmp) / "marks" if no_marks else folder
+        marks.mkdir(parents=True)
+        make_folder(name, PHOTOS, folder, stems, marks_dst=marks)
         t0 = time.perf_counter()
         doc = measure_folder(folder, None, MeasureOptions(landmarks="detector"))
         dt = time.perf_counter() - t0
-        return {"name": name, "seconds": dt, "photos": photo_rows(doc, folder)}
+        rows = photo_rows(doc, marks)
+        for r in rows:
+            ph = next(p for p in doc["photos"] if p["image"] == r["image"])
+            r["neck_known"] = bool(ph.get("neck_known"))
+            # the fingertips' (string, fret) against the chord label's (where the neck is known)
+            tips = [t for t in ph.get("fingertips", []) if t.get("expected_string") is not None]
+            r["labelled_tips"] = len(tips)
+            r["labelled_match"] = sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"],
+                                                                                  t["expected_fret"]) for t in tips)
+        return {"name": name, "seconds": dt, "photos": rows}
 
 
 def _tips(rows: list, parity: int | None = None) -> tuple:
@@ -135,12 +153,15 @@ def summary(res: dict) -> dict:
 
 def table(results: list, before: dict | None = None) -> str:
     lines = [f"{'transform':<10} {'fitted':>6} {'failed':>6} {'tips within half a fret':>24} {'even':>7} "
-             f"{'odd':>7} {'far':>4} {'poor':>4} {'flag':>4} {'silent':>6} {'s':>5}" + ("   before: tips  silent" if before else "")]
+             f"{'odd':>7} {'far':>4} {'poor':>4} {'flag':>4} {'silent':>6} {'neck':>4} {'str+fret':>8} {'s':>5}"
+        + ("   before: tips  silent" if before else "")]
     for res in results:
         s = summary(res)
         n, t = s["tips"]
         line = (f"{res['name']:<10} {s['fitted']:>6} {s['failed']:>6} {f'{n}/{t} = {100 * n / max(t, 1):.1f} %':>24} "
                 f"{'%d/%d' % s['even']:>7} {'%d/%d' % s['odd']:>7} {s['far']:>4} {s['poor']:>4} {s['flagged']:>4} {len(s['silent']):>6} "
+                f"{sum(bool(r.get('neck_known')) for r in res['photos']):>4} "
+                f"{'%d/%d' % (sum(r.get('labelled_match', 0) for r in res['photos']), sum(r.get('labelled_tips', 0) for r in res['photos'])):>8} "
                 f"{res['seconds']:>5.0f}")
         if before and res["name"] in before:
             b = summary(before[res["name"]])
@@ -167,6 +188,9 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="transforms measured at once (processes)")
     ap.add_argument("--json", default="", help="write the per-photo results here")
     ap.add_argument("--compare", default="", help="an earlier --json: its tips and silent counts beside")
+    ap.add_argument("--no-marks", action="store_true",
+                    help="the frets and strings marks kept out of the measured folder: the neck from line "
+                         "detection, as for a phone user's photos (the marks still score the tips)")
     args = ap.parse_args(argv)
     names = [n for n in args.transforms.split(",") if n]
     bad = [n for n in names if n not in TRANSFORMS]
@@ -178,9 +202,9 @@ def main(argv=None) -> int:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
-            results = list(ex.map(run_transform, names, [stems] * len(names)))
+            results = list(ex.map(run_transform, names, [stems] * len(names), [args.no_marks] * len(names)))
     else:
-        results = [run_transform(n, stems) for n in names]
+        results = [run_transform(n, stems, args.no_marks) for n in names]
     before = None
     if args.compare:
         before = {r["name"]: r for r in json.loads(Path(args.compare).read_text())}

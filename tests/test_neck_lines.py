@@ -14,7 +14,7 @@ from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines, register_lines
 from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm
-from vpcalib.photos.neck_score import fret_errors, reference_marks, string_errors
+from vpcalib.photos.neck_score import fret_errors, reference_marks, score_registration, string_errors
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
 
 
@@ -422,3 +422,42 @@ def test_hand_side_from_the_knuckles_beside_the_band():
     assert _hand_side(None, nrm, band) == 0
     hand[[5, 9, 13]] = np.nan                                  # one knuckle is not enough
     assert _hand_side(hand, nrm, band) == 0
+
+
+def test_a_line_registration_gives_a_neck_pose_that_agrees_with_the_marks(real, line_regs):
+    """``vpcalib measure`` fits the neck pose (in each candidate camera of a photo of unknown
+    camera) to :func:`neck_detect.pose_points`, the wire-string crossings the registration stands
+    for. Fitted to the coarse fit's wire ends at the band's edges (``extra["points"]``), as it
+    was, a pose was found on 8 of the 26 registered photos (the others' fits 5-18 px RMS,
+    refused above 3.6-6.4 px), and the rest got no (string, fret). Measured: a pose on 24 of 26;
+    none wrong against the marked frets and strings."""
+    from vpcalib.measure.intrinsics import photo_cameras
+    from vpcalib.photos.neck_pose import register_points
+
+    d, doc = real
+    neck = NeckGeometry()
+    posed = wrong = old = 0
+    ok = {k: r for k, r in line_regs.items() if not isinstance(r, str)}
+    for ph in doc["photos"]:
+        if ph["image"] not in ok:
+            continue
+        reg = ok[ph["image"]]
+        cams, _ = photo_cameras(d / ph["image"], tuple(ph["image_size"]))   # as measure has them
+
+        def pose(points):
+            for cam in cams:
+                try:
+                    return register_points(points, neck, cam, renumber=False)
+                except InputError:
+                    pass
+
+        got = pose(neck_detect.pose_points(reg, neck))
+        old += pose(reg.extra["points"]) is not None
+        if got is None:
+            continue
+        posed += 1
+        assert got.pose is not None and got.extra["model"] == "pose"
+        wrong += score_registration(got, reference_marks(ph["points"], neck, ph["image_size"]), neck)["wrong"]
+    print(f"line registrations with a neck pose: {posed} of {len(ok)} ({old} from the wire ends), {wrong} wrong")
+    assert posed >= 22 and posed >= old + 12
+    assert wrong == 0

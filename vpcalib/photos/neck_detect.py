@@ -29,7 +29,7 @@ own lines (:func:`register_lines`), on the photo scaled to at most
    :data:`SKIN_RATIO`.
 
 The steps' thresholds were chosen on photos with the strings across the frame and the
-nut on the left (a right-handed guitar seen from the front). A photo whose strings run
+nut on the right (a right-handed guitar seen from the front). A photo whose strings run
 up and down is turned a quarter turn first, and a photo that does not register as it
 lies is tried again turned half a turn (:data:`TURNS`), pixel for pixel, the
 registration mapped back.
@@ -120,7 +120,7 @@ DOTS = False
 #: Turn the photo so its strings run across it, and try it turned half a turn where it does
 #: not register as it lies (False: the photo only as it is). Line detection is not
 #: turn-invariant (LSD, the profiles across the band), and its thresholds were chosen on photos
-#: with the strings across and the nut on the left. On the 60 real photos turned 90 / 180
+#: with the strings across and the nut on the right. On the 60 real photos turned 90 / 180
 #: degrees (scripts/neck_transforms.py) right registrations went 16 / 14 -> 26 / 25 (as they
 #: are: 24 -> 26); over the benchmark's 9 transforms 151 -> 191 right, 8 -> 9 wrong
 #: (docs/neck.md, "Round 10"). No threshold was changed for it.
@@ -585,6 +585,31 @@ def _refine_strings(image, reg: Registration, neck: NeckGeometry, points: list, 
     return r
 
 
+def pose_points(reg: Registration, neck: NeckGeometry) -> list:
+    """The points a line registration stands for, in the neck_points schema: each numbered wire's
+    crossing with each of the six strings (``string_fret``; the nut's ``nut_string``), placed in
+    the photo by the registration's homography.
+
+    The pose is fitted to these, not to ``extra["points"]``: those are the coarse fit's wire ends
+    at the band's edges, which the refit to the strings corrects (by up to the coarse fit's
+    3 % of the image diagonal, and by a string spacing where the band sat a string off), so a
+    pose fitted to them is refused far above the marks' noise where the registration is right.
+    The homography is fitted mostly to the strings, so the points lie at the strings' height.
+    """
+    Hinv = np.linalg.inv(reg.H_img_to_neck)
+    out = []
+    for n in reg.extra["wires"]:
+        x = float(neck.fret_x(int(n)))
+        for num in range(1, N_STRINGS + 1):
+            q = Hinv @ np.array([x, float(neck.string_y(N_STRINGS - num, x)), 1.0])
+            p = {"kind": "nut_string" if n == 0 else "string_fret", "string": num,
+                 "xy_px": [float(q[0] / q[2]), float(q[1] / q[2])]}
+            if n:
+                p["fret"] = int(n)
+            out.append(p)
+    return out
+
+
 def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", hand_px=None,
                          memo: dict | None = None) -> NeckPoseResult:
     """The neck pose (known ``camera``) from the photo's lines: :func:`register_lines`'s
@@ -605,7 +630,7 @@ def neck_pose_from_lines(image, neck: NeckGeometry, camera, *, where: str = "", 
             reg = register_lines(image, neck, hand_px=hand_px, memo=memo)
             if memo is not None:
                 memo[key] = reg
-        reg = register_points(reg.extra["points"], neck, camera, renumber=False,
+        reg = register_points(pose_points(reg, neck), neck, camera, renumber=False,
                               where=f"{where}: line detection", what="the wires and strings found")
     except InputError as e:
         return NeckPoseResult(False, None, None, (), "lines", f"line detection refused: {e.message}",
