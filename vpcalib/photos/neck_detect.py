@@ -191,7 +191,9 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=No
         ``extra``: ``model`` ("lines" or "lines+strings"), ``wires`` (the numbered
         wires: fret numbers), ``refuse_px``, ``skin`` (treble/bass side fractions),
         ``side_from`` (``"hand"`` or ``"skin"``), ``turn_deg`` (the quarter turns,
-        counter-clockwise, of the copy it registered on: :data:`TURNS`).
+        counter-clockwise, of the copy it registered on: :data:`TURNS`), ``points`` (the
+        coarse fit's wire ends at the band's edges, before the refit to the strings: for
+        the points the registration stands for, :func:`pose_points`).
 
     Raises
     ------
