@@ -134,7 +134,7 @@ def _lines_section(args, doc, labels, colour, hands, neck, lib, table) -> None:
     treble side may come from the hand; empty: from the skin alone)."""
     from vpcalib.core.errors import InputError
     from vpcalib.measure.locate import decode_tips, locate_tips, match_chord
-    from vpcalib.photos.neck_detect import HAND_SIDE, register_lines
+    from vpcalib.photos.neck_detect import register_lines_or_with_hand
     from vpcalib.photos.neck_score import reference_marks, score_registration
 
     ms, n_ok, good, tot_m, wrong, n_match, n_lab, n_prof, n_board = [], 0, 0, 0, 0, 0, 0, 0, 0
@@ -144,13 +144,8 @@ def _lines_section(args, doc, labels, colour, hands, neck, lib, table) -> None:
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             try:
-                try:
-                    reg = register_lines(colour[ph["image"]], neck)
-                except InputError as ex:
-                    # as `vpcalib measure`: the hand's knuckles where the side alone was refused
-                    if not (ex.reason == HAND_SIDE and hands.get(ph["image"]) is not None):
-                        raise
-                    reg = register_lines(colour[ph["image"]], neck, hand_px=hands[ph["image"]])
+                # as `vpcalib measure`: the hand's knuckles where the side alone was refused
+                reg = register_lines_or_with_hand(colour[ph["image"]], neck, hands.get(ph["image"]))
                 loc = decode_tips(locate_tips(doc["_fingertips"][ph["image"]], reg, neck), neck, lib, table)[0]
             except InputError as ex:
                 reg, why = None, ex.message

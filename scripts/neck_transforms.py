@@ -41,29 +41,27 @@ def _mapped(marks: list, fn) -> list:
 
 
 def _register(img, neck):
-    """register_lines, then (a refusal for the treble side alone) with the detected hand; (reg or
-    None, reason, seconds of register_lines)."""
+    """(reg or None, reason, seconds of line detection) of line detection, retried with the
+    detected hand's knuckles after a refusal for the treble side alone (as ``vpcalib measure``;
+    the detection not timed)."""
     from vpcalib.core.errors import InputError
-    from vpcalib.photos.neck_detect import HAND_SIDE, register_lines
-
-    t0 = time.perf_counter()
-    try:
-        return register_lines(img, neck), "", time.perf_counter() - t0
-    except InputError as ex:
-        dt = time.perf_counter() - t0
-        if ex.reason != HAND_SIDE:
-            return None, ex.message, dt
-        first = ex.message
     from vpcalib.photos.detector import detect_fretting_hand
+    from vpcalib.photos.neck_detect import register_lines_or_with_hand
 
-    det = detect_fretting_hand(img)
-    if det is None:
-        return None, first, dt
+    spent = [0.0]
+
+    def hand():
+        t = time.perf_counter()
+        det = detect_fretting_hand(img)
+        spent[0] += time.perf_counter() - t
+        return None if det is None else det.landmarks.xy_px
+
     t0 = time.perf_counter()
     try:
-        return register_lines(img, neck, hand_px=det.landmarks.xy_px), "", dt + time.perf_counter() - t0
+        reg, why = register_lines_or_with_hand(img, neck, hand), ""
     except InputError as ex:
-        return None, ex.message, dt + time.perf_counter() - t0
+        reg, why = None, ex.message
+    return reg, why, time.perf_counter() - t0 - spent[0]
 
 
 def run_photo(job) -> list:

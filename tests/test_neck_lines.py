@@ -32,17 +32,15 @@ def line_regs(real):
     d, doc = real
     neck = NeckGeometry()
     out = {}
+    def hand(img):
+        det = detect_fretting_hand(img)
+        return None if det is None else det.landmarks.xy_px
+
     for ph in doc["photos"]:
         img = cv2.imread(str(d / ph["image"]))
         try:
-            try:
-                out[ph["image"]] = register_lines(img, neck)
-            except InputError as e:
-                # as `vpcalib measure`: where the side alone was refused, the detected hand's knuckles
-                det = detect_fretting_hand(img) if e.reason == HAND_SIDE else None
-                if det is None:
-                    raise
-                out[ph["image"]] = register_lines(img, neck, hand_px=det.landmarks.xy_px)
+            # as `vpcalib measure`: where the side alone was refused, the detected hand's knuckles
+            out[ph["image"]] = neck_detect.register_lines_or_with_hand(img, neck, lambda img=img: hand(img))
         except InputError as e:                 # any other exception fails the test
             assert e.message and "\n" not in e.message
             out[ph["image"]] = e.message

@@ -222,6 +222,30 @@ def register_lines(image, neck: NeckGeometry, *, refine: bool = True, hand_px=No
         raise InputError(f"OpenCV failed on the photo: {str(e).strip().splitlines()[-1][:100]}") from None
 
 
+def register_lines_or_with_hand(image, neck: NeckGeometry, hand_px, *, refine: bool = True,
+                                memo: dict | None = None) -> Registration:
+    """:func:`register_lines`, and where it is refused for the treble side alone
+    (:data:`HAND_SIDE`), again with the fretting hand's landmarks (its findings kept), as
+    ``vpcalib measure`` does with its detected hand.
+
+    Parameters
+    ----------
+    hand_px : array_like (21, 2), callable or None
+        The hand's landmarks (OpenCV px of ``image``), or a function of no arguments that
+        returns them or None (called only after such a refusal: a hand detector), or None.
+    """
+    memo = {} if memo is None else memo
+    try:
+        return register_lines(image, neck, refine=refine, memo=memo)
+    except InputError as ex:
+        if ex.reason != HAND_SIDE or hand_px is None:
+            raise
+        hand = hand_px() if callable(hand_px) else hand_px
+        if hand is None:
+            raise
+    return register_lines(image, neck, refine=refine, hand_px=hand, memo=memo)
+
+
 def _turns(image, neck: NeckGeometry, memo: dict) -> tuple:
     """The quarter turns (:func:`~vpcalib.photos.detector.quarter_turn_variant`) line detection
     tries, in order: (0, 2) where the strings run across the image, else (1, 3)."""
