@@ -468,6 +468,50 @@ def test_guitar_photos_turned_a_quarter_turn_fit_as_they_are(tmp_path, shared_di
     assert np.mean(within) >= TURNED_TIPS_REACHED
 
 
+#: Without marks (the neck from line detection, the camera unknown): photos with a neck pose, and
+#: the pressed fingertips on the chord label's (string, fret). Measured 24 and 38 (of 74 on those
+#: photos); 8 and 7 (of 22) with the pose fitted to the coarse wire ends (checked: the test fails),
+#: 7 and 6 (of 19) before line detection turned the photo too.
+NO_MARKS_NECKS = 22
+NO_MARKS_ON_LABEL = 34
+
+
+@pytest.mark.slow
+def test_guitar_photos_without_marks_get_their_necks_from_the_photo(tmp_path, shared_dir):
+    """As a phone user runs it: the 60 real guitar photos and their chord labels, nothing marked
+    (`vpcalib measure DIR --landmarks detector`). The neck comes from line detection and its pose
+    in each photo's candidate cameras; on those photos the fingertips' (string, fret) are read.
+    The fitted tips are scored against the annotation kept out of the folder."""
+    import shutil
+
+    from vpcalib.measure.folder import MeasureOptions, measure_folder
+    from vpcalib.measure.tip_agreement import tip_agreement
+    from vpcalib.photos.neck_csv import read_xy_csv
+
+    src = shared_dir / "data" / "real" / "guitar-photos"
+    for p in sorted(src.glob("image*.jpg")):
+        shutil.copy(p, tmp_path)
+    shutil.copy(src / "labels.json", tmp_path)
+    doc = measure_folder(tmp_path, None, MeasureOptions(landmarks="detector"))
+    assert len(doc["photos"]) == 60
+    necks = [ph for ph in doc["photos"] if ph.get("neck_known")]
+    assert {ph["diagnostics"]["neck"]["method"] for ph in necks} == {"lines"}
+    tips = [t for ph in necks for t in ph.get("fingertips", []) if t["expected_string"] is not None]
+    on_label = sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"], t["expected_fret"])
+                   for t in tips)
+    within = []
+    for ph in doc["photos"]:
+        stem = Path(ph["image"]).stem
+        xy = np.array(ph["landmarks_px"])[[8, 12, 16, 20]] if ph["status"] == "ok" else None
+        within += list(tip_agreement(xy, read_xy_csv(src / f"{stem}_fingers.csv"),
+                                     read_xy_csv(src / f"{stem}_frets.csv")).within)
+    print(f"no marks: {len(necks)} of 60 photos with a neck; {on_label} of {len(tips)} pressed fingertips on "
+          f"the label's string and fret; fitted tips within half a fret {int(np.sum(within))} of {len(within)}")
+    assert len(necks) >= NO_MARKS_NECKS
+    assert on_label >= NO_MARKS_ON_LABEL
+    assert len(within) == 190 and np.mean(within) >= 0.80
+
+
 @pytest.mark.slow
 def test_a_hand_size_no_hand_has_is_not_reported_as_measured(tmp_path, shared_dir):
     """Real photo image120 alone, no marks (its neck from line detection, camera unknown): its
