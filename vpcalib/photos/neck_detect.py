@@ -246,7 +246,7 @@ def register_lines_or_with_hand(image, neck: NeckGeometry, hand_px, *, refine: b
     return register_lines(image, neck, refine=refine, hand_px=hand, memo=memo)
 
 
-def _turns(image, neck: NeckGeometry, memo: dict) -> tuple:
+def _turns(image, memo: dict) -> tuple:
     """The quarter turns (:func:`~vpcalib.photos.detector.quarter_turn_variant`) line detection
     tries, in order: (0, 2) where the strings run across the image, else (1, 3)."""
     if not TURNS:
@@ -261,7 +261,7 @@ def _register_turned(image, neck: NeckGeometry, refine: bool, hand_px, memo: dic
     turn's refusal (a :data:`HAND_SIDE` one where a turn had it and no hand was given: the
     hand may lift it). Each turn keeps its findings in a memo of its own inside ``memo``."""
     refused = []
-    for k in _turns(image, neck, memo):
+    for k in _turns(image, memo):
         if k == 0:
             v, img, sub, hand = None, image, memo, hand_px
         else:
