@@ -676,8 +676,9 @@ def board_heading_px(nut_px, body_px, bass_px) -> tuple | None:
 
 #: Why a neck whose board faces away from the camera (:func:`board_facing` < 0) is not used.
 MIRRORED_NECK = ("the board faces away from the camera in the neck's pose: a left-handed guitar (the "
-                 "mirror image of the modelled right-handed one) or strings numbered from the wrong side; for a "
-                 "left-handed player, mirror the photos and their marks left-right")
+                 "mirror image of the modelled right-handed one), a photo a phone's front camera saved mirrored, "
+                 "or strings numbered from the wrong side; for a left-handed player or a mirrored selfie, mirror "
+                 "the photos and their marks left-right")
 
 
 def _focal_from_homography(P2, uv, cx: float, cy: float) -> float | None:
