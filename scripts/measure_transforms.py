@@ -80,7 +80,8 @@ def make_folder(name: str, src: Path, dst: Path, stems: list | None = None, mark
 
 
 def photo_rows(doc: dict, folder: Path) -> list:
-    """Per photo of ``doc`` (measure_folder's) its verdicts against the annotation in ``folder``."""
+    """Per photo of ``doc`` (measure_folder's) its verdicts against the annotation in ``folder``
+    (the marks' folder), its neck and its fingertips on the chord label's (string, fret)."""
     from vpcalib.measure.tip_agreement import tip_agreement
     from vpcalib.photos.neck_csv import read_xy_csv
 
@@ -92,8 +93,13 @@ def photo_rows(doc: dict, folder: Path) -> list:
         ok = ph["status"] == "ok"
         xy = np.array(ph["landmarks_px"])[[8, 12, 16, 20]] if ok else None
         ta = tip_agreement(xy, ann, frets)
+        # the fingertips' (string, fret) against the chord label's (where the neck is known)
+        tips = [t for t in ph.get("fingertips", []) if t.get("expected_string") is not None]
         row = {"image": ph["image"], "status": ph["status"], "within": [bool(v) for v in ta.within],
-               "message": ph.get("message", ""), "warnings": ph.get("warnings", [])}
+               "message": ph.get("message", ""), "warnings": ph.get("warnings", []),
+               "neck_known": bool(ph.get("neck_known")), "labelled_tips": len(tips),
+               "labelled_match": sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"],
+                                                                                  t["expected_fret"]) for t in tips)}
         if ok:
             seen = np.array([o if o is not None else (np.nan, np.nan) for o in ph["observed_px"]], float)
             diag = float(np.linalg.norm(np.nanmax(seen, 0) - np.nanmin(seen, 0)))
@@ -124,16 +130,7 @@ def run_transform(name: str, stems: list | None = None, no_marks: bool = False) 
         t0 = time.perf_counter()
         doc = measure_folder(folder, None, MeasureOptions(landmarks="detector"))
         dt = time.perf_counter() - t0
-        rows = photo_rows(doc, marks)
-        for r in rows:
-            ph = next(p for p in doc["photos"] if p["image"] == r["image"])
-            r["neck_known"] = bool(ph.get("neck_known"))
-            # the fingertips' (string, fret) against the chord label's (where the neck is known)
-            tips = [t for t in ph.get("fingertips", []) if t.get("expected_string") is not None]
-            r["labelled_tips"] = len(tips)
-            r["labelled_match"] = sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"],
-                                                                                  t["expected_fret"]) for t in tips)
-        return {"name": name, "seconds": dt, "photos": rows}
+        return {"name": name, "seconds": dt, "photos": photo_rows(doc, marks)}
 
 
 def _tips(rows: list, parity: int | None = None) -> tuple:

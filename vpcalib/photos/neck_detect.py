@@ -42,7 +42,7 @@ import numpy as np
 
 from vpcalib.core.errors import InputError
 from vpcalib.core.neck import N_STRINGS, NeckGeometry
-from vpcalib.photos.detector import Variant, quarter_turn_variant
+from vpcalib.photos.detector import quarter_turn_variant
 from vpcalib.photos.neck_inlays import dot_shifts, space_dots
 from vpcalib.photos.neck_lines import MIN_STRING_POINTS, nut_spacing_px, string_points
 from vpcalib.photos.neck_numbering import MIN_WIRES, fit_1d, number_wires, pred_1d, relative_numbers
@@ -275,32 +275,29 @@ def _register_turned(image, neck: NeckGeometry, refine: bool, hand_px, memo: dic
         except InputError as ex:
             refused.append(ex)
             continue
-        reg = reg if v is None else _turned_back(reg, v)
+        reg = reg if v is None else _mapped_back(reg, np.vstack([v.matrix, [0.0, 0.0, 1.0]]))
         reg.extra["turn_deg"] = 90 * k
         return reg
     side = [ex for ex in refused if ex.reason == HAND_SIDE]
     raise side[0] if side and hand_px is None else refused[0]
 
 
-def _turned_back(reg: Registration, v: Variant) -> Registration:
-    """``reg`` found on the copy ``v`` made, in the pixels of the image it was made from."""
-    A = np.vstack([v.matrix, [0.0, 0.0, 1.0]])
-    H = reg.H_img_to_neck @ A
-    extra = dict(reg.extra, points=[dict(p, xy_px=[float(c) for c in v.back([p["xy_px"]])[0]])
-                                    for p in reg.extra["points"]])
-    return Registration(H / H[2, 2], None, None, reg.rms_px, reg.n_points, extra)
-
-
 def _to_full_px(reg: Registration, s: float) -> Registration:
     """``reg`` found on the photo scaled by ``s``, in the full photo's pixels."""
-    if s == 1:
-        return reg
-    S = np.diag([s, s, 1.0])
-    H = reg.H_img_to_neck @ S
-    extra = dict(reg.extra, refuse_px=float(reg.extra["refuse_px"]) / s,
-                 points=[dict(p, xy_px=[float(p["xy_px"][0]) / s, float(p["xy_px"][1]) / s])
-                         for p in reg.extra["points"]])
-    return Registration(H / H[2, 2], None, None, reg.rms_px / s, reg.n_points, extra)
+    return reg if s == 1 else _mapped_back(reg, np.diag([s, s, 1.0]))
+
+
+def _mapped_back(reg: Registration, A: np.ndarray) -> Registration:
+    """``reg`` found on a copy of an image made by the affine map ``A`` (3, 3: image px -> copy
+    px; a scale or a quarter turn), in the image's pixels: the homography, the wire points, and
+    the RMS and its refusal level (px) by the map's scale."""
+    H = reg.H_img_to_neck @ A
+    Ainv = np.linalg.inv(A)
+    P = np.array([p["xy_px"] for p in reg.extra["points"]], float).reshape(-1, 2) @ Ainv[:2, :2].T + Ainv[:2, 2]
+    scale = float(np.sqrt(abs(np.linalg.det(A[:2, :2]))))
+    extra = dict(reg.extra, refuse_px=float(reg.extra["refuse_px"]) / scale,
+                 points=[dict(p, xy_px=[float(x), float(y)]) for p, (x, y) in zip(reg.extra["points"], P)])
+    return Registration(H / H[2, 2], None, None, reg.rms_px / scale, reg.n_points, extra)
 
 
 def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None, tilt=0.0) -> tuple:
@@ -622,6 +619,8 @@ def pose_points(reg: Registration, neck: NeckGeometry) -> list:
     pose fitted to them is refused far above the marks' noise where the registration is right.
     The homography is fitted mostly to the strings, so the points lie at the strings' height.
     """
+    # (not neck_mm_to_image_px: its cv2.perspectiveTransform rounds differently, and one
+    # fingertip of the real photos without marks, image120's, then reads another string)
     Hinv = np.linalg.inv(reg.H_img_to_neck)
     out = []
     for n in reg.extra["wires"]:
