@@ -99,7 +99,9 @@ def photo_rows(doc: dict, folder: Path) -> list:
                "message": ph.get("message", ""), "warnings": ph.get("warnings", []),
                "neck_known": bool(ph.get("neck_known")), "labelled_tips": len(tips),
                "labelled_match": sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"],
-                                                                                  t["expected_fret"]) for t in tips)}
+                                                                                  t["expected_fret"]) for t in tips),
+               "label_tips": [[t["nearest_string"], t["nearest_fret"], t["expected_string"], t["expected_fret"],
+                               t["x_mm"], t["y_mm"]] for t in tips]}
         if ok:
             seen = np.array([o if o is not None else (np.nan, np.nan) for o in ph["observed_px"]], float)
             diag = float(np.linalg.norm(np.nanmax(seen, 0) - np.nanmin(seen, 0)))

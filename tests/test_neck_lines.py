@@ -55,8 +55,10 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 26 of 60 registered (43 %; even-numbered
-    12/30, odd 14/30; the 60 % goal is NOT met; round 10: image30 and image87 gained on their
+    marks within a quarter fret spacing. Measured: 28 of 60 registered (47 %; even-numbered
+    14/30, odd 14/30; the 60 % goal is NOT met; round 11: image12 and image174 gained by the
+    strings' convergence confirming a steep perspective, 146 of 146 marks within a quarter
+    spacing; 26 of 60 before, even 12; round 10: image30 and image87 gained on their
     copy turned half a turn (``neck_detect.TURNS``), 136 of 136 marks within a quarter spacing;
     24 of 60 before, even 11, odd 13; round 8: image84 and image9 gained by the
     treble side from the detected hand's knuckles where the skin beside the neck could not
@@ -89,7 +91,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 26
+    assert len(ok) >= 28
     assert sum(r.extra.get("side_from") == "hand" for r in ok.values()) >= 2
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
@@ -250,6 +252,71 @@ def test_numbering_synthetic_wires():
         number_wires(u - 100.0, sup, lines - [100.0, 0.0], bw, neck, False, e, shape)
     with pytest.raises(InputError, match="a fret off"):
         number_wires(*_synthetic_wires(range(6), c=2e-3), neck, False, e, shape)
+
+
+def _synthetic_widths(c=0.0, px_mm=3.0):
+    """The band's width ratio (ua, ub) -> width(ub) / width(ua) of :func:`_synthetic_wires`'s
+    neck seen through the same perspective: across the neck the scale goes as 1 / (1 + c x)."""
+    neck = NeckGeometry()
+
+    def x_of(u):
+        v = (u - 150.0) / px_mm
+        return v / (1.0 - c * v)
+
+    def width(u):
+        return float(neck.half_width(x_of(u))) / (1.0 + c * x_of(u))
+
+    return lambda ua, ub: width(ub) / width(ua)
+
+
+def test_string_convergence_measures_how_the_board_widens():
+    """The strings as a pencil of lines broken into segments (0.1 px noise at their ends, and
+    two stray segments): the band's width ratio along the neck comes back within 3 % (exact
+    without the noise); parallel strings give 1; too few segments give None."""
+    from vpcalib.photos.neck_wires import string_convergence
+
+    e, nrm, shape = np.array([1.0, 0.0]), np.array([0.0, 1.0]), (600, 1200)
+    rng = np.random.default_rng(0)
+
+    def segments(u_v):
+        seg = []
+        for w_at_0 in np.linspace(120.0, 180.0, 6):          # where each string crosses u = 0
+            for u0 in np.arange(0.0, 1000.0, 160.0):
+                u1 = u0 + 150.0
+                w = [150.0 + (w_at_0 - 150.0) * (uu - u_v) / (0.0 - u_v) for uu in (u0, u1)]
+                seg.append([u0, w[0] + rng.normal(0, 0.1), u1, w[1] + rng.normal(0, 0.1)])
+        seg += [[100.0, 130.0, 160.0, 133.0], [500.0, 170.0, 560.0, 166.0]]   # other lines
+        return np.array(seg)
+
+    f = string_convergence(segments(-2000.0), e, nrm, (110.0, 190.0), shape)
+    assert f(0.0, 1000.0) == pytest.approx(1.5, rel=0.03)    # (1000 + 2000) / (0 + 2000)
+    assert f(1000.0, 0.0) == pytest.approx(1 / 1.5, rel=0.03)
+    assert string_convergence(segments(-1e9), e, nrm, (110.0, 190.0), shape)(0.0, 1000.0) == pytest.approx(1, abs=0.03)
+    assert string_convergence(segments(-2000.0)[:12], e, nrm, (110.0, 190.0), shape) is None
+
+
+def test_strings_confirm_or_refuse_the_numberings_perspective():
+    """A neck coming steeply towards the camera (the body end magnified 1.5x over frets 0-6,
+    beyond what the headstock in view allows the fret spacing alone): refused from the
+    spacing alone, read where the strings' convergence shows the same perspective, and
+    refused where the strings show none (the board's width then 0.8x what the numbering
+    implies) or when read backwards."""
+    neck, e, shape = NeckGeometry(), np.array([1.0, 0.0]), (600, 2400)
+    u, sup, lines, bw = _synthetic_wires(range(7), c=-1e-3)
+    bw, sup = 1.1 * bw, 1.1 * sup                           # the board's width at its widest
+    with pytest.raises(InputError, match="magnified 1.5"):
+        number_wires(u, sup, lines, bw, neck, False, e, shape)
+    wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape, widths=_synthetic_widths(c=-1e-3))
+    assert sorted(wires) == list(range(7)) and checks["scale_ratio"] > 1.45
+    assert abs(checks["width_misfit"]) < 0.01
+    with pytest.raises(InputError, match="more than the strings show"):
+        number_wires(u, sup, lines, bw, neck, False, e, shape, widths=lambda ua, ub: 1.0)
+    with pytest.raises(InputError, match="more than the strings show"):
+        number_wires(u, sup, lines, bw, neck, True, e, shape, widths=_synthetic_widths(c=-1e-3))
+    # a numbering the spacing alone reads is read the same with the strings agreeing
+    u, sup, lines, bw = _synthetic_wires(range(8), c=4e-4)
+    wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape, widths=_synthetic_widths(c=4e-4))
+    assert sorted(wires) == list(range(8)) and abs(checks["width_misfit"]) < 0.01
 
 
 def test_large_photo_registered_in_its_own_pixels(real, line_regs, monkeypatch):
@@ -428,7 +495,8 @@ def test_a_line_registration_gives_a_neck_pose_that_agrees_with_the_marks(real, 
     for. Fitted to the coarse fit's wire ends at the band's edges (``extra["points"]``), as it
     was, a pose was found on 8 of the 26 registered photos (the others' fits 5-18 px RMS,
     refused above 3.6-6.4 px), and the rest got no (string, fret). Measured: a pose on 24 of 26;
-    none wrong against the marked frets and strings."""
+    none wrong against the marked frets and strings (24 of 28 with round 11's two, which get
+    none)."""
     from vpcalib.measure.intrinsics import photo_cameras
     from vpcalib.photos.neck_pose import register_points
 

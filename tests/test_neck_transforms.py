@@ -48,6 +48,10 @@ def _outcome(real, image: str, how: str):
     ("image138.jpg", "down0.5", "strings two off and frets backwards: strings 5.5 px apart"),
     ("image21.jpg", "rot90cw", "frets 1-4 spacings off: every other fret number skipped"),
     ("image162.jpg", "rot90cw", "frets backwards: the real nut numbered as fret 3"),
+    # the strings' convergence contradicts these numberings (neck_numbering.PERSPECTIVE_REFUSE)
+    ("image96.jpg", "dark0.5", "frets 1-6 spacings off: a wire taken for the nut"),
+    ("image150.jpg", "gamma1.6", "frets 2-7 spacings off: a wire taken for the nut"),
+    ("image111.jpg", "gamma1.6", "frets 2-13 spacings off"),
 ])
 def test_a_copy_that_read_wrong_is_refused_or_right(guitar_photos, image, how, was):
     reg, why, sc = _outcome(guitar_photos, image, how)
@@ -58,7 +62,8 @@ def test_a_copy_that_read_wrong_is_refused_or_right(guitar_photos, image, how, w
                              f"{np.round(sc['fret_err'], 2)} spacings, strings {sc['string_med']:.2f} off")
 
 
-@pytest.mark.parametrize("image", ["image3.jpg", "image21.jpg"])
+@pytest.mark.parametrize("image", ["image3.jpg", "image21.jpg",
+                                   "image12.jpg"])    # a steep perspective the strings confirm
 def test_the_photos_as_they_are_still_register_right(guitar_photos, image):
     reg, why, sc = _outcome(guitar_photos, image, "identity")
     assert reg is not None, why

@@ -64,6 +64,7 @@ from vpcalib.photos.neck_wires import (
     profile_wires,
     ridge_wires,
     skin_mask,
+    string_convergence,
     wire_strength,
 )
 
@@ -300,7 +301,7 @@ def _mapped_back(reg: Registration, A: np.ndarray) -> Registration:
     return Registration(H / H[2, 2], None, None, reg.rms_px / scale, reg.n_points, extra)
 
 
-def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None, tilt=0.0) -> tuple:
+def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None, tilt=0.0, widths=None) -> tuple:
     """:func:`number_wires` at both ends of the pattern: the one that passes, else raise
     (both pass: ambiguous). Where neither passes, the inlay dots (:func:`_number_by_dots`,
     given ``nrm``, ``band``, ``tilt``) may number the wires without the nut."""
@@ -313,7 +314,7 @@ def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None,
     done, why = [], []
     for flip in (False, True):
         try:
-            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength))
+            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength, widths=widths))
         except InputError as ex:
             why.append(ex.message)
     if len(done) == 2:
@@ -491,15 +492,16 @@ def _band_wires(gray, seg, e, nrm, band, skin, neck: NeckGeometry) -> tuple:
             d = rw[2][0, 1] - rw[2][0, 0]
             tilt = float(np.arctan2(d @ e, d @ nrm))
     try:
-        return u, tilt, _number_or_profile(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
+        widths = string_convergence(seg, e, nrm, band, gray.shape)
+        return u, tilt, _number_or_profile(gray, u, sup, lines, bw, neck, e, nrm, band, tilt, widths)
     except InputError as refused:
         return u, tilt, refused
 
 
-def _number_or_profile(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, tilt) -> tuple:
+def _number_or_profile(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, tilt, widths=None) -> tuple:
     """:func:`_number` on the wires found, else with the profile's wires added between them."""
     try:
-        return _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt)
+        return _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt, widths)
     except InputError as first:
         # where the wires found do not register: the profile along the strings summed
         # across them (fingers break wires into pieces too short for LSD and the ridge share)
@@ -513,7 +515,7 @@ def _number_or_profile(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band
         if len(more[0]) == len(u):
             raise
         try:
-            wires, U, checks = _number(gray, *more, bw, neck, e, nrm, band, tilt)
+            wires, U, checks = _number(gray, *more, bw, neck, e, nrm, band, tilt, widths)
         except InputError:
             raise first from None
         return wires, U, dict(checks, profile_wires=True)

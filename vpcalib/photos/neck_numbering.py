@@ -17,7 +17,10 @@ spacing; more where the headstock shows beyond the nut, :data:`HEADSTOCK_SP`) no
 it much (:data:`MIN_SCALE_RATIO`: a numbering a fret too high needs that), and the nut
 candidate must stand out from the wires (:data:`NUT_CONTRAST`: with the nut and wire 1
 hidden, a clean wire 2 passes every geometric check) and no wire from it
-(:data:`NUT_OUTSHONE`: that wire may be the nut, the neck read backwards). Otherwise
+(:data:`NUT_OUTSHONE`: that wire may be the nut, the neck read backwards). Where the
+strings' convergence is measured (``widths``), the board's width growth it implies must not
+exceed what the strings show (:data:`PERSPECTIVE_REFUSE`), and a scale ratio beyond the
+limits above is read where they agree (:data:`PERSPECTIVE_TOL`). Otherwise
 :class:`InputError` with the reason: a shifted numbering would put
 every finger on the wrong fret, and a refusal is better than a wrong "ok".
 """
@@ -73,6 +76,23 @@ MAX_SCALE_RATIO = 1.075
 #: 2^(n/12) over n frets, and the aspect's slope (:data:`ASPECT_MIN_SLOPE`) not checked
 #: (:func:`_number_from`).
 HEADSTOCK_SP = 1.0
+#: A scale ratio beyond :data:`MIN_SCALE_RATIO` .. the largest accepted is accepted where the
+#: strings' convergence in the photo (:func:`vpcalib.photos.neck_wires.string_convergence`)
+#: shows the same perspective: the band's width from the first numbered wire to the last
+#: within this of what the numbering implies (log; 0: never). On the 60 real photos with
+#: the marked wires' numbering, where the marks number every wire: |misfit| 0.00-0.08 on most.
+PERSPECTIVE_TOL = 0.1
+#: A numbering whose perspective the strings contradict, showing less magnification of the
+#: body end than it implies by more than this (log), is refused: the wrong reads of the
+#: benchmark (scripts/neck_transforms.py) where the nut candidate was a wire or the neck read
+#: backwards need the body end magnified. Chosen on the even-numbered photos: right reads at
+#: -0.14 and up, wrong ones at -0.29 and -0.32 (image96 darkened, image150 gamma); the odd
+#: ones validate it (right reads -0.08 and up, the wrong image111 gamma at -0.68). Not
+#: two-sided: a right read showed +0.28 (image168: few string segments).
+PERSPECTIVE_REFUSE = -0.2
+#: ... and the scale ratio within this factor of 1 (a neck seen nearly end on is not read; the
+#: largest of the 60 real photos by their marks: 1.88, image36).
+PERSPECTIVE_MAX_RATIO = 2.0
 #: Smallest scale ratio accepted: a numbering a fret too high (wire 1 hidden, a finger's edge
 #: taken for it) needs the perspective to shrink the body end to explain the spacing. On
 #: the even-numbered photos right reads had 0.75-1.04, the one such wrong read 0.58; the
@@ -157,7 +177,7 @@ def relative_numbers(u, neck: NeckGeometry, flip: bool) -> tuple:
 
 
 def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, strength=None,
-                 first: int | None = None) -> tuple:
+                 first: int | None = None, widths=None) -> tuple:
     """({fret number: wire line (2, 2)}, u of the numbered wires) with the nut at one end
     (``flip``), or raise InputError (module doc, step 5). ``strength``: a function
     (lines (M, 2, 2), local fret spacings (M,) px) -> (M,) contrast
@@ -165,7 +185,11 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     be :data:`NUT_CONTRAST` x the other numbered wires' median (None: not checked).
     ``first``: the fret number of the wire at the wide end, where the inlay dots tell it
     (:mod:`vpcalib.photos.neck_inlays`): the nut's checks are then skipped, and the gaps,
-    the wires present, the scale ratio and the board's aspect checked from that wire."""
+    the wires present, the scale ratio and the board's aspect checked from that wire.
+    ``widths``: a function (ua, ub) -> the band's width at ub over that at ua in the photo
+    (:func:`vpcalib.photos.neck_wires.string_convergence`), or None: where it confirms the
+    numbering's perspective, a scale ratio beyond the limits is accepted
+    (:data:`PERSPECTIVE_TOL`)."""
     num = relative_numbers(u, neck, flip)
     if num is None or int((num[0] > -99).sum()) < MIN_WIRES:
         raise InputError("the wires found do not follow the fret spacing of the neck")
@@ -174,7 +198,7 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     r0 = int(rel[on].min())
     k0 = int(np.nonzero(rel == r0)[0][0])
     if first is not None:
-        return _number_from(u, rel, lines, bw, neck, flip, e, r0 - int(first))
+        return _number_from(u, rel, lines, bw, neck, flip, e, r0 - int(first), widths=widths)
 
     if sup[k0] < NUT_SUPPORT * bw:
         raise InputError(f"the nut is not seen (the line at the wide end of the fret pattern spans "
@@ -197,7 +221,7 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     c0, d = np.mean(lines[k0], axis=0), -sgn * np.asarray(e, float)
     ts = [(lim - c0[ax]) / d[ax] for ax in (0, 1) for lim in (0.0, shape[1 - ax]) if abs(d[ax]) > 1e-9]
     headstock = min(t for t in ts if t > 0) / sp1 if any(t > 0 for t in ts) else 0.0
-    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0, headstock >= HEADSTOCK_SP)
+    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0, headstock >= HEADSTOCK_SP, widths)
     checks["headstock_sp"] = round(float(headstock), 2)
     ns = sorted(wires)
     nut_contrast = None
@@ -220,7 +244,7 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
 
 
 def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
-                 headstock: bool = False) -> tuple:
+                 headstock: bool = False, widths=None) -> tuple:
     """The checks of :func:`number_wires` that do not need the nut, the wires numbered
     ``rel - r0``: the run of wires, the wires present, the gaps, the scale ratio and the
     board's aspect; (wires, U, checks) or raise InputError."""
@@ -253,15 +277,29 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     a_, b_, c_ = fit_1d(neck.fret_x(np.array(ns, float)), sgn * uu)
     # (from the first wire numbered: the nut's, or where the dots number the wires, the
     # first wire's; the map extrapolated to a nut out of view is ill-conditioned)
-    scale_ratio = ((c_ * float(neck.fret_x(ns[0])) + 1.0) / (c_ * float(neck.fret_x(max(ns))) + 1.0)) ** 2
-    if scale_ratio < MIN_SCALE_RATIO:
+    x0, x1 = float(neck.fret_x(ns[0])), float(neck.fret_x(max(ns)))
+    scale_ratio = ((c_ * x0 + 1.0) / (c_ * x1 + 1.0)) ** 2
+    # the same perspective seen in the strings: across the neck the scale goes as 1 / (c x + 1)
+    # (the depth), so the board's width in the photo from the first wire to the last grows by
+    # its own growth times the square root of the scale ratio
+    width_misfit = None
+    if widths is not None and PERSPECTIVE_TOL > 0:
+        pred = float(neck.half_width(x1) / neck.half_width(x0)) * float(np.sqrt(scale_ratio))
+        meas = widths(float(uu[0]), float(uu[-1]))
+        width_misfit = float(np.log(max(meas, 1e-6) / pred))
+    confirmed = (width_misfit is not None and abs(width_misfit) <= PERSPECTIVE_TOL
+                 and 1.0 / PERSPECTIVE_MAX_RATIO <= scale_ratio <= PERSPECTIVE_MAX_RATIO)
+    if width_misfit is not None and width_misfit < PERSPECTIVE_REFUSE:
+        raise InputError(f"this numbering needs the body end magnified more than the strings show (the board's "
+                         f"width {np.exp(width_misfit):.2f}x what it implies): fret numbering ambiguous")
+    if scale_ratio < MIN_SCALE_RATIO and not confirmed:
         raise InputError(f"this numbering needs the body end shrunk to {scale_ratio:.2f}x: the wires may be "
                          "numbered a fret off")
     # with the headstock seen beyond the nut, a neck coming towards the camera: up to the
     # midpoint (in log) between no perspective and what a backwards read of a neck seen
     # square on needs over the same frets, 2^(2 n / 12) (the spacing grows 2^(1/12) a fret)
     max_ratio = max(MAX_SCALE_RATIO, 2.0 ** ((max(ns) - ns[0]) / 12.0)) if headstock else MAX_SCALE_RATIO
-    if not scale_ratio <= max_ratio:
+    if not scale_ratio <= max_ratio and not confirmed:
         raise InputError(f"this numbering needs the body end magnified {scale_ratio:.2f}x: the neck may be "
                          "read backwards")
     # the board's width over the fret spacing grows along the neck (about 1.2 at fret 1, 2.9 at
@@ -291,6 +329,7 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
         raise InputError(f"the band is {np.median(ratio):.2f} x the board's width this numbering implies "
                          f"(at least {ASPECT_MIN}): it does not span the strings, string numbering ambiguous")
     checks = {"scale_ratio": round(float(scale_ratio), 3),
+              "width_misfit": None if width_misfit is None else round(width_misfit, 3),
               "aspect": round(float(np.median(ratio)), 3) if ratio else None}
     return wires, U, checks
 

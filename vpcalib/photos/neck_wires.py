@@ -25,6 +25,9 @@ across it (the line-finding half of :func:`vpcalib.photos.neck_detect.register_l
 7. **Board edges** (:func:`board_band`): where the band does not register, the board's
    edges from where the wires end (the band from the strings can take in a hand above the
    neck).
+8. **Strings' convergence** (:func:`string_convergence`): how the band widens along the neck
+   (the strings' fan times the perspective), against which the numbering's perspective is
+   checked.
 
 Positions: ``u`` along the strings (unit vector ``e``), ``w`` across them (``n``), image px.
 """
@@ -44,6 +47,8 @@ MIN_SIDE_PX = 0
 STRING_MAX_DEG = 4.0
 #: ... and at least this fraction of the image's longer side.
 STRING_MIN_FRAC = 0.04
+#: Fewest string segments in the band for :func:`string_convergence`.
+CONVERGENCE_MIN_SEGMENTS = 20
 #: The band: where the length-weighted string histogram exceeds this fraction of its peak.
 BAND_LEVEL = 0.15
 #: Gaps in it up to this fraction of the image's longer side are bridged (between strings).
@@ -143,6 +148,46 @@ def neck_axes(seg, shape) -> tuple:
     if w1 - w0 < 0.05 * min(shape):
         raise InputError(f"the fretboard band is {w1 - w0:.0f} px wide: too thin to register")
     return e, nrm, (w0, w1)
+
+
+def string_convergence(seg, e, nrm, band, shape):
+    """How the strings converge along the neck in the photo: a function ``(ua, ub) -> the
+    band's width at ub over its width at ua`` (u along ``e``, px), or None where fewer than
+    :data:`CONVERGENCE_MIN_SEGMENTS` string segments lie in the band.
+
+    The strings of a neck are a pencil of lines through one point (their fan, and the
+    perspective); a segment's slope across the band is then linear in where its string
+    crosses a reference line, ``s = kappa w_ref + beta``, and the band's width grows as
+    ``1 + kappa (u - u_ref)``. Fitted to the string segments (within
+    :data:`STRING_MAX_DEG` of ``e``, at least :data:`STRING_MIN_FRAC` of the photo's longer
+    side, inside the band) by length-weighted least squares, re-weighted (Cauchy, 3 MADs)
+    against segments of other lines. It measures the perspective along the neck
+    independently of the fret spacing (:func:`vpcalib.photos.neck_numbering.number_wires`).
+    """
+    d = seg[:, 2:] - seg[:, :2]
+    L = np.hypot(d[:, 0], d[:, 1])
+    along = d @ e
+    mid = 0.5 * (seg[:, :2] + seg[:, 2:])
+    wm, um = mid @ nrm, mid @ e
+    st = ((np.abs(along) > math.cos(math.radians(STRING_MAX_DEG)) * L) & (L > STRING_MIN_FRAC * max(shape))
+          & (wm > band[0]) & (wm < band[1]))
+    if st.sum() < CONVERGENCE_MIN_SEGMENTS:
+        return None
+    sgn = np.sign(along[st])
+    slope = (d[st] @ nrm) * sgn / (along[st] * sgn)
+    u_ref = float(np.average(um[st], weights=L[st]))
+    A = np.stack([wm[st] - slope * (um[st] - u_ref), np.ones(int(st.sum()))], 1)
+    wt = L[st]
+    for _ in range(5):
+        sol = np.linalg.lstsq(A * np.sqrt(wt)[:, None], slope * np.sqrt(wt), rcond=None)[0]
+        r = slope - A @ sol
+        wt = L[st] / (1.0 + (r / (3.0 * np.median(np.abs(r)) + 1e-12)) ** 2)
+    kappa = float(sol[0])
+
+    def width_ratio(ua: float, ub: float) -> float:
+        return (1.0 + kappa * (ub - u_ref)) / max(1.0 + kappa * (ua - u_ref), 1e-9)
+
+    return width_ratio
 
 
 def skin_mask(image):
