@@ -16,7 +16,9 @@ annotated ones (median tip error over :data:`FAR_FRAC` of the hand's box diagona
 ``--no-marks`` keeps the marked frets and strings out of the measured folder (the neck from line
 detection, as for a phone user's photos); they still score the tips. The "neck" column counts
 the photos whose neck was known, "str+fret" the fingertips whose (string, fret) on it is the chord
-label's (of those the label presses, on photos with a neck).
+label's (of those the label presses, on photos with a neck); "plane" the photos whose neck is
+registered in the image but fits no pose (``neck_plane``: nearest string and fret from the plane),
+and its "str+fret" theirs.
 
 All 8 transforms with --jobs 2: ~10 min on 2 cores (docs/measure.md has the table).
 """
@@ -97,7 +99,8 @@ def photo_rows(doc: dict, folder: Path) -> list:
         tips = [t for t in ph.get("fingertips", []) if t.get("expected_string") is not None]
         row = {"image": ph["image"], "status": ph["status"], "within": [bool(v) for v in ta.within],
                "message": ph.get("message", ""), "warnings": ph.get("warnings", []),
-               "neck_known": bool(ph.get("neck_known")), "labelled_tips": len(tips),
+               "neck_known": bool(ph.get("neck_known")), "neck_plane": bool(ph.get("neck_plane")),
+               "labelled_tips": len(tips),
                "labelled_match": sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"],
                                                                                   t["expected_fret"]) for t in tips),
                "label_tips": [[t["nearest_string"], t["nearest_fret"], t["expected_string"], t["expected_fret"],
@@ -150,9 +153,17 @@ def summary(res: dict) -> dict:
             "flagged": sum(bool(r.get("flagged", r.get("poor"))) for r in rows), "silent": [r for r in rows if r.get("silent")]}
 
 
+def _label_figure(rows: list, kind: str) -> str:
+    """Fingertips on the chord label's (string, fret) / those the label presses, over the photos
+    whose neck is ``kind`` (``neck_known``: a pose; ``neck_plane``: a plane in the image only)."""
+    rows = [r for r in rows if r.get(kind)]
+    return "%d/%d" % (sum(r.get("labelled_match", 0) for r in rows), sum(r.get("labelled_tips", 0) for r in rows))
+
+
 def table(results: list, before: dict | None = None) -> str:
     lines = [f"{'transform':<10} {'fitted':>6} {'failed':>6} {'tips within half a fret':>24} {'even':>7} "
-             f"{'odd':>7} {'far':>4} {'poor':>4} {'flag':>4} {'silent':>6} {'neck':>4} {'str+fret':>8} {'s':>5}"
+             f"{'odd':>7} {'far':>4} {'poor':>4} {'flag':>4} {'silent':>6} {'neck':>4} {'str+fret':>8} {'plane':>5} "
+             f"{'str+fret':>8} {'s':>5}"
         + ("   before: tips  silent" if before else "")]
     for res in results:
         s = summary(res)
@@ -160,7 +171,8 @@ def table(results: list, before: dict | None = None) -> str:
         line = (f"{res['name']:<10} {s['fitted']:>6} {s['failed']:>6} {f'{n}/{t} = {100 * n / max(t, 1):.1f} %':>24} "
                 f"{'%d/%d' % s['even']:>7} {'%d/%d' % s['odd']:>7} {s['far']:>4} {s['poor']:>4} {s['flagged']:>4} {len(s['silent']):>6} "
                 f"{sum(bool(r.get('neck_known')) for r in res['photos']):>4} "
-                f"{'%d/%d' % (sum(r.get('labelled_match', 0) for r in res['photos']), sum(r.get('labelled_tips', 0) for r in res['photos'])):>8} "
+                f"{_label_figure(res['photos'], 'neck_known'):>8} "
+                f"{sum(bool(r.get('neck_plane')) for r in res['photos']):>5} {_label_figure(res['photos'], 'neck_plane'):>8} "
                 f"{res['seconds']:>5.0f}")
         if before and res["name"] in before:
             b = summary(before[res["name"]])

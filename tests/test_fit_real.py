@@ -408,6 +408,8 @@ def test_guitar_photos_fitted_tips(shared_dir):
     from vpcalib.measure.folder import MAX_LIFT_MM
 
     for ph in doc["photos"]:
+        if not ph.get("neck_known"):
+            continue
         pressed = [abs(t["height_mm"]) for t in ph.get("fingertips", []) if t["expected_string"] is not None]
         depth = [w for w in ph.get("warnings", []) if "does not pin the hand's depth" in w]
         if pressed and np.median(pressed) > MAX_LIFT_MM:
@@ -415,6 +417,31 @@ def test_guitar_photos_fitted_tips(shared_dir):
     assert len(within) == 190
     assert n_fitted >= 0.85 * 60
     assert share >= FITTED_TIPS_REACHED
+    _plane_photos_read(doc, PLANE_PHOTOS_WITH_MARKS)
+
+
+#: Photos whose neck is registered in the image but fits no pose in their candidate cameras
+#: (``neck_plane``): with their marks 6 (their marks fit a pose only at 70-200 mm-equivalent:
+#: crops of larger photos), 17 of their 18 labelled tips on the label's fret; with nothing
+#: marked 4, 10 of 12.
+PLANE_PHOTOS_WITH_MARKS = 5
+PLANE_PHOTOS_WITHOUT_MARKS = 3
+
+
+def _plane_photos_read(doc: dict, n_min: int) -> None:
+    """The photos with a neck plane and no pose: each fingertip's nearest string and fret, none
+    said to press (not measured without a pose), and the frets mostly the label's."""
+    planes = [ph for ph in doc["photos"] if ph.get("neck_plane")]
+    assert len(planes) >= n_min
+    for ph in planes:
+        assert not ph["neck_known"] and len(ph["fingertips"]) == 5
+        assert all(t["pressing"] is None and t["height_mm"] is None and t["nearest_fret"] is not None
+                   for t in ph["fingertips"]), ph["image"]
+        assert any("neck registered in the image, but in no candidate camera as a pose" in w for w in ph["warnings"])
+    tips = [t for ph in planes for t in ph["fingertips"] if t["expected_string"] is not None]
+    frets = sum(t["nearest_fret"] == t["expected_fret"] for t in tips)
+    print(f"neck plane without a pose: {len(planes)} photos, {frets} of {len(tips)} labelled tips on the label's fret")
+    assert frets >= 0.75 * len(tips)
 
 
 #: Fitted tips within half a fret on the 60 photos turned a quarter turn clockwise, saved
@@ -510,6 +537,7 @@ def test_guitar_photos_without_marks_get_their_necks_from_the_photo(tmp_path, sh
     assert len(necks) >= NO_MARKS_NECKS
     assert on_label >= NO_MARKS_ON_LABEL
     assert len(within) == 190 and np.mean(within) >= 0.80
+    _plane_photos_read(doc, PLANE_PHOTOS_WITHOUT_MARKS)
 
 
 @pytest.mark.slow

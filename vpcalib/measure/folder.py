@@ -92,6 +92,7 @@ from vpcalib.photos.neck_pose import (
     board_facing,
     board_heading_points_mm,
     board_heading_px,
+    image_to_neck_mm,
     neck_pose_from_markers,
     neck_to_string_fret,
     register_points,
@@ -219,6 +220,7 @@ class _Photo:
     mirrored: bool = False                        # a right hand, fitted mirrored
     right_on_neck: bool = False                   # the detector's right hand fitted as the neck's left
     uncertain: str = ""                           # quality.uncertain_hand's warning, where it has one
+    neck_plane: object = None                     # a Registration without a pose (_neck_plane)
 
 
 #: ``<shot>.view<N>.<ext>``: photos of one hand pose taken at once by several
@@ -413,6 +415,46 @@ def read_neck_points(folder: Path) -> dict:
         raise InputError("not a file of marked neck points", path=str(path), field="format",
                          fix="format must be 'vpcalib.neck_points' (vpcalib annotate writes it)")
     return {name_key(Path(p["image"]).name): list(p.get("points", [])) for p in doc.get("photos", [])}
+
+
+def _neck_plane(path: Path, image_size, neck, marked: dict, lines_memo: dict):
+    """Where the photo's neck is registered but fits no pose in any candidate camera (``MISFIT``:
+    a cropped photo's longer focal length, a lens's distortion), its plane in the image: the
+    marked points' free homography (:func:`register_points`, ``model="homography"``), else line
+    detection's registration (kept in ``lines_memo`` by :func:`neck_pose_from_lines`); None
+    where neither is at hand."""
+    points = (marked or {}).get(name_key(path.name), [])
+    try:
+        if not points and Path(f"{path.with_suffix('')}_frets.csv").exists():
+            points, _ = csv_photo_points(path)
+        if len(points) >= 4:
+            return register_points(points, neck, None, image_size=image_size, model="homography",
+                                   where=f"{path.name}: marked points")
+    except InputError:
+        return None
+    return lines_memo.get("lines+hand") or lines_memo.get("lines")
+
+
+def _plane_fingertips(f, ph: _Photo, neck) -> list:
+    """The fingertips' nearest (string, fret) where the neck has a plane in the image but no pose
+    (:func:`_neck_plane`): the fitted distal pad's image point (its projected tip moved towards
+    the projected DIP by the pad's share of the segment, :func:`pad_point_mm`) mapped onto the
+    neck's plane; ``pressing`` and ``height_mm`` None (not measured without a pose)."""
+    expected = ph.analysis.pressed if ph.analysis is not None else (None,) * 5
+    tips = []
+    for i, lm in enumerate(TIP_LANDMARKS):
+        tip3, dip3 = np.asarray(f.landmarks_mm[lm], float), np.asarray(f.landmarks_mm[lm - 1], float)
+        share = float(np.linalg.norm(pad_point_mm(tip3, dip3) - tip3)) / max(float(np.linalg.norm(dip3 - tip3)), 1e-9)
+        tip2, dip2 = np.asarray(f.landmarks_px[lm], float), np.asarray(f.landmarks_px[lm - 1], float)
+        (x, y), = image_to_neck_mm(tip2 + share * (dip2 - tip2), ph.neck_plane)
+        sf = neck_to_string_fret(float(x), float(y), neck)
+        exp = expected[i] if i < len(expected) else None
+        tips.append({"finger": FINGER_NAMES[i], "pressing": None, "string": None, "fret": None,
+                     "nearest_string": sf.string_number, "nearest_fret": sf.fret,
+                     "x_mm": float(x), "y_mm": float(y), "height_mm": None,
+                     "expected_string": None if exp is None else int(6 - exp[0]),
+                     "expected_fret": None if exp is None else int(exp[1])})
+    return tips
 
 
 def _neck_from_points(points: list, neck, camera, markers_res, name: str):
@@ -636,7 +678,13 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         if _mirrored(res):
             # a mirrored neck: it told the detector where the neck is, the fit goes without it
             res, ph.neck = _unmirrored_neck(res), None
-        if not res.ok:
+        if not res.ok and res.reason == MISFIT:
+            ph.neck_plane = _neck_plane(path, image_size, neck, marked, lines_memo)
+        if not res.ok and ph.neck_plane is not None:
+            ph.warnings.append(f"neck registered in the image, but in no candidate camera as a pose ({res.message}): "
+                               "fitted in the camera frame; each fingertip's nearest string and fret from the neck's "
+                               "plane in the image, whether it presses not measured")
+        elif not res.ok:
             ph.warnings.append(f"neck not found ({res.message}): fitted in the camera frame, no string/fret")
         ph.timing = {"read_ms": 1e3 * (t1 - t0), "landmarks_ms": 1e3 * (time.perf_counter() - t2),
                      "neck_ms": 1e3 * (t2 - t1)}
@@ -1170,6 +1218,9 @@ def _photo_json(ph: _Photo, f, hand: HandGeometry, neck) -> dict:
         tips, warns = _fingertips(f, ph, neck, doubt)
         out["fingertips"] = tips
         warnings += warns
+    elif ph.neck_plane is not None:
+        out["fingertips"] = _plane_fingertips(f, ph, neck)
+        out["neck_plane"] = True
     else:
         out["fingertips"] = []
     out["warnings"] = warnings
