@@ -272,7 +272,8 @@ def _synthetic_widths(c=0.0, px_mm=3.0):
 def test_string_convergence_measures_how_the_board_widens():
     """The strings as a pencil of lines broken into segments (0.1 px noise at their ends, and
     two stray segments): the band's width ratio along the neck comes back within 3 % (exact
-    without the noise); parallel strings give 1; too few segments give None."""
+    without the noise); parallel strings give 1; too few segments, or one string's alone, give
+    None."""
     from vpcalib.photos.neck_wires import string_convergence
 
     e, nrm, shape = np.array([1.0, 0.0]), np.array([0.0, 1.0]), (600, 1200)
@@ -293,6 +294,8 @@ def test_string_convergence_measures_how_the_board_widens():
     assert f(1000.0, 0.0) == pytest.approx(1 / 1.5, rel=0.03)
     assert string_convergence(segments(-1e9), e, nrm, (110.0, 190.0), shape)(0.0, 1000.0) == pytest.approx(1, abs=0.03)
     assert string_convergence(segments(-2000.0)[:12], e, nrm, (110.0, 190.0), shape) is None
+    one_string = np.concatenate([segments(-2000.0)[:7]] * 4)   # 28 segments of the 6th string alone
+    assert string_convergence(one_string, e, nrm, (110.0, 190.0), shape) is None
 
 
 def test_strings_confirm_or_refuse_the_numberings_perspective():

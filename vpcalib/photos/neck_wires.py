@@ -47,8 +47,11 @@ MIN_SIDE_PX = 0
 STRING_MAX_DEG = 4.0
 #: ... and at least this fraction of the image's longer side.
 STRING_MIN_FRAC = 0.04
-#: Fewest string segments in the band for :func:`string_convergence`.
+#: Fewest string segments in the band for :func:`string_convergence` ...
 CONVERGENCE_MIN_SEGMENTS = 20
+#: ... and the spread (standard deviation) of where they cross the band, in band widths (six
+#: strings evenly across it: 0.29).
+CONVERGENCE_MIN_SPREAD = 0.1
 #: The band: where the length-weighted string histogram exceeds this fraction of its peak.
 BAND_LEVEL = 0.15
 #: Gaps in it up to this fraction of the image's longer side are bridged (between strings).
@@ -153,7 +156,8 @@ def neck_axes(seg, shape) -> tuple:
 def string_convergence(seg, e, nrm, band, shape):
     """How the strings converge along the neck in the photo: a function ``(ua, ub) -> the
     band's width at ub over its width at ua`` (u along ``e``, px), or None where fewer than
-    :data:`CONVERGENCE_MIN_SEGMENTS` string segments lie in the band.
+    :data:`CONVERGENCE_MIN_SEGMENTS` string segments lie in the band or they do not spread
+    across it (:data:`CONVERGENCE_MIN_SPREAD`: one or two strings seen).
 
     The strings of a neck are a pencil of lines through one point (their fan, and the
     perspective); a segment's slope across the band is then linear in where its string
@@ -177,6 +181,8 @@ def string_convergence(seg, e, nrm, band, shape):
     slope = (d[st] @ nrm) * sgn / (along[st] * sgn)
     u_ref = float(np.average(um[st], weights=L[st]))
     A = np.stack([wm[st] - slope * (um[st] - u_ref), np.ones(int(st.sum()))], 1)
+    if np.std(A[:, 0]) < CONVERGENCE_MIN_SPREAD * (band[1] - band[0]):
+        return None             # one or two strings seen: their convergence is not measured
     wt = L[st]
     for _ in range(5):
         sol = np.linalg.lstsq(A * np.sqrt(wt)[:, None], slope * np.sqrt(wt), rcond=None)[0]
