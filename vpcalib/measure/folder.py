@@ -689,8 +689,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         ph.timing = {"read_ms": 1e3 * (t1 - t0), "landmarks_ms": 1e3 * (time.perf_counter() - t2),
                      "neck_ms": 1e3 * (t2 - t1)}
         if progress:
-            progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), "
-                     f"neck {'found' if ph.neck else 'not found'}")
+            neck_says = "found" if ph.neck else "not found" if ph.neck_plane is None else "in the image, no pose"
+            progress(f"{path.name}: {ann.n_present} landmarks ({ann.source}), neck {neck_says}")
 
     sigma = DEFAULT_SIGMA_PX if options.sigma_px is None else float(options.sigma_px)
     opts = FitOptions(sigma_px=sigma, robust_scale_px=2.5 * sigma, warmup_scale_px=8.0 * sigma)
@@ -1256,9 +1256,12 @@ def format_summary(doc: dict, out_path) -> str:
     ph = doc["photos"]
     ok = [p for p in ph if p["status"] != "failed"]
     on_neck = sum(bool(p.get("neck_known")) for p in ok)
+    on_plane = sum(bool(p.get("neck_plane")) for p in ok)
     lines = [f"wrote {out_path}: {len(ok)} of {len(ph)} photos fitted"
              + (f", {on_neck} of them on a registered neck (fingertip strings and frets, and the hand's "
-                f"size, come from those only)" if ok and on_neck < len(ok) else "")]
+                f"size, come from those only)" if ok and on_neck < len(ok) else "")
+             + (f"; {on_plane} with the neck in the image but no pose (the fingertips' nearest string "
+                f"and fret only)" if on_plane else "")]
     if ok:
         rms = np.array([p["reproj_rms_px"] for p in ok])
         # and as a share of each hand's size in its photo: px mean little across resolutions
