@@ -76,10 +76,11 @@ MAX_SCALE_RATIO = 1.075
 #: 2^(n/12) over n frets, and the aspect's slope (:data:`ASPECT_MIN_SLOPE`) not checked
 #: (:func:`_number_from`).
 HEADSTOCK_SP = 1.0
-#: A scale ratio beyond :data:`MIN_SCALE_RATIO` .. the largest accepted is accepted where the
-#: strings' convergence in the photo (:func:`vpcalib.photos.neck_wires.string_convergence`)
-#: shows the same perspective: the band's width from the first numbered wire to the last
-#: within this of what the numbering implies (log; 0: never). On the 60 real photos with
+#: A scale ratio outside the limits (:data:`MIN_SCALE_RATIO` up to the largest accepted) is
+#: read where the strings' convergence in the photo
+#: (:func:`vpcalib.photos.neck_wires.string_convergence`) shows the same perspective: the band's
+#: width from the first numbered wire to the last within this of what the numbering implies
+#: (log; 0: never). On the 60 real photos with
 #: the marked wires' numbering, where the marks number every wire: |misfit| 0.00-0.08 on most.
 PERSPECTIVE_TOL = 0.1
 #: A numbering whose perspective the strings contradict, showing less magnification of the
@@ -88,7 +89,7 @@ PERSPECTIVE_TOL = 0.1
 #: backwards need the body end magnified. Chosen on the even-numbered photos: right reads at
 #: -0.14 and up, wrong ones at -0.29 and -0.32 (image96 darkened, image150 gamma); the odd
 #: ones validate it (right reads -0.08 and up, the wrong image111 gamma at -0.68). Not
-#: two-sided: a right read showed +0.28 (image168: few string segments).
+#: two-sided: a right read showed +0.28 (image168: few string segments). (0: never refused.)
 PERSPECTIVE_REFUSE = -0.2
 #: ... and the scale ratio within this factor of 1 (a neck seen nearly end on is not read; the
 #: largest of the 60 real photos by their marks: 1.88, image36).
@@ -283,13 +284,13 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     # (the depth), so the board's width in the photo from the first wire to the last grows by
     # its own growth times the square root of the scale ratio
     width_misfit = None
-    if widths is not None and PERSPECTIVE_TOL > 0:
+    if widths is not None:
         pred = float(neck.half_width(x1) / neck.half_width(x0)) * float(np.sqrt(scale_ratio))
         meas = widths(float(uu[0]), float(uu[-1]))
         width_misfit = float(np.log(max(meas, 1e-6) / pred))
     confirmed = (width_misfit is not None and abs(width_misfit) <= PERSPECTIVE_TOL
                  and 1.0 / PERSPECTIVE_MAX_RATIO <= scale_ratio <= PERSPECTIVE_MAX_RATIO)
-    if width_misfit is not None and width_misfit < PERSPECTIVE_REFUSE:
+    if width_misfit is not None and PERSPECTIVE_REFUSE < 0 and width_misfit < PERSPECTIVE_REFUSE:
         raise InputError(f"this numbering needs the body end magnified more than the strings show (the board's "
                          f"width {np.exp(width_misfit):.2f}x what it implies): fret numbering ambiguous")
     if scale_ratio < MIN_SCALE_RATIO and not confirmed:

@@ -177,8 +177,7 @@ def string_convergence(seg, e, nrm, band, shape):
           & (wm > band[0]) & (wm < band[1]))
     if st.sum() < CONVERGENCE_MIN_SEGMENTS:
         return None
-    sgn = np.sign(along[st])
-    slope = (d[st] @ nrm) * sgn / (along[st] * sgn)
+    slope = (d[st] @ nrm) / along[st]               # dw / du, whichever way a segment runs
     u_ref = float(np.average(um[st], weights=L[st]))
     A = np.stack([wm[st] - slope * (um[st] - u_ref), np.ones(int(st.sum()))], 1)
     if np.std(A[:, 0]) < CONVERGENCE_MIN_SPREAD * (band[1] - band[0]):
