@@ -425,7 +425,8 @@ def _neck_plane(path: Path, image_size, neck, marked: dict, lines_memo: dict):
     where neither is at hand."""
     points = (marked or {}).get(name_key(path.name), [])
     try:
-        if not points and Path(f"{path.with_suffix('')}_frets.csv").exists():
+        # the marked points :func:`_neck_for` used: neck_points.json's where 4 or more, else the CSV's
+        if len(points) < 4 and Path(f"{path.with_suffix('')}_frets.csv").exists():
             points, _ = csv_photo_points(path)
         if len(points) >= 4:
             return register_points(points, neck, None, image_size=image_size, model="homography",
@@ -440,21 +441,32 @@ def _plane_fingertips(f, ph: _Photo, neck) -> list:
     (:func:`_neck_plane`): the fitted distal pad's image point (its projected tip moved towards
     the projected DIP by the pad's share of the segment, :func:`pad_point_mm`) mapped onto the
     neck's plane; ``pressing`` and ``height_mm`` None (not measured without a pose)."""
-    expected = ph.analysis.pressed if ph.analysis is not None else (None,) * 5
-    tips = []
+    cells, tips = _label_cells(ph), []
     for i, lm in enumerate(TIP_LANDMARKS):
         tip3, dip3 = np.asarray(f.landmarks_mm[lm], float), np.asarray(f.landmarks_mm[lm - 1], float)
         share = float(np.linalg.norm(pad_point_mm(tip3, dip3) - tip3)) / max(float(np.linalg.norm(dip3 - tip3)), 1e-9)
         tip2, dip2 = np.asarray(f.landmarks_px[lm], float), np.asarray(f.landmarks_px[lm - 1], float)
         (x, y), = image_to_neck_mm(tip2 + share * (dip2 - tip2), ph.neck_plane)
-        sf = neck_to_string_fret(float(x), float(y), neck)
-        exp = expected[i] if i < len(expected) else None
-        tips.append({"finger": FINGER_NAMES[i], "pressing": None, "string": None, "fret": None,
-                     "nearest_string": sf.string_number, "nearest_fret": sf.fret,
-                     "x_mm": float(x), "y_mm": float(y), "height_mm": None,
-                     "expected_string": None if exp is None else int(6 - exp[0]),
-                     "expected_fret": None if exp is None else int(exp[1])})
+        tips.append(_tip_entry(i, neck_to_string_fret(float(x), float(y), neck), cells[i]))
     return tips
+
+
+def _label_cells(ph: _Photo) -> list:
+    """Per finger thumb..little, the chord label's (string 1..6, fret) for it, or (None, None)."""
+    pressed = ph.analysis.pressed if ph.analysis is not None else ()
+    return [(None, None) if i >= len(pressed) or pressed[i] is None else (int(6 - pressed[i][0]), int(pressed[i][1]))
+            for i in range(len(TIP_LANDMARKS))]
+
+
+def _tip_entry(i: int, sf, cell: tuple, pressing: bool | None = None, height_mm: float | None = None) -> dict:
+    """Finger ``i``'s entry of a photo's ``fingertips``: its cell ``sf``
+    (:func:`neck_to_string_fret`) as ``string`` / ``fret`` where it presses, and as
+    ``nearest_*`` always; ``pressing`` and ``height_mm`` None where not measured (no pose)."""
+    return {"finger": FINGER_NAMES[i], "pressing": pressing,
+            "string": sf.string_number if pressing else None, "fret": sf.fret if pressing else None,
+            "nearest_string": sf.string_number, "nearest_fret": sf.fret,
+            "x_mm": float(sf.x_mm), "y_mm": float(sf.y_mm), "height_mm": height_mm,
+            "expected_string": cell[0], "expected_fret": cell[1]}
 
 
 def _neck_from_points(points: list, neck, camera, markers_res, name: str):
@@ -1091,7 +1103,7 @@ def _fingertips(f, ph: _Photo, neck, doubt: str = "is the chord label right?") -
     """The fingertips' (string, fret) on the neck, and warnings where they differ from the
     labelled chord's (``doubt``: what the warning asks the user to suspect)."""
     tips, warns, off, on = [], [], [], 0
-    expected = ph.analysis.pressed if ph.analysis is not None else (None,) * 5
+    cells = _label_cells(ph)
     r, t = ph.neck.pose.R, np.asarray(ph.neck.pose.tvec_mm, float)
     centre = -r.T @ t                                   # camera centre, neck frame
     z0 = float(neck.string_height_mm)
@@ -1106,16 +1118,9 @@ def _fingertips(f, ph: _Photo, neck, doubt: str = "is the chord label right?") -
         x, y = float(hit[0]), float(hit[1])
         sf = neck_to_string_fret(x, y, neck)
         pressing = bool(abs(height) < TOUCH_MM and sf.on_board)
-        exp = expected[i] if i < len(expected) else None
-        e_str = None if exp is None else int(6 - exp[0])
-        e_fret = None if exp is None else int(exp[1])
-        tip = {"finger": FINGER_NAMES[i], "pressing": pressing,
-               "string": sf.string_number if pressing else None, "fret": sf.fret if pressing else None,
-               "nearest_string": sf.string_number, "nearest_fret": sf.fret,
-               "x_mm": x, "y_mm": y, "height_mm": height,
-               "expected_string": e_str, "expected_fret": e_fret}
-        tips.append(tip)
-        if exp is None:
+        e_str, e_fret = cells[i]
+        tips.append(_tip_entry(i, sf, cells[i], pressing, height))
+        if e_str is None:
             continue
         if not pressing:
             off.append(height)
