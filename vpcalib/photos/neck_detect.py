@@ -491,8 +491,8 @@ def _band_wires(gray, seg, e, nrm, band, skin, neck: NeckGeometry) -> tuple:
         if len(rw[0]):          # the ridge wires' tilt (the one showing the most) for the profile
             d = rw[2][0, 1] - rw[2][0, 0]
             tilt = float(np.arctan2(d @ e, d @ nrm))
+    widths = string_convergence(seg, e, nrm, band, gray.shape)
     try:
-        widths = string_convergence(seg, e, nrm, band, gray.shape)
         return u, tilt, _number_or_profile(gray, u, sup, lines, bw, neck, e, nrm, band, tilt, widths)
     except InputError as refused:
         return u, tilt, refused
