@@ -15,10 +15,10 @@ annotated ones (median tip error over :data:`FAR_FRAC` of the hand's box diagona
 
 ``--no-marks`` keeps the marked frets and strings out of the measured folder (the neck from line
 detection, as for a phone user's photos); they still score the tips. The "neck" column counts
-the photos whose neck was known, "str+fret" the fingertips whose (string, fret) on it is the chord
-label's (of those the label presses, on photos with a neck); "plane" the photos whose neck is
-registered in the image but fits no pose (``neck_plane``: nearest string and fret from the plane),
-and its "str+fret" theirs.
+the photos whose neck was known, "cell/fret/n" the fingertips on the chord label's (string, fret)
+and on its fret, of the n the label presses, on photos with a neck; "plane" the photos whose neck
+is registered in the image but fits no pose (``neck_plane``: nearest string and fret from the
+plane), and its "cell/fret/n" theirs.
 
 All 8 transforms with --jobs 2: ~10 min on 2 cores (docs/measure.md has the table).
 """
@@ -100,11 +100,9 @@ def photo_rows(doc: dict, folder: Path) -> list:
         row = {"image": ph["image"], "status": ph["status"], "within": [bool(v) for v in ta.within],
                "message": ph.get("message", ""), "warnings": ph.get("warnings", []),
                "neck_known": bool(ph.get("neck_known")), "neck_plane": bool(ph.get("neck_plane")),
-               "labelled_tips": len(tips),
-               "labelled_match": sum((t["nearest_string"], t["nearest_fret"]) == (t["expected_string"],
-                                                                                  t["expected_fret"]) for t in tips),
-               "label_tips": [[t["nearest_string"], t["nearest_fret"], t["expected_string"], t["expected_fret"],
-                               t["x_mm"], t["y_mm"]] for t in tips]}
+               # per labelled fingertip: (nearest string, nearest fret, the label's string, fret)
+               "label_tips": [[t["nearest_string"], t["nearest_fret"], t["expected_string"], t["expected_fret"]]
+                              for t in tips]}
         if ok:
             seen = np.array([o if o is not None else (np.nan, np.nan) for o in ph["observed_px"]], float)
             diag = float(np.linalg.norm(np.nanmax(seen, 0) - np.nanmin(seen, 0)))
@@ -154,16 +152,18 @@ def summary(res: dict) -> dict:
 
 
 def _label_figure(rows: list, kind: str) -> str:
-    """Fingertips on the chord label's (string, fret) / those the label presses, over the photos
-    whose neck is ``kind`` (``neck_known``: a pose; ``neck_plane``: a plane in the image only)."""
-    rows = [r for r in rows if r.get(kind)]
-    return "%d/%d" % (sum(r.get("labelled_match", 0) for r in rows), sum(r.get("labelled_tips", 0) for r in rows))
+    """Fingertips on the chord label's (string, fret) / on its fret / those the label presses,
+    over the photos whose neck is ``kind`` (``neck_known``: a pose; ``neck_plane``: a plane in the
+    image only)."""
+    tips = [t for r in rows if r.get(kind) for t in r.get("label_tips", [])]
+    cell = sum((ns, nf) == (es, ef) for ns, nf, es, ef in tips)
+    return "%d/%d/%d" % (cell, sum(nf == ef for _, nf, _, ef in tips), len(tips))
 
 
 def table(results: list, before: dict | None = None) -> str:
     lines = [f"{'transform':<10} {'fitted':>6} {'failed':>6} {'tips within half a fret':>24} {'even':>7} "
-             f"{'odd':>7} {'far':>4} {'poor':>4} {'flag':>4} {'silent':>6} {'neck':>4} {'str+fret':>8} {'plane':>5} "
-             f"{'str+fret':>8} {'s':>5}"
+             f"{'odd':>7} {'far':>4} {'poor':>4} {'flag':>4} {'silent':>6} {'neck':>4} {'cell/fret/n':>12} {'plane':>5} "
+             f"{'cell/fret/n':>12} {'s':>5}"
         + ("   before: tips  silent" if before else "")]
     for res in results:
         s = summary(res)
@@ -171,8 +171,8 @@ def table(results: list, before: dict | None = None) -> str:
         line = (f"{res['name']:<10} {s['fitted']:>6} {s['failed']:>6} {f'{n}/{t} = {100 * n / max(t, 1):.1f} %':>24} "
                 f"{'%d/%d' % s['even']:>7} {'%d/%d' % s['odd']:>7} {s['far']:>4} {s['poor']:>4} {s['flagged']:>4} {len(s['silent']):>6} "
                 f"{sum(bool(r.get('neck_known')) for r in res['photos']):>4} "
-                f"{_label_figure(res['photos'], 'neck_known'):>8} "
-                f"{sum(bool(r.get('neck_plane')) for r in res['photos']):>5} {_label_figure(res['photos'], 'neck_plane'):>8} "
+                f"{_label_figure(res['photos'], 'neck_known'):>12} "
+                f"{sum(bool(r.get('neck_plane')) for r in res['photos']):>5} {_label_figure(res['photos'], 'neck_plane'):>12} "
                 f"{res['seconds']:>5.0f}")
         if before and res["name"] in before:
             b = summary(before[res["name"]])

@@ -80,8 +80,8 @@ HEADSTOCK_SP = 1.0
 #: read where the strings' convergence in the photo
 #: (:func:`vpcalib.photos.neck_wires.string_convergence`) shows the same perspective: the band's
 #: width from the first numbered wire to the last within this of what the numbering implies
-#: (log; 0: never). On the 60 real photos with
-#: the marked wires' numbering, where the marks number every wire: |misfit| 0.00-0.08 on most.
+#: (log; 0: never). On the 60 real photos with the marked wires' numbering, where the marks
+#: number every wire: |misfit| within 0.08 on 40 of 46 (scripts/neck_convergence.py).
 PERSPECTIVE_TOL = 0.1
 #: A numbering whose perspective the strings contradict, showing less magnification of the
 #: body end than it implies by more than this (log), is refused: the wrong reads of the
