@@ -12,7 +12,7 @@ from vpcalib.core._jax import jax, jnp
 from vpcalib.core.continuation import near_minima
 from vpcalib.core.player import default_player
 from vpcalib.posterior.batched import BatchedLogPosterior
-from vpcalib.posterior.density import log_posterior_and_grad_batch, log_posterior_batch, sampling_anchor
+from vpcalib.posterior.density import sampling_anchor
 from vpcalib.posterior.run import initial_walkers
 from vpcalib.posterior.synthetic import synthetic_calibration
 
@@ -29,19 +29,26 @@ def cal():
     return res, sampling_anchor(res.problem)
 
 
+def _fast(cal) -> BatchedLogPosterior:
+    """The fast density (``density.log_posterior_batch`` and its gradient) as the sampler calls
+    it (through ``core.aot``, blocks of W): every test here shares its two programs."""
+    res, anchor = cal
+    return BatchedLogPosterior(res.problem, chunk=W, anchor=anchor)
+
+
 _plain = jax.jit(jax.vmap(log_posterior, in_axes=(0, None)))
 
 
 def test_equals_core_minimiser_density(cal):
-    res, anchor = cal
+    res, _ = cal
     prob = res.problem
     walkers = np.concatenate([
         initial_walkers(res.theta, res.cov, prob.lower, prob.upper, 6, seed=1, scale=1.0),
         initial_walkers(res.theta, res.cov, prob.lower, prob.upper, 2, seed=2, scale=4.0)])
-    fast = log_posterior_batch(jnp.asarray(walkers), prob, anchor)
+    fast = _fast(cal)(walkers)
     ref = np.asarray(_plain(jnp.asarray(walkers), prob))
     assert np.all(np.isfinite(ref))
-    np.testing.assert_allclose(np.asarray(fast.value), ref, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-5)
 
 
 def test_corrector_is_exact_at_the_anchor_and_certifies_nearby(cal):
@@ -56,22 +63,23 @@ def test_corrector_is_exact_at_the_anchor_and_certifies_nearby(cal):
 
 
 def test_far_walkers_fall_back_and_stay_exact(cal):
-    res, anchor = cal
+    res, _ = cal
     prob = res.problem
     lo, hi = np.asarray(prob.lower), np.asarray(prob.upper)
     # half-way to the prior bounds: far outside the posterior
     far = np.stack([res.theta + 0.5 * (hi - res.theta), res.theta + 0.5 * (lo - res.theta)] * (W // 2))
-    fast = log_posterior_batch(jnp.asarray(far), prob, anchor)
+    f = _fast(cal)
+    fast = f(far)
     # the corrector fails there; the Newton stage and the core minimiser take over
-    assert int(fast.n_newton) > 0 and int(fast.n_fallback) > 0
+    assert f.n_newton > 0 and f.n_fallback > 0
     ref = np.asarray(_plain(jnp.asarray(far), prob))
-    np.testing.assert_allclose(np.asarray(fast.value), ref, rtol=1e-9, atol=1e-5)
+    np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-5)
 
 
 def test_outside_support_is_minus_inf_and_chunking_is_transparent(cal):
-    res, anchor = cal
+    res, _ = cal
     prob = res.problem
-    f = BatchedLogPosterior(prob, chunk=W, anchor=anchor)
+    f = _fast(cal)
     x = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, 2 * W - 3, seed=3)
     x[1] = np.asarray(prob.upper) + 1.0
     v = f(x)   # two chunks, the last padded
@@ -81,12 +89,12 @@ def test_outside_support_is_minus_inf_and_chunking_is_transparent(cal):
 
 
 def test_gradient_matches_finite_differences_of_the_reference_density(cal):
-    res, anchor = cal
+    res, _ = cal
     prob = res.problem
     x = initial_walkers(res.theta, res.cov, prob.lower, prob.upper, W, seed=5, scale=1.5)
-    value, grad = log_posterior_and_grad_batch(jnp.asarray(x), prob, anchor)
-    np.testing.assert_allclose(np.asarray(value.value), np.asarray(log_posterior_batch(jnp.asarray(x), prob,
-                                                                                      anchor).value), atol=1e-9)
+    f = _fast(cal)
+    value, grad = f.value_and_grad(x)
+    np.testing.assert_allclose(value, f(x), atol=1e-9)
     # central differences of the core minimiser's density, float64, every θ entry of two walkers
     P = x.shape[1]
     for w in (0, 3):
@@ -101,13 +109,13 @@ def test_gradient_matches_finite_differences_of_the_reference_density(cal):
 
 
 def test_gradient_is_zero_and_value_minus_inf_outside_the_support(cal):
-    res, anchor = cal
+    res, _ = cal
     prob = res.problem
     x = np.tile(res.theta, (W, 1))
     x[2] = np.asarray(prob.upper) + 0.5
-    value, grad = log_posterior_and_grad_batch(jnp.asarray(x), prob, anchor)
-    assert value.value[2] == -np.inf and np.all(np.asarray(grad[2]) == 0)
-    assert np.all(np.isfinite(np.asarray(value.value)[[0, 1, 3]]))
+    value, grad = _fast(cal).value_and_grad(x)
+    assert value[2] == -np.inf and np.all(grad[2] == 0)
+    assert np.all(np.isfinite(value[[0, 1, 3]]))
     # at θ̂ the posterior's gradient is (close to) zero: θ̂ is its mode up to the fit tolerance
     se = np.sqrt(np.clip(np.diag(res.cov), 1e-30, None))
     assert np.max(np.abs(np.asarray(grad[0]) * se)) < 0.05
