@@ -12,7 +12,13 @@ from vpcalib.measure.folder import _neck_for
 from vpcalib.photos import neck_detect
 from vpcalib.photos.camera import Camera
 from vpcalib.photos.neck_detect import HAND_SIDE, neck_pose_from_lines, register_lines
-from vpcalib.photos.neck_numbering import HEADSTOCK_SP, NUT_CONTRAST, number_wires
+from vpcalib.photos.neck_numbering import (
+    HEADSTOCK_SP,
+    MIN_WIRES,
+    MIN_WIRES_CONFIRMED,
+    NUT_CONTRAST,
+    number_wires,
+)
 from vpcalib.photos.neck_pose import NeckMarkerLayout, image_to_neck_mm
 from vpcalib.photos.neck_score import fret_errors, reference_marks, score_registration, string_errors
 from vpcalib.photos.neck_wires import board_band, profile_wires, ridge_wires, wire_strength
@@ -55,8 +61,10 @@ def _fret_errors(reg, ph, neck):
 
 def test_line_registration_against_the_marked_frets(real, line_regs):
     """Goals (issue 18): registered >= 60 %, and >= 90 % of the registered photos' fret
-    marks within a quarter fret spacing. Measured: 28 of 60 registered (47 %; even-numbered
-    14/30, odd 14/30; the 60 % goal is NOT met; round 11: image12 and image174 gained by the
+    marks within a quarter fret spacing. Measured: 29 of 60 registered (48 %; even-numbered
+    14/30, odd 15/30; the 60 % goal is NOT met; round 12: image123, a close-up of the nut and
+    two wires, gained by three wires where the strings confirm them (MIN_WIRES_CONFIRMED),
+    148 of 148 marks within a quarter spacing; 28 of 60 before; round 11: image12 and image174 gained by the
     strings' convergence confirming a steep perspective, 146 of 146 marks within a quarter
     spacing; 26 of 60 before, even 12; round 10: image30 and image87 gained on their
     copy turned half a turn (``neck_detect.TURNS``), 136 of 136 marks within a quarter spacing;
@@ -91,7 +99,7 @@ def test_line_registration_against_the_marked_frets(real, line_regs):
           f"{good}/{tot}; photos wrong by more than a fret: {wrong}; strings right at the nut "
           f"{strings_ok}/{len(ok)}")
     assert len(line_regs) == 60
-    assert len(ok) >= 28
+    assert len(ok) >= 29
     assert sum(r.extra.get("side_from") == "hand" for r in ok.values()) >= 2
     assert good / tot >= 0.95
     assert wrong == 0                                   # no registered photo a fret off
@@ -320,6 +328,39 @@ def test_strings_confirm_or_refuse_the_numberings_perspective():
     u, sup, lines, bw = _synthetic_wires(range(8), c=4e-4)
     wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape, widths=_synthetic_widths(c=4e-4))
     assert sorted(wires) == list(range(8)) and abs(checks["width_misfit"]) < 0.01
+
+
+def test_three_wires_read_only_where_the_strings_confirm_them():
+    """A close-up of the first frets: the nut and wires 1 and 2 alone. Refused at the default
+    minimum (MIN_WIRES); with MIN_WIRES_CONFIRMED read where the strings' convergence agrees
+    with the numbering's perspective, refused where it is not measured or shows another one
+    (the strings widening 30 % over two frets); with wire 2 hidden (the nut, wires 1 and 3) read
+    as such (three lines fit any 1-D map: the perspective check decides between the gaps); with
+    the nut hidden, refused by the nut's contrast."""
+    assert MIN_WIRES_CONFIRMED == 3 < MIN_WIRES
+    neck, e, shape = NeckGeometry(), np.array([1.0, 0.0]), (600, 2400)
+    u, sup, lines, bw = _synthetic_wires([0, 1, 2], c=4e-4)
+    agree = _synthetic_widths(c=4e-4)
+    with pytest.raises(InputError):
+        number_wires(u, sup, lines, bw, neck, False, e, shape, widths=agree)
+    wires, _, checks = number_wires(u, sup, lines, bw, neck, False, e, shape, widths=agree, min_wires=3)
+    assert sorted(wires) == [0, 1, 2] and abs(checks["width_misfit"]) < 0.01
+    for widths in (None, lambda ua, ub: 1.3):
+        with pytest.raises(InputError, match="do not confirm|more than the strings show"):
+            number_wires(u, sup, lines, bw, neck, False, e, shape, widths=widths, min_wires=3)
+    u, sup, lines, bw = _synthetic_wires([0, 1, 3], c=4e-4)
+    wires, _, _ = number_wires(u, sup, lines, bw, neck, False, e, shape, widths=agree, min_wires=3)
+    assert sorted(wires) == [0, 1, 3]
+    # the nut hidden (wires 1-3 alone, alike): refused by the nut's contrast, as with more wires
+    import cv2
+
+    u, sup, lines, bw = _synthetic_wires([1, 2, 3], c=4e-4)
+    img = np.full(shape, 60, np.uint8)
+    for v in u:
+        cv2.line(img, (int(round(v)), 100), (int(round(v)), int(100 + bw)), 200, 2)
+    with pytest.raises(InputError, match="may be a fret wire"):
+        number_wires(u, sup, lines, bw, neck, False, e, shape, lambda ln, sp: wire_strength(img, ln, e, sp),
+                     widths=agree, min_wires=3)
 
 
 def test_large_photo_registered_in_its_own_pixels(real, line_regs, monkeypatch):

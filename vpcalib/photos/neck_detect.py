@@ -16,7 +16,9 @@ own lines (:func:`register_lines`), on the photo scaled to at most
    numbers from the fret spacing through a 1-D projective map, the nut seen,
    and the checks that refuse a numbering that could be a fret off or
    backwards; both ends of the pattern are tried, and a photo where both pass
-   is refused. (With :data:`DOTS` on, where neither end numbers from the nut, the
+   is refused. At least four wires; where no turn of the photo (below) numbers four,
+   three, read only where the strings' convergence confirms their perspective
+   (:data:`~vpcalib.photos.neck_numbering.MIN_WIRES_CONFIRMED`). (With :data:`DOTS` on, where neither end numbers from the nut, the
    inlay dots may: :func:`_number_by_dots`.)
 3. **Homography** (here): each numbered wire's line meets the band's two
    edges, taken as the fretboard edges (:meth:`NeckGeometry.half_width`); then
@@ -45,7 +47,14 @@ from vpcalib.core.neck import N_STRINGS, NeckGeometry
 from vpcalib.photos.detector import quarter_turn_variant
 from vpcalib.photos.neck_inlays import dot_shifts, space_dots
 from vpcalib.photos.neck_lines import MIN_STRING_POINTS, nut_spacing_px, string_points
-from vpcalib.photos.neck_numbering import MIN_WIRES, fit_1d, number_wires, pred_1d, relative_numbers
+from vpcalib.photos.neck_numbering import (
+    MIN_WIRES,
+    MIN_WIRES_CONFIRMED,
+    fit_1d,
+    number_wires,
+    pred_1d,
+    relative_numbers,
+)
 from vpcalib.photos.neck_pose import (
     NeckPoseResult,
     Registration,
@@ -260,27 +269,36 @@ def _register_turned(image, neck: NeckGeometry, refine: bool, hand_px, memo: dic
     """:func:`_register_lines` on ``image`` turned by each of :func:`_turns` in turn: the first
     registration, mapped back to ``image``'s pixels (``extra["turn_deg"]``), else the first
     turn's refusal (a :data:`HAND_SIDE` one where a turn had it and no hand was given: the
-    hand may lift it). Each turn keeps its findings in a memo of its own inside ``memo``."""
+    hand may lift it). Where every turn is refused, the turns again with three wires where the
+    strings confirm them (:data:`~vpcalib.photos.neck_numbering.MIN_WIRES_CONFIRMED`; the
+    refusal reported is still the first one). Each turn keeps its findings in a memo of its
+    own inside ``memo``."""
     refused = []
-    for k in _turns(image, memo):
-        if k == 0:
-            v, img, sub, hand = None, image, memo, hand_px
-        else:
-            v = quarter_turn_variant(image.shape[1::-1], k)
-            sub = memo.setdefault(("turn", k), {})
-            # np.rot90 turns counter-clockwise on screen, as the variant's map does
-            img = sub.setdefault("image", np.ascontiguousarray(np.rot90(image, k)))
-            hand = None if hand_px is None else v.forward(hand_px)
-        try:
-            reg = _register_lines(img, neck, refine, hand, sub)
-        except InputError as ex:
-            refused.append(ex)
-            continue
-        reg = reg if v is None else _mapped_back(reg, np.vstack([v.matrix, [0.0, 0.0, 1.0]]))
-        reg.extra["turn_deg"] = 90 * k
-        return reg
-    side = [ex for ex in refused if ex.reason == HAND_SIDE]
-    raise side[0] if side and hand_px is None else refused[0]
+    # fewer wires (where the strings confirm them) only where no turn registers with MIN_WIRES
+    for min_wires in sorted({MIN_WIRES, MIN_WIRES_CONFIRMED}, reverse=True):
+        stage = []
+        for k in _turns(image, memo):
+            if k == 0:
+                v, img, sub, hand = None, image, memo, hand_px
+            else:
+                v = quarter_turn_variant(image.shape[1::-1], k)
+                sub = memo.setdefault(("turn", k), {})
+                # np.rot90 turns counter-clockwise on screen, as the variant's map does
+                img = sub.setdefault("image", np.ascontiguousarray(np.rot90(image, k)))
+                hand = None if hand_px is None else v.forward(hand_px)
+            try:
+                reg = _register_lines(img, neck, refine, hand, sub, min_wires)
+            except InputError as ex:
+                stage.append(ex)
+                continue
+            reg = reg if v is None else _mapped_back(reg, np.vstack([v.matrix, [0.0, 0.0, 1.0]]))
+            reg.extra["turn_deg"] = 90 * k
+            return reg
+        side = [ex for ex in stage if ex.reason == HAND_SIDE]
+        if side and hand_px is None:
+            raise side[0]         # the hand may lift it (register_lines_or_with_hand)
+        refused += stage
+    raise refused[0]
 
 
 def _to_full_px(reg: Registration, s: float) -> Registration:
@@ -301,11 +319,12 @@ def _mapped_back(reg: Registration, A: np.ndarray) -> Registration:
     return Registration(H / H[2, 2], None, None, reg.rms_px / scale, reg.n_points, extra)
 
 
-def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None, tilt=0.0, widths=None) -> tuple:
+def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None, tilt=0.0, widths=None,
+            min_wires: int = MIN_WIRES) -> tuple:
     """:func:`number_wires` at both ends of the pattern: the one that passes, else raise
     (both pass: ambiguous). Where neither passes, the inlay dots (:func:`_number_by_dots`,
     given ``nrm``, ``band``, ``tilt``) may number the wires without the nut."""
-    if len(u) < MIN_WIRES:
+    if len(u) < min_wires:
         raise InputError(f"{len(u)} fret wires found across the strings; need {MIN_WIRES}")
 
     def strength(lines_, sp_px):
@@ -314,7 +333,8 @@ def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None,
     done, why = [], []
     for flip in (False, True):
         try:
-            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength, widths=widths))
+            done.append(number_wires(u, sup, lines, bw, neck, flip, e, gray.shape, strength, widths=widths,
+                                     min_wires=min_wires))
         except InputError as ex:
             why.append(ex.message)
     if len(done) == 2:
@@ -382,14 +402,16 @@ def _axes(image, memo: dict) -> tuple:
     return memo["axes"]
 
 
-def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None, memo: dict | None = None) -> Registration:
-    """:func:`register_lines` on the working image; ``memo`` as there (a dict)."""
+def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None, memo: dict | None = None,
+                    min_wires: int = MIN_WIRES) -> Registration:
+    """:func:`register_lines` on the working image; ``memo`` as there (a dict); ``min_wires`` as
+    :func:`~vpcalib.photos.neck_numbering.number_wires`'s."""
 
     memo = {} if memo is None else memo
     gray, seg, e, nrm, band, skin = _axes(image, memo)
     found = {}              # the first pass's wires and tilt, for the board's edges
     try:
-        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, hand_px, found, memo)
+        return _register_band(image, gray, seg, e, nrm, band, skin, neck, refine, hand_px, found, memo, min_wires)
     except InputError as first:
         if BOARD_MIN_WIRES <= 0:
             raise
@@ -405,7 +427,7 @@ def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None, memo:
         if max(abs(nb[0] - band[0]), abs(nb[1] - band[1])) < BOARD_MIN_MOVE * (band[1] - band[0]):
             raise
         try:
-            reg = _register_band(image, gray, seg, e, nrm, nb, skin, neck, refine, hand_px, None, memo)
+            reg = _register_band(image, gray, seg, e, nrm, nb, skin, neck, refine, hand_px, None, memo, min_wires)
         except InputError:
             raise first from None
         if reg.extra.get("string_shift_mm", 0.0) != 0.0:
@@ -417,17 +439,26 @@ def _register_lines(image, neck: NeckGeometry, refine: bool, hand_px=None, memo:
 
 
 def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, refine: bool,
-                   hand_px=None, found: dict | None = None, memo: dict | None = None) -> Registration:
+                   hand_px=None, found: dict | None = None, memo: dict | None = None,
+                   min_wires: int = MIN_WIRES) -> Registration:
     """:func:`_register_lines` with the fretboard band given; ``found`` (a dict) gets the
-    wires found (``u``) and their tilt (``tilt``) before the numbering. The wires and their
-    numbering (:func:`_band_wires`, not the hand's business) are kept in ``memo`` per band."""
+    wires found (``u``) and their tilt (``tilt``) before the numbering. The wires (per band)
+    and their numbering (per band and ``min_wires``; :func:`_band_wires`, not the hand's
+    business) are kept in ``memo``."""
     import cv2
 
     memo = {} if memo is None else memo
     key = ("wires", float(band[0]), float(band[1]))
     if key not in memo:
-        memo[key] = _band_wires(gray, seg, e, nrm, band, skin, neck)
-    u, tilt, numbered = memo[key]
+        memo[key] = _band_wires(gray, seg, e, nrm, band, skin)
+    u, sup, lines, tilt, widths = memo[key]
+    if (key, min_wires) not in memo:
+        try:
+            memo[key, min_wires] = _number_or_profile(gray, u, sup, lines, band[1] - band[0], neck, e, nrm, band,
+                                                      tilt, widths, min_wires)
+        except InputError as refused:
+            memo[key, min_wires] = refused
+    numbered = memo[key, min_wires]
     if found is not None:
         found.update(u=u, tilt=tilt)
     if isinstance(numbered, InputError):
@@ -478,10 +509,10 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
     return reg
 
 
-def _band_wires(gray, seg, e, nrm, band, skin, neck: NeckGeometry) -> tuple:
-    """``(u, tilt, numbered)`` of a band: the wires found across it (LSD, the ridge profile)
-    and their tilt, and their numbering ``(wires, U, checks)`` (:func:`_number`; where that
-    fails, with the profile's wires added between them) or the InputError that refused it.
+def _band_wires(gray, seg, e, nrm, band, skin) -> tuple:
+    """``(u, sup, lines, tilt, widths)`` of a band: the wires found across it (LSD, the ridge
+    profile), their tilt, and the strings' convergence
+    (:func:`~vpcalib.photos.neck_wires.string_convergence`), for :func:`_number_or_profile`.
     Nothing here depends on the hand."""
     bw = band[1] - band[0]
     u, sup, lines, tilt = lsd_wires(seg, e, nrm, band, skin)
@@ -491,17 +522,14 @@ def _band_wires(gray, seg, e, nrm, band, skin, neck: NeckGeometry) -> tuple:
         if len(rw[0]):          # the ridge wires' tilt (the one showing the most) for the profile
             d = rw[2][0, 1] - rw[2][0, 0]
             tilt = float(np.arctan2(d @ e, d @ nrm))
-    widths = string_convergence(seg, e, nrm, band, gray.shape)
-    try:
-        return u, tilt, _number_or_profile(gray, u, sup, lines, bw, neck, e, nrm, band, tilt, widths)
-    except InputError as refused:
-        return u, tilt, refused
+    return u, sup, lines, tilt, string_convergence(seg, e, nrm, band, gray.shape)
 
 
-def _number_or_profile(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, tilt, widths=None) -> tuple:
+def _number_or_profile(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band, tilt, widths=None,
+                       min_wires: int = MIN_WIRES) -> tuple:
     """:func:`_number` on the wires found, else with the profile's wires added between them."""
     try:
-        return _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt, widths)
+        return _number(gray, u, sup, lines, bw, neck, e, nrm, band, tilt, widths, min_wires)
     except InputError as first:
         # where the wires found do not register: the profile along the strings summed
         # across them (fingers break wires into pieces too short for LSD and the ridge share)
@@ -515,7 +543,7 @@ def _number_or_profile(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm, band
         if len(more[0]) == len(u):
             raise
         try:
-            wires, U, checks = _number(gray, *more, bw, neck, e, nrm, band, tilt, widths)
+            wires, U, checks = _number(gray, *more, bw, neck, e, nrm, band, tilt, widths, min_wires)
         except InputError:
             raise first from None
         return wires, U, dict(checks, profile_wires=True)

@@ -20,7 +20,8 @@ hidden, a clean wire 2 passes every geometric check) and no wire from it
 (:data:`NUT_OUTSHONE`: that wire may be the nut, the neck read backwards). Where the
 strings' convergence is measured (``widths``), the board's width growth it implies must not
 exceed what the strings show (:data:`PERSPECTIVE_REFUSE`), and a scale ratio beyond the
-limits above is read where they agree (:data:`PERSPECTIVE_TOL`). Otherwise
+limits above is read where they agree (:data:`PERSPECTIVE_TOL`), as are three wires
+(:data:`MIN_WIRES_CONFIRMED`; four otherwise, :data:`MIN_WIRES`). Otherwise
 :class:`InputError` with the reason: a shifted numbering would put
 every finger on the wrong fret, and a refusal is better than a wrong "ok".
 """
@@ -49,6 +50,17 @@ WIRE_TOL = 0.18
 MAX_SKIPPED = 1
 #: Fewest numbered wires (nut included) for a registration.
 MIN_WIRES = 4
+#: ... and where the strings' convergence confirms the numbering's perspective (the test of
+#: :data:`PERSPECTIVE_TOL`, not a level of its own): three wires (the nut and two, or the nut,
+#: one and the third with the second hidden) fit a 1-D projective map exactly, so their spacing
+#: checks nothing, and the strings stand in for the fourth wire. A close-up of the first frets
+#: shows no more (the nut and two or three wires, the others under the hand). Tried only where
+#: no numbering of :data:`MIN_WIRES` passes (``neck_detect``). On the 60 real photos and their
+#: copies (scripts/neck_transforms.py): right 201 -> 205 (image123 as it is, darkened, turned
+#: 90 deg; image54 at JPEG 70; |misfit| 0.05-0.08), wrong 4 -> 4. Three wires accepted
+#: everywhere without the strings' test instead: 204 right, 6 wrong (image69 darkened, image165
+#: at gamma 1.6: three-wire reads two or more frets off, misfits 0.136 and -0.194).
+MIN_WIRES_CONFIRMED = 3
 #: At least this fraction of the wires from the nut to the last one numbered must be found.
 #: (With :data:`MAX_SKIPPED` and :data:`MIN_WIRES` every numbering it refuses is refused
 #: anyway; it is kept for its message, "only 4 of wires 0..6 found".)
@@ -178,7 +190,7 @@ def relative_numbers(u, neck: NeckGeometry, flip: bool) -> tuple:
 
 
 def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, strength=None,
-                 first: int | None = None, widths=None) -> tuple:
+                 first: int | None = None, widths=None, min_wires: int = MIN_WIRES) -> tuple:
     """({fret number: wire line (2, 2)}, u of the numbered wires) with the nut at one end
     (``flip``), or raise InputError (module doc, step 5). ``strength``: a function
     (lines (M, 2, 2), local fret spacings (M,) px) -> (M,) contrast
@@ -190,16 +202,18 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     ``widths``: a function (ua, ub) -> the band's width at ub over that at ua in the photo
     (:func:`vpcalib.photos.neck_wires.string_convergence`), or None: where it confirms the
     numbering's perspective, a scale ratio beyond the limits is accepted
-    (:data:`PERSPECTIVE_TOL`)."""
+    (:data:`PERSPECTIVE_TOL`). ``min_wires``: the fewest numbered wires, :data:`MIN_WIRES`, or
+    :data:`MIN_WIRES_CONFIRMED` (fewer than :data:`MIN_WIRES` then only where the strings
+    confirm the perspective)."""
     num = relative_numbers(u, neck, flip)
-    if num is None or int((num[0] > -99).sum()) < MIN_WIRES:
+    if num is None or int((num[0] > -99).sum()) < min_wires:
         raise InputError("the wires found do not follow the fret spacing of the neck")
     rel, _ = num
     on = rel > -99
     r0 = int(rel[on].min())
     k0 = int(np.nonzero(rel == r0)[0][0])
     if first is not None:
-        return _number_from(u, rel, lines, bw, neck, flip, e, r0 - int(first), widths=widths)
+        return _number_from(u, rel, lines, bw, neck, flip, e, r0 - int(first), widths=widths, min_wires=min_wires)
 
     if sup[k0] < NUT_SUPPORT * bw:
         raise InputError(f"the nut is not seen (the line at the wide end of the fret pattern spans "
@@ -222,7 +236,8 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
     c0, d = np.mean(lines[k0], axis=0), -sgn * np.asarray(e, float)
     ts = [(lim - c0[ax]) / d[ax] for ax in (0, 1) for lim in (0.0, shape[1 - ax]) if abs(d[ax]) > 1e-9]
     headstock = min(t for t in ts if t > 0) / sp1 if any(t > 0 for t in ts) else 0.0
-    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0, headstock >= HEADSTOCK_SP, widths)
+    wires, U, checks = _number_from(u, rel, lines, bw, neck, flip, e, r0, headstock >= HEADSTOCK_SP, widths,
+                                    min_wires)
     checks["headstock_sp"] = round(float(headstock), 2)
     ns = sorted(wires)
     nut_contrast = None
@@ -245,7 +260,7 @@ def number_wires(u, sup, lines, bw, neck: NeckGeometry, flip: bool, e, shape, st
 
 
 def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
-                 headstock: bool = False, widths=None) -> tuple:
+                 headstock: bool = False, widths=None, min_wires: int = MIN_WIRES) -> tuple:
     """The checks of :func:`number_wires` that do not need the nut, the wires numbered
     ``rel - r0``: the run of wires, the wires present, the gaps, the scale ratio and the
     board's aspect; (wires, U, checks) or raise InputError."""
@@ -258,8 +273,8 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
     ns = sorted(wires)
     cut = next((i for i in range(1, len(ns)) if ns[i] - ns[i - 1] > MAX_GAP), len(ns))
     wires = {n: wires[n] for n in ns[:cut]}
-    if len(wires) < MIN_WIRES:
-        raise InputError(f"{len(wires)} wires in a run from the nut; need {MIN_WIRES}")
+    if len(wires) < min_wires:
+        raise InputError(f"{len(wires)} wires in a run from the nut; need {min_wires}")
     if len(wires) < MIN_PRESENT * (max(wires) - min(wires) + 1):
         raise InputError(f"only {len(wires)} of wires {min(wires)}..{max(wires)} found: fret pattern ambiguous")
     ns = sorted(wires)
@@ -290,6 +305,9 @@ def _number_from(u, rel, lines, bw, neck: NeckGeometry, flip: bool, e, r0: int,
         width_misfit = float(np.log(max(meas, 1e-6) / pred))
     confirmed = (width_misfit is not None and abs(width_misfit) <= PERSPECTIVE_TOL
                  and 1.0 / PERSPECTIVE_MAX_RATIO <= scale_ratio <= PERSPECTIVE_MAX_RATIO)
+    if len(wires) < MIN_WIRES and not confirmed:
+        raise InputError(f"{len(wires)} wires in a run from the nut and the strings do not confirm their "
+                         f"perspective: need {MIN_WIRES}")
     if width_misfit is not None and PERSPECTIVE_REFUSE < 0 and width_misfit < PERSPECTIVE_REFUSE:
         raise InputError(f"this numbering needs the body end magnified more than the strings show (the board's "
                          f"width {np.exp(width_misfit):.2f}x what it implies): fret numbering ambiguous")
