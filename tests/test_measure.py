@@ -331,7 +331,8 @@ def test_hand_option_picks_the_detectors_hand_and_says_when_it_disagrees(tmp_pat
 
 def test_summary_counts_the_photos_on_a_registered_neck():
     """A folder fitted mostly without its neck said only "12 of 12 photos fitted": the count on a
-    neck (where strings, frets and the hand's size come from) is on the first line."""
+    neck (where strings, frets and the hand's size come from) is on the first line, and how to
+    mark the others' necks on the next."""
     from vpcalib.measure.folder import format_summary
 
     def ph(k, neck):
@@ -339,10 +340,12 @@ def test_summary_counts_the_photos_on_a_registered_neck():
                 "observed_px": [[0.0, 0.0], [100.0, 100.0]] + [None] * 19, "warnings": []}
 
     doc = {"photos": [ph(0, True)] + [ph(k, False) for k in range(1, 12)], "hand_fit": {}}
-    first = format_summary(doc, "m.json").splitlines()[0]
+    first, hint = format_summary(doc, "m.json").splitlines()[:2]
     assert first.startswith("wrote m.json: 12 of 12 photos fitted, 1 of them on a registered neck")
+    assert "vpcalib annotate" in hint and "_frets.csv" in hint          # and what to do about it
     doc["photos"] = [ph(k, True) for k in range(3)]
-    assert format_summary(doc, "m.json").splitlines()[0] == "wrote m.json: 3 of 3 photos fitted"
+    lines = format_summary(doc, "m.json").splitlines()
+    assert lines[0] == "wrote m.json: 3 of 3 photos fitted" and not any("annotate" in x for x in lines)
 
 
 def test_label_mistakes_are_named(tmp_path):

@@ -1267,6 +1267,10 @@ def format_summary(doc: dict, out_path) -> str:
                 f"size, come from those only)" if ok and on_neck < len(ok) else "")
              + (f"; {on_plane} with the neck in the image but no pose (the fingertips' nearest string "
                 f"and fret only)" if on_plane else "")]
+    if ok and on_neck < len(ok):
+        # what a user does about it: the neck marked by hand registers where nothing was found
+        lines.append("  to give the others a neck, mark its frets and strings: `vpcalib annotate` (mode \"neck "
+                     "points\"), or IMAGE_frets.csv and IMAGE_strings.csv beside each photo (docs/neck.md)")
     if ok:
         rms = np.array([p["reproj_rms_px"] for p in ok])
         # and as a share of each hand's size in its photo: px mean little across resolutions
