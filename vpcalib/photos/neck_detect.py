@@ -464,6 +464,10 @@ def _register_band(image, gray, seg, e, nrm, band, skin, neck: NeckGeometry, ref
     if isinstance(numbered, InputError):
         raise numbered
     wires, U, checks = numbered
+    if min_wires < MIN_WIRES and len(wires) >= MIN_WIRES:
+        # the MIN_WIRES stage (the same hand) numbered this band the same and was refused after
+        # the numbering: the fits below would refuse it again
+        raise InputError(f"this band's {len(wires)}-wire numbering was refused before")
     # the bass side: away from the hand (its knuckles where given, else its skin)
     umin, umax = float(min(U)), float(max(U))
     side = _hand_side(hand_px, nrm, band)
