@@ -152,6 +152,24 @@ def test_one_wrong_landmark_per_photo(truth, camera, fits_true_hand):
         assert f.weights[moved[k]] < 0.1
 
 
+def test_rounds_resume_the_loop_exactly(truth, camera, monkeypatch):
+    # A stage runs in rounds (photo_fit.ROUND_STEPS), the rows still going gathered into a
+    # smaller batch: they resume where they stopped (iterate and damping), so the fits equal
+    # one uninterrupted loop of max_steps. Wrong landmarks and no neck make the fits long.
+    from vpcalib.measure import photo_fit
+
+    rng = np.random.default_rng(5)
+    inputs = _inputs(truth, neck=False, moved=rng.integers(0, 21, len(truth["photos"])))
+    rounds = F.fit_many(inputs, truth["hand"], camera, recheck=False)
+    assert max(int(f.n_steps) for f in rounds) > 2 * photo_fit.ROUND_STEPS[0]   # later rounds ran
+    monkeypatch.setattr(photo_fit, "ROUND_STEPS", ())
+    whole = F.fit_many(inputs, truth["hand"], camera, recheck=False)
+    for a, b in zip(rounds, whole):
+        np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(a.cost, b.cost, rtol=1e-10)
+        assert bool(a.converged) == bool(b.converged)
+
+
 def test_missing_landmarks_are_not_used(truth, camera):
     inputs = _inputs(truth)
     drop = [8, 12, 19]

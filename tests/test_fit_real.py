@@ -82,17 +82,17 @@ def test_mirrored_hand_same_angles(synth):
 def test_sigma_px_is_data_not_a_recompile(synth):
     from vpcalib.measure.inputs import PhotoInput
     from vpcalib.measure.options import FitOptions
-    from vpcalib.measure.photo_fit import fit_many, fit_photos
+    from vpcalib.measure.photo_fit import fit_many, programs_compiled
     from vpcalib.photos.camera_model import CameraModel
 
     hand, hands = synth
     cam = CameraModel.from_arrays(K)
     inputs = [PhotoInput(h["px"], np.ones(21)) for h in hands]
     f1 = fit_many(inputs, hand, cam, FitOptions(sigma_px=1.0), recheck=False)
-    n = fit_photos._cache_size()
+    n = programs_compiled()
     f3 = fit_many(inputs, hand, cam, FitOptions(sigma_px=3.0, robust_scale_px=7.5, warmup_scale_px=24.0),
                   recheck=False)
-    assert fit_photos._cache_size() == n          # no new compiled program
+    assert programs_compiled() == n               # no new compiled program
     # the data say the same: as good a reprojection; the noise is 3x, so the
     # covariance of the DOFs the landmarks pin is wider (up to 9x; the prior caps it)
     for a, b in zip(f1, f3):

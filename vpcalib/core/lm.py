@@ -97,6 +97,7 @@ class LMResult(NamedTuple):
     n_steps: jax.Array    # () iterations taken
     converged: jax.Array  # () bool, stopping test passed before max_steps
     grad_norm: jax.Array  # () largest projected half-gradient entry, last linearisation
+    damping: jax.Array | None = None  # () the damping after the last step (box_lm: to resume there)
 
 
 # --------------------------------------------------------------------------- active set
@@ -266,6 +267,10 @@ def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, r
     cost, e.g. its terms); the result is then ``(LMResult, aux at y)``, so a
     caller that needs them at the minimum does not evaluate (and compile)
     them once more.
+
+    ``max_steps`` and ``lambda_init`` may be traced (per row under vmap). A run
+    stopped by ``max_steps`` before converging resumes exactly where it stopped
+    when called again from its ``y`` with ``lambda_init=result.damping``.
     """
     cost_aux = cost if has_aux else (lambda yy: (cost(yy), ()))
     where = lambda ok, a, b: jax.tree_util.tree_map(lambda u, v: jnp.where(ok, u, v), a, b)  # noqa: E731
@@ -296,8 +301,8 @@ def box_lm(linearise: Callable, cost: Callable, y0, lo, hi, *, max_steps: int, r
     c0, aux0 = cost_aux(y0)
     init = (y0, c0, jnp.asarray(lambda_init, dtype=float), jnp.asarray(0), jnp.asarray(False),
             jnp.asarray(jnp.inf)), aux0
-    (y, c, _, k, done, pg), aux = jax.lax.while_loop(cond, body, init)
-    res = LMResult(y, c, k, done, pg)
+    (y, c, lam, k, done, pg), aux = jax.lax.while_loop(cond, body, init)
+    res = LMResult(y, c, k, done, pg, lam)
     return (res, aux) if has_aux else res
 
 

@@ -67,6 +67,6 @@ class FitOptions:
     model_error_frac: float = 0.0
     max_steps: int = 40
     max_steps_hand: int = 60
-    rtol: float = 1e-9
+    rtol: float = 1e-6
     gtol: float = 1e-8
     lambda_init: float = 1e-3

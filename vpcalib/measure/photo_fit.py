@@ -35,7 +35,7 @@ from functools import partial
 import numpy as np
 
 from vpcalib.core._jax import host_array, jax, jnp
-from vpcalib.core.batch import bucket_size, pad_rows
+from vpcalib.core.batch import bucket_size, pad_array, pad_rows
 from vpcalib.core.energy import N_ANGLES, N_UNKNOWNS, unpack
 from vpcalib.core.hand import HandGeometry
 from vpcalib.core.lm import box_lm
@@ -114,7 +114,8 @@ ADAPTIVE_SCALE = 4.0 / 1.1774
 
 
 def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None,
-              pads: PadContact | None = None):
+              pads: PadContact | None = None, lam0=None, max_steps=None):
+    """One LM stage of one photo (``lam0``, ``max_steps``: traced where given, to resume a stage)."""
     lo, hi = box_bounds()
     loss = loss_params(opts) if loss is None else loss
 
@@ -135,10 +136,9 @@ def _lm_photo(y0, hand, obs, camera, opts: FitOptions, contact: bool, loss=None,
         r = resid(y, w)
         return jac.T @ r, jac.T @ jac
 
-    res = box_lm(linearise, cost, y0, lo, hi,
-                 max_steps=opts.max_steps, rtol=opts.rtol, gtol=opts.gtol,
-                 lambda_init=opts.lambda_init)
-    return res.y, res.cost, res.n_steps, res.converged
+    return box_lm(linearise, cost, y0, lo, hi,
+                  max_steps=opts.max_steps if max_steps is None else max_steps, rtol=opts.rtol,
+                  gtol=opts.gtol, lambda_init=opts.lambda_init if lam0 is None else lam0)
 
 
 def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions, loss=None) -> PhotoFit:
@@ -163,17 +163,69 @@ def _finish(y, c, k, done, hand, obs, camera, opts: FitOptions, loss=None) -> Ph
                     converged=done, n_steps=k)
 
 
-@partial(jax.jit, static_argnames=("opts", "contact", "warmup", "contact_pads"))
-def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
+@partial(jax.jit, static_argnames=("opts",))
+def _stage_scale(y, obs: PhotoObs, vis, hand, camera, c2, adapt, opts: FitOptions):
+    """(N,) each row's c^2 for a stage starting at ``y``: the photo's own robust scale (data: a
+    new scale does not recompile), and where ``adapt`` at least :data:`ADAPTIVE_SCALE` x the
+    median residual at the start (a hand the model fits only to a few px keeps its landmarks,
+    while a lone wrong landmark does not move the median)."""
+    def one(y, o, vis, cam):
+        r = jnp.linalg.norm(pixel_errors(y, hand, replace(o, visible=vis), cam, opts), axis=-1)
+        med = jnp.nanmedian(jnp.where(vis > 0, r, jnp.nan))
+        c2r = c2 * o.robust_px ** 2
+        return jnp.where((adapt > 0) & jnp.isfinite(med), jnp.maximum(c2r, (ADAPTIVE_SCALE * med) ** 2), c2r)
+
+    return jax.vmap(one)(y, obs, vis, camera)
+
+
+@partial(jax.jit, static_argnames=("opts", "contact", "contact_pads"))
+def _lm_rows(y, lam, cap, c2, cauchy, vis, obs: PhotoObs, hand, camera, opts: FitOptions,
+             contact: bool = False, contact_pads: PadContact | None = None):
+    """One stage of LM for every row, at most ``cap`` (N,) steps each, from damping ``lam`` (N,):
+    (y, cost, steps, converged, damping), each with a leading axis N."""
+    def one(y, lam, cap, c2, vis, o, cam):
+        r = _lm_photo(y, hand, replace(o, visible=vis), cam, opts, contact, (c2, cauchy), contact_pads,
+                      lam0=lam, max_steps=cap)
+        return r.y, r.cost, r.n_steps, r.converged, r.damping
+
+    return jax.vmap(one)(y, lam, cap, c2, vis, obs, camera)
+
+
+@partial(jax.jit, static_argnames=("opts",))
+def _finish_rows(y, c, k, done, obs: PhotoObs, hand, camera, c2, cauchy, opts: FitOptions) -> PhotoFit:
+    return jax.vmap(lambda y, c, k, d, o, cam, c2: _finish(y, c, k, d, hand, o, cam, opts, (c2, cauchy)))(
+        y, c, k, done, obs, camera, c2)
+
+
+#: A stage's LM runs in rounds: every row up to the first of these step counts in one call,
+#: then the rows still going, gathered into a smaller batch (padded to a bucket size), up
+#: to the next, and so on to ``FitOptions.max_steps``. A vmapped loop runs until its slowest
+#: row stops, so in one call every row paid for the steps of the batch's slowest start (on
+#: the 60 real guitar photos a stage takes a median 16 steps, 14 % of the rows all 40).
+ROUND_STEPS = (12, 24)
+
+
+def programs_compiled() -> int:
+    """How many programs the per-photo fit has compiled in this process (its jitted parts)."""
+    return sum(f._cache_size() for f in (_stage_scale, _lm_rows, _finish_rows))
+
+
+def _rows(tree, idx, size: int):
+    """Rows ``idx`` of a host pytree (leading axis), padded to ``size`` by repeating the last."""
+    return jax.tree_util.tree_map(lambda x: host_array(pad_array(np.asarray(x)[idx], size)), tree)
+
+
+def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
                opts: FitOptions = FitOptions(), contact: bool = False,
                warmup_visible=None, warmup: bool = True, contact_pads: PadContact | None = None) -> PhotoFit:
-    """Fit a batch of photos (one compiled call).
+    """Fit a batch of photos: a warm-up stage, the final stage, each row its best of both.
 
     Parameters
     ----------
     y0 : (N, 26) array
         Starting points (e.g. from :func:`initial_guesses`); N may hold several
-        starts per photo (then repeat the photo's ``obs`` rows).
+        starts per photo (then repeat the photo's ``obs`` rows). N is the
+        compiled batch size: pad it (:func:`vpcalib.core.batch.bucket_size`).
     obs : PhotoObs
         With a leading axis N.
     hand : HandGeometry
@@ -201,36 +253,54 @@ def fit_photos(y0: jax.Array, obs: PhotoObs, hand: HandGeometry, camera: CameraM
     Returns
     -------
     PhotoFit with a leading axis N.
+
+    Notes
+    -----
+    Each stage runs in rounds (:data:`ROUND_STEPS`): the rows not yet stopped after
+    one, gathered into a batch of their own (padded to a bucket size), resume where
+    they stopped (same iterate and damping): the same steps as one uninterrupted
+    loop of ``opts.max_steps``, paid only by the rows that need them.
     """
+    y = np.array(y0, float)
+    n = y.shape[0]
+    obs_h = jax.tree_util.tree_map(np.asarray, obs)
+    cam_h = jax.tree_util.tree_map(np.asarray, camera)
+    if np.ndim(cam_h.k_matrix) == 2:           # one camera for the batch: one per row
+        cam_h = jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (n, *np.shape(x))), cam_h)
     (c2w, cw), (c2f, cf) = loss_params(opts, warmup=True), loss_params(opts)
-    # per stage: c^2, Cauchy flag, whether the scale adapts to the residuals
-    stages = ((jnp.stack([c2w, c2f]), jnp.stack([cw, cf]), jnp.asarray([0.0, 1.0])) if warmup
-              else (c2f[None], cf[None], jnp.asarray([1.0])))
-
-    def one(y_init, o, vis1, cam):
-        def stage(carry, x):
-            y, k = carry
-            c2, cauchy, adapt, vis = x
-            ov = replace(o, visible=vis)
-            # the photo's own robust scale (data: a new scale does not recompile), and in
-            # the final stage at least ADAPTIVE_SCALE x the median residual at its start:
-            # a hand the model fits only to a few px keeps its landmarks, while a lone
-            # wrong landmark does not move the median
-            r = jnp.linalg.norm(pixel_errors(y, hand, ov, cam, opts), axis=-1)
-            med = jnp.nanmedian(jnp.where(vis > 0, r, jnp.nan))
-            c2 = c2 * o.robust_px ** 2
-            c2 = jnp.where((adapt > 0) & jnp.isfinite(med), jnp.maximum(c2, (ADAPTIVE_SCALE * med) ** 2), c2)
-            y, c, kk, done = _lm_photo(y, hand, ov, cam, opts, contact, (c2, cauchy), contact_pads)
-            return (y, k + kk), (c, done, c2)
-
-        vis = jnp.stack([vis1, o.visible]) if warmup else o.visible[None]
-        (y, k), (c, done, c2) = jax.lax.scan(stage, (y_init, jnp.asarray(0)), (*stages, vis))
-        return _finish(y, c[-1], k, done[-1], hand, o, cam, opts, (c2[-1], cf))
-
-    vis1 = obs.visible if warmup_visible is None else warmup_visible
-    # one camera for the batch, or one per row (photos of other sizes, mirrored ones)
-    cam_axis = 0 if jnp.ndim(camera.k_matrix) == 3 else None
-    return jax.vmap(one, in_axes=(0, 0, 0, cam_axis))(y0, obs, vis1, camera)
+    vis_final = obs_h.visible
+    vis_warm = vis_final if warmup_visible is None else np.asarray(warmup_visible)
+    stages = ([(c2w, cw, 0.0, vis_warm)] if warmup else []) + [(c2f, cf, 1.0, vis_final)]
+    all_rows = np.arange(n)
+    obs_d, cam_d = _rows(obs_h, all_rows, n), _rows(cam_h, all_rows, n)
+    steps = np.zeros(n, int)
+    for c2, cauchy, adapt, vis in stages:
+        vis_d = host_array(vis)
+        c2_row = np.asarray(_stage_scale(host_array(y), obs_d, vis_d, hand, cam_d, c2, jnp.asarray(adapt),
+                                         opts))
+        lam = np.full(n, float(opts.lambda_init))
+        k = np.zeros(n, int)
+        cost, conv = np.zeros(n), np.zeros(n, bool)
+        todo = all_rows
+        for limit in [m for m in ROUND_STEPS if m < opts.max_steps] + [opts.max_steps]:
+            if not todo.size:
+                break
+            if todo.size == n:           # every row: the batch as it came (its compiled size)
+                args = (host_array(y), host_array(lam), host_array(limit - k), host_array(c2_row), cauchy,
+                        vis_d, obs_d, hand, cam_d)
+            else:
+                size = bucket_size(todo.size)
+                pick = lambda x: host_array(pad_array(x[todo], size))  # noqa: E731
+                args = (pick(y), pick(lam), pick(limit - k), pick(c2_row), cauchy, pick(vis),
+                        _rows(obs_h, todo, size), hand, _rows(cam_h, todo, size))
+            yy, cc, kk, ok, ll = (np.asarray(a)[:todo.size] for a in
+                                  _lm_rows(*args, opts, contact=contact, contact_pads=contact_pads))
+            y[todo], cost[todo], lam[todo], conv[todo] = yy, cc, ll, ok
+            k[todo] += kk
+            todo = todo[~ok & (k[todo] < opts.max_steps)]
+        steps += k
+    return _finish_rows(host_array(y), host_array(cost), host_array(steps), host_array(conv), obs_d, hand,
+                        cam_d, host_array(c2_row), cf, opts)
 
 
 def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOptions = FitOptions(),
