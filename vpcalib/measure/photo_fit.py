@@ -15,7 +15,8 @@ Gauss-Newton steps (weights ``rho'(s_k)``), after a warm-up with the convex-ish
 Cauchy loss ``c^2 log(1 + s/c^2)`` at a wider scale; the same active-set
 scheme as :mod:`vpcalib.core.solve` (whose solver is specific to the energy, so a
 reprojection version lives here). Batched over photos and starting points with
-``vmap``: one compiled call.
+``vmap``; each stage in rounds, the rows still going gathered into smaller
+batches (:data:`ROUND_STEPS`).
 
 Segment lengths: :mod:`vpcalib.measure.hand_fit`; starting points:
 :mod:`vpcalib.measure.starts`; a player's photos: :mod:`vpcalib.measure.player`.
