@@ -54,7 +54,7 @@ class FitOptions:
         LM iteration cap of the joint hand fit.
     rtol, gtol, lambda_init : float
         Stopping tests and initial damping, as in :class:`vpcalib.core.solve.LevenbergMarquardt`.
-        ``rtol`` is 1e-6, not the energy solve's 1e-9: a real hand's residuals are large, so
+        ``rtol`` is 1e-6 (it was 1e-9; the energy solve's is 1e-10): a real hand's residuals are large, so
         Gauss-Newton converges linearly, and 1e-9 took tens of steps that moved no angle by
         more than 0.007 normalised units (docs/measure.md, "the fit in rounds").
     """
