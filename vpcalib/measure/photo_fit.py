@@ -219,7 +219,7 @@ def _rows(tree, idx, size: int):
 def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
                opts: FitOptions = FitOptions(), contact: bool = False,
                warmup_visible=None, warmup: bool = True, contact_pads: PadContact | None = None) -> PhotoFit:
-    """Fit a batch of photos: a warm-up stage, the final stage, each row its best of both.
+    """Fit a batch of photos: a warm-up stage, then the final stage, each in rounds.
 
     Parameters
     ----------
@@ -308,7 +308,7 @@ def fit_many(inputs: list, hand: HandGeometry, camera: CameraModel, opts: FitOpt
              y_start: list | None = None, n_starts: int = 2, recheck: bool = True,
              warmup: bool = True, contact_pads: PadContact | None = None,
              restarts: bool = True) -> list:
-    """Fit photos in one batched call, several starts each; keep each photo's best.
+    """Fit photos in one batch (:func:`fit_photos`), several starts each; keep each photo's best.
 
     Parameters
     ----------
