@@ -264,21 +264,22 @@ def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
     """
     y = np.array(y0, float)
     n = y.shape[0]
+    # host copies, for gathering the rows of the later rounds; the first round takes obs as given
     obs_h = jax.tree_util.tree_map(np.asarray, obs)
     cam_h = jax.tree_util.tree_map(np.asarray, camera)
+    cam_d = camera
     if np.ndim(cam_h.k_matrix) == 2:           # one camera for the batch: one per row
         cam_h = jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (n, *np.shape(x))), cam_h)
+        cam_d = jax.tree_util.tree_map(host_array, cam_h)
     (c2w, cw), (c2f, cf) = loss_params(opts, warmup=True), loss_params(opts)
     vis_final = obs_h.visible
     vis_warm = vis_final if warmup_visible is None else np.asarray(warmup_visible)
     stages = ([(c2w, cw, 0.0, vis_warm)] if warmup else []) + [(c2f, cf, 1.0, vis_final)]
     all_rows = np.arange(n)
-    obs_d, cam_d = _rows(obs_h, all_rows, n), _rows(cam_h, all_rows, n)
     steps = np.zeros(n, int)
     for c2, cauchy, adapt, vis in stages:
         vis_d = host_array(vis)
-        c2_row = np.asarray(_stage_scale(host_array(y), obs_d, vis_d, hand, cam_d, c2, jnp.asarray(adapt),
-                                         opts))
+        c2_row = np.asarray(_stage_scale(host_array(y), obs, vis_d, hand, cam_d, c2, adapt, opts))
         lam = np.full(n, float(opts.lambda_init))
         k = np.zeros(n, int)
         cost, conv = np.zeros(n), np.zeros(n, bool)
@@ -288,7 +289,7 @@ def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
                 break
             if todo.size == n:           # every row: the batch as it came (its compiled size)
                 args = (host_array(y), host_array(lam), host_array(limit - k), host_array(c2_row), cauchy,
-                        vis_d, obs_d, hand, cam_d)
+                        vis_d, obs, hand, cam_d)
             else:
                 size = bucket_size(todo.size)
                 pick = lambda x: host_array(pad_array(x[todo], size))  # noqa: E731
@@ -300,7 +301,7 @@ def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
             k[todo] += kk
             todo = todo[~ok & (k[todo] < opts.max_steps)]
         steps += k
-    return _finish_rows(host_array(y), host_array(cost), host_array(steps), host_array(conv), obs_d, hand,
+    return _finish_rows(host_array(y), host_array(cost), host_array(steps), host_array(conv), obs, hand,
                         cam_d, host_array(c2_row), cf, opts)
 
 
