@@ -21,7 +21,13 @@ import numpy as np
 
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core.chords import ChordTargets
-from vpcalib.core.hand import HandGeometry, forward_kinematics, landmarks_palm, palm_rotation
+from vpcalib.core.hand import (
+    HandGeometry,
+    finger_chain,
+    finger_chain_curvature,
+    forward_kinematics,
+    palm_rotation,
+)
 from vpcalib.core.params import ALPHA_MASK, BETA_MASK, EnergyParams
 
 N_ANGLES = 20
@@ -249,12 +255,21 @@ def energy_value_grad_hessian(y: jax.Array, args: Args):
 #   hess E = F_yy + sum_f J_f^T D J_f + sum_lc g_x,lc hess x_lc,
 # where F_y, F_yy are E_f's and E_palm's own (quadratic) parts; hess x_lc is
 # zero in t, <d2R, g q^T> in omega-omega, g^T dR dq in omega-a, and R^T g . d2q
-# (the finger's 4 x 4 block) in a-a. q and dq come from one forward pass
-# through the palm-frame chain with the 4 seeds "joint k of every finger",
-# the a-a blocks from 4 Hessian-vector products of it, R's derivatives from
-# a 3-unknown function: no pass through the whole energy, and 5 dense 10 x 10
+# (the finger's 4 x 4 block) in a-a. q, dq and the a-a blocks come in closed
+# form from the chain (hand.finger_chain: 4 forward passes and 4 Hessian-vector
+# products of it before, 20 of 28 µs a chord), R's derivatives from a
+# 3-unknown function: no pass through the whole energy, and 5 dense 10 x 10
 # blocks instead of one 26 x 26 product.
-_JOINT_SEEDS = np.repeat(np.eye(4)[:, None, :], 5, axis=1)              # (4 seeds, 5, 4)
+
+
+def _sum3(term):
+    """term(0) + term(1) + term(2): a sum over an xyz index, unrolled."""
+    return term(0) + term(1) + term(2)
+
+
+def _sum_rows(term):
+    """Sum of term(r) over a finger's 9 landmark coordinates, unrolled."""
+    return sum(term(r) for r in range(1, 9)) + term(0)
 
 
 def _palm_terms(y: jax.Array, args: Args) -> jax.Array:
@@ -271,17 +286,36 @@ def energy_value_grad_hessian_chain(y: jax.Array, args: Args):
     cost: the Newton steps of :data:`vpcalib.core.solve.EXACT_NEWTON`.
     Not for differentiating further (use :func:`energy_value_grad_hessian`).
     """
+    return _through_chain(y, args, second_order=True)
+
+
+def energy_gauss_newton(y: jax.Array, args: Args) -> tuple[jax.Array, jax.Array]:
+    """The Gauss-Newton linearisation (J^T r (26,), J^T J (26, 26)) at ``y`` (26,),
+    r = :func:`residuals`, J its Jacobian: half the gradient of the energy and
+    half its Hessian without the residuals' second derivatives.
+
+    Equal to ``J.T @ r, J.T @ J`` from :func:`residuals_jacobian` to rounding
+    (``tests/test_solve_hessian.py``), without the 87-row Jacobian: the same
+    per-finger blocks as :func:`energy_value_grad_hessian_chain`.
+    """
+    _, g, h = _through_chain(y, args, second_order=False)
+    return 0.5 * g, 0.5 * h
+
+
+def _through_chain(y: jax.Array, args: Args, second_order: bool):
     a, palm = unpack(y)
     hand, dt = args.hand, y.dtype
-    seeds = jnp.asarray(_JOINT_SEEDS, dt)
-    # PIP, DIP, tip of each finger (5, 3, 3): [f, landmark, c]
-    q_fn = lambda aa: _finger_rows(landmarks_palm(aa, hand))[:, 1:]  # noqa: E731
-    q, dq = jax.vmap(lambda s: jax.jvp(q_fn, (a,), (s,)), out_axes=(None, 0))(seeds)  # dq [k, f, j, c]
+    chain = finger_chain(a, hand)                      # closed form: no pass through the chain
+    q, dq_t = chain.q_mm, chain.dq_mm                  # (5, 3, 3) [f, j, c]; dq_t [f, j, c, k]
     w = palm[3:]
     rot = lambda ww: palm_rotation(jnp.concatenate([palm[:3], ww]))  # noqa: E731
     r_mat = rot(w)
     d_r = jax.jacfwd(rot)(w)                                          # (3, 3, 3): [i, c, omega]
-    x = palm[:3] + q @ r_mat.T
+    # Sums over the small axes (xyz, the 9 coordinates of a finger's landmarks) are
+    # written out as adds of slices: XLA's CPU backend fuses them into one loop,
+    # where a reduction over a short inner axis, an einsum or a batched matmul ran
+    # 5-7x slower (ad hoc timings, docs/speed.md).
+    x = palm[:3] + _sum3(lambda c: q[..., c, None] * r_mat[:, c])  # [f, j, i]
     # the 21 landmarks with zeros where the energy does not look (wrist, MCPs)
     x_all = jnp.concatenate([jnp.zeros((1, 3), dt),
                              jnp.concatenate([jnp.zeros((5, 1, 3), dt), x], axis=1).reshape(20, 3)])
@@ -291,34 +325,33 @@ def energy_value_grad_hessian_chain(y: jax.Array, args: Args):
     g_x = sel(g_all)                                                  # (5, 3, 3)
     d_x = sel(jax.jvp(jax.grad(lm_part), (x_all,), (jnp.ones_like(x_all),))[1])  # diagonal of d2E/dx2
     # J_f (5, 3, 3, 10): d x_{f,j,i} / d (a_f (4), t (3), omega (3))
-    # (products and sums by broadcasting: XLA's CPU backend fuses them, where
-    # these small batched einsums become transposes and copies, twice the
-    # memory traffic)
-    dq_t = jnp.moveaxis(dq, 0, -1)                                    # [f, j, c, k]
-    j_a = jnp.sum(r_mat[None, None, :, :, None] * dq_t[:, :, None], axis=3)   # [f, j, i, k]
+    j_a = _sum3(lambda c: r_mat[:, c, None] * dq_t[:, :, c, None, :])          # [f, j, i, k]
     j_t = jnp.broadcast_to(jnp.eye(3, dtype=dt), (5, 3, 3, 3))
-    j_w = jnp.sum(d_r[None, None] * q[:, :, None, :, None], axis=3)  # [f, j, i, omega]
-    jac = jnp.concatenate([j_a, j_t, j_w], axis=-1)
-    h_loc = jnp.sum(jac[..., :, None] * (d_x[..., None, None] * jac[..., None, :]), axis=(1, 2))  # (5, 10, 10)
-    g_loc = jnp.sum(jac * g_x[..., None], axis=(1, 2))                # (5, 10)
-    # second-order part: a-a by Hessian-vector products of sum nu . q(a)
-    nu = g_x @ r_mat                                                  # R^T g per landmark
-    grad_psi = jax.grad(lambda aa: jnp.sum(nu * q_fn(aa)))
-    cols = jax.vmap(lambda s: jax.jvp(grad_psi, (a,), (s,))[1])(seeds)   # (4, 5, 4): [k, f, m]
-    h_aa = h_loc[:, :4, :4] + jnp.transpose(cols, (1, 2, 0))           # (5, 4, 4) finger blocks
-    g_dr = jnp.sum(g_x[..., None, None] * d_r, axis=2)                # [f, j, c, omega]
-    h_wa = jnp.sum(g_dr[:, :, :, None, :] * dq_t[..., None], axis=(1, 2))   # (5, 4, 3)
-    h_ap = h_loc[:, :4, 4:].at[:, :, 3:].add(h_wa)                     # (5, 4, 6)
-    m_mat = jnp.sum(g_x[..., :, None] * q[..., None, :], axis=(0, 1))  # sum_l g_l q_l^T
-    h_ww = jax.hessian(lambda ww: jnp.sum(rot(ww) * m_mat))(w)
+    j_w = _sum3(lambda c: d_r[:, c, :] * q[:, :, c, None, None])               # [f, j, i, omega]
+    jac = jnp.concatenate([j_a, j_t, j_w], axis=-1).reshape(5, 9, 10)
+    dg = (d_x.reshape(5, 9), g_x.reshape(5, 9))
+    h_loc = _sum_rows(lambda r: jac[:, r, :, None] * (dg[0][:, r, None, None] * jac[:, r, None, :]))  # (5, 10, 10)
+    g_loc = _sum_rows(lambda r: jac[:, r] * dg[1][:, r, None])                 # (5, 10)
+    h_aa, h_ap, h_pp = h_loc[:, :4, :4], h_loc[:, :4, 4:], sum(h_loc[f, 4:, 4:] for f in range(5))
+    if second_order:
+        # a-a in closed form (hand.finger_chain_curvature), omega-a and omega-omega from R's derivatives
+        nu = _sum3(lambda i: g_x[..., i, None] * r_mat[i])                     # R^T g per landmark
+        h_aa = h_aa + finger_chain_curvature(chain, nu)                # (5, 4, 4) finger blocks
+        g_dr = _sum3(lambda i: g_x[..., i, None, None] * d_r[i])                # [f, j, c, omega]
+        g_dr, dq_r = g_dr.reshape(5, 9, 3), dq_t.reshape(5, 9, 4)
+        h_wa = _sum_rows(lambda r: dq_r[:, r, :, None] * g_dr[:, r, None, :])  # (5, 4, 3)
+        h_ap = h_ap.at[:, :, 3:].add(h_wa)                             # (5, 4, 6)
+        g_r, q_r = g_x.reshape(15, 3), q.reshape(15, 3)
+        m_mat = sum(g_r[l, :, None] * q_r[l, None, :] for l in range(15))  # noqa: E741  sum_l g_l q_l^T
+        h_pp = h_pp.at[3:, 3:].add(jax.hessian(lambda ww: jnp.sum(rot(ww) * m_mat))(w))
     e_f = energy_f(a, args.params)
     g_f = jax.grad(energy_f)(a, args.params).reshape(N_ANGLES)
     h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
     e_p, g_p = jax.value_and_grad(lambda pp: _palm_terms(pack(a, pp), args))(palm)
     h_p = jax.hessian(lambda pp: _palm_terms(pack(a, pp), args))(palm)
-    h_pp = jnp.sum(h_loc[:, 4:, 4:], axis=0).at[3:, 3:].add(h_ww) + h_p
-    blocks = jnp.einsum("fmk,fg->fmgk", h_aa, jnp.eye(5, dtype=dt)).reshape(N_ANGLES, N_ANGLES) + h_f
+    h_pp = h_pp + h_p
+    blocks = (h_aa[:, :, None, :] * jnp.eye(5, dtype=dt)[:, None, :, None]).reshape(N_ANGLES, N_ANGLES) + h_f
     b = h_ap.reshape(N_ANGLES, N_PALM)
     h = jnp.concatenate([jnp.concatenate([blocks, b], axis=1), jnp.concatenate([b.T, h_pp], axis=1)])
-    g = jnp.concatenate([g_loc[:, :4].reshape(N_ANGLES) + g_f, jnp.sum(g_loc[:, 4:], axis=0) + g_p])
+    g = jnp.concatenate([g_loc[:, :4].reshape(N_ANGLES) + g_f, sum(g_loc[f, 4:] for f in range(5)) + g_p])
     return e_x + e_f + e_p, g, h

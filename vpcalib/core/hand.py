@@ -37,6 +37,7 @@ angles radians unless a name says ``_deg``.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -304,3 +305,121 @@ def forward_kinematics(a: jax.Array, palm: jax.Array, hand: HandGeometry) -> jax
     from the nut, y across from the 6th string to the 1st, z out of the board.
     """
     return palm[:3] + landmarks_palm(a, hand) @ palm_rotation(palm).T
+
+
+# Derivatives of the chain in closed form (issue 20: the Newton and
+# Gauss-Newton steps' derivatives, where nested forward and reverse passes
+# through :func:`landmarks_palm` were most of a step). Every finger is one
+# planar-after-a-turn chain: its three moving segments point along
+#   d(ang, c) = (cos c cos ang, cos c sin ang, sin c)
+# in the palm frame, with one turn ``ang`` and cumulative bends c_s = e_1 + ... + e_s.
+# Fingers: ang = splay + th_0, e = (th_1, th_2, th_3). The thumb's bend
+# direction (p - (p.d) d normalised) is sign(cos th_0) d_c, so it is the same
+# chain with ang = THUMB_BASE - th_1 and e = (th_0, s th_2, s th_3), s = sign(cos th_0).
+# Sums over the three segments are written as slices and adds: XLA's CPU
+# backend fuses those into one loop, where masked sums over a length-3 axis
+# ran 2.7x slower (ad hoc timing).
+
+
+class FingerChain(NamedTuple):
+    """The energy's landmarks of :func:`landmarks_palm` and their derivatives.
+
+    Attributes
+    ----------
+    q_mm : (5, 3, 3)
+        [finger, landmark, xyz]: PIP, DIP, tip (thumb: MCP, IP, tip) in the
+        palm frame, mm: ``_finger_rows(landmarks_palm(a, hand))[:, 1:]``.
+    dq_mm : (5, 3, 3, 4)
+        d q_mm / d a[finger, k], mm per normalised unit (a landmark depends
+        on its own finger's four values only).
+    seg_mm, seg_turn2, seg_turn_bend : (5, 3, 3)
+        Per segment s (proximal to distal): L_s d, L_s d2d/dang2 and
+        L_s d2d/dang dc (d2d/dc2 is -d), for :func:`finger_chain_curvature`.
+    coef : (5, 4)
+        d(ang, e_1, e_2, e_3) / d a of the DOF each drives (thumb: DOFs 1, 0, 2, 3).
+    """
+
+    q_mm: jax.Array
+    dq_mm: jax.Array
+    seg_mm: jax.Array
+    seg_turn2: jax.Array
+    seg_turn_bend: jax.Array
+    coef: jax.Array
+
+
+def _cumulative(v):
+    """(5, 3 segments, ...) -> (5, 3 landmarks, ...): landmark j sums segments 0..j."""
+    return jnp.stack([v[:, 0], v[:, 0] + v[:, 1], v[:, 0] + v[:, 1] + v[:, 2]], axis=1)
+
+
+def _from_chain_order(x):
+    """Last axis in chain order (ang, e_1, e_2, e_3) -> DOF order: the thumb's turn is DOF 1."""
+    thumb = jnp.stack([x[:1, ..., 1], x[:1, ..., 0], x[:1, ..., 2], x[:1, ..., 3]], axis=-1)
+    return jnp.concatenate([thumb, x[1:]])
+
+
+def finger_chain(a: jax.Array, hand: HandGeometry) -> FingerChain:
+    """The PIP, DIP and tip landmarks (thumb: MCP, IP, tip) of every finger in
+    the palm frame and their exact first derivatives, in closed form.
+
+    Parameters
+    ----------
+    a : (5, 4) array
+        Normalised joint values (any values: the thumb's sign is kept).
+    hand : HandGeometry
+
+    Returns
+    -------
+    FingerChain
+        Equal to :func:`landmarks_palm`'s rows and ``jax.jacfwd`` of them to
+        rounding (``tests/test_solve_hessian.py``).
+    """
+    th = angles_rad(a, hand)
+    scale = hand.rom_rad[..., 1] - hand.rom_rad[..., 0]                      # (5, 4) rad per unit
+    s = jnp.where(jnp.cos(th[0, 0]) < 0, -1.0, 1.0)
+    ang = jnp.concatenate([jnp.radians(THUMB_BASE_DEG) - th[:1, 1],
+                           jnp.radians(jnp.asarray(FINGER_SPLAY_DEG)) + th[1:, 0]])   # (5,)
+    e = jnp.concatenate([jnp.stack([th[0, 0], s * th[0, 2], s * th[0, 3]])[None], th[1:, 1:]])  # (5, 3)
+    c = _cumulative(e)                                                        # (5, 3) bends
+    coef = jnp.concatenate([jnp.stack([-scale[0, 1], scale[0, 0], s * scale[0, 2], s * scale[0, 3]])[None],
+                            scale[1:]])                                       # (5, 4) per chain angle
+    ca, sa = jnp.cos(ang)[:, None], jnp.sin(ang)[:, None]
+    cc, sc = jnp.cos(c), jnp.sin(c)
+    length = hand.segments_mm[..., None]
+    zero = jnp.zeros_like(cc)
+    seg = length * jnp.stack([cc * ca, cc * sa, sc], axis=-1)                 # (5, 3, 3) [f, s, xyz]
+    turn = length * jnp.stack([-cc * sa, cc * ca, zero], axis=-1)
+    bend = length * jnp.stack([-sc * ca, -sc * sa, cc], axis=-1)
+    turn2 = length * jnp.stack([-cc * ca, -cc * sa, zero], axis=-1)
+    turn_bend = length * jnp.stack([sc * sa, -sc * ca, zero], axis=-1)
+    b0, b1, b2 = bend[:, 0], bend[:, 1], bend[:, 2]
+    z = jnp.zeros_like(b0)
+    # d landmark j / d e_k: the bends of segments k..j
+    d_phi = jnp.stack([_cumulative(turn), _cumulative(bend), jnp.stack([z, b1, b1 + b2], axis=1),
+                       jnp.stack([z, z, b2], axis=1)], axis=-1) * coef[:, None, None, :]   # [f, j, c, phi]
+    q = hand.bases_mm[:, None, :] + _cumulative(seg)
+    return FingerChain(q, _from_chain_order(d_phi), seg, turn2, turn_bend, coef)
+
+
+def finger_chain_curvature(chain: FingerChain, nu: jax.Array) -> jax.Array:
+    """Sum over landmarks of nu . d2q / da_k da_m per finger, (5, 4, 4).
+
+    ``nu`` (5, 3, 3) weighs each landmark of ``chain.q_mm`` (the energy's
+    gradient in the palm frame): the second-order part of the Hessian of
+    sum nu . q(a).
+    """
+    # nu beyond segment s (the landmarks it moves), then dotted with each segment's terms
+    w = jnp.stack([nu[:, 0] + nu[:, 1] + nu[:, 2], nu[:, 1] + nu[:, 2], nu[:, 2]], axis=1)   # [f, s, c]
+    dot = lambda u: jnp.sum(w * u, axis=-1)  # noqa: E731                  (5, 3 segments)
+    t2, tb, bb = dot(chain.seg_turn2), dot(chain.seg_turn_bend), -dot(chain.seg_mm)
+    tail = lambda v: (v[:, 0] + v[:, 1] + v[:, 2], v[:, 1] + v[:, 2], v[:, 2])  # noqa: E731  s >= k
+    t_0, t_1, t_2 = tail(tb)
+    b_0, b_1, b_2 = tail(bb)
+    rows = [[t2[:, 0] + t2[:, 1] + t2[:, 2], t_0, t_1, t_2],
+            [t_0, b_0, b_1, b_2],
+            [t_1, b_1, b_1, b_2],
+            [t_2, b_2, b_2, b_2]]
+    t_phi = jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=1)          # (5, 4, 4) in chain order
+    t_phi = t_phi * chain.coef[:, :, None] * chain.coef[:, None, :]
+    t_phi = _from_chain_order(t_phi)
+    return _from_chain_order(jnp.swapaxes(t_phi, 1, 2))                       # symmetric: rows as columns

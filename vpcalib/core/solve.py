@@ -1,8 +1,8 @@
 """The energy minimum (paper eq. 3): a* = argmin E over the box, batched.
 
 The energy is a sum of squares of ~100 residuals in 26 unknowns, so a
-Levenberg-Marquardt solver with exact Jacobians
-(:func:`vpcalib.core.energy.residuals_jacobian`) converges in a handful of
+Levenberg-Marquardt solver with the exact Gauss-Newton linearisation
+(:func:`vpcalib.core.energy.energy_gauss_newton`) converges in a handful of
 steps where a quasi-Newton method needs hundreds. The box
 [0, 1] on the 20 normalised angles is handled by a projected step with an
 active set: an angle on a bound whose gradient pushes outwards is held fixed
@@ -28,10 +28,10 @@ from vpcalib.core.energy import (
     Args,
     EnergyTerms,
     energy,
+    energy_gauss_newton,
     energy_terms,
     energy_value_grad_hessian,
     energy_value_grad_hessian_chain,
-    residuals_jacobian,
     unpack,
 )
 from vpcalib.core.hand import TIP_LANDMARKS, HandGeometry, forward_kinematics
@@ -188,8 +188,7 @@ def _gauss_newton(y0, args: Args, solver: LevenbergMarquardt, max_steps: int, wi
     lo, hi = box_bounds()
 
     def linearise(y):
-        r, jac = residuals_jacobian(y, args)
-        return jac.T @ r, jac.T @ jac  # half the gradient of |r|^2; Gauss-Newton matrix
+        return energy_gauss_newton(y, args)  # J^T r (half the gradient of |r|^2), J^T J
 
     cost = (lambda y: _cost_terms(y, args)) if with_terms else (lambda y: energy(y, args))
     return lm.box_lm(linearise, cost, y0, lo, hi, max_steps=max_steps,
