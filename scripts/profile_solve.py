@@ -2,10 +2,10 @@
 
 Times, per chord, each piece of a solver step on N random chords at their IK
 start, each as its own jitted vmap (best of 5): the energy, its gradient, the
-Gauss-Newton linearisation (``jax.jacfwd`` of the residuals, and the
-structured ``energy.residuals_jacobian``), the exact Hessian
-(``energy.energy_hessian``, and E, ∇E, ∇²E from one pass and through the
-kinematic chain), the masked damped
+Gauss-Newton linearisation (``jax.jacfwd`` of the residuals with JᵀJ, and
+``energy.energy_gauss_newton`` through the kinematic chain), the exact
+Hessian (``energy.energy_hessian``, and E, ∇E, ∇²E through the kinematic
+chain), the masked damped
 solves (Cholesky once and with one re-solve, LU), the start and the finish,
 and the dispatch of an empty jitted call. docs/speed.md multiplies them by
 the step counts. With ``--phases``, instead, the whole ``solve.EXACT_NEWTON``
@@ -36,11 +36,10 @@ def main():
     from vpcalib.core.energy import (
         Args,
         energy,
+        energy_gauss_newton,
         energy_hessian,
-        energy_value_grad_hessian,
         energy_value_grad_hessian_chain,
         residuals,
-        residuals_jacobian,
     )
     from vpcalib.core.hand import hand_from_length
     from vpcalib.core.neck import NeckGeometry
@@ -72,10 +71,9 @@ def main():
     pieces = {
         "energy E": (lambda y, t: energy(y, A(t)), (Y, T)),
         "E and gradient": (lambda y, t: jax.value_and_grad(energy)(y, A(t)), (Y, T)),
-        "Gauss-Newton J: jacfwd": (jacfwd_lin, (Y, T)),
-        "Gauss-Newton J: structured": (lambda y, t: residuals_jacobian(y, A(t)), (Y, T)),
+        "Gauss-Newton: jacfwd, JᵀJ": (jacfwd_lin, (Y, T)),
+        "Gauss-Newton: chain": (lambda y, t: energy_gauss_newton(y, A(t)), (Y, T)),
         "exact Hessian (energy_hessian)": (lambda y, t: energy_hessian(y, A(t)), (Y, T)),
-        "E, grad, Hessian (one pass)": (lambda y, t: energy_value_grad_hessian(y, A(t)), (Y, T)),
         "E, grad, Hessian (chain)": (lambda y, t: energy_value_grad_hessian_chain(y, A(t)), (Y, T)),
         "Cholesky solve": (solve("cholesky", 0), (Y, G, H)),
         "Cholesky solve + re-solve": (solve("cholesky", 1), (Y, G, H)),

@@ -12,11 +12,9 @@ from vpcalib.core.energy import (
     energy_f,
     energy_hessian,
     energy_terms,
-    energy_value_grad_hessian,
     grad_energy_f,
     pack,
     residuals,
-    residuals_jacobian,
 )
 from vpcalib.core.hand import forward_kinematics
 
@@ -122,31 +120,3 @@ def test_structured_hessian_equals_jax_hessian(cases, hand):
             assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref)), cid
             # the cross-finger and palm blocks are not all zero: the structure is exercised
             assert np.any(ref[4:8, 8:12] != 0) and np.any(ref[4:20, 20:] != 0)
-
-
-def test_value_grad_hessian_from_one_pass_equals_the_three(cases, hand):
-    # what the Newton polish and the implicit VJP use (docs/speed.md)
-    f = jax.jit(lambda y, args: (energy(y, args), jax.grad(energy)(y, args), energy_hessian(y, args),
-                                 energy_value_grad_hessian(y, args)))
-    for cid, a, palm, p, t in cases:
-        args = Args(p, t, hand)
-        e, g, h, (e1, g1, h1) = f(pack(jnp.asarray(a), jnp.asarray(palm)), args)
-        assert abs(float(e1 - e)) <= 1e-14 * abs(float(e)), cid
-        np.testing.assert_allclose(np.asarray(g1), np.asarray(g), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(g))))
-        np.testing.assert_allclose(np.asarray(h1), np.asarray(h), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(h))))
-
-
-def test_structured_residual_jacobian_equals_jacfwd(cases, hand):
-    # the Gauss-Newton linearisation from 10 forward passes (docs/speed.md),
-    # on every chord type, thumb pressing or not
-    f = jax.jit(lambda y, args: (residuals(y, args), jax.jacfwd(residuals)(y, args), residuals_jacobian(y, args)))
-    for cid, a, palm, p, t in cases:
-        for press_thumb in (0.0, 1.0):
-            tt = dataclasses.replace(t, press=jnp.asarray(t.press).at[0].set(press_thumb))
-            r, j, (r1, j1) = f(pack(jnp.asarray(a), jnp.asarray(palm)), Args(p, tt, hand))
-            np.testing.assert_allclose(np.asarray(r1), np.asarray(r), rtol=1e-14, atol=1e-14)
-            np.testing.assert_allclose(np.asarray(j1), np.asarray(j), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(j))))
-            # a pressing thumb's tip rows (51:54) have entries in its own columns
-            # and the palm's: the structure is exercised
-            if press_thumb:
-                assert np.any(np.asarray(j)[51:54, 0:4] != 0) and np.any(np.asarray(j)[51:54, 20:] != 0), cid

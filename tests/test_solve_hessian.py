@@ -30,30 +30,6 @@ def test_finger_rows_are_the_tips_and_the_pip_dip_landmarks(hand):
     np.testing.assert_array_equal(rows[:, 1:3], np.asarray(lm)[[[2, 3], [6, 7], [10, 11], [14, 15], [18, 19]]])
 
 
-def test_chain_value_gradient_hessian_equal_jax(builtin_library, neck, paper_params, hand):
-    # random angles, palm poses and weights on open, barre and partial-barre
-    # chords (every term of the energy), thumb pressing or not
-    f = jax.jit(lambda y, args: ((energy(y, args), jax.grad(energy)(y, args), jax.hessian(energy)(y, args)),
-                                 energy_value_grad_hessian_chain(y, args)))
-    rng = np.random.default_rng(11)
-    for cid in ["C", "F", "Dm7", "G"]:
-        t = analyse(select(builtin_library, [cid])[0], neck).targets
-        for press_thumb in (0.0, 1.0):
-            tt = dataclasses.replace(t, press=jnp.asarray(t.press).at[0].set(press_thumb))
-            p = paper_params.replace(alpha=rng.uniform(1, 20, (5, 4)), beta=rng.uniform(1, 20, (5, 4)),
-                                     gamma=rng.uniform(1, 100, (5, 4)), eta=rng.uniform(0.5, 50, 5))
-            palm = np.array([60.0, 95.0, -90.0, 0.0, 0.0, 0.0]) + rng.normal(0, [5, 5, 5, .3, .3, .3])
-            y = pack(jnp.asarray(rng.uniform(0, 1, (5, 4))), jnp.asarray(palm))
-            (e, g, h), (e1, g1, h1) = f(y, Args(p, tt, hand))
-            assert abs(float(e1 - e)) <= 1e-13 * abs(float(e)), cid
-            np.testing.assert_allclose(np.asarray(g1), np.asarray(g), rtol=0,
-                                       atol=1e-12 * float(jnp.max(jnp.abs(g))))
-            h = np.asarray(h)
-            np.testing.assert_allclose(np.asarray(h1), h, rtol=0, atol=1e-12 * np.max(np.abs(h)))
-            # every block is exercised: cross-finger, finger-palm, rotation-rotation
-            assert np.any(h[4:8, 8:12] != 0) and np.any(h[4:20, 23:] != 0) and np.any(h[23:, 23:] != 0)
-
-
 def _random_cases(builtin_library, neck, paper_params, seed):
     # random angles, palm poses and weights on open, barre and partial-barre
     # chords (every term of the energy), thumb pressing or not
@@ -66,6 +42,20 @@ def _random_cases(builtin_library, neck, paper_params, seed):
                                      gamma=rng.uniform(1, 100, (5, 4)), eta=rng.uniform(0.5, 50, 5))
             palm = np.array([60.0, 95.0, -90.0, 0.0, 0.0, 0.0]) + rng.normal(0, [5, 5, 5, .3, .3, .3])
             yield cid, pack(jnp.asarray(rng.uniform(0, 1, (5, 4))), jnp.asarray(palm)), p, tt
+
+
+def test_chain_value_gradient_hessian_equal_jax(builtin_library, neck, paper_params, hand):
+    f = jax.jit(lambda y, args: ((energy(y, args), jax.grad(energy)(y, args), jax.hessian(energy)(y, args)),
+                                 energy_value_grad_hessian_chain(y, args)))
+    for cid, y, p, tt in _random_cases(builtin_library, neck, paper_params, 11):
+        (e, g, h), (e1, g1, h1) = f(y, Args(p, tt, hand))
+        assert abs(float(e1 - e)) <= 1e-13 * abs(float(e)), cid
+        np.testing.assert_allclose(np.asarray(g1), np.asarray(g), rtol=0,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(g))))
+        h = np.asarray(h)
+        np.testing.assert_allclose(np.asarray(h1), h, rtol=0, atol=1e-12 * np.max(np.abs(h)))
+        # every block is exercised: cross-finger, finger-palm, rotation-rotation
+        assert np.any(h[4:8, 8:12] != 0) and np.any(h[4:20, 23:] != 0) and np.any(h[23:, 23:] != 0)
 
 
 def test_gauss_newton_from_the_chain_equals_the_jacobian_products(builtin_library, neck, paper_params, hand):

@@ -130,32 +130,6 @@ def residuals(y: jax.Array, args: Args) -> jax.Array:
     return jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for v in groups.values() for w, d in v])
 
 
-def residuals_jacobian(y: jax.Array, args: Args) -> tuple[jax.Array, jax.Array]:
-    """:func:`residuals` r (m,) and their exact Jacobian dr/dy (m, 26) at ``y`` (26,).
-
-    As ``jax.jacfwd(residuals)`` with 10 forward passes instead of 26 (the
-    structure of :func:`energy_hessian`: a residual other than E_f's depends
-    on one finger's angles and the palm; E_f's are linear in the angles and
-    cheap), for the Gauss-Newton linearisation. Equal to ``jax.jacfwd``
-    to rounding (``tests/test_energy.py``).
-    """
-    a, _ = unpack(y)
-    fin = lambda aa: jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for w, d in _finger_pairs(aa, args.params)])  # noqa: E731
-    j_f, r_f = jax.jacfwd(lambda aa: (fin(aa),) * 2, has_aux=True)(a)
-    rest = lambda yy: _rest_residuals(yy, args)  # noqa: E731
-    r_rest, comp = jax.vmap(lambda s: jax.jvp(rest, (y,), (s,)), out_axes=(None, 1))(
-        jnp.asarray(_SEEDS, y.dtype))
-    j_rest = jnp.where(_REST_DIRECT, comp[:, _SEED_OF], 0.0)
-    j_f = jnp.concatenate([jnp.reshape(j_f, (r_f.shape[0], N_ANGLES)),
-                           jnp.zeros((r_f.shape[0], N_PALM), y.dtype)], axis=1)
-    return jnp.concatenate([r_f, r_rest]), jnp.concatenate([j_f, j_rest])
-
-
-def _rest_residuals(y: jax.Array, args: Args) -> jax.Array:
-    groups = _pairs(y, args)
-    return jnp.concatenate([jnp.ravel(jnp.sqrt(w) * d) for k in _REST for w, d in groups[k]])
-
-
 def energy_f(a: jax.Array, params: EnergyParams) -> jax.Array:
     """The finger energy E_f(a) of paper eq. 1 alone; ``a`` is (5, 4)."""
     return sum(jnp.sum(w * d * d) for w, d in _finger_pairs(a, params))
@@ -180,21 +154,11 @@ _FINGER = np.asarray([j // 4 for j in range(N_ANGLES)] + [-1] * N_PALM)
 _ANGLE = np.arange(N_UNKNOWNS) < N_ANGLES
 _DIRECT = ~_ANGLE[None, :] | (_ANGLE[:, None] & (_FINGER[:, None] == _FINGER[None, :]))
 _MIRROR = ~_ANGLE[:, None] & _ANGLE[None, :]
-# rows of the residuals other than E_f's (tips (5, 3), barre (5, 2, 2),
-# palm 6, in :func:`residuals`' order) and the finger each belongs to
-_REST = ("tip", "barre", "palm")
-_ROW_FINGER = np.concatenate([np.repeat(np.arange(5), 3), np.repeat(np.arange(5), 4), np.full(N_PALM, -2)])
-_REST_DIRECT = ~_ANGLE[None, :] | (_ROW_FINGER[:, None] == _FINGER[None, :])
 
 
 def _energy_rest(y: jax.Array, args: Args) -> jax.Array:
     t = energy_terms(y, args)
     return t.tip + t.barre + t.palm
-
-
-def _energy_rest_aux(y: jax.Array, args: Args):
-    t = energy_terms(y, args)
-    return t.tip + t.barre + t.palm, t
 
 
 def _compressed_hessian(cols: jax.Array) -> jax.Array:
@@ -219,32 +183,6 @@ def energy_hessian(y: jax.Array, args: Args) -> jax.Array:
     return h_rest.at[:N_ANGLES, :N_ANGLES].add(h_f)
 
 
-def energy_value_grad_hessian(y: jax.Array, args: Args):
-    """(E, ∇E (26,), ∇²E (26, 26)) at ``y`` (26,) from one differentiation pass.
-
-    The Hessian-vector products of :func:`energy_hessian` carry the energy and
-    its gradient as their primal part, so a Newton step that needs all three
-    traces (and compiles) the kinematics once instead of three times
-    (docs/speed.md). Equal to ``energy``, ``jax.grad(energy)`` and
-    :func:`energy_hessian` to rounding (the gradient is summed in another
-    order).
-    """
-    vg_rest = jax.value_and_grad(_energy_rest_aux, has_aux=True)
-
-    def hvp(s):
-        ((_, t), g), (_, dg) = jax.jvp(lambda yy: vg_rest(yy, args), (y,), (s,))
-        return t, g, dg
-
-    terms, g_rest, cols = jax.vmap(hvp, out_axes=(None, None, 0))(jnp.asarray(_SEEDS, y.dtype))
-    a, _ = unpack(y)
-    e_f = energy_f(a, args.params)
-    g_f = jax.grad(energy_f)(a, args.params).reshape(N_ANGLES)
-    h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
-    e = EnergyTerms(e_f, terms.tip, terms.barre, terms.palm).total
-    g = g_rest.at[:N_ANGLES].add(g_f)
-    return e, g, _compressed_hessian(cols).at[:N_ANGLES, :N_ANGLES].add(h_f)
-
-
 # The Hessian through the kinematic chain (issue 20). The landmarks are
 # x_l = t + R(omega) q_l(a), q_l of one finger's four angles only; only each
 # finger's PIP, DIP and tip enter the energy, through the tip and barre terms
@@ -256,8 +194,9 @@ def energy_value_grad_hessian(y: jax.Array, args: Args):
 # where F_y, F_yy are E_f's and E_palm's own (quadratic) parts; hess x_lc is
 # zero in t, <d2R, g q^T> in omega-omega, g^T dR dq in omega-a, and R^T g . d2q
 # (the finger's 4 x 4 block) in a-a. q, dq and the a-a blocks come in closed
-# form from the chain (hand.finger_chain: 4 forward passes and 4 Hessian-vector
-# products of it before, 20 of 28 µs a chord), R's derivatives from a
+# form from the chain (hand.finger_chain; autodiff passes through the chain
+# and reductions over short axes were most of the time: 25 -> 9-12 µs a chord
+# at 256 chords, ad hoc timing, docs/speed.md), R's derivatives from a
 # 3-unknown function: no pass through the whole energy, and 5 dense 10 x 10
 # blocks instead of one 26 x 26 product.
 
@@ -279,12 +218,13 @@ def _palm_terms(y: jax.Array, args: Args) -> jax.Array:
 def energy_value_grad_hessian_chain(y: jax.Array, args: Args):
     """(E, ∇E (26,), ∇²E (26, 26)) at ``y`` (26,) through the kinematic chain.
 
-    Equal to :func:`energy_value_grad_hessian` to rounding
+    Equal to ``energy``, ``jax.grad(energy)`` and ``jax.hessian(energy)`` to rounding
     (``tests/test_solve_hessian.py``; the comment above gives the structure
     it relies on: only the PIP, DIP and tip landmarks enter, through diagonal
     quadratics, and no other term sees the landmarks) at a fraction of its
-    cost: the Newton steps of :data:`vpcalib.core.solve.EXACT_NEWTON`.
-    Not for differentiating further (use :func:`energy_value_grad_hessian`).
+    cost: every Newton step (:data:`vpcalib.core.solve.EXACT_NEWTON`,
+    :func:`vpcalib.core.solve.newton_refine`) and the implicit derivative's
+    Hessian (:mod:`vpcalib.core.implicit`).
     """
     return _through_chain(y, args, second_order=True)
 
@@ -294,7 +234,7 @@ def energy_gauss_newton(y: jax.Array, args: Args) -> tuple[jax.Array, jax.Array]
     r = :func:`residuals`, J its Jacobian: half the gradient of the energy and
     half its Hessian without the residuals' second derivatives.
 
-    Equal to ``J.T @ r, J.T @ J`` from :func:`residuals_jacobian` to rounding
+    Equal to ``J.T @ r, J.T @ J`` with ``J = jax.jacfwd(residuals)`` to rounding
     (``tests/test_solve_hessian.py``), without the 87-row Jacobian: the same
     per-finger blocks as :func:`energy_value_grad_hessian_chain`.
     """

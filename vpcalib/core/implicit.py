@@ -39,7 +39,7 @@ from functools import lru_cache
 from vpcalib.core._jax import jax, jnp
 from vpcalib.core._jaxopt import jaxopt
 from vpcalib.core.chords import ChordTargets
-from vpcalib.core.energy import Args, energy, energy_value_grad_hessian
+from vpcalib.core.energy import Args, energy, energy_value_grad_hessian_chain
 from vpcalib.core.hand import HandGeometry
 from vpcalib.core.params import EnergyParams
 from vpcalib.core.solve import POLISHED, LevenbergMarquardt, box_bounds, projected_gradient, solve_y
@@ -73,8 +73,8 @@ def fixed_point_vjp(y: jax.Array, params: EnergyParams, targets: ChordTargets, h
     """
     args = Args(params, targets, hand)
     lo, hi = box_bounds()
-    # gradient and Hessian from one pass (a smaller program, docs/speed.md)
-    _, g, h = energy_value_grad_hessian(y, args)
+    # gradient and Hessian through the kinematic chain in closed form (docs/speed.md)
+    _, g, h = energy_value_grad_hessian_chain(y, args)
     x = y - step * g
     # the clip's derivative as JAX takes it in T: 1 inside, 0 held on a bound
     d_clip = jax.jvp(lambda xx: jnp.clip(xx, lo, hi), (x,), (jnp.ones_like(x),))[1]

@@ -30,7 +30,6 @@ from vpcalib.core.energy import (
     energy,
     energy_gauss_newton,
     energy_terms,
-    energy_value_grad_hessian,
     energy_value_grad_hessian_chain,
     unpack,
 )
@@ -235,7 +234,7 @@ def newton_refine(y: jax.Array, args: Args, n_steps: int) -> NewtonResult:
 
     def step(carry, _):
         y, _, _, lam = carry
-        e, g, h = energy_value_grad_hessian(y, args)  # one pass: a third of the program
+        e, g, h = energy_value_grad_hessian_chain(y, args)  # closed-form chain: half the time
         # Levenberg damping only after a refused step (lm.NEWTON): otherwise
         # the same refused step would be retried from the same y for ever
         diag = lm.marquardt_diag(jnp.diag(h), lam, lm.NEWTON) + lm.ridge(h)
