@@ -80,6 +80,11 @@ def palm_prior_mean(params: EnergyParams, targets: ChordTargets) -> jax.Array:
     return params.palm_offset.at[0].add(targets.anchor_x_mm)
 
 
+def _palm_pair(palm, args: Args):
+    """(weight, difference) of the palm prior E_palm: kappa (palm - mean)^2."""
+    return args.params.palm_kappa, palm - palm_prior_mean(args.params, args.targets)
+
+
 def _finger_pairs(a, params):
     da = a[:, 1:] - a[:, :-1]               # a_ij - a_i,j-1 for j = 1..3
     db = a[1:, :] - a[:-1, :]               # a_ij - a_i-1,j for i = 1..4
@@ -90,10 +95,9 @@ def _finger_pairs(a, params):
     ]
 
 
-def _pairs(y, args: Args, landmarks_mm=None):
-    a, palm = unpack(y)
-    p, t, hand = args.params, args.targets, args.hand
-    lm = forward_kinematics(a, palm, hand) if landmarks_mm is None else landmarks_mm
+def _landmark_pairs(lm, args: Args):
+    """The terms that see the landmarks ``lm`` (21, 3): E_p and E_barre."""
+    p, t = args.params, args.targets
     rows = _finger_rows(lm)
     tips = rows[:, 3]                                            # (5, 3): the tips
     w_tip = (p.eta * t.press)[:, None] * jnp.ones((1, 3))
@@ -101,12 +105,13 @@ def _pairs(y, args: Args, landmarks_mm=None):
     d_barre = jnp.stack([pd[..., 0] - t.barre_x_mm[:, None],
                          pd[..., 2] - t.tip_mm[:, 2:3]], axis=-1)  # (5, 2, 2)
     w_barre = (p.eta * t.barre)[:, None, None] * jnp.ones((1, 2, 2))
-    return {
-        "finger": _finger_pairs(a, p),
-        "tip": [(w_tip, tips - t.tip_mm)],
-        "barre": [(w_barre, d_barre)],
-        "palm": [(p.palm_kappa, palm - palm_prior_mean(p, t))],
-    }
+    return {"tip": [(w_tip, tips - t.tip_mm)], "barre": [(w_barre, d_barre)]}
+
+
+def _pairs(y, args: Args, landmarks_mm=None):
+    a, palm = unpack(y)
+    lm = forward_kinematics(a, palm, args.hand) if landmarks_mm is None else landmarks_mm
+    return {"finger": _finger_pairs(a, args.params), **_landmark_pairs(lm, args), "palm": [_palm_pair(palm, args)]}
 
 
 def energy_terms(y: jax.Array, args: Args, landmarks_mm: jax.Array | None = None) -> EnergyTerms:
@@ -211,10 +216,6 @@ def _sum_rows(term):
     return sum(term(r) for r in range(1, 9)) + term(0)
 
 
-def _palm_terms(y: jax.Array, args: Args) -> jax.Array:
-    return sum(jnp.sum(w * d * d) for w, d in _pairs(y, args, jnp.zeros((21, 3), y.dtype))["palm"])
-
-
 def energy_value_grad_hessian_chain(y: jax.Array, args: Args):
     """(E, ∇E (26,), ∇²E (26, 26)) at ``y`` (26,) through the kinematic chain.
 
@@ -260,10 +261,10 @@ def _through_chain(y: jax.Array, args: Args, second_order: bool):
     x_all = jnp.concatenate([jnp.zeros((1, 3), dt),
                              jnp.concatenate([jnp.zeros((5, 1, 3), dt), x], axis=1).reshape(20, 3)])
     sel = lambda xx: _finger_rows(xx)[:, 1:]  # noqa: E731
-    lm_part = lambda xx: (lambda t: t.tip + t.barre)(energy_terms(y, args, xx))  # noqa: E731
-    e_x, g_all = jax.value_and_grad(lm_part)(x_all)
-    g_x = sel(g_all)                                                  # (5, 3, 3)
-    d_x = sel(jax.jvp(jax.grad(lm_part), (x_all,), (jnp.ones_like(x_all),))[1])  # diagonal of d2E/dx2
+    lm_part = lambda xx: sum(jnp.sum(w * d * d) for v in _landmark_pairs(xx, args).values() for w, d in v)  # noqa: E731
+    # value, gradient and (the terms being diagonal) the Hessian's diagonal from one pass
+    (e_x, g_all), (_, d_all) = jax.jvp(jax.value_and_grad(lm_part), (x_all,), (jnp.ones_like(x_all),))
+    g_x, d_x = sel(g_all), sel(d_all)                                 # (5, 3, 3) each
     # J_f (5, 3, 3, 10): d x_{f,j,i} / d (a_f (4), t (3), omega (3))
     j_a = _sum3(lambda c: r_mat[:, c, None] * dq_t[:, :, c, None, :])          # [f, j, i, k]
     j_t = jnp.broadcast_to(jnp.eye(3, dtype=dt), (5, 3, 3, 3))
@@ -284,12 +285,14 @@ def _through_chain(y: jax.Array, args: Args, second_order: bool):
         g_r, q_r = g_x.reshape(15, 3), q.reshape(15, 3)
         m_mat = sum(g_r[l, :, None] * q_r[l, None, :] for l in range(15))  # noqa: E741  sum_l g_l q_l^T
         h_pp = h_pp.at[3:, 3:].add(jax.hessian(lambda ww: jnp.sum(rot(ww) * m_mat))(w))
-    e_f = energy_f(a, args.params)
-    g_f = jax.grad(energy_f)(a, args.params).reshape(N_ANGLES)
-    h_f = jax.hessian(energy_f)(a, args.params).reshape(N_ANGLES, N_ANGLES)
-    e_p, g_p = jax.value_and_grad(lambda pp: _palm_terms(pack(a, pp), args))(palm)
-    h_p = jax.hessian(lambda pp: _palm_terms(pack(a, pp), args))(palm)
-    h_pp = h_pp + h_p
+    # E_f (quadratic): value, gradient and Hessian columns from one traced pass
+    vg_f = jax.value_and_grad(lambda aa: energy_f(jnp.reshape(aa, (5, 4)), args.params))
+    e_f, g_f, h_f = jax.vmap(lambda s: (lambda out: (*out[0], out[1][1]))(
+        jax.jvp(vg_f, (jnp.reshape(a, (N_ANGLES,)),), (s,))), out_axes=(None, None, 0))(jnp.eye(N_ANGLES, dtype=dt))
+    # E_palm = sum kappa (palm - mean)^2
+    w_p, d_p = _palm_pair(palm, args)
+    e_p, g_p = jnp.sum(w_p * d_p * d_p), 2.0 * w_p * d_p
+    h_pp = h_pp + jnp.diag(2.0 * jnp.broadcast_to(w_p, (N_PALM,)))
     blocks = (h_aa[:, :, None, :] * jnp.eye(5, dtype=dt)[:, None, :, None]).reshape(N_ANGLES, N_ANGLES) + h_f
     b = h_ap.reshape(N_ANGLES, N_PALM)
     h = jnp.concatenate([jnp.concatenate([blocks, b], axis=1), jnp.concatenate([b.T, h_pp], axis=1)])
