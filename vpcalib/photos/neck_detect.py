@@ -325,7 +325,7 @@ def _number(gray, u, sup, lines, bw, neck: NeckGeometry, e, nrm=None, band=None,
     (both pass: ambiguous). Where neither passes, the inlay dots (:func:`_number_by_dots`,
     given ``nrm``, ``band``, ``tilt``) may number the wires without the nut."""
     if len(u) < min_wires:
-        raise InputError(f"{len(u)} fret wires found across the strings; need {MIN_WIRES}")
+        raise InputError(f"{len(u)} fret wires found across the strings; need {min_wires}")
 
     def strength(lines_, sp_px):
         return wire_strength(gray, lines_, e, sp_px)
