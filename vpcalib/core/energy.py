@@ -244,6 +244,8 @@ def energy_gauss_newton(y: jax.Array, args: Args) -> tuple[jax.Array, jax.Array]
 
 
 def _through_chain(y: jax.Array, args: Args, second_order: bool):
+    """(E, ∇E, H) at ``y`` from the per-finger blocks (the comment above): H is ∇²E with
+    ``second_order``, else ∇²E without the landmarks' second derivatives (2 JᵀJ)."""
     a, palm = unpack(y)
     hand, dt = args.hand, y.dtype
     chain = finger_chain(a, hand)                      # closed form: no pass through the chain
