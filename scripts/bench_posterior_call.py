@@ -21,9 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-CHORDS_12 = ["C", "G", "Am", "D", "Em", "E", "A", "Dm", "F", "C7", "G7", "E7"]
+from bench_compile import ROOT, extract  # the git archive of a commit's vpcalib
+from bench_sample import CHORDS_12  # the benchmark calibration's chords
 
 
 def measure(walkers: int = 16) -> dict:
@@ -83,8 +82,7 @@ def main() -> int:
               f"chords, full minimiser {r['fallback_pct']:.2f} %)")
         return 0
     with tempfile.TemporaryDirectory() as tmp:
-        arch = subprocess.run(["git", "-C", str(ROOT), "archive", args.ref, "vpcalib"], capture_output=True, check=True)
-        subprocess.run(["tar", "-x", "-C", tmp], input=arch.stdout, check=True)
+        extract(args.ref, tmp)
         trees = {args.ref: Path(tmp), "this tree": ROOT}
         got = {k: [] for k in trees}
         for i in range(args.rounds):

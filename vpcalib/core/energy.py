@@ -213,7 +213,7 @@ def _sum3(term):
 
 def _sum_rows(term):
     """Sum of term(r) over a finger's 9 landmark coordinates, unrolled."""
-    return sum(term(r) for r in range(1, 9)) + term(0)
+    return sum(term(r) for r in range(9))
 
 
 def energy_value_grad_hessian_chain(y: jax.Array, args: Args):

@@ -352,6 +352,12 @@ def _cumulative(v):
     return jnp.stack([v[:, 0], v[:, 0] + v[:, 1], v[:, 0] + v[:, 1] + v[:, 2]], axis=1)
 
 
+def _from_distal(v):
+    """(5, 3, ...) -> (5, 3, ...): entry k sums entries k..2 (the landmarks segment k moves,
+    or the segments bend k turns)."""
+    return jnp.stack([v[:, 0] + v[:, 1] + v[:, 2], v[:, 1] + v[:, 2], v[:, 2]], axis=1)
+
+
 def _from_chain_order(x):
     """Last axis in chain order (ang, e_1, e_2, e_3) -> DOF order: the thumb's turn is DOF 1."""
     thumb = jnp.stack([x[:1, ..., 1], x[:1, ..., 0], x[:1, ..., 2], x[:1, ..., 3]], axis=-1)
@@ -409,12 +415,12 @@ def finger_chain_curvature(chain: FingerChain, nu: jax.Array) -> jax.Array:
     sum nu . q(a).
     """
     # nu beyond segment s (the landmarks it moves), then dotted with each segment's terms
-    w = jnp.stack([nu[:, 0] + nu[:, 1] + nu[:, 2], nu[:, 1] + nu[:, 2], nu[:, 2]], axis=1)   # [f, s, c]
+    w = _from_distal(nu)                                                     # [f, s, c]
     dot = lambda u: jnp.sum(w * u, axis=-1)  # noqa: E731                  (5, 3 segments)
     t2, tb, bb = dot(chain.seg_turn2), dot(chain.seg_turn_bend), -dot(chain.seg_mm)
-    tail = lambda v: (v[:, 0] + v[:, 1] + v[:, 2], v[:, 1] + v[:, 2], v[:, 2])  # noqa: E731  s >= k
-    t_0, t_1, t_2 = tail(tb)
-    b_0, b_1, b_2 = tail(bb)
+    tb, bb = _from_distal(tb), _from_distal(bb)                             # bend k: segments s >= k
+    t_0, t_1, t_2 = tb[:, 0], tb[:, 1], tb[:, 2]
+    b_0, b_1, b_2 = bb[:, 0], bb[:, 1], bb[:, 2]
     rows = [[t2[:, 0] + t2[:, 1] + t2[:, 2], t_0, t_1, t_2],
             [t_0, b_0, b_1, b_2],
             [t_1, b_1, b_1, b_2],

@@ -292,9 +292,8 @@ def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
                         vis_d, obs, hand, cam_d)
             else:
                 size = bucket_size(todo.size)
-                pick = lambda x: host_array(pad_array(x[todo], size))  # noqa: E731
-                args = (pick(y), pick(lam), pick(limit - k), pick(c2_row), cauchy, pick(vis),
-                        _rows(obs_h, todo, size), hand, _rows(cam_h, todo, size))
+                args = (*(_rows(x, todo, size) for x in (y, lam, limit - k, c2_row)), cauchy,
+                        _rows(vis, todo, size), _rows(obs_h, todo, size), hand, _rows(cam_h, todo, size))
             yy, cc, kk, ok, ll = (np.asarray(a)[:todo.size] for a in
                                   _lm_rows(*args, opts, contact=contact, contact_pads=contact_pads))
             y[todo], cost[todo], lam[todo], conv[todo] = yy, cc, ll, ok
