@@ -45,11 +45,21 @@ from vpcalib.photos.landmarks import read_coco
 from vpcalib.photos.neck_csv import read_xy_csv
 
 
-def hand_photos(root: Path, det, verbose: bool):
+def hand_photos(root: Path, det, per_photo: bool = True) -> dict:
+    """Detector points vs the 21 annotated points of the real hand photos, as % of the annotated
+    box diagonal: the first detection (the cascade over the annotated box) and the points
+    ``vpcalib measure`` fits, after its :data:`DEFAULT_TTA` test-time passes around that hand.
+
+    Returns ``{"first pass": [...], "tta": [...]}``, each photo's mean error (% of its box
+    diagonal; inf where no hand is over the box).
+    """
     import cv2
 
-    print("hand-photos: landmark error, % of the annotated box diagonal")
-    errs, hand_ok = [], []
+    from vpcalib.photos.detector import tta_detection
+
+    print("hand-photos: landmark error, % of the annotated box diagonal (first pass; "
+              f"after the {DEFAULT_TTA} TTA passes measure runs)")
+    errs, hand_ok = {"first pass": [], "tta": []}, []
     for sub in sorted(p for p in root.iterdir() if p.is_dir()):
         ann = next(sub.glob("*.json"))
         s = read_coco(ann)
@@ -65,23 +75,30 @@ def hand_photos(root: Path, det, verbose: bool):
             d = detect_over_box(img, box)
             if d is None:
                 print(f"  {sub.name}/{name}: no hand over the annotated box")
-                errs.append(np.inf)
+                for v in errs.values():
+                    v.append(np.inf)
                 continue
             vis = lm.weight > 0
-            e = np.linalg.norm(d.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
             diag = float(np.hypot(w, h))
-            pct = 100 * float(np.mean(e)) / diag
-            errs.append(pct)
+            pct = {}
+            for key, dd in (("first pass", d), ("tta", tta_detection(img, d, det, DEFAULT_TTA))):
+                e = np.linalg.norm(dd.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
+                pct[key] = 100 * float(np.mean(e)) / diag
+                errs[key].append(pct[key])
             stem = Path(name).stem
             want = {"l": "left", "r": "right"}.get(stem.rsplit("_", 1)[-1]) if "_" in stem else None
             if want:
                 hand_ok.append(d.handedness == want)
-            print(f"  {sub.name}/{name}: mean {np.mean(e):.1f} px = {pct:.1f} % of {diag:.0f} px "
-                  f"(the annotated box diagonal), {d.handedness} hand"
-                  f"{'' if not want else ' (file: ' + want + ')'}, via {d.variant}")
-    errs = np.array(errs)
-    print(f"  found {np.isfinite(errs).sum()}/{len(errs)}, median {np.median(errs):.1f} %, "
-          f"max {np.max(errs):.1f} %; handedness right {sum(hand_ok)}/{len(hand_ok)}")
+            if per_photo:
+                print(f"  {sub.name}/{name}: mean {pct['first pass']:.1f} % (after TTA {pct['tta']:.1f} %) of "
+                      f"{diag:.0f} px (the annotated box diagonal), {d.handedness} hand"
+                      f"{'' if not want else ' (file: ' + want + ')'}, via {d.variant}")
+    for key, v in errs.items():
+        v = np.array(v)
+        print(f"  {key}: found {np.isfinite(v).sum()}/{len(v)}, median {np.median(v):.2f} %, "
+              f"max {np.max(v):.1f} %")
+    print(f"  handedness right {sum(hand_ok)}/{len(hand_ok)}")
+    return errs
 
 
 def _number(p: Path) -> int:
@@ -403,11 +420,22 @@ def _pa_mpjpe_mm(pred, true) -> float:
     return float(np.mean(np.linalg.norm(scale * p @ r.T - t, axis=1)))
 
 
-def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
+def detector_noise_pct(root: Path, det) -> dict:
+    """The detector's typical 2D noise on the real hand photos (``root``: hand-photos/): per
+    landmark source, the median over the photos of the mean landmark error, % of the annotated box
+    diagonal (:func:`hand_photos`): ``{"first pass": ..., "tta": ...}``."""
+    return {k: float(np.median(v)) for k, v in hand_photos(root, det, per_photo=False).items()}
+
+
+def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict) -> None:
     """The issue's 3D check: synthetic truth (the model's hands in front of a known pinhole
     camera), 2D landmarks with detector-like noise, one view, the true hand and camera; PA-MPJPE
-    of the fitted 21 landmarks against the true ones. Noise levels: the detector's median
-    landmark error on the real hands (4.6 % of the box diagonal, as a mean 2D error), and less."""
+    of the fitted 21 landmarks against the true ones.
+
+    Noise levels (a mean 2D error, % of the box diagonal): 1 and 2.5 %, then each of
+    ``noise_pct`` (``{label: pct}``: the detector's, as :func:`detector_noise_pct` measures it on
+    the real hand photos: its first pass, and the points measure fits after its TTA passes). The levels are drawn in this order from one generator, so the first ones do not
+    depend on the later."""
     from vpcalib.core._jax import jnp
     from vpcalib.core.hand import forward_kinematics
 
@@ -421,8 +449,16 @@ def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
         palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
         truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
         y_true.append(np.concatenate([a.ravel(), palm]))
-    print(f"PA-MPJPE, {n_hands} synthetic hands, one view, known camera and hand (goal <= 8 mm):")
-    for pct in (1.0, 2.5, 4.6):
+
+    def errors(inputs, opts, **kw):
+        fits = F.fit_many(inputs, hand, cam, opts, **kw)
+        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
+             if not isinstance(f, str)]
+        return np.array(e), f"{len(e)}/{n_hands} fitted"
+
+    print(f"PA-MPJPE, {n_hands} synthetic hands (seed {seed}), one view, known camera and hand (goal <= 8 mm):")
+    levels = [("", 1.0), ("", 2.5)] + [(f" (the detector's, {key})", v) for key, v in noise_pct.items()]
+    for label, pct in levels:
         inputs = []
         for lm in truth:
             px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
@@ -432,31 +468,25 @@ def pa_mpjpe(n_hands: int = 24, seed: int = 0) -> None:
         med_sigma = float(np.median([pct / 100 * np.linalg.norm(np.ptp(p.observed_px, 0)) / np.sqrt(np.pi / 2)
                                      for p in inputs]))
         opts = F.FitOptions(sigma_px=med_sigma, robust_scale_px=2.5 * med_sigma, warmup_scale_px=8.0 * med_sigma)
-        fits = F.fit_many(inputs, hand, cam, opts)
-        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
-             if not isinstance(f, str)]
-        print(f"  noise {pct:g} % of the box diagonal (sigma ~{med_sigma:.1f} px): PA-MPJPE median "
-              f"{np.median(e):.1f} mm, mean {np.mean(e):.1f} mm ({len(e)}/{n_hands} fitted)")
-    # What limits it, at the detector's noise (the same noisy inputs): the bounded loss at
-    # 2.5 sigma drops the ~4 % of Gaussian points beyond it; the weak angle prior leaves
-    # the flexions one view cannot see to the data. Not measure's defaults: real detector
-    # errors are heavy-tailed (the bounded loss is for them), and a tighter prior around 0.5
-    # favours these synthetic hands (angles drawn from 0.15-0.6).
-    # The optimisation's share: the same fit without the second round's restarts, and started
-    # at the truth (the estimator's own error at this noise: the floor of the starts).
-    for label, kw in (("without the restarts", {"restarts": False}),
-                      ("started at the truth (no restarts)", {"y_start": y_true, "restarts": False})):
-        fits = F.fit_many(inputs, hand, cam, opts, **kw)
-        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
-             if not isinstance(f, str)]
-        print(f"  noise {pct:g} %, {label}: PA-MPJPE median {np.median(e):.1f} mm, mean {np.mean(e):.1f} mm")
-    for label, extra in (("Cauchy loss", {"loss": "cauchy"}),
-                         ("robust scale 4 sigma", {"robust_scale_px": 4 * med_sigma}),
-                         ("angle prior sigma 0.5", {"prior_sigma": 0.5})):
-        fits = F.fit_many(inputs, hand, cam, replace(opts, **extra))
-        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
-             if not isinstance(f, str)]
-        print(f"  noise {pct:g} %, {label} instead: PA-MPJPE median {np.median(e):.1f} mm, mean {np.mean(e):.1f} mm")
+        e, n_fit = errors(inputs, opts)
+        print(f"  noise {pct:.2f} % of the box diagonal{label} (sigma ~{med_sigma:.1f} px): PA-MPJPE median "
+              f"{np.median(e):.2f} mm, mean {np.mean(e):.2f} mm ({n_fit})")
+        if not label:
+            continue
+        # What limits it, at the detector's noise (the same noisy inputs): the bounded loss at
+        # 2.5 sigma drops the ~4 % of Gaussian points beyond it; the weak angle prior leaves
+        # the flexions one view cannot see to the data. Not measure's defaults: real detector
+        # errors are heavy-tailed (the bounded loss is for them), and a tighter prior around 0.5
+        # favours these synthetic hands (angles drawn from 0.15-0.6).
+        # The optimisation's share: the same fit without the second round's restarts, and started
+        # at the truth (the estimator's own error at this noise: the floor of the starts).
+        for what, o, kw in (("without the restarts", opts, {"restarts": False}),
+                            ("started at the truth (no restarts)", opts, {"y_start": y_true, "restarts": False}),
+                            ("Cauchy loss instead", replace(opts, loss="cauchy"), {}),
+                            ("robust scale 4 sigma instead", replace(opts, robust_scale_px=4 * med_sigma), {}),
+                            ("angle prior sigma 0.5 instead", replace(opts, prior_sigma=0.5), {})):
+            e, _ = errors(inputs, o, **kw)
+            print(f"    {what}: PA-MPJPE median {np.median(e):.2f} mm, mean {np.mean(e):.2f} mm")
 
 
 def lines_in_cameras(root: Path) -> None:
@@ -511,16 +541,21 @@ def main() -> int:
     ap.add_argument("--sigma-px", type=float, default=None,
                     help="measure's --sigma-px for the end-to-end fit (default: measure's, per photo)")
     ap.add_argument("--only-3d", action="store_true", help="only the synthetic PA-MPJPE check")
-    ap.add_argument("--hands-3d", type=int, default=24, help="synthetic hands of the 3D check")
+    ap.add_argument("--hands-3d", type=int, default=96, help="synthetic hands of the 3D check")
     ap.add_argument("--seed-3d", type=int, default=0, help="their seed")
+    ap.add_argument("--noise-pct", type=float, nargs=2, metavar=("FIRST", "TTA"), default=None,
+                    help="the detector's noise for the 3D check, %% of the box diagonal (first pass, after "
+                         "TTA); default: measured on the real hand photos")
     ap.add_argument("--only-neck", action="store_true", help="only the neck re-registration timings (marked points; line detection in the candidate cameras)")
     ap.add_argument("--only-tta", action="store_true",
                     help="only the test-time augmentation before/after (detection, then measure end to end)")
     args = ap.parse_args()
-    if args.only_3d:
-        pa_mpjpe(args.hands_3d, args.seed_3d)
-        return 0
     real = Path(args.shared) / "data" / "real"
+    if args.only_3d:
+        noise = (dict(zip(("first pass", "tta"), args.noise_pct)) if args.noise_pct
+                 else detector_noise_pct(real / "hand-photos", MediaPipeDetector()))
+        pa_mpjpe(args.hands_3d, args.seed_3d, noise)
+        return 0
     if args.only_neck:
         neck_reregistration(real / "guitar-photos")
         lines_in_cameras(real / "guitar-photos")
@@ -534,10 +569,10 @@ def main() -> int:
     t0 = time.perf_counter()
     det.detect(np.zeros((64, 64, 3), np.uint8))
     print(f"start-up (model load + first call): {time.perf_counter() - t0:.2f} s; cv2 {cv2.__version__}")
-    hand_photos(real / "hand-photos", det, args.verbose)
+    noise = {k: float(np.median(v)) for k, v in hand_photos(real / "hand-photos", det).items()}
     guitar_photos(real / "guitar-photos", det, args.verbose, args.sigma_px)
     neck_reregistration(real / "guitar-photos")
-    pa_mpjpe(args.hands_3d, args.seed_3d)
+    pa_mpjpe(args.hands_3d, args.seed_3d, noise)
     return 0
 
 

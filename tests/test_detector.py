@@ -13,6 +13,7 @@ import pytest
 from vpcalib.measure.tip_agreement import half_fret_px, tip_agreement
 from vpcalib.photos import detector as detector_module
 from vpcalib.photos.detector import (
+    DEFAULT_TTA,
     FINGER_TIPS,
     Detection,
     HandDetector,
@@ -65,7 +66,8 @@ def test_hand_photos_landmark_error_and_handedness(shared_dir):
 
     from vpcalib.photos.landmarks import read_coco
 
-    pct, hand_ok = {}, []
+    pct, pct_tta, hand_ok = {}, {}, []
+    det = MediaPipeDetector()
     for sub in ("onehand10k", "panoptic"):
         folder = _real(shared_dir) / "hand-photos" / sub
         ann = next(folder.glob("test_*.json"))
@@ -84,16 +86,24 @@ def test_hand_photos_landmark_error_and_handedness(shared_dir):
             vis = lm.weight > 0
             err = np.linalg.norm(d.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
             pct[f"{sub}/{name}"] = 100 * float(np.mean(err)) / float(np.hypot(w, h))
+            # the points measure fits: the TTA passes around that hand
+            t = tta_detection(img, d, det, DEFAULT_TTA)
+            err_tta = np.linalg.norm(t.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
+            pct_tta[f"{sub}/{name}"] = 100 * float(np.mean(err_tta)) / float(np.hypot(w, h))
             side = Path(name).stem.rsplit("_", 1)[-1]
             if sub == "panoptic":                    # the crops are named by hand: *_l, *_r
                 hand_ok.append(d.handedness == {"l": "left", "r": "right"}[side])
             print(f"{sub}/{name}: mean {np.mean(err):.1f} px = {pct[f'{sub}/{name}']:.1f} % of the box "
-                  f"diagonal, {d.handedness} hand, score {d.score:.2f}")
-    v = np.array(list(pct.values()))
-    print(f"median {np.median(v):.1f} %, max {np.max(v):.1f} %")
+                  f"diagonal (after TTA {pct_tta[f'{sub}/{name}']:.1f} %), {d.handedness} hand, score {d.score:.2f}")
+    v, v_tta = np.array(list(pct.values())), np.array(list(pct_tta.values()))
+    print(f"median {np.median(v):.2f} %, max {np.max(v):.1f} %; after TTA median {np.median(v_tta):.2f} %, "
+          f"max {np.max(v_tta):.1f} %")
     assert len(v) == 8
-    # measured: median 4.6 %, max 17.8 % (a 67-px box in a 1280x720 Panoptic frame)
+    # measured: median 4.61 %, max 17.8 % (a 67-px box in a 1280x720 Panoptic frame)
     assert np.median(v) <= 6.0 and np.max(v) <= 20.0
+    # after TTA (measured): median 4.14 %, max 15.8 %, no photo worse than its first pass
+    assert np.median(v_tta) <= np.median(v) and np.max(v_tta) <= 20.0
+    assert np.all(v_tta <= v + 0.5)
     assert len(hand_ok) == 4 and all(hand_ok), "handedness must be the person's hand (file name *_l/*_r)"
 
 
