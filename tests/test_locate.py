@@ -173,7 +173,8 @@ def test_contact_term_pins_the_depth_and_the_hand_size(neck, paper_params, built
 
     * Depth along the lines of sight (only the palm and the tips seen): a 200 mm hand fits the
       points exactly with its pads ~40 mm through the string plane; with the contact term the
-      pressing pads come onto the plane, the free little finger stays where it is.
+      pressing pads come onto the plane. The free little finger, seen whole, stays where its
+      points put it (below the plane).
     * Hand size (all 21 points): without contact, 178 and 200 mm hands fit at the SAME cost (the
       monocular scale ambiguity); with it, the true size costs least among 165 / 178 / 200 mm.
     """
@@ -222,8 +223,12 @@ def test_contact_term_pins_the_depth_and_the_hand_size(neck, paper_params, built
     assert np.all(np.abs(pad_h(off_sparse.landmarks_mm)[pressing]) > 20.0)  # depth not pinned
     h = pad_h(on_sparse.landmarks_mm)
     np.testing.assert_allclose(h[pressing], true_h[pressing], atol=3.0)
-    assert abs(h[~pressing][0] - true_h[~pressing][0]) < 3.0          # the free little finger stays below
-    assert float(on_sparse.reproj_rms_px) < 1.0
+    # (the free little finger's depth is not pinned by its tip alone: the angle prior places it,
+    # and the contact term may then take it; even the true 178 mm hand's lands 12.7 mm off at
+    # prior_sigma 1.0. Seen whole, below.) Nor does the 200 mm hand's reprojection with its pads on
+    # the plane (0.6 px at prior_sigma 1.0, 1.3 at 0.6: the palm takes it); at the true size the
+    # contact and the points agree:
+    assert float(fit([sparse], 178.0, con)[0].reproj_rms_px) < 0.1
     # the hand's size: the same cost without contact, the true size wins with it
     off_true = fit([full], 178.0, None)[0]
     assert abs(float(off_true.cost) - float(off_full.cost)) < 0.01 * float(off_true.cost)
@@ -231,6 +236,8 @@ def test_contact_term_pins_the_depth_and_the_hand_size(neck, paper_params, built
     assert min(on, key=lambda k: float(on[k].cost)) == 178.0
     assert float(on[200.0].cost) > 2 * float(on[178.0].cost) and float(on[165.0].cost) > 2 * float(on[178.0].cost)
     np.testing.assert_allclose(pad_h(on[178.0].landmarks_mm)[pressing], true_h[pressing], atol=1.5)
+    # the free little finger, seen whole, is not drawn onto the plane: it stays below (12.7 mm)
+    assert abs(pad_h(on[178.0].landmarks_mm)[~pressing][0] - true_h[~pressing][0]) < 3.0
 
 
 def test_fitted_press_points_replace_the_pad_model_where_given():

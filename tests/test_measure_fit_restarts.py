@@ -93,8 +93,8 @@ def test_mirror_palm_pose_tilts_the_palm_plane_the_other_way():
 
 @pytest.mark.slow
 def test_restarts_lower_the_one_view_pa_mpjpe():
-    """scripts/bench_real.py's 3D check (24 synthetic hands, one view, known camera and hand,
-    2D noise of a mean 4.6 % of the box diagonal): the restarts end no costlier than the fit
+    """scripts/bench_real.py's 3D check (the first 24 of its synthetic hands, one view, known camera
+    and hand, 2D noise of a mean 4.6 % of the box diagonal, the detector's first pass): the restarts end no costlier than the fit
     without them, at least one much cheaper, and the mean PA-MPJPE lower (measured 9.2 -> 8.9 mm)."""
     cam, hand = CameraModel.from_arrays(K), hand_from_length()
     rng = np.random.default_rng(0)
@@ -103,8 +103,9 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
         a = rng.uniform(0.15, 0.6, (5, 4))
         palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
         truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
-    # the 1 % and 2.5 % draws only advance the generator as the bench's do, so the 4.6 % inputs
-    # that the loop leaves are the bench's own
+    # the 1 % and 2.5 % draws only advance the generator as the bench's do (with 24 hands), so the
+    # 4.6 % inputs the loop leaves are those of `bench_real.py --only-3d --hands-3d 24 --noise-pct
+    # 4.6 X` (by default the bench measures the level on the real hand photos: 4.61 %)
     for pct in (1.0, 2.5, 4.6):
         inputs, sigmas = [], []
         for lm in truth:
