@@ -37,7 +37,7 @@ class FitOptions:
         1.0 / 0.8 / 0.7 / 0.6 / 0.5 on the even real guitar photos' fitted
         tips (94 % for 0.6 to 1.0, 90 % at 0.5) and the one-view PA-MPJPE of
         ``scripts/bench_real.py --only-3d`` seed 0 (median 8.32 mm at 1.0, 7.83
-        at 0.6); held out: the odd photos (87 -> 88 %), seeds 1 to 3
+        at 0.6); held out: the odd photos (87 -> 88 %), seeds 1 to 5
         (docs/measure.md, "The angle prior").
     coupling_sigma : float
         Sigma of the soft coupling of each finger's distal flexion to the one
