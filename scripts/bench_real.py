@@ -480,14 +480,15 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict) -> None:
         # the flexions one view cannot see to the data. The other losses are not measure's
         # defaults: real detector errors are heavy-tailed (the bounded loss is for them). A
         # tighter prior around 0.5 favours these synthetic hands (angles drawn from 0.15-0.6);
-        # the default's 0.6 is about twice the spread of real hands' fitted angles.
+        # 0.6 is still twice the spread of real hands' fitted angles, but costs a demo shot its
+        # thumb (docs/measure.md, "The angle prior").
         # The optimisation's share: the same fit without the second round's restarts, and started
         # at the truth (the estimator's own error at this noise: the floor of the starts).
         for what, o, kw in (("without the restarts", opts, {"restarts": False}),
                             ("started at the truth (no restarts)", opts, {"y_start": y_true, "restarts": False}),
                             ("Cauchy loss instead", replace(opts, loss="cauchy"), {}),
                             ("robust scale 4 sigma instead", replace(opts, robust_scale_px=4 * med_sigma), {}),
-                            ("angle prior sigma 1.0 instead (the default before)", replace(opts, prior_sigma=1.0), {}),
+                            ("angle prior sigma 0.6 instead", replace(opts, prior_sigma=0.6), {}),
                             ("angle prior sigma 0.5 instead", replace(opts, prior_sigma=0.5), {})):
             e, _ = errors(inputs, o, **kw)
             print(f"    {what}: PA-MPJPE median {np.median(e):.2f} mm, mean {np.mean(e):.2f} mm")

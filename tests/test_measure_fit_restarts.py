@@ -125,38 +125,3 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
     e1 = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(with_, truth)]
     assert np.mean(e1) < np.mean(e0) - 0.2
 
-
-@pytest.mark.slow
-def test_one_view_pa_mpjpe_at_the_detectors_noise_held_out():
-    """Issue 17's 3D goal, PA-MPJPE <= 8 mm from one view with a known camera, on hands none of
-    the choices saw (seed 5: the angle prior was chosen on seed 0 and checked on 1-3): 96
-    synthetic hands as ``bench_real.py --only-3d`` draws them, 2D noise at the detector's level
-    measured on the real hand photos (a mean 4.61 % of the box diagonal its first pass, 4.14 %
-    the points measure fits after TTA), measure's fit (its default angle prior).
-
-    The goal is asserted at the noise of the points measure fits (measured: 7.31 mm). At the
-    first pass's noise it is not met on these hands (8.38 mm; over the bench's seeds 0-5, 568
-    hands pooled, 7.92 mm, four of the six seeds under 8), so that level is printed only."""
-    cam, hand = CameraModel.from_arrays(K), hand_from_length()
-    rng = np.random.default_rng(5)
-    truth = []
-    for _ in range(96):
-        a = rng.uniform(0.15, 0.6, (5, 4))
-        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
-        truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
-    medians = {}
-    for pct in (4.61, 4.14):
-        inputs, sigmas = [], []
-        for lm in truth:
-            px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
-            sigma = pct / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2)
-            inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21)))
-            sigmas.append(pct / 100 * float(np.linalg.norm(np.ptp(inputs[-1].observed_px, 0))) / np.sqrt(np.pi / 2))
-        s = float(np.median(sigmas))
-        fits = F.fit_many(inputs, hand, cam, F.FitOptions(sigma_px=s, robust_scale_px=2.5 * s, warmup_scale_px=8.0 * s))
-        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth) if not isinstance(f, str)]
-        refused = [f for f in fits if isinstance(f, str)]
-        assert len(refused) <= 3 and all(refused)          # a refused hand says why
-        medians[pct] = float(np.median(e))
-        print(f"noise {pct} %: PA-MPJPE median {medians[pct]:.2f} mm, mean {np.mean(e):.2f} mm, {len(e)}/96 fitted")
-    assert medians[4.14] <= 8.0

@@ -30,15 +30,12 @@ class FitOptions:
         enough to pull in from the PnP start), then with ``loss``.
     prior_sigma : float
         Weak Gaussian prior on each normalised angle around 0.5 (normalised
-        units). It mostly matters for what one view shows poorly: a finger's
-        flexion in depth. 0.6, about twice the spread of real hands' fitted
-        angles (RMS 0.31 from 0.5 on the 59 fitted real guitar photos), so it
-        does not impose the synthetic benchmark's range (RMS 0.18). Chosen from
-        1.0 / 0.8 / 0.7 / 0.6 / 0.5 on the even real guitar photos' fitted
-        tips (94 % for 0.6 to 1.0, 90 % at 0.5) and the one-view PA-MPJPE of
-        ``scripts/bench_real.py --only-3d`` seed 0 (median 8.32 mm at 1.0, 7.83
-        at 0.6); held out: the odd photos (87 -> 88 %), seeds 1 to 5
-        (docs/measure.md, "The angle prior").
+        units); it only matters for DOFs the photo does not show. 1.0: a
+        tighter 0.6 lowers the one-view PA-MPJPE of ``scripts/bench_real.py
+        --only-3d`` under 8 mm and gains a real fitted tip, but on the demo's
+        synthetic set one shot (Dm7, its thumb tip hidden) then fits its thumb
+        0.14-0.17 off and drops its seen thumb IP (docs/measure.md, "The angle
+        prior": tried, not kept).
     coupling_sigma : float
         Sigma of the soft coupling of each finger's distal flexion to the one
         before it (a_i3 - a_i2, normalised): anatomically DIP follows PIP
@@ -71,7 +68,7 @@ class FitOptions:
     loss: str = "geman_mcclure"
     robust_scale_px: float = 2.5
     warmup_scale_px: float = 8.0
-    prior_sigma: float = 0.6
+    prior_sigma: float = 1.0
     coupling_sigma: float = 0.25
     contact_sigma_mm: float = 1.5
     finger_factor_sigma: float = 0.1

@@ -5,7 +5,7 @@ Cost (per photo), with ``e_k`` the pixel error of landmark k divided by
 
     C(y) = sum_k vis_k c^2 s_k / (c^2 + s_k)           (Geman-McClure: a wrong landmark
                                                          costs at most c^2, so it is dropped)
-         + |(a - 0.5) / prior_sigma|^2                  (weak; for what one view shows poorly)
+         + |(a - 0.5) / prior_sigma|^2                  (weak; keeps unseen DOFs finite)
          + sum_i ((a_i3 - a_i2) / coupling_sigma)^2     (distal joint follows, soft)
          + sum_i press_i ((z_tip,i - z_board) / contact_sigma_mm)^2   (hand fit only)
 
