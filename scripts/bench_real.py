@@ -60,7 +60,7 @@ def hand_photos(root: Path, det, per_photo: bool = True) -> dict:
     from vpcalib.photos.detector import tta_detection
 
     print("hand-photos: landmark error, % of the annotated box diagonal (first pass; "
-              f"after the {DEFAULT_TTA} TTA passes measure runs)")
+          f"after the {DEFAULT_TTA} TTA passes measure runs)")
     errs, hand_ok = {"first pass": [], "tta": []}, []
     for sub in sorted(p for p in root.iterdir() if p.is_dir()):
         ann = next(sub.glob("*.json"))
@@ -422,11 +422,12 @@ def _pa_mpjpe_mm(pred, true) -> float:
     return float(np.mean(np.linalg.norm(scale * p @ r.T - t, axis=1)))
 
 
-def detector_noise_pct(root: Path, det) -> dict:
+def detector_noise_pct(root: Path, det, per_photo: bool = False) -> dict:
     """The detector's typical 2D noise on the real hand photos (``root``: hand-photos/): per
     landmark source, the median over the photos of the mean landmark error, % of the annotated box
-    diagonal (:func:`hand_photos`): ``{"first pass": ..., "tta": ...}``."""
-    return {k: float(np.median(v)) for k, v in hand_photos(root, det, per_photo=False).items()}
+    diagonal (:func:`hand_photos`, its lines per photo with ``per_photo``):
+    ``{"first pass": ..., "tta": ...}``."""
+    return {k: float(np.median(v)) for k, v in hand_photos(root, det, per_photo).items()}
 
 
 def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict) -> None:
@@ -436,8 +437,9 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict) -> None:
 
     Noise levels (a mean 2D error, % of the box diagonal): 1 and 2.5 %, then each of
     ``noise_pct`` (``{label: pct}``: the detector's, as :func:`detector_noise_pct` measures it on
-    the real hand photos: its first pass, and the points measure fits after its TTA passes). The levels are drawn in this order from one generator, so the first ones do not
-    depend on the later."""
+    the real hand photos: its first pass, and the points measure fits after its TTA passes). The
+    levels are drawn in this order from one generator, so the first ones do not depend on the
+    later."""
     from vpcalib.core._jax import jnp
     from vpcalib.core.hand import forward_kinematics
 
@@ -574,7 +576,7 @@ def main() -> int:
     t0 = time.perf_counter()
     det.detect(np.zeros((64, 64, 3), np.uint8))
     print(f"start-up (model load + first call): {time.perf_counter() - t0:.2f} s; cv2 {cv2.__version__}")
-    noise = {k: float(np.median(v)) for k, v in hand_photos(real / "hand-photos", det).items()}
+    noise = detector_noise_pct(real / "hand-photos", det, per_photo=True)
     guitar_photos(real / "guitar-photos", det, args.verbose, args.sigma_px)
     neck_reregistration(real / "guitar-photos")
     pa_mpjpe(args.hands_3d, args.seed_3d, noise)

@@ -94,8 +94,9 @@ def test_mirror_palm_pose_tilts_the_palm_plane_the_other_way():
 @pytest.mark.slow
 def test_restarts_lower_the_one_view_pa_mpjpe():
     """scripts/bench_real.py's 3D check (the first 24 of its synthetic hands, one view, known camera
-    and hand, 2D noise of a mean 4.6 % of the box diagonal, the detector's first pass): the restarts end no costlier than the fit
-    without them, at least one much cheaper, and the mean PA-MPJPE lower (measured 9.2 -> 8.9 mm)."""
+    and hand, 2D noise of a mean 4.6 % of the box diagonal, the detector's first pass): the
+    restarts end no costlier than the fit without them, at least one much cheaper, and the mean
+    PA-MPJPE lower (measured 9.2 -> 8.9 mm)."""
     cam, hand = CameraModel.from_arrays(K), hand_from_length()
     rng = np.random.default_rng(0)
     truth = []
@@ -124,4 +125,3 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
     e0 = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(without, truth)]
     e1 = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(with_, truth)]
     assert np.mean(e1) < np.mean(e0) - 0.2
-

@@ -34,7 +34,7 @@ class FitOptions:
         tighter 0.6 lowers the one-view PA-MPJPE of ``scripts/bench_real.py
         --only-3d`` under 8 mm and gains a real fitted tip, but on the demo's
         synthetic set one shot (Dm7, its thumb tip hidden) then fits its thumb
-        0.14-0.17 off and drops its seen thumb IP (docs/measure.md, "The angle
+        0.13-0.17 off and drops its seen thumb IP (docs/measure.md, "The angle
         prior": tried, not kept).
     coupling_sigma : float
         Sigma of the soft coupling of each finger's distal flexion to the one
