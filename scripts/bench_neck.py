@@ -41,6 +41,8 @@ def main():
                          "nut (and wire 1) dropped, with and without the nut-contrast check")
     ap.add_argument("--dots", action="store_true",
                     help="number by the inlay dots where the nut cannot (neck_detect.DOTS, off by default)")
+    ap.add_argument("--per-photo", action="store_true",
+                    help="print each photo's line-detection outcome (registered, or the refusal)")
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parent.parent.parent / "shared"))
     args = ap.parse_args()
 
@@ -153,6 +155,8 @@ def _lines_section(args, doc, labels, colour, hands, neck, lib, table) -> None:
         ms.append(1e3 * best)
         par = "even" if int(re.findall(r"\d+", ph["image"])[0]) % 2 == 0 else "odd"
         parity[par, "n"] += 1
+        if args.per_photo:
+            print(f"    {ph['image']}: {'registered' if reg is not None else 'refused: ' + why}")
         if reg is None:
             reasons[re.sub(r"-?\d+(\.\d+)?", "#", why)[:80]] += 1
             continue

@@ -47,13 +47,15 @@ from vpcalib.photos.landmarks import read_coco
 from vpcalib.photos.neck_csv import read_xy_csv
 
 
-def hand_photos(root: Path, det, per_photo: bool = True) -> dict:
+def hand_photos(root: Path, det, per_photo: bool = True, fields: list | None = None) -> dict:
     """Detector points vs the 21 annotated points of the real hand photos, as % of the annotated
     box diagonal: the first detection (the cascade over the annotated box) and the points
     ``vpcalib measure`` fits, after its :data:`DEFAULT_TTA` test-time passes around that hand.
 
     Returns ``{"first pass": [...], "tta": [...]}``, each photo's mean error (% of its box
-    diagonal; inf where no hand is over the box).
+    diagonal; inf where no hand is over the box). ``fields``, where given, gets each found
+    hand's TTA error field: (21, 2) detector minus annotation (x, y) over the box diagonal,
+    NaN where a point is not annotated.
     """
     import cv2
 
@@ -83,10 +85,13 @@ def hand_photos(root: Path, det, per_photo: bool = True) -> dict:
             vis = lm.weight > 0
             diag = float(np.hypot(w, h))
             pct = {}
-            for key, dd in (("first pass", d), ("tta", tta_detection(img, d, det, DEFAULT_TTA))):
+            tta = tta_detection(img, d, det, DEFAULT_TTA)
+            for key, dd in (("first pass", d), ("tta", tta)):
                 e = np.linalg.norm(dd.landmarks.xy_px[vis] - lm.xy_px[vis], axis=1)
                 pct[key] = 100 * float(np.mean(e)) / diag
                 errs[key].append(pct[key])
+            if fields is not None:
+                fields.append(np.where(vis[:, None], (tta.landmarks.xy_px - lm.xy_px) / diag, np.nan))
             stem = Path(name).stem
             want = {"l": "left", "r": "right"}.get(stem.rsplit("_", 1)[-1]) if "_" in stem else None
             if want:
@@ -422,27 +427,33 @@ def _pa_mpjpe_mm(pred, true) -> float:
     return float(np.mean(np.linalg.norm(scale * p @ r.T - t, axis=1)))
 
 
-def detector_noise_pct(root: Path, det, per_photo: bool = False) -> dict:
+def detector_noise_pct(root: Path, det, per_photo: bool = False, fields: list | None = None) -> dict:
     """The detector's typical 2D noise on the real hand photos (``root``: hand-photos/): per
     landmark source, the median over the photos of the mean landmark error, % of the annotated box
-    diagonal (:func:`hand_photos`, its lines per photo with ``per_photo``):
-    ``{"first pass": ..., "tta": ...}``."""
-    return {k: float(np.median(v)) for k, v in hand_photos(root, det, per_photo).items()}
+    diagonal (:func:`hand_photos`, its lines per photo with ``per_photo``, its error fields into
+    ``fields``): ``{"first pass": ..., "tta": ...}``."""
+    return {k: float(np.median(v)) for k, v in hand_photos(root, det, per_photo, fields).items()}
 
 
-def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict) -> None:
+def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = None) -> None:
     """The issue's 3D check: synthetic truth (the model's hands in front of a known pinhole
     camera), 2D landmarks with detector-like noise, one view, the true hand and camera; PA-MPJPE
-    of the fitted 21 landmarks against the true ones.
+    of the fitted 21 landmarks against the true ones. Each hand is fitted as ``vpcalib measure``
+    fits detector landmarks: with its angle prior (``measure.folder.DETECTOR_PRIOR_SIGMA``).
 
     Noise levels (a mean 2D error, % of the box diagonal): 1 and 2.5 %, then each of
     ``noise_pct`` (``{label: pct}``: the detector's, as :func:`detector_noise_pct` measures it on
     the real hand photos: its first pass, and the points measure fits after its TTA passes). The
     levels are drawn in this order from one generator, so the first ones do not depend on the
-    later."""
+    later. Last, where ``fields`` is given (:func:`hand_photos`' error fields): the detector's own
+    errors, each hand's 2D noise a real hand's error field in turn, turned by a random angle and
+    scaled to the synthetic hand's box diagonal (a point the annotation lacks takes one of that
+    hand's other errors): errors correlated along a finger, as a detector makes them."""
     from vpcalib.core._jax import jnp
     from vpcalib.core.hand import forward_kinematics
+    from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
 
+    prior = DETECTOR_PRIOR_SIGMA / F.FitOptions.prior_sigma      # each photo's, as measure sets it
     k = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
     cam = CameraModel.from_arrays(k)
     hand = hand_from_length()
@@ -468,7 +479,7 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict) -> None:
             px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
             diag = float(np.linalg.norm(px.max(0) - px.min(0)))
             sigma = pct / 100 * diag / np.sqrt(np.pi / 2)      # mean 2D error = pct % of the diagonal
-            inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21)))
+            inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21), prior_scale=prior))
         med_sigma = float(np.median([pct / 100 * np.linalg.norm(np.ptp(p.observed_px, 0)) / np.sqrt(np.pi / 2)
                                      for p in inputs]))
         opts = F.FitOptions(sigma_px=med_sigma, robust_scale_px=2.5 * med_sigma, warmup_scale_px=8.0 * med_sigma)
@@ -478,22 +489,41 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict) -> None:
         if not label:
             continue
         # What limits it, at the detector's noise (the same noisy inputs): the bounded loss at
-        # 2.5 sigma drops the ~4 % of Gaussian points beyond it; the weak angle prior leaves
-        # the flexions one view cannot see to the data. The other losses are not measure's
-        # defaults: real detector errors are heavy-tailed (the bounded loss is for them). A
-        # tighter prior around 0.5 favours these synthetic hands (angles drawn from 0.15-0.6);
-        # 0.6 is still twice the spread of real hands' fitted angles, but costs a demo shot its
-        # thumb (docs/measure.md, "The angle prior").
+        # 2.5 sigma drops the ~4 % of Gaussian points beyond it; the angle prior leaves the
+        # flexions one view cannot see to the data (1.0: the markers' and annotations' prior).
+        # The other losses are not measure's defaults: real detector errors are heavy-tailed
+        # (the bounded loss is for them). A tighter prior around 0.5 favours these synthetic
+        # hands (angles drawn from 0.15-0.6); 0.6 is still twice the spread of real hands'
+        # fitted angles (docs/measure.md, "The angle prior").
         # The optimisation's share: the same fit without the second round's restarts, and started
         # at the truth (the estimator's own error at this noise: the floor of the starts).
         for what, o, kw in (("without the restarts", opts, {"restarts": False}),
                             ("started at the truth (no restarts)", opts, {"y_start": y_true, "restarts": False}),
                             ("Cauchy loss instead", replace(opts, loss="cauchy"), {}),
                             ("robust scale 4 sigma instead", replace(opts, robust_scale_px=4 * med_sigma), {}),
-                            ("angle prior sigma 0.6 instead", replace(opts, prior_sigma=0.6), {}),
-                            ("angle prior sigma 0.5 instead", replace(opts, prior_sigma=0.5), {})):
+                            ("angle prior sigma 1.0 instead (markers')", replace(opts, prior_sigma=1.0 / prior), {}),
+                            ("angle prior sigma 0.5 instead", replace(opts, prior_sigma=0.5 / prior), {})):
             e, _ = errors(inputs, o, **kw)
             print(f"    {what}: PA-MPJPE median {np.median(e):.2f} mm, mean {np.mean(e):.2f} mm")
+    if not fields:
+        return
+    inputs, sig = [], []
+    for i, lm in enumerate(truth):
+        px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
+        diag = float(np.linalg.norm(px.max(0) - px.min(0)))
+        f = np.array(fields[i % len(fields)], float)
+        gap = np.isnan(f[:, 0])
+        f[gap] = f[~gap][rng.integers(0, np.sum(~gap), np.sum(gap))]
+        th = rng.uniform(0, 2 * np.pi)
+        turn = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        inputs.append(F.PhotoInput(px + f @ turn.T * diag, np.ones(21), prior_scale=prior))
+        sig.append(float(np.mean(np.linalg.norm(f, axis=1))) * diag / np.sqrt(np.pi / 2))
+    med_sigma = float(np.median(sig))
+    opts = F.FitOptions(sigma_px=med_sigma, robust_scale_px=2.5 * med_sigma, warmup_scale_px=8.0 * med_sigma)
+    e, n_fit = errors(inputs, opts)
+    print(f"  the detector's own errors ({len(fields)} real hands' TTA error fields, turned; sigma ~{med_sigma:.1f} "
+          f"px): PA-MPJPE median {np.median(e):.2f} mm, mean {np.mean(e):.2f} mm ({n_fit}); by real hand "
+          + " ".join(f"{np.median(e[j::len(fields)]):.1f}" for j in range(len(fields))))
 
 
 def lines_in_cameras(root: Path) -> None:
@@ -559,9 +589,10 @@ def main() -> int:
     args = ap.parse_args()
     real = Path(args.shared) / "data" / "real"
     if args.only_3d:
+        fields = []
         noise = (dict(zip(("first pass", "tta"), args.noise_pct)) if args.noise_pct
-                 else detector_noise_pct(real / "hand-photos", MediaPipeDetector()))
-        pa_mpjpe(args.hands_3d, args.seed_3d, noise)
+                 else detector_noise_pct(real / "hand-photos", MediaPipeDetector(), fields=fields))
+        pa_mpjpe(args.hands_3d, args.seed_3d, noise, fields)
         return 0
     if args.only_neck:
         neck_reregistration(real / "guitar-photos")
@@ -576,10 +607,11 @@ def main() -> int:
     t0 = time.perf_counter()
     det.detect(np.zeros((64, 64, 3), np.uint8))
     print(f"start-up (model load + first call): {time.perf_counter() - t0:.2f} s; cv2 {cv2.__version__}")
-    noise = detector_noise_pct(real / "hand-photos", det, per_photo=True)
+    fields = []
+    noise = detector_noise_pct(real / "hand-photos", det, per_photo=True, fields=fields)
     guitar_photos(real / "guitar-photos", det, args.verbose, args.sigma_px)
     neck_reregistration(real / "guitar-photos")
-    pa_mpjpe(args.hands_3d, args.seed_3d, noise)
+    pa_mpjpe(args.hands_3d, args.seed_3d, noise, fields)
     return 0
 
 

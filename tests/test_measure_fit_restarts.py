@@ -125,3 +125,36 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
     e0 = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(without, truth)]
     e1 = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(with_, truth)]
     assert np.mean(e1) < np.mean(e0) - 0.2
+
+
+@pytest.mark.slow
+def test_one_view_pa_mpjpe_at_the_detectors_noise_held_out():
+    """Issue 17's 3D goal, PA-MPJPE <= 8 mm from one view with a known camera, on 96 hands no
+    choice saw (seed 11; the detector's prior, ``DETECTOR_PRIOR_SIGMA``, was chosen on seed 0 of
+    ``bench_real.py --only-3d`` and checked on seeds 1-5), drawn as the bench draws them, fitted as
+    ``vpcalib measure`` fits detector landmarks (their angle prior), with 2D noise at the level of
+    the points measure fits: a mean 4.14 % of the box diagonal, what its TTA points are off by on
+    the real hand photos (``bench_real.py``'s ``detector_noise_pct``)."""
+    from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
+
+    cam, hand = CameraModel.from_arrays(K), hand_from_length()
+    rng = np.random.default_rng(11)
+    truth = []
+    for _ in range(96):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
+        truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
+    inputs, sigmas = [], []
+    for lm in truth:
+        px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
+        sigma = 4.14 / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2)
+        inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21),
+                                   prior_scale=DETECTOR_PRIOR_SIGMA / F.FitOptions.prior_sigma))
+        sigmas.append(4.14 / 100 * float(np.linalg.norm(np.ptp(inputs[-1].observed_px, 0))) / np.sqrt(np.pi / 2))
+    s = float(np.median(sigmas))
+    fits = F.fit_many(inputs, hand, cam, F.FitOptions(sigma_px=s, robust_scale_px=2.5 * s, warmup_scale_px=8.0 * s))
+    e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth) if not isinstance(f, str)]
+    refused = [f for f in fits if isinstance(f, str)]
+    assert len(refused) <= 3 and all(refused)          # a refused hand says why
+    print(f"PA-MPJPE median {np.median(e):.2f} mm, mean {np.mean(e):.2f} mm, {len(e)}/96 fitted")
+    assert np.median(e) <= 8.0

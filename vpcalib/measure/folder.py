@@ -120,6 +120,14 @@ LABEL_FILES = ("labels.csv", "labels.json")
 DETECTOR_SIGMA_FRAC = 0.013
 #: Without ``sigma_px``: the noise assumed for markers and annotations, px.
 DEFAULT_SIGMA_PX = 1.0
+#: The angle prior's sigma (normalised units) for a shot with detector landmarks; markers and
+#: annotations keep ``FitOptions.prior_sigma`` (1.0). A detector's points are off by ~4 % of the
+#: hand (its TTA points on the real hand photos), and from one view the fit then trades the
+#: fingers' flexion against depth: on ``scripts/bench_real.py --only-3d``'s one-view hands at that
+#: noise, PA-MPJPE 7.96-8.61 mm with 1.0, 7.00-7.81 with 0.6 (seeds 0-3); real fitted tips 171 ->
+#: 172 of 190. Not for markers: on the demo's two-view marker shots 0.6 pulls a partly seen thumb
+#: off its landmarks (docs/measure.md, "The angle prior").
+DETECTOR_PRIOR_SIGMA = 0.6
 #: Marked neck points per photo (``data_schema/neck_points.schema.json``, ``vpcalib.neck_points``).
 NECK_POINTS_FILE = "neck_points.json"
 ANNOTATION_FILES = ("annotations.json", "annotations.csv", "landmarks.csv")
@@ -779,7 +787,8 @@ def measure_folder(folder, camera, options: MeasureOptions = MeasureOptions(), *
         out_photos.append(_photo_json(ph, f, pf.hand, neck))
         out_photos[-1].update(mirrored=ph.mirrored, intrinsics=ph.intrinsics,
                               focal_px=[ph.cameras[0].fx, ph.cameras[0].fy],
-                              sigma_px=opts.sigma_px * float(inputs[k - 1].noise_scale))
+                              sigma_px=opts.sigma_px * float(inputs[k - 1].noise_scale),
+                              prior_sigma=opts.prior_sigma * float(inputs[k - 1].prior_scale))
         if why:
             # the fit is kept for diagnosis, its verdict is "failed"
             out_photos[-1].update(status="failed", message=f"{ph.path.name}: {why}")
@@ -985,11 +994,18 @@ def _camera_model(ph: _Photo, camera) -> CameraModel:
 
 def _photo_input(ph: _Photo, lms: list, neck, options: MeasureOptions):
     """The fit input of a shot: its views' landmarks ``lms`` and neck poses, in its camera
-    (mirrored for a right hand), with its noise (:func:`noise_scale`)."""
+    (mirrored for a right hand), with its noise (:func:`noise_scale`) and its angle prior
+    (:data:`DETECTOR_PRIOR_SIGMA` where any view's landmarks come from the detector)."""
     p = _neck_input(ph, lms, neck)
     cam = _camera_model(ph, ph.cameras[0])
-    p = replace(p, camera=cam, noise_scale=noise_scale(lms, options.sigma_px))
+    p = replace(p, camera=cam, noise_scale=noise_scale(lms, options.sigma_px), prior_scale=prior_scale(lms))
     return mirrored_input(p, cam) if ph.mirrored else p
+
+
+def prior_scale(lms: list) -> float:
+    """A shot's angle prior sigma as a multiple of ``FitOptions.prior_sigma``:
+    :data:`DETECTOR_PRIOR_SIGMA` over it where any view's landmarks come from the detector, else 1."""
+    return DETECTOR_PRIOR_SIGMA / FitOptions.prior_sigma if any(lm.from_detector for lm in lms) else 1.0
 
 
 def noise_scale(lms: list, sigma_px: float | None) -> float:

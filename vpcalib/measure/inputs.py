@@ -37,6 +37,7 @@ class PhotoObs:
                                   are in units of the photo's noise): at least the hand model's own
                                   misfit (``FitOptions.model_error_frac``), so that landmarks of a
                                   real hand the model cannot fit exactly are not dropped
+    prior_w : () array            this photo's weight of the angle prior: 1 / its ``prior_scale``
     """
 
     observed_px: jax.Array
@@ -47,6 +48,7 @@ class PhotoObs:
     board_z_mm: jax.Array
     noise_px: jax.Array = 1.0
     robust_px: jax.Array = 1.0
+    prior_w: jax.Array = 1.0
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,9 @@ class PhotoInput:
                                     ``FitOptions.sigma_px`` (a detector's error grows with the
                                     hand's size in pixels: ``vpcalib measure`` without
                                     ``--sigma-px``); its robust scale scales with it
+    prior_scale : float             the sigma of this photo's angle prior as a multiple of
+                                    ``FitOptions.prior_sigma`` (data, as ``noise_scale``:
+                                    ``vpcalib measure`` tightens it for detector landmarks)
     """
 
     observed_px: np.ndarray
@@ -85,10 +90,13 @@ class PhotoInput:
     camera: CameraModel | None = None
     mirrored: bool = False
     noise_scale: float = 1.0
+    prior_scale: float = 1.0
 
     def __post_init__(self):
-        if not (np.isfinite(self.noise_scale) and self.noise_scale > 0):
-            raise ValueError(f"PhotoInput.noise_scale must be a positive number, not {self.noise_scale!r}")
+        for name in ("noise_scale", "prior_scale"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"PhotoInput.{name} must be a positive number, not {v!r}")
 
     @property
     def neck_known(self) -> bool:
@@ -135,7 +143,7 @@ class PhotoInput:
                         t_nc_mm=host_array(t),
                         press=host_array(np.zeros(5) if self.press is None else self.press, dtype=float),
                         board_z_mm=host_array(float(self.board_z_mm)), noise_px=host_array(float(noise_px)),
-                        robust_px=host_array(float(robust_px)))
+                        robust_px=host_array(float(robust_px)), prior_w=host_array(1.0 / float(self.prior_scale)))
 
 
 def check_input(p: PhotoInput) -> str:

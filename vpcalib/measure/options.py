@@ -30,12 +30,13 @@ class FitOptions:
         enough to pull in from the PnP start), then with ``loss``.
     prior_sigma : float
         Weak Gaussian prior on each normalised angle around 0.5 (normalised
-        units); it only matters for DOFs the photo does not show. 1.0: a
-        tighter 0.6 lowers the one-view PA-MPJPE of ``scripts/bench_real.py
-        --only-3d`` under 8 mm and gains a real fitted tip, but on the demo's
-        synthetic set one shot (Dm7, its thumb tip hidden) then fits its thumb
+        units); it only matters for DOFs the photo does not show. Each photo
+        scales it by its ``PhotoInput.prior_scale`` (data): ``vpcalib measure``
+        uses 0.6 for detector landmarks (``measure.folder.DETECTOR_PRIOR_SIGMA``),
+        this 1.0 for markers and annotations: with 0.6 one of the demo's
+        two-view marker shots (Dm7, its thumb tip hidden) fits its thumb
         0.13-0.17 off and drops its seen thumb IP (docs/measure.md, "The angle
-        prior": tried, not kept).
+        prior").
     coupling_sigma : float
         Sigma of the soft coupling of each finger's distal flexion to the one
         before it (a_i3 - a_i2, normalised): anatomically DIP follows PIP

@@ -5,7 +5,7 @@ Cost (per photo), with ``e_k`` the pixel error of landmark k divided by
 
     C(y) = sum_k vis_k c^2 s_k / (c^2 + s_k)           (Geman-McClure: a wrong landmark
                                                          costs at most c^2, so it is dropped)
-         + |(a - 0.5) / prior_sigma|^2                  (weak; keeps unseen DOFs finite)
+         + |(a - 0.5) / (prior_sigma prior_scale)|^2    (weak; keeps unseen DOFs finite)
          + sum_i ((a_i3 - a_i2) / coupling_sigma)^2     (distal joint follows, soft)
          + sum_i press_i ((z_tip,i - z_board) / contact_sigma_mm)^2   (hand fit only)
 
@@ -45,9 +45,11 @@ def pixel_errors(y, hand, obs, camera, opts: FitOptions):
     return (project_px(cam, camera) - obs.observed_px) / (opts.sigma_px * obs.noise_px)
 
 
-def prior_residuals(y, opts: FitOptions):
+def prior_residuals(y, opts: FitOptions, obs: PhotoObs | None = None):
     a = jnp.reshape(y[:N_ANGLES], (5, 4))
     weak = (y[:N_ANGLES] - 0.5) / opts.prior_sigma
+    if obs is not None:             # the photo's own prior weight (data: 1 / its prior_scale)
+        weak = weak * obs.prior_w
     # distal joint bends with its neighbour (fingers DIP~PIP, thumb IP~MCP)
     couple = (a[:, 3] - a[:, 2]) / opts.coupling_sigma
     return jnp.concatenate([weak, couple])
@@ -80,7 +82,7 @@ def robust_loss(e, vis, opts: FitOptions, loss=None):
 def robust_cost(y, hand, obs, camera, opts, contact: bool, loss=None):
     e = pixel_errors(y, hand, obs, camera, opts)
     rho, _, _ = robust_loss(e, obs.visible, opts, loss)
-    c = jnp.sum(rho) + jnp.sum(prior_residuals(y, opts) ** 2)
+    c = jnp.sum(rho) + jnp.sum(prior_residuals(y, opts, obs) ** 2)
     if contact:
         c = c + jnp.sum(contact_residuals(y, hand, obs, opts) ** 2)
     return c
@@ -90,7 +92,7 @@ def weighted_residuals(y, hand, obs, camera, opts, w, contact: bool):
     """IRLS residual vector at fixed weights w (V, 21): its squared norm approximates the cost."""
     e = pixel_errors(y, hand, obs, camera, opts)
     e = jnp.where(obs.visible[..., None] > 0, e, 0.0)
-    parts = [jnp.ravel(jnp.sqrt(w)[..., None] * e), prior_residuals(y, opts)]
+    parts = [jnp.ravel(jnp.sqrt(w)[..., None] * e), prior_residuals(y, opts, obs)]
     if contact:
         parts.append(contact_residuals(y, hand, obs, opts))
     return jnp.concatenate(parts)
