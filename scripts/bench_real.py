@@ -526,6 +526,56 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = Non
           + " ".join(f"{np.median(e[j::len(fields)]):.1f}" for j in range(len(fields))))
 
 
+def restart_warmup(n_hands: int, seed: int, pct: float = 4.14, one_at_a_time: int = 40) -> None:
+    """The second round's restarts with and without their warm-up stage
+    (``photo_fit.RESTART_WARMUP``), interleaved twice in this process: ms a hand in one batch of
+    ``n_hands`` one-view synthetic hands (the 3D check's draws, seed ``seed + 100``) and a call
+    of one photo (the first ``one_at_a_time``), and PA-MPJPE, at a noise of ``pct`` % of the box
+    diagonal, the hands fitted as measure fits detector landmarks."""
+    from vpcalib.core._jax import jnp
+    from vpcalib.core.hand import forward_kinematics
+    from vpcalib.measure import photo_fit as PF
+    from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
+
+    k = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
+    cam, hand = CameraModel.from_arrays(k), hand_from_length()
+    rng = np.random.default_rng(seed + 100)
+    truth, inputs, sig = [], [], []
+    for _ in range(n_hands):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
+        lm = np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand))
+        truth.append(lm)
+        px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
+        sig.append(pct / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2))
+        inputs.append(F.PhotoInput(px + rng.normal(0, sig[-1], px.shape), np.ones(21),
+                                   prior_scale=DETECTOR_PRIOR_SIGMA / F.FitOptions.prior_sigma))
+    med = float(np.median(sig))
+    opts = F.FitOptions(sigma_px=med, robust_scale_px=2.5 * med, warmup_scale_px=8.0 * med)
+    keep = PF.RESTART_WARMUP
+    print(f"the restarts' warm-up, {n_hands} one-view hands at {pct} % noise (seed {seed}; the first "
+          "round of each setting compiles):")
+    try:
+        for rep in range(2):
+            for warm in (True, False):
+                PF.RESTART_WARMUP = warm
+                t0 = time.perf_counter()
+                fits = F.fit_many(inputs, hand, cam, opts)
+                batch_ms = 1e3 * (time.perf_counter() - t0) / n_hands
+                one = []
+                for p in inputs[:one_at_a_time]:
+                    t0 = time.perf_counter()
+                    F.fit_many([p], hand, cam, opts)
+                    one.append(1e3 * (time.perf_counter() - t0))
+                e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
+                     if not isinstance(f, str)]
+                print(f"  round {rep + 1}, warm-up {'on ' if warm else 'off'}: {batch_ms:.1f} ms a hand in the batch, "
+                      f"{np.median(one):.0f} ms a photo one at a time (median); PA-MPJPE median "
+                      f"{np.median(e):.2f} mm, mean {np.mean(e):.2f} ({len(e)} fitted)")
+    finally:
+        PF.RESTART_WARMUP = keep
+
+
 def lines_in_cameras(root: Path) -> None:
     """A photo with no marks and no camera known: its neck from line detection tried in each
     candidate camera until one fits a pose (``measure.folder._neck_in_cameras``), with the line
@@ -584,6 +634,8 @@ def main() -> int:
                     help="the detector's noise for the 3D check, %% of the box diagonal (first pass, after "
                          "TTA); default: measured on the real hand photos")
     ap.add_argument("--only-neck", action="store_true", help="only the neck re-registration timings (marked points; line detection in the candidate cameras)")
+    ap.add_argument("--only-restarts", action="store_true",
+                    help="only the restarts with and without their warm-up stage (time, PA-MPJPE)")
     ap.add_argument("--only-tta", action="store_true",
                     help="only the test-time augmentation before/after (detection, then measure end to end)")
     args = ap.parse_args()
@@ -597,6 +649,9 @@ def main() -> int:
     if args.only_neck:
         neck_reregistration(real / "guitar-photos")
         lines_in_cameras(real / "guitar-photos")
+        return 0
+    if args.only_restarts:
+        restart_warmup(args.hands_3d, args.seed_3d)
         return 0
     if args.only_tta:
         tta_before_after(real / "guitar-photos", args.sigma_px)

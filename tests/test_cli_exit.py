@@ -57,6 +57,40 @@ def test_entry_of_other_commands_exits_normally(capsys):
     assert "usage" in capsys.readouterr().out
 
 
+def test_a_ctrl_c_inside_a_gc_callback_prints_nothing_and_stops_the_output(tmp_path, capsys, monkeypatch):
+    """Ctrl-C handled while a garbage-collector callback runs (as JAX's ``_xla_gc_callback``
+    does): raising there would only print "Exception ignored in ..." with a traceback, so the
+    handler sets the flag and returns; the run stops at its next check (exit 130, no output)."""
+    import gc
+    import sys
+
+    import vpcalib.cli.table as cli_table
+    from vpcalib.cli.main import _on_sigint, main
+
+    real = cli_table.build_table
+    unraisable = []
+
+    def in_gc(*a, **k):
+        def callback(phase, info):
+            if phase == "start":
+                _on_sigint(2, sys._getframe())      # what Ctrl-C runs, in the callback's frame
+
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+        finally:
+            gc.callbacks.remove(callback)
+        return real(*a, **k)
+
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
+    monkeypatch.setattr(cli_table, "build_table", in_gc)
+    out = tmp_path / "t.json"
+    rc = main(["table", "--select", "C", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert unraisable == [] and "Exception ignored" not in err
+    assert rc == 130 and "interrupted" in err and not out.exists()
+
+
 def test_a_lost_ctrl_c_still_stops_the_output(tmp_path, capsys, monkeypatch):
     """A Ctrl-C whose KeyboardInterrupt Python dropped (raised inside JAX's gc callback: "Exception
     ignored in ...") let the run go on, write its output and exit 0. The handler also sets a flag:

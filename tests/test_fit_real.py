@@ -323,17 +323,18 @@ def test_annotation_handedness_carried(tmp_path, synth):
 
 
 #: Share of the annotated fingertips of the 60 real guitar photos whose FITTED tip lies
-#: within half a fret spacing (measured 90.0 % = 171 of 190: even 87/93, odd 84/97, the issue's
-#: goal, since the refit of a photo whose hand failed the fit takes the next hand in the
-#: detector's order of preference instead of the same one again (image87); the floor one tip
-#: below it: a tip at 0.5 fret (image15's ring) can flip with the machine's arithmetic; 169 with the
+#: within half a fret spacing (measured 90.5 % = 172 of 190: even 87/93, odd 85/97, with the
+#: detector landmarks' angle prior sigma 0.6; the floor is the issue's goal, 171, one tip below:
+#: a tip at 0.5 fret (image15's ring) can flip with the machine's arithmetic; 171 = 90.0 % with
+#: sigma 1.0 since the refit of a photo whose hand failed the fit takes the next hand in the
+#: detector's order of preference instead of the same one again (image87); 169 with the
 #: detector's test-time augmentation, its search along the neck where the palm detector finds
 #: no hand, the fit's restarts, the next copy's hand where the first failed the fit, and a hand
 #: read as a right hand on the neck looked for again as a left one; 166 before that, 161
 #: before that refit, 159 before the search; 74 % before TTA; a photo without a hand counts
 #: its tips as misses). Nearly all misses left are the detector's (docs/measure.md,
 #: scripts/diagnose_tips.py).
-FITTED_TIPS_REACHED = 0.89
+FITTED_TIPS_REACHED = 0.90
 
 
 def _share(within, parity, odd) -> str:

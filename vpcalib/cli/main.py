@@ -158,9 +158,19 @@ def main(argv=None) -> int:
 def _on_sigint(signum, frame):
     # as Python's own handler, and remembered: a KeyboardInterrupt raised inside a callback
     # Python ignores (JAX's gc callback) is lost, the flag is not (core.io.check_interrupt)
+    import gc
+
     from vpcalib.core.io import note_interrupt  # lazy: the handler runs only on Ctrl-C
 
     note_interrupt()
+    # inside a garbage-collector callback the exception would only be printed ("Exception
+    # ignored in ..."), a traceback on the user's screen: the flag alone stops the run there
+    codes = {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    f = frame
+    while f is not None:
+        if f.f_code in codes:
+            return
+        f = f.f_back
     raise KeyboardInterrupt
 
 

@@ -243,9 +243,10 @@ def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
         Landmark weights for the warm-up stage only (default ``obs.visible``):
         leaving a suspect landmark out of the warm-up lets the final robust
         stage drop it instead of bending the finger towards it.
-    warmup : bool
-        Run the warm-up stage (default). Off for warm starts already at a
-        nearby optimum (the refit after the hand fit), where it only costs time.
+    warmup : bool or (N,) bool array
+        Run the warm-up stage (default), for every row or for the rows marked.
+        Off for warm starts already at a nearby optimum (the refit after the
+        hand fit, the second round's restarts), where it only costs time.
     contact_pads : PadContact, optional
         Also pull the pads of the fingers ``obs.press[1:]`` onto the string plane
         ``obs.board_z_mm`` (:mod:`vpcalib.measure.contact`; default off). It is in the
@@ -274,16 +275,17 @@ def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
     (c2w, cw), (c2f, cf) = loss_params(opts, warmup=True), loss_params(opts)
     vis_final = obs_h.visible
     vis_warm = vis_final if warmup_visible is None else np.asarray(warmup_visible)
-    stages = ([(c2w, cw, 0.0, vis_warm)] if warmup else []) + [(c2f, cf, 1.0, vis_final)]
-    all_rows = np.arange(n)
+    warm_rows = np.broadcast_to(np.asarray(warmup, bool), (n,))
+    stages = ([(c2w, cw, 0.0, vis_warm, np.flatnonzero(warm_rows))] if warm_rows.any() else []) + \
+        [(c2f, cf, 1.0, vis_final, np.arange(n))]
     steps = np.zeros(n, int)
-    for c2, cauchy, adapt, vis in stages:
+    for c2, cauchy, adapt, vis, rows in stages:
         vis_d = host_array(vis)
         c2_row = np.asarray(_stage_scale(host_array(y), obs, vis_d, hand, cam_d, c2, adapt, opts))
         lam = np.full(n, float(opts.lambda_init))
         k = np.zeros(n, int)
         cost, conv = np.zeros(n), np.zeros(n, bool)
-        todo = all_rows
+        todo = rows
         for limit in [m for m in ROUND_STEPS if m < opts.max_steps] + [opts.max_steps]:
             if not todo.size:
                 break
@@ -419,7 +421,7 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads=None,
     # Second round: from the best fit, warm up again without each moving
     # landmark of the worst-fitting finger in turn (in every view); keep
     # what costs less.
-    rows2, ys2, vis2, cams2, owner2 = [], [], [], [], []
+    rows2, ys2, vis2, cams2, owner2, warm2 = [], [], [], [], [], []
     for k in sorted(set(owner)):
         f = out[k]
         if not isinstance(f, PhotoFit):
@@ -431,6 +433,7 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads=None,
             vis2.append(np.asarray(o.visible))
             cams2.append(camera_of(inputs[k], camera))
             owner2.append(k)
+            warm2.append(RESTART_WARMUP)
         res = np.max(f.residuals_px, axis=0)            # worst view per landmark
         chain_err = [np.sum(res[list(_CHAIN[i])] ** 2) for i in range(5)]
         worst = int(np.argmax(chain_err))
@@ -445,8 +448,9 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads=None,
                 vis2.append(v)
                 cams2.append(camera_of(inputs[k], camera))
                 owner2.append(k)
+                warm2.append(True)          # its warm-up leaves the landmark out
     if rows2:
-        _best_of(rows2, ys2, vis2, owner2, out, hand, cams2, opts, contact_pads=contact_pads)
+        _best_of(rows2, ys2, vis2, owner2, out, hand, cams2, opts, warmup=np.array(warm2), contact_pads=contact_pads)
     return out
 
 
@@ -468,6 +472,11 @@ def _recheck(inputs, out, owner, n_views, hand, camera, opts, contact_pads=None,
 #: gives seed 0 8.4 / 9.5 mm, seed 1 8.2 / 8.7 (the cheaper minimum is often the wronger one).
 RESTART_DEPTHS = (0.85, 1.15)
 RESTART_FLEXION = 0.2
+#: Whether the restarts run the warm-up stage (a Cauchy loss at ``FitOptions.warmup_scale_px``)
+#: before the final one. Off, a batch fits 7-34 % faster (``scripts/bench_real.py
+#: --only-restarts``; one photo a call no faster), but the restarts end worse: PA-MPJPE 7.56 ->
+#: 7.60 mm on the bench's hands, 7.65 -> 8.04 on the held-out test's (seed 11), so it stays on.
+RESTART_WARMUP = True
 
 
 def restart_points(y: np.ndarray, p: PhotoInput, hand: HandGeometry, camera: CameraModel) -> list:
@@ -522,6 +531,8 @@ def _best_of(rows, ys, vis1, owner, out, hand, cams, opts, warmup=True, contact_
     n = len(rows)
     size = bucket_size(n)
     rows, ys, vis1, cams = (pad_rows(x, size) for x in (rows, ys, vis1, cams))
+    if np.ndim(warmup):
+        warmup = np.asarray(pad_rows(list(warmup), size))
     # always one camera per row: one compiled program whether the photos share a camera or not
     camera = stack_obs(cams)
     res = fit_photos(host_array(np.stack(ys)), stack_obs(rows), hand, camera, static_options(opts),
