@@ -435,6 +435,21 @@ def detector_noise_pct(root: Path, det, per_photo: bool = False, fields: list | 
     return {k: float(np.median(v)) for k, v in hand_photos(root, det, per_photo, fields).items()}
 
 
+def _synthetic_hands(rng, n: int, hand) -> tuple[list, list]:
+    """The 3D check's hands: ``n`` poses (angles uniform in 0.15-0.6, the palm 400-600 mm in
+    front of the camera), their 21 landmarks (camera frame, mm) and unknowns y (26,)."""
+    from vpcalib.core._jax import jnp
+    from vpcalib.core.hand import forward_kinematics
+
+    truth, y_true = [], []
+    for _ in range(n):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
+        truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
+        y_true.append(np.concatenate([a.ravel(), palm]))
+    return truth, y_true
+
+
 def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = None) -> None:
     """The issue's 3D check: synthetic truth (the model's hands in front of a known pinhole
     camera), 2D landmarks with detector-like noise, one view, the true hand and camera; PA-MPJPE
@@ -449,8 +464,6 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = Non
     errors, each hand's 2D noise a real hand's error field in turn, turned by a random angle and
     scaled to the synthetic hand's box diagonal (a point the annotation lacks takes one of that
     hand's other errors): errors correlated along a finger, as a detector makes them."""
-    from vpcalib.core._jax import jnp
-    from vpcalib.core.hand import forward_kinematics
     from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
 
     prior = DETECTOR_PRIOR_SIGMA / F.FitOptions.prior_sigma      # each photo's, as measure sets it
@@ -458,12 +471,7 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = Non
     cam = CameraModel.from_arrays(k)
     hand = hand_from_length()
     rng = np.random.default_rng(seed)
-    truth, y_true = [], []
-    for i in range(n_hands):
-        a = rng.uniform(0.15, 0.6, (5, 4))
-        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
-        truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
-        y_true.append(np.concatenate([a.ravel(), palm]))
+    truth, y_true = _synthetic_hands(rng, n_hands, hand)
 
     def errors(inputs, opts, **kw):
         fits = F.fit_many(inputs, hand, cam, opts, **kw)
@@ -532,20 +540,15 @@ def restart_warmup(n_hands: int, seed: int, pct: float = 4.14, one_at_a_time: in
     ``n_hands`` one-view synthetic hands (the 3D check's draws, seed ``seed + 100``) and a call
     of one photo (the first ``one_at_a_time``), and PA-MPJPE, at a noise of ``pct`` % of the box
     diagonal, the hands fitted as measure fits detector landmarks."""
-    from vpcalib.core._jax import jnp
-    from vpcalib.core.hand import forward_kinematics
     from vpcalib.measure import photo_fit as PF
     from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
 
     k = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
     cam, hand = CameraModel.from_arrays(k), hand_from_length()
     rng = np.random.default_rng(seed + 100)
-    truth, inputs, sig = [], [], []
-    for _ in range(n_hands):
-        a = rng.uniform(0.15, 0.6, (5, 4))
-        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
-        lm = np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand))
-        truth.append(lm)
+    truth, _ = _synthetic_hands(rng, n_hands, hand)
+    inputs, sig = [], []
+    for lm in truth:
         px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
         sig.append(pct / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2))
         inputs.append(F.PhotoInput(px + rng.normal(0, sig[-1], px.shape), np.ones(21),

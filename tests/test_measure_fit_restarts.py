@@ -37,6 +37,17 @@ def _pa_mpjpe_mm(pred, true) -> float:
     return float(np.mean(np.linalg.norm(scale * p @ (u @ dm @ vt).T - t, axis=1)))
 
 
+def _hands(rng, n: int, hand) -> list:
+    """``n`` synthetic hands' 21 landmarks (camera frame, mm), drawn as scripts/bench_real.py's
+    3D check draws them."""
+    out = []
+    for _ in range(n):
+        a = rng.uniform(0.15, 0.6, (5, 4))
+        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
+        out.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
+    return out
+
+
 def test_restart_points_move_the_palm_along_its_line_of_sight():
     rng = np.random.default_rng(3)
     y = np.concatenate([rng.uniform(0.1, 0.9, 20), [12.0, -30.0, 40.0, 0.2, -0.1, 0.3]])
@@ -99,11 +110,7 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
     PA-MPJPE lower (measured 9.2 -> 8.9 mm)."""
     cam, hand = CameraModel.from_arrays(K), hand_from_length()
     rng = np.random.default_rng(0)
-    truth = []
-    for _ in range(24):
-        a = rng.uniform(0.15, 0.6, (5, 4))
-        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
-        truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
+    truth = _hands(rng, 24, hand)
     # the 1 % and 2.5 % draws only advance the generator as the bench's do (with 24 hands), so the
     # 4.6 % inputs the loop leaves are those of `bench_real.py --only-3d --hands-3d 24 --noise-pct
     # 4.6 X` (by default the bench measures the level on the real hand photos: 4.61 %)
@@ -139,11 +146,7 @@ def test_one_view_pa_mpjpe_at_the_detectors_noise_held_out():
 
     cam, hand = CameraModel.from_arrays(K), hand_from_length()
     rng = np.random.default_rng(11)
-    truth = []
-    for _ in range(96):
-        a = rng.uniform(0.15, 0.6, (5, 4))
-        palm = np.array([rng.normal(0, 30), rng.normal(0, 30), rng.uniform(400, 600), *rng.normal(0, 0.3, 3)])
-        truth.append(np.asarray(forward_kinematics(jnp.asarray(a), jnp.asarray(palm), hand)))
+    truth = _hands(rng, 96, hand)
     inputs, sigmas = [], []
     for lm in truth:
         px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
