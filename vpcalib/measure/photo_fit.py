@@ -246,7 +246,8 @@ def fit_photos(y0, obs: PhotoObs, hand: HandGeometry, camera: CameraModel,
     warmup : bool or (N,) bool array
         Run the warm-up stage (default), for every row or for the rows marked.
         Off for warm starts already at a nearby optimum (the refit after the
-        hand fit, the second round's restarts), where it only costs time.
+        hand fit), where it only costs time (:data:`RESTART_WARMUP`: not for
+        the second round's restarts).
     contact_pads : PadContact, optional
         Also pull the pads of the fingers ``obs.press[1:]`` onto the string plane
         ``obs.board_z_mm`` (:mod:`vpcalib.measure.contact`; default off). It is in the
