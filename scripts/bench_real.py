@@ -33,6 +33,7 @@ import numpy as np
 
 from vpcalib import measure as F
 from vpcalib.core.hand import hand_from_length
+from vpcalib.measure.folder import detector_prior_scale
 from vpcalib.measure.tip_agreement import tip_agreement
 from vpcalib.photos import detector as detector_module
 from vpcalib.photos.camera_model import CameraModel
@@ -435,6 +436,29 @@ def detector_noise_pct(root: Path, det, per_photo: bool = False, fields: list | 
     return {k: float(np.median(v)) for k, v in hand_photos(root, det, per_photo, fields).items()}
 
 
+#: The 3D check's camera (a known pinhole, 1280x960 px).
+K_3D = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
+
+
+def _image_px(lm_cam_mm: np.ndarray) -> np.ndarray:
+    """Landmarks (21, 3) in the camera frame, mm -> their pixels (21, 2) in :data:`K_3D`."""
+    return lm_cam_mm[:, :2] / lm_cam_mm[:, 2:] * K_3D[0, 0] + K_3D[:2, 2]
+
+
+def _options(sigmas) -> F.FitOptions:
+    """The fit's options at the median of the hands' noise ``sigmas`` (px), its robust and
+    warm-up scales in proportion, as for each 3D check level."""
+    s = float(np.median(sigmas))
+    return F.FitOptions(sigma_px=s, robust_scale_px=2.5 * s, warmup_scale_px=8.0 * s)
+
+
+def _pa_errors(fits, truth, refused=None) -> np.ndarray:
+    """PA-MPJPE (mm) of each fitted hand against its truth; a refused one (a str) left out, or
+    given the value ``refused`` (NaN: the array stays aligned with the hands)."""
+    return np.array([_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) if not isinstance(f, str) else refused
+                     for f, t in zip(fits, truth) if refused is not None or not isinstance(f, str)], float)
+
+
 def _synthetic_hands(rng, n: int, hand) -> tuple[list, list]:
     """The 3D check's hands: ``n`` poses (angles uniform in 0.15-0.6, the palm 400-600 mm in
     front of the camera), their 21 landmarks (camera frame, mm) and unknowns y (26,)."""
@@ -464,33 +488,27 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = Non
     errors, each hand's 2D noise a real hand's error field in turn, turned by a random angle and
     scaled to the synthetic hand's box diagonal (a point the annotation lacks takes one of that
     hand's other errors): errors correlated along a finger, as a detector makes them."""
-    from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
-
-    prior = DETECTOR_PRIOR_SIGMA / F.FitOptions.prior_sigma      # each photo's, as measure sets it
-    k = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
-    cam = CameraModel.from_arrays(k)
+    prior = detector_prior_scale()                # each photo's, as measure sets it
+    cam = CameraModel.from_arrays(K_3D)
     hand = hand_from_length()
     rng = np.random.default_rng(seed)
     truth, y_true = _synthetic_hands(rng, n_hands, hand)
 
     def errors(inputs, opts, **kw):
-        fits = F.fit_many(inputs, hand, cam, opts, **kw)
-        e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
-             if not isinstance(f, str)]
-        return np.array(e), f"{len(e)}/{n_hands} fitted"
+        e = _pa_errors(F.fit_many(inputs, hand, cam, opts, **kw), truth)
+        return e, f"{len(e)}/{n_hands} fitted"
 
     print(f"PA-MPJPE, {n_hands} synthetic hands (seed {seed}), one view, known camera and hand (goal <= 8 mm):")
     levels = [("", 1.0), ("", 2.5)] + [(f" (the detector's, {key})", v) for key, v in noise_pct.items()]
     for label, pct in levels:
         inputs = []
         for lm in truth:
-            px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
+            px = _image_px(lm)
             diag = float(np.linalg.norm(px.max(0) - px.min(0)))
             sigma = pct / 100 * diag / np.sqrt(np.pi / 2)      # mean 2D error = pct % of the diagonal
             inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21), prior_scale=prior))
-        med_sigma = float(np.median([pct / 100 * np.linalg.norm(np.ptp(p.observed_px, 0)) / np.sqrt(np.pi / 2)
-                                     for p in inputs]))
-        opts = F.FitOptions(sigma_px=med_sigma, robust_scale_px=2.5 * med_sigma, warmup_scale_px=8.0 * med_sigma)
+        opts = _options([pct / 100 * np.linalg.norm(np.ptp(p.observed_px, 0)) / np.sqrt(np.pi / 2) for p in inputs])
+        med_sigma = opts.sigma_px
         e, n_fit = errors(inputs, opts)
         print(f"  noise {pct:.2f} % of the box diagonal{label} (sigma ~{med_sigma:.1f} px): PA-MPJPE median "
               f"{np.median(e):.2f} mm, mean {np.mean(e):.2f} mm ({n_fit})")
@@ -517,7 +535,7 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = Non
         return
     inputs, sig = [], []
     for i, lm in enumerate(truth):
-        px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
+        px = _image_px(lm)
         diag = float(np.linalg.norm(px.max(0) - px.min(0)))
         f = np.array(fields[i % len(fields)], float)
         gap = np.isnan(f[:, 0])
@@ -526,12 +544,12 @@ def pa_mpjpe(n_hands: int, seed: int, noise_pct: dict, fields: list | None = Non
         turn = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
         inputs.append(F.PhotoInput(px + f @ turn.T * diag, np.ones(21), prior_scale=prior))
         sig.append(float(np.mean(np.linalg.norm(f, axis=1))) * diag / np.sqrt(np.pi / 2))
-    med_sigma = float(np.median(sig))
-    opts = F.FitOptions(sigma_px=med_sigma, robust_scale_px=2.5 * med_sigma, warmup_scale_px=8.0 * med_sigma)
-    e, n_fit = errors(inputs, opts)
-    print(f"  the detector's own errors ({len(fields)} real hands' TTA error fields, turned; sigma ~{med_sigma:.1f} "
-          f"px): PA-MPJPE median {np.median(e):.2f} mm, mean {np.mean(e):.2f} mm ({n_fit}); by real hand "
-          + " ".join(f"{np.median(e[j::len(fields)]):.1f}" for j in range(len(fields))))
+    opts = _options(sig)
+    e = _pa_errors(F.fit_many(inputs, hand, cam, opts), truth, refused=np.nan)   # aligned: hand i, field i % n
+    print(f"  the detector's own errors ({len(fields)} real hands' TTA error fields, turned; sigma ~{opts.sigma_px:.1f} "
+          f"px): PA-MPJPE median {np.nanmedian(e):.2f} mm, mean {np.nanmean(e):.2f} mm "
+          f"({np.isfinite(e).sum()}/{n_hands} fitted); by real hand "
+          + " ".join(f"{np.nanmedian(e[j::len(fields)]):.1f}" for j in range(len(fields))))
 
 
 def restart_warmup(n_hands: int, seed: int, pct: float = 4.14, one_at_a_time: int = 40) -> None:
@@ -541,20 +559,17 @@ def restart_warmup(n_hands: int, seed: int, pct: float = 4.14, one_at_a_time: in
     of one photo (the first ``one_at_a_time``), and PA-MPJPE, at a noise of ``pct`` % of the box
     diagonal, the hands fitted as measure fits detector landmarks."""
     from vpcalib.measure import photo_fit as PF
-    from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
 
-    k = np.array([[1100.0, 0.0, 639.5], [0.0, 1100.0, 479.5], [0.0, 0.0, 1.0]])
-    cam, hand = CameraModel.from_arrays(k), hand_from_length()
+    cam, hand = CameraModel.from_arrays(K_3D), hand_from_length()
     rng = np.random.default_rng(seed + 100)
     truth, _ = _synthetic_hands(rng, n_hands, hand)
     inputs, sig = [], []
     for lm in truth:
-        px = lm[:, :2] / lm[:, 2:] * k[0, 0] + k[:2, 2]
+        px = _image_px(lm)
         sig.append(pct / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2))
         inputs.append(F.PhotoInput(px + rng.normal(0, sig[-1], px.shape), np.ones(21),
-                                   prior_scale=DETECTOR_PRIOR_SIGMA / F.FitOptions.prior_sigma))
-    med = float(np.median(sig))
-    opts = F.FitOptions(sigma_px=med, robust_scale_px=2.5 * med, warmup_scale_px=8.0 * med)
+                                   prior_scale=detector_prior_scale()))
+    opts = _options(sig)
     keep = PF.RESTART_WARMUP
     print(f"the restarts' warm-up, {n_hands} one-view hands at {pct} % noise (seed {seed}; the first "
           "round of each setting compiles):")
@@ -570,8 +585,7 @@ def restart_warmup(n_hands: int, seed: int, pct: float = 4.14, one_at_a_time: in
                     t0 = time.perf_counter()
                     F.fit_many([p], hand, cam, opts)
                     one.append(1e3 * (time.perf_counter() - t0))
-                e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth)
-                     if not isinstance(f, str)]
+                e = _pa_errors(fits, truth)
                 print(f"  round {rep + 1}, warm-up {'on ' if warm else 'off'}: {batch_ms:.1f} ms a hand in the batch, "
                       f"{np.median(one):.0f} ms a photo one at a time (median); PA-MPJPE median "
                       f"{np.median(e):.2f} mm, mean {np.mean(e):.2f} ({len(e)} fitted)")

@@ -48,6 +48,19 @@ def _hands(rng, n: int, hand) -> list:
     return out
 
 
+def _noisy(truth, pct: float, rng, prior_scale: float = 1.0) -> tuple[list, F.FitOptions]:
+    """The hands' pixels in ``K`` with Gaussian noise of a mean 2D error of ``pct`` % of each box
+    diagonal, and the fit's options at their median noise, as the bench's 3D check makes them."""
+    inputs, sigmas = [], []
+    for lm in truth:
+        px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
+        sigma = pct / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2)
+        inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21), prior_scale=prior_scale))
+        sigmas.append(pct / 100 * float(np.linalg.norm(np.ptp(inputs[-1].observed_px, 0))) / np.sqrt(np.pi / 2))
+    s = float(np.median(sigmas))
+    return inputs, F.FitOptions(sigma_px=s, robust_scale_px=2.5 * s, warmup_scale_px=8.0 * s)
+
+
 def test_restart_points_move_the_palm_along_its_line_of_sight():
     rng = np.random.default_rng(3)
     y = np.concatenate([rng.uniform(0.1, 0.9, 20), [12.0, -30.0, 40.0, 0.2, -0.1, 0.3]])
@@ -115,14 +128,7 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
     # 4.6 % inputs the loop leaves are those of `bench_real.py --only-3d --hands-3d 24 --noise-pct
     # 4.6 X` (by default the bench measures the level on the real hand photos: 4.61 %)
     for pct in (1.0, 2.5, 4.6):
-        inputs, sigmas = [], []
-        for lm in truth:
-            px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
-            sigma = pct / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2)
-            inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21)))
-            sigmas.append(pct / 100 * float(np.linalg.norm(np.ptp(inputs[-1].observed_px, 0))) / np.sqrt(np.pi / 2))
-    s = float(np.median(sigmas))
-    opts = F.FitOptions(sigma_px=s, robust_scale_px=2.5 * s, warmup_scale_px=8.0 * s)
+        inputs, opts = _noisy(truth, pct, rng)
     without = F.fit_many(inputs, hand, cam, opts, restarts=False)
     with_ = F.fit_many(inputs, hand, cam, opts)
     assert not any(isinstance(f, str) for f in without + with_)
@@ -137,25 +143,18 @@ def test_restarts_lower_the_one_view_pa_mpjpe():
 @pytest.mark.slow
 def test_one_view_pa_mpjpe_at_the_detectors_noise_held_out():
     """Issue 17's 3D goal, PA-MPJPE <= 8 mm from one view with a known camera, on 96 hands no
-    choice saw (seed 11; the detector's prior, ``DETECTOR_PRIOR_SIGMA``, was chosen on seed 0 of
+    choice saw (seed 11; the detector's prior, ``folder.DETECTOR_PRIOR_SIGMA``, was chosen on seed 0 of
     ``bench_real.py --only-3d`` and checked on seeds 1-5), drawn as the bench draws them, fitted as
     ``vpcalib measure`` fits detector landmarks (their angle prior), with 2D noise at the level of
     the points measure fits: a mean 4.14 % of the box diagonal, what its TTA points are off by on
     the real hand photos (``bench_real.py``'s ``detector_noise_pct``)."""
-    from vpcalib.measure.folder import DETECTOR_PRIOR_SIGMA
+    from vpcalib.measure.folder import detector_prior_scale
 
     cam, hand = CameraModel.from_arrays(K), hand_from_length()
     rng = np.random.default_rng(11)
     truth = _hands(rng, 96, hand)
-    inputs, sigmas = [], []
-    for lm in truth:
-        px = lm[:, :2] / lm[:, 2:] * K[0, 0] + K[:2, 2]
-        sigma = 4.14 / 100 * float(np.linalg.norm(px.max(0) - px.min(0))) / np.sqrt(np.pi / 2)
-        inputs.append(F.PhotoInput(px + rng.normal(0, sigma, px.shape), np.ones(21),
-                                   prior_scale=DETECTOR_PRIOR_SIGMA / F.FitOptions.prior_sigma))
-        sigmas.append(4.14 / 100 * float(np.linalg.norm(np.ptp(inputs[-1].observed_px, 0))) / np.sqrt(np.pi / 2))
-    s = float(np.median(sigmas))
-    fits = F.fit_many(inputs, hand, cam, F.FitOptions(sigma_px=s, robust_scale_px=2.5 * s, warmup_scale_px=8.0 * s))
+    inputs, opts = _noisy(truth, 4.14, rng, prior_scale=detector_prior_scale())
+    fits = F.fit_many(inputs, hand, cam, opts)
     e = [_pa_mpjpe_mm(np.asarray(f.landmarks_cam_mm), t) for f, t in zip(fits, truth) if not isinstance(f, str)]
     refused = [f for f in fits if isinstance(f, str)]
     assert len(refused) <= 3 and all(refused)          # a refused hand says why

@@ -1002,10 +1002,16 @@ def _photo_input(ph: _Photo, lms: list, neck, options: MeasureOptions):
     return mirrored_input(p, cam) if ph.mirrored else p
 
 
+def detector_prior_scale() -> float:
+    """The ``PhotoInput.prior_scale`` of detector landmarks: :data:`DETECTOR_PRIOR_SIGMA` over
+    ``FitOptions.prior_sigma``."""
+    return DETECTOR_PRIOR_SIGMA / FitOptions.prior_sigma
+
+
 def prior_scale(lms: list) -> float:
     """A shot's angle prior sigma as a multiple of ``FitOptions.prior_sigma``:
-    :data:`DETECTOR_PRIOR_SIGMA` over it where any view's landmarks come from the detector, else 1."""
-    return DETECTOR_PRIOR_SIGMA / FitOptions.prior_sigma if any(lm.from_detector for lm in lms) else 1.0
+    :func:`detector_prior_scale` where any view's landmarks come from the detector, else 1."""
+    return detector_prior_scale() if any(lm.from_detector for lm in lms) else 1.0
 
 
 def noise_scale(lms: list, sigma_px: float | None) -> float:
